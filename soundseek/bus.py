@@ -1,0 +1,169 @@
+"""The bus every node talks through: publish bytes on a key, receive deliveries from one inbox.
+
+Two implementations share this interface: :class:`MemoryBus` (all nodes in one process, delivered
+in a deterministic order) and ``soundseek.zenoh_bus.ZenohBus`` (one Zenoh session per process).
+A node loop is single-threaded: it pulls deliveries from its inbox with :meth:`Bus.recv`.
+"""
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from typing import Callable, Iterable, Optional
+
+PUT = "put"      #: a sample published on a key
+ALIVE = "alive"  #: a liveliness token appeared
+GONE = "gone"    #: a liveliness token disappeared
+
+
+@dataclass(frozen=True)
+class Delivery:
+    kind: str            #: PUT, ALIVE or GONE
+    key: str             #: the key expression of the sample or token
+    payload: bytes = b""  #: the sample's bytes (empty for liveliness events)
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression matching for concrete keys: ``*`` is one chunk, ``**`` any number."""
+    return _match(pattern.split("/"), key.split("/"))
+
+
+def _match(pat: list, key: list) -> bool:
+    if not pat:
+        return not key
+    head = pat[0]
+    if head == "**":
+        return any(_match(pat[1:], key[i:]) for i in range(len(key) + 1))
+    if not key:
+        return False
+    if head == "*" or head == key[0]:
+        return _match(pat[1:], key[1:])
+    return False
+
+
+class Bus:
+    """Interface of a node's connection to the run.
+
+    Subscriptions, liveliness watches and queryables all feed one inbox (or, for queryables, a
+    provider function), so a node never needs more than one blocking call: :meth:`recv`.
+    """
+
+    def publish(self, key: str, payload: bytes) -> None:
+        raise NotImplementedError
+
+    def subscribe(self, keyexpr: str) -> None:
+        """Deliver every sample published on keys matching ``keyexpr`` to this bus's inbox."""
+        raise NotImplementedError
+
+    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+        """Next delivery, or None when ``timeout`` seconds pass without one (0 = poll)."""
+        raise NotImplementedError
+
+    def declare_token(self, key: str) -> None:
+        """Announce this node alive on ``key`` until the bus is closed (liveliness token)."""
+        raise NotImplementedError
+
+    def watch_alive(self, keyexpr: str) -> None:
+        """Deliver ALIVE/GONE events for tokens matching ``keyexpr`` (current ones included)."""
+        raise NotImplementedError
+
+    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+        """Answer queries on ``keyexpr`` with ``provider(key)``; it must be fast and thread-safe."""
+        raise NotImplementedError
+
+    def query(self, keyexpr: str, timeout: float = 1.0) -> list:
+        """Ask every queryable matching ``keyexpr``; returns ``[(key, bytes), ...]``."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class MemoryHub:
+    """The shared medium of a set of :class:`MemoryBus` endpoints living in one process."""
+
+    def __init__(self) -> None:
+        self.endpoints: list = []
+        self.tokens: dict = {}   # key -> owning endpoint
+
+    def endpoint(self, name: str = "") -> "MemoryBus":
+        bus = MemoryBus(self, name)
+        self.endpoints.append(bus)
+        return bus
+
+    def pending(self) -> Iterable["MemoryBus"]:
+        """Endpoints with something in their inbox, in creation order (deterministic)."""
+        return [b for b in self.endpoints if b.inbox]
+
+
+class MemoryBus(Bus):
+    """In-process bus: delivery is immediate and ordered, so runs are deterministic."""
+
+    def __init__(self, hub: MemoryHub, name: str = "") -> None:
+        self.hub = hub
+        self.name = name
+        self.inbox: collections.deque = collections.deque()
+        self.subs: list = []
+        self.watches: list = []
+        self.queryables: list = []
+        self.own_tokens: list = []
+        self.closed = False
+
+    def publish(self, key: str, payload: bytes) -> None:
+        for bus in self.hub.endpoints:
+            if bus.closed:
+                continue
+            for pat in bus.subs:
+                if key_matches(pat, key):
+                    bus.inbox.append(Delivery(PUT, key, payload))
+                    break
+
+    def subscribe(self, keyexpr: str) -> None:
+        self.subs.append(keyexpr)
+
+    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+        return self.inbox.popleft() if self.inbox else None
+
+    def declare_token(self, key: str) -> None:
+        self.hub.tokens[key] = self
+        self.own_tokens.append(key)
+        self._liveliness(ALIVE, key)
+
+    def watch_alive(self, keyexpr: str) -> None:
+        self.watches.append(keyexpr)
+        for key in self.hub.tokens:
+            if key_matches(keyexpr, key):
+                self.inbox.append(Delivery(ALIVE, key))
+
+    def _liveliness(self, kind: str, key: str) -> None:
+        for bus in self.hub.endpoints:
+            if bus.closed:
+                continue
+            if any(key_matches(p, key) for p in bus.watches):
+                bus.inbox.append(Delivery(kind, key))
+
+    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+        self.queryables.append((keyexpr, provider))
+
+    def query(self, keyexpr: str, timeout: float = 1.0) -> list:
+        out = []
+        for bus in self.hub.endpoints:
+            if bus.closed or bus is self:
+                continue
+            for pat, provider in bus.queryables:
+                # a query reaches a queryable when their key expressions intersect; with concrete
+                # queryable keys (the only kind used here) that is a match of the query pattern
+                if key_matches(keyexpr, pat) or key_matches(pat, keyexpr):
+                    reply = provider(pat)
+                    if reply is not None:
+                        out.append((pat, reply))
+        return out
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        for key in self.own_tokens:
+            if self.hub.tokens.get(key) is self:
+                del self.hub.tokens[key]
+                self._liveliness(GONE, key)
+        self.closed = True
+        self.inbox.clear()

@@ -1,0 +1,42 @@
+"""Progress lines for long commands: runs done, sim time, ETA on a terminal; silent elsewhere."""
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    def __init__(self, total: int, label: str, stream=None, enabled=None) -> None:
+        self.total = total
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.start = time.monotonic()
+        self.done = 0
+        self.sim_time = 0.0
+        self._last = 0.0
+
+    def update(self, done: int = None, sim_time: float = None, force: bool = False) -> None:
+        if done is not None:
+            self.done = done
+        if sim_time is not None:
+            self.sim_time = sim_time
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < 0.25:
+            return
+        self._last = now
+        elapsed = now - self.start
+        eta = ""
+        if 0 < self.done < self.total:
+            eta = f", ETA {elapsed / self.done * (self.total - self.done):.0f} s"
+        self.stream.write(f"\r{self.label}: {self.done}/{self.total} runs, "
+                          f"sim {self.sim_time:.0f} s, {elapsed:.0f} s elapsed{eta}   ")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.update(force=True)
+            self.stream.write("\n")
+            self.stream.flush()

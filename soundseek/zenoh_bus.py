@@ -1,0 +1,296 @@
+"""The :class:`~soundseek.bus.Bus` over Eclipse Zenoh: one Zenoh session per process.
+
+Publishers are declared once per key and cached. Subscriptions and liveliness watches use
+callback handlers that do nothing but put a :class:`~soundseek.bus.Delivery` into one
+thread-safe inbox (``queue.SimpleQueue``); the node's single thread takes them out with
+:meth:`ZenohBus.recv`. Liveliness watches are declared with ``history=True``, so tokens alive
+before the watch are reported too (ALIVE on a token's PUT, GONE on its DELETE). ``serve``
+declares a queryable that calls the provider and replies on the queryable's own key; every
+query is finalised so queriers never wait for their timeout. ``query`` asks every *other*
+session's matching queryables, as :class:`~soundseek.bus.MemoryBus` does.
+
+Semantics kept equal to MemoryBus: one delivery per sample per bus even when several of its
+subscriptions match (overlapping subscriptions are deduplicated in ``recv``), publishing reaches
+this bus's own subscriptions, ``watch_alive`` sees this bus's own tokens, and after ``close``
+``recv`` returns None.
+
+Ordering (measured with zenoh-python 1.10): samples from one publisher on one subscription
+arrive in order. Zenoh runs each callback handler on its own thread, so deliveries of different
+subscriptions (and liveliness events versus data) may interleave in any order.
+``ZenohBus(config, ordered=True)`` runs the callbacks on Zenoh's receive thread instead, which
+keeps one peer's samples in order across subscriptions, at a throughput cost (about 6x slower in
+a 5,000-sample burst) and with the risk that Python code holding the GIL for long stalls the
+link. Liveliness declarations travel at control priority and can overtake data even then,
+unless ``transport/unicast/qos/enabled`` is false.
+
+A bus left open would keep the process from exiting (Zenoh's callback threads are non-daemon),
+so open buses are closed at interpreter shutdown before threads are joined. Still, prefer
+``with ZenohBus(...) as bus:`` or an explicit :meth:`ZenohBus.close`.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import weakref
+from typing import Callable, Optional
+
+import zenoh
+from zenoh.handlers import Callback
+
+from .bus import ALIVE, GONE, PUT, Bus, Delivery, key_matches
+from .zconfig import make_config
+
+log = logging.getLogger(__name__)
+
+_CLOSED = object()        # sentinel put in the inbox by close() to wake a blocked recv()
+_OWNER_CACHE_MAX = 4096   # bound on the per-key "first matching subscription" cache
+
+_CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
+
+
+class ZenohBus(Bus):
+    """A node's connection to the run through one Zenoh session.
+
+    ``congestion`` is the publishers' congestion control: ``"block"`` (default: a full
+    transmit queue slows the publisher down, nothing is lost) or ``"drop"`` (Zenoh's own
+    default for puts). See the module docstring for ``ordered``.
+    """
+
+    def __init__(self, config: zenoh.Config, *, ordered: bool = False,
+                 congestion: str = "block") -> None:
+        if congestion not in _CONGESTION:
+            raise ValueError(f"congestion must be 'block' or 'drop', not {congestion!r}")
+        self._congestion = _CONGESTION[congestion]
+        self._ordered = ordered
+        self._lock = threading.RLock()
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._publishers: dict = {}
+        self._subscribers: list = []
+        self._sub_patterns: list = []     # keyexpr per data subscription, in declaration order
+        self._watchers: list = []
+        self._watch_patterns: list = []   # keyexpr per liveliness watch, in declaration order
+        self._owner: dict = {}            # (kind, key) -> index of the first matching pattern
+        self._tokens: list = []
+        self._queryables: list = []
+        self._closed = False
+        self.session = zenoh.open(config)
+        _register_for_shutdown(self)
+
+    @classmethod
+    def from_flags(cls, mode: Optional[str] = None, connect=None, listen=None,
+                   config_file: Optional[str] = None, lowlatency: bool = False,
+                   **kwargs) -> "ZenohBus":
+        """Open a bus from command-line style values (see :func:`soundseek.zconfig.make_config`);
+        extra keyword arguments go to the constructor."""
+        return cls(make_config(mode, connect, listen, config_file, lowlatency=lowlatency),
+                   **kwargs)
+
+    # ------------------------------------------------------------------ context manager
+    def __enter__(self) -> "ZenohBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def zid(self) -> str:
+        """This session's Zenoh id (hex), handy to make token keys unique per process."""
+        return str(self.session.zid())
+
+    # ------------------------------------------------------------------ pub/sub
+    def publish(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            with self._lock:
+                self._check_open()
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    publisher = self.session.declare_publisher(
+                        key, congestion_control=self._congestion)
+                    self._publishers[key] = publisher
+        publisher.put(payload)
+
+    def subscribe(self, keyexpr: str) -> None:
+        with self._lock:
+            self._check_open()
+            if keyexpr in self._sub_patterns:
+                return  # an identical subscription would only produce duplicates
+            index = len(self._sub_patterns)
+            put = self._inbox.put
+
+            def on_sample(sample, _index=index, _put=put):
+                _put((_index, Delivery(PUT, str(sample.key_expr), bytes(sample.payload))))
+
+            sub = self.session.declare_subscriber(keyexpr, self._handler(on_sample))
+            self._subscribers.append(sub)
+            self._sub_patterns.append(keyexpr)
+            self._owner.clear()
+
+    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+        if self._closed:
+            return None
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        while True:
+            try:
+                if deadline is None:
+                    item = self._inbox.get()
+                else:
+                    remaining = deadline - time.monotonic()
+                    item = (self._inbox.get(timeout=remaining) if remaining > 0
+                            else self._inbox.get_nowait())
+            except queue.Empty:
+                return None
+            if item is _CLOSED:
+                self._inbox.put(_CLOSED)  # keep waking any other waiter
+                return None
+            index, delivery = item
+            if self._is_first_match(index, delivery):
+                return delivery
+
+    def _is_first_match(self, index: int, delivery: Delivery) -> bool:
+        """Deliver a sample only through the earliest subscription (or watch) matching it."""
+        patterns = self._sub_patterns if delivery.kind == PUT else self._watch_patterns
+        if len(patterns) < 2:
+            return True
+        cache_key = (delivery.kind == PUT, delivery.key)
+        owner = self._owner.get(cache_key)
+        if owner is None:
+            owner = next((i for i, p in enumerate(patterns) if key_matches(p, delivery.key)), -1)
+            if len(self._owner) >= _OWNER_CACHE_MAX:
+                self._owner.clear()
+            self._owner[cache_key] = owner
+        # -1: our matcher does not understand the pattern (e.g. "$*"); deliver rather than lose
+        return owner == -1 or owner == index
+
+    # ------------------------------------------------------------------ liveliness
+    def declare_token(self, key: str) -> None:
+        with self._lock:
+            self._check_open()
+            self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, keyexpr: str) -> None:
+        with self._lock:
+            self._check_open()
+            if keyexpr in self._watch_patterns:
+                # the existing watch already reported (and keeps reporting) these tokens
+                return
+            index = len(self._watch_patterns)
+            put = self._inbox.put
+            put_kind = zenoh.SampleKind.PUT
+
+            def on_change(sample, _index=index, _put=put):
+                _put((_index, Delivery(ALIVE if sample.kind == put_kind else GONE,
+                                       str(sample.key_expr))))
+
+            watcher = self.session.liveliness().declare_subscriber(
+                keyexpr, self._handler(on_change), history=True)
+            self._watchers.append(watcher)
+            self._watch_patterns.append(keyexpr)
+            self._owner.clear()
+
+    # ------------------------------------------------------------------ queries
+    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+        with self._lock:
+            self._check_open()
+
+            def on_query(query, _key=keyexpr, _provider=provider):
+                try:
+                    payload = _provider(_key)
+                    if payload is not None:
+                        query.reply(_key, payload)
+                except Exception:  # a failing provider must not kill Zenoh's thread
+                    log.exception("provider for %s failed", _key)
+                finally:
+                    query.drop()  # finalise, or the querier waits for its timeout
+
+            self._queryables.append(
+                self.session.declare_queryable(keyexpr, self._handler(on_query)))
+
+    def query(self, keyexpr: str, timeout: float = 1.0) -> list:
+        self._check_open()
+        replies = self.session.get(
+            keyexpr,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,   # keep every reply, like MemoryBus
+            allowed_destination=zenoh.Locality.REMOTE,    # not this bus's own queryables
+            timeout=timeout,
+        )
+        out = []
+        for reply in replies:   # ends when every queryable has finalised, or at the timeout
+            sample = reply.ok
+            if sample is not None:
+                out.append((str(sample.key_expr), bytes(sample.payload)))
+            else:
+                log.debug("query %s: error reply %r", keyexpr, bytes(reply.err.payload))
+        return out
+
+    # ------------------------------------------------------------------ closing
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities = (self._tokens + self._queryables + self._watchers + self._subscribers
+                        + list(self._publishers.values()))
+            self._tokens, self._queryables, self._watchers, self._subscribers = [], [], [], []
+            self._publishers = {}
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except Exception as exc:  # undeclare after a lost session is harmless
+                log.debug("undeclare failed: %r", exc)
+        try:
+            self.session.close()
+        except Exception as exc:  # measured: close can time out under a flood
+            log.warning("closing the Zenoh session failed: %r", exc)
+        # drop what was received: a closed bus delivers nothing (as MemoryBus)
+        while True:
+            try:
+                self._inbox.get_nowait()
+            except queue.Empty:
+                break
+        self._inbox.put(_CLOSED)
+        _unregister_for_shutdown(self)
+
+    # ------------------------------------------------------------------ helpers
+    def _handler(self, fn):
+        return Callback(fn, indirect=False) if self._ordered else fn
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("the bus is closed")
+
+
+# Close buses still open at interpreter exit, before Python joins non-daemon threads (Zenoh's
+# callback threads would otherwise keep the process alive forever, even after an exception).
+_open_buses: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
+_shutdown_hook_installed = False
+
+
+def _close_open_buses() -> None:
+    for bus in list(_open_buses):
+        bus.close()
+
+
+def _register_for_shutdown(bus: ZenohBus) -> None:
+    global _shutdown_hook_installed
+    _open_buses.add(bus)
+    if not _shutdown_hook_installed:
+        # threading._register_atexit (CPython >= 3.9) runs before non-daemon threads are
+        # joined; atexit.register would run after, too late to prevent the hang
+        register = getattr(threading, "_register_atexit", None)
+        if register is not None:
+            try:
+                register(_close_open_buses)
+                _shutdown_hook_installed = True
+            except RuntimeError:  # interpreter already shutting down
+                pass
+
+
+def _unregister_for_shutdown(bus: ZenohBus) -> None:
+    _open_buses.discard(bus)

@@ -1,0 +1,350 @@
+"""Tests for ground_station.mcap_log: what McapLog writes is what mcap's readers read back.
+
+Covers channel/schema registration, per-topic counts against the file's
+statistics, metadata, attachments, log/publish times, compression choices,
+flush durability, tolerant reading of files truncated at every byte, and a
+real crash: a subprocess logging continuously is SIGKILLed and the messages it
+had flushed are recovered intact and in order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import NonSeekingReader, make_reader
+
+from ground_station.mcap_log import (
+    McapLog,
+    TolerantReadResult,
+    available_compressions,
+    default_compression,
+    iter_records_tolerant,
+    read_messages_tolerant,
+    recover,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _read_all(path):
+    with open(path, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        summary = r.get_summary()
+        msgs = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data, s)
+                for s, c, m in r.iter_messages(log_time_order=False)]
+        md = {m.name: m.metadata for m in r.iter_metadata()}
+        att = [(a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()]
+        header = r.get_header()
+    return summary, msgs, md, att, header
+
+
+def _populate(log: McapLog) -> list[tuple[str, int, bytes]]:
+    schema = json.dumps({"type": "object", "properties": {"v": {"type": "number"}}}).encode()
+    ca = log.channel("/a", message_encoding="json", schema_name="pkg.V",
+                     schema_encoding="jsonschema", schema_data=schema)
+    cb = log.channel("/b", message_encoding="json", schema_name="pkg.V",
+                     schema_encoding="jsonschema", schema_data=schema)
+    cc = log.channel("/raw", message_encoding="msgpack", metadata={"robot": "r1"})
+    assert len({ca, cb, cc}) == 3
+    written = []
+    for i in range(250):
+        t = 1_000_000 * i
+        log.write_json("/a", t, {"v": i})
+        written.append(("/a", t, b'{"v":%d}' % i))
+        if i % 2 == 0:
+            log.write_json("/b", t + 1, {"v": -i})
+            written.append(("/b", t + 1, b'{"v":%d}' % -i))
+        if i % 5 == 0:
+            data = bytes([i % 256]) * 7
+            log.write("/raw", t + 2, data, publish_time_ns=t + 3)
+            written.append(("/raw", t + 2, data))
+    return written
+
+
+def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
+    path = tmp_path / "run.mcap"
+    with McapLog(path, chunk_size=4096) as log:
+        written = _populate(log)
+        log.metadata("run", {"seed": "7", "scenario": "two-sources"})
+        log.attachment("config.toml", "application/toml", b"[world]\nn = 3\n", log_time_ns=5, create_time_ns=9)
+        counts = log.counts()
+    assert log.closed
+    summary, msgs, md, att, header = _read_all(path)
+
+    assert counts == {"/a": 250, "/b": 125, "/raw": 50}
+    # channels and the shared schema (registered once by name)
+    topics = {c.topic: c for c in summary.channels.values()}
+    assert set(topics) == {"/a", "/b", "/raw"}
+    assert len(summary.schemas) == 1
+    (schema,) = summary.schemas.values()
+    assert schema.name == "pkg.V" and schema.encoding == "jsonschema"
+    assert topics["/a"].schema_id == topics["/b"].schema_id == schema.id
+    assert topics["/raw"].schema_id == 0 and topics["/raw"].message_encoding == "msgpack"
+    assert topics["/raw"].metadata == {"robot": "r1"}
+    # statistics agree with counts()
+    st = summary.statistics
+    assert st.message_count == sum(counts.values()) == len(written)
+    assert {summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()} == counts
+    assert st.message_start_time == 0 and st.message_end_time == max(lt for _, lt, _ in written)
+    assert st.chunk_count > 1  # small chunk_size forced several chunks
+    assert all(ci.compression == default_compression() for ci in summary.chunk_indexes)
+    # messages: same set, same per-topic order, times preserved, sequences per topic
+    assert sorted((t, lt, d) for t, lt, _, _, d, _ in msgs) == sorted(written)
+    for topic in counts:
+        seq = [(lt, s) for t, lt, _, s, _, _ in msgs if t == topic]
+        assert [s for _, s in seq] == list(range(counts[topic]))
+        assert [lt for lt, _ in seq] == sorted(lt for lt, _ in seq)
+    pub = {lt: pt for t, lt, pt, _, _, _ in msgs if t == "/raw"}
+    assert all(pt == lt + 1 for lt, pt in pub.items())
+    assert all(pt == lt for t, lt, pt, _, _, _ in msgs if t != "/raw")  # publish defaults to log time
+    assert md == {"run": {"seed": "7", "scenario": "two-sources"}}
+    assert att == [("config.toml", "application/toml", b"[world]\nn = 3\n", 5, 9)]
+    assert header.library.startswith("soundseek")
+    # time-ordered iteration through the index works too
+    with open(path, "rb") as f:
+        lts = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    assert lts == sorted(lts) and len(lts) == len(written)
+
+
+def test_registration_rules_and_errors(tmp_path):
+    log = McapLog(tmp_path / "x.mcap")
+    cid = log.channel("/t", message_encoding="json")
+    assert log.channel("/t", message_encoding="json") == cid  # cached by topic
+    assert log.channel_id("/t") == cid and log.topics() == ["/t"]
+    with pytest.raises(ValueError):
+        log.channel("/t", message_encoding="cbor")
+    log.channel("/s", message_encoding="json", schema_name="S", schema_encoding="jsonschema", schema_data=b"{}")
+    with pytest.raises(ValueError):  # same schema name, different data
+        log.channel("/s2", message_encoding="json", schema_name="S", schema_encoding="jsonschema",
+                    schema_data=b'{"type":"object"}')
+    with pytest.raises(ValueError):
+        log.channel("/s3", message_encoding="json", schema_data=b"{}")  # data without a name
+    with pytest.raises(KeyError):
+        log.write("/nope", 0, b"")  # nothing is created implicitly
+    with pytest.raises(KeyError):
+        log.write_json("/nope", 0, {})
+    assert "/nope" not in log.counts()
+    with pytest.raises(ValueError):
+        log.write("/t", -1, b"{}")
+    with pytest.raises(TypeError):
+        log.write("/t", 0, "not bytes")
+    with pytest.raises(ValueError):
+        log.write_json("/t", 0, {"x": float("nan")})
+    with pytest.raises(TypeError):
+        log.metadata("m", {"k": 1})
+    with pytest.raises(ValueError):
+        McapLog(tmp_path / "y.mcap", compression="brotli")
+    log.write("/t", 0, b"{}")
+    log.close()
+    log.close()  # idempotent
+    with pytest.raises(ValueError):
+        log.write("/t", 1, b"{}")
+    log.flush()  # harmless after close
+    summary, msgs, *_ = _read_all(tmp_path / "x.mcap")
+    assert summary.statistics.message_count == 1 and len(msgs) == 1
+
+
+def test_numpy_values_in_write_json(tmp_path):
+    np = pytest.importorskip("numpy")
+    with McapLog(tmp_path / "n.mcap") as log:
+        log.channel("/n", message_encoding="json")
+        log.write_json("/n", 3, {"a": np.float32(0.5), "b": np.arange(3), "c": np.int64(4)})
+    _, msgs, *_ = _read_all(tmp_path / "n.mcap")
+    assert json.loads(msgs[0][4]) == {"a": 0.5, "b": [0, 1, 2], "c": 4}
+
+
+@pytest.mark.parametrize("compression", available_compressions())
+def test_each_available_compression_reads_back(tmp_path, compression):
+    path = tmp_path / f"{compression}.mcap"
+    with McapLog(path, compression=compression, chunk_size=2048) as log:
+        written = _populate(log)
+    summary, msgs, *_ = _read_all(path)
+    expect = "" if compression == "none" else compression
+    assert {ci.compression for ci in summary.chunk_indexes} == {expect}
+    assert len(msgs) == len(written)
+
+
+def test_default_compression_is_zstd_with_stock_mcap():
+    # zstandard and lz4 are both dependencies of the mcap package
+    assert default_compression() == "zstd"
+    assert available_compressions() == ["zstd", "lz4", "none"]
+
+
+def test_flush_makes_open_chunk_readable(tmp_path):
+    path = tmp_path / "open.mcap"
+    log = McapLog(path, flush_interval_s=None, chunk_size=1 << 20)
+    log.channel("/a", message_encoding="json")
+    for i in range(100):
+        log.write_json("/a", i, {"i": i})
+    snap = tmp_path / "before_flush.mcap"
+    shutil.copyfile(path, snap)
+    # without a flush the open chunk is only in memory
+    assert list(read_messages_tolerant(snap)) == []
+    log.flush()
+    assert log.durable_count == 100
+    shutil.copyfile(path, snap)
+    res = TolerantReadResult()
+    got = [json.loads(m.data)["i"] for _, _, m in read_messages_tolerant(snap, result=res)]
+    assert got == list(range(100))
+    assert not res.complete and res.error is None and res.valid_bytes == res.file_bytes
+    # the stock seeking reader cannot open an unfinished file
+    with open(snap, "rb") as f, pytest.raises(Exception):
+        list(make_reader(f).iter_messages())
+    log.write_json("/a", 100, {"i": 100})
+    log.close()
+    assert log.durable_count == 101
+    res = TolerantReadResult()
+    assert len(list(read_messages_tolerant(path, result=res))) == 101
+    assert res.complete
+
+
+def test_automatic_flush_on_write_after_interval(tmp_path):
+    path = tmp_path / "auto.mcap"
+    log = McapLog(path, flush_interval_s=0.05, chunk_size=1 << 20)
+    log.channel("/a", message_encoding="json")
+    log.write_json("/a", 0, {"i": 0})
+    assert log.durable_count == 0  # interval not yet elapsed
+    time.sleep(0.08)
+    log.write_json("/a", 1, {"i": 1})  # this write triggers the flush
+    assert log.durable_count == 2
+    assert len(list(read_messages_tolerant(path))) == 2
+    log.write_json("/a", 2, {"i": 2})
+    assert log.maybe_flush() is False
+    time.sleep(0.08)
+    assert log.maybe_flush() is True and log.durable_count == 3
+    log.close()
+
+
+def test_flush_interval_zero_flushes_every_write(tmp_path):
+    with McapLog(tmp_path / "z.mcap", flush_interval_s=0) as log:
+        log.channel("/a", message_encoding="json")
+        for i in range(5):
+            log.write_json("/a", i, {"i": i})
+            assert log.durable_count == i + 1
+    summary, *_ = _read_all(tmp_path / "z.mcap")
+    assert summary.statistics.chunk_count == 5
+
+
+def test_truncation_at_every_byte_yields_a_clean_prefix(tmp_path):
+    path = tmp_path / "full.mcap"
+    log = McapLog(path, flush_interval_s=None)
+    log.channel("/a", message_encoding="json", schema_name="S", schema_encoding="jsonschema", schema_data=b"{}")
+    n = 0
+    for _batch in range(4):
+        for _ in range(6):
+            log.write_json("/a", n, {"i": n})
+            n += 1
+        log.flush()
+    log.metadata("m", {"k": "v"})
+    log.close()
+    blob = path.read_bytes()
+    cut_path = tmp_path / "cut.mcap"
+    seen = set()
+    for cut in range(8, len(blob) + 1):
+        cut_path.write_bytes(blob[:cut])
+        res = TolerantReadResult()
+        got = [json.loads(m.data)["i"] for _, _, m in read_messages_tolerant(cut_path, result=res)]
+        assert res.error is None
+        assert got == list(range(len(got)))  # always an ordered, intact prefix
+        assert len(got) % 6 == 0  # whole flushed chunks only
+        assert res.valid_bytes <= cut
+        seen.add(len(got))
+    assert seen == {0, 6, 12, 18, 24}
+    assert res.complete  # the untruncated file ends properly
+
+
+def test_tolerant_reader_reports_corruption(tmp_path):
+    path = tmp_path / "c.mcap"
+    with McapLog(path, compression="none", flush_interval_s=None) as log:
+        log.channel("/a", message_encoding="json")
+        for i in range(10):
+            log.write_json("/a", i, {"i": i})
+    blob = bytearray(path.read_bytes())
+    pos = blob.index(b'{"i":3}')
+    blob[pos + 5] = ord("9")  # flip a byte inside the (uncompressed) chunk
+    path.write_bytes(bytes(blob))
+    res = TolerantReadResult()
+    recs = list(iter_records_tolerant(path, result=res))
+    assert not any(getattr(r, "data", b"") == b'{"i":9}' for r in recs)
+    assert res.error is not None and "crc" in res.error.lower()
+
+
+_CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from ground_station.mcap_log import McapLog
+    log = McapLog(sys.argv[1], flush_interval_s=float(sys.argv[2]), chunk_size=1 << 20)
+    log.channel("/tick", message_encoding="json")
+    log.metadata("run", {"kind": "crash-test"})
+    print("ready", flush=True)
+    deadline = time.monotonic() + 20.0  # never outlive a broken parent
+    i, last = 0, -1
+    while time.monotonic() < deadline:
+        log.write_json("/tick", 1_000_000 * i, {"i": i, "check": (i * 2654435761) % 4294967296})
+        i += 1
+        d = log.durable_count
+        if d != last:
+            print(f"durable {d} written {i}", flush=True)
+            last = d
+    """
+)
+
+
+@pytest.mark.parametrize("flush_interval_s", [0.02, 0.1])
+def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
+    path = tmp_path / "crash.mcap"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(flush_interval_s)], stdout=subprocess.PIPE,
+                            text=True, cwd=str(REPO), env=env)
+    durable = written = 0
+    target = 3000
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        deadline = time.monotonic() + 15.0
+        while durable < target:
+            assert time.monotonic() < deadline, "child did not reach the target in time"
+            line = proc.stdout.readline()
+            assert line, f"child exited early with {proc.poll()}"
+            _, d, _, w = line.split()
+            durable, written = int(d), int(w)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+
+    res = TolerantReadResult()
+    recs = list(read_messages_tolerant(path, result=res))
+    assert not res.complete and res.error is None
+    got = [json.loads(m.data) for _, _, m in recs]
+    n = len(got)
+    assert n >= durable >= target  # everything flushed before the kill survived
+    assert [g["i"] for g in got] == list(range(n))  # ordered, no gaps
+    assert all(g["check"] == (g["i"] * 2654435761) % 4294967296 for g in got)  # intact
+    assert [m.log_time for _, _, m in recs] == [1_000_000 * i for i in range(n)]
+    assert [m.sequence for _, _, m in recs] == list(range(n))
+    assert {c.topic for _, c, _ in recs} == {"/tick"}
+
+    # the stream reader over the raw file stops with an error at the truncation point
+    with open(path, "rb") as f, pytest.raises(Exception):
+        for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+            pass
+
+    # recover() turns the remains into a normal, indexed file
+    fixed = tmp_path / "fixed.mcap"
+    recover(path, fixed)
+    summary, msgs, md, _, _ = _read_all(fixed)
+    assert summary.statistics.message_count == n
+    assert [lt for _, lt, *_ in msgs] == [1_000_000 * i for i in range(n)]
+    assert md == {"run": {"kind": "crash-test"}}

@@ -1,0 +1,442 @@
+"""Tests of the Zenoh transport: ZenohBus, the shared Zenoh flags/config helper and the router.
+
+Hermetic: every session uses explicit ``tcp/127.0.0.1:<free port>`` endpoints with multicast
+scouting off. Readiness is awaited on liveliness events or on messages actually arriving, in
+loops bounded by deadlines; no test sleeps for a fixed time to "let things settle".
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import pytest
+import zenoh
+
+from soundseek.bus import ALIVE, GONE, PUT, Delivery
+from soundseek.router import run_router
+from soundseek.zconfig import (add_zenoh_args, config_endpoints, config_from_args, config_mode,
+                               free_tcp_endpoint, make_config, validate_endpoint)
+from soundseek.zenoh_bus import ZenohBus
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+DEPLOY = REPO / "deploy" / "zenoh"
+
+
+# --------------------------------------------------------------------------- helpers
+
+def next_delivery(bus, pred=lambda d: True, timeout=5.0):
+    """The first delivery satisfying ``pred`` within ``timeout`` s (others are skipped)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise AssertionError(f"no matching delivery within {timeout} s")
+        d = bus.recv(timeout=remaining)
+        if d is not None and pred(d):
+            return d
+
+
+def collect(bus, count, timeout=5.0, pred=lambda d: True):
+    """``count`` deliveries satisfying ``pred``, in arrival order."""
+    deadline = time.monotonic() + timeout
+    out = []
+    while len(out) < count:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise AssertionError(f"got {len(out)} of {count} deliveries in {timeout} s: {out[:5]}")
+        d = bus.recv(timeout=remaining)
+        if d is not None and pred(d):
+            out.append(d)
+    return out
+
+
+def await_alive(watcher, key, timeout=5.0):
+    return next_delivery(watcher, lambda d: d.kind == ALIVE and d.key == key, timeout)
+
+
+def ready(receiver, sender, name):
+    """Make ``sender`` know ``receiver``'s declarations so far: ``receiver`` declares a token
+    after them, and ``sender`` waits until it sees that token (declarations keep their order)."""
+    key = f"ready/{name}"
+    receiver.declare_token(key)
+    sender.watch_alive(key)
+    await_alive(sender, key)
+
+
+@pytest.fixture
+def pair():
+    """Two peers in this process: ``a`` listens, ``b`` connects to it."""
+    endpoint = free_tcp_endpoint()
+    a = ZenohBus(make_config("peer", listen=[endpoint]))
+    b = ZenohBus(make_config("peer", connect=[endpoint]))
+    yield a, b
+    b.close()
+    a.close()
+
+
+# --------------------------------------------------------------------------- pub/sub
+
+def test_pubsub_in_order(pair):
+    a, b = pair
+    a.subscribe("robot/1/pose")
+    ready(a, b, "sub")
+    payloads = [f"msg-{i}".encode() for i in range(300)]
+    for p in payloads:
+        b.publish("robot/1/pose", p)
+    got = collect(a, len(payloads), pred=lambda d: d.kind == PUT)
+    assert got == [Delivery(PUT, "robot/1/pose", p) for p in payloads]
+
+
+def test_wildcard_subscribe(pair):
+    a, b = pair
+    a.subscribe("robot/*/pose")
+    ready(a, b, "sub")
+    for key in ["robot/1/pose", "robot/1/heading", "robot/2/pose", "robot/1/pose/extra",
+                "station/pose", "robot/3/pose"]:
+        b.publish(key, key.encode())
+    got = collect(a, 3, pred=lambda d: d.kind == PUT)
+    assert [d.key for d in got] == ["robot/1/pose", "robot/2/pose", "robot/3/pose"]
+    assert all(d.payload == d.key.encode() for d in got)
+    # the non-matching keys were published before robot/3/pose on the same link
+    assert a.recv(timeout=0) is None
+
+
+def test_overlapping_subscriptions_deliver_once(pair):
+    a, b = pair
+    a.subscribe("robot/**")
+    a.subscribe("robot/1/pose")
+    a.subscribe("robot/1/pose")   # identical: ignored
+    ready(a, b, "sub")
+    for i in range(20):
+        b.publish("robot/1/pose", bytes([i]))
+    b.publish("robot/2/pose", b"end")
+    got = collect(a, 21, pred=lambda d: d.kind == PUT)
+    assert [d.payload for d in got if d.key == "robot/1/pose"] == [bytes([i]) for i in range(20)]
+    assert a.recv(timeout=0.2) is None   # bounded check that no duplicate follows
+
+
+def test_publish_reaches_own_subscription(pair):
+    a, _ = pair
+    a.subscribe("self/**")
+    a.publish("self/x", b"hello")
+    assert next_delivery(a, lambda d: d.kind == PUT) == Delivery(PUT, "self/x", b"hello")
+
+
+def test_ordered_mode_keeps_order_across_subscriptions():
+    endpoint = free_tcp_endpoint()
+    with ZenohBus(make_config("peer", listen=[endpoint]), ordered=True) as a, \
+            ZenohBus(make_config("peer", connect=[endpoint])) as b:
+        a.subscribe("odd")
+        a.subscribe("even")
+        ready(a, b, "subs")
+        for i in range(400):
+            b.publish("even" if i % 2 == 0 else "odd", str(i).encode())
+        got = collect(a, 400, pred=lambda d: d.kind == PUT)
+        assert [int(d.payload) for d in got] == list(range(400))
+
+
+# --------------------------------------------------------------------------- liveliness
+
+def test_liveliness_alive_then_gone_on_close(pair):
+    a, b = pair
+    a.declare_token("node/a")            # a's own token is reported to a's own watch
+    a.watch_alive("node/**")
+    assert await_alive(a, "node/a").key == "node/a"
+    b.declare_token("node/b")
+    await_alive(a, "node/b")
+    b.close()
+    gone = next_delivery(a, lambda d: d.kind == GONE, timeout=2.0)
+    assert gone == Delivery(GONE, "node/b")
+
+
+def test_liveliness_history_reports_existing_tokens(pair):
+    a, b = pair
+    b.declare_token("node/early")
+    ready(b, a, "early")                 # a now knows b's token
+    a.watch_alive("node/*")
+    assert await_alive(a, "node/early") == Delivery(ALIVE, "node/early")
+
+
+# --------------------------------------------------------------------------- queries
+
+def test_serve_query_round_trip(pair):
+    a, b = pair
+    calls = []
+
+    def provider(key):
+        calls.append(key)
+        return b"map-of-" + key.encode()
+
+    a.serve("map/a", provider)
+    a.serve("map/none", lambda key: None)     # no reply, but the query is finalised
+    ready(a, b, "serve")
+    t0 = time.monotonic()
+    replies = b.query("map/*", timeout=5.0)
+    elapsed = time.monotonic() - t0
+    assert replies == [("map/a", b"map-of-map/a")]
+    assert calls == ["map/a"]
+    assert elapsed < 2.0, "queryables did not finalise the query; the querier hit its timeout"
+    assert b.query("map/a", timeout=2.0) == [("map/a", b"map-of-map/a")]
+    assert b.query("nothing/here", timeout=2.0) == []
+    # like MemoryBus, a bus does not answer its own queries
+    assert a.query("map/*", timeout=0.5) == []
+
+
+def test_provider_exception_still_finalises(pair):
+    a, b = pair
+
+    def broken(key):
+        raise RuntimeError("boom")
+
+    a.serve("bad/q", broken)
+    ready(a, b, "serve")
+    t0 = time.monotonic()
+    assert b.query("bad/q", timeout=5.0) == []
+    assert time.monotonic() - t0 < 2.0
+
+
+# --------------------------------------------------------------------------- recv / close
+
+def test_recv_timeout_returns_none(pair):
+    a, _ = pair
+    a.subscribe("quiet/**")
+    assert a.recv(timeout=0) is None
+    t0 = time.monotonic()
+    assert a.recv(timeout=0.2) is None
+    assert 0.15 <= time.monotonic() - t0 < 1.0
+
+
+def test_close_idempotent_and_closed_behaviour():
+    bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
+    bus.subscribe("x/**")
+    bus.declare_token("x/token")
+    bus.serve("x/q", lambda k: b"1")
+    bus.publish("x/y", b"1")
+    bus.close()
+    bus.close()
+    assert bus.closed
+    assert bus.recv(timeout=None) is None   # does not block once closed
+    with pytest.raises(RuntimeError):
+        bus.publish("x/y", b"2")
+    with pytest.raises(RuntimeError):
+        bus.subscribe("z/**")
+
+
+def test_close_wakes_blocked_recv():
+    bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
+    result = []
+    t = threading.Thread(target=lambda: result.append(bus.recv(timeout=None)), daemon=True)
+    t.start()
+    bus.close()
+    t.join(timeout=5)
+    assert not t.is_alive() and result == [None]
+
+
+def test_context_manager_closes():
+    with ZenohBus.from_flags("peer", None, [free_tcp_endpoint()], None, lowlatency=True) as bus:
+        bus.subscribe("a")
+        bus.publish("a", b"x")
+        assert next_delivery(bus).payload == b"x"
+    assert bus.closed
+
+
+# --------------------------------------------------------------------------- config helper
+
+@pytest.mark.parametrize("name,mode", [("router", "router"), ("peer", "peer"),
+                                       ("client", "client")])
+def test_deploy_configs_load(name, mode):
+    path = DEPLOY / f"{name}.json5"
+    config = zenoh.Config.from_file(str(path))
+    assert config_mode(config) == mode
+    assert config.get_json("transport/link/tx/lease") == "1000"
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    made = make_config(None, None, None, str(path))
+    assert config_mode(made) == mode
+    # flags override the file
+    ep = free_tcp_endpoint()
+    over = make_config(None, [ep], None, str(path))
+    assert config_endpoints(over, "connect") == [ep]
+
+
+def test_make_config_settings():
+    router = make_config("router", listen="tcp/127.0.0.1:7447", lowlatency=True)
+    assert router.get_json("mode") == '"router"'
+    assert router.get_json("scouting/delay") == "0"
+    assert router.get_json("scouting/multicast/enabled") == "false"
+    assert router.get_json("transport/unicast/lowlatency") == "true"
+    assert router.get_json("transport/unicast/qos/enabled") == "false"
+    assert config_endpoints(router, "listen") == ["tcp/127.0.0.1:7447"]
+    assert make_config(multicast=True).get_json("scouting/multicast/enabled") == "true"
+    assert config_mode(make_config()) == "peer"
+
+
+@pytest.mark.parametrize("endpoint", ["foo", "tcp/", "tcp/127.0.0.1", "tcp/127.0.0.1:70000",
+                                      "tcp/host:abc", "TCP/1.2.3.4:5", "tcp/:7447", ""])
+def test_bad_endpoint_is_a_clear_error(endpoint):
+    with pytest.raises(ValueError, match="endpoint"):
+        make_config("peer", connect=[endpoint])
+
+
+def test_good_endpoints_accepted():
+    for ep in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "udp/10.0.0.1:7447",
+               "tls/robot.local:7447", "tcp/0.0.0.0:7447#iface=lo", "unixsock-stream//tmp/z.sock"]:
+        assert validate_endpoint(ep) == ep
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        make_config(config_file=str(tmp_path / "missing.json5"))
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 'peer', no_such_setting: 1 }")
+    with pytest.raises(ValueError, match="invalid Zenoh config file"):
+        make_config(config_file=str(bad))
+    with pytest.raises(ValueError, match="mode"):
+        make_config("bogus")
+    with pytest.raises(ValueError, match="client needs a router"):
+        make_config("client")
+
+
+def test_argparse_flags():
+    parser = add_zenoh_args(argparse.ArgumentParser())
+    args = parser.parse_args(["--mode", "client", "--connect", "tcp/127.0.0.1:7001",
+                              "--connect", "tcp/127.0.0.1:7002", "--listen", "tcp/127.0.0.1:0"])
+    assert args.connect == ["tcp/127.0.0.1:7001", "tcp/127.0.0.1:7002"]
+    config = config_from_args(args)
+    assert config_mode(config) == "client"
+    assert config_endpoints(config, "connect") == args.connect
+    defaults = parser.parse_args([])
+    assert config_mode(config_from_args(defaults)) == "peer"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--mode", "bogus"])
+
+
+def test_free_tcp_endpoint():
+    ep = free_tcp_endpoint()
+    assert ep.startswith("tcp/127.0.0.1:") and int(ep.rsplit(":", 1)[1]) > 0
+
+
+# --------------------------------------------------------------------------- processes
+
+CHILD = textwrap.dedent("""
+    import os, sys
+    from soundseek.zconfig import make_config
+    from soundseek.zenoh_bus import ZenohBus
+    bus = ZenohBus(make_config("peer", connect=[sys.argv[1]]))
+    bus.subscribe("ctl/go")
+    bus.declare_token(f"child/{os.getpid()}")     # after the subscription: parent sees both
+    while True:
+        d = bus.recv(timeout=10)
+        if d is None:
+            sys.exit("no go message")
+        if d.key == "ctl/go":
+            break
+    for i in range(50):
+        bus.publish("data/child", b"%d" % i)
+    print("published", flush=True)
+    while True:                                    # wait to be killed
+        bus.recv(timeout=1)
+""")
+
+
+def test_cross_process_alive_data_gone_on_sigkill():
+    endpoint = free_tcp_endpoint()
+    with ZenohBus(make_config("peer", listen=[endpoint])) as parent:
+        parent.subscribe("data/child")
+        parent.watch_alive("child/*")
+        child = subprocess.Popen([sys.executable, "-c", CHILD, endpoint], cwd=str(REPO),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            alive = next_delivery(parent, lambda d: d.kind == ALIVE, timeout=10)
+            assert alive.key == f"child/{child.pid}"
+            parent.publish("ctl/go", b"")
+            data = collect(parent, 50, timeout=10, pred=lambda d: d.kind == PUT)
+            assert [d.payload for d in data] == [b"%d" % i for i in range(50)]
+            os.kill(child.pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            gone = next_delivery(parent, lambda d: d.kind == GONE, timeout=2.0)
+            assert gone.key == alive.key
+            assert time.monotonic() - t0 < 2.0
+        finally:
+            if child.poll() is None:
+                child.kill()
+            out, err = child.communicate(timeout=10)
+        assert child.returncode == -signal.SIGKILL, err.decode(errors="replace")
+
+
+def test_process_exits_without_close():
+    """An unclosed bus with callback subscriptions must not keep the interpreter alive."""
+    code = textwrap.dedent("""
+        from soundseek.zconfig import make_config, free_tcp_endpoint
+        from soundseek.zenoh_bus import ZenohBus
+        bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
+        bus.subscribe("a/**")
+        bus.watch_alive("a/**")
+        bus.serve("a/q", lambda k: b"")
+        raise SystemExit(3)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), timeout=20,
+                          capture_output=True)
+    assert proc.returncode == 3, proc.stderr.decode(errors="replace")
+
+
+def test_router_routes_between_clients():
+    endpoint = free_tcp_endpoint()
+    stop = threading.Event()
+    sessions = []
+    thread = threading.Thread(
+        target=run_router, daemon=True,
+        args=(make_config("router", listen=[endpoint]), stop, sessions.append))
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not sessions:
+            assert thread.is_alive(), "router thread died"
+            assert time.monotonic() < deadline, "router did not become ready"
+            thread.join(timeout=0.02)
+        a = ZenohBus.from_flags("client", [endpoint], None, None)
+        b = ZenohBus.from_flags("client", [endpoint], None, None)
+        with a, b:
+            a.subscribe("via/router/**")
+            a.serve("via/router/q", lambda k: b"answer")
+            ready(a, b, "a")
+            for i in range(100):
+                b.publish("via/router/x", b"%d" % i)
+            got = collect(a, 100, pred=lambda d: d.kind == PUT)
+            assert [d.payload for d in got] == [b"%d" % i for i in range(100)]
+            assert b.query("via/router/q", timeout=5) == [("via/router/q", b"answer")]
+            b.watch_alive("ready/a")
+            a.close()
+            next_delivery(b, lambda d: d.kind == GONE and d.key == "ready/a", timeout=2)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert not thread.is_alive()
+
+
+def test_router_module_cli():
+    """``python -m soundseek.router --listen ...`` prints where it listens and stops on SIGTERM."""
+    endpoint = free_tcp_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek.router", "--listen", endpoint],
+                            cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "listening on" in line and endpoint in line, line
+        with ZenohBus.from_flags("client", [endpoint], None, None) as c1, \
+                ZenohBus.from_flags("client", [endpoint], None, None) as c2:
+            c1.declare_token("cli/c1")
+            c2.watch_alive("cli/*")
+            await_alive(c2, "cli/c1")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
