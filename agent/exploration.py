@@ -25,8 +25,9 @@ from soundseek.jit import kernel
 
 # fields of an explorer's state array
 (E_MODE, E_MU, E_P, E_MX, E_MY, E_PMX, E_PMY, E_VBX, E_VBY, E_PDX, E_PDY, E_VDX, E_VDY,
- E_SWITCHES, E_ENDS, E_DETS, E_JUST, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_DETX, E_DETY) = range(22)
-E_SIZE = 22
+ E_SWITCHES, E_ENDS, E_DETS, E_JUST, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_DETX, E_DETY,
+ E_ID) = range(23)
+E_SIZE = 23
 EVENT_NONE, EVENT_GROWTH, EVENT_NEW = 0.0, 1.0, 2.0
 
 # columns of the area and growth tables
@@ -47,8 +48,10 @@ def explorer_params(s) -> np.ndarray:
                      c.kd, dt])
 
 
-def new_explorer_state(p) -> np.ndarray:
+def new_explorer_state(p, ident: int) -> np.ndarray:
+    """The state row of explorer ``ident`` starting, listening, at ``p``."""
     e = np.zeros(E_SIZE)
+    e[E_ID] = ident
     e[E_MODE] = LISTENING
     reset(e[E_MU:E_MY + 1])
     e[E_PDX], e[E_PDY] = p[0], p[1]
@@ -196,12 +199,12 @@ def _listening_end(e, a, px, py, escape, epos, areas, growths, counts, prm):
         e[a, E_DETY] = py
         row, _r = containing_area(areas, counts, px, py, prm[X_KR])
         if row >= 0:
-            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], float(a), seq,
+            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], e[a, E_ID], seq,
                          px, py)
             e[a, E_EVENT] = EVENT_GROWTH
             e[a, E_EVENT_ROW] = counts[1] - 1
         else:
-            apply_area(areas, growths, counts, float(a), seq, px, py, prm[X_R0])
+            apply_area(areas, growths, counts, e[a, E_ID], seq, px, py, prm[X_R0])
             e[a, E_EVENT] = EVENT_NEW
             e[a, E_EVENT_ROW] = counts[0] - 1
     ux = mu_s * math.cos(mu_th)

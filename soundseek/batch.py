@@ -252,7 +252,7 @@ def run_multi(s: Scenario, progress=None) -> dict:
     mic_intensities(pos, offsets, src, ph.w0, mics[0])
     mcount = np.array([1], dtype=np.int64)
     valid = np.ones(spp, dtype=np.bool_)
-    e = np.array([new_explorer_state(p) for p in pos])
+    e = np.array([new_explorer_state(p, a) for a, p in enumerate(pos)])
     streams = [NoiseStream(np.random.SeedSequence(s.seed, spawn_key=(setup.STREAM_NOISE, a)),
                            s.estimation.doa_noise, s.estimation.k_theta) for a in range(n)]
     escapes = [EscapeStream(np.random.SeedSequence(s.seed, spawn_key=(setup.STREAM_ESCAPE, a)))

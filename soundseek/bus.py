@@ -22,9 +22,17 @@ class Delivery:
     payload: bytes = b""  #: the sample's bytes (empty for liveliness events)
 
 
+_MATCH_CACHE: dict = {}
+
+
 def key_matches(pattern: str, key: str) -> bool:
     """Zenoh key-expression matching for concrete keys: ``*`` is one chunk, ``**`` any number."""
-    return _match(pattern.split("/"), key.split("/"))
+    hit = _MATCH_CACHE.get((pattern, key))
+    if hit is None:
+        if len(_MATCH_CACHE) > 100000:
+            _MATCH_CACHE.clear()
+        hit = _MATCH_CACHE[(pattern, key)] = _match(pattern.split("/"), key.split("/"))
+    return hit
 
 
 def _match(pat: list, key: list) -> bool:

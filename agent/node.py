@@ -1,0 +1,278 @@
+"""The agent node: one robot's estimation, mode switching and control, around the core kernels.
+
+It knows only its own sensing (``sense`` messages), its peers' messages and its parameters.
+Explorers (scenario 2) keep a replica of the explored-area map, broadcast their changes at once
+and their whole replica periodically (anti-entropy). In the formation (scenario 1) every member
+shares its readings; both leaders run the formation estimator on them (so either can coordinate:
+the lowest-id live leader's mode is the formation's), leaders track their reference with PD
+control and followers keep the bearings. Transport-free: ``handle()`` returns messages.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.control import bearing_command
+from agent.exploration import (E_EVENT, E_EVENT_ROW, E_MODE, E_MU, E_MX, E_MY, E_P, E_SWITCHES,
+                               E_DETS, E_JUST, EVENT_GROWTH, EVENT_NEW, Replica, explorer_params,
+                               explorer_tick, new_explorer_state)
+from agent.formation import (F_JUST, F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
+                             leader_command, new_formation_state, new_leader_state)
+from agent.measurement import EscapeStream, NoiseStream, mean_intensity
+from soundseek import wire
+from soundseek.metrics import tick_time
+from soundseek.params import SINGLE, Scenario
+from world import setup
+from world.acoustics import mic_offsets
+
+ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time]
+
+
+def explorer_vector(e_row, noise_consumed, escape_consumed) -> list:
+    """The state vector of an explorer that enters the run digest."""
+    return [float(x) for x in e_row] + [float(noise_consumed), float(escape_consumed)]
+
+
+def leader_vector(f, lead_row, noise_consumed) -> list:
+    """The state vector of a formation leader that enters the run digest."""
+    return [float(x) for x in f] + [float(x) for x in lead_row] + [float(noise_consumed)]
+
+
+class AgentNode:
+    def __init__(self, scenario: Scenario, run: str, ident: int) -> None:
+        if not 0 <= ident < scenario.n_agents:
+            raise ValueError(f"agent id {ident} outside 0..{scenario.n_agents - 1}")
+        self.s = scenario
+        self.run = run
+        self.id = ident
+        ph = scenario.physics
+        self.spp = ph.steps_per_period
+        self.dt = self.spp * ph.ts
+        self.offsets = mic_offsets(ph.mic_radius)
+        start = setup.initial_positions(scenario)[ident]
+        self.seq: dict = {}
+        self.tick = -1
+        self.done = False
+        self.pending_sense = None
+        self.status_every = max(1, int(round(0.1 / self.dt)))
+        self.map_seq = 0
+        if scenario.kind == SINGLE:
+            self.role = "leader" if ident in scenario.single.leaders else "follower"
+            starts = setup.initial_positions(scenario)
+            self.bd = setup.desired_bearings(starts)[ident]
+            self.members = list(range(4))
+            self.readings: dict = {}      # tick -> {agent: (intens, track)}
+            if self.role == "leader":
+                self.f = new_formation_state()
+                self.lead = new_leader_state(start)[None, :].copy()
+                self.noise = NoiseStream(np.random.SeedSequence(
+                    scenario.seed, spawn_key=(setup.STREAM_NOISE, setup.FORMATION_STREAM)),
+                    scenario.estimation.doa_noise, scenario.estimation.k_theta)
+                e = scenario.estimation
+                self.fprm = (math.sqrt(e.sigma_d2), e.sigma_d2, e.k_theta, scenario.single.alpha,
+                             e.p_thresh, e.k_thresh)
+        else:
+            self.role = "explorer"
+            self.e = new_explorer_state(start, ident)[None, :].copy()
+            self.prm = explorer_params(scenario)
+            self.noise = NoiseStream(np.random.SeedSequence(
+                scenario.seed, spawn_key=(setup.STREAM_NOISE, ident)),
+                scenario.estimation.doa_noise, scenario.estimation.k_theta)
+            self.escape = EscapeStream(np.random.SeedSequence(
+                scenario.seed, spawn_key=(setup.STREAM_ESCAPE, ident)))
+            self.replica = Replica(scenario.multi.max_areas)
+            self.peer_seen = {}            # peer -> highest map_seq received
+            self.peer_msgs: list = []      # map messages not yet applied
+            self.ae_every = max(1, int(round(ANTI_ENTROPY_S / self.dt)))
+
+    # -------------------------------------------------------------- helpers
+    def _msg(self, kind: str, key: str, t: float, **fields) -> tuple:
+        """(key, bytes) of a message; sequence numbers count per key."""
+        seq = self.seq[key] = self.seq.get(key, 0) + 1
+        return key, wire.encode(kind, self.id, seq, t, **fields)
+
+    def _time(self, tick: int) -> float:
+        return float(tick_time(tick, self.spp, self.s.physics.ts))
+
+    def subscriptions(self) -> list:
+        keys = [wire.key_sense(self.run, self.id), wire.key_world_end(self.run)]
+        if self.role == "leader":
+            keys.append(wire.prefix(self.run) + "/formation/reading/*")
+        if self.role == "explorer":
+            keys.append(wire.prefix(self.run) + "/map/areas/*")
+        return keys
+
+    def replica_snapshot(self) -> bytes:
+        """The whole replica as a map message (answers a rejoining peer's query)."""
+        return self._map_message(self.tick if self.tick >= 0 else 0, full=True)[1]
+
+    # -------------------------------------------------------------- dispatch
+    def handle(self, kind: str, sender, msg: dict) -> list:
+        if self.done:
+            return []
+        if kind == "world_end":
+            return self._final(msg)
+        if kind == "sense":
+            self.pending_sense = msg
+        elif kind == "reading" and self.role == "leader":
+            if msg["tick"] >= self.tick:
+                self.readings.setdefault(msg["tick"], {})[sender] = msg
+        elif kind == "map" and self.role == "explorer" and sender != self.id:
+            self.peer_msgs.append(msg)
+            self.peer_seen[sender] = max(self.peer_seen.get(sender, 0), msg["map_seq"])
+        return self._try_tick()
+
+    def _try_tick(self) -> list:
+        sense = self.pending_sense
+        if sense is None:
+            return []
+        if self.role == "explorer":
+            for peer, seq in sense.get("map_seq") or []:
+                if peer != self.id and self.peer_seen.get(peer, 0) < seq:
+                    return []       # a peer's map change of an earlier tick is still on its way
+            self.pending_sense = None
+            return self._explorer_tick(sense)
+        if self.role == "follower":
+            self.pending_sense = None
+            return self._reading(sense) + self._follower_tick(sense)
+        # leader: publish the own reading once, then wait for every live member's
+        out = []
+        k = sense["tick"]
+        got = self.readings.setdefault(k, {})
+        if self.id not in got:
+            out += self._reading(sense)
+            got[self.id] = {"intens": self._own_intens, "track": sense["track"]}
+        if all(a in got for a in sense["live"] if a in self.members):
+            self.pending_sense = None
+            out += self._leader_tick(sense, got)
+            self.readings = {t: r for t, r in self.readings.items() if t > k}
+        return out
+
+    # -------------------------------------------------------------- formation
+    def _reading(self, sense: dict) -> list:
+        mics = np.asarray(sense["mics"], dtype=float)
+        self._own_intens = [float(mean_intensity(row)) for row in mics]
+        t = self._time(sense["tick"])
+        return [self._msg("reading", wire.key_reading(self.run, self.id), t, tick=sense["tick"],
+                          intens=self._own_intens, track=sense["track"].tolist())]
+
+    def _follower_tick(self, sense: dict) -> list:
+        rel = np.asarray(sense["rel"], dtype=float)
+        order = np.argsort(rel[:, 0], kind="stable")
+        rel = rel[order]
+        rel_p = np.ascontiguousarray(rel[:, 1:3])
+        rel_v = np.ascontiguousarray(rel[:, 3:5])
+        b = np.ascontiguousarray(self.bd[rel[:, 0].astype(int)])
+        c = self.s.control
+        ux, uy = bearing_command(rel_p, rel_v, b, c.kp_f, c.kd_f)
+        self.tick = sense["tick"]
+        return [self._msg("cmd", wire.key_cmd(self.run, self.id), self._time(self.tick),
+                          tick=self.tick, u=[ux, uy], mode=0.0, map_seq=0)]
+
+    def _leader_tick(self, sense: dict, got: dict) -> list:
+        k = sense["tick"]
+        m = len(sense["mics"])
+        intens = np.zeros((m, 4))
+        pos = np.zeros((m, 4, 2))
+        valid = np.ones(m, dtype=np.bool_)
+        for a in self.members:
+            r = got.get(a)
+            if r is None or len(r["intens"]) != m or len(r["track"]) != m:
+                valid[:] = False
+                continue
+            intens[:, a] = r["intens"]
+            pos[:, a] = r["track"]
+        self.noise.ensure(m + 1)
+        before = self.f[F_SWITCHES]
+        self.noise.pos = formation_tick(self.f, intens, pos, valid, m, self.noise.z,
+                                        self.noise.eps, self.noise.pos, *self.fprm)
+        c = self.s.control
+        p, v = sense["p"], sense["vel"]
+        ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], c.c, c.kp, c.kd,
+                                self.dt)
+        self.tick = k
+        t = self._time(k)
+        out = [self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
+                         mode=float(self.f[F_MODE]), map_seq=0, fmode=float(self.f[F_MODE]))]
+        if k % self.status_every == 0 or self.f[F_SWITCHES] != before:
+            out.append(self._status(t, self.f[F_MODE], self.f[F_MU], self.f[F_P], self.f[F_MX],
+                                    self.f[F_MY], self.f[F_SWITCHES], 0, p))
+        return out
+
+    # -------------------------------------------------------------- exploration
+    def _explorer_tick(self, sense: dict) -> list:
+        k = sense["tick"]
+        # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
+        ready = sorted((m for m in self.peer_msgs if m["tick"] < k),
+                       key=lambda m: (m["tick"], m["sender"], m["map_seq"]))
+        self.peer_msgs = [m for m in self.peer_msgs if m["tick"] >= k]
+        for msg in ready:
+            self.replica.merge_rows(msg["areas"], msg["growths"])
+        mics = np.asarray(sense["mics"], dtype=float)[:, None, :]
+        m = mics.shape[0]
+        valid = np.ones(m, dtype=np.bool_)
+        pos = np.asarray([sense["p"]], dtype=float)
+        vel = np.asarray([sense["vel"]], dtype=float)
+        self.noise.ensure(m + 1)
+        self.escape.ensure(1)
+        npos = np.array([self.noise.pos], dtype=np.int64)
+        epos = np.array([self.escape.pos], dtype=np.int64)
+        r = self.replica
+        before = self.e[0, E_SWITCHES]
+        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets,
+                               self.noise.z[None, :], self.noise.eps[None, :], npos,
+                               self.escape.values[None, :], epos, r.areas[None], r.growths[None],
+                               r.counts[None], self.prm)
+        self.noise.pos = int(npos[0])
+        self.escape.pos = int(epos[0])
+        self.tick = k
+        t = self._time(k)
+        out = []
+        event = self.e[0, E_EVENT]
+        if event != 0.0:
+            row = int(self.e[0, E_EVENT_ROW])
+            areas = [r.areas[row, :5].tolist()] if event == EVENT_NEW else []
+            growths = [r.growths[row].tolist()] if event == EVENT_GROWTH else []
+            # (lists, not arrays: msgpack encodes plain Python values)
+            self.map_seq += 1
+            out.append(self._msg("map", wire.key_map(self.run, self.id), t, tick=k,
+                                 map_seq=self.map_seq, full=False, areas=areas, growths=growths))
+        elif k > 0 and k % self.ae_every == 0 and r.counts[0] > 0:
+            self.map_seq += 1
+            out.append(self._map_message(k, full=True))
+        e = self.e[0]
+        out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
+                             mode=float(e[E_MODE]), map_seq=self.map_seq))
+        if k % self.status_every == 0 or e[E_SWITCHES] != before:
+            out.append(self._status(t, e[E_MODE], e[E_MU], e[E_P], e[E_MX], e[E_MY],
+                                    e[E_SWITCHES], int(e[E_DETS]), sense["p"]))
+        return out
+
+    def _map_message(self, k: int, full: bool) -> bytes:
+        r = self.replica
+        return self._msg("map", wire.key_map(self.run, self.id), self._time(k), tick=k,
+                         map_seq=self.map_seq, full=full,
+                         areas=r.area_rows()[:, :5].tolist(), growths=r.growth_rows().tolist())
+
+    # -------------------------------------------------------------- status / end
+    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p) -> tuple:
+        return self._msg("status", wire.key_status(self.run, self.id), t, tick=max(self.tick, 0),
+                         mode=float(mode), mu_s=float(mu_s), P=float(P), K=math.hypot(mx, my),
+                         mu_theta=math.atan2(my, mx), switches=int(switches), role=self.role,
+                         detections=dets, p=[float(p[0]), float(p[1])])
+
+    def state_vector(self) -> list:
+        if self.role == "explorer":
+            return explorer_vector(self.e[0], self.noise.consumed, self.escape.consumed)
+        if self.role == "leader":
+            return leader_vector(self.f, self.lead[0], self.noise.consumed)
+        return []
+
+    def _final(self, end: dict) -> list:
+        self.done = True
+        fields = dict(tick=end["tick"], state=self.state_vector())
+        if self.role == "explorer":
+            fields["areas"] = self.replica.area_rows()[:, :5].tolist()
+            fields["growths"] = self.replica.growth_rows().tolist()
+        return [self._msg("final", wire.key_final(self.run, self.id), end["t"], **fields)]

@@ -1,0 +1,167 @@
+"""The ground station node: records every message of a run and writes the run's summary.
+
+It validates and counts what it receives per key (received, missed from sequence gaps, rejected),
+passes each valid message to the log, and when the world has ended and every agent has sent its
+final state, it computes the run digest and the metrics that go into ``summary.json``.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import time
+from pathlib import Path
+from typing import Optional
+
+from agent.exploration import Replica
+from agent.formation import F_SWITCHES
+from soundseek import wire
+from soundseek.metrics import digest, located_targets
+from soundseek.params import SINGLE, Scenario
+
+VERSION = "0.1.0"
+
+
+class KeyCounts:
+    """Received / missed / rejected messages on one key (missed from per-sender seq gaps)."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.missed = 0
+        self.rejected = 0
+        self.last_seq: dict = {}
+
+    def seen(self, sender, seq: int) -> None:
+        self.received += 1
+        last = self.last_seq.get(sender)
+        if last is not None and seq > last + 1:
+            self.missed += seq - last - 1
+        if last is None or seq > last:
+            self.last_seq[sender] = seq
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "missed": self.missed, "rejected": self.rejected}
+
+
+class GroundStation:
+    def __init__(self, scenario: Scenario, run: str, out_dir=None, recorder=None,
+                 bus_name: str = "memory") -> None:
+        self.s = scenario
+        self.run = run
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.recorder = recorder
+        self.bus_name = bus_name
+        self.counts: dict = {}
+        self.end: Optional[dict] = None
+        self.finals: dict = {}
+        self.silent: set = set()
+        self.summary: Optional[dict] = None
+        self.done = False
+        self.rejections: list = []
+        self.started = time.monotonic()
+
+    def subscriptions(self) -> list:
+        return [wire.prefix(self.run) + "/**"]
+
+    def expected_finals(self) -> set:
+        return set(range(self.s.n_agents)) - self.silent
+
+    # -------------------------------------------------------------- input
+    def handle_raw(self, key: str, payload: bytes) -> None:
+        """Validate, count and record one sample (never raises for bad input)."""
+        counts = self.counts.setdefault(_count_key(self.run, key), KeyCounts())
+        try:
+            msg = wire.decode_on_key(self.run, key, payload)
+        except wire.WireError as exc:
+            counts.rejected += 1
+            if len(self.rejections) < 1000:
+                self.rejections.append((key, str(exc)))
+            if self.recorder is not None:
+                self.recorder.rejected(key, str(exc))
+            return
+        counts.seen(msg["sender"], msg["seq"])
+        if self.recorder is not None:
+            self.recorder.record(key, payload, msg)
+        self.handle(msg["kind"], msg["sender"], msg)
+
+    def handle(self, kind: str, sender, msg: dict) -> None:
+        if kind == "world_state":
+            self.silent = set(msg["silent"])
+        elif kind == "world_end":
+            self.end = msg
+        elif kind == "final":
+            self.finals[sender] = msg
+        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
+            self.finish()
+
+    def agent_lost(self, agent: int) -> None:
+        """The transport saw an agent leave: do not wait for its final state."""
+        self.silent.add(agent)
+        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
+            self.finish()
+
+    # -------------------------------------------------------------- output
+    def finish(self, incomplete: bool = False) -> dict:
+        s, end = self.s, self.end
+        if end is None:
+            raise RuntimeError("the run has not ended: no world_end message")
+        agents = [self.finals[a]["state"] if a in self.finals else []
+                  for a in range(s.n_agents)]
+        summary = {
+            "scenario": s.kind, "seed": s.seed, "version": VERSION, "bus": self.bus_name,
+            "run": self.run, "sim_time": end["t"], "tick": end["tick"], "reason": end["reason"],
+            "control_period_ms": s.physics.control_period_ms,
+            "digest": digest(end["bodies"], agents, end["tick"]),
+            "agents_reporting": sorted(self.finals), "incomplete": incomplete,
+        }
+        if s.kind == SINGLE:
+            summary.update(t_s=end["metrics"].get("t_s"),
+                           converged=end["metrics"].get("converged"),
+                           final_distance=end["metrics"].get("final_distance"),
+                           switches=_formation_switches(self.finals, s))
+        else:
+            merged = Replica(s.multi.max_areas)
+            for fin in self.finals.values():
+                merged.merge_rows(fin.get("areas", []), fin.get("growths", []))
+            dets = merged.detections()
+            summary.update(located=located_targets(end["sources"], dets, s.multi.r_tt),
+                           detections=dets, areas=merged.circles(s.multi.kr),
+                           targets=np.asarray(end["sources"]).tolist(),
+                           replicas_equal=_replicas_equal(self.finals))
+        summary["messages"] = {k: c.as_dict() for k, c in sorted(self.counts.items())}
+        summary["messages_total"] = {
+            "received": sum(c.received for c in self.counts.values()),
+            "missed": sum(c.missed for c in self.counts.values()),
+            "rejected": sum(c.rejected for c in self.counts.values())}
+        summary["wall_time"] = round(time.monotonic() - self.started, 3)
+        self.summary = summary
+        self.done = True
+        if self.recorder is not None:
+            self.recorder.finish(summary)
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            with open(self.out_dir / "summary.json", "w") as fh:
+                json.dump(summary, fh, indent=1)
+        return summary
+
+
+def _count_key(run: str, key: str) -> str:
+    p = wire.prefix(run) + "/"
+    return key[len(p):] if key.startswith(p) else key
+
+
+def _formation_switches(finals: dict, s: Scenario):
+    for a in sorted(s.single.leaders):
+        st = finals.get(a, {}).get("state")
+        if st:
+            return int(st[F_SWITCHES])
+    return None
+
+
+def _replicas_equal(finals: dict) -> bool:
+    keys = set()
+    for fin in finals.values():
+        r = Replica(max(16, len(fin.get("areas", [])) + len(fin.get("growths", [])) + 1))
+        r.merge_rows(fin.get("areas", []), fin.get("growths", []))
+        keys.add(r.key())
+    return len(keys) <= 1

@@ -1,0 +1,210 @@
+"""The ``soundseek`` command line: runs, the paper's tables, plots, and the distributed processes."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from soundseek import params
+
+
+def _load_scenario_file(path: str) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise SystemExit(f"soundseek: scenario file not found: {path}")
+    text = p.read_text()
+    try:
+        if p.suffix == ".json":
+            return json.loads(text)
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python 3.10
+            import tomli as tomllib
+        return tomllib.loads(text)
+    except Exception as exc:
+        raise SystemExit(f"soundseek: cannot parse {path}: {exc}")
+
+
+def build_scenario(args) -> params.Scenario:
+    """The scenario from --scenario-file (if any), then the command-line overrides."""
+    base = {}
+    if getattr(args, "scenario_file", None):
+        base = _load_scenario_file(args.scenario_file)
+    kind = args.scenario or base.get("kind") or params.MULTI
+    base["kind"] = kind
+    try:
+        s = params.Scenario.from_dict(base)
+        changes = {}
+        if args.seed is not None:
+            changes["seed"] = args.seed
+        if args.control_period is not None:
+            changes["physics__control_period_ms"] = args.control_period
+        if args.doa_noise is not None:
+            changes["estimation__doa_noise"] = args.doa_noise
+        if kind == params.MULTI:
+            if args.targets is not None:
+                changes["multi__n_targets"] = args.targets
+                changes["multi__targets"] = None
+            if args.agents is not None:
+                changes["multi__n_agents"] = args.agents
+            if args.duration is not None:
+                changes["multi__duration"] = args.duration
+        else:
+            if args.targets not in (None, 1):
+                raise ValueError("the single-source scenario has exactly one target")
+            if args.duration is not None:
+                changes["single__time_limit"] = args.duration
+            if args.sigma_d2 is not None:
+                changes["estimation__sigma_d2"] = args.sigma_d2
+            if args.k_theta is not None:
+                changes["estimation__k_theta"] = args.k_theta
+        return s.replace(**changes) if changes else s
+    except (ValueError, TypeError) as exc:
+        raise SystemExit(f"soundseek: bad scenario: {exc}")
+
+
+def cmd_run(args) -> int:
+    from soundseek.progress import Progress
+    s = build_scenario(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    prog = Progress(1, f"run {s.kind}")
+    if args.bus == "memory":
+        from ground_station.recorder import Recorder
+        from soundseek.engine import run_memory
+        rec = Recorder(out / "run.mcap", s, args.run)
+        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
+                             progress=lambda t: prog.update(0, t))
+    else:
+        from soundseek.launcher import run_distributed
+        summary = run_distributed(s, args, out, progress=lambda t: prog.update(0, t))
+    prog.close()
+    if summary is None:
+        return 1
+    _print_summary(summary, out)
+    return 0
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    if summary["scenario"] == params.SINGLE:
+        ts = summary.get("t_s")
+        res = f"t_s = {ts:.3f} s" if ts is not None else "not converged"
+        print(f"single source: {res}, {summary.get('switches')} switches, final distance "
+              f"{summary.get('final_distance'):.4f} m, sim time {summary['sim_time']:.1f} s")
+    else:
+        print(f"multi source: located {summary['located']} of {len(summary['targets'])} targets, "
+              f"{len(summary['detections'])} detections, {len(summary['areas'])} explored areas, "
+              f"sim time {summary['sim_time']:.1f} s")
+    print(f"digest {summary['digest']}")
+    print(f"summary: {out / 'summary.json'}")
+    if (out / "run.mcap").exists():
+        print(f"log: {out / 'run.mcap'}  (open it in Foxglove: File > Open local file; "
+              f"figures: soundseek plot {out / 'run.mcap'} --out {out})")
+
+
+def cmd_table1(args) -> int:
+    from soundseek import tables
+    try:
+        cells = tables.parse_cells(args.cells) if args.cells else None
+    except ValueError as exc:
+        raise SystemExit(f"soundseek table1: {exc}")
+    if args.seeds < 1:
+        raise SystemExit("soundseek table1: --seeds must be at least 1")
+    rows = tables.table1(args.out, seeds=args.seeds, cells=cells, sampler=args.doa_noise,
+                         jobs=args.jobs, time_limit=args.time_limit)
+    print(tables.format_table1(rows))
+    print(f"wrote {Path(args.out) / 'table1.csv'}")
+    return 0
+
+
+def cmd_table2(args) -> int:
+    from soundseek import tables
+    try:
+        targets = tables.parse_targets(args.targets)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek table2: {exc}")
+    if args.runs < 1:
+        raise SystemExit("soundseek table2: --runs must be at least 1")
+    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed,
+                         jobs=args.jobs)
+    print(tables.format_table2(rows))
+    print(f"wrote {Path(args.out) / 'table2.csv'}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from soundseek.plot import plot_run
+    src = Path(args.log)
+    if src.is_dir():
+        src = src / "run.mcap"
+    if not src.is_file():
+        raise SystemExit(f"soundseek plot: no such log: {src}")
+    try:
+        paths = plot_run(src, args.out)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek plot: {exc}")
+    for p in paths:
+        print(p)
+    return 0
+
+
+def _add_scenario_args(p) -> None:
+    p.add_argument("--scenario", choices=[params.SINGLE, params.MULTI], default=None,
+                   help="which setup of the paper (default: multi, or the scenario file's)")
+    p.add_argument("--scenario-file", help="TOML/JSON scenario (see deploy/scenarios/)")
+    p.add_argument("--targets", type=int, help="number of sources (multi)")
+    p.add_argument("--agents", type=int, help="number of explorers (multi; default 4)")
+    p.add_argument("--seed", type=int, help="run seed (default 0)")
+    p.add_argument("--duration", type=float,
+                   help="sim seconds: run length (multi, default 1000) or time limit (single)")
+    p.add_argument("--control-period", type=int, metavar="MS",
+                   help="control period in ms, a whole number of 1 ms physics steps (default 10)")
+    p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
+    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
+    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run one scenario end to end and write summary.json")
+    _add_scenario_args(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--bus", choices=["memory"], default="memory",
+                   help="memory: all nodes in this process; zenoh: one OS process each")
+    p.add_argument("--run", default="local", help="run name (the key prefix)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("table1", help="the paper's Table 1 (convergence time)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--cells", help="S2:K,... (default: all 15 cells of the paper)")
+    p.add_argument("--doa-noise", choices=params.SAMPLERS, default="wrapped-normal")
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--time-limit", type=float, default=2e4, help="sim seconds per run")
+    p.set_defaults(func=cmd_table1)
+
+    p = sub.add_parser("table2", help="the paper's Table 2 (located targets)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--targets", default="3-8", help="N or A-B (default 3-8)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    p.add_argument("--jobs", type=int, default=None)
+    p.set_defaults(func=cmd_table2)
+
+    p = sub.add_parser("plot", help="draw the paper's figures from a run's log")
+    p.add_argument("log", help="RUN.mcap or a run directory")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_plot)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,176 @@
+"""The world node: owns the bodies, the sources, the acoustics and the clock of a run.
+
+Each control period it sends every live agent what its own sensors give (position, velocity,
+the six mic readings of every physics step of the period, and, in the formation, its neighbours'
+relative states), waits for their commands (lockstep) and advances the physics. A silent agent is
+braked (u = −g·v). The node is transport-free: ``start()`` and ``handle()`` return messages.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from soundseek import wire
+from soundseek.metrics import (centroid_distance_k, convergence_result, convergence_update,
+                               new_tracker, tick_time)
+from soundseek.params import SINGLE, Scenario
+from world import setup
+from world.acoustics import mic_intensities, mic_offsets
+from world.dynamics import euler_step
+
+
+def end_tick(s: Scenario) -> int:
+    return int(round(s.end_time / (s.physics.steps_per_period * s.physics.ts)))
+
+
+def log_every(s: Scenario) -> int:
+    """Ticks between world-state snapshots (100 ms of sim time)."""
+    return max(1, int(round(0.1 / (s.physics.steps_per_period * s.physics.ts))))
+
+
+class WorldNode:
+    def __init__(self, scenario: Scenario, run: str) -> None:
+        self.s = scenario
+        self.run = run
+        ph = scenario.physics
+        self.spp = ph.steps_per_period
+        self.pos = setup.initial_positions(scenario)
+        self.n = self.pos.shape[0]
+        self.vel = np.zeros_like(self.pos)
+        self.u = np.zeros_like(self.pos)
+        self.offsets = mic_offsets(ph.mic_radius)
+        self.sources = setup.sources(scenario)
+        self.mics = np.empty((self.spp, self.n, 6))
+        self.track = np.empty((self.spp, self.n, 2))
+        self.m = 1
+        mic_intensities(self.pos, self.offsets, self.sources, ph.w0, self.mics[0])
+        self.track[0] = self.pos
+        self.tick = 0
+        self.last_tick = end_tick(scenario)
+        self.every = log_every(scenario)
+        self.cmds: dict = {}
+        self.live = set(range(self.n))
+        self.modes: list = [None] * self.n
+        self.map_seq = [0] * self.n
+        self.tracker = new_tracker()
+        self.seq: dict = {}
+        self.done = False
+        self.silent_events: list = []
+
+    # -------------------------------------------------------------- messages
+    def _msg(self, kind: str, key: str, **fields) -> tuple:
+        """(key, bytes) of a message; sequence numbers count per key."""
+        seq = self.seq[key] = self.seq.get(key, 0) + 1
+        return key, wire.encode(kind, "world", seq, self.time, **fields)
+
+    @property
+    def time(self) -> float:
+        return float(tick_time(self.tick, self.spp, self.s.physics.ts))
+
+    def _sense(self) -> list:
+        out = []
+        live = sorted(self.live)
+        seqs = [[a, self.map_seq[a]] for a in range(self.n)]
+        for a in live:
+            fields = dict(tick=self.tick, p=self.pos[a].tolist(), vel=self.vel[a].tolist(),
+                          mics=self.mics[:self.m, a].tolist(),
+                          track=self.track[:self.m, a].tolist(), live=live)
+            if self.s.kind == SINGLE:
+                fields["rel"] = [[float(j), *(self.pos[j] - self.pos[a]).tolist(),
+                                  *(self.vel[j] - self.vel[a]).tolist()]
+                                 for j in range(self.n) if j != a]
+            else:
+                fields["map_seq"] = seqs
+            out.append(self._msg("sense", wire.key_sense(self.run, a), **fields))
+        return out
+
+    def start(self) -> list:
+        return self._state() + self._sense()
+
+    def _state(self) -> list:
+        return [self._msg(
+            "world_state", wire.key_world_state(self.run), tick=self.tick, pos=self.pos.tolist(), vel=self.vel.tolist(),
+            modes=list(self.modes), sources=self.sources.tolist(),
+            silent=sorted(set(range(self.n)) - self.live))]
+
+    def handle(self, kind: str, sender, msg: dict) -> list:
+        if self.done or kind != "cmd" or msg["tick"] != self.tick:
+            return []
+        if sender not in self.live:
+            # a recovered agent: it rejoins from the next period
+            return []
+        self.cmds[sender] = msg
+        if all(a in self.cmds for a in self.live):
+            return self._advance()
+        return []
+
+    def set_silent(self, agent: int) -> list:
+        """Declare an agent silent (lost): it is braked from now on; may unblock the tick."""
+        if agent in self.live:
+            self.live.discard(agent)
+            self.silent_events.append((self.time, agent, "lost"))
+            if not self.done and self.live and all(a in self.cmds for a in self.live):
+                return self._advance()
+        return []
+
+    def set_live(self, agent: int) -> None:
+        if 0 <= agent < self.n and agent not in self.live:
+            self.live.add(agent)
+            self.silent_events.append((self.time, agent, "joined"))
+
+    # -------------------------------------------------------------- physics
+    def _advance(self) -> list:
+        s = self.s
+        g = s.control.brake_gain
+        for a in range(self.n):
+            cmd = self.cmds.get(a) if a in self.live else None
+            if cmd is None:
+                self.u[a, 0] = -g * self.vel[a, 0]
+                self.u[a, 1] = -g * self.vel[a, 1]
+                self.modes[a] = None
+            else:
+                self.u[a, 0], self.u[a, 1] = cmd["u"]
+                self.modes[a] = cmd["mode"]
+                self.map_seq[a] = cmd["map_seq"]
+        out = []
+        if s.kind == SINGLE:
+            fmode = self._formation_mode()
+            tx, ty = float(self.sources[0, 0]), float(self.sources[0, 1])
+            d = centroid_distance_k(self.pos, tx, ty)
+            if convergence_update(self.tracker, self.time, d, fmode == 0.0, s.single.ball,
+                                  s.single.dwell):
+                return out + self._end("converged")
+        if self.tick % self.every == 0 and self.tick > 0:
+            out += self._state()
+        self.cmds = {}
+        ts, w0 = s.physics.ts, s.physics.w0
+        for j in range(self.spp):
+            euler_step(self.pos, self.vel, self.u, ts)
+            mic_intensities(self.pos, self.offsets, self.sources, w0, self.mics[j])
+            self.track[j] = self.pos
+        self.m = self.spp
+        self.tick += 1
+        if self.tick >= self.last_tick:
+            return out + self._end("time limit" if s.kind == SINGLE else "duration")
+        return out + self._sense()
+
+    def _formation_mode(self):
+        """The formation's mode as its coordinator (the lowest-id live leader) reported it."""
+        for a in sorted(self.s.single.leaders):
+            cmd = self.cmds.get(a)
+            if a in self.live and cmd is not None and cmd.get("fmode") is not None:
+                return cmd["fmode"]
+        return None
+
+    def _end(self, reason: str) -> list:
+        self.done = True
+        metrics: dict = {}
+        if self.s.kind == SINGLE:
+            t_s, conv = convergence_result(self.tracker)
+            tx, ty = float(self.sources[0, 0]), float(self.sources[0, 1])
+            metrics = {"t_s": t_s, "converged": conv,
+                       "final_distance": float(centroid_distance_k(self.pos, tx, ty))}
+        bodies = np.hstack([self.pos, self.vel]).tolist()
+        return self._state() + [self._msg(
+            "world_end", wire.key_world_end(self.run), tick=self.tick, bodies=bodies,
+            metrics=metrics, reason=reason, sources=self.sources.tolist())]
+
