@@ -2,7 +2,8 @@
 
 Formation (scenario 1): each agent's intensity is the mean of its six mics;
 θ = atan2(ν) with ν = ΔI_21 b_21 + ΔI_41 b_41 and s = α max(|1/I_1 − 1/I_3|, |1/I_2 − 1/I_4|).
-Single agent (scenario 2): ν = p(I_max) − p(I_min) over the mics, s = β (1/I_min − 1/I_max).
+Single agent (scenario 2): ν = p(I_max) − p(I_min) over the mics (tied mics by their centroid),
+s = β (1/I_min − 1/I_max).
 Noise (eq. 4): s̃ = s + σ_d z, θ̃ = θ + ε wrapped to (−π, π], ε von Mises or wrapped normal; the
 noise comes from a seeded :class:`NoiseStream`, drawn in fixed blocks so every engine sees the
 same samples in the same order.
@@ -45,7 +46,12 @@ def formation_measurement(intens, pos, alpha):
 
 @kernel
 def agent_measurement(mics, offsets, beta):
-    """(s, θ) of one agent from its six mic readings (ties: the lowest mic index wins)."""
+    """(s, θ) of one agent from its six mic readings.
+
+    ν runs from the loudest to the quietest microphone; where several mics tie (near a source,
+    inside the 1 m clamp), the centroid of the tied mics stands for them, so the DoA still
+    points at the source (or is 0 when all six read the same).
+    """
     imax = 0
     imin = 0
     for h in range(1, mics.shape[0]):
@@ -54,8 +60,23 @@ def agent_measurement(mics, offsets, beta):
         if mics[h] < mics[imin]:
             imin = h
     s = beta * (1.0 / mics[imin] - 1.0 / mics[imax])
-    nux = offsets[imax, 0] - offsets[imin, 0]
-    nuy = offsets[imax, 1] - offsets[imin, 1]
+    hi_x = 0.0
+    hi_y = 0.0
+    lo_x = 0.0
+    lo_y = 0.0
+    n_hi = 0
+    n_lo = 0
+    for h in range(mics.shape[0]):
+        if mics[h] == mics[imax]:
+            hi_x += offsets[h, 0]
+            hi_y += offsets[h, 1]
+            n_hi += 1
+        if mics[h] == mics[imin]:
+            lo_x += offsets[h, 0]
+            lo_y += offsets[h, 1]
+            n_lo += 1
+    nux = hi_x / n_hi - lo_x / n_lo
+    nuy = hi_y / n_hi - lo_y / n_lo
     return s, math.atan2(nuy, nux)
 
 

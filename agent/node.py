@@ -127,6 +127,8 @@ class AgentNode:
         sense = self.pending_sense
         if sense is None:
             return []
+        if self.tick == -1 and sense["tick"] > 0:
+            self._rejoin(sense)
         if self.role == "explorer":
             for peer, seq in sense.get("map_seq") or []:
                 if peer != self.id and self.peer_seen.get(peer, 0) < seq:
@@ -148,6 +150,14 @@ class AgentNode:
             out += self._leader_tick(sense, got)
             self.readings = {t: r for t, r in self.readings.items() if t > k}
         return out
+
+    def _rejoin(self, sense: dict) -> None:
+        """A restarted agent joins a run in progress: it starts listening where it stands."""
+        p = sense["p"]
+        if self.role == "explorer":
+            self.e = new_explorer_state(p, self.id)[None, :].copy()
+        elif self.role == "leader":
+            self.lead = new_leader_state(p)[None, :].copy()
 
     # -------------------------------------------------------------- formation
     def _reading(self, sense: dict) -> list:

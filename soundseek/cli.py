@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
-from soundseek import params
+from soundseek import params, zconfig
 
 
 def _load_scenario_file(path: str) -> dict:
@@ -149,6 +150,57 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_process(args) -> int:
+    """``soundseek world|agent|ground-station``: one node in this process over Zenoh."""
+    from soundseek import runtime
+    from soundseek.zenoh_bus import ZenohBus
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
+    s = build_scenario(args)
+    try:
+        config = zconfig.config_from_args(args)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek {args.process}: {exc}")
+    stop = runtime.Stop()
+    with ZenohBus(config) as bus:
+        if args.process == "world":
+            from world.node import WorldNode
+            node = WorldNode(s, args.run)
+            if args.clock == "realtime":
+                return runtime.world_loop_realtime(bus, node, args.run, speed=args.speed,
+                                                   join_timeout=args.join_timeout, stop=stop,
+                                                   wait_for_gs=not args.no_wait_gs)
+            return runtime.world_loop(bus, node, args.run, join_timeout=args.join_timeout,
+                                      deadline=args.deadline, stop=stop,
+                                      wait_for_gs=not args.no_wait_gs)
+        if args.process == "agent":
+            from agent.node import AgentNode
+            try:
+                node = AgentNode(s, args.run, args.id)
+            except ValueError as exc:
+                raise SystemExit(f"soundseek agent: {exc}")
+            return runtime.agent_loop(bus, node, args.run, stop=stop)
+        from ground_station.node import GroundStation
+        from ground_station.recorder import Recorder
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        rec = Recorder(out / "run.mcap", s, args.run)
+        gs = GroundStation(s, args.run, out_dir=out, recorder=rec, bus_name="zenoh")
+        rc = runtime.ground_station_loop(bus, gs, args.run, stop=stop)
+        if gs.summary is not None:
+            print(f"summary: {out / 'summary.json'}")
+        return rc
+
+
+def cmd_router(args) -> int:
+    from soundseek.router import run_router
+    args.mode = "router"
+    try:
+        config = zconfig.config_from_args(args)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek router: {exc}")
+    return run_router(config)
+
+
 def _add_scenario_args(p) -> None:
     p.add_argument("--scenario", choices=[params.SINGLE, params.MULTI], default=None,
                    help="which setup of the paper (default: multi, or the scenario file's)")
@@ -172,10 +224,41 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run one scenario end to end and write summary.json")
     _add_scenario_args(p)
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--bus", choices=["memory"], default="memory",
+    p.add_argument("--bus", choices=["memory", "zenoh"], default="memory",
                    help="memory: all nodes in this process; zenoh: one OS process each")
     p.add_argument("--run", default="local", help="run name (the key prefix)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="(zenoh) also make the run reachable on this endpoint")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="(zenoh) lockstep: deterministic; realtime: wall-clock paced")
+    p.add_argument("--speed", type=float, default=1.0, help="(realtime) sim/wall ratio")
+    p.add_argument("--deadline", type=float, default=5.0,
+                   help="(zenoh, lockstep) wall seconds before a silent agent is braked")
     p.set_defaults(func=cmd_run)
+
+    for name, helptext in (("world", "the world process (bodies, sources, acoustics, clock)"),
+                           ("agent", "one agent process"),
+                           ("ground-station", "the ground-station process (log, summary)")):
+        p = sub.add_parser(name, help=helptext)
+        _add_scenario_args(p)
+        zconfig.add_zenoh_args(p)
+        p.add_argument("--run", default="local", help="run name (the key prefix)")
+        if name == "agent":
+            p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
+        if name == "world":
+            p.add_argument("--join-timeout", type=float, default=30.0)
+            p.add_argument("--deadline", type=float, default=5.0)
+            p.add_argument("--no-wait-gs", action="store_true",
+                           help="start without a ground station")
+            p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+            p.add_argument("--speed", type=float, default=1.0)
+        if name == "ground-station":
+            p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
+        p.set_defaults(func=cmd_process, process=name)
+
+    p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
+    zconfig.add_zenoh_args(p)
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("table1", help="the paper's Table 1 (convergence time)")
     p.add_argument("--out", required=True)

@@ -163,7 +163,8 @@ def _tuplify(value):
 
 
 def _positive(name: str, value) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            or value <= 0):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
@@ -176,7 +177,8 @@ def validate(s: Scenario) -> None:
     p, e = s.physics, s.estimation
     for name in ("ts", "w0", "mic_radius"):
         _positive(f"physics.{name}", getattr(p, name))
-    if not isinstance(p.control_period_ms, int) or p.control_period_ms < 1:
+    if (isinstance(p.control_period_ms, bool) or not isinstance(p.control_period_ms, int)
+            or p.control_period_ms < 1):
         raise ValueError("physics.control_period_ms must be a positive integer")
     if abs(p.steps_per_period * p.ts - p.control_period_ms * 1e-3) > 1e-12:
         raise ValueError("the control period must be a whole number of physics steps")
@@ -187,7 +189,10 @@ def validate(s: Scenario) -> None:
     for name in ("c", "kp", "kd", "kp_f", "kd_f", "brake_gain"):
         _positive(f"control.{name}", getattr(s.control, name))
     m = s.multi
-    if not isinstance(m.n_agents, int) or not 1 <= m.n_agents <= 1024:
+    if isinstance(m.max_areas, bool) or not isinstance(m.max_areas, int) or m.max_areas < 16:
+        raise ValueError("multi.max_areas must be an integer of at least 16")
+    if (isinstance(m.n_agents, bool) or not isinstance(m.n_agents, int)
+            or not 1 <= m.n_agents <= 1024):
         raise ValueError("multi.n_agents must be an integer in 1..1024")
     if not isinstance(m.n_targets, int) or not 0 <= m.n_targets <= 1000:
         raise ValueError("multi.n_targets must be an integer in 0..1000")
@@ -203,6 +208,10 @@ def validate(s: Scenario) -> None:
         _positive(f"single.{name}", getattr(g, name))
     if len(g.starts) != 4 or len(g.target) != 2:
         raise ValueError("single.starts must hold 4 positions and single.target one")
+    if sorted(g.leaders) != [0, 2]:
+        raise ValueError("single.leaders must be (0, 2): agents 1 and 3 lead the square")
+    if not isinstance(s.seed, int) or isinstance(s.seed, bool):
+        raise ValueError("seed must be an integer")
 
 
 def paper_single(sigma_d2: float = 0.01, k_theta: float = 100.0, seed: int = 0,

@@ -402,13 +402,6 @@ def test_agent_measurement_arbitrary_readings():
     assert th == pytest.approx(math.pi / 3, abs=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "core bug: agent_measurement breaks ties in I_max/I_min by the lowest mic index. Within ~1 m "
-    "of a source several mics read the same clamped intensity W0/(4π), so p(I_max) is the "
-    "lowest-index clamped mic, not the one facing the source: e.g. source 1.0 m away at 200°, "
-    "mics 3, 4, 5 (120°, 180°, 240°) all clamp, mic 3 wins, θ = 150° (50° off, beyond the six-mic "
-    "±π/6) while s = 0.14 > μ_s,thresh, so the explorer steps the wrong way; at 0.96 m the error "
-    "reaches ~89°. Averaging the positions of tied mics would keep θ within π/6."))
 @pytest.mark.parametrize("dist", [0.97, 1.0, 1.01])
 def test_agent_doa_within_sector_near_the_clamp(dist):
     off = mic_offsets(R_MIC)

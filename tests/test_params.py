@@ -151,12 +151,6 @@ def test_sections_are_frozen():
     assert hash(Control()) == hash(Control()) and SingleSource() == SingleSource()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "core bug (validation gap): params.validate accepts values no run can use: booleans pass as "
-    "numbers (isinstance(True, int)), so a TOML/JSON `true` becomes 1; single.leaders is not "
-    "checked against the 4 agents (an id ≥ 4 silently leaves agent 3 a follower and one leader "
-    "missing); multi.max_areas ≤ 0 is accepted and only fails at the first detection inside the "
-    "compiled loop ('explored-area replica is full')."))
 @pytest.mark.parametrize("section,changes", [
     ("estimation", {"sigma_d2": True}),
     ("physics", {"control_period_ms": True}),

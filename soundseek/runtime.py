@@ -1,0 +1,216 @@
+"""One node per OS process over Zenoh: the loops of the world, an agent and the ground station.
+
+Each loop is single-threaded: it pulls deliveries from its bus inbox, hands them to its node
+(:func:`soundseek.shell.dispatch`) and publishes what the node returns. Membership comes from
+liveliness tokens ``<prefix>/alive/<role>/<id>/<pid>``; a token is declared after the node's
+subscriptions, so "alive" also means "ready to receive".
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import time
+from typing import Optional
+
+from soundseek import wire
+from soundseek.bus import ALIVE, GONE, PUT
+from soundseek.shell import Rejections, dispatch
+
+log = logging.getLogger("soundseek")
+
+
+class Stop:
+    """Set by SIGINT/SIGTERM: loops finish their current step and close cleanly."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._set)
+
+    def _set(self, *_a) -> None:
+        self.flag = True
+
+
+def token_key(run: str, role: str, ident) -> str:
+    return wire.key_alive(run, role, f"{ident}/{os.getpid()}")
+
+
+def parse_token(run: str, key: str) -> Optional[tuple]:
+    """(role, id) of a liveliness key of this run."""
+    p = wire.prefix(run) + "/alive/"
+    if not key.startswith(p):
+        return None
+    parts = key[len(p):].split("/")
+    if len(parts) != 3:
+        return None
+    role, ident = parts[0], parts[1]
+    if role == "agent":
+        if not ident.isdigit():
+            return None
+        return role, int(ident)
+    return role, ident
+
+
+class Members:
+    """Who is alive, from liveliness events (several tokens per id count once)."""
+
+    def __init__(self, run: str) -> None:
+        self.run = run
+        self.tokens: dict = {}
+
+    def event(self, delivery) -> Optional[tuple]:
+        """Apply an ALIVE/GONE delivery; returns (role, id, now_alive) when membership changed."""
+        info = parse_token(self.run, delivery.key)
+        if info is None:
+            return None
+        before = self.alive(*info)
+        keys = self.tokens.setdefault(info, set())
+        if delivery.kind == ALIVE:
+            keys.add(delivery.key)
+        else:
+            keys.discard(delivery.key)
+        after = self.alive(*info)
+        return (info[0], info[1], after) if after != before else None
+
+    def alive(self, role, ident) -> bool:
+        return bool(self.tokens.get((role, ident)))
+
+    def agents(self) -> set:
+        return {i for (r, i), keys in self.tokens.items() if r == "agent" and keys}
+
+
+def _publish(bus, out) -> None:
+    for key, payload in out:
+        bus.publish(key, payload)
+
+
+def linger_until_gs_gone(bus, members: Members, stop: Stop, timeout: float = 30.0) -> None:
+    """Keep the session (and its last messages) up until the ground station has finished."""
+    deadline = time.monotonic() + timeout
+    while members.alive("gs", "0") and time.monotonic() < deadline and not stop.flag:
+        d = bus.recv(0.05)
+        if d is not None and d.kind in (ALIVE, GONE):
+            members.event(d)
+
+
+# ------------------------------------------------------------------ world
+def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: float = 5.0,
+               stop: Optional[Stop] = None, wait_for_gs: bool = True) -> int:
+    """Wait for the agents (and the ground station), then run the lockstep clock to the end."""
+    stop = stop or Stop()
+    members = Members(run)
+    for key in ([wire.prefix(run) + "/agent/*/cmd"]):
+        bus.subscribe(key)
+    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.declare_token(token_key(run, "world", "0"))
+    expected = set(range(node.n))
+    t0 = time.monotonic()
+    while not stop.flag:
+        if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
+            break
+        if time.monotonic() - t0 > join_timeout:
+            missing = sorted(expected - members.agents())
+            what = [f"agent {a}" for a in missing]
+            if wait_for_gs and not members.alive("gs", "0"):
+                what.append("the ground station")
+            print(f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
+                  f"{', '.join(what)}", file=sys.stderr)
+            return 2
+        d = bus.recv(0.1)
+        if d is not None and d.kind in (ALIVE, GONE):
+            members.event(d)
+    rej = Rejections("world")
+    _publish(bus, node.start())
+    tick_started = time.monotonic()
+    last_tick = node.tick
+    while not node.done and not stop.flag:
+        d = bus.recv(0.05)
+        if d is not None:
+            if d.kind == PUT:
+                _publish(bus, dispatch(node, run, d, rej))
+            else:
+                change = members.event(d)
+                if change and change[0] == "agent":
+                    _, agent, alive = change
+                    if alive:
+                        node.set_live(agent)
+                        log.warning("agent %d joined at t=%.3f s", agent, node.time)
+                    else:
+                        log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
+                        _publish(bus, node.set_silent(agent))
+        if node.tick != last_tick:
+            last_tick = node.tick
+            tick_started = time.monotonic()
+        elif time.monotonic() - tick_started > deadline and not node.done:
+            late = sorted(a for a in node.live if a not in node.cmds)
+            for a in late:
+                log.warning("agent %d missed the deadline of tick %d: braking it", a, node.tick)
+                _publish(bus, node.set_silent(a))
+            tick_started = time.monotonic()
+    if node.done:
+        linger_until_gs_gone(bus, members, stop)
+    return 0 if node.done else 1
+
+
+# ------------------------------------------------------------------ agent
+def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
+    stop = stop or Stop()
+    members = Members(run)
+    for key in node.subscriptions():
+        bus.subscribe(key)
+    if node.role == "explorer":
+        bus.serve(wire.key_map_query(run, node.id), lambda _k: node.replica_snapshot())
+        # a (re)joining agent starts from the map its peers already have
+        for _key, payload in bus.query(wire.prefix(run) + "/map/replica/*", timeout=1.0):
+            try:
+                msg = wire.decode(payload, "map")
+            except wire.WireError as exc:
+                log.warning("agent %d: bad map snapshot: %s", node.id, exc)
+                continue
+            node.replica.merge_rows(msg["areas"], msg["growths"])
+    bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
+    bus.declare_token(token_key(run, "agent", node.id))
+    rej = Rejections(f"agent {node.id}")
+    while not node.done and not stop.flag:
+        d = bus.recv(0.2)
+        if d is None:
+            continue
+        if d.kind == PUT:
+            _publish(bus, dispatch(node, run, d, rej))
+        else:
+            members.event(d)
+    if node.done:
+        linger_until_gs_gone(bus, members, stop)
+    return 0 if node.done else 1
+
+
+# ------------------------------------------------------------------ ground station
+def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
+                        end_timeout: float = 10.0) -> int:
+    stop = stop or Stop()
+    members = Members(run)
+    for key in gs.subscriptions():
+        bus.subscribe(key)
+    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.declare_token(token_key(run, "gs", "0"))
+    ended_at = None
+    while not gs.done and not stop.flag:
+        d = bus.recv(0.1)
+        if d is not None:
+            if d.kind == PUT:
+                gs.handle_raw(d.key, d.payload)
+            else:
+                change = members.event(d)
+                if change and change[0] == "agent" and not change[2]:
+                    gs.agent_lost(change[1])
+        if gs.end is not None and not gs.done:
+            ended_at = ended_at or time.monotonic()
+            if time.monotonic() - ended_at > end_timeout:
+                log.warning("ground station: finals missing from agents %s; finishing",
+                            sorted(gs.expected_finals() - set(gs.finals)))
+                gs.finish(incomplete=True)
+    if not gs.done and gs.recorder is not None:
+        gs.recorder.close()          # interrupted: finalise the log with what came
+    return 0 if gs.done else 1
