@@ -1,0 +1,151 @@
+"""``soundseek run --bus zenoh``: a whole run as separate OS processes on this machine.
+
+It starts a Zenoh router on a free loopback port (plus any ``--listen`` endpoints, so outside
+clients can join), then the ground station, every agent and the world as clients of it, waits for
+the run to end and returns the ground station's summary. Ctrl-C or SIGTERM stops every process it
+started (by pid), the ground station last so that the log is complete. Each process writes its
+output to ``DIR/logs/<name>.log``.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from soundseek import zconfig
+
+
+class Launch:
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.logs = out / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs: dict = {}
+
+    def start(self, name: str, argv: list) -> subprocess.Popen:
+        fh = open(self.logs / f"{name}.log", "wb")
+        proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", *argv], stdout=fh,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        fh.close()
+        self.procs[name] = proc
+        return proc
+
+    def stop(self, names=None, grace: float = 5.0) -> None:
+        """SIGTERM the named processes (all by default), then SIGKILL what is left."""
+        names = list(self.procs) if names is None else names
+        for n in names:
+            p = self.procs.get(n)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for n in names:
+            p = self.procs.get(n)
+            if p is None:
+                continue
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        try:
+            text = (self.logs / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def wait_port(endpoint: str, timeout: float = 10.0) -> None:
+    """Wait until something accepts TCP connections on ``tcp/HOST:PORT``."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the router did not open {endpoint} within {timeout} s")
+            time.sleep(0.02)
+
+
+def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
+    return ["--scenario-file", str(scenario_file), "--run", run, "--mode", "client",
+            "--connect", endpoint]
+
+
+def run_distributed(s, args, out: Path, progress=None):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenario_file = out / "scenario.json"
+    scenario_file.write_text(json.dumps(s.to_dict(), indent=1))
+    summary_path = out / "summary.json"
+    if summary_path.exists():
+        summary_path.unlink()
+    endpoint = zconfig.free_tcp_endpoint()
+    launch = Launch(out)
+    interrupted = []
+
+    def on_signal(signum, _frame):
+        interrupted.append(signum)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        router_argv = ["router", "--listen", endpoint]
+        for extra in getattr(args, "listen", None) or []:
+            router_argv += ["--listen", extra]
+        launch.start("router", router_argv)
+        wait_port(endpoint)
+        common = scenario_args(scenario_file, args.run, endpoint)
+        launch.start("ground_station", ["ground-station", *common, "--out", str(out)])
+        for a in range(s.n_agents):
+            launch.start(f"agent{a}", ["agent", *common, "--id", str(a)])
+        world_argv = ["world", *common, "--clock", args.clock, "--speed", str(args.speed),
+                      "--deadline", str(getattr(args, "deadline", 5.0))]
+        world = launch.start("world", world_argv)
+        gs = launch.procs["ground_station"]
+        while not interrupted:
+            if gs.poll() is not None:
+                break
+            if world.poll() not in (None, 0):
+                print(f"soundseek run: the world process failed:\n{launch.tail('world')}",
+                      file=sys.stderr)
+                break
+            for name, p in launch.procs.items():
+                if name.startswith("agent") and p.poll() not in (None, 0):
+                    print(f"soundseek run: {name} exited with {p.returncode}:\n"
+                          f"{launch.tail(name)}", file=sys.stderr)
+                    interrupted.append("agent failed")
+                    break
+            time.sleep(0.05)
+        # orderly shutdown: the world and agents first, the ground station (the log) last
+        others = [n for n in launch.procs if n not in ("ground_station", "router")]
+        if interrupted:
+            launch.stop(others)
+            launch.stop(["ground_station"])
+        else:
+            for n in others:
+                try:
+                    launch.procs[n].wait(15.0)
+                except subprocess.TimeoutExpired:
+                    launch.stop([n])
+        launch.stop(["router"])
+    finally:
+        launch.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if interrupted:
+        print("soundseek run: interrupted; every process stopped", file=sys.stderr)
+    if not summary_path.exists():
+        print("soundseek run: no summary was written; see the logs in "
+              f"{launch.logs}:\n{launch.tail('ground_station')}", file=sys.stderr)
+        return None
+    return json.loads(summary_path.read_text())
+
+
+
