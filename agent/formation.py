@@ -75,9 +75,12 @@ def formation_tick(f, intens, pos, valid, m, z, eps, npos, sigma, sigma2, k_thet
 
 @kernel
 def formation_coast(f, pos, valid, m):
-    """The common tick: moving with no switch due (True then; nothing else to do)."""
+    """The common tick: moving with no switch due (True then; nothing else to do).
+
+    Without the current reading of every member (one is lost) the formation stops to listen.
+    """
     f[F_JUST] = 0.0
-    return f[F_MODE] == MOVEMENT and not (valid[m - 1] and formation_switch_due(f, pos[m - 1]))
+    return f[F_MODE] == MOVEMENT and valid[m - 1] and not formation_switch_due(f, pos[m - 1])
 
 
 @kernel
@@ -85,7 +88,7 @@ def formation_listen(f, intens, pos, valid, m, z, eps, npos, sigma, sigma2, k_th
                      p_thresh, k_thresh):
     """The listening part of a tick (entered on a movement→listening switch or while listening)."""
     start = 0
-    if f[F_MODE] == MOVEMENT:          # the switch is due: this reading starts the phase
+    if f[F_MODE] == MOVEMENT:          # the switch is due (or a member is lost): listen now
         f[F_MODE] = LISTENING
         f[F_JUST] = TO_LISTENING
         f[F_SWITCHES] += 1.0

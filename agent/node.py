@@ -14,10 +14,11 @@ import math
 import numpy as np
 
 from agent.control import bearing_command
-from agent.exploration import (E_EVENT, E_EVENT_ROW, E_MODE, E_MU, E_MX, E_MY, E_P, E_SWITCHES,
-                               E_DETS, E_JUST, EVENT_GROWTH, EVENT_NEW, Replica, explorer_params,
-                               explorer_tick, new_explorer_state)
-from agent.formation import (F_JUST, F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
+from agent.exploration import (A_CREATOR, A_SEQ, E_DETS, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_MODE,
+                               E_MU, E_MX, E_MY, E_P, E_SWITCHES, EVENT_GROWTH, EVENT_NEW, G_GROWER,
+                               G_GSEQ, Replica, explorer_params, explorer_tick,
+                               new_explorer_state)
+from agent.formation import (F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
                              leader_command, new_formation_state, new_leader_state)
 from agent.measurement import EscapeStream, NoiseStream, mean_intensity
 from soundseek import wire
@@ -63,6 +64,7 @@ class AgentNode:
             self.bd = setup.desired_bearings(starts)[ident]
             self.members = list(range(4))
             self.readings: dict = {}      # tick -> {agent: (intens, track)}
+            self.lost: set = set()         # members whose liveliness token went away
             if self.role == "leader":
                 self.f = new_formation_state()
                 self.lead = new_leader_state(start)[None, :].copy()
@@ -145,19 +147,55 @@ class AgentNode:
         if self.id not in got:
             out += self._reading(sense)
             got[self.id] = {"intens": self._own_intens, "track": sense["track"]}
-        if all(a in got for a in sense["live"] if a in self.members):
+        if all(a in got for a in sense["live"] if a in self.members and a not in self.lost):
             self.pending_sense = None
             out += self._leader_tick(sense, got)
             self.readings = {t: r for t, r in self.readings.items() if t > k}
         return out
 
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """A formation member's liveliness changed: stop (or resume) waiting for its readings."""
+        if self.role != "leader" or agent == self.id:
+            return []
+        if alive:
+            self.lost.discard(agent)
+            return []
+        self.lost.add(agent)
+        return self._try_tick()
+
     def _rejoin(self, sense: dict) -> None:
-        """A restarted agent joins a run in progress: it starts listening where it stands."""
+        """A restarted agent joins a run in progress: it starts listening where it stands.
+
+        An explorer has merged its peers' replicas (queried before it joined), so it is caught up
+        with their map changes so far, and it numbers its own new map entries after the ones
+        it made in its earlier life. A leader has adopted the formation state of the other leader
+        (see :meth:`adopt_formation`) and restarts its reference where it stands.
+        """
         p = sense["p"]
         if self.role == "explorer":
             self.e = new_explorer_state(p, self.id)[None, :].copy()
+            r = self.replica
+            own = [a[A_SEQ] for a in r.area_rows() if a[A_CREATOR] == self.id]
+            own += [g[G_GSEQ] for g in r.growth_rows() if g[G_GROWER] == self.id]
+            self.e[0, E_MAPSEQ] = max(own) + 1.0 if own else 0.0
+            for peer, seq in sense.get("map_seq") or []:
+                self.peer_seen[peer] = max(self.peer_seen.get(peer, 0), seq)
         elif self.role == "leader":
             self.lead = new_leader_state(p)[None, :].copy()
+
+    def formation_snapshot(self) -> bytes:
+        """The formation's estimate, mode and noise position (answers a rejoining leader)."""
+        return wire.encode("fstate", self.id, 0, max(self._time(max(self.tick, 0)), 0.0),
+                           tick=self.tick, f=[float(x) for x in self.f],
+                           consumed=int(self.noise.consumed))
+
+    def adopt_formation(self, msg: dict) -> None:
+        """Take over the other leader's formation state (a restarted leader)."""
+        self.f[:] = msg["f"]
+        self.noise = NoiseStream(np.random.SeedSequence(
+            self.s.seed, spawn_key=(setup.STREAM_NOISE, setup.FORMATION_STREAM)),
+            self.s.estimation.doa_noise, self.s.estimation.k_theta)
+        self.noise.skip(msg["consumed"])
 
     # -------------------------------------------------------------- formation
     def _reading(self, sense: dict) -> list:

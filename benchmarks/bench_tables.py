@@ -6,8 +6,9 @@ In one run it
 
 1. compiles the numba kernels from scratch in a subprocess with an empty cache (the one-off
    compile time), then warms this process's cache with one tiny run of each scenario;
-2. measures the plain-Python loop of ``benchmarks/naive.py`` (median of ``--reps`` runs of
-   ``--steps`` steps each): the formation in a listening window and in a moving window (which
+2. measures the plain-Python loop of ``benchmarks/naive.py`` (median CPU time per step of
+   ``--reps`` runs of ``--steps`` steps each; CPU rather than wall time, so that other processes
+   holding the core do not inflate it; the wall medians are printed too): the formation in a listening window and in a moving window (which
    give its cost per listening tick and per moving tick), and the four explorers for each
    number of targets;
 3. runs the project's full Table 1 (15 cells, time limit 2e4 s) and Table 2 (6 × 10 runs) with
@@ -21,7 +22,10 @@ In one run it
    CPU) and whether the 10× goal is met, and a markdown table of the same.
 
 ``--quick`` runs 2 cells and 6 runs (smoke test). The naive loop is single-threaded, so its
-projected time is CPU seconds and equally its wall time on one core.
+projected time is CPU seconds and equally its wall time on one idle core; the wall ratio compares
+it with the project's wall time on all cores (so it depends on the core count and on the load of
+the machine), the CPU ratio is the like-for-like per-core speed-up. The goal is met when both
+ratios are at least 10.
 """
 from __future__ import annotations
 
@@ -98,10 +102,14 @@ def warm_cache() -> float:
 # ---------------------------------------------------------------------------------------------
 
 def _median_run(fn, reps: int, steps: int) -> dict:
+    """Median cost per step over ``reps`` runs, in CPU time of this process (the naive loop is
+    single-threaded; CPU time does not count the time other processes hold the core)."""
     runs = [fn(seed, steps) for seed in range(reps)]
-    per = [r["wall"] / r["steps"] for r in runs]
+    per = [r["cpu"] / r["steps"] for r in runs]
+    wall = [r["wall"] / r["steps"] for r in runs]
     return {"us_per_step": statistics.median(per) * 1e6,
-            "us_per_step_all": [p * 1e6 for p in per], "runs": runs}
+            "us_per_step_all": [p * 1e6 for p in per],
+            "wall_us_per_step": statistics.median(wall) * 1e6, "runs": runs}
 
 
 def naive_costs(reps: int, steps: int, targets) -> dict:
@@ -117,12 +125,15 @@ def naive_costs(reps: int, steps: int, targets) -> dict:
            "formation_move_window_us": move["us_per_step"],
            "formation_move_window_listen_ticks": lt,
            "formation_listen_all": listen["us_per_step_all"],
-           "formation_move_all": move["us_per_step_all"], "explorers_us": {},
+           "formation_move_all": move["us_per_step_all"],
+           "formation_wall_us": [listen["wall_us_per_step"], move["wall_us_per_step"]],
+           "explorers_us": {}, "explorers_wall_us": {},
            "explorers_all": {}, "explorers_listen_fraction": {}}
     for n in targets:
         m = _median_run(lambda seed, k, n=n: naive.naive_multi(n, seed, k), reps, steps)
         out["explorers_us"][n] = m["us_per_step"]
         out["explorers_all"][n] = m["us_per_step_all"]
+        out["explorers_wall_us"][n] = m["wall_us_per_step"]
         out["explorers_listen_fraction"][n] = statistics.mean(
             r["listen_agent_ticks"] / (4 * r["steps"]) for r in m["runs"])
     return out
@@ -138,8 +149,8 @@ def naive_golden() -> dict:
 def naive_full_explorers(n: int = 5) -> dict:
     """One full 1000 s naive explorers run (checks that the windows' cost holds over a run)."""
     r = naive.naive_multi(n, 0)
-    return {"n_targets": n, "steps": r["steps"], "wall": r["wall"],
-            "us_per_step": r["wall"] / r["steps"] * 1e6, "located": r["located"],
+    return {"n_targets": n, "steps": r["steps"], "wall": r["wall"], "cpu": r["cpu"],
+            "us_per_step": r["cpu"] / r["steps"] * 1e6, "located": r["located"],
             "listen_fraction": r["listen_agent_ticks"] / (4 * r["steps"])}
 
 
@@ -219,29 +230,34 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     nc = naive_costs(args.reps, steps, targets)
     res["naive"] = nc
-    print(f"naive loop ({args.reps} × {steps} steps, median; {time.perf_counter() - t:.1f} s):",
+    print(f"naive loop ({args.reps} × {steps} steps, median CPU time per step; "
+          f"{time.perf_counter() - t:.1f} s):",
           flush=True)
-    print(f"  formation listening tick  {nc['formation_listen_us']:8.2f} µs/step", flush=True)
+    print(f"  formation listening tick  {nc['formation_listen_us']:8.2f} µs/step "
+          f"(wall: {nc['formation_wall_us'][0]:.2f})", flush=True)
     print(f"  formation moving tick     {nc['formation_move_us']:8.2f} µs/step "
           f"(window from the start: {nc['formation_move_window_us']:.2f} µs/step, "
-          f"{nc['formation_move_window_listen_ticks']:.0f} listening ticks)")
+          f"{nc['formation_move_window_listen_ticks']:.0f} listening ticks; wall: "
+          f"{nc['formation_wall_us'][1]:.2f})")
     for n in targets:
         print(f"  explorers, {n} targets      {nc['explorers_us'][n]:8.2f} µs/step "
-              f"(listening {100 * nc['explorers_listen_fraction'][n]:.1f} % of agent-ticks)")
+              f"(wall: {nc['explorers_wall_us'][n]:.2f}; listening "
+              f"{100 * nc['explorers_listen_fraction'][n]:.1f} % of agent-ticks)")
 
     t = time.perf_counter()
     gold = naive_golden()
     res["naive_golden"] = gold
     print(f"naive golden cell (σ_d²=0.01, k_θ=100, seed 0): t_s = {gold['t_s']} s, "
-          f"{gold['switches']} switches, {gold['steps']} steps in {gold['wall']:.2f} s "
-          f"({gold['wall'] / gold['steps'] * 1e6:.2f} µs/step)", flush=True)
+          f"{gold['switches']} switches, {gold['steps']} steps in {gold['cpu']:.2f} CPU-s "
+          f"({gold['cpu'] / gold['steps'] * 1e6:.2f} µs/step; wall {gold['wall']:.2f} s)",
+          flush=True)
     pred = (gold["listen_ticks"] * nc["formation_listen_us"]
             + (gold["steps"] - gold["listen_ticks"]) * nc["formation_move_us"]) * 1e-6
-    print(f"  projection check: listening/moving costs predict {pred:.2f} s for it")
+    print(f"  projection check: the listening/moving costs predict {pred:.2f} CPU-s for it")
     if not args.quick:
         full = naive_full_explorers(5)
         res["naive_full_explorers"] = full
-        print(f"naive full explorers run (5 targets, 1000 s): {full['wall']:.2f} s, "
+        print(f"naive full explorers run (5 targets, 1000 s): {full['cpu']:.2f} CPU-s, "
               f"{full['us_per_step']:.2f} µs/step, located {full['located']}, listening "
               f"{100 * full['listen_fraction']:.2f} % of agent-ticks", flush=True)
 

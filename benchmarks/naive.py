@@ -212,11 +212,12 @@ def naive_single(sigma_d2=0.01, k_theta=100.0, seed=0, max_steps=20_000_000,
                  sampler="wrapped-normal", stop_at_convergence=True):
     """Run the single-source formation for at most ``max_steps`` 1 ms steps.
 
-    Returns a dict: ``steps`` done, ``wall`` time [s], ``t_s`` (None if not converged),
+    Returns a dict: ``steps`` done, ``wall`` and ``cpu`` time [s], ``t_s`` (None if not converged),
     ``converged``, ``switches``, ``listen_ticks``, ``phases`` (samples of each completed
     listening phase, as (samples, samples until P ≤ P_thresh)), ``final_distance``.
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     rng = random.Random(seed)
     sources = [TARGET]
     pos = [list(p) for p in STARTS]
@@ -302,8 +303,9 @@ def naive_single(sigma_d2=0.01, k_theta=100.0, seed=0, max_steps=20_000_000,
                 ref_p[a][1] += ref_v[a][1] * TS
         step += 1
     cx, cy = centroid(pos)
-    return {"steps": step, "wall": time.perf_counter() - t0, "t_s": t_s, "converged": converged,
-            "switches": switches, "listen_ticks": listen_ticks, "phases": phases,
+    return {"steps": step, "wall": time.perf_counter() - t0, "cpu": time.process_time() - c0,
+            "t_s": t_s, "converged": converged, "switches": switches,
+            "listen_ticks": listen_ticks, "phases": phases,
             "final_distance": math.hypot(cx - TARGET[0], cy - TARGET[1]),
             "sim_time": step * TS}
 
@@ -337,10 +339,11 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
                 sigma_d2=0.01, k_theta=100.0):
     """Run the four explorers for at most ``max_steps`` steps (default: the 1000 s run).
 
-    Returns a dict: ``steps``, ``wall`` [s], ``located``, ``detections``, ``areas``,
+    Returns a dict: ``steps``, ``wall`` and ``cpu`` time [s], ``located``, ``detections``, ``areas``,
     ``targets``, ``switches``, ``listen_agent_ticks``.
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if max_steps is None:
         max_steps = int(round(MULTI_DURATION / TS))
     rng = random.Random(seed)
@@ -419,9 +422,9 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
         step += 1
     located = sum(1 for tx, ty in targets
                   if any(math.hypot(tx - dx, ty - dy) <= R_TT for dx, dy in detections))
-    return {"steps": step, "wall": time.perf_counter() - t0, "located": located,
-            "detections": detections, "areas": areas, "targets": targets, "switches": switches,
-            "listen_agent_ticks": listen_agent_ticks, "sim_time": step * TS}
+    return {"steps": step, "wall": time.perf_counter() - t0, "cpu": time.process_time() - c0,
+            "located": located, "detections": detections, "areas": areas, "targets": targets,
+            "switches": switches, "listen_agent_ticks": listen_agent_ticks, "sim_time": step * TS}
 
 
 if __name__ == "__main__":  # pragma: no cover - manual use

@@ -164,7 +164,7 @@ def cmd_process(args) -> int:
     with ZenohBus(config) as bus:
         if args.process == "world":
             from world.node import WorldNode
-            node = WorldNode(s, args.run)
+            node = WorldNode(s, args.run, realtime=args.clock == "realtime")
             if args.clock == "realtime":
                 return runtime.world_loop_realtime(bus, node, args.run, speed=args.speed,
                                                    join_timeout=args.join_timeout, stop=stop,

@@ -101,26 +101,11 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
     """Wait for the agents (and the ground station), then run the lockstep clock to the end."""
     stop = stop or Stop()
     members = Members(run)
-    for key in ([wire.prefix(run) + "/agent/*/cmd"]):
-        bus.subscribe(key)
+    bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
     bus.watch_alive(wire.prefix(run) + "/alive/**")
     bus.declare_token(token_key(run, "world", "0"))
-    expected = set(range(node.n))
-    t0 = time.monotonic()
-    while not stop.flag:
-        if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
-            break
-        if time.monotonic() - t0 > join_timeout:
-            missing = sorted(expected - members.agents())
-            what = [f"agent {a}" for a in missing]
-            if wait_for_gs and not members.alive("gs", "0"):
-                what.append("the ground station")
-            print(f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
-                  f"{', '.join(what)}", file=sys.stderr)
-            return 2
-        d = bus.recv(0.1)
-        if d is not None and d.kind in (ALIVE, GONE):
-            members.event(d)
+    if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+        return 2
     rej = Rejections("world")
     _publish(bus, node.start())
     tick_started = time.monotonic()
@@ -131,15 +116,7 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej))
             else:
-                change = members.event(d)
-                if change and change[0] == "agent":
-                    _, agent, alive = change
-                    if alive:
-                        node.set_live(agent)
-                        log.warning("agent %d joined at t=%.3f s", agent, node.time)
-                    else:
-                        log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
-                        _publish(bus, node.set_silent(agent))
+                _membership(bus, node, members, d)
         if node.tick != last_tick:
             last_tick = node.tick
             tick_started = time.monotonic()
@@ -149,6 +126,74 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
                 log.warning("agent %d missed the deadline of tick %d: braking it", a, node.tick)
                 _publish(bus, node.set_silent(a))
             tick_started = time.monotonic()
+    if node.done:
+        linger_until_gs_gone(bus, members, stop)
+    return 0 if node.done else 1
+
+
+def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -> bool:
+    expected = set(range(node.n))
+    t0 = time.monotonic()
+    while not stop.flag:
+        if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
+            return True
+        if time.monotonic() - t0 > join_timeout:
+            missing = sorted(expected - members.agents())
+            what = [f"agent {a}" for a in missing]
+            if wait_for_gs and not members.alive("gs", "0"):
+                what.append("the ground station")
+            print(f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
+                  f"{', '.join(what)}", file=sys.stderr)
+            return False
+        d = bus.recv(0.1)
+        if d is not None and d.kind in (ALIVE, GONE):
+            members.event(d)
+    return False
+
+
+def _membership(bus, node, members, d) -> None:
+    change = members.event(d)
+    if change and change[0] == "agent":
+        _, agent, alive = change
+        if alive:
+            node.set_live(agent)
+            log.warning("agent %d joined at t=%.3f s", agent, node.time)
+        else:
+            log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
+            _publish(bus, node.set_silent(agent))
+
+
+def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout: float = 30.0,
+                        stop: Optional[Stop] = None, wait_for_gs: bool = True) -> int:
+    """The world on the wall clock, ``speed`` times faster than real time; late commands are
+    held, stale ones replaced by the failsafe (see WorldNode.advance_realtime)."""
+    if not speed > 0:
+        raise ValueError("--speed must be positive")
+    stop = stop or Stop()
+    members = Members(run)
+    bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
+    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.declare_token(token_key(run, "world", "0"))
+    if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+        return 2
+    rej = Rejections("world")
+    period = node.spp * node.s.physics.ts / speed
+    _publish(bus, node.start())
+    t0 = time.monotonic()
+    start_tick = node.tick
+    while not node.done and not stop.flag:
+        due = t0 + (node.tick + 1 - start_tick) * period
+        now = time.monotonic()
+        if now >= due:
+            _publish(bus, node.advance_realtime())
+            continue
+        d = bus.recv(min(0.05, due - now))
+        if d is None:
+            continue
+        if d.kind == PUT:
+            _publish(bus, dispatch(node, run, d, rej))
+        else:
+            _membership(bus, node, members, d)
     if node.done:
         linger_until_gs_gone(bus, members, stop)
     return 0 if node.done else 1
@@ -170,7 +215,21 @@ def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
                 log.warning("agent %d: bad map snapshot: %s", node.id, exc)
                 continue
             node.replica.merge_rows(msg["areas"], msg["growths"])
+    if node.role == "leader":
+        bus.serve(wire.key_formation_state(run, node.id), lambda _k: node.formation_snapshot())
+        others = [wire.key_formation_state(run, a) for a in node.s.single.leaders if a != node.id]
+        for key in others:
+            for _key, payload in bus.query(key, timeout=1.0):
+                try:
+                    msg = wire.decode(payload, "fstate")
+                except wire.WireError as exc:
+                    log.warning("agent %d: bad formation state: %s", node.id, exc)
+                    continue
+                if msg["tick"] >= 0:        # the run is under way: take over its state
+                    node.adopt_formation(msg)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
+    if node.role == "leader":
+        bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
     while not node.done and not stop.flag:
@@ -180,7 +239,9 @@ def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
         if d.kind == PUT:
             _publish(bus, dispatch(node, run, d, rej))
         else:
-            members.event(d)
+            change = members.event(d)
+            if change and change[0] == "agent":
+                _publish(bus, node.member_changed(change[1], change[2]))
     if node.done:
         linger_until_gs_gone(bus, members, stop)
     return 0 if node.done else 1

@@ -78,6 +78,11 @@ def key_map_query(run: str, agent: int) -> str:
     return f"{prefix(run)}/map/replica/{agent}"
 
 
+def key_formation_state(run: str, agent: int) -> str:
+    """Where a formation leader answers queries for the formation's estimate and mode."""
+    return f"{prefix(run)}/formation/state/{agent}"
+
+
 def key_alive(run: str, role: str, ident: str = "") -> str:
     return f"{prefix(run)}/alive/{role}" + (f"/{ident}" if ident else "")
 
@@ -259,14 +264,21 @@ SCHEMAS: dict = {
     "world_end": {"tick": _int, "bodies": _rows((4,)),
                   "metrics": lambda v: _dict(v), "reason": _str,
                   "sources": _rows((2,), maxlen=10000)},
-    "final": {"tick": _int, "state": lambda v: _list(v, lambda x: _num_or_inf(x)
-                                                     if isinstance(x, float) and x == math.inf
-                                                     else _num(x), 10000),
+    "final": {"tick": _int, "state": lambda v: _list(v, _real, 10000),
               "areas": _rows((5,), maxlen=MAX_AREAS),
               "growths": _rows((6,), maxlen=MAX_AREAS)},
     "log": {"level": lambda v: _int(v, 0, 5), "text": _str},
+    "fstate": {"tick": lambda v: _int(v, -1),
+               "f": lambda v: _list(v, _real, 64), "consumed": _int},
 }
 _OPTIONAL: dict = {"sense": {"rel", "map_seq"}, "cmd": {"fmode"}, "final": {"areas", "growths"}}
+
+
+def _real(v) -> float:
+    """A finite number, or +inf (a variance right after a reset)."""
+    if isinstance(v, float) and v == math.inf:
+        return v
+    return _num(v)
 
 
 def _dict(v) -> dict:

@@ -28,9 +28,11 @@ def log_every(s: Scenario) -> int:
 
 
 class WorldNode:
-    def __init__(self, scenario: Scenario, run: str) -> None:
+    def __init__(self, scenario: Scenario, run: str, realtime: bool = False,
+                 stale_s: float = 0.5) -> None:
         self.s = scenario
         self.run = run
+        self.realtime = realtime
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.pos = setup.initial_positions(scenario)
@@ -49,9 +51,12 @@ class WorldNode:
         self.every = log_every(scenario)
         self.cmds: dict = {}
         self.live = set(range(self.n))
+        self.joining: set = set()
         self.modes: list = [None] * self.n
         self.map_seq = [0] * self.n
         self.tracker = new_tracker()
+        self.latest: dict = {}          # realtime: the newest command of each agent
+        self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
         self.silent_events: list = []
@@ -93,7 +98,14 @@ class WorldNode:
             silent=sorted(set(range(self.n)) - self.live))]
 
     def handle(self, kind: str, sender, msg: dict) -> list:
-        if self.done or kind != "cmd" or msg["tick"] != self.tick:
+        if self.done or kind != "cmd":
+            return []
+        if self.realtime:
+            old = self.latest.get(sender)
+            if sender in self.live and (old is None or msg["tick"] >= old["tick"]):
+                self.latest[sender] = msg
+            return []
+        if msg["tick"] != self.tick:
             return []
         if sender not in self.live:
             # a recovered agent: it rejoins from the next period
@@ -103,19 +115,32 @@ class WorldNode:
             return self._advance()
         return []
 
+    def advance_realtime(self) -> list:
+        """Realtime clock: advance now, holding each agent's newest command (zero-order hold)
+        while it is at most ``stale_ticks`` old; older or missing commands get the failsafe."""
+        self.cmds = {}
+        for a in self.live:
+            cmd = self.latest.get(a)
+            if cmd is not None and self.tick - cmd["tick"] <= self.stale_ticks:
+                self.cmds[a] = cmd
+        return self._advance()
+
     def set_silent(self, agent: int) -> list:
         """Declare an agent silent (lost): it is braked from now on; may unblock the tick."""
+        self.joining.discard(agent)
         if agent in self.live:
             self.live.discard(agent)
             self.silent_events.append((self.time, agent, "lost"))
-            if not self.done and self.live and all(a in self.cmds for a in self.live):
+            self.latest.pop(agent, None)
+            if (not self.realtime and not self.done and self.live
+                    and all(a in self.cmds for a in self.live)):
                 return self._advance()
         return []
 
     def set_live(self, agent: int) -> None:
+        """An agent (re)joined: it gets sensing, and is waited for, from the next period on."""
         if 0 <= agent < self.n and agent not in self.live:
-            self.live.add(agent)
-            self.silent_events.append((self.time, agent, "joined"))
+            self.joining.add(agent)
 
     # -------------------------------------------------------------- physics
     def _advance(self) -> list:
@@ -149,6 +174,10 @@ class WorldNode:
             self.track[j] = self.pos
         self.m = self.spp
         self.tick += 1
+        for a in sorted(self.joining):
+            self.live.add(a)
+            self.silent_events.append((self.time, a, "joined"))
+        self.joining.clear()
         if self.tick >= self.last_tick:
             return out + self._end("time limit" if s.kind == SINGLE else "duration")
         return out + self._sense()

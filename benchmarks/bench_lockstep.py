@@ -1,0 +1,788 @@
+"""Speed of the distributed lockstep (``soundseek run --bus zenoh``) against the Zenoh floor.
+
+    python benchmarks/bench_lockstep.py [--quick] [--configs 4:10,4:1,16:10,32:10]
+                                        [--rounds 2000] [--ticks 2000] [--no-variants]
+                                        [--no-profile] [--repo DIR] [--json out.json]
+
+In one run it
+
+1. builds, for every configuration (N agents, control period), the real steady-state ``sense``
+   and ``cmd`` payloads (an in-process world and N agents run for a few ticks), so the floor
+   moves the same bytes as the run;
+2. measures the **fan-out round-trip floor**: one publisher process puts one sense-sized payload
+   on each of N keys, N responder processes reply at once with a cmd-sized payload (no decoding,
+   no work: callback -> queue -> main thread -> put, the pattern of ``ZenohBus``), the publisher
+   waits for all N replies; the period of ``--rounds`` back-to-back rounds (median) after a
+   warm-up. Topologies: ``router`` (clients of a Python router on loopback, as ``run --bus zenoh``)
+   and ``peer`` (responders connect straight to the publisher). For the first configuration also
+   ``router+gs`` (a passive process subscribed to ``**``, like the ground station, receiving
+   every sample and doing nothing) and ``peer-ll`` (``transport/unicast/lowlatency``);
+3. runs the **soundseek lockstep** as the launcher does (router, ground station, N agents and the
+   world as ``python -m soundseek.cli`` processes, clients of the router on a free loopback port;
+   the world waits for everyone's liveliness token before tick 0). The world runs inside a thin
+   wrapper that timestamps every tick (``WorldNode._advance``); the period is taken over the
+   steady state (the first 10 % of the ticks are dropped, so start-up, imports and numba cache
+   loads are excluded). Meanwhile the CPU time of every process is sampled from ``/proc`` and
+   reported over the same window (cores used: the machine has ``os.cpu_count()``);
+4. (variants, for the first configuration) the same run with every node in **peer** mode (the
+   router kept only as the rendezvous), with **lowlatency** transport (a json5 ``--config`` for
+   every process), both, and **without the ground station** (``world --no-wait-gs``): each
+   changes only command-line flags, no code;
+5. (profile) runs the first configuration again with the world and agent 0 under cProfile and
+   prints their top functions by own time, grouped into categories;
+6. prints the table ``N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5 at
+   N = 4), the CPU table, the variants and the profile.
+
+``--repo DIR`` runs the lockstep processes from another soundseek tree (e.g. a patched copy under
+/tmp) to measure a change before making it; the floor does not depend on it. All endpoints are
+``tcp/127.0.0.1:<free port>``, multicast scouting is off, every process is started and stopped by
+this script by pid. ``--quick`` is a smoke test (N = 4 only, few rounds, no variants/profile).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import pstats
+import queue
+import signal
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+GOAL = 1.5
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+DEFAULT_CONFIGS = "4:10,4:1,16:10,32:10"
+PFX = "bench"
+
+
+# ====================================================================== helpers
+def free_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def wait_port(endpoint: str, timeout: float = 20.0) -> None:
+    """Wait until the router accepts TCP connections (polls a connect, as the launcher does)."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nothing listens on {endpoint}")
+            time.sleep(0.01)
+
+
+def cpu_seconds(pid: int):
+    """utime + stime of a live process [s], None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "?"
+
+
+class Procs:
+    """Processes started by this script, stopped by pid only; CPU sampled from /proc."""
+
+    def __init__(self, logdir: Path, env: dict, cwd: Path) -> None:
+        self.logdir = logdir
+        self.env = env
+        self.cwd = cwd
+        self.procs: dict = {}
+        self.samples: list = []   # (monotonic, {name: cpu_s})
+
+    def start(self, name: str, argv: list) -> subprocess.Popen:
+        fh = open(self.logdir / f"{name}.log", "wb")
+        p = subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, env=self.env, cwd=str(self.cwd))
+        fh.close()
+        self.procs[name] = p
+        return p
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        self.samples.append((now, {n: cpu_seconds(p.pid) for n, p in self.procs.items()
+                                   if p.poll() is None}))
+
+    def wait(self, names, timeout: float, poll: float = 0.1) -> bool:
+        """Wait for the named processes to exit, sampling CPU meanwhile; False on timeout."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.sample()
+            if all(self.procs[n].poll() is not None for n in names):
+                return True
+            time.sleep(poll)
+        return False
+
+    def failed(self) -> list:
+        return [n for n, p in self.procs.items() if p.poll() not in (None, 0)]
+
+    def stop(self, names=None, grace: float = 5.0) -> None:
+        names = list(self.procs) if names is None else names
+        for n in names:
+            p = self.procs[n]
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for n in names:
+            p = self.procs[n]
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def tail(self, name: str, lines: int = 12) -> str:
+        try:
+            text = (self.logdir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+    def cpu_window(self, t0: float, t1: float) -> dict:
+        """CPU seconds each process used in [t0, t1] (nearest samples inside the window)."""
+        inside = [(t, c) for t, c in self.samples if t0 <= t <= t1]
+        if len(inside) < 2:
+            return {}
+        (ta, ca), (tb, cb) = inside[0], inside[-1]
+        out = {n: cb[n] - ca[n] for n in ca if ca.get(n) is not None and cb.get(n) is not None}
+        out["_wall"] = tb - ta
+        return out
+
+
+def summarise_periods(periods: list) -> dict:
+    s = sorted(periods)
+    n = len(s)
+    return {"n": n, "median_us": statistics.median(s) * 1e6, "mean_us": statistics.fmean(s) * 1e6,
+            "p10_us": s[n // 10] * 1e6, "p90_us": s[(9 * n) // 10] * 1e6,
+            "p99_us": s[min(n - 1, (99 * n) // 100)] * 1e6}
+
+
+# ====================================================================== payloads
+def real_payloads(n: int, period_ms: int, ticks: int = 30) -> tuple:
+    """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
+    from agent.node import AgentNode
+    from soundseek import wire
+    from soundseek.bus import PUT, Delivery
+    from soundseek.params import Scenario
+    from soundseek.shell import Rejections, dispatch
+    from world.node import WorldNode
+
+    s = Scenario().replace(multi__n_agents=n, physics__control_period_ms=period_ms)
+    world = WorldNode(s, "local")
+    agents = [AgentNode(s, "local", i) for i in range(n)]
+    rej = Rejections("bench")
+    out = world.start()
+    sense = cmd = None
+    for _ in range(ticks):
+        cmds = []
+        for key, payload in out:
+            kind = wire.kind_of_key("local", key)
+            if kind and kind[0] == "sense":
+                if kind[1] == 0:
+                    sense = payload
+                for k2, p2 in dispatch(agents[kind[1]], "local", Delivery(PUT, key, payload), rej):
+                    if k2 == wire.key_cmd("local", kind[1]):
+                        cmds.append((k2, p2))
+                        if kind[1] == 0:
+                            cmd = p2
+        out = []
+        for key, payload in cmds:
+            out += dispatch(world, "local", Delivery(PUT, key, payload), rej)
+    return sense, cmd
+
+
+# ====================================================================== floor: child processes
+def _zconf(mode: str, connect=None, listen=None, lowlatency: bool = False, no_listen=False):
+    from soundseek.zconfig import make_config
+    conf = make_config(mode, connect, listen, lowlatency=lowlatency)   # multicast off
+    if connect:
+        conf.insert_json5("connect/timeout_ms", "-1")   # retry until the other side is up
+    if no_listen:
+        conf.insert_json5("listen/endpoints", "[]")
+    return conf
+
+
+def floor_responder(a) -> int:
+    import zenoh
+    conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
+    reply = Path(a.reply).read_bytes()
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    with zenoh.open(conf) as z:
+        z.declare_subscriber(f"{PFX}/sense/{a.id}", lambda s: inbox.put(bytes(s.payload)))
+
+        def on_pub(sample):   # the publisher left: stop
+            if sample.kind == zenoh.SampleKind.DELETE:
+                inbox.put(None)
+        z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True)
+        pub = z.declare_publisher(f"{PFX}/cmd/{a.id}",
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        keep = [z.liveliness().declare_token(f"{PFX}/alive/resp/{a.id}/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+        while True:
+            try:
+                p = inbox.get(timeout=120.0)
+            except queue.Empty:
+                return 3
+            if p is None or p == b"stop":
+                return 0
+            pub.put(p[:8] + reply)
+
+
+def floor_listener(a) -> int:
+    """A passive subscriber of everything (the ground station's transport load, no decoding)."""
+    import zenoh
+    conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    with zenoh.open(conf) as z:
+        z.declare_subscriber(f"{PFX}/**", lambda s: inbox.put(bytes(s.payload)))
+
+        def on_pub(sample):
+            if sample.kind == zenoh.SampleKind.DELETE:
+                inbox.put(None)
+        z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True)
+        keep = [z.liveliness().declare_token(f"{PFX}/alive/gs/0/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+        count = 0
+        while True:
+            try:
+                p = inbox.get(timeout=120.0)
+            except queue.Empty:
+                return 3
+            if p is None:
+                return 0
+            count += 1
+
+
+def floor_publisher(a) -> int:
+    import zenoh
+    conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency)
+    body = Path(a.payload).read_bytes()
+    n, want_gs = a.n, a.gs
+    replies: queue.SimpleQueue = queue.SimpleQueue()
+    events: queue.SimpleQueue = queue.SimpleQueue()
+    result = {"ok": False}
+    with zenoh.open(conf) as z:
+        z.declare_subscriber(f"{PFX}/cmd/*", lambda s: replies.put(bytes(s.payload)))
+        pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+                for i in range(n)]
+        z.liveliness().declare_subscriber(
+            f"{PFX}/alive/**", lambda s: events.put((s.kind == zenoh.SampleKind.PUT,
+                                                     str(s.key_expr))), history=True)
+        # readiness: every responder's (and the listener's) liveliness token
+        alive: set = set()
+        deadline = time.monotonic() + a.join_timeout
+        while True:
+            resp = {k for k in alive if "/alive/resp/" in k}
+            gs = any("/alive/gs/" in k for k in alive)
+            if len(resp) >= n and (gs or not want_gs):
+                break
+            try:
+                put, key = events.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                Path(a.result).write_text(json.dumps({"ok": False, "error": "join timeout",
+                                                      "alive": len(alive)}))
+                return 2
+            (alive.add if put else alive.discard)(key)
+        keep = [z.liveliness().declare_token(f"{PFX}/alive/pub/0/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+
+        def round_trip(r: int, timeout: float) -> bool:
+            tag = struct.pack("<q", r)
+            msg = tag + body
+            for p in pubs:
+                p.put(msg)
+            got = 0
+            end = time.monotonic() + timeout
+            while got < n:
+                try:
+                    rep = replies.get(timeout=max(0.0, end - time.monotonic()))
+                except queue.Empty:
+                    return False
+                if rep[:8] == tag:
+                    got += 1
+            return True
+
+        # warm-up: a subscriber declaration may still be travelling when its token arrives
+        r = 0
+        ok_streak, tries = 0, 0
+        while ok_streak < a.warmup and tries < a.warmup + 50:
+            r += 1
+            tries += 1
+            ok_streak = ok_streak + 1 if round_trip(r, 0.5) else 0
+        if ok_streak < a.warmup:
+            Path(a.result).write_text(json.dumps({"ok": False, "error": "no steady replies"}))
+            return 2
+        periods = []
+        cpu0 = time.process_time()
+        t_start = time.perf_counter()
+        for _ in range(a.rounds):
+            r += 1
+            t0 = time.perf_counter()
+            if not round_trip(r, 5.0):
+                Path(a.result).write_text(json.dumps({"ok": False, "error": f"round {r} lost"}))
+                return 2
+            periods.append(time.perf_counter() - t0)
+        t_end = time.perf_counter()
+        result = {"ok": True, "periods": periods, "t0": t_start, "t1": t_end,
+                  "pub_cpu_s": time.process_time() - cpu0}
+        for p in pubs:
+            p.put(b"stop")
+    Path(a.result).write_text(json.dumps(result))
+    return 0
+
+
+# ====================================================================== floor: orchestration
+def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: int, work: Path,
+              warmup: int = 100) -> dict:
+    """topology: router | router+gs | peer | peer-ll."""
+    tag = f"floor-{topology}-n{n}-p{period_ms}"
+    d = work / tag
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "sense.bin").write_bytes(payloads[0])
+    (d / "cmd.bin").write_bytes(payloads[1])
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    procs = Procs(d, env, REPO)
+    me = str(Path(__file__).resolve())
+    ll = ["--lowlatency"] if topology.endswith("-ll") else []
+    gs = topology.endswith("+gs")
+    try:
+        if topology.startswith("router"):
+            ep = free_endpoint()
+            procs.start("router", ["-m", "soundseek.cli", "router", "--listen", ep])
+            wait_port(ep)
+            pub_net = ["--mode", "client", "--connect", ep]
+            resp_net = ["--mode", "client", "--connect", ep]
+        else:
+            ep = free_endpoint()
+            pub_net = ["--mode", "peer", "--listen", ep]
+            resp_net = ["--mode", "peer", "--connect", ep]
+        for i in range(n):
+            procs.start(f"resp{i}", [me, "_floor_responder", *resp_net, *ll, "--id", str(i),
+                                     "--reply", str(d / "cmd.bin")])
+        if gs:
+            procs.start("listener", [me, "_floor_listener", *resp_net, *ll])
+        res_file = d / "result.json"
+        procs.start("publisher", [me, "_floor_publisher", *pub_net, *ll, "--n", str(n),
+                                  "--payload", str(d / "sense.bin"), "--rounds", str(rounds),
+                                  "--warmup", str(warmup), "--result", str(res_file),
+                                  *(["--gs"] if gs else [])])
+        if not procs.wait(["publisher"], timeout=120 + rounds * n * 0.005):
+            raise RuntimeError(f"{tag}: the publisher did not finish")
+        res = json.loads(res_file.read_text()) if res_file.exists() else {"ok": False}
+        if not res.get("ok"):
+            raise RuntimeError(f"{tag}: {res.get('error')}\n{procs.tail('publisher')}")
+        others = [x for x in procs.procs if x not in ("router", "publisher")]
+        procs.wait(others, timeout=10)
+        cpu = procs.cpu_window(res["t0"], res["t1"])
+    finally:
+        procs.stop([x for x in procs.procs if x != "router"])
+        if "router" in procs.procs:
+            procs.stop(["router"])
+    out = summarise_periods(res["periods"])
+    out.update(topology=topology, n=n, period_ms=period_ms, sense_bytes=len(payloads[0]),
+               cmd_bytes=len(payloads[1]), cpu=_cpu_groups(cpu))
+    return out
+
+
+# ====================================================================== lockstep: world wrapper
+def node_wrapper(a, rest: list) -> int:
+    """Run ``soundseek.cli`` ``rest`` in this process, timestamping world ticks / profiling."""
+    stamps: list = []
+    if a.stamps:
+        import world.node as wn
+        orig = wn.WorldNode._advance
+
+        def _advance(self, _orig=orig, _now=time.perf_counter, _cpu=time.process_time):
+            stamps.append((_now(), _cpu()))
+            return _orig(self)
+        wn.WorldNode._advance = _advance
+    from soundseek import cli
+    prof = None
+    if a.profile:
+        import cProfile
+        prof = cProfile.Profile()
+        prof.enable()
+    try:
+        rc = cli.main(rest)
+    finally:
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(a.profile)
+        if a.stamps:
+            Path(a.stamps).write_text(json.dumps(stamps))
+    return rc
+
+
+# ====================================================================== lockstep: orchestration
+def lockstep_scenario(n: int, period_ms: int, ticks: int):
+    from soundseek.params import Scenario
+    return Scenario().replace(multi__n_agents=n, physics__control_period_ms=period_ms,
+                              multi__duration=ticks * period_ms / 1000.0)
+
+
+def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
+                 mode: str = "client", lowlatency: bool = False, gs: bool = True,
+                 profile: bool = False, label: str = "") -> dict:
+    label = label or f"lockstep-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
+                     f"{'' if gs else '-nogs'}{'-prof' if profile else ''}"
+    d = work / label
+    d.mkdir(parents=True, exist_ok=True)
+    s = lockstep_scenario(n, period_ms, ticks)
+    scen = d / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict(), indent=1))
+    env = dict(os.environ, PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    procs = Procs(d, env, repo)
+    me = str(Path(__file__).resolve())
+    ep = free_endpoint()
+    extra_cfg = []
+    if lowlatency:
+        cfg = d / "lowlatency.json5"
+        cfg.write_text('{transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}\n')
+        extra_cfg = ["--config", str(cfg)]
+    run = "bench"
+
+    def net() -> list:
+        if mode == "client":
+            return ["--mode", "client", "--connect", ep, *extra_cfg]
+        # peers: the router is only the rendezvous; each peer listens on its own loopback port
+        return ["--mode", "peer", "--connect", ep, "--listen", free_endpoint(), *extra_cfg]
+
+    common = ["--scenario-file", str(scen), "--run", run]
+    stamps = d / "world_stamps.json"
+    try:
+        t_launch = time.monotonic()
+        procs.start("router", ["-m", "soundseek.cli", "router", "--listen", ep, *extra_cfg])
+        wait_port(ep)
+        if gs:
+            procs.start("ground_station", ["-m", "soundseek.cli", "ground-station", *common,
+                                           *net(), "--out", str(d)])
+        for i in range(n):
+            if profile and i == 0:
+                procs.start(f"agent{i}", [me, "_node", "--profile", str(d / "agent0.prof"), "--",
+                                          "agent", *common, *net(), "--id", str(i)])
+            else:
+                procs.start(f"agent{i}", ["-m", "soundseek.cli", "agent", *common, *net(),
+                                          "--id", str(i)])
+        world_argv = ["world", *common, *net(), "--join-timeout", "600", "--deadline", "30"]
+        if not gs:
+            world_argv.append("--no-wait-gs")
+        procs.start("world", [me, "_node", "--stamps", str(stamps),
+                              *(["--profile", str(d / "world.prof")] if profile else []),
+                              "--", *world_argv])
+        finished = procs.wait(["world"], timeout=300 + ticks * n * 0.01, poll=0.1)
+        if not finished:
+            raise RuntimeError(f"{label}: the world did not finish\n{procs.tail('world')}")
+        bad = procs.failed()
+        if bad:
+            raise RuntimeError(f"{label}: {bad} failed\n{procs.tail(bad[0])}")
+        rest = [x for x in procs.procs if x != "router"]
+        if not procs.wait(rest, timeout=60 + n):
+            raise RuntimeError(f"{label}: {[x for x in rest if procs.procs[x].poll() is None]} "
+                               "did not exit")
+        t_done = time.monotonic()
+        bad = procs.failed()
+        if bad:
+            raise RuntimeError(f"{label}: {bad} failed\n{procs.tail(bad[0])}")
+    finally:
+        procs.stop([x for x in procs.procs if x != "router"])
+        if "router" in procs.procs:
+            procs.stop(["router"])
+    st = json.loads(stamps.read_text())
+    if len(st) < 20:
+        raise RuntimeError(f"{label}: only {len(st)} ticks timestamped")
+    skip = max(5, len(st) // 10)
+    steady = st[skip:]
+    periods = [b[0] - a[0] for a, b in zip(steady, steady[1:])]
+    out = summarise_periods(periods)
+    w0, w1 = steady[0][0], steady[-1][0]
+    ticks_w = len(steady) - 1
+    out["wall_per_tick_us"] = (w1 - w0) / ticks_w * 1e6
+    out["sim_over_wall"] = (period_ms / 1000.0) / ((w1 - w0) / ticks_w)
+    out["world_cpu_per_tick_us"] = (steady[-1][1] - steady[0][1]) / ticks_w * 1e6
+    cpu = procs.cpu_window(w0, w1)
+    out["cpu"] = _cpu_groups(cpu)
+    out["startup_s"] = st[0][0] - t_launch if st else None
+    out.update(n=n, period_ms=period_ms, mode=mode, lowlatency=lowlatency, gs=gs,
+               ticks=len(st), total_wall_s=t_done - t_launch, label=label, dir=str(d))
+    if gs and (d / "summary.json").exists():
+        summ = json.loads((d / "summary.json").read_text())
+        out["gs_tick"] = summ.get("tick")
+        out["gs_wall_time"] = summ.get("wall_time")
+        out["digest"] = summ.get("digest")
+        out["messages_total"] = summ.get("messages_total")
+    if profile:
+        out["profiles"] = {"world": str(d / "world.prof"), "agent0": str(d / "agent0.prof")}
+    return out
+
+
+def _cpu_groups(cpu: dict) -> dict:
+    """CPU cores used per role over the window (1.0 = one core busy all the time)."""
+    wall = cpu.get("_wall")
+    if not wall:
+        return {}
+    groups: dict = {}
+    for name, sec in cpu.items():
+        if name == "_wall":
+            continue
+        role = ("agents" if name.startswith("agent") else "responders"
+                if name.startswith("resp") else name)
+        groups[role] = groups.get(role, 0.0) + sec / wall
+    groups["total"] = sum(groups.values())
+    return {k: round(v, 3) for k, v in groups.items()}
+
+
+# ====================================================================== profile report
+CATEGORIES = [
+    ("wait for messages (bus.recv / queue)", ("SimpleQueue", "zenoh_bus.py:", "recv")),
+    ("decode + validate (wire.decode)", ("wire.py",)),
+    ("msgpack pack", ("msgpack",)),
+    ("zenoh put", ("'put' of", "publish")),
+    ("numba kernels (physics, explorer)", ("CPUDispatcher", "numba", "dispatcher")),
+]
+
+
+def profile_report(path: str, top: int = 14) -> str:
+    st = pstats.Stats(path)
+    total = st.total_tt
+    rows = []
+    for (fn, line, name), (cc, nc, tt, ct, callers) in st.stats.items():
+        rows.append((tt, ct, nc, f"{Path(fn).name}:{line}({name})" if line else name))
+    rows.sort(reverse=True)
+    lines = [f"  total {total:.2f} s; top by own time:",
+             f"  {'own s':>7} {'own %':>6} {'cum s':>7} {'calls':>8}  function"]
+    for tt, ct, nc, label in rows[:top]:
+        lines.append(f"  {tt:7.3f} {100 * tt / total:5.1f}% {ct:7.3f} {nc:8d}  {label}")
+    return "\n".join(lines)
+
+
+def profile_cum(path: str, names: list) -> dict:
+    """Cumulative seconds of functions whose label contains one of ``names`` (first match)."""
+    st = pstats.Stats(path)
+    out = {}
+    for want in names:
+        best = 0.0
+        for (fn, line, name), (cc, nc, tt, ct, callers) in st.stats.items():
+            label = f"{Path(fn).name}:{line}({name})" if line else name
+            if want in label:
+                best = max(best, ct)
+        out[want] = best
+    out["_total"] = st.total_tt
+    return out
+
+
+# ====================================================================== main
+def parse_configs(text: str) -> list:
+    out = []
+    for item in text.split(","):
+        n, _, p = item.strip().partition(":")
+        out.append((int(n), int(p or 10)))
+    return out
+
+
+def default_ticks(n: int, base: int) -> int:
+    """Steady-state ticks per lockstep run: ``base`` at N = 4, fewer for big teams."""
+    return max(300, base * 4 // max(4, n)) if n > 4 else base
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0].startswith("_"):
+        return _child(argv)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--configs", default=None, help=f"N:PERIOD_MS,... (default {DEFAULT_CONFIGS})")
+    ap.add_argument("--rounds", type=int, default=2000, help="floor rounds per measurement")
+    ap.add_argument("--ticks", type=int, default=2000,
+                    help="lockstep ticks at N=4 (fewer for larger N, at least 300)")
+    ap.add_argument("--repo", default=str(REPO), help="soundseek tree for the lockstep processes")
+    ap.add_argument("--no-variants", action="store_true")
+    ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="smoke test")
+    ap.add_argument("--keep", action="store_true", help="keep the work directory")
+    ap.add_argument("--json", help="write all results here")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.configs = a.configs or "4:10"
+        a.rounds, a.ticks = min(a.rounds, 300), min(a.ticks, 300)
+        a.no_variants = a.no_profile = True
+    configs = parse_configs(a.configs or DEFAULT_CONFIGS)
+    repo = Path(a.repo).resolve()
+    work = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
+    sys.path.insert(0, str(REPO))
+    print(f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores, "
+          f"load {loadavg()}, repo {repo}, work {work}", flush=True)
+    results: dict = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
+                                 "load_start": loadavg()}, "floor": [], "lockstep": [],
+                     "variants": [], "profile": {}}
+    t_all = time.monotonic()
+    try:
+        # ---------------------------------------------------------------- floor
+        payloads = {}
+        for n, p in configs:
+            payloads[(n, p)] = real_payloads(n, p)
+        for i, (n, p) in enumerate(configs):
+            topologies = ["router", "peer"]
+            if i == 0 and not a.no_variants:
+                topologies += ["router+gs", "peer-ll"]
+            for topo in topologies:
+                r = run_floor(n, p, topo, payloads[(n, p)], a.rounds, work)
+                results["floor"].append(r)
+                print(f"floor {topo:9s} N={n:2d} period={p:2d} ms ({r['sense_bytes']} B out, "
+                      f"{r['cmd_bytes']} B back): median {r['median_us']:7.0f} us, "
+                      f"p90 {r['p90_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
+                      f"[load {loadavg()}]", flush=True)
+        # ---------------------------------------------------------------- lockstep
+        for n, p in configs:
+            r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo)
+            results["lockstep"].append(r)
+            print(f"lockstep N={n:2d} period={p:2d} ms: median {r['median_us']:7.0f} us, mean "
+                  f"{r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, cpu "
+                  f"{r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, start-up "
+                  f"{r['startup_s']:.1f} s  [load {loadavg()}]", flush=True)
+        # ---------------------------------------------------------------- variants
+        n0, p0 = configs[0]
+        if not a.no_variants:
+            for mode, ll, gs in (("peer", False, True), ("client", True, True),
+                                 ("peer", True, True), ("client", False, False),
+                                 ("peer", True, False)):
+                r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll, gs=gs)
+                results["variants"].append(r)
+                print(f"variant {r['label']}: median {r['median_us']:7.0f} us, mean "
+                      f"{r['mean_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
+                      f"[load {loadavg()}]", flush=True)
+        # ---------------------------------------------------------------- profile
+        if not a.no_profile:
+            r = run_lockstep(n0, p0, a.ticks, work, repo, profile=True)
+            results["profile"] = {"run": {k: v for k, v in r.items() if k != "cpu"},
+                                  "world": profile_report(r["profiles"]["world"]),
+                                  "agent0": profile_report(r["profiles"]["agent0"])}
+            for role in ("world", "agent0"):
+                results["profile"][role + "_cum"] = profile_cum(
+                    r["profiles"][role],
+                    ["runtime.py", "(recv)", "(dispatch)", "(decode)", "(encode)", "(publish)",
+                     "(_advance)", "(_sense)", "(_state)", "(_explorer_tick)", "(handle)",
+                     "(_status)", "(_is_first_match)"])
+    finally:
+        results["machine"]["load_end"] = loadavg()
+        results["machine"]["bench_wall_s"] = round(time.monotonic() - t_all, 1)
+        if a.json:
+            Path(a.json).write_text(json.dumps(results, indent=1, default=str))
+    print_report(results)
+    if not a.keep and not a.json:
+        import shutil
+        shutil.rmtree(work, ignore_errors=True)
+    else:
+        print(f"work directory: {work}")
+    return 0
+
+
+def print_report(res: dict) -> None:
+    floor = {(r["n"], r["period_ms"], r["topology"]): r for r in res["floor"]}
+    print()
+    print(f"machine: {res['machine']['cores']} cores, load {res['machine']['load_start']} -> "
+          f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s")
+    print()
+    print("| N | period | floor router µs | floor peer µs | lockstep µs (median) | mean µs | "
+          "ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in res["lockstep"]:
+        n, p = r["n"], r["period_ms"]
+        fr = floor.get((n, p, "router"))
+        fp = floor.get((n, p, "peer"))
+        ratio = r["median_us"] / fr["median_us"] if fr else float("nan")
+        goal = ("met" if ratio <= GOAL else "missed") if n == 4 else "-"
+        print(f"| {n} | {p} ms | {fr['median_us']:.0f} | {fp['median_us']:.0f} | "
+              f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {ratio:.2f} | "
+              f"{r['sim_over_wall']:.2f} | {r['cpu'].get('total', 0):.2f} | {goal} |")
+    print()
+    print("CPU over the steady window (cores; 1.0 = one core all the time), lockstep runs:")
+    print("| N | period | world | agents (sum) | ground station | router | total | "
+          "world CPU/tick µs |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in res["lockstep"]:
+        c = r["cpu"]
+        print(f"| {r['n']} | {r['period_ms']} ms | {c.get('world', 0):.2f} | "
+              f"{c.get('agents', 0):.2f} | {c.get('ground_station', 0):.2f} | "
+              f"{c.get('router', 0):.2f} | {c.get('total', 0):.2f} | "
+              f"{r['world_cpu_per_tick_us']:.0f} |")
+    extra = [r for r in res["floor"] if r["topology"] not in ("router", "peer")]
+    if extra:
+        print()
+        print("floor variants:")
+        for r in extra:
+            print(f"  {r['topology']:9s} N={r['n']} period={r['period_ms']} ms: median "
+                  f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f})")
+    if res["variants"]:
+        base = res["lockstep"][0]
+        print()
+        print(f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
+              "(flags only, no code change):")
+        print("| variant | median µs | mean µs | vs default | CPU cores |")
+        print("|---|---|---|---|---|")
+        for r in [base] + res["variants"]:
+            print(f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
+                  f"{r['median_us'] / base['median_us']:.2f} | {r['cpu'].get('total', 0):.2f} |")
+    if res.get("profile"):
+        pr = res["profile"]
+        ticks = pr["run"]["ticks"]
+        print()
+        print(f"profile (cProfile, N={pr['run']['n']}, {ticks} ticks; profiled period median "
+              f"{pr['run']['median_us']:.0f} µs):")
+        for role in ("world", "agent0"):
+            cum = pr[role + "_cum"]
+            per = {k: v / ticks * 1e6 for k, v in cum.items() if not k.startswith("_")}
+            print(f" {role}: cumulative µs per tick: " + ", ".join(
+                f"{k.strip('()')} {v:.0f}" for k, v in per.items() if v > 0))
+            print(pr[role])
+
+
+def _child(argv: list) -> int:
+    role = argv[0]
+    if role == "_node":
+        sep = argv.index("--")
+        ap = argparse.ArgumentParser()
+        ap.add_argument("--stamps")
+        ap.add_argument("--profile")
+        return node_wrapper(ap.parse_args(argv[1:sep]), argv[sep + 1:])
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mode", required=True)
+    ap.add_argument("--connect", action="append")
+    ap.add_argument("--listen", action="append")
+    ap.add_argument("--lowlatency", action="store_true")
+    ap.add_argument("--id", type=int)
+    ap.add_argument("--reply")
+    ap.add_argument("--n", type=int)
+    ap.add_argument("--payload")
+    ap.add_argument("--rounds", type=int)
+    ap.add_argument("--warmup", type=int, default=100)
+    ap.add_argument("--result")
+    ap.add_argument("--gs", action="store_true")
+    ap.add_argument("--join-timeout", type=float, default=300.0)
+    a = ap.parse_args(argv[1:])
+    sys.path.insert(0, str(REPO))
+    fn = {"_floor_responder": floor_responder, "_floor_publisher": floor_publisher,
+          "_floor_listener": floor_listener}[role]
+    return fn(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""The distributed runtime on loopback: world, agents and ground station as separate processes."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import msgpack
+import pytest
+
+from soundseek import engine, wire, zconfig
+from soundseek.bus import PUT
+from soundseek.launcher import Launch, scenario_args, wait_port
+from soundseek.params import Scenario, paper_single
+from soundseek.zenoh_bus import ZenohBus
+
+
+def _cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "soundseek.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("kind", ["multi", "single"])
+def test_zenoh_lockstep_equals_memory(tmp_path, kind):
+    args = ["--scenario", kind, "--duration", "8" if kind == "multi" else "6", "--seed", "4"]
+    z = _cli("run", *args, "--bus", "zenoh", "--out", str(tmp_path / "z"))
+    assert z.returncode == 0, z.stderr
+    m = _cli("run", *args, "--bus", "memory", "--out", str(tmp_path / "m"))
+    assert m.returncode == 0, m.stderr
+    sz = json.loads((tmp_path / "z" / "summary.json").read_text())
+    sm = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert sz["bus"] == "zenoh" and sm["bus"] == "memory"
+    assert sz["digest"] == sm["digest"]
+    assert sz["messages_total"]["missed"] == 0 and sz["messages_total"]["rejected"] == 0
+    assert (tmp_path / "z" / "run.mcap").stat().st_size > 0
+
+
+class Watcher:
+    """An outside Zenoh client following world snapshots: (wall time, sim time, silent ids)."""
+
+    def __init__(self, endpoint: str, run: str) -> None:
+        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+        self.bus.subscribe(wire.key_world_state(run))
+        self.bus.subscribe(wire.key_world_end(run))
+        self.states = []
+        self.ended = False
+
+    def pump(self, timeout=0.05):
+        d = self.bus.recv(timeout)
+        while d is not None:
+            if d.kind == PUT:
+                doc = msgpack.unpackb(d.payload, raw=False)
+                if doc["kind"] == "world_state":
+                    self.states.append((time.monotonic(), doc["t"], doc["silent"], doc))
+                elif doc["kind"] == "world_end":
+                    self.ended = True
+            d = self.bus.recv(0)
+
+    def wait_sim(self, t, limit=120.0):
+        deadline = time.monotonic() + limit
+        while not self.states or self.states[-1][1] < t:
+            assert time.monotonic() < deadline, f"sim time {t} not reached"
+            self.pump()
+
+    def close(self):
+        self.bus.close()
+
+
+def _start_run(tmp_path, s, run):
+    out = tmp_path / run
+    out.mkdir()
+    scen = out / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    endpoint = zconfig.free_tcp_endpoint()
+    launch = Launch(out)
+    launch.start("router", ["router", "--listen", endpoint])
+    wait_port(endpoint)
+    common = scenario_args(scen, run, endpoint)
+    launch.start("ground_station", ["ground-station", *common, "--out", str(out)])
+    for a in range(s.n_agents):
+        launch.start(f"agent{a}", ["agent", *common, "--id", str(a)])
+    return out, endpoint, launch, common
+
+
+def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
+    # a source next to agent 0's start: agent 0 detects early, so there is a map to rejoin with
+    s = Scenario(seed=2).replace(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)),
+                                 multi__duration=150.0)
+    out, endpoint, launch, common = _start_run(tmp_path, s, "killtest")
+    watcher = Watcher(endpoint, "killtest")
+    try:
+        launch.start("world", ["world", *common, "--deadline", "5"])
+        watcher.wait_sim(20.0)
+        victim = launch.procs["agent2"]
+        t_kill = watcher.states[-1][1]
+        victim.send_signal(signal.SIGKILL)
+        victim.wait()
+        deadline = time.monotonic() + 30
+        while not any(2 in st[2] for st in watcher.states):
+            assert time.monotonic() < deadline, "the world never declared agent 2 silent"
+            watcher.pump()
+        first_silent = next(st for st in watcher.states if 2 in st[2])
+        assert first_silent[1] - t_kill <= 0.5      # braked within 0.5 s of sim time
+        # the failsafe brakes it: its speed decays (u = -10 v)
+        watcher.wait_sim(first_silent[1] + 1.0)
+        v_then = first_silent[3]["vel"][2]
+        v_later = [st for st in watcher.states if st[1] >= first_silent[1] + 1.0][0][3]["vel"][2]
+        assert (v_later[0] ** 2 + v_later[1] ** 2) <= 1e-3 * max(1e-12, v_then[0] ** 2
+                                                                 + v_then[1] ** 2) + 1e-12
+        # restart it with the same id: it rejoins and the run completes
+        launch.start("agent2", ["agent", *common, "--id", "2"])
+        deadline = time.monotonic() + 60
+        while not any(st[1] > first_silent[1] and 2 not in st[2] for st in watcher.states):
+            assert time.monotonic() < deadline, "agent 2 did not rejoin"
+            watcher.pump()
+        gs = launch.procs["ground_station"]
+        gs.wait(300)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["agents_reporting"] == [0, 1, 2, 3]
+        assert summary["detections"], "agent 0 should have detected the nearby source"
+        assert summary["replicas_equal"] is True
+        assert summary["sim_time"] == pytest.approx(150.0)
+    finally:
+        watcher.close()
+        launch.stop()
+
+
+def test_realtime_clock_keeps_its_pace(tmp_path):
+    s = Scenario(seed=1).replace(multi__duration=30.0)
+    out, endpoint, launch, common = _start_run(tmp_path, s, "rt")
+    watcher = Watcher(endpoint, "rt")
+    try:
+        launch.start("world", ["world", *common, "--clock", "realtime", "--speed", "20"])
+        deadline = time.monotonic() + 60
+        while not watcher.ended:
+            assert time.monotonic() < deadline
+            watcher.pump()
+        launch.procs["ground_station"].wait(60)
+        (w0, t0, _s, _d), (w1, t1, _s1, _d1) = watcher.states[0], watcher.states[-1]
+        ratio = (t1 - t0) / (w1 - w0)
+        assert t1 - t0 > 25.0
+        assert abs(ratio - 20.0) <= 2.0, f"sim/wall ratio {ratio:.2f}"
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["sim_time"] == pytest.approx(30.0)
+    finally:
+        watcher.close()
+        launch.stop()
+
+
+def test_world_names_missing_agents(tmp_path):
+    s = Scenario().replace(multi__duration=5.0)
+    out, endpoint, launch, common = _start_run(tmp_path, s, "missing")
+    try:
+        launch.stop(["agent3"])
+        world = launch.start("world", ["world", *common, "--join-timeout", "3"])
+        assert world.wait(30) == 2
+        assert "agent 3" in launch.tail("world")
+    finally:
+        launch.stop()
+
+
+def _descendants(pid):
+    kids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid:
+            kids.append(int(entry))
+    return kids
+
+
+def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
+    out = tmp_path / "term"
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
+                             "--scenario", "multi", "--duration", "1000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while True:       # wait until the run is under way: the log grows
+            mcap = out / "run.mcap"
+            if mcap.exists() and mcap.stat().st_size > 20000:
+                break
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.1)
+        children = _descendants(proc.pid)
+        assert len(children) == 7            # router, ground station, 4 agents, world
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for pid in children:
+        assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+    from ground_station.mcap_log import read_messages_tolerant
+    topics = {ch.topic for _s, ch, _m in read_messages_tolerant(out / "run.mcap")}
+    assert "/world/state" in topics and "/agent/0/cmd" in topics
+
+
+def test_single_source_leader_loss_stops_the_formation(tmp_path):
+    """Losing leader 1 hands coordination to leader 3; with a member's readings missing the
+    formation stops and listens (it cannot measure a DoA with three members)."""
+    s = paper_single(0.01, 100.0, seed=0, time_limit=60.0).replace(
+        physics__control_period_ms=10, single__target=(3.0, 4.0))
+    out, endpoint, launch, common = _start_run(tmp_path, s, "lead")
+    watcher = Watcher(endpoint, "lead")
+    try:
+        launch.start("world", ["world", *common])
+        watcher.wait_sim(5.0)
+        launch.procs["agent0"].send_signal(signal.SIGKILL)
+        launch.procs["agent0"].wait()
+        watcher.wait_sim(watcher.states[-1][1] + 8.0)
+        late = watcher.states[-1][3]
+        assert 0 in late["silent"]
+        assert late["modes"][2] == 0.0       # leader 3 (id 2) reports the formation listening
+        launch.procs["ground_station"].wait(120)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["agents_reporting"] == [1, 2, 3]
+    finally:
+        watcher.close()
+        launch.stop()

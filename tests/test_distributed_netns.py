@@ -1,0 +1,262 @@
+"""Issue 3, "Across machines": one soundseek command per (virtual) host.
+
+Every test builds a virtual LAN of network namespaces (``tests/netns.py``): host h0 runs the
+router, the others run the world, the ground station and the agents as Zenoh clients of it, each
+started with the very command line ``deploy/README.md`` gives for a real machine::
+
+    h0:  python -m soundseek.cli router --listen tcp/<h0>:7447
+    hW:  python -m soundseek.cli world          --mode client --connect tcp/<h0>:7447 --run R --scenario-file F
+    hG:  python -m soundseek.cli ground-station --mode client --connect tcp/<h0>:7447 --run R --scenario-file F --out DIR
+    hA:  python -m soundseek.cli agent --id I   --mode client --connect tcp/<h0>:7447 --run R --scenario-file F
+
+The checks: the digest of a run across hosts equals the in-memory run's (both scenarios), the
+world waits for agents started after it, a world whose agent never comes gives up naming it, and
+a run survives an agent killed mid-run. The last test is a strict xfail for a known bug (an agent
+restarted mid-run is braked for good after rejoining).
+
+Packets stay inside the namespaces (the root namespace has no route to the LAN); every process
+is started through ``Host.popen`` and killed by the harness, by pid / process group, on exit.
+Skipped, with the harness's reason, where namespaces are unavailable (not root, no iproute2).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+import netns  # noqa: E402  (helper module beside this file)
+
+from soundseek.engine import run_memory  # noqa: E402
+from soundseek.params import Scenario, paper_single  # noqa: E402
+
+_REASON = netns.netns_unavailable_reason()
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.skipif(_REASON is not None, reason=f"network namespaces unavailable: {_REASON}"),
+]
+
+ROOT = Path(__file__).resolve().parents[1]
+PORT = 7447
+CLI = [sys.executable, "-m", "soundseek.cli"]
+RUN_TIMEOUT = 60.0          # wall seconds a whole run may take here (they take 4..20 s)
+
+# A Zenoh client in a host of the LAN that prints the world's tick (world/state, every 100 ms of
+# sim time) and exits once the world has reached a given tick: the tests' view of a run's
+# progress, without ever sending a packet from the root namespace.
+OBSERVER = textwrap.dedent("""
+    import sys
+    from soundseek import wire, zconfig
+    from soundseek.zenoh_bus import ZenohBus
+    endpoint, run, until = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
+        bus.subscribe(wire.key_world_state(run))
+        print("READY", flush=True)
+        while True:
+            d = bus.recv(1.0)
+            if d is None:
+                continue
+            msg = wire.decode(d.payload, "world_state")
+            if msg["tick"] >= until:
+                print(f"REACHED {msg['tick']} silent={msg['silent']}", flush=True)
+                break
+""")
+
+
+class Deployment:
+    """The processes of one run on a virtual LAN; the router is on ``hosts[0]``."""
+
+    def __init__(self, hosts, tmp: Path, scenario: Scenario, run: str = "netns") -> None:
+        self.hosts = hosts
+        self.tmp = tmp
+        self.run = run
+        self.endpoint = f"tcp/{hosts[0].addr}:{PORT}"
+        self.scenario_file = tmp / "scenario.json"
+        self.scenario_file.write_text(json.dumps(scenario.to_dict(), indent=1))
+        self.out = tmp / "gs"
+        self.logs = tmp / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs: dict = {}
+        self.router = hosts[0].popen([*CLI, "router", "--listen", self.endpoint],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+        netns.wait_for_output(self.router, "listening on", timeout=15.0)
+
+    def common(self) -> list:
+        return ["--mode", "client", "--connect", self.endpoint, "--run", self.run,
+                "--scenario-file", str(self.scenario_file)]
+
+    def start(self, name: str, host, *argv: str) -> subprocess.Popen:
+        fh = open(self.logs / f"{name}.log", "ab")
+        try:
+            proc = host.popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+        finally:
+            fh.close()
+        self.procs[name] = proc
+        return proc
+
+    def world(self, host, *extra: str) -> subprocess.Popen:
+        return self.start("world", host, "world", *self.common(), *extra)
+
+    def ground_station(self, host) -> subprocess.Popen:
+        return self.start("gs", host, "ground-station", *self.common(), "--out", str(self.out))
+
+    def agent(self, host, ident: int, name: str | None = None) -> subprocess.Popen:
+        return self.start(name or f"agent{ident}", host, "agent", *self.common(),
+                          "--id", str(ident))
+
+    def observe_until(self, host, tick: int, timeout: float = RUN_TIMEOUT) -> str:
+        """Block until the world has published a state at ``tick`` or later."""
+        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run, str(tick)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+        netns.wait_for_output(obs, "READY", timeout=15.0)
+        return netns.wait_for_output(obs, "REACHED", timeout=timeout)
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text(errors="replace")
+
+    def wait(self, name: str, timeout: float = RUN_TIMEOUT) -> int:
+        try:
+            return self.procs[name].wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{name} still running after {timeout:.0f} s; logs:\n{self.all_logs()}")
+
+    def summary(self) -> dict:
+        rc = self.wait("gs")
+        assert rc == 0, f"ground station exited with {rc}:\n{self.all_logs()}"
+        return json.loads((self.out / "summary.json").read_text())
+
+    def all_logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-2000:]}"
+                         for p in sorted(self.logs.glob("*.log")))
+
+
+def multi_scenario(duration: float = 10.0) -> Scenario:
+    return Scenario().replace(multi__duration=duration)
+
+
+def single_scenario() -> Scenario:
+    return paper_single().replace(single__time_limit=10.0, physics__control_period_ms=10)
+
+
+# ------------------------------------------------------------------------------------------
+def test_multi_across_hosts_matches_memory(tmp_path):
+    """7 hosts (router, world, GS, 4 agents); the world starts first and waits for the agents."""
+    s = multi_scenario()
+    with netns.virtual_lan(7) as hosts:
+        t0 = time.monotonic()
+        d = Deployment(hosts, tmp_path, s)
+        world = d.world(hosts[1])
+        gs = d.ground_station(hosts[2])
+        expected = run_memory(s)["digest"]          # meanwhile, in this process
+        time.sleep(max(0.0, 3.0 - (time.monotonic() - t0)))
+        assert world.poll() is None, f"the world did not wait for its agents:\n{d.all_logs()}"
+        assert gs.poll() is None and not (d.out / "summary.json").exists()
+        for a in range(4):
+            d.agent(hosts[3 + a], a)
+        summary = d.summary()
+        for name in ("world", "agent0", "agent1", "agent2", "agent3"):
+            assert d.wait(name, 15.0) == 0, f"{name} failed:\n{d.all_logs()}"
+    assert summary["bus"] == "zenoh" and summary["run"] == "netns"
+    assert summary["reason"] == "duration" and summary["sim_time"] == pytest.approx(10.0)
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    assert summary["messages_total"]["missed"] == 0
+    assert summary["messages_total"]["rejected"] == 0
+    assert summary["digest"] == expected
+
+
+def test_single_across_hosts_matches_memory(tmp_path):
+    """6 hosts (router; world and GS together; 4 agents); agents first, the world last."""
+    s = single_scenario()
+    with netns.virtual_lan(6) as hosts:
+        d = Deployment(hosts, tmp_path, s)
+        for a in range(4):
+            d.agent(hosts[2 + a], a)
+        d.ground_station(hosts[1])
+        d.world(hosts[1])
+        expected = run_memory(s)["digest"]
+        summary = d.summary()
+        assert d.wait("world", 15.0) == 0, d.all_logs()
+    assert summary["scenario"] == "single" and summary["control_period_ms"] == 10
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    assert summary["digest"] == expected
+
+
+def test_world_names_the_missing_agent(tmp_path):
+    """Agent 2 never comes: the world gives up after --join-timeout, naming agent 2 only."""
+    with netns.virtual_lan(6) as hosts:
+        d = Deployment(hosts, tmp_path, multi_scenario())
+        d.ground_station(hosts[1])
+        for a, h in ((0, 2), (1, 3), (3, 4)):
+            d.agent(hosts[h], a)
+        t0 = time.monotonic()
+        d.world(hosts[5], "--join-timeout", "3")
+        rc = d.wait("world", 30.0)
+        elapsed = time.monotonic() - t0
+        text = d.log("world")
+    assert rc == 2, text
+    assert "soundseek world: gave up after 3 s waiting for agent 2" in text
+    assert "agent 0" not in text and "agent 1" not in text and "agent 3" not in text
+    assert "ground station" not in text
+    assert 3.0 <= elapsed < 20.0
+    assert not (d.out / "summary.json").exists()
+
+
+def test_lost_agent_is_braked_and_the_run_completes(tmp_path):
+    """Agent 2's process is killed mid-run: the world brakes it, the others finish the run."""
+    s = multi_scenario(duration=30.0)
+    with netns.virtual_lan(7) as hosts:
+        d = Deployment(hosts, tmp_path, s)
+        d.ground_station(hosts[2])
+        for a in range(4):
+            d.agent(hosts[3 + a], a)
+        d.world(hosts[1])
+        d.observe_until(hosts[2], 500)                # t = 5 s of 30
+        victim = d.procs["agent2"]
+        os.kill(victim.pid, 9)                        # our own process, by pid (SIGKILL)
+        victim.wait(5.0)
+        summary = d.summary()
+        assert d.wait("world", 15.0) == 0, d.all_logs()
+        world_log = d.log("world")
+    m = re.search(r"agent 2 left at t=([0-9.]+) s: braking it", world_log)
+    assert m, world_log
+    left_tick = round(float(m.group(1)) * 100)
+    assert 500 <= left_tick < 3000
+    assert summary["reason"] == "duration" and summary["sim_time"] == pytest.approx(30.0)
+    assert summary["agents_reporting"] == [0, 1, 3] and not summary["incomplete"]
+    cmds = summary["messages"]["agent/2/cmd"]["received"]
+    assert left_tick - 2 <= cmds <= left_tick + 1
+    assert summary["messages"]["agent/0/cmd"]["received"] == 3000
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known bug: WorldNode.set_live() adds a rejoining agent to `live` in the middle of a tick "
+    "whose sense it never got; the world waits --deadline seconds, brakes it for 'missing the "
+    "deadline' and, since its token never changes again, never lets it back in"))
+def test_restarted_agent_rejoins(tmp_path):
+    """Agent 2 is killed and started again on its host: it should drive again until the end."""
+    s = multi_scenario(duration=60.0)
+    with netns.virtual_lan(7) as hosts:
+        d = Deployment(hosts, tmp_path, s)
+        d.ground_station(hosts[2])
+        for a in range(4):
+            d.agent(hosts[3 + a], a)
+        d.world(hosts[1], "--deadline", "3")
+        d.observe_until(hosts[2], 300)
+        os.kill(d.procs["agent2"].pid, 9)
+        d.procs["agent2"].wait(5.0)
+        d.agent(hosts[5], 2, name="agent2-restarted")
+        summary = d.summary()
+        world_log = d.log("world")
+    m = re.search(r"agent 2 left at t=([0-9.]+) s", world_log)
+    assert m and re.search(r"agent 2 joined at t=([0-9.]+) s", world_log), world_log
+    assert "missed the deadline" not in world_log, world_log
+    assert summary["reason"] == "duration" and 2 in summary["agents_reporting"]
+    # sensed again after rejoining: more sense messages than ticks before it left
+    assert summary["messages"]["world/sense/2"]["received"] > round(float(m.group(1)) * 100) + 100
