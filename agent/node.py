@@ -56,6 +56,7 @@ class AgentNode:
         self.tick = -1
         self.done = False
         self.pending_sense = None
+        self.rejoined = False
         self.status_every = max(1, int(round(0.1 / self.dt)))
         self.map_seq = 0
         if scenario.kind == SINGLE:
@@ -129,7 +130,8 @@ class AgentNode:
         sense = self.pending_sense
         if sense is None:
             return []
-        if self.tick == -1 and sense["tick"] > 0:
+        if self.tick == -1 and sense["tick"] > 0 and not self.rejoined:
+            self.rejoined = True
             self._rejoin(sense)
         if self.role == "explorer":
             for peer, seq in sense.get("map_seq") or []:

@@ -230,15 +230,18 @@ def floor_responder(a) -> int:
     reply = Path(a.reply).read_bytes()
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as z:
-        z.declare_subscriber(f"{PFX}/sense/{a.id}", lambda s: inbox.put(bytes(s.payload)))
+        held = [z.declare_subscriber(f"{PFX}/sense/{a.id}",
+                                     lambda s: inbox.put(bytes(s.payload)))]
 
         def on_pub(sample):   # the publisher left: stop
             if sample.kind == zenoh.SampleKind.DELETE:
                 inbox.put(None)
-        z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True)
+        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub,
+                                                      history=True))
         pub = z.declare_publisher(f"{PFX}/cmd/{a.id}",
                                   congestion_control=zenoh.CongestionControl.BLOCK)
-        keep = [z.liveliness().declare_token(f"{PFX}/alive/resp/{a.id}/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+        # declared last: alive means subscribed; held, since a dropped token is undeclared
+        held.append(z.liveliness().declare_token(f"{PFX}/alive/resp/{a.id}/{os.getpid()}"))
         while True:
             try:
                 p = inbox.get(timeout=120.0)
@@ -255,13 +258,14 @@ def floor_listener(a) -> int:
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as z:
-        z.declare_subscriber(f"{PFX}/**", lambda s: inbox.put(bytes(s.payload)))
+        held = [z.declare_subscriber(f"{PFX}/**", lambda s: inbox.put(bytes(s.payload)))]
 
         def on_pub(sample):
             if sample.kind == zenoh.SampleKind.DELETE:
                 inbox.put(None)
-        z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True)
-        keep = [z.liveliness().declare_token(f"{PFX}/alive/gs/0/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub,
+                                                      history=True))
+        held.append(z.liveliness().declare_token(f"{PFX}/alive/gs/0/{os.getpid()}"))
         count = 0
         while True:
             try:
@@ -282,13 +286,13 @@ def floor_publisher(a) -> int:
     events: queue.SimpleQueue = queue.SimpleQueue()
     result = {"ok": False}
     with zenoh.open(conf) as z:
-        z.declare_subscriber(f"{PFX}/cmd/*", lambda s: replies.put(bytes(s.payload)))
+        held = [z.declare_subscriber(f"{PFX}/cmd/*", lambda s: replies.put(bytes(s.payload)))]
         pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                 for i in range(n)]
-        z.liveliness().declare_subscriber(
+        held.append(z.liveliness().declare_subscriber(
             f"{PFX}/alive/**", lambda s: events.put((s.kind == zenoh.SampleKind.PUT,
-                                                     str(s.key_expr))), history=True)
+                                                     str(s.key_expr))), history=True))
         # readiness: every responder's (and the listener's) liveliness token
         alive: set = set()
         deadline = time.monotonic() + a.join_timeout
@@ -304,7 +308,7 @@ def floor_publisher(a) -> int:
                                                       "alive": len(alive)}))
                 return 2
             (alive.add if put else alive.discard)(key)
-        keep = [z.liveliness().declare_token(f"{PFX}/alive/pub/0/{os.getpid()}")]  # noqa: F841  (a dropped token is undeclared)
+        held.append(z.liveliness().declare_token(f"{PFX}/alive/pub/0/{os.getpid()}"))
 
         def round_trip(r: int, timeout: float) -> bool:
             tag = struct.pack("<q", r)
@@ -406,8 +410,17 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
 
 # ====================================================================== lockstep: world wrapper
 def node_wrapper(a, rest: list) -> int:
-    """Run ``soundseek.cli`` ``rest`` in this process, timestamping world ticks / profiling."""
+    """Run ``soundseek.cli`` ``rest`` in this process, timestamping world ticks / profiling.
+
+    The profiler runs only while the node is in the lockstep: the world from ``start()`` to
+    ``_end()``, an agent from its first message to its final, the ground station from its first
+    sample to ``finish()``; imports, start-up, the join wait and the linger are left out.
+    """
     stamps: list = []
+    prof = None
+    if a.profile:
+        import cProfile
+        prof = cProfile.Profile()
     if a.stamps:
         import world.node as wn
         orig = wn.WorldNode._advance
@@ -416,12 +429,39 @@ def node_wrapper(a, rest: list) -> int:
             stamps.append((_now(), _cpu()))
             return _orig(self)
         wn.WorldNode._advance = _advance
+    if prof is not None:
+        role = rest[0]
+        if role == "world":
+            import world.node as wn
+            cls, first, last = wn.WorldNode, "start", "_end"
+        elif role == "agent":
+            import agent.node as an
+            cls, first, last = an.AgentNode, "handle", "_final"
+        else:
+            import ground_station.node as gn
+            cls, first, last = gn.GroundStation, "handle_raw", "finish"
+        state = {"on": False, "done": False}
+        f_orig, l_orig = getattr(cls, first), getattr(cls, last)
+
+        def first_call(self, *args, _f=f_orig, **kw):
+            if not state["on"] and not state["done"]:
+                state["on"] = True
+                prof.enable()
+            return _f(self, *args, **kw)
+
+        def last_call(self, *args, _l=l_orig, **kw):
+            try:
+                return _l(self, *args, **kw)
+            finally:
+                if state["on"]:
+                    prof.disable()
+                    state["on"], state["done"] = False, True
+        setattr(cls, first, first_call)
+        setattr(cls, last, last_call)
+    events: list = []
+    if a.trace:
+        _install_trace(events)
     from soundseek import cli
-    prof = None
-    if a.profile:
-        import cProfile
-        prof = cProfile.Profile()
-        prof.enable()
     try:
         rc = cli.main(rest)
     finally:
@@ -430,7 +470,44 @@ def node_wrapper(a, rest: list) -> int:
             prof.dump_stats(a.profile)
         if a.stamps:
             Path(a.stamps).write_text(json.dumps(stamps))
+        if a.trace:
+            Path(a.trace).write_text(json.dumps(events))
     return rc
+
+
+class _TracingQueue(queue.SimpleQueue):
+    """The bus inbox, noting when Zenoh's callback thread delivered each data sample."""
+    events: list = []
+
+    def put(self, item, block=True, timeout=None):
+        if isinstance(item, tuple) and item[1].kind == "put":
+            self.events.append(("in", item[1].key, time.perf_counter()))
+        super().put(item, block, timeout)
+
+
+def _install_trace(events: list) -> None:
+    """Timestamp every arrival (callback), every recv() return and every publish of the bus."""
+    from soundseek import zenoh_bus
+    from soundseek.bus import PUT
+    _TracingQueue.events = events
+    cls = zenoh_bus.ZenohBus
+    init, recv, publish = cls.__init__, cls.recv, cls.publish
+
+    def __init__(self, *args, **kw):
+        init(self, *args, **kw)
+        self._inbox = _TracingQueue()   # before any subscription binds its put
+
+    def traced_recv(self, timeout=None):
+        d = recv(self, timeout)
+        if d is not None and d.kind == PUT:
+            events.append(("got", d.key, time.perf_counter()))
+        return d
+
+    def traced_publish(self, key, payload):
+        t0 = time.perf_counter()
+        publish(self, key, payload)
+        events.append(("pub", key, t0, time.perf_counter()))
+    cls.__init__, cls.recv, cls.publish = __init__, traced_recv, traced_publish
 
 
 # ====================================================================== lockstep: orchestration
@@ -442,9 +519,9 @@ def lockstep_scenario(n: int, period_ms: int, ticks: int):
 
 def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                  mode: str = "client", lowlatency: bool = False, gs: bool = True,
-                 profile: bool = False, label: str = "") -> dict:
+                 profile: bool = False, trace: bool = False, label: str = "") -> dict:
     label = label or f"lockstep-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
-                     f"{'' if gs else '-nogs'}{'-prof' if profile else ''}"
+                     f"{'' if gs else '-nogs'}{'-prof' if profile else ''}{'-trace' if trace else ''}"
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
     s = lockstep_scenario(n, period_ms, ticks)
@@ -474,12 +551,19 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
         procs.start("router", ["-m", "soundseek.cli", "router", "--listen", ep, *extra_cfg])
         wait_port(ep)
         if gs:
-            procs.start("ground_station", ["-m", "soundseek.cli", "ground-station", *common,
-                                           *net(), "--out", str(d)])
+            gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
+            if profile:
+                procs.start("ground_station", [me, "_node", "--profile", str(d / "gs.prof"),
+                                               "--", *gs_argv])
+            else:
+                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv])
         for i in range(n):
             if profile and i == 0:
                 procs.start(f"agent{i}", [me, "_node", "--profile", str(d / "agent0.prof"), "--",
                                           "agent", *common, *net(), "--id", str(i)])
+            elif trace:
+                procs.start(f"agent{i}", [me, "_node", "--trace", str(d / f"trace_agent{i}.json"),
+                                          "--", "agent", *common, *net(), "--id", str(i)])
             else:
                 procs.start(f"agent{i}", ["-m", "soundseek.cli", "agent", *common, *net(),
                                           "--id", str(i)])
@@ -488,6 +572,7 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
             world_argv.append("--no-wait-gs")
         procs.start("world", [me, "_node", "--stamps", str(stamps),
                               *(["--profile", str(d / "world.prof")] if profile else []),
+                              *(["--trace", str(d / "trace_world.json")] if trace else []),
                               "--", *world_argv])
         finished = procs.wait(["world"], timeout=300 + ticks * n * 0.01, poll=0.1)
         if not finished:
@@ -530,8 +615,67 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
         out["gs_wall_time"] = summ.get("wall_time")
         out["digest"] = summ.get("digest")
         out["messages_total"] = summ.get("messages_total")
+    if trace:
+        out["trace"] = trace_breakdown(d, n, run, skip)
     if profile:
-        out["profiles"] = {"world": str(d / "world.prof"), "agent0": str(d / "agent0.prof")}
+        out["profiles"] = {"world": str(d / "world.prof"), "agent0": str(d / "agent0.prof"),
+                           "gs": str(d / "gs.prof")}
+    return out
+
+
+def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
+    """Median µs of each stage of a tick, from the traced world and agents.
+
+    Tick k: the world's ``_advance`` starts (its last cmd of tick k-1 was handled) -> it publishes
+    sense k to every agent -> agent i's callback queues it ("in") -> its loop takes it ("got")
+    -> it computes and publishes cmd k -> the world's callback queues it -> its loop takes it ->
+    decode + handle; after the last agent's cmd the next ``_advance`` starts.
+    """
+    world = json.loads((d / "trace_world.json").read_text())
+    stamps = [t for t, _c in json.loads((d / "world_stamps.json").read_text())]
+    pre = f"soundseek/{run}/"
+
+    def seq(evts, kind, key):
+        return [e for e in evts if e[0] == kind and e[1] == key]
+    sense_pub = {i: seq(world, "pub", pre + f"world/sense/{i}") for i in range(n)}
+    cmd_in = {i: seq(world, "in", pre + f"agent/{i}/cmd") for i in range(n)}
+    cmd_got = {i: seq(world, "got", pre + f"agent/{i}/cmd") for i in range(n)}
+    agents = {i: json.loads((d / f"trace_agent{i}.json").read_text()) for i in range(n)}
+    s_in = {i: seq(agents[i], "in", pre + f"world/sense/{i}") for i in range(n)}
+    s_got = {i: seq(agents[i], "got", pre + f"world/sense/{i}") for i in range(n)}
+    c_pub = {i: seq(agents[i], "pub", pre + f"agent/{i}/cmd") for i in range(n)}
+    ticks = min([len(stamps) - 1] + [len(x) for x in (*sense_pub.values(), *cmd_got.values(),
+                                                      *s_got.values(), *c_pub.values())])
+    stages = {k: [] for k in ("world: advance + encode + publish all sense",
+                              "sense: publish -> agent callback", "agent: callback -> loop",
+                              "agent: decode + compute + encode", "agent: put cmd",
+                              "cmd: publish -> world callback", "world: callback -> loop",
+                              "world: last cmd taken -> next advance", "period")}
+    last_agent = []
+    for k in range(max(skip, 1), ticks - 1):
+        # sense k is published by the _advance that starts at stamps[k-1] (tick 0 by start())
+        t_adv = stamps[k - 1]
+        t_pub_end = max(sense_pub[i][k][3] for i in range(n))
+        stages["world: advance + encode + publish all sense"].append(t_pub_end - t_adv)
+        last = max(range(n), key=lambda i: cmd_got[i][k][2])
+        last_agent.append(last)
+        i = last
+        stages["sense: publish -> agent callback"].append(s_in[i][k][2] - sense_pub[i][k][3])
+        stages["agent: callback -> loop"].append(s_got[i][k][2] - s_in[i][k][2])
+        stages["agent: decode + compute + encode"].append(c_pub[i][k][2] - s_got[i][k][2])
+        stages["agent: put cmd"].append(c_pub[i][k][3] - c_pub[i][k][2])
+        stages["cmd: publish -> world callback"].append(cmd_in[i][k][2] - c_pub[i][k][3])
+        stages["world: callback -> loop"].append(cmd_got[i][k][2] - cmd_in[i][k][2])
+        stages["world: last cmd taken -> next advance"].append(stamps[k] - cmd_got[i][k][2])
+        stages["period"].append(stamps[k] - stamps[k - 1])
+    out = {name: statistics.median(v) * 1e6 for name, v in stages.items() if v}
+    out["_ticks"] = len(stages["period"])
+    out["_last_agent_share"] = {i: last_agent.count(i) / len(last_agent) for i in range(n)}
+    # when the world starts publishing vs. the order: how long the fan-out itself takes
+    fan = [max(sense_pub[i][k][3] for i in range(n)) - min(sense_pub[i][k][2] for i in range(n))
+           for k in range(max(skip, 1), ticks - 1)]
+    out["_world publish of N senses (first put start -> last put end)"] = \
+        statistics.median(fan) * 1e6
     return out
 
 
@@ -614,8 +758,10 @@ def main(argv=None) -> int:
     ap.add_argument("--ticks", type=int, default=2000,
                     help="lockstep ticks at N=4 (fewer for larger N, at least 300)")
     ap.add_argument("--repo", default=str(REPO), help="soundseek tree for the lockstep processes")
-    ap.add_argument("--no-variants", action="store_true")
-    ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--parts", default="floor,lockstep,variants,trace,profile",
+                    help="which parts to run (comma-separated subset of the default)")
+    ap.add_argument("--no-variants", action="store_true", help="same as leaving out 'variants'")
+    ap.add_argument("--no-profile", action="store_true", help="same as leaving out 'profile'")
     ap.add_argument("--quick", action="store_true", help="smoke test")
     ap.add_argument("--keep", action="store_true", help="keep the work directory")
     ap.add_argument("--json", help="write all results here")
@@ -625,6 +771,11 @@ def main(argv=None) -> int:
         a.rounds, a.ticks = min(a.rounds, 300), min(a.ticks, 300)
         a.no_variants = a.no_profile = True
     configs = parse_configs(a.configs or DEFAULT_CONFIGS)
+    parts = set(a.parts.split(","))
+    if a.no_variants:
+        parts.discard("variants")
+    if a.no_profile:
+        parts.discard("profile")
     repo = Path(a.repo).resolve()
     work = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     sys.path.insert(0, str(REPO))
@@ -632,35 +783,35 @@ def main(argv=None) -> int:
           f"load {loadavg()}, repo {repo}, work {work}", flush=True)
     results: dict = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
                                  "load_start": loadavg()}, "floor": [], "lockstep": [],
-                     "variants": [], "profile": {}}
+                     "variants": [], "trace": None, "profile": {}}
     t_all = time.monotonic()
     try:
-        # ---------------------------------------------------------------- floor
-        payloads = {}
-        for n, p in configs:
-            payloads[(n, p)] = real_payloads(n, p)
+        # -------------------------------------------- floor and lockstep, adjacent per config
+        # (the machine may be shared: measuring each floor right before its lockstep keeps the
+        # two under the same load, so the ratio means something)
         for i, (n, p) in enumerate(configs):
-            topologies = ["router", "peer"]
-            if i == 0 and not a.no_variants:
-                topologies += ["router+gs", "peer-ll"]
-            for topo in topologies:
-                r = run_floor(n, p, topo, payloads[(n, p)], a.rounds, work)
-                results["floor"].append(r)
-                print(f"floor {topo:9s} N={n:2d} period={p:2d} ms ({r['sense_bytes']} B out, "
-                      f"{r['cmd_bytes']} B back): median {r['median_us']:7.0f} us, "
-                      f"p90 {r['p90_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
-                      f"[load {loadavg()}]", flush=True)
-        # ---------------------------------------------------------------- lockstep
-        for n, p in configs:
-            r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo)
-            results["lockstep"].append(r)
-            print(f"lockstep N={n:2d} period={p:2d} ms: median {r['median_us']:7.0f} us, mean "
-                  f"{r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, cpu "
-                  f"{r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, start-up "
-                  f"{r['startup_s']:.1f} s  [load {loadavg()}]", flush=True)
+            if "floor" in parts:
+                payloads = real_payloads(n, p)
+                topologies = ["router", "peer"]
+                if i == 0 and "variants" in parts:
+                    topologies += ["router+gs", "peer-ll"]
+                for topo in topologies:
+                    r = run_floor(n, p, topo, payloads, a.rounds, work)
+                    results["floor"].append(r)
+                    print(f"floor {topo:9s} N={n:2d} period={p:2d} ms ({r['sense_bytes']} B out, "
+                          f"{r['cmd_bytes']} B back): median {r['median_us']:7.0f} us, "
+                          f"p90 {r['p90_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} "
+                          f"cores  [load {loadavg()}]", flush=True)
+            if "lockstep" in parts:
+                r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo)
+                results["lockstep"].append(r)
+                print(f"lockstep N={n:2d} period={p:2d} ms: median {r['median_us']:7.0f} us, "
+                      f"mean {r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, cpu "
+                      f"{r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, start-up "
+                      f"{r['startup_s']:.1f} s  [load {loadavg()}]", flush=True)
         # ---------------------------------------------------------------- variants
         n0, p0 = configs[0]
-        if not a.no_variants:
+        if "variants" in parts:
             for mode, ll, gs in (("peer", False, True), ("client", True, True),
                                  ("peer", True, True), ("client", False, False),
                                  ("peer", True, False)):
@@ -669,18 +820,25 @@ def main(argv=None) -> int:
                 print(f"variant {r['label']}: median {r['median_us']:7.0f} us, mean "
                       f"{r['mean_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
                       f"[load {loadavg()}]", flush=True)
+        # ---------------------------------------------------------------- trace
+        if "trace" in parts:
+            r = run_lockstep(n0, p0, a.ticks, work, repo, trace=True)
+            results["trace"] = r
+            print(f"traced run: median {r['median_us']:7.0f} us  [load {loadavg()}]", flush=True)
         # ---------------------------------------------------------------- profile
-        if not a.no_profile:
+        if "profile" in parts:
             r = run_lockstep(n0, p0, a.ticks, work, repo, profile=True)
             results["profile"] = {"run": {k: v for k, v in r.items() if k != "cpu"},
                                   "world": profile_report(r["profiles"]["world"]),
-                                  "agent0": profile_report(r["profiles"]["agent0"])}
-            for role in ("world", "agent0"):
+                                  "agent0": profile_report(r["profiles"]["agent0"]),
+                                  "gs": profile_report(r["profiles"]["gs"])}
+            for role in ("world", "agent0", "gs"):
                 results["profile"][role + "_cum"] = profile_cum(
                     r["profiles"][role],
                     ["runtime.py", "(recv)", "(dispatch)", "(decode)", "(encode)", "(publish)",
                      "(_advance)", "(_sense)", "(_state)", "(_explorer_tick)", "(handle)",
-                     "(_status)", "(_is_first_match)"])
+                     "(_status)", "(_is_first_match)", "(handle_raw)", "(record)",
+                     "recorder.py"])
     finally:
         results["machine"]["load_end"] = loadavg()
         results["machine"]["bench_wall_s"] = round(time.monotonic() - t_all, 1)
@@ -708,9 +866,11 @@ def print_report(res: dict) -> None:
         n, p = r["n"], r["period_ms"]
         fr = floor.get((n, p, "router"))
         fp = floor.get((n, p, "peer"))
-        ratio = r["median_us"] / fr["median_us"] if fr else float("nan")
-        goal = ("met" if ratio <= GOAL else "missed") if n == 4 else "-"
-        print(f"| {n} | {p} ms | {fr['median_us']:.0f} | {fp['median_us']:.0f} | "
+        nan = float("nan")
+        ratio = r["median_us"] / fr["median_us"] if fr else nan
+        goal = ("met" if ratio <= GOAL else "missed") if n == 4 and fr else "-"
+        print(f"| {n} | {p} ms | {fr['median_us'] if fr else nan:.0f} | "
+              f"{fp['median_us'] if fp else nan:.0f} | "
               f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {ratio:.2f} | "
               f"{r['sim_over_wall']:.2f} | {r['cpu'].get('total', 0):.2f} | {goal} |")
     print()
@@ -732,22 +892,36 @@ def print_report(res: dict) -> None:
             print(f"  {r['topology']:9s} N={r['n']} period={r['period_ms']} ms: median "
                   f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f})")
     if res["variants"]:
-        base = res["lockstep"][0]
+        base = res["lockstep"][0] if res["lockstep"] else res["variants"][0]
         print()
         print(f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
               "(flags only, no code change):")
         print("| variant | median µs | mean µs | vs default | CPU cores |")
         print("|---|---|---|---|---|")
-        for r in [base] + res["variants"]:
+        for r in ([base] if res["lockstep"] else []) + res["variants"]:
             print(f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
                   f"{r['median_us'] / base['median_us']:.2f} | {r['cpu'].get('total', 0):.2f} |")
+    if res.get("trace"):
+        tr = res["trace"]["trace"]
+        print()
+        print(f"where a tick goes (traced run N={res['trace']['n']}, period "
+              f"{res['trace']['period_ms']} ms, {tr['_ticks']} ticks; medians along the chain of "
+              "the agent whose cmd came last; the stages do not add up exactly to the median "
+              "period):")
+        for name, v in tr.items():
+            if not name.startswith("_"):
+                print(f"  {name:45s} {v:7.0f} µs")
+        print(f"  {'(world: put of N senses, first start -> last end)':45s} "
+              f"{tr['_world publish of N senses (first put start -> last put end)']:7.0f} µs")
+        print("  last agent share: " + ", ".join(f"agent {k}: {v:.0%}"
+                                                 for k, v in tr["_last_agent_share"].items()))
     if res.get("profile"):
         pr = res["profile"]
         ticks = pr["run"]["ticks"]
         print()
         print(f"profile (cProfile, N={pr['run']['n']}, {ticks} ticks; profiled period median "
               f"{pr['run']['median_us']:.0f} µs):")
-        for role in ("world", "agent0"):
+        for role in ("world", "agent0", "gs"):
             cum = pr[role + "_cum"]
             per = {k: v / ticks * 1e6 for k, v in cum.items() if not k.startswith("_")}
             print(f" {role}: cumulative µs per tick: " + ", ".join(
@@ -762,6 +936,7 @@ def _child(argv: list) -> int:
         ap = argparse.ArgumentParser()
         ap.add_argument("--stamps")
         ap.add_argument("--profile")
+        ap.add_argument("--trace")
         return node_wrapper(ap.parse_args(argv[1:sep]), argv[sep + 1:])
     ap = argparse.ArgumentParser()
     ap.add_argument("--mode", required=True)

@@ -15,29 +15,67 @@ from typing import Optional
 
 from agent.exploration import Replica
 from agent.formation import F_SWITCHES
+from ground_station import fastwire
 from soundseek import wire
 from soundseek.metrics import digest, located_targets
 from soundseek.params import SINGLE, Scenario
 
 VERSION = "0.1.0"
 
+#: kinds that change what the ground station waits for (the others are only counted and logged)
+_STATE_KINDS = frozenset(("world_state", "world_end", "final"))
+
 
 class KeyCounts:
-    """Received / missed / rejected messages on one key (missed from per-sender seq gaps)."""
+    """Received / missed / rejected messages on one key (missed from per-sender seq gaps).
+
+    Every sender numbers its messages on a key 1, 2, 3, ... (``seq``). ``missed`` counts the
+    numbers never received: a first message with seq k means k − 1 were missed, a jump from
+    j to k > j + 1 means k − j − 1; a late message that fills a gap takes it back (gaps of up to
+    ``TRACKED_GAP`` numbers are remembered for that). A message with seq 1 after higher ones is a
+    restarted sender (a new incarnation numbers from 1 again); any other seq at or below the last
+    one is a duplicate (counted as received, not missed).
+    """
+
+    TRACKED_GAP = 1024
+    _MAX_TRACKED = 65536
+
+    __slots__ = ("received", "missed", "rejected", "last_seq", "gaps")
 
     def __init__(self) -> None:
         self.received = 0
         self.missed = 0
         self.rejected = 0
         self.last_seq: dict = {}
+        self.gaps: dict = {}          # sender -> set of seqs still missing (small gaps only)
 
-    def seen(self, sender, seq: int) -> None:
+    def seen(self, sender, seq: int) -> int:
+        """Count one message; returns how many messages its seq shows were missed just before."""
         self.received += 1
         last = self.last_seq.get(sender)
-        if last is not None and seq > last + 1:
-            self.missed += seq - last - 1
-        if last is None or seq > last:
+        if last is not None and seq == last + 1:
             self.last_seq[sender] = seq
+            return 0
+        if last is None:
+            last = 0
+        elif seq <= last:
+            gaps = self.gaps.get(sender)
+            if gaps and seq in gaps:
+                gaps.discard(seq)
+                self.missed -= 1
+            elif seq == 1:
+                self.last_seq[sender] = 1      # the sender restarted
+                self.gaps.pop(sender, None)
+            return 0
+        self.last_seq[sender] = seq
+        gap = seq - last - 1
+        if gap:
+            self.missed += gap
+            if gap <= self.TRACKED_GAP:
+                gaps = self.gaps.setdefault(sender, set())
+                if len(gaps) + gap <= self._MAX_TRACKED:
+                    gaps.update(range(last + 1, seq))
+        return gap
 
     def as_dict(self) -> dict:
         return {"received": self.received, "missed": self.missed, "rejected": self.rejected}
@@ -59,6 +97,9 @@ class GroundStation:
         self.done = False
         self.rejections: list = []
         self.started = time.monotonic()
+        self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by relative key)
+        if recorder is not None and hasattr(recorder, "attach"):
+            recorder.attach(self)
 
     def subscriptions(self) -> list:
         return [wire.prefix(self.run) + "/**"]
@@ -69,9 +110,13 @@ class GroundStation:
     # -------------------------------------------------------------- input
     def handle_raw(self, key: str, payload: bytes) -> None:
         """Validate, count and record one sample (never raises for bad input)."""
-        counts = self.counts.setdefault(_count_key(self.run, key), KeyCounts())
+        counts = self._by_key.get(key)
+        if counts is None:
+            counts = self.counts.setdefault(_count_key(self.run, key), KeyCounts())
+            if len(self._by_key) < 65536:
+                self._by_key[key] = counts
         try:
-            msg = wire.decode_on_key(self.run, key, payload)
+            msg = fastwire.decode_on_key(self.run, key, payload)
         except wire.WireError as exc:
             counts.rejected += 1
             if len(self.rejections) < 1000:
@@ -79,10 +124,23 @@ class GroundStation:
             if self.recorder is not None:
                 self.recorder.rejected(key, str(exc))
             return
-        counts.seen(msg["sender"], msg["seq"])
-        if self.recorder is not None:
-            self.recorder.record(key, payload, msg)
-        self.handle(msg["kind"], msg["sender"], msg)
+        sender = msg["sender"]
+        gap = counts.seen(sender, msg["seq"])
+        rec = self.recorder
+        if rec is not None:
+            if gap and hasattr(rec, "missed"):
+                rec.missed(key, sender, gap, msg["seq"] - gap)
+            rec.record(key, payload, msg)
+        kind = msg["kind"]
+        if kind in _STATE_KINDS:
+            self.handle(kind, sender, msg)
+
+    def tick(self) -> None:
+        """Idle hook for the node's loop (call it now and then, e.g. after every recv): lets the
+        log flush and emit rate-limited lines even when no message arrives."""
+        rec = self.recorder
+        if rec is not None and hasattr(rec, "tick"):
+            rec.tick()
 
     def handle(self, kind: str, sender, msg: dict) -> None:
         if kind == "world_state":

@@ -1,48 +1,446 @@
-"""The run log: every wire message into ``run.mcap`` on its own channel, sim time as log time.
+"""The run log: every wire message into ``run.mcap``, plus channels Foxglove shows as they are.
 
-Messages keep their msgpack encoding (channel per key, relative to the run prefix); the run's
-scenario, seed and version go into MCAP metadata and the scenario as an attachment.
+Raw channels: every valid message on its own channel, topic = its key relative to the run prefix
+with a leading ``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the
+bytes as they came. Derived channels, built from the same messages (:mod:`ground_station.scene`),
+JSON with a JSON Schema, sim time as log time:
+
+============================ ========================= ===============================================
+topic                        schema                    content
+============================ ========================= ===============================================
+``/scene``                   ``foxglove.SceneUpdate``  the whole scene in frame ``world``, ≤ 1 per 100 ms
+``/tf``                      ``foxglove.FrameTransforms`` ``world`` → ``agent<i>``, with each scene
+``/log``                     ``foxglove.Log``          run start/end, mode switches, detections,
+                                                       agents silent/back, world log lines, lost and
+                                                       rejected messages (rate-limited)
+``/plot/agent<i>``           ``soundseek.AgentPlot``   t, mode, P (null while ∞), K, mu_s, mu_theta,
+                                                       switches, detections, speed (from status)
+``/plot/centroid_distance``  ``soundseek.Distance``    single: centroid of the formation to the source
+``/plot/team``               ``soundseek.Team``        multi: detections, areas, sources located
+``/plot/messages``           ``soundseek.Messages``    received / missed / rejected so far, per kind
+``/summary``                 ``soundseek.Summary``     the run's summary (as summary.json), last
+============================ ========================= ===============================================
+
+MCAP metadata ``soundseek`` holds the scenario kind, seed, version, run name and all parameters;
+``summary`` (at the end) the main results; the scenario is attached as ``scenario.json``.
+
+Crash safety: the file is an :class:`~ground_station.runlog.RunLog`, whose open chunk is ended,
+written and fsync-ed every ``flush_interval_s`` of wall time — on a write, and from a background
+thread when no message comes, so a SIGKILL loses at most about ``flush_interval_s`` (+ the flusher's
+period) of what the ground station had received. :meth:`Recorder.close` finalises the file (summary
+section and footer); when the run did not end it first writes a partial ``/summary``
+(``"incomplete": true, "interrupted": true`` and the message counts so far).
+
+The recorder never changes what nodes see and never raises into the ground station for a problem
+in the derived channels (it logs the problem on ``/log`` instead).
 """
 from __future__ import annotations
 
 import json
+import logging
+import math
+import threading
+import time
 from pathlib import Path
+from typing import Optional
 
-from ground_station.mcap_log import McapLog
+from ground_station import foxglove as fg
+from ground_station.runlog import RunLog
+from ground_station.scene import RunView, json_number, mode_name
 from soundseek import wire
+from soundseek.params import SINGLE
+
+log = logging.getLogger("soundseek")
+
+VERSION = "0.1.0"
+
+_NUM = {"type": "number"}
+_NUM_OR_NULL = {"type": ["number", "null"]}
+_INT = {"type": "integer", "minimum": 0}
+
+
+def _schema(title: str, props: dict, required=None) -> dict:
+    return {"title": title, "type": "object", "properties": props,
+            "required": list(props if required is None else required)}
+
+
+#: JSON Schemas of the plot and summary channels (Foxglove uses them to offer the fields)
+PLOT_SCHEMAS = {
+    "soundseek.AgentPlot": _schema("soundseek.AgentPlot", {
+        "t": _NUM, "mode": _NUM, "P": _NUM_OR_NULL, "K": _NUM, "mu_s": _NUM, "mu_theta": _NUM,
+        "switches": _INT, "detections": _INT, "speed": _NUM_OR_NULL}),
+    "soundseek.Distance": _schema("soundseek.Distance", {"t": _NUM, "distance": _NUM,
+                                                         "listening": {"type": "boolean"}}),
+    "soundseek.Team": _schema("soundseek.Team", {"t": _NUM, "detections": _INT, "areas": _INT,
+                                                 "located": _INT, "sources": _INT}),
+    "soundseek.Messages": _schema("soundseek.Messages", {
+        "t": _NUM, "received": _INT, "missed": _INT, "rejected": _INT,
+        "by_kind": {"type": "object", "additionalProperties": _INT}},
+        required=["t", "received", "missed", "rejected"]),
+    "soundseek.Summary": {"title": "soundseek.Summary", "type": "object",
+                          "properties": {"scenario": {"type": "string"},
+                                         "sim_time": _NUM, "messages": {"type": "object"}},
+                          "required": ["scenario", "messages"]},
+}
+
+
+def _json_channel(name: str) -> dict:
+    return {"message_encoding": "json", "schema_name": name, "schema_encoding": "jsonschema",
+            "schema_data": json.dumps(PLOT_SCHEMAS[name], separators=(",", ":")).encode()}
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
 
 
 class Recorder:
-    def __init__(self, path, scenario, run: str, version: str = "0.1.0") -> None:
+    """Writes ``run.mcap`` for a :class:`~ground_station.node.GroundStation` (see the module doc).
+
+    :param flush_interval_s: wall seconds between durable flushes (bounds the loss at a crash).
+    :param scene_period: sim seconds between scene updates (at most one per world snapshot).
+    :param idle_flush: run a background thread that flushes when no message arrives.
+    :param log_limit: rejected / lost-message events logged one by one before they are summed up
+        (at most one summary line per second of wall time).
+    """
+
+    def __init__(self, path, scenario, run: str, version: str = VERSION, *,
+                 flush_interval_s: float = 0.25, chunk_size: int = 64 * 1024,
+                 compression: Optional[str] = None, scene_period: float = 0.1,
+                 trail_seconds: float = 60.0, trail_step: float = 1.0,
+                 idle_flush: bool = True, log_limit: int = 20) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.s = scenario
         self.run = run
-        self.log = McapLog(self.path, flush_interval_s=0.5)
+        self.version = version
+        self.n = scenario.n_agents
+        self.single = scenario.kind == SINGLE
+        self.log = RunLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
+                          compression=compression)
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
+                                        "agents": str(self.n),
                                         "parameters": scenario.to_json()})
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
+        self._raw: dict = {}            # key -> (topic, channel id)
+        self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
+        self.scene_period = scene_period
+        self.last_scene_t = -math.inf
+        self.gs = None                  # the GroundStation, for its counts (attach())
+        self.finished = False
+        self.t = 0.0                    # the latest sim time seen
+        self.prev_mode: dict = {}
+        self.formation_switches = -1
+        self.log_limit = log_limit
         self.rejected_count = 0
+        self.missed_count = 0
+        self._quiet = {"rejected": [0, 0, None, 0.0], "missed": [0, 0, None, 0.0]}
+        self.derive_errors = 0
+        self._kind_of: dict = {}
+        self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
+
+        self._register_derived()
+        self._derive = {"world_state": self._on_world_state, "status": self._on_status,
+                        "map": self._on_map, "final": self._on_final, "log": self._on_world_log,
+                        "world_end": self._on_world_end}
+        self.log_line(0.0, fg.LogLevel.INFO, "gs",
+                      f"run {run!r}: {scenario.kind} scenario, seed {scenario.seed}, "
+                      f"{self.n} agents, control period {scenario.physics.control_period_ms} ms "
+                      f"(soundseek {version})")
+        self._stop = threading.Event()
+        self._flusher = None
+        if idle_flush and flush_interval_s is not None:
+            self._flusher = threading.Thread(target=self._flush_loop, name="gs-log-flusher",
+                                             args=(max(0.02, flush_interval_s / 2),), daemon=True)
+            self._flusher.start()
+
+    # -------------------------------------------------------------- channels
+    def _register_derived(self) -> None:
+        ch = self.log.channel
+        ch("/scene", **fg.channel_args(fg.SCENE_UPDATE))
+        ch("/tf", **fg.channel_args(fg.FRAME_TRANSFORMS))
+        ch("/log", **fg.channel_args(fg.LOG))
+        for a in range(self.n):
+            ch(f"/plot/agent{a}", **_json_channel("soundseek.AgentPlot"))
+        if self.single:
+            ch("/plot/centroid_distance", **_json_channel("soundseek.Distance"))
+        else:
+            ch("/plot/team", **_json_channel("soundseek.Team"))
+        ch("/plot/messages", **_json_channel("soundseek.Messages"))
+        ch("/summary", **_json_channel("soundseek.Summary"))
 
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
 
-    def record(self, key: str, payload: bytes, msg: dict) -> None:
+    def _register_raw(self, key: str) -> tuple:
         topic = self._topic(key)
-        if topic not in self.log.topics():
-            self.log.channel(topic, message_encoding="msgpack")
-        self.log.write(topic, int(round(msg["t"] * 1e9)), bytes(payload))
+        cid = self.log.channel(topic, message_encoding="msgpack")
+        ent = self._raw[key] = (topic, cid)
+        return ent
+
+    def attach(self, gs) -> None:
+        """Called by the GroundStation: its counts feed ``/plot/messages`` and the partial summary."""
+        self.gs = gs
+
+    # -------------------------------------------------------------- input (from the GS)
+    def record(self, key: str, payload: bytes, msg: dict) -> None:
+        """Log one valid message (raw) and update the derived channels."""
+        ent = self._raw.get(key)
+        if ent is None:
+            ent = self._register_raw(key)
+        t = msg["t"]
+        self.log.write_id(ent[0], ent[1], int(round(t * 1e9)), payload)
+        handler = self._derive.get(msg["kind"])
+        if handler is not None:
+            with self._lock:
+                if t > self.t:
+                    self.t = t
+                try:
+                    handler(msg)
+                except Exception as exc:  # the log must never take the ground station down
+                    self._derive_error(key, exc)
 
     def rejected(self, key: str, reason: str) -> None:
+        """The GS refused a message (the wire contract's reason): logged, rate-limited."""
         self.rejected_count += 1
+        self._event("rejected", f"rejected a message on {self._topic(key)}: {reason}")
 
+    def missed(self, key: str, sender, count: int, first_seq: int) -> None:
+        """The GS saw a sequence gap: ``count`` messages of ``sender`` on ``key`` never came."""
+        self.missed_count += count
+        last = first_seq + count - 1
+        seqs = f"seq {first_seq}" if count == 1 else f"seq {first_seq}..{last}"
+        self._event("missed", f"lost {count} message{'s' if count > 1 else ''} of "
+                              f"{_sender_name(sender)} on {self._topic(key)} ({seqs})", count)
+
+    def tick(self) -> None:
+        """Idle hook: flush if due, emit pending rate-limited summaries (the GS's tick())."""
+        with self._lock:
+            if self.log.closed:
+                return
+            self._flush_quiet(force=False)
+            self.log.maybe_flush()
+
+    # -------------------------------------------------------------- derived channels
+    def _on_world_state(self, msg: dict) -> None:
+        v = self.view
+        lost, back = v.world_state(msg)
+        t = msg["t"]
+        for a in lost:
+            self.log_line(t, fg.LogLevel.WARNING, f"agent{a}",
+                          f"agent {a} is silent: the world brakes it (failsafe)")
+        for a in back:
+            self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a} is live again")
+        if self.single:
+            d = v.centroid_distance()
+            if d is not None:
+                self.log.write_json("/plot/centroid_distance", _ns(t), {
+                    "t": t, "distance": d, "listening": v.agent_mode(v.leaders[0]) == "listening"})
+        if t - self.last_scene_t >= self.scene_period - 1e-9:
+            self._publish_scene(t)
+
+    def _publish_scene(self, t: float) -> None:
+        self.last_scene_t = t
+        ns = _ns(t)
+        v = self.view
+        self.log.write("/scene", ns, fg.encode(v.scene(t)))
+        self.log.write("/tf", ns, fg.encode(v.transforms(t)))
+        if not self.single:
+            self.log.write_json("/plot/team", ns, dict(t=t, **v.team()))
+        self.log.write_json("/plot/messages", ns, self._message_counts(t))
+
+    def _message_counts(self, t: float) -> dict:
+        out = {"t": t, "received": 0, "missed": 0, "rejected": self.rejected_count, "by_kind": {}}
+        gs = self.gs
+        if gs is None:
+            out["missed"] = self.missed_count
+            return out
+        by_kind = out["by_kind"]
+        rec = mis = rej = 0
+        for k, c in list(gs.counts.items()):
+            kind = self._kind_of.get(k)
+            if kind is None:
+                info = wire.kind_of_key(self.run, self._prefix + k)
+                kind = self._kind_of[k] = info[0] if info else "other"
+            by_kind[kind] = by_kind.get(kind, 0) + c.received
+            rec += c.received
+            mis += c.missed
+            rej += c.rejected
+        out.update(received=rec, missed=mis, rejected=rej)
+        return out
+
+    def _on_status(self, msg: dict) -> None:
+        a = msg["sender"]
+        v = self.view
+        t = msg["t"]
+        v.status[a] = msg
+        if a < self.n:
+            self.log.write_json(f"/plot/agent{a}", _ns(t), {
+                "t": t, "mode": msg["mode"], "P": json_number(msg["P"]), "K": msg["K"],
+                "mu_s": msg["mu_s"], "mu_theta": msg["mu_theta"], "switches": msg["switches"],
+                "detections": msg["detections"], "speed": json_number(v.speed(a))})
+        new, old = mode_name(msg["mode"]), self.prev_mode.get(a)
+        self.prev_mode[a] = new
+        if old is None or new == old:
+            return
+        detail = (f" (μ_s = {msg['mu_s']:.3g} m, μ_θ = {math.degrees(msg['mu_theta']):.1f}°)"
+                  if new == "moving" else "")
+        if self.single:
+            if msg["switches"] <= self.formation_switches:
+                return       # the other leader reported the same switch of the formation
+            self.formation_switches = msg["switches"]
+            self.log_line(t, fg.LogLevel.INFO, "formation",
+                          f"formation: {old} → {new}{detail}, switch {msg['switches']}")
+        else:
+            self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a}: {old} → {new}{detail}")
+
+    def _on_map(self, msg: dict) -> None:
+        self._merge(msg["sender"], msg["t"], msg["areas"], msg["growths"])
+
+    def _on_final(self, msg: dict) -> None:
+        if "areas" in msg or "growths" in msg:
+            self._merge(msg["sender"], msg["t"], msg.get("areas", []), msg.get("growths", []))
+
+    def _merge(self, sender, t: float, areas, growths) -> None:
+        new_areas, new_growths = self.view.merge_map(areas, growths)
+        for a in new_areas:
+            self.log_line(t, fg.LogLevel.INFO, f"agent{int(a[0])}",
+                          f"agent {int(a[0])} detected a source at ({a[2]:.2f}, {a[3]:.2f}): "
+                          f"new explored area {int(a[0])}/{int(a[1])}, r = {a[4]:.2f} m"
+                          + _via(sender, a[0]))
+        for g in new_growths:
+            r = self.view.area_radius(g[0], g[1])
+            self.log_line(t, fg.LogLevel.INFO, f"agent{int(g[2])}",
+                          f"agent {int(g[2])} detected a source at ({g[4]:.2f}, {g[5]:.2f}): "
+                          f"explored area {int(g[0])}/{int(g[1])} grows to r = {r:.2f} m"
+                          + _via(sender, g[2]))
+
+    def _on_world_log(self, msg: dict) -> None:
+        name = _sender_name(msg["sender"])
+        self.log_line(msg["t"], msg["level"], name, msg["text"])
+
+    def _on_world_end(self, msg: dict) -> None:
+        t = msg["t"]
+        if t - self.last_scene_t >= self.scene_period - 1e-9:
+            self._publish_scene(t)
+        self.log_line(t, fg.LogLevel.INFO, "world",
+                      f"world ended at t = {t:.3f} s (tick {msg['tick']}): {msg['reason']}")
+
+    # -------------------------------------------------------------- /log
+    def log_line(self, t: float, level, name: str, text: str) -> None:
+        """One ``foxglove.Log`` line on ``/log`` at sim time ``t``."""
+        self.log.write("/log", _ns(t), fg.encode(fg.log(t, level, text, name)))
+
+    def _event(self, what: str, text: str, count: int = 1) -> None:
+        """A rejected/lost-message event: the first ``log_limit`` one by one, then summed up."""
+        with self._lock:
+            if self.log.closed:
+                return
+            q = self._quiet[what]   # [logged one by one, pending count, last text, last emit]
+            if q[0] < self.log_limit:
+                q[0] += 1
+                self.log_line(self.t, fg.LogLevel.WARNING, "gs", text)
+                if q[0] == self.log_limit:
+                    self.log_line(self.t, fg.LogLevel.WARNING, "gs",
+                                  f"further {what} messages are summed up (at most one line a second)")
+                return
+            q[1] += count
+            q[2] = text
+            self._flush_quiet(force=False)
+
+    def _flush_quiet(self, force: bool) -> None:
+        now = time.monotonic()
+        for what, q in self._quiet.items():
+            if q[1] and (force or now - q[3] >= 1.0):
+                self.log_line(self.t, fg.LogLevel.WARNING, "gs",
+                              f"{q[1]} more {what} message{'s' if q[1] > 1 else ''}; "
+                              f"latest: {q[2]}")
+                q[1], q[3] = 0, now
+
+    def _derive_error(self, key: str, exc: Exception) -> None:
+        self.derive_errors += 1
+        if self.derive_errors <= 5:
+            log.warning("ground station log: derived channels failed on %s: %r", key, exc)
+            try:
+                self.log_line(self.t, fg.LogLevel.ERROR, "gs",
+                              f"derived channels failed on {self._topic(key)}: {exc!r}")
+            except Exception:
+                pass
+
+    # -------------------------------------------------------------- end
     def finish(self, summary: dict) -> None:
-        if "/summary" not in self.log.topics():
-            self.log.channel("/summary", message_encoding="json")
-        self.log.write("/summary", int(round(summary["sim_time"] * 1e9)),
-                       json.dumps(summary).encode())
-        self.log.close()
+        """The run's summary: ``/summary``, a last log line, metadata; then close the file."""
+        with self._lock:
+            if self.log.closed:
+                return
+            t = float(summary.get("sim_time") or self.t)
+            self._flush_quiet(force=True)
+            tot = summary.get("messages_total", {})
+            if summary.get("scenario") == SINGLE:
+                ts = summary.get("t_s")
+                res = (f"converged, t_s = {ts:.3f} s" if ts is not None else "not converged")
+            else:
+                res = (f"located {summary.get('located')} of {len(summary.get('targets', []))} "
+                       f"sources, {len(summary.get('detections', []))} detections")
+            level = fg.LogLevel.INFO if not (tot.get("missed") or tot.get("rejected")) \
+                else fg.LogLevel.WARNING
+            self.log_line(t, level, "gs",
+                          f"run ended at t = {t:.3f} s: {res}; messages received "
+                          f"{tot.get('received')}, missed {tot.get('missed')}, "
+                          f"rejected {tot.get('rejected')}; digest {summary.get('digest')}")
+            self.log.write("/summary", _ns(t), json.dumps(summary).encode())
+            self.log.metadata("summary", {k: json.dumps(summary[k]) for k in (
+                "sim_time", "reason", "digest", "incomplete", "t_s", "converged", "located",
+                "messages_total", "wall_time") if k in summary})
+            self.finished = True
+        self.close()
 
     def close(self) -> None:
-        self.log.close()
+        """Finalise the file (idempotent); an unfinished run gets a partial ``/summary`` first."""
+        self._stop.set()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5.0)
+        with self._lock:
+            if self.log.closed:
+                return
+            if not self.finished:
+                try:
+                    self._flush_quiet(force=True)
+                    self.log_line(self.t, fg.LogLevel.WARNING, "gs",
+                                  f"log closed before the run ended (last sim time "
+                                  f"{self.t:.3f} s): interrupted")
+                    partial = {"scenario": self.s.kind, "seed": self.s.seed, "run": self.run,
+                               "version": self.version, "sim_time": self.t, "incomplete": True,
+                               "interrupted": True}
+                    gs = self.gs
+                    if gs is not None:
+                        partial["messages"] = {k: c.as_dict() for k, c in sorted(gs.counts.items())}
+                        partial["messages_total"] = {
+                            w: sum(getattr(c, w) for c in gs.counts.values())
+                            for w in ("received", "missed", "rejected")}
+                    else:
+                        partial["messages"] = {}
+                    self.log.write("/summary", _ns(self.t), json.dumps(partial).encode())
+                except Exception as exc:
+                    log.warning("ground station log: partial summary failed: %r", exc)
+            self.log.close()
+
+    def _flush_loop(self, period: float) -> None:
+        while not self._stop.wait(period):
+            try:
+                if self.log.closed:
+                    return
+                self.log.maybe_flush()
+            except Exception as exc:  # e.g. closed between the check and the flush
+                if not self.log.closed:
+                    log.warning("ground station log: idle flush failed: %r", exc)
+                return
+
+
+def _sender_name(sender) -> str:
+    return f"agent{sender}" if isinstance(sender, int) else str(sender)
+
+
+def _via(sender, origin) -> str:
+    return "" if sender == int(origin) else f" (via agent {sender})"

@@ -70,7 +70,7 @@ def cmd_run(args) -> int:
     s = build_scenario(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    prog = Progress(1, f"run {s.kind}")
+    prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
         from ground_station.recorder import Recorder
         from soundseek.engine import run_memory
@@ -161,6 +161,9 @@ def cmd_process(args) -> int:
     except ValueError as exc:
         raise SystemExit(f"soundseek {args.process}: {exc}")
     stop = runtime.Stop()
+    if args.process in ("world", "agent"):
+        from soundseek.engine import warm_up
+        warm_up(s)
     with ZenohBus(config) as bus:
         if args.process == "world":
             from world.node import WorldNode

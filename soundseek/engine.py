@@ -57,3 +57,14 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
         if not busy:
             raise RuntimeError("in-memory run stalled: no node has anything to do")
     return gs.summary
+
+
+def warm_up(scenario) -> None:
+    """Load (or compile) every kernel a node will call, by running a few periods in memory.
+
+    A process calls this before it announces itself alive, so that its first real period is
+    not slowed down by compilation.
+    """
+    dt = scenario.physics.steps_per_period * scenario.physics.ts
+    short = scenario.replace(single__time_limit=3 * dt, multi__duration=3 * dt)
+    run_memory(short, run="warmup")

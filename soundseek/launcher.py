@@ -60,6 +60,31 @@ class Launch:
         return "\n".join(text.splitlines()[-lines:])
 
 
+class _Follower:
+    """Follows the world's snapshots for the progress line (terminal only)."""
+
+    def __init__(self, endpoint: str, run: str) -> None:
+        from soundseek import wire
+        from soundseek.zenoh_bus import ZenohBus
+        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+        self.bus.subscribe(wire.key_world_state(run))
+
+    def pump(self):
+        import msgpack
+        t = None
+        d = self.bus.recv(0)
+        while d is not None:
+            try:
+                t = float(msgpack.unpackb(d.payload, raw=False)["t"])
+            except Exception:        # progress only: a bad sample is ignored
+                pass
+            d = self.bus.recv(0)
+        return t
+
+    def close(self) -> None:
+        self.bus.close()
+
+
 def wait_port(endpoint: str, timeout: float = 10.0) -> None:
     """Wait until something accepts TCP connections on ``tcp/HOST:PORT``."""
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
@@ -109,7 +134,13 @@ def run_distributed(s, args, out: Path, progress=None):
                       "--deadline", str(getattr(args, "deadline", 5.0))]
         world = launch.start("world", world_argv)
         gs = launch.procs["ground_station"]
+        follower = _Follower(endpoint, args.run) if progress is not None and sys.stderr.isatty() \
+            else None
         while not interrupted:
+            if follower is not None:
+                t = follower.pump()
+                if t is not None:
+                    progress(t)
             if gs.poll() is not None:
                 break
             if world.poll() not in (None, 0):
@@ -134,6 +165,8 @@ def run_distributed(s, args, out: Path, progress=None):
                     launch.procs[n].wait(15.0)
                 except subprocess.TimeoutExpired:
                     launch.stop([n])
+        if follower is not None:
+            follower.close()
         launch.stop(["router"])
     finally:
         launch.stop()

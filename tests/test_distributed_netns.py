@@ -11,8 +11,7 @@ started with the very command line ``deploy/README.md`` gives for a real machine
 
 The checks: the digest of a run across hosts equals the in-memory run's (both scenarios), the
 world waits for agents started after it, a world whose agent never comes gives up naming it, and
-a run survives an agent killed mid-run. The last test is a strict xfail for a known bug (an agent
-restarted mid-run is braked for good after rejoining).
+an agent killed mid-run is braked while the others go on, and rejoins when started again.
 
 Packets stay inside the namespaces (the root namespace has no route to the LAN); every process
 is started through ``Host.popen`` and killed by the harness, by pid / process group, on exit.
@@ -23,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import textwrap
@@ -48,9 +48,10 @@ PORT = 7447
 CLI = [sys.executable, "-m", "soundseek.cli"]
 RUN_TIMEOUT = 60.0          # wall seconds a whole run may take here (they take 4..20 s)
 
-# A Zenoh client in a host of the LAN that prints the world's tick (world/state, every 100 ms of
-# sim time) and exits once the world has reached a given tick: the tests' view of a run's
-# progress, without ever sending a packet from the root namespace.
+# A Zenoh client in a host of the LAN that follows the world's snapshots (world/state, every
+# 100 ms of sim time) and prints one line per event: "REACHED <tick>" once the world has reached
+# the tick given, "SILENT <id>" / "BACK <id>" when an agent is braked / driven again, "END" at
+# world/end. The tests' view of a run's progress, without a packet from the root namespace.
 OBSERVER = textwrap.dedent("""
     import sys
     from soundseek import wire, zconfig
@@ -58,15 +59,26 @@ OBSERVER = textwrap.dedent("""
     endpoint, run, until = sys.argv[1], sys.argv[2], int(sys.argv[3])
     with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
         bus.subscribe(wire.key_world_state(run))
+        bus.subscribe(wire.key_world_end(run))
         print("READY", flush=True)
+        silent, reached = set(), False
         while True:
             d = bus.recv(1.0)
             if d is None:
                 continue
-            msg = wire.decode(d.payload, "world_state")
-            if msg["tick"] >= until:
-                print(f"REACHED {msg['tick']} silent={msg['silent']}", flush=True)
+            msg = wire.decode(d.payload)
+            if msg["kind"] == "world_end":
+                print("END", flush=True)
                 break
+            now = set(msg["silent"])
+            for a in sorted(now - silent):
+                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
+            for a in sorted(silent - now):
+                print(f"BACK {a} at tick {msg['tick']}", flush=True)
+            silent = now
+            if not reached and msg["tick"] >= until:
+                reached = True
+                print(f"REACHED {msg['tick']}", flush=True)
 """)
 
 
@@ -111,12 +123,12 @@ class Deployment:
         return self.start(name or f"agent{ident}", host, "agent", *self.common(),
                           "--id", str(ident))
 
-    def observe_until(self, host, tick: int, timeout: float = RUN_TIMEOUT) -> str:
-        """Block until the world has published a state at ``tick`` or later."""
-        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run, str(tick)],
+    def observer(self, host, until: int = 0) -> subprocess.Popen:
+        """Start an :data:`OBSERVER` on ``host``; read it with ``netns.wait_for_output``."""
+        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run, str(until)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
         netns.wait_for_output(obs, "READY", timeout=15.0)
-        return netns.wait_for_output(obs, "REACHED", timeout=timeout)
+        return obs
 
     def log(self, name: str) -> str:
         return (self.logs / f"{name}.log").read_text(errors="replace")
@@ -208,55 +220,37 @@ def test_world_names_the_missing_agent(tmp_path):
     assert not (d.out / "summary.json").exists()
 
 
-def test_lost_agent_is_braked_and_the_run_completes(tmp_path):
-    """Agent 2's process is killed mid-run: the world brakes it, the others finish the run."""
-    s = multi_scenario(duration=30.0)
-    with netns.virtual_lan(7) as hosts:
-        d = Deployment(hosts, tmp_path, s)
-        d.ground_station(hosts[2])
-        for a in range(4):
-            d.agent(hosts[3 + a], a)
-        d.world(hosts[1])
-        d.observe_until(hosts[2], 500)                # t = 5 s of 30
-        victim = d.procs["agent2"]
-        os.kill(victim.pid, 9)                        # our own process, by pid (SIGKILL)
-        victim.wait(5.0)
-        summary = d.summary()
-        assert d.wait("world", 15.0) == 0, d.all_logs()
-        world_log = d.log("world")
-    m = re.search(r"agent 2 left at t=([0-9.]+) s: braking it", world_log)
-    assert m, world_log
-    left_tick = round(float(m.group(1)) * 100)
-    assert 500 <= left_tick < 3000
-    assert summary["reason"] == "duration" and summary["sim_time"] == pytest.approx(30.0)
-    assert summary["agents_reporting"] == [0, 1, 3] and not summary["incomplete"]
-    cmds = summary["messages"]["agent/2/cmd"]["received"]
-    assert left_tick - 2 <= cmds <= left_tick + 1
-    assert summary["messages"]["agent/0/cmd"]["received"] == 3000
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "known bug: WorldNode.set_live() adds a rejoining agent to `live` in the middle of a tick "
-    "whose sense it never got; the world waits --deadline seconds, brakes it for 'missing the "
-    "deadline' and, since its token never changes again, never lets it back in"))
-def test_restarted_agent_rejoins(tmp_path):
-    """Agent 2 is killed and started again on its host: it should drive again until the end."""
+def test_lost_agent_is_braked_and_a_restarted_one_rejoins(tmp_path):
+    """Agent 2's process is killed mid-run: the world brakes it and the others go on; started
+    again on its host, it rejoins from the next period and the run completes with all four."""
     s = multi_scenario(duration=60.0)
     with netns.virtual_lan(7) as hosts:
         d = Deployment(hosts, tmp_path, s)
         d.ground_station(hosts[2])
         for a in range(4):
             d.agent(hosts[3 + a], a)
-        d.world(hosts[1], "--deadline", "3")
-        d.observe_until(hosts[2], 300)
-        os.kill(d.procs["agent2"].pid, 9)
-        d.procs["agent2"].wait(5.0)
+        obs = d.observer(hosts[2], until=300)         # t = 3 s of 60
+        d.world(hosts[1])
+        netns.wait_for_output(obs, "REACHED", timeout=RUN_TIMEOUT)
+        victim = d.procs["agent2"]
+        os.kill(victim.pid, signal.SIGKILL)           # our own process, by pid
+        victim.wait(5.0)
+        netns.wait_for_output(obs, "SILENT 2", timeout=10.0)
         d.agent(hosts[5], 2, name="agent2-restarted")
+        out = netns.wait_for_output(obs, "BACK 2", timeout=RUN_TIMEOUT)
         summary = d.summary()
+        for name in ("world", "agent0", "agent1", "agent2-restarted", "agent3"):
+            assert d.wait(name, 15.0) == 0, f"{name} failed:\n{d.all_logs()}"
         world_log = d.log("world")
-    m = re.search(r"agent 2 left at t=([0-9.]+) s", world_log)
-    assert m and re.search(r"agent 2 joined at t=([0-9.]+) s", world_log), world_log
+    left = re.search(r"agent 2 left at t=([0-9.]+) s: braking it", world_log)
+    joined = re.search(r"agent 2 joined at t=([0-9.]+) s", world_log)
+    assert left and joined, world_log
+    left_tick, joined_tick = round(float(left.group(1)) * 100), round(float(joined.group(1)) * 100)
+    assert 300 <= left_tick < joined_tick < 6000, out
     assert "missed the deadline" not in world_log, world_log
-    assert summary["reason"] == "duration" and 2 in summary["agents_reporting"]
-    # sensed again after rejoining: more sense messages than ticks before it left
-    assert summary["messages"]["world/sense/2"]["received"] > round(float(m.group(1)) * 100) + 100
+    assert summary["reason"] == "duration" and summary["sim_time"] == pytest.approx(60.0)
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    counts = {k: v["received"] for k, v in summary["messages"].items()}
+    assert counts["agent/0/cmd"] == 6000
+    # agent 2 drove up to the tick it was lost at, and again from the period after it joined
+    assert counts["world/sense/2"] == pytest.approx(left_tick + 6000 - joined_tick, abs=2)
