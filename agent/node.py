@@ -30,6 +30,10 @@ from world.acoustics import mic_offsets
 ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time]
 
 
+class ScenarioMismatch(RuntimeError):
+    """The world runs another scenario than this agent was given."""
+
+
 def explorer_vector(e_row, noise_consumed, escape_consumed) -> list:
     """The state vector of an explorer that enters the run digest."""
     return [float(x) for x in e_row] + [float(noise_consumed), float(escape_consumed)]
@@ -47,6 +51,7 @@ class AgentNode:
         self.s = scenario
         self.run = run
         self.id = ident
+        self.fp = scenario.fingerprint()
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.dt = self.spp * ph.ts
@@ -117,6 +122,11 @@ class AgentNode:
         if kind == "world_end":
             return self._final(msg)
         if kind == "sense":
+            if msg.get("fp") not in (None, self.fp):
+                raise ScenarioMismatch(
+                    f"agent {self.id}: this host's scenario differs from the world's "
+                    f"(fingerprint {self.fp} here, {msg['fp']} there): give every process the "
+                    "same scenario file and options")
             self.pending_sense = msg
         elif kind == "reading" and self.role == "leader":
             if msg["tick"] >= self.tick:

@@ -95,6 +95,19 @@ def cpu_seconds(pid: int):
         return None
 
 
+def tree_state(repo: Path) -> str:
+    """The commit and the locally modified files of the measured tree (read-only git calls)."""
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--short", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.split("\n")
+        dirty = [line.split()[-1] for line in dirty if line.strip()]
+        return f"{head or 'not a git tree'}" + (f" + modified {', '.join(dirty)}" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def loadavg() -> str:
     try:
         return " ".join(Path("/proc/loadavg").read_text().split()[:3])
@@ -168,6 +181,7 @@ class Procs:
         (ta, ca), (tb, cb) = inside[0], inside[-1]
         out = {n: cb[n] - ca[n] for n in ca if ca.get(n) is not None and cb.get(n) is not None}
         out["_wall"] = tb - ta
+        out["_t0"], out["_t1"] = ta, tb
         return out
 
 
@@ -230,8 +244,12 @@ def floor_responder(a) -> int:
     reply = Path(a.reply).read_bytes()
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as z:
-        held = [z.declare_subscriber(f"{PFX}/sense/{a.id}",
-                                     lambda s: inbox.put(bytes(s.payload)))]
+        if a.fifo:   # the main thread takes samples straight from Zenoh's channel
+            sub = z.declare_subscriber(f"{PFX}/sense/{a.id}", zenoh.handlers.FifoChannel(1024))
+            held = [sub]
+        else:        # ZenohBus's pattern: callback thread -> SimpleQueue -> main thread
+            held = [z.declare_subscriber(f"{PFX}/sense/{a.id}",
+                                         lambda s: inbox.put(bytes(s.payload)))]
 
         def on_pub(sample):   # the publisher left: stop
             if sample.kind == zenoh.SampleKind.DELETE:
@@ -242,6 +260,11 @@ def floor_responder(a) -> int:
                                   congestion_control=zenoh.CongestionControl.BLOCK)
         # declared last: alive means subscribed; held, since a dropped token is undeclared
         held.append(z.liveliness().declare_token(f"{PFX}/alive/resp/{a.id}/{os.getpid()}"))
+        while a.fifo:
+            p = bytes(sub.recv().payload)
+            if p == b"stop":
+                return 0
+            pub.put(p[:8] + reply)
         while True:
             try:
                 p = inbox.get(timeout=120.0)
@@ -286,7 +309,27 @@ def floor_publisher(a) -> int:
     events: queue.SimpleQueue = queue.SimpleQueue()
     result = {"ok": False}
     with zenoh.open(conf) as z:
-        held = [z.declare_subscriber(f"{PFX}/cmd/*", lambda s: replies.put(bytes(s.payload)))]
+        if a.fifo:
+            sub = z.declare_subscriber(f"{PFX}/cmd/*", zenoh.handlers.FifoChannel(4096))
+            held = [sub]
+
+            def get_reply(timeout: float):
+                s = sub.try_recv()
+                if s is None and timeout >= 5.0:   # measuring: block (a lost reply hangs
+                    s = sub.recv()                 # until the orchestrator's timeout)
+                end = time.monotonic() + timeout
+                while s is None:
+                    if time.monotonic() > end:
+                        raise queue.Empty
+                    time.sleep(0.0002)
+                    s = sub.try_recv()
+                return bytes(s.payload)
+        else:
+            held = [z.declare_subscriber(f"{PFX}/cmd/*",
+                                         lambda s: replies.put(bytes(s.payload)))]
+
+            def get_reply(timeout: float):
+                return replies.get(timeout=timeout)
         pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                 for i in range(n)]
@@ -319,7 +362,8 @@ def floor_publisher(a) -> int:
             end = time.monotonic() + timeout
             while got < n:
                 try:
-                    rep = replies.get(timeout=max(0.0, end - time.monotonic()))
+                    rep = get_reply(max(0.0, end - time.monotonic()) if timeout < 5.0
+                                    else timeout)
                 except queue.Empty:
                     return False
                 if rep[:8] == tag:
@@ -358,7 +402,8 @@ def floor_publisher(a) -> int:
 # ====================================================================== floor: orchestration
 def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: int, work: Path,
               warmup: int = 100) -> dict:
-    """topology: router | router+gs | peer | peer-ll."""
+    """topology: router | peer, optionally with +gs (a passive subscriber of everything), -ll
+    (lowlatency transport), -fifo (FIFO-channel handlers read by the main thread)."""
     tag = f"floor-{topology}-n{n}-p{period_ms}"
     d = work / tag
     d.mkdir(parents=True, exist_ok=True)
@@ -367,8 +412,9 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     procs = Procs(d, env, REPO)
     me = str(Path(__file__).resolve())
-    ll = ["--lowlatency"] if topology.endswith("-ll") else []
-    gs = topology.endswith("+gs")
+    ll = ["--lowlatency"] if "-ll" in topology else []
+    ll += ["--fifo"] if "-fifo" in topology else []
+    gs = "+gs" in topology
     try:
         if topology.startswith("router"):
             ep = free_endpoint()
@@ -403,8 +449,11 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
         if "router" in procs.procs:
             procs.stop(["router"])
     out = summarise_periods(res["periods"])
+    groups = _cpu_groups(cpu)
+    per_round = (res["t1"] - res["t0"]) / len(res["periods"])
     out.update(topology=topology, n=n, period_ms=period_ms, sense_bytes=len(payloads[0]),
-               cmd_bytes=len(payloads[1]), cpu=_cpu_groups(cpu))
+               cmd_bytes=len(payloads[1]), cpu=groups,
+               cpu_per_round_us={k: round(v * per_round * 1e6) for k, v in groups.items()})
     return out
 
 
@@ -606,6 +655,14 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     out["world_cpu_per_tick_us"] = (steady[-1][1] - steady[0][1]) / ticks_w * 1e6
     cpu = procs.cpu_window(w0, w1)
     out["cpu"] = _cpu_groups(cpu)
+    # CPU per tick (µs, summed over the processes of a role): unlike wall times, it hardly
+    # depends on what else the machine runs
+    if cpu:
+        in_win = sum(1 for t, _c in steady if cpu["_t0"] <= t <= cpu["_t1"])
+        out["cpu_per_tick_us"] = {k: round(v * cpu["_wall"] / max(1, in_win) * 1e6)
+                                  for k, v in out["cpu"].items()}
+    else:
+        out["cpu_per_tick_us"] = {}
     out["startup_s"] = st[0][0] - t_launch if st else None
     out.update(n=n, period_ms=period_ms, mode=mode, lowlatency=lowlatency, gs=gs,
                ticks=len(st), total_wall_s=t_done - t_launch, label=label, dir=str(d))
@@ -686,7 +743,7 @@ def _cpu_groups(cpu: dict) -> dict:
         return {}
     groups: dict = {}
     for name, sec in cpu.items():
-        if name == "_wall":
+        if name.startswith("_"):
             continue
         role = ("agents" if name.startswith("agent") else "responders"
                 if name.startswith("resp") else name)
@@ -782,7 +839,8 @@ def main(argv=None) -> int:
     print(f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores, "
           f"load {loadavg()}, repo {repo}, work {work}", flush=True)
     results: dict = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
-                                 "load_start": loadavg()}, "floor": [], "lockstep": [],
+                                 "load_start": loadavg(), "tree": tree_state(repo)},
+                     "floor": [], "lockstep": [],
                      "variants": [], "trace": None, "profile": {}}
     t_all = time.monotonic()
     try:
@@ -794,7 +852,8 @@ def main(argv=None) -> int:
                 payloads = real_payloads(n, p)
                 topologies = ["router", "peer"]
                 if i == 0 and "variants" in parts:
-                    topologies += ["router+gs", "peer-ll"]
+                    topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
+                                   "peer-ll-fifo"]
                 for topo in topologies:
                     r = run_floor(n, p, topo, payloads, a.rounds, work)
                     results["floor"].append(r)
@@ -857,7 +916,8 @@ def print_report(res: dict) -> None:
     floor = {(r["n"], r["period_ms"], r["topology"]): r for r in res["floor"]}
     print()
     print(f"machine: {res['machine']['cores']} cores, load {res['machine']['load_start']} -> "
-          f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s")
+          f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s; "
+          f"tree {res['machine'].get('tree')}")
     print()
     print("| N | period | floor router µs | floor peer µs | lockstep µs (median) | mean µs | "
           "ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |")
@@ -874,33 +934,40 @@ def print_report(res: dict) -> None:
               f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {ratio:.2f} | "
               f"{r['sim_over_wall']:.2f} | {r['cpu'].get('total', 0):.2f} | {goal} |")
     print()
-    print("CPU over the steady window (cores; 1.0 = one core all the time), lockstep runs:")
-    print("| N | period | world | agents (sum) | ground station | router | total | "
-          "world CPU/tick µs |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("CPU per tick over the steady window (µs of CPU, all threads; a role's processes "
+          "summed), against the floor's CPU per round (router topology):")
+    print("| N | period | world | agents (sum) | ground station | router | total | floor total | "
+          "cores used |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in res["lockstep"]:
-        c = r["cpu"]
-        print(f"| {r['n']} | {r['period_ms']} ms | {c.get('world', 0):.2f} | "
-              f"{c.get('agents', 0):.2f} | {c.get('ground_station', 0):.2f} | "
-              f"{c.get('router', 0):.2f} | {c.get('total', 0):.2f} | "
-              f"{r['world_cpu_per_tick_us']:.0f} |")
+        c = r.get("cpu_per_tick_us", {})
+        fr = floor.get((r["n"], r["period_ms"], "router"))
+        fc = fr["cpu_per_round_us"].get("total", 0) if fr else float("nan")
+        print(f"| {r['n']} | {r['period_ms']} ms | {c.get('world', 0):.0f} | "
+              f"{c.get('agents', 0):.0f} | {c.get('ground_station', 0):.0f} | "
+              f"{c.get('router', 0):.0f} | {c.get('total', 0):.0f} | {fc:.0f} | "
+              f"{r['cpu'].get('total', 0):.2f} of {res['machine']['cores']} |")
     extra = [r for r in res["floor"] if r["topology"] not in ("router", "peer")]
     if extra:
         print()
         print("floor variants:")
-        for r in extra:
-            print(f"  {r['topology']:9s} N={r['n']} period={r['period_ms']} ms: median "
-                  f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f})")
+        for r in res["floor"]:
+            if r["n"] == extra[0]["n"] and r["period_ms"] == extra[0]["period_ms"]:
+                print(f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
+                      f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
+                      f"{r['cpu_per_round_us'].get('total', 0):.0f} µs")
     if res["variants"]:
         base = res["lockstep"][0] if res["lockstep"] else res["variants"][0]
         print()
         print(f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
               "(flags only, no code change):")
-        print("| variant | median µs | mean µs | vs default | CPU cores |")
-        print("|---|---|---|---|---|")
+        print("| variant | median µs | mean µs | vs default | CPU µs per tick | cores used |")
+        print("|---|---|---|---|---|---|")
         for r in ([base] if res["lockstep"] else []) + res["variants"]:
             print(f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
-                  f"{r['median_us'] / base['median_us']:.2f} | {r['cpu'].get('total', 0):.2f} |")
+                  f"{r['median_us'] / base['median_us']:.2f} | "
+                  f"{r.get('cpu_per_tick_us', {}).get('total', 0):.0f} | "
+                  f"{r['cpu'].get('total', 0):.2f} |")
     if res.get("trace"):
         tr = res["trace"]["trace"]
         print()
@@ -943,6 +1010,7 @@ def _child(argv: list) -> int:
     ap.add_argument("--connect", action="append")
     ap.add_argument("--listen", action="append")
     ap.add_argument("--lowlatency", action="store_true")
+    ap.add_argument("--fifo", action="store_true")
     ap.add_argument("--id", type=int)
     ap.add_argument("--reply")
     ap.add_argument("--n", type=int)

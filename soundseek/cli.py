@@ -164,7 +164,15 @@ def cmd_process(args) -> int:
     if args.process in ("world", "agent"):
         from soundseek.engine import warm_up
         warm_up(s)
-    with ZenohBus(config) as bus:
+    import zenoh
+    try:
+        bus = ZenohBus(config)
+    except zenoh.ZError as exc:
+        where = ", ".join(args.connect or []) or "the configured endpoints"
+        raise SystemExit(f"soundseek {args.process}: cannot open a Zenoh session ({exc}); is the "
+                         f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
+                         "in the config to keep retrying")
+    with bus:
         if args.process == "world":
             from world.node import WorldNode
             node = WorldNode(s, args.run, realtime=args.clock == "realtime")
@@ -177,11 +185,16 @@ def cmd_process(args) -> int:
                                       wait_for_gs=not args.no_wait_gs)
         if args.process == "agent":
             from agent.node import AgentNode
+            from agent.node import ScenarioMismatch
             try:
                 node = AgentNode(s, args.run, args.id)
             except ValueError as exc:
                 raise SystemExit(f"soundseek agent: {exc}")
-            return runtime.agent_loop(bus, node, args.run, stop=stop)
+            try:
+                return runtime.agent_loop(bus, node, args.run, stop=stop)
+            except ScenarioMismatch as exc:
+                print(f"soundseek {exc}", file=sys.stderr)
+                return 3
         from ground_station.node import GroundStation
         from ground_station.recorder import Recorder
         out = Path(args.out)

@@ -6,6 +6,7 @@ A run is a pure function of a :class:`Scenario` and its seed. Scenarios serialis
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -121,6 +122,10 @@ class Scenario:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
+
+    def fingerprint(self) -> str:
+        """16 hex digits that differ when two processes were given different scenarios."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
 
     @classmethod
     def from_dict(cls, data: dict) -> "Scenario":

@@ -115,6 +115,13 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
         if d is not None:
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej))
+                info = wire.kind_of_key(run, d.key)
+                if (info and info[0] == "cmd" and info[1] not in node.live
+                        and info[1] not in node.joining and members.alive("agent", info[1])):
+                    # braked for missing a deadline, but alive and answering again: let it back
+                    log.warning("agent %d answers again at t=%.3f s: rejoins", info[1],
+                                node.time)
+                    _publish(bus, node.set_live(info[1]))
             else:
                 _membership(bus, node, members, d)
         if node.tick != last_tick:
@@ -156,7 +163,7 @@ def _membership(bus, node, members, d) -> None:
     if change and change[0] == "agent":
         _, agent, alive = change
         if alive:
-            node.set_live(agent)
+            _publish(bus, node.set_live(agent))
             log.warning("agent %d joined at t=%.3f s", agent, node.time)
         else:
             log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)

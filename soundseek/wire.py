@@ -239,7 +239,7 @@ _MODE = lambda v: _num(v, 0.0, 1.0)  # noqa: E731  (LISTENING = 0, MOVEMENT = 1)
 #: field checkers per message kind (every field required unless listed in _OPTIONAL)
 SCHEMAS: dict = {
     "sense": {
-        "tick": _int, "p": _vec2, "vel": _vec2,
+        "tick": _int, "fp": lambda v: _str(v, 64), "p": _vec2, "vel": _vec2,
         "mics": _rows((6,), 0.0, 1e300, MAX_READINGS),
         "track": _rows((2,), maxlen=MAX_READINGS),
         "rel": _rows((5,)),
@@ -257,7 +257,7 @@ SCHEMAS: dict = {
     "map": {"tick": _int, "map_seq": lambda v: _int(v, 0, 2 ** 40), "full": _bool,
             "areas": _rows((5,), maxlen=MAX_AREAS),
             "growths": _rows((6,), maxlen=MAX_AREAS)},
-    "world_state": {"tick": _int, "pos": _rows((2,)), "vel": _rows((2,)),
+    "world_state": {"tick": _int, "fp": lambda v: _str(v, 64), "pos": _rows((2,)), "vel": _rows((2,)),
                     "modes": lambda v: _list(v, _opt(_MODE), MAX_AGENTS),
                     "sources": _rows((2,), maxlen=10000),
                     "silent": _agents},
@@ -271,7 +271,7 @@ SCHEMAS: dict = {
     "fstate": {"tick": lambda v: _int(v, -1),
                "f": lambda v: _list(v, _real, 64), "consumed": _int},
 }
-_OPTIONAL: dict = {"sense": {"rel", "map_seq"}, "cmd": {"fmode"}, "final": {"areas", "growths"}}
+_OPTIONAL: dict = {"sense": {"rel", "map_seq", "fp"}, "world_state": {"fp"}, "cmd": {"fmode"}, "final": {"areas", "growths"}}
 
 
 def _real(v) -> float:

@@ -224,3 +224,47 @@ def test_single_source_leader_loss_stops_the_formation(tmp_path):
     finally:
         watcher.close()
         launch.stop()
+
+
+def test_agent_with_another_scenario_is_refused(tmp_path):
+    s = Scenario().replace(multi__duration=5.0)
+    out, endpoint, launch, common = _start_run(tmp_path, s, "fp")
+    try:
+        launch.stop(["agent3"])
+        bad = launch.start("agent3x", ["agent", *common, "--id", "3", "--seed", "1"])
+        launch.start("world", ["world", *common, "--deadline", "2"])
+        assert bad.wait(60) == 3
+        assert "scenario differs from the world's" in launch.tail("agent3x")
+    finally:
+        launch.stop()
+
+
+def test_frozen_agent_is_braked_then_readmitted(tmp_path):
+    s = Scenario(seed=3).replace(multi__duration=40.0)
+    out, endpoint, launch, common = _start_run(tmp_path, s, "freeze")
+    watcher = Watcher(endpoint, "freeze")
+    try:
+        launch.start("world", ["world", *common, "--deadline", "1"])
+        watcher.wait_sim(5.0)
+        frozen = launch.procs["agent1"]
+        frozen.send_signal(signal.SIGSTOP)
+        t_stop = watcher.states[-1][1]
+        deadline = time.monotonic() + 30
+        while not any(1 in st[2] for st in watcher.states):
+            assert time.monotonic() < deadline, "the world never braked the frozen agent"
+            watcher.pump()
+        braked_at = next(st[1] for st in watcher.states if 1 in st[2])
+        assert braked_at >= t_stop
+        frozen.send_signal(signal.SIGCONT)
+        deadline = time.monotonic() + 30
+        while not any(st[1] > braked_at and 1 not in st[2] for st in watcher.states):
+            assert time.monotonic() < deadline, "the agent was not readmitted"
+            watcher.pump()
+        launch.procs["ground_station"].wait(120)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["agents_reporting"] == [0, 1, 2, 3]
+    finally:
+        if launch.procs["agent1"].poll() is None:
+            launch.procs["agent1"].send_signal(signal.SIGCONT)
+        watcher.close()
+        launch.stop()

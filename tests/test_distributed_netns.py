@@ -2,12 +2,15 @@
 
 Every test builds a virtual LAN of network namespaces (``tests/netns.py``): host h0 runs the
 router, the others run the world, the ground station and the agents as Zenoh clients of it, each
-started with the very command line ``deploy/README.md`` gives for a real machine::
+with the command line ``deploy/README.md`` gives for a real machine (minus its optional
+``--config deploy/zenoh/client.json5``)::
 
     h0:  python -m soundseek.cli router --listen tcp/<h0>:7447
-    hW:  python -m soundseek.cli world          --mode client --connect tcp/<h0>:7447 --run R --scenario-file F
-    hG:  python -m soundseek.cli ground-station --mode client --connect tcp/<h0>:7447 --run R --scenario-file F --out DIR
-    hA:  python -m soundseek.cli agent --id I   --mode client --connect tcp/<h0>:7447 --run R --scenario-file F
+    hW:  python -m soundseek.cli world ZENOH RUN
+    hG:  python -m soundseek.cli ground-station ZENOH RUN --out DIR
+    hA:  python -m soundseek.cli agent --id I ZENOH RUN
+
+    with ZENOH = --mode client --connect tcp/<h0>:7447, RUN = --run netns --scenario-file F
 
 The checks: the digest of a run across hosts equals the in-memory run's (both scenarios), the
 world waits for agents started after it, a world whose agent never comes gives up naming it, and

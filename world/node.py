@@ -33,6 +33,7 @@ class WorldNode:
         self.s = scenario
         self.run = run
         self.realtime = realtime
+        self.fp = scenario.fingerprint()
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.pos = setup.initial_positions(scenario)
@@ -76,7 +77,8 @@ class WorldNode:
         live = sorted(self.live)
         seqs = [[a, self.map_seq[a]] for a in range(self.n)]
         for a in live:
-            fields = dict(tick=self.tick, p=self.pos[a].tolist(), vel=self.vel[a].tolist(),
+            fields = dict(tick=self.tick, fp=self.fp, p=self.pos[a].tolist(),
+                          vel=self.vel[a].tolist(),
                           mics=self.mics[:self.m, a].tolist(),
                           track=self.track[:self.m, a].tolist(), live=live)
             if self.s.kind == SINGLE:
@@ -93,7 +95,7 @@ class WorldNode:
 
     def _state(self) -> list:
         return [self._msg(
-            "world_state", wire.key_world_state(self.run), tick=self.tick, pos=self.pos.tolist(), vel=self.vel.tolist(),
+            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
             modes=list(self.modes), sources=self.sources.tolist(),
             silent=sorted(set(range(self.n)) - self.live))]
 
@@ -137,10 +139,17 @@ class WorldNode:
                 return self._advance()
         return []
 
-    def set_live(self, agent: int) -> None:
-        """An agent (re)joined: it gets sensing, and is waited for, from the next period on."""
+    def set_live(self, agent: int) -> list:
+        """An agent (re)joined: it gets sensing, and is waited for, from the next period on.
+
+        If nobody is left to wait for (every agent was lost), the world brakes everyone for one
+        period to let the joiner in.
+        """
         if 0 <= agent < self.n and agent not in self.live:
             self.joining.add(agent)
+            if not self.live and not self.done and not self.realtime:
+                return self._advance()
+        return []
 
     # -------------------------------------------------------------- physics
     def _advance(self) -> list:

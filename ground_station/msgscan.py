@@ -1,0 +1,397 @@
+"""Compiled scanners that validate the two most frequent messages straight from their msgpack bytes.
+
+A run's traffic is mostly ``sense`` (the world's readings, hundreds of floats each) and ``cmd``
+messages. Unpacking them into Python objects and then checking every field costs the ground
+station far more than the rest of its work. :func:`scan_sense` and :func:`scan_cmd` walk the
+msgpack bytes once, in compiled code, and accept a message only if it is in the plain form the
+nodes write *and* the wire contract (:func:`soundseek.wire.decode`) accepts it:
+
+* a map (fixmap) of known field names (fixstr) without repeats, every required field present;
+* header ``v`` = 1, ``kind`` and ``sender`` as expected, ``fp`` (sense) ASCII of ≤ 64 characters, ``seq`` and ``tick`` integers in
+  [0, 2^62], ``t`` in [0, 1e9];
+* numbers as float64 (or small non-negative integers), finite and within the field's bounds;
+  arrays (fixarray / array16 / array32) of the exact row length; integer lists in range;
+* nothing after the map.
+
+Anything else — another encoding of the same values, an empty array, a bound hit, a truncated
+payload — returns 0 ("not sure") and the caller falls back to the full decoder, which decides and
+gives the reason. So a scanner never accepts what the contract rejects; it only makes the common
+valid case cheap.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from soundseek.jit import kernel
+
+# field ids; KEYS[i] holds the name bytes of field i (padded), KLEN[i] its length
+_NAMES = ["v", "kind", "sender", "seq", "t", "tick", "p", "vel", "mics", "track", "rel", "live",
+          "map_seq", "u", "mode", "fmode", "fp"]
+(F_V, F_KIND, F_SENDER, F_SEQ, F_T, F_TICK, F_P, F_VEL, F_MICS, F_TRACK, F_REL, F_LIVE,
+ F_MAPSEQ, F_U, F_MODE, F_FMODE, F_FP) = range(len(_NAMES))
+KEYS = np.zeros((len(_NAMES), 8), dtype=np.uint8)
+KLEN = np.zeros(len(_NAMES), dtype=np.int64)
+for _i, _n in enumerate(_NAMES):
+    KEYS[_i, :len(_n)] = np.frombuffer(_n.encode(), dtype=np.uint8)
+    KLEN[_i] = len(_n)
+
+SENSE = np.frombuffer(b"sense", dtype=np.uint8).copy()
+WORLD = np.frombuffer(b"world", dtype=np.uint8).copy()
+CMD = np.frombuffer(b"cmd", dtype=np.uint8).copy()
+
+_SENSE_REQUIRED = sum(1 << f for f in (F_V, F_KIND, F_SENDER, F_SEQ, F_T, F_TICK, F_P, F_VEL,
+                                       F_MICS, F_TRACK, F_LIVE))
+_SENSE_ALLOWED = _SENSE_REQUIRED | (1 << F_REL) | (1 << F_MAPSEQ) | (1 << F_FP)
+_CMD_REQUIRED = sum(1 << f for f in (F_V, F_KIND, F_SENDER, F_SEQ, F_T, F_TICK, F_U, F_MODE,
+                                     F_MAPSEQ))
+_CMD_ALLOWED = _CMD_REQUIRED | (1 << F_FMODE)
+
+_MAX_INT = 2 ** 62
+_COORD = 1e6          # wire.MAX_COORD
+_INTENS = 1e300
+_MAX_READINGS = 1000  # wire.MAX_READINGS
+_MAX_AGENTS = 1024    # wire.MAX_AGENTS
+_MAP_SEQ = 2 ** 40
+
+
+@kernel
+def _be(b, i, k):
+    """The big-endian unsigned integer of bytes b[i:i+k]."""
+    v = np.uint64(0)
+    for j in range(k):
+        v = (v << np.uint64(8)) | np.uint64(b[i + j])
+    return v
+
+
+@kernel
+def _f64(bits):
+    """The IEEE 754 double with these bits (NaN for every NaN, ±inf)."""
+    neg = (bits >> np.uint64(63)) != np.uint64(0)
+    e = np.int64((bits >> np.uint64(52)) & np.uint64(0x7ff))
+    m = bits & np.uint64(0xFFFFFFFFFFFFF)
+    if e == 0x7ff:
+        x = np.inf if m == np.uint64(0) else np.nan
+    elif e == 0:
+        x = math.ldexp(float(m), -1074)
+    else:
+        x = math.ldexp(float(m | np.uint64(1 << 52)), int(e) - 1075)
+    return -x if neg else x
+
+
+@kernel
+def _uint(b, i, n):
+    """(ok, value, next) of a non-negative msgpack integer at i (value ≤ 2^62)."""
+    if i >= n:
+        return False, 0, i
+    c = b[i]
+    if c <= 0x7f:
+        return True, np.int64(c), i + 1
+    if 0xcc <= c <= 0xcf:
+        k = 1 << (c - 0xcc)
+        if i + 1 + k > n:
+            return False, 0, i
+        v = _be(b, i + 1, k)
+        if v > np.uint64(_MAX_INT):
+            return False, 0, i
+        return True, np.int64(v), i + 1 + k
+    return False, 0, i
+
+
+@kernel
+def _number(b, i, n):
+    """(ok, value, next) of a float64 or small non-negative integer at i."""
+    if i >= n:
+        return False, 0.0, i
+    c = b[i]
+    if c == 0xcb:
+        if i + 9 > n:
+            return False, 0.0, i
+        return True, _f64(_be(b, i + 1, 8)), i + 9
+    if c <= 0x7f:
+        return True, float(c), i + 1
+    return False, 0.0, i
+
+
+@kernel
+def _arr(b, i, n):
+    """(length, next) of an array header at i, or (-1, i)."""
+    if i >= n:
+        return -1, i
+    c = b[i]
+    if 0x90 <= c <= 0x9f:
+        return np.int64(c - 0x90), i + 1
+    if c == 0xdc:
+        if i + 3 > n:
+            return -1, i
+        return np.int64(_be(b, i + 1, 2)), i + 3
+    if c == 0xdd:
+        if i + 5 > n:
+            return -1, i
+        return np.int64(_be(b, i + 1, 4)), i + 5
+    return -1, i
+
+
+@kernel
+def _str_is(b, i, n, want):
+    """(equal, next) for a fixstr at i compared with the bytes ``want``."""
+    if i >= n:
+        return False, i
+    c = b[i]
+    if not (0xa0 <= c <= 0xbf):
+        return False, i
+    m = c - 0xa0
+    if m != want.shape[0] or i + 1 + m > n:
+        return False, i
+    for j in range(m):
+        if b[i + 1 + j] != want[j]:
+            return False, i
+    return True, i + 1 + m
+
+
+@kernel
+def _ascii(b, i, n, maxlen):
+    """next index after a str (fixstr or str8) of at most ``maxlen`` ASCII characters, or -1."""
+    if i >= n:
+        return -1
+    c = b[i]
+    if 0xa0 <= c <= 0xbf:
+        m = np.int64(c - 0xa0)
+        i += 1
+    elif c == 0xd9 and i + 1 < n:
+        m = np.int64(b[i + 1])
+        i += 2
+    else:
+        return -1
+    if m > maxlen or i + m > n:
+        return -1
+    for j in range(m):
+        if b[i + j] >= 0x80:
+            return -1
+    return i + m
+
+
+@kernel
+def _key(b, i, n, keys, klen):
+    """(field id, next) of a fixstr field name at i, or (-1, i) for an unknown name."""
+    if i >= n:
+        return -1, i
+    c = b[i]
+    if not (0xa0 <= c <= 0xbf):
+        return -1, i
+    m = c - 0xa0
+    if i + 1 + m > n:
+        return -1, i
+    for k in range(keys.shape[0]):
+        if klen[k] != m:
+            continue
+        same = True
+        for j in range(m):
+            if b[i + 1 + j] != keys[k, j]:
+                same = False
+                break
+        if same:
+            return k, i + 1 + m
+    return -1, i
+
+
+@kernel
+def _rows(b, i, n, ncols, lo, hi, maxlen):
+    """next index after an array of 1..maxlen rows of ncols numbers in [lo, hi], or -1."""
+    rows, i = _arr(b, i, n)
+    if rows < 1 or rows > maxlen:
+        return -1
+    for _r in range(rows):
+        m, i = _arr(b, i, n)
+        if m != ncols:
+            return -1
+        for _c in range(ncols):
+            ok, x, i = _number(b, i, n)
+            if not ok or not (lo <= x <= hi):
+                return -1
+    return i
+
+
+@kernel
+def _vec2(b, i, n):
+    """(ok, x, y, next) of a list of two coordinates."""
+    m, i = _arr(b, i, n)
+    if m != 2:
+        return False, 0.0, 0.0, i
+    ok, x, i = _number(b, i, n)
+    if not ok or not (-_COORD <= x <= _COORD):
+        return False, 0.0, 0.0, i
+    ok, y, i = _number(b, i, n)
+    if not ok or not (-_COORD <= y <= _COORD):
+        return False, 0.0, 0.0, i
+    return True, x, y, i
+
+
+@kernel
+def _header(b, i, n, fid):
+    """(next or -1, integer value, float value) of a header field: v, seq, t or tick."""
+    if fid == F_T:
+        ok, x, i = _number(b, i, n)
+        if not ok or not (0.0 <= x <= 1e9):
+            return -1, 0, 0.0
+        return i, 0, x
+    ok, v, i = _uint(b, i, n)
+    if not ok or (fid == F_V and v != 1) or not (fid == F_V or fid == F_SEQ or fid == F_TICK):
+        return -1, 0, 0.0
+    return i, v, 0.0
+
+
+@kernel
+def scan_sense(b):
+    """(1, seq, tick, t) if ``b`` is a plain, valid sense message, else (0, 0, 0, 0.0)."""
+    n = len(b)
+    if n < 1 or n > (1 << 20):
+        return 0, 0, 0, 0.0
+    c = b[0]
+    if not (0x80 <= c <= 0x8f):
+        return 0, 0, 0, 0.0
+    fields = c - 0x80
+    i = 1
+    seen = 0
+    seq = 0
+    tick = 0
+    t = 0.0
+    for _k in range(fields):
+        fid, i = _key(b, i, n, KEYS, KLEN)
+        if fid < 0:
+            return 0, 0, 0, 0.0
+        bit = 1 << fid
+        if (seen & bit) or not (_SENSE_ALLOWED & bit):
+            return 0, 0, 0, 0.0
+        seen |= bit
+        if fid == F_KIND:
+            ok, i = _str_is(b, i, n, SENSE)
+            if not ok:
+                return 0, 0, 0, 0.0
+        elif fid == F_SENDER:
+            ok, i = _str_is(b, i, n, WORLD)
+            if not ok:
+                return 0, 0, 0, 0.0
+        elif fid == F_P or fid == F_VEL:
+            ok, _x, _y, i = _vec2(b, i, n)
+            if not ok:
+                return 0, 0, 0, 0.0
+        elif fid == F_FP:
+            i = _ascii(b, i, n, 64)
+        elif fid == F_MICS:
+            i = _rows(b, i, n, 6, 0.0, _INTENS, _MAX_READINGS)
+        elif fid == F_TRACK:
+            i = _rows(b, i, n, 2, -_COORD, _COORD, _MAX_READINGS)
+        elif fid == F_REL:
+            i = _rows(b, i, n, 5, -_COORD, _COORD, _MAX_AGENTS)
+        elif fid == F_LIVE:
+            m, i = _arr(b, i, n)
+            if m < 0 or m > _MAX_AGENTS:
+                return 0, 0, 0, 0.0
+            for _j in range(m):
+                ok, v, i = _uint(b, i, n)
+                if not ok or v >= _MAX_AGENTS:
+                    return 0, 0, 0, 0.0
+        elif fid == F_MAPSEQ:
+            m, i = _arr(b, i, n)
+            if m < 0 or m > _MAX_AGENTS:
+                return 0, 0, 0, 0.0
+            for _j in range(m):
+                two, i = _arr(b, i, n)
+                if two != 2:
+                    return 0, 0, 0, 0.0
+                ok, v, i = _uint(b, i, n)
+                if not ok or v >= _MAX_AGENTS:
+                    return 0, 0, 0, 0.0
+                ok, v, i = _uint(b, i, n)
+                if not ok or v >= _MAP_SEQ:
+                    return 0, 0, 0, 0.0
+        else:
+            i, iv, fv = _header(b, i, n, fid)
+            if fid == F_SEQ:
+                seq = iv
+            elif fid == F_TICK:
+                tick = iv
+            elif fid == F_T:
+                t = fv
+        if i < 0:
+            return 0, 0, 0, 0.0
+    if (seen & _SENSE_REQUIRED) != _SENSE_REQUIRED or i != n:
+        return 0, 0, 0, 0.0
+    return 1, seq, tick, t
+
+
+@kernel
+def scan_cmd(b, agent):
+    """``(1, seq, tick, map_seq, fmode state, t, u_x, u_y, mode, fmode)`` if ``b`` is a plain,
+    valid cmd message of ``agent`` (fmode state: 0 absent, 1 nil, 2 a number), else (0, ...)."""
+    bad = (0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    n = len(b)
+    if n < 1 or n > (1 << 20):
+        return bad
+    c = b[0]
+    if not (0x80 <= c <= 0x8f):
+        return bad
+    fields = c - 0x80
+    i = 1
+    seen = 0
+    seq = 0
+    tick = 0
+    map_seq = 0
+    fstate = 0
+    t = 0.0
+    ux = 0.0
+    uy = 0.0
+    mode = 0.0
+    fmode = 0.0
+    for _k in range(fields):
+        fid, i = _key(b, i, n, KEYS, KLEN)
+        if fid < 0:
+            return bad
+        bit = 1 << fid
+        if (seen & bit) or not (_CMD_ALLOWED & bit):
+            return bad
+        seen |= bit
+        if fid == F_KIND:
+            ok, i = _str_is(b, i, n, CMD)
+            if not ok:
+                return bad
+        elif fid == F_SENDER:
+            ok, v, i = _uint(b, i, n)
+            if not ok or v != agent:
+                return bad
+        elif fid == F_U:
+            ok, ux, uy, i = _vec2(b, i, n)
+            if not ok:
+                return bad
+        elif fid == F_MODE:
+            ok, mode, i = _number(b, i, n)
+            if not ok or not (0.0 <= mode <= 1.0):
+                return bad
+        elif fid == F_MAPSEQ:
+            ok, map_seq, i = _uint(b, i, n)
+            if not ok or map_seq > _MAP_SEQ:
+                return bad
+        elif fid == F_FMODE:
+            if i < n and b[i] == 0xc0:
+                fstate = 1
+                i += 1
+            else:
+                ok, fmode, i = _number(b, i, n)
+                if not ok or not (0.0 <= fmode <= 1.0):
+                    return bad
+                fstate = 2
+        else:
+            i, iv, fv = _header(b, i, n, fid)
+            if fid == F_SEQ:
+                seq = iv
+            elif fid == F_TICK:
+                tick = iv
+            elif fid == F_T:
+                t = fv
+        if i < 0:
+            return bad
+    if (seen & _CMD_REQUIRED) != _CMD_REQUIRED or i != n:
+        return bad
+    return 1, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode
