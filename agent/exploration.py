@@ -96,6 +96,11 @@ class Replica:
         growths = sorted(tuple(g) for g in self.growth_rows().tolist())
         return tuple(areas), tuple(growths)
 
+    def digest(self) -> str:
+        """16 hex digits of :meth:`key`: equal replicas, equal digests."""
+        import hashlib
+        return hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
+
     def merge_rows(self, areas, growths) -> bool:
         """Merge areas [[creator, seq, cx, cy, r0], ...] and growths [[area creator, area seq,
         detector, detector seq, x, y], ...]; True if anything was new."""

@@ -62,6 +62,7 @@ class AgentNode:
         self.done = False
         self.pending_sense = None
         self.rejoined = False
+        self.fault_model = None        # set by the shell when faults act on this agent
         self.status_every = max(1, int(round(0.1 / self.dt)))
         self.map_seq = 0
         if scenario.kind == SINGLE:
@@ -165,6 +166,19 @@ class AgentNode:
             self.readings = {t: r for t, r in self.readings.items() if t > k}
         return out
 
+    def peer_missed(self, kind: str, sender: int, msg: dict, later: bool = False) -> list:
+        """A peer message was lost (or held back) on the way: do not wait for it.
+
+        A map change still counts as seen for the lockstep watermark (anti-entropy repairs the
+        replica later; a held-back change is merged when it arrives); a formation reading
+        missing for its period makes that period's measurement invalid.
+        """
+        if kind == "map" and self.role == "explorer":
+            self.peer_seen[sender] = max(self.peer_seen.get(sender, 0), msg["map_seq"])
+        elif kind == "reading" and self.role == "leader" and msg["tick"] >= self.tick:
+            self.readings.setdefault(msg["tick"], {})[sender] = None
+        return self._try_tick()
+
     def member_changed(self, agent: int, alive: bool) -> list:
         """A formation member's liveliness changed: stop (or resume) waiting for its readings."""
         if self.role != "leader" or agent == self.id:
@@ -237,7 +251,7 @@ class AgentNode:
         pos = np.zeros((m, 4, 2))
         valid = np.ones(m, dtype=np.bool_)
         for a in self.members:
-            r = got.get(a)
+            r = got.get(a)      # None: lost on the way, or a lost member
             if r is None or len(r["intens"]) != m or len(r["track"]) != m:
                 valid[:] = False
                 continue
@@ -306,7 +320,8 @@ class AgentNode:
                              mode=float(e[E_MODE]), map_seq=self.map_seq))
         if k % self.status_every == 0 or e[E_SWITCHES] != before:
             out.append(self._status(t, e[E_MODE], e[E_MU], e[E_P], e[E_MX], e[E_MY],
-                                    e[E_SWITCHES], int(e[E_DETS]), sense["p"]))
+                                    e[E_SWITCHES], int(e[E_DETS]), sense["p"],
+                                    map_hash=r.digest()))
         return out
 
     def _map_message(self, k: int, full: bool) -> bytes:
@@ -316,11 +331,12 @@ class AgentNode:
                          areas=r.area_rows()[:, :5].tolist(), growths=r.growth_rows().tolist())
 
     # -------------------------------------------------------------- status / end
-    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p) -> tuple:
+    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
+        extra = {} if map_hash is None else {"map": map_hash}
         return self._msg("status", wire.key_status(self.run, self.id), t, tick=max(self.tick, 0),
                          mode=float(mode), mu_s=float(mu_s), P=float(P), K=math.hypot(mx, my),
                          mu_theta=math.atan2(my, mx), switches=int(switches), role=self.role,
-                         detections=dets, p=[float(p[0]), float(p[1])])
+                         detections=dets, p=[float(p[0]), float(p[1])], **extra)
 
     def state_vector(self) -> list:
         if self.role == "explorer":
@@ -332,6 +348,8 @@ class AgentNode:
     def _final(self, end: dict) -> list:
         self.done = True
         fields = dict(tick=end["tick"], state=self.state_vector())
+        if self.fault_model is not None:
+            fields["faults"] = {k: int(v) for k, v in sorted(self.fault_model.lost.items())}
         if self.role == "explorer":
             fields["areas"] = self.replica.area_rows()[:, :5].tolist()
             fields["growths"] = self.replica.growth_rows().tolist()

@@ -65,9 +65,21 @@ def build_scenario(args) -> params.Scenario:
         raise SystemExit(f"soundseek: bad scenario: {exc}")
 
 
+def _faults(args, s):
+    """The fault plan of ``--faults FILE`` (None without), checked before anything starts."""
+    if not getattr(args, "faults", None):
+        return None
+    from soundseek.faults import FaultsError, load_faults
+    try:
+        return load_faults(args.faults, s.n_agents, s.end_time)
+    except FaultsError as exc:
+        raise SystemExit(f"soundseek: bad faults file: {exc}")
+
+
 def cmd_run(args) -> int:
     from soundseek.progress import Progress
     s = build_scenario(args)
+    plan = _faults(args, s)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
@@ -76,10 +88,10 @@ def cmd_run(args) -> int:
         from soundseek.engine import run_memory
         rec = Recorder(out / "run.mcap", s, args.run)
         summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
-                             progress=lambda t: prog.update(0, t))
+                             progress=lambda t: prog.update(0, t), faults=plan)
     else:
         from soundseek.launcher import run_distributed
-        summary = run_distributed(s, args, out, progress=lambda t: prog.update(0, t))
+        summary = run_distributed(s, args, out, progress=lambda t: prog.update(0, t), faults=plan)
     prog.close()
     if summary is None:
         return 1
@@ -156,6 +168,7 @@ def cmd_process(args) -> int:
     from soundseek.zenoh_bus import ZenohBus
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
     s = build_scenario(args)
+    plan = _faults(args, s)
     try:
         config = zconfig.config_from_args(args)
     except ValueError as exc:
@@ -175,7 +188,7 @@ def cmd_process(args) -> int:
     with bus:
         if args.process == "world":
             from world.node import WorldNode
-            node = WorldNode(s, args.run, realtime=args.clock == "realtime")
+            node = WorldNode(s, args.run, realtime=args.clock == "realtime", faults=plan)
             if args.clock == "realtime":
                 return runtime.world_loop_realtime(bus, node, args.run, speed=args.speed,
                                                    join_timeout=args.join_timeout, stop=stop,
@@ -191,7 +204,7 @@ def cmd_process(args) -> int:
             except ValueError as exc:
                 raise SystemExit(f"soundseek agent: {exc}")
             try:
-                return runtime.agent_loop(bus, node, args.run, stop=stop)
+                return runtime.agent_loop(bus, node, args.run, stop=stop, faults=plan)
             except ScenarioMismatch as exc:
                 print(f"soundseek {exc}", file=sys.stderr)
                 return 3
@@ -201,6 +214,7 @@ def cmd_process(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         rec = Recorder(out / "run.mcap", s, args.run)
         gs = GroundStation(s, args.run, out_dir=out, recorder=rec, bus_name="zenoh")
+        gs.faults = plan
         rc = runtime.ground_station_loop(bus, gs, args.run, stop=stop)
         if gs.summary is not None:
             print(f"summary: {out / 'summary.json'}")
@@ -250,6 +264,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="(realtime) sim/wall ratio")
     p.add_argument("--deadline", type=float, default=5.0,
                    help="(zenoh, lockstep) wall seconds before a silent agent is braked")
+    p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
     p.set_defaults(func=cmd_run)
 
     for name, helptext in (("world", "the world process (bodies, sources, acoustics, clock)"),
@@ -259,6 +274,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_scenario_args(p)
         zconfig.add_zenoh_args(p)
         p.add_argument("--run", default="local", help="run name (the key prefix)")
+        p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
         if name == "world":

@@ -9,6 +9,7 @@ from agent.node import AgentNode
 from ground_station.node import GroundStation
 from soundseek import wire
 from soundseek.bus import MemoryHub
+from soundseek.faults import FaultModel
 from soundseek.shell import Rejections, dispatch
 from world.node import WorldNode
 
@@ -17,24 +18,45 @@ def world_subscriptions(run: str) -> list:
     return [wire.prefix(run) + "/agent/*/cmd"]
 
 
-def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progress=None) -> dict:
-    """Run a scenario end to end in this process; returns the summary (and writes it to out_dir)."""
+def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progress=None,
+               faults=None) -> dict:
+    """Run a scenario end to end in this process; returns the summary (and writes it to out_dir).
+
+    ``faults`` (a :class:`soundseek.faults.FaultPlan`) acts on every agent's receiving side;
+    scripted kills remove an agent node and start a fresh one, as the distributed runtime kills
+    and restarts the process.
+    """
     hub = MemoryHub()
-    world = WorldNode(scenario, run)
-    agents = [AgentNode(scenario, run, i) for i in range(scenario.n_agents)]
+    world = WorldNode(scenario, run, faults=faults)
     gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, bus_name="memory")
+    gs.faults = faults
     gs_bus = hub.endpoint("gs")
     for key in gs.subscriptions():
         gs_bus.subscribe(key)
     world_bus = hub.endpoint("world")
     for key in world_subscriptions(run):
         world_bus.subscribe(key)
-    nodes = [(world_bus, world, Rejections("world"))]
-    for a in agents:
-        bus = hub.endpoint(f"agent{a.id}")
-        for key in a.subscriptions():
+    nodes = [[world_bus, world, Rejections("world"), None, None]]
+    slots: dict = {}
+
+    def start_agent(a: int, rejoin: bool) -> None:
+        node = AgentNode(scenario, run, a)
+        bus = hub.endpoint(f"agent{a}")
+        for key in node.subscriptions():
             bus.subscribe(key)
-        nodes.append((bus, a, Rejections(f"agent {a.id}")))
+        if rejoin:
+            join_run(bus, node, run)
+        serve_agent(bus, node, run)
+        model = None
+        if faults is not None and not faults.empty:
+            model = FaultModel(faults, scenario.seed, a)
+            node.fault_model = model
+        slot = [bus, node, Rejections(f"agent {a}"), model, []]
+        slots[a] = slot
+        nodes.append(slot)
+
+    for a in range(scenario.n_agents):
+        start_agent(a, rejoin=False)
     for key, payload in world.start():
         world_bus.publish(key, payload)
     last_report = -1
@@ -44,19 +66,65 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
             d = gs_bus.recv(0)
             gs.handle_raw(d.key, d.payload)
             busy = True
-        for bus, node, rej in nodes:
+        for bus, node, rej, model, held in list(nodes):
             d = bus.recv(0)
             if d is None:
                 continue
             busy = True
-            for key, payload in dispatch(node, run, d, rej):
+            for key, payload in dispatch(node, run, d, rej, model, held):
                 bus.publish(key, payload)
+        while world.actions:
+            action, a = world.actions.pop(0)
+            busy = True
+            if action == "kill":
+                slot = slots.pop(a)
+                slot[0].close()
+                nodes.remove(slot)
+                gs.agent_lost(a)
+            else:
+                start_agent(a, rejoin=True)
+                for key, payload in world.set_live(a):
+                    world_bus.publish(key, payload)
         if progress is not None and world.tick // 1000 != last_report:
             last_report = world.tick // 1000
             progress(world.time)
         if not busy:
             raise RuntimeError("in-memory run stalled: no node has anything to do")
     return gs.summary
+
+
+def serve_agent(bus, node, run: str) -> None:
+    """The queries an agent answers: its map replica (explorers), the formation (leaders)."""
+    if node.role == "explorer":
+        bus.serve(wire.key_map_query(run, node.id), lambda _k: node.replica_snapshot())
+    if node.role == "leader":
+        bus.serve(wire.key_formation_state(run, node.id), lambda _k: node.formation_snapshot())
+
+
+def join_run(bus, node, run: str, log=None) -> None:
+    """A (re)joining agent fetches what its peers know: map replicas, the formation state."""
+    if node.role == "explorer":
+        for _key, payload in bus.query(wire.prefix(run) + "/map/replica/*", timeout=1.0):
+            try:
+                msg = wire.decode(payload, "map")
+            except wire.WireError as exc:
+                if log is not None:
+                    log.warning("agent %d: bad map snapshot: %s", node.id, exc)
+                continue
+            node.replica.merge_rows(msg["areas"], msg["growths"])
+    if node.role == "leader":
+        for a in node.s.single.leaders:
+            if a == node.id:
+                continue
+            for _key, payload in bus.query(wire.key_formation_state(run, a), timeout=1.0):
+                try:
+                    msg = wire.decode(payload, "fstate")
+                except wire.WireError as exc:
+                    if log is not None:
+                        log.warning("agent %d: bad formation state: %s", node.id, exc)
+                    continue
+                if msg["tick"] >= 0:
+                    node.adopt_formation(msg)
 
 
 def warm_up(scenario) -> None:

@@ -66,20 +66,29 @@ class _Follower:
     def __init__(self, endpoint: str, run: str) -> None:
         from soundseek import wire
         from soundseek.zenoh_bus import ZenohBus
+        self.run = run
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
         self.bus.subscribe(wire.key_world_state(run))
+        self.bus.subscribe(wire.key_world_log(run))
 
     def pump(self):
-        import msgpack
-        t = None
+        """(latest sim time or None, [("kill" | "restart", agent), ...]) since the last call."""
+        from soundseek import wire
+        t, actions = None, []
         d = self.bus.recv(0)
         while d is not None:
             try:
-                t = float(msgpack.unpackb(d.payload, raw=False)["t"])
-            except Exception:        # progress only: a bad sample is ignored
-                pass
+                msg = wire.decode_on_key(self.run, d.key, d.payload)
+            except wire.WireError:
+                msg = None
+            if msg is not None and msg["kind"] == "world_state":
+                t = msg["t"]
+            elif msg is not None and msg["kind"] == "log" and msg["sender"] == "world":
+                words = msg["text"].split()
+                if len(words) == 3 and words[0] in ("kill", "restart") and words[2].isdigit():
+                    actions.append((words[0], int(words[2])))
             d = self.bus.recv(0)
-        return t
+        return t, actions
 
     def close(self) -> None:
         self.bus.close()
@@ -104,7 +113,7 @@ def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
             "--connect", endpoint]
 
 
-def run_distributed(s, args, out: Path, progress=None):
+def run_distributed(s, args, out: Path, progress=None, faults=None):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.json"
@@ -127,6 +136,10 @@ def run_distributed(s, args, out: Path, progress=None):
         launch.start("router", router_argv)
         wait_port(endpoint)
         common = scenario_args(scenario_file, args.run, endpoint)
+        if faults is not None:
+            faults_file = out / "faults.toml"
+            faults_file.write_text(faults.source)
+            common += ["--faults", str(faults_file)]
         launch.start("ground_station", ["ground-station", *common, "--out", str(out)])
         for a in range(s.n_agents):
             launch.start(f"agent{a}", ["agent", *common, "--id", str(a)])
@@ -134,13 +147,25 @@ def run_distributed(s, args, out: Path, progress=None):
                       "--deadline", str(getattr(args, "deadline", 5.0))]
         world = launch.start("world", world_argv)
         gs = launch.procs["ground_station"]
-        follower = _Follower(endpoint, args.run) if progress is not None and sys.stderr.isatty() \
-            else None
+        kills = faults is not None and bool(faults.kills)
+        follower = _Follower(endpoint, args.run) if kills or (
+            progress is not None and sys.stderr.isatty()) else None
         while not interrupted:
             if follower is not None:
-                t = follower.pump()
-                if t is not None:
+                t, actions = follower.pump()
+                if t is not None and progress is not None:
                     progress(t)
+                for action, a in actions:        # scripted kills: real processes, real signals
+                    name = f"agent{a}"
+                    if action == "kill":
+                        p = launch.procs.get(name)
+                        if p is not None and p.poll() is None:
+                            p.kill()
+                            p.wait()
+                        launch.procs.pop(name, None)
+                        launch.procs[f"{name}-killed"] = p
+                    else:
+                        launch.start(name, ["agent", *common, "--id", str(a)])
             if gs.poll() is not None:
                 break
             if world.poll() not in (None, 0):
@@ -148,7 +173,8 @@ def run_distributed(s, args, out: Path, progress=None):
                       file=sys.stderr)
                 break
             for name, p in launch.procs.items():
-                if name.startswith("agent") and p.poll() not in (None, 0):
+                if (name.startswith("agent") and not name.endswith("-killed")
+                        and p.poll() not in (None, 0)):
                     print(f"soundseek run: {name} exited with {p.returncode}:\n"
                           f"{launch.tail(name)}", file=sys.stderr)
                     interrupted.append("agent failed")

@@ -16,6 +16,8 @@ from typing import Optional
 
 from soundseek import wire
 from soundseek.bus import ALIVE, GONE, PUT
+from soundseek.engine import join_run, serve_agent
+from soundseek.faults import FaultModel
 from soundseek.shell import Rejections, dispatch
 
 log = logging.getLogger("soundseek")
@@ -117,7 +119,9 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
                 _publish(bus, dispatch(node, run, d, rej))
                 info = wire.kind_of_key(run, d.key)
                 if (info and info[0] == "cmd" and info[1] not in node.live
-                        and info[1] not in node.joining and members.alive("agent", info[1])):
+                        and info[1] not in node.joining and info[1] not in node.killed
+                        and info[1] not in node.awaiting
+                        and members.alive("agent", info[1])):
                     # braked for missing a deadline, but alive and answering again: let it back
                     log.warning("agent %d answers again at t=%.3f s: rejoins", info[1],
                                 node.time)
@@ -207,33 +211,18 @@ def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout
 
 
 # ------------------------------------------------------------------ agent
-def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
+def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None, faults=None) -> int:
     stop = stop or Stop()
+    model = None
+    if faults is not None and not faults.empty:
+        model = FaultModel(faults, node.s.seed, node.id)
+        node.fault_model = model
+    held: list = []
     members = Members(run)
     for key in node.subscriptions():
         bus.subscribe(key)
-    if node.role == "explorer":
-        bus.serve(wire.key_map_query(run, node.id), lambda _k: node.replica_snapshot())
-        # a (re)joining agent starts from the map its peers already have
-        for _key, payload in bus.query(wire.prefix(run) + "/map/replica/*", timeout=1.0):
-            try:
-                msg = wire.decode(payload, "map")
-            except wire.WireError as exc:
-                log.warning("agent %d: bad map snapshot: %s", node.id, exc)
-                continue
-            node.replica.merge_rows(msg["areas"], msg["growths"])
-    if node.role == "leader":
-        bus.serve(wire.key_formation_state(run, node.id), lambda _k: node.formation_snapshot())
-        others = [wire.key_formation_state(run, a) for a in node.s.single.leaders if a != node.id]
-        for key in others:
-            for _key, payload in bus.query(key, timeout=1.0):
-                try:
-                    msg = wire.decode(payload, "fstate")
-                except wire.WireError as exc:
-                    log.warning("agent %d: bad formation state: %s", node.id, exc)
-                    continue
-                if msg["tick"] >= 0:        # the run is under way: take over its state
-                    node.adopt_formation(msg)
+    join_run(bus, node, run, log)
+    serve_agent(bus, node, run)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
     if node.role == "leader":
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
@@ -244,7 +233,7 @@ def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
         if d is None:
             continue
         if d.kind == PUT:
-            _publish(bus, dispatch(node, run, d, rej))
+            _publish(bus, dispatch(node, run, d, rej, model, held))
         else:
             change = members.event(d)
             if change and change[0] == "agent":

@@ -253,7 +253,7 @@ SCHEMAS: dict = {
     "status": {"tick": _int, "mode": _MODE, "mu_s": lambda v: _num(v, -1e9, 1e9),
                "P": _num_or_inf, "K": lambda v: _num(v, 0.0), "mu_theta":
                lambda v: _num(v, -4.0, 4.0), "switches": _int, "role": _str,
-               "detections": _int, "p": _vec2},
+               "detections": _int, "p": _vec2, "map": lambda v: _str(v, 64)},
     "map": {"tick": _int, "map_seq": lambda v: _int(v, 0, 2 ** 40), "full": _bool,
             "areas": _rows((5,), maxlen=MAX_AREAS),
             "growths": _rows((6,), maxlen=MAX_AREAS)},
@@ -266,12 +266,14 @@ SCHEMAS: dict = {
                   "sources": _rows((2,), maxlen=10000)},
     "final": {"tick": _int, "state": lambda v: _list(v, _real, 10000),
               "areas": _rows((5,), maxlen=MAX_AREAS),
-              "growths": _rows((6,), maxlen=MAX_AREAS)},
+              "growths": _rows((6,), maxlen=MAX_AREAS),
+              "faults": lambda v: _dict(v)},
     "log": {"level": lambda v: _int(v, 0, 5), "text": _str},
     "fstate": {"tick": lambda v: _int(v, -1),
                "f": lambda v: _list(v, _real, 64), "consumed": _int},
 }
-_OPTIONAL: dict = {"sense": {"rel", "map_seq", "fp"}, "world_state": {"fp"}, "cmd": {"fmode"}, "final": {"areas", "growths"}}
+_OPTIONAL: dict = {"sense": {"rel", "map_seq", "fp"}, "world_state": {"fp"}, "cmd": {"fmode"},
+                   "final": {"areas", "growths", "faults"}, "status": {"map"}}
 
 
 def _real(v) -> float:

@@ -29,7 +29,7 @@ def log_every(s: Scenario) -> int:
 
 class WorldNode:
     def __init__(self, scenario: Scenario, run: str, realtime: bool = False,
-                 stale_s: float = 0.5) -> None:
+                 stale_s: float = 0.5, faults=None) -> None:
         self.s = scenario
         self.run = run
         self.realtime = realtime
@@ -57,6 +57,19 @@ class WorldNode:
         self.map_seq = [0] * self.n
         self.tracker = new_tracker()
         self.latest: dict = {}          # realtime: the newest command of each agent
+        # scripted kills (faults file): the agent goes silent at its kill tick; at its restart
+        # tick the world waits until the agent has come back (so the run stays deterministic)
+        dt = self.spp * ph.ts
+        self.kill_at: dict = {}
+        self.restart_at: dict = {}
+        for k in (faults.kills if faults is not None else ()):
+            self.kill_at.setdefault(int(round(k.at / dt)), []).append(k.agent)
+            if k.restart_after is not None:
+                self.restart_at.setdefault(int(round((k.at + k.restart_after) / dt)),
+                                           []).append(k.agent)
+        self.killed: set = set()
+        self.awaiting: set = set()
+        self.actions: list = []          # ("kill" | "restart", agent) for the process owner
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
@@ -113,7 +126,10 @@ class WorldNode:
             # a recovered agent: it rejoins from the next period
             return []
         self.cmds[sender] = msg
-        if all(a in self.cmds for a in self.live):
+        return self._maybe_advance()
+
+    def _maybe_advance(self) -> list:
+        if not self.awaiting and all(a in self.cmds for a in self.live):
             return self._advance()
         return []
 
@@ -134,9 +150,8 @@ class WorldNode:
             self.live.discard(agent)
             self.silent_events.append((self.time, agent, "lost"))
             self.latest.pop(agent, None)
-            if (not self.realtime and not self.done and self.live
-                    and all(a in self.cmds for a in self.live)):
-                return self._advance()
+            if not self.realtime and not self.done and self.live:
+                return self._maybe_advance()
         return []
 
     def set_live(self, agent: int) -> list:
@@ -145,10 +160,14 @@ class WorldNode:
         If nobody is left to wait for (every agent was lost), the world brakes everyone for one
         period to let the joiner in.
         """
-        if 0 <= agent < self.n and agent not in self.live:
-            self.joining.add(agent)
-            if not self.live and not self.done and not self.realtime:
-                return self._advance()
+        if not 0 <= agent < self.n or agent in self.live or agent in self.killed:
+            return []
+        self.joining.add(agent)
+        if agent in self.awaiting:           # a scripted restart has come back
+            self.awaiting.discard(agent)
+            return [] if self.realtime or self.done else self._maybe_advance()
+        if not self.live and not self.done and not self.realtime:
+            return self._advance()
         return []
 
     # -------------------------------------------------------------- physics
@@ -187,6 +206,20 @@ class WorldNode:
             self.live.add(a)
             self.silent_events.append((self.time, a, "joined"))
         self.joining.clear()
+        for a in self.kill_at.get(self.tick, []):
+            self.live.discard(a)
+            self.latest.pop(a, None)
+            self.killed.add(a)
+            self.silent_events.append((self.time, a, "killed"))
+            self.actions.append(("kill", a))
+            out.append(self._msg("log", wire.key_world_log(self.run), level=3,
+                                 text=f"kill agent {a}"))
+        for a in self.restart_at.get(self.tick, []):
+            self.killed.discard(a)
+            self.awaiting.add(a)
+            self.actions.append(("restart", a))
+            out.append(self._msg("log", wire.key_world_log(self.run), level=3,
+                                 text=f"restart agent {a}"))
         if self.tick >= self.last_tick:
             return out + self._end("time limit" if s.kind == SINGLE else "duration")
         return out + self._sense()
