@@ -23,7 +23,7 @@ from soundseek.params import SINGLE, Scenario
 VERSION = "0.1.0"
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
-_STATE_KINDS = frozenset(("world_state", "world_end", "final"))
+_STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
 
 
 class KeyCounts:
@@ -92,6 +92,8 @@ class GroundStation:
         self.counts: dict = {}
         self.end: Optional[dict] = None
         self.finals: dict = {}
+        self.map_history: list = []     # (t, agent, replica digest) from status messages
+        self.faults = None              # the run's FaultPlan, if any
         self.silent: set = set()
         self.summary: Optional[dict] = None
         self.done = False
@@ -116,13 +118,15 @@ class GroundStation:
             if len(self._by_key) < 65536:
                 self._by_key[key] = counts
         try:
-            msg = fastwire.decode_on_key(self.run, key, payload)
-        except wire.WireError as exc:
+            msg = fastwire.decode_on_key(self.run, key, payload, full=False)
+        except Exception as exc:   # WireError; anything else the decoder trips over is bad input too
+            reason = str(exc) if isinstance(exc, wire.WireError) else \
+                f"undecodable: {type(exc).__name__}: {exc}"
             counts.rejected += 1
             if len(self.rejections) < 1000:
-                self.rejections.append((key, str(exc)))
+                self.rejections.append((key, reason))
             if self.recorder is not None:
-                self.recorder.rejected(key, str(exc))
+                self.recorder.rejected(key, reason)
             return
         sender = msg["sender"]
         gap = counts.seen(sender, msg["seq"])
@@ -149,8 +153,23 @@ class GroundStation:
             self.end = msg
         elif kind == "final":
             self.finals[sender] = msg
+        elif kind == "status" and "map" in msg:
+            self.map_history.append((msg["t"], sender, msg["map"]))
         if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
             self.finish()
+
+    def _faults_summary(self, summary: dict) -> dict:
+        lost: dict = {}
+        for fin in self.finals.values():
+            for cls, n in (fin.get("faults") or {}).items():
+                lost[cls] = lost.get(cls, 0) + int(n)
+        plan = self.faults
+        out = {"lost": dict(sorted(lost.items())), "last_fault_end": plan.last_fault_end()}
+        if self.s.kind != SINGLE:
+            out["replicas_equal"] = summary.get("replicas_equal")
+            out["map_converged_at"] = map_converged_at(self.map_history, set(self.finals),
+                                                       plan.last_fault_end())
+        return out
 
     def agent_lost(self, agent: int) -> None:
         """The transport saw an agent leave: do not wait for its final state."""
@@ -186,6 +205,8 @@ class GroundStation:
                            detections=dets, areas=merged.circles(s.multi.kr),
                            targets=np.asarray(end["sources"]).tolist(),
                            replicas_equal=_replicas_equal(self.finals))
+        if getattr(self, "faults", None) is not None:
+            summary["faults"] = self._faults_summary(summary)
         summary["messages"] = {k: c.as_dict() for k, c in sorted(self.counts.items())}
         summary["messages_total"] = {
             "received": sum(c.received for c in self.counts.values()),
@@ -201,6 +222,25 @@ class GroundStation:
             with open(self.out_dir / "summary.json", "w") as fh:
                 json.dump(summary, fh, indent=1)
         return summary
+
+
+def map_converged_at(history, agents, since: float):
+    """The sim time from which every agent's replica digest (from status messages) was equal
+    and stayed so, looking only at times ≥ ``since``; None if they never settled."""
+    latest: dict = {}
+    settled = None
+    for t, agent, h in sorted(history, key=lambda x: (x[0], x[1])):
+        if agent not in agents:
+            continue
+        latest[agent] = h
+        if t < since:
+            continue
+        equal = len(latest) == len(agents) and len(set(latest.values())) == 1
+        if equal and settled is None:
+            settled = t
+        elif not equal:
+            settled = None
+    return settled
 
 
 def _count_key(run: str, key: str) -> str:

@@ -1,0 +1,166 @@
+"""Communication faults: the file's contract, the seeded loss model, and recovery."""
+import json
+import math
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+import pytest
+
+from soundseek import engine
+from soundseek.faults import (DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults)
+from soundseek.params import Scenario
+
+# a source next to agent 0's start (30, 30): detections, and so map traffic, happen early
+NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
+
+
+def _plan(doc, n=4, duration=1000.0):
+    return parse_faults(doc, n, duration)
+
+
+@pytest.mark.parametrize("doc,reason", [
+    ({"nope": 1}, "unknown keys"),
+    ({"link": [{"loss": 1.5}]}, "loss"),
+    ({"link": [{"loss": 0.2, "burst": 0.5}]}, "burst"),
+    ({"link": [{"loss": 0.2, "color": "red"}]}, "unknown keys"),
+    ({"link": [{"from": [7], "loss": 0.1}]}, "not an agent id"),
+    ({"link": [{"keys": [], "loss": 0.1}]}, "keys"),
+    ({"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 30.0}]}, "before end"),
+    ({"partition": [{"groups": [[0, 1], [1, 3]], "start": 1.0, "end": 3.0}]}, "two groups"),
+    ({"partition": [{"groups": [[0, 1]], "start": 1.0, "end": 3.0}]}, "two groups"),
+    ({"partition": [{"groups": [[0], [1]], "start": 2000.0, "end": 3000.0}]}, "after the run"),
+    ({"kill": [{"agent": 2}]}, "needs agent and at"),
+    ({"kill": [{"agent": 2, "at": 10.0, "restart_after": -1.0}]}, "restart_after"),
+    ({"kill": [{"agent": 2, "at": 10.0}, {"agent": 2, "at": 20.0}]}, "already dead"),
+    ({"seed": -3}, "seed"),
+])
+def test_bad_faults_files_are_clear_errors(doc, reason):
+    with pytest.raises(FaultsError, match=reason):
+        _plan(doc)
+
+
+def test_cli_rejects_a_bad_faults_file_before_starting(tmp_path):
+    bad = tmp_path / "f.toml"
+    bad.write_text("[[link]]\nloss = 2.0\n")
+    r = subprocess.run([sys.executable, "-m", "soundseek.cli", "run", "--duration", "5",
+                        "--out", str(tmp_path / "o"), "--faults", str(bad)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "bad faults file" in r.stderr and "loss" in r.stderr
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def _losses(plan, n=20000, key="map/areas/1", receiver=0):
+    model = FaultModel(plan, run_seed=0, receiver=receiver)
+    return [model.decide(key, "map", 1, seq, 0.0)[0] == DROP for seq in range(n)]
+
+
+def test_independent_loss_rate():
+    lost = _losses(_plan({"link": [{"loss": 0.3}]}))
+    # binomial: sd = sqrt(0.3*0.7/20000) = 0.0032; 5 sd = 0.016
+    assert abs(sum(lost) / len(lost) - 0.3) < 0.016
+
+
+def test_bursty_loss_rate_and_burst_length():
+    lost = _losses(_plan({"link": [{"loss": 0.3, "burst": 4.0}]}), n=40000)
+    rate = sum(lost) / len(lost)
+    runs, cur = [], 0
+    for x in lost:
+        if x:
+            cur += 1
+        elif cur:
+            runs.append(cur)
+            cur = 0
+    mean_burst = sum(runs) / len(runs)
+    # a two-state chain: bad runs are geometric with mean 4 (sd ~3.5, ~3000 runs: se 0.065);
+    # the loss fraction of a correlated chain has a larger spread than the binomial's: allow
+    # 0.03 (about 5 of its standard errors for a mean burst of 4)
+    assert abs(mean_burst - 4.0) < 0.35
+    assert abs(rate - 0.3) < 0.03
+    independent = _losses(_plan({"link": [{"loss": 0.3}]}), n=40000)
+    runs_i, cur = [], 0
+    for x in independent:
+        if x:
+            cur += 1
+        elif cur:
+            runs_i.append(cur)
+            cur = 0
+    assert sum(runs_i) / len(runs_i) < 1.6      # geometric with mean 1/(1-0.3) = 1.43
+
+
+def test_decisions_are_a_function_of_seed_and_message():
+    plan = _plan({"seed": 5, "link": [{"loss": 0.5, "burst": 3.0}]})
+    assert _losses(plan, 2000) == _losses(plan, 2000)
+    other = _plan({"seed": 6, "link": [{"loss": 0.5, "burst": 3.0}]})
+    assert _losses(plan, 2000) != _losses(other, 2000)
+
+
+def test_rules_narrow_by_key_sender_receiver_and_time():
+    plan = _plan({"link": [{"keys": ["map/**"], "from": [1], "to": [0], "loss": 1.0},
+                           {"keys": ["formation/**"], "delay_ms": 50}],
+                  "partition": [{"groups": [[0, 1], [2, 3]], "start": 10.0, "end": 20.0}]})
+    m0 = FaultModel(plan, 0, receiver=0)
+    assert m0.decide("map/areas/1", "map", 1, 1, 0.0)[0] == DROP
+    assert m0.decide("map/areas/2", "map", 2, 1, 0.0)[0] == DELIVER       # other sender
+    assert FaultModel(plan, 0, receiver=3).decide("map/areas/1", "map", 1, 1, 0.0)[0] == DELIVER
+    verdict, release = m0.decide("formation/reading/2", "reading", 2, 1, 1.0)
+    assert verdict == DELAY and release == pytest.approx(1.05)
+    assert m0.decide("map/areas/2", "map", 2, 2, 15.0)[0] == DROP          # across groups
+    assert m0.decide("map/areas/2", "map", 2, 3, 20.0)[0] == DELIVER       # window over
+    assert m0.decide("world/sense/0", "sense", "world", 1, 15.0)[0] == DELIVER  # not peer traffic
+    assert m0.lost == {"map": 1, "partition": 1}
+
+
+def test_partition_heals_and_replicas_converge_within_5_s():
+    s = Scenario(seed=2).replace(multi__duration=200.0, **NEAR)
+    plan = _plan({"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 120.0}]},
+                 duration=200.0)
+    summary = engine.run_memory(s, faults=plan)
+    assert summary["detections"], "the scenario is meant to detect during the partition"
+    assert summary["faults"]["lost"].get("partition", 0) > 0
+    assert summary["faults"]["replicas_equal"] is True
+    t = summary["faults"]["map_converged_at"]
+    assert t is not None and 120.0 <= t <= 125.0
+
+
+def test_killed_and_restarted_agent_ends_with_the_same_map():
+    s = Scenario(seed=2).replace(multi__duration=170.0, **NEAR)
+    plan = _plan({"kill": [{"agent": 0, "at": 150.0, "restart_after": 10.0}]}, duration=170.0)
+    summary = engine.run_memory(s, faults=plan)
+    assert summary["agents_reporting"] == [0, 1, 2, 3]
+    assert summary["detections"]
+    assert summary["replicas_equal"] is True
+    clean = engine.run_memory(s)
+    assert clean["digest"] != summary["digest"]        # the kill changed the run
+
+
+def test_same_faults_same_digest_and_loss_is_counted():
+    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR)
+    plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.5}]}, duration=150.0)
+    a = engine.run_memory(s, faults=plan)
+    b = engine.run_memory(s, faults=plan)
+    assert a["digest"] == b["digest"]
+    assert a["faults"]["lost"].get("map", 0) > 0
+    assert a["faults"]["replicas_equal"] is True        # anti-entropy repaired the losses
+
+
+def _located(args):
+    seed, loss = args
+    s = Scenario(seed=seed).replace(multi__n_targets=5)
+    plan = _plan({"link": [{"keys": ["map/**"], "loss": loss}]}) if loss else None
+    r = engine.run_memory(s, faults=plan)
+    return r["located"], r["replicas_equal"]
+
+
+@pytest.mark.slow
+def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
+    seeds = range(10)
+    with ProcessPoolExecutor(2) as ex:
+        clean = list(ex.map(_located, [(sd, 0.0) for sd in seeds]))
+        lossy = list(ex.map(_located, [(sd, 0.3) for sd in seeds]))
+    mean_clean = sum(x[0] for x in clean) / len(clean)
+    mean_lossy = sum(x[0] for x in lossy) / len(lossy)
+    assert all(x[1] for x in lossy)
+    assert mean_lossy >= 0.8 * mean_clean, (mean_lossy, mean_clean)
+    print(json.dumps({"clean": mean_clean, "lossy": mean_lossy}))
+    assert math.isfinite(mean_clean)
