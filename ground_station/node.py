@@ -225,22 +225,19 @@ class GroundStation:
 
 
 def map_converged_at(history, agents, since: float):
-    """The sim time from which every agent's replica digest (from status messages) was equal
-    and stayed so, looking only at times ≥ ``since``; None if they never settled."""
+    """The first sim time ≥ ``since`` at which every agent's replica digest (sampled by the
+    status messages, every 100 ms) was the same; None if that never happened."""
     latest: dict = {}
-    settled = None
-    for t, agent, h in sorted(history, key=lambda x: (x[0], x[1])):
-        if agent not in agents:
-            continue
-        latest[agent] = h
-        if t < since:
-            continue
-        equal = len(latest) == len(agents) and len(set(latest.values())) == 1
-        if equal and settled is None:
-            settled = t
-        elif not equal:
-            settled = None
-    return settled
+    by_time: dict = {}
+    for t, agent, h in history:
+        if agent in agents:
+            by_time.setdefault(t, []).append((agent, h))
+    for t in sorted(by_time):
+        for agent, h in by_time[t]:
+            latest[agent] = h
+        if t >= since and len(latest) == len(agents) and len(set(latest.values())) == 1:
+            return t
+    return None
 
 
 def _count_key(run: str, key: str) -> str:

@@ -146,6 +146,17 @@ def cmd_table2(args) -> int:
     return 0
 
 
+def cmd_robustness(args) -> int:
+    from soundseek import robustness
+    if args.runs < 1 or args.targets < 1:
+        raise SystemExit("soundseek robustness: --runs and --targets must be at least 1")
+    rows = robustness.robustness(args.out, runs=args.runs, targets=args.targets, jobs=args.jobs,
+                                 seed=args.seed)
+    print(robustness.format_table(rows))
+    print(f"wrote {Path(args.out) / 'robustness.csv'} and {Path(args.out) / 'robustness.png'}")
+    return 0
+
+
 def cmd_plot(args) -> int:
     from soundseek.plot import plot_run
     src = Path(args.log)
@@ -308,6 +319,14 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the first run")
     p.add_argument("--jobs", type=int, default=None)
     p.set_defaults(func=cmd_table2)
+
+    p = sub.add_parser("robustness", help="located targets under peer-link loss and partitions")
+    p.add_argument("--out", required=True)
+    p.add_argument("--runs", type=int, default=10, help="seeds per configuration")
+    p.add_argument("--targets", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    p.add_argument("--jobs", type=int, default=None)
+    p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser("plot", help="draw the paper's figures from a run's log")
     p.add_argument("log", help="RUN.mcap or a run directory")
