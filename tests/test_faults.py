@@ -164,3 +164,34 @@ def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
     assert mean_lossy >= 0.8 * mean_clean, (mean_lossy, mean_clean)
     print(json.dumps({"clean": mean_clean, "lossy": mean_lossy}))
     assert math.isfinite(mean_clean)
+
+
+@pytest.mark.parametrize("name", ["loss30", "bursty-partition-kill"])
+def test_shipped_fault_files_load(name):
+    from pathlib import Path
+    from soundseek.faults import load_faults
+    root = Path(__file__).resolve().parent.parent
+    plan = load_faults(root / "deploy" / "faults" / f"{name}.toml", 4, 1000.0)
+    assert plan.links
+
+
+def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
+    faults = tmp_path / "f.toml"
+    faults.write_text('seed = 1\n[[link]]\nkeys = ["map/**"]\nloss = 0.3\n'
+                      '[[partition]]\ngroups = [[0, 1], [2, 3]]\nstart = 20.0\nend = 50.0\n'
+                      '[[kill]]\nagent = 2\nat = 30.0\nrestart_after = 10.0\n')
+    digests = []
+    for bus in ("memory", "zenoh"):
+        out = tmp_path / bus
+        r = subprocess.run([sys.executable, "-m", "soundseek.cli", "run", "--scenario", "multi",
+                            "--duration", "70", "--targets", "2", "--seed", "2", "--bus", bus,
+                            "--faults", str(faults), "--out", str(out)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["agents_reporting"] == [0, 1, 2, 3]
+        digests.append(summary["digest"])
+    assert digests[0] == digests[1]
+    world_log = (tmp_path / "zenoh" / "logs" / "world.log").read_text()
+    assert "agent 2 left" in world_log          # the process really was killed ...
+    assert "agent 2 joined" in world_log        # ... and restarted
