@@ -12,10 +12,10 @@ import math
 import numpy as np
 
 from agent.control import bearing_command
-from agent.exploration import (E_DETS, E_EVENT, E_EVENT_ROW, E_SWITCHES, EVENT_GROWTH, EVENT_NEW,
-                               apply_area, apply_growth, explorer_coast, explorer_command, explorer_listen,
-                               explorer_params, explorer_switch_due,
-                               new_explorer_state, Replica)
+from agent.exploration import (E_EVENT, E_EVENT_ROW, E_MODE, E_SWITCHES, EVENT_GROWTH, EVENT_NEW,
+                               X_GAMMA, Replica, apply_area, apply_growth, explorer_coast,
+                               explorer_command, explorer_listen, explorer_params,
+                               explorer_switch_due, new_explorer_state)
 from agent.formation import (F_MODE, F_SWITCHES, formation_coast, formation_listen,
                              formation_switch_due,
                              leader_command,
@@ -211,14 +211,14 @@ def _multi_loop(pos, vel, u, offsets, sources, w0, ts, spp, mics, mcount, valid,
             u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
         for a in range(n):
-            if e[a, 17] == 2.0:
-                r = int(e[a, 18])
+            if e[a, E_EVENT] == EVENT_NEW:
+                r = int(e[a, E_EVENT_ROW])
                 for b in range(n):
                     if b != a:
                         apply_area(areas[b], growths[b], counts[b], areas[a, r, 0],
                                    areas[a, r, 1], areas[a, r, 2], areas[a, r, 3], areas[a, r, 4])
-            elif e[a, 17] == 1.0:
-                r = int(e[a, 18])
+            elif e[a, E_EVENT] == EVENT_GROWTH:
+                r = int(e[a, E_EVENT_ROW])
                 for b in range(n):
                     if b != a:
                         apply_growth(areas[b], growths[b], counts[b], growths[a, r, 0],
@@ -227,9 +227,9 @@ def _multi_loop(pos, vel, u, offsets, sources, w0, ts, spp, mics, mcount, valid,
         for j in range(spp):
             euler_step(pos, vel, u, ts)
             for a in range(n):
-                if e[a, 0] == LISTENING or (j == spp - 1 and
-                                            explorer_switch_due(e, a, pos[a, 0], pos[a, 1],
-                                                                prm[6])):
+                if e[a, E_MODE] == LISTENING or (j == spp - 1 and
+                                                 explorer_switch_due(e, a, pos[a, 0], pos[a, 1],
+                                                                     prm[X_GAMMA])):
                     agent_mics(pos[a, 0], pos[a, 1], offsets, sources, w0, mics[j, a])
         mcount[0] = spp
         tick += 1

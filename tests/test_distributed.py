@@ -9,7 +9,7 @@ import time
 import msgpack
 import pytest
 
-from soundseek import engine, wire, zconfig
+from soundseek import wire, zconfig
 from soundseek.bus import PUT
 from soundseek.launcher import Launch, scenario_args, wait_port
 from soundseek.params import Scenario, paper_single
@@ -137,7 +137,7 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
             assert time.monotonic() < deadline
             watcher.pump()
         launch.procs["ground_station"].wait(60)
-        (w0, t0, _s, _d), (w1, t1, _s1, _d1) = watcher.states[0], watcher.states[-1]
+        (w0, t0), (w1, t1) = watcher.states[0][:2], watcher.states[-1][:2]
         ratio = (t1 - t0) / (w1 - w0)
         assert t1 - t0 > 25.0
         assert abs(ratio - 20.0) <= 2.0, f"sim/wall ratio {ratio:.2f}"
