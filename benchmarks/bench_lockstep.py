@@ -1,42 +1,51 @@
 """Speed of the distributed lockstep (``soundseek run --bus zenoh``) against the Zenoh floor.
 
     python benchmarks/bench_lockstep.py [--quick] [--configs 4:10,4:1,16:10,32:10]
-                                        [--rounds 2000] [--ticks 2000] [--no-variants]
-                                        [--no-profile] [--repo DIR] [--json out.json]
+                                        [--rounds 2000] [--ticks 2000] [--repo DIR]
+                                        [--parts floor,lockstep,variants,trace,profile]
+                                        [--json out.json] [--keep]
 
 In one run it
 
 1. builds, for every configuration (N agents, control period), the real steady-state ``sense``
    and ``cmd`` payloads (an in-process world and N agents run for a few ticks), so the floor
    moves the same bytes as the run;
-2. measures the **fan-out round-trip floor**: one publisher process puts one sense-sized payload
-   on each of N keys, N responder processes reply at once with a cmd-sized payload (no decoding,
-   no work: callback -> queue -> main thread -> put, the pattern of ``ZenohBus``), the publisher
-   waits for all N replies; the period of ``--rounds`` back-to-back rounds (median) after a
-   warm-up. Topologies: ``router`` (clients of a Python router on loopback, as ``run --bus zenoh``)
-   and ``peer`` (responders connect straight to the publisher). For the first configuration also
-   ``router+gs`` (a passive process subscribed to ``**``, like the ground station, receiving
-   every sample and doing nothing) and ``peer-ll`` (``transport/unicast/lowlatency``);
-3. runs the **soundseek lockstep** as the launcher does (router, ground station, N agents and the
-   world as ``python -m soundseek.cli`` processes, clients of the router on a free loopback port;
-   the world waits for everyone's liveliness token before tick 0). The world runs inside a thin
-   wrapper that timestamps every tick (``WorldNode._advance``); the period is taken over the
-   steady state (the first 10 % of the ticks are dropped, so start-up, imports and numba cache
-   loads are excluded). Meanwhile the CPU time of every process is sampled from ``/proc`` and
-   reported over the same window (cores used: the machine has ``os.cpu_count()``);
-4. (variants, for the first configuration) the same run with every node in **peer** mode (the
-   router kept only as the rendezvous), with **lowlatency** transport (a json5 ``--config`` for
-   every process), both, and **without the ground station** (``world --no-wait-gs``): each
-   changes only command-line flags, no code;
-5. (profile) runs the first configuration again with the world and agent 0 under cProfile and
-   prints their top functions by own time, grouped into categories;
-6. prints the table ``N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5 at
-   N = 4), the CPU table, the variants and the profile.
+2. (floor) measures the **fan-out round-trip floor**: one publisher process puts the sense
+   payload on each of N keys, N responder processes reply at once with the cmd payload (no
+   decoding, no work: callback -> queue -> main thread -> put, the pattern of ``ZenohBus``), the
+   publisher waits for all N replies; median period of ``--rounds`` back-to-back rounds after 100
+   warm-up rounds (the publisher starts once it has seen every responder's liveliness token).
+   Topologies: ``router`` (clients of a Python router on loopback, as ``run --bus zenoh``) and
+   ``peer`` (responders connect straight to the publisher); for the first configuration, with
+   ``variants``, also ``router+gs`` (plus a passive subscriber of ``**``: the ground station's
+   transport load), ``router-ll``/``peer-ll`` (``transport/unicast/lowlatency``, QoS off) and
+   ``router-fifo``/``peer-ll-fifo`` (FIFO-channel handlers read by the main thread);
+3. (lockstep) runs the **soundseek lockstep** right after its floor, as the launcher does:
+   router, ground station, N agents and the world as ``python -m soundseek.cli`` processes,
+   clients of the router on a free loopback port, multicast off; the world waits for everyone's
+   liveliness token before tick 0. The world runs in a thin wrapper that timestamps every tick
+   (``WorldNode._advance`` of this run, not of the CLI's in-memory warm-up); the period is taken
+   over the ticks after the first 10 %, so start-up is excluded. The CPU time of every process is
+   sampled from ``/proc`` and reported over the same window, as cores used and as CPU µs per
+   tick (the number that depends least on what else runs on the machine);
+4. (variants, first configuration) the same lockstep with flags only, no code change: peer
+   mode (the router kept as rendezvous), lowlatency transport (a json5 ``--config`` for every
+   process), both, the ground station at ``nice 19``, and no ground station
+   (``world --no-wait-gs``); a variant that fails (e.g. a start-up that never completes) is
+   reported and the others still run;
+5. (trace, first configuration) world and agents timestamp every Zenoh callback delivery, every
+   ``recv`` return and every put; the report gives the median of each stage of a tick along the
+   chain of the agent whose command came last;
+6. (profile, first configuration) cProfile of the world, agent 0 and the ground station while
+   they are in the lockstep: top functions by own time, cumulative µs per tick of the stages;
+7. prints the table ``N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5 at
+   N = 4), the CPU table and the rest.
 
 ``--repo DIR`` runs the lockstep processes from another soundseek tree (e.g. a patched copy under
 /tmp) to measure a change before making it; the floor does not depend on it. All endpoints are
 ``tcp/127.0.0.1:<free port>``, multicast scouting is off, every process is started and stopped by
-this script by pid. ``--quick`` is a smoke test (N = 4 only, few rounds, no variants/profile).
+this script by pid. ``--quick`` is a smoke test (N = 4, 10 ms, 300 rounds and ticks, floor and
+lockstep only). The machine may be shared: the load average is printed with every measurement.
 """
 from __future__ import annotations
 
@@ -100,7 +109,9 @@ def tree_state(repo: Path) -> str:
     try:
         head = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
                               capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--short", "--untracked-files=no"],
+        # --no-optional-locks: status must not even refresh the index
+        dirty = subprocess.run(["git", "--no-optional-locks", "-C", str(repo), "status",
+                                "--short", "--untracked-files=no"],
                                capture_output=True, text=True, timeout=10).stdout.split("\n")
         dirty = [line.split()[-1] for line in dirty if line.strip()]
         return f"{head or 'not a git tree'}" + (f" + modified {', '.join(dirty)}" if dirty else "")
@@ -125,10 +136,11 @@ class Procs:
         self.procs: dict = {}
         self.samples: list = []   # (monotonic, {name: cpu_s})
 
-    def start(self, name: str, argv: list) -> subprocess.Popen:
+    def start(self, name: str, argv: list, nice: int = 0) -> subprocess.Popen:
         fh = open(self.logdir / f"{name}.log", "wb")
         p = subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, env=self.env, cwd=str(self.cwd))
+                             stdin=subprocess.DEVNULL, env=self.env, cwd=str(self.cwd),
+                             preexec_fn=(lambda: os.nice(nice)) if nice else None)
         fh.close()
         self.procs[name] = p
         return p
@@ -467,6 +479,9 @@ def node_wrapper(a, rest: list) -> int:
     """
     stamps: list = []
     prof = None
+    # only the node of this run counts: the CLI warms its kernels up first with an in-memory
+    # run (run name "warmup") of the same node classes
+    run = rest[rest.index("--run") + 1] if "--run" in rest else "local"
     if a.profile:
         import cProfile
         prof = cProfile.Profile()
@@ -475,7 +490,8 @@ def node_wrapper(a, rest: list) -> int:
         orig = wn.WorldNode._advance
 
         def _advance(self, _orig=orig, _now=time.perf_counter, _cpu=time.process_time):
-            stamps.append((_now(), _cpu()))
+            if self.run == run:
+                stamps.append((_now(), _cpu()))
             return _orig(self)
         wn.WorldNode._advance = _advance
     if prof is not None:
@@ -493,7 +509,7 @@ def node_wrapper(a, rest: list) -> int:
         f_orig, l_orig = getattr(cls, first), getattr(cls, last)
 
         def first_call(self, *args, _f=f_orig, **kw):
-            if not state["on"] and not state["done"]:
+            if not state["on"] and not state["done"] and self.run == run:
                 state["on"] = True
                 prof.enable()
             return _f(self, *args, **kw)
@@ -502,7 +518,7 @@ def node_wrapper(a, rest: list) -> int:
             try:
                 return _l(self, *args, **kw)
             finally:
-                if state["on"]:
+                if state["on"] and self.run == run:
                     prof.disable()
                     state["on"], state["done"] = False, True
         setattr(cls, first, first_call)
@@ -568,9 +584,11 @@ def lockstep_scenario(n: int, period_ms: int, ticks: int):
 
 def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                  mode: str = "client", lowlatency: bool = False, gs: bool = True,
-                 profile: bool = False, trace: bool = False, label: str = "") -> dict:
+                 profile: bool = False, trace: bool = False, gs_nice: int = 0,
+                 join_timeout: float = 0.0, label: str = "") -> dict:
     label = label or f"lockstep-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
-                     f"{'' if gs else '-nogs'}{'-prof' if profile else ''}{'-trace' if trace else ''}"
+                     f"{'' if gs else '-nogs'}{f'-gsnice{gs_nice}' if gs_nice else ''}" \
+                     f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
     s = lockstep_scenario(n, period_ms, ticks)
@@ -603,9 +621,9 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
             gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
             if profile:
                 procs.start("ground_station", [me, "_node", "--profile", str(d / "gs.prof"),
-                                               "--", *gs_argv])
+                                               "--", *gs_argv], nice=gs_nice)
             else:
-                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv])
+                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv], nice=gs_nice)
         for i in range(n):
             if profile and i == 0:
                 procs.start(f"agent{i}", [me, "_node", "--profile", str(d / "agent0.prof"), "--",
@@ -616,7 +634,10 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
             else:
                 procs.start(f"agent{i}", ["-m", "soundseek.cli", "agent", *common, *net(),
                                           "--id", str(i)])
-        world_argv = ["world", *common, *net(), "--join-timeout", "600", "--deadline", "30"]
+        # join timeout: 32 agent processes take a while to start on 2 cores; a world that gives
+        # up prints who it never saw (a peer-mode start-up once hung that way)
+        world_argv = ["world", *common, *net(), "--join-timeout", str(join_timeout or 60 + 4 * n),
+                      "--deadline", "30"]
         if not gs:
             world_argv.append("--no-wait-gs")
         procs.start("world", [me, "_node", "--stamps", str(stamps),
@@ -833,6 +854,8 @@ def main(argv=None) -> int:
         parts.discard("variants")
     if a.no_profile:
         parts.discard("profile")
+    if a.quick:
+        parts &= {"floor", "lockstep"}
     repo = Path(a.repo).resolve()
     work = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     sys.path.insert(0, str(REPO))
@@ -871,10 +894,18 @@ def main(argv=None) -> int:
         # ---------------------------------------------------------------- variants
         n0, p0 = configs[0]
         if "variants" in parts:
-            for mode, ll, gs in (("peer", False, True), ("client", True, True),
-                                 ("peer", True, True), ("client", False, False),
-                                 ("peer", True, False)):
-                r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll, gs=gs)
+            for mode, ll, gs, nice in (("peer", False, True, 0), ("client", True, True, 0),
+                                       ("peer", True, True, 0), ("client", False, True, 19),
+                                       ("client", False, False, 0), ("peer", True, False, 0)):
+                try:
+                    r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll,
+                                     gs=gs, gs_nice=nice)
+                except RuntimeError as exc:   # record it, keep measuring the others
+                    results["variants"].append({"label": f"{mode}{'-ll' if ll else ''}"
+                                                         f"{'' if gs else '-nogs'}",
+                                                "failed": str(exc)})
+                    print(f"variant {mode} ll={ll} gs={gs} FAILED: {exc}", flush=True)
+                    continue
                 results["variants"].append(r)
                 print(f"variant {r['label']}: median {r['median_us']:7.0f} us, mean "
                       f"{r['mean_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
@@ -956,14 +987,19 @@ def print_report(res: dict) -> None:
                 print(f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
                       f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
                       f"{r['cpu_per_round_us'].get('total', 0):.0f} µs")
-    if res["variants"]:
-        base = res["lockstep"][0] if res["lockstep"] else res["variants"][0]
+    ok_variants = [r for r in res["variants"] if not r.get("failed")]
+    if ok_variants:
+        base = res["lockstep"][0] if res["lockstep"] else ok_variants[0]
         print()
         print(f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
               "(flags only, no code change):")
         print("| variant | median µs | mean µs | vs default | CPU µs per tick | cores used |")
         print("|---|---|---|---|---|---|")
         for r in ([base] if res["lockstep"] else []) + res["variants"]:
+            if r.get("failed"):
+                first = r["failed"].splitlines()[0]
+                print(f"| {r['label']} | failed: {first} | | | | |")
+                continue
             print(f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
                   f"{r['median_us'] / base['median_us']:.2f} | "
                   f"{r.get('cpu_per_tick_us', {}).get('total', 0):.0f} | "
