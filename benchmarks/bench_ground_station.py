@@ -10,7 +10,9 @@ is the CLI process (``python -m soundseek.cli ground-station``, Zenoh peer liste
 counts and records everything (raw channels and the derived Foxglove channels) to ``run.mcap``.
 
 The rate is (messages) / (time from the first publish to ``summary.json`` appearing), which
-includes validation, the MCAP log with its periodic fsync, and closing it. The run is a pass when
+includes validation, the MCAP log with its periodic fsync, and closing it; also reported: how long
+after the last publish the station was done (its backlog), and the station's CPU time per message
+(all its threads: Zenoh's, the log's compressor, the Python loop), from ``/proc``. The run is a pass when
 every key's counts match (received == sent, missed == 0, rejected == 0). The median of
 ``--repeats`` runs is reported; ``--min-rate`` (default 50000) sets the exit status.
 
@@ -89,6 +91,16 @@ _PUBLISHER = textwrap.dedent("""
 """)
 
 
+def cpu_seconds(pid: int, thread: bool = False):
+    """User + system CPU seconds of a live process (or of its main thread), from Linux /proc."""
+    path = f"/proc/{pid}/task/{pid}/stat" if thread else f"/proc/{pid}/stat"
+    try:
+        fields = Path(path).read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
             publishers: int = 1) -> dict:
     out = workdir / "gs"
@@ -116,6 +128,7 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
                 if time.monotonic() > deadline or gs.poll() is not None:
                     raise RuntimeError("the ground station did not come up; see "
                                        f"{workdir / 'gs.log'}")
+            cpu0, main0 = cpu_seconds(gs.pid), cpu_seconds(gs.pid, thread=True)
             end_kinds = ("world_end", "final")
             tail = [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] in end_kinds]
             body = [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] not in end_kinds]
@@ -148,6 +161,7 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
                     raise RuntimeError(f"no summary; see {workdir / 'gs.log'}")
                 time.sleep(0.002)
             t_end = time.monotonic()
+            cpu1, main1 = cpu_seconds(gs.pid), cpu_seconds(gs.pid, thread=True)
             for p in procs:
                 p.stdin.close()
         gs.wait(30)
@@ -165,7 +179,10 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
         got[k]["received"] == sent[k]["received"] and got[k]["missed"] == 0
         and got[k]["rejected"] == 0 for k in sent))
     n = len(msgs)
+    cpu = (cpu1 - cpu0) / n * 1e6 if cpu0 is not None and cpu1 is not None else float("nan")
+    main = (main1 - main0) / n * 1e6 if main0 is not None and main1 is not None else float("nan")
     return {"messages": n, "seconds": t_end - t0, "rate": n / (t_end - t0),
+            "lag": t_end - t_pub, "cpu_us": cpu, "main_us": main,
             "publish_rate": len(body) / max(t_pub - t0, 1e-9), "counts_ok": ok,
             "received": summary["messages_total"]["received"],
             "missed": summary["messages_total"]["missed"],
@@ -196,13 +213,19 @@ def main(argv=None) -> int:
                         publishers=args.publishers)
             rows.append(r)
             print(f"run {i + 1}: {r['rate']:9.0f} msgs/s ({r['messages']} in {r['seconds']:.2f} s; "
-                  f"published at {r['publish_rate']:.0f}/s), received {r['received']}, missed "
+                  f"published at {r['publish_rate']:.0f}/s; done {r['lag']:.2f} s after the last "
+                  f"publish; GS CPU {r['cpu_us']:.1f} µs/msg, main thread {r['main_us']:.1f}), "
+                  f"received {r['received']}, missed "
                   f"{r['missed']}, rejected {r['rejected']}, counts "
                   f"{'match' if r['counts_ok'] else 'DO NOT MATCH'}, "
                   f"log {r['mcap_bytes'] / 1e6:.1f} MB", flush=True)
     med = statistics.median(r["rate"] for r in rows)
+    med_cpu = statistics.median(r["cpu_us"] for r in rows)
+    med_main = statistics.median(r["main_us"] for r in rows)
     ok = all(r["counts_ok"] for r in rows)
-    print(f"median {med:.0f} msgs/s over {len(rows)} runs; zero loss: {'yes' if ok else 'NO'}; "
+    print(f"median {med:.0f} msgs/s over {len(rows)} runs (GS CPU per message {med_cpu:.1f} µs "
+          f"in all its threads, {med_main:.1f} µs in its main thread); zero loss: "
+          f"{'yes' if ok else 'NO'}; "
           f"target {args.min_rate:.0f}: {'met' if med >= args.min_rate and ok else 'NOT met'}")
     return 0 if ok and med >= args.min_rate else 1
 

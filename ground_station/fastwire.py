@@ -50,7 +50,7 @@ FIELDS = {
     "sense": ({"tick", "p", "vel", "mics", "track", "live"}, {"rel", "map_seq", "fp"}),
     "cmd": ({"tick", "u", "mode", "map_seq"}, {"fmode"}),
     "status": ({"tick", "mode", "mu_s", "P", "K", "mu_theta", "switches", "role", "detections",
-                "p"}, set()),
+                "p"}, {"map"}),
     "reading": ({"tick", "intens", "track"}, set()),
 }
 #: the contract's limits the fast paths hard-code
@@ -196,7 +196,7 @@ def _cmd(doc):
 
 
 def _status(doc):
-    if doc.keys() != _STATUS_ALL:
+    if not (_STATUS_REQ <= doc.keys() <= _STATUS_ALL):
         raise _Slow
     doc["tick"] = _int(doc["tick"])
     doc["mode"] = _num(doc["mode"], 0.0, 1.0)
@@ -210,6 +210,8 @@ def _status(doc):
     _str(doc["role"], 4096)
     doc["detections"] = _int(doc["detections"])
     doc["p"] = _vec2(doc["p"])
+    if "map" in doc:
+        _str(doc["map"], 64)
     return doc
 
 
@@ -256,11 +258,17 @@ def decode_on_key(run: str, key: str, payload, full: bool = True) -> dict:
     if info is not None and info[0] in _enabled:
         kind, agent = info
         try:
-            if _scan_ok and type(payload) is bytes and (
-                    kind == "cmd" or (kind == "sense" and not full)):
-                doc = _scan(kind, agent, payload)
-                if doc is not None:
-                    return doc
+            if _scan_ok and type(payload) is bytes:
+                if kind == "sense":
+                    if not full:
+                        ok, seq, tick, t = msgscan.scan_sense(payload)
+                        if ok:
+                            return {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
+                                    "t": t, "tick": tick}
+                elif kind == "cmd":
+                    doc = _scan(kind, agent, payload)
+                    if doc is not None:
+                        return doc
             if kind == "sense":
                 return _sense(_unpack(payload))
             doc = _unpack(payload)
@@ -296,7 +304,7 @@ def probes() -> list:
                       live=[0, 1, 3], map_seq=[[0, 1], [1, 0]]),
         "cmd": dict(tick=5, u=[0.1, -0.2], mode=1.0, map_seq=3, fmode=0.0),
         "status": dict(tick=5, mode=0.0, mu_s=0.5, P=math.inf, K=3.0, mu_theta=1.0, switches=2,
-                       role="explorer", detections=0, p=[3.0, 4.0]),
+                       role="explorer", detections=0, p=[3.0, 4.0], map="0123456789abcdef"),
         "reading": dict(tick=5, intens=[1.0, 2.0], track=[[0.0, 1.0], [1.0, 2.0]]),
     }
     bad_values = [None, True, "x", [], [1.0], {"a": 1}, math.nan, math.inf, -math.inf, -1, 0,
@@ -336,6 +344,8 @@ def probes() -> list:
         if kind == "reading":
             out.append((kind, key, enc(kind, dict(intens=[0.0] * 1001, track=[[0.0, 0.0]] * 1001,
                                                   tick=1))))
+        if kind == "status":
+            out.append((kind, key, enc(kind, {k: v for k, v in fields.items() if k != "map"})))
         if kind == "cmd":
             out.append((kind, key, enc(kind, dict(fields, fmode=None))))
             out.append((kind, key, enc(kind, {k: v for k, v in fields.items() if k != "fmode"})))

@@ -24,7 +24,18 @@ import math
 
 import numpy as np
 
-from soundseek.jit import kernel
+from soundseek.jit import JIT_ENABLED
+
+if JIT_ENABLED:
+    import numba
+
+    def kernel(fn):
+        """Compiled, cached, and holding the GIL: a scan takes about a microsecond, and giving
+        the GIL away for it would only make the station's receiving threads fight for it."""
+        return numba.njit(cache=True, nogil=False, error_model="numpy")(fn)
+else:  # pragma: no cover - SOUNDSEEK_NO_JIT=1 (debugging)
+    def kernel(fn):
+        return fn
 
 # field ids; KEYS[i] holds the name bytes of field i (padded), KLEN[i] its length
 _NAMES = ["v", "kind", "sender", "seq", "t", "tick", "p", "vel", "mics", "track", "rel", "live",

@@ -129,11 +129,18 @@ class GroundStation:
                 self.recorder.rejected(key, reason)
             return
         sender = msg["sender"]
-        gap = counts.seen(sender, msg["seq"])
+        seq = msg["seq"]
+        last = counts.last_seq.get(sender)
+        if last is not None and seq == last + 1:     # the common case of KeyCounts.seen, inline
+            counts.last_seq[sender] = seq
+            counts.received += 1
+            gap = 0
+        else:
+            gap = counts.seen(sender, seq)
         rec = self.recorder
         if rec is not None:
             if gap and hasattr(rec, "missed"):
-                rec.missed(key, sender, gap, msg["seq"] - gap)
+                rec.missed(key, sender, gap, seq - gap)
             rec.record(key, payload, msg)
         kind = msg["kind"]
         if kind in _STATE_KINDS:

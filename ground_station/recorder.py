@@ -8,7 +8,8 @@ JSON with a JSON Schema, sim time as log time:
 ============================ ========================= ===============================================
 topic                        schema                    content
 ============================ ========================= ===============================================
-``/scene``                   ``foxglove.SceneUpdate``  the whole scene in frame ``world``, ≤ 1 per 100 ms
+``/scene``                   ``foxglove.SceneUpdate``  the scene in frame ``world``, ≤ 1 per 100 ms
+``/scene/trails``            ``foxglove.SceneUpdate``  trails of the last 60 s, 1 per second
 ``/tf``                      ``foxglove.FrameTransforms`` ``world`` → ``agent<i>``, with each scene
 ``/log``                     ``foxglove.Log``          run start/end, mode switches, detections,
                                                        agents silent/back, world log lines, lost and
@@ -116,7 +117,8 @@ class Recorder:
         self.n = scenario.n_agents
         self.single = scenario.kind == SINGLE
         self.log = RunLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
-                          compression=compression)
+                          compression=compression,
+                          background_flush=idle_flush and flush_interval_s is not None)
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
                                         "agents": str(self.n),
@@ -124,6 +126,7 @@ class Recorder:
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
         self._raw: dict = {}            # key -> (topic, channel id)
+        self._cids: dict = {}           # derived topic -> channel id
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
@@ -137,6 +140,7 @@ class Recorder:
         self.missed_count = 0
         self._quiet = {"rejected": [0, 0, None, 0.0], "missed": [0, 0, None, 0.0]}
         self.derive_errors = 0
+        self.after_close = 0            # valid messages that came after the log was closed
         self._kind_of: dict = {}
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
@@ -159,6 +163,7 @@ class Recorder:
     def _register_derived(self) -> None:
         ch = self.log.channel
         ch("/scene", **fg.channel_args(fg.SCENE_UPDATE))
+        ch("/scene/trails", **fg.channel_args(fg.SCENE_UPDATE))
         ch("/tf", **fg.channel_args(fg.FRAME_TRANSFORMS))
         ch("/log", **fg.channel_args(fg.LOG))
         for a in range(self.n):
@@ -169,6 +174,13 @@ class Recorder:
             ch("/plot/team", **_json_channel("soundseek.Team"))
         ch("/plot/messages", **_json_channel("soundseek.Messages"))
         ch("/summary", **_json_channel("soundseek.Summary"))
+
+    def _put(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Append to a registered derived channel (fast path)."""
+        cid = self._cids.get(topic)
+        if cid is None:
+            cid = self._cids[topic] = self.log.channel_id(topic)
+        self.log.write_id(topic, cid, log_time_ns, data)
 
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
@@ -188,9 +200,18 @@ class Recorder:
         """Log one valid message (raw) and update the derived channels."""
         ent = self._raw.get(key)
         if ent is None:
+            if self.log.closed:
+                self.after_close += 1
+                return
             ent = self._register_raw(key)
         t = msg["t"]
-        self.log.write_id(ent[0], ent[1], int(round(t * 1e9)), payload)
+        try:
+            self.log.write_id(ent[0], ent[1], int(round(t * 1e9)), payload)
+        except ValueError:
+            if self.log.closed:          # a straggler after the end: counted, not logged
+                self.after_close += 1
+                return
+            raise
         handler = self._derive.get(msg["kind"])
         if handler is not None:
             with self._lock:
@@ -215,12 +236,13 @@ class Recorder:
                               f"{_sender_name(sender)} on {self._topic(key)} ({seqs})", count)
 
     def tick(self) -> None:
-        """Idle hook: flush if due, emit pending rate-limited summaries (the GS's tick())."""
+        """Idle hook: emit pending rate-limited summaries, flush if due (GroundStation.tick();
+        the background flusher calls it too)."""
         with self._lock:
             if self.log.closed:
                 return
             self._flush_quiet(force=False)
-            self.log.maybe_flush()
+        self.log.maybe_flush()
 
     # -------------------------------------------------------------- derived channels
     def _on_world_state(self, msg: dict) -> None:
@@ -235,20 +257,22 @@ class Recorder:
         if self.single:
             d = v.centroid_distance()
             if d is not None:
-                self.log.write_json("/plot/centroid_distance", _ns(t), {
-                    "t": t, "distance": d, "listening": v.agent_mode(v.leaders[0]) == "listening"})
+                self._put("/plot/centroid_distance", _ns(t), fg.encode({
+                    "t": t, "distance": d, "listening": v.agent_mode(v.leaders[0]) == "listening"}))
         if t - self.last_scene_t >= self.scene_period - 1e-9:
             self._publish_scene(t)
+        if v.trail_sampled:
+            self._put("/scene/trails", _ns(t), v.trails_json(t))
 
     def _publish_scene(self, t: float) -> None:
         self.last_scene_t = t
         ns = _ns(t)
         v = self.view
-        self.log.write("/scene", ns, fg.encode(v.scene(t)))
-        self.log.write("/tf", ns, fg.encode(v.transforms(t)))
+        self._put("/scene", ns, v.scene_json(t))
+        self._put("/tf", ns, v.transforms_json(t))
         if not self.single:
-            self.log.write_json("/plot/team", ns, dict(t=t, **v.team()))
-        self.log.write_json("/plot/messages", ns, self._message_counts(t))
+            self._put("/plot/team", ns, fg.encode(dict(t=t, **v.team())))
+        self._put("/plot/messages", ns, fg.encode(self._message_counts(t)))
 
     def _message_counts(self, t: float) -> dict:
         out = {"t": t, "received": 0, "missed": 0, "rejected": self.rejected_count, "by_kind": {}}
@@ -276,10 +300,10 @@ class Recorder:
         t = msg["t"]
         v.status[a] = msg
         if a < self.n:
-            self.log.write_json(f"/plot/agent{a}", _ns(t), {
+            self._put(f"/plot/agent{a}", _ns(t), fg.encode({
                 "t": t, "mode": msg["mode"], "P": json_number(msg["P"]), "K": msg["K"],
                 "mu_s": msg["mu_s"], "mu_theta": msg["mu_theta"], "switches": msg["switches"],
-                "detections": msg["detections"], "speed": json_number(v.speed(a))})
+                "detections": msg["detections"], "speed": json_number(v.speed(a))}))
         new, old = mode_name(msg["mode"]), self.prev_mode.get(a)
         self.prev_mode[a] = new
         if old is None or new == old:
@@ -330,7 +354,7 @@ class Recorder:
     # -------------------------------------------------------------- /log
     def log_line(self, t: float, level, name: str, text: str) -> None:
         """One ``foxglove.Log`` line on ``/log`` at sim time ``t``."""
-        self.log.write("/log", _ns(t), fg.encode(fg.log(t, level, text, name)))
+        self._put("/log", _ns(t), fg.encode(fg.log(t, level, text, name)))
 
     def _event(self, what: str, text: str, count: int = 1) -> None:
         """A rejected/lost-message event: the first ``log_limit`` one by one, then summed up."""
@@ -350,6 +374,8 @@ class Recorder:
             self._flush_quiet(force=False)
 
     def _flush_quiet(self, force: bool) -> None:
+        if not any(q[1] for q in self._quiet.values()):
+            return
         now = time.monotonic()
         for what, q in self._quiet.items():
             if q[1] and (force or now - q[3] >= 1.0):
@@ -431,7 +457,7 @@ class Recorder:
             try:
                 if self.log.closed:
                     return
-                self.log.maybe_flush()
+                self.tick()
             except Exception as exc:  # e.g. closed between the check and the flush
                 if not self.log.closed:
                     log.warning("ground station log: idle flush failed: %r", exc)

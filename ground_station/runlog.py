@@ -8,30 +8,160 @@ the statistics and the chunk's message index; that is most of the ground station
 written (``tests/test_recorder.py`` compares the two). If the installed mcap does not have the
 internals it relies on, it falls back to ``Writer.add_message``.
 
-Chunking, compression, flushing (an open chunk is ended and fsync-ed every ``flush_interval_s``)
-and closing are :class:`McapLog`'s.
+With ``background_compression`` (the default) a full chunk is compressed by a worker thread —
+zstd and lz4 release the GIL — while the writer goes on filling the next one; chunks are written
+in order as soon as they are ready, and every flush (and the close) waits for them, so what a
+flush made durable is the same as without it. The bytes are those of ``Writer`` too, as long as
+no metadata or attachment is added between a chunk's end and its write (they come before the
+chunk then, which MCAP allows).
+
+Flushing (an open chunk is ended and fsync-ed every ``flush_interval_s``; with
+``background_flush`` the fsync happens in :meth:`RunLog.maybe_flush`, called by a timer thread,
+outside the lock) and closing are otherwise :class:`McapLog`'s.
 """
 from __future__ import annotations
 
+import array
+import collections
+import concurrent.futures
+import itertools
+import os
+import zlib
 import struct
+import sys
+import threading
 import time
 from typing import Any
 
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
+from mcap.records import Chunk, ChunkIndex, MessageIndex
+from mcap.writer import CompressionType, IndexType, Writer
 
 from ground_station.mcap_log import McapLog
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")   # opcode, record length, channel, sequence, log, publish time
 _MESSAGE = int(Opcode.MESSAGE)
+_LITTLE = sys.byteorder == "little" and array.array("Q").itemsize == 8
+
+
+class _Index(MessageIndex):
+    """A MessageIndex that serialises its (time, offset) pairs in one go (same bytes)."""
+
+    def write(self, stream) -> None:
+        recs = self.records
+        if not _LITTLE:
+            return MessageIndex.write(self, stream)
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(recs) * 16)
+        stream.write(array.array("Q", itertools.chain.from_iterable(recs)).tobytes())
+        stream.finish_record()
+
+
+_tls = threading.local()
+
+
+def _compress(kind, data: bytes, crc: bool) -> tuple:
+    """(compression name, compressed bytes, crc32 of data) as ``Writer`` computes them."""
+    if kind == CompressionType.ZSTD:
+        c = getattr(_tls, "zstd", None)
+        if c is None:
+            import zstandard
+            c = _tls.zstd = zstandard.ZstdCompressor(level=3)   # = zstandard.compress()
+        name, out = "zstd", c.compress(data)
+    elif kind == CompressionType.LZ4:
+        import lz4.frame
+        name, out = "lz4", lz4.frame.compress(data)
+    else:
+        name, out = "", data
+    return name, out, (zlib.crc32(data) if crc else 0)
+
+
+class _BackgroundChunkWriter(Writer):
+    """A ``Writer`` whose chunks are compressed by a worker thread and written in order.
+
+    Every method runs under the owning :class:`RunLog`'s lock; the worker only compresses.
+    """
+
+    _gs_pool: concurrent.futures.ThreadPoolExecutor
+    _gs_pending: collections.deque
+
+    def _Writer__finalize_chunk(self) -> None:
+        cb = self._Writer__chunk_builder
+        if not cb or cb.num_messages == 0:
+            return
+        self._Writer__statistics.chunk_count += 1
+        data = cb.end()
+        job = (len(data), cb.message_start_time, cb.message_end_time, dict(cb.message_indices))
+        cb.reset()
+        fut = self._gs_pool.submit(_compress, self._Writer__compression, data,
+                                   self._Writer__enable_crcs)
+        self._gs_pending.append((fut, job))
+        self._gs_write_ready(block=False)
+
+    def _gs_write_ready(self, block: bool) -> None:
+        pending = self._gs_pending
+        while pending and (block or pending[0][0].done()):
+            fut, (size, start, end, indices) = pending.popleft()
+            name, compressed, crc = fut.result()
+            self._gs_write_chunk(name, compressed, crc, size, start, end, indices)
+
+    def _gs_write_chunk(self, name, compressed, crc, size, start, end, indices) -> None:
+        # the second half of Writer.__finalize_chunk (mcap 1.x), unchanged
+        stream = self._Writer__stream
+        rb = self._Writer__record_builder
+        chunk = Chunk(compression=name, data=compressed, message_start_time=start,
+                      message_end_time=end, uncompressed_crc=crc, uncompressed_size=size)
+        self._Writer__flush()
+        chunk_start_offset = stream.tell()
+        chunk.write(rb)
+        chunk_size = rb.count
+        chunk_index = ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start_offset,
+            chunk_length=chunk_size, message_index_offsets={}, message_index_length=0,
+            compression=name, compressed_size=len(compressed), uncompressed_size=size)
+        self._Writer__flush()
+        message_index_start_offset = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:
+            for cid, index in indices.items():
+                chunk_index.message_index_offsets[cid] = message_index_start_offset + rb.count
+                index.write(rb)
+        chunk_index.message_index_length = rb.count
+        self._Writer__flush()
+        self._Writer__chunk_indices.append(chunk_index)
+
+    def flush(self) -> None:
+        self._Writer__finalize_chunk()
+        self._gs_write_ready(block=True)
+        self._Writer__flush()
+        self._Writer__stream.flush()
+
+    def finish(self) -> None:
+        self._Writer__finalize_chunk()
+        self._gs_write_ready(block=True)
+        super().finish()
 
 
 class RunLog(McapLog):
     """An :class:`McapLog` with :meth:`write_id`, a fast append to a registered channel."""
 
-    def __init__(self, path, **kwargs: Any) -> None:
+    def __init__(self, path, *, background_flush: bool = False,
+                 background_compression: bool = True, **kwargs: Any) -> None:
         super().__init__(path, **kwargs)
+        self._pool = None
+        if background_compression and _can_background(self._writer):
+            self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mcap-zip")
+            w = self._writer
+            w.__class__ = _BackgroundChunkWriter
+            w._gs_pool = self._pool
+            w._gs_pending = collections.deque()
         self._fast = _fast_internals(self._writer)
+        self._sync_lock = threading.Lock()
+        self.background_flush = background_flush
+
+    @property
+    def background_compression(self) -> bool:
+        return self._pool is not None
 
     @property
     def fast(self) -> bool:
@@ -72,7 +202,7 @@ class RunLog(McapLog):
                     builder.message_end_time = lt
                 index = builder.message_indices.get(channel_id)
                 if index is None:
-                    index = builder.message_indices[channel_id] = MessageIndex(
+                    index = builder.message_indices[channel_id] = _Index(
                         channel_id=channel_id, records=[])
                 buf = builder.record_writer._buffer
                 offset = buf.tell()
@@ -84,8 +214,47 @@ class RunLog(McapLog):
                 if offset + 31 + len(data) > self._chunk_size:
                     finalize()
             iv = self._flush_interval_s
-            if iv is not None and time.monotonic() - self._last_flush >= iv:
-                self._flush_locked()
+            if iv is not None:
+                if self.background_flush:
+                    iv = 2.0 * iv     # a flusher thread does it; this is the fallback
+                if time.monotonic() - self._last_flush >= iv:
+                    self._flush_locked()
+
+    def maybe_flush(self) -> bool:
+        """Flush if ``flush_interval_s`` has passed since the last flush (for a timer thread).
+
+        The chunk is ended and written under the lock; the fsync runs after it is released, so
+        writers only wait for the (short) write, not for the disk.
+        """
+        with self._lock:
+            iv = self._flush_interval_s
+            if self._closed or iv is None or time.monotonic() - self._last_flush < iv:
+                return False
+            w = self._writer
+            if hasattr(w, "flush"):
+                w.flush()
+            else:
+                w._Writer__finalize_chunk()  # type: ignore[attr-defined]
+            self._file.flush()
+            self._last_flush = time.monotonic()
+            counts = dict(self._counts)
+        with self._sync_lock:
+            if self._closed:
+                return True
+            os.fsync(self._file.fileno())
+        with self._lock:
+            for topic, n in counts.items():
+                if n > self._durable_counts.get(topic, 0):
+                    self._durable_counts[topic] = n
+        return True
+
+    def close(self) -> None:
+        with self._sync_lock:
+            try:
+                super().close()
+            finally:
+                if self._pool is not None:
+                    self._pool.shutdown(wait=True)
 
 
 def _fast_internals(writer):
@@ -104,3 +273,12 @@ def _fast_internals(writer):
     except AttributeError:
         return None
     return writer, stats, builder, finalize
+
+
+def _can_background(writer) -> bool:
+    """Whether ``writer`` is a plain mcap 1.x Writer with the internals the worker path needs."""
+    names = ("_Writer__chunk_builder", "_Writer__statistics", "_Writer__compression",
+             "_Writer__enable_crcs", "_Writer__stream", "_Writer__record_builder",
+             "_Writer__index_types", "_Writer__chunk_indices", "_Writer__flush")
+    return type(writer) is Writer and all(hasattr(writer, n) for n in names) and \
+        writer._Writer__chunk_builder is not None

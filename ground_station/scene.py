@@ -3,10 +3,10 @@
 :class:`RunView` follows the run from the messages the ground station records (world snapshots,
 agent status, map changes, final states) and builds the derived channels of the log:
 
-* a ``foxglove.SceneUpdate`` of the whole scene in frame ``world`` (agents coloured by mode, their
-  DoA arrows and labels, trails, the formation's edges, the true sources, explored areas and
-  detection points) — every update is complete (it deletes what came before), so a player that
-  seeks shows the right scene from the last update alone;
+* a ``foxglove.SceneUpdate`` of the scene in frame ``world`` (agents coloured by mode, their
+  DoA arrows and labels, the formation's edges, the true sources, explored areas and detection
+  points), and one of the trails — every update is complete (it deletes what came before on its
+  topic), so a player that seeks shows the right scene from the last update alone;
 * a ``foxglove.FrameTransforms`` with ``world`` → ``agent<i>`` (position and heading);
 * plot rows (plain JSON objects).
 
@@ -81,6 +81,21 @@ def json_number(x) -> Optional[float]:
     return x if math.isfinite(x) else None
 
 
+def _js(obj) -> str:
+    return fg.encode(obj).decode()
+
+
+def _fl(x: float) -> str:
+    """A finite float as JSON text (repr; the caller rounds)."""
+    return repr(float(x))
+
+
+_MODE_COLOR_JS = {m: _js(c) for m, c in MODE_COLOR.items()}
+_DOA_JS = _js(DOA_COLOR)
+_LABEL_JS = _js(LABEL_COLOR)
+_ZERO_DUR = '{"sec":0,"nsec":0}'
+
+
 class RunView:
     """The derived state of a run (see the module docstring)."""
 
@@ -102,6 +117,13 @@ class RunView:
         self.trails = [collections.deque(maxlen=max(2, int(trail_seconds / trail_step)))
                        for _ in range(self.n)]
         self.last_trail_t = -math.inf
+        self.trail_sampled = False
+        self._source_cache = None
+        self._area_cache = None
+        self._team_cache = None
+        self._js_cache: dict = {}
+        self._trail_js = [_js(fg.color(*TRAIL_PALETTE[a % len(TRAIL_PALETTE)], 0.8))
+                          for a in range(self.n)]
         self.replica = Replica(scenario.multi.max_areas) if not self.single else None
         self.edges = formation_edges(4) if self.single else []
         self.leaders = sorted(scenario.single.leaders) if self.single else []
@@ -109,7 +131,10 @@ class RunView:
 
     # ------------------------------------------------------------------ input
     def world_state(self, msg: dict) -> tuple:
-        """Apply a world snapshot; returns (newly silent, live again) agent ids."""
+        """Apply a world snapshot; returns (newly silent, live again) agent ids.
+
+        ``self.trail_sampled`` tells whether the trails took a new sample.
+        """
         self.t = msg["t"]
         pos = np.asarray(msg["pos"], dtype=float).reshape(-1, 2)
         vel = np.asarray(msg["vel"], dtype=float).reshape(-1, 2)
@@ -124,7 +149,8 @@ class RunView:
             vx, vy = vel[a]
             if vx * vx + vy * vy > 1e-8:
                 self.yaw[a] = math.atan2(vy, vx)
-        if self.t - self.last_trail_t >= self.trail_step - 1e-9:
+        self.trail_sampled = self.t - self.last_trail_t >= self.trail_step - 1e-9
+        if self.trail_sampled:
             self.last_trail_t = self.t
             for a in range(min(self.n, pos.shape[0])):
                 self.trails[a].append({"x": _r(pos[a, 0]), "y": _r(pos[a, 1]), "z": 0.0})
@@ -177,108 +203,193 @@ class RunView:
     def team(self) -> dict:
         """Multi-source progress: detections, areas and sources located so far."""
         r = self.replica
-        dets = r.detections() if r is not None else []
-        located = located_targets(self.sources, dets, self.s.multi.r_tt) if dets and len(self.sources) else 0
-        return {"detections": len(dets), "areas": int(r.counts[0]) if r is not None else 0,
-                "located": int(located), "sources": int(len(self.sources))}
+        key = (int(r.counts[0]), int(r.counts[1]), self.sources.tobytes()) if r is not None else None
+        if self._team_cache is None or self._team_cache[0] != key:
+            dets = r.detections() if r is not None else []
+            located = (located_targets(self.sources, dets, self.s.multi.r_tt)
+                       if dets and len(self.sources) else 0)
+            self._team_cache = (key, {"detections": len(dets),
+                                      "areas": int(r.counts[0]) if r is not None else 0,
+                                      "located": int(located), "sources": int(len(self.sources))})
+        return dict(self._team_cache[1])
 
     # ------------------------------------------------------------------ output
+    def _entity(self, ts: dict, eid: str, **prims) -> dict:
+        e = {"timestamp": ts, "frame_id": FRAME, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+             "frame_locked": False, "metadata": prims.pop("metadata", []),
+             "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+             "triangles": [], "texts": [], "models": []}
+        e.update(prims)
+        return e
+
     def scene(self, t: float) -> dict:
-        """A complete ``foxglove.SceneUpdate`` at sim time ``t``."""
+        """A complete ``foxglove.SceneUpdate`` at sim time ``t`` (as a dict)."""
+        import json
+        return json.loads(self.scene_json(t))
+
+    def scene_json(self, t: float) -> bytes:
+        """A complete ``foxglove.SceneUpdate`` at sim time ``t``, as JSON bytes.
+
+        It starts with a deletion of everything earlier, then lists every entity. Entities that
+        did not change since an earlier update (sources, explored areas) are re-sent as they were
+        encoded then, with the timestamp they were made at. Trails are :meth:`trails_json`.
+        """
         ts = fg.timestamp(t)
-        ents = []
-        sc = self.scale
+        tsj = f'{{"sec":{ts["sec"]},"nsec":{ts["nsec"]}}}'
         pos = self.pos if self.pos is not None else np.zeros((0, 2))
-
-        def entity(eid, **prims):
-            e = {"timestamp": ts, "frame_id": FRAME, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-                 "frame_locked": False, "metadata": prims.pop("metadata", []),
-                 "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-                 "triangles": [], "texts": [], "models": []}
-            e.update(prims)
-            return e
-
-        for a in range(min(self.n, pos.shape[0])):
-            x, y = _r(pos[a, 0]), _r(pos[a, 1])
-            mode = self.agent_mode(a)
-            col = MODE_COLOR[mode]
-            st = self.status.get(a)
-            role = (st or {}).get("role") or ("explorer" if not self.single else
-                                              ("leader" if a in self.leaders else "follower"))
-            body = {"pose": {"position": {"x": x, "y": y, "z": 0.5 * sc},
-                             "orientation": _quat(self.yaw[a])},
-                    "size": {"x": sc, "y": sc, "z": sc}, "color": col}
-            prims = {"texts": [fg.text((x, y, 1.6 * sc), f"agent{a} {mode}", LABEL_COLOR,
-                                       font_size=12.0)]}
-            if role == "leader":
-                prims["cubes"] = [body]
-            else:
-                prims["spheres"] = [body]
-            md = [fg.key_value("mode", mode), fg.key_value("role", role)]
-            if st is not None:
-                if not self.single:
-                    prims["arrows"] = [_arrow(x, y, 0.5 * sc, st["mu_theta"], 3.0 * sc,
-                                              DOA_COLOR)]
-                md += [fg.key_value("mu_s", f"{st['mu_s']:.4g}"),
-                       fg.key_value("mu_theta", f"{st['mu_theta']:.4f}"),
-                       fg.key_value("P", f"{st['P']:.4g}"), fg.key_value("K", f"{st['K']:.4g}"),
-                       fg.key_value("switches", st["switches"]),
-                       fg.key_value("detections", st["detections"])]
-            prims["metadata"] = md
-            ents.append(entity(f"agent/{a}", **prims))
-            trail = list(self.trails[a])
-            if trail:
-                trail.append({"x": x, "y": y, "z": 0.0})
-                c = TRAIL_PALETTE[a % len(TRAIL_PALETTE)]
-                ents.append(entity(f"trail/{a}", lines=[{
-                    "type": int(fg.LineType.LINE_STRIP), "pose": _ID_POSE, "thickness": 2.0,
-                    "scale_invariant": True, "points": trail, "color": fg.color(*c, 0.8),
-                    "colors": [], "indices": []}]))
-
+        parts = [self._agent_json(a, tsj, pos).encode()
+                 for a in range(min(self.n, pos.shape[0]))]
         if self.single and pos.shape[0] >= 4:
-            pts = []
-            for i, j in self.edges:
-                pts += [(_r(pos[i, 0]), _r(pos[i, 1]), 0.02), (_r(pos[j, 0]), _r(pos[j, 1]), 0.02)]
-            prims = {"lines": [fg.line_list(pts, EDGE_COLOR, thickness=1.5, scale_invariant=True)]}
-            lead = next((self.status[a] for a in self.leaders if a in self.status), None)
-            c = pos[:4].mean(axis=0)
-            if lead is not None:
-                prims["arrows"] = [_arrow(_r(c[0]), _r(c[1]), 0.3, lead["mu_theta"], 1.5,
-                                          DOA_COLOR)]
-            ents.append(entity("formation", **prims))
+            parts.append(fg.encode(self._formation(ts, pos)))
+        parts += self._source_parts(ts)
+        parts += self._area_parts(ts)
+        return (b'{"deletions":[{"timestamp":' + tsj.encode() + b',"type":1,"id":""}],'
+                b'"entities":[' + b",".join(parts) + b"]}")
 
-        for j, (sx, sy) in enumerate(self.sources.tolist()):
-            ents.append(entity(f"source/{j}",
-                               spheres=[fg.sphere((_r(sx), _r(sy), 0.4 * sc), 0.8 * sc, SOURCE_COLOR)],
-                               texts=[fg.text((_r(sx), _r(sy), 1.4 * sc), f"source {j}",
-                                              SOURCE_COLOR, font_size=12.0)],
-                               metadata=[fg.key_value("x", _r(sx)), fg.key_value("y", _r(sy))]))
+    def _agent_json(self, a: int, tsj: str, pos) -> str:
+        """The entity of agent ``a``: body (cube: leader, sphere: otherwise) coloured by mode,
+        its DoA arrow (explorers), label, the trail's last piece and metadata (JSON text)."""
+        sc = self.scale
+        x, y = _r(pos[a, 0]), _r(pos[a, 1])
+        xs, ys = _fl(x), _fl(y)
+        mode = self.agent_mode(a)
+        st = self.status.get(a)
+        role = (st or {}).get("role") or ("explorer" if not self.single else
+                                          ("leader" if a in self.leaders else "follower"))
+        h = 0.5 * self.yaw[a]
+        body = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(0.5 * sc)}}},'
+                f'"orientation":{{"x":0.0,"y":0.0,"z":{_fl(round(math.sin(h), 6))},'
+                f'"w":{_fl(round(math.cos(h), 6))}}}}},'
+                f'"size":{{"x":{_fl(sc)},"y":{_fl(sc)},"z":{_fl(sc)}}},'
+                f'"color":{_MODE_COLOR_JS[mode]}}}')
+        text = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(1.6 * sc)}}},'
+                f'"orientation":{{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}},"billboard":true,'
+                f'"font_size":12.0,"scale_invariant":true,"color":{_LABEL_JS},'
+                f'"text":"agent{a} {mode}"}}')
+        lines = ""
+        trail = self.trails[a]
+        if trail:   # the trail's last piece: from its newest sample to here
+            p = trail[-1]
+            lines = (f'{{"type":0,"pose":{{"position":{{"x":0.0,"y":0.0,"z":0.0}},'
+                     f'"orientation":{{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}},"thickness":2.0,'
+                     f'"scale_invariant":true,"points":[{{"x":{_fl(p["x"])},"y":{_fl(p["y"])},'
+                     f'"z":0.0}},{{"x":{xs},"y":{ys},"z":0.0}}],"color":{self._trail_js[a]},'
+                     f'"colors":[],"indices":[]}}')
+        arrows = ""
+        md = [("mode", mode), ("role", role)]
+        if st is not None:
+            if not self.single:
+                ln = 3.0 * sc
+                hh = 0.5 * st["mu_theta"]
+                arrows = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(0.5 * sc)}}},'
+                          f'"orientation":{{"x":0.0,"y":0.0,"z":{_fl(round(math.sin(hh), 6))},'
+                          f'"w":{_fl(round(math.cos(hh), 6))}}}}},'
+                          f'"shaft_length":{_fl(_r(0.7 * ln))},"shaft_diameter":{_fl(_r(0.1 * ln))},'
+                          f'"head_length":{_fl(_r(0.3 * ln))},"head_diameter":{_fl(_r(0.2 * ln))},'
+                          f'"color":{_DOA_JS}}}')
+            md += [("mu_s", f"{st['mu_s']:.4g}"), ("mu_theta", f"{st['mu_theta']:.4f}"),
+                   ("P", f"{st['P']:.4g}"), ("K", f"{st['K']:.4g}"),
+                   ("switches", str(st["switches"])), ("detections", str(st["detections"]))]
+        meta = ",".join(f'{{"key":"{k}","value":{self._str_js(v)}}}' for k, v in md)
+        shape = "cubes" if role == "leader" else "spheres"
+        other = "spheres" if role == "leader" else "cubes"
+        return (f'{{"timestamp":{tsj},"frame_id":"{FRAME}","id":"agent/{a}",'
+                f'"lifetime":{_ZERO_DUR},"frame_locked":false,"metadata":[{meta}],'
+                f'"arrows":[{arrows}],"{shape}":[{body}],"{other}":[],"cylinders":[],'
+                f'"lines":[{lines}],"triangles":[],"texts":[{text}],"models":[]}}')
 
+    def _str_js(self, v: str) -> str:
+        """A JSON string literal (cached: roles and modes repeat)."""
+        out = self._js_cache.get(v)
+        if out is None:
+            out = _js(str(v))
+            if len(self._js_cache) < 4096:
+                self._js_cache[v] = out
+        return out
+
+    def _formation(self, ts: dict, pos) -> dict:
+        """The formation's edges (the square and both diagonals) and its DoA arrow."""
+        pts = []
+        for i, j in self.edges:
+            pts += [(_r(pos[i, 0]), _r(pos[i, 1]), 0.02), (_r(pos[j, 0]), _r(pos[j, 1]), 0.02)]
+        prims = {"lines": [fg.line_list(pts, EDGE_COLOR, thickness=1.5, scale_invariant=True)]}
+        lead = next((self.status[a] for a in self.leaders if a in self.status), None)
+        c = pos[:4].mean(axis=0)
+        if lead is not None:
+            prims["arrows"] = [_arrow(_r(c[0]), _r(c[1]), 0.3, lead["mu_theta"], 1.5, DOA_COLOR)]
+        return self._entity(ts, "formation", **prims)
+
+    def trails_json(self, t: float) -> bytes:
+        """A complete ``foxglove.SceneUpdate`` of the trails (line strips of the positions
+        sampled every ``trail_step`` over the last ``trail_seconds``), as JSON bytes."""
+        ts = fg.timestamp(t)
+        parts = []
+        for a, trail in enumerate(self.trails):
+            if len(trail) >= 2:
+                parts.append(fg.encode(self._entity(ts, f"trail/{a}", lines=[{
+                    "type": int(fg.LineType.LINE_STRIP), "pose": _ID_POSE, "thickness": 2.0,
+                    "scale_invariant": True, "points": list(trail),
+                    "color": fg.color(*TRAIL_PALETTE[a % len(TRAIL_PALETTE)], 0.8),
+                    "colors": [], "indices": []}])))
+        deletion = fg.encode(fg.deletion(t))
+        return b'{"deletions":[' + deletion + b'],"entities":[' + b",".join(parts) + b"]}"
+
+    def _source_parts(self, ts: dict) -> list:
+        sc = self.scale
+        key = self.sources.tobytes()
+        if self._source_cache is None or self._source_cache[0] != key:
+            parts = []
+            for j, (sx, sy) in enumerate(self.sources.tolist()):
+                parts.append(fg.encode(self._entity(
+                    ts, f"source/{j}",
+                    spheres=[fg.sphere((_r(sx), _r(sy), 0.4 * sc), 0.8 * sc, SOURCE_COLOR)],
+                    texts=[fg.text((_r(sx), _r(sy), 1.4 * sc), f"source {j}", SOURCE_COLOR,
+                                   font_size=12.0)],
+                    metadata=[fg.key_value("x", _r(sx)), fg.key_value("y", _r(sy))])))
+            self._source_cache = (key, parts)
+        return self._source_cache[1]
+
+    def _area_parts(self, ts: dict) -> list:
         r = self.replica
-        if r is not None and r.counts[0]:
+        if r is None or not r.counts[0]:
+            return []
+        key = (int(r.counts[0]), int(r.counts[1]))
+        if self._area_cache is None or self._area_cache[0] != key:
             kr = self.s.multi.kr
+            parts = []
             for a in sorted(r.area_rows().tolist(), key=lambda row: (row[0], row[1])):
                 radius = a[4] * kr ** int(a[5])
                 cx, cy = _r(a[2]), _r(a[3])
-                ents.append(entity(
-                    f"area/{int(a[0])}/{int(a[1])}",
+                parts.append(fg.encode(self._entity(
+                    ts, f"area/{int(a[0])}/{int(a[1])}",
                     lines=[fg.circle((cx, cy, 0.01), _r(radius), AREA_LINE, segments=48,
                                      thickness=2.0, scale_invariant=True)],
                     cylinders=[fg.disc((cx, cy, 0.0), _r(radius), AREA_FILL)],
                     metadata=[fg.key_value("creator", int(a[0])), fg.key_value("seq", int(a[1])),
                               fg.key_value("radius", f"{radius:.3f}"),
-                              fg.key_value("growths", int(a[5]))]))
+                              fg.key_value("growths", int(a[5]))])))
             dets = r.detections()
             if dets:
-                ents.append(entity("detections", spheres=[
-                    fg.sphere((_r(x), _r(y), 0.2), 0.5, DETECTION_COLOR) for x, y in dets]))
-        return {"deletions": [{"timestamp": ts, "type": int(fg.DeletionType.ALL), "id": ""}],
-                "entities": ents}
+                parts.append(fg.encode(self._entity(ts, "detections", spheres=[
+                    fg.sphere((_r(x), _r(y), 0.2), 0.5, DETECTION_COLOR) for x, y in dets])))
+            self._area_cache = (key, parts)
+        return self._area_cache[1]
 
     def transforms(self, t: float) -> dict:
         """``foxglove.FrameTransforms``: ``world`` → ``agent<i>`` for every agent."""
+        import json
+        return json.loads(self.transforms_json(t))
+
+    def transforms_json(self, t: float) -> bytes:
+        """:meth:`transforms` as JSON bytes."""
+        ts = fg.timestamp(t)
+        tsj = f'{{"sec":{ts["sec"]},"nsec":{ts["nsec"]}}}'
         pos = self.pos if self.pos is not None else np.zeros((0, 2))
-        return fg.frame_transforms([
-            fg.frame_transform(FRAME, f"agent{a}", t, (_r(pos[a, 0]), _r(pos[a, 1]), 0.0),
-                               _quat(self.yaw[a]))
-            for a in range(min(self.n, pos.shape[0]))])
+        out = []
+        for a in range(min(self.n, pos.shape[0])):
+            h = 0.5 * self.yaw[a]
+            out.append(f'{{"timestamp":{tsj},"parent_frame_id":"{FRAME}",'
+                       f'"child_frame_id":"agent{a}","translation":{{"x":{_fl(_r(pos[a, 0]))},'
+                       f'"y":{_fl(_r(pos[a, 1]))},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
+                       f'"z":{_fl(round(math.sin(h), 6))},"w":{_fl(round(math.cos(h), 6))}}}}}')
+        return ('{"transforms":[' + ",".join(out) + "]}").encode()

@@ -322,7 +322,7 @@ def decode(payload: bytes, expect_kind: Optional[str] = None,
     if doc.get("v") != VERSION:
         raise WireError(f"unsupported version {doc.get('v')!r}")
     kind = doc.get("kind")
-    if kind not in SCHEMAS:
+    if not isinstance(kind, str) or kind not in SCHEMAS:
         raise WireError(f"unknown kind {kind!r}")
     if expect_kind is not None and kind != expect_kind:
         raise WireError(f"kind {kind!r} on a key for {expect_kind!r}")
