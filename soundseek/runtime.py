@@ -102,11 +102,8 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
                stop: Optional[Stop] = None, wait_for_gs: bool = True) -> int:
     """Wait for the agents (and the ground station), then run the lockstep clock to the end."""
     stop = stop or Stop()
-    members = Members(run)
-    bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
-    bus.watch_alive(wire.prefix(run) + "/alive/**")
-    bus.declare_token(token_key(run, "world", "0"))
-    if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs)
+    if members is None:
         return 2
     rej = Rejections("world")
     _publish(bus, node.start())
@@ -162,6 +159,17 @@ def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -
     return False
 
 
+def _world_join(bus, node, run, stop, join_timeout, wait_for_gs) -> Optional[Members]:
+    """The world's declarations, then the wait for its members; None if they did not come."""
+    members = Members(run)
+    bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
+    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.declare_token(token_key(run, "world", "0"))
+    if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+        return None
+    return members
+
+
 def _membership(bus, node, members, d) -> None:
     change = members.event(d)
     if change and change[0] == "agent":
@@ -181,11 +189,8 @@ def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout
     if not speed > 0:
         raise ValueError("--speed must be positive")
     stop = stop or Stop()
-    members = Members(run)
-    bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
-    bus.watch_alive(wire.prefix(run) + "/alive/**")
-    bus.declare_token(token_key(run, "world", "0"))
-    if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs)
+    if members is None:
         return 2
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed

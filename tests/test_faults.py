@@ -61,9 +61,8 @@ def test_independent_loss_rate():
     assert abs(sum(lost) / len(lost) - 0.3) < 0.016
 
 
-def test_bursty_loss_rate_and_burst_length():
-    lost = _losses(_plan({"link": [{"loss": 0.3, "burst": 4.0}]}), n=40000)
-    rate = sum(lost) / len(lost)
+def _mean_run(lost) -> float:
+    """Mean length of the runs of consecutive losses."""
     runs, cur = [], 0
     for x in lost:
         if x:
@@ -71,21 +70,20 @@ def test_bursty_loss_rate_and_burst_length():
         elif cur:
             runs.append(cur)
             cur = 0
-    mean_burst = sum(runs) / len(runs)
+    return sum(runs) / len(runs)
+
+
+def test_bursty_loss_rate_and_burst_length():
+    lost = _losses(_plan({"link": [{"loss": 0.3, "burst": 4.0}]}), n=40000)
+    rate = sum(lost) / len(lost)
+    mean_burst = _mean_run(lost)
     # a two-state chain: bad runs are geometric with mean 4 (sd ~3.5, ~3000 runs: se 0.065);
     # the loss fraction of a correlated chain has a larger spread than the binomial's: allow
     # 0.03 (about 5 of its standard errors for a mean burst of 4)
     assert abs(mean_burst - 4.0) < 0.35
     assert abs(rate - 0.3) < 0.03
     independent = _losses(_plan({"link": [{"loss": 0.3}]}), n=40000)
-    runs_i, cur = [], 0
-    for x in independent:
-        if x:
-            cur += 1
-        elif cur:
-            runs_i.append(cur)
-            cur = 0
-    assert sum(runs_i) / len(runs_i) < 1.6      # geometric with mean 1/(1-0.3) = 1.43
+    assert _mean_run(independent) < 1.6      # geometric with mean 1/(1-0.3) = 1.43
 
 
 def test_decisions_are_a_function_of_seed_and_message():
