@@ -113,8 +113,16 @@ class AgentNode:
         return keys
 
     def replica_snapshot(self) -> bytes:
-        """The whole replica as a map message (answers a rejoining peer's query)."""
-        return self._map_message(self.tick if self.tick >= 0 else 0, full=True)[1]
+        """The whole replica as a map message (answers a rejoining peer's query).
+
+        A query reply is not a publication on the agent's map key, so it takes sequence number 0
+        and leaves the key's numbering (which receivers use to count missed messages) alone.
+        """
+        k = max(self.tick, 0)
+        r = self.replica
+        return wire.encode("map", self.id, 0, self._time(k), tick=k, map_seq=self.map_seq,
+                           full=True, areas=r.area_rows()[:, :5].tolist(),
+                           growths=r.growth_rows().tolist())
 
     # -------------------------------------------------------------- dispatch
     def handle(self, kind: str, sender, msg: dict) -> list:
@@ -324,7 +332,7 @@ class AgentNode:
                                     map_hash=r.digest()))
         return out
 
-    def _map_message(self, k: int, full: bool) -> bytes:
+    def _map_message(self, k: int, full: bool) -> tuple:
         r = self.replica
         return self._msg("map", wire.key_map(self.run, self.id), self._time(k), tick=k,
                          map_seq=self.map_seq, full=full,
