@@ -104,27 +104,26 @@ def serve_agent(bus, node, run: str) -> None:
 def join_run(bus, node, run: str, log=None) -> None:
     """A (re)joining agent fetches what its peers know: map replicas, the formation state."""
     if node.role == "explorer":
-        for _key, payload in bus.query(wire.prefix(run) + "/map/replica/*", timeout=1.0):
-            try:
-                msg = wire.decode(payload, "map")
-            except wire.WireError as exc:
-                if log is not None:
-                    log.warning("agent %d: bad map snapshot: %s", node.id, exc)
-                continue
+        for msg in _fetch(bus, wire.prefix(run) + "/map/replica/*", "map", node, log):
             node.replica.merge_rows(msg["areas"], msg["growths"])
     if node.role == "leader":
         for a in node.s.single.leaders:
-            if a == node.id:
-                continue
-            for _key, payload in bus.query(wire.key_formation_state(run, a), timeout=1.0):
-                try:
-                    msg = wire.decode(payload, "fstate")
-                except wire.WireError as exc:
-                    if log is not None:
-                        log.warning("agent %d: bad formation state: %s", node.id, exc)
-                    continue
-                if msg["tick"] >= 0:
-                    node.adopt_formation(msg)
+            if a != node.id:
+                for msg in _fetch(bus, wire.key_formation_state(run, a), "fstate", node, log):
+                    if msg["tick"] >= 0:       # the run is under way: take over its state
+                        node.adopt_formation(msg)
+
+
+def _fetch(bus, keyexpr: str, kind: str, node, log) -> list:
+    """Valid replies of kind ``kind`` to a query; bad ones are logged and skipped."""
+    out = []
+    for _key, payload in bus.query(keyexpr, timeout=1.0):
+        try:
+            out.append(wire.decode(payload, kind))
+        except wire.WireError as exc:
+            if log is not None:
+                log.warning("agent %d: bad %s reply: %s", node.id, kind, exc)
+    return out
 
 
 def warm_up(scenario) -> None:

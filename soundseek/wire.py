@@ -201,10 +201,6 @@ def _vec2(v) -> list:
     return _list(v, _coord, 2, exact=2)
 
 
-def _vec(n: int, item=_coord) -> Callable:
-    return lambda v: _list(v, item, n, exact=n)
-
-
 def _opt(check: Callable) -> Callable:
     return lambda v: None if v is None else check(v)
 
@@ -228,10 +224,6 @@ def _id_counts(v) -> list:
             and 0 <= x[0] < MAX_AGENTS and 0 <= x[1] < 2 ** 40 for x in v):
         return v
     raise WireError("expected [[agent id, count], ...]")
-
-
-def _intensity(v) -> float:
-    return _num(v, 0.0, 1e300)
 
 
 _MODE = lambda v: _num(v, 0.0, 1.0)  # noqa: E731  (LISTENING = 0, MOVEMENT = 1)

@@ -73,7 +73,6 @@ class WorldNode:
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
-        self.silent_events: list = []
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -148,7 +147,6 @@ class WorldNode:
         self.joining.discard(agent)
         if agent in self.live:
             self.live.discard(agent)
-            self.silent_events.append((self.time, agent, "lost"))
             self.latest.pop(agent, None)
             if not self.realtime and not self.done and self.live:
                 return self._maybe_advance()
@@ -204,13 +202,11 @@ class WorldNode:
         self.tick += 1
         for a in sorted(self.joining):
             self.live.add(a)
-            self.silent_events.append((self.time, a, "joined"))
         self.joining.clear()
         for a in self.kill_at.get(self.tick, []):
             self.live.discard(a)
             self.latest.pop(a, None)
             self.killed.add(a)
-            self.silent_events.append((self.time, a, "killed"))
             self.actions.append(("kill", a))
             out.append(self._msg("log", wire.key_world_log(self.run), level=3,
                                  text=f"kill agent {a}"))
