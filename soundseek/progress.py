@@ -1,4 +1,5 @@
-"""Progress lines for long commands: runs done, sim time, ETA on a terminal; silent elsewhere."""
+"""Progress lines for long commands: runs done, sim time, ETA on a terminal; elsewhere silent,
+or (``lines_every`` > 0) one plain line every that many seconds, for logs of long batch jobs."""
 from __future__ import annotations
 
 import sys
@@ -7,12 +8,13 @@ import time
 
 class Progress:
     def __init__(self, total: int, label: str, stream=None, enabled=None,
-                 sim_total: float = 0.0) -> None:
+                 sim_total: float = 0.0, lines_every: float = 0.0) -> None:
         self.total = total
         self.sim_total = sim_total     #: for a single run: ETA from the sim-time fraction
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.lines_every = 0.0 if self.enabled else lines_every
         self.start = time.monotonic()
         self.done = 0
         self.sim_time = 0.0
@@ -25,6 +27,8 @@ class Progress:
         if sim_time is not None:
             self.sim_time = sim_time
         if not self.enabled:
+            if self.lines_every > 0:
+                self._line(force)
             return
         now = time.monotonic()
         if not force and now - self._last < 0.25:
@@ -47,7 +51,22 @@ class Progress:
                               f"sim {self.sim_time:.0f} s, {elapsed:.0f} s elapsed{eta}   ")
         self.stream.flush()
 
+    def _line(self, force: bool) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.lines_every:
+            return
+        self._last = now
+        elapsed = now - self.start
+        eta = ""
+        if 0 < self.done < self.total:
+            eta = f", ETA {elapsed / self.done * (self.total - self.done):.0f} s"
+        self.stream.write(f"{self.label}: {self.done}/{self.total} runs, {elapsed:.0f} s "
+                          f"elapsed{eta}\n")
+        self.stream.flush()
+
     def close(self) -> None:
+        if self.lines_every > 0:
+            self._line(force=True)
         if self.enabled:
             self.update(force=True)
             self.stream.write("\n")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from soundseek.faults import parse_faults
@@ -65,16 +65,27 @@ def _job(args):
 def robustness(out_dir, runs: int = 10, targets: int = 5, jobs=None, seed: int = 0) -> list:
     work = [(name, loss, burst, part, r, seed + r, targets)
             for (name, loss, burst, part) in configs() for r in range(runs)]
-    prog = Progress(len(work), "robustness")
-    rows = []
-    n_jobs = max(1, min(jobs or os.cpu_count() or 1, len(work)))
-    with ProcessPoolExecutor(n_jobs) as ex:
-        for row in ex.map(_job, work):
-            rows.append(row)
-            prog.update(len(rows), None)
-    prog.close()
+    prog = Progress(len(work), "robustness", lines_every=30.0)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    n_jobs = max(1, min(jobs or os.cpu_count() or 1, len(work)))
+    # every finished run is on disk at once (an interrupted sweep keeps what it did); the file
+    # is rewritten in configuration order at the end
+    with open(out / "robustness.csv", "w", newline="") as fh, ProcessPoolExecutor(n_jobs) as ex:
+        w = csv.writer(fh)
+        w.writerow(HEADER)
+        fh.flush()
+        futures = [ex.submit(_job, job) for job in work]
+        for fut in as_completed(futures):
+            row = fut.result()
+            rows.append(row)
+            w.writerow(row)
+            fh.flush()
+            prog.update(len(rows), None)
+    prog.close()
+    order = {(name, r): i for i, (name, *_x, r, _s, _t) in enumerate(work)}
+    rows.sort(key=lambda row: order[(row[0], row[4])])
     with open(out / "robustness.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(HEADER)

@@ -17,6 +17,23 @@ this bus's own subscriptions, ``watch_alive`` sees this bus's own tokens, and af
 Ordering (measured with zenoh-python 1.10): samples from one publisher on one subscription
 arrive in order. Zenoh runs each callback handler on its own thread, so deliveries of different
 subscriptions (and liveliness events versus data) may interleave in any order.
+``ZenohBus(config, poll=0.005)`` is for a node to which latency does not matter but CPU does (the
+ground station): its data subscriptions hand samples to bounded FIFO channels inside Zenoh, and
+``recv`` drains them, sleeping ``poll`` seconds when they are empty. No Python callback runs per
+sample and no thread is woken per sample, so a burst costs one wake-up instead of one per
+message; a full channel (``fifo_capacity`` samples) makes Zenoh wait rather than drop, so
+nothing is lost. Liveliness keeps the callback inbox.
+
+``ZenohBus(config, direct=True)`` is for a node on the lockstep's critical path (the world, an
+agent): its *first* data subscription (its critical input: an agent's sensing, the world's
+commands) is a FIFO channel that the node's thread blocks on, so a sample wakes the node straight
+from Zenoh's receive thread (one thread hop instead of two: no Python callback thread, no second
+queue). The other subscriptions and liveliness keep the callback inbox; their callback nudges a
+blocked node with an empty session-local sample on the first subscription's key, which
+never leaves the process. A ticker thread nudges it every ``tick`` seconds so that ``recv``
+timeouts are honoured to within that period (and not more precisely: a realtime world should
+not use this mode).
+
 ``ZenohBus(config, ordered=True)`` runs the callbacks on Zenoh's receive thread instead, which
 keeps one peer's samples in order across subscriptions, at a throughput cost (about 6x slower in
 a 5,000-sample burst) and with the risk that Python code holding the GIL for long stalls the
@@ -59,9 +76,26 @@ class ZenohBus(Bus):
     """
 
     def __init__(self, config: zenoh.Config, *, ordered: bool = False,
-                 congestion: str = "block") -> None:
+                 congestion: str = "block", poll: Optional[float] = None,
+                 fifo_capacity: int = 1 << 16, direct: bool = False,
+                 tick: float = 0.05) -> None:
         if congestion not in _CONGESTION:
             raise ValueError(f"congestion must be 'block' or 'drop', not {congestion!r}")
+        if poll is not None and not 0 < poll <= 1:
+            raise ValueError(f"poll must be in (0, 1] seconds, not {poll!r}")
+        if sum((ordered, poll is not None, direct)) > 1:
+            raise ValueError("ordered, poll and direct exclude each other")
+        if direct and not 0 < tick <= 1:
+            raise ValueError(f"tick must be in (0, 1] seconds, not {tick!r}")
+        self._direct = direct
+        self._tick = tick
+        self._first = None                # (index, FIFO subscriber, nudge key) in direct mode
+        self._waiting = False             # the node's thread is blocked on the first channel
+        self._ticker: Optional[threading.Thread] = None
+        self._stop_ticker = threading.Event()
+        self._poll = poll
+        self._fifo_capacity = int(fifo_capacity)
+        self._fifos: list = []            # (index, subscriber) of FIFO-channel subscriptions
         self._congestion = _CONGESTION[congestion]
         self._ordered = ordered
         self._lock = threading.RLock()
@@ -121,12 +155,26 @@ class ZenohBus(Bus):
             if keyexpr in self._sub_patterns:
                 return  # an identical subscription would only produce duplicates
             index = len(self._sub_patterns)
-            put = self._inbox.put
+            if self._direct and self._first is None:
+                sub = self.session.declare_subscriber(
+                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
+                self._first = (index, sub, _concrete(keyexpr))
+                self._ticker = threading.Thread(target=self._tick_loop, daemon=True,
+                                                name="soundseek-bus-ticker")
+                self._ticker.start()
+            elif self._poll is not None:
+                sub = self.session.declare_subscriber(
+                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
+                self._fifos.append((index, sub))
+            else:
+                put = self._inbox.put
 
-            def on_sample(sample, _index=index, _put=put):
-                _put((_index, Delivery(PUT, str(sample.key_expr), bytes(sample.payload))))
+                def on_sample(sample, _index=index, _put=put):
+                    _put((_index, Delivery(PUT, str(sample.key_expr), bytes(sample.payload))))
+                    if self._waiting:
+                        self._nudge()
 
-            sub = self.session.declare_subscriber(keyexpr, self._handler(on_sample))
+                sub = self.session.declare_subscriber(keyexpr, self._handler(on_sample))
             self._subscribers.append(sub)
             self._sub_patterns.append(keyexpr)
             self._owner.clear()
@@ -134,6 +182,10 @@ class ZenohBus(Bus):
     def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
         if self._closed:
             return None
+        if self._poll is not None:
+            return self._recv_polling(timeout)
+        if self._first is not None:
+            return self._recv_direct(timeout)
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
             try:
@@ -151,6 +203,99 @@ class ZenohBus(Bus):
             index, delivery = item
             if self._is_first_match(index, delivery):
                 return delivery
+
+    def _recv_direct(self, timeout: Optional[float]) -> Optional[Delivery]:
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        inbox = self._inbox
+        index, first, _key = self._first
+        while True:
+            try:
+                item = inbox.get_nowait()
+            except queue.Empty:
+                item = None
+            if item is _CLOSED:
+                inbox.put(_CLOSED)
+                return None
+            if item is not None:
+                i, delivery = item
+                if self._is_first_match(i, delivery):
+                    return delivery
+                continue
+            try:
+                sample = first.try_recv()
+            except Exception:           # "empty and closed": the bus is closing
+                return None
+            if sample is None:
+                if self._closed or (deadline is not None and time.monotonic() >= deadline):
+                    return None
+                # announce the wait before the last look at the inbox: a callback that puts
+                # after that look sees the flag and nudges
+                self._waiting = True
+                try:
+                    if not inbox.empty():
+                        continue
+                    sample = first.recv()
+                except Exception:       # the channel is gone: the bus is closing
+                    return None
+                finally:
+                    self._waiting = False
+            payload = bytes(sample.payload)
+            if not payload:             # a nudge (no wire message is empty)
+                continue
+            delivery = Delivery(PUT, str(sample.key_expr), payload)
+            if self._is_first_match(index, delivery):
+                return delivery
+
+    def _nudge(self) -> None:
+        first = self._first
+        if first is None or self._closed:
+            return
+        try:
+            self.session.put(first[2], b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except Exception as exc:        # closing
+            log.debug("nudge failed: %r", exc)
+
+    def _tick_loop(self) -> None:
+        while not self._stop_ticker.wait(self._tick):
+            if self._waiting:
+                self._nudge()
+
+    def _recv_polling(self, timeout: Optional[float]) -> Optional[Delivery]:
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        inbox = self._inbox
+        while True:
+            try:   # liveliness (and the close sentinel) first: they are rare
+                item = inbox.get_nowait()
+            except queue.Empty:
+                item = None
+            if item is _CLOSED:
+                inbox.put(_CLOSED)
+                return None
+            if item is not None:
+                index, delivery = item
+                if self._is_first_match(index, delivery):
+                    return delivery
+                continue
+            for index, sub in self._fifos:
+                while True:
+                    try:
+                        sample = sub.try_recv()
+                    except Exception:   # the subscriber is gone (closing)
+                        sample = None
+                    if sample is None:
+                        break
+                    delivery = Delivery(PUT, str(sample.key_expr), bytes(sample.payload))
+                    if self._is_first_match(index, delivery):
+                        return delivery
+            if self._closed:
+                return None
+            if deadline is None:
+                time.sleep(self._poll)
+            else:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                time.sleep(min(self._poll, remaining))
 
     def _is_first_match(self, index: int, delivery: Delivery) -> bool:
         """Deliver a sample only through the earliest subscription (or watch) matching it."""
@@ -186,6 +331,8 @@ class ZenohBus(Bus):
             def on_change(sample, _index=index, _put=put):
                 _put((_index, Delivery(ALIVE if sample.kind == put_kind else GONE,
                                        str(sample.key_expr))))
+                if self._waiting:
+                    self._nudge()
 
             watcher = self.session.liveliness().declare_subscriber(
                 keyexpr, self._handler(on_change), history=True)
@@ -234,11 +381,21 @@ class ZenohBus(Bus):
         with self._lock:
             if self._closed:
                 return
+            if self._waiting:      # another thread is blocked in recv: wake it to see "closed"
+                self._nudge()
             self._closed = True
+            ticker, self._ticker = self._ticker, None
             entities = (self._tokens + self._queryables + self._watchers + self._subscribers
                         + list(self._publishers.values()))
             self._tokens, self._queryables, self._watchers, self._subscribers = [], [], [], []
+            self._fifos = []
             self._publishers = {}
+        if ticker is not None:
+            # joined before the session goes: a daemon thread inside Zenoh at interpreter
+            # exit can abort the process
+            self._stop_ticker.set()
+            if ticker is not threading.current_thread():
+                ticker.join()
         for entity in entities:
             try:
                 entity.undeclare()
@@ -264,6 +421,11 @@ class ZenohBus(Bus):
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("the bus is closed")
+
+
+def _concrete(keyexpr: str) -> str:
+    """A key that ``keyexpr`` matches (wildcard chunks filled in), for session-local nudges."""
+    return "/".join("_nudge" if c in ("*", "**") or "*" in c else c for c in keyexpr.split("/"))
 
 
 # Close buses still open at interpreter exit, before Python joins non-daemon threads (Zenoh's

@@ -70,11 +70,15 @@ def ready(receiver, sender, name):
     await_alive(sender, key)
 
 
-@pytest.fixture
-def pair():
-    """Two peers in this process: ``a`` listens, ``b`` connects to it."""
+RECEIVE_MODES = {"callback": {}, "direct": {"direct": True}, "poll": {"poll": 0.002}}
+
+
+@pytest.fixture(params=sorted(RECEIVE_MODES))
+def pair(request):
+    """Two peers in this process: ``a`` listens, ``b`` connects to it; ``a`` receives in each
+    of the bus's receive modes (callback inbox, direct first channel, polled channels)."""
     endpoint = free_tcp_endpoint()
-    a = ZenohBus(make_config("peer", listen=[endpoint]))
+    a = ZenohBus(make_config("peer", listen=[endpoint]), **RECEIVE_MODES[request.param])
     b = ZenohBus(make_config("peer", connect=[endpoint]))
     yield a, b
     b.close()
@@ -237,6 +241,52 @@ def test_close_wakes_blocked_recv():
     bus.close()
     t.join(timeout=5)
     assert not t.is_alive() and result == [None]
+
+
+def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
+    """In direct mode the node blocks on its first subscription; a sample of another
+    subscription or a liveliness change must wake it all the same (nudged), promptly."""
+    endpoint = free_tcp_endpoint()
+    with ZenohBus(make_config("peer", listen=[endpoint]), direct=True, tick=1.0) as a, \
+            ZenohBus(make_config("peer", connect=[endpoint])) as b:
+        a.subscribe("first/key")
+        a.subscribe("other/*")
+        a.watch_alive("tok/**")
+        ready(a, b, "direct")
+        result = []
+        th = threading.Thread(target=lambda: result.append(a.recv(timeout=5.0)), daemon=True)
+        th.start()
+        time.sleep(0.2)                       # a is blocked on its first channel by now
+        t0 = time.monotonic()
+        b.publish("other/1", b"x")
+        th.join(timeout=5)
+        assert result == [Delivery(PUT, "other/1", b"x")]
+        assert time.monotonic() - t0 < 0.5    # woken by the nudge, not by the 1 s ticker
+        b.declare_token("tok/b")
+        d = next_delivery(a, lambda d: d.kind == ALIVE)
+        assert d.key == "tok/b"
+        b.publish("first/key", b"y")
+        assert next_delivery(a, lambda d: d.kind == PUT) == Delivery(PUT, "first/key", b"y")
+        assert a.recv(timeout=0.1) is None    # nudges are never delivered
+
+
+def test_direct_mode_close_wakes_blocked_recv():
+    bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), direct=True)
+    bus.subscribe("first/key")
+    result = []
+    t = threading.Thread(target=lambda: result.append(bus.recv(timeout=None)), daemon=True)
+    t.start()
+    time.sleep(0.1)
+    bus.close()
+    t.join(timeout=5)
+    assert not t.is_alive() and result == [None]
+
+
+def test_receive_modes_exclusive():
+    with pytest.raises(ValueError):
+        ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), direct=True, poll=0.01)
+    with pytest.raises(ValueError):
+        ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), poll=0)
 
 
 def test_context_manager_closes():
