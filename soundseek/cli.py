@@ -80,6 +80,8 @@ def cmd_run(args) -> int:
     from soundseek.progress import Progress
     s = build_scenario(args)
     plan = _faults(args, s)
+    if (args.secure or args.certs) and args.bus != "zenoh":
+        raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
@@ -180,17 +182,29 @@ def cmd_process(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
     s = build_scenario(args)
     plan = _faults(args, s)
+    identity = _default_identity(args)
     try:
-        config = zconfig.config_from_args(args)
+        config = zconfig.config_from_args(args, identity=identity)
+        tls = zconfig.tls_from_args(args, identity)
     except ValueError as exc:
         raise SystemExit(f"soundseek {args.process}: {exc}")
+    if tls is not None:
+        from soundseek.secure import identity_warning
+        warning = identity_warning(tls, identity)
+        if warning:
+            print(f"soundseek {args.process}: warning: {warning}", file=sys.stderr)
     stop = runtime.Stop()
     if args.process in ("world", "agent"):
         from soundseek.engine import warm_up
         warm_up(s)
     import zenoh
     try:
-        bus = ZenohBus(config)
+        # the ground station trades latency for CPU: it drains its subscriptions in batches
+        if args.process == "ground-station":
+            bus = ZenohBus(config, poll=0.005)
+        else:   # the lockstep's critical path: the node's first subscription read directly
+            # (a realtime world keeps the callback inbox: it needs precise recv timeouts)
+            bus = ZenohBus(config, direct=getattr(args, "clock", "lockstep") == "lockstep")
     except zenoh.ZError as exc:
         where = ", ".join(args.connect or []) or "the configured endpoints"
         raise SystemExit(f"soundseek {args.process}: cannot open a Zenoh session ({exc}); is the "
@@ -232,14 +246,51 @@ def cmd_process(args) -> int:
         return rc
 
 
+def _default_identity(args) -> str:
+    """The certificate a process presents with --certs DIR: world, ground-station, agent-<id>."""
+    from soundseek.secure import process_identity
+    return process_identity(args.process, getattr(args, "id", None))
+
+
 def cmd_router(args) -> int:
     from soundseek.router import run_router
     args.mode = "router"
+    acl = None
     try:
-        config = zconfig.config_from_args(args)
+        tls = zconfig.tls_from_args(args, "router")
+        if tls is not None:
+            from soundseek.secure import access_control
+            acl = access_control(args.acl_run or ["local"], args.acl_agents)
+        elif args.acl_run or args.acl_agents != 4:
+            raise ValueError("--run and --agents set the access control, which needs --certs")
+        config = zconfig.config_from_args(args, identity="router", acl=acl)
     except ValueError as exc:
         raise SystemExit(f"soundseek router: {exc}")
     return run_router(config)
+
+
+def cmd_certs(args) -> int:
+    from soundseek import secure
+    try:
+        report = secure.make_certs(args.out, args.agents, ips=args.ip or (), dns=args.dns or (),
+                                   days=args.days, force=args.force)
+        configs = secure.write_configs(Path(args.out) / "zenoh", Path(args.out).resolve(),
+                                       args.run, args.agents, router_host=args.router_host,
+                                       port=args.port)
+    except (secure.SecureError, ValueError) as exc:
+        raise SystemExit(f"soundseek certs: {exc}")
+    created = [n for n, what in report.items() if what == "created"]
+    kept = [n for n, what in report.items() if what == "kept"]
+    out = Path(args.out)
+    if created:
+        print(f"created in {out}: {', '.join(created)}")
+    if kept:
+        print(f"kept (still valid): {', '.join(kept)}")
+    print(f"zenoh configs for run {args.run!r}: {configs[0].parent}/"
+          "{router,world,ground-station,agent-I,tool}.json5")
+    print(f"copy {out / 'ca.pem'} and a host's own <identity>.pem/.key to each host; "
+          f"{out / 'ca.key'} stays here")
+    return 0
 
 
 def _add_scenario_args(p) -> None:
@@ -276,6 +327,12 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--deadline", type=float, default=5.0,
                    help="(zenoh, lockstep) wall seconds before a silent agent is braked")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
+    p.add_argument("--secure", action="store_true",
+                   help="(zenoh) mutual TLS and the router's access control, each process "
+                        "with its own certificate (see deploy/secure/README.md)")
+    p.add_argument("--certs", metavar="DIR",
+                   help="(implies --secure) existing certificates from `soundseek certs` "
+                        "(default: new ones in OUT/secure/)")
     p.set_defaults(func=cmd_run)
 
     for name, helptext in (("world", "the world process (bodies, sources, acoustics, clock)"),
@@ -301,7 +358,36 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
     zconfig.add_zenoh_args(p)
+    p.add_argument("--run", dest="acl_run", action="append", metavar="NAME",
+                   help="(with --certs) run name the access control is written for "
+                        "(repeatable; default local)")
+    p.add_argument("--agents", dest="acl_agents", type=int, default=4, metavar="N",
+                   help="(with --certs) agents 0..N-1 get an identity in the access control "
+                        "(default 4)")
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("certs", help="a development CA and one certificate per process "
+                                     "(mutual TLS, see deploy/secure/README.md)")
+    p.add_argument("--out", default="deploy/secure/certs",
+                   help="directory for the CA, certificates and keys (default "
+                        "deploy/secure/certs, git-ignored); kept ones are reused")
+    p.add_argument("--agents", type=int, default=4, metavar="N",
+                   help="identities agent-0 .. agent-(N-1) (default 4)")
+    p.add_argument("--ip", action="append", metavar="IP",
+                   help="another address of the router for its certificate (repeatable; "
+                        "127.0.0.1 is always in)")
+    p.add_argument("--dns", action="append", metavar="NAME",
+                   help="another DNS name of the router for its certificate (repeatable; "
+                        "localhost is always in)")
+    p.add_argument("--days", type=int, default=365, help="validity (default 365)")
+    p.add_argument("--force", action="store_true",
+                   help="make a new CA and new certificates even if valid ones exist")
+    p.add_argument("--run", default="local",
+                   help="run name of the Zenoh configs written to OUT/zenoh/ (default local)")
+    p.add_argument("--router-host", default="127.0.0.1",
+                   help="router address in the client configs of OUT/zenoh/ (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=7447, help="router port in OUT/zenoh/ configs")
+    p.set_defaults(func=cmd_certs)
 
     p = sub.add_parser("table1", help="the paper's Table 1 (convergence time)")
     p.add_argument("--out", required=True)

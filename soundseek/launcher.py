@@ -5,6 +5,11 @@ clients can join), then the ground station, every agent and the world as clients
 the run to end and returns the ground station's summary. Ctrl-C or SIGTERM stops every process it
 started (by pid), the ground station last so that the log is complete. Each process writes its
 output to ``DIR/logs/<name>.log``.
+
+With ``--secure`` the router listens on ``tls/127.0.0.1:<port>`` with mutual TLS and the access
+control of :func:`soundseek.secure.access_control`, and every process connects with its own
+certificate (``--certs DIR``: the ones given, else new ones made in ``DIR/secure/``); the
+launcher's own progress follower uses the subscribe-only ``tool`` identity.
 """
 from __future__ import annotations
 
@@ -63,11 +68,11 @@ class Launch:
 class _Follower:
     """Follows the world's snapshots for the progress line (terminal only)."""
 
-    def __init__(self, endpoint: str, run: str) -> None:
+    def __init__(self, endpoint: str, run: str, tls=None) -> None:
         from soundseek import wire
         from soundseek.zenoh_bus import ZenohBus
         self.run = run
-        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
         self.bus.subscribe(wire.key_world_state(run))
         self.bus.subscribe(wire.key_world_log(run))
 
@@ -94,8 +99,9 @@ class _Follower:
         self.bus.close()
 
 
-def wait_port(endpoint: str, timeout: float = 10.0) -> None:
-    """Wait until something accepts TCP connections on ``tcp/HOST:PORT``."""
+def wait_port(endpoint: str, timeout: float = 10.0, proc=None) -> None:
+    """Wait until something accepts TCP connections on ``tcp/HOST:PORT`` (or ``tls/…``, which
+    runs over TCP); with ``proc``, give up as soon as that process has exited."""
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout
     while True:
@@ -103,6 +109,9 @@ def wait_port(endpoint: str, timeout: float = 10.0) -> None:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
                 return
         except OSError:
+            if proc is not None and proc.poll() is not None:
+                raise RuntimeError(f"the router exited ({proc.returncode}) before opening "
+                                   f"{endpoint}") from None
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the router did not open {endpoint} within {timeout} s")
             time.sleep(0.02)
@@ -113,15 +122,47 @@ def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
             "--connect", endpoint]
 
 
+def prepare_certs(args, out: Path, n_agents: int):
+    """The certificates directory of a ``--secure`` run (made if needed); None if not secure.
+
+    Raises :class:`soundseek.secure.SecureError` with what to do when they cannot be had.
+    """
+    if not (getattr(args, "secure", False) or getattr(args, "certs", None)):
+        return None
+    from soundseek import secure
+    if getattr(args, "certs", None):
+        certs = Path(args.certs)
+        missing = secure.missing_certs(certs, n_agents)
+        if missing:
+            raise secure.SecureError(
+                f"{certs} lacks the certificates of {', '.join(missing)}; make them with "
+                f"`soundseek certs --out {certs} --agents {n_agents}` (it keeps the CA and the "
+                "valid ones)")
+    else:
+        certs = out / "secure"
+        secure.make_certs(certs, n_agents)
+    for extra in getattr(args, "listen", None) or []:
+        if not extra.startswith(zconfig.SECURE_PROTOCOLS):
+            raise secure.SecureError(f"--listen {extra}: a secured run listens on tls/HOST:PORT "
+                                     "only")
+    return certs.resolve()
+
+
 def run_distributed(s, args, out: Path, progress=None, faults=None):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from soundseek.secure import SecureError
+    try:
+        certs = prepare_certs(args, out, s.n_agents)
+    except SecureError as exc:
+        print(f"soundseek run: {exc}", file=sys.stderr)
+        return None
     scenario_file = out / "scenario.json"
     scenario_file.write_text(json.dumps(s.to_dict(), indent=1))
     summary_path = out / "summary.json"
     if summary_path.exists():
         summary_path.unlink()
-    endpoint = zconfig.free_tcp_endpoint()
+    endpoint = zconfig.free_tcp_endpoint(protocol="tcp" if certs is None else "tls")
     launch = Launch(out)
     interrupted = []
 
@@ -133,9 +174,18 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
         router_argv = ["router", "--listen", endpoint]
         for extra in getattr(args, "listen", None) or []:
             router_argv += ["--listen", extra]
-        launch.start("router", router_argv)
-        wait_port(endpoint)
+        if certs is not None:
+            router_argv += ["--certs", str(certs), "--run", args.run,
+                            "--agents", str(s.n_agents)]
+        router = launch.start("router", router_argv)
+        try:
+            wait_port(endpoint, proc=router)
+        except (RuntimeError, TimeoutError) as exc:
+            print(f"soundseek run: {exc}:\n{launch.tail('router')}", file=sys.stderr)
+            return None
         common = scenario_args(scenario_file, args.run, endpoint)
+        if certs is not None:
+            common += ["--certs", str(certs)]   # each process picks its own identity
         if faults is not None:
             faults_file = out / "faults.toml"
             faults_file.write_text(faults.source)
@@ -148,7 +198,11 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
         world = launch.start("world", world_argv)
         gs = launch.procs["ground_station"]
         kills = faults is not None and bool(faults.kills)
-        follower = _Follower(endpoint, args.run) if kills or (
+        follower_tls = None
+        if certs is not None:
+            from soundseek.secure import TOOL, tls_files
+            follower_tls = tls_files(certs, TOOL)
+        follower = _Follower(endpoint, args.run, follower_tls) if kills or (
             progress is not None and sys.stderr.isatty()) else None
         while not interrupted:
             if follower is not None:

@@ -8,6 +8,12 @@ zenoh-python examples::
     --listen ENDPOINT           (repeatable, e.g. --listen tcp/0.0.0.0:7447)
     --config FILE.json5         (a Zenoh 1.x configuration file, see deploy/zenoh/)
 
+and, for a secured deployment (mutual TLS, see deploy/secure/README.md)::
+
+    --certs DIR                 (made by ``soundseek certs``: DIR/ca.pem, DIR/<identity>.pem/.key)
+    --identity NAME             (whose certificate; default: the process's own, e.g. agent-2)
+    --tls-ca FILE --tls-cert FILE --tls-key FILE   (explicit files instead of --certs)
+
 :func:`add_zenoh_args` adds them to an ``argparse`` parser, :func:`config_from_args` turns the
 parsed namespace into a ``zenoh.Config`` and :func:`make_config` does the same from plain values.
 Flags win over the file. Multicast scouting is switched off unless asked for, so sessions only
@@ -49,14 +55,64 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     group.add_argument(
         "--config", dest="config", metavar="FILE.json5", default=None,
         help="Zenoh configuration file (json5); the flags above override it")
+    tls = parser.add_argument_group(
+        "mutual TLS", "connect (or listen) over tls/HOST:PORT with this process's certificate; "
+        "see deploy/secure/README.md")
+    tls.add_argument(
+        "--certs", dest="certs", metavar="DIR", default=None,
+        help="directory made by `soundseek certs`: uses DIR/ca.pem and DIR/<identity>.pem/.key")
+    tls.add_argument(
+        "--identity", dest="identity", metavar="NAME", default=None,
+        help="whose certificate in --certs (default: this process's, e.g. world, agent-2)")
+    tls.add_argument("--tls-ca", dest="tls_ca", metavar="FILE", default=None,
+                     help="CA certificate (PEM), instead of DIR/ca.pem")
+    tls.add_argument("--tls-cert", dest="tls_cert", metavar="FILE", default=None,
+                     help="this process's certificate (PEM), instead of DIR/<identity>.pem")
+    tls.add_argument("--tls-key", dest="tls_key", metavar="FILE", default=None,
+                     help="this process's private key (PEM), instead of DIR/<identity>.key")
     return parser
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+def tls_from_args(args: argparse.Namespace, identity: Optional[str] = None):
+    """The :class:`soundseek.secure.TlsFiles` of ``--certs``/``--tls-*`` (checked), or None.
+
+    ``identity`` is the process's default identity; ``--identity`` overrides it. Without
+    ``--certs``, all three of ``--tls-ca``, ``--tls-cert`` and ``--tls-key`` are needed.
+    """
+    certs = getattr(args, "certs", None)
+    ca, cert, key = (getattr(args, n, None) for n in ("tls_ca", "tls_cert", "tls_key"))
+    if not certs and not (ca or cert or key):
+        if getattr(args, "identity", None):
+            raise ValueError("--identity needs --certs DIR")
+        return None
+    from soundseek.secure import SecureError, tls_files, TlsFiles
+    if certs:
+        name = getattr(args, "identity", None) or identity
+        if not name:
+            raise ValueError("--certs needs --identity NAME here (whose certificate?)")
+        if not os.path.isdir(certs):
+            raise ValueError(f"--certs {certs}: no such directory (make it with "
+                             f"`soundseek certs --out {certs}`)")
+        base = tls_files(certs, name)
+        files = TlsFiles(ca or base.ca, cert or base.cert, key or base.key)
+    else:
+        missing = [f"--tls-{n}" for n, v in (("ca", ca), ("cert", cert), ("key", key)) if not v]
+        if missing:
+            raise ValueError(f"mutual TLS needs {', '.join(missing)} too (or --certs DIR)")
+        files = TlsFiles(ca, cert, key)
+    try:
+        return files.check()
+    except SecureError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def config_from_args(args: argparse.Namespace, identity: Optional[str] = None,
+                     acl: Optional[dict] = None) -> zenoh.Config:
     """The ``zenoh.Config`` for a namespace parsed with :func:`add_zenoh_args`.
 
     Optional ``multicast`` and ``lowlatency`` attributes are honoured when the caller's parser
-    defines them.
+    defines them. ``identity`` is the default identity for ``--certs`` (see
+    :func:`tls_from_args`); ``acl`` an ``access_control`` section (routers, with TLS).
     """
     return make_config(
         getattr(args, "mode", None),
@@ -65,12 +121,14 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         getattr(args, "config", None),
         multicast=getattr(args, "multicast", False),
         lowlatency=getattr(args, "lowlatency", False),
+        tls=tls_from_args(args, identity),
+        acl=acl,
     )
 
 
 def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: Endpoints = None,
                 config_file: Optional[str] = None, *, multicast: Optional[bool] = False,
-                lowlatency: bool = False) -> zenoh.Config:
+                lowlatency: bool = False, tls=None, acl: Optional[dict] = None) -> zenoh.Config:
     """Build a ``zenoh.Config``.
 
     ``config_file`` (json5/json/yaml) is loaded first; then ``mode`` and the ``connect`` /
@@ -79,6 +137,13 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
     the file's (or Zenoh's) setting. A router gets ``scouting/delay: 0`` (its open otherwise
     takes ~500 ms). ``lowlatency`` sets ``transport/unicast/lowlatency: true`` with
     ``transport/unicast/qos/enabled: false`` (lowlatency with QoS on fails at open).
+
+    ``tls`` (a :class:`soundseek.secure.TlsFiles`: CA, certificate, key) turns on mutual TLS:
+    the session presents its certificate on the links it opens and on those it accepts, and
+    accepts only peers whose certificate the CA signed. Every endpoint must then be
+    ``tls/HOST:PORT`` (a ``tcp/`` one would bypass the certificates). ``acl`` is inserted as
+    the ``access_control`` section (a router's, see :func:`soundseek.secure.access_control`);
+    it needs ``tls``, since the ACL names its subjects by certificate common name.
     """
     if mode is not None and mode not in MODES:
         raise ValueError(f"unknown Zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
@@ -102,6 +167,12 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
     if lowlatency:
         _insert(config, "transport/unicast/lowlatency", "true")
         _insert(config, "transport/unicast/qos/enabled", "false")
+    if acl is not None and tls is None:
+        raise ValueError("access control by certificate needs TLS (--certs DIR)")
+    if tls is not None:
+        _apply_tls(config, tls, effective_mode)
+    if acl is not None:
+        _insert(config, "access_control", json.dumps(acl))
 
     multicast_on = _mode_value(config, "scouting/multicast/enabled", effective_mode)
     if (effective_mode == "client" and multicast_on is False
@@ -109,6 +180,24 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
         raise ValueError("a Zenoh client needs a router endpoint (--connect tcp/HOST:7447) "
                          "when multicast scouting is off")
     return config
+
+
+def _apply_tls(config: zenoh.Config, tls, mode: str) -> None:
+    settings = {"root_ca_certificate": tls.ca, "enable_mtls": True,
+                "connect_certificate": tls.cert, "connect_private_key": tls.key,
+                "listen_certificate": tls.cert, "listen_private_key": tls.key}
+    for name, value in settings.items():
+        _insert(config, f"transport/link/tls/{name}", json.dumps(value))
+    for which in ("listen", "connect"):
+        for endpoint in _mode_value(config, f"{which}/endpoints", mode) or []:
+            if not str(endpoint).startswith(SECURE_PROTOCOLS):
+                raise ValueError(
+                    f"with TLS on, every endpoint must be tls/HOST:PORT: {which} endpoint "
+                    f"{endpoint} would bypass the certificates")
+
+
+#: endpoint prefixes that carry TLS (and so the client certificates the ACL needs)
+SECURE_PROTOCOLS = ("tls/", "quic/")
 
 
 def config_mode(config: zenoh.Config) -> str:
@@ -121,12 +210,13 @@ def config_endpoints(config: zenoh.Config, which: str = "listen") -> list:
     return list(_mode_value(config, f"{which}/endpoints", config_mode(config)) or [])
 
 
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<port>`` with a port that was free a moment ago (bound to port 0, released)."""
+def free_tcp_endpoint(host: str = "127.0.0.1", protocol: str = "tcp") -> str:
+    """``<protocol>/<host>:<port>`` with a TCP port that was free a moment ago (bound to port 0,
+    released); ``protocol`` may be ``tls`` (TLS runs over TCP)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         port = sock.getsockname()[1]
-    return f"tcp/{host}:{port}"
+    return f"{protocol}/{host}:{port}"
 
 
 def validate_endpoint(endpoint: str) -> str:

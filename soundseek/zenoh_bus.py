@@ -46,6 +46,7 @@ so open buses are closed at interpreter shutdown before threads are joined. Stil
 """
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -62,7 +63,8 @@ from .zconfig import make_config
 log = logging.getLogger(__name__)
 
 _CLOSED = object()        # sentinel put in the inbox by close() to wake a blocked recv()
-_OWNER_CACHE_MAX = 4096   # bound on the per-key "first matching subscription" cache
+_OWNER_CACHE_MAX = 4096
+_POLL_BATCH = 4096        # samples taken from one channel per fill in poll mode   # bound on the per-key "first matching subscription" cache
 
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 
@@ -96,6 +98,7 @@ class ZenohBus(Bus):
         self._poll = poll
         self._fifo_capacity = int(fifo_capacity)
         self._fifos: list = []            # (index, subscriber) of FIFO-channel subscriptions
+        self._ready: collections.deque = collections.deque()   # drained, not yet handed out
         self._congestion = _CONGESTION[congestion]
         self._ordered = ordered
         self._lock = threading.RLock()
@@ -261,32 +264,36 @@ class ZenohBus(Bus):
                 self._nudge()
 
     def _recv_polling(self, timeout: Optional[float]) -> Optional[Delivery]:
+        ready = self._ready
+        if ready:
+            return ready.popleft()
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         inbox = self._inbox
         while True:
-            try:   # liveliness (and the close sentinel) first: they are rare
-                item = inbox.get_nowait()
-            except queue.Empty:
-                item = None
-            if item is _CLOSED:
-                inbox.put(_CLOSED)
-                return None
-            if item is not None:
+            while not inbox.empty():   # liveliness (and the close sentinel) first: they are rare
+                item = inbox.get()
+                if item is _CLOSED:
+                    inbox.put(_CLOSED)
+                    return None
                 index, delivery = item
                 if self._is_first_match(index, delivery):
                     return delivery
-                continue
+            # take what the channels hold in one go, up to a bound, then hand it out
+            single = len(self._sub_patterns) < 2
             for index, sub in self._fifos:
-                while True:
+                try_recv = sub.try_recv
+                for _ in range(_POLL_BATCH):
                     try:
-                        sample = sub.try_recv()
+                        sample = try_recv()
                     except Exception:   # the subscriber is gone (closing)
                         sample = None
                     if sample is None:
                         break
                     delivery = Delivery(PUT, str(sample.key_expr), bytes(sample.payload))
-                    if self._is_first_match(index, delivery):
-                        return delivery
+                    if single or self._is_first_match(index, delivery):
+                        ready.append(delivery)
+            if ready:
+                return ready.popleft()
             if self._closed:
                 return None
             if deadline is None:
@@ -389,6 +396,7 @@ class ZenohBus(Bus):
                         + list(self._publishers.values()))
             self._tokens, self._queryables, self._watchers, self._subscribers = [], [], [], []
             self._fifos = []
+            self._ready.clear()
             self._publishers = {}
         if ticker is not None:
             # joined before the session goes: a daemon thread inside Zenoh at interpreter
