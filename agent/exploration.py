@@ -104,14 +104,22 @@ class Replica:
     def merge_rows(self, areas, growths) -> bool:
         """Merge areas [[creator, seq, cx, cy, r0], ...] and growths [[area creator, area seq,
         detector, detector seq, x, y], ...]; True if anything was new."""
-        changed = False
-        for a in areas:
-            changed |= bool(apply_area(self.areas, self.growths, self.counts,
-                                       a[0], a[1], a[2], a[3], a[4]))
-        for g in growths:
-            changed |= bool(apply_growth(self.areas, self.growths, self.counts,
-                                         g[0], g[1], g[2], g[3], g[4], g[5]))
-        return changed
+        a = _table(areas, 5)
+        g = _table(growths, 6)
+        if a.shape[0] == 0 and g.shape[0] == 0:
+            return False
+        # one compiled call for the whole message (rows applied in order, areas first)
+        return bool(merge_tables(self.areas, self.growths, self.counts, a, g))
+
+
+def _table(rows, width: int) -> np.ndarray:
+    """Rows (lists or an array; extra columns ignored) as a contiguous (n, width) float array."""
+    arr = np.asarray(rows, dtype=np.float64)
+    if arr.size == 0:
+        return np.zeros((0, width))
+    if arr.ndim != 2 or arr.shape[1] < width:
+        raise ValueError(f"expected rows of at least {width} numbers, got shape {arr.shape}")
+    return np.ascontiguousarray(arr[:, :width])
 
 
 @kernel
@@ -184,6 +192,22 @@ def apply_growth(areas, growths, counts, acreator, aseq, grower, gseq, x, y):
         if areas[a, 0] == acreator and areas[a, 1] == aseq:
             areas[a, 5] += 1.0
     return 1
+
+
+@kernel
+def merge_tables(areas, growths, counts, new_areas, new_growths):
+    """Apply rows [creator, seq, cx, cy, r0] then [area creator, area seq, detector, detector
+    seq, x, y] in order (as :func:`apply_area` / :func:`apply_growth` one by one); returns the
+    number of rows that were new."""
+    added = 0
+    for i in range(new_areas.shape[0]):
+        added += apply_area(areas, growths, counts, new_areas[i, 0], new_areas[i, 1],
+                            new_areas[i, 2], new_areas[i, 3], new_areas[i, 4])
+    for i in range(new_growths.shape[0]):
+        added += apply_growth(areas, growths, counts, new_growths[i, 0], new_growths[i, 1],
+                              new_growths[i, 2], new_growths[i, 3], new_growths[i, 4],
+                              new_growths[i, 5])
+    return added
 
 
 @kernel

@@ -27,7 +27,25 @@ from soundseek.params import SINGLE, Scenario
 from world import setup
 from world.acoustics import mic_offsets
 
-ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time]
+ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time] ...
+AE_TEAM = 4               #: ... in teams of up to this many explorers (see anti_entropy_schedule)
+
+
+def anti_entropy_schedule(n_agents: int, ident: int, dt: float) -> tuple:
+    """(every, offset) in control periods: explorer ``ident`` broadcasts its whole replica at the
+    ticks k > 0 with k % every == offset.
+
+    Up to AE_TEAM explorers, every one broadcasts every ANTI_ENTROPY_S, all at the same ticks.
+    In a larger team the period grows as n/AE_TEAM and the broadcasts are spread evenly over it,
+    so each explorer still receives about AE_TEAM − 1 whole replicas per ANTI_ENTROPY_S (its cost
+    per tick does not grow with the team) while some peer's replica reaches it every
+    ANTI_ENTROPY_S/AE_TEAM (a lost change is repaired as soon as in a small team, or sooner).
+    """
+    base = max(1, int(round(ANTI_ENTROPY_S / dt)))
+    if n_agents <= AE_TEAM:
+        return base, 0
+    every = max(1, int(round(base * n_agents / AE_TEAM)))
+    return every, (ident * every) // n_agents
 
 
 class ScenarioMismatch(RuntimeError):
@@ -92,8 +110,11 @@ class AgentNode:
                 scenario.seed, spawn_key=(setup.STREAM_ESCAPE, ident)))
             self.replica = Replica(scenario.multi.max_areas)
             self.peer_seen = {}            # peer -> highest map_seq received
+            self.waiting: dict = {}        # peer -> map_seq announced by the world, not yet seen
+            self._noted = None             # the last sense whose map_seq entries were noted
             self.peer_msgs: list = []      # map messages not yet applied
-            self.ae_every = max(1, int(round(ANTI_ENTROPY_S / self.dt)))
+            self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident,
+                                                                  self.dt)
 
     # -------------------------------------------------------------- helpers
     def _msg(self, kind: str, key: str, t: float, **fields) -> tuple:
@@ -142,8 +163,14 @@ class AgentNode:
                 self.readings.setdefault(msg["tick"], {})[sender] = msg
         elif kind == "map" and self.role == "explorer" and sender != self.id:
             self.peer_msgs.append(msg)
-            self.peer_seen[sender] = max(self.peer_seen.get(sender, 0), msg["map_seq"])
+            self._seen(sender, msg["map_seq"])
         return self._try_tick()
+
+    def _seen(self, peer: int, map_seq: int) -> None:
+        seen = self.peer_seen[peer] = max(self.peer_seen.get(peer, 0), map_seq)
+        want = self.waiting.get(peer)
+        if want is not None and seen >= want:
+            del self.waiting[peer]
 
     def _try_tick(self) -> list:
         sense = self.pending_sense
@@ -153,9 +180,15 @@ class AgentNode:
             self.rejoined = True
             self._rejoin(sense)
         if self.role == "explorer":
-            for peer, seq in sense.get("map_seq") or []:
-                if peer != self.id and self.peer_seen.get(peer, 0) < seq:
-                    return []       # a peer's map change of an earlier tick is still on its way
+            if sense is not self._noted:
+                # the world lists the peers whose map_seq changed in the last period; a change
+                # not received yet is still on its way: wait for it (lockstep determinism)
+                self._noted = sense
+                for peer, seq in sense.get("map_seq") or []:
+                    if peer != self.id and self.peer_seen.get(peer, 0) < seq:
+                        self.waiting[peer] = max(self.waiting.get(peer, 0), seq)
+            if self.waiting:
+                return []
             self.pending_sense = None
             return self._explorer_tick(sense)
         if self.role == "follower":
@@ -182,7 +215,7 @@ class AgentNode:
         missing for its period makes that period's measurement invalid.
         """
         if kind == "map" and self.role == "explorer":
-            self.peer_seen[sender] = max(self.peer_seen.get(sender, 0), msg["map_seq"])
+            self._seen(sender, msg["map_seq"])
         elif kind == "reading" and self.role == "leader" and msg["tick"] >= self.tick:
             self.readings.setdefault(msg["tick"], {})[sender] = None
         return self._try_tick()
@@ -213,7 +246,7 @@ class AgentNode:
             own += [g[G_GSEQ] for g in r.growth_rows() if g[G_GROWER] == self.id]
             self.e[0, E_MAPSEQ] = max(own) + 1.0 if own else 0.0
             for peer, seq in sense.get("map_seq") or []:
-                self.peer_seen[peer] = max(self.peer_seen.get(peer, 0), seq)
+                self._seen(peer, seq)
         elif self.role == "leader":
             self.lead = new_leader_state(p)[None, :].copy()
 
@@ -320,7 +353,7 @@ class AgentNode:
             self.map_seq += 1
             out.append(self._msg("map", wire.key_map(self.run, self.id), t, tick=k,
                                  map_seq=self.map_seq, full=False, areas=areas, growths=growths))
-        elif k > 0 and k % self.ae_every == 0 and r.counts[0] > 0:
+        elif k > 0 and k % self.ae_every == self.ae_offset and r.counts[0] > 0:
             self.map_seq += 1
             out.append(self._map_message(k, full=True))
         e = self.e[0]

@@ -198,7 +198,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=None, help="pace the publishers (msgs/s)")
     ap.add_argument("--publishers", type=int, default=1, help="publisher processes")
     ap.add_argument("--min-rate", type=float, default=50_000.0)
+    ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args(argv)
+    load_start = " ".join(f"{x:.2f}" for x in os.getloadavg())
     s = scenario_for(args.agents, args.messages)
     msgs, sent = load_messages(s)
     kinds = collections.Counter(wire.kind_of_key(RUN, k)[0] for k, _ in msgs)
@@ -227,6 +229,14 @@ def main(argv=None) -> int:
           f"in all its threads, {med_main:.1f} µs in its main thread); zero loss: "
           f"{'yes' if ok else 'NO'}; "
           f"target {args.min_rate:.0f}: {'met' if med >= args.min_rate and ok else 'NOT met'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "agents": args.agents, "messages": len(msgs), "mean_bytes": size,
+            "kinds": dict(kinds), "rate": args.rate, "publishers": args.publishers,
+            "min_rate": args.min_rate, "runs": rows, "median_rate": med,
+            "median_cpu_us": med_cpu, "median_main_us": med_main, "zero_loss": ok,
+            "met": bool(ok and med >= args.min_rate), "load_start": load_start,
+            "load_end": " ".join(f"{x:.2f}" for x in os.getloadavg())}, indent=1))
     return 0 if ok and med >= args.min_rate else 1
 
 

@@ -1,7 +1,7 @@
 """Speed of the distributed lockstep (``soundseek run --bus zenoh``) against the Zenoh floor.
 
-    python benchmarks/bench_lockstep.py [--quick] [--configs 4:10,4:1,16:10,32:10]
-                                        [--rounds 2000] [--ticks 2000] [--repo DIR]
+    python benchmarks/bench_lockstep.py [--quick] [--configs 4:10,4:1,16:10,32:10,single:4:10]
+                                        [--repeats R] [--rounds 2000] [--ticks 2000] [--repo DIR]
                                         [--parts floor,lockstep,variants,trace,profile]
                                         [--json out.json] [--keep]
 
@@ -38,8 +38,13 @@ In one run it
    chain of the agent whose command came last;
 6. (profile, first configuration) cProfile of the world, agent 0 and the ground station while
    they are in the lockstep: top functions by own time, cumulative µs per tick of the stages;
-7. prints the table ``N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5 at
-   N = 4), the CPU table and the rest.
+7. prints the table ``scenario, N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5
+   at N = 4), the CPU table, the memory table (VmRSS / VmHWM of every process, sampled from
+   ``/proc/<pid>/status`` about once a second) and the rest.
+
+A configuration is ``N:PERIOD_MS`` (multi-source, N explorers), ``multi:N:PERIOD_MS`` or
+``single:4:PERIOD_MS`` (the single-source formation of four). ``--repeats R`` measures every
+configuration's floor and lockstep R times, adjacent, and reports medians.
 
 ``--repo DIR`` runs the lockstep processes from another soundseek tree (e.g. a patched copy under
 /tmp) to measure a change before making it; the floor does not depend on it. All endpoints are
@@ -104,6 +109,36 @@ def cpu_seconds(pid: int):
         return None
 
 
+def memory_kb(pid: int) -> dict:
+    """VmRSS and VmHWM [kB] of a live process (empty once it is gone)."""
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    name, value = line.split(":", 1)
+                    out[name] = int(value.split()[0])
+    except (OSError, ValueError):
+        return {}
+    return out
+
+
+def memory_groups(memory: dict) -> dict:
+    """Per role: VmRSS (max sampled) and VmHWM [kB]; agents: the median, max and sum over them."""
+    groups: dict = {}
+    agents = [m for name, m in memory.items() if name.startswith("agent")]
+    for name, m in memory.items():
+        if not name.startswith("agent"):
+            groups[name] = dict(m)
+    if agents:
+        groups["agent"] = {"rss_kb": statistics.median(m["rss_kb"] for m in agents),
+                           "hwm_kb": statistics.median(m["hwm_kb"] for m in agents),
+                           "rss_max_kb": max(m["rss_kb"] for m in agents),
+                           "rss_sum_kb": sum(m["rss_kb"] for m in agents), "count": len(agents)}
+    groups["total_rss_kb"] = sum(m["rss_kb"] for m in memory.values())
+    return groups
+
+
 def tree_state(repo: Path) -> str:
     """The commit and the locally modified files of the measured tree (read-only git calls)."""
     try:
@@ -135,6 +170,7 @@ class Procs:
         self.cwd = cwd
         self.procs: dict = {}
         self.samples: list = []   # (monotonic, {name: cpu_s})
+        self.memory: dict = {}    # name -> {"rss_kb": max VmRSS sampled, "hwm_kb": last VmHWM}
 
     def start(self, name: str, argv: list, nice: int = 0) -> subprocess.Popen:
         fh = open(self.logdir / f"{name}.log", "wb")
@@ -149,6 +185,14 @@ class Procs:
         now = time.monotonic()
         self.samples.append((now, {n: cpu_seconds(p.pid) for n, p in self.procs.items()
                                    if p.poll() is None}))
+        if len(self.samples) % 10 == 1:        # memory about once a second
+            for n, p in self.procs.items():
+                if p.poll() is None:
+                    mem = memory_kb(p.pid)
+                    if mem:
+                        old = self.memory.setdefault(n, {"rss_kb": 0, "hwm_kb": 0})
+                        old["rss_kb"] = max(old["rss_kb"], mem.get("VmRSS", 0))
+                        old["hwm_kb"] = max(old["hwm_kb"], mem.get("VmHWM", 0))
 
     def wait(self, names, timeout: float, poll: float = 0.1) -> bool:
         """Wait for the named processes to exit, sampling CPU meanwhile; False on timeout."""
@@ -206,37 +250,16 @@ def summarise_periods(periods: list) -> dict:
 
 
 # ====================================================================== payloads
-def real_payloads(n: int, period_ms: int, ticks: int = 30) -> tuple:
+def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") -> tuple:
     """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
-    from agent.node import AgentNode
+    from ground_station.replay import capture_run
     from soundseek import wire
-    from soundseek.bus import PUT, Delivery
-    from soundseek.params import Scenario
-    from soundseek.shell import Rejections, dispatch
-    from world.node import WorldNode
-
-    s = Scenario().replace(multi__n_agents=n, physics__control_period_ms=period_ms)
-    world = WorldNode(s, "local")
-    agents = [AgentNode(s, "local", i) for i in range(n)]
-    rej = Rejections("bench")
-    out = world.start()
-    sense = cmd = None
-    for _ in range(ticks):
-        cmds = []
-        for key, payload in out:
-            kind = wire.kind_of_key("local", key)
-            if kind and kind[0] == "sense":
-                if kind[1] == 0:
-                    sense = payload
-                for k2, p2 in dispatch(agents[kind[1]], "local", Delivery(PUT, key, payload), rej):
-                    if k2 == wire.key_cmd("local", kind[1]):
-                        cmds.append((k2, p2))
-                        if kind[1] == 0:
-                            cmd = p2
-        out = []
-        for key, payload in cmds:
-            out += dispatch(world, "local", Delivery(PUT, key, payload), rej)
-    return sense, cmd
+    s = lockstep_scenario(n, period_ms, ticks, kind)
+    msgs, _summary = capture_run(s, run="local")
+    sense_key, cmd_key = wire.key_sense("local", 0), wire.key_cmd("local", 0)
+    sense = [p for k, p in msgs if k == sense_key]
+    cmd = [p for k, p in msgs if k == cmd_key]
+    return sense[-1], cmd[-1]
 
 
 # ====================================================================== floor: child processes
@@ -576,8 +599,15 @@ def _install_trace(events: list) -> None:
 
 
 # ====================================================================== lockstep: orchestration
-def lockstep_scenario(n: int, period_ms: int, ticks: int):
-    from soundseek.params import Scenario
+def lockstep_scenario(n: int, period_ms: int, ticks: int, kind: str = "multi"):
+    """The default scenario of ``kind`` ("multi": n explorers; "single": the formation of four)
+    with the control period and a run of ``ticks`` periods."""
+    from soundseek.params import SINGLE, Scenario
+    if kind == "single":
+        if n != 4:
+            raise ValueError("the single-source scenario has 4 agents")
+        return Scenario(kind=SINGLE).replace(physics__control_period_ms=period_ms,
+                                             single__time_limit=ticks * period_ms / 1000.0)
     return Scenario().replace(multi__n_agents=n, physics__control_period_ms=period_ms,
                               multi__duration=ticks * period_ms / 1000.0)
 
@@ -585,13 +615,15 @@ def lockstep_scenario(n: int, period_ms: int, ticks: int):
 def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                  mode: str = "client", lowlatency: bool = False, gs: bool = True,
                  profile: bool = False, trace: bool = False, gs_nice: int = 0,
-                 join_timeout: float = 0.0, label: str = "") -> dict:
-    label = label or f"lockstep-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
+                 join_timeout: float = 0.0, label: str = "", kind: str = "multi",
+                 scenario=None) -> dict:
+    """One lockstep run of ``scenario`` (default: :func:`lockstep_scenario` of ``kind``)."""
+    label = label or f"lockstep-{kind}-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
                      f"{'' if gs else '-nogs'}{f'-gsnice{gs_nice}' if gs_nice else ''}" \
                      f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
-    s = lockstep_scenario(n, period_ms, ticks)
+    s = scenario if scenario is not None else lockstep_scenario(n, period_ms, ticks, kind)
     scen = d / "scenario.json"
     scen.write_text(json.dumps(s.to_dict(), indent=1))
     env = dict(os.environ, PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -685,7 +717,8 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     else:
         out["cpu_per_tick_us"] = {}
     out["startup_s"] = st[0][0] - t_launch if st else None
-    out.update(n=n, period_ms=period_ms, mode=mode, lowlatency=lowlatency, gs=gs,
+    out["memory"] = memory_groups(procs.memory)
+    out.update(scenario=s.kind, n=n, period_ms=period_ms, mode=mode, lowlatency=lowlatency, gs=gs,
                ticks=len(st), total_wall_s=t_done - t_launch, label=label, dir=str(d))
     if gs and (d / "summary.json").exists():
         summ = json.loads((d / "summary.json").read_text())
@@ -814,11 +847,24 @@ def profile_cum(path: str, names: list) -> dict:
 
 # ====================================================================== main
 def parse_configs(text: str) -> list:
+    """``N:PERIOD`` (multi-source), ``multi:N:PERIOD`` or ``single:4:PERIOD`` items ->
+    [(kind, N, period_ms), ...]."""
     out = []
     for item in text.split(","):
-        n, _, p = item.strip().partition(":")
-        out.append((int(n), int(p or 10)))
+        parts = item.strip().split(":")
+        kind = "multi"
+        if parts[0] in ("multi", "single"):
+            kind = parts.pop(0)
+        n = int(parts[0])
+        p = int(parts[1]) if len(parts) > 1 and parts[1] else 10
+        if kind == "single" and n != 4:
+            raise SystemExit(f"config {item!r}: the single-source scenario has 4 agents")
+        out.append((kind, n, p))
     return out
+
+
+def config_name(kind: str, n: int, p: int) -> str:
+    return f"{kind} N={n:2d} period={p:2d} ms"
 
 
 def default_ticks(n: int, base: int) -> int:
@@ -831,7 +877,10 @@ def main(argv=None) -> int:
     if argv and argv[0].startswith("_"):
         return _child(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--configs", default=None, help=f"N:PERIOD_MS,... (default {DEFAULT_CONFIGS})")
+    ap.add_argument("--configs", default=None,
+                    help=f"[multi:|single:]N:PERIOD_MS,... (default {DEFAULT_CONFIGS})")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="floor + lockstep runs per configuration (medians reported)")
     ap.add_argument("--rounds", type=int, default=2000, help="floor rounds per measurement")
     ap.add_argument("--ticks", type=int, default=2000,
                     help="lockstep ticks at N=4 (fewer for larger N, at least 300)")
@@ -870,36 +919,44 @@ def main(argv=None) -> int:
         # -------------------------------------------- floor and lockstep, adjacent per config
         # (the machine may be shared: measuring each floor right before its lockstep keeps the
         # two under the same load, so the ratio means something)
-        for i, (n, p) in enumerate(configs):
-            if "floor" in parts:
-                payloads = real_payloads(n, p)
-                topologies = ["router", "peer"]
-                if i == 0 and "variants" in parts:
-                    topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
-                                   "peer-ll-fifo"]
-                for topo in topologies:
-                    r = run_floor(n, p, topo, payloads, a.rounds, work)
-                    results["floor"].append(r)
-                    print(f"floor {topo:9s} N={n:2d} period={p:2d} ms ({r['sense_bytes']} B out, "
-                          f"{r['cmd_bytes']} B back): median {r['median_us']:7.0f} us, "
-                          f"p90 {r['p90_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} "
-                          f"cores  [load {loadavg()}]", flush=True)
-            if "lockstep" in parts:
-                r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo)
-                results["lockstep"].append(r)
-                print(f"lockstep N={n:2d} period={p:2d} ms: median {r['median_us']:7.0f} us, "
-                      f"mean {r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, cpu "
-                      f"{r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, start-up "
-                      f"{r['startup_s']:.1f} s  [load {loadavg()}]", flush=True)
+        for i, (kind, n, p) in enumerate(configs):
+            payloads = real_payloads(n, p, kind=kind) if "floor" in parts else None
+            for rep in range(a.repeats):
+                tag = f" run {rep + 1}/{a.repeats}" if a.repeats > 1 else ""
+                if "floor" in parts:
+                    topologies = ["router", "peer"]
+                    if i == 0 and rep == 0 and "variants" in parts:
+                        topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
+                                       "peer-ll-fifo"]
+                    for topo in topologies:
+                        r = run_floor(n, p, topo, payloads, a.rounds, work)
+                        r["scenario"] = kind
+                        results["floor"].append(r)
+                        print(f"floor {topo:9s} {config_name(kind, n, p)}{tag} "
+                              f"({r['sense_bytes']} B out, {r['cmd_bytes']} B back): median "
+                              f"{r['median_us']:7.0f} us, p90 {r['p90_us']:7.0f} us, cpu "
+                              f"{r['cpu'].get('total', 0):.2f} cores  [load {loadavg()}]",
+                              flush=True)
+                if "lockstep" in parts:
+                    r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo, kind=kind,
+                                     label=f"lockstep-{kind}-n{n}-p{p}-r{rep}")
+                    results["lockstep"].append(r)
+                    mem = r.get("memory", {})
+                    print(f"lockstep {config_name(kind, n, p)}{tag}: median {r['median_us']:7.0f}"
+                          f" us, mean {r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, "
+                          f"cpu {r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, "
+                          f"start-up {r['startup_s']:.1f} s, agent RSS "
+                          f"{mem.get('agent', {}).get('rss_kb', 0) / 1024:.0f} MB  "
+                          f"[load {loadavg()}]", flush=True)
         # ---------------------------------------------------------------- variants
-        n0, p0 = configs[0]
+        k0, n0, p0 = configs[0]
         if "variants" in parts:
             for mode, ll, gs, nice in (("peer", False, True, 0), ("client", True, True, 0),
                                        ("peer", True, True, 0), ("client", False, True, 19),
                                        ("client", False, False, 0), ("peer", True, False, 0)):
                 try:
                     r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll,
-                                     gs=gs, gs_nice=nice)
+                                     gs=gs, gs_nice=nice, kind=k0)
                 except RuntimeError as exc:   # record it, keep measuring the others
                     results["variants"].append({"label": f"{mode}{'-ll' if ll else ''}"
                                                          f"{'' if gs else '-nogs'}",
@@ -912,12 +969,12 @@ def main(argv=None) -> int:
                       f"[load {loadavg()}]", flush=True)
         # ---------------------------------------------------------------- trace
         if "trace" in parts:
-            r = run_lockstep(n0, p0, a.ticks, work, repo, trace=True)
+            r = run_lockstep(n0, p0, a.ticks, work, repo, trace=True, kind=k0)
             results["trace"] = r
             print(f"traced run: median {r['median_us']:7.0f} us  [load {loadavg()}]", flush=True)
         # ---------------------------------------------------------------- profile
         if "profile" in parts:
-            r = run_lockstep(n0, p0, a.ticks, work, repo, profile=True)
+            r = run_lockstep(n0, p0, a.ticks, work, repo, profile=True, kind=k0)
             results["profile"] = {"run": {k: v for k, v in r.items() if k != "cpu"},
                                   "world": profile_report(r["profiles"]["world"]),
                                   "agent0": profile_report(r["profiles"]["agent0"]),
@@ -932,6 +989,7 @@ def main(argv=None) -> int:
     finally:
         results["machine"]["load_end"] = loadavg()
         results["machine"]["bench_wall_s"] = round(time.monotonic() - t_all, 1)
+        results["aggregate"] = aggregate(results)
         if a.json:
             Path(a.json).write_text(json.dumps(results, indent=1, default=str))
     print_report(results)
@@ -943,47 +1001,107 @@ def main(argv=None) -> int:
     return 0
 
 
+def aggregate(res: dict) -> list:
+    """One row per configuration (scenario, N, period): medians over its repeated runs."""
+    rows: dict = {}
+    for r in res["lockstep"]:
+        key = (r.get("scenario", "multi"), r["n"], r["period_ms"])
+        rows.setdefault(key, {"runs": [], "floor": {}})["runs"].append(r)
+    for f in res["floor"]:
+        key = (f.get("scenario", "multi"), f["n"], f["period_ms"])
+        if key in rows:
+            rows[key]["floor"].setdefault(f["topology"], []).append(f)
+    out = []
+    nan = float("nan")
+
+    def med(items, get):
+        vals = [get(x) for x in items]
+        vals = [v for v in vals if v is not None]
+        return statistics.median(vals) if vals else nan
+    for (kind, n, p), g in rows.items():
+        runs = g["runs"]
+        row = {"scenario": kind, "n": n, "period_ms": p, "repeats": len(runs),
+               "median_us": med(runs, lambda r: r["median_us"]),
+               "mean_us": med(runs, lambda r: r["mean_us"]),
+               "sim_over_wall": med(runs, lambda r: r["sim_over_wall"]),
+               "cores": med(runs, lambda r: r["cpu"].get("total")),
+               "runs_median_us": [round(r["median_us"]) for r in runs]}
+        for topo in ("router", "peer"):
+            fl = g["floor"].get(topo, [])
+            row[f"floor_{topo}_us"] = med(fl, lambda f: f["median_us"]) if fl else nan
+            row[f"floor_{topo}_cpu_us"] = (med(fl, lambda f: f["cpu_per_round_us"].get("total"))
+                                          if fl else nan)
+        # the ratio of each run to the floor measured right before it, then the median
+        fr = g["floor"].get("router", [])
+        ratios = [r["median_us"] / f["median_us"] for r, f in zip(runs, fr)]
+        row["ratio"] = statistics.median(ratios) if ratios else nan
+        row["cpu_per_tick_us"] = {k: med(runs, lambda r, k=k: r.get("cpu_per_tick_us", {}).get(k))
+                                  for k in ("world", "agents", "ground_station", "router",
+                                            "total")}
+        mems = [r.get("memory", {}) for r in runs]
+        row["memory"] = {role: {"rss_kb": med(mems, lambda m, role=role: m.get(role, {})
+                                              .get("rss_kb")),
+                                "hwm_kb": med(mems, lambda m, role=role: m.get(role, {})
+                                              .get("hwm_kb"))}
+                         for role in ("world", "agent", "ground_station", "router")}
+        out.append(row)
+    return out
+
+
 def print_report(res: dict) -> None:
-    floor = {(r["n"], r["period_ms"], r["topology"]): r for r in res["floor"]}
+    rows = aggregate(res)
+    res["aggregate"] = rows
     print()
     print(f"machine: {res['machine']['cores']} cores, load {res['machine']['load_start']} -> "
           f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s; "
           f"tree {res['machine'].get('tree')}")
     print()
-    print("| N | period | floor router µs | floor peer µs | lockstep µs (median) | mean µs | "
-          "ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for r in res["lockstep"]:
-        n, p = r["n"], r["period_ms"]
-        fr = floor.get((n, p, "router"))
-        fp = floor.get((n, p, "peer"))
-        nan = float("nan")
-        ratio = r["median_us"] / fr["median_us"] if fr else nan
-        goal = ("met" if ratio <= GOAL else "missed") if n == 4 and fr else "-"
-        print(f"| {n} | {p} ms | {fr['median_us'] if fr else nan:.0f} | "
-              f"{fp['median_us'] if fp else nan:.0f} | "
-              f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {ratio:.2f} | "
-              f"{r['sim_over_wall']:.2f} | {r['cpu'].get('total', 0):.2f} | {goal} |")
+    print("| scenario | N | period | runs | floor router µs | floor peer µs | lockstep µs (median) | "
+          "mean µs | ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        n = r["n"]
+        goal = ("met" if r["ratio"] <= GOAL else "missed") \
+            if n == 4 and r["scenario"] == "multi" and r["ratio"] == r["ratio"] else "-"
+        print(f"| {r['scenario']} | {n} | {r['period_ms']} ms | {r['repeats']} | "
+              f"{r['floor_router_us']:.0f} | {r['floor_peer_us']:.0f} | "
+              f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {r['ratio']:.2f} | "
+              f"{r['sim_over_wall']:.2f} | {r['cores']:.2f} | {goal} |")
     print()
     print("CPU per tick over the steady window (µs of CPU, all threads; a role's processes "
           "summed), against the floor's CPU per round (router topology):")
-    print("| N | period | world | agents (sum) | ground station | router | total | floor total | "
-          "cores used |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for r in res["lockstep"]:
-        c = r.get("cpu_per_tick_us", {})
-        fr = floor.get((r["n"], r["period_ms"], "router"))
-        fc = fr["cpu_per_round_us"].get("total", 0) if fr else float("nan")
-        print(f"| {r['n']} | {r['period_ms']} ms | {c.get('world', 0):.0f} | "
-              f"{c.get('agents', 0):.0f} | {c.get('ground_station', 0):.0f} | "
-              f"{c.get('router', 0):.0f} | {c.get('total', 0):.0f} | {fc:.0f} | "
-              f"{r['cpu'].get('total', 0):.2f} of {res['machine']['cores']} |")
+    print("| scenario | N | period | world | agents (sum) | ground station | router | total | "
+          "floor total | cores used |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        c = r["cpu_per_tick_us"]
+        print(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {c['world']:.0f} | "
+              f"{c['agents']:.0f} | {c['ground_station']:.0f} | {c['router']:.0f} | "
+              f"{c['total']:.0f} | {r['floor_router_cpu_us']:.0f} | "
+              f"{r['cores']:.2f} of {res['machine']['cores']} |")
+    print()
+    print("Memory per process (VmRSS, the largest sampled about once a second, and VmHWM, the "
+          "peak, from /proc/<pid>/status; agent: the median over the agent processes), MB:")
+    print("| scenario | N | period | agent RSS | agent HWM | world RSS | world HWM | "
+          "ground station RSS | ground station HWM | router RSS |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        m = r["memory"]
+
+        def mb(role, f):
+            v = m[role][f]
+            return f"{v / 1024:.0f}" if v == v else "-"
+        print(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {mb('agent', 'rss_kb')} | "
+              f"{mb('agent', 'hwm_kb')} | {mb('world', 'rss_kb')} | {mb('world', 'hwm_kb')} | "
+              f"{mb('ground_station', 'rss_kb')} | {mb('ground_station', 'hwm_kb')} | "
+              f"{mb('router', 'rss_kb')} |")
     extra = [r for r in res["floor"] if r["topology"] not in ("router", "peer")]
     if extra:
         print()
         print("floor variants:")
         for r in res["floor"]:
-            if r["n"] == extra[0]["n"] and r["period_ms"] == extra[0]["period_ms"]:
+            if (r["n"], r["period_ms"], r.get("scenario")) == \
+                    (extra[0]["n"], extra[0]["period_ms"], extra[0].get("scenario")):
                 print(f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
                       f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
                       f"{r['cpu_per_round_us'].get('total', 0):.0f} µs")

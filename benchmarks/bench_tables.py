@@ -205,6 +205,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-cold-compile", action="store_true",
                     help="skip the from-scratch numba compile in a subprocess")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of the project's tables (their wall and CPU times: medians)")
     args = ap.parse_args(argv)
     if args.reps < 5:
         ap.error("--reps must be at least 5")
@@ -261,8 +263,21 @@ def main(argv=None) -> int:
               f"{full['us_per_step']:.2f} µs/step, located {full['located']}, listening "
               f"{100 * full['listen_fraction']:.2f} % of agent-ticks", flush=True)
 
-    print("running the project's tables ...", flush=True)
-    proj = run_project(args.quick, args.jobs)
+    runs = []
+    for i in range(max(1, args.repeats)):
+        print(f"running the project's tables (run {i + 1}/{max(1, args.repeats)}) ... "
+              f"[load {os.getloadavg()[0]:.2f}]", flush=True)
+        runs.append(run_project(args.quick, args.jobs))
+        for name in ("table1", "table2"):
+            print(f"  {name}: {runs[-1][name]['wall']:.1f} s wall, {runs[-1][name]['cpu']:.1f} "
+                  "CPU-s", flush=True)
+    proj = runs[0]
+    for name in ("table1", "table2"):      # the rows are the same every run: a pure function
+        for field in ("wall", "cpu"):
+            vals = [r[name][field] for r in runs]
+            proj[name][field + "_all"] = vals
+            proj[name][field] = statistics.median(vals)
+    proj["repeats"] = len(runs)
     res["project"] = proj
     t1, t2 = proj["table1"], proj["table2"]
     print(t1["text"])
@@ -320,7 +335,8 @@ def main(argv=None) -> int:
 
     # markdown
     mode = "quick" if args.quick else "full"
-    md = ["", f"| {mode} run, {ncores} cores, jobs={jobs_used} | steps (1 ms) | naive µs/step | "
+    md = ["", f"| {mode} run, {ncores} cores, jobs={jobs_used}, median of {proj['repeats']} | "
+              "steps (1 ms) | naive µs/step | "
               "naive projected [CPU-s] | project wall [s] | project CPU [s] | naive/project wall "
               "| naive/project CPU | ≥10× |",
           "|---|---:|---:|---:|---:|---:|---:|---:|:-:|"]

@@ -7,16 +7,15 @@ A node loop is single-threaded: it pulls deliveries from its inbox with :meth:`B
 from __future__ import annotations
 
 import collections
-from dataclasses import dataclass
-from typing import Callable, Iterable, Optional
+from typing import Callable, Iterable, NamedTuple, Optional
 
 PUT = "put"      #: a sample published on a key
 ALIVE = "alive"  #: a liveliness token appeared
 GONE = "gone"    #: a liveliness token disappeared
 
 
-@dataclass(frozen=True)
-class Delivery:
+class Delivery(NamedTuple):
+    """One item of a node's inbox (a named tuple: made once per message, so kept cheap)."""
     kind: str            #: PUT, ALIVE or GONE
     key: str             #: the key expression of the sample or token
     payload: bytes = b""  #: the sample's bytes (empty for liveliness events)
@@ -87,20 +86,62 @@ class Bus:
 
 
 class MemoryHub:
-    """The shared medium of a set of :class:`MemoryBus` endpoints living in one process."""
+    """The shared medium of a set of :class:`MemoryBus` endpoints living in one process.
+
+    A publication is routed through a per-key table (the endpoints whose subscriptions match the
+    key, in creation order) built on first use from an index of the subscriptions (exact keys in
+    a dict, wildcard patterns grouped by pattern), so publishing costs one dict look-up plus one
+    append per receiver, whatever the number of endpoints. The table is rebuilt when an endpoint
+    subscribes, appears or closes. ``on_ready(bus)``, if set, is called when an endpoint's inbox
+    goes from empty to non-empty (a scheduler then needs not poll every endpoint).
+    """
 
     def __init__(self) -> None:
         self.endpoints: list = []
         self.tokens: dict = {}   # key -> owning endpoint
+        self.on_ready: Optional[Callable[["MemoryBus"], None]] = None
+        self._exact: dict = {}      # concrete key -> [endpoint, ...]
+        self._wild: dict = {}       # wildcard pattern -> [endpoint, ...]
+        self._routes: dict = {}     # published key -> (endpoint, ...) in creation order
 
     def endpoint(self, name: str = "") -> "MemoryBus":
         bus = MemoryBus(self, name)
+        bus.rank = len(self.endpoints)
         self.endpoints.append(bus)
         return bus
 
     def pending(self) -> Iterable["MemoryBus"]:
         """Endpoints with something in their inbox, in creation order (deterministic)."""
         return [b for b in self.endpoints if b.inbox]
+
+    def _subscribed(self, bus: "MemoryBus", keyexpr: str) -> None:
+        table = self._wild if ("*" in keyexpr) else self._exact
+        table.setdefault(keyexpr, []).append(bus)
+        self._routes.clear()
+
+    def _closed(self, bus: "MemoryBus") -> None:
+        for table in (self._exact, self._wild):
+            for pat in bus.subs:
+                peers = table.get(pat)
+                if peers and bus in peers:
+                    peers.remove(bus)
+                    if not peers:
+                        del table[pat]
+        self._routes.clear()
+
+    def route(self, key: str) -> tuple:
+        """The open endpoints subscribed to ``key``, each once, in creation order."""
+        hit = self._routes.get(key)
+        if hit is None:
+            found = set(self._exact.get(key, ()))
+            for pat, peers in self._wild.items():
+                if key_matches(pat, key):
+                    found.update(peers)
+            hit = tuple(sorted((b for b in found if not b.closed), key=lambda b: b.rank))
+            if len(self._routes) > 200000:
+                self._routes.clear()
+            self._routes[key] = hit
+        return hit
 
 
 class MemoryBus(Bus):
@@ -109,6 +150,7 @@ class MemoryBus(Bus):
     def __init__(self, hub: MemoryHub, name: str = "") -> None:
         self.hub = hub
         self.name = name
+        self.rank = 0             #: creation order in the hub
         self.inbox: collections.deque = collections.deque()
         self.subs: list = []
         self.watches: list = []
@@ -117,16 +159,29 @@ class MemoryBus(Bus):
         self.closed = False
 
     def publish(self, key: str, payload: bytes) -> None:
-        for bus in self.hub.endpoints:
-            if bus.closed:
-                continue
-            for pat in bus.subs:
-                if key_matches(pat, key):
-                    bus.inbox.append(Delivery(PUT, key, payload))
-                    break
+        hub = self.hub
+        ready = hub.on_ready
+        d = Delivery(PUT, key, payload)
+        for bus in hub.route(key):
+            inbox = bus.inbox
+            if not inbox and ready is not None:
+                inbox.append(d)
+                ready(bus)
+            else:
+                inbox.append(d)
+
+    def _deliver(self, d: Delivery) -> None:
+        was_empty = not self.inbox
+        self.inbox.append(d)
+        if was_empty and self.hub.on_ready is not None:
+            self.hub.on_ready(self)
 
     def subscribe(self, keyexpr: str) -> None:
+        if keyexpr in self.subs:
+            return
         self.subs.append(keyexpr)
+        if not self.closed:
+            self.hub._subscribed(self, keyexpr)
 
     def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
         return self.inbox.popleft() if self.inbox else None
@@ -140,14 +195,14 @@ class MemoryBus(Bus):
         self.watches.append(keyexpr)
         for key in self.hub.tokens:
             if key_matches(keyexpr, key):
-                self.inbox.append(Delivery(ALIVE, key))
+                self._deliver(Delivery(ALIVE, key))
 
     def _liveliness(self, kind: str, key: str) -> None:
         for bus in self.hub.endpoints:
             if bus.closed:
                 continue
             if any(key_matches(p, key) for p in bus.watches):
-                bus.inbox.append(Delivery(kind, key))
+                bus._deliver(Delivery(kind, key))
 
     def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
         self.queryables.append((keyexpr, provider))
@@ -174,4 +229,5 @@ class MemoryBus(Bus):
                 del self.hub.tokens[key]
                 self._liveliness(GONE, key)
         self.closed = True
+        self.hub._closed(self)
         self.inbox.clear()

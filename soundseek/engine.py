@@ -5,6 +5,8 @@ its scenario and seed, and it goes through exactly the node code the distributed
 """
 from __future__ import annotations
 
+import heapq
+
 from agent.node import AgentNode
 from ground_station.node import GroundStation
 from soundseek import wire
@@ -27,6 +29,8 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
     and restarts the process.
     """
     hub = MemoryHub()
+    sched = _Scheduler()
+    hub.on_ready = sched.ready
     world = WorldNode(scenario, run, faults=faults)
     gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, bus_name="memory")
     gs.faults = faults
@@ -36,24 +40,24 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
     world_bus = hub.endpoint("world")
     for key in world_subscriptions(run):
         world_bus.subscribe(key)
-    nodes = [[world_bus, world, Rejections("world"), None, None]]
+    sched.add(world_bus, [world_bus, world, Rejections("world"), None, None])
     slots: dict = {}
 
     def start_agent(a: int, rejoin: bool) -> None:
         node = AgentNode(scenario, run, a)
         bus = hub.endpoint(f"agent{a}")
-        for key in node.subscriptions():
-            bus.subscribe(key)
-        if rejoin:
-            join_run(bus, node, run)
-        serve_agent(bus, node, run)
         model = None
         if faults is not None and not faults.empty:
             model = FaultModel(faults, scenario.seed, a)
             node.fault_model = model
         slot = [bus, node, Rejections(f"agent {a}"), model, []]
         slots[a] = slot
-        nodes.append(slot)
+        sched.add(bus, slot)
+        for key in node.subscriptions():
+            bus.subscribe(key)
+        if rejoin:
+            join_run(bus, node, run)
+        serve_agent(bus, node, run)
 
     for a in range(scenario.n_agents):
         start_agent(a, rejoin=False)
@@ -66,20 +70,25 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
             d = gs_bus.recv(0)
             gs.handle_raw(d.key, d.payload)
             busy = True
-        for bus, node, rej, model, held in list(nodes):
+        # one pass: every node with something in its inbox takes one delivery, in creation
+        # order; a node that receives something during the pass from a node before it in that
+        # order is visited in the same pass, otherwise in the next one
+        for slot in sched.next_pass():
+            bus, node, rej, model, held = slot
             d = bus.recv(0)
             if d is None:
                 continue
             busy = True
             for key, payload in dispatch(node, run, d, rej, model, held):
                 bus.publish(key, payload)
+            sched.done(bus)
         while world.actions:
             action, a = world.actions.pop(0)
             busy = True
             if action == "kill":
                 slot = slots.pop(a)
                 slot[0].close()
-                nodes.remove(slot)
+                sched.remove(slot[0])
                 gs.agent_lost(a)
             else:
                 start_agent(a, rejoin=True)
@@ -91,6 +100,55 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
         if not busy:
             raise RuntimeError("in-memory run stalled: no node has anything to do")
     return gs.summary
+
+
+class _Scheduler:
+    """The round-robin order of the in-memory engine without polling idle nodes.
+
+    A pass visits, in creation order, every node whose inbox is not empty when the pass reaches
+    it (one delivery each). Nodes are queued by rank in two heaps: the current pass's (ranks
+    above the one being visited) and the next pass's; the hub calls :meth:`ready` when an inbox
+    becomes non-empty, and :meth:`done` re-queues a node that still has deliveries.
+    """
+
+    def __init__(self) -> None:
+        self.slots: dict = {}       # rank -> slot
+        self.queued: set = set()
+        self.now: list = []
+        self.later: list = []
+        self.cur = -1
+
+    def add(self, bus, slot) -> None:
+        self.slots[bus.rank] = slot
+        if bus.inbox:
+            self.ready(bus)
+
+    def remove(self, bus) -> None:
+        self.slots.pop(bus.rank, None)
+
+    def ready(self, bus) -> None:
+        r = bus.rank
+        if r in self.slots and r not in self.queued:
+            self.queued.add(r)
+            heapq.heappush(self.now if r > self.cur else self.later, r)
+
+    def done(self, bus) -> None:
+        if bus.inbox:
+            self.ready(bus)
+
+    def next_pass(self):
+        """The slots of one pass, lazily (nodes queued during the pass are included)."""
+        self.now, self.later = self.now + self.later, []
+        heapq.heapify(self.now)
+        self.cur = -1
+        while self.now:
+            r = heapq.heappop(self.now)
+            self.queued.discard(r)
+            self.cur = r
+            slot = self.slots.get(r)
+            if slot is not None:
+                yield slot
+        self.cur = float("inf")
 
 
 def serve_agent(bus, node, run: str) -> None:

@@ -55,6 +55,7 @@ class WorldNode:
         self.joining: set = set()
         self.modes: list = [None] * self.n
         self.map_seq = [0] * self.n
+        self.map_changed: list = []     # [[agent, map_seq], ...] changed by the last period
         self.tracker = new_tracker()
         self.latest: dict = {}          # realtime: the newest command of each agent
         # scripted kills (faults file): the agent goes silent at its kill tick; at its restart
@@ -87,7 +88,9 @@ class WorldNode:
     def _sense(self) -> list:
         out = []
         live = sorted(self.live)
-        seqs = [[a, self.map_seq[a]] for a in range(self.n)]
+        # map_seq: the explorers' map_seq values that changed in the last period (the agents
+        # accumulate them; sending every agent's value would make each sense O(N))
+        seqs = self.map_changed
         for a in live:
             fields = dict(tick=self.tick, fp=self.fp, p=self.pos[a].tolist(),
                           vel=self.vel[a].tolist(),
@@ -128,7 +131,9 @@ class WorldNode:
         return self._maybe_advance()
 
     def _maybe_advance(self) -> list:
-        if not self.awaiting and all(a in self.cmds for a in self.live):
+        # (the count first: the full check, O(N), runs once per period, not once per command)
+        if not self.awaiting and len(self.cmds) >= len(self.live) and all(
+                a in self.cmds for a in self.live):
             return self._advance()
         return []
 
@@ -172,6 +177,7 @@ class WorldNode:
     def _advance(self) -> list:
         s = self.s
         g = s.control.brake_gain
+        changed = []
         for a in range(self.n):
             cmd = self.cmds.get(a) if a in self.live else None
             if cmd is None:
@@ -181,7 +187,10 @@ class WorldNode:
             else:
                 self.u[a, 0], self.u[a, 1] = cmd["u"]
                 self.modes[a] = cmd["mode"]
-                self.map_seq[a] = cmd["map_seq"]
+                if cmd["map_seq"] != self.map_seq[a]:
+                    self.map_seq[a] = cmd["map_seq"]
+                    changed.append([a, cmd["map_seq"]])
+        self.map_changed = changed
         out = []
         if s.kind == SINGLE:
             fmode = self._formation_mode()
