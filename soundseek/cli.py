@@ -54,6 +54,8 @@ def build_scenario(args) -> params.Scenario:
         else:
             if args.targets not in (None, 1):
                 raise ValueError("the single-source scenario has exactly one target")
+            if args.agents not in (None, 4):
+                raise ValueError("the single-source scenario is a formation of exactly 4 agents")
             if args.duration is not None:
                 changes["single__time_limit"] = args.duration
             if args.sigma_d2 is not None:

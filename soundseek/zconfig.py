@@ -164,6 +164,11 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
     effective_mode = config_mode(config)
     if effective_mode == "router":
         _insert(config, "scouting/delay", "0")
+    elif effective_mode == "client" and not config_file:
+        # a lost router is retried every 0.1 s at first, at most every 0.5 s (Zenoh's default
+        # back-off of 1, 2, 4 s kept the run waiting 1.1-1.4 s after the router was back)
+        _insert(config, "connect/retry",
+                '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}')
     if lowlatency:
         _insert(config, "transport/unicast/lowlatency", "true")
         _insert(config, "transport/unicast/qos/enabled", "false")

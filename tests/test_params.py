@@ -162,3 +162,13 @@ def test_unusable_values_rejected(section, changes):
     d[section].update(changes)
     with pytest.raises(ValueError):
         Scenario.from_dict(d)
+
+
+def test_cli_refuses_options_that_do_not_fit_the_scenario(capsys):
+    import pytest
+    from soundseek import cli
+    for argv in (["run", "--scenario", "single", "--agents", "6", "--out", "unused"],
+                 ["run", "--scenario", "single", "--targets", "3", "--out", "unused"]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        assert "bad scenario" in str(exc.value)
