@@ -22,11 +22,12 @@ any disagreement switches the fast paths off (with a warning). ``tests/test_reco
 probes and mutated real messages too.
 
 With ``full=False`` (what the ground station uses) a valid sense message comes back as its header
-fields and ``tick`` only: its readings are validated, not built, since the station never looks at
-them.
+fields, ``tick`` and ``fp`` (if it has one) only: its readings are validated, not built, since the
+station never looks at them.
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 
@@ -40,6 +41,7 @@ from soundseek.jit import kernel
 log = logging.getLogger("soundseek")
 
 _HEADER = frozenset(("v", "kind", "sender", "seq", "t"))
+_ROLES = frozenset(("explorer", "leader", "follower"))     # wire.ROLES
 _INT_MAX = 2 ** 62
 _MAP_SEQ_MAX = 2 ** 40
 _C = 1e6            # wire.MAX_COORD
@@ -103,9 +105,19 @@ def _str(v, maxlen):
     raise _Slow
 
 
+_NUMBERS = frozenset((int, float))
+_LISTS = frozenset((list,))
+
+
 def _rows(v, ncols, lo, hi, maxlen):
     """Same result as ``wire._array(v, (ncols,), lo, hi, maxlen)`` (ncols 0: 1-D) or _Slow."""
     if type(v) is not list or not v or len(v) > maxlen:
+        raise _Slow
+    if ncols:       # numbers only (numpy would take booleans and numeric strings as floats)
+        if not _LISTS.issuperset(map(type, v)) or not _NUMBERS.issuperset(
+                map(type, itertools.chain.from_iterable(v))):
+            raise _Slow
+    elif not _NUMBERS.issuperset(map(type, v)):
         raise _Slow
     arr = np.array(v, dtype=np.float64)
     if ncols:
@@ -145,7 +157,9 @@ def _unpack(payload):
         raise _Slow
     doc = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_array_len=100000,
                           max_map_len=64, max_str_len=65536, max_bin_len=65536)
-    if type(doc) is not dict or doc.get("v") != 1:
+    if type(doc) is not dict or type(doc.get("v")) is not int or doc["v"] != 1:
+        raise _Slow
+    if wire.map_size(payload) != len(doc):        # a field repeated
         raise _Slow
     doc["seq"] = _int(doc.get("seq"), 0, _INT_MAX)
     doc["t"] = _num(doc.get("t"), 0.0, 1e9)
@@ -207,7 +221,8 @@ def _status(doc):
     doc["K"] = _num(doc["K"], 0.0, math.inf)
     doc["mu_theta"] = _num(doc["mu_theta"], -4.0, 4.0)
     doc["switches"] = _int(doc["switches"])
-    _str(doc["role"], 4096)
+    if type(doc["role"]) is not str or doc["role"] not in _ROLES:
+        raise _Slow
     doc["detections"] = _int(doc["detections"])
     doc["p"] = _vec2(doc["p"])
     if "map" in doc:
@@ -230,9 +245,12 @@ _AGENT_KINDS = {"cmd": _cmd, "status": _status, "reading": _reading}
 def _scan(kind: str, agent, payload):
     """The decoded message if a compiled scanner vouches for ``payload``, else None."""
     if kind == "sense":
-        ok, seq, tick, t = msgscan.scan_sense(payload)
+        ok, seq, tick, t, fps, fpe = msgscan.scan_sense(payload)
         if ok:
-            return {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
+            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
+            if fps >= 0:
+                doc["fp"] = payload[fps:fpe].decode("ascii")
+            return doc
         return None
     ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = msgscan.scan_cmd(payload, agent)
     if ok:
@@ -252,7 +270,7 @@ def decode_on_key(run: str, key: str, payload, full: bool = True) -> dict:
     """:func:`soundseek.wire.decode_on_key`, faster for sense, cmd, status and reading.
 
     With ``full=False`` a valid sense message may come back as its header fields (``v``,
-    ``kind``, ``sender``, ``seq``, ``t``) and ``tick`` only — validated all the same.
+    ``kind``, ``sender``, ``seq``, ``t``), ``tick`` and ``fp`` only — validated all the same.
     """
     info = wire.kind_of_key(run, key)
     if info is not None and info[0] in _enabled:
@@ -261,10 +279,9 @@ def decode_on_key(run: str, key: str, payload, full: bool = True) -> dict:
             if _scan_ok and type(payload) is bytes:
                 if kind == "sense":
                     if not full:
-                        ok, seq, tick, t = msgscan.scan_sense(payload)
-                        if ok:
-                            return {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
-                                    "t": t, "tick": tick}
+                        doc = _scan(kind, agent, payload)
+                        if doc is not None:
+                            return doc
                 elif kind == "cmd":
                     doc = _scan(kind, agent, payload)
                     if doc is not None:
@@ -315,7 +332,10 @@ def probes() -> list:
                   [[1e6, -1e6]], [[nxt(1e6, 2e6), 0.0]],
                   [1.0, 2.0], [[0, 1]], [[0, 2 ** 40]], [[1024, 0]], [True], [[True, 1]],
                   [[0.0] * 5] * 2, [1024], list(range(1025)), [0.0, 0.0], [1e6, -1e6],
-                  [nxt(1e6, 2e6), 0.0], [[math.nan] * 6], [[math.inf, 0.0]]]
+                  [nxt(1e6, 2e6), 0.0], [[math.nan] * 6], [[math.inf, 0.0]],
+                  [["1.0"] * 6], [[1.0] * 5 + [True]], ["1.0", 2.0], [1.0, False],
+                  [[0.0, "0"]], [b"abcdef"], [[b"1", 0.0]], "follower", "leader", "Explorer",
+                  [[0.0] * 6, 1.0], [[1.0, 2.0], [3.0]], 2 ** 63, -2 ** 63]
     out = []
     senders = {"sense": "world", "cmd": 2, "status": 2, "reading": 2}
     keys = {"sense": wire.key_sense(run, 2), "cmd": wire.key_cmd(run, 2),

@@ -255,41 +255,48 @@ def _header(b, i, n, fid):
 
 @kernel
 def scan_sense(b):
-    """(1, seq, tick, t) if ``b`` is a plain, valid sense message, else (0, 0, 0, 0.0)."""
+    """``(1, seq, tick, t, fp start, fp end)`` if ``b`` is a plain, valid sense message (the
+    fingerprint ``fp`` is ``b[start:end]`` as ASCII, start −1 when there is none), else
+    ``(0, 0, 0, 0.0, -1, -1)``."""
+    bad = (0, 0, 0, 0.0, -1, -1)
     n = len(b)
     if n < 1 or n > (1 << 20):
-        return 0, 0, 0, 0.0
+        return bad
     c = b[0]
     if not (0x80 <= c <= 0x8f):
-        return 0, 0, 0, 0.0
+        return bad
     fields = c - 0x80
     i = 1
     seen = 0
     seq = 0
     tick = 0
     t = 0.0
+    fps = -1
+    fpe = -1
     for _k in range(fields):
         fid, i = _key(b, i, n, KEYS, KLEN)
         if fid < 0:
-            return 0, 0, 0, 0.0
+            return bad
         bit = 1 << fid
         if (seen & bit) or not (_SENSE_ALLOWED & bit):
-            return 0, 0, 0, 0.0
+            return bad
         seen |= bit
         if fid == F_KIND:
             ok, i = _str_is(b, i, n, SENSE)
             if not ok:
-                return 0, 0, 0, 0.0
+                return bad
         elif fid == F_SENDER:
             ok, i = _str_is(b, i, n, WORLD)
             if not ok:
-                return 0, 0, 0, 0.0
+                return bad
         elif fid == F_P or fid == F_VEL:
             ok, _x, _y, i = _vec2(b, i, n)
             if not ok:
-                return 0, 0, 0, 0.0
+                return bad
         elif fid == F_FP:
+            fps = i + 1 if (i < n and 0xa0 <= b[i] <= 0xbf) else i + 2
             i = _ascii(b, i, n, 64)
+            fpe = i
         elif fid == F_MICS:
             i = _rows(b, i, n, 6, 0.0, _INTENS, _MAX_READINGS)
         elif fid == F_TRACK:
@@ -299,25 +306,25 @@ def scan_sense(b):
         elif fid == F_LIVE:
             m, i = _arr(b, i, n)
             if m < 0 or m > _MAX_AGENTS:
-                return 0, 0, 0, 0.0
+                return bad
             for _j in range(m):
                 ok, v, i = _uint(b, i, n)
                 if not ok or v >= _MAX_AGENTS:
-                    return 0, 0, 0, 0.0
+                    return bad
         elif fid == F_MAPSEQ:
             m, i = _arr(b, i, n)
             if m < 0 or m > _MAX_AGENTS:
-                return 0, 0, 0, 0.0
+                return bad
             for _j in range(m):
                 two, i = _arr(b, i, n)
                 if two != 2:
-                    return 0, 0, 0, 0.0
+                    return bad
                 ok, v, i = _uint(b, i, n)
                 if not ok or v >= _MAX_AGENTS:
-                    return 0, 0, 0, 0.0
+                    return bad
                 ok, v, i = _uint(b, i, n)
                 if not ok or v >= _MAP_SEQ:
-                    return 0, 0, 0, 0.0
+                    return bad
         else:
             i, iv, fv = _header(b, i, n, fid)
             if fid == F_SEQ:
@@ -327,10 +334,10 @@ def scan_sense(b):
             elif fid == F_T:
                 t = fv
         if i < 0:
-            return 0, 0, 0, 0.0
+            return bad
     if (seen & _SENSE_REQUIRED) != _SENSE_REQUIRED or i != n:
-        return 0, 0, 0, 0.0
-    return 1, seq, tick, t
+        return bad
+    return 1, seq, tick, t, fps, fpe
 
 
 @kernel

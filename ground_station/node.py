@@ -19,6 +19,7 @@ from ground_station import fastwire
 from soundseek import wire
 from soundseek.metrics import digest, located_targets
 from soundseek.params import SINGLE, Scenario
+from soundseek.shell import MAX_KEYS, OTHER_KEYS, Guard
 
 VERSION = "0.1.0"
 
@@ -100,6 +101,8 @@ class GroundStation:
         self.rejections: list = []
         self.started = time.monotonic()
         self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by relative key)
+        self.guard = Guard(scenario, run, "gs")    # the stateful checks every delivery passes
+        self._early: list = []         # finals that came before the world's end: (key, payload)
         if recorder is not None and hasattr(recorder, "attach"):
             recorder.attach(self)
 
@@ -114,11 +117,21 @@ class GroundStation:
         """Validate, count and record one sample (never raises for bad input)."""
         counts = self._by_key.get(key)
         if counts is None:
-            counts = self.counts.setdefault(_count_key(self.run, key), KeyCounts())
+            name = _count_key(self.run, key)
+            if name not in self.counts and len(self.counts) >= MAX_KEYS:
+                name = OTHER_KEYS            # an outsider's made-up keys: counted together
+            counts = self.counts.setdefault(name, KeyCounts())
             if len(self._by_key) < 65536:
                 self._by_key[key] = counts
         try:
             msg = fastwire.decode_on_key(self.run, key, payload, full=False)
+            if (msg["kind"] == "final" and self.guard.end_tau is None
+                    and len(self._early) < 4 * self.s.n_agents):
+                # an agent's final state can overtake the world's end (other publisher, other
+                # route): kept, and judged when the end has come
+                self._early.append((key, payload))
+                return
+            self.guard.admit(key, msg)
         except Exception as exc:   # WireError; anything else the decoder trips over is bad input too
             reason = str(exc) if isinstance(exc, wire.WireError) else \
                 f"undecodable: {type(exc).__name__}: {exc}"
@@ -145,6 +158,10 @@ class GroundStation:
         kind = msg["kind"]
         if kind in _STATE_KINDS:
             self.handle(kind, sender, msg)
+        if kind == "world_end" and self._early:
+            early, self._early = self._early, []
+            for k, p in early:
+                self.handle_raw(k, p)
 
     def tick(self) -> None:
         """Idle hook for the node's loop (call it now and then, e.g. after every recv): lets the

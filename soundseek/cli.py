@@ -17,14 +17,19 @@ def _load_scenario_file(path: str) -> dict:
     text = p.read_text()
     try:
         if p.suffix == ".json":
-            return json.loads(text)
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib
-        return tomllib.loads(text)
+            doc = json.loads(text)
+        else:
+            try:
+                import tomllib
+            except ModuleNotFoundError:  # Python 3.10
+                import tomli as tomllib
+            doc = tomllib.loads(text)
     except Exception as exc:
         raise SystemExit(f"soundseek: cannot parse {path}: {exc}")
+    if not isinstance(doc, dict):
+        raise SystemExit(f"soundseek: {path}: a scenario file holds a table of settings, not "
+                         f"{type(doc).__name__}")
+    return doc
 
 
 def build_scenario(args) -> params.Scenario:

@@ -174,10 +174,12 @@ def join_run(bus, node, run: str, log=None) -> None:
 
 def _fetch(bus, keyexpr: str, kind: str, node, log) -> list:
     """Valid replies of kind ``kind`` to a query; bad ones are logged and skipped."""
+    from soundseek.shell import Guard
+    guard = Guard(node.s, node.run, "agent", ident=node.id)   # (its scenario checks only)
     out = []
-    for _key, payload in bus.query(keyexpr, timeout=1.0):
+    for key, payload in bus.query(keyexpr, timeout=1.0):
         try:
-            out.append(wire.decode(payload, kind))
+            out.append(guard.check_reply(key, wire.decode_reply(node.run, key, payload, kind)))
         except wire.WireError as exc:
             if log is not None:
                 log.warning("agent %d: bad %s reply: %s", node.id, kind, exc)

@@ -97,12 +97,18 @@ def _agents(where, name, v, n_agents) -> tuple:
 
 def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> FaultPlan:
     """Validate a parsed faults document; raises :class:`FaultsError` with the reason."""
+    if not isinstance(doc, dict):
+        raise FaultsError("a faults document must be a table")
     unknown = set(doc) - {"seed", "link", "partition", "kill"}
     if unknown:
         raise FaultsError(f"unknown keys in the faults file: {sorted(unknown)}")
     seed = doc.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise FaultsError(f"seed must be a non-negative integer, got {seed!r}")
+    for section in ("link", "partition", "kill"):
+        if section in doc and not isinstance(doc[section], list):
+            raise FaultsError(f"{section} must be a list of tables ([[{section}]] in TOML), "
+                              f"not {type(doc[section]).__name__}")
     links = []
     for i, d in enumerate(doc.get("link", [])):
         where = f"[[link]] #{i + 1}"

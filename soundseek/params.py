@@ -129,6 +129,16 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict) -> "Scenario":
+        """A scenario from a parsed document; any problem with it is a ValueError."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a scenario must be a table, not {type(data).__name__}")
+        try:
+            return cls._from_dict(data)
+        except TypeError as exc:    # a wrongly typed value deep inside a section
+            raise ValueError(f"bad scenario value: {exc}") from None
+
+    @classmethod
+    def _from_dict(cls, data: dict) -> "Scenario":
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(known)
         if unknown:
@@ -177,7 +187,7 @@ def validate(s: Scenario) -> None:
     """Raise ValueError with a clear message for a scenario no run can use."""
     if s.kind not in (SINGLE, MULTI):
         raise ValueError(f"scenario kind must be 'single' or 'multi', got {s.kind!r}")
-    if not isinstance(s.seed, int) or s.seed < 0:
+    if isinstance(s.seed, bool) or not isinstance(s.seed, int) or s.seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {s.seed!r}")
     p, e = s.physics, s.estimation
     for name in ("ts", "w0", "mic_radius"):
@@ -199,7 +209,8 @@ def validate(s: Scenario) -> None:
     if (isinstance(m.n_agents, bool) or not isinstance(m.n_agents, int)
             or not 1 <= m.n_agents <= 1024):
         raise ValueError("multi.n_agents must be an integer in 1..1024")
-    if not isinstance(m.n_targets, int) or not 0 <= m.n_targets <= 1000:
+    if (isinstance(m.n_targets, bool) or not isinstance(m.n_targets, int)
+            or not 0 <= m.n_targets <= 1000):
         raise ValueError("multi.n_targets must be an integer in 0..1000")
     for name in ("beta", "kr", "kr_prime", "r0", "mu_s_thresh", "gamma", "r_tt", "duration",
                  "start_half_side", "target_half_side"):

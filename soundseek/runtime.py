@@ -114,7 +114,7 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
         if d is not None:
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej))
-                info = wire.kind_of_key(run, d.key)
+                info = wire.kind_of_key(run, d.key) if rej.last_ok else None  # (valid ones only)
                 if (info and info[0] == "cmd" and info[1] not in node.live
                         and info[1] not in node.joining and info[1] not in node.killed
                         and info[1] not in node.awaiting
@@ -133,6 +133,7 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
             for a in late:
                 log.warning("agent %d missed the deadline of tick %d: braking it", a, node.tick)
                 _publish(bus, node.set_silent(a))
+            _admit_joiners(bus, node)
             tick_started = time.monotonic()
     if node.done:
         linger_until_gs_gone(bus, members, stop)
@@ -180,6 +181,22 @@ def _membership(bus, node, members, d) -> None:
         else:
             log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
             _publish(bus, node.set_silent(agent))
+            _admit_joiners(bus, node)
+
+
+def _admit_joiners(bus, node) -> None:
+    """No live agent is left to wait for, but some are waiting to join (lockstep): let them in.
+
+    Joiners are admitted at the next period, which never comes with nobody live. It happens
+    after a router restart, when every agent left and came back: the first to come back is
+    admitted at once (``set_live`` brakes everybody for one period), the others wait for its
+    command; were it lost (or late) before answering, the world would wait forever. As then,
+    the world brakes everybody for one period and admits the joiners. Clean runs never get
+    here (every agent stays live).
+    """
+    if (not node.live and node.joining and not node.done and not node.realtime
+            and not node.awaiting):
+        _publish(bus, node.set_live(min(node.joining)))
 
 
 def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout: float = 30.0,

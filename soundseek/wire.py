@@ -3,12 +3,26 @@
 Keys live under one prefix per run, ``soundseek/<run>/...``. A message is a msgpack map with the
 protocol version ``v``, the message ``kind``, the ``sender`` (``"world"``, ``"gs"`` or an agent
 id), a per-sender sequence number ``seq`` and the sim time ``t`` [s]. :func:`decode` validates
-everything (types, shapes, finite numbers, ranges) before a node sees it and raises
-:class:`WireError` with the reason otherwise.
+everything a message can be checked for on its own, before a node sees it, and raises
+:class:`WireError` with the reason otherwise:
+
+* the payload: bytes, at most :data:`MAX_PAYLOAD` of them (checked before unpacking), one msgpack
+  map and nothing after it, each field once (a repeated field is refused, not "last one wins");
+* the header: ``v`` the integer :data:`VERSION`, a known ``kind``, a valid ``sender``, ``seq`` and
+  ``t`` of the right type and range;
+* the fields: exactly the kind's fields (required ones present, no unknown ones), each of its
+  type (a number is an int or a float, never a bool or a numeric string), finite, within its
+  bounds; arrays rectangular, of the right row length and at most their length cap.
+
+:func:`decode_on_key` also checks that a message belongs on its key (kind, and the sender an
+agent key or a world key names); :func:`decode_reply` does the same for query replies. What needs
+the scenario or the receiver's state (agent ids against the team size, the sim time against the
+receiver's clock, replays) is checked by :class:`soundseek.shell.Guard`.
 """
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from typing import Any, Callable, Optional
 
@@ -22,6 +36,8 @@ MAX_AGENTS = 1024
 MAX_READINGS = 1000            #: readings per control period (period ≤ 1 s at 1 ms)
 MAX_COORD = 1e6                #: |position| bound [m]
 MAX_AREAS = 4096
+ROLES = ("explorer", "leader", "follower")            #: an agent's role in a status message
+END_REASONS = ("duration", "time limit", "converged")  #: why the world ended the run
 
 
 class WireError(ValueError):
@@ -168,18 +184,31 @@ def _list(v, item: Callable, maxlen: int, exact: Optional[int] = None) -> list:
     return [item(x) for x in v]
 
 
+_NUMBER_TYPES = frozenset((int, float))
+_ROW_TYPES = frozenset((list, tuple))
+
+
 def _array(v, tail: tuple, lo: float, hi: float, maxlen: int) -> "np.ndarray":
     """A (n, *tail) float array from nested lists, every entry finite and within [lo, hi]."""
     if not isinstance(v, (list, tuple)):
         raise WireError(f"expected a list, got {type(v).__name__}")
     if len(v) > maxlen:
         raise WireError(f"list too long ({len(v)} > {maxlen})")
-    try:
-        arr = np.array(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise WireError("expected a rectangular array of numbers") from None
     if len(v) == 0:
         return np.zeros((0,) + tail)
+    # numbers only: numpy would also take bools, numeric strings and bytes as floats
+    if tail:
+        if not _ROW_TYPES.issuperset(map(type, v)):
+            raise WireError("expected a rectangular array of numbers")
+        items = itertools.chain.from_iterable(v)
+    else:
+        items = v
+    if not _NUMBER_TYPES.issuperset(map(type, items)):
+        raise WireError("expected numbers (not booleans, strings or other values)")
+    try:
+        arr = np.array(v, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise WireError("expected a rectangular array of numbers") from None
     if arr.shape[1:] != tail:
         raise WireError(f"expected rows of shape {tail}, got {arr.shape[1:]}")
     if not np.all(np.isfinite(arr)):
@@ -244,7 +273,7 @@ SCHEMAS: dict = {
                 "track": _rows((2,), maxlen=MAX_READINGS)},
     "status": {"tick": _int, "mode": _MODE, "mu_s": lambda v: _num(v, -1e9, 1e9),
                "P": _num_or_inf, "K": lambda v: _num(v, 0.0), "mu_theta":
-               lambda v: _num(v, -4.0, 4.0), "switches": _int, "role": _str,
+               lambda v: _num(v, -4.0, 4.0), "switches": _int, "role": lambda v: _role(v),
                "detections": _int, "p": _vec2, "map": lambda v: _str(v, 64)},
     "map": {"tick": _int, "map_seq": lambda v: _int(v, 0, 2 ** 40), "full": _bool,
             "areas": _rows((5,), maxlen=MAX_AREAS),
@@ -254,12 +283,12 @@ SCHEMAS: dict = {
                     "sources": _rows((2,), maxlen=10000),
                     "silent": _agents},
     "world_end": {"tick": _int, "bodies": _rows((4,)),
-                  "metrics": lambda v: _dict(v), "reason": _str,
+                  "metrics": lambda v: _dict(v), "reason": lambda v: _reason(v),
                   "sources": _rows((2,), maxlen=10000)},
     "final": {"tick": _int, "state": lambda v: _list(v, _real, 10000),
               "areas": _rows((5,), maxlen=MAX_AREAS),
               "growths": _rows((6,), maxlen=MAX_AREAS),
-              "faults": lambda v: _dict(v)},
+              "faults": lambda v: _counts(v)},
     "log": {"level": lambda v: _int(v, 0, 5), "text": _str},
     "fstate": {"tick": lambda v: _int(v, -1),
                "f": lambda v: _list(v, _real, 64), "consumed": _int},
@@ -276,15 +305,42 @@ def _real(v) -> float:
 
 
 def _dict(v) -> dict:
+    """A small map of named scalars (the world's metrics): None, booleans and finite numbers."""
     if not isinstance(v, dict) or len(v) > 64:
         raise WireError("expected a small map")
     for k, x in v.items():
-        if not isinstance(k, str):
-            raise WireError("map keys must be strings")
-        if x is not None and not isinstance(x, (bool, int, float, str, list)):
+        if not isinstance(k, str) or len(k) > 64:
+            raise WireError("map keys must be short strings")
+        if x is not None and not isinstance(x, (bool, int, float)):
             raise WireError(f"bad value type for {k}")
         if isinstance(x, float) and not math.isfinite(x):
             raise WireError(f"non-finite value for {k}")
+        if isinstance(x, int) and not isinstance(x, bool) and not -2 ** 62 <= x <= 2 ** 62:
+            raise WireError(f"integer out of range for {k}")
+    return v
+
+
+def _counts(v) -> dict:
+    """{name: count} (an agent's lost messages per link class)."""
+    if not isinstance(v, dict) or len(v) > 64:
+        raise WireError("expected a small map")
+    for k, x in v.items():
+        if not isinstance(k, str) or len(k) > 64:
+            raise WireError("map keys must be short strings")
+        _int(x, 0, 2 ** 62)
+    return v
+
+
+def _role(v) -> str:
+    if type(v) is not str or v not in ROLES:
+        raise WireError(f"unknown role {v!r}" if type(v) is str and len(v) <= 64
+                        else "expected a role name")
+    return v
+
+
+def _reason(v) -> str:
+    if type(v) is not str or v not in END_REASONS:
+        raise WireError("unknown end reason")
     return v
 
 
@@ -303,16 +359,21 @@ def decode(payload: bytes, expect_kind: Optional[str] = None,
         raise WireError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise WireError(f"payload too large ({len(payload)} bytes)")
+    payload = bytes(payload)
     try:
-        doc = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True,
+        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True,
                               max_array_len=100000, max_map_len=64, max_str_len=65536,
                               max_bin_len=65536)
     except Exception as exc:  # msgpack raises several types
         raise WireError(f"undecodable: {type(exc).__name__}") from None
     if not isinstance(doc, dict):
         raise WireError("message is not a map")
-    if doc.get("v") != VERSION:
-        raise WireError(f"unsupported version {doc.get('v')!r}")
+    if map_size(payload) != len(doc):
+        raise WireError("a field is repeated")
+    v = doc.get("v")
+    if type(v) is not int or v != VERSION:
+        raise WireError(f"unsupported version {v!r}" if not isinstance(v, (str, bytes, list, dict))
+                        else "unsupported version")
     kind = doc.get("kind")
     if not isinstance(kind, str) or kind not in SCHEMAS:
         raise WireError(f"unknown kind {kind!r}")
@@ -354,5 +415,43 @@ def decode_on_key(run: str, key: str, payload: bytes) -> dict:
     if kind in ("world_state", "world_end"):
         return decode(payload, kind, "world")
     if kind == "log":
-        return decode(payload, "log")
+        return decode(payload, "log", "world")      # only the world writes the run's log
     return decode(payload, kind, agent)
+
+
+def map_size(payload: bytes) -> int:
+    """The entry count in the header of the msgpack map at the start of ``payload`` (-1 if the
+    payload does not start with a map header)."""
+    if not payload:
+        return -1
+    c = payload[0]
+    if 0x80 <= c <= 0x8F:
+        return c - 0x80
+    if c == 0xDE and len(payload) >= 3:
+        return int.from_bytes(payload[1:3], "big")
+    if c == 0xDF and len(payload) >= 5:
+        return int.from_bytes(payload[1:5], "big")
+    return -1
+
+
+#: query reply keys: kind -> key function (a reply must come from the agent its key names)
+_REPLY_KEYS = {"map": key_map_query, "fstate": key_formation_state}
+
+
+def decode_reply(run: str, key: str, payload: bytes, kind: str) -> dict:
+    """Decode a query reply of ``kind`` ("map" or "fstate") that came on ``key``.
+
+    A reply is not a publication: it is numbered 0 and leaves the key's sequence alone; it must
+    come from the agent whose queryable key it answers on (``.../map/replica/<id>``,
+    ``.../formation/state/<id>``).
+    """
+    if kind not in _REPLY_KEYS:
+        raise WireError(f"no query replies of kind {kind!r}")
+    p = _REPLY_KEYS[kind](run, 0)[:-1]
+    if not isinstance(key, str) or not key.startswith(p):
+        raise WireError(f"not a {kind} reply key of run {run!r}: {key}")
+    agent = _agent_id(key[len(p):])
+    msg = decode(payload, kind, agent)
+    if msg["seq"] != 0:
+        raise WireError("a query reply is numbered 0")
+    return msg

@@ -32,11 +32,18 @@ Public API::
         res = hosts[1].run([...], timeout=5)  # CompletedProcess (text)
         netem(hosts[0], loss_pct=100)         # tc netem on eth0 in the host ns
         netem(hosts[0])                       # all zero: back to the default qdisc
+        packet_loss(hosts[1], 15)             # random drop of 15 % of the packets on h1's
+        packet_loss(hosts[1])                 #   link, both ways (nft/iptables); 0: off
+        packets_dropped(hosts[1]), tcp_counters(hosts[1])
+        tcp_rto_min(hosts[1], 10)             # TCP's minimum RTO on the LAN route (None: 200 ms)
+        link_delay(hosts[1], 20, 5)           # 20 ± 5 ms each way without netem (NFQUEUE); 0: off
     wait_for_output(proc, "READY", timeout=5)
     list_namespaces(), remove_stale_namespaces()
 
 Needs root and iproute2 (``ip``, ``tc``); :func:`netem` also needs the
-``sch_netem`` qdisc in the kernel.  The ``*_unavailable_reason`` functions
+``sch_netem`` qdisc in the kernel, :func:`packet_loss` nftables (``nft``, with
+``numgen``) or iptables (``-m statistic``), :func:`link_delay` iptables and the
+kernel's NFQUEUE (``nfnetlink_queue``, ``xt_NFQUEUE``).  The ``*_unavailable_reason`` functions
 detect what is missing so tests can skip with a clear reason.
 """
 
@@ -45,12 +52,16 @@ from __future__ import annotations
 import contextlib
 import functools
 import ipaddress
+import json
 import os
 import re
 import secrets
+import select
 import selectors
 import shutil
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import time
@@ -61,12 +72,20 @@ __all__ = [
     "DEFAULT_SUBNET",
     "HOST_IFNAME",
     "Host",
+    "link_delay",
+    "link_delay_unavailable_reason",
     "VirtualLan",
     "list_namespaces",
     "netem",
     "netem_unavailable_reason",
     "netns_unavailable_reason",
+    "packet_loss",
+    "packet_loss_method",
+    "packet_loss_unavailable_reason",
+    "packets_dropped",
     "remove_stale_namespaces",
+    "tcp_counters",
+    "tcp_rto_min",
     "virtual_lan",
     "wait_for_output",
 ]
@@ -341,6 +360,8 @@ class VirtualLan:
     hosts: list[Host] = field(default_factory=list)
     namespaces: list[str] = field(default_factory=list)   # created, in order
     procs: list[subprocess.Popen] = field(default_factory=list)
+    losses: dict = field(default_factory=dict)   # port -> (egress %, ingress %)
+    delayers: dict = field(default_factory=dict)  # host index -> its NFQUEUE delay process
 
     def kill_processes(self, grace: float = 2.0) -> None:
         """SIGTERM every started process group, then SIGKILL what is left."""
@@ -491,6 +512,439 @@ def netem(host: Host, *, loss_pct: float = 0, delay_ms: float = 0, jitter_ms: fl
     _cmd(args)
 
 
+
+# --------------------------------------------------------------------------
+# packet loss without netem: a random-drop firewall rule on the "wire"
+#
+# Where the kernel has no sch_netem, random loss can still be put on real packets with a
+# firewall rule that drops each packet with probability p:
+#
+# * "nft" (preferred): an nftables table of the *bridge* family in the switch namespace, with
+#   ``iifname "p<i>" numgen random mod 10000 < P drop`` (frames host i sends) and
+#   ``oifname "p<i>" ...`` (frames sent to host i).  The hosts' own stacks are untouched: the
+#   packets are lost between them, as on a lossy cable or radio link.
+# * "iptables" (fallback, no ``nft`` binary): ``-m statistic --mode random --probability p -j
+#   DROP`` in each receiving host's INPUT chain (ingress of host i: its own INPUT; egress of
+#   host i: every other host's INPUT, ``-s <addr of i>``), in a chain ``SSK_LOSS``.
+#
+# Both need root and the netfilter parts of the kernel (nf_tables with numgen, or xt_statistic)
+# and the userspace tool (``apt-get install -y nftables`` or ``iptables``).
+
+LOSS_TABLE = "ssk_loss"          #: nft table (bridge family) in the switch namespace
+LOSS_CHAIN = "SSK_LOSS"          #: iptables chain in the host namespaces (fallback)
+_LOSS_SCALE = 10000              #: nft numgen resolution: 0.01 %
+
+
+def _tool_bin(name: str) -> str | None:
+    return shutil.which(name) or next(
+        (p for p in (f"/usr/sbin/{name}", f"/sbin/{name}", f"/usr/bin/{name}") if os.access(p, os.X_OK)),
+        None,
+    )
+
+
+def _nft_script(losses: dict) -> str:
+    """The bridge-family nft table for ``{port: (egress_pct, ingress_pct)}``."""
+    lines = [f"table bridge {LOSS_TABLE} {{", "  chain lossy {",
+             "    type filter hook forward priority 0; policy accept;"]
+    for port, (egress, ingress) in sorted(losses.items()):
+        for match, pct, what in (("iifname", egress, "egress"), ("oifname", ingress, "ingress")):
+            if pct > 0:
+                lines.append(f'    {match} "{port}" numgen random mod {_LOSS_SCALE} < '
+                             f'{int(round(pct * _LOSS_SCALE / 100))} counter drop '
+                             f'comment "{port} {what}"')
+    lines += ["  }", "}"]
+    return "\n".join(lines) + "\n"
+
+
+def _nft_apply(ns: str, losses: dict) -> None:
+    nft = _tool_bin("nft")
+    if nft is None:
+        raise NetnsError("nft not installed (apt-get install -y nftables)")
+    ip = _ip_bin()
+    # one transaction: (re)create the table, delete it, write it afresh
+    script = (f"table bridge {LOSS_TABLE}\ndelete table bridge {LOSS_TABLE}\n"
+              + (_nft_script(losses) if losses else ""))
+    res = subprocess.run([ip, "netns", "exec", ns, nft, "-f", "-"], input=script,
+                         capture_output=True, text=True, timeout=_CMD_TIMEOUT)
+    if res.returncode != 0:
+        raise NetnsError(f"nft in {ns} failed (rc={res.returncode}): {res.stderr.strip()}")
+
+
+def _iptables(ns: str, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    ipt = _tool_bin("iptables")
+    if ipt is None:
+        raise NetnsError("iptables not installed (apt-get install -y iptables)")
+    return _cmd([_ip_bin(), "netns", "exec", ns, ipt, "-w", "5", *args], check=check)
+
+
+def _iptables_apply(lan: "VirtualLan") -> None:
+    for h in lan.hosts:
+        if _iptables(h.name, "-n", "-L", LOSS_CHAIN, check=False).returncode != 0:
+            _iptables(h.name, "-N", LOSS_CHAIN)
+            _iptables(h.name, "-I", "INPUT", "1", "-j", LOSS_CHAIN)
+        _iptables(h.name, "-F", LOSS_CHAIN)
+        for other in lan.hosts:
+            egress, ingress = lan.losses.get(f"p{other.index}", (0.0, 0.0))
+            if other is h and ingress > 0:
+                _iptables(h.name, "-A", LOSS_CHAIN, "-i", h.ifname, "-m", "statistic", "--mode",
+                          "random", "--probability", f"{ingress / 100:.4f}", "-j", "DROP")
+            if other is not h and egress > 0:
+                _iptables(h.name, "-A", LOSS_CHAIN, "-i", h.ifname, "-s", other.addr, "-m",
+                          "statistic", "--mode", "random", "--probability", f"{egress / 100:.4f}",
+                          "-j", "DROP")
+
+
+def packet_loss_method() -> str | None:
+    """``"nft"`` or ``"iptables"``: how :func:`packet_loss` drops packets here (None: it cannot)."""
+    return _probe_packet_loss()[0]
+
+
+def packet_loss_unavailable_reason() -> str | None:
+    """``None`` if :func:`packet_loss` works here, else why not (both methods tried)."""
+    return _probe_packet_loss()[1]
+
+
+@functools.lru_cache(maxsize=None)
+def _probe_packet_loss() -> tuple:
+    """(method, None) for the first method that works in a throwaway namespace, else
+    (None, reason)."""
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        return None, reason
+    errors = []
+    probe = f"{NAME_ROOT}probe-{os.getpid()}-{secrets.token_hex(3)}"
+    try:
+        _ip("netns", "add", probe)
+        _ip("-n", probe, "link", "set", "lo", "up")
+        _ip("-n", probe, "link", "add", "br0", "type", "bridge")
+        if _tool_bin("nft") is None:
+            errors.append("nft not installed (apt-get install -y nftables)")
+        else:
+            try:
+                _nft_apply(probe, {"p0": (10.0, 10.0)})
+                _nft_apply(probe, {})
+                return "nft", None
+            except NetnsError as exc:
+                errors.append(f"nft bridge numgen drop: {exc}")
+        if _tool_bin("iptables") is None:
+            errors.append("iptables not installed (apt-get install -y iptables)")
+        else:
+            res = _iptables(probe, "-A", "INPUT", "-i", "lo", "-m", "statistic", "--mode",
+                            "random", "--probability", "0.1", "-j", "DROP", check=False)
+            if res.returncode == 0:
+                return "iptables", None
+            errors.append(f"iptables -m statistic: {res.stderr.strip() or res.stdout.strip()}")
+    except (OSError, subprocess.SubprocessError, NetnsError) as exc:
+        errors.append(str(exc))
+    finally:
+        with contextlib.suppress(Exception):
+            _ip("netns", "delete", probe, check=False)
+    return None, "no random packet drop here: " + "; ".join(errors)
+
+
+def packet_loss(host: Host, loss_pct: float = 0, *, ingress_pct: float | None = None) -> None:
+    """Drop ``loss_pct`` % of the packets on ``host``'s link, at random, independently.
+
+    ``loss_pct`` applies to what the host sends (egress) and, unless ``ingress_pct`` is given,
+    also to what it receives.  Zero on both removes the host's rules.  Every call replaces the
+    host's previous setting; other hosts keep theirs.  Raises :class:`NetnsError` when no
+    method works (see :func:`packet_loss_unavailable_reason`).
+    """
+    ingress = loss_pct if ingress_pct is None else ingress_pct
+    for v in (loss_pct, ingress):
+        if not 0 <= v <= 100:
+            raise ValueError("loss percentages must be in [0, 100]")
+    lan = host._lan
+    if lan is None:
+        raise ValueError("packet_loss needs a host of a virtual_lan")
+    reason = packet_loss_unavailable_reason()
+    if reason is not None:
+        raise NetnsError(reason)
+    port = f"p{host.index}"
+    if loss_pct or ingress:
+        lan.losses[port] = (float(loss_pct), float(ingress))
+    else:
+        lan.losses.pop(port, None)
+    if packet_loss_method() == "nft":
+        _nft_apply(lan.switch_ns, lan.losses)
+    else:
+        _iptables_apply(lan)
+
+
+def packets_dropped(host: Host) -> dict:
+    """``{"egress": n, "ingress": n}``: packets :func:`packet_loss` has dropped on ``host``'s link."""
+    lan = host._lan
+    out = {"egress": 0, "ingress": 0}
+    if lan is None or not lan.losses:
+        return out
+    port = f"p{host.index}"
+    if packet_loss_method() == "nft":
+        res = _cmd([_ip_bin(), "netns", "exec", lan.switch_ns, _tool_bin("nft"), "-j", "list",
+                    "table", "bridge", LOSS_TABLE], check=False)
+        if res.returncode != 0:
+            return out
+        for item in json.loads(res.stdout).get("nftables", []):
+            rule = item.get("rule")
+            if not rule or not str(rule.get("comment", "")).startswith(port + " "):
+                continue
+            what = rule["comment"].split()[1]
+            for expr in rule.get("expr", []):
+                if "counter" in expr:
+                    out[what] += int(expr["counter"]["packets"])
+        return out
+    for h in lan.hosts:
+        res = _iptables(h.name, "-n", "-v", "-x", "-L", LOSS_CHAIN, check=False)
+        for line in res.stdout.splitlines()[2:]:
+            f = line.split()
+            if len(f) < 8 or f[2] != "DROP":
+                continue
+            src = f[7]
+            if h is host and src == "0.0.0.0/0":
+                out["ingress"] += int(f[0])
+            elif h is not host and src == host.addr:
+                out["egress"] += int(f[0])
+    return out
+
+
+def tcp_rto_min(host: Host, rto_min_ms: float | None) -> None:
+    """Set (or with None reset) TCP's minimum retransmission timeout on ``host``'s LAN route.
+
+    Linux waits at least 200 ms before it retransmits a lost segment (and a tail-loss probe
+    with a single segment in flight waits about as long), whatever the round-trip time; on a
+    LAN with a sub-millisecond RTT that makes every lost packet a stall of 200 ms or more.  ``ip route change ...
+    rto_min 10ms`` is the per-route knob for it.
+    """
+    lan = host._lan
+    net = lan.subnet if lan is not None else ipaddress.ip_network(f"{host.addr}/{host.prefixlen}",
+                                                                  strict=False)
+    args = ["-n", host.name, "route", "change", str(net), "dev", host.ifname, "proto", "kernel",
+            "scope", "link", "src", host.addr]
+    if rto_min_ms is not None:
+        if not rto_min_ms > 0:
+            raise ValueError("rto_min_ms must be positive")
+        args += ["rto_min", f"{rto_min_ms:g}ms"]
+    _ip(*args)
+
+def tcp_counters(host: Host) -> dict:
+    """The host namespace's TCP counters (``/proc/net/snmp`` Tcp and ``/proc/net/netstat``
+    TcpExt, e.g. ``OutSegs``, ``RetransSegs``, ``TCPTimeouts``, ``TCPLossProbes``)."""
+    out: dict = {}
+    for path in ("/proc/net/snmp", "/proc/net/netstat"):
+        res = host.run(["cat", path], timeout=5)
+        lines = res.stdout.splitlines()
+        for head, vals in zip(lines[::2], lines[1::2]):
+            names, values = head.split(), vals.split()
+            if names and names[0] in ("Tcp:", "TcpExt:"):
+                out.update({k: int(v) for k, v in zip(names[1:], values[1:]) if v.lstrip("-").isdigit()})
+    return out
+
+
+
+# --------------------------------------------------------------------------
+# delay without netem: NFQUEUE and a verdict-delaying process
+#
+# Where the kernel has no sch_netem (and so no qdisc that holds packets for a time), an iptables
+# rule ``-j NFQUEUE`` hands every packet of the host's eth0 to a queue in the kernel, and a small
+# process in the host's namespace (this file, run as ``python netns.py --nfqueue-delay ...``)
+# gives each one its ACCEPT verdict ``delay`` (± ``jitter``, uniform) milliseconds after it was
+# queued.  The packet itself never leaves the kernel (only its metadata is copied), so this is
+# real delay on real packets: TCP sees the longer RTT, and with jitter, reordering.  Needs the
+# kernel's nfnetlink_queue and xt_NFQUEUE, and iptables.
+
+DELAY_CHAIN = "SSK_DELAY"        #: iptables chain (filter table) in the delayed host's namespace
+_NFQ_BASE = 7100                 #: queue numbers used: _NFQ_BASE + host index
+_NETLINK_NETFILTER = 12
+_NFNL_SUBSYS_QUEUE = 3
+_NFQNL_MSG_PACKET, _NFQNL_MSG_VERDICT, _NFQNL_MSG_CONFIG = 0, 1, 2
+_NFQA_PACKET_HDR, _NFQA_VERDICT_HDR = 1, 2
+_NFQA_CFG_CMD, _NFQA_CFG_PARAMS, _NFQA_CFG_QUEUE_MAXLEN = 1, 2, 3
+_NFQNL_CFG_CMD_BIND, _NFQNL_COPY_META, _NF_ACCEPT = 1, 1, 1
+_NLMSG_ERROR, _NLM_F_REQUEST, _NLM_F_ACK = 2, 1, 4
+
+
+def _nlattr(kind: int, payload: bytes) -> bytes:
+    n = 4 + len(payload)
+    return struct.pack("=HH", n, kind) + payload + b"\0" * (-n % 4)
+
+
+def _nfq_message(msg_type: int, queue: int, attrs: Sequence[bytes], seq: int, flags: int) -> bytes:
+    body = struct.pack("=BB", socket.AF_UNSPEC, 0) + struct.pack("!H", queue) + b"".join(attrs)
+    return struct.pack("=IHHII", 16 + len(body), (_NFNL_SUBSYS_QUEUE << 8) | msg_type, flags,
+                       seq, 0) + body
+
+
+def _nl_messages(data: bytes):
+    """(type, payload after the nlmsghdr) of each netlink message in ``data``."""
+    off = 0
+    while off + 16 <= len(data):
+        length, kind = struct.unpack_from("=IH", data, off)
+        if length < 16:
+            break
+        yield kind, data[off + 16:off + length]
+        off += (length + 3) & ~3
+
+
+def _nfqueue_delay_main(queue: int, delay_ms: float, jitter_ms: float, seed: int) -> int:
+    """The verdict delayer: bind NFQUEUE ``queue``, accept each packet after its delay."""
+    import heapq
+    import random
+    rng = random.Random(seed)
+    sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, _NETLINK_NETFILTER)
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)      # SO_RCVBUFFORCE (root)
+    sock.bind((0, 0))
+    for seq, attrs in enumerate((
+            [_nlattr(_NFQA_CFG_CMD, struct.pack("=BB", _NFQNL_CFG_CMD_BIND, 0)
+                     + struct.pack("!H", socket.AF_INET))],
+            [_nlattr(_NFQA_CFG_PARAMS, struct.pack("!IB", 0, _NFQNL_COPY_META)),
+             _nlattr(_NFQA_CFG_QUEUE_MAXLEN, struct.pack("!I", 65536))]), start=1):
+        sock.send(_nfq_message(_NFQNL_MSG_CONFIG, queue, attrs, seq, _NLM_F_REQUEST | _NLM_F_ACK))
+        for kind, payload in _nl_messages(sock.recv(65536)):
+            if kind == _NLMSG_ERROR and struct.unpack_from("=i", payload)[0] != 0:
+                err = -struct.unpack_from("=i", payload)[0]
+                print(f"nfqueue {queue}: config failed: {os.strerror(err)}", file=sys.stderr,
+                      flush=True)
+                return 2
+    print("READY", flush=True)
+    held: list = []
+    n = errors = 0
+    packet_type = (_NFNL_SUBSYS_QUEUE << 8) | _NFQNL_MSG_PACKET
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    while not stop:
+        timeout = max(0.0, held[0][0] - time.monotonic()) if held else 0.5
+        ready, _, _ = select.select([sock], [], [], timeout)
+        now = time.monotonic()
+        if ready:
+            try:
+                data = sock.recv(1 << 20)
+            except OSError as exc:            # e.g. ENOBUFS: the socket overran
+                errors += 1
+                if errors <= 10:                # (nobody reads the pipe after READY)
+                    print(f"nfqueue {queue}: {exc}", file=sys.stderr, flush=True)
+                continue
+            for kind, payload in _nl_messages(data):
+                if kind != packet_type:
+                    continue
+                off = 4
+                while off + 4 <= len(payload):
+                    alen, atype = struct.unpack_from("=HH", payload, off)
+                    if alen < 4:
+                        break
+                    if atype & 0x7FFF == _NFQA_PACKET_HDR:
+                        packet_id = struct.unpack_from("!I", payload, off + 4)[0]
+                        d = delay_ms + (rng.uniform(-jitter_ms, jitter_ms) if jitter_ms else 0.0)
+                        n += 1
+                        heapq.heappush(held, (now + max(0.0, d) / 1000.0, n, packet_id))
+                        break
+                    off += (alen + 3) & ~3
+        out = []
+        while held and (held[0][0] <= now or stop):     # stopping: let the rest go at once
+            _, _, packet_id = heapq.heappop(held)
+            out.append(_nfq_message(_NFQNL_MSG_VERDICT, queue, [_nlattr(
+                _NFQA_VERDICT_HDR, struct.pack("!II", _NF_ACCEPT, packet_id))], 0, _NLM_F_REQUEST))
+        if out:
+            sock.send(b"".join(out))
+    return 0
+
+
+def link_delay_unavailable_reason() -> str | None:
+    """``None`` if :func:`link_delay` works here, else why not."""
+    return _probe_link_delay()
+
+
+@functools.lru_cache(maxsize=None)
+def _probe_link_delay() -> str | None:
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        return reason
+    if _tool_bin("iptables") is None:
+        return "iptables not installed (apt-get install -y iptables)"
+    probe = f"{NAME_ROOT}probe-{os.getpid()}-{secrets.token_hex(3)}"
+    proc = None
+    try:
+        _ip("netns", "add", probe)
+        _ip("-n", probe, "link", "set", "lo", "up")
+        proc = subprocess.Popen([_ip_bin(), "netns", "exec", probe, sys.executable,
+                                 os.path.abspath(__file__), "--nfqueue-delay", str(_NFQ_BASE),
+                                 "30", "0", "0"], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                start_new_session=True)
+        try:
+            wait_for_output(proc, "READY", timeout=10.0)
+        except (TimeoutError, EOFError) as exc:
+            err = proc.stderr.read().decode(errors="replace").strip() if proc.poll() is not None else ""
+            return f"cannot bind an NFQUEUE (nfnetlink_queue): {err or exc}"
+        res = _iptables(probe, "-A", "OUTPUT", "-o", "lo", "-p", "udp", "--dport", "9",
+                        "-j", "NFQUEUE", "--queue-num", str(_NFQ_BASE), check=False)
+        if res.returncode != 0:
+            return f"iptables -j NFQUEUE: {res.stderr.strip() or res.stdout.strip()}"
+        script = ("import socket,time\n"
+                  "r=socket.socket(socket.AF_INET,socket.SOCK_DGRAM);r.bind(('127.0.0.1',9))\n"
+                  "r.settimeout(3);s=socket.socket(socket.AF_INET,socket.SOCK_DGRAM)\n"
+                  "t=time.monotonic();s.sendto(b'x',('127.0.0.1',9));r.recv(8)\n"
+                  "print(round((time.monotonic()-t)*1000,1))\n")
+        res = _cmd([_ip_bin(), "netns", "exec", probe, sys.executable, "-c", script], check=False)
+        if res.returncode != 0:
+            return f"a queued packet was not delivered: {res.stderr.strip()[-300:]}"
+        if float(res.stdout.strip() or 0) < 25.0:
+            return f"a queued packet was not delayed ({res.stdout.strip()} ms for 30 ms)"
+    except (OSError, subprocess.SubprocessError, NetnsError) as exc:
+        return f"NFQUEUE delay unavailable: {exc}"
+    finally:
+        if proc is not None:
+            _kill_group(proc)
+            with contextlib.suppress(Exception):
+                proc.wait(timeout=5)
+            for stream in (proc.stdout, proc.stderr):
+                with contextlib.suppress(Exception):
+                    stream.close()
+        with contextlib.suppress(Exception):
+            _ip("netns", "delete", probe, check=False)
+    return None
+
+
+def link_delay(host: Host, delay_ms: float = 0, jitter_ms: float = 0, *,
+               ingress: bool = True, seed: int = 0) -> None:
+    """Delay every packet ``host`` sends on its LAN interface (and, with ``ingress``, every one
+    it receives) by ``delay_ms`` ± ``jitter_ms`` (uniform), without netem: NFQUEUE rules and a
+    verdict-delaying process in the host's namespace (see above).  ``delay_ms=0`` removes the
+    delay.  Raises :class:`NetnsError` when it cannot work (:func:`link_delay_unavailable_reason`).
+    """
+    if delay_ms < 0 or jitter_ms < 0 or jitter_ms > delay_ms:
+        raise ValueError("need 0 <= jitter_ms <= delay_ms")
+    lan = host._lan
+    if lan is None:
+        raise ValueError("link_delay needs a host of a virtual_lan")
+    old = lan.delayers.pop(host.index, None)
+    if _iptables(host.name, "-n", "-L", DELAY_CHAIN, check=False).returncode == 0:
+        _iptables(host.name, "-F", DELAY_CHAIN)      # first the rules, then the process
+    if old is not None:
+        _kill_group(old, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            old.wait(timeout=5)
+    if not delay_ms:
+        return
+    reason = link_delay_unavailable_reason()
+    if reason is not None:
+        raise NetnsError(reason)
+    queue = _NFQ_BASE + host.index
+    proc = host.popen([sys.executable, os.path.abspath(__file__), "--nfqueue-delay", str(queue),
+                       f"{delay_ms:g}", f"{jitter_ms:g}", str(seed)],
+                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    wait_for_output(proc, "READY", timeout=10.0)
+    lan.delayers[host.index] = proc
+    if _iptables(host.name, "-n", "-L", DELAY_CHAIN, check=False).returncode != 0:
+        _iptables(host.name, "-N", DELAY_CHAIN)
+        _iptables(host.name, "-A", "OUTPUT", "-j", DELAY_CHAIN)
+        _iptables(host.name, "-A", "INPUT", "-j", DELAY_CHAIN)
+    _iptables(host.name, "-A", DELAY_CHAIN, "-o", host.ifname, "-j", "NFQUEUE",
+              "--queue-num", str(queue))
+    if ingress:
+        _iptables(host.name, "-A", DELAY_CHAIN, "-i", host.ifname, "-j", "NFQUEUE",
+                  "--queue-num", str(queue))
+
+
 # --------------------------------------------------------------------------
 # waiting on real output
 
@@ -526,3 +980,10 @@ def wait_for_output(proc: subprocess.Popen, needle: str, timeout: float) -> str:
             buf += chunk
     proc.__dict__["_netns_pos"] = hit + len(want)
     return buf.decode(errors="replace")
+
+
+if __name__ == "__main__":      # the NFQUEUE delayer of link_delay, run inside a host namespace
+    if len(sys.argv) == 6 and sys.argv[1] == "--nfqueue-delay":
+        sys.exit(_nfqueue_delay_main(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
+                                     int(sys.argv[5])))
+    sys.exit("usage: python netns.py --nfqueue-delay QUEUE DELAY_MS JITTER_MS SEED")

@@ -194,7 +194,10 @@ def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages
 
 def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     s, msgs, summary = run_messages
-    msgs = msgs[:12000] + [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] in ("world_end", "final")]
+    # the first 12,000 messages, then the world's snapshots (the station follows the world's
+    # clock through them: it refuses an end far ahead of anything it heard), its end, the finals
+    msgs = msgs[:12000] + [m for m in msgs[12000:] if wire.kind_of_key(RUN, m[0])[0]
+                           in ("world_state", "world_end", "final")]
     gs = GroundStationProcess(tmp_path, s)
     try:
         for key, payload in msgs:

@@ -147,3 +147,237 @@ def test_mutated_messages_are_valid_or_rejected(kind, changes):
         for x in arr:
             if isinstance(x, float):
                 assert math.isfinite(x) or (x == math.inf and name in ("P", "state", "f"))
+
+
+# ---------------------------------------------------------------- stricter types and structure
+def test_arrays_hold_numbers_only():
+    for bad in ([["1.0"] * 6], [[1.0] * 5 + [True]], [[b"\x01" * 6]]):
+        payload = wire.encode("sense", "world", 1, 0.0, **dict(GOOD["sense"], mics=bad,
+                                                               track=[[0.0, 0.0]]))
+        with pytest.raises(wire.WireError):
+            wire.decode(payload)
+    for bad in (["5.0"] * 10, [5.0] * 9 + [False]):
+        with pytest.raises(wire.WireError, match="numbers"):
+            wire.decode(wire.encode("reading", 1, 1, 0.0, **dict(GOOD["reading"], intens=bad)))
+
+
+def test_version_is_the_integer_one():
+    good = msgpack.unpackb(wire.encode("cmd", 1, 1, 0.0, **GOOD["cmd"]), raw=False)
+    for v in (1.0, True, "1"):
+        with pytest.raises(wire.WireError, match="version"):
+            wire.decode(msgpack.packb(dict(good, v=v)))
+
+
+def test_a_repeated_field_is_rejected():
+    payload = wire.encode("cmd", 1, 1, 0.0, **GOOD["cmd"])
+    extra = msgpack.packb({"mode": 0.0})
+    twice = bytes([payload[0] + 1]) + payload[1:] + extra[1:]          # fixmap, one entry more
+    assert msgpack.unpackb(twice)["mode"] == 0.0                        # (msgpack: the last wins)
+    with pytest.raises(wire.WireError, match="repeated"):
+        wire.decode(twice)
+    status = wire.encode("status", 1, 1, 0.0, **GOOD["status"])       # 15 fields: a fixmap
+    assert status[0] == 0x8f
+    twice16 = b"\xde\x00\x10" + status[1:] + msgpack.packb({"K": 1.0})[1:]
+    with pytest.raises(wire.WireError, match="repeated"):
+        wire.decode(twice16)
+
+
+@pytest.mark.parametrize("kind,field,value", [
+    ("status", "role", "boss"), ("status", "role", 3),
+    ("world_end", "reason", "bored"), ("world_end", "metrics", {"t_s": "soon"}),
+    ("world_end", "metrics", {"x": [1, 2]}), ("final", "faults", {"map": "3"}),
+    ("final", "faults", {"map": -1}),
+])
+def test_enumerations_and_typed_maps(kind, field, value):
+    payload = wire.encode(kind, SENDERS.get(kind, 2), 1, 0.0, **dict(GOOD[kind], **{field: value}))
+    with pytest.raises(wire.WireError):
+        wire.decode(payload)
+
+
+def test_only_the_world_writes_the_log():
+    key = wire.key_world_log(RUN)
+    assert wire.decode_on_key(RUN, key, wire.encode("log", "world", 1, 0.0, **GOOD["log"]))
+    for sender in (2, "gs"):
+        with pytest.raises(wire.WireError, match="sender"):
+            wire.decode_on_key(RUN, key, wire.encode("log", sender, 1, 0.0, **GOOD["log"]))
+
+
+def test_query_replies():
+    reply = wire.encode("map", 2, 0, 0.5, **dict(GOOD["map"], full=True))
+    msg = wire.decode_reply(RUN, wire.key_map_query(RUN, 2), reply, "map")
+    assert msg["sender"] == 2 and msg["seq"] == 0
+    with pytest.raises(wire.WireError, match="sender"):        # agent 2's replica as agent 1's
+        wire.decode_reply(RUN, wire.key_map_query(RUN, 1), reply, "map")
+    with pytest.raises(wire.WireError, match="numbered 0"):
+        wire.decode_reply(RUN, wire.key_map_query(RUN, 2),
+                          wire.encode("map", 2, 5, 0.5, **GOOD["map"]), "map")
+    with pytest.raises(wire.WireError, match="reply key"):
+        wire.decode_reply(RUN, wire.key_map(RUN, 2), reply, "map")
+    fst = wire.encode("fstate", 0, 0, 0.0, **GOOD["fstate"])
+    assert wire.decode_reply(RUN, wire.key_formation_state(RUN, 0), fst, "fstate")["tick"] == -1
+
+
+# ---------------------------------------------------------------- the guard (soundseek.shell)
+from soundseek import shell  # noqa: E402
+from soundseek.params import Scenario, paper_single  # noqa: E402
+
+S4 = Scenario(seed=1).replace(multi__duration=100.0)    # 4 explorers, 10 ms periods
+DT = 0.01
+
+
+def _t(tick):
+    return tick * 10 * 1e-3
+
+
+def _sense(seq, tick, p=(30.0, 30.0), v=(0.0, 0.0), **kw):
+    fields = dict(tick=tick, fp=S4.fingerprint(), p=list(p), vel=list(v),
+                  mics=[[1.0] * 6] * (1 if tick == 0 else 10),
+                  track=[list(p)] * (1 if tick == 0 else 10), live=[0, 1, 2, 3], map_seq=[])
+    fields.update(kw)
+    return wire.encode("sense", "world", seq, _t(tick), **fields)
+
+
+def _cmd(agent, seq, tick, **kw):
+    fields = dict(tick=tick, u=[0.0, 0.0], mode=0.0, map_seq=0)
+    fields.update(kw)
+    return wire.encode("cmd", agent, seq, _t(tick), **fields)
+
+
+def _admit(guard, key, payload):
+    return guard.admit(key, wire.decode_on_key(RUN, key, payload))
+
+
+def _refused(guard, key, payload, match=None):
+    with pytest.raises(wire.WireError, match=match):
+        _admit(guard, key, payload)
+
+
+def test_guard_agent_sense_stream():
+    g = shell.Guard(S4, RUN, "agent", ident=0)
+    key = wire.key_sense(RUN, 0)
+    assert _admit(g, key, _sense(1, 10))       # (an agent that joins a run under way)
+    assert _admit(g, key, _sense(2, 11))
+    _refused(g, key, _sense(2, 11), "replayed")                  # a replay
+    _refused(g, key, _sense(3, 11), "replayed")                  # the same tick again
+    _refused(g, key, _sense(3, 10), "replayed")                  # stale
+    _refused(g, key, _sense(10, 15), "continue")                 # seq ahead of the tick
+    _refused(g, key, _sense(2, 19), "continue")                  # the seq already used
+    _refused(g, key, _sense(3, 12, fp="0" * 16), "fingerprint")  # another scenario
+    _refused(g, key, _sense(3, 12, p=(25.0, 30.0)), "moved")      # another agent's sense
+    _refused(g, key, _sense(3, 12, live=[1, 2, 3]), "live")
+    _refused(g, key, _sense(3, 12, live=[0, 7]), "team")
+    _refused(g, key, _sense(3, 12, map_seq=[[9, 1]]), "team")
+    _refused(g, key, _sense(3, 12, mics=[[1.0] * 6] * 11, track=[[30.0, 30.0]] * 11),
+             "readings")
+    _refused(g, key, _sense(3, 12, mics=[[1e12] * 6] * 10), "intensity")
+    _refused(g, key, _sense(0, 12), "query replies")
+    _refused(g, key, _sense(3, 10 ** 6), "last tick")
+    doc = msgpack.unpackb(_sense(3, 12), raw=False)
+    doc["t"] = 0.1205
+    _refused(g, key, msgpack.packb(doc), "not the time")
+    assert _admit(g, key, _sense(3, 12))                         # the real one, after all that
+    assert _admit(g, key, _sense(4, 60))                         # readmitted: the tick jumps
+    assert _admit(g, key, _sense(7, 63))                         # two senses lost on the way
+
+
+def test_guard_world_takes_commands_for_sensed_periods_only():
+    clock = [20]
+    g = shell.Guard(S4, RUN, "world", clock=lambda: clock[0])
+    key = wire.key_cmd(RUN, 1)
+    assert _admit(g, key, _cmd(1, 5, 19))
+    _refused(g, key, _cmd(1, 7, 21), "not sensed")                # from the future
+    assert _admit(g, key, _cmd(1, 6, 20))
+    _refused(g, key, _cmd(1, 6, 20), "replayed")
+    _refused(g, key, _cmd(1, 7, 18), "replayed")                  # stale
+    _refused(g, key, _cmd(1, 10 ** 6, 20), "more messages")        # a huge seq
+    clock[0] = 21
+    _refused(g, key, _cmd(1, 7, 21, mode=0.5), "neither")
+    _refused(g, key, _cmd(1, 7, 21, map_seq=100), "map changes")
+    clock[0] = 60
+    assert _admit(g, key, _cmd(1, 7, 21))     # a braked agent's late command: a sign of life
+    assert _admit(g, key, _cmd(1, 1, 60))     # a restarted agent numbers from 1 again
+    _refused(g, wire.key_cmd(RUN, 7), _cmd(7, 1, 60), "team")
+
+
+def test_guard_a_forged_message_does_not_lock_the_sender_out():
+    g = shell.Guard(S4, RUN, "gs")
+    for tick in range(0, 20):
+        for a in range(4):
+            assert _admit(g, wire.key_sense(RUN, a), _sense(tick + 1, tick, p=(30.0 + a, 30.0)))
+        assert _admit(g, wire.key_cmd(RUN, 2), _cmd(2, tick + 1, tick))
+        if tick == 10:
+            key = wire.key_cmd(RUN, 2)
+            _refused(g, key, _cmd(2, 10 ** 9, tick + 1), "more messages")
+            _refused(g, key, _cmd(2, tick + 1, tick + 500), "ahead")    # future, seq used
+            _refused(g, key, _cmd(2, tick + 2, 10 ** 8), "last tick")
+            _refused(g, wire.key_sense(RUN, 2), _sense(tick + 1, tick + 500), "continue")
+            _refused(g, wire.key_world_end(RUN), wire.encode(
+                "world_end", "world", 1, _t(10000), tick=10000, bodies=[[0.0] * 4] * 4,
+                metrics={}, reason="duration", sources=[[0.0, 0.0]] * 5), "ahead|end")
+    _refused(g, wire.key_final(RUN, 2), wire.encode("final", 2, 1, _t(19), tick=19,
+                                                     state=[0.0] * 25), "ended")
+
+
+def test_guard_holds_a_peer_change_from_ahead_until_the_clock_jumps():
+    g = shell.Guard(S4, RUN, "agent", ident=0)
+    sense, peer = wire.key_sense(RUN, 0), wire.key_map(RUN, 1)
+
+    def change(seq, tick):
+        return wire.encode("map", 1, seq, _t(tick), tick=tick, map_seq=seq, full=False,
+                           areas=[[1, seq - 1, 5.0, 5.0, S4.multi.r0]], growths=[])
+
+    assert _admit(g, sense, _sense(1, 0))
+    assert _admit(g, peer, change(1, 2))                  # within F_PEER ticks: taken
+    assert not _admit(g, peer, change(2, 9))              # ahead of the agent: held back
+    assert g.held_count == 1
+    assert _admit(g, sense, _sense(2, 1))                 # stepping: not there yet
+    assert g.release() == ([], [])
+    for tick in range(2, 8):
+        assert _admit(g, sense, _sense(tick + 1, tick))
+        released, refused = g.release()
+        assert not released
+    assert refused and "ahead of any live peer" in refused[0][1]       # stepped there: refused
+    assert not _admit(g, peer, change(3, 40))              # held again ...
+    assert _admit(g, sense, _sense(9, 39))                 # ... and the agent is readmitted
+    released, refused = g.release()
+    assert [m["seq"] for _k, m in released] == [3] and not refused
+    bad = wire.encode("map", 1, 4, _t(40), tick=40, map_seq=4, full=False,
+                      areas=[[2, 0, 5.0, 5.0, S4.multi.r0]], growths=[])
+    _refused(g, peer, bad, "made by agent 2")
+    bad = wire.encode("map", 1, 4, _t(40), tick=40, map_seq=4, full=False,
+                      areas=[[1, 3, 5.0, 5.0, 99.0]], growths=[])
+    _refused(g, peer, bad, "r0")
+
+
+def test_guard_ground_station_rules():
+    s = paper_single(0.01, 100.0, seed=0, time_limit=50.0).replace(physics__control_period_ms=10)
+    g = shell.Guard(s, RUN, "gs")
+    st = wire.key_status(RUN, 1)
+
+    def status(seq, tick, role="follower"):
+        return wire.encode("status", 1, seq, _t(tick), **dict(GOOD["status"], tick=tick,
+                                                             role=role, detections=0))
+
+    assert _admit(g, st, status(1, 0))
+    _refused(g, st, status(2, 1, role="leader"), "follower, not a leader")
+    _refused(g, wire.key_map(RUN, 1), wire.encode("map", 1, 1, 0.0, **dict(
+        GOOD["map"], tick=0)), "single-source")
+    end = wire.encode("world_end", "world", 1, 0.0, tick=0, bodies=[[0.0] * 4] * 4,
+                      metrics={}, reason="duration", sources=[[30.0, 40.0]])
+    _refused(g, wire.key_world_end(RUN), end, "does not end")
+
+
+def test_real_query_replies_pass_the_guard():
+    from agent.node import AgentNode
+    explorer = AgentNode(S4, RUN, 1)
+    reply = explorer.replica_snapshot()
+    msg = wire.decode_reply(RUN, wire.key_map_query(RUN, 1), reply, "map")
+    assert shell.Guard(S4, RUN, "agent", ident=0).check_reply(wire.key_map_query(RUN, 1), msg)
+    s1 = paper_single(0.01, 100.0, seed=0, time_limit=50.0).replace(physics__control_period_ms=10)
+    leader = AgentNode(s1, RUN, 2)
+    msg = wire.decode_reply(RUN, wire.key_formation_state(RUN, 2), leader.formation_snapshot(),
+                            "fstate")
+    assert shell.Guard(s1, RUN, "agent", ident=0).check_reply(
+        wire.key_formation_state(RUN, 2), msg)
+    with pytest.raises(wire.WireError, match="sender"):
+        wire.decode_reply(RUN, wire.key_map_query(RUN, 3), reply, "map")

@@ -1,0 +1,642 @@
+"""Fuzzing every decoder and validator: no exception escapes but the documented one, and what is
+accepted is valid.
+
+The decoders and validators: the wire contract (``wire.decode``, ``wire.decode_on_key``,
+``wire.decode_reply``), the ground station's fast checks (``fastwire.decode_on_key`` and the
+compiled scanners of ``msgscan``, which must agree with the contract), the stateful
+:class:`soundseek.shell.Guard` of every receiver, the faults-file parser and the scenario
+loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
+both scenarios (wrong types, NaN and infinities, huge arrays, missing and extra fields, other
+kinds and senders, repeated fields, truncations, byte flips). Every test is derandomized and
+modest in size (the file runs in well under a minute).
+"""
+import dataclasses
+import functools
+import json
+import math
+import string
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, given, settings, strategies as st
+
+from ground_station import fastwire, msgscan
+from soundseek import faults, params, shell, wire
+from soundseek.bus import key_matches
+from soundseek.params import Scenario, paper_single
+
+RUN = "local"
+FUZZ = settings(max_examples=300, derandomize=True, database=None, deadline=None,
+                suppress_health_check=list(HealthCheck))
+
+# ---------------------------------------------------------------- real messages
+MULTI = Scenario(seed=2).replace(multi__n_targets=2, multi__targets=((29.0, 29.0), (-20.0, 10.0)),
+                                 multi__duration=7.0)
+SINGLE = paper_single(0.01, 100.0, seed=0, time_limit=1.0).replace(physics__control_period_ms=10)
+
+
+class _Capture:
+    """A ground-station recorder that keeps (key, payload) of every accepted message."""
+
+    def __init__(self) -> None:
+        self.msgs: list = []
+        self.rejected_msgs: list = []
+
+    def record(self, key, payload, msg):
+        self.msgs.append((key, payload))
+
+    def rejected(self, key, reason):
+        self.rejected_msgs.append((key, reason))
+
+    def finish(self, summary):
+        pass
+
+
+@functools.lru_cache(maxsize=None)
+def capture(kind: str):
+    """The messages of a short clean in-memory run, in the order the ground station got them."""
+    from soundseek.engine import run_memory
+    s = MULTI if kind == "multi" else SINGLE
+    rec = _Capture()
+    run_memory(s, run=RUN, recorder=rec)
+    assert not rec.rejected_msgs
+    return s, tuple(rec.msgs)
+
+
+@functools.lru_cache(maxsize=None)
+def decoded(kind: str) -> tuple:
+    """The captured messages, decoded once (the guard never changes a message)."""
+    _s, msgs = capture(kind)
+    return tuple(wire.decode_on_key(RUN, k, p) for k, p in msgs)
+
+
+def samples():
+    """A few real messages of every kind (key, payload), both scenarios."""
+    out = {}
+    for kind in ("multi", "single"):
+        _s, msgs = capture(kind)
+        for key, payload in msgs:
+            k = wire.kind_of_key(RUN, key)[0]
+            out.setdefault(k, [])
+            if len(out[k]) < 6:
+                out[k].append((key, payload))
+    return out
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return v
+
+
+def assert_valid(msg: dict, expect_kind=None) -> None:
+    """An accepted message is valid: it re-encodes, decodes again to the same values, and every
+    number in it is finite (but the +inf a variance may carry right after a reset)."""
+    doc = _plain(msg)
+    fields = {k: v for k, v in doc.items() if k not in ("v", "kind", "sender", "seq", "t")}
+    again = wire.decode(wire.encode(doc["kind"], doc["sender"], doc["seq"], doc["t"], **fields))
+    assert _plain(again) == doc
+    assert expect_kind is None or doc["kind"] == expect_kind
+    assert doc["kind"] in wire.SCHEMAS and doc["v"] == wire.VERSION and type(doc["v"]) is int
+
+    def walk(name, v):
+        if isinstance(v, bool) or v is None or isinstance(v, str):
+            return
+        if isinstance(v, float):
+            assert math.isfinite(v) or (v == math.inf and name in ("P", "state", "f")), name
+        elif isinstance(v, int):
+            assert abs(v) < 2 ** 64
+        elif isinstance(v, list):
+            for x in v:
+                walk(name, x)
+        elif isinstance(v, dict):
+            for k, x in v.items():
+                walk(name, x)
+        else:
+            raise AssertionError(f"{name}: a {type(v).__name__} in an accepted message")
+
+    for name, value in doc.items():
+        walk(name, value)
+
+
+# ---------------------------------------------------------------- mutations
+_SCALARS = st.one_of(
+    st.none(), st.booleans(), st.integers(-2 ** 64 + 1, 2 ** 64 - 1),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8), st.binary(max_size=8),
+    st.sampled_from([0, 1, -1, 2 ** 62, 2 ** 62 + 1, 1024, 1e6, 1.0000001e6, 1e300, 1e308, -0.0,
+                     math.nan, math.inf, -math.inf, "1.5", "explorer", "world", "nan"]))
+_VALUES = st.one_of(
+    _SCALARS,
+    st.lists(_SCALARS, max_size=8),
+    st.lists(st.lists(_SCALARS, max_size=7), max_size=4),
+    st.integers(0, 1500).map(lambda n: [[1.0] * 6] * n),               # long arrays
+    st.integers(0, 1200).map(lambda n: list(range(n))),
+    st.integers(1, 7).map(lambda w: [[0.5] * w] * 3),                     # wrong row length
+    st.dictionaries(st.text(max_size=4), _SCALARS, max_size=3),
+)
+
+
+@st.composite
+def mutated(draw, kinds=None):
+    """(key, payload): a real message with one to three mutations (or none)."""
+    pool = samples()
+    kind = draw(st.sampled_from(sorted(kinds or pool)))
+    key, payload = draw(st.sampled_from(pool[kind]))
+    doc = msgpack.unpackb(payload, raw=False)
+    for _ in range(draw(st.integers(0, 3))):
+        op = draw(st.sampled_from(["set", "set", "set", "del", "add", "header", "array", "key",
+                                   "repeat"]))
+        names = sorted(doc)
+        if op == "set" and names:
+            doc[draw(st.sampled_from(names))] = draw(_VALUES)
+        elif op == "del" and names:
+            doc.pop(draw(st.sampled_from(names)))
+        elif op == "add":
+            doc[draw(st.text(string.ascii_lowercase, min_size=1, max_size=6))] = draw(_VALUES)
+        elif op == "header":
+            name = draw(st.sampled_from(["v", "kind", "sender", "seq", "t"]))
+            doc[name] = draw(st.one_of(_SCALARS, st.sampled_from(
+                sorted(wire.SCHEMAS) + ["world", "gs", 0, 1, 2, 3, 4, 1023, 1024, True])))
+        elif op == "array":       # one entry of an array field made bad
+            arrays = [n for n in names if isinstance(doc[n], list) and doc[n]]
+            if arrays:
+                name = draw(st.sampled_from(arrays))
+                arr = doc[name]
+                bad = draw(st.sampled_from([math.nan, math.inf, -math.inf, True, "1.0", None,
+                                            b"\x01", 1e301, -1, 2 ** 63, [1.0]]))
+                i = draw(st.integers(0, len(arr) - 1))
+                if isinstance(arr[i], list) and arr[i]:
+                    row = list(arr[i])
+                    row[draw(st.integers(0, len(row) - 1))] = bad
+                    arr = arr[:i] + [row] + arr[i + 1:]
+                else:
+                    arr = arr[:i] + [bad] + arr[i + 1:]
+                doc[name] = arr
+        elif op == "key":        # the same message on another key of the run
+            key = draw(st.sampled_from([k for ks in pool.values() for k, _ in ks]
+                                       + [wire.key_cmd(RUN, 9), wire.key_sense(RUN, 1023),
+                                          wire.prefix(RUN) + "/alive/agent/0/1",
+                                          wire.prefix(RUN) + "/agent/x/cmd"]))
+    try:
+        out = msgpack.packb(doc, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        out = payload
+    if draw(st.integers(0, 9)) == 0 and doc:       # a field repeated (a map header one longer)
+        name = draw(st.sampled_from(sorted(doc)))
+        extra = msgpack.packb({name: doc[name]}, use_bin_type=True)
+        if 0x80 <= out[0] < 0x8f and 0x81 <= extra[0] <= 0x8f:
+            out = bytes([out[0] + 1]) + out[1:] + extra[1:]
+    cut = draw(st.integers(0, 15))
+    if cut == 0:
+        out = out[:draw(st.integers(0, len(out)))]
+    elif cut == 1:
+        i = draw(st.integers(0, len(out) - 1))
+        out = out[:i] + bytes([draw(st.integers(0, 255))]) + out[i + 1:]
+    return key, out
+
+
+def _verdict(fn, *args, **kw):
+    try:
+        return True, fn(*args, **kw)
+    except wire.WireError as exc:
+        return False, str(exc)
+
+
+# ---------------------------------------------------------------- the wire contract
+@FUZZ
+@given(st.binary(max_size=1024))
+def test_decode_random_bytes(data):
+    ok, msg = _verdict(wire.decode, data)
+    if ok:
+        assert_valid(msg)
+    for key in (wire.key_sense(RUN, 0), wire.key_cmd(RUN, 1), wire.key_world_log(RUN)):
+        ok, msg = _verdict(wire.decode_on_key, RUN, key, data)
+        if ok:
+            assert_valid(msg)
+
+
+@FUZZ
+@given(mutated())
+def test_decode_on_key_mutated_real_messages(item):
+    key, payload = item
+    ok, msg = _verdict(wire.decode_on_key, RUN, key, payload)
+    event("accepted" if ok else "rejected")
+    if ok:
+        kind, agent = wire.kind_of_key(RUN, key)
+        assert_valid(msg, kind)
+        assert msg["sender"] == (agent if agent is not None and kind != "sense" else "world")
+    ok, msg = _verdict(wire.decode, payload)
+    if ok:
+        assert_valid(msg)
+
+
+@FUZZ
+@given(mutated(kinds=["map"]), st.integers(0, 5), st.sampled_from(["map", "fstate"]))
+def test_decode_reply(item, agent, kind):
+    _key, payload = item
+    try:
+        doc = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        doc = None
+    if isinstance(doc, dict) and doc.get("kind") == "map":
+        doc["seq"] = 0            # (a reply is numbered 0)
+        payload = msgpack.packb(doc, use_bin_type=True)
+    key = (wire.key_map_query if kind == "map" else wire.key_formation_state)(RUN, agent)
+    ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
+    if ok:
+        assert_valid(msg, kind)
+        assert msg["sender"] == agent and msg["seq"] == 0
+        s = MULTI if kind == "map" else SINGLE
+        ok, out = _verdict(shell.Guard(s, RUN, "agent", ident=0).check_reply, key, msg)
+        assert not ok or out is msg
+
+
+# ---------------------------------------------------------------- the ground station's fast checks
+def _same(a, b):
+    if isinstance(a, dict):
+        return isinstance(b, dict) and set(a) == set(b) and all(_same(a[k], b[k]) for k in a)
+    return fastwire._same(a, b)
+
+
+def _agree(key, payload):
+    want = _verdict(wire.decode_on_key, RUN, key, payload)
+    for full in (True, False):
+        got = _verdict(fastwire.decode_on_key, RUN, key, payload, full=full)
+        assert got[0] == want[0], (key, payload[:80], want, got)
+        if not got[0]:
+            assert got[1] == want[1]
+        elif full:
+            assert _same(want[1], got[1])
+        else:
+            assert all(_same(want[1][k], got[1][k]) for k in got[1])
+            assert {"v", "kind", "sender", "seq", "t"} <= set(got[1])
+
+
+def test_fast_paths_are_on():
+    assert fastwire._enabled == {"sense", "cmd", "status", "reading"} and fastwire._scan_ok
+    assert fastwire.self_check() == []
+
+
+@FUZZ
+@given(mutated(kinds=["sense", "cmd", "status", "reading"]))
+def test_fastwire_agrees_with_the_contract(item):
+    _agree(*item)
+
+
+@FUZZ
+@given(st.sampled_from(["sense", "cmd", "status", "reading"]), st.binary(max_size=600))
+def test_fastwire_agrees_on_random_bytes(kind, data):
+    key = {"sense": wire.key_sense(RUN, 1), "cmd": wire.key_cmd(RUN, 1),
+           "status": wire.key_status(RUN, 1), "reading": wire.key_reading(RUN, 1)}[kind]
+    _agree(key, data)
+
+
+@FUZZ
+@given(mutated(kinds=["sense", "cmd"]))
+def test_scanners_accept_only_what_the_contract_accepts(item):
+    key, payload = item
+    kind, agent = wire.kind_of_key(RUN, key) or (None, None)
+    if kind == "sense":
+        ok, seq, tick, t, fps, fpe = msgscan.scan_sense(payload)
+    elif kind == "cmd":
+        ok, seq, tick, *_rest = msgscan.scan_cmd(payload, agent)
+    else:
+        return
+    if ok:
+        want = wire.decode_on_key(RUN, key, payload)       # raises if the scanner was wrong
+        assert (want["seq"], want["tick"]) == (seq, tick)
+        if kind == "sense":
+            assert want["t"] == t and want.get("fp") == (
+                payload[fps:fpe].decode() if fps >= 0 else None)
+
+
+# ---------------------------------------------------------------- the guard
+def _receivers(s):
+    """(name, guard, subscription patterns) of every receiver of a run, and a clock cell."""
+    clock = [0]
+    out = [("world", shell.Guard(s, RUN, "world", clock=lambda: clock[0]),
+            [wire.prefix(RUN) + "/agent/*/cmd"]),
+           ("gs", shell.Guard(s, RUN, "gs"), [wire.prefix(RUN) + "/**"])]
+    for a in range(s.n_agents):
+        subs = [wire.key_sense(RUN, a), wire.key_world_end(RUN)]
+        if s.kind == params.SINGLE and a in s.single.leaders:
+            subs.append(wire.prefix(RUN) + "/formation/reading/*")
+        if s.kind == params.MULTI:
+            subs.append(wire.prefix(RUN) + "/map/areas/*")
+        out.append((f"agent{a}", shell.Guard(s, RUN, "agent", ident=a), subs))
+    return out, clock
+
+
+def _feed(guard, key, payload, msg=None):
+    """'accept', 'hold' or 'reject'; only WireError may come out of the decoder or the guard."""
+    try:
+        if msg is None:
+            msg = wire.decode_on_key(RUN, key, payload)
+        now = guard.admit(key, msg)
+    except wire.WireError:
+        return "reject", None
+    assert_valid(msg)
+    return ("accept" if now else "hold"), msg
+
+
+def _shifted(payload, dtick, dseq, s):
+    """The same message with its tick (and time) and seq moved."""
+    doc = msgpack.unpackb(payload, raw=False)
+    dt = s.physics.steps_per_period * s.physics.ts
+    tick = doc.get("tick", int(round(doc["t"] / dt)))
+    tick = max(0, tick + dtick)
+    if "tick" in doc:
+        doc["tick"] = tick
+    doc["t"] = tick * s.physics.steps_per_period * s.physics.ts
+    doc["seq"] = max(1, doc["seq"] + dseq)
+    return msgpack.packb(doc, use_bin_type=True)
+
+
+_ATTACKS = ["replay", "stale", "future", "far", "huge-seq", "garbage", "truncated", "sender",
+            "seq0", "tick-time"]
+
+
+@settings(max_examples=20, derandomize=True, database=None, deadline=None,
+          suppress_health_check=list(HealthCheck))
+@given(st.sampled_from(["multi", "single"]), st.lists(st.tuples(
+    st.integers(0, 10 ** 6), st.sampled_from(_ATTACKS)), min_size=20, max_size=150),
+    st.booleans())
+def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, start_late):
+    """A real run's messages, with replays, stale and future copies, garbage, misaddressed and
+    misnumbered copies slipped in between them: every receiver takes every real message (held
+    ones when their time comes) and none of the attacks, whatever came before."""
+    s, msgs = capture(kind)
+    real = decoded(kind)
+    first = len(msgs) // 3 if start_late else 0        # (receivers started late)
+    receivers, clock = _receivers(s)
+    clock[0] = max([m["tick"] for m in real[:first] if m["kind"] == "sense"], default=0)
+    msgs, real = msgs[first:], real[first:]
+    at = sorted((i % len(msgs), n, what) for i, (n, what) in enumerate(attacks))
+    held_real, held_attack = set(), set()
+    j = 0
+    for i, (key, payload) in enumerate(msgs):
+        info = wire.kind_of_key(RUN, key)
+        if info[0] == "sense":
+            clock[0] = max(clock[0], real[i]["tick"])
+        for name, guard, subs in receivers:
+            if any(key_matches(p, key) for p in subs):
+                before = guard.gs_clock
+                verdict, msg = _feed(guard, key, payload, real[i])
+                # (a station started late takes agents' messages once it knows the world's clock)
+                assert verdict != "reject" or (name == "gs" and before < 0), (name, key, i)
+                if verdict == "hold":
+                    held_real.add(id(msg))
+                    _keep.append(msg)
+                if verdict == "accept" and msg["kind"] == "sense" and guard.held_count:
+                    released, _refused = guard.release()
+                    assert not any(id(m) in held_attack for _k, m in released)
+                    held_real.difference_update(id(m) for _k, m in released)
+        while j < len(at) and at[j][0] == i:
+            _i, n, what = at[j]
+            j += 1
+            k2, p2 = key, payload
+            if what == "stale":
+                p2 = _shifted(payload, -1 - n % 50, 1, s)
+            elif what == "future":       # beyond every window, with the seq already used
+                p2 = _shifted(payload, 20 + n % 300, 0, s)
+            elif what == "far":
+                p2 = _shifted(payload, 10 ** 7, 1, s)
+            elif what == "huge-seq":
+                p2 = _shifted(payload, 1, 10 ** 9, s)
+            elif what == "garbage":
+                p2 = bytes((n * 7 + m) % 256 for m in range(n % 200))
+            elif what == "truncated":
+                p2 = payload[: n % len(payload)]
+            elif what == "seq0":
+                doc = msgpack.unpackb(payload, raw=False)
+                doc["seq"] = 0
+                p2 = msgpack.packb(doc, use_bin_type=True)
+            elif what == "tick-time":    # t not the time of its tick
+                doc = msgpack.unpackb(payload, raw=False)
+                doc["t"] = doc["t"] + 0.5 * s.physics.ts
+                p2 = msgpack.packb(doc, use_bin_type=True)
+            elif what == "sender":       # an agent's message on another agent's key
+                if info[1] is None or info[0] == "sense":
+                    continue
+                other = (info[1] + 1 + n % (s.n_agents - 1)) % s.n_agents
+                k2 = key.replace(f"/{info[1]}", f"/{other}", 1)
+            for name, guard, subs in receivers:
+                if any(key_matches(p, k2) for p in subs):
+                    verdict, msg = _feed(guard, k2, p2)
+                    assert verdict != "accept", (name, what, k2, i)
+                    if verdict == "hold":
+                        held_attack.add(id(msg))
+                        _keep.append(msg)
+    # real messages still held are those whose time never came (the run ended first)
+    for name, guard, subs in receivers:
+        if guard.role == "agent":
+            for q in guard._held.values():
+                for m in q:
+                    assert m["tick"] > guard.sense_tau
+
+
+_keep: list = []      # (keeps held messages alive, so that their ids stay theirs)
+
+
+def test_a_sense_meant_for_another_agent_is_refused():
+    s, msgs = capture("multi")
+    senses = [(k, p) for k, p in msgs if "/world/sense/" in k]
+    g = shell.Guard(s, RUN, "agent", ident=0)
+    mine = [(k, p) for k, p in senses if k.endswith("/0")]
+    other = [(k, p) for k, p in senses if k.endswith("/1")]
+    for k, p in mine[:50]:
+        assert g.admit(k, wire.decode_on_key(RUN, k, p))
+    # agent 1's next sense, delivered on agent 0's key: same seq and tick as agent 0's next
+    k1, p1 = other[50]
+    with pytest.raises(wire.WireError, match="cannot have moved"):
+        g.admit(mine[50][0], wire.decode_on_key(RUN, mine[50][0], p1))
+    assert g.admit(mine[50][0], wire.decode_on_key(RUN, *mine[50]))     # the real one: taken
+
+
+def test_clean_runs_reject_nothing(monkeypatch):
+    """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
+    the ground station refuses anything."""
+    from soundseek.engine import run_memory
+    seen = []
+    orig = shell.Rejections.add
+    monkeypatch.setattr(shell.Rejections, "add",
+                        lambda self, key, reason: (seen.append((self.name, key, reason)),
+                                                   orig(self, key, reason)))
+    plan = faults.parse_faults({
+        "link": [{"keys": ["map/**"], "loss": 0.3, "burst": 2.0}, {"delay_ms": 30}],
+        "partition": [{"groups": [[0, 1], [2, 3]], "start": 1.0, "end": 2.0}],
+        "kill": [{"agent": 2, "at": 2.5, "restart_after": 1.0}]}, 4, 7.0)
+    for s, plan_ in ((MULTI, plan), (SINGLE, None)):
+        rec = _Capture()
+        summary = run_memory(s, run=RUN, recorder=rec, faults=plan_)
+        assert not rec.rejected_msgs and summary["messages_total"]["rejected"] == 0
+    assert seen == []
+
+
+# ---------------------------------------------------------------- faults files
+_ANY = st.recursive(
+    st.none() | st.booleans() | st.integers(-10 ** 20, 10 ** 20) | st.floats()
+    | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
+                                                                  max_size=3),
+    max_leaves=10)
+_NEAR = st.one_of(_ANY, st.integers(-2, 5), st.floats(-1.0, 2.0), st.lists(st.integers(-1, 5),
+                                                                              max_size=4),
+                  st.lists(st.lists(st.integers(-1, 5), max_size=3), max_size=3),
+                  st.lists(st.sampled_from(["map/**", "formation/**", "", "*"]), max_size=3))
+
+
+def _table(names):
+    return st.dictionaries(st.sampled_from(names), _NEAR, max_size=len(names))
+
+
+_FAULTS = st.fixed_dictionaries({}, optional={
+    "seed": _NEAR,
+    "link": st.lists(_table(["keys", "from", "to", "loss", "burst", "delay_ms", "x"]),
+                     max_size=3) | st.dictionaries(st.text(max_size=3), _ANY, max_size=2),
+    "partition": st.lists(_table(["groups", "start", "end", "x"]), max_size=3),
+    "kill": st.lists(_table(["agent", "at", "restart_after", "x"]), max_size=3),
+    "other": _ANY})
+
+
+@FUZZ
+@given(_FAULTS)
+def test_faults_parser_raises_only_faults_errors(doc):
+    try:
+        plan = faults.parse_faults(doc, 4, 100.0)
+    except faults.FaultsError:
+        return
+    for rule in plan.links:               # accepted: usable by the model
+        assert 0.0 <= rule.loss <= 1.0 and rule.burst >= 1.0 and rule.delay_ms >= 0.0
+    model = faults.FaultModel(plan, 0, 1)
+    for seq in range(1, 4):
+        model.decide("map/areas/0", "map", 0, seq, 1.0)
+
+
+@FUZZ
+@given(st.text(max_size=300) | st.sampled_from([
+    "[[link]]\nloss = 0.5\n", "[[kill]]\nagent = 9\nat = 1.0\n",
+    "[[partition]]\ngroups = [[0], [0]]\nstart = 1\nend = 2\n", "seed = -1\n", "= = =",
+    "[[link]]\nloss = nan\n", "[[link]]\ndelay_ms = inf\n", "[link]\nloss = 1\n"]))
+def test_faults_file_loading_raises_only_faults_errors(tmp_path_factory, text):
+    path = tmp_path_factory.mktemp("faults") / "f.toml"
+    path.write_text(text)
+    try:
+        faults.load_faults(path, 4, 100.0)
+    except faults.FaultsError:
+        pass
+
+
+@pytest.mark.parametrize("doc", [{"link": 5}, {"partition": None}, {"kill": 1.5}])
+def test_faults_sections_that_are_not_lists(doc):
+    with pytest.raises(faults.FaultsError):
+        faults.parse_faults(doc, 4, 100.0)
+
+
+# ---------------------------------------------------------------- scenarios
+_FIELDS = {name: [f.name for f in dataclasses.fields(cls)]
+           for name, cls in params._SECTIONS.items()}
+_SECTION = st.sampled_from(sorted(_FIELDS)).flatmap(
+    lambda n: st.tuples(st.just(n), _table(_FIELDS[n]) | _ANY))
+_SCENARIO = st.one_of(
+    st.lists(_SECTION, max_size=4).map(dict),
+    st.dictionaries(st.sampled_from(["kind", "seed", "physics", "multi", "single", "nope"]),
+                    _NEAR | st.sampled_from(["single", "multi"]), max_size=3))
+
+
+@FUZZ
+@given(_SCENARIO)
+def test_scenario_from_dict_raises_only_value_or_type_errors(doc):
+    """Nothing but ValueError comes out of a scenario document; what is accepted is a usable
+    scenario."""
+    try:
+        s = Scenario.from_dict(doc)
+    except ValueError:
+        return
+    from world import setup
+    assert setup.initial_positions(s).shape == (s.n_agents, 2)
+    assert np.all(np.isfinite(setup.sources(s)))
+    assert s.physics.steps_per_period >= 1 and s.fingerprint()
+    assert Scenario.from_dict(s.to_dict()) == s
+
+
+@pytest.mark.parametrize("doc", [None, [], {"single": {"target": 0.0}},
+                                 {"single": {"leaders": None}}, {"multi": {"kv": [4, 4]}}])
+def test_scenario_documents_of_the_wrong_type(doc):
+    with pytest.raises(ValueError):
+        Scenario.from_dict(doc)
+
+
+@FUZZ
+@given(st.one_of(st.text(max_size=300).map(lambda t: ("raw", t)),
+                 _SCENARIO.map(lambda d: ("toml", d)), _SCENARIO.map(lambda d: ("json", d))))
+def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
+    """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
+    from soundseek import cli
+    fmt, content = item
+    suffix = ".json" if fmt == "json" else ".toml"
+    path = tmp_path_factory.mktemp("scen") / f"s{suffix}"
+    if fmt == "raw":
+        path.write_text(content)
+    elif fmt == "toml":
+        path.write_text(_toml(content))
+    else:
+        path.write_text(json.dumps(content, allow_nan=True))
+    args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
+    try:
+        s = cli.build_scenario(args)
+    except SystemExit as exc:
+        assert isinstance(exc.code, str) and exc.code.startswith("soundseek:")
+        return
+    assert isinstance(s, Scenario)
+
+
+@pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
+def test_scenario_json_file_that_is_not_an_object(tmp_path, text):
+    from soundseek import cli
+    path = tmp_path / "s.json"
+    path.write_text(text)
+    args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
+    with pytest.raises(SystemExit):
+        cli.build_scenario(args)
+
+
+def _toml(d) -> str:
+    """A TOML rendering of a fuzzed document (what the scanner cannot express is skipped)."""
+    lines, tables = [], []
+    if not isinstance(d, dict):
+        return str(d)
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{_tkey(k)} = {_tval(v)}")
+    for k, v in tables:
+        lines.append(f"[{_tkey(k)}]")
+        for k2, v2 in v.items():
+            lines.append(f"{_tkey(k2)} = {_tval(v2)}")
+    return "\n".join(lines) + "\n"
+
+
+def _tkey(k) -> str:
+    return '"' + str(k).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _tval(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return "nan" if v != v else ("inf" if v == math.inf else ("-inf" if v == -math.inf
+                                                                  else repr(v)))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_tval(x) for x in v if x is not None) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_tkey(k)} = {_tval(x)}" for k, x in v.items()
+                               if x is not None) + "}"
+    if v is None:
+        return '""'
+    return _tkey(v)
+

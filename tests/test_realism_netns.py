@@ -1,0 +1,455 @@
+"""Issue 5, realism with real packets: agents on their own (virtual) hosts, their links impaired.
+
+Every test builds a virtual LAN of network namespaces (``tests/netns.py``) and runs a short
+multi-source run on it, one soundseek process per role, each a Zenoh client of the router, with
+the per-host commands of ``deploy/README.md``::
+
+    h0:  soundseek router --listen tcp/<h0>:7447
+    h1:  soundseek world ... ; soundseek ground-station ... --out DIR   (one host, two processes)
+    h2+I: soundseek agent --id I ...                                    (I = 0..3)
+
+The four sources sit 1.3 m from the agents' starting corners, so every explorer detects one by
+t = 2.5 s of sim time and the map replicas have something to agree on early.
+
+* ``test_netem_loss_and_delay_on_agent_links``: ``tc netem loss 10% delay 20ms`` on every agent
+  host's eth0; skipped where the kernel has no ``sch_netem`` (with tc's error).
+* ``test_random_packet_loss_and_delay_on_agent_links``: the same without netem: a firewall rule
+  on the bridge drops 10 % of the frames on every agent's link, both ways (nft ``numgen
+  random``, or iptables ``-m statistic`` where nft is missing), and an NFQUEUE rule with a
+  verdict-delaying process holds each packet 20 ± 5 ms, both ways. TCP retransmits, so the
+  application sees delay, jitter and bursts, not loss: with the world's deadline above the
+  longest stall, the lockstep run is still a pure function of the scenario (the in-memory
+  digest) and the replicas end equal. ``test_random_packet_loss_with_default_tcp_and_deadline``
+  (slow) does 10 % loss with the kernel's TCP and the world's deadline as they come.
+* ``test_router_killed_and_restarted``: the router is SIGKILLed mid-run and started again on the
+  same endpoint 1.5 s later; every client reconnects by itself, the world sees every agent leave
+  and join again, the run completes and the replicas end equal. Then agent 1 is SIGKILLed and
+  started again: it fetches the map from its peers and ends with the same map as the others.
+
+Packets stay inside the namespaces (the root namespace has no route to the LAN); every process is
+started through ``Host.popen`` and killed by pid / process group; the harness deletes every
+namespace (and with it the bridge, veths and firewall rules) at the end.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+import netns  # noqa: E402  (helper module beside this file)
+
+from soundseek.engine import run_memory  # noqa: E402
+from soundseek.params import Scenario  # noqa: E402
+
+_REASON = netns.netns_unavailable_reason()
+
+
+def uses_netns(fn):
+    """Marks a test that builds namespaces: ``netns``, and skipped with the reason without them."""
+    fn = pytest.mark.skipif(_REASON is not None,
+                            reason=f"network namespaces unavailable: {_REASON}")(fn)
+    return pytest.mark.netns(fn)
+
+
+_LOSS = netns.packet_loss_unavailable_reason()
+needs_packet_loss = pytest.mark.skipif(
+    _LOSS is not None, reason=f"random packet drop unavailable: {_LOSS} (needs nftables or "
+    "iptables: apt-get install -y nftables)")
+_DELAY = netns.link_delay_unavailable_reason()
+needs_link_delay = pytest.mark.skipif(
+    _DELAY is not None, reason=f"NFQUEUE packet delay unavailable: {_DELAY} (needs iptables "
+    "and the kernel's nfnetlink_queue)")
+
+ROOT = Path(__file__).resolve().parents[1]
+PORT = 7447
+CLI = [sys.executable, "-m", "soundseek.cli"]
+#: one source 1.3 m from each starting corner (±30, ±30): four detections by t = 3 s
+TARGETS = ((29.0, 29.2), (-29.2, -29.0), (29.0, -29.1), (-29.1, 29.0))
+AGENT_HOSTS = (2, 3, 4, 5)
+
+# A Zenoh client on the world's host that follows world/state (every 100 ms of sim time) and
+# prints "REACHED <tick>" once the world is at each of the ticks given (comma-separated),
+# "SILENT <id>" / "BACK <id>" when an agent is braked / driven again (as the snapshots show it:
+# a silence shorter than 100 ms may not show), "END" at world/end. Its session rides out a
+# router restart too.
+OBSERVER = textwrap.dedent("""
+    import sys
+    from soundseek import wire, zconfig
+    from soundseek.zenoh_bus import ZenohBus
+    endpoint, run = sys.argv[1], sys.argv[2]
+    until = sorted(int(x) for x in sys.argv[3].split(","))
+    with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
+        bus.subscribe(wire.key_world_state(run))
+        bus.subscribe(wire.key_world_end(run))
+        print("READY", flush=True)
+        silent = set()
+        while True:
+            d = bus.recv(1.0)
+            if d is None:
+                continue
+            msg = wire.decode(d.payload)
+            if msg["kind"] == "world_end":
+                print("END", flush=True)
+                break
+            now = set(msg["silent"])
+            for a in sorted(now - silent):
+                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
+            for a in sorted(silent - now):
+                print(f"BACK {a} at tick {msg['tick']}", flush=True)
+            silent = now
+            while until and msg["tick"] >= until[0]:
+                print(f"REACHED {until.pop(0)} at tick {msg['tick']}", flush=True)
+""")
+
+
+def scenario(duration: float) -> Scenario:
+    return Scenario().replace(multi__duration=duration, multi__n_targets=len(TARGETS),
+                              multi__targets=TARGETS)
+
+
+class Deployment:
+    """One run's processes on a virtual LAN: the router on ``hosts[0]``, the world and the
+    ground station on ``hosts[1]``, agent I on ``hosts[AGENT_HOSTS[I]]``."""
+
+    def __init__(self, hosts, tmp: Path, s: Scenario, run: str = "realism",
+                 client_config: str | None = None) -> None:
+        self.hosts = hosts
+        self.tmp = tmp
+        self.run = run
+        self.endpoint = f"tcp/{hosts[0].addr}:{PORT}"
+        self.scenario_file = tmp / "scenario.json"
+        self.scenario_file.write_text(json.dumps(s.to_dict(), indent=1))
+        self.client_config = None
+        if client_config is not None:
+            self.client_config = tmp / "client.json5"
+            self.client_config.write_text(client_config)
+        self.out = tmp / "gs"
+        self.logs = tmp / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs: dict = {}
+        self.router = None
+        self.start_router()
+
+    def start_router(self) -> float:
+        """Start the router on h0; returns the wall time (time.time()) it listened at."""
+        self.router = self.hosts[0].popen([*CLI, "router", "--listen", self.endpoint],
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                          cwd=ROOT)
+        netns.wait_for_output(self.router, "listening on", timeout=15.0)
+        return time.time()
+
+    def kill_router(self) -> float:
+        """SIGKILL the router (our own process, by pid); returns the wall time of the kill."""
+        t = time.time()
+        os.kill(self.router.pid, signal.SIGKILL)
+        self.router.wait(5.0)
+        return t
+
+    def common(self) -> list:
+        cfg = ["--config", str(self.client_config)] if self.client_config else []
+        return [*cfg, "--mode", "client", "--connect", self.endpoint, "--run", self.run,
+                "--scenario-file", str(self.scenario_file)]
+
+    def start(self, name: str, host, *argv: str) -> subprocess.Popen:
+        with open(self.logs / f"{name}.log", "ab") as fh:
+            proc = host.popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.procs[name] = proc
+        return proc
+
+    def world(self, *extra: str) -> subprocess.Popen:
+        return self.start("world", self.hosts[1], "world", *self.common(), *extra)
+
+    def ground_station(self) -> subprocess.Popen:
+        return self.start("gs", self.hosts[1], "ground-station", *self.common(),
+                          "--out", str(self.out))
+
+    def agent(self, ident: int, name: str | None = None) -> subprocess.Popen:
+        return self.start(name or f"agent{ident}", self.hosts[AGENT_HOSTS[ident]], "agent",
+                          *self.common(), "--id", str(ident))
+
+    def observer(self, *until: int) -> subprocess.Popen:
+        obs = self.hosts[1].popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run,
+                                   ",".join(map(str, until or (0,)))],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+        netns.wait_for_output(obs, "READY", timeout=15.0)
+        return obs
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text(errors="replace")
+
+    def wait(self, name: str, timeout: float) -> int:
+        try:
+            return self.procs[name].wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{name} still running after {timeout:.0f} s; logs:\n{self.all_logs()}")
+
+    def summary(self, timeout: float) -> dict:
+        rc = self.wait("gs", timeout)
+        assert rc == 0, f"ground station exited with {rc}:\n{self.all_logs()}"
+        return json.loads((self.out / "summary.json").read_text())
+
+    def all_logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}"
+                         for p in sorted(self.logs.glob("*.log")))
+
+
+def _log_times(text: str, pattern: str) -> list:
+    """(wall time, match) of every world-log line matching ``pattern`` (logging's asctime)."""
+    out = []
+    for m in re.finditer(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) (.*)$", text, re.M):
+        hit = re.search(pattern, m.group(2))
+        if hit:
+            t = datetime.datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
+            out.append((t, hit))
+    return out
+
+
+def _check_multi(summary: dict, s: Scenario) -> None:
+    """The run completed, every agent reported, the located count is sane, replicas agree."""
+    assert summary["reason"] == "duration", summary
+    assert summary["sim_time"] == pytest.approx(s.multi.duration)
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    assert summary["messages_total"]["rejected"] == 0
+    assert 1 <= summary["located"] <= len(TARGETS)
+    assert len(summary["detections"]) >= summary["located"]
+    assert summary["replicas_equal"] is True
+
+
+# ------------------------------------------------------------------------------------------
+#: sim seconds of the loss runs: every source is found by 2.5 s, a whole-replica broadcast at 3 s
+LOSS_RUN_S = 4.0
+
+
+@uses_netns
+def test_netem_loss_and_delay_on_agent_links(tmp_path):
+    """``tc netem loss 10% delay 20ms`` on every agent host's eth0 (its egress: commands, map
+    changes, status), TCP's minimum RTO at 10 ms on every host's LAN route (as in
+    ``test_random_packet_loss_and_delay_on_agent_links``); skipped where the kernel has no
+    sch_netem."""
+    s = scenario(LOSS_RUN_S)
+    with netns.virtual_lan(6) as hosts:
+        for i in AGENT_HOSTS:
+            try:
+                netns.netem(hosts[i], loss_pct=10, delay_ms=20)
+            except netns.NetnsError as exc:
+                pytest.skip(f"kernel has no sch_netem: {exc}")
+        for h in hosts:
+            netns.tcp_rto_min(h, 10)
+        d = Deployment(hosts, tmp_path, s)
+        d.ground_station()
+        for a in range(4):
+            d.agent(a)
+        d.world("--deadline", "60")
+        expected = run_memory(s)
+        summary = d.summary(timeout=240.0)
+        world_log = d.log("world")
+    _check_multi(summary, s)
+    if "braking it" not in world_log:     # nobody was lost: TCP hid the loss, lockstep held
+        assert summary["digest"] == expected["digest"]
+
+
+def _loss_run(tmp_path, loss_pct: float, rto_min_ms, deadline: str | None,
+              duration: float = LOSS_RUN_S, delay_ms: float = 0, jitter_ms: float = 0):
+    """A run with ``loss_pct`` % of the packets on every agent's link dropped and, with
+    ``delay_ms``, each one delayed by ``delay_ms`` ± ``jitter_ms``, both ways; returns
+    (summary, in-memory summary, world log, measurements)."""
+    s = scenario(duration)
+    with netns.virtual_lan(6) as hosts:
+        if rto_min_ms is not None:
+            for h in hosts:
+                netns.tcp_rto_min(h, rto_min_ms)
+        d = Deployment(hosts, tmp_path, s)
+        d.ground_station()
+        for a in range(4):
+            d.agent(a)
+        expected = run_memory(s)        # meanwhile, in this process (and the agents warm up)
+        # the loss starts before the world (the agents are connected by now: their handshakes
+        # went through clean; a SYN lost at 10 % costs a 1 s retry, not the point here)
+        for i in AGENT_HOSTS:
+            netns.packet_loss(hosts[i], loss_pct)
+            if delay_ms:
+                netns.link_delay(hosts[i], delay_ms, jitter_ms, seed=i)
+        before = {i: netns.tcp_counters(hosts[i]) for i in AGENT_HOSTS}
+        t0 = time.monotonic()
+        d.world(*(["--deadline", deadline] if deadline else []))
+        summary = d.summary(timeout=600.0)
+        wall = time.monotonic() - t0
+        dropped = [netns.packets_dropped(hosts[i]) for i in AGENT_HOSTS]
+        after = {i: netns.tcp_counters(hosts[i]) for i in AGENT_HOSTS}
+        for name in ("world", "agent0", "agent1", "agent2", "agent3"):
+            assert d.wait(name, 30.0) == 0, f"{name} failed:\n{d.all_logs()}"
+        world_log = d.log("world")
+    sent = sum(after[i]["OutSegs"] - before[i]["OutSegs"] for i in AGENT_HOSTS)
+    retrans = sum(after[i]["RetransSegs"] - before[i]["RetransSegs"] for i in AGENT_HOSTS)
+    stats = dict(wall=wall, run_wall=summary["wall_time"], ms_per_tick=
+                 1000.0 * summary["wall_time"] / summary["tick"],
+                 dropped=sum(x["egress"] + x["ingress"] for x in dropped),
+                 agent_segments=sent, agent_retransmits=retrans)
+    print(f"loss {loss_pct} %, delay {delay_ms} ± {jitter_ms} ms, rto_min {rto_min_ms} ms: "
+          f"{stats}")
+    return summary, expected, world_log, stats
+
+
+@uses_netns
+@needs_packet_loss
+@needs_link_delay
+def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
+    """What ``netem loss 10% delay 20ms`` would do, without netem: 10 % of the packets on every
+    agent's link dropped at random on the wire (a bridge rule) and every packet delayed by
+    20 ± 5 ms (NFQUEUE), both ways, with TCP's minimum RTO lowered to 10 ms on the LAN route of
+    every host.
+
+    TCP retransmits every lost segment (and puts the reordered ones back in order), so Zenoh and
+    the nodes see delay, jitter and bursts, never a lost message; the world's deadline (60 s
+    here) is longer than any stall, so no agent is braked and the lockstep run keeps the
+    in-memory digest; the replicas end equal."""
+    summary, expected, world_log, stats = _loss_run(tmp_path, 10, 10, "60", duration=3.5,
+                                                    delay_ms=20, jitter_ms=5)
+    assert stats["dropped"] > 100 and stats["agent_retransmits"] > 50, stats
+    assert stats["ms_per_tick"] > 40.0, stats      # at least the two delays of each period
+    _check_multi(summary, scenario(3.5))
+    assert "braking it" not in world_log, world_log
+    assert summary["messages_total"]["missed"] == 0
+    assert summary["located"] == expected["located"] == len(TARGETS)
+    assert summary["digest"] == expected["digest"]
+
+
+@uses_netns
+@pytest.mark.slow
+@needs_packet_loss
+def test_random_packet_loss_with_default_tcp_and_deadline(tmp_path):
+    """10 % loss on every agent's link (no added delay) with the kernel's TCP as shipped (200 ms
+    minimum RTO) and the world's default 5 s deadline: every loss is a stall of 200 ms or more,
+    ~40x slower per period than a clean run here; the run completes and the replicas end equal.
+    The digest is the in-memory one unless a stall outlasted the deadline and an agent was
+    braked (then logged)."""
+    summary, expected, world_log, stats = _loss_run(tmp_path, 10, None, None)
+    assert stats["dropped"] > 100 and stats["agent_retransmits"] > 50, stats
+    _check_multi(summary, scenario(LOSS_RUN_S))
+    if "left at" not in world_log:        # no session was dropped (lease): nothing was lost
+        assert summary["messages_total"]["missed"] == 0
+    if "braking it" not in world_log:
+        assert summary["digest"] == expected["digest"]
+    elif "missed the deadline" in world_log:
+        assert "answers again" in world_log, world_log
+
+
+# ------------------------------------------------------------------------------------------
+#: the deploy/zenoh/client.json5 settings (1 s lease) plus a faster reconnect: Zenoh's default
+#: retries a lost router after 1 s, then 2 s, 4 s, 4 s ... (connect/retry)
+FAST_RETRY = """{
+  mode: "client",
+  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 } },
+  scouting: { multicast: { enabled: false } },
+  transport: { link: { tx: { lease: 1000, keep_alive: 4 } } },
+}
+"""
+
+
+@uses_netns
+@pytest.mark.parametrize("config", [None, FAST_RETRY], ids=["zenoh-defaults", "fast-retry"])
+def test_router_killed_and_restarted(tmp_path, config):
+    """Routed deployment: the router is SIGKILLed at t >= 5 s and started again on the same
+    endpoint 1.5 s (wall) later. Every client reconnects by itself and re-declares; the world
+    sees every agent leave (and brakes it) and join again, and the run goes on. Then agent 1 is
+    SIGKILLed and started again: it fetches the explored-area map from its peers and ends with
+    the same map as the others. The run completes and the replicas are equal."""
+    # the router dies at t = 5 s (every source is found by 2.5 s) and agent 1 at 10 s; a restarted
+    # agent process needed up to 6.3 s (wall) to come back here, while the world drove the other
+    # three through up to 14 s of sim time: hence 45 s
+    s = scenario(45.0)
+    with netns.virtual_lan(6) as hosts:
+        d = Deployment(hosts, tmp_path, s, client_config=config)
+        d.ground_station()
+        for a in range(4):
+            d.agent(a)
+        obs = d.observer(500, 1000)
+        d.world()
+        netns.wait_for_output(obs, "REACHED 500", timeout=120.0)
+        t_kill = d.kill_router()
+        time.sleep(1.5)
+        t_back = d.start_router()
+        deadline = time.monotonic() + 30.0
+        while len(_log_times(d.log("world"), r"agent (\d) joined")) < 4:
+            assert time.monotonic() < deadline, f"agents did not come back:\n{d.all_logs()}"
+            time.sleep(0.05)
+        t_joined = max(t for t, _ in _log_times(d.log("world"), r"agent (\d) joined"))
+        # a killed and restarted agent ends with the same map as the others
+        netns.wait_for_output(obs, "REACHED 1000", timeout=60.0)
+        victim = d.procs["agent1"]
+        os.kill(victim.pid, signal.SIGKILL)           # our own process, by pid
+        victim.wait(5.0)
+        netns.wait_for_output(obs, "SILENT 1", timeout=20.0)
+        d.agent(1, name="agent1-restarted")
+        netns.wait_for_output(obs, "BACK 1", timeout=60.0)
+        summary = d.summary(timeout=120.0)
+        for name in ("world", "agent0", "agent1-restarted", "agent2", "agent3"):
+            assert d.wait(name, 30.0) == 0, f"{name} failed:\n{d.all_logs()}"
+        world_log = d.log("world")
+    left = _log_times(world_log, r"agent (\d) left at t=([0-9.]+) s")
+    joined = _log_times(world_log, r"agent (\d) joined at t=([0-9.]+) s")
+    # the router's death: all four left (within the first instants), all four came back
+    outage_left = [(t, m) for t, m in left if t - t_kill < 1.0]
+    assert sorted(int(m.group(1)) for _, m in outage_left) == [0, 1, 2, 3], world_log
+    outage_joined = [(t, m) for t, m in joined if t <= t_joined]
+    assert sorted(int(m.group(1)) for _, m in outage_joined) == [0, 1, 2, 3], world_log
+    braked = max(float(m.group(2)) for _, m in outage_joined) - min(
+        float(m.group(2)) for _, m in outage_left)
+    # then agent 1's restart
+    assert [int(m.group(1)) for _, m in left[4:]] == [1], world_log
+    assert [int(m.group(1)) for _, m in joined[4:]] == [1], world_log
+    seen_gone = max(t for t, _ in outage_left) - t_kill
+    print(f"router down {t_back - t_kill:.2f} s; the world saw all four leave {seen_gone:.3f} s "
+          f"after the kill; all back {t_joined - t_back:.2f} s after the router, "
+          f"{t_joined - t_kill:.2f} s after the kill; braked for {braked:.3f} s of sim time; "
+          f"messages missed {summary['messages_total']['missed']}")
+    assert braked < 0.5        # sim time stands still while nobody is live
+    _check_multi(summary, s)
+    assert summary["located"] == len(TARGETS)      # all found before the router was killed
+    assert len(summary["areas"]) >= len(TARGETS)
+    if config is not None:
+        assert t_joined - t_back < 1.5, "fast retry: back within the retry period"
+
+
+def test_world_admits_joiners_when_no_live_agent_is_left():
+    """Unit check of the world's membership handling behind the router restart (in this process,
+    no namespaces): every agent leaves, agent 2 comes back first and is admitted at once,
+    agent 0 comes back and waits for the next period, agent 2 leaves again before answering:
+    the world must not wait forever for a period nobody can finish."""
+    from soundseek import runtime, wire
+    from soundseek.bus import ALIVE, GONE, Delivery
+    from world.node import WorldNode
+
+    class Recorder:
+        def __init__(self):
+            self.keys = []
+
+        def publish(self, key, payload):
+            self.keys.append(key)
+
+    node, members, bus = WorldNode(scenario(1.0), "u"), runtime.Members("u"), Recorder()
+    token = {a: wire.key_alive("u", "agent", f"{a}/{100 + a}") for a in range(4)}
+    for a in range(4):
+        members.event(Delivery(ALIVE, token[a]))
+    node.start()
+    for a in range(4):                                  # the router dies
+        runtime._membership(bus, node, members, Delivery(GONE, token[a]))
+    assert node.live == set() and node.tick == 0
+    runtime._membership(bus, node, members, Delivery(ALIVE, token[2]))
+    assert node.live == {2} and node.tick == 1
+    runtime._membership(bus, node, members, Delivery(ALIVE, token[0]))
+    assert node.joining == {0} and node.tick == 1
+    bus.keys.clear()
+    runtime._membership(bus, node, members, Delivery(GONE, token[2]))
+    assert node.live == {0} and node.tick == 2          # admitted: not stuck
+    assert wire.key_sense("u", 0) in bus.keys
