@@ -223,6 +223,7 @@ def test_world_names_the_missing_agent(tmp_path):
     assert not (d.out / "summary.json").exists()
 
 
+@pytest.mark.slow   # (tests/test_distributed.py does the same on loopback in the default run)
 def test_lost_agent_is_braked_and_a_restarted_one_rejoins(tmp_path):
     """Agent 2's process is killed mid-run: the world brakes it and the others go on; started
     again on its host, it rejoins from the next period and the run completes with all four."""

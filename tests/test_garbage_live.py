@@ -303,7 +303,8 @@ def _check(attacked, clean, stats, out):
     return {k: v["rejected"] for k, v in msgs.items() if v["rejected"]}
 
 
-@pytest.mark.parametrize("kind,duration", [("multi", 20.0), ("single", 10.0)])
+@pytest.mark.parametrize("kind,duration", [("multi", 20.0),
+                                           pytest.param("single", 10.0, marks=pytest.mark.slow)])
 def test_garbage_and_forgeries_do_not_change_the_run(tmp_path, kind, duration):
     clean = _clean(kind, duration, tmp_path)
     attacked, stats, out = _attack(kind, duration, tmp_path)

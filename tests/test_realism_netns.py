@@ -357,7 +357,8 @@ FAST_RETRY = """{
 
 
 @uses_netns
-@pytest.mark.parametrize("config", [None, FAST_RETRY], ids=["zenoh-defaults", "fast-retry"])
+@pytest.mark.parametrize("config", [pytest.param(None, marks=pytest.mark.slow), FAST_RETRY],
+                         ids=["zenoh-defaults", "fast-retry"])   # (defaults: the slow run)
 def test_router_killed_and_restarted(tmp_path, config):
     """Routed deployment: the router is SIGKILLed at t >= 5 s and started again on the same
     endpoint 1.5 s (wall) later. Every client reconnects by itself and re-declares; the world
