@@ -63,6 +63,7 @@ import signal
 import socket
 import struct
 import subprocess
+import textwrap
 import sys
 import time
 from dataclasses import dataclass, field
@@ -987,3 +988,38 @@ if __name__ == "__main__":      # the NFQUEUE delayer of link_delay, run inside 
         sys.exit(_nfqueue_delay_main(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
                                      int(sys.argv[5])))
     sys.exit("usage: python netns.py --nfqueue-delay QUEUE DELAY_MS JITTER_MS SEED")
+
+
+# A Zenoh client (on one of the hosts) that follows world/state (every 100 ms of sim time) and
+# prints "REACHED <tick>" once the world is at each of the ticks given (comma-separated),
+# "SILENT <id>" / "BACK <id>" when an agent is braked / driven again (as the snapshots show it:
+# a silence shorter than 100 ms may not show), "END" at world/end. Its session rides out a
+# router restart too.
+OBSERVER = textwrap.dedent("""
+    import sys
+    from soundseek import wire, zconfig
+    from soundseek.zenoh_bus import ZenohBus
+    endpoint, run = sys.argv[1], sys.argv[2]
+    until = sorted(int(x) for x in sys.argv[3].split(","))
+    with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
+        bus.subscribe(wire.key_world_state(run))
+        bus.subscribe(wire.key_world_end(run))
+        print("READY", flush=True)
+        silent = set()
+        while True:
+            d = bus.recv(1.0)
+            if d is None:
+                continue
+            msg = wire.decode(d.payload)
+            if msg["kind"] == "world_end":
+                print("END", flush=True)
+                break
+            now = set(msg["silent"])
+            for a in sorted(now - silent):
+                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
+            for a in sorted(silent - now):
+                print(f"BACK {a} at tick {msg['tick']}", flush=True)
+            silent = now
+            while until and msg["tick"] >= until[0]:
+                print(f"REACHED {until.pop(0)} at tick {msg['tick']}", flush=True)
+""")

@@ -28,7 +28,6 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -51,38 +50,6 @@ PORT = 7447
 CLI = [sys.executable, "-m", "soundseek.cli"]
 RUN_TIMEOUT = 60.0          # wall seconds a whole run may take here (they take 4..20 s)
 
-# A Zenoh client in a host of the LAN that follows the world's snapshots (world/state, every
-# 100 ms of sim time) and prints one line per event: "REACHED <tick>" once the world has reached
-# the tick given, "SILENT <id>" / "BACK <id>" when an agent is braked / driven again, "END" at
-# world/end. The tests' view of a run's progress, without a packet from the root namespace.
-OBSERVER = textwrap.dedent("""
-    import sys
-    from soundseek import wire, zconfig
-    from soundseek.zenoh_bus import ZenohBus
-    endpoint, run, until = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
-        bus.subscribe(wire.key_world_state(run))
-        bus.subscribe(wire.key_world_end(run))
-        print("READY", flush=True)
-        silent, reached = set(), False
-        while True:
-            d = bus.recv(1.0)
-            if d is None:
-                continue
-            msg = wire.decode(d.payload)
-            if msg["kind"] == "world_end":
-                print("END", flush=True)
-                break
-            now = set(msg["silent"])
-            for a in sorted(now - silent):
-                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
-            for a in sorted(silent - now):
-                print(f"BACK {a} at tick {msg['tick']}", flush=True)
-            silent = now
-            if not reached and msg["tick"] >= until:
-                reached = True
-                print(f"REACHED {msg['tick']}", flush=True)
-""")
 
 
 class Deployment:
@@ -127,8 +94,9 @@ class Deployment:
                           "--id", str(ident))
 
     def observer(self, host, until: int = 0) -> subprocess.Popen:
-        """Start an :data:`OBSERVER` on ``host``; read it with ``netns.wait_for_output``."""
-        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run, str(until)],
+        """Start a :data:`netns.OBSERVER` on ``host``; read it with ``netns.wait_for_output``."""
+        obs = host.popen([sys.executable, "-c", netns.OBSERVER, self.endpoint, self.run,
+                           str(until)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
         netns.wait_for_output(obs, "READY", timeout=15.0)
         return obs

@@ -25,6 +25,7 @@ from ground_station import fastwire, msgscan
 from soundseek import faults, params, shell, wire
 from soundseek.bus import key_matches
 from soundseek.params import Scenario, paper_single
+from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
 RUN = "local"
 FUZZ = settings(max_examples=300, derandomize=True, database=None, deadline=None,
@@ -84,12 +85,6 @@ def samples():
     return out
 
 
-def _plain(v):
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    return v
 
 
 def assert_valid(msg: dict, expect_kind=None) -> None:

@@ -39,7 +39,6 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -77,39 +76,6 @@ CLI = [sys.executable, "-m", "soundseek.cli"]
 TARGETS = ((29.0, 29.2), (-29.2, -29.0), (29.0, -29.1), (-29.1, 29.0))
 AGENT_HOSTS = (2, 3, 4, 5)
 
-# A Zenoh client on the world's host that follows world/state (every 100 ms of sim time) and
-# prints "REACHED <tick>" once the world is at each of the ticks given (comma-separated),
-# "SILENT <id>" / "BACK <id>" when an agent is braked / driven again (as the snapshots show it:
-# a silence shorter than 100 ms may not show), "END" at world/end. Its session rides out a
-# router restart too.
-OBSERVER = textwrap.dedent("""
-    import sys
-    from soundseek import wire, zconfig
-    from soundseek.zenoh_bus import ZenohBus
-    endpoint, run = sys.argv[1], sys.argv[2]
-    until = sorted(int(x) for x in sys.argv[3].split(","))
-    with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
-        bus.subscribe(wire.key_world_state(run))
-        bus.subscribe(wire.key_world_end(run))
-        print("READY", flush=True)
-        silent = set()
-        while True:
-            d = bus.recv(1.0)
-            if d is None:
-                continue
-            msg = wire.decode(d.payload)
-            if msg["kind"] == "world_end":
-                print("END", flush=True)
-                break
-            now = set(msg["silent"])
-            for a in sorted(now - silent):
-                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
-            for a in sorted(silent - now):
-                print(f"BACK {a} at tick {msg['tick']}", flush=True)
-            silent = now
-            while until and msg["tick"] >= until[0]:
-                print(f"REACHED {until.pop(0)} at tick {msg['tick']}", flush=True)
-""")
 
 
 def scenario(duration: float) -> Scenario:
@@ -178,7 +144,7 @@ class Deployment:
                           *self.common(), "--id", str(ident))
 
     def observer(self, *until: int) -> subprocess.Popen:
-        obs = self.hosts[1].popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run,
+        obs = self.hosts[1].popen([sys.executable, "-c", netns.OBSERVER, self.endpoint, self.run,
                                    ",".join(map(str, until or (0,)))],
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
         netns.wait_for_output(obs, "READY", timeout=15.0)

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from soundseek import wire
+from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
 RUN = "r1"
 
@@ -29,12 +30,6 @@ GOOD = {
 SENDERS = {"sense": "world", "world_state": "world", "world_end": "world", "log": "world"}
 
 
-def _plain(v):
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    return v
 
 
 @pytest.mark.parametrize("kind", sorted(GOOD))
