@@ -19,11 +19,7 @@ def _load_scenario_file(path: str) -> dict:
         if p.suffix == ".json":
             doc = json.loads(text)
         else:
-            try:
-                import tomllib
-            except ModuleNotFoundError:  # Python 3.10
-                import tomli as tomllib
-            doc = tomllib.loads(text)
+            doc = params.toml_loads(text)
     except Exception as exc:
         raise SystemExit(f"soundseek: cannot parse {path}: {exc}")
     if not isinstance(doc, dict):

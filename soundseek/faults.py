@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Optional
 
 from soundseek.bus import key_matches
+from soundseek.params import toml_loads
 
 PEER_KINDS = ("map", "reading")      #: agent-to-agent traffic, the links faults act on
 
@@ -178,11 +179,7 @@ def load_faults(path, n_agents: int, duration: float) -> FaultPlan:
         raise FaultsError(f"faults file not found: {path}")
     text = p.read_text()
     try:
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib
-        doc = tomllib.loads(text)
+        doc = toml_loads(text)
     except Exception as exc:
         raise FaultsError(f"cannot parse {path}: {exc}")
     return parse_faults(doc, n_agents, duration, text)

@@ -159,6 +159,15 @@ class Scenario:
         return cls(**kwargs)
 
 
+def toml_loads(text: str) -> dict:
+    """Parse TOML (``tomllib``; ``tomli`` on Python 3.10): scenario and faults files."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    return tomllib.loads(text)
+
+
 _SECTIONS = {"physics": Physics, "estimation": Estimation, "control": Control,
              "single": SingleSource, "multi": MultiSource}
 
