@@ -30,7 +30,8 @@ In one run it
    tick (the number that depends least on what else runs on the machine);
 4. (variants, first configuration) the same lockstep with flags only, no code change: peer
    mode (the router kept as rendezvous), lowlatency transport (a json5 ``--config`` for every
-   process), both, the ground station at ``nice 19``, and no ground station
+   process), both, the ground station at normal priority and at ``SCHED_IDLE`` (it runs at
+   nice 19 otherwise, as ``run --bus zenoh`` starts it), and no ground station
    (``world --no-wait-gs``); a variant that fails (e.g. a start-up that never completes) is
    reported and the others still run;
 5. (trace, first configuration) world and agents timestamp every Zenoh callback delivery, every
@@ -72,6 +73,16 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
+
+#: the ground station's priority in ``soundseek run --bus zenoh`` (its ``--gs-priority`` default)
+GS_PRIORITY = "low"
+
+
+def _sched_idle() -> None:
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+_PRIORITY_SETTERS = {"normal": None, "low": lambda: os.nice(19), "idle": _sched_idle}
 GOAL = 1.5
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 DEFAULT_CONFIGS = "4:10,4:1,16:10,32:10"
@@ -172,11 +183,13 @@ class Procs:
         self.samples: list = []   # (monotonic, {name: cpu_s})
         self.memory: dict = {}    # name -> {"rss_kb": max VmRSS sampled, "hwm_kb": last VmHWM}
 
-    def start(self, name: str, argv: list, nice: int = 0) -> subprocess.Popen:
+    def start(self, name: str, argv: list, priority: str = "normal") -> subprocess.Popen:
+        """Start ``python argv``; ``priority`` low = nice 19, idle = SCHED_IDLE (what the
+        launcher's ``--gs-priority`` does, applied here from outside so that any tree runs so)."""
         fh = open(self.logdir / f"{name}.log", "wb")
         p = subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, env=self.env, cwd=str(self.cwd),
-                             preexec_fn=(lambda: os.nice(nice)) if nice else None)
+                             preexec_fn=_PRIORITY_SETTERS[priority])
         fh.close()
         self.procs[name] = p
         return p
@@ -614,12 +627,13 @@ def lockstep_scenario(n: int, period_ms: int, ticks: int, kind: str = "multi"):
 
 def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                  mode: str = "client", lowlatency: bool = False, gs: bool = True,
-                 profile: bool = False, trace: bool = False, gs_nice: int = 0,
+                 profile: bool = False, trace: bool = False, gs_priority: str = GS_PRIORITY,
                  join_timeout: float = 0.0, label: str = "", kind: str = "multi",
                  scenario=None) -> dict:
     """One lockstep run of ``scenario`` (default: :func:`lockstep_scenario` of ``kind``)."""
     label = label or f"lockstep-{kind}-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
-                     f"{'' if gs else '-nogs'}{f'-gsnice{gs_nice}' if gs_nice else ''}" \
+                     f"{'' if gs else '-nogs'}" \
+                     f"{f'-gs{gs_priority}' if gs_priority != GS_PRIORITY else ''}" \
                      f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
@@ -653,9 +667,10 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
             gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
             if profile:
                 procs.start("ground_station", [me, "_node", "--profile", str(d / "gs.prof"),
-                                               "--", *gs_argv], nice=gs_nice)
+                                               "--", *gs_argv], priority=gs_priority)
             else:
-                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv], nice=gs_nice)
+                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv],
+                            priority=gs_priority)
         for i in range(n):
             if profile and i == 0:
                 procs.start(f"agent{i}", [me, "_node", "--profile", str(d / "agent0.prof"), "--",
@@ -951,12 +966,16 @@ def main(argv=None) -> int:
         # ---------------------------------------------------------------- variants
         k0, n0, p0 = configs[0]
         if "variants" in parts:
-            for mode, ll, gs, nice in (("peer", False, True, 0), ("client", True, True, 0),
-                                       ("peer", True, True, 0), ("client", False, True, 19),
-                                       ("client", False, False, 0), ("peer", True, False, 0)):
+            for mode, ll, gs, prio in (("peer", False, True, GS_PRIORITY),
+                                       ("client", True, True, GS_PRIORITY),
+                                       ("peer", True, True, GS_PRIORITY),
+                                       ("client", False, True, "normal"),
+                                       ("client", False, True, "idle"),
+                                       ("client", False, False, GS_PRIORITY),
+                                       ("peer", True, False, GS_PRIORITY)):
                 try:
                     r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll,
-                                     gs=gs, gs_nice=nice, kind=k0)
+                                     gs=gs, gs_priority=prio, kind=k0)
                 except RuntimeError as exc:   # record it, keep measuring the others
                     results["variants"].append({"label": f"{mode}{'-ll' if ll else ''}"
                                                          f"{'' if gs else '-nogs'}",

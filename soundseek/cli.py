@@ -9,6 +9,9 @@ from pathlib import Path
 
 from soundseek import params, zconfig
 
+#: CPU priorities a ground-station process can take (soundseek.runtime.set_priority)
+PRIORITIES = ("normal", "low", "idle")
+
 
 def _load_scenario_file(path: str) -> dict:
     p = Path(path)
@@ -204,6 +207,9 @@ def cmd_process(args) -> int:
     try:
         # the ground station trades latency for CPU: it drains its subscriptions in batches
         if args.process == "ground-station":
+            # before the session opens, so that Zenoh's threads inherit the priority
+            print(f"soundseek ground-station: priority {runtime.set_priority(args.priority)}",
+                  file=sys.stderr, flush=True)
             bus = ZenohBus(config, poll=0.005)
         else:   # the lockstep's critical path: the node's first subscription read directly
             # (a realtime world keeps the callback inbox: it needs precise recv timeouts)
@@ -330,6 +336,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--deadline", type=float, default=5.0,
                    help="(zenoh, lockstep) wall seconds before a silent agent is braked")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
+    p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
+                   help="(zenoh) CPU priority of the ground-station process (default low: "
+                        "nice 19, so that on a shared machine the log takes the CPU time the "
+                        "lockstep leaves; see `soundseek ground-station --help`)")
     p.add_argument("--secure", action="store_true",
                    help="(zenoh) mutual TLS and the router's access control, each process "
                         "with its own certificate (see deploy/secure/README.md)")
@@ -357,6 +367,11 @@ def make_parser() -> argparse.ArgumentParser:
             p.add_argument("--speed", type=float, default=1.0)
         if name == "ground-station":
             p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
+            p.add_argument("--priority", choices=PRIORITIES, default="normal",
+                           help="CPU priority of this process: normal; low (nice 19); idle "
+                                "(Linux SCHED_IDLE: only CPU time nothing else wants). A logger "
+                                "sharing cores with the lockstep slows it down less at low "
+                                "priority")
         p.set_defaults(func=cmd_process, process=name)
 
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")

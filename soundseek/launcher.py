@@ -190,7 +190,8 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
             faults_file = out / "faults.toml"
             faults_file.write_text(faults.source)
             common += ["--faults", str(faults_file)]
-        launch.start("ground_station", ["ground-station", *common, "--out", str(out)])
+        launch.start("ground_station", ["ground-station", *common, "--out", str(out),
+                                        "--priority", getattr(args, "gs_priority", "low")])
         for a in range(s.n_agents):
             launch.start(f"agent{a}", ["agent", *common, "--id", str(a)])
         world_argv = ["world", *common, "--clock", args.clock, "--speed", str(args.speed),

@@ -29,6 +29,8 @@ from typing import Any, Callable, Optional
 import msgpack
 import numpy as np
 
+from soundseek.jit import kernel
+
 VERSION = 1
 PREFIX = "soundseek"
 MAX_PAYLOAD = 1 << 20          #: bytes; larger payloads are rejected unread
@@ -184,6 +186,16 @@ def _list(v, item: Callable, maxlen: int, exact: Optional[int] = None) -> list:
     return [item(x) for x in v]
 
 
+@kernel
+def _all_within(a, lo, hi) -> bool:
+    """Every entry of the 1-D float array ``a`` is finite and in [lo, hi] (one compiled pass)."""
+    for i in range(a.shape[0]):
+        x = a[i]
+        if not (x - x == 0.0 and lo <= x <= hi):
+            return False
+    return True
+
+
 _NUMBER_TYPES = frozenset((int, float))
 _ROW_TYPES = frozenset((list, tuple))
 
@@ -211,9 +223,9 @@ def _array(v, tail: tuple, lo: float, hi: float, maxlen: int) -> "np.ndarray":
         raise WireError("expected a rectangular array of numbers") from None
     if arr.shape[1:] != tail:
         raise WireError(f"expected rows of shape {tail}, got {arr.shape[1:]}")
-    if not np.all(np.isfinite(arr)):
-        raise WireError("non-finite number")
-    if arr.size and (arr.min() < lo or arr.max() > hi):
+    if not _all_within(arr.reshape(-1), float(lo), float(hi)):
+        if not np.all(np.isfinite(arr)):
+            raise WireError("non-finite number")
         raise WireError(f"number outside [{lo}, {hi}]")
     return arr
 

@@ -34,6 +34,10 @@ def test_zenoh_lockstep_equals_memory(tmp_path, kind):
     assert sz["digest"] == sm["digest"]
     assert sz["messages_total"]["missed"] == 0 and sz["messages_total"]["rejected"] == 0
     assert (tmp_path / "z" / "run.mcap").stat().st_size > 0
+    # the launcher starts the ground station at low priority (--gs-priority default), and with
+    # it the station still missed nothing (above)
+    gs_log = (tmp_path / "z" / "logs" / "ground_station.log").read_text()
+    assert "priority low (nice 19)" in gs_log
 
 
 class Watcher:

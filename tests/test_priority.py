@@ -1,0 +1,72 @@
+"""The ground station's CPU priority (``ground-station --priority``, ``run --gs-priority``)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from soundseek.cli import PRIORITIES, make_parser
+from soundseek.runtime import set_priority
+
+_PROBE = """
+import os, sys
+from soundseek.runtime import set_priority
+set_priority(sys.argv[1])
+print(os.nice(0), os.sched_getscheduler(0))
+"""
+
+
+def _after(priority: str) -> tuple:
+    out = subprocess.run([sys.executable, "-c", _PROBE, priority], capture_output=True,
+                         text=True, check=True, timeout=60).stdout.split()
+    return int(out[0]), int(out[1])
+
+
+def test_normal_leaves_the_process_alone():
+    assert _after("normal") == (os.nice(0), os.sched_getscheduler(0))
+
+
+def test_low_is_nice_19():
+    nice, policy = _after("low")
+    assert nice == 19
+    assert policy == os.sched_getscheduler(0)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="no SCHED_IDLE on this platform")
+def test_idle_is_sched_idle():
+    _nice, policy = _after("idle")
+    assert policy == os.SCHED_IDLE
+
+
+def test_threads_started_later_inherit_it():
+    probe = """
+import os, sys, threading
+from soundseek.runtime import set_priority
+set_priority("low")
+seen = []
+t = threading.Thread(target=lambda: seen.append(os.nice(0)))
+t.start(); t.join()
+print(seen[0])
+"""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, timeout=60).stdout
+    assert int(out) == 19
+
+
+def test_unknown_priority_is_an_error():
+    with pytest.raises(ValueError, match="unknown priority"):
+        set_priority("realtime")
+
+
+def test_cli_options_and_default():
+    ap = make_parser()
+    run = ap.parse_args(["run", "--out", "x", "--bus", "zenoh"])
+    assert run.gs_priority == "low"
+    gs = ap.parse_args(["ground-station", "--out", "x", "--priority", "idle"])
+    assert gs.priority == "idle"
+    assert ap.parse_args(["ground-station", "--out", "x"]).priority == "normal"
+    assert set(PRIORITIES) == {"normal", "low", "idle"}
+    with pytest.raises(SystemExit):
+        ap.parse_args(["run", "--out", "x", "--gs-priority", "high"])
