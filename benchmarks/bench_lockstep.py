@@ -73,6 +73,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+from common import loadavg  # noqa: E402
 
 #: the ground station's priority in ``soundseek run --bus zenoh`` (its ``--gs-priority`` default)
 GS_PRIORITY = "low"
@@ -163,13 +167,6 @@ def tree_state(repo: Path) -> str:
         return f"{head or 'not a git tree'}" + (f" + modified {', '.join(dirty)}" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def loadavg() -> str:
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "?"
 
 
 class Procs:

@@ -52,18 +52,13 @@ if str(REPO) not in sys.path:
 if str(HERE) not in sys.path:
     sys.path.insert(1, str(HERE))
 
+from common import loadavg  # noqa: E402
+
 GOAL_FLAT = 2.0          #: cost per agent-step at N = 256 within this factor of N = 4
 GOAL_REALTIME = 2.0      #: sim/wall at N = 32 processes, 10 ms period
 NEAR_SOURCE = (27.0, 26.0)
 DEFAULT_AGENTS = "4,8,16,32,64,128,256"
 DEFAULT_PROC_AGENTS = "4,8,16,32"
-
-
-def loadavg() -> str:
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "?"
 
 
 def scale_scenario(n: int, m: int = 5, duration: float = 40.0, period_ms: int = 10,

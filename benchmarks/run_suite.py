@@ -42,16 +42,11 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
+from common import loadavg  # noqa: E402
+
 PARTS = ("tables", "lockstep", "scale", "gs")
 LOCKSTEP_CONFIGS = "4:10,4:1,16:10,16:1,32:10,32:1,single:4:10,single:4:1"
 LOCKSTEP_QUICK = "4:10,single:4:10"
-
-
-def loadavg() -> str:
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "?"
 
 
 def _version(dist: str) -> str:
@@ -189,48 +184,54 @@ def headline(res: dict) -> list:
     return md
 
 
+def table(title: str, columns: str, align: str, rows: list, intro: str = "") -> list:
+    """A report section: ``### title``, ``intro`` (a paragraph, if any), then a markdown table of
+    ``columns`` ("a | b | c") with one alignment letter per column in ``align`` (l left, r right,
+    c centre) and ``rows`` (lists of already formatted cells)."""
+    marks = {"l": "---", "r": "---:", "c": ":-:"}
+    md = ["", f"### {title}", "", *([intro, ""] if intro else []), f"| {columns} |",
+          "|" + "|".join(marks[a] for a in align) + "|"]
+    md += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return md
+
+
 def detail(res: dict) -> list:
     md = []
     t = res.get("tables")
     if t:
-        md += ["", "### 1. Tables against the plain per-step loop", "",
-               "| table | steps (1 ms) | plain loop µs/step | plain loop, projected [CPU-s] | "
-               "batch engine wall [s] | batch engine CPU [s] | ratio wall | ratio CPU |",
-               "|---|---:|---:|---:|---:|---:|---:|---:|"]
-        for s in t["summary"]:
-            md.append(f"| {s['table']} ({s['what']}) | {s['steps']:,} | "
-                      f"{s['naive_us_per_step']:.2f} | {s['naive_cpu']:.1f} | "
-                      f"{s['project_wall']:.1f} | {s['project_cpu']:.1f} | "
-                      f"{s['ratio_wall']:.1f}× | {s['ratio_cpu']:.1f}× |")
+        md += table("1. Tables against the plain per-step loop",
+                    "table | steps (1 ms) | plain loop µs/step | plain loop, projected [CPU-s] | "
+                    "batch engine wall [s] | batch engine CPU [s] | ratio wall | ratio CPU",
+                    "lrrrrrrr",
+                    [[f"{s['table']} ({s['what']})", f"{s['steps']:,}",
+                      f"{s['naive_us_per_step']:.2f}", f"{s['naive_cpu']:.1f}",
+                      f"{s['project_wall']:.1f}", f"{s['project_cpu']:.1f}",
+                      f"{s['ratio_wall']:.1f}×", f"{s['ratio_cpu']:.1f}×"] for s in t["summary"]])
         md += ["", f"({t['project'].get('repeats', 1)} run(s) of the tables, medians; "
                    f"{t['cores']} cores, jobs = {t['jobs']}.)"]
     ls = res.get("lockstep")
     if ls:
-        md += ["", "### 2. Lockstep against the Zenoh fan-out floor", "",
-               "| scenario | N | period | runs | floor router µs | floor peer µs | lockstep µs | "
-               "ratio | sim/wall | CPU µs per tick (all processes) | cores used |",
-               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-        for r in ls["aggregate"]:
-            md.append(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {r['repeats']} | "
-                      f"{_fmt(r['floor_router_us'], '.0f')} | {_fmt(r['floor_peer_us'], '.0f')} | "
-                      f"{r['median_us']:.0f} | {_fmt(r['ratio'])} | {r['sim_over_wall']:.2f} | "
-                      f"{_fmt(r['cpu_per_tick_us']['total'], '.0f')} | {_fmt(r['cores'])} |")
-        md += ["", "### 3. Memory per process (MB; VmRSS = largest sampled, about once a second; "
-                   "VmHWM = peak; agents: median over the agent processes)", "",
-               "| scenario | N | period | agent RSS | agent HWM | world RSS | world HWM | "
-               "ground station RSS | ground station HWM | router RSS |",
-               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-        for r in ls["aggregate"]:
-            m = r["memory"]
+        md += table("2. Lockstep against the Zenoh fan-out floor",
+                    "scenario | N | period | runs | floor router µs | floor peer µs | lockstep µs | "
+                    "ratio | sim/wall | CPU µs per tick (all processes) | cores used",
+                    "lrrrrrrrrrr",
+                    [[r["scenario"], r["n"], f"{r['period_ms']} ms", r["repeats"],
+                      _fmt(r["floor_router_us"], ".0f"), _fmt(r["floor_peer_us"], ".0f"),
+                      f"{r['median_us']:.0f}", _fmt(r["ratio"]), f"{r['sim_over_wall']:.2f}",
+                      _fmt(r["cpu_per_tick_us"]["total"], ".0f"), _fmt(r["cores"])]
+                     for r in ls["aggregate"]])
 
-            def mb(role, f, m=m):
-                v = m[role][f]
-                return _fmt(v / 1024, ".0f")
-            md.append(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | "
-                      f"{mb('agent', 'rss_kb')} | {mb('agent', 'hwm_kb')} | "
-                      f"{mb('world', 'rss_kb')} | {mb('world', 'hwm_kb')} | "
-                      f"{mb('ground_station', 'rss_kb')} | {mb('ground_station', 'hwm_kb')} | "
-                      f"{mb('router', 'rss_kb')} |")
+        def mb(r, role, f):
+            return _fmt(r["memory"][role][f] / 1024, ".0f")
+        roles = [("agent", "rss_kb"), ("agent", "hwm_kb"), ("world", "rss_kb"),
+                 ("world", "hwm_kb"), ("ground_station", "rss_kb"),
+                 ("ground_station", "hwm_kb"), ("router", "rss_kb")]
+        md += table("3. Memory per process (MB; VmRSS = largest sampled, about once a second; "
+                    "VmHWM = peak; agents: median over the agent processes)",
+                    "scenario | N | period | agent RSS | agent HWM | world RSS | world HWM | "
+                    "ground station RSS | ground station HWM | router RSS", "lrrrrrrrrr",
+                    [[r["scenario"], r["n"], f"{r['period_ms']} ms",
+                      *(mb(r, role, f) for role, f in roles)] for r in ls["aggregate"]])
     sc = res.get("scale")
     if sc:
         import bench_scale
@@ -238,15 +239,16 @@ def detail(res: dict) -> list:
         md += bench_scale.report_lines(sc)
     gs = res.get("gs")
     if gs:
-        md += ["", "### 5. Ground-station logging rate", "",
-               f"{gs['messages']} messages (mean {gs['mean_bytes']:.0f} bytes) of an in-memory "
-               f"{gs['agents']}-agent run re-published over Zenoh to a `soundseek ground-station` "
-               "process that validates, counts and records them:", "",
-               "| run | msgs/s | backlog after the last publish [s] | GS CPU µs/msg | missed | "
-               "rejected | counts match |", "|---:|---:|---:|---:|---:|---:|:-:|"]
-        for i, r in enumerate(gs["runs"]):
-            md.append(f"| {i + 1} | {r['rate']:.0f} | {r['lag']:.2f} | {r['cpu_us']:.1f} | "
-                      f"{r['missed']} | {r['rejected']} | {'yes' if r['counts_ok'] else 'NO'} |")
+        md += table("5. Ground-station logging rate",
+                    "run | msgs/s | backlog after the last publish [s] | GS CPU µs/msg | missed | "
+                    "rejected | counts match", "rrrrrrc",
+                    [[i + 1, f"{r['rate']:.0f}", f"{r['lag']:.2f}", f"{r['cpu_us']:.1f}",
+                      r["missed"], r["rejected"], "yes" if r["counts_ok"] else "NO"]
+                     for i, r in enumerate(gs["runs"])],
+                    intro=f"{gs['messages']} messages (mean {gs['mean_bytes']:.0f} bytes) of an "
+                          f"in-memory {gs['agents']}-agent run re-published over Zenoh to a "
+                          "`soundseek ground-station` process that validates, counts and records "
+                          "them:")
         md += ["", f"median {gs['median_rate']:.0f} msgs/s"]
     return md
 

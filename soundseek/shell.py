@@ -89,6 +89,7 @@ import numpy as np
 
 from soundseek import wire
 from soundseek.bus import PUT, Delivery
+from soundseek.jit import kernel
 from soundseek.faults import DELAY, DROP
 from soundseek.params import MULTI, Scenario
 
@@ -226,6 +227,16 @@ def _relative(run: str, key: str) -> str:
 # ------------------------------------------------------------------ the guard
 def _fail(reason: str):
     raise wire.WireError(reason)
+
+
+@kernel
+def _cols_within(a, c0, c1, bound) -> bool:
+    """|a[i, j]| <= bound for every row i and c0 <= j < c1 (a 2-D float array; NaN fails)."""
+    for i in range(a.shape[0]):
+        for j in range(c0, c1):
+            if not abs(a[i, j]) <= bound:
+                return False
+    return True
 
 
 _WORLD_KINDS = frozenset(("sense", "world_state", "world_end", "log"))
@@ -502,9 +513,12 @@ class Guard:
         if ids and max(ids) >= self.n:
             _fail(f"{what}: agent {max(ids)} is not in this team of {self.n}")
 
-    def _within(self, arr, what: str, cols=slice(None), bound=None) -> None:
+    def _within(self, arr, what: str, cols=(0, None), bound=None) -> None:
+        """Columns ``cols`` (first, end) of the rows of ``arr`` are within ±bound."""
         bound = self.bound if bound is None else bound
-        if len(arr) and float(np.max(np.abs(np.asarray(arr)[:, cols]))) > bound:
+        a = np.asarray(arr, dtype=np.float64)
+        if len(a) and not _cols_within(a, cols[0], a.shape[1] if cols[1] is None else cols[1],
+                                       float(bound)):
             _fail(f"{what}: a position more than {bound:.0f} m away")
 
     def _pos(self, p, what: str) -> None:
@@ -523,7 +537,7 @@ class Guard:
             if len(track) != m:
                 _fail(f"{what}: {m} readings but {len(track)} positions")
             self._within(track, "track")
-        if float(np.max(rows)) > self.i_max:
+        if float(np.asarray(rows).max()) > self.i_max:
             _fail(f"{what}: an intensity above what the sources give")
 
     def _sense(self, msg, tau, sender) -> None:
@@ -553,7 +567,7 @@ class Guard:
             self._ids(ids, "rel")
             if self.ident in ids or (ids and min(ids) < 0):
                 _fail("rel: a row for this agent itself")
-            self._within(rel, "rel", slice(1, 3), 2.0 * self.bound)
+            self._within(rel, "rel", (1, 3), 2.0 * self.bound)
         if "p" in msg:
             self._pos(msg["p"], "p")
         if "mics" in msg:
@@ -592,7 +606,7 @@ class Guard:
                 _fail("areas: not (creator in the team, sequence number) keys")
             if not np.all(a[:, 4] == self.r0):
                 _fail("areas: a radius other than r0")
-            self._within(a, "areas", slice(2, 4))
+            self._within(a, "areas", (2, 4))
         if len(growths):
             g = np.asarray(growths)
             key = g[:, :4]
@@ -601,7 +615,7 @@ class Guard:
             if not (np.all(key == np.floor(key)) and ids.min() >= 0 and ids.max() < n
                     and seqs.min() >= 0 and seqs.max() <= tau + 1):
                 _fail("growths: not (agent in the team, sequence number) keys")
-            self._within(g, "growths", slice(4, 6))
+            self._within(g, "growths", (4, 6))
 
     def _map(self, msg, tau, sender) -> None:
         if not self.multi:
@@ -637,7 +651,7 @@ class Guard:
             _fail(f"not one body per agent ({self.n})")
         if len(msg["sources"]) != self.n_sources:
             _fail(f"not one row per source ({self.n_sources})")
-        self._within(msg["bodies"], "bodies", slice(0, 2))
+        self._within(msg["bodies"], "bodies", (0, 2))
         self._within(msg["sources"], "sources")
         reason = msg["reason"]
         if self.multi and (reason != "duration" or tau != self.end):

@@ -67,9 +67,11 @@ import textwrap
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Iterator, Sequence
 
 __all__ = [
+    "Deployment",
     "DEFAULT_SUBNET",
     "HOST_IFNAME",
     "Host",
@@ -1023,3 +1025,101 @@ OBSERVER = textwrap.dedent("""
             while until and msg["tick"] >= until[0]:
                 print(f"REACHED {until.pop(0)} at tick {msg['tick']}", flush=True)
 """)
+
+
+class Deployment:
+    """One run's processes on a virtual LAN, the router on ``hosts[0]`` (port ``port``).
+
+    Each process is ``python -m soundseek.cli …`` started on the host it is given, writing to
+    ``tmp/logs/<name>.log``; the ground station writes to ``tmp/gs``. ``client_config`` (json5
+    text) is given to every world, agent and ground-station process as ``--config``.
+    """
+
+    CLI = (sys.executable, "-m", "soundseek.cli")
+
+    def __init__(self, hosts, tmp, scenario, run: str, *, client_config: str | None = None,
+                 port: int = 7447, timeout: float = 60.0) -> None:
+        self.hosts = hosts
+        self.tmp = Path(tmp)
+        self.run = run
+        self.timeout = timeout
+        self.root = Path(__file__).resolve().parents[1]
+        self.endpoint = f"tcp/{hosts[0].addr}:{port}"
+        self.scenario_file = self.tmp / "scenario.json"
+        self.scenario_file.write_text(json.dumps(scenario.to_dict(), indent=1))
+        self.client_config = None
+        if client_config is not None:
+            self.client_config = self.tmp / "client.json5"
+            self.client_config.write_text(client_config)
+        self.out = self.tmp / "gs"
+        self.logs = self.tmp / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs: dict = {}
+        self.router = None
+        self.start_router()
+
+    def start_router(self) -> float:
+        """Start the router on hosts[0]; returns the wall time (time.time()) it listened at."""
+        self.router = self.hosts[0].popen([*self.CLI, "router", "--listen", self.endpoint],
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                          cwd=self.root)
+        wait_for_output(self.router, "listening on", timeout=15.0)
+        return time.time()
+
+    def kill_router(self) -> float:
+        """SIGKILL the router (our own process, by pid); returns the wall time of the kill."""
+        t = time.time()
+        os.kill(self.router.pid, signal.SIGKILL)
+        self.router.wait(5.0)
+        return t
+
+    def common(self) -> list:
+        cfg = ["--config", str(self.client_config)] if self.client_config else []
+        return [*cfg, "--mode", "client", "--connect", self.endpoint, "--run", self.run,
+                "--scenario-file", str(self.scenario_file)]
+
+    def start(self, name: str, host, *argv: str) -> subprocess.Popen:
+        with open(self.logs / f"{name}.log", "ab") as fh:
+            proc = host.popen([*self.CLI, *argv], stdout=fh, stderr=subprocess.STDOUT,
+                              cwd=self.root)
+        self.procs[name] = proc
+        return proc
+
+    def world(self, host, *extra: str) -> subprocess.Popen:
+        return self.start("world", host, "world", *self.common(), *extra)
+
+    def ground_station(self, host) -> subprocess.Popen:
+        return self.start("gs", host, "ground-station", *self.common(), "--out", str(self.out))
+
+    def agent(self, host, ident: int, name: str | None = None) -> subprocess.Popen:
+        return self.start(name or f"agent{ident}", host, "agent", *self.common(),
+                          "--id", str(ident))
+
+    def observer(self, host, *until: int) -> subprocess.Popen:
+        """Start an :data:`OBSERVER` on ``host`` (reporting each tick of ``until``); read it
+        with :func:`wait_for_output`."""
+        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run,
+                          ",".join(map(str, until or (0,)))],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=self.root)
+        wait_for_output(obs, "READY", timeout=15.0)
+        return obs
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text(errors="replace")
+
+    def wait(self, name: str, timeout: float | None = None) -> int:
+        import pytest
+        timeout = self.timeout if timeout is None else timeout
+        try:
+            return self.procs[name].wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{name} still running after {timeout:.0f} s; logs:\n{self.all_logs()}")
+
+    def summary(self, timeout: float | None = None) -> dict:
+        rc = self.wait("gs", timeout)
+        assert rc == 0, f"ground station exited with {rc}:\n{self.all_logs()}"
+        return json.loads((self.out / "summary.json").read_text())
+
+    def all_logs(self, tail: int = 3000) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-tail:]}"
+                         for p in sorted(self.logs.glob("*.log")))

@@ -22,11 +22,9 @@ Skipped, with the harness's reason, where namespaces are unavailable (not root, 
 """
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -45,79 +43,18 @@ pytestmark = [
     pytest.mark.skipif(_REASON is not None, reason=f"network namespaces unavailable: {_REASON}"),
 ]
 
-ROOT = Path(__file__).resolve().parents[1]
 PORT = 7447
-CLI = [sys.executable, "-m", "soundseek.cli"]
 RUN_TIMEOUT = 60.0          # wall seconds a whole run may take here (they take 4..20 s)
 
 
-
-class Deployment:
+class Deployment(netns.Deployment):
     """The processes of one run on a virtual LAN; the router is on ``hosts[0]``."""
 
     def __init__(self, hosts, tmp: Path, scenario: Scenario, run: str = "netns") -> None:
-        self.hosts = hosts
-        self.tmp = tmp
-        self.run = run
-        self.endpoint = f"tcp/{hosts[0].addr}:{PORT}"
-        self.scenario_file = tmp / "scenario.json"
-        self.scenario_file.write_text(json.dumps(scenario.to_dict(), indent=1))
-        self.out = tmp / "gs"
-        self.logs = tmp / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.procs: dict = {}
-        self.router = hosts[0].popen([*CLI, "router", "--listen", self.endpoint],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
-        netns.wait_for_output(self.router, "listening on", timeout=15.0)
+        super().__init__(hosts, tmp, scenario, run, port=PORT, timeout=RUN_TIMEOUT)
 
-    def common(self) -> list:
-        return ["--mode", "client", "--connect", self.endpoint, "--run", self.run,
-                "--scenario-file", str(self.scenario_file)]
-
-    def start(self, name: str, host, *argv: str) -> subprocess.Popen:
-        fh = open(self.logs / f"{name}.log", "ab")
-        try:
-            proc = host.popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
-        finally:
-            fh.close()
-        self.procs[name] = proc
-        return proc
-
-    def world(self, host, *extra: str) -> subprocess.Popen:
-        return self.start("world", host, "world", *self.common(), *extra)
-
-    def ground_station(self, host) -> subprocess.Popen:
-        return self.start("gs", host, "ground-station", *self.common(), "--out", str(self.out))
-
-    def agent(self, host, ident: int, name: str | None = None) -> subprocess.Popen:
-        return self.start(name or f"agent{ident}", host, "agent", *self.common(),
-                          "--id", str(ident))
-
-    def observer(self, host, until: int = 0) -> subprocess.Popen:
-        """Start a :data:`netns.OBSERVER` on ``host``; read it with ``netns.wait_for_output``."""
-        obs = host.popen([sys.executable, "-c", netns.OBSERVER, self.endpoint, self.run,
-                           str(until)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
-        netns.wait_for_output(obs, "READY", timeout=15.0)
-        return obs
-
-    def log(self, name: str) -> str:
-        return (self.logs / f"{name}.log").read_text(errors="replace")
-
-    def wait(self, name: str, timeout: float = RUN_TIMEOUT) -> int:
-        try:
-            return self.procs[name].wait(timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{name} still running after {timeout:.0f} s; logs:\n{self.all_logs()}")
-
-    def summary(self) -> dict:
-        rc = self.wait("gs")
-        assert rc == 0, f"ground station exited with {rc}:\n{self.all_logs()}"
-        return json.loads((self.out / "summary.json").read_text())
-
-    def all_logs(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-2000:]}"
-                         for p in sorted(self.logs.glob("*.log")))
+    def all_logs(self, tail: int = 2000) -> str:
+        return super().all_logs(tail)
 
 
 def multi_scenario(duration: float = 10.0) -> Scenario:
@@ -201,7 +138,7 @@ def test_lost_agent_is_braked_and_a_restarted_one_rejoins(tmp_path):
         d.ground_station(hosts[2])
         for a in range(4):
             d.agent(hosts[3 + a], a)
-        obs = d.observer(hosts[2], until=300)         # t = 3 s of 60
+        obs = d.observer(hosts[2], 300)         # t = 3 s of 60
         d.world(hosts[1])
         netns.wait_for_output(obs, "REACHED", timeout=RUN_TIMEOUT)
         victim = d.procs["agent2"]

@@ -33,7 +33,6 @@ namespace (and with it the bridge, veths and firewall rules) at the end.
 from __future__ import annotations
 
 import datetime
-import json
 import os
 import re
 import signal
@@ -69,9 +68,7 @@ needs_link_delay = pytest.mark.skipif(
     _DELAY is not None, reason=f"NFQUEUE packet delay unavailable: {_DELAY} (needs iptables "
     "and the kernel's nfnetlink_queue)")
 
-ROOT = Path(__file__).resolve().parents[1]
 PORT = 7447
-CLI = [sys.executable, "-m", "soundseek.cli"]
 #: one source 1.3 m from each starting corner (±30, ±30): four detections by t = 3 s
 TARGETS = ((29.0, 29.2), (-29.2, -29.0), (29.0, -29.1), (-29.1, 29.0))
 AGENT_HOSTS = (2, 3, 4, 5)
@@ -83,90 +80,25 @@ def scenario(duration: float) -> Scenario:
                               multi__targets=TARGETS)
 
 
-class Deployment:
+class Deployment(netns.Deployment):
     """One run's processes on a virtual LAN: the router on ``hosts[0]``, the world and the
     ground station on ``hosts[1]``, agent I on ``hosts[AGENT_HOSTS[I]]``."""
 
     def __init__(self, hosts, tmp: Path, s: Scenario, run: str = "realism",
                  client_config: str | None = None) -> None:
-        self.hosts = hosts
-        self.tmp = tmp
-        self.run = run
-        self.endpoint = f"tcp/{hosts[0].addr}:{PORT}"
-        self.scenario_file = tmp / "scenario.json"
-        self.scenario_file.write_text(json.dumps(s.to_dict(), indent=1))
-        self.client_config = None
-        if client_config is not None:
-            self.client_config = tmp / "client.json5"
-            self.client_config.write_text(client_config)
-        self.out = tmp / "gs"
-        self.logs = tmp / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.procs: dict = {}
-        self.router = None
-        self.start_router()
-
-    def start_router(self) -> float:
-        """Start the router on h0; returns the wall time (time.time()) it listened at."""
-        self.router = self.hosts[0].popen([*CLI, "router", "--listen", self.endpoint],
-                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                          cwd=ROOT)
-        netns.wait_for_output(self.router, "listening on", timeout=15.0)
-        return time.time()
-
-    def kill_router(self) -> float:
-        """SIGKILL the router (our own process, by pid); returns the wall time of the kill."""
-        t = time.time()
-        os.kill(self.router.pid, signal.SIGKILL)
-        self.router.wait(5.0)
-        return t
-
-    def common(self) -> list:
-        cfg = ["--config", str(self.client_config)] if self.client_config else []
-        return [*cfg, "--mode", "client", "--connect", self.endpoint, "--run", self.run,
-                "--scenario-file", str(self.scenario_file)]
-
-    def start(self, name: str, host, *argv: str) -> subprocess.Popen:
-        with open(self.logs / f"{name}.log", "ab") as fh:
-            proc = host.popen([*CLI, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
-        self.procs[name] = proc
-        return proc
+        super().__init__(hosts, tmp, s, run, client_config=client_config, port=PORT)
 
     def world(self, *extra: str) -> subprocess.Popen:
-        return self.start("world", self.hosts[1], "world", *self.common(), *extra)
+        return super().world(self.hosts[1], *extra)
 
     def ground_station(self) -> subprocess.Popen:
-        return self.start("gs", self.hosts[1], "ground-station", *self.common(),
-                          "--out", str(self.out))
+        return super().ground_station(self.hosts[1])
 
     def agent(self, ident: int, name: str | None = None) -> subprocess.Popen:
-        return self.start(name or f"agent{ident}", self.hosts[AGENT_HOSTS[ident]], "agent",
-                          *self.common(), "--id", str(ident))
+        return super().agent(self.hosts[AGENT_HOSTS[ident]], ident, name)
 
     def observer(self, *until: int) -> subprocess.Popen:
-        obs = self.hosts[1].popen([sys.executable, "-c", netns.OBSERVER, self.endpoint, self.run,
-                                   ",".join(map(str, until or (0,)))],
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
-        netns.wait_for_output(obs, "READY", timeout=15.0)
-        return obs
-
-    def log(self, name: str) -> str:
-        return (self.logs / f"{name}.log").read_text(errors="replace")
-
-    def wait(self, name: str, timeout: float) -> int:
-        try:
-            return self.procs[name].wait(timeout)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{name} still running after {timeout:.0f} s; logs:\n{self.all_logs()}")
-
-    def summary(self, timeout: float) -> dict:
-        rc = self.wait("gs", timeout)
-        assert rc == 0, f"ground station exited with {rc}:\n{self.all_logs()}"
-        return json.loads((self.out / "summary.json").read_text())
-
-    def all_logs(self) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}"
-                         for p in sorted(self.logs.glob("*.log")))
+        return super().observer(self.hosts[1], *until)
 
 
 def _log_times(text: str, pattern: str) -> list:
