@@ -19,7 +19,9 @@ In one run it
    ``peer`` (responders connect straight to the publisher); for the first configuration, with
    ``variants``, also ``router+gs`` (plus a passive subscriber of ``**``: the ground station's
    transport load), ``router-ll``/``peer-ll`` (``transport/unicast/lowlatency``, QoS off) and
-   ``router-fifo``/``peer-ll-fifo`` (FIFO-channel handlers read by the main thread);
+   ``router-fifo``/``peer-ll-fifo`` (FIFO-channel handlers read by the main thread) and
+   ``router-batch`` (the N senses of a round in one put that every responder takes: what
+   batching the world's senses per period would give; measured no faster than ``router``);
 3. (lockstep) runs the **soundseek lockstep** right after its floor, as the launcher does:
    router, ground station, N agents and the world as ``python -m soundseek.cli`` processes,
    clients of the router on a free loopback port, multicast off; the world waits for everyone's
@@ -288,13 +290,14 @@ def floor_responder(a) -> int:
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
     reply = Path(a.reply).read_bytes()
     inbox: queue.SimpleQueue = queue.SimpleQueue()
+    # batch: every responder takes the one message of a round (all the senses in one)
+    key = f"{PFX}/senses" if a.batch else f"{PFX}/sense/{a.id}"
     with zenoh.open(conf) as z:
         if a.fifo:   # the main thread takes samples straight from Zenoh's channel
-            sub = z.declare_subscriber(f"{PFX}/sense/{a.id}", zenoh.handlers.FifoChannel(1024))
+            sub = z.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
             held = [sub]
         else:        # ZenohBus's pattern: callback thread -> SimpleQueue -> main thread
-            held = [z.declare_subscriber(f"{PFX}/sense/{a.id}",
-                                         lambda s: inbox.put(bytes(s.payload)))]
+            held = [z.declare_subscriber(key, lambda s: inbox.put(bytes(s.payload)))]
 
         def on_pub(sample):   # the publisher left: stop
             if sample.kind == zenoh.SampleKind.DELETE:
@@ -375,9 +378,14 @@ def floor_publisher(a) -> int:
 
             def get_reply(timeout: float):
                 return replies.get(timeout=timeout)
-        pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
-                for i in range(n)]
+        if a.batch:   # one put of all N senses per round, to every responder
+            pubs = [z.declare_publisher(f"{PFX}/senses",
+                                        congestion_control=zenoh.CongestionControl.BLOCK)]
+            body = body * n
+        else:
+            pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+                    for i in range(n)]
         held.append(z.liveliness().declare_subscriber(
             f"{PFX}/alive/**", lambda s: events.put((s.kind == zenoh.SampleKind.PUT,
                                                      str(s.key_expr))), history=True))
@@ -448,7 +456,8 @@ def floor_publisher(a) -> int:
 def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: int, work: Path,
               warmup: int = 100) -> dict:
     """topology: router | peer, optionally with +gs (a passive subscriber of everything), -ll
-    (lowlatency transport), -fifo (FIFO-channel handlers read by the main thread)."""
+    (lowlatency transport), -fifo (FIFO-channel handlers read by the main thread), -batch (all
+    the senses of a round in one message on one key)."""
     tag = f"floor-{topology}-n{n}-p{period_ms}"
     d = work / tag
     d.mkdir(parents=True, exist_ok=True)
@@ -459,6 +468,7 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
     me = str(Path(__file__).resolve())
     ll = ["--lowlatency"] if "-ll" in topology else []
     ll += ["--fifo"] if "-fifo" in topology else []
+    ll += ["--batch"] if "-batch" in topology else []
     gs = "+gs" in topology
     try:
         if topology.startswith("router"):
@@ -939,7 +949,7 @@ def main(argv=None) -> int:
                     topologies = ["router", "peer"]
                     if i == 0 and rep == 0 and "variants" in parts:
                         topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
-                                       "peer-ll-fifo"]
+                                       "peer-ll-fifo", "router-batch"]
                     for topo in topologies:
                         r = run_floor(n, p, topo, payloads, a.rounds, work)
                         r["scenario"] = kind
@@ -1181,6 +1191,7 @@ def _child(argv: list) -> int:
     ap.add_argument("--listen", action="append")
     ap.add_argument("--lowlatency", action="store_true")
     ap.add_argument("--fifo", action="store_true")
+    ap.add_argument("--batch", action="store_true")
     ap.add_argument("--id", type=int)
     ap.add_argument("--reply")
     ap.add_argument("--n", type=int)
