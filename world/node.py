@@ -12,10 +12,21 @@ import numpy as np
 from soundseek import wire
 from soundseek.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
+from soundseek.jit import kernel
 from soundseek.params import SINGLE, Scenario
 from world import setup
 from world.acoustics import mic_intensities, mic_offsets
 from world.dynamics import euler_step
+
+
+@kernel
+def advance_period(pos, vel, u, ts, offsets, sources, w0, mics, track):
+    """One control period of physics steps (as many as ``mics`` has rows): each step moves
+    every body (:func:`euler_step`), then records what its mics hear and where it is."""
+    for j in range(mics.shape[0]):
+        euler_step(pos, vel, u, ts)
+        mic_intensities(pos, offsets, sources, w0, mics[j])
+        track[j, :, :] = pos
 
 
 def end_tick(s: Scenario) -> int:
@@ -202,11 +213,8 @@ class WorldNode:
         if self.tick % self.every == 0 and self.tick > 0:
             out += self._state()
         self.cmds = {}
-        ts, w0 = s.physics.ts, s.physics.w0
-        for j in range(self.spp):
-            euler_step(self.pos, self.vel, self.u, ts)
-            mic_intensities(self.pos, self.offsets, self.sources, w0, self.mics[j])
-            self.track[j] = self.pos
+        advance_period(self.pos, self.vel, self.u, s.physics.ts, self.offsets, self.sources,
+                       s.physics.w0, self.mics, self.track)
         self.m = self.spp
         self.tick += 1
         for a in sorted(self.joining):
