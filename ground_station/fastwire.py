@@ -242,26 +242,6 @@ def _reading(doc):
 _AGENT_KINDS = {"cmd": _cmd, "status": _status, "reading": _reading}
 
 
-def _scan(kind: str, agent, payload):
-    """The decoded message if a compiled scanner vouches for ``payload``, else None."""
-    if kind == "sense":
-        ok, seq, tick, t, fps, fpe = msgscan.scan_sense(payload)
-        if ok:
-            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
-            if fps >= 0:
-                doc["fp"] = payload[fps:fpe].decode("ascii")
-            return doc
-        return None
-    ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = msgscan.scan_cmd(payload, agent)
-    if ok:
-        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": seq, "t": t, "tick": tick,
-               "u": [ux, uy], "mode": mode, "map_seq": map_seq}
-        if fstate:
-            doc["fmode"] = fmode if fstate == 2 else None
-        return doc
-    return None
-
-
 _enabled: set = set()      # kinds with a fast path (see _guard)
 _scan_ok = False           # the compiled scanners are in use
 
@@ -272,19 +252,33 @@ def decode_on_key(run: str, key: str, payload, full: bool = True) -> dict:
     With ``full=False`` a valid sense message may come back as its header fields (``v``,
     ``kind``, ``sender``, ``seq``, ``t``), ``tick`` and ``fp`` only — validated all the same.
     """
-    info = wire.kind_of_key(run, key)
+    return decode_known(run, key, payload, wire.kind_of_key(run, key), full)
+
+
+def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
+    """:func:`decode_on_key` with the key's ``wire.kind_of_key(run, key)`` given as ``info``
+    (a caller that sees the same keys again and again looks it up once per key)."""
     if info is not None and info[0] in _enabled:
         kind, agent = info
         try:
             if _scan_ok and type(payload) is bytes:
                 if kind == "sense":
                     if not full:
-                        doc = _scan(kind, agent, payload)
-                        if doc is not None:
+                        ok, seq, tick, t, fps, fpe = _scan_sense(payload)
+                        if ok:
+                            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
+                                   "t": t, "tick": tick}
+                            if fps >= 0:
+                                doc["fp"] = payload[fps:fpe].decode("ascii")
                             return doc
                 elif kind == "cmd":
-                    doc = _scan(kind, agent, payload)
-                    if doc is not None:
+                    ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = \
+                        _scan_cmd(payload, agent)
+                    if ok:
+                        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": seq, "t": t,
+                               "tick": tick, "u": [ux, uy], "mode": mode, "map_seq": map_seq}
+                        if fstate:
+                            doc["fmode"] = fmode if fstate == 2 else None
                         return doc
             if kind == "sense":
                 return _sense(_unpack(payload))
@@ -295,6 +289,10 @@ def decode_on_key(run: str, key: str, payload, full: bool = True) -> dict:
         except Exception:  # _Slow, or anything the fast checks tripped over
             pass
     return wire.decode_on_key(run, key, payload)
+
+
+_scan_sense = msgscan.scan_sense
+_scan_cmd = msgscan.scan_cmd
 
 
 # ---------------------------------------------------------------- guards against contract drift

@@ -132,7 +132,7 @@ class McapLog:
     readable with :func:`read_messages_tolerant` up to its last flush.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = 64 * 1024,
+    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = 1 << 20,
                  compression: str | None = None, flush_interval_s: float | None = 0.5,
                  profile: str = "", library: str = _LIBRARY) -> None:
         comp = default_compression() if compression is None else str(compression).lower()

@@ -209,19 +209,65 @@ def _key(b, i, n, keys, klen):
 
 @kernel
 def _rows(b, i, n, ncols, lo, hi, maxlen):
-    """next index after an array of 1..maxlen rows of ncols numbers in [lo, hi], or -1."""
+    """next index after an array of 1..maxlen rows of ncols numbers in [lo, hi], or -1.
+
+    With lo <= 0 <= hi a float64 is checked on its bits: for a double of sign s and magnitude
+    bits m (exponent and mantissa as an unsigned integer), the order of m is the order of
+    |x| (NaN and ±inf above every finite number), so x >= lo is m <= bits(-lo) for s = 1 and
+    x <= hi is m <= bits(hi) for s = 0 — exactly the comparisons of the decoded value."""
     rows, i = _arr(b, i, n)
     if rows < 1 or rows > maxlen:
         return -1
+    if not (lo <= 0.0 <= hi):
+        for _r in range(rows):
+            m, i = _arr(b, i, n)
+            if m != ncols:
+                return -1
+            for _c in range(ncols):
+                ok, x, i = _number(b, i, n)
+                if not ok or not (lo <= x <= hi):
+                    return -1
+        return i
+    neg_max = _bits(-lo)
+    pos_max = _bits(hi)
+    sign = np.uint64(1) << np.uint64(63)
     for _r in range(rows):
         m, i = _arr(b, i, n)
         if m != ncols:
             return -1
         for _c in range(ncols):
-            ok, x, i = _number(b, i, n)
-            if not ok or not (lo <= x <= hi):
+            if i >= n:
+                return -1
+            c = b[i]
+            if c == 0xcb:
+                if i + 9 > n:
+                    return -1
+                v = _be(b, i + 1, 8)
+                if v & sign:
+                    if (v & ~sign) > neg_max:
+                        return -1
+                elif v > pos_max:
+                    return -1
+                i += 9
+            elif c <= 0x7f:
+                if not (float(c) <= hi):
+                    return -1
+                i += 1
+            else:
                 return -1
     return i
+
+
+@kernel
+def _bits(x):
+    """The IEEE 754 bits of a finite double x >= 0 (inverse of _f64 there)."""
+    if x == 0.0:
+        return np.uint64(0)
+    m, e = math.frexp(x)            # x = m * 2**e, 0.5 <= m < 1
+    if e - 1 + 1023 <= 0:           # subnormal
+        return np.uint64(int(math.ldexp(x, 1074)))
+    return (np.uint64(e - 1 + 1023) << np.uint64(52)) | (
+        np.uint64(int(math.ldexp(m, 53))) & np.uint64(0xFFFFFFFFFFFFF))
 
 
 @kernel

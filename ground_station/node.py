@@ -23,6 +23,8 @@ from soundseek.shell import MAX_KEYS, OTHER_KEYS, Guard
 
 VERSION = "0.1.0"
 
+_decode_known = fastwire.decode_known
+
 #: kinds that change what the ground station waits for (the others are only counted and logged)
 _STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
 
@@ -100,7 +102,8 @@ class GroundStation:
         self.done = False
         self.rejections: list = []
         self.started = time.monotonic()
-        self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by relative key)
+        self._by_key: dict = {}        # full key -> (its KeyCounts, wire.kind_of_key); counts is
+        #                                keyed by the relative key
         self.guard = Guard(scenario, run, "gs")    # the stateful checks every delivery passes
         self._early: list = []         # finals that came before the world's end: (key, payload)
         if recorder is not None and hasattr(recorder, "attach"):
@@ -115,17 +118,14 @@ class GroundStation:
     # -------------------------------------------------------------- input
     def handle_raw(self, key: str, payload: bytes) -> None:
         """Validate, count and record one sample (never raises for bad input)."""
-        counts = self._by_key.get(key)
-        if counts is None:
-            name = _count_key(self.run, key)
-            if name not in self.counts and len(self.counts) >= MAX_KEYS:
-                name = OTHER_KEYS            # an outsider's made-up keys: counted together
-            counts = self.counts.setdefault(name, KeyCounts())
-            if len(self._by_key) < 65536:
-                self._by_key[key] = counts
+        ent = self._by_key.get(key)
+        if ent is None:
+            ent = self._key_entry(key)
+        counts = ent[0]
         try:
-            msg = fastwire.decode_on_key(self.run, key, payload, full=False)
-            if (msg["kind"] == "final" and self.guard.end_tau is None
+            msg = _decode_known(self.run, key, payload, ent[1], False)
+            kind = msg["kind"]
+            if (kind == "final" and self.guard.end_tau is None
                     and len(self._early) < 4 * self.s.n_agents):
                 # an agent's final state can overtake the world's end (other publisher, other
                 # route): kept, and judged when the end has come
@@ -143,9 +143,10 @@ class GroundStation:
             return
         sender = msg["sender"]
         seq = msg["seq"]
-        last = counts.last_seq.get(sender)
+        last_seq = counts.last_seq
+        last = last_seq.get(sender)
         if last is not None and seq == last + 1:     # the common case of KeyCounts.seen, inline
-            counts.last_seq[sender] = seq
+            last_seq[sender] = seq
             counts.received += 1
             gap = 0
         else:
@@ -155,13 +156,22 @@ class GroundStation:
             if gap and hasattr(rec, "missed"):
                 rec.missed(key, sender, gap, seq - gap)
             rec.record(key, payload, msg)
-        kind = msg["kind"]
         if kind in _STATE_KINDS:
             self.handle(kind, sender, msg)
-        if kind == "world_end" and self._early:
-            early, self._early = self._early, []
-            for k, p in early:
-                self.handle_raw(k, p)
+            if kind == "world_end" and self._early:
+                early, self._early = self._early, []
+                for k, p in early:
+                    self.handle_raw(k, p)
+
+    def _key_entry(self, key: str) -> tuple:
+        """(KeyCounts, wire.kind_of_key) of a key not seen before (cached for up to 65,536 keys)."""
+        name = _count_key(self.run, key)
+        if name not in self.counts and len(self.counts) >= MAX_KEYS:
+            name = OTHER_KEYS            # an outsider's made-up keys: counted together
+        ent = (self.counts.setdefault(name, KeyCounts()), wire.kind_of_key(self.run, key))
+        if len(self._by_key) < 65536:
+            self._by_key[key] = ent
+        return ent
 
     def tick(self) -> None:
         """Idle hook for the node's loop (call it now and then, e.g. after every recv): lets the

@@ -26,11 +26,13 @@ MCAP metadata ``soundseek`` holds the scenario kind, seed, version, run name and
 ``summary`` (at the end) the main results; the scenario is attached as ``scenario.json``.
 
 Crash safety: the file is an :class:`~ground_station.runlog.RunLog`, whose open chunk is ended,
-written and fsync-ed every ``flush_interval_s`` of wall time — on a write, and from a background
-thread when no message comes, so a SIGKILL loses at most about ``flush_interval_s`` (+ the flusher's
-period) of what the ground station had received. :meth:`Recorder.close` finalises the file (summary
-section and footer); when the run did not end it first writes a partial ``/summary``
-(``"incomplete": true, "interrupted": true`` and the message counts so far).
+written and fsync-ed every ``flush_interval_s`` of wall time — from a background thread (every
+half interval), and on a write as a fallback — so a SIGKILL loses at most about
+``flush_interval_s`` (+ the flusher's period) of what the ground station had received, whatever the
+chunk size: chunks (zstd level 1, up to 1 MiB uncompressed, compressed by a worker thread) are
+only the unit of compression, a flush ends the open one early. :meth:`Recorder.close` finalises
+the file (summary section and footer); when the run did not end it first writes a partial
+``/summary`` (``"incomplete": true, "interrupted": true`` and the message counts so far).
 
 The recorder never changes what nodes see and never raises into the ground station for a problem
 in the derived channels (it logs the problem on ``/log`` instead).
@@ -98,6 +100,10 @@ class Recorder:
     """Writes ``run.mcap`` for a :class:`~ground_station.node.GroundStation` (see the module doc).
 
     :param flush_interval_s: wall seconds between durable flushes (bounds the loss at a crash).
+    :param chunk_size: uncompressed bytes of a chunk (1 MiB, mcap's default; a flush ends the
+        open chunk early, so the size does not change what a crash loses).
+    :param zstd_level: zstd compression level of the chunks (1: fast, to keep up with a run's
+        rate; None: zstandard's default, 3, about 12 % smaller and 3 times the CPU).
     :param scene_period: sim seconds between scene updates (at most one per world snapshot).
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up
@@ -105,8 +111,9 @@ class Recorder:
     """
 
     def __init__(self, path, scenario, run: str, version: str = VERSION, *,
-                 flush_interval_s: float = 0.25, chunk_size: int = 64 * 1024,
-                 compression: Optional[str] = None, scene_period: float = 0.1,
+                 flush_interval_s: float = 0.25, chunk_size: int = 1 << 20,
+                 compression: Optional[str] = None, zstd_level: Optional[int] = 1,
+                 scene_period: float = 0.1,
                  trail_seconds: float = 60.0, trail_step: float = 1.0,
                  idle_flush: bool = True, log_limit: int = 20) -> None:
         self.path = Path(path)
@@ -117,8 +124,9 @@ class Recorder:
         self.n = scenario.n_agents
         self.single = scenario.kind == SINGLE
         self.log = RunLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
-                          compression=compression,
+                          compression=compression, zstd_level=zstd_level,
                           background_flush=idle_flush and flush_interval_s is not None)
+        self._write_id = self.log.write_id
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
                                         "agents": str(self.n),
@@ -142,6 +150,7 @@ class Recorder:
         self.derive_errors = 0
         self.after_close = 0            # valid messages that came after the log was closed
         self._kind_of: dict = {}
+        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order, gs.counts)
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
         self._register_derived()
@@ -206,7 +215,7 @@ class Recorder:
             ent = self._register_raw(key)
         t = msg["t"]
         try:
-            self.log.write_id(ent[0], ent[1], int(round(t * 1e9)), payload)
+            self._write_id(ent[0], ent[1], round(t * 1e9), payload)
         except ValueError:
             if self.log.closed:          # a straggler after the end: counted, not logged
                 self.after_close += 1
@@ -280,13 +289,15 @@ class Recorder:
         if gs is None:
             out["missed"] = self.missed_count
             return out
+        counts = gs.counts
+        kinds = self._kinds
+        if kinds is None or kinds[0] != len(counts) or kinds[2] is not counts:
+            # (the station only ever adds keys, and never replaces a key's KeyCounts)
+            kinds = self._kinds = (len(counts), [(c, self._kind_of_count(k))
+                                                 for k, c in list(counts.items())], counts)
         by_kind = out["by_kind"]
         rec = mis = rej = 0
-        for k, c in list(gs.counts.items()):
-            kind = self._kind_of.get(k)
-            if kind is None:
-                info = wire.kind_of_key(self.run, self._prefix + k)
-                kind = self._kind_of[k] = info[0] if info else "other"
+        for c, kind in kinds[1]:
             by_kind[kind] = by_kind.get(kind, 0) + c.received
             rec += c.received
             mis += c.missed
@@ -294,16 +305,22 @@ class Recorder:
         out.update(received=rec, missed=mis, rejected=rej)
         return out
 
+    def _kind_of_count(self, k: str) -> str:
+        kind = self._kind_of.get(k)
+        if kind is None:
+            info = wire.kind_of_key(self.run, self._prefix + k)
+            kind = self._kind_of[k] = info[0] if info else "other"
+        return kind
+
     def _on_status(self, msg: dict) -> None:
         a = msg["sender"]
         v = self.view
         t = msg["t"]
         v.status[a] = msg
         if a < self.n:
-            self._put(f"/plot/agent{a}", _ns(t), fg.encode({
-                "t": t, "mode": msg["mode"], "P": json_number(msg["P"]), "K": msg["K"],
-                "mu_s": msg["mu_s"], "mu_theta": msg["mu_theta"], "switches": msg["switches"],
-                "detections": msg["detections"], "speed": json_number(v.speed(a))}))
+            self._put(f"/plot/agent{a}", _ns(t), _agent_plot(
+                t, msg["mode"], json_number(msg["P"]), msg["K"], msg["mu_s"], msg["mu_theta"],
+                msg["switches"], msg["detections"], json_number(v.speed(a))))
         new, old = mode_name(msg["mode"]), self.prev_mode.get(a)
         self.prev_mode[a] = new
         if old is None or new == old:
@@ -462,6 +479,23 @@ class Recorder:
                 if not self.log.closed:
                     log.warning("ground station log: idle flush failed: %r", exc)
                 return
+
+
+def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> bytes:
+    """The ``soundseek.AgentPlot`` row as ``fg.encode`` writes it; formatted directly when every
+    value is of the usual type (finite floats, ints, None), else by ``fg.encode``."""
+    if (type(t) is float and type(mode) is float and type(K) is float and type(mu_s) is float
+            and type(mu_theta) is float and type(switches) is int and type(detections) is int
+            and (P is None or type(P) is float) and (speed is None or type(speed) is float)
+            and t - t == 0.0 and mode - mode == 0.0 and K - K == 0.0 and mu_s - mu_s == 0.0
+            and mu_theta - mu_theta == 0.0 and (P is None or P - P == 0.0)
+            and (speed is None or speed - speed == 0.0)):
+        return (f'{{"t":{t!r},"mode":{mode!r},"P":{"null" if P is None else repr(P)},'
+                f'"K":{K!r},"mu_s":{mu_s!r},"mu_theta":{mu_theta!r},"switches":{switches},'
+                f'"detections":{detections},"speed":{"null" if speed is None else repr(speed)}}}'
+                ).encode()
+    return fg.encode({"t": t, "mode": mode, "P": P, "K": K, "mu_s": mu_s, "mu_theta": mu_theta,
+                      "switches": switches, "detections": detections, "speed": speed})
 
 
 def _sender_name(sender) -> str:

@@ -11,9 +11,13 @@ internals it relies on, it falls back to ``Writer.add_message``.
 With ``background_compression`` (the default) a full chunk is compressed by a worker thread —
 zstd and lz4 release the GIL — while the writer goes on filling the next one; chunks are written
 in order as soon as they are ready, and every flush (and the close) waits for them, so what a
-flush made durable is the same as without it. The bytes are those of ``Writer`` too, as long as
-no metadata or attachment is added between a chunk's end and its write (they come before the
-chunk then, which MCAP allows).
+flush made durable is the same as without it. That writer also leaves the per-message
+bookkeeping of ``Writer`` (statistics, the chunk's time range) to the chunk's end, where it is
+computed from the chunk's message index in one go: same values. The bytes are those of ``Writer``
+too, as long as no metadata or attachment is added between a chunk's end and its write (they
+come before the chunk then, which MCAP allows), and the zstd level is ``Writer``'s (3, the
+default; ``zstd_level`` trades the ratio for speed: level 1 compresses about 3 times faster,
+to about 12 % more bytes, on a run's messages).
 
 Flushing (an open chunk is ended and fsync-ed every ``flush_interval_s``; with
 ``background_flush`` the fsync happens in :meth:`RunLog.maybe_flush`, called by a timer thread,
@@ -31,7 +35,7 @@ import struct
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Optional
 
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, MessageIndex
@@ -61,13 +65,18 @@ class _Index(MessageIndex):
 _tls = threading.local()
 
 
-def _compress(kind, data: bytes, crc: bool) -> tuple:
-    """(compression name, compressed bytes, crc32 of data) as ``Writer`` computes them."""
+def _compress(kind, data: bytes, crc: bool, level=None) -> tuple:
+    """(compression name, compressed bytes, crc32 of data) as ``Writer`` computes them (zstd at
+    ``level``; None: zstandard's default, 3, which is what ``Writer`` uses)."""
     if kind == CompressionType.ZSTD:
-        c = getattr(_tls, "zstd", None)
+        lvl = 3 if level is None else int(level)
+        cs = getattr(_tls, "zstd", None)
+        if cs is None:
+            cs = _tls.zstd = {}
+        c = cs.get(lvl)
         if c is None:
             import zstandard
-            c = _tls.zstd = zstandard.ZstdCompressor(level=3)   # = zstandard.compress()
+            c = cs[lvl] = zstandard.ZstdCompressor(level=lvl)   # level 3 = zstandard.compress()
         name, out = "zstd", c.compress(data)
     elif kind == CompressionType.LZ4:
         import lz4.frame
@@ -88,16 +97,55 @@ class _BackgroundChunkWriter(Writer):
 
     def _Writer__finalize_chunk(self) -> None:
         cb = self._Writer__chunk_builder
-        if not cb or cb.num_messages == 0:
+        if not cb:
             return
-        self._Writer__statistics.chunk_count += 1
+        indices = cb.message_indices
+        if not indices:
+            return
+        # the statistics and the chunk's time range, which Writer updates per message, for the
+        # whole chunk at once from its message index (same values: counts add up, min and max)
+        stats = self._Writer__statistics
+        counts = stats.channel_message_counts
+        total = 0
+        lo = hi = None
+        for cid, index in indices.items():
+            recs = index.records
+            total += len(recs)
+            counts[cid] += len(recs)
+            a, b = min(recs)[0], max(recs)[0]
+            if lo is None or a < lo:
+                lo = a
+            if hi is None or b > hi:
+                hi = b
+        if stats.message_count == 0 or lo < stats.message_start_time:
+            stats.message_start_time = lo
+        if hi > stats.message_end_time:
+            stats.message_end_time = hi
+        stats.message_count += total
+        stats.chunk_count += 1
         data = cb.end()
-        job = (len(data), cb.message_start_time, cb.message_end_time, dict(cb.message_indices))
+        job = (len(data), lo, max(hi, 0), dict(indices))
         cb.reset()
         fut = self._gs_pool.submit(_compress, self._Writer__compression, data,
-                                   self._Writer__enable_crcs)
+                                   self._Writer__enable_crcs, self._gs_level)
         self._gs_pending.append((fut, job))
         self._gs_write_ready(block=False)
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """``Writer.add_message`` (same bytes); the statistics are counted when the chunk ends."""
+        cb = self._Writer__chunk_builder
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = _Index(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        offset = buf.tell()
+        index.records.append((log_time, offset))
+        buf.write(_MSG_HEAD.pack(_MESSAGE, 22 + len(data), channel_id, sequence, log_time,
+                                 publish_time))
+        buf.write(data)
+        if offset + 31 + len(data) > self._Writer__chunk_size:
+            self._Writer__finalize_chunk()
 
     def _gs_write_ready(self, block: bool) -> None:
         pending = self._gs_pending
@@ -143,11 +191,19 @@ class _BackgroundChunkWriter(Writer):
 
 
 class RunLog(McapLog):
-    """An :class:`McapLog` with :meth:`write_id`, a fast append to a registered channel."""
+    """An :class:`McapLog` with :meth:`write_id`, a fast append to a registered channel.
+
+    :param background_flush: a timer thread calls :meth:`maybe_flush`; writes then flush only as
+        a fallback (after twice ``flush_interval_s``).
+    :param background_compression: compress full chunks in a worker thread (module docstring).
+    :param zstd_level: the zstd level of the worker's compression (None: 3, ``Writer``'s).
+    """
 
     def __init__(self, path, *, background_flush: bool = False,
-                 background_compression: bool = True, **kwargs: Any) -> None:
+                 background_compression: bool = True, zstd_level: Optional[int] = None,
+                 **kwargs: Any) -> None:
         super().__init__(path, **kwargs)
+        self.zstd_level = zstd_level
         self._pool = None
         if background_compression and _can_background(self._writer):
             self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mcap-zip")
@@ -155,7 +211,13 @@ class RunLog(McapLog):
             w.__class__ = _BackgroundChunkWriter
             w._gs_pool = self._pool
             w._gs_pending = collections.deque()
+            w._gs_level = zstd_level
         self._fast = _fast_internals(self._writer)
+        # with the background writer, write_id leaves the statistics to the chunk's end (its
+        # add_message)
+        self._lazy = None
+        if self._fast is not None and self._pool is not None:
+            self._lazy = self._writer.add_message
         self._sync_lock = threading.Lock()
         self.background_flush = background_flush
 
@@ -177,14 +239,18 @@ class RunLog(McapLog):
         with self._lock:
             if self._closed:
                 raise ValueError(f"McapLog {self._path!r} is closed")
-            n = self._counts[topic]
-            self._counts[topic] = n + 1
-            fast = self._fast
-            if fast is None:
+            counts = self._counts
+            n = counts[topic]
+            counts[topic] = n + 1
+            lazy = self._lazy
+            if lazy is not None:
+                # a background writer counts the statistics when the chunk ends
+                lazy(channel_id, log_time_ns, data, log_time_ns, n & 0xFFFFFFFF)
+            elif self._fast is None:
                 self._writer.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
                                          publish_time=log_time_ns, sequence=n & 0xFFFFFFFF)
             else:
-                writer, stats, builder, finalize = fast
+                writer, stats, builder, finalize = self._fast
                 lt = log_time_ns
                 if stats.message_count == 0:
                     stats.message_start_time = lt
@@ -213,12 +279,21 @@ class RunLog(McapLog):
                 buf.write(data)
                 if offset + 31 + len(data) > self._chunk_size:
                     finalize()
-            iv = self._flush_interval_s
-            if iv is not None:
-                if self.background_flush:
-                    iv = 2.0 * iv     # a flusher thread does it; this is the fallback
-                if time.monotonic() - self._last_flush >= iv:
-                    self._flush_locked()
+            iv = self._write_flush_s
+            if iv is not None and time.monotonic() - self._last_flush >= iv:
+                self._flush_locked()
+
+    @property
+    def background_flush(self) -> bool:
+        """Whether a timer thread flushes (:meth:`maybe_flush`); writes then flush only as a
+        fallback, after twice ``flush_interval_s``."""
+        return self._background_flush
+
+    @background_flush.setter
+    def background_flush(self, value: bool) -> None:
+        self._background_flush = bool(value)
+        iv = self._flush_interval_s
+        self._write_flush_s = None if iv is None else (2.0 * iv if value else iv)
 
     def maybe_flush(self) -> bool:
         """Flush if ``flush_interval_s`` has passed since the last flush (for a timer thread).

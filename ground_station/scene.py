@@ -116,6 +116,11 @@ class RunView:
         self.trail_step = trail_step
         self.trails = [collections.deque(maxlen=max(2, int(trail_seconds / trail_step)))
                        for _ in range(self.n)]
+        # the trails' points as JSON text, encoded once when sampled (parallel to self.trails)
+        self._trail_pts = [collections.deque(maxlen=t.maxlen) for t in self.trails]
+        self._quat_js = ['"z":0.0,"w":1.0'] * self.n     # the heading's quaternion (z, w), JSON
+        self._pos_r: list = []                           # positions to the mm, (x, y) floats
+        self._pos_js: list = []                          # the same as JSON text
         self.last_trail_t = -math.inf
         self.trail_sampled = False
         self._source_cache = None
@@ -124,6 +129,13 @@ class RunView:
         self._js_cache: dict = {}
         self._trail_js = [_js(fg.color(*TRAIL_PALETTE[a % len(TRAIL_PALETTE)], 0.8))
                           for a in range(self.n)]
+        self._trail_tpl = [self._trail_template(a) for a in range(self.n)]
+        sc = self.scale
+        self._z_body, self._z_text, self._size = repr(0.5 * sc), repr(1.6 * sc), repr(float(sc))
+        ln = 3.0 * sc
+        self._arrow_dims = (f'"shaft_length":{_r(0.7 * ln)!r},"shaft_diameter":{_r(0.1 * ln)!r},'
+                            f'"head_length":{_r(0.3 * ln)!r},"head_diameter":{_r(0.2 * ln)!r},'
+                            f'"color":{_DOA_JS}}}')
         self.replica = Replica(scenario.multi.max_areas) if not self.single else None
         self.edges = formation_edges(4) if self.single else []
         self.leaders = sorted(scenario.single.leaders) if self.single else []
@@ -145,15 +157,25 @@ class RunView:
         silent = set(msg["silent"])
         lost, back = sorted(silent - self.silent), sorted(self.silent - silent)
         self.silent = silent
-        for a in range(min(self.n, pos.shape[0])):
-            vx, vy = vel[a]
+        m = min(self.n, pos.shape[0])
+        yaw, quat = self.yaw, self._quat_js
+        for a, (vx, vy) in enumerate(vel[:m].tolist()):
             if vx * vx + vy * vy > 1e-8:
-                self.yaw[a] = math.atan2(vy, vx)
+                y = math.atan2(vy, vx)
+                if y != yaw[a] or y == 0.0:      # (-0.0 too)
+                    yaw[a] = y
+                    h = 0.5 * y
+                    quat[a] = f'"z":{round(math.sin(h), 6)!r},"w":{round(math.cos(h), 6)!r}'
+        # positions to the millimetre, as floats and as JSON text (every output uses them)
+        self._pos_r = [(round(x, 3), round(y, 3)) for x, y in pos[:m].tolist()]
+        self._pos_js = [(repr(x), repr(y)) for x, y in self._pos_r]
         self.trail_sampled = self.t - self.last_trail_t >= self.trail_step - 1e-9
         if self.trail_sampled:
             self.last_trail_t = self.t
-            for a in range(min(self.n, pos.shape[0])):
-                self.trails[a].append({"x": _r(pos[a, 0]), "y": _r(pos[a, 1]), "z": 0.0})
+            for a, (x, y) in enumerate(self._pos_r):
+                self.trails[a].append({"x": x, "y": y, "z": 0.0})
+                xs, ys = self._pos_js[a]
+                self._trail_pts[a].append(f'{{"x":{xs},"y":{ys},"z":0.0}}')
         return lost, back
 
     def merge_map(self, areas, growths) -> tuple:
@@ -248,49 +270,49 @@ class RunView:
 
     def _agent_json(self, a: int, tsj: str, pos) -> str:
         """The entity of agent ``a``: body (cube: leader, sphere: otherwise) coloured by mode,
-        its DoA arrow (explorers), label, the trail's last piece and metadata (JSON text)."""
-        sc = self.scale
-        x, y = _r(pos[a, 0]), _r(pos[a, 1])
-        xs, ys = _fl(x), _fl(y)
+        its DoA arrow (explorers), label, the trail's last piece and metadata (JSON text).
+
+        The positions (to the millimetre) and headings come as JSON text from the last
+        :meth:`world_state`; ``pos`` is that snapshot's positions."""
+        xs, ys = self._pos_js[a]
         mode = self.agent_mode(a)
         st = self.status.get(a)
         role = (st or {}).get("role") or ("explorer" if not self.single else
                                           ("leader" if a in self.leaders else "follower"))
-        h = 0.5 * self.yaw[a]
-        body = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(0.5 * sc)}}},'
-                f'"orientation":{{"x":0.0,"y":0.0,"z":{_fl(round(math.sin(h), 6))},'
-                f'"w":{_fl(round(math.cos(h), 6))}}}}},'
-                f'"size":{{"x":{_fl(sc)},"y":{_fl(sc)},"z":{_fl(sc)}}},'
+        zb = self._z_body
+        size = self._size
+        body = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{zb}}},'
+                f'"orientation":{{"x":0.0,"y":0.0,{self._quat_js[a]}}}}},'
+                f'"size":{{"x":{size},"y":{size},"z":{size}}},'
                 f'"color":{_MODE_COLOR_JS[mode]}}}')
-        text = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(1.6 * sc)}}},'
+        text = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{self._z_text}}},'
                 f'"orientation":{{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}},"billboard":true,'
                 f'"font_size":12.0,"scale_invariant":true,"color":{_LABEL_JS},'
                 f'"text":"agent{a} {mode}"}}')
         lines = ""
-        trail = self.trails[a]
-        if trail:   # the trail's last piece: from its newest sample to here
-            p = trail[-1]
+        pts = self._trail_pts[a]
+        if pts:   # the trail's last piece: from its newest sample to here
             lines = (f'{{"type":0,"pose":{{"position":{{"x":0.0,"y":0.0,"z":0.0}},'
                      f'"orientation":{{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}}},"thickness":2.0,'
-                     f'"scale_invariant":true,"points":[{{"x":{_fl(p["x"])},"y":{_fl(p["y"])},'
-                     f'"z":0.0}},{{"x":{xs},"y":{ys},"z":0.0}}],"color":{self._trail_js[a]},'
-                     f'"colors":[],"indices":[]}}')
+                     f'"scale_invariant":true,"points":[{pts[-1]},{{"x":{xs},"y":{ys},'
+                     f'"z":0.0}}],"color":{self._trail_js[a]},"colors":[],"indices":[]}}')
         arrows = ""
-        md = [("mode", mode), ("role", role)]
+        str_js = self._str_js
+        meta = (f'{{"key":"mode","value":{str_js(mode)}}},'
+                f'{{"key":"role","value":{str_js(role)}}}')
         if st is not None:
             if not self.single:
-                ln = 3.0 * sc
                 hh = 0.5 * st["mu_theta"]
-                arrows = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{_fl(0.5 * sc)}}},'
-                          f'"orientation":{{"x":0.0,"y":0.0,"z":{_fl(round(math.sin(hh), 6))},'
-                          f'"w":{_fl(round(math.cos(hh), 6))}}}}},'
-                          f'"shaft_length":{_fl(_r(0.7 * ln))},"shaft_diameter":{_fl(_r(0.1 * ln))},'
-                          f'"head_length":{_fl(_r(0.3 * ln))},"head_diameter":{_fl(_r(0.2 * ln))},'
-                          f'"color":{_DOA_JS}}}')
-            md += [("mu_s", f"{st['mu_s']:.4g}"), ("mu_theta", f"{st['mu_theta']:.4f}"),
-                   ("P", f"{st['P']:.4g}"), ("K", f"{st['K']:.4g}"),
-                   ("switches", str(st["switches"])), ("detections", str(st["detections"]))]
-        meta = ",".join(f'{{"key":"{k}","value":{self._str_js(v)}}}' for k, v in md)
+                arrows = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{zb}}},'
+                          f'"orientation":{{"x":0.0,"y":0.0,"z":{float(round(math.sin(hh), 6))!r},'
+                          f'"w":{float(round(math.cos(hh), 6))!r}}}}},' + self._arrow_dims)
+            # numbers as text: JSON strings without anything to escape
+            meta += (f',{{"key":"mu_s","value":"{st["mu_s"]:.4g}"}}'
+                     f',{{"key":"mu_theta","value":"{st["mu_theta"]:.4f}"}}'
+                     f',{{"key":"P","value":"{st["P"]:.4g}"}}'
+                     f',{{"key":"K","value":"{st["K"]:.4g}"}}'
+                     f',{{"key":"switches","value":"{st["switches"]}"}}'
+                     f',{{"key":"detections","value":"{st["detections"]}"}}')
         shape = "cubes" if role == "leader" else "spheres"
         other = "spheres" if role == "leader" else "cubes"
         return (f'{{"timestamp":{tsj},"frame_id":"{FRAME}","id":"agent/{a}",'
@@ -319,20 +341,42 @@ class RunView:
             prims["arrows"] = [_arrow(_r(c[0]), _r(c[1]), 0.3, lead["mu_theta"], 1.5, DOA_COLOR)]
         return self._entity(ts, "formation", **prims)
 
-    def trails_json(self, t: float) -> bytes:
+    def trails_update(self, t: float) -> dict:
         """A complete ``foxglove.SceneUpdate`` of the trails (line strips of the positions
-        sampled every ``trail_step`` over the last ``trail_seconds``), as JSON bytes."""
+        sampled every ``trail_step`` over the last ``trail_seconds``), as a dict."""
         ts = fg.timestamp(t)
-        parts = []
+        entities = []
         for a, trail in enumerate(self.trails):
             if len(trail) >= 2:
-                parts.append(fg.encode(self._entity(ts, f"trail/{a}", lines=[{
+                entities.append(self._entity(ts, f"trail/{a}", lines=[{
                     "type": int(fg.LineType.LINE_STRIP), "pose": _ID_POSE, "thickness": 2.0,
                     "scale_invariant": True, "points": list(trail),
                     "color": fg.color(*TRAIL_PALETTE[a % len(TRAIL_PALETTE)], 0.8),
-                    "colors": [], "indices": []}])))
-        deletion = fg.encode(fg.deletion(t))
-        return b'{"deletions":[' + deletion + b'],"entities":[' + b",".join(parts) + b"]}"
+                    "colors": [], "indices": []}]))
+        return {"deletions": [fg.deletion(t)], "entities": entities}
+
+    def _trail_template(self, a: int) -> tuple:
+        """Agent ``a``'s trail entity as JSON text around its timestamp and points."""
+        text = _js(self._entity({}, f"trail/{a}", lines=[{
+            "type": int(fg.LineType.LINE_STRIP), "pose": _ID_POSE, "thickness": 2.0,
+            "scale_invariant": True, "points": [],
+            "color": fg.color(*TRAIL_PALETTE[a % len(TRAIL_PALETTE)], 0.8),
+            "colors": [], "indices": []}]))
+        head, rest = text.split('"timestamp":{}', 1)
+        mid, tail = rest.split('"points":[]', 1)
+        return head + '"timestamp":', mid + '"points":[', "]" + tail
+
+    def trails_json(self, t: float) -> bytes:
+        """:meth:`trails_update` as JSON bytes (the points encoded once, when sampled)."""
+        ts = fg.timestamp(t)
+        tsj = f'{{"sec":{ts["sec"]},"nsec":{ts["nsec"]}}}'
+        parts = []
+        for a, pts in enumerate(self._trail_pts):
+            if len(pts) >= 2:
+                head, mid, tail = self._trail_tpl[a]
+                parts.append(head + tsj + mid + ",".join(pts) + tail)
+        return (b'{"deletions":[{"timestamp":' + tsj.encode() + b',"type":1,"id":""}],'
+                b'"entities":[' + ",".join(parts).encode() + b"]}")
 
     def _source_parts(self, ts: dict) -> list:
         sc = self.scale
@@ -384,12 +428,9 @@ class RunView:
         """:meth:`transforms` as JSON bytes."""
         ts = fg.timestamp(t)
         tsj = f'{{"sec":{ts["sec"]},"nsec":{ts["nsec"]}}}'
-        pos = self.pos if self.pos is not None else np.zeros((0, 2))
-        out = []
-        for a in range(min(self.n, pos.shape[0])):
-            h = 0.5 * self.yaw[a]
-            out.append(f'{{"timestamp":{tsj},"parent_frame_id":"{FRAME}",'
-                       f'"child_frame_id":"agent{a}","translation":{{"x":{_fl(_r(pos[a, 0]))},'
-                       f'"y":{_fl(_r(pos[a, 1]))},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
-                       f'"z":{_fl(round(math.sin(h), 6))},"w":{_fl(round(math.cos(h), 6))}}}}}')
+        quat = self._quat_js
+        out = [f'{{"timestamp":{tsj},"parent_frame_id":"{FRAME}",'
+               f'"child_frame_id":"agent{a}","translation":{{"x":{xs},'
+               f'"y":{ys},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,{quat[a]}}}}}'
+               for a, (xs, ys) in enumerate(self._pos_js)]
         return ('{"transforms":[' + ",".join(out) + "]}").encode()

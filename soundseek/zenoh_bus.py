@@ -173,7 +173,8 @@ class ZenohBus(Bus):
                 put = self._inbox.put
 
                 def on_sample(sample, _index=index, _put=put):
-                    _put((_index, Delivery(PUT, str(sample.key_expr), bytes(sample.payload))))
+                    _put((_index, Delivery(PUT, str(sample.key_expr),
+                                           sample.payload.to_bytes())))
                     if self._waiting:
                         self._nudge()
 
@@ -242,7 +243,7 @@ class ZenohBus(Bus):
                     return None
                 finally:
                     self._waiting = False
-            payload = bytes(sample.payload)
+            payload = sample.payload.to_bytes()
             if not payload:             # a nudge (no wire message is empty)
                 continue
             delivery = Delivery(PUT, str(sample.key_expr), payload)
@@ -289,7 +290,7 @@ class ZenohBus(Bus):
                         sample = None
                     if sample is None:
                         break
-                    delivery = Delivery(PUT, str(sample.key_expr), bytes(sample.payload))
+                    delivery = Delivery(PUT, str(sample.key_expr), sample.payload.to_bytes())
                     if single or self._is_first_match(index, delivery):
                         ready.append(delivery)
             if ready:
@@ -378,7 +379,7 @@ class ZenohBus(Bus):
         for reply in replies:   # ends when every queryable has finalised, or at the timeout
             sample = reply.ok
             if sample is not None:
-                out.append((str(sample.key_expr), bytes(sample.payload)))
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
             else:
                 log.debug("query %s: error reply %r", keyexpr, bytes(reply.err.payload))
         return out

@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from ground_station import fastwire
 from ground_station import foxglove as fg
@@ -555,28 +556,44 @@ def test_fast_checks_equal_the_contract_on_mutated_messages(real_messages):
 
 # ---------------------------------------------------------------- fast MCAP writes vs. mcap
 def test_runlog_writes_the_bytes_mcap_writes(tmp_path):
+    """write_id (background compression, statistics counted at each chunk's end), write_id on a
+    plain Writer (statistics per message), RunLog.write and a mix of both all give the bytes of
+    ``mcap.writer.Writer.add_message`` on a plain Writer (the reference)."""
     rng = random.Random(3)
     topics = [f"/t{i}" for i in range(5)]
     items = [(rng.choice(topics), rng.randrange(10 ** 12), rng.randbytes(rng.randrange(1, 3000)))
              for _ in range(3000)]
+    items.insert(1500, (topics[0], 0, b"x"))     # a time 0 in the middle (min of the chunk)
     paths = []
-    for fast in (True, False):
-        path = tmp_path / f"{'fast' if fast else 'slow'}.mcap"
-        log = RunLog(path, chunk_size=16 * 1024, flush_interval_s=None)
-        assert log.fast
+    ways = [("reference", False, "write"), ("lazy", True, "write_id"),
+            ("eager", False, "write_id"), ("bg-write", True, "write"), ("mixed", True, "mixed")]
+    for name, background, how in ways:
+        path = tmp_path / f"{name}.mcap"
+        log = RunLog(path, chunk_size=16 * 1024, flush_interval_s=None,
+                     background_compression=background)
+        assert log.fast and log.background_compression == background
+        if name == "reference":
+            assert type(log._writer) is Writer   # mcap's own add_message and chunking
         ids = {t: log.channel(t, message_encoding="msgpack") for t in topics}
         for i, (topic, lt, data) in enumerate(items):
-            if fast:
+            if how == "write_id" or (how == "mixed" and i % 3):
                 log.write_id(topic, ids[topic], lt, data)
             else:
                 log.write(topic, lt, data)
             if i % 997 == 0:
                 log.flush()
+            if i == 2000:                        # a channel registered inside a chunk
+                log.channel("/late", message_encoding="json")
         log.close()
         paths.append(path)
-    assert paths[0].read_bytes() == paths[1].read_bytes()
-    log = read_log(paths[0])
-    assert log["summary"].statistics.message_count == len(items)
+    ref = paths[0].read_bytes()
+    for (name, _, _), path in zip(ways[1:], paths[1:]):
+        assert path.read_bytes() == ref, name
+    log = read_log(paths[1])
+    st = log["summary"].statistics
+    assert st.message_count == len(items) and st.chunk_count > 10
+    assert st.message_start_time == 0 and st.message_end_time == max(lt for _, lt, _ in items)
+    assert sum(st.channel_message_counts.values()) == len(items)
     assert [m.data for m in log["msgs"]["/t1"]] == [d for t, _lt, d in items if t == "/t1"]
 
 

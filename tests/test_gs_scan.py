@@ -1,0 +1,47 @@
+"""The compiled sense scanner checks floats on their bits: same verdicts as comparing the values."""
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import msgpack
+import pytest
+
+from ground_station import msgscan
+
+
+def _bits(x: float) -> int:
+    return struct.unpack("<Q", struct.pack("<d", x))[0]
+
+
+@pytest.mark.parametrize("x", [0.0, 5e-324, 1e-310, 2.2250738585072014e-308, 1e-300, 0.5, 1.0,
+                               1.5, 1e6, math.nextafter(1e6, 0), 1e300, 1.7976931348623157e308])
+def test_bits_of_a_double(x):
+    assert int(msgscan._bits(x)) == _bits(x)
+
+
+def _values(rng):
+    nxt = math.nextafter
+    edge = [0.0, -0.0, 5e-324, -5e-324, 1e6, -1e6, nxt(1e6, 2e6), nxt(-1e6, -2e6),
+            nxt(1e6, 0), nxt(-1e6, 0), 1e300, nxt(1e300, 1e301), nxt(1e300, 0), -1e300,
+            math.inf, -math.inf, math.nan, -math.nan, 1e308, -1e308, 1e-300, -1e-300]
+    out = edge + [rng.uniform(-2e6, 2e6) for _ in range(200)]
+    out += [math.ldexp(rng.random(), rng.randrange(-1074, 1024)) * rng.choice((1, -1))
+            for _ in range(400)]
+    return out
+
+
+@pytest.mark.parametrize("lo, hi", [(0.0, 1e300), (-1e6, 1e6), (0.5, 2.0), (-3.0, -1.0)])
+def test_rows_verdicts_equal_the_value_comparisons(lo, hi):
+    rng = random.Random(7)
+    for x in _values(rng):
+        for row in ([x, 1.0], [1.0, x], [x, x]):
+            b = msgpack.packb([row, [0.0, 0.0]], use_bin_type=True)
+            got = msgscan._rows(b, 0, len(b), 2, lo, hi, 1000)
+            want = all(lo <= v <= hi for v in row) and lo <= 0.0 <= hi
+            assert (got == len(b)) == want, (x, row, lo, hi, got)
+    for c in range(0, 128):                     # positive fixints
+        b = msgpack.packb([[c, 0]], use_bin_type=True)
+        got = msgscan._rows(b, 0, len(b), 2, lo, hi, 1000)
+        assert (got == len(b)) == (lo <= c <= hi and lo <= 0 <= hi), (c, lo, hi)
