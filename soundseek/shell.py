@@ -14,7 +14,8 @@ What the guard checks, on top of the wire contract
   ``map_seq``, ``rel``, area creators and detectors), array lengths (at most one control
   period of readings, one row per body, one per source), positions within a bound around the
   world (twice its extent, plus ten times the distance the reference speed covers in the whole
-  run, plus 100 m: agents move at about the reference speed), intensities at most what the
+  run, plus 100 m: agents move at about the reference speed; not the bodies of the world's end,
+  so that a run in which a body ran away still ends), intensities at most what the
   sources can give, explored areas with the scenario's r₀, modes 0 or 1, the role each agent
   has, the state vector length of each role, the scenario fingerprint.
 * **Time and numbering** (the protocol's invariants): every message carries its control tick
@@ -651,7 +652,8 @@ class Guard:
             _fail(f"not one body per agent ({self.n})")
         if len(msg["sources"]) != self.n_sources:
             _fail(f"not one row per source ({self.n_sources})")
-        self._within(msg["bodies"], "bodies", (0, 2))
+        # (the bodies' final positions are not bounded: in realtime, agents that lag far enough
+        # behind the clock can drive a body out of any bound, and the run must still end)
         self._within(msg["sources"], "sources")
         reason = msg["reason"]
         if self.multi and (reason != "duration" or tau != self.end):

@@ -451,6 +451,25 @@ def test_a_sense_meant_for_another_agent_is_refused():
     assert g.admit(mine[50][0], wire.decode_on_key(RUN, *mine[50]))     # the real one: taken
 
 
+def test_the_end_is_taken_even_after_a_body_ran_away():
+    """A body beyond the guard's position bound (agents far behind a realtime clock can drive it
+    there) is refused in a sense, but the world's end still ends the run."""
+    s, msgs = capture("multi")
+    g = shell.Guard(s, RUN, "agent", ident=0)
+    sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
+    senses = [p for k, p in msgs if k == sense_key]
+    for p in senses[:-1]:
+        assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
+    far = g.bound + 50.0
+    last = msgpack.unpackb(senses[-1], raw=False)
+    with pytest.raises(wire.WireError, match="more than"):
+        g.admit(sense_key, wire.decode_on_key(RUN, sense_key, msgpack.packb(dict(last, p=[far, 0.0]))))
+    assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, senses[-1]))
+    end = msgpack.unpackb(next(p for k, p in msgs if k == end_key), raw=False)
+    end["bodies"][1] = [far, -far, 3.0, 0.0]
+    assert g.admit(end_key, wire.decode_on_key(RUN, end_key, msgpack.packb(end)))
+
+
 def test_clean_runs_reject_nothing(monkeypatch):
     """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
     the ground station refuses anything."""
