@@ -103,7 +103,7 @@ class Recorder:
     :param chunk_size: uncompressed bytes of a chunk (1 MiB, mcap's default; a flush ends the
         open chunk early, so the size does not change what a crash loses).
     :param zstd_level: zstd compression level of the chunks (1: fast, to keep up with a run's
-        rate; None: zstandard's default, 3, about 12 % smaller and 3 times the CPU).
+        rate; None: zstandard's default, 3, about 10 % smaller and 3 times the compression time).
     :param scene_period: sim seconds between scene updates (at most one per world snapshot).
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up

@@ -17,7 +17,7 @@ computed from the chunk's message index in one go: same values. The bytes are th
 too, as long as no metadata or attachment is added between a chunk's end and its write (they
 come before the chunk then, which MCAP allows), and the zstd level is ``Writer``'s (3, the
 default; ``zstd_level`` trades the ratio for speed: level 1 compresses about 3 times faster,
-to about 12 % more bytes, on a run's messages).
+to about 11 % more bytes on a run's messages).
 
 Flushing (an open chunk is ended and fsync-ed every ``flush_interval_s``; with
 ``background_flush`` the fsync happens in :meth:`RunLog.maybe_flush`, called by a timer thread,
