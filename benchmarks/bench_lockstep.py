@@ -777,6 +777,11 @@ def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
     s_in = {i: seq(agents[i], "in", pre + f"world/sense/{i}") for i in range(n)}
     s_got = {i: seq(agents[i], "got", pre + f"world/sense/{i}") for i in range(n)}
     c_pub = {i: seq(agents[i], "pub", pre + f"agent/{i}/cmd") for i in range(n)}
+    # a lockstep node reads its critical input straight from Zenoh's channel (ZenohBus direct
+    # mode): no callback, so "publish -> callback" is publish -> loop and "callback -> loop" 0
+    direct = not any(s_in.values()) and not any(cmd_in.values())
+    if direct:
+        s_in, cmd_in = s_got, cmd_got
     ticks = min([len(stamps) - 1] + [len(x) for x in (*sense_pub.values(), *cmd_got.values(),
                                                       *s_got.values(), *c_pub.values())])
     stages = {k: [] for k in ("world: advance + encode + publish all sense",
@@ -802,6 +807,7 @@ def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
         stages["world: last cmd taken -> next advance"].append(stamps[k] - cmd_got[i][k][2])
         stages["period"].append(stamps[k] - stamps[k - 1])
     out = {name: statistics.median(v) * 1e6 for name, v in stages.items() if v}
+    out["_direct"] = direct
     out["_ticks"] = len(stages["period"])
     out["_last_agent_share"] = {i: last_agent.count(i) / len(last_agent) for i in range(n)}
     # when the world starts publishing vs. the order: how long the fan-out itself takes
@@ -1160,6 +1166,8 @@ def print_report(res: dict) -> None:
                 print(f"  {name:45s} {v:7.0f} µs")
         print(f"  {'(world: put of N senses, first start -> last end)':45s} "
               f"{tr['_world publish of N senses (first put start -> last put end)']:7.0f} µs")
+        if tr.get("_direct"):
+            print("  (direct receive, no callback: 'publish -> callback' is publish -> loop)")
         print("  last agent share: " + ", ".join(f"agent {k}: {v:.0%}"
                                                  for k, v in tr["_last_agent_share"].items()))
     if res.get("profile"):
