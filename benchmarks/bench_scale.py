@@ -139,24 +139,17 @@ def _install_breakdown() -> dict:
                    else "agents (decode, explorer tick, encode)")
             timers[key] += pc() - t
     engine.dispatch = timed_dispatch
-    handle_raw = GroundStation.handle_raw
 
-    def timed_handle_raw(self, key, payload):
-        t = pc()
-        try:
-            return handle_raw(self, key, payload)
-        finally:
-            timers["ground station (validate, count)"] += pc() - t
-    GroundStation.handle_raw = timed_handle_raw
-    publish = bus.MemoryBus.publish
-
-    def timed_publish(self, key, payload):
-        t = pc()
-        try:
-            return publish(self, key, payload)
-        finally:
-            timers["bus (routing, delivery)"] += pc() - t
-    bus.MemoryBus.publish = timed_publish
+    def timed(fn, name):
+        def wrapper(*args):
+            t = pc()
+            try:
+                return fn(*args)
+            finally:
+                timers[name] += pc() - t
+        return wrapper
+    GroundStation.handle_raw = timed(GroundStation.handle_raw, "ground station (validate, count)")
+    bus.MemoryBus.publish = timed(bus.MemoryBus.publish, "bus (routing, delivery)")
     return timers
 
 

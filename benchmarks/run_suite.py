@@ -134,12 +134,9 @@ def headline(res: dict) -> list:
         for r in ls["aggregate"]:
             if r["period_ms"] != 10:
                 continue
-            m = r["memory"]
             rows.append(("3", f"memory, {r['scenario']}, {r['n']} agent processes: VmRSS per "
                               "process (agent median / world / ground station / router)",
-                         " / ".join(f"{_fmt(m[k]['rss_kb'] / 1024, '.0f')} MB"
-                                    for k in ("agent", "world", "ground_station", "router")),
-                         "-", ""))
+                         _rss(r["memory"]), "-", ""))
     sc = res.get("scale")
     if sc:
         mem = sc.get("memory") or []
@@ -169,9 +166,7 @@ def headline(res: dict) -> list:
             if m.get("agent"):
                 rows.append(("3", f"memory, scale scenario, {r['n']} agent processes: VmRSS "
                                   "(agent median / world / ground station / router)",
-                             " / ".join(f"{_fmt(m.get(k, {}).get('rss_kb', float('nan')) / 1024, '.0f')} MB"
-                                        for k in ("agent", "world", "ground_station", "router")),
-                             "-", ""))
+                             _rss(m), "-", ""))
     gs = res.get("gs")
     if gs:
         rows.append(("5", f"ground station logging rate, {gs['messages']} messages of a "
@@ -182,6 +177,12 @@ def headline(res: dict) -> list:
     md = ["| part | measurement | result (medians) | goal | |", "|---|---|---|---|---|"]
     md += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows]
     return md
+
+
+def _rss(memory: dict) -> str:
+    """'A MB / W MB / G MB / R MB': VmRSS of the agent (median), world, station and router."""
+    return " / ".join(f"{_fmt(memory.get(k, {}).get('rss_kb', float('nan')) / 1024, '.0f')} MB"
+                      for k in ("agent", "world", "ground_station", "router"))
 
 
 def table(title: str, columns: str, align: str, rows: list, intro: str = "") -> list:
