@@ -9,7 +9,8 @@ from pathlib import Path
 
 from soundseek import params, zconfig
 
-#: CPU priorities a ground-station process can take (soundseek.runtime.set_priority)
+#: CPU priorities a world, agent or ground-station process can take
+#: (soundseek.runtime.set_priority)
 PRIORITIES = ("normal", "low", "idle")
 
 
@@ -204,12 +205,12 @@ def cmd_process(args) -> int:
         from soundseek.engine import warm_up
         warm_up(s)
     import zenoh
+    # before the session opens, so that Zenoh's threads inherit the priority
+    print(f"soundseek {args.process}: priority {runtime.set_priority(args.priority)}",
+          file=sys.stderr, flush=True)
     try:
         # the ground station trades latency for CPU: it drains its subscriptions in batches
         if args.process == "ground-station":
-            # before the session opens, so that Zenoh's threads inherit the priority
-            print(f"soundseek ground-station: priority {runtime.set_priority(args.priority)}",
-                  file=sys.stderr, flush=True)
             bus = ZenohBus(config, poll=0.005)
         else:   # the lockstep's critical path: the node's first subscription read directly
             # (a realtime world keeps the callback inbox: it needs precise recv timeouts)
@@ -340,6 +341,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="(zenoh) CPU priority of the ground-station process (default low: "
                         "nice 19, so that on a shared machine the log takes the CPU time the "
                         "lockstep leaves; see `soundseek ground-station --help`)")
+    p.add_argument("--agent-priority", choices=PRIORITIES, default=None,
+                   help="(zenoh) CPU priority of the agent processes (default: normal with "
+                        "the lockstep clock; low with the realtime clock, so that the world, "
+                        "which is the clock, never waits for a core behind agents that cannot "
+                        "keep up)")
     p.add_argument("--secure", action="store_true",
                    help="(zenoh) mutual TLS and the router's access control, each process "
                         "with its own certificate (see deploy/secure/README.md)")
@@ -367,11 +373,12 @@ def make_parser() -> argparse.ArgumentParser:
             p.add_argument("--speed", type=float, default=1.0)
         if name == "ground-station":
             p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
-            p.add_argument("--priority", choices=PRIORITIES, default="normal",
-                           help="CPU priority of this process: normal; low (nice 19); idle "
-                                "(Linux SCHED_IDLE: only CPU time nothing else wants). A logger "
-                                "sharing cores with the lockstep slows it down less at low "
-                                "priority")
+        p.add_argument("--priority", choices=PRIORITIES, default="normal",
+                       help="CPU priority of this process: normal; low (nice 19); idle "
+                            "(Linux SCHED_IDLE: only CPU time nothing else wants). On a shared "
+                            "machine a ground station at low priority slows the lockstep down "
+                            "less, and agents at low priority let a realtime world keep its "
+                            "pace")
         p.set_defaults(func=cmd_process, process=name)
 
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")

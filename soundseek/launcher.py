@@ -148,6 +148,21 @@ def prepare_certs(args, out: Path, n_agents: int):
     return certs.resolve()
 
 
+def agent_priority(args) -> str:
+    """The agents' CPU priority in ``run --bus zenoh``: ``--agent-priority``, or by the clock.
+
+    Lockstep: normal (the world waits for every agent, so the agents are the critical path).
+    Realtime: low. The world is the clock there; agents that cannot keep up on a shared machine
+    (at ``--speed 20`` four agents want more than two cores) would otherwise take its CPU time
+    and slow the clock down, while with the world first they are merely late, which the
+    realtime clock handles (commands held, then the failsafe).
+    """
+    chosen = getattr(args, "agent_priority", None)
+    if chosen is not None:
+        return chosen
+    return "low" if getattr(args, "clock", "lockstep") == "realtime" else "normal"
+
+
 def run_distributed(s, args, out: Path, progress=None, faults=None):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -192,8 +207,9 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
             common += ["--faults", str(faults_file)]
         launch.start("ground_station", ["ground-station", *common, "--out", str(out),
                                         "--priority", getattr(args, "gs_priority", "low")])
+        agent_common = [*common, "--priority", agent_priority(args)]
         for a in range(s.n_agents):
-            launch.start(f"agent{a}", ["agent", *common, "--id", str(a)])
+            launch.start(f"agent{a}", ["agent", *agent_common, "--id", str(a)])
         world_argv = ["world", *common, "--clock", args.clock, "--speed", str(args.speed),
                       "--deadline", str(getattr(args, "deadline", 5.0))]
         world = launch.start("world", world_argv)
@@ -220,7 +236,7 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
                         launch.procs.pop(name, None)
                         launch.procs[f"{name}-killed"] = p
                     else:
-                        launch.start(name, ["agent", *common, "--id", str(a)])
+                        launch.start(name, ["agent", *agent_common, "--id", str(a)])
             if gs.poll() is not None:
                 break
             if world.poll() not in (None, 0):

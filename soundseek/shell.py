@@ -35,7 +35,10 @@ What the guard checks, on top of the wire contract
   on the way), and after the first one only with this scenario's fingerprint and, from one
   period to the next, a position its body can have reached (a sense meant for another agent
   is refused); it takes the
-  world's end only within ``F_END`` ticks of its latest sense. A peer's map change or formation
+  world's end within ``F_END`` ticks of its latest sense; one from further ahead is held back
+  until the agent's senses have come that far (an agent behind a realtime clock hears the end,
+  on its own subscription, before the senses still queued for it), and one older than its
+  latest sense is refused. A peer's map change or formation
   reading more than ``F_PEER`` ticks ahead of the agent's latest sense is held back: delivered
   if the agent's clock then jumps past it (it had been braked and is readmitted: its peers went
   on without it), refused if the agent reaches that tick step by step (a live peer cannot be
@@ -100,6 +103,7 @@ F_PEER = 2        #: ticks a peer's message may be ahead of an agent's latest se
 F_END = 3         #: ticks the world's end may be ahead of an agent's latest sense
 F_GS = 2          #: ticks an agent's message may be ahead of the world's clock at the station
 HOLD_PER_KEY = 256    #: peer messages an agent holds back per key (the newest are kept)
+HOLD_ENDS = 8         #: world's ends from ahead of its senses an agent holds (the newest kept)
 MAX_KEYS = 1024       #: distinct keys counted one by one; the rest are counted together
 OTHER_KEYS = "(other keys)"
 
@@ -173,7 +177,9 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
     that it does not wait for it) or held back (``held``) until the node's sim time reaches its
     release time; held messages are released before the next ``sense``. Peer messages the guard
     held back (from beyond the agent's clock) are released, or refused, when a sense moves the
-    agent's clock: before that sense, through the fault model like any other.
+    agent's clock: before that sense, through the fault model like any other. A world's end the
+    guard held back (from ahead of the agent's senses) comes after the sense that brings the
+    agent within ``F_END`` ticks of it.
     """
     if delivery.kind != PUT:
         return []
@@ -197,7 +203,15 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
             rejections.add(k, reason)
         for k, m in released:
             out += _deliver(node, run, k, m, faults, held)
-    return out + _deliver(node, run, key, msg, faults, held)
+    out += _deliver(node, run, key, msg, faults, held)
+    if msg["kind"] == "sense" and guard.held_ends:
+        # the world's end after the sense that brought the agent near it
+        released, refused = guard.release_ends()
+        for k, reason in refused:
+            rejections.add(k, reason)
+        for k, m in released:
+            out += _deliver(node, run, k, m, faults, held)
+    return out
 
 
 def _deliver(node, run: str, key: str, msg: dict, faults, held) -> list:
@@ -302,6 +316,7 @@ class Guard:
         self.end_tau: Optional[int] = None
         self._held: dict = {}            # key -> deque of held messages (agents)
         self.held_count = 0
+        self.held_ends: collections.deque = collections.deque(maxlen=HOLD_ENDS)
         self._jumped = False
         self._sensed = False             # a sense has been accepted
         self._sense_keys: set = set()    # sense keys of agents in the team
@@ -383,8 +398,11 @@ class Guard:
         elif role == "agent":
             c = self.sense_tau
             if kind == "world_end":
-                if not c <= tau <= c + F_END:
+                if tau < c:
                     _fail(f"the run's end at tick {tau}, this agent is at tick {c}")
+                if tau > c + F_END:
+                    self.held_ends.append((key, msg))
+                    return False
             elif kind in _PEER_KINDS and tau > max(c, 0) + F_PEER:
                 self._hold(key, msg)
                 return False
@@ -489,6 +507,23 @@ class Guard:
             else:
                 del self._held[key]
         self.held_count = sum(len(q) for q in self._held.values())
+        return out, refused
+
+    def release_ends(self) -> tuple:
+        """After a sense: ([(key, msg)] the world's end, admitted now that the agent's senses
+        have come within ``F_END`` ticks of it, [(key, reason), ...] refused ones)."""
+        out, refused = [], []
+        held = sorted(self.held_ends, key=lambda km: km[1]["tick"])
+        self.held_ends.clear()
+        for key, msg in held:
+            if out or msg["tick"] > self.sense_tau + F_END:
+                self.held_ends.append((key, msg))
+                continue
+            try:
+                if self.admit(key, msg):
+                    out.append((key, msg))
+            except wire.WireError as exc:
+                refused.append((key, str(exc)))
         return out, refused
 
     def check_reply(self, key: str, msg: dict) -> dict:

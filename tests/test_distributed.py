@@ -131,25 +131,45 @@ def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
 
 
 def test_realtime_clock_keeps_its_pace(tmp_path):
+    # the user's path: `soundseek run --clock realtime`, watched from outside over --listen. At
+    # speed 20 the four agents want more than this machine's two cores; the launcher starts
+    # them (and the ground station) at low priority, so the world, the clock, keeps its pace
     s = Scenario(seed=1).replace(multi__duration=30.0)
-    out, endpoint, launch, common = _start_run(tmp_path, s, "rt")
-    watcher = Watcher(endpoint, "rt")
+    out = tmp_path / "rt"
+    out.mkdir()
+    scen = out / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    endpoint = zconfig.free_tcp_endpoint()
+    run = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--scenario-file",
+                            str(scen), "--bus", "zenoh", "--clock", "realtime", "--speed", "20",
+                            "--run", "rt", "--listen", endpoint, "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    watcher = None
     try:
-        launch.start("world", ["world", *common, "--clock", "realtime", "--speed", "20"])
-        deadline = time.monotonic() + 60
+        wait_port(endpoint, proc=run)
+        watcher = Watcher(endpoint, "rt")
+        deadline = time.monotonic() + 90
         while not watcher.ended:
-            assert time.monotonic() < deadline
+            assert run.poll() in (None, 0), run.stderr.read()
+            assert time.monotonic() < deadline, "the world's end never came"
             watcher.pump()
-        launch.procs["ground_station"].wait(60)
+        _, err = run.communicate(timeout=90)
+        assert run.returncode == 0, err
         (w0, t0), (w1, t1) = watcher.states[0][:2], watcher.states[-1][:2]
         ratio = (t1 - t0) / (w1 - w0)
         assert t1 - t0 > 25.0
         assert abs(ratio - 20.0) <= 2.0, f"sim/wall ratio {ratio:.2f}"
         summary = json.loads((out / "summary.json").read_text())
         assert summary["sim_time"] == pytest.approx(30.0)
+        for a in range(s.n_agents):
+            log_text = (out / "logs" / f"agent{a}.log").read_text()
+            assert "soundseek agent: priority low (nice 19)" in log_text
     finally:
-        watcher.close()
-        launch.stop()
+        if watcher is not None:
+            watcher.close()
+        if run.poll() is None:
+            run.terminate()
+            run.wait(30)
 
 
 def test_world_names_missing_agents(tmp_path):

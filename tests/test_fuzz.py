@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, event, given, settings, strategies as st
 
 from ground_station import fastwire, msgscan
 from soundseek import faults, params, shell, wire
-from soundseek.bus import key_matches
+from soundseek.bus import PUT, Delivery, key_matches
 from soundseek.params import Scenario, paper_single
 from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
@@ -468,6 +468,61 @@ def test_the_end_is_taken_even_after_a_body_ran_away():
     end = msgpack.unpackb(next(p for k, p in msgs if k == end_key), raw=False)
     end["bodies"][1] = [far, -far, 3.0, 0.0]
     assert g.admit(end_key, wire.decode_on_key(RUN, end_key, msgpack.packb(end)))
+
+
+def test_an_end_ahead_of_the_senses_waits_for_them():
+    """An agent behind a realtime clock hears the world's end (its own subscription) before the
+    senses still queued for it: the end is held and taken right after the sense that brings the
+    agent within F_END ticks of it, so the agent reads all its senses and then ends."""
+    from agent.node import AgentNode
+    s, msgs = capture("multi")
+    node, rej = AgentNode(s, RUN, 0), shell.Rejections("agent 0")
+    sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
+    mine = [(k, p) for k, p in msgs
+            if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key]
+    end = next(p for k, p in msgs if k == end_key)
+    end_tick = wire.decode_on_key(RUN, end_key, end)["tick"]
+    first_late = next(i for i, (k, p) in enumerate(mine) if k == sense_key
+                      and wire.decode_on_key(RUN, k, p)["tick"] == end_tick - 40)
+    for k, p in mine[:first_late]:
+        shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
+    assert shell.dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
+    assert not node.done and rej.total == 0
+    cmds = 0
+    for k, p in mine[first_late:]:
+        msg = wire.decode_on_key(RUN, k, p)
+        out = shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
+        kinds = [wire.decode_on_key(RUN, ok, q)["kind"] for ok, q in out]
+        cmds += kinds.count("cmd")
+        if node.done:
+            # the sense first, then the end; the senses up to there all answered
+            assert k == sense_key and msg["tick"] == end_tick - shell.F_END
+            assert kinds[0] == "cmd" and kinds[-1] == "final"
+            break
+    assert node.done and rej.total == 0 and cmds == 40 - shell.F_END + 1
+
+
+def test_an_end_the_senses_jumped_past_is_refused():
+    """A held end that the agent's senses then jump past (no such end is real: the world sends
+    no sense after its end) is refused."""
+    s, msgs = capture("single")
+    sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
+    senses = [p for k, p in msgs if k == sense_key]
+    g = shell.Guard(s, RUN, "agent", ident=0)
+    for p in senses[:20]:
+        assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
+    tick = g.sense_tau + 10
+    end = msgpack.unpackb(next(p for k, p in msgs if k == end_key), raw=False)
+    end = dict(end, tick=tick, t=tick * s.physics.steps_per_period * s.physics.ts,
+               reason="converged")
+    assert g.admit(end_key, wire.decode_on_key(RUN, end_key, msgpack.packb(end))) is False
+    assert len(g.held_ends) == 1
+    assert g.release_ends() == ([], [])                 # still ahead: kept
+    assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, senses[40]))   # a jump past it
+    released, refused = g.release_ends()
+    assert released == [] and len(refused) == 1
+    assert f"the run's end at tick {tick}, this agent is at tick {g.sense_tau}" in refused[0][1]
+    assert len(g.held_ends) == 0
 
 
 def test_clean_runs_reject_nothing(monkeypatch):

@@ -1,4 +1,5 @@
-"""The ground station's CPU priority (``ground-station --priority``, ``run --gs-priority``)."""
+"""The processes' CPU priority (``world|agent|ground-station --priority``, ``run --gs-priority``,
+``run --agent-priority``)."""
 from __future__ import annotations
 
 import os
@@ -8,6 +9,7 @@ import sys
 import pytest
 
 from soundseek.cli import PRIORITIES, make_parser
+from soundseek.launcher import agent_priority
 from soundseek.runtime import set_priority
 
 _PROBE = """
@@ -70,3 +72,20 @@ def test_cli_options_and_default():
     assert set(PRIORITIES) == {"normal", "low", "idle"}
     with pytest.raises(SystemExit):
         ap.parse_args(["run", "--out", "x", "--gs-priority", "high"])
+
+
+def test_every_process_takes_a_priority():
+    ap = make_parser()
+    for argv in (["world"], ["agent", "--id", "0"]):
+        assert ap.parse_args(argv).priority == "normal"
+        assert ap.parse_args([*argv, "--priority", "low"]).priority == "low"
+
+
+def test_agents_run_low_under_the_realtime_clock_unless_told():
+    ap = make_parser()
+    base = ["run", "--out", "x", "--bus", "zenoh"]
+    assert agent_priority(ap.parse_args(base)) == "normal"
+    assert agent_priority(ap.parse_args([*base, "--clock", "realtime"])) == "low"
+    assert agent_priority(ap.parse_args([*base, "--clock", "realtime",
+                                         "--agent-priority", "normal"])) == "normal"
+    assert agent_priority(ap.parse_args([*base, "--agent-priority", "idle"])) == "idle"
