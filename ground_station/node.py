@@ -15,7 +15,7 @@ from typing import Optional
 
 from agent.exploration import Replica
 from agent.formation import F_SWITCHES
-from ground_station import fastwire
+from soundseek import fastwire
 from soundseek import wire
 from soundseek.metrics import digest, located_targets
 from soundseek.params import SINGLE, Scenario

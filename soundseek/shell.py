@@ -91,7 +91,7 @@ from typing import Optional
 
 import numpy as np
 
-from soundseek import wire
+from soundseek import fastwire, wire
 from soundseek.bus import PUT, Delivery
 from soundseek.jit import kernel
 from soundseek.faults import DELAY, DROP
@@ -187,7 +187,7 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
         guard = rejections.guard_for(node, run)
     key = delivery.key
     try:
-        msg = wire.decode_on_key(run, key, delivery.payload)
+        msg = fastwire.decode_on_key(run, key, delivery.payload)    # = wire.decode_on_key
         now = guard.admit(key, msg)
     except wire.WireError as exc:
         rejections.last_ok = False

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from ground_station import fastwire, msgscan
+from soundseek import fastwire, msgscan
 from soundseek import faults, params, shell, wire
 from soundseek.bus import PUT, Delivery, key_matches
 from soundseek.params import Scenario, paper_single

@@ -8,7 +8,7 @@ import struct
 import msgpack
 import pytest
 
-from ground_station import msgscan
+from soundseek import msgscan
 
 
 def _bits(x: float) -> int:

@@ -23,7 +23,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from ground_station import fastwire
+from soundseek import fastwire
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts

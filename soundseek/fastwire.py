@@ -1,12 +1,13 @@
-"""A faster :func:`soundseek.wire.decode_on_key` for the ground station's high-rate keys.
+"""A faster :func:`soundseek.wire.decode_on_key` for the high-rate keys.
 
-The ground station validates every message of a run, and sense, cmd, status and reading
-messages come by thousands per second. :func:`decode_on_key` accepts exactly the messages
+Every node validates what it receives: the ground station every message of a run (sense, cmd,
+status and reading messages come by thousands per second), an agent its senses and the world the
+agents' commands, on the lockstep's critical path. :func:`decode_on_key` accepts exactly the messages
 :func:`soundseek.wire.decode_on_key` accepts, with the same decoded values, and for everything
 else raises the contract's own :class:`~soundseek.wire.WireError` — only faster:
 
 * sense and cmd messages are first checked straight from their bytes by compiled scanners
-  (:mod:`ground_station.msgscan`);
+  (:mod:`soundseek.msgscan`);
 * otherwise the checks of a kind run inlined in one function (instead of a loop over per-field
   closures), and a numeric array is converted with the contract's own ``np.array(v, float64)``
   and then checked in one compiled pass ("finite and within [lo, hi]");
@@ -34,7 +35,7 @@ import math
 import msgpack
 import numpy as np
 
-from ground_station import msgscan
+from soundseek import msgscan
 from soundseek import wire
 from soundseek.jit import kernel
 
@@ -433,7 +434,7 @@ def _guard() -> None:
     if disagreements:
         _enabled.clear()
         _scan_ok = False
-        log.warning("ground station: the fast message checks disagree with soundseek.wire on "
+        log.warning("soundseek: the fast message checks disagree with soundseek.wire on "
                     "%d probes (e.g. %r); using soundseek.wire only", len(disagreements),
                     disagreements[0][:3])
 

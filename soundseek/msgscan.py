@@ -2,7 +2,7 @@
 
 A run's traffic is mostly ``sense`` (the world's readings, hundreds of floats each) and ``cmd``
 messages. Unpacking them into Python objects and then checking every field costs the ground
-station far more than the rest of its work. :func:`scan_sense` and :func:`scan_cmd` walk the
+station far more than the rest of its work, and the world a good part of its tick. :func:`scan_sense` and :func:`scan_cmd` walk the
 msgpack bytes once, in compiled code, and accept a message only if it is in the plain form the
 nodes write *and* the wire contract (:func:`soundseek.wire.decode`) accepts it:
 
