@@ -2,9 +2,9 @@
 
 Every node validates what it receives: the ground station every message of a run (sense, cmd,
 status and reading messages come by thousands per second), an agent its senses and the world the
-agents' commands, on the lockstep's critical path. :func:`decode_on_key` accepts exactly the messages
-:func:`soundseek.wire.decode_on_key` accepts, with the same decoded values, and for everything
-else raises the contract's own :class:`~soundseek.wire.WireError` — only faster:
+agents' commands, on the lockstep's critical path. :func:`decode_on_key` accepts exactly the
+messages :func:`soundseek.wire.decode_on_key` accepts, with the same decoded values, and for
+everything else raises the contract's own :class:`~soundseek.wire.WireError` — only faster:
 
 * sense and cmd messages are first checked straight from their bytes by compiled scanners
   (:mod:`soundseek.msgscan`);

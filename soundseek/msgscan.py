@@ -2,13 +2,14 @@
 
 A run's traffic is mostly ``sense`` (the world's readings, hundreds of floats each) and ``cmd``
 messages. Unpacking them into Python objects and then checking every field costs the ground
-station far more than the rest of its work, and the world a good part of its tick. :func:`scan_sense` and :func:`scan_cmd` walk the
-msgpack bytes once, in compiled code, and accept a message only if it is in the plain form the
-nodes write *and* the wire contract (:func:`soundseek.wire.decode`) accepts it:
+station far more than the rest of its work, and the world a good part of its tick.
+:func:`scan_sense` and :func:`scan_cmd` walk the msgpack bytes once, in compiled code, and accept
+a message only if it is in the plain form the nodes write *and* the wire contract
+(:func:`soundseek.wire.decode`) accepts it:
 
 * a map (fixmap) of known field names (fixstr) without repeats, every required field present;
-* header ``v`` = 1, ``kind`` and ``sender`` as expected, ``fp`` (sense) ASCII of ≤ 64 characters, ``seq`` and ``tick`` integers in
-  [0, 2^62], ``t`` in [0, 1e9];
+* header ``v`` = 1, ``kind`` and ``sender`` as expected, ``fp`` (sense) ASCII of ≤ 64
+  characters, ``seq`` and ``tick`` integers in [0, 2^62], ``t`` in [0, 1e9];
 * numbers as float64 (or small non-negative integers), finite and within the field's bounds;
   arrays (fixarray / array16 / array32) of the exact row length; integer lists in range;
 * nothing after the map.
