@@ -198,19 +198,23 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
         return []           # held back by the guard
     out = []
     if msg["kind"] == "sense" and guard.held_count:
-        released, refused = guard.release()
-        for k, reason in refused:
-            rejections.add(k, reason)
-        for k, m in released:
-            out += _deliver(node, run, k, m, faults, held)
+        out += _take(node, run, guard.release(), rejections, faults, held)
     out += _deliver(node, run, key, msg, faults, held)
     if msg["kind"] == "sense" and guard.held_ends:
         # the world's end after the sense that brought the agent near it
-        released, refused = guard.release_ends()
-        for k, reason in refused:
-            rejections.add(k, reason)
-        for k, m in released:
-            out += _deliver(node, run, k, m, faults, held)
+        out += _take(node, run, guard.release_ends(), rejections, faults, held)
+    return out
+
+
+def _take(node, run: str, verdicts: tuple, rejections: Rejections, faults, held) -> list:
+    """Deliver what the guard released, count what it refused: ``verdicts`` is
+    ([(key, msg), ...], [(key, reason), ...])."""
+    released, refused = verdicts
+    for k, reason in refused:
+        rejections.add(k, reason)
+    out = []
+    for k, m in released:
+        out += _deliver(node, run, k, m, faults, held)
     return out
 
 
