@@ -204,6 +204,11 @@ def cmd_process(args) -> int:
     if args.process in ("world", "agent"):
         from soundseek.engine import warm_up
         warm_up(s)
+        # what start-up made (modules, compiled kernels, the scenario) lives as long as the
+        # process: out of the collector's way, a full collection no longer walks it mid-run
+        import gc
+        gc.collect()
+        gc.freeze()
     import zenoh
     # before the session opens, so that Zenoh's threads inherit the priority
     print(f"soundseek {args.process}: priority {runtime.set_priority(args.priority)}",
