@@ -25,18 +25,12 @@ import math
 
 import numpy as np
 
-from soundseek.jit import JIT_ENABLED
+from soundseek import jit
 
-if JIT_ENABLED:
-    import numba
-
-    def kernel(fn):
-        """Compiled, cached, and holding the GIL: a scan takes about a microsecond, and giving
-        the GIL away for it would only make the station's receiving threads fight for it."""
-        return numba.njit(cache=True, nogil=False, error_model="numpy")(fn)
-else:  # pragma: no cover - SOUNDSEEK_NO_JIT=1 (debugging)
-    def kernel(fn):
-        return fn
+#: compiled, cached, and holding the GIL: a scan takes about a microsecond, and giving the GIL
+#: away for it would only make the receiving threads fight for it
+kernel = jit.kernel(nogil=False)
+_inlined = jit.kernel(nogil=False, inline=True)     # small steps shared by both scanners
 
 # field ids; KEYS[i] holds the name bytes of field i (padded), KLEN[i] its length
 _NAMES = ["v", "kind", "sender", "seq", "t", "tick", "p", "vel", "mics", "track", "rel", "live",
@@ -286,18 +280,45 @@ def _vec2(b, i, n):
     return True, x, y, i
 
 
-@kernel
-def _header(b, i, n, fid):
-    """(next or -1, integer value, float value) of a header field: v, seq, t or tick."""
+@_inlined
+def _map_start(b):
+    """(number of fields, payload length) if ``b`` opens with a fixmap, else (-1, length)."""
+    n = len(b)
+    if n < 1 or n > (1 << 20) or not (0x80 <= b[0] <= 0x8f):
+        return -1, n
+    return np.int64(b[0] - 0x80), n
+
+
+@_inlined
+def _field(b, i, n, seen, allowed):
+    """(field id, ``seen`` with it, next) of the key at i: a known name, in ``allowed`` (a bit
+    set) and not in ``seen``; (-1, seen, i) otherwise."""
+    fid, i = _key(b, i, n, KEYS, KLEN)
+    if fid < 0:
+        return -1, seen, i
+    bit = 1 << fid
+    if (seen & bit) or not (allowed & bit):
+        return -1, seen, i
+    return fid, seen | bit, i
+
+
+@_inlined
+def _header(b, i, n, fid, seq, tick, t):
+    """(next or -1, seq, tick, t) after a header field (v, seq, t or tick) at i: the value read
+    replaces its own of ``seq``, ``tick`` and ``t``."""
     if fid == F_T:
         ok, x, i = _number(b, i, n)
         if not ok or not (0.0 <= x <= 1e9):
-            return -1, 0, 0.0
-        return i, 0, x
+            return -1, seq, tick, t
+        return i, seq, tick, x
     ok, v, i = _uint(b, i, n)
     if not ok or (fid == F_V and v != 1) or not (fid == F_V or fid == F_SEQ or fid == F_TICK):
-        return -1, 0, 0.0
-    return i, v, 0.0
+        return -1, seq, tick, t
+    if fid == F_SEQ:
+        return i, v, tick, t
+    if fid == F_TICK:
+        return i, seq, v, t
+    return i, seq, tick, t
 
 
 @kernel
@@ -306,13 +327,9 @@ def scan_sense(b):
     fingerprint ``fp`` is ``b[start:end]`` as ASCII, start −1 when there is none), else
     ``(0, 0, 0, 0.0, -1, -1)``."""
     bad = (0, 0, 0, 0.0, -1, -1)
-    n = len(b)
-    if n < 1 or n > (1 << 20):
+    fields, n = _map_start(b)
+    if fields < 0:
         return bad
-    c = b[0]
-    if not (0x80 <= c <= 0x8f):
-        return bad
-    fields = c - 0x80
     i = 1
     seen = 0
     seq = 0
@@ -321,13 +338,9 @@ def scan_sense(b):
     fps = -1
     fpe = -1
     for _k in range(fields):
-        fid, i = _key(b, i, n, KEYS, KLEN)
+        fid, seen, i = _field(b, i, n, seen, _SENSE_ALLOWED)
         if fid < 0:
             return bad
-        bit = 1 << fid
-        if (seen & bit) or not (_SENSE_ALLOWED & bit):
-            return bad
-        seen |= bit
         if fid == F_KIND:
             ok, i = _str_is(b, i, n, SENSE)
             if not ok:
@@ -373,13 +386,7 @@ def scan_sense(b):
                 if not ok or v >= _MAP_SEQ:
                     return bad
         else:
-            i, iv, fv = _header(b, i, n, fid)
-            if fid == F_SEQ:
-                seq = iv
-            elif fid == F_TICK:
-                tick = iv
-            elif fid == F_T:
-                t = fv
+            i, seq, tick, t = _header(b, i, n, fid, seq, tick, t)
         if i < 0:
             return bad
     if (seen & _SENSE_REQUIRED) != _SENSE_REQUIRED or i != n:
@@ -392,13 +399,9 @@ def scan_cmd(b, agent):
     """``(1, seq, tick, map_seq, fmode state, t, u_x, u_y, mode, fmode)`` if ``b`` is a plain,
     valid cmd message of ``agent`` (fmode state: 0 absent, 1 nil, 2 a number), else (0, ...)."""
     bad = (0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    n = len(b)
-    if n < 1 or n > (1 << 20):
+    fields, n = _map_start(b)
+    if fields < 0:
         return bad
-    c = b[0]
-    if not (0x80 <= c <= 0x8f):
-        return bad
-    fields = c - 0x80
     i = 1
     seen = 0
     seq = 0
@@ -411,13 +414,9 @@ def scan_cmd(b, agent):
     mode = 0.0
     fmode = 0.0
     for _k in range(fields):
-        fid, i = _key(b, i, n, KEYS, KLEN)
+        fid, seen, i = _field(b, i, n, seen, _CMD_ALLOWED)
         if fid < 0:
             return bad
-        bit = 1 << fid
-        if (seen & bit) or not (_CMD_ALLOWED & bit):
-            return bad
-        seen |= bit
         if fid == F_KIND:
             ok, i = _str_is(b, i, n, CMD)
             if not ok:
@@ -448,13 +447,7 @@ def scan_cmd(b, agent):
                     return bad
                 fstate = 2
         else:
-            i, iv, fv = _header(b, i, n, fid)
-            if fid == F_SEQ:
-                seq = iv
-            elif fid == F_TICK:
-                tick = iv
-            elif fid == F_T:
-                t = fv
+            i, seq, tick, t = _header(b, i, n, fid, seq, tick, t)
         if i < 0:
             return bad
     if (seen & _CMD_REQUIRED) != _CMD_REQUIRED or i != n:
