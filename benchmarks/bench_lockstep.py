@@ -2,8 +2,8 @@
 
     python benchmarks/bench_lockstep.py [--quick] [--configs 4:10,4:1,16:10,32:10,single:4:10]
                                         [--repeats R] [--rounds 2000] [--ticks 2000] [--repo DIR]
-                                        [--parts floor,lockstep,variants,trace,profile]
-                                        [--json out.json] [--keep]
+                                        [--parts floor,lockstep,variants,trace,profile,model]
+                                        [--cpus 0,1] [--json out.json] [--keep]
 
 In one run it
 
@@ -41,7 +41,15 @@ In one run it
    chain of the agent whose command came last;
 6. (profile, first configuration) cProfile of the world, agent 0 and the ground station while
    they are in the lockstep: top functions by own time, cumulative µs per tick of the stages;
-7. prints the table ``scenario, N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5
+7. (model, with floor; first configuration, every repeat) the **work model**: the router floor
+   with a passive subscriber of everything (the ground station's transport) in which the
+   publisher burns, before each round, the CPU time the world's tick costs in one warm process,
+   and every responder, before each reply, what agent 0's tick costs so (both measured in this
+   run by replaying a captured in-memory run through the nodes' own receive path,
+   :func:`inprocess_costs`). It is what the lockstep would take if running as separate
+   processes cost the nodes nothing beyond their in-process work: a lower bound for the
+   lockstep with today's nodes, to compare with the goal;
+8. prints the table ``scenario, N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5
    at N = 4), the CPU table, the memory table (VmRSS / VmHWM of every process, sampled from
    ``/proc/<pid>/status`` about once a second) and the rest.
 
@@ -52,7 +60,8 @@ configuration's floor and lockstep R times, adjacent, and reports medians.
 ``--repo DIR`` runs the lockstep processes from another soundseek tree (e.g. a patched copy under
 /tmp) to measure a change before making it; the floor does not depend on it. All endpoints are
 ``tcp/127.0.0.1:<free port>``, multicast scouting is off, every process is started and stopped by
-this script by pid. ``--quick`` is a smoke test (N = 4, 10 ms, 300 rounds and ticks, floor and
+this script by pid. ``--cpus 0`` (or ``0,1``…) runs this script and everything it starts on
+those cores only. ``--quick`` is a smoke test (N = 4, 10 ms, 300 rounds and ticks, floor and
 lockstep only). The machine may be shared: the load average is printed with every measurement.
 """
 from __future__ import annotations
@@ -261,6 +270,14 @@ def summarise_periods(periods: list) -> dict:
             "p99_us": s[min(n - 1, (99 * n) // 100)] * 1e6}
 
 
+def spin_cpu(seconds: float) -> None:
+    """Burn ``seconds`` of this thread's CPU time (a stand-in for a node's work: CPU time, so
+    that a preempted spin takes as much CPU as the work would, however long the wait)."""
+    end = time.thread_time() + seconds
+    while time.thread_time() < end:
+        pass
+
+
 # ====================================================================== payloads
 def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") -> tuple:
     """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
@@ -272,6 +289,47 @@ def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") 
     sense = [p for k, p in msgs if k == sense_key]
     cmd = [p for k, p in msgs if k == cmd_key]
     return sense[-1], cmd[-1]
+
+
+def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi") -> dict:
+    """CPU µs per tick of the world's and of agent 0's receive path in this one process, warm.
+
+    An in-memory run of the lockstep scenario is captured, then replayed twice (the first pass
+    compiles and warms up) into a fresh world node (every command it received) and a fresh
+    agent 0 (every message it received), through the nodes' own receive path
+    (``soundseek.shell.dispatch``: decode, guard, step, encode), back to back; the second pass's
+    CPU time over its ticks. What a node's tick costs with hot caches and no other process.
+    """
+    from agent.node import AgentNode
+    from ground_station.replay import capture_run
+    from soundseek import shell
+    from soundseek.bus import PUT, Delivery, key_matches
+    from world.node import WorldNode
+    s = lockstep_scenario(n, period_ms, ticks, kind)
+    msgs, _summary = capture_run(s, run="local")
+    agent_subs = AgentNode(s, "local", 0).subscriptions()
+    mine = [(k, p) for k, p in msgs if any(key_matches(pat, k) for pat in agent_subs)]
+    cmds = [(k, p) for k, p in msgs if key_matches(f"{wire_prefix()}/agent/*/cmd", k)]
+    out = {}
+    for role, make, inbox in (("world", lambda: WorldNode(s, "local"), cmds),
+                              ("agent", lambda: AgentNode(s, "local", 0), mine)):
+        for _pass in range(2):
+            node, rej = make(), shell.Rejections(role)
+            if role == "world":
+                node.start()
+            t0 = time.thread_time()
+            for key, payload in inbox:
+                shell.dispatch(node, "local", Delivery(PUT, key, payload), rej)
+            cpu = time.thread_time() - t0
+        if rej.total:
+            raise RuntimeError(f"in-process replay: the {role} refused {rej.total} messages")
+        out[role] = cpu / max(1, node.tick) * 1e6
+    return out
+
+
+def wire_prefix() -> str:
+    from soundseek import wire
+    return wire.prefix("local")
 
 
 # ====================================================================== floor: child processes
@@ -289,6 +347,7 @@ def floor_responder(a) -> int:
     import zenoh
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
     reply = Path(a.reply).read_bytes()
+    work = (a.work_us or 0.0) * 1e-6
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     # batch: every responder takes the one message of a round (all the senses in one)
     key = f"{PFX}/senses" if a.batch else f"{PFX}/sense/{a.id}"
@@ -312,6 +371,8 @@ def floor_responder(a) -> int:
             p = bytes(sub.recv().payload)
             if p == b"stop":
                 return 0
+            if work:
+                spin_cpu(work)
             pub.put(p[:8] + reply)
         while True:
             try:
@@ -320,6 +381,8 @@ def floor_responder(a) -> int:
                 return 3
             if p is None or p == b"stop":
                 return 0
+            if work:
+                spin_cpu(work)
             pub.put(p[:8] + reply)
 
 
@@ -406,7 +469,11 @@ def floor_publisher(a) -> int:
             (alive.add if put else alive.discard)(key)
         held.append(z.liveliness().declare_token(f"{PFX}/alive/pub/0/{os.getpid()}"))
 
+        work = (a.work_us or 0.0) * 1e-6
+
         def round_trip(r: int, timeout: float) -> bool:
+            if work:
+                spin_cpu(work)
             tag = struct.pack("<q", r)
             msg = tag + body
             for p in pubs:
@@ -454,10 +521,12 @@ def floor_publisher(a) -> int:
 
 # ====================================================================== floor: orchestration
 def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: int, work: Path,
-              warmup: int = 100) -> dict:
+              warmup: int = 100, work_us: tuple = (0.0, 0.0)) -> dict:
     """topology: router | peer, optionally with +gs (a passive subscriber of everything), -ll
     (lowlatency transport), -fifo (FIFO-channel handlers read by the main thread), -batch (all
-    the senses of a round in one message on one key)."""
+    the senses of a round in one message on one key), +work (the publisher burns ``work_us[0]``
+    µs of CPU before each round, every responder ``work_us[1]`` before each reply: the world's
+    and an agent's in-process tick)."""
     tag = f"floor-{topology}-n{n}-p{period_ms}"
     d = work / tag
     d.mkdir(parents=True, exist_ok=True)
@@ -470,6 +539,8 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
     ll += ["--fifo"] if "-fifo" in topology else []
     ll += ["--batch"] if "-batch" in topology else []
     gs = "+gs" in topology
+    pub_work = ["--work-us", str(work_us[0])] if "+work" in topology else []
+    resp_work = ["--work-us", str(work_us[1])] if "+work" in topology else []
     try:
         if topology.startswith("router"):
             ep = free_endpoint()
@@ -483,14 +554,14 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
             resp_net = ["--mode", "peer", "--connect", ep]
         for i in range(n):
             procs.start(f"resp{i}", [me, "_floor_responder", *resp_net, *ll, "--id", str(i),
-                                     "--reply", str(d / "cmd.bin")])
+                                     "--reply", str(d / "cmd.bin"), *resp_work])
         if gs:
             procs.start("listener", [me, "_floor_listener", *resp_net, *ll])
         res_file = d / "result.json"
         procs.start("publisher", [me, "_floor_publisher", *pub_net, *ll, "--n", str(n),
                                   "--payload", str(d / "sense.bin"), "--rounds", str(rounds),
                                   "--warmup", str(warmup), "--result", str(res_file),
-                                  *(["--gs"] if gs else [])])
+                                  *(["--gs"] if gs else []), *pub_work])
         if not procs.wait(["publisher"], timeout=120 + rounds * n * 0.005):
             raise RuntimeError(f"{tag}: the publisher did not finish")
         res = json.loads(res_file.read_text()) if res_file.exists() else {"ok": False}
@@ -914,7 +985,9 @@ def main(argv=None) -> int:
                     help="lockstep ticks at N=4 (fewer for larger N, at least 300)")
     ap.add_argument("--repo", default=str(REPO), help="soundseek tree for the lockstep processes")
     ap.add_argument("--parts", default="floor,lockstep,variants,trace,profile",
-                    help="which parts to run (comma-separated subset of the default)")
+                    help="which parts to run (comma-separated subset of the default, plus "
+                         "'model' (with 'floor'): the floor with the nodes' in-process work)")
+    ap.add_argument("--cpus", help="run everything on these cores only (e.g. 0 or 0,1)")
     ap.add_argument("--no-variants", action="store_true", help="same as leaving out 'variants'")
     ap.add_argument("--no-profile", action="store_true", help="same as leaving out 'profile'")
     ap.add_argument("--quick", action="store_true", help="smoke test")
@@ -932,16 +1005,21 @@ def main(argv=None) -> int:
     if a.no_profile:
         parts.discard("profile")
     if a.quick:
-        parts &= {"floor", "lockstep"}
+        parts &= {"floor", "lockstep", "model"}
+    if a.cpus:
+        # inherited by every process this script starts (they are all its children)
+        os.sched_setaffinity(0, {int(c) for c in a.cpus.split(",")})
     repo = Path(a.repo).resolve()
     work = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     sys.path.insert(0, str(REPO))
-    print(f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores, "
-          f"load {loadavg()}, repo {repo}, work {work}", flush=True)
+    print(f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores (runs on "
+          f"{sorted(os.sched_getaffinity(0))}), load {loadavg()}, repo {repo}, work {work}",
+          flush=True)
     results: dict = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
                                  "load_start": loadavg(), "tree": tree_state(repo)},
                      "floor": [], "lockstep": [],
-                     "variants": [], "trace": None, "profile": {}}
+                     "variants": [], "trace": None, "profile": {}, "model": None,
+                     "cpus": sorted(os.sched_getaffinity(0))}
     t_all = time.monotonic()
     try:
         # -------------------------------------------- floor and lockstep, adjacent per config
@@ -956,8 +1034,17 @@ def main(argv=None) -> int:
                     if i == 0 and rep == 0 and "variants" in parts:
                         topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
                                        "peer-ll-fifo", "router-batch"]
+                    if i == 0 and "model" in parts:
+                        if results["model"] is None:
+                            results["model"] = inprocess_costs(n, p, kind=kind)
+                            print(f"in-process CPU per tick (warm, one process): world "
+                                  f"{results['model']['world']:.0f} us, agent "
+                                  f"{results['model']['agent']:.0f} us", flush=True)
+                        topologies += ["router+gs+work"]
                     for topo in topologies:
-                        r = run_floor(n, p, topo, payloads, a.rounds, work)
+                        wk = ((results["model"]["world"], results["model"]["agent"])
+                              if "+work" in topo else (0.0, 0.0))
+                        r = run_floor(n, p, topo, payloads, a.rounds, work, work_us=wk)
                         r["scenario"] = kind
                         results["floor"].append(r)
                         print(f"floor {topo:9s} {config_name(kind, n, p)}{tag} "
@@ -1080,6 +1167,22 @@ def aggregate(res: dict) -> list:
     return out
 
 
+def model_rows(res: dict) -> list:
+    """Each work-model floor with the router floor of its repeat (the last one before it)."""
+    out = []
+    for i, r in enumerate(res["floor"]):
+        if "+work" not in r["topology"] or not res.get("model"):
+            continue
+        near = [f for f in res["floor"][:i] if f["topology"] == "router" and
+                (f["n"], f["period_ms"]) == (r["n"], r["period_ms"])]
+        if near:
+            out.append({"n": r["n"], "period_ms": r["period_ms"], "model_us": r["median_us"],
+                        "floor_us": near[-1]["median_us"],
+                        "ratio": r["median_us"] / near[-1]["median_us"],
+                        "cpu_us": r["cpu_per_round_us"].get("total", 0)})
+    return out
+
+
 def print_report(res: dict) -> None:
     rows = aggregate(res)
     res["aggregate"] = rows
@@ -1137,6 +1240,19 @@ def print_report(res: dict) -> None:
                 print(f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
                       f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
                       f"{r['cpu_per_round_us'].get('total', 0):.0f} µs")
+    rows = model_rows(res)
+    if rows:
+        m = res["model"]
+        print()
+        print(f"work model (N={rows[0]['n']}, period {rows[0]['period_ms']} ms): the router "
+              f"floor with a passive subscriber of everything (the ground station's transport), "
+              f"the publisher burning the world's in-process CPU per tick ({m['world']:.0f} µs) "
+              f"before each round and every responder an agent's ({m['agent']:.0f} µs) before "
+              f"each reply:")
+        for r in rows:
+            print(f"  {r['model_us']:.0f} µs against the router floor's {r['floor_us']:.0f} µs "
+                  f"of the same repeat = {r['ratio']:.2f}× (goal for the lockstep: <= {GOAL}×),"
+                  f" CPU per round {r['cpu_us']:.0f} µs")
     ok_variants = [r for r in res["variants"] if not r.get("failed")]
     if ok_variants:
         base = res["lockstep"][0] if res["lockstep"] else ok_variants[0]
@@ -1208,6 +1324,7 @@ def _child(argv: list) -> int:
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--result")
     ap.add_argument("--gs", action="store_true")
+    ap.add_argument("--work-us", type=float, default=0.0)
     ap.add_argument("--join-timeout", type=float, default=300.0)
     a = ap.parse_args(argv[1:])
     sys.path.insert(0, str(REPO))

@@ -8,9 +8,11 @@ output is streamed here, prefixed with the part's name):
 
 1. ``tables``   — ``bench_tables.py``: Table 1 and Table 2 with the batch engine against the
    plain per-step Python loop (goal ≥ 10×, wall and CPU);
-2. ``lockstep`` — ``bench_lockstep.py --parts floor,lockstep``: the distributed lockstep period
-   against Zenoh's fan-out round-trip floor, multi-source with 4, 16 and 32 agents and
-   single-source (4 agents), control periods 10 and 1 ms (ratio, sim/wall);
+2. ``lockstep`` — ``bench_lockstep.py --parts floor,lockstep,model``: the distributed lockstep
+   period against Zenoh's fan-out round-trip floor, multi-source with 4, 16 and 32 agents and
+   single-source (4 agents), control periods 10 and 1 ms (ratio, sim/wall), and the work model
+   at N = 4, 10 ms (the floor plus the ground station's transport and the nodes' in-process
+   work: a lower bound for the lockstep);
 3. memory per process (VmRSS / VmHWM of every agent, the world, the ground station and the
    router) — sampled from ``/proc`` during part 2's and part 4's process runs;
 4. ``scale``    — ``bench_scale.py``: cost per agent-step against N (in memory N = 4 … 256,
@@ -32,6 +34,7 @@ import json
 import os
 import platform
 import shlex
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -131,6 +134,18 @@ def headline(res: dict) -> list:
                               f"{r['period_ms']} ms: period vs Zenoh fan-out floor",
                          f"{r['median_us']:.0f} µs vs {_fmt(r['floor_router_us'], '.0f')} µs = "
                          f"{_fmt(r['ratio'])}×; sim/wall {r['sim_over_wall']:.2f}", goal, status))
+        import bench_lockstep
+        mrows = bench_lockstep.model_rows(ls)
+        if mrows:
+            m = ls["model"]
+            med = statistics.median(x["ratio"] for x in mrows)
+            rows.append(("2", f"work model, multi, {mrows[0]['n']} agents, "
+                              f"{mrows[0]['period_ms']} ms: floor + passive ground station + the "
+                              f"nodes' in-process work (world {m['world']:.0f} µs, agent "
+                              f"{m['agent']:.0f} µs per tick): a lower bound for the lockstep",
+                         f"{statistics.median(x['model_us'] for x in mrows):.0f} µs vs "
+                         f"{statistics.median(x['floor_us'] for x in mrows):.0f} µs = {med:.2f}×",
+                         "-", ""))
         for r in ls["aggregate"]:
             if r["period_ms"] != 10:
                 continue
@@ -294,7 +309,7 @@ def main(argv=None) -> int:
             argv_p = [py, str(HERE / "bench_tables.py"), "--json", str(js), "--repeats",
                       str(repeats)] + (["--quick"] if q else [])
         elif name == "lockstep":
-            argv_p = [py, str(HERE / "bench_lockstep.py"), "--parts", "floor,lockstep",
+            argv_p = [py, str(HERE / "bench_lockstep.py"), "--parts", "floor,lockstep,model",
                       "--configs", LOCKSTEP_QUICK if q else LOCKSTEP_CONFIGS,
                       "--repeats", str(repeats), "--json", str(js)] + (["--quick"] if q else [])
         elif name == "scale":
