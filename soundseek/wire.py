@@ -316,13 +316,19 @@ def _real(v) -> float:
     return _num(v)
 
 
-def _dict(v) -> dict:
-    """A small map of named scalars (the world's metrics): None, booleans and finite numbers."""
+def _small_map(v) -> dict:
+    """A map of at most 64 entries with short string keys (its values are checked by the caller)."""
     if not isinstance(v, dict) or len(v) > 64:
         raise WireError("expected a small map")
-    for k, x in v.items():
+    for k in v:
         if not isinstance(k, str) or len(k) > 64:
             raise WireError("map keys must be short strings")
+    return v
+
+
+def _dict(v) -> dict:
+    """A small map of named scalars (the world's metrics): None, booleans and finite numbers."""
+    for k, x in _small_map(v).items():
         if x is not None and not isinstance(x, (bool, int, float)):
             raise WireError(f"bad value type for {k}")
         if isinstance(x, float) and not math.isfinite(x):
@@ -334,11 +340,7 @@ def _dict(v) -> dict:
 
 def _counts(v) -> dict:
     """{name: count} (an agent's lost messages per link class)."""
-    if not isinstance(v, dict) or len(v) > 64:
-        raise WireError("expected a small map")
-    for k, x in v.items():
-        if not isinstance(k, str) or len(k) > 64:
-            raise WireError("map keys must be short strings")
+    for x in _small_map(v).values():
         _int(x, 0, 2 ** 62)
     return v
 
