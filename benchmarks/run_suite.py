@@ -25,7 +25,7 @@ written), the exact command, the machine (CPU model, cores, RAM, Python / numpy 
 versions, load average at the start and the end) and the commit measured. ``--quick`` runs every
 part as a smoke test (a few minutes; the report says so) and by default writes
 ``benchmarks/results-quick.md`` instead, so a quick run never overwrites the full results.
-The full suite takes about an hour on a 2-core machine (``--repeats 1``: about 25 min).
+The full suite takes about an hour on a 2-core machine (``--repeats 1``: about 15 min).
 """
 from __future__ import annotations
 
