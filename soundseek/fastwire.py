@@ -6,8 +6,8 @@ agents' commands, on the lockstep's critical path. :func:`decode_on_key` accepts
 messages :func:`soundseek.wire.decode_on_key` accepts, with the same decoded values, and for
 everything else raises the contract's own :class:`~soundseek.wire.WireError` — only faster:
 
-* sense and cmd messages are first checked straight from their bytes by compiled scanners
-  (:mod:`soundseek.msgscan`);
+* sense and cmd messages are first checked (and a sense decoded) straight from their bytes by
+  compiled scanners (:mod:`soundseek.msgscan`);
 * otherwise the checks of a kind run inlined in one function (instead of a loop over per-field
   closures), and a numeric array is converted with the contract's own ``np.array(v, float64)``
   and then checked in one compiled pass ("finite and within [lo, hi]");
@@ -272,6 +272,24 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
                             if fps >= 0:
                                 doc["fp"] = payload[fps:fpe].decode("ascii")
                             return doc
+                    else:
+                        (ok, seq, tick, t, fps, fpe, px, py, vx, vy, mics, track, rel, live, ms,
+                         has_rel, has_ms) = _decode_sense(payload)
+                        if ok:
+                            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
+                                   "t": t, "tick": tick}
+                            if fps >= 0:
+                                doc["fp"] = payload[fps:fpe].decode("ascii")
+                            doc["p"] = [px, py]
+                            doc["vel"] = [vx, vy]
+                            doc["mics"] = mics
+                            doc["track"] = track
+                            if has_rel:
+                                doc["rel"] = rel
+                            doc["live"] = live.tolist()
+                            if has_ms:
+                                doc["map_seq"] = ms.tolist()
+                            return doc
                 elif kind == "cmd":
                     ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = \
                         _scan_cmd(payload, agent)
@@ -293,6 +311,7 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
 
 
 _scan_sense = msgscan.scan_sense
+_decode_sense = msgscan.decode_sense
 _scan_cmd = msgscan.scan_cmd
 
 

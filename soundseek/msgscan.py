@@ -322,14 +322,40 @@ def _header(b, i, n, fid, seq, tick, t):
 
 
 @kernel
-def scan_sense(b):
-    """``(1, seq, tick, t, fp start, fp end)`` if ``b`` is a plain, valid sense message (the
-    fingerprint ``fp`` is ``b[start:end]`` as ASCII, start −1 when there is none), else
-    ``(0, 0, 0, 0.0, -1, -1)``."""
-    bad = (0, 0, 0, 0.0, -1, -1)
+def _fill_rows(b, i, n, ncols, lo, hi, maxlen):
+    """(next index or -1, the rows) of an array of 1..maxlen rows of ncols numbers in [lo, hi]:
+    :func:`_rows` that also decodes (the comparisons on the decoded values, which the bit
+    comparisons of :func:`_rows` equal)."""
+    rows, i = _arr(b, i, n)
+    if rows < 1 or rows > maxlen:
+        return -1, np.empty((0, ncols))
+    out = np.empty((rows, ncols))
+    for r in range(rows):
+        m, i = _arr(b, i, n)
+        if m != ncols:
+            return -1, out
+        for c in range(ncols):
+            ok, x, i = _number(b, i, n)
+            if not ok or not (lo <= x <= hi):
+                return -1, out
+            out[r, c] = x
+    return i, out
+
+
+@kernel
+def _sense_walk(b, fill):
+    """The walk of :func:`scan_sense`; with ``fill`` it also decodes the fields (else the arrays
+    come back empty): ``(ok, seq, tick, t, fp start, fp end, p_x, p_y, v_x, v_y, mics, track,
+    rel, live, map_seq, has rel, has map_seq)``."""
+    mics = np.empty((0, 6))
+    track = np.empty((0, 2))
+    rel = np.empty((0, 5))
+    live = np.empty(0, np.int64)
+    ms = np.empty((0, 2), np.int64)
     fields, n = _map_start(b)
     if fields < 0:
-        return bad
+        return (0, 0, 0, 0.0, -1, -1, 0.0, 0.0, 0.0, 0.0, mics, track, rel, live, ms, False,
+                False)
     i = 1
     seen = 0
     seq = 0
@@ -337,61 +363,107 @@ def scan_sense(b):
     t = 0.0
     fps = -1
     fpe = -1
+    px = py = vx = vy = 0.0
     for _k in range(fields):
         fid, seen, i = _field(b, i, n, seen, _SENSE_ALLOWED)
         if fid < 0:
-            return bad
+            break
         if fid == F_KIND:
             ok, i = _str_is(b, i, n, SENSE)
             if not ok:
-                return bad
+                i = -1
         elif fid == F_SENDER:
             ok, i = _str_is(b, i, n, WORLD)
             if not ok:
-                return bad
-        elif fid == F_P or fid == F_VEL:
-            ok, _x, _y, i = _vec2(b, i, n)
+                i = -1
+        elif fid == F_P:
+            ok, px, py, i = _vec2(b, i, n)
             if not ok:
-                return bad
+                i = -1
+        elif fid == F_VEL:
+            ok, vx, vy, i = _vec2(b, i, n)
+            if not ok:
+                i = -1
         elif fid == F_FP:
             fps = i + 1 if (i < n and 0xa0 <= b[i] <= 0xbf) else i + 2
             i = _ascii(b, i, n, 64)
             fpe = i
         elif fid == F_MICS:
-            i = _rows(b, i, n, 6, 0.0, _INTENS, _MAX_READINGS)
+            if fill:
+                i, mics = _fill_rows(b, i, n, 6, 0.0, _INTENS, _MAX_READINGS)
+            else:
+                i = _rows(b, i, n, 6, 0.0, _INTENS, _MAX_READINGS)
         elif fid == F_TRACK:
-            i = _rows(b, i, n, 2, -_COORD, _COORD, _MAX_READINGS)
+            if fill:
+                i, track = _fill_rows(b, i, n, 2, -_COORD, _COORD, _MAX_READINGS)
+            else:
+                i = _rows(b, i, n, 2, -_COORD, _COORD, _MAX_READINGS)
         elif fid == F_REL:
-            i = _rows(b, i, n, 5, -_COORD, _COORD, _MAX_AGENTS)
+            if fill:
+                i, rel = _fill_rows(b, i, n, 5, -_COORD, _COORD, _MAX_AGENTS)
+            else:
+                i = _rows(b, i, n, 5, -_COORD, _COORD, _MAX_AGENTS)
         elif fid == F_LIVE:
             m, i = _arr(b, i, n)
             if m < 0 or m > _MAX_AGENTS:
-                return bad
-            for _j in range(m):
+                break
+            if fill:
+                live = np.empty(m, np.int64)
+            for j in range(m):
                 ok, v, i = _uint(b, i, n)
                 if not ok or v >= _MAX_AGENTS:
-                    return bad
+                    i = -1
+                    break
+                if fill:
+                    live[j] = v
         elif fid == F_MAPSEQ:
             m, i = _arr(b, i, n)
             if m < 0 or m > _MAX_AGENTS:
-                return bad
-            for _j in range(m):
+                break
+            if fill:
+                ms = np.empty((m, 2), np.int64)
+            for j in range(m):
                 two, i = _arr(b, i, n)
                 if two != 2:
-                    return bad
+                    i = -1
+                    break
                 ok, v, i = _uint(b, i, n)
                 if not ok or v >= _MAX_AGENTS:
-                    return bad
-                ok, v, i = _uint(b, i, n)
-                if not ok or v >= _MAP_SEQ:
-                    return bad
+                    i = -1
+                    break
+                ok, w, i = _uint(b, i, n)
+                if not ok or w >= _MAP_SEQ:
+                    i = -1
+                    break
+                if fill:
+                    ms[j, 0] = v
+                    ms[j, 1] = w
         else:
             i, seq, tick, t = _header(b, i, n, fid, seq, tick, t)
         if i < 0:
-            return bad
-    if (seen & _SENSE_REQUIRED) != _SENSE_REQUIRED or i != n:
-        return bad
-    return 1, seq, tick, t, fps, fpe
+            break
+    else:
+        if (seen & _SENSE_REQUIRED) == _SENSE_REQUIRED and i == n:
+            return (1, seq, tick, t, fps, fpe, px, py, vx, vy, mics, track, rel, live, ms,
+                    (seen & (1 << F_REL)) != 0, (seen & (1 << F_MAPSEQ)) != 0)
+    return (0, 0, 0, 0.0, -1, -1, 0.0, 0.0, 0.0, 0.0, mics, track, rel, live, ms, False, False)
+
+
+@kernel
+def scan_sense(b):
+    """``(1, seq, tick, t, fp start, fp end)`` if ``b`` is a plain, valid sense message (the
+    fingerprint ``fp`` is ``b[start:end]`` as ASCII, start −1 when there is none), else
+    ``(0, 0, 0, 0.0, -1, -1)``."""
+    r = _sense_walk(b, False)
+    return r[0], r[1], r[2], r[3], r[4], r[5]
+
+
+@kernel
+def decode_sense(b):
+    """:func:`scan_sense` that also decodes: ``(ok, seq, tick, t, fp start, fp end, p_x, p_y,
+    v_x, v_y, mics, track, rel, live, map_seq, has rel, has map_seq)``; the arrays are float64
+    rows (mics 6 columns, track 2, rel 5) and int64 (live, map_seq as [agent, seq] rows)."""
+    return _sense_walk(b, True)
 
 
 @kernel
