@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from soundseek import wire
+from soundseek import msgwrite, wire
 from soundseek.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
 from soundseek.jit import kernel
@@ -85,6 +85,9 @@ class WorldNode:
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
+        # the senses' bytes written in compiled code (the same bytes; None: wire.encode)
+        self.writer = (msgwrite.SenseWriter(self.spp, self.n, self.fp) if msgwrite.ENABLED
+                       else None)
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -97,6 +100,8 @@ class WorldNode:
         return float(tick_time(self.tick, self.spp, self.s.physics.ts))
 
     def _sense(self) -> list:
+        if self.writer is not None:
+            return self._sense_compiled()
         out = []
         live = sorted(self.live)
         # map_seq: the explorers' map_seq values that changed in the last period (the agents
@@ -114,6 +119,30 @@ class WorldNode:
             else:
                 fields["map_seq"] = seqs
             out.append(self._msg("sense", wire.key_sense(self.run, a), **fields))
+        return out
+
+    def _sense_compiled(self) -> list:
+        """:meth:`_sense`, the same bytes, written by :mod:`soundseek.msgwrite`."""
+        out = []
+        live = sorted(self.live)
+        live_arr = np.array(live, dtype=np.int64)
+        t = self.time
+        m = self.m
+        single = self.s.kind == SINGLE
+        ms = None if single else np.array(self.map_changed, dtype=np.int64).reshape(-1, 2)
+        write = self.writer.sense
+        for a in live:
+            rel = None
+            if single:
+                others = [j for j in range(self.n) if j != a]
+                rel = np.empty((len(others), 5))
+                rel[:, 0] = others
+                rel[:, 1:3] = self.pos[others] - self.pos[a]
+                rel[:, 3:5] = self.vel[others] - self.vel[a]
+            key = wire.key_sense(self.run, a)
+            seq = self.seq[key] = self.seq.get(key, 0) + 1
+            out.append((key, write(seq, t, self.tick, self.pos[a], self.vel[a],
+                                   self.mics[:m, a], self.track[:m, a], live_arr, ms, rel)))
         return out
 
     def start(self) -> list:
