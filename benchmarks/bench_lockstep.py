@@ -46,9 +46,10 @@ In one run it
    publisher burns, before each round, the CPU time the world's tick costs in one warm process,
    and every responder, before each reply, what agent 0's tick costs so (both measured in this
    run by replaying a captured in-memory run through the nodes' own receive path,
-   :func:`inprocess_costs`). It is what the lockstep would take if running as separate
-   processes cost the nodes nothing beyond their in-process work: a lower bound for the
-   lockstep with today's nodes, to compare with the goal;
+   :func:`inprocess_costs`). It estimates what the lockstep would take if running as separate
+   processes cost the nodes nothing beyond their in-process work, to compare with the goal. Not
+   a strict bound: on this VM a process that spins wakes faster than one that idles, and once
+   the model came out below its own floor;
 8. prints the table ``scenario, N, period, floor, lockstep, ratio, sim/wall`` (goal: ratio <= 1.5
    at N = 4), the CPU table, the memory table (VmRSS / VmHWM of every process, sampled from
    ``/proc/<pid>/status`` about once a second) and the rest.

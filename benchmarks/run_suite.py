@@ -12,7 +12,7 @@ output is streamed here, prefixed with the part's name):
    period against Zenoh's fan-out round-trip floor, multi-source with 4, 16 and 32 agents and
    single-source (4 agents), control periods 10 and 1 ms (ratio, sim/wall), and the work model
    at N = 4, 10 ms (the floor plus the ground station's transport and the nodes' in-process
-   work: a lower bound for the lockstep);
+   work: what the lockstep would take if separate processes cost the nodes nothing more);
 3. memory per process (VmRSS / VmHWM of every agent, the world, the ground station and the
    router) — sampled from ``/proc`` during part 2's and part 4's process runs;
 4. ``scale``    — ``bench_scale.py``: cost per agent-step against N (in memory N = 4 … 256,
@@ -142,7 +142,7 @@ def headline(res: dict) -> list:
             rows.append(("2", f"work model, multi, {mrows[0]['n']} agents, "
                               f"{mrows[0]['period_ms']} ms: floor + passive ground station + the "
                               f"nodes' in-process work (world {m['world']:.0f} µs, agent "
-                              f"{m['agent']:.0f} µs per tick): a lower bound for the lockstep",
+                              f"{m['agent']:.0f} µs per tick)",
                          f"{statistics.median(x['model_us'] for x in mrows):.0f} µs vs "
                          f"{statistics.median(x['floor_us'] for x in mrows):.0f} µs = {med:.2f}×",
                          "-", ""))
