@@ -66,36 +66,19 @@ def _key(buf, i, name):
 
 @kernel
 def _int(buf, i, v):
-    """An integer as msgpack's packer writes a Python int: its smallest form."""
-    if 0 <= v <= 0x7f:
-        buf[i] = v
-        return i + 1
-    if -32 <= v < 0:
+    """An integer as msgpack's packer writes a Python int: its smallest form (positive and
+    negative fixints, else uint 8/16/32/64 for positive values, int 8/16/32/64 for negative)."""
+    if -32 <= v <= 0x7f:
         buf[i] = v & 0xff
         return i + 1
     if v > 0:
-        if v <= 0xff:
-            buf[i] = 0xcc
-            return _be(buf, i + 1, v, 1)
-        if v <= 0xffff:
-            buf[i] = 0xcd
-            return _be(buf, i + 1, v, 2)
-        if v <= 0xffffffff:
-            buf[i] = 0xce
-            return _be(buf, i + 1, v, 4)
-        buf[i] = 0xcf
-        return _be(buf, i + 1, v, 8)
-    if v >= -0x80:
-        buf[i] = 0xd0
-        return _be(buf, i + 1, v, 1)
-    if v >= -0x8000:
-        buf[i] = 0xd1
-        return _be(buf, i + 1, v, 2)
-    if v >= -0x80000000:
-        buf[i] = 0xd2
-        return _be(buf, i + 1, v, 4)
-    buf[i] = 0xd3
-    return _be(buf, i + 1, v, 8)
+        k = 1 if v <= 0xff else 2 if v <= 0xffff else 4 if v <= 0xffffffff else 8
+        code = 0xcc
+    else:
+        k = 1 if v >= -0x80 else 2 if v >= -0x8000 else 4 if v >= -0x80000000 else 8
+        code = 0xd0
+    buf[i] = code + (0 if k == 1 else 1 if k == 2 else 2 if k == 4 else 3)
+    return _be(buf, i + 1, v, k)
 
 
 @_inlined
