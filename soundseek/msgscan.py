@@ -5,7 +5,8 @@ messages. Unpacking them into Python objects and then checking every field costs
 station far more than the rest of its work, and the world a good part of its tick.
 :func:`scan_sense` and :func:`scan_cmd` walk the msgpack bytes once, in compiled code, and accept
 a message only if it is in the plain form the nodes write *and* the wire contract
-(:func:`soundseek.wire.decode`) accepts it:
+(:func:`soundseek.wire.decode`) accepts it (:func:`decode_sense` is the same walk that also
+returns the sense's values, for the agents, which use them):
 
 * a map (fixmap) of known field names (fixstr) without repeats, every required field present;
 * header ``v`` = 1, ``kind`` and ``sender`` as expected, ``fp`` (sense) ASCII of ≤ 64
