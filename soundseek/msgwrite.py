@@ -181,9 +181,13 @@ def buffer_size(readings: int, agents: int, fp_len: int) -> int:
 
 
 class SenseWriter:
-    """Reusable buffers for :func:`encode_sense` (one per world node)."""
+    """The world's sense writer: :func:`encode_sense` and its reusable buffers (one per world
+    node), or, when :data:`ENABLED` is False at construction (or ``compiled=False``),
+    :func:`plain_sense`."""
 
-    def __init__(self, readings: int, agents: int, fp: str) -> None:
+    def __init__(self, readings: int, agents: int, fp: str, compiled=None) -> None:
+        self.compiled = ENABLED if compiled is None else compiled
+        self.fp_text = fp
         self.fp = np.frombuffer(fp.encode("ascii"), dtype=np.uint8).copy()
         self.buf = np.empty(buffer_size(readings, agents, len(self.fp)), dtype=np.uint8)
         self.sf = np.zeros(1, dtype=np.float64)
@@ -195,6 +199,8 @@ class SenseWriter:
               rel=None) -> bytes:
         """The bytes of ``wire.encode("sense", "world", seq, t, tick=, fp=, p=, vel=, mics=,
         track=, live=, map_seq=ms | rel=rel)`` (arrays as the lists they hold)."""
+        if not self.compiled:
+            return plain_sense(seq, t, tick, self.fp_text, p, vel, mics, track, live, ms, rel)
         tail = 0 if rel is None else 1
         n = encode_sense(self.buf, seq, t, tick, self.fp, p, vel, mics, track, live, tail,
                          self.no_ms if ms is None else ms, self.no_rel if rel is None else rel,
@@ -202,7 +208,8 @@ class SenseWriter:
         return self.buf[:n].tobytes()
 
 
-def _reference(seq, t, tick, fp, p, vel, mics, track, live, ms=None, rel=None) -> bytes:
+def plain_sense(seq, t, tick, fp, p, vel, mics, track, live, ms=None, rel=None) -> bytes:
+    """The same sense through :func:`wire.encode` (the reference; the fallback)."""
     fields = dict(tick=tick, fp=fp, p=p.tolist(), vel=vel.tolist(), mics=mics.tolist(),
                   track=track.tolist(), live=live.tolist())
     if rel is None:
@@ -241,10 +248,10 @@ def probes() -> list:
 
 def self_check(fp: str = "0123456789abcdef") -> list:
     """The probes whose compiled bytes differ from :func:`wire.encode`'s ([] when none do)."""
-    w = SenseWriter(1000, 64, fp)
+    w = SenseWriter(1000, 64, fp, compiled=True)
     bad = []
     for seq, t, tick, p, vel, mics, track, live, ms, rel in probes():
-        want = _reference(seq, t, tick, fp, p, vel, mics, track, live, ms, rel)
+        want = plain_sense(seq, t, tick, fp, p, vel, mics, track, live, ms, rel)
         got = w.sense(seq, t, tick, p, vel, mics, track, live, ms, rel)
         if got != want:
             bad.append((seq, tick, len(mics), rel is not None))

@@ -54,6 +54,7 @@ def test_a_wrong_writer_is_caught_by_the_check(monkeypatch):
 def test_every_message_of_a_run_is_the_same_with_either_writer(scenario, monkeypatch):
     compiled, summary_c = capture_run(scenario, "local")
     monkeypatch.setattr(world_node.msgwrite, "ENABLED", False)
+    assert not world_node.WorldNode(scenario, "local").writer.compiled
     plain, summary_p = capture_run(scenario, "local")
     senses = [p for k, p in compiled if wire.kind_of_key("local", k)[0] == "sense"]
     assert len(senses) > 100
@@ -63,7 +64,7 @@ def test_every_message_of_a_run_is_the_same_with_either_writer(scenario, monkeyp
 
 def test_the_world_uses_the_writer():
     node = world_node.WorldNode(Scenario().replace(multi__duration=1.0), "local")
-    assert node.writer is not None
+    assert node.writer.compiled
     out = node.start()
     sense = [p for k, p in out if wire.kind_of_key("local", k)[0] == "sense"]
     assert len(sense) == node.n

@@ -85,9 +85,8 @@ class WorldNode:
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
-        # the senses' bytes written in compiled code (the same bytes; None: wire.encode)
-        self.writer = (msgwrite.SenseWriter(self.spp, self.n, self.fp) if msgwrite.ENABLED
-                       else None)
+        # the senses' bytes (written in compiled code unless its import check failed)
+        self.writer = msgwrite.SenseWriter(self.spp, self.n, self.fp)
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -100,40 +99,19 @@ class WorldNode:
         return float(tick_time(self.tick, self.spp, self.s.physics.ts))
 
     def _sense(self) -> list:
-        if self.writer is not None:
-            return self._sense_compiled()
-        out = []
-        live = sorted(self.live)
-        # map_seq: the explorers' map_seq values that changed in the last period (the agents
-        # accumulate them; sending every agent's value would make each sense O(N))
-        seqs = self.map_changed
-        for a in live:
-            fields = dict(tick=self.tick, fp=self.fp, p=self.pos[a].tolist(),
-                          vel=self.vel[a].tolist(),
-                          mics=self.mics[:self.m, a].tolist(),
-                          track=self.track[:self.m, a].tolist(), live=live)
-            if self.s.kind == SINGLE:
-                fields["rel"] = [[float(j), *(self.pos[j] - self.pos[a]).tolist(),
-                                  *(self.vel[j] - self.vel[a]).tolist()]
-                                 for j in range(self.n) if j != a]
-            else:
-                fields["map_seq"] = seqs
-            out.append(self._msg("sense", wire.key_sense(self.run, a), **fields))
-        return out
-
-    def _sense_compiled(self) -> list:
-        """:meth:`_sense`, the same bytes, written by :mod:`soundseek.msgwrite`."""
         out = []
         live = sorted(self.live)
         live_arr = np.array(live, dtype=np.int64)
         t = self.time
         m = self.m
         single = self.s.kind == SINGLE
+        # map_seq: the explorers' map_seq values that changed in the last period (the agents
+        # accumulate them; sending every agent's value would make each sense O(N))
         ms = None if single else np.array(self.map_changed, dtype=np.int64).reshape(-1, 2)
         write = self.writer.sense
         for a in live:
             rel = None
-            if single:
+            if single:      # [other member, relative position, relative velocity]
                 others = [j for j in range(self.n) if j != a]
                 rel = np.empty((len(others), 5))
                 rel[:, 0] = others
