@@ -267,19 +267,12 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
                     if not full:
                         ok, seq, tick, t, fps, fpe = _scan_sense(payload)
                         if ok:
-                            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
-                                   "t": t, "tick": tick}
-                            if fps >= 0:
-                                doc["fp"] = payload[fps:fpe].decode("ascii")
-                            return doc
+                            return _sense_head(payload, seq, t, tick, fps, fpe)
                     else:
                         (ok, seq, tick, t, fps, fpe, px, py, vx, vy, mics, track, rel, live, ms,
                          has_rel, has_ms) = _decode_sense(payload)
                         if ok:
-                            doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq,
-                                   "t": t, "tick": tick}
-                            if fps >= 0:
-                                doc["fp"] = payload[fps:fpe].decode("ascii")
+                            doc = _sense_head(payload, seq, t, tick, fps, fpe)
                             doc["p"] = [px, py]
                             doc["vel"] = [vx, vy]
                             doc["mics"] = mics
@@ -308,6 +301,14 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
         except Exception:  # _Slow, or anything the fast checks tripped over
             pass
     return wire.decode_on_key(run, key, payload)
+
+
+def _sense_head(payload, seq, t, tick, fps, fpe) -> dict:
+    """A scanned sense's header fields, ``tick`` and ``fp`` (at ``payload[fps:fpe]``, if any)."""
+    doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
+    if fps >= 0:
+        doc["fp"] = payload[fps:fpe].decode("ascii")
+    return doc
 
 
 _scan_sense = msgscan.scan_sense
