@@ -88,7 +88,7 @@ REPO = HERE.parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from common import loadavg  # noqa: E402
+from common import inboxes, loadavg, replay  # noqa: E402
 
 #: the ground station's priority in ``soundseek run --bus zenoh`` (its ``--gs-priority`` default)
 GS_PRIORITY = "low"
@@ -302,35 +302,19 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
     CPU time over its ticks. What a node's tick costs with hot caches and no other process.
     """
     from agent.node import AgentNode
-    from ground_station.replay import capture_run
-    from soundseek import shell
-    from soundseek.bus import PUT, Delivery, key_matches
     from world.node import WorldNode
     s = lockstep_scenario(n, period_ms, ticks, kind)
-    msgs, _summary = capture_run(s, run="local")
-    agent_subs = AgentNode(s, "local", 0).subscriptions()
-    mine = [(k, p) for k, p in msgs if any(key_matches(pat, k) for pat in agent_subs)]
-    cmds = [(k, p) for k, p in msgs if key_matches(f"{wire_prefix()}/agent/*/cmd", k)]
+    cmds, mine = inboxes(s)
     out = {}
     for role, make, inbox in (("world", lambda: WorldNode(s, "local"), cmds),
                               ("agent", lambda: AgentNode(s, "local", 0), mine)):
         for _pass in range(2):
-            node, rej = make(), shell.Rejections(role)
+            node = make()
             if role == "world":
                 node.start()
-            t0 = time.thread_time()
-            for key, payload in inbox:
-                shell.dispatch(node, "local", Delivery(PUT, key, payload), rej)
-            cpu = time.thread_time() - t0
-        if rej.total:
-            raise RuntimeError(f"in-process replay: the {role} refused {rej.total} messages")
+            cpu = sum(replay(node, inbox))
         out[role] = cpu / max(1, node.tick) * 1e6
     return out
-
-
-def wire_prefix() -> str:
-    from soundseek import wire
-    return wire.prefix("local")
 
 
 # ====================================================================== floor: child processes

@@ -26,37 +26,24 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import inboxes, replay  # noqa: E402
 
 _SPIN = "import os; os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\nwhile True: pass\n"
 
 
 def messages():
     """Agent 0's deliveries of an 8 s multi-source run (10 ms period), in arrival order."""
-    from ground_station.replay import capture_run
-    from soundseek.bus import key_matches
     from soundseek.params import Scenario
-    from agent.node import AgentNode
     s = Scenario(seed=2).replace(multi__duration=8.0)
-    msgs, _summary = capture_run(s, run="local")
-    subs = AgentNode(s, "local", 0).subscriptions()
-    return s, [(k, p) for k, p in msgs if any(key_matches(pat, k) for pat in subs)]
+    return s, inboxes(s)[1]
 
 
 def per_tick(s, mine, gap_s: float) -> float:
     """Median CPU µs of one delivery through the agent's receive path."""
     from agent.node import AgentNode
-    from soundseek import shell
-    from soundseek.bus import PUT, Delivery
-    node, rej = AgentNode(s, "local", 0), shell.Rejections("agent 0")
-    costs = []
-    for key, payload in mine:
-        t0 = time.thread_time()
-        shell.dispatch(node, "local", Delivery(PUT, key, payload), rej)
-        costs.append(time.thread_time() - t0)
-        if gap_s:
-            time.sleep(gap_s)
-    assert rej.total == 0
-    return statistics.median(costs) * 1e6
+    return statistics.median(replay(AgentNode(s, "local", 0), mine, gap_s=gap_s)) * 1e6
 
 
 def main() -> int:
