@@ -187,6 +187,7 @@ class SenseWriter:
 
     def __init__(self, readings: int, agents: int, fp: str, compiled=None) -> None:
         self.compiled = ENABLED if compiled is None else compiled
+        self.readings, self.agents = readings, agents
         self.fp_text = fp
         self.fp = np.frombuffer(fp.encode("ascii"), dtype=np.uint8).copy()
         self.buf = np.empty(buffer_size(readings, agents, len(self.fp)), dtype=np.uint8)
@@ -201,6 +202,10 @@ class SenseWriter:
         track=, live=, map_seq=ms | rel=rel)`` (arrays as the lists they hold)."""
         if not self.compiled:
             return plain_sense(seq, t, tick, self.fp_text, p, vel, mics, track, live, ms, rel)
+        if (len(mics) > self.readings or len(track) > self.readings or len(live) > self.agents
+                or (ms is not None and len(ms) > self.agents)
+                or (rel is not None and len(rel) > self.agents)):
+            raise ValueError("a sense larger than this writer's buffer was sized for")
         tail = 0 if rel is None else 1
         n = encode_sense(self.buf, seq, t, tick, self.fp, p, vel, mics, track, live, tail,
                          self.no_ms if ms is None else ms, self.no_rel if rel is None else rel,

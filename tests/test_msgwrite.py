@@ -70,3 +70,14 @@ def test_the_world_uses_the_writer():
     assert len(sense) == node.n
     msg = wire.decode_on_key("local", wire.key_sense("local", 0), sense[0])
     assert msg["tick"] == 0 and msg["live"] == list(range(node.n)) and msg["map_seq"] == []
+
+
+def test_a_sense_beyond_the_buffer_is_refused_not_written():
+    w = msgwrite.SenseWriter(readings=2, agents=4, fp="0123456789abcdef", compiled=True)
+    rows = np.zeros((3, 6))
+    with pytest.raises(ValueError):
+        w.sense(1, 0.0, 0, np.zeros(2), np.zeros(2), rows, rows[:, :2], np.arange(4), None,
+                np.zeros((0, 5)))
+    with pytest.raises(ValueError):
+        w.sense(1, 0.0, 0, np.zeros(2), np.zeros(2), rows[:2], rows[:2, :2], np.arange(5),
+                np.zeros((0, 2), dtype=np.int64))
