@@ -287,8 +287,9 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
                     ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = \
                         _scan_cmd(payload, agent)
                     if ok:
-                        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": seq, "t": t,
-                               "tick": tick, "u": [ux, uy], "mode": mode, "map_seq": map_seq}
+                        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": int(seq), "t": t,
+                               "tick": int(tick), "u": [ux, uy], "mode": mode,
+                               "map_seq": int(map_seq)}
                         if fstate:
                             doc["fmode"] = fmode if fstate == 2 else None
                         return doc
@@ -305,7 +306,9 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
 
 def _sense_head(payload, seq, t, tick, fps, fpe) -> dict:
     """A scanned sense's header fields, ``tick`` and ``fp`` (at ``payload[fps:fpe]``, if any)."""
-    doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
+    # int(): compiled scanners box their integers as int already; as plain Python
+    # (SOUNDSEEK_NO_JIT=1) they hand back numpy integers, which a decoded message must not carry
+    doc = {"v": 1, "kind": "sense", "sender": "world", "seq": int(seq), "t": t, "tick": int(tick)}
     if fps >= 0:
         doc["fp"] = payload[fps:fpe].decode("ascii")
     return doc

@@ -191,7 +191,7 @@ def _all_within(a, lo, hi) -> bool:
     """Every entry of the 1-D float array ``a`` is finite and in [lo, hi] (one compiled pass)."""
     for i in range(a.shape[0]):
         x = a[i]
-        if not (x - x == 0.0 and lo <= x <= hi):
+        if not (math.isfinite(x) and lo <= x <= hi):
             return False
     return True
 

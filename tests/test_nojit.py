@@ -1,0 +1,44 @@
+"""``SOUNDSEEK_NO_JIT=1`` (the debugging path: every kernel as plain Python) keeps the fast message
+paths on and computes the same runs as the compiled kernels."""
+import json
+import os
+import subprocess
+import sys
+
+from soundseek import engine
+from soundseek.params import paper_multi, paper_single
+
+PROBE = r"""
+import json, sys
+from soundseek import engine, fastwire, jit, msgwrite
+from soundseek.params import paper_multi, paper_single
+sys.path.insert(0, {tests!r})
+import test_nojit as t
+print(json.dumps(dict(jit=jit.JIT_ENABLED, scan_ok=fastwire._scan_ok,
+                      enabled=sorted(fastwire._enabled), writer=msgwrite.ENABLED,
+                      multi=engine.run_memory(t.MULTI)["digest"],
+                      single=engine.run_memory(t.SINGLE)["digest"])))
+"""
+
+# short runs: as plain Python a simulated second costs about a wall second
+MULTI = paper_multi(2, seed=5).replace(multi__duration=4.0)
+SINGLE = paper_single(0.01, 100.0, seed=3, time_limit=3.0).replace(single__target=(1.5, 2.0))
+
+
+def test_plain_python_kernels_keep_the_fast_paths_and_give_the_same_runs():
+    env = dict(os.environ, SOUNDSEEK_NO_JIT="1")
+    # -W error: a numpy warning on the plain path (say inf - inf on a numpy scalar) fails the run
+    res = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-c",
+                          PROBE.format(tests=os.path.dirname(__file__))],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "disagree" not in res.stderr, res.stderr[-3000:]
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["jit"] is False
+    assert got["scan_ok"] is True
+    assert got["enabled"] == ["cmd", "reading", "sense", "status"]
+    assert got["writer"] is True
+    s = engine.run_memory(SINGLE)
+    assert s["switches"] >= 1           # listening, then moving: both modes ran
+    assert got["single"] == s["digest"]
+    assert got["multi"] == engine.run_memory(MULTI)["digest"]
