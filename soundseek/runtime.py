@@ -15,6 +15,7 @@ import time
 from typing import Optional
 
 from soundseek import wire
+from soundseek.cli import PRIORITIES       # the choices the command line offers (cli imports no runtime)
 from soundseek.bus import ALIVE, GONE, PUT
 from soundseek.engine import join_run, serve_agent
 from soundseek.faults import FaultModel
@@ -90,7 +91,7 @@ def set_priority(priority: str) -> str:
     runs only when no normal process wants the CPU), or nice 19 where that policy is missing.
     Lowering one's own priority needs no privilege. Returns what the process runs at now.
     """
-    if priority not in ("normal", "low", "idle"):
+    if priority not in PRIORITIES:
         raise ValueError(f"unknown priority {priority!r}")
     if priority == "normal":
         return f"normal (nice {os.nice(0)})"
