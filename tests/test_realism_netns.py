@@ -254,8 +254,15 @@ FAST_RETRY = """{
 """
 
 
+#: the same with Zenoh's own retry (a config file that sets none: soundseek adds its fast retry
+#: only to clients started without a config file)
+ZENOH_RETRY = FAST_RETRY.replace(
+    "  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 } },\n",
+    "")
+
+
 @uses_netns
-@pytest.mark.parametrize("config", [pytest.param(None, marks=pytest.mark.slow), FAST_RETRY],
+@pytest.mark.parametrize("config", [pytest.param(ZENOH_RETRY, marks=pytest.mark.slow), FAST_RETRY],
                          ids=["zenoh-defaults", "fast-retry"])   # (defaults: the slow run)
 def test_router_killed_and_restarted(tmp_path, config):
     """Routed deployment: the router is SIGKILLed at t >= 5 s and started again on the same
@@ -316,7 +323,7 @@ def test_router_killed_and_restarted(tmp_path, config):
     _check_multi(summary, s)
     assert summary["located"] == len(TARGETS)      # all found before the router was killed
     assert len(summary["areas"]) >= len(TARGETS)
-    if config is not None:
+    if config is FAST_RETRY:
         assert t_joined - t_back < 1.5, "fast retry: back within the retry period"
 
 

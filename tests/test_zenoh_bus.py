@@ -7,6 +7,7 @@ loops bounded by deadlines; no test sleeps for a fixed time to "let things settl
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import signal
@@ -325,6 +326,23 @@ def test_make_config_settings():
     assert config_endpoints(router, "listen") == ["tcp/127.0.0.1:7447"]
     assert make_config(multicast=True).get_json("scouting/multicast/enabled") == "true"
     assert config_mode(make_config()) == "peer"
+
+
+def test_a_client_without_a_config_file_retries_a_lost_router_fast(tmp_path):
+    fast = json.loads(make_config("client", connect="tcp/127.0.0.1:7447").get_json("connect/retry"))
+    assert fast == {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+    # a config file is the user's word: its retry is kept as written (deploy's client.json5 has
+    # the same fast one), and a file that sets none gets Zenoh's
+    with_file = make_config(None, None, None, str(DEPLOY / "client.json5"))
+    assert json.loads(with_file.get_json("connect/retry")) == fast
+    bare = tmp_path / "bare.json5"
+    bare.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } }')
+    assert make_config(None, None, None, str(bare)).get_json("connect/retry") == \
+        zenoh.Config().get_json("connect/retry")
+    # peers and routers keep Zenoh's retry
+    for mode in ("peer", "router"):
+        assert make_config(mode).get_json("connect/retry") == \
+            zenoh.Config().get_json("connect/retry")
 
 
 @pytest.mark.parametrize("endpoint", ["foo", "tcp/", "tcp/127.0.0.1", "tcp/127.0.0.1:70000",
