@@ -370,12 +370,20 @@ def make_parser() -> argparse.ArgumentParser:
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
         if name == "world":
-            p.add_argument("--join-timeout", type=float, default=30.0)
-            p.add_argument("--deadline", type=float, default=5.0)
+            p.add_argument("--join-timeout", type=float, default=30.0,
+                           help="wall seconds to wait at start for every expected agent (and "
+                                "the ground station) before giving up, naming the missing ones "
+                                "(default 30)")
+            p.add_argument("--deadline", type=float, default=5.0,
+                           help="(lockstep) wall seconds a tick waits for a live agent's "
+                                "command before braking that agent (default 5)")
             p.add_argument("--no-wait-gs", action="store_true",
                            help="start without a ground station")
-            p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-            p.add_argument("--speed", type=float, default=1.0)
+            p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                           help="lockstep (default): a period advances when every live agent's "
+                                "command has come; realtime: wall-clock paced")
+            p.add_argument("--speed", type=float, default=1.0,
+                           help="(realtime) sim/wall ratio (default 1)")
         if name == "ground-station":
             p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
         p.add_argument("--priority", choices=PRIORITIES, default="normal",
