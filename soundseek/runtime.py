@@ -15,7 +15,7 @@ import time
 from typing import Optional
 
 from soundseek import wire
-from soundseek.cli import PRIORITIES       # the choices the command line offers (cli imports no runtime)
+from soundseek.cli import PRIORITIES   # the choices the CLI offers (cli imports no runtime)
 from soundseek.bus import ALIVE, GONE, PUT
 from soundseek.engine import join_run, serve_agent
 from soundseek.faults import FaultModel

@@ -20,7 +20,7 @@ print(json.dumps(dict(jit=jit.JIT_ENABLED, scan_ok=fastwire._scan_ok,
                       single=engine.run_memory(t.SINGLE)["digest"])))
 """
 
-# short runs: as plain Python a simulated second costs about a wall second
+# short runs: as plain Python a simulated second costs 2-4 wall seconds (single 4, multi 2.3)
 MULTI = paper_multi(2, seed=5).replace(multi__duration=4.0)
 SINGLE = paper_single(0.01, 100.0, seed=3, time_limit=3.0).replace(single__target=(1.5, 2.0))
 
