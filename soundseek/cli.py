@@ -338,9 +338,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="(zenoh) also make the run reachable on this endpoint")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
                    help="(zenoh) lockstep: deterministic; realtime: wall-clock paced")
-    p.add_argument("--speed", type=float, default=1.0, help="(realtime) sim/wall ratio")
+    p.add_argument("--speed", type=float, default=1.0, help="(realtime) sim/wall ratio (default 1)")
     p.add_argument("--deadline", type=float, default=5.0,
-                   help="(zenoh, lockstep) wall seconds before a silent agent is braked")
+                   help="(zenoh, lockstep) wall seconds before a silent agent is braked "
+                        "(default 5)")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
     p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
                    help="(zenoh) CPU priority of the ground-station process (default low: "
@@ -428,8 +429,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_certs)
 
     p = sub.add_parser("table1", help="the paper's Table 1 (convergence time)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--out", required=True, help="directory for table1.csv")
+    p.add_argument("--seeds", type=int, default=1, help="seeds per cell (default 1)")
     p.add_argument("--cells", help="S2:K,... (default: all 15 cells of the paper)")
     p.add_argument("--doa-noise", choices=params.SAMPLERS, default="wrapped-normal")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
@@ -437,24 +438,24 @@ def make_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("table2", help="the paper's Table 2 (located targets)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--out", required=True, help="directory for table2.csv")
+    p.add_argument("--runs", type=int, default=10, help="seeds per number of targets (default 10)")
     p.add_argument("--targets", default="3-8", help="N or A-B (default 3-8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first run")
-    p.add_argument("--jobs", type=int, default=None)
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     p.set_defaults(func=cmd_table2)
 
     p = sub.add_parser("robustness", help="located targets under peer-link loss and partitions")
-    p.add_argument("--out", required=True)
-    p.add_argument("--runs", type=int, default=10, help="seeds per configuration")
-    p.add_argument("--targets", type=int, default=5)
+    p.add_argument("--out", required=True, help="directory for robustness.csv and .png")
+    p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
+    p.add_argument("--targets", type=int, default=5, help="sources per run (default 5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first run")
-    p.add_argument("--jobs", type=int, default=None)
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
     p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser("plot", help="draw the paper's figures from a run's log")
     p.add_argument("log", help="RUN.mcap or a run directory")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="directory for the figures (PNG)")
     p.set_defaults(func=cmd_plot)
     return ap
 
