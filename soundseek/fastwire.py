@@ -37,7 +37,7 @@ import numpy as np
 
 from soundseek import msgscan
 from soundseek import wire
-from soundseek.jit import kernel
+from soundseek.jit import JIT_ENABLED, kernel
 
 log = logging.getLogger("soundseek")
 
@@ -287,9 +287,8 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
                     ok, seq, tick, map_seq, fstate, t, ux, uy, mode, fmode = \
                         _scan_cmd(payload, agent)
                     if ok:
-                        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": int(seq), "t": t,
-                               "tick": int(tick), "u": [ux, uy], "mode": mode,
-                               "map_seq": int(map_seq)}
+                        doc = {"v": 1, "kind": "cmd", "sender": agent, "seq": seq, "t": t,
+                               "tick": tick, "u": [ux, uy], "mode": mode, "map_seq": map_seq}
                         if fstate:
                             doc["fmode"] = fmode if fstate == 2 else None
                         return doc
@@ -306,9 +305,7 @@ def decode_known(run: str, key: str, payload, info, full: bool = True) -> dict:
 
 def _sense_head(payload, seq, t, tick, fps, fpe) -> dict:
     """A scanned sense's header fields, ``tick`` and ``fp`` (at ``payload[fps:fpe]``, if any)."""
-    # int(): compiled scanners box their integers as int already; as plain Python
-    # (SOUNDSEEK_NO_JIT=1) they hand back numpy integers, which a decoded message must not carry
-    doc = {"v": 1, "kind": "sense", "sender": "world", "seq": int(seq), "t": t, "tick": int(tick)}
+    doc = {"v": 1, "kind": "sense", "sender": "world", "seq": seq, "t": t, "tick": tick}
     if fps >= 0:
         doc["fp"] = payload[fps:fpe].decode("ascii")
     return doc
@@ -317,6 +314,19 @@ def _sense_head(payload, seq, t, tick, fps, fpe) -> dict:
 _scan_sense = msgscan.scan_sense
 _decode_sense = msgscan.decode_sense
 _scan_cmd = msgscan.scan_cmd
+
+
+def _with_int_results(fn):
+    """``fn`` with its numpy integer results made ``int``: compiled scanners box integers as
+    ``int``, their plain-Python run (``SOUNDSEEK_NO_JIT=1``) returns numpy integers."""
+    def call(*args):
+        return tuple(int(x) if isinstance(x, np.integer) else x for x in fn(*args))
+    return call
+
+
+if not JIT_ENABLED:
+    _scan_sense, _decode_sense, _scan_cmd = map(_with_int_results,
+                                                (_scan_sense, _decode_sense, _scan_cmd))
 
 
 # ---------------------------------------------------------------- guards against contract drift
