@@ -110,8 +110,8 @@ def wait_port(endpoint: str, timeout: float = 10.0, proc=None) -> None:
                 return
         except OSError:
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"the router exited ({proc.returncode}) before opening "
-                                   f"{endpoint}") from None
+                raise RuntimeError(f"the router exited ({exit_status(proc.returncode)}) "
+                                   f"before opening {endpoint}") from None
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the router did not open {endpoint} within {timeout} s")
             time.sleep(0.02)
@@ -161,6 +161,16 @@ def agent_priority(args) -> str:
     if chosen is not None:
         return chosen
     return "low" if getattr(args, "clock", "lockstep") == "realtime" else "normal"
+
+
+def exit_status(returncode: int) -> str:
+    """A child's exit as a person reads it: ``status 3``, or ``SIGKILL`` for a signal."""
+    if returncode < 0:
+        try:
+            return signal.Signals(-returncode).name
+        except ValueError:
+            return f"signal {-returncode}"
+    return f"status {returncode}"
 
 
 def run_distributed(s, args, out: Path, progress=None, faults=None):
@@ -238,15 +248,23 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
                     else:
                         launch.start(name, ["agent", *agent_common, "--id", str(a)])
             if gs.poll() is not None:
+                if not summary_path.exists():    # the log is gone before the run's end
+                    print(f"soundseek run: the ground station exited with "
+                          f"{exit_status(gs.returncode)} before the run ended: stopping every "
+                          f"process; {out / 'run.mcap'} keeps what it had logged",
+                          file=sys.stderr)
+                    interrupted.append("ground station lost")
                 break
             if world.poll() not in (None, 0):
-                print(f"soundseek run: the world process failed:\n{launch.tail('world')}",
+                print(f"soundseek run: the world process exited with "
+                      f"{exit_status(world.returncode)}:\n{launch.tail('world')}",
                       file=sys.stderr)
+                interrupted.append("world failed")   # the agents would wait for it forever
                 break
             for name, p in launch.procs.items():
                 if (name.startswith("agent") and not name.endswith("-killed")
                         and p.poll() not in (None, 0)):
-                    print(f"soundseek run: {name} exited with {p.returncode}:\n"
+                    print(f"soundseek run: {name} exited with {exit_status(p.returncode)}:\n"
                           f"{launch.tail(name)}", file=sys.stderr)
                     interrupted.append("agent failed")
                     break

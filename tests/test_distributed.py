@@ -199,6 +199,17 @@ def _descendants(pid):
     return kids
 
 
+def _assert_gone(pids) -> None:
+    """Every one of ``pids`` has exited (gone, or a zombie awaiting its parent)."""
+    for pid in pids:
+        assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+
+def _logged_topics(out) -> set:
+    from ground_station.mcap_log import read_messages_tolerant
+    return {ch.topic for _s, ch, _m in read_messages_tolerant(out / "run.mcap")}
+
+
 def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
     out = tmp_path / "term"
     proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
@@ -219,11 +230,8 @@ def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    for pid in children:
-        assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
-    from ground_station.mcap_log import read_messages_tolerant
-    topics = {ch.topic for _s, ch, _m in read_messages_tolerant(out / "run.mcap")}
-    assert "/world/state" in topics and "/agent/0/cmd" in topics
+    _assert_gone(children)
+    assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
 
 
 def test_single_source_leader_loss_stops_the_formation(tmp_path):
@@ -292,3 +300,52 @@ def test_frozen_agent_is_braked_then_readmitted(tmp_path):
             launch.procs["agent1"].send_signal(signal.SIGCONT)
         watcher.close()
         launch.stop()
+
+
+
+def _run_and_kill(out, role: str):
+    """``soundseek run --bus zenoh`` (1000 s of sim time: minutes of wall time), with the child
+    whose command line names ``role`` SIGKILLed once the log grows; (return code, stderr, the
+    run's child pids) once it ended, which must be within 30 s: so it was stopped, not finished."""
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
+                             "--scenario", "multi", "--duration", "1000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not ((out / "run.mcap").exists() and (out / "run.mcap").stat().st_size > 20000):
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.1)
+        children = _descendants(proc.pid)
+        victim = [pid for pid in children
+                  if role.encode() in open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")]
+        assert len(victim) == 1
+        os.kill(victim[0], signal.SIGKILL)          # our own child, by its pid
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _assert_gone(children)
+    return proc.returncode, err, children
+
+
+def test_a_lost_ground_station_stops_the_run_at_once_and_says_so(tmp_path):
+    """The log is the run's output: with the ground station gone before the end, the launcher
+    stops every process at once (rather than letting the search go on unlogged) and names what
+    happened; what was logged until then stays readable."""
+    out = tmp_path / "gslost"
+    rc, err, _ = _run_and_kill(out, "ground-station")
+    assert rc != 0
+    assert "the ground station exited with SIGKILL before the run ended" in err, err
+    assert not (out / "summary.json").exists()
+    assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
+
+
+def test_a_lost_world_stops_the_run_at_once_and_the_log_is_closed(tmp_path):
+    """Without the world the agents would wait for senses forever: the launcher stops them at
+    once, and the ground station closes the log with a partial summary."""
+    out = tmp_path / "worldlost"
+    rc, err, _ = _run_and_kill(out, "world")
+    assert rc != 0
+    assert "the world process exited with SIGKILL" in err, err
+    assert {"/world/state", "/agent/0/cmd", "/summary"} <= _logged_topics(out)
