@@ -210,26 +210,33 @@ def _logged_topics(out) -> set:
     return {ch.topic for _s, ch, _m in read_messages_tolerant(out / "run.mcap")}
 
 
-def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
-    out = tmp_path / "term"
+def _start_long_run(out):
+    """``soundseek run --bus zenoh`` with 1000 s of sim time (minutes of wall time), returned once
+    it is under way (its log grows), with its child pids."""
     proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
                              "--scenario", "multi", "--duration", "1000", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not ((out / "run.mcap").exists() and (out / "run.mcap").stat().st_size > 20000):
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            raise AssertionError("the run never started")
+        time.sleep(0.1)
+    return proc, _descendants(proc.pid)
+
+
+def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
+    out = tmp_path / "term"
+    proc, children = _start_long_run(out)
     try:
-        deadline = time.monotonic() + 60
-        while True:       # wait until the run is under way: the log grows
-            mcap = out / "run.mcap"
-            if mcap.exists() and mcap.stat().st_size > 20000:
-                break
-            assert time.monotonic() < deadline, "the run never started"
-            time.sleep(0.1)
-        children = _descendants(proc.pid)
         assert len(children) == 7            # router, ground station, 4 agents, world
         proc.send_signal(signal.SIGTERM)
-        proc.wait(60)
+        proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait()
     _assert_gone(children)
     assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
 
@@ -302,20 +309,12 @@ def test_frozen_agent_is_braked_then_readmitted(tmp_path):
         launch.stop()
 
 
-
 def _run_and_kill(out, role: str):
-    """``soundseek run --bus zenoh`` (1000 s of sim time: minutes of wall time), with the child
-    whose command line names ``role`` SIGKILLed once the log grows; (return code, stderr, the
-    run's child pids) once it ended, which must be within 30 s: so it was stopped, not finished."""
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
-                             "--scenario", "multi", "--duration", "1000", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """A long run whose child with ``role`` in its command line is SIGKILLed once the run is
+    under way; (return code, stderr) once it ended, which must be within 30 s of the kill: so it
+    was stopped, not finished."""
+    proc, children = _start_long_run(out)
     try:
-        deadline = time.monotonic() + 60
-        while not ((out / "run.mcap").exists() and (out / "run.mcap").stat().st_size > 20000):
-            assert time.monotonic() < deadline, "the run never started"
-            time.sleep(0.1)
-        children = _descendants(proc.pid)
         victim = [pid for pid in children
                   if role.encode() in open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")]
         assert len(victim) == 1
@@ -326,7 +325,7 @@ def _run_and_kill(out, role: str):
             proc.kill()
             proc.wait()
     _assert_gone(children)
-    return proc.returncode, err, children
+    return proc.returncode, err
 
 
 def test_a_lost_ground_station_stops_the_run_at_once_and_says_so(tmp_path):
@@ -334,7 +333,7 @@ def test_a_lost_ground_station_stops_the_run_at_once_and_says_so(tmp_path):
     stops every process at once (rather than letting the search go on unlogged) and names what
     happened; what was logged until then stays readable."""
     out = tmp_path / "gslost"
-    rc, err, _ = _run_and_kill(out, "ground-station")
+    rc, err = _run_and_kill(out, "ground-station")
     assert rc != 0
     assert "the ground station exited with SIGKILL before the run ended" in err, err
     assert not (out / "summary.json").exists()
@@ -345,7 +344,7 @@ def test_a_lost_world_stops_the_run_at_once_and_the_log_is_closed(tmp_path):
     """Without the world the agents would wait for senses forever: the launcher stops them at
     once, and the ground station closes the log with a partial summary."""
     out = tmp_path / "worldlost"
-    rc, err, _ = _run_and_kill(out, "world")
+    rc, err = _run_and_kill(out, "world")
     assert rc != 0
     assert "the world process exited with SIGKILL" in err, err
     assert {"/world/state", "/agent/0/cmd", "/summary"} <= _logged_topics(out)

@@ -11,7 +11,6 @@ from soundseek.params import paper_multi, paper_single
 PROBE = r"""
 import json, sys
 from soundseek import engine, fastwire, jit, msgwrite
-from soundseek.params import paper_multi, paper_single
 sys.path.insert(0, {tests!r})
 import test_nojit as t
 print(json.dumps(dict(jit=jit.JIT_ENABLED, scan_ok=fastwire._scan_ok,

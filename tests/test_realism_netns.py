@@ -243,22 +243,19 @@ def test_random_packet_loss_with_default_tcp_and_deadline(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------
-#: the deploy/zenoh/client.json5 settings (1 s lease) plus a faster reconnect: Zenoh's default
-#: retries a lost router after 1 s, then 2 s, 4 s, 4 s ... (connect/retry)
-FAST_RETRY = """{
-  mode: "client",
-  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 } },
-  scouting: { multicast: { enabled: false } },
-  transport: { link: { tx: { lease: 1000, keep_alive: 4 } } },
-}
+#: the deploy/zenoh/client.json5 settings (1 s lease) as a client config file, with ``{retry}``
+_CLIENT = """{{
+  mode: "client",{retry}
+  scouting: {{ multicast: {{ enabled: false }} }},
+  transport: {{ link: {{ tx: {{ lease: 1000, keep_alive: 4 }} }} }},
+}}
 """
-
-
-#: the same with Zenoh's own retry (a config file that sets none: soundseek adds its fast retry
-#: only to clients started without a config file)
-ZENOH_RETRY = FAST_RETRY.replace(
-    "  connect: { retry: { period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 } },\n",
-    "")
+#: with a faster reconnect: Zenoh's default retries a lost router after 1 s, then 2 s, 4 s, 4 s ...
+FAST_RETRY = _CLIENT.format(retry="\n  connect: { retry: { period_init_ms: 100, period_max_ms: 500, "
+                                  "period_increase_factor: 1.5 } },")
+#: with Zenoh's own retry: a file that sets none (soundseek adds its fast retry only to clients
+#: started without a config file)
+ZENOH_RETRY = _CLIENT.format(retry="")
 
 
 @uses_netns
@@ -325,6 +322,8 @@ def test_router_killed_and_restarted(tmp_path, config):
     assert len(summary["areas"]) >= len(TARGETS)
     if config is FAST_RETRY:
         assert t_joined - t_back < 1.5, "fast retry: back within the retry period"
+    else:   # Zenoh's back-off from the kill: 1 s (router still down, 1.5 s), then 2 s more
+        assert t_joined - t_kill > 2.5, "with Zenoh's defaults no retry comes before 3 s"
 
 
 def test_world_admits_joiners_when_no_live_agent_is_left():
