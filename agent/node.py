@@ -13,19 +13,19 @@ import math
 
 import numpy as np
 
-from agent.control import bearing_command
-from agent.exploration import (A_CREATOR, A_SEQ, E_DETS, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_MODE,
+from soundseek.model.control import bearing_command
+from soundseek.model.exploration import (A_CREATOR, A_SEQ, E_DETS, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_MODE,
                                E_MU, E_MX, E_MY, E_P, E_SWITCHES, EVENT_GROWTH, EVENT_NEW, G_GROWER,
                                G_GSEQ, Replica, explorer_params, explorer_tick,
                                new_explorer_state)
-from agent.formation import (F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
+from soundseek.model.formation import (F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
                              leader_command, new_formation_state, new_leader_state)
-from agent.measurement import EscapeStream, NoiseStream, mean_intensity
-from soundseek import wire
-from soundseek.metrics import tick_time
-from soundseek.params import SINGLE, Scenario
-from world import setup
-from world.acoustics import mic_offsets
+from soundseek.model.measurement import EscapeStream, NoiseStream, mean_intensity
+from soundseek.core import wire
+from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
+from soundseek.core.params import SINGLE, Scenario
+from soundseek.core import setup
+from soundseek.model.acoustics import mic_offsets
 
 ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time] ...
 AE_TEAM = 4               #: ... in teams of up to this many explorers (see anti_entropy_schedule)
@@ -50,16 +50,6 @@ def anti_entropy_schedule(n_agents: int, ident: int, dt: float) -> tuple:
 
 class ScenarioMismatch(RuntimeError):
     """The world runs another scenario than this agent was given."""
-
-
-def explorer_vector(e_row, noise_consumed, escape_consumed) -> list:
-    """The state vector of an explorer that enters the run digest."""
-    return [float(x) for x in e_row] + [float(noise_consumed), float(escape_consumed)]
-
-
-def leader_vector(f, lead_row, noise_consumed) -> list:
-    """The state vector of a formation leader that enters the run digest."""
-    return [float(x) for x in f] + [float(x) for x in lead_row] + [float(noise_consumed)]
 
 
 class AgentNode:

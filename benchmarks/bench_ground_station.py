@@ -5,7 +5,7 @@ period) is captured once (every valid message in the order the ground station go
 the temp directory), then published again, as fast as Zenoh takes them or at ``--rate`` messages
 per second, from ``--publishers`` processes (each owns a share of the keys, so every key keeps its
 order; the world's end and the agents' final states go last, from this process). The ground station
-is the CLI process (``python -m soundseek.cli ground-station``, Zenoh peer listening on
+is the CLI process (``python -m soundseek ground-station``, Zenoh peer listening on
 ``tcp/127.0.0.1:<free port>``, multicast scouting off) with its normal recorder: it validates,
 counts and records everything (raw channels and the derived Foxglove channels) to ``run.mcap``.
 
@@ -38,11 +38,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from ground_station.replay import capture_run, publish  # noqa: E402
-from soundseek import wire  # noqa: E402
-from soundseek.params import Scenario  # noqa: E402
-from soundseek.zconfig import free_tcp_endpoint, make_config  # noqa: E402
-from soundseek.zenoh_bus import ZenohBus  # noqa: E402
+from soundseek.runtime.replay import capture_run, publish  # noqa: E402
+from soundseek.core import wire  # noqa: E402
+from soundseek.core.params import Scenario  # noqa: E402
+from soundseek.runtime.zconfig import free_tcp_endpoint, make_config  # noqa: E402
+from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
 
 RUN = "bench"
 
@@ -71,9 +71,9 @@ def load_messages(s: Scenario) -> tuple:
 _PUBLISHER = textwrap.dedent("""
     import pickle, sys, time
     sys.path.insert(0, sys.argv[1])
-    from ground_station.replay import publish
-    from soundseek.zconfig import make_config
-    from soundseek.zenoh_bus import ZenohBus
+    from soundseek.runtime.replay import publish
+    from soundseek.runtime.zconfig import make_config
+    from soundseek.runtime.zenoh_bus import ZenohBus
     endpoint, path, token = sys.argv[2], sys.argv[3], sys.argv[4]
     with open(path, "rb") as fh:
         msgs, rate = pickle.load(fh)
@@ -111,7 +111,7 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
     scen = workdir / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = free_tcp_endpoint()
-    gs = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "ground-station",
+    gs = subprocess.Popen([sys.executable, "-m", "soundseek", "ground-station",
                            "--scenario-file", str(scen), "--run", RUN, "--mode", "peer",
                            "--listen", endpoint, "--out", str(out)], cwd=str(REPO),
                           stdout=subprocess.DEVNULL, stderr=open(workdir / "gs.log", "wb"))

@@ -23,7 +23,7 @@ In one run it
    ``router-batch`` (the N senses of a round in one put that every responder takes: what
    batching the world's senses per period would give; measured no faster than ``router``);
 3. (lockstep) runs the **soundseek lockstep** right after its floor, as the launcher does:
-   router, ground station, N agents and the world as ``python -m soundseek.cli`` processes,
+   router, ground station, N agents and the world as ``python -m soundseek`` processes,
    clients of the router on a free loopback port, multicast off; the world waits for everyone's
    liveliness token before tick 0. The world runs in a thin wrapper that timestamps every tick
    (``WorldNode._advance`` of this run, not of the CLI's in-memory warm-up); the period is taken
@@ -282,8 +282,8 @@ def spin_cpu(seconds: float) -> None:
 # ====================================================================== payloads
 def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") -> tuple:
     """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
-    from ground_station.replay import capture_run
-    from soundseek import wire
+    from soundseek.runtime.replay import capture_run
+    from soundseek.core import wire
     s = lockstep_scenario(n, period_ms, ticks, kind)
     msgs, _summary = capture_run(s, run="local")
     sense_key, cmd_key = wire.key_sense("local", 0), wire.key_cmd("local", 0)
@@ -298,7 +298,7 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
     An in-memory run of the lockstep scenario is captured, then replayed twice (the first pass
     compiles and warms up) into a fresh world node (every command it received) and a fresh
     agent 0 (every message it received), through the nodes' own receive path
-    (``soundseek.shell.dispatch``: decode, guard, step, encode), back to back; the second pass's
+    (``soundseek.core.guard.dispatch``: decode, guard, step, encode), back to back; the second pass's
     CPU time over its ticks. What a node's tick costs with hot caches and no other process.
     """
     from agent.node import AgentNode
@@ -319,7 +319,7 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
 
 # ====================================================================== floor: child processes
 def _zconf(mode: str, connect=None, listen=None, lowlatency: bool = False, no_listen=False):
-    from soundseek.zconfig import make_config
+    from soundseek.runtime.zconfig import make_config
     conf = make_config(mode, connect, listen, lowlatency=lowlatency)   # multicast off
     if connect:
         conf.insert_json5("connect/timeout_ms", "-1")   # retry until the other side is up
@@ -529,7 +529,7 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
     try:
         if topology.startswith("router"):
             ep = free_endpoint()
-            procs.start("router", ["-m", "soundseek.cli", "router", "--listen", ep])
+            procs.start("router", ["-m", "soundseek", "router", "--listen", ep])
             wait_port(ep)
             pub_net = ["--mode", "client", "--connect", ep]
             resp_net = ["--mode", "client", "--connect", ep]
@@ -570,7 +570,7 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
 
 # ====================================================================== lockstep: world wrapper
 def node_wrapper(a, rest: list) -> int:
-    """Run ``soundseek.cli`` ``rest`` in this process, timestamping world ticks / profiling.
+    """Run ``soundseek.app.cli`` ``rest`` in this process, timestamping world ticks / profiling.
 
     The profiler runs only while the node is in the lockstep: the world from ``start()`` to
     ``_end()``, an agent from its first message to its final, the ground station from its first
@@ -625,7 +625,7 @@ def node_wrapper(a, rest: list) -> int:
     events: list = []
     if a.trace:
         _install_trace(events)
-    from soundseek import cli
+    from soundseek.app import cli
     try:
         rc = cli.main(rest)
     finally:
@@ -651,8 +651,8 @@ class _TracingQueue(queue.SimpleQueue):
 
 def _install_trace(events: list) -> None:
     """Timestamp every arrival (callback), every recv() return and every publish of the bus."""
-    from soundseek import zenoh_bus
-    from soundseek.bus import PUT
+    from soundseek.runtime import zenoh_bus
+    from soundseek.core.bus import PUT
     _TracingQueue.events = events
     cls = zenoh_bus.ZenohBus
     init, recv, publish = cls.__init__, cls.recv, cls.publish
@@ -678,7 +678,7 @@ def _install_trace(events: list) -> None:
 def lockstep_scenario(n: int, period_ms: int, ticks: int, kind: str = "multi"):
     """The default scenario of ``kind`` ("multi": n explorers; "single": the formation of four)
     with the control period and a run of ``ticks`` periods."""
-    from soundseek.params import SINGLE, Scenario
+    from soundseek.core.params import SINGLE, Scenario
     if kind == "single":
         if n != 4:
             raise ValueError("the single-source scenario has 4 agents")
@@ -724,7 +724,7 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     stamps = d / "world_stamps.json"
     try:
         t_launch = time.monotonic()
-        procs.start("router", ["-m", "soundseek.cli", "router", "--listen", ep, *extra_cfg])
+        procs.start("router", ["-m", "soundseek", "router", "--listen", ep, *extra_cfg])
         wait_port(ep)
         if gs:
             gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
@@ -732,7 +732,7 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                 procs.start("ground_station", [me, "_node", "--profile", str(d / "gs.prof"),
                                                "--", *gs_argv], priority=gs_priority)
             else:
-                procs.start("ground_station", ["-m", "soundseek.cli", *gs_argv],
+                procs.start("ground_station", ["-m", "soundseek", *gs_argv],
                             priority=gs_priority)
         for i in range(n):
             if profile and i == 0:
@@ -742,7 +742,7 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
                 procs.start(f"agent{i}", [me, "_node", "--trace", str(d / f"trace_agent{i}.json"),
                                           "--", "agent", *common, *net(), "--id", str(i)])
             else:
-                procs.start(f"agent{i}", ["-m", "soundseek.cli", "agent", *common, *net(),
+                procs.start(f"agent{i}", ["-m", "soundseek", "agent", *common, *net(),
                                           "--id", str(i)])
         # join timeout: 32 agent processes take a while to start on 2 cores; a world that gives
         # up prints who it never saw (a peer-mode start-up once hung that way)

@@ -13,12 +13,12 @@ whole replica every second: N − 1 replicas a second reach each agent) for the 
 
 Parts (``--parts``):
 
-- **memory**: the in-memory node engine (``soundseek.engine.run_memory``: world, N agent nodes and
+- **memory**: the in-memory node engine (``soundseek.runtime.engine.run_memory``: world, N agent nodes and
   the ground station on the in-process bus, exactly the node code of the distributed run) for
   every N of ``--agents``, each run in a fresh child process (``--repeats`` times; the median is
   reported). Cost per agent-step = time / (N × control periods), wall and CPU (the child's
   ``time.process_time``, which moves less with the machine's load). The child also runs the batch
-  engine (``soundseek.batch.run_multi``) on the same scenario and checks that both end with the
+  engine (``soundseek.runtime.batch.run_multi``) on the same scenario and checks that both end with the
   same digest, and reports its peak RSS. Goal: the CPU cost per agent-step at N = 256 within 2×
   of N = 4. With ``--breakdown`` one more run per N times the roles (world, agents, ground
   station, bus routing, the engine's loop) with ``thread_time`` (CPU) around each call.
@@ -64,8 +64,8 @@ DEFAULT_PROC_AGENTS = "4,8,16,32"
 def scale_scenario(n: int, m: int = 5, duration: float = 40.0, period_ms: int = 10,
                    seed: int = 0):
     """The multi-source scenario with n explorers and m sources, the first 5 m from agent 0."""
-    from soundseek.params import Scenario
-    from world import setup
+    from soundseek.core.params import Scenario
+    from soundseek.core import setup
     base = Scenario().replace(seed=seed, multi__n_agents=n, multi__n_targets=m,
                               multi__targets=None)
     targets = [tuple(p) for p in setup.sources(base).tolist()]
@@ -80,10 +80,11 @@ def _memory_child(a) -> int:
     import gc
     import resource
 
-    from soundseek import batch, engine
+    from soundseek.runtime import batch
+    from soundseek.runtime import engine
     s = scale_scenario(a.n, a.targets, a.duration, a.period, a.seed)
     engine.warm_up(s)                      # load the compiled kernels (not timed) ...
-    from agent.exploration import Replica  # ... and those first called on a map message
+    from soundseek.model.exploration import Replica  # ... and those first called on a map message
     Replica(8).merge_rows([[0, 0, 0.0, 0.0, 3.1]], [[0, 0, 1, 0, 0.0, 0.0]])
     batch.run_multi(s.replace(multi__duration=3 * a.period / 1000.0))
     timers = _install_breakdown() if a.breakdown else None
@@ -122,7 +123,8 @@ def _install_breakdown() -> dict:
     (adds about a microsecond per call; CPU time, so that other processes on the machine do not
     inflate it)."""
     from ground_station.node import GroundStation
-    from soundseek import bus, engine
+    from soundseek.core import bus
+    from soundseek.runtime import engine
     from world.node import WorldNode
     timers = {"world (decode cmd, physics, encode sense)": 0.0,
               "agents (decode, explorer tick, encode)": 0.0,

@@ -12,7 +12,7 @@ In one run it
    give its cost per listening tick and per moving tick), and the four explorers for each
    number of targets;
 3. runs the project's full Table 1 (15 cells, time limit 2e4 s) and Table 2 (6 × 10 runs) with
-   ``soundseek.tables`` in a temporary directory, timing wall and CPU seconds (self + children,
+   ``soundseek.app.tables`` in a temporary directory, timing wall and CPU seconds (self + children,
    from ``resource.getrusage``), and reads the simulated steps from the rows (sim time / 1 ms);
 4. projects the naive loop's time for the same work: Table 1 per cell as listening steps × cost
    per listening tick + moving steps × cost per moving tick (the listening steps of each cell come
@@ -55,8 +55,8 @@ QUICK_RUNS = 3
 _WARM_CODE = r"""
 import time
 t0 = time.perf_counter()
-from soundseek import batch
-from soundseek.params import paper_multi, paper_single
+from soundseek.runtime import batch
+from soundseek.core.params import paper_multi, paper_single
 t1 = time.perf_counter()
 batch.run_single(paper_single(0.01, 100.0, time_limit=1.0))
 batch.run_multi(paper_multi(3).replace(multi__duration=1.0))
@@ -90,8 +90,8 @@ def warm_cache() -> float:
     """One tiny run of each scenario in this process (compiles or loads the cached kernels; the
     table workers are forked from this process and inherit them)."""
     t = time.perf_counter()
-    from soundseek import batch
-    from soundseek.params import paper_multi, paper_single
+    from soundseek.runtime import batch
+    from soundseek.core.params import paper_multi, paper_single
     batch.run_single(paper_single(0.01, 100.0, time_limit=1.0))
     batch.run_multi(paper_multi(3).replace(multi__duration=1.0))
     return time.perf_counter() - t
@@ -159,7 +159,7 @@ def naive_full_explorers(n: int = 5) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 def run_project(quick: bool, jobs) -> dict:
-    from soundseek import tables
+    from soundseek.app import tables
     cells = QUICK_CELLS if quick else None
     targets = QUICK_TARGETS if quick else None
     runs = QUICK_RUNS if quick else 10
@@ -181,8 +181,8 @@ def run_project(quick: bool, jobs) -> dict:
 
 def listening_steps(row) -> int:
     """Listening steps of a Table 1 cell, from its switch times (untimed re-run; deterministic)."""
-    from soundseek import batch
-    from soundseek.params import paper_single
+    from soundseek.runtime import batch
+    from soundseek.core.params import paper_single
     s2, k, seed = row[0], row[1], row[2]
     r = batch.run_single(paper_single(s2, k, seed=seed, time_limit=2e4))
     if abs(r["sim_time"] - row[-1]) > 1e-9:

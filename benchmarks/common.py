@@ -16,9 +16,9 @@ def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:
     """What the world and agent ``agent`` receive in an in-memory run of ``scenario``, in order:
     (the commands, the agent's deliveries), each [(key, payload), ...]."""
     from agent.node import AgentNode
-    from ground_station.replay import capture_run
-    from soundseek import wire
-    from soundseek.bus import key_matches
+    from soundseek.runtime.replay import capture_run
+    from soundseek.core import wire
+    from soundseek.core.bus import key_matches
     msgs, _summary = capture_run(scenario, run=run)
     subs = AgentNode(scenario, run, agent).subscriptions()
     cmds = [(k, p) for k, p in msgs if key_matches(f"{wire.prefix(run)}/agent/*/cmd", k)]
@@ -27,12 +27,12 @@ def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:
 
 
 def replay(node, inbox, run: str = "local", gap_s: float = 0.0) -> list:
-    """Feed ``inbox`` to ``node`` through its own receive path (``soundseek.shell.dispatch``:
+    """Feed ``inbox`` to ``node`` through its own receive path (``soundseek.core.guard.dispatch``:
     decode, guard, step, encode); the CPU seconds of each delivery (``gap_s`` of sleep after
     each). Raises if the node refused anything (the replay would not be the run)."""
     import time
-    from soundseek import shell
-    from soundseek.bus import PUT, Delivery
+    from soundseek.core import guard as shell
+    from soundseek.core.bus import PUT, Delivery
     rej = shell.Rejections("replay")
     costs = []
     for key, payload in inbox:

@@ -3,7 +3,7 @@
 In the lockstep each process works a fraction of a millisecond per tick and then waits; on this
 machine (a 2-core VM) a core that went idle in the wait runs the next tick's code several times
 slower. This probe shows it without Zenoh: it replays agent 0's messages of a short in-memory run
-through the agent's own receive path (``soundseek.shell.dispatch``: decode, guard, node step,
+through the agent's own receive path (``soundseek.core.guard.dispatch``: decode, guard, node step,
 encode) in one process pinned to one core, and reports the median CPU time per tick
 
 * back to back;
@@ -35,7 +35,7 @@ _SPIN = "import os; os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n
 
 def messages():
     """Agent 0's deliveries of an 8 s multi-source run (10 ms period), in arrival order."""
-    from soundseek.params import Scenario
+    from soundseek.core.params import Scenario
     s = Scenario(seed=2).replace(multi__duration=8.0)
     return s, inboxes(s)[1]
 

@@ -13,15 +13,15 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from agent.exploration import Replica
-from agent.formation import F_SWITCHES
-from soundseek import fastwire
-from soundseek import wire
-from soundseek.metrics import digest, located_targets
-from soundseek.params import SINGLE, Scenario
-from soundseek.shell import MAX_KEYS, OTHER_KEYS, Guard
+from soundseek.model.exploration import Replica
+from soundseek.model.formation import F_SWITCHES
+from soundseek import __version__ as VERSION
+from soundseek.core import fastwire
+from soundseek.core import wire
+from soundseek.model.metrics import digest, located_targets, state_lengths
+from soundseek.core.params import SINGLE, Scenario
+from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
 
-VERSION = "0.1.0"
 
 _decode_known = fastwire.decode_known
 
@@ -104,7 +104,7 @@ class GroundStation:
         self.started = time.monotonic()
         self._by_key: dict = {}        # full key -> (its KeyCounts, wire.kind_of_key); counts is
         #                                keyed by the relative key
-        self.guard = Guard(scenario, run, "gs")    # the stateful checks every delivery passes
+        self.guard = Guard(scenario, run, "gs", state_len=state_lengths())    # the stateful checks every delivery passes
         self._early: list = []         # finals that came before the world's end: (key, payload)
         if recorder is not None and hasattr(recorder, "attach"):
             recorder.attach(self)

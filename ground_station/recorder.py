@@ -50,12 +50,12 @@ from typing import Optional
 from ground_station import foxglove as fg
 from ground_station.runlog import RunLog
 from ground_station.scene import RunView, json_number, mode_name
-from soundseek import wire
-from soundseek.params import SINGLE
+from soundseek import __version__ as VERSION
+from soundseek.core import wire
+from soundseek.core.params import SINGLE
 
 log = logging.getLogger("soundseek")
 
-VERSION = "0.1.0"
 
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}

@@ -21,11 +21,11 @@ from typing import Optional
 
 import numpy as np
 
-from agent.exploration import Replica
+from soundseek.model.exploration import Replica
 from ground_station import foxglove as fg
-from soundseek.metrics import located_targets
-from soundseek.params import SINGLE, Scenario
-from world.setup import formation_edges
+from soundseek.model.metrics import located_targets
+from soundseek.core.params import SINGLE, Scenario
+from soundseek.core.setup import formation_edges
 
 FRAME = "world"
 

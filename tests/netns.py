@@ -999,8 +999,9 @@ if __name__ == "__main__":      # the NFQUEUE delayer of link_delay, run inside 
 # router restart too.
 OBSERVER = textwrap.dedent("""
     import sys
-    from soundseek import wire, zconfig
-    from soundseek.zenoh_bus import ZenohBus
+    from soundseek.core import wire
+    from soundseek.runtime import zconfig
+    from soundseek.runtime.zenoh_bus import ZenohBus
     endpoint, run = sys.argv[1], sys.argv[2]
     until = sorted(int(x) for x in sys.argv[3].split(","))
     with ZenohBus(zconfig.make_config("client", endpoint)) as bus:
@@ -1030,12 +1031,12 @@ OBSERVER = textwrap.dedent("""
 class Deployment:
     """One run's processes on a virtual LAN, the router on ``hosts[0]`` (port ``port``).
 
-    Each process is ``python -m soundseek.cli …`` started on the host it is given, writing to
+    Each process is ``python -m soundseek …`` started on the host it is given, writing to
     ``tmp/logs/<name>.log``; the ground station writes to ``tmp/gs``. ``client_config`` (json5
     text) is given to every world, agent and ground-station process as ``--config``.
     """
 
-    CLI = (sys.executable, "-m", "soundseek.cli")
+    CLI = (sys.executable, "-m", "soundseek")
 
     def __init__(self, hosts, tmp, scenario, run: str, *, client_config: str | None = None,
                  port: int = 7447, timeout: float = 60.0) -> None:

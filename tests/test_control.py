@@ -1,9 +1,9 @@
-"""Tests for agent.control and world.dynamics: the PD tracker, the bearing law, the bodies.
+"""Tests for soundseek.model.control and soundseek.model.dynamics: the PD tracker, the bearing law, the bodies.
 
 Covers pd_command and bearing_command on hand-computed states, that the bearing projector removes
 the component along the bearing, that the square formation keeps its bearings while the leaders
 move at c = 0.2 m/s (simulated with the engine's kernels: leader PD on a moving reference, followers
-with batch.follower_command, world.dynamics.euler_step), against a bound derived from the linear
+with batch.follower_command, soundseek.model.dynamics.euler_step), against a bound derived from the linear
 error dynamics, and forward Euler for constant u against the closed form.
 """
 from __future__ import annotations
@@ -15,11 +15,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.control import bearing_command, pd_command
-from soundseek.batch import follower_command
-from soundseek.params import SingleSource
-from world import setup
-from world.dynamics import brake, euler_step
+from soundseek.model.control import bearing_command, pd_command
+from soundseek.runtime.batch import follower_command
+from soundseek.core.params import SingleSource
+from soundseek.core import setup
+from soundseek.model.dynamics import brake, euler_step
 
 finite = st.floats(-100, 100)
 

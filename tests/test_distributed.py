@@ -9,15 +9,16 @@ import time
 import msgpack
 import pytest
 
-from soundseek import wire, zconfig
-from soundseek.bus import PUT
-from soundseek.launcher import Launch, scenario_args, wait_port
-from soundseek.params import Scenario, paper_single
-from soundseek.zenoh_bus import ZenohBus
+from soundseek.core import wire
+from soundseek.runtime import zconfig
+from soundseek.core.bus import PUT
+from soundseek.runtime.launcher import Launch, scenario_args, wait_port
+from soundseek.core.params import Scenario, paper_single
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 
 def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "soundseek.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -140,7 +141,7 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
     scen = out / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
-    run = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--scenario-file",
+    run = subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--scenario-file",
                             str(scen), "--bus", "zenoh", "--clock", "realtime", "--speed", "20",
                             "--run", "rt", "--listen", endpoint, "--out", str(out)],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -213,7 +214,7 @@ def _logged_topics(out) -> set:
 def _start_long_run(out):
     """``soundseek run --bus zenoh`` with 1000 s of sim time (minutes of wall time), returned once
     it is under way (its log grows), with its child pids."""
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--bus", "zenoh",
                              "--scenario", "multi", "--duration", "1000", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60

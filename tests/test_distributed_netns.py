@@ -5,10 +5,10 @@ router, the others run the world, the ground station and the agents as Zenoh cli
 with the command line ``deploy/README.md`` gives for a real machine (minus its optional
 ``--config deploy/zenoh/client.json5``)::
 
-    h0:  python -m soundseek.cli router --listen tcp/<h0>:7447
-    hW:  python -m soundseek.cli world ZENOH RUN
-    hG:  python -m soundseek.cli ground-station ZENOH RUN --out DIR
-    hA:  python -m soundseek.cli agent --id I ZENOH RUN
+    h0:  python -m soundseek router --listen tcp/<h0>:7447
+    hW:  python -m soundseek world ZENOH RUN
+    hG:  python -m soundseek ground-station ZENOH RUN --out DIR
+    hA:  python -m soundseek agent --id I ZENOH RUN
 
     with ZENOH = --mode client --connect tcp/<h0>:7447, RUN = --run netns --scenario-file F
 
@@ -34,8 +34,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 import netns  # noqa: E402  (helper module beside this file)
 
-from soundseek.engine import run_memory  # noqa: E402
-from soundseek.params import Scenario, paper_single  # noqa: E402
+from soundseek.runtime.engine import run_memory  # noqa: E402
+from soundseek.core.params import Scenario, paper_single  # noqa: E402
 
 _REASON = netns.netns_unavailable_reason()
 pytestmark = [

@@ -6,8 +6,9 @@ import sys
 
 import pytest
 
-from soundseek import batch, engine
-from soundseek.params import Scenario, paper_multi, paper_single
+from soundseek.runtime import batch
+from soundseek.runtime import engine
+from soundseek.core.params import Scenario, paper_multi, paper_single
 
 
 @pytest.mark.parametrize("period", [1, 10])
@@ -51,7 +52,7 @@ def test_run_is_a_function_of_scenario_and_seed():
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "soundseek.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=600)
 
 

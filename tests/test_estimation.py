@@ -1,4 +1,4 @@
-"""Tests for agent.estimation: the recursive Bayesian estimators of a listening phase.
+"""Tests for soundseek.model.estimation: the recursive Bayesian estimators of a listening phase.
 
 Covers the step-length Gaussian product (1/P_n = n/σ_d² after a reset, μ_s = the sample mean, i.e.
 SPEC.md's corrected eq. step_mean and not the paper's typo'd one), the DoA von Mises product
@@ -17,10 +17,10 @@ import scipy.special as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.estimation import (DoaEstimator, StepEstimator, concentration, doa_mean, doa_update,
+from soundseek.model.estimation import (DoaEstimator, StepEstimator, concentration, doa_mean, doa_update,
                               done_condition, listening_done, rbe_update, rbe_update_row, reset,
                               reset_row, step_update)
-from agent.measurement import NoiseStream, noisy, wrap_angle
+from soundseek.model.measurement import NoiseStream, noisy, wrap_angle
 
 EPS = np.finfo(float).eps
 

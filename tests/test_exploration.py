@@ -1,4 +1,4 @@
-"""Tests for agent.exploration: the explored-area map and an explorer's mode machine.
+"""Tests for soundseek.model.exploration: the explored-area map and an explorer's mode machine.
 
 Covers the replicated map (apply_area/apply_growth/Replica merges are commutative, associative and
 idempotent, checked with hypothesis over random event sets, orders and duplicates; radius
@@ -20,16 +20,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.exploration import (A_NGROW, E_DETS, E_DETX, E_DETY, E_ENDS, E_EVENT, E_EVENT_ROW,
+from soundseek.model.exploration import (A_NGROW, E_DETS, E_DETX, E_DETY, E_ENDS, E_EVENT, E_EVENT_ROW,
                                E_JUST, E_MODE, E_MU, E_MX, E_MY, E_PMX, E_PMY, E_SWITCHES, E_VBX,
                                E_VBY, E_VDX, E_VDY, EVENT_GROWTH, EVENT_NEW, EVENT_NONE, Replica,
                                apply_area, apply_growth, area_radius, containing_area,
                                explorer_params, explorer_tick, new_explorer_state)
-from agent.measurement import NoiseStream, agent_measurement
-from agent.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
-from soundseek.params import MULTI, MultiSource, Scenario
-from world.acoustics import agent_mics, mic_intensities, mic_offsets
-from world.dynamics import euler_step
+from soundseek.model.measurement import NoiseStream, agent_measurement
+from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
+from soundseek.core.params import MULTI, MultiSource, Scenario
+from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
+from soundseek.model.dynamics import euler_step
 
 W0 = 1e8
 BETA = 4.0 * math.sqrt(1e13)
@@ -185,7 +185,7 @@ def _new_state(p, a):
 
 
 class World:
-    """Explorers at ``starts`` among ``sources``, advanced like soundseek.batch._multi_loop.
+    """Explorers at ``starts`` among ``sources``, advanced like soundseek.runtime.batch._multi_loop.
 
     Noise: zeros unless ``stream`` is given (then the first agent's z/ε come from it); escape
     directions from ``escapes`` (indices 0..7). Default scenario: 10 ms control period (10 physics

@@ -7,9 +7,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from soundseek import engine
-from soundseek.faults import (DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults)
-from soundseek.params import Scenario
+from soundseek.runtime import engine
+from soundseek.core.faults import (DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults)
+from soundseek.core.params import Scenario
 
 # a source next to agent 0's start (30, 30): detections, and so map traffic, happen early
 NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
@@ -43,7 +43,7 @@ def test_bad_faults_files_are_clear_errors(doc, reason):
 def test_cli_rejects_a_bad_faults_file_before_starting(tmp_path):
     bad = tmp_path / "f.toml"
     bad.write_text("[[link]]\nloss = 2.0\n")
-    r = subprocess.run([sys.executable, "-m", "soundseek.cli", "run", "--duration", "5",
+    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--duration", "5",
                         "--out", str(tmp_path / "o"), "--faults", str(bad)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "bad faults file" in r.stderr and "loss" in r.stderr
@@ -167,7 +167,7 @@ def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
 @pytest.mark.parametrize("name", ["loss30", "bursty-partition-kill"])
 def test_shipped_fault_files_load(name):
     from pathlib import Path
-    from soundseek.faults import load_faults
+    from soundseek.core.faults import load_faults
     root = Path(__file__).resolve().parent.parent
     plan = load_faults(root / "deploy" / "faults" / f"{name}.toml", 4, 1000.0)
     assert plan.links
@@ -181,7 +181,7 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     digests = []
     for bus in ("memory", "zenoh"):
         out = tmp_path / bus
-        r = subprocess.run([sys.executable, "-m", "soundseek.cli", "run", "--scenario", "multi",
+        r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--scenario", "multi",
                             "--duration", "70", "--targets", "2", "--seed", "2", "--bus", bus,
                             "--faults", str(faults), "--out", str(out)],
                            capture_output=True, text=True, timeout=600)

@@ -4,7 +4,7 @@ accepted is valid.
 The decoders and validators: the wire contract (``wire.decode``, ``wire.decode_on_key``,
 ``wire.decode_reply``), the ground station's fast checks (``fastwire.decode_on_key`` and the
 compiled scanners of ``msgscan``, which must agree with the contract), the stateful
-:class:`soundseek.shell.Guard` of every receiver, the faults-file parser and the scenario
+:class:`soundseek.core.guard.Guard` of every receiver, the faults-file parser and the scenario
 loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
 both scenarios (wrong types, NaN and infinities, huge arrays, missing and extra fields, other
 kinds and senders, repeated fields, truncations, byte flips). Every test is derandomized and
@@ -19,12 +19,18 @@ import string
 import msgpack
 import numpy as np
 import pytest
+
+from soundseek.model.metrics import state_lengths
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from soundseek import fastwire, msgscan
-from soundseek import faults, params, shell, wire
-from soundseek.bus import PUT, Delivery, key_matches
-from soundseek.params import Scenario, paper_single
+from soundseek.core import fastwire
+from soundseek.core import msgscan
+from soundseek.core import faults
+from soundseek.core import params
+from soundseek.core import guard as shell
+from soundseek.core import wire
+from soundseek.core.bus import PUT, Delivery, key_matches
+from soundseek.core.params import Scenario, paper_single
 from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
 RUN = "local"
@@ -57,7 +63,7 @@ class _Capture:
 @functools.lru_cache(maxsize=None)
 def capture(kind: str):
     """The messages of a short clean in-memory run, in the order the ground station got them."""
-    from soundseek.engine import run_memory
+    from soundseek.runtime.engine import run_memory
     s = MULTI if kind == "multi" else SINGLE
     rec = _Capture()
     run_memory(s, run=RUN, recorder=rec)
@@ -314,7 +320,7 @@ def _receivers(s):
     clock = [0]
     out = [("world", shell.Guard(s, RUN, "world", clock=lambda: clock[0]),
             [wire.prefix(RUN) + "/agent/*/cmd"]),
-           ("gs", shell.Guard(s, RUN, "gs"), [wire.prefix(RUN) + "/**"])]
+           ("gs", shell.Guard(s, RUN, "gs", state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
     for a in range(s.n_agents):
         subs = [wire.key_sense(RUN, a), wire.key_world_end(RUN)]
         if s.kind == params.SINGLE and a in s.single.leaders:
@@ -528,7 +534,7 @@ def test_an_end_the_senses_jumped_past_is_refused():
 def test_clean_runs_reject_nothing(monkeypatch):
     """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
     the ground station refuses anything."""
-    from soundseek.engine import run_memory
+    from soundseek.runtime.engine import run_memory
     seen = []
     orig = shell.Rejections.add
     monkeypatch.setattr(shell.Rejections, "add",
@@ -625,7 +631,7 @@ def test_scenario_from_dict_raises_only_value_or_type_errors(doc):
         s = Scenario.from_dict(doc)
     except ValueError:
         return
-    from world import setup
+    from soundseek.core import setup
     assert setup.initial_positions(s).shape == (s.n_agents, 2)
     assert np.all(np.isfinite(setup.sources(s)))
     assert s.physics.steps_per_period >= 1 and s.fingerprint()
@@ -644,7 +650,7 @@ def test_scenario_documents_of_the_wrong_type(doc):
                  _SCENARIO.map(lambda d: ("toml", d)), _SCENARIO.map(lambda d: ("json", d))))
 def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
     """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
-    from soundseek import cli
+    from soundseek.app import cli
     fmt, content = item
     suffix = ".json" if fmt == "json" else ".toml"
     path = tmp_path_factory.mktemp("scen") / f"s{suffix}"
@@ -665,7 +671,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
 
 @pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
 def test_scenario_json_file_that_is_not_an_object(tmp_path, text):
-    from soundseek import cli
+    from soundseek.app import cli
     path = tmp_path / "s.json"
     path.write_text(text)
     args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])

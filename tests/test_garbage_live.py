@@ -23,17 +23,18 @@ import time
 import msgpack
 import pytest
 
-from soundseek import wire, zconfig
-from soundseek.bus import PUT
-from soundseek.launcher import wait_port
-from soundseek.zenoh_bus import ZenohBus
+from soundseek.core import wire
+from soundseek.runtime import zconfig
+from soundseek.core.bus import PUT
+from soundseek.runtime.launcher import wait_port
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 RUN = "local"
 P = wire.prefix(RUN)
 
 
 def _run(kind, duration, out, *extra):
-    return subprocess.Popen([sys.executable, "-m", "soundseek.cli", "run", "--scenario", kind,
+    return subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--scenario", kind,
                              "--duration", str(duration), "--seed", "4", "--out", str(out),
                              *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import scipy.special as sp
 
-from soundseek import batch
-from soundseek.metrics import located_targets
-from soundseek.params import paper_multi, paper_single
+from soundseek.runtime import batch
+from soundseek.model.metrics import located_targets
+from soundseek.core.params import paper_multi, paper_single
 
 PAPER_TS = 251.662          # paper Table 1, σ_d² = 0.01, k_θ = 100
 

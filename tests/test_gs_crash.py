@@ -1,6 +1,6 @@
 """The ground-station process killed mid-run: its log survives up to about a second before.
 
-A real ``python -m soundseek.cli ground-station`` process (Zenoh peer on
+A real ``python -m soundseek ground-station`` process (Zenoh peer on
 ``tcp/127.0.0.1:<free port>``, multicast off) is fed a real run's messages by this test at a steady
 rate, then
 
@@ -27,12 +27,12 @@ import pytest
 from mcap.reader import make_reader
 
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
-from ground_station.replay import capture_run
-from soundseek import wire
-from soundseek.bus import ALIVE
-from soundseek.params import Scenario
-from soundseek.zconfig import free_tcp_endpoint, make_config
-from soundseek.zenoh_bus import ZenohBus
+from soundseek.runtime.replay import capture_run
+from soundseek.core import wire
+from soundseek.core.bus import ALIVE
+from soundseek.core.params import Scenario
+from soundseek.runtime.zconfig import free_tcp_endpoint, make_config
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = "crash"
@@ -55,7 +55,7 @@ class GroundStationProcess:
         self.endpoint = free_tcp_endpoint()
         self.logfile = open(tmp / "gs.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "soundseek.cli", "ground-station", "--scenario-file", str(scen),
+            [sys.executable, "-m", "soundseek", "ground-station", "--scenario-file", str(scen),
              "--run", RUN, "--mode", "peer", "--listen", self.endpoint, "--out", str(self.out)],
             cwd=str(REPO), stdout=self.logfile, stderr=subprocess.STDOUT)
         self.bus = ZenohBus(make_config("peer", connect=[self.endpoint]))

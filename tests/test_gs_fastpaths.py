@@ -16,10 +16,10 @@ import pytest
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.recorder import _agent_plot
-from ground_station.replay import capture_run
+from soundseek.runtime.replay import capture_run
 from ground_station.scene import RunView
-from soundseek import wire
-from soundseek.params import paper_multi
+from soundseek.core import wire
+from soundseek.core.params import paper_multi
 
 RUN = "fp"
 

@@ -8,7 +8,7 @@ import struct
 import msgpack
 import pytest
 
-from soundseek import msgscan
+from soundseek.core import msgscan
 
 
 def _bits(x: float) -> int:
@@ -68,9 +68,10 @@ def test_a_real_sense_is_decoded_by_the_compiled_path(monkeypatch):
     """The agents' full decode of a plain sense never falls back to the Python decoders (the
     fast one, which unpacks, or the contract's): they would still be right, only slower, so the
     equality tests could not tell."""
-    from ground_station.replay import capture_run
-    from soundseek import fastwire, wire
-    from soundseek.params import SINGLE, Scenario
+    from soundseek.runtime.replay import capture_run
+    from soundseek.core import fastwire
+    from soundseek.core import wire
+    from soundseek.core.params import SINGLE, Scenario
     run = "local"
     senses = []
     for s in (Scenario().replace(multi__duration=0.5),

@@ -1,4 +1,4 @@
-"""Tests for agent.measurement and world.acoustics: noise samplers, angles, and what the agents compute.
+"""Tests for soundseek.model.measurement and soundseek.model.acoustics: noise samplers, angles, and what the agents compute.
 
 Covers NoiseStream's moments for both DoA samplers (mean resultant length against theory, seeded,
 bounds from the CLT), that von Mises and wrapped normal differ at k = 1 and agree at k = 100, that a
@@ -18,9 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from agent.measurement import (EscapeStream, NoiseStream, agent_measurement,
+from soundseek.model.measurement import (EscapeStream, NoiseStream, agent_measurement,
                                formation_measurement, mean_intensity, noisy, wrap_angle)
-from world.acoustics import N_MICS, agent_mics, intensity_at, mic_intensities, mic_offsets
+from soundseek.model.acoustics import N_MICS, agent_mics, intensity_at, mic_intensities, mic_offsets
 
 W0 = 1e8
 NEAR = W0 / (4.0 * math.pi)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import world.node as world_node
-from ground_station.replay import capture_run
-from soundseek import msgwrite, wire
-from soundseek.params import SINGLE, Scenario
+from soundseek.runtime.replay import capture_run
+from soundseek.core import msgwrite
+from soundseek.core import wire
+from soundseek.core.params import SINGLE, Scenario
 
 
 def test_the_writer_is_on_and_agrees_on_the_probes():

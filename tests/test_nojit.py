@@ -5,12 +5,15 @@ import os
 import subprocess
 import sys
 
-from soundseek import engine
-from soundseek.params import paper_multi, paper_single
+from soundseek.runtime import engine
+from soundseek.core.params import paper_multi, paper_single
 
 PROBE = r"""
 import json, sys
-from soundseek import engine, fastwire, jit, msgwrite
+from soundseek.runtime import engine
+from soundseek.core import fastwire
+from soundseek.core import jit
+from soundseek.core import msgwrite
 sys.path.insert(0, {tests!r})
 import test_nojit as t
 print(json.dumps(dict(jit=jit.JIT_ENABLED, scan_ok=fastwire._scan_ok,

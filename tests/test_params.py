@@ -1,4 +1,4 @@
-"""Tests for soundseek.params: defaults are the paper's values, serialisation, validation.
+"""Tests for soundseek.core.params: defaults are the paper's values, serialisation, validation.
 
 Paper values (shared/paper/switching-mode-ssl.tex, Sec. "Simulations and Results"): T_s = 1 ms,
 W_0 = 1e8 W, K_p = K_d = k_p = k_d = 10, c = 0.2 m/s, P_thresh = K_thresh = 1e-4, α = 1e6,
@@ -13,7 +13,7 @@ import math
 
 import pytest
 
-from soundseek.params import (MULTI, SINGLE, Control, Estimation, MultiSource, Physics, Scenario,
+from soundseek.core.params import (MULTI, SINGLE, Control, Estimation, MultiSource, Physics, Scenario,
                               SingleSource, paper_multi, paper_single)
 
 
@@ -166,7 +166,7 @@ def test_unusable_values_rejected(section, changes):
 
 def test_cli_refuses_options_that_do_not_fit_the_scenario(capsys):
     import pytest
-    from soundseek import cli
+    from soundseek.app import cli
     for argv in (["run", "--scenario", "single", "--agents", "6", "--out", "unused"],
                  ["run", "--scenario", "single", "--targets", "3", "--out", "unused"]):
         with pytest.raises(SystemExit) as exc:

@@ -8,13 +8,14 @@ import sys
 
 import pytest
 
-from soundseek.cli import PRIORITIES, make_parser
-from soundseek.launcher import agent_priority
-from soundseek.runtime import set_priority
+from soundseek.app.cli import make_parser
+from soundseek.runtime.priority import PRIORITIES
+from soundseek.runtime.launcher import agent_priority
+from soundseek.runtime.processes import set_priority
 
 _PROBE = """
 import os, sys
-from soundseek.runtime import set_priority
+from soundseek.runtime.processes import set_priority
 set_priority(sys.argv[1])
 print(os.nice(0), os.sched_getscheduler(0))
 """
@@ -45,7 +46,7 @@ def test_idle_is_sched_idle():
 def test_threads_started_later_inherit_it():
     probe = """
 import os, sys, threading
-from soundseek.runtime import set_priority
+from soundseek.runtime.processes import set_priority
 set_priority("low")
 seen = []
 t = threading.Thread(target=lambda: seen.append(os.nice(0)))

@@ -46,8 +46,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 import netns  # noqa: E402  (helper module beside this file)
 
-from soundseek.engine import run_memory  # noqa: E402
-from soundseek.params import Scenario  # noqa: E402
+from soundseek.runtime.engine import run_memory  # noqa: E402
+from soundseek.core.params import Scenario  # noqa: E402
 
 _REASON = netns.netns_unavailable_reason()
 
@@ -331,8 +331,9 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     no namespaces): every agent leaves, agent 2 comes back first and is admitted at once,
     agent 0 comes back and waits for the next period, agent 2 leaves again before answering:
     the world must not wait forever for a period nobody can finish."""
-    from soundseek import runtime, wire
-    from soundseek.bus import ALIVE, GONE, Delivery
+    from soundseek.runtime import processes as runtime
+    from soundseek.core import wire
+    from soundseek.core.bus import ALIVE, GONE, Delivery
     from world.node import WorldNode
 
     class Recorder:

@@ -6,7 +6,7 @@ raw channels and their counts against what the ground station received, derived 
 their schemas, every ``foxglove.*`` message against its JSON Schema, the scene's content against
 the world's messages, /log lines, plot rows, the summary, metadata and attachment. Then the
 pieces: rate-limited logging of rejected and lost messages, the partial summary of an
-interrupted log, sequence counting, the fast message checks against ``soundseek.wire`` and the
+interrupted log, sequence counting, the fast message checks against ``soundseek.core.wire`` and the
 fast MCAP writes against ``mcap``'s writer.
 """
 from __future__ import annotations
@@ -23,16 +23,17 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from soundseek import fastwire
+from soundseek.core import fastwire
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
-from ground_station.replay import capture_run
+from soundseek.runtime.replay import capture_run
 from ground_station.runlog import RunLog
 from ground_station.scene import MODE_COLOR, mode_name
-from soundseek import engine, wire
-from soundseek.params import paper_multi, paper_single
+from soundseek.runtime import engine
+from soundseek.core import wire
+from soundseek.core.params import paper_multi, paper_single
 
 V = jsonschema.Draft202012Validator
 RUN = "local"
@@ -480,7 +481,7 @@ def _same(a, b):
 def _verdict(fn, key, payload, **kw):
     try:
         return True, fn(RUN, key, payload, **kw)
-    except Exception as exc:  # WireError; (soundseek.wire can raise TypeError for odd kinds)
+    except Exception as exc:  # WireError; (soundseek.core.wire can raise TypeError for odd kinds)
         return False, f"{type(exc).__name__}: {exc}"
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import csv
 
-from soundseek import robustness
-from soundseek.faults import parse_faults
+from soundseek.app import robustness
+from soundseek.core.faults import parse_faults
 
 
 def _fake_job(args):

@@ -9,12 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from agent.exploration import Replica, apply_area, apply_growth
+from soundseek.model.exploration import Replica, apply_area, apply_growth
 from agent.node import AgentNode
-from soundseek import batch, engine, wire
-from soundseek.bus import ALIVE, PUT, MemoryHub
-from soundseek.params import Scenario
-from world import setup
+from soundseek.runtime import batch
+from soundseek.runtime import engine
+from soundseek.core import wire
+from soundseek.core.bus import ALIVE, PUT, MemoryHub
+from soundseek.core.params import Scenario
+from soundseek.core import setup
 from world.node import WorldNode
 
 
@@ -95,7 +97,7 @@ def test_eight_agent_processes_share_a_map_with_the_memory_digest(tmp_path):
     s = _scenario(8, 40.0)
     path = tmp_path / "s8.json"
     path.write_text(json.dumps(s.to_dict()))
-    r = subprocess.run([sys.executable, "-m", "soundseek.cli", "run", "--bus", "zenoh",
+    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--bus", "zenoh",
                         "--scenario-file", str(path), "--out", str(tmp_path / "z")],
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr

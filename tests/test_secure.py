@@ -21,10 +21,12 @@ pytest.importorskip("cryptography", reason="the secure extra is not installed: "
 
 import zenoh  # noqa: E402
 
-from soundseek import secure, wire, zconfig  # noqa: E402
-from soundseek.bus import ALIVE, PUT, key_matches  # noqa: E402
-from soundseek.launcher import Launch, wait_port  # noqa: E402
-from soundseek.zenoh_bus import ZenohBus  # noqa: E402
+from soundseek.runtime import secure
+from soundseek.core import wire
+from soundseek.runtime import zconfig  # noqa: E402
+from soundseek.core.bus import ALIVE, PUT, key_matches  # noqa: E402
+from soundseek.runtime.launcher import Launch, wait_port  # noqa: E402
+from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
 
 RUN = "sec"
 P = wire.prefix(RUN)
@@ -32,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "soundseek.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -305,7 +307,7 @@ def test_secure_run_has_the_memory_digest(tmp_path):
     # a run name and a team size other than the defaults: the ACL is generated from both
     args = ["--scenario", "multi", "--agents", "2", "--duration", "6", "--seed", "4",
             "--run", "field-7"]
-    cmd = [sys.executable, "-m", "soundseek.cli", "run", *args]
+    cmd = [sys.executable, "-m", "soundseek", "run", *args]
     t0 = time.monotonic()
     memory = subprocess.Popen([*cmd, "--bus", "memory", "--out", str(tmp_path / "m")],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -327,7 +329,7 @@ def test_secure_run_has_the_memory_digest(tmp_path):
 
 
 def test_secure_run_with_too_few_certificates_says_what_to_do(tmp_path, certs, capsys):
-    from soundseek.cli import main
+    from soundseek.app.cli import main
     rc = main(["run", "--scenario", "multi", "--agents", "6", "--bus", "zenoh", "--certs",
                str(certs), "--out", str(tmp_path / "z")])
     err = capsys.readouterr().err
@@ -346,7 +348,7 @@ def test_router_certificate_names_the_address_clients_use(tmp_path):
     except OSError:
         pytest.skip("127.0.0.2 is not a loopback address here")
     import threading
-    from soundseek.router import run_router
+    from soundseek.runtime.router import run_router
     d = tmp_path / "certs"
     secure.make_certs(d, 1)
 

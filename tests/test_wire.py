@@ -4,9 +4,11 @@ import math
 import msgpack
 import numpy as np
 import pytest
+
+from soundseek.model.metrics import state_lengths
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from soundseek import wire
+from soundseek.core import wire
 from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
 RUN = "r1"
@@ -212,9 +214,9 @@ def test_query_replies():
     assert wire.decode_reply(RUN, wire.key_formation_state(RUN, 0), fst, "fstate")["tick"] == -1
 
 
-# ---------------------------------------------------------------- the guard (soundseek.shell)
-from soundseek import shell  # noqa: E402
-from soundseek.params import Scenario, paper_single  # noqa: E402
+# ---------------------------------------------------------------- the guard (soundseek.core.guard)
+from soundseek.core import guard as shell  # noqa: E402
+from soundseek.core.params import Scenario, paper_single  # noqa: E402
 
 S4 = Scenario(seed=1).replace(multi__duration=100.0)    # 4 explorers, 10 ms periods
 DT = 0.01
@@ -295,7 +297,7 @@ def test_guard_world_takes_commands_for_sensed_periods_only():
 
 
 def test_guard_a_forged_message_does_not_lock_the_sender_out():
-    g = shell.Guard(S4, RUN, "gs")
+    g = shell.Guard(S4, RUN, "gs", state_len=state_lengths())
     for tick in range(0, 20):
         for a in range(4):
             assert _admit(g, wire.key_sense(RUN, a), _sense(tick + 1, tick, p=(30.0 + a, 30.0)))
@@ -346,7 +348,7 @@ def test_guard_holds_a_peer_change_from_ahead_until_the_clock_jumps():
 
 def test_guard_ground_station_rules():
     s = paper_single(0.01, 100.0, seed=0, time_limit=50.0).replace(physics__control_period_ms=10)
-    g = shell.Guard(s, RUN, "gs")
+    g = shell.Guard(s, RUN, "gs", state_len=state_lengths())
     st = wire.key_status(RUN, 1)
 
     def status(seq, tick, role="follower"):

@@ -20,11 +20,11 @@ import time
 import pytest
 import zenoh
 
-from soundseek.bus import ALIVE, GONE, PUT, Delivery
-from soundseek.router import run_router
-from soundseek.zconfig import (add_zenoh_args, config_endpoints, config_from_args, config_mode,
+from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
+from soundseek.runtime.router import run_router
+from soundseek.runtime.zconfig import (add_zenoh_args, config_endpoints, config_from_args, config_mode,
                                free_tcp_endpoint, make_config, validate_endpoint)
-from soundseek.zenoh_bus import ZenohBus
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy" / "zenoh"
@@ -394,8 +394,8 @@ def test_free_tcp_endpoint():
 
 CHILD = textwrap.dedent("""
     import os, sys
-    from soundseek.zconfig import make_config
-    from soundseek.zenoh_bus import ZenohBus
+    from soundseek.runtime.zconfig import make_config
+    from soundseek.runtime.zenoh_bus import ZenohBus
     bus = ZenohBus(make_config("peer", connect=[sys.argv[1]]))
     bus.subscribe("ctl/go")
     bus.declare_token(f"child/{os.getpid()}")     # after the subscription: parent sees both
@@ -441,8 +441,8 @@ def test_cross_process_alive_data_gone_on_sigkill():
 def test_process_exits_without_close():
     """An unclosed bus with callback subscriptions must not keep the interpreter alive."""
     code = textwrap.dedent("""
-        from soundseek.zconfig import make_config, free_tcp_endpoint
-        from soundseek.zenoh_bus import ZenohBus
+        from soundseek.runtime.zconfig import make_config, free_tcp_endpoint
+        from soundseek.runtime.zenoh_bus import ZenohBus
         bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
         bus.subscribe("a/**")
         bus.watch_alive("a/**")
@@ -489,9 +489,9 @@ def test_router_routes_between_clients():
 
 
 def test_router_module_cli():
-    """``python -m soundseek.router --listen ...`` prints where it listens and stops on SIGTERM."""
+    """``python -m soundseek.runtime.router --listen ...`` prints where it listens and stops on SIGTERM."""
     endpoint = free_tcp_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek.router", "--listen", endpoint],
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek.runtime.router", "--listen", endpoint],
                             cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from soundseek import msgwrite, wire
-from soundseek.metrics import (centroid_distance_k, convergence_result, convergence_update,
+from soundseek.core import msgwrite
+from soundseek.core import wire
+from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
-from soundseek.jit import kernel
-from soundseek.params import SINGLE, Scenario
-from world import setup
-from world.acoustics import mic_intensities, mic_offsets
-from world.dynamics import euler_step
+from soundseek.core.jit import kernel
+from soundseek.core.params import SINGLE, Scenario, end_tick, log_every
+from soundseek.core import setup
+from soundseek.model.acoustics import mic_intensities, mic_offsets
+from soundseek.model.dynamics import euler_step
 
 
 @kernel
@@ -27,15 +28,6 @@ def advance_period(pos, vel, u, ts, offsets, sources, w0, mics, track):
         euler_step(pos, vel, u, ts)
         mic_intensities(pos, offsets, sources, w0, mics[j])
         track[j, :, :] = pos
-
-
-def end_tick(s: Scenario) -> int:
-    return int(round(s.end_time / (s.physics.steps_per_period * s.physics.ts)))
-
-
-def log_every(s: Scenario) -> int:
-    """Ticks between world-state snapshots (100 ms of sim time)."""
-    return max(1, int(round(0.1 / (s.physics.steps_per_period * s.physics.ts))))
 
 
 class WorldNode:

@@ -40,7 +40,7 @@ def cases():
 
 
 def scenario(kind: str, changes: dict):
-    from soundseek.params import Scenario, paper_single
+    from soundseek.core.params import Scenario, paper_single
     if kind == "single":
         base = paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(
             single__target=(1.5, 2.0))
@@ -50,8 +50,9 @@ def scenario(kind: str, changes: dict):
 
 
 def run_case(name: str) -> dict:
-    from soundseek import batch, engine
-    from soundseek.faults import load_faults
+    from soundseek.runtime import batch
+    from soundseek.runtime import engine
+    from soundseek.core.faults import load_faults
     eng, kind, changes, faults_file = cases()[name]
     s = scenario(kind, changes)
     if eng == "batch":

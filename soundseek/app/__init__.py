@@ -1,0 +1,1 @@
+"""The application: the command line, the paper's tables, robustness sweeps, plots."""

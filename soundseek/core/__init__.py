@@ -1,0 +1,1 @@
+"""Foundation: parameters, the wire contract, the bus interface, the receiver guard, faults."""

@@ -1,0 +1,263 @@
+"""Scenario parameters: frozen dataclasses whose defaults are the paper's values and SPEC.md's choices.
+
+A run is a pure function of a :class:`Scenario` and its seed. Scenarios serialise to plain dicts
+(JSON/TOML) so that every process of a distributed run gets exactly the same numbers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+SINGLE = "single"
+MULTI = "multi"
+SAMPLERS = ("wrapped-normal", "von-mises")
+
+
+@dataclass(frozen=True)
+class Physics:
+    """The simulated world: discretisation, sources, microphones."""
+    ts: float = 1e-3                 #: physics step T_s [s] (forward Euler)
+    w0: float = 1e8                  #: source emission power W_0 [W]
+    mic_radius: float = 0.0463       #: radius r of the 6-mic circular array [m] (paper silent)
+    control_period_ms: int = 10      #: control period; a multiple of T_s (1 = paper's exact loop)
+
+    @property
+    def steps_per_period(self) -> int:
+        return int(round(self.control_period_ms * 1e-3 / self.ts))
+
+
+@dataclass(frozen=True)
+class Estimation:
+    """Measurement noise (paper eq. 4) and the listening→movement thresholds."""
+    sigma_d2: float = 0.01           #: step-length measurement variance σ_d² [m²]
+    k_theta: float = 100.0           #: DoA concentration k_θ
+    doa_noise: str = "wrapped-normal"  #: DoA sampler: 'wrapped-normal' (paper preset) or 'von-mises'
+    p_thresh: float = 1e-4           #: P_thresh: step variance to reach before moving
+    k_thresh: float = 1e-4           #: K_thresh: bound on 1/K before moving
+
+
+@dataclass(frozen=True)
+class Control:
+    """Reference speed and PD / bearing-formation gains."""
+    c: float = 0.2                   #: reference speed c [m/s]
+    kp: float = 10.0                 #: K_p (leaders, explorers)
+    kd: float = 10.0                 #: K_d
+    kp_f: float = 10.0               #: k_p (bearing followers)
+    kd_f: float = 10.0               #: k_d
+    brake_gain: float = 10.0         #: the world's failsafe: u = -brake_gain * v for a silent agent
+
+
+@dataclass(frozen=True)
+class SingleSource:
+    """Scenario 1: a bearing-rigid square of four agents seeks one source."""
+    target: tuple = (30.0, 40.0)     #: p_T [m]
+    starts: tuple = ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))  #: p_1..p_4 at t = 0
+    alpha: float = 1e6               #: step scaling α
+    leaders: tuple = (0, 2)          #: agents 1 and 3 (0-based ids)
+    ball: float = 0.05               #: convergence radius [m]
+    dwell: float = 60.0              #: the run ends after this long inside the ball [s]
+    time_limit: float = 2e4          #: ... or at this sim time ("not converged") [s]
+
+
+@dataclass(frozen=True)
+class MultiSource:
+    """Scenario 2: independent explorers share explored areas while seeking many sources."""
+    n_agents: int = 4
+    n_targets: int = 5
+    start_half_side: float = 30.0    #: agents start on the 60 m square's perimeter (corners for 4)
+    target_half_side: float = 25.0   #: targets uniform in the 50 m square
+    beta: float = 4.0 * math.sqrt(1e13)  #: step scaling β
+    kv: float = 0.9                  #: virtual-velocity decay k_v
+    kr: float = 1.2                  #: explored-area growth k_r
+    kr_prime: float = 1.1            #: escape scaling k_r'
+    r0: float = 3.1                  #: new explored area radius r_0 [m]
+    mu_s_thresh: float = 0.1         #: detection when μ_s ≤ this [m] (paper silent)
+    gamma: float = 1.0               #: γ [s] in ‖p − p_meas‖ ≥ γ‖v̄‖
+    r_tt: float = 1.5                #: a target is located if within r_tt of a detection [m]
+    duration: float = 1000.0         #: run length [s]
+    targets: Optional[tuple] = None  #: explicit target positions; None = drawn from the seed
+    max_areas: int = 4096            #: capacity of the explored-area replica
+
+
+@dataclass(frozen=True)
+class Scenario:
+    kind: str = MULTI
+    seed: int = 0
+    physics: Physics = field(default_factory=Physics)
+    estimation: Estimation = field(default_factory=Estimation)
+    control: Control = field(default_factory=Control)
+    single: SingleSource = field(default_factory=SingleSource)
+    multi: MultiSource = field(default_factory=MultiSource)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def n_agents(self) -> int:
+        return 4 if self.kind == SINGLE else self.multi.n_agents
+
+    @property
+    def end_time(self) -> float:
+        return self.single.time_limit if self.kind == SINGLE else self.multi.duration
+
+    def replace(self, **sections) -> "Scenario":
+        """A copy with whole sections or top-level fields replaced; ``section__field=v`` too."""
+        top, nested = {}, {}
+        for key, value in sections.items():
+            if "__" in key:
+                sec, name = key.split("__", 1)
+                nested.setdefault(sec, {})[name] = value
+            else:
+                top[key] = value
+        for sec, changes in nested.items():
+            top[sec] = dataclasses.replace(top.get(sec, getattr(self, sec)), **changes)
+        return dataclasses.replace(self, **top)
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def fingerprint(self) -> str:
+        """16 hex digits that differ when two processes were given different scenarios."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Scenario":
+        """A scenario from a parsed document; any problem with it is a ValueError."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a scenario must be a table, not {type(data).__name__}")
+        try:
+            return cls._from_dict(data)
+        except TypeError as exc:    # a wrongly typed value deep inside a section
+            raise ValueError(f"bad scenario value: {exc}") from None
+
+    @classmethod
+    def _from_dict(cls, data: dict) -> "Scenario":
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(data) - set(known)
+        if unknown:
+            raise ValueError(f"unknown scenario keys: {sorted(unknown)}")
+        kwargs = {}
+        for name, value in data.items():
+            sub = _SECTIONS.get(name)
+            if sub is None:
+                kwargs[name] = value
+                continue
+            if not isinstance(value, dict):
+                raise ValueError(f"scenario section [{name}] must be a table")
+            sub_fields = {f.name for f in dataclasses.fields(sub)}
+            bad = set(value) - sub_fields
+            if bad:
+                raise ValueError(f"unknown keys in [{name}]: {sorted(bad)}")
+            kwargs[name] = sub(**{k: _tuplify(v) for k, v in value.items()})
+        return cls(**kwargs)
+
+
+def end_tick(s: Scenario) -> int:
+    """The tick at which the run ends (its duration or time limit over the control period)."""
+    return int(round(s.end_time / (s.physics.steps_per_period * s.physics.ts)))
+
+
+def log_every(s: Scenario) -> int:
+    """Ticks between world-state snapshots (100 ms of sim time)."""
+    return max(1, int(round(0.1 / (s.physics.steps_per_period * s.physics.ts))))
+
+
+def toml_loads(text: str) -> dict:
+    """Parse TOML (``tomllib``; ``tomli`` on Python 3.10): scenario and faults files."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    return tomllib.loads(text)
+
+
+_SECTIONS = {"physics": Physics, "estimation": Estimation, "control": Control,
+             "single": SingleSource, "multi": MultiSource}
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _tuplify(value):
+    if isinstance(value, list):
+        return tuple(_tuplify(v) for v in value)
+    return value
+
+
+def _positive(name: str, value) -> None:
+    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            or value <= 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def validate(s: Scenario) -> None:
+    """Raise ValueError with a clear message for a scenario no run can use."""
+    if s.kind not in (SINGLE, MULTI):
+        raise ValueError(f"scenario kind must be 'single' or 'multi', got {s.kind!r}")
+    if isinstance(s.seed, bool) or not isinstance(s.seed, int) or s.seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {s.seed!r}")
+    p, e = s.physics, s.estimation
+    for name in ("ts", "w0", "mic_radius"):
+        _positive(f"physics.{name}", getattr(p, name))
+    if (isinstance(p.control_period_ms, bool) or not isinstance(p.control_period_ms, int)
+            or p.control_period_ms < 1):
+        raise ValueError("physics.control_period_ms must be a positive integer")
+    if abs(p.steps_per_period * p.ts - p.control_period_ms * 1e-3) > 1e-12:
+        raise ValueError("the control period must be a whole number of physics steps")
+    for name in ("sigma_d2", "k_theta", "p_thresh", "k_thresh"):
+        _positive(f"estimation.{name}", getattr(e, name))
+    if e.doa_noise not in SAMPLERS:
+        raise ValueError(f"estimation.doa_noise must be one of {SAMPLERS}, got {e.doa_noise!r}")
+    for name in ("c", "kp", "kd", "kp_f", "kd_f", "brake_gain"):
+        _positive(f"control.{name}", getattr(s.control, name))
+    m = s.multi
+    if isinstance(m.max_areas, bool) or not isinstance(m.max_areas, int) or m.max_areas < 16:
+        raise ValueError("multi.max_areas must be an integer of at least 16")
+    if (isinstance(m.n_agents, bool) or not isinstance(m.n_agents, int)
+            or not 1 <= m.n_agents <= 1024):
+        raise ValueError("multi.n_agents must be an integer in 1..1024")
+    if (isinstance(m.n_targets, bool) or not isinstance(m.n_targets, int)
+            or not 0 <= m.n_targets <= 1000):
+        raise ValueError("multi.n_targets must be an integer in 0..1000")
+    for name in ("beta", "kr", "kr_prime", "r0", "mu_s_thresh", "gamma", "r_tt", "duration",
+                 "start_half_side", "target_half_side"):
+        _positive(f"multi.{name}", getattr(m, name))
+    if not 0 < m.kv < 1:
+        raise ValueError("multi.kv must lie in (0, 1)")
+    if m.targets is not None and len(m.targets) != m.n_targets:
+        raise ValueError("multi.targets must list exactly multi.n_targets positions")
+    g = s.single
+    for name in ("alpha", "ball", "dwell", "time_limit"):
+        _positive(f"single.{name}", getattr(g, name))
+    if len(g.starts) != 4 or len(g.target) != 2:
+        raise ValueError("single.starts must hold 4 positions and single.target one")
+    if sorted(g.leaders) != [0, 2]:
+        raise ValueError("single.leaders must be (0, 2): agents 1 and 3 lead the square")
+    if not isinstance(s.seed, int) or isinstance(s.seed, bool):
+        raise ValueError("seed must be an integer")
+
+
+def paper_single(sigma_d2: float = 0.01, k_theta: float = 100.0, seed: int = 0,
+                 doa_noise: str = "wrapped-normal", time_limit: float = 2e4) -> Scenario:
+    """The paper's single-source setup (Table 1 cell), at its exact 1 ms control loop."""
+    return Scenario(kind=SINGLE, seed=seed, physics=Physics(control_period_ms=1),
+                    estimation=Estimation(sigma_d2=sigma_d2, k_theta=k_theta, doa_noise=doa_noise),
+                    single=SingleSource(time_limit=time_limit))
+
+
+def paper_multi(n_targets: int = 5, seed: int = 0) -> Scenario:
+    """The paper's multi-source setup (Table 2 row), at its exact 1 ms control loop."""
+    return Scenario(kind=MULTI, seed=seed, physics=Physics(control_period_ms=1),
+                    multi=MultiSource(n_targets=n_targets))

@@ -1,0 +1,1 @@
+"""The model: the paper's acoustics, dynamics, estimation, control, formation and exploration."""

@@ -1,0 +1,1 @@
+"""Running: the in-memory and batch engines, Zenoh process loops, the bus and launcher."""

@@ -1,0 +1,197 @@
+"""The in-memory engine: world, agents and ground station as nodes on one in-process bus.
+
+Delivery is deterministic (fixed endpoint order, FIFO inboxes), so a run is a pure function of
+its scenario and seed, and it goes through exactly the node code the distributed processes run.
+"""
+from __future__ import annotations
+
+import heapq
+
+from agent.node import AgentNode
+from ground_station.node import GroundStation
+from soundseek.core import wire
+from soundseek.core.bus import MemoryHub
+from soundseek.core.faults import FaultModel
+from soundseek.core.guard import Rejections, dispatch
+from world.node import WorldNode
+
+
+def world_subscriptions(run: str) -> list:
+    return [wire.prefix(run) + "/agent/*/cmd"]
+
+
+def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progress=None,
+               faults=None) -> dict:
+    """Run a scenario end to end in this process; returns the summary (and writes it to out_dir).
+
+    ``faults`` (a :class:`soundseek.core.faults.FaultPlan`) acts on every agent's receiving side;
+    scripted kills remove an agent node and start a fresh one, as the distributed runtime kills
+    and restarts the process.
+    """
+    hub = MemoryHub()
+    sched = _Scheduler()
+    hub.on_ready = sched.ready
+    world = WorldNode(scenario, run, faults=faults)
+    gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, bus_name="memory")
+    gs.faults = faults
+    gs_bus = hub.endpoint("gs")
+    for key in gs.subscriptions():
+        gs_bus.subscribe(key)
+    world_bus = hub.endpoint("world")
+    for key in world_subscriptions(run):
+        world_bus.subscribe(key)
+    sched.add(world_bus, [world_bus, world, Rejections("world"), None, None])
+    slots: dict = {}
+
+    def start_agent(a: int, rejoin: bool) -> None:
+        node = AgentNode(scenario, run, a)
+        bus = hub.endpoint(f"agent{a}")
+        model = None
+        if faults is not None and not faults.empty:
+            model = FaultModel(faults, scenario.seed, a)
+            node.fault_model = model
+        slot = [bus, node, Rejections(f"agent {a}"), model, []]
+        slots[a] = slot
+        sched.add(bus, slot)
+        for key in node.subscriptions():
+            bus.subscribe(key)
+        if rejoin:
+            join_run(bus, node, run)
+        serve_agent(bus, node, run)
+
+    for a in range(scenario.n_agents):
+        start_agent(a, rejoin=False)
+    for key, payload in world.start():
+        world_bus.publish(key, payload)
+    last_report = -1
+    while not gs.done:
+        busy = False
+        while gs_bus.inbox:
+            d = gs_bus.recv(0)
+            gs.handle_raw(d.key, d.payload)
+            busy = True
+        # one pass: every node with something in its inbox takes one delivery, in creation
+        # order; a node that receives something during the pass from a node before it in that
+        # order is visited in the same pass, otherwise in the next one
+        for slot in sched.next_pass():
+            bus, node, rej, model, held = slot
+            d = bus.recv(0)
+            if d is None:
+                continue
+            busy = True
+            for key, payload in dispatch(node, run, d, rej, model, held):
+                bus.publish(key, payload)
+            sched.done(bus)
+        while world.actions:
+            action, a = world.actions.pop(0)
+            busy = True
+            if action == "kill":
+                slot = slots.pop(a)
+                slot[0].close()
+                sched.remove(slot[0])
+                gs.agent_lost(a)
+            else:
+                start_agent(a, rejoin=True)
+                for key, payload in world.set_live(a):
+                    world_bus.publish(key, payload)
+        if progress is not None and world.tick // 1000 != last_report:
+            last_report = world.tick // 1000
+            progress(world.time)
+        if not busy:
+            raise RuntimeError("in-memory run stalled: no node has anything to do")
+    return gs.summary
+
+
+class _Scheduler:
+    """The round-robin order of the in-memory engine without polling idle nodes.
+
+    A pass visits, in creation order, every node whose inbox is not empty when the pass reaches
+    it (one delivery each). Nodes are queued by rank in two heaps: the current pass's (ranks
+    above the one being visited) and the next pass's; the hub calls :meth:`ready` when an inbox
+    becomes non-empty, and :meth:`done` re-queues a node that still has deliveries.
+    """
+
+    def __init__(self) -> None:
+        self.slots: dict = {}       # rank -> slot
+        self.queued: set = set()
+        self.now: list = []
+        self.later: list = []
+        self.cur = -1
+
+    def add(self, bus, slot) -> None:
+        self.slots[bus.rank] = slot
+        if bus.inbox:
+            self.ready(bus)
+
+    def remove(self, bus) -> None:
+        self.slots.pop(bus.rank, None)
+
+    def ready(self, bus) -> None:
+        r = bus.rank
+        if r in self.slots and r not in self.queued:
+            self.queued.add(r)
+            heapq.heappush(self.now if r > self.cur else self.later, r)
+
+    def done(self, bus) -> None:
+        if bus.inbox:
+            self.ready(bus)
+
+    def next_pass(self):
+        """The slots of one pass, lazily (nodes queued during the pass are included)."""
+        self.now, self.later = self.now + self.later, []
+        heapq.heapify(self.now)
+        self.cur = -1
+        while self.now:
+            r = heapq.heappop(self.now)
+            self.queued.discard(r)
+            self.cur = r
+            slot = self.slots.get(r)
+            if slot is not None:
+                yield slot
+        self.cur = float("inf")
+
+
+def serve_agent(bus, node, run: str) -> None:
+    """The queries an agent answers: its map replica (explorers), the formation (leaders)."""
+    if node.role == "explorer":
+        bus.serve(wire.key_map_query(run, node.id), lambda _k: node.replica_snapshot())
+    if node.role == "leader":
+        bus.serve(wire.key_formation_state(run, node.id), lambda _k: node.formation_snapshot())
+
+
+def join_run(bus, node, run: str, log=None) -> None:
+    """A (re)joining agent fetches what its peers know: map replicas, the formation state."""
+    if node.role == "explorer":
+        for msg in _fetch(bus, wire.prefix(run) + "/map/replica/*", "map", node, log):
+            node.replica.merge_rows(msg["areas"], msg["growths"])
+    if node.role == "leader":
+        for a in node.s.single.leaders:
+            if a != node.id:
+                for msg in _fetch(bus, wire.key_formation_state(run, a), "fstate", node, log):
+                    if msg["tick"] >= 0:       # the run is under way: take over its state
+                        node.adopt_formation(msg)
+
+
+def _fetch(bus, keyexpr: str, kind: str, node, log) -> list:
+    """Valid replies of kind ``kind`` to a query; bad ones are logged and skipped."""
+    from soundseek.core.guard import Guard
+    guard = Guard(node.s, node.run, "agent", ident=node.id)   # (its scenario checks only)
+    out = []
+    for key, payload in bus.query(keyexpr, timeout=1.0):
+        try:
+            out.append(guard.check_reply(key, wire.decode_reply(node.run, key, payload, kind)))
+        except wire.WireError as exc:
+            if log is not None:
+                log.warning("agent %d: bad %s reply: %s", node.id, kind, exc)
+    return out
+
+
+def warm_up(scenario) -> None:
+    """Load (or compile) every kernel a node will call, by running a few periods in memory.
+
+    A process calls this before it announces itself alive, so that its first real period is
+    not slowed down by compilation.
+    """
+    dt = scenario.physics.steps_per_period * scenario.physics.ts
+    short = scenario.replace(single__time_limit=3 * dt, multi__duration=3 * dt)
+    run_memory(short, run="warmup")

@@ -1,0 +1,77 @@
+"""A run's messages as data: capture them from an in-memory run or a log, publish them again.
+
+Used by the ground-station benchmark and crash tests (a real ground-station process fed with a
+real run's messages at a chosen rate), and handy to feed a live ground station from a log:
+
+    msgs = messages_from_log("runs/x/run.mcap", run="local")
+    with ZenohBus(make_config("peer", connect=[endpoint])) as bus:
+        publish(bus, msgs, rate=5000)
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Iterable, Optional
+
+from soundseek.core import wire
+
+
+class Capture:
+    """A recorder that keeps every valid message the ground station saw, in arrival order."""
+
+    def __init__(self) -> None:
+        self.messages: list = []
+
+    def record(self, key: str, payload: bytes, msg: dict) -> None:
+        self.messages.append((key, bytes(payload)))
+
+    def rejected(self, key: str, reason: str) -> None:
+        pass
+
+    def finish(self, summary: dict) -> None:
+        self.summary = summary
+
+    def close(self) -> None:
+        pass
+
+
+def capture_run(scenario, run: str = "local") -> tuple:
+    """(messages [(key, payload), ...], summary) of an in-memory run of ``scenario``."""
+    from soundseek.runtime.engine import run_memory
+    cap = Capture()
+    summary = run_memory(scenario, run=run, recorder=cap)
+    return cap.messages, summary
+
+
+def messages_from_log(path, run: str) -> list:
+    """The raw wire messages of a ``run.mcap`` as [(key, payload), ...] (file order)."""
+    from ground_station.mcap_log import read_messages_tolerant
+    base = wire.prefix(run)
+    out = []
+    for _schema, channel, message in read_messages_tolerant(path):
+        if channel.message_encoding == "msgpack":
+            out.append((base + channel.topic, bytes(message.data)))
+    return out
+
+
+def publish(bus, messages: Iterable, rate: Optional[float] = None, batch: int = 200,
+            progress: Optional[Callable[[int, float], None]] = None) -> float:
+    """Publish ``messages`` [(key, payload), ...] on ``bus``, at ``rate`` per second if given
+    (paced per ``batch``), else as fast as the bus takes them; ``progress(count, monotonic time)``
+    is called after every batch. Returns the monotonic time the first message was published."""
+    put = bus.publish
+    t0 = time.monotonic()
+    n = 0
+    for key, payload in messages:
+        put(key, payload)
+        n += 1
+        if n % batch == 0:
+            now = time.monotonic()
+            if progress is not None:
+                progress(n, now)
+            if rate:
+                ahead = t0 + n / rate - now
+                if ahead > 0:
+                    time.sleep(ahead)
+    if progress is not None:
+        progress(n, time.monotonic())
+    return t0

@@ -1,0 +1,81 @@
+"""A Zenoh router in a Python process (no ``zenohd`` binary is needed or available here).
+
+A session opened with ``mode: "router"`` routes pub/sub, queries and liveliness between the
+clients and peers connected to it. :func:`run_router` opens one and blocks until SIGINT/SIGTERM
+(when run in the main thread) or until ``stop_event`` is set, then closes it::
+
+    python -m soundseek.runtime.router --listen tcp/0.0.0.0:7447
+    python -m soundseek.runtime.router --config deploy/zenoh/router.json5
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Callable, Optional
+
+import zenoh
+
+from soundseek.runtime.zconfig import add_zenoh_args, config_endpoints, config_from_args
+
+
+def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = None,
+               ready_callback: Optional[Callable[[zenoh.Session], None]] = None) -> int:
+    """Run a router with ``config`` (its mode is forced to router) until stopped; returns 0.
+
+    ``ready_callback(session)`` is called once the router listens. Signal handlers are only
+    installed when called from the main thread (Python allows no other); from another thread,
+    pass a ``stop_event``.
+    """
+    config.insert_json5("mode", '"router"')
+    config.insert_json5("scouting/delay", "0")
+    stop = stop_event if stop_event is not None else threading.Event()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        def on_signal(signum, frame):
+            stop.set()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    try:
+        session = zenoh.open(config)
+        try:
+            endpoints = ", ".join(config_endpoints(config, "listen")) or "(no endpoint)"
+            print(f"soundseek router {session.zid()} listening on {endpoints}", flush=True)
+            if ready_callback is not None:
+                ready_callback(session)
+            while not stop.wait(0.2):
+                pass
+        finally:
+            try:
+                session.close()
+            except Exception as exc:  # close can time out; the process is leaving anyway
+                print(f"soundseek router: close failed: {exc!r}", file=sys.stderr)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m soundseek.runtime.router",
+                                     description="Run a Zenoh router for soundseek nodes.")
+    add_zenoh_args(parser)
+    args = parser.parse_args(argv)
+    if args.mode not in (None, "router"):
+        parser.error("the router always runs in router mode")
+    args.mode = "router"
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        return run_router(config)
+    except zenoh.ZError as exc:  # e.g. the port is already in use
+        print(f"soundseek router: cannot start: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
