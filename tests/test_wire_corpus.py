@@ -4,7 +4,7 @@ The corpus (made by ``tests/data/make_wire_corpus.py`` from the code of its ``ma
 holds real messages of two runs and seeded mutations of them, each with the decode call, run,
 key, payload, that code's verdict and, when accepted, the decoded document as plain Python.
 Every case must get the same verdict today and the same value when accepted; the fast path
-(:mod:`soundseek.fastwire`) must give the same verdicts (and values) on the ``on_key`` cases.
+(:mod:`soundseek.core.fastwire`) must give the same verdicts (and values) on the ``on_key`` cases.
 """
 from __future__ import annotations
 
@@ -18,7 +18,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from soundseek import fastwire, wire
+from soundseek.core import fastwire
+from soundseek.core import wire
 
 
 def verdict(case: dict) -> tuple:
@@ -27,7 +28,7 @@ def verdict(case: dict) -> tuple:
     The only place that knows how the contract is called and what it returns. After the wire
     rewrite only this function changes (call the new decoder; turn what it returns into the same
     plain dict of str keys, lists, ints, floats, bools, None and str); the corpus and the checks
-    below stay as they are. A rejection is a :class:`soundseek.wire.WireError`; anything else
+    below stay as they are. A rejection is a :class:`soundseek.core.wire.WireError`; anything else
     raised propagates (see :func:`_matches` for the few cases where today's code does that).
     """
     try:

@@ -1,9 +1,9 @@
 """Make ``tests/data/wire_corpus.msgpack.gz``: wire messages with today's accept/reject verdicts.
 
-The corpus pins down what today's contract (:mod:`soundseek.wire`) accepts and rejects, so that a
+The corpus pins down what today's contract (:mod:`soundseek.core.wire`) accepts and rejects, so that a
 rewrite of the contract can be proved to give the same verdicts (``tests/test_wire_corpus.py``):
 
-* real messages, captured from two in-memory runs (``soundseek.engine.run_memory``) with the
+* real messages, captured from two in-memory runs (``soundseek.runtime.engine.run_memory``) with the
   faults plan ``deploy/faults/bursty-partition-kill.toml`` (bursty loss, a partition, agent 2
   killed and restarted): a single-source run (the plan's times scaled to fit its 15 s) and a
   multi-source run (the plan as shipped). Every publication is captured (``MemoryBus.publish``),
@@ -22,7 +22,7 @@ rewrite of the contract can be proved to give the same verdicts (``tests/test_wi
 Each case records the decode call (``"on_key"``, or ``"reply"`` with its reply kind), the run
 name, the key, the payload, today's verdict, the decoded document as plain Python (numpy arrays
 as nested lists) when accepted, and today's error text when rejected (informational). A case
-where today's code raises something other than :class:`soundseek.wire.WireError` has that
+where today's code raises something other than :class:`soundseek.core.wire.WireError` has that
 exception's class name in ``"raises"`` (and counts as rejected).
 
 Run from the repository root: ``python tests/data/make_wire_corpus.py``. The output is a pure
@@ -46,10 +46,12 @@ sys.path.insert(0, str(ROOT))
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402
 
-from soundseek import bus as busmod  # noqa: E402
-from soundseek import engine, fastwire, wire  # noqa: E402
-from soundseek.faults import parse_faults  # noqa: E402
-from soundseek.params import Scenario, paper_single, toml_loads  # noqa: E402
+from soundseek.core import bus as busmod# noqa: E402
+from soundseek.runtime import engine
+from soundseek.core import fastwire
+from soundseek.core import wire# noqa: E402
+from soundseek.core.faults import parse_faults  # noqa: E402
+from soundseek.core.params import Scenario, paper_single, toml_loads  # noqa: E402
 
 OUT = ROOT / "tests" / "data" / "wire_corpus.msgpack.gz"
 FAULTS = ROOT / "deploy" / "faults" / "bursty-partition-kill.toml"
