@@ -24,7 +24,7 @@ from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
 from soundseek.runtime.router import run_router
 from soundseek.runtime.zconfig import (add_zenoh_args, config_endpoints, config_from_args, config_mode,
                                free_tcp_endpoint, make_config, validate_endpoint)
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy" / "zenoh"
@@ -71,7 +71,8 @@ def ready(receiver, sender, name):
     await_alive(sender, key)
 
 
-RECEIVE_MODES = {"callback": {}, "direct": {"direct": True}, "poll": {"poll": 0.002}}
+RECEIVE_MODES = {"callback": {}, "direct": {"receive": Receive.DIRECT},
+                 "poll": {"receive": Receive.POLL, "poll": 0.002}}
 
 
 @pytest.fixture(params=sorted(RECEIVE_MODES))
@@ -136,7 +137,7 @@ def test_publish_reaches_own_subscription(pair):
 
 def test_ordered_mode_keeps_order_across_subscriptions():
     endpoint = free_tcp_endpoint()
-    with ZenohBus(make_config("peer", listen=[endpoint]), ordered=True) as a, \
+    with ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.ORDERED) as a, \
             ZenohBus(make_config("peer", connect=[endpoint])) as b:
         a.subscribe("odd")
         a.subscribe("even")
@@ -248,7 +249,8 @@ def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
     """In direct mode the node blocks on its first subscription; a sample of another
     subscription or a liveliness change must wake it all the same (nudged), promptly."""
     endpoint = free_tcp_endpoint()
-    with ZenohBus(make_config("peer", listen=[endpoint]), direct=True, tick=1.0) as a, \
+    with ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.DIRECT,
+                  tick=1.0) as a, \
             ZenohBus(make_config("peer", connect=[endpoint])) as b:
         a.subscribe("first/key")
         a.subscribe("other/*")
@@ -272,7 +274,7 @@ def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
 
 
 def test_direct_mode_close_wakes_blocked_recv():
-    bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), direct=True)
+    bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), receive=Receive.DIRECT)
     bus.subscribe("first/key")
     result = []
     t = threading.Thread(target=lambda: result.append(bus.recv(timeout=None)), daemon=True)
@@ -283,11 +285,18 @@ def test_direct_mode_close_wakes_blocked_recv():
     assert not t.is_alive() and result == [None]
 
 
-def test_receive_modes_exclusive():
-    with pytest.raises(ValueError):
-        ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), direct=True, poll=0.01)
-    with pytest.raises(ValueError):
-        ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), poll=0)
+def test_receive_mode_and_its_settings_are_checked():
+    config = make_config("peer", listen=[free_tcp_endpoint()])
+    with pytest.raises(ValueError, match="not a valid Receive"):
+        ZenohBus(config, receive="both")
+    with pytest.raises(ValueError, match="poll"):
+        ZenohBus(config, receive=Receive.POLL, poll=0)
+    with pytest.raises(ValueError, match="tick"):
+        ZenohBus(config, receive=Receive.DIRECT, tick=2.0)
+    with ZenohBus(config, receive="direct") as bus:     # a mode's name is accepted too
+        bus.subscribe("first/key")
+        bus.publish("first/key", b"x")
+        assert next_delivery(bus) == Delivery(PUT, "first/key", b"x")
 
 
 def test_context_manager_closes():
@@ -395,7 +404,7 @@ def test_free_tcp_endpoint():
 CHILD = textwrap.dedent("""
     import os, sys
     from soundseek.runtime.zconfig import make_config
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.zenoh_bus import Receive, ZenohBus
     bus = ZenohBus(make_config("peer", connect=[sys.argv[1]]))
     bus.subscribe("ctl/go")
     bus.declare_token(f"child/{os.getpid()}")     # after the subscription: parent sees both
@@ -442,7 +451,7 @@ def test_process_exits_without_close():
     """An unclosed bus with callback subscriptions must not keep the interpreter alive."""
     code = textwrap.dedent("""
         from soundseek.runtime.zconfig import make_config, free_tcp_endpoint
-        from soundseek.runtime.zenoh_bus import ZenohBus
+        from soundseek.runtime.zenoh_bus import Receive, ZenohBus
         bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
         bus.subscribe("a/**")
         bus.watch_alive("a/**")

@@ -4,20 +4,64 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
+from soundseek import __version__
 from soundseek.core import params
 from soundseek.runtime import zconfig
 from soundseek.runtime.priority import PRIORITIES
 
+CLOCKS = ("lockstep", "realtime")
 
+
+# ------------------------------------------------------------------ checks of option values
+def _checked(kind, ok, expected: str):
+    """An option type: ``kind(text)`` if ``ok`` accepts it, else argparse's one-line error."""
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, not {text!r}")
+        return value
+    return convert
+
+
+_positive = _checked(float, lambda v: 0 < v < math.inf, "a positive number")
+_seed = _checked(int, lambda v: v >= 0, "a whole number >= 0")
+
+
+def _directory(text: str) -> str:
+    if Path(text).exists() and not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a directory")
+    return text
+
+
+def _bad_input(message: str) -> SystemExit:
+    """A one-line error for bad input (print it, then raise what this returns): exit status 2."""
+    print(message, file=sys.stderr)
+    return SystemExit(2)
+
+
+def _out_dir(path: str, command: str) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _bad_input(f"soundseek {command}: cannot make --out {path}: {exc.strerror}")
+    return out
+
+
+# ------------------------------------------------------------------ the scenario
 def _load_scenario_file(path: str) -> dict:
     p = Path(path)
     if not p.is_file():
         raise SystemExit(f"soundseek: scenario file not found: {path}")
-    text = p.read_text()
     try:
+        text = p.read_text()
         if p.suffix == ".json":
             doc = json.loads(text)
         else:
@@ -32,9 +76,7 @@ def _load_scenario_file(path: str) -> dict:
 
 def build_scenario(args) -> params.Scenario:
     """The scenario from --scenario-file (if any), then the command-line overrides."""
-    base = {}
-    if getattr(args, "scenario_file", None):
-        base = _load_scenario_file(args.scenario_file)
+    base = _load_scenario_file(args.scenario_file) if args.scenario_file else {}
     kind = args.scenario or base.get("kind") or params.MULTI
     base["kind"] = kind
     try:
@@ -72,7 +114,7 @@ def build_scenario(args) -> params.Scenario:
 
 def _faults(args, s):
     """The fault plan of ``--faults FILE`` (None without), checked before anything starts."""
-    if not getattr(args, "faults", None):
+    if not args.faults:
         return None
     from soundseek.core.faults import FaultsError, load_faults
     try:
@@ -81,14 +123,93 @@ def _faults(args, s):
         raise SystemExit(f"soundseek: bad faults file: {exc}")
 
 
-def cmd_run(args) -> int:
+# ------------------------------------------------------------------ shared option groups
+def _add_run_args(p) -> None:
+    """The scenario, the run's name and its faults: every command that takes part in a run."""
+    p.add_argument("--scenario", choices=[params.SINGLE, params.MULTI], default=None,
+                   help="which setup of the paper (default: multi, or the scenario file's)")
+    p.add_argument("--scenario-file", help="TOML/JSON scenario (see deploy/scenarios/)")
+    p.add_argument("--targets", type=int, help="number of sources (multi)")
+    p.add_argument("--agents", type=int, help="number of explorers (multi; default 4)")
+    p.add_argument("--seed", type=int, help="run seed (default 0)")
+    p.add_argument("--duration", type=float,
+                   help="sim seconds: run length (multi, default 1000) or time limit (single)")
+    p.add_argument("--control-period", type=int, metavar="MS",
+                   help="control period in ms, a whole number of 1 ms physics steps (default 10)")
+    p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
+    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
+    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
+    p.add_argument("--run", default="local", help="run name (the key prefix)")
+    p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
+
+
+def _add_clock_args(p, where: str) -> None:
+    """``--clock``, ``--speed`` and ``--deadline``; ``where`` says when they apply."""
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help=f"({where}) lockstep (default): a period advances when every live "
+                        "agent's command has come, deterministic; realtime: wall-clock paced")
+    p.add_argument("--speed", type=_positive, default=1.0,
+                   help="(realtime) sim/wall ratio (default 1)")
+    p.add_argument("--deadline", type=float, default=5.0,
+                   help=f"({where}, lockstep) wall seconds a tick waits for a live agent's "
+                        "command before braking that agent (default 5)")
+
+
+def _add_node_args(p) -> None:
+    """What every node process takes: the run, the Zenoh flags and its CPU priority."""
+    _add_run_args(p)
+    zconfig.add_zenoh_args(p)
+    p.add_argument("--priority", choices=PRIORITIES, default="normal",
+                   help="CPU priority of this process: normal; low (nice 19); idle "
+                        "(Linux SCHED_IDLE: only CPU time nothing else wants). On a shared "
+                        "machine a ground station at low priority slows the lockstep down "
+                        "less, and agents at low priority let a realtime world keep its "
+                        "pace")
+
+
+# ------------------------------------------------------------------ run
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="run one scenario end to end and write summary.json")
+    _add_run_args(p)
+    p.add_argument("--out", required=True, type=_directory, help="output directory")
+    p.add_argument("--bus", choices=["memory", "zenoh"], default="memory",
+                   help="memory: all nodes in this process; zenoh: one OS process each")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="(zenoh) also make the run reachable on this endpoint")
+    _add_clock_args(p, "zenoh")
+    p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
+                   help="(zenoh) CPU priority of the ground-station process (default low: "
+                        "nice 19, so that on a shared machine the log takes the CPU time the "
+                        "lockstep leaves; see `soundseek ground-station --help`)")
+    p.add_argument("--agent-priority", choices=PRIORITIES, default=None,
+                   help="(zenoh) CPU priority of the agent processes (default: normal with "
+                        "the lockstep clock; low with the realtime clock, so that the world, "
+                        "which is the clock, never waits for a core behind agents that cannot "
+                        "keep up)")
+    p.add_argument("--secure", action="store_true",
+                   help="(zenoh) mutual TLS and the router's access control, each process "
+                        "with its own certificate (see deploy/secure/README.md)")
+    p.add_argument("--certs", metavar="DIR",
+                   help="(implies --secure) existing certificates from `soundseek certs` "
+                        "(default: new ones in OUT/secure/)")
+    p.set_defaults(func=_cmd_run)
+
+
+def run_options(args):
+    """The :class:`~soundseek.runtime.launcher.RunOptions` of ``run --bus zenoh``."""
+    from soundseek.runtime.launcher import RunOptions
+    return RunOptions(run=args.run, clock=args.clock, speed=args.speed, deadline=args.deadline,
+                      listen=tuple(args.listen or ()), gs_priority=args.gs_priority,
+                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs)
+
+
+def _cmd_run(args) -> int:
     from soundseek.app.progress import Progress
     s = build_scenario(args)
     plan = _faults(args, s)
     if (args.secure or args.certs) and args.bus != "zenoh":
         raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_dir(args.out, "run")
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
         from ground_station.recorder import Recorder
@@ -98,7 +219,8 @@ def cmd_run(args) -> int:
                              progress=lambda t: prog.update(0, t), faults=plan)
     else:
         from soundseek.runtime.launcher import run_distributed
-        summary = run_distributed(s, args, out, progress=lambda t: prog.update(0, t), faults=plan)
+        summary = run_distributed(s, run_options(args), out,
+                                  progress=lambda t: prog.update(0, t), faults=plan)
     prog.close()
     if summary is None:
         return 1
@@ -123,276 +245,94 @@ def _print_summary(summary: dict, out: Path) -> None:
               f"figures: soundseek plot {out / 'run.mcap'} --out {out})")
 
 
-def cmd_table1(args) -> int:
-    from soundseek.app import tables
-    try:
-        cells = tables.parse_cells(args.cells) if args.cells else None
-    except ValueError as exc:
-        raise SystemExit(f"soundseek table1: {exc}")
-    if args.seeds < 1:
-        raise SystemExit("soundseek table1: --seeds must be at least 1")
-    rows = tables.table1(args.out, seeds=args.seeds, cells=cells, sampler=args.doa_noise,
-                         jobs=args.jobs, time_limit=args.time_limit)
-    print(tables.format_table1(rows))
-    print(f"wrote {Path(args.out) / 'table1.csv'}")
-    return 0
-
-
-def cmd_table2(args) -> int:
-    from soundseek.app import tables
-    try:
-        targets = tables.parse_targets(args.targets)
-    except ValueError as exc:
-        raise SystemExit(f"soundseek table2: {exc}")
-    if args.runs < 1:
-        raise SystemExit("soundseek table2: --runs must be at least 1")
-    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed,
-                         jobs=args.jobs)
-    print(tables.format_table2(rows))
-    print(f"wrote {Path(args.out) / 'table2.csv'}")
-    return 0
-
-
-def cmd_robustness(args) -> int:
-    from soundseek.app import robustness
-    if args.runs < 1 or args.targets < 1:
-        raise SystemExit("soundseek robustness: --runs and --targets must be at least 1")
-    rows = robustness.robustness(args.out, runs=args.runs, targets=args.targets, jobs=args.jobs,
-                                 seed=args.seed)
-    print(robustness.format_table(rows))
-    print(f"wrote {Path(args.out) / 'robustness.csv'} and {Path(args.out) / 'robustness.png'}")
-    return 0
-
-
-def cmd_plot(args) -> int:
-    from soundseek.app.plot import plot_run
-    src = Path(args.log)
-    if src.is_dir():
-        src = src / "run.mcap"
-    if not src.is_file():
-        raise SystemExit(f"soundseek plot: no such log: {src}")
-    try:
-        paths = plot_run(src, args.out)
-    except ValueError as exc:
-        raise SystemExit(f"soundseek plot: {exc}")
-    for p in paths:
-        print(p)
-    return 0
-
-
-def cmd_process(args) -> int:
-    """``soundseek world|agent|ground-station``: one node in this process over Zenoh."""
-    from soundseek.runtime import processes as runtime
-    from soundseek.runtime.zenoh_bus import ZenohBus
+# ------------------------------------------------------------------ the node processes
+def _node_process(args, name: str, ident=None):
+    """The :class:`~soundseek.runtime.processes.NodeProcess` of a world, agent or ground station."""
+    from soundseek.runtime.processes import NodeProcess
+    from soundseek.runtime.secure import identity_warning, process_identity
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
     s = build_scenario(args)
     plan = _faults(args, s)
-    identity = _default_identity(args)
+    identity = process_identity(name, ident)   # with --certs DIR: world, ground-station, agent-<id>
     try:
         config = zconfig.config_from_args(args, identity=identity)
         tls = zconfig.tls_from_args(args, identity)
     except ValueError as exc:
-        raise SystemExit(f"soundseek {args.process}: {exc}")
-    if tls is not None:
-        from soundseek.runtime.secure import identity_warning
-        warning = identity_warning(tls, identity)
-        if warning:
-            print(f"soundseek {args.process}: warning: {warning}", file=sys.stderr)
-    stop = runtime.Stop()
-    if args.process in ("world", "agent"):
-        from soundseek.runtime.engine import warm_up
-        warm_up(s)
-        # what start-up made (modules, compiled kernels, the scenario) lives as long as the
-        # process: out of the collector's way, a full collection no longer walks it mid-run
-        import gc
-        gc.collect()
-        gc.freeze()
-    import zenoh
-    # before the session opens, so that Zenoh's threads inherit the priority
-    print(f"soundseek {args.process}: priority {runtime.set_priority(args.priority)}",
-          file=sys.stderr, flush=True)
-    try:
-        # the ground station trades latency for CPU: it drains its subscriptions in batches
-        if args.process == "ground-station":
-            bus = ZenohBus(config, poll=0.005)
-        else:   # the lockstep's critical path: the node's first subscription read directly
-            # (a realtime world keeps the callback inbox: it needs precise recv timeouts)
-            bus = ZenohBus(config, direct=getattr(args, "clock", "lockstep") == "lockstep")
-    except zenoh.ZError as exc:
-        where = ", ".join(args.connect or []) or "the configured endpoints"
-        raise SystemExit(f"soundseek {args.process}: cannot open a Zenoh session ({exc}); is the "
-                         f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
-                         "in the config to keep retrying")
-    with bus:
-        if args.process == "world":
-            from world.node import WorldNode
-            node = WorldNode(s, args.run, realtime=args.clock == "realtime", faults=plan)
-            if args.clock == "realtime":
-                return runtime.world_loop_realtime(bus, node, args.run, speed=args.speed,
-                                                   join_timeout=args.join_timeout, stop=stop,
-                                                   wait_for_gs=not args.no_wait_gs)
-            return runtime.world_loop(bus, node, args.run, join_timeout=args.join_timeout,
-                                      deadline=args.deadline, stop=stop,
-                                      wait_for_gs=not args.no_wait_gs)
-        if args.process == "agent":
-            from agent.node import AgentNode
-            from agent.node import ScenarioMismatch
-            try:
-                node = AgentNode(s, args.run, args.id)
-            except ValueError as exc:
-                raise SystemExit(f"soundseek agent: {exc}")
-            try:
-                return runtime.agent_loop(bus, node, args.run, stop=stop, faults=plan)
-            except ScenarioMismatch as exc:
-                print(f"soundseek {exc}", file=sys.stderr)
-                return 3
-        from ground_station.node import GroundStation
-        from ground_station.recorder import Recorder
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        rec = Recorder(out / "run.mcap", s, args.run)
-        gs = GroundStation(s, args.run, out_dir=out, recorder=rec, bus_name="zenoh")
-        gs.faults = plan
-        rc = runtime.ground_station_loop(bus, gs, args.run, stop=stop)
-        if gs.summary is not None:
-            print(f"summary: {out / 'summary.json'}")
-        return rc
+        raise SystemExit(f"soundseek {name}: {exc}")
+    warning = identity_warning(tls, identity) if tls is not None else None
+    if warning:
+        print(f"soundseek {name}: warning: {warning}", file=sys.stderr)
+    return NodeProcess(name, args.run, s, config, faults=plan,
+                       connect=tuple(args.connect or ()), priority=args.priority)
 
 
-def _default_identity(args) -> str:
-    """The certificate a process presents with --certs DIR: world, ground-station, agent-<id>."""
-    from soundseek.runtime.secure import process_identity
-    return process_identity(args.process, getattr(args, "id", None))
+def _add_world(sub) -> None:
+    p = sub.add_parser("world", help="the world process (bodies, sources, acoustics, clock)")
+    _add_node_args(p)
+    p.add_argument("--join-timeout", type=float, default=30.0,
+                   help="wall seconds to wait at start for every expected agent (and the ground "
+                        "station) before giving up, naming the missing ones (default 30)")
+    p.add_argument("--no-wait-gs", action="store_true", help="start without a ground station")
+    _add_clock_args(p, "world")
+    p.set_defaults(func=_cmd_world)
 
 
-def cmd_router(args) -> int:
-    from soundseek.runtime.router import run_router
-    args.mode = "router"
-    acl = None
-    try:
-        tls = zconfig.tls_from_args(args, "router")
-        if tls is not None:
-            from soundseek.runtime.secure import access_control
-            acl = access_control(args.acl_run or ["local"], args.acl_agents)
-        elif args.acl_run or args.acl_agents != 4:
-            raise ValueError("--run and --agents set the access control, which needs --certs")
-        config = zconfig.config_from_args(args, identity="router", acl=acl)
-    except ValueError as exc:
-        raise SystemExit(f"soundseek router: {exc}")
-    return run_router(config)
+def _cmd_world(args) -> int:
+    from soundseek.runtime.processes import WorldOptions, run_world
+    from world.node import WorldNode
+    proc = _node_process(args, "world")
+    realtime = args.clock == "realtime"
+    opts = WorldOptions(realtime=realtime, speed=args.speed, deadline=args.deadline,
+                        join_timeout=args.join_timeout, wait_for_gs=not args.no_wait_gs)
+    return run_world(proc, lambda: WorldNode(proc.scenario, proc.run, realtime=realtime,
+                                             faults=proc.faults), opts)
 
 
-def cmd_certs(args) -> int:
-    from soundseek.runtime import secure
-    try:
-        report = secure.make_certs(args.out, args.agents, ips=args.ip or (), dns=args.dns or (),
-                                   days=args.days, force=args.force)
-        configs = secure.write_configs(Path(args.out) / "zenoh", Path(args.out).resolve(),
-                                       args.run, args.agents, router_host=args.router_host,
-                                       port=args.port)
-    except (secure.SecureError, ValueError) as exc:
-        raise SystemExit(f"soundseek certs: {exc}")
-    created = [n for n, what in report.items() if what == "created"]
-    kept = [n for n, what in report.items() if what == "kept"]
-    out = Path(args.out)
-    if created:
-        print(f"created in {out}: {', '.join(created)}")
-    if kept:
-        print(f"kept (still valid): {', '.join(kept)}")
-    print(f"zenoh configs for run {args.run!r}: {configs[0].parent}/"
-          "{router,world,ground-station,agent-I,tool}.json5")
-    print(f"copy {out / 'ca.pem'} and a host's own <identity>.pem/.key to each host; "
-          f"{out / 'ca.key'} stays here")
-    return 0
+def _add_agent(sub) -> None:
+    p = sub.add_parser("agent", help="one agent process")
+    _add_node_args(p)
+    p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
+    p.set_defaults(func=_cmd_agent)
 
 
-def _add_scenario_args(p) -> None:
-    p.add_argument("--scenario", choices=[params.SINGLE, params.MULTI], default=None,
-                   help="which setup of the paper (default: multi, or the scenario file's)")
-    p.add_argument("--scenario-file", help="TOML/JSON scenario (see deploy/scenarios/)")
-    p.add_argument("--targets", type=int, help="number of sources (multi)")
-    p.add_argument("--agents", type=int, help="number of explorers (multi; default 4)")
-    p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--duration", type=float,
-                   help="sim seconds: run length (multi, default 1000) or time limit (single)")
-    p.add_argument("--control-period", type=int, metavar="MS",
-                   help="control period in ms, a whole number of 1 ms physics steps (default 10)")
-    p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
-    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
-    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
+def _cmd_agent(args) -> int:
+    from agent.node import AgentNode
+    from soundseek.runtime.processes import run_agent
+    proc = _node_process(args, "agent", args.id)
+
+    def build():
+        try:
+            return AgentNode(proc.scenario, proc.run, args.id)
+        except ValueError as exc:
+            raise SystemExit(f"soundseek agent: {exc}")
+    return run_agent(proc, build)
 
 
-def make_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
+def _add_ground_station(sub) -> None:
+    p = sub.add_parser("ground-station", help="the ground-station process (log, summary)")
+    _add_node_args(p)
+    p.add_argument("--out", required=True, type=_directory,
+                   help="directory for run.mcap and summary.json")
+    p.set_defaults(func=_cmd_ground_station)
 
-    p = sub.add_parser("run", help="run one scenario end to end and write summary.json")
-    _add_scenario_args(p)
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--bus", choices=["memory", "zenoh"], default="memory",
-                   help="memory: all nodes in this process; zenoh: one OS process each")
-    p.add_argument("--run", default="local", help="run name (the key prefix)")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="(zenoh) also make the run reachable on this endpoint")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
-                   help="(zenoh) lockstep: deterministic; realtime: wall-clock paced")
-    p.add_argument("--speed", type=float, default=1.0, help="(realtime) sim/wall ratio (default 1)")
-    p.add_argument("--deadline", type=float, default=5.0,
-                   help="(zenoh, lockstep) wall seconds before a silent agent is braked "
-                        "(default 5)")
-    p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
-    p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
-                   help="(zenoh) CPU priority of the ground-station process (default low: "
-                        "nice 19, so that on a shared machine the log takes the CPU time the "
-                        "lockstep leaves; see `soundseek ground-station --help`)")
-    p.add_argument("--agent-priority", choices=PRIORITIES, default=None,
-                   help="(zenoh) CPU priority of the agent processes (default: normal with "
-                        "the lockstep clock; low with the realtime clock, so that the world, "
-                        "which is the clock, never waits for a core behind agents that cannot "
-                        "keep up)")
-    p.add_argument("--secure", action="store_true",
-                   help="(zenoh) mutual TLS and the router's access control, each process "
-                        "with its own certificate (see deploy/secure/README.md)")
-    p.add_argument("--certs", metavar="DIR",
-                   help="(implies --secure) existing certificates from `soundseek certs` "
-                        "(default: new ones in OUT/secure/)")
-    p.set_defaults(func=cmd_run)
 
-    for name, helptext in (("world", "the world process (bodies, sources, acoustics, clock)"),
-                           ("agent", "one agent process"),
-                           ("ground-station", "the ground-station process (log, summary)")):
-        p = sub.add_parser(name, help=helptext)
-        _add_scenario_args(p)
-        zconfig.add_zenoh_args(p)
-        p.add_argument("--run", default="local", help="run name (the key prefix)")
-        p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
-        if name == "agent":
-            p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
-        if name == "world":
-            p.add_argument("--join-timeout", type=float, default=30.0,
-                           help="wall seconds to wait at start for every expected agent (and "
-                                "the ground station) before giving up, naming the missing ones "
-                                "(default 30)")
-            p.add_argument("--deadline", type=float, default=5.0,
-                           help="(lockstep) wall seconds a tick waits for a live agent's "
-                                "command before braking that agent (default 5)")
-            p.add_argument("--no-wait-gs", action="store_true",
-                           help="start without a ground station")
-            p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
-                           help="lockstep (default): a period advances when every live agent's "
-                                "command has come; realtime: wall-clock paced")
-            p.add_argument("--speed", type=float, default=1.0,
-                           help="(realtime) sim/wall ratio (default 1)")
-        if name == "ground-station":
-            p.add_argument("--out", required=True, help="directory for run.mcap and summary.json")
-        p.add_argument("--priority", choices=PRIORITIES, default="normal",
-                       help="CPU priority of this process: normal; low (nice 19); idle "
-                            "(Linux SCHED_IDLE: only CPU time nothing else wants). On a shared "
-                            "machine a ground station at low priority slows the lockstep down "
-                            "less, and agents at low priority let a realtime world keep its "
-                            "pace")
-        p.set_defaults(func=cmd_process, process=name)
+def _cmd_ground_station(args) -> int:
+    from ground_station.node import GroundStation
+    from ground_station.recorder import Recorder
+    from soundseek.runtime.processes import run_ground_station
+    proc = _node_process(args, "ground-station")
+    out = _out_dir(args.out, "ground-station")
 
+    def build():
+        rec = Recorder(out / "run.mcap", proc.scenario, proc.run)
+        gs = GroundStation(proc.scenario, proc.run, out_dir=out, recorder=rec, bus_name="zenoh")
+        gs.faults = proc.faults
+        return gs
+    return run_ground_station(proc, build)
+
+
+# ------------------------------------------------------------------ router and certificates
+def _add_router(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
     zconfig.add_zenoh_args(p)
     p.add_argument("--run", dest="acl_run", action="append", metavar="NAME",
@@ -401,11 +341,33 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", dest="acl_agents", type=int, default=4, metavar="N",
                    help="(with --certs) agents 0..N-1 get an identity in the access control "
                         "(default 4)")
-    p.set_defaults(func=cmd_router)
+    p.set_defaults(func=_cmd_router)
 
+
+def _cmd_router(args) -> int:
+    import zenoh
+    from soundseek.runtime.router import run_router
+    acl = None
+    try:
+        tls = zconfig.tls_from_args(args, "router")
+        if tls is not None:
+            from soundseek.runtime.secure import access_control
+            acl = access_control(args.acl_run or ["local"], args.acl_agents)
+        elif args.acl_run or args.acl_agents != 4:
+            raise ValueError("--run and --agents set the access control, which needs --certs")
+        config = zconfig.config_from_args(args, identity="router", acl=acl, mode="router")
+    except ValueError as exc:
+        raise SystemExit(f"soundseek router: {exc}")
+    try:
+        return run_router(config)
+    except zenoh.ZError as exc:          # e.g. the port is already in use
+        raise SystemExit(f"soundseek router: cannot start: {exc}")
+
+
+def _add_certs(sub) -> None:
     p = sub.add_parser("certs", help="a development CA and one certificate per process "
                                      "(mutual TLS, see deploy/secure/README.md)")
-    p.add_argument("--out", default="deploy/secure/certs",
+    p.add_argument("--out", default="deploy/secure/certs", type=_directory,
                    help="directory for the CA, certificates and keys (default "
                         "deploy/secure/certs, git-ignored); kept ones are reused")
     p.add_argument("--agents", type=int, default=4, metavar="N",
@@ -424,37 +386,141 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--router-host", default="127.0.0.1",
                    help="router address in the client configs of OUT/zenoh/ (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=7447, help="router port in OUT/zenoh/ configs")
-    p.set_defaults(func=cmd_certs)
+    p.set_defaults(func=_cmd_certs)
 
+
+def _cmd_certs(args) -> int:
+    from soundseek.runtime import secure
+    out = Path(args.out)
+    try:
+        report = secure.make_certs(out, args.agents, ips=args.ip or (), dns=args.dns or (),
+                                   days=args.days, force=args.force)
+        configs = secure.write_configs(out / "zenoh", out.resolve(), args.run, args.agents,
+                                       router_host=args.router_host, port=args.port)
+    except (secure.SecureError, ValueError) as exc:
+        raise SystemExit(f"soundseek certs: {exc}")
+    created = [n for n, what in report.items() if what == "created"]
+    kept = [n for n, what in report.items() if what == "kept"]
+    if created:
+        print(f"created in {out}: {', '.join(created)}")
+    if kept:
+        print(f"kept (still valid): {', '.join(kept)}")
+    print(f"zenoh configs for run {args.run!r}: {configs[0].parent}/"
+          "{router,world,ground-station,agent-I,tool}.json5")
+    print(f"copy {out / 'ca.pem'} and a host's own <identity>.pem/.key to each host; "
+          f"{out / 'ca.key'} stays here")
+    return 0
+
+
+# ------------------------------------------------------------------ the paper's tables, plots
+def _add_table1(sub) -> None:
     p = sub.add_parser("table1", help="the paper's Table 1 (convergence time)")
-    p.add_argument("--out", required=True, help="directory for table1.csv")
+    p.add_argument("--out", required=True, type=_directory, help="directory for table1.csv")
     p.add_argument("--seeds", type=int, default=1, help="seeds per cell (default 1)")
     p.add_argument("--cells", help="S2:K,... (default: all 15 cells of the paper)")
     p.add_argument("--doa-noise", choices=params.SAMPLERS, default="wrapped-normal")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--time-limit", type=float, default=2e4, help="sim seconds per run")
-    p.set_defaults(func=cmd_table1)
+    p.add_argument("--time-limit", type=_positive, default=2e4, help="sim seconds per run")
+    p.set_defaults(func=_cmd_table1)
 
+
+def _cmd_table1(args) -> int:
+    from soundseek.app import tables
+    try:
+        cells = tables.parse_cells(args.cells) if args.cells else None
+    except ValueError as exc:
+        raise SystemExit(f"soundseek table1: {exc}")
+    if args.seeds < 1:
+        raise SystemExit("soundseek table1: --seeds must be at least 1")
+    rows = tables.table1(args.out, seeds=args.seeds, cells=cells, sampler=args.doa_noise,
+                         jobs=args.jobs, time_limit=args.time_limit)
+    print(tables.format_table1(rows))
+    print(f"wrote {Path(args.out) / 'table1.csv'}")
+    return 0
+
+
+def _add_table2(sub) -> None:
     p = sub.add_parser("table2", help="the paper's Table 2 (located targets)")
-    p.add_argument("--out", required=True, help="directory for table2.csv")
+    p.add_argument("--out", required=True, type=_directory, help="directory for table2.csv")
     p.add_argument("--runs", type=int, default=10, help="seeds per number of targets (default 10)")
     p.add_argument("--targets", default="3-8", help="N or A-B (default 3-8)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
-    p.set_defaults(func=cmd_table2)
+    p.set_defaults(func=_cmd_table2)
 
+
+def _cmd_table2(args) -> int:
+    from soundseek.app import tables
+    try:
+        targets = tables.parse_targets(args.targets)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek table2: {exc}")
+    if args.runs < 1:
+        raise SystemExit("soundseek table2: --runs must be at least 1")
+    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed,
+                         jobs=args.jobs)
+    print(tables.format_table2(rows))
+    print(f"wrote {Path(args.out) / 'table2.csv'}")
+    return 0
+
+
+def _add_robustness(sub) -> None:
     p = sub.add_parser("robustness", help="located targets under peer-link loss and partitions")
-    p.add_argument("--out", required=True, help="directory for robustness.csv and .png")
+    p.add_argument("--out", required=True, type=_directory,
+                   help="directory for robustness.csv and .png")
     p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
     p.add_argument("--targets", type=int, default=5, help="sources per run (default 5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
     p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
-    p.set_defaults(func=cmd_robustness)
+    p.set_defaults(func=_cmd_robustness)
 
+
+def _cmd_robustness(args) -> int:
+    from soundseek.app import robustness
+    if args.runs < 1 or args.targets < 1:
+        raise SystemExit("soundseek robustness: --runs and --targets must be at least 1")
+    rows = robustness.robustness(args.out, runs=args.runs, targets=args.targets, jobs=args.jobs,
+                                 seed=args.seed)
+    print(robustness.format_table(rows))
+    print(f"wrote {Path(args.out) / 'robustness.csv'} and {Path(args.out) / 'robustness.png'}")
+    return 0
+
+
+def _add_plot(sub) -> None:
     p = sub.add_parser("plot", help="draw the paper's figures from a run's log")
     p.add_argument("log", help="RUN.mcap or a run directory")
-    p.add_argument("--out", required=True, help="directory for the figures (PNG)")
-    p.set_defaults(func=cmd_plot)
+    p.add_argument("--out", required=True, type=_directory,
+                   help="directory for the figures (PNG)")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_plot(args) -> int:
+    from mcap.exceptions import McapError
+    from soundseek.app.plot import plot_run
+    src = Path(args.log)
+    if src.is_dir():
+        src = src / "run.mcap"
+    if not src.is_file():
+        raise SystemExit(f"soundseek plot: no such log: {src}")
+    try:
+        paths = plot_run(src, args.out)
+    except ValueError as exc:
+        raise SystemExit(f"soundseek plot: {exc}")
+    except McapError as exc:
+        raise _bad_input(f"soundseek plot: {src} is not a readable MCAP log ({exc})")
+    for p in paths:
+        print(p)
+    return 0
+
+
+# ------------------------------------------------------------------ the command
+def make_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
+    ap.add_argument("--version", action="version", version=f"soundseek {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for add in (_add_run, _add_world, _add_agent, _add_ground_station, _add_router, _add_certs,
+                _add_table1, _add_table2, _add_robustness, _add_plot):
+        add(sub)
     return ap
 
 

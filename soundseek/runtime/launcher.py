@@ -19,12 +19,30 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Optional
 
 from soundseek.runtime import zconfig
 
 
+@dataclass(frozen=True)
+class RunOptions:
+    """How ``run --bus zenoh`` starts its processes; the defaults are the command line's."""
+    run: str = "local"                     # the run name (the key prefix)
+    clock: str = "lockstep"                # or "realtime"
+    speed: float = 1.0                     # (realtime) sim/wall ratio
+    deadline: float = 5.0                  # (lockstep) wall seconds before a silent agent brakes
+    listen: tuple = ()                     # more router endpoints, for outside clients
+    gs_priority: str = "low"
+    agent_priority: Optional[str] = None   # None: by the clock (see agent_priority)
+    secure: bool = False
+    certs: Optional[str] = None            # existing certificates (implies secure)
+
+
 class Launch:
+    """The processes of one run, by name, each writing to ``OUT/logs/<name>.log``."""
+
     def __init__(self, out: Path) -> None:
         self.out = out
         self.logs = out / "logs"
@@ -56,6 +74,16 @@ class Launch:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+    def kill(self, name: str) -> None:
+        """SIGKILL ``name`` (a scripted fault); it is kept as ``<name>-killed``."""
+        p = self.procs.pop(name, None)
+        if p is None:
+            return
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        self.procs[f"{name}-killed"] = p
 
     def tail(self, name: str, lines: int = 15) -> str:
         try:
@@ -122,16 +150,16 @@ def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
             "--connect", endpoint]
 
 
-def prepare_certs(args, out: Path, n_agents: int):
+def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
     """The certificates directory of a ``--secure`` run (made if needed); None if not secure.
 
     Raises :class:`soundseek.runtime.secure.SecureError` with what to do when they cannot be had.
     """
-    if not (getattr(args, "secure", False) or getattr(args, "certs", None)):
+    if not (opts.secure or opts.certs):
         return None
     from soundseek.runtime import secure
-    if getattr(args, "certs", None):
-        certs = Path(args.certs)
+    if opts.certs:
+        certs = Path(opts.certs)
         missing = secure.missing_certs(certs, n_agents)
         if missing:
             raise secure.SecureError(
@@ -141,14 +169,14 @@ def prepare_certs(args, out: Path, n_agents: int):
     else:
         certs = out / "secure"
         secure.make_certs(certs, n_agents)
-    for extra in getattr(args, "listen", None) or []:
+    for extra in opts.listen:
         if not extra.startswith(zconfig.SECURE_PROTOCOLS):
             raise secure.SecureError(f"--listen {extra}: a secured run listens on tls/HOST:PORT "
                                      "only")
     return certs.resolve()
 
 
-def agent_priority(args) -> str:
+def agent_priority(opts: RunOptions) -> str:
     """The agents' CPU priority in ``run --bus zenoh``: ``--agent-priority``, or by the clock.
 
     Lockstep: normal (the world waits for every agent, so the agents are the critical path).
@@ -157,10 +185,9 @@ def agent_priority(args) -> str:
     and slow the clock down, while with the world first they are merely late, which the
     realtime clock handles (commands held, then the failsafe).
     """
-    chosen = getattr(args, "agent_priority", None)
-    if chosen is not None:
-        return chosen
-    return "low" if getattr(args, "clock", "lockstep") == "realtime" else "normal"
+    if opts.agent_priority is not None:
+        return opts.agent_priority
+    return "low" if opts.clock == "realtime" else "normal"
 
 
 def exit_status(returncode: int) -> str:
@@ -173,113 +200,32 @@ def exit_status(returncode: int) -> str:
     return f"status {returncode}"
 
 
-def run_distributed(s, args, out: Path, progress=None, faults=None):
+def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
+    """Run ``s`` as one OS process per node: the ground station's summary, or None (said why)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from soundseek.runtime.secure import SecureError
     try:
-        certs = prepare_certs(args, out, s.n_agents)
+        certs = prepare_certs(opts, out, s.n_agents)
     except SecureError as exc:
         print(f"soundseek run: {exc}", file=sys.stderr)
         return None
-    scenario_file = out / "scenario.json"
-    scenario_file.write_text(json.dumps(s.to_dict(), indent=1))
+    (out / "scenario.json").write_text(json.dumps(s.to_dict(), indent=1))
     summary_path = out / "summary.json"
     if summary_path.exists():
         summary_path.unlink()
-    endpoint = zconfig.free_tcp_endpoint(protocol="tcp" if certs is None else "tls")
     launch = Launch(out)
-    interrupted = []
-
-    def on_signal(signum, _frame):
-        interrupted.append(signum)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    interrupted: list = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: interrupted.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        router_argv = ["router", "--listen", endpoint]
-        for extra in getattr(args, "listen", None) or []:
-            router_argv += ["--listen", extra]
-        if certs is not None:
-            router_argv += ["--certs", str(certs), "--run", args.run,
-                            "--agents", str(s.n_agents)]
-        router = launch.start("router", router_argv)
-        try:
-            wait_port(endpoint, proc=router)
-        except (RuntimeError, TimeoutError) as exc:
-            print(f"soundseek run: {exc}:\n{launch.tail('router')}", file=sys.stderr)
+        endpoint = _start_router(launch, opts, certs, s.n_agents)
+        if endpoint is None:
             return None
-        common = scenario_args(scenario_file, args.run, endpoint)
-        if certs is not None:
-            common += ["--certs", str(certs)]   # each process picks its own identity
-        if faults is not None:
-            faults_file = out / "faults.toml"
-            faults_file.write_text(faults.source)
-            common += ["--faults", str(faults_file)]
-        launch.start("ground_station", ["ground-station", *common, "--out", str(out),
-                                        "--priority", getattr(args, "gs_priority", "low")])
-        agent_common = [*common, "--priority", agent_priority(args)]
-        for a in range(s.n_agents):
-            launch.start(f"agent{a}", ["agent", *agent_common, "--id", str(a)])
-        world_argv = ["world", *common, "--clock", args.clock, "--speed", str(args.speed),
-                      "--deadline", str(getattr(args, "deadline", 5.0))]
-        world = launch.start("world", world_argv)
-        gs = launch.procs["ground_station"]
-        kills = faults is not None and bool(faults.kills)
-        follower_tls = None
-        if certs is not None:
-            from soundseek.runtime.secure import TOOL, tls_files
-            follower_tls = tls_files(certs, TOOL)
-        follower = _Follower(endpoint, args.run, follower_tls) if kills or (
-            progress is not None and sys.stderr.isatty()) else None
-        while not interrupted:
-            if follower is not None:
-                t, actions = follower.pump()
-                if t is not None and progress is not None:
-                    progress(t)
-                for action, a in actions:        # scripted kills: real processes, real signals
-                    name = f"agent{a}"
-                    if action == "kill":
-                        p = launch.procs.get(name)
-                        if p is not None and p.poll() is None:
-                            p.kill()
-                            p.wait()
-                        launch.procs.pop(name, None)
-                        launch.procs[f"{name}-killed"] = p
-                    else:
-                        launch.start(name, ["agent", *agent_common, "--id", str(a)])
-            if gs.poll() is not None:
-                if not summary_path.exists():    # the log is gone before the run's end
-                    print(f"soundseek run: the ground station exited with "
-                          f"{exit_status(gs.returncode)} before the run ended: stopping every "
-                          f"process; {out / 'run.mcap'} keeps what it had logged",
-                          file=sys.stderr)
-                    interrupted.append("ground station lost")
-                break
-            if world.poll() not in (None, 0):
-                print(f"soundseek run: the world process exited with "
-                      f"{exit_status(world.returncode)}:\n{launch.tail('world')}",
-                      file=sys.stderr)
-                interrupted.append("world failed")   # the agents would wait for it forever
-                break
-            for name, p in launch.procs.items():
-                if (name.startswith("agent") and not name.endswith("-killed")
-                        and p.poll() not in (None, 0)):
-                    print(f"soundseek run: {name} exited with {exit_status(p.returncode)}:\n"
-                          f"{launch.tail(name)}", file=sys.stderr)
-                    interrupted.append("agent failed")
-                    break
-            time.sleep(0.05)
-        # orderly shutdown: the world and agents first, the ground station (the log) last
-        others = [n for n in launch.procs if n not in ("ground_station", "router")]
-        if interrupted:
-            launch.stop(others)
-            launch.stop(["ground_station"])
-        else:
-            for n in others:
-                try:
-                    launch.procs[n].wait(15.0)
-                except subprocess.TimeoutExpired:
-                    launch.stop([n])
+        agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
+        follower = _follower(opts, endpoint, certs, faults, progress)
+        _supervise(launch, follower, progress, agent_argv, interrupted)
+        _shut_down(launch, interrupted)
         if follower is not None:
             follower.close()
         launch.stop(["router"])
@@ -296,4 +242,112 @@ def run_distributed(s, args, out: Path, progress=None, faults=None):
     return json.loads(summary_path.read_text())
 
 
+def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> Optional[str]:
+    """A router on a free loopback port (and ``opts.listen``): its endpoint, or None (said why)."""
+    endpoint = zconfig.free_tcp_endpoint(protocol="tcp" if certs is None else "tls")
+    argv = ["router", "--listen", endpoint]
+    for extra in opts.listen:
+        argv += ["--listen", extra]
+    if certs is not None:
+        argv += ["--certs", str(certs), "--run", opts.run, "--agents", str(n_agents)]
+    router = launch.start("router", argv)
+    try:
+        wait_port(endpoint, proc=router)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"soundseek run: {exc}:\n{launch.tail('router')}", file=sys.stderr)
+        return None
+    return endpoint
 
+
+def _start_nodes(launch: Launch, s, opts: RunOptions, endpoint: str, certs,
+                 faults) -> Callable[[int], list]:
+    """The ground station, every agent and the world, as clients of the router; returns the
+    command line of agent ``a`` (to restart it)."""
+    out = launch.out
+    common = scenario_args(out / "scenario.json", opts.run, endpoint)
+    if certs is not None:
+        common += ["--certs", str(certs)]   # each process picks its own identity
+    if faults is not None:
+        faults_file = out / "faults.toml"
+        faults_file.write_text(faults.source)
+        common += ["--faults", str(faults_file)]
+    launch.start("ground_station", ["ground-station", *common, "--out", str(out),
+                                    "--priority", opts.gs_priority])
+    agent_common = [*common, "--priority", agent_priority(opts)]
+
+    def agent_argv(a: int) -> list:
+        return ["agent", *agent_common, "--id", str(a)]
+
+    for a in range(s.n_agents):
+        launch.start(f"agent{a}", agent_argv(a))
+    launch.start("world", ["world", *common, "--clock", opts.clock, "--speed", str(opts.speed),
+                           "--deadline", str(opts.deadline)])
+    return agent_argv
+
+
+def _follower(opts: RunOptions, endpoint: str, certs, faults, progress) -> Optional[_Follower]:
+    """A follower of the world, for scripted kills or a progress line on a terminal."""
+    kills = faults is not None and bool(faults.kills)
+    if not (kills or (progress is not None and sys.stderr.isatty())):
+        return None
+    tls = None
+    if certs is not None:
+        from soundseek.runtime.secure import TOOL, tls_files
+        tls = tls_files(certs, TOOL)
+    return _Follower(endpoint, opts.run, tls)
+
+
+def _supervise(launch: Launch, follower, progress, agent_argv, interrupted: list) -> None:
+    """Until the ground station ends, a process fails or a signal comes: the progress line and
+    the scripted kills and restarts (real processes, real signals)."""
+    gs = launch.procs["ground_station"]
+    while not interrupted:
+        if follower is not None:
+            t, actions = follower.pump()
+            if t is not None and progress is not None:
+                progress(t)
+            for action, a in actions:
+                if action == "kill":
+                    launch.kill(f"agent{a}")
+                else:
+                    launch.start(f"agent{a}", agent_argv(a))
+        if gs.poll() is not None:
+            if not (launch.out / "summary.json").exists():   # the log is gone before the end
+                print(f"soundseek run: the ground station exited with "
+                      f"{exit_status(gs.returncode)} before the run ended: stopping every "
+                      f"process; {launch.out / 'run.mcap'} keeps what it had logged",
+                      file=sys.stderr)
+                interrupted.append("ground station lost")
+            return
+        failure = _failure(launch)
+        if failure is not None:
+            interrupted.append(failure)
+            return
+        time.sleep(0.05)
+
+
+def _failure(launch: Launch) -> Optional[str]:
+    """The world or a live agent that exited in error (the others would wait for it forever)."""
+    agents = [n for n in launch.procs if n.startswith("agent") and not n.endswith("-killed")]
+    for name in ["world", *agents]:
+        p = launch.procs[name]
+        if p.poll() not in (None, 0):
+            who = "the world process" if name == "world" else name
+            print(f"soundseek run: {who} exited with {exit_status(p.returncode)}:\n"
+                  f"{launch.tail(name)}", file=sys.stderr)
+            return "world failed" if name == "world" else "agent failed"
+    return None
+
+
+def _shut_down(launch: Launch, interrupted: list) -> None:
+    """The world and the agents first, the ground station (the log) last."""
+    others = [n for n in launch.procs if n not in ("ground_station", "router")]
+    if interrupted:
+        launch.stop(others)
+        launch.stop(["ground_station"])
+        return
+    for n in others:
+        try:
+            launch.procs[n].wait(15.0)
+        except subprocess.TimeoutExpired:
+            launch.stop([n])

@@ -1,25 +1,34 @@
 """One node per OS process over Zenoh: the loops of the world, an agent and the ground station.
 
-Each loop is single-threaded: it pulls deliveries from its bus inbox, hands them to its node
+:func:`run_world`, :func:`run_agent` and :func:`run_ground_station` are a process's whole life:
+warm up, take the CPU priority, open the Zenoh session, build the node and run its loop. Each loop
+is single-threaded: it pulls deliveries from its bus inbox, hands them to its node
 (:func:`soundseek.core.guard.dispatch`) and publishes what the node returns. Membership comes from
 liveliness tokens ``<prefix>/alive/<role>/<id>/<pid>``; a token is declared after the node's
 subscriptions, so "alive" also means "ready to receive".
 """
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
 import sys
 import time
-from typing import Optional
+from dataclasses import dataclass
+from typing import Callable, Optional
 
+import zenoh
+
+from agent.node import ScenarioMismatch
 from soundseek.core import wire
-from soundseek.runtime.priority import set_priority  # noqa: F401  (re-exported for the loops)
+from soundseek.core.params import Scenario
+from soundseek.runtime.priority import set_priority
 from soundseek.core.bus import ALIVE, GONE, PUT
-from soundseek.runtime.engine import join_run, serve_agent
-from soundseek.core.faults import FaultModel
+from soundseek.runtime.engine import join_run, serve_agent, warm_up
+from soundseek.core.faults import FaultModel, FaultPlan
 from soundseek.core.guard import Rejections, dispatch
+from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
 
@@ -294,3 +303,87 @@ def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
     if not gs.done and gs.recorder is not None:
         gs.recorder.close()          # interrupted: finalise the log with what came
     return 0 if gs.done else 1
+
+
+# ------------------------------------------------------------------ whole processes
+@dataclass(frozen=True)
+class NodeProcess:
+    """What every node process is given: its name, its run and how it joins it over Zenoh."""
+    name: str                     # world, agent, ground-station: the prefix of its messages
+    run: str
+    scenario: Scenario
+    config: zenoh.Config
+    faults: Optional[FaultPlan] = None
+    connect: tuple = ()           # the --connect endpoints, named when the session cannot open
+    priority: str = "normal"
+
+
+@dataclass(frozen=True)
+class WorldOptions:
+    """The world process's clock: lockstep (``deadline``) or realtime (``speed``)."""
+    realtime: bool = False
+    speed: float = 1.0
+    deadline: float = 5.0
+    join_timeout: float = 30.0
+    wait_for_gs: bool = True
+
+
+def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOptions()) -> int:
+    """The world process: ``build()`` makes its node once the session is open."""
+    stop = Stop()
+    _warm_up(proc.scenario)
+    # the lockstep's critical path reads its commands directly; a realtime world keeps the
+    # callback inbox, for precise recv timeouts
+    with _open_bus(proc, Receive.INBOX if opts.realtime else Receive.DIRECT) as bus:
+        node = build()
+        if opts.realtime:
+            return world_loop_realtime(bus, node, proc.run, speed=opts.speed,
+                                       join_timeout=opts.join_timeout, stop=stop,
+                                       wait_for_gs=opts.wait_for_gs)
+        return world_loop(bus, node, proc.run, join_timeout=opts.join_timeout,
+                          deadline=opts.deadline, stop=stop, wait_for_gs=opts.wait_for_gs)
+
+
+def run_agent(proc: NodeProcess, build: Callable) -> int:
+    """An agent process (exit 3 when the world runs another scenario)."""
+    stop = Stop()
+    _warm_up(proc.scenario)
+    with _open_bus(proc, Receive.DIRECT) as bus:
+        node = build()
+        try:
+            return agent_loop(bus, node, proc.run, stop=stop, faults=proc.faults)
+        except ScenarioMismatch as exc:
+            print(f"soundseek {exc}", file=sys.stderr)
+            return 3
+
+
+def run_ground_station(proc: NodeProcess, build: Callable) -> int:
+    """The ground-station process; it drains its subscriptions in batches (CPU over latency)."""
+    stop = Stop()
+    with _open_bus(proc, Receive.POLL, poll=0.005) as bus:
+        gs = build()
+        rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        if gs.summary is not None:
+            print(f"summary: {gs.out_dir / 'summary.json'}")
+        return rc
+
+
+def _warm_up(scenario: Scenario) -> None:
+    warm_up(scenario)
+    # what start-up made (modules, compiled kernels, the scenario) lives as long as the
+    # process: out of the collector's way, a full collection no longer walks it mid-run
+    gc.collect()
+    gc.freeze()
+
+
+def _open_bus(proc: NodeProcess, receive: Receive, **settings) -> ZenohBus:
+    # the priority before the session opens, so that Zenoh's threads inherit it
+    print(f"soundseek {proc.name}: priority {set_priority(proc.priority)}", file=sys.stderr,
+          flush=True)
+    try:
+        return ZenohBus(proc.config, receive=receive, **settings)
+    except zenoh.ZError as exc:
+        where = ", ".join(proc.connect) or "the configured endpoints"
+        raise SystemExit(f"soundseek {proc.name}: cannot open a Zenoh session ({exc}); is the "
+                         f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
+                         "in the config to keep retrying") from None

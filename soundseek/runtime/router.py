@@ -2,14 +2,14 @@
 
 A session opened with ``mode: "router"`` routes pub/sub, queries and liveliness between the
 clients and peers connected to it. :func:`run_router` opens one and blocks until SIGINT/SIGTERM
-(when run in the main thread) or until ``stop_event`` is set, then closes it::
+(when run in the main thread) or until ``stop_event`` is set, then closes it. From the command
+line::
 
-    python -m soundseek.runtime.router --listen tcp/0.0.0.0:7447
-    python -m soundseek.runtime.router --config deploy/zenoh/router.json5
+    soundseek router --listen tcp/0.0.0.0:7447
+    soundseek router --config deploy/zenoh/router.json5
 """
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
 import threading
@@ -17,7 +17,7 @@ from typing import Callable, Optional
 
 import zenoh
 
-from soundseek.runtime.zconfig import add_zenoh_args, config_endpoints, config_from_args
+from soundseek.runtime.zconfig import config_endpoints
 
 
 def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = None,
@@ -57,25 +57,3 @@ def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = Non
             signal.signal(sig, handler)
     return 0
 
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m soundseek.runtime.router",
-                                     description="Run a Zenoh router for soundseek nodes.")
-    add_zenoh_args(parser)
-    args = parser.parse_args(argv)
-    if args.mode not in (None, "router"):
-        parser.error("the router always runs in router mode")
-    args.mode = "router"
-    try:
-        config = config_from_args(args)
-    except ValueError as exc:
-        parser.error(str(exc))
-    try:
-        return run_router(config)
-    except zenoh.ZError as exc:  # e.g. the port is already in use
-        print(f"soundseek router: cannot start: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -14,15 +14,14 @@ and, for a secured deployment (mutual TLS, see deploy/secure/README.md)::
     --identity NAME             (whose certificate; default: the process's own, e.g. agent-2)
     --tls-ca FILE --tls-cert FILE --tls-key FILE   (explicit files instead of --certs)
 
-:func:`add_zenoh_args` adds them to an ``argparse`` parser, :func:`config_from_args` turns the
-parsed namespace into a ``zenoh.Config`` and :func:`make_config` does the same from plain values.
+:func:`add_zenoh_args` adds them to the command line's parser, :func:`config_from_args` turns the
+parsed options into a ``zenoh.Config`` and :func:`make_config` does the same from plain values.
 Flags win over the file. Multicast scouting is switched off unless asked for, so sessions only
 meet through explicit endpoints (hermetic tests, predictable deployments). Bad endpoints, an
 unknown mode and a missing or invalid config file raise :class:`ValueError` with the reason.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -40,8 +39,9 @@ _PROTOCOL_RE = re.compile(r"^[a-z][a-z0-9_-]*$")
 Endpoints = Union[None, str, Iterable[str]]
 
 
-def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add ``--mode``, ``--connect``, ``--listen`` and ``--config`` to ``parser`` (returned)."""
+def add_zenoh_args(parser):
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` and the TLS flags to ``parser``
+    (an ``argparse.ArgumentParser``; returned)."""
     group = parser.add_argument_group("zenoh")
     group.add_argument(
         "--mode", dest="mode", choices=MODES, default=None,
@@ -73,21 +73,20 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
-def tls_from_args(args: argparse.Namespace, identity: Optional[str] = None):
+def tls_from_args(args, identity: Optional[str] = None):
     """The :class:`soundseek.runtime.secure.TlsFiles` of ``--certs``/``--tls-*`` (checked), or None.
 
     ``identity`` is the process's default identity; ``--identity`` overrides it. Without
     ``--certs``, all three of ``--tls-ca``, ``--tls-cert`` and ``--tls-key`` are needed.
     """
-    certs = getattr(args, "certs", None)
-    ca, cert, key = (getattr(args, n, None) for n in ("tls_ca", "tls_cert", "tls_key"))
+    certs, ca, cert, key = args.certs, args.tls_ca, args.tls_cert, args.tls_key
     if not certs and not (ca or cert or key):
-        if getattr(args, "identity", None):
+        if args.identity:
             raise ValueError("--identity needs --certs DIR")
         return None
     from soundseek.runtime.secure import SecureError, tls_files, TlsFiles
     if certs:
-        name = getattr(args, "identity", None) or identity
+        name = args.identity or identity
         if not name:
             raise ValueError("--certs needs --identity NAME here (whose certificate?)")
         if not os.path.isdir(certs):
@@ -106,24 +105,15 @@ def tls_from_args(args: argparse.Namespace, identity: Optional[str] = None):
         raise ValueError(str(exc)) from None
 
 
-def config_from_args(args: argparse.Namespace, identity: Optional[str] = None,
-                     acl: Optional[dict] = None) -> zenoh.Config:
-    """The ``zenoh.Config`` for a namespace parsed with :func:`add_zenoh_args`.
+def config_from_args(args, identity: Optional[str] = None, acl: Optional[dict] = None,
+                     mode: Optional[str] = None) -> zenoh.Config:
+    """The ``zenoh.Config`` for options parsed with :func:`add_zenoh_args`.
 
-    Optional ``multicast`` and ``lowlatency`` attributes are honoured when the caller's parser
-    defines them. ``identity`` is the default identity for ``--certs`` (see
-    :func:`tls_from_args`); ``acl`` an ``access_control`` section (routers, with TLS).
+    ``identity`` is the default identity for ``--certs`` (see :func:`tls_from_args`); ``acl``
+    an ``access_control`` section (routers, with TLS); ``mode``, if given, replaces ``--mode``.
     """
-    return make_config(
-        getattr(args, "mode", None),
-        getattr(args, "connect", None),
-        getattr(args, "listen", None),
-        getattr(args, "config", None),
-        multicast=getattr(args, "multicast", False),
-        lowlatency=getattr(args, "lowlatency", False),
-        tls=tls_from_args(args, identity),
-        acl=acl,
-    )
+    return make_config(mode or args.mode, args.connect, args.listen, args.config,
+                       tls=tls_from_args(args, identity), acl=acl)
 
 
 def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: Endpoints = None,

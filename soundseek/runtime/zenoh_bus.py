@@ -17,28 +17,31 @@ this bus's own subscriptions, ``watch_alive`` sees this bus's own tokens, and af
 Ordering (measured with zenoh-python 1.10): samples from one publisher on one subscription
 arrive in order. Zenoh runs each callback handler on its own thread, so deliveries of different
 subscriptions (and liveliness events versus data) may interleave in any order.
-``ZenohBus(config, poll=0.005)`` is for a node to which latency does not matter but CPU does (the
-ground station): its data subscriptions hand samples to bounded FIFO channels inside Zenoh, and
-``recv`` drains them, sleeping ``poll`` seconds when they are empty. No Python callback runs per
-sample and no thread is woken per sample, so a burst costs one wake-up instead of one per
-message; a full channel (``fifo_capacity`` samples) makes Zenoh wait rather than drop, so
-nothing is lost. Liveliness keeps the callback inbox.
 
-``ZenohBus(config, direct=True)`` is for a node on the lockstep's critical path (the world, an
-agent): its *first* data subscription (its critical input: an agent's sensing, the world's
-commands) is a FIFO channel that the node's thread blocks on, so a sample wakes the node straight
-from Zenoh's receive thread (one thread hop instead of two: no Python callback thread, no second
-queue). The other subscriptions and liveliness keep the callback inbox; their callback nudges a
-blocked node with an empty session-local sample on the first subscription's key, which
-never leaves the process. A ticker thread nudges it every ``tick`` seconds so that ``recv``
-timeouts are honoured to within that period (and not more precisely: a realtime world should
-not use this mode).
+How the node's thread receives is one :class:`Receive` mode. ``Receive.INBOX`` (the default) is
+the callback inbox above.
 
-``ZenohBus(config, ordered=True)`` runs the callbacks on Zenoh's receive thread instead, which
-keeps one peer's samples in order across subscriptions, at a throughput cost (about 6x slower in
-a 5,000-sample burst) and with the risk that Python code holding the GIL for long stalls the
-link. Liveliness declarations travel at control priority and can overtake data even then,
-unless ``transport/unicast/qos/enabled`` is false.
+``Receive.POLL`` (``ZenohBus(config, receive=Receive.POLL, poll=0.005)``) is for a node to which
+latency does not matter but CPU does (the ground station): its data subscriptions hand samples to
+bounded FIFO channels inside Zenoh, and ``recv`` drains them, sleeping ``poll`` seconds when they
+are empty. No Python callback runs per sample and no thread is woken per sample, so a burst costs
+one wake-up instead of one per message; a full channel (``fifo_capacity`` samples) makes Zenoh
+wait rather than drop, so nothing is lost. Liveliness keeps the callback inbox.
+
+``Receive.DIRECT`` is for a node on the lockstep's critical path (the world, an agent): its
+*first* data subscription (its critical input: an agent's sensing, the world's commands) is a
+FIFO channel that the node's thread blocks on, so a sample wakes the node straight from Zenoh's
+receive thread (one thread hop instead of two: no Python callback thread, no second queue). The
+other subscriptions and liveliness keep the callback inbox; their callback nudges a blocked node
+with an empty session-local sample on the first subscription's key, which never leaves the
+process. A ticker thread nudges it every ``tick`` seconds so that ``recv`` timeouts are honoured
+to within that period (and not more precisely: a realtime world should not use this mode).
+
+``Receive.ORDERED`` runs the callbacks on Zenoh's receive thread instead, which keeps one peer's
+samples in order across subscriptions, at a throughput cost (about 6x slower in a 5,000-sample
+burst) and with the risk that Python code holding the GIL for long stalls the link. Liveliness
+declarations travel at control priority and can overtake data even then, unless
+``transport/unicast/qos/enabled`` is false.
 
 A bus left open would keep the process from exiting (Zenoh's callback threads are non-daemon),
 so open buses are closed at interpreter shutdown before threads are joined. Still, prefer
@@ -47,6 +50,7 @@ so open buses are closed at interpreter shutdown before threads are joined. Stil
 from __future__ import annotations
 
 import collections
+import enum
 import logging
 import queue
 import threading
@@ -63,10 +67,18 @@ from soundseek.runtime.zconfig import make_config
 log = logging.getLogger(__name__)
 
 _CLOSED = object()        # sentinel put in the inbox by close() to wake a blocked recv()
-_OWNER_CACHE_MAX = 4096
-_POLL_BATCH = 4096        # samples taken from one channel per fill in poll mode   # bound on the per-key "first matching subscription" cache
+_OWNER_CACHE_MAX = 4096   # bound on the per-key "first matching subscription" cache
+_POLL_BATCH = 4096        # samples taken from one channel per fill in poll mode
 
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
+
+
+class Receive(enum.Enum):
+    """How a :class:`ZenohBus` hands samples to the node's thread (see the module docstring)."""
+    INBOX = "inbox"        # callbacks on Zenoh's threads put into one queue
+    ORDERED = "ordered"    # the same callbacks, on Zenoh's receive thread: one peer's order kept
+    POLL = "poll"          # FIFO channels inside Zenoh, drained in batches every ``poll`` s
+    DIRECT = "direct"      # the first subscription's FIFO channel, read by the node's thread
 
 
 class ZenohBus(Bus):
@@ -74,22 +86,22 @@ class ZenohBus(Bus):
 
     ``congestion`` is the publishers' congestion control: ``"block"`` (default: a full
     transmit queue slows the publisher down, nothing is lost) or ``"drop"`` (Zenoh's own
-    default for puts). See the module docstring for ``ordered``.
+    default for puts). ``receive`` is the :class:`Receive` mode (or its name); ``poll`` is
+    the sleep of :attr:`Receive.POLL`, ``tick`` the ticker period of :attr:`Receive.DIRECT`,
+    ``fifo_capacity`` the size of their channels.
     """
 
-    def __init__(self, config: zenoh.Config, *, ordered: bool = False,
-                 congestion: str = "block", poll: Optional[float] = None,
-                 fifo_capacity: int = 1 << 16, direct: bool = False,
-                 tick: float = 0.05) -> None:
+    def __init__(self, config: zenoh.Config, *, receive: Receive = Receive.INBOX,
+                 congestion: str = "block", poll: float = 0.005,
+                 fifo_capacity: int = 1 << 16, tick: float = 0.05) -> None:
+        receive = Receive(receive)
         if congestion not in _CONGESTION:
             raise ValueError(f"congestion must be 'block' or 'drop', not {congestion!r}")
-        if poll is not None and not 0 < poll <= 1:
+        if receive is Receive.POLL and not 0 < poll <= 1:
             raise ValueError(f"poll must be in (0, 1] seconds, not {poll!r}")
-        if sum((ordered, poll is not None, direct)) > 1:
-            raise ValueError("ordered, poll and direct exclude each other")
-        if direct and not 0 < tick <= 1:
+        if receive is Receive.DIRECT and not 0 < tick <= 1:
             raise ValueError(f"tick must be in (0, 1] seconds, not {tick!r}")
-        self._direct = direct
+        self._receive = receive
         self._tick = tick
         self._first = None                # (index, FIFO subscriber, nudge key) in direct mode
         self._waiting = False             # the node's thread is blocked on the first channel
@@ -100,7 +112,6 @@ class ZenohBus(Bus):
         self._fifos: list = []            # (index, subscriber) of FIFO-channel subscriptions
         self._ready: collections.deque = collections.deque()   # drained, not yet handed out
         self._congestion = _CONGESTION[congestion]
-        self._ordered = ordered
         self._lock = threading.RLock()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._publishers: dict = {}
@@ -158,14 +169,14 @@ class ZenohBus(Bus):
             if keyexpr in self._sub_patterns:
                 return  # an identical subscription would only produce duplicates
             index = len(self._sub_patterns)
-            if self._direct and self._first is None:
+            if self._receive is Receive.DIRECT and self._first is None:
                 sub = self.session.declare_subscriber(
                     keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
                 self._first = (index, sub, _concrete(keyexpr))
                 self._ticker = threading.Thread(target=self._tick_loop, daemon=True,
                                                 name="soundseek-bus-ticker")
                 self._ticker.start()
-            elif self._poll is not None:
+            elif self._receive is Receive.POLL:
                 sub = self.session.declare_subscriber(
                     keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
                 self._fifos.append((index, sub))
@@ -186,7 +197,7 @@ class ZenohBus(Bus):
     def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
         if self._closed:
             return None
-        if self._poll is not None:
+        if self._receive is Receive.POLL:
             return self._recv_polling(timeout)
         if self._first is not None:
             return self._recv_direct(timeout)
@@ -425,7 +436,7 @@ class ZenohBus(Bus):
 
     # ------------------------------------------------------------------ helpers
     def _handler(self, fn):
-        return Callback(fn, indirect=False) if self._ordered else fn
+        return Callback(fn, indirect=False) if self._receive is Receive.ORDERED else fn
 
     def _check_open(self) -> None:
         if self._closed:
