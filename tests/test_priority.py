@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from soundseek.app.cli import make_parser
+from soundseek.app.cli import make_parser, run_options
 from soundseek.runtime.priority import PRIORITIES
 from soundseek.runtime.launcher import agent_priority
 from soundseek.runtime.processes import set_priority
@@ -85,8 +85,22 @@ def test_every_process_takes_a_priority():
 def test_agents_run_low_under_the_realtime_clock_unless_told():
     ap = make_parser()
     base = ["run", "--out", "x", "--bus", "zenoh"]
-    assert agent_priority(ap.parse_args(base)) == "normal"
-    assert agent_priority(ap.parse_args([*base, "--clock", "realtime"])) == "low"
-    assert agent_priority(ap.parse_args([*base, "--clock", "realtime",
-                                         "--agent-priority", "normal"])) == "normal"
-    assert agent_priority(ap.parse_args([*base, "--agent-priority", "idle"])) == "idle"
+
+    def chosen(*argv):
+        return agent_priority(run_options(ap.parse_args([*base, *argv])))
+
+    assert chosen() == "normal"
+    assert chosen("--clock", "realtime") == "low"
+    assert chosen("--clock", "realtime", "--agent-priority", "normal") == "normal"
+    assert chosen("--agent-priority", "idle") == "idle"
+
+
+def test_run_options_carry_the_command_line_and_its_defaults():
+    from soundseek.runtime.launcher import RunOptions
+    ap = make_parser()
+    assert run_options(ap.parse_args(["run", "--out", "x"])) == RunOptions()
+    opts = run_options(ap.parse_args(["run", "--out", "x", "--bus", "zenoh", "--run", "r1",
+                                      "--clock", "realtime", "--speed", "20", "--listen",
+                                      "tcp/0.0.0.0:7447", "--gs-priority", "idle"]))
+    assert opts == RunOptions(run="r1", clock="realtime", speed=20.0,
+                              listen=("tcp/0.0.0.0:7447",), gs_priority="idle")

@@ -497,10 +497,10 @@ def test_router_routes_between_clients():
     assert not thread.is_alive()
 
 
-def test_router_module_cli():
-    """``python -m soundseek.runtime.router --listen ...`` prints where it listens and stops on SIGTERM."""
+def test_router_cli():
+    """``soundseek router --listen ...`` prints where it listens and stops on SIGTERM."""
     endpoint = free_tcp_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek.runtime.router", "--listen", endpoint],
+    proc = subprocess.Popen([sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
                             cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
@@ -511,6 +511,13 @@ def test_router_module_cli():
             c1.declare_token("cli/c1")
             c2.watch_alive("cli/*")
             await_alive(c2, "cli/c1")
+        # a second router on the same port: a one-line error, not a traceback
+        second = subprocess.run([sys.executable, "-m", "soundseek", "router", "--listen",
+                                 endpoint], cwd=str(REPO), capture_output=True, text=True,
+                                timeout=30)
+        assert second.returncode == 1
+        assert second.stderr.startswith("soundseek router: cannot start: "), second.stderr
+        assert "Traceback" not in second.stderr
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
     finally:
