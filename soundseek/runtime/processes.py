@@ -360,7 +360,7 @@ def run_agent(proc: NodeProcess, build: Callable) -> int:
 def run_ground_station(proc: NodeProcess, build: Callable) -> int:
     """The ground-station process; it drains its subscriptions in batches (CPU over latency)."""
     stop = Stop()
-    with _open_bus(proc, Receive.POLL, poll=0.005) as bus:
+    with _open_bus(proc, Receive.POLL) as bus:
         gs = build()
         rc = ground_station_loop(bus, gs, proc.run, stop=stop)
         if gs.summary is not None:
@@ -376,12 +376,12 @@ def _warm_up(scenario: Scenario) -> None:
     gc.freeze()
 
 
-def _open_bus(proc: NodeProcess, receive: Receive, **settings) -> ZenohBus:
+def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
     # the priority before the session opens, so that Zenoh's threads inherit it
     print(f"soundseek {proc.name}: priority {set_priority(proc.priority)}", file=sys.stderr,
           flush=True)
     try:
-        return ZenohBus(proc.config, receive=receive, **settings)
+        return ZenohBus(proc.config, receive=receive)
     except zenoh.ZError as exc:
         where = ", ".join(proc.connect) or "the configured endpoints"
         raise SystemExit(f"soundseek {proc.name}: cannot open a Zenoh session ({exc}); is the "
