@@ -143,16 +143,17 @@ def _add_run_args(p) -> None:
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
 
 
-def _add_clock_args(p, where: str) -> None:
-    """``--clock``, ``--speed`` and ``--deadline``; ``where`` says when they apply."""
+def _add_clock_args(p, zenoh_only: bool = False) -> None:
+    """``--clock``, ``--speed`` and ``--deadline`` (``zenoh_only``: for ``--bus zenoh``)."""
+    z = "zenoh, " if zenoh_only else ""
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
-                   help=f"({where}) lockstep (default): a period advances when every live "
+                   help=f"({z}default lockstep) lockstep: a period advances when every live "
                         "agent's command has come, deterministic; realtime: wall-clock paced")
     p.add_argument("--speed", type=_positive, default=1.0,
-                   help="(realtime) sim/wall ratio (default 1)")
+                   help=f"({z}realtime) sim/wall ratio (default 1)")
     p.add_argument("--deadline", type=float, default=5.0,
-                   help=f"({where}, lockstep) wall seconds a tick waits for a live agent's "
-                        "command before braking that agent (default 5)")
+                   help=f"({z}lockstep) wall seconds a tick waits for a live agent's command "
+                        "before braking that agent (default 5)")
 
 
 def _add_node_args(p) -> None:
@@ -176,7 +177,7 @@ def _add_run(sub) -> None:
                    help="memory: all nodes in this process; zenoh: one OS process each")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="(zenoh) also make the run reachable on this endpoint")
-    _add_clock_args(p, "zenoh")
+    _add_clock_args(p, zenoh_only=True)
     p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
                    help="(zenoh) CPU priority of the ground-station process (default low: "
                         "nice 19, so that on a shared machine the log takes the CPU time the "
@@ -273,7 +274,7 @@ def _add_world(sub) -> None:
                    help="wall seconds to wait at start for every expected agent (and the ground "
                         "station) before giving up, naming the missing ones (default 30)")
     p.add_argument("--no-wait-gs", action="store_true", help="start without a ground station")
-    _add_clock_args(p, "world")
+    _add_clock_args(p)
     p.set_defaults(func=_cmd_world)
 
 
