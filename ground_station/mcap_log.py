@@ -1,26 +1,20 @@
 """Crash-tolerant MCAP logging for the ground station.
 
-:class:`McapLog` wraps :class:`mcap.writer.Writer` on a file path and computes
-a valid MCAP file from a stream of timestamped messages: channels are
-registered once per topic (schemas once per name), messages are grouped into
-compressed chunks, and the summary section (statistics, chunk/metadata/
-attachment indexes) is written by :meth:`McapLog.close`.  Log times are the
-simulation clock in integer nanoseconds.
+:class:`McapLog` writes an MCAP file through foxglove-sdk's public writer (``foxglove.open_mcap``,
+a Rust core) in compressed chunks; :meth:`McapLog.close` writes the summary section. Log times are
+the simulation clock in integer nanoseconds. The SDK's conventions hold: a channel is written with
+its first message, a message's publish time is its log time and its sequence number counts its
+channel's messages from 1, and a channel without a schema refers to an empty Schema record (the
+MCAP spec's "no schema available"; the readers below return None for it).
 
-Durability: ``mcap.writer.Writer`` keeps the open chunk in memory until it
-exceeds ``chunk_size``, so on its own a killed process loses the whole open
-chunk.  :meth:`McapLog.flush` therefore ends the open chunk early (a complete
-Chunk record plus its MessageIndex records), flushes the file object and
-``os.fsync``-s it.  Every write checks the wall clock and flushes once
-``flush_interval_s`` has passed since the last flush, so a SIGKILL (or power
-loss, thanks to fsync) loses at most about ``flush_interval_s`` of data.
-Writes from several threads (e.g. Zenoh callbacks) are serialised by a lock.
+Every ``flush_interval_s`` of wall time (checked on each write, and by :meth:`McapLog.maybe_flush`
+for a timer) the open chunk is ended and written, then the file is fsync-ed outside the lock, so a
+SIGKILL (or a power loss) loses at most about ``flush_interval_s`` of messages.
 
-A file whose writer died has no summary or footer.  :func:`iter_records_tolerant`
-reads one anyway: it finds the end of the last complete top-level record and
-streams the records before it (chunks decoded, CRCs checked);
-:func:`read_messages_tolerant` resolves them to ``(schema, channel, message)``
-tuples and :func:`recover` rewrites them into a new, finalised file.
+A file whose writer died has no summary or footer: :func:`iter_records_tolerant` reads one anyway
+(up to the end of its last complete record, chunks decoded, CRCs checked),
+:func:`read_messages_tolerant` resolves the records to ``(schema, channel, message)`` tuples and
+:func:`recover` rewrites them into a new, finalised file.
 """
 
 from __future__ import annotations
@@ -32,8 +26,10 @@ import threading
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import IO, Any, BinaryIO
+from typing import IO, Any
 
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -47,7 +43,6 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 __all__ = [
     "McapLog",
@@ -62,37 +57,18 @@ __all__ = [
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _UINT64_MAX = 2**64 - 1
-_LIBRARY = "soundseek-ground-station"
 
-_COMPRESSIONS = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-}
+_COMPRESSIONS = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
 def available_compressions() -> list[str]:
-    """Chunk compressions usable with the installed mcap, best first."""
-    out = []
-    try:
-        import zstandard  # noqa: F401  (a dependency of mcap >= 1.0)
-
-        out.append("zstd")
-    except ImportError:
-        pass
-    try:
-        import lz4.frame  # noqa: F401  (a dependency of mcap >= 1.0)
-
-        out.append("lz4")
-    except ImportError:
-        pass
-    out.append("none")
-    return out
+    """Chunk compressions of the writer, best first."""
+    return list(_COMPRESSIONS)
 
 
 def default_compression() -> str:
-    """``"zstd"`` when available (best ratio, Foxglove's default), else ``"lz4"``, else ``"none"``."""
-    return available_compressions()[0]
+    """``"zstd"``: the best ratio, and Foxglove's default."""
+    return "zstd"
 
 
 def _uint64(value: int, what: str) -> int:
@@ -115,17 +91,28 @@ def _json_bytes(obj: Any) -> bytes:
                       default=_json_default).encode("utf-8")
 
 
+def _write_options(compression, chunk_size, zstd_level, profile) -> MCAPWriteOptions:
+    comp = default_compression() if compression is None else (str(compression).lower() or "none")
+    if comp not in _COMPRESSIONS:
+        raise ValueError(f"unknown compression {compression!r}; expected one of {sorted(_COMPRESSIONS)}")
+    if int(chunk_size) <= 0:
+        raise ValueError("chunk_size must be positive")
+    level = int(zstd_level or 0) if comp == "zstd" else 0       # 0: the compressor's default
+    return MCAPWriteOptions(compression=_COMPRESSIONS[comp], chunk_size=int(chunk_size),
+                            compression_level=level, profile=profile)
+
+
 class McapLog:
     """An MCAP file being written, flushed durably every ``flush_interval_s``.
 
     :param path: file to create (truncated if it exists).
-    :param chunk_size: uncompressed bytes after which a chunk is closed even
-        between flushes.
-    :param compression: ``"zstd"``, ``"lz4"``, ``"none"`` or ``None``
-        (= :func:`default_compression`).
-    :param flush_interval_s: wall-clock seconds between automatic flushes
-        triggered by writes; ``0`` flushes after every write, ``None``
-        disables automatic flushing.
+    :param chunk_size: uncompressed bytes after which a chunk is closed even between flushes.
+    :param compression: ``"zstd"``, ``"lz4"``, ``"none"`` or ``None`` (= :func:`default_compression`).
+    :param zstd_level: the zstd level (None: zstd's default, 3).
+    :param flush_interval_s: wall-clock seconds between automatic flushes triggered by writes;
+        ``0`` flushes after every write, ``None`` disables automatic flushing.
+    :param background_flush: a timer thread calls :meth:`maybe_flush`; writes then flush only as
+        a fallback, after twice ``flush_interval_s``.
     :param profile: MCAP header profile (empty: none).
 
     Use as a context manager or call :meth:`close`; an unclosed file is still
@@ -133,57 +120,36 @@ class McapLog:
     """
 
     def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = 1 << 20,
-                 compression: str | None = None, flush_interval_s: float | None = 0.5,
-                 profile: str = "", library: str = _LIBRARY) -> None:
-        comp = default_compression() if compression is None else str(compression).lower()
-        if comp == "":
-            comp = "none"
-        if comp not in _COMPRESSIONS:
-            raise ValueError(f"unknown compression {compression!r}; expected one of {sorted(_COMPRESSIONS)}")
-        if comp not in available_compressions():
-            raise ValueError(f"compression {comp!r} is not available with the installed packages")
-        if int(chunk_size) <= 0:
-            raise ValueError("chunk_size must be positive")
+                 compression: str | None = None, zstd_level: int | None = None,
+                 flush_interval_s: float | None = 0.5, background_flush: bool = False,
+                 profile: str = "") -> None:
+        options = _write_options(compression, chunk_size, zstd_level, profile)
         if flush_interval_s is not None and flush_interval_s < 0:
             raise ValueError("flush_interval_s must be >= 0 or None")
-
         self._path = os.fspath(path)
-        self._compression = comp
-        self._chunk_size = int(chunk_size)
         self._flush_interval_s = flush_interval_s
+        self._write_flush_s = (None if flush_interval_s is None else
+                               flush_interval_s * (2.0 if background_flush else 1.0))
         self._lock = threading.RLock()
+        self._sync_lock = threading.Lock()
         self._closed = False
-        self._channels: dict[str, tuple[int, str, str | None]] = {}  # topic -> (id, msg enc, schema name)
-        self._schemas: dict[str, tuple[int, str, bytes]] = {}  # name -> (id, encoding, data)
+        self._channels: dict[str, tuple[str, str | None]] = {}       # topic -> (msg enc, schema name)
+        self._log: dict[str, Any] = {}                                # topic -> its channel's log
+        self._schemas: dict[str, tuple[str, bytes]] = {}              # name -> (encoding, data)
         self._counts: dict[str, int] = {}
         self._durable_counts: dict[str, int] = {}
-        self._file: BinaryIO = open(self._path, "wb")
-        try:
-            self._writer = Writer(self._file, chunk_size=self._chunk_size,
-                                  compression=_COMPRESSIONS[comp])
-            self._writer.start(profile=profile, library=library)
-            self._sync()
-        except BaseException:
-            self._file.close()
-            raise
+        self._context = foxglove.Context()
+        self._writer = foxglove.open_mcap(self._path, allow_overwrite=True, context=self._context,
+                                          writer_options=options)
+        self._fd = os.open(self._path, os.O_RDONLY)   # for fsync
+        self._writer.flush()
+        os.fsync(self._fd)
         self._last_flush = time.monotonic()
 
     # ------------------------------------------------------------------ info
     @property
     def path(self) -> str:
         return self._path
-
-    @property
-    def compression(self) -> str:
-        return self._compression
-
-    @property
-    def chunk_size(self) -> int:
-        return self._chunk_size
-
-    @property
-    def flush_interval_s(self) -> float | None:
-        return self._flush_interval_s
 
     @property
     def closed(self) -> bool:
@@ -209,166 +175,149 @@ class McapLog:
         with self._lock:
             return list(self._channels)
 
-    def channel_id(self, topic: str) -> int:
-        """The MCAP channel id of a registered ``topic`` (KeyError otherwise)."""
-        with self._lock:
-            return self._channels[topic][0]
-
     # ---------------------------------------------------------- registration
     def channel(self, topic: str, *, message_encoding: str, schema_name: str | None = None,
                 schema_encoding: str | None = None, schema_data: bytes = b"",
-                metadata: Mapping[str, str] | None = None) -> int:
-        """Register ``topic`` (once; later calls return the cached id).
+                metadata: Mapping[str, str] | None = None) -> None:
+        """Register ``topic`` (once; later calls with the same parameters do nothing).
 
         A schema is registered once per ``schema_name`` and shared by every
         channel naming it; ``schema_name=None`` means a schemaless channel.
         Re-registering a topic or a schema name with different parameters
-        raises ``ValueError``.
+        raises ``ValueError``. The writer numbers the file's channels as their
+        first messages come.
         """
         with self._lock:
             self._check_open()
+            if schema_name is None and (schema_data or schema_encoding):
+                raise ValueError("schema_encoding/schema_data given without schema_name")
+            schema = self._schema(schema_name, schema_encoding, schema_data)
             if topic in self._channels:
-                cid, enc, sname = self._channels[topic]
+                enc, sname = self._channels[topic]
                 if enc != message_encoding or sname != schema_name:
                     raise ValueError(
                         f"topic {topic!r} already registered with message_encoding={enc!r}, "
                         f"schema_name={sname!r}")
-                if schema_name is not None:
-                    self._schema_id(schema_name, schema_encoding, schema_data)  # consistency check
-                return cid
-            if schema_name is None:
-                if schema_data or schema_encoding:
-                    raise ValueError("schema_encoding/schema_data given without schema_name")
-                schema_id = 0
-            else:
-                schema_id = self._schema_id(schema_name, schema_encoding, schema_data)
-            md = {str(k): str(v) for k, v in (metadata or {}).items()}
-            cid = self._writer.register_channel(topic=topic, message_encoding=message_encoding,
-                                                schema_id=schema_id, metadata=md)
-            self._channels[topic] = (cid, message_encoding, schema_name)
+                return
+            ch = foxglove.Channel(topic, message_encoding=message_encoding, schema=schema,
+                                  context=self._context,
+                                  metadata={str(k): str(v) for k, v in (metadata or {}).items()})
+            self._channels[topic] = (message_encoding, schema_name)
+            self._log[topic] = ch.log
             self._counts[topic] = 0
             self._durable_counts.setdefault(topic, 0)
-            return cid
 
-    def _schema_id(self, name: str, encoding: str | None, data: bytes) -> int:
+    def _schema(self, name: str | None, encoding: str | None, data: bytes) -> foxglove.Schema:
+        """The SDK schema for ``name`` (the empty one for None), checked against earlier uses."""
         data = bytes(data)
+        if name is None:
+            return foxglove.Schema(name="", encoding="", data=b"")
         if encoding is None:
             if data:
                 raise ValueError(f"schema {name!r}: schema_data given without schema_encoding")
             encoding = ""
-        if name in self._schemas:
-            sid, enc, sdata = self._schemas[name]
-            if enc != encoding or sdata != data:
-                raise ValueError(f"schema {name!r} already registered with different encoding/data")
-            return sid
-        sid = self._writer.register_schema(name=name, encoding=encoding, data=data)
-        self._schemas[name] = (sid, encoding, data)
-        return sid
+        if self._schemas.setdefault(name, (encoding, data)) != (encoding, data):
+            raise ValueError(f"schema {name!r} already registered with different encoding/data")
+        return foxglove.Schema(name=name, encoding=encoding, data=data)
 
     # ---------------------------------------------------------------- writes
-    def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None) -> None:
-        """Append one message to ``topic`` (which must be registered: KeyError otherwise).
-
-        ``publish_time_ns`` defaults to ``log_time_ns``; the MCAP sequence
-        number is the per-topic message index (mod 2**32).
-        """
+    def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Append one message to ``topic`` (which must be registered: KeyError otherwise)."""
         if isinstance(data, str):
             raise TypeError("data must be bytes; use write_json for objects")
+        if topic not in self._log:
+            raise KeyError(f"unknown topic {topic!r}: register it with channel() first")
+        self.append(topic, _uint64(log_time_ns, "log_time_ns"), bytes(data))
+
+    def append(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """:meth:`write` without its checks: ``log_time_ns`` a uint64 int, ``data`` bytes."""
         with self._lock:
             self._check_open()
-            try:
-                cid = self._channels[topic][0]
-            except KeyError:
-                raise KeyError(f"unknown topic {topic!r}: register it with channel() first") from None
-            lt = _uint64(log_time_ns, "log_time_ns")
-            pt = lt if publish_time_ns is None else _uint64(publish_time_ns, "publish_time_ns")
-            n = self._counts[topic]
-            self._writer.add_message(channel_id=cid, log_time=lt, data=bytes(data),
-                                     publish_time=pt, sequence=n & 0xFFFFFFFF)
-            self._counts[topic] = n + 1
-            self._maybe_flush_locked()
+            self._log[topic](data, log_time=log_time_ns)
+            self._counts[topic] += 1
+            iv = self._write_flush_s
+            if iv is None or time.monotonic() - self._last_flush < iv:
+                return
+            counts = self._flush_locked()
+        self._sync(counts)
 
-    def write_json(self, topic: str, log_time_ns: int, obj: Any, publish_time_ns: int | None = None) -> None:
+    def write_json(self, topic: str, log_time_ns: int, obj: Any) -> None:
         """:meth:`write` of ``obj`` as compact UTF-8 JSON (NaN/inf raise ValueError)."""
-        self.write(topic, log_time_ns, _json_bytes(obj), publish_time_ns)
+        self.write(topic, log_time_ns, _json_bytes(obj))
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """Add a Metadata record ``name`` with string keys and values."""
+        """Add a Metadata record ``name`` with string keys and values (none if ``data`` is empty)."""
         for k, v in data.items():
             if not isinstance(k, str) or not isinstance(v, str):
                 raise TypeError(f"metadata {name!r}: keys and values must be str, got {k!r}: {v!r}")
         with self._lock:
             self._check_open()
-            self._writer.add_metadata(name=name, data=dict(data))
-            self._maybe_flush_locked()
+            self._writer.write_metadata(name, dict(data))
 
     def attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0,
                    create_time_ns: int = 0) -> None:
         """Add an Attachment record (e.g. the run's config file)."""
         with self._lock:
             self._check_open()
-            self._writer.add_attachment(create_time=_uint64(create_time_ns, "create_time_ns"),
-                                        log_time=_uint64(log_time_ns, "log_time_ns"),
-                                        name=name, media_type=media_type, data=bytes(data))
-            self._maybe_flush_locked()
+            self._writer.attach(log_time=_uint64(log_time_ns, "log_time_ns"),
+                                create_time=_uint64(create_time_ns, "create_time_ns"),
+                                name=name, media_type=media_type, data=bytes(data))
 
     # ------------------------------------------------------------ durability
     def maybe_flush(self) -> bool:
-        """Flush if ``flush_interval_s`` has passed since the last flush.
+        """Flush if ``flush_interval_s`` has passed since the last flush (for a timer thread).
 
-        Writes call this themselves; a node that may go quiet can call it from
-        a timer so the tail of the log does not wait for the next write.
         Returns whether a flush happened.
         """
         with self._lock:
-            if self._closed:
+            iv = self._flush_interval_s
+            if self._closed or iv is None or time.monotonic() - self._last_flush < iv:
                 return False
-            return self._maybe_flush_locked()
-
-    def _maybe_flush_locked(self) -> bool:
-        iv = self._flush_interval_s
-        if iv is None or time.monotonic() - self._last_flush < iv:
-            return False
-        self._flush_locked()
+            counts = self._flush_locked()
+        self._sync(counts)
         return True
 
     def flush(self) -> None:
         """Make everything written so far durable and readable after a crash.
 
-        Ends the open chunk (writing it and its message indexes), flushes the
-        file object and fsyncs the file.  No-op after :meth:`close`.
+        Ends the open chunk (writing it and its message indexes) and fsyncs the file.
+        No-op after :meth:`close`.
         """
         with self._lock:
             if self._closed:
                 return
-            self._flush_locked()
+            counts = self._flush_locked()
+        self._sync(counts)
 
-    def _flush_locked(self) -> None:
-        w = self._writer
-        if hasattr(w, "flush"):  # mcap >= 1.2: ends the chunk, writes, flushes the stream
-            w.flush()
-        else:  # older mcap: end the chunk through the private method
-            w._Writer__finalize_chunk()  # type: ignore[attr-defined]
-        self._sync()
-        self._durable_counts = dict(self._counts)
+    def _flush_locked(self) -> dict[str, int]:
+        """End and write the open chunk (lock held); the counts it holds."""
+        self._writer.flush()
         self._last_flush = time.monotonic()
+        return dict(self._counts)
 
-    def _sync(self) -> None:
-        self._file.flush()
-        os.fsync(self._file.fileno())
+    def _sync(self, counts: dict[str, int]) -> None:
+        """fsync outside the lock (writers wait for the write, not the disk); ``counts`` are durable."""
+        with self._sync_lock:
+            if self._closed:
+                return
+            os.fsync(self._fd)
+        with self._lock:
+            for topic, n in counts.items():
+                if n > self._durable_counts.get(topic, 0):
+                    self._durable_counts[topic] = n
 
     def close(self) -> None:
         """Write the summary section and footer, fsync and close; idempotent."""
-        with self._lock:
+        with self._sync_lock, self._lock:
             if self._closed:
                 return
             self._closed = True
             try:
-                self._writer.finish()
-                self._sync()
+                self._writer.close()
+                os.fsync(self._fd)
                 self._durable_counts = dict(self._counts)
             finally:
-                self._file.close()
+                os.close(self._fd)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -382,8 +331,8 @@ class McapLog:
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
-        return (f"McapLog({self._path!r}, {state}, compression={self._compression!r}, "
-                f"topics={len(self._channels)}, messages={sum(self._counts.values())})")
+        return (f"McapLog({self._path!r}, {state}, topics={len(self._channels)}, "
+                f"messages={sum(self._counts.values())})")
 
 
 # ----------------------------------------------------------------------------
@@ -480,6 +429,11 @@ def iter_records_tolerant(path: str | os.PathLike[str], *, validate_crcs: bool =
             yield record
 
 
+def _empty(schema: Schema) -> bool:
+    """Whether ``schema`` is the empty one that stands for "no schema"."""
+    return not (schema.name or schema.encoding or schema.data)
+
+
 def read_messages_tolerant(path: str | os.PathLike[str], *, topics: set[str] | None = None,
                            validate_crcs: bool = True, result: TolerantReadResult | None = None,
                            ) -> Iterator[tuple[Schema | None, Channel, Message]]:
@@ -488,7 +442,8 @@ def read_messages_tolerant(path: str | os.PathLike[str], *, topics: set[str] | N
     channels: dict[int, Channel] = {}
     for rec in iter_records_tolerant(path, validate_crcs=validate_crcs, result=result):
         if isinstance(rec, Schema):
-            schemas[rec.id] = rec
+            if not _empty(rec):
+                schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Message):
@@ -497,15 +452,16 @@ def read_messages_tolerant(path: str | os.PathLike[str], *, topics: set[str] | N
                 raise McapError(f"message on unknown channel {rec.channel_id}")
             if topics is not None and ch.topic not in topics:
                 continue
-            yield (schemas.get(ch.schema_id) if ch.schema_id else None), ch, rec
+            yield schemas.get(ch.schema_id), ch, rec
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], **log_kwargs: Any) -> TolerantReadResult:
     """Rewrite what survives of ``src`` into a finalised MCAP file ``dst``.
 
-    Schemas, channels, messages (with their log and publish times),
-    metadata and attachments are copied in order; the result says how much of
-    ``src`` was usable.  ``log_kwargs`` go to :class:`McapLog`.
+    Schemas, channels, messages (with their log times; publish times and
+    sequence numbers are the writer's), metadata and attachments are copied in
+    order; the result says how much of ``src`` was usable.  ``log_kwargs`` go
+    to :class:`McapLog`.
     """
     res = TolerantReadResult()
     schemas: dict[int, Schema] = {}
@@ -514,16 +470,17 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], **log_kwar
     with McapLog(dst, **log_kwargs) as out:
         for rec in iter_records_tolerant(src, result=res):
             if isinstance(rec, Schema):
-                schemas[rec.id] = rec
+                if not _empty(rec):
+                    schemas[rec.id] = rec
             elif isinstance(rec, Channel):
-                s = schemas.get(rec.schema_id) if rec.schema_id else None
+                s = schemas.get(rec.schema_id)
                 out.channel(rec.topic, message_encoding=rec.message_encoding,
                             schema_name=s.name if s else None,
                             schema_encoding=s.encoding if s else None,
                             schema_data=s.data if s else b"", metadata=rec.metadata)
                 topic_of[rec.id] = rec.topic
             elif isinstance(rec, Message):
-                out.write(topic_of[rec.channel_id], rec.log_time, rec.data, rec.publish_time)
+                out.write(topic_of[rec.channel_id], rec.log_time, rec.data)
             elif isinstance(rec, Metadata):
                 out.metadata(rec.name, rec.metadata)
             elif isinstance(rec, Attachment):

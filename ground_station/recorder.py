@@ -25,14 +25,14 @@ topic                        schema                    content
 MCAP metadata ``soundseek`` holds the scenario kind, seed, version, run name and all parameters;
 ``summary`` (at the end) the main results; the scenario is attached as ``scenario.json``.
 
-Crash safety: the file is an :class:`~ground_station.runlog.RunLog`, whose open chunk is ended,
-written and fsync-ed every ``flush_interval_s`` of wall time — from a background thread (every
-half interval), and on a write as a fallback — so a SIGKILL loses at most about
+Crash safety: the file is an :class:`~ground_station.mcap_log.McapLog`, whose open chunk is
+ended, written and fsync-ed every ``flush_interval_s`` of wall time — from a background thread
+(every half interval), and on a write as a fallback — so a SIGKILL loses at most about
 ``flush_interval_s`` (+ the flusher's period) of what the ground station had received, whatever the
-chunk size: chunks (zstd level 1, up to 1 MiB uncompressed, compressed by a worker thread) are
-only the unit of compression, a flush ends the open one early. :meth:`Recorder.close` finalises
-the file (summary section and footer); when the run did not end it first writes a partial
-``/summary`` (``"incomplete": true, "interrupted": true`` and the message counts so far).
+chunk size: chunks (zstd level 1, up to 1 MiB uncompressed) are only the unit of compression, a
+flush ends the open one early. :meth:`Recorder.close` finalises the file (summary section and
+footer); when the run did not end it first writes a partial ``/summary`` (``"incomplete": true,
+"interrupted": true`` and the message counts so far).
 
 The recorder never changes what nodes see and never raises into the ground station for a problem
 in the derived channels (it logs the problem on ``/log`` instead).
@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Optional
 
 from ground_station import foxglove as fg
-from ground_station.runlog import RunLog
+from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import wire
 from soundseek.params import SINGLE
@@ -103,7 +103,7 @@ class Recorder:
     :param chunk_size: uncompressed bytes of a chunk (1 MiB, mcap's default; a flush ends the
         open chunk early, so the size does not change what a crash loses).
     :param zstd_level: zstd compression level of the chunks (1: fast, to keep up with a run's
-        rate; None: zstandard's default, 3, about 10 % smaller and 3 times the compression time).
+        rate; None: zstd's default, 3, about 10 % smaller and 3 times the compression time).
     :param scene_period: sim seconds between scene updates (at most one per world snapshot).
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up
@@ -123,18 +123,17 @@ class Recorder:
         self.version = version
         self.n = scenario.n_agents
         self.single = scenario.kind == SINGLE
-        self.log = RunLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
-                          compression=compression, zstd_level=zstd_level,
-                          background_flush=idle_flush and flush_interval_s is not None)
-        self._write_id = self.log.write_id
+        self.log = McapLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
+                           compression=compression, zstd_level=zstd_level,
+                           background_flush=idle_flush and flush_interval_s is not None)
+        self._append = self.log.append
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
                                         "agents": str(self.n),
                                         "parameters": scenario.to_json()})
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
-        self._raw: dict = {}            # key -> (topic, channel id)
-        self._cids: dict = {}           # derived topic -> channel id
+        self._raw: dict = {}            # key -> topic
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
@@ -185,20 +184,17 @@ class Recorder:
         ch("/summary", **_json_channel("soundseek.Summary"))
 
     def _put(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Append to a registered derived channel (fast path)."""
-        cid = self._cids.get(topic)
-        if cid is None:
-            cid = self._cids[topic] = self.log.channel_id(topic)
-        self.log.write_id(topic, cid, log_time_ns, data)
+        """Append to a registered derived channel."""
+        self._append(topic, log_time_ns, data)
 
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
 
-    def _register_raw(self, key: str) -> tuple:
+    def _register_raw(self, key: str) -> str:
         topic = self._topic(key)
-        cid = self.log.channel(topic, message_encoding="msgpack")
-        ent = self._raw[key] = (topic, cid)
-        return ent
+        self.log.channel(topic, message_encoding="msgpack")
+        self._raw[key] = topic
+        return topic
 
     def attach(self, gs) -> None:
         """Called by the GroundStation: its counts feed ``/plot/messages`` and the partial summary."""
@@ -207,15 +203,15 @@ class Recorder:
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: dict) -> None:
         """Log one valid message (raw) and update the derived channels."""
-        ent = self._raw.get(key)
-        if ent is None:
+        topic = self._raw.get(key)
+        if topic is None:
             if self.log.closed:
                 self.after_close += 1
                 return
-            ent = self._register_raw(key)
+            topic = self._register_raw(key)
         t = msg["t"]
         try:
-            self._write_id(ent[0], ent[1], round(t * 1e9), payload)
+            self._append(topic, round(t * 1e9), payload)
         except ValueError:
             if self.log.closed:          # a straggler after the end: counted, not logged
                 self.after_close += 1

@@ -1,7 +1,7 @@
 """Tests for ground_station.mcap_log: what McapLog writes is what mcap's readers read back.
 
 Covers channel/schema registration, per-topic counts against the file's
-statistics, metadata, attachments, log/publish times, compression choices,
+statistics, metadata, attachments, log times and sequence numbers, compression choices,
 flush durability, tolerant reading of files truncated at every byte, and a
 real crash: a subprocess logging continuously is SIGKILLed and the messages it
 had flushed are recovered intact and in order.
@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.writer import Writer
 
 from ground_station.mcap_log import (
     McapLog,
@@ -49,12 +52,11 @@ def _read_all(path):
 
 def _populate(log: McapLog) -> list[tuple[str, int, bytes]]:
     schema = json.dumps({"type": "object", "properties": {"v": {"type": "number"}}}).encode()
-    ca = log.channel("/a", message_encoding="json", schema_name="pkg.V",
-                     schema_encoding="jsonschema", schema_data=schema)
-    cb = log.channel("/b", message_encoding="json", schema_name="pkg.V",
-                     schema_encoding="jsonschema", schema_data=schema)
-    cc = log.channel("/raw", message_encoding="msgpack", metadata={"robot": "r1"})
-    assert len({ca, cb, cc}) == 3
+    log.channel("/a", message_encoding="json", schema_name="pkg.V",
+                schema_encoding="jsonschema", schema_data=schema)
+    log.channel("/b", message_encoding="json", schema_name="pkg.V",
+                schema_encoding="jsonschema", schema_data=schema)
+    log.channel("/raw", message_encoding="msgpack", metadata={"robot": "r1"})
     written = []
     for i in range(250):
         t = 1_000_000 * i
@@ -65,7 +67,7 @@ def _populate(log: McapLog) -> list[tuple[str, int, bytes]]:
             written.append(("/b", t + 1, b'{"v":%d}' % -i))
         if i % 5 == 0:
             data = bytes([i % 256]) * 7
-            log.write("/raw", t + 2, data, publish_time_ns=t + 3)
+            log.write("/raw", t + 2, data)
             written.append(("/raw", t + 2, data))
     return written
 
@@ -81,14 +83,16 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
     summary, msgs, md, att, header = _read_all(path)
 
     assert counts == {"/a": 250, "/b": 125, "/raw": 50}
-    # channels and the shared schema (registered once by name)
+    # channels and the shared schema (registered once by name); the schemaless channel refers to
+    # the empty schema ("no schema available")
     topics = {c.topic: c for c in summary.channels.values()}
     assert set(topics) == {"/a", "/b", "/raw"}
-    assert len(summary.schemas) == 1
-    (schema,) = summary.schemas.values()
-    assert schema.name == "pkg.V" and schema.encoding == "jsonschema"
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert set(schemas) == {"pkg.V", ""}
+    schema, empty = schemas["pkg.V"], schemas[""]
+    assert schema.encoding == "jsonschema" and empty.encoding == "" and empty.data == b""
     assert topics["/a"].schema_id == topics["/b"].schema_id == schema.id
-    assert topics["/raw"].schema_id == 0 and topics["/raw"].message_encoding == "msgpack"
+    assert topics["/raw"].schema_id == empty.id and topics["/raw"].message_encoding == "msgpack"
     assert topics["/raw"].metadata == {"robot": "r1"}
     # statistics agree with counts()
     st = summary.statistics
@@ -97,18 +101,16 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
     assert st.message_start_time == 0 and st.message_end_time == max(lt for _, lt, _ in written)
     assert st.chunk_count > 1  # small chunk_size forced several chunks
     assert all(ci.compression == default_compression() for ci in summary.chunk_indexes)
-    # messages: same set, same per-topic order, times preserved, sequences per topic
+    # messages: same set, same per-topic order, times preserved, sequences per topic from 1
     assert sorted((t, lt, d) for t, lt, _, _, d, _ in msgs) == sorted(written)
     for topic in counts:
         seq = [(lt, s) for t, lt, _, s, _, _ in msgs if t == topic]
-        assert [s for _, s in seq] == list(range(counts[topic]))
+        assert [s for _, s in seq] == list(range(1, counts[topic] + 1))
         assert [lt for lt, _ in seq] == sorted(lt for lt, _ in seq)
-    pub = {lt: pt for t, lt, pt, _, _, _ in msgs if t == "/raw"}
-    assert all(pt == lt + 1 for lt, pt in pub.items())
-    assert all(pt == lt for t, lt, pt, _, _, _ in msgs if t != "/raw")  # publish defaults to log time
+    assert all(pt == lt for t, lt, pt, _, _, _ in msgs)  # the publish time is the log time
     assert md == {"run": {"seed": "7", "scenario": "two-sources"}}
     assert att == [("config.toml", "application/toml", b"[world]\nn = 3\n", 5, 9)]
-    assert header.library.startswith("soundseek")
+    assert header.library.startswith("foxglove-sdk")
     # time-ordered iteration through the index works too
     with open(path, "rb") as f:
         lts = [m.log_time for _, _, m in make_reader(f).iter_messages()]
@@ -117,9 +119,9 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
 
 def test_registration_rules_and_errors(tmp_path):
     log = McapLog(tmp_path / "x.mcap")
-    cid = log.channel("/t", message_encoding="json")
-    assert log.channel("/t", message_encoding="json") == cid  # cached by topic
-    assert log.channel_id("/t") == cid and log.topics() == ["/t"]
+    log.channel("/t", message_encoding="json")
+    log.channel("/t", message_encoding="json")  # the same again: nothing new
+    assert log.topics() == ["/t"]
     with pytest.raises(ValueError):
         log.channel("/t", message_encoding="cbor")
     log.channel("/s", message_encoding="json", schema_name="S", schema_encoding="jsonschema", schema_data=b"{}")
@@ -173,8 +175,7 @@ def test_each_available_compression_reads_back(tmp_path, compression):
     assert len(msgs) == len(written)
 
 
-def test_default_compression_is_zstd_with_stock_mcap():
-    # zstandard and lz4 are both dependencies of the mcap package
+def test_default_compression_is_zstd():
     assert default_compression() == "zstd"
     assert available_compressions() == ["zstd", "lz4", "none"]
 
@@ -333,7 +334,7 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     assert [g["i"] for g in got] == list(range(n))  # ordered, no gaps
     assert all(g["check"] == (g["i"] * 2654435761) % 4294967296 for g in got)  # intact
     assert [m.log_time for _, _, m in recs] == [1_000_000 * i for i in range(n)]
-    assert [m.sequence for _, _, m in recs] == list(range(n))
+    assert [m.sequence for _, _, m in recs] == list(range(1, n + 1))
     assert {c.topic for _, c, _ in recs} == {"/tick"}
 
     # the stream reader over the raw file stops with an error at the truncation point
@@ -348,3 +349,87 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     assert summary.statistics.message_count == n
     assert [lt for _, lt, *_ in msgs] == [1_000_000 * i for i in range(n)]
     assert md == {"run": {"kind": "crash-test"}}
+
+
+def _reference(path, events) -> None:
+    """``events`` written with mcap's public ``Writer`` the way foxglove-sdk's writer does: a
+    channel with its first message, an empty schema for a schemaless channel, sequences per topic
+    from 1, the publish time = the log time."""
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=16 * 1024)
+        w.start(profile="soundseek")
+        schemas, channels, seqs = {}, {}, Counter()
+        for ev in events:
+            if ev[0] == "msg":
+                _, topic, lt, data, (enc, schema) = ev
+                if topic not in channels:
+                    key = schema or ("", "", b"")
+                    if key not in schemas:
+                        schemas[key] = w.register_schema(name=key[0], encoding=key[1], data=key[2])
+                    channels[topic] = w.register_channel(topic, enc, schemas[key])
+                seqs[topic] += 1
+                w.add_message(channels[topic], lt, data, lt, seqs[topic])
+            elif ev[0] == "metadata":
+                w.add_metadata(ev[1], ev[2])
+            elif ev[0] == "attachment":
+                w.add_attachment(0, 5, ev[1], "application/json", ev[2])
+        w.finish()
+
+
+def _records(path) -> dict:
+    """Everything mcap's reader finds in a finished file, ids resolved to names."""
+    with open(path, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        summary, header = r.get_summary(), r.get_header()
+        msgs = [(c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+                for _s, c, m in r.iter_messages(log_time_order=False)]
+        in_time_order = [m.log_time for _s, _c, m in r.iter_messages()]
+        md = [(m.name, m.metadata) for m in r.iter_metadata()]
+        att = [(a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()]
+    sch = {sid: (s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+    chans = {c.topic: (c.message_encoding, c.metadata, sch[c.schema_id])
+             for c in summary.channels.values()}
+    st = summary.statistics
+    stats = (st.message_count, st.message_start_time, st.message_end_time, st.schema_count,
+             st.channel_count, st.attachment_count, st.metadata_count,
+             {summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()})
+    return {"profile": header.profile, "schemas": sorted(sch.values()), "channels": chans,
+            "messages": msgs, "time_order": in_time_order, "metadata": md, "attachments": att,
+            "statistics": stats}
+
+
+def test_the_file_reads_back_as_mcaps_own_writer_would_write_it(tmp_path):
+    """McapLog (foxglove-sdk's writer) and mcap's public ``Writer`` given the same records give
+    files that mcap's reader reads to the same schemas, channels, messages (topic, sequence, times,
+    data, in file order), metadata, attachments and statistics."""
+    rng = random.Random(3)
+    kinds = {f"/t{i}": ("msgpack", None) for i in range(4)}
+    kinds["/j"] = ("json", ("pkg.V", "jsonschema", b'{"type":"object"}'))
+    kinds["/k"] = ("json", ("pkg.V", "jsonschema", b'{"type":"object"}'))
+    kinds["/late"] = ("cbor", ("pkg.W", "x", b"w"))
+    events = [("msg", t, rng.randrange(10 ** 12), rng.randbytes(rng.randrange(1, 3000)), kinds[t])
+              for t in rng.choices(sorted(set(kinds) - {"/late"}), k=3000)]
+    events[1500] = ("msg", "/t0", 0, b"x", kinds["/t0"])           # a time 0 in the middle
+    events.insert(1000, ("metadata", "run", {"seed": "7"}))
+    events.insert(2000, ("attachment", "scenario.json", b"{}"))
+    events += [("msg", "/late", 7, b"l", kinds["/late"]), ("metadata", "summary", {"ok": "1"})]
+    path = tmp_path / "log.mcap"
+    with McapLog(path, chunk_size=16 * 1024, flush_interval_s=None, profile="soundseek") as log:
+        log.channel("/never", message_encoding="msgpack")           # no message: not in the file
+        for i, ev in enumerate(events):
+            if ev[0] == "msg":
+                _, topic, lt, data, (enc, schema) = ev
+                name, senc, sdata = schema or (None, None, b"")
+                log.channel(topic, message_encoding=enc, schema_name=name, schema_encoding=senc,
+                            schema_data=sdata)
+                (log.append if i % 3 else log.write)(topic, lt, data)
+            elif ev[0] == "metadata":
+                log.metadata(ev[1], ev[2])
+            else:
+                log.attachment(ev[1], "application/json", ev[2], log_time_ns=5)
+            if i % 997 == 0:
+                log.flush()
+    _reference(tmp_path / "ref.mcap", events)
+    got, want = _records(path), _records(tmp_path / "ref.mcap")
+    assert got == want
+    assert got["statistics"][0] == 3001 and got["time_order"] == sorted(got["time_order"])

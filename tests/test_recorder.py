@@ -6,8 +6,7 @@ raw channels and their counts against what the ground station received, derived 
 their schemas, every ``foxglove.*`` message against its JSON Schema, the scene's content against
 the world's messages, /log lines, plot rows, the summary, metadata and attachment. Then the
 pieces: rate-limited logging of rejected and lost messages, the partial summary of an
-interrupted log, sequence counting, the fast message checks against ``soundseek.wire`` and the
-fast MCAP writes against ``mcap``'s writer.
+interrupted log, sequence counting and the fast message checks against ``soundseek.wire``.
 """
 from __future__ import annotations
 
@@ -21,7 +20,6 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from soundseek import fastwire
 from ground_station import foxglove as fg
@@ -29,7 +27,6 @@ from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
 from ground_station.replay import capture_run
-from ground_station.runlog import RunLog
 from ground_station.scene import MODE_COLOR, mode_name
 from soundseek import engine, wire
 from soundseek.params import paper_multi, paper_single
@@ -103,7 +100,8 @@ def test_raw_channels_hold_exactly_what_the_ground_station_received(which, reque
     for key, c in summary["messages"].items():
         topic = "/" + key
         ch = log["channels"][topic]
-        assert ch.schema_id == 0 and log["schemas"][topic] is None
+        schema = log["schemas"][topic]             # the empty one: no schema
+        assert (schema.name, schema.encoding, schema.data) == ("", "", b"")
         assert c["missed"] == 0 and c["rejected"] == 0
         assert len(log["msgs"][topic]) == c["received"] == counts[ch.id]
         seqs = []
@@ -122,7 +120,11 @@ def test_derived_channels_and_their_schemas(multi, single):
         want = {"/scene": fg.SCENE_UPDATE, "/scene/trails": fg.SCENE_UPDATE,
                 "/tf": fg.FRAME_TRANSFORMS, "/log": fg.LOG, "/plot/messages": "soundseek.Messages",
                 "/summary": "soundseek.Summary"}
-        want.update({f"/plot/agent{a}": "soundseek.AgentPlot" for a in range(s.n_agents)})
+        # a channel is in the file with its first message: a plot for every agent that sent a
+        # status (the single-source followers send none)
+        sent = [a for a in range(s.n_agents) if f"/agent/{a}/status" in log["channels"]]
+        assert len(sent) == (2 if s.kind == "single" else s.n_agents)
+        want.update({f"/plot/agent{a}": "soundseek.AgentPlot" for a in sent})
         want.update({t: {"/plot/team": "soundseek.Team",
                          "/plot/centroid_distance": "soundseek.Distance"}[t] for t in extra})
         for topic, name in want.items():
@@ -144,7 +146,7 @@ def test_every_json_message_validates_against_its_schema(which, every, request):
     _s, _summary, log = request.getfixturevalue(which)
     checked = Counter()
     for topic, schema in log["schemas"].items():
-        if schema is None:
+        if schema.encoding != "jsonschema":        # the raw channels' empty schema
             continue
         validator = V(json.loads(schema.data))
         own = V(fg.SCHEMAS[schema.name]) if schema.name in fg.SCHEMAS else None
@@ -552,49 +554,6 @@ def test_fast_checks_equal_the_contract_on_mutated_messages(real_messages):
         else:
             rejected += 1
     assert accepted > 100 and rejected > 1000
-
-
-# ---------------------------------------------------------------- fast MCAP writes vs. mcap
-def test_runlog_writes_the_bytes_mcap_writes(tmp_path):
-    """write_id (background compression, statistics counted at each chunk's end), write_id on a
-    plain Writer (statistics per message), RunLog.write and a mix of both all give the bytes of
-    ``mcap.writer.Writer.add_message`` on a plain Writer (the reference)."""
-    rng = random.Random(3)
-    topics = [f"/t{i}" for i in range(5)]
-    items = [(rng.choice(topics), rng.randrange(10 ** 12), rng.randbytes(rng.randrange(1, 3000)))
-             for _ in range(3000)]
-    items.insert(1500, (topics[0], 0, b"x"))     # a time 0 in the middle (min of the chunk)
-    paths = []
-    ways = [("reference", False, "write"), ("lazy", True, "write_id"),
-            ("eager", False, "write_id"), ("bg-write", True, "write"), ("mixed", True, "mixed")]
-    for name, background, how in ways:
-        path = tmp_path / f"{name}.mcap"
-        log = RunLog(path, chunk_size=16 * 1024, flush_interval_s=None,
-                     background_compression=background)
-        assert log.fast and log.background_compression == background
-        if name == "reference":
-            assert type(log._writer) is Writer   # mcap's own add_message and chunking
-        ids = {t: log.channel(t, message_encoding="msgpack") for t in topics}
-        for i, (topic, lt, data) in enumerate(items):
-            if how == "write_id" or (how == "mixed" and i % 3):
-                log.write_id(topic, ids[topic], lt, data)
-            else:
-                log.write(topic, lt, data)
-            if i % 997 == 0:
-                log.flush()
-            if i == 2000:                        # a channel registered inside a chunk
-                log.channel("/late", message_encoding="json")
-        log.close()
-        paths.append(path)
-    ref = paths[0].read_bytes()
-    for (name, _, _), path in zip(ways[1:], paths[1:]):
-        assert path.read_bytes() == ref, name
-    log = read_log(paths[1])
-    st = log["summary"].statistics
-    assert st.message_count == len(items) and st.chunk_count > 10
-    assert st.message_start_time == 0 and st.message_end_time == max(lt for _, lt, _ in items)
-    assert sum(st.channel_message_counts.values()) == len(items)
-    assert [m.data for m in log["msgs"]["/t1"]] == [d for t, _lt, d in items if t == "/t1"]
 
 
 # ---------------------------------------------------------------- the Foxglove layout
