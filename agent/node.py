@@ -136,24 +136,24 @@ class AgentNode:
                            growths=r.growth_rows().tolist())
 
     # -------------------------------------------------------------- dispatch
-    def handle(self, kind: str, sender, msg: dict) -> list:
+    def handle(self, kind: str, sender, msg: wire.Message) -> list:
         if self.done:
             return []
         if kind == "world_end":
             return self._final(msg)
         if kind == "sense":
-            if msg.get("fp") not in (None, self.fp):
+            if msg.fp is not wire.UNSET and msg.fp != self.fp:
                 raise ScenarioMismatch(
                     f"agent {self.id}: this host's scenario differs from the world's "
-                    f"(fingerprint {self.fp} here, {msg['fp']} there): give every process the "
+                    f"(fingerprint {self.fp} here, {msg.fp} there): give every process the "
                     "same scenario file and options")
             self.pending_sense = msg
         elif kind == "reading" and self.role == "leader":
-            if msg["tick"] >= self.tick:
-                self.readings.setdefault(msg["tick"], {})[sender] = msg
+            if msg.tick >= self.tick:
+                self.readings.setdefault(msg.tick, {})[sender] = (msg.intens, msg.track)
         elif kind == "map" and self.role == "explorer" and sender != self.id:
             self.peer_msgs.append(msg)
-            self._seen(sender, msg["map_seq"])
+            self._seen(sender, msg.map_seq)
         return self._try_tick()
 
     def _seen(self, peer: int, map_seq: int) -> None:
@@ -166,7 +166,7 @@ class AgentNode:
         sense = self.pending_sense
         if sense is None:
             return []
-        if self.tick == -1 and sense["tick"] > 0 and not self.rejoined:
+        if self.tick == -1 and sense.tick > 0 and not self.rejoined:
             self.rejoined = True
             self._rejoin(sense)
         if self.role == "explorer":
@@ -174,7 +174,7 @@ class AgentNode:
                 # the world lists the peers whose map_seq changed in the last period; a change
                 # not received yet is still on its way: wait for it (lockstep determinism)
                 self._noted = sense
-                for peer, seq in sense.get("map_seq") or []:
+                for peer, seq in sense.map_seq or []:
                     if peer != self.id and self.peer_seen.get(peer, 0) < seq:
                         self.waiting[peer] = max(self.waiting.get(peer, 0), seq)
             if self.waiting:
@@ -186,18 +186,18 @@ class AgentNode:
             return self._reading(sense) + self._follower_tick(sense)
         # leader: publish the own reading once, then wait for every live member's
         out = []
-        k = sense["tick"]
+        k = sense.tick
         got = self.readings.setdefault(k, {})
         if self.id not in got:
             out += self._reading(sense)
-            got[self.id] = {"intens": self._own_intens, "track": sense["track"]}
-        if all(a in got for a in sense["live"] if a in self.members and a not in self.lost):
+            got[self.id] = (self._own_intens, sense.track)
+        if all(a in got for a in sense.live if a in self.members and a not in self.lost):
             self.pending_sense = None
             out += self._leader_tick(sense, got)
             self.readings = {t: r for t, r in self.readings.items() if t > k}
         return out
 
-    def peer_missed(self, kind: str, sender: int, msg: dict, later: bool = False) -> list:
+    def peer_missed(self, kind: str, sender: int, msg: wire.Message, later: bool = False) -> list:
         """A peer message was lost (or held back) on the way: do not wait for it.
 
         A map change still counts as seen for the lockstep watermark (anti-entropy repairs the
@@ -205,9 +205,9 @@ class AgentNode:
         missing for its period makes that period's measurement invalid.
         """
         if kind == "map" and self.role == "explorer":
-            self._seen(sender, msg["map_seq"])
-        elif kind == "reading" and self.role == "leader" and msg["tick"] >= self.tick:
-            self.readings.setdefault(msg["tick"], {})[sender] = None
+            self._seen(sender, msg.map_seq)
+        elif kind == "reading" and self.role == "leader" and msg.tick >= self.tick:
+            self.readings.setdefault(msg.tick, {})[sender] = None
         return self._try_tick()
 
     def member_changed(self, agent: int, alive: bool) -> list:
@@ -220,7 +220,7 @@ class AgentNode:
         self.lost.add(agent)
         return self._try_tick()
 
-    def _rejoin(self, sense: dict) -> None:
+    def _rejoin(self, sense: wire.Sense) -> None:
         """A restarted agent joins a run in progress: it starts listening where it stands.
 
         An explorer has merged its peers' replicas (queried before it joined), so it is caught up
@@ -228,14 +228,14 @@ class AgentNode:
         it made in its earlier life. A leader has adopted the formation state of the other leader
         (see :meth:`adopt_formation`) and restarts its reference where it stands.
         """
-        p = sense["p"]
+        p = sense.p
         if self.role == "explorer":
             self.e = new_explorer_state(p, self.id)[None, :].copy()
             r = self.replica
             own = [a[A_SEQ] for a in r.area_rows() if a[A_CREATOR] == self.id]
             own += [g[G_GSEQ] for g in r.growth_rows() if g[G_GROWER] == self.id]
             self.e[0, E_MAPSEQ] = max(own) + 1.0 if own else 0.0
-            for peer, seq in sense.get("map_seq") or []:
+            for peer, seq in sense.map_seq or []:
                 self._seen(peer, seq)
         elif self.role == "leader":
             self.lead = new_leader_state(p)[None, :].copy()
@@ -246,24 +246,24 @@ class AgentNode:
                            tick=self.tick, f=[float(x) for x in self.f],
                            consumed=int(self.noise.consumed))
 
-    def adopt_formation(self, msg: dict) -> None:
+    def adopt_formation(self, msg: wire.FState) -> None:
         """Take over the other leader's formation state (a restarted leader)."""
-        self.f[:] = msg["f"]
+        self.f[:] = msg.f
         self.noise = NoiseStream(np.random.SeedSequence(
             self.s.seed, spawn_key=(setup.STREAM_NOISE, setup.FORMATION_STREAM)),
             self.s.estimation.doa_noise, self.s.estimation.k_theta)
-        self.noise.skip(msg["consumed"])
+        self.noise.skip(msg.consumed)
 
     # -------------------------------------------------------------- formation
-    def _reading(self, sense: dict) -> list:
-        mics = np.asarray(sense["mics"], dtype=float)
+    def _reading(self, sense: wire.Sense) -> list:
+        mics = np.asarray(sense.mics, dtype=float)
         self._own_intens = [float(mean_intensity(row)) for row in mics]
-        t = self._time(sense["tick"])
-        return [self._msg("reading", wire.key_reading(self.run, self.id), t, tick=sense["tick"],
-                          intens=self._own_intens, track=sense["track"].tolist())]
+        t = self._time(sense.tick)
+        return [self._msg("reading", wire.key_reading(self.run, self.id), t, tick=sense.tick,
+                          intens=self._own_intens, track=sense.track)]
 
-    def _follower_tick(self, sense: dict) -> list:
-        rel = np.asarray(sense["rel"], dtype=float)
+    def _follower_tick(self, sense: wire.Sense) -> list:
+        rel = np.asarray(sense.rel, dtype=float)
         order = np.argsort(rel[:, 0], kind="stable")
         rel = rel[order]
         rel_p = np.ascontiguousarray(rel[:, 1:3])
@@ -271,29 +271,29 @@ class AgentNode:
         b = np.ascontiguousarray(self.bd[rel[:, 0].astype(int)])
         c = self.s.control
         ux, uy = bearing_command(rel_p, rel_v, b, c.kp_f, c.kd_f)
-        self.tick = sense["tick"]
+        self.tick = sense.tick
         return [self._msg("cmd", wire.key_cmd(self.run, self.id), self._time(self.tick),
                           tick=self.tick, u=[ux, uy], mode=0.0, map_seq=0)]
 
-    def _leader_tick(self, sense: dict, got: dict) -> list:
-        k = sense["tick"]
-        m = len(sense["mics"])
+    def _leader_tick(self, sense: wire.Sense, got: dict) -> list:
+        k = sense.tick
+        m = len(sense.mics)
         intens = np.zeros((m, 4))
         pos = np.zeros((m, 4, 2))
         valid = np.ones(m, dtype=np.bool_)
         for a in self.members:
-            r = got.get(a)      # None: lost on the way, or a lost member
-            if r is None or len(r["intens"]) != m or len(r["track"]) != m:
+            r = got.get(a)      # (intens, track); None: lost on the way, or a lost member
+            if r is None or len(r[0]) != m or len(r[1]) != m:
                 valid[:] = False
                 continue
-            intens[:, a] = r["intens"]
-            pos[:, a] = r["track"]
+            intens[:, a] = r[0]
+            pos[:, a] = r[1]
         self.noise.ensure(m + 1)
         before = self.f[F_SWITCHES]
         self.noise.pos = formation_tick(self.f, intens, pos, valid, m, self.noise.z,
                                         self.noise.eps, self.noise.pos, *self.fprm)
         c = self.s.control
-        p, v = sense["p"], sense["vel"]
+        p, v = sense.p, sense.vel
         ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], c.c, c.kp, c.kd,
                                 self.dt)
         self.tick = k
@@ -306,19 +306,19 @@ class AgentNode:
         return out
 
     # -------------------------------------------------------------- exploration
-    def _explorer_tick(self, sense: dict) -> list:
-        k = sense["tick"]
+    def _explorer_tick(self, sense: wire.Sense) -> list:
+        k = sense.tick
         # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
-        ready = sorted((m for m in self.peer_msgs if m["tick"] < k),
-                       key=lambda m: (m["tick"], m["sender"], m["map_seq"]))
-        self.peer_msgs = [m for m in self.peer_msgs if m["tick"] >= k]
+        ready = sorted((m for m in self.peer_msgs if m.tick < k),
+                       key=lambda m: (m.tick, m.sender, m.map_seq))
+        self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
         for msg in ready:
-            self.replica.merge_rows(msg["areas"], msg["growths"])
-        mics = np.asarray(sense["mics"], dtype=float)[:, None, :]
+            self.replica.merge_rows(msg.areas, msg.growths)
+        mics = np.asarray(sense.mics, dtype=float)[:, None, :]
         m = mics.shape[0]
         valid = np.ones(m, dtype=np.bool_)
-        pos = np.asarray([sense["p"]], dtype=float)
-        vel = np.asarray([sense["vel"]], dtype=float)
+        pos = np.asarray([sense.p], dtype=float)
+        vel = np.asarray([sense.vel], dtype=float)
         self.noise.ensure(m + 1)
         self.escape.ensure(1)
         npos = np.array([self.noise.pos], dtype=np.int64)
@@ -351,7 +351,7 @@ class AgentNode:
                              mode=float(e[E_MODE]), map_seq=self.map_seq))
         if k % self.status_every == 0 or e[E_SWITCHES] != before:
             out.append(self._status(t, e[E_MODE], e[E_MU], e[E_P], e[E_MX], e[E_MY],
-                                    e[E_SWITCHES], int(e[E_DETS]), sense["p"],
+                                    e[E_SWITCHES], int(e[E_DETS]), sense.p,
                                     map_hash=r.digest()))
         return out
 
@@ -376,12 +376,12 @@ class AgentNode:
             return leader_vector(self.f, self.lead[0], self.noise.consumed)
         return []
 
-    def _final(self, end: dict) -> list:
+    def _final(self, end: wire.WorldEnd) -> list:
         self.done = True
-        fields = dict(tick=end["tick"], state=self.state_vector())
+        fields = dict(tick=end.tick, state=self.state_vector())
         if self.fault_model is not None:
             fields["faults"] = {k: int(v) for k, v in sorted(self.fault_model.lost.items())}
         if self.role == "explorer":
             fields["areas"] = self.replica.area_rows()[:, :5].tolist()
             fields["growths"] = self.replica.growth_rows().tolist()
-        return [self._msg("final", wire.key_final(self.run, self.id), end["t"], **fields)]
+        return [self._msg("final", wire.key_final(self.run, self.id), end.t, **fields)]

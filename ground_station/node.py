@@ -16,14 +16,11 @@ from typing import Optional
 from soundseek.model.exploration import Replica
 from soundseek.model.formation import F_SWITCHES
 from soundseek import __version__ as VERSION
-from soundseek.core import fastwire
 from soundseek.core import wire
 from soundseek.model.metrics import digest, located_targets, state_lengths
 from soundseek.core.params import SINGLE, Scenario
 from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
 
-
-_decode_known = fastwire.decode_known
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
 _STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
@@ -102,8 +99,8 @@ class GroundStation:
         self.done = False
         self.rejections: list = []
         self.started = time.monotonic()
-        self._by_key: dict = {}        # full key -> (its KeyCounts, wire.kind_of_key); counts is
-        #                                keyed by the relative key
+        self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by the
+        #                                relative key)
         self.guard = Guard(scenario, run, "gs", state_len=state_lengths())    # the stateful checks every delivery passes
         self._early: list = []         # finals that came before the world's end: (key, payload)
         if recorder is not None and hasattr(recorder, "attach"):
@@ -118,13 +115,12 @@ class GroundStation:
     # -------------------------------------------------------------- input
     def handle_raw(self, key: str, payload: bytes) -> None:
         """Validate, count and record one sample (never raises for bad input)."""
-        ent = self._by_key.get(key)
-        if ent is None:
-            ent = self._key_entry(key)
-        counts = ent[0]
+        counts = self._by_key.get(key)
+        if counts is None:
+            counts = self._key_counts(key)
         try:
-            msg = _decode_known(self.run, key, payload, ent[1], False)
-            kind = msg["kind"]
+            msg = wire.decode_on_key(self.run, key, payload)
+            kind = msg.kind
             if (kind == "final" and self.guard.end_tau is None
                     and len(self._early) < 4 * self.s.n_agents):
                 # an agent's final state can overtake the world's end (other publisher, other
@@ -141,8 +137,8 @@ class GroundStation:
             if self.recorder is not None:
                 self.recorder.rejected(key, reason)
             return
-        sender = msg["sender"]
-        seq = msg["seq"]
+        sender = msg.sender
+        seq = msg.seq
         last_seq = counts.last_seq
         last = last_seq.get(sender)
         if last is not None and seq == last + 1:     # the common case of KeyCounts.seen, inline
@@ -163,15 +159,15 @@ class GroundStation:
                 for k, p in early:
                     self.handle_raw(k, p)
 
-    def _key_entry(self, key: str) -> tuple:
-        """(KeyCounts, wire.kind_of_key) of a key not seen before (cached for up to 65,536 keys)."""
+    def _key_counts(self, key: str) -> KeyCounts:
+        """The KeyCounts of a key not seen before (cached for up to 65,536 keys)."""
         name = _count_key(self.run, key)
         if name not in self.counts and len(self.counts) >= MAX_KEYS:
             name = OTHER_KEYS            # an outsider's made-up keys: counted together
-        ent = (self.counts.setdefault(name, KeyCounts()), wire.kind_of_key(self.run, key))
+        counts = self.counts.setdefault(name, KeyCounts())
         if len(self._by_key) < 65536:
-            self._by_key[key] = ent
-        return ent
+            self._by_key[key] = counts
+        return counts
 
     def tick(self) -> None:
         """Idle hook for the node's loop (call it now and then, e.g. after every recv): lets the
@@ -180,22 +176,22 @@ class GroundStation:
         if rec is not None and hasattr(rec, "tick"):
             rec.tick()
 
-    def handle(self, kind: str, sender, msg: dict) -> None:
+    def handle(self, kind: str, sender, msg: wire.Message) -> None:
         if kind == "world_state":
-            self.silent = set(msg["silent"])
+            self.silent = set(msg.silent)
         elif kind == "world_end":
             self.end = msg
         elif kind == "final":
             self.finals[sender] = msg
-        elif kind == "status" and "map" in msg:
-            self.map_history.append((msg["t"], sender, msg["map"]))
+        elif kind == "status" and msg.map is not wire.UNSET:
+            self.map_history.append((msg.t, sender, msg.map))
         if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
             self.finish()
 
     def _faults_summary(self, summary: dict) -> dict:
         lost: dict = {}
         for fin in self.finals.values():
-            for cls, n in (fin.get("faults") or {}).items():
+            for cls, n in (fin.faults or {}).items():
                 lost[cls] = lost.get(cls, 0) + int(n)
         plan = self.faults
         out = {"lost": dict(sorted(lost.items())), "last_fault_end": plan.last_fault_end()}
@@ -216,28 +212,28 @@ class GroundStation:
         s, end = self.s, self.end
         if end is None:
             raise RuntimeError("the run has not ended: no world_end message")
-        agents = [self.finals[a]["state"] if a in self.finals else []
+        agents = [self.finals[a].state if a in self.finals else []
                   for a in range(s.n_agents)]
         summary = {
             "scenario": s.kind, "seed": s.seed, "version": VERSION, "bus": self.bus_name,
-            "run": self.run, "sim_time": end["t"], "tick": end["tick"], "reason": end["reason"],
+            "run": self.run, "sim_time": end.t, "tick": end.tick, "reason": end.reason,
             "control_period_ms": s.physics.control_period_ms,
-            "digest": digest(end["bodies"], agents, end["tick"]),
+            "digest": digest(end.bodies, agents, end.tick),
             "agents_reporting": sorted(self.finals), "incomplete": incomplete,
         }
         if s.kind == SINGLE:
-            summary.update(t_s=end["metrics"].get("t_s"),
-                           converged=end["metrics"].get("converged"),
-                           final_distance=end["metrics"].get("final_distance"),
+            summary.update(t_s=end.metrics.get("t_s"),
+                           converged=end.metrics.get("converged"),
+                           final_distance=end.metrics.get("final_distance"),
                            switches=_formation_switches(self.finals, s))
         else:
             merged = Replica(s.multi.max_areas)
             for fin in self.finals.values():
-                merged.merge_rows(fin.get("areas", []), fin.get("growths", []))
+                merged.merge_rows(fin.areas or [], fin.growths or [])
             dets = merged.detections()
-            summary.update(located=located_targets(end["sources"], dets, s.multi.r_tt),
+            summary.update(located=located_targets(end.sources, dets, s.multi.r_tt),
                            detections=dets, areas=merged.circles(s.multi.kr),
-                           targets=np.asarray(end["sources"]).tolist(),
+                           targets=np.asarray(end.sources).tolist(),
                            replicas_equal=_replicas_equal(self.finals))
         if getattr(self, "faults", None) is not None:
             summary["faults"] = self._faults_summary(summary)
@@ -281,7 +277,7 @@ def _count_key(run: str, key: str) -> str:
 
 def _formation_switches(finals: dict, s: Scenario):
     for a in sorted(s.single.leaders):
-        st = finals.get(a, {}).get("state")
+        st = finals[a].state if a in finals else None
         if st:
             return int(st[F_SWITCHES])
     return None
@@ -290,7 +286,8 @@ def _formation_switches(finals: dict, s: Scenario):
 def _replicas_equal(finals: dict) -> bool:
     keys = set()
     for fin in finals.values():
-        r = Replica(max(16, len(fin.get("areas", [])) + len(fin.get("growths", [])) + 1))
-        r.merge_rows(fin.get("areas", []), fin.get("growths", []))
+        areas, growths = fin.areas or [], fin.growths or []
+        r = Replica(max(16, len(areas) + len(growths) + 1))
+        r.merge_rows(areas, growths)
         keys.add(r.key())
     return len(keys) <= 1

@@ -205,7 +205,7 @@ class Recorder:
         self.gs = gs
 
     # -------------------------------------------------------------- input (from the GS)
-    def record(self, key: str, payload: bytes, msg: dict) -> None:
+    def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
         """Log one valid message (raw) and update the derived channels."""
         ent = self._raw.get(key)
         if ent is None:
@@ -213,7 +213,7 @@ class Recorder:
                 self.after_close += 1
                 return
             ent = self._register_raw(key)
-        t = msg["t"]
+        t = msg.t
         try:
             self._write_id(ent[0], ent[1], round(t * 1e9), payload)
         except ValueError:
@@ -221,7 +221,7 @@ class Recorder:
                 self.after_close += 1
                 return
             raise
-        handler = self._derive.get(msg["kind"])
+        handler = self._derive.get(msg.kind)
         if handler is not None:
             with self._lock:
                 if t > self.t:
@@ -254,10 +254,10 @@ class Recorder:
         self.log.maybe_flush()
 
     # -------------------------------------------------------------- derived channels
-    def _on_world_state(self, msg: dict) -> None:
+    def _on_world_state(self, msg: wire.WorldState) -> None:
         v = self.view
         lost, back = v.world_state(msg)
-        t = msg["t"]
+        t = msg.t
         for a in lost:
             self.log_line(t, fg.LogLevel.WARNING, f"agent{a}",
                           f"agent {a} is silent: the world brakes it (failsafe)")
@@ -312,36 +312,36 @@ class Recorder:
             kind = self._kind_of[k] = info[0] if info else "other"
         return kind
 
-    def _on_status(self, msg: dict) -> None:
-        a = msg["sender"]
+    def _on_status(self, msg: wire.Status) -> None:
+        a = msg.sender
         v = self.view
-        t = msg["t"]
+        t = msg.t
         v.status[a] = msg
         if a < self.n:
             self._put(f"/plot/agent{a}", _ns(t), _agent_plot(
-                t, msg["mode"], json_number(msg["P"]), msg["K"], msg["mu_s"], msg["mu_theta"],
-                msg["switches"], msg["detections"], json_number(v.speed(a))))
-        new, old = mode_name(msg["mode"]), self.prev_mode.get(a)
+                t, msg.mode, json_number(msg.P), msg.K, msg.mu_s, msg.mu_theta,
+                msg.switches, msg.detections, json_number(v.speed(a))))
+        new, old = mode_name(msg.mode), self.prev_mode.get(a)
         self.prev_mode[a] = new
         if old is None or new == old:
             return
-        detail = (f" (μ_s = {msg['mu_s']:.3g} m, μ_θ = {math.degrees(msg['mu_theta']):.1f}°)"
+        detail = (f" (μ_s = {msg.mu_s:.3g} m, μ_θ = {math.degrees(msg.mu_theta):.1f}°)"
                   if new == "moving" else "")
         if self.single:
-            if msg["switches"] <= self.formation_switches:
+            if msg.switches <= self.formation_switches:
                 return       # the other leader reported the same switch of the formation
-            self.formation_switches = msg["switches"]
+            self.formation_switches = msg.switches
             self.log_line(t, fg.LogLevel.INFO, "formation",
-                          f"formation: {old} → {new}{detail}, switch {msg['switches']}")
+                          f"formation: {old} → {new}{detail}, switch {msg.switches}")
         else:
             self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a}: {old} → {new}{detail}")
 
-    def _on_map(self, msg: dict) -> None:
-        self._merge(msg["sender"], msg["t"], msg["areas"], msg["growths"])
+    def _on_map(self, msg: wire.Map) -> None:
+        self._merge(msg.sender, msg.t, msg.areas, msg.growths)
 
-    def _on_final(self, msg: dict) -> None:
-        if "areas" in msg or "growths" in msg:
-            self._merge(msg["sender"], msg["t"], msg.get("areas", []), msg.get("growths", []))
+    def _on_final(self, msg: wire.Final) -> None:
+        if msg.areas or msg.growths:
+            self._merge(msg.sender, msg.t, msg.areas or [], msg.growths or [])
 
     def _merge(self, sender, t: float, areas, growths) -> None:
         new_areas, new_growths = self.view.merge_map(areas, growths)
@@ -357,16 +357,16 @@ class Recorder:
                           f"explored area {int(g[0])}/{int(g[1])} grows to r = {r:.2f} m"
                           + _via(sender, g[2]))
 
-    def _on_world_log(self, msg: dict) -> None:
-        name = _sender_name(msg["sender"])
-        self.log_line(msg["t"], msg["level"], name, msg["text"])
+    def _on_world_log(self, msg: wire.Log) -> None:
+        name = _sender_name(msg.sender)
+        self.log_line(msg.t, msg.level, name, msg.text)
 
-    def _on_world_end(self, msg: dict) -> None:
-        t = msg["t"]
+    def _on_world_end(self, msg: wire.WorldEnd) -> None:
+        t = msg.t
         if t - self.last_scene_t >= self.scene_period - 1e-9:
             self._publish_scene(t)
         self.log_line(t, fg.LogLevel.INFO, "world",
-                      f"world ended at t = {t:.3f} s (tick {msg['tick']}): {msg['reason']}")
+                      f"world ended at t = {t:.3f} s (tick {msg.tick}): {msg.reason}")
 
     # -------------------------------------------------------------- /log
     def log_line(self, t: float, level, name: str, text: str) -> None:

@@ -142,19 +142,19 @@ class RunView:
         self.roles = {}
 
     # ------------------------------------------------------------------ input
-    def world_state(self, msg: dict) -> tuple:
+    def world_state(self, msg) -> tuple:
         """Apply a world snapshot; returns (newly silent, live again) agent ids.
 
         ``self.trail_sampled`` tells whether the trails took a new sample.
         """
-        self.t = msg["t"]
-        pos = np.asarray(msg["pos"], dtype=float).reshape(-1, 2)
-        vel = np.asarray(msg["vel"], dtype=float).reshape(-1, 2)
+        self.t = msg.t
+        pos = np.asarray(msg.pos, dtype=float).reshape(-1, 2)
+        vel = np.asarray(msg.vel, dtype=float).reshape(-1, 2)
         self.pos, self.vel = pos, vel
-        modes = list(msg["modes"])
+        modes = list(msg.modes)
         self.modes = modes + [None] * (self.n - len(modes))
-        self.sources = np.asarray(msg["sources"], dtype=float).reshape(-1, 2)
-        silent = set(msg["silent"])
+        self.sources = np.asarray(msg.sources, dtype=float).reshape(-1, 2)
+        silent = set(msg.silent)
         lost, back = sorted(silent - self.silent), sorted(self.silent - silent)
         self.silent = silent
         m = min(self.n, pos.shape[0])
@@ -277,7 +277,7 @@ class RunView:
         xs, ys = self._pos_js[a]
         mode = self.agent_mode(a)
         st = self.status.get(a)
-        role = (st or {}).get("role") or ("explorer" if not self.single else
+        role = st.role if st is not None else ("explorer" if not self.single else
                                           ("leader" if a in self.leaders else "follower"))
         zb = self._z_body
         size = self._size
@@ -302,17 +302,17 @@ class RunView:
                 f'{{"key":"role","value":{str_js(role)}}}')
         if st is not None:
             if not self.single:
-                hh = 0.5 * st["mu_theta"]
+                hh = 0.5 * st.mu_theta
                 arrows = (f'{{"pose":{{"position":{{"x":{xs},"y":{ys},"z":{zb}}},'
                           f'"orientation":{{"x":0.0,"y":0.0,"z":{float(round(math.sin(hh), 6))!r},'
                           f'"w":{float(round(math.cos(hh), 6))!r}}}}},' + self._arrow_dims)
             # numbers as text: JSON strings without anything to escape
-            meta += (f',{{"key":"mu_s","value":"{st["mu_s"]:.4g}"}}'
-                     f',{{"key":"mu_theta","value":"{st["mu_theta"]:.4f}"}}'
-                     f',{{"key":"P","value":"{st["P"]:.4g}"}}'
-                     f',{{"key":"K","value":"{st["K"]:.4g}"}}'
-                     f',{{"key":"switches","value":"{st["switches"]}"}}'
-                     f',{{"key":"detections","value":"{st["detections"]}"}}')
+            meta += (f',{{"key":"mu_s","value":"{st.mu_s:.4g}"}}'
+                     f',{{"key":"mu_theta","value":"{st.mu_theta:.4f}"}}'
+                     f',{{"key":"P","value":"{st.P:.4g}"}}'
+                     f',{{"key":"K","value":"{st.K:.4g}"}}'
+                     f',{{"key":"switches","value":"{st.switches}"}}'
+                     f',{{"key":"detections","value":"{st.detections}"}}')
         shape = "cubes" if role == "leader" else "spheres"
         other = "spheres" if role == "leader" else "cubes"
         return (f'{{"timestamp":{tsj},"frame_id":"{FRAME}","id":"agent/{a}",'
@@ -338,7 +338,7 @@ class RunView:
         lead = next((self.status[a] for a in self.leaders if a in self.status), None)
         c = pos[:4].mean(axis=0)
         if lead is not None:
-            prims["arrows"] = [_arrow(_r(c[0]), _r(c[1]), 0.3, lead["mu_theta"], 1.5, DOA_COLOR)]
+            prims["arrows"] = [_arrow(_r(c[0]), _r(c[1]), 0.3, lead.mu_theta, 1.5, DOA_COLOR)]
         return self._entity(ts, "formation", **prims)
 
     def trails_update(self, t: float) -> dict:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from soundseek.core import msgwrite
 from soundseek.core import wire
 from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
@@ -77,8 +76,6 @@ class WorldNode:
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
-        # the senses' bytes (written in compiled code unless its import check failed)
-        self.writer = msgwrite.SenseWriter(self.spp, self.n, self.fp)
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -93,26 +90,25 @@ class WorldNode:
     def _sense(self) -> list:
         out = []
         live = sorted(self.live)
-        live_arr = np.array(live, dtype=np.int64)
         t = self.time
         m = self.m
         single = self.s.kind == SINGLE
         # map_seq: the explorers' map_seq values that changed in the last period (the agents
         # accumulate them; sending every agent's value would make each sense O(N))
-        ms = None if single else np.array(self.map_changed, dtype=np.int64).reshape(-1, 2)
-        write = self.writer.sense
+        tail = {} if single else {"map_seq": self.map_changed}
         for a in live:
-            rel = None
             if single:      # [other member, relative position, relative velocity]
                 others = [j for j in range(self.n) if j != a]
                 rel = np.empty((len(others), 5))
                 rel[:, 0] = others
                 rel[:, 1:3] = self.pos[others] - self.pos[a]
                 rel[:, 3:5] = self.vel[others] - self.vel[a]
+                tail = {"rel": rel}
             key = wire.key_sense(self.run, a)
             seq = self.seq[key] = self.seq.get(key, 0) + 1
-            out.append((key, write(seq, t, self.tick, self.pos[a], self.vel[a],
-                                   self.mics[:m, a], self.track[:m, a], live_arr, ms, rel)))
+            out.append((key, wire.encode("sense", "world", seq, t, tick=self.tick, fp=self.fp,
+                                         p=self.pos[a], vel=self.vel[a], mics=self.mics[:m, a],
+                                         track=self.track[:m, a], live=live, **tail)))
         return out
 
     def start(self) -> list:
@@ -124,15 +120,15 @@ class WorldNode:
             modes=list(self.modes), sources=self.sources.tolist(),
             silent=sorted(set(range(self.n)) - self.live))]
 
-    def handle(self, kind: str, sender, msg: dict) -> list:
+    def handle(self, kind: str, sender, msg: wire.Cmd) -> list:
         if self.done or kind != "cmd":
             return []
         if self.realtime:
             old = self.latest.get(sender)
-            if sender in self.live and (old is None or msg["tick"] >= old["tick"]):
+            if sender in self.live and (old is None or msg.tick >= old.tick):
                 self.latest[sender] = msg
             return []
-        if msg["tick"] != self.tick:
+        if msg.tick != self.tick:
             return []
         if sender not in self.live:
             # a recovered agent: it rejoins from the next period
@@ -153,7 +149,7 @@ class WorldNode:
         self.cmds = {}
         for a in self.live:
             cmd = self.latest.get(a)
-            if cmd is not None and self.tick - cmd["tick"] <= self.stale_ticks:
+            if cmd is not None and self.tick - cmd.tick <= self.stale_ticks:
                 self.cmds[a] = cmd
         return self._advance()
 
@@ -195,11 +191,11 @@ class WorldNode:
                 self.u[a, 1] = -g * self.vel[a, 1]
                 self.modes[a] = None
             else:
-                self.u[a, 0], self.u[a, 1] = cmd["u"]
-                self.modes[a] = cmd["mode"]
-                if cmd["map_seq"] != self.map_seq[a]:
-                    self.map_seq[a] = cmd["map_seq"]
-                    changed.append([a, cmd["map_seq"]])
+                self.u[a, 0], self.u[a, 1] = cmd.u
+                self.modes[a] = cmd.mode
+                if cmd.map_seq != self.map_seq[a]:
+                    self.map_seq[a] = cmd.map_seq
+                    changed.append([a, cmd.map_seq])
         self.map_changed = changed
         out = []
         if s.kind == SINGLE:
@@ -240,8 +236,8 @@ class WorldNode:
         """The formation's mode as its coordinator (the lowest-id live leader) reported it."""
         for a in sorted(self.s.single.leaders):
             cmd = self.cmds.get(a)
-            if a in self.live and cmd is not None and cmd.get("fmode") is not None:
-                return cmd["fmode"]
+            if a in self.live and cmd is not None and cmd.fmode not in (None, wire.UNSET):
+                return cmd.fmode
         return None
 
     def _end(self, reason: str) -> list:

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import msgpack
 import numpy as np
+
+from soundseek.core import wire
 
 
 def load_run(mcap_path) -> dict:
@@ -20,16 +21,16 @@ def load_run(mcap_path) -> dict:
     for _schema, channel, m in read_messages_tolerant(mcap_path):
         topic = channel.topic
         if topic == "/world/state":
-            doc = msgpack.unpackb(m.data, raw=False)
-            t.append(doc["t"])
-            pos.append(doc["pos"])
-            modes.append([np.nan if x is None else x for x in doc["modes"]])
-            sources = doc["sources"]
+            doc = wire.decode(m.data, "world_state")
+            t.append(doc.t)
+            pos.append(doc.pos)
+            modes.append([np.nan if x is None else x for x in doc.modes])
+            sources = doc.sources
         elif topic == "/world/end":
-            end = msgpack.unpackb(m.data, raw=False)
+            end = wire.decode(m.data, "world_end")
         elif topic.endswith("/final"):
-            doc = msgpack.unpackb(m.data, raw=False)
-            finals[doc["sender"]] = doc
+            doc = wire.decode(m.data, "final")
+            finals[doc.sender] = doc
         elif topic == "/summary":
             import json
             summary = json.loads(m.data)
@@ -95,7 +96,7 @@ def plot_run(mcap_path, out_dir) -> list:
         from soundseek.model.exploration import Replica
         rep = Replica(4096)
         for fin in run["finals"].values():
-            rep.merge_rows(fin.get("areas", []), fin.get("growths", []))
+            rep.merge_rows(fin.areas or [], fin.growths or [])
         dets = np.array(rep.detections()).reshape(-1, 2)
         fig, ax = plt.subplots(figsize=(6, 6))
         ax.plot(src[:, 0], src[:, 1], "ko", ms=8, label="real targets")

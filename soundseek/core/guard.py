@@ -91,7 +91,6 @@ from typing import Optional
 
 import numpy as np
 
-from soundseek.core import fastwire
 from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery
 from soundseek.core.jit import kernel
@@ -189,7 +188,7 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
         guard = rejections.guard_for(node, run)
     key = delivery.key
     try:
-        msg = fastwire.decode_on_key(run, key, delivery.payload)    # = wire.decode_on_key
+        msg = wire.decode_on_key(run, key, delivery.payload)
         now = guard.admit(key, msg)
     except wire.WireError as exc:
         rejections.last_ok = False
@@ -199,10 +198,10 @@ def dispatch(node, run: str, delivery: Delivery, rejections: Rejections, faults=
     if not now:
         return []           # held back by the guard
     out = []
-    if msg["kind"] == "sense" and guard.held_count:
+    if msg.kind == "sense" and guard.held_count:
         out += _take(node, run, guard.release(), rejections, faults, held)
     out += _deliver(node, run, key, msg, faults, held)
-    if msg["kind"] == "sense" and guard.held_ends:
+    if msg.kind == "sense" and guard.held_ends:
         # the world's end after the sense that brought the agent near it
         out += _take(node, run, guard.release_ends(), rejections, faults, held)
     return out
@@ -220,24 +219,23 @@ def _take(node, run: str, verdicts: tuple, rejections: Rejections, faults, held)
     return out
 
 
-def _deliver(node, run: str, key: str, msg: dict, faults, held) -> list:
-    kind = msg["kind"]
+def _deliver(node, run: str, key: str, msg, faults, held) -> list:
+    kind = msg.kind
     out = []
     if faults is not None:
         if kind == "sense" and held:
-            ready = sorted((h for h in held if h[0] <= msg["t"]),
-                           key=lambda h: (h[0], h[1]["sender"], h[1]["seq"]))
-            held[:] = [h for h in held if h[0] > msg["t"]]
+            ready = sorted((h for h in held if h[0] <= msg.t),
+                           key=lambda h: (h[0], h[1].sender, h[1].seq))
+            held[:] = [h for h in held if h[0] > msg.t]
             for _release, m in ready:
-                out += node.handle(m["kind"], m["sender"], m)
-        verdict, release = faults.decide(_relative(run, key), kind, msg["sender"],
-                                         msg["seq"], msg["t"])
+                out += node.handle(m.kind, m.sender, m)
+        verdict, release = faults.decide(_relative(run, key), kind, msg.sender, msg.seq, msg.t)
         if verdict == DROP:
-            return out + node.peer_missed(kind, msg["sender"], msg)
+            return out + node.peer_missed(kind, msg.sender, msg)
         if verdict == DELAY:
             held.append((release, msg))
-            return out + node.peer_missed(kind, msg["sender"], msg, later=True)
-    return out + node.handle(kind, msg["sender"], msg)
+            return out + node.peer_missed(kind, msg.sender, msg, later=True)
+    return out + node.handle(kind, msg.sender, msg)
 
 
 def _relative(run: str, key: str) -> str:
@@ -327,13 +325,13 @@ class Guard:
                          "final": self._final}
 
     # -------------------------------------------------------------- admission
-    def admit(self, key: str, msg: dict) -> bool:
+    def admit(self, key: str, msg: wire.Message) -> bool:
         """True: deliver now; False: held back; raises WireError (nothing changes) otherwise."""
-        kind = msg["kind"]
-        s = msg["seq"]
-        sender = msg["sender"]
-        t = msg["t"]
-        tick = msg.get("tick")
+        kind = msg.kind
+        s = msg.seq
+        sender = msg.sender
+        t = msg.t
+        tick = getattr(msg, "tick", None)
         if s < 1:
             _fail("seq 0 is for query replies, not for publications")
         if tick is None:                       # log lines carry no tick: the time gives it
@@ -355,7 +353,7 @@ class Guard:
                     _fail(f"a sense for agent {info[1]}, not in this team of {self.n}")
                 if len(self._sense_keys) < 4 * self.n:
                     self._sense_keys.add(key)
-            if "live" in msg:        # (the station's fast path gives the header only)
+            if self.role != "gs":      # (the station takes a sense's content as it counts it)
                 self._sense(msg, tau, sender)
         else:
             check = self._content.get(kind)
@@ -382,7 +380,7 @@ class Guard:
                     and tau > self.gs_clock + F_GS):
                 _fail(f"tick {tau} is ahead of the world's clock ({self.gs_clock})")
             advance = True
-            fp = msg.get("fp")
+            fp = None if msg.fp is wire.UNSET else msg.fp
             if role == "gs" and fp is not None and fp != self.fp:
                 _fail("another scenario's fingerprint")
             if role == "agent" and rec is not None:
@@ -446,24 +444,24 @@ class Guard:
             if role == "agent":
                 if tau > self.sense_tau:
                     self.sense_tau = tau
-                self._last_p = msg["p"]
-                self._last_v = msg["vel"]
+                self._last_p = msg.p
+                self._last_v = msg.vel
             elif tau > self.gs_clock:
                 self.gs_clock = tau
         return True
 
-    def _continuous(self, msg: dict) -> None:
+    def _continuous(self, msg: wire.Sense) -> None:
         """An agent's body moves continuously: over one period (a constant command, Euler steps)
         its position moves by at most its larger speed at either end times the period. A sense
         meant for another agent (the world's message on the wrong key) jumps by metres."""
-        p0, v0, p1, v1 = self._last_p, self._last_v, msg["p"], msg["vel"]
+        p0, v0, p1, v1 = self._last_p, self._last_v, msg.p, msg.vel
         vmax = max(math.hypot(v0[0], v0[1]), math.hypot(v1[0], v1[1]))
         step = math.hypot(p1[0] - p0[0], p1[1] - p0[1])
         if step > 1.5 * vmax * self.dt + 1e-6 * (1.0 + abs(p1[0]) + abs(p1[1])):
             _fail(f"this agent cannot have moved {step:.3g} m in one period (at "
                   f"{vmax:.3g} m/s): a sense for another agent?")
 
-    def _hold(self, key: str, msg: dict) -> None:
+    def _hold(self, key: str, msg: wire.Message) -> None:
         q = self._held.get(key)
         if q is None:
             if len(self._held) >= 4 * self.n + 8:
@@ -485,11 +483,11 @@ class Guard:
             q = self._held[key]
             keep = collections.deque(maxlen=HOLD_PER_KEY)
             for msg in q:
-                tau = msg["tick"]
+                tau = msg.tick
                 if tau > c + F_PEER:
                     keep.append(msg)
                     continue
-                rec = self.streams.get((key, msg["sender"]))
+                rec = self.streams.get((key, msg.sender))
                 if not self._jumped:
                     refused.append((key, f"tick {tau} came while this agent stepped to tick "
                                          f"{c}: ahead of any live peer"))
@@ -497,9 +495,9 @@ class Guard:
                     refused.append((key, f"replayed or old: tick {tau} after tick {rec[1]}"))
                 else:
                     if rec is None:
-                        self.streams[(key, msg["sender"])] = [msg["seq"], tau]
+                        self.streams[(key, msg.sender)] = [msg.seq, tau]
                     else:
-                        rec[0], rec[1] = msg["seq"], tau
+                        rec[0], rec[1] = msg.seq, tau
                     out.append((key, msg))
             if keep:
                 self._held[key] = keep
@@ -512,10 +510,10 @@ class Guard:
         """After a sense: ([(key, msg)] the world's end, admitted now that the agent's senses
         have come within ``F_END`` ticks of it, [(key, reason), ...] refused ones)."""
         out, refused = [], []
-        held = sorted(self.held_ends, key=lambda km: km[1]["tick"])
+        held = sorted(self.held_ends, key=lambda km: km[1].tick)
         self.held_ends.clear()
         for key, msg in held:
-            if out or msg["tick"] > self.sense_tau + F_END:
+            if out or msg.tick > self.sense_tau + F_END:
                 self.held_ends.append((key, msg))
                 continue
             try:
@@ -525,20 +523,18 @@ class Guard:
                 refused.append((key, str(exc)))
         return out, refused
 
-    def check_reply(self, key: str, msg: dict) -> dict:
+    def check_reply(self, key: str, msg: wire.Message) -> wire.Message:
         """The scenario checks of a query reply (decoded by :func:`wire.decode_reply`): it is
         not a publication, so it has no stream to continue; returns ``msg`` or raises."""
-        kind = msg["kind"]
-        tick = msg.get("tick", 0)
-        tau = max(tick, 0)
-        if tau * self.spp * self.ts != msg["t"]:
-            _fail(f"t = {msg['t']!r} is not the time of tick {tau}")
+        tau = max(msg.tick, 0)
+        if tau * self.spp * self.ts != msg.t:
+            _fail(f"t = {msg.t!r} is not the time of tick {tau}")
         if tau > self.end:
             _fail(f"tick {tau} is after the run's last tick ({self.end})")
-        if msg["sender"] >= self.n:
-            _fail(f"agent {msg['sender']} is not in this team of {self.n}")
-        if kind == "map":
-            self._map(msg, tau, msg["sender"])
+        if msg.sender >= self.n:
+            _fail(f"agent {msg.sender} is not in this team of {self.n}")
+        if msg.kind == "map":
+            self._map(msg, tau, msg.sender)
         return msg
 
     # -------------------------------------------------------------- content (per kind)
@@ -576,26 +572,26 @@ class Guard:
             _fail(f"{what}: an intensity above what the sources give")
 
     def _sense(self, msg, tau, sender) -> None:
-        live = msg.get("live")
-        if live is not None:
-            self._ids(live, "live")
-            if self.role == "agent" and self.ident not in live:
-                _fail(f"a sense for agent {self.ident}, which it does not list as live")
-        ms = msg.get("map_seq")
-        if ms is not None:
+        live = msg.live
+        self._ids(live, "live")
+        if self.role == "agent" and self.ident not in live:
+            _fail(f"a sense for agent {self.ident}, which it does not list as live")
+        ms = msg.map_seq
+        if ms is not wire.UNSET:
             if not self.multi and ms:
                 _fail("map_seq in a single-source run")
             self._ids([a for a, _v in ms], "map_seq")
             if any(v > tau + 1 for _a, v in ms):
                 _fail("map_seq: more map changes than ticks")
-        rel = msg.get("rel")
+        rel = msg.rel
         if self.multi:
-            if rel is not None and len(rel):
+            if rel:
                 _fail("rel in a multi-source run")
         elif self.role == "agent":
-            if rel is None:
+            if rel is wire.UNSET:
                 _fail("a single-source sense without rel")
-            ids = rel[:, 0] if len(rel) else np.zeros(0)
+            rel = np.asarray(rel, dtype=np.float64).reshape(-1, 5)
+            ids = rel[:, 0]
             if len(rel) > self.n - 1 or not np.all(ids == np.floor(ids)):
                 _fail("rel: not one row per other member")
             ids = [int(x) for x in ids]
@@ -603,31 +599,28 @@ class Guard:
             if self.ident in ids or (ids and min(ids) < 0):
                 _fail("rel: a row for this agent itself")
             self._within(rel, "rel", (1, 3), 2.0 * self.bound)
-        if "p" in msg:
-            self._pos(msg["p"], "p")
-        if "mics" in msg:
-            self._readings(msg["mics"], msg["track"], "mics")
+        self._pos(msg.p, "p")
+        self._readings(msg.mics, msg.track, "mics")
 
     def _cmd(self, msg, tau, sender) -> None:
-        self._mode(msg["mode"])
-        fm = msg.get("fmode")
-        if fm is not None:
-            self._mode(fm, "fmode")
-        if msg["map_seq"] > tau + 1:
+        self._mode(msg.mode)
+        if msg.fmode is not None and msg.fmode is not wire.UNSET:
+            self._mode(msg.fmode, "fmode")
+        if msg.map_seq > tau + 1:
             _fail("map_seq: more map changes than ticks")
 
     def _status(self, msg, tau, sender) -> None:
-        if msg["role"] != self.roles[sender]:
-            _fail(f"agent {sender} is a {self.roles[sender]}, not a {msg['role']}")
-        self._mode(msg["mode"])
-        self._pos(msg["p"], "p")
-        if msg["detections"] > tau + 1:
+        if msg.role != self.roles[sender]:
+            _fail(f"agent {sender} is a {self.roles[sender]}, not a {msg.role}")
+        self._mode(msg.mode)
+        self._pos(msg.p, "p")
+        if msg.detections > tau + 1:
             _fail("more detections than ticks")
 
     def _reading(self, msg, tau, sender) -> None:
         if self.multi:
             _fail("formation readings in a multi-source run")
-        self._readings(msg["intens"], msg["track"], "intens")
+        self._readings(msg.intens, msg.track, "intens")
 
     def _areas(self, areas, growths, tau) -> None:
         n = self.n
@@ -655,41 +648,41 @@ class Guard:
     def _map(self, msg, tau, sender) -> None:
         if not self.multi:
             _fail("explored areas in a single-source run")
-        areas, growths = msg["areas"], msg["growths"]
+        areas, growths = msg.areas, msg.growths
         self._areas(areas, growths, tau)
-        if not msg["full"]:
+        if not msg.full:
             if len(areas) + len(growths) != 1:
                 _fail("a map change holds exactly one area or one growth")
-            who = areas[0, 0] if len(areas) else growths[0, 2]
+            who = areas[0][0] if len(areas) else growths[0][2]
             if who != sender:
                 _fail(f"agent {sender} announcing a change made by agent {int(who)}")
-        if msg["map_seq"] > tau + 1:
+        if msg.map_seq > tau + 1:
             _fail("map_seq: more map changes than ticks")
 
     def _world_state(self, msg, tau, sender) -> None:
-        if msg.get("fp", self.fp) != self.fp:
+        if msg.fp is not wire.UNSET and msg.fp != self.fp:
             _fail("another scenario's fingerprint")
         n = self.n
-        if len(msg["pos"]) != n or len(msg["vel"]) != n or len(msg["modes"]) != n:
+        if len(msg.pos) != n or len(msg.vel) != n or len(msg.modes) != n:
             _fail(f"not one row per agent ({n})")
-        if len(msg["sources"]) != self.n_sources:
+        if len(msg.sources) != self.n_sources:
             _fail(f"not one row per source ({self.n_sources})")
-        self._ids(msg["silent"], "silent")
-        self._within(msg["pos"], "pos")
-        self._within(msg["sources"], "sources")
-        for m in msg["modes"]:
+        self._ids(msg.silent, "silent")
+        self._within(msg.pos, "pos")
+        self._within(msg.sources, "sources")
+        for m in msg.modes:
             if m is not None:
                 self._mode(m)
 
     def _world_end(self, msg, tau, sender) -> None:
-        if len(msg["bodies"]) != self.n:
+        if len(msg.bodies) != self.n:
             _fail(f"not one body per agent ({self.n})")
-        if len(msg["sources"]) != self.n_sources:
+        if len(msg.sources) != self.n_sources:
             _fail(f"not one row per source ({self.n_sources})")
         # (the bodies' final positions are not bounded: in realtime, agents that lag far enough
         # behind the clock can drive a body out of any bound, and the run must still end)
-        self._within(msg["sources"], "sources")
-        reason = msg["reason"]
+        self._within(msg.sources, "sources")
+        reason = msg.reason
         if self.multi and (reason != "duration" or tau != self.end):
             _fail(f"a multi-source run ends at its duration (tick {self.end}), not {reason!r} "
                   f"at tick {tau}")
@@ -701,11 +694,11 @@ class Guard:
         role = self.roles[sender]
         if role not in self.state_len:
             _fail("final states go to the ground station")
-        if len(msg["state"]) != self.state_len[role]:
+        if len(msg.state) != self.state_len[role]:
             _fail(f"a {role}'s state has {self.state_len[role]} numbers, not "
-                  f"{len(msg['state'])}")
-        areas = msg.get("areas", np.zeros((0, 5)))
-        growths = msg.get("growths", np.zeros((0, 6)))
+                  f"{len(msg.state)}")
+        areas = msg.areas or []
+        growths = msg.growths or []
         if role != "explorer" and (len(areas) or len(growths)):
             _fail("explored areas from a formation member")
         self._areas(areas, growths, tau)

@@ -1,35 +1,33 @@
-"""The wire contract: every key expression and every message of a run, and their msgpack encoding.
+"""The wire contract: every key expression and every message of a run, declared once.
 
-Keys live under one prefix per run, ``soundseek/<run>/...``. A message is a msgpack map with the
-protocol version ``v``, the message ``kind``, the ``sender`` (``"world"``, ``"gs"`` or an agent
-id), a per-sender sequence number ``seq`` and the sim time ``t`` [s]. :func:`decode` validates
-everything a message can be checked for on its own, before a node sees it, and raises
-:class:`WireError` with the reason otherwise:
+Keys live under one prefix per run, ``soundseek/<run>/...``. A message is a MessagePack map with
+the protocol version ``v``, the message ``kind``, the ``sender`` (``"world"``, ``"gs"`` or an agent
+id), a per-sender sequence number ``seq`` and the sim time ``t`` [s]. Each kind is a
+:class:`msgspec.Struct` below: its fields, types, row lengths, bounds and optional fields are the
+validator, the codec and the documentation (``docs/wire.md`` is :func:`reference`). :func:`decode`
+accepts a message only if
 
-* the payload: bytes, at most :data:`MAX_PAYLOAD` of them (checked before unpacking), one msgpack
-  map and nothing after it, each field once (a repeated field is refused, not "last one wins");
-* the header: ``v`` the integer :data:`VERSION`, a known ``kind``, a valid ``sender``, ``seq`` and
-  ``t`` of the right type and range;
-* the fields: exactly the kind's fields (required ones present, no unknown ones), each of its
-  type (a number is an int or a float, never a bool or a numeric string), finite, within its
-  bounds; arrays rectangular, of the right row length and at most their length cap.
+* the payload is bytes, at most :data:`MAX_PAYLOAD` of them (checked before unpacking), one map
+  and nothing after it, each field once (a repeated field is refused, not "last one wins");
+* it has exactly its kind's fields (required ones present, no unknown ones), each of its type: a
+  number is an int or a float (an int is taken where a float is declared), never a bool or a
+  string; numbers are finite unless a bound admits +inf; within their bounds; arrays rectangular,
+  rows of the declared length, at most their length cap.
 
-:func:`decode_on_key` also checks that a message belongs on its key (kind, and the sender an
-agent key or a world key names); :func:`decode_reply` does the same for query replies. What needs
-the scenario or the receiver's state (agent ids against the team size, the sim time against the
-receiver's clock, replays) is checked by :class:`soundseek.core.guard.Guard`.
+Decoded messages are Structs: ``msg.tick``, ``msg.mics`` (rows as tuples); an absent optional
+field is :data:`msgspec.UNSET` (false). :func:`decode_on_key` also checks that a message belongs
+on its key (its kind, and the sender an agent key or a world key names); :func:`decode_reply`
+does the same for query replies. What needs the scenario or the receiver's state (agent ids
+against the team size, the sim time against the receiver's clock, replays) is checked by
+:class:`soundseek.core.guard.Guard`.
 """
-from __future__ import annotations
-
 import functools
-import itertools
-import math
-from typing import Any, Callable, Optional
+import sys
+from typing import Annotated, Literal, Optional, Union
 
-import msgpack
+import msgspec
 import numpy as np
-
-from soundseek.core.jit import kernel
+from msgspec import UNSET, Meta, UnsetType
 
 VERSION = 1
 PREFIX = "soundseek"
@@ -38,6 +36,7 @@ MAX_AGENTS = 1024
 MAX_READINGS = 1000            #: readings per control period (period ≤ 1 s at 1 ms)
 MAX_COORD = 1e6                #: |position| bound [m]
 MAX_AREAS = 4096
+MAX_SOURCES = 10000
 ROLES = ("explorer", "leader", "follower")            #: an agent's role in a status message
 END_REASONS = ("duration", "time limit", "converged")  #: why the world ended the run
 
@@ -137,303 +136,205 @@ def _agent_id(text: str) -> int:
     return value
 
 
-# ---------------------------------------------------------------- field validators
-def _num(v, lo=-math.inf, hi=math.inf) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise WireError(f"expected a number, got {type(v).__name__}")
-    f = float(v)
-    if not math.isfinite(f):
-        raise WireError("non-finite number")
-    if not lo <= f <= hi:
-        raise WireError(f"number {f} outside [{lo}, {hi}]")
-    return f
+# ---------------------------------------------------------------- field types
+_MAX = sys.float_info.max
+Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD, description="m")]
+Intensity = Annotated[float, Meta(ge=0.0, le=1e300, description="W/m²")]
+Mode = Annotated[float, Meta(ge=0.0, le=1.0, description="listening 0, movement 1")]
+Count = Annotated[int, Meta(ge=0, le=2 ** 62)]
+MapSeq = Annotated[int, Meta(ge=0, le=2 ** 40)]
+AgentId = Annotated[int, Meta(ge=0, le=MAX_AGENTS - 1)]
+Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
+Real = Annotated[float, Meta(ge=-_MAX, description="finite, or +inf right after a reset")]
+Name = Annotated[str, Meta(max_length=64)]
+Vec2 = tuple[Coord, Coord]
+Agents = Annotated[list[AgentId], Meta(max_length=MAX_AGENTS)]
+Small = Annotated[dict[Name, Union[None, bool, Annotated[int, Meta(ge=-2 ** 62, le=2 ** 62)],
+                                   Finite]], Meta(max_length=64)]
+Counts = Annotated[dict[Name, Count], Meta(max_length=64)]
 
 
-def _num_or_inf(v) -> float:
-    """A variance that may be +∞ right after a reset."""
-    if isinstance(v, float) and v == math.inf:
-        return v
-    return _num(v, 0.0)
+def Rows(item, ncols: int, maxlen: int = MAX_AGENTS):
+    """A list of at most ``maxlen`` rows of ``ncols`` ``item`` (``ncols`` 0: of ``item``)."""
+    return Annotated[list[item if ncols == 0 else tuple[(item,) * ncols]], Meta(max_length=maxlen)]
 
 
-def _int(v, lo=0, hi=2 ** 62) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise WireError(f"expected an integer, got {type(v).__name__}")
-    if not lo <= v <= hi:
-        raise WireError(f"integer {v} outside [{lo}, {hi}]")
-    return v
+def Opt(t):
+    """An optional field (absent: UNSET)."""
+    return Union[t, UnsetType]
 
 
-def _bool(v) -> bool:
-    if not isinstance(v, bool):
-        raise WireError(f"expected a boolean, got {type(v).__name__}")
-    return v
+# ---------------------------------------------------------------- messages
+class Message(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True, gc=False):
+    """The header every message carries; ``kind`` is the class's tag."""
+    v: Literal[1]
+    sender: Union[AgentId, Literal["world", "gs"]]
+    seq: Count
+    t: Annotated[float, Meta(ge=0.0, le=1e9, description="s")]
 
 
-def _str(v, maxlen=4096) -> str:
-    if not isinstance(v, str) or len(v) > maxlen:
-        raise WireError("expected a short string")
-    return v
+class Sense(Message, tag="sense"):
+    """world → agent, each control period: its own sensing (position, velocity, the six mic
+    intensities and the position at each physics step of the period)."""
+    tick: Count
+    p: Vec2
+    vel: Vec2
+    mics: Rows(Intensity, 6, MAX_READINGS)
+    track: Rows(Coord, 2, MAX_READINGS)
+    live: Agents
+    fp: Opt(Name) = UNSET
+    rel: Opt(Rows(Coord, 5)) = UNSET
+    map_seq: Opt(Annotated[list[tuple[AgentId, Annotated[int, Meta(ge=0, lt=2 ** 40)]]],
+                           Meta(max_length=MAX_AGENTS)]) = UNSET
 
 
-def _list(v, item: Callable, maxlen: int, exact: Optional[int] = None) -> list:
-    if not isinstance(v, (list, tuple)):
-        raise WireError(f"expected a list, got {type(v).__name__}")
-    if exact is not None and len(v) != exact:
-        raise WireError(f"expected {exact} items, got {len(v)}")
-    if len(v) > maxlen:
-        raise WireError(f"list too long ({len(v)} > {maxlen})")
-    return [item(x) for x in v]
+class Cmd(Message, tag="cmd"):
+    """agent → world, each control period: the acceleration command and the agent's mode."""
+    tick: Count
+    u: Vec2
+    mode: Mode
+    map_seq: MapSeq
+    fmode: Opt(Optional[Mode]) = UNSET
 
 
-@kernel
-def _all_within(a, lo, hi) -> bool:
-    """Every entry of the 1-D float array ``a`` is finite and in [lo, hi] (one compiled pass)."""
-    for i in range(a.shape[0]):
-        x = a[i]
-        if not (math.isfinite(x) and lo <= x <= hi):
-            return False
-    return True
+class Reading(Message, tag="reading"):
+    """formation member → leaders, each period: its mean intensity and position per step."""
+    tick: Count
+    intens: Rows(Intensity, 0, MAX_READINGS)
+    track: Rows(Coord, 2, MAX_READINGS)
 
 
-_NUMBER_TYPES = frozenset((int, float))
-_ROW_TYPES = frozenset((list, tuple))
+class Status(Message, tag="status"):
+    """agent → ground station, every 100 ms and at each mode switch: its estimator's state."""
+    tick: Count
+    mode: Mode
+    mu_s: Annotated[float, Meta(ge=-1e9, le=1e9)]
+    P: Annotated[float, Meta(ge=0.0)]
+    K: Annotated[float, Meta(ge=0.0, le=_MAX)]
+    mu_theta: Annotated[float, Meta(ge=-4.0, le=4.0)]
+    switches: Count
+    role: Literal[ROLES]
+    detections: Count
+    p: Vec2
+    map: Opt(Name) = UNSET
 
 
-def _array(v, tail: tuple, lo: float, hi: float, maxlen: int) -> "np.ndarray":
-    """A (n, *tail) float array from nested lists, every entry finite and within [lo, hi]."""
-    if not isinstance(v, (list, tuple)):
-        raise WireError(f"expected a list, got {type(v).__name__}")
-    if len(v) > maxlen:
-        raise WireError(f"list too long ({len(v)} > {maxlen})")
-    if len(v) == 0:
-        return np.zeros((0,) + tail)
-    # numbers only: numpy would also take bools, numeric strings and bytes as floats
-    if tail:
-        if not _ROW_TYPES.issuperset(map(type, v)):
-            raise WireError("expected a rectangular array of numbers")
-        items = itertools.chain.from_iterable(v)
-    else:
-        items = v
-    if not _NUMBER_TYPES.issuperset(map(type, items)):
-        raise WireError("expected numbers (not booleans, strings or other values)")
-    try:
-        arr = np.array(v, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise WireError("expected a rectangular array of numbers") from None
-    if arr.shape[1:] != tail:
-        raise WireError(f"expected rows of shape {tail}, got {arr.shape[1:]}")
-    if not _all_within(arr.reshape(-1), float(lo), float(hi)):
-        if not np.all(np.isfinite(arr)):
-            raise WireError("non-finite number")
-        raise WireError(f"number outside [{lo}, {hi}]")
-    return arr
+class Map(Message, tag="map"):
+    """explorer → explorers: a map change (one area or growth) or the whole replica (``full``)."""
+    tick: Count
+    map_seq: MapSeq
+    full: bool
+    areas: Rows(Coord, 5, MAX_AREAS)
+    growths: Rows(Coord, 6, MAX_AREAS)
 
 
-def _rows(tail: tuple, lo: float = -MAX_COORD, hi: float = MAX_COORD, maxlen: int = MAX_AGENTS):
-    return lambda v: _array(v, tail, lo, hi, maxlen)
+class WorldState(Message, tag="world_state"):
+    """world → ground station, periodically: every body and mode, the sources, silent agents."""
+    tick: Count
+    pos: Rows(Coord, 2)
+    vel: Rows(Coord, 2)
+    modes: Annotated[list[Optional[Mode]], Meta(max_length=MAX_AGENTS)]
+    sources: Rows(Coord, 2, MAX_SOURCES)
+    silent: Agents
+    fp: Opt(Name) = UNSET
 
 
-def _coord(v) -> float:
-    return _num(v, -MAX_COORD, MAX_COORD)
+class WorldEnd(Message, tag="world_end"):
+    """world → all, once: the run is over (bodies as [x, y, vx, vy] rows)."""
+    tick: Count
+    bodies: Rows(Coord, 4)
+    metrics: Small
+    reason: Literal[END_REASONS]
+    sources: Rows(Coord, 2, MAX_SOURCES)
 
 
-def _vec2(v) -> list:
-    return _list(v, _coord, 2, exact=2)
+class Final(Message, tag="final"):
+    """agent → ground station, after the end: its state vector (and replica, lost messages)."""
+    tick: Count
+    state: Annotated[list[Real], Meta(max_length=10000)]
+    areas: Opt(Rows(Coord, 5, MAX_AREAS)) = UNSET
+    growths: Opt(Rows(Coord, 6, MAX_AREAS)) = UNSET
+    faults: Opt(Counts) = UNSET
 
 
-def _opt(check: Callable) -> Callable:
-    return lambda v: None if v is None else check(v)
+class Log(Message, tag="log"):
+    """world → ground station: a log line (kills, restarts)."""
+    level: Annotated[int, Meta(ge=0, le=5)]
+    text: Annotated[str, Meta(max_length=4096)]
 
 
-def _agent(v) -> int:
-    return _int(v, 0, MAX_AGENTS - 1)
+class FState(Message, tag="fstate"):
+    """leader → rejoining leader (a query reply): the formation's estimate and noise position."""
+    tick: Annotated[int, Meta(ge=-1, le=2 ** 62)]
+    f: Annotated[list[Real], Meta(max_length=64)]
+    consumed: Count
 
 
-def _agents(v) -> list:
-    """A list of agent ids (fast path for the common, valid case)."""
-    if isinstance(v, list) and len(v) <= MAX_AGENTS and all(
-            type(x) is int and 0 <= x < MAX_AGENTS for x in v):
-        return v
-    return _list(v, _agent, MAX_AGENTS)
+#: kind -> its Struct
+SCHEMAS = {c.__struct_config__.tag: c for c in Message.__subclasses__()}
+for _kind, _cls in SCHEMAS.items():
+    _cls.kind = _kind
+#: kind -> (fields always present, counting the tag; optional fields)
+_FIELDS = {c: (1 + sum(f.required for f in msgspec.structs.fields(c)),
+               tuple(f.name for f in msgspec.structs.fields(c) if not f.required))
+           for c in SCHEMAS.values()}
+_decoder = msgspec.msgpack.Decoder(Union[tuple(SCHEMAS.values())])
 
 
-def _id_counts(v) -> list:
-    """[[agent, count], ...] pairs."""
-    if isinstance(v, list) and len(v) <= MAX_AGENTS and all(
-            type(x) is list and len(x) == 2 and type(x[0]) is int and type(x[1]) is int
-            and 0 <= x[0] < MAX_AGENTS and 0 <= x[1] < 2 ** 40 for x in v):
-        return v
-    raise WireError("expected [[agent id, count], ...]")
+def _plain(obj):
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return obj.tolist()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 
-_MODE = lambda v: _num(v, 0.0, 1.0)  # noqa: E731  (LISTENING = 0, MOVEMENT = 1)
-
-#: field checkers per message kind (every field required unless listed in _OPTIONAL)
-SCHEMAS: dict = {
-    "sense": {
-        "tick": _int, "fp": lambda v: _str(v, 64), "p": _vec2, "vel": _vec2,
-        "mics": _rows((6,), 0.0, 1e300, MAX_READINGS),
-        "track": _rows((2,), maxlen=MAX_READINGS),
-        "rel": _rows((5,)),
-        "live": _agents,
-        "map_seq": _id_counts,
-    },
-    "cmd": {"tick": _int, "u": _vec2, "mode": _MODE, "map_seq": lambda v: _int(v, 0, 2 ** 40),
-            "fmode": _opt(_MODE)},
-    "reading": {"tick": _int, "intens": _rows((), 0.0, 1e300, MAX_READINGS),
-                "track": _rows((2,), maxlen=MAX_READINGS)},
-    "status": {"tick": _int, "mode": _MODE, "mu_s": lambda v: _num(v, -1e9, 1e9),
-               "P": _num_or_inf, "K": lambda v: _num(v, 0.0), "mu_theta":
-               lambda v: _num(v, -4.0, 4.0), "switches": _int, "role": lambda v: _role(v),
-               "detections": _int, "p": _vec2, "map": lambda v: _str(v, 64)},
-    "map": {"tick": _int, "map_seq": lambda v: _int(v, 0, 2 ** 40), "full": _bool,
-            "areas": _rows((5,), maxlen=MAX_AREAS),
-            "growths": _rows((6,), maxlen=MAX_AREAS)},
-    "world_state": {"tick": _int, "fp": lambda v: _str(v, 64), "pos": _rows((2,)), "vel": _rows((2,)),
-                    "modes": lambda v: _list(v, _opt(_MODE), MAX_AGENTS),
-                    "sources": _rows((2,), maxlen=10000),
-                    "silent": _agents},
-    "world_end": {"tick": _int, "bodies": _rows((4,)),
-                  "metrics": lambda v: _dict(v), "reason": lambda v: _reason(v),
-                  "sources": _rows((2,), maxlen=10000)},
-    "final": {"tick": _int, "state": lambda v: _list(v, _real, 10000),
-              "areas": _rows((5,), maxlen=MAX_AREAS),
-              "growths": _rows((6,), maxlen=MAX_AREAS),
-              "faults": lambda v: _counts(v)},
-    "log": {"level": lambda v: _int(v, 0, 5), "text": _str},
-    "fstate": {"tick": lambda v: _int(v, -1),
-               "f": lambda v: _list(v, _real, 64), "consumed": _int},
-}
-_OPTIONAL: dict = {"sense": {"rel", "map_seq", "fp"}, "world_state": {"fp"}, "cmd": {"fmode"},
-                   "final": {"areas", "growths", "faults"}, "status": {"map"}}
-
-
-def _real(v) -> float:
-    """A finite number, or +inf (a variance right after a reset)."""
-    if isinstance(v, float) and v == math.inf:
-        return v
-    return _num(v)
-
-
-def _small_map(v) -> dict:
-    """A map of at most 64 entries with short string keys (its values are checked by the caller)."""
-    if not isinstance(v, dict) or len(v) > 64:
-        raise WireError("expected a small map")
-    for k in v:
-        if not isinstance(k, str) or len(k) > 64:
-            raise WireError("map keys must be short strings")
-    return v
-
-
-def _dict(v) -> dict:
-    """A small map of named scalars (the world's metrics): None, booleans and finite numbers."""
-    for k, x in _small_map(v).items():
-        if x is not None and not isinstance(x, (bool, int, float)):
-            raise WireError(f"bad value type for {k}")
-        if isinstance(x, float) and not math.isfinite(x):
-            raise WireError(f"non-finite value for {k}")
-        if isinstance(x, int) and not isinstance(x, bool) and not -2 ** 62 <= x <= 2 ** 62:
-            raise WireError(f"integer out of range for {k}")
-    return v
-
-
-def _counts(v) -> dict:
-    """{name: count} (an agent's lost messages per link class)."""
-    for x in _small_map(v).values():
-        _int(x, 0, 2 ** 62)
-    return v
-
-
-def _role(v) -> str:
-    if type(v) is not str or v not in ROLES:
-        raise WireError(f"unknown role {v!r}" if type(v) is str and len(v) <= 64
-                        else "expected a role name")
-    return v
-
-
-def _reason(v) -> str:
-    if type(v) is not str or v not in END_REASONS:
-        raise WireError("unknown end reason")
-    return v
+_encoder = msgspec.msgpack.Encoder(enc_hook=_plain)
 
 
 # ---------------------------------------------------------------- encode / decode
-def encode(kind: str, sender, seq: int, t: float, **fields: Any) -> bytes:
-    """A message as msgpack bytes (header fields first)."""
-    doc = {"v": VERSION, "kind": kind, "sender": sender, "seq": seq, "t": t}
-    doc.update(fields)
-    return msgpack.packb(doc, use_bin_type=True)
+def encode(kind: str, sender, seq: int, t: float, **fields) -> bytes:
+    """A message as MessagePack bytes (numpy arrays and scalars as their values)."""
+    return _encoder.encode(SCHEMAS[kind](v=VERSION, sender=sender, seq=seq, t=t, **fields))
 
 
-def decode(payload: bytes, expect_kind: Optional[str] = None,
-           expect_sender: Any = None) -> dict:
+def decode(payload, expect_kind: Optional[str] = None, expect_sender=None) -> Message:
     """Parse and validate one message; raises :class:`WireError` with the reason."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise WireError(f"payload too large ({len(payload)} bytes)")
-    payload = bytes(payload)
     try:
-        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True,
-                              max_array_len=100000, max_map_len=64, max_str_len=65536,
-                              max_bin_len=65536)
-    except Exception as exc:  # msgpack raises several types
-        raise WireError(f"undecodable: {type(exc).__name__}") from None
-    if not isinstance(doc, dict):
-        raise WireError("message is not a map")
-    if map_size(payload) != len(doc):
+        msg = _decoder.decode(payload)
+    except msgspec.ValidationError as exc:
+        raise WireError(str(exc)) from None
+    except msgspec.DecodeError as exc:
+        raise WireError(f"undecodable: {exc}") from None
+    always, optional = _FIELDS[type(msg)]
+    present = always
+    for name in optional:
+        if getattr(msg, name) is not UNSET:
+            present += 1
+    if map_size(payload) != present:
         raise WireError("a field is repeated")
-    v = doc.get("v")
-    if type(v) is not int or v != VERSION:
-        raise WireError(f"unsupported version {v!r}" if not isinstance(v, (str, bytes, list, dict))
-                        else "unsupported version")
-    kind = doc.get("kind")
-    if not isinstance(kind, str) or kind not in SCHEMAS:
-        raise WireError(f"unknown kind {kind!r}")
-    if expect_kind is not None and kind != expect_kind:
-        raise WireError(f"kind {kind!r} on a key for {expect_kind!r}")
-    sender = doc.get("sender")
-    if not (sender in ("world", "gs") or (isinstance(sender, int) and not isinstance(sender, bool)
-                                         and 0 <= sender < MAX_AGENTS)):
-        raise WireError(f"bad sender {sender!r}")
-    if expect_sender is not None and sender != expect_sender:
-        raise WireError(f"sender {sender!r} on a key of {expect_sender!r}")
-    doc["seq"] = _int(doc.get("seq"), 0, 2 ** 62)
-    doc["t"] = _num(doc.get("t"), 0.0, 1e9)
-    schema = SCHEMAS[kind]
-    optional = _OPTIONAL.get(kind, set())
-    extra = set(doc) - set(schema) - {"v", "kind", "sender", "seq", "t"}
-    if extra:
-        raise WireError(f"unknown fields {sorted(extra)}")
-    for name, check in schema.items():
-        if name not in doc:
-            if name in optional:
-                continue
-            raise WireError(f"missing field {name!r}")
-        try:
-            doc[name] = check(doc[name])
-        except WireError as exc:
-            raise WireError(f"field {name!r}: {exc}") from None
-    return doc
+    if expect_kind is not None and msg.kind != expect_kind:
+        raise WireError(f"kind {msg.kind!r} on a key for {expect_kind!r}")
+    if expect_sender is not None and msg.sender != expect_sender:
+        raise WireError(f"sender {msg.sender!r} on a key of {expect_sender!r}")
+    return msg
 
 
-def decode_on_key(run: str, key: str, payload: bytes) -> dict:
+def decode_on_key(run: str, key: str, payload) -> Message:
     """Decode a message and check it belongs on ``key`` (its kind and, for agent keys, sender)."""
     info = kind_of_key(run, key)
     if info is None:
         raise WireError(f"not a data key of run {run!r}: {key}")
     kind, agent = info
-    if kind == "sense":
-        return decode(payload, "sense", "world")
-    if kind in ("world_state", "world_end"):
-        return decode(payload, kind, "world")
-    if kind == "log":
-        return decode(payload, "log", "world")      # only the world writes the run's log
-    return decode(payload, kind, agent)
+    return decode(payload, kind, "world" if kind in _WORLD_KINDS else agent)
 
 
-def map_size(payload: bytes) -> int:
+_WORLD_KINDS = frozenset(("sense", "world_state", "world_end", "log"))  # only the world sends these
+
+
+def map_size(payload) -> int:
     """The entry count in the header of the msgpack map at the start of ``payload`` (-1 if the
     payload does not start with a map header)."""
     if not payload:
@@ -452,7 +353,7 @@ def map_size(payload: bytes) -> int:
 _REPLY_KEYS = {"map": key_map_query, "fstate": key_formation_state}
 
 
-def decode_reply(run: str, key: str, payload: bytes, kind: str) -> dict:
+def decode_reply(run: str, key: str, payload, kind: str) -> Message:
     """Decode a query reply of ``kind`` ("map" or "fstate") that came on ``key``.
 
     A reply is not a publication: it is numbered 0 and leaves the key's sequence alone; it must
@@ -464,8 +365,7 @@ def decode_reply(run: str, key: str, payload: bytes, kind: str) -> dict:
     p = _REPLY_KEYS[kind](run, 0)[:-1]
     if not isinstance(key, str) or not key.startswith(p):
         raise WireError(f"not a {kind} reply key of run {run!r}: {key}")
-    agent = _agent_id(key[len(p):])
-    msg = decode(payload, kind, agent)
-    if msg["seq"] != 0:
+    msg = decode(payload, kind, _agent_id(key[len(p):]))
+    if msg.seq != 0:
         raise WireError("a query reply is numbered 0")
     return msg

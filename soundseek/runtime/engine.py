@@ -163,12 +163,12 @@ def join_run(bus, node, run: str, log=None) -> None:
     """A (re)joining agent fetches what its peers know: map replicas, the formation state."""
     if node.role == "explorer":
         for msg in _fetch(bus, wire.prefix(run) + "/map/replica/*", "map", node, log):
-            node.replica.merge_rows(msg["areas"], msg["growths"])
+            node.replica.merge_rows(msg.areas, msg.growths)
     if node.role == "leader":
         for a in node.s.single.leaders:
             if a != node.id:
                 for msg in _fetch(bus, wire.key_formation_state(run, a), "fstate", node, log):
-                    if msg["tick"] >= 0:       # the run is under way: take over its state
+                    if msg.tick >= 0:       # the run is under way: take over its state
                         node.adopt_formation(msg)
 
 

@@ -86,10 +86,10 @@ class _Follower:
                 msg = wire.decode_on_key(self.run, d.key, d.payload)
             except wire.WireError:
                 msg = None
-            if msg is not None and msg["kind"] == "world_state":
-                t = msg["t"]
-            elif msg is not None and msg["kind"] == "log" and msg["sender"] == "world":
-                words = msg["text"].split()
+            if msg is not None and msg.kind == "world_state":
+                t = msg.t
+            elif msg is not None and msg.kind == "log" and msg.sender == "world":
+                words = msg.text.split()
                 if len(words) == 3 and words[0] in ("kill", "restart") and words[2].isdigit():
                     actions.append((words[0], int(words[2])))
             d = self.bus.recv(0)

@@ -21,7 +21,7 @@ class Capture:
     def __init__(self) -> None:
         self.messages: list = []
 
-    def record(self, key: str, payload: bytes, msg: dict) -> None:
+    def record(self, key: str, payload: bytes, msg) -> None:
         self.messages.append((key, bytes(payload)))
 
     def rejected(self, key: str, reason: str) -> None:

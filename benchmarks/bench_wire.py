@@ -1,0 +1,158 @@
+"""The wire contract's decode and encode on the lockstep's critical path: today's msgspec
+declaration (``soundseek/core/wire.py``) against the hand-written codecs it replaced.
+
+The old codecs are loaded from git (``--base``, default 8766a0a: ``wire.py``, ``fastwire.py``,
+``msgscan.py``, ``msgwrite.py`` of that commit, imported from a temporary directory), so both
+run in this one process on the same bytes. The messages are real: an in-memory run of the
+multi-source scenario (4 explorers) and one of the formation, 10 ms period, captured with the
+current code; each case takes a message from the middle of its run. Timed with ``timeit``, the
+variants of a case interleaved in each of ``--repeats`` rounds; the median per call in µs.
+
+* decode — ``old fast``: ``fastwire.decode_on_key`` (the compiled scanners; what the world and the
+  agents used), ``old gs``: the same with ``full=False`` (the ground station's: a sense is
+  validated, only its header built), ``new``: ``wire.decode_on_key``; for a sense also ``new +
+  arrays``: with the conversions an agent makes (``np.asarray`` of mics and track, and rel);
+* encode — a sense from the world's arrays (``old``: ``msgwrite.SenseWriter.sense``, ``new``:
+  ``wire.encode`` of the same numpy views), a cmd (``old``: ``wire.encode``, msgpack-python).
+
+    python benchmarks/bench_wire.py                 # 9 rounds
+    python benchmarks/bench_wire.py --repeats 21 --json out.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import timeit
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import numpy as np  # noqa: E402
+
+from common import loadavg  # noqa: E402
+
+_OLD = ("wire", "msgscan", "fastwire", "msgwrite")
+
+
+def old_codecs(base: str) -> dict:
+    """The modules of ``_OLD`` at commit ``base``, importable side by side with today's."""
+    d = Path(tempfile.mkdtemp(prefix="bench_wire_"))
+    for name in _OLD:
+        src = subprocess.run(["git", "-C", str(REPO), "show", f"{base}:soundseek/core/{name}.py"],
+                             check=True, capture_output=True, text=True).stdout
+        for other in _OLD:
+            src = src.replace(f"from soundseek.core import {other}\n",
+                              f"import _old_{other} as {other}\n")
+        (d / f"_old_{name}.py").write_text(src)
+    sys.path.insert(0, str(d))
+    import importlib
+    return {name: importlib.import_module(f"_old_{name}") for name in _OLD}
+
+
+def messages() -> dict:
+    """kind -> (key, payload) from the middle of a real run (sense: multi and single)."""
+    from bench_lockstep import lockstep_scenario
+    from soundseek.core import wire
+    from soundseek.runtime.replay import capture_run
+    out = {}
+    for scen in ("multi", "single"):
+        msgs, _ = capture_run(lockstep_scenario(4, 10, 200, scen), run="local")
+        for key, payload in msgs[len(msgs) // 2:]:
+            kind = wire.kind_of_key("local", key)[0]
+            name = f"sense ({scen})" if kind == "sense" else kind
+            out.setdefault(name, (key, payload))
+    return out
+
+
+def time_cases(cases: dict, repeats: int, number: int) -> dict:
+    """case -> variant -> median µs per call (variants interleaved in each round)."""
+    out = {}
+    for case, variants in cases.items():
+        for fn in variants.values():
+            fn()                                    # warm (and compile)
+        runs = {v: [] for v in variants}
+        for _ in range(repeats):
+            for v, fn in variants.items():
+                runs[v].append(timeit.timeit(fn, number=number) / number * 1e6)
+        out[case] = {v: statistics.median(r) for v, r in runs.items()}
+    return out
+
+
+def decode_cases(old: dict, msgs: dict) -> dict:
+    from soundseek.core import wire
+    fast = old["fastwire"]
+    cases = {}
+    for name, (key, p) in msgs.items():
+        if name.split()[0] not in ("sense", "cmd", "status", "reading"):
+            continue
+        assert fast.decode_on_key("local", key, p) and wire.decode_on_key("local", key, p)
+        v = {"old fast": lambda k=key, p=p: fast.decode_on_key("local", k, p),
+             "old gs": lambda k=key, p=p: fast.decode_on_key("local", k, p, full=False),
+             "new": lambda k=key, p=p: wire.decode_on_key("local", k, p)}
+        if name.startswith("sense"):
+            def arrays(k=key, p=p):
+                m = wire.decode_on_key("local", k, p)
+                return np.asarray(m.mics), np.asarray(m.track), m.rel and np.asarray(m.rel)
+            v["new + arrays"] = arrays
+        cases[f"decode {name}"] = v
+    return cases
+
+
+def encode_cases(old: dict, msgs: dict) -> dict:
+    from soundseek.core import wire
+    cases = {}
+    for name in ("sense (multi)", "sense (single)"):
+        m = wire.decode_on_key("local", *msgs[name])
+        mics, track = np.array(m.mics), np.array(m.track)
+        p, vel, live = np.array(m.p), np.array(m.vel), np.array(m.live, dtype=np.int64)
+        ms = np.array(m.map_seq or [], dtype=np.int64).reshape(-1, 2) if not m.rel else None
+        rel = np.array(m.rel) if m.rel else None
+        w = old["msgwrite"].SenseWriter(len(mics), len(live), m.fp)
+        assert w.compiled, "the old compiled sense writer is off"
+        tail = {"rel": rel} if rel is not None else {"map_seq": ms}
+        cases[f"encode {name}"] = {
+            "old": lambda: w.sense(m.seq, m.t, m.tick, p, vel, mics, track, live, ms, rel),
+            "new": lambda: wire.encode("sense", "world", m.seq, m.t, tick=m.tick, fp=m.fp, p=p,
+                                       vel=vel, mics=mics, track=track, live=live, **tail)}
+    c = wire.decode_on_key("local", *msgs["cmd"])
+    fields = dict(tick=c.tick, u=list(c.u), mode=c.mode, map_seq=c.map_seq)
+    cases["encode cmd"] = {"old": lambda: old["wire"].encode("cmd", c.sender, c.seq, c.t, **fields),
+                           "new": lambda: wire.encode("cmd", c.sender, c.seq, c.t, **fields)}
+    return cases
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--base", default="8766a0a", help="the commit of the old codecs")
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--number", type=int, default=2000, help="calls per timing")
+    ap.add_argument("--json", help="also write the medians here")
+    args = ap.parse_args(argv)
+    print(f"load average at the start: {loadavg()}")
+    old = old_codecs(args.base)
+    msgs = messages()
+    cases = {**decode_cases(old, msgs), **encode_cases(old, msgs)}
+    result = time_cases(cases, args.repeats, args.number)
+    print(f"\n| case | bytes | {' | '.join(['old fast', 'old gs', 'old', 'new', 'new + arrays'])} |")
+    print("|---|---|---|---|---|---|---|")
+    for case, res in result.items():
+        name = case.split(" ", 1)[1]
+        size = len(msgs[name][1]) if name in msgs else ""
+        cols = [f"{res[v]:.2f}" if v in res else "" for v in
+                ("old fast", "old gs", "old", "new", "new + arrays")]
+        print(f"| {case} | {size} | {' | '.join(cols)} |")
+    print(f"\nmedians of {args.repeats} rounds of {args.number} calls, µs per call; "
+          f"load average at the end: {loadavg()}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
