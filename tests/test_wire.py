@@ -1,7 +1,10 @@
-"""The wire contract: keys, versioned msgpack messages, validation."""
+"""The wire contract: keys, versioned msgpack messages, validation, the generated reference."""
 import math
+import struct
+from pathlib import Path
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
@@ -9,6 +12,7 @@ from soundseek.model.metrics import state_lengths
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from soundseek.core import wire
+from soundseek.core.params import SINGLE, Scenario
 from support import plain as _plain  # noqa: E402  (helper module beside this file)
 
 RUN = "r1"
@@ -32,6 +36,10 @@ GOOD = {
 SENDERS = {"sense": "world", "world_state": "world", "world_end": "world", "log": "world"}
 
 
+def _raw(kind, sender, seq, t, **fields) -> bytes:
+    """A message packed as given (wire.encode only builds declared messages)."""
+    return msgpack.packb(dict(v=wire.VERSION, kind=kind, sender=sender, seq=seq, t=t, **fields),
+                         use_bin_type=True)
 
 
 @pytest.mark.parametrize("kind", sorted(GOOD))
@@ -39,10 +47,12 @@ def test_round_trip(kind):
     sender = SENDERS.get(kind, 2)
     payload = wire.encode(kind, sender, 7, 1.25, **GOOD[kind])
     msg = wire.decode(payload)
-    assert msg["v"] == wire.VERSION and msg["kind"] == kind
-    assert msg["sender"] == sender and msg["seq"] == 7 and msg["t"] == 1.25
+    assert type(msg) is wire.SCHEMAS[kind] and msg.v == wire.VERSION and msg.kind == kind
+    assert msg.sender == sender and msg.seq == 7 and msg.t == 1.25
     for name, value in GOOD[kind].items():
-        assert _plain(msg[name]) == value
+        assert _plain(getattr(msg, name)) == value
+    assert _plain(msgspec.to_builtins(msg)) == dict(v=1, kind=kind, sender=sender, seq=7,
+                                                    t=1.25, **GOOD[kind])
 
 
 def test_keys_and_their_kinds():
@@ -60,7 +70,7 @@ def test_keys_and_their_kinds():
 
 def test_decode_on_key_checks_kind_and_sender():
     cmd = wire.encode("cmd", 2, 1, 0.0, **GOOD["cmd"])
-    assert wire.decode_on_key(RUN, wire.key_cmd(RUN, 2), cmd)["sender"] == 2
+    assert wire.decode_on_key(RUN, wire.key_cmd(RUN, 2), cmd).sender == 2
     with pytest.raises(wire.WireError, match="sender"):
         wire.decode_on_key(RUN, wire.key_cmd(RUN, 1), cmd)        # forged: agent 2 as agent 1
     with pytest.raises(wire.WireError, match="kind"):
@@ -71,18 +81,18 @@ def test_decode_on_key_checks_kind_and_sender():
 
 
 @pytest.mark.parametrize("kind,field,value,reason", [
-    ("cmd", "u", [float("nan"), 0.0], "non-finite"),
-    ("cmd", "u", [1.0], "2 items"),
-    ("cmd", "u", ["a", 0.0], "number"),
-    ("cmd", "mode", 2.0, "outside"),
-    ("cmd", "tick", -1, "outside"),
-    ("cmd", "tick", True, "integer"),
-    ("sense", "mics", [[1.0] * 5], "shape"),
-    ("sense", "mics", [[-1.0] * 6], "outside"),
-    ("sense", "p", [1e9, 0.0], "outside"),
-    ("sense", "live", [5000], "outside"),
-    ("map", "areas", [[0, 0, 1.0, float("inf"), 3.1]], "non-finite"),
-    ("map", "full", 1, "boolean"),
+    ("cmd", "u", [float("nan"), 0.0], r"`float` >= -1000000.0 - at `\$.u\[0\]`"),
+    ("cmd", "u", [1.0], r"length 2, got 1 - at `\$.u`"),
+    ("cmd", "u", ["a", 0.0], r"Expected `float`, got `str` - at `\$.u\[0\]`"),
+    ("cmd", "mode", 2.0, r"<= 1.0 - at `\$.mode`"),
+    ("cmd", "tick", -1, r">= 0 - at `\$.tick`"),
+    ("cmd", "tick", True, r"Expected `int`, got `bool`"),
+    ("sense", "mics", [[1.0] * 5], r"length 6, got 5 - at `\$.mics\[0\]`"),
+    ("sense", "mics", [[-1.0] * 6], r">= 0.0 - at `\$.mics\[0\]\[0\]`"),
+    ("sense", "p", [1e9, 0.0], r"<= 1000000.0 - at `\$.p\[0\]`"),
+    ("sense", "live", [5000], r"<= 1023 - at `\$.live\[0\]`"),
+    ("map", "areas", [[0, 0, 1.0, float("inf"), 3.1]], r"<= 1000000.0 - at `\$.areas\[0\]\[3\]`"),
+    ("map", "full", 1, r"Expected `bool`, got `int`"),
 ])
 def test_bad_fields_are_rejected_with_the_reason(kind, field, value, reason):
     fields = dict(GOOD[kind], **{field: value})
@@ -94,18 +104,22 @@ def test_bad_fields_are_rejected_with_the_reason(kind, field, value, reason):
 def test_structural_rejections():
     with pytest.raises(wire.WireError, match="undecodable"):
         wire.decode(b"\xc1\xc1\xc1")
-    with pytest.raises(wire.WireError, match="not a map"):
+    with pytest.raises(wire.WireError, match="Expected `object`, got `array`"):
         wire.decode(msgpack.packb([1, 2, 3]))
-    with pytest.raises(wire.WireError, match="version"):
+    with pytest.raises(wire.WireError, match=r"Invalid enum value 99 - at `\$.v`"):
         wire.decode(msgpack.packb({"v": 99, "kind": "cmd"}))
-    with pytest.raises(wire.WireError, match="unknown kind"):
+    with pytest.raises(wire.WireError, match=r"Invalid value 'nope' - at `\$.kind`"):
         wire.decode(msgpack.packb({"v": 1, "kind": "nope"}))
+    with pytest.raises(wire.WireError, match="missing required field `kind`"):
+        wire.decode(msgpack.packb({"v": 1}))
     fields = dict(GOOD["cmd"])
     del fields["u"]
-    with pytest.raises(wire.WireError, match="missing field"):
-        wire.decode(wire.encode("cmd", 1, 1, 0.0, **fields))
-    with pytest.raises(wire.WireError, match="unknown fields"):
-        wire.decode(wire.encode("cmd", 1, 1, 0.0, extra=1, **GOOD["cmd"]))
+    with pytest.raises(wire.WireError, match="missing required field `u`"):
+        wire.decode(_raw("cmd", 1, 1, 0.0, **fields))
+    with pytest.raises(wire.WireError, match="unknown field `extra`"):
+        wire.decode(_raw("cmd", 1, 1, 0.0, extra=1, **GOOD["cmd"]))
+    with pytest.raises(wire.WireError, match="trailing"):
+        wire.decode(wire.encode("cmd", 1, 1, 0.0, **GOOD["cmd"]) + b"\xc0")
     with pytest.raises(wire.WireError, match="too large"):
         wire.decode(b"\x00" * (wire.MAX_PAYLOAD + 1))
 
@@ -130,7 +144,7 @@ def test_random_bytes_never_escape_as_other_errors(data):
 def test_mutated_messages_are_valid_or_rejected(kind, changes):
     fields = dict(GOOD[kind], **changes)
     try:
-        payload = wire.encode(kind, SENDERS.get(kind, 1), 1, 0.0, **fields)
+        payload = _raw(kind, SENDERS.get(kind, 1), 1, 0.0, **fields)
     except (OverflowError, TypeError, ValueError):
         return                      # not encodable: cannot be on the wire
     try:
@@ -139,7 +153,7 @@ def test_mutated_messages_are_valid_or_rejected(kind, changes):
         return
     # accepted: every number in it is finite (or the +inf a reset variance may carry)
     for name in changes:
-        value = msg[name]
+        value = getattr(msg, name)
         arr = np.asarray(value if not isinstance(value, str) else 0.0, dtype=object).ravel()
         for x in arr:
             if isinstance(x, float):
@@ -154,14 +168,14 @@ def test_arrays_hold_numbers_only():
         with pytest.raises(wire.WireError):
             wire.decode(payload)
     for bad in (["5.0"] * 10, [5.0] * 9 + [False]):
-        with pytest.raises(wire.WireError, match="numbers"):
+        with pytest.raises(wire.WireError, match=r"Expected `float`, got `(str|bool)`"):
             wire.decode(wire.encode("reading", 1, 1, 0.0, **dict(GOOD["reading"], intens=bad)))
 
 
 def test_version_is_the_integer_one():
     good = msgpack.unpackb(wire.encode("cmd", 1, 1, 0.0, **GOOD["cmd"]), raw=False)
     for v in (1.0, True, "1"):
-        with pytest.raises(wire.WireError, match="version"):
+        with pytest.raises(wire.WireError, match=r"at `\$.v`"):
             wire.decode(msgpack.packb(dict(good, v=v)))
 
 
@@ -172,9 +186,9 @@ def test_a_repeated_field_is_rejected():
     assert msgpack.unpackb(twice)["mode"] == 0.0                        # (msgpack: the last wins)
     with pytest.raises(wire.WireError, match="repeated"):
         wire.decode(twice)
-    status = wire.encode("status", 1, 1, 0.0, **GOOD["status"])       # 15 fields: a fixmap
-    assert status[0] == 0x8f
-    twice16 = b"\xde\x00\x10" + status[1:] + msgpack.packb({"K": 1.0})[1:]
+    status = wire.encode("status", 1, 1, 0.0, **GOOD["status"])       # a map16
+    assert status[0] == 0xde and wire.map_size(status) == 15
+    twice16 = b"\xde\x00\x10" + status[3:] + msgpack.packb({"K": 1.0})[1:]
     with pytest.raises(wire.WireError, match="repeated"):
         wire.decode(twice16)
 
@@ -186,7 +200,7 @@ def test_a_repeated_field_is_rejected():
     ("final", "faults", {"map": -1}),
 ])
 def test_enumerations_and_typed_maps(kind, field, value):
-    payload = wire.encode(kind, SENDERS.get(kind, 2), 1, 0.0, **dict(GOOD[kind], **{field: value}))
+    payload = _raw(kind, SENDERS.get(kind, 2), 1, 0.0, **dict(GOOD[kind], **{field: value}))
     with pytest.raises(wire.WireError):
         wire.decode(payload)
 
@@ -202,7 +216,7 @@ def test_only_the_world_writes_the_log():
 def test_query_replies():
     reply = wire.encode("map", 2, 0, 0.5, **dict(GOOD["map"], full=True))
     msg = wire.decode_reply(RUN, wire.key_map_query(RUN, 2), reply, "map")
-    assert msg["sender"] == 2 and msg["seq"] == 0
+    assert msg.sender == 2 and msg.seq == 0
     with pytest.raises(wire.WireError, match="sender"):        # agent 2's replica as agent 1's
         wire.decode_reply(RUN, wire.key_map_query(RUN, 1), reply, "map")
     with pytest.raises(wire.WireError, match="numbered 0"):
@@ -211,7 +225,91 @@ def test_query_replies():
     with pytest.raises(wire.WireError, match="reply key"):
         wire.decode_reply(RUN, wire.key_map(RUN, 2), reply, "map")
     fst = wire.encode("fstate", 0, 0, 0.0, **GOOD["fstate"])
-    assert wire.decode_reply(RUN, wire.key_formation_state(RUN, 0), fst, "fstate")["tick"] == -1
+    assert wire.decode_reply(RUN, wire.key_formation_state(RUN, 0), fst, "fstate").tick == -1
+
+
+def test_the_reference_is_the_declaration():
+    """docs/wire.md is what ``python -m soundseek.core.wire`` renders from the Structs."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "wire.md").read_text()
+    assert doc == wire.reference()
+    for kind, cls in wire.SCHEMAS.items():
+        assert f"## {kind}\n" in doc
+        assert all(f"| {f} |" in doc for f in cls.__struct_fields__)
+    assert "| mics | list (≤ 1000) of [6 × float in [0, 1e300] (W/m²)] | yes |" in doc
+    assert "| P | float ≥ 0 or +inf | yes |" in doc
+
+
+def _bits(x: float) -> int:
+    return struct.unpack("<Q", struct.pack("<d", x))[0]
+
+
+def _edge_values():
+    import random
+    rng = random.Random(7)
+    nxt = math.nextafter
+    out = [0.0, -0.0, 5e-324, -5e-324, 1e6, -1e6, nxt(1e6, 2e6), nxt(-1e6, -2e6), nxt(1e6, 0),
+           nxt(-1e6, 0), 1e300, nxt(1e300, 1e301), nxt(1e300, 0), -1e300, math.inf, -math.inf,
+           math.nan, 1e308, -1e308, 1e-300, -1e-300]
+    out += [rng.uniform(-2e6, 2e6) for _ in range(100)]
+    return out + [math.ldexp(rng.random(), rng.randrange(-1074, 1024)) * rng.choice((1, -1))
+                  for _ in range(200)]
+
+
+def test_number_bounds_are_the_value_comparisons_and_values_are_exact():
+    """A reading's intensities are in [0, 1e300], its track in [-1e6, 1e6]: a number is taken
+    exactly when it compares so (NaN and ±inf never), and decodes to the very same double."""
+    for x in _edge_values():
+        for field, lo, hi, rows in (("intens", 0.0, 1e300, [x, 1.0]),
+                                    ("track", -1e6, 1e6, [[x, 1.0], [0.0, x]])):
+            fields = dict(GOOD["reading"], **{field: rows})
+            if field == "intens":
+                fields["track"] = [[0.0, 0.0]] * 2
+            payload = _raw("reading", 1, 1, 0.0, **fields)
+            try:
+                msg = wire.decode(payload)
+            except wire.WireError:
+                assert not lo <= x <= hi, (field, x)
+                continue
+            assert lo <= x <= hi, (field, x)
+            got = getattr(msg, field)
+            assert [_bits(v) for v in np.ravel(got)] == [_bits(v) for v in np.ravel(rows)]
+
+
+# ---------------------------------------------------------------- the contract on real runs
+S_MULTI = Scenario().replace(multi__duration=10.0)
+
+
+@pytest.mark.parametrize("scenario", [
+    S_MULTI,
+    Scenario().replace(multi__n_agents=16, multi__duration=2.0),
+    Scenario(kind=SINGLE).replace(single__time_limit=5.0),
+], ids=["multi", "multi-16", "single"])
+def test_every_message_of_a_run_is_the_declared_form(scenario):
+    """Every message a run sends decodes on its key, and encoding the decoded Struct gives the
+    same bytes: the nodes write nothing but the declaration."""
+    from soundseek.runtime.replay import capture_run
+    msgs, summary = capture_run(scenario, "local")
+    kinds = set()
+    for key, payload in msgs:
+        msg = wire.decode_on_key("local", key, payload)
+        kinds.add(msg.kind)
+        assert msgspec.msgpack.encode(msg) == payload, (key, msg)
+    assert {"sense", "cmd", "status", "world_state", "world_end", "final"} <= kinds
+    assert sum(wire.kind_of_key("local", k)[0] == "sense" for k, _ in msgs) > 100
+    assert summary["messages_total"]["rejected"] == 0
+
+
+def test_the_worlds_first_senses():
+    from world.node import WorldNode
+    node = WorldNode(S_MULTI, "local")
+    sense = [(k, p) for k, p in node.start() if wire.kind_of_key("local", k)[0] == "sense"]
+    assert len(sense) == node.n
+    for a, (key, payload) in enumerate(sense):
+        msg = wire.decode_on_key("local", key, payload)
+        assert key == wire.key_sense("local", a)
+        assert msg.tick == 0 and msg.live == list(range(node.n)) and msg.map_seq == []
+        assert msg.p == tuple(node.pos[a]) and msg.mics == [tuple(node.mics[0, a])]
+        assert msg.rel is wire.UNSET and msg.fp == S_MULTI.fingerprint()
 
 
 # ---------------------------------------------------------------- the guard (soundseek.core.guard)
@@ -337,7 +435,7 @@ def test_guard_holds_a_peer_change_from_ahead_until_the_clock_jumps():
     assert not _admit(g, peer, change(3, 40))              # held again ...
     assert _admit(g, sense, _sense(9, 39))                 # ... and the agent is readmitted
     released, refused = g.release()
-    assert [m["seq"] for _k, m in released] == [3] and not refused
+    assert [m.seq for _k, m in released] == [3] and not refused
     bad = wire.encode("map", 1, 4, _t(40), tick=40, map_seq=4, full=False,
                       areas=[[2, 0, 5.0, 5.0, S4.multi.r0]], growths=[])
     _refused(g, peer, bad, "made by agent 2")

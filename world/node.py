@@ -96,19 +96,24 @@ class WorldNode:
         # map_seq: the explorers' map_seq values that changed in the last period (the agents
         # accumulate them; sending every agent's value would make each sense O(N))
         tail = {} if single else {"map_seq": self.map_changed}
+        # every body's values as lists at once (one conversion per period, not one per agent)
+        pos, vel = self.pos.tolist(), self.vel.tolist()
+        mics, track = self.mics[:m].swapaxes(0, 1).tolist(), self.track[:m].swapaxes(0, 1).tolist()
+        if single:          # rel[a][j]: [member j, its position and velocity relative to a's]
+            n = self.n
+            rel = np.empty((n, n, 5))
+            rel[:, :, 0] = np.arange(n)
+            rel[:, :, 1:3] = self.pos[None, :, :] - self.pos[:, None, :]
+            rel[:, :, 3:5] = self.vel[None, :, :] - self.vel[:, None, :]
+            rel = rel.tolist()
         for a in live:
-            if single:      # [other member, relative position, relative velocity]
-                others = [j for j in range(self.n) if j != a]
-                rel = np.empty((len(others), 5))
-                rel[:, 0] = others
-                rel[:, 1:3] = self.pos[others] - self.pos[a]
-                rel[:, 3:5] = self.vel[others] - self.vel[a]
-                tail = {"rel": rel}
+            if single:
+                tail = {"rel": rel[a][:a] + rel[a][a + 1:]}
             key = wire.key_sense(self.run, a)
             seq = self.seq[key] = self.seq.get(key, 0) + 1
             out.append((key, wire.encode("sense", "world", seq, t, tick=self.tick, fp=self.fp,
-                                         p=self.pos[a], vel=self.vel[a], mics=self.mics[:m, a],
-                                         track=self.track[:m, a], live=live, **tail)))
+                                         p=pos[a], vel=vel[a], mics=mics[a], track=track[a],
+                                         live=live, **tail)))
         return out
 
     def start(self) -> list:

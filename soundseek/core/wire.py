@@ -26,6 +26,7 @@ import sys
 from typing import Annotated, Literal, Optional, Union
 
 import msgspec
+import msgspec.inspect as mi
 import numpy as np
 from msgspec import UNSET, Meta, UnsetType
 
@@ -138,14 +139,14 @@ def _agent_id(text: str) -> int:
 
 # ---------------------------------------------------------------- field types
 _MAX = sys.float_info.max
-Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD, description="m")]
+Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD)]
 Intensity = Annotated[float, Meta(ge=0.0, le=1e300, description="W/m²")]
 Mode = Annotated[float, Meta(ge=0.0, le=1.0, description="listening 0, movement 1")]
 Count = Annotated[int, Meta(ge=0, le=2 ** 62)]
 MapSeq = Annotated[int, Meta(ge=0, le=2 ** 40)]
 AgentId = Annotated[int, Meta(ge=0, le=MAX_AGENTS - 1)]
 Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
-Real = Annotated[float, Meta(ge=-_MAX, description="finite, or +inf right after a reset")]
+Real = Annotated[float, Meta(ge=-_MAX)]      # (+inf: a variance right after a reset)
 Name = Annotated[str, Meta(max_length=64)]
 Vec2 = tuple[Coord, Coord]
 Agents = Annotated[list[AgentId], Meta(max_length=MAX_AGENTS)]
@@ -220,7 +221,7 @@ class Status(Message, tag="status"):
 
 
 class Map(Message, tag="map"):
-    """explorer → explorers: a map change (one area or growth) or the whole replica (``full``)."""
+    """explorer → explorers: a map change (one area or growth) or the whole replica (full)."""
     tick: Count
     map_seq: MapSeq
     full: bool
@@ -351,6 +352,10 @@ def map_size(payload) -> int:
 
 #: query reply keys: kind -> key function (a reply must come from the agent its key names)
 _REPLY_KEYS = {"map": key_map_query, "fstate": key_formation_state}
+_KEY_OF = {"sense": key_sense, "cmd": key_cmd, "reading": key_reading, "status": key_status,
+           "map": key_map, "map reply": key_map_query, "world_state": key_world_state,
+           "world_end": key_world_end, "final": key_final, "log": key_world_log,
+           "fstate reply": key_formation_state}
 
 
 def decode_reply(run: str, key: str, payload, kind: str) -> Message:
@@ -369,3 +374,74 @@ def decode_reply(run: str, key: str, payload, kind: str) -> Message:
     if msg.seq != 0:
         raise WireError("a query reply is numbered 0")
     return msg
+
+
+# ---------------------------------------------------------------- the reference (docs/wire.md)
+def _num(x) -> str:
+    if isinstance(x, int) and abs(x) >= 1 << 20 and abs(x) & (abs(x) - 1) == 0:
+        return f"{'-' if x < 0 else ''}2^{abs(x).bit_length() - 1}"
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e")
+
+
+def _number(t, name: str) -> str:
+    lo, hi = (t.ge if t.ge is not None else t.gt), (t.le if t.le is not None else t.lt)
+    if name == "float" and lo == -_MAX:
+        return "finite float" if hi == _MAX else "float, finite or +inf"
+    if hi is None or hi == _MAX:
+        return f"{'finite ' if hi else ''}{name} ≥ {_num(lo)}{'' if hi else ' or +inf'}"
+    return (f"{name} in {'[' if t.ge is not None else '('}{_num(lo)}, {_num(hi)}"
+            f"{']' if t.le is not None else ')'}")
+
+
+def _type(t) -> str:
+    """A field type of the declaration, in words."""
+    if isinstance(t, mi.Metadata):
+        unit = (t.extra_json_schema or {}).get("description")
+        return _type(t.type) + (f" ({unit})" if unit else "")
+    if isinstance(t, (mi.IntType, mi.FloatType)):
+        return _number(t, "int" if isinstance(t, mi.IntType) else "float")
+    if isinstance(t, mi.StrType):
+        return f"str (≤ {t.max_length} characters)"
+    if isinstance(t, mi.LiteralType):
+        return " or ".join(f'"{v}"' if isinstance(v, str) else str(v) for v in t.values)
+    if isinstance(t, mi.TupleType):
+        items = [_type(x) for x in t.item_types]
+        same = len(set(items)) == 1
+        return f"[{len(items)} × {items[0]}]" if same else f"[{', '.join(items)}]"
+    if isinstance(t, mi.ListType):
+        return f"list (≤ {t.max_length}) of {_type(t.item_type)}"
+    if isinstance(t, mi.DictType):
+        return f"map (≤ {t.max_length}) of {_type(t.key_type)} → {_type(t.value_type)}"
+    if isinstance(t, mi.UnionType):
+        return " or ".join(_type(x) for x in t.types)
+    return {mi.BoolType: "bool", mi.NoneType: "nil"}[type(t)]
+
+
+def reference() -> str:
+    """The contract in Markdown (``docs/wire.md``), rendered from the declaration above."""
+    head = [f.name for f in msgspec.structs.fields(Message)]
+    out = ["# The wire contract", "",
+           "Generated from `soundseek/core/wire.py` by `python -m soundseek.core.wire > "
+           "docs/wire.md` (a test checks it is current).", "",
+           f"Every message is a MessagePack map (at most {MAX_PAYLOAD} bytes) of its kind's "
+           "fields, each once, nothing after it. An int is taken where a float is declared; "
+           "a bool is never a number.", "",
+           "## Keys", "", "| kind | key | sender |", "|---|---|---|"]
+    for kind, key in _KEY_OF.items():
+        args = ("<run>", "<id>")[:key.__code__.co_argcount]
+        out.append(f"| {kind} | `{key(*args)}` | "
+                   f"{'world' if kind in _WORLD_KINDS else 'agent `<id>`'} |")
+    out += ["", "A query reply (map, fstate) is numbered 0.", "",
+            "## Every message", "", "| field | type |", "|---|---|",
+           f"| kind | {' or '.join(f'`{k}`' for k in SCHEMAS)} |"]
+    out += [f"| {f.name} | {_type(f.type)} |" for f in mi.type_info(Message).fields]
+    for kind, cls in SCHEMAS.items():
+        out += ["", f"## {kind}", "", " ".join(cls.__doc__.split()), "",
+                "| field | type | required |", "|---|---|---|"]
+        out += [f"| {f.name} | {_type(f.type)} | {'yes' if f.required else 'no'} |"
+                for f in mi.type_info(cls).fields if f.name not in head]
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    print(reference(), end="")
