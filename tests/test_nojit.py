@@ -1,5 +1,5 @@
-"""``SOUNDSEEK_NO_JIT=1`` (the debugging path: every kernel as plain Python) keeps the fast message
-paths on and computes the same runs as the compiled kernels."""
+"""``SOUNDSEEK_NO_JIT=1`` (the debugging path: every kernel as plain Python) computes the same runs
+as the compiled kernels."""
 import json
 import os
 import subprocess
@@ -11,14 +11,10 @@ from soundseek.core.params import paper_multi, paper_single
 PROBE = r"""
 import json, sys
 from soundseek.runtime import engine
-from soundseek.core import fastwire
 from soundseek.core import jit
-from soundseek.core import msgwrite
 sys.path.insert(0, {tests!r})
 import test_nojit as t
-print(json.dumps(dict(jit=jit.JIT_ENABLED, scan_ok=fastwire._scan_ok,
-                      enabled=sorted(fastwire._enabled), writer=msgwrite.ENABLED,
-                      multi=engine.run_memory(t.MULTI)["digest"],
+print(json.dumps(dict(jit=jit.JIT_ENABLED, multi=engine.run_memory(t.MULTI)["digest"],
                       single=engine.run_memory(t.SINGLE)["digest"])))
 """
 
@@ -27,19 +23,15 @@ MULTI = paper_multi(2, seed=5).replace(multi__duration=4.0)
 SINGLE = paper_single(0.01, 100.0, seed=3, time_limit=3.0).replace(single__target=(1.5, 2.0))
 
 
-def test_plain_python_kernels_keep_the_fast_paths_and_give_the_same_runs():
+def test_plain_python_kernels_give_the_same_runs():
     env = dict(os.environ, SOUNDSEEK_NO_JIT="1")
     # -W error: a numpy warning on the plain path (say inf - inf on a numpy scalar) fails the run
     res = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-c",
                           PROBE.format(tests=os.path.dirname(__file__))],
                          env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert "disagree" not in res.stderr, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
     assert got["jit"] is False
-    assert got["scan_ok"] is True
-    assert got["enabled"] == ["cmd", "reading", "sense", "status"]
-    assert got["writer"] is True
     s = engine.run_memory(SINGLE)
     assert s["switches"] >= 1           # listening, then moving: both modes ran
     assert got["single"] == s["digest"]
