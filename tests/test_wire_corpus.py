@@ -3,8 +3,8 @@
 The corpus (made by ``tests/data/make_wire_corpus.py`` from the code of its ``made_at`` commit)
 holds real messages of two runs and seeded mutations of them, each with the decode call, run,
 key, payload, that code's verdict and, when accepted, the decoded document as plain Python.
-Every case must get the same verdict today and the same value when accepted; the fast path
-(:mod:`soundseek.fastwire`) must give the same verdicts (and values) on the ``on_key`` cases.
+Every case must get the same verdict today and the same value when accepted (every node decodes
+with :func:`soundseek.core.wire.decode_on_key`: there is no other decode path to compare).
 """
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ import math
 from pathlib import Path
 
 import msgpack
+import msgspec
 import numpy as np
-import pytest
 
-from soundseek import fastwire, wire
+from soundseek.core import wire
 
 
 def verdict(case: dict) -> tuple:
@@ -32,13 +32,13 @@ def verdict(case: dict) -> tuple:
     """
     try:
         if case["call"] == "on_key":
-            doc = wire.decode_on_key(case["run"], case["key"], case["payload"])
+            msg = wire.decode_on_key(case["run"], case["key"], case["payload"])
         else:
-            doc = wire.decode_reply(case["run"], case["key"], case["payload"],
+            msg = wire.decode_reply(case["run"], case["key"], case["payload"],
                                     case["reply_kind"])
     except wire.WireError:
         return False, None
-    return True, plain(doc)
+    return True, plain(msgspec.to_builtins(msg))      # (the kind tag in, UNSET fields out)
 
 
 CORPUS = Path(__file__).resolve().parent / "data" / "wire_corpus.msgpack.gz"
@@ -127,23 +127,3 @@ def test_the_corpus_is_not_vacuous():
 def test_wire_gives_the_saved_verdicts_and_values():
     _check(corpus()["cases"], verdict)
 
-
-def _fast(full: bool):
-    def call(case):
-        try:
-            doc = fastwire.decode_on_key(case["run"], case["key"], case["payload"], full=full)
-        except wire.WireError:
-            return False, None
-        return True, plain(doc)
-    return call
-
-
-@pytest.mark.parametrize("full", [True, False])
-def test_fastwire_gives_the_saved_verdicts(full):
-    assert fastwire._enabled and fastwire._scan_ok, "the fast paths are off: nothing to compare"
-    cases = [c for c in corpus()["cases"] if c["call"] == "on_key"]
-    assert len(cases) >= 10000
-    if full:
-        _check(cases, _fast(True))
-    else:       # a sense comes back as its header, tick and fp only: verdicts
-        _check(cases, lambda c: (_fast(False)(c)[0], c["value"]))

@@ -23,7 +23,7 @@ against the team size, the sim time against the receiver's clock, replays) is ch
 """
 import functools
 import sys
-from typing import Annotated, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import msgspec
 import msgspec.inspect as mi
@@ -155,6 +155,12 @@ Small = Annotated[dict[Name, Union[None, bool, Annotated[int, Meta(ge=-2 ** 62, 
 Counts = Annotated[dict[Name, Count], Meta(max_length=64)]
 
 
+def LastWins(t):
+    """A map that is ``t`` once each repeated key has kept its last value (as in any msgpack
+    map but the message itself): decoded loosely, then checked by the Struct's __post_init__."""
+    return Annotated[dict[Name, Any], Meta(max_length=64, extra={"type": t})]
+
+
 def Rows(item, ncols: int, maxlen: int = MAX_AGENTS):
     """A list of at most ``maxlen`` rows of ``ncols`` ``item`` (``ncols`` 0: of ``item``)."""
     return Annotated[list[item if ncols == 0 else tuple[(item,) * ncols]], Meta(max_length=maxlen)]
@@ -244,9 +250,12 @@ class WorldEnd(Message, tag="world_end"):
     """world → all, once: the run is over (bodies as [x, y, vx, vy] rows)."""
     tick: Count
     bodies: Rows(Coord, 4)
-    metrics: Small
+    metrics: LastWins(Small)
     reason: Literal[END_REASONS]
     sources: Rows(Coord, 2, MAX_SOURCES)
+
+    def __post_init__(self) -> None:
+        self.metrics = msgspec.convert(self.metrics, Small)
 
 
 class Final(Message, tag="final"):
@@ -255,7 +264,11 @@ class Final(Message, tag="final"):
     state: Annotated[list[Real], Meta(max_length=10000)]
     areas: Opt(Rows(Coord, 5, MAX_AREAS)) = UNSET
     growths: Opt(Rows(Coord, 6, MAX_AREAS)) = UNSET
-    faults: Opt(Counts) = UNSET
+    faults: Opt(LastWins(Counts)) = UNSET
+
+    def __post_init__(self) -> None:
+        if self.faults is not UNSET:
+            self.faults = msgspec.convert(self.faults, Counts)
 
 
 class Log(Message, tag="log"):
@@ -396,6 +409,8 @@ def _number(t, name: str) -> str:
 def _type(t) -> str:
     """A field type of the declaration, in words."""
     if isinstance(t, mi.Metadata):
+        if "type" in (t.extra or {}):
+            return _type(mi.type_info(t.extra["type"])) + " (a repeated key: its last value)"
         unit = (t.extra_json_schema or {}).get("description")
         return _type(t.type) + (f" ({unit})" if unit else "")
     if isinstance(t, (mi.IntType, mi.FloatType)):
