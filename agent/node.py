@@ -14,16 +14,13 @@ import math
 import numpy as np
 
 from soundseek.model.control import bearing_command
-from soundseek.model.exploration import (A_CREATOR, A_SEQ, E_DETS, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_MODE,
-                               E_MU, E_MX, E_MY, E_P, E_SWITCHES, EVENT_GROWTH, EVENT_NEW, G_GROWER,
-                               G_GSEQ, Replica, explorer_params, explorer_tick,
-                               new_explorer_state)
-from soundseek.model.formation import (F_MODE, F_MU, F_MX, F_MY, F_P, F_SWITCHES, formation_tick,
-                             leader_command, new_formation_state, new_leader_state)
-from soundseek.model.measurement import EscapeStream, NoiseStream, mean_intensity
+from soundseek.model.exploration import Replica, explorer_tick, new_explorer_state
+from soundseek.model.formation import (formation_tick, leader_command, new_formation_state,
+                                       new_leader_state)
+from soundseek.model.measurement import escape_window, mean_intensity, noise_window
 from soundseek.core import wire
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
-from soundseek.core.params import SINGLE, Scenario
+from soundseek.core.params import SINGLE, Scenario, kernel_params
 from soundseek.core import setup
 from soundseek.model.acoustics import mic_offsets
 
@@ -73,6 +70,7 @@ class AgentNode:
         self.fault_model = None        # set by the shell when faults act on this agent
         self.status_every = max(1, int(round(0.1 / self.dt)))
         self.map_seq = 0
+        self.prm = kernel_params(scenario)
         if scenario.kind == SINGLE:
             self.role = "leader" if ident in scenario.single.leaders else "follower"
             starts = setup.initial_positions(scenario)
@@ -82,22 +80,13 @@ class AgentNode:
             self.lost: set = set()         # members whose liveliness token went away
             if self.role == "leader":
                 self.f = new_formation_state()
-                self.lead = new_leader_state(start)[None, :].copy()
-                self.noise = NoiseStream(np.random.SeedSequence(
-                    scenario.seed, spawn_key=(setup.STREAM_NOISE, setup.FORMATION_STREAM)),
-                    scenario.estimation.doa_noise, scenario.estimation.k_theta)
-                e = scenario.estimation
-                self.fprm = (math.sqrt(e.sigma_d2), e.sigma_d2, e.k_theta, scenario.single.alpha,
-                             e.p_thresh, e.k_thresh)
+                self.lead = new_leader_state([start])
+                self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
         else:
             self.role = "explorer"
-            self.e = new_explorer_state(start, ident)[None, :].copy()
-            self.prm = explorer_params(scenario)
-            self.noise = NoiseStream(np.random.SeedSequence(
-                scenario.seed, spawn_key=(setup.STREAM_NOISE, ident)),
-                scenario.estimation.doa_noise, scenario.estimation.k_theta)
-            self.escape = EscapeStream(np.random.SeedSequence(
-                scenario.seed, spawn_key=(setup.STREAM_ESCAPE, ident)))
+            self.e = new_explorer_state(start, ident)
+            self.noise = noise_window(scenario, [ident])
+            self.escape = escape_window(scenario, [ident])
             self.replica = Replica(scenario.multi.max_areas)
             self.peer_seen = {}            # peer -> highest map_seq received
             self.waiting: dict = {}        # peer -> map_seq announced by the world, not yet seen
@@ -230,28 +219,23 @@ class AgentNode:
         """
         p = sense["p"]
         if self.role == "explorer":
-            self.e = new_explorer_state(p, self.id)[None, :].copy()
-            r = self.replica
-            own = [a[A_SEQ] for a in r.area_rows() if a[A_CREATOR] == self.id]
-            own += [g[G_GSEQ] for g in r.growth_rows() if g[G_GROWER] == self.id]
-            self.e[0, E_MAPSEQ] = max(own) + 1.0 if own else 0.0
+            self.e = new_explorer_state(p, self.id)
+            self.e[0]["map_seq"] = self.replica.next_seq(self.id)
             for peer, seq in sense.get("map_seq") or []:
                 self._seen(peer, seq)
         elif self.role == "leader":
-            self.lead = new_leader_state(p)[None, :].copy()
+            self.lead = new_leader_state([p])
 
     def formation_snapshot(self) -> bytes:
         """The formation's estimate, mode and noise position (answers a rejoining leader)."""
         return wire.encode("fstate", self.id, 0, max(self._time(max(self.tick, 0)), 0.0),
-                           tick=self.tick, f=[float(x) for x in self.f],
-                           consumed=int(self.noise.consumed))
+                           tick=self.tick, f=list(self.f[0].tolist()),
+                           consumed=self.noise.consumed())
 
     def adopt_formation(self, msg: dict) -> None:
         """Take over the other leader's formation state (a restarted leader)."""
-        self.f[:] = msg["f"]
-        self.noise = NoiseStream(np.random.SeedSequence(
-            self.s.seed, spawn_key=(setup.STREAM_NOISE, setup.FORMATION_STREAM)),
-            self.s.estimation.doa_noise, self.s.estimation.k_theta)
+        self.f[0] = tuple(msg["f"])
+        self.noise = noise_window(self.s, [setup.FORMATION_STREAM])
         self.noise.skip(msg["consumed"])
 
     # -------------------------------------------------------------- formation
@@ -288,21 +272,21 @@ class AgentNode:
                 continue
             intens[:, a] = r["intens"]
             pos[:, a] = r["track"]
-        self.noise.ensure(m + 1)
-        before = self.f[F_SWITCHES]
-        self.noise.pos = formation_tick(self.f, intens, pos, valid, m, self.noise.z,
-                                        self.noise.eps, self.noise.pos, *self.fprm)
-        c = self.s.control
+        noise = self.noise
+        noise.refill(m + 1)
+        f = self.f[0]
+        before = f["switches"]
+        noise.pos[0] = formation_tick(self.f, intens, pos, valid, m, noise.z[0], noise.eps[0],
+                                      noise.pos[0], self.prm)
         p, v = sense["p"], sense["vel"]
-        ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], c.c, c.kp, c.kd,
-                                self.dt)
+        ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], self.prm)
         self.tick = k
         t = self._time(k)
         out = [self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                         mode=float(self.f[F_MODE]), map_seq=0, fmode=float(self.f[F_MODE]))]
-        if k % self.status_every == 0 or self.f[F_SWITCHES] != before:
-            out.append(self._status(t, self.f[F_MODE], self.f[F_MU], self.f[F_P], self.f[F_MX],
-                                    self.f[F_MY], self.f[F_SWITCHES], 0, p))
+                         mode=float(f["mode"]), map_seq=0, fmode=float(f["mode"]))]
+        if k % self.status_every == 0 or f["switches"] != before:
+            out.append(self._status(t, f["mode"], f["mu_s"], f["P"], f["mx"], f["my"],
+                                    f["switches"], 0, p))
         return out
 
     # -------------------------------------------------------------- exploration
@@ -319,39 +303,32 @@ class AgentNode:
         valid = np.ones(m, dtype=np.bool_)
         pos = np.asarray([sense["p"]], dtype=float)
         vel = np.asarray([sense["vel"]], dtype=float)
-        self.noise.ensure(m + 1)
-        self.escape.ensure(1)
-        npos = np.array([self.noise.pos], dtype=np.int64)
-        epos = np.array([self.escape.pos], dtype=np.int64)
+        noise, escape = self.noise, self.escape
+        noise.refill(m + 1)
+        escape.refill(1)
         r = self.replica
-        before = self.e[0, E_SWITCHES]
-        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets,
-                               self.noise.z[None, :], self.noise.eps[None, :], npos,
-                               self.escape.values[None, :], epos, r.areas[None], r.growths[None],
-                               r.counts[None], self.prm)
-        self.noise.pos = int(npos[0])
-        self.escape.pos = int(epos[0])
+        e = self.e[0]
+        before = e["switches"]
+        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets, noise.z,
+                               noise.eps, noise.pos, escape.values, escape.pos, r.areas[None],
+                               r.growths[None], r.counts[None], self.prm)
         self.tick = k
         t = self._time(k)
         out = []
-        event = self.e[0, E_EVENT]
-        if event != 0.0:
-            row = int(self.e[0, E_EVENT_ROW])
-            areas = [r.areas[row, :5].tolist()] if event == EVENT_NEW else []
-            growths = [r.growths[row].tolist()] if event == EVENT_GROWTH else []
-            # (lists, not arrays: msgpack encodes plain Python values)
+        change = r.change(e)
+        if change is not None:
+            areas, growths = change
             self.map_seq += 1
             out.append(self._msg("map", wire.key_map(self.run, self.id), t, tick=k,
                                  map_seq=self.map_seq, full=False, areas=areas, growths=growths))
         elif k > 0 and k % self.ae_every == self.ae_offset and r.counts[0] > 0:
             self.map_seq += 1
             out.append(self._map_message(k, full=True))
-        e = self.e[0]
         out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                             mode=float(e[E_MODE]), map_seq=self.map_seq))
-        if k % self.status_every == 0 or e[E_SWITCHES] != before:
-            out.append(self._status(t, e[E_MODE], e[E_MU], e[E_P], e[E_MX], e[E_MY],
-                                    e[E_SWITCHES], int(e[E_DETS]), sense["p"],
+                             mode=float(e["mode"]), map_seq=self.map_seq))
+        if k % self.status_every == 0 or e["switches"] != before:
+            out.append(self._status(t, e["mode"], e["mu_s"], e["P"], e["mx"], e["my"],
+                                    e["switches"], int(e["detections"]), sense["p"],
                                     map_hash=r.digest()))
         return out
 
@@ -371,9 +348,9 @@ class AgentNode:
 
     def state_vector(self) -> list:
         if self.role == "explorer":
-            return explorer_vector(self.e[0], self.noise.consumed, self.escape.consumed)
+            return explorer_vector(self.e, 0, self.noise.consumed(), self.escape.consumed())
         if self.role == "leader":
-            return leader_vector(self.f, self.lead[0], self.noise.consumed)
+            return leader_vector(self.f, self.lead, 0, self.noise.consumed())
         return []
 
     def _final(self, end: dict) -> list:

@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Optional
 
 from soundseek.model.exploration import Replica
-from soundseek.model.formation import F_SWITCHES
 from soundseek import __version__ as VERSION
 from soundseek.core import fastwire
 from soundseek.core import wire
-from soundseek.model.metrics import digest, located_targets, state_lengths
+from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 from soundseek.core.params import SINGLE, Scenario
 from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
 
@@ -283,7 +282,7 @@ def _formation_switches(finals: dict, s: Scenario):
     for a in sorted(s.single.leaders):
         st = finals.get(a, {}).get("state")
         if st:
-            return int(st[F_SWITCHES])
+            return switches_of("leader", st)
     return None
 
 

@@ -1,7 +1,8 @@
 """Scenario parameters: frozen dataclasses whose defaults are the paper's values and SPEC.md's choices.
 
 A run is a pure function of a :class:`Scenario` and its seed. Scenarios serialise to plain dicts
-(JSON/TOML) so that every process of a distributed run gets exactly the same numbers.
+(JSON/TOML) so that every process of a distributed run gets exactly the same numbers; the
+kernels read them as one named record, packed by :func:`kernel_params`.
 """
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import json
 import math
 from dataclasses import dataclass, field
 from typing import Optional
+
+import numpy as np
 
 SINGLE = "single"
 MULTI = "multi"
@@ -167,6 +170,25 @@ def end_tick(s: Scenario) -> int:
 def log_every(s: Scenario) -> int:
     """Ticks between world-state snapshots (100 ms of sim time)."""
     return max(1, int(round(0.1 / (s.physics.steps_per_period * s.physics.ts))))
+
+
+#: the scenario's numbers as the kernels read them (one record: :func:`kernel_params`)
+KERNEL_PARAMS = np.dtype([(name, np.float64) for name in (
+    "sigma", "sigma2", "k_theta", "p_thresh", "k_thresh",      # σ_d, σ_d², k_θ, P_thresh, K_thresh
+    "c", "kp", "kd", "kp_f", "kd_f",                           # reference speed, PD, bearing gains
+    "alpha", "ball", "dwell",                                  # scenario 1
+    "beta", "gamma", "kv", "kr", "kr_prime", "r0", "mu_s_thresh",  # scenario 2
+    "ts", "dt", "w0")] + [("spp", np.int64)])                  # T_s, control period, W_0, steps
+
+
+def kernel_params(s: Scenario) -> np.ndarray:
+    """The kernels' parameters of a scenario: a one-element array of :data:`KERNEL_PARAMS`."""
+    e, c, one, m, ph = s.estimation, s.control, s.single, s.multi, s.physics
+    return np.array([(math.sqrt(e.sigma_d2), e.sigma_d2, e.k_theta, e.p_thresh, e.k_thresh,
+                      c.c, c.kp, c.kd, c.kp_f, c.kd_f, one.alpha, one.ball, one.dwell,
+                      m.beta, m.gamma, m.kv, m.kr, m.kr_prime, m.r0, m.mu_s_thresh,
+                      ph.ts, ph.steps_per_period * ph.ts, ph.w0, ph.steps_per_period)],
+                    dtype=KERNEL_PARAMS)
 
 
 def toml_loads(text: str) -> dict:

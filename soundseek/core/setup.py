@@ -17,9 +17,14 @@ STREAM_ESCAPE = 3
 FORMATION_STREAM = 1_000_000   #: the noise stream id of the formation-level estimator
 
 
+def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
+    """The seed of one named stream of a run (``key`` e.g. (STREAM_NOISE, agent))."""
+    return np.random.SeedSequence(seed, spawn_key=key)
+
+
 def stream(seed: int, *key: int) -> np.random.Generator:
-    """The generator of one named stream of a run (``key`` e.g. (STREAM_NOISE, agent))."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
+    """The generator of one named stream of a run."""
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, *key)))
 
 
 def perimeter_starts(n: int, half_side: float) -> np.ndarray:

@@ -3,7 +3,8 @@
 Step: a Gaussian product, P_{k+1} = σ_d² P_k/(σ_d² + P_k), μ_{s,k+1} = (s̃ P_k + μ_s σ_d²)/(σ_d² + P_k)
 (SPEC.md's corrected eq. step_mean). DoA: a von Mises product kept as the vector
 m = K (cos μ_θ, sin μ_θ), each measurement adding k_θ (cos θ̃, sin θ̃). A reset sets P = ∞, m = 0.
-The estimator state is the array ``[μ_s, P, m_x, m_y]``; the classes wrap the plain functions.
+The estimator state is a record with the fields of :data:`ESTIMATE` (explorers and the formation
+carry them in their own state records); the classes wrap the plain functions.
 """
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import numpy as np
 
 from soundseek.core.jit import kernel
 
-MU_S, P_VAR, MX, MY = 0, 1, 2, 3
+#: the estimator state: μ_s, P, m = (m_x, m_y)
+ESTIMATE = np.dtype([("mu_s", np.float64), ("P", np.float64), ("mx", np.float64),
+                     ("my", np.float64)])
 
 
 @kernel
@@ -34,29 +37,30 @@ def doa_update(mx, my, theta, k_theta):
 
 @kernel
 def reset(est):
-    est[0] = 0.0
-    est[1] = np.inf
-    est[2] = 0.0
-    est[3] = 0.0
+    """Reset the record ``est``: μ_s = 0, P = ∞, m = 0."""
+    est["mu_s"] = 0.0
+    est["P"] = np.inf
+    est["mx"] = 0.0
+    est["my"] = 0.0
 
 
 @kernel
 def rbe_update(est, s, theta, sigma2, k_theta):
-    """Fold one measurement (s̃, θ̃) into the state ``est`` (in place)."""
-    est[0], est[1] = step_update(est[0], est[1], s, sigma2)
-    est[2], est[3] = doa_update(est[2], est[3], theta, k_theta)
+    """Fold one measurement (s̃, θ̃) into the record ``est`` (in place)."""
+    est["mu_s"], est["P"] = step_update(est["mu_s"], est["P"], s, sigma2)
+    est["mx"], est["my"] = doa_update(est["mx"], est["my"], theta, k_theta)
 
 
 @kernel
 def concentration(est):
     """K = ‖m‖."""
-    return math.sqrt(est[2] * est[2] + est[3] * est[3])
+    return math.sqrt(est["mx"] * est["mx"] + est["my"] * est["my"])
 
 
 @kernel
 def doa_mean(est):
     """μ_θ = atan2(m_y, m_x)."""
-    return math.atan2(est[3], est[2])
+    return math.atan2(est["my"], est["mx"])
 
 
 @kernel
@@ -68,30 +72,8 @@ def done_condition(p, mx, my, p_thresh, k_thresh):
 
 @kernel
 def listening_done(est, p_thresh, k_thresh):
-    """The listening→movement condition on an estimator state array."""
-    return done_condition(est[1], est[2], est[3], p_thresh, k_thresh)
-
-
-@kernel
-def rbe_update_row(tab, row, col, s, theta, sigma2, k_theta):
-    """:func:`rbe_update` on the state stored at ``tab[row, col:col+4]``; returns the done flag
-    inputs (P, m_x, m_y)."""
-    mu, p = step_update(tab[row, col], tab[row, col + 1], s, sigma2)
-    mx, my = doa_update(tab[row, col + 2], tab[row, col + 3], theta, k_theta)
-    tab[row, col] = mu
-    tab[row, col + 1] = p
-    tab[row, col + 2] = mx
-    tab[row, col + 3] = my
-    return p, mx, my
-
-
-@kernel
-def reset_row(tab, row, col):
-    """:func:`reset` of the state stored at ``tab[row, col:col+4]``."""
-    tab[row, col] = 0.0
-    tab[row, col + 1] = np.inf
-    tab[row, col + 2] = 0.0
-    tab[row, col + 3] = 0.0
+    """The listening→movement condition on the record ``est``."""
+    return done_condition(est["P"], est["mx"], est["my"], p_thresh, k_thresh)
 
 
 class StepEstimator:

@@ -18,43 +18,32 @@ import math
 import numpy as np
 
 from soundseek.model.control import pd_command
-from soundseek.model.estimation import done_condition, rbe_update_row, reset, reset_row
+from soundseek.model.estimation import ESTIMATE, listening_done, rbe_update, reset
 from soundseek.model.measurement import agent_measurement, noisy
 from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
 from soundseek.core.jit import kernel
 
-# fields of an explorer's state array
-(E_MODE, E_MU, E_P, E_MX, E_MY, E_PMX, E_PMY, E_VBX, E_VBY, E_PDX, E_PDY, E_VDX, E_VDY,
- E_SWITCHES, E_ENDS, E_DETS, E_JUST, E_EVENT, E_EVENT_ROW, E_MAPSEQ, E_DETX, E_DETY,
- E_ID) = range(23)
-E_SIZE = 23
+#: an explorer's state: its mode, estimate, p_meas, v̄, PD reference (p_d, ṗ_d), counters, the
+#: map change of its last tick (event, its row in the replica), its map sequence number, its
+#: last detection and its id (creator id of its map entries)
+EXPLORER = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [(name, np.float64) for name in (
+    "pmx", "pmy", "vbx", "vby", "pdx", "pdy", "vdx", "vdy", "switches", "ends", "detections",
+    "just", "event", "event_row", "map_seq", "detx", "dety", "id")])
 EVENT_NONE, EVENT_GROWTH, EVENT_NEW = 0.0, 1.0, 2.0
 
-# columns of the area and growth tables
-A_CREATOR, A_SEQ, A_CX, A_CY, A_R0, A_NGROW = range(6)
-G_ACREATOR, G_ASEQ, G_GROWER, G_GSEQ, G_X, G_Y = range(6)
-
-# explorer parameter vector
-(X_SIGMA, X_SIGMA2, X_KTHETA, X_BETA, X_PTH, X_KTH, X_GAMMA, X_KV, X_KR, X_KRP, X_R0, X_THRESH,
- X_C, X_KP, X_KD, X_DT) = range(16)
-
-
-def explorer_params(s) -> np.ndarray:
-    """The parameter vector of :func:`explorer_tick` for a scenario."""
-    e, m, c = s.estimation, s.multi, s.control
-    dt = s.physics.steps_per_period * s.physics.ts
-    return np.array([math.sqrt(e.sigma_d2), e.sigma_d2, e.k_theta, m.beta, e.p_thresh,
-                     e.k_thresh, m.gamma, m.kv, m.kr, m.kr_prime, m.r0, m.mu_s_thresh, c.c, c.kp,
-                     c.kd, dt])
+# columns of the area and growth tables (a table row is a wire row: areas carry 5 of them)
+_CREATOR, _SEQ, _CX, _CY, _R0, _NGROW = range(6)
+_ACREATOR, _ASEQ, _GROWER, _GSEQ, _X, _Y = range(6)
 
 
 def new_explorer_state(p, ident: int) -> np.ndarray:
-    """The state row of explorer ``ident`` starting, listening, at ``p``."""
-    e = np.zeros(E_SIZE)
-    e[E_ID] = ident
-    e[E_MODE] = LISTENING
-    reset(e[E_MU:E_MY + 1])
-    e[E_PDX], e[E_PDY] = p[0], p[1]
+    """The one-row state table of explorer ``ident`` starting, listening, at ``p``."""
+    e = np.zeros(1, dtype=EXPLORER)
+    x = e[0]
+    x["id"] = ident
+    x["mode"] = LISTENING
+    reset(x)
+    x["pdx"], x["pdy"] = p[0], p[1]
     return e
 
 
@@ -79,16 +68,36 @@ class Replica:
     def growth_rows(self) -> np.ndarray:
         return self.growths[: self.counts[1]]
 
+    def area_growths(self) -> np.ndarray:
+        """n of each area row: the distinct growth events naming it."""
+        return self.area_rows()[:, _NGROW]
+
+    def next_seq(self, ident: int) -> float:
+        """The map sequence number explorer ``ident`` takes after its entries in this replica."""
+        own = [a[_SEQ] for a in self.area_rows() if a[_CREATOR] == ident]
+        own += [g[_GSEQ] for g in self.growth_rows() if g[_GROWER] == ident]
+        return max(own) + 1.0 if own else 0.0
+
+    def change(self, e_row):
+        """The map change an explorer's last tick made (its state ``e_row``) as wire rows
+        (areas, growths), or None."""
+        event, row = e_row["event"], int(e_row["event_row"])
+        if event == EVENT_NONE:
+            return None
+        if event == EVENT_NEW:
+            return [self.areas[row, :5].tolist()], []
+        return [], [self.growths[row].tolist()]
+
     def detections(self) -> list:
         """Every detection point [[x, y], ...] (area centres and growth events), sorted by key."""
-        pts = [((a[A_CREATOR], a[A_SEQ]), [a[A_CX], a[A_CY]]) for a in self.area_rows().tolist()]
-        pts += [((g[G_GROWER], g[G_GSEQ]), [g[G_X], g[G_Y]]) for g in self.growth_rows().tolist()]
+        pts = [((a[_CREATOR], a[_SEQ]), [a[_CX], a[_CY]]) for a in self.area_rows().tolist()]
+        pts += [((g[_GROWER], g[_GSEQ]), [g[_X], g[_Y]]) for g in self.growth_rows().tolist()]
         return [p for _k, p in sorted(pts)]
 
     def circles(self, kr: float) -> list:
         """[[x, y, r], ...] sorted by key."""
         rows = sorted(self.area_rows().tolist(), key=lambda a: (a[0], a[1]))
-        return [[a[A_CX], a[A_CY], area_radius(a[A_R0], int(a[A_NGROW]), kr)] for a in rows]
+        return [[a[_CX], a[_CY], area_radius(a[_R0], int(a[_NGROW]), kr)] for a in rows]
 
     def key(self) -> tuple:
         """A canonical value: equal replicas have equal keys."""
@@ -211,69 +220,90 @@ def merge_tables(areas, growths, counts, new_areas, new_growths):
 
 
 @kernel
-def _listening_end(e, a, px, py, escape, epos, areas, growths, counts, prm):
-    """Detection, explored-area update and the new virtual velocity of explorer a.
+def share_changes(e, areas, growths, counts):
+    """Apply the map change each explorer made this tick (flagged in its state) to every other
+    explorer's replica (``areas[b]``, ``growths[b]``, ``counts[b]``), as its broadcast would."""
+    n = e.shape[0]
+    for a in range(n):
+        x = e[a]
+        if x["event"] == EVENT_NEW:
+            g = areas[a, int(x["event_row"])]
+            for b in range(n):
+                if b != a:
+                    apply_area(areas[b], growths[b], counts[b], g[0], g[1], g[2], g[3], g[4])
+        elif x["event"] == EVENT_GROWTH:
+            g = growths[a, int(x["event_row"])]
+            for b in range(n):
+                if b != a:
+                    apply_growth(areas[b], growths[b], counts[b], g[0], g[1], g[2], g[3], g[4],
+                                 g[5])
 
-    Returns the new escape index. ``e`` is the (N × E_SIZE) state table; ``areas``, ``growths``,
-    ``counts`` are agent a's replica.
+
+@kernel
+def _listening_end(x, px, py, escape, epos, areas, growths, counts, p):
+    """Detection, explored-area update and the new virtual velocity of the explorer whose state
+    record is ``x`` (``areas``, ``growths``, ``counts`` its replica, ``p`` the parameters).
+
+    Returns the new escape index.
     """
-    mu_s = e[a, E_MU]
-    mu_th = math.atan2(e[a, E_MY], e[a, E_MX])
-    e[a, E_EVENT] = EVENT_NONE
-    if mu_s <= prm[X_THRESH]:
-        seq = e[a, E_MAPSEQ]
-        e[a, E_MAPSEQ] += 1.0
-        e[a, E_DETS] += 1.0
-        e[a, E_DETX] = px
-        e[a, E_DETY] = py
-        row, _r = containing_area(areas, counts, px, py, prm[X_KR])
+    mu_s = x["mu_s"]
+    mu_th = math.atan2(x["my"], x["mx"])
+    x["event"] = EVENT_NONE
+    if mu_s <= p["mu_s_thresh"]:
+        seq = x["map_seq"]
+        x["map_seq"] += 1.0
+        x["detections"] += 1.0
+        x["detx"] = px
+        x["dety"] = py
+        row, _r = containing_area(areas, counts, px, py, p["kr"])
         if row >= 0:
-            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], e[a, E_ID], seq,
+            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], x["id"], seq,
                          px, py)
-            e[a, E_EVENT] = EVENT_GROWTH
-            e[a, E_EVENT_ROW] = counts[1] - 1
+            x["event"] = EVENT_GROWTH
+            x["event_row"] = counts[1] - 1
         else:
-            apply_area(areas, growths, counts, e[a, E_ID], seq, px, py, prm[X_R0])
-            e[a, E_EVENT] = EVENT_NEW
-            e[a, E_EVENT_ROW] = counts[0] - 1
+            apply_area(areas, growths, counts, x["id"], seq, px, py, p["r0"])
+            x["event"] = EVENT_NEW
+            x["event_row"] = counts[0] - 1
     ux = mu_s * math.cos(mu_th)
     uy = mu_s * math.sin(mu_th)
-    if e[a, E_ENDS] == 0.0:
-        e[a, E_VBX] = ux
-        e[a, E_VBY] = uy
+    if x["ends"] == 0.0:
+        x["vbx"] = ux
+        x["vby"] = uy
     else:
-        row, r = containing_area(areas, counts, px, py, prm[X_KR])
+        row, r = containing_area(areas, counts, px, py, p["kr"])
         if row >= 0:
             ang = escape[epos] * (math.pi / 4.0)
             epos += 1
-            e[a, E_VBX] = prm[X_KRP] * r * math.cos(ang)
-            e[a, E_VBY] = prm[X_KRP] * r * math.sin(ang)
+            x["vbx"] = p["kr_prime"] * r * math.cos(ang)
+            x["vby"] = p["kr_prime"] * r * math.sin(ang)
         else:
-            e[a, E_VBX] = prm[X_KV] * e[a, E_VBX] + ux
-            e[a, E_VBY] = prm[X_KV] * e[a, E_VBY] + uy
-    e[a, E_ENDS] += 1.0
-    th_d = math.atan2(e[a, E_VBY], e[a, E_VBX])
-    e[a, E_MODE] = MOVEMENT
-    e[a, E_JUST] = TO_MOVEMENT
-    e[a, E_SWITCHES] += 1.0
-    e[a, E_PMX] = px
-    e[a, E_PMY] = py
-    e[a, E_PDX] = px
-    e[a, E_PDY] = py
-    e[a, E_VDX] = prm[X_C] * math.cos(th_d)
-    e[a, E_VDY] = prm[X_C] * math.sin(th_d)
+            x["vbx"] = p["kv"] * x["vbx"] + ux
+            x["vby"] = p["kv"] * x["vby"] + uy
+    x["ends"] += 1.0
+    th_d = math.atan2(x["vby"], x["vbx"])
+    x["mode"] = MOVEMENT
+    x["just"] = TO_MOVEMENT
+    x["switches"] += 1.0
+    x["pmx"] = px
+    x["pmy"] = py
+    x["pdx"] = px
+    x["pdy"] = py
+    x["vdx"] = p["c"] * math.cos(th_d)
+    x["vdy"] = p["c"] * math.sin(th_d)
     return epos
 
 
 @kernel
-def explorer_switch_due(e, a, px, py, gamma):
+def explorer_switch_due(e, a, px, py, prm):
     """The movement→listening condition ‖p − p_meas‖ ≥ γ‖v̄‖ of explorer a (False if listening)."""
-    if e[a, E_MODE] != MOVEMENT:
+    x = e[a]
+    if x["mode"] != MOVEMENT:
         return False
-    dx = px - e[a, E_PMX]
-    dy = py - e[a, E_PMY]
-    vb = math.sqrt(e[a, E_VBX] * e[a, E_VBX] + e[a, E_VBY] * e[a, E_VBY])
-    return math.sqrt(dx * dx + dy * dy) >= gamma * vb
+    dx = px - x["pmx"]
+    dy = py - x["pmy"]
+    vb = math.sqrt(x["vbx"] * x["vbx"] + x["vby"] * x["vby"])
+    return math.sqrt(dx * dx + dy * dy) >= prm[0]["gamma"] * vb
 
 
 @kernel
@@ -281,28 +311,29 @@ def explorer_tick(e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape,
                   areas, growths, counts, prm):
     """One control tick of explorer a: mode machine over the tick's readings, then PD control.
 
-    Tables carry a leading agent axis: ``e[a]`` is the state, ``mics[j, a]`` the six readings at
-    reading j < m (the last is the current state), ``pos[a]``/``vel[a]`` the current state,
-    ``z[a]``/``eps[a]`` the noise window read from ``npos[a]``, ``escape[a]`` the escape
-    directions read from ``epos[a]``, and ``areas[a]``, ``growths[a]``, ``counts[a]`` the
-    replica. Updates ``npos[a]``/``epos[a]``; returns (u_x, u_y). An explored-area change made
-    here is flagged in ``e[a, E_EVENT]`` (its row in ``e[a, E_EVENT_ROW]``) for broadcasting.
+    Tables carry a leading agent axis: ``e[a]`` is the state (an :data:`EXPLORER` record),
+    ``mics[j, a]`` the six readings at reading j < m (the last is the current state),
+    ``pos[a]``/``vel[a]`` the current state, ``z[a]``/``eps[a]`` the noise window read from
+    ``npos[a]``, ``escape[a]`` the escape directions read from ``epos[a]``, and ``areas[a]``,
+    ``growths[a]``, ``counts[a]`` the replica; ``prm`` is the scenario's ``kernel_params``.
+    Updates ``npos[a]``/``epos[a]``; returns (u_x, u_y). An explored-area change made here is
+    flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
     if not explorer_coast(e, a, pos, prm):
         explorer_listen(e, a, mics, m, valid, pos[a, 0], pos[a, 1], offsets, z, eps, npos,
-                         escape, epos, areas, growths, counts, prm)
+                        escape, epos, areas, growths, counts, prm)
     return explorer_command(e, a, pos, vel, prm)
 
 
 @kernel
 def explorer_coast(e, a, pos, prm):
     """The common tick: moving and no switch due, so the reference just advances (True then)."""
-    e[a, E_JUST] = 0.0
-    e[a, E_EVENT] = EVENT_NONE
-    if e[a, E_MODE] == MOVEMENT and not explorer_switch_due(e, a, pos[a, 0], pos[a, 1],
-                                                            prm[X_GAMMA]):
-        e[a, E_PDX] += e[a, E_VDX] * prm[X_DT]
-        e[a, E_PDY] += e[a, E_VDY] * prm[X_DT]
+    x = e[a]
+    x["just"] = 0.0
+    x["event"] = EVENT_NONE
+    if x["mode"] == MOVEMENT and not explorer_switch_due(e, a, pos[a, 0], pos[a, 1], prm):
+        x["pdx"] += x["vdx"] * prm[0]["dt"]
+        x["pdy"] += x["vdy"] * prm[0]["dt"]
         return True
     return False
 
@@ -310,35 +341,38 @@ def explorer_coast(e, a, pos, prm):
 @kernel
 def explorer_command(e, a, pos, vel, prm):
     """PD tracking of explorer a's reference."""
-    return pd_command(pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1], e[a, E_PDX], e[a, E_PDY],
-                      e[a, E_VDX], e[a, E_VDY], prm[X_KP], prm[X_KD])
+    x = e[a]
+    return pd_command(pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1], x["pdx"], x["pdy"],
+                      x["vdx"], x["vdy"], prm[0]["kp"], prm[0]["kd"])
 
 
 @kernel
 def explorer_listen(e, a, mics, m, valid, px, py, offsets, z, eps, npos, escape, epos,
-                     areas, growths, counts, prm):
+                    areas, growths, counts, prm):
     """The listening part of a tick (entered on a movement→listening switch or while listening)."""
+    x = e[a]
+    p = prm[0]
     start = 0
-    if e[a, E_MODE] == MOVEMENT:      # the switch is due: listening starts with this reading
-        e[a, E_MODE] = LISTENING
-        e[a, E_JUST] = TO_LISTENING
-        e[a, E_SWITCHES] += 1.0
-        reset_row(e, a, E_MU)
-        e[a, E_PDX] = px
-        e[a, E_PDY] = py
-        e[a, E_VDX] = 0.0
-        e[a, E_VDY] = 0.0
+    if x["mode"] == MOVEMENT:      # the switch is due: listening starts with this reading
+        x["mode"] = LISTENING
+        x["just"] = TO_LISTENING
+        x["switches"] += 1.0
+        reset(x)
+        x["pdx"] = px
+        x["pdy"] = py
+        x["vdx"] = 0.0
+        x["vdy"] = 0.0
         start = m - 1
     k = npos[a]
     for j in range(start, m):
         if not valid[j]:
             continue
-        s, th = agent_measurement(mics[j, a], offsets, prm[X_BETA])
-        s_n, th_n = noisy(s, th, z[a, k], eps[a, k], prm[X_SIGMA])
+        s, th = agent_measurement(mics[j, a], offsets, p["beta"])
+        s_n, th_n = noisy(s, th, z[a, k], eps[a, k], p["sigma"])
         k += 1
-        p_v, mx, my = rbe_update_row(e, a, E_MU, s_n, th_n, prm[X_SIGMA2], prm[X_KTHETA])
-        if done_condition(p_v, mx, my, prm[X_PTH], prm[X_KTH]):
-            epos[a] = _listening_end(e, a, px, py, escape[a], epos[a], areas[a], growths[a],
-                                     counts[a], prm)
+        rbe_update(x, s_n, th_n, p["sigma2"], p["k_theta"])
+        if listening_done(x, p["p_thresh"], p["k_thresh"]):
+            epos[a] = _listening_end(x, px, py, escape[a], epos[a], areas[a], growths[a],
+                                     counts[a], p)
             break
     npos[a] = k

@@ -13,27 +13,33 @@ import math
 import numpy as np
 
 from soundseek.model.control import pd_command
-from soundseek.model.estimation import listening_done, rbe_update, reset
+from soundseek.model.estimation import ESTIMATE, listening_done, rbe_update, reset
 from soundseek.model.measurement import formation_measurement, noisy
 from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
 from soundseek.core.jit import kernel
 
-# fields of the formation state array
-F_MODE, F_MU, F_P, F_MX, F_MY, F_PCX, F_PCY, F_DIRX, F_DIRY, F_SWITCHES, F_JUST = range(11)
-F_SIZE = 11
-# fields of a leader's reference state
-L_PDX, L_PDY, L_VDX, L_VDY = range(4)
+#: the formation's state: its mode, estimate, centroid at the last listening end p_c,meas, the
+#: direction of motion (cos μ_θ, sin μ_θ), its switch count and the switch of its last tick
+FORMATION = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [
+    (name, np.float64) for name in ("pcx", "pcy", "dirx", "diry", "switches", "just")])
+#: a leader's reference [p_d, ṗ_d]
+REFERENCE = np.dtype([(name, np.float64) for name in ("pdx", "pdy", "vdx", "vdy")])
 
 
 def new_formation_state() -> np.ndarray:
-    f = np.zeros(F_SIZE)
-    f[F_MODE] = LISTENING
-    reset(f[F_MU:F_MY + 1])
+    """The formation's state (a one-element :data:`FORMATION` array), listening."""
+    f = np.zeros(1, dtype=FORMATION)
+    f[0]["mode"] = LISTENING
+    reset(f[0])
     return f
 
 
-def new_leader_state(p) -> np.ndarray:
-    return np.array([p[0], p[1], 0.0, 0.0])
+def new_leader_state(starts) -> np.ndarray:
+    """The references of leaders starting at ``starts`` (one row each), at rest."""
+    lead = np.zeros(len(starts), dtype=REFERENCE)
+    for a, p in enumerate(starts):
+        lead[a]["pdx"], lead[a]["pdy"] = p[0], p[1]
+    return lead
 
 
 @kernel
@@ -50,27 +56,27 @@ def centroid(pos):
 @kernel
 def formation_switch_due(f, pos):
     """The movement→listening condition ‖p_c − p_c,meas‖ ≥ μ_s at positions ``pos`` (4 × 2)."""
-    if f[F_MODE] != MOVEMENT:
+    x = f[0]
+    if x["mode"] != MOVEMENT:
         return False
     cx, cy = centroid(pos)
-    dx = cx - f[F_PCX]
-    dy = cy - f[F_PCY]
-    return math.sqrt(dx * dx + dy * dy) >= f[F_MU]
+    dx = cx - x["pcx"]
+    dy = cy - x["pcy"]
+    return math.sqrt(dx * dx + dy * dy) >= x["mu_s"]
 
 
 @kernel
-def formation_tick(f, intens, pos, valid, m, z, eps, npos, sigma, sigma2, k_theta, alpha,
-                   p_thresh, k_thresh):
+def formation_tick(f, intens, pos, valid, m, z, eps, npos, prm):
     """Advance the formation's mode machine over one tick's readings; returns the new noise index.
 
-    ``intens[j, a]`` and ``pos[j, a]`` are agent a's mean intensity and position at reading
-    j < m (the last reading is the current state); ``valid[j]`` is False where a member's
-    reading is missing. The estimate lives in ``f[F_MU:F_MY+1]``.
+    ``f`` is the formation's state (:func:`new_formation_state`); ``intens[j, a]`` and
+    ``pos[j, a]`` are agent a's mean intensity and position at reading j < m (the last reading is
+    the current state); ``valid[j]`` is False where a member's reading is missing; ``z``/``eps``
+    is the noise window read from ``npos``; ``prm`` is the scenario's ``kernel_params``.
     """
     if formation_coast(f, pos, valid, m):
         return npos
-    return formation_listen(f, intens, pos, valid, m, z, eps, npos, sigma, sigma2, k_theta, alpha,
-                            p_thresh, k_thresh)
+    return formation_listen(f, intens, pos, valid, m, z, eps, npos, prm)
 
 
 @kernel
@@ -79,60 +85,65 @@ def formation_coast(f, pos, valid, m):
 
     Without the current reading of every member (one is lost) the formation stops to listen.
     """
-    f[F_JUST] = 0.0
-    return f[F_MODE] == MOVEMENT and valid[m - 1] and not formation_switch_due(f, pos[m - 1])
+    f[0]["just"] = 0.0
+    return f[0]["mode"] == MOVEMENT and valid[m - 1] and not formation_switch_due(f, pos[m - 1])
 
 
 @kernel
-def formation_listen(f, intens, pos, valid, m, z, eps, npos, sigma, sigma2, k_theta, alpha,
-                     p_thresh, k_thresh):
+def formation_listen(f, intens, pos, valid, m, z, eps, npos, prm):
     """The listening part of a tick (entered on a movement→listening switch or while listening)."""
+    x = f[0]
+    p = prm[0]
     start = 0
-    if f[F_MODE] == MOVEMENT:          # the switch is due (or a member is lost): listen now
-        f[F_MODE] = LISTENING
-        f[F_JUST] = TO_LISTENING
-        f[F_SWITCHES] += 1.0
-        reset(f[F_MU:F_MY + 1])
+    if x["mode"] == MOVEMENT:          # the switch is due (or a member is lost): listen now
+        x["mode"] = LISTENING
+        x["just"] = TO_LISTENING
+        x["switches"] += 1.0
+        reset(x)
         start = m - 1
     for j in range(start, m):
         if not valid[j]:
             continue
-        s, th = formation_measurement(intens[j], pos[j], alpha)
-        s_n, th_n = noisy(s, th, z[npos], eps[npos], sigma)
+        s, th = formation_measurement(intens[j], pos[j], p["alpha"])
+        s_n, th_n = noisy(s, th, z[npos], eps[npos], p["sigma"])
         npos += 1
-        rbe_update(f[F_MU:F_MY + 1], s_n, th_n, sigma2, k_theta)
-        if listening_done(f[F_MU:F_MY + 1], p_thresh, k_thresh):
+        rbe_update(x, s_n, th_n, p["sigma2"], p["k_theta"])
+        if listening_done(x, p["p_thresh"], p["k_thresh"]):
             cx, cy = centroid(pos[m - 1])
-            mu_th = math.atan2(f[F_MY], f[F_MX])
-            f[F_MODE] = MOVEMENT
-            f[F_JUST] = TO_MOVEMENT
-            f[F_SWITCHES] += 1.0
-            f[F_PCX] = cx
-            f[F_PCY] = cy
-            f[F_DIRX] = math.cos(mu_th)
-            f[F_DIRY] = math.sin(mu_th)
+            mu_th = math.atan2(x["my"], x["mx"])
+            x["mode"] = MOVEMENT
+            x["just"] = TO_MOVEMENT
+            x["switches"] += 1.0
+            x["pcx"] = cx
+            x["pcy"] = cy
+            x["dirx"] = math.cos(mu_th)
+            x["diry"] = math.sin(mu_th)
             break
     return npos
 
 
 @kernel
-def leader_command(lead, a, f, px, py, vx, vy, c, kp, kd, dt):
+def leader_command(lead, a, f, px, py, vx, vy, prm):
     """Leader a's reference update for this tick and its PD command (u_x, u_y).
 
-    ``lead[a]`` is its reference [p_d, ṗ_d]. At a switch the reference restarts where the leader
-    is; while moving it advances at ṗ_d = c (cos μ_θ, sin μ_θ); while listening it stays frozen.
+    ``lead[a]`` is its reference (a :data:`REFERENCE` record). At a switch the reference restarts
+    where the leader is; while moving it advances at ṗ_d = c (cos μ_θ, sin μ_θ); while listening
+    it stays frozen.
     """
-    if f[F_JUST] == TO_MOVEMENT:
-        lead[a, 0] = px
-        lead[a, 1] = py
-        lead[a, 2] = c * f[F_DIRX]
-        lead[a, 3] = c * f[F_DIRY]
-    elif f[F_JUST] == TO_LISTENING:
-        lead[a, 0] = px
-        lead[a, 1] = py
-        lead[a, 2] = 0.0
-        lead[a, 3] = 0.0
-    elif f[F_MODE] == MOVEMENT:
-        lead[a, 0] += lead[a, 2] * dt
-        lead[a, 1] += lead[a, 3] * dt
-    return pd_command(px, py, vx, vy, lead[a, 0], lead[a, 1], lead[a, 2], lead[a, 3], kp, kd)
+    r = lead[a]
+    x = f[0]
+    p = prm[0]
+    if x["just"] == TO_MOVEMENT:
+        r["pdx"] = px
+        r["pdy"] = py
+        r["vdx"] = p["c"] * x["dirx"]
+        r["vdy"] = p["c"] * x["diry"]
+    elif x["just"] == TO_LISTENING:
+        r["pdx"] = px
+        r["pdy"] = py
+        r["vdx"] = 0.0
+        r["vdy"] = 0.0
+    elif x["mode"] == MOVEMENT:
+        r["pdx"] += r["vdx"] * p["dt"]
+        r["pdy"] += r["vdy"] * p["dt"]
+    return pd_command(px, py, vx, vy, r["pdx"], r["pdy"], r["vdx"], r["vdy"], p["kp"], p["kd"])

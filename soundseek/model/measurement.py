@@ -5,8 +5,8 @@ Formation (scenario 1): each agent's intensity is the mean of its six mics;
 Single agent (scenario 2): ν = p(I_max) − p(I_min) over the mics (tied mics by their centroid),
 s = β (1/I_min − 1/I_max).
 Noise (eq. 4): s̃ = s + σ_d z, θ̃ = θ + ε wrapped to (−π, π], ε von Mises or wrapped normal; the
-noise comes from a seeded :class:`NoiseStream`, drawn in fixed blocks so every engine sees the
-same samples in the same order.
+noise comes from seeded streams drawn in fixed blocks, read through a :class:`Window`, so every
+engine sees the same samples in the same order (:func:`noise_window`, :func:`escape_window`).
 """
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from soundseek.core import setup
 from soundseek.core.jit import kernel
 
 
@@ -99,12 +100,8 @@ def noisy(s, theta, z, eps, sigma):
 
 
 class NoiseStream:
-    """Seeded measurement noise of one estimator: z for the step, ε for the DoA.
-
-    Samples are drawn in blocks of :attr:`BLOCK` from two independent generators, so the sequence
-    is the same however it is consumed. ``z``/``eps`` hold the current window and ``pos`` indexes
-    the next unused sample inside it; :meth:`ensure` slides the window forward.
-    """
+    """Seeded measurement noise of one estimator: z for the step, ε for the DoA, in blocks of
+    :attr:`BLOCK` from two independent generators."""
 
     BLOCK = 4096
 
@@ -119,35 +116,10 @@ class NoiseStream:
             self._draw_eps = lambda n: self._ge.vonmises(0.0, k_theta, n)
         else:
             raise ValueError(f"unknown DoA sampler {sampler!r}")
-        self.z = np.empty(0)
-        self.eps = np.empty(0)
-        self.pos = 0
-        self.consumed_before = 0   #: samples consumed before the current window
-
-    @property
-    def consumed(self) -> int:
-        return self.consumed_before + self.pos
 
     def block(self) -> tuple:
         """The next BLOCK samples of (z, ε); each stream is only ever consumed through here."""
         return self._gz.standard_normal(self.BLOCK), self._draw_eps(self.BLOCK)
-
-    def ensure(self, n: int) -> None:
-        """Make at least n unused samples available at ``pos``."""
-        while self.z.shape[0] - self.pos < n:
-            self.consumed_before += self.pos
-            bz, be = self.block()
-            self.z = np.concatenate([self.z[self.pos:], bz])
-            self.eps = np.concatenate([self.eps[self.pos:], be])
-            self.pos = 0
-
-    def skip(self, n: int) -> None:
-        """Discard n samples (a restarted replica catching up with its stream)."""
-        while n > 0:
-            self.ensure(1)
-            take = min(n, self.z.shape[0] - self.pos)
-            self.pos += take
-            n -= take
 
 
 class EscapeStream:
@@ -157,19 +129,69 @@ class EscapeStream:
 
     def __init__(self, seedseq: np.random.SeedSequence) -> None:
         self._g = np.random.Generator(np.random.PCG64(seedseq))
-        self.values = np.empty(0, dtype=np.int64)
-        self.pos = 0
-        self.consumed_before = 0
 
-    @property
-    def consumed(self) -> int:
-        return self.consumed_before + self.pos
+    def block(self) -> tuple:
+        return (self._g.integers(0, 8, size=self.BLOCK).astype(np.int64),)
 
-    def block(self) -> np.ndarray:
-        return self._g.integers(0, 8, size=self.BLOCK).astype(np.int64)
 
-    def ensure(self, n: int) -> None:
-        while self.values.shape[0] - self.pos < n:
-            self.consumed_before += self.pos
-            self.values = np.concatenate([self.values[self.pos:], self.block()])
-            self.pos = 0
+class Window:
+    """The unused samples of several block streams, one row per stream, as the kernels read them.
+
+    ``columns`` name the arrays of a block (name=dtype, in order); row a's unused samples are
+    ``<name>[a, pos[a]:fill[a]]`` and the kernels advance ``pos``. :meth:`refill` slides a row that
+    has fewer than ``need`` left: it keeps the unused tail and appends the stream's next block, so
+    a row's sequence is the same however it is consumed.
+    """
+
+    def __init__(self, streams: list, **columns) -> None:
+        self.streams = streams
+        self.block = streams[0].BLOCK
+        n = len(streams)
+        for name, dtype in columns.items():
+            setattr(self, name, np.zeros((n, 2 * self.block), dtype=dtype))
+        self.columns = tuple(getattr(self, name) for name in columns)
+        self.pos = np.zeros(n, dtype=np.int64)
+        self.fill = np.zeros(n, dtype=np.int64)    #: samples in each row
+        self.before = np.zeros(n, dtype=np.int64)  #: samples consumed before each row's window
+
+    def refill(self, need: int) -> None:
+        """Make at least ``need`` (≤ one block) unused samples available in every row."""
+        for a in range(self.pos.shape[0]):
+            keep = int(self.fill[a] - self.pos[a])
+            if keep >= need:
+                continue
+            if need > self.block:
+                raise ValueError(f"a window serves at most {self.block} samples at once")
+            p = self.pos[a]
+            self.before[a] += p
+            for col, blk in zip(self.columns, self.streams[a].block()):
+                col[a, :keep] = col[a, p:p + keep]
+                col[a, keep:keep + blk.shape[0]] = blk
+            self.fill[a] = keep + blk.shape[0]
+            self.pos[a] = 0
+
+    def consumed(self, a: int = 0) -> int:
+        """Samples row a has consumed since the start of its stream."""
+        return int(self.before[a] + self.pos[a])
+
+    def skip(self, n: int, a: int = 0) -> None:
+        """Discard n samples of row a (a restarted replica catching up with its stream)."""
+        while n > 0:
+            self.refill(1)
+            take = min(n, int(self.fill[a] - self.pos[a]))
+            self.pos[a] += take
+            n -= take
+
+
+def noise_window(s, estimators) -> Window:
+    """The measurement noise (z, ε) of ``estimators`` (agent ids, or ``setup.FORMATION_STREAM``)
+    in scenario ``s``: one row each, seeded from the run's seed."""
+    e = s.estimation
+    return Window([NoiseStream(setup.seed_sequence(s.seed, setup.STREAM_NOISE, a), e.doa_noise,
+                               e.k_theta) for a in estimators], z=np.float64, eps=np.float64)
+
+
+def escape_window(s, explorers) -> Window:
+    """The escape directions of ``explorers`` in scenario ``s``: one row each."""
+    return Window([EscapeStream(setup.seed_sequence(s.seed, setup.STREAM_ESCAPE, a))
+                   for a in explorers], values=np.int64)

@@ -8,10 +8,13 @@ any detection.
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import numpy as np
 
 from soundseek.core.jit import kernel
+from soundseek.model.exploration import EXPLORER, new_explorer_state
+from soundseek.model.formation import FORMATION, new_formation_state, new_leader_state
 
 T_INSIDE_SINCE, T_TS, T_DONE = range(3)
 
@@ -90,20 +93,29 @@ def digest(bodies, agent_states, tick: int) -> str:
     return hashlib.sha256(msgpack.packb(doc, use_bin_type=True)).hexdigest()
 
 
-def explorer_vector(e_row, noise_consumed, escape_consumed) -> list:
-    """The state vector of an explorer that enters the run digest."""
-    return [float(x) for x in e_row] + [float(noise_consumed), float(escape_consumed)]
+def explorer_vector(e, a, noise_consumed, escape_consumed) -> list:
+    """The state vector of explorer a (row a of its state table ``e``) that enters the run digest:
+    its :data:`~soundseek.model.exploration.EXPLORER` fields in order, then its stream positions."""
+    return list(e[a].tolist()) + [float(noise_consumed), float(escape_consumed)]
 
 
-def leader_vector(f, lead_row, noise_consumed) -> list:
-    """The state vector of a formation leader that enters the run digest."""
-    return [float(x) for x in f] + [float(x) for x in lead_row] + [float(noise_consumed)]
+def leader_vector(f, lead, a, noise_consumed) -> list:
+    """The state vector of formation leader a that enters the run digest: the formation's fields,
+    its reference (row a of ``lead``), then its noise position."""
+    return list(f[0].tolist()) + list(lead[a].tolist()) + [float(noise_consumed)]
+
+
+def switches_of(role: str, vector) -> Optional[int]:
+    """The mode switches counted in a digest state vector of ``role`` (None for a follower)."""
+    if role == "follower":
+        return None
+    names = (EXPLORER if role == "explorer" else FORMATION).names
+    return int(vector[names.index("switches")])
 
 
 def state_lengths() -> dict:
     """role -> the length of its digest state vector (the ``state`` of its final message)."""
-    from soundseek.model.exploration import new_explorer_state
-    from soundseek.model.formation import new_formation_state, new_leader_state
-    return {"explorer": len(explorer_vector(new_explorer_state((0.0, 0.0), 0), 0, 0)),
-            "leader": len(leader_vector(new_formation_state(), new_leader_state((0.0, 0.0)), 0)),
+    return {"explorer": len(explorer_vector(new_explorer_state((0.0, 0.0), 0), 0, 0, 0)),
+            "leader": len(leader_vector(new_formation_state(), new_leader_state([(0.0, 0.0)]),
+                                        0, 0)),
             "follower": 0}
