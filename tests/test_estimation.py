@@ -17,16 +17,25 @@ import scipy.special as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.model.estimation import (DoaEstimator, StepEstimator, concentration, doa_mean, doa_update,
-                              done_condition, listening_done, rbe_update, rbe_update_row, reset,
-                              reset_row, step_update)
-from soundseek.model.measurement import NoiseStream, noisy, wrap_angle
+from soundseek.model.estimation import (ESTIMATE, DoaEstimator, StepEstimator, concentration,
+                                        doa_mean, doa_update, done_condition, listening_done,
+                                        rbe_update, reset, step_update)
+from soundseek.model.measurement import NoiseStream, Window, noisy, wrap_angle
 
 EPS = np.finfo(float).eps
 
 
-def fresh_state() -> np.ndarray:
-    est = np.empty(4)
+#: a state record that carries the estimate among other fields (as an explorer's does)
+ROW = np.dtype([("a", np.float64), ("b", np.float64)] + ESTIMATE.descr + [("c", np.float64)])
+
+
+def estimate(mu_s, P, mx, my):
+    """An estimator state record (a view into a one-element array)."""
+    return np.array([(mu_s, P, mx, my)], dtype=ESTIMATE)[0]
+
+
+def fresh_state():
+    est = estimate(0.0, 0.0, 0.0, 0.0)
     reset(est)
     return est
 
@@ -45,14 +54,15 @@ def typo_step_mean(samples, sigma2):
 # --------------------------------------------------------------------------------------------
 
 def test_reset_state():
-    est = np.array([3.0, 0.5, 7.0, -2.0])
+    est = estimate(3.0, 0.5, 7.0, -2.0)
     reset(est)
-    assert est[0] == 0.0 and math.isinf(est[1]) and est[1] > 0 and est[2] == 0.0 and est[3] == 0.0
-    tab = np.ones((3, 9))
-    reset_row(tab, 1, 3)
-    assert math.isinf(tab[1, 4]) and tab[1, 3] == tab[1, 5] == tab[1, 6] == 0.0
-    assert np.all(tab[0] == 1.0) and np.all(tab[2] == 1.0)
-    assert np.all(tab[1, :3] == 1.0) and np.all(tab[1, 7:] == 1.0)
+    assert (est["mu_s"] == 0.0 and math.isinf(est["P"]) and est["P"] > 0 and est["mx"] == 0.0
+            and est["my"] == 0.0)
+    tab = np.ones(3, dtype=ROW)
+    reset(tab[1])
+    assert math.isinf(tab[1]["P"]) and tab[1]["mu_s"] == tab[1]["mx"] == tab[1]["my"] == 0.0
+    assert all(v == 1.0 for v in tab[0].tolist() + tab[2].tolist())
+    assert tab[1]["a"] == tab[1]["b"] == tab[1]["c"] == 1.0
 
 
 def test_first_update_after_reset():
@@ -61,7 +71,7 @@ def test_first_update_after_reset():
     assert mu == 4.25 and p == 0.3
     est = fresh_state()
     rbe_update(est, 4.25, -2.5, 0.3, 7.0)
-    assert est[0] == 4.25 and est[1] == 0.3
+    assert est["mu_s"] == 4.25 and est["P"] == 0.3
     assert doa_mean(est) == pytest.approx(-2.5, abs=1e-15)
     assert concentration(est) == pytest.approx(7.0, rel=1e-15)
 
@@ -166,8 +176,8 @@ def test_doa_concentration_and_mean_on_known_angles():
 def test_object_api_agrees_with_kernels(sigma2, k_theta, data):
     step, doa = StepEstimator(sigma2), DoaEstimator(k_theta)
     est = fresh_state()
-    tab = np.zeros((2, 6))
-    reset_row(tab, 1, 2)
+    tab = np.zeros(2, dtype=ROW)
+    reset(tab[1])
     mu, p, mx, my = 0.0, math.inf, 0.0, 0.0
     for item in data:
         if item is None:
@@ -182,14 +192,16 @@ def test_object_api_agrees_with_kernels(sigma2, k_theta, data):
         mu, p = step_update(mu, p, s, sigma2)
         mx, my = doa_update(mx, my, th, k_theta)
         rbe_update(est, s, th, sigma2, k_theta)
-        p_row, mx_row, my_row = rbe_update_row(tab, 1, 2, s, th, sigma2, k_theta)
+        rbe_update(tab[1], s, th, sigma2, k_theta)
+        row = tab[1]
         # identical operations: bit-for-bit equal
-        assert (step.mu, step.P) == (mu, p) == (est[0], est[1]) == (tab[1, 2], tab[1, 3])
-        assert (doa.mx, doa.my) == (mx, my) == (est[2], est[3]) == (tab[1, 4], tab[1, 5])
-        assert (p_row, mx_row, my_row) == (p, mx, my)
+        assert (step.mu, step.P) == (mu, p) == (est["mu_s"], est["P"]) == (row["mu_s"], row["P"])
+        assert (doa.mx, doa.my) == (mx, my) == (est["mx"], est["my"]) == (row["mx"], row["my"])
+        assert listening_done(row, 1e-2, 1e-2) == done_condition(p, mx, my, 1e-2, 1e-2)
         assert doa.K == pytest.approx(concentration(est), rel=1e-15)
         assert doa.mu == doa_mean(est)
-    assert np.all(tab[0] == 0.0) and tab[1, 0] == 0.0 and tab[1, 1] == 0.0
+    assert all(v == 0.0 for v in tab[0].tolist())
+    assert tab[1]["a"] == tab[1]["b"] == tab[1]["c"] == 0.0
 
 
 def test_object_reset():
@@ -229,13 +241,13 @@ def test_done_condition_thresholds():
     assert not done_condition(math.inf, k_at * 10, 0.0, pt, kt)
 
 
-def test_listening_done_on_state_array():
-    est = np.array([1.0, 1e-4, 1e4, 0.0])
+def test_listening_done_on_state_record():
+    est = estimate(1.0, 1e-4, 1e4, 0.0)
     assert listening_done(est, 1e-4, 1e-4)
-    est[1] = np.nextafter(1e-4, 1.0)
+    est["P"] = np.nextafter(1e-4, 1.0)
     assert not listening_done(est, 1e-4, 1e-4)
-    est[1] = 1e-5
-    est[2] = 0.0
+    est["P"] = 1e-5
+    est["mx"] = 0.0
     assert not listening_done(est, 1e-4, 1e-4)            # K = 0
     est = fresh_state()
     assert not listening_done(est, 1e-4, 1e-4)            # P = ∞, K = 0 after a reset
@@ -274,7 +286,8 @@ def test_step_phase_length_paper_grid(sigma2):
 
 
 def _stream(seed, sampler, k_theta):
-    return NoiseStream(np.random.SeedSequence(seed), sampler, k_theta)
+    return Window([NoiseStream(np.random.SeedSequence(seed), sampler, k_theta)], z=np.float64,
+                  eps=np.float64)
 
 
 def doa_phase_lengths(stream, n_phases, k_theta, k_thresh, theta=0.7, s=2.0, sigma2=1e-6):
@@ -289,9 +302,10 @@ def doa_phase_lengths(stream, n_phases, k_theta, k_thresh, theta=0.7, s=2.0, sig
         est = fresh_state()
         n = 0
         while True:
-            stream.ensure(1)
-            s_n, th_n = noisy(s, theta, stream.z[stream.pos], stream.eps[stream.pos], sigma)
-            stream.pos += 1
+            stream.refill(1)
+            k = stream.pos[0]
+            s_n, th_n = noisy(s, theta, stream.z[0, k], stream.eps[0, k], sigma)
+            stream.pos[0] += 1
             rbe_update(est, s_n, th_n, sigma2, k_theta)
             n += 1
             if listening_done(est, 1e-4, k_thresh):
@@ -342,7 +356,7 @@ def test_doa_phase_length_matches_theory(sampler):
     n_other = m / rho(other, k_theta)
     assert not (n_theory - 2 * b - 2 * half <= n_other <= (m + 1.0) / r + 2 * half)
     # every phase consumed exactly its length of the stream
-    assert stream.consumed == int(lengths.sum())
+    assert stream.consumed() == int(lengths.sum())
 
 
 @pytest.mark.parametrize("sampler", ["wrapped-normal", "von-mises"])

@@ -12,7 +12,6 @@ r_0 = 3.1 at the agent, and a second detection inside grows it by k_r = 1.2.
 """
 from __future__ import annotations
 
-import inspect
 import math
 
 import numpy as np
@@ -20,14 +19,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.model.exploration import (A_NGROW, E_DETS, E_DETX, E_DETY, E_ENDS, E_EVENT, E_EVENT_ROW,
-                               E_JUST, E_MODE, E_MU, E_MX, E_MY, E_PMX, E_PMY, E_SWITCHES, E_VBX,
-                               E_VBY, E_VDX, E_VDY, EVENT_GROWTH, EVENT_NEW, EVENT_NONE, Replica,
-                               apply_area, apply_growth, area_radius, containing_area,
-                               explorer_params, explorer_tick, new_explorer_state)
+from soundseek.model.exploration import (EVENT_GROWTH, EVENT_NEW, EVENT_NONE, Replica, apply_area,
+                                         apply_growth, area_growths, area_radius, containing_area,
+                                         explorer_tick, new_explorer_state)
 from soundseek.model.measurement import NoiseStream, agent_measurement
 from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
-from soundseek.core.params import MULTI, MultiSource, Scenario
+from soundseek.core.params import MULTI, MultiSource, Scenario, kernel_params
 from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
 from soundseek.model.dynamics import euler_step
 
@@ -126,11 +123,11 @@ def test_map_order_duplicates_do_not_matter(ops, data):
     assert growths.shape[0] == sum(1 for k, _ in ops if k == "g")
     for a in areas:
         n = sum(1 for g in growths if g[0] == a[0] and g[1] == a[1])
-        assert a[A_NGROW] == n
+        assert area_growths(a) == n
     for (x, y, r), a in zip(reference.circles(1.2),
                             sorted(areas.tolist(), key=lambda row: (row[0], row[1]))):
         assert (x, y) == (a[2], a[3])
-        assert r == pytest.approx(a[4] * 1.2 ** a[A_NGROW], rel=1e-13)
+        assert r == pytest.approx(a[4] * 1.2 ** area_growths(a), rel=1e-13)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True, database=None)
@@ -177,13 +174,6 @@ def test_containing_area_picks_nearest_containing_centre():
 # an explorer's mode machine, in a small world loop (the batch engine's loop, one agent)
 # --------------------------------------------------------------------------------------------
 
-def _new_state(p, a):
-    # new_explorer_state gained an explorer id (its map-event creator id) during development
-    if len(inspect.signature(new_explorer_state).parameters) >= 2:
-        return new_explorer_state(p, a)
-    return new_explorer_state(p)
-
-
 class World:
     """Explorers at ``starts`` among ``sources``, advanced like soundseek.runtime.batch._multi_loop.
 
@@ -206,13 +196,13 @@ class World:
         mic_intensities(self.pos, self.off, self.src, W0, self.mics[0])
         self.m = 1
         self.valid = np.ones(self.spp, dtype=np.bool_)
-        self.e = np.array([_new_state(p, a) for a, p in enumerate(self.pos)])
+        self.e = np.concatenate([new_explorer_state(p, a) for a, p in enumerate(self.pos)])
         self.z = np.zeros((n, width))
         self.eps = np.zeros((n, width))
         if stream is not None:
-            stream.ensure(width)
-            self.z[0] = stream.z[stream.pos:stream.pos + width]
-            self.eps[0] = stream.eps[stream.pos:stream.pos + width]
+            blocks = [stream.block() for _ in range(-(-width // stream.BLOCK))]
+            self.z[0] = np.concatenate([z for z, _ in blocks])[:width]
+            self.eps[0] = np.concatenate([e for _, e in blocks])[:width]
         self.npos = np.zeros(n, dtype=np.int64)
         self.esc = np.zeros((n, 64), dtype=np.int64)
         self.esc[:, :len(escapes)] = escapes
@@ -220,7 +210,7 @@ class World:
         self.areas = np.zeros((n, cap, 6))
         self.growths = np.zeros((n, cap, 6))
         self.counts = np.zeros((n, 2), dtype=np.int64)
-        self.prm = explorer_params(self.s)
+        self.prm = kernel_params(self.s)
         self.ticks = 0
 
     def add_area(self, a, creator, seq, cx, cy, r0):
@@ -260,52 +250,52 @@ def test_listening_phase_and_first_end_sets_v_bar():
     stream = NoiseStream(np.random.SeedSequence(42), "wrapped-normal", 100.0)
     w = World([(0.0, 0.0)], [(20.0, 0.0)], stream=stream)
     w.add_area(0, 7.0, 0.0, 0.5, 0.5, 3.1)
-    assert w.e[0, E_MODE] == LISTENING
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
+    assert w.e[0]["mode"] == LISTENING
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     e = w.e[0]
     # 101 readings: the DoA needs K ≥ 1e4 with k_θ = 100 (see test_estimation), the step 100
     assert w.npos[0] == 101
-    assert e[E_JUST] == TO_MOVEMENT and e[E_ENDS] == 1 and e[E_SWITCHES] == 1
-    mu_s, mu_th = e[E_MU], math.atan2(e[E_MY], e[E_MX])
-    assert (e[E_VBX], e[E_VBY]) == pytest.approx((mu_s * math.cos(mu_th), mu_s * math.sin(mu_th)),
+    assert e["just"] == TO_MOVEMENT and e["ends"] == 1 and e["switches"] == 1
+    mu_s, mu_th = e["mu_s"], math.atan2(e["my"], e["mx"])
+    assert (e["vbx"], e["vby"]) == pytest.approx((mu_s * math.cos(mu_th), mu_s * math.sin(mu_th)),
                                                  rel=1e-14, abs=1e-15)
     assert w.epos[0] == 0                                    # no escape drawn
-    assert e[E_EVENT] == EVENT_NONE and e[E_DETS] == 0       # μ_s ≫ 0.1: no detection
+    assert e["event"] == EVENT_NONE and e["detections"] == 0       # μ_s ≫ 0.1: no detection
     # the estimate is the sample mean of s + σ z over the phase (the agent is still while listening)
     s_true, th_true = true_measurement(0.0, 0.0, [(20.0, 0.0)])
     assert mu_s == pytest.approx(s_true + 0.1 * float(np.mean(w.z[0, :101])), rel=1e-12)
     # θ = 0 is exact (mic 1 loudest, mic 4 quietest); μ_θ is the mean direction of 101 draws with
     # sd 0.1 each: |μ_θ| ≲ 5·0.1/√101 = 0.05
     assert abs(th_true) < 1e-15 and abs(mu_th) < 0.05
-    assert (e[E_PMX], e[E_PMY]) == (0.0, 0.0)
-    assert (e[E_VDX], e[E_VDY]) == pytest.approx((0.2 * math.cos(mu_th), 0.2 * math.sin(mu_th)),
+    assert (e["pmx"], e["pmy"]) == (0.0, 0.0)
+    assert (e["vdx"], e["vdy"]) == pytest.approx((0.2 * math.cos(mu_th), 0.2 * math.sin(mu_th)),
                                                  rel=1e-14, abs=1e-15)
 
 
 def test_later_end_outside_areas_decays_v_bar():
     w = World([(0.0, 0.0)], [(-10.0, 10.0)])
-    w.e[0, E_ENDS] = 3.0
-    w.e[0, E_VBX], w.e[0, E_VBY] = 0.3, -0.4
+    w.e[0]["ends"] = 3.0
+    w.e[0]["vbx"], w.e[0]["vby"] = 0.3, -0.4
     w.add_area(0, 1.0, 0.0, 5.0, 5.0, 3.1)        # not containing the agent (distance 7.07)
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     e = w.e[0]
-    mu_s, mu_th = e[E_MU], math.atan2(e[E_MY], e[E_MX])
+    mu_s, mu_th = e["mu_s"], math.atan2(e["my"], e["mx"])
     s_true, th_true = true_measurement(0.0, 0.0, [(-10.0, 10.0)])
     assert mu_s == pytest.approx(s_true, rel=1e-12)            # noise-free
     assert mu_th == pytest.approx(th_true, abs=1e-12)
     assert abs(mu_th - 3 * math.pi / 4) <= math.pi / 6        # toward the source, quantised
     expect = (0.9 * 0.3 + mu_s * math.cos(mu_th), 0.9 * -0.4 + mu_s * math.sin(mu_th))
-    assert (e[E_VBX], e[E_VBY]) == pytest.approx(expect, rel=1e-14, abs=1e-15)
-    assert w.epos[0] == 0 and e[E_ENDS] == 4
+    assert (e["vbx"], e["vby"]) == pytest.approx(expect, rel=1e-14, abs=1e-15)
+    assert w.epos[0] == 0 and e["ends"] == 4
 
 
 def escape_run(area_centre, escape_index, start=(0.0, 0.0)):
     """An explorer that ends listening inside an explored area (not its first end), then moves."""
     w = World([start], [(25.0, 0.0)], escapes=(escape_index, 1, 2))
-    w.e[0, E_ENDS] = 1.0
-    w.e[0, E_VBX], w.e[0, E_VBY] = 0.3, 0.1
+    w.e[0]["ends"] = 1.0
+    w.e[0]["vbx"], w.e[0]["vby"] = 0.3, 0.1
     w.add_area(0, 9.0, 0.0, area_centre[0], area_centre[1], 3.1)
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     return w
 
 
@@ -313,26 +303,26 @@ def escape_run(area_centre, escape_index, start=(0.0, 0.0)):
 def test_escape_inside_area(escape_index):
     w = escape_run((1.0, 0.5), escape_index)
     e = w.e[0]
-    assert e[E_MU] > 0.1 and e[E_DETS] == 0                 # no detection here
+    assert e["mu_s"] > 0.1 and e["detections"] == 0                 # no detection here
     r = 3.1
     ang = escape_index * math.pi / 4
-    assert (e[E_VBX], e[E_VBY]) == pytest.approx((1.1 * r * math.cos(ang), 1.1 * r * math.sin(ang)),
+    assert (e["vbx"], e["vby"]) == pytest.approx((1.1 * r * math.cos(ang), 1.1 * r * math.sin(ang)),
                                                  rel=1e-14, abs=1e-14)
-    vb = math.hypot(e[E_VBX], e[E_VBY])
+    vb = math.hypot(e["vbx"], e["vby"])
     assert vb == pytest.approx(1.1 * r, rel=1e-14) and vb > r     # the norm exceeds the radius
     assert w.epos[0] == 1                                          # one escape direction drawn
-    assert math.atan2(e[E_VDY], e[E_VDX]) == pytest.approx(math.atan2(math.sin(ang),
+    assert math.atan2(e["vdy"], e["vdx"]) == pytest.approx(math.atan2(math.sin(ang),
                                                                       math.cos(ang)), abs=1e-12)
     # move: listening resumes only once ‖p − p_meas‖ ≥ γ‖v̄‖ (γ = 1 s), checked once per tick
-    pm = np.array([e[E_PMX], e[E_PMY]])
+    pm = np.array([e["pmx"], e["pmy"]])
     gamma = w.s.multi.gamma
     travelled = []
     while True:
         travelled.append(float(np.linalg.norm(w.pos[0] - pm)))   # the state this tick sees
         w.tick()
-        if w.e[0, E_JUST] == TO_LISTENING:
+        if w.e[0]["just"] == TO_LISTENING:
             break
-        assert w.e[0, E_MODE] == MOVEMENT
+        assert w.e[0]["mode"] == MOVEMENT
         assert travelled[-1] < gamma * vb
     assert travelled[-1] >= gamma * vb
     # the agent moves ≤ (c + overshoot) per second, and the PD's overshoot from rest is 7 % of c
@@ -341,13 +331,13 @@ def test_escape_inside_area(escape_index):
     # straight along θ_rd: the PD reference starts at p and moves along θ_rd, so no lateral error
     d = w.pos[0] - pm
     assert abs(d[0] * math.sin(ang) - d[1] * math.cos(ang)) < 1e-9
-    assert w.e[0, E_MODE] == LISTENING and w.e[0, E_SWITCHES] == 2
+    assert w.e[0]["mode"] == LISTENING and w.e[0]["switches"] == 2
 
 
 def test_escape_from_the_centre_leaves_the_area():
     # from the area's centre, travelling γ‖v̄‖ = 1.1 r in any direction ends outside the area
     w = escape_run((0.0, 0.0), 6)
-    w.run_until(lambda: w.e[0, E_JUST] == TO_LISTENING)
+    w.run_until(lambda: w.e[0]["just"] == TO_LISTENING)
     assert np.linalg.norm(w.pos[0]) > 3.1
     assert containing_area(w.areas[0], w.counts[0], w.pos[0, 0], w.pos[0, 1], 1.2)[0] == -1
 
@@ -357,7 +347,7 @@ def test_escape_does_not_always_leave_the_area():
     # not when θ_rd points back across the area: from (0, 0) inside the area centred at (−2, 0),
     # an escape along π (index 4) travels 1.1·3.1 = 3.41 m to (−3.41, 0), 1.41 m from the centre.
     w = escape_run((-2.0, 0.0), 4)
-    w.run_until(lambda: w.e[0, E_JUST] == TO_LISTENING)
+    w.run_until(lambda: w.e[0]["just"] == TO_LISTENING)
     dist = float(np.linalg.norm(w.pos[0] - np.array([-2.0, 0.0])))
     # at the switch it has travelled γ‖v̄‖ plus at most one tick at ≤ 1.07 c, and the state seen
     # here is after the switch tick's physics: at most one more tick of travel
@@ -365,37 +355,37 @@ def test_escape_does_not_always_leave_the_area():
     assert 3.41 - 2.0 <= dist <= 3.41 - 2.0 + 2 * step + 1e-9
     assert dist < 3.1
     # so the next listening end escapes again (a second escape direction is drawn)
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     assert w.epos[0] == 2
-    assert math.hypot(w.e[0, E_VBX], w.e[0, E_VBY]) == pytest.approx(1.1 * 3.1, rel=1e-14)
+    assert math.hypot(w.e[0]["vbx"], w.e[0]["vby"]) == pytest.approx(1.1 * 3.1, rel=1e-14)
 
 
 def test_detection_creates_then_grows_an_area():
     # agent at (0.3, 0.2), source at the origin: every mic is within 1 m, so s = 0 ≤ 0.1
     w = World([(0.3, 0.2)], [(0.0, 0.0)], escapes=(2,))
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     e = w.e[0]
-    assert e[E_MU] == 0.0 and e[E_DETS] == 1
-    assert e[E_EVENT] == EVENT_NEW and e[E_EVENT_ROW] == 0
-    assert (e[E_DETX], e[E_DETY]) == (0.3, 0.2)
+    assert e["mu_s"] == 0.0 and e["detections"] == 1
+    assert e["event"] == EVENT_NEW and e["event_row"] == 0
+    assert (e["detx"], e["dety"]) == (0.3, 0.2)
     assert w.counts[0].tolist() == [1, 0]
     assert w.areas[0, 0].tolist() == [0.0, 0.0, 0.3, 0.2, 3.1, 0.0]   # creator 0, seq 0, r_0
-    assert (e[E_VBX], e[E_VBY]) == (0.0, 0.0)       # first end: v̄ = μ_s (…) = 0
+    assert (e["vbx"], e["vby"]) == (0.0, 0.0)       # first end: v̄ = μ_s (…) = 0
     # ‖v̄‖ = 0: the next tick switches back to listening at once; the next end detects again
     w.tick()
-    assert w.e[0, E_JUST] == TO_LISTENING and w.e[0, E_EVENT] == EVENT_NONE
+    assert w.e[0]["just"] == TO_LISTENING and w.e[0]["event"] == EVENT_NONE
     seen = []                       # the position each tick sees (the detection uses it)
-    while w.e[0, E_MODE] != MOVEMENT:
+    while w.e[0]["mode"] != MOVEMENT:
         seen.append(w.pos[0].copy())
         w.tick()
     p_second = seen[-1]
     e = w.e[0]
-    assert e[E_DETS] == 2 and e[E_EVENT] == EVENT_GROWTH and e[E_EVENT_ROW] == 0
+    assert e["detections"] == 2 and e["event"] == EVENT_GROWTH and e["event_row"] == 0
     assert w.counts[0].tolist() == [1, 1]
-    assert w.areas[0, 0, A_NGROW] == 1.0
+    assert area_growths(w.areas[0, 0]) == 1.0
     g = w.growths[0, 0].tolist()
     assert g[:4] == [0.0, 0.0, 0.0, 1.0]            # area (0, 0), detector 0, its seq 1
-    assert g[4:] == p_second.tolist() == [e[E_DETX], e[E_DETY]] == [e[E_PMX], e[E_PMY]]
+    assert g[4:] == p_second.tolist() == [e["detx"], e["dety"]] == [e["pmx"], e["pmy"]]
     assert np.linalg.norm(p_second - (0.3, 0.2)) < 0.01    # it barely moved (one 10 ms tick)
     replica = Replica(32)
     replica.areas[:], replica.growths[:], replica.counts[:] = (w.areas[0], w.growths[0],
@@ -403,8 +393,8 @@ def test_detection_creates_then_grows_an_area():
     [[cx, cy, rad]] = replica.circles(1.2)
     assert (cx, cy) == (0.3, 0.2) and rad == pytest.approx(3.1 * 1.2, rel=1e-15)
     # the inside-area test comes after the growth: the escape uses the grown radius
-    assert math.hypot(e[E_VBX], e[E_VBY]) == pytest.approx(1.1 * 3.1 * 1.2, rel=1e-14)
-    assert math.atan2(e[E_VBY], e[E_VBX]) == pytest.approx(2 * math.pi / 4, abs=1e-12)
+    assert math.hypot(e["vbx"], e["vby"]) == pytest.approx(1.1 * 3.1 * 1.2, rel=1e-14)
+    assert math.atan2(e["vby"], e["vbx"]) == pytest.approx(2 * math.pi / 4, abs=1e-12)
 
 
 @pytest.mark.parametrize("z_value,detect", [(0.99, True), (1.01, False)])
@@ -412,9 +402,9 @@ def test_detection_threshold(z_value, detect):
     # s = 0 inside the clamp; s̃ = 0 + σ z with σ = 0.1 and constant z: μ_s = 0.1 z
     w = World([(0.3, 0.2)], [(0.0, 0.0)])
     w.z[0, :] = z_value
-    w.run_until(lambda: w.e[0, E_MODE] == MOVEMENT)
-    assert w.e[0, E_MU] == pytest.approx(0.1 * z_value, rel=1e-12)
-    assert (w.e[0, E_DETS] == 1) == detect
+    w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
+    assert w.e[0]["mu_s"] == pytest.approx(0.1 * z_value, rel=1e-12)
+    assert (w.e[0]["detections"] == 1) == detect
     assert (w.counts[0, 0] == 1) == detect
 
 
@@ -425,10 +415,10 @@ def test_detection_by_another_agent_grows_the_shared_area():
     w = World([(40.0, 40.0), (0.5, -0.3)], [(0.0, 0.0)], scenario=s, escapes=(1,))
     w.add_area(0, 0.0, 0.0, 0.2, 0.1, 3.1)
     w.add_area(1, 0.0, 0.0, 0.2, 0.1, 3.1)
-    w.run_until(lambda: w.e[1, E_MODE] == MOVEMENT)
-    assert w.e[1, E_EVENT] == EVENT_GROWTH and w.counts[1].tolist() == [1, 1]
-    row = int(w.e[1, E_EVENT_ROW])
+    w.run_until(lambda: w.e[1]["mode"] == MOVEMENT)
+    assert w.e[1]["event"] == EVENT_GROWTH and w.counts[1].tolist() == [1, 1]
+    row = int(w.e[1]["event_row"])
     apply_growth(w.areas[0], w.growths[0], w.counts[0], *w.growths[1, row])
     for a in (0, 1):
-        assert area_radius(w.areas[a, 0, 4], int(w.areas[a, 0, A_NGROW]), 1.2) == \
+        assert area_radius(w.areas[a, 0, 4], int(area_growths(w.areas[a, 0])), 1.2) == \
             pytest.approx(3.72, rel=1e-14)

@@ -2,7 +2,7 @@
 
 Covers NoiseStream's moments for both DoA samplers (mean resultant length against theory, seeded,
 bounds from the CLT), that von Mises and wrapped normal differ at k = 1 and agree at k = 100, that a
-NoiseStream yields one sequence however it is consumed, wrap_angle's range (−π, π], the formation's
+stream read through a Window yields one sequence however it is consumed, wrap_angle's range (−π, π], the formation's
 (s, θ) on known geometry (θ toward the source within a bound derived from a Taylor expansion with
 Lagrange remainder, s by hand), a single agent's (s, θ) from its six mics (θ within ±π/6, s by hand),
 and the acoustics: the 1 m clamp and the incoherent sum.
@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from soundseek.model.measurement import (EscapeStream, NoiseStream, agent_measurement,
-                               formation_measurement, mean_intensity, noisy, wrap_angle)
+from soundseek.model.measurement import (EscapeStream, NoiseStream, Window, agent_measurement,
+                                         formation_measurement, mean_intensity, noisy, wrap_angle)
 from soundseek.model.acoustics import N_MICS, agent_mics, intensity_at, mic_intensities, mic_offsets
 
 W0 = 1e8
@@ -27,12 +27,22 @@ NEAR = W0 / (4.0 * math.pi)
 SQUARE = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
 
 
-def draw(stream: NoiseStream, n: int):
-    stream.ensure(n)
-    z = stream.z[stream.pos:stream.pos + n].copy()
-    e = stream.eps[stream.pos:stream.pos + n].copy()
-    stream.pos += n
-    return z, e
+def noise(seedseq, sampler: str, k_theta: float) -> Window:
+    return Window([NoiseStream(seedseq, sampler, k_theta)], z=np.float64, eps=np.float64)
+
+
+def draw(w: Window, n: int) -> list:
+    """The next n samples of each column of the window's row, refilled at most a block at a time."""
+    out = [[] for _ in w.columns]
+    while n > 0:
+        k = min(n, w.block)
+        w.refill(k)
+        p = w.pos[0]
+        for got, col in zip(out, w.columns):
+            got.append(col[0, p:p + k].copy())
+        w.pos[0] += k
+        n -= k
+    return [np.concatenate(got) for got in out]
 
 
 def rho(sampler, k):
@@ -55,7 +65,7 @@ N_SAMPLES = 100_000
 def test_sampler_moments(sampler, k):
     # CLT: a sample mean of N iid values with variance v is within 5 √(v/N) of its expectation
     # (a 5-sigma bound; the streams are seeded, so the outcome is fixed).
-    z, eps = draw(NoiseStream(np.random.SeedSequence(31, spawn_key=(int(k),)), sampler, k),
+    z, eps = draw(noise(np.random.SeedSequence(31, spawn_key=(int(k),)), sampler, k),
                   N_SAMPLES)
     n = N_SAMPLES
     # step noise z ~ N(0, 1): Var z = 1, Var z² = 2
@@ -80,8 +90,8 @@ def test_von_mises_and_wrapped_normal_differ_at_small_k():
     # k = 1: ρ_vM = I1/I0 = 0.446, ρ_WN = e^{-1/2} = 0.607. The sample means are within
     # 5 √(Var cos/N) ≤ 0.01 of their own ρ, so they are > 0.14 apart.
     n = N_SAMPLES
-    _, e_vm = draw(NoiseStream(np.random.SeedSequence(5), "von-mises", 1.0), n)
-    _, e_wn = draw(NoiseStream(np.random.SeedSequence(5), "wrapped-normal", 1.0), n)
+    _, e_vm = draw(noise(np.random.SeedSequence(5), "von-mises", 1.0), n)
+    _, e_wn = draw(noise(np.random.SeedSequence(5), "wrapped-normal", 1.0), n)
     assert rho("wrapped-normal", 1.0) - rho("von-mises", 1.0) > 0.15
     assert np.mean(np.cos(e_wn)) - np.mean(np.cos(e_vm)) > 0.14
     # and as distributions (on the circle: wrap the normal first). KS two-sample: with
@@ -97,8 +107,8 @@ def test_von_mises_and_wrapped_normal_agree_at_large_k():
     # sup-distance of the CDFs is 4.4e-4. Sample means differ by at most the theory gap plus
     # 5·√2·√(Var cos/N) and the KS statistic stays below 4.4e-4 + c(1e-6)√(2/N).
     n = N_SAMPLES
-    _, e_vm = draw(NoiseStream(np.random.SeedSequence(6), "von-mises", 100.0), n)
-    _, e_wn = draw(NoiseStream(np.random.SeedSequence(6), "wrapped-normal", 100.0), n)
+    _, e_vm = draw(noise(np.random.SeedSequence(6), "von-mises", 100.0), n)
+    _, e_wn = draw(noise(np.random.SeedSequence(6), "wrapped-normal", 100.0), n)
     gap = abs(rho("wrapped-normal", 100.0) - rho("von-mises", 100.0))
     assert gap < 1e-4
     var_cos = (1 + rho2("von-mises", 100.0)) / 2 - rho("von-mises", 100.0) ** 2
@@ -119,12 +129,12 @@ def test_unknown_sampler_rejected():
        sampler=st.sampled_from(["wrapped-normal", "von-mises"]))
 def test_stream_sequence_independent_of_consumption(ops, sampler):
     total = sum(n for _op, n in ops)
-    ref = NoiseStream(np.random.SeedSequence(77), sampler, 3.0)
+    ref = noise(np.random.SeedSequence(77), sampler, 3.0)
     z_ref, e_ref = draw(ref, total)
-    s = NoiseStream(np.random.SeedSequence(77), sampler, 3.0)
+    s = noise(np.random.SeedSequence(77), sampler, 3.0)
     idx = 0
     for op, n in ops:
-        assert s.consumed == idx
+        assert s.consumed() == idx
         if op == "skip":
             s.skip(n)
         else:
@@ -132,7 +142,7 @@ def test_stream_sequence_independent_of_consumption(ops, sampler):
             assert np.array_equal(z, z_ref[idx:idx + n])
             assert np.array_equal(e, e_ref[idx:idx + n])
         idx += n
-    assert s.consumed == total
+    assert s.consumed() == total
     # whatever was skipped, the next samples are the next ones of the reference
     z_next, e_next = draw(s, 5)
     z_more, e_more = draw(ref, 5)
@@ -140,20 +150,18 @@ def test_stream_sequence_independent_of_consumption(ops, sampler):
 
 
 def test_stream_blocks_and_seeds():
-    a = NoiseStream(np.random.SeedSequence(1), "wrapped-normal", 10.0)
-    b = NoiseStream(np.random.SeedSequence(2), "wrapped-normal", 10.0)
+    a = noise(np.random.SeedSequence(1), "wrapped-normal", 10.0)
+    b = noise(np.random.SeedSequence(2), "wrapped-normal", 10.0)
     za, _ = draw(a, 100)
     zb, _ = draw(b, 100)
     assert not np.array_equal(za, zb)
     # z and ε come from independent generators: uncorrelated (|r| ≤ 5/√N)
-    z, e = draw(NoiseStream(np.random.SeedSequence(3), "wrapped-normal", 1.0), N_SAMPLES)
+    z, e = draw(noise(np.random.SeedSequence(3), "wrapped-normal", 1.0), N_SAMPLES)
     assert abs(np.corrcoef(z, e)[0, 1]) <= 5 / math.sqrt(N_SAMPLES)
 
 
 def test_escape_stream_values():
-    es = EscapeStream(np.random.SeedSequence(4))
-    es.ensure(5000)
-    v = es.values[es.pos:es.pos + 5000]
+    [v] = draw(Window([EscapeStream(np.random.SeedSequence(4))], values=np.int64), 5000)
     assert v.dtype == np.int64 and v.min() == 0 and v.max() == 7
     # uniform over 8: each count is Binomial(5000, 1/8): mean 625, sd 23.4; 5 sd bound
     counts = np.bincount(v, minlength=8)

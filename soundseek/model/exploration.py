@@ -47,6 +47,11 @@ def new_explorer_state(p, ident: int) -> np.ndarray:
     return e
 
 
+def area_growths(rows):
+    """n of an area row (or of each row of a table): the distinct growth events naming it."""
+    return np.asarray(rows)[..., _NGROW]
+
+
 class Replica:
     """One agent's copy of the explored-area map (arrays the kernels work on)."""
 
@@ -67,10 +72,6 @@ class Replica:
 
     def growth_rows(self) -> np.ndarray:
         return self.growths[: self.counts[1]]
-
-    def area_growths(self) -> np.ndarray:
-        """n of each area row: the distinct growth events naming it."""
-        return self.area_rows()[:, _NGROW]
 
     def next_seq(self, ident: int) -> float:
         """The map sequence number explorer ``ident`` takes after its entries in this replica."""
