@@ -14,10 +14,9 @@ from pathlib import Path
 from typing import Optional
 
 from soundseek.model.exploration import Replica
-from soundseek.model.formation import F_SWITCHES
 from soundseek import __version__ as VERSION
 from soundseek.core import wire
-from soundseek.model.metrics import digest, located_targets, state_lengths
+from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 from soundseek.core.params import SINGLE, Scenario
 from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
 
@@ -279,7 +278,7 @@ def _formation_switches(finals: dict, s: Scenario):
     for a in sorted(s.single.leaders):
         st = finals[a].state if a in finals else None
         if st:
-            return int(st[F_SWITCHES])
+            return switches_of("leader", st)
     return None
 
 
