@@ -1,31 +1,38 @@
 """The agent node: one robot's estimation, mode switching and control, around the core kernels.
 
-It knows only its own sensing (``sense`` messages), its peers' messages and its parameters.
-Explorers (scenario 2) keep a replica of the explored-area map, broadcast their changes at once
-and their whole replica periodically (anti-entropy). In the formation (scenario 1) every member
-shares its readings; both leaders run the formation estimator on them (so either can coordinate:
-the lowest-id live leader's mode is the formation's), leaders track their reference with PD
-control and followers keep the bearings. Transport-free: ``handle()`` returns messages.
+It knows only its own sensing (``sense`` messages), its peers' messages and its parameters. Each
+role is a class with the node contract (:class:`soundseek.core.node.Node`), made by
+:func:`agent_node` from the scenario and the agent's id. An :class:`Explorer` (scenario 2) keeps
+a replica of the explored-area map, broadcasts its changes at once and its whole replica
+periodically (anti-entropy). In the formation (scenario 1) every member shares its readings; a
+:class:`FormationLeader` runs the formation estimator on them (both leaders do, so either can
+coordinate: the lowest-id live leader's mode is the formation's) and tracks its reference with
+PD control; a :class:`FormationFollower` keeps the bearings. Transport-free: ``handle()``
+returns messages.
 """
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
+from soundseek.core import setup, wire
+from soundseek.core.guard import AgentGuard
+from soundseek.core.params import Scenario, kernel_params
+from soundseek.model.acoustics import mic_offsets
 from soundseek.model.control import bearing_command
 from soundseek.model.exploration import Replica, explorer_tick, new_explorer_state
 from soundseek.model.formation import (formation_tick, leader_command, new_formation_state,
                                        new_leader_state)
 from soundseek.model.measurement import escape_window, mean_intensity, noise_window
-from soundseek.core import wire
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
-from soundseek.core.params import SINGLE, Scenario, kernel_params
-from soundseek.core import setup
-from soundseek.model.acoustics import mic_offsets
 
 ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time] ...
 AE_TEAM = 4               #: ... in teams of up to this many explorers (see anti_entropy_schedule)
+
+#: a rejoining agent's query: fetch(keyexpr, kind) -> the valid replies, as typed messages
+Fetch = Callable[[str, str], list]
 
 
 def anti_entropy_schedule(n_agents: int, ident: int, dt: float) -> tuple:
@@ -49,53 +56,119 @@ class ScenarioMismatch(RuntimeError):
     """The world runs another scenario than this agent was given."""
 
 
-class AgentNode:
-    def __init__(self, scenario: Scenario, run: str, ident: int) -> None:
-        if not 0 <= ident < scenario.n_agents:
-            raise ValueError(f"agent id {ident} outside 0..{scenario.n_agents - 1}")
+def agent_node(scenario: Scenario, run: str, ident: int, *, fault_model=None) -> "Agent":
+    """The node of agent ``ident`` in its scenario's role; ``fault_model`` is the
+    :class:`~soundseek.core.faults.FaultModel` on its receiving side, if faults act on it (its
+    losses go into the agent's final message)."""
+    if not 0 <= ident < scenario.n_agents:
+        raise ValueError(f"agent id {ident} outside 0..{scenario.n_agents - 1}")
+    role = {cls.role: cls for cls in (Explorer, FormationLeader, FormationFollower)}
+    return role[setup.role(scenario, ident)](scenario, run, ident, fault_model=fault_model)
+
+
+class Agent:
+    """What every role shares: the sense stream, the lockstep wait, the status and final
+    messages. A role says what it hears from its peers (:meth:`_peer`, :meth:`_peer_missed`),
+    what one period does (:meth:`_step`, called with the period's sense until it takes it) and
+    what it answers (:meth:`served`) and asks (:meth:`join`) when a run is under way."""
+
+    role = ""      #: the role's name on the wire (status messages)
+
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         self.s = scenario
         self.run = run
         self.id = ident
+        self.fault_model = fault_model
+        self.guard = AgentGuard(scenario, run, ident)
         self.fp = scenario.fingerprint()
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.dt = self.spp * ph.ts
-        self.offsets = mic_offsets(ph.mic_radius)
-        start = setup.initial_positions(scenario)[ident]
+        self.start_p = setup.initial_positions(scenario)[ident]
+        self.prm = kernel_params(scenario)
+        self.status_every = max(1, int(round(0.1 / self.dt)))
         self.seq: dict = {}
         self.tick = -1
         self.done = False
         self.pending_sense = None
         self.rejoined = False
-        self.fault_model = None        # set by the shell when faults act on this agent
-        self.status_every = max(1, int(round(0.1 / self.dt)))
-        self.map_seq = 0
-        self.prm = kernel_params(scenario)
-        if scenario.kind == SINGLE:
-            self.role = "leader" if ident in scenario.single.leaders else "follower"
-            starts = setup.initial_positions(scenario)
-            self.bd = setup.desired_bearings(starts)[ident]
-            self.members = list(range(4))
-            self.readings: dict = {}      # tick -> {agent: (intens, track)}
-            self.lost: set = set()         # members whose liveliness token went away
-            if self.role == "leader":
-                self.f = new_formation_state()
-                self.lead = new_leader_state([start])
-                self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
-        else:
-            self.role = "explorer"
-            self.e = new_explorer_state(start, ident)
-            self.noise = noise_window(scenario, [ident])
-            self.escape = escape_window(scenario, [ident])
-            self.replica = Replica(scenario.multi.max_areas)
-            self.peer_seen = {}            # peer -> highest map_seq received
-            self.waiting: dict = {}        # peer -> map_seq announced by the world, not yet seen
-            self._noted = None             # the last sense whose map_seq entries were noted
-            self.peer_msgs: list = []      # map messages not yet applied
-            self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident,
-                                                                  self.dt)
 
-    # -------------------------------------------------------------- helpers
+    # -------------------------------------------------------------- the node contract
+    def subscriptions(self) -> list:
+        """Its own senses, the world's end and its role's peer keys."""
+        return [wire.key_sense(self.run, self.id), wire.key_world_end(self.run)]
+
+    def start(self) -> list:
+        """Nothing: an agent speaks when the world has sensed it."""
+        return []
+
+    def handle(self, msg: wire.Message) -> list:
+        """A sense, the world's end or a peer's message; returns the period's messages once
+        the agent has what the period needs (its final state at the end)."""
+        if self.done:
+            return []
+        if msg.kind == "world_end":
+            return self._final(msg)
+        if msg.kind == "sense":
+            if msg.fp is not wire.UNSET and msg.fp != self.fp:
+                raise ScenarioMismatch(
+                    f"agent {self.id}: this host's scenario differs from the world's "
+                    f"(fingerprint {self.fp} here, {msg.fp} there): give every process the "
+                    "same scenario file and options")
+            self.pending_sense = msg
+        else:
+            self._peer(msg)
+        return self._try_tick()
+
+    def missed(self, msg: wire.Message) -> list:
+        """A peer message was lost (or held back) on the way: do not wait for it."""
+        self._peer_missed(msg)
+        return self._try_tick()
+
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """Another agent came or went: only a leader waits for its peers."""
+        return []
+
+    def served(self) -> list:
+        """[(keyexpr, snapshot)]: the queries this agent answers, each with the function that
+        makes its reply (bytes)."""
+        return []
+
+    def join(self, fetch: Fetch) -> None:
+        """Before its first sense, a (re)joining agent fetches what its peers know."""
+
+    # -------------------------------------------------------------- the role's part
+    def _peer(self, msg: wire.Message) -> None:
+        """A peer's message (map change, formation reading)."""
+
+    def _peer_missed(self, msg: wire.Message) -> None:
+        """A peer's message that will not come (or comes later)."""
+
+    def _step(self, sense: wire.Sense) -> list:
+        """The period of ``sense``: its messages once it can be computed (then it clears
+        ``pending_sense``), [] while it waits for peers."""
+        raise NotImplementedError
+
+    def _rejoin(self, sense: wire.Sense) -> None:
+        """A restarted agent joins a run in progress at ``sense``: it starts where it stands."""
+
+    def state_vector(self) -> list:
+        """The numbers of its final state that go into the run's digest."""
+        return []
+
+    def _final_fields(self) -> dict:
+        return {}
+
+    # -------------------------------------------------------------- shared
+    def _try_tick(self) -> list:
+        sense = self.pending_sense
+        if sense is None:
+            return []
+        if self.tick == -1 and sense.tick > 0 and not self.rejoined:
+            self.rejoined = True
+            self._rejoin(sense)
+        return self._step(sense)
+
     def _msg(self, kind: str, key: str, t: float, **fields) -> tuple:
         """(key, bytes) of a message; sequence numbers count per key."""
         seq = self.seq[key] = self.seq.get(key, 0) + 1
@@ -104,13 +177,50 @@ class AgentNode:
     def _time(self, tick: int) -> float:
         return float(tick_time(tick, self.spp, self.s.physics.ts))
 
+    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
+        extra = {} if map_hash is None else {"map": map_hash}
+        return self._msg("status", wire.key_status(self.run, self.id), t, tick=max(self.tick, 0),
+                         mode=float(mode), mu_s=float(mu_s), P=float(P), K=math.hypot(mx, my),
+                         mu_theta=math.atan2(my, mx), switches=int(switches), role=self.role,
+                         detections=dets, p=[float(p[0]), float(p[1])], **extra)
+
+    def _final(self, end: wire.WorldEnd) -> list:
+        self.done = True
+        fields = dict(tick=end.tick, state=self.state_vector(), **self._final_fields())
+        if self.fault_model is not None:
+            fields["faults"] = {k: int(v) for k, v in sorted(self.fault_model.lost.items())}
+        return [self._msg("final", wire.key_final(self.run, self.id), end.t, **fields)]
+
+
+class Explorer(Agent):
+    """An explorer of the multi-source scenario, with its replica of the explored-area map."""
+
+    role = "explorer"
+
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
+        super().__init__(scenario, run, ident, fault_model=fault_model)
+        self.offsets = mic_offsets(scenario.physics.mic_radius)
+        self.e = new_explorer_state(self.start_p, ident)
+        self.noise = noise_window(scenario, [ident])
+        self.escape = escape_window(scenario, [ident])
+        self.replica = Replica(scenario.multi.max_areas)
+        self.map_seq = 0
+        self.peer_seen: dict = {}      # peer -> highest map_seq received
+        self.waiting: dict = {}        # peer -> map_seq announced by the world, not yet seen
+        self._noted = None             # the last sense whose map_seq entries were noted
+        self.peer_msgs: list = []      # map messages not yet applied
+        self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident, self.dt)
+
     def subscriptions(self) -> list:
-        keys = [wire.key_sense(self.run, self.id), wire.key_world_end(self.run)]
-        if self.role == "leader":
-            keys.append(wire.prefix(self.run) + "/formation/reading/*")
-        if self.role == "explorer":
-            keys.append(wire.prefix(self.run) + "/map/areas/*")
-        return keys
+        return super().subscriptions() + [wire.prefix(self.run) + "/map/areas/*"]
+
+    def served(self) -> list:
+        return [(wire.key_map_query(self.run, self.id), self.replica_snapshot)]
+
+    def join(self, fetch: Fetch) -> None:
+        """Merge the peers' replicas."""
+        for msg in fetch(wire.prefix(self.run) + "/map/replica/*", "map"):
+            self.replica.merge_rows(msg.areas, msg.growths)
 
     def replica_snapshot(self) -> bytes:
         """The whole replica as a map message (answers a rejoining peer's query).
@@ -124,26 +234,16 @@ class AgentNode:
                            full=True, areas=r.area_rows()[:, :5].tolist(),
                            growths=r.growth_rows().tolist())
 
-    # -------------------------------------------------------------- dispatch
-    def handle(self, kind: str, sender, msg: wire.Message) -> list:
-        if self.done:
-            return []
-        if kind == "world_end":
-            return self._final(msg)
-        if kind == "sense":
-            if msg.fp is not wire.UNSET and msg.fp != self.fp:
-                raise ScenarioMismatch(
-                    f"agent {self.id}: this host's scenario differs from the world's "
-                    f"(fingerprint {self.fp} here, {msg.fp} there): give every process the "
-                    "same scenario file and options")
-            self.pending_sense = msg
-        elif kind == "reading" and self.role == "leader":
-            if msg.tick >= self.tick:
-                self.readings.setdefault(msg.tick, {})[sender] = (msg.intens, msg.track)
-        elif kind == "map" and self.role == "explorer" and sender != self.id:
+    def _peer(self, msg) -> None:
+        if msg.kind == "map" and msg.sender != self.id:
             self.peer_msgs.append(msg)
-            self._seen(sender, msg.map_seq)
-        return self._try_tick()
+            self._seen(msg.sender, msg.map_seq)
+
+    def _peer_missed(self, msg) -> None:
+        """A lost map change still counts as seen for the lockstep watermark (anti-entropy
+        repairs the replica later; a held-back change is merged when it arrives)."""
+        if msg.kind == "map":
+            self._seen(msg.sender, msg.map_seq)
 
     def _seen(self, peer: int, map_seq: int) -> None:
         seen = self.peer_seen[peer] = max(self.peer_seen.get(peer, 0), map_seq)
@@ -151,57 +251,141 @@ class AgentNode:
         if want is not None and seen >= want:
             del self.waiting[peer]
 
-    def _try_tick(self) -> list:
-        sense = self.pending_sense
-        if sense is None:
+    def _rejoin(self, sense) -> None:
+        """It has merged its peers' replicas (see :meth:`join`), so it is caught up with their
+        map changes so far, and it numbers its own new map entries after the ones it made in
+        its earlier life."""
+        self.e = new_explorer_state(sense.p, self.id)
+        self.e[0]["map_seq"] = self.replica.next_seq(self.id)
+        for peer, seq in sense.map_seq or []:
+            self._seen(peer, seq)
+
+    def _step(self, sense) -> list:
+        if sense is not self._noted:
+            # the world lists the peers whose map_seq changed in the last period; a change
+            # not received yet is still on its way: wait for it (lockstep determinism)
+            self._noted = sense
+            for peer, seq in sense.map_seq or []:
+                if peer != self.id and self.peer_seen.get(peer, 0) < seq:
+                    self.waiting[peer] = max(self.waiting.get(peer, 0), seq)
+        if self.waiting:
             return []
-        if self.tick == -1 and sense.tick > 0 and not self.rejoined:
-            self.rejoined = True
-            self._rejoin(sense)
-        if self.role == "explorer":
-            if sense is not self._noted:
-                # the world lists the peers whose map_seq changed in the last period; a change
-                # not received yet is still on its way: wait for it (lockstep determinism)
-                self._noted = sense
-                for peer, seq in sense.map_seq or []:
-                    if peer != self.id and self.peer_seen.get(peer, 0) < seq:
-                        self.waiting[peer] = max(self.waiting.get(peer, 0), seq)
-            if self.waiting:
-                return []
-            self.pending_sense = None
-            return self._explorer_tick(sense)
-        if self.role == "follower":
-            self.pending_sense = None
-            return self._reading(sense) + self._follower_tick(sense)
-        # leader: publish the own reading once, then wait for every live member's
-        out = []
+        self.pending_sense = None
+        return self._explore(sense)
+
+    def _explore(self, sense: wire.Sense) -> list:
         k = sense.tick
-        got = self.readings.setdefault(k, {})
-        if self.id not in got:
-            out += self._reading(sense)
-            got[self.id] = (self._own_intens, sense.track)
-        if all(a in got for a in sense.live if a in self.members and a not in self.lost):
-            self.pending_sense = None
-            out += self._leader_tick(sense, got)
-            self.readings = {t: r for t, r in self.readings.items() if t > k}
+        # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
+        ready = sorted((m for m in self.peer_msgs if m.tick < k),
+                       key=lambda m: (m.tick, m.sender, m.map_seq))
+        self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
+        for msg in ready:
+            self.replica.merge_rows(msg.areas, msg.growths)
+        mics = np.asarray(sense.mics, dtype=float)[:, None, :]
+        m = mics.shape[0]
+        valid = np.ones(m, dtype=np.bool_)
+        pos = np.asarray([sense.p], dtype=float)
+        vel = np.asarray([sense.vel], dtype=float)
+        noise, escape = self.noise, self.escape
+        noise.refill(m + 1)
+        escape.refill(1)
+        r = self.replica
+        e = self.e[0]
+        before = e["switches"]
+        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets, noise.z,
+                               noise.eps, noise.pos, escape.values, escape.pos, r.areas[None],
+                               r.growths[None], r.counts[None], self.prm)
+        self.tick = k
+        t = self._time(k)
+        out = self._map_change(k, t)
+        out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
+                             mode=float(e["mode"]), map_seq=self.map_seq))
+        if k % self.status_every == 0 or e["switches"] != before:
+            out.append(self._status(t, e["mode"], e["mu_s"], e["P"], e["mx"], e["my"],
+                                    e["switches"], int(e["detections"]), sense.p,
+                                    map_hash=r.digest()))
         return out
 
-    def peer_missed(self, kind: str, sender: int, msg: wire.Message, later: bool = False) -> list:
-        """A peer message was lost (or held back) on the way: do not wait for it.
+    def _map_change(self, k: int, t: float) -> list:
+        """The period's map message: its change, else (on schedule) the whole replica."""
+        r = self.replica
+        change = r.change(self.e[0])
+        if change is not None:
+            areas, growths = change
+            full = False
+        elif k > 0 and k % self.ae_every == self.ae_offset and r.counts[0] > 0:
+            areas, growths = r.area_rows()[:, :5].tolist(), r.growth_rows().tolist()
+            full = True
+        else:
+            return []
+        self.map_seq += 1
+        return [self._msg("map", wire.key_map(self.run, self.id), t, tick=k, map_seq=self.map_seq,
+                          full=full, areas=areas, growths=growths)]
 
-        A map change still counts as seen for the lockstep watermark (anti-entropy repairs the
-        replica later; a held-back change is merged when it arrives); a formation reading
-        missing for its period makes that period's measurement invalid.
-        """
-        if kind == "map" and self.role == "explorer":
-            self._seen(sender, msg.map_seq)
-        elif kind == "reading" and self.role == "leader" and msg.tick >= self.tick:
-            self.readings.setdefault(msg.tick, {})[sender] = None
-        return self._try_tick()
+    def state_vector(self) -> list:
+        return explorer_vector(self.e, 0, self.noise.consumed(), self.escape.consumed())
+
+    def _final_fields(self) -> dict:
+        return {"areas": self.replica.area_rows()[:, :5].tolist(),
+                "growths": self.replica.growth_rows().tolist()}
+
+
+class FormationMember(Agent):
+    """A member of the single-source formation: it shares its reading of every period."""
+
+    def _reading(self, sense: wire.Sense) -> tuple:
+        """(its mean intensity at each step of the period, the reading message)."""
+        intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
+        return intens, self._msg("reading", wire.key_reading(self.run, self.id),
+                                 self._time(sense.tick), tick=sense.tick, intens=intens,
+                                 track=sense.track)
+
+
+class FormationFollower(FormationMember):
+    """A follower keeps the formation's bearings to the other members (bearing control)."""
+
+    role = "follower"
+
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
+        super().__init__(scenario, run, ident, fault_model=fault_model)
+        self.bd = setup.desired_bearings(setup.initial_positions(scenario))[ident]
+
+    def _step(self, sense) -> list:
+        self.pending_sense = None
+        _intens, reading = self._reading(sense)
+        rel = np.asarray(sense.rel, dtype=float)
+        rel = rel[np.argsort(rel[:, 0], kind="stable")]
+        rel_p = np.ascontiguousarray(rel[:, 1:3])
+        rel_v = np.ascontiguousarray(rel[:, 3:5])
+        b = np.ascontiguousarray(self.bd[rel[:, 0].astype(int)])
+        c = self.s.control
+        ux, uy = bearing_command(rel_p, rel_v, b, c.kp_f, c.kd_f)
+        self.tick = sense.tick
+        return [reading, self._msg("cmd", wire.key_cmd(self.run, self.id), self._time(self.tick),
+                                   tick=self.tick, u=[ux, uy], mode=0.0, map_seq=0)]
+
+
+class FormationLeader(FormationMember):
+    """A leader runs the formation estimator on every live member's readings and tracks its
+    reference (PD control); either leader can coordinate the formation."""
+
+    role = "leader"
+
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
+        super().__init__(scenario, run, ident, fault_model=fault_model)
+        self.members = list(range(4))
+        self.readings: dict = {}      # tick -> {agent: (intens, track)}
+        self.lost: set = set()        # members whose liveliness token went away
+        self.f = new_formation_state()
+        self.lead = new_leader_state([self.start_p])
+        self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
+
+    def subscriptions(self) -> list:
+        return super().subscriptions() + [wire.prefix(self.run) + "/formation/reading/*"]
 
     def member_changed(self, agent: int, alive: bool) -> list:
-        """A formation member's liveliness changed: stop (or resume) waiting for its readings."""
-        if self.role != "leader" or agent == self.id:
+        """A member's liveliness changed: stop (or resume) waiting for its readings."""
+        if agent == self.id:
             return []
         if alive:
             self.lost.discard(agent)
@@ -209,22 +393,16 @@ class AgentNode:
         self.lost.add(agent)
         return self._try_tick()
 
-    def _rejoin(self, sense: wire.Sense) -> None:
-        """A restarted agent joins a run in progress: it starts listening where it stands.
+    def served(self) -> list:
+        return [(wire.key_formation_state(self.run, self.id), self.formation_snapshot)]
 
-        An explorer has merged its peers' replicas (queried before it joined), so it is caught up
-        with their map changes so far, and it numbers its own new map entries after the ones
-        it made in its earlier life. A leader has adopted the formation state of the other leader
-        (see :meth:`adopt_formation`) and restarts its reference where it stands.
-        """
-        p = sense.p
-        if self.role == "explorer":
-            self.e = new_explorer_state(p, self.id)
-            self.e[0]["map_seq"] = self.replica.next_seq(self.id)
-            for peer, seq in sense.map_seq or []:
-                self._seen(peer, seq)
-        elif self.role == "leader":
-            self.lead = new_leader_state([p])
+    def join(self, fetch: Fetch) -> None:
+        """Adopt the other leader's formation state, if the run is under way."""
+        for a in self.s.single.leaders:
+            if a != self.id:
+                for msg in fetch(wire.key_formation_state(self.run, a), "fstate"):
+                    if msg.tick >= 0:
+                        self.adopt_formation(msg)
 
     def formation_snapshot(self) -> bytes:
         """The formation's estimate, mode and noise position (answers a rejoining leader)."""
@@ -238,28 +416,36 @@ class AgentNode:
         self.noise = noise_window(self.s, [setup.FORMATION_STREAM])
         self.noise.skip(msg.consumed)
 
-    # -------------------------------------------------------------- formation
-    def _reading(self, sense: wire.Sense) -> list:
-        mics = np.asarray(sense.mics, dtype=float)
-        self._own_intens = [float(mean_intensity(row)) for row in mics]
-        t = self._time(sense.tick)
-        return [self._msg("reading", wire.key_reading(self.run, self.id), t, tick=sense.tick,
-                          intens=self._own_intens, track=sense.track)]
+    def _peer(self, msg) -> None:
+        if msg.kind == "reading" and msg.tick >= self.tick:
+            self.readings.setdefault(msg.tick, {})[msg.sender] = (msg.intens, msg.track)
 
-    def _follower_tick(self, sense: wire.Sense) -> list:
-        rel = np.asarray(sense.rel, dtype=float)
-        order = np.argsort(rel[:, 0], kind="stable")
-        rel = rel[order]
-        rel_p = np.ascontiguousarray(rel[:, 1:3])
-        rel_v = np.ascontiguousarray(rel[:, 3:5])
-        b = np.ascontiguousarray(self.bd[rel[:, 0].astype(int)])
-        c = self.s.control
-        ux, uy = bearing_command(rel_p, rel_v, b, c.kp_f, c.kd_f)
-        self.tick = sense.tick
-        return [self._msg("cmd", wire.key_cmd(self.run, self.id), self._time(self.tick),
-                          tick=self.tick, u=[ux, uy], mode=0.0, map_seq=0)]
+    def _peer_missed(self, msg) -> None:
+        """A reading missing for its period makes that period's measurement invalid."""
+        if msg.kind == "reading" and msg.tick >= self.tick:
+            self.readings.setdefault(msg.tick, {})[msg.sender] = None
 
-    def _leader_tick(self, sense: wire.Sense, got: dict) -> list:
+    def _rejoin(self, sense) -> None:
+        """It has adopted the other leader's formation state (see :meth:`join`) and restarts
+        its reference where it stands."""
+        self.lead = new_leader_state([sense.p])
+
+    def _step(self, sense) -> list:
+        """Publish the own reading once, then wait for every live member's."""
+        out = []
+        k = sense.tick
+        got = self.readings.setdefault(k, {})
+        if self.id not in got:
+            intens, reading = self._reading(sense)
+            out.append(reading)
+            got[self.id] = (intens, sense.track)
+        if all(a in got for a in sense.live if a in self.members and a not in self.lost):
+            self.pending_sense = None
+            out += self._lead(sense, got)
+            self.readings = {t: r for t, r in self.readings.items() if t > k}
+        return out
+
+    def _lead(self, sense: wire.Sense, got: dict) -> list:
         k = sense.tick
         m = len(sense.mics)
         intens = np.zeros((m, 4))
@@ -289,76 +475,5 @@ class AgentNode:
                                     f["switches"], 0, p))
         return out
 
-    # -------------------------------------------------------------- exploration
-    def _explorer_tick(self, sense: wire.Sense) -> list:
-        k = sense.tick
-        # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
-        ready = sorted((m for m in self.peer_msgs if m.tick < k),
-                       key=lambda m: (m.tick, m.sender, m.map_seq))
-        self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
-        for msg in ready:
-            self.replica.merge_rows(msg.areas, msg.growths)
-        mics = np.asarray(sense.mics, dtype=float)[:, None, :]
-        m = mics.shape[0]
-        valid = np.ones(m, dtype=np.bool_)
-        pos = np.asarray([sense.p], dtype=float)
-        vel = np.asarray([sense.vel], dtype=float)
-        noise, escape = self.noise, self.escape
-        noise.refill(m + 1)
-        escape.refill(1)
-        r = self.replica
-        e = self.e[0]
-        before = e["switches"]
-        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets, noise.z,
-                               noise.eps, noise.pos, escape.values, escape.pos, r.areas[None],
-                               r.growths[None], r.counts[None], self.prm)
-        self.tick = k
-        t = self._time(k)
-        out = []
-        change = r.change(e)
-        if change is not None:
-            areas, growths = change
-            self.map_seq += 1
-            out.append(self._msg("map", wire.key_map(self.run, self.id), t, tick=k,
-                                 map_seq=self.map_seq, full=False, areas=areas, growths=growths))
-        elif k > 0 and k % self.ae_every == self.ae_offset and r.counts[0] > 0:
-            self.map_seq += 1
-            out.append(self._map_message(k, full=True))
-        out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                             mode=float(e["mode"]), map_seq=self.map_seq))
-        if k % self.status_every == 0 or e["switches"] != before:
-            out.append(self._status(t, e["mode"], e["mu_s"], e["P"], e["mx"], e["my"],
-                                    e["switches"], int(e["detections"]), sense.p,
-                                    map_hash=r.digest()))
-        return out
-
-    def _map_message(self, k: int, full: bool) -> tuple:
-        r = self.replica
-        return self._msg("map", wire.key_map(self.run, self.id), self._time(k), tick=k,
-                         map_seq=self.map_seq, full=full,
-                         areas=r.area_rows()[:, :5].tolist(), growths=r.growth_rows().tolist())
-
-    # -------------------------------------------------------------- status / end
-    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
-        extra = {} if map_hash is None else {"map": map_hash}
-        return self._msg("status", wire.key_status(self.run, self.id), t, tick=max(self.tick, 0),
-                         mode=float(mode), mu_s=float(mu_s), P=float(P), K=math.hypot(mx, my),
-                         mu_theta=math.atan2(my, mx), switches=int(switches), role=self.role,
-                         detections=dets, p=[float(p[0]), float(p[1])], **extra)
-
     def state_vector(self) -> list:
-        if self.role == "explorer":
-            return explorer_vector(self.e, 0, self.noise.consumed(), self.escape.consumed())
-        if self.role == "leader":
-            return leader_vector(self.f, self.lead, 0, self.noise.consumed())
-        return []
-
-    def _final(self, end: wire.WorldEnd) -> list:
-        self.done = True
-        fields = dict(tick=end.tick, state=self.state_vector())
-        if self.fault_model is not None:
-            fields["faults"] = {k: int(v) for k, v in sorted(self.fault_model.lost.items())}
-        if self.role == "explorer":
-            fields["areas"] = self.replica.area_rows()[:, :5].tolist()
-            fields["growths"] = self.replica.growth_rows().tolist()
-        return [self._msg("final", wire.key_final(self.run, self.id), end.t, **fields)]
+        return leader_vector(self.f, self.lead, 0, self.noise.consumed())

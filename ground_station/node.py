@@ -2,7 +2,8 @@
 
 It validates and counts what it receives per key (received, missed from sequence gaps, rejected),
 passes each valid message to the log, and when the world has ended and every agent has sent its
-final state, it computes the run digest and the metrics that go into ``summary.json``.
+final state, it computes the run digest and the metrics that go into ``summary.json``. It meets
+the node contract (:class:`soundseek.core.node.Node`) but publishes nothing.
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from soundseek import __version__ as VERSION
 from soundseek.core import wire
 from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 from soundseek.core.params import SINGLE, Scenario
-from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
+from soundseek.core.guard import StationGuard
+from soundseek.core.node import MAX_KEYS, OTHER_KEYS
 
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
@@ -80,19 +82,38 @@ class KeyCounts:
         return {"received": self.received, "missed": self.missed, "rejected": self.rejected}
 
 
+class MessageCounts(dict):
+    """Key (relative to the run's prefix) -> its :class:`KeyCounts`: what the station counts,
+    and what its log shows as it goes (give the same table to both)."""
+
+    def as_dict(self) -> dict:
+        return {k: c.as_dict() for k, c in sorted(self.items())}
+
+    def totals(self) -> dict:
+        return {w: sum(getattr(c, w) for c in self.values())
+                for w in ("received", "missed", "rejected")}
+
+
 class GroundStation:
-    def __init__(self, scenario: Scenario, run: str, out_dir=None, recorder=None,
+    """The ground station of a run. ``recorder`` logs what it takes (see
+    :class:`~ground_station.recorder.Recorder`), ``counts`` is the table it counts into (a new
+    one if None; the recorder's, to show them), ``faults`` the run's
+    :class:`~soundseek.core.faults.FaultPlan` (summed up in the summary), ``out_dir`` where
+    ``summary.json`` goes."""
+
+    def __init__(self, scenario: Scenario, run: str, *, out_dir=None, recorder=None,
+                 counts: Optional[MessageCounts] = None, faults=None,
                  bus_name: str = "memory") -> None:
         self.s = scenario
         self.run = run
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.recorder = recorder
         self.bus_name = bus_name
-        self.counts: dict = {}
-        self.end: Optional[dict] = None
+        self.counts = MessageCounts() if counts is None else counts
+        self.faults = faults
+        self.end: Optional[wire.WorldEnd] = None
         self.finals: dict = {}
         self.map_history: list = []     # (t, agent, replica digest) from status messages
-        self.faults = None              # the run's FaultPlan, if any
         self.silent: set = set()
         self.summary: Optional[dict] = None
         self.done = False
@@ -100,13 +121,48 @@ class GroundStation:
         self.started = time.monotonic()
         self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by the
         #                                relative key)
-        self.guard = Guard(scenario, run, "gs", state_len=state_lengths())    # the stateful checks every delivery passes
+        self.guard = StationGuard(scenario, run, state_len=state_lengths())
         self._early: list = []         # finals that came before the world's end: (key, payload)
-        if recorder is not None and hasattr(recorder, "attach"):
-            recorder.attach(self)
 
+    # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
+        """Everything of the run."""
         return [wire.prefix(self.run) + "/**"]
+
+    def start(self) -> list:
+        """Nothing: the station only listens."""
+        return []
+
+    def handle(self, msg: wire.Message) -> list:
+        """A message that changes what the station waits for (the world's snapshots and end,
+        agents' final states and statuses; :meth:`handle_raw` checked, counted and logged it);
+        writes the summary once the world has ended and every live agent's final state is in."""
+        kind, sender = msg.kind, msg.sender
+        if kind == "world_state":
+            self.silent = set(msg.silent)
+        elif kind == "world_end":
+            self.end = msg
+        elif kind == "final":
+            self.finals[sender] = msg
+        elif kind == "status" and msg.map is not wire.UNSET:
+            self.map_history.append((msg.t, sender, msg.map))
+        self._maybe_finish()
+        return []
+
+    def missed(self, msg: wire.Message) -> list:
+        """Nothing: no fault model acts on the station's side."""
+        return []
+
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """An agent left: do not wait for its final state."""
+        if not alive:
+            self.silent.add(agent)
+            self._maybe_finish()
+        return []
+
+    def _maybe_finish(self) -> None:
+        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
+            self.finish()
 
     def expected_finals(self) -> set:
         return set(range(self.s.n_agents)) - self.silent
@@ -152,7 +208,7 @@ class GroundStation:
                 rec.missed(key, sender, gap, seq - gap)
             rec.record(key, payload, msg)
         if kind in _STATE_KINDS:
-            self.handle(kind, sender, msg)
+            self.handle(msg)
             if kind == "world_end" and self._early:
                 early, self._early = self._early, []
                 for k, p in early:
@@ -175,18 +231,6 @@ class GroundStation:
         if rec is not None and hasattr(rec, "tick"):
             rec.tick()
 
-    def handle(self, kind: str, sender, msg: wire.Message) -> None:
-        if kind == "world_state":
-            self.silent = set(msg.silent)
-        elif kind == "world_end":
-            self.end = msg
-        elif kind == "final":
-            self.finals[sender] = msg
-        elif kind == "status" and msg.map is not wire.UNSET:
-            self.map_history.append((msg.t, sender, msg.map))
-        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
-            self.finish()
-
     def _faults_summary(self, summary: dict) -> dict:
         lost: dict = {}
         for fin in self.finals.values():
@@ -199,12 +243,6 @@ class GroundStation:
             out["map_converged_at"] = map_converged_at(self.map_history, set(self.finals),
                                                        plan.last_fault_end())
         return out
-
-    def agent_lost(self, agent: int) -> None:
-        """The transport saw an agent leave: do not wait for its final state."""
-        self.silent.add(agent)
-        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
-            self.finish()
 
     # -------------------------------------------------------------- output
     def finish(self, incomplete: bool = False) -> dict:
@@ -234,13 +272,10 @@ class GroundStation:
                            detections=dets, areas=merged.circles(s.multi.kr),
                            targets=np.asarray(end.sources).tolist(),
                            replicas_equal=_replicas_equal(self.finals))
-        if getattr(self, "faults", None) is not None:
+        if self.faults is not None:
             summary["faults"] = self._faults_summary(summary)
-        summary["messages"] = {k: c.as_dict() for k, c in sorted(self.counts.items())}
-        summary["messages_total"] = {
-            "received": sum(c.received for c in self.counts.values()),
-            "missed": sum(c.missed for c in self.counts.values()),
-            "rejected": sum(c.rejected for c in self.counts.values())}
+        summary["messages"] = self.counts.as_dict()
+        summary["messages_total"] = self.counts.totals()
         summary["wall_time"] = round(time.monotonic() - self.started, 3)
         self.summary = summary
         self.done = True

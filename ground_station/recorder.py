@@ -108,6 +108,8 @@ class Recorder:
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up
         (at most one summary line per second of wall time).
+    :param counts: the station's message counts (its ``MessageCounts``, the table given to the
+        GroundStation too), shown on ``/plot/messages`` and in a partial summary.
     """
 
     def __init__(self, path, scenario, run: str, version: str = VERSION, *,
@@ -115,7 +117,7 @@ class Recorder:
                  compression: Optional[str] = None, zstd_level: Optional[int] = 1,
                  scene_period: float = 0.1,
                  trail_seconds: float = 60.0, trail_step: float = 1.0,
-                 idle_flush: bool = True, log_limit: int = 20) -> None:
+                 idle_flush: bool = True, log_limit: int = 20, counts=None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -138,7 +140,7 @@ class Recorder:
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
-        self.gs = None                  # the GroundStation, for its counts (attach())
+        self.counts = counts
         self.finished = False
         self.t = 0.0                    # the latest sim time seen
         self.prev_mode: dict = {}
@@ -150,7 +152,7 @@ class Recorder:
         self.derive_errors = 0
         self.after_close = 0            # valid messages that came after the log was closed
         self._kind_of: dict = {}
-        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order, gs.counts)
+        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order)
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
         self._register_derived()
@@ -199,10 +201,6 @@ class Recorder:
         cid = self.log.channel(topic, message_encoding="msgpack")
         ent = self._raw[key] = (topic, cid)
         return ent
-
-    def attach(self, gs) -> None:
-        """Called by the GroundStation: its counts feed ``/plot/messages`` and the partial summary."""
-        self.gs = gs
 
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
@@ -285,16 +283,15 @@ class Recorder:
 
     def _message_counts(self, t: float) -> dict:
         out = {"t": t, "received": 0, "missed": 0, "rejected": self.rejected_count, "by_kind": {}}
-        gs = self.gs
-        if gs is None:
+        counts = self.counts
+        if counts is None:
             out["missed"] = self.missed_count
             return out
-        counts = gs.counts
         kinds = self._kinds
-        if kinds is None or kinds[0] != len(counts) or kinds[2] is not counts:
+        if kinds is None or kinds[0] != len(counts):
             # (the station only ever adds keys, and never replaces a key's KeyCounts)
             kinds = self._kinds = (len(counts), [(c, self._kind_of_count(k))
-                                                 for k, c in list(counts.items())], counts)
+                                                 for k, c in list(counts.items())])
         by_kind = out["by_kind"]
         rec = mis = rej = 0
         for c, kind in kinds[1]:
@@ -456,12 +453,9 @@ class Recorder:
                     partial = {"scenario": self.s.kind, "seed": self.s.seed, "run": self.run,
                                "version": self.version, "sim_time": self.t, "incomplete": True,
                                "interrupted": True}
-                    gs = self.gs
-                    if gs is not None:
-                        partial["messages"] = {k: c.as_dict() for k, c in sorted(gs.counts.items())}
-                        partial["messages_total"] = {
-                            w: sum(getattr(c, w) for c in gs.counts.values())
-                            for w in ("received", "missed", "rejected")}
+                    if self.counts is not None:
+                        partial["messages"] = self.counts.as_dict()
+                        partial["messages_total"] = self.counts.totals()
                     else:
                         partial["messages"] = {}
                     self.log.write("/summary", _ns(self.t), json.dumps(partial).encode())

@@ -3,13 +3,15 @@
 Each control period it sends every live agent what its own sensors give (position, velocity,
 the six mic readings of every physics step of the period, and, in the formation, its neighbours'
 relative states), waits for their commands (lockstep) and advances the physics. A silent agent is
-braked (u = −g·v). The node is transport-free: ``start()`` and ``handle()`` return messages.
+braked (u = −g·v). The node is transport-free (the node contract,
+:class:`soundseek.core.node.Node`): ``start()`` and ``handle()`` return messages.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from soundseek.core import wire
+from soundseek.core.guard import WorldGuard
 from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
 from soundseek.core.jit import kernel
@@ -30,10 +32,14 @@ def advance_period(pos, vel, u, ts, offsets, sources, w0, mics, track):
 
 
 class WorldNode:
-    def __init__(self, scenario: Scenario, run: str, realtime: bool = False,
+    """The world of a run; ``faults`` (a :class:`~soundseek.core.faults.FaultPlan`) scripts its
+    kills and restarts, ``realtime`` puts it on the wall clock (commands held up to ``stale_s``)."""
+
+    def __init__(self, scenario: Scenario, run: str, *, realtime: bool = False,
                  stale_s: float = 0.5, faults=None) -> None:
         self.s = scenario
         self.run = run
+        self.guard = WorldGuard(scenario, run, clock=lambda: self.tick)
         self.realtime = realtime
         self.fp = scenario.fingerprint()
         ph = scenario.physics
@@ -116,18 +122,21 @@ class WorldNode:
                                          live=live, **tail)))
         return out
 
+    # -------------------------------------------------------------- the node contract
+    def subscriptions(self) -> list:
+        """Every agent's commands."""
+        return [wire.prefix(self.run) + "/agent/*/cmd"]
+
     def start(self) -> list:
+        """The first snapshot and the first senses."""
         return self._state() + self._sense()
 
-    def _state(self) -> list:
-        return [self._msg(
-            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
-            modes=list(self.modes), sources=self.sources.tolist(),
-            silent=sorted(set(range(self.n)) - self.live))]
-
-    def handle(self, kind: str, sender, msg: wire.Cmd) -> list:
-        if self.done or kind != "cmd":
+    def handle(self, msg: wire.Cmd) -> list:
+        """An agent's command; the next period's messages once every live agent's is in
+        (realtime: kept for the clock's next period)."""
+        if self.done or msg.kind != "cmd":
             return []
+        sender = msg.sender
         if self.realtime:
             old = self.latest.get(sender)
             if sender in self.live and (old is None or msg.tick >= old.tick):
@@ -140,6 +149,20 @@ class WorldNode:
             return []
         self.cmds[sender] = msg
         return self._maybe_advance()
+
+    def missed(self, msg: wire.Message) -> list:
+        """Nothing: no fault model acts on the world's side."""
+        return []
+
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """An agent came (:meth:`set_live`) or went (:meth:`set_silent`)."""
+        return self.set_live(agent) if alive else self.set_silent(agent)
+
+    def _state(self) -> list:
+        return [self._msg(
+            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
+            modes=list(self.modes), sources=self.sources.tolist(),
+            silent=sorted(set(range(self.n)) - self.live))]
 
     def _maybe_advance(self) -> list:
         # (the count first: the full check, O(N), runs once per period, not once per command)

@@ -91,10 +91,12 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
+        from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
-        rec = Recorder(out / "run.mcap", s, args.run)
-        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
+        counts = MessageCounts()
+        rec = Recorder(out / "run.mcap", s, args.run, counts=counts)
+        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec, counts=counts,
                              progress=lambda t: prog.update(0, t), faults=plan)
     else:
         from soundseek.runtime.launcher import run_distributed
@@ -235,24 +237,26 @@ def cmd_process(args) -> int:
                                       deadline=args.deadline, stop=stop,
                                       wait_for_gs=not args.no_wait_gs)
         if args.process == "agent":
-            from agent.node import AgentNode
-            from agent.node import ScenarioMismatch
+            from agent.node import ScenarioMismatch, agent_node
+            from soundseek.runtime.engine import agent_faults
             try:
-                node = AgentNode(s, args.run, args.id)
+                node = agent_node(s, args.run, args.id,
+                                  fault_model=agent_faults(plan, s.seed, args.id))
             except ValueError as exc:
                 raise SystemExit(f"soundseek agent: {exc}")
             try:
-                return runtime.agent_loop(bus, node, args.run, stop=stop, faults=plan)
+                return runtime.agent_loop(bus, node, args.run, stop=stop)
             except ScenarioMismatch as exc:
                 print(f"soundseek {exc}", file=sys.stderr)
                 return 3
-        from ground_station.node import GroundStation
+        from ground_station.node import GroundStation, MessageCounts
         from ground_station.recorder import Recorder
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        rec = Recorder(out / "run.mcap", s, args.run)
-        gs = GroundStation(s, args.run, out_dir=out, recorder=rec, bus_name="zenoh")
-        gs.faults = plan
+        counts = MessageCounts()
+        rec = Recorder(out / "run.mcap", s, args.run, counts=counts)
+        gs = GroundStation(s, args.run, out_dir=out, recorder=rec, counts=counts, faults=plan,
+                           bus_name="zenoh")
         rc = runtime.ground_station_loop(bus, gs, args.run, stop=stop)
         if gs.summary is not None:
             print(f"summary: {out / 'summary.json'}")

@@ -1,4 +1,5 @@
-"""Initial conditions of a scenario: where the agents start and where the sources are.
+"""Initial conditions of a scenario: where the agents start, which role each has and where the
+sources are.
 
 Everything random is drawn from streams spawned off the run's seed (never the global RNG).
 """
@@ -77,3 +78,11 @@ def desired_bearings(starts: np.ndarray) -> np.ndarray:
                 d = starts[j] - starts[i]
                 out[i, j] = d / math.hypot(d[0], d[1])
     return out
+
+
+def role(s: Scenario, agent: int) -> str:
+    """An agent's role, as its status messages name it: an explorer in the multi-source
+    scenario, a formation leader or follower in the single-source one."""
+    if s.kind == MULTI:
+        return "explorer"
+    return "leader" if agent in s.single.leaders else "follower"

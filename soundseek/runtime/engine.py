@@ -7,49 +7,51 @@ from __future__ import annotations
 
 import heapq
 
-from agent.node import AgentNode
+from typing import Optional
+
+from agent.node import agent_node
 from ground_station.node import GroundStation
 from soundseek.core import wire
 from soundseek.core.bus import MemoryHub
-from soundseek.core.faults import FaultModel
-from soundseek.core.guard import Rejections, dispatch
+from soundseek.core.faults import FaultModel, FaultPlan
+from soundseek.core.node import Rejections, dispatch
 from world.node import WorldNode
 
 
-def world_subscriptions(run: str) -> list:
-    return [wire.prefix(run) + "/agent/*/cmd"]
+def agent_faults(plan: Optional[FaultPlan], seed: int, agent: int) -> Optional[FaultModel]:
+    """The fault model on agent ``agent``'s receiving side; None when the plan has no faults."""
+    return None if plan is None or plan.empty else FaultModel(plan, seed, agent)
 
 
-def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progress=None,
-               faults=None) -> dict:
+def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, counts=None,
+               progress=None, faults=None) -> dict:
     """Run a scenario end to end in this process; returns the summary (and writes it to out_dir).
 
-    ``faults`` (a :class:`soundseek.core.faults.FaultPlan`) acts on every agent's receiving side;
-    scripted kills remove an agent node and start a fresh one, as the distributed runtime kills
-    and restarts the process.
+    ``recorder`` and ``counts`` are the ground station's (see
+    :class:`~ground_station.node.GroundStation`). ``faults`` (a
+    :class:`soundseek.core.faults.FaultPlan`) acts on every agent's receiving side; scripted
+    kills remove an agent node and start a fresh one, as the distributed runtime kills and
+    restarts the process.
     """
     hub = MemoryHub()
     sched = _Scheduler()
     hub.on_ready = sched.ready
     world = WorldNode(scenario, run, faults=faults)
-    gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, bus_name="memory")
-    gs.faults = faults
+    gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, counts=counts,
+                       faults=faults, bus_name="memory")
     gs_bus = hub.endpoint("gs")
     for key in gs.subscriptions():
         gs_bus.subscribe(key)
     world_bus = hub.endpoint("world")
-    for key in world_subscriptions(run):
+    for key in world.subscriptions():
         world_bus.subscribe(key)
     sched.add(world_bus, [world_bus, world, Rejections("world"), None, None])
     slots: dict = {}
 
     def start_agent(a: int, rejoin: bool) -> None:
-        node = AgentNode(scenario, run, a)
+        model = agent_faults(faults, scenario.seed, a)
+        node = agent_node(scenario, run, a, fault_model=model)
         bus = hub.endpoint(f"agent{a}")
-        model = None
-        if faults is not None and not faults.empty:
-            model = FaultModel(faults, scenario.seed, a)
-            node.fault_model = model
         slot = [bus, node, Rejections(f"agent {a}"), model, []]
         slots[a] = slot
         sched.add(bus, slot)
@@ -57,7 +59,7 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
             bus.subscribe(key)
         if rejoin:
             join_run(bus, node, run)
-        serve_agent(bus, node, run)
+        serve_agent(bus, node)
 
     for a in range(scenario.n_agents):
         start_agent(a, rejoin=False)
@@ -89,10 +91,10 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, progre
                 slot = slots.pop(a)
                 slot[0].close()
                 sched.remove(slot[0])
-                gs.agent_lost(a)
+                gs.member_changed(a, False)
             else:
                 start_agent(a, rejoin=True)
-                for key, payload in world.set_live(a):
+                for key, payload in world.member_changed(a, True):
                     world_bus.publish(key, payload)
         if progress is not None and world.tick // 1000 != last_report:
             last_report = world.tick // 1000
@@ -151,35 +153,23 @@ class _Scheduler:
         self.cur = float("inf")
 
 
-def serve_agent(bus, node, run: str) -> None:
-    """The queries an agent answers: its map replica (explorers), the formation (leaders)."""
-    if node.role == "explorer":
-        bus.serve(wire.key_map_query(run, node.id), lambda _k: node.replica_snapshot())
-    if node.role == "leader":
-        bus.serve(wire.key_formation_state(run, node.id), lambda _k: node.formation_snapshot())
+def serve_agent(bus, node) -> None:
+    """The queries an agent answers (its map replica, the formation state: ``node.served()``)."""
+    for keyexpr, snapshot in node.served():
+        bus.serve(keyexpr, lambda _k, snapshot=snapshot: snapshot())
 
 
 def join_run(bus, node, run: str, log=None) -> None:
-    """A (re)joining agent fetches what its peers know: map replicas, the formation state."""
-    if node.role == "explorer":
-        for msg in _fetch(bus, wire.prefix(run) + "/map/replica/*", "map", node, log):
-            node.replica.merge_rows(msg.areas, msg.growths)
-    if node.role == "leader":
-        for a in node.s.single.leaders:
-            if a != node.id:
-                for msg in _fetch(bus, wire.key_formation_state(run, a), "fstate", node, log):
-                    if msg.tick >= 0:       # the run is under way: take over its state
-                        node.adopt_formation(msg)
+    """A (re)joining agent fetches what its peers know (map replicas, the formation state)."""
+    node.join(lambda keyexpr, kind: _fetch(bus, keyexpr, kind, node, run, log))
 
 
-def _fetch(bus, keyexpr: str, kind: str, node, log) -> list:
+def _fetch(bus, keyexpr: str, kind: str, node, run: str, log) -> list:
     """Valid replies of kind ``kind`` to a query; bad ones are logged and skipped."""
-    from soundseek.core.guard import Guard
-    guard = Guard(node.s, node.run, "agent", ident=node.id)   # (its scenario checks only)
     out = []
     for key, payload in bus.query(keyexpr, timeout=1.0):
         try:
-            out.append(guard.check_reply(key, wire.decode_reply(node.run, key, payload, kind)))
+            out.append(node.guard.check_reply(key, wire.decode_reply(run, key, payload, kind)))
         except wire.WireError as exc:
             if log is not None:
                 log.warning("agent %d: bad %s reply: %s", node.id, kind, exc)

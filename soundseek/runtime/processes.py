@@ -1,7 +1,7 @@
 """One node per OS process over Zenoh: the loops of the world, an agent and the ground station.
 
 Each loop is single-threaded: it pulls deliveries from its bus inbox, hands them to its node
-(:func:`soundseek.core.guard.dispatch`) and publishes what the node returns. Membership comes from
+(:func:`soundseek.core.node.dispatch`) and publishes what the node returns. Membership comes from
 liveliness tokens ``<prefix>/alive/<role>/<id>/<pid>``; a token is declared after the node's
 subscriptions, so "alive" also means "ready to receive".
 """
@@ -18,8 +18,7 @@ from soundseek.core import wire
 from soundseek.runtime.priority import set_priority  # noqa: F401  (re-exported for the loops)
 from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.runtime.engine import join_run, serve_agent
-from soundseek.core.faults import FaultModel
-from soundseek.core.guard import Rejections, dispatch
+from soundseek.core.node import Rejections, dispatch
 
 log = logging.getLogger("soundseek")
 
@@ -234,18 +233,15 @@ def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout
 
 
 # ------------------------------------------------------------------ agent
-def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None, faults=None) -> int:
+def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
     stop = stop or Stop()
-    model = None
-    if faults is not None and not faults.empty:
-        model = FaultModel(faults, node.s.seed, node.id)
-        node.fault_model = model
+    model = node.fault_model
     held: list = []
     members = Members(run)
     for key in node.subscriptions():
         bus.subscribe(key)
     join_run(bus, node, run, log)
-    serve_agent(bus, node, run)
+    serve_agent(bus, node)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
     if node.role == "leader":
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
@@ -283,8 +279,8 @@ def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
                 gs.handle_raw(d.key, d.payload)
             else:
                 change = members.event(d)
-                if change and change[0] == "agent" and not change[2]:
-                    gs.agent_lost(change[1])
+                if change and change[0] == "agent":
+                    gs.member_changed(change[1], change[2])
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
             if time.monotonic() - ended_at > end_timeout:
