@@ -2,10 +2,9 @@
 accepted is valid.
 
 The decoders and validators: the wire contract (``wire.decode``, ``wire.decode_on_key``,
-``wire.decode_reply``), the ground station's fast checks (``fastwire.decode_on_key`` and the
-compiled scanners of ``msgscan``, which must agree with the contract), the stateful
-:class:`soundseek.core.guard.Guard` of every receiver, the faults-file parser and the scenario
-loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
+``wire.decode_reply``, which must agree with unpacking the map and converting it to the declared
+Struct), the stateful :class:`soundseek.core.guard.Guard` of every receiver, the faults-file
+parser and the scenario loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
 both scenarios (wrong types, NaN and infinities, huge arrays, missing and extra fields, other
 kinds and senders, repeated fields, truncations, byte flips). Every test is derandomized and
 modest in size (the file runs in well under a minute).
@@ -17,14 +16,13 @@ import math
 import string
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
 from soundseek.model.metrics import state_lengths
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from soundseek.core import fastwire
-from soundseek.core import msgscan
 from soundseek.core import faults
 from soundseek.core import params
 from soundseek.core import guard as shell
@@ -93,13 +91,18 @@ def samples():
 
 
 
-def assert_valid(msg: dict, expect_kind=None) -> None:
+def _doc(msg: wire.Message) -> dict:
+    """A decoded message as a plain dict (its kind included, absent optional fields left out)."""
+    return _plain(msgspec.to_builtins(msg))
+
+
+def assert_valid(msg: wire.Message, expect_kind=None) -> None:
     """An accepted message is valid: it re-encodes, decodes again to the same values, and every
     number in it is finite (but the +inf a variance may carry right after a reset)."""
-    doc = _plain(msg)
+    doc = _doc(msg)
     fields = {k: v for k, v in doc.items() if k not in ("v", "kind", "sender", "seq", "t")}
     again = wire.decode(wire.encode(doc["kind"], doc["sender"], doc["seq"], doc["t"], **fields))
-    assert _plain(again) == doc
+    assert _doc(again) == doc
     assert expect_kind is None or doc["kind"] == expect_kind
     assert doc["kind"] in wire.SCHEMAS and doc["v"] == wire.VERSION and type(doc["v"]) is int
 
@@ -228,7 +231,7 @@ def test_decode_on_key_mutated_real_messages(item):
     if ok:
         kind, agent = wire.kind_of_key(RUN, key)
         assert_valid(msg, kind)
-        assert msg["sender"] == (agent if agent is not None and kind != "sense" else "world")
+        assert msg.sender == (agent if agent is not None and kind != "sense" else "world")
     ok, msg = _verdict(wire.decode, payload)
     if ok:
         assert_valid(msg)
@@ -249,69 +252,55 @@ def test_decode_reply(item, agent, kind):
     ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
     if ok:
         assert_valid(msg, kind)
-        assert msg["sender"] == agent and msg["seq"] == 0
+        assert msg.sender == agent and msg.seq == 0
         s = MULTI if kind == "map" else SINGLE
         ok, out = _verdict(shell.Guard(s, RUN, "agent", ident=0).check_reply, key, msg)
         assert not ok or out is msg
 
 
-# ---------------------------------------------------------------- the ground station's fast checks
-def _same(a, b):
-    if isinstance(a, dict):
-        return isinstance(b, dict) and set(a) == set(b) and all(_same(a[k], b[k]) for k in a)
-    return fastwire._same(a, b)
+# ---------------------------------------------------------------- the declaration, two ways
+def _unpacked(key, payload):
+    """The verdict the declaration gives by another road: msgpack-python unpacks the map (each
+    field once, nothing after it), ``msgspec.convert`` checks it against the kind's Struct."""
+    if not isinstance(payload, bytes) or len(payload) > wire.MAX_PAYLOAD:
+        return False, None
+    try:
+        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception:  # noqa: BLE001  (msgpack raises several types)
+        return False, None
+    info = wire.kind_of_key(RUN, key)
+    if (not isinstance(doc, dict) or wire.map_size(payload) != len(doc) or info is None
+            or doc.get("kind") != info[0]):
+        return False, None
+    try:
+        msg = msgspec.convert(doc, wire.SCHEMAS[info[0]])
+    except msgspec.ValidationError:
+        return False, None
+    sender = "world" if info[0] in ("sense", "world_state", "world_end", "log") else info[1]
+    if type(msg.sender) is not type(sender) or msg.sender != sender:
+        return False, None
+    return True, _doc(msg)
 
 
 def _agree(key, payload):
-    want = _verdict(wire.decode_on_key, RUN, key, payload)
-    for full in (True, False):
-        got = _verdict(fastwire.decode_on_key, RUN, key, payload, full=full)
-        assert got[0] == want[0], (key, payload[:80], want, got)
-        if not got[0]:
-            assert got[1] == want[1]
-        elif full:
-            assert _same(want[1], got[1])
-        else:
-            assert all(_same(want[1][k], got[1][k]) for k in got[1])
-            assert {"v", "kind", "sender", "seq", "t"} <= set(got[1])
-
-
-def test_fast_paths_are_on():
-    assert fastwire._enabled == {"sense", "cmd", "status", "reading"} and fastwire._scan_ok
-    assert fastwire.self_check() == []
+    want = _unpacked(key, payload)
+    got = _verdict(wire.decode_on_key, RUN, key, payload)
+    assert got[0] == want[0], (key, payload[:80], want, got)
+    assert not got[0] or _doc(got[1]) == want[1]
 
 
 @FUZZ
-@given(mutated(kinds=["sense", "cmd", "status", "reading"]))
-def test_fastwire_agrees_with_the_contract(item):
+@given(mutated())
+def test_the_decoder_agrees_with_unpacking_and_converting(item):
     _agree(*item)
 
 
 @FUZZ
 @given(st.sampled_from(["sense", "cmd", "status", "reading"]), st.binary(max_size=600))
-def test_fastwire_agrees_on_random_bytes(kind, data):
+def test_the_decoder_agrees_on_random_bytes(kind, data):
     key = {"sense": wire.key_sense(RUN, 1), "cmd": wire.key_cmd(RUN, 1),
            "status": wire.key_status(RUN, 1), "reading": wire.key_reading(RUN, 1)}[kind]
     _agree(key, data)
-
-
-@FUZZ
-@given(mutated(kinds=["sense", "cmd"]))
-def test_scanners_accept_only_what_the_contract_accepts(item):
-    key, payload = item
-    kind, agent = wire.kind_of_key(RUN, key) or (None, None)
-    if kind == "sense":
-        ok, seq, tick, t, fps, fpe = msgscan.scan_sense(payload)
-    elif kind == "cmd":
-        ok, seq, tick, *_rest = msgscan.scan_cmd(payload, agent)
-    else:
-        return
-    if ok:
-        want = wire.decode_on_key(RUN, key, payload)       # raises if the scanner was wrong
-        assert (want["seq"], want["tick"]) == (seq, tick)
-        if kind == "sense":
-            assert want["t"] == t and want.get("fp") == (
-                payload[fps:fpe].decode() if fps >= 0 else None)
 
 
 # ---------------------------------------------------------------- the guard
@@ -373,7 +362,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
     real = decoded(kind)
     first = len(msgs) // 3 if start_late else 0        # (receivers started late)
     receivers, clock = _receivers(s)
-    clock[0] = max([m["tick"] for m in real[:first] if m["kind"] == "sense"], default=0)
+    clock[0] = max([m.tick for m in real[:first] if m.kind == "sense"], default=0)
     msgs, real = msgs[first:], real[first:]
     at = sorted((i % len(msgs), n, what) for i, (n, what) in enumerate(attacks))
     held_real, held_attack = set(), set()
@@ -381,7 +370,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
     for i, (key, payload) in enumerate(msgs):
         info = wire.kind_of_key(RUN, key)
         if info[0] == "sense":
-            clock[0] = max(clock[0], real[i]["tick"])
+            clock[0] = max(clock[0], real[i].tick)
         for name, guard, subs in receivers:
             if any(key_matches(p, key) for p in subs):
                 before = guard.gs_clock
@@ -391,7 +380,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                 if verdict == "hold":
                     held_real.add(id(msg))
                     _keep.append(msg)
-                if verdict == "accept" and msg["kind"] == "sense" and guard.held_count:
+                if verdict == "accept" and msg.kind == "sense" and guard.held_count:
                     released, _refused = guard.release()
                     assert not any(id(m) in held_attack for _k, m in released)
                     held_real.difference_update(id(m) for _k, m in released)
@@ -436,7 +425,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
         if guard.role == "agent":
             for q in guard._held.values():
                 for m in q:
-                    assert m["tick"] > guard.sense_tau
+                    assert m.tick > guard.sense_tau
 
 
 _keep: list = []      # (keeps held messages alive, so that their ids stay theirs)
@@ -487,9 +476,9 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     mine = [(k, p) for k, p in msgs
             if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key]
     end = next(p for k, p in msgs if k == end_key)
-    end_tick = wire.decode_on_key(RUN, end_key, end)["tick"]
+    end_tick = wire.decode_on_key(RUN, end_key, end).tick
     first_late = next(i for i, (k, p) in enumerate(mine) if k == sense_key
-                      and wire.decode_on_key(RUN, k, p)["tick"] == end_tick - 40)
+                      and wire.decode_on_key(RUN, k, p).tick == end_tick - 40)
     for k, p in mine[:first_late]:
         shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
     assert shell.dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
@@ -498,11 +487,11 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     for k, p in mine[first_late:]:
         msg = wire.decode_on_key(RUN, k, p)
         out = shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
-        kinds = [wire.decode_on_key(RUN, ok, q)["kind"] for ok, q in out]
+        kinds = [wire.decode_on_key(RUN, ok, q).kind for ok, q in out]
         cmds += kinds.count("cmd")
         if node.done:
             # the sense first, then the end; the senses up to there all answered
-            assert k == sense_key and msg["tick"] == end_tick - shell.F_END
+            assert k == sense_key and msg.tick == end_tick - shell.F_END
             assert kinds[0] == "cmd" and kinds[-1] == "final"
             break
     assert node.done and rej.total == 0 and cmds == 40 - shell.F_END + 1
