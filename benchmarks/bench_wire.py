@@ -12,8 +12,10 @@ variants of a case interleaved in each of ``--repeats`` rounds; the median per c
   agents used), ``old gs``: the same with ``full=False`` (the ground station's: a sense is
   validated, only its header built), ``new``: ``wire.decode_on_key``; for a sense also ``new +
   arrays``: with the conversions an agent makes (``np.asarray`` of mics and track, and rel);
-* encode — a sense from the world's arrays (``old``: ``msgwrite.SenseWriter.sense``, ``new``:
-  ``wire.encode`` of the same numpy views), a cmd (``old``: ``wire.encode``, msgpack-python).
+* encode — the senses of one period to 4 agents from the world's arrays (``old``: one
+  ``msgwrite.SenseWriter.sense`` per agent; ``new``: the period's arrays as lists once, then one
+  ``wire.encode`` per agent, as ``world/node.py`` does), a cmd (``old``: ``wire.encode`` with
+  msgpack-python).
 
     python benchmarks/bench_wire.py                 # 9 rounds
     python benchmarks/bench_wire.py --repeats 21 --json out.json
@@ -104,22 +106,38 @@ def decode_cases(old: dict, msgs: dict) -> dict:
     return cases
 
 
+def period_writers(old: dict, m, n: int = 4) -> dict:
+    """The senses of one period to ``n`` agents from the world's arrays (each agent given the
+    values of the sense ``m``), written as the world at ``--base`` did (one compiled call per
+    sense) and as it does now (the period's arrays as lists once, then ``wire.encode``)."""
+    from soundseek.core import wire
+    mics = np.repeat(np.array(m.mics)[:, None, :], n, axis=1)        # (steps, agents, 6)
+    track = np.repeat(np.array(m.track)[:, None, :], n, axis=1)
+    pos, vel = np.repeat([m.p], n, axis=0), np.repeat([m.vel], n, axis=0)
+    live, live_arr = list(range(n)), np.arange(n, dtype=np.int64)
+    rel = np.array(m.rel) if m.rel else None
+    ms = np.array(m.map_seq or [], dtype=np.int64).reshape(-1, 2)
+    w = old["msgwrite"].SenseWriter(len(mics), n, m.fp)
+    assert w.compiled, "the old compiled sense writer is off"
+
+    def period_old():
+        return [w.sense(m.seq, m.t, m.tick, pos[a], vel[a], mics[:, a], track[:, a], live_arr,
+                        None if rel is not None else ms, rel) for a in live]
+
+    def period_new():
+        p, v = pos.tolist(), vel.tolist()
+        mi, tr = mics.swapaxes(0, 1).tolist(), track.swapaxes(0, 1).tolist()
+        tail = {"rel": rel.tolist()} if rel is not None else {"map_seq": ms.tolist()}
+        return [wire.encode("sense", "world", m.seq, m.t, tick=m.tick, fp=m.fp, p=p[a], vel=v[a],
+                            mics=mi[a], track=tr[a], live=live, **tail) for a in live]
+    assert [wire.decode(b) for b in period_old()] == [wire.decode(b) for b in period_new()]
+    return {"old": period_old, "new": period_new}
+
+
 def encode_cases(old: dict, msgs: dict) -> dict:
     from soundseek.core import wire
-    cases = {}
-    for name in ("sense (multi)", "sense (single)"):
-        m = wire.decode_on_key("local", *msgs[name])
-        mics, track = np.array(m.mics), np.array(m.track)
-        p, vel, live = np.array(m.p), np.array(m.vel), np.array(m.live, dtype=np.int64)
-        ms = np.array(m.map_seq or [], dtype=np.int64).reshape(-1, 2) if not m.rel else None
-        rel = np.array(m.rel) if m.rel else None
-        w = old["msgwrite"].SenseWriter(len(mics), len(live), m.fp)
-        assert w.compiled, "the old compiled sense writer is off"
-        tail = {"rel": rel} if rel is not None else {"map_seq": ms}
-        cases[f"encode {name}"] = {
-            "old": lambda: w.sense(m.seq, m.t, m.tick, p, vel, mics, track, live, ms, rel),
-            "new": lambda: wire.encode("sense", "world", m.seq, m.t, tick=m.tick, fp=m.fp, p=p,
-                                       vel=vel, mics=mics, track=track, live=live, **tail)}
+    cases = {f"encode 4 senses {name[6:]}": period_writers(old, wire.decode_on_key(
+        "local", *msgs[name])) for name in ("sense (multi)", "sense (single)")}
     c = wire.decode_on_key("local", *msgs["cmd"])
     fields = dict(tick=c.tick, u=list(c.u), mode=c.mode, map_seq=c.map_seq)
     cases["encode cmd"] = {"old": lambda: old["wire"].encode("cmd", c.sender, c.seq, c.t, **fields),
@@ -143,7 +161,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for case, res in result.items():
         name = case.split(" ", 1)[1]
-        size = len(msgs[name][1]) if name in msgs else ""
+        size = len(msgs[name][1]) if name in msgs else ""   # (bytes of one message)
         cols = [f"{res[v]:.2f}" if v in res else "" for v in
                 ("old fast", "old gs", "old", "new", "new + arrays")]
         print(f"| {case} | {size} | {' | '.join(cols)} |")

@@ -1014,17 +1014,17 @@ OBSERVER = textwrap.dedent("""
             if d is None:
                 continue
             msg = wire.decode(d.payload)
-            if msg["kind"] == "world_end":
+            if msg.kind == "world_end":
                 print("END", flush=True)
                 break
-            now = set(msg["silent"])
+            now = set(msg.silent)
             for a in sorted(now - silent):
-                print(f"SILENT {a} at tick {msg['tick']}", flush=True)
+                print(f"SILENT {a} at tick {msg.tick}", flush=True)
             for a in sorted(silent - now):
-                print(f"BACK {a} at tick {msg['tick']}", flush=True)
+                print(f"BACK {a} at tick {msg.tick}", flush=True)
             silent = now
-            while until and msg["tick"] >= until[0]:
-                print(f"REACHED {until.pop(0)} at tick {msg['tick']}", flush=True)
+            while until and msg.tick >= until[0]:
+                print(f"REACHED {until.pop(0)} at tick {msg.tick}", flush=True)
 """)
 
 

@@ -1,6 +1,8 @@
 """Small helpers shared by the tests (a module beside them, imported by name)."""
 from __future__ import annotations
 
+import msgpack
+import msgspec
 import numpy as np
 
 
@@ -13,3 +15,35 @@ def plain(v):
     if isinstance(v, (list, tuple)):
         return [plain(x) for x in v]
     return v
+
+
+def as_doc(msg) -> dict:
+    """A decoded message as a plain dict (its kind included, absent optional fields left out)."""
+    return plain(msgspec.to_builtins(msg))
+
+
+def unpacked_verdict(run: str, key: str, payload) -> tuple:
+    """(accepted, plain dict or None): the wire contract's verdict by another road.
+
+    msgpack-python unpacks the map (each field once, nothing after it) and ``msgspec.convert``
+    checks it against the Struct the key's kind declares; then the sender the key names.
+    """
+    from soundseek.core import wire
+    if not isinstance(payload, bytes) or len(payload) > wire.MAX_PAYLOAD:
+        return False, None
+    try:
+        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception:  # noqa: BLE001  (msgpack raises several types)
+        return False, None
+    info = wire.kind_of_key(run, key)
+    if (not isinstance(doc, dict) or wire.map_size(payload) != len(doc) or info is None
+            or doc.get("kind") != info[0]):
+        return False, None
+    try:
+        msg = msgspec.convert(doc, wire.SCHEMAS[info[0]])
+    except msgspec.ValidationError:
+        return False, None
+    sender = "world" if info[0] in ("sense", "world_state", "world_end", "log") else info[1]
+    if type(msg.sender) is not type(sender) or msg.sender != sender:
+        return False, None
+    return True, as_doc(msg)

@@ -29,7 +29,7 @@ from soundseek.core import guard as shell
 from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery, key_matches
 from soundseek.core.params import Scenario, paper_single
-from support import plain as _plain  # noqa: E402  (helper module beside this file)
+from support import as_doc as _doc, unpacked_verdict  # noqa: E402  (beside this file)
 
 RUN = "local"
 FUZZ = settings(max_examples=300, derandomize=True, database=None, deadline=None,
@@ -89,11 +89,6 @@ def samples():
     return out
 
 
-
-
-def _doc(msg: wire.Message) -> dict:
-    """A decoded message as a plain dict (its kind included, absent optional fields left out)."""
-    return _plain(msgspec.to_builtins(msg))
 
 
 def assert_valid(msg: wire.Message, expect_kind=None) -> None:
@@ -259,31 +254,8 @@ def test_decode_reply(item, agent, kind):
 
 
 # ---------------------------------------------------------------- the declaration, two ways
-def _unpacked(key, payload):
-    """The verdict the declaration gives by another road: msgpack-python unpacks the map (each
-    field once, nothing after it), ``msgspec.convert`` checks it against the kind's Struct."""
-    if not isinstance(payload, bytes) or len(payload) > wire.MAX_PAYLOAD:
-        return False, None
-    try:
-        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception:  # noqa: BLE001  (msgpack raises several types)
-        return False, None
-    info = wire.kind_of_key(RUN, key)
-    if (not isinstance(doc, dict) or wire.map_size(payload) != len(doc) or info is None
-            or doc.get("kind") != info[0]):
-        return False, None
-    try:
-        msg = msgspec.convert(doc, wire.SCHEMAS[info[0]])
-    except msgspec.ValidationError:
-        return False, None
-    sender = "world" if info[0] in ("sense", "world_state", "world_end", "log") else info[1]
-    if type(msg.sender) is not type(sender) or msg.sender != sender:
-        return False, None
-    return True, _doc(msg)
-
-
 def _agree(key, payload):
-    want = _unpacked(key, payload)
+    want = unpacked_verdict(RUN, key, payload)
     got = _verdict(wire.decode_on_key, RUN, key, payload)
     assert got[0] == want[0], (key, payload[:80], want, got)
     assert not got[0] or _doc(got[1]) == want[1]

@@ -165,7 +165,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, run_messages):
           f"(≈ {lost / RATE:.2f} s at {RATE:.0f}/s); file {res.file_bytes} bytes, "
           f"{res.valid_bytes} readable")
     # the derived channels were flushed with the raw ones
-    t_safe = wire.decode(body[safe - 1][1])["t"]
+    t_safe = wire.decode(body[safe - 1][1]).t
     scenes = derived["/scene"]
     assert scenes and scenes[-1].log_time >= round((t_safe - 0.1) * 1e9)
     assert derived["/tf"] and derived["/log"] and derived["/plot/messages"]

@@ -43,7 +43,7 @@ def test_trails_json_is_the_encoded_trails(run_messages):
     for m in _world_states(msgs):
         v.world_state(m)
         if v.trail_sampled:
-            assert v.trails_json(m["t"]) == fg.encode(v.trails_update(m["t"]))
+            assert v.trails_json(m.t) == fg.encode(v.trails_update(m.t))
             checked += 1
     assert checked > 20 and max(len(t) for t in v.trails) == v.trails[0].maxlen
 
@@ -53,13 +53,13 @@ def test_scene_and_transforms_follow_the_last_snapshot(run_messages):
     v = RunView(s)
     for m in _world_states(msgs)[:50]:
         v.world_state(m)
-        t = m["t"]
+        t = m.t
         tf = json.loads(v.transforms_json(t))
         scene = json.loads(v.scene_json(t))
         agents = {e["id"]: e for e in scene["entities"] if e["id"].startswith("agent/")}
         assert len(tf["transforms"]) == len(agents) == s.n_agents
         for a, tr in enumerate(tf["transforms"]):
-            x, y = (round(float(c), 3) for c in m["pos"][a])
+            x, y = (round(float(c), 3) for c in m.pos[a])
             assert (tr["translation"]["x"], tr["translation"]["y"]) == (x, y)
             h = 0.5 * v.yaw[a]
             assert tr["rotation"]["z"] == round(math.sin(h), 6)

@@ -6,8 +6,8 @@ raw channels and their counts against what the ground station received, derived 
 their schemas, every ``foxglove.*`` message against its JSON Schema, the scene's content against
 the world's messages, /log lines, plot rows, the summary, metadata and attachment. Then the
 pieces: rate-limited logging of rejected and lost messages, the partial summary of an
-interrupted log, sequence counting, the fast message checks against ``soundseek.core.wire`` and the
-fast MCAP writes against ``mcap``'s writer.
+interrupted log, sequence counting, the contract's verdicts on real and mutated messages against
+unpacking and converting them, and the fast MCAP writes against ``mcap``'s writer.
 """
 from __future__ import annotations
 
@@ -23,7 +23,6 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from soundseek.core import fastwire
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts
@@ -34,6 +33,7 @@ from ground_station.scene import MODE_COLOR, mode_name
 from soundseek.runtime import engine
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
+from support import as_doc, unpacked_verdict  # noqa: E402  (helper module beside this file)
 
 V = jsonschema.Draft202012Validator
 RUN = "local"
@@ -110,8 +110,8 @@ def test_raw_channels_hold_exactly_what_the_ground_station_received(which, reque
         seqs = []
         for m in log["msgs"][topic]:
             doc = wire.decode_on_key(RUN, wire.prefix(RUN) + topic, m.data)
-            assert m.log_time == round(doc["t"] * 1e9) == m.publish_time
-            seqs.append(doc["seq"])
+            assert m.log_time == round(doc.t * 1e9) == m.publish_time
+            seqs.append(doc.seq)
         assert seqs == list(range(1, len(seqs) + 1))     # every message, once, in order
         total += c["received"]
     assert total == summary["messages_total"]["received"]
@@ -195,8 +195,8 @@ def test_scene_multi_agents_sources_areas_detections(multi):
     assert all(b - a >= 100_000_000 - 1 for a, b in zip(times, times[1:]))   # ≤ 1 per 100 ms
     assert len(scenes) >= 0.95 * summary["sim_time"] / 0.1
     first_area = min(m.log_time for m in log["msgs"]["/map/areas/0"]
-                     if wire.decode(m.data, "map")["areas"].size and
-                     not wire.decode(m.data, "map")["full"])
+                     if wire.decode(m.data, "map").areas and
+                     not wire.decode(m.data, "map").full)
     n_src = len(summary["targets"])
     for lt, doc in scenes:
         assert doc["deletions"] == [{"timestamp": fg.timestamp(lt / 1e9), "type": 1, "id": ""}]
@@ -211,9 +211,9 @@ def test_scene_multi_agents_sources_areas_detections(multi):
         if ws is not None:     # agents where the world says, coloured by the world's mode
             for a, e in enumerate(sorted(_entities(doc, "agent/"), key=lambda e: e["id"])):
                 body = e["spheres"][0]
-                assert body["pose"]["position"]["x"] == pytest.approx(ws["pos"][a][0], abs=1e-3)
-                assert body["pose"]["position"]["y"] == pytest.approx(ws["pos"][a][1], abs=1e-3)
-                m = ws["modes"][a]
+                assert body["pose"]["position"]["x"] == pytest.approx(ws.pos[a][0], abs=1e-3)
+                assert body["pose"]["position"]["y"] == pytest.approx(ws.pos[a][1], abs=1e-3)
+                m = ws.modes[a]
                 assert body["color"] == MODE_COLOR[mode_name(m) if m is not None else "listening"]
     _lt, last = scenes[-1]
     srcs = sorted((e["spheres"][0]["pose"]["position"]["x"], e["spheres"][0]["pose"]["position"]["y"])
@@ -274,7 +274,7 @@ def test_tf_has_world_to_every_agent(multi):
         assert {t["parent_frame_id"] for t in doc["transforms"]} == {"world"}
         ws = states[lt]
         for a, tr in enumerate(doc["transforms"]):
-            assert tr["translation"]["x"] == pytest.approx(ws["pos"][a][0], abs=1e-3)
+            assert tr["translation"]["x"] == pytest.approx(ws.pos[a][0], abs=1e-3)
             q = tr["rotation"]
             assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1, abs=1e-5)
 
@@ -296,7 +296,7 @@ def test_log_lines_multi(multi):
         m = log["msgs"][f"/agent/{a}/status"][-1]
         last_status[a] = wire.decode(m.data, "status")
         switches = [t for t in texts if t.startswith(f"agent {a}: ") and "→" in t]
-        assert len(switches) == last_status[a]["switches"]
+        assert len(switches) == last_status[a].switches
     detections = [t for t in texts if " detected a source at " in t]
     assert len(detections) == len(summary["detections"]) == 2
     assert "new explored area 0/0, r = 3.10 m" in detections[0]
@@ -320,10 +320,10 @@ def test_plot_rows(multi, single):
         status = [wire.decode(m.data, "status") for m in log["msgs"][f"/agent/{a}/status"]]
         assert len(rows) == len(status)
         for (lt, row), st in zip(rows, status):
-            assert lt == round(st["t"] * 1e9) and row["t"] == st["t"]
-            assert row["P"] == (None if math.isinf(st["P"]) else st["P"])
-            assert row["K"] == st["K"] and row["mu_theta"] == st["mu_theta"]
-            assert row["switches"] == st["switches"] and row["speed"] >= 0
+            assert lt == round(st.t * 1e9) and row["t"] == st.t
+            assert row["P"] == (None if math.isinf(st.P) else st.P)
+            assert row["K"] == st.K and row["mu_theta"] == st.mu_theta
+            assert row["switches"] == st.switches and row["speed"] >= 0
     team = json_rows(log, "/plot/team")
     assert team[-1][1]["located"] == summary["located"]
     assert team[-1][1]["areas"] == len(summary["areas"])
@@ -338,7 +338,7 @@ def test_plot_rows(multi, single):
     assert len(rows) == len(states)
     tx, ty = s.single.target
     for lt, row in rows:
-        c = np.mean(states[lt]["pos"], axis=0)
+        c = np.mean(states[lt].pos, axis=0)
         assert row["distance"] == pytest.approx(math.hypot(c[0] - tx, c[1] - ty), rel=1e-12)
     assert rows[-1][1]["distance"] == pytest.approx(summary["final_distance"], abs=1e-9)
 
@@ -472,23 +472,12 @@ def test_keycounts():
     assert c.as_dict() == {"received": 9, "missed": 3, "rejected": 0}
 
 
-# ---------------------------------------------------------------- fast checks vs. the contract
-def _same(a, b):
-    return fastwire._same(a, b) if not isinstance(a, dict) else (
-        isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a))
-
-
-def _verdict(fn, key, payload, **kw):
+# ---------------------------------------------------------------- the contract, two ways
+def _verdict(key, payload):
     try:
-        return True, fn(RUN, key, payload, **kw)
-    except Exception as exc:  # WireError; (soundseek.core.wire can raise TypeError for odd kinds)
-        return False, f"{type(exc).__name__}: {exc}"
-
-
-def test_fast_checks_are_active_and_agree_on_the_probes():
-    assert fastwire._enabled == {"sense", "cmd", "status", "reading"} and fastwire._scan_ok
-    assert fastwire.self_check() == []
-    assert len(fastwire.probes()) > 1000
+        return True, as_doc(wire.decode_on_key(RUN, key, payload))
+    except wire.WireError as exc:
+        return False, str(exc)
 
 
 @pytest.fixture(scope="module")
@@ -502,20 +491,15 @@ def real_messages():
 
 
 def _check(key, payload):
-    want = _verdict(wire.decode_on_key, key, payload)
-    for full in (True, False):
-        got = _verdict(fastwire.decode_on_key, key, payload, full=full)
-        assert got[0] == want[0], (key, payload, full, want, got)
-        if not got[0]:
-            assert got[1] == want[1]
-        elif full:
-            assert _same(got[1], want[1])
-        else:
-            assert all(_same(got[1][k], want[1][k]) for k in got[1])
-    return want[0]
+    """The decoder's verdict (and value) is the one unpacking and converting gives."""
+    want = unpacked_verdict(RUN, key, payload)
+    got = _verdict(key, payload)
+    assert got[0] == want[0], (key, payload, want, got)
+    assert not got[0] or got[1] == want[1]
+    return got[0]
 
 
-def test_fast_checks_equal_the_contract_on_real_messages(real_messages):
+def test_the_contract_takes_every_real_message(real_messages):
     kinds = Counter()
     for key, payload in real_messages:
         assert _check(key, payload)
@@ -523,7 +507,7 @@ def test_fast_checks_equal_the_contract_on_real_messages(real_messages):
     assert {"sense", "cmd", "status", "reading", "world_state", "final"} <= set(kinds)
 
 
-def test_fast_checks_equal_the_contract_on_mutated_messages(real_messages):
+def test_the_contract_on_mutated_messages(real_messages):
     rng = random.Random(7)
     pool = [None, True, False, 0, 1, -1, 2 ** 40, 2 ** 62 + 1, 0.5, -0.0, 1e6, 1.0000001e6,
             1e300, math.inf, -math.inf, math.nan, "x", "a" * 65, b"\x00", [], [1.0], [[1.0] * 6],

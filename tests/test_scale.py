@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -156,7 +157,7 @@ def test_sense_lists_only_the_map_changes_of_the_last_period():
     s = _scenario(6, 1.0, near=False)
     world = WorldNode(s, "t")
     senses = [_decoded("t", m) for m in world.start() if "/sense/" in m[0]]
-    assert all(msg["map_seq"] == [] for msg in senses)
+    assert all(msg.map_seq == [] for msg in senses)
     # agent 2 reports a map change, the others none
     out = []
     for a in range(6):
@@ -164,12 +165,12 @@ def test_sense_lists_only_the_map_changes_of_the_last_period():
                           map_seq=1 if a == 2 else 0)
         out = world.handle("cmd", a, wire.decode(cmd, "cmd", a))
     senses = [_decoded("t", m) for m in out if "/sense/" in m[0]]
-    assert len(senses) == 6 and all(msg["map_seq"] == [[2, 1]] for msg in senses)
+    assert len(senses) == 6 and all(msg.map_seq == [(2, 1)] for msg in senses)
     for a in range(6):                # unchanged in the next period: not listed again
         cmd = wire.encode("cmd", a, 2, 0.01, tick=1, u=[0.0, 0.0], mode=0.0,
                           map_seq=1 if a == 2 else 0)
         out = world.handle("cmd", a, wire.decode(cmd, "cmd", a))
-    assert all(_decoded("t", m)["map_seq"] == [] for m in out if "/sense/" in m[0])
+    assert all(_decoded("t", m).map_seq == [] for m in out if "/sense/" in m[0])
 
 
 def test_explorer_waits_for_an_announced_map_change():
@@ -177,7 +178,7 @@ def test_explorer_waits_for_an_announced_map_change():
     world = WorldNode(s, "t")
     sense = next(_decoded("t", m) for m in world.start() if m[0].endswith("/sense/0"))
     node = AgentNode(s, "t", 0)
-    sense["map_seq"] = [[1, 1], [0, 7]]     # peer 1 published one change; its own entry ignored
+    sense.map_seq = [(1, 1), (0, 7)]        # peer 1 published one change; its own entry ignored
     assert node.handle("sense", "world", sense) == []       # waits for peer 1's change
     change = wire.decode(wire.encode("map", 1, 1, 0.0, tick=0, map_seq=1, full=False,
                                      areas=[[1, 0, 5.0, 5.0, 3.1]], growths=[]), "map", 1)
@@ -185,7 +186,7 @@ def test_explorer_waits_for_an_announced_map_change():
     assert any(k == wire.key_cmd("t", 0) for k, _p in out)  # now it ticks
     assert node.waiting == {}
     # a later sense that lists nothing new does not wait
-    sense2 = dict(sense, tick=1, map_seq=[])
+    sense2 = msgspec.structs.replace(sense, tick=1, map_seq=[])
     assert any(k == wire.key_cmd("t", 0) for k, _p in node.handle("sense", "world", sense2))
 
 
