@@ -298,16 +298,16 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
     An in-memory run of the lockstep scenario is captured, then replayed twice (the first pass
     compiles and warms up) into a fresh world node (every command it received) and a fresh
     agent 0 (every message it received), through the nodes' own receive path
-    (``soundseek.core.guard.dispatch``: decode, guard, step, encode), back to back; the second pass's
+    (``soundseek.core.node.dispatch``: decode, guard, step, encode), back to back; the second pass's
     CPU time over its ticks. What a node's tick costs with hot caches and no other process.
     """
-    from agent.node import AgentNode
+    from agent.node import agent_node
     from world.node import WorldNode
     s = lockstep_scenario(n, period_ms, ticks, kind)
     cmds, mine = inboxes(s)
     out = {}
     for role, make, inbox in (("world", lambda: WorldNode(s, "local"), cmds),
-                              ("agent", lambda: AgentNode(s, "local", 0), mine)):
+                              ("agent", lambda: agent_node(s, "local", 0), mine)):
         for _pass in range(2):
             node = make()
             if role == "world":
@@ -600,7 +600,7 @@ def node_wrapper(a, rest: list) -> int:
             cls, first, last = wn.WorldNode, "start", "_end"
         elif role == "agent":
             import agent.node as an
-            cls, first, last = an.AgentNode, "handle", "_final"
+            cls, first, last = an.Agent, "handle", "_final"
         else:
             import ground_station.node as gn
             cls, first, last = gn.GroundStation, "handle_raw", "finish"

@@ -15,29 +15,29 @@ def loadavg() -> str:
 def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:
     """What the world and agent ``agent`` receive in an in-memory run of ``scenario``, in order:
     (the commands, the agent's deliveries), each [(key, payload), ...]."""
-    from agent.node import AgentNode
+    from agent.node import agent_node
     from soundseek.runtime.replay import capture_run
     from soundseek.core import wire
     from soundseek.core.bus import key_matches
     msgs, _summary = capture_run(scenario, run=run)
-    subs = AgentNode(scenario, run, agent).subscriptions()
+    subs = agent_node(scenario, run, agent).subscriptions()
     cmds = [(k, p) for k, p in msgs if key_matches(f"{wire.prefix(run)}/agent/*/cmd", k)]
     mine = [(k, p) for k, p in msgs if any(key_matches(pat, k) for pat in subs)]
     return cmds, mine
 
 
 def replay(node, inbox, run: str = "local", gap_s: float = 0.0) -> list:
-    """Feed ``inbox`` to ``node`` through its own receive path (``soundseek.core.guard.dispatch``:
+    """Feed ``inbox`` to ``node`` through its own receive path (``soundseek.core.node.dispatch``:
     decode, guard, step, encode); the CPU seconds of each delivery (``gap_s`` of sleep after
     each). Raises if the node refused anything (the replay would not be the run)."""
     import time
-    from soundseek.core import guard as shell
+    from soundseek.core.node import Rejections, dispatch
     from soundseek.core.bus import PUT, Delivery
-    rej = shell.Rejections("replay")
+    rej = Rejections("replay")
     costs = []
     for key, payload in inbox:
         t0 = time.thread_time()
-        shell.dispatch(node, run, Delivery(PUT, key, payload), rej)
+        dispatch(node, run, Delivery(PUT, key, payload), rej)
         costs.append(time.thread_time() - t0)
         if gap_s:
             time.sleep(gap_s)

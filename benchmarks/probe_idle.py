@@ -3,7 +3,7 @@
 In the lockstep each process works a fraction of a millisecond per tick and then waits; on this
 machine (a 2-core VM) a core that went idle in the wait runs the next tick's code several times
 slower. This probe shows it without Zenoh: it replays agent 0's messages of a short in-memory run
-through the agent's own receive path (``soundseek.core.guard.dispatch``: decode, guard, node step,
+through the agent's own receive path (``soundseek.core.node.dispatch``: decode, guard, node step,
 encode) in one process pinned to one core, and reports the median CPU time per tick
 
 * back to back;
@@ -42,8 +42,8 @@ def messages():
 
 def per_tick(s, mine, gap_s: float) -> float:
     """Median CPU µs of one delivery through the agent's receive path."""
-    from agent.node import AgentNode
-    return statistics.median(replay(AgentNode(s, "local", 0), mine, gap_s=gap_s)) * 1e6
+    from agent.node import agent_node
+    return statistics.median(replay(agent_node(s, "local", 0), mine, gap_s=gap_s)) * 1e6
 
 
 def main() -> int:

@@ -25,7 +25,8 @@ from hypothesis import HealthCheck, event, given, settings, strategies as st
 
 from soundseek.core import faults
 from soundseek.core import params
-from soundseek.core import guard as shell
+from soundseek.core import guard as guards
+from soundseek.core.node import Rejections, dispatch
 from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery, key_matches
 from soundseek.core.params import Scenario, paper_single
@@ -249,7 +250,7 @@ def test_decode_reply(item, agent, kind):
         assert_valid(msg, kind)
         assert msg.sender == agent and msg.seq == 0
         s = MULTI if kind == "map" else SINGLE
-        ok, out = _verdict(shell.Guard(s, RUN, "agent", ident=0).check_reply, key, msg)
+        ok, out = _verdict(guards.AgentGuard(s, RUN, 0).check_reply, key, msg)
         assert not ok or out is msg
 
 
@@ -279,16 +280,16 @@ def test_the_decoder_agrees_on_random_bytes(kind, data):
 def _receivers(s):
     """(name, guard, subscription patterns) of every receiver of a run, and a clock cell."""
     clock = [0]
-    out = [("world", shell.Guard(s, RUN, "world", clock=lambda: clock[0]),
+    out = [("world", guards.WorldGuard(s, RUN, clock=lambda: clock[0]),
             [wire.prefix(RUN) + "/agent/*/cmd"]),
-           ("gs", shell.Guard(s, RUN, "gs", state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
+           ("gs", guards.StationGuard(s, RUN, state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
     for a in range(s.n_agents):
         subs = [wire.key_sense(RUN, a), wire.key_world_end(RUN)]
         if s.kind == params.SINGLE and a in s.single.leaders:
             subs.append(wire.prefix(RUN) + "/formation/reading/*")
         if s.kind == params.MULTI:
             subs.append(wire.prefix(RUN) + "/map/areas/*")
-        out.append((f"agent{a}", shell.Guard(s, RUN, "agent", ident=a), subs))
+        out.append((f"agent{a}", guards.AgentGuard(s, RUN, a), subs))
     return out, clock
 
 
@@ -345,7 +346,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
             clock[0] = max(clock[0], real[i].tick)
         for name, guard, subs in receivers:
             if any(key_matches(p, key) for p in subs):
-                before = guard.gs_clock
+                before = getattr(guard, "world_tick", 0)   # (the station's clock)
                 verdict, msg = _feed(guard, key, payload, real[i])
                 # (a station started late takes agents' messages once it knows the world's clock)
                 assert verdict != "reject" or (name == "gs" and before < 0), (name, key, i)
@@ -394,7 +395,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                         _keep.append(msg)
     # real messages still held are those whose time never came (the run ended first)
     for name, guard, subs in receivers:
-        if guard.role == "agent":
+        if isinstance(guard, guards.AgentGuard):
             for q in guard._held.values():
                 for m in q:
                     assert m.tick > guard.sense_tau
@@ -406,7 +407,7 @@ _keep: list = []      # (keeps held messages alive, so that their ids stay their
 def test_a_sense_meant_for_another_agent_is_refused():
     s, msgs = capture("multi")
     senses = [(k, p) for k, p in msgs if "/world/sense/" in k]
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     mine = [(k, p) for k, p in senses if k.endswith("/0")]
     other = [(k, p) for k, p in senses if k.endswith("/1")]
     for k, p in mine[:50]:
@@ -422,7 +423,7 @@ def test_the_end_is_taken_even_after_a_body_ran_away():
     """A body beyond the guard's position bound (agents far behind a realtime clock can drive it
     there) is refused in a sense, but the world's end still ends the run."""
     s, msgs = capture("multi")
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     senses = [p for k, p in msgs if k == sense_key]
     for p in senses[:-1]:
@@ -441,9 +442,9 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     """An agent behind a realtime clock hears the world's end (its own subscription) before the
     senses still queued for it: the end is held and taken right after the sense that brings the
     agent within F_END ticks of it, so the agent reads all its senses and then ends."""
-    from agent.node import AgentNode
+    from agent.node import agent_node
     s, msgs = capture("multi")
-    node, rej = AgentNode(s, RUN, 0), shell.Rejections("agent 0")
+    node, rej = agent_node(s, RUN, 0), Rejections("agent 0")
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     mine = [(k, p) for k, p in msgs
             if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key]
@@ -452,21 +453,21 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     first_late = next(i for i, (k, p) in enumerate(mine) if k == sense_key
                       and wire.decode_on_key(RUN, k, p).tick == end_tick - 40)
     for k, p in mine[:first_late]:
-        shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
-    assert shell.dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
+        dispatch(node, RUN, Delivery(PUT, k, p), rej)
+    assert dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
     assert not node.done and rej.total == 0
     cmds = 0
     for k, p in mine[first_late:]:
         msg = wire.decode_on_key(RUN, k, p)
-        out = shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
+        out = dispatch(node, RUN, Delivery(PUT, k, p), rej)
         kinds = [wire.decode_on_key(RUN, ok, q).kind for ok, q in out]
         cmds += kinds.count("cmd")
         if node.done:
             # the sense first, then the end; the senses up to there all answered
-            assert k == sense_key and msg.tick == end_tick - shell.F_END
+            assert k == sense_key and msg.tick == end_tick - guards.F_END
             assert kinds[0] == "cmd" and kinds[-1] == "final"
             break
-    assert node.done and rej.total == 0 and cmds == 40 - shell.F_END + 1
+    assert node.done and rej.total == 0 and cmds == 40 - guards.F_END + 1
 
 
 def test_an_end_the_senses_jumped_past_is_refused():
@@ -475,7 +476,7 @@ def test_an_end_the_senses_jumped_past_is_refused():
     s, msgs = capture("single")
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     senses = [p for k, p in msgs if k == sense_key]
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     for p in senses[:20]:
         assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
     tick = g.sense_tau + 10
@@ -497,8 +498,8 @@ def test_clean_runs_reject_nothing(monkeypatch):
     the ground station refuses anything."""
     from soundseek.runtime.engine import run_memory
     seen = []
-    orig = shell.Rejections.add
-    monkeypatch.setattr(shell.Rejections, "add",
+    orig = Rejections.add
+    monkeypatch.setattr(Rejections, "add",
                         lambda self, key, reason: (seen.append((self.name, key, reason)),
                                                    orig(self, key, reason)))
     plan = faults.parse_faults({

@@ -25,7 +25,7 @@ from mcap.writer import Writer
 
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
-from ground_station.node import GroundStation, KeyCounts
+from ground_station.node import GroundStation, KeyCounts, MessageCounts
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
 from soundseek.runtime.replay import capture_run
 from ground_station.runlog import RunLog
@@ -71,11 +71,18 @@ def json_rows(log, topic):
     return [(m.log_time, json.loads(m.data)) for m in log["msgs"][topic]]
 
 
+def _run_logged(s, path, run=RUN) -> dict:
+    """An in-memory run whose ground station writes ``path`` (its counts shown in the log)."""
+    counts = MessageCounts()
+    return engine.run_memory(s, run=run, recorder=Recorder(path, s, run, counts=counts),
+                             counts=counts)
+
+
 @pytest.fixture(scope="module")
 def multi(tmp_path_factory):
     s = multi_scenario()
     path = tmp_path_factory.mktemp("multi") / "run.mcap"
-    summary = engine.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN))
+    summary = _run_logged(s, path)
     assert summary["detections"], "the scenario was meant to produce detections"
     return s, summary, read_log(path)
 
@@ -84,7 +91,7 @@ def multi(tmp_path_factory):
 def single(tmp_path_factory):
     s = single_scenario()
     path = tmp_path_factory.mktemp("single") / "run.mcap"
-    summary = engine.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN))
+    summary = _run_logged(s, path)
     return s, summary, read_log(path)
 
 
@@ -346,7 +353,7 @@ def test_plot_rows(multi, single):
 def test_recorder_does_not_change_the_run(tmp_path):
     s = single_scenario().replace(single__time_limit=5.0)
     a = engine.run_memory(s)
-    b = engine.run_memory(s, recorder=Recorder(tmp_path / "r.mcap", s, RUN))
+    b = _run_logged(s, tmp_path / "r.mcap", run="local")
     for k in ("wall_time",):
         a.pop(k), b.pop(k)
     assert a == b
@@ -355,8 +362,9 @@ def test_recorder_does_not_change_the_run(tmp_path):
 # ---------------------------------------------------------------- fed by hand
 def _gs(tmp_path, s=None, **kw):
     s = s or single_scenario()
-    rec = Recorder(tmp_path / "run.mcap", s, "t", **kw)
-    return GroundStation(s, "t", recorder=rec), rec
+    counts = MessageCounts()
+    rec = Recorder(tmp_path / "run.mcap", s, "t", counts=counts, **kw)
+    return GroundStation(s, "t", recorder=rec, counts=counts), rec
 
 
 def _state(seq, t, silent=(), n=4):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from soundseek.model.exploration import Replica, apply_area, apply_growth
-from agent.node import AgentNode
+from agent.node import agent_node
 from soundseek.runtime import batch
 from soundseek.runtime import engine
 from soundseek.core import wire
@@ -163,13 +163,13 @@ def test_sense_lists_only_the_map_changes_of_the_last_period():
     for a in range(6):
         cmd = wire.encode("cmd", a, 1, 0.0, tick=0, u=[0.0, 0.0], mode=0.0,
                           map_seq=1 if a == 2 else 0)
-        out = world.handle("cmd", a, wire.decode(cmd, "cmd", a))
+        out = world.handle(wire.decode(cmd, "cmd", a))
     senses = [_decoded("t", m) for m in out if "/sense/" in m[0]]
     assert len(senses) == 6 and all(msg.map_seq == [(2, 1)] for msg in senses)
     for a in range(6):                # unchanged in the next period: not listed again
         cmd = wire.encode("cmd", a, 2, 0.01, tick=1, u=[0.0, 0.0], mode=0.0,
                           map_seq=1 if a == 2 else 0)
-        out = world.handle("cmd", a, wire.decode(cmd, "cmd", a))
+        out = world.handle(wire.decode(cmd, "cmd", a))
     assert all(_decoded("t", m).map_seq == [] for m in out if "/sense/" in m[0])
 
 
@@ -177,17 +177,17 @@ def test_explorer_waits_for_an_announced_map_change():
     s = _scenario(4, 1.0, near=False)
     world = WorldNode(s, "t")
     sense = next(_decoded("t", m) for m in world.start() if m[0].endswith("/sense/0"))
-    node = AgentNode(s, "t", 0)
+    node = agent_node(s, "t", 0)
     sense.map_seq = [(1, 1), (0, 7)]        # peer 1 published one change; its own entry ignored
-    assert node.handle("sense", "world", sense) == []       # waits for peer 1's change
+    assert node.handle(sense) == []       # waits for peer 1's change
     change = wire.decode(wire.encode("map", 1, 1, 0.0, tick=0, map_seq=1, full=False,
                                      areas=[[1, 0, 5.0, 5.0, 3.1]], growths=[]), "map", 1)
-    out = node.handle("map", 1, change)
+    out = node.handle(change)
     assert any(k == wire.key_cmd("t", 0) for k, _p in out)  # now it ticks
     assert node.waiting == {}
     # a later sense that lists nothing new does not wait
     sense2 = msgspec.structs.replace(sense, tick=1, map_seq=[])
-    assert any(k == wire.key_cmd("t", 0) for k, _p in node.handle("sense", "world", sense2))
+    assert any(k == wire.key_cmd("t", 0) for k, _p in node.handle(sense2))
 
 
 # ---------------------------------------------------------------- one call per map message

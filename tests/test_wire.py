@@ -313,7 +313,7 @@ def test_the_worlds_first_senses():
 
 
 # ---------------------------------------------------------------- the guard (soundseek.core.guard)
-from soundseek.core import guard as shell  # noqa: E402
+from soundseek.core.guard import AgentGuard, StationGuard, WorldGuard  # noqa: E402
 from soundseek.core.params import Scenario, paper_single  # noqa: E402
 
 S4 = Scenario(seed=1).replace(multi__duration=100.0)    # 4 explorers, 10 ms periods
@@ -348,7 +348,7 @@ def _refused(guard, key, payload, match=None):
 
 
 def test_guard_agent_sense_stream():
-    g = shell.Guard(S4, RUN, "agent", ident=0)
+    g = AgentGuard(S4, RUN, 0)
     key = wire.key_sense(RUN, 0)
     assert _admit(g, key, _sense(1, 10))       # (an agent that joins a run under way)
     assert _admit(g, key, _sense(2, 11))
@@ -377,7 +377,7 @@ def test_guard_agent_sense_stream():
 
 def test_guard_world_takes_commands_for_sensed_periods_only():
     clock = [20]
-    g = shell.Guard(S4, RUN, "world", clock=lambda: clock[0])
+    g = WorldGuard(S4, RUN, clock=lambda: clock[0])
     key = wire.key_cmd(RUN, 1)
     assert _admit(g, key, _cmd(1, 5, 19))
     _refused(g, key, _cmd(1, 7, 21), "not sensed")                # from the future
@@ -395,7 +395,7 @@ def test_guard_world_takes_commands_for_sensed_periods_only():
 
 
 def test_guard_a_forged_message_does_not_lock_the_sender_out():
-    g = shell.Guard(S4, RUN, "gs", state_len=state_lengths())
+    g = StationGuard(S4, RUN, state_len=state_lengths())
     for tick in range(0, 20):
         for a in range(4):
             assert _admit(g, wire.key_sense(RUN, a), _sense(tick + 1, tick, p=(30.0 + a, 30.0)))
@@ -414,7 +414,7 @@ def test_guard_a_forged_message_does_not_lock_the_sender_out():
 
 
 def test_guard_holds_a_peer_change_from_ahead_until_the_clock_jumps():
-    g = shell.Guard(S4, RUN, "agent", ident=0)
+    g = AgentGuard(S4, RUN, 0)
     sense, peer = wire.key_sense(RUN, 0), wire.key_map(RUN, 1)
 
     def change(seq, tick):
@@ -446,7 +446,7 @@ def test_guard_holds_a_peer_change_from_ahead_until_the_clock_jumps():
 
 def test_guard_ground_station_rules():
     s = paper_single(0.01, 100.0, seed=0, time_limit=50.0).replace(physics__control_period_ms=10)
-    g = shell.Guard(s, RUN, "gs", state_len=state_lengths())
+    g = StationGuard(s, RUN, state_len=state_lengths())
     st = wire.key_status(RUN, 1)
 
     def status(seq, tick, role="follower"):
@@ -463,16 +463,16 @@ def test_guard_ground_station_rules():
 
 
 def test_real_query_replies_pass_the_guard():
-    from agent.node import AgentNode
-    explorer = AgentNode(S4, RUN, 1)
+    from agent.node import agent_node
+    explorer = agent_node(S4, RUN, 1)
     reply = explorer.replica_snapshot()
     msg = wire.decode_reply(RUN, wire.key_map_query(RUN, 1), reply, "map")
-    assert shell.Guard(S4, RUN, "agent", ident=0).check_reply(wire.key_map_query(RUN, 1), msg)
+    assert AgentGuard(S4, RUN, 0).check_reply(wire.key_map_query(RUN, 1), msg)
     s1 = paper_single(0.01, 100.0, seed=0, time_limit=50.0).replace(physics__control_period_ms=10)
-    leader = AgentNode(s1, RUN, 2)
+    leader = agent_node(s1, RUN, 2)
     msg = wire.decode_reply(RUN, wire.key_formation_state(RUN, 2), leader.formation_snapshot(),
                             "fstate")
-    assert shell.Guard(s1, RUN, "agent", ident=0).check_reply(
+    assert AgentGuard(s1, RUN, 0).check_reply(
         wire.key_formation_state(RUN, 2), msg)
     with pytest.raises(wire.WireError, match="sender"):
         wire.decode_reply(RUN, wire.key_map_query(RUN, 3), reply, "map")
