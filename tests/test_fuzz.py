@@ -182,8 +182,8 @@ def mutated(draw, kinds=None):
                                           wire.prefix(RUN) + "/agent/x/cmd"]))
     try:
         out = msgpack.packb(doc, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):
-        out = payload
+    except (OverflowError, TypeError, ValueError):      # (not packable: the real message)
+        out, doc = payload, msgpack.unpackb(payload, raw=False)
     if draw(st.integers(0, 9)) == 0 and doc:       # a field repeated (a map header one longer)
         name = draw(st.sampled_from(sorted(doc)))
         extra = msgpack.packb({name: doc[name]}, use_bin_type=True)
@@ -353,7 +353,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                 if verdict == "hold":
                     held_real.add(id(msg))
                     _keep.append(msg)
-                if verdict == "accept" and msg.kind == "sense" and guard.held_count:
+                if verdict == "accept" and msg.kind == "sense":
                     released, _refused = guard.release()
                     assert not any(id(m) in held_attack for _k, m in released)
                     held_real.difference_update(id(m) for _k, m in released)
@@ -428,7 +428,7 @@ def test_the_end_is_taken_even_after_a_body_ran_away():
     senses = [p for k, p in msgs if k == sense_key]
     for p in senses[:-1]:
         assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
-    far = g.bound + 50.0
+    far = g.content.bound + 50.0
     last = msgpack.unpackb(senses[-1], raw=False)
     with pytest.raises(wire.WireError, match="more than"):
         g.admit(sense_key, wire.decode_on_key(RUN, sense_key, msgpack.packb(dict(last, p=[far, 0.0]))))
