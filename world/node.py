@@ -243,6 +243,15 @@ class WorldNode:
         for a in sorted(self.joining):
             self.live.add(a)
         self.joining.clear()
+        out += self._kills_and_restarts()
+        if self.tick >= self.last_tick:
+            return out + self._end("time limit" if s.kind == SINGLE else "duration")
+        return out + self._sense()
+
+    def _kills_and_restarts(self) -> list:
+        """The faults file's kills and restarts due at this tick, as log lines; each one is an
+        action for the process owner."""
+        out = []
         for a in self.kill_at.get(self.tick, []):
             self.live.discard(a)
             self.latest.pop(a, None)
@@ -256,9 +265,7 @@ class WorldNode:
             self.actions.append(("restart", a))
             out.append(self._msg("log", wire.key_world_log(self.run), level=3,
                                  text=f"restart agent {a}"))
-        if self.tick >= self.last_tick:
-            return out + self._end("time limit" if s.kind == SINGLE else "duration")
-        return out + self._sense()
+        return out
 
     def _formation_mode(self):
         """The formation's mode as its coordinator (the lowest-id live leader) reported it."""

@@ -6,7 +6,6 @@ its scenario and seed, and it goes through exactly the node code the distributed
 from __future__ import annotations
 
 import heapq
-
 from typing import Optional
 
 from agent.node import agent_node
@@ -31,77 +30,99 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, counts
     :class:`~ground_station.node.GroundStation`). ``faults`` (a
     :class:`soundseek.core.faults.FaultPlan`) acts on every agent's receiving side; scripted
     kills remove an agent node and start a fresh one, as the distributed runtime kills and
-    restarts the process.
+    restarts the process. ``progress(sim time)`` is called every 1000 periods.
     """
-    hub = MemoryHub()
-    sched = _Scheduler()
-    hub.on_ready = sched.ready
     world = WorldNode(scenario, run, faults=faults)
     gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, counts=counts,
                        faults=faults, bus_name="memory")
-    gs_bus = hub.endpoint("gs")
-    for key in gs.subscriptions():
-        gs_bus.subscribe(key)
-    world_bus = hub.endpoint("world")
-    for key in world.subscriptions():
-        world_bus.subscribe(key)
-    sched.add(world_bus, [world_bus, world, Rejections("world"), None, None])
-    slots: dict = {}
+    return _MemoryRun(scenario, run, world, gs, faults).run(progress)
 
-    def start_agent(a: int, rejoin: bool) -> None:
-        model = agent_faults(faults, scenario.seed, a)
-        node = agent_node(scenario, run, a, fault_model=model)
-        bus = hub.endpoint(f"agent{a}")
-        slot = [bus, node, Rejections(f"agent {a}"), model, []]
-        slots[a] = slot
-        sched.add(bus, slot)
+
+class _MemoryRun:
+    """The nodes of one in-memory run on their endpoints of one hub, and the passes over them."""
+
+    def __init__(self, scenario, run: str, world: WorldNode, gs: GroundStation, faults) -> None:
+        self.s, self.run_name, self.world, self.gs, self.faults = scenario, run, world, gs, faults
+        self.hub = MemoryHub()
+        self.sched = _Scheduler()
+        self.hub.on_ready = self.sched.ready
+        self.gs_bus = self._endpoint("gs", gs)
+        self.world_bus = self._endpoint("world", world)
+        self.sched.add(self.world_bus, [self.world_bus, world, Rejections("world"), None, None])
+        self.slots: dict = {}
+        for a in range(scenario.n_agents):
+            self.start_agent(a, rejoin=False)
+
+    def _endpoint(self, name: str, node):
+        bus = self.hub.endpoint(name)
         for key in node.subscriptions():
             bus.subscribe(key)
+        return bus
+
+    def start_agent(self, a: int, rejoin: bool) -> None:
+        model = agent_faults(self.faults, self.s.seed, a)
+        node = agent_node(self.s, self.run_name, a, fault_model=model)
+        bus = self._endpoint(f"agent{a}", node)
+        slot = self.slots[a] = [bus, node, Rejections(f"agent {a}"), model, []]
+        self.sched.add(bus, slot)
         if rejoin:
-            join_run(bus, node, run)
+            join_run(bus, node, self.run_name)
         serve_agent(bus, node)
 
-    for a in range(scenario.n_agents):
-        start_agent(a, rejoin=False)
-    for key, payload in world.start():
-        world_bus.publish(key, payload)
-    last_report = -1
-    while not gs.done:
+    def run(self, progress) -> dict:
+        world, gs = self.world, self.gs
+        _publish(self.world_bus, world.start())
+        last_report = -1
+        while not gs.done:
+            busy = False
+            while self.gs_bus.inbox:
+                d = self.gs_bus.recv(0)
+                gs.handle_raw(d.key, d.payload)
+                busy = True
+            busy = self._pass() or busy
+            busy = self._scripted() or busy
+            if progress is not None and world.tick // 1000 != last_report:
+                last_report = world.tick // 1000
+                progress(world.time)
+            if not busy:
+                raise RuntimeError("in-memory run stalled: no node has anything to do")
+        return gs.summary
+
+    def _pass(self) -> bool:
+        """One pass: every node with something in its inbox takes one delivery, in creation
+        order; a node that receives something during the pass from a node before it in that
+        order is visited in the same pass, otherwise in the next one. Whether any did."""
         busy = False
-        while gs_bus.inbox:
-            d = gs_bus.recv(0)
-            gs.handle_raw(d.key, d.payload)
-            busy = True
-        # one pass: every node with something in its inbox takes one delivery, in creation
-        # order; a node that receives something during the pass from a node before it in that
-        # order is visited in the same pass, otherwise in the next one
-        for slot in sched.next_pass():
+        for slot in self.sched.next_pass():
             bus, node, rej, model, held = slot
             d = bus.recv(0)
             if d is None:
                 continue
             busy = True
-            for key, payload in dispatch(node, run, d, rej, model, held):
-                bus.publish(key, payload)
-            sched.done(bus)
-        while world.actions:
-            action, a = world.actions.pop(0)
+            _publish(bus, dispatch(node, self.run_name, d, rej, model, held))
+            self.sched.done(bus)
+        return busy
+
+    def _scripted(self) -> bool:
+        """The world's scripted kills and restarts of agents; whether there were any."""
+        busy = False
+        while self.world.actions:
+            action, a = self.world.actions.pop(0)
             busy = True
             if action == "kill":
-                slot = slots.pop(a)
-                slot[0].close()
-                sched.remove(slot[0])
-                gs.member_changed(a, False)
+                bus = self.slots.pop(a)[0]
+                bus.close()
+                self.sched.remove(bus)
+                self.gs.member_changed(a, False)
             else:
-                start_agent(a, rejoin=True)
-                for key, payload in world.member_changed(a, True):
-                    world_bus.publish(key, payload)
-        if progress is not None and world.tick // 1000 != last_report:
-            last_report = world.tick // 1000
-            progress(world.time)
-        if not busy:
-            raise RuntimeError("in-memory run stalled: no node has anything to do")
-    return gs.summary
+                self.start_agent(a, rejoin=True)
+                _publish(self.world_bus, self.world.member_changed(a, True))
+        return busy
+
+
+def _publish(bus, out) -> None:
+    for key, payload in out:
+        bus.publish(key, payload)
 
 
 class _Scheduler:
