@@ -13,9 +13,9 @@ variants of a case interleaved in each of ``--repeats`` rounds; the median per c
   validated, only its header built), ``new``: ``wire.decode_on_key``; for a sense also ``new +
   arrays``: with the conversions an agent makes (``np.asarray`` of mics and track, and rel);
 * encode — the senses of one period to 4 agents from the world's arrays (``old``: one
-  ``msgwrite.SenseWriter.sense`` per agent; ``new``: the period's arrays as lists once, then one
-  ``wire.encode`` per agent, as ``world/node.py`` does), a cmd (``old``: ``wire.encode`` with
-  msgpack-python).
+  ``msgwrite.SenseWriter.sense`` per agent; ``new``: the period's rows packed at once by
+  ``wire.packed_rows``, then ``wire.pack`` of each agent's ``Sense``, as ``world/node.py``
+  does), a cmd (``old``: ``wire.encode`` with msgpack-python; ``new``: ``wire.encode``).
 
     python benchmarks/bench_wire.py                 # 9 rounds
     python benchmarks/bench_wire.py --repeats 21 --json out.json
@@ -109,7 +109,8 @@ def decode_cases(old: dict, msgs: dict) -> dict:
 def period_writers(old: dict, m, n: int = 4) -> dict:
     """The senses of one period to ``n`` agents from the world's arrays (each agent given the
     values of the sense ``m``), written as the world at ``--base`` did (one compiled call per
-    sense) and as it does now (the period's arrays as lists once, then ``wire.encode``)."""
+    sense) and as it does now (``wire.packed_rows`` of the period's arrays, then ``wire.pack``
+    of each agent's ``Sense``)."""
     from soundseek.core import wire
     mics = np.repeat(np.array(m.mics)[:, None, :], n, axis=1)        # (steps, agents, 6)
     track = np.repeat(np.array(m.track)[:, None, :], n, axis=1)
@@ -126,10 +127,14 @@ def period_writers(old: dict, m, n: int = 4) -> dict:
 
     def period_new():
         p, v = pos.tolist(), vel.tolist()
-        mi, tr = mics.swapaxes(0, 1).tolist(), track.swapaxes(0, 1).tolist()
-        tail = {"rel": rel.tolist()} if rel is not None else {"map_seq": ms.tolist()}
-        return [wire.encode("sense", "world", m.seq, m.t, tick=m.tick, fp=m.fp, p=p[a], vel=v[a],
-                            mics=mi[a], track=tr[a], live=live, **tail) for a in live]
+        mi, tr = wire.packed_rows(mics.swapaxes(0, 1)), wire.packed_rows(track.swapaxes(0, 1))
+        rl = wire.packed_rows(np.repeat(rel[None], n, axis=0)) if rel is not None else \
+            [wire.UNSET] * n
+        map_seq = wire.UNSET if rel is not None else ms.tolist()
+        return [wire.pack(wire.Sense(v=wire.VERSION, sender="world", seq=m.seq, t=m.t,
+                                     tick=m.tick, fp=m.fp, p=p[a], vel=v[a], mics=mi[a],
+                                     track=tr[a], live=live, rel=rl[a], map_seq=map_seq))
+                for a in live]
     assert [wire.decode(b) for b in period_old()] == [wire.decode(b) for b in period_new()]
     return {"old": period_old, "new": period_new}
 

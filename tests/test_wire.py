@@ -299,6 +299,21 @@ def test_every_message_of_a_run_is_the_declared_form(scenario):
     assert summary["messages_total"]["rejected"] == 0
 
 
+@pytest.mark.parametrize("n,m,k", [(4, 10, 6), (32, 10, 2), (3, 1, 5), (2, 15, 6), (2, 16, 6),
+                                   (1, 1000, 6), (1, 65536, 2)])
+def test_packed_rows_are_the_encoders_bytes(n, m, k):
+    """The world's senses carry their rows packed in one numpy pass: the very bytes the encoder
+    writes for the rows as lists (array headers of every size, -0.0, ±inf, NaN, subnormals)."""
+    rng = np.random.default_rng(n * m * k)
+    a = rng.normal(size=(m, n, k)) * 10.0 ** rng.integers(-300, 300, size=(m, n, k))
+    a.flat[:6] = [0.0, -0.0, math.inf, -math.inf, math.nan, 5e-324]
+    for _ in range(2):                       # (the buffer is reused: only its values change)
+        packed = wire.packed_rows(a.swapaxes(0, 1))
+        assert [bytes(r) for r in packed] == [msgspec.msgpack.encode(a[:, i].tolist())
+                                               for i in range(n)]
+        a = a[::-1].copy()
+
+
 def test_the_worlds_first_senses():
     from world.node import WorldNode
     node = WorldNode(S_MULTI, "local")

@@ -95,25 +95,26 @@ class WorldNode:
         single = self.s.kind == SINGLE
         # map_seq: the explorers' map_seq values that changed in the last period (the agents
         # accumulate them; sending every agent's value would make each sense O(N))
-        tail = {} if single else {"map_seq": self.map_changed}
-        # every body's values as lists at once (one conversion per period, not one per agent)
+        map_seq = wire.UNSET if single else self.map_changed
+        # every body's rows encoded at once (one pass per period, not one per agent)
         pos, vel = self.pos.tolist(), self.vel.tolist()
-        mics, track = self.mics[:m].swapaxes(0, 1).tolist(), self.track[:m].swapaxes(0, 1).tolist()
-        if single:          # rel[a][j]: [member j, its position and velocity relative to a's]
+        mics = wire.packed_rows(self.mics[:m].swapaxes(0, 1))
+        track = wire.packed_rows(self.track[:m].swapaxes(0, 1))
+        rel = [wire.UNSET] * self.n
+        if single:          # rel[a]: [member j, its position and velocity relative to a's], j ≠ a
             n = self.n
-            rel = np.empty((n, n, 5))
-            rel[:, :, 0] = np.arange(n)
-            rel[:, :, 1:3] = self.pos[None, :, :] - self.pos[:, None, :]
-            rel[:, :, 3:5] = self.vel[None, :, :] - self.vel[:, None, :]
-            rel = rel.tolist()
+            rows = np.empty((n, n, 5))
+            rows[:, :, 0] = np.arange(n)
+            rows[:, :, 1:3] = self.pos[None, :, :] - self.pos[:, None, :]
+            rows[:, :, 3:5] = self.vel[None, :, :] - self.vel[:, None, :]
+            rel = wire.packed_rows(rows[~np.eye(n, dtype=bool)].reshape(n, n - 1, 5))
         for a in live:
-            if single:
-                tail = {"rel": rel[a][:a] + rel[a][a + 1:]}
             key = wire.key_sense(self.run, a)
             seq = self.seq[key] = self.seq.get(key, 0) + 1
-            out.append((key, wire.encode("sense", "world", seq, t, tick=self.tick, fp=self.fp,
-                                         p=pos[a], vel=vel[a], mics=mics[a], track=track[a],
-                                         live=live, **tail)))
+            out.append((key, wire.pack(wire.Sense(
+                v=wire.VERSION, sender="world", seq=seq, t=t, tick=self.tick, fp=self.fp,
+                p=pos[a], vel=vel[a], mics=mics[a], track=track[a], live=live, rel=rel[a],
+                map_seq=map_seq))))
         return out
 
     def start(self) -> list:

@@ -310,6 +310,33 @@ def encode(kind: str, sender, seq: int, t: float, **fields) -> bytes:
     return _encoder.encode(SCHEMAS[kind](v=VERSION, sender=sender, seq=seq, t=t, **fields))
 
 
+@functools.lru_cache(maxsize=16)
+def _rows_buffer(n: int, m: int, k: int) -> tuple:
+    """n lists of ``m`` rows of ``k`` floats as the encoder writes them (a buffer), a (n, m, k)
+    view of their values, the bytes of one list."""
+    one = _encoder.encode([[0.0] * k] * m)
+    row = [("n", "u1"), ("x", [("tag", "u1"), ("v", ">f8")], (k,))]
+    form = np.dtype([("head", "u1", (len(one) - m * (1 + 9 * k),)), ("rows", row, (m,))])
+    buf = np.repeat(np.frombuffer(one, form), n)
+    return buf, buf["rows"]["x"]["v"], form.itemsize
+
+
+def packed_rows(a) -> list:
+    """The float rows ``a[i]`` (shape (n, m, k)) as n :class:`msgspec.Raw` values to put in
+    messages: the bytes the encoder writes for ``a[i].tolist()``, with only the values written
+    anew (no Python float or list per value: the world's senses)."""
+    buf, values, size = _rows_buffer(*a.shape)
+    values[...] = a
+    b = memoryview(buf.tobytes())
+    return [msgspec.Raw(b[i * size:(i + 1) * size]) for i in range(len(buf))]
+
+
+def pack(msg: Message) -> bytes:
+    """A message built as its Struct, as MessagePack bytes: :func:`encode` for the hot loops
+    (a Struct takes keywords fastest when they are written out, not passed as ``**fields``)."""
+    return _encoder.encode(msg)
+
+
 def decode(payload, expect_kind: Optional[str] = None, expect_sender=None) -> Message:
     """Parse and validate one message; raises :class:`WireError` with the reason."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
