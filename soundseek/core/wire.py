@@ -15,11 +15,12 @@ accepts a message only if
   rows of the declared length, at most their length cap.
 
 Decoded messages are Structs: ``msg.tick``, ``msg.mics`` (rows as tuples); an absent optional
-field is :data:`msgspec.UNSET` (false). :func:`decode_on_key` also checks that a message belongs
-on its key (its kind, and the sender an agent key or a world key names); :func:`decode_reply`
-does the same for query replies. What needs the scenario or the receiver's state (agent ids
-against the team size, the sim time against the receiver's clock, replays) is checked by
-:class:`soundseek.core.guard.Guard`.
+field is :data:`msgspec.UNSET` (false). :func:`encode` writes one from its fields, :func:`pack`
+from its Struct (the world's senses, their rows made by :func:`packed_rows`).
+:func:`decode_on_key` also checks that a message belongs on its key (its kind, and the sender
+an agent key or a world key names); :func:`decode_reply` does the same for query replies. What
+needs the scenario or the receiver's state (agent ids against the team size, the sim time
+against the receiver's clock, replays) is checked by :class:`soundseek.core.guard.Guard`.
 """
 import functools
 import sys
@@ -313,7 +314,7 @@ def encode(kind: str, sender, seq: int, t: float, **fields) -> bytes:
 @functools.lru_cache(maxsize=16)
 def _rows_buffer(n: int, m: int, k: int) -> tuple:
     """n lists of ``m`` rows of ``k`` floats as the encoder writes them (a buffer), a (n, m, k)
-    view of their values, the bytes of one list."""
+    view of their values, the size of one list in bytes."""
     one = _encoder.encode([[0.0] * k] * m)
     row = [("n", "u1"), ("x", [("tag", "u1"), ("v", ">f8")], (k,))]
     form = np.dtype([("head", "u1", (len(one) - m * (1 + 9 * k),)), ("rows", row, (m,))])
@@ -324,7 +325,7 @@ def _rows_buffer(n: int, m: int, k: int) -> tuple:
 def packed_rows(a) -> list:
     """The float rows ``a[i]`` (shape (n, m, k)) as n :class:`msgspec.Raw` values to put in
     messages: the bytes the encoder writes for ``a[i].tolist()``, with only the values written
-    anew (no Python float or list per value: the world's senses)."""
+    anew (no Python float or list per value: the world's senses; one thread, a node's)."""
     buf, values, size = _rows_buffer(*a.shape)
     values[...] = a
     b = memoryview(buf.tobytes())
