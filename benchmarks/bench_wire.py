@@ -17,8 +17,14 @@ variants of a case interleaved in each of ``--repeats`` rounds; the median per c
   ``wire.packed_rows``, then ``wire.pack`` of each agent's ``Sense``, as ``world/node.py``
   does), a cmd (``old``: ``wire.encode`` with msgpack-python; ``new``: ``wire.encode``).
 
+With ``--nodes R`` it also measures what decides: the CPU per tick of the world and of agent 0
+(``bench_lockstep.inprocess_costs``: a captured in-memory run replayed through the nodes' receive
+path, warm) and per message of the ground station (a captured run fed to ``handle_raw``, no log),
+in-process, for the multi-source scenario with 4 and 32 explorers and the formation, 10 ms: R
+rounds, alternating a checkout of ``--base`` (``git archive``) and this tree, medians.
+
     python benchmarks/bench_wire.py                 # 9 rounds
-    python benchmarks/bench_wire.py --repeats 21 --json out.json
+    python benchmarks/bench_wire.py --repeats 21 --nodes 3 --json out.json
 """
 from __future__ import annotations
 
@@ -150,13 +156,57 @@ def encode_cases(old: dict, msgs: dict) -> dict:
     return cases
 
 
+def node_costs() -> dict:
+    """config -> {"world", "agent": CPU µs per tick, "gs": CPU µs per message}, this process's
+    tree (``--costs-of`` puts another one first on ``sys.path``)."""
+    import time
+    from bench_lockstep import inprocess_costs, lockstep_scenario
+    from ground_station.node import GroundStation
+    from soundseek.runtime.replay import capture_run
+    out = {}
+    for kind, n in (("multi", 4), ("multi", 32), ("single", 4)):
+        res = inprocess_costs(n, 10, 300, kind)
+        s = lockstep_scenario(n, 10, 300, kind)
+        msgs, _ = capture_run(s, run="local")
+        for _pass in range(2):              # (the first warms)
+            gs = GroundStation(s, "local")
+            t0 = time.thread_time()
+            for key, payload in msgs:
+                gs.handle_raw(key, payload)
+            res["gs"] = (time.thread_time() - t0) / len(msgs) * 1e6
+        assert gs.done and gs.summary["messages_total"]["rejected"] == 0
+        out[f"{kind}-{n}"] = res
+    return out
+
+
+def compare_nodes(base: str, rounds: int) -> dict:
+    """tree ("base", "new") -> config -> measure -> median over ``rounds`` alternating runs."""
+    d = Path(tempfile.mkdtemp(prefix="bench_wire_base_"))
+    subprocess.run(f"git -C {REPO} archive {base} | tar -x -C {d}", shell=True, check=True)
+    runs: dict = {"base": [], "new": []}
+    for _ in range(rounds):
+        for tree, root in (("base", d), ("new", REPO)):
+            res = subprocess.run([sys.executable, __file__, "--costs-of", str(root)], cwd=root,
+                                 check=True, capture_output=True, text=True)
+            runs[tree].append(json.loads(res.stdout.strip().splitlines()[-1]))
+    return {tree: {cfg: {k: statistics.median(r[cfg][k] for r in rs) for k in rs[0][cfg]}
+                   for cfg in rs[0]} for tree, rs in runs.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--base", default="8766a0a", help="the commit of the old codecs")
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--number", type=int, default=2000, help="calls per timing")
+    ap.add_argument("--nodes", type=int, default=0, metavar="R",
+                    help="also the nodes' CPU per tick, base against this tree, R rounds")
+    ap.add_argument("--costs-of", help=argparse.SUPPRESS)      # (one tree's node costs, as JSON)
     ap.add_argument("--json", help="also write the medians here")
     args = ap.parse_args(argv)
+    if args.costs_of:
+        sys.path[:0] = [args.costs_of, str(Path(args.costs_of) / "benchmarks")]
+        print(json.dumps(node_costs()))
+        return 0
     print(f"load average at the start: {loadavg()}")
     old = old_codecs(args.base)
     msgs = messages()
@@ -171,7 +221,17 @@ def main(argv=None) -> int:
                 ("old fast", "old gs", "old", "new", "new + arrays")]
         print(f"| {case} | {size} | {' | '.join(cols)} |")
     print(f"\nmedians of {args.repeats} rounds of {args.number} calls, µs per call; "
-          f"load average at the end: {loadavg()}")
+          f"load average: {loadavg()}")
+    if args.nodes:
+        nodes = result["nodes"] = compare_nodes(args.base, args.nodes)
+        print("\n| config | world µs/tick (base → new) | agent 0 µs/tick | ground station µs/msg |")
+        print("|---|---|---|---|")
+        for cfg, b in nodes["base"].items():
+            n = nodes["new"][cfg]
+            print(f"| {cfg} | " + " | ".join(f"{b[k]:.1f} → {n[k]:.1f}"
+                                             for k in ("world", "agent", "gs")) + " |")
+        print(f"\nmedians of {args.nodes} alternating rounds; load average at the end: "
+              f"{loadavg()}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
