@@ -178,7 +178,7 @@ KERNEL_PARAMS = np.dtype([(name, np.float64) for name in (
     "c", "kp", "kd", "kp_f", "kd_f",                           # reference speed, PD, bearing gains
     "alpha", "ball", "dwell",                                  # scenario 1
     "beta", "gamma", "kv", "kr", "kr_prime", "r0", "mu_s_thresh",  # scenario 2
-    "ts", "dt", "w0")] + [("spp", np.int64)])                  # T_s, control period, W_0, steps
+    "ts", "dt", "w0")] + [("spp", np.int64)], align=True)                  # T_s, control period, W_0, steps
 
 
 def kernel_params(s: Scenario) -> np.ndarray:

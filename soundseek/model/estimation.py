@@ -17,7 +17,7 @@ from soundseek.core.jit import kernel
 
 #: the estimator state: μ_s, P, m = (m_x, m_y)
 ESTIMATE = np.dtype([("mu_s", np.float64), ("P", np.float64), ("mx", np.float64),
-                     ("my", np.float64)])
+                     ("my", np.float64)], align=True)
 
 
 @kernel

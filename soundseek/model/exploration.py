@@ -28,7 +28,7 @@ from soundseek.core.jit import kernel
 #: last detection and its id (creator id of its map entries)
 EXPLORER = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [(name, np.float64) for name in (
     "pmx", "pmy", "vbx", "vby", "pdx", "pdy", "vdx", "vdy", "switches", "ends", "detections",
-    "just", "event", "event_row", "map_seq", "detx", "dety", "id")])
+    "just", "event", "event_row", "map_seq", "detx", "dety", "id")], align=True)
 EVENT_NONE, EVENT_GROWTH, EVENT_NEW = 0.0, 1.0, 2.0
 
 # columns of the area and growth tables (a table row is a wire row: areas carry 5 of them)
@@ -221,23 +221,19 @@ def merge_tables(areas, growths, counts, new_areas, new_growths):
 
 
 @kernel
-def share_changes(e, areas, growths, counts):
-    """Apply the map change each explorer made this tick (flagged in its state) to every other
-    explorer's replica (``areas[b]``, ``growths[b]``, ``counts[b]``), as its broadcast would."""
-    n = e.shape[0]
-    for a in range(n):
-        x = e[a]
-        if x["event"] == EVENT_NEW:
-            g = areas[a, int(x["event_row"])]
-            for b in range(n):
-                if b != a:
-                    apply_area(areas[b], growths[b], counts[b], g[0], g[1], g[2], g[3], g[4])
-        elif x["event"] == EVENT_GROWTH:
-            g = growths[a, int(x["event_row"])]
-            for b in range(n):
-                if b != a:
-                    apply_growth(areas[b], growths[b], counts[b], g[0], g[1], g[2], g[3], g[4],
-                                 g[5])
+def share_change(e, a, areas, growths, counts):
+    """Apply the map change explorer a made this tick (flagged in its state ``e[a]``) to every
+    other explorer's replica (``areas[b]``, ``growths[b]``, ``counts[b]``), as its broadcast would."""
+    r = int(e[a]["event_row"])
+    for b in range(e.shape[0]):
+        if b == a:
+            continue
+        if e[a]["event"] == EVENT_NEW:
+            apply_area(areas[b], growths[b], counts[b], areas[a, r, 0], areas[a, r, 1],
+                       areas[a, r, 2], areas[a, r, 3], areas[a, r, 4])
+        elif e[a]["event"] == EVENT_GROWTH:
+            apply_growth(areas[b], growths[b], counts[b], growths[a, r, 0], growths[a, r, 1],
+                         growths[a, r, 2], growths[a, r, 3], growths[a, r, 4], growths[a, r, 5])
 
 
 @kernel

@@ -21,9 +21,9 @@ from soundseek.core.jit import kernel
 #: the formation's state: its mode, estimate, centroid at the last listening end p_c,meas, the
 #: direction of motion (cos μ_θ, sin μ_θ), its switch count and the switch of its last tick
 FORMATION = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [
-    (name, np.float64) for name in ("pcx", "pcy", "dirx", "diry", "switches", "just")])
+    (name, np.float64) for name in ("pcx", "pcy", "dirx", "diry", "switches", "just")], align=True)
 #: a leader's reference [p_d, ṗ_d]
-REFERENCE = np.dtype([(name, np.float64) for name in ("pdx", "pdy", "vdx", "vdy")])
+REFERENCE = np.dtype([(name, np.float64) for name in ("pdx", "pdy", "vdx", "vdy")], align=True)
 
 
 def new_formation_state() -> np.ndarray:

@@ -17,9 +17,9 @@ from soundseek.core.params import SINGLE, Scenario, end_tick, kernel_params
 from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
 from soundseek.model.control import bearing_command
 from soundseek.model.dynamics import euler_step
-from soundseek.model.exploration import (Replica, explorer_coast, explorer_command,
+from soundseek.model.exploration import (EVENT_NONE, Replica, explorer_coast, explorer_command,
                                          explorer_listen, explorer_switch_due, new_explorer_state,
-                                         share_changes)
+                                         share_change)
 from soundseek.model.formation import (formation_coast, formation_listen, formation_switch_due,
                                        leader_command, new_formation_state, new_leader_state)
 from soundseek.model.measurement import escape_window, mean_intensity, noise_window
@@ -106,58 +106,53 @@ def follower_command(pos, vel, bd, a, kp, kd, rel_p, rel_v, b):
 
 
 @kernel
-def _team_commands(w, team, prm, rel_p, rel_v, b):
-    """Every member's command: leaders track their reference, followers keep the bearings."""
-    p = prm[0]
-    for a in range(w.pos.shape[0]):
-        if team.is_leader[a]:
-            ux, uy = leader_command(team.lead, a, team.f, w.pos[a, 0], w.pos[a, 1], w.vel[a, 0],
-                                    w.vel[a, 1], prm)
-        else:
-            ux, uy = follower_command(w.pos, w.vel, team.bearings, a, p["kp_f"], p["kd_f"],
-                                      rel_p, rel_v, b)
-        w.u[a, 0] = ux
-        w.u[a, 1] = uy
-
-
-@kernel
 def _formation_loop(w, team, noise, tr, prm, tick, tick_end, switch_ticks, nsw):
+    pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
+    f, lead, is_leader, bd, intens, track = (team.f, team.lead, team.is_leader, team.bearings,
+                                             team.intens, team.track)
+    z, eps, npos, fill = noise.z[0], noise.eps[0], noise.pos, noise.fill
+    mcount, valid = w.mcount, w.valid
     p = prm[0]
-    spp = p["spp"]
-    n = w.pos.shape[0]
+    spp, ts, w0 = p["spp"], p["ts"], p["w0"]
+    n = pos.shape[0]
     rel_p = np.empty((n - 1, 2))
     rel_v = np.empty((n - 1, 2))
     b = np.empty((n - 1, 2))
-    f = team.f
     while tick < tick_end:
-        if noise.fill[0] - noise.pos[0] < spp + 1:
+        if fill[0] - npos[0] < spp + 1:
             return tick, nsw, NEED_BUFFERS
-        m = w.mcount[0]
+        m = mcount[0]
         before = f[0]["switches"]
-        if not formation_coast(f, team.track, w.valid, m):   # formation_tick, unrolled
-            noise.pos[0] = formation_listen(f, team.intens, team.track, w.valid, m, noise.z[0],
-                                            noise.eps[0], noise.pos[0], prm)
+        if not formation_coast(f, track, valid, m):   # formation_tick, unrolled
+            npos[0] = formation_listen(f, intens, track, valid, m, z, eps, npos[0], prm)
         if f[0]["switches"] != before and nsw < switch_ticks.shape[0]:
             switch_ticks[nsw] = tick
             nsw += 1
-        _team_commands(w, team, prm, rel_p, rel_v, b)
-        t = tick_time(tick, spp, p["ts"])
-        d = centroid_distance_k(w.pos, w.sources[0, 0], w.sources[0, 1])
+        for a in range(n):
+            if is_leader[a]:
+                ux, uy = leader_command(lead, a, f, pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1],
+                                        prm)
+            else:
+                ux, uy = follower_command(pos, vel, bd, a, p["kp_f"], p["kd_f"], rel_p, rel_v, b)
+            u[a, 0] = ux
+            u[a, 1] = uy
+        t = tick_time(tick, spp, ts)
+        d = centroid_distance_k(pos, sources[0, 0], sources[0, 1])
         if convergence_update(tr, t, d, f[0]["mode"] == LISTENING, p["ball"], p["dwell"]):
             return tick, nsw, CONVERGED
         # readings are computed only where the mode machine will read them (the nodes' world
         # computes them all; the values used are the same)
         listening = f[0]["mode"] == LISTENING
         for j in range(spp):
-            euler_step(w.pos, w.vel, w.u, p["ts"])
+            euler_step(pos, vel, u, ts)
             for a in range(n):
-                team.track[j, a, 0] = w.pos[a, 0]
-                team.track[j, a, 1] = w.pos[a, 1]
-            if listening or (j == spp - 1 and formation_switch_due(f, w.pos)):
-                mic_intensities(w.pos, w.offsets, w.sources, p["w0"], w.mics)
+                track[j, a, 0] = pos[a, 0]
+                track[j, a, 1] = pos[a, 1]
+            if listening or (j == spp - 1 and formation_switch_due(f, pos)):
+                mic_intensities(pos, offsets, sources, w0, mics)
                 for a in range(n):
-                    team.intens[j, a] = mean_intensity(w.mics[a])
-        w.mcount[0] = spp
+                    intens[j, a] = mean_intensity(mics[a])
+        mcount[0] = spp
         tick += 1
     return tick, nsw, FINISHED
 
@@ -205,33 +200,38 @@ def run_single(s: Scenario, progress=None) -> dict:
 
 @kernel
 def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
+    pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
+    mcount, valid = w.mcount, w.valid
+    z, eps, npos, fill = noise.z, noise.eps, noise.pos, noise.fill
+    escape, epos, efill = esc.values, esc.pos, esc.fill
+    areas, growths, counts = maps.areas, maps.growths, maps.counts
     p = prm[0]
-    spp = p["spp"]
-    n = w.pos.shape[0]
+    spp, ts, w0 = p["spp"], p["ts"], p["w0"]
+    n = pos.shape[0]
     while tick < tick_end:
         for a in range(n):
-            if noise.fill[a] - noise.pos[a] < spp + 1 or esc.fill[a] - esc.pos[a] < 1:
+            if fill[a] - npos[a] < spp + 1 or efill[a] - epos[a] < 1:
                 return tick, NEED_BUFFERS
-        m = w.mcount[0]
+        m = mcount[0]
         for a in range(n):
             # explorer_tick, unrolled
-            if not explorer_coast(e, a, w.pos, prm):
-                explorer_listen(e, a, w.mics, m, w.valid, w.pos[a, 0], w.pos[a, 1], w.offsets,
-                                noise.z, noise.eps, noise.pos, esc.values, esc.pos, maps.areas,
-                                maps.growths, maps.counts, prm)
-            ux, uy = explorer_command(e, a, w.pos, w.vel, prm)
-            w.u[a, 0] = ux
-            w.u[a, 1] = uy
+            if not explorer_coast(e, a, pos, prm):
+                explorer_listen(e, a, mics, m, valid, pos[a, 0], pos[a, 1], offsets, z, eps,
+                                npos, escape, epos, areas, growths, counts, prm)
+            ux, uy = explorer_command(e, a, pos, vel, prm)
+            u[a, 0] = ux
+            u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
-        share_changes(e, maps.areas, maps.growths, maps.counts)
+        for a in range(n):
+            if e[a]["event"] != EVENT_NONE:
+                share_change(e, a, areas, growths, counts)
         for j in range(spp):
-            euler_step(w.pos, w.vel, w.u, p["ts"])
+            euler_step(pos, vel, u, ts)
             for a in range(n):
                 if e[a]["mode"] == LISTENING or (j == spp - 1 and explorer_switch_due(
-                        e, a, w.pos[a, 0], w.pos[a, 1], prm)):
-                    agent_mics(w.pos[a, 0], w.pos[a, 1], w.offsets, w.sources, p["w0"],
-                               w.mics[j, a])
-        w.mcount[0] = spp
+                        e, a, pos[a, 0], pos[a, 1], prm)):
+                    agent_mics(pos[a, 0], pos[a, 1], offsets, sources, w0, mics[j, a])
+        mcount[0] = spp
         tick += 1
     return tick, FINISHED
 
