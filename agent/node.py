@@ -73,6 +73,7 @@ class Agent:
     what it answers (:meth:`served`) and asks (:meth:`join`) when a run is under way."""
 
     role = ""      #: the role's name on the wire (status messages)
+    hears_members = False      #: whether :meth:`member_changed` matters (agents' liveliness)
 
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         self.s = scenario
@@ -370,6 +371,7 @@ class FormationLeader(FormationMember):
     reference (PD control); either leader can coordinate the formation."""
 
     role = "leader"
+    hears_members = True
 
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         super().__init__(scenario, run, ident, fault_model=fault_model)

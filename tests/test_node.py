@@ -50,6 +50,7 @@ def test_each_agent_role_meets_the_protocol(scenario, ident, cls):
     assert type(node) is cls and node.role in wire.ROLES
     _meets_the_protocol(node)
     assert node.start() == [] and node.fault_model is None
+    assert node.hears_members == (cls is FormationLeader)
     peers = {Explorer: "/map/areas/*", FormationLeader: "/formation/reading/*"}.get(cls)
     assert node.subscriptions() == [wire.key_sense(RUN, ident), wire.key_world_end(RUN)] + (
         [wire.prefix(RUN) + peers] if peers else [])

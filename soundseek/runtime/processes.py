@@ -243,7 +243,7 @@ def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
     join_run(bus, node, run, log)
     serve_agent(bus, node)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
-    if node.role == "leader":
+    if node.hears_members:
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
