@@ -2,7 +2,8 @@
 
 It validates and counts what it receives per key (received, missed from sequence gaps, rejected),
 passes each valid message to the log, and when the world has ended and every agent has sent its
-final state, it computes the run digest and the metrics that go into ``summary.json``.
+final state, it computes the run digest and the metrics that go into ``summary.json``. It meets
+the node contract (:class:`soundseek.core.node.Node`) but publishes nothing.
 """
 from __future__ import annotations
 
@@ -14,16 +15,13 @@ from pathlib import Path
 from typing import Optional
 
 from soundseek.model.exploration import Replica
-from soundseek.model.formation import F_SWITCHES
 from soundseek import __version__ as VERSION
-from soundseek.core import fastwire
 from soundseek.core import wire
-from soundseek.model.metrics import digest, located_targets, state_lengths
+from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 from soundseek.core.params import SINGLE, Scenario
-from soundseek.core.guard import MAX_KEYS, OTHER_KEYS, Guard
+from soundseek.core.guard import StationGuard
+from soundseek.core.node import MAX_KEYS, OTHER_KEYS
 
-
-_decode_known = fastwire.decode_known
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
 _STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
@@ -84,33 +82,87 @@ class KeyCounts:
         return {"received": self.received, "missed": self.missed, "rejected": self.rejected}
 
 
+class MessageCounts(dict):
+    """Key (relative to the run's prefix) -> its :class:`KeyCounts`: what the station counts,
+    and what its log shows as it goes (give the same table to both)."""
+
+    def as_dict(self) -> dict:
+        return {k: c.as_dict() for k, c in sorted(self.items())}
+
+    def totals(self) -> dict:
+        return {w: sum(getattr(c, w) for c in self.values())
+                for w in ("received", "missed", "rejected")}
+
+
 class GroundStation:
-    def __init__(self, scenario: Scenario, run: str, out_dir=None, recorder=None,
+    """The ground station of a run. ``recorder`` logs what it takes (see
+    :class:`~ground_station.recorder.Recorder`), ``counts`` is the table it counts into (a new
+    one if None; the recorder's, to show them), ``faults`` the run's
+    :class:`~soundseek.core.faults.FaultPlan` (summed up in the summary), ``out_dir`` where
+    ``summary.json`` goes."""
+
+    def __init__(self, scenario: Scenario, run: str, *, out_dir=None, recorder=None,
+                 counts: Optional[MessageCounts] = None, faults=None,
                  bus_name: str = "memory") -> None:
         self.s = scenario
         self.run = run
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.recorder = recorder
         self.bus_name = bus_name
-        self.counts: dict = {}
-        self.end: Optional[dict] = None
+        self.counts = MessageCounts() if counts is None else counts
+        self.faults = faults
+        self.end: Optional[wire.WorldEnd] = None
         self.finals: dict = {}
         self.map_history: list = []     # (t, agent, replica digest) from status messages
-        self.faults = None              # the run's FaultPlan, if any
         self.silent: set = set()
         self.summary: Optional[dict] = None
         self.done = False
         self.rejections: list = []
         self.started = time.monotonic()
-        self._by_key: dict = {}        # full key -> (its KeyCounts, wire.kind_of_key); counts is
-        #                                keyed by the relative key
-        self.guard = Guard(scenario, run, "gs", state_len=state_lengths())    # the stateful checks every delivery passes
+        self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by the
+        #                                relative key)
+        self.guard = StationGuard(scenario, run, state_len=state_lengths())
         self._early: list = []         # finals that came before the world's end: (key, payload)
-        if recorder is not None and hasattr(recorder, "attach"):
-            recorder.attach(self)
 
+    # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
+        """Everything of the run."""
         return [wire.prefix(self.run) + "/**"]
+
+    def start(self) -> list:
+        """Nothing: the station only listens."""
+        return []
+
+    def handle(self, msg: wire.Message) -> list:
+        """A message that changes what the station waits for (the world's snapshots and end,
+        agents' final states and statuses; :meth:`handle_raw` checked, counted and logged it);
+        writes the summary once the world has ended and every live agent's final state is in."""
+        kind, sender = msg.kind, msg.sender
+        if kind == "world_state":
+            self.silent = set(msg.silent)
+        elif kind == "world_end":
+            self.end = msg
+        elif kind == "final":
+            self.finals[sender] = msg
+        elif kind == "status" and msg.map is not wire.UNSET:
+            self.map_history.append((msg.t, sender, msg.map))
+        self._maybe_finish()
+        return []
+
+    def missed(self, msg: wire.Message) -> list:
+        """Nothing: no fault model acts on the station's side."""
+        return []
+
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """An agent left: do not wait for its final state."""
+        if not alive:
+            self.silent.add(agent)
+            self._maybe_finish()
+        return []
+
+    def _maybe_finish(self) -> None:
+        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
+            self.finish()
 
     def expected_finals(self) -> set:
         return set(range(self.s.n_agents)) - self.silent
@@ -118,13 +170,12 @@ class GroundStation:
     # -------------------------------------------------------------- input
     def handle_raw(self, key: str, payload: bytes) -> None:
         """Validate, count and record one sample (never raises for bad input)."""
-        ent = self._by_key.get(key)
-        if ent is None:
-            ent = self._key_entry(key)
-        counts = ent[0]
+        counts = self._by_key.get(key)
+        if counts is None:
+            counts = self._key_counts(key)
         try:
-            msg = _decode_known(self.run, key, payload, ent[1], False)
-            kind = msg["kind"]
+            msg = wire.decode_on_key(self.run, key, payload)
+            kind = msg.kind
             if (kind == "final" and self.guard.end_tau is None
                     and len(self._early) < 4 * self.s.n_agents):
                 # an agent's final state can overtake the world's end (other publisher, other
@@ -141,8 +192,8 @@ class GroundStation:
             if self.recorder is not None:
                 self.recorder.rejected(key, reason)
             return
-        sender = msg["sender"]
-        seq = msg["seq"]
+        sender = msg.sender
+        seq = msg.seq
         last_seq = counts.last_seq
         last = last_seq.get(sender)
         if last is not None and seq == last + 1:     # the common case of KeyCounts.seen, inline
@@ -157,21 +208,21 @@ class GroundStation:
                 rec.missed(key, sender, gap, seq - gap)
             rec.record(key, payload, msg)
         if kind in _STATE_KINDS:
-            self.handle(kind, sender, msg)
+            self.handle(msg)
             if kind == "world_end" and self._early:
                 early, self._early = self._early, []
                 for k, p in early:
                     self.handle_raw(k, p)
 
-    def _key_entry(self, key: str) -> tuple:
-        """(KeyCounts, wire.kind_of_key) of a key not seen before (cached for up to 65,536 keys)."""
+    def _key_counts(self, key: str) -> KeyCounts:
+        """The KeyCounts of a key not seen before (cached for up to 65,536 keys)."""
         name = _count_key(self.run, key)
         if name not in self.counts and len(self.counts) >= MAX_KEYS:
             name = OTHER_KEYS            # an outsider's made-up keys: counted together
-        ent = (self.counts.setdefault(name, KeyCounts()), wire.kind_of_key(self.run, key))
+        counts = self.counts.setdefault(name, KeyCounts())
         if len(self._by_key) < 65536:
-            self._by_key[key] = ent
-        return ent
+            self._by_key[key] = counts
+        return counts
 
     def tick(self) -> None:
         """Idle hook for the node's loop (call it now and then, e.g. after every recv): lets the
@@ -180,22 +231,10 @@ class GroundStation:
         if rec is not None and hasattr(rec, "tick"):
             rec.tick()
 
-    def handle(self, kind: str, sender, msg: dict) -> None:
-        if kind == "world_state":
-            self.silent = set(msg["silent"])
-        elif kind == "world_end":
-            self.end = msg
-        elif kind == "final":
-            self.finals[sender] = msg
-        elif kind == "status" and "map" in msg:
-            self.map_history.append((msg["t"], sender, msg["map"]))
-        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
-            self.finish()
-
     def _faults_summary(self, summary: dict) -> dict:
         lost: dict = {}
         for fin in self.finals.values():
-            for cls, n in (fin.get("faults") or {}).items():
+            for cls, n in (fin.faults or {}).items():
                 lost[cls] = lost.get(cls, 0) + int(n)
         plan = self.faults
         out = {"lost": dict(sorted(lost.items())), "last_fault_end": plan.last_fault_end()}
@@ -205,47 +244,38 @@ class GroundStation:
                                                        plan.last_fault_end())
         return out
 
-    def agent_lost(self, agent: int) -> None:
-        """The transport saw an agent leave: do not wait for its final state."""
-        self.silent.add(agent)
-        if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
-            self.finish()
-
     # -------------------------------------------------------------- output
     def finish(self, incomplete: bool = False) -> dict:
         s, end = self.s, self.end
         if end is None:
             raise RuntimeError("the run has not ended: no world_end message")
-        agents = [self.finals[a]["state"] if a in self.finals else []
+        agents = [self.finals[a].state if a in self.finals else []
                   for a in range(s.n_agents)]
         summary = {
             "scenario": s.kind, "seed": s.seed, "version": VERSION, "bus": self.bus_name,
-            "run": self.run, "sim_time": end["t"], "tick": end["tick"], "reason": end["reason"],
+            "run": self.run, "sim_time": end.t, "tick": end.tick, "reason": end.reason,
             "control_period_ms": s.physics.control_period_ms,
-            "digest": digest(end["bodies"], agents, end["tick"]),
+            "digest": digest(end.bodies, agents, end.tick),
             "agents_reporting": sorted(self.finals), "incomplete": incomplete,
         }
         if s.kind == SINGLE:
-            summary.update(t_s=end["metrics"].get("t_s"),
-                           converged=end["metrics"].get("converged"),
-                           final_distance=end["metrics"].get("final_distance"),
+            summary.update(t_s=end.metrics.get("t_s"),
+                           converged=end.metrics.get("converged"),
+                           final_distance=end.metrics.get("final_distance"),
                            switches=_formation_switches(self.finals, s))
         else:
             merged = Replica(s.multi.max_areas)
             for fin in self.finals.values():
-                merged.merge_rows(fin.get("areas", []), fin.get("growths", []))
+                merged.merge_rows(fin.areas or [], fin.growths or [])
             dets = merged.detections()
-            summary.update(located=located_targets(end["sources"], dets, s.multi.r_tt),
+            summary.update(located=located_targets(end.sources, dets, s.multi.r_tt),
                            detections=dets, areas=merged.circles(s.multi.kr),
-                           targets=np.asarray(end["sources"]).tolist(),
+                           targets=np.asarray(end.sources).tolist(),
                            replicas_equal=_replicas_equal(self.finals))
-        if getattr(self, "faults", None) is not None:
+        if self.faults is not None:
             summary["faults"] = self._faults_summary(summary)
-        summary["messages"] = {k: c.as_dict() for k, c in sorted(self.counts.items())}
-        summary["messages_total"] = {
-            "received": sum(c.received for c in self.counts.values()),
-            "missed": sum(c.missed for c in self.counts.values()),
-            "rejected": sum(c.rejected for c in self.counts.values())}
+        summary["messages"] = self.counts.as_dict()
+        summary["messages_total"] = self.counts.totals()
         summary["wall_time"] = round(time.monotonic() - self.started, 3)
         self.summary = summary
         self.done = True
@@ -281,16 +311,17 @@ def _count_key(run: str, key: str) -> str:
 
 def _formation_switches(finals: dict, s: Scenario):
     for a in sorted(s.single.leaders):
-        st = finals.get(a, {}).get("state")
+        st = finals[a].state if a in finals else None
         if st:
-            return int(st[F_SWITCHES])
+            return switches_of("leader", st)
     return None
 
 
 def _replicas_equal(finals: dict) -> bool:
     keys = set()
     for fin in finals.values():
-        r = Replica(max(16, len(fin.get("areas", [])) + len(fin.get("growths", [])) + 1))
-        r.merge_rows(fin.get("areas", []), fin.get("growths", []))
+        areas, growths = fin.areas or [], fin.growths or []
+        r = Replica(max(16, len(areas) + len(growths) + 1))
+        r.merge_rows(areas, growths)
         keys.add(r.key())
     return len(keys) <= 1

@@ -108,6 +108,8 @@ class Recorder:
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up
         (at most one summary line per second of wall time).
+    :param counts: the station's message counts (its ``MessageCounts``, the table given to the
+        GroundStation too), shown on ``/plot/messages`` and in a partial summary.
     """
 
     def __init__(self, path, scenario, run: str, version: str = VERSION, *,
@@ -115,7 +117,7 @@ class Recorder:
                  compression: Optional[str] = None, zstd_level: Optional[int] = 1,
                  scene_period: float = 0.1,
                  trail_seconds: float = 60.0, trail_step: float = 1.0,
-                 idle_flush: bool = True, log_limit: int = 20) -> None:
+                 idle_flush: bool = True, log_limit: int = 20, counts=None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -137,7 +139,7 @@ class Recorder:
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
-        self.gs = None                  # the GroundStation, for its counts (attach())
+        self.counts = counts
         self.finished = False
         self.t = 0.0                    # the latest sim time seen
         self.prev_mode: dict = {}
@@ -149,7 +151,7 @@ class Recorder:
         self.derive_errors = 0
         self.after_close = 0            # valid messages that came after the log was closed
         self._kind_of: dict = {}
-        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order, gs.counts)
+        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order)
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
         self._register_derived()
@@ -196,12 +198,8 @@ class Recorder:
         self._raw[key] = topic
         return topic
 
-    def attach(self, gs) -> None:
-        """Called by the GroundStation: its counts feed ``/plot/messages`` and the partial summary."""
-        self.gs = gs
-
     # -------------------------------------------------------------- input (from the GS)
-    def record(self, key: str, payload: bytes, msg: dict) -> None:
+    def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
         """Log one valid message (raw) and update the derived channels."""
         topic = self._raw.get(key)
         if topic is None:
@@ -209,7 +207,7 @@ class Recorder:
                 self.after_close += 1
                 return
             topic = self._register_raw(key)
-        t = msg["t"]
+        t = msg.t
         try:
             self._append(topic, round(t * 1e9), payload)
         except ValueError:
@@ -217,7 +215,7 @@ class Recorder:
                 self.after_close += 1
                 return
             raise
-        handler = self._derive.get(msg["kind"])
+        handler = self._derive.get(msg.kind)
         if handler is not None:
             with self._lock:
                 if t > self.t:
@@ -250,10 +248,10 @@ class Recorder:
         self.log.maybe_flush()
 
     # -------------------------------------------------------------- derived channels
-    def _on_world_state(self, msg: dict) -> None:
+    def _on_world_state(self, msg: wire.WorldState) -> None:
         v = self.view
         lost, back = v.world_state(msg)
-        t = msg["t"]
+        t = msg.t
         for a in lost:
             self.log_line(t, fg.LogLevel.WARNING, f"agent{a}",
                           f"agent {a} is silent: the world brakes it (failsafe)")
@@ -281,16 +279,15 @@ class Recorder:
 
     def _message_counts(self, t: float) -> dict:
         out = {"t": t, "received": 0, "missed": 0, "rejected": self.rejected_count, "by_kind": {}}
-        gs = self.gs
-        if gs is None:
+        counts = self.counts
+        if counts is None:
             out["missed"] = self.missed_count
             return out
-        counts = gs.counts
         kinds = self._kinds
-        if kinds is None or kinds[0] != len(counts) or kinds[2] is not counts:
+        if kinds is None or kinds[0] != len(counts):
             # (the station only ever adds keys, and never replaces a key's KeyCounts)
             kinds = self._kinds = (len(counts), [(c, self._kind_of_count(k))
-                                                 for k, c in list(counts.items())], counts)
+                                                 for k, c in list(counts.items())])
         by_kind = out["by_kind"]
         rec = mis = rej = 0
         for c, kind in kinds[1]:
@@ -308,36 +305,36 @@ class Recorder:
             kind = self._kind_of[k] = info[0] if info else "other"
         return kind
 
-    def _on_status(self, msg: dict) -> None:
-        a = msg["sender"]
+    def _on_status(self, msg: wire.Status) -> None:
+        a = msg.sender
         v = self.view
-        t = msg["t"]
+        t = msg.t
         v.status[a] = msg
         if a < self.n:
             self._put(f"/plot/agent{a}", _ns(t), _agent_plot(
-                t, msg["mode"], json_number(msg["P"]), msg["K"], msg["mu_s"], msg["mu_theta"],
-                msg["switches"], msg["detections"], json_number(v.speed(a))))
-        new, old = mode_name(msg["mode"]), self.prev_mode.get(a)
+                t, msg.mode, json_number(msg.P), msg.K, msg.mu_s, msg.mu_theta,
+                msg.switches, msg.detections, json_number(v.speed(a))))
+        new, old = mode_name(msg.mode), self.prev_mode.get(a)
         self.prev_mode[a] = new
         if old is None or new == old:
             return
-        detail = (f" (μ_s = {msg['mu_s']:.3g} m, μ_θ = {math.degrees(msg['mu_theta']):.1f}°)"
+        detail = (f" (μ_s = {msg.mu_s:.3g} m, μ_θ = {math.degrees(msg.mu_theta):.1f}°)"
                   if new == "moving" else "")
         if self.single:
-            if msg["switches"] <= self.formation_switches:
+            if msg.switches <= self.formation_switches:
                 return       # the other leader reported the same switch of the formation
-            self.formation_switches = msg["switches"]
+            self.formation_switches = msg.switches
             self.log_line(t, fg.LogLevel.INFO, "formation",
-                          f"formation: {old} → {new}{detail}, switch {msg['switches']}")
+                          f"formation: {old} → {new}{detail}, switch {msg.switches}")
         else:
             self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a}: {old} → {new}{detail}")
 
-    def _on_map(self, msg: dict) -> None:
-        self._merge(msg["sender"], msg["t"], msg["areas"], msg["growths"])
+    def _on_map(self, msg: wire.Map) -> None:
+        self._merge(msg.sender, msg.t, msg.areas, msg.growths)
 
-    def _on_final(self, msg: dict) -> None:
-        if "areas" in msg or "growths" in msg:
-            self._merge(msg["sender"], msg["t"], msg.get("areas", []), msg.get("growths", []))
+    def _on_final(self, msg: wire.Final) -> None:
+        if msg.areas or msg.growths:
+            self._merge(msg.sender, msg.t, msg.areas or [], msg.growths or [])
 
     def _merge(self, sender, t: float, areas, growths) -> None:
         new_areas, new_growths = self.view.merge_map(areas, growths)
@@ -353,16 +350,16 @@ class Recorder:
                           f"explored area {int(g[0])}/{int(g[1])} grows to r = {r:.2f} m"
                           + _via(sender, g[2]))
 
-    def _on_world_log(self, msg: dict) -> None:
-        name = _sender_name(msg["sender"])
-        self.log_line(msg["t"], msg["level"], name, msg["text"])
+    def _on_world_log(self, msg: wire.Log) -> None:
+        name = _sender_name(msg.sender)
+        self.log_line(msg.t, msg.level, name, msg.text)
 
-    def _on_world_end(self, msg: dict) -> None:
-        t = msg["t"]
+    def _on_world_end(self, msg: wire.WorldEnd) -> None:
+        t = msg.t
         if t - self.last_scene_t >= self.scene_period - 1e-9:
             self._publish_scene(t)
         self.log_line(t, fg.LogLevel.INFO, "world",
-                      f"world ended at t = {t:.3f} s (tick {msg['tick']}): {msg['reason']}")
+                      f"world ended at t = {t:.3f} s (tick {msg.tick}): {msg.reason}")
 
     # -------------------------------------------------------------- /log
     def log_line(self, t: float, level, name: str, text: str) -> None:
@@ -452,12 +449,9 @@ class Recorder:
                     partial = {"scenario": self.s.kind, "seed": self.s.seed, "run": self.run,
                                "version": self.version, "sim_time": self.t, "incomplete": True,
                                "interrupted": True}
-                    gs = self.gs
-                    if gs is not None:
-                        partial["messages"] = {k: c.as_dict() for k, c in sorted(gs.counts.items())}
-                        partial["messages_total"] = {
-                            w: sum(getattr(c, w) for c in gs.counts.values())
-                            for w in ("received", "missed", "rejected")}
+                    if self.counts is not None:
+                        partial["messages"] = self.counts.as_dict()
+                        partial["messages_total"] = self.counts.totals()
                     else:
                         partial["messages"] = {}
                     self.log.write("/summary", _ns(self.t), json.dumps(partial).encode())

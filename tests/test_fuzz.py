@@ -2,10 +2,9 @@
 accepted is valid.
 
 The decoders and validators: the wire contract (``wire.decode``, ``wire.decode_on_key``,
-``wire.decode_reply``), the ground station's fast checks (``fastwire.decode_on_key`` and the
-compiled scanners of ``msgscan``, which must agree with the contract), the stateful
-:class:`soundseek.core.guard.Guard` of every receiver, the faults-file parser and the scenario
-loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
+``wire.decode_reply``, which must agree with unpacking the map and converting it to the declared
+Struct), the stateful :class:`soundseek.core.guard.Guard` of every receiver, the faults-file
+parser and the scenario loading. Inputs are random bytes, and mutations of *real* messages captured from short runs of
 both scenarios (wrong types, NaN and infinities, huge arrays, missing and extra fields, other
 kinds and senders, repeated fields, truncations, byte flips). Every test is derandomized and
 modest in size (the file runs in well under a minute).
@@ -17,21 +16,21 @@ import math
 import string
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 
 from soundseek.model.metrics import state_lengths
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 
-from soundseek.core import fastwire
-from soundseek.core import msgscan
 from soundseek.core import faults
 from soundseek.core import params
-from soundseek.core import guard as shell
+from soundseek.core import guard as guards
+from soundseek.core.node import Rejections, dispatch
 from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery, key_matches
 from soundseek.core.params import Scenario, paper_single
-from support import plain as _plain  # noqa: E402  (helper module beside this file)
+from support import as_doc as _doc, unpacked_verdict  # noqa: E402  (beside this file)
 
 RUN = "local"
 FUZZ = settings(max_examples=300, derandomize=True, database=None, deadline=None,
@@ -93,13 +92,13 @@ def samples():
 
 
 
-def assert_valid(msg: dict, expect_kind=None) -> None:
+def assert_valid(msg: wire.Message, expect_kind=None) -> None:
     """An accepted message is valid: it re-encodes, decodes again to the same values, and every
     number in it is finite (but the +inf a variance may carry right after a reset)."""
-    doc = _plain(msg)
+    doc = _doc(msg)
     fields = {k: v for k, v in doc.items() if k not in ("v", "kind", "sender", "seq", "t")}
     again = wire.decode(wire.encode(doc["kind"], doc["sender"], doc["seq"], doc["t"], **fields))
-    assert _plain(again) == doc
+    assert _doc(again) == doc
     assert expect_kind is None or doc["kind"] == expect_kind
     assert doc["kind"] in wire.SCHEMAS and doc["v"] == wire.VERSION and type(doc["v"]) is int
 
@@ -183,8 +182,8 @@ def mutated(draw, kinds=None):
                                           wire.prefix(RUN) + "/agent/x/cmd"]))
     try:
         out = msgpack.packb(doc, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):
-        out = payload
+    except (OverflowError, TypeError, ValueError):      # (not packable: the real message)
+        out, doc = payload, msgpack.unpackb(payload, raw=False)
     if draw(st.integers(0, 9)) == 0 and doc:       # a field repeated (a map header one longer)
         name = draw(st.sampled_from(sorted(doc)))
         extra = msgpack.packb({name: doc[name]}, use_bin_type=True)
@@ -228,7 +227,7 @@ def test_decode_on_key_mutated_real_messages(item):
     if ok:
         kind, agent = wire.kind_of_key(RUN, key)
         assert_valid(msg, kind)
-        assert msg["sender"] == (agent if agent is not None and kind != "sense" else "world")
+        assert msg.sender == (agent if agent is not None and kind != "sense" else "world")
     ok, msg = _verdict(wire.decode, payload)
     if ok:
         assert_valid(msg)
@@ -249,85 +248,48 @@ def test_decode_reply(item, agent, kind):
     ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
     if ok:
         assert_valid(msg, kind)
-        assert msg["sender"] == agent and msg["seq"] == 0
+        assert msg.sender == agent and msg.seq == 0
         s = MULTI if kind == "map" else SINGLE
-        ok, out = _verdict(shell.Guard(s, RUN, "agent", ident=0).check_reply, key, msg)
+        ok, out = _verdict(guards.AgentGuard(s, RUN, 0).check_reply, key, msg)
         assert not ok or out is msg
 
 
-# ---------------------------------------------------------------- the ground station's fast checks
-def _same(a, b):
-    if isinstance(a, dict):
-        return isinstance(b, dict) and set(a) == set(b) and all(_same(a[k], b[k]) for k in a)
-    return fastwire._same(a, b)
-
-
+# ---------------------------------------------------------------- the declaration, two ways
 def _agree(key, payload):
-    want = _verdict(wire.decode_on_key, RUN, key, payload)
-    for full in (True, False):
-        got = _verdict(fastwire.decode_on_key, RUN, key, payload, full=full)
-        assert got[0] == want[0], (key, payload[:80], want, got)
-        if not got[0]:
-            assert got[1] == want[1]
-        elif full:
-            assert _same(want[1], got[1])
-        else:
-            assert all(_same(want[1][k], got[1][k]) for k in got[1])
-            assert {"v", "kind", "sender", "seq", "t"} <= set(got[1])
-
-
-def test_fast_paths_are_on():
-    assert fastwire._enabled == {"sense", "cmd", "status", "reading"} and fastwire._scan_ok
-    assert fastwire.self_check() == []
+    want = unpacked_verdict(RUN, key, payload)
+    got = _verdict(wire.decode_on_key, RUN, key, payload)
+    assert got[0] == want[0], (key, payload[:80], want, got)
+    assert not got[0] or _doc(got[1]) == want[1]
 
 
 @FUZZ
-@given(mutated(kinds=["sense", "cmd", "status", "reading"]))
-def test_fastwire_agrees_with_the_contract(item):
+@given(mutated())
+def test_the_decoder_agrees_with_unpacking_and_converting(item):
     _agree(*item)
 
 
 @FUZZ
 @given(st.sampled_from(["sense", "cmd", "status", "reading"]), st.binary(max_size=600))
-def test_fastwire_agrees_on_random_bytes(kind, data):
+def test_the_decoder_agrees_on_random_bytes(kind, data):
     key = {"sense": wire.key_sense(RUN, 1), "cmd": wire.key_cmd(RUN, 1),
            "status": wire.key_status(RUN, 1), "reading": wire.key_reading(RUN, 1)}[kind]
     _agree(key, data)
-
-
-@FUZZ
-@given(mutated(kinds=["sense", "cmd"]))
-def test_scanners_accept_only_what_the_contract_accepts(item):
-    key, payload = item
-    kind, agent = wire.kind_of_key(RUN, key) or (None, None)
-    if kind == "sense":
-        ok, seq, tick, t, fps, fpe = msgscan.scan_sense(payload)
-    elif kind == "cmd":
-        ok, seq, tick, *_rest = msgscan.scan_cmd(payload, agent)
-    else:
-        return
-    if ok:
-        want = wire.decode_on_key(RUN, key, payload)       # raises if the scanner was wrong
-        assert (want["seq"], want["tick"]) == (seq, tick)
-        if kind == "sense":
-            assert want["t"] == t and want.get("fp") == (
-                payload[fps:fpe].decode() if fps >= 0 else None)
 
 
 # ---------------------------------------------------------------- the guard
 def _receivers(s):
     """(name, guard, subscription patterns) of every receiver of a run, and a clock cell."""
     clock = [0]
-    out = [("world", shell.Guard(s, RUN, "world", clock=lambda: clock[0]),
+    out = [("world", guards.WorldGuard(s, RUN, clock=lambda: clock[0]),
             [wire.prefix(RUN) + "/agent/*/cmd"]),
-           ("gs", shell.Guard(s, RUN, "gs", state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
+           ("gs", guards.StationGuard(s, RUN, state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
     for a in range(s.n_agents):
         subs = [wire.key_sense(RUN, a), wire.key_world_end(RUN)]
         if s.kind == params.SINGLE and a in s.single.leaders:
             subs.append(wire.prefix(RUN) + "/formation/reading/*")
         if s.kind == params.MULTI:
             subs.append(wire.prefix(RUN) + "/map/areas/*")
-        out.append((f"agent{a}", shell.Guard(s, RUN, "agent", ident=a), subs))
+        out.append((f"agent{a}", guards.AgentGuard(s, RUN, a), subs))
     return out, clock
 
 
@@ -373,7 +335,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
     real = decoded(kind)
     first = len(msgs) // 3 if start_late else 0        # (receivers started late)
     receivers, clock = _receivers(s)
-    clock[0] = max([m["tick"] for m in real[:first] if m["kind"] == "sense"], default=0)
+    clock[0] = max([m.tick for m in real[:first] if m.kind == "sense"], default=0)
     msgs, real = msgs[first:], real[first:]
     at = sorted((i % len(msgs), n, what) for i, (n, what) in enumerate(attacks))
     held_real, held_attack = set(), set()
@@ -381,17 +343,17 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
     for i, (key, payload) in enumerate(msgs):
         info = wire.kind_of_key(RUN, key)
         if info[0] == "sense":
-            clock[0] = max(clock[0], real[i]["tick"])
+            clock[0] = max(clock[0], real[i].tick)
         for name, guard, subs in receivers:
             if any(key_matches(p, key) for p in subs):
-                before = guard.gs_clock
+                before = getattr(guard, "world_tick", 0)   # (the station's clock)
                 verdict, msg = _feed(guard, key, payload, real[i])
                 # (a station started late takes agents' messages once it knows the world's clock)
                 assert verdict != "reject" or (name == "gs" and before < 0), (name, key, i)
                 if verdict == "hold":
                     held_real.add(id(msg))
                     _keep.append(msg)
-                if verdict == "accept" and msg["kind"] == "sense" and guard.held_count:
+                if verdict == "accept" and msg.kind == "sense":
                     released, _refused = guard.release()
                     assert not any(id(m) in held_attack for _k, m in released)
                     held_real.difference_update(id(m) for _k, m in released)
@@ -433,10 +395,10 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                         _keep.append(msg)
     # real messages still held are those whose time never came (the run ended first)
     for name, guard, subs in receivers:
-        if guard.role == "agent":
+        if isinstance(guard, guards.AgentGuard):
             for q in guard._held.values():
                 for m in q:
-                    assert m["tick"] > guard.sense_tau
+                    assert m.tick > guard.sense_tau
 
 
 _keep: list = []      # (keeps held messages alive, so that their ids stay theirs)
@@ -445,7 +407,7 @@ _keep: list = []      # (keeps held messages alive, so that their ids stay their
 def test_a_sense_meant_for_another_agent_is_refused():
     s, msgs = capture("multi")
     senses = [(k, p) for k, p in msgs if "/world/sense/" in k]
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     mine = [(k, p) for k, p in senses if k.endswith("/0")]
     other = [(k, p) for k, p in senses if k.endswith("/1")]
     for k, p in mine[:50]:
@@ -461,12 +423,12 @@ def test_the_end_is_taken_even_after_a_body_ran_away():
     """A body beyond the guard's position bound (agents far behind a realtime clock can drive it
     there) is refused in a sense, but the world's end still ends the run."""
     s, msgs = capture("multi")
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     senses = [p for k, p in msgs if k == sense_key]
     for p in senses[:-1]:
         assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
-    far = g.bound + 50.0
+    far = g.content.bound + 50.0
     last = msgpack.unpackb(senses[-1], raw=False)
     with pytest.raises(wire.WireError, match="more than"):
         g.admit(sense_key, wire.decode_on_key(RUN, sense_key, msgpack.packb(dict(last, p=[far, 0.0]))))
@@ -480,32 +442,32 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     """An agent behind a realtime clock hears the world's end (its own subscription) before the
     senses still queued for it: the end is held and taken right after the sense that brings the
     agent within F_END ticks of it, so the agent reads all its senses and then ends."""
-    from agent.node import AgentNode
+    from agent.node import agent_node
     s, msgs = capture("multi")
-    node, rej = AgentNode(s, RUN, 0), shell.Rejections("agent 0")
+    node, rej = agent_node(s, RUN, 0), Rejections("agent 0")
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     mine = [(k, p) for k, p in msgs
             if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key]
     end = next(p for k, p in msgs if k == end_key)
-    end_tick = wire.decode_on_key(RUN, end_key, end)["tick"]
+    end_tick = wire.decode_on_key(RUN, end_key, end).tick
     first_late = next(i for i, (k, p) in enumerate(mine) if k == sense_key
-                      and wire.decode_on_key(RUN, k, p)["tick"] == end_tick - 40)
+                      and wire.decode_on_key(RUN, k, p).tick == end_tick - 40)
     for k, p in mine[:first_late]:
-        shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
-    assert shell.dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
+        dispatch(node, RUN, Delivery(PUT, k, p), rej)
+    assert dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
     assert not node.done and rej.total == 0
     cmds = 0
     for k, p in mine[first_late:]:
         msg = wire.decode_on_key(RUN, k, p)
-        out = shell.dispatch(node, RUN, Delivery(PUT, k, p), rej)
-        kinds = [wire.decode_on_key(RUN, ok, q)["kind"] for ok, q in out]
+        out = dispatch(node, RUN, Delivery(PUT, k, p), rej)
+        kinds = [wire.decode_on_key(RUN, ok, q).kind for ok, q in out]
         cmds += kinds.count("cmd")
         if node.done:
             # the sense first, then the end; the senses up to there all answered
-            assert k == sense_key and msg["tick"] == end_tick - shell.F_END
+            assert k == sense_key and msg.tick == end_tick - guards.F_END
             assert kinds[0] == "cmd" and kinds[-1] == "final"
             break
-    assert node.done and rej.total == 0 and cmds == 40 - shell.F_END + 1
+    assert node.done and rej.total == 0 and cmds == 40 - guards.F_END + 1
 
 
 def test_an_end_the_senses_jumped_past_is_refused():
@@ -514,7 +476,7 @@ def test_an_end_the_senses_jumped_past_is_refused():
     s, msgs = capture("single")
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
     senses = [p for k, p in msgs if k == sense_key]
-    g = shell.Guard(s, RUN, "agent", ident=0)
+    g = guards.AgentGuard(s, RUN, 0)
     for p in senses[:20]:
         assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
     tick = g.sense_tau + 10
@@ -536,8 +498,8 @@ def test_clean_runs_reject_nothing(monkeypatch):
     the ground station refuses anything."""
     from soundseek.runtime.engine import run_memory
     seen = []
-    orig = shell.Rejections.add
-    monkeypatch.setattr(shell.Rejections, "add",
+    orig = Rejections.add
+    monkeypatch.setattr(Rejections, "add",
                         lambda self, key, reason: (seen.append((self.name, key, reason)),
                                                    orig(self, key, reason)))
     plan = faults.parse_faults({

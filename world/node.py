@@ -3,14 +3,15 @@
 Each control period it sends every live agent what its own sensors give (position, velocity,
 the six mic readings of every physics step of the period, and, in the formation, its neighbours'
 relative states), waits for their commands (lockstep) and advances the physics. A silent agent is
-braked (u = −g·v). The node is transport-free: ``start()`` and ``handle()`` return messages.
+braked (u = −g·v). The node is transport-free (the node contract,
+:class:`soundseek.core.node.Node`): ``start()`` and ``handle()`` return messages.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from soundseek.core import msgwrite
 from soundseek.core import wire
+from soundseek.core.guard import WorldGuard
 from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
                                new_tracker, tick_time)
 from soundseek.core.jit import kernel
@@ -31,10 +32,14 @@ def advance_period(pos, vel, u, ts, offsets, sources, w0, mics, track):
 
 
 class WorldNode:
-    def __init__(self, scenario: Scenario, run: str, realtime: bool = False,
+    """The world of a run; ``faults`` (a :class:`~soundseek.core.faults.FaultPlan`) scripts its
+    kills and restarts, ``realtime`` puts it on the wall clock (commands held up to ``stale_s``)."""
+
+    def __init__(self, scenario: Scenario, run: str, *, realtime: bool = False,
                  stale_s: float = 0.5, faults=None) -> None:
         self.s = scenario
         self.run = run
+        self.guard = WorldGuard(scenario, run, clock=lambda: self.tick)
         self.realtime = realtime
         self.fp = scenario.fingerprint()
         ph = scenario.physics
@@ -77,8 +82,6 @@ class WorldNode:
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
-        # the senses' bytes (written in compiled code unless its import check failed)
-        self.writer = msgwrite.SenseWriter(self.spp, self.n, self.fp)
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -93,52 +96,74 @@ class WorldNode:
     def _sense(self) -> list:
         out = []
         live = sorted(self.live)
-        live_arr = np.array(live, dtype=np.int64)
         t = self.time
         m = self.m
         single = self.s.kind == SINGLE
         # map_seq: the explorers' map_seq values that changed in the last period (the agents
         # accumulate them; sending every agent's value would make each sense O(N))
-        ms = None if single else np.array(self.map_changed, dtype=np.int64).reshape(-1, 2)
-        write = self.writer.sense
+        map_seq = wire.UNSET if single else self.map_changed
+        # every body's rows encoded at once (one pass per period, not one per agent)
+        pos, vel = self.pos.tolist(), self.vel.tolist()
+        mics = wire.packed_rows(self.mics[:m].swapaxes(0, 1))
+        track = wire.packed_rows(self.track[:m].swapaxes(0, 1))
+        rel = [wire.UNSET] * self.n
+        if single:          # rel[a]: [member j, its position and velocity relative to a's], j ≠ a
+            n = self.n
+            rows = np.empty((n, n, 5))
+            rows[:, :, 0] = np.arange(n)
+            rows[:, :, 1:3] = self.pos[None, :, :] - self.pos[:, None, :]
+            rows[:, :, 3:5] = self.vel[None, :, :] - self.vel[:, None, :]
+            rel = wire.packed_rows(rows[~np.eye(n, dtype=bool)].reshape(n, n - 1, 5))
         for a in live:
-            rel = None
-            if single:      # [other member, relative position, relative velocity]
-                others = [j for j in range(self.n) if j != a]
-                rel = np.empty((len(others), 5))
-                rel[:, 0] = others
-                rel[:, 1:3] = self.pos[others] - self.pos[a]
-                rel[:, 3:5] = self.vel[others] - self.vel[a]
             key = wire.key_sense(self.run, a)
             seq = self.seq[key] = self.seq.get(key, 0) + 1
-            out.append((key, write(seq, t, self.tick, self.pos[a], self.vel[a],
-                                   self.mics[:m, a], self.track[:m, a], live_arr, ms, rel)))
+            out.append((key, wire.pack(wire.Sense(
+                v=wire.VERSION, sender="world", seq=seq, t=t, tick=self.tick, fp=self.fp,
+                p=pos[a], vel=vel[a], mics=mics[a], track=track[a], live=live, rel=rel[a],
+                map_seq=map_seq))))
         return out
 
+    # -------------------------------------------------------------- the node contract
+    def subscriptions(self) -> list:
+        """Every agent's commands."""
+        return [wire.prefix(self.run) + "/agent/*/cmd"]
+
     def start(self) -> list:
+        """The first snapshot and the first senses."""
         return self._state() + self._sense()
 
-    def _state(self) -> list:
-        return [self._msg(
-            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
-            modes=list(self.modes), sources=self.sources.tolist(),
-            silent=sorted(set(range(self.n)) - self.live))]
-
-    def handle(self, kind: str, sender, msg: dict) -> list:
-        if self.done or kind != "cmd":
+    def handle(self, msg: wire.Cmd) -> list:
+        """An agent's command; the next period's messages once every live agent's is in
+        (realtime: kept for the clock's next period)."""
+        if self.done or msg.kind != "cmd":
             return []
+        sender = msg.sender
         if self.realtime:
             old = self.latest.get(sender)
-            if sender in self.live and (old is None or msg["tick"] >= old["tick"]):
+            if sender in self.live and (old is None or msg.tick >= old.tick):
                 self.latest[sender] = msg
             return []
-        if msg["tick"] != self.tick:
+        if msg.tick != self.tick:
             return []
         if sender not in self.live:
             # a recovered agent: it rejoins from the next period
             return []
         self.cmds[sender] = msg
         return self._maybe_advance()
+
+    def missed(self, msg: wire.Message) -> list:
+        """Nothing: no fault model acts on the world's side."""
+        return []
+
+    def member_changed(self, agent: int, alive: bool) -> list:
+        """An agent came (:meth:`set_live`) or went (:meth:`set_silent`)."""
+        return self.set_live(agent) if alive else self.set_silent(agent)
+
+    def _state(self) -> list:
+        return [self._msg(
+            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
+            modes=list(self.modes), sources=self.sources.tolist(),
+            silent=sorted(set(range(self.n)) - self.live))]
 
     def _maybe_advance(self) -> list:
         # (the count first: the full check, O(N), runs once per period, not once per command)
@@ -153,7 +178,7 @@ class WorldNode:
         self.cmds = {}
         for a in self.live:
             cmd = self.latest.get(a)
-            if cmd is not None and self.tick - cmd["tick"] <= self.stale_ticks:
+            if cmd is not None and self.tick - cmd.tick <= self.stale_ticks:
                 self.cmds[a] = cmd
         return self._advance()
 
@@ -195,11 +220,11 @@ class WorldNode:
                 self.u[a, 1] = -g * self.vel[a, 1]
                 self.modes[a] = None
             else:
-                self.u[a, 0], self.u[a, 1] = cmd["u"]
-                self.modes[a] = cmd["mode"]
-                if cmd["map_seq"] != self.map_seq[a]:
-                    self.map_seq[a] = cmd["map_seq"]
-                    changed.append([a, cmd["map_seq"]])
+                self.u[a, 0], self.u[a, 1] = cmd.u
+                self.modes[a] = cmd.mode
+                if cmd.map_seq != self.map_seq[a]:
+                    self.map_seq[a] = cmd.map_seq
+                    changed.append([a, cmd.map_seq])
         self.map_changed = changed
         out = []
         if s.kind == SINGLE:
@@ -219,6 +244,15 @@ class WorldNode:
         for a in sorted(self.joining):
             self.live.add(a)
         self.joining.clear()
+        out += self._kills_and_restarts()
+        if self.tick >= self.last_tick:
+            return out + self._end("time limit" if s.kind == SINGLE else "duration")
+        return out + self._sense()
+
+    def _kills_and_restarts(self) -> list:
+        """The faults file's kills and restarts due at this tick, as log lines; each one is an
+        action for the process owner."""
+        out = []
         for a in self.kill_at.get(self.tick, []):
             self.live.discard(a)
             self.latest.pop(a, None)
@@ -232,16 +266,14 @@ class WorldNode:
             self.actions.append(("restart", a))
             out.append(self._msg("log", wire.key_world_log(self.run), level=3,
                                  text=f"restart agent {a}"))
-        if self.tick >= self.last_tick:
-            return out + self._end("time limit" if s.kind == SINGLE else "duration")
-        return out + self._sense()
+        return out
 
     def _formation_mode(self):
         """The formation's mode as its coordinator (the lowest-id live leader) reported it."""
         for a in sorted(self.s.single.leaders):
             cmd = self.cmds.get(a)
-            if a in self.live and cmd is not None and cmd.get("fmode") is not None:
-                return cmd["fmode"]
+            if a in self.live and cmd is not None and cmd.fmode not in (None, wire.UNSET):
+                return cmd.fmode
         return None
 
     def _end(self, reason: str) -> list:

@@ -213,10 +213,12 @@ def _cmd_run(args) -> int:
     out = _out_dir(args.out, "run")
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
+        from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
-        rec = Recorder(out / "run.mcap", s, args.run)
-        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
+        counts = MessageCounts()
+        rec = Recorder(out / "run.mcap", s, args.run, counts=counts)
+        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec, counts=counts,
                              progress=lambda t: prog.update(0, t), faults=plan)
     else:
         from soundseek.runtime.launcher import run_distributed
@@ -297,13 +299,15 @@ def _add_agent(sub) -> None:
 
 
 def _cmd_agent(args) -> int:
-    from agent.node import AgentNode
+    from agent.node import agent_node
+    from soundseek.runtime.engine import agent_faults
     from soundseek.runtime.processes import run_agent
     proc = _node_process(args, "agent", args.id)
 
     def build():
+        faults = agent_faults(proc.faults, proc.scenario.seed, args.id)
         try:
-            return AgentNode(proc.scenario, proc.run, args.id)
+            return agent_node(proc.scenario, proc.run, args.id, fault_model=faults)
         except ValueError as exc:
             raise SystemExit(f"soundseek agent: {exc}")
     return run_agent(proc, build)
@@ -318,17 +322,17 @@ def _add_ground_station(sub) -> None:
 
 
 def _cmd_ground_station(args) -> int:
-    from ground_station.node import GroundStation
+    from ground_station.node import GroundStation, MessageCounts
     from ground_station.recorder import Recorder
     from soundseek.runtime.processes import run_ground_station
     proc = _node_process(args, "ground-station")
     out = _out_dir(args.out, "ground-station")
 
     def build():
-        rec = Recorder(out / "run.mcap", proc.scenario, proc.run)
-        gs = GroundStation(proc.scenario, proc.run, out_dir=out, recorder=rec, bus_name="zenoh")
-        gs.faults = proc.faults
-        return gs
+        counts = MessageCounts()
+        rec = Recorder(out / "run.mcap", proc.scenario, proc.run, counts=counts)
+        return GroundStation(proc.scenario, proc.run, out_dir=out, recorder=rec, counts=counts,
+                             faults=proc.faults, bus_name="zenoh")
     return run_ground_station(proc, build)
 
 

@@ -1,4 +1,5 @@
-"""Initial conditions of a scenario: where the agents start and where the sources are.
+"""Initial conditions of a scenario: where the agents start, which role each has and where the
+sources are.
 
 Everything random is drawn from streams spawned off the run's seed (never the global RNG).
 """
@@ -17,9 +18,14 @@ STREAM_ESCAPE = 3
 FORMATION_STREAM = 1_000_000   #: the noise stream id of the formation-level estimator
 
 
+def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
+    """The seed of one named stream of a run (``key`` e.g. (STREAM_NOISE, agent))."""
+    return np.random.SeedSequence(seed, spawn_key=key)
+
+
 def stream(seed: int, *key: int) -> np.random.Generator:
-    """The generator of one named stream of a run (``key`` e.g. (STREAM_NOISE, agent))."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
+    """The generator of one named stream of a run."""
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, *key)))
 
 
 def perimeter_starts(n: int, half_side: float) -> np.ndarray:
@@ -72,3 +78,11 @@ def desired_bearings(starts: np.ndarray) -> np.ndarray:
                 d = starts[j] - starts[i]
                 out[i, j] = d / math.hypot(d[0], d[1])
     return out
+
+
+def role(s: Scenario, agent: int) -> str:
+    """An agent's role, as its status messages name it: an explorer in the multi-source
+    scenario, a formation leader or follower in the single-source one."""
+    if s.kind == MULTI:
+        return "explorer"
+    return "leader" if agent in s.single.leaders else "follower"

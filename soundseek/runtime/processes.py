@@ -3,7 +3,7 @@
 :func:`run_world`, :func:`run_agent` and :func:`run_ground_station` are a process's whole life:
 warm up, take the CPU priority, open the Zenoh session, build the node and run its loop. Each loop
 is single-threaded: it pulls deliveries from its bus inbox, hands them to its node
-(:func:`soundseek.core.guard.dispatch`) and publishes what the node returns. Membership comes from
+(:func:`soundseek.core.node.dispatch`) and publishes what the node returns. Membership comes from
 liveliness tokens ``<prefix>/alive/<role>/<id>/<pid>``; a token is declared after the node's
 subscriptions, so "alive" also means "ready to receive".
 """
@@ -26,8 +26,8 @@ from soundseek.core.params import Scenario
 from soundseek.runtime.priority import set_priority
 from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
-from soundseek.core.faults import FaultModel, FaultPlan
-from soundseek.core.guard import Rejections, dispatch
+from soundseek.core.faults import FaultPlan
+from soundseek.core.node import Rejections, dispatch
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -243,20 +243,17 @@ def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout
 
 
 # ------------------------------------------------------------------ agent
-def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None, faults=None) -> int:
+def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
     stop = stop or Stop()
-    model = None
-    if faults is not None and not faults.empty:
-        model = FaultModel(faults, node.s.seed, node.id)
-        node.fault_model = model
+    model = node.fault_model
     held: list = []
     members = Members(run)
     for key in node.subscriptions():
         bus.subscribe(key)
     join_run(bus, node, run, log)
-    serve_agent(bus, node, run)
+    serve_agent(bus, node)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
-    if node.role == "leader":
+    if node.hears_members:
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
@@ -292,8 +289,8 @@ def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
                 gs.handle_raw(d.key, d.payload)
             else:
                 change = members.event(d)
-                if change and change[0] == "agent" and not change[2]:
-                    gs.agent_lost(change[1])
+                if change and change[0] == "agent":
+                    gs.member_changed(change[1], change[2])
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
             if time.monotonic() - ended_at > end_timeout:
@@ -351,7 +348,7 @@ def run_agent(proc: NodeProcess, build: Callable) -> int:
     with _open_bus(proc, Receive.DIRECT) as bus:
         node = build()
         try:
-            return agent_loop(bus, node, proc.run, stop=stop, faults=proc.faults)
+            return agent_loop(bus, node, proc.run, stop=stop)
         except ScenarioMismatch as exc:
             print(f"soundseek {exc}", file=sys.stderr)
             return 3
