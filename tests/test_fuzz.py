@@ -16,7 +16,6 @@ import math
 import string
 
 import msgpack
-import msgspec
 import numpy as np
 import pytest
 
