@@ -14,6 +14,7 @@ multiple of π/4, otherwise v̄ = k_v v̄ + μ_s (cos μ_θ, sin μ_θ); it move
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,6 +46,32 @@ def new_explorer_state(p, ident: int) -> np.ndarray:
     reset(x)
     x["pdx"], x["pdy"] = p[0], p[1]
     return e
+
+
+class Report(NamedTuple):
+    """What a node reads of an explorer's state after its tick: its status and its map change."""
+    mode: float
+    mu_s: float
+    P: float
+    mx: float
+    my: float
+    switches: float
+    detections: float
+    switched: bool      #: the tick switched mode
+    event: float        #: the map change it made (EVENT_*) ...
+    event_row: float    #: ... and its row in the replica
+
+
+@kernel
+def _report(e, a):
+    x = e[a]
+    return (x["mode"], x["mu_s"], x["P"], x["mx"], x["my"], x["switches"], x["detections"],
+            x["just"] != 0.0, x["event"], x["event_row"])
+
+
+def explorer_report(e, a: int = 0) -> Report:
+    """The :class:`Report` of explorer a (row a of its state table ``e``)."""
+    return tuple.__new__(Report, _report(e, a))
 
 
 def area_growths(rows):
@@ -79,10 +106,10 @@ class Replica:
         own += [g[_GSEQ] for g in self.growth_rows() if g[_GROWER] == ident]
         return max(own) + 1.0 if own else 0.0
 
-    def change(self, e_row):
-        """The map change an explorer's last tick made (its state ``e_row``) as wire rows
+    def change(self, report: Report):
+        """The map change an explorer's tick made (its :class:`Report`) as wire rows
         (areas, growths), or None."""
-        event, row = e_row["event"], int(e_row["event_row"])
+        event, row = report.event, int(report.event_row)
         if event == EVENT_NONE:
             return None
         if event == EVENT_NEW:

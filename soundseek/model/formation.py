@@ -9,6 +9,7 @@ P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the cur
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,6 +41,28 @@ def new_leader_state(starts) -> np.ndarray:
     for a, p in enumerate(starts):
         lead[a]["pdx"], lead[a]["pdy"] = p[0], p[1]
     return lead
+
+
+class Report(NamedTuple):
+    """What a leader node reads of the formation's state after its tick."""
+    mode: float
+    mu_s: float
+    P: float
+    mx: float
+    my: float
+    switches: float
+    switched: bool      #: the tick switched mode
+
+
+@kernel
+def _report(f):
+    x = f[0]
+    return x["mode"], x["mu_s"], x["P"], x["mx"], x["my"], x["switches"], x["just"] != 0.0
+
+
+def formation_report(f) -> Report:
+    """The :class:`Report` of the formation's state ``f``."""
+    return tuple.__new__(Report, _report(f))
 
 
 @kernel

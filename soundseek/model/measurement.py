@@ -156,19 +156,21 @@ class Window:
 
     def refill(self, need: int) -> None:
         """Make at least ``need`` (≤ one block) unused samples available in every row."""
-        for a in range(self.pos.shape[0]):
-            keep = int(self.fill[a] - self.pos[a])
-            if keep >= need:
-                continue
-            if need > self.block:
-                raise ValueError(f"a window serves at most {self.block} samples at once")
-            p = self.pos[a]
-            self.before[a] += p
-            for col, blk in zip(self.columns, self.streams[a].block()):
-                col[a, :keep] = col[a, p:p + keep]
-                col[a, keep:keep + blk.shape[0]] = blk
-            self.fill[a] = keep + blk.shape[0]
-            self.pos[a] = 0
+        pos, fill = self.pos, self.fill
+        for a in range(pos.shape[0]):
+            if fill[a] - pos[a] < need:
+                if need > self.block:
+                    raise ValueError(f"a window serves at most {self.block} samples at once")
+                self._slide(a, int(pos[a]), int(fill[a] - pos[a]))
+
+    def _slide(self, a: int, p: int, keep: int) -> None:
+        """Row a: keep its ``keep`` unused samples from ``p`` on, append the stream's next block."""
+        self.before[a] += p
+        for col, blk in zip(self.columns, self.streams[a].block()):
+            col[a, :keep] = col[a, p:p + keep]
+            col[a, keep:keep + blk.shape[0]] = blk
+        self.fill[a] = keep + blk.shape[0]
+        self.pos[a] = 0
 
     def consumed(self, a: int = 0) -> int:
         """Samples row a has consumed since the start of its stream."""
