@@ -260,7 +260,7 @@ def test_listening_phase_and_first_end_sets_v_bar():
     assert (e["vbx"], e["vby"]) == pytest.approx((mu_s * math.cos(mu_th), mu_s * math.sin(mu_th)),
                                                  rel=1e-14, abs=1e-15)
     assert w.epos[0] == 0                                    # no escape drawn
-    assert e["event"] == EVENT_NONE and e["detections"] == 0       # μ_s ≫ 0.1: no detection
+    assert e["event"] == EVENT_NONE and e["detections"] == 0   # μ_s ≫ 0.1: no detection
     # the estimate is the sample mean of s + σ z over the phase (the agent is still while listening)
     s_true, th_true = true_measurement(0.0, 0.0, [(20.0, 0.0)])
     assert mu_s == pytest.approx(s_true + 0.1 * float(np.mean(w.z[0, :101])), rel=1e-12)
@@ -303,7 +303,7 @@ def escape_run(area_centre, escape_index, start=(0.0, 0.0)):
 def test_escape_inside_area(escape_index):
     w = escape_run((1.0, 0.5), escape_index)
     e = w.e[0]
-    assert e["mu_s"] > 0.1 and e["detections"] == 0                 # no detection here
+    assert e["mu_s"] > 0.1 and e["detections"] == 0             # no detection here
     r = 3.1
     ang = escape_index * math.pi / 4
     assert (e["vbx"], e["vby"]) == pytest.approx((1.1 * r * math.cos(ang), 1.1 * r * math.sin(ang)),

@@ -2,10 +2,10 @@
 
 Covers NoiseStream's moments for both DoA samplers (mean resultant length against theory, seeded,
 bounds from the CLT), that von Mises and wrapped normal differ at k = 1 and agree at k = 100, that a
-stream read through a Window yields one sequence however it is consumed, wrap_angle's range (−π, π], the formation's
-(s, θ) on known geometry (θ toward the source within a bound derived from a Taylor expansion with
-Lagrange remainder, s by hand), a single agent's (s, θ) from its six mics (θ within ±π/6, s by hand),
-and the acoustics: the 1 m clamp and the incoherent sum.
+stream read through a Window yields one sequence however it is consumed, wrap_angle's range (−π, π],
+the formation's (s, θ) on known geometry (θ toward the source within a bound derived from a Taylor
+expansion with Lagrange remainder, s by hand), a single agent's (s, θ) from its six mics (θ within
+±π/6, s by hand), and the acoustics: the 1 m clamp and the incoherent sum.
 """
 from __future__ import annotations
 

@@ -174,11 +174,12 @@ def log_every(s: Scenario) -> int:
 
 #: the scenario's numbers as the kernels read them (one record: :func:`kernel_params`)
 KERNEL_PARAMS = np.dtype([(name, np.float64) for name in (
-    "sigma", "sigma2", "k_theta", "p_thresh", "k_thresh",      # σ_d, σ_d², k_θ, P_thresh, K_thresh
-    "c", "kp", "kd", "kp_f", "kd_f",                           # reference speed, PD, bearing gains
-    "alpha", "ball", "dwell",                                  # scenario 1
-    "beta", "gamma", "kv", "kr", "kr_prime", "r0", "mu_s_thresh",  # scenario 2
-    "ts", "dt", "w0")] + [("spp", np.int64)], align=True)                  # T_s, control period, W_0, steps
+    "sigma", "sigma2", "k_theta", "p_thresh", "k_thresh",       # σ_d, σ_d², k_θ, P_thresh, K_thresh
+    "c", "kp", "kd", "kp_f", "kd_f",                            # reference speed, PD, bearing gains
+    "alpha", "ball", "dwell",                                   # scenario 1
+    "beta", "gamma", "kv", "kr", "kr_prime", "r0", "mu_s_thresh",   # scenario 2
+    "ts", "dt", "w0")                                           # T_s, control period, W_0
+] + [("spp", np.int64)], align=True)                            # physics steps per period
 
 
 def kernel_params(s: Scenario) -> np.ndarray:

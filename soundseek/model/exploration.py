@@ -9,7 +9,8 @@ When listening ends: a detection (μ_s ≤ μ_s,thresh) at the agent's position 
 area (the one with the nearest centre) or creates one of radius r_0; then, except at the first
 switch, an agent inside an area escapes with v̄ = k_r' r_t (cos θ_rd, sin θ_rd), θ_rd a random
 multiple of π/4, otherwise v̄ = k_v v̄ + μ_s (cos μ_θ, sin μ_θ); it moves at speed c along v̄ until
-‖p − p_meas‖ ≥ γ‖v̄‖ (SPEC.md, eq. virtual_v).
+‖p − p_meas‖ ≥ γ‖v̄‖ (SPEC.md, eq. virtual_v). An explorer's state is one :data:`EXPLORER`
+record; nodes read it through :func:`explorer_report`.
 """
 from __future__ import annotations
 
@@ -250,17 +251,21 @@ def merge_tables(areas, growths, counts, new_areas, new_growths):
 @kernel
 def share_change(e, a, areas, growths, counts):
     """Apply the map change explorer a made this tick (flagged in its state ``e[a]``) to every
-    other explorer's replica (``areas[b]``, ``growths[b]``, ``counts[b]``), as its broadcast would."""
+    other explorer's replica (``areas[b]``, ``growths[b]``, ``counts[b]``), as its broadcast
+    would."""
+    event = e[a]["event"]
     r = int(e[a]["event_row"])
     for b in range(e.shape[0]):
         if b == a:
             continue
-        if e[a]["event"] == EVENT_NEW:
-            apply_area(areas[b], growths[b], counts[b], areas[a, r, 0], areas[a, r, 1],
-                       areas[a, r, 2], areas[a, r, 3], areas[a, r, 4])
-        elif e[a]["event"] == EVENT_GROWTH:
-            apply_growth(areas[b], growths[b], counts[b], growths[a, r, 0], growths[a, r, 1],
-                         growths[a, r, 2], growths[a, r, 3], growths[a, r, 4], growths[a, r, 5])
+        if event == EVENT_NEW:
+            g = areas[a, r]
+            apply_area(areas[b], growths[b], counts[b], g[_CREATOR], g[_SEQ], g[_CX], g[_CY],
+                       g[_R0])
+        elif event == EVENT_GROWTH:
+            g = growths[a, r]
+            apply_growth(areas[b], growths[b], counts[b], g[_ACREATOR], g[_ASEQ], g[_GROWER],
+                         g[_GSEQ], g[_X], g[_Y])
 
 
 @kernel

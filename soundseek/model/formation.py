@@ -4,7 +4,8 @@ Every leader runs :func:`formation_tick` on the same shared readings, so any lea
 and the other takes over at once. A tick consumes the readings taken since the last one: if the
 formation is moving, it first checks ‖p_c − p_c,meas‖ ≥ μ_s (and, on a switch, takes the reading at
 the switch as the first of the new phase); while listening it folds readings in until
-P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the current centroid.
+P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the current centroid. The
+formation's state is one :data:`FORMATION` record, each leader's reference a :data:`REFERENCE`.
 """
 from __future__ import annotations
 

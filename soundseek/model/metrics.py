@@ -1,4 +1,5 @@
-"""Run metrics: the single-source convergence time t_s and the multi-source located targets.
+"""Run metrics: the single-source convergence time t_s, the multi-source located targets and the
+run digest (over the bodies and each agent's state vector, defined here once for every engine).
 
 t_s is the earliest time at which the formation is listening with its centroid within ``ball`` of
 the target and stays within until the run ends; the run ends after a ``dwell`` inside the ball
