@@ -4,11 +4,13 @@ Every leader runs :func:`formation_tick` on the same shared readings, so any lea
 and the other takes over at once. A tick consumes the readings taken since the last one: if the
 formation is moving, it first checks ‖p_c − p_c,meas‖ ≥ μ_s (and, on a switch, takes the reading at
 the switch as the first of the new phase); while listening it folds readings in until
-P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the current centroid.
+P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the current centroid. The
+formation's state is one :data:`FORMATION` record, each leader's reference a :data:`REFERENCE`.
 """
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,6 +42,28 @@ def new_leader_state(starts) -> np.ndarray:
     for a, p in enumerate(starts):
         lead[a]["pdx"], lead[a]["pdy"] = p[0], p[1]
     return lead
+
+
+class Report(NamedTuple):
+    """What a leader node reads of the formation's state after its tick."""
+    mode: float
+    mu_s: float
+    P: float
+    mx: float
+    my: float
+    switches: float
+    switched: bool      #: the tick switched mode
+
+
+@kernel
+def _report(f):
+    x = f[0]
+    return x["mode"], x["mu_s"], x["P"], x["mx"], x["my"], x["switches"], x["just"] != 0.0
+
+
+def formation_report(f) -> Report:
+    """The :class:`Report` of the formation's state ``f``."""
+    return tuple.__new__(Report, _report(f))
 
 
 @kernel
