@@ -22,8 +22,10 @@ from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
 from soundseek.model.control import bearing_command
-from soundseek.model.exploration import Replica, explorer_tick, new_explorer_state
-from soundseek.model.formation import (formation_tick, leader_command, new_formation_state,
+from soundseek.model.exploration import (Replica, explorer_report, explorer_tick,
+                                         new_explorer_state)
+from soundseek.model.formation import (formation_report, formation_tick, leader_command,
+                                       new_formation_state,
                                        new_leader_state)
 from soundseek.model.measurement import escape_window, mean_intensity, noise_window
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
@@ -291,26 +293,24 @@ class Explorer(Agent):
         noise.refill(m + 1)
         escape.refill(1)
         r = self.replica
-        e = self.e[0]
-        before = e["switches"]
         ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets, noise.z,
                                noise.eps, noise.pos, escape.values, escape.pos, r.areas[None],
                                r.growths[None], r.counts[None], self.prm)
+        e = explorer_report(self.e)
         self.tick = k
         t = self._time(k)
-        out = self._map_change(k, t)
+        out = self._map_change(k, t, e)
         out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                             mode=float(e["mode"]), map_seq=self.map_seq))
-        if k % self.status_every == 0 or e["switches"] != before:
-            out.append(self._status(t, e["mode"], e["mu_s"], e["P"], e["mx"], e["my"],
-                                    e["switches"], int(e["detections"]), sense.p,
-                                    map_hash=r.digest()))
+                             mode=float(e.mode), map_seq=self.map_seq))
+        if k % self.status_every == 0 or e.switched:
+            out.append(self._status(t, e.mode, e.mu_s, e.P, e.mx, e.my, e.switches,
+                                    int(e.detections), sense.p, map_hash=r.digest()))
         return out
 
-    def _map_change(self, k: int, t: float) -> list:
+    def _map_change(self, k: int, t: float, report) -> list:
         """The period's map message: its change, else (on schedule) the whole replica."""
         r = self.replica
-        change = r.change(self.e[0])
+        change = r.change(report)
         if change is not None:
             areas, growths = change
             full = False
@@ -462,19 +462,17 @@ class FormationLeader(FormationMember):
             pos[:, a] = r[1]
         noise = self.noise
         noise.refill(m + 1)
-        f = self.f[0]
-        before = f["switches"]
         noise.pos[0] = formation_tick(self.f, intens, pos, valid, m, noise.z[0], noise.eps[0],
                                       noise.pos[0], self.prm)
         p, v = sense.p, sense.vel
         ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], self.prm)
+        f = formation_report(self.f)
         self.tick = k
         t = self._time(k)
         out = [self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                         mode=float(f["mode"]), map_seq=0, fmode=float(f["mode"]))]
-        if k % self.status_every == 0 or f["switches"] != before:
-            out.append(self._status(t, f["mode"], f["mu_s"], f["P"], f["mx"], f["my"],
-                                    f["switches"], 0, p))
+                         mode=float(f.mode), map_seq=0, fmode=float(f.mode))]
+        if k % self.status_every == 0 or f.switched:
+            out.append(self._status(t, f.mode, f.mu_s, f.P, f.mx, f.my, f.switches, 0, p))
         return out
 
     def state_vector(self) -> list:
