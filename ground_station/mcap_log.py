@@ -175,6 +175,16 @@ class McapLog:
         with self._lock:
             return list(self._channels)
 
+    def channel_info(self, topic: str) -> dict:
+        """How ``topic`` was registered: the keyword arguments of :meth:`channel` (without
+        metadata), e.g. to register the same channel elsewhere. KeyError if it was not."""
+        with self._lock:
+            enc, name = self._channels[topic]
+            s_enc, s_data = self._schemas.get(name, (None, b"")) if name is not None \
+                else (None, b"")
+            return {"message_encoding": enc, "schema_name": name, "schema_encoding": s_enc,
+                    "schema_data": s_data}
+
     # ---------------------------------------------------------- registration
     def channel(self, topic: str, *, message_encoding: str, schema_name: str | None = None,
                 schema_encoding: str | None = None, schema_data: bytes = b"",

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Optional
 
 from ground_station import foxglove as fg
+from ground_station import levels
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
@@ -108,6 +109,10 @@ class Recorder:
     :param idle_flush: run a background thread that flushes when no message arrives.
     :param log_limit: rejected / lost-message events logged one by one before they are summed up
         (at most one summary line per second of wall time).
+    :param level: which raw messages the file keeps (:mod:`ground_station.levels`; every level
+        keeps the derived channels and the metadata).
+    :param live: a :class:`ground_station.live.LiveView` that serves the derived channels over
+        the Foxglove WebSocket protocol while the run goes (None: no live view).
     """
 
     def __init__(self, path, scenario, run: str, version: str = VERSION, *,
@@ -115,7 +120,8 @@ class Recorder:
                  compression: Optional[str] = None, zstd_level: Optional[int] = 1,
                  scene_period: float = 0.1,
                  trail_seconds: float = 60.0, trail_step: float = 1.0,
-                 idle_flush: bool = True, log_limit: int = 20) -> None:
+                 idle_flush: bool = True, log_limit: int = 20, level: str = levels.FULL,
+                 live=None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -127,10 +133,13 @@ class Recorder:
                            compression=compression, zstd_level=zstd_level,
                            background_flush=idle_flush and flush_interval_s is not None)
         self._append = self.log.append
+        self.level = levels.check(level)
+        self._unlogged = levels.unlogged_keys(run, self.n, level)
+        self.live = live
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
                                         "agents": str(self.n),
-                                        "parameters": scenario.to_json()})
+                                        "parameters": scenario.to_json(), "log_level": level})
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
         self._raw: dict = {}            # key -> topic
@@ -153,6 +162,10 @@ class Recorder:
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
         self._register_derived()
+        if live is not None:
+            live.attach(self.log, {"scenario": scenario.kind, "seed": scenario.seed,
+                                   "version": version, "run": run, "agents": self.n,
+                                   "log_level": level, "parameters": scenario.to_dict()})
         self._derive = {"world_state": self._on_world_state, "status": self._on_status,
                         "map": self._on_map, "final": self._on_final, "log": self._on_world_log,
                         "world_end": self._on_world_end}
@@ -184,8 +197,10 @@ class Recorder:
         ch("/summary", **_json_channel("soundseek.Summary"))
 
     def _put(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Append to a registered derived channel."""
+        """Append to a registered derived channel (and to the live view, if any)."""
         self._append(topic, log_time_ns, data)
+        if self.live is not None:
+            self.live.put(topic, log_time_ns, data)
 
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
@@ -203,6 +218,8 @@ class Recorder:
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: dict) -> None:
         """Log one valid message (raw) and update the derived channels."""
+        if key in self._unlogged:        # left out at this log level (counted by the station)
+            return
         topic = self._raw.get(key)
         if topic is None:
             if self.log.closed:
@@ -428,7 +445,7 @@ class Recorder:
                           f"run ended at t = {t:.3f} s: {res}; messages received "
                           f"{tot.get('received')}, missed {tot.get('missed')}, "
                           f"rejected {tot.get('rejected')}; digest {summary.get('digest')}")
-            self.log.write("/summary", _ns(t), json.dumps(summary).encode())
+            self._put("/summary", _ns(t), json.dumps(summary).encode())
             self.log.metadata("summary", {k: json.dumps(summary[k]) for k in (
                 "sim_time", "reason", "digest", "incomplete", "t_s", "converged", "located",
                 "messages_total", "wall_time") if k in summary})

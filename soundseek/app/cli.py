@@ -168,11 +168,61 @@ def _add_node_args(p) -> None:
                         "pace")
 
 
+def _add_log_args(p) -> None:
+    """``--log`` and ``--live``: what the ground station keeps and what it serves live."""
+    from ground_station import levels
+    p.add_argument("--log", choices=levels.LEVELS, default=levels.DEFAULT,
+                   help="what run.mcap keeps (default standard): full, every message; standard, "
+                        "all but the per-period sense messages; light, what Foxglove shows and "
+                        "the low-rate raw channels. Every level gives the same summary")
+    p.add_argument("--live", metavar="[HOST:]PORT",
+                   help="serve the run live over the Foxglove WebSocket protocol while it runs "
+                        "(Foxglove: Open connection, ws://HOST:PORT); HOST defaults to "
+                        "127.0.0.1. Any other host serves every live channel to whoever can "
+                        "reach it, without authentication")
+
+
+def _live_address(args, command: str):
+    """(host, port) of ``--live`` (None without it); a bad one: a one-line error, exit 2."""
+    if args.live is None:
+        return None
+    from ground_station.live import LiveError, parse_address
+    try:
+        return parse_address(args.live)
+    except LiveError as exc:
+        raise _bad_input(f"soundseek {command}: --live {args.live}: {exc}")
+
+
+def _start_live(args, command: str):
+    """The :class:`~ground_station.live.LiveView` of ``--live`` (None without it), serving
+    before the run starts; a bad address or a taken port: a one-line error, exit 2."""
+    address = _live_address(args, command)
+    if address is None:
+        return None
+    from ground_station.live import LiveError, LiveView
+    try:
+        view = LiveView(*address)
+    except LiveError as exc:
+        raise _bad_input(f"soundseek {command}: --live {args.live}: {exc}")
+    _say_live(command, view.host, view.url)
+    return view
+
+
+def _say_live(command: str, host: str, url: str) -> None:
+    from ground_station.live import exposure_warning
+    warning = exposure_warning(host)
+    if warning:
+        print(f"soundseek {command}: {warning}", file=sys.stderr)
+    print(f"live view: {url}  (Foxglove: Open connection > {url}; layout "
+          "deploy/foxglove/soundseek-layout.json)", flush=True)
+
+
 # ------------------------------------------------------------------ run
 def _add_run(sub) -> None:
     p = sub.add_parser("run", help="run one scenario end to end and write summary.json")
     _add_run_args(p)
     p.add_argument("--out", required=True, type=_directory, help="output directory")
+    _add_log_args(p)
     p.add_argument("--bus", choices=["memory", "zenoh"], default="memory",
                    help="memory: all nodes in this process; zenoh: one OS process each")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
@@ -201,7 +251,8 @@ def run_options(args):
     from soundseek.runtime.launcher import RunOptions
     return RunOptions(run=args.run, clock=args.clock, speed=args.speed, deadline=args.deadline,
                       listen=tuple(args.listen or ()), gs_priority=args.gs_priority,
-                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs)
+                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs,
+                      log=args.log, live=getattr(args, "live_address", None))
 
 
 def _cmd_run(args) -> int:
@@ -211,13 +262,18 @@ def _cmd_run(args) -> int:
     if (args.secure or args.certs) and args.bus != "zenoh":
         raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
     out = _out_dir(args.out, "run")
+    live = _start_live(args, "run") if args.bus == "memory" else _check_live(args)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
-        rec = Recorder(out / "run.mcap", s, args.run)
-        summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
-                             progress=lambda t: prog.update(0, t), faults=plan)
+        try:
+            rec = Recorder(out / "run.mcap", s, args.run, level=args.log, live=live)
+            summary = run_memory(s, run=args.run, out_dir=out, recorder=rec,
+                                 progress=lambda t: prog.update(0, t), faults=plan)
+        finally:
+            if live is not None:
+                live.close()
     else:
         from soundseek.runtime.launcher import run_distributed
         summary = run_distributed(s, run_options(args), out,
@@ -227,6 +283,25 @@ def _cmd_run(args) -> int:
         return 1
     _print_summary(summary, out)
     return 0
+
+
+def _check_live(args) -> None:
+    """``run --bus zenoh --live``: the ground-station process serves it; checked here first, so
+    that a bad address or a taken port stops the run before it starts (exit 2)."""
+    address = _live_address(args, "run")
+    if address is None:
+        return None
+    from ground_station.live import LiveError, check_address
+    host, port = address
+    if port == 0:
+        raise _bad_input("soundseek run: --live with --bus zenoh needs a port number (not 0)")
+    try:
+        check_address(host, port)
+    except LiveError as exc:
+        raise _bad_input(f"soundseek run: --live {args.live}: {exc}")
+    args.live_address = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+    _say_live("run", host, f"ws://{args.live_address}")
+    return None
 
 
 def _print_summary(summary: dict, out: Path) -> None:
@@ -314,6 +389,7 @@ def _add_ground_station(sub) -> None:
     _add_node_args(p)
     p.add_argument("--out", required=True, type=_directory,
                    help="directory for run.mcap and summary.json")
+    _add_log_args(p)
     p.set_defaults(func=_cmd_ground_station)
 
 
@@ -323,13 +399,18 @@ def _cmd_ground_station(args) -> int:
     from soundseek.runtime.processes import run_ground_station
     proc = _node_process(args, "ground-station")
     out = _out_dir(args.out, "ground-station")
+    live = _start_live(args, "ground-station")
 
     def build():
-        rec = Recorder(out / "run.mcap", proc.scenario, proc.run)
+        rec = Recorder(out / "run.mcap", proc.scenario, proc.run, level=args.log, live=live)
         gs = GroundStation(proc.scenario, proc.run, out_dir=out, recorder=rec, bus_name="zenoh")
         gs.faults = proc.faults
         return gs
-    return run_ground_station(proc, build)
+    try:
+        return run_ground_station(proc, build)
+    finally:
+        if live is not None:
+            live.close()
 
 
 # ------------------------------------------------------------------ router and certificates

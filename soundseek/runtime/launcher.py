@@ -38,6 +38,8 @@ class RunOptions:
     agent_priority: Optional[str] = None   # None: by the clock (see agent_priority)
     secure: bool = False
     certs: Optional[str] = None            # existing certificates (implies secure)
+    log: str = "standard"                  # the ground station's --log level
+    live: Optional[str] = None             # the ground station's --live HOST:PORT
 
 
 class Launch:
@@ -271,8 +273,9 @@ def _start_nodes(launch: Launch, s, opts: RunOptions, endpoint: str, certs,
         faults_file = out / "faults.toml"
         faults_file.write_text(faults.source)
         common += ["--faults", str(faults_file)]
+    live = ["--live", opts.live] if opts.live else []
     launch.start("ground_station", ["ground-station", *common, "--out", str(out),
-                                    "--priority", opts.gs_priority])
+                                    "--priority", opts.gs_priority, "--log", opts.log, *live])
     agent_common = [*common, "--priority", agent_priority(opts)]
 
     def agent_argv(a: int) -> list:
