@@ -33,12 +33,14 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import logging
 import socket
 import threading
 import time
-from typing import Optional
 
 import foxglove
+
+log = logging.getLogger("soundseek")
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -91,7 +93,7 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def exposure_warning(host: str) -> Optional[str]:
+def exposure_warning(host: str) -> str | None:
     """What serving on a non-loopback address exposes (None on loopback)."""
     if is_loopback(host):
         return None
@@ -133,7 +135,7 @@ def _bind_error(host: str, port: int, reason: str) -> str:
 
 
 class _Topic:
-    __slots__ = ("channel", "subs", "latched", "interval", "last", "sent", "latest", "pending")
+    __slots__ = ("channel", "interval", "last", "latched", "latest", "pending", "sent", "subs")
 
     def __init__(self, channel, latched: bool, interval: float) -> None:
         self.channel = channel
@@ -172,8 +174,9 @@ class LiveView:
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
+        self._thread: threading.Thread | None = None
         self.sent = 0                   # messages handed to the SDK (all clients)
+        self.errors = 0
         self.closed = False
         try:
             self._server = foxglove.start_server(
@@ -256,8 +259,10 @@ class LiveView:
         try:
             tp.channel.log(data, log_time=log_time_ns)
             self.sent += 1
-        except Exception:                # the live view must never take the ground station down
-            pass
+        except Exception as exc:  # noqa: BLE001 - the live view never takes the station down
+            self.errors += 1
+            if self.errors <= 3:
+                log.warning("live view: sending on %s failed: %r", tp.channel.topic(), exc)
 
     def flush(self) -> None:
         """Send every latest message held back by the decimation."""
@@ -330,10 +335,10 @@ class LiveView:
             time.sleep(self.linger)
         try:
             self._server.stop()
-        except Exception:
-            pass
+        except Exception as exc:  # noqa: BLE001 - stopping is best effort at the end
+            log.warning("live view: stopping the server failed: %r", exc)
 
-    def __enter__(self) -> "LiveView":
+    def __enter__(self) -> LiveView:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc) -> None:

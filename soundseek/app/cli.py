@@ -290,7 +290,7 @@ def _check_live(args) -> None:
     that a bad address or a taken port stops the run before it starts (exit 2)."""
     address = _live_address(args, "run")
     if address is None:
-        return None
+        return
     from ground_station.live import LiveError, check_address
     host, port = address
     if port == 0:
@@ -301,7 +301,6 @@ def _check_live(args) -> None:
         raise _bad_input(f"soundseek run: --live {args.live}: {exc}")
     args.live_address = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
     _say_live("run", host, f"ws://{args.live_address}")
-    return None
 
 
 def _print_summary(summary: dict, out: Path) -> None:

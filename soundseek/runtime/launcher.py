@@ -39,7 +39,7 @@ class RunOptions:
     secure: bool = False
     certs: Optional[str] = None            # existing certificates (implies secure)
     log: str = "standard"                  # the ground station's --log level
-    live: Optional[str] = None             # the ground station's --live HOST:PORT
+    live: str | None = None                # the ground station's --live HOST:PORT
 
 
 class Launch:
