@@ -178,6 +178,9 @@ class LiveView:
         self.sent = 0                   # messages handed to the SDK (all clients)
         self.errors = 0
         self.closed = False
+        # a viewer that goes away mid-send is not the run's problem: the SDK would log an error
+        # per message still queued for it
+        logging.getLogger("foxglove.websocket").setLevel(logging.CRITICAL)
         try:
             self._server = foxglove.start_server(
                 name=name, host=host, port=port, context=self._ctx,
