@@ -67,7 +67,21 @@ class FoxgloveClient:
             return item
         return None
 
-    def subscribe(self, topics) -> None:
+    def wait_for_topics(self, topics, timeout: float = 60.0) -> None:
+        """Read frames until every topic of ``topics`` is advertised (a server advertises a
+        channel when it is made, so a client that connects early sees them one by one)."""
+        deadline = time.monotonic() + timeout
+        while not set(topics) <= set(self.channels):
+            left = deadline - time.monotonic()
+            assert left > 0, f"never advertised: {set(topics) - set(self.channels)}"
+            try:
+                self._handle(self.ws.recv(timeout=min(left, 1.0)))
+            except TimeoutError:
+                continue
+
+    def subscribe(self, topics, timeout: float = 60.0) -> None:
+        """Subscribe to ``topics`` (waiting for them to be advertised)."""
+        self.wait_for_topics(topics, timeout)
         subs = []
         for t in topics:
             sid = self._next_sub
@@ -105,9 +119,11 @@ class FoxgloveClient:
 
 
 class StalledClient:
-    """Handshakes, reads the advertisements, subscribes to every channel, then never reads."""
+    """Handshakes, reads the advertisements up to ``last_topic``'s, subscribes to every channel
+    advertised, then never reads."""
 
-    def __init__(self, host: str, port: int, timeout: float = 60.0) -> None:
+    def __init__(self, host: str, port: int, timeout: float = 60.0,
+                 last_topic: str = "/metadata") -> None:
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -127,12 +143,12 @@ class StalledClient:
         head = self._read_until(b"\r\n\r\n")
         assert head.startswith(b"HTTP/1.1 101"), head
         channels = []
-        while not channels:
+        while last_topic not in {c["topic"] for c in channels}:
             opcode, payload = self._frame()
             if opcode == 1:
                 msg = json.loads(payload)
                 if msg.get("op") == "advertise":
-                    channels = msg["channels"]
+                    channels += msg["channels"]
         self.topics = [c["topic"] for c in channels]
         sub = {"op": "subscribe",
                "subscriptions": [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)]}

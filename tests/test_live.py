@@ -276,7 +276,7 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     stalled = None
     try:
         stalled = StalledClient("127.0.0.1", port, timeout=120)
-        assert "/scene" in stalled.topics
+        assert {"/scene", "/tf", "/log", "/summary"} <= set(stalled.topics)
         rc, _out, err = _finish(proc)
     finally:
         if stalled is not None:
