@@ -135,17 +135,31 @@ def _bind_error(host: str, port: int, reason: str) -> str:
 
 
 class _Topic:
-    __slots__ = ("channel", "interval", "last", "latched", "latest", "pending", "sent", "subs")
+    __slots__ = ("channel", "due", "interval", "latched", "latest", "pending", "sent", "subs")
 
     def __init__(self, channel, latched: bool, interval: float) -> None:
         self.channel = channel
         self.subs = 0               # subscriptions (all clients)
         self.latched = latched
         self.interval = interval    # wall seconds between sends (0: every message)
-        self.last = -1e18           # wall time of the last send
+        self.due = -1e18            # wall time at which the next send is due (see _turn)
         self.sent = False           # whether the last message put was sent
         self.latest = None          # (log time ns, bytes) of the latest message (latched only)
         self.pending = False        # the latest message was held back by the decimation
+
+
+def _turn(tp: _Topic, now: float) -> bool:
+    """Whether a decimated channel may send now (and if so, book the send).
+
+    A rate limit of one send per ``interval`` on average with a tolerance of half an interval
+    (the generic cell rate algorithm): updates that come every ``interval`` give one send each
+    even with some jitter (a realtime run at ``--speed 1`` makes its 10 scenes a second), and no
+    second holds more than ``1/interval`` + 1 sends.
+    """
+    if now < tp.due - 0.5 * tp.interval:
+        return False
+    tp.due = max(tp.due, now) + tp.interval
+    return True
 
 
 class LiveView:
@@ -240,12 +254,10 @@ class LiveView:
         if not tp.subs:
             return
         if tp.interval:
-            now = time.monotonic()
-            if now - tp.last < tp.interval:
+            if not _turn(tp, time.monotonic()):
                 tp.pending = tp.latched
                 tp.sent = False
                 return
-            tp.last = now
             tp.pending = False
         else:
             lead = FOLLOWS.get(topic)
@@ -272,7 +284,6 @@ class LiveView:
         for tp in list(self._topics.values()):
             if tp.pending and tp.subs and tp.latest is not None:
                 tp.pending = False
-                tp.last = time.monotonic()
                 self._send(tp, *tp.latest)
 
     def _loop(self) -> None:
@@ -289,11 +300,9 @@ class LiveView:
                 if not (tp.pending and tp.subs and tp.latest is not None):
                     continue
                 lead = FOLLOWS.get(topic)
-                due = (now - tp.last >= tp.interval) if lead is None else \
-                    not self._topics[lead].pending
+                due = _turn(tp, now) if lead is None else not self._topics[lead].pending
                 if due:
                     tp.pending = False
-                    tp.last = now
                     self._send(tp, *tp.latest)
 
     # ------------------------------------------------------------------ subscriptions

@@ -290,10 +290,13 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     assert summary["messages_total"]["missed"] == 0 and summary["messages_total"]["rejected"] == 0
 
 
-def test_a_client_follows_a_zenoh_run_live(tmp_path):
+def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
+    """One process per node, the world paced by the wall clock at --speed 1 (10 scenes a
+    second: the decimation lets each through), the light log level."""
     port = free_port()
-    proc = _start("--scenario", "multi", "--duration", "20", "--seed", "5", "--bus", "zenoh",
-                  "--log", "light", "--live", str(port), "--out", str(tmp_path))
+    proc = _start("--scenario", "multi", "--duration", "12", "--seed", "5", "--bus", "zenoh",
+                  "--clock", "realtime", "--speed", "1", "--log", "light",
+                  "--live", str(port), "--out", str(tmp_path))
     try:
         c = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout=120)
         c.subscribe(["/scene", "/tf", "/log", "/summary"])
@@ -305,9 +308,13 @@ def test_a_client_follows_a_zenoh_run_live(tmp_path):
     assert f"live view: ws://127.0.0.1:{port}" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["bus"] == "zenoh" and summary["messages_total"]["missed"] == 0
-    assert len(c.by_topic("/scene")) >= 2 and c.by_topic("/tf")
-    assert json.loads(c.by_topic("/summary")[0][1]) == summary
     _mc, msgs = _mcap(tmp_path / "run.mcap")
+    scenes = c.by_topic("/scene")
+    first = scenes[0][0]
+    later = [ts for ts, _d in msgs["/scene"] if ts > first]
+    assert len({ts for ts, _d in scenes}) >= 0.8 * len(later) > 40   # nearly every one
+    assert all(dict(msgs["/scene"])[ts] == data for ts, data in scenes)
+    assert c.by_topic("/tf") and json.loads(c.by_topic("/summary")[0][1]) == summary
     assert "/world/state" in msgs and "/summary" in msgs
     assert not any("/sense/" in t or t.endswith("/cmd") for t in msgs)     # --log light
 
