@@ -398,6 +398,9 @@ def _cmd_ground_station(args) -> int:
     from soundseek.runtime.processes import run_ground_station
     proc = _node_process(args, "ground-station")
     out = _out_dir(args.out, "ground-station")
+    if args.live is not None:     # the live server's threads take the station's CPU priority
+        from soundseek.runtime.priority import set_priority
+        set_priority(args.priority)
     live = _start_live(args, "ground-station")
 
     def build():
