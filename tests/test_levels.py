@@ -72,7 +72,7 @@ def test_every_level_gives_the_same_summary(runs):
 
 
 def test_which_channels_each_level_keeps(runs):
-    kind, s, out = runs
+    kind, _s, out = runs
     summary = out["full"][1]
     received = {"/" + k: c["received"] for k, c in summary["messages"].items()}
     assert any(t.startswith("/world/sense/") for t in received)
@@ -123,11 +123,12 @@ def test_plot_works_on_every_level(runs, tmp_path):
 def test_log_option_on_the_command_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--scenario", "multi",
                         "--duration", "3", "--log", "light", "--out", str(tmp_path)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, check=False)
     assert r.returncode == 0, r.stderr
     log = read(tmp_path / "run.mcap")
     assert log["metadata"]["soundseek"]["log_level"] == "light"
     assert "/world/state" in log["topics"] and not any(t.endswith("/cmd") for t in log["topics"])
     bad = subprocess.run([sys.executable, "-m", "soundseek", "run", "--log", "huge", "--out",
-                          str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                          str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                         check=False)
     assert bad.returncode == 2 and "argument --log: invalid choice: 'huge'" in bad.stderr

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from foxglove_ws import FoxgloveClient, StalledClient
 from mcap.reader import make_reader
 
-from foxglove_ws import FoxgloveClient, StalledClient
 from ground_station import foxglove as fg
 from ground_station.live import LiveError, LiveView, check_address, parse_address
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
@@ -178,7 +178,7 @@ RUN_ARGS = ["--scenario", "multi", "--duration", "40", "--seed", "5"]
 
 def _run(*args, timeout=600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "soundseek", "run", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def _start(*args) -> subprocess.Popen:
@@ -259,7 +259,7 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
     assert json.loads(meta)["seed"] == 5 and json.loads(meta)["log_level"] == "standard"
     # the file keeps everything (default level: all but the sense messages); each live scene
     # is the file's scene at that sim time, byte for byte
-    mc, msgs = _mcap(tmp_path / "run.mcap")
+    _summary, msgs = _mcap(tmp_path / "run.mcap")
     file_scenes = dict(msgs["/scene"])
     assert all(file_scenes[ts] == data for ts, data in scenes)
     assert len(file_scenes) == 401 > len(scenes)
@@ -308,7 +308,7 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     assert f"live view: ws://127.0.0.1:{port}" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["bus"] == "zenoh" and summary["messages_total"]["missed"] == 0
-    _mc, msgs = _mcap(tmp_path / "run.mcap")
+    _summary, msgs = _mcap(tmp_path / "run.mcap")
     scenes = c.by_topic("/scene")
     first = scenes[0][0]
     later = [ts for ts, _d in msgs["/scene"] if ts > first]
@@ -330,10 +330,10 @@ def test_a_taken_port_is_a_one_line_error_before_the_run_starts(tmp_path, comman
                 "ground-station": ["ground-station"]}[command]
         r = subprocess.run([sys.executable, "-m", "soundseek", *argv, "--scenario", "multi",
                             "--duration", "5", "--live", str(port), "--out", str(out)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+                           cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 2
     name = "run" if command.startswith("run") else "ground-station"
     assert r.stderr.splitlines() == [
-        f"soundseek {name}: --live {port}: port {port} is taken (address already in use); "
-        "pick another port"]
+        (f"soundseek {name}: --live {port}: port {port} is taken (address already in use); "
+         "pick another port")]
     assert not (out / "run.mcap").exists() and not (out / "logs").exists()
