@@ -1,8 +1,9 @@
-"""The run log: every wire message into ``run.mcap``, plus channels Foxglove shows as they are.
+"""The run log: the wire messages into ``run.mcap``, plus channels Foxglove shows as they are.
 
-Raw channels: every valid message on its own channel, topic = its key relative to the run prefix
-with a leading ``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the
-bytes as they came. Derived channels, built from the same messages (:mod:`ground_station.scene`),
+Raw channels: every valid message of a kind the log level keeps (:mod:`ground_station.levels`;
+``full`` keeps all) on its own channel, topic = its key relative to the run prefix with a leading
+``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the bytes as they
+came. The derived channels can also be served live (:mod:`ground_station.live`). Derived channels, built from the same messages (:mod:`ground_station.scene`),
 JSON with a JSON Schema, sim time as log time:
 
 ============================ ========================= ===============================================
