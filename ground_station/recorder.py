@@ -3,8 +3,8 @@
 Raw channels: every valid message of a kind the log level keeps (:mod:`ground_station.levels`;
 ``full`` keeps all) on its own channel, topic = its key relative to the run prefix with a leading
 ``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the bytes as they
-came. The derived channels can also be served live (:mod:`ground_station.live`). Derived channels, built from the same messages (:mod:`ground_station.scene`),
-JSON with a JSON Schema, sim time as log time:
+came. Derived channels, built from the same messages (:mod:`ground_station.scene`), JSON with a
+JSON Schema, sim time as log time (they can also be served live, :mod:`ground_station.live`):
 
 ============================ ========================= ===============================================
 topic                        schema                    content
