@@ -1,9 +1,10 @@
-"""The run log: every wire message into ``run.mcap``, plus channels Foxglove shows as they are.
+"""The run log: the wire messages into ``run.mcap``, plus channels Foxglove shows as they are.
 
-Raw channels: every valid message on its own channel, topic = its key relative to the run prefix
-with a leading ``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the
-bytes as they came. Derived channels, built from the same messages (:mod:`ground_station.scene`),
-JSON with a JSON Schema, sim time as log time:
+Raw channels: every valid message of a kind the log level keeps (:mod:`ground_station.levels`;
+``full`` keeps all) on its own channel, topic = its key relative to the run prefix with a leading
+``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the bytes as they
+came. Derived channels, built from the same messages (:mod:`ground_station.scene`), JSON with a
+JSON Schema, sim time as log time (they can also be served live, :mod:`ground_station.live`):
 
 ============================ ========================= ===============================================
 topic                        schema                    content
@@ -48,6 +49,7 @@ from pathlib import Path
 from typing import Optional
 
 from ground_station import foxglove as fg
+from ground_station import levels
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
@@ -110,6 +112,10 @@ class Recorder:
         (at most one summary line per second of wall time).
     :param counts: the station's message counts (its ``MessageCounts``, the table given to the
         GroundStation too), shown on ``/plot/messages`` and in a partial summary.
+    :param level: which raw messages the file keeps (:mod:`ground_station.levels`; every level
+        keeps the derived channels and the metadata).
+    :param live: a :class:`ground_station.live.LiveView` that serves the derived channels over
+        the Foxglove WebSocket protocol while the run goes (None: no live view).
     """
 
     def __init__(self, path, scenario, run: str, version: str = VERSION, *,
@@ -117,7 +123,8 @@ class Recorder:
                  compression: Optional[str] = None, zstd_level: Optional[int] = 1,
                  scene_period: float = 0.1,
                  trail_seconds: float = 60.0, trail_step: float = 1.0,
-                 idle_flush: bool = True, log_limit: int = 20, counts=None) -> None:
+                 idle_flush: bool = True, log_limit: int = 20, counts=None,
+                 level: str = levels.FULL, live=None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -129,10 +136,13 @@ class Recorder:
                            compression=compression, zstd_level=zstd_level,
                            background_flush=idle_flush and flush_interval_s is not None)
         self._append = self.log.append
+        self.level = levels.check(level)
+        self._unlogged = levels.unlogged_keys(run, self.n, level)
+        self.live = live
         self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
                                         "version": version, "run": run,
                                         "agents": str(self.n),
-                                        "parameters": scenario.to_json()})
+                                        "parameters": scenario.to_json(), "log_level": level})
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
         self._raw: dict = {}            # key -> topic
@@ -155,6 +165,10 @@ class Recorder:
         self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
 
         self._register_derived()
+        if live is not None:
+            live.attach(self.log, {"scenario": scenario.kind, "seed": scenario.seed,
+                                   "version": version, "run": run, "agents": self.n,
+                                   "log_level": level, "parameters": scenario.to_dict()})
         self._derive = {"world_state": self._on_world_state, "status": self._on_status,
                         "map": self._on_map, "final": self._on_final, "log": self._on_world_log,
                         "world_end": self._on_world_end}
@@ -186,8 +200,10 @@ class Recorder:
         ch("/summary", **_json_channel("soundseek.Summary"))
 
     def _put(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Append to a registered derived channel."""
+        """Append to a registered derived channel (and to the live view, if any)."""
         self._append(topic, log_time_ns, data)
+        if self.live is not None:
+            self.live.put(topic, log_time_ns, data)
 
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
@@ -201,6 +217,8 @@ class Recorder:
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
         """Log one valid message (raw) and update the derived channels."""
+        if key in self._unlogged:        # left out at this log level (counted by the station)
+            return
         topic = self._raw.get(key)
         if topic is None:
             if self.log.closed:
@@ -425,7 +443,7 @@ class Recorder:
                           f"run ended at t = {t:.3f} s: {res}; messages received "
                           f"{tot.get('received')}, missed {tot.get('missed')}, "
                           f"rejected {tot.get('rejected')}; digest {summary.get('digest')}")
-            self.log.write("/summary", _ns(t), json.dumps(summary).encode())
+            self._put("/summary", _ns(t), json.dumps(summary).encode())
             self.log.metadata("summary", {k: json.dumps(summary[k]) for k in (
                 "sim_time", "reason", "digest", "incomplete", "t_s", "converged", "located",
                 "messages_total", "wall_time") if k in summary})
