@@ -353,7 +353,7 @@ class Guard:
                     _fail(f"a sense for agent {info[1]}, not in this team of {self.n}")
                 if len(self._sense_keys) < 4 * self.n:
                     self._sense_keys.add(key)
-            if self.role != "gs":      # (the station takes a sense's content as it counts it)
+            if self.role != "gs":      # (the station only counts senses: the contract checked them)
                 self._sense(msg, tau, sender)
         else:
             check = self._content.get(kind)
