@@ -14,6 +14,9 @@ from soundseek.runtime import zconfig
 from soundseek.runtime.priority import PRIORITIES
 
 CLOCKS = ("lockstep", "realtime")
+#: the exit status of ``run`` whose summary was written but lacks an agent's final state (an
+#: agent process was lost and did not come back)
+INCOMPLETE = 3
 
 
 # ------------------------------------------------------------------ checks of option values
@@ -32,6 +35,8 @@ def _checked(kind, ok, expected: str):
 
 _positive = _checked(float, lambda v: 0 < v < math.inf, "a positive number")
 _seed = _checked(int, lambda v: v >= 0, "a whole number >= 0")
+_count = _seed
+_seconds = _checked(float, lambda v: 0 <= v < math.inf, "a number of seconds >= 0")
 
 
 def _directory(text: str) -> str:
@@ -193,15 +198,34 @@ def _add_run(sub) -> None:
     p.add_argument("--certs", metavar="DIR",
                    help="(implies --secure) existing certificates from `soundseek certs` "
                         "(default: new ones in OUT/secure/)")
+    _add_restart_args(p)
     p.set_defaults(func=_cmd_run)
+
+
+def _add_restart_args(p) -> None:
+    """What ``run --bus zenoh`` does with an agent process that dies (see README, "Distributed
+    runs")."""
+    from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
+    p.add_argument("--restart", choices=RESTART_POLICIES, default=NEVER,
+                   help="(zenoh) an agent process that dies (a non-zero exit or a signal): "
+                        "never (default) leaves it braked where it stopped and the run goes on "
+                        "without it; on-failure starts it again, and it rejoins with the "
+                        "team's map. Either way the summary names it")
+    p.add_argument("--restart-delay", type=_seconds, default=1.0, metavar="SECONDS",
+                   help="(zenoh, on-failure) wall seconds before a restart (default 1)")
+    p.add_argument("--max-restarts", type=_count, default=3, metavar="N",
+                   help="(zenoh, on-failure) restarts per agent; then the run goes on without "
+                        "it (default 3)")
 
 
 def run_options(args):
     """The :class:`~soundseek.runtime.launcher.RunOptions` of ``run --bus zenoh``."""
     from soundseek.runtime.launcher import RunOptions
+    from soundseek.runtime.supervision import RestartPolicy
     return RunOptions(run=args.run, clock=args.clock, speed=args.speed, deadline=args.deadline,
                       listen=tuple(args.listen or ()), gs_priority=args.gs_priority,
-                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs)
+                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs,
+                      restart=RestartPolicy(args.restart, args.restart_delay, args.max_restarts))
 
 
 def _cmd_run(args) -> int:
@@ -210,6 +234,9 @@ def _cmd_run(args) -> int:
     plan = _faults(args, s)
     if (args.secure or args.certs) and args.bus != "zenoh":
         raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
+    if args.restart != "never" and args.bus != "zenoh":
+        raise SystemExit("soundseek run: --restart needs --bus zenoh (in one process nothing "
+                         "can die alone)")
     out = _out_dir(args.out, "run")
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
@@ -226,7 +253,7 @@ def _cmd_run(args) -> int:
     if summary is None:
         return 1
     _print_summary(summary, out)
-    return 0
+    return INCOMPLETE if summary.get("incomplete") else 0
 
 
 def _print_summary(summary: dict, out: Path) -> None:
@@ -240,6 +267,13 @@ def _print_summary(summary: dict, out: Path) -> None:
               f"{len(summary['detections'])} detections, {len(summary['areas'])} explored areas, "
               f"sim time {summary['sim_time']:.1f} s")
     print(f"digest {summary['digest']}")
+    for lost in summary.get("agents_lost", ()):
+        fate = "came back" if lost["finished"] else "did not come back"
+        print(f"agent {lost['agent']} lost ({lost['how']}), restarted {lost['restarts']} "
+              f"times, {fate}")
+    if summary.get("incomplete"):
+        print(f"incomplete: agents reporting {summary['agents_reporting']} (exit status "
+              f"{INCOMPLETE})")
     print(f"summary: {out / 'summary.json'}")
     if (out / "run.mcap").exists():
         print(f"log: {out / 'run.mcap'}  (open it in Foxglove: File > Open local file; "

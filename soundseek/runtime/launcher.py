@@ -6,6 +6,11 @@ the run to end and returns the ground station's summary. Ctrl-C or SIGTERM stops
 started (by pid), the ground station last so that the log is complete. Each process writes its
 output to ``DIR/logs/<name>.log``.
 
+A world or a ground station that dies stops the run. An agent that dies does not: the world
+brakes it, the others go on, and the launcher reports it, restarts it if ``--restart
+on-failure`` says so, and adds what happened to ``summary.json`` (see
+:mod:`soundseek.runtime.supervision`).
+
 With ``--secure`` the router listens on ``tls/127.0.0.1:<port>`` with mutual TLS and the access
 control of :func:`soundseek.runtime.secure.access_control`, and every process connects with its own
 certificate (``--certs DIR``: the ones given, else new ones made in ``DIR/secure/``); the
@@ -19,11 +24,12 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 from soundseek.runtime import zconfig
+from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 
 
 @dataclass(frozen=True)
@@ -38,6 +44,7 @@ class RunOptions:
     agent_priority: Optional[str] = None   # None: by the clock (see agent_priority)
     secure: bool = False
     certs: Optional[str] = None            # existing certificates (implies secure)
+    restart: RestartPolicy = field(default_factory=RestartPolicy)   # agents that die
 
 
 class Launch:
@@ -77,13 +84,25 @@ class Launch:
 
     def kill(self, name: str) -> None:
         """SIGKILL ``name`` (a scripted fault); it is kept as ``<name>-killed``."""
-        p = self.procs.pop(name, None)
+        p = self.procs.get(name)
         if p is None:
             return
         if p.poll() is None:
             p.kill()
             p.wait()
-        self.procs[f"{name}-killed"] = p
+        self.retire(name, "killed")
+
+    def retire(self, name: str, why: str) -> None:
+        """Keep the ended process ``name`` as ``<name>-<why>`` (numbered from the second on), so
+        that ``name`` can be started again."""
+        p = self.procs.pop(name, None)
+        if p is None:
+            return
+        new, k = f"{name}-{why}", 1
+        while new in self.procs:
+            k += 1
+            new = f"{name}-{why}{k}"
+        self.procs[new] = p
 
     def tail(self, name: str, lines: int = 15) -> str:
         try:
@@ -94,14 +113,17 @@ class Launch:
 
 
 class _Follower:
-    """Follows the world's snapshots for the progress line (terminal only)."""
+    """Follows the world's snapshots (into :attr:`view`: sim time, braked agents, the end) and
+    its scripted kills and restarts; the progress line comes from it too (terminal only)."""
 
     def __init__(self, endpoint: str, run: str, tls=None) -> None:
         from soundseek.core import wire
         from soundseek.runtime.zenoh_bus import ZenohBus
         self.run = run
+        self.view = WorldView()
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
         self.bus.subscribe(wire.key_world_state(run))
+        self.bus.subscribe(wire.key_world_end(run))
         self.bus.subscribe(wire.key_world_log(run))
 
     def pump(self):
@@ -116,6 +138,9 @@ class _Follower:
                 msg = None
             if msg is not None and msg["kind"] == "world_state":
                 t = msg["t"]
+                self.view.state(t, msg["silent"])
+            elif msg is not None and msg["kind"] == "world_end":
+                self.view.end(msg["t"])
             elif msg is not None and msg["kind"] == "log" and msg["sender"] == "world":
                 words = msg["text"].split()
                 if len(words) == 3 and words[0] in ("kill", "restart") and words[2].isdigit():
@@ -201,7 +226,8 @@ def exit_status(returncode: int) -> str:
 
 
 def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
-    """Run ``s`` as one OS process per node: the ground station's summary, or None (said why)."""
+    """Run ``s`` as one OS process per node: the ground station's summary, completed with the
+    agents lost (:meth:`Crashes.fields`), or None (said why)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from soundseek.runtime.secure import SecureError
@@ -215,6 +241,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     if summary_path.exists():
         summary_path.unlink()
     launch = Launch(out)
+    crashes = Crashes(opts.restart, time.monotonic())
     interrupted: list = []
     previous = {sig: signal.signal(sig, lambda signum, _frame: interrupted.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -223,23 +250,31 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         if endpoint is None:
             return None
         agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
-        follower = _follower(opts, endpoint, certs, faults, progress)
-        _supervise(launch, follower, progress, agent_argv, interrupted)
+        follower = _follower(opts, endpoint, certs)
+        sup = _Supervisor(launch, follower, crashes, agent_argv, s.n_agents,
+                          lockstep=opts.clock != "realtime")
+        sup.run(progress, interrupted)
         _shut_down(launch, interrupted)
-        if follower is not None:
-            follower.close()
+        sup.settle()
+        follower.close()
         launch.stop(["router"])
     finally:
         launch.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     if interrupted:
-        print("soundseek run: interrupted; every process stopped", file=sys.stderr)
+        why = "interrupted" if any(isinstance(x, int) for x in interrupted) else "stopped"
+        print(f"soundseek run: {why}; every process stopped", file=sys.stderr)
     if not summary_path.exists():
         print("soundseek run: no summary was written; see the logs in "
               f"{launch.logs}:\n{launch.tail('ground_station')}", file=sys.stderr)
         return None
-    return json.loads(summary_path.read_text())
+    summary = json.loads(summary_path.read_text())
+    summary.update(crashes.fields(summary))
+    tmp = summary_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(summary_path)
+    return summary
 
 
 def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> Optional[str]:
@@ -285,11 +320,8 @@ def _start_nodes(launch: Launch, s, opts: RunOptions, endpoint: str, certs,
     return agent_argv
 
 
-def _follower(opts: RunOptions, endpoint: str, certs, faults, progress) -> Optional[_Follower]:
-    """A follower of the world, for scripted kills or a progress line on a terminal."""
-    kills = faults is not None and bool(faults.kills)
-    if not (kills or (progress is not None and sys.stderr.isatty())):
-        return None
+def _follower(opts: RunOptions, endpoint: str, certs) -> _Follower:
+    """A follower of the world: sim times for the reports, scripted kills, the progress line."""
     tls = None
     if certs is not None:
         from soundseek.runtime.secure import TOOL, tls_files
@@ -297,45 +329,97 @@ def _follower(opts: RunOptions, endpoint: str, certs, faults, progress) -> Optio
     return _Follower(endpoint, opts.run, tls)
 
 
-def _supervise(launch: Launch, follower, progress, agent_argv, interrupted: list) -> None:
-    """Until the ground station ends, a process fails or a signal comes: the progress line and
-    the scripted kills and restarts (real processes, real signals)."""
-    gs = launch.procs["ground_station"]
-    while not interrupted:
-        if follower is not None:
-            t, actions = follower.pump()
+def _say(line: str) -> None:
+    """One line on stderr (over the progress line, on a terminal)."""
+    lead = "\r\x1b[K" if sys.stderr.isatty() else ""
+    print(f"{lead}soundseek run: {line}", file=sys.stderr, flush=True)
+
+
+class _Supervisor:
+    """Follows the run's processes until the ground station ends, a process the run cannot do
+    without fails, or a signal comes: the progress line, the scripted kills and restarts, and
+    the agents lost (reported, restarted by the policy) — real processes, real signals."""
+
+    def __init__(self, launch: Launch, follower: _Follower, crashes: Crashes,
+                 agent_argv: Callable[[int], list], n_agents: int, lockstep: bool) -> None:
+        self.launch = launch
+        self.follower = follower
+        self.crashes = crashes
+        self.agent_argv = agent_argv
+        self.n_agents = n_agents
+        self.lockstep = lockstep
+
+    def run(self, progress, interrupted: list) -> None:
+        gs = self.launch.procs["ground_station"]
+        while not interrupted:
+            t, actions = self.follower.pump()
             if t is not None and progress is not None:
                 progress(t)
-            for action, a in actions:
-                if action == "kill":
-                    launch.kill(f"agent{a}")
-                else:
-                    launch.start(f"agent{a}", agent_argv(a))
-        if gs.poll() is not None:
-            if not (launch.out / "summary.json").exists():   # the log is gone before the end
-                print(f"soundseek run: the ground station exited with "
-                      f"{exit_status(gs.returncode)} before the run ended: stopping every "
-                      f"process; {launch.out / 'run.mcap'} keeps what it had logged",
-                      file=sys.stderr)
-                interrupted.append("ground station lost")
-            return
-        failure = _failure(launch)
-        if failure is not None:
-            interrupted.append(failure)
-            return
-        time.sleep(0.05)
+            self._scripted(actions)
+            if gs.poll() is not None:
+                if not (self.launch.out / "summary.json").exists():   # the log is gone early
+                    _say(f"the ground station exited with {exit_status(gs.returncode)} before "
+                         f"the run ended: stopping every process; "
+                         f"{self.launch.out / 'run.mcap'} keeps what it had logged")
+                    interrupted.append("ground station lost")
+                return
+            failure = _world_failure(self.launch) or self._agents()
+            if failure is not None:
+                interrupted.append(failure)
+                return
+            time.sleep(0.05)
+
+    def _scripted(self, actions) -> None:
+        """The faults file's kills and restarts, as the world announces them."""
+        for action, a in actions:
+            name = f"agent{a}"
+            if action == "kill":
+                self.crashes.scripted_kill(a)
+                self.launch.kill(name)
+            elif self.launch.procs.get(name) is None or self.launch.procs[name].poll() is not None:
+                self.launch.retire(name, "lost")
+                self.crashes.scripted_restart(a, self.follower.view)
+                self.launch.start(name, self.agent_argv(a))
+
+    def _agents(self) -> Optional[str]:
+        """Notice the agents that died, report them, restart those the policy restarts; why the
+        run must stop, if it must."""
+        view, now, crashes = self.follower.view, time.monotonic(), self.crashes
+        running = set()
+        for a in range(self.n_agents):
+            p = self.launch.procs.get(f"agent{a}")
+            if p is None:
+                continue
+            rc = p.poll()
+            if rc is None:
+                running.add(a)
+            elif rc != 0:
+                crashes.exited(a, exit_status(rc), now)
+                self.launch.retire(f"agent{a}", "lost")
+        for line in crashes.report(view, now) + crashes.rejoins(view):
+            _say(line)
+        for a in crashes.restarts_due(view, now):
+            self.launch.start(f"agent{a}", self.agent_argv(a))
+            running.add(a)
+        reason = crashes.stop_reason(running, view, self.lockstep)
+        if reason is not None:
+            _say(f"{reason}: stopping every process")
+        return reason
+
+    def settle(self) -> None:
+        """Report the losses still waiting for the world's word (the run is over)."""
+        self.follower.pump()
+        for line in self.crashes.report(self.follower.view, float("inf")):
+            _say(line)
 
 
-def _failure(launch: Launch) -> Optional[str]:
-    """The world or a live agent that exited in error (the others would wait for it forever)."""
-    agents = [n for n in launch.procs if n.startswith("agent") and not n.endswith("-killed")]
-    for name in ["world", *agents]:
-        p = launch.procs[name]
-        if p.poll() not in (None, 0):
-            who = "the world process" if name == "world" else name
-            print(f"soundseek run: {who} exited with {exit_status(p.returncode)}:\n"
-                  f"{launch.tail(name)}", file=sys.stderr)
-            return "world failed" if name == "world" else "agent failed"
+def _world_failure(launch: Launch) -> Optional[str]:
+    """The world process exited in error (the agents would wait for it forever)."""
+    p = launch.procs["world"]
+    if p.poll() not in (None, 0):
+        _say(f"the world process exited with {exit_status(p.returncode)}:\n"
+             f"{launch.tail('world')}")
+        return "world failed"
     return None
 
 
