@@ -262,9 +262,8 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         launch.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if interrupted:
-        why = "interrupted" if any(isinstance(x, int) for x in interrupted) else "stopped"
-        print(f"soundseek run: {why}; every process stopped", file=sys.stderr)
+    if any(isinstance(x, int) for x in interrupted):      # a signal (failures said so)
+        print("soundseek run: interrupted; every process stopped", file=sys.stderr)
     if not summary_path.exists():
         print("soundseek run: no summary was written; see the logs in "
               f"{launch.logs}:\n{launch.tail('ground_station')}", file=sys.stderr)
@@ -362,6 +361,8 @@ class _Supervisor:
                          f"the run ended: stopping every process; "
                          f"{self.launch.out / 'run.mcap'} keeps what it had logged")
                     interrupted.append("ground station lost")
+                else:
+                    self._notice_exits(time.monotonic())   # agents lost at the very end
                 return
             failure = _world_failure(self.launch) or self._agents()
             if failure is not None:
@@ -385,17 +386,7 @@ class _Supervisor:
         """Notice the agents that died, report them, restart those the policy restarts; why the
         run must stop, if it must."""
         view, now, crashes = self.follower.view, time.monotonic(), self.crashes
-        running = set()
-        for a in range(self.n_agents):
-            p = self.launch.procs.get(f"agent{a}")
-            if p is None:
-                continue
-            rc = p.poll()
-            if rc is None:
-                running.add(a)
-            elif rc != 0:
-                crashes.exited(a, exit_status(rc), now)
-                self.launch.retire(f"agent{a}", "lost")
+        running = self._notice_exits(now)
         for line in crashes.report(view, now) + crashes.rejoins(view):
             _say(line)
         for a in crashes.restarts_due(view, now):
@@ -405,6 +396,22 @@ class _Supervisor:
         if reason is not None:
             _say(f"{reason}: stopping every process")
         return reason
+
+    def _notice_exits(self, now: float) -> set:
+        """Record the agent processes that ended in error since the last call; the ids of
+        those still running."""
+        running = set()
+        for a in range(self.n_agents):
+            p = self.launch.procs.get(f"agent{a}")
+            if p is None:
+                continue
+            rc = p.poll()
+            if rc is None:
+                running.add(a)
+            elif rc != 0:
+                self.crashes.exited(a, exit_status(rc), now)
+                self.launch.retire(f"agent{a}", "lost")
+        return running
 
     def settle(self) -> None:
         """Report the losses still waiting for the world's word (the run is over)."""
@@ -417,7 +424,8 @@ def _world_failure(launch: Launch) -> Optional[str]:
     """The world process exited in error (the agents would wait for it forever)."""
     p = launch.procs["world"]
     if p.poll() not in (None, 0):
-        _say(f"the world process exited with {exit_status(p.returncode)}:\n"
+        _say(f"the world process exited with {exit_status(p.returncode)}: stopping every "
+             f"process:\n"
              f"{launch.tail('world')}")
         return "world failed"
     return None
