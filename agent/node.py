@@ -10,10 +10,11 @@ coordinate: the lowest-id live leader's mode is the formation's) and tracks its 
 PD control; a :class:`FormationFollower` keeps the bearings. Transport-free: ``handle()``
 returns messages.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -22,16 +23,19 @@ from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
 from soundseek.model.control import bearing_command
-from soundseek.model.exploration import (Replica, explorer_report, explorer_tick,
-                                         new_explorer_state)
-from soundseek.model.formation import (formation_report, formation_tick, leader_command,
-                                       new_formation_state,
-                                       new_leader_state)
+from soundseek.model.exploration import Replica, explorer_report, explorer_tick, new_explorer_state
+from soundseek.model.formation import (
+    formation_report,
+    formation_tick,
+    leader_command,
+    new_formation_state,
+    new_leader_state,
+)
 from soundseek.model.measurement import escape_window, mean_intensity, noise_window
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
 
-ANTI_ENTROPY_S = 1.0      #: period of whole-replica broadcasts [s of sim time] ...
-AE_TEAM = 4               #: ... in teams of up to this many explorers (see anti_entropy_schedule)
+ANTI_ENTROPY_S = 1.0  #: period of whole-replica broadcasts [s of sim time] ...
+AE_TEAM = 4  #: ... in teams of up to this many explorers (see anti_entropy_schedule)
 
 #: a rejoining agent's query: fetch(keyexpr, kind) -> the valid replies, as typed messages
 Fetch = Callable[[str, str], list]
@@ -58,7 +62,7 @@ class ScenarioMismatch(RuntimeError):
     """The world runs another scenario than this agent was given."""
 
 
-def agent_node(scenario: Scenario, run: str, ident: int, *, fault_model=None) -> "Agent":
+def agent_node(scenario: Scenario, run: str, ident: int, *, fault_model=None) -> Agent:
     """The node of agent ``ident`` in its scenario's role; ``fault_model`` is the
     :class:`~soundseek.core.faults.FaultModel` on its receiving side, if faults act on it (its
     losses go into the agent's final message)."""
@@ -74,8 +78,8 @@ class Agent:
     what one period does (:meth:`_step`, called with the period's sense until it takes it) and
     what it answers (:meth:`served`) and asks (:meth:`join`) when a run is under way."""
 
-    role = ""      #: the role's name on the wire (status messages)
-    hears_members = False      #: whether :meth:`member_changed` matters (agents' liveliness)
+    role = ""  #: the role's name on the wire (status messages)
+    hears_members = False  #: whether :meth:`member_changed` matters (agents' liveliness)
 
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         self.s = scenario
@@ -117,7 +121,8 @@ class Agent:
                 raise ScenarioMismatch(
                     f"agent {self.id}: this host's scenario differs from the world's "
                     f"(fingerprint {self.fp} here, {msg.fp} there): give every process the "
-                    "same scenario file and options")
+                    "same scenario file and options"
+                )
             self.pending_sense = msg
         else:
             self._peer(msg)
@@ -182,10 +187,22 @@ class Agent:
 
     def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
         extra = {} if map_hash is None else {"map": map_hash}
-        return self._msg("status", wire.key_status(self.run, self.id), t, tick=max(self.tick, 0),
-                         mode=float(mode), mu_s=float(mu_s), P=float(P), K=math.hypot(mx, my),
-                         mu_theta=math.atan2(my, mx), switches=int(switches), role=self.role,
-                         detections=dets, p=[float(p[0]), float(p[1])], **extra)
+        return self._msg(
+            "status",
+            wire.key_status(self.run, self.id),
+            t,
+            tick=max(self.tick, 0),
+            mode=float(mode),
+            mu_s=float(mu_s),
+            P=float(P),
+            K=math.hypot(mx, my),
+            mu_theta=math.atan2(my, mx),
+            switches=int(switches),
+            role=self.role,
+            detections=dets,
+            p=[float(p[0]), float(p[1])],
+            **extra,
+        )
 
     def _final(self, end: wire.WorldEnd) -> list:
         self.done = True
@@ -208,10 +225,10 @@ class Explorer(Agent):
         self.escape = escape_window(scenario, [ident])
         self.replica = Replica(scenario.multi.max_areas)
         self.map_seq = 0
-        self.peer_seen: dict = {}      # peer -> highest map_seq received
-        self.waiting: dict = {}        # peer -> map_seq announced by the world, not yet seen
-        self._noted = None             # the last sense whose map_seq entries were noted
-        self.peer_msgs: list = []      # map messages not yet applied
+        self.peer_seen: dict = {}  # peer -> highest map_seq received
+        self.waiting: dict = {}  # peer -> map_seq announced by the world, not yet seen
+        self._noted = None  # the last sense whose map_seq entries were noted
+        self.peer_msgs: list = []  # map messages not yet applied
         self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident, self.dt)
 
     def subscriptions(self) -> list:
@@ -233,9 +250,17 @@ class Explorer(Agent):
         """
         k = max(self.tick, 0)
         r = self.replica
-        return wire.encode("map", self.id, 0, self._time(k), tick=k, map_seq=self.map_seq,
-                           full=True, areas=r.area_rows()[:, :5].tolist(),
-                           growths=r.growth_rows().tolist())
+        return wire.encode(
+            "map",
+            self.id,
+            0,
+            self._time(k),
+            tick=k,
+            map_seq=self.map_seq,
+            full=True,
+            areas=r.area_rows()[:, :5].tolist(),
+            growths=r.growth_rows().tolist(),
+        )
 
     def _peer(self, msg) -> None:
         if msg.kind == "map" and msg.sender != self.id:
@@ -279,8 +304,9 @@ class Explorer(Agent):
     def _explore(self, sense: wire.Sense) -> list:
         k = sense.tick
         # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
-        ready = sorted((m for m in self.peer_msgs if m.tick < k),
-                       key=lambda m: (m.tick, m.sender, m.map_seq))
+        ready = sorted(
+            (m for m in self.peer_msgs if m.tick < k), key=lambda m: (m.tick, m.sender, m.map_seq)
+        )
         self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
         for msg in ready:
             self.replica.merge_rows(msg.areas, msg.growths)
@@ -293,18 +319,55 @@ class Explorer(Agent):
         noise.refill(m + 1)
         escape.refill(1)
         r = self.replica
-        ux, uy = explorer_tick(self.e, 0, mics, m, valid, pos, vel, self.offsets, noise.z,
-                               noise.eps, noise.pos, escape.values, escape.pos, r.areas[None],
-                               r.growths[None], r.counts[None], self.prm)
+        ux, uy = explorer_tick(
+            self.e,
+            0,
+            mics,
+            m,
+            valid,
+            pos,
+            vel,
+            self.offsets,
+            noise.z,
+            noise.eps,
+            noise.pos,
+            escape.values,
+            escape.pos,
+            r.areas[None],
+            r.growths[None],
+            r.counts[None],
+            self.prm,
+        )
         e = explorer_report(self.e)
         self.tick = k
         t = self._time(k)
         out = self._map_change(k, t, e)
-        out.append(self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                             mode=float(e.mode), map_seq=self.map_seq))
+        out.append(
+            self._msg(
+                "cmd",
+                wire.key_cmd(self.run, self.id),
+                t,
+                tick=k,
+                u=[ux, uy],
+                mode=float(e.mode),
+                map_seq=self.map_seq,
+            )
+        )
         if k % self.status_every == 0 or e.switched:
-            out.append(self._status(t, e.mode, e.mu_s, e.P, e.mx, e.my, e.switches,
-                                    int(e.detections), sense.p, map_hash=r.digest()))
+            out.append(
+                self._status(
+                    t,
+                    e.mode,
+                    e.mu_s,
+                    e.P,
+                    e.mx,
+                    e.my,
+                    e.switches,
+                    int(e.detections),
+                    sense.p,
+                    map_hash=r.digest(),
+                )
+            )
         return out
 
     def _map_change(self, k: int, t: float, report) -> list:
@@ -320,15 +383,27 @@ class Explorer(Agent):
         else:
             return []
         self.map_seq += 1
-        return [self._msg("map", wire.key_map(self.run, self.id), t, tick=k, map_seq=self.map_seq,
-                          full=full, areas=areas, growths=growths)]
+        return [
+            self._msg(
+                "map",
+                wire.key_map(self.run, self.id),
+                t,
+                tick=k,
+                map_seq=self.map_seq,
+                full=full,
+                areas=areas,
+                growths=growths,
+            )
+        ]
 
     def state_vector(self) -> list:
         return explorer_vector(self.e, 0, self.noise.consumed(), self.escape.consumed())
 
     def _final_fields(self) -> dict:
-        return {"areas": self.replica.area_rows()[:, :5].tolist(),
-                "growths": self.replica.growth_rows().tolist()}
+        return {
+            "areas": self.replica.area_rows()[:, :5].tolist(),
+            "growths": self.replica.growth_rows().tolist(),
+        }
 
 
 class FormationMember(Agent):
@@ -337,9 +412,14 @@ class FormationMember(Agent):
     def _reading(self, sense: wire.Sense) -> tuple:
         """(its mean intensity at each step of the period, the reading message)."""
         intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
-        return intens, self._msg("reading", wire.key_reading(self.run, self.id),
-                                 self._time(sense.tick), tick=sense.tick, intens=intens,
-                                 track=sense.track)
+        return intens, self._msg(
+            "reading",
+            wire.key_reading(self.run, self.id),
+            self._time(sense.tick),
+            tick=sense.tick,
+            intens=intens,
+            track=sense.track,
+        )
 
 
 class FormationFollower(FormationMember):
@@ -362,8 +442,18 @@ class FormationFollower(FormationMember):
         c = self.s.control
         ux, uy = bearing_command(rel_p, rel_v, b, c.kp_f, c.kd_f)
         self.tick = sense.tick
-        return [reading, self._msg("cmd", wire.key_cmd(self.run, self.id), self._time(self.tick),
-                                   tick=self.tick, u=[ux, uy], mode=0.0, map_seq=0)]
+        return [
+            reading,
+            self._msg(
+                "cmd",
+                wire.key_cmd(self.run, self.id),
+                self._time(self.tick),
+                tick=self.tick,
+                u=[ux, uy],
+                mode=0.0,
+                map_seq=0,
+            ),
+        ]
 
 
 class FormationLeader(FormationMember):
@@ -376,8 +466,8 @@ class FormationLeader(FormationMember):
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         super().__init__(scenario, run, ident, fault_model=fault_model)
         self.members = list(range(4))
-        self.readings: dict = {}      # tick -> {agent: (intens, track)}
-        self.lost: set = set()        # members whose liveliness token went away
+        self.readings: dict = {}  # tick -> {agent: (intens, track)}
+        self.lost: set = set()  # members whose liveliness token went away
         self.f = new_formation_state()
         self.lead = new_leader_state([self.start_p])
         self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
@@ -408,9 +498,15 @@ class FormationLeader(FormationMember):
 
     def formation_snapshot(self) -> bytes:
         """The formation's estimate, mode and noise position (answers a rejoining leader)."""
-        return wire.encode("fstate", self.id, 0, max(self._time(max(self.tick, 0)), 0.0),
-                           tick=self.tick, f=list(self.f[0].tolist()),
-                           consumed=self.noise.consumed())
+        return wire.encode(
+            "fstate",
+            self.id,
+            0,
+            max(self._time(max(self.tick, 0)), 0.0),
+            tick=self.tick,
+            f=list(self.f[0].tolist()),
+            consumed=self.noise.consumed(),
+        )
 
     def adopt_formation(self, msg: wire.FState) -> None:
         """Take over the other leader's formation state (a restarted leader)."""
@@ -454,7 +550,7 @@ class FormationLeader(FormationMember):
         pos = np.zeros((m, 4, 2))
         valid = np.ones(m, dtype=np.bool_)
         for a in self.members:
-            r = got.get(a)      # (intens, track); None: lost on the way, or a lost member
+            r = got.get(a)  # (intens, track); None: lost on the way, or a lost member
             if r is None or len(r[0]) != m or len(r[1]) != m:
                 valid[:] = False
                 continue
@@ -462,15 +558,26 @@ class FormationLeader(FormationMember):
             pos[:, a] = r[1]
         noise = self.noise
         noise.refill(m + 1)
-        noise.pos[0] = formation_tick(self.f, intens, pos, valid, m, noise.z[0], noise.eps[0],
-                                      noise.pos[0], self.prm)
+        noise.pos[0] = formation_tick(
+            self.f, intens, pos, valid, m, noise.z[0], noise.eps[0], noise.pos[0], self.prm
+        )
         p, v = sense.p, sense.vel
         ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], self.prm)
         f = formation_report(self.f)
         self.tick = k
         t = self._time(k)
-        out = [self._msg("cmd", wire.key_cmd(self.run, self.id), t, tick=k, u=[ux, uy],
-                         mode=float(f.mode), map_seq=0, fmode=float(f.mode))]
+        out = [
+            self._msg(
+                "cmd",
+                wire.key_cmd(self.run, self.id),
+                t,
+                tick=k,
+                u=[ux, uy],
+                mode=float(f.mode),
+                map_seq=0,
+                fmode=float(f.mode),
+            )
+        ]
         if k % self.status_every == 0 or f.switched:
             out.append(self._status(t, f.mode, f.mu_s, f.P, f.mx, f.my, f.switches, 0, p))
         return out

@@ -19,6 +19,7 @@ every key's counts match (received == sent, missed == 0, rejected == 0). The med
     python benchmarks/bench_ground_station.py                 # flood, 3 repeats
     python benchmarks/bench_ground_station.py --rate 50000    # paced: does it keep up?
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,9 +39,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from soundseek.runtime.replay import capture_run, publish  # noqa: E402
 from soundseek.core import wire  # noqa: E402
 from soundseek.core.params import Scenario  # noqa: E402
+from soundseek.runtime.replay import capture_run, publish  # noqa: E402
 from soundseek.runtime.zconfig import free_tcp_endpoint, make_config  # noqa: E402
 from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
 
@@ -48,7 +49,7 @@ RUN = "bench"
 
 
 def scenario_for(agents: int, messages: int, seed: int = 0) -> Scenario:
-    per_sim_second = agents * (100 + 100 + 10) + 12   # sense + cmd + status per agent, world state
+    per_sim_second = agents * (100 + 100 + 10) + 12  # sense + cmd + status per agent, world state
     duration = max(5.0, round(messages / per_sim_second + 1.0))
     return Scenario().replace(seed=seed, multi__n_agents=agents, multi__duration=float(duration))
 
@@ -61,8 +62,11 @@ def load_messages(s: Scenario) -> tuple:
             return pickle.load(fh)
     t0 = time.monotonic()
     msgs, summary = capture_run(s, RUN)
-    print(f"captured {len(msgs)} messages of a {s.multi.n_agents}-agent run in "
-          f"{time.monotonic() - t0:.1f} s", flush=True)
+    print(
+        f"captured {len(msgs)} messages of a {s.multi.n_agents}-agent run in "
+        f"{time.monotonic() - t0:.1f} s",
+        flush=True,
+    )
     with open(cache, "wb") as fh:
         pickle.dump((msgs, summary["messages"]), fh)
     return msgs, summary["messages"]
@@ -101,8 +105,9 @@ def cpu_seconds(pid: int, thread: bool = False):
         return None
 
 
-def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
-            publishers: int = 1) -> dict:
+def one_run(
+    msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None, publishers: int = 1
+) -> dict:
     out = workdir / "gs"
     out.mkdir(parents=True, exist_ok=True)
     for name in ("summary.json", "run.mcap"):
@@ -111,10 +116,27 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
     scen = workdir / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = free_tcp_endpoint()
-    gs = subprocess.Popen([sys.executable, "-m", "soundseek", "ground-station",
-                           "--scenario-file", str(scen), "--run", RUN, "--mode", "peer",
-                           "--listen", endpoint, "--out", str(out)], cwd=str(REPO),
-                          stdout=subprocess.DEVNULL, stderr=open(workdir / "gs.log", "wb"))
+    gs = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "ground-station",
+            "--scenario-file",
+            str(scen),
+            "--run",
+            RUN,
+            "--mode",
+            "peer",
+            "--listen",
+            endpoint,
+            "--out",
+            str(out),
+        ],
+        cwd=str(REPO),
+        stdout=subprocess.DEVNULL,
+        stderr=open(workdir / "gs.log", "wb"),
+    )
     procs = []
     try:
         bus = ZenohBus(make_config("peer", connect=[endpoint]))
@@ -126,8 +148,9 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
                 if d is not None and d.kind == "alive":
                     break
                 if time.monotonic() > deadline or gs.poll() is not None:
-                    raise RuntimeError("the ground station did not come up; see "
-                                       f"{workdir / 'gs.log'}")
+                    raise RuntimeError(
+                        f"the ground station did not come up; see {workdir / 'gs.log'}"
+                    )
             cpu0, main0 = cpu_seconds(gs.pid), cpu_seconds(gs.pid, thread=True)
             end_kinds = ("world_end", "final")
             tail = [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] in end_kinds]
@@ -143,10 +166,23 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
                     path = workdir / f"pub{i}.pkl"
                     with open(path, "wb") as fh:
                         pickle.dump((shares[i], rate / publishers if rate else None), fh)
-                    procs.append(subprocess.Popen(
-                        [sys.executable, "-c", _PUBLISHER, str(REPO), endpoint, str(path), token],
-                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
-                time.sleep(2.0)   # let the publishers connect and watch the token
+                    procs.append(
+                        subprocess.Popen(
+                            [
+                                sys.executable,
+                                "-c",
+                                _PUBLISHER,
+                                str(REPO),
+                                endpoint,
+                                str(path),
+                                token,
+                            ],
+                            stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE,
+                            text=True,
+                        )
+                    )
+                time.sleep(2.0)  # let the publishers connect and watch the token
                 t0 = time.monotonic()
                 bus.declare_token(token)
                 for p in procs:
@@ -175,19 +211,29 @@ def one_run(msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None,
     time.sleep(0.05)
     summary = json.loads((out / "summary.json").read_text())
     got = summary["messages"]
-    ok = (set(got) == set(sent) and all(
-        got[k]["received"] == sent[k]["received"] and got[k]["missed"] == 0
-        and got[k]["rejected"] == 0 for k in sent))
+    ok = set(got) == set(sent) and all(
+        got[k]["received"] == sent[k]["received"]
+        and got[k]["missed"] == 0
+        and got[k]["rejected"] == 0
+        for k in sent
+    )
     n = len(msgs)
     cpu = (cpu1 - cpu0) / n * 1e6 if cpu0 is not None and cpu1 is not None else float("nan")
     main = (main1 - main0) / n * 1e6 if main0 is not None and main1 is not None else float("nan")
-    return {"messages": n, "seconds": t_end - t0, "rate": n / (t_end - t0),
-            "lag": t_end - t_pub, "cpu_us": cpu, "main_us": main,
-            "publish_rate": len(body) / max(t_pub - t0, 1e-9), "counts_ok": ok,
-            "received": summary["messages_total"]["received"],
-            "missed": summary["messages_total"]["missed"],
-            "rejected": summary["messages_total"]["rejected"],
-            "mcap_bytes": (out / "run.mcap").stat().st_size}
+    return {
+        "messages": n,
+        "seconds": t_end - t0,
+        "rate": n / (t_end - t0),
+        "lag": t_end - t_pub,
+        "cpu_us": cpu,
+        "main_us": main,
+        "publish_rate": len(body) / max(t_pub - t0, 1e-9),
+        "counts_ok": ok,
+        "received": summary["messages_total"]["received"],
+        "missed": summary["messages_total"]["missed"],
+        "rejected": summary["messages_total"]["rejected"],
+        "mcap_bytes": (out / "run.mcap").stat().st_size,
+    }
 
 
 def main(argv=None) -> int:
@@ -205,38 +251,62 @@ def main(argv=None) -> int:
     msgs, sent = load_messages(s)
     kinds = collections.Counter(wire.kind_of_key(RUN, k)[0] for k, _ in msgs)
     size = sum(len(p) for _, p in msgs) / len(msgs)
-    print(f"{len(msgs)} messages ({dict(kinds)}), mean {size:.0f} bytes; "
-          f"{'flood' if not args.rate else f'paced at {args.rate:.0f}/s'}, "
-          f"{args.publishers} publisher(s); load average {os.getloadavg()[0]:.2f}", flush=True)
+    print(
+        f"{len(msgs)} messages ({dict(kinds)}), mean {size:.0f} bytes; "
+        f"{'flood' if not args.rate else f'paced at {args.rate:.0f}/s'}, "
+        f"{args.publishers} publisher(s); load average {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
     rows = []
     with tempfile.TemporaryDirectory(prefix="soundseek-gs-bench-") as tmp:
         for i in range(args.repeats):
-            r = one_run(msgs, sent, s, Path(tmp) / f"r{i}", rate=args.rate,
-                        publishers=args.publishers)
+            r = one_run(
+                msgs, sent, s, Path(tmp) / f"r{i}", rate=args.rate, publishers=args.publishers
+            )
             rows.append(r)
-            print(f"run {i + 1}: {r['rate']:9.0f} msgs/s ({r['messages']} in {r['seconds']:.2f} s; "
-                  f"published at {r['publish_rate']:.0f}/s; done {r['lag']:.2f} s after the last "
-                  f"publish; GS CPU {r['cpu_us']:.1f} µs/msg, main thread {r['main_us']:.1f}), "
-                  f"received {r['received']}, missed "
-                  f"{r['missed']}, rejected {r['rejected']}, counts "
-                  f"{'match' if r['counts_ok'] else 'DO NOT MATCH'}, "
-                  f"log {r['mcap_bytes'] / 1e6:.1f} MB", flush=True)
+            print(
+                f"run {i + 1}: {r['rate']:9.0f} msgs/s ({r['messages']} in {r['seconds']:.2f} s; "
+                f"published at {r['publish_rate']:.0f}/s; done {r['lag']:.2f} s after the last "
+                f"publish; GS CPU {r['cpu_us']:.1f} µs/msg, main thread {r['main_us']:.1f}), "
+                f"received {r['received']}, missed "
+                f"{r['missed']}, rejected {r['rejected']}, counts "
+                f"{'match' if r['counts_ok'] else 'DO NOT MATCH'}, "
+                f"log {r['mcap_bytes'] / 1e6:.1f} MB",
+                flush=True,
+            )
     med = statistics.median(r["rate"] for r in rows)
     med_cpu = statistics.median(r["cpu_us"] for r in rows)
     med_main = statistics.median(r["main_us"] for r in rows)
     ok = all(r["counts_ok"] for r in rows)
-    print(f"median {med:.0f} msgs/s over {len(rows)} runs (GS CPU per message {med_cpu:.1f} µs "
-          f"in all its threads, {med_main:.1f} µs in its main thread); zero loss: "
-          f"{'yes' if ok else 'NO'}; "
-          f"target {args.min_rate:.0f}: {'met' if med >= args.min_rate and ok else 'NOT met'}")
+    print(
+        f"median {med:.0f} msgs/s over {len(rows)} runs (GS CPU per message {med_cpu:.1f} µs "
+        f"in all its threads, {med_main:.1f} µs in its main thread); zero loss: "
+        f"{'yes' if ok else 'NO'}; "
+        f"target {args.min_rate:.0f}: {'met' if med >= args.min_rate and ok else 'NOT met'}"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({
-            "agents": args.agents, "messages": len(msgs), "mean_bytes": size,
-            "kinds": dict(kinds), "rate": args.rate, "publishers": args.publishers,
-            "min_rate": args.min_rate, "runs": rows, "median_rate": med,
-            "median_cpu_us": med_cpu, "median_main_us": med_main, "zero_loss": ok,
-            "met": bool(ok and med >= args.min_rate), "load_start": load_start,
-            "load_end": " ".join(f"{x:.2f}" for x in os.getloadavg())}, indent=1))
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "agents": args.agents,
+                    "messages": len(msgs),
+                    "mean_bytes": size,
+                    "kinds": dict(kinds),
+                    "rate": args.rate,
+                    "publishers": args.publishers,
+                    "min_rate": args.min_rate,
+                    "runs": rows,
+                    "median_rate": med,
+                    "median_cpu_us": med_cpu,
+                    "median_main_us": med_main,
+                    "zero_loss": ok,
+                    "met": bool(ok and med >= args.min_rate),
+                    "load_start": load_start,
+                    "load_end": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+                },
+                indent=1,
+            )
+        )
     return 0 if ok and med >= args.min_rate else 1
 
 

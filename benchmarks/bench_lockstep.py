@@ -65,6 +65,7 @@ this script by pid. ``--cpus 0`` (or ``0,1``…) runs this script and everything
 those cores only. ``--quick`` is a smoke test (N = 4, 10 ms, 300 rounds and ticks, floor and
 lockstep only). The machine may be shared: the load average is printed with every measurement.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -158,10 +159,13 @@ def memory_groups(memory: dict) -> dict:
         if not name.startswith("agent"):
             groups[name] = dict(m)
     if agents:
-        groups["agent"] = {"rss_kb": statistics.median(m["rss_kb"] for m in agents),
-                           "hwm_kb": statistics.median(m["hwm_kb"] for m in agents),
-                           "rss_max_kb": max(m["rss_kb"] for m in agents),
-                           "rss_sum_kb": sum(m["rss_kb"] for m in agents), "count": len(agents)}
+        groups["agent"] = {
+            "rss_kb": statistics.median(m["rss_kb"] for m in agents),
+            "hwm_kb": statistics.median(m["hwm_kb"] for m in agents),
+            "rss_max_kb": max(m["rss_kb"] for m in agents),
+            "rss_sum_kb": sum(m["rss_kb"] for m in agents),
+            "count": len(agents),
+        }
     groups["total_rss_kb"] = sum(m["rss_kb"] for m in memory.values())
     return groups
 
@@ -169,12 +173,27 @@ def memory_groups(memory: dict) -> dict:
 def tree_state(repo: Path) -> str:
     """The commit and the locally modified files of the measured tree (read-only git calls)."""
     try:
-        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, timeout=10).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         # --no-optional-locks: status must not even refresh the index
-        dirty = subprocess.run(["git", "--no-optional-locks", "-C", str(repo), "status",
-                                "--short", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10).stdout.split("\n")
+        dirty = subprocess.run(
+            [
+                "git",
+                "--no-optional-locks",
+                "-C",
+                str(repo),
+                "status",
+                "--short",
+                "--untracked-files=no",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.split("\n")
         dirty = [line.split()[-1] for line in dirty if line.strip()]
         return f"{head or 'not a git tree'}" + (f" + modified {', '.join(dirty)}" if dirty else "")
     except (OSError, subprocess.SubprocessError):
@@ -189,25 +208,32 @@ class Procs:
         self.env = env
         self.cwd = cwd
         self.procs: dict = {}
-        self.samples: list = []   # (monotonic, {name: cpu_s})
-        self.memory: dict = {}    # name -> {"rss_kb": max VmRSS sampled, "hwm_kb": last VmHWM}
+        self.samples: list = []  # (monotonic, {name: cpu_s})
+        self.memory: dict = {}  # name -> {"rss_kb": max VmRSS sampled, "hwm_kb": last VmHWM}
 
     def start(self, name: str, argv: list, priority: str = "normal") -> subprocess.Popen:
         """Start ``python argv``; ``priority`` low = nice 19, idle = SCHED_IDLE (what the
         launcher's ``--gs-priority`` does, applied here from outside so that any tree runs so)."""
         fh = open(self.logdir / f"{name}.log", "wb")
-        p = subprocess.Popen([sys.executable, *argv], stdout=fh, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, env=self.env, cwd=str(self.cwd),
-                             preexec_fn=_PRIORITY_SETTERS[priority])
+        p = subprocess.Popen(
+            [sys.executable, *argv],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=self.env,
+            cwd=str(self.cwd),
+            preexec_fn=_PRIORITY_SETTERS[priority],
+        )
         fh.close()
         self.procs[name] = p
         return p
 
     def sample(self) -> None:
         now = time.monotonic()
-        self.samples.append((now, {n: cpu_seconds(p.pid) for n, p in self.procs.items()
-                                   if p.poll() is None}))
-        if len(self.samples) % 10 == 1:        # memory about once a second
+        self.samples.append(
+            (now, {n: cpu_seconds(p.pid) for n, p in self.procs.items() if p.poll() is None})
+        )
+        if len(self.samples) % 10 == 1:  # memory about once a second
             for n, p in self.procs.items():
                 if p.poll() is None:
                     mem = memory_kb(p.pid)
@@ -266,9 +292,14 @@ class Procs:
 def summarise_periods(periods: list) -> dict:
     s = sorted(periods)
     n = len(s)
-    return {"n": n, "median_us": statistics.median(s) * 1e6, "mean_us": statistics.fmean(s) * 1e6,
-            "p10_us": s[n // 10] * 1e6, "p90_us": s[(9 * n) // 10] * 1e6,
-            "p99_us": s[min(n - 1, (99 * n) // 100)] * 1e6}
+    return {
+        "n": n,
+        "median_us": statistics.median(s) * 1e6,
+        "mean_us": statistics.fmean(s) * 1e6,
+        "p10_us": s[n // 10] * 1e6,
+        "p90_us": s[(9 * n) // 10] * 1e6,
+        "p99_us": s[min(n - 1, (99 * n) // 100)] * 1e6,
+    }
 
 
 def spin_cpu(seconds: float) -> None:
@@ -282,8 +313,9 @@ def spin_cpu(seconds: float) -> None:
 # ====================================================================== payloads
 def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") -> tuple:
     """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
-    from soundseek.runtime.replay import capture_run
     from soundseek.core import wire
+    from soundseek.runtime.replay import capture_run
+
     s = lockstep_scenario(n, period_ms, ticks, kind)
     msgs, _summary = capture_run(s, run="local")
     sense_key, cmd_key = wire.key_sense("local", 0), wire.key_cmd("local", 0)
@@ -303,11 +335,14 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
     """
     from agent.node import agent_node
     from world.node import WorldNode
+
     s = lockstep_scenario(n, period_ms, ticks, kind)
     cmds, mine = inboxes(s)
     out = {}
-    for role, make, inbox in (("world", lambda: WorldNode(s, "local"), cmds),
-                              ("agent", lambda: agent_node(s, "local", 0), mine)):
+    for role, make, inbox in (
+        ("world", lambda: WorldNode(s, "local"), cmds),
+        ("agent", lambda: agent_node(s, "local", 0), mine),
+    ):
         for _pass in range(2):
             node = make()
             if role == "world":
@@ -320,9 +355,10 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
 # ====================================================================== floor: child processes
 def _zconf(mode: str, connect=None, listen=None, lowlatency: bool = False, no_listen=False):
     from soundseek.runtime.zconfig import make_config
-    conf = make_config(mode, connect, listen, lowlatency=lowlatency)   # multicast off
+
+    conf = make_config(mode, connect, listen, lowlatency=lowlatency)  # multicast off
     if connect:
-        conf.insert_json5("connect/timeout_ms", "-1")   # retry until the other side is up
+        conf.insert_json5("connect/timeout_ms", "-1")  # retry until the other side is up
     if no_listen:
         conf.insert_json5("listen/endpoints", "[]")
     return conf
@@ -330,6 +366,7 @@ def _zconf(mode: str, connect=None, listen=None, lowlatency: bool = False, no_li
 
 def floor_responder(a) -> int:
     import zenoh
+
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
     reply = Path(a.reply).read_bytes()
     work = (a.work_us or 0.0) * 1e-6
@@ -337,19 +374,20 @@ def floor_responder(a) -> int:
     # batch: every responder takes the one message of a round (all the senses in one)
     key = f"{PFX}/senses" if a.batch else f"{PFX}/sense/{a.id}"
     with zenoh.open(conf) as z:
-        if a.fifo:   # the main thread takes samples straight from Zenoh's channel
+        if a.fifo:  # the main thread takes samples straight from Zenoh's channel
             sub = z.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
             held = [sub]
-        else:        # ZenohBus's pattern: callback thread -> SimpleQueue -> main thread
+        else:  # ZenohBus's pattern: callback thread -> SimpleQueue -> main thread
             held = [z.declare_subscriber(key, lambda s: inbox.put(bytes(s.payload)))]
 
-        def on_pub(sample):   # the publisher left: stop
+        def on_pub(sample):  # the publisher left: stop
             if sample.kind == zenoh.SampleKind.DELETE:
                 inbox.put(None)
-        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub,
-                                                      history=True))
-        pub = z.declare_publisher(f"{PFX}/cmd/{a.id}",
-                                  congestion_control=zenoh.CongestionControl.BLOCK)
+
+        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True))
+        pub = z.declare_publisher(
+            f"{PFX}/cmd/{a.id}", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         # declared last: alive means subscribed; held, since a dropped token is undeclared
         held.append(z.liveliness().declare_token(f"{PFX}/alive/resp/{a.id}/{os.getpid()}"))
         while a.fifo:
@@ -374,6 +412,7 @@ def floor_responder(a) -> int:
 def floor_listener(a) -> int:
     """A passive subscriber of everything (the ground station's transport load, no decoding)."""
     import zenoh
+
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency, no_listen=a.mode == "peer")
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as z:
@@ -382,8 +421,8 @@ def floor_listener(a) -> int:
         def on_pub(sample):
             if sample.kind == zenoh.SampleKind.DELETE:
                 inbox.put(None)
-        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub,
-                                                      history=True))
+
+        held.append(z.liveliness().declare_subscriber(f"{PFX}/alive/pub/**", on_pub, history=True))
         held.append(z.liveliness().declare_token(f"{PFX}/alive/gs/0/{os.getpid()}"))
         count = 0
         while True:
@@ -398,6 +437,7 @@ def floor_listener(a) -> int:
 
 def floor_publisher(a) -> int:
     import zenoh
+
     conf = _zconf(a.mode, a.connect, a.listen, a.lowlatency)
     body = Path(a.payload).read_bytes()
     n, want_gs = a.n, a.gs
@@ -411,8 +451,8 @@ def floor_publisher(a) -> int:
 
             def get_reply(timeout: float):
                 s = sub.try_recv()
-                if s is None and timeout >= 5.0:   # measuring: block (a lost reply hangs
-                    s = sub.recv()                 # until the orchestrator's timeout)
+                if s is None and timeout >= 5.0:  # measuring: block (a lost reply hangs
+                    s = sub.recv()  # until the orchestrator's timeout)
                 end = time.monotonic() + timeout
                 while s is None:
                     if time.monotonic() > end:
@@ -421,22 +461,32 @@ def floor_publisher(a) -> int:
                     s = sub.try_recv()
                 return bytes(s.payload)
         else:
-            held = [z.declare_subscriber(f"{PFX}/cmd/*",
-                                         lambda s: replies.put(bytes(s.payload)))]
+            held = [z.declare_subscriber(f"{PFX}/cmd/*", lambda s: replies.put(bytes(s.payload)))]
 
             def get_reply(timeout: float):
                 return replies.get(timeout=timeout)
-        if a.batch:   # one put of all N senses per round, to every responder
-            pubs = [z.declare_publisher(f"{PFX}/senses",
-                                        congestion_control=zenoh.CongestionControl.BLOCK)]
+
+        if a.batch:  # one put of all N senses per round, to every responder
+            pubs = [
+                z.declare_publisher(
+                    f"{PFX}/senses", congestion_control=zenoh.CongestionControl.BLOCK
+                )
+            ]
             body = body * n
         else:
-            pubs = [z.declare_publisher(f"{PFX}/sense/{i}",
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
-                    for i in range(n)]
-        held.append(z.liveliness().declare_subscriber(
-            f"{PFX}/alive/**", lambda s: events.put((s.kind == zenoh.SampleKind.PUT,
-                                                     str(s.key_expr))), history=True))
+            pubs = [
+                z.declare_publisher(
+                    f"{PFX}/sense/{i}", congestion_control=zenoh.CongestionControl.BLOCK
+                )
+                for i in range(n)
+            ]
+        held.append(
+            z.liveliness().declare_subscriber(
+                f"{PFX}/alive/**",
+                lambda s: events.put((s.kind == zenoh.SampleKind.PUT, str(s.key_expr))),
+                history=True,
+            )
+        )
         # readiness: every responder's (and the listener's) liveliness token
         alive: set = set()
         deadline = time.monotonic() + a.join_timeout
@@ -448,8 +498,9 @@ def floor_publisher(a) -> int:
             try:
                 put, key = events.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
-                Path(a.result).write_text(json.dumps({"ok": False, "error": "join timeout",
-                                                      "alive": len(alive)}))
+                Path(a.result).write_text(
+                    json.dumps({"ok": False, "error": "join timeout", "alive": len(alive)})
+                )
                 return 2
             (alive.add if put else alive.discard)(key)
         held.append(z.liveliness().declare_token(f"{PFX}/alive/pub/0/{os.getpid()}"))
@@ -467,8 +518,7 @@ def floor_publisher(a) -> int:
             end = time.monotonic() + timeout
             while got < n:
                 try:
-                    rep = get_reply(max(0.0, end - time.monotonic()) if timeout < 5.0
-                                    else timeout)
+                    rep = get_reply(max(0.0, end - time.monotonic()) if timeout < 5.0 else timeout)
                 except queue.Empty:
                     return False
                 if rep[:8] == tag:
@@ -496,8 +546,13 @@ def floor_publisher(a) -> int:
                 return 2
             periods.append(time.perf_counter() - t0)
         t_end = time.perf_counter()
-        result = {"ok": True, "periods": periods, "t0": t_start, "t1": t_end,
-                  "pub_cpu_s": time.process_time() - cpu0}
+        result = {
+            "ok": True,
+            "periods": periods,
+            "t0": t_start,
+            "t1": t_end,
+            "pub_cpu_s": time.process_time() - cpu0,
+        }
         for p in pubs:
             p.put(b"stop")
     Path(a.result).write_text(json.dumps(result))
@@ -505,8 +560,16 @@ def floor_publisher(a) -> int:
 
 
 # ====================================================================== floor: orchestration
-def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: int, work: Path,
-              warmup: int = 100, work_us: tuple = (0.0, 0.0)) -> dict:
+def run_floor(
+    n: int,
+    period_ms: int,
+    topology: str,
+    payloads: tuple,
+    rounds: int,
+    work: Path,
+    warmup: int = 100,
+    work_us: tuple = (0.0, 0.0),
+) -> dict:
     """topology: router | peer, optionally with +gs (a passive subscriber of everything), -ll
     (lowlatency transport), -fifo (FIFO-channel handlers read by the main thread), -batch (all
     the senses of a round in one message on one key), +work (the publisher burns ``work_us[0]``
@@ -538,15 +601,44 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
             pub_net = ["--mode", "peer", "--listen", ep]
             resp_net = ["--mode", "peer", "--connect", ep]
         for i in range(n):
-            procs.start(f"resp{i}", [me, "_floor_responder", *resp_net, *ll, "--id", str(i),
-                                     "--reply", str(d / "cmd.bin"), *resp_work])
+            procs.start(
+                f"resp{i}",
+                [
+                    me,
+                    "_floor_responder",
+                    *resp_net,
+                    *ll,
+                    "--id",
+                    str(i),
+                    "--reply",
+                    str(d / "cmd.bin"),
+                    *resp_work,
+                ],
+            )
         if gs:
             procs.start("listener", [me, "_floor_listener", *resp_net, *ll])
         res_file = d / "result.json"
-        procs.start("publisher", [me, "_floor_publisher", *pub_net, *ll, "--n", str(n),
-                                  "--payload", str(d / "sense.bin"), "--rounds", str(rounds),
-                                  "--warmup", str(warmup), "--result", str(res_file),
-                                  *(["--gs"] if gs else []), *pub_work])
+        procs.start(
+            "publisher",
+            [
+                me,
+                "_floor_publisher",
+                *pub_net,
+                *ll,
+                "--n",
+                str(n),
+                "--payload",
+                str(d / "sense.bin"),
+                "--rounds",
+                str(rounds),
+                "--warmup",
+                str(warmup),
+                "--result",
+                str(res_file),
+                *(["--gs"] if gs else []),
+                *pub_work,
+            ],
+        )
         if not procs.wait(["publisher"], timeout=120 + rounds * n * 0.005):
             raise RuntimeError(f"{tag}: the publisher did not finish")
         res = json.loads(res_file.read_text()) if res_file.exists() else {"ok": False}
@@ -562,9 +654,15 @@ def run_floor(n: int, period_ms: int, topology: str, payloads: tuple, rounds: in
     out = summarise_periods(res["periods"])
     groups = _cpu_groups(cpu)
     per_round = (res["t1"] - res["t0"]) / len(res["periods"])
-    out.update(topology=topology, n=n, period_ms=period_ms, sense_bytes=len(payloads[0]),
-               cmd_bytes=len(payloads[1]), cpu=groups,
-               cpu_per_round_us={k: round(v * per_round * 1e6) for k, v in groups.items()})
+    out.update(
+        topology=topology,
+        n=n,
+        period_ms=period_ms,
+        sense_bytes=len(payloads[0]),
+        cmd_bytes=len(payloads[1]),
+        cpu=groups,
+        cpu_per_round_us={k: round(v * per_round * 1e6) for k, v in groups.items()},
+    )
     return out
 
 
@@ -583,26 +681,32 @@ def node_wrapper(a, rest: list) -> int:
     run = rest[rest.index("--run") + 1] if "--run" in rest else "local"
     if a.profile:
         import cProfile
+
         prof = cProfile.Profile()
     if a.stamps:
         import world.node as wn
+
         orig = wn.WorldNode._advance
 
         def _advance(self, _orig=orig, _now=time.perf_counter, _cpu=time.process_time):
             if self.run == run:
                 stamps.append((_now(), _cpu()))
             return _orig(self)
+
         wn.WorldNode._advance = _advance
     if prof is not None:
         role = rest[0]
         if role == "world":
             import world.node as wn
+
             cls, first, last = wn.WorldNode, "start", "_end"
         elif role == "agent":
             import agent.node as an
+
             cls, first, last = an.Agent, "handle", "_final"
         else:
             import ground_station.node as gn
+
             cls, first, last = gn.GroundStation, "handle_raw", "finish"
         state = {"on": False, "done": False}
         f_orig, l_orig = getattr(cls, first), getattr(cls, last)
@@ -620,12 +724,14 @@ def node_wrapper(a, rest: list) -> int:
                 if state["on"] and self.run == run:
                     prof.disable()
                     state["on"], state["done"] = False, True
+
         setattr(cls, first, first_call)
         setattr(cls, last, last_call)
     events: list = []
     if a.trace:
         _install_trace(events)
     from soundseek.app import cli
+
     try:
         rc = cli.main(rest)
     finally:
@@ -641,6 +747,7 @@ def node_wrapper(a, rest: list) -> int:
 
 class _TracingQueue(queue.SimpleQueue):
     """The bus inbox, noting when Zenoh's callback thread delivered each data sample."""
+
     events: list = []
 
     def put(self, item, block=True, timeout=None):
@@ -651,15 +758,16 @@ class _TracingQueue(queue.SimpleQueue):
 
 def _install_trace(events: list) -> None:
     """Timestamp every arrival (callback), every recv() return and every publish of the bus."""
-    from soundseek.runtime import zenoh_bus
     from soundseek.core.bus import PUT
+    from soundseek.runtime import zenoh_bus
+
     _TracingQueue.events = events
     cls = zenoh_bus.ZenohBus
     init, recv, publish = cls.__init__, cls.recv, cls.publish
 
     def __init__(self, *args, **kw):
         init(self, *args, **kw)
-        self._inbox = _TracingQueue()   # before any subscription binds its put
+        self._inbox = _TracingQueue()  # before any subscription binds its put
 
     def traced_recv(self, timeout=None):
         d = recv(self, timeout)
@@ -671,6 +779,7 @@ def _install_trace(events: list) -> None:
         t0 = time.perf_counter()
         publish(self, key, payload)
         events.append(("pub", key, t0, time.perf_counter()))
+
     cls.__init__, cls.recv, cls.publish = __init__, traced_recv, traced_publish
 
 
@@ -679,25 +788,46 @@ def lockstep_scenario(n: int, period_ms: int, ticks: int, kind: str = "multi"):
     """The default scenario of ``kind`` ("multi": n explorers; "single": the formation of four)
     with the control period and a run of ``ticks`` periods."""
     from soundseek.core.params import SINGLE, Scenario
+
     if kind == "single":
         if n != 4:
             raise ValueError("the single-source scenario has 4 agents")
-        return Scenario(kind=SINGLE).replace(physics__control_period_ms=period_ms,
-                                             single__time_limit=ticks * period_ms / 1000.0)
-    return Scenario().replace(multi__n_agents=n, physics__control_period_ms=period_ms,
-                              multi__duration=ticks * period_ms / 1000.0)
+        return Scenario(kind=SINGLE).replace(
+            physics__control_period_ms=period_ms, single__time_limit=ticks * period_ms / 1000.0
+        )
+    return Scenario().replace(
+        multi__n_agents=n,
+        physics__control_period_ms=period_ms,
+        multi__duration=ticks * period_ms / 1000.0,
+    )
 
 
-def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
-                 mode: str = "client", lowlatency: bool = False, gs: bool = True,
-                 profile: bool = False, trace: bool = False, gs_priority: str = GS_PRIORITY,
-                 join_timeout: float = 0.0, label: str = "", kind: str = "multi",
-                 scenario=None) -> dict:
+def run_lockstep(
+    n: int,
+    period_ms: int,
+    ticks: int,
+    work: Path,
+    repo: Path,
+    *,
+    mode: str = "client",
+    lowlatency: bool = False,
+    gs: bool = True,
+    profile: bool = False,
+    trace: bool = False,
+    gs_priority: str = GS_PRIORITY,
+    join_timeout: float = 0.0,
+    label: str = "",
+    kind: str = "multi",
+    scenario=None,
+) -> dict:
     """One lockstep run of ``scenario`` (default: :func:`lockstep_scenario` of ``kind``)."""
-    label = label or f"lockstep-{kind}-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}" \
-                     f"{'' if gs else '-nogs'}" \
-                     f"{f'-gs{gs_priority}' if gs_priority != GS_PRIORITY else ''}" \
-                     f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
+    label = (
+        label
+        or f"lockstep-{kind}-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}"
+        f"{'' if gs else '-nogs'}"
+        f"{f'-gs{gs_priority}' if gs_priority != GS_PRIORITY else ''}"
+        f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
+    )
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
     s = scenario if scenario is not None else lockstep_scenario(n, period_ms, ticks, kind)
@@ -710,7 +840,7 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     extra_cfg = []
     if lowlatency:
         cfg = d / "lowlatency.json5"
-        cfg.write_text('{transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}\n')
+        cfg.write_text("{transport: {unicast: {lowlatency: true, qos: {enabled: false}}}}\n")
         extra_cfg = ["--config", str(cfg)]
     run = "bench"
 
@@ -729,31 +859,76 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
         if gs:
             gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
             if profile:
-                procs.start("ground_station", [me, "_node", "--profile", str(d / "gs.prof"),
-                                               "--", *gs_argv], priority=gs_priority)
+                procs.start(
+                    "ground_station",
+                    [me, "_node", "--profile", str(d / "gs.prof"), "--", *gs_argv],
+                    priority=gs_priority,
+                )
             else:
-                procs.start("ground_station", ["-m", "soundseek", *gs_argv],
-                            priority=gs_priority)
+                procs.start("ground_station", ["-m", "soundseek", *gs_argv], priority=gs_priority)
         for i in range(n):
             if profile and i == 0:
-                procs.start(f"agent{i}", [me, "_node", "--profile", str(d / "agent0.prof"), "--",
-                                          "agent", *common, *net(), "--id", str(i)])
+                procs.start(
+                    f"agent{i}",
+                    [
+                        me,
+                        "_node",
+                        "--profile",
+                        str(d / "agent0.prof"),
+                        "--",
+                        "agent",
+                        *common,
+                        *net(),
+                        "--id",
+                        str(i),
+                    ],
+                )
             elif trace:
-                procs.start(f"agent{i}", [me, "_node", "--trace", str(d / f"trace_agent{i}.json"),
-                                          "--", "agent", *common, *net(), "--id", str(i)])
+                procs.start(
+                    f"agent{i}",
+                    [
+                        me,
+                        "_node",
+                        "--trace",
+                        str(d / f"trace_agent{i}.json"),
+                        "--",
+                        "agent",
+                        *common,
+                        *net(),
+                        "--id",
+                        str(i),
+                    ],
+                )
             else:
-                procs.start(f"agent{i}", ["-m", "soundseek", "agent", *common, *net(),
-                                          "--id", str(i)])
+                procs.start(
+                    f"agent{i}", ["-m", "soundseek", "agent", *common, *net(), "--id", str(i)]
+                )
         # join timeout: 32 agent processes take a while to start on 2 cores; a world that gives
         # up prints who it never saw (a peer-mode start-up once hung that way)
-        world_argv = ["world", *common, *net(), "--join-timeout", str(join_timeout or 60 + 4 * n),
-                      "--deadline", "30"]
+        world_argv = [
+            "world",
+            *common,
+            *net(),
+            "--join-timeout",
+            str(join_timeout or 60 + 4 * n),
+            "--deadline",
+            "30",
+        ]
         if not gs:
             world_argv.append("--no-wait-gs")
-        procs.start("world", [me, "_node", "--stamps", str(stamps),
-                              *(["--profile", str(d / "world.prof")] if profile else []),
-                              *(["--trace", str(d / "trace_world.json")] if trace else []),
-                              "--", *world_argv])
+        procs.start(
+            "world",
+            [
+                me,
+                "_node",
+                "--stamps",
+                str(stamps),
+                *(["--profile", str(d / "world.prof")] if profile else []),
+                *(["--trace", str(d / "trace_world.json")] if trace else []),
+                "--",
+                *world_argv,
+            ],
+        )
         finished = procs.wait(["world"], timeout=300 + ticks * n * 0.01, poll=0.1)
         if not finished:
             raise RuntimeError(f"{label}: the world did not finish\n{procs.tail('world')}")
@@ -762,8 +937,9 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
             raise RuntimeError(f"{label}: {bad} failed\n{procs.tail(bad[0])}")
         rest = [x for x in procs.procs if x != "router"]
         if not procs.wait(rest, timeout=60 + n):
-            raise RuntimeError(f"{label}: {[x for x in rest if procs.procs[x].poll() is None]} "
-                               "did not exit")
+            raise RuntimeError(
+                f"{label}: {[x for x in rest if procs.procs[x].poll() is None]} did not exit"
+            )
         t_done = time.monotonic()
         bad = procs.failed()
         if bad:
@@ -790,14 +966,25 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     # depends on what else the machine runs
     if cpu:
         in_win = sum(1 for t, _c in steady if cpu["_t0"] <= t <= cpu["_t1"])
-        out["cpu_per_tick_us"] = {k: round(v * cpu["_wall"] / max(1, in_win) * 1e6)
-                                  for k, v in out["cpu"].items()}
+        out["cpu_per_tick_us"] = {
+            k: round(v * cpu["_wall"] / max(1, in_win) * 1e6) for k, v in out["cpu"].items()
+        }
     else:
         out["cpu_per_tick_us"] = {}
     out["startup_s"] = st[0][0] - t_launch if st else None
     out["memory"] = memory_groups(procs.memory)
-    out.update(scenario=s.kind, n=n, period_ms=period_ms, mode=mode, lowlatency=lowlatency, gs=gs,
-               ticks=len(st), total_wall_s=t_done - t_launch, label=label, dir=str(d))
+    out.update(
+        scenario=s.kind,
+        n=n,
+        period_ms=period_ms,
+        mode=mode,
+        lowlatency=lowlatency,
+        gs=gs,
+        ticks=len(st),
+        total_wall_s=t_done - t_launch,
+        label=label,
+        dir=str(d),
+    )
     if gs and (d / "summary.json").exists():
         summ = json.loads((d / "summary.json").read_text())
         out["gs_tick"] = summ.get("tick")
@@ -807,8 +994,11 @@ def run_lockstep(n: int, period_ms: int, ticks: int, work: Path, repo: Path, *,
     if trace:
         out["trace"] = trace_breakdown(d, n, run, skip)
     if profile:
-        out["profiles"] = {"world": str(d / "world.prof"), "agent0": str(d / "agent0.prof"),
-                           "gs": str(d / "gs.prof")}
+        out["profiles"] = {
+            "world": str(d / "world.prof"),
+            "agent0": str(d / "agent0.prof"),
+            "gs": str(d / "gs.prof"),
+        }
     return out
 
 
@@ -826,6 +1016,7 @@ def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
 
     def seq(evts, kind, key):
         return [e for e in evts if e[0] == kind and e[1] == key]
+
     sense_pub = {i: seq(world, "pub", pre + f"world/sense/{i}") for i in range(n)}
     cmd_in = {i: seq(world, "in", pre + f"agent/{i}/cmd") for i in range(n)}
     cmd_got = {i: seq(world, "got", pre + f"agent/{i}/cmd") for i in range(n)}
@@ -838,13 +1029,27 @@ def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
     direct = not any(s_in.values()) and not any(cmd_in.values())
     if direct:
         s_in, cmd_in = s_got, cmd_got
-    ticks = min([len(stamps) - 1] + [len(x) for x in (*sense_pub.values(), *cmd_got.values(),
-                                                      *s_got.values(), *c_pub.values())])
-    stages = {k: [] for k in ("world: advance + encode + publish all sense",
-                              "sense: publish -> agent callback", "agent: callback -> loop",
-                              "agent: decode + compute + encode", "agent: put cmd",
-                              "cmd: publish -> world callback", "world: callback -> loop",
-                              "world: last cmd taken -> next advance", "period")}
+    ticks = min(
+        [len(stamps) - 1]
+        + [
+            len(x)
+            for x in (*sense_pub.values(), *cmd_got.values(), *s_got.values(), *c_pub.values())
+        ]
+    )
+    stages = {
+        k: []
+        for k in (
+            "world: advance + encode + publish all sense",
+            "sense: publish -> agent callback",
+            "agent: callback -> loop",
+            "agent: decode + compute + encode",
+            "agent: put cmd",
+            "cmd: publish -> world callback",
+            "world: callback -> loop",
+            "world: last cmd taken -> next advance",
+            "period",
+        )
+    }
     last_agent = []
     for k in range(max(skip, 1), ticks - 1):
         # sense k is published by the _advance that starts at stamps[k-1] (tick 0 by start())
@@ -867,10 +1072,13 @@ def trace_breakdown(d: Path, n: int, run: str, skip: int) -> dict:
     out["_ticks"] = len(stages["period"])
     out["_last_agent_share"] = {i: last_agent.count(i) / len(last_agent) for i in range(n)}
     # when the world starts publishing vs. the order: how long the fan-out itself takes
-    fan = [max(sense_pub[i][k][3] for i in range(n)) - min(sense_pub[i][k][2] for i in range(n))
-           for k in range(max(skip, 1), ticks - 1)]
-    out["_world publish of N senses (first put start -> last put end)"] = \
+    fan = [
+        max(sense_pub[i][k][3] for i in range(n)) - min(sense_pub[i][k][2] for i in range(n))
+        for k in range(max(skip, 1), ticks - 1)
+    ]
+    out["_world publish of N senses (first put start -> last put end)"] = (
         statistics.median(fan) * 1e6
+    )
     return out
 
 
@@ -883,8 +1091,13 @@ def _cpu_groups(cpu: dict) -> dict:
     for name, sec in cpu.items():
         if name.startswith("_"):
             continue
-        role = ("agents" if name.startswith("agent") else "responders"
-                if name.startswith("resp") else name)
+        role = (
+            "agents"
+            if name.startswith("agent")
+            else "responders"
+            if name.startswith("resp")
+            else name
+        )
         groups[role] = groups.get(role, 0.0) + sec / wall
     groups["total"] = sum(groups.values())
     return {k: round(v, 3) for k, v in groups.items()}
@@ -907,8 +1120,10 @@ def profile_report(path: str, top: int = 14) -> str:
     for (fn, line, name), (cc, nc, tt, ct, callers) in st.stats.items():
         rows.append((tt, ct, nc, f"{Path(fn).name}:{line}({name})" if line else name))
     rows.sort(reverse=True)
-    lines = [f"  total {total:.2f} s; top by own time:",
-             f"  {'own s':>7} {'own %':>6} {'cum s':>7} {'calls':>8}  function"]
+    lines = [
+        f"  total {total:.2f} s; top by own time:",
+        f"  {'own s':>7} {'own %':>6} {'cum s':>7} {'calls':>8}  function",
+    ]
     for tt, ct, nc, label in rows[:top]:
         lines.append(f"  {tt:7.3f} {100 * tt / total:5.1f}% {ct:7.3f} {nc:8d}  {label}")
     return "\n".join(lines)
@@ -961,17 +1176,31 @@ def main(argv=None) -> int:
     if argv and argv[0].startswith("_"):
         return _child(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--configs", default=None,
-                    help=f"[multi:|single:]N:PERIOD_MS,... (default {DEFAULT_CONFIGS})")
-    ap.add_argument("--repeats", type=int, default=1,
-                    help="floor + lockstep runs per configuration (medians reported)")
+    ap.add_argument(
+        "--configs",
+        default=None,
+        help=f"[multi:|single:]N:PERIOD_MS,... (default {DEFAULT_CONFIGS})",
+    )
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="floor + lockstep runs per configuration (medians reported)",
+    )
     ap.add_argument("--rounds", type=int, default=2000, help="floor rounds per measurement")
-    ap.add_argument("--ticks", type=int, default=2000,
-                    help="lockstep ticks at N=4 (fewer for larger N, at least 300)")
+    ap.add_argument(
+        "--ticks",
+        type=int,
+        default=2000,
+        help="lockstep ticks at N=4 (fewer for larger N, at least 300)",
+    )
     ap.add_argument("--repo", default=str(REPO), help="soundseek tree for the lockstep processes")
-    ap.add_argument("--parts", default="floor,lockstep,variants,trace,profile",
-                    help="which parts to run (comma-separated subset of the default, plus "
-                         "'model' (with 'floor'): the floor with the nodes' in-process work)")
+    ap.add_argument(
+        "--parts",
+        default="floor,lockstep,variants,trace,profile",
+        help="which parts to run (comma-separated subset of the default, plus "
+        "'model' (with 'floor'): the floor with the nodes' in-process work)",
+    )
     ap.add_argument("--cpus", help="run everything on these cores only (e.g. 0 or 0,1)")
     ap.add_argument("--no-variants", action="store_true", help="same as leaving out 'variants'")
     ap.add_argument("--no-profile", action="store_true", help="same as leaving out 'profile'")
@@ -997,14 +1226,26 @@ def main(argv=None) -> int:
     repo = Path(a.repo).resolve()
     work = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     sys.path.insert(0, str(REPO))
-    print(f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores (runs on "
-          f"{sorted(os.sched_getaffinity(0))}), load {loadavg()}, repo {repo}, work {work}",
-          flush=True)
-    results: dict = {"machine": {"cores": os.cpu_count(), "python": platform.python_version(),
-                                 "load_start": loadavg(), "tree": tree_state(repo)},
-                     "floor": [], "lockstep": [],
-                     "variants": [], "trace": None, "profile": {}, "model": None,
-                     "cpus": sorted(os.sched_getaffinity(0))}
+    print(
+        f"bench_lockstep: {platform.python_version()}, {os.cpu_count()} cores (runs on "
+        f"{sorted(os.sched_getaffinity(0))}), load {loadavg()}, repo {repo}, work {work}",
+        flush=True,
+    )
+    results: dict = {
+        "machine": {
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_start": loadavg(),
+            "tree": tree_state(repo),
+        },
+        "floor": [],
+        "lockstep": [],
+        "variants": [],
+        "trace": None,
+        "profile": {},
+        "model": None,
+        "cpus": sorted(os.sched_getaffinity(0)),
+    }
     t_all = time.monotonic()
     try:
         # -------------------------------------------- floor and lockstep, adjacent per config
@@ -1017,60 +1258,102 @@ def main(argv=None) -> int:
                 if "floor" in parts:
                     topologies = ["router", "peer"]
                     if i == 0 and rep == 0 and "variants" in parts:
-                        topologies += ["router+gs", "router-ll", "peer-ll", "router-fifo",
-                                       "peer-ll-fifo", "router-batch"]
+                        topologies += [
+                            "router+gs",
+                            "router-ll",
+                            "peer-ll",
+                            "router-fifo",
+                            "peer-ll-fifo",
+                            "router-batch",
+                        ]
                     if i == 0 and "model" in parts:
                         if results["model"] is None:
                             results["model"] = inprocess_costs(n, p, kind=kind)
-                            print(f"in-process CPU per tick (warm, one process): world "
-                                  f"{results['model']['world']:.0f} us, agent "
-                                  f"{results['model']['agent']:.0f} us", flush=True)
+                            print(
+                                f"in-process CPU per tick (warm, one process): world "
+                                f"{results['model']['world']:.0f} us, agent "
+                                f"{results['model']['agent']:.0f} us",
+                                flush=True,
+                            )
                         topologies += ["router+gs+work"]
                     for topo in topologies:
-                        wk = ((results["model"]["world"], results["model"]["agent"])
-                              if "+work" in topo else (0.0, 0.0))
+                        wk = (
+                            (results["model"]["world"], results["model"]["agent"])
+                            if "+work" in topo
+                            else (0.0, 0.0)
+                        )
                         r = run_floor(n, p, topo, payloads, a.rounds, work, work_us=wk)
                         r["scenario"] = kind
                         results["floor"].append(r)
-                        print(f"floor {topo:9s} {config_name(kind, n, p)}{tag} "
-                              f"({r['sense_bytes']} B out, {r['cmd_bytes']} B back): median "
-                              f"{r['median_us']:7.0f} us, p90 {r['p90_us']:7.0f} us, cpu "
-                              f"{r['cpu'].get('total', 0):.2f} cores  [load {loadavg()}]",
-                              flush=True)
+                        print(
+                            f"floor {topo:9s} {config_name(kind, n, p)}{tag} "
+                            f"({r['sense_bytes']} B out, {r['cmd_bytes']} B back): median "
+                            f"{r['median_us']:7.0f} us, p90 {r['p90_us']:7.0f} us, cpu "
+                            f"{r['cpu'].get('total', 0):.2f} cores  [load {loadavg()}]",
+                            flush=True,
+                        )
                 if "lockstep" in parts:
-                    r = run_lockstep(n, p, default_ticks(n, a.ticks), work, repo, kind=kind,
-                                     label=f"lockstep-{kind}-n{n}-p{p}-r{rep}")
+                    r = run_lockstep(
+                        n,
+                        p,
+                        default_ticks(n, a.ticks),
+                        work,
+                        repo,
+                        kind=kind,
+                        label=f"lockstep-{kind}-n{n}-p{p}-r{rep}",
+                    )
                     results["lockstep"].append(r)
                     mem = r.get("memory", {})
-                    print(f"lockstep {config_name(kind, n, p)}{tag}: median {r['median_us']:7.0f}"
-                          f" us, mean {r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, "
-                          f"cpu {r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, "
-                          f"start-up {r['startup_s']:.1f} s, agent RSS "
-                          f"{mem.get('agent', {}).get('rss_kb', 0) / 1024:.0f} MB  "
-                          f"[load {loadavg()}]", flush=True)
+                    print(
+                        f"lockstep {config_name(kind, n, p)}{tag}: median {r['median_us']:7.0f}"
+                        f" us, mean {r['mean_us']:7.0f} us, sim/wall {r['sim_over_wall']:.2f}, "
+                        f"cpu {r['cpu'].get('total', 0):.2f} cores, {r['ticks']} ticks, "
+                        f"start-up {r['startup_s']:.1f} s, agent RSS "
+                        f"{mem.get('agent', {}).get('rss_kb', 0) / 1024:.0f} MB  "
+                        f"[load {loadavg()}]",
+                        flush=True,
+                    )
         # ---------------------------------------------------------------- variants
         k0, n0, p0 = configs[0]
         if "variants" in parts:
-            for mode, ll, gs, prio in (("peer", False, True, GS_PRIORITY),
-                                       ("client", True, True, GS_PRIORITY),
-                                       ("peer", True, True, GS_PRIORITY),
-                                       ("client", False, True, "normal"),
-                                       ("client", False, True, "idle"),
-                                       ("client", False, False, GS_PRIORITY),
-                                       ("peer", True, False, GS_PRIORITY)):
+            for mode, ll, gs, prio in (
+                ("peer", False, True, GS_PRIORITY),
+                ("client", True, True, GS_PRIORITY),
+                ("peer", True, True, GS_PRIORITY),
+                ("client", False, True, "normal"),
+                ("client", False, True, "idle"),
+                ("client", False, False, GS_PRIORITY),
+                ("peer", True, False, GS_PRIORITY),
+            ):
                 try:
-                    r = run_lockstep(n0, p0, a.ticks, work, repo, mode=mode, lowlatency=ll,
-                                     gs=gs, gs_priority=prio, kind=k0)
-                except RuntimeError as exc:   # record it, keep measuring the others
-                    results["variants"].append({"label": f"{mode}{'-ll' if ll else ''}"
-                                                         f"{'' if gs else '-nogs'}",
-                                                "failed": str(exc)})
+                    r = run_lockstep(
+                        n0,
+                        p0,
+                        a.ticks,
+                        work,
+                        repo,
+                        mode=mode,
+                        lowlatency=ll,
+                        gs=gs,
+                        gs_priority=prio,
+                        kind=k0,
+                    )
+                except RuntimeError as exc:  # record it, keep measuring the others
+                    results["variants"].append(
+                        {
+                            "label": f"{mode}{'-ll' if ll else ''}{'' if gs else '-nogs'}",
+                            "failed": str(exc),
+                        }
+                    )
                     print(f"variant {mode} ll={ll} gs={gs} FAILED: {exc}", flush=True)
                     continue
                 results["variants"].append(r)
-                print(f"variant {r['label']}: median {r['median_us']:7.0f} us, mean "
-                      f"{r['mean_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
-                      f"[load {loadavg()}]", flush=True)
+                print(
+                    f"variant {r['label']}: median {r['median_us']:7.0f} us, mean "
+                    f"{r['mean_us']:7.0f} us, cpu {r['cpu'].get('total', 0):.2f} cores  "
+                    f"[load {loadavg()}]",
+                    flush=True,
+                )
         # ---------------------------------------------------------------- trace
         if "trace" in parts:
             r = run_lockstep(n0, p0, a.ticks, work, repo, trace=True, kind=k0)
@@ -1079,17 +1362,34 @@ def main(argv=None) -> int:
         # ---------------------------------------------------------------- profile
         if "profile" in parts:
             r = run_lockstep(n0, p0, a.ticks, work, repo, profile=True, kind=k0)
-            results["profile"] = {"run": {k: v for k, v in r.items() if k != "cpu"},
-                                  "world": profile_report(r["profiles"]["world"]),
-                                  "agent0": profile_report(r["profiles"]["agent0"]),
-                                  "gs": profile_report(r["profiles"]["gs"])}
+            results["profile"] = {
+                "run": {k: v for k, v in r.items() if k != "cpu"},
+                "world": profile_report(r["profiles"]["world"]),
+                "agent0": profile_report(r["profiles"]["agent0"]),
+                "gs": profile_report(r["profiles"]["gs"]),
+            }
             for role in ("world", "agent0", "gs"):
                 results["profile"][role + "_cum"] = profile_cum(
                     r["profiles"][role],
-                    ["runtime.py", "(recv)", "(dispatch)", "(decode)", "(encode)", "(publish)",
-                     "(_advance)", "(_sense)", "(_state)", "(_explorer_tick)", "(handle)",
-                     "(_status)", "(_is_first_match)", "(handle_raw)", "(record)",
-                     "recorder.py"])
+                    [
+                        "runtime.py",
+                        "(recv)",
+                        "(dispatch)",
+                        "(decode)",
+                        "(encode)",
+                        "(publish)",
+                        "(_advance)",
+                        "(_sense)",
+                        "(_state)",
+                        "(_explorer_tick)",
+                        "(handle)",
+                        "(_status)",
+                        "(_is_first_match)",
+                        "(handle_raw)",
+                        "(record)",
+                        "recorder.py",
+                    ],
+                )
     finally:
         results["machine"]["load_end"] = loadavg()
         results["machine"]["bench_wall_s"] = round(time.monotonic() - t_all, 1)
@@ -1099,6 +1399,7 @@ def main(argv=None) -> int:
     print_report(results)
     if not a.keep and not a.json:
         import shutil
+
         shutil.rmtree(work, ignore_errors=True)
     else:
         print(f"work directory: {work}")
@@ -1122,32 +1423,42 @@ def aggregate(res: dict) -> list:
         vals = [get(x) for x in items]
         vals = [v for v in vals if v is not None]
         return statistics.median(vals) if vals else nan
+
     for (kind, n, p), g in rows.items():
         runs = g["runs"]
-        row = {"scenario": kind, "n": n, "period_ms": p, "repeats": len(runs),
-               "median_us": med(runs, lambda r: r["median_us"]),
-               "mean_us": med(runs, lambda r: r["mean_us"]),
-               "sim_over_wall": med(runs, lambda r: r["sim_over_wall"]),
-               "cores": med(runs, lambda r: r["cpu"].get("total")),
-               "runs_median_us": [round(r["median_us"]) for r in runs]}
+        row = {
+            "scenario": kind,
+            "n": n,
+            "period_ms": p,
+            "repeats": len(runs),
+            "median_us": med(runs, lambda r: r["median_us"]),
+            "mean_us": med(runs, lambda r: r["mean_us"]),
+            "sim_over_wall": med(runs, lambda r: r["sim_over_wall"]),
+            "cores": med(runs, lambda r: r["cpu"].get("total")),
+            "runs_median_us": [round(r["median_us"]) for r in runs],
+        }
         for topo in ("router", "peer"):
             fl = g["floor"].get(topo, [])
             row[f"floor_{topo}_us"] = med(fl, lambda f: f["median_us"]) if fl else nan
-            row[f"floor_{topo}_cpu_us"] = (med(fl, lambda f: f["cpu_per_round_us"].get("total"))
-                                          if fl else nan)
+            row[f"floor_{topo}_cpu_us"] = (
+                med(fl, lambda f: f["cpu_per_round_us"].get("total")) if fl else nan
+            )
         # the ratio of each run to the floor measured right before it, then the median
         fr = g["floor"].get("router", [])
         ratios = [r["median_us"] / f["median_us"] for r, f in zip(runs, fr)]
         row["ratio"] = statistics.median(ratios) if ratios else nan
-        row["cpu_per_tick_us"] = {k: med(runs, lambda r, k=k: r.get("cpu_per_tick_us", {}).get(k))
-                                  for k in ("world", "agents", "ground_station", "router",
-                                            "total")}
+        row["cpu_per_tick_us"] = {
+            k: med(runs, lambda r, k=k: r.get("cpu_per_tick_us", {}).get(k))
+            for k in ("world", "agents", "ground_station", "router", "total")
+        }
         mems = [r.get("memory", {}) for r in runs]
-        row["memory"] = {role: {"rss_kb": med(mems, lambda m, role=role: m.get(role, {})
-                                              .get("rss_kb")),
-                                "hwm_kb": med(mems, lambda m, role=role: m.get(role, {})
-                                              .get("hwm_kb"))}
-                         for role in ("world", "agent", "ground_station", "router")}
+        row["memory"] = {
+            role: {
+                "rss_kb": med(mems, lambda m, role=role: m.get(role, {}).get("rss_kb")),
+                "hwm_kb": med(mems, lambda m, role=role: m.get(role, {}).get("hwm_kb")),
+            }
+            for role in ("world", "agent", "ground_station", "router")
+        }
         out.append(row)
     return out
 
@@ -1158,13 +1469,22 @@ def model_rows(res: dict) -> list:
     for i, r in enumerate(res["floor"]):
         if "+work" not in r["topology"] or not res.get("model"):
             continue
-        near = [f for f in res["floor"][:i] if f["topology"] == "router" and
-                (f["n"], f["period_ms"]) == (r["n"], r["period_ms"])]
+        near = [
+            f
+            for f in res["floor"][:i]
+            if f["topology"] == "router" and (f["n"], f["period_ms"]) == (r["n"], r["period_ms"])
+        ]
         if near:
-            out.append({"n": r["n"], "period_ms": r["period_ms"], "model_us": r["median_us"],
-                        "floor_us": near[-1]["median_us"],
-                        "ratio": r["median_us"] / near[-1]["median_us"],
-                        "cpu_us": r["cpu_per_round_us"].get("total", 0)})
+            out.append(
+                {
+                    "n": r["n"],
+                    "period_ms": r["period_ms"],
+                    "model_us": r["median_us"],
+                    "floor_us": near[-1]["median_us"],
+                    "ratio": r["median_us"] / near[-1]["median_us"],
+                    "cpu_us": r["cpu_per_round_us"].get("total", 0),
+                }
+            )
     return out
 
 
@@ -1172,38 +1492,57 @@ def print_report(res: dict) -> None:
     rows = aggregate(res)
     res["aggregate"] = rows
     print()
-    print(f"machine: {res['machine']['cores']} cores, load {res['machine']['load_start']} -> "
-          f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s; "
-          f"tree {res['machine'].get('tree')}")
+    print(
+        f"machine: {res['machine']['cores']} cores, load {res['machine']['load_start']} -> "
+        f"{res['machine'].get('load_end')}, bench {res['machine'].get('bench_wall_s')} s; "
+        f"tree {res['machine'].get('tree')}"
+    )
     print()
-    print("| scenario | N | period | runs | floor router µs | floor peer µs | lockstep µs (median) | "
-          "mean µs | ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |")
+    print(
+        "| scenario | N | period | runs | floor router µs | floor peer µs | lockstep µs (median) | "
+        "mean µs | ratio (lockstep/floor router) | sim/wall | CPU cores used | goal |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         n = r["n"]
-        goal = ("met" if r["ratio"] <= GOAL else "missed") \
-            if n == 4 and r["scenario"] == "multi" and r["ratio"] == r["ratio"] else "-"
-        print(f"| {r['scenario']} | {n} | {r['period_ms']} ms | {r['repeats']} | "
-              f"{r['floor_router_us']:.0f} | {r['floor_peer_us']:.0f} | "
-              f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {r['ratio']:.2f} | "
-              f"{r['sim_over_wall']:.2f} | {r['cores']:.2f} | {goal} |")
+        goal = (
+            ("met" if r["ratio"] <= GOAL else "missed")
+            if n == 4 and r["scenario"] == "multi" and r["ratio"] == r["ratio"]
+            else "-"
+        )
+        print(
+            f"| {r['scenario']} | {n} | {r['period_ms']} ms | {r['repeats']} | "
+            f"{r['floor_router_us']:.0f} | {r['floor_peer_us']:.0f} | "
+            f"{r['median_us']:.0f} | {r['mean_us']:.0f} | {r['ratio']:.2f} | "
+            f"{r['sim_over_wall']:.2f} | {r['cores']:.2f} | {goal} |"
+        )
     print()
-    print("CPU per tick over the steady window (µs of CPU, all threads; a role's processes "
-          "summed), against the floor's CPU per round (router topology):")
-    print("| scenario | N | period | world | agents (sum) | ground station | router | total | "
-          "floor total | cores used |")
+    print(
+        "CPU per tick over the steady window (µs of CPU, all threads; a role's processes "
+        "summed), against the floor's CPU per round (router topology):"
+    )
+    print(
+        "| scenario | N | period | world | agents (sum) | ground station | router | total | "
+        "floor total | cores used |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         c = r["cpu_per_tick_us"]
-        print(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {c['world']:.0f} | "
-              f"{c['agents']:.0f} | {c['ground_station']:.0f} | {c['router']:.0f} | "
-              f"{c['total']:.0f} | {r['floor_router_cpu_us']:.0f} | "
-              f"{r['cores']:.2f} of {res['machine']['cores']} |")
+        print(
+            f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {c['world']:.0f} | "
+            f"{c['agents']:.0f} | {c['ground_station']:.0f} | {c['router']:.0f} | "
+            f"{c['total']:.0f} | {r['floor_router_cpu_us']:.0f} | "
+            f"{r['cores']:.2f} of {res['machine']['cores']} |"
+        )
     print()
-    print("Memory per process (VmRSS, the largest sampled about once a second, and VmHWM, the "
-          "peak, from /proc/<pid>/status; agent: the median over the agent processes), MB:")
-    print("| scenario | N | period | agent RSS | agent HWM | world RSS | world HWM | "
-          "ground station RSS | ground station HWM | router RSS |")
+    print(
+        "Memory per process (VmRSS, the largest sampled about once a second, and VmHWM, the "
+        "peak, from /proc/<pid>/status; agent: the median over the agent processes), MB:"
+    )
+    print(
+        "| scenario | N | period | agent RSS | agent HWM | world RSS | world HWM | "
+        "ground station RSS | ground station HWM | router RSS |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         m = r["memory"]
@@ -1211,39 +1550,53 @@ def print_report(res: dict) -> None:
         def mb(role, f):
             v = m[role][f]
             return f"{v / 1024:.0f}" if v == v else "-"
-        print(f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {mb('agent', 'rss_kb')} | "
-              f"{mb('agent', 'hwm_kb')} | {mb('world', 'rss_kb')} | {mb('world', 'hwm_kb')} | "
-              f"{mb('ground_station', 'rss_kb')} | {mb('ground_station', 'hwm_kb')} | "
-              f"{mb('router', 'rss_kb')} |")
+
+        print(
+            f"| {r['scenario']} | {r['n']} | {r['period_ms']} ms | {mb('agent', 'rss_kb')} | "
+            f"{mb('agent', 'hwm_kb')} | {mb('world', 'rss_kb')} | {mb('world', 'hwm_kb')} | "
+            f"{mb('ground_station', 'rss_kb')} | {mb('ground_station', 'hwm_kb')} | "
+            f"{mb('router', 'rss_kb')} |"
+        )
     extra = [r for r in res["floor"] if r["topology"] not in ("router", "peer")]
     if extra:
         print()
         print("floor variants:")
         for r in res["floor"]:
-            if (r["n"], r["period_ms"], r.get("scenario")) == \
-                    (extra[0]["n"], extra[0]["period_ms"], extra[0].get("scenario")):
-                print(f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
-                      f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
-                      f"{r['cpu_per_round_us'].get('total', 0):.0f} µs")
+            if (r["n"], r["period_ms"], r.get("scenario")) == (
+                extra[0]["n"],
+                extra[0]["period_ms"],
+                extra[0].get("scenario"),
+            ):
+                print(
+                    f"  {r['topology']:12s} N={r['n']} period={r['period_ms']} ms: median "
+                    f"{r['median_us']:.0f} µs (p90 {r['p90_us']:.0f}), CPU per round "
+                    f"{r['cpu_per_round_us'].get('total', 0):.0f} µs"
+                )
     rows = model_rows(res)
     if rows:
         m = res["model"]
         print()
-        print(f"work model (N={rows[0]['n']}, period {rows[0]['period_ms']} ms): the router "
-              f"floor with a passive subscriber of everything (the ground station's transport), "
-              f"the publisher burning the world's in-process CPU per tick ({m['world']:.0f} µs) "
-              f"before each round and every responder an agent's ({m['agent']:.0f} µs) before "
-              f"each reply:")
+        print(
+            f"work model (N={rows[0]['n']}, period {rows[0]['period_ms']} ms): the router "
+            f"floor with a passive subscriber of everything (the ground station's transport), "
+            f"the publisher burning the world's in-process CPU per tick ({m['world']:.0f} µs) "
+            f"before each round and every responder an agent's ({m['agent']:.0f} µs) before "
+            f"each reply:"
+        )
         for r in rows:
-            print(f"  {r['model_us']:.0f} µs against the router floor's {r['floor_us']:.0f} µs "
-                  f"of the same repeat = {r['ratio']:.2f}× (goal for the lockstep: <= {GOAL}×),"
-                  f" CPU per round {r['cpu_us']:.0f} µs")
+            print(
+                f"  {r['model_us']:.0f} µs against the router floor's {r['floor_us']:.0f} µs "
+                f"of the same repeat = {r['ratio']:.2f}× (goal for the lockstep: <= {GOAL}×),"
+                f" CPU per round {r['cpu_us']:.0f} µs"
+            )
     ok_variants = [r for r in res["variants"] if not r.get("failed")]
     if ok_variants:
         base = res["lockstep"][0] if res["lockstep"] else ok_variants[0]
         print()
-        print(f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
-              "(flags only, no code change):")
+        print(
+            f"lockstep variants at N={base['n']}, period {base['period_ms']} ms "
+            "(flags only, no code change):"
+        )
         print("| variant | median µs | mean µs | vs default | CPU µs per tick | cores used |")
         print("|---|---|---|---|---|---|")
         for r in ([base] if res["lockstep"] else []) + res["variants"]:
@@ -1251,37 +1604,49 @@ def print_report(res: dict) -> None:
                 first = r["failed"].splitlines()[0]
                 print(f"| {r['label']} | failed: {first} | | | | |")
                 continue
-            print(f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
-                  f"{r['median_us'] / base['median_us']:.2f} | "
-                  f"{r.get('cpu_per_tick_us', {}).get('total', 0):.0f} | "
-                  f"{r['cpu'].get('total', 0):.2f} |")
+            print(
+                f"| {r['label']} | {r['median_us']:.0f} | {r['mean_us']:.0f} | "
+                f"{r['median_us'] / base['median_us']:.2f} | "
+                f"{r.get('cpu_per_tick_us', {}).get('total', 0):.0f} | "
+                f"{r['cpu'].get('total', 0):.2f} |"
+            )
     if res.get("trace"):
         tr = res["trace"]["trace"]
         print()
-        print(f"where a tick goes (traced run N={res['trace']['n']}, period "
-              f"{res['trace']['period_ms']} ms, {tr['_ticks']} ticks; medians along the chain of "
-              "the agent whose cmd came last; the stages do not add up exactly to the median "
-              "period):")
+        print(
+            f"where a tick goes (traced run N={res['trace']['n']}, period "
+            f"{res['trace']['period_ms']} ms, {tr['_ticks']} ticks; medians along the chain of "
+            "the agent whose cmd came last; the stages do not add up exactly to the median "
+            "period):"
+        )
         for name, v in tr.items():
             if not name.startswith("_"):
                 print(f"  {name:45s} {v:7.0f} µs")
-        print(f"  {'(world: put of N senses, first start -> last end)':45s} "
-              f"{tr['_world publish of N senses (first put start -> last put end)']:7.0f} µs")
+        print(
+            f"  {'(world: put of N senses, first start -> last end)':45s} "
+            f"{tr['_world publish of N senses (first put start -> last put end)']:7.0f} µs"
+        )
         if tr.get("_direct"):
             print("  (direct receive, no callback: 'publish -> callback' is publish -> loop)")
-        print("  last agent share: " + ", ".join(f"agent {k}: {v:.0%}"
-                                                 for k, v in tr["_last_agent_share"].items()))
+        print(
+            "  last agent share: "
+            + ", ".join(f"agent {k}: {v:.0%}" for k, v in tr["_last_agent_share"].items())
+        )
     if res.get("profile"):
         pr = res["profile"]
         ticks = pr["run"]["ticks"]
         print()
-        print(f"profile (cProfile, N={pr['run']['n']}, {ticks} ticks; profiled period median "
-              f"{pr['run']['median_us']:.0f} µs):")
+        print(
+            f"profile (cProfile, N={pr['run']['n']}, {ticks} ticks; profiled period median "
+            f"{pr['run']['median_us']:.0f} µs):"
+        )
         for role in ("world", "agent0", "gs"):
             cum = pr[role + "_cum"]
             per = {k: v / ticks * 1e6 for k, v in cum.items() if not k.startswith("_")}
-            print(f" {role}: cumulative µs per tick: " + ", ".join(
-                f"{k.strip('()')} {v:.0f}" for k, v in per.items() if v > 0))
+            print(
+                f" {role}: cumulative µs per tick: "
+                + ", ".join(f"{k.strip('()')} {v:.0f}" for k, v in per.items() if v > 0)
+            )
             print(pr[role])
 
 
@@ -1293,7 +1658,7 @@ def _child(argv: list) -> int:
         ap.add_argument("--stamps")
         ap.add_argument("--profile")
         ap.add_argument("--trace")
-        return node_wrapper(ap.parse_args(argv[1:sep]), argv[sep + 1:])
+        return node_wrapper(ap.parse_args(argv[1:sep]), argv[sep + 1 :])
     ap = argparse.ArgumentParser()
     ap.add_argument("--mode", required=True)
     ap.add_argument("--connect", action="append")
@@ -1313,8 +1678,11 @@ def _child(argv: list) -> int:
     ap.add_argument("--join-timeout", type=float, default=300.0)
     a = ap.parse_args(argv[1:])
     sys.path.insert(0, str(REPO))
-    fn = {"_floor_responder": floor_responder, "_floor_publisher": floor_publisher,
-          "_floor_listener": floor_listener}[role]
+    fn = {
+        "_floor_responder": floor_responder,
+        "_floor_publisher": floor_publisher,
+        "_floor_listener": floor_listener,
+    }[role]
     return fn(a)
 
 

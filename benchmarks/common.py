@@ -1,4 +1,5 @@
 """What the benchmark scripts share (this folder is on ``sys.path`` when one of them runs)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,9 +17,10 @@ def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:
     """What the world and agent ``agent`` receive in an in-memory run of ``scenario``, in order:
     (the commands, the agent's deliveries), each [(key, payload), ...]."""
     from agent.node import agent_node
-    from soundseek.runtime.replay import capture_run
     from soundseek.core import wire
     from soundseek.core.bus import key_matches
+    from soundseek.runtime.replay import capture_run
+
     msgs, _summary = capture_run(scenario, run=run)
     subs = agent_node(scenario, run, agent).subscriptions()
     cmds = [(k, p) for k, p in msgs if key_matches(f"{wire.prefix(run)}/agent/*/cmd", k)]
@@ -31,8 +33,10 @@ def replay(node, inbox, run: str = "local", gap_s: float = 0.0) -> list:
     decode, guard, step, encode); the CPU seconds of each delivery (``gap_s`` of sleep after
     each). Raises if the node refused anything (the replay would not be the run)."""
     import time
-    from soundseek.core.node import Rejections, dispatch
+
     from soundseek.core.bus import PUT, Delivery
+    from soundseek.core.node import Rejections, dispatch
+
     rej = Rejections("replay")
     costs = []
     for key, payload in inbox:

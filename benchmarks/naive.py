@@ -28,6 +28,7 @@ Choices where SPEC.md is silent, written down here:
 - Random numbers come from one ``random.Random(seed)`` per run: the multi-source targets first,
   then the measurement noise and escape directions in the order they are used.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,14 +41,14 @@ MIC_RADIUS = 0.0463
 P_THRESH = 1e-4
 K_THRESH = 1e-4
 C_SPEED = 0.2
-KP = KD = 10.0          # leaders / explorers PD
-KP_F = KD_F = 10.0      # bearing followers
+KP = KD = 10.0  # leaders / explorers PD
+KP_F = KD_F = 10.0  # bearing followers
 
 # single source
 ALPHA = 1e6
 STARTS = ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))
 TARGET = (30.0, 40.0)
-LEADERS = (0, 2)        # agents 1 and 3
+LEADERS = (0, 2)  # agents 1 and 3
 BALL = 0.05
 DWELL = 60.0
 
@@ -64,13 +65,16 @@ MULTI_STARTS = ((30.0, 30.0), (30.0, -30.0), (-30.0, -30.0), (-30.0, 30.0))
 TARGET_HALF_SIDE = 25.0
 MULTI_DURATION = 1000.0
 
-MIC_OFFSETS = [(MIC_RADIUS * math.cos(h * math.pi / 3.0), MIC_RADIUS * math.sin(h * math.pi / 3.0))
-               for h in range(6)]
+MIC_OFFSETS = [
+    (MIC_RADIUS * math.cos(h * math.pi / 3.0), MIC_RADIUS * math.sin(h * math.pi / 3.0))
+    for h in range(6)
+]
 
 
 # --------------------------------------------------------------------------------------------
 # the world
 # --------------------------------------------------------------------------------------------
+
 
 def intensity(x, y, sources):
     """Summed intensity at (x, y): W0/(4π) within 1 m of a source, W0/(4π d²) beyond."""
@@ -113,6 +117,7 @@ def add_noise(rng, s, theta, sigma_d2, k_theta, sampler):
 # recursive Bayesian estimation
 # --------------------------------------------------------------------------------------------
 
+
 class Estimator:
     """Step length (Gaussian product) and DoA (von Mises product as the vector m)."""
 
@@ -127,7 +132,7 @@ class Estimator:
         self.mx = 0.0
         self.my = 0.0
         self.n = 0
-        self.n_step = None      # samples after which P first reached P_thresh
+        self.n_step = None  # samples after which P first reached P_thresh
 
     def update(self, s, theta):
         if self.P == math.inf:
@@ -157,8 +162,7 @@ class Estimator:
 
 
 def pd(p, v, pd_, vd):
-    return [KD * (vd[0] - v[0]) + KP * (pd_[0] - p[0]),
-            KD * (vd[1] - v[1]) + KP * (pd_[1] - p[1])]
+    return [KD * (vd[0] - v[0]) + KP * (pd_[0] - p[0]), KD * (vd[1] - v[1]) + KP * (pd_[1] - p[1])]
 
 
 def euler(pos, vel, u):
@@ -172,6 +176,7 @@ def euler(pos, vel, u):
 # --------------------------------------------------------------------------------------------
 # scenario 1: the bearing-rigid square
 # --------------------------------------------------------------------------------------------
+
 
 def formation_measurement(pos, sources):
     """(s, θ) of the formation at positions pos: mean intensities, ν, and the step formula."""
@@ -208,8 +213,14 @@ def _track(tr, t, d, listening):
     return False
 
 
-def naive_single(sigma_d2=0.01, k_theta=100.0, seed=0, max_steps=20_000_000,
-                 sampler="wrapped-normal", stop_at_convergence=True):
+def naive_single(
+    sigma_d2=0.01,
+    k_theta=100.0,
+    seed=0,
+    max_steps=20_000_000,
+    sampler="wrapped-normal",
+    stop_at_convergence=True,
+):
     """Run the single-source formation for at most ``max_steps`` 1 ms steps.
 
     Returns a dict: ``steps`` done, ``wall`` and ``cpu`` time [s], ``t_s`` (None if not converged),
@@ -303,21 +314,29 @@ def naive_single(sigma_d2=0.01, k_theta=100.0, seed=0, max_steps=20_000_000,
                 ref_p[a][1] += ref_v[a][1] * TS
         step += 1
     cx, cy = centroid(pos)
-    return {"steps": step, "wall": time.perf_counter() - t0, "cpu": time.process_time() - c0,
-            "t_s": t_s, "converged": converged, "switches": switches,
-            "listen_ticks": listen_ticks, "phases": phases,
-            "final_distance": math.hypot(cx - TARGET[0], cy - TARGET[1]),
-            "sim_time": step * TS}
+    return {
+        "steps": step,
+        "wall": time.perf_counter() - t0,
+        "cpu": time.process_time() - c0,
+        "t_s": t_s,
+        "converged": converged,
+        "switches": switches,
+        "listen_ticks": listen_ticks,
+        "phases": phases,
+        "final_distance": math.hypot(cx - TARGET[0], cy - TARGET[1]),
+        "sim_time": step * TS,
+    }
 
 
 # --------------------------------------------------------------------------------------------
 # scenario 2: four independent explorers
 # --------------------------------------------------------------------------------------------
 
+
 def agent_measurement(p, sources):
     """(s, θ) of one agent from its six mics: ν = p(I_max) − p(I_min), s = β(1/I_min − 1/I_max)."""
     mics = mic_readings(p, sources)
-    imax = max(range(6), key=lambda h: mics[h])     # ties: the lowest index
+    imax = max(range(6), key=lambda h: mics[h])  # ties: the lowest index
     imin = min(range(6), key=lambda h: mics[h])
     s = BETA * (1.0 / mics[imin] - 1.0 / mics[imax])
     nux = MIC_OFFSETS[imax][0] - MIC_OFFSETS[imin][0]
@@ -335,8 +354,9 @@ def containing_area(areas, p):
     return best
 
 
-def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
-                sigma_d2=0.01, k_theta=100.0):
+def naive_multi(
+    n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal", sigma_d2=0.01, k_theta=100.0
+):
     """Run the four explorers for at most ``max_steps`` steps (default: the 1000 s run).
 
     Returns a dict: ``steps``, ``wall`` and ``cpu`` time [s], ``located``, ``detections``, ``areas``,
@@ -354,12 +374,12 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
     n = len(pos)
     ests = [Estimator(sigma_d2, k_theta) for _ in range(n)]
     listening = [True] * n
-    first = [True] * n            # no listening→movement switch yet
+    first = [True] * n  # no listening→movement switch yet
     vbar = [[0.0, 0.0] for _ in range(n)]
     p_meas = [list(p) for p in pos]
     ref_p = [list(p) for p in pos]
     ref_v = [[0.0, 0.0] for _ in range(n)]
-    areas = []                    # shared explored areas [cx, cy, r]
+    areas = []  # shared explored areas [cx, cy, r]
     detections = []
     switches = 0
     listen_agent_ticks = 0
@@ -378,7 +398,7 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
                 if est.done():
                     switches += 1
                     mu_s, mu_th = est.mu_s, est.mu_theta
-                    if mu_s <= MU_S_THRESH:                       # detection
+                    if mu_s <= MU_S_THRESH:  # detection
                         detections.append((pos[a][0], pos[a][1]))
                         k = containing_area(areas, pos[a])
                         if k is not None:
@@ -395,8 +415,10 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
                             r = KR_PRIME * areas[k][2]
                             vbar[a] = [r * math.cos(th_rd), r * math.sin(th_rd)]
                         else:
-                            vbar[a] = [KV * vbar[a][0] + mu_s * math.cos(mu_th),
-                                       KV * vbar[a][1] + mu_s * math.sin(mu_th)]
+                            vbar[a] = [
+                                KV * vbar[a][0] + mu_s * math.cos(mu_th),
+                                KV * vbar[a][1] + mu_s * math.sin(mu_th),
+                            ]
                     listening[a] = False
                     p_meas[a] = [pos[a][0], pos[a][1]]
                     th_d = math.atan2(vbar[a][1], vbar[a][0])
@@ -420,22 +442,39 @@ def naive_multi(n_targets=5, seed=0, max_steps=None, sampler="wrapped-normal",
                 ref_p[a][0] += ref_v[a][0] * TS
                 ref_p[a][1] += ref_v[a][1] * TS
         step += 1
-    located = sum(1 for tx, ty in targets
-                  if any(math.hypot(tx - dx, ty - dy) <= R_TT for dx, dy in detections))
-    return {"steps": step, "wall": time.perf_counter() - t0, "cpu": time.process_time() - c0,
-            "located": located, "detections": detections, "areas": areas, "targets": targets,
-            "switches": switches, "listen_agent_ticks": listen_agent_ticks, "sim_time": step * TS}
+    located = sum(
+        1
+        for tx, ty in targets
+        if any(math.hypot(tx - dx, ty - dy) <= R_TT for dx, dy in detections)
+    )
+    return {
+        "steps": step,
+        "wall": time.perf_counter() - t0,
+        "cpu": time.process_time() - c0,
+        "located": located,
+        "detections": detections,
+        "areas": areas,
+        "targets": targets,
+        "switches": switches,
+        "listen_agent_ticks": listen_agent_ticks,
+        "sim_time": step * TS,
+    }
 
 
 if __name__ == "__main__":  # pragma: no cover - manual use
     import sys
+
     which = sys.argv[1] if len(sys.argv) > 1 else "single"
     if which == "single":
-        r = naive_single(float(sys.argv[2]) if len(sys.argv) > 2 else 0.01,
-                         float(sys.argv[3]) if len(sys.argv) > 3 else 100.0,
-                         int(sys.argv[4]) if len(sys.argv) > 4 else 0)
+        r = naive_single(
+            float(sys.argv[2]) if len(sys.argv) > 2 else 0.01,
+            float(sys.argv[3]) if len(sys.argv) > 3 else 100.0,
+            int(sys.argv[4]) if len(sys.argv) > 4 else 0,
+        )
         r.pop("phases")
     else:
-        r = naive_multi(int(sys.argv[2]) if len(sys.argv) > 2 else 5,
-                        int(sys.argv[3]) if len(sys.argv) > 3 else 0)
+        r = naive_multi(
+            int(sys.argv[2]) if len(sys.argv) > 2 else 5,
+            int(sys.argv[3]) if len(sys.argv) > 3 else 0,
+        )
     print(r)

@@ -14,6 +14,7 @@ encode) in one process pinned to one core, and reports the median CPU time per t
 Usage: ``python benchmarks/probe_idle.py [--gap 2] [--repeats 3] [--cpu 0]``. It starts and
 stops only its own spinner process, by pid.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,6 +37,7 @@ _SPIN = "import os; os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n
 def messages():
     """Agent 0's deliveries of an 8 s multi-source run (10 ms period), in arrival order."""
     from soundseek.core.params import Scenario
+
     s = Scenario(seed=2).replace(multi__duration=8.0)
     return s, inboxes(s)[1]
 
@@ -43,6 +45,7 @@ def messages():
 def per_tick(s, mine, gap_s: float) -> float:
     """Median CPU µs of one delivery through the agent's receive path."""
     from agent.node import agent_node
+
     return statistics.median(replay(agent_node(s, "local", 0), mine, gap_s=gap_s)) * 1e6
 
 
@@ -57,9 +60,12 @@ def main() -> int:
         return 2
     os.sched_setaffinity(0, {a.cpu})
     s, mine = messages()
-    per_tick(s, mine, 0.0)                       # compile and warm up
-    rows = {"back to back": [], f"{a.gap:g} ms gaps": [],
-            f"{a.gap:g} ms gaps, SCHED_IDLE spinner on the core": []}
+    per_tick(s, mine, 0.0)  # compile and warm up
+    rows = {
+        "back to back": [],
+        f"{a.gap:g} ms gaps": [],
+        f"{a.gap:g} ms gaps, SCHED_IDLE spinner on the core": [],
+    }
     names = list(rows)
     for _ in range(a.repeats):
         rows[names[0]].append(per_tick(s, mine, 0.0))
@@ -71,8 +77,10 @@ def main() -> int:
         finally:
             spinner.kill()
             spinner.wait()
-    print(f"probe_idle: agent 0's receive path, {len(mine)} deliveries per pass, core {a.cpu}, "
-          f"load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"probe_idle: agent 0's receive path, {len(mine)} deliveries per pass, core {a.cpu}, "
+        f"load {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     print("| ticks | median CPU µs per delivery (each pass) | median |")
     print("|---|---|---:|")
     for name, vals in rows.items():

@@ -18,6 +18,7 @@ level       raw messages left out
             every per-period message
 =========== ==================================================================================
 """
+
 from __future__ import annotations
 
 from soundseek.core import wire
@@ -25,8 +26,11 @@ from soundseek.core import wire
 FULL, STANDARD, LIGHT = "full", "standard", "light"
 
 #: level -> the wire kinds whose raw messages the log leaves out
-LEFT_OUT = {FULL: frozenset(), STANDARD: frozenset({"sense"}),
-            LIGHT: frozenset({"sense", "cmd", "reading"})}
+LEFT_OUT = {
+    FULL: frozenset(),
+    STANDARD: frozenset({"sense"}),
+    LIGHT: frozenset({"sense", "cmd", "reading"}),
+}
 
 LEVELS = tuple(LEFT_OUT)
 
@@ -44,5 +48,6 @@ def check(level: str) -> str:
 
 def unlogged_keys(run: str, n_agents: int, level: str) -> frozenset:
     """The keys whose raw messages a log at ``level`` leaves out (every agent of the run)."""
-    return frozenset(_KEYS[kind](run, a) for kind in sorted(LEFT_OUT[check(level)])
-                     for a in range(n_agents))
+    return frozenset(
+        _KEYS[kind](run, a) for kind in sorted(LEFT_OUT[check(level)]) for a in range(n_agents)
+    )

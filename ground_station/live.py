@@ -29,6 +29,7 @@ The SDK sends through a bounded per-client queue that drops its oldest message w
 (``message_backlog_size``), so a slow, stalled or vanished client never blocks the ground
 station, and the file never misses a message because of one.
 """
+
 from __future__ import annotations
 
 import ipaddress
@@ -51,13 +52,20 @@ LATCHED = ("/scene", "/scene/trails", "/tf", "/summary", "/metadata")
 DECIMATED = ("/scene", "/scene/trails")
 FOLLOWS = {"/tf": "/scene"}
 
-METADATA_SCHEMA = {"title": "soundseek.Metadata", "type": "object",
-                   "properties": {"scenario": {"type": "string"}, "seed": {"type": "integer"},
-                                  "version": {"type": "string"}, "run": {"type": "string"},
-                                  "agents": {"type": "integer"},
-                                  "log_level": {"type": "string"},
-                                  "parameters": {"type": "object"}},
-                   "required": ["scenario", "seed", "version", "run", "agents"]}
+METADATA_SCHEMA = {
+    "title": "soundseek.Metadata",
+    "type": "object",
+    "properties": {
+        "scenario": {"type": "string"},
+        "seed": {"type": "integer"},
+        "version": {"type": "string"},
+        "run": {"type": "string"},
+        "agents": {"type": "integer"},
+        "log_level": {"type": "string"},
+        "parameters": {"type": "object"},
+    },
+    "required": ["scenario", "seed", "version", "run", "agents"],
+}
 
 
 class LiveError(Exception):
@@ -97,9 +105,11 @@ def exposure_warning(host: str) -> str | None:
     """What serving on a non-loopback address exposes (None on loopback)."""
     if is_loopback(host):
         return None
-    return (f"warning: the live view on {host} serves every live channel of the run (the "
-            "scene, the log, the plots, the parameters) to anyone who can reach this address, "
-            "without authentication")
+    return (
+        f"warning: the live view on {host} serves every live channel of the run (the "
+        "scene, the log, the plots, the parameters) to anyone who can reach this address, "
+        "without authentication"
+    )
 
 
 def check_address(host: str, port: int) -> None:
@@ -139,13 +149,13 @@ class _Topic:
 
     def __init__(self, channel, latched: bool, interval: float) -> None:
         self.channel = channel
-        self.subs = 0               # subscriptions (all clients)
+        self.subs = 0  # subscriptions (all clients)
         self.latched = latched
-        self.interval = interval    # wall seconds between sends (0: every message)
-        self.due = -1e18            # wall time at which the next send is due (see _turn)
-        self.sent = False           # whether the last message put was sent
-        self.latest = None          # (log time ns, bytes) of the latest message (latched only)
-        self.pending = False        # the latest message was held back by the decimation
+        self.interval = interval  # wall seconds between sends (0: every message)
+        self.due = -1e18  # wall time at which the next send is due (see _turn)
+        self.sent = False  # whether the last message put was sent
+        self.latest = None  # (log time ns, bytes) of the latest message (latched only)
+        self.pending = False  # the latest message was held back by the decimation
 
 
 def _turn(tp: _Topic, now: float) -> bool:
@@ -174,22 +184,30 @@ class LiveView:
     Raises :class:`LiveError` when it cannot listen there.
     """
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
-                 name: str = "soundseek", scene_hz: float = 10.0, log_history: int = 200,
-                 backlog: int = 1024, linger: float = 0.5) -> None:
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        *,
+        name: str = "soundseek",
+        scene_hz: float = 10.0,
+        log_history: int = 200,
+        backlog: int = 1024,
+        linger: float = 0.5,
+    ) -> None:
         self.host = host
         self.scene_period = 1.0 / scene_hz
         self.log_history = log_history
         self.linger = linger
         self._ctx = foxglove.Context()
         self._topics: dict = {}
-        self._by_id: dict = {}          # SDK channel id -> _Topic
-        self._log_lines: list = []      # (ns, bytes) of the latest /log lines
+        self._by_id: dict = {}  # SDK channel id -> _Topic
+        self._log_lines: list = []  # (ns, bytes) of the latest /log lines
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.sent = 0                   # messages handed to the SDK (all clients)
+        self.sent = 0  # messages handed to the SDK (all clients)
         self.errors = 0
         self.closed = False
         # a viewer that goes away mid-send is not the run's problem: the SDK would log an error
@@ -197,8 +215,13 @@ class LiveView:
         logging.getLogger("foxglove.websocket").setLevel(logging.CRITICAL)
         try:
             self._server = foxglove.start_server(
-                name=name, host=host, port=port, context=self._ctx,
-                server_listener=_Listener(self), message_backlog_size=backlog)
+                name=name,
+                host=host,
+                port=port,
+                context=self._ctx,
+                server_listener=_Listener(self),
+                message_backlog_size=backlog,
+            )
         except RuntimeError as exc:
             reason = str(exc).split("Failed to bind port:", 1)[-1].strip()
             raise LiveError(_bind_error(host, port, reason)) from None
@@ -216,10 +239,13 @@ class LiveView:
         for topic in log.topics():
             info = log.channel_info(topic)
             if info["message_encoding"] == "json":
-                self._add(topic, info["schema_name"], info["schema_encoding"],
-                          info["schema_data"])
-        self._add("/metadata", "soundseek.Metadata", "jsonschema",
-                  json.dumps(METADATA_SCHEMA, separators=(",", ":")).encode())
+                self._add(topic, info["schema_name"], info["schema_encoding"], info["schema_data"])
+        self._add(
+            "/metadata",
+            "soundseek.Metadata",
+            "jsonschema",
+            json.dumps(METADATA_SCHEMA, separators=(",", ":")).encode(),
+        )
         data = json.dumps(metadata, separators=(",", ":")).encode()
         self._topics["/metadata"].latest = (0, data)
         self._thread = threading.Thread(target=self._loop, name="gs-live", daemon=True)
@@ -228,8 +254,9 @@ class LiveView:
     def _add(self, topic, schema_name, schema_encoding, schema_data) -> None:
         if topic in self._topics:
             return
-        schema = foxglove.Schema(name=schema_name or "", encoding=schema_encoding or "",
-                                 data=bytes(schema_data or b""))
+        schema = foxglove.Schema(
+            name=schema_name or "", encoding=schema_encoding or "", data=bytes(schema_data or b"")
+        )
         ch = foxglove.Channel(topic, message_encoding="json", schema=schema, context=self._ctx)
         tp = _Topic(ch, topic in LATCHED, self.scene_period if topic in DECIMATED else 0.0)
         self._topics[topic] = tp
@@ -250,7 +277,7 @@ class LiveView:
             lines = self._log_lines
             lines.append((log_time_ns, data))
             if len(lines) > 2 * self.log_history:
-                del lines[:-self.log_history]
+                del lines[: -self.log_history]
         if not tp.subs:
             return
         if tp.interval:
@@ -267,7 +294,7 @@ class LiveView:
             tp.pending = False
         tp.sent = True
         self._send(tp, log_time_ns, data)
-        if topic == "/summary":          # the run's end: nothing held back any more
+        if topic == "/summary":  # the run's end: nothing held back any more
             self.flush()
 
     def _send(self, tp: _Topic, log_time_ns: int, data: bytes) -> None:
@@ -317,7 +344,7 @@ class LiveView:
         if tp.latched and tp.latest is not None:
             self._send(tp, *tp.latest)
         if first_log:
-            for ns, data in list(self._log_lines)[-self.log_history:]:
+            for ns, data in list(self._log_lines)[-self.log_history :]:
                 self._send(tp, ns, data)
 
     def _unsubscribed(self, channel_id: int) -> None:

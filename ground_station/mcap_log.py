@@ -87,19 +87,26 @@ def _json_default(obj: Any) -> Any:
 
 
 def _json_bytes(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), ensure_ascii=False, allow_nan=False,
-                      default=_json_default).encode("utf-8")
+    return json.dumps(
+        obj, separators=(",", ":"), ensure_ascii=False, allow_nan=False, default=_json_default
+    ).encode("utf-8")
 
 
 def _write_options(compression, chunk_size, zstd_level, profile) -> MCAPWriteOptions:
     comp = default_compression() if compression is None else (str(compression).lower() or "none")
     if comp not in _COMPRESSIONS:
-        raise ValueError(f"unknown compression {compression!r}; expected one of {sorted(_COMPRESSIONS)}")
+        raise ValueError(
+            f"unknown compression {compression!r}; expected one of {sorted(_COMPRESSIONS)}"
+        )
     if int(chunk_size) <= 0:
         raise ValueError("chunk_size must be positive")
-    level = int(zstd_level or 0) if comp == "zstd" else 0       # 0: the compressor's default
-    return MCAPWriteOptions(compression=_COMPRESSIONS[comp], chunk_size=int(chunk_size),
-                            compression_level=level, profile=profile)
+    level = int(zstd_level or 0) if comp == "zstd" else 0  # 0: the compressor's default
+    return MCAPWriteOptions(
+        compression=_COMPRESSIONS[comp],
+        chunk_size=int(chunk_size),
+        compression_level=level,
+        profile=profile,
+    )
 
 
 class McapLog:
@@ -119,29 +126,40 @@ class McapLog:
     readable with :func:`read_messages_tolerant` up to its last flush.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = 1 << 20,
-                 compression: str | None = None, zstd_level: int | None = None,
-                 flush_interval_s: float | None = 0.5, background_flush: bool = False,
-                 profile: str = "") -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        chunk_size: int = 1 << 20,
+        compression: str | None = None,
+        zstd_level: int | None = None,
+        flush_interval_s: float | None = 0.5,
+        background_flush: bool = False,
+        profile: str = "",
+    ) -> None:
         options = _write_options(compression, chunk_size, zstd_level, profile)
         if flush_interval_s is not None and flush_interval_s < 0:
             raise ValueError("flush_interval_s must be >= 0 or None")
         self._path = os.fspath(path)
         self._flush_interval_s = flush_interval_s
-        self._write_flush_s = (None if flush_interval_s is None else
-                               flush_interval_s * (2.0 if background_flush else 1.0))
+        self._write_flush_s = (
+            None
+            if flush_interval_s is None
+            else flush_interval_s * (2.0 if background_flush else 1.0)
+        )
         self._lock = threading.RLock()
         self._sync_lock = threading.Lock()
         self._closed = False
-        self._channels: dict[str, tuple[str, str | None]] = {}       # topic -> (msg enc, schema name)
-        self._log: dict[str, Any] = {}                                # topic -> its channel's log
-        self._schemas: dict[str, tuple[str, bytes]] = {}              # name -> (encoding, data)
+        self._channels: dict[str, tuple[str, str | None]] = {}  # topic -> (msg enc, schema name)
+        self._log: dict[str, Any] = {}  # topic -> its channel's log
+        self._schemas: dict[str, tuple[str, bytes]] = {}  # name -> (encoding, data)
         self._counts: dict[str, int] = {}
         self._durable_counts: dict[str, int] = {}
         self._context = foxglove.Context()
-        self._writer = foxglove.open_mcap(self._path, allow_overwrite=True, context=self._context,
-                                          writer_options=options)
-        self._fd = os.open(self._path, os.O_RDONLY)   # for fsync
+        self._writer = foxglove.open_mcap(
+            self._path, allow_overwrite=True, context=self._context, writer_options=options
+        )
+        self._fd = os.open(self._path, os.O_RDONLY)  # for fsync
         self._writer.flush()
         os.fsync(self._fd)
         self._last_flush = time.monotonic()
@@ -180,15 +198,27 @@ class McapLog:
         metadata), e.g. to register the same channel elsewhere. KeyError if it was not."""
         with self._lock:
             enc, name = self._channels[topic]
-            s_enc, s_data = self._schemas.get(name, (None, b"")) if name is not None \
-                else (None, b"")
-            return {"message_encoding": enc, "schema_name": name, "schema_encoding": s_enc,
-                    "schema_data": s_data}
+            s_enc, s_data = (
+                self._schemas.get(name, (None, b"")) if name is not None else (None, b"")
+            )
+            return {
+                "message_encoding": enc,
+                "schema_name": name,
+                "schema_encoding": s_enc,
+                "schema_data": s_data,
+            }
 
     # ---------------------------------------------------------- registration
-    def channel(self, topic: str, *, message_encoding: str, schema_name: str | None = None,
-                schema_encoding: str | None = None, schema_data: bytes = b"",
-                metadata: Mapping[str, str] | None = None) -> None:
+    def channel(
+        self,
+        topic: str,
+        *,
+        message_encoding: str,
+        schema_name: str | None = None,
+        schema_encoding: str | None = None,
+        schema_data: bytes = b"",
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
         """Register ``topic`` (once; later calls with the same parameters do nothing).
 
         A schema is registered once per ``schema_name`` and shared by every
@@ -207,11 +237,16 @@ class McapLog:
                 if enc != message_encoding or sname != schema_name:
                     raise ValueError(
                         f"topic {topic!r} already registered with message_encoding={enc!r}, "
-                        f"schema_name={sname!r}")
+                        f"schema_name={sname!r}"
+                    )
                 return
-            ch = foxglove.Channel(topic, message_encoding=message_encoding, schema=schema,
-                                  context=self._context,
-                                  metadata={str(k): str(v) for k, v in (metadata or {}).items()})
+            ch = foxglove.Channel(
+                topic,
+                message_encoding=message_encoding,
+                schema=schema,
+                context=self._context,
+                metadata={str(k): str(v) for k, v in (metadata or {}).items()},
+            )
             self._channels[topic] = (message_encoding, schema_name)
             self._log[topic] = ch.log
             self._counts[topic] = 0
@@ -264,14 +299,19 @@ class McapLog:
             self._check_open()
             self._writer.write_metadata(name, dict(data))
 
-    def attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0,
-                   create_time_ns: int = 0) -> None:
+    def attachment(
+        self, name: str, media_type: str, data: bytes, log_time_ns: int = 0, create_time_ns: int = 0
+    ) -> None:
         """Add an Attachment record (e.g. the run's config file)."""
         with self._lock:
             self._check_open()
-            self._writer.attach(log_time=_uint64(log_time_ns, "log_time_ns"),
-                                create_time=_uint64(create_time_ns, "create_time_ns"),
-                                name=name, media_type=media_type, data=bytes(data))
+            self._writer.attach(
+                log_time=_uint64(log_time_ns, "log_time_ns"),
+                create_time=_uint64(create_time_ns, "create_time_ns"),
+                name=name,
+                media_type=media_type,
+                data=bytes(data),
+            )
 
     # ------------------------------------------------------------ durability
     def maybe_flush(self) -> bool:
@@ -341,8 +381,10 @@ class McapLog:
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
-        return (f"McapLog({self._path!r}, {state}, topics={len(self._channels)}, "
-                f"messages={sum(self._counts.values())})")
+        return (
+            f"McapLog({self._path!r}, {state}, topics={len(self._channels)}, "
+            f"messages={sum(self._counts.values())})"
+        )
 
 
 # ----------------------------------------------------------------------------
@@ -403,8 +445,12 @@ class TolerantReadResult:
     error: str | None = None  # a damaged record inside the complete prefix, if any
 
 
-def iter_records_tolerant(path: str | os.PathLike[str], *, validate_crcs: bool = True,
-                          result: TolerantReadResult | None = None) -> Iterator[McapRecord]:
+def iter_records_tolerant(
+    path: str | os.PathLike[str],
+    *,
+    validate_crcs: bool = True,
+    result: TolerantReadResult | None = None,
+) -> Iterator[McapRecord]:
     """Stream the data-section records of an MCAP file, finished or not.
 
     Chunks are decoded into their Schema/Channel/Message records (CRC-checked
@@ -419,8 +465,11 @@ def iter_records_tolerant(path: str | os.PathLike[str], *, validate_crcs: bool =
         res.file_bytes = f.tell()
         res.valid_bytes = complete_prefix_length(f)
         f.seek(0)
-        reader = StreamReader(_Bounded(f, res.valid_bytes), validate_crcs=validate_crcs,  # type: ignore[arg-type]
-                              record_size_limit=None)
+        reader = StreamReader(
+            _Bounded(f, res.valid_bytes),
+            validate_crcs=validate_crcs,  # type: ignore[arg-type]
+            record_size_limit=None,
+        )
         records = reader.records
         while True:
             try:
@@ -444,9 +493,13 @@ def _empty(schema: Schema) -> bool:
     return not (schema.name or schema.encoding or schema.data)
 
 
-def read_messages_tolerant(path: str | os.PathLike[str], *, topics: set[str] | None = None,
-                           validate_crcs: bool = True, result: TolerantReadResult | None = None,
-                           ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+def read_messages_tolerant(
+    path: str | os.PathLike[str],
+    *,
+    topics: set[str] | None = None,
+    validate_crcs: bool = True,
+    result: TolerantReadResult | None = None,
+) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """``(schema, channel, message)`` in file order from a finished or truncated file."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -465,7 +518,9 @@ def read_messages_tolerant(path: str | os.PathLike[str], *, topics: set[str] | N
             yield schemas.get(ch.schema_id), ch, rec
 
 
-def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], **log_kwargs: Any) -> TolerantReadResult:
+def recover(
+    src: str | os.PathLike[str], dst: str | os.PathLike[str], **log_kwargs: Any
+) -> TolerantReadResult:
     """Rewrite what survives of ``src`` into a finalised MCAP file ``dst``.
 
     Schemas, channels, messages (with their log times; publish times and
@@ -484,10 +539,14 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], **log_kwar
                     schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 s = schemas.get(rec.schema_id)
-                out.channel(rec.topic, message_encoding=rec.message_encoding,
-                            schema_name=s.name if s else None,
-                            schema_encoding=s.encoding if s else None,
-                            schema_data=s.data if s else b"", metadata=rec.metadata)
+                out.channel(
+                    rec.topic,
+                    message_encoding=rec.message_encoding,
+                    schema_name=s.name if s else None,
+                    schema_encoding=s.encoding if s else None,
+                    schema_data=s.data if s else b"",
+                    metadata=rec.metadata,
+                )
                 topic_of[rec.id] = rec.topic
             elif isinstance(rec, Message):
                 out.write(topic_of[rec.channel_id], rec.log_time, rec.data)

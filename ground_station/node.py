@@ -5,23 +5,22 @@ passes each valid message to the log, and when the world has ended and every age
 final state, it computes the run digest and the metrics that go into ``summary.json``. It meets
 the node contract (:class:`soundseek.core.node.Node`) but publishes nothing.
 """
+
 from __future__ import annotations
 
 import json
-
-import numpy as np
 import time
 from pathlib import Path
-from typing import Optional
 
-from soundseek.model.exploration import Replica
+import numpy as np
+
 from soundseek import __version__ as VERSION
 from soundseek.core import wire
-from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
-from soundseek.core.params import SINGLE, Scenario
 from soundseek.core.guard import StationGuard
 from soundseek.core.node import MAX_KEYS, OTHER_KEYS
-
+from soundseek.core.params import SINGLE, Scenario
+from soundseek.model.exploration import Replica
+from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
 _STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
@@ -48,7 +47,7 @@ class KeyCounts:
         self.missed = 0
         self.rejected = 0
         self.last_seq: dict = {}
-        self.gaps: dict = {}          # sender -> set of seqs still missing (small gaps only)
+        self.gaps: dict = {}  # sender -> set of seqs still missing (small gaps only)
 
     def seen(self, sender, seq: int) -> int:
         """Count one message; returns how many messages its seq shows were missed just before."""
@@ -65,7 +64,7 @@ class KeyCounts:
                 gaps.discard(seq)
                 self.missed -= 1
             elif seq == 1:
-                self.last_seq[sender] = 1      # the sender restarted
+                self.last_seq[sender] = 1  # the sender restarted
                 self.gaps.pop(sender, None)
             return 0
         self.last_seq[sender] = seq
@@ -90,8 +89,9 @@ class MessageCounts(dict):
         return {k: c.as_dict() for k, c in sorted(self.items())}
 
     def totals(self) -> dict:
-        return {w: sum(getattr(c, w) for c in self.values())
-                for w in ("received", "missed", "rejected")}
+        return {
+            w: sum(getattr(c, w) for c in self.values()) for w in ("received", "missed", "rejected")
+        }
 
 
 class GroundStation:
@@ -101,9 +101,17 @@ class GroundStation:
     :class:`~soundseek.core.faults.FaultPlan` (summed up in the summary), ``out_dir`` where
     ``summary.json`` goes."""
 
-    def __init__(self, scenario: Scenario, run: str, *, out_dir=None, recorder=None,
-                 counts: Optional[MessageCounts] = None, faults=None,
-                 bus_name: str = "memory") -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        run: str,
+        *,
+        out_dir=None,
+        recorder=None,
+        counts: MessageCounts | None = None,
+        faults=None,
+        bus_name: str = "memory",
+    ) -> None:
         self.s = scenario
         self.run = run
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -111,18 +119,18 @@ class GroundStation:
         self.bus_name = bus_name
         self.counts = MessageCounts() if counts is None else counts
         self.faults = faults
-        self.end: Optional[wire.WorldEnd] = None
+        self.end: wire.WorldEnd | None = None
         self.finals: dict = {}
-        self.map_history: list = []     # (t, agent, replica digest) from status messages
+        self.map_history: list = []  # (t, agent, replica digest) from status messages
         self.silent: set = set()
-        self.summary: Optional[dict] = None
+        self.summary: dict | None = None
         self.done = False
         self.rejections: list = []
         self.started = time.monotonic()
-        self._by_key: dict = {}        # full key -> its KeyCounts (counts is keyed by the
+        self._by_key: dict = {}  # full key -> its KeyCounts (counts is keyed by the
         #                                relative key)
         self.guard = StationGuard(scenario, run, state_len=state_lengths())
-        self._early: list = []         # finals that came before the world's end: (key, payload)
+        self._early: list = []  # finals that came before the world's end: (key, payload)
 
     # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
@@ -176,16 +184,22 @@ class GroundStation:
         try:
             msg = wire.decode_on_key(self.run, key, payload)
             kind = msg.kind
-            if (kind == "final" and self.guard.end_tau is None
-                    and len(self._early) < 4 * self.s.n_agents):
+            if (
+                kind == "final"
+                and self.guard.end_tau is None
+                and len(self._early) < 4 * self.s.n_agents
+            ):
                 # an agent's final state can overtake the world's end (other publisher, other
                 # route): kept, and judged when the end has come
                 self._early.append((key, payload))
                 return
             self.guard.admit(key, msg)
-        except Exception as exc:   # WireError; anything else the decoder trips over is bad input too
-            reason = str(exc) if isinstance(exc, wire.WireError) else \
-                f"undecodable: {type(exc).__name__}: {exc}"
+        except Exception as exc:  # WireError; anything else the decoder trips over is bad input too
+            reason = (
+                str(exc)
+                if isinstance(exc, wire.WireError)
+                else f"undecodable: {type(exc).__name__}: {exc}"
+            )
             counts.rejected += 1
             if len(self.rejections) < 1000:
                 self.rejections.append((key, reason))
@@ -196,7 +210,7 @@ class GroundStation:
         seq = msg.seq
         last_seq = counts.last_seq
         last = last_seq.get(sender)
-        if last is not None and seq == last + 1:     # the common case of KeyCounts.seen, inline
+        if last is not None and seq == last + 1:  # the common case of KeyCounts.seen, inline
             last_seq[sender] = seq
             counts.received += 1
             gap = 0
@@ -218,7 +232,7 @@ class GroundStation:
         """The KeyCounts of a key not seen before (cached for up to 65,536 keys)."""
         name = _count_key(self.run, key)
         if name not in self.counts and len(self.counts) >= MAX_KEYS:
-            name = OTHER_KEYS            # an outsider's made-up keys: counted together
+            name = OTHER_KEYS  # an outsider's made-up keys: counted together
         counts = self.counts.setdefault(name, KeyCounts())
         if len(self._by_key) < 65536:
             self._by_key[key] = counts
@@ -240,8 +254,9 @@ class GroundStation:
         out = {"lost": dict(sorted(lost.items())), "last_fault_end": plan.last_fault_end()}
         if self.s.kind != SINGLE:
             out["replicas_equal"] = summary.get("replicas_equal")
-            out["map_converged_at"] = map_converged_at(self.map_history, set(self.finals),
-                                                       plan.last_fault_end())
+            out["map_converged_at"] = map_converged_at(
+                self.map_history, set(self.finals), plan.last_fault_end()
+            )
         return out
 
     # -------------------------------------------------------------- output
@@ -249,29 +264,40 @@ class GroundStation:
         s, end = self.s, self.end
         if end is None:
             raise RuntimeError("the run has not ended: no world_end message")
-        agents = [self.finals[a].state if a in self.finals else []
-                  for a in range(s.n_agents)]
+        agents = [self.finals[a].state if a in self.finals else [] for a in range(s.n_agents)]
         summary = {
-            "scenario": s.kind, "seed": s.seed, "version": VERSION, "bus": self.bus_name,
-            "run": self.run, "sim_time": end.t, "tick": end.tick, "reason": end.reason,
+            "scenario": s.kind,
+            "seed": s.seed,
+            "version": VERSION,
+            "bus": self.bus_name,
+            "run": self.run,
+            "sim_time": end.t,
+            "tick": end.tick,
+            "reason": end.reason,
             "control_period_ms": s.physics.control_period_ms,
             "digest": digest(end.bodies, agents, end.tick),
-            "agents_reporting": sorted(self.finals), "incomplete": incomplete,
+            "agents_reporting": sorted(self.finals),
+            "incomplete": incomplete,
         }
         if s.kind == SINGLE:
-            summary.update(t_s=end.metrics.get("t_s"),
-                           converged=end.metrics.get("converged"),
-                           final_distance=end.metrics.get("final_distance"),
-                           switches=_formation_switches(self.finals, s))
+            summary.update(
+                t_s=end.metrics.get("t_s"),
+                converged=end.metrics.get("converged"),
+                final_distance=end.metrics.get("final_distance"),
+                switches=_formation_switches(self.finals, s),
+            )
         else:
             merged = Replica(s.multi.max_areas)
             for fin in self.finals.values():
                 merged.merge_rows(fin.areas or [], fin.growths or [])
             dets = merged.detections()
-            summary.update(located=located_targets(end.sources, dets, s.multi.r_tt),
-                           detections=dets, areas=merged.circles(s.multi.kr),
-                           targets=np.asarray(end.sources).tolist(),
-                           replicas_equal=_replicas_equal(self.finals))
+            summary.update(
+                located=located_targets(end.sources, dets, s.multi.r_tt),
+                detections=dets,
+                areas=merged.circles(s.multi.kr),
+                targets=np.asarray(end.sources).tolist(),
+                replicas_equal=_replicas_equal(self.finals),
+            )
         if self.faults is not None:
             summary["faults"] = self._faults_summary(summary)
         summary["messages"] = self.counts.as_dict()
@@ -306,7 +332,7 @@ def map_converged_at(history, agents, since: float):
 
 def _count_key(run: str, key: str) -> str:
     p = wire.prefix(run) + "/"
-    return key[len(p):] if key.startswith(p) else key
+    return key[len(p) :] if key.startswith(p) else key
 
 
 def _formation_switches(finals: dict, s: Scenario):

@@ -38,6 +38,7 @@ footer); when the run did not end it first writes a partial ``/summary`` (``"inc
 The recorder never changes what nodes see and never raises into the ground station for a problem
 in the derived channels (it logs the problem on ``/log`` instead).
 """
+
 from __future__ import annotations
 
 import json
@@ -46,7 +47,6 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Optional
 
 from ground_station import foxglove as fg
 from ground_station import levels
@@ -65,33 +65,68 @@ _INT = {"type": "integer", "minimum": 0}
 
 
 def _schema(title: str, props: dict, required=None) -> dict:
-    return {"title": title, "type": "object", "properties": props,
-            "required": list(props if required is None else required)}
+    return {
+        "title": title,
+        "type": "object",
+        "properties": props,
+        "required": list(props if required is None else required),
+    }
 
 
 #: JSON Schemas of the plot and summary channels (Foxglove uses them to offer the fields)
 PLOT_SCHEMAS = {
-    "soundseek.AgentPlot": _schema("soundseek.AgentPlot", {
-        "t": _NUM, "mode": _NUM, "P": _NUM_OR_NULL, "K": _NUM, "mu_s": _NUM, "mu_theta": _NUM,
-        "switches": _INT, "detections": _INT, "speed": _NUM_OR_NULL}),
-    "soundseek.Distance": _schema("soundseek.Distance", {"t": _NUM, "distance": _NUM,
-                                                         "listening": {"type": "boolean"}}),
-    "soundseek.Team": _schema("soundseek.Team", {"t": _NUM, "detections": _INT, "areas": _INT,
-                                                 "located": _INT, "sources": _INT}),
-    "soundseek.Messages": _schema("soundseek.Messages", {
-        "t": _NUM, "received": _INT, "missed": _INT, "rejected": _INT,
-        "by_kind": {"type": "object", "additionalProperties": _INT}},
-        required=["t", "received", "missed", "rejected"]),
-    "soundseek.Summary": {"title": "soundseek.Summary", "type": "object",
-                          "properties": {"scenario": {"type": "string"},
-                                         "sim_time": _NUM, "messages": {"type": "object"}},
-                          "required": ["scenario", "messages"]},
+    "soundseek.AgentPlot": _schema(
+        "soundseek.AgentPlot",
+        {
+            "t": _NUM,
+            "mode": _NUM,
+            "P": _NUM_OR_NULL,
+            "K": _NUM,
+            "mu_s": _NUM,
+            "mu_theta": _NUM,
+            "switches": _INT,
+            "detections": _INT,
+            "speed": _NUM_OR_NULL,
+        },
+    ),
+    "soundseek.Distance": _schema(
+        "soundseek.Distance", {"t": _NUM, "distance": _NUM, "listening": {"type": "boolean"}}
+    ),
+    "soundseek.Team": _schema(
+        "soundseek.Team",
+        {"t": _NUM, "detections": _INT, "areas": _INT, "located": _INT, "sources": _INT},
+    ),
+    "soundseek.Messages": _schema(
+        "soundseek.Messages",
+        {
+            "t": _NUM,
+            "received": _INT,
+            "missed": _INT,
+            "rejected": _INT,
+            "by_kind": {"type": "object", "additionalProperties": _INT},
+        },
+        required=["t", "received", "missed", "rejected"],
+    ),
+    "soundseek.Summary": {
+        "title": "soundseek.Summary",
+        "type": "object",
+        "properties": {
+            "scenario": {"type": "string"},
+            "sim_time": _NUM,
+            "messages": {"type": "object"},
+        },
+        "required": ["scenario", "messages"],
+    },
 }
 
 
 def _json_channel(name: str) -> dict:
-    return {"message_encoding": "json", "schema_name": name, "schema_encoding": "jsonschema",
-            "schema_data": json.dumps(PLOT_SCHEMAS[name], separators=(",", ":")).encode()}
+    return {
+        "message_encoding": "json",
+        "schema_name": name,
+        "schema_encoding": "jsonschema",
+        "schema_data": json.dumps(PLOT_SCHEMAS[name], separators=(",", ":")).encode(),
+    }
 
 
 def _ns(t: float) -> int:
@@ -118,13 +153,26 @@ class Recorder:
         the Foxglove WebSocket protocol while the run goes (None: no live view).
     """
 
-    def __init__(self, path, scenario, run: str, version: str = VERSION, *,
-                 flush_interval_s: float = 0.25, chunk_size: int = 1 << 20,
-                 compression: Optional[str] = None, zstd_level: Optional[int] = 1,
-                 scene_period: float = 0.1,
-                 trail_seconds: float = 60.0, trail_step: float = 1.0,
-                 idle_flush: bool = True, log_limit: int = 20, counts=None,
-                 level: str = levels.FULL, live=None) -> None:
+    def __init__(
+        self,
+        path,
+        scenario,
+        run: str,
+        version: str = VERSION,
+        *,
+        flush_interval_s: float = 0.25,
+        chunk_size: int = 1 << 20,
+        compression: str | None = None,
+        zstd_level: int | None = 1,
+        scene_period: float = 0.1,
+        trail_seconds: float = 60.0,
+        trail_step: float = 1.0,
+        idle_flush: bool = True,
+        log_limit: int = 20,
+        counts=None,
+        level: str = levels.FULL,
+        live=None,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -132,26 +180,39 @@ class Recorder:
         self.version = version
         self.n = scenario.n_agents
         self.single = scenario.kind == SINGLE
-        self.log = McapLog(self.path, flush_interval_s=flush_interval_s, chunk_size=chunk_size,
-                           compression=compression, zstd_level=zstd_level,
-                           background_flush=idle_flush and flush_interval_s is not None)
+        self.log = McapLog(
+            self.path,
+            flush_interval_s=flush_interval_s,
+            chunk_size=chunk_size,
+            compression=compression,
+            zstd_level=zstd_level,
+            background_flush=idle_flush and flush_interval_s is not None,
+        )
         self._append = self.log.append
         self.level = levels.check(level)
         self._unlogged = levels.unlogged_keys(run, self.n, level)
         self.live = live
-        self.log.metadata("soundseek", {"scenario": scenario.kind, "seed": str(scenario.seed),
-                                        "version": version, "run": run,
-                                        "agents": str(self.n),
-                                        "parameters": scenario.to_json(), "log_level": level})
+        self.log.metadata(
+            "soundseek",
+            {
+                "scenario": scenario.kind,
+                "seed": str(scenario.seed),
+                "version": version,
+                "run": run,
+                "agents": str(self.n),
+                "parameters": scenario.to_json(),
+                "log_level": level,
+            },
+        )
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
-        self._raw: dict = {}            # key -> topic
+        self._raw: dict = {}  # key -> topic
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
         self.counts = counts
         self.finished = False
-        self.t = 0.0                    # the latest sim time seen
+        self.t = 0.0  # the latest sim time seen
         self.prev_mode: dict = {}
         self.formation_switches = -1
         self.log_limit = log_limit
@@ -159,28 +220,50 @@ class Recorder:
         self.missed_count = 0
         self._quiet = {"rejected": [0, 0, None, 0.0], "missed": [0, 0, None, 0.0]}
         self.derive_errors = 0
-        self.after_close = 0            # valid messages that came after the log was closed
+        self.after_close = 0  # valid messages that came after the log was closed
         self._kind_of: dict = {}
-        self._kinds = None              # (len, [(KeyCounts, kind), ...] in order)
-        self._lock = threading.RLock()   # derived state vs. the idle flusher / tick()
+        self._kinds = None  # (len, [(KeyCounts, kind), ...] in order)
+        self._lock = threading.RLock()  # derived state vs. the idle flusher / tick()
 
         self._register_derived()
         if live is not None:
-            live.attach(self.log, {"scenario": scenario.kind, "seed": scenario.seed,
-                                   "version": version, "run": run, "agents": self.n,
-                                   "log_level": level, "parameters": scenario.to_dict()})
-        self._derive = {"world_state": self._on_world_state, "status": self._on_status,
-                        "map": self._on_map, "final": self._on_final, "log": self._on_world_log,
-                        "world_end": self._on_world_end}
-        self.log_line(0.0, fg.LogLevel.INFO, "gs",
-                      f"run {run!r}: {scenario.kind} scenario, seed {scenario.seed}, "
-                      f"{self.n} agents, control period {scenario.physics.control_period_ms} ms "
-                      f"(soundseek {version})")
+            live.attach(
+                self.log,
+                {
+                    "scenario": scenario.kind,
+                    "seed": scenario.seed,
+                    "version": version,
+                    "run": run,
+                    "agents": self.n,
+                    "log_level": level,
+                    "parameters": scenario.to_dict(),
+                },
+            )
+        self._derive = {
+            "world_state": self._on_world_state,
+            "status": self._on_status,
+            "map": self._on_map,
+            "final": self._on_final,
+            "log": self._on_world_log,
+            "world_end": self._on_world_end,
+        }
+        self.log_line(
+            0.0,
+            fg.LogLevel.INFO,
+            "gs",
+            f"run {run!r}: {scenario.kind} scenario, seed {scenario.seed}, "
+            f"{self.n} agents, control period {scenario.physics.control_period_ms} ms "
+            f"(soundseek {version})",
+        )
         self._stop = threading.Event()
         self._flusher = None
         if idle_flush and flush_interval_s is not None:
-            self._flusher = threading.Thread(target=self._flush_loop, name="gs-log-flusher",
-                                             args=(max(0.02, flush_interval_s / 2),), daemon=True)
+            self._flusher = threading.Thread(
+                target=self._flush_loop,
+                name="gs-log-flusher",
+                args=(max(0.02, flush_interval_s / 2),),
+                daemon=True,
+            )
             self._flusher.start()
 
     # -------------------------------------------------------------- channels
@@ -206,7 +289,7 @@ class Recorder:
             self.live.put(topic, log_time_ns, data)
 
     def _topic(self, key: str) -> str:
-        return "/" + (key[len(self._prefix):] if key.startswith(self._prefix) else key)
+        return "/" + (key[len(self._prefix) :] if key.startswith(self._prefix) else key)
 
     def _register_raw(self, key: str) -> str:
         topic = self._topic(key)
@@ -217,7 +300,7 @@ class Recorder:
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
         """Log one valid message (raw) and update the derived channels."""
-        if key in self._unlogged:        # left out at this log level (counted by the station)
+        if key in self._unlogged:  # left out at this log level (counted by the station)
             return
         topic = self._raw.get(key)
         if topic is None:
@@ -229,7 +312,7 @@ class Recorder:
         try:
             self._append(topic, round(t * 1e9), payload)
         except ValueError:
-            if self.log.closed:          # a straggler after the end: counted, not logged
+            if self.log.closed:  # a straggler after the end: counted, not logged
                 self.after_close += 1
                 return
             raise
@@ -253,8 +336,12 @@ class Recorder:
         self.missed_count += count
         last = first_seq + count - 1
         seqs = f"seq {first_seq}" if count == 1 else f"seq {first_seq}..{last}"
-        self._event("missed", f"lost {count} message{'s' if count > 1 else ''} of "
-                              f"{_sender_name(sender)} on {self._topic(key)} ({seqs})", count)
+        self._event(
+            "missed",
+            f"lost {count} message{'s' if count > 1 else ''} of "
+            f"{_sender_name(sender)} on {self._topic(key)} ({seqs})",
+            count,
+        )
 
     def tick(self) -> None:
         """Idle hook: emit pending rate-limited summaries, flush if due (GroundStation.tick();
@@ -271,15 +358,28 @@ class Recorder:
         lost, back = v.world_state(msg)
         t = msg.t
         for a in lost:
-            self.log_line(t, fg.LogLevel.WARNING, f"agent{a}",
-                          f"agent {a} is silent: the world brakes it (failsafe)")
+            self.log_line(
+                t,
+                fg.LogLevel.WARNING,
+                f"agent{a}",
+                f"agent {a} is silent: the world brakes it (failsafe)",
+            )
         for a in back:
             self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a} is live again")
         if self.single:
             d = v.centroid_distance()
             if d is not None:
-                self._put("/plot/centroid_distance", _ns(t), fg.encode({
-                    "t": t, "distance": d, "listening": v.agent_mode(v.leaders[0]) == "listening"}))
+                self._put(
+                    "/plot/centroid_distance",
+                    _ns(t),
+                    fg.encode(
+                        {
+                            "t": t,
+                            "distance": d,
+                            "listening": v.agent_mode(v.leaders[0]) == "listening",
+                        }
+                    ),
+                )
         if t - self.last_scene_t >= self.scene_period - 1e-9:
             self._publish_scene(t)
         if v.trail_sampled:
@@ -304,8 +404,10 @@ class Recorder:
         kinds = self._kinds
         if kinds is None or kinds[0] != len(counts):
             # (the station only ever adds keys, and never replaces a key's KeyCounts)
-            kinds = self._kinds = (len(counts), [(c, self._kind_of_count(k))
-                                                 for k, c in list(counts.items())])
+            kinds = self._kinds = (
+                len(counts),
+                [(c, self._kind_of_count(k)) for k, c in list(counts.items())],
+            )
         by_kind = out["by_kind"]
         rec = mis = rej = 0
         for c, kind in kinds[1]:
@@ -329,21 +431,40 @@ class Recorder:
         t = msg.t
         v.status[a] = msg
         if a < self.n:
-            self._put(f"/plot/agent{a}", _ns(t), _agent_plot(
-                t, msg.mode, json_number(msg.P), msg.K, msg.mu_s, msg.mu_theta,
-                msg.switches, msg.detections, json_number(v.speed(a))))
+            self._put(
+                f"/plot/agent{a}",
+                _ns(t),
+                _agent_plot(
+                    t,
+                    msg.mode,
+                    json_number(msg.P),
+                    msg.K,
+                    msg.mu_s,
+                    msg.mu_theta,
+                    msg.switches,
+                    msg.detections,
+                    json_number(v.speed(a)),
+                ),
+            )
         new, old = mode_name(msg.mode), self.prev_mode.get(a)
         self.prev_mode[a] = new
         if old is None or new == old:
             return
-        detail = (f" (μ_s = {msg.mu_s:.3g} m, μ_θ = {math.degrees(msg.mu_theta):.1f}°)"
-                  if new == "moving" else "")
+        detail = (
+            f" (μ_s = {msg.mu_s:.3g} m, μ_θ = {math.degrees(msg.mu_theta):.1f}°)"
+            if new == "moving"
+            else ""
+        )
         if self.single:
             if msg.switches <= self.formation_switches:
-                return       # the other leader reported the same switch of the formation
+                return  # the other leader reported the same switch of the formation
             self.formation_switches = msg.switches
-            self.log_line(t, fg.LogLevel.INFO, "formation",
-                          f"formation: {old} → {new}{detail}, switch {msg.switches}")
+            self.log_line(
+                t,
+                fg.LogLevel.INFO,
+                "formation",
+                f"formation: {old} → {new}{detail}, switch {msg.switches}",
+            )
         else:
             self.log_line(t, fg.LogLevel.INFO, f"agent{a}", f"agent {a}: {old} → {new}{detail}")
 
@@ -357,16 +478,23 @@ class Recorder:
     def _merge(self, sender, t: float, areas, growths) -> None:
         new_areas, new_growths = self.view.merge_map(areas, growths)
         for a in new_areas:
-            self.log_line(t, fg.LogLevel.INFO, f"agent{int(a[0])}",
-                          f"agent {int(a[0])} detected a source at ({a[2]:.2f}, {a[3]:.2f}): "
-                          f"new explored area {int(a[0])}/{int(a[1])}, r = {a[4]:.2f} m"
-                          + _via(sender, a[0]))
+            self.log_line(
+                t,
+                fg.LogLevel.INFO,
+                f"agent{int(a[0])}",
+                f"agent {int(a[0])} detected a source at ({a[2]:.2f}, {a[3]:.2f}): "
+                f"new explored area {int(a[0])}/{int(a[1])}, r = {a[4]:.2f} m" + _via(sender, a[0]),
+            )
         for g in new_growths:
             r = self.view.area_radius(g[0], g[1])
-            self.log_line(t, fg.LogLevel.INFO, f"agent{int(g[2])}",
-                          f"agent {int(g[2])} detected a source at ({g[4]:.2f}, {g[5]:.2f}): "
-                          f"explored area {int(g[0])}/{int(g[1])} grows to r = {r:.2f} m"
-                          + _via(sender, g[2]))
+            self.log_line(
+                t,
+                fg.LogLevel.INFO,
+                f"agent{int(g[2])}",
+                f"agent {int(g[2])} detected a source at ({g[4]:.2f}, {g[5]:.2f}): "
+                f"explored area {int(g[0])}/{int(g[1])} grows to r = {r:.2f} m"
+                + _via(sender, g[2]),
+            )
 
     def _on_world_log(self, msg: wire.Log) -> None:
         name = _sender_name(msg.sender)
@@ -376,8 +504,12 @@ class Recorder:
         t = msg.t
         if t - self.last_scene_t >= self.scene_period - 1e-9:
             self._publish_scene(t)
-        self.log_line(t, fg.LogLevel.INFO, "world",
-                      f"world ended at t = {t:.3f} s (tick {msg.tick}): {msg.reason}")
+        self.log_line(
+            t,
+            fg.LogLevel.INFO,
+            "world",
+            f"world ended at t = {t:.3f} s (tick {msg.tick}): {msg.reason}",
+        )
 
     # -------------------------------------------------------------- /log
     def log_line(self, t: float, level, name: str, text: str) -> None:
@@ -389,13 +521,17 @@ class Recorder:
         with self._lock:
             if self.log.closed:
                 return
-            q = self._quiet[what]   # [logged one by one, pending count, last text, last emit]
+            q = self._quiet[what]  # [logged one by one, pending count, last text, last emit]
             if q[0] < self.log_limit:
                 q[0] += 1
                 self.log_line(self.t, fg.LogLevel.WARNING, "gs", text)
                 if q[0] == self.log_limit:
-                    self.log_line(self.t, fg.LogLevel.WARNING, "gs",
-                                  f"further {what} messages are summed up (at most one line a second)")
+                    self.log_line(
+                        self.t,
+                        fg.LogLevel.WARNING,
+                        "gs",
+                        f"further {what} messages are summed up (at most one line a second)",
+                    )
                 return
             q[1] += count
             q[2] = text
@@ -407,9 +543,12 @@ class Recorder:
         now = time.monotonic()
         for what, q in self._quiet.items():
             if q[1] and (force or now - q[3] >= 1.0):
-                self.log_line(self.t, fg.LogLevel.WARNING, "gs",
-                              f"{q[1]} more {what} message{'s' if q[1] > 1 else ''}; "
-                              f"latest: {q[2]}")
+                self.log_line(
+                    self.t,
+                    fg.LogLevel.WARNING,
+                    "gs",
+                    f"{q[1]} more {what} message{'s' if q[1] > 1 else ''}; latest: {q[2]}",
+                )
                 q[1], q[3] = 0, now
 
     def _derive_error(self, key: str, exc: Exception) -> None:
@@ -417,8 +556,12 @@ class Recorder:
         if self.derive_errors <= 5:
             log.warning("ground station log: derived channels failed on %s: %r", key, exc)
             try:
-                self.log_line(self.t, fg.LogLevel.ERROR, "gs",
-                              f"derived channels failed on {self._topic(key)}: {exc!r}")
+                self.log_line(
+                    self.t,
+                    fg.LogLevel.ERROR,
+                    "gs",
+                    f"derived channels failed on {self._topic(key)}: {exc!r}",
+                )
             except Exception:
                 pass
 
@@ -433,20 +576,44 @@ class Recorder:
             tot = summary.get("messages_total", {})
             if summary.get("scenario") == SINGLE:
                 ts = summary.get("t_s")
-                res = (f"converged, t_s = {ts:.3f} s" if ts is not None else "not converged")
+                res = f"converged, t_s = {ts:.3f} s" if ts is not None else "not converged"
             else:
-                res = (f"located {summary.get('located')} of {len(summary.get('targets', []))} "
-                       f"sources, {len(summary.get('detections', []))} detections")
-            level = fg.LogLevel.INFO if not (tot.get("missed") or tot.get("rejected")) \
+                res = (
+                    f"located {summary.get('located')} of {len(summary.get('targets', []))} "
+                    f"sources, {len(summary.get('detections', []))} detections"
+                )
+            level = (
+                fg.LogLevel.INFO
+                if not (tot.get("missed") or tot.get("rejected"))
                 else fg.LogLevel.WARNING
-            self.log_line(t, level, "gs",
-                          f"run ended at t = {t:.3f} s: {res}; messages received "
-                          f"{tot.get('received')}, missed {tot.get('missed')}, "
-                          f"rejected {tot.get('rejected')}; digest {summary.get('digest')}")
+            )
+            self.log_line(
+                t,
+                level,
+                "gs",
+                f"run ended at t = {t:.3f} s: {res}; messages received "
+                f"{tot.get('received')}, missed {tot.get('missed')}, "
+                f"rejected {tot.get('rejected')}; digest {summary.get('digest')}",
+            )
             self._put("/summary", _ns(t), json.dumps(summary).encode())
-            self.log.metadata("summary", {k: json.dumps(summary[k]) for k in (
-                "sim_time", "reason", "digest", "incomplete", "t_s", "converged", "located",
-                "messages_total", "wall_time") if k in summary})
+            self.log.metadata(
+                "summary",
+                {
+                    k: json.dumps(summary[k])
+                    for k in (
+                        "sim_time",
+                        "reason",
+                        "digest",
+                        "incomplete",
+                        "t_s",
+                        "converged",
+                        "located",
+                        "messages_total",
+                        "wall_time",
+                    )
+                    if k in summary
+                },
+            )
             self.finished = True
         self.close()
 
@@ -461,12 +628,22 @@ class Recorder:
             if not self.finished:
                 try:
                     self._flush_quiet(force=True)
-                    self.log_line(self.t, fg.LogLevel.WARNING, "gs",
-                                  f"log closed before the run ended (last sim time "
-                                  f"{self.t:.3f} s): interrupted")
-                    partial = {"scenario": self.s.kind, "seed": self.s.seed, "run": self.run,
-                               "version": self.version, "sim_time": self.t, "incomplete": True,
-                               "interrupted": True}
+                    self.log_line(
+                        self.t,
+                        fg.LogLevel.WARNING,
+                        "gs",
+                        f"log closed before the run ended (last sim time "
+                        f"{self.t:.3f} s): interrupted",
+                    )
+                    partial = {
+                        "scenario": self.s.kind,
+                        "seed": self.s.seed,
+                        "run": self.run,
+                        "version": self.version,
+                        "sim_time": self.t,
+                        "incomplete": True,
+                        "interrupted": True,
+                    }
                     if self.counts is not None:
                         partial["messages"] = self.counts.as_dict()
                         partial["messages_total"] = self.counts.totals()
@@ -492,18 +669,42 @@ class Recorder:
 def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> bytes:
     """The ``soundseek.AgentPlot`` row as ``fg.encode`` writes it; formatted directly when every
     value is of the usual type (finite floats, ints, None), else by ``fg.encode``."""
-    if (type(t) is float and type(mode) is float and type(K) is float and type(mu_s) is float
-            and type(mu_theta) is float and type(switches) is int and type(detections) is int
-            and (P is None or type(P) is float) and (speed is None or type(speed) is float)
-            and t - t == 0.0 and mode - mode == 0.0 and K - K == 0.0 and mu_s - mu_s == 0.0
-            and mu_theta - mu_theta == 0.0 and (P is None or P - P == 0.0)
-            and (speed is None or speed - speed == 0.0)):
-        return (f'{{"t":{t!r},"mode":{mode!r},"P":{"null" if P is None else repr(P)},'
-                f'"K":{K!r},"mu_s":{mu_s!r},"mu_theta":{mu_theta!r},"switches":{switches},'
-                f'"detections":{detections},"speed":{"null" if speed is None else repr(speed)}}}'
-                ).encode()
-    return fg.encode({"t": t, "mode": mode, "P": P, "K": K, "mu_s": mu_s, "mu_theta": mu_theta,
-                      "switches": switches, "detections": detections, "speed": speed})
+    if (
+        type(t) is float
+        and type(mode) is float
+        and type(K) is float
+        and type(mu_s) is float
+        and type(mu_theta) is float
+        and type(switches) is int
+        and type(detections) is int
+        and (P is None or type(P) is float)
+        and (speed is None or type(speed) is float)
+        and t - t == 0.0
+        and mode - mode == 0.0
+        and K - K == 0.0
+        and mu_s - mu_s == 0.0
+        and mu_theta - mu_theta == 0.0
+        and (P is None or P - P == 0.0)
+        and (speed is None or speed - speed == 0.0)
+    ):
+        return (
+            f'{{"t":{t!r},"mode":{mode!r},"P":{"null" if P is None else repr(P)},'
+            f'"K":{K!r},"mu_s":{mu_s!r},"mu_theta":{mu_theta!r},"switches":{switches},'
+            f'"detections":{detections},"speed":{"null" if speed is None else repr(speed)}}}'
+        ).encode()
+    return fg.encode(
+        {
+            "t": t,
+            "mode": mode,
+            "P": P,
+            "K": K,
+            "mu_s": mu_s,
+            "mu_theta": mu_theta,
+            "switches": switches,
+            "detections": detections,
+            "speed": speed,
+        }
+    )
 
 
 def _sender_name(sender) -> str:

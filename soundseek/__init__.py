@@ -5,9 +5,11 @@ Layers, imports pointing down only (``lint-imports`` checks the contract in pypr
 ``world``, ``agent``, ``ground_station`` → ``model`` (the paper) → ``core`` (parameters, wire
 contract, bus, guard, faults).
 """
-from importlib.metadata import PackageNotFoundError, version as _version
+
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 try:
     __version__ = _version("soundseek")
-except PackageNotFoundError:      # a checkout that was never installed
+except PackageNotFoundError:  # a checkout that was never installed
     __version__ = "0+unknown"

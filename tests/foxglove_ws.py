@@ -9,6 +9,7 @@ payload). Every wait has a deadline.
 :class:`StalledClient` is one that subscribes and then never reads a byte again (a raw socket,
 with a small receive buffer), to show that such a client cannot hold a run back.
 """
+
 from __future__ import annotations
 
 import base64
@@ -31,8 +32,9 @@ class FoxgloveClient:
         deadline = time.monotonic() + timeout
         while True:
             try:
-                self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5,
-                                  max_size=None, close_timeout=2).__enter__()
+                self.ws = connect(
+                    url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None, close_timeout=2
+                ).__enter__()
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -40,11 +42,11 @@ class FoxgloveClient:
                 time.sleep(0.1)
         assert self.ws.subprotocol == SUBPROTOCOL
         self.server_info = None
-        self.channels: dict = {}        # topic -> advertised channel (dict)
+        self.channels: dict = {}  # topic -> advertised channel (dict)
         self.statuses: list = []
-        self._subs: dict = {}           # subscription id -> topic
+        self._subs: dict = {}  # subscription id -> topic
         self._next_sub = 1
-        self.received: list = []        # (wall time, topic, log time ns, payload bytes)
+        self.received: list = []  # (wall time, topic, log time ns, payload bytes)
         while self.server_info is None or not self.channels:
             self._handle(self.ws.recv(timeout=max(0.1, deadline - time.monotonic())))
 
@@ -95,6 +97,7 @@ class FoxgloveClient:
         counts), or the server closes the connection; returns what was received.
         AssertionError after ``timeout`` s."""
         from websockets.exceptions import ConnectionClosed
+
         if any(done(item) for item in self.received):
             return self.received
         deadline = time.monotonic() + timeout
@@ -122,8 +125,9 @@ class StalledClient:
     """Handshakes, reads the advertisements up to ``last_topic``'s, subscribes to every channel
     advertised, then never reads."""
 
-    def __init__(self, host: str, port: int, timeout: float = 60.0,
-                 last_topic: str = "/metadata") -> None:
+    def __init__(
+        self, host: str, port: int, timeout: float = 60.0, last_topic: str = "/metadata"
+    ) -> None:
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -136,10 +140,14 @@ class StalledClient:
         self.sock.settimeout(max(1.0, deadline - time.monotonic()))  # the server may advertise
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # late (start-up)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
-                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                           f"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {SUBPROTOCOL}"
-                           "\r\n\r\n").encode())
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                f"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {SUBPROTOCOL}"
+                "\r\n\r\n"
+            ).encode()
+        )
         self._buf = b""
         head = self._read_until(b"\r\n\r\n")
         assert head.startswith(b"HTTP/1.1 101"), head
@@ -151,8 +159,10 @@ class StalledClient:
                 if msg.get("op") == "advertise":
                     channels += msg["channels"]
         self.topics = [c["topic"] for c in channels]
-        sub = {"op": "subscribe",
-               "subscriptions": [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)]}
+        sub = {
+            "op": "subscribe",
+            "subscriptions": [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)],
+        }
         self._send_text(json.dumps(sub).encode())
 
     def _read_until(self, mark: bytes) -> bytes:
@@ -183,8 +193,9 @@ class StalledClient:
     def _send_text(self, data: bytes) -> None:
         mask = os.urandom(4)
         n = len(data)
-        head = bytes([0x81]) + (bytes([0x80 | n]) if n < 126 else
-                                bytes([0x80 | 126]) + struct.pack(">H", n))
+        head = bytes([0x81]) + (
+            bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + struct.pack(">H", n)
+        )
         self.sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
 
     def close(self) -> None:

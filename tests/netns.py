@@ -63,12 +63,12 @@ import signal
 import socket
 import struct
 import subprocess
-import textwrap
 import sys
+import textwrap
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
 
 __all__ = [
     "Deployment",
@@ -115,19 +115,29 @@ class NetnsError(RuntimeError):
 
 def _ip_bin() -> str | None:
     return shutil.which("ip") or next(
-        (p for p in ("/usr/sbin/ip", "/sbin/ip", "/usr/bin/ip", "/bin/ip") if os.access(p, os.X_OK)),
+        (
+            p
+            for p in ("/usr/sbin/ip", "/sbin/ip", "/usr/bin/ip", "/bin/ip")
+            if os.access(p, os.X_OK)
+        ),
         None,
     )
 
 
 def _tc_bin() -> str | None:
     return shutil.which("tc") or next(
-        (p for p in ("/usr/sbin/tc", "/sbin/tc", "/usr/bin/tc", "/bin/tc") if os.access(p, os.X_OK)),
+        (
+            p
+            for p in ("/usr/sbin/tc", "/sbin/tc", "/usr/bin/tc", "/bin/tc")
+            if os.access(p, os.X_OK)
+        ),
         None,
     )
 
 
-def _cmd(argv: Sequence[str], *, check: bool = True, timeout: float = _CMD_TIMEOUT) -> subprocess.CompletedProcess:
+def _cmd(
+    argv: Sequence[str], *, check: bool = True, timeout: float = _CMD_TIMEOUT
+) -> subprocess.CompletedProcess:
     """Run a short configuration command, capturing text output."""
     res = subprocess.run(
         list(argv),
@@ -137,7 +147,9 @@ def _cmd(argv: Sequence[str], *, check: bool = True, timeout: float = _CMD_TIMEO
         timeout=timeout,
     )
     if check and res.returncode != 0:
-        raise NetnsError(f"{' '.join(argv)!r} failed (rc={res.returncode}): {res.stderr.strip() or res.stdout.strip()}")
+        raise NetnsError(
+            f"{' '.join(argv)!r} failed (rc={res.returncode}): {res.stderr.strip() or res.stdout.strip()}"
+        )
     return res
 
 
@@ -206,7 +218,7 @@ def remove_stale_namespaces() -> list[str]:
 # availability checks
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def netns_unavailable_reason() -> str | None:
     """``None`` if namespaces, veth and bridges work here, else why not.
 
@@ -245,7 +257,7 @@ def netns_unavailable_reason() -> str | None:
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def netem_unavailable_reason() -> str | None:
     """``None`` if ``tc ... netem`` works inside a namespace, else why not."""
     reason = netns_unavailable_reason()
@@ -258,11 +270,30 @@ def netem_unavailable_reason() -> str | None:
     try:
         _ip("netns", "add", probe)
         _ip("-n", probe, "link", "set", "lo", "up")
-        res = _cmd([tc, "-n", probe, "qdisc", "replace", "dev", "lo", "root", "netem",
-                    "loss", "1%", "delay", "1ms", "1ms"], check=False)
+        res = _cmd(
+            [
+                tc,
+                "-n",
+                probe,
+                "qdisc",
+                "replace",
+                "dev",
+                "lo",
+                "root",
+                "netem",
+                "loss",
+                "1%",
+                "delay",
+                "1ms",
+                "1ms",
+            ],
+            check=False,
+        )
         if res.returncode != 0:
-            return ("netem unavailable: the kernel has no sch_netem qdisc (built in or as a module): "
-                    f"{res.stderr.strip()}")
+            return (
+                "netem unavailable: the kernel has no sch_netem qdisc (built in or as a module): "
+                f"{res.stderr.strip()}"
+            )
     except (OSError, subprocess.SubprocessError, NetnsError) as exc:
         return f"netem unavailable: {exc}"
     finally:
@@ -279,12 +310,12 @@ def netem_unavailable_reason() -> str | None:
 class Host:
     """One simulated host: a network namespace with ``eth0`` on the LAN."""
 
-    name: str                       #: network namespace name
-    addr: str                       #: IPv4 address of eth0 (no prefix length)
-    index: int                      #: position in the LAN (0-based)
-    ifname: str = HOST_IFNAME       #: LAN interface inside the namespace
+    name: str  #: network namespace name
+    addr: str  #: IPv4 address of eth0 (no prefix length)
+    index: int  #: position in the LAN (0-based)
+    ifname: str = HOST_IFNAME  #: LAN interface inside the namespace
     prefixlen: int = 24
-    _lan: "VirtualLan | None" = field(default=None, repr=False, compare=False)
+    _lan: VirtualLan | None = field(default=None, repr=False, compare=False)
 
     def argv(self, argv: Sequence[str]) -> list[str]:
         """``argv`` prefixed so that it runs inside this host's namespace."""
@@ -311,22 +342,33 @@ class Host:
             self._lan.procs.append(proc)
         return proc
 
-    def run(self, argv: Sequence[str], timeout: float = 10.0, *, input: str | None = None,
-            check: bool = False) -> subprocess.CompletedProcess:
+    def run(
+        self,
+        argv: Sequence[str],
+        timeout: float = 10.0,
+        *,
+        input: str | None = None,
+        check: bool = False,
+    ) -> subprocess.CompletedProcess:
         """Run ``argv`` in this namespace to completion (text output captured).
 
         On timeout the process group is killed and ``subprocess.TimeoutExpired``
         is raised.  With ``check=True`` a non-zero exit raises
         ``subprocess.CalledProcessError``.
         """
-        proc = self.popen(argv, stdin=subprocess.PIPE if input is not None else subprocess.DEVNULL,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = self.popen(
+            argv,
+            stdin=subprocess.PIPE if input is not None else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             out, err = proc.communicate(input=input, timeout=timeout)
         except subprocess.TimeoutExpired as exc:
             _kill_group(proc)
             out, err = exc.output, exc.stderr
-            try:   # a detached grandchild may still hold the pipes open
+            try:  # a detached grandchild may still hold the pipes open
                 out, err = proc.communicate(timeout=2.0)
             except subprocess.TimeoutExpired:
                 for stream in (proc.stdin, proc.stdout, proc.stderr):
@@ -361,9 +403,9 @@ class VirtualLan:
     subnet: ipaddress.IPv4Network
     switch_ns: str
     hosts: list[Host] = field(default_factory=list)
-    namespaces: list[str] = field(default_factory=list)   # created, in order
+    namespaces: list[str] = field(default_factory=list)  # created, in order
     procs: list[subprocess.Popen] = field(default_factory=list)
-    losses: dict = field(default_factory=dict)   # port -> (egress %, ingress %)
+    losses: dict = field(default_factory=dict)  # port -> (egress %, ingress %)
     delayers: dict = field(default_factory=dict)  # host index -> its NFQUEUE delay process
 
     def kill_processes(self, grace: float = 2.0) -> None:
@@ -394,7 +436,7 @@ class VirtualLan:
                 with contextlib.suppress(Exception):
                     _delete_namespace(ns)
             left = set(self.namespaces) & set(list_namespaces())
-            for ns in left:   # one more try; e.g. a slow-dying process
+            for ns in left:  # one more try; e.g. a slow-dying process
                 with contextlib.suppress(Exception):
                     _delete_namespace(ns)
 
@@ -417,13 +459,16 @@ def _wait_link_up(ns: str, ifname: str, timeout: float = 5.0) -> None:
         if res.returncode == 0 and ("state UP" in res.stdout or "LOWER_UP" in res.stdout):
             return
         if time.monotonic() > deadline:
-            raise NetnsError(f"{ifname} in {ns} did not come up: {res.stdout.strip() or res.stderr.strip()}")
+            raise NetnsError(
+                f"{ifname} in {ns} did not come up: {res.stdout.strip() or res.stderr.strip()}"
+            )
         time.sleep(0.01)
 
 
 @contextlib.contextmanager
-def virtual_lan(n_hosts: int, *, prefix: str | None = None,
-                subnet: str = DEFAULT_SUBNET) -> Iterator[list[Host]]:
+def virtual_lan(
+    n_hosts: int, *, prefix: str | None = None, subnet: str = DEFAULT_SUBNET
+) -> Iterator[list[Host]]:
     """Build an isolated LAN of ``n_hosts`` namespaces; yield ``list[Host]``.
 
     ``prefix`` names the namespaces (``<prefix>-sw``, ``<prefix>-h<i>``);
@@ -453,7 +498,9 @@ def virtual_lan(n_hosts: int, *, prefix: str | None = None,
         lan.namespaces.append(sw)
         _ip("-n", sw, "link", "set", "lo", "up")
         # STP off and no forward delay: ports forward as soon as they are up.
-        _ip("-n", sw, "link", "add", "br0", "type", "bridge", "stp_state", "0", "forward_delay", "0")
+        _ip(
+            "-n", sw, "link", "add", "br0", "type", "bridge", "stp_state", "0", "forward_delay", "0"
+        )
         _ip("-n", sw, "link", "set", "br0", "up")
         for i in range(n_hosts):
             ns = f"{prefix}-h{i}"
@@ -463,14 +510,28 @@ def virtual_lan(n_hosts: int, *, prefix: str | None = None,
             port = f"p{i}"
             # Created in the switch namespace, peer goes straight into the host
             # namespace: the root namespace never sees either end.
-            _ip("-n", sw, "link", "add", port, "type", "veth",
-                "peer", "name", HOST_IFNAME, "netns", ns)
+            _ip(
+                "-n",
+                sw,
+                "link",
+                "add",
+                port,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                HOST_IFNAME,
+                "netns",
+                ns,
+            )
             _ip("-n", sw, "link", "set", port, "master", "br0")
             _ip("-n", sw, "link", "set", port, "up")
             addr = net[i + 1]
             _ip("-n", ns, "addr", "add", f"{addr}/{net.prefixlen}", "dev", HOST_IFNAME)
             _ip("-n", ns, "link", "set", HOST_IFNAME, "up")
-            lan.hosts.append(Host(name=ns, addr=str(addr), index=i, prefixlen=net.prefixlen, _lan=lan))
+            lan.hosts.append(
+                Host(name=ns, addr=str(addr), index=i, prefixlen=net.prefixlen, _lan=lan)
+            )
         for h in lan.hosts:
             _wait_link_up(h.name, HOST_IFNAME)
         yield list(lan.hosts)
@@ -502,8 +563,14 @@ def netem(host: Host, *, loss_pct: float = 0, delay_ms: float = 0, jitter_ms: fl
     base = [tc, "-n", host.name, "qdisc"]
     if not (loss_pct or delay_ms or jitter_ms):
         res = _cmd([*base, "del", "dev", host.ifname, "root"], check=False)
-        if res.returncode != 0 and "No such file" not in res.stderr and "Cannot delete qdisc with handle of zero" not in res.stderr:
-            raise NetnsError(f"cannot clear qdisc on {host.name}/{host.ifname}: {res.stderr.strip()}")
+        if (
+            res.returncode != 0
+            and "No such file" not in res.stderr
+            and "Cannot delete qdisc with handle of zero" not in res.stderr
+        ):
+            raise NetnsError(
+                f"cannot clear qdisc on {host.name}/{host.ifname}: {res.stderr.strip()}"
+            )
         return
     args = [*base, "replace", "dev", host.ifname, "root", "netem"]
     if loss_pct:
@@ -513,7 +580,6 @@ def netem(host: Host, *, loss_pct: float = 0, delay_ms: float = 0, jitter_ms: fl
         if jitter_ms:
             args += [f"{jitter_ms:g}ms"]
     _cmd(args)
-
 
 
 # --------------------------------------------------------------------------
@@ -533,28 +599,37 @@ def netem(host: Host, *, loss_pct: float = 0, delay_ms: float = 0, jitter_ms: fl
 # Both need root and the netfilter parts of the kernel (nf_tables with numgen, or xt_statistic)
 # and the userspace tool (``apt-get install -y nftables`` or ``iptables``).
 
-LOSS_TABLE = "ssk_loss"          #: nft table (bridge family) in the switch namespace
-LOSS_CHAIN = "SSK_LOSS"          #: iptables chain in the host namespaces (fallback)
-_LOSS_SCALE = 10000              #: nft numgen resolution: 0.01 %
+LOSS_TABLE = "ssk_loss"  #: nft table (bridge family) in the switch namespace
+LOSS_CHAIN = "SSK_LOSS"  #: iptables chain in the host namespaces (fallback)
+_LOSS_SCALE = 10000  #: nft numgen resolution: 0.01 %
 
 
 def _tool_bin(name: str) -> str | None:
     return shutil.which(name) or next(
-        (p for p in (f"/usr/sbin/{name}", f"/sbin/{name}", f"/usr/bin/{name}") if os.access(p, os.X_OK)),
+        (
+            p
+            for p in (f"/usr/sbin/{name}", f"/sbin/{name}", f"/usr/bin/{name}")
+            if os.access(p, os.X_OK)
+        ),
         None,
     )
 
 
 def _nft_script(losses: dict) -> str:
     """The bridge-family nft table for ``{port: (egress_pct, ingress_pct)}``."""
-    lines = [f"table bridge {LOSS_TABLE} {{", "  chain lossy {",
-             "    type filter hook forward priority 0; policy accept;"]
+    lines = [
+        f"table bridge {LOSS_TABLE} {{",
+        "  chain lossy {",
+        "    type filter hook forward priority 0; policy accept;",
+    ]
     for port, (egress, ingress) in sorted(losses.items()):
         for match, pct, what in (("iifname", egress, "egress"), ("oifname", ingress, "ingress")):
             if pct > 0:
-                lines.append(f'    {match} "{port}" numgen random mod {_LOSS_SCALE} < '
-                             f'{int(round(pct * _LOSS_SCALE / 100))} counter drop '
-                             f'comment "{port} {what}"')
+                lines.append(
+                    f'    {match} "{port}" numgen random mod {_LOSS_SCALE} < '
+                    f"{int(round(pct * _LOSS_SCALE / 100))} counter drop "
+                    f'comment "{port} {what}"'
+                )
     lines += ["  }", "}"]
     return "\n".join(lines) + "\n"
 
@@ -565,10 +640,16 @@ def _nft_apply(ns: str, losses: dict) -> None:
         raise NetnsError("nft not installed (apt-get install -y nftables)")
     ip = _ip_bin()
     # one transaction: (re)create the table, delete it, write it afresh
-    script = (f"table bridge {LOSS_TABLE}\ndelete table bridge {LOSS_TABLE}\n"
-              + (_nft_script(losses) if losses else ""))
-    res = subprocess.run([ip, "netns", "exec", ns, nft, "-f", "-"], input=script,
-                         capture_output=True, text=True, timeout=_CMD_TIMEOUT)
+    script = f"table bridge {LOSS_TABLE}\ndelete table bridge {LOSS_TABLE}\n" + (
+        _nft_script(losses) if losses else ""
+    )
+    res = subprocess.run(
+        [ip, "netns", "exec", ns, nft, "-f", "-"],
+        input=script,
+        capture_output=True,
+        text=True,
+        timeout=_CMD_TIMEOUT,
+    )
     if res.returncode != 0:
         raise NetnsError(f"nft in {ns} failed (rc={res.returncode}): {res.stderr.strip()}")
 
@@ -580,7 +661,7 @@ def _iptables(ns: str, *args: str, check: bool = True) -> subprocess.CompletedPr
     return _cmd([_ip_bin(), "netns", "exec", ns, ipt, "-w", "5", *args], check=check)
 
 
-def _iptables_apply(lan: "VirtualLan") -> None:
+def _iptables_apply(lan: VirtualLan) -> None:
     for h in lan.hosts:
         if _iptables(h.name, "-n", "-L", LOSS_CHAIN, check=False).returncode != 0:
             _iptables(h.name, "-N", LOSS_CHAIN)
@@ -589,12 +670,39 @@ def _iptables_apply(lan: "VirtualLan") -> None:
         for other in lan.hosts:
             egress, ingress = lan.losses.get(f"p{other.index}", (0.0, 0.0))
             if other is h and ingress > 0:
-                _iptables(h.name, "-A", LOSS_CHAIN, "-i", h.ifname, "-m", "statistic", "--mode",
-                          "random", "--probability", f"{ingress / 100:.4f}", "-j", "DROP")
+                _iptables(
+                    h.name,
+                    "-A",
+                    LOSS_CHAIN,
+                    "-i",
+                    h.ifname,
+                    "-m",
+                    "statistic",
+                    "--mode",
+                    "random",
+                    "--probability",
+                    f"{ingress / 100:.4f}",
+                    "-j",
+                    "DROP",
+                )
             if other is not h and egress > 0:
-                _iptables(h.name, "-A", LOSS_CHAIN, "-i", h.ifname, "-s", other.addr, "-m",
-                          "statistic", "--mode", "random", "--probability", f"{egress / 100:.4f}",
-                          "-j", "DROP")
+                _iptables(
+                    h.name,
+                    "-A",
+                    LOSS_CHAIN,
+                    "-i",
+                    h.ifname,
+                    "-s",
+                    other.addr,
+                    "-m",
+                    "statistic",
+                    "--mode",
+                    "random",
+                    "--probability",
+                    f"{egress / 100:.4f}",
+                    "-j",
+                    "DROP",
+                )
 
 
 def packet_loss_method() -> str | None:
@@ -607,7 +715,7 @@ def packet_loss_unavailable_reason() -> str | None:
     return _probe_packet_loss()[1]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _probe_packet_loss() -> tuple:
     """(method, None) for the first method that works in a throwaway namespace, else
     (None, reason)."""
@@ -632,8 +740,22 @@ def _probe_packet_loss() -> tuple:
         if _tool_bin("iptables") is None:
             errors.append("iptables not installed (apt-get install -y iptables)")
         else:
-            res = _iptables(probe, "-A", "INPUT", "-i", "lo", "-m", "statistic", "--mode",
-                            "random", "--probability", "0.1", "-j", "DROP", check=False)
+            res = _iptables(
+                probe,
+                "-A",
+                "INPUT",
+                "-i",
+                "lo",
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                "0.1",
+                "-j",
+                "DROP",
+                check=False,
+            )
             if res.returncode == 0:
                 return "iptables", None
             errors.append(f"iptables -m statistic: {res.stderr.strip() or res.stdout.strip()}")
@@ -682,8 +804,21 @@ def packets_dropped(host: Host) -> dict:
         return out
     port = f"p{host.index}"
     if packet_loss_method() == "nft":
-        res = _cmd([_ip_bin(), "netns", "exec", lan.switch_ns, _tool_bin("nft"), "-j", "list",
-                    "table", "bridge", LOSS_TABLE], check=False)
+        res = _cmd(
+            [
+                _ip_bin(),
+                "netns",
+                "exec",
+                lan.switch_ns,
+                _tool_bin("nft"),
+                "-j",
+                "list",
+                "table",
+                "bridge",
+                LOSS_TABLE,
+            ],
+            check=False,
+        )
         if res.returncode != 0:
             return out
         for item in json.loads(res.stdout).get("nftables", []):
@@ -718,15 +853,32 @@ def tcp_rto_min(host: Host, rto_min_ms: float | None) -> None:
     rto_min 10ms`` is the per-route knob for it.
     """
     lan = host._lan
-    net = lan.subnet if lan is not None else ipaddress.ip_network(f"{host.addr}/{host.prefixlen}",
-                                                                  strict=False)
-    args = ["-n", host.name, "route", "change", str(net), "dev", host.ifname, "proto", "kernel",
-            "scope", "link", "src", host.addr]
+    net = (
+        lan.subnet
+        if lan is not None
+        else ipaddress.ip_network(f"{host.addr}/{host.prefixlen}", strict=False)
+    )
+    args = [
+        "-n",
+        host.name,
+        "route",
+        "change",
+        str(net),
+        "dev",
+        host.ifname,
+        "proto",
+        "kernel",
+        "scope",
+        "link",
+        "src",
+        host.addr,
+    ]
     if rto_min_ms is not None:
         if not rto_min_ms > 0:
             raise ValueError("rto_min_ms must be positive")
         args += ["rto_min", f"{rto_min_ms:g}ms"]
     _ip(*args)
+
 
 def tcp_counters(host: Host) -> dict:
     """The host namespace's TCP counters (``/proc/net/snmp`` Tcp and ``/proc/net/netstat``
@@ -738,9 +890,10 @@ def tcp_counters(host: Host) -> dict:
         for head, vals in zip(lines[::2], lines[1::2]):
             names, values = head.split(), vals.split()
             if names and names[0] in ("Tcp:", "TcpExt:"):
-                out.update({k: int(v) for k, v in zip(names[1:], values[1:]) if v.lstrip("-").isdigit()})
+                out.update(
+                    {k: int(v) for k, v in zip(names[1:], values[1:]) if v.lstrip("-").isdigit()}
+                )
     return out
-
 
 
 # --------------------------------------------------------------------------
@@ -754,8 +907,8 @@ def tcp_counters(host: Host) -> dict:
 # real delay on real packets: TCP sees the longer RTT, and with jitter, reordering.  Needs the
 # kernel's nfnetlink_queue and xt_NFQUEUE, and iptables.
 
-DELAY_CHAIN = "SSK_DELAY"        #: iptables chain (filter table) in the delayed host's namespace
-_NFQ_BASE = 7100                 #: queue numbers used: _NFQ_BASE + host index
+DELAY_CHAIN = "SSK_DELAY"  #: iptables chain (filter table) in the delayed host's namespace
+_NFQ_BASE = 7100  #: queue numbers used: _NFQ_BASE + host index
 _NETLINK_NETFILTER = 12
 _NFNL_SUBSYS_QUEUE = 3
 _NFQNL_MSG_PACKET, _NFQNL_MSG_VERDICT, _NFQNL_MSG_CONFIG = 0, 1, 2
@@ -772,8 +925,10 @@ def _nlattr(kind: int, payload: bytes) -> bytes:
 
 def _nfq_message(msg_type: int, queue: int, attrs: Sequence[bytes], seq: int, flags: int) -> bytes:
     body = struct.pack("=BB", socket.AF_UNSPEC, 0) + struct.pack("!H", queue) + b"".join(attrs)
-    return struct.pack("=IHHII", 16 + len(body), (_NFNL_SUBSYS_QUEUE << 8) | msg_type, flags,
-                       seq, 0) + body
+    return (
+        struct.pack("=IHHII", 16 + len(body), (_NFNL_SUBSYS_QUEUE << 8) | msg_type, flags, seq, 0)
+        + body
+    )
 
 
 def _nl_messages(data: bytes):
@@ -783,7 +938,7 @@ def _nl_messages(data: bytes):
         length, kind = struct.unpack_from("=IH", data, off)
         if length < 16:
             break
-        yield kind, data[off + 16:off + length]
+        yield kind, data[off + 16 : off + length]
         off += (length + 3) & ~3
 
 
@@ -791,22 +946,36 @@ def _nfqueue_delay_main(queue: int, delay_ms: float, jitter_ms: float, seed: int
     """The verdict delayer: bind NFQUEUE ``queue``, accept each packet after its delay."""
     import heapq
     import random
+
     rng = random.Random(seed)
     sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, _NETLINK_NETFILTER)
     with contextlib.suppress(OSError):
-        sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)      # SO_RCVBUFFORCE (root)
+        sock.setsockopt(socket.SOL_SOCKET, 33, 16 << 20)  # SO_RCVBUFFORCE (root)
     sock.bind((0, 0))
-    for seq, attrs in enumerate((
-            [_nlattr(_NFQA_CFG_CMD, struct.pack("=BB", _NFQNL_CFG_CMD_BIND, 0)
-                     + struct.pack("!H", socket.AF_INET))],
-            [_nlattr(_NFQA_CFG_PARAMS, struct.pack("!IB", 0, _NFQNL_COPY_META)),
-             _nlattr(_NFQA_CFG_QUEUE_MAXLEN, struct.pack("!I", 65536))]), start=1):
+    for seq, attrs in enumerate(
+        (
+            [
+                _nlattr(
+                    _NFQA_CFG_CMD,
+                    struct.pack("=BB", _NFQNL_CFG_CMD_BIND, 0) + struct.pack("!H", socket.AF_INET),
+                )
+            ],
+            [
+                _nlattr(_NFQA_CFG_PARAMS, struct.pack("!IB", 0, _NFQNL_COPY_META)),
+                _nlattr(_NFQA_CFG_QUEUE_MAXLEN, struct.pack("!I", 65536)),
+            ],
+        ),
+        start=1,
+    ):
         sock.send(_nfq_message(_NFQNL_MSG_CONFIG, queue, attrs, seq, _NLM_F_REQUEST | _NLM_F_ACK))
         for kind, payload in _nl_messages(sock.recv(65536)):
             if kind == _NLMSG_ERROR and struct.unpack_from("=i", payload)[0] != 0:
                 err = -struct.unpack_from("=i", payload)[0]
-                print(f"nfqueue {queue}: config failed: {os.strerror(err)}", file=sys.stderr,
-                      flush=True)
+                print(
+                    f"nfqueue {queue}: config failed: {os.strerror(err)}",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 return 2
     print("READY", flush=True)
     held: list = []
@@ -821,9 +990,9 @@ def _nfqueue_delay_main(queue: int, delay_ms: float, jitter_ms: float, seed: int
         if ready:
             try:
                 data = sock.recv(1 << 20)
-            except OSError as exc:            # e.g. ENOBUFS: the socket overran
+            except OSError as exc:  # e.g. ENOBUFS: the socket overran
                 errors += 1
-                if errors <= 10:                # (nobody reads the pipe after READY)
+                if errors <= 10:  # (nobody reads the pipe after READY)
                     print(f"nfqueue {queue}: {exc}", file=sys.stderr, flush=True)
                 continue
             for kind, payload in _nl_messages(data):
@@ -842,10 +1011,17 @@ def _nfqueue_delay_main(queue: int, delay_ms: float, jitter_ms: float, seed: int
                         break
                     off += (alen + 3) & ~3
         out = []
-        while held and (held[0][0] <= now or stop):     # stopping: let the rest go at once
+        while held and (held[0][0] <= now or stop):  # stopping: let the rest go at once
             _, _, packet_id = heapq.heappop(held)
-            out.append(_nfq_message(_NFQNL_MSG_VERDICT, queue, [_nlattr(
-                _NFQA_VERDICT_HDR, struct.pack("!II", _NF_ACCEPT, packet_id))], 0, _NLM_F_REQUEST))
+            out.append(
+                _nfq_message(
+                    _NFQNL_MSG_VERDICT,
+                    queue,
+                    [_nlattr(_NFQA_VERDICT_HDR, struct.pack("!II", _NF_ACCEPT, packet_id))],
+                    0,
+                    _NLM_F_REQUEST,
+                )
+            )
         if out:
             sock.send(b"".join(out))
     return 0
@@ -856,7 +1032,7 @@ def link_delay_unavailable_reason() -> str | None:
     return _probe_link_delay()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _probe_link_delay() -> str | None:
     reason = netns_unavailable_reason()
     if reason is not None:
@@ -868,25 +1044,59 @@ def _probe_link_delay() -> str | None:
     try:
         _ip("netns", "add", probe)
         _ip("-n", probe, "link", "set", "lo", "up")
-        proc = subprocess.Popen([_ip_bin(), "netns", "exec", probe, sys.executable,
-                                 os.path.abspath(__file__), "--nfqueue-delay", str(_NFQ_BASE),
-                                 "30", "0", "0"], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            [
+                _ip_bin(),
+                "netns",
+                "exec",
+                probe,
+                sys.executable,
+                os.path.abspath(__file__),
+                "--nfqueue-delay",
+                str(_NFQ_BASE),
+                "30",
+                "0",
+                "0",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
         try:
             wait_for_output(proc, "READY", timeout=10.0)
         except (TimeoutError, EOFError) as exc:
-            err = proc.stderr.read().decode(errors="replace").strip() if proc.poll() is not None else ""
+            err = (
+                proc.stderr.read().decode(errors="replace").strip()
+                if proc.poll() is not None
+                else ""
+            )
             return f"cannot bind an NFQUEUE (nfnetlink_queue): {err or exc}"
-        res = _iptables(probe, "-A", "OUTPUT", "-o", "lo", "-p", "udp", "--dport", "9",
-                        "-j", "NFQUEUE", "--queue-num", str(_NFQ_BASE), check=False)
+        res = _iptables(
+            probe,
+            "-A",
+            "OUTPUT",
+            "-o",
+            "lo",
+            "-p",
+            "udp",
+            "--dport",
+            "9",
+            "-j",
+            "NFQUEUE",
+            "--queue-num",
+            str(_NFQ_BASE),
+            check=False,
+        )
         if res.returncode != 0:
             return f"iptables -j NFQUEUE: {res.stderr.strip() or res.stdout.strip()}"
-        script = ("import socket,time\n"
-                  "r=socket.socket(socket.AF_INET,socket.SOCK_DGRAM);r.bind(('127.0.0.1',9))\n"
-                  "r.settimeout(3);s=socket.socket(socket.AF_INET,socket.SOCK_DGRAM)\n"
-                  "t=time.monotonic();s.sendto(b'x',('127.0.0.1',9));r.recv(8)\n"
-                  "print(round((time.monotonic()-t)*1000,1))\n")
+        script = (
+            "import socket,time\n"
+            "r=socket.socket(socket.AF_INET,socket.SOCK_DGRAM);r.bind(('127.0.0.1',9))\n"
+            "r.settimeout(3);s=socket.socket(socket.AF_INET,socket.SOCK_DGRAM)\n"
+            "t=time.monotonic();s.sendto(b'x',('127.0.0.1',9));r.recv(8)\n"
+            "print(round((time.monotonic()-t)*1000,1))\n"
+        )
         res = _cmd([_ip_bin(), "netns", "exec", probe, sys.executable, "-c", script], check=False)
         if res.returncode != 0:
             return f"a queued packet was not delivered: {res.stderr.strip()[-300:]}"
@@ -907,8 +1117,9 @@ def _probe_link_delay() -> str | None:
     return None
 
 
-def link_delay(host: Host, delay_ms: float = 0, jitter_ms: float = 0, *,
-               ingress: bool = True, seed: int = 0) -> None:
+def link_delay(
+    host: Host, delay_ms: float = 0, jitter_ms: float = 0, *, ingress: bool = True, seed: int = 0
+) -> None:
     """Delay every packet ``host`` sends on its LAN interface (and, with ``ingress``, every one
     it receives) by ``delay_ms`` ± ``jitter_ms`` (uniform), without netem: NFQUEUE rules and a
     verdict-delaying process in the host's namespace (see above).  ``delay_ms=0`` removes the
@@ -921,7 +1132,7 @@ def link_delay(host: Host, delay_ms: float = 0, jitter_ms: float = 0, *,
         raise ValueError("link_delay needs a host of a virtual_lan")
     old = lan.delayers.pop(host.index, None)
     if _iptables(host.name, "-n", "-L", DELAY_CHAIN, check=False).returncode == 0:
-        _iptables(host.name, "-F", DELAY_CHAIN)      # first the rules, then the process
+        _iptables(host.name, "-F", DELAY_CHAIN)  # first the rules, then the process
     if old is not None:
         _kill_group(old, signal.SIGTERM)
         with contextlib.suppress(subprocess.TimeoutExpired):
@@ -932,20 +1143,40 @@ def link_delay(host: Host, delay_ms: float = 0, jitter_ms: float = 0, *,
     if reason is not None:
         raise NetnsError(reason)
     queue = _NFQ_BASE + host.index
-    proc = host.popen([sys.executable, os.path.abspath(__file__), "--nfqueue-delay", str(queue),
-                       f"{delay_ms:g}", f"{jitter_ms:g}", str(seed)],
-                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = host.popen(
+        [
+            sys.executable,
+            os.path.abspath(__file__),
+            "--nfqueue-delay",
+            str(queue),
+            f"{delay_ms:g}",
+            f"{jitter_ms:g}",
+            str(seed),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     wait_for_output(proc, "READY", timeout=10.0)
     lan.delayers[host.index] = proc
     if _iptables(host.name, "-n", "-L", DELAY_CHAIN, check=False).returncode != 0:
         _iptables(host.name, "-N", DELAY_CHAIN)
         _iptables(host.name, "-A", "OUTPUT", "-j", DELAY_CHAIN)
         _iptables(host.name, "-A", "INPUT", "-j", DELAY_CHAIN)
-    _iptables(host.name, "-A", DELAY_CHAIN, "-o", host.ifname, "-j", "NFQUEUE",
-              "--queue-num", str(queue))
+    _iptables(
+        host.name, "-A", DELAY_CHAIN, "-o", host.ifname, "-j", "NFQUEUE", "--queue-num", str(queue)
+    )
     if ingress:
-        _iptables(host.name, "-A", DELAY_CHAIN, "-i", host.ifname, "-j", "NFQUEUE",
-                  "--queue-num", str(queue))
+        _iptables(
+            host.name,
+            "-A",
+            DELAY_CHAIN,
+            "-i",
+            host.ifname,
+            "-j",
+            "NFQUEUE",
+            "--queue-num",
+            str(queue),
+        )
 
 
 # --------------------------------------------------------------------------
@@ -974,21 +1205,28 @@ def wait_for_output(proc: subprocess.Popen, needle: str, timeout: float) -> str:
         while (hit := buf.find(want, start)) < 0:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise TimeoutError(f"no {needle!r} within {timeout}s; output so far: {buf.decode(errors='replace')!r}")
+                raise TimeoutError(
+                    f"no {needle!r} within {timeout}s; output so far: {buf.decode(errors='replace')!r}"
+                )
             if not sel.select(timeout=left):
                 continue
-            chunk = os.read(fd, 65536)   # bypass the file object's buffer
+            chunk = os.read(fd, 65536)  # bypass the file object's buffer
             if not chunk:
-                raise EOFError(f"stdout closed before {needle!r}; output: {buf.decode(errors='replace')!r}")
+                raise EOFError(
+                    f"stdout closed before {needle!r}; output: {buf.decode(errors='replace')!r}"
+                )
             buf += chunk
     proc.__dict__["_netns_pos"] = hit + len(want)
     return buf.decode(errors="replace")
 
 
-if __name__ == "__main__":      # the NFQUEUE delayer of link_delay, run inside a host namespace
+if __name__ == "__main__":  # the NFQUEUE delayer of link_delay, run inside a host namespace
     if len(sys.argv) == 6 and sys.argv[1] == "--nfqueue-delay":
-        sys.exit(_nfqueue_delay_main(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]),
-                                     int(sys.argv[5])))
+        sys.exit(
+            _nfqueue_delay_main(
+                int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5])
+            )
+        )
     sys.exit("usage: python netns.py --nfqueue-delay QUEUE DELAY_MS JITTER_MS SEED")
 
 
@@ -1038,8 +1276,17 @@ class Deployment:
 
     CLI = (sys.executable, "-m", "soundseek")
 
-    def __init__(self, hosts, tmp, scenario, run: str, *, client_config: str | None = None,
-                 port: int = 7447, timeout: float = 60.0) -> None:
+    def __init__(
+        self,
+        hosts,
+        tmp,
+        scenario,
+        run: str,
+        *,
+        client_config: str | None = None,
+        port: int = 7447,
+        timeout: float = 60.0,
+    ) -> None:
         self.hosts = hosts
         self.tmp = Path(tmp)
         self.run = run
@@ -1061,9 +1308,12 @@ class Deployment:
 
     def start_router(self) -> float:
         """Start the router on hosts[0]; returns the wall time (time.time()) it listened at."""
-        self.router = self.hosts[0].popen([*self.CLI, "router", "--listen", self.endpoint],
-                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                          cwd=self.root)
+        self.router = self.hosts[0].popen(
+            [*self.CLI, "router", "--listen", self.endpoint],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            cwd=self.root,
+        )
         wait_for_output(self.router, "listening on", timeout=15.0)
         return time.time()
 
@@ -1076,13 +1326,23 @@ class Deployment:
 
     def common(self) -> list:
         cfg = ["--config", str(self.client_config)] if self.client_config else []
-        return [*cfg, "--mode", "client", "--connect", self.endpoint, "--run", self.run,
-                "--scenario-file", str(self.scenario_file)]
+        return [
+            *cfg,
+            "--mode",
+            "client",
+            "--connect",
+            self.endpoint,
+            "--run",
+            self.run,
+            "--scenario-file",
+            str(self.scenario_file),
+        ]
 
     def start(self, name: str, host, *argv: str) -> subprocess.Popen:
         with open(self.logs / f"{name}.log", "ab") as fh:
-            proc = host.popen([*self.CLI, *argv], stdout=fh, stderr=subprocess.STDOUT,
-                              cwd=self.root)
+            proc = host.popen(
+                [*self.CLI, *argv], stdout=fh, stderr=subprocess.STDOUT, cwd=self.root
+            )
         self.procs[name] = proc
         return proc
 
@@ -1093,15 +1353,26 @@ class Deployment:
         return self.start("gs", host, "ground-station", *self.common(), "--out", str(self.out))
 
     def agent(self, host, ident: int, name: str | None = None) -> subprocess.Popen:
-        return self.start(name or f"agent{ident}", host, "agent", *self.common(),
-                          "--id", str(ident))
+        return self.start(
+            name or f"agent{ident}", host, "agent", *self.common(), "--id", str(ident)
+        )
 
     def observer(self, host, *until: int) -> subprocess.Popen:
         """Start an :data:`OBSERVER` on ``host`` (reporting each tick of ``until``); read it
         with :func:`wait_for_output`."""
-        obs = host.popen([sys.executable, "-c", OBSERVER, self.endpoint, self.run,
-                          ",".join(map(str, until or (0,)))],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=self.root)
+        obs = host.popen(
+            [
+                sys.executable,
+                "-c",
+                OBSERVER,
+                self.endpoint,
+                self.run,
+                ",".join(map(str, until or (0,))),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            cwd=self.root,
+        )
         wait_for_output(obs, "READY", timeout=15.0)
         return obs
 
@@ -1110,6 +1381,7 @@ class Deployment:
 
     def wait(self, name: str, timeout: float | None = None) -> int:
         import pytest
+
         timeout = self.timeout if timeout is None else timeout
         try:
             return self.procs[name].wait(timeout)
@@ -1122,5 +1394,7 @@ class Deployment:
         return json.loads((self.out / "summary.json").read_text())
 
     def all_logs(self, tail: int = 3000) -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-tail:]}"
-                         for p in sorted(self.logs.glob("*.log")))
+        return "\n".join(
+            f"--- {p.name}\n{p.read_text(errors='replace')[-tail:]}"
+            for p in sorted(self.logs.glob("*.log"))
+        )

@@ -1,4 +1,5 @@
 """Small helpers shared by the tests (a module beside them, imported by name)."""
+
 from __future__ import annotations
 
 import msgpack
@@ -29,6 +30,7 @@ def unpacked_verdict(run: str, key: str, payload) -> tuple:
     checks it against the Struct the key's kind declares; then the sender the key names.
     """
     from soundseek.core import wire
+
     if not isinstance(payload, bytes) or len(payload) > wire.MAX_PAYLOAD:
         return False, None
     try:
@@ -36,8 +38,12 @@ def unpacked_verdict(run: str, key: str, payload) -> tuple:
     except Exception:  # noqa: BLE001  (msgpack raises several types)
         return False, None
     info = wire.kind_of_key(run, key)
-    if (not isinstance(doc, dict) or wire.map_size(payload) != len(doc) or info is None
-            or doc.get("kind") != info[0]):
+    if (
+        not isinstance(doc, dict)
+        or wire.map_size(payload) != len(doc)
+        or info is None
+        or doc.get("kind") != info[0]
+    ):
         return False, None
     try:
         msg = msgspec.convert(doc, wire.SCHEMAS[info[0]])

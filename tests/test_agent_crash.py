@@ -1,5 +1,6 @@
 """An agent process that dies does not end a ``soundseek run --bus zenoh``: real runs, real
 processes, an agent SIGKILLed by its pid mid-run (issue 18)."""
+
 import json
 import os
 import signal
@@ -20,7 +21,7 @@ from soundseek.runtime.zenoh_bus import ZenohBus
 # sources next to agent 0's start (30, 30) and agent 2's (-30, -30): both detect within 12 s of
 # sim time, so there is a shared map before the kill (and a restarted agent has one to fetch)
 NEAR = dict(multi__n_targets=2, multi__targets=((28.0, 30.0), (-30.0, -28.0)))
-INCOMPLETE = 3          # `soundseek run`'s exit status for a run that lost an agent for good
+INCOMPLETE = 3  # `soundseek run`'s exit status for a run that lost an agent for good
 
 
 class Run:
@@ -30,18 +31,37 @@ class Run:
     def __init__(self, tmp_path, name: str, duration: float, *extra: str) -> None:
         self.out = tmp_path / name
         scen = tmp_path / f"{name}-scenario.json"
-        scen.write_text(json.dumps(Scenario(seed=2).replace(multi__duration=duration,
-                                                            **NEAR).to_dict()))
+        scen.write_text(
+            json.dumps(Scenario(seed=2).replace(multi__duration=duration, **NEAR).to_dict())
+        )
         endpoint = zconfig.free_tcp_endpoint()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", "run", "--scenario-file", str(scen),
-             "--bus", "zenoh", "--run", name, "--listen", endpoint, "--out", str(self.out),
-             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            [
+                sys.executable,
+                "-m",
+                "soundseek",
+                "run",
+                "--scenario-file",
+                str(scen),
+                "--bus",
+                "zenoh",
+                "--run",
+                name,
+                "--listen",
+                endpoint,
+                "--out",
+                str(self.out),
+                *extra,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.bus = None
         wait_port(endpoint, timeout=60, proc=self.proc)
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
         self.bus.subscribe(wire.key_world_state(name))
-        self.states = []            # (sim time, silent ids)
+        self.states = []  # (sim time, silent ids)
 
     def pump(self) -> None:
         d = self.bus.recv(0.05)
@@ -64,14 +84,17 @@ class Run:
 
     def agent_pid(self, agent: int) -> int:
         """The pid of the live agent process with id ``agent`` (a child of the launcher)."""
-        pids = [pid for pid in _children(self.proc.pid)
-                if _cmdline(pid)[3:4] == ["agent"] and _flag(_cmdline(pid), "--id") == str(agent)]
+        pids = [
+            pid
+            for pid in _children(self.proc.pid)
+            if _cmdline(pid)[3:4] == ["agent"] and _flag(_cmdline(pid), "--id") == str(agent)
+        ]
         assert len(pids) == 1, pids
         return pids[0]
 
     def kill_agent(self, agent: int) -> int:
         pid = self.agent_pid(agent)
-        os.kill(pid, signal.SIGKILL)            # our own grandchild, by its pid
+        os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
         return pid
 
     def finish(self, limit: float = 180.0):
@@ -181,15 +204,25 @@ def test_with_restart_on_failure_the_agent_comes_back_and_rejoins(tmp_path, runs
 
 
 def test_a_restart_that_keeps_failing_stops_at_its_maximum(tmp_path, runs):
-    run = runs(tmp_path, "relapse", 80.0, "--restart", "on-failure", "--restart-delay", "0.2",
-               "--max-restarts", "1")
+    run = runs(
+        tmp_path,
+        "relapse",
+        80.0,
+        "--restart",
+        "on-failure",
+        "--restart-delay",
+        "0.2",
+        "--max-restarts",
+        "1",
+    )
     run.wait_sim(10.0)
     run.kill_agent(2)
     # the restart is back in the run (the world no longer brakes it), then it dies again
     run.wait_until(lambda: any(2 in silent for _t, silent in run.states), "agent 2 braked")
     braked = len(run.states)
-    run.wait_until(lambda: any(2 not in silent for _t, silent in run.states[braked:]),
-                   "agent 2 back")
+    run.wait_until(
+        lambda: any(2 not in silent for _t, silent in run.states[braked:]), "agent 2 back"
+    )
     run.kill_agent(2)
     rc, err, summary = run.finish()
     assert rc == INCOMPLETE, err
@@ -208,8 +241,10 @@ def test_with_every_agent_gone_the_run_stops(tmp_path, runs):
     rc, err, summary = run.finish(limit=60)
     assert rc == 1 and summary is None
     assert "every agent process is gone: stopping every process" in err, err
-    assert all(not os.path.exists(f"/proc/{pid}") or
-               open(f"/proc/{pid}/stat").read().split()[2] == "Z" for pid in pids)
+    assert all(
+        not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+        for pid in pids
+    )
 
 
 def test_a_scripted_kill_is_not_a_failure(tmp_path, runs):
@@ -225,7 +260,21 @@ def test_a_scripted_kill_is_not_a_failure(tmp_path, runs):
 
 
 def test_restart_needs_the_zenoh_bus(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--restart", "on-failure",
-                        "--duration", "1", "--out", str(tmp_path / "m")],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--restart",
+            "on-failure",
+            "--duration",
+            "1",
+            "--out",
+            str(tmp_path / "m"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode != 0 and "--restart needs --bus zenoh" in r.stderr

@@ -6,6 +6,7 @@ move at c = 0.2 m/s (simulated with the engine's kernels: leader PD on a moving 
 with batch.follower_command, soundseek.model.dynamics.euler_step), against a bound derived from the linear
 error dynamics, and forward Euler for constant u against the closed form.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,11 +16,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.model.control import bearing_command, pd_command
-from soundseek.runtime.batch import follower_command
-from soundseek.core.params import SingleSource
 from soundseek.core import setup
+from soundseek.core.params import SingleSource
+from soundseek.model.control import bearing_command, pd_command
 from soundseek.model.dynamics import brake, euler_step
+from soundseek.runtime.batch import follower_command
 
 finite = st.floats(-100, 100)
 
@@ -28,16 +29,17 @@ finite = st.floats(-100, 100)
 # control laws on known states
 # --------------------------------------------------------------------------------------------
 
+
 def test_pd_command_by_hand():
     # u = K_d (ṗ_d − ṗ) + K_p (p_d − p)
     # p = (1, 2), ṗ = (0.5, −1), p_d = (3, −1), ṗ_d = (0.2, 0)
     ux, uy = pd_command(1.0, 2.0, 0.5, -1.0, 3.0, -1.0, 0.2, 0.0, 10.0, 10.0)
-    assert ux == pytest.approx(10 * (0.2 - 0.5) + 10 * (3 - 1), abs=1e-13)     # 17
-    assert uy == pytest.approx(10 * (0.0 + 1.0) + 10 * (-1 - 2), abs=1e-13)    # −20
+    assert ux == pytest.approx(10 * (0.2 - 0.5) + 10 * (3 - 1), abs=1e-13)  # 17
+    assert uy == pytest.approx(10 * (0.0 + 1.0) + 10 * (-1 - 2), abs=1e-13)  # −20
     assert (ux, uy) == pytest.approx((17.0, -20.0), abs=1e-13)
     # distinct gains catch a swap of K_p and K_d: K_p = 2, K_d = 5
     ux, uy = pd_command(1.0, 2.0, 0.5, -1.0, 3.0, -1.0, 0.2, 0.0, 2.0, 5.0)
-    assert (ux, uy) == pytest.approx((5 * -0.3 + 2 * 2, 5 * 1 + 2 * -3), abs=1e-13)   # (2.5, −1)
+    assert (ux, uy) == pytest.approx((5 * -0.3 + 2 * 2, 5 * 1 + 2 * -3), abs=1e-13)  # (2.5, −1)
     # on the reference: no command
     assert pd_command(4.0, 5.0, 0.1, 0.2, 4.0, 5.0, 0.1, 0.2, 10.0, 10.0) == (0.0, 0.0)
 
@@ -62,8 +64,15 @@ def test_bearing_command_by_hand():
 
 
 @settings(max_examples=100, deadline=None, derandomize=True, database=None)
-@given(ang=st.floats(-math.pi, math.pi), a=finite, c=finite, rp=st.tuples(finite, finite),
-       rv=st.tuples(finite, finite), kp=st.floats(0.1, 50), kd=st.floats(0.1, 50))
+@given(
+    ang=st.floats(-math.pi, math.pi),
+    a=finite,
+    c=finite,
+    rp=st.tuples(finite, finite),
+    rv=st.tuples(finite, finite),
+    kp=st.floats(0.1, 50),
+    kd=st.floats(0.1, 50),
+)
 def test_bearing_projector(ang, a, c, rp, rv, kp, kd):
     b = np.array([[math.cos(ang), math.sin(ang)]])
     scale = kp * (abs(a) + math.hypot(*rp)) + kd * (abs(c) + math.hypot(*rv)) + 1.0
@@ -87,6 +96,7 @@ def test_bearing_projector(ang, a, c, rp, rv, kp, kd):
 # the formation keeps its bearings while it moves
 # --------------------------------------------------------------------------------------------
 
+
 def simulate_formation(direction, t_end, c=0.2, k=10.0, ts=1e-3):
     """Leaders 1, 3 track p_d(t) = p(0) + c t (cos, sin) with the PD law; followers 2, 4 use the
     bearing law over the complete graph (batch.follower_command); forward Euler at T_s.
@@ -105,8 +115,18 @@ def simulate_formation(direction, t_end, c=0.2, k=10.0, ts=1e-3):
         t = n * ts
         for a in range(4):
             if a in (0, 2):
-                u[a] = pd_command(pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1],
-                                  start[a, 0] + vdx * t, start[a, 1] + vdy * t, vdx, vdy, k, k)
+                u[a] = pd_command(
+                    pos[a, 0],
+                    pos[a, 1],
+                    vel[a, 0],
+                    vel[a, 1],
+                    start[a, 0] + vdx * t,
+                    start[a, 1] + vdy * t,
+                    vdx,
+                    vdy,
+                    k,
+                    k,
+                )
             else:
                 u[a] = follower_command(pos, vel, bd, a, k, k, rel_p, rel_v, b)
         euler_step(pos, vel, u, ts)
@@ -157,12 +177,12 @@ def bearing_error_bound(c=0.2, k=10.0):
             if j == f:
                 continue
             proj = np.eye(2) - np.outer(bd[f, j], bd[f, j])
-            m[2 * fi:2 * fi + 2, 2 * fi:2 * fi + 2] += proj
+            m[2 * fi : 2 * fi + 2, 2 * fi : 2 * fi + 2] += proj
             if j in followers:
                 fj = followers.index(j)
-                m[2 * fi:2 * fi + 2, 2 * fj:2 * fj + 2] -= proj
+                m[2 * fi : 2 * fi + 2, 2 * fj : 2 * fj + 2] -= proj
     lam = np.linalg.eigvalsh(m)
-    assert lam.min() > 0 and k * lam.min() >= 4        # stable and every mode overdamped
+    assert lam.min() > 0 and k * lam.min() >= 4  # stable and every mode overdamped
     delta = math.sqrt(2) * int_acc / (k * lam.min())
     return math.asin(math.sqrt(2) * delta / (2.0 - math.sqrt(2) * delta))
 
@@ -182,8 +202,10 @@ def test_formation_keeps_bearings_while_moving(direction):
     cent = traj.mean(axis=1)
     moved = cent[-1] - cent[0]
     assert np.linalg.norm(moved) == pytest.approx(0.2 * t_end, abs=1e-4)
-    assert abs(math.atan2(moved[1], moved[0]) - direction) < 1e-3 or \
-        abs(abs(math.atan2(moved[1], moved[0]) - direction) - 2 * math.pi) < 1e-3
+    assert (
+        abs(math.atan2(moved[1], moved[0]) - direction) < 1e-3
+        or abs(abs(math.atan2(moved[1], moved[0]) - direction) - 2 * math.pi) < 1e-3
+    )
     # the leaders' bearing is exact (identical error dynamics), the shape's size kept too
     lead = traj[:, 2] - traj[:, 0]
     assert np.max(np.abs(lead - lead[0])) < 1e-9
@@ -207,16 +229,19 @@ def test_formation_at_rest_stays_put():
     rel = [np.empty((3, 2)) for _ in range(3)]
     for a in (1, 3):
         # zero up to rounding: |k_p (p_i − p_j)| ≤ 29 and the bearings 1/√2 are inexact
-        assert follower_command(pos, vel, bd, a, 10.0, 10.0, *rel) == pytest.approx((0, 0),
-                                                                                   abs=1e-13)
+        assert follower_command(pos, vel, bd, a, 10.0, 10.0, *rel) == pytest.approx(
+            (0, 0), abs=1e-13
+        )
     # a scaled (same bearings) square is also at rest: bearing formations are scale-free
-    assert follower_command(3 * pos, vel, bd, 1, 10.0, 10.0, *rel) == pytest.approx((0, 0),
-                                                                                    abs=3e-13)
+    assert follower_command(3 * pos, vel, bd, 1, 10.0, 10.0, *rel) == pytest.approx(
+        (0, 0), abs=3e-13
+    )
 
 
 # --------------------------------------------------------------------------------------------
 # double integrator
 # --------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("ts", [1e-3, 1e-2])
 def test_euler_step_constant_u_closed_form(ts):

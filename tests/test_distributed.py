@@ -1,4 +1,5 @@
 """The distributed runtime on loopback: world, agents and ground station as separate processes."""
+
 import json
 import os
 import signal
@@ -10,16 +11,17 @@ import msgpack
 import pytest
 
 from soundseek.core import wire
-from soundseek.runtime import zconfig
 from soundseek.core.bus import PUT
-from soundseek.runtime.launcher import Launch, scenario_args, wait_port
 from soundseek.core.params import Scenario, paper_single
+from soundseek.runtime import zconfig
+from soundseek.runtime.launcher import Launch, scenario_args, wait_port
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 
 def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.parametrize("kind", ["multi", "single"])
@@ -90,8 +92,9 @@ def _start_run(tmp_path, s, run):
 
 def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
     # a source next to agent 0's start: agent 0 detects early, so there is a map to rejoin with
-    s = Scenario(seed=2).replace(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)),
-                                 multi__duration=150.0)
+    s = Scenario(seed=2).replace(
+        multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)), multi__duration=150.0
+    )
     out, endpoint, launch, common = _start_run(tmp_path, s, "killtest")
     watcher = Watcher(endpoint, "killtest")
     try:
@@ -106,13 +109,14 @@ def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
             assert time.monotonic() < deadline, "the world never declared agent 2 silent"
             watcher.pump()
         first_silent = next(st for st in watcher.states if 2 in st[2])
-        assert first_silent[1] - t_kill <= 0.5      # braked within 0.5 s of sim time
+        assert first_silent[1] - t_kill <= 0.5  # braked within 0.5 s of sim time
         # the failsafe brakes it: its speed decays (u = -10 v)
         watcher.wait_sim(first_silent[1] + 1.0)
         v_then = first_silent[3]["vel"][2]
         v_later = [st for st in watcher.states if st[1] >= first_silent[1] + 1.0][0][3]["vel"][2]
-        assert (v_later[0] ** 2 + v_later[1] ** 2) <= 1e-3 * max(1e-12, v_then[0] ** 2
-                                                                 + v_then[1] ** 2) + 1e-12
+        assert (v_later[0] ** 2 + v_later[1] ** 2) <= 1e-3 * max(
+            1e-12, v_then[0] ** 2 + v_then[1] ** 2
+        ) + 1e-12
         # restart it with the same id: it rejoins and the run completes
         launch.start("agent2", ["agent", *common, "--id", "2"])
         deadline = time.monotonic() + 60
@@ -141,10 +145,31 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
     scen = out / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
-    run = subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--scenario-file",
-                            str(scen), "--bus", "zenoh", "--clock", "realtime", "--speed", "20",
-                            "--run", "rt", "--listen", endpoint, "--out", str(out)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--scenario-file",
+            str(scen),
+            "--bus",
+            "zenoh",
+            "--clock",
+            "realtime",
+            "--speed",
+            "20",
+            "--run",
+            "rt",
+            "--listen",
+            endpoint,
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     watcher = None
     try:
         wait_port(endpoint, proc=run)
@@ -203,20 +228,39 @@ def _descendants(pid):
 def _assert_gone(pids) -> None:
     """Every one of ``pids`` has exited (gone, or a zombie awaiting its parent)."""
     for pid in pids:
-        assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+        assert (
+            not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+        )
 
 
 def _logged_topics(out) -> set:
     from ground_station.mcap_log import read_messages_tolerant
+
     return {ch.topic for _s, ch, _m in read_messages_tolerant(out / "run.mcap")}
 
 
 def _start_long_run(out):
     """``soundseek run --bus zenoh`` with 1000 s of sim time (minutes of wall time), returned once
     it is under way (its log grows), with its child pids."""
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--bus", "zenoh",
-                             "--scenario", "multi", "--duration", "1000", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--bus",
+            "zenoh",
+            "--scenario",
+            "multi",
+            "--duration",
+            "1000",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while not ((out / "run.mcap").exists() and (out / "run.mcap").stat().st_size > 20000):
         if time.monotonic() > deadline:
@@ -231,7 +275,7 @@ def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
     out = tmp_path / "term"
     proc, children = _start_long_run(out)
     try:
-        assert len(children) == 7            # router, ground station, 4 agents, world
+        assert len(children) == 7  # router, ground station, 4 agents, world
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
     finally:
@@ -246,7 +290,8 @@ def test_single_source_leader_loss_stops_the_formation(tmp_path):
     """Losing leader 1 hands coordination to leader 3; with a member's readings missing the
     formation stops and listens (it cannot measure a DoA with three members)."""
     s = paper_single(0.01, 100.0, seed=0, time_limit=60.0).replace(
-        physics__control_period_ms=10, single__target=(3.0, 4.0))
+        physics__control_period_ms=10, single__target=(3.0, 4.0)
+    )
     out, endpoint, launch, common = _start_run(tmp_path, s, "lead")
     watcher = Watcher(endpoint, "lead")
     try:
@@ -257,7 +302,7 @@ def test_single_source_leader_loss_stops_the_formation(tmp_path):
         watcher.wait_sim(watcher.states[-1][1] + 8.0)
         late = watcher.states[-1][3]
         assert 0 in late["silent"]
-        assert late["modes"][2] == 0.0       # leader 3 (id 2) reports the formation listening
+        assert late["modes"][2] == 0.0  # leader 3 (id 2) reports the formation listening
         launch.procs["ground_station"].wait(120)
         summary = json.loads((out / "summary.json").read_text())
         assert summary["agents_reporting"] == [1, 2, 3]
@@ -316,10 +361,13 @@ def _run_and_kill(out, role: str):
     was stopped, not finished."""
     proc, children = _start_long_run(out)
     try:
-        victim = [pid for pid in children
-                  if role.encode() in open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")]
+        victim = [
+            pid
+            for pid in children
+            if role.encode() in open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        ]
         assert len(victim) == 1
-        os.kill(victim[0], signal.SIGKILL)          # our own child, by its pid
+        os.kill(victim[0], signal.SIGKILL)  # our own child, by its pid
         _out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:

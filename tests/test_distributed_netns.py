@@ -20,6 +20,7 @@ Packets stay inside the namespaces (the root namespace has no route to the LAN);
 is started through ``Host.popen`` and killed by the harness, by pid / process group, on exit.
 Skipped, with the harness's reason, where namespaces are unavailable (not root, no iproute2).
 """
+
 from __future__ import annotations
 
 import os
@@ -34,8 +35,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 import netns  # noqa: E402  (helper module beside this file)
 
-from soundseek.runtime.engine import run_memory  # noqa: E402
 from soundseek.core.params import Scenario, paper_single  # noqa: E402
+from soundseek.runtime.engine import run_memory  # noqa: E402
 
 _REASON = netns.netns_unavailable_reason()
 pytestmark = [
@@ -44,7 +45,7 @@ pytestmark = [
 ]
 
 PORT = 7447
-RUN_TIMEOUT = 60.0          # wall seconds a whole run may take here (they take 4..20 s)
+RUN_TIMEOUT = 60.0  # wall seconds a whole run may take here (they take 4..20 s)
 
 
 class Deployment(netns.Deployment):
@@ -74,7 +75,7 @@ def test_multi_across_hosts_matches_memory(tmp_path):
         d = Deployment(hosts, tmp_path, s)
         world = d.world(hosts[1])
         gs = d.ground_station(hosts[2])
-        expected = run_memory(s)["digest"]          # meanwhile, in this process
+        expected = run_memory(s)["digest"]  # meanwhile, in this process
         time.sleep(max(0.0, 3.0 - (time.monotonic() - t0)))
         assert world.poll() is None, f"the world did not wait for its agents:\n{d.all_logs()}"
         assert gs.poll() is None and not (d.out / "summary.json").exists()
@@ -128,7 +129,7 @@ def test_world_names_the_missing_agent(tmp_path):
     assert not (d.out / "summary.json").exists()
 
 
-@pytest.mark.slow   # (tests/test_distributed.py does the same on loopback in the default run)
+@pytest.mark.slow  # (tests/test_distributed.py does the same on loopback in the default run)
 def test_lost_agent_is_braked_and_a_restarted_one_rejoins(tmp_path):
     """Agent 2's process is killed mid-run: the world brakes it and the others go on; started
     again on its host, it rejoins from the next period and the run completes with all four."""
@@ -138,11 +139,11 @@ def test_lost_agent_is_braked_and_a_restarted_one_rejoins(tmp_path):
         d.ground_station(hosts[2])
         for a in range(4):
             d.agent(hosts[3 + a], a)
-        obs = d.observer(hosts[2], 300)         # t = 3 s of 60
+        obs = d.observer(hosts[2], 300)  # t = 3 s of 60
         d.world(hosts[1])
         netns.wait_for_output(obs, "REACHED", timeout=RUN_TIMEOUT)
         victim = d.procs["agent2"]
-        os.kill(victim.pid, signal.SIGKILL)           # our own process, by pid
+        os.kill(victim.pid, signal.SIGKILL)  # our own process, by pid
         victim.wait(5.0)
         netns.wait_for_output(obs, "SILENT 2", timeout=10.0)
         d.agent(hosts[5], 2, name="agent2-restarted")

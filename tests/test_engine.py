@@ -1,4 +1,5 @@
 """The node-based in-memory engine against the batch engine, and the command-line contract."""
+
 import csv
 import json
 import subprocess
@@ -6,19 +7,19 @@ import sys
 
 import pytest
 
-from soundseek.runtime import batch
-from soundseek.runtime import engine
 from soundseek.core.params import Scenario, paper_multi, paper_single
+from soundseek.runtime import batch, engine
 
 
 @pytest.mark.parametrize("period", [1, 10])
 def test_memory_engine_equals_batch_single(period):
     # a target close to the start, so that several listening/moving phases fit in a short run
     s = paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(
-        physics__control_period_ms=period, single__target=(1.5, 2.0))
+        physics__control_period_ms=period, single__target=(1.5, 2.0)
+    )
     b = batch.run_single(s)
     m = engine.run_memory(s)
-    assert b["switches"] >= 2          # listening, moving, listening again: a real comparison
+    assert b["switches"] >= 2  # listening, moving, listening again: a real comparison
     assert m["switches"] == b["switches"]
     assert m["digest"] == b["digest"]
     assert m["sim_time"] == b["sim_time"]
@@ -27,9 +28,11 @@ def test_memory_engine_equals_batch_single(period):
 @pytest.mark.parametrize("period", [1, 10])
 def test_memory_engine_equals_batch_multi(period):
     # explicit targets next to agent 0's start so that detections and areas happen early
-    s = paper_multi(2, seed=5).replace(multi__duration=200.0 if period == 10 else 25.0,
-                                       multi__targets=((27.0, 26.0), (-20.0, 10.0)),
-                                       physics__control_period_ms=period)
+    s = paper_multi(2, seed=5).replace(
+        multi__duration=200.0 if period == 10 else 25.0,
+        multi__targets=((27.0, 26.0), (-20.0, 10.0)),
+        physics__control_period_ms=period,
+    )
     b = batch.run_multi(s)
     m = engine.run_memory(s)
     assert b["switches"] >= 8
@@ -52,14 +55,30 @@ def test_run_is_a_function_of_scenario_and_seed():
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+    )
 
 
 def test_cli_run_multi_summary_and_plot(tmp_path):
     out = tmp_path / "m"
-    r = _cli("run", "--scenario", "multi", "--targets", "3", "--seed", "2", "--duration", "20",
-             "--out", str(out))
+    r = _cli(
+        "run",
+        "--scenario",
+        "multi",
+        "--targets",
+        "3",
+        "--seed",
+        "2",
+        "--duration",
+        "20",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
     for key in ("scenario", "seed", "sim_time", "digest", "located", "detections", "areas"):
@@ -81,7 +100,7 @@ def test_cli_run_single_summary_and_plot(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     for key in ("scenario", "seed", "sim_time", "digest", "t_s", "switches", "final_distance"):
         assert key in summary
-    assert summary["t_s"] is None        # 10 s is far too short to reach the target
+    assert summary["t_s"] is None  # 10 s is far too short to reach the target
     assert summary["final_distance"] > 40.0
     r = _cli("plot", str(out), "--out", str(out))
     assert r.returncode == 0, r.stderr
@@ -103,7 +122,7 @@ def test_cli_tables_csv_contract(tmp_path):
     rows = list(csv.reader(open(tmp_path / "table1.csv")))
     assert rows[0] == ["sigma_d2", "k_theta", "seed", "t_s", "switches", "converged"]
     assert len(rows) == 2 and rows[1][5] == "1"
-    assert abs(float(rows[1][3]) - 251.662) / 251.662 < 0.02   # paper Table 1, first cell
+    assert abs(float(rows[1][3]) - 251.662) / 251.662 < 0.02  # paper Table 1, first cell
     r = _cli("table2", "--out", str(tmp_path), "--runs", "2", "--targets", "3", "--jobs", "2")
     assert r.returncode == 0, r.stderr
     rows = list(csv.reader(open(tmp_path / "table2.csv")))

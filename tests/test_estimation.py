@@ -7,6 +7,7 @@ and the state-array kernels, the listening→movement thresholds, and how many s
 phase lasts (σ_d²/P_thresh for the step estimator; about 1/(K_thresh k_θ E[cos ε]) for the DoA
 estimator, checked on seeded NoiseStreams with bounds derived from the variance of the sum).
 """
+
 from __future__ import annotations
 
 import math
@@ -17,9 +18,19 @@ import scipy.special as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.model.estimation import (ESTIMATE, DoaEstimator, StepEstimator, concentration,
-                                        doa_mean, doa_update, done_condition, listening_done,
-                                        rbe_update, reset, step_update)
+from soundseek.model.estimation import (
+    ESTIMATE,
+    DoaEstimator,
+    StepEstimator,
+    concentration,
+    doa_mean,
+    doa_update,
+    done_condition,
+    listening_done,
+    rbe_update,
+    reset,
+    step_update,
+)
 from soundseek.model.measurement import NoiseStream, Window, noisy, wrap_angle
 
 EPS = np.finfo(float).eps
@@ -53,11 +64,17 @@ def typo_step_mean(samples, sigma2):
 # step-length estimator
 # --------------------------------------------------------------------------------------------
 
+
 def test_reset_state():
     est = estimate(3.0, 0.5, 7.0, -2.0)
     reset(est)
-    assert (est["mu_s"] == 0.0 and math.isinf(est["P"]) and est["P"] > 0 and est["mx"] == 0.0
-            and est["my"] == 0.0)
+    assert (
+        est["mu_s"] == 0.0
+        and math.isinf(est["P"])
+        and est["P"] > 0
+        and est["mx"] == 0.0
+        and est["my"] == 0.0
+    )
     tab = np.ones(3, dtype=ROW)
     reset(tab[1])
     assert math.isinf(tab[1]["P"]) and tab[1]["mu_s"] == tab[1]["mx"] == tab[1]["my"] == 0.0
@@ -130,6 +147,7 @@ def test_typo_coincides_only_at_unit_variance():
 # DoA estimator
 # --------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("k_theta", [0.1, 1.0, 100.0])
 def test_doa_vector_is_scaled_sum_of_unit_vectors(k_theta):
     rng = np.random.default_rng(99)
@@ -168,11 +186,17 @@ def test_doa_concentration_and_mean_on_known_angles():
 # object API versus plain kernels versus the state array
 # --------------------------------------------------------------------------------------------
 
+
 @settings(max_examples=30, deadline=None, derandomize=True, database=None)
-@given(sigma2=st.floats(1e-3, 1e2), k_theta=st.floats(1e-2, 1e3),
-       data=st.lists(st.one_of(st.none(),
-                               st.tuples(st.floats(-50, 50), st.floats(-math.pi, math.pi))),
-                     min_size=1, max_size=40))
+@given(
+    sigma2=st.floats(1e-3, 1e2),
+    k_theta=st.floats(1e-2, 1e3),
+    data=st.lists(
+        st.one_of(st.none(), st.tuples(st.floats(-50, 50), st.floats(-math.pi, math.pi))),
+        min_size=1,
+        max_size=40,
+    ),
+)
 def test_object_api_agrees_with_kernels(sigma2, k_theta, data):
     step, doa = StepEstimator(sigma2), DoaEstimator(k_theta)
     est = fresh_state()
@@ -184,7 +208,7 @@ def test_object_api_agrees_with_kernels(sigma2, k_theta, data):
             before = (step.mu, step.P, doa.mx, doa.my)
             step.update(None)
             doa.update(None)
-            assert (step.mu, step.P, doa.mx, doa.my) == before   # missing measurement: no change
+            assert (step.mu, step.P, doa.mx, doa.my) == before  # missing measurement: no change
             continue
         s, th = item
         step.update(s)
@@ -220,15 +244,16 @@ def test_object_reset():
 # listening→movement thresholds
 # --------------------------------------------------------------------------------------------
 
+
 def test_done_condition_thresholds():
     pt, kt = 1e-4, 1e-4
-    k_at = 1.0 / kt                 # 1e4; 1/1e4 == 1e-4 exactly in binary64
+    k_at = 1.0 / kt  # 1e4; 1/1e4 == 1e-4 exactly in binary64
     assert 1.0 / k_at == kt
     up, down = np.nextafter(pt, 1.0), np.nextafter(pt, 0.0)
-    assert done_condition(pt, k_at, 0.0, pt, kt)                  # both exactly at threshold
-    assert done_condition(down, k_at * 2, 0.0, pt, kt)            # both below
-    assert not done_condition(up, k_at, 0.0, pt, kt)              # P just above
-    k_small = np.nextafter(k_at, 0.0)                             # 1/K just above K_thresh
+    assert done_condition(pt, k_at, 0.0, pt, kt)  # both exactly at threshold
+    assert done_condition(down, k_at * 2, 0.0, pt, kt)  # both below
+    assert not done_condition(up, k_at, 0.0, pt, kt)  # P just above
+    k_small = np.nextafter(k_at, 0.0)  # 1/K just above K_thresh
     assert 1.0 / k_small > kt
     assert not done_condition(pt, k_small, 0.0, pt, kt)
     assert done_condition(pt, np.nextafter(k_at, np.inf), 0.0, pt, kt)
@@ -248,14 +273,15 @@ def test_listening_done_on_state_record():
     assert not listening_done(est, 1e-4, 1e-4)
     est["P"] = 1e-5
     est["mx"] = 0.0
-    assert not listening_done(est, 1e-4, 1e-4)            # K = 0
+    assert not listening_done(est, 1e-4, 1e-4)  # K = 0
     est = fresh_state()
-    assert not listening_done(est, 1e-4, 1e-4)            # P = ∞, K = 0 after a reset
+    assert not listening_done(est, 1e-4, 1e-4)  # P = ∞, K = 0 after a reset
 
 
 # --------------------------------------------------------------------------------------------
 # how long a listening phase lasts
 # --------------------------------------------------------------------------------------------
+
 
 def step_phase_length(sigma2, p_thresh):
     mu, p, n = 0.0, math.inf, 0
@@ -265,8 +291,9 @@ def step_phase_length(sigma2, p_thresh):
     return n
 
 
-@pytest.mark.parametrize("sigma2,p_thresh", [(0.01234, 1e-4), (0.55555, 1e-4), (3.3333, 1e-3),
-                                             (0.01015, 1e-4)])
+@pytest.mark.parametrize(
+    "sigma2,p_thresh", [(0.01234, 1e-4), (0.55555, 1e-4), (3.3333, 1e-3), (0.01015, 1e-4)]
+)
 def test_step_phase_length_non_integer_ratio(sigma2, p_thresh):
     # P_n = σ_d²/n ≤ P_thresh  ⇔  n ≥ σ_d²/P_thresh: the phase lasts ceil(σ_d²/P_thresh) samples.
     # The ratio is far (≥ 0.01) from an integer, so rounding (~n ε relative) cannot move it.
@@ -286,8 +313,9 @@ def test_step_phase_length_paper_grid(sigma2):
 
 
 def _stream(seed, sampler, k_theta):
-    return Window([NoiseStream(np.random.SeedSequence(seed), sampler, k_theta)], z=np.float64,
-                  eps=np.float64)
+    return Window(
+        [NoiseStream(np.random.SeedSequence(seed), sampler, k_theta)], z=np.float64, eps=np.float64
+    )
 
 
 def doa_phase_lengths(stream, n_phases, k_theta, k_thresh, theta=0.7, s=2.0, sigma2=1e-6):

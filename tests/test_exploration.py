@@ -10,6 +10,7 @@ takes it out of the area when it starts at the centre, but not always (the paper
 true in general: shown with a counterexample); a detection (μ_s ≤ 0.1) creates an area of radius
 r_0 = 3.1 at the agent, and a second detection inside grows it by k_r = 1.2.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,14 +20,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.model.exploration import (EVENT_GROWTH, EVENT_NEW, EVENT_NONE, Replica, apply_area,
-                                         apply_growth, area_growths, area_radius, containing_area,
-                                         explorer_tick, new_explorer_state)
-from soundseek.model.measurement import NoiseStream, agent_measurement
-from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
 from soundseek.core.params import MULTI, MultiSource, Scenario, kernel_params
 from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
 from soundseek.model.dynamics import euler_step
+from soundseek.model.exploration import (
+    EVENT_GROWTH,
+    EVENT_NEW,
+    EVENT_NONE,
+    Replica,
+    apply_area,
+    apply_growth,
+    area_growths,
+    area_radius,
+    containing_area,
+    explorer_tick,
+    new_explorer_state,
+)
+from soundseek.model.measurement import NoiseStream, agent_measurement
+from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
 
 W0 = 1e8
 BETA = 4.0 * math.sqrt(1e13)
@@ -36,9 +47,10 @@ BETA = 4.0 * math.sqrt(1e13)
 # explored-area map
 # --------------------------------------------------------------------------------------------
 
+
 def test_area_radius():
     for n in range(0, 12):
-        assert area_radius(3.1, n, 1.2) == pytest.approx(3.1 * 1.2 ** n, rel=4 * (n + 1) * 2.2e-16)
+        assert area_radius(3.1, n, 1.2) == pytest.approx(3.1 * 1.2**n, rel=4 * (n + 1) * 2.2e-16)
     assert area_radius(2.0, 0, 5.0) == 2.0
 
 
@@ -49,8 +61,8 @@ def test_replica_radius_grows_once_per_detection():
         assert apply_growth(r.areas, r.growths, r.counts, 0.0, 0.0, 1.0, float(n), 1.5, 2.0) == 1
         # the same growth event again (a duplicate message) changes nothing
         assert apply_growth(r.areas, r.growths, r.counts, 0.0, 0.0, 1.0, float(n), 1.5, 2.0) == 0
-        assert r.circles(1.2) == [[1.0, 2.0, pytest.approx(3.1 * 1.2 ** n, rel=1e-14)]]
-    assert apply_area(r.areas, r.growths, r.counts, 0.0, 0.0, 9.0, 9.0, 3.1) == 0   # known key
+        assert r.circles(1.2) == [[1.0, 2.0, pytest.approx(3.1 * 1.2**n, rel=1e-14)]]
+    assert apply_area(r.areas, r.growths, r.counts, 0.0, 0.0, 9.0, 9.0, 3.1) == 0  # known key
     assert r.counts.tolist() == [1, 4]
 
 
@@ -71,18 +83,22 @@ def map_events(draw):
     unique keys (detector, seq), each naming an area that may or may not be in the set."""
     akeys = draw(st.lists(key_space, unique=True, max_size=6))
     coord = st.floats(-40, 40, allow_nan=False)
-    areas = [(float(c), float(q), draw(coord), draw(coord), draw(st.sampled_from([3.1, 2.0])))
-             for c, q in akeys]
-    gkeys = draw(st.lists(st.tuples(st.integers(0, 3), st.integers(0, 9)), unique=True,
-                          max_size=10))
+    areas = [
+        (float(c), float(q), draw(coord), draw(coord), draw(st.sampled_from([3.1, 2.0])))
+        for c, q in akeys
+    ]
+    gkeys = draw(
+        st.lists(st.tuples(st.integers(0, 3), st.integers(0, 9)), unique=True, max_size=10)
+    )
     growths = []
     for g, q in gkeys:
         if akeys and draw(st.booleans()):
             target = draw(st.sampled_from(akeys))
         else:
             target = draw(key_space)
-        growths.append((float(target[0]), float(target[1]), float(g), float(q), draw(coord),
-                        draw(coord)))
+        growths.append(
+            (float(target[0]), float(target[1]), float(g), float(q), draw(coord), draw(coord))
+        )
     return [("a", a) for a in areas] + [("g", g) for g in growths]
 
 
@@ -108,8 +124,9 @@ def test_map_order_duplicates_do_not_matter(ops, data):
     reference = apply_ops(ops)
     shuffled = data.draw(st.permutations(ops))
     dups = data.draw(st.lists(st.sampled_from(ops), max_size=8)) if ops else []
-    positions = data.draw(st.lists(st.integers(0, len(shuffled)), min_size=len(dups),
-                                   max_size=len(dups)))
+    positions = data.draw(
+        st.lists(st.integers(0, len(shuffled)), min_size=len(dups), max_size=len(dups))
+    )
     noisy = list(shuffled)
     for op, at in zip(dups, positions):
         noisy.insert(at, op)
@@ -124,8 +141,9 @@ def test_map_order_duplicates_do_not_matter(ops, data):
     for a in areas:
         n = sum(1 for g in growths if g[0] == a[0] and g[1] == a[1])
         assert area_growths(a) == n
-    for (x, y, r), a in zip(reference.circles(1.2),
-                            sorted(areas.tolist(), key=lambda row: (row[0], row[1]))):
+    for (x, y, r), a in zip(
+        reference.circles(1.2), sorted(areas.tolist(), key=lambda row: (row[0], row[1]))
+    ):
         assert (x, y) == (a[2], a[3])
         assert r == pytest.approx(a[4] * 1.2 ** area_growths(a), rel=1e-13)
 
@@ -139,31 +157,34 @@ def test_replica_merge_is_a_semilattice(ops, data):
         sub = data.draw(st.lists(st.sampled_from(ops), max_size=len(ops) + 3)) if ops else []
         parts.append(apply_ops(sub))
     a, b, c = parts
-    assert merged(a, b).key() == merged(b, a).key()                          # commutative
-    assert merged(merged(a, b), c).key() == merged(a, merged(b, c)).key()    # associative
-    assert merged(a, a).key() == a.key()                                     # idempotent
+    assert merged(a, b).key() == merged(b, a).key()  # commutative
+    assert merged(merged(a, b), c).key() == merged(a, merged(b, c)).key()  # associative
+    assert merged(a, a).key() == a.key()  # idempotent
     again = merged(a, b)
     assert not again.merge_rows(b.area_rows()[:, :5].tolist(), b.growth_rows().tolist())
     # merging everything anyone saw equals applying the union directly
-    seen = {op for r in parts for op in
-            [("a", tuple(x)) for x in r.area_rows()[:, :5].tolist()] +
-            [("g", tuple(x)) for x in r.growth_rows().tolist()]}
+    seen = {
+        op
+        for r in parts
+        for op in [("a", tuple(x)) for x in r.area_rows()[:, :5].tolist()]
+        + [("g", tuple(x)) for x in r.growth_rows().tolist()]
+    }
     assert merged(merged(a, b), c).key() == apply_ops(sorted(seen)).key()
 
 
 def test_containing_area_picks_nearest_containing_centre():
     r = Replica(8)
-    apply_area(r.areas, r.growths, r.counts, 0.0, 0.0, 0.0, 0.0, 5.0)     # A: (0, 0), r 5
-    apply_area(r.areas, r.growths, r.counts, 1.0, 0.0, 3.0, 0.0, 1.0)     # B: (3, 0), r 1
-    apply_area(r.areas, r.growths, r.counts, 2.0, 0.0, 10.0, 0.0, 2.0)    # C: (10, 0), r 2·1.2²
+    apply_area(r.areas, r.growths, r.counts, 0.0, 0.0, 0.0, 0.0, 5.0)  # A: (0, 0), r 5
+    apply_area(r.areas, r.growths, r.counts, 1.0, 0.0, 3.0, 0.0, 1.0)  # B: (3, 0), r 1
+    apply_area(r.areas, r.growths, r.counts, 2.0, 0.0, 10.0, 0.0, 2.0)  # C: (10, 0), r 2·1.2²
     for q in range(2):
         apply_growth(r.areas, r.growths, r.counts, 2.0, 0.0, 3.0, float(q), 10.0, 0.0)
     kr = 1.2
-    assert containing_area(r.areas, r.counts, 2.5, 0.0, kr) == (1, 1.0)       # in A and B: B
-    assert containing_area(r.areas, r.counts, 1.5, 0.0, kr) == (0, 5.0)       # B's centre is as
-    assert containing_area(r.areas, r.counts, 0.0, 4.0, kr) == (0, 5.0)       # near, but B ∌ p
-    assert containing_area(r.areas, r.counts, 5.0, 0.0, kr) == (0, 5.0)       # on A's boundary
-    row, rad = containing_area(r.areas, r.counts, 12.5, 0.0, kr)              # only in grown C
+    assert containing_area(r.areas, r.counts, 2.5, 0.0, kr) == (1, 1.0)  # in A and B: B
+    assert containing_area(r.areas, r.counts, 1.5, 0.0, kr) == (0, 5.0)  # B's centre is as
+    assert containing_area(r.areas, r.counts, 0.0, 4.0, kr) == (0, 5.0)  # near, but B ∌ p
+    assert containing_area(r.areas, r.counts, 5.0, 0.0, kr) == (0, 5.0)  # on A's boundary
+    row, rad = containing_area(r.areas, r.counts, 12.5, 0.0, kr)  # only in grown C
     assert row == 2 and rad == pytest.approx(2.88, rel=1e-14)
     assert containing_area(r.areas, r.counts, 20.0, 20.0, kr) == (-1, 0.0)
     empty = Replica(4)
@@ -174,6 +195,7 @@ def test_containing_area_picks_nearest_containing_centre():
 # an explorer's mode machine, in a small world loop (the batch engine's loop, one agent)
 # --------------------------------------------------------------------------------------------
 
+
 class World:
     """Explorers at ``starts`` among ``sources``, advanced like soundseek.runtime.batch._multi_loop.
 
@@ -181,8 +203,9 @@ class World:
     directions from ``escapes`` (indices 0..7). Default scenario: 10 ms control period (10 physics
     steps per tick, 10 readings per tick)."""
 
-    def __init__(self, starts, sources, scenario=None, stream=None, escapes=(0,), cap=32,
-                 width=20000):
+    def __init__(
+        self, starts, sources, scenario=None, stream=None, escapes=(0,), cap=32, width=20000
+    ):
         self.s = scenario or Scenario(kind=MULTI, multi=MultiSource(n_agents=len(starts)))
         self.pos = np.array(starts, dtype=float).reshape(-1, 2)
         n = self.n = self.pos.shape[0]
@@ -205,7 +228,7 @@ class World:
             self.eps[0] = np.concatenate([e for _, e in blocks])[:width]
         self.npos = np.zeros(n, dtype=np.int64)
         self.esc = np.zeros((n, 64), dtype=np.int64)
-        self.esc[:, :len(escapes)] = escapes
+        self.esc[:, : len(escapes)] = escapes
         self.epos = np.zeros(n, dtype=np.int64)
         self.areas = np.zeros((n, cap, 6))
         self.growths = np.zeros((n, cap, 6))
@@ -218,14 +241,29 @@ class World:
 
     def tick(self):
         for a in range(self.n):
-            self.u[a] = explorer_tick(self.e, a, self.mics, self.m, self.valid, self.pos,
-                                      self.vel, self.off, self.z, self.eps, self.npos, self.esc,
-                                      self.epos, self.areas, self.growths, self.counts, self.prm)
+            self.u[a] = explorer_tick(
+                self.e,
+                a,
+                self.mics,
+                self.m,
+                self.valid,
+                self.pos,
+                self.vel,
+                self.off,
+                self.z,
+                self.eps,
+                self.npos,
+                self.esc,
+                self.epos,
+                self.areas,
+                self.growths,
+                self.counts,
+                self.prm,
+            )
         for j in range(self.spp):
             euler_step(self.pos, self.vel, self.u, self.ts)
             for a in range(self.n):
-                agent_mics(self.pos[a, 0], self.pos[a, 1], self.off, self.src, W0,
-                           self.mics[j, a])
+                agent_mics(self.pos[a, 0], self.pos[a, 1], self.off, self.src, W0, self.mics[j, a])
         self.m = self.spp
         self.ticks += 1
 
@@ -257,10 +295,11 @@ def test_listening_phase_and_first_end_sets_v_bar():
     assert w.npos[0] == 101
     assert e["just"] == TO_MOVEMENT and e["ends"] == 1 and e["switches"] == 1
     mu_s, mu_th = e["mu_s"], math.atan2(e["my"], e["mx"])
-    assert (e["vbx"], e["vby"]) == pytest.approx((mu_s * math.cos(mu_th), mu_s * math.sin(mu_th)),
-                                                 rel=1e-14, abs=1e-15)
-    assert w.epos[0] == 0                                    # no escape drawn
-    assert e["event"] == EVENT_NONE and e["detections"] == 0   # μ_s ≫ 0.1: no detection
+    assert (e["vbx"], e["vby"]) == pytest.approx(
+        (mu_s * math.cos(mu_th), mu_s * math.sin(mu_th)), rel=1e-14, abs=1e-15
+    )
+    assert w.epos[0] == 0  # no escape drawn
+    assert e["event"] == EVENT_NONE and e["detections"] == 0  # μ_s ≫ 0.1: no detection
     # the estimate is the sample mean of s + σ z over the phase (the agent is still while listening)
     s_true, th_true = true_measurement(0.0, 0.0, [(20.0, 0.0)])
     assert mu_s == pytest.approx(s_true + 0.1 * float(np.mean(w.z[0, :101])), rel=1e-12)
@@ -268,22 +307,23 @@ def test_listening_phase_and_first_end_sets_v_bar():
     # sd 0.1 each: |μ_θ| ≲ 5·0.1/√101 = 0.05
     assert abs(th_true) < 1e-15 and abs(mu_th) < 0.05
     assert (e["pmx"], e["pmy"]) == (0.0, 0.0)
-    assert (e["vdx"], e["vdy"]) == pytest.approx((0.2 * math.cos(mu_th), 0.2 * math.sin(mu_th)),
-                                                 rel=1e-14, abs=1e-15)
+    assert (e["vdx"], e["vdy"]) == pytest.approx(
+        (0.2 * math.cos(mu_th), 0.2 * math.sin(mu_th)), rel=1e-14, abs=1e-15
+    )
 
 
 def test_later_end_outside_areas_decays_v_bar():
     w = World([(0.0, 0.0)], [(-10.0, 10.0)])
     w.e[0]["ends"] = 3.0
     w.e[0]["vbx"], w.e[0]["vby"] = 0.3, -0.4
-    w.add_area(0, 1.0, 0.0, 5.0, 5.0, 3.1)        # not containing the agent (distance 7.07)
+    w.add_area(0, 1.0, 0.0, 5.0, 5.0, 3.1)  # not containing the agent (distance 7.07)
     w.run_until(lambda: w.e[0]["mode"] == MOVEMENT)
     e = w.e[0]
     mu_s, mu_th = e["mu_s"], math.atan2(e["my"], e["mx"])
     s_true, th_true = true_measurement(0.0, 0.0, [(-10.0, 10.0)])
-    assert mu_s == pytest.approx(s_true, rel=1e-12)            # noise-free
+    assert mu_s == pytest.approx(s_true, rel=1e-12)  # noise-free
     assert mu_th == pytest.approx(th_true, abs=1e-12)
-    assert abs(mu_th - 3 * math.pi / 4) <= math.pi / 6        # toward the source, quantised
+    assert abs(mu_th - 3 * math.pi / 4) <= math.pi / 6  # toward the source, quantised
     expect = (0.9 * 0.3 + mu_s * math.cos(mu_th), 0.9 * -0.4 + mu_s * math.sin(mu_th))
     assert (e["vbx"], e["vby"]) == pytest.approx(expect, rel=1e-14, abs=1e-15)
     assert w.epos[0] == 0 and e["ends"] == 4
@@ -303,22 +343,24 @@ def escape_run(area_centre, escape_index, start=(0.0, 0.0)):
 def test_escape_inside_area(escape_index):
     w = escape_run((1.0, 0.5), escape_index)
     e = w.e[0]
-    assert e["mu_s"] > 0.1 and e["detections"] == 0             # no detection here
+    assert e["mu_s"] > 0.1 and e["detections"] == 0  # no detection here
     r = 3.1
     ang = escape_index * math.pi / 4
-    assert (e["vbx"], e["vby"]) == pytest.approx((1.1 * r * math.cos(ang), 1.1 * r * math.sin(ang)),
-                                                 rel=1e-14, abs=1e-14)
+    assert (e["vbx"], e["vby"]) == pytest.approx(
+        (1.1 * r * math.cos(ang), 1.1 * r * math.sin(ang)), rel=1e-14, abs=1e-14
+    )
     vb = math.hypot(e["vbx"], e["vby"])
-    assert vb == pytest.approx(1.1 * r, rel=1e-14) and vb > r     # the norm exceeds the radius
-    assert w.epos[0] == 1                                          # one escape direction drawn
-    assert math.atan2(e["vdy"], e["vdx"]) == pytest.approx(math.atan2(math.sin(ang),
-                                                                      math.cos(ang)), abs=1e-12)
+    assert vb == pytest.approx(1.1 * r, rel=1e-14) and vb > r  # the norm exceeds the radius
+    assert w.epos[0] == 1  # one escape direction drawn
+    assert math.atan2(e["vdy"], e["vdx"]) == pytest.approx(
+        math.atan2(math.sin(ang), math.cos(ang)), abs=1e-12
+    )
     # move: listening resumes only once ‖p − p_meas‖ ≥ γ‖v̄‖ (γ = 1 s), checked once per tick
     pm = np.array([e["pmx"], e["pmy"]])
     gamma = w.s.multi.gamma
     travelled = []
     while True:
-        travelled.append(float(np.linalg.norm(w.pos[0] - pm)))   # the state this tick sees
+        travelled.append(float(np.linalg.norm(w.pos[0] - pm)))  # the state this tick sees
         w.tick()
         if w.e[0]["just"] == TO_LISTENING:
             break
@@ -369,12 +411,12 @@ def test_detection_creates_then_grows_an_area():
     assert e["event"] == EVENT_NEW and e["event_row"] == 0
     assert (e["detx"], e["dety"]) == (0.3, 0.2)
     assert w.counts[0].tolist() == [1, 0]
-    assert w.areas[0, 0].tolist() == [0.0, 0.0, 0.3, 0.2, 3.1, 0.0]   # creator 0, seq 0, r_0
-    assert (e["vbx"], e["vby"]) == (0.0, 0.0)       # first end: v̄ = μ_s (…) = 0
+    assert w.areas[0, 0].tolist() == [0.0, 0.0, 0.3, 0.2, 3.1, 0.0]  # creator 0, seq 0, r_0
+    assert (e["vbx"], e["vby"]) == (0.0, 0.0)  # first end: v̄ = μ_s (…) = 0
     # ‖v̄‖ = 0: the next tick switches back to listening at once; the next end detects again
     w.tick()
     assert w.e[0]["just"] == TO_LISTENING and w.e[0]["event"] == EVENT_NONE
-    seen = []                       # the position each tick sees (the detection uses it)
+    seen = []  # the position each tick sees (the detection uses it)
     while w.e[0]["mode"] != MOVEMENT:
         seen.append(w.pos[0].copy())
         w.tick()
@@ -384,12 +426,15 @@ def test_detection_creates_then_grows_an_area():
     assert w.counts[0].tolist() == [1, 1]
     assert area_growths(w.areas[0, 0]) == 1.0
     g = w.growths[0, 0].tolist()
-    assert g[:4] == [0.0, 0.0, 0.0, 1.0]            # area (0, 0), detector 0, its seq 1
+    assert g[:4] == [0.0, 0.0, 0.0, 1.0]  # area (0, 0), detector 0, its seq 1
     assert g[4:] == p_second.tolist() == [e["detx"], e["dety"]] == [e["pmx"], e["pmy"]]
-    assert np.linalg.norm(p_second - (0.3, 0.2)) < 0.01    # it barely moved (one 10 ms tick)
+    assert np.linalg.norm(p_second - (0.3, 0.2)) < 0.01  # it barely moved (one 10 ms tick)
     replica = Replica(32)
-    replica.areas[:], replica.growths[:], replica.counts[:] = (w.areas[0], w.growths[0],
-                                                               w.counts[0])
+    replica.areas[:], replica.growths[:], replica.counts[:] = (
+        w.areas[0],
+        w.growths[0],
+        w.counts[0],
+    )
     [[cx, cy, rad]] = replica.circles(1.2)
     assert (cx, cy) == (0.3, 0.2) and rad == pytest.approx(3.1 * 1.2, rel=1e-15)
     # the inside-area test comes after the growth: the escape uses the grown radius
@@ -420,5 +465,6 @@ def test_detection_by_another_agent_grows_the_shared_area():
     row = int(w.e[1]["event_row"])
     apply_growth(w.areas[0], w.growths[0], w.counts[0], *w.growths[1, row])
     for a in (0, 1):
-        assert area_radius(w.areas[a, 0, 4], int(area_growths(w.areas[a, 0])), 1.2) == \
-            pytest.approx(3.72, rel=1e-14)
+        assert area_radius(
+            w.areas[a, 0, 4], int(area_growths(w.areas[a, 0])), 1.2
+        ) == pytest.approx(3.72, rel=1e-14)

@@ -1,4 +1,5 @@
 """Communication faults: the file's contract, the seeded loss model, and recovery."""
+
 import json
 import math
 import subprocess
@@ -7,9 +8,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
-from soundseek.runtime import engine
-from soundseek.core.faults import (DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults)
+from soundseek.core.faults import DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults
 from soundseek.core.params import Scenario
+from soundseek.runtime import engine
 
 # a source next to agent 0's start (30, 30): detections, and so map traffic, happen early
 NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
@@ -19,22 +20,25 @@ def _plan(doc, n=4, duration=1000.0):
     return parse_faults(doc, n, duration)
 
 
-@pytest.mark.parametrize("doc,reason", [
-    ({"nope": 1}, "unknown keys"),
-    ({"link": [{"loss": 1.5}]}, "loss"),
-    ({"link": [{"loss": 0.2, "burst": 0.5}]}, "burst"),
-    ({"link": [{"loss": 0.2, "color": "red"}]}, "unknown keys"),
-    ({"link": [{"from": [7], "loss": 0.1}]}, "not an agent id"),
-    ({"link": [{"keys": [], "loss": 0.1}]}, "keys"),
-    ({"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 30.0}]}, "before end"),
-    ({"partition": [{"groups": [[0, 1], [1, 3]], "start": 1.0, "end": 3.0}]}, "two groups"),
-    ({"partition": [{"groups": [[0, 1]], "start": 1.0, "end": 3.0}]}, "two groups"),
-    ({"partition": [{"groups": [[0], [1]], "start": 2000.0, "end": 3000.0}]}, "after the run"),
-    ({"kill": [{"agent": 2}]}, "needs agent and at"),
-    ({"kill": [{"agent": 2, "at": 10.0, "restart_after": -1.0}]}, "restart_after"),
-    ({"kill": [{"agent": 2, "at": 10.0}, {"agent": 2, "at": 20.0}]}, "already dead"),
-    ({"seed": -3}, "seed"),
-])
+@pytest.mark.parametrize(
+    "doc,reason",
+    [
+        ({"nope": 1}, "unknown keys"),
+        ({"link": [{"loss": 1.5}]}, "loss"),
+        ({"link": [{"loss": 0.2, "burst": 0.5}]}, "burst"),
+        ({"link": [{"loss": 0.2, "color": "red"}]}, "unknown keys"),
+        ({"link": [{"from": [7], "loss": 0.1}]}, "not an agent id"),
+        ({"link": [{"keys": [], "loss": 0.1}]}, "keys"),
+        ({"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 30.0}]}, "before end"),
+        ({"partition": [{"groups": [[0, 1], [1, 3]], "start": 1.0, "end": 3.0}]}, "two groups"),
+        ({"partition": [{"groups": [[0, 1]], "start": 1.0, "end": 3.0}]}, "two groups"),
+        ({"partition": [{"groups": [[0], [1]], "start": 2000.0, "end": 3000.0}]}, "after the run"),
+        ({"kill": [{"agent": 2}]}, "needs agent and at"),
+        ({"kill": [{"agent": 2, "at": 10.0, "restart_after": -1.0}]}, "restart_after"),
+        ({"kill": [{"agent": 2, "at": 10.0}, {"agent": 2, "at": 20.0}]}, "already dead"),
+        ({"seed": -3}, "seed"),
+    ],
+)
 def test_bad_faults_files_are_clear_errors(doc, reason):
     with pytest.raises(FaultsError, match=reason):
         _plan(doc)
@@ -43,9 +47,23 @@ def test_bad_faults_files_are_clear_errors(doc, reason):
 def test_cli_rejects_a_bad_faults_file_before_starting(tmp_path):
     bad = tmp_path / "f.toml"
     bad.write_text("[[link]]\nloss = 2.0\n")
-    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--duration", "5",
-                        "--out", str(tmp_path / "o"), "--faults", str(bad)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--duration",
+            "5",
+            "--out",
+            str(tmp_path / "o"),
+            "--faults",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode != 0 and "bad faults file" in r.stderr and "loss" in r.stderr
     assert not (tmp_path / "o" / "summary.json").exists()
 
@@ -83,7 +101,7 @@ def test_bursty_loss_rate_and_burst_length():
     assert abs(mean_burst - 4.0) < 0.35
     assert abs(rate - 0.3) < 0.03
     independent = _losses(_plan({"link": [{"loss": 0.3}]}), n=40000)
-    assert _mean_run(independent) < 1.6      # geometric with mean 1/(1-0.3) = 1.43
+    assert _mean_run(independent) < 1.6  # geometric with mean 1/(1-0.3) = 1.43
 
 
 def test_decisions_are_a_function_of_seed_and_message():
@@ -94,25 +112,32 @@ def test_decisions_are_a_function_of_seed_and_message():
 
 
 def test_rules_narrow_by_key_sender_receiver_and_time():
-    plan = _plan({"link": [{"keys": ["map/**"], "from": [1], "to": [0], "loss": 1.0},
-                           {"keys": ["formation/**"], "delay_ms": 50}],
-                  "partition": [{"groups": [[0, 1], [2, 3]], "start": 10.0, "end": 20.0}]})
+    plan = _plan(
+        {
+            "link": [
+                {"keys": ["map/**"], "from": [1], "to": [0], "loss": 1.0},
+                {"keys": ["formation/**"], "delay_ms": 50},
+            ],
+            "partition": [{"groups": [[0, 1], [2, 3]], "start": 10.0, "end": 20.0}],
+        }
+    )
     m0 = FaultModel(plan, 0, receiver=0)
     assert m0.decide("map/areas/1", "map", 1, 1, 0.0)[0] == DROP
-    assert m0.decide("map/areas/2", "map", 2, 1, 0.0)[0] == DELIVER       # other sender
+    assert m0.decide("map/areas/2", "map", 2, 1, 0.0)[0] == DELIVER  # other sender
     assert FaultModel(plan, 0, receiver=3).decide("map/areas/1", "map", 1, 1, 0.0)[0] == DELIVER
     verdict, release = m0.decide("formation/reading/2", "reading", 2, 1, 1.0)
     assert verdict == DELAY and release == pytest.approx(1.05)
-    assert m0.decide("map/areas/2", "map", 2, 2, 15.0)[0] == DROP          # across groups
-    assert m0.decide("map/areas/2", "map", 2, 3, 20.0)[0] == DELIVER       # window over
+    assert m0.decide("map/areas/2", "map", 2, 2, 15.0)[0] == DROP  # across groups
+    assert m0.decide("map/areas/2", "map", 2, 3, 20.0)[0] == DELIVER  # window over
     assert m0.decide("world/sense/0", "sense", "world", 1, 15.0)[0] == DELIVER  # not peer traffic
     assert m0.lost == {"map": 1, "partition": 1}
 
 
 def test_partition_heals_and_replicas_converge_within_5_s():
     s = Scenario(seed=2).replace(multi__duration=200.0, **NEAR)
-    plan = _plan({"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 120.0}]},
-                 duration=200.0)
+    plan = _plan(
+        {"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 120.0}]}, duration=200.0
+    )
     summary = engine.run_memory(s, faults=plan)
     assert summary["detections"], "the scenario is meant to detect during the partition"
     assert summary["faults"]["lost"].get("partition", 0) > 0
@@ -129,7 +154,7 @@ def test_killed_and_restarted_agent_ends_with_the_same_map():
     assert summary["detections"]
     assert summary["replicas_equal"] is True
     clean = engine.run_memory(s)
-    assert clean["digest"] != summary["digest"]        # the kill changed the run
+    assert clean["digest"] != summary["digest"]  # the kill changed the run
 
 
 def test_same_faults_same_digest_and_loss_is_counted():
@@ -139,7 +164,7 @@ def test_same_faults_same_digest_and_loss_is_counted():
     b = engine.run_memory(s, faults=plan)
     assert a["digest"] == b["digest"]
     assert a["faults"]["lost"].get("map", 0) > 0
-    assert a["faults"]["replicas_equal"] is True        # anti-entropy repaired the losses
+    assert a["faults"]["replicas_equal"] is True  # anti-entropy repaired the losses
 
 
 def _located(args):
@@ -167,7 +192,9 @@ def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
 @pytest.mark.parametrize("name", ["loss30", "bursty-partition-kill"])
 def test_shipped_fault_files_load(name):
     from pathlib import Path
+
     from soundseek.core.faults import load_faults
+
     root = Path(__file__).resolve().parent.parent
     plan = load_faults(root / "deploy" / "faults" / f"{name}.toml", 4, 1000.0)
     assert plan.links
@@ -175,21 +202,44 @@ def test_shipped_fault_files_load(name):
 
 def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     faults = tmp_path / "f.toml"
-    faults.write_text('seed = 1\n[[link]]\nkeys = ["map/**"]\nloss = 0.3\n'
-                      '[[partition]]\ngroups = [[0, 1], [2, 3]]\nstart = 20.0\nend = 50.0\n'
-                      '[[kill]]\nagent = 2\nat = 30.0\nrestart_after = 10.0\n')
+    faults.write_text(
+        'seed = 1\n[[link]]\nkeys = ["map/**"]\nloss = 0.3\n'
+        "[[partition]]\ngroups = [[0, 1], [2, 3]]\nstart = 20.0\nend = 50.0\n"
+        "[[kill]]\nagent = 2\nat = 30.0\nrestart_after = 10.0\n"
+    )
     digests = []
     for bus in ("memory", "zenoh"):
         out = tmp_path / bus
-        r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--scenario", "multi",
-                            "--duration", "70", "--targets", "2", "--seed", "2", "--bus", bus,
-                            "--faults", str(faults), "--out", str(out)],
-                           capture_output=True, text=True, timeout=600)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "soundseek",
+                "run",
+                "--scenario",
+                "multi",
+                "--duration",
+                "70",
+                "--targets",
+                "2",
+                "--seed",
+                "2",
+                "--bus",
+                bus,
+                "--faults",
+                str(faults),
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert r.returncode == 0, r.stderr
         summary = json.loads((out / "summary.json").read_text())
         assert summary["agents_reporting"] == [0, 1, 2, 3]
         digests.append(summary["digest"])
     assert digests[0] == digests[1]
     world_log = (tmp_path / "zenoh" / "logs" / "world.log").read_text()
-    assert "agent 2 left" in world_log          # the process really was killed ...
-    assert "agent 2 joined" in world_log        # ... and restarted
+    assert "agent 2 left" in world_log  # the process really was killed ...
+    assert "agent 2 joined" in world_log  # ... and restarted

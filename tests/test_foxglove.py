@@ -40,19 +40,27 @@ RED = fg.color(1, 0, 0, 1)
 
 def _rich_entity(t=12.25):
     return fg.scene_entity(
-        "robot/r1", "world", t,
+        "robot/r1",
+        "world",
+        t,
         spheres=[fg.sphere((1.0, 2.0, 0.0), 0.4, RED), fg.sphere((0, 0), (1, 2, 3), (0, 1, 0))],
         cubes=[fg.cube((3, 4, 0.5), (1, 1, 1), (0.2, 0.2, 0.2, 0.5), yaw=0.3)],
         arrows=[fg.arrow((1, 2), math.pi / 2, 1.0, (0, 0, 1))],
         lines=[
             fg.line_strip([(0, 0), (1, 1), (2, 1.5)], (1, 1, 0), thickness=0.02),
-            fg.line_list([(0, 0), (1, 0), (1, 0), (1, 1)], (1, 1, 1, 0.3),
-                         colors=[(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]),
+            fg.line_list(
+                [(0, 0), (1, 0), (1, 0), (1, 1)],
+                (1, 1, 1, 0.3),
+                colors=[(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)],
+            ),
             fg.circle((5, 5), 2.0, (0, 1, 1, 0.6), segments=24, scale_invariant=True, thickness=2),
             fg.line(fg.LineType.LINE_STRIP, [(0, 0, 0), (1, 0, 0)], RED, indices=[1, 0]),
         ],
         texts=[fg.text((1, 2, 0.5), "r1 (seek)", font_size=12)],
-        cylinders=[fg.disc((5, 5, 0), 2.0, (0, 1, 1, 0.2)), fg.cylinder((0, 0, 0.5), (1, 1, 1), RED, top_scale=0.0)],
+        cylinders=[
+            fg.disc((5, 5, 0), 2.0, (0, 1, 1, 0.2)),
+            fg.cylinder((0, 0, 0.5), (1, 1, 1), RED, top_scale=0.0),
+        ],
         lifetime=0.75,
         frame_locked=True,
         metadata={"mode": "seek", "battery": 0.8},
@@ -72,8 +80,12 @@ def test_schemas_are_valid_draft_2020_12_and_bytes_match():
     with pytest.raises(KeyError):
         fg.schema_bytes("foxglove.Nope")
     args = fg.channel_args(fg.LOG)
-    assert args == {"message_encoding": "json", "schema_name": "foxglove.Log",
-                    "schema_encoding": "jsonschema", "schema_data": fg.schema_bytes(fg.LOG)}
+    assert args == {
+        "message_encoding": "json",
+        "schema_name": "foxglove.Log",
+        "schema_encoding": "jsonschema",
+        "schema_data": fg.schema_bytes(fg.LOG),
+    }
     s = fg.schema(fg.LOG)
     s["title"] = "changed"
     assert fg.SCHEMAS[fg.LOG]["title"] == "foxglove.Log"
@@ -84,12 +96,28 @@ def test_schemas_are_valid_draft_2020_12_and_bytes_match():
 
 def test_scene_update_builders_validate():
     ent = _rich_entity()
-    upd = fg.scene_update([ent, fg.scene_entity("empty", "world", 0.0)],
-                          deletions=[fg.deletion(1.0), fg.deletion(2.5, id="robot/r2")])
+    upd = fg.scene_update(
+        [ent, fg.scene_entity("empty", "world", 0.0)],
+        deletions=[fg.deletion(1.0), fg.deletion(2.5, id="robot/r2")],
+    )
     _valid(fg.SCENE_UPDATE, upd)
     _valid(fg.SCENE_UPDATE, fg.scene_update())
-    assert set(ent) == {"timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows",
-                        "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"}
+    assert set(ent) == {
+        "timestamp",
+        "frame_id",
+        "id",
+        "lifetime",
+        "frame_locked",
+        "metadata",
+        "arrows",
+        "cubes",
+        "spheres",
+        "cylinders",
+        "lines",
+        "triangles",
+        "texts",
+        "models",
+    }
     assert ent["lifetime"] == {"sec": 0, "nsec": 750_000_000}
     assert ent["metadata"] == [{"key": "mode", "value": "seek"}, {"key": "battery", "value": "0.8"}]
     assert upd["deletions"][0]["type"] == fg.DeletionType.ALL and upd["deletions"][0]["id"] == ""
@@ -106,7 +134,9 @@ def test_frame_transform_builders_validate():
     assert a["translation"] == {"x": 1.0, "y": 2.0, "z": 0.0}
 
 
-@pytest.mark.parametrize("level,expect", [("INFO", 2), ("warning", 3), (fg.LogLevel.FATAL, 5), (1, 1), (0, 0)])
+@pytest.mark.parametrize(
+    "level,expect", [("INFO", 2), ("warning", 3), (fg.LogLevel.FATAL, 5), (1, 1), (0, 0)]
+)
 def test_log_builder_validates(level, expect):
     m = fg.log(7.0, level, "source found", "ground_station", file="gs.py", line=42)
     _valid(fg.LOG, m)
@@ -124,9 +154,13 @@ def test_log_builder_rejects_bad_levels():
 
 def test_numpy_inputs_become_json_numbers():
     np = pytest.importorskip("numpy")
-    ent = fg.scene_entity("n", "world", np.float64(1.5),
-                          spheres=[fg.sphere(np.array([1.0, 2.0, 3.0], dtype=np.float32), np.float32(0.5), RED)],
-                          lines=[fg.line_strip(np.zeros((3, 2)), RED)])
+    ent = fg.scene_entity(
+        "n",
+        "world",
+        np.float64(1.5),
+        spheres=[fg.sphere(np.array([1.0, 2.0, 3.0], dtype=np.float32), np.float32(0.5), RED)],
+        lines=[fg.line_strip(np.zeros((3, 2)), RED)],
+    )
     _valid(fg.SCENE_UPDATE, fg.scene_update([ent]))
     assert type(ent["spheres"][0]["size"]["x"]) is float
 
@@ -146,6 +180,7 @@ def _mutations():
             for k in head:
                 obj = obj[k]
             del obj[last]
+
         return f
 
     def setv(key_path, value):
@@ -155,6 +190,7 @@ def _mutations():
             for k in head:
                 obj = obj[k]
             obj[last] = value
+
         return f
 
     e = ("entities", 0)
@@ -189,27 +225,33 @@ def test_malformed_scene_update_is_rejected(name):
     assert not _validator(fg.SCENE_UPDATE).is_valid(msg), name
 
 
-@pytest.mark.parametrize("mutate", [
-    lambda m: m.pop("file"),
-    lambda m: m.update(level=6),
-    lambda m: m.update(level="INFO"),
-    lambda m: m.update(line=-3),
-    lambda m: m.update(line=1.5),
-    lambda m: m["timestamp"].update(nsec=2_000_000_000),
-])
+@pytest.mark.parametrize(
+    "mutate",
+    [
+        lambda m: m.pop("file"),
+        lambda m: m.update(level=6),
+        lambda m: m.update(level="INFO"),
+        lambda m: m.update(line=-3),
+        lambda m: m.update(line=1.5),
+        lambda m: m["timestamp"].update(nsec=2_000_000_000),
+    ],
+)
 def test_malformed_log_is_rejected(mutate):
     m = fg.log(1.0, "INFO", "x", "n")
     mutate(m)
     assert not _validator(fg.LOG).is_valid(m)
 
 
-@pytest.mark.parametrize("mutate", [
-    lambda m: m["transforms"][0].pop("child_frame_id"),
-    lambda m: m["transforms"][0]["rotation"].pop("w"),
-    lambda m: m["transforms"][0]["translation"].update(x=None),
-    lambda m: m.update(transforms={}),
-    lambda m: m.pop("transforms"),
-])
+@pytest.mark.parametrize(
+    "mutate",
+    [
+        lambda m: m["transforms"][0].pop("child_frame_id"),
+        lambda m: m["transforms"][0]["rotation"].pop("w"),
+        lambda m: m["transforms"][0]["translation"].update(x=None),
+        lambda m: m.update(transforms={}),
+        lambda m: m.pop("transforms"),
+    ],
+)
 def test_malformed_frame_transforms_are_rejected(mutate):
     m = fg.frame_transforms([fg.frame_transform("world", "r1", 0.5, (1, 0, 0))])
     mutate(m)
@@ -219,10 +261,16 @@ def test_malformed_frame_transforms_are_rejected(mutate):
 # --------------------------------------------------------- numbers/geometry
 
 
-@pytest.mark.parametrize("t,expect", [
-    (0.0, (0, 0)), (1.5, (1, 500_000_000)), (12.000000001, (12, 1)),
-    (0.9999999999, (1, 0)), (1e9 + 0.25, (1_000_000_000, 250_000_000)),
-])
+@pytest.mark.parametrize(
+    "t,expect",
+    [
+        (0.0, (0, 0)),
+        (1.5, (1, 500_000_000)),
+        (12.000000001, (12, 1)),
+        (0.9999999999, (1, 0)),
+        (1e9 + 0.25, (1_000_000_000, 250_000_000)),
+    ],
+)
 def test_timestamp_conversion(t, expect):
     assert fg.timestamp(t) == {"sec": expect[0], "nsec": expect[1]}
 
@@ -245,7 +293,11 @@ def _rotate(q, v):
     x, y, z, w = q["x"], q["y"], q["z"], q["w"]
     vx, vy, vz = v
     tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
-    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, math.pi / 2, -2.5, math.pi])
@@ -292,14 +344,29 @@ def test_logged_messages_validate_against_schema_in_file(tmp_path):
             t = 0.1 * k
             tns = round(t * 1e9)
             log.write_json("/scene", tns, fg.scene_update([_rich_entity(t)]))
-            log.write_json("/scene_trails", tns, fg.scene_update(
-                [fg.scene_entity("trail", "world", t, lines=[fg.line_strip([(0, 0), (t, t)], RED)])]))
-            log.write_json("/tf", tns, fg.frame_transforms([fg.frame_transform("world", "r1", t, (t, 0, 0))]))
+            log.write_json(
+                "/scene_trails",
+                tns,
+                fg.scene_update(
+                    [
+                        fg.scene_entity(
+                            "trail", "world", t, lines=[fg.line_strip([(0, 0), (t, t)], RED)]
+                        )
+                    ]
+                ),
+            )
+            log.write_json(
+                "/tf", tns, fg.frame_transforms([fg.frame_transform("world", "r1", t, (t, 0, 0))])
+            )
             log.write_json("/log", tns, fg.log(t, "INFO", f"step {k}", "gs"))
     with open(path, "rb") as f:
         r = make_reader(f)
         summary = r.get_summary()
-        assert sorted(s.name for s in summary.schemas.values()) == [fg.FRAME_TRANSFORMS, fg.LOG, fg.SCENE_UPDATE]
+        assert sorted(s.name for s in summary.schemas.values()) == [
+            fg.FRAME_TRANSFORMS,
+            fg.LOG,
+            fg.SCENE_UPDATE,
+        ]
         n = 0
         for schema, channel, msg in r.iter_messages():
             assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
@@ -345,13 +412,20 @@ def _compare(js, desc, where):
             if mname in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
                 assert p["title"] == ("time" if mname.endswith("Timestamp") else "duration"), w
                 assert set(p["properties"]) == {"sec", "nsec"}, w
-                assert p["properties"]["nsec"] == {"type": "integer", "minimum": 0, "maximum": 999_999_999}, w
-                assert p["properties"]["sec"].get("minimum") == (0 if mname.endswith("Timestamp") else None), w
+                assert p["properties"]["nsec"] == {
+                    "type": "integer",
+                    "minimum": 0,
+                    "maximum": 999_999_999,
+                }, w
+                assert p["properties"]["sec"].get("minimum") == (
+                    0 if mname.endswith("Timestamp") else None
+                ), w
             else:
                 _compare(p, f.message_type, w)
         elif t == fd.TYPE_ENUM:
-            assert [(o["title"], o["const"]) for o in p["oneOf"]] == \
-                [(v.name, v.number) for v in f.enum_type.values], w
+            assert [(o["title"], o["const"]) for o in p["oneOf"]] == [
+                (v.name, v.number) for v in f.enum_type.values
+            ], w
         elif t in (fd.TYPE_DOUBLE, fd.TYPE_FLOAT):
             assert p["type"] == "number", w
         elif t in (fd.TYPE_UINT32, fd.TYPE_FIXED32, fd.TYPE_UINT64, fd.TYPE_FIXED64):

@@ -9,6 +9,7 @@ both scenarios (wrong types, NaN and infinities, huge arrays, missing and extra 
 kinds and senders, repeated fields, truncations, byte flips). Every test is derandomized and
 modest in size (the file runs in well under a minute).
 """
+
 import dataclasses
 import functools
 import json
@@ -18,26 +19,31 @@ import string
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+from support import as_doc as _doc  # noqa: E402  (beside this file)
+from support import unpacked_verdict
 
-from soundseek.model.metrics import state_lengths
-from hypothesis import HealthCheck, event, given, settings, strategies as st
-
-from soundseek.core import faults
-from soundseek.core import params
+from soundseek.core import faults, params, wire
 from soundseek.core import guard as guards
-from soundseek.core.node import Rejections, dispatch
-from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery, key_matches
+from soundseek.core.node import Rejections, dispatch
 from soundseek.core.params import Scenario, paper_single
-from support import as_doc as _doc, unpacked_verdict  # noqa: E402  (beside this file)
+from soundseek.model.metrics import state_lengths
 
 RUN = "local"
-FUZZ = settings(max_examples=300, derandomize=True, database=None, deadline=None,
-                suppress_health_check=list(HealthCheck))
+FUZZ = settings(
+    max_examples=300,
+    derandomize=True,
+    database=None,
+    deadline=None,
+    suppress_health_check=list(HealthCheck),
+)
 
 # ---------------------------------------------------------------- real messages
-MULTI = Scenario(seed=2).replace(multi__n_targets=2, multi__targets=((29.0, 29.0), (-20.0, 10.0)),
-                                 multi__duration=7.0)
+MULTI = Scenario(seed=2).replace(
+    multi__n_targets=2, multi__targets=((29.0, 29.0), (-20.0, 10.0)), multi__duration=7.0
+)
 SINGLE = paper_single(0.01, 100.0, seed=0, time_limit=1.0).replace(physics__control_period_ms=10)
 
 
@@ -58,10 +64,11 @@ class _Capture:
         pass
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def capture(kind: str):
     """The messages of a short clean in-memory run, in the order the ground station got them."""
     from soundseek.runtime.engine import run_memory
+
     s = MULTI if kind == "multi" else SINGLE
     rec = _Capture()
     run_memory(s, run=RUN, recorder=rec)
@@ -69,7 +76,7 @@ def capture(kind: str):
     return s, tuple(rec.msgs)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def decoded(kind: str) -> tuple:
     """The captured messages, decoded once (the guard never changes a message)."""
     _s, msgs = capture(kind)
@@ -89,8 +96,6 @@ def samples():
     return out
 
 
-
-
 def assert_valid(msg: wire.Message, expect_kind=None) -> None:
     """An accepted message is valid: it re-encodes, decodes again to the same values, and every
     number in it is finite (but the +inf a variance may carry right after a reset)."""
@@ -107,7 +112,7 @@ def assert_valid(msg: wire.Message, expect_kind=None) -> None:
         if isinstance(v, float):
             assert math.isfinite(v) or (v == math.inf and name in ("P", "state", "f")), name
         elif isinstance(v, int):
-            assert abs(v) < 2 ** 64
+            assert abs(v) < 2**64
         elif isinstance(v, list):
             for x in v:
                 walk(name, x)
@@ -123,17 +128,42 @@ def assert_valid(msg: wire.Message, expect_kind=None) -> None:
 
 # ---------------------------------------------------------------- mutations
 _SCALARS = st.one_of(
-    st.none(), st.booleans(), st.integers(-2 ** 64 + 1, 2 ** 64 - 1),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8), st.binary(max_size=8),
-    st.sampled_from([0, 1, -1, 2 ** 62, 2 ** 62 + 1, 1024, 1e6, 1.0000001e6, 1e300, 1e308, -0.0,
-                     math.nan, math.inf, -math.inf, "1.5", "explorer", "world", "nan"]))
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**64) + 1, 2**64 - 1),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.binary(max_size=8),
+    st.sampled_from(
+        [
+            0,
+            1,
+            -1,
+            2**62,
+            2**62 + 1,
+            1024,
+            1e6,
+            1.0000001e6,
+            1e300,
+            1e308,
+            -0.0,
+            math.nan,
+            math.inf,
+            -math.inf,
+            "1.5",
+            "explorer",
+            "world",
+            "nan",
+        ]
+    ),
+)
 _VALUES = st.one_of(
     _SCALARS,
     st.lists(_SCALARS, max_size=8),
     st.lists(st.lists(_SCALARS, max_size=7), max_size=4),
-    st.integers(0, 1500).map(lambda n: [[1.0] * 6] * n),               # long arrays
+    st.integers(0, 1500).map(lambda n: [[1.0] * 6] * n),  # long arrays
     st.integers(0, 1200).map(lambda n: list(range(n))),
-    st.integers(1, 7).map(lambda w: [[0.5] * w] * 3),                     # wrong row length
+    st.integers(1, 7).map(lambda w: [[0.5] * w] * 3),  # wrong row length
     st.dictionaries(st.text(max_size=4), _SCALARS, max_size=3),
 )
 
@@ -146,8 +176,9 @@ def mutated(draw, kinds=None):
     key, payload = draw(st.sampled_from(pool[kind]))
     doc = msgpack.unpackb(payload, raw=False)
     for _ in range(draw(st.integers(0, 3))):
-        op = draw(st.sampled_from(["set", "set", "set", "del", "add", "header", "array", "key",
-                                   "repeat"]))
+        op = draw(
+            st.sampled_from(["set", "set", "set", "del", "add", "header", "array", "key", "repeat"])
+        )
         names = sorted(doc)
         if op == "set" and names:
             doc[draw(st.sampled_from(names))] = draw(_VALUES)
@@ -157,43 +188,71 @@ def mutated(draw, kinds=None):
             doc[draw(st.text(string.ascii_lowercase, min_size=1, max_size=6))] = draw(_VALUES)
         elif op == "header":
             name = draw(st.sampled_from(["v", "kind", "sender", "seq", "t"]))
-            doc[name] = draw(st.one_of(_SCALARS, st.sampled_from(
-                sorted(wire.SCHEMAS) + ["world", "gs", 0, 1, 2, 3, 4, 1023, 1024, True])))
-        elif op == "array":       # one entry of an array field made bad
+            doc[name] = draw(
+                st.one_of(
+                    _SCALARS,
+                    st.sampled_from(
+                        sorted(wire.SCHEMAS) + ["world", "gs", 0, 1, 2, 3, 4, 1023, 1024, True]
+                    ),
+                )
+            )
+        elif op == "array":  # one entry of an array field made bad
             arrays = [n for n in names if isinstance(doc[n], list) and doc[n]]
             if arrays:
                 name = draw(st.sampled_from(arrays))
                 arr = doc[name]
-                bad = draw(st.sampled_from([math.nan, math.inf, -math.inf, True, "1.0", None,
-                                            b"\x01", 1e301, -1, 2 ** 63, [1.0]]))
+                bad = draw(
+                    st.sampled_from(
+                        [
+                            math.nan,
+                            math.inf,
+                            -math.inf,
+                            True,
+                            "1.0",
+                            None,
+                            b"\x01",
+                            1e301,
+                            -1,
+                            2**63,
+                            [1.0],
+                        ]
+                    )
+                )
                 i = draw(st.integers(0, len(arr) - 1))
                 if isinstance(arr[i], list) and arr[i]:
                     row = list(arr[i])
                     row[draw(st.integers(0, len(row) - 1))] = bad
-                    arr = arr[:i] + [row] + arr[i + 1:]
+                    arr = arr[:i] + [row] + arr[i + 1 :]
                 else:
-                    arr = arr[:i] + [bad] + arr[i + 1:]
+                    arr = arr[:i] + [bad] + arr[i + 1 :]
                 doc[name] = arr
-        elif op == "key":        # the same message on another key of the run
-            key = draw(st.sampled_from([k for ks in pool.values() for k, _ in ks]
-                                       + [wire.key_cmd(RUN, 9), wire.key_sense(RUN, 1023),
-                                          wire.prefix(RUN) + "/alive/agent/0/1",
-                                          wire.prefix(RUN) + "/agent/x/cmd"]))
+        elif op == "key":  # the same message on another key of the run
+            key = draw(
+                st.sampled_from(
+                    [k for ks in pool.values() for k, _ in ks]
+                    + [
+                        wire.key_cmd(RUN, 9),
+                        wire.key_sense(RUN, 1023),
+                        wire.prefix(RUN) + "/alive/agent/0/1",
+                        wire.prefix(RUN) + "/agent/x/cmd",
+                    ]
+                )
+            )
     try:
         out = msgpack.packb(doc, use_bin_type=True)
-    except (OverflowError, TypeError, ValueError):      # (not packable: the real message)
+    except (OverflowError, TypeError, ValueError):  # (not packable: the real message)
         out, doc = payload, msgpack.unpackb(payload, raw=False)
-    if draw(st.integers(0, 9)) == 0 and doc:       # a field repeated (a map header one longer)
+    if draw(st.integers(0, 9)) == 0 and doc:  # a field repeated (a map header one longer)
         name = draw(st.sampled_from(sorted(doc)))
         extra = msgpack.packb({name: doc[name]}, use_bin_type=True)
-        if 0x80 <= out[0] < 0x8f and 0x81 <= extra[0] <= 0x8f:
+        if 0x80 <= out[0] < 0x8F and 0x81 <= extra[0] <= 0x8F:
             out = bytes([out[0] + 1]) + out[1:] + extra[1:]
     cut = draw(st.integers(0, 15))
     if cut == 0:
-        out = out[:draw(st.integers(0, len(out)))]
+        out = out[: draw(st.integers(0, len(out)))]
     elif cut == 1:
         i = draw(st.integers(0, len(out) - 1))
-        out = out[:i] + bytes([draw(st.integers(0, 255))]) + out[i + 1:]
+        out = out[:i] + bytes([draw(st.integers(0, 255))]) + out[i + 1 :]
     return key, out
 
 
@@ -241,7 +300,7 @@ def test_decode_reply(item, agent, kind):
     except Exception:
         doc = None
     if isinstance(doc, dict) and doc.get("kind") == "map":
-        doc["seq"] = 0            # (a reply is numbered 0)
+        doc["seq"] = 0  # (a reply is numbered 0)
         payload = msgpack.packb(doc, use_bin_type=True)
     key = (wire.key_map_query if kind == "map" else wire.key_formation_state)(RUN, agent)
     ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
@@ -270,8 +329,12 @@ def test_the_decoder_agrees_with_unpacking_and_converting(item):
 @FUZZ
 @given(st.sampled_from(["sense", "cmd", "status", "reading"]), st.binary(max_size=600))
 def test_the_decoder_agrees_on_random_bytes(kind, data):
-    key = {"sense": wire.key_sense(RUN, 1), "cmd": wire.key_cmd(RUN, 1),
-           "status": wire.key_status(RUN, 1), "reading": wire.key_reading(RUN, 1)}[kind]
+    key = {
+        "sense": wire.key_sense(RUN, 1),
+        "cmd": wire.key_cmd(RUN, 1),
+        "status": wire.key_status(RUN, 1),
+        "reading": wire.key_reading(RUN, 1),
+    }[kind]
     _agree(key, data)
 
 
@@ -279,9 +342,14 @@ def test_the_decoder_agrees_on_random_bytes(kind, data):
 def _receivers(s):
     """(name, guard, subscription patterns) of every receiver of a run, and a clock cell."""
     clock = [0]
-    out = [("world", guards.WorldGuard(s, RUN, clock=lambda: clock[0]),
-            [wire.prefix(RUN) + "/agent/*/cmd"]),
-           ("gs", guards.StationGuard(s, RUN, state_len=state_lengths()), [wire.prefix(RUN) + "/**"])]
+    out = [
+        (
+            "world",
+            guards.WorldGuard(s, RUN, clock=lambda: clock[0]),
+            [wire.prefix(RUN) + "/agent/*/cmd"],
+        ),
+        ("gs", guards.StationGuard(s, RUN, state_len=state_lengths()), [wire.prefix(RUN) + "/**"]),
+    ]
     for a in range(s.n_agents):
         subs = [wire.key_sense(RUN, a), wire.key_world_end(RUN)]
         if s.kind == params.SINGLE and a in s.single.leaders:
@@ -317,22 +385,41 @@ def _shifted(payload, dtick, dseq, s):
     return msgpack.packb(doc, use_bin_type=True)
 
 
-_ATTACKS = ["replay", "stale", "future", "far", "huge-seq", "garbage", "truncated", "sender",
-            "seq0", "tick-time"]
+_ATTACKS = [
+    "replay",
+    "stale",
+    "future",
+    "far",
+    "huge-seq",
+    "garbage",
+    "truncated",
+    "sender",
+    "seq0",
+    "tick-time",
+]
 
 
-@settings(max_examples=20, derandomize=True, database=None, deadline=None,
-          suppress_health_check=list(HealthCheck))
-@given(st.sampled_from(["multi", "single"]), st.lists(st.tuples(
-    st.integers(0, 10 ** 6), st.sampled_from(_ATTACKS)), min_size=20, max_size=150),
-    st.booleans())
+@settings(
+    max_examples=20,
+    derandomize=True,
+    database=None,
+    deadline=None,
+    suppress_health_check=list(HealthCheck),
+)
+@given(
+    st.sampled_from(["multi", "single"]),
+    st.lists(
+        st.tuples(st.integers(0, 10**6), st.sampled_from(_ATTACKS)), min_size=20, max_size=150
+    ),
+    st.booleans(),
+)
 def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, start_late):
     """A real run's messages, with replays, stale and future copies, garbage, misaddressed and
     misnumbered copies slipped in between them: every receiver takes every real message (held
     ones when their time comes) and none of the attacks, whatever came before."""
     s, msgs = capture(kind)
     real = decoded(kind)
-    first = len(msgs) // 3 if start_late else 0        # (receivers started late)
+    first = len(msgs) // 3 if start_late else 0  # (receivers started late)
     receivers, clock = _receivers(s)
     clock[0] = max([m.tick for m in real[:first] if m.kind == "sense"], default=0)
     msgs, real = msgs[first:], real[first:]
@@ -345,7 +432,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
             clock[0] = max(clock[0], real[i].tick)
         for name, guard, subs in receivers:
             if any(key_matches(p, key) for p in subs):
-                before = getattr(guard, "world_tick", 0)   # (the station's clock)
+                before = getattr(guard, "world_tick", 0)  # (the station's clock)
                 verdict, msg = _feed(guard, key, payload, real[i])
                 # (a station started late takes agents' messages once it knows the world's clock)
                 assert verdict != "reject" or (name == "gs" and before < 0), (name, key, i)
@@ -362,12 +449,12 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
             k2, p2 = key, payload
             if what == "stale":
                 p2 = _shifted(payload, -1 - n % 50, 1, s)
-            elif what == "future":       # beyond every window, with the seq already used
+            elif what == "future":  # beyond every window, with the seq already used
                 p2 = _shifted(payload, 20 + n % 300, 0, s)
             elif what == "far":
-                p2 = _shifted(payload, 10 ** 7, 1, s)
+                p2 = _shifted(payload, 10**7, 1, s)
             elif what == "huge-seq":
-                p2 = _shifted(payload, 1, 10 ** 9, s)
+                p2 = _shifted(payload, 1, 10**9, s)
             elif what == "garbage":
                 p2 = bytes((n * 7 + m) % 256 for m in range(n % 200))
             elif what == "truncated":
@@ -376,11 +463,11 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                 doc = msgpack.unpackb(payload, raw=False)
                 doc["seq"] = 0
                 p2 = msgpack.packb(doc, use_bin_type=True)
-            elif what == "tick-time":    # t not the time of its tick
+            elif what == "tick-time":  # t not the time of its tick
                 doc = msgpack.unpackb(payload, raw=False)
                 doc["t"] = doc["t"] + 0.5 * s.physics.ts
                 p2 = msgpack.packb(doc, use_bin_type=True)
-            elif what == "sender":       # an agent's message on another agent's key
+            elif what == "sender":  # an agent's message on another agent's key
                 if info[1] is None or info[0] == "sense":
                     continue
                 other = (info[1] + 1 + n % (s.n_agents - 1)) % s.n_agents
@@ -400,7 +487,7 @@ def test_guard_takes_the_real_stream_and_refuses_the_attacks(kind, attacks, star
                     assert m.tick > guard.sense_tau
 
 
-_keep: list = []      # (keeps held messages alive, so that their ids stay theirs)
+_keep: list = []  # (keeps held messages alive, so that their ids stay theirs)
 
 
 def test_a_sense_meant_for_another_agent_is_refused():
@@ -415,7 +502,7 @@ def test_a_sense_meant_for_another_agent_is_refused():
     k1, p1 = other[50]
     with pytest.raises(wire.WireError, match="cannot have moved"):
         g.admit(mine[50][0], wire.decode_on_key(RUN, mine[50][0], p1))
-    assert g.admit(mine[50][0], wire.decode_on_key(RUN, *mine[50]))     # the real one: taken
+    assert g.admit(mine[50][0], wire.decode_on_key(RUN, *mine[50]))  # the real one: taken
 
 
 def test_the_end_is_taken_even_after_a_body_ran_away():
@@ -430,7 +517,9 @@ def test_the_end_is_taken_even_after_a_body_ran_away():
     far = g.content.bound + 50.0
     last = msgpack.unpackb(senses[-1], raw=False)
     with pytest.raises(wire.WireError, match="more than"):
-        g.admit(sense_key, wire.decode_on_key(RUN, sense_key, msgpack.packb(dict(last, p=[far, 0.0]))))
+        g.admit(
+            sense_key, wire.decode_on_key(RUN, sense_key, msgpack.packb(dict(last, p=[far, 0.0])))
+        )
     assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, senses[-1]))
     end = msgpack.unpackb(next(p for k, p in msgs if k == end_key), raw=False)
     end["bodies"][1] = [far, -far, 3.0, 0.0]
@@ -442,15 +531,22 @@ def test_an_end_ahead_of_the_senses_waits_for_them():
     senses still queued for it: the end is held and taken right after the sense that brings the
     agent within F_END ticks of it, so the agent reads all its senses and then ends."""
     from agent.node import agent_node
+
     s, msgs = capture("multi")
     node, rej = agent_node(s, RUN, 0), Rejections("agent 0")
     sense_key, end_key = wire.key_sense(RUN, 0), wire.key_world_end(RUN)
-    mine = [(k, p) for k, p in msgs
-            if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key]
+    mine = [
+        (k, p)
+        for k, p in msgs
+        if any(key_matches(pat, k) for pat in node.subscriptions()) and k != end_key
+    ]
     end = next(p for k, p in msgs if k == end_key)
     end_tick = wire.decode_on_key(RUN, end_key, end).tick
-    first_late = next(i for i, (k, p) in enumerate(mine) if k == sense_key
-                      and wire.decode_on_key(RUN, k, p).tick == end_tick - 40)
+    first_late = next(
+        i
+        for i, (k, p) in enumerate(mine)
+        if k == sense_key and wire.decode_on_key(RUN, k, p).tick == end_tick - 40
+    )
     for k, p in mine[:first_late]:
         dispatch(node, RUN, Delivery(PUT, k, p), rej)
     assert dispatch(node, RUN, Delivery(PUT, end_key, end), rej) == []
@@ -480,12 +576,13 @@ def test_an_end_the_senses_jumped_past_is_refused():
         assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, p))
     tick = g.sense_tau + 10
     end = msgpack.unpackb(next(p for k, p in msgs if k == end_key), raw=False)
-    end = dict(end, tick=tick, t=tick * s.physics.steps_per_period * s.physics.ts,
-               reason="converged")
+    end = dict(
+        end, tick=tick, t=tick * s.physics.steps_per_period * s.physics.ts, reason="converged"
+    )
     assert g.admit(end_key, wire.decode_on_key(RUN, end_key, msgpack.packb(end))) is False
     assert len(g.held_ends) == 1
-    assert g.release_ends() == ([], [])                 # still ahead: kept
-    assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, senses[40]))   # a jump past it
+    assert g.release_ends() == ([], [])  # still ahead: kept
+    assert g.admit(sense_key, wire.decode_on_key(RUN, sense_key, senses[40]))  # a jump past it
     released, refused = g.release_ends()
     assert released == [] and len(refused) == 1
     assert f"the run's end at tick {tick}, this agent is at tick {g.sense_tau}" in refused[0][1]
@@ -496,15 +593,23 @@ def test_clean_runs_reject_nothing(monkeypatch):
     """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
     the ground station refuses anything."""
     from soundseek.runtime.engine import run_memory
+
     seen = []
     orig = Rejections.add
-    monkeypatch.setattr(Rejections, "add",
-                        lambda self, key, reason: (seen.append((self.name, key, reason)),
-                                                   orig(self, key, reason)))
-    plan = faults.parse_faults({
-        "link": [{"keys": ["map/**"], "loss": 0.3, "burst": 2.0}, {"delay_ms": 30}],
-        "partition": [{"groups": [[0, 1], [2, 3]], "start": 1.0, "end": 2.0}],
-        "kill": [{"agent": 2, "at": 2.5, "restart_after": 1.0}]}, 4, 7.0)
+    monkeypatch.setattr(
+        Rejections,
+        "add",
+        lambda self, key, reason: (seen.append((self.name, key, reason)), orig(self, key, reason)),
+    )
+    plan = faults.parse_faults(
+        {
+            "link": [{"keys": ["map/**"], "loss": 0.3, "burst": 2.0}, {"delay_ms": 30}],
+            "partition": [{"groups": [[0, 1], [2, 3]], "start": 1.0, "end": 2.0}],
+            "kill": [{"agent": 2, "at": 2.5, "restart_after": 1.0}],
+        },
+        4,
+        7.0,
+    )
     for s, plan_ in ((MULTI, plan), (SINGLE, None)):
         rec = _Capture()
         summary = run_memory(s, run=RUN, recorder=rec, faults=plan_)
@@ -514,28 +619,39 @@ def test_clean_runs_reject_nothing(monkeypatch):
 
 # ---------------------------------------------------------------- faults files
 _ANY = st.recursive(
-    st.none() | st.booleans() | st.integers(-10 ** 20, 10 ** 20) | st.floats()
-    | st.text(max_size=6),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
-                                                                  max_size=3),
-    max_leaves=10)
-_NEAR = st.one_of(_ANY, st.integers(-2, 5), st.floats(-1.0, 2.0), st.lists(st.integers(-1, 5),
-                                                                              max_size=4),
-                  st.lists(st.lists(st.integers(-1, 5), max_size=3), max_size=3),
-                  st.lists(st.sampled_from(["map/**", "formation/**", "", "*"]), max_size=3))
+    st.none() | st.booleans() | st.integers(-(10**20), 10**20) | st.floats() | st.text(max_size=6),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
+    max_leaves=10,
+)
+_NEAR = st.one_of(
+    _ANY,
+    st.integers(-2, 5),
+    st.floats(-1.0, 2.0),
+    st.lists(st.integers(-1, 5), max_size=4),
+    st.lists(st.lists(st.integers(-1, 5), max_size=3), max_size=3),
+    st.lists(st.sampled_from(["map/**", "formation/**", "", "*"]), max_size=3),
+)
 
 
 def _table(names):
     return st.dictionaries(st.sampled_from(names), _NEAR, max_size=len(names))
 
 
-_FAULTS = st.fixed_dictionaries({}, optional={
-    "seed": _NEAR,
-    "link": st.lists(_table(["keys", "from", "to", "loss", "burst", "delay_ms", "x"]),
-                     max_size=3) | st.dictionaries(st.text(max_size=3), _ANY, max_size=2),
-    "partition": st.lists(_table(["groups", "start", "end", "x"]), max_size=3),
-    "kill": st.lists(_table(["agent", "at", "restart_after", "x"]), max_size=3),
-    "other": _ANY})
+_FAULTS = st.fixed_dictionaries(
+    {},
+    optional={
+        "seed": _NEAR,
+        "link": st.lists(
+            _table(["keys", "from", "to", "loss", "burst", "delay_ms", "x"]), max_size=3
+        )
+        | st.dictionaries(st.text(max_size=3), _ANY, max_size=2),
+        "partition": st.lists(_table(["groups", "start", "end", "x"]), max_size=3),
+        "kill": st.lists(_table(["agent", "at", "restart_after", "x"]), max_size=3),
+        "other": _ANY,
+    },
+)
 
 
 @FUZZ
@@ -545,7 +661,7 @@ def test_faults_parser_raises_only_faults_errors(doc):
         plan = faults.parse_faults(doc, 4, 100.0)
     except faults.FaultsError:
         return
-    for rule in plan.links:               # accepted: usable by the model
+    for rule in plan.links:  # accepted: usable by the model
         assert 0.0 <= rule.loss <= 1.0 and rule.burst >= 1.0 and rule.delay_ms >= 0.0
     model = faults.FaultModel(plan, 0, 1)
     for seq in range(1, 4):
@@ -553,10 +669,21 @@ def test_faults_parser_raises_only_faults_errors(doc):
 
 
 @FUZZ
-@given(st.text(max_size=300) | st.sampled_from([
-    "[[link]]\nloss = 0.5\n", "[[kill]]\nagent = 9\nat = 1.0\n",
-    "[[partition]]\ngroups = [[0], [0]]\nstart = 1\nend = 2\n", "seed = -1\n", "= = =",
-    "[[link]]\nloss = nan\n", "[[link]]\ndelay_ms = inf\n", "[link]\nloss = 1\n"]))
+@given(
+    st.text(max_size=300)
+    | st.sampled_from(
+        [
+            "[[link]]\nloss = 0.5\n",
+            "[[kill]]\nagent = 9\nat = 1.0\n",
+            "[[partition]]\ngroups = [[0], [0]]\nstart = 1\nend = 2\n",
+            "seed = -1\n",
+            "= = =",
+            "[[link]]\nloss = nan\n",
+            "[[link]]\ndelay_ms = inf\n",
+            "[link]\nloss = 1\n",
+        ]
+    )
+)
 def test_faults_file_loading_raises_only_faults_errors(tmp_path_factory, text):
     path = tmp_path_factory.mktemp("faults") / "f.toml"
     path.write_text(text)
@@ -573,14 +700,20 @@ def test_faults_sections_that_are_not_lists(doc):
 
 
 # ---------------------------------------------------------------- scenarios
-_FIELDS = {name: [f.name for f in dataclasses.fields(cls)]
-           for name, cls in params._SECTIONS.items()}
+_FIELDS = {
+    name: [f.name for f in dataclasses.fields(cls)] for name, cls in params._SECTIONS.items()
+}
 _SECTION = st.sampled_from(sorted(_FIELDS)).flatmap(
-    lambda n: st.tuples(st.just(n), _table(_FIELDS[n]) | _ANY))
+    lambda n: st.tuples(st.just(n), _table(_FIELDS[n]) | _ANY)
+)
 _SCENARIO = st.one_of(
     st.lists(_SECTION, max_size=4).map(dict),
-    st.dictionaries(st.sampled_from(["kind", "seed", "physics", "multi", "single", "nope"]),
-                    _NEAR | st.sampled_from(["single", "multi"]), max_size=3))
+    st.dictionaries(
+        st.sampled_from(["kind", "seed", "physics", "multi", "single", "nope"]),
+        _NEAR | st.sampled_from(["single", "multi"]),
+        max_size=3,
+    ),
+)
 
 
 @FUZZ
@@ -593,25 +726,40 @@ def test_scenario_from_dict_raises_only_value_or_type_errors(doc):
     except ValueError:
         return
     from soundseek.core import setup
+
     assert setup.initial_positions(s).shape == (s.n_agents, 2)
     assert np.all(np.isfinite(setup.sources(s)))
     assert s.physics.steps_per_period >= 1 and s.fingerprint()
     assert Scenario.from_dict(s.to_dict()) == s
 
 
-@pytest.mark.parametrize("doc", [None, [], {"single": {"target": 0.0}},
-                                 {"single": {"leaders": None}}, {"multi": {"kv": [4, 4]}}])
+@pytest.mark.parametrize(
+    "doc",
+    [
+        None,
+        [],
+        {"single": {"target": 0.0}},
+        {"single": {"leaders": None}},
+        {"multi": {"kv": [4, 4]}},
+    ],
+)
 def test_scenario_documents_of_the_wrong_type(doc):
     with pytest.raises(ValueError):
         Scenario.from_dict(doc)
 
 
 @FUZZ
-@given(st.one_of(st.text(max_size=300).map(lambda t: ("raw", t)),
-                 _SCENARIO.map(lambda d: ("toml", d)), _SCENARIO.map(lambda d: ("json", d))))
+@given(
+    st.one_of(
+        st.text(max_size=300).map(lambda t: ("raw", t)),
+        _SCENARIO.map(lambda d: ("toml", d)),
+        _SCENARIO.map(lambda d: ("json", d)),
+    )
+)
 def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
     """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
     from soundseek.app import cli
+
     fmt, content = item
     suffix = ".json" if fmt == "json" else ".toml"
     path = tmp_path_factory.mktemp("scen") / f"s{suffix}"
@@ -633,6 +781,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
 @pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
 def test_scenario_json_file_that_is_not_an_object(tmp_path, text):
     from soundseek.app import cli
+
     path = tmp_path / "s.json"
     path.write_text(text)
     args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
@@ -665,14 +814,17 @@ def _tval(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
-        return "nan" if v != v else ("inf" if v == math.inf else ("-inf" if v == -math.inf
-                                                                  else repr(v)))
+        return (
+            "nan"
+            if v != v
+            else ("inf" if v == math.inf else ("-inf" if v == -math.inf else repr(v)))
+        )
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_tval(x) for x in v if x is not None) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{_tkey(k)} = {_tval(x)}" for k, x in v.items()
-                               if x is not None) + "}"
+        return (
+            "{" + ", ".join(f"{_tkey(k)} = {_tval(x)}" for k, x in v.items() if x is not None) + "}"
+        )
     if v is None:
         return '""'
     return _tkey(v)
-

@@ -12,6 +12,7 @@ change the run (same digest as the in-memory run of the scenario, same per-key c
 messages), and the ground station must count rejections on every attacked key.
 ``test_flood`` adds 20,000 garbage messages on one agent's sense key.
 """
+
 import collections
 import json
 import math
@@ -24,8 +25,8 @@ import msgpack
 import pytest
 
 from soundseek.core import wire
-from soundseek.runtime import zconfig
 from soundseek.core.bus import PUT
+from soundseek.runtime import zconfig
 from soundseek.runtime.launcher import wait_port
 from soundseek.runtime.zenoh_bus import ZenohBus
 
@@ -34,9 +35,25 @@ P = wire.prefix(RUN)
 
 
 def _run(kind, duration, out, *extra):
-    return subprocess.Popen([sys.executable, "-m", "soundseek", "run", "--scenario", kind,
-                             "--duration", str(duration), "--seed", "4", "--out", str(out),
-                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--scenario",
+            kind,
+            "--duration",
+            str(duration),
+            "--seed",
+            "4",
+            "--out",
+            str(out),
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _pack(doc) -> bytes:
@@ -51,14 +68,14 @@ class Attacker:
         self.bus.subscribe(P + "/**")
         self.n = n_agents
         self.dt = period
-        self.latest: dict = {}          # key -> (payload, doc) of the newest real message
-        self.older: dict = collections.defaultdict(list)   # key -> a few older real payloads
+        self.latest: dict = {}  # key -> (payload, doc) of the newest real message
+        self.older: dict = collections.defaultdict(list)  # key -> a few older real payloads
         self.sent = collections.Counter()  # relative key -> messages sent
         self.ended = False
         self.tick = 0
         self.rng = random.Random(7)
         self.tokens: list = []
-        self.mine: set = set()          # what it sent (it hears itself too)
+        self.mine: set = set()  # what it sent (it hears itself too)
         self.rounds = 0
 
     def pump(self) -> None:
@@ -95,7 +112,7 @@ class Attacker:
         if len(self.mine) < 200000:
             self.mine.add(payload)
         self.bus.publish(key, payload)
-        rel = key[len(P) + 1:] if key.startswith(P + "/") else key
+        rel = key[len(P) + 1 :] if key.startswith(P + "/") else key
         self.sent[rel] += 1
 
     # ---------------------------------------------------------------- the attacks
@@ -103,9 +120,9 @@ class Attacker:
         r = self.rng
         kind = doc["kind"]
         tick = doc.get("tick", int(round(doc["t"] / self.dt)))
-        out = [payload]                                            # an exact replay
+        out = [payload]  # an exact replay
         for old in self.older.get(key, [])[-2:]:
-            out.append(old)                                        # replays of older ones
+            out.append(old)  # replays of older ones
 
         def moved(dtick, dseq, **changes):
             d = dict(doc, **changes)
@@ -116,23 +133,23 @@ class Attacker:
             d["seq"] = max(1, doc["seq"] + dseq)
             return _pack(d)
 
-        out.append(moved(-1 - r.randrange(50), 1))                 # stale, fresh seq
+        out.append(moved(-1 - r.randrange(50), 1))  # stale, fresh seq
         # future (by 0.5 to 5 s of sim time from where the run is), with the seq already used
         out.append(moved(self.tick - tick + 50 + r.randrange(450), 0))
-        out.append(moved(10 ** 7, 1))                              # far after the run's end
-        out.append(moved(1, 2 ** 40))                              # a huge seq
-        out.append(_pack(dict(doc, seq=0)))                        # seq 0 (a reply's number)
-        out.append(_pack(dict(doc, t=doc["t"] + 0.5e-3)))          # t is not its tick's time
+        out.append(moved(10**7, 1))  # far after the run's end
+        out.append(moved(1, 2**40))  # a huge seq
+        out.append(_pack(dict(doc, seq=0)))  # seq 0 (a reply's number)
+        out.append(_pack(dict(doc, t=doc["t"] + 0.5e-3)))  # t is not its tick's time
         out.append(_pack(dict(doc, t=math.nan)))
         out.append(_pack(dict(doc, v=1.0)))
         out.append(_pack(dict(doc, tick="5")))
         out.append(_pack({k: v for k, v in doc.items() if k != sorted(doc)[r.randrange(len(doc))]}))
         out.append(_pack(dict(doc, extra=[1, 2, 3])))
         out.append(_pack(dict(doc, kind="status" if kind != "status" else "cmd")))
-        raw = _pack(doc)                                           # a field repeated
-        if 0x80 <= raw[0] < 0x8f:
+        raw = _pack(doc)  # a field repeated
+        if 0x80 <= raw[0] < 0x8F:
             out.append(bytes([raw[0] + 1]) + raw[1:] + _pack({"seq": doc["seq"] + 1})[1:])
-        for name, value in doc.items():                            # NaN / inf / bool in arrays
+        for name, value in doc.items():  # NaN / inf / bool in arrays
             if isinstance(value, list) and value:
                 bad = r.choice([math.nan, math.inf, -math.inf, True, "1.0"])
                 row = value[0]
@@ -141,7 +158,7 @@ class Attacker:
                 else:
                     out.append(_pack(dict(doc, **{name: [bad] + value[1:]})))
                 if r.random() < 0.05:
-                    out.append(_pack(dict(doc, **{name: value * 150})))   # an oversized array
+                    out.append(_pack(dict(doc, **{name: value * 150})))  # an oversized array
         if kind == "sense":
             out.append(_pack(dict(doc, live=doc["live"] + [99])))
             out.append(_pack(dict(doc, fp="0" * 16)))
@@ -152,16 +169,20 @@ class Attacker:
             out.append(_pack(dict(doc, role="leader" if doc["role"] != "leader" else "follower")))
         if kind == "world_state":
             out.append(_pack(dict(doc, pos=doc["pos"][:-1], fp="f" * 16)))
-        out.append(payload[: r.randrange(1, len(payload))])       # truncated
+        out.append(payload[: r.randrange(1, len(payload))])  # truncated
         out.append(bytes(r.randrange(256) for _ in range(r.randrange(1, 300))))  # random
         sent = [(key, x) for x in out]
         info = wire.kind_of_key(RUN, key)
-        if info[1] is not None:                                    # on another agent's key
+        if info[1] is not None:  # on another agent's key
             other = (info[1] + 1 + r.randrange(self.n - 1)) % self.n
             sent.append((key.replace(f"/{info[1]}", f"/{other}", 1), payload))
-            sent.append((key.replace(f"/{info[1]}", "/77", 1), payload))       # not in the team
-            sent.append((key.replace(f"/{info[1]}", f"/{self.n}", 1),
-                         _pack(dict(doc, sender=self.n) if kind != "sense" else doc)))
+            sent.append((key.replace(f"/{info[1]}", "/77", 1), payload))  # not in the team
+            sent.append(
+                (
+                    key.replace(f"/{info[1]}", f"/{self.n}", 1),
+                    _pack(dict(doc, sender=self.n) if kind != "sense" else doc),
+                )
+            )
         return sent
 
     def synthetic(self) -> list:
@@ -169,39 +190,97 @@ class Attacker:
         t = self.tick
         dt = self.dt
         out = []
-        end = {"v": 1, "kind": "world_end", "sender": "world", "seq": 1, "t": t * dt, "tick": t,
-               "bodies": [[0.0, 0.0, 0.0, 0.0]] * self.n, "metrics": {},
-               "reason": "duration", "sources": [[0.0, 0.0]]}
-        out += [(P + "/world/end", _pack(end)),                      # not at the run's end
-                (P + "/world/end", _pack(dict(end, bodies=[[math.nan] * 4] * self.n))),
-                (P + "/world/end", _pack(dict(end, reason="bored"))),
-                (P + "/world/end", _pack(dict(end, sender=2)))]
-        log = {"v": 1, "kind": "log", "sender": "world", "seq": 1, "t": t * dt, "level": 3,
-               "text": "kill agent 1"}
-        out += [(P + "/world/log", _pack(dict(log, sender=1))),
-                (P + "/world/log", _pack(dict(log, t=(t + 500) * dt, seq=2))),
-                (P + "/world/log", _pack(dict(log, level=99))),
-                (P + "/world/log", _pack(dict(log, text="x" * 10000)))]
+        end = {
+            "v": 1,
+            "kind": "world_end",
+            "sender": "world",
+            "seq": 1,
+            "t": t * dt,
+            "tick": t,
+            "bodies": [[0.0, 0.0, 0.0, 0.0]] * self.n,
+            "metrics": {},
+            "reason": "duration",
+            "sources": [[0.0, 0.0]],
+        }
+        out += [
+            (P + "/world/end", _pack(end)),  # not at the run's end
+            (P + "/world/end", _pack(dict(end, bodies=[[math.nan] * 4] * self.n))),
+            (P + "/world/end", _pack(dict(end, reason="bored"))),
+            (P + "/world/end", _pack(dict(end, sender=2))),
+        ]
+        log = {
+            "v": 1,
+            "kind": "log",
+            "sender": "world",
+            "seq": 1,
+            "t": t * dt,
+            "level": 3,
+            "text": "kill agent 1",
+        }
+        out += [
+            (P + "/world/log", _pack(dict(log, sender=1))),
+            (P + "/world/log", _pack(dict(log, t=(t + 500) * dt, seq=2))),
+            (P + "/world/log", _pack(dict(log, level=99))),
+            (P + "/world/log", _pack(dict(log, text="x" * 10000))),
+        ]
         for a in range(self.n):
-            fin = {"v": 1, "kind": "final", "sender": a, "seq": 1, "t": t * dt, "tick": t,
-                   "state": [math.nan] * 25}
-            out += [(P + f"/agent/{a}/final", _pack(fin)),
-                    (P + f"/agent/{a}/final", _pack(dict(fin, state=[0.0] * 3)))]
-            mp = {"v": 1, "kind": "map", "sender": a, "seq": 1, "t": t * dt, "tick": t,
-                  "map_seq": 1, "full": False, "areas": [[a, 0, 1.0, 1.0, 99.0]], "growths": []}
-            out += [(P + f"/map/areas/{a}", _pack(mp)),                             # bad r0
-                    (P + f"/map/areas/{a}", _pack(dict(mp, areas=[[(a + 1) % self.n, 0, 1.0,
-                                                                   1.0, 3.1]]))),      # not its own
-                    (P + f"/map/areas/{a}", _pack(dict(mp, areas=[[a, 0, math.inf, 0.0, 3.1]]))),
-                    (P + f"/map/areas/{a}", _pack(dict(mp, areas=[[a, 0, 1.0, 1.0, 3.1]] * 2)))]
-            rd = {"v": 1, "kind": "reading", "sender": a, "seq": 1, "t": t * dt, "tick": t,
-                  "intens": [1.0] * 11, "track": [[0.0, 0.0]] * 10}
-            out += [(P + f"/formation/reading/{a}", _pack(rd)),                       # lengths
-                    (P + f"/formation/reading/{a}", _pack(dict(rd, intens=[-1.0] * 10)))]
+            fin = {
+                "v": 1,
+                "kind": "final",
+                "sender": a,
+                "seq": 1,
+                "t": t * dt,
+                "tick": t,
+                "state": [math.nan] * 25,
+            }
+            out += [
+                (P + f"/agent/{a}/final", _pack(fin)),
+                (P + f"/agent/{a}/final", _pack(dict(fin, state=[0.0] * 3))),
+            ]
+            mp = {
+                "v": 1,
+                "kind": "map",
+                "sender": a,
+                "seq": 1,
+                "t": t * dt,
+                "tick": t,
+                "map_seq": 1,
+                "full": False,
+                "areas": [[a, 0, 1.0, 1.0, 99.0]],
+                "growths": [],
+            }
+            out += [
+                (P + f"/map/areas/{a}", _pack(mp)),  # bad r0
+                (
+                    P + f"/map/areas/{a}",
+                    _pack(dict(mp, areas=[[(a + 1) % self.n, 0, 1.0, 1.0, 3.1]])),
+                ),  # not its own
+                (P + f"/map/areas/{a}", _pack(dict(mp, areas=[[a, 0, math.inf, 0.0, 3.1]]))),
+                (P + f"/map/areas/{a}", _pack(dict(mp, areas=[[a, 0, 1.0, 1.0, 3.1]] * 2))),
+            ]
+            rd = {
+                "v": 1,
+                "kind": "reading",
+                "sender": a,
+                "seq": 1,
+                "t": t * dt,
+                "tick": t,
+                "intens": [1.0] * 11,
+                "track": [[0.0, 0.0]] * 10,
+            }
+            out += [
+                (P + f"/formation/reading/{a}", _pack(rd)),  # lengths
+                (P + f"/formation/reading/{a}", _pack(dict(rd, intens=[-1.0] * 10))),
+            ]
         junk = _pack({"v": 1, "kind": "cmd"})
-        out += [(P + "/alive/agent/0/4242", junk), (P + "/map/replica/0", junk),
-                (P + "/formation/state/0", junk), (P + "/made/up/key", junk),
-                (P + "/agent/0/cmd/more", junk), (P + "/world/sense/x", junk)]
+        out += [
+            (P + "/alive/agent/0/4242", junk),
+            (P + "/map/replica/0", junk),
+            (P + "/formation/state/0", junk),
+            (P + "/made/up/key", junk),
+            (P + "/agent/0/cmd/more", junk),
+            (P + "/world/sense/x", junk),
+        ]
         if self.rounds % 10 == 1:
             out.append((P + "/world/sense/0", b"\x00" * (wire.MAX_PAYLOAD + 10)))  # oversized
         return out
@@ -219,7 +298,7 @@ class Attacker:
 
     def tokens_on(self) -> None:
         lv = self.bus.session.liveliness()
-        for ident in ("99/1", "1/4242"):        # an agent outside the team, a second agent 1
+        for ident in ("99/1", "1/4242"):  # an agent outside the team, a second agent 1
             self.tokens.append(lv.declare_token(P + f"/alive/agent/{ident}"))
 
     def tokens_off(self) -> None:
@@ -243,7 +322,7 @@ def _attack(kind, duration, tmp_path, flood=0):
         n = 4
         attacker = Attacker(endpoint, n, 0.01)
         deadline = time.monotonic() + 120
-        while attacker.tick < 5:                   # the run is under way
+        while attacker.tick < 5:  # the run is under way
             assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
             assert time.monotonic() < deadline, "the run never started"
             attacker.pump()
@@ -289,29 +368,33 @@ def _check(attacked, clean, stats, out):
     assert stats["rounds"] >= 5, stats
     for rel, n in stats["sent"].items():
         if rel.startswith("alive/"):
-            continue                      # (liveliness keys are not recorded as data keys)
+            continue  # (liveliness keys are not recorded as data keys)
         name = rel if rel in msgs else "(other keys)"
         assert msgs[name]["rejected"] > 0, (rel, n)
-    for rel, counts in msgs.items():      # the valid messages are exactly the clean run's
+    for rel, counts in msgs.items():  # the valid messages are exactly the clean run's
         want = ref.get(rel, {"received": 0, "missed": 0})
         assert (counts["received"], counts["missed"]) == (want["received"], want["missed"]), rel
     total = sum(c["rejected"] for c in msgs.values())
     assert total == attacked["messages_total"]["rejected"] and total > 1000
     logs = {p.name: p.read_text(errors="replace") for p in (out / "logs").glob("*.log")}
     assert "rejected a message" in logs["world.log"]
-    assert any("rejected a message" in text for name, text in logs.items()
-               if name.startswith("agent"))
+    assert any(
+        "rejected a message" in text for name, text in logs.items() if name.startswith("agent")
+    )
     return {k: v["rejected"] for k, v in msgs.items() if v["rejected"]}
 
 
-@pytest.mark.parametrize("kind,duration", [("multi", 20.0),
-                                           pytest.param("single", 10.0, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "kind,duration", [("multi", 20.0), pytest.param("single", 10.0, marks=pytest.mark.slow)]
+)
 def test_garbage_and_forgeries_do_not_change_the_run(tmp_path, kind, duration):
     clean = _clean(kind, duration, tmp_path)
     attacked, stats, out = _attack(kind, duration, tmp_path)
     rejected = _check(attacked, clean, stats, out)
-    print(f"{kind}: {stats['rounds']} rounds, {sum(stats['sent'].values())} messages sent; "
-          f"rejected per key: {json.dumps(rejected, sort_keys=True)}")
+    print(
+        f"{kind}: {stats['rounds']} rounds, {sum(stats['sent'].values())} messages sent; "
+        f"rejected per key: {json.dumps(rejected, sort_keys=True)}"
+    )
 
 
 @pytest.mark.slow
@@ -321,5 +404,7 @@ def test_flood(tmp_path):
     attacked, stats, out = _attack("multi", 20.0, tmp_path, flood=20000)
     rejected = _check(attacked, clean, stats, out)
     assert rejected["world/sense/0"] >= 20000
-    print(f"flood: sent in {stats['flood_s']:.2f} s; run wall time {attacked['wall_time']} s; "
-          f"rejected on world/sense/0: {rejected['world/sense/0']}")
+    print(
+        f"flood: sent in {stats['flood_s']:.2f} s; run wall time {attacked['wall_time']} s; "
+        f"rejected on world/sense/0: {rejected['world/sense/0']}"
+    )

@@ -8,6 +8,7 @@ Paper: "switching-mode SSL" (shared/paper/switching-mode-ssl.tex), Sec. "Simulat
    inside a circle of radius r_tt = 1.5 m around the point detected by an agent".
 Also: runs are pure functions of (scenario, seed) — equal digests for equal inputs.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,11 +17,11 @@ import numpy as np
 import pytest
 import scipy.special as sp
 
-from soundseek.runtime import batch
-from soundseek.model.metrics import located_targets
 from soundseek.core.params import paper_multi, paper_single
+from soundseek.model.metrics import located_targets
+from soundseek.runtime import batch
 
-PAPER_TS = 251.662          # paper Table 1, σ_d² = 0.01, k_θ = 100
+PAPER_TS = 251.662  # paper Table 1, σ_d² = 0.01, k_θ = 100
 
 
 def test_table1_published_cell():
@@ -70,8 +71,7 @@ def test_no_motion_discriminates_the_samplers():
     # the wrapped normal (SPEC's `paper` preset), not the von Mises of its text.
     rho = float(sp.i1(0.1) / sp.i0(0.1))
     expect = 1.0 / (1e-4 * 0.1 * rho) * 1e-3
-    r = batch.run_single(paper_single(0.01, 0.1, seed=0, doa_noise="von-mises",
-                                      time_limit=2300.0))
+    r = batch.run_single(paper_single(0.01, 0.1, seed=0, doa_noise="von-mises", time_limit=2300.0))
     assert r["switches"] >= 1
     assert abs(r["switch_times"][0] - expect) <= 100.0
 
@@ -92,7 +92,7 @@ def test_multi_is_deterministic():
     c = batch.run_multi(s.replace(seed=1))
     assert a == b
     assert a["digest"] != c["digest"]
-    assert a["targets"] != c["targets"]           # targets are drawn from the seed
+    assert a["targets"] != c["targets"]  # targets are drawn from the seed
     assert a["sim_time"] == pytest.approx(100.0)
 
 
@@ -114,13 +114,15 @@ def test_multi_source_locates_a_target():
 
 def test_located_targets_counts_within_r_tt():
     targets = [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0), (30.0, 30.0)]
-    dets = [(1.5, 0.0),            # exactly r_tt from target 0: located (≤)
-            (0.2, 0.1),            # a second detection of target 0: still one target
-            (10.0, 1.5000001),     # just beyond r_tt from target 1
-            (15.0, 0.0)]           # 5 m from targets 1 and 2
+    dets = [
+        (1.5, 0.0),  # exactly r_tt from target 0: located (≤)
+        (0.2, 0.1),  # a second detection of target 0: still one target
+        (10.0, 1.5000001),  # just beyond r_tt from target 1
+        (15.0, 0.0),
+    ]  # 5 m from targets 1 and 2
     assert located_targets(targets, dets, 1.5) == 1
     assert located_targets(targets, dets, 1.6) == 2
-    assert located_targets(targets, dets, 5.0) == 3      # one detection can locate two targets
+    assert located_targets(targets, dets, 5.0) == 3  # one detection can locate two targets
     assert located_targets(targets, [], 1.5) == 0
     assert located_targets([], dets, 1.5) == 0
     assert located_targets(np.array(targets), np.array(dets), 100.0) == 4

@@ -11,6 +11,7 @@ rate, then
   ``/summary`` whose counts are exactly the raw messages in the file;
 * left alone with the whole run: its counts equal what was sent, nothing missed.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,17 +28,17 @@ import pytest
 from mcap.reader import make_reader
 
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
-from soundseek.runtime.replay import capture_run
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
+from soundseek.runtime.replay import capture_run
 from soundseek.runtime.zconfig import free_tcp_endpoint, make_config
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = "crash"
-RATE = 5000.0           # messages per second from the feeder
-KILL_AFTER = 3.0        # seconds of feeding before the signal
+RATE = 5000.0  # messages per second from the feeder
+KILL_AFTER = 3.0  # seconds of feeding before the signal
 
 
 @pytest.fixture(scope="module")
@@ -55,13 +56,30 @@ class GroundStationProcess:
         self.endpoint = free_tcp_endpoint()
         self.logfile = open(tmp / "gs.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", "ground-station", "--scenario-file", str(scen),
-             "--run", RUN, "--mode", "peer", "--listen", self.endpoint, "--out", str(self.out)],
-            cwd=str(REPO), stdout=self.logfile, stderr=subprocess.STDOUT)
+            [
+                sys.executable,
+                "-m",
+                "soundseek",
+                "ground-station",
+                "--scenario-file",
+                str(scen),
+                "--run",
+                RUN,
+                "--mode",
+                "peer",
+                "--listen",
+                self.endpoint,
+                "--out",
+                str(self.out),
+            ],
+            cwd=str(REPO),
+            stdout=self.logfile,
+            stderr=subprocess.STDOUT,
+        )
         self.bus = ZenohBus(make_config("peer", connect=[self.endpoint]))
         self.bus.watch_alive(wire.prefix(RUN) + "/alive/gs/**")
         deadline = time.monotonic() + 60
-        while True:      # its token is declared after its subscriptions: then it hears us
+        while True:  # its token is declared after its subscriptions: then it hears us
             d = self.bus.recv(0.5)
             if d is not None and d.kind == ALIVE and d.key.endswith(f"/{self.proc.pid}"):
                 break
@@ -144,10 +162,10 @@ def _check_prefixes(body, raw, safe):
     first ``safe`` messages sent is there."""
     sent_by_topic = defaultdict(list)
     for key, payload in body:
-        sent_by_topic["/" + key[len(wire.prefix(RUN)) + 1:]].append(payload)
-    need = Counter("/" + k[len(wire.prefix(RUN)) + 1:] for k, _ in body[:safe])
+        sent_by_topic["/" + key[len(wire.prefix(RUN)) + 1 :]].append(payload)
+    need = Counter("/" + k[len(wire.prefix(RUN)) + 1 :] for k, _ in body[:safe])
     for topic, got in raw.items():
-        assert [m.data for m in got] == sent_by_topic[topic][:len(got)], topic
+        assert [m.data for m in got] == sent_by_topic[topic][: len(got)], topic
     for topic, n in need.items():
         assert len(raw.get(topic, [])) >= n, (topic, len(raw.get(topic, [])), n)
     return sum(len(v) for v in raw.values())
@@ -161,9 +179,11 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, run_messages):
     got = _check_prefixes(body, raw, safe)
     assert safe >= (KILL_AFTER - 1.0) * RATE * 0.9
     lost = sent - got
-    print(f"\nSIGKILL: {sent} messages sent before the kill, {got} recovered, {lost} lost "
-          f"(≈ {lost / RATE:.2f} s at {RATE:.0f}/s); file {res.file_bytes} bytes, "
-          f"{res.valid_bytes} readable")
+    print(
+        f"\nSIGKILL: {sent} messages sent before the kill, {got} recovered, {lost} lost "
+        f"(≈ {lost / RATE:.2f} s at {RATE:.0f}/s); file {res.file_bytes} bytes, "
+        f"{res.valid_bytes} readable"
+    )
     # the derived channels were flushed with the raw ones
     t_safe = wire.decode(body[safe - 1][1]).t
     scenes = derived["/scene"]
@@ -175,19 +195,21 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, run_messages):
 
 def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages):
     body, safe, _sent, rc, path, log = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
-    assert rc == 1, log                      # interrupted before the run ended
+    assert rc == 1, log  # interrupted before the run ended
     res, raw, derived = _recovered(path)
     assert res.complete and res.error is None
     got = _check_prefixes(body, raw, safe)
-    with open(path, "rb") as f:              # a finished file: summary section and indexes
+    with open(path, "rb") as f:  # a finished file: summary section and indexes
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count == got + sum(
-        len(v) for v in derived.values())
+        len(v) for v in derived.values()
+    )
     (partial,) = [json.loads(m.data) for m in derived["/summary"]]
     assert partial["interrupted"] is True and partial["incomplete"] is True
     assert partial["messages_total"] == {"received": got, "missed": 0, "rejected": 0}
     assert {"/" + k: v["received"] for k, v in partial["messages"].items()} == {
-        t: len(v) for t, v in raw.items()}
+        t: len(v) for t, v in raw.items()
+    }
     last = json.loads(derived["/log"][-1].data)["message"]
     assert last.startswith("log closed before the run ended")
 
@@ -196,8 +218,11 @@ def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     s, msgs, summary = run_messages
     # the first 12,000 messages, then the world's snapshots (the station follows the world's
     # clock through them: it refuses an end far ahead of anything it heard), its end, the finals
-    msgs = msgs[:12000] + [m for m in msgs[12000:] if wire.kind_of_key(RUN, m[0])[0]
-                           in ("world_state", "world_end", "final")]
+    msgs = msgs[:12000] + [
+        m
+        for m in msgs[12000:]
+        if wire.kind_of_key(RUN, m[0])[0] in ("world_state", "world_end", "final")
+    ]
     gs = GroundStationProcess(tmp_path, s)
     try:
         for key, payload in msgs:
@@ -206,7 +231,7 @@ def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     finally:
         gs.close()
     got = json.loads((gs.out / "summary.json").read_text())
-    want = Counter(k[len(wire.prefix(RUN)) + 1:] for k, _ in msgs)
+    want = Counter(k[len(wire.prefix(RUN)) + 1 :] for k, _ in msgs)
     assert {k: v["received"] for k, v in got["messages"].items()} == dict(want)
     assert got["messages_total"] == {"received": len(msgs), "missed": 0, "rejected": 0}
     with open(gs.out / "run.mcap", "rb") as f:

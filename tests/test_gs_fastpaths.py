@@ -5,6 +5,7 @@
 * an agent's plot row formatted directly equals ``fg.encode`` of the row (and unusual values take
   ``fg.encode``).
 """
+
 from __future__ import annotations
 
 import json
@@ -16,10 +17,10 @@ import pytest
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.recorder import _agent_plot
-from soundseek.runtime.replay import capture_run
 from ground_station.scene import RunView
 from soundseek.core import wire
 from soundseek.core.params import paper_multi
+from soundseek.runtime.replay import capture_run
 
 RUN = "fp"
 
@@ -74,17 +75,38 @@ def test_agent_plot_row_equals_fg_encode():
     nums = [0.0, -0.0, 1.0, 0.5, 1e-300, 1e300, 123456.789, -3.25]
     for _ in range(2000):
         args = [rng.choice(nums + [rng.uniform(-1e3, 1e3)]) for _ in range(6)]
-        ints = [rng.randrange(0, 10 ** 6) for _ in range(2)]
+        ints = [rng.randrange(0, 10**6) for _ in range(2)]
         P = rng.choice([None, args[2]])
         speed = rng.choice([None, abs(args[5])])
         t, mode, _p, K, mu_s, mu_th = args
-        want = fg.encode({"t": t, "mode": mode, "P": P, "K": K, "mu_s": mu_s, "mu_theta": mu_th,
-                          "switches": ints[0], "detections": ints[1], "speed": speed})
+        want = fg.encode(
+            {
+                "t": t,
+                "mode": mode,
+                "P": P,
+                "K": K,
+                "mu_s": mu_s,
+                "mu_theta": mu_th,
+                "switches": ints[0],
+                "detections": ints[1],
+                "speed": speed,
+            }
+        )
         assert _agent_plot(t, mode, P, K, mu_s, mu_th, ints[0], ints[1], speed) == want
     # unusual types and values: fg.encode decides (ints stay ints, NaN raises as before)
     assert _agent_plot(1, 0, None, 2, 3, 4, 5, 6, None) == fg.encode(
-        {"t": 1, "mode": 0, "P": None, "K": 2, "mu_s": 3, "mu_theta": 4, "switches": 5,
-         "detections": 6, "speed": None})
+        {
+            "t": 1,
+            "mode": 0,
+            "P": None,
+            "K": 2,
+            "mu_s": 3,
+            "mu_theta": 4,
+            "switches": 5,
+            "detections": 6,
+            "speed": None,
+        }
+    )
     with pytest.raises(ValueError):
         _agent_plot(1.0, 0.0, None, math.nan, 0.0, 0.0, 0, 0, None)
 

@@ -5,6 +5,7 @@ Real runs through the in-memory engine (a multi-source run with detections and a
 run, whose formation sends readings), each at the three levels; then ``soundseek plot`` on the
 light logs, and ``--log`` through the command line.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,14 +28,17 @@ DERIVED = {"/scene", "/scene/trails", "/tf", "/log", "/plot/messages", "/summary
 
 
 def multi_scenario():
-    return paper_multi(2, seed=5).replace(multi__duration=40.0,
-                                          multi__targets=((27.0, 26.0), (-20.0, 10.0)),
-                                          physics__control_period_ms=10)
+    return paper_multi(2, seed=5).replace(
+        multi__duration=40.0,
+        multi__targets=((27.0, 26.0), (-20.0, 10.0)),
+        physics__control_period_ms=10,
+    )
 
 
 def single_scenario():
     return paper_single(0.01, 100.0, seed=3, time_limit=10.0).replace(
-        physics__control_period_ms=10, single__target=(1.5, 2.0))
+        physics__control_period_ms=10, single__target=(1.5, 2.0)
+    )
 
 
 def read(path) -> dict:
@@ -79,32 +83,42 @@ def test_which_channels_each_level_keeps(runs):
     assert any(t.endswith("/cmd") for t in received)
     if kind == "single":
         assert any(t.startswith("/formation/reading/") for t in received)
-    low_rate = {t for t in received
-                if t in ("/world/state", "/world/end", "/world/log")
-                or t.endswith(("/status", "/final")) or t.startswith("/map/areas/")}
+    low_rate = {
+        t
+        for t in received
+        if t in ("/world/state", "/world/end", "/world/log")
+        or t.endswith(("/status", "/final"))
+        or t.startswith("/map/areas/")
+    }
     assert {"/world/state", "/world/end"} <= low_rate
     for level, left_out in levels.LEFT_OUT.items():
         _path, _summary, log = out[level]
         topics = log["topics"]
         raw = {t for t in topics if t in received}
-        kept = {t for t in received
-                if not any(t.startswith(p) or t.endswith(p) for p in _prefixes(left_out))}
+        kept = {
+            t
+            for t in received
+            if not any(t.startswith(p) or t.endswith(p) for p in _prefixes(left_out))
+        }
         assert raw == kept, level
         assert low_rate <= raw
-        for t in raw:                                 # what is kept is kept whole
+        for t in raw:  # what is kept is kept whole
             assert topics[t] == received[t]
         assert DERIVED <= set(topics)
         assert log["metadata"]["soundseek"]["log_level"] == level
         assert json.loads(log["metadata"]["summary"]["digest"]) == summary["digest"]
     assert not any("/sense/" in t for t in out["standard"][2]["topics"])
     assert any(t.endswith("/cmd") for t in out["standard"][2]["topics"])
-    assert not any("/sense/" in t or t.endswith("/cmd") or "/reading/" in t
-                   for t in out["light"][2]["topics"])
+    assert not any(
+        "/sense/" in t or t.endswith("/cmd") or "/reading/" in t for t in out["light"][2]["topics"]
+    )
 
 
 def _prefixes(kinds) -> list:
-    return [{"sense": "/world/sense/", "cmd": "/cmd", "reading": "/formation/reading/"}[k]
-            for k in kinds]
+    return [
+        {"sense": "/world/sense/", "cmd": "/cmd", "reading": "/formation/reading/"}[k]
+        for k in kinds
+    ]
 
 
 def test_lower_levels_are_smaller(runs):
@@ -121,14 +135,37 @@ def test_plot_works_on_every_level(runs, tmp_path):
 
 
 def test_log_option_on_the_command_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--scenario", "multi",
-                        "--duration", "3", "--log", "light", "--out", str(tmp_path)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600, check=False)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--scenario",
+            "multi",
+            "--duration",
+            "3",
+            "--log",
+            "light",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
     assert r.returncode == 0, r.stderr
     log = read(tmp_path / "run.mcap")
     assert log["metadata"]["soundseek"]["log_level"] == "light"
     assert "/world/state" in log["topics"] and not any(t.endswith("/cmd") for t in log["topics"])
-    bad = subprocess.run([sys.executable, "-m", "soundseek", "run", "--log", "huge", "--out",
-                          str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=60,
-                         check=False)
+    bad = subprocess.run(
+        [sys.executable, "-m", "soundseek", "run", "--log", "huge", "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert bad.returncode == 2 and "argument --log: invalid choice: 'huge'" in bad.stderr

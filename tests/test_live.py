@@ -8,6 +8,7 @@ client following a memory-bus run while it goes (every scene it gets is the file
 time), a client that never reads (the summary is the one of a run without ``--live``), a
 Zenoh-bus run, and a port that is taken (a one-line error, exit 2, before the run starts).
 """
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,19 @@ from soundseek.core.params import paper_multi
 
 ROOT = Path(__file__).resolve().parent.parent
 RUN = "local"
-DERIVED = {"/scene", "/scene/trails", "/tf", "/log", "/plot/agent0", "/plot/agent1",
-           "/plot/agent2", "/plot/agent3", "/plot/team", "/plot/messages", "/summary"}
+DERIVED = {
+    "/scene",
+    "/scene/trails",
+    "/tf",
+    "/log",
+    "/plot/agent0",
+    "/plot/agent1",
+    "/plot/agent2",
+    "/plot/agent3",
+    "/plot/team",
+    "/plot/messages",
+    "/summary",
+}
 
 
 def free_port() -> int:
@@ -40,8 +52,7 @@ def free_port() -> int:
 
 
 def scenario():
-    return paper_multi(2, seed=5).replace(multi__duration=20.0,
-                                          physics__control_period_ms=10)
+    return paper_multi(2, seed=5).replace(multi__duration=20.0, physics__control_period_ms=10)
 
 
 @pytest.fixture
@@ -55,8 +66,10 @@ def view(tmp_path):
 
 def scene(t: float) -> bytes:
     """A complete (empty) scene update at sim time ``t``."""
-    return json.dumps({"deletions": [{"timestamp": fg.timestamp(t), "type": 1, "id": ""}],
-                       "entities": []}, separators=(",", ":")).encode()
+    return json.dumps(
+        {"deletions": [{"timestamp": fg.timestamp(t), "type": 1, "id": ""}], "entities": []},
+        separators=(",", ":"),
+    ).encode()
 
 
 # ---------------------------------------------------------------- the pieces
@@ -77,7 +90,7 @@ def test_address_parsing_and_checks():
         with pytest.raises(LiveError, match=f"port {port} is taken"):
             LiveView("127.0.0.1", port)
     with pytest.raises(LiveError, match="not an address of this machine"):
-        LiveView("192.0.2.1", 0)            # TEST-NET-1: never one of ours
+        LiveView("192.0.2.1", 0)  # TEST-NET-1: never one of ours
 
 
 def test_it_advertises_the_logs_derived_channels_with_their_schemas(view):
@@ -89,20 +102,22 @@ def test_it_advertises_the_logs_derived_channels_with_their_schemas(view):
             assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
             if topic == "/metadata":
                 continue
-            info = rec.log.channel_info(topic)       # the same schema as in run.mcap
+            info = rec.log.channel_info(topic)  # the same schema as in run.mcap
             assert ch["schemaName"] == info["schema_name"]
             assert ch["schema"] == info["schema_data"].decode()
         assert c.channels["/scene"]["schemaName"] == fg.SCENE_UPDATE
         assert c.channels["/tf"]["schemaName"] == fg.FRAME_TRANSFORMS
         assert c.channels["/log"]["schemaName"] == fg.LOG
-        assert json.loads(c.channels["/plot/agent0"]["schema"]) == PLOT_SCHEMAS["soundseek.AgentPlot"]
+        assert (
+            json.loads(c.channels["/plot/agent0"]["schema"]) == PLOT_SCHEMAS["soundseek.AgentPlot"]
+        )
     finally:
         c.close()
 
 
 def test_a_late_subscriber_gets_the_latest_scene_and_the_metadata_at_once(view):
     v, rec = view
-    for i in range(50):                          # nobody listens: nothing is sent
+    for i in range(50):  # nobody listens: nothing is sent
         v.put("/scene", i * 10**8, scene(i * 0.1))
         v.put("/tf", i * 10**8, b'{"transforms":[]}')
     assert v.sent == 0
@@ -112,12 +127,19 @@ def test_a_late_subscriber_gets_the_latest_scene_and_the_metadata_at_once(view):
         c.receive_until(lambda _item: len({t for _w, t, _n, _d in c.received}) == 4, timeout=10)
         assert c.by_topic("/scene") == [(49 * 10**8, scene(4.9))]
         assert c.by_topic("/tf") == [(49 * 10**8, b'{"transforms":[]}')]
-        (_ns, meta), = c.by_topic("/metadata")
+        ((_ns, meta),) = c.by_topic("/metadata")
         meta = json.loads(meta)
         s = scenario()
-        assert meta == {"scenario": "multi", "seed": 5, "version": rec.version, "run": RUN,
-                        "agents": s.n_agents, "log_level": "full", "parameters": s.to_dict()}
-        (_ns, first_line), = c.by_topic("/log")  # the first /log subscriber gets the history
+        assert meta == {
+            "scenario": "multi",
+            "seed": 5,
+            "version": rec.version,
+            "run": RUN,
+            "agents": s.n_agents,
+            "log_level": "full",
+            "parameters": s.to_dict(),
+        }
+        ((_ns, first_line),) = c.by_topic("/log")  # the first /log subscriber gets the history
         assert json.loads(first_line)["message"].startswith("run 'local': multi scenario")
     finally:
         c.close()
@@ -134,7 +156,7 @@ def test_the_scene_is_decimated_to_ten_a_second_and_the_latest_is_not_lost(view)
             time.sleep(0.01)
         t0 = time.monotonic()
         n = 0
-        while time.monotonic() - t0 < 1.0:       # ~1 s of scenes as fast as they come
+        while time.monotonic() - t0 < 1.0:  # ~1 s of scenes as fast as they come
             v.put("/scene", n * 10**6, scene(n * 1e-3))
             v.put("/tf", n * 10**6, b'{"transforms":[]}')
             v.put("/plot/agent0", n * 10**6, b'{"t":0}')
@@ -145,10 +167,10 @@ def test_the_scene_is_decimated_to_ten_a_second_and_the_latest_is_not_lost(view)
         c.receive_until(lambda item: item[1] == "/tf" and item[2] == last, timeout=5)
         scenes = c.by_topic("/scene")
         assert n > 200 and 5 <= len(scenes) <= 13, (n, len(scenes))
-        assert scenes[-1] == (last, scene((n - 1) * 1e-3))   # the latest held back came later
+        assert scenes[-1] == (last, scene((n - 1) * 1e-3))  # the latest held back came later
         assert [ts for ts, _d in c.by_topic("/tf")] == [ts for ts, _d in scenes]
         c.receive_until(lambda item: item[1] == "/plot/agent0" and item[2] == last, timeout=5)
-        assert len(c.by_topic("/plot/agent0")) == n           # plots: every one
+        assert len(c.by_topic("/plot/agent0")) == n  # plots: every one
     finally:
         c.close()
 
@@ -163,11 +185,11 @@ def test_a_client_that_never_reads_does_not_hold_put_back(view):
             time.sleep(0.01)
         big = b'{"x":"' + b"y" * 100_000 + b'"}'
         t0 = time.monotonic()
-        for i in range(3000):                    # 300 MB offered to a client reading nothing
+        for i in range(3000):  # 300 MB offered to a client reading nothing
             v.put("/plot/agent0", i, big)
         took = time.monotonic() - t0
         assert v.sent >= 3000
-        assert took < 20.0, took                # ~µs each: the SDK drops, never blocks
+        assert took < 20.0, took  # ~µs each: the SDK drops, never blocks
     finally:
         stalled.close()
 
@@ -177,13 +199,24 @@ RUN_ARGS = ["--scenario", "multi", "--duration", "40", "--seed", "5"]
 
 
 def _run(*args, timeout=600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "soundseek", "run", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", "run", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 def _start(*args) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "soundseek", "run", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "run", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _finish(proc, timeout=600):
@@ -241,7 +274,7 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
     scenes = c.by_topic("/scene")
     assert len(scenes) >= 3 and len({ts for ts, _d in scenes}) >= 3
     walls = [w for w, t, _n, _d in c.received if t == "/scene"]
-    assert len(scenes) <= 10 * (walls[-1] - walls[0]) + 4      # decimated for a person's eyes
+    assert len(scenes) <= 10 * (walls[-1] - walls[0]) + 4  # decimated for a person's eyes
     validator = jsonschema.Draft202012Validator(fg.schema(fg.SCENE_UPDATE))
     for _ts, data in scenes:
         validator.validate(json.loads(data))
@@ -253,9 +286,9 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
     lines = [json.loads(d)["message"] for _ts, d in c.by_topic("/log")]
     assert lines[0].startswith("run 'local': multi scenario, seed 5")
     assert any(line.startswith("run ended at t = 40.000 s") for line in lines)
-    (_ts, live_summary), = c.by_topic("/summary")
+    ((_ts, live_summary),) = c.by_topic("/summary")
     assert json.loads(live_summary) == summary
-    (_ts, meta), = c.by_topic("/metadata")
+    ((_ts, meta),) = c.by_topic("/metadata")
     assert json.loads(meta)["seed"] == 5 and json.loads(meta)["log_level"] == "standard"
     # the file keeps everything (default level: all but the sense messages); each live scene
     # is the file's scene at that sim time, byte for byte
@@ -294,9 +327,26 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     """One process per node, the world paced by the wall clock at --speed 1 (10 scenes a
     second: the decimation lets each through), the light log level."""
     port = free_port()
-    proc = _start("--scenario", "multi", "--duration", "12", "--seed", "5", "--bus", "zenoh",
-                  "--clock", "realtime", "--speed", "1", "--log", "light",
-                  "--live", str(port), "--out", str(tmp_path))
+    proc = _start(
+        "--scenario",
+        "multi",
+        "--duration",
+        "12",
+        "--seed",
+        "5",
+        "--bus",
+        "zenoh",
+        "--clock",
+        "realtime",
+        "--speed",
+        "1",
+        "--log",
+        "light",
+        "--live",
+        str(port),
+        "--out",
+        str(tmp_path),
+    )
     try:
         c = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout=120)
         c.subscribe(["/scene", "/tf", "/log", "/summary"])
@@ -312,11 +362,11 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     scenes = c.by_topic("/scene")
     first = scenes[0][0]
     later = [ts for ts, _d in msgs["/scene"] if ts > first]
-    assert len({ts for ts, _d in scenes}) >= 0.8 * len(later) > 40   # nearly every one
+    assert len({ts for ts, _d in scenes}) >= 0.8 * len(later) > 40  # nearly every one
     assert all(dict(msgs["/scene"])[ts] == data for ts, data in scenes)
     assert c.by_topic("/tf") and json.loads(c.by_topic("/summary")[0][1]) == summary
     assert "/world/state" in msgs and "/summary" in msgs
-    assert not any("/sense/" in t or t.endswith("/cmd") for t in msgs)     # --log light
+    assert not any("/sense/" in t or t.endswith("/cmd") for t in msgs)  # --log light
 
 
 @pytest.mark.parametrize("command", ["run-memory", "run-zenoh", "ground-station"])
@@ -326,14 +376,38 @@ def test_a_taken_port_is_a_one_line_error_before_the_run_starts(tmp_path, comman
         s.listen()
         port = s.getsockname()[1]
         out = tmp_path / "out"
-        argv = {"run-memory": ["run", "--bus", "memory"], "run-zenoh": ["run", "--bus", "zenoh"],
-                "ground-station": ["ground-station"]}[command]
-        r = subprocess.run([sys.executable, "-m", "soundseek", *argv, "--scenario", "multi",
-                            "--duration", "5", "--live", str(port), "--out", str(out)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+        argv = {
+            "run-memory": ["run", "--bus", "memory"],
+            "run-zenoh": ["run", "--bus", "zenoh"],
+            "ground-station": ["ground-station"],
+        }[command]
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "soundseek",
+                *argv,
+                "--scenario",
+                "multi",
+                "--duration",
+                "5",
+                "--live",
+                str(port),
+                "--out",
+                str(out),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
     assert r.returncode == 2
     name = "run" if command.startswith("run") else "ground-station"
     assert r.stderr.splitlines() == [
-        (f"soundseek {name}: --live {port}: port {port} is taken (address already in use); "
-         "pick another port")]
+        (
+            f"soundseek {name}: --live {port}: port {port} is taken (address already in use); "
+            "pick another port"
+        )
+    ]
     assert not (out / "run.mcap").exists() and not (out / "logs").exists()

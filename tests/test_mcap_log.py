@@ -42,20 +42,34 @@ def _read_all(path):
     with open(path, "rb") as f:
         r = make_reader(f, validate_crcs=True)
         summary = r.get_summary()
-        msgs = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data, s)
-                for s, c, m in r.iter_messages(log_time_order=False)]
+        msgs = [
+            (c.topic, m.log_time, m.publish_time, m.sequence, m.data, s)
+            for s, c, m in r.iter_messages(log_time_order=False)
+        ]
         md = {m.name: m.metadata for m in r.iter_metadata()}
-        att = [(a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()]
+        att = [
+            (a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()
+        ]
         header = r.get_header()
     return summary, msgs, md, att, header
 
 
 def _populate(log: McapLog) -> list[tuple[str, int, bytes]]:
     schema = json.dumps({"type": "object", "properties": {"v": {"type": "number"}}}).encode()
-    log.channel("/a", message_encoding="json", schema_name="pkg.V",
-                schema_encoding="jsonschema", schema_data=schema)
-    log.channel("/b", message_encoding="json", schema_name="pkg.V",
-                schema_encoding="jsonschema", schema_data=schema)
+    log.channel(
+        "/a",
+        message_encoding="json",
+        schema_name="pkg.V",
+        schema_encoding="jsonschema",
+        schema_data=schema,
+    )
+    log.channel(
+        "/b",
+        message_encoding="json",
+        schema_name="pkg.V",
+        schema_encoding="jsonschema",
+        schema_data=schema,
+    )
     log.channel("/raw", message_encoding="msgpack", metadata={"robot": "r1"})
     written = []
     for i in range(250):
@@ -77,7 +91,9 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
     with McapLog(path, chunk_size=4096) as log:
         written = _populate(log)
         log.metadata("run", {"seed": "7", "scenario": "two-sources"})
-        log.attachment("config.toml", "application/toml", b"[world]\nn = 3\n", log_time_ns=5, create_time_ns=9)
+        log.attachment(
+            "config.toml", "application/toml", b"[world]\nn = 3\n", log_time_ns=5, create_time_ns=9
+        )
         counts = log.counts()
     assert log.closed
     summary, msgs, md, att, header = _read_all(path)
@@ -97,7 +113,9 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
     # statistics agree with counts()
     st = summary.statistics
     assert st.message_count == sum(counts.values()) == len(written)
-    assert {summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()} == counts
+    assert {
+        summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()
+    } == counts
     assert st.message_start_time == 0 and st.message_end_time == max(lt for _, lt, _ in written)
     assert st.chunk_count > 1  # small chunk_size forced several chunks
     assert all(ci.compression == default_compression() for ci in summary.chunk_indexes)
@@ -124,10 +142,21 @@ def test_registration_rules_and_errors(tmp_path):
     assert log.topics() == ["/t"]
     with pytest.raises(ValueError):
         log.channel("/t", message_encoding="cbor")
-    log.channel("/s", message_encoding="json", schema_name="S", schema_encoding="jsonschema", schema_data=b"{}")
+    log.channel(
+        "/s",
+        message_encoding="json",
+        schema_name="S",
+        schema_encoding="jsonschema",
+        schema_data=b"{}",
+    )
     with pytest.raises(ValueError):  # same schema name, different data
-        log.channel("/s2", message_encoding="json", schema_name="S", schema_encoding="jsonschema",
-                    schema_data=b'{"type":"object"}')
+        log.channel(
+            "/s2",
+            message_encoding="json",
+            schema_name="S",
+            schema_encoding="jsonschema",
+            schema_data=b'{"type":"object"}',
+        )
     with pytest.raises(ValueError):
         log.channel("/s3", message_encoding="json", schema_data=b"{}")  # data without a name
     with pytest.raises(KeyError):
@@ -238,7 +267,13 @@ def test_flush_interval_zero_flushes_every_write(tmp_path):
 def test_truncation_at_every_byte_yields_a_clean_prefix(tmp_path):
     path = tmp_path / "full.mcap"
     log = McapLog(path, flush_interval_s=None)
-    log.channel("/a", message_encoding="json", schema_name="S", schema_encoding="jsonschema", schema_data=b"{}")
+    log.channel(
+        "/a",
+        message_encoding="json",
+        schema_name="S",
+        schema_encoding="jsonschema",
+        schema_data=b"{}",
+    )
     n = 0
     for _batch in range(4):
         for _ in range(6):
@@ -304,9 +339,14 @@ _CHILD = textwrap.dedent(
 def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     path = tmp_path / "crash.mcap"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(flush_interval_s)], stdout=subprocess.PIPE,
-                            text=True, cwd=str(REPO), env=env)
-    durable = written = 0
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path), str(flush_interval_s)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=str(REPO),
+        env=env,
+    )
+    durable = 0
     target = 3000
     try:
         assert proc.stdout.readline().strip() == "ready"
@@ -315,8 +355,8 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
             assert time.monotonic() < deadline, "child did not reach the target in time"
             line = proc.stdout.readline()
             assert line, f"child exited early with {proc.poll()}"
-            _, d, _, w = line.split()
-            durable, written = int(d), int(w)
+            _, d, _, _w = line.split()
+            durable = int(d)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         if proc.poll() is None:
@@ -381,21 +421,41 @@ def _records(path) -> dict:
     with open(path, "rb") as f:
         r = make_reader(f, validate_crcs=True)
         summary, header = r.get_summary(), r.get_header()
-        msgs = [(c.topic, m.sequence, m.log_time, m.publish_time, m.data)
-                for _s, c, m in r.iter_messages(log_time_order=False)]
+        msgs = [
+            (c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+            for _s, c, m in r.iter_messages(log_time_order=False)
+        ]
         in_time_order = [m.log_time for _s, _c, m in r.iter_messages()]
         md = [(m.name, m.metadata) for m in r.iter_metadata()]
-        att = [(a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()]
+        att = [
+            (a.name, a.media_type, a.data, a.log_time, a.create_time) for a in r.iter_attachments()
+        ]
     sch = {sid: (s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
-    chans = {c.topic: (c.message_encoding, c.metadata, sch[c.schema_id])
-             for c in summary.channels.values()}
+    chans = {
+        c.topic: (c.message_encoding, c.metadata, sch[c.schema_id])
+        for c in summary.channels.values()
+    }
     st = summary.statistics
-    stats = (st.message_count, st.message_start_time, st.message_end_time, st.schema_count,
-             st.channel_count, st.attachment_count, st.metadata_count,
-             {summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()})
-    return {"profile": header.profile, "schemas": sorted(sch.values()), "channels": chans,
-            "messages": msgs, "time_order": in_time_order, "metadata": md, "attachments": att,
-            "statistics": stats}
+    stats = (
+        st.message_count,
+        st.message_start_time,
+        st.message_end_time,
+        st.schema_count,
+        st.channel_count,
+        st.attachment_count,
+        st.metadata_count,
+        {summary.channels[cid].topic: n for cid, n in st.channel_message_counts.items()},
+    )
+    return {
+        "profile": header.profile,
+        "schemas": sorted(sch.values()),
+        "channels": chans,
+        "messages": msgs,
+        "time_order": in_time_order,
+        "metadata": md,
+        "attachments": att,
+        "statistics": stats,
+    }
 
 
 def test_the_file_reads_back_as_mcaps_own_writer_would_write_it(tmp_path):
@@ -407,21 +467,28 @@ def test_the_file_reads_back_as_mcaps_own_writer_would_write_it(tmp_path):
     kinds["/j"] = ("json", ("pkg.V", "jsonschema", b'{"type":"object"}'))
     kinds["/k"] = ("json", ("pkg.V", "jsonschema", b'{"type":"object"}'))
     kinds["/late"] = ("cbor", ("pkg.W", "x", b"w"))
-    events = [("msg", t, rng.randrange(10 ** 12), rng.randbytes(rng.randrange(1, 3000)), kinds[t])
-              for t in rng.choices(sorted(set(kinds) - {"/late"}), k=3000)]
-    events[1500] = ("msg", "/t0", 0, b"x", kinds["/t0"])           # a time 0 in the middle
+    events = [
+        ("msg", t, rng.randrange(10**12), rng.randbytes(rng.randrange(1, 3000)), kinds[t])
+        for t in rng.choices(sorted(set(kinds) - {"/late"}), k=3000)
+    ]
+    events[1500] = ("msg", "/t0", 0, b"x", kinds["/t0"])  # a time 0 in the middle
     events.insert(1000, ("metadata", "run", {"seed": "7"}))
     events.insert(2000, ("attachment", "scenario.json", b"{}"))
     events += [("msg", "/late", 7, b"l", kinds["/late"]), ("metadata", "summary", {"ok": "1"})]
     path = tmp_path / "log.mcap"
     with McapLog(path, chunk_size=16 * 1024, flush_interval_s=None, profile="soundseek") as log:
-        log.channel("/never", message_encoding="msgpack")           # no message: not in the file
+        log.channel("/never", message_encoding="msgpack")  # no message: not in the file
         for i, ev in enumerate(events):
             if ev[0] == "msg":
                 _, topic, lt, data, (enc, schema) = ev
                 name, senc, sdata = schema or (None, None, b"")
-                log.channel(topic, message_encoding=enc, schema_name=name, schema_encoding=senc,
-                            schema_data=sdata)
+                log.channel(
+                    topic,
+                    message_encoding=enc,
+                    schema_name=name,
+                    schema_encoding=senc,
+                    schema_data=sdata,
+                )
                 (log.append if i % 3 else log.write)(topic, lt, data)
             elif ev[0] == "metadata":
                 log.metadata(ev[1], ev[2])

@@ -7,6 +7,7 @@ the formation's (s, θ) on known geometry (θ toward the source within a bound d
 expansion with Lagrange remainder, s by hand), a single agent's (s, θ) from its six mics (θ within
 ±π/6, s by hand), and the acoustics: the 1 m clamp and the incoherent sum.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,9 +19,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ks_2samp
 
-from soundseek.model.measurement import (EscapeStream, NoiseStream, Window, agent_measurement,
-                                         formation_measurement, mean_intensity, noisy, wrap_angle)
 from soundseek.model.acoustics import N_MICS, agent_mics, intensity_at, mic_intensities, mic_offsets
+from soundseek.model.measurement import (
+    EscapeStream,
+    NoiseStream,
+    Window,
+    agent_measurement,
+    formation_measurement,
+    mean_intensity,
+    noisy,
+    wrap_angle,
+)
 
 W0 = 1e8
 NEAR = W0 / (4.0 * math.pi)
@@ -39,7 +48,7 @@ def draw(w: Window, n: int) -> list:
         w.refill(k)
         p = w.pos[0]
         for got, col in zip(out, w.columns):
-            got.append(col[0, p:p + k].copy())
+            got.append(col[0, p : p + k].copy())
         w.pos[0] += k
         n -= k
     return [np.concatenate(got) for got in out]
@@ -65,15 +74,14 @@ N_SAMPLES = 100_000
 def test_sampler_moments(sampler, k):
     # CLT: a sample mean of N iid values with variance v is within 5 √(v/N) of its expectation
     # (a 5-sigma bound; the streams are seeded, so the outcome is fixed).
-    z, eps = draw(noise(np.random.SeedSequence(31, spawn_key=(int(k),)), sampler, k),
-                  N_SAMPLES)
+    z, eps = draw(noise(np.random.SeedSequence(31, spawn_key=(int(k),)), sampler, k), N_SAMPLES)
     n = N_SAMPLES
     # step noise z ~ N(0, 1): Var z = 1, Var z² = 2
     assert abs(z.mean()) <= 5 * math.sqrt(1.0 / n)
     assert abs(np.mean(z * z) - 1.0) <= 5 * math.sqrt(2.0 / n)
     # DoA noise: in (−π, π], E cos ε = ρ(k), E sin ε = 0 (symmetric);
     # Var cos ε = (1 + E cos 2ε)/2 − ρ², Var sin ε = E sin²ε = (1 − E cos 2ε)/2
-    if sampler == "von-mises":      # the wrapped normal's ε is wrapped later, by noisy()
+    if sampler == "von-mises":  # the wrapped normal's ε is wrapped later, by noisy()
         assert np.all(np.abs(eps) <= math.pi)
     r, r2 = rho(sampler, k), rho2(sampler, k)
     var_cos = (1 + r2) / 2 - r * r
@@ -83,7 +91,7 @@ def test_sampler_moments(sampler, k):
     assert abs(np.mean(np.cos(2 * eps)) - r2) <= 5 * math.sqrt((1 - r2 * r2) / n)
     if sampler == "wrapped-normal":
         # before wrapping, ε ~ N(0, 1/k): Var ε² = 2/k²
-        assert abs(np.mean(eps * eps) - 1.0 / k) <= 5 * math.sqrt(2.0 / k ** 2 / n)
+        assert abs(np.mean(eps * eps) - 1.0 / k) <= 5 * math.sqrt(2.0 / k**2 / n)
 
 
 def test_von_mises_and_wrapped_normal_differ_at_small_k():
@@ -112,8 +120,9 @@ def test_von_mises_and_wrapped_normal_agree_at_large_k():
     gap = abs(rho("wrapped-normal", 100.0) - rho("von-mises", 100.0))
     assert gap < 1e-4
     var_cos = (1 + rho2("von-mises", 100.0)) / 2 - rho("von-mises", 100.0) ** 2
-    assert abs(np.mean(np.cos(e_wn)) - np.mean(np.cos(e_vm))) <= \
-        gap + 5 * math.sqrt(2 * var_cos / n)
+    assert abs(np.mean(np.cos(e_wn)) - np.mean(np.cos(e_vm))) <= gap + 5 * math.sqrt(
+        2 * var_cos / n
+    )
     crit = math.sqrt(-math.log(0.5e-6) / 2.0) * math.sqrt(2.0 / n)
     assert ks_2samp(e_vm, e_wn).statistic < 4.4e-4 + crit
 
@@ -124,9 +133,14 @@ def test_unknown_sampler_rejected():
 
 
 @settings(max_examples=25, deadline=None, derandomize=True, database=None)
-@given(ops=st.lists(st.tuples(st.sampled_from(["ensure", "skip"]), st.integers(1, 6000)),
-                    min_size=1, max_size=12),
-       sampler=st.sampled_from(["wrapped-normal", "von-mises"]))
+@given(
+    ops=st.lists(
+        st.tuples(st.sampled_from(["ensure", "skip"]), st.integers(1, 6000)),
+        min_size=1,
+        max_size=12,
+    ),
+    sampler=st.sampled_from(["wrapped-normal", "von-mises"]),
+)
 def test_stream_sequence_independent_of_consumption(ops, sampler):
     total = sum(n for _op, n in ops)
     ref = noise(np.random.SeedSequence(77), sampler, 3.0)
@@ -139,8 +153,8 @@ def test_stream_sequence_independent_of_consumption(ops, sampler):
             s.skip(n)
         else:
             z, e = draw(s, n)
-            assert np.array_equal(z, z_ref[idx:idx + n])
-            assert np.array_equal(e, e_ref[idx:idx + n])
+            assert np.array_equal(z, z_ref[idx : idx + n])
+            assert np.array_equal(e, e_ref[idx : idx + n])
         idx += n
     assert s.consumed() == total
     # whatever was skipped, the next samples are the next ones of the reference
@@ -171,6 +185,7 @@ def test_escape_stream_values():
 # --------------------------------------------------------------------------------------------
 # angles and the noise model
 # --------------------------------------------------------------------------------------------
+
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None)
 @given(a=st.floats(-1e4, 1e4))
@@ -204,6 +219,7 @@ def test_noisy_applies_noise_and_wraps():
 # acoustics
 # --------------------------------------------------------------------------------------------
 
+
 def test_intensity_clamp_inside_one_metre():
     src = np.array([[2.0, -3.0]])
     for d in (0.0, 0.3, 0.999, 1.0):
@@ -212,8 +228,8 @@ def test_intensity_clamp_inside_one_metre():
     assert intensity_at(4.0, -3.0, src, W0) == pytest.approx(NEAR / 4.0, rel=1e-15)
     assert intensity_at(2.0, 7.0, src, W0) == pytest.approx(NEAR / 100.0, rel=1e-15)
     d = 1.0 + 1e-9
-    assert intensity_at(2.0 + d, -3.0, src, W0) == pytest.approx(NEAR / d ** 2, rel=1e-14)
-    assert intensity_at(2.0 + d, -3.0, src, W0) < NEAR          # continuous, decreasing beyond 1 m
+    assert intensity_at(2.0 + d, -3.0, src, W0) == pytest.approx(NEAR / d**2, rel=1e-14)
+    assert intensity_at(2.0 + d, -3.0, src, W0) < NEAR  # continuous, decreasing beyond 1 m
 
 
 def test_intensity_incoherent_sum():
@@ -221,18 +237,19 @@ def test_intensity_incoherent_sum():
     x, y = 3.0, 0.0
     expect = NEAR / 9.0 + NEAR / 49.0 + NEAR / 16.0
     assert intensity_at(x, y, srcs, W0) == pytest.approx(expect, rel=1e-14)
-    each = sum(intensity_at(x, y, srcs[j:j + 1], W0) for j in range(3))
+    each = sum(intensity_at(x, y, srcs[j : j + 1], W0) for j in range(3))
     assert intensity_at(x, y, srcs, W0) == pytest.approx(each, rel=1e-14)
     # one source on top of the point: its part clamps at W0/(4π)
-    assert intensity_at(3.0, 4.0, srcs, W0) == pytest.approx(NEAR + NEAR / 25 + NEAR / (49 + 16),
-                                                             rel=1e-14)
+    assert intensity_at(3.0, 4.0, srcs, W0) == pytest.approx(
+        NEAR + NEAR / 25 + NEAR / (49 + 16), rel=1e-14
+    )
     assert intensity_at(x, y, np.zeros((0, 2)), W0) == 0.0
 
 
 def test_mic_offsets_geometry():
     off = mic_offsets(0.0463)
     assert off.shape == (N_MICS, 2) == (6, 2)
-    for h in range(6):   # mic h+1 at angle h·π/3 (paper eq. 2)
+    for h in range(6):  # mic h+1 at angle h·π/3 (paper eq. 2)
         assert off[h, 0] == pytest.approx(0.0463 * math.cos(h * math.pi / 3), abs=1e-15)
         assert off[h, 1] == pytest.approx(0.0463 * math.sin(h * math.pi / 3), abs=1e-15)
 
@@ -250,12 +267,13 @@ def test_mic_intensities_match_point_intensities():
             x, y = pos[i] + off[h]
             d1 = math.hypot(x - 5.0, y - 2.0)
             d2 = math.hypot(x + 7.0, y - 1.0)
-            expect = (NEAR if d1 <= 1 else NEAR / d1 ** 2) + (NEAR if d2 <= 1 else NEAR / d2 ** 2)
+            expect = (NEAR if d1 <= 1 else NEAR / d1**2) + (NEAR if d2 <= 1 else NEAR / d2**2)
             assert out[i, h] == pytest.approx(expect, rel=1e-13)
             assert one[h] == out[i, h]
     # agent 1 is within 1 m of source 0 with every mic: source 0 contributes the clamp to all six
-    rest = np.array([intensity_at(pos[1, 0] + off[h, 0], pos[1, 1] + off[h, 1], srcs[1:], W0)
-                     for h in range(6)])
+    rest = np.array(
+        [intensity_at(pos[1, 0] + off[h, 0], pos[1, 1] + off[h, 1], srcs[1:], W0) for h in range(6)]
+    )
     assert np.allclose(out[1], NEAR + rest, rtol=1e-14, atol=0)
     assert mean_intensity(out[2]) == pytest.approx(float(np.mean(out[2])), rel=1e-15)
 
@@ -263,6 +281,7 @@ def test_mic_intensities_match_point_intensities():
 # --------------------------------------------------------------------------------------------
 # formation measurement (scenario 1)
 # --------------------------------------------------------------------------------------------
+
 
 def point_intensities(pos, src):
     return np.array([intensity_at(p[0], p[1], src, W0) for p in pos])
@@ -284,8 +303,9 @@ def formation_doa_bound(dist):
 
 
 @pytest.mark.parametrize("dist", [30.0, 50.0, 200.0, 1000.0])
-@pytest.mark.parametrize("phi", [0.0, 0.4, math.pi / 4, 1.9, math.pi, -2.6, -math.pi / 2,
-                                 math.atan2(40, 30)])
+@pytest.mark.parametrize(
+    "phi", [0.0, 0.4, math.pi / 4, 1.9, math.pi, -2.6, -math.pi / 2, math.atan2(40, 30)]
+)
 def test_formation_doa_points_to_source(dist, phi):
     src = np.array([[dist * math.cos(phi), dist * math.sin(phi)]])
     s, th = formation_measurement(point_intensities(SQUARE, src), SQUARE, 1e6)
@@ -324,8 +344,9 @@ def test_formation_step_by_hand():
     src = np.array([[40.0, -30.0]])
     s, _ = formation_measurement(point_intensities(SQUARE, src), SQUARE, 2.0)
     d2 = [(40 - x) ** 2 + (-30 - y) ** 2 for x, y in SQUARE]
-    assert s == pytest.approx(2.0 * 4 * math.pi / W0 * max(abs(d2[0] - d2[2]), abs(d2[1] - d2[3])),
-                              rel=1e-12)
+    assert s == pytest.approx(
+        2.0 * 4 * math.pi / W0 * max(abs(d2[0] - d2[2]), abs(d2[1] - d2[3])), rel=1e-12
+    )
     assert abs(d2[1] - d2[3]) > abs(d2[0] - d2[2])
     # symmetric intensities give s = 0
     s, _ = formation_measurement(np.full(4, 3.0), SQUARE, 1e6)
@@ -367,8 +388,11 @@ def test_agent_doa_within_sector(phi, dist):
     assert abs(q - round(q)) < 1e-9
     assert abs(wrap_angle(th - phi)) <= math.pi / 6 + 1e-6
     # s = β(1/I_min − 1/I_max) = β·4π/W0·(d_min² − d_max²), d² from the mic geometry by hand
-    d2 = [(px + R_MIC * math.cos(h * math.pi / 3) - src[0, 0]) ** 2 +
-          (py + R_MIC * math.sin(h * math.pi / 3) - src[0, 1]) ** 2 for h in range(6)]
+    d2 = [
+        (px + R_MIC * math.cos(h * math.pi / 3) - src[0, 0]) ** 2
+        + (py + R_MIC * math.sin(h * math.pi / 3) - src[0, 1]) ** 2
+        for h in range(6)
+    ]
     if min(d2) > 1.0:
         assert s == pytest.approx(BETA * 4 * math.pi / W0 * (max(d2) - min(d2)), rel=1e-6)
         assert s > 0
@@ -382,7 +406,7 @@ def test_agent_step_by_hand_on_axis():
     for dist in (2.0, 10.0, 37.5):
         agent_mics(0.0, 0.0, off, np.array([[dist, 0.0]]), W0, mics)
         s, th = agent_measurement(mics, off, BETA)
-        assert abs(th) < 1e-15         # sin(π) ≠ 0 in floating point: mic 4 is off by 1e-16 r
+        assert abs(th) < 1e-15  # sin(π) ≠ 0 in floating point: mic 4 is off by 1e-16 r
         assert s == pytest.approx(BETA * 4 * math.pi / W0 * 4 * dist * R_MIC, rel=1e-9)
     # and on the −y axis, θ = −π/2 ± π/6: the loudest mic is 5 or 6 (angles 4π/3, 5π/3)
     agent_mics(0.0, 0.0, off, np.array([[0.0, -20.0]]), W0, mics)
@@ -402,7 +426,7 @@ def test_agent_measurement_inside_clamp():
 
 def test_agent_measurement_arbitrary_readings():
     off = mic_offsets(1.0)
-    mics = np.array([3.0, 9.0, 4.0, 2.0, 1.0, 5.0])     # max: mic 2 (π/3), min: mic 5 (4π/3)
+    mics = np.array([3.0, 9.0, 4.0, 2.0, 1.0, 5.0])  # max: mic 2 (π/3), min: mic 5 (4π/3)
     s, th = agent_measurement(mics, off, 2.0)
     assert s == pytest.approx(2.0 * (1 / 1.0 - 1 / 9.0), rel=1e-15)
     nu = off[1] - off[4]
@@ -415,8 +439,9 @@ def test_agent_doa_within_sector_near_the_clamp(dist):
     off = mic_offsets(R_MIC)
     mics = np.empty(6)
     for phi in np.linspace(-math.pi, math.pi, 361):
-        agent_mics(0.0, 0.0, off, np.array([[dist * math.cos(phi), dist * math.sin(phi)]]), W0,
-                   mics)
+        agent_mics(
+            0.0, 0.0, off, np.array([[dist * math.cos(phi), dist * math.sin(phi)]]), W0, mics
+        )
         s, th = agent_measurement(mics, off, BETA)
-        if s > 0:           # not every mic clamped: a DoA is meant
+        if s > 0:  # not every mic clamped: a DoA is meant
             assert abs(wrap_angle(th - phi)) <= math.pi / 6 + 1e-9, (phi, th)

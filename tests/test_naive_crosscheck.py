@@ -5,6 +5,7 @@ a reset (1/P_n = n/σ_d², so P reaches P_thresh after σ_d²/P_thresh samples).
 the golden cell to convergence in plain Python (about 310,000 steps) and compares its t_s with
 the paper's 251.662 s, the tolerance the project's engine is held to.
 """
+
 from __future__ import annotations
 
 import math

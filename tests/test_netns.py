@@ -63,16 +63,21 @@ ECHO_CLIENT = textwrap.dedent("""
 
 
 def _start_echo_server(host: netns.Host) -> subprocess.Popen:
-    proc = host.popen([sys.executable, "-c", ECHO_SERVER, host.addr, str(ECHO_PORT)],
-                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = host.popen(
+        [sys.executable, "-c", ECHO_SERVER, host.addr, str(ECHO_PORT)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     netns.wait_for_output(proc, "READY", timeout=10)
     return proc
 
 
 def _echo(client: netns.Host, server: netns.Host, *, connect_timeout: float = 3.0):
     msg = f"hello-{secrets.token_hex(4)}"
-    res = client.run([sys.executable, "-c", ECHO_CLIENT, server.addr, str(ECHO_PORT), msg,
-                      str(connect_timeout)], timeout=connect_timeout + 10)
+    res = client.run(
+        [sys.executable, "-c", ECHO_CLIENT, server.addr, str(ECHO_PORT), msg, str(connect_timeout)],
+        timeout=connect_timeout + 10,
+    )
     return msg, res
 
 
@@ -81,7 +86,8 @@ def test_tcp_echo_between_hosts():
         h0, h1 = hosts
         assert h0.addr != h1.addr
         assert {ipaddress.ip_address(h.addr) for h in hosts} <= set(
-            ipaddress.ip_network(netns.DEFAULT_SUBNET))
+            ipaddress.ip_network(netns.DEFAULT_SUBNET)
+        )
         _start_echo_server(h0)
         msg, res = _echo(h1, h0)
         assert res.returncode == 0, res.stderr
@@ -90,14 +96,36 @@ def test_tcp_echo_between_hosts():
 
 def _root_state():
     ip = netns._ip_bin()
-    links = {l["ifname"] for l in json.loads(subprocess.run(
-        [ip, "-j", "link", "show"], capture_output=True, text=True, check=True).stdout)}
-    addrs = [a["local"] for l in json.loads(subprocess.run(
-        [ip, "-j", "addr", "show"], capture_output=True, text=True, check=True).stdout)
-        for a in l.get("addr_info", []) if "local" in a]
-    routes = [r["dst"] for family in ("-4", "-6") for r in json.loads(subprocess.run(
-        [ip, family, "-j", "route", "show", "table", "all"], capture_output=True, text=True,
-        check=True).stdout)]
+    links = {
+        l["ifname"]
+        for l in json.loads(
+            subprocess.run(
+                [ip, "-j", "link", "show"], capture_output=True, text=True, check=True
+            ).stdout
+        )
+    }
+    addrs = [
+        a["local"]
+        for l in json.loads(
+            subprocess.run(
+                [ip, "-j", "addr", "show"], capture_output=True, text=True, check=True
+            ).stdout
+        )
+        for a in l.get("addr_info", [])
+        if "local" in a
+    ]
+    routes = [
+        r["dst"]
+        for family in ("-4", "-6")
+        for r in json.loads(
+            subprocess.run(
+                [ip, family, "-j", "route", "show", "table", "all"],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout
+        )
+    ]
     return links, addrs, routes
 
 
@@ -107,13 +135,17 @@ def test_root_namespace_gets_no_link_address_or_route():
     with netns.virtual_lan(2) as hosts:
         links, addrs, routes = _root_state()
         assert links == links_before, f"new links in the root namespace: {links ^ links_before}"
-        assert not [a for a in addrs
-                    if ipaddress.ip_address(a).version == 4 and ipaddress.ip_address(a) in subnet]
+        assert not [
+            a
+            for a in addrs
+            if ipaddress.ip_address(a).version == 4 and ipaddress.ip_address(a) in subnet
+        ]
         for dst in routes:
             if dst == "default":
                 continue
-            net = ipaddress.ip_network(dst if "/" in dst else f"{dst}/{32 if '.' in dst else 128}",
-                                       strict=False)
+            net = ipaddress.ip_network(
+                dst if "/" in dst else f"{dst}/{32 if '.' in dst else 128}", strict=False
+            )
             assert not (net.version == 4 and net.overlaps(subnet)), f"root has a route to {dst}"
         # The hosts, in turn, know only their LAN: no default route out.
         for h in hosts:
@@ -150,21 +182,22 @@ def test_netem_fails_clearly_or_clears_without_netem():
             netns.netem(h0, loss_pct=101)
 
 
-@pytest.mark.skipif(netns.netem_unavailable_reason() is not None,
-                    reason=f"{netns.netem_unavailable_reason()}")
+@pytest.mark.skipif(
+    netns.netem_unavailable_reason() is not None, reason=f"{netns.netem_unavailable_reason()}"
+)
 def test_netem_total_loss_cuts_link_and_zero_restores_it():
     with netns.virtual_lan(2) as (h0, h1):
         _start_echo_server(h0)
         msg, res = _echo(h1, h0)
         assert res.returncode == 0 and res.stdout == msg, res.stderr
 
-        netns.netem(h0, loss_pct=100)   # server's replies (SYN-ACK) are dropped
+        netns.netem(h0, loss_pct=100)  # server's replies (SYN-ACK) are dropped
         t0 = time.monotonic()
         _, res = _echo(h1, h0, connect_timeout=1.0)
         assert res.returncode != 0, "connect succeeded despite 100% loss"
         assert time.monotonic() - t0 < 8
 
-        netns.netem(h0)                 # back to the default qdisc
+        netns.netem(h0)  # back to the default qdisc
         msg, res = _echo(h1, h0)
         assert res.returncode == 0 and res.stdout == msg, res.stderr
 
@@ -214,11 +247,17 @@ def test_zenoh_peers_in_two_hosts_exchange_a_message():
     key = "ssk/netns-test/ping"
     payload = f"hello-{secrets.token_hex(4)}"
     with netns.virtual_lan(2) as (h0, h1):
-        sub = h0.popen([sys.executable, "-c", ZENOH_SUB, h0.addr, key],
-                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        sub = h0.popen(
+            [sys.executable, "-c", ZENOH_SUB, h0.addr, key],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         netns.wait_for_output(sub, "READY", timeout=15)
-        h1.popen([sys.executable, "-c", ZENOH_PUB, h0.addr, key, payload],
-                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        h1.popen(
+            [sys.executable, "-c", ZENOH_PUB, h0.addr, key, payload],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         out = netns.wait_for_output(sub, f"GOT {payload}", timeout=15)
         assert f"GOT {payload}" in out
         assert sub.wait(timeout=10) == 0

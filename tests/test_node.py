@@ -1,11 +1,11 @@
 """The node contract: the world, every agent role and the ground station implement
 :class:`soundseek.core.node.Node`, and the factory gives each agent its scenario's role."""
+
 import inspect
 
 import pytest
 
-from agent.node import (Explorer, FormationFollower, FormationLeader, ScenarioMismatch,
-                        agent_node)
+from agent.node import Explorer, FormationFollower, FormationLeader, ScenarioMismatch, agent_node
 from ground_station.node import GroundStation
 from soundseek.core import wire
 from soundseek.core.node import Node
@@ -15,8 +15,7 @@ from world.node import WorldNode
 RUN = "t"
 MULTI = Scenario(seed=1).replace(multi__duration=1.0)
 FORMATION = Scenario(kind=SINGLE).replace(single__time_limit=1.0)
-_METHODS = [name for name, v in vars(Node).items()
-            if callable(v) and not name.startswith("_")]
+_METHODS = [name for name, v in vars(Node).items() if callable(v) and not name.startswith("_")]
 
 
 def _meets_the_protocol(node) -> None:
@@ -40,11 +39,17 @@ def test_the_world_meets_the_protocol():
     assert world.missed(wire.decode(first[0][1])) == []
 
 
-@pytest.mark.parametrize("scenario, ident, cls", [
-    (MULTI, 0, Explorer), (MULTI, 3, Explorer),
-    (FORMATION, 0, FormationLeader), (FORMATION, 1, FormationFollower),
-    (FORMATION, 2, FormationLeader), (FORMATION, 3, FormationFollower),
-])
+@pytest.mark.parametrize(
+    "scenario, ident, cls",
+    [
+        (MULTI, 0, Explorer),
+        (MULTI, 3, Explorer),
+        (FORMATION, 0, FormationLeader),
+        (FORMATION, 1, FormationFollower),
+        (FORMATION, 2, FormationLeader),
+        (FORMATION, 3, FormationFollower),
+    ],
+)
 def test_each_agent_role_meets_the_protocol(scenario, ident, cls):
     node = agent_node(scenario, RUN, ident)
     assert type(node) is cls and node.role in wire.ROLES
@@ -53,10 +58,12 @@ def test_each_agent_role_meets_the_protocol(scenario, ident, cls):
     assert node.hears_members == (cls is FormationLeader)
     peers = {Explorer: "/map/areas/*", FormationLeader: "/formation/reading/*"}.get(cls)
     assert node.subscriptions() == [wire.key_sense(RUN, ident), wire.key_world_end(RUN)] + (
-        [wire.prefix(RUN) + peers] if peers else [])
+        [wire.prefix(RUN) + peers] if peers else []
+    )
     assert [k for k, _snapshot in node.served()] == {
         Explorer: [wire.key_map_query(RUN, ident)],
-        FormationLeader: [wire.key_formation_state(RUN, ident)]}.get(cls, [])
+        FormationLeader: [wire.key_formation_state(RUN, ident)],
+    }.get(cls, [])
 
 
 def test_an_agent_id_outside_the_team_is_refused():
@@ -72,7 +79,7 @@ def test_an_agent_takes_its_fault_model_and_senses_of_its_scenario_only():
     other = agent_node(FORMATION.replace(seed=FORMATION.seed + 1), RUN, 1)
     with pytest.raises(ScenarioMismatch):
         other.handle(sense)
-    out = agent_node(FORMATION, RUN, 1).handle(sense)     # a follower: reading and command
+    out = agent_node(FORMATION, RUN, 1).handle(sense)  # a follower: reading and command
     assert [wire.kind_of_key(RUN, k)[0] for k, _p in out] == ["reading", "cmd"]
 
 
@@ -80,6 +87,7 @@ def test_the_ground_station_meets_the_protocol():
     plan = object()
     gs = GroundStation(MULTI, RUN, faults=plan)
     _meets_the_protocol(gs)
-    assert gs.faults is plan and gs.start() == [] and gs.subscriptions() == [
-        wire.prefix(RUN) + "/**"]
+    assert (
+        gs.faults is plan and gs.start() == [] and gs.subscriptions() == [wire.prefix(RUN) + "/**"]
+    )
     assert gs.member_changed(2, False) == [] and 2 not in gs.expected_finals()

@@ -1,12 +1,13 @@
 """``SOUNDSEEK_NO_JIT=1`` (the debugging path: every kernel as plain Python) computes the same runs
 as the compiled kernels."""
+
 import json
 import os
 import subprocess
 import sys
 
-from soundseek.runtime import engine
 from soundseek.core.params import paper_multi, paper_single
+from soundseek.runtime import engine
 
 PROBE = r"""
 import json, sys
@@ -26,13 +27,23 @@ SINGLE = paper_single(0.01, 100.0, seed=3, time_limit=3.0).replace(single__targe
 def test_plain_python_kernels_give_the_same_runs():
     env = dict(os.environ, SOUNDSEEK_NO_JIT="1")
     # -W error: a numpy warning on the plain path (say inf - inf on a numpy scalar) fails the run
-    res = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-c",
-                          PROBE.format(tests=os.path.dirname(__file__))],
-                         env=env, capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-W",
+            "error::RuntimeWarning",
+            "-c",
+            PROBE.format(tests=os.path.dirname(__file__)),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
     assert got["jit"] is False
     s = engine.run_memory(SINGLE)
-    assert s["switches"] >= 1           # listening, then moving: both modes ran
+    assert s["switches"] >= 1  # listening, then moving: both modes ran
     assert got["single"] == s["digest"]
     assert got["multi"] == engine.run_memory(MULTI)["digest"]

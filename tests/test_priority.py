@@ -1,5 +1,6 @@
 """The processes' CPU priority (``world|agent|ground-station --priority``, ``run --gs-priority``,
 ``run --agent-priority``)."""
+
 from __future__ import annotations
 
 import os
@@ -9,8 +10,8 @@ import sys
 import pytest
 
 from soundseek.app.cli import make_parser, run_options
-from soundseek.runtime.priority import PRIORITIES
 from soundseek.runtime.launcher import agent_priority
+from soundseek.runtime.priority import PRIORITIES
 from soundseek.runtime.processes import set_priority
 
 _PROBE = """
@@ -22,8 +23,13 @@ print(os.nice(0), os.sched_getscheduler(0))
 
 
 def _after(priority: str) -> tuple:
-    out = subprocess.run([sys.executable, "-c", _PROBE, priority], capture_output=True,
-                         text=True, check=True, timeout=60).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE, priority],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    ).stdout.split()
     return int(out[0]), int(out[1])
 
 
@@ -53,8 +59,9 @@ t = threading.Thread(target=lambda: seen.append(os.nice(0)))
 t.start(); t.join()
 print(seen[0])
 """
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                         check=True, timeout=60).stdout
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=60
+    ).stdout
     assert int(out) == 19
 
 
@@ -97,10 +104,30 @@ def test_agents_run_low_under_the_realtime_clock_unless_told():
 
 def test_run_options_carry_the_command_line_and_its_defaults():
     from soundseek.runtime.launcher import RunOptions
+
     ap = make_parser()
     assert run_options(ap.parse_args(["run", "--out", "x"])) == RunOptions()
-    opts = run_options(ap.parse_args(["run", "--out", "x", "--bus", "zenoh", "--run", "r1",
-                                      "--clock", "realtime", "--speed", "20", "--listen",
-                                      "tcp/0.0.0.0:7447", "--gs-priority", "idle"]))
-    assert opts == RunOptions(run="r1", clock="realtime", speed=20.0,
-                              listen=("tcp/0.0.0.0:7447",), gs_priority="idle")
+    opts = run_options(
+        ap.parse_args(
+            [
+                "run",
+                "--out",
+                "x",
+                "--bus",
+                "zenoh",
+                "--run",
+                "r1",
+                "--clock",
+                "realtime",
+                "--speed",
+                "20",
+                "--listen",
+                "tcp/0.0.0.0:7447",
+                "--gs-priority",
+                "idle",
+            ]
+        )
+    )
+    assert opts == RunOptions(
+        run="r1", clock="realtime", speed=20.0, listen=("tcp/0.0.0.0:7447",), gs_priority="idle"
+    )

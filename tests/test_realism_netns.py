@@ -30,6 +30,7 @@ Packets stay inside the namespaces (the root namespace has no route to the LAN);
 started through ``Host.popen`` and killed by pid / process group; the harness deletes every
 namespace (and with it the bridge, veths and firewall rules) at the end.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -46,27 +47,32 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 import netns  # noqa: E402  (helper module beside this file)
 
-from soundseek.runtime.engine import run_memory  # noqa: E402
 from soundseek.core.params import Scenario  # noqa: E402
+from soundseek.runtime.engine import run_memory  # noqa: E402
 
 _REASON = netns.netns_unavailable_reason()
 
 
 def uses_netns(fn):
     """Marks a test that builds namespaces: ``netns``, and skipped with the reason without them."""
-    fn = pytest.mark.skipif(_REASON is not None,
-                            reason=f"network namespaces unavailable: {_REASON}")(fn)
+    fn = pytest.mark.skipif(
+        _REASON is not None, reason=f"network namespaces unavailable: {_REASON}"
+    )(fn)
     return pytest.mark.netns(fn)
 
 
 _LOSS = netns.packet_loss_unavailable_reason()
 needs_packet_loss = pytest.mark.skipif(
-    _LOSS is not None, reason=f"random packet drop unavailable: {_LOSS} (needs nftables or "
-    "iptables: apt-get install -y nftables)")
+    _LOSS is not None,
+    reason=f"random packet drop unavailable: {_LOSS} (needs nftables or "
+    "iptables: apt-get install -y nftables)",
+)
 _DELAY = netns.link_delay_unavailable_reason()
 needs_link_delay = pytest.mark.skipif(
-    _DELAY is not None, reason=f"NFQUEUE packet delay unavailable: {_DELAY} (needs iptables "
-    "and the kernel's nfnetlink_queue)")
+    _DELAY is not None,
+    reason=f"NFQUEUE packet delay unavailable: {_DELAY} (needs iptables "
+    "and the kernel's nfnetlink_queue)",
+)
 
 PORT = 7447
 #: one source 1.3 m from each starting corner (±30, ±30): four detections by t = 3 s
@@ -74,18 +80,19 @@ TARGETS = ((29.0, 29.2), (-29.2, -29.0), (29.0, -29.1), (-29.1, 29.0))
 AGENT_HOSTS = (2, 3, 4, 5)
 
 
-
 def scenario(duration: float) -> Scenario:
-    return Scenario().replace(multi__duration=duration, multi__n_targets=len(TARGETS),
-                              multi__targets=TARGETS)
+    return Scenario().replace(
+        multi__duration=duration, multi__n_targets=len(TARGETS), multi__targets=TARGETS
+    )
 
 
 class Deployment(netns.Deployment):
     """One run's processes on a virtual LAN: the router on ``hosts[0]``, the world and the
     ground station on ``hosts[1]``, agent I on ``hosts[AGENT_HOSTS[I]]``."""
 
-    def __init__(self, hosts, tmp: Path, s: Scenario, run: str = "realism",
-                 client_config: str | None = None) -> None:
+    def __init__(
+        self, hosts, tmp: Path, s: Scenario, run: str = "realism", client_config: str | None = None
+    ) -> None:
         super().__init__(hosts, tmp, s, run, client_config=client_config, port=PORT)
 
     def world(self, *extra: str) -> subprocess.Popen:
@@ -152,12 +159,19 @@ def test_netem_loss_and_delay_on_agent_links(tmp_path):
         summary = d.summary(timeout=240.0)
         world_log = d.log("world")
     _check_multi(summary, s)
-    if "braking it" not in world_log:     # nobody was lost: TCP hid the loss, lockstep held
+    if "braking it" not in world_log:  # nobody was lost: TCP hid the loss, lockstep held
         assert summary["digest"] == expected["digest"]
 
 
-def _loss_run(tmp_path, loss_pct: float, rto_min_ms, deadline: str | None,
-              duration: float = LOSS_RUN_S, delay_ms: float = 0, jitter_ms: float = 0):
+def _loss_run(
+    tmp_path,
+    loss_pct: float,
+    rto_min_ms,
+    deadline: str | None,
+    duration: float = LOSS_RUN_S,
+    delay_ms: float = 0,
+    jitter_ms: float = 0,
+):
     """A run with ``loss_pct`` % of the packets on every agent's link dropped and, with
     ``delay_ms``, each one delayed by ``delay_ms`` ± ``jitter_ms``, both ways; returns
     (summary, in-memory summary, world log, measurements)."""
@@ -170,7 +184,7 @@ def _loss_run(tmp_path, loss_pct: float, rto_min_ms, deadline: str | None,
         d.ground_station()
         for a in range(4):
             d.agent(a)
-        expected = run_memory(s)        # meanwhile, in this process (and the agents warm up)
+        expected = run_memory(s)  # meanwhile, in this process (and the agents warm up)
         # the loss starts before the world (the agents are connected by now: their handshakes
         # went through clean; a SYN lost at 10 % costs a 1 s retry, not the point here)
         for i in AGENT_HOSTS:
@@ -189,12 +203,15 @@ def _loss_run(tmp_path, loss_pct: float, rto_min_ms, deadline: str | None,
         world_log = d.log("world")
     sent = sum(after[i]["OutSegs"] - before[i]["OutSegs"] for i in AGENT_HOSTS)
     retrans = sum(after[i]["RetransSegs"] - before[i]["RetransSegs"] for i in AGENT_HOSTS)
-    stats = dict(wall=wall, run_wall=summary["wall_time"], ms_per_tick=
-                 1000.0 * summary["wall_time"] / summary["tick"],
-                 dropped=sum(x["egress"] + x["ingress"] for x in dropped),
-                 agent_segments=sent, agent_retransmits=retrans)
-    print(f"loss {loss_pct} %, delay {delay_ms} ± {jitter_ms} ms, rto_min {rto_min_ms} ms: "
-          f"{stats}")
+    stats = dict(
+        wall=wall,
+        run_wall=summary["wall_time"],
+        ms_per_tick=1000.0 * summary["wall_time"] / summary["tick"],
+        dropped=sum(x["egress"] + x["ingress"] for x in dropped),
+        agent_segments=sent,
+        agent_retransmits=retrans,
+    )
+    print(f"loss {loss_pct} %, delay {delay_ms} ± {jitter_ms} ms, rto_min {rto_min_ms} ms: {stats}")
     return summary, expected, world_log, stats
 
 
@@ -211,10 +228,11 @@ def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
     the nodes see delay, jitter and bursts, never a lost message; the world's deadline (60 s
     here) is longer than any stall, so no agent is braked and the lockstep run keeps the
     in-memory digest; the replicas end equal."""
-    summary, expected, world_log, stats = _loss_run(tmp_path, 10, 10, "60", duration=3.5,
-                                                    delay_ms=20, jitter_ms=5)
+    summary, expected, world_log, stats = _loss_run(
+        tmp_path, 10, 10, "60", duration=3.5, delay_ms=20, jitter_ms=5
+    )
     assert stats["dropped"] > 100 and stats["agent_retransmits"] > 50, stats
-    assert stats["ms_per_tick"] > 40.0, stats      # at least the two delays of each period
+    assert stats["ms_per_tick"] > 40.0, stats  # at least the two delays of each period
     _check_multi(summary, scenario(3.5))
     assert "braking it" not in world_log, world_log
     assert summary["messages_total"]["missed"] == 0
@@ -234,7 +252,7 @@ def test_random_packet_loss_with_default_tcp_and_deadline(tmp_path):
     summary, expected, world_log, stats = _loss_run(tmp_path, 10, None, None)
     assert stats["dropped"] > 100 and stats["agent_retransmits"] > 50, stats
     _check_multi(summary, scenario(LOSS_RUN_S))
-    if "left at" not in world_log:        # no session was dropped (lease): nothing was lost
+    if "left at" not in world_log:  # no session was dropped (lease): nothing was lost
         assert summary["messages_total"]["missed"] == 0
     if "braking it" not in world_log:
         assert summary["digest"] == expected["digest"]
@@ -251,16 +269,21 @@ _CLIENT = """{{
 }}
 """
 #: with a faster reconnect: Zenoh's default retries a lost router after 1 s, then 2 s, 4 s, 4 s ...
-FAST_RETRY = _CLIENT.format(retry="\n  connect: { retry: { period_init_ms: 100, period_max_ms: 500, "
-                                  "period_increase_factor: 1.5 } },")
+FAST_RETRY = _CLIENT.format(
+    retry="\n  connect: { retry: { period_init_ms: 100, period_max_ms: 500, "
+    "period_increase_factor: 1.5 } },"
+)
 #: with Zenoh's own retry: a file that sets none (soundseek adds its fast retry only to clients
 #: started without a config file)
 ZENOH_RETRY = _CLIENT.format(retry="")
 
 
 @uses_netns
-@pytest.mark.parametrize("config", [pytest.param(ZENOH_RETRY, marks=pytest.mark.slow), FAST_RETRY],
-                         ids=["zenoh-defaults", "fast-retry"])   # (defaults: the slow run)
+@pytest.mark.parametrize(
+    "config",
+    [pytest.param(ZENOH_RETRY, marks=pytest.mark.slow), FAST_RETRY],
+    ids=["zenoh-defaults", "fast-retry"],
+)  # (defaults: the slow run)
 def test_router_killed_and_restarted(tmp_path, config):
     """Routed deployment: the router is SIGKILLed at t >= 5 s and started again on the same
     endpoint 1.5 s (wall) later. Every client reconnects by itself and re-declares; the world
@@ -290,7 +313,7 @@ def test_router_killed_and_restarted(tmp_path, config):
         # a killed and restarted agent ends with the same map as the others
         netns.wait_for_output(obs, "REACHED 1000", timeout=60.0)
         victim = d.procs["agent1"]
-        os.kill(victim.pid, signal.SIGKILL)           # our own process, by pid
+        os.kill(victim.pid, signal.SIGKILL)  # our own process, by pid
         victim.wait(5.0)
         netns.wait_for_output(obs, "SILENT 1", timeout=20.0)
         d.agent(1, name="agent1-restarted")
@@ -307,22 +330,25 @@ def test_router_killed_and_restarted(tmp_path, config):
     outage_joined = [(t, m) for t, m in joined if t <= t_joined]
     assert sorted(int(m.group(1)) for _, m in outage_joined) == [0, 1, 2, 3], world_log
     braked = max(float(m.group(2)) for _, m in outage_joined) - min(
-        float(m.group(2)) for _, m in outage_left)
+        float(m.group(2)) for _, m in outage_left
+    )
     # then agent 1's restart
     assert [int(m.group(1)) for _, m in left[4:]] == [1], world_log
     assert [int(m.group(1)) for _, m in joined[4:]] == [1], world_log
     seen_gone = max(t for t, _ in outage_left) - t_kill
-    print(f"router down {t_back - t_kill:.2f} s; the world saw all four leave {seen_gone:.3f} s "
-          f"after the kill; all back {t_joined - t_back:.2f} s after the router, "
-          f"{t_joined - t_kill:.2f} s after the kill; braked for {braked:.3f} s of sim time; "
-          f"messages missed {summary['messages_total']['missed']}")
-    assert braked < 0.5        # sim time stands still while nobody is live
+    print(
+        f"router down {t_back - t_kill:.2f} s; the world saw all four leave {seen_gone:.3f} s "
+        f"after the kill; all back {t_joined - t_back:.2f} s after the router, "
+        f"{t_joined - t_kill:.2f} s after the kill; braked for {braked:.3f} s of sim time; "
+        f"messages missed {summary['messages_total']['missed']}"
+    )
+    assert braked < 0.5  # sim time stands still while nobody is live
     _check_multi(summary, s)
-    assert summary["located"] == len(TARGETS)      # all found before the router was killed
+    assert summary["located"] == len(TARGETS)  # all found before the router was killed
     assert len(summary["areas"]) >= len(TARGETS)
     if config is FAST_RETRY:
         assert t_joined - t_back < 1.5, "fast retry: back within the retry period"
-    else:   # Zenoh's back-off from the kill: 1 s (router still down, 1.5 s), then 2 s more
+    else:  # Zenoh's back-off from the kill: 1 s (router still down, 1.5 s), then 2 s more
         assert t_joined - t_kill > 2.5, "with Zenoh's defaults no retry comes before 3 s"
 
 
@@ -331,9 +357,9 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     no namespaces): every agent leaves, agent 2 comes back first and is admitted at once,
     agent 0 comes back and waits for the next period, agent 2 leaves again before answering:
     the world must not wait forever for a period nobody can finish."""
-    from soundseek.runtime import processes as runtime
     from soundseek.core import wire
     from soundseek.core.bus import ALIVE, GONE, Delivery
+    from soundseek.runtime import processes as runtime
     from world.node import WorldNode
 
     class Recorder:
@@ -348,7 +374,7 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     for a in range(4):
         members.event(Delivery(ALIVE, token[a]))
     node.start()
-    for a in range(4):                                  # the router dies
+    for a in range(4):  # the router dies
         runtime._membership(bus, node, members, Delivery(GONE, token[a]))
     assert node.live == set() and node.tick == 0
     runtime._membership(bus, node, members, Delivery(ALIVE, token[2]))
@@ -357,5 +383,5 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     assert node.joining == {0} and node.tick == 1
     bus.keys.clear()
     runtime._membership(bus, node, members, Delivery(GONE, token[2]))
-    assert node.live == {0} and node.tick == 2          # admitted: not stuck
+    assert node.live == {0} and node.tick == 2  # admitted: not stuck
     assert wire.key_sense("u", 0) in bus.keys

@@ -9,6 +9,7 @@ pieces: rate-limited logging of rejected and lost messages, the partial summary 
 interrupted log, sequence counting, the contract's verdicts on real and mutated messages against
 unpacking and converting them.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,31 +22,34 @@ import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from support import as_doc, unpacked_verdict  # noqa: E402  (helper module beside this file)
 
 from ground_station import foxglove as fg
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts, MessageCounts
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
-from soundseek.runtime.replay import capture_run
 from ground_station.scene import MODE_COLOR, mode_name
-from soundseek.runtime import engine
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
-from support import as_doc, unpacked_verdict  # noqa: E402  (helper module beside this file)
+from soundseek.runtime import engine
+from soundseek.runtime.replay import capture_run
 
 V = jsonschema.Draft202012Validator
 RUN = "local"
 
 
 def multi_scenario():
-    return paper_multi(2, seed=5).replace(multi__duration=150.0,
-                                          multi__targets=((27.0, 26.0), (-20.0, 10.0)),
-                                          physics__control_period_ms=10)
+    return paper_multi(2, seed=5).replace(
+        multi__duration=150.0,
+        multi__targets=((27.0, 26.0), (-20.0, 10.0)),
+        physics__control_period_ms=10,
+    )
 
 
 def single_scenario():
     return paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(
-        physics__control_period_ms=10, single__target=(1.5, 2.0))
+        physics__control_period_ms=10, single__target=(1.5, 2.0)
+    )
 
 
 def read_log(path) -> dict:
@@ -61,8 +65,14 @@ def read_log(path) -> dict:
             schemas[ch.topic] = summary.schemas.get(ch.schema_id)
         md = {m.name: m.metadata for m in r.iter_metadata()}
         att = {a.name: a for a in r.iter_attachments()}
-    return {"summary": summary, "msgs": msgs, "channels": channels, "schemas": schemas,
-            "metadata": md, "attachments": att}
+    return {
+        "summary": summary,
+        "msgs": msgs,
+        "channels": channels,
+        "schemas": schemas,
+        "metadata": md,
+        "attachments": att,
+    }
 
 
 def json_rows(log, topic):
@@ -72,8 +82,9 @@ def json_rows(log, topic):
 def _run_logged(s, path, run=RUN) -> dict:
     """An in-memory run whose ground station writes ``path`` (its counts shown in the log)."""
     counts = MessageCounts()
-    return engine.run_memory(s, run=run, recorder=Recorder(path, s, run, counts=counts),
-                             counts=counts)
+    return engine.run_memory(
+        s, run=run, recorder=Recorder(path, s, run, counts=counts), counts=counts
+    )
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +120,7 @@ def test_raw_channels_hold_exactly_what_the_ground_station_received(which, reque
     for key, c in summary["messages"].items():
         topic = "/" + key
         ch = log["channels"][topic]
-        schema = log["schemas"][topic]             # the empty one: no schema
+        schema = log["schemas"][topic]  # the empty one: no schema
         assert (schema.name, schema.encoding, schema.data) == ("", "", b"")
         assert c["missed"] == 0 and c["rejected"] == 0
         assert len(log["msgs"][topic]) == c["received"] == counts[ch.id]
@@ -118,24 +129,39 @@ def test_raw_channels_hold_exactly_what_the_ground_station_received(which, reque
             doc = wire.decode_on_key(RUN, wire.prefix(RUN) + topic, m.data)
             assert m.log_time == round(doc.t * 1e9) == m.publish_time
             seqs.append(doc.seq)
-        assert seqs == list(range(1, len(seqs) + 1))     # every message, once, in order
+        assert seqs == list(range(1, len(seqs) + 1))  # every message, once, in order
         total += c["received"]
     assert total == summary["messages_total"]["received"]
     assert summary["messages_total"] == {"received": total, "missed": 0, "rejected": 0}
 
 
 def test_derived_channels_and_their_schemas(multi, single):
-    for (s, summary, log), extra in ((multi, ["/plot/team"]), (single, ["/plot/centroid_distance"])):
-        want = {"/scene": fg.SCENE_UPDATE, "/scene/trails": fg.SCENE_UPDATE,
-                "/tf": fg.FRAME_TRANSFORMS, "/log": fg.LOG, "/plot/messages": "soundseek.Messages",
-                "/summary": "soundseek.Summary"}
+    for (s, summary, log), extra in (
+        (multi, ["/plot/team"]),
+        (single, ["/plot/centroid_distance"]),
+    ):
+        want = {
+            "/scene": fg.SCENE_UPDATE,
+            "/scene/trails": fg.SCENE_UPDATE,
+            "/tf": fg.FRAME_TRANSFORMS,
+            "/log": fg.LOG,
+            "/plot/messages": "soundseek.Messages",
+            "/summary": "soundseek.Summary",
+        }
         # a channel is in the file with its first message: a plot for every agent that sent a
         # status (the single-source followers send none)
         sent = [a for a in range(s.n_agents) if f"/agent/{a}/status" in log["channels"]]
         assert len(sent) == (2 if s.kind == "single" else s.n_agents)
         want.update({f"/plot/agent{a}": "soundseek.AgentPlot" for a in sent})
-        want.update({t: {"/plot/team": "soundseek.Team",
-                         "/plot/centroid_distance": "soundseek.Distance"}[t] for t in extra})
+        want.update(
+            {
+                t: {
+                    "/plot/team": "soundseek.Team",
+                    "/plot/centroid_distance": "soundseek.Distance",
+                }[t]
+                for t in extra
+            }
+        )
         for topic, name in want.items():
             ch, schema = log["channels"][topic], log["schemas"][topic]
             assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
@@ -155,7 +181,7 @@ def test_every_json_message_validates_against_its_schema(which, every, request):
     _s, _summary, log = request.getfixturevalue(which)
     checked = Counter()
     for topic, schema in log["schemas"].items():
-        if schema.encoding != "jsonschema":        # the raw channels' empty schema
+        if schema.encoding != "jsonschema":  # the raw channels' empty schema
             continue
         validator = V(json.loads(schema.data))
         own = V(fg.SCHEMAS[schema.name]) if schema.name in fg.SCHEMAS else None
@@ -187,7 +213,7 @@ def test_metadata_and_scenario_attachment(multi):
 
 def test_summary_is_the_last_message(multi):
     _s, summary, log = multi
-    (lt, doc), = json_rows(log, "/summary")
+    ((lt, doc),) = json_rows(log, "/summary")
     assert lt == round(summary["sim_time"] * 1e9)
     assert doc == json.loads(json.dumps(summary))
 
@@ -202,11 +228,13 @@ def test_scene_multi_agents_sources_areas_detections(multi):
     states = world_states(log)
     scenes = json_rows(log, "/scene")
     times = [lt for lt, _ in scenes]
-    assert all(b - a >= 100_000_000 - 1 for a, b in zip(times, times[1:]))   # ≤ 1 per 100 ms
+    assert all(b - a >= 100_000_000 - 1 for a, b in zip(times, times[1:]))  # ≤ 1 per 100 ms
     assert len(scenes) >= 0.95 * summary["sim_time"] / 0.1
-    first_area = min(m.log_time for m in log["msgs"]["/map/areas/0"]
-                     if wire.decode(m.data, "map").areas and
-                     not wire.decode(m.data, "map").full)
+    first_area = min(
+        m.log_time
+        for m in log["msgs"]["/map/areas/0"]
+        if wire.decode(m.data, "map").areas and not wire.decode(m.data, "map").full
+    )
     n_src = len(summary["targets"])
     for lt, doc in scenes:
         assert doc["deletions"] == [{"timestamp": fg.timestamp(lt / 1e9), "type": 1, "id": ""}]
@@ -218,7 +246,7 @@ def test_scene_multi_agents_sources_areas_detections(multi):
         areas = _entities(doc, "area/")
         assert (len(areas) > 0) == (lt >= first_area)
         ws = states.get(lt)
-        if ws is not None:     # agents where the world says, coloured by the world's mode
+        if ws is not None:  # agents where the world says, coloured by the world's mode
             for a, e in enumerate(sorted(_entities(doc, "agent/"), key=lambda e: e["id"])):
                 body = e["spheres"][0]
                 assert body["pose"]["position"]["x"] == pytest.approx(ws.pos[a][0], abs=1e-3)
@@ -226,16 +254,23 @@ def test_scene_multi_agents_sources_areas_detections(multi):
                 m = ws.modes[a]
                 assert body["color"] == MODE_COLOR[mode_name(m) if m is not None else "listening"]
     _lt, last = scenes[-1]
-    srcs = sorted((e["spheres"][0]["pose"]["position"]["x"], e["spheres"][0]["pose"]["position"]["y"])
-                  for e in _entities(last, "source/"))
+    srcs = sorted(
+        (e["spheres"][0]["pose"]["position"]["x"], e["spheres"][0]["pose"]["position"]["y"])
+        for e in _entities(last, "source/")
+    )
     assert np.allclose(srcs, sorted(map(tuple, summary["targets"])), atol=1e-3)
     areas = _entities(last, "area/")
     assert len(areas) == len(summary["areas"])
-    got = sorted((float(dict((kv["key"], kv["value"]) for kv in e["metadata"])["radius"]),
-                  e["cylinders"][0]["pose"]["position"]["x"]) for e in areas)
+    got = sorted(
+        (
+            float(dict((kv["key"], kv["value"]) for kv in e["metadata"])["radius"]),
+            e["cylinders"][0]["pose"]["position"]["x"],
+        )
+        for e in areas
+    )
     want = sorted((r, x) for x, _y, r in summary["areas"])
     assert np.allclose(got, want, atol=1e-3)
-    dets, = _entities(last, "detections")
+    (dets,) = _entities(last, "detections")
     assert len(dets["spheres"]) == len(summary["detections"])
     # every explorer that has reported a status carries its DoA arrow
     assert all(len(e["arrows"]) == 1 for e in _entities(last, "agent/"))
@@ -248,16 +283,18 @@ def test_scene_single_formation_edges_and_shapes(single):
     for _lt, doc in scenes:
         agents = sorted(_entities(doc, "agent/"), key=lambda e: e["id"])
         assert len(agents) == 4 and len(_entities(doc, "source/")) == 1
-        for a, e in enumerate(agents):    # leaders (agents 0 and 2) are cubes
+        for a, e in enumerate(agents):  # leaders (agents 0 and 2) are cubes
             assert (len(e["cubes"]), len(e["spheres"])) == ((1, 0) if a in (0, 2) else (0, 1))
-        formation, = _entities(doc, "formation")
-        edges, = formation["lines"]
+        (formation,) = _entities(doc, "formation")
+        (edges,) = formation["lines"]
         assert edges["type"] == fg.LineType.LINE_LIST and len(edges["points"]) == 12
         assert not _entities(doc, "area/")
     # all four members show the formation's mode
     for _lt, doc in scenes:
-        colors = {json.dumps(e["cubes"][0]["color"] if e["cubes"] else e["spheres"][0]["color"])
-                  for e in _entities(doc, "agent/")}
+        colors = {
+            json.dumps(e["cubes"][0]["color"] if e["cubes"] else e["spheres"][0]["color"])
+            for e in _entities(doc, "agent/")
+        }
         assert len(colors) == 1
 
 
@@ -270,7 +307,7 @@ def test_trails_are_recent_positions(multi):
     trails = _entities(last, "trail/")
     assert len(trails) == s.n_agents
     for e in trails:
-        line, = e["lines"]
+        (line,) = e["lines"]
         assert line["type"] == fg.LineType.LINE_STRIP and 2 <= len(line["points"]) <= 60
 
 
@@ -280,13 +317,17 @@ def test_tf_has_world_to_every_agent(multi):
     rows = json_rows(log, "/tf")
     assert len(rows) == len(log["msgs"]["/scene"])
     for lt, doc in rows:
-        assert [t["child_frame_id"] for t in doc["transforms"]] == [f"agent{a}" for a in range(s.n_agents)]
+        assert [t["child_frame_id"] for t in doc["transforms"]] == [
+            f"agent{a}" for a in range(s.n_agents)
+        ]
         assert {t["parent_frame_id"] for t in doc["transforms"]} == {"world"}
         ws = states[lt]
         for a, tr in enumerate(doc["transforms"]):
             assert tr["translation"]["x"] == pytest.approx(ws.pos[a][0], abs=1e-3)
             q = tr["rotation"]
-            assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1, abs=1e-5)
+            assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(
+                1, abs=1e-5
+            )
 
 
 # ---------------------------------------------------------------- /log and plots
@@ -311,7 +352,7 @@ def test_log_lines_multi(multi):
     assert len(detections) == len(summary["detections"]) == 2
     assert "new explored area 0/0, r = 3.10 m" in detections[0]
     assert "grows to r = 3.72 m" in detections[1]
-    assert all(d["level"] == fg.LogLevel.INFO for _lt, d in lines)   # nothing went wrong
+    assert all(d["level"] == fg.LogLevel.INFO for _lt, d in lines)  # nothing went wrong
     assert [lt for lt, _ in lines] == sorted(lt for lt, _ in lines)
 
 
@@ -371,9 +412,18 @@ def _gs(tmp_path, s=None, **kw):
 
 
 def _state(seq, t, silent=(), n=4):
-    return wire.encode("world_state", "world", seq, t, tick=int(t * 100), pos=[[0.0, 0.0]] * n,
-                       vel=[[0.0, 0.0]] * n, modes=[0.0] * n, sources=[[1.0, 2.0]],
-                       silent=list(silent))
+    return wire.encode(
+        "world_state",
+        "world",
+        seq,
+        t,
+        tick=int(t * 100),
+        pos=[[0.0, 0.0]] * n,
+        vel=[[0.0, 0.0]] * n,
+        modes=[0.0] * n,
+        sources=[[1.0, 2.0]],
+        silent=list(silent),
+    )
 
 
 def test_rejections_losses_and_silent_agents_are_logged_rate_limited(tmp_path):
@@ -384,8 +434,8 @@ def test_rejections_losses_and_silent_agents_are_logged_rate_limited(tmp_path):
     gs.handle_raw(key, _state(3, 0.3))
     for i in range(100):
         gs.handle_raw(wire.key_cmd("t", 2), b"\xc1garbage %d" % i)
-    gs.handle_raw(key, _state(7, 0.4))          # seqs 4, 5, 6 never came
-    gs.handle_raw(key, _state(5, 0.5))          # ... 5 came late
+    gs.handle_raw(key, _state(7, 0.4))  # seqs 4, 5, 6 never came
+    gs.handle_raw(key, _state(5, 0.5))  # ... 5 came late
     assert gs.counts["world/state"].as_dict() == {"received": 5, "missed": 2, "rejected": 0}
     assert gs.counts["agent/2/cmd"].as_dict() == {"received": 0, "missed": 0, "rejected": 100}
     rec.close()
@@ -393,12 +443,14 @@ def test_rejections_losses_and_silent_agents_are_logged_rate_limited(tmp_path):
     texts = [d["message"] for _lt, d in json_rows(log, "/log")]
     assert "agent 1 is silent: the world brakes it (failsafe)" in texts
     assert "agent 1 is live again" in texts
-    one_by_one = [t for t in texts if t.startswith("rejected a message on /agent/2/cmd: undecodable")]
+    one_by_one = [
+        t for t in texts if t.startswith("rejected a message on /agent/2/cmd: undecodable")
+    ]
     assert len(one_by_one) == 5
     summed = [t for t in texts if " more rejected message" in t]
     assert sum(int(t.split()[0]) for t in summed) == 95
     assert "lost 3 messages of world on /world/state (seq 4..6)" in texts
-    (_lt, partial), = json_rows(log, "/summary")
+    ((_lt, partial),) = json_rows(log, "/summary")
     assert partial["interrupted"] and partial["incomplete"]
     assert partial["messages"]["agent/2/cmd"]["rejected"] == 100
     assert partial["messages_total"] == {"received": 5, "missed": 2, "rejected": 100}
@@ -408,32 +460,46 @@ def test_interrupted_log_is_finalised_with_a_partial_summary(tmp_path):
     s = single_scenario().replace(single__time_limit=3.0)
     msgs, _summary = capture_run(s, "t")
     gs, rec = _gs(tmp_path, s)
-    half = msgs[:len(msgs) // 2]
+    half = msgs[: len(msgs) // 2]
     for key, payload in half:
         gs.handle_raw(key, payload)
     assert not gs.done
-    rec.close()                                 # what runtime does on SIGINT/SIGTERM
-    rec.close()                                 # idempotent
-    gs.handle_raw(*msgs[len(msgs) // 2])        # a straggler: counted, not written, no crash
+    rec.close()  # what runtime does on SIGINT/SIGTERM
+    rec.close()  # idempotent
+    gs.handle_raw(*msgs[len(msgs) // 2])  # a straggler: counted, not written, no crash
     assert rec.after_close == 1
-    log = read_log(tmp_path / "run.mcap")       # a complete file: summary section, indexes
-    raw = sum(len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "msgpack")
-    assert raw == len(half) == log["summary"].statistics.message_count - sum(
-        len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "json")
-    (_lt, partial), = json_rows(log, "/summary")
+    log = read_log(tmp_path / "run.mcap")  # a complete file: summary section, indexes
+    raw = sum(
+        len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "msgpack"
+    )
+    assert (
+        raw
+        == len(half)
+        == log["summary"].statistics.message_count
+        - sum(
+            len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "json"
+        )
+    )
+    ((_lt, partial),) = json_rows(log, "/summary")
     assert partial["interrupted"] is True
     assert partial["messages_total"]["received"] == len(half)
     assert {k: v["received"] for k, v in partial["messages"].items()} == dict(
-        Counter(k[len(wire.prefix("t")) + 1:] for k, _ in half))
+        Counter(k[len(wire.prefix("t")) + 1 :] for k, _ in half)
+    )
     assert json_rows(log, "/log")[-1][1]["message"].startswith("log closed before the run ended")
 
 
 def test_malformed_messages_never_reach_or_crash_the_recorder(tmp_path):
     gs, rec = _gs(tmp_path)
     key = wire.key_cmd("t", 1)
-    odd = [msgpack.packb({"v": 1, "kind": ["cmd"], "sender": 1, "seq": 1, "t": 0.0}),
-           msgpack.packb({"v": 1, "kind": {"a": 1}, "sender": 1, "seq": 1, "t": 0.0}),
-           b"", b"\x00", msgpack.packb([1, 2, 3]), b"\xde" + b"\xff" * 5]
+    odd = [
+        msgpack.packb({"v": 1, "kind": ["cmd"], "sender": 1, "seq": 1, "t": 0.0}),
+        msgpack.packb({"v": 1, "kind": {"a": 1}, "sender": 1, "seq": 1, "t": 0.0}),
+        b"",
+        b"\x00",
+        msgpack.packb([1, 2, 3]),
+        b"\xde" + b"\xff" * 5,
+    ]
     for payload in odd:
         gs.handle_raw(key, payload)
     gs.handle_raw("elsewhere/key", b"")
@@ -445,20 +511,38 @@ def test_malformed_messages_never_reach_or_crash_the_recorder(tmp_path):
 
 def test_status_with_infinite_variance_plots_null(tmp_path):
     gs, rec = _gs(tmp_path)
-    gs.handle_raw(wire.key_status("t", 0), wire.encode(
-        "status", 0, 1, 0.0, tick=0, mode=0.0, mu_s=0.0, P=math.inf, K=0.0, mu_theta=0.0,
-        switches=0, role="leader", detections=0, p=[1.0, 1.0]))
+    gs.handle_raw(
+        wire.key_status("t", 0),
+        wire.encode(
+            "status",
+            0,
+            1,
+            0.0,
+            tick=0,
+            mode=0.0,
+            mu_s=0.0,
+            P=math.inf,
+            K=0.0,
+            mu_theta=0.0,
+            switches=0,
+            role="leader",
+            detections=0,
+            p=[1.0, 1.0],
+        ),
+    )
     rec.close()
-    (_lt, row), = json_rows(read_log(tmp_path / "run.mcap"), "/plot/agent0")
+    ((_lt, row),) = json_rows(read_log(tmp_path / "run.mcap"), "/plot/agent0")
     assert row["P"] is None and row["speed"] is None
     V(PLOT_SCHEMAS["soundseek.AgentPlot"]).validate(row)
 
 
 def test_idle_log_is_flushed_without_new_messages(tmp_path):
     from ground_station.mcap_log import TolerantReadResult
+
     gs, rec = _gs(tmp_path, flush_interval_s=0.05)
     gs.handle_raw(wire.key_world_state("t"), _state(1, 0.1))
     import time
+
     deadline = time.monotonic() + 5
     while rec.log.durable_counts().get("/world/state", 0) < 1:
         assert time.monotonic() < deadline, "the idle flusher did not flush"
@@ -473,11 +557,11 @@ def test_idle_log_is_flushed_without_new_messages(tmp_path):
 def test_keycounts():
     c = KeyCounts()
     assert [c.seen("w", s) for s in (1, 2, 3)] == [0, 0, 0] and c.missed == 0
-    assert c.seen("w", 6) == 2 and c.missed == 2          # 4, 5 missing
-    assert c.seen("w", 4) == 0 and c.missed == 1          # late: fills the gap
-    assert c.seen("w", 4) == 0 and c.missed == 1          # duplicate
-    assert c.seen(0, 3) == 2 and c.missed == 3            # another sender; 1, 2 before its first
-    assert c.seen("w", 1) == 0 and c.last_seq["w"] == 1   # restarted sender
+    assert c.seen("w", 6) == 2 and c.missed == 2  # 4, 5 missing
+    assert c.seen("w", 4) == 0 and c.missed == 1  # late: fills the gap
+    assert c.seen("w", 4) == 0 and c.missed == 1  # duplicate
+    assert c.seen(0, 3) == 2 and c.missed == 3  # another sender; 1, 2 before its first
+    assert c.seen("w", 1) == 0 and c.last_seq["w"] == 1  # restarted sender
     assert c.seen("w", 2) == 0 and c.missed == 3
     assert c.received == 9
     assert c.as_dict() == {"received": 9, "missed": 3, "rejected": 0}
@@ -494,8 +578,10 @@ def _verdict(key, payload):
 @pytest.fixture(scope="module")
 def real_messages():
     out = []
-    for s in (single_scenario().replace(single__time_limit=2.0),
-              multi_scenario().replace(multi__duration=2.0)):
+    for s in (
+        single_scenario().replace(single__time_limit=2.0),
+        multi_scenario().replace(multi__duration=2.0),
+    ):
         msgs, _ = capture_run(s, RUN)
         out += msgs
     return out
@@ -520,22 +606,53 @@ def test_the_contract_takes_every_real_message(real_messages):
 
 def test_the_contract_on_mutated_messages(real_messages):
     rng = random.Random(7)
-    pool = [None, True, False, 0, 1, -1, 2 ** 40, 2 ** 62 + 1, 0.5, -0.0, 1e6, 1.0000001e6,
-            1e300, math.inf, -math.inf, math.nan, "x", "a" * 65, b"\x00", [], [1.0], [[1.0] * 6],
-            [[1.0, 2.0]], [[0, 1]], {"a": 1}, [True], [[1e301] * 6]]
-    fast_kinds = [(k, p) for k, p in real_messages
-                  if wire.kind_of_key(RUN, k)[0] in ("sense", "cmd", "status", "reading")]
+    pool = [
+        None,
+        True,
+        False,
+        0,
+        1,
+        -1,
+        2**40,
+        2**62 + 1,
+        0.5,
+        -0.0,
+        1e6,
+        1.0000001e6,
+        1e300,
+        math.inf,
+        -math.inf,
+        math.nan,
+        "x",
+        "a" * 65,
+        b"\x00",
+        [],
+        [1.0],
+        [[1.0] * 6],
+        [[1.0, 2.0]],
+        [[0, 1]],
+        {"a": 1},
+        [True],
+        [[1e301] * 6],
+    ]
+    fast_kinds = [
+        (k, p)
+        for k, p in real_messages
+        if wire.kind_of_key(RUN, k)[0] in ("sense", "cmd", "status", "reading")
+    ]
     accepted = rejected = 0
     for _ in range(3000):
         key, payload = rng.choice(fast_kinds)
         how = rng.randrange(4)
-        if how == 0:      # flip a byte
+        if how == 0:  # flip a byte
             b = bytearray(payload)
             b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
             payload = bytes(b)
-        elif how == 1:    # truncate or extend
-            payload = payload[:rng.randrange(len(payload))] if rng.random() < 0.7 else payload + b"\x00"
-        else:             # a field replaced, removed or added
+        elif how == 1:  # truncate or extend
+            payload = (
+                payload[: rng.randrange(len(payload))] if rng.random() < 0.7 else payload + b"\x00"
+            )
+        else:  # a field replaced, removed or added
             doc = msgpack.unpackb(payload, raw=False)
             name = rng.choice(list(doc) + ["extra"])
             if how == 2:
@@ -553,8 +670,12 @@ def test_the_contract_on_mutated_messages(real_messages):
 # ---------------------------------------------------------------- the Foxglove layout
 def test_layout_refers_to_channels_and_fields_of_the_log(multi, single):
     from pathlib import Path
-    layout = json.loads((Path(__file__).resolve().parents[1] / "deploy" / "foxglove" /
-                         "soundseek-layout.json").read_text())
+
+    layout = json.loads(
+        (
+            Path(__file__).resolve().parents[1] / "deploy" / "foxglove" / "soundseek-layout.json"
+        ).read_text()
+    )
     panels = layout["configById"]
 
     def leaves(node):
@@ -564,7 +685,7 @@ def test_layout_refers_to_channels_and_fields_of_the_log(multi, single):
         return leaves(node["first"]) + leaves(node["second"])
 
     used = leaves(layout["layout"])
-    assert sorted(used) == sorted(panels)                    # every panel placed once
+    assert sorted(used) == sorted(panels)  # every panel placed once
     logs = [multi[2], single[2]]
 
     def fields(topic):
@@ -579,8 +700,12 @@ def test_layout_refers_to_channels_and_fields_of_the_log(multi, single):
     assert three_d["followTf"] == "world"
     for topic in three_d["topics"]:
         assert all(log["schemas"][topic].name == fg.SCENE_UPDATE for log in logs)
-    paths = [p["value"] for k, c in panels.items() if k.split("!")[0] in ("Plot", "StateTransitions")
-             for p in c["paths"]]
+    paths = [
+        p["value"]
+        for k, c in panels.items()
+        if k.split("!")[0] in ("Plot", "StateTransitions")
+        for p in c["paths"]
+    ]
     assert any(p.startswith("/plot/centroid_distance.") for p in paths)
     assert any(p.endswith(".K") and p.startswith("/plot/agent") for p in paths)
     for path in paths:

@@ -1,6 +1,7 @@
 """The robustness sweep's bookkeeping: every configuration and seed, rows on disk as they finish,
 the file in configuration order at the end, the table and the plot. (The runs themselves are the
 in-memory engine with a fault plan, which tests/test_faults.py checks.)"""
+
 from __future__ import annotations
 
 import csv
@@ -17,14 +18,14 @@ def _fake_job(args):
 
 
 def test_sweep_writes_every_row_in_configuration_order(tmp_path, monkeypatch):
-    monkeypatch.setattr(robustness, "_job", _fake_job)   # forked pool workers inherit it
+    monkeypatch.setattr(robustness, "_job", _fake_job)  # forked pool workers inherit it
     rows = robustness.robustness(tmp_path, runs=3, targets=5, jobs=2, seed=10)
     with open(tmp_path / "robustness.csv", newline="") as fh:
         got = list(csv.reader(fh))
     assert got[0] == robustness.HEADER
     names = [c[0] for c in robustness.configs()]
     assert [(r[0], int(r[4])) for r in got[1:]] == [(n, r) for n in names for r in range(3)]
-    assert [int(r[5]) for r in got[1:4]] == [10, 11, 12]      # seeds follow --seed
+    assert [int(r[5]) for r in got[1:4]] == [10, 11, 12]  # seeds follow --seed
     assert len(rows) == 3 * len(names)
     assert (tmp_path / "robustness.png").stat().st_size > 1000
     table = robustness.format_table(rows)

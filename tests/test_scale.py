@@ -1,6 +1,7 @@
 """Teams of N explorers: start positions, N-agent runs on both engines, and the pieces that keep
 the in-memory engine's cost per agent-step flat in N (indexed bus routing, the sense messages'
 map watermark as changes only, one compiled call per map message)."""
+
 import json
 import math
 import subprocess
@@ -10,14 +11,12 @@ import msgspec
 import numpy as np
 import pytest
 
-from soundseek.model.exploration import Replica, apply_area, apply_growth
 from agent.node import agent_node
-from soundseek.runtime import batch
-from soundseek.runtime import engine
-from soundseek.core import wire
+from soundseek.core import setup, wire
 from soundseek.core.bus import ALIVE, PUT, MemoryHub
 from soundseek.core.params import Scenario
-from soundseek.core import setup
+from soundseek.model.exploration import Replica, apply_area, apply_growth
+from soundseek.runtime import batch, engine
 from world.node import WorldNode
 
 
@@ -36,8 +35,9 @@ def test_perimeter_starts_are_evenly_spaced_on_the_square(n):
     h = 30.0
     p = setup.perimeter_starts(n, h)
     assert p.shape == (n, 2)
-    assert np.allclose(np.max(np.abs(p), axis=1), h)        # on the perimeter
-    assert np.allclose(p[0], (h, h))                         # from the first corner
+    assert np.allclose(np.max(np.abs(p), axis=1), h)  # on the perimeter
+    assert np.allclose(p[0], (h, h))  # from the first corner
+
     # arc length along the perimeter (clockwise from (h, h)) grows by 8h/n per agent
     def arc(x, y):
         if math.isclose(x, h) and y <= h:
@@ -47,14 +47,14 @@ def test_perimeter_starts_are_evenly_spaced_on_the_square(n):
         if math.isclose(x, -h):
             return 4 * h + (y + h)
         return 6 * h + (x + h)
+
     arcs = [arc(x, y) for x, y in p]
     assert np.allclose(np.diff(arcs), 8 * h / n)
     assert len({(round(x, 9), round(y, 9)) for x, y in p}) == n
 
 
 def test_four_agents_start_at_the_corners():
-    assert setup.perimeter_starts(4, 30.0).tolist() == [[30, 30], [30, -30], [-30, -30],
-                                                          [-30, 30]]
+    assert setup.perimeter_starts(4, 30.0).tolist() == [[30, 30], [30, -30], [-30, -30], [-30, 30]]
 
 
 def test_eight_agents_share_a_map_and_both_engines_agree():
@@ -98,9 +98,23 @@ def test_eight_agent_processes_share_a_map_with_the_memory_digest(tmp_path):
     s = _scenario(8, 40.0)
     path = tmp_path / "s8.json"
     path.write_text(json.dumps(s.to_dict()))
-    r = subprocess.run([sys.executable, "-m", "soundseek", "run", "--bus", "zenoh",
-                        "--scenario-file", str(path), "--out", str(tmp_path / "z")],
-                       capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--bus",
+            "zenoh",
+            "--scenario-file",
+            str(path),
+            "--out",
+            str(tmp_path / "z"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stderr
     z = json.loads((tmp_path / "z" / "summary.json").read_text())
     m = engine.run_memory(s)
@@ -114,7 +128,7 @@ def test_memory_hub_routes_exact_and_wildcard_subscriptions_in_creation_order():
     a, b, c = hub.endpoint("a"), hub.endpoint("b"), hub.endpoint("c")
     c.subscribe("x/*/cmd")
     a.subscribe("x/**")
-    a.subscribe("x/1/cmd")          # a second match delivers once
+    a.subscribe("x/1/cmd")  # a second match delivers once
     b.subscribe("x/1/cmd")
     c.publish("x/1/cmd", b"1")
     assert [d.payload for d in a.inbox] == [b"1"]
@@ -140,7 +154,7 @@ def test_memory_hub_tells_when_an_inbox_fills():
     a.subscribe("k")
     b.watch_alive("alive/**")
     b.publish("k", b"1")
-    b.publish("k", b"2")             # already non-empty: no second call
+    b.publish("k", b"2")  # already non-empty: no second call
     a.declare_token("alive/a")
     assert seen == ["a", "b"]
     assert [d.kind for d in b.inbox] == [ALIVE]
@@ -161,14 +175,16 @@ def test_sense_lists_only_the_map_changes_of_the_last_period():
     # agent 2 reports a map change, the others none
     out = []
     for a in range(6):
-        cmd = wire.encode("cmd", a, 1, 0.0, tick=0, u=[0.0, 0.0], mode=0.0,
-                          map_seq=1 if a == 2 else 0)
+        cmd = wire.encode(
+            "cmd", a, 1, 0.0, tick=0, u=[0.0, 0.0], mode=0.0, map_seq=1 if a == 2 else 0
+        )
         out = world.handle(wire.decode(cmd, "cmd", a))
     senses = [_decoded("t", m) for m in out if "/sense/" in m[0]]
     assert len(senses) == 6 and all(msg.map_seq == [(2, 1)] for msg in senses)
-    for a in range(6):                # unchanged in the next period: not listed again
-        cmd = wire.encode("cmd", a, 2, 0.01, tick=1, u=[0.0, 0.0], mode=0.0,
-                          map_seq=1 if a == 2 else 0)
+    for a in range(6):  # unchanged in the next period: not listed again
+        cmd = wire.encode(
+            "cmd", a, 2, 0.01, tick=1, u=[0.0, 0.0], mode=0.0, map_seq=1 if a == 2 else 0
+        )
         out = world.handle(wire.decode(cmd, "cmd", a))
     assert all(_decoded("t", m).map_seq == [] for m in out if "/sense/" in m[0])
 
@@ -178,10 +194,23 @@ def test_explorer_waits_for_an_announced_map_change():
     world = WorldNode(s, "t")
     sense = next(_decoded("t", m) for m in world.start() if m[0].endswith("/sense/0"))
     node = agent_node(s, "t", 0)
-    sense.map_seq = [(1, 1), (0, 7)]        # peer 1 published one change; its own entry ignored
-    assert node.handle(sense) == []       # waits for peer 1's change
-    change = wire.decode(wire.encode("map", 1, 1, 0.0, tick=0, map_seq=1, full=False,
-                                     areas=[[1, 0, 5.0, 5.0, 3.1]], growths=[]), "map", 1)
+    sense.map_seq = [(1, 1), (0, 7)]  # peer 1 published one change; its own entry ignored
+    assert node.handle(sense) == []  # waits for peer 1's change
+    change = wire.decode(
+        wire.encode(
+            "map",
+            1,
+            1,
+            0.0,
+            tick=0,
+            map_seq=1,
+            full=False,
+            areas=[[1, 0, 5.0, 5.0, 3.1]],
+            growths=[],
+        ),
+        "map",
+        1,
+    )
     out = node.handle(change)
     assert any(k == wire.key_cmd("t", 0) for k, _p in out)  # now it ticks
     assert node.waiting == {}
@@ -193,10 +222,20 @@ def test_explorer_waits_for_an_announced_map_change():
 # ---------------------------------------------------------------- one call per map message
 def test_merge_of_a_whole_message_equals_row_by_row_application():
     rng = np.random.default_rng(4)
-    areas = [[float(rng.integers(3)), float(rng.integers(4)), *rng.uniform(-20, 20, 2), 3.1]
-             for _ in range(12)]
-    growths = [[float(rng.integers(3)), float(rng.integers(4)), float(rng.integers(3)),
-                float(rng.integers(5)), *rng.uniform(-20, 20, 2)] for _ in range(15)]
+    areas = [
+        [float(rng.integers(3)), float(rng.integers(4)), *rng.uniform(-20, 20, 2), 3.1]
+        for _ in range(12)
+    ]
+    growths = [
+        [
+            float(rng.integers(3)),
+            float(rng.integers(4)),
+            float(rng.integers(3)),
+            float(rng.integers(5)),
+            *rng.uniform(-20, 20, 2),
+        ]
+        for _ in range(15)
+    ]
     one = Replica(64)
     assert one.merge_rows(areas, growths) is True
     ref = Replica(64)
@@ -207,7 +246,7 @@ def test_merge_of_a_whole_message_equals_row_by_row_application():
     assert np.array_equal(one.counts, ref.counts)
     assert np.array_equal(one.area_rows(), ref.area_rows())
     assert np.array_equal(one.growth_rows(), ref.growth_rows())
-    assert one.merge_rows(np.asarray(areas), np.asarray(growths)) is False   # idempotent
+    assert one.merge_rows(np.asarray(areas), np.asarray(growths)) is False  # idempotent
     assert one.merge_rows([], []) is False
     with pytest.raises(ValueError):
         one.merge_rows([[1.0, 2.0]], [])
@@ -215,8 +254,9 @@ def test_merge_of_a_whole_message_equals_row_by_row_application():
 
 def test_anti_entropy_load_per_explorer_does_not_grow_with_the_team():
     from agent.node import AE_TEAM, anti_entropy_schedule
+
     dt = 0.01
-    for n in (1, 2, 4):           # small teams: every second, all at the same ticks
+    for n in (1, 2, 4):  # small teams: every second, all at the same ticks
         assert {anti_entropy_schedule(n, a, dt) for a in range(n)} == {(100, 0)}
     for n in (8, 64, 256):
         sched = [anti_entropy_schedule(n, a, dt) for a in range(n)]
@@ -226,5 +266,5 @@ def test_anti_entropy_load_per_explorer_does_not_grow_with_the_team():
         for _e, offset in sched:
             ticks[offset] += 1
         # over any second, AE_TEAM explorers broadcast: each receives AE_TEAM (− 1) replicas
-        per_second = [int(ticks[k:k + 100].sum()) for k in range(0, every, 100)]
+        per_second = [int(ticks[k : k + 100].sum()) for k in range(0, every, 100)]
         assert per_second == [AE_TEAM] * (every // 100)

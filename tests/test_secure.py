@@ -6,6 +6,7 @@ what each may and may not do. Readiness is awaited on messages that must arrive 
 fixed sleep): a forged message published *before* a legitimate one on the same session and
 subscriber would have arrived first.
 """
+
 import json
 import os
 import stat
@@ -16,15 +17,19 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("cryptography", reason="the secure extra is not installed: "
-                                           "pip install 'soundseek[secure]' (cryptography)")
+pytest.importorskip(
+    "cryptography",
+    reason="the secure extra is not installed: pip install 'soundseek[secure]' (cryptography)",
+)
 
 import zenoh  # noqa: E402
 
-from soundseek.runtime import secure
 from soundseek.core import wire
-from soundseek.runtime import zconfig  # noqa: E402
 from soundseek.core.bus import ALIVE, PUT, key_matches  # noqa: E402
+from soundseek.runtime import (
+    secure,
+    zconfig,  # noqa: E402
+)
 from soundseek.runtime.launcher import Launch, wait_port  # noqa: E402
 from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
 
@@ -34,15 +39,27 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "soundseek", *args], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
     d = tmp_path_factory.mktemp("certs")
-    r = _cli("certs", "--out", str(d), "--agents", "4", "--ip", "10.1.2.3", "--dns",
-             "router.example", "--run", RUN)
+    r = _cli(
+        "certs",
+        "--out",
+        str(d),
+        "--agents",
+        "4",
+        "--ip",
+        "10.1.2.3",
+        "--dns",
+        "router.example",
+        "--run",
+        RUN,
+    )
     assert r.returncode == 0, r.stderr
     return d
 
@@ -53,8 +70,10 @@ def router(certs, tmp_path_factory):
     out = tmp_path_factory.mktemp("router")
     endpoint = zconfig.free_tcp_endpoint(protocol="tls")
     launch = Launch(out)
-    proc = launch.start("router", ["router", "--config", str(certs / "zenoh" / "router.json5"),
-                                   "--listen", endpoint])
+    proc = launch.start(
+        "router",
+        ["router", "--config", str(certs / "zenoh" / "router.json5"), "--listen", endpoint],
+    )
     try:
         wait_port(endpoint, proc=proc)
         yield endpoint
@@ -67,8 +86,7 @@ class Client:
 
     def __init__(self, endpoint, certs, identity, config_file=None):
         tls = secure.tls_files(certs, identity) if identity and not config_file else None
-        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, config_file,
-                                                tls=tls))
+        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, config_file, tls=tls))
         self.got = []
 
     def pump(self):
@@ -92,6 +110,7 @@ def clients(router, certs):
         c = Client(router, certs, identity, config_file)
         opened.append(c)
         return c
+
     yield open_client
     for c in opened:
         c.close()
@@ -108,14 +127,22 @@ def _until(pred, clients, limit=10.0, action=None):
             last = time.monotonic()
         for c in clients:
             c.pump()
-    for c in clients:       # let anything still on its way in
+    for c in clients:  # let anything still on its way in
         c.pump()
 
 
 # ------------------------------------------------------------------ certificates
 def test_certs_one_identity_per_process(certs):
-    names = ["router", "world", "ground-station", "agent-0", "agent-1", "agent-2", "agent-3",
-             "tool"]
+    names = [
+        "router",
+        "world",
+        "ground-station",
+        "agent-0",
+        "agent-1",
+        "agent-2",
+        "agent-3",
+        "tool",
+    ]
     assert secure.missing_certs(certs, 4) == []
     for name in names:
         assert secure.common_name(certs / f"{name}.pem") == name
@@ -124,10 +151,10 @@ def test_certs_one_identity_per_process(certs):
     assert (certs / ".gitignore").read_text().strip().endswith("*")
 
     from cryptography import x509
+
     cert = x509.load_pem_x509_certificate((certs / "router.pem").read_bytes())
     alt = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert {str(ip) for ip in alt.get_values_for_type(x509.IPAddress)} == {"127.0.0.1",
-                                                                           "10.1.2.3"}
+    assert {str(ip) for ip in alt.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "10.1.2.3"}
     assert set(alt.get_values_for_type(x509.DNSName)) == {"localhost", "router.example"}
     ca = x509.load_pem_x509_certificate((certs / "ca.pem").read_bytes())
     cert.verify_directly_issued_by(ca)
@@ -151,7 +178,7 @@ def test_static_examples_are_what_the_code_generates(tmp_path):
     assert [p.name for p in made] == sorted(p.name for p in shipped.glob("*.json5"))
     for p in made:
         assert p.read_text() == (shipped / p.name).read_text(), p.name
-        zenoh.Config.from_file(str(shipped / p.name))       # and Zenoh accepts them
+        zenoh.Config.from_file(str(shipped / p.name))  # and Zenoh accepts them
 
 
 # ------------------------------------------------------------------ the ACL on paper
@@ -160,21 +187,26 @@ def _allowed(acl, identity, flow, message, key):
     if policy is None:
         return False
     rules = {r["id"]: r for r in acl["rules"]}
-    return any(flow in rules[rid]["flows"] and message in rules[rid]["messages"]
-               and any(key_matches(k, key) for k in rules[rid]["key_exprs"])
-               for rid in policy["rules"])
+    return any(
+        flow in rules[rid]["flows"]
+        and message in rules[rid]["messages"]
+        and any(key_matches(k, key) for k in rules[rid]["key_exprs"])
+        for rid in policy["rules"]
+    )
 
 
 def test_acl_grants_each_key_to_its_owner_only():
     acl = secure.access_control(RUN, 4)
     assert acl["default_permission"] == "deny"
     ids = secure.identities(4)
-    owner = {wire.key_world_state(RUN): "world", wire.key_world_end(RUN): "world",
-             wire.key_world_log(RUN): "world"}
+    owner = {
+        wire.key_world_state(RUN): "world",
+        wire.key_world_end(RUN): "world",
+        wire.key_world_log(RUN): "world",
+    }
     for a in range(4):
         owner[wire.key_sense(RUN, a)] = "world"
-        for key in (wire.key_cmd, wire.key_status, wire.key_final, wire.key_reading,
-                    wire.key_map):
+        for key in (wire.key_cmd, wire.key_status, wire.key_final, wire.key_reading, wire.key_map):
             owner[key(RUN, a)] = f"agent-{a}"
     for key, who in owner.items():
         assert [i for i in ids if _allowed(acl, i, "ingress", "put", key)] == [who], key
@@ -188,8 +220,7 @@ def test_acl_grants_each_key_to_its_owner_only():
     assert not _allowed(acl, "agent-1", "egress", "put", wire.key_cmd(RUN, 0))
     # queryables and tokens: each on its own keys
     assert _allowed(acl, "agent-1", "ingress", "declare_queryable", wire.key_map_query(RUN, 1))
-    assert not _allowed(acl, "agent-1", "ingress", "declare_queryable",
-                        wire.key_map_query(RUN, 2))
+    assert not _allowed(acl, "agent-1", "ingress", "declare_queryable", wire.key_map_query(RUN, 2))
     assert _allowed(acl, "agent-1", "ingress", "liveliness_token", f"{P}/alive/agent/1/77")
     assert not _allowed(acl, "agent-1", "ingress", "liveliness_token", f"{P}/alive/agent/2/77")
     assert not _allowed(acl, "agent-1", "ingress", "liveliness_token", f"{P}/alive/gs/0/77")
@@ -215,8 +246,8 @@ def test_tls_settings_refuse_plain_endpoints(certs):
 # ------------------------------------------------------------------ on a live router
 def test_client_without_a_valid_certificate_is_refused_at_open(router, certs, tmp_path):
     with pytest.raises(zenoh.ZError):
-        ZenohBus(zconfig.make_config("client", [router], None, None))        # no certificate
-    with pytest.raises(zenoh.ZError):                                         # plain tcp
+        ZenohBus(zconfig.make_config("client", [router], None, None))  # no certificate
+    with pytest.raises(zenoh.ZError):  # plain tcp
         ZenohBus(zconfig.make_config("client", [router.replace("tls/", "tcp/")], None, None))
     # a certificate named like an agent, from another CA
     secure.make_certs(tmp_path / "foreign", 2)
@@ -224,8 +255,9 @@ def test_client_without_a_valid_certificate_is_refused_at_open(router, certs, tm
     with pytest.raises(zenoh.ZError):
         ZenohBus(zconfig.make_config("client", [router], None, None, tls=foreign))
     # the right CA, but another identity's certificate with this identity's key
-    stolen = secure.TlsFiles(str(certs / "ca.pem"), str(certs / "world.pem"),
-                             str(certs / "agent-1.key"))
+    stolen = secure.TlsFiles(
+        str(certs / "ca.pem"), str(certs / "world.pem"), str(certs / "agent-1.key")
+    )
     with pytest.raises(zenoh.ZError):
         ZenohBus(zconfig.make_config("client", [router], None, None, tls=stolen))
 
@@ -238,7 +270,7 @@ def test_an_agent_cannot_speak_for_another(clients, certs):
     world.bus.watch_alive(f"{P}/alive/**")
     gs.bus.subscribe(f"{P}/**")
     a2.bus.subscribe(wire.key_sense(RUN, 2))
-    a1.bus.subscribe(wire.key_sense(RUN, 2))          # eavesdropping on agent 2's sensing
+    a1.bus.subscribe(wire.key_sense(RUN, 2))  # eavesdropping on agent 2's sensing
 
     def forge_then_speak():
         for _ in range(3):
@@ -249,14 +281,20 @@ def test_an_agent_cannot_speak_for_another(clients, certs):
         a1.bus.publish(wire.key_cmd(RUN, 1), b"own cmd")
 
     own = wire.key_cmd(RUN, 1)
-    _until(lambda: len(world.puts(own)) >= 3 and len(gs.puts(own)) >= 3, [world, gs, a1, a2],
-           action=forge_then_speak)
+    _until(
+        lambda: len(world.puts(own)) >= 3 and len(gs.puts(own)) >= 3,
+        [world, gs, a1, a2],
+        action=forge_then_speak,
+    )
     for c in (world, gs):
         assert {d.key for d in c.puts()} == {own}, [d.key for d in c.puts()]
     # the world's sensing reaches agent 2, not agent 1
     sense2 = wire.key_sense(RUN, 2)
-    _until(lambda: len(a2.puts(sense2)) >= 3 and len(gs.puts(sense2)) >= 3,
-           [world, gs, a1, a2], action=lambda: world.bus.publish(sense2, b"sense 2"))
+    _until(
+        lambda: len(a2.puts(sense2)) >= 3 and len(gs.puts(sense2)) >= 3,
+        [world, gs, a1, a2],
+        action=lambda: world.bus.publish(sense2, b"sense 2"),
+    )
     assert {d.payload for d in a2.puts(sense2)} == {b"sense 2"}
     # a1's own publications are delivered inside its session (as MemoryBus does): only those
     assert {d.payload for d in a1.puts(sense2)} <= {b"forged sense"}
@@ -272,7 +310,7 @@ def test_queries_reach_peers_only_on_their_own_keys(clients):
     a1.bus.serve(wire.key_map_query(RUN, 1), lambda _k: b"replica of 1")
     a1.bus.serve(wire.key_map_query(RUN, 2), lambda _k: b"replica of 2, forged")
     deadline = time.monotonic() + 10
-    while True:      # a queryable declaration reaches the router asynchronously
+    while True:  # a queryable declaration reaches the router asynchronously
         replies = a2.bus.query(f"{P}/map/replica/*", timeout=1.0)
         if replies or time.monotonic() > deadline:
             break
@@ -293,9 +331,14 @@ def test_the_tool_identity_may_only_subscribe(clients):
         tool.bus.session.put(wire.key_world_end(RUN), b"from the tool, raw")
         world.bus.publish(state, b"from the world")
 
-    _until(lambda: len(gs.puts(state)) >= 3 and any(
-        d.payload == b"from the world" for d in tool.puts(state)), [world, gs, tool],
-        action=tool_then_world)
+    _until(
+        lambda: (
+            len(gs.puts(state)) >= 3
+            and any(d.payload == b"from the world" for d in tool.puts(state))
+        ),
+        [world, gs, tool],
+        action=tool_then_world,
+    )
     assert {d.payload for d in gs.puts()} == {b"from the world"}
     tool.bus.serve(wire.key_map_query(RUN, 0), lambda _k: b"tool answer")
     assert gs.bus.query(f"{P}/map/replica/*", timeout=0.5) == []
@@ -305,14 +348,32 @@ def test_the_tool_identity_may_only_subscribe(clients):
 # ------------------------------------------------------------------ a whole secured run
 def test_secure_run_has_the_memory_digest(tmp_path):
     # a run name and a team size other than the defaults: the ACL is generated from both
-    args = ["--scenario", "multi", "--agents", "2", "--duration", "6", "--seed", "4",
-            "--run", "field-7"]
+    args = [
+        "--scenario",
+        "multi",
+        "--agents",
+        "2",
+        "--duration",
+        "6",
+        "--seed",
+        "4",
+        "--run",
+        "field-7",
+    ]
     cmd = [sys.executable, "-m", "soundseek", "run", *args]
     t0 = time.monotonic()
-    memory = subprocess.Popen([*cmd, "--bus", "memory", "--out", str(tmp_path / "m")],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    z = subprocess.run([*cmd, "--bus", "zenoh", "--secure", "--out", str(tmp_path / "z")],
-                       capture_output=True, text=True, timeout=300)
+    memory = subprocess.Popen(
+        [*cmd, "--bus", "memory", "--out", str(tmp_path / "m")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    z = subprocess.run(
+        [*cmd, "--bus", "zenoh", "--secure", "--out", str(tmp_path / "z")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     t_zenoh = time.monotonic() - t0
     m_out, _ = memory.communicate(timeout=300)
     assert z.returncode == 0, z.stderr
@@ -330,8 +391,22 @@ def test_secure_run_has_the_memory_digest(tmp_path):
 
 def test_secure_run_with_too_few_certificates_says_what_to_do(tmp_path, certs, capsys):
     from soundseek.app.cli import main
-    rc = main(["run", "--scenario", "multi", "--agents", "6", "--bus", "zenoh", "--certs",
-               str(certs), "--out", str(tmp_path / "z")])
+
+    rc = main(
+        [
+            "run",
+            "--scenario",
+            "multi",
+            "--agents",
+            "6",
+            "--bus",
+            "zenoh",
+            "--certs",
+            str(certs),
+            "--out",
+            str(tmp_path / "z"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 1
     assert "agent-4, agent-5" in err and "soundseek certs" in err
@@ -342,29 +417,40 @@ def test_secure_run_with_too_few_certificates_says_what_to_do(tmp_path, certs, c
 def test_router_certificate_names_the_address_clients_use(tmp_path):
     """--ip puts another address in the router's certificate; without it clients refuse it."""
     import socket
+
     try:
         with socket.socket() as s:
             s.bind(("127.0.0.2", 0))
     except OSError:
         pytest.skip("127.0.0.2 is not a loopback address here")
     import threading
+
     from soundseek.runtime.router import run_router
+
     d = tmp_path / "certs"
     secure.make_certs(d, 1)
 
     def connects() -> bool:
         endpoint = zconfig.free_tcp_endpoint("127.0.0.2", protocol="tls")
-        config = zconfig.make_config("router", None, [endpoint], None,
-                                     tls=secure.tls_files(d, "router"),
-                                     acl=secure.access_control(RUN, 1))
+        config = zconfig.make_config(
+            "router",
+            None,
+            [endpoint],
+            None,
+            tls=secure.tls_files(d, "router"),
+            acl=secure.access_control(RUN, 1),
+        )
         stop, ready = threading.Event(), threading.Event()
         thread = threading.Thread(target=run_router, args=(config, stop, lambda _s: ready.set()))
         thread.start()
         try:
             assert ready.wait(10)
             try:
-                ZenohBus(zconfig.make_config("client", [endpoint], None, None,
-                                             tls=secure.tls_files(d, "world"))).close()
+                ZenohBus(
+                    zconfig.make_config(
+                        "client", [endpoint], None, None, tls=secure.tls_files(d, "world")
+                    )
+                ).close()
                 return True
             except zenoh.ZError:
                 return False
@@ -372,7 +458,7 @@ def test_router_certificate_names_the_address_clients_use(tmp_path):
             stop.set()
             thread.join(10)
 
-    assert not connects()                    # the certificate names 127.0.0.1 only
+    assert not connects()  # the certificate names 127.0.0.1 only
     report = secure.make_certs(d, 1, ips=["127.0.0.2"])
     assert report["router"] == "created" and report["world"] == "kept"
     assert connects()

@@ -1,11 +1,12 @@
 """The wire contract gives the verdicts saved in ``tests/data/wire_corpus.msgpack.gz``.
 
-The corpus (made by ``tests/data/make_wire_corpus.py`` from the code of its ``made_at`` commit)
-holds real messages of two runs and seeded mutations of them, each with the decode call, run,
+The corpus (made by ``tests/data/make_wire_corpus.py``, in the history at commit 08d53e5, from
+the code of its ``made_at`` commit) holds real messages of two runs and seeded mutations of them, each with the decode call, run,
 key, payload, that code's verdict and, when accepted, the decoded document as plain Python.
 Every case must get the same verdict today and the same value when accepted (every node decodes
 with :func:`soundseek.core.wire.decode_on_key`: there is no other decode path to compare).
 """
+
 from __future__ import annotations
 
 import collections
@@ -34,17 +35,27 @@ def verdict(case: dict) -> tuple:
         if case["call"] == "on_key":
             msg = wire.decode_on_key(case["run"], case["key"], case["payload"])
         else:
-            msg = wire.decode_reply(case["run"], case["key"], case["payload"],
-                                    case["reply_kind"])
+            msg = wire.decode_reply(case["run"], case["key"], case["payload"], case["reply_kind"])
     except wire.WireError:
         return False, None
-    return True, plain(msgspec.to_builtins(msg))      # (the kind tag in, UNSET fields out)
+    return True, plain(msgspec.to_builtins(msg))  # (the kind tag in, UNSET fields out)
 
 
 CORPUS = Path(__file__).resolve().parent / "data" / "wire_corpus.msgpack.gz"
 #: every group of cases the corpus must hold: the kinds on their keys, and the two reply kinds
-GROUPS = ["sense", "cmd", "reading", "status", "map", "world_state", "world_end", "final", "log",
-          "map reply", "fstate reply"]
+GROUPS = [
+    "sense",
+    "cmd",
+    "reading",
+    "status",
+    "map",
+    "world_state",
+    "world_end",
+    "final",
+    "log",
+    "map reply",
+    "fstate reply",
+]
 
 
 def plain(v):
@@ -126,4 +137,3 @@ def test_the_corpus_is_not_vacuous():
 
 def test_wire_gives_the_saved_verdicts_and_values():
     _check(corpus()["cases"], verdict)
-

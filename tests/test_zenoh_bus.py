@@ -4,6 +4,7 @@ Hermetic: every session uses explicit ``tcp/127.0.0.1:<free port>`` endpoints wi
 scouting off. Readiness is awaited on liveliness events or on messages actually arriving, in
 loops bounded by deadlines; no test sleeps for a fixed time to "let things settle".
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,15 @@ import zenoh
 
 from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
 from soundseek.runtime.router import run_router
-from soundseek.runtime.zconfig import (add_zenoh_args, config_endpoints, config_from_args, config_mode,
-                               free_tcp_endpoint, make_config, validate_endpoint)
+from soundseek.runtime.zconfig import (
+    add_zenoh_args,
+    config_endpoints,
+    config_from_args,
+    config_mode,
+    free_tcp_endpoint,
+    make_config,
+    validate_endpoint,
+)
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -31,6 +39,7 @@ DEPLOY = REPO / "deploy" / "zenoh"
 
 
 # --------------------------------------------------------------------------- helpers
+
 
 def next_delivery(bus, pred=lambda d: True, timeout=5.0):
     """The first delivery satisfying ``pred`` within ``timeout`` s (others are skipped)."""
@@ -71,8 +80,11 @@ def ready(receiver, sender, name):
     await_alive(sender, key)
 
 
-RECEIVE_MODES = {"callback": {}, "direct": {"receive": Receive.DIRECT},
-                 "poll": {"receive": Receive.POLL, "poll": 0.002}}
+RECEIVE_MODES = {
+    "callback": {},
+    "direct": {"receive": Receive.DIRECT},
+    "poll": {"receive": Receive.POLL, "poll": 0.002},
+}
 
 
 @pytest.fixture(params=sorted(RECEIVE_MODES))
@@ -89,6 +101,7 @@ def pair(request):
 
 # --------------------------------------------------------------------------- pub/sub
 
+
 def test_pubsub_in_order(pair):
     a, b = pair
     a.subscribe("robot/1/pose")
@@ -104,8 +117,14 @@ def test_wildcard_subscribe(pair):
     a, b = pair
     a.subscribe("robot/*/pose")
     ready(a, b, "sub")
-    for key in ["robot/1/pose", "robot/1/heading", "robot/2/pose", "robot/1/pose/extra",
-                "station/pose", "robot/3/pose"]:
+    for key in [
+        "robot/1/pose",
+        "robot/1/heading",
+        "robot/2/pose",
+        "robot/1/pose/extra",
+        "station/pose",
+        "robot/3/pose",
+    ]:
         b.publish(key, key.encode())
     got = collect(a, 3, pred=lambda d: d.kind == PUT)
     assert [d.key for d in got] == ["robot/1/pose", "robot/2/pose", "robot/3/pose"]
@@ -118,14 +137,14 @@ def test_overlapping_subscriptions_deliver_once(pair):
     a, b = pair
     a.subscribe("robot/**")
     a.subscribe("robot/1/pose")
-    a.subscribe("robot/1/pose")   # identical: ignored
+    a.subscribe("robot/1/pose")  # identical: ignored
     ready(a, b, "sub")
     for i in range(20):
         b.publish("robot/1/pose", bytes([i]))
     b.publish("robot/2/pose", b"end")
     got = collect(a, 21, pred=lambda d: d.kind == PUT)
     assert [d.payload for d in got if d.key == "robot/1/pose"] == [bytes([i]) for i in range(20)]
-    assert a.recv(timeout=0.2) is None   # bounded check that no duplicate follows
+    assert a.recv(timeout=0.2) is None  # bounded check that no duplicate follows
 
 
 def test_publish_reaches_own_subscription(pair):
@@ -137,8 +156,10 @@ def test_publish_reaches_own_subscription(pair):
 
 def test_ordered_mode_keeps_order_across_subscriptions():
     endpoint = free_tcp_endpoint()
-    with ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.ORDERED) as a, \
-            ZenohBus(make_config("peer", connect=[endpoint])) as b:
+    with (
+        ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.ORDERED) as a,
+        ZenohBus(make_config("peer", connect=[endpoint])) as b,
+    ):
         a.subscribe("odd")
         a.subscribe("even")
         ready(a, b, "subs")
@@ -150,9 +171,10 @@ def test_ordered_mode_keeps_order_across_subscriptions():
 
 # --------------------------------------------------------------------------- liveliness
 
+
 def test_liveliness_alive_then_gone_on_close(pair):
     a, b = pair
-    a.declare_token("node/a")            # a's own token is reported to a's own watch
+    a.declare_token("node/a")  # a's own token is reported to a's own watch
     a.watch_alive("node/**")
     assert await_alive(a, "node/a").key == "node/a"
     b.declare_token("node/b")
@@ -165,12 +187,13 @@ def test_liveliness_alive_then_gone_on_close(pair):
 def test_liveliness_history_reports_existing_tokens(pair):
     a, b = pair
     b.declare_token("node/early")
-    ready(b, a, "early")                 # a now knows b's token
+    ready(b, a, "early")  # a now knows b's token
     a.watch_alive("node/*")
     assert await_alive(a, "node/early") == Delivery(ALIVE, "node/early")
 
 
 # --------------------------------------------------------------------------- queries
+
 
 def test_serve_query_round_trip(pair):
     a, b = pair
@@ -181,7 +204,7 @@ def test_serve_query_round_trip(pair):
         return b"map-of-" + key.encode()
 
     a.serve("map/a", provider)
-    a.serve("map/none", lambda key: None)     # no reply, but the query is finalised
+    a.serve("map/none", lambda key: None)  # no reply, but the query is finalised
     ready(a, b, "serve")
     t0 = time.monotonic()
     replies = b.query("map/*", timeout=5.0)
@@ -210,6 +233,7 @@ def test_provider_exception_still_finalises(pair):
 
 # --------------------------------------------------------------------------- recv / close
 
+
 def test_recv_timeout_returns_none(pair):
     a, _ = pair
     a.subscribe("quiet/**")
@@ -228,7 +252,7 @@ def test_close_idempotent_and_closed_behaviour():
     bus.close()
     bus.close()
     assert bus.closed
-    assert bus.recv(timeout=None) is None   # does not block once closed
+    assert bus.recv(timeout=None) is None  # does not block once closed
     with pytest.raises(RuntimeError):
         bus.publish("x/y", b"2")
     with pytest.raises(RuntimeError):
@@ -249,9 +273,10 @@ def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
     """In direct mode the node blocks on its first subscription; a sample of another
     subscription or a liveliness change must wake it all the same (nudged), promptly."""
     endpoint = free_tcp_endpoint()
-    with ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.DIRECT,
-                  tick=1.0) as a, \
-            ZenohBus(make_config("peer", connect=[endpoint])) as b:
+    with (
+        ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.DIRECT, tick=1.0) as a,
+        ZenohBus(make_config("peer", connect=[endpoint])) as b,
+    ):
         a.subscribe("first/key")
         a.subscribe("other/*")
         a.watch_alive("tok/**")
@@ -259,18 +284,18 @@ def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
         result = []
         th = threading.Thread(target=lambda: result.append(a.recv(timeout=5.0)), daemon=True)
         th.start()
-        time.sleep(0.2)                       # a is blocked on its first channel by now
+        time.sleep(0.2)  # a is blocked on its first channel by now
         t0 = time.monotonic()
         b.publish("other/1", b"x")
         th.join(timeout=5)
         assert result == [Delivery(PUT, "other/1", b"x")]
-        assert time.monotonic() - t0 < 0.5    # woken by the nudge, not by the 1 s ticker
+        assert time.monotonic() - t0 < 0.5  # woken by the nudge, not by the 1 s ticker
         b.declare_token("tok/b")
         d = next_delivery(a, lambda d: d.kind == ALIVE)
         assert d.key == "tok/b"
         b.publish("first/key", b"y")
         assert next_delivery(a, lambda d: d.kind == PUT) == Delivery(PUT, "first/key", b"y")
-        assert a.recv(timeout=0.1) is None    # nudges are never delivered
+        assert a.recv(timeout=0.1) is None  # nudges are never delivered
 
 
 def test_direct_mode_close_wakes_blocked_recv():
@@ -293,7 +318,7 @@ def test_receive_mode_and_its_settings_are_checked():
         ZenohBus(config, receive=Receive.POLL, poll=0)
     with pytest.raises(ValueError, match="tick"):
         ZenohBus(config, receive=Receive.DIRECT, tick=2.0)
-    with ZenohBus(config, receive="direct") as bus:     # a mode's name is accepted too
+    with ZenohBus(config, receive="direct") as bus:  # a mode's name is accepted too
         bus.subscribe("first/key")
         bus.publish("first/key", b"x")
         assert next_delivery(bus) == Delivery(PUT, "first/key", b"x")
@@ -309,8 +334,10 @@ def test_context_manager_closes():
 
 # --------------------------------------------------------------------------- config helper
 
-@pytest.mark.parametrize("name,mode", [("router", "router"), ("peer", "peer"),
-                                       ("client", "client")])
+
+@pytest.mark.parametrize(
+    "name,mode", [("router", "router"), ("peer", "peer"), ("client", "client")]
+)
 def test_deploy_configs_load(name, mode):
     path = DEPLOY / f"{name}.json5"
     config = zenoh.Config.from_file(str(path))
@@ -346,24 +373,43 @@ def test_a_client_without_a_config_file_retries_a_lost_router_fast(tmp_path):
     assert json.loads(with_file.get_json("connect/retry")) == fast
     bare = tmp_path / "bare.json5"
     bare.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } }')
-    assert make_config(None, None, None, str(bare)).get_json("connect/retry") == \
-        zenoh.Config().get_json("connect/retry")
+    assert make_config(None, None, None, str(bare)).get_json(
+        "connect/retry"
+    ) == zenoh.Config().get_json("connect/retry")
     # peers and routers keep Zenoh's retry
     for mode in ("peer", "router"):
-        assert make_config(mode).get_json("connect/retry") == \
-            zenoh.Config().get_json("connect/retry")
+        assert make_config(mode).get_json("connect/retry") == zenoh.Config().get_json(
+            "connect/retry"
+        )
 
 
-@pytest.mark.parametrize("endpoint", ["foo", "tcp/", "tcp/127.0.0.1", "tcp/127.0.0.1:70000",
-                                      "tcp/host:abc", "TCP/1.2.3.4:5", "tcp/:7447", ""])
+@pytest.mark.parametrize(
+    "endpoint",
+    [
+        "foo",
+        "tcp/",
+        "tcp/127.0.0.1",
+        "tcp/127.0.0.1:70000",
+        "tcp/host:abc",
+        "TCP/1.2.3.4:5",
+        "tcp/:7447",
+        "",
+    ],
+)
 def test_bad_endpoint_is_a_clear_error(endpoint):
     with pytest.raises(ValueError, match="endpoint"):
         make_config("peer", connect=[endpoint])
 
 
 def test_good_endpoints_accepted():
-    for ep in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "udp/10.0.0.1:7447",
-               "tls/robot.local:7447", "tcp/0.0.0.0:7447#iface=lo", "unixsock-stream//tmp/z.sock"]:
+    for ep in [
+        "tcp/127.0.0.1:7447",
+        "tcp/[::1]:7447",
+        "udp/10.0.0.1:7447",
+        "tls/robot.local:7447",
+        "tcp/0.0.0.0:7447#iface=lo",
+        "unixsock-stream//tmp/z.sock",
+    ]:
         assert validate_endpoint(ep) == ep
 
 
@@ -382,8 +428,18 @@ def test_config_errors(tmp_path):
 
 def test_argparse_flags():
     parser = add_zenoh_args(argparse.ArgumentParser())
-    args = parser.parse_args(["--mode", "client", "--connect", "tcp/127.0.0.1:7001",
-                              "--connect", "tcp/127.0.0.1:7002", "--listen", "tcp/127.0.0.1:0"])
+    args = parser.parse_args(
+        [
+            "--mode",
+            "client",
+            "--connect",
+            "tcp/127.0.0.1:7001",
+            "--connect",
+            "tcp/127.0.0.1:7002",
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ]
+    )
     assert args.connect == ["tcp/127.0.0.1:7001", "tcp/127.0.0.1:7002"]
     config = config_from_args(args)
     assert config_mode(config) == "client"
@@ -427,8 +483,12 @@ def test_cross_process_alive_data_gone_on_sigkill():
     with ZenohBus(make_config("peer", listen=[endpoint])) as parent:
         parent.subscribe("data/child")
         parent.watch_alive("child/*")
-        child = subprocess.Popen([sys.executable, "-c", CHILD, endpoint], cwd=str(REPO),
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        child = subprocess.Popen(
+            [sys.executable, "-c", CHILD, endpoint],
+            cwd=str(REPO),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
         try:
             alive = next_delivery(parent, lambda d: d.kind == ALIVE, timeout=10)
             assert alive.key == f"child/{child.pid}"
@@ -458,8 +518,9 @@ def test_process_exits_without_close():
         bus.serve("a/q", lambda k: b"")
         raise SystemExit(3)
     """)
-    proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), timeout=20,
-                          capture_output=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=str(REPO), timeout=20, capture_output=True
+    )
     assert proc.returncode == 3, proc.stderr.decode(errors="replace")
 
 
@@ -468,8 +529,10 @@ def test_router_routes_between_clients():
     stop = threading.Event()
     sessions = []
     thread = threading.Thread(
-        target=run_router, daemon=True,
-        args=(make_config("router", listen=[endpoint]), stop, sessions.append))
+        target=run_router,
+        daemon=True,
+        args=(make_config("router", listen=[endpoint]), stop, sessions.append),
+    )
     thread.start()
     try:
         deadline = time.monotonic() + 10
@@ -500,21 +563,31 @@ def test_router_routes_between_clients():
 def test_router_cli():
     """``soundseek router --listen ...`` prints where it listens and stops on SIGTERM."""
     endpoint = free_tcp_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
-                            cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
+        cwd=str(REPO),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()
         assert "listening on" in line and endpoint in line, line
-        with ZenohBus.from_flags("client", [endpoint], None, None) as c1, \
-                ZenohBus.from_flags("client", [endpoint], None, None) as c2:
+        with (
+            ZenohBus.from_flags("client", [endpoint], None, None) as c1,
+            ZenohBus.from_flags("client", [endpoint], None, None) as c2,
+        ):
             c1.declare_token("cli/c1")
             c2.watch_alive("cli/*")
             await_alive(c2, "cli/c1")
         # a second router on the same port: a one-line error, not a traceback
-        second = subprocess.run([sys.executable, "-m", "soundseek", "router", "--listen",
-                                 endpoint], cwd=str(REPO), capture_output=True, text=True,
-                                timeout=30)
+        second = subprocess.run(
+            [sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
+            cwd=str(REPO),
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert second.returncode == 1
         assert second.stderr.startswith("soundseek router: cannot start: "), second.stderr
         assert "Traceback" not in second.stderr

@@ -6,19 +6,24 @@ relative states), waits for their commands (lockstep) and advances the physics. 
 braked (u = −g·v). The node is transport-free (the node contract,
 :class:`soundseek.core.node.Node`): ``start()`` and ``handle()`` return messages.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from soundseek.core import wire
+from soundseek.core import setup, wire
 from soundseek.core.guard import WorldGuard
-from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
-                               new_tracker, tick_time)
 from soundseek.core.jit import kernel
 from soundseek.core.params import SINGLE, Scenario, end_tick, log_every
-from soundseek.core import setup
 from soundseek.model.acoustics import mic_intensities, mic_offsets
 from soundseek.model.dynamics import euler_step
+from soundseek.model.metrics import (
+    centroid_distance_k,
+    convergence_result,
+    convergence_update,
+    new_tracker,
+    tick_time,
+)
 
 
 @kernel
@@ -35,8 +40,15 @@ class WorldNode:
     """The world of a run; ``faults`` (a :class:`~soundseek.core.faults.FaultPlan`) scripts its
     kills and restarts, ``realtime`` puts it on the wall clock (commands held up to ``stale_s``)."""
 
-    def __init__(self, scenario: Scenario, run: str, *, realtime: bool = False,
-                 stale_s: float = 0.5, faults=None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        run: str,
+        *,
+        realtime: bool = False,
+        stale_s: float = 0.5,
+        faults=None,
+    ) -> None:
         self.s = scenario
         self.run = run
         self.guard = WorldGuard(scenario, run, clock=lambda: self.tick)
@@ -63,22 +75,23 @@ class WorldNode:
         self.joining: set = set()
         self.modes: list = [None] * self.n
         self.map_seq = [0] * self.n
-        self.map_changed: list = []     # [[agent, map_seq], ...] changed by the last period
+        self.map_changed: list = []  # [[agent, map_seq], ...] changed by the last period
         self.tracker = new_tracker()
-        self.latest: dict = {}          # realtime: the newest command of each agent
+        self.latest: dict = {}  # realtime: the newest command of each agent
         # scripted kills (faults file): the agent goes silent at its kill tick; at its restart
         # tick the world waits until the agent has come back (so the run stays deterministic)
         dt = self.spp * ph.ts
         self.kill_at: dict = {}
         self.restart_at: dict = {}
-        for k in (faults.kills if faults is not None else ()):
+        for k in faults.kills if faults is not None else ():
             self.kill_at.setdefault(int(round(k.at / dt)), []).append(k.agent)
             if k.restart_after is not None:
-                self.restart_at.setdefault(int(round((k.at + k.restart_after) / dt)),
-                                           []).append(k.agent)
+                self.restart_at.setdefault(int(round((k.at + k.restart_after) / dt)), []).append(
+                    k.agent
+                )
         self.killed: set = set()
         self.awaiting: set = set()
-        self.actions: list = []          # ("kill" | "restart", agent) for the process owner
+        self.actions: list = []  # ("kill" | "restart", agent) for the process owner
         self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
@@ -107,7 +120,7 @@ class WorldNode:
         mics = wire.packed_rows(self.mics[:m].swapaxes(0, 1))
         track = wire.packed_rows(self.track[:m].swapaxes(0, 1))
         rel = [wire.UNSET] * self.n
-        if single:          # rel[a]: [member j, its position and velocity relative to a's], j ≠ a
+        if single:  # rel[a]: [member j, its position and velocity relative to a's], j ≠ a
             n = self.n
             rows = np.empty((n, n, 5))
             rows[:, :, 0] = np.arange(n)
@@ -117,10 +130,28 @@ class WorldNode:
         for a in live:
             key = wire.key_sense(self.run, a)
             seq = self.seq[key] = self.seq.get(key, 0) + 1
-            out.append((key, wire.pack(wire.Sense(
-                v=wire.VERSION, sender="world", seq=seq, t=t, tick=self.tick, fp=self.fp,
-                p=pos[a], vel=vel[a], mics=mics[a], track=track[a], live=live, rel=rel[a],
-                map_seq=map_seq))))
+            out.append(
+                (
+                    key,
+                    wire.pack(
+                        wire.Sense(
+                            v=wire.VERSION,
+                            sender="world",
+                            seq=seq,
+                            t=t,
+                            tick=self.tick,
+                            fp=self.fp,
+                            p=pos[a],
+                            vel=vel[a],
+                            mics=mics[a],
+                            track=track[a],
+                            live=live,
+                            rel=rel[a],
+                            map_seq=map_seq,
+                        )
+                    ),
+                )
+            )
         return out
 
     # -------------------------------------------------------------- the node contract
@@ -160,15 +191,27 @@ class WorldNode:
         return self.set_live(agent) if alive else self.set_silent(agent)
 
     def _state(self) -> list:
-        return [self._msg(
-            "world_state", wire.key_world_state(self.run), tick=self.tick, fp=self.fp, pos=self.pos.tolist(), vel=self.vel.tolist(),
-            modes=list(self.modes), sources=self.sources.tolist(),
-            silent=sorted(set(range(self.n)) - self.live))]
+        return [
+            self._msg(
+                "world_state",
+                wire.key_world_state(self.run),
+                tick=self.tick,
+                fp=self.fp,
+                pos=self.pos.tolist(),
+                vel=self.vel.tolist(),
+                modes=list(self.modes),
+                sources=self.sources.tolist(),
+                silent=sorted(set(range(self.n)) - self.live),
+            )
+        ]
 
     def _maybe_advance(self) -> list:
         # (the count first: the full check, O(N), runs once per period, not once per command)
-        if not self.awaiting and len(self.cmds) >= len(self.live) and all(
-                a in self.cmds for a in self.live):
+        if (
+            not self.awaiting
+            and len(self.cmds) >= len(self.live)
+            and all(a in self.cmds for a in self.live)
+        ):
             return self._advance()
         return []
 
@@ -201,7 +244,7 @@ class WorldNode:
         if not 0 <= agent < self.n or agent in self.live or agent in self.killed:
             return []
         self.joining.add(agent)
-        if agent in self.awaiting:           # a scripted restart has come back
+        if agent in self.awaiting:  # a scripted restart has come back
             self.awaiting.discard(agent)
             return [] if self.realtime or self.done else self._maybe_advance()
         if not self.live and not self.done and not self.realtime:
@@ -231,14 +274,24 @@ class WorldNode:
             fmode = self._formation_mode()
             tx, ty = float(self.sources[0, 0]), float(self.sources[0, 1])
             d = centroid_distance_k(self.pos, tx, ty)
-            if convergence_update(self.tracker, self.time, d, fmode == 0.0, s.single.ball,
-                                  s.single.dwell):
+            if convergence_update(
+                self.tracker, self.time, d, fmode == 0.0, s.single.ball, s.single.dwell
+            ):
                 return out + self._end("converged")
         if self.tick % self.every == 0 and self.tick > 0:
             out += self._state()
         self.cmds = {}
-        advance_period(self.pos, self.vel, self.u, s.physics.ts, self.offsets, self.sources,
-                       s.physics.w0, self.mics, self.track)
+        advance_period(
+            self.pos,
+            self.vel,
+            self.u,
+            s.physics.ts,
+            self.offsets,
+            self.sources,
+            s.physics.w0,
+            self.mics,
+            self.track,
+        )
         self.m = self.spp
         self.tick += 1
         for a in sorted(self.joining):
@@ -258,14 +311,16 @@ class WorldNode:
             self.latest.pop(a, None)
             self.killed.add(a)
             self.actions.append(("kill", a))
-            out.append(self._msg("log", wire.key_world_log(self.run), level=3,
-                                 text=f"kill agent {a}"))
+            out.append(
+                self._msg("log", wire.key_world_log(self.run), level=3, text=f"kill agent {a}")
+            )
         for a in self.restart_at.get(self.tick, []):
             self.killed.discard(a)
             self.awaiting.add(a)
             self.actions.append(("restart", a))
-            out.append(self._msg("log", wire.key_world_log(self.run), level=3,
-                                 text=f"restart agent {a}"))
+            out.append(
+                self._msg("log", wire.key_world_log(self.run), level=3, text=f"restart agent {a}")
+            )
         return out
 
     def _formation_mode(self):
@@ -282,10 +337,20 @@ class WorldNode:
         if self.s.kind == SINGLE:
             t_s, conv = convergence_result(self.tracker)
             tx, ty = float(self.sources[0, 0]), float(self.sources[0, 1])
-            metrics = {"t_s": t_s, "converged": conv,
-                       "final_distance": float(centroid_distance_k(self.pos, tx, ty))}
+            metrics = {
+                "t_s": t_s,
+                "converged": conv,
+                "final_distance": float(centroid_distance_k(self.pos, tx, ty)),
+            }
         bodies = np.hstack([self.pos, self.vel]).tolist()
-        return self._state() + [self._msg(
-            "world_end", wire.key_world_end(self.run), tick=self.tick, bodies=bodies,
-            metrics=metrics, reason=reason, sources=self.sources.tolist())]
-
+        return self._state() + [
+            self._msg(
+                "world_end",
+                wire.key_world_end(self.run),
+                tick=self.tick,
+                bodies=bodies,
+                metrics=metrics,
+                reason=reason,
+                sources=self.sources.tolist(),
+            )
+        ]

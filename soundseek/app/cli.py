@@ -1,4 +1,5 @@
 """The ``soundseek`` command line: runs, the paper's tables, plots, and the distributed processes."""
+
 from __future__ import annotations
 
 import argparse
@@ -22,6 +23,7 @@ INCOMPLETE = 3
 # ------------------------------------------------------------------ checks of option values
 def _checked(kind, ok, expected: str):
     """An option type: ``kind(text)`` if ``ok`` accepts it, else argparse's one-line error."""
+
     def convert(text: str):
         try:
             value = kind(text)
@@ -30,6 +32,7 @@ def _checked(kind, ok, expected: str):
         if value is None or not ok(value):
             raise argparse.ArgumentTypeError(f"expected {expected}, not {text!r}")
         return value
+
     return convert
 
 
@@ -74,8 +77,10 @@ def _load_scenario_file(path: str) -> dict:
     except Exception as exc:
         raise SystemExit(f"soundseek: cannot parse {path}: {exc}")
     if not isinstance(doc, dict):
-        raise SystemExit(f"soundseek: {path}: a scenario file holds a table of settings, not "
-                         f"{type(doc).__name__}")
+        raise SystemExit(
+            f"soundseek: {path}: a scenario file holds a table of settings, not "
+            f"{type(doc).__name__}"
+        )
     return doc
 
 
@@ -122,6 +127,7 @@ def _faults(args, s):
     if not args.faults:
         return None
     from soundseek.core.faults import FaultsError, load_faults
+
     try:
         return load_faults(args.faults, s.n_agents, s.end_time)
     except FaultsError as exc:
@@ -131,16 +137,27 @@ def _faults(args, s):
 # ------------------------------------------------------------------ shared option groups
 def _add_run_args(p) -> None:
     """The scenario, the run's name and its faults: every command that takes part in a run."""
-    p.add_argument("--scenario", choices=[params.SINGLE, params.MULTI], default=None,
-                   help="which setup of the paper (default: multi, or the scenario file's)")
+    p.add_argument(
+        "--scenario",
+        choices=[params.SINGLE, params.MULTI],
+        default=None,
+        help="which setup of the paper (default: multi, or the scenario file's)",
+    )
     p.add_argument("--scenario-file", help="TOML/JSON scenario (see deploy/scenarios/)")
     p.add_argument("--targets", type=int, help="number of sources (multi)")
     p.add_argument("--agents", type=int, help="number of explorers (multi; default 4)")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--duration", type=float,
-                   help="sim seconds: run length (multi, default 1000) or time limit (single)")
-    p.add_argument("--control-period", type=int, metavar="MS",
-                   help="control period in ms, a whole number of 1 ms physics steps (default 10)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        help="sim seconds: run length (multi, default 1000) or time limit (single)",
+    )
+    p.add_argument(
+        "--control-period",
+        type=int,
+        metavar="MS",
+        help="control period in ms, a whole number of 1 ms physics steps (default 10)",
+    )
     p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
     p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
     p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
@@ -151,40 +168,61 @@ def _add_run_args(p) -> None:
 def _add_clock_args(p, zenoh_only: bool = False) -> None:
     """``--clock``, ``--speed`` and ``--deadline`` (``zenoh_only``: for ``--bus zenoh``)."""
     z = "zenoh, " if zenoh_only else ""
-    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
-                   help=f"({z}default lockstep) lockstep: a period advances when every live "
-                        "agent's command has come, deterministic; realtime: wall-clock paced")
-    p.add_argument("--speed", type=_positive, default=1.0,
-                   help=f"({z}realtime) sim/wall ratio (default 1)")
-    p.add_argument("--deadline", type=float, default=5.0,
-                   help=f"({z}lockstep) wall seconds a tick waits for a live agent's command "
-                        "before braking that agent (default 5)")
+    p.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="lockstep",
+        help=f"({z}default lockstep) lockstep: a period advances when every live "
+        "agent's command has come, deterministic; realtime: wall-clock paced",
+    )
+    p.add_argument(
+        "--speed", type=_positive, default=1.0, help=f"({z}realtime) sim/wall ratio (default 1)"
+    )
+    p.add_argument(
+        "--deadline",
+        type=float,
+        default=5.0,
+        help=f"({z}lockstep) wall seconds a tick waits for a live agent's command "
+        "before braking that agent (default 5)",
+    )
 
 
 def _add_node_args(p) -> None:
     """What every node process takes: the run, the Zenoh flags and its CPU priority."""
     _add_run_args(p)
     zconfig.add_zenoh_args(p)
-    p.add_argument("--priority", choices=PRIORITIES, default="normal",
-                   help="CPU priority of this process: normal; low (nice 19); idle "
-                        "(Linux SCHED_IDLE: only CPU time nothing else wants). On a shared "
-                        "machine a ground station at low priority slows the lockstep down "
-                        "less, and agents at low priority let a realtime world keep its "
-                        "pace")
+    p.add_argument(
+        "--priority",
+        choices=PRIORITIES,
+        default="normal",
+        help="CPU priority of this process: normal; low (nice 19); idle "
+        "(Linux SCHED_IDLE: only CPU time nothing else wants). On a shared "
+        "machine a ground station at low priority slows the lockstep down "
+        "less, and agents at low priority let a realtime world keep its "
+        "pace",
+    )
 
 
 def _add_log_args(p) -> None:
     """``--log`` and ``--live``: what the ground station keeps and what it serves live."""
     from ground_station import levels
-    p.add_argument("--log", choices=levels.LEVELS, default=levels.DEFAULT,
-                   help="what run.mcap keeps (default standard): full, every message; standard, "
-                        "all but the per-period sense messages; light, what Foxglove shows and "
-                        "the low-rate raw channels. Every level gives the same summary")
-    p.add_argument("--live", metavar="[HOST:]PORT",
-                   help="serve the run live over the Foxglove WebSocket protocol while it runs "
-                        "(Foxglove: Open connection, ws://HOST:PORT); HOST defaults to "
-                        "127.0.0.1. Any other host serves every live channel to whoever can "
-                        "reach it, without authentication")
+
+    p.add_argument(
+        "--log",
+        choices=levels.LEVELS,
+        default=levels.DEFAULT,
+        help="what run.mcap keeps (default standard): full, every message; standard, "
+        "all but the per-period sense messages; light, what Foxglove shows and "
+        "the low-rate raw channels. Every level gives the same summary",
+    )
+    p.add_argument(
+        "--live",
+        metavar="[HOST:]PORT",
+        help="serve the run live over the Foxglove WebSocket protocol while it runs "
+        "(Foxglove: Open connection, ws://HOST:PORT); HOST defaults to "
+        "127.0.0.1. Any other host serves every live channel to whoever can "
+        "reach it, without authentication",
+    )
 
 
 def _live_address(args, command: str):
@@ -192,6 +230,7 @@ def _live_address(args, command: str):
     if args.live is None:
         return None
     from ground_station.live import LiveError, parse_address
+
     try:
         return parse_address(args.live)
     except LiveError as exc:
@@ -205,6 +244,7 @@ def _start_live(args, command: str):
     if address is None:
         return None
     from ground_station.live import LiveError, LiveView
+
     try:
         view = LiveView(*address)
     except LiveError as exc:
@@ -215,11 +255,15 @@ def _start_live(args, command: str):
 
 def _say_live(command: str, host: str, url: str) -> None:
     from ground_station.live import exposure_warning
+
     warning = exposure_warning(host)
     if warning:
         print(f"soundseek {command}: {warning}", file=sys.stderr)
-    print(f"live view: {url}  (Foxglove: Open connection > {url}; layout "
-          "deploy/foxglove/soundseek-layout.json)", flush=True)
+    print(
+        f"live view: {url}  (Foxglove: Open connection > {url}; layout "
+        "deploy/foxglove/soundseek-layout.json)",
+        flush=True,
+    )
 
 
 # ------------------------------------------------------------------ run
@@ -228,26 +272,48 @@ def _add_run(sub) -> None:
     _add_run_args(p)
     p.add_argument("--out", required=True, type=_directory, help="output directory")
     _add_log_args(p)
-    p.add_argument("--bus", choices=["memory", "zenoh"], default="memory",
-                   help="memory: all nodes in this process; zenoh: one OS process each")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="(zenoh) also make the run reachable on this endpoint")
+    p.add_argument(
+        "--bus",
+        choices=["memory", "zenoh"],
+        default="memory",
+        help="memory: all nodes in this process; zenoh: one OS process each",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="(zenoh) also make the run reachable on this endpoint",
+    )
     _add_clock_args(p, zenoh_only=True)
-    p.add_argument("--gs-priority", choices=PRIORITIES, default="low",
-                   help="(zenoh) CPU priority of the ground-station process (default low: "
-                        "nice 19, so that on a shared machine the log takes the CPU time the "
-                        "lockstep leaves; see `soundseek ground-station --help`)")
-    p.add_argument("--agent-priority", choices=PRIORITIES, default=None,
-                   help="(zenoh) CPU priority of the agent processes (default: normal with "
-                        "the lockstep clock; low with the realtime clock, so that the world, "
-                        "which is the clock, never waits for a core behind agents that cannot "
-                        "keep up)")
-    p.add_argument("--secure", action="store_true",
-                   help="(zenoh) mutual TLS and the router's access control, each process "
-                        "with its own certificate (see deploy/secure/README.md)")
-    p.add_argument("--certs", metavar="DIR",
-                   help="(implies --secure) existing certificates from `soundseek certs` "
-                        "(default: new ones in OUT/secure/)")
+    p.add_argument(
+        "--gs-priority",
+        choices=PRIORITIES,
+        default="low",
+        help="(zenoh) CPU priority of the ground-station process (default low: "
+        "nice 19, so that on a shared machine the log takes the CPU time the "
+        "lockstep leaves; see `soundseek ground-station --help`)",
+    )
+    p.add_argument(
+        "--agent-priority",
+        choices=PRIORITIES,
+        default=None,
+        help="(zenoh) CPU priority of the agent processes (default: normal with "
+        "the lockstep clock; low with the realtime clock, so that the world, "
+        "which is the clock, never waits for a core behind agents that cannot "
+        "keep up)",
+    )
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="(zenoh) mutual TLS and the router's access control, each process "
+        "with its own certificate (see deploy/secure/README.md)",
+    )
+    p.add_argument(
+        "--certs",
+        metavar="DIR",
+        help="(implies --secure) existing certificates from `soundseek certs` "
+        "(default: new ones in OUT/secure/)",
+    )
     _add_restart_args(p)
     p.set_defaults(func=_cmd_run)
 
@@ -256,38 +322,64 @@ def _add_restart_args(p) -> None:
     """What ``run --bus zenoh`` does with an agent process that dies (see README, "Distributed
     runs")."""
     from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
-    p.add_argument("--restart", choices=RESTART_POLICIES, default=NEVER,
-                   help="(zenoh) an agent process that dies (a non-zero exit or a signal): "
-                        "never (default) leaves it braked where it stopped and the run goes on "
-                        "without it; on-failure starts it again, and it rejoins with the "
-                        "team's map. Either way the summary names it")
-    p.add_argument("--restart-delay", type=_seconds, default=1.0, metavar="SECONDS",
-                   help="(zenoh, on-failure) wall seconds before a restart (default 1)")
-    p.add_argument("--max-restarts", type=_count, default=3, metavar="N",
-                   help="(zenoh, on-failure) restarts per agent; then the run goes on without "
-                        "it (default 3)")
+
+    p.add_argument(
+        "--restart",
+        choices=RESTART_POLICIES,
+        default=NEVER,
+        help="(zenoh) an agent process that dies (a non-zero exit or a signal): "
+        "never (default) leaves it braked where it stopped and the run goes on "
+        "without it; on-failure starts it again, and it rejoins with the "
+        "team's map. Either way the summary names it",
+    )
+    p.add_argument(
+        "--restart-delay",
+        type=_seconds,
+        default=1.0,
+        metavar="SECONDS",
+        help="(zenoh, on-failure) wall seconds before a restart (default 1)",
+    )
+    p.add_argument(
+        "--max-restarts",
+        type=_count,
+        default=3,
+        metavar="N",
+        help="(zenoh, on-failure) restarts per agent; then the run goes on without it (default 3)",
+    )
 
 
 def run_options(args):
     """The :class:`~soundseek.runtime.launcher.RunOptions` of ``run --bus zenoh``."""
     from soundseek.runtime.launcher import RunOptions
     from soundseek.runtime.supervision import RestartPolicy
-    return RunOptions(run=args.run, clock=args.clock, speed=args.speed, deadline=args.deadline,
-                      listen=tuple(args.listen or ()), gs_priority=args.gs_priority,
-                      agent_priority=args.agent_priority, secure=args.secure, certs=args.certs,
-                      log=args.log, live=getattr(args, "live_address", None),
-                      restart=RestartPolicy(args.restart, args.restart_delay, args.max_restarts))
+
+    return RunOptions(
+        run=args.run,
+        clock=args.clock,
+        speed=args.speed,
+        deadline=args.deadline,
+        listen=tuple(args.listen or ()),
+        gs_priority=args.gs_priority,
+        agent_priority=args.agent_priority,
+        secure=args.secure,
+        certs=args.certs,
+        log=args.log,
+        live=getattr(args, "live_address", None),
+        restart=RestartPolicy(args.restart, args.restart_delay, args.max_restarts),
+    )
 
 
 def _cmd_run(args) -> int:
     from soundseek.app.progress import Progress
+
     s = build_scenario(args)
     plan = _faults(args, s)
     if (args.secure or args.certs) and args.bus != "zenoh":
         raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
     if args.restart != "never" and args.bus != "zenoh":
-        raise SystemExit("soundseek run: --restart needs --bus zenoh (in one process nothing "
-                         "can die alone)")
+        raise SystemExit(
+            "soundseek run: --restart needs --bus zenoh (in one process nothing can die alone)"
+        )
     out = _out_dir(args.out, "run")
     live = _start_live(args, "run") if args.bus == "memory" else _check_live(args)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
@@ -295,18 +387,28 @@ def _cmd_run(args) -> int:
         from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
+
         counts = MessageCounts()
         try:
             rec = Recorder(out / "run.mcap", s, args.run, counts=counts, level=args.log, live=live)
-            summary = run_memory(s, run=args.run, out_dir=out, recorder=rec, counts=counts,
-                                 progress=lambda t: prog.update(0, t), faults=plan)
+            summary = run_memory(
+                s,
+                run=args.run,
+                out_dir=out,
+                recorder=rec,
+                counts=counts,
+                progress=lambda t: prog.update(0, t),
+                faults=plan,
+            )
         finally:
             if live is not None:
                 live.close()
     else:
         from soundseek.runtime.launcher import run_distributed
-        summary = run_distributed(s, run_options(args), out,
-                                  progress=lambda t: prog.update(0, t), faults=plan)
+
+        summary = run_distributed(
+            s, run_options(args), out, progress=lambda t: prog.update(0, t), faults=plan
+        )
     prog.close()
     if summary is None:
         return 1
@@ -321,6 +423,7 @@ def _check_live(args) -> None:
     if address is None:
         return
     from ground_station.live import LiveError, check_address
+
     host, port = address
     if port == 0:
         raise _bad_input("soundseek run: --live with --bus zenoh needs a port number (not 0)")
@@ -336,24 +439,33 @@ def _print_summary(summary: dict, out: Path) -> None:
     if summary["scenario"] == params.SINGLE:
         ts = summary.get("t_s")
         res = f"t_s = {ts:.3f} s" if ts is not None else "not converged"
-        print(f"single source: {res}, {summary.get('switches')} switches, final distance "
-              f"{summary.get('final_distance'):.4f} m, sim time {summary['sim_time']:.1f} s")
+        print(
+            f"single source: {res}, {summary.get('switches')} switches, final distance "
+            f"{summary.get('final_distance'):.4f} m, sim time {summary['sim_time']:.1f} s"
+        )
     else:
-        print(f"multi source: located {summary['located']} of {len(summary['targets'])} targets, "
-              f"{len(summary['detections'])} detections, {len(summary['areas'])} explored areas, "
-              f"sim time {summary['sim_time']:.1f} s")
+        print(
+            f"multi source: located {summary['located']} of {len(summary['targets'])} targets, "
+            f"{len(summary['detections'])} detections, {len(summary['areas'])} explored areas, "
+            f"sim time {summary['sim_time']:.1f} s"
+        )
     print(f"digest {summary['digest']}")
     for lost in summary.get("agents_lost", ()):
         fate = "came back" if lost["finished"] else "did not come back"
-        print(f"agent {lost['agent']} lost ({lost['how']}), restarted {lost['restarts']} "
-              f"times, {fate}")
+        print(
+            f"agent {lost['agent']} lost ({lost['how']}), restarted {lost['restarts']} "
+            f"times, {fate}"
+        )
     if summary.get("incomplete"):
-        print(f"incomplete: agents reporting {summary['agents_reporting']} (exit status "
-              f"{INCOMPLETE})")
+        print(
+            f"incomplete: agents reporting {summary['agents_reporting']} (exit status {INCOMPLETE})"
+        )
     print(f"summary: {out / 'summary.json'}")
     if (out / "run.mcap").exists():
-        print(f"log: {out / 'run.mcap'}  (open it in Foxglove: File > Open local file; "
-              f"figures: soundseek plot {out / 'run.mcap'} --out {out})")
+        print(
+            f"log: {out / 'run.mcap'}  (open it in Foxglove: File > Open local file; "
+            f"figures: soundseek plot {out / 'run.mcap'} --out {out})"
+        )
 
 
 # ------------------------------------------------------------------ the node processes
@@ -361,10 +473,11 @@ def _node_process(args, name: str, ident=None):
     """The :class:`~soundseek.runtime.processes.NodeProcess` of a world, agent or ground station."""
     from soundseek.runtime.processes import NodeProcess
     from soundseek.runtime.secure import identity_warning, process_identity
+
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
     s = build_scenario(args)
     plan = _faults(args, s)
-    identity = process_identity(name, ident)   # with --certs DIR: world, ground-station, agent-<id>
+    identity = process_identity(name, ident)  # with --certs DIR: world, ground-station, agent-<id>
     try:
         config = zconfig.config_from_args(args, identity=identity)
         tls = zconfig.tls_from_args(args, identity)
@@ -373,16 +486,27 @@ def _node_process(args, name: str, ident=None):
     warning = identity_warning(tls, identity) if tls is not None else None
     if warning:
         print(f"soundseek {name}: warning: {warning}", file=sys.stderr)
-    return NodeProcess(name, args.run, s, config, faults=plan,
-                       connect=tuple(args.connect or ()), priority=args.priority)
+    return NodeProcess(
+        name,
+        args.run,
+        s,
+        config,
+        faults=plan,
+        connect=tuple(args.connect or ()),
+        priority=args.priority,
+    )
 
 
 def _add_world(sub) -> None:
     p = sub.add_parser("world", help="the world process (bodies, sources, acoustics, clock)")
     _add_node_args(p)
-    p.add_argument("--join-timeout", type=float, default=30.0,
-                   help="wall seconds to wait at start for every expected agent (and the ground "
-                        "station) before giving up, naming the missing ones (default 30)")
+    p.add_argument(
+        "--join-timeout",
+        type=float,
+        default=30.0,
+        help="wall seconds to wait at start for every expected agent (and the ground "
+        "station) before giving up, naming the missing ones (default 30)",
+    )
     p.add_argument("--no-wait-gs", action="store_true", help="start without a ground station")
     _add_clock_args(p)
     p.set_defaults(func=_cmd_world)
@@ -391,12 +515,21 @@ def _add_world(sub) -> None:
 def _cmd_world(args) -> int:
     from soundseek.runtime.processes import WorldOptions, run_world
     from world.node import WorldNode
+
     proc = _node_process(args, "world")
     realtime = args.clock == "realtime"
-    opts = WorldOptions(realtime=realtime, speed=args.speed, deadline=args.deadline,
-                        join_timeout=args.join_timeout, wait_for_gs=not args.no_wait_gs)
-    return run_world(proc, lambda: WorldNode(proc.scenario, proc.run, realtime=realtime,
-                                             faults=proc.faults), opts)
+    opts = WorldOptions(
+        realtime=realtime,
+        speed=args.speed,
+        deadline=args.deadline,
+        join_timeout=args.join_timeout,
+        wait_for_gs=not args.no_wait_gs,
+    )
+    return run_world(
+        proc,
+        lambda: WorldNode(proc.scenario, proc.run, realtime=realtime, faults=proc.faults),
+        opts,
+    )
 
 
 def _add_agent(sub) -> None:
@@ -410,6 +543,7 @@ def _cmd_agent(args) -> int:
     from agent.node import agent_node
     from soundseek.runtime.engine import agent_faults
     from soundseek.runtime.processes import run_agent
+
     proc = _node_process(args, "agent", args.id)
 
     def build():
@@ -418,14 +552,16 @@ def _cmd_agent(args) -> int:
             return agent_node(proc.scenario, proc.run, args.id, fault_model=faults)
         except ValueError as exc:
             raise SystemExit(f"soundseek agent: {exc}")
+
     return run_agent(proc, build)
 
 
 def _add_ground_station(sub) -> None:
     p = sub.add_parser("ground-station", help="the ground-station process (log, summary)")
     _add_node_args(p)
-    p.add_argument("--out", required=True, type=_directory,
-                   help="directory for run.mcap and summary.json")
+    p.add_argument(
+        "--out", required=True, type=_directory, help="directory for run.mcap and summary.json"
+    )
     _add_log_args(p)
     p.set_defaults(func=_cmd_ground_station)
 
@@ -434,19 +570,30 @@ def _cmd_ground_station(args) -> int:
     from ground_station.node import GroundStation, MessageCounts
     from ground_station.recorder import Recorder
     from soundseek.runtime.processes import run_ground_station
+
     proc = _node_process(args, "ground-station")
     out = _out_dir(args.out, "ground-station")
-    if args.live is not None:     # the live server's threads take the station's CPU priority
+    if args.live is not None:  # the live server's threads take the station's CPU priority
         from soundseek.runtime.priority import set_priority
+
         set_priority(args.priority)
     live = _start_live(args, "ground-station")
 
     def build():
         counts = MessageCounts()
-        rec = Recorder(out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log,
-                       live=live)
-        return GroundStation(proc.scenario, proc.run, out_dir=out, recorder=rec, counts=counts,
-                             faults=proc.faults, bus_name="zenoh")
+        rec = Recorder(
+            out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live
+        )
+        return GroundStation(
+            proc.scenario,
+            proc.run,
+            out_dir=out,
+            recorder=rec,
+            counts=counts,
+            faults=proc.faults,
+            bus_name="zenoh",
+        )
+
     try:
         return run_ground_station(proc, build)
     finally:
@@ -458,23 +605,36 @@ def _cmd_ground_station(args) -> int:
 def _add_router(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
     zconfig.add_zenoh_args(p)
-    p.add_argument("--run", dest="acl_run", action="append", metavar="NAME",
-                   help="(with --certs) run name the access control is written for "
-                        "(repeatable; default local)")
-    p.add_argument("--agents", dest="acl_agents", type=int, default=4, metavar="N",
-                   help="(with --certs) agents 0..N-1 get an identity in the access control "
-                        "(default 4)")
+    p.add_argument(
+        "--run",
+        dest="acl_run",
+        action="append",
+        metavar="NAME",
+        help="(with --certs) run name the access control is written for "
+        "(repeatable; default local)",
+    )
+    p.add_argument(
+        "--agents",
+        dest="acl_agents",
+        type=int,
+        default=4,
+        metavar="N",
+        help="(with --certs) agents 0..N-1 get an identity in the access control (default 4)",
+    )
     p.set_defaults(func=_cmd_router)
 
 
 def _cmd_router(args) -> int:
     import zenoh
+
     from soundseek.runtime.router import run_router
+
     acl = None
     try:
         tls = zconfig.tls_from_args(args, "router")
         if tls is not None:
             from soundseek.runtime.secure import access_control
+
             acl = access_control(args.acl_run or ["local"], args.acl_agents)
         elif args.acl_run or args.acl_agents != 4:
             raise ValueError("--run and --agents set the access control, which needs --certs")
@@ -483,43 +643,85 @@ def _cmd_router(args) -> int:
         raise SystemExit(f"soundseek router: {exc}")
     try:
         return run_router(config)
-    except zenoh.ZError as exc:          # e.g. the port is already in use
+    except zenoh.ZError as exc:  # e.g. the port is already in use
         raise SystemExit(f"soundseek router: cannot start: {exc}")
 
 
 def _add_certs(sub) -> None:
-    p = sub.add_parser("certs", help="a development CA and one certificate per process "
-                                     "(mutual TLS, see deploy/secure/README.md)")
-    p.add_argument("--out", default="deploy/secure/certs", type=_directory,
-                   help="directory for the CA, certificates and keys (default "
-                        "deploy/secure/certs, git-ignored); kept ones are reused")
-    p.add_argument("--agents", type=int, default=4, metavar="N",
-                   help="identities agent-0 .. agent-(N-1) (default 4)")
-    p.add_argument("--ip", action="append", metavar="IP",
-                   help="another address of the router for its certificate (repeatable; "
-                        "127.0.0.1 is always in)")
-    p.add_argument("--dns", action="append", metavar="NAME",
-                   help="another DNS name of the router for its certificate (repeatable; "
-                        "localhost is always in)")
+    p = sub.add_parser(
+        "certs",
+        help="a development CA and one certificate per process "
+        "(mutual TLS, see deploy/secure/README.md)",
+    )
+    p.add_argument(
+        "--out",
+        default="deploy/secure/certs",
+        type=_directory,
+        help="directory for the CA, certificates and keys (default "
+        "deploy/secure/certs, git-ignored); kept ones are reused",
+    )
+    p.add_argument(
+        "--agents",
+        type=int,
+        default=4,
+        metavar="N",
+        help="identities agent-0 .. agent-(N-1) (default 4)",
+    )
+    p.add_argument(
+        "--ip",
+        action="append",
+        metavar="IP",
+        help="another address of the router for its certificate (repeatable; "
+        "127.0.0.1 is always in)",
+    )
+    p.add_argument(
+        "--dns",
+        action="append",
+        metavar="NAME",
+        help="another DNS name of the router for its certificate (repeatable; "
+        "localhost is always in)",
+    )
     p.add_argument("--days", type=int, default=365, help="validity (default 365)")
-    p.add_argument("--force", action="store_true",
-                   help="make a new CA and new certificates even if valid ones exist")
-    p.add_argument("--run", default="local",
-                   help="run name of the Zenoh configs written to OUT/zenoh/ (default local)")
-    p.add_argument("--router-host", default="127.0.0.1",
-                   help="router address in the client configs of OUT/zenoh/ (default 127.0.0.1)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="make a new CA and new certificates even if valid ones exist",
+    )
+    p.add_argument(
+        "--run",
+        default="local",
+        help="run name of the Zenoh configs written to OUT/zenoh/ (default local)",
+    )
+    p.add_argument(
+        "--router-host",
+        default="127.0.0.1",
+        help="router address in the client configs of OUT/zenoh/ (default 127.0.0.1)",
+    )
     p.add_argument("--port", type=int, default=7447, help="router port in OUT/zenoh/ configs")
     p.set_defaults(func=_cmd_certs)
 
 
 def _cmd_certs(args) -> int:
     from soundseek.runtime import secure
+
     out = Path(args.out)
     try:
-        report = secure.make_certs(out, args.agents, ips=args.ip or (), dns=args.dns or (),
-                                   days=args.days, force=args.force)
-        configs = secure.write_configs(out / "zenoh", out.resolve(), args.run, args.agents,
-                                       router_host=args.router_host, port=args.port)
+        report = secure.make_certs(
+            out,
+            args.agents,
+            ips=args.ip or (),
+            dns=args.dns or (),
+            days=args.days,
+            force=args.force,
+        )
+        configs = secure.write_configs(
+            out / "zenoh",
+            out.resolve(),
+            args.run,
+            args.agents,
+            router_host=args.router_host,
+            port=args.port,
+        )
     except (secure.SecureError, ValueError) as exc:
         raise SystemExit(f"soundseek certs: {exc}")
     created = [n for n, what in report.items() if what == "created"]
@@ -528,10 +730,14 @@ def _cmd_certs(args) -> int:
         print(f"created in {out}: {', '.join(created)}")
     if kept:
         print(f"kept (still valid): {', '.join(kept)}")
-    print(f"zenoh configs for run {args.run!r}: {configs[0].parent}/"
-          "{router,world,ground-station,agent-I,tool}.json5")
-    print(f"copy {out / 'ca.pem'} and a host's own <identity>.pem/.key to each host; "
-          f"{out / 'ca.key'} stays here")
+    print(
+        f"zenoh configs for run {args.run!r}: {configs[0].parent}/"
+        "{router,world,ground-station,agent-I,tool}.json5"
+    )
+    print(
+        f"copy {out / 'ca.pem'} and a host's own <identity>.pem/.key to each host; "
+        f"{out / 'ca.key'} stays here"
+    )
     return 0
 
 
@@ -549,14 +755,21 @@ def _add_table1(sub) -> None:
 
 def _cmd_table1(args) -> int:
     from soundseek.app import tables
+
     try:
         cells = tables.parse_cells(args.cells) if args.cells else None
     except ValueError as exc:
         raise SystemExit(f"soundseek table1: {exc}")
     if args.seeds < 1:
         raise SystemExit("soundseek table1: --seeds must be at least 1")
-    rows = tables.table1(args.out, seeds=args.seeds, cells=cells, sampler=args.doa_noise,
-                         jobs=args.jobs, time_limit=args.time_limit)
+    rows = tables.table1(
+        args.out,
+        seeds=args.seeds,
+        cells=cells,
+        sampler=args.doa_noise,
+        jobs=args.jobs,
+        time_limit=args.time_limit,
+    )
     print(tables.format_table1(rows))
     print(f"wrote {Path(args.out) / 'table1.csv'}")
     return 0
@@ -574,14 +787,14 @@ def _add_table2(sub) -> None:
 
 def _cmd_table2(args) -> int:
     from soundseek.app import tables
+
     try:
         targets = tables.parse_targets(args.targets)
     except ValueError as exc:
         raise SystemExit(f"soundseek table2: {exc}")
     if args.runs < 1:
         raise SystemExit("soundseek table2: --runs must be at least 1")
-    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed,
-                         jobs=args.jobs)
+    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed, jobs=args.jobs)
     print(tables.format_table2(rows))
     print(f"wrote {Path(args.out) / 'table2.csv'}")
     return 0
@@ -589,8 +802,9 @@ def _cmd_table2(args) -> int:
 
 def _add_robustness(sub) -> None:
     p = sub.add_parser("robustness", help="located targets under peer-link loss and partitions")
-    p.add_argument("--out", required=True, type=_directory,
-                   help="directory for robustness.csv and .png")
+    p.add_argument(
+        "--out", required=True, type=_directory, help="directory for robustness.csv and .png"
+    )
     p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
     p.add_argument("--targets", type=int, default=5, help="sources per run (default 5)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
@@ -600,10 +814,12 @@ def _add_robustness(sub) -> None:
 
 def _cmd_robustness(args) -> int:
     from soundseek.app import robustness
+
     if args.runs < 1 or args.targets < 1:
         raise SystemExit("soundseek robustness: --runs and --targets must be at least 1")
-    rows = robustness.robustness(args.out, runs=args.runs, targets=args.targets, jobs=args.jobs,
-                                 seed=args.seed)
+    rows = robustness.robustness(
+        args.out, runs=args.runs, targets=args.targets, jobs=args.jobs, seed=args.seed
+    )
     print(robustness.format_table(rows))
     print(f"wrote {Path(args.out) / 'robustness.csv'} and {Path(args.out) / 'robustness.png'}")
     return 0
@@ -612,14 +828,15 @@ def _cmd_robustness(args) -> int:
 def _add_plot(sub) -> None:
     p = sub.add_parser("plot", help="draw the paper's figures from a run's log")
     p.add_argument("log", help="RUN.mcap or a run directory")
-    p.add_argument("--out", required=True, type=_directory,
-                   help="directory for the figures (PNG)")
+    p.add_argument("--out", required=True, type=_directory, help="directory for the figures (PNG)")
     p.set_defaults(func=_cmd_plot)
 
 
 def _cmd_plot(args) -> int:
     from mcap.exceptions import McapError
+
     from soundseek.app.plot import plot_run
+
     src = Path(args.log)
     if src.is_dir():
         src = src / "run.mcap"
@@ -641,8 +858,18 @@ def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
     ap.add_argument("--version", action="version", version=f"soundseek {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
-    for add in (_add_run, _add_world, _add_agent, _add_ground_station, _add_router, _add_certs,
-                _add_table1, _add_table2, _add_robustness, _add_plot):
+    for add in (
+        _add_run,
+        _add_world,
+        _add_agent,
+        _add_ground_station,
+        _add_router,
+        _add_certs,
+        _add_table1,
+        _add_table2,
+        _add_robustness,
+        _add_plot,
+    ):
         add(sub)
     return ap
 

@@ -4,6 +4,7 @@ Figure 1: agents' trajectories (the formation moving towards the target); figure
 centroid's distance to the target over time (flat while listening); figure 3: real targets
 (black) and detected targets (blue). Single-source runs give 1 and 2, multi-source runs 1 and 3.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,6 +17,7 @@ from soundseek.core import wire
 def load_run(mcap_path) -> dict:
     """World snapshots, the end message and the final agent states from a run.mcap."""
     from ground_station.mcap_log import read_messages_tolerant
+
     t, pos, modes = [], [], []
     end, finals, sources, summary = None, {}, None, None
     for _schema, channel, m in read_messages_tolerant(mcap_path):
@@ -33,24 +35,36 @@ def load_run(mcap_path) -> dict:
             finals[doc.sender] = doc
         elif topic == "/summary":
             import json
+
             summary = json.loads(m.data)
     if not t:
         raise ValueError(f"{mcap_path}: no /world/state messages; is it a soundseek run log?")
-    return {"t": np.array(t), "pos": np.array(pos), "modes": np.array(modes, dtype=float),
-            "sources": np.array(sources), "end": end, "finals": finals, "summary": summary}
+    return {
+        "t": np.array(t),
+        "pos": np.array(pos),
+        "modes": np.array(modes, dtype=float),
+        "sources": np.array(sources),
+        "end": end,
+        "finals": finals,
+        "summary": summary,
+    }
 
 
 def plot_run(mcap_path, out_dir) -> list:
     """Write the figures as PNG files into out_dir; returns their paths."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     run = load_run(mcap_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    single = run["sources"].shape[0] == 1 and run["pos"].shape[1] == 4 and (
-        run["summary"] is None or run["summary"].get("scenario") == "single")
+    single = (
+        run["sources"].shape[0] == 1
+        and run["pos"].shape[1] == 4
+        and (run["summary"] is None or run["summary"].get("scenario") == "single")
+    )
     paths = []
     pos, t, src = run["pos"], run["t"], run["sources"]
 
@@ -94,6 +108,7 @@ def plot_run(mcap_path, out_dir) -> list:
         paths.append(p)
     else:
         from soundseek.model.exploration import Replica
+
         rep = Replica(4096)
         for fin in run["finals"].values():
             rep.merge_rows(fin.areas or [], fin.growths or [])

@@ -1,5 +1,6 @@
 """Progress lines for long commands: runs done, sim time, ETA on a terminal; elsewhere silent,
 or (``lines_every`` > 0) one plain line every that many seconds, for logs of long batch jobs."""
+
 from __future__ import annotations
 
 import sys
@@ -7,10 +8,17 @@ import time
 
 
 class Progress:
-    def __init__(self, total: int, label: str, stream=None, enabled=None,
-                 sim_total: float = 0.0, lines_every: float = 0.0) -> None:
+    def __init__(
+        self,
+        total: int,
+        label: str,
+        stream=None,
+        enabled=None,
+        sim_total: float = 0.0,
+        lines_every: float = 0.0,
+    ) -> None:
         self.total = total
-        self.sim_total = sim_total     #: for a single run: ETA from the sim-time fraction
+        self.sim_total = sim_total  #: for a single run: ETA from the sim-time fraction
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
@@ -19,7 +27,7 @@ class Progress:
         self.done = 0
         self.sim_time = 0.0
         self._last = 0.0
-        self._sim_start = None          # (wall, sim) when sim time first moved
+        self._sim_start = None  # (wall, sim) when sim time first moved
 
     def update(self, done: int = None, sim_time: float = None, force: bool = False) -> None:
         if done is not None:
@@ -42,13 +50,17 @@ class Progress:
             if self._sim_start is not None and self.sim_time > self._sim_start[1]:
                 rate = (self.sim_time - self._sim_start[1]) / max(now - self._sim_start[0], 1e-9)
                 eta = f", ETA {(self.sim_total - self.sim_time) / rate:.0f} s"
-            self.stream.write(f"\r{self.label}: sim {self.sim_time:.0f}/{self.sim_total:.0f} s, "
-                              f"{elapsed:.0f} s elapsed{eta}   ")
+            self.stream.write(
+                f"\r{self.label}: sim {self.sim_time:.0f}/{self.sim_total:.0f} s, "
+                f"{elapsed:.0f} s elapsed{eta}   "
+            )
         else:
             if 0 < self.done < self.total:
                 eta = f", ETA {elapsed / self.done * (self.total - self.done):.0f} s"
-            self.stream.write(f"\r{self.label}: {self.done}/{self.total} runs, "
-                              f"sim {self.sim_time:.0f} s, {elapsed:.0f} s elapsed{eta}   ")
+            self.stream.write(
+                f"\r{self.label}: {self.done}/{self.total} runs, "
+                f"sim {self.sim_time:.0f} s, {elapsed:.0f} s elapsed{eta}   "
+            )
         self.stream.flush()
 
     def _line(self, force: bool) -> None:
@@ -60,8 +72,9 @@ class Progress:
         eta = ""
         if 0 < self.done < self.total:
             eta = f", ETA {elapsed / self.done * (self.total - self.done):.0f} s"
-        self.stream.write(f"{self.label}: {self.done}/{self.total} runs, {elapsed:.0f} s "
-                          f"elapsed{eta}\n")
+        self.stream.write(
+            f"{self.label}: {self.done}/{self.total} runs, {elapsed:.0f} s elapsed{eta}\n"
+        )
         self.stream.flush()
 
     def close(self) -> None:

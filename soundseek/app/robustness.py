@@ -6,6 +6,7 @@ halves for 30, 60 or 120 s; each configuration runs R seeds of the in-memory eng
 code itself, with its seeded receiver-side fault model). Reported: located targets (mean and
 spread) and when the replicas of the map became equal again.
 """
+
 from __future__ import annotations
 
 import csv
@@ -14,16 +15,27 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from soundseek.app.progress import Progress
 from soundseek.core.faults import parse_faults
 from soundseek.core.params import Scenario
-from soundseek.app.progress import Progress
 
 LOSSES = (0.0, 0.1, 0.3, 0.5, 0.8)
 PARTITIONS = (30.0, 60.0, 120.0)
 PARTITION_START = 300.0
 BURST = 4.0
-HEADER = ["config", "loss", "burst", "partition_s", "run", "seed", "located", "detections",
-          "replicas_equal", "map_converged_at", "lost"]
+HEADER = [
+    "config",
+    "loss",
+    "burst",
+    "partition_s",
+    "run",
+    "seed",
+    "located",
+    "detections",
+    "replicas_equal",
+    "map_converged_at",
+    "lost",
+]
 
 
 def configs() -> list:
@@ -44,27 +56,41 @@ def _doc(loss: float, burst: float, part: float) -> dict:
             rule["burst"] = burst
         doc["link"] = [rule]
     if part > 0:
-        doc["partition"] = [{"groups": [[0, 1], [2, 3]], "start": PARTITION_START,
-                             "end": PARTITION_START + part}]
+        doc["partition"] = [
+            {"groups": [[0, 1], [2, 3]], "start": PARTITION_START, "end": PARTITION_START + part}
+        ]
     return doc
 
 
 def _job(args):
     from soundseek.runtime.engine import run_memory
+
     name, loss, burst, part, run, seed, targets = args
     s = Scenario(seed=seed).replace(multi__n_targets=targets)
     plan = parse_faults(_doc(loss, burst, part), s.n_agents, s.end_time)
     r = run_memory(s, run=f"rob{run}", faults=plan)
     f = r.get("faults", {})
-    return [name, loss, burst, part, run, seed, r["located"], len(r["detections"]),
-            int(bool(r["replicas_equal"])),
-            "" if f.get("map_converged_at") is None else f"{f['map_converged_at']:.2f}",
-            sum(f.get("lost", {}).values())]
+    return [
+        name,
+        loss,
+        burst,
+        part,
+        run,
+        seed,
+        r["located"],
+        len(r["detections"]),
+        int(bool(r["replicas_equal"])),
+        "" if f.get("map_converged_at") is None else f"{f['map_converged_at']:.2f}",
+        sum(f.get("lost", {}).values()),
+    ]
 
 
 def robustness(out_dir, runs: int = 10, targets: int = 5, jobs=None, seed: int = 0) -> list:
-    work = [(name, loss, burst, part, r, seed + r, targets)
-            for (name, loss, burst, part) in configs() for r in range(runs)]
+    work = [
+        (name, loss, burst, part, r, seed + r, targets)
+        for (name, loss, burst, part) in configs()
+        for r in range(runs)
+    ]
     prog = Progress(len(work), "robustness", lines_every=30.0)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,14 +131,25 @@ def summarise(rows) -> list:
         mean = sum(loc) / len(loc)
         sd = math.sqrt(sum((x - mean) ** 2 for x in loc) / (len(loc) - 1)) if len(loc) > 1 else 0.0
         conv = [float(r[9]) - (PARTITION_START + r[3]) for r in sel if r[3] > 0 and r[9] != ""]
-        out.append((name, len(sel), mean, sd, sum(r[8] for r in sel),
-                    sum(conv) / len(conv) if conv else None))
+        out.append(
+            (
+                name,
+                len(sel),
+                mean,
+                sd,
+                sum(r[8] for r in sel),
+                sum(conv) / len(conv) if conv else None,
+            )
+        )
     return out
 
 
 def format_table(rows) -> str:
-    lines = ["| configuration | runs | located (mean ± sd) | replicas equal at the end | "
-             "map equal again after the partition [s] |", "|---|---|---|---|---|"]
+    lines = [
+        "| configuration | runs | located (mean ± sd) | replicas equal at the end | "
+        "map equal again after the partition [s] |",
+        "|---|---|---|---|---|",
+    ]
     for name, n, mean, sd, eq, conv in summarise(rows):
         c = "" if conv is None else f"{conv:.2f}"
         lines.append(f"| {name} | {n} | {mean:.2f} ± {sd:.2f} | {eq}/{n} | {c} |")
@@ -121,8 +158,10 @@ def format_table(rows) -> str:
 
 def plot(rows, path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     stats = {name: (mean, sd) for name, _n, mean, sd, _e, _c in summarise(rows)}
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for label, prefix in (("independent", "loss"), ("bursty (mean burst 4)", "bursty")):
@@ -140,8 +179,12 @@ def plot(rows, path) -> None:
     a1.legend()
     a1.grid(alpha=0.3)
     names = ["clean"] + [f"partition {d:g} s" for d in PARTITIONS]
-    a2.bar(range(len(names)), [stats.get(n, (0, 0))[0] for n in names],
-           yerr=[stats.get(n, (0, 0))[1] for n in names], capsize=3)
+    a2.bar(
+        range(len(names)),
+        [stats.get(n, (0, 0))[0] for n in names],
+        yerr=[stats.get(n, (0, 0))[1] for n in names],
+        capsize=3,
+    )
     a2.set_xticks(range(len(names)), names, rotation=15)
     a2.set_ylabel("located targets (mean ± sd)")
     a2.grid(alpha=0.3, axis="y")

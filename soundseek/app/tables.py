@@ -3,6 +3,7 @@
 Table 1: convergence time t_s of the single-source formation over σ_d² × k_θ.
 Table 2: mean number of located targets by four explorers over 10 runs of 1000 s, 3…8 targets.
 """
+
 from __future__ import annotations
 
 import csv
@@ -10,9 +11,9 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from soundseek.runtime import batch
-from soundseek.core.params import paper_multi, paper_single
 from soundseek.app.progress import Progress
+from soundseek.core.params import paper_multi, paper_single
+from soundseek.runtime import batch
 
 SIGMAS = (0.01, 0.1, 1.0, 10.0, 100.0)
 KAPPAS = (100.0, 10.0, 1.0)
@@ -87,8 +88,15 @@ def _pool_map(fn, jobs, n_jobs, label):
     return out
 
 
-def table1(out_dir, seeds: int = 1, cells=None, sampler: str = "wrapped-normal", jobs=None,
-           time_limit: float = 2e4, first_seed: int = 0) -> list:
+def table1(
+    out_dir,
+    seeds: int = 1,
+    cells=None,
+    sampler: str = "wrapped-normal",
+    jobs=None,
+    time_limit: float = 2e4,
+    first_seed: int = 0,
+) -> list:
     cells = cells or [(s2, k) for s2 in SIGMAS for k in KAPPAS]
     work = [(s2, k, first_seed + i, sampler, time_limit) for s2, k in cells for i in range(seeds)]
     rows = _pool_map(_table1_job, work, jobs, "table1")

@@ -4,20 +4,23 @@ Two implementations share this interface: :class:`MemoryBus` (all nodes in one p
 in a deterministic order) and ``soundseek.runtime.zenoh_bus.ZenohBus`` (one Zenoh session per process).
 A node loop is single-threaded: it pulls deliveries from its inbox with :meth:`Bus.recv`.
 """
+
 from __future__ import annotations
 
 import collections
-from typing import Callable, Iterable, NamedTuple, Optional
+from collections.abc import Callable, Iterable
+from typing import NamedTuple
 
-PUT = "put"      #: a sample published on a key
+PUT = "put"  #: a sample published on a key
 ALIVE = "alive"  #: a liveliness token appeared
-GONE = "gone"    #: a liveliness token disappeared
+GONE = "gone"  #: a liveliness token disappeared
 
 
 class Delivery(NamedTuple):
     """One item of a node's inbox (a named tuple: made once per message, so kept cheap)."""
-    kind: str            #: PUT, ALIVE or GONE
-    key: str             #: the key expression of the sample or token
+
+    kind: str  #: PUT, ALIVE or GONE
+    key: str  #: the key expression of the sample or token
     payload: bytes = b""  #: the sample's bytes (empty for liveliness events)
 
 
@@ -61,7 +64,7 @@ class Bus:
         """Deliver every sample published on keys matching ``keyexpr`` to this bus's inbox."""
         raise NotImplementedError
 
-    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+    def recv(self, timeout: float | None = None) -> Delivery | None:
         """Next delivery, or None when ``timeout`` seconds pass without one (0 = poll)."""
         raise NotImplementedError
 
@@ -73,7 +76,7 @@ class Bus:
         """Deliver ALIVE/GONE events for tokens matching ``keyexpr`` (current ones included)."""
         raise NotImplementedError
 
-    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+    def serve(self, keyexpr: str, provider: Callable[[str], bytes | None]) -> None:
         """Answer queries on ``keyexpr`` with ``provider(key)``; it must be fast and thread-safe."""
         raise NotImplementedError
 
@@ -98,28 +101,28 @@ class MemoryHub:
 
     def __init__(self) -> None:
         self.endpoints: list = []
-        self.tokens: dict = {}   # key -> owning endpoint
-        self.on_ready: Optional[Callable[["MemoryBus"], None]] = None
-        self._exact: dict = {}      # concrete key -> [endpoint, ...]
-        self._wild: dict = {}       # wildcard pattern -> [endpoint, ...]
-        self._routes: dict = {}     # published key -> (endpoint, ...) in creation order
+        self.tokens: dict = {}  # key -> owning endpoint
+        self.on_ready: Callable[[MemoryBus], None] | None = None
+        self._exact: dict = {}  # concrete key -> [endpoint, ...]
+        self._wild: dict = {}  # wildcard pattern -> [endpoint, ...]
+        self._routes: dict = {}  # published key -> (endpoint, ...) in creation order
 
-    def endpoint(self, name: str = "") -> "MemoryBus":
+    def endpoint(self, name: str = "") -> MemoryBus:
         bus = MemoryBus(self, name)
         bus.rank = len(self.endpoints)
         self.endpoints.append(bus)
         return bus
 
-    def pending(self) -> Iterable["MemoryBus"]:
+    def pending(self) -> Iterable[MemoryBus]:
         """Endpoints with something in their inbox, in creation order (deterministic)."""
         return [b for b in self.endpoints if b.inbox]
 
-    def _subscribed(self, bus: "MemoryBus", keyexpr: str) -> None:
+    def _subscribed(self, bus: MemoryBus, keyexpr: str) -> None:
         table = self._wild if ("*" in keyexpr) else self._exact
         table.setdefault(keyexpr, []).append(bus)
         self._routes.clear()
 
-    def _closed(self, bus: "MemoryBus") -> None:
+    def _closed(self, bus: MemoryBus) -> None:
         for table in (self._exact, self._wild):
             for pat in bus.subs:
                 peers = table.get(pat)
@@ -150,7 +153,7 @@ class MemoryBus(Bus):
     def __init__(self, hub: MemoryHub, name: str = "") -> None:
         self.hub = hub
         self.name = name
-        self.rank = 0             #: creation order in the hub
+        self.rank = 0  #: creation order in the hub
         self.inbox: collections.deque = collections.deque()
         self.subs: list = []
         self.watches: list = []
@@ -183,7 +186,7 @@ class MemoryBus(Bus):
         if not self.closed:
             self.hub._subscribed(self, keyexpr)
 
-    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+    def recv(self, timeout: float | None = None) -> Delivery | None:
         return self.inbox.popleft() if self.inbox else None
 
     def declare_token(self, key: str) -> None:
@@ -204,7 +207,7 @@ class MemoryBus(Bus):
             if any(key_matches(p, key) for p in bus.watches):
                 bus._deliver(Delivery(kind, key))
 
-    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+    def serve(self, keyexpr: str, provider: Callable[[str], bytes | None]) -> None:
         self.queryables.append((keyexpr, provider))
 
     def query(self, keyexpr: str, timeout: float = 1.0) -> list:

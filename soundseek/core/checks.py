@@ -8,10 +8,10 @@ each agent's role, the length of each role's final state. A failed check raises
 :class:`~soundseek.core.wire.WireError` with the reason. The receiver guards
 (:mod:`soundseek.core.guard`) run these before their stream checks.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 
@@ -47,7 +47,7 @@ class Content:
     bodies of the world's end are not bounded, so that a run in which a body ran away still ends.
     """
 
-    def __init__(self, scenario: Scenario, state_len: Optional[dict] = None) -> None:
+    def __init__(self, scenario: Scenario, state_len: dict | None = None) -> None:
         s = scenario
         self.n = s.n_agents
         self.spp = s.physics.steps_per_period
@@ -56,8 +56,11 @@ class Content:
         self.fp = s.fingerprint()
         sources = np.asarray(setup.sources(s), dtype=float).reshape(-1, 2)
         starts = np.asarray(setup.initial_positions(s), dtype=float).reshape(-1, 2)
-        extent = float(np.max(np.abs(np.vstack([sources, starts])))) if sources.size else \
-            float(np.max(np.abs(starts)))
+        extent = (
+            float(np.max(np.abs(np.vstack([sources, starts]))))
+            if sources.size
+            else float(np.max(np.abs(starts)))
+        )
         self.bound = 2.0 * extent + 10.0 * s.control.c * s.end_time + 100.0
         self.n_sources = sources.shape[0]
         self.i_max = max(1, self.n_sources) * s.physics.w0 / (4.0 * math.pi) * (1.0 + 1e-9)
@@ -65,9 +68,15 @@ class Content:
         self.max_areas = s.multi.max_areas
         self.roles = [setup.role(s, a) for a in range(self.n)]
         self.state_len = state_len or {}
-        self.by_kind = {"cmd": self.cmd, "status": self.status, "reading": self.reading,
-                        "map": self.map, "world_state": self.world_state,
-                        "world_end": self.world_end, "final": self.final}
+        self.by_kind = {
+            "cmd": self.cmd,
+            "status": self.status,
+            "reading": self.reading,
+            "map": self.map,
+            "world_state": self.world_state,
+            "world_end": self.world_end,
+            "final": self.final,
+        }
 
     # -------------------------------------------------------------- fields
     def ids(self, ids, what: str) -> None:
@@ -80,8 +89,9 @@ class Content:
         """Columns ``cols`` (first, end) of the rows of ``arr`` are within ±bound."""
         bound = self.bound if bound is None else bound
         a = np.asarray(arr, dtype=np.float64)
-        if len(a) and not _cols_within(a, cols[0], a.shape[1] if cols[1] is None else cols[1],
-                                       float(bound)):
+        if len(a) and not _cols_within(
+            a, cols[0], a.shape[1] if cols[1] is None else cols[1], float(bound)
+        ):
             fail(f"{what}: a position more than {bound:.0f} m away")
 
     def pos(self, p, what: str) -> None:
@@ -110,8 +120,13 @@ class Content:
         if len(areas):
             a = np.asarray(areas)
             key = a[:, :2]
-            if not (np.all(key == np.floor(key)) and a[:, 0].min() >= 0 and a[:, 0].max() < n
-                    and a[:, 1].min() >= 0 and a[:, 1].max() <= tau + 1):
+            if not (
+                np.all(key == np.floor(key))
+                and a[:, 0].min() >= 0
+                and a[:, 0].max() < n
+                and a[:, 1].min() >= 0
+                and a[:, 1].max() <= tau + 1
+            ):
                 fail("areas: not (creator in the team, sequence number) keys")
             if not np.all(a[:, 4] == self.r0):
                 fail("areas: a radius other than r0")
@@ -121,13 +136,18 @@ class Content:
             key = g[:, :4]
             ids = g[:, [0, 2]]
             seqs = g[:, [1, 3]]
-            if not (np.all(key == np.floor(key)) and ids.min() >= 0 and ids.max() < n
-                    and seqs.min() >= 0 and seqs.max() <= tau + 1):
+            if not (
+                np.all(key == np.floor(key))
+                and ids.min() >= 0
+                and ids.max() < n
+                and seqs.min() >= 0
+                and seqs.max() <= tau + 1
+            ):
                 fail("growths: not (agent in the team, sequence number) keys")
             self.within(g, "growths", (4, 6))
 
     # -------------------------------------------------------------- kinds
-    def sense(self, msg: wire.Sense, tau: int, agent: Optional[int] = None) -> None:
+    def sense(self, msg: wire.Sense, tau: int, agent: int | None = None) -> None:
         """A sense, as ``agent`` receives it (None: a receiver that is no agent)."""
         self.ids(msg.live, "live")
         if agent is not None and agent not in msg.live:
@@ -217,10 +237,13 @@ class Content:
         self.within(msg.sources, "sources")
         reason = msg.reason
         if self.multi and (reason != "duration" or tau != self.end):
-            fail(f"a multi-source run ends at its duration (tick {self.end}), not {reason!r} "
-                 f"at tick {tau}")
-        if not self.multi and (reason == "duration" or (reason == "time limit"
-                                                         and tau != self.end)):
+            fail(
+                f"a multi-source run ends at its duration (tick {self.end}), not {reason!r} "
+                f"at tick {tau}"
+            )
+        if not self.multi and (
+            reason == "duration" or (reason == "time limit" and tau != self.end)
+        ):
             fail(f"a single-source run does not end by {reason!r} at tick {tau}")
 
     def final(self, msg: wire.Final, tau: int, sender) -> None:

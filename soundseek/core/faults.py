@@ -6,6 +6,7 @@ groups) and ``[[kill]]`` events. Every decision is a pure function of the fault 
 message's identity (link, key, sequence number), so a faulty lockstep run is exactly as
 repeatable as a clean one, on any bus.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -13,19 +14,18 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 from soundseek.core.bus import key_matches
 from soundseek.core.params import toml_loads
 
-PEER_KINDS = ("map", "reading")      #: agent-to-agent traffic, the links faults act on
+PEER_KINDS = ("map", "reading")  #: agent-to-agent traffic, the links faults act on
 
 
 @dataclass(frozen=True)
 class LinkRule:
     keys: tuple = ("**",)
-    senders: Optional[tuple] = None
-    receivers: Optional[tuple] = None
+    senders: tuple | None = None
+    receivers: tuple | None = None
     loss: float = 0.0
     burst: float = 1.0
     delay_ms: float = 0.0
@@ -42,16 +42,16 @@ class Partition:
 class Kill:
     agent: int
     at: float
-    restart_after: Optional[float] = None
+    restart_after: float | None = None
 
 
 @dataclass(frozen=True)
 class FaultPlan:
-    seed: Optional[int] = None
+    seed: int | None = None
     links: tuple = ()
     partitions: tuple = ()
     kills: tuple = ()
-    source: str = ""                   #: the file's text (kept for the log)
+    source: str = ""  #: the file's text (kept for the log)
 
     @property
     def empty(self) -> bool:
@@ -67,7 +67,7 @@ class FaultPlan:
         return max(ends, default=0.0)
 
     def seed_for(self, run_seed: int) -> int:
-        return self.seed if self.seed is not None else (run_seed * 7919 + 17) % 2 ** 32
+        return self.seed if self.seed is not None else (run_seed * 7919 + 17) % 2**32
 
 
 class FaultsError(ValueError):
@@ -108,8 +108,10 @@ def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> F
         raise FaultsError(f"seed must be a non-negative integer, got {seed!r}")
     for section in ("link", "partition", "kill"):
         if section in doc and not isinstance(doc[section], list):
-            raise FaultsError(f"{section} must be a list of tables ([[{section}]] in TOML), "
-                              f"not {type(doc[section]).__name__}")
+            raise FaultsError(
+                f"{section} must be a list of tables ([[{section}]] in TOML), "
+                f"not {type(doc[section]).__name__}"
+            )
     links = []
     for i, d in enumerate(doc.get("link", [])):
         where = f"[[link]] #{i + 1}"
@@ -119,16 +121,22 @@ def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> F
         if bad:
             raise FaultsError(f"{where}: unknown keys {sorted(bad)}")
         keys = d.get("keys", ["**"])
-        if not isinstance(keys, list) or not keys or not all(isinstance(k, str) and k
-                                                               for k in keys):
+        if (
+            not isinstance(keys, list)
+            or not keys
+            or not all(isinstance(k, str) and k for k in keys)
+        ):
             raise FaultsError(f"{where}: keys must be a list of key expressions like 'map/**'")
-        links.append(LinkRule(
-            keys=tuple(keys),
-            senders=_agents(where, "from", d["from"], n_agents) if "from" in d else None,
-            receivers=_agents(where, "to", d["to"], n_agents) if "to" in d else None,
-            loss=_number(where, "loss", d.get("loss", 0.0), 0.0, 1.0),
-            burst=_number(where, "burst", d.get("burst", 1.0), 1.0, 1e6),
-            delay_ms=_number(where, "delay_ms", d.get("delay_ms", 0.0), 0.0, 1e7)))
+        links.append(
+            LinkRule(
+                keys=tuple(keys),
+                senders=_agents(where, "from", d["from"], n_agents) if "from" in d else None,
+                receivers=_agents(where, "to", d["to"], n_agents) if "to" in d else None,
+                loss=_number(where, "loss", d.get("loss", 0.0), 0.0, 1.0),
+                burst=_number(where, "burst", d.get("burst", 1.0), 1.0, 1e6),
+                delay_ms=_number(where, "delay_ms", d.get("delay_ms", 0.0), 0.0, 1e7),
+            )
+        )
         if links[-1].loss == 1.0 and links[-1].burst > 1.0:
             raise FaultsError(f"{where}: loss = 1 leaves no room for bursts; drop 'burst'")
     parts = []
@@ -166,8 +174,9 @@ def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> F
     by_agent: dict = {}
     for k in sorted(kills, key=lambda k: k.at):
         prev = by_agent.get(k.agent)
-        if prev is not None and (prev.restart_after is None or
-                                 k.at <= prev.at + prev.restart_after):
+        if prev is not None and (
+            prev.restart_after is None or k.at <= prev.at + prev.restart_after
+        ):
             raise FaultsError(f"agent {k.agent} is killed at {k.at} s while already dead")
         by_agent[k.agent] = k
     return FaultPlan(seed, tuple(links), tuple(parts), tuple(kills), text)
@@ -197,11 +206,12 @@ DELIVER, DROP, DELAY = "deliver", "drop", "delay"
 @dataclass
 class FaultModel:
     """The decisions of one receiving agent about the peer messages it gets."""
+
     plan: FaultPlan
     run_seed: int
     receiver: int
-    lost: dict = field(default_factory=dict)      # link class -> messages dropped
-    _bad: dict = field(default_factory=dict)      # Gilbert–Elliott state per (rule, sender, key)
+    lost: dict = field(default_factory=dict)  # link class -> messages dropped
+    _bad: dict = field(default_factory=dict)  # Gilbert–Elliott state per (rule, sender, key)
 
     def decide(self, relkey: str, kind: str, sender, seq: int, t: float):
         """(DELIVER | DROP | DELAY, release time) for a message on ``relkey`` from ``sender``."""

@@ -61,21 +61,22 @@ is what keeps outsiders off the keys; these checks keep garbage, replays, stale,
 misaddressed and misnumbered messages — careless or buggy peers, a leftover process of another
 run, a replaying tool — out of the nodes, and make sure that what they refuse changes nothing.
 """
+
 from __future__ import annotations
 
 import collections
 import math
-from typing import Callable, Optional
+from collections.abc import Callable
 
 from soundseek.core import wire
 from soundseek.core.checks import Content, fail
 from soundseek.core.params import Scenario, end_tick, log_every
 
-F_PEER = 2        #: ticks a peer's message may be ahead of an agent's latest sense
-F_END = 3         #: ticks the world's end may be ahead of an agent's latest sense
-F_GS = 2          #: ticks an agent's message may be ahead of the world's clock at the station
-HOLD_PER_KEY = 256    #: peer messages an agent holds back per key (the newest are kept)
-HOLD_ENDS = 8         #: world's ends from ahead of its senses an agent holds (the newest kept)
+F_PEER = 2  #: ticks a peer's message may be ahead of an agent's latest sense
+F_END = 3  #: ticks the world's end may be ahead of an agent's latest sense
+F_GS = 2  #: ticks an agent's message may be ahead of the world's clock at the station
+HOLD_PER_KEY = 256  #: peer messages an agent holds back per key (the newest are kept)
+HOLD_ENDS = 8  #: world's ends from ahead of its senses an agent holds (the newest kept)
 
 _PEER_KINDS = frozenset(("map", "reading"))
 _NOTHING = ((), ())
@@ -89,7 +90,7 @@ class Guard:
     :class:`~soundseek.core.wire.WireError` with the reason — and then changes nothing.
     """
 
-    def __init__(self, scenario: Scenario, run: str, state_len: Optional[dict] = None) -> None:
+    def __init__(self, scenario: Scenario, run: str, state_len: dict | None = None) -> None:
         s = scenario
         self.run = run
         self.n = s.n_agents
@@ -100,8 +101,8 @@ class Guard:
         self.fp = s.fingerprint()
         self.content = Content(s, state_len)
         self.per_tick_log = 2 * self.n + 4
-        self.streams: dict = {}          # (key, sender) -> [last seq, last tick]
-        self._sense_keys: set = set()    # sense keys of agents in the team
+        self.streams: dict = {}  # (key, sender) -> [last seq, last tick]
+        self._sense_keys: set = set()  # sense keys of agents in the team
 
     def admit(self, key: str, msg: wire.Message) -> bool:
         """True: deliver now; False: held back; raises WireError (nothing changes) otherwise."""
@@ -122,7 +123,7 @@ class Guard:
             rec[0], rec[1] = msg.seq, tau
         return True
 
-    def _rule(self, key: str, msg: wire.Message, tau: int, rec: Optional[list]) -> bool:
+    def _rule(self, key: str, msg: wire.Message, tau: int, rec: list | None) -> bool:
         """The receiver's own checks, after the shared ones (``rec``: [seq, tick] of the last
         message accepted on the stream, or None); False holds the message back. Moves the
         receiver's clock, last: nothing may fail after."""
@@ -138,7 +139,7 @@ class Guard:
         tick = getattr(msg, "tick", None)
         if s < 1:
             fail("seq 0 is for query replies, not for publications")
-        tau = int(round(t / self.dt)) if tick is None else tick   # (log lines: from the time)
+        tau = int(round(t / self.dt)) if tick is None else tick  # (log lines: from the time)
         if tau * self.spp * self.ts != t:
             fail(f"t = {t!r} is not the time of tick {tau}")
         if tau > self.end:
@@ -157,7 +158,7 @@ class Guard:
             if len(self._sense_keys) < 4 * self.n:
                 self._sense_keys.add(key)
 
-    def _stream(self, key: str, msg: wire.Message, tau: int) -> Optional[list]:
+    def _stream(self, key: str, msg: wire.Message, tau: int) -> list | None:
         """[seq, tick] of the stream's last accepted message (None: a new stream), once ``msg``
         is fresh on it (a sense also continues the world's numbering)."""
         s = msg.seq
@@ -166,15 +167,16 @@ class Guard:
             return None
         if msg.kind == "log":
             if (tau, s) <= (rec[1], rec[0]):
-                fail(f"replayed or old: (tick {tau}, seq {s}) after (tick {rec[1]}, "
-                     f"seq {rec[0]})")
+                fail(f"replayed or old: (tick {tau}, seq {s}) after (tick {rec[1]}, seq {rec[0]})")
         elif tau <= rec[1]:
             fail(f"replayed or old: tick {tau} after tick {rec[1]} (seq {s} after {rec[0]})")
         # the world never restarts and senses an agent at most once per tick, so the seq and
         # the tick of its senses to one agent advance together, the tick at least as fast
         if msg.kind == "sense" and not 0 < s - rec[0] <= tau - rec[1]:
-            fail(f"does not continue the world's stream (seq {rec[0]} -> {s}, tick "
-                 f"{rec[1]} -> {tau})")
+            fail(
+                f"does not continue the world's stream (seq {rec[0]} -> {s}, tick "
+                f"{rec[1]} -> {tau})"
+            )
         return rec
 
     def release(self) -> tuple:
@@ -232,11 +234,11 @@ class AgentGuard(Guard):
     def __init__(self, scenario: Scenario, run: str, ident: int) -> None:
         super().__init__(scenario, run)
         self.ident = ident
-        self.sense_tau = -1              # the tick of its latest accepted sense
-        self._last_p = None              # its position and velocity in that sense
+        self.sense_tau = -1  # the tick of its latest accepted sense
+        self._last_p = None  # its position and velocity in that sense
         self._last_v = None
-        self._jumped = False             # that sense came after a gap of periods
-        self._held: dict = {}            # key -> deque of held peer messages
+        self._jumped = False  # that sense came after a gap of periods
+        self._held: dict = {}  # key -> deque of held peer messages
         self.held_count = 0
         self.held_ends: collections.deque = collections.deque(maxlen=HOLD_ENDS)
 
@@ -275,8 +277,10 @@ class AgentGuard(Guard):
         vmax = max(math.hypot(v0[0], v0[1]), math.hypot(v1[0], v1[1]))
         step = math.hypot(p1[0] - p0[0], p1[1] - p0[1])
         if step > 1.5 * vmax * self.dt + 1e-6 * (1.0 + abs(p1[0]) + abs(p1[1])):
-            fail(f"this agent cannot have moved {step:.3g} m in one period (at "
-                 f"{vmax:.3g} m/s): a sense for another agent?")
+            fail(
+                f"this agent cannot have moved {step:.3g} m in one period (at "
+                f"{vmax:.3g} m/s): a sense for another agent?"
+            )
 
     def _hold(self, key: str, msg: wire.Message) -> None:
         q = self._held.get(key)
@@ -305,8 +309,13 @@ class AgentGuard(Guard):
                     continue
                 rec = self.streams.get((key, msg.sender))
                 if not self._jumped:
-                    refused.append((key, f"tick {tau} came while this agent stepped to tick "
-                                         f"{c}: ahead of any live peer"))
+                    refused.append(
+                        (
+                            key,
+                            f"tick {tau} came while this agent stepped to tick "
+                            f"{c}: ahead of any live peer",
+                        )
+                    )
                 elif rec is not None and tau <= rec[1]:
                     refused.append((key, f"replayed or old: tick {tau} after tick {rec[1]}"))
                 else:
@@ -356,8 +365,8 @@ class StationGuard(Guard):
         super().__init__(scenario, run, state_len)
         self.every = log_every(scenario)
         self.world_tick = -1
-        self.end_tau: Optional[int] = None
-        self._sensed = False             # a sense has been accepted
+        self.end_tau: int | None = None
+        self._sensed = False  # a sense has been accepted
 
     def _sense(self, msg, tau) -> None:
         pass
@@ -381,8 +390,10 @@ class StationGuard(Guard):
             advance = True
         elif kind == "final":
             if self.end_tau is None or tau != self.end_tau:
-                fail(f"a final state for tick {tau}, the run ended at "
-                     f"{self.end_tau if self.end_tau is not None else '(not yet)'}")
+                fail(
+                    f"a final state for tick {tau}, the run ended at "
+                    f"{self.end_tau if self.end_tau is not None else '(not yet)'}"
+                )
         elif tau > c + F_GS and not (rec is not None and msg.seq > rec[0]):
             fail(f"tick {tau} is ahead of the world's clock ({c})")
         if advance and tau > self.world_tick:

@@ -5,6 +5,7 @@ subset numba compiles. :func:`kernel` compiles them once (cached on disk), so th
 engine, the distributed nodes and the batch engine all run the same machine code. Setting
 ``SOUNDSEEK_NO_JIT=1`` runs them as plain Python (slow; for debugging only).
 """
+
 from __future__ import annotations
 
 import os
@@ -25,7 +26,9 @@ if not _DISABLED:
             return lambda f: numba.njit(**opts)(f)
         return numba.njit(**opts)(fn)
 else:  # pragma: no cover - debugging path
+
     def kernel(fn=None, *, inline=False, nogil=True):
         return fn if fn is not None else (lambda f: f)
+
 
 JIT_ENABLED = not _DISABLED

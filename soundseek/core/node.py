@@ -11,11 +11,12 @@ transport; the ground station checks, counts and logs its raw input itself
 (``GroundStation.handle_raw``) and then hands it to its ``handle``. A refused delivery is counted
 per key and logged (rate-limited) by :class:`Rejections`.
 """
+
 from __future__ import annotations
 
 import logging
 import time
-from typing import Optional, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT, Delivery
@@ -24,8 +25,8 @@ from soundseek.core.guard import Guard
 
 log = logging.getLogger("soundseek")
 
-Output = list[tuple[str, bytes]]   #: what a node publishes: (key, payload) pairs, in order
-MAX_KEYS = 1024       #: distinct keys counted one by one; the rest are counted together
+Output = list[tuple[str, bytes]]  #: what a node publishes: (key, payload) pairs, in order
+MAX_KEYS = 1024  #: distinct keys counted one by one; the rest are counted together
 OTHER_KEYS = "(other keys)"
 
 
@@ -97,15 +98,27 @@ class Rejections:
         now = time.monotonic()
         if now - self._last_line >= self.every:
             top = sorted(self.by_key.items(), key=lambda kv: -kv[1])[:3]
-            log.warning("%s rejected %d more messages (%d in all; most on %s), the last on %s: %s",
-                        self.name, self._since, self.total,
-                        ", ".join(f"{k} ({n})" for k, n in top), key, reason[:200])
+            log.warning(
+                "%s rejected %d more messages (%d in all; most on %s), the last on %s: %s",
+                self.name,
+                self._since,
+                self.total,
+                ", ".join(f"{k} ({n})" for k, n in top),
+                key,
+                reason[:200],
+            )
             self._since = 0
             self._last_line = now
 
 
-def dispatch(node: Node, run: str, delivery: Delivery, rejections: Rejections, faults=None,
-             held: Optional[list] = None) -> Output:
+def dispatch(
+    node: Node,
+    run: str,
+    delivery: Delivery,
+    rejections: Rejections,
+    faults=None,
+    held: list | None = None,
+) -> Output:
     """Feed one delivery to a world or agent node; returns its output [(key, bytes), ...].
 
     The delivery is decoded and validated by the wire contract and ``node.guard``; a refused one
@@ -130,7 +143,7 @@ def dispatch(node: Node, run: str, delivery: Delivery, rejections: Rejections, f
         return []
     rejections.last_ok = True
     if not now:
-        return []           # held back by the guard
+        return []  # held back by the guard
     if msg.kind != "sense":
         return _deliver(node, run, key, msg, faults, held)
     out = _take(node, run, guard.release(), rejections, faults, held)
@@ -154,13 +167,13 @@ def _deliver(node: Node, run: str, key: str, msg: wire.Message, faults, held) ->
     out = []
     if faults is not None:
         if msg.kind == "sense" and held:
-            ready = sorted((h for h in held if h[0] <= msg.t),
-                           key=lambda h: (h[0], h[1].sender, h[1].seq))
+            ready = sorted(
+                (h for h in held if h[0] <= msg.t), key=lambda h: (h[0], h[1].sender, h[1].seq)
+            )
             held[:] = [h for h in held if h[0] > msg.t]
             for _release, m in ready:
                 out += node.handle(m)
-        verdict, release = faults.decide(_relative(run, key), msg.kind, msg.sender, msg.seq,
-                                         msg.t)
+        verdict, release = faults.decide(_relative(run, key), msg.kind, msg.sender, msg.seq, msg.t)
         if verdict == DROP:
             return out + node.missed(msg)
         if verdict == DELAY:
@@ -171,4 +184,4 @@ def _deliver(node: Node, run: str, key: str, msg: wire.Message, faults, held) ->
 
 def _relative(run: str, key: str) -> str:
     p = wire.prefix(run) + "/"
-    return key[len(p):] if key.startswith(p) else key
+    return key[len(p) :] if key.startswith(p) else key

@@ -4,6 +4,7 @@ A run is a pure function of a :class:`Scenario` and its seed. Scenarios serialis
 (JSON/TOML) so that every process of a distributed run gets exactly the same numbers; the
 kernels read them as one named record, packed by :func:`kernel_params`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -11,7 +12,6 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
@@ -23,10 +23,11 @@ SAMPLERS = ("wrapped-normal", "von-mises")
 @dataclass(frozen=True)
 class Physics:
     """The simulated world: discretisation, sources, microphones."""
-    ts: float = 1e-3                 #: physics step T_s [s] (forward Euler)
-    w0: float = 1e8                  #: source emission power W_0 [W]
-    mic_radius: float = 0.0463       #: radius r of the 6-mic circular array [m] (paper silent)
-    control_period_ms: int = 10      #: control period; a multiple of T_s (1 = paper's exact loop)
+
+    ts: float = 1e-3  #: physics step T_s [s] (forward Euler)
+    w0: float = 1e8  #: source emission power W_0 [W]
+    mic_radius: float = 0.0463  #: radius r of the 6-mic circular array [m] (paper silent)
+    control_period_ms: int = 10  #: control period; a multiple of T_s (1 = paper's exact loop)
 
     @property
     def steps_per_period(self) -> int:
@@ -36,54 +37,60 @@ class Physics:
 @dataclass(frozen=True)
 class Estimation:
     """Measurement noise (paper eq. 4) and the listening→movement thresholds."""
-    sigma_d2: float = 0.01           #: step-length measurement variance σ_d² [m²]
-    k_theta: float = 100.0           #: DoA concentration k_θ
-    doa_noise: str = "wrapped-normal"  #: DoA sampler: 'wrapped-normal' (paper preset) or 'von-mises'
-    p_thresh: float = 1e-4           #: P_thresh: step variance to reach before moving
-    k_thresh: float = 1e-4           #: K_thresh: bound on 1/K before moving
+
+    sigma_d2: float = 0.01  #: step-length measurement variance σ_d² [m²]
+    k_theta: float = 100.0  #: DoA concentration k_θ
+    doa_noise: str = (
+        "wrapped-normal"  #: DoA sampler: 'wrapped-normal' (paper preset) or 'von-mises'
+    )
+    p_thresh: float = 1e-4  #: P_thresh: step variance to reach before moving
+    k_thresh: float = 1e-4  #: K_thresh: bound on 1/K before moving
 
 
 @dataclass(frozen=True)
 class Control:
     """Reference speed and PD / bearing-formation gains."""
-    c: float = 0.2                   #: reference speed c [m/s]
-    kp: float = 10.0                 #: K_p (leaders, explorers)
-    kd: float = 10.0                 #: K_d
-    kp_f: float = 10.0               #: k_p (bearing followers)
-    kd_f: float = 10.0               #: k_d
-    brake_gain: float = 10.0         #: the world's failsafe: u = -brake_gain * v for a silent agent
+
+    c: float = 0.2  #: reference speed c [m/s]
+    kp: float = 10.0  #: K_p (leaders, explorers)
+    kd: float = 10.0  #: K_d
+    kp_f: float = 10.0  #: k_p (bearing followers)
+    kd_f: float = 10.0  #: k_d
+    brake_gain: float = 10.0  #: the world's failsafe: u = -brake_gain * v for a silent agent
 
 
 @dataclass(frozen=True)
 class SingleSource:
     """Scenario 1: a bearing-rigid square of four agents seeks one source."""
-    target: tuple = (30.0, 40.0)     #: p_T [m]
+
+    target: tuple = (30.0, 40.0)  #: p_T [m]
     starts: tuple = ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))  #: p_1..p_4 at t = 0
-    alpha: float = 1e6               #: step scaling α
-    leaders: tuple = (0, 2)          #: agents 1 and 3 (0-based ids)
-    ball: float = 0.05               #: convergence radius [m]
-    dwell: float = 60.0              #: the run ends after this long inside the ball [s]
-    time_limit: float = 2e4          #: ... or at this sim time ("not converged") [s]
+    alpha: float = 1e6  #: step scaling α
+    leaders: tuple = (0, 2)  #: agents 1 and 3 (0-based ids)
+    ball: float = 0.05  #: convergence radius [m]
+    dwell: float = 60.0  #: the run ends after this long inside the ball [s]
+    time_limit: float = 2e4  #: ... or at this sim time ("not converged") [s]
 
 
 @dataclass(frozen=True)
 class MultiSource:
     """Scenario 2: independent explorers share explored areas while seeking many sources."""
+
     n_agents: int = 4
     n_targets: int = 5
-    start_half_side: float = 30.0    #: agents start on the 60 m square's perimeter (corners for 4)
-    target_half_side: float = 25.0   #: targets uniform in the 50 m square
+    start_half_side: float = 30.0  #: agents start on the 60 m square's perimeter (corners for 4)
+    target_half_side: float = 25.0  #: targets uniform in the 50 m square
     beta: float = 4.0 * math.sqrt(1e13)  #: step scaling β
-    kv: float = 0.9                  #: virtual-velocity decay k_v
-    kr: float = 1.2                  #: explored-area growth k_r
-    kr_prime: float = 1.1            #: escape scaling k_r'
-    r0: float = 3.1                  #: new explored area radius r_0 [m]
-    mu_s_thresh: float = 0.1         #: detection when μ_s ≤ this [m] (paper silent)
-    gamma: float = 1.0               #: γ [s] in ‖p − p_meas‖ ≥ γ‖v̄‖
-    r_tt: float = 1.5                #: a target is located if within r_tt of a detection [m]
-    duration: float = 1000.0         #: run length [s]
-    targets: Optional[tuple] = None  #: explicit target positions; None = drawn from the seed
-    max_areas: int = 4096            #: capacity of the explored-area replica
+    kv: float = 0.9  #: virtual-velocity decay k_v
+    kr: float = 1.2  #: explored-area growth k_r
+    kr_prime: float = 1.1  #: escape scaling k_r'
+    r0: float = 3.1  #: new explored area radius r_0 [m]
+    mu_s_thresh: float = 0.1  #: detection when μ_s ≤ this [m] (paper silent)
+    gamma: float = 1.0  #: γ [s] in ‖p − p_meas‖ ≥ γ‖v̄‖
+    r_tt: float = 1.5  #: a target is located if within r_tt of a detection [m]
+    duration: float = 1000.0  #: run length [s]
+    targets: tuple | None = None  #: explicit target positions; None = drawn from the seed
+    max_areas: int = 4096  #: capacity of the explored-area replica
 
 
 @dataclass(frozen=True)
@@ -107,7 +114,7 @@ class Scenario:
     def end_time(self) -> float:
         return self.single.time_limit if self.kind == SINGLE else self.multi.duration
 
-    def replace(self, **sections) -> "Scenario":
+    def replace(self, **sections) -> Scenario:
         """A copy with whole sections or top-level fields replaced; ``section__field=v`` too."""
         top, nested = {}, {}
         for key, value in sections.items():
@@ -131,17 +138,17 @@ class Scenario:
         return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Scenario":
+    def from_dict(cls, data: dict) -> Scenario:
         """A scenario from a parsed document; any problem with it is a ValueError."""
         if not isinstance(data, dict):
             raise ValueError(f"a scenario must be a table, not {type(data).__name__}")
         try:
             return cls._from_dict(data)
-        except TypeError as exc:    # a wrongly typed value deep inside a section
+        except TypeError as exc:  # a wrongly typed value deep inside a section
             raise ValueError(f"bad scenario value: {exc}") from None
 
     @classmethod
-    def _from_dict(cls, data: dict) -> "Scenario":
+    def _from_dict(cls, data: dict) -> Scenario:
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(known)
         if unknown:
@@ -173,23 +180,74 @@ def log_every(s: Scenario) -> int:
 
 
 #: the scenario's numbers as the kernels read them (one record: :func:`kernel_params`)
-KERNEL_PARAMS = np.dtype([(name, np.float64) for name in (
-    "sigma", "sigma2", "k_theta", "p_thresh", "k_thresh",       # σ_d, σ_d², k_θ, P_thresh, K_thresh
-    "c", "kp", "kd", "kp_f", "kd_f",                            # reference speed, PD, bearing gains
-    "alpha", "ball", "dwell",                                   # scenario 1
-    "beta", "gamma", "kv", "kr", "kr_prime", "r0", "mu_s_thresh",   # scenario 2
-    "ts", "dt", "w0")                                           # T_s, control period, W_0
-] + [("spp", np.int64)], align=True)                            # physics steps per period
+KERNEL_PARAMS = np.dtype(
+    [
+        (name, np.float64)
+        for name in (
+            "sigma",
+            "sigma2",
+            "k_theta",
+            "p_thresh",
+            "k_thresh",  # σ_d, σ_d², k_θ, P_thresh, K_thresh
+            "c",
+            "kp",
+            "kd",
+            "kp_f",
+            "kd_f",  # reference speed, PD, bearing gains
+            "alpha",
+            "ball",
+            "dwell",  # scenario 1
+            "beta",
+            "gamma",
+            "kv",
+            "kr",
+            "kr_prime",
+            "r0",
+            "mu_s_thresh",  # scenario 2
+            "ts",
+            "dt",
+            "w0",
+        )  # T_s, control period, W_0
+    ]
+    + [("spp", np.int64)],
+    align=True,
+)  # physics steps per period
 
 
 def kernel_params(s: Scenario) -> np.ndarray:
     """The kernels' parameters of a scenario: a one-element array of :data:`KERNEL_PARAMS`."""
     e, c, one, m, ph = s.estimation, s.control, s.single, s.multi, s.physics
-    return np.array([(math.sqrt(e.sigma_d2), e.sigma_d2, e.k_theta, e.p_thresh, e.k_thresh,
-                      c.c, c.kp, c.kd, c.kp_f, c.kd_f, one.alpha, one.ball, one.dwell,
-                      m.beta, m.gamma, m.kv, m.kr, m.kr_prime, m.r0, m.mu_s_thresh,
-                      ph.ts, ph.steps_per_period * ph.ts, ph.w0, ph.steps_per_period)],
-                    dtype=KERNEL_PARAMS)
+    return np.array(
+        [
+            (
+                math.sqrt(e.sigma_d2),
+                e.sigma_d2,
+                e.k_theta,
+                e.p_thresh,
+                e.k_thresh,
+                c.c,
+                c.kp,
+                c.kd,
+                c.kp_f,
+                c.kd_f,
+                one.alpha,
+                one.ball,
+                one.dwell,
+                m.beta,
+                m.gamma,
+                m.kv,
+                m.kr,
+                m.kr_prime,
+                m.r0,
+                m.mu_s_thresh,
+                ph.ts,
+                ph.steps_per_period * ph.ts,
+                ph.w0,
+                ph.steps_per_period,
+            )
+        ],
+        dtype=KERNEL_PARAMS,
+    )
 
 
 def toml_loads(text: str) -> dict:
@@ -201,8 +259,13 @@ def toml_loads(text: str) -> dict:
     return tomllib.loads(text)
 
 
-_SECTIONS = {"physics": Physics, "estimation": Estimation, "control": Control,
-             "single": SingleSource, "multi": MultiSource}
+_SECTIONS = {
+    "physics": Physics,
+    "estimation": Estimation,
+    "control": Control,
+    "single": SingleSource,
+    "multi": MultiSource,
+}
 
 
 def _plain(obj):
@@ -220,8 +283,12 @@ def _tuplify(value):
 
 
 def _positive(name: str, value) -> None:
-    if (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
-            or value <= 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
@@ -234,8 +301,11 @@ def validate(s: Scenario) -> None:
     p, e = s.physics, s.estimation
     for name in ("ts", "w0", "mic_radius"):
         _positive(f"physics.{name}", getattr(p, name))
-    if (isinstance(p.control_period_ms, bool) or not isinstance(p.control_period_ms, int)
-            or p.control_period_ms < 1):
+    if (
+        isinstance(p.control_period_ms, bool)
+        or not isinstance(p.control_period_ms, int)
+        or p.control_period_ms < 1
+    ):
         raise ValueError("physics.control_period_ms must be a positive integer")
     if abs(p.steps_per_period * p.ts - p.control_period_ms * 1e-3) > 1e-12:
         raise ValueError("the control period must be a whole number of physics steps")
@@ -248,14 +318,30 @@ def validate(s: Scenario) -> None:
     m = s.multi
     if isinstance(m.max_areas, bool) or not isinstance(m.max_areas, int) or m.max_areas < 16:
         raise ValueError("multi.max_areas must be an integer of at least 16")
-    if (isinstance(m.n_agents, bool) or not isinstance(m.n_agents, int)
-            or not 1 <= m.n_agents <= 1024):
+    if (
+        isinstance(m.n_agents, bool)
+        or not isinstance(m.n_agents, int)
+        or not 1 <= m.n_agents <= 1024
+    ):
         raise ValueError("multi.n_agents must be an integer in 1..1024")
-    if (isinstance(m.n_targets, bool) or not isinstance(m.n_targets, int)
-            or not 0 <= m.n_targets <= 1000):
+    if (
+        isinstance(m.n_targets, bool)
+        or not isinstance(m.n_targets, int)
+        or not 0 <= m.n_targets <= 1000
+    ):
         raise ValueError("multi.n_targets must be an integer in 0..1000")
-    for name in ("beta", "kr", "kr_prime", "r0", "mu_s_thresh", "gamma", "r_tt", "duration",
-                 "start_half_side", "target_half_side"):
+    for name in (
+        "beta",
+        "kr",
+        "kr_prime",
+        "r0",
+        "mu_s_thresh",
+        "gamma",
+        "r_tt",
+        "duration",
+        "start_half_side",
+        "target_half_side",
+    ):
         _positive(f"multi.{name}", getattr(m, name))
     if not 0 < m.kv < 1:
         raise ValueError("multi.kv must lie in (0, 1)")
@@ -272,15 +358,28 @@ def validate(s: Scenario) -> None:
         raise ValueError("seed must be an integer")
 
 
-def paper_single(sigma_d2: float = 0.01, k_theta: float = 100.0, seed: int = 0,
-                 doa_noise: str = "wrapped-normal", time_limit: float = 2e4) -> Scenario:
+def paper_single(
+    sigma_d2: float = 0.01,
+    k_theta: float = 100.0,
+    seed: int = 0,
+    doa_noise: str = "wrapped-normal",
+    time_limit: float = 2e4,
+) -> Scenario:
     """The paper's single-source setup (Table 1 cell), at its exact 1 ms control loop."""
-    return Scenario(kind=SINGLE, seed=seed, physics=Physics(control_period_ms=1),
-                    estimation=Estimation(sigma_d2=sigma_d2, k_theta=k_theta, doa_noise=doa_noise),
-                    single=SingleSource(time_limit=time_limit))
+    return Scenario(
+        kind=SINGLE,
+        seed=seed,
+        physics=Physics(control_period_ms=1),
+        estimation=Estimation(sigma_d2=sigma_d2, k_theta=k_theta, doa_noise=doa_noise),
+        single=SingleSource(time_limit=time_limit),
+    )
 
 
 def paper_multi(n_targets: int = 5, seed: int = 0) -> Scenario:
     """The paper's multi-source setup (Table 2 row), at its exact 1 ms control loop."""
-    return Scenario(kind=MULTI, seed=seed, physics=Physics(control_period_ms=1),
-                    multi=MultiSource(n_targets=n_targets))
+    return Scenario(
+        kind=MULTI,
+        seed=seed,
+        physics=Physics(control_period_ms=1),
+        multi=MultiSource(n_targets=n_targets),
+    )

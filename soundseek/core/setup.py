@@ -3,6 +3,7 @@ sources are.
 
 Everything random is drawn from streams spawned off the run's seed (never the global RNG).
 """
+
 from __future__ import annotations
 
 import math
@@ -15,7 +16,7 @@ from soundseek.core.params import MULTI, Scenario
 STREAM_TARGETS = 1
 STREAM_NOISE = 2
 STREAM_ESCAPE = 3
-FORMATION_STREAM = 1_000_000   #: the noise stream id of the formation-level estimator
+FORMATION_STREAM = 1_000_000  #: the noise stream id of the formation-level estimator
 
 
 def seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
@@ -33,8 +34,14 @@ def perimeter_starts(n: int, half_side: float) -> np.ndarray:
 
     For n = 4 these are the corners (±h, ±h) in the order (h,h), (h,−h), (−h,−h), (−h,h).
     """
-    corners = np.array([[half_side, half_side], [half_side, -half_side],
-                        [-half_side, -half_side], [-half_side, half_side]])
+    corners = np.array(
+        [
+            [half_side, half_side],
+            [half_side, -half_side],
+            [-half_side, -half_side],
+            [-half_side, half_side],
+        ]
+    )
     side = 2.0 * half_side
     out = np.empty((n, 2))
     for i in range(n):

@@ -22,6 +22,7 @@ an agent key or a world key names); :func:`decode_reply` does the same for query
 needs the scenario or the receiver's state (agent ids against the team size, the sim time
 against the receiver's clock, replays) is checked by :class:`soundseek.core.guard.Guard`.
 """
+
 import functools
 import sys
 from typing import Annotated, Any, Literal, Optional, Union
@@ -33,13 +34,13 @@ from msgspec import UNSET, Meta, UnsetType
 
 VERSION = 1
 PREFIX = "soundseek"
-MAX_PAYLOAD = 1 << 20          #: bytes; larger payloads are rejected unread
+MAX_PAYLOAD = 1 << 20  #: bytes; larger payloads are rejected unread
 MAX_AGENTS = 1024
-MAX_READINGS = 1000            #: readings per control period (period ≤ 1 s at 1 ms)
-MAX_COORD = 1e6                #: |position| bound [m]
+MAX_READINGS = 1000  #: readings per control period (period ≤ 1 s at 1 ms)
+MAX_COORD = 1e6  #: |position| bound [m]
 MAX_AREAS = 4096
 MAX_SOURCES = 10000
-ROLES = ("explorer", "leader", "follower")            #: an agent's role in a status message
+ROLES = ("explorer", "leader", "follower")  #: an agent's role in a status message
 END_REASONS = ("duration", "time limit", "converged")  #: why the world ended the run
 
 
@@ -107,12 +108,12 @@ def key_alive(run: str, role: str, ident: str = "") -> str:
 
 
 @functools.lru_cache(maxsize=4096)
-def kind_of_key(run: str, key: str) -> Optional[tuple]:
+def kind_of_key(run: str, key: str) -> tuple | None:
     """(kind, agent id or None) for a data key of this run, None if it is not one."""
     p = prefix(run) + "/"
     if not key.startswith(p):
         return None
-    parts = key[len(p):].split("/")
+    parts = key[len(p) :].split("/")
     try:
         if parts[:2] == ["world", "sense"] and len(parts) == 3:
             return "sense", _agent_id(parts[2])
@@ -143,16 +144,18 @@ _MAX = sys.float_info.max
 Coord = Annotated[float, Meta(ge=-MAX_COORD, le=MAX_COORD)]
 Intensity = Annotated[float, Meta(ge=0.0, le=1e300, description="W/m²")]
 Mode = Annotated[float, Meta(ge=0.0, le=1.0, description="listening 0, movement 1")]
-Count = Annotated[int, Meta(ge=0, le=2 ** 62)]
-MapSeq = Annotated[int, Meta(ge=0, le=2 ** 40)]
+Count = Annotated[int, Meta(ge=0, le=2**62)]
+MapSeq = Annotated[int, Meta(ge=0, le=2**40)]
 AgentId = Annotated[int, Meta(ge=0, le=MAX_AGENTS - 1)]
 Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
-Real = Annotated[float, Meta(ge=-_MAX)]      # (+inf: a variance right after a reset)
+Real = Annotated[float, Meta(ge=-_MAX)]  # (+inf: a variance right after a reset)
 Name = Annotated[str, Meta(max_length=64)]
 Vec2 = tuple[Coord, Coord]
 Agents = Annotated[list[AgentId], Meta(max_length=MAX_AGENTS)]
-Small = Annotated[dict[Name, Union[None, bool, Annotated[int, Meta(ge=-2 ** 62, le=2 ** 62)],
-                                   Finite]], Meta(max_length=64)]
+Small = Annotated[
+    dict[Name, None | bool | Annotated[int, Meta(ge=-(2**62), le=2**62)] | Finite],
+    Meta(max_length=64),
+]
 Counts = Annotated[dict[Name, Count], Meta(max_length=64)]
 
 
@@ -175,8 +178,9 @@ def Opt(t):
 # ---------------------------------------------------------------- messages
 class Message(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True, gc=False):
     """The header every message carries; ``kind`` is the class's tag."""
+
     v: Literal[1]
-    sender: Union[AgentId, Literal["world", "gs"]]
+    sender: AgentId | Literal["world", "gs"]
     seq: Count
     t: Annotated[float, Meta(ge=0.0, le=1e9, description="s")]
 
@@ -184,6 +188,7 @@ class Message(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True, gc=F
 class Sense(Message, tag="sense"):
     """world → agent, each control period: its own sensing (position, velocity, the six mic
     intensities and the position at each physics step of the period)."""
+
     tick: Count
     p: Vec2
     vel: Vec2
@@ -192,12 +197,16 @@ class Sense(Message, tag="sense"):
     live: Agents
     fp: Opt(Name) = UNSET
     rel: Opt(Rows(Coord, 5)) = UNSET
-    map_seq: Opt(Annotated[list[tuple[AgentId, Annotated[int, Meta(ge=0, lt=2 ** 40)]]],
-                           Meta(max_length=MAX_AGENTS)]) = UNSET
+    map_seq: Opt(
+        Annotated[
+            list[tuple[AgentId, Annotated[int, Meta(ge=0, lt=2**40)]]], Meta(max_length=MAX_AGENTS)
+        ]
+    ) = UNSET
 
 
 class Cmd(Message, tag="cmd"):
     """agent → world, each control period: the acceleration command and the agent's mode."""
+
     tick: Count
     u: Vec2
     mode: Mode
@@ -207,6 +216,7 @@ class Cmd(Message, tag="cmd"):
 
 class Reading(Message, tag="reading"):
     """formation member → leaders, each period: its mean intensity and position per step."""
+
     tick: Count
     intens: Rows(Intensity, 0, MAX_READINGS)
     track: Rows(Coord, 2, MAX_READINGS)
@@ -214,6 +224,7 @@ class Reading(Message, tag="reading"):
 
 class Status(Message, tag="status"):
     """agent → ground station, every 100 ms and at each mode switch: its estimator's state."""
+
     tick: Count
     mode: Mode
     mu_s: Annotated[float, Meta(ge=-1e9, le=1e9)]
@@ -229,6 +240,7 @@ class Status(Message, tag="status"):
 
 class Map(Message, tag="map"):
     """explorer → explorers: a map change (one area or growth) or the whole replica (full)."""
+
     tick: Count
     map_seq: MapSeq
     full: bool
@@ -238,10 +250,11 @@ class Map(Message, tag="map"):
 
 class WorldState(Message, tag="world_state"):
     """world → ground station, periodically: every body and mode, the sources, silent agents."""
+
     tick: Count
     pos: Rows(Coord, 2)
     vel: Rows(Coord, 2)
-    modes: Annotated[list[Optional[Mode]], Meta(max_length=MAX_AGENTS)]
+    modes: Annotated[list[Mode | None], Meta(max_length=MAX_AGENTS)]
     sources: Rows(Coord, 2, MAX_SOURCES)
     silent: Agents
     fp: Opt(Name) = UNSET
@@ -249,6 +262,7 @@ class WorldState(Message, tag="world_state"):
 
 class WorldEnd(Message, tag="world_end"):
     """world → all, once: the run is over (bodies as [x, y, vx, vy] rows)."""
+
     tick: Count
     bodies: Rows(Coord, 4)
     metrics: LastWins(Small)
@@ -261,6 +275,7 @@ class WorldEnd(Message, tag="world_end"):
 
 class Final(Message, tag="final"):
     """agent → ground station, after the end: its state vector (and replica, lost messages)."""
+
     tick: Count
     state: Annotated[list[Real], Meta(max_length=10000)]
     areas: Opt(Rows(Coord, 5, MAX_AREAS)) = UNSET
@@ -274,13 +289,15 @@ class Final(Message, tag="final"):
 
 class Log(Message, tag="log"):
     """world → ground station: a log line (kills, restarts)."""
+
     level: Annotated[int, Meta(ge=0, le=5)]
     text: Annotated[str, Meta(max_length=4096)]
 
 
 class FState(Message, tag="fstate"):
     """leader → rejoining leader (a query reply): the formation's estimate and noise position."""
-    tick: Annotated[int, Meta(ge=-1, le=2 ** 62)]
+
+    tick: Annotated[int, Meta(ge=-1, le=2**62)]
     f: Annotated[list[Real], Meta(max_length=64)]
     consumed: Count
 
@@ -290,9 +307,13 @@ SCHEMAS = {c.__struct_config__.tag: c for c in Message.__subclasses__()}
 for _kind, _cls in SCHEMAS.items():
     _cls.kind = _kind
 #: kind -> (fields always present, counting the tag; optional fields)
-_FIELDS = {c: (1 + sum(f.required for f in msgspec.structs.fields(c)),
-               tuple(f.name for f in msgspec.structs.fields(c) if not f.required))
-           for c in SCHEMAS.values()}
+_FIELDS = {
+    c: (
+        1 + sum(f.required for f in msgspec.structs.fields(c)),
+        tuple(f.name for f in msgspec.structs.fields(c) if not f.required),
+    )
+    for c in SCHEMAS.values()
+}
 _decoder = msgspec.msgpack.Decoder(Union[tuple(SCHEMAS.values())])
 
 
@@ -329,7 +350,7 @@ def packed_rows(a) -> list:
     buf, values, size = _rows_buffer(*a.shape)
     values[...] = a
     b = memoryview(buf.tobytes())
-    return [msgspec.Raw(b[i * size:(i + 1) * size]) for i in range(len(buf))]
+    return [msgspec.Raw(b[i * size : (i + 1) * size]) for i in range(len(buf))]
 
 
 def pack(msg: Message) -> bytes:
@@ -338,7 +359,7 @@ def pack(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
-def decode(payload, expect_kind: Optional[str] = None, expect_sender=None) -> Message:
+def decode(payload, expect_kind: str | None = None, expect_sender=None) -> Message:
     """Parse and validate one message; raises :class:`WireError` with the reason."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("payload is not bytes")
@@ -393,10 +414,19 @@ def map_size(payload) -> int:
 
 #: query reply keys: kind -> key function (a reply must come from the agent its key names)
 _REPLY_KEYS = {"map": key_map_query, "fstate": key_formation_state}
-_KEY_OF = {"sense": key_sense, "cmd": key_cmd, "reading": key_reading, "status": key_status,
-           "map": key_map, "map reply": key_map_query, "world_state": key_world_state,
-           "world_end": key_world_end, "final": key_final, "log": key_world_log,
-           "fstate reply": key_formation_state}
+_KEY_OF = {
+    "sense": key_sense,
+    "cmd": key_cmd,
+    "reading": key_reading,
+    "status": key_status,
+    "map": key_map,
+    "map reply": key_map_query,
+    "world_state": key_world_state,
+    "world_end": key_world_end,
+    "final": key_final,
+    "log": key_world_log,
+    "fstate reply": key_formation_state,
+}
 
 
 def decode_reply(run: str, key: str, payload, kind: str) -> Message:
@@ -411,7 +441,7 @@ def decode_reply(run: str, key: str, payload, kind: str) -> Message:
     p = _REPLY_KEYS[kind](run, 0)[:-1]
     if not isinstance(key, str) or not key.startswith(p):
         raise WireError(f"not a {kind} reply key of run {run!r}: {key}")
-    msg = decode(payload, kind, _agent_id(key[len(p):]))
+    msg = decode(payload, kind, _agent_id(key[len(p) :]))
     if msg.seq != 0:
         raise WireError("a query reply is numbered 0")
     return msg
@@ -430,8 +460,10 @@ def _number(t, name: str) -> str:
         return "finite float" if hi == _MAX else "float, finite or +inf"
     if hi is None or hi == _MAX:
         return f"{'finite ' if hi else ''}{name} ≥ {_num(lo)}{'' if hi else ' or +inf'}"
-    return (f"{name} in {'[' if t.ge is not None else '('}{_num(lo)}, {_num(hi)}"
-            f"{']' if t.le is not None else ')'}")
+    return (
+        f"{name} in {'[' if t.ge is not None else '('}{_num(lo)}, {_num(hi)}"
+        f"{']' if t.le is not None else ')'}"
+    )
 
 
 def _type(t) -> str:
@@ -463,26 +495,52 @@ def _type(t) -> str:
 def reference() -> str:
     """The contract in Markdown (``docs/wire.md``), rendered from the declaration above."""
     head = [f.name for f in msgspec.structs.fields(Message)]
-    out = ["# The wire contract", "",
-           "Generated from `soundseek/core/wire.py` by `python -m soundseek.core.wire > "
-           "docs/wire.md` (a test checks it is current).", "",
-           f"Every message is a MessagePack map (at most {MAX_PAYLOAD} bytes) of its kind's "
-           "fields, each once, nothing after it. An int is taken where a float is declared; "
-           "a bool is never a number.", "",
-           "## Keys", "", "| kind | key | sender |", "|---|---|---|"]
+    out = [
+        "# The wire contract",
+        "",
+        "Generated from `soundseek/core/wire.py` by `python -m soundseek.core.wire > "
+        "docs/wire.md` (a test checks it is current).",
+        "",
+        f"Every message is a MessagePack map (at most {MAX_PAYLOAD} bytes) of its kind's "
+        "fields, each once, nothing after it. An int is taken where a float is declared; "
+        "a bool is never a number.",
+        "",
+        "## Keys",
+        "",
+        "| kind | key | sender |",
+        "|---|---|---|",
+    ]
     for kind, key in _KEY_OF.items():
-        args = ("<run>", "<id>")[:key.__code__.co_argcount]
-        out.append(f"| {kind} | `{key(*args)}` | "
-                   f"{'world' if kind in _WORLD_KINDS else 'agent `<id>`'} |")
-    out += ["", "A query reply (map, fstate) is numbered 0.", "",
-            "## Every message", "", "| field | type |", "|---|---|",
-           f"| kind | {' or '.join(f'`{k}`' for k in SCHEMAS)} |"]
+        args = ("<run>", "<id>")[: key.__code__.co_argcount]
+        out.append(
+            f"| {kind} | `{key(*args)}` | {'world' if kind in _WORLD_KINDS else 'agent `<id>`'} |"
+        )
+    out += [
+        "",
+        "A query reply (map, fstate) is numbered 0.",
+        "",
+        "## Every message",
+        "",
+        "| field | type |",
+        "|---|---|",
+        f"| kind | {' or '.join(f'`{k}`' for k in SCHEMAS)} |",
+    ]
     out += [f"| {f.name} | {_type(f.type)} |" for f in mi.type_info(Message).fields]
     for kind, cls in SCHEMAS.items():
-        out += ["", f"## {kind}", "", " ".join(cls.__doc__.split()), "",
-                "| field | type | required |", "|---|---|---|"]
-        out += [f"| {f.name} | {_type(f.type)} | {'yes' if f.required else 'no'} |"
-                for f in mi.type_info(cls).fields if f.name not in head]
+        out += [
+            "",
+            f"## {kind}",
+            "",
+            " ".join(cls.__doc__.split()),
+            "",
+            "| field | type | required |",
+            "|---|---|---|",
+        ]
+        out += [
+            f"| {f.name} | {_type(f.type)} | {'yes' if f.required else 'no'} |"
+            for f in mi.type_info(cls).fields
+            if f.name not in head
+        ]
     return "\n".join(out) + "\n"
 
 

@@ -3,6 +3,7 @@
 Intensity at distance d from a source of power W_0 is W_0/(4π) inside 1 m and W_0/(4π d²)
 beyond; the sources are incoherent, so intensities add (paper eq. 3).
 """
+
 from __future__ import annotations
 
 import math

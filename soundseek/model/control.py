@@ -5,6 +5,7 @@ Followers: u_i = −Σ_j P_{b_ij^d} (k_d (ṗ_i − ṗ_j) + k_p (p_i − p_j)),
 (eq. followers_control). Relative states come as (p_j − p_i, ṗ_j − ṗ_i), as a robot's
 onboard relative sensing gives them.
 """
+
 from __future__ import annotations
 
 from soundseek.core.jit import kernel

@@ -1,4 +1,5 @@
 """Double-integrator bodies (p̈ = u) in 2-D, advanced by forward Euler at the physics step T_s."""
+
 from __future__ import annotations
 
 from soundseek.core.jit import kernel

@@ -6,18 +6,19 @@ m = K (cos μ_θ, sin μ_θ), each measurement adding k_θ (cos θ̃, sin θ̃).
 The estimator state is a record with the fields of :data:`ESTIMATE` (explorers and the formation
 carry them in their own state records); the classes wrap the plain functions.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 
 from soundseek.core.jit import kernel
 
 #: the estimator state: μ_s, P, m = (m_x, m_y)
-ESTIMATE = np.dtype([("mu_s", np.float64), ("P", np.float64), ("mx", np.float64),
-                     ("my", np.float64)], align=True)
+ESTIMATE = np.dtype(
+    [("mu_s", np.float64), ("P", np.float64), ("mx", np.float64), ("my", np.float64)], align=True
+)
 
 
 @kernel
@@ -86,7 +87,7 @@ class StepEstimator:
     def reset(self) -> None:
         self.mu, self.P = 0.0, math.inf
 
-    def update(self, s: Optional[float]) -> None:
+    def update(self, s: float | None) -> None:
         if s is None:
             return
         self.mu, self.P = step_update(self.mu, self.P, float(s), self.sigma_d2)
@@ -102,7 +103,7 @@ class DoaEstimator:
     def reset(self) -> None:
         self.mx, self.my = 0.0, 0.0
 
-    def update(self, theta: Optional[float]) -> None:
+    def update(self, theta: float | None) -> None:
         if theta is None:
             return
         self.mx, self.my = doa_update(self.mx, self.my, float(theta), self.k_theta)

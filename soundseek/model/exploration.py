@@ -12,6 +12,7 @@ multiple of π/4, otherwise v̄ = k_v v̄ + μ_s (cos μ_θ, sin μ_θ); it move
 ‖p − p_meas‖ ≥ γ‖v̄‖ (SPEC.md, eq. virtual_v). An explorer's state is one :data:`EXPLORER`
 record; nodes read it through :func:`explorer_report`.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,18 +20,43 @@ from typing import NamedTuple
 
 import numpy as np
 
+from soundseek.core.jit import kernel
 from soundseek.model.control import pd_command
 from soundseek.model.estimation import ESTIMATE, listening_done, rbe_update, reset
 from soundseek.model.measurement import agent_measurement, noisy
 from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
-from soundseek.core.jit import kernel
 
 #: an explorer's state: its mode, estimate, p_meas, v̄, PD reference (p_d, ṗ_d), counters, the
 #: map change of its last tick (event, its row in the replica), its map sequence number, its
 #: last detection and its id (creator id of its map entries)
-EXPLORER = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [(name, np.float64) for name in (
-    "pmx", "pmy", "vbx", "vby", "pdx", "pdy", "vdx", "vdy", "switches", "ends", "detections",
-    "just", "event", "event_row", "map_seq", "detx", "dety", "id")], align=True)
+EXPLORER = np.dtype(
+    [("mode", np.float64)]
+    + ESTIMATE.descr
+    + [
+        (name, np.float64)
+        for name in (
+            "pmx",
+            "pmy",
+            "vbx",
+            "vby",
+            "pdx",
+            "pdy",
+            "vdx",
+            "vdy",
+            "switches",
+            "ends",
+            "detections",
+            "just",
+            "event",
+            "event_row",
+            "map_seq",
+            "detx",
+            "dety",
+            "id",
+        )
+    ],
+    align=True,
+)
 EVENT_NONE, EVENT_GROWTH, EVENT_NEW = 0.0, 1.0, 2.0
 
 # columns of the area and growth tables (a table row is a wire row: areas carry 5 of them)
@@ -51,6 +77,7 @@ def new_explorer_state(p, ident: int) -> np.ndarray:
 
 class Report(NamedTuple):
     """What a node reads of an explorer's state after its tick: its status and its map change."""
+
     mode: float
     mu_s: float
     P: float
@@ -58,16 +85,26 @@ class Report(NamedTuple):
     my: float
     switches: float
     detections: float
-    switched: bool      #: the tick switched mode
-    event: float        #: the map change it made (EVENT_*) ...
-    event_row: float    #: ... and its row in the replica
+    switched: bool  #: the tick switched mode
+    event: float  #: the map change it made (EVENT_*) ...
+    event_row: float  #: ... and its row in the replica
 
 
 @kernel
 def _report(e, a):
     x = e[a]
-    return (x["mode"], x["mu_s"], x["P"], x["mx"], x["my"], x["switches"], x["detections"],
-            x["just"] != 0.0, x["event"], x["event_row"])
+    return (
+        x["mode"],
+        x["mu_s"],
+        x["P"],
+        x["mx"],
+        x["my"],
+        x["switches"],
+        x["detections"],
+        x["just"] != 0.0,
+        x["event"],
+        x["event_row"],
+    )
 
 
 def explorer_report(e, a: int = 0) -> Report:
@@ -86,9 +123,9 @@ class Replica:
     def __init__(self, capacity: int = 4096) -> None:
         self.areas = np.zeros((capacity, 6))
         self.growths = np.zeros((capacity, 6))
-        self.counts = np.zeros(2, dtype=np.int64)   # [areas, growths]
+        self.counts = np.zeros(2, dtype=np.int64)  # [areas, growths]
 
-    def copy(self) -> "Replica":
+    def copy(self) -> Replica:
         r = Replica(self.areas.shape[0])
         r.areas[:] = self.areas
         r.growths[:] = self.growths
@@ -137,6 +174,7 @@ class Replica:
     def digest(self) -> str:
         """16 hex digits of :meth:`key`: equal replicas, equal digests."""
         import hashlib
+
         return hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
 
     def merge_rows(self, areas, growths) -> bool:
@@ -239,12 +277,28 @@ def merge_tables(areas, growths, counts, new_areas, new_growths):
     number of rows that were new."""
     added = 0
     for i in range(new_areas.shape[0]):
-        added += apply_area(areas, growths, counts, new_areas[i, 0], new_areas[i, 1],
-                            new_areas[i, 2], new_areas[i, 3], new_areas[i, 4])
+        added += apply_area(
+            areas,
+            growths,
+            counts,
+            new_areas[i, 0],
+            new_areas[i, 1],
+            new_areas[i, 2],
+            new_areas[i, 3],
+            new_areas[i, 4],
+        )
     for i in range(new_growths.shape[0]):
-        added += apply_growth(areas, growths, counts, new_growths[i, 0], new_growths[i, 1],
-                              new_growths[i, 2], new_growths[i, 3], new_growths[i, 4],
-                              new_growths[i, 5])
+        added += apply_growth(
+            areas,
+            growths,
+            counts,
+            new_growths[i, 0],
+            new_growths[i, 1],
+            new_growths[i, 2],
+            new_growths[i, 3],
+            new_growths[i, 4],
+            new_growths[i, 5],
+        )
     return added
 
 
@@ -260,12 +314,22 @@ def share_change(e, a, areas, growths, counts):
             continue
         if event == EVENT_NEW:
             g = areas[a, r]
-            apply_area(areas[b], growths[b], counts[b], g[_CREATOR], g[_SEQ], g[_CX], g[_CY],
-                       g[_R0])
+            apply_area(
+                areas[b], growths[b], counts[b], g[_CREATOR], g[_SEQ], g[_CX], g[_CY], g[_R0]
+            )
         elif event == EVENT_GROWTH:
             g = growths[a, r]
-            apply_growth(areas[b], growths[b], counts[b], g[_ACREATOR], g[_ASEQ], g[_GROWER],
-                         g[_GSEQ], g[_X], g[_Y])
+            apply_growth(
+                areas[b],
+                growths[b],
+                counts[b],
+                g[_ACREATOR],
+                g[_ASEQ],
+                g[_GROWER],
+                g[_GSEQ],
+                g[_X],
+                g[_Y],
+            )
 
 
 @kernel
@@ -286,8 +350,7 @@ def _listening_end(x, px, py, escape, epos, areas, growths, counts, p):
         x["dety"] = py
         row, _r = containing_area(areas, counts, px, py, p["kr"])
         if row >= 0:
-            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], x["id"], seq,
-                         px, py)
+            apply_growth(areas, growths, counts, areas[row, 0], areas[row, 1], x["id"], seq, px, py)
             x["event"] = EVENT_GROWTH
             x["event_row"] = counts[1] - 1
         else:
@@ -336,8 +399,9 @@ def explorer_switch_due(e, a, px, py, prm):
 
 
 @kernel
-def explorer_tick(e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape, epos,
-                  areas, growths, counts, prm):
+def explorer_tick(
+    e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm
+):
     """One control tick of explorer a: mode machine over the tick's readings, then PD control.
 
     Tables carry a leading agent axis: ``e[a]`` is the state (an :data:`EXPLORER` record),
@@ -349,8 +413,25 @@ def explorer_tick(e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape,
     flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
     if not explorer_coast(e, a, pos, prm):
-        explorer_listen(e, a, mics, m, valid, pos[a, 0], pos[a, 1], offsets, z, eps, npos,
-                        escape, epos, areas, growths, counts, prm)
+        explorer_listen(
+            e,
+            a,
+            mics,
+            m,
+            valid,
+            pos[a, 0],
+            pos[a, 1],
+            offsets,
+            z,
+            eps,
+            npos,
+            escape,
+            epos,
+            areas,
+            growths,
+            counts,
+            prm,
+        )
     return explorer_command(e, a, pos, vel, prm)
 
 
@@ -371,18 +452,29 @@ def explorer_coast(e, a, pos, prm):
 def explorer_command(e, a, pos, vel, prm):
     """PD tracking of explorer a's reference."""
     x = e[a]
-    return pd_command(pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1], x["pdx"], x["pdy"],
-                      x["vdx"], x["vdy"], prm[0]["kp"], prm[0]["kd"])
+    return pd_command(
+        pos[a, 0],
+        pos[a, 1],
+        vel[a, 0],
+        vel[a, 1],
+        x["pdx"],
+        x["pdy"],
+        x["vdx"],
+        x["vdy"],
+        prm[0]["kp"],
+        prm[0]["kd"],
+    )
 
 
 @kernel
-def explorer_listen(e, a, mics, m, valid, px, py, offsets, z, eps, npos, escape, epos,
-                    areas, growths, counts, prm):
+def explorer_listen(
+    e, a, mics, m, valid, px, py, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm
+):
     """The listening part of a tick (entered on a movement→listening switch or while listening)."""
     x = e[a]
     p = prm[0]
     start = 0
-    if x["mode"] == MOVEMENT:      # the switch is due: listening starts with this reading
+    if x["mode"] == MOVEMENT:  # the switch is due: listening starts with this reading
         x["mode"] = LISTENING
         x["just"] = TO_LISTENING
         x["switches"] += 1.0
@@ -401,7 +493,8 @@ def explorer_listen(e, a, mics, m, valid, px, py, offsets, z, eps, npos, escape,
         k += 1
         rbe_update(x, s_n, th_n, p["sigma2"], p["k_theta"])
         if listening_done(x, p["p_thresh"], p["k_thresh"]):
-            epos[a] = _listening_end(x, px, py, escape[a], epos[a], areas[a], growths[a],
-                                     counts[a], p)
+            epos[a] = _listening_end(
+                x, px, py, escape[a], epos[a], areas[a], growths[a], counts[a], p
+            )
             break
     npos[a] = k

@@ -7,6 +7,7 @@ the switch as the first of the new phase); while listening it folds readings in 
 P ≤ P_thresh and 1/K ≤ K_thresh, then starts moving along μ_θ from the current centroid. The
 formation's state is one :data:`FORMATION` record, each leader's reference a :data:`REFERENCE`.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,16 +15,20 @@ from typing import NamedTuple
 
 import numpy as np
 
+from soundseek.core.jit import kernel
 from soundseek.model.control import pd_command
 from soundseek.model.estimation import ESTIMATE, listening_done, rbe_update, reset
 from soundseek.model.measurement import formation_measurement, noisy
 from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING, TO_MOVEMENT
-from soundseek.core.jit import kernel
 
 #: the formation's state: its mode, estimate, centroid at the last listening end p_c,meas, the
 #: direction of motion (cos μ_θ, sin μ_θ), its switch count and the switch of its last tick
-FORMATION = np.dtype([("mode", np.float64)] + ESTIMATE.descr + [
-    (name, np.float64) for name in ("pcx", "pcy", "dirx", "diry", "switches", "just")], align=True)
+FORMATION = np.dtype(
+    [("mode", np.float64)]
+    + ESTIMATE.descr
+    + [(name, np.float64) for name in ("pcx", "pcy", "dirx", "diry", "switches", "just")],
+    align=True,
+)
 #: a leader's reference [p_d, ṗ_d]
 REFERENCE = np.dtype([(name, np.float64) for name in ("pdx", "pdy", "vdx", "vdy")], align=True)
 
@@ -46,13 +51,14 @@ def new_leader_state(starts) -> np.ndarray:
 
 class Report(NamedTuple):
     """What a leader node reads of the formation's state after its tick."""
+
     mode: float
     mu_s: float
     P: float
     mx: float
     my: float
     switches: float
-    switched: bool      #: the tick switched mode
+    switched: bool  #: the tick switched mode
 
 
 @kernel
@@ -119,7 +125,7 @@ def formation_listen(f, intens, pos, valid, m, z, eps, npos, prm):
     x = f[0]
     p = prm[0]
     start = 0
-    if x["mode"] == MOVEMENT:          # the switch is due (or a member is lost): listen now
+    if x["mode"] == MOVEMENT:  # the switch is due (or a member is lost): listen now
         x["mode"] = LISTENING
         x["just"] = TO_LISTENING
         x["switches"] += 1.0

@@ -8,6 +8,7 @@ Noise (eq. 4): s̃ = s + σ_d z, θ̃ = θ + ε wrapped to (−π, π], ε von M
 noise comes from seeded streams drawn in fixed blocks, read through a :class:`Window`, so every
 engine sees the same samples in the same order (:func:`noise_window`, :func:`escape_window`).
 """
+
 from __future__ import annotations
 
 import math
@@ -151,7 +152,7 @@ class Window:
             setattr(self, name, np.zeros((n, 2 * self.block), dtype=dtype))
         self.columns = tuple(getattr(self, name) for name in columns)
         self.pos = np.zeros(n, dtype=np.int64)
-        self.fill = np.zeros(n, dtype=np.int64)    #: samples in each row
+        self.fill = np.zeros(n, dtype=np.int64)  #: samples in each row
         self.before = np.zeros(n, dtype=np.int64)  #: samples consumed before each row's window
 
     def refill(self, need: int) -> None:
@@ -167,8 +168,8 @@ class Window:
         """Row a: keep its ``keep`` unused samples from ``p`` on, append the stream's next block."""
         self.before[a] += p
         for col, blk in zip(self.columns, self.streams[a].block()):
-            col[a, :keep] = col[a, p:p + keep]
-            col[a, keep:keep + blk.shape[0]] = blk
+            col[a, :keep] = col[a, p : p + keep]
+            col[a, keep : keep + blk.shape[0]] = blk
         self.fill[a] = keep + blk.shape[0]
         self.pos[a] = 0
 
@@ -189,11 +190,19 @@ def noise_window(s, estimators) -> Window:
     """The measurement noise (z, ε) of ``estimators`` (agent ids, or ``setup.FORMATION_STREAM``)
     in scenario ``s``: one row each, seeded from the run's seed."""
     e = s.estimation
-    return Window([NoiseStream(setup.seed_sequence(s.seed, setup.STREAM_NOISE, a), e.doa_noise,
-                               e.k_theta) for a in estimators], z=np.float64, eps=np.float64)
+    return Window(
+        [
+            NoiseStream(setup.seed_sequence(s.seed, setup.STREAM_NOISE, a), e.doa_noise, e.k_theta)
+            for a in estimators
+        ],
+        z=np.float64,
+        eps=np.float64,
+    )
 
 
 def escape_window(s, explorers) -> Window:
     """The escape directions of ``explorers`` in scenario ``s``: one row each."""
-    return Window([EscapeStream(setup.seed_sequence(s.seed, setup.STREAM_ESCAPE, a))
-                   for a in explorers], values=np.int64)
+    return Window(
+        [EscapeStream(setup.seed_sequence(s.seed, setup.STREAM_ESCAPE, a)) for a in explorers],
+        values=np.int64,
+    )

@@ -6,10 +6,10 @@ the target and stays within until the run ends; the run ends after a ``dwell`` i
 (converged) or at the time limit (not converged). A target is located if it lies within r_tt of
 any detection.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 
@@ -87,10 +87,14 @@ def centroid_distance_k(pos, tx, ty):
 def digest(bodies, agent_states, tick: int) -> str:
     """sha256 of the final state of all bodies ([[px, py, vx, vy], ...]) and agent estimators."""
     import hashlib
+
     import msgpack
-    doc = {"tick": int(tick),
-           "bodies": [[float(x) for x in b] for b in bodies],
-           "agents": [[float(x) for x in a] for a in agent_states]}
+
+    doc = {
+        "tick": int(tick),
+        "bodies": [[float(x) for x in b] for b in bodies],
+        "agents": [[float(x) for x in a] for a in agent_states],
+    }
     return hashlib.sha256(msgpack.packb(doc, use_bin_type=True)).hexdigest()
 
 
@@ -106,7 +110,7 @@ def leader_vector(f, lead, a, noise_consumed) -> list:
     return list(f[0].tolist()) + list(lead[a].tolist()) + [float(noise_consumed)]
 
 
-def switches_of(role: str, vector) -> Optional[int]:
+def switches_of(role: str, vector) -> int | None:
     """The mode switches counted in a digest state vector of ``role`` (None for a follower)."""
     if role == "follower":
         return None
@@ -116,7 +120,8 @@ def switches_of(role: str, vector) -> Optional[int]:
 
 def state_lengths() -> dict:
     """role -> the length of its digest state vector (the ``state`` of its final message)."""
-    return {"explorer": len(explorer_vector(new_explorer_state((0.0, 0.0), 0), 0, 0, 0)),
-            "leader": len(leader_vector(new_formation_state(), new_leader_state([(0.0, 0.0)]),
-                                        0, 0)),
-            "follower": 0}
+    return {
+        "explorer": len(explorer_vector(new_explorer_state((0.0, 0.0), 0), 0, 0, 0)),
+        "leader": len(leader_vector(new_formation_state(), new_leader_state([(0.0, 0.0)]), 0, 0)),
+        "follower": 0,
+    }

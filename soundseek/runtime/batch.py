@@ -5,6 +5,7 @@ control, explored-area merge) in the order the nodes call them, so a batch run a
 run of the same scenario and seed end in the same state (the tests compare their digests). It
 leaves the compiled loop only to refill the seeded noise and escape windows.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -17,15 +18,36 @@ from soundseek.core.params import SINGLE, Scenario, end_tick, kernel_params
 from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
 from soundseek.model.control import bearing_command
 from soundseek.model.dynamics import euler_step
-from soundseek.model.exploration import (EVENT_NONE, Replica, explorer_coast, explorer_command,
-                                         explorer_listen, explorer_switch_due, new_explorer_state,
-                                         share_change)
-from soundseek.model.formation import (formation_coast, formation_listen, formation_switch_due,
-                                       leader_command, new_formation_state, new_leader_state)
+from soundseek.model.exploration import (
+    EVENT_NONE,
+    Replica,
+    explorer_coast,
+    explorer_command,
+    explorer_listen,
+    explorer_switch_due,
+    new_explorer_state,
+    share_change,
+)
+from soundseek.model.formation import (
+    formation_coast,
+    formation_listen,
+    formation_switch_due,
+    leader_command,
+    new_formation_state,
+    new_leader_state,
+)
 from soundseek.model.measurement import escape_window, mean_intensity, noise_window
-from soundseek.model.metrics import (centroid_distance_k, convergence_result, convergence_update,
-                                     digest, explorer_vector, leader_vector, located_targets,
-                                     new_tracker, tick_time)
+from soundseek.model.metrics import (
+    centroid_distance_k,
+    convergence_result,
+    convergence_update,
+    digest,
+    explorer_vector,
+    leader_vector,
+    located_targets,
+    new_tracker,
+    tick_time,
+)
 from soundseek.model.modes import LISTENING
 
 NEED_BUFFERS, CONVERGED, FINISHED = 1, 2, 0
@@ -33,28 +55,31 @@ NEED_BUFFERS, CONVERGED, FINISHED = 1, 2, 0
 
 class World(NamedTuple):
     """The bodies and what their microphones hear, as the compiled loops hold them."""
-    pos: np.ndarray        #: (n, 2) positions
-    vel: np.ndarray        #: (n, 2) velocities
-    u: np.ndarray          #: (n, 2) commands
-    offsets: np.ndarray    #: (6, 2) microphone offsets
-    sources: np.ndarray    #: (M, 2) source positions
-    mics: np.ndarray       #: explorers: (spp, n, 6) readings of the period; formation: (n, 6)
-    mcount: np.ndarray     #: (1,) readings taken in the period
-    valid: np.ndarray      #: (spp,) which readings arrived (all of them here)
+
+    pos: np.ndarray  #: (n, 2) positions
+    vel: np.ndarray  #: (n, 2) velocities
+    u: np.ndarray  #: (n, 2) commands
+    offsets: np.ndarray  #: (6, 2) microphone offsets
+    sources: np.ndarray  #: (M, 2) source positions
+    mics: np.ndarray  #: explorers: (spp, n, 6) readings of the period; formation: (n, 6)
+    mcount: np.ndarray  #: (1,) readings taken in the period
+    valid: np.ndarray  #: (spp,) which readings arrived (all of them here)
 
 
 class Team(NamedTuple):
     """The formation: its state, the leaders' references and the members' shared readings."""
-    f: np.ndarray          #: the formation's state (one FORMATION record)
-    lead: np.ndarray       #: (n,) REFERENCE records (the leaders' rows are used)
+
+    f: np.ndarray  #: the formation's state (one FORMATION record)
+    lead: np.ndarray  #: (n,) REFERENCE records (the leaders' rows are used)
     is_leader: np.ndarray  #: (n,) bool
-    bearings: np.ndarray   #: (n, n, 2) desired bearings b_ij^d
-    intens: np.ndarray     #: (spp, n) mean intensity of each member at each reading
-    track: np.ndarray      #: (spp, n, 2) position of each member at each reading
+    bearings: np.ndarray  #: (n, n, 2) desired bearings b_ij^d
+    intens: np.ndarray  #: (spp, n) mean intensity of each member at each reading
+    track: np.ndarray  #: (spp, n, 2) position of each member at each reading
 
 
 class Noise(NamedTuple):
     """A noise window's arrays (see measurement.Window): z, ε, read at pos, filled to fill."""
+
     z: np.ndarray
     eps: np.ndarray
     pos: np.ndarray
@@ -63,6 +88,7 @@ class Noise(NamedTuple):
 
 class Escapes(NamedTuple):
     """An escape window's arrays: directions, read at pos, filled to fill."""
+
     values: np.ndarray
     pos: np.ndarray
     fill: np.ndarray
@@ -70,6 +96,7 @@ class Escapes(NamedTuple):
 
 class Maps(NamedTuple):
     """Every explorer's replica of the explored-area map (leading agent axis)."""
+
     areas: np.ndarray
     growths: np.ndarray
     counts: np.ndarray
@@ -78,9 +105,16 @@ class Maps(NamedTuple):
 def _world(s: Scenario, mics: np.ndarray) -> World:
     """The bodies at rest at their starts; ``mics`` the readings buffer."""
     pos = setup.initial_positions(s)
-    return World(pos, np.zeros_like(pos), np.zeros_like(pos), mic_offsets(s.physics.mic_radius),
-                 setup.sources(s), mics, np.array([1], dtype=np.int64),
-                 np.ones(s.physics.steps_per_period, dtype=np.bool_))
+    return World(
+        pos,
+        np.zeros_like(pos),
+        np.zeros_like(pos),
+        mic_offsets(s.physics.mic_radius),
+        setup.sources(s),
+        mics,
+        np.array([1], dtype=np.int64),
+        np.ones(s.physics.steps_per_period, dtype=np.bool_),
+    )
 
 
 @kernel
@@ -108,8 +142,14 @@ def follower_command(pos, vel, bd, a, kp, kd, rel_p, rel_v, b):
 @kernel
 def _formation_loop(w, team, noise, tr, prm, tick, tick_end, switch_ticks, nsw):
     pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
-    f, lead, is_leader, bd, intens, track = (team.f, team.lead, team.is_leader, team.bearings,
-                                             team.intens, team.track)
+    f, lead, is_leader, bd, intens, track = (
+        team.f,
+        team.lead,
+        team.is_leader,
+        team.bearings,
+        team.intens,
+        team.track,
+    )
     z, eps, npos, fill = noise.z[0], noise.eps[0], noise.pos, noise.fill
     mcount, valid = w.mcount, w.valid
     p = prm[0]
@@ -123,15 +163,14 @@ def _formation_loop(w, team, noise, tr, prm, tick, tick_end, switch_ticks, nsw):
             return tick, nsw, NEED_BUFFERS
         m = mcount[0]
         before = f[0]["switches"]
-        if not formation_coast(f, track, valid, m):   # formation_tick, unrolled
+        if not formation_coast(f, track, valid, m):  # formation_tick, unrolled
             npos[0] = formation_listen(f, intens, track, valid, m, z, eps, npos[0], prm)
         if f[0]["switches"] != before and nsw < switch_ticks.shape[0]:
             switch_ticks[nsw] = tick
             nsw += 1
         for a in range(n):
             if is_leader[a]:
-                ux, uy = leader_command(lead, a, f, pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1],
-                                        prm)
+                ux, uy = leader_command(lead, a, f, pos[a, 0], pos[a, 1], vel[a, 0], vel[a, 1], prm)
             else:
                 ux, uy = follower_command(pos, vel, bd, a, p["kp_f"], p["kd_f"], rel_p, rel_v, b)
             u[a, 0] = ux
@@ -165,9 +204,14 @@ def run_single(s: Scenario, progress=None) -> dict:
     spp = ph.steps_per_period
     n = len(s.single.starts)
     w = _world(s, np.empty((n, 6)))
-    team = Team(new_formation_state(), new_leader_state(w.pos),
-                np.array([a in s.single.leaders for a in range(n)], dtype=np.bool_),
-                setup.desired_bearings(w.pos), np.empty((spp, n)), np.empty((spp, n, 2)))
+    team = Team(
+        new_formation_state(),
+        new_leader_state(w.pos),
+        np.array([a in s.single.leaders for a in range(n)], dtype=np.bool_),
+        setup.desired_bearings(w.pos),
+        np.empty((spp, n)),
+        np.empty((spp, n, 2)),
+    )
     mic_intensities(w.pos, w.offsets, w.sources, ph.w0, w.mics)
     for a in range(n):
         team.intens[0, a] = mean_intensity(w.mics[a])
@@ -180,8 +224,7 @@ def run_single(s: Scenario, progress=None) -> dict:
     switch_ticks = np.zeros(100000, dtype=np.int64)
     nsw = 0
     while True:
-        tick, nsw, status = _formation_loop(w, team, noise, tr, prm, tick, last, switch_ticks,
-                                            nsw)
+        tick, nsw, status = _formation_loop(w, team, noise, tr, prm, tick, last, switch_ticks, nsw)
         if status != NEED_BUFFERS:
             break
         window.refill(spp + 1)
@@ -189,13 +232,20 @@ def run_single(s: Scenario, progress=None) -> dict:
             progress(tick_time(tick, spp, ph.ts))
     t_s, converged = convergence_result(tr)
     target = w.sources[0]
-    agents = [leader_vector(team.f, team.lead, a, window.consumed()) if team.is_leader[a] else []
-              for a in range(n)]
-    return {"t_s": t_s, "converged": converged, "switches": int(team.f[0]["switches"]),
-            "final_distance": float(centroid_distance_k(w.pos, target[0], target[1])),
-            "sim_time": float(tick_time(tick, spp, ph.ts)), "tick": int(tick),
-            "digest": digest(np.hstack([w.pos, w.vel]), agents, tick),
-            "switch_times": [float(tick_time(int(k), spp, ph.ts)) for k in switch_ticks[:nsw]]}
+    agents = [
+        leader_vector(team.f, team.lead, a, window.consumed()) if team.is_leader[a] else []
+        for a in range(n)
+    ]
+    return {
+        "t_s": t_s,
+        "converged": converged,
+        "switches": int(team.f[0]["switches"]),
+        "final_distance": float(centroid_distance_k(w.pos, target[0], target[1])),
+        "sim_time": float(tick_time(tick, spp, ph.ts)),
+        "tick": int(tick),
+        "digest": digest(np.hstack([w.pos, w.vel]), agents, tick),
+        "switch_times": [float(tick_time(int(k), spp, ph.ts)) for k in switch_ticks[:nsw]],
+    }
 
 
 @kernel
@@ -216,8 +266,25 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
         for a in range(n):
             # explorer_tick, unrolled
             if not explorer_coast(e, a, pos, prm):
-                explorer_listen(e, a, mics, m, valid, pos[a, 0], pos[a, 1], offsets, z, eps,
-                                npos, escape, epos, areas, growths, counts, prm)
+                explorer_listen(
+                    e,
+                    a,
+                    mics,
+                    m,
+                    valid,
+                    pos[a, 0],
+                    pos[a, 1],
+                    offsets,
+                    z,
+                    eps,
+                    npos,
+                    escape,
+                    epos,
+                    areas,
+                    growths,
+                    counts,
+                    prm,
+                )
             ux, uy = explorer_command(e, a, pos, vel, prm)
             u[a, 0] = ux
             u[a, 1] = uy
@@ -228,8 +295,9 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
         for j in range(spp):
             euler_step(pos, vel, u, ts)
             for a in range(n):
-                if e[a]["mode"] == LISTENING or (j == spp - 1 and explorer_switch_due(
-                        e, a, pos[a, 0], pos[a, 1], prm)):
+                if e[a]["mode"] == LISTENING or (
+                    j == spp - 1 and explorer_switch_due(e, a, pos[a, 0], pos[a, 1], prm)
+                ):
                     agent_mics(pos[a, 0], pos[a, 1], offsets, sources, w0, mics[j, a])
         mcount[0] = spp
         tick += 1
@@ -263,10 +331,19 @@ def run_multi(s: Scenario, progress=None) -> dict:
             progress(tick_time(tick, spp, ph.ts))
     agents = [explorer_vector(e, a, noise_w.consumed(a), escape_w.consumed(a)) for a in range(n)]
     replica = Replica(cap)
-    replica.areas[:], replica.growths[:], replica.counts[:] = (maps.areas[0], maps.growths[0],
-                                                               maps.counts[0])
+    replica.areas[:], replica.growths[:], replica.counts[:] = (
+        maps.areas[0],
+        maps.growths[0],
+        maps.counts[0],
+    )
     dets = replica.detections()
-    return {"located": located_targets(w.sources, dets, ms.r_tt), "detections": dets,
-            "areas": replica.circles(ms.kr), "targets": w.sources.tolist(),
-            "switches": int(e["switches"].sum()), "sim_time": float(tick_time(tick, spp, ph.ts)),
-            "tick": int(tick), "digest": digest(np.hstack([w.pos, w.vel]), agents, tick)}
+    return {
+        "located": located_targets(w.sources, dets, ms.r_tt),
+        "detections": dets,
+        "areas": replica.circles(ms.kr),
+        "targets": w.sources.tolist(),
+        "switches": int(e["switches"].sum()),
+        "sim_time": float(tick_time(tick, spp, ph.ts)),
+        "tick": int(tick),
+        "digest": digest(np.hstack([w.pos, w.vel]), agents, tick),
+    }

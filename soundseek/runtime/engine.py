@@ -3,10 +3,10 @@
 Delivery is deterministic (fixed endpoint order, FIFO inboxes), so a run is a pure function of
 its scenario and seed, and it goes through exactly the node code the distributed processes run.
 """
+
 from __future__ import annotations
 
 import heapq
-from typing import Optional
 
 from agent.node import agent_node
 from ground_station.node import GroundStation
@@ -17,13 +17,20 @@ from soundseek.core.node import Rejections, dispatch
 from world.node import WorldNode
 
 
-def agent_faults(plan: Optional[FaultPlan], seed: int, agent: int) -> Optional[FaultModel]:
+def agent_faults(plan: FaultPlan | None, seed: int, agent: int) -> FaultModel | None:
     """The fault model on agent ``agent``'s receiving side; None when the plan has no faults."""
     return None if plan is None or plan.empty else FaultModel(plan, seed, agent)
 
 
-def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, counts=None,
-               progress=None, faults=None) -> dict:
+def run_memory(
+    scenario,
+    run: str = "local",
+    out_dir=None,
+    recorder=None,
+    counts=None,
+    progress=None,
+    faults=None,
+) -> dict:
     """Run a scenario end to end in this process; returns the summary (and writes it to out_dir).
 
     ``recorder`` and ``counts`` are the ground station's (see
@@ -33,8 +40,15 @@ def run_memory(scenario, run: str = "local", out_dir=None, recorder=None, counts
     restarts the process. ``progress(sim time)`` is called every 1000 periods.
     """
     world = WorldNode(scenario, run, faults=faults)
-    gs = GroundStation(scenario, run, out_dir=out_dir, recorder=recorder, counts=counts,
-                       faults=faults, bus_name="memory")
+    gs = GroundStation(
+        scenario,
+        run,
+        out_dir=out_dir,
+        recorder=recorder,
+        counts=counts,
+        faults=faults,
+        bus_name="memory",
+    )
     return _MemoryRun(scenario, run, world, gs, faults).run(progress)
 
 
@@ -135,7 +149,7 @@ class _Scheduler:
     """
 
     def __init__(self) -> None:
-        self.slots: dict = {}       # rank -> slot
+        self.slots: dict = {}  # rank -> slot
         self.queued: set = set()
         self.now: list = []
         self.later: list = []

@@ -16,6 +16,7 @@ control of :func:`soundseek.runtime.secure.access_control`, and every process co
 certificate (``--certs DIR``: the ones given, else new ones made in ``DIR/secure/``); the
 launcher's own progress follower uses the subscribe-only ``tool`` identity.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,9 +25,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
 
 from soundseek.runtime import zconfig
 from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
@@ -35,18 +36,19 @@ from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 @dataclass(frozen=True)
 class RunOptions:
     """How ``run --bus zenoh`` starts its processes; the defaults are the command line's."""
-    run: str = "local"                     # the run name (the key prefix)
-    clock: str = "lockstep"                # or "realtime"
-    speed: float = 1.0                     # (realtime) sim/wall ratio
-    deadline: float = 5.0                  # (lockstep) wall seconds before a silent agent brakes
-    listen: tuple = ()                     # more router endpoints, for outside clients
+
+    run: str = "local"  # the run name (the key prefix)
+    clock: str = "lockstep"  # or "realtime"
+    speed: float = 1.0  # (realtime) sim/wall ratio
+    deadline: float = 5.0  # (lockstep) wall seconds before a silent agent brakes
+    listen: tuple = ()  # more router endpoints, for outside clients
     gs_priority: str = "low"
-    agent_priority: Optional[str] = None   # None: by the clock (see agent_priority)
+    agent_priority: str | None = None  # None: by the clock (see agent_priority)
     secure: bool = False
-    certs: Optional[str] = None            # existing certificates (implies secure)
-    log: str = "standard"                  # the ground station's --log level
-    live: str | None = None                # the ground station's --live HOST:PORT
-    restart: RestartPolicy = field(default_factory=RestartPolicy)   # agents that die
+    certs: str | None = None  # existing certificates (implies secure)
+    log: str = "standard"  # the ground station's --log level
+    live: str | None = None  # the ground station's --live HOST:PORT
+    restart: RestartPolicy = field(default_factory=RestartPolicy)  # agents that die
 
 
 class Launch:
@@ -60,8 +62,12 @@ class Launch:
 
     def start(self, name: str, argv: list) -> subprocess.Popen:
         fh = open(self.logs / f"{name}.log", "wb")
-        proc = subprocess.Popen([sys.executable, "-m", "soundseek", *argv], stdout=fh,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "soundseek", *argv],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
         fh.close()
         self.procs[name] = proc
         return proc
@@ -121,6 +127,7 @@ class _Follower:
     def __init__(self, endpoint: str, run: str, tls=None) -> None:
         from soundseek.core import wire
         from soundseek.runtime.zenoh_bus import ZenohBus
+
         self.run = run
         self.view = WorldView()
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
@@ -131,6 +138,7 @@ class _Follower:
     def pump(self):
         """(latest sim time or None, [("kill" | "restart", agent), ...]) since the last call."""
         from soundseek.core import wire
+
         t, actions = None, []
         d = self.bus.recv(0)
         while d is not None:
@@ -165,16 +173,25 @@ def wait_port(endpoint: str, timeout: float = 10.0, proc=None) -> None:
                 return
         except OSError:
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"the router exited ({exit_status(proc.returncode)}) "
-                                   f"before opening {endpoint}") from None
+                raise RuntimeError(
+                    f"the router exited ({exit_status(proc.returncode)}) before opening {endpoint}"
+                ) from None
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the router did not open {endpoint} within {timeout} s")
             time.sleep(0.02)
 
 
 def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
-    return ["--scenario-file", str(scenario_file), "--run", run, "--mode", "client",
-            "--connect", endpoint]
+    return [
+        "--scenario-file",
+        str(scenario_file),
+        "--run",
+        run,
+        "--mode",
+        "client",
+        "--connect",
+        endpoint,
+    ]
 
 
 def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
@@ -185,6 +202,7 @@ def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
     if not (opts.secure or opts.certs):
         return None
     from soundseek.runtime import secure
+
     if opts.certs:
         certs = Path(opts.certs)
         missing = secure.missing_certs(certs, n_agents)
@@ -192,14 +210,16 @@ def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
             raise secure.SecureError(
                 f"{certs} lacks the certificates of {', '.join(missing)}; make them with "
                 f"`soundseek certs --out {certs} --agents {n_agents}` (it keeps the CA and the "
-                "valid ones)")
+                "valid ones)"
+            )
     else:
         certs = out / "secure"
         secure.make_certs(certs, n_agents)
     for extra in opts.listen:
         if not extra.startswith(zconfig.SECURE_PROTOCOLS):
-            raise secure.SecureError(f"--listen {extra}: a secured run listens on tls/HOST:PORT "
-                                     "only")
+            raise secure.SecureError(
+                f"--listen {extra}: a secured run listens on tls/HOST:PORT only"
+            )
     return certs.resolve()
 
 
@@ -233,6 +253,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from soundseek.runtime.secure import SecureError
+
     try:
         certs = prepare_certs(opts, out, s.n_agents)
     except SecureError as exc:
@@ -245,16 +266,19 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     launch = Launch(out)
     crashes = Crashes(opts.restart, time.monotonic())
     interrupted: list = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: interrupted.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: interrupted.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         endpoint = _start_router(launch, opts, certs, s.n_agents)
         if endpoint is None:
             return None
         agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
         follower = _follower(opts, endpoint, certs)
-        sup = _Supervisor(launch, follower, crashes, agent_argv, s.n_agents,
-                          lockstep=opts.clock != "realtime")
+        sup = _Supervisor(
+            launch, follower, crashes, agent_argv, s.n_agents, lockstep=opts.clock != "realtime"
+        )
         sup.run(progress, interrupted)
         _shut_down(launch, interrupted)
         sup.settle()
@@ -264,11 +288,14 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         launch.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if any(isinstance(x, int) for x in interrupted):      # a signal (failures said so)
+    if any(isinstance(x, int) for x in interrupted):  # a signal (failures said so)
         print("soundseek run: interrupted; every process stopped", file=sys.stderr)
     if not summary_path.exists():
-        print("soundseek run: no summary was written; see the logs in "
-              f"{launch.logs}:\n{launch.tail('ground_station')}", file=sys.stderr)
+        print(
+            "soundseek run: no summary was written; see the logs in "
+            f"{launch.logs}:\n{launch.tail('ground_station')}",
+            file=sys.stderr,
+        )
         return None
     summary = json.loads(summary_path.read_text())
     summary.update(crashes.fields(summary))
@@ -278,7 +305,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     return summary
 
 
-def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> Optional[str]:
+def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> str | None:
     """A router on a free loopback port (and ``opts.listen``): its endpoint, or None (said why)."""
     endpoint = zconfig.free_tcp_endpoint(protocol="tcp" if certs is None else "tls")
     argv = ["router", "--listen", endpoint]
@@ -295,21 +322,34 @@ def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> Opt
     return endpoint
 
 
-def _start_nodes(launch: Launch, s, opts: RunOptions, endpoint: str, certs,
-                 faults) -> Callable[[int], list]:
+def _start_nodes(
+    launch: Launch, s, opts: RunOptions, endpoint: str, certs, faults
+) -> Callable[[int], list]:
     """The ground station, every agent and the world, as clients of the router; returns the
     command line of agent ``a`` (to restart it)."""
     out = launch.out
     common = scenario_args(out / "scenario.json", opts.run, endpoint)
     if certs is not None:
-        common += ["--certs", str(certs)]   # each process picks its own identity
+        common += ["--certs", str(certs)]  # each process picks its own identity
     if faults is not None:
         faults_file = out / "faults.toml"
         faults_file.write_text(faults.source)
         common += ["--faults", str(faults_file)]
     live = ["--live", opts.live] if opts.live else []
-    launch.start("ground_station", ["ground-station", *common, "--out", str(out),
-                                    "--priority", opts.gs_priority, "--log", opts.log, *live])
+    launch.start(
+        "ground_station",
+        [
+            "ground-station",
+            *common,
+            "--out",
+            str(out),
+            "--priority",
+            opts.gs_priority,
+            "--log",
+            opts.log,
+            *live,
+        ],
+    )
     agent_common = [*common, "--priority", agent_priority(opts)]
 
     def agent_argv(a: int) -> list:
@@ -317,8 +357,19 @@ def _start_nodes(launch: Launch, s, opts: RunOptions, endpoint: str, certs,
 
     for a in range(s.n_agents):
         launch.start(f"agent{a}", agent_argv(a))
-    launch.start("world", ["world", *common, "--clock", opts.clock, "--speed", str(opts.speed),
-                           "--deadline", str(opts.deadline)])
+    launch.start(
+        "world",
+        [
+            "world",
+            *common,
+            "--clock",
+            opts.clock,
+            "--speed",
+            str(opts.speed),
+            "--deadline",
+            str(opts.deadline),
+        ],
+    )
     return agent_argv
 
 
@@ -327,6 +378,7 @@ def _follower(opts: RunOptions, endpoint: str, certs) -> _Follower:
     tls = None
     if certs is not None:
         from soundseek.runtime.secure import TOOL, tls_files
+
         tls = tls_files(certs, TOOL)
     return _Follower(endpoint, opts.run, tls)
 
@@ -342,8 +394,15 @@ class _Supervisor:
     without fails, or a signal comes: the progress line, the scripted kills and restarts, and
     the agents lost (reported, restarted by the policy) — real processes, real signals."""
 
-    def __init__(self, launch: Launch, follower: _Follower, crashes: Crashes,
-                 agent_argv: Callable[[int], list], n_agents: int, lockstep: bool) -> None:
+    def __init__(
+        self,
+        launch: Launch,
+        follower: _Follower,
+        crashes: Crashes,
+        agent_argv: Callable[[int], list],
+        n_agents: int,
+        lockstep: bool,
+    ) -> None:
         self.launch = launch
         self.follower = follower
         self.crashes = crashes
@@ -359,13 +418,15 @@ class _Supervisor:
                 progress(t)
             self._scripted(actions)
             if gs.poll() is not None:
-                if not (self.launch.out / "summary.json").exists():   # the log is gone early
-                    _say(f"the ground station exited with {exit_status(gs.returncode)} before "
-                         f"the run ended: stopping every process; "
-                         f"{self.launch.out / 'run.mcap'} keeps what it had logged")
+                if not (self.launch.out / "summary.json").exists():  # the log is gone early
+                    _say(
+                        f"the ground station exited with {exit_status(gs.returncode)} before "
+                        f"the run ended: stopping every process; "
+                        f"{self.launch.out / 'run.mcap'} keeps what it had logged"
+                    )
                     interrupted.append("ground station lost")
                 else:
-                    self._notice_exits(time.monotonic())   # agents lost at the very end
+                    self._notice_exits(time.monotonic())  # agents lost at the very end
                 return
             failure = _world_failure(self.launch) or self._agents()
             if failure is not None:
@@ -385,7 +446,7 @@ class _Supervisor:
                 self.crashes.scripted_restart(a, self.follower.view)
                 self.launch.start(name, self.agent_argv(a))
 
-    def _agents(self) -> Optional[str]:
+    def _agents(self) -> str | None:
         """Notice the agents that died, report them, restart those the policy restarts; why the
         run must stop, if it must."""
         view, now, crashes = self.follower.view, time.monotonic(), self.crashes
@@ -423,13 +484,15 @@ class _Supervisor:
             _say(line)
 
 
-def _world_failure(launch: Launch) -> Optional[str]:
+def _world_failure(launch: Launch) -> str | None:
     """The world process exited in error (the agents would wait for it forever)."""
     p = launch.procs["world"]
     if p.poll() not in (None, 0):
-        _say(f"the world process exited with {exit_status(p.returncode)}: stopping every "
-             f"process:\n"
-             f"{launch.tail('world')}")
+        _say(
+            f"the world process exited with {exit_status(p.returncode)}: stopping every "
+            f"process:\n"
+            f"{launch.tail('world')}"
+        )
         return "world failed"
     return None
 

@@ -1,4 +1,5 @@
 """A process's CPU priority: the choices the command line offers and how a process takes one."""
+
 from __future__ import annotations
 
 import logging

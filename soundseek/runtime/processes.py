@@ -7,6 +7,7 @@ is single-threaded: it pulls deliveries from its bus inbox, hands them to its no
 liveliness tokens ``<prefix>/alive/<role>/<id>/<pid>``; a token is declared after the node's
 subscriptions, so "alive" also means "ready to receive".
 """
+
 from __future__ import annotations
 
 import gc
@@ -15,19 +16,19 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import zenoh
 
 from agent.node import ScenarioMismatch
 from soundseek.core import wire
-from soundseek.core.params import Scenario
-from soundseek.runtime.priority import set_priority
 from soundseek.core.bus import ALIVE, GONE, PUT
-from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Rejections, dispatch
+from soundseek.core.params import Scenario
+from soundseek.runtime.engine import join_run, serve_agent, warm_up
+from soundseek.runtime.priority import set_priority
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -49,12 +50,12 @@ def token_key(run: str, role: str, ident) -> str:
     return wire.key_alive(run, role, f"{ident}/{os.getpid()}")
 
 
-def parse_token(run: str, key: str) -> Optional[tuple]:
+def parse_token(run: str, key: str) -> tuple | None:
     """(role, id) of a liveliness key of this run."""
     p = wire.prefix(run) + "/alive/"
     if not key.startswith(p):
         return None
-    parts = key[len(p):].split("/")
+    parts = key[len(p) :].split("/")
     if len(parts) != 3:
         return None
     role, ident = parts[0], parts[1]
@@ -72,7 +73,7 @@ class Members:
         self.run = run
         self.tokens: dict = {}
 
-    def event(self, delivery) -> Optional[tuple]:
+    def event(self, delivery) -> tuple | None:
         """Apply an ALIVE/GONE delivery; returns (role, id, now_alive) when membership changed."""
         info = parse_token(self.run, delivery.key)
         if info is None:
@@ -108,8 +109,16 @@ def linger_until_gs_gone(bus, members: Members, stop: Stop, timeout: float = 30.
 
 
 # ------------------------------------------------------------------ world
-def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: float = 5.0,
-               stop: Optional[Stop] = None, wait_for_gs: bool = True) -> int:
+def world_loop(
+    bus,
+    node,
+    run: str,
+    *,
+    join_timeout: float = 30.0,
+    deadline: float = 5.0,
+    stop: Stop | None = None,
+    wait_for_gs: bool = True,
+) -> int:
     """Wait for the agents (and the ground station), then run the lockstep clock to the end."""
     stop = stop or Stop()
     members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs)
@@ -125,13 +134,17 @@ def world_loop(bus, node, run: str, *, join_timeout: float = 30.0, deadline: flo
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej))
                 info = wire.kind_of_key(run, d.key) if rej.last_ok else None  # (valid ones only)
-                if (info and info[0] == "cmd" and info[1] not in node.live
-                        and info[1] not in node.joining and info[1] not in node.killed
-                        and info[1] not in node.awaiting
-                        and members.alive("agent", info[1])):
+                if (
+                    info
+                    and info[0] == "cmd"
+                    and info[1] not in node.live
+                    and info[1] not in node.joining
+                    and info[1] not in node.killed
+                    and info[1] not in node.awaiting
+                    and members.alive("agent", info[1])
+                ):
                     # braked for missing a deadline, but alive and answering again: let it back
-                    log.warning("agent %d answers again at t=%.3f s: rejoins", info[1],
-                                node.time)
+                    log.warning("agent %d answers again at t=%.3f s: rejoins", info[1], node.time)
                     _publish(bus, node.set_live(info[1]))
             else:
                 _membership(bus, node, members, d)
@@ -161,8 +174,11 @@ def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -
             what = [f"agent {a}" for a in missing]
             if wait_for_gs and not members.alive("gs", "0"):
                 what.append("the ground station")
-            print(f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
-                  f"{', '.join(what)}", file=sys.stderr)
+            print(
+                f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
+                f"{', '.join(what)}",
+                file=sys.stderr,
+            )
             return False
         d = bus.recv(0.1)
         if d is not None and d.kind in (ALIVE, GONE):
@@ -170,7 +186,7 @@ def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -
     return False
 
 
-def _world_join(bus, node, run, stop, join_timeout, wait_for_gs) -> Optional[Members]:
+def _world_join(bus, node, run, stop, join_timeout, wait_for_gs) -> Members | None:
     """The world's declarations, then the wait for its members; None if they did not come."""
     members = Members(run)
     bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
@@ -204,13 +220,20 @@ def _admit_joiners(bus, node) -> None:
     the world brakes everybody for one period and admits the joiners. Clean runs never get
     here (every agent stays live).
     """
-    if (not node.live and node.joining and not node.done and not node.realtime
-            and not node.awaiting):
+    if not node.live and node.joining and not node.done and not node.realtime and not node.awaiting:
         _publish(bus, node.set_live(min(node.joining)))
 
 
-def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout: float = 30.0,
-                        stop: Optional[Stop] = None, wait_for_gs: bool = True) -> int:
+def world_loop_realtime(
+    bus,
+    node,
+    run: str,
+    *,
+    speed: float = 1.0,
+    join_timeout: float = 30.0,
+    stop: Stop | None = None,
+    wait_for_gs: bool = True,
+) -> int:
     """The world on the wall clock, ``speed`` times faster than real time; late commands are
     held, stale ones replaced by the failsafe (see WorldNode.advance_realtime)."""
     if not speed > 0:
@@ -243,7 +266,7 @@ def world_loop_realtime(bus, node, run: str, *, speed: float = 1.0, join_timeout
 
 
 # ------------------------------------------------------------------ agent
-def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
+def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
     stop = stop or Stop()
     model = node.fault_model
     held: list = []
@@ -273,8 +296,9 @@ def agent_loop(bus, node, run: str, *, stop: Optional[Stop] = None) -> int:
 
 
 # ------------------------------------------------------------------ ground station
-def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
-                        end_timeout: float = 10.0) -> int:
+def ground_station_loop(
+    bus, gs, run: str, *, stop: Stop | None = None, end_timeout: float = 10.0
+) -> int:
     stop = stop or Stop()
     members = Members(run)
     for key in gs.subscriptions():
@@ -294,11 +318,13 @@ def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
             if time.monotonic() - ended_at > end_timeout:
-                log.warning("ground station: finals missing from agents %s; finishing",
-                            sorted(gs.expected_finals() - set(gs.finals)))
+                log.warning(
+                    "ground station: finals missing from agents %s; finishing",
+                    sorted(gs.expected_finals() - set(gs.finals)),
+                )
                 gs.finish(incomplete=True)
     if not gs.done and gs.recorder is not None:
-        gs.recorder.close()          # interrupted: finalise the log with what came
+        gs.recorder.close()  # interrupted: finalise the log with what came
     return 0 if gs.done else 1
 
 
@@ -306,18 +332,20 @@ def ground_station_loop(bus, gs, run: str, *, stop: Optional[Stop] = None,
 @dataclass(frozen=True)
 class NodeProcess:
     """What every node process is given: its name, its run and how it joins it over Zenoh."""
-    name: str                     # world, agent, ground-station: the prefix of its messages
+
+    name: str  # world, agent, ground-station: the prefix of its messages
     run: str
     scenario: Scenario
     config: zenoh.Config
-    faults: Optional[FaultPlan] = None
-    connect: tuple = ()           # the --connect endpoints, named when the session cannot open
+    faults: FaultPlan | None = None
+    connect: tuple = ()  # the --connect endpoints, named when the session cannot open
     priority: str = "normal"
 
 
 @dataclass(frozen=True)
 class WorldOptions:
     """The world process's clock: lockstep (``deadline``) or realtime (``speed``)."""
+
     realtime: bool = False
     speed: float = 1.0
     deadline: float = 5.0
@@ -334,11 +362,24 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
     with _open_bus(proc, Receive.INBOX if opts.realtime else Receive.DIRECT) as bus:
         node = build()
         if opts.realtime:
-            return world_loop_realtime(bus, node, proc.run, speed=opts.speed,
-                                       join_timeout=opts.join_timeout, stop=stop,
-                                       wait_for_gs=opts.wait_for_gs)
-        return world_loop(bus, node, proc.run, join_timeout=opts.join_timeout,
-                          deadline=opts.deadline, stop=stop, wait_for_gs=opts.wait_for_gs)
+            return world_loop_realtime(
+                bus,
+                node,
+                proc.run,
+                speed=opts.speed,
+                join_timeout=opts.join_timeout,
+                stop=stop,
+                wait_for_gs=opts.wait_for_gs,
+            )
+        return world_loop(
+            bus,
+            node,
+            proc.run,
+            join_timeout=opts.join_timeout,
+            deadline=opts.deadline,
+            stop=stop,
+            wait_for_gs=opts.wait_for_gs,
+        )
 
 
 def run_agent(proc: NodeProcess, build: Callable) -> int:
@@ -375,12 +416,17 @@ def _warm_up(scenario: Scenario) -> None:
 
 def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
     # the priority before the session opens, so that Zenoh's threads inherit it
-    print(f"soundseek {proc.name}: priority {set_priority(proc.priority)}", file=sys.stderr,
-          flush=True)
+    print(
+        f"soundseek {proc.name}: priority {set_priority(proc.priority)}",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         return ZenohBus(proc.config, receive=receive)
     except zenoh.ZError as exc:
         where = ", ".join(proc.connect) or "the configured endpoints"
-        raise SystemExit(f"soundseek {proc.name}: cannot open a Zenoh session ({exc}); is the "
-                         f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
-                         "in the config to keep retrying") from None
+        raise SystemExit(
+            f"soundseek {proc.name}: cannot open a Zenoh session ({exc}); is the "
+            f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
+            "in the config to keep retrying"
+        ) from None

@@ -7,10 +7,11 @@ real run's messages at a chosen rate), and handy to feed a live ground station f
     with ZenohBus(make_config("peer", connect=[endpoint])) as bus:
         publish(bus, msgs, rate=5000)
 """
+
 from __future__ import annotations
 
 import time
-from typing import Callable, Iterable, Optional
+from collections.abc import Callable, Iterable
 
 from soundseek.core import wire
 
@@ -37,6 +38,7 @@ class Capture:
 def capture_run(scenario, run: str = "local") -> tuple:
     """(messages [(key, payload), ...], summary) of an in-memory run of ``scenario``."""
     from soundseek.runtime.engine import run_memory
+
     cap = Capture()
     summary = run_memory(scenario, run=run, recorder=cap)
     return cap.messages, summary
@@ -45,6 +47,7 @@ def capture_run(scenario, run: str = "local") -> tuple:
 def messages_from_log(path, run: str) -> list:
     """The raw wire messages of a ``run.mcap`` as [(key, payload), ...] (file order)."""
     from ground_station.mcap_log import read_messages_tolerant
+
     base = wire.prefix(run)
     out = []
     for _schema, channel, message in read_messages_tolerant(path):
@@ -53,8 +56,13 @@ def messages_from_log(path, run: str) -> list:
     return out
 
 
-def publish(bus, messages: Iterable, rate: Optional[float] = None, batch: int = 200,
-            progress: Optional[Callable[[int, float], None]] = None) -> float:
+def publish(
+    bus,
+    messages: Iterable,
+    rate: float | None = None,
+    batch: int = 200,
+    progress: Callable[[int, float], None] | None = None,
+) -> float:
     """Publish ``messages`` [(key, payload), ...] on ``bus``, at ``rate`` per second if given
     (paced per ``batch``), else as fast as the bus takes them; ``progress(count, monotonic time)``
     is called after every batch. Returns the monotonic time the first message was published."""

@@ -8,20 +8,24 @@ line::
     soundseek router --listen tcp/0.0.0.0:7447
     soundseek router --config deploy/zenoh/router.json5
 """
+
 from __future__ import annotations
 
 import signal
 import sys
 import threading
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import zenoh
 
 from soundseek.runtime.zconfig import config_endpoints
 
 
-def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = None,
-               ready_callback: Optional[Callable[[zenoh.Session], None]] = None) -> int:
+def run_router(
+    config: zenoh.Config,
+    stop_event: threading.Event | None = None,
+    ready_callback: Callable[[zenoh.Session], None] | None = None,
+) -> int:
     """Run a router with ``config`` (its mode is forced to router) until stopped; returns 0.
 
     ``ready_callback(session)`` is called once the router listens. Signal handlers are only
@@ -34,8 +38,10 @@ def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = Non
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
+
         def on_signal(signum, frame):
             stop.set()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
     try:
@@ -56,4 +62,3 @@ def run_router(config: zenoh.Config, stop_event: Optional[threading.Event] = Non
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
-

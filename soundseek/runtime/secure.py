@@ -9,29 +9,32 @@ team size: deny by default, and for each identity exactly the keys it publishes,
 queries, answers and declares liveliness tokens on (see ``deploy/secure/README.md``).
 The router enforces it on mutual-TLS links, where it reads the CN of each client's certificate.
 """
+
 from __future__ import annotations
 
 import datetime
 import ipaddress
 import json
 import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Optional, Sequence
 
 from soundseek.core import wire
 
-CA = "ca"                       #: DIR/ca.pem (public, every host), DIR/ca.key (stays private)
+CA = "ca"  #: DIR/ca.pem (public, every host), DIR/ca.key (stays private)
 ROUTER = "router"
 WORLD = "world"
 GROUND_STATION = "ground-station"
-TOOL = "tool"                   #: outside tools (progress follower, viewers): subscribe only
+TOOL = "tool"  #: outside tools (progress follower, viewers): subscribe only
 DEFAULT_DAYS = 365
 DEFAULT_DNS = ("localhost",)
 DEFAULT_IPS = ("127.0.0.1",)
 
-INSTALL_HINT = ("the 'cryptography' package is needed to make certificates: "
-                "pip install 'soundseek[secure]' (or pip install cryptography)")
+INSTALL_HINT = (
+    "the 'cryptography' package is needed to make certificates: "
+    "pip install 'soundseek[secure]' (or pip install cryptography)"
+)
 
 
 class SecureError(ValueError):
@@ -49,7 +52,7 @@ def identities(n_agents: int) -> list:
     return [ROUTER, WORLD, GROUND_STATION, *(agent_identity(a) for a in range(n_agents)), TOOL]
 
 
-def process_identity(process: str, agent: Optional[int] = None) -> str:
+def process_identity(process: str, agent: int | None = None) -> str:
     """The default identity of a soundseek process (``agent`` needs its id)."""
     if process == "agent":
         if agent is None:
@@ -64,13 +67,17 @@ def process_identity(process: str, agent: Optional[int] = None) -> str:
 @dataclass(frozen=True)
 class TlsFiles:
     """The three files a process needs: the CA's certificate and its own certificate and key."""
+
     ca: str
     cert: str
     key: str
 
-    def check(self) -> "TlsFiles":
-        for what, path in (("CA certificate", self.ca), ("certificate", self.cert),
-                           ("private key", self.key)):
+    def check(self) -> TlsFiles:
+        for what, path in (
+            ("CA certificate", self.ca),
+            ("certificate", self.cert),
+            ("private key", self.key),
+        ):
             if not os.path.isfile(path):
                 raise SecureError(f"TLS {what} not found: {path}")
         return self
@@ -101,8 +108,14 @@ def have_cryptography() -> bool:
 
 
 # ------------------------------------------------------------------ certificates
-def make_certs(out, n_agents: int = 4, ips: Sequence[str] = (), dns: Sequence[str] = (),
-               days: int = DEFAULT_DAYS, force: bool = False) -> dict:
+def make_certs(
+    out,
+    n_agents: int = 4,
+    ips: Sequence[str] = (),
+    dns: Sequence[str] = (),
+    days: int = DEFAULT_DAYS,
+    force: bool = False,
+) -> dict:
     """Create (or complete) a development CA and one certificate+key per identity in ``out``.
 
     An existing CA (``ca.pem`` + ``ca.key``) is kept, and so is every certificate it signed that
@@ -140,7 +153,7 @@ def make_certs(out, n_agents: int = 4, ips: Sequence[str] = (), dns: Sequence[st
         _write_key(out / f"{CA}.key", ca_key)
         _write_cert(out / f"{CA}.pem", ca_cert)
         report[CA] = "created"
-        force = True                      # a new CA invalidates every old certificate
+        force = True  # a new CA invalidates every old certificate
     else:
         report[CA] = "kept"
     for name in names:
@@ -172,9 +185,18 @@ def _check_dns(values: Iterable[str]) -> list:
     out = []
     for v in values:
         labels = v.split(".")
-        if not v or len(v) > 253 or not all(
-                label and len(label) <= 63 and label.replace("-", "").isalnum()
-                and label.isascii() and not label.startswith("-") for label in labels):
+        if (
+            not v
+            or len(v) > 253
+            or not all(
+                label
+                and len(label) <= 63
+                and label.replace("-", "").isalnum()
+                and label.isascii()
+                and not label.startswith("-")
+                for label in labels
+            )
+        ):
             raise SecureError(f"--dns {v!r} is not a DNS name")
         if v not in out:
             out.append(v)
@@ -196,95 +218,133 @@ def _not_after(cert) -> datetime.datetime:
 def _name(cn: str):
     from cryptography import x509
     from cryptography.x509.oid import NameOID
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "soundseek"),
-                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    return x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "soundseek"),
+            x509.NameAttribute(NameOID.COMMON_NAME, cn),
+        ]
+    )
 
 
 def _issue_ca(key, days: int):
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
+
     now = _now()
     name = _name("soundseek development CA")
-    return (x509.CertificateBuilder()
-            .subject_name(name).issuer_name(name)
-            .public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(now + datetime.timedelta(days=days))
-            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True,
-                                         crl_sign=True, content_commitment=False,
-                                         key_encipherment=False, data_encipherment=False,
-                                         key_agreement=False, encipher_only=False,
-                                         decipher_only=False), critical=True)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
-                           critical=False)
-            .sign(key, hashes.SHA256()))
+    return (
+        x509.CertificateBuilder()
+        .subject_name(name)
+        .issuer_name(name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .sign(key, hashes.SHA256())
+    )
 
 
 def _issue_leaf(cn: str, key, ca_cert, ca_key, sans, days: int):
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import ExtendedKeyUsageOID
+
     ips, dns = sans
     now = _now()
     not_after = min(now + datetime.timedelta(days=days), _not_after(ca_cert))
     alt = [x509.IPAddress(ip) for ip in ips] + [x509.DNSName(d) for d in dns]
     ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
-    return (x509.CertificateBuilder()
-            .subject_name(_name(cn)).issuer_name(ca_cert.subject)
-            .public_key(key.public_key())
-            .serial_number(x509.random_serial_number())
-            .not_valid_before(now - datetime.timedelta(minutes=5))
-            .not_valid_after(not_after)
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=False,
-                                         crl_sign=False, content_commitment=False,
-                                         key_encipherment=False, data_encipherment=False,
-                                         key_agreement=False, encipher_only=False,
-                                         decipher_only=False), critical=True)
-            # both: a process is a TLS client of the router, and may also listen (peer mode)
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                  ExtendedKeyUsageOID.CLIENT_AUTH]),
-                           critical=False)
-            .add_extension(x509.SubjectAlternativeName(alt), critical=False)
-            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ski),
-                           critical=False)
-            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
-                           critical=False)
-            .sign(ca_key, hashes.SHA256()))
+    return (
+        x509.CertificateBuilder()
+        .subject_name(_name(cn))
+        .issuer_name(ca_cert.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(not_after)
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=False,
+                crl_sign=False,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        # both: a process is a TLS client of the router, and may also listen (peer mode)
+        .add_extension(
+            x509.ExtendedKeyUsage(
+                [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+            ),
+            critical=False,
+        )
+        .add_extension(x509.SubjectAlternativeName(alt), critical=False)
+        .add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ski), critical=False
+        )
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
 
 
 def _load_ca(out: Path):
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
+
     cert_path, key_path = out / f"{CA}.pem", out / f"{CA}.key"
     if not (cert_path.is_file() and key_path.is_file()):
         if cert_path.is_file() or key_path.is_file():
-            raise SecureError(f"{out} holds only half of a CA (ca.pem and ca.key go together); "
-                              "remove it or pass --force to start a new CA")
+            raise SecureError(
+                f"{out} holds only half of a CA (ca.pem and ca.key go together); "
+                "remove it or pass --force to start a new CA"
+            )
         return None, None
     try:
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
         key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
     except (ValueError, TypeError) as exc:
-        raise SecureError(f"cannot read the CA in {out}: {exc}; pass --force to start a new "
-                          "CA") from None
+        raise SecureError(
+            f"cannot read the CA in {out}: {exc}; pass --force to start a new CA"
+        ) from None
     if _not_after(cert) < _now() + datetime.timedelta(days=1):
-        return None, None                 # expired (or about to): a new CA
+        return None, None  # expired (or about to): a new CA
     return cert, key
 
 
 def _still_good(cert_path: Path, key_path: Path, ca_cert, sans) -> bool:
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
+
     if not (cert_path.is_file() and key_path.is_file()):
         return False
     try:
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
         key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
         cert.verify_directly_issued_by(ca_cert)
-    except Exception:   # unreadable, foreign or tampered: issue a new one
+    except Exception:  # unreadable, foreign or tampered: issue a new one
         return False
     if cert.public_key().public_numbers() != key.public_key().public_numbers():
         return False
@@ -295,19 +355,23 @@ def _still_good(cert_path: Path, key_path: Path, ca_cert, sans) -> bool:
     except x509.ExtensionNotFound:
         return False
     ips, dns = sans
-    return (set(ips) <= set(alt.get_values_for_type(x509.IPAddress))
-            and set(dns) <= set(alt.get_values_for_type(x509.DNSName)))
+    return set(ips) <= set(alt.get_values_for_type(x509.IPAddress)) and set(dns) <= set(
+        alt.get_values_for_type(x509.DNSName)
+    )
 
 
 def _write_key(path: Path, key) -> None:
     from cryptography.hazmat.primitives import serialization
-    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
+
+    data = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
     _write(path, data, 0o600)
 
 
 def _write_cert(path: Path, cert) -> None:
     from cryptography.hazmat.primitives import serialization
+
     _write(path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
 
 
@@ -328,23 +392,26 @@ def common_name(cert_path) -> str:
         raise SecureError(INSTALL_HINT)
     from cryptography import x509
     from cryptography.x509.oid import NameOID
+
     cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
     return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
 
 
-def identity_warning(files: TlsFiles, expected: str) -> Optional[str]:
+def identity_warning(files: TlsFiles, expected: str) -> str | None:
     """A warning when the certificate in ``files`` is not ``expected``'s (None if it is, or if
     it cannot be read here): the router would give the process the other identity's rights."""
     if not have_cryptography():
         return None
     try:
         cn = common_name(files.cert)
-    except Exception:       # unreadable: Zenoh says so at open
+    except Exception:  # unreadable: Zenoh says so at open
         return None
     if cn == expected:
         return None
-    return (f"{files.cert} is the certificate of {cn}, not of {expected}: the router's access "
-            f"control gives this process the rights of {cn} only")
+    return (
+        f"{files.cert} is the certificate of {cn}, not of {expected}: the router's access "
+        f"control gives this process the rights of {cn} only"
+    )
 
 
 # ------------------------------------------------------------------ access control
@@ -358,16 +425,21 @@ def identity_warning(files: TlsFiles, expected: str) -> Optional[str]:
 # declarations (key expressions only, no data), and every querier its queryable declarations.
 # Liveliness subscribers with history get the tokens already declared without the
 # "liveliness_query" message type, so it is not granted.
-_PUBLISH = ("put",)                                 # ingress: it may publish on these keys
-_RECEIVE = ("put",)                                 # egress: it is sent samples on these keys
-_SUBSCRIBE = ("declare_subscriber",)                # ingress
-_WATCH = ("declare_liveliness_subscriber",)         # ingress: it follows membership
-_TOKENS = ("liveliness_token",)                     # ingress: declares; egress: is told about
+_PUBLISH = ("put",)  # ingress: it may publish on these keys
+_RECEIVE = ("put",)  # egress: it is sent samples on these keys
+_SUBSCRIBE = ("declare_subscriber",)  # ingress
+_WATCH = ("declare_liveliness_subscriber",)  # ingress: it follows membership
+_TOKENS = ("liveliness_token",)  # ingress: declares; egress: is told about
 
 
 def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
-    return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
-            "key_exprs": list(keys)}
+    return {
+        "id": rid,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": list(messages),
+        "key_exprs": list(keys),
+    }
 
 
 def _grants(run: str, identity: str) -> list:
@@ -388,8 +460,12 @@ def _grants(run: str, identity: str) -> list:
     see_subscribers = ("egress", ("declare_subscriber",), everything)
     see_queryables = ("egress", ("declare_queryable",), everything)
     if identity == WORLD:
-        sensing = [f"{p}/world/sense/*", wire.key_world_state(run), wire.key_world_end(run),
-                   wire.key_world_log(run)]
+        sensing = [
+            f"{p}/world/sense/*",
+            wire.key_world_state(run),
+            wire.key_world_end(run),
+            wire.key_world_log(run),
+        ]
         return [
             ("ingress", _PUBLISH, sensing),
             ("ingress", _SUBSCRIBE, [f"{p}/agent/*/cmd"]),
@@ -414,11 +490,20 @@ def _grants(run: str, identity: str) -> list:
             ("egress", _RECEIVE + _TOKENS, everything),
         ]
     if identity.startswith("agent-"):
-        a = int(identity[len("agent-"):])
-        own = [wire.key_cmd(run, a), wire.key_status(run, a), wire.key_final(run, a),
-               wire.key_reading(run, a), wire.key_map(run, a)]
-        listens = [wire.key_sense(run, a), wire.key_world_end(run),
-                   f"{p}/formation/reading/*", f"{p}/map/areas/*"]
+        a = int(identity[len("agent-") :])
+        own = [
+            wire.key_cmd(run, a),
+            wire.key_status(run, a),
+            wire.key_final(run, a),
+            wire.key_reading(run, a),
+            wire.key_map(run, a),
+        ]
+        listens = [
+            wire.key_sense(run, a),
+            wire.key_world_end(run),
+            f"{p}/formation/reading/*",
+            f"{p}/map/areas/*",
+        ]
         answers = [wire.key_map_query(run, a), wire.key_formation_state(run, a)]
         asks = [f"{p}/map/replica/*", f"{p}/formation/state/*"]
         return [
@@ -426,16 +511,16 @@ def _grants(run: str, identity: str) -> list:
             ("ingress", _SUBSCRIBE, listens),
             ("egress", _RECEIVE, listens),
             ("ingress", ("declare_queryable", "reply"), answers),
-            ("ingress", ("query",), asks),         # a rejoining agent asks its peers
-            ("egress", ("query",), asks),          # peers' queries reach its queryables
-            ("egress", ("reply",), asks),          # and their answers reach it
+            ("ingress", ("query",), asks),  # a rejoining agent asks its peers
+            ("egress", ("query",), asks),  # peers' queries reach its queryables
+            ("egress", ("reply",), asks),  # and their answers reach it
             ("ingress", _TOKENS, [f"{alive}/agent/{a}/*"]),
             ("ingress", _WATCH, [f"{alive}/gs/**", f"{alive}/agent/**"]),
             ("egress", _TOKENS, [f"{alive}/gs/**", f"{alive}/agent/**"]),
             see_subscribers,
             see_queryables,
         ]
-    return []     # the router (and anyone else): nothing on the run's keys
+    return []  # the router (and anyone else): nothing on the run's keys
 
 
 def access_control(runs, n_agents: int) -> dict:
@@ -449,7 +534,7 @@ def access_control(runs, n_agents: int) -> dict:
     if not runs:
         raise SecureError("access control needs at least one run name")
     for run in runs:
-        wire.prefix(run)                  # a bad run name raises ValueError here
+        wire.prefix(run)  # a bad run name raises ValueError here
     rules, subjects, policies = [], [], []
     for identity in identities(n_agents):
         rule_ids = []
@@ -463,23 +548,37 @@ def access_control(runs, n_agents: int) -> dict:
             continue
         subjects.append({"id": identity, "cert_common_names": [identity]})
         policies.append({"id": identity, "rules": rule_ids, "subjects": [identity]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 # ------------------------------------------------------------------ configuration files
-def router_config(files: TlsFiles, runs, n_agents: int,
-                  listen: Sequence[str] = ("tls/0.0.0.0:7447",)) -> dict:
+def router_config(
+    files: TlsFiles, runs, n_agents: int, listen: Sequence[str] = ("tls/0.0.0.0:7447",)
+) -> dict:
     """A whole router configuration (TLS listener, mutual TLS, the ACL) as a plain dict."""
     return {
         "mode": "router",
         "listen": {"endpoints": list(listen)},
         "scouting": {"delay": 0, "multicast": {"enabled": False}},
-        "transport": {"link": {
-            "tls": {"root_ca_certificate": files.ca, "listen_certificate": files.cert,
-                    "listen_private_key": files.key, "enable_mtls": True,
-                    "connect_certificate": files.cert, "connect_private_key": files.key},
-            "tx": {"lease": 1000, "keep_alive": 4}}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": files.ca,
+                    "listen_certificate": files.cert,
+                    "listen_private_key": files.key,
+                    "enable_mtls": True,
+                    "connect_certificate": files.cert,
+                    "connect_private_key": files.key,
+                },
+                "tx": {"lease": 1000, "keep_alive": 4},
+            }
+        },
         "access_control": access_control(runs, n_agents),
     }
 
@@ -490,10 +589,17 @@ def client_config(files: TlsFiles, connect: Sequence[str] = ("tls/127.0.0.1:7447
         "mode": "client",
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {
-            "tls": {"root_ca_certificate": files.ca, "enable_mtls": True,
-                    "connect_certificate": files.cert, "connect_private_key": files.key},
-            "tx": {"lease": 1000, "keep_alive": 4}}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": files.ca,
+                    "enable_mtls": True,
+                    "connect_certificate": files.cert,
+                    "connect_private_key": files.key,
+                },
+                "tx": {"lease": 1000, "keep_alive": 4},
+            }
+        },
     }
 
 
@@ -502,9 +608,15 @@ def _dumps(value, indent: int = 0) -> str:
     one line, so that an ACL reads as one line per rule field."""
     pad, inner = "  " * indent, "  " * (indent + 1)
     flat = json.dumps(value)
-    if not isinstance(value, (dict, list)) or (len(flat) + len(inner) <= 96 and (
-            isinstance(value, list) and not any(isinstance(v, (dict, list)) for v in value)
-            or isinstance(value, dict) and not any(isinstance(v, dict) for v in value.values()))):
+    if not isinstance(value, (dict, list)) or (
+        len(flat) + len(inner) <= 96
+        and (
+            isinstance(value, list)
+            and not any(isinstance(v, (dict, list)) for v in value)
+            or isinstance(value, dict)
+            and not any(isinstance(v, dict) for v in value.values())
+        )
+    ):
         return flat
     if isinstance(value, list):
         items = [inner + _dumps(v, indent + 1) for v in value]
@@ -513,8 +625,16 @@ def _dumps(value, indent: int = 0) -> str:
     return "{\n" + ",\n".join(items) + "\n" + pad + "}"
 
 
-def write_configs(out, certs_dir, run: str, n_agents: int, *, router_host: str = "127.0.0.1",
-                  port: int = 7447, header: str = "") -> list:
+def write_configs(
+    out,
+    certs_dir,
+    run: str,
+    n_agents: int,
+    *,
+    router_host: str = "127.0.0.1",
+    port: int = 7447,
+    header: str = "",
+) -> list:
     """Write ``router.json5`` and one client config ``<identity>.json5`` per identity into
     ``out``; certificate paths are ``certs_dir/...`` as given (absolute or relative to the
     directory the processes are started from). Returns the paths written."""
@@ -522,18 +642,25 @@ def write_configs(out, certs_dir, run: str, n_agents: int, *, router_host: str =
     out.mkdir(parents=True, exist_ok=True)
     written = []
     connect = [f"tls/{router_host}:{port}"]
-    docs = {ROUTER: router_config(tls_files(certs_dir, ROUTER), run, n_agents,
-                                  [f"tls/0.0.0.0:{port}"])}
+    docs = {
+        ROUTER: router_config(tls_files(certs_dir, ROUTER), run, n_agents, [f"tls/0.0.0.0:{port}"])
+    }
     for name in identities(n_agents)[1:]:
         docs[name] = client_config(tls_files(certs_dir, name), connect)
     for name, doc in docs.items():
         path = out / f"{name}.json5"
-        what = ("the router (TLS, mutual TLS, access control)" if name == ROUTER
-                else f"the process with identity {name!r} (a mutual-TLS client)")
-        text = (f"// Zenoh 1.x configuration for {what}, run {run!r}, {n_agents} agents.\n"
-                f"{header}"
-                "// Made by soundseek.runtime.secure.write_configs; see deploy/secure/README.md.\n"
-                + _dumps(doc) + "\n")
+        what = (
+            "the router (TLS, mutual TLS, access control)"
+            if name == ROUTER
+            else f"the process with identity {name!r} (a mutual-TLS client)"
+        )
+        text = (
+            f"// Zenoh 1.x configuration for {what}, run {run!r}, {n_agents} agents.\n"
+            f"{header}"
+            "// Made by soundseek.runtime.secure.write_configs; see deploy/secure/README.md.\n"
+            + _dumps(doc)
+            + "\n"
+        )
         path.write_text(text)
         written.append(path)
     return written
@@ -548,9 +675,13 @@ def write_examples(root=None) -> list:
     one): the configs for run ``local`` with 4 agents, certificate paths relative to the
     checkout (a test checks that they are what this module generates)."""
     root = Path(root) if root is not None else Path(__file__).resolve().parent.parent
-    return write_configs(root / "deploy" / "secure" / "zenoh", EXAMPLES["certs"],
-                         EXAMPLES["run"], EXAMPLES["agents"],
-                         header="// Static example: paths are relative to the checkout's root (start "
-                                "the process there,\n// after `soundseek certs --out "
-                                "deploy/secure/certs`); `soundseek certs --run NAME` writes\n// "
-                                "the same files for your run into DIR/zenoh/ with absolute paths.\n")
+    return write_configs(
+        root / "deploy" / "secure" / "zenoh",
+        EXAMPLES["certs"],
+        EXAMPLES["run"],
+        EXAMPLES["agents"],
+        header="// Static example: paths are relative to the checkout's root (start "
+        "the process there,\n// after `soundseek certs --out "
+        "deploy/secure/certs`); `soundseek certs --run NAME` writes\n// "
+        "the same files for your run into DIR/zenoh/ with absolute paths.\n",
+    )

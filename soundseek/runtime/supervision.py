@@ -12,11 +12,11 @@ by query) and recorded for ``summary.json``: ``agents_lost``, ``restart_events``
 Everything here is bookkeeping on plain values (no processes, no Zenoh): the launcher feeds it
 the world's snapshots (:class:`WorldView`) and its children's exits, and acts on what it returns.
 """
+
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Optional
 
 NEVER = "never"
 ON_FAILURE = "on-failure"
@@ -30,14 +30,16 @@ REPORT_WAIT = 0.5
 @dataclass(frozen=True)
 class RestartPolicy:
     """``--restart``, ``--restart-delay`` and ``--max-restarts`` (for agents only)."""
+
     restart: str = NEVER
-    delay: float = 1.0          # wall seconds between an agent's exit and its restart
-    max_restarts: int = 3       # per agent, over the whole run
+    delay: float = 1.0  # wall seconds between an agent's exit and its restart
+    max_restarts: int = 3  # per agent, over the whole run
 
     def __post_init__(self) -> None:
         if self.restart not in RESTART_POLICIES:
-            raise ValueError(f"restart policy {self.restart!r}: expected one of "
-                             f"{', '.join(RESTART_POLICIES)}")
+            raise ValueError(
+                f"restart policy {self.restart!r}: expected one of {', '.join(RESTART_POLICIES)}"
+            )
         if not (0.0 <= self.delay < math.inf) or self.max_restarts < 0:
             raise ValueError("the restart delay and the maximum of restarts must be >= 0")
 
@@ -47,11 +49,11 @@ class WorldView:
     the latest sim time, which agents are braked (silent), and since when each is what it is."""
 
     def __init__(self) -> None:
-        self.t: Optional[float] = None     # sim time of the latest snapshot; None before any
-        self.states = 0                    # snapshots seen
-        self.ended = False                 # the world's end has come
+        self.t: float | None = None  # sim time of the latest snapshot; None before any
+        self.states = 0  # snapshots seen
+        self.ended = False  # the world's end has come
         self.silent: set = set()
-        self.since: dict = {}              # agent -> sim time of the snapshot where it changed
+        self.since: dict = {}  # agent -> sim time of the snapshot where it changed
 
     @property
     def under_way(self) -> bool:
@@ -73,24 +75,26 @@ class WorldView:
 @dataclass
 class Loss:
     """One agent process that ended before the run."""
+
     agent: int
-    how: str                         # "SIGKILL", "status 1", ...
-    noticed: float                   # monotonic time the launcher saw the exit
-    sim: Optional[float] = None      # sim time the world braked it (None if unknown)
+    how: str  # "SIGKILL", "status 1", ...
+    noticed: float  # monotonic time the launcher saw the exit
+    sim: float | None = None  # sim time the world braked it (None if unknown)
 
 
 @dataclass
 class Crashes:
     """The lost agents of one run: their reports, their restarts and their summary fields."""
+
     policy: RestartPolicy
-    started: float                                   # monotonic time the run was launched
-    pending: dict = field(default_factory=dict)      # agent -> Loss noticed, not yet reported
-    due: dict = field(default_factory=dict)          # agent -> monotonic time of its restart
-    restarts: dict = field(default_factory=dict)     # agent -> restarts so far
-    last: dict = field(default_factory=dict)         # agent -> its latest (reported) Loss
-    events: list = field(default_factory=list)       # the restart events, in order
-    rejoining: dict = field(default_factory=dict)    # agent -> (its event, snapshots then)
-    scripted: dict = field(default_factory=dict)     # agent -> snapshots when the faults file
+    started: float  # monotonic time the run was launched
+    pending: dict = field(default_factory=dict)  # agent -> Loss noticed, not yet reported
+    due: dict = field(default_factory=dict)  # agent -> monotonic time of its restart
+    restarts: dict = field(default_factory=dict)  # agent -> restarts so far
+    last: dict = field(default_factory=dict)  # agent -> its latest (reported) Loss
+    events: list = field(default_factory=list)  # the restart events, in order
+    rejoining: dict = field(default_factory=dict)  # agent -> (its event, snapshots then)
+    scripted: dict = field(default_factory=dict)  # agent -> snapshots when the faults file
     #                                                   restarted it (until it is back)
     scripted_dead: set = field(default_factory=set)  # killed by the faults file, not restarted
 
@@ -138,8 +142,10 @@ class Crashes:
             self.due[a] = loss.noticed + p.delay
             return f"restarting it in {p.delay:g} s (restart {n + 1} of {p.max_restarts})"
         if p.restart == ON_FAILURE:
-            return (f"it was restarted {n} times (--max-restarts {p.max_restarts}); the world "
-                    "brakes it and the run goes on without it")
+            return (
+                f"it was restarted {n} times (--max-restarts {p.max_restarts}); the world "
+                "brakes it and the run goes on without it"
+            )
         return "the world brakes it and the run goes on without it"
 
     def restarts_due(self, view: WorldView, now: float) -> list:
@@ -151,9 +157,14 @@ class Crashes:
             elif now >= when:
                 del self.due[a]
                 self.restarts[a] = self.restarts.get(a, 0) + 1
-                event = {"agent": a, "restart": self.restarts[a], "after": self.last[a].how,
-                         "wall_time": round(now - self.started, 3), "sim_time": view.t,
-                         "rejoined_at_sim_time": None}
+                event = {
+                    "agent": a,
+                    "restart": self.restarts[a],
+                    "after": self.last[a].how,
+                    "wall_time": round(now - self.started, 3),
+                    "sim_time": view.t,
+                    "rejoined_at_sim_time": None,
+                }
                 self.events.append(event)
                 self.rejoining[a] = (event, view.states)
                 out.append(a)
@@ -166,43 +177,58 @@ class Crashes:
             if view.states > states and a not in view.silent:
                 del self.rejoining[a]
                 event["rejoined_at_sim_time"] = view.since.get(a, view.t)
-                lines.append(f"agent {a} rejoined at sim time "
-                             f"{event['rejoined_at_sim_time']:.2f} s (restart {event['restart']})")
+                lines.append(
+                    f"agent {a} rejoined at sim time "
+                    f"{event['rejoined_at_sim_time']:.2f} s (restart {event['restart']})"
+                )
         for a, states in list(self.scripted.items()):
             if view.states > states and a not in view.silent:
                 del self.scripted[a]
         return lines
 
     # ---------------------------------------------------------------- what it means
-    def stop_reason(self, running: set, view: WorldView, lockstep: bool) -> Optional[str]:
+    def stop_reason(self, running: set, view: WorldView, lockstep: bool) -> str | None:
         """Why the run cannot go on without the lost agents (None: it can)."""
         if self.pending:
-            return None                    # decided once reported
+            return None  # decided once reported
         gone = set(self.last) - running - set(self.due)
         if not gone:
             return None
         if not view.under_way:
-            return (f"agent {min(gone)} exited before the run began (the world waits for "
-                    "every agent to start)")
+            return (
+                f"agent {min(gone)} exited before the run began (the world waits for "
+                "every agent to start)"
+            )
         if view.ended:
             return None
         if not running and not self.due:
             return "every agent process is gone"
         awaited = sorted(set(self.scripted) & gone)
         if lockstep and awaited:
-            return (f"agent {awaited[0]}, restarted by the faults file, exited before it "
-                    "rejoined (the lockstep world waits for it)")
+            return (
+                f"agent {awaited[0]}, restarted by the faults file, exited before it "
+                "rejoined (the lockstep world waits for it)"
+            )
         return None
 
     def fields(self, summary: dict) -> dict:
         """What the losses add to ``summary.json`` (the run is incomplete when an agent lost
         sent no final state)."""
         reporting = set(summary.get("agents_reporting", ()))
-        lost = [{"agent": a, "how": loss.how, "at_sim_time": loss.sim,
-                 "at_wall_time": round(loss.noticed - self.started, 3),
-                 "restarts": self.restarts.get(a, 0), "finished": a in reporting}
-                for a, loss in sorted(self.last.items())]
-        return {"agents_lost": lost, "restart_events": self.events,
-                "restart_policy": asdict(self.policy),
-                "incomplete": bool(summary.get("incomplete")) or
-                any(not x["finished"] for x in lost)}
+        lost = [
+            {
+                "agent": a,
+                "how": loss.how,
+                "at_sim_time": loss.sim,
+                "at_wall_time": round(loss.noticed - self.started, 3),
+                "restarts": self.restarts.get(a, 0),
+                "finished": a in reporting,
+            }
+            for a, loss in sorted(self.last.items())
+        ]
+        return {
+            "agents_lost": lost,
+            "restart_events": self.events,
+            "restart_policy": asdict(self.policy),
+            "incomplete": bool(summary.get("incomplete")) or any(not x["finished"] for x in lost),
+        }

@@ -20,13 +20,15 @@ Flags win over the file. Multicast scouting is switched off unless asked for, so
 meet through explicit endpoints (hermetic tests, predictable deployments). Bad endpoints, an
 unknown mode and a missing or invalid config file raise :class:`ValueError` with the reason.
 """
+
 from __future__ import annotations
 
 import json
 import os
 import re
 import socket
-from typing import Iterable, Optional, Union
+from collections.abc import Iterable
+from typing import Union
 
 import zenoh
 
@@ -44,36 +46,79 @@ def add_zenoh_args(parser):
     (an ``argparse.ArgumentParser``; returned)."""
     group = parser.add_argument_group("zenoh")
     group.add_argument(
-        "--mode", dest="mode", choices=MODES, default=None,
-        help="Zenoh session mode (default: the config file's mode, else peer)")
+        "--mode",
+        dest="mode",
+        choices=MODES,
+        default=None,
+        help="Zenoh session mode (default: the config file's mode, else peer)",
+    )
     group.add_argument(
-        "--connect", dest="connect", metavar="ENDPOINT", action="append", default=None,
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+        "--connect",
+        dest="connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
     group.add_argument(
-        "--listen", dest="listen", metavar="ENDPOINT", action="append", default=None,
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+        "--listen",
+        dest="listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
     group.add_argument(
-        "--config", dest="config", metavar="FILE.json5", default=None,
-        help="Zenoh configuration file (json5); the flags above override it")
+        "--config",
+        dest="config",
+        metavar="FILE.json5",
+        default=None,
+        help="Zenoh configuration file (json5); the flags above override it",
+    )
     tls = parser.add_argument_group(
-        "mutual TLS", "connect (or listen) over tls/HOST:PORT with this process's certificate; "
-        "see deploy/secure/README.md")
+        "mutual TLS",
+        "connect (or listen) over tls/HOST:PORT with this process's certificate; "
+        "see deploy/secure/README.md",
+    )
     tls.add_argument(
-        "--certs", dest="certs", metavar="DIR", default=None,
-        help="directory made by `soundseek certs`: uses DIR/ca.pem and DIR/<identity>.pem/.key")
+        "--certs",
+        dest="certs",
+        metavar="DIR",
+        default=None,
+        help="directory made by `soundseek certs`: uses DIR/ca.pem and DIR/<identity>.pem/.key",
+    )
     tls.add_argument(
-        "--identity", dest="identity", metavar="NAME", default=None,
-        help="whose certificate in --certs (default: this process's, e.g. world, agent-2)")
-    tls.add_argument("--tls-ca", dest="tls_ca", metavar="FILE", default=None,
-                     help="CA certificate (PEM), instead of DIR/ca.pem")
-    tls.add_argument("--tls-cert", dest="tls_cert", metavar="FILE", default=None,
-                     help="this process's certificate (PEM), instead of DIR/<identity>.pem")
-    tls.add_argument("--tls-key", dest="tls_key", metavar="FILE", default=None,
-                     help="this process's private key (PEM), instead of DIR/<identity>.key")
+        "--identity",
+        dest="identity",
+        metavar="NAME",
+        default=None,
+        help="whose certificate in --certs (default: this process's, e.g. world, agent-2)",
+    )
+    tls.add_argument(
+        "--tls-ca",
+        dest="tls_ca",
+        metavar="FILE",
+        default=None,
+        help="CA certificate (PEM), instead of DIR/ca.pem",
+    )
+    tls.add_argument(
+        "--tls-cert",
+        dest="tls_cert",
+        metavar="FILE",
+        default=None,
+        help="this process's certificate (PEM), instead of DIR/<identity>.pem",
+    )
+    tls.add_argument(
+        "--tls-key",
+        dest="tls_key",
+        metavar="FILE",
+        default=None,
+        help="this process's private key (PEM), instead of DIR/<identity>.key",
+    )
     return parser
 
 
-def tls_from_args(args, identity: Optional[str] = None):
+def tls_from_args(args, identity: str | None = None):
     """The :class:`soundseek.runtime.secure.TlsFiles` of ``--certs``/``--tls-*`` (checked), or None.
 
     ``identity`` is the process's default identity; ``--identity`` overrides it. Without
@@ -84,14 +129,16 @@ def tls_from_args(args, identity: Optional[str] = None):
         if args.identity:
             raise ValueError("--identity needs --certs DIR")
         return None
-    from soundseek.runtime.secure import SecureError, tls_files, TlsFiles
+    from soundseek.runtime.secure import SecureError, TlsFiles, tls_files
+
     if certs:
         name = args.identity or identity
         if not name:
             raise ValueError("--certs needs --identity NAME here (whose certificate?)")
         if not os.path.isdir(certs):
-            raise ValueError(f"--certs {certs}: no such directory (make it with "
-                             f"`soundseek certs --out {certs}`)")
+            raise ValueError(
+                f"--certs {certs}: no such directory (make it with `soundseek certs --out {certs}`)"
+            )
         base = tls_files(certs, name)
         files = TlsFiles(ca or base.ca, cert or base.cert, key or base.key)
     else:
@@ -105,20 +152,35 @@ def tls_from_args(args, identity: Optional[str] = None):
         raise ValueError(str(exc)) from None
 
 
-def config_from_args(args, identity: Optional[str] = None, acl: Optional[dict] = None,
-                     mode: Optional[str] = None) -> zenoh.Config:
+def config_from_args(
+    args, identity: str | None = None, acl: dict | None = None, mode: str | None = None
+) -> zenoh.Config:
     """The ``zenoh.Config`` for options parsed with :func:`add_zenoh_args`.
 
     ``identity`` is the default identity for ``--certs`` (see :func:`tls_from_args`); ``acl``
     an ``access_control`` section (routers, with TLS); ``mode``, if given, replaces ``--mode``.
     """
-    return make_config(mode or args.mode, args.connect, args.listen, args.config,
-                       tls=tls_from_args(args, identity), acl=acl)
+    return make_config(
+        mode or args.mode,
+        args.connect,
+        args.listen,
+        args.config,
+        tls=tls_from_args(args, identity),
+        acl=acl,
+    )
 
 
-def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: Endpoints = None,
-                config_file: Optional[str] = None, *, multicast: Optional[bool] = False,
-                lowlatency: bool = False, tls=None, acl: Optional[dict] = None) -> zenoh.Config:
+def make_config(
+    mode: str | None = None,
+    connect: Endpoints = None,
+    listen: Endpoints = None,
+    config_file: str | None = None,
+    *,
+    multicast: bool | None = False,
+    lowlatency: bool = False,
+    tls=None,
+    acl: dict | None = None,
+) -> zenoh.Config:
     """Build a ``zenoh.Config``.
 
     ``config_file`` (json5/json/yaml) is loaded first; then ``mode`` and the ``connect`` /
@@ -157,8 +219,11 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
     elif effective_mode == "client" and not config_file:
         # a lost router is retried every 0.1 s at first, at most every 0.5 s (Zenoh's default
         # back-off of 1, 2, 4 s kept the run waiting 1.1-1.4 s after the router was back)
-        _insert(config, "connect/retry",
-                '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}')
+        _insert(
+            config,
+            "connect/retry",
+            '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}',
+        )
     if lowlatency:
         _insert(config, "transport/unicast/lowlatency", "true")
         _insert(config, "transport/unicast/qos/enabled", "false")
@@ -170,17 +235,27 @@ def make_config(mode: Optional[str] = None, connect: Endpoints = None, listen: E
         _insert(config, "access_control", json.dumps(acl))
 
     multicast_on = _mode_value(config, "scouting/multicast/enabled", effective_mode)
-    if (effective_mode == "client" and multicast_on is False
-            and not _mode_value(config, "connect/endpoints", effective_mode)):
-        raise ValueError("a Zenoh client needs a router endpoint (--connect tcp/HOST:7447) "
-                         "when multicast scouting is off")
+    if (
+        effective_mode == "client"
+        and multicast_on is False
+        and not _mode_value(config, "connect/endpoints", effective_mode)
+    ):
+        raise ValueError(
+            "a Zenoh client needs a router endpoint (--connect tcp/HOST:7447) "
+            "when multicast scouting is off"
+        )
     return config
 
 
 def _apply_tls(config: zenoh.Config, tls, mode: str) -> None:
-    settings = {"root_ca_certificate": tls.ca, "enable_mtls": True,
-                "connect_certificate": tls.cert, "connect_private_key": tls.key,
-                "listen_certificate": tls.cert, "listen_private_key": tls.key}
+    settings = {
+        "root_ca_certificate": tls.ca,
+        "enable_mtls": True,
+        "connect_certificate": tls.cert,
+        "connect_private_key": tls.key,
+        "listen_certificate": tls.cert,
+        "listen_private_key": tls.key,
+    }
     for name, value in settings.items():
         _insert(config, f"transport/link/tls/{name}", json.dumps(value))
     for which in ("listen", "connect"):
@@ -188,7 +263,8 @@ def _apply_tls(config: zenoh.Config, tls, mode: str) -> None:
             if not str(endpoint).startswith(SECURE_PROTOCOLS):
                 raise ValueError(
                     f"with TLS on, every endpoint must be tls/HOST:PORT: {which} endpoint "
-                    f"{endpoint} would bypass the certificates")
+                    f"{endpoint} would bypass the certificates"
+                )
 
 
 #: endpoint prefixes that carry TLS (and so the client certificates the ACL needs)
@@ -235,13 +311,16 @@ def validate_endpoint(endpoint: str) -> str:
     if protocol in _HOST_PORT_PROTOCOLS:
         host, colon, port = address.rpartition(":")
         if not colon or not host or host in ("[", "[]"):
-            raise ValueError(f"bad Zenoh endpoint {endpoint!r}: {protocol} needs host:port, "
-                             f"e.g. {protocol}/127.0.0.1:7447")
+            raise ValueError(
+                f"bad Zenoh endpoint {endpoint!r}: {protocol} needs host:port, "
+                f"e.g. {protocol}/127.0.0.1:7447"
+            )
         if host.startswith("[") != host.endswith("]"):
             raise ValueError(f"bad Zenoh endpoint {endpoint!r}: unbalanced brackets in IPv6 host")
         if not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise ValueError(f"bad Zenoh endpoint {endpoint!r}: port {port!r} is not a number "
-                             "in 0..65535")
+            raise ValueError(
+                f"bad Zenoh endpoint {endpoint!r}: port {port!r} is not a number in 0..65535"
+            )
     return endpoint
 
 

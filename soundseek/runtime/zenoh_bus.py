@@ -47,6 +47,7 @@ A bus left open would keep the process from exiting (Zenoh's callback threads ar
 so open buses are closed at interpreter shutdown before threads are joined. Still, prefer
 ``with ZenohBus(...) as bus:`` or an explicit :meth:`ZenohBus.close`.
 """
+
 from __future__ import annotations
 
 import collections
@@ -56,7 +57,7 @@ import queue
 import threading
 import time
 import weakref
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import zenoh
 from zenoh.handlers import Callback
@@ -66,19 +67,20 @@ from soundseek.runtime.zconfig import make_config
 
 log = logging.getLogger(__name__)
 
-_CLOSED = object()        # sentinel put in the inbox by close() to wake a blocked recv()
-_OWNER_CACHE_MAX = 4096   # bound on the per-key "first matching subscription" cache
-_POLL_BATCH = 4096        # samples taken from one channel per fill in poll mode
+_CLOSED = object()  # sentinel put in the inbox by close() to wake a blocked recv()
+_OWNER_CACHE_MAX = 4096  # bound on the per-key "first matching subscription" cache
+_POLL_BATCH = 4096  # samples taken from one channel per fill in poll mode
 
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 
 
 class Receive(enum.Enum):
     """How a :class:`ZenohBus` hands samples to the node's thread (see the module docstring)."""
-    INBOX = "inbox"        # callbacks on Zenoh's threads put into one queue
-    ORDERED = "ordered"    # the same callbacks, on Zenoh's receive thread: one peer's order kept
-    POLL = "poll"          # FIFO channels inside Zenoh, drained in batches every ``poll`` s
-    DIRECT = "direct"      # the first subscription's FIFO channel, read by the node's thread
+
+    INBOX = "inbox"  # callbacks on Zenoh's threads put into one queue
+    ORDERED = "ordered"  # the same callbacks, on Zenoh's receive thread: one peer's order kept
+    POLL = "poll"  # FIFO channels inside Zenoh, drained in batches every ``poll`` s
+    DIRECT = "direct"  # the first subscription's FIFO channel, read by the node's thread
 
 
 class ZenohBus(Bus):
@@ -91,9 +93,16 @@ class ZenohBus(Bus):
     ``fifo_capacity`` the size of their channels.
     """
 
-    def __init__(self, config: zenoh.Config, *, receive: Receive = Receive.INBOX,
-                 congestion: str = "block", poll: float = 0.005,
-                 fifo_capacity: int = 1 << 16, tick: float = 0.05) -> None:
+    def __init__(
+        self,
+        config: zenoh.Config,
+        *,
+        receive: Receive = Receive.INBOX,
+        congestion: str = "block",
+        poll: float = 0.005,
+        fifo_capacity: int = 1 << 16,
+        tick: float = 0.05,
+    ) -> None:
         receive = Receive(receive)
         if congestion not in _CONGESTION:
             raise ValueError(f"congestion must be 'block' or 'drop', not {congestion!r}")
@@ -103,23 +112,23 @@ class ZenohBus(Bus):
             raise ValueError(f"tick must be in (0, 1] seconds, not {tick!r}")
         self._receive = receive
         self._tick = tick
-        self._first = None                # (index, FIFO subscriber, nudge key) in direct mode
-        self._waiting = False             # the node's thread is blocked on the first channel
-        self._ticker: Optional[threading.Thread] = None
+        self._first = None  # (index, FIFO subscriber, nudge key) in direct mode
+        self._waiting = False  # the node's thread is blocked on the first channel
+        self._ticker: threading.Thread | None = None
         self._stop_ticker = threading.Event()
         self._poll = poll
         self._fifo_capacity = int(fifo_capacity)
-        self._fifos: list = []            # (index, subscriber) of FIFO-channel subscriptions
-        self._ready: collections.deque = collections.deque()   # drained, not yet handed out
+        self._fifos: list = []  # (index, subscriber) of FIFO-channel subscriptions
+        self._ready: collections.deque = collections.deque()  # drained, not yet handed out
         self._congestion = _CONGESTION[congestion]
         self._lock = threading.RLock()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._publishers: dict = {}
         self._subscribers: list = []
-        self._sub_patterns: list = []     # keyexpr per data subscription, in declaration order
+        self._sub_patterns: list = []  # keyexpr per data subscription, in declaration order
         self._watchers: list = []
-        self._watch_patterns: list = []   # keyexpr per liveliness watch, in declaration order
-        self._owner: dict = {}            # (kind, key) -> index of the first matching pattern
+        self._watch_patterns: list = []  # keyexpr per liveliness watch, in declaration order
+        self._owner: dict = {}  # (kind, key) -> index of the first matching pattern
         self._tokens: list = []
         self._queryables: list = []
         self._closed = False
@@ -127,16 +136,21 @@ class ZenohBus(Bus):
         _register_for_shutdown(self)
 
     @classmethod
-    def from_flags(cls, mode: Optional[str] = None, connect=None, listen=None,
-                   config_file: Optional[str] = None, lowlatency: bool = False,
-                   **kwargs) -> "ZenohBus":
+    def from_flags(
+        cls,
+        mode: str | None = None,
+        connect=None,
+        listen=None,
+        config_file: str | None = None,
+        lowlatency: bool = False,
+        **kwargs,
+    ) -> ZenohBus:
         """Open a bus from command-line style values (see :func:`soundseek.runtime.zconfig.make_config`);
         extra keyword arguments go to the constructor."""
-        return cls(make_config(mode, connect, listen, config_file, lowlatency=lowlatency),
-                   **kwargs)
+        return cls(make_config(mode, connect, listen, config_file, lowlatency=lowlatency), **kwargs)
 
     # ------------------------------------------------------------------ context manager
-    def __enter__(self) -> "ZenohBus":
+    def __enter__(self) -> ZenohBus:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -159,7 +173,8 @@ class ZenohBus(Bus):
                 publisher = self._publishers.get(key)
                 if publisher is None:
                     publisher = self.session.declare_publisher(
-                        key, congestion_control=self._congestion)
+                        key, congestion_control=self._congestion
+                    )
                     self._publishers[key] = publisher
         publisher.put(payload)
 
@@ -171,21 +186,23 @@ class ZenohBus(Bus):
             index = len(self._sub_patterns)
             if self._receive is Receive.DIRECT and self._first is None:
                 sub = self.session.declare_subscriber(
-                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
+                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity)
+                )
                 self._first = (index, sub, _concrete(keyexpr))
-                self._ticker = threading.Thread(target=self._tick_loop, daemon=True,
-                                                name="soundseek-bus-ticker")
+                self._ticker = threading.Thread(
+                    target=self._tick_loop, daemon=True, name="soundseek-bus-ticker"
+                )
                 self._ticker.start()
             elif self._receive is Receive.POLL:
                 sub = self.session.declare_subscriber(
-                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity))
+                    keyexpr, zenoh.handlers.FifoChannel(self._fifo_capacity)
+                )
                 self._fifos.append((index, sub))
             else:
                 put = self._inbox.put
 
                 def on_sample(sample, _index=index, _put=put):
-                    _put((_index, Delivery(PUT, str(sample.key_expr),
-                                           sample.payload.to_bytes())))
+                    _put((_index, Delivery(PUT, str(sample.key_expr), sample.payload.to_bytes())))
                     if self._waiting:
                         self._nudge()
 
@@ -194,7 +211,7 @@ class ZenohBus(Bus):
             self._sub_patterns.append(keyexpr)
             self._owner.clear()
 
-    def recv(self, timeout: Optional[float] = None) -> Optional[Delivery]:
+    def recv(self, timeout: float | None = None) -> Delivery | None:
         if self._closed:
             return None
         if self._receive is Receive.POLL:
@@ -208,8 +225,11 @@ class ZenohBus(Bus):
                     item = self._inbox.get()
                 else:
                     remaining = deadline - time.monotonic()
-                    item = (self._inbox.get(timeout=remaining) if remaining > 0
-                            else self._inbox.get_nowait())
+                    item = (
+                        self._inbox.get(timeout=remaining)
+                        if remaining > 0
+                        else self._inbox.get_nowait()
+                    )
             except queue.Empty:
                 return None
             if item is _CLOSED:
@@ -219,7 +239,7 @@ class ZenohBus(Bus):
             if self._is_first_match(index, delivery):
                 return delivery
 
-    def _recv_direct(self, timeout: Optional[float]) -> Optional[Delivery]:
+    def _recv_direct(self, timeout: float | None) -> Delivery | None:
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         inbox = self._inbox
         index, first, _key = self._first
@@ -238,7 +258,7 @@ class ZenohBus(Bus):
                 continue
             try:
                 sample = first.try_recv()
-            except Exception:           # "empty and closed": the bus is closing
+            except Exception:  # "empty and closed": the bus is closing
                 return None
             if sample is None:
                 if self._closed or (deadline is not None and time.monotonic() >= deadline):
@@ -250,12 +270,12 @@ class ZenohBus(Bus):
                     if not inbox.empty():
                         continue
                     sample = first.recv()
-                except Exception:       # the channel is gone: the bus is closing
+                except Exception:  # the channel is gone: the bus is closing
                     return None
                 finally:
                     self._waiting = False
             payload = sample.payload.to_bytes()
-            if not payload:             # a nudge (no wire message is empty)
+            if not payload:  # a nudge (no wire message is empty)
                 continue
             delivery = Delivery(PUT, str(sample.key_expr), payload)
             if self._is_first_match(index, delivery):
@@ -267,7 +287,7 @@ class ZenohBus(Bus):
             return
         try:
             self.session.put(first[2], b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
-        except Exception as exc:        # closing
+        except Exception as exc:  # closing
             log.debug("nudge failed: %r", exc)
 
     def _tick_loop(self) -> None:
@@ -275,14 +295,14 @@ class ZenohBus(Bus):
             if self._waiting:
                 self._nudge()
 
-    def _recv_polling(self, timeout: Optional[float]) -> Optional[Delivery]:
+    def _recv_polling(self, timeout: float | None) -> Delivery | None:
         ready = self._ready
         if ready:
             return ready.popleft()
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         inbox = self._inbox
         while True:
-            while not inbox.empty():   # liveliness (and the close sentinel) first: they are rare
+            while not inbox.empty():  # liveliness (and the close sentinel) first: they are rare
                 item = inbox.get()
                 if item is _CLOSED:
                     inbox.put(_CLOSED)
@@ -297,7 +317,7 @@ class ZenohBus(Bus):
                 for _ in range(_POLL_BATCH):
                     try:
                         sample = try_recv()
-                    except Exception:   # the subscriber is gone (closing)
+                    except Exception:  # the subscriber is gone (closing)
                         sample = None
                     if sample is None:
                         break
@@ -348,19 +368,24 @@ class ZenohBus(Bus):
             put_kind = zenoh.SampleKind.PUT
 
             def on_change(sample, _index=index, _put=put):
-                _put((_index, Delivery(ALIVE if sample.kind == put_kind else GONE,
-                                       str(sample.key_expr))))
+                _put(
+                    (
+                        _index,
+                        Delivery(ALIVE if sample.kind == put_kind else GONE, str(sample.key_expr)),
+                    )
+                )
                 if self._waiting:
                     self._nudge()
 
             watcher = self.session.liveliness().declare_subscriber(
-                keyexpr, self._handler(on_change), history=True)
+                keyexpr, self._handler(on_change), history=True
+            )
             self._watchers.append(watcher)
             self._watch_patterns.append(keyexpr)
             self._owner.clear()
 
     # ------------------------------------------------------------------ queries
-    def serve(self, keyexpr: str, provider: Callable[[str], Optional[bytes]]) -> None:
+    def serve(self, keyexpr: str, provider: Callable[[str], bytes | None]) -> None:
         with self._lock:
             self._check_open()
 
@@ -375,19 +400,20 @@ class ZenohBus(Bus):
                     query.drop()  # finalise, or the querier waits for its timeout
 
             self._queryables.append(
-                self.session.declare_queryable(keyexpr, self._handler(on_query)))
+                self.session.declare_queryable(keyexpr, self._handler(on_query))
+            )
 
     def query(self, keyexpr: str, timeout: float = 1.0) -> list:
         self._check_open()
         replies = self.session.get(
             keyexpr,
             target=zenoh.QueryTarget.ALL,
-            consolidation=zenoh.ConsolidationMode.NONE,   # keep every reply, like MemoryBus
-            allowed_destination=zenoh.Locality.REMOTE,    # not this bus's own queryables
+            consolidation=zenoh.ConsolidationMode.NONE,  # keep every reply, like MemoryBus
+            allowed_destination=zenoh.Locality.REMOTE,  # not this bus's own queryables
             timeout=timeout,
         )
         out = []
-        for reply in replies:   # ends when every queryable has finalised, or at the timeout
+        for reply in replies:  # ends when every queryable has finalised, or at the timeout
             sample = reply.ok
             if sample is not None:
                 out.append((str(sample.key_expr), sample.payload.to_bytes()))
@@ -400,12 +426,17 @@ class ZenohBus(Bus):
         with self._lock:
             if self._closed:
                 return
-            if self._waiting:      # another thread is blocked in recv: wake it to see "closed"
+            if self._waiting:  # another thread is blocked in recv: wake it to see "closed"
                 self._nudge()
             self._closed = True
             ticker, self._ticker = self._ticker, None
-            entities = (self._tokens + self._queryables + self._watchers + self._subscribers
-                        + list(self._publishers.values()))
+            entities = (
+                self._tokens
+                + self._queryables
+                + self._watchers
+                + self._subscribers
+                + list(self._publishers.values())
+            )
             self._tokens, self._queryables, self._watchers, self._subscribers = [], [], [], []
             self._fifos = []
             self._ready.clear()
@@ -450,7 +481,7 @@ def _concrete(keyexpr: str) -> str:
 
 # Close buses still open at interpreter exit, before Python joins non-daemon threads (Zenoh's
 # callback threads would otherwise keep the process alive forever, even after an exception).
-_open_buses: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
+_open_buses: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 _shutdown_hook_installed = False
 
 

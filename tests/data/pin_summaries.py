@@ -4,6 +4,7 @@ them: ``python tests/data/pin_summaries.py`` writes ``pinned_summaries.json`` be
 ``tests/test_pinned.py`` recomputes every case and compares. Re-pin only on purpose, with the
 reason in the commit message.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,19 +21,38 @@ def cases():
     """name -> (engine, scenario builder arguments, faults file or None, duration)."""
     return {
         "memory-multi-default-60s": ("memory", "multi", {"multi__duration": 60.0}, None),
-        "memory-multi-near-200s-seed5": ("memory", "multi", dict(NEAR, multi__duration=200.0,
-                                                                 seed=5), None),
-        "memory-multi-near-1ms-25s": ("memory", "multi", dict(NEAR, multi__duration=25.0,
-                                                              physics__control_period_ms=1), None),
-        "memory-multi-loss30-120s": ("memory", "multi", dict(NEAR, multi__duration=120.0),
-                                     "deploy/faults/loss30.toml"),
-        "memory-multi-bursty-partition-kill-230s": ("memory", "multi",
-                                                    dict(NEAR, multi__duration=230.0),
-                                                    "deploy/faults/bursty-partition-kill.toml"),
+        "memory-multi-near-200s-seed5": (
+            "memory",
+            "multi",
+            dict(NEAR, multi__duration=200.0, seed=5),
+            None,
+        ),
+        "memory-multi-near-1ms-25s": (
+            "memory",
+            "multi",
+            dict(NEAR, multi__duration=25.0, physics__control_period_ms=1),
+            None,
+        ),
+        "memory-multi-loss30-120s": (
+            "memory",
+            "multi",
+            dict(NEAR, multi__duration=120.0),
+            "deploy/faults/loss30.toml",
+        ),
+        "memory-multi-bursty-partition-kill-230s": (
+            "memory",
+            "multi",
+            dict(NEAR, multi__duration=230.0),
+            "deploy/faults/bursty-partition-kill.toml",
+        ),
         "memory-single-near-10ms": ("memory", "single", {"physics__control_period_ms": 10}, None),
         "memory-single-near-1ms": ("memory", "single", {"physics__control_period_ms": 1}, None),
-        "batch-multi-near-200s-seed5": ("batch", "multi", dict(NEAR, multi__duration=200.0,
-                                                               seed=5), None),
+        "batch-multi-near-200s-seed5": (
+            "batch",
+            "multi",
+            dict(NEAR, multi__duration=200.0, seed=5),
+            None,
+        ),
         "batch-multi-default-60s": ("batch", "multi", {"multi__duration": 60.0}, None),
         "batch-single-near-10ms": ("batch", "single", {"physics__control_period_ms": 10}, None),
         "batch-single-near-1ms": ("batch", "single", {"physics__control_period_ms": 1}, None),
@@ -41,18 +61,18 @@ def cases():
 
 def scenario(kind: str, changes: dict):
     from soundseek.core.params import Scenario, paper_single
+
     if kind == "single":
-        base = paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(
-            single__target=(1.5, 2.0))
+        base = paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(single__target=(1.5, 2.0))
     else:
         base = Scenario()
     return base.replace(**changes)
 
 
 def run_case(name: str) -> dict:
-    from soundseek.runtime import batch
-    from soundseek.runtime import engine
     from soundseek.core.faults import load_faults
+    from soundseek.runtime import batch, engine
+
     eng, kind, changes, faults_file = cases()[name]
     s = scenario(kind, changes)
     if eng == "batch":
