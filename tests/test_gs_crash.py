@@ -71,6 +71,8 @@ class GroundStationProcess:
                 self.endpoint,
                 "--out",
                 str(self.out),
+                "--log",
+                "full",  # every raw message is kept: what these tests count
             ],
             cwd=str(REPO),
             stdout=self.logfile,

@@ -19,6 +19,7 @@ launcher's own progress follower uses the subscribe-only ``tool`` identity.
 
 from __future__ import annotations
 
+import collections
 import json
 import signal
 import socket
@@ -277,7 +278,13 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
         follower = _follower(opts, endpoint, certs)
         sup = _Supervisor(
-            launch, follower, crashes, agent_argv, s.n_agents, lockstep=opts.clock != "realtime"
+            launch,
+            follower,
+            crashes,
+            agent_argv,
+            s.n_agents,
+            lockstep=opts.clock != "realtime",
+            scripted=faults.kills if faults is not None else (),
         )
         sup.run(progress, interrupted)
         _shut_down(launch, interrupted)
@@ -402,7 +409,16 @@ class _Supervisor:
         agent_argv: Callable[[int], list],
         n_agents: int,
         lockstep: bool,
+        scripted=(),
     ) -> None:
+        # what the faults file's [[kill]] entries allow: a "kill agent N" on the world's log is
+        # acted on only as often as the file kills N (anyone on the network can publish a line
+        # that decodes as the world's, and a forged one must not stop a real process)
+        self.allowed = collections.Counter()
+        for k in scripted:
+            self.allowed["kill", k.agent] += 1
+            if k.restart_after is not None:
+                self.allowed["restart", k.agent] += 1
         self.launch = launch
         self.follower = follower
         self.crashes = crashes
@@ -437,6 +453,9 @@ class _Supervisor:
     def _scripted(self, actions) -> None:
         """The faults file's kills and restarts, as the world announces them."""
         for action, a in actions:
+            if self.allowed[action, a] <= 0:
+                continue
+            self.allowed[action, a] -= 1
             name = f"agent{a}"
             if action == "kill":
                 self.crashes.scripted_kill(a)
