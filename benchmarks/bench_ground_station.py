@@ -39,6 +39,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common import LiveWatcher, free_port  # noqa: E402  (this folder is on sys.path)
+
 from soundseek.core import wire  # noqa: E402
 from soundseek.core.params import Scenario  # noqa: E402
 from soundseek.runtime.replay import capture_run, publish  # noqa: E402
@@ -106,7 +108,14 @@ def cpu_seconds(pid: int, thread: bool = False):
 
 
 def one_run(
-    msgs: list, sent: dict, s: Scenario, workdir: Path, *, rate=None, publishers: int = 1
+    msgs: list,
+    sent: dict,
+    s: Scenario,
+    workdir: Path,
+    *,
+    rate=None,
+    publishers: int = 1,
+    live: bool = False,
 ) -> dict:
     out = workdir / "gs"
     out.mkdir(parents=True, exist_ok=True)
@@ -116,6 +125,10 @@ def one_run(
     scen = workdir / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = free_tcp_endpoint()
+    live_args, watcher = [], None
+    if live:  # the live view on, with one real client subscribed to the scene, /tf and /log
+        port = free_port()
+        live_args = ["--live", f"127.0.0.1:{port}"]
     gs = subprocess.Popen(
         [
             sys.executable,
@@ -132,6 +145,7 @@ def one_run(
             endpoint,
             "--out",
             str(out),
+            *live_args,
         ],
         cwd=str(REPO),
         stdout=subprocess.DEVNULL,
@@ -151,6 +165,10 @@ def one_run(
                     raise RuntimeError(
                         f"the ground station did not come up; see {workdir / 'gs.log'}"
                     )
+            if live:
+                watcher = LiveWatcher(port)
+                if not watcher.subscribed.wait(120) or watcher.error:
+                    raise RuntimeError(f"the live client failed: {watcher.error}")
             cpu0, main0 = cpu_seconds(gs.pid), cpu_seconds(gs.pid, thread=True)
             end_kinds = ("world_end", "final")
             tail = [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] in end_kinds]
@@ -202,6 +220,8 @@ def one_run(
                 p.stdin.close()
         gs.wait(30)
     finally:
+        if watcher is not None:
+            watcher.stop()
         for p in procs:
             if p.poll() is None:
                 p.kill()
@@ -233,6 +253,8 @@ def one_run(
         "missed": summary["messages_total"]["missed"],
         "rejected": summary["messages_total"]["rejected"],
         "mcap_bytes": (out / "run.mcap").stat().st_size,
+        "live": live,
+        "live_frames": watcher.frames if watcher is not None else None,
     }
 
 
@@ -244,6 +266,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=None, help="pace the publishers (msgs/s)")
     ap.add_argument("--publishers", type=int, default=1, help="publisher processes")
     ap.add_argument("--min-rate", type=float, default=50_000.0)
+    ap.add_argument(
+        "--live",
+        choices=("off", "on", "pairs"),
+        default="off",
+        help="the station's live view (--live) with one real Foxglove client: off, on, or "
+        "pairs (each repeat runs without, then with it, back to back)",
+    )
     ap.add_argument("--json", help="also write the results here")
     args = ap.parse_args(argv)
     load_start = " ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -259,31 +288,56 @@ def main(argv=None) -> int:
     )
     rows = []
     with tempfile.TemporaryDirectory(prefix="soundseek-gs-bench-") as tmp:
+        plan = {"off": [False], "on": [True], "pairs": [False, True]}[args.live]
         for i in range(args.repeats):
-            r = one_run(
-                msgs, sent, s, Path(tmp) / f"r{i}", rate=args.rate, publishers=args.publishers
-            )
-            rows.append(r)
-            print(
-                f"run {i + 1}: {r['rate']:9.0f} msgs/s ({r['messages']} in {r['seconds']:.2f} s; "
-                f"published at {r['publish_rate']:.0f}/s; done {r['lag']:.2f} s after the last "
-                f"publish; GS CPU {r['cpu_us']:.1f} µs/msg, main thread {r['main_us']:.1f}), "
-                f"received {r['received']}, missed "
-                f"{r['missed']}, rejected {r['rejected']}, counts "
-                f"{'match' if r['counts_ok'] else 'DO NOT MATCH'}, "
-                f"log {r['mcap_bytes'] / 1e6:.1f} MB",
-                flush=True,
-            )
-    med = statistics.median(r["rate"] for r in rows)
-    med_cpu = statistics.median(r["cpu_us"] for r in rows)
-    med_main = statistics.median(r["main_us"] for r in rows)
+            for live in plan:
+                r = one_run(
+                    msgs,
+                    sent,
+                    s,
+                    Path(tmp) / f"r{i}{'-live' if live else ''}",
+                    rate=args.rate,
+                    publishers=args.publishers,
+                    live=live,
+                )
+                rows.append(r)
+                print(
+                    f"run {i + 1}{' live' if live else ''}: {r['rate']:9.0f} msgs/s ({r['messages']} in {r['seconds']:.2f} s; "
+                    f"published at {r['publish_rate']:.0f}/s; done {r['lag']:.2f} s after the last "
+                    f"publish; GS CPU {r['cpu_us']:.1f} µs/msg, main thread {r['main_us']:.1f}), "
+                    f"received {r['received']}, missed "
+                    f"{r['missed']}, rejected {r['rejected']}, counts "
+                    f"{'match' if r['counts_ok'] else 'DO NOT MATCH'}, "
+                    f"log {r['mcap_bytes'] / 1e6:.1f} MB"
+                    + (f", the live client got {r['live_frames']} frames" if live else ""),
+                    flush=True,
+                )
     ok = all(r["counts_ok"] for r in rows)
-    print(
-        f"median {med:.0f} msgs/s over {len(rows)} runs (GS CPU per message {med_cpu:.1f} µs "
-        f"in all its threads, {med_main:.1f} µs in its main thread); zero loss: "
-        f"{'yes' if ok else 'NO'}; "
-        f"target {args.min_rate:.0f}: {'met' if med >= args.min_rate and ok else 'NOT met'}"
-    )
+    groups = {}
+    for live in (False, True):
+        part = [r for r in rows if r["live"] is live]
+        if not part:
+            continue
+        g = groups["live" if live else "off"] = {
+            "median_rate": statistics.median(r["rate"] for r in part),
+            "median_cpu_us": statistics.median(r["cpu_us"] for r in part),
+            "median_main_us": statistics.median(r["main_us"] for r in part),
+            "zero_loss": all(r["counts_ok"] for r in part),
+        }
+        print(
+            f"{'with the live view and a client' if live else 'median'}: "
+            f"{g['median_rate']:.0f} msgs/s over {len(part)} runs (GS CPU per message "
+            f"{g['median_cpu_us']:.1f} µs in all its threads, {g['median_main_us']:.1f} µs in "
+            f"its main thread); zero loss: {'yes' if g['zero_loss'] else 'NO'}; target "
+            f"{args.min_rate:.0f}: "
+            f"{'met' if g['median_rate'] >= args.min_rate and g['zero_loss'] else 'NOT met'}"
+        )
+    if len(groups) == 2:
+        ratios = [b["rate"] / a["rate"] for a, b in zip(rows[::2], rows[1::2])]
+        print(f"live/off rate per pair: {', '.join(f'{x:.2f}' for x in ratios)}")
+    first = next(iter(groups.values()))
+    med, med_cpu, med_main = first["median_rate"], first["median_cpu_us"], first["median_main_us"]
+    met = ok and all(g["median_rate"] >= args.min_rate for g in groups.values())
     if args.json:
         Path(args.json).write_text(
             json.dumps(
@@ -300,14 +354,15 @@ def main(argv=None) -> int:
                     "median_cpu_us": med_cpu,
                     "median_main_us": med_main,
                     "zero_loss": ok,
-                    "met": bool(ok and med >= args.min_rate),
+                    "met": bool(met),
+                    "groups": groups,
                     "load_start": load_start,
                     "load_end": " ".join(f"{x:.2f}" for x in os.getloadavg()),
                 },
                 indent=1,
             )
         )
-    return 0 if ok and med >= args.min_rate else 1
+    return 0 if met else 1
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ REPO = HERE.parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from common import inboxes, loadavg, replay  # noqa: E402
+from common import LiveWatcher, free_port, inboxes, loadavg, replay  # noqa: E402
 
 #: the ground station's priority in ``soundseek run --bus zenoh`` (its ``--gs-priority`` default)
 GS_PRIORITY = "low"
@@ -819,14 +819,16 @@ def run_lockstep(
     label: str = "",
     kind: str = "multi",
     scenario=None,
+    live: bool = False,
 ) -> dict:
-    """One lockstep run of ``scenario`` (default: :func:`lockstep_scenario` of ``kind``)."""
+    """One lockstep run of ``scenario`` (default: :func:`lockstep_scenario` of ``kind``); with
+    ``live``, the ground station serves its live view and one real Foxglove client reads it."""
     label = (
         label
         or f"lockstep-{kind}-n{n}-p{period_ms}-{mode}{'-ll' if lowlatency else ''}"
         f"{'' if gs else '-nogs'}"
         f"{f'-gs{gs_priority}' if gs_priority != GS_PRIORITY else ''}"
-        f"{'-prof' if profile else ''}{'-trace' if trace else ''}"
+        f"{'-prof' if profile else ''}{'-trace' if trace else ''}{'-live' if live else ''}"
     )
     d = work / label
     d.mkdir(parents=True, exist_ok=True)
@@ -852,12 +854,16 @@ def run_lockstep(
 
     common = ["--scenario-file", str(scen), "--run", run]
     stamps = d / "world_stamps.json"
+    watcher = None
     try:
         t_launch = time.monotonic()
         procs.start("router", ["-m", "soundseek", "router", "--listen", ep, *extra_cfg])
         wait_port(ep)
         if gs:
             gs_argv = ["ground-station", *common, *net(), "--out", str(d)]
+            if live:
+                port = free_port()
+                gs_argv += ["--live", f"127.0.0.1:{port}"]
             if profile:
                 procs.start(
                     "ground_station",
@@ -866,6 +872,8 @@ def run_lockstep(
                 )
             else:
                 procs.start("ground_station", ["-m", "soundseek", *gs_argv], priority=gs_priority)
+            if live:
+                watcher = LiveWatcher(port)  # connects while the others start
         for i in range(n):
             if profile and i == 0:
                 procs.start(
@@ -945,9 +953,13 @@ def run_lockstep(
         if bad:
             raise RuntimeError(f"{label}: {bad} failed\n{procs.tail(bad[0])}")
     finally:
+        if watcher is not None:
+            watcher.stop()
         procs.stop([x for x in procs.procs if x != "router"])
         if "router" in procs.procs:
             procs.stop(["router"])
+    if watcher is not None and (watcher.error or not watcher.frames):
+        raise RuntimeError(f"{label}: the live client got nothing ({watcher.error})")
     st = json.loads(stamps.read_text())
     if len(st) < 20:
         raise RuntimeError(f"{label}: only {len(st)} ticks timestamped")
@@ -984,6 +996,7 @@ def run_lockstep(
         total_wall_s=t_done - t_launch,
         label=label,
         dir=str(d),
+        live_frames=watcher.frames if watcher is not None else None,
     )
     if gs and (d / "summary.json").exists():
         summ = json.loads((d / "summary.json").read_text())
@@ -1199,7 +1212,8 @@ def main(argv=None) -> int:
         "--parts",
         default="floor,lockstep,variants,trace,profile",
         help="which parts to run (comma-separated subset of the default, plus "
-        "'model' (with 'floor'): the floor with the nodes' in-process work)",
+        "'model' (with 'floor'): the floor with the nodes' in-process work, and 'live': "
+        "the first configuration without and with a live-view client, --repeats pairs)",
     )
     ap.add_argument("--cpus", help="run everything on these cores only (e.g. 0 or 0,1)")
     ap.add_argument("--no-variants", action="store_true", help="same as leaving out 'variants'")
@@ -1244,6 +1258,7 @@ def main(argv=None) -> int:
         "trace": None,
         "profile": {},
         "model": None,
+        "live": [],
         "cpus": sorted(os.sched_getaffinity(0)),
     }
     t_all = time.monotonic()
@@ -1313,8 +1328,44 @@ def main(argv=None) -> int:
                         f"[load {loadavg()}]",
                         flush=True,
                     )
-        # ---------------------------------------------------------------- variants
+        # ------------------------------------------------------------- live view
         k0, n0, p0 = configs[0]
+        if "live" in parts:
+            results["live"] = []
+            for rep in range(a.repeats):
+                pair = {}
+                for live in (False, True):
+                    r = run_lockstep(
+                        n0,
+                        p0,
+                        default_ticks(n0, a.ticks),
+                        work,
+                        repo,
+                        kind=k0,
+                        live=live,
+                        label=f"live-{k0}-n{n0}-p{p0}-r{rep}{'-client' if live else '-none'}",
+                    )
+                    pair["client" if live else "none"] = r
+                    print(
+                        f"lockstep {config_name(k0, n0, p0)} run {rep + 1}/{a.repeats} "
+                        f"{'with a live client' if live else 'no live view'}: median "
+                        f"{r['median_us']:7.0f} us, CPU "
+                        f"{r['cpu_per_tick_us'].get('total', 0)} us/tick"
+                        + (f", client got {r['live_frames']} frames" if live else "")
+                        + f"  [load {loadavg()}]",
+                        flush=True,
+                    )
+                results["live"].append(
+                    {
+                        "none_us": pair["none"]["median_us"],
+                        "client_us": pair["client"]["median_us"],
+                        "ratio": pair["client"]["median_us"] / pair["none"]["median_us"],
+                        "none_cpu_us": pair["none"]["cpu_per_tick_us"].get("total"),
+                        "client_cpu_us": pair["client"]["cpu_per_tick_us"].get("total"),
+                        "frames": pair["client"]["live_frames"],
+                    }
+                )
+        # ---------------------------------------------------------------- variants
         if "variants" in parts:
             for mode, ll, gs, prio in (
                 ("peer", False, True, GS_PRIORITY),
@@ -1589,6 +1640,26 @@ def print_report(res: dict) -> None:
                 f"of the same repeat = {r['ratio']:.2f}× (goal for the lockstep: <= {GOAL}×),"
                 f" CPU per round {r['cpu_us']:.0f} µs"
             )
+    if res.get("live"):
+        pairs = res["live"]
+        print()
+        print(
+            "the live view (ground station --live, one real Foxglove client subscribed to "
+            "/scene, /tf, /log) against none, back to back:"
+        )
+        print()
+        print("| pair | no live view µs | with a client µs | ratio | CPU µs/tick none | with |")
+        print("|---|---|---|---|---|---|")
+        for i, r in enumerate(pairs):
+            print(
+                f"| {i + 1} | {r['none_us']:.0f} | {r['client_us']:.0f} | {r['ratio']:.3f} | "
+                f"{r['none_cpu_us']} | {r['client_cpu_us']} |"
+            )
+        ratios = sorted(r["ratio"] for r in pairs)
+        print(
+            f"\nmedian ratio {statistics.median(ratios):.3f} over {len(pairs)} pairs "
+            "(goal: within 10 %)"
+        )
     ok_variants = [r for r in res["variants"] if not r.get("failed")]
     if ok_variants:
         base = res["lockstep"][0] if res["lockstep"] else ok_variants[0]

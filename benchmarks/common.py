@@ -48,3 +48,63 @@ def replay(node, inbox, run: str = "local", gap_s: float = 0.0) -> list:
     if rej.total:
         raise RuntimeError(f"replay: the node refused {rej.total} messages")
     return costs
+
+
+class LiveWatcher:
+    """A real Foxglove WebSocket client of a ``--live`` server, reading in a thread: it connects
+    (retrying while the server starts), subscribes to ``topics`` once they are advertised and
+    reads every frame until the server closes or :meth:`stop`. The client is the tests' own
+    (``tests/foxglove_ws.py``), so the benchmarks speak the protocol the tests check."""
+
+    def __init__(self, port: int, topics=("/scene", "/tf", "/log"), timeout: float = 120.0):
+        import threading
+
+        self.url = f"ws://127.0.0.1:{port}"
+        self.topics = tuple(topics)
+        self.timeout = timeout
+        self.frames = 0  # message frames received after subscribing
+        self.error: str | None = None
+        self.subscribed = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import importlib.util
+
+        from websockets.exceptions import ConnectionClosed
+
+        path = Path(__file__).resolve().parent.parent / "tests" / "foxglove_ws.py"
+        spec = importlib.util.spec_from_file_location("foxglove_ws", path)
+        fws = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(fws)
+        try:
+            client = fws.FoxgloveClient(self.url, timeout=self.timeout)
+            client.subscribe(self.topics, timeout=self.timeout)
+            self.subscribed.set()
+            while not self._stop.is_set():
+                try:
+                    frame = client.ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    break
+                if isinstance(frame, bytes):
+                    self.frames += 1
+            client.close()
+        except (OSError, AssertionError, ConnectionClosed, TimeoutError) as exc:
+            self.error = repr(exc)
+            self.subscribed.set()  # whoever waits for it learns of the failure
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(10)
+
+
+def free_port() -> int:
+    """A TCP port free on loopback now (for a ``--live`` server)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
