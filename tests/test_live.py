@@ -246,6 +246,10 @@ def plain_run(tmp_path_factory):
     return json.loads((out / "summary.json").read_text())
 
 
+#: what ``soundseek run --bus zenoh`` adds to the ground station's summary
+LAUNCHER_FIELDS = ("agents_lost", "restart_events", "restart_policy", "incomplete")
+
+
 def _mcap(path):
     with open(path, "rb") as f:
         r = make_reader(f, validate_crcs=True)
@@ -364,7 +368,13 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     later = [ts for ts, _d in msgs["/scene"] if ts > first]
     assert len({ts for ts, _d in scenes}) >= 0.8 * len(later) > 40  # nearly every one
     assert all(dict(msgs["/scene"])[ts] == data for ts, data in scenes)
-    assert c.by_topic("/tf") and json.loads(c.by_topic("/summary")[0][1]) == summary
+    assert c.by_topic("/tf")
+    # the live /summary is the log's (the ground station's); summary.json is that plus what
+    # the launcher of `run --bus zenoh` alone knows (the agents it lost and restarted)
+    live = json.loads(c.by_topic("/summary")[0][1])
+    assert live == json.loads(msgs["/summary"][-1][1])
+    assert summary == {**live, **{k: summary[k] for k in LAUNCHER_FIELDS}}
+    assert set(summary) - set(live) == set(LAUNCHER_FIELDS) - {"incomplete"}
     assert "/world/state" in msgs and "/summary" in msgs
     assert not any("/sense/" in t or t.endswith("/cmd") for t in msgs)  # --log light
 
