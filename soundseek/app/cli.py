@@ -113,10 +113,11 @@ def build_scenario(args) -> params.Scenario:
                 raise ValueError("the single-source scenario is a formation of exactly 4 agents")
             if args.duration is not None:
                 changes["single__time_limit"] = args.duration
-            if args.sigma_d2 is not None:
-                changes["estimation__sigma_d2"] = args.sigma_d2
-            if args.k_theta is not None:
-                changes["estimation__k_theta"] = args.k_theta
+        # the measurement noise (SPEC, eq. 4) is every agent's, in both scenarios
+        if args.sigma_d2 is not None:
+            changes["estimation__sigma_d2"] = args.sigma_d2
+        if args.k_theta is not None:
+            changes["estimation__k_theta"] = args.k_theta
         return s.replace(**changes) if changes else s
     except (ValueError, TypeError) as exc:
         raise SystemExit(f"soundseek: bad scenario: {exc}")
@@ -159,8 +160,8 @@ def _add_run_args(p) -> None:
         help="control period in ms, a whole number of 1 ms physics steps (default 10)",
     )
     p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
-    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
-    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
+    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² [m²] (default 0.01)")
+    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (default 100)")
     p.add_argument("--run", default="local", help="run name (the key prefix)")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
 
@@ -380,6 +381,11 @@ def _cmd_run(args) -> int:
         raise SystemExit(
             "soundseek run: --restart needs --bus zenoh (in one process nothing can die alone)"
         )
+    from soundseek.app.inputs import not_for_memory_bus
+
+    why = not_for_memory_bus(args)
+    if why is not None:
+        raise _bad_input(f"soundseek run: {why}")
     out = _out_dir(args.out, "run")
     live = _start_live(args, "run") if args.bus == "memory" else _check_live(args)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)

@@ -327,9 +327,12 @@ def validate(s: Scenario) -> None:
     if (
         isinstance(m.n_targets, bool)
         or not isinstance(m.n_targets, int)
-        or not 0 <= m.n_targets <= 1000
+        or not 1 <= m.n_targets <= 1000
     ):
-        raise ValueError("multi.n_targets must be an integer in 0..1000")
+        raise ValueError(
+            "multi.n_targets must be an integer in 1..1000 (with no source every microphone "
+            "hears silence, and the step length 1/I is undefined)"
+        )
     for name in (
         "beta",
         "kr",

@@ -1,0 +1,100 @@
+"""Bad input to ``soundseek run`` (issue 14.6): one line on stderr and a non-zero exit, never a
+traceback; an option the chosen scenario or bus cannot use is refused with the reason, and one it
+can use is applied (the same run as the scenario file that sets it)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from soundseek.app import cli
+
+
+def _soundseek(*argv, cwd=None, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+    )
+
+
+def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
+    r = _soundseek("run", "--scenario", "multi", "--targets", "0", "--out", str(tmp_path / "o"))
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "n_targets must be an integer in 1..1000" in lines[0]
+    assert "undefined" in lines[0]
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def _scenario(argv):
+    return cli.build_scenario(cli.make_parser().parse_args(["run", "--out", "unused", *argv]))
+
+
+@pytest.mark.parametrize(
+    "option, field, value", [("--sigma-d2", "sigma_d2", 0.1), ("--k-theta", "k_theta", 3.0)]
+)
+def test_measurement_noise_options_apply_to_the_multi_scenario_as_a_file_does(
+    tmp_path, option, field, value
+):
+    f = tmp_path / "s.toml"
+    f.write_text(f'kind = "multi"\n[estimation]\n{field} = {value}\n')
+    by_option = _scenario(["--scenario", "multi", option, str(value)])
+    by_file = _scenario(["--scenario-file", str(f)])
+    default = _scenario(["--scenario", "multi"])
+    assert getattr(by_option.estimation, field) == value
+    assert by_option.to_dict() == by_file.to_dict()
+    assert by_option.to_dict() != default.to_dict()
+
+
+def test_sigma_d2_changes_a_multi_run_as_the_scenario_file_does(tmp_path):
+    """The reported bug: the same digest for --sigma-d2 0.01 and 0.1 on the multi scenario."""
+    f = tmp_path / "s.toml"
+    f.write_text('kind = "multi"\n[estimation]\nsigma_d2 = 0.1\n')
+    digests = {}
+    for name, extra in {
+        "default": [],
+        "option": ["--sigma-d2", "0.1"],
+        "file": ["--scenario-file", str(f)],
+    }.items():
+        out = tmp_path / name
+        r = _soundseek("run", "--scenario", "multi", "--duration", "20", "--out", str(out), *extra)
+        assert r.returncode == 0, r.stderr
+        digests[name] = json.loads((out / "summary.json").read_text())["digest"]
+    assert digests["option"] == digests["file"]
+    assert digests["option"] != digests["default"]
+
+
+@pytest.mark.parametrize(
+    "argv, named",
+    [
+        (["--listen", "tcp/127.0.0.1:7999"], "--listen applies to --bus zenoh only"),
+        (["--clock", "realtime"], "--clock applies to --bus zenoh only"),
+        (["--speed", "4", "--deadline", "2"], "--speed, --deadline apply to --bus zenoh only"),
+        (["--agent-priority", "low"], "--agent-priority applies to --bus zenoh only"),
+        (["--max-restarts", "1"], "--max-restarts applies to --bus zenoh only"),
+    ],
+)
+def test_zenoh_only_options_are_refused_on_the_memory_bus(tmp_path, capsys, argv, named):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["run", "--duration", "1", "--out", str(tmp_path / "o"), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"soundseek run: {named} (with --bus memory")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
+    from soundseek.app.inputs import not_for_memory_bus
+
+    args = cli.make_parser().parse_args(["run", "--out", "x", "--clock", "lockstep"])
+    assert not_for_memory_bus(args) is None
+    args.bus = "zenoh"
+    args.speed = 3.0
+    assert not_for_memory_bus(args) is None
