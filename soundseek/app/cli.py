@@ -841,15 +841,18 @@ def _add_plot(sub) -> None:
 def _cmd_plot(args) -> int:
     from mcap.exceptions import McapError
 
-    from soundseek.app.plot import plot_run
+    from soundseek.app.loginfo import log_path, truncation_warning
+    from soundseek.app.plot import load_run, plot_run
 
-    src = Path(args.log)
-    if src.is_dir():
-        src = src / "run.mcap"
-    if not src.is_file():
-        raise SystemExit(f"soundseek plot: no such log: {src}")
+    src = log_path(args.log, "plot")
     try:
-        paths = plot_run(src, args.out)
+        run = load_run(src)
+        if not run["complete"]:
+            print(
+                truncation_warning(src, run["valid_bytes"], run["file_bytes"], run["error"]),
+                file=sys.stderr,
+            )
+        paths = plot_run(src, args.out, run=run)
     except ValueError as exc:
         raise SystemExit(f"soundseek plot: {exc}")
     except McapError as exc:
@@ -862,6 +865,8 @@ def _cmd_plot(args) -> int:
 # ------------------------------------------------------------------ the command
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
+    from soundseek.app import loginfo
+
     ap.add_argument("--version", action="version", version=f"soundseek {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     for add in (
@@ -875,6 +880,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_table2,
         _add_robustness,
         _add_plot,
+        loginfo.add_parser,
     ):
         add(sub)
     return ap

@@ -15,30 +15,49 @@ from soundseek.core import wire
 
 
 def load_run(mcap_path) -> dict:
-    """World snapshots, the end message and the final agent states from a run.mcap."""
-    from ground_station.mcap_log import read_messages_tolerant
+    """World snapshots, the end message and the final agent states from a run.mcap, with the
+    run's scenario kind (``kind``, from the ``soundseek`` metadata record the ground station
+    writes at the start of every log) and whether the log is ``complete`` (closed) or cut short;
+    a cut log gives its valid prefix (``valid_bytes`` of ``file_bytes``)."""
+    import json
+
+    from mcap.records import Channel, Message, Metadata
+
+    from ground_station.mcap_log import TolerantReadResult, iter_records_tolerant
 
     t, pos, modes = [], [], []
-    end, finals, sources, summary = None, {}, None, None
-    for _schema, channel, m in read_messages_tolerant(mcap_path):
-        topic = channel.topic
+    end, finals, sources, summary, meta = None, {}, None, None, {}
+    channels = {}
+    res = TolerantReadResult()
+    for rec in iter_records_tolerant(mcap_path, result=res):
+        if isinstance(rec, Metadata) and rec.name == "soundseek":
+            meta = dict(rec.metadata)
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec.topic
+        if not isinstance(rec, Message):
+            continue
+        topic = channels.get(rec.channel_id)
         if topic == "/world/state":
-            doc = wire.decode(m.data, "world_state")
+            doc = wire.decode(rec.data, "world_state")
             t.append(doc.t)
             pos.append(doc.pos)
             modes.append([np.nan if x is None else x for x in doc.modes])
             sources = doc.sources
         elif topic == "/world/end":
-            end = wire.decode(m.data, "world_end")
-        elif topic.endswith("/final"):
-            doc = wire.decode(m.data, "final")
+            end = wire.decode(rec.data, "world_end")
+        elif topic is not None and topic.endswith("/final"):
+            doc = wire.decode(rec.data, "final")
             finals[doc.sender] = doc
         elif topic == "/summary":
-            import json
-
-            summary = json.loads(m.data)
+            summary = json.loads(rec.data)
     if not t:
         raise ValueError(f"{mcap_path}: no /world/state messages; is it a soundseek run log?")
+    kind = meta.get("scenario") or (summary or {}).get("scenario")
+    if kind not in ("single", "multi"):
+        raise ValueError(
+            f"{mcap_path}: no scenario kind in its 'soundseek' metadata or its summary; "
+            "is it a soundseek run log?"
+        )
     return {
         "t": np.array(t),
         "pos": np.array(pos),
@@ -47,24 +66,28 @@ def load_run(mcap_path) -> dict:
         "end": end,
         "finals": finals,
         "summary": summary,
+        "kind": kind,
+        "metadata": meta,
+        "complete": res.complete,
+        "valid_bytes": res.valid_bytes,
+        "file_bytes": res.file_bytes,
+        "error": res.error,
     }
 
 
-def plot_run(mcap_path, out_dir) -> list:
-    """Write the figures as PNG files into out_dir; returns their paths."""
+def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
+    """Write the figures as PNG files into out_dir (``run``: :func:`load_run` of the log, if
+    already loaded); returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    run = load_run(mcap_path)
+    if run is None:
+        run = load_run(mcap_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    single = (
-        run["sources"].shape[0] == 1
-        and run["pos"].shape[1] == 4
-        and (run["summary"] is None or run["summary"].get("scenario") == "single")
-    )
+    single = run["kind"] == "single"
     paths = []
     pos, t, src = run["pos"], run["t"], run["sources"]
 
