@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from soundseek.runtime import zconfig
+from soundseek.runtime.compiled import child_command, ensure_compiled
 from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 
 
@@ -63,7 +64,7 @@ class Launch:
     def start(self, name: str, argv: list) -> subprocess.Popen:
         fh = open(self.logs / f"{name}.log", "wb")
         proc = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", *argv],
+            [*child_command(), *argv],  # the installed package, not the cwd's
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -259,6 +260,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     except SecureError as exc:
         print(f"soundseek run: {exc}", file=sys.stderr)
         return None
+    ensure_compiled(s, _say)  # once here, not once per process
     (out / "scenario.json").write_text(json.dumps(s.to_dict(), indent=1))
     summary_path = out / "summary.json"
     if summary_path.exists():

@@ -356,7 +356,7 @@ class WorldOptions:
 def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOptions()) -> int:
     """The world process: ``build()`` makes its node once the session is open."""
     stop = Stop()
-    _warm_up(proc.scenario)
+    _warm_up(proc.scenario, proc.name)
     # the lockstep's critical path reads its commands directly; a realtime world keeps the
     # callback inbox, for precise recv timeouts
     with _open_bus(proc, Receive.INBOX if opts.realtime else Receive.DIRECT) as bus:
@@ -385,7 +385,7 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
 def run_agent(proc: NodeProcess, build: Callable) -> int:
     """An agent process (exit 3 when the world runs another scenario)."""
     stop = Stop()
-    _warm_up(proc.scenario)
+    _warm_up(proc.scenario, proc.name)
     with _open_bus(proc, Receive.DIRECT) as bus:
         node = build()
         try:
@@ -406,7 +406,12 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
         return rc
 
 
-def _warm_up(scenario: Scenario) -> None:
+def _warm_up(scenario: Scenario, name: str) -> None:
+    from soundseek.runtime.compiled import ensure_compiled
+
+    ensure_compiled(
+        scenario, lambda line: print(f"soundseek {name}: {line}", file=sys.stderr, flush=True)
+    )
     warm_up(scenario)
     # what start-up made (modules, compiled kernels, the scenario) lives as long as the
     # process: out of the collector's way, a full collection no longer walks it mid-run

@@ -1,0 +1,151 @@
+"""Compile the kernels once, for every process of a run, and say so while it happens.
+
+numba caches each compiled kernel on disk (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside the
+source). A fresh install has an empty cache: the first run compiles, which takes a minute or two
+on two cores. Before this module every process of ``soundseek run --bus zenoh`` compiled the same
+kernels at the same time, five times the work on the same two cores.
+
+Now the launcher calls :func:`ensure_compiled` before it starts any node: if this install's
+cache is not known to be warm for the scenario's kind, it says that it is compiling and how long
+that usually takes, compiles in its own process (a short in-memory run, which calls every kernel
+a node of that kind calls), and writes a stamp; the nodes then load the kernels from the cache.
+A hand-started node does the same before its warm-up, under a file lock, so that nodes started
+together on one host compile once. The stamp records what the cache was compiled from (the
+kernel modules' sources, numba's and Python's versions): a change of any of them, or another
+cache directory, is a cold cache again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import importlib.util
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+#: the modules that define kernels (``soundseek.core.jit.kernel``)
+KERNEL_MODULES = (
+    "soundseek.core.checks",
+    "soundseek.model.acoustics",
+    "soundseek.model.control",
+    "soundseek.model.dynamics",
+    "soundseek.model.estimation",
+    "soundseek.model.exploration",
+    "soundseek.model.formation",
+    "soundseek.model.measurement",
+    "soundseek.model.metrics",
+    "world.node",
+)
+
+#: what a cold compile of one scenario kind took on the 2-core machine of benchmarks/README.md
+#: (``bench_startup.py``, with the cores to itself); said to the user while it compiles
+USUAL = "about 1 to 2 minutes on 2 cores"
+
+
+def cache_dir() -> Path:
+    """Where the stamp goes: numba's cache directory when it is set, else the package's
+    ``__pycache__`` (numba's default is beside each source file)."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path(importlib.util.find_spec("soundseek").origin).parent / "__pycache__"
+
+
+def fingerprint(kind: str) -> str:
+    """What a warm cache for ``kind`` was compiled from, as one hash."""
+    h = hashlib.sha256()
+    for part in (kind, sys.version, platform.machine(), importlib.metadata.version("numba")):
+        h.update(part.encode() + b"\0")
+    for name in KERNEL_MODULES:
+        spec = importlib.util.find_spec(name)
+        h.update(name.encode() + b"\0" + Path(spec.origin).read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _stamp(kind: str) -> Path:
+    return cache_dir() / f"soundseek-kernels-{kind}.json"
+
+
+def is_warm(kind: str) -> bool:
+    """Whether the kernels of a ``kind`` run are known to be in the cache."""
+    from soundseek.core.jit import JIT_ENABLED
+
+    if not JIT_ENABLED:
+        return True
+    try:
+        doc = json.loads(_stamp(kind).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("fingerprint") == fingerprint(kind)
+
+
+def ensure_compiled(scenario, say: Callable[[str], None]) -> float | None:
+    """Compile the kernels of ``scenario``'s kind unless the cache is warm; the seconds it took
+    (None: it was warm). ``say`` gets the lines a user reads while waiting."""
+    kind = scenario.kind
+    if is_warm(kind):
+        return None
+    lock = _lock(kind)
+    try:
+        if is_warm(kind):  # another process compiled while this one waited for the lock
+            return None
+        say(
+            f"compiling the {kind}-source kernels (first use of this install; {USUAL}, once for "
+            "every process)"
+        )
+        from soundseek.runtime.engine import warm_up
+
+        t0 = time.monotonic()
+        warm_up(scenario)
+        took = time.monotonic() - t0
+        try:
+            path = _stamp(kind)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps({"fingerprint": fingerprint(kind), "seconds": took}))
+            tmp.replace(path)
+        except OSError:
+            pass  # a read-only install: compiled (numba caches elsewhere), not stamped
+        say(f"compiled in {took:.0f} s")
+        return took
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _lock(kind: str):
+    """An exclusive lock on the stamp's directory for ``kind`` (an open file; None where none
+    can be had): nodes started together on one host compile once."""
+    try:
+        import fcntl
+
+        d = cache_dir()
+        d.mkdir(parents=True, exist_ok=True)
+        f = open(d / f"soundseek-kernels-{kind}.lock", "a")
+    except (ImportError, OSError):
+        return None
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX)
+    except OSError:
+        f.close()
+        return None
+    return f
+
+
+def child_command() -> list:
+    """The start of a node process's command line: this interpreter running the soundseek it
+    imports itself, not one in the working directory (``python -m`` would put the working
+    directory first on ``sys.path``: launched from a checkout, the children would run the
+    checkout's code). ``-P`` (Python 3.11+) leaves it out; on 3.10 a one-line start drops it."""
+    if sys.version_info >= (3, 11):
+        return [sys.executable, "-P", "-m", "soundseek"]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; del sys.path[0]; from soundseek.app.cli import main; sys.exit(main())",
+    ]
