@@ -655,15 +655,21 @@ class Recorder:
             self.log.close()
 
     def _flush_loop(self, period: float) -> None:
+        failing = False  # said once per run of failures, not once per period
         while not self._stop.wait(period):
             try:
                 if self.log.closed:
                     return
                 self.tick()
-            except Exception as exc:  # e.g. closed between the check and the flush
-                if not self.log.closed:
-                    log.warning("ground station log: idle flush failed: %r", exc)
-                return
+                if failing:
+                    log.warning("ground station log: idle flushes work again")
+                failing = False
+            except Exception as exc:  # e.g. a full disk; or closed between the check and the flush
+                if self.log.closed:
+                    return
+                if not failing:
+                    log.warning("ground station log: idle flush failed (retrying): %r", exc)
+                failing = True  # and keep flushing: the next flush may well work
 
 
 def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> bytes:
