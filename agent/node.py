@@ -209,6 +209,7 @@ class Agent:
         fields = dict(tick=end.tick, state=self.state_vector(), **self._final_fields())
         if self.fault_model is not None:
             fields["faults"] = {k: int(v) for k, v in sorted(self.fault_model.lost.items())}
+            fields["sent"] = {k: int(v) for k, v in sorted(self.fault_model.sent.items())}
         return [self._msg("final", wire.key_final(self.run, self.id), end.t, **fields)]
 
 

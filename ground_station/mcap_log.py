@@ -109,6 +109,48 @@ def _write_options(compression, chunk_size, zstd_level, profile) -> MCAPWriteOpt
     )
 
 
+class LogWriteError(OSError):
+    """The log cannot be written any more (a full disk, most often): the first failure's
+    reason, the file, the space left on its file system and how much of it is readable."""
+
+    def __init__(self, path: str, cause: BaseException) -> None:
+        self.path = path
+        self.cause = (
+            f"{cause.strerror}" if isinstance(cause, OSError) and cause.strerror else str(cause)
+        )
+        try:
+            st = os.statvfs(os.path.dirname(os.path.abspath(path)))
+            self.free_bytes: int | None = st.f_bavail * st.f_frsize
+        except OSError:
+            self.free_bytes = None
+        if not isinstance(cause, OSError) and self.free_bytes is not None:
+            if self.free_bytes < 1 << 20:  # the writer's error names no errno: say what it is
+                self.cause = f"no space left on the device; {self.cause}"
+        self.valid_bytes: int | None = None
+        self.measure()
+        super().__init__(getattr(cause, "errno", None), self.cause)
+
+    def measure(self) -> int | None:
+        """How many bytes of the file are complete records now (None: unreadable)."""
+        try:
+            with open(self.path, "rb") as f:
+                self.valid_bytes = complete_prefix_length(f)
+        except (OSError, McapError):
+            self.valid_bytes = None
+        return self.valid_bytes
+
+    def line(self) -> str:
+        """The one line a user reads."""
+        free = "unknown" if self.free_bytes is None else f"{self.free_bytes} bytes"
+        kept = (
+            ""
+            if self.valid_bytes is None
+            else f"; its first {self.valid_bytes} bytes are a readable log (recover it with "
+            f"`soundseek inspect {self.path} --recover FIXED.mcap`)"
+        )
+        return f"cannot write {self.path} ({self.cause}; space left there: {free}){kept}"
+
+
 class McapLog:
     """An MCAP file being written, flushed durably every ``flush_interval_s``.
 
@@ -150,18 +192,22 @@ class McapLog:
         self._lock = threading.RLock()
         self._sync_lock = threading.Lock()
         self._closed = False
+        self.failed: LogWriteError | None = None  # the first write failure, if any
         self._channels: dict[str, tuple[str, str | None]] = {}  # topic -> (msg enc, schema name)
         self._log: dict[str, Any] = {}  # topic -> its channel's log
         self._schemas: dict[str, tuple[str, bytes]] = {}  # name -> (encoding, data)
         self._counts: dict[str, int] = {}
         self._durable_counts: dict[str, int] = {}
         self._context = foxglove.Context()
-        self._writer = foxglove.open_mcap(
-            self._path, allow_overwrite=True, context=self._context, writer_options=options
-        )
-        self._fd = os.open(self._path, os.O_RDONLY)  # for fsync
-        self._writer.flush()
-        os.fsync(self._fd)
+        try:
+            self._writer = foxglove.open_mcap(
+                self._path, allow_overwrite=True, context=self._context, writer_options=options
+            )
+            self._fd = os.open(self._path, os.O_RDONLY)  # for fsync
+            self._writer.flush()
+            os.fsync(self._fd)
+        except RuntimeError as exc:  # the writer's I/O failed (FoxgloveError): e.g. a full disk
+            raise LogWriteError(self._path, exc) from None
         self._last_flush = time.monotonic()
 
     # ------------------------------------------------------------------ info
@@ -278,7 +324,10 @@ class McapLog:
         """:meth:`write` without its checks: ``log_time_ns`` a uint64 int, ``data`` bytes."""
         with self._lock:
             self._check_open()
-            self._log[topic](data, log_time=log_time_ns)
+            try:
+                self._log[topic](data, log_time=log_time_ns)
+            except (RuntimeError, OSError) as exc:  # the writer's I/O failed (FoxgloveError)
+                raise self._failure(exc) from None
             self._counts[topic] += 1
             iv = self._write_flush_s
             if iv is None or time.monotonic() - self._last_flush < iv:
@@ -297,7 +346,10 @@ class McapLog:
                 raise TypeError(f"metadata {name!r}: keys and values must be str, got {k!r}: {v!r}")
         with self._lock:
             self._check_open()
-            self._writer.write_metadata(name, dict(data))
+            try:
+                self._writer.write_metadata(name, dict(data))
+            except (RuntimeError, OSError) as exc:
+                raise self._failure(exc) from None
 
     def attachment(
         self, name: str, media_type: str, data: bytes, log_time_ns: int = 0, create_time_ns: int = 0
@@ -341,7 +393,12 @@ class McapLog:
 
     def _flush_locked(self) -> dict[str, int]:
         """End and write the open chunk (lock held); the counts it holds."""
-        self._writer.flush()
+        if self.failed is not None:
+            raise self.failed
+        try:
+            self._writer.flush()
+        except (RuntimeError, OSError) as exc:
+            raise self._failure(exc) from None
         self._last_flush = time.monotonic()
         return dict(self._counts)
 
@@ -350,7 +407,10 @@ class McapLog:
         with self._sync_lock:
             if self._closed:
                 return
-            os.fsync(self._fd)
+            try:
+                os.fsync(self._fd)
+            except OSError as exc:  # the writer is intact: a later flush may work (not kept)
+                raise LogWriteError(self._path, exc) from None
         with self._lock:
             for topic, n in counts.items():
                 if n > self._durable_counts.get(topic, 0):
@@ -363,15 +423,31 @@ class McapLog:
                 return
             self._closed = True
             try:
-                self._writer.close()
-                os.fsync(self._fd)
-                self._durable_counts = dict(self._counts)
+                if self.failed is None:
+                    self._writer.close()
+                    os.fsync(self._fd)
+                    self._durable_counts = dict(self._counts)
+            except (RuntimeError, OSError) as exc:
+                raise self._failure(exc) from None
             finally:
+                if self.failed is not None:  # the writer cannot finish: let it go quietly
+                    try:
+                        self._writer.close()
+                    except (RuntimeError, OSError):
+                        pass
                 os.close(self._fd)
+
+    def _failure(self, exc: BaseException) -> LogWriteError:
+        """The log's first write failure (kept: every later write raises it again)."""
+        if self.failed is None:
+            self.failed = LogWriteError(self._path, exc)
+        return self.failed
 
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"McapLog {self._path!r} is closed")
+        if self.failed is not None:
+            raise self.failed
 
     def __enter__(self) -> McapLog:
         return self

@@ -131,6 +131,12 @@ class GroundStation:
         #                                relative key)
         self.guard = StationGuard(scenario, run, state_len=state_lengths())
         self._early: list = []  # finals that came before the world's end: (key, payload)
+        # the fault windows not logged yet (kills and restarts the world logs itself)
+        self._fault_events = [
+            e
+            for e in (faults.windows(scenario.end_time) if faults is not None else ())
+            if e["event"] not in ("kill", "restart")
+        ]
 
     # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
@@ -148,6 +154,8 @@ class GroundStation:
         kind, sender = msg.kind, msg.sender
         if kind == "world_state":
             self.silent = set(msg.silent)
+            if self._fault_events and self.recorder is not None:
+                self._log_fault_events(msg.t)
         elif kind == "world_end":
             self.end = msg
         elif kind == "final":
@@ -156,6 +164,14 @@ class GroundStation:
             self.map_history.append((msg.t, sender, msg.map))
         self._maybe_finish()
         return []
+
+    def _log_fault_events(self, t: float) -> None:
+        """The fault windows that began or ended by sim time ``t``, as lines of ``/log``."""
+        from ground_station.fault_events import describe
+
+        while self._fault_events and self._fault_events[0]["t"] <= t:
+            e = self._fault_events.pop(0)
+            self.recorder.fault_event(e["t"], describe(e))
 
     def missed(self, msg: wire.Message) -> list:
         """Nothing: no fault model acts on the station's side."""
@@ -250,13 +266,21 @@ class GroundStation:
         for fin in self.finals.values():
             for cls, n in (fin.faults or {}).items():
                 lost[cls] = lost.get(cls, 0) + int(n)
+        sent: dict = {}
+        for fin in self.finals.values():
+            for cls, n in (fin.sent or {}).items():
+                sent[cls] = sent.get(cls, 0) + int(n)
         plan = self.faults
-        out = {"lost": dict(sorted(lost.items())), "last_fault_end": plan.last_fault_end()}
+        # null where no partition or kill happened: nothing ended, nothing to converge after
+        end = plan.last_fault_end() if plan.timed else None
+        out = {"lost": dict(sorted(lost.items())), "sent": dict(sorted(sent.items()))}
+        out["last_fault_end"] = end
         if self.s.kind != SINGLE:
             out["replicas_equal"] = summary.get("replicas_equal")
-            out["map_converged_at"] = map_converged_at(
-                self.map_history, set(self.finals), plan.last_fault_end()
+            out["map_converged_at"] = (
+                None if end is None else map_converged_at(self.map_history, set(self.finals), end)
             )
+        out["events"] = plan.windows(self.s.end_time)
         return out
 
     # -------------------------------------------------------------- output

@@ -192,6 +192,7 @@ class Recorder:
         self.level = levels.check(level)
         self._unlogged = levels.unlogged_keys(run, self.n, level)
         self.live = live
+        self.final_summary: dict | None = None  # the run's summary once finish() has it
         self.log.metadata(
             "soundseek",
             {
@@ -516,6 +517,12 @@ class Recorder:
         """One ``foxglove.Log`` line on ``/log`` at sim time ``t``."""
         self._put("/log", _ns(t), fg.encode(fg.log(t, level, text, name)))
 
+    def fault_event(self, t: float, text: str) -> None:
+        """A fault window's start or end (faults file) as a warning line of ``/log``."""
+        with self._lock:
+            if not self.log.closed:
+                self.log_line(t, fg.LogLevel.WARNING, "faults", text)
+
     def _event(self, what: str, text: str, count: int = 1) -> None:
         """A rejected/lost-message event: the first ``log_limit`` one by one, then summed up."""
         with self._lock:
@@ -568,6 +575,7 @@ class Recorder:
     # -------------------------------------------------------------- end
     def finish(self, summary: dict) -> None:
         """The run's summary: ``/summary``, a last log line, metadata; then close the file."""
+        self.final_summary = summary  # (kept for summary.json should the log fail from here)
         with self._lock:
             if self.log.closed:
                 return
@@ -617,6 +625,25 @@ class Recorder:
             self.finished = True
         self.close()
 
+    def partial_summary(self) -> dict:
+        """The summary of a run that did not end (interrupted, or its log failed): what is known
+        at the last sim time seen."""
+        partial = {
+            "scenario": self.s.kind,
+            "seed": self.s.seed,
+            "run": self.run,
+            "version": self.version,
+            "sim_time": self.t,
+            "incomplete": True,
+            "interrupted": True,
+        }
+        if self.counts is not None:
+            partial["messages"] = self.counts.as_dict()
+            partial["messages_total"] = self.counts.totals()
+        else:
+            partial["messages"] = {}
+        return partial
+
     def close(self) -> None:
         """Finalise the file (idempotent); an unfinished run gets a partial ``/summary`` first."""
         self._stop.set()
@@ -625,7 +652,7 @@ class Recorder:
         with self._lock:
             if self.log.closed:
                 return
-            if not self.finished:
+            if not self.finished and self.log.failed is None:
                 try:
                     self._flush_quiet(force=True)
                     self.log_line(
@@ -635,20 +662,7 @@ class Recorder:
                         f"log closed before the run ended (last sim time "
                         f"{self.t:.3f} s): interrupted",
                     )
-                    partial = {
-                        "scenario": self.s.kind,
-                        "seed": self.s.seed,
-                        "run": self.run,
-                        "version": self.version,
-                        "sim_time": self.t,
-                        "incomplete": True,
-                        "interrupted": True,
-                    }
-                    if self.counts is not None:
-                        partial["messages"] = self.counts.as_dict()
-                        partial["messages_total"] = self.counts.totals()
-                    else:
-                        partial["messages"] = {}
+                    partial = self.partial_summary()
                     self.log.write("/summary", _ns(self.t), json.dumps(partial).encode())
                 except Exception as exc:
                     log.warning("ground station log: partial summary failed: %r", exc)
@@ -667,7 +681,7 @@ class Recorder:
             except Exception as exc:  # e.g. a full disk; or closed between the check and the flush
                 if self.log.closed:
                     return
-                if not failing:
+                if not failing and self.log.failed is None:  # (a failed log: the owner says it)
                     log.warning("ground station log: idle flush failed (retrying): %r", exc)
                 failing = True  # and keep flushing: the next flush may well work
 

@@ -2,8 +2,11 @@
 prefix, and its idle flusher keeps working after a failed flush."""
 
 import errno
+import json
 import os
 import time
+
+import pytest
 
 from ground_station import mcap_log
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
@@ -78,3 +81,64 @@ def test_the_idle_flusher_keeps_flushing_after_a_failed_flush(tmp_path, monkeypa
     res = TolerantReadResult()
     list(read_messages_tolerant(tmp_path / "run.mcap", result=res))
     assert res.complete
+
+
+def _can_mount_tmpfs() -> bool:
+    import shutil
+    import subprocess
+
+    if shutil.which("unshare") is None or os.geteuid() != 0:
+        return False
+    r = subprocess.run(
+        ["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=1m none /mnt"],
+        capture_output=True,
+        timeout=30,
+    )
+    return r.returncode == 0
+
+
+@pytest.fixture(scope="module")
+def small_disk():
+    if not _can_mount_tmpfs():
+        pytest.skip("needs root and unshare -m (a private tmpfs of 4 MB)")
+
+
+@pytest.mark.parametrize("bus", ["memory", pytest.param("zenoh", marks=pytest.mark.slow)])
+def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(
+    tmp_path, small_disk, bus
+):
+    """``--out`` on a 4 MB tmpfs (in a mount namespace of its own, gone with the run; what is
+    left on it is copied out for the checks). With ``--bus zenoh`` the ground station process
+    says it (its last line, repeated by ``soundseek run``) and the launcher stops the run."""
+    import shlex
+    import subprocess
+    import sys
+
+    disk, kept = tmp_path / "disk", tmp_path / "kept"
+    disk.mkdir()
+    kept.mkdir()
+    run = [sys.executable, "-m", "soundseek", "run", "--scenario", "multi", "--log", "full"]
+    run += ["--duration", "200", "--bus", bus, "--out", str(disk)]
+    script = (
+        f"mount -t tmpfs -o size=4m none {disk} && {shlex.join(run)}; rc=$?; "
+        f"cp {disk}/run.mcap {disk}/summary.json {kept}/ 2>/dev/null; exit $rc"
+    )
+    r = subprocess.run(
+        ["unshare", "-m", "sh", "-c", script], capture_output=True, text=True, timeout=600
+    )
+    assert r.returncode == 4, r.stderr
+    assert "Traceback" not in r.stderr
+    said = [line for line in r.stderr.splitlines() if f"cannot write {disk}/run.mcap" in line]
+    assert len(said) == 1, r.stderr
+    assert "no space left on the device" in said[0] and "space left there: " in said[0]
+    assert said[0].endswith("the run stops")
+    summary = json.loads((kept / "summary.json").read_text())
+    assert summary["incomplete"] is True and summary["log_error"]
+    assert 0 < summary["sim_time"] < 200
+    res = TolerantReadResult()
+    states = [
+        m
+        for _s, c, m in read_messages_tolerant(kept / "run.mcap", result=res)
+        if c.topic == "/world/state"
+    ]
+    assert states and not res.complete and res.error is None

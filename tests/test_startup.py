@@ -2,6 +2,7 @@
 run says so while it compiles; the node processes a run starts import the installed soundseek,
 never a ``soundseek`` directory in the working directory."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -31,9 +32,9 @@ def test_a_cold_stamp_compiles_once_and_says_so(tmp_path, monkeypatch):
 def test_a_stamp_of_other_sources_is_cold(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     stamp = tmp_path / "soundseek-kernels-single.json"
-    stamp.write_text('{"fingerprint": "%s"}' % compiled.fingerprint("multi"))
+    stamp.write_text(json.dumps({"fingerprint": compiled.fingerprint("multi")}))
     assert not compiled.is_warm("single")
-    stamp.write_text('{"fingerprint": "%s"}' % compiled.fingerprint("single"))
+    stamp.write_text(json.dumps({"fingerprint": compiled.fingerprint("single")}))
     assert compiled.is_warm("single")
     stamp.write_text("not json")
     assert not compiled.is_warm("single")

@@ -390,11 +390,14 @@ def _cmd_run(args) -> int:
     live = _start_live(args, "run") if args.bus == "memory" else _check_live(args)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
+        from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
+        from soundseek.runtime.logfail import stop_on_log_failure
 
         counts = MessageCounts()
+        rec = None
         try:
             rec = Recorder(out / "run.mcap", s, args.run, counts=counts, level=args.log, live=live)
             summary = run_memory(
@@ -406,6 +409,9 @@ def _cmd_run(args) -> int:
                 progress=lambda t: prog.update(0, t),
                 faults=plan,
             )
+        except LogWriteError as exc:  # a full disk: the run stops, what fits is kept
+            prog.close()
+            return stop_on_log_failure(exc, rec, out, "run")
         finally:
             if live is not None:
                 live.close()
@@ -419,6 +425,10 @@ def _cmd_run(args) -> int:
     if summary is None:
         return 1
     _print_summary(summary, out)
+    if summary.get("log_error"):  # the ground station's log failed (a full disk)
+        from soundseek.runtime.logfail import LOG_FAILED
+
+        return LOG_FAILED
     return INCOMPLETE if summary.get("incomplete") else 0
 
 
@@ -442,6 +452,10 @@ def _check_live(args) -> None:
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    if "digest" not in summary:  # the run stopped before its end (its log failed)
+        print(f"run stopped at sim time {summary.get('sim_time', 0.0):.3f} s")
+        print(f"summary: {out / 'summary.json'}")
+        return
     if summary["scenario"] == params.SINGLE:
         ts = summary.get("t_s")
         res = f"t_s = {ts:.3f} s" if ts is not None else "not converged"
@@ -456,6 +470,10 @@ def _print_summary(summary: dict, out: Path) -> None:
             f"sim time {summary['sim_time']:.1f} s"
         )
     print(f"digest {summary['digest']}")
+    from soundseek.app.faultlines import fault_lines
+
+    for line in fault_lines(summary.get("faults")):
+        print(line)
     for lost in summary.get("agents_lost", ()):
         fate = "came back" if lost["finished"] else "did not come back"
         print(

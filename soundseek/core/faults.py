@@ -66,6 +66,42 @@ class FaultPlan:
         ends += [k.at + (k.restart_after or 0.0) for k in self.kills]
         return max(ends, default=0.0)
 
+    @property
+    def timed(self) -> bool:
+        """Whether a fault starts and ends at a time (a partition or a kill); loss and delay rules
+        act for the whole run."""
+        return bool(self.partitions or self.kills)
+
+    def windows(self, end_time: float) -> list:
+        """Every fault window of the plan as events in sim-time order: a loss or delay rule
+        active from 0 to ``end_time``, each partition's start and end, each kill and restart.
+        Each is a dict with ``t``, ``event`` and what the event acts on."""
+        out = []
+        for i, r in enumerate(self.links):
+            what = {"rule": i, "keys": list(r.keys), "loss": r.loss, "burst": r.burst}
+            what.update(delay_ms=r.delay_ms, until=end_time)
+            if r.senders is not None:
+                what["from"] = list(r.senders)
+            if r.receivers is not None:
+                what["to"] = list(r.receivers)
+            out.append({"t": 0.0, "event": "loss active", **what})
+        for p in self.partitions:
+            groups = [list(g) for g in p.groups]
+            out.append({"t": p.start, "event": "partition start", "groups": groups, "end": p.end})
+            out.append({"t": p.end, "event": "partition end", "groups": groups})
+        for k in self.kills:
+            out.append({"t": k.at, "event": "kill", "agent": k.agent})
+            if k.restart_after is not None:
+                out.append({"t": k.at + k.restart_after, "event": "restart", "agent": k.agent})
+        order = {
+            "loss active": 0,
+            "partition end": 1,
+            "restart": 2,
+            "kill": 3,
+            "partition start": 4,
+        }
+        return sorted(out, key=lambda e: (e["t"], order[e["event"]]))
+
     def seed_for(self, run_seed: int) -> int:
         return self.seed if self.seed is not None else (run_seed * 7919 + 17) % 2**32
 
@@ -211,12 +247,15 @@ class FaultModel:
     run_seed: int
     receiver: int
     lost: dict = field(default_factory=dict)  # link class -> messages dropped
+    sent: dict = field(default_factory=dict)  # key class -> peer messages judged (this receiver)
     _bad: dict = field(default_factory=dict)  # Gilbert–Elliott state per (rule, sender, key)
 
     def decide(self, relkey: str, kind: str, sender, seq: int, t: float):
         """(DELIVER | DROP | DELAY, release time) for a message on ``relkey`` from ``sender``."""
         if kind not in PEER_KINDS or not isinstance(sender, int) or sender == self.receiver:
             return DELIVER, t
+        cls = relkey.split("/", 1)[0]
+        self.sent[cls] = self.sent.get(cls, 0) + 1
         seed = self.plan.seed_for(self.run_seed)
         for p in self.plan.partitions:
             if p.start <= t < p.end:
@@ -234,7 +273,6 @@ class FaultModel:
             if not any(key_matches(k, relkey) for k in rule.keys):
                 continue
             if rule.loss > 0.0 and self._lose(seed, i, rule, sender, relkey, seq):
-                cls = relkey.split("/", 1)[0]
                 self.lost[cls] = self.lost.get(cls, 0) + 1
                 return DROP, t
             release = max(release, t + rule.delay_ms * 1e-3)

@@ -281,10 +281,13 @@ class Final(Message, tag="final"):
     areas: Opt(Rows(Coord, 5, MAX_AREAS)) = UNSET
     growths: Opt(Rows(Coord, 6, MAX_AREAS)) = UNSET
     faults: Opt(LastWins(Counts)) = UNSET
+    sent: Opt(LastWins(Counts)) = UNSET  # the peer messages its fault model judged, per class
 
     def __post_init__(self) -> None:
         if self.faults is not UNSET:
             self.faults = msgspec.convert(self.faults, Counts)
+        if self.sent is not UNSET:
+            self.sent = msgspec.convert(self.sent, Counts)
 
 
 class Log(Message, tag="log"):

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from soundseek.runtime import zconfig
 from soundseek.runtime.compiled import child_command, ensure_compiled
+from soundseek.runtime.logfail import LOG_FAILED
 from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 
 
@@ -420,7 +421,10 @@ class _Supervisor:
                 progress(t)
             self._scripted(actions)
             if gs.poll() is not None:
-                if not (self.launch.out / "summary.json").exists():  # the log is gone early
+                # the log is gone early (or failed: a full disk; its summary says so)
+                if gs.returncode != 0 or not (self.launch.out / "summary.json").exists():
+                    if gs.returncode == LOG_FAILED:  # its one line says why (a full disk)
+                        _say(self.launch.tail("ground_station", 1))
                     _say(
                         f"the ground station exited with {exit_status(gs.returncode)} before "
                         f"the run ended: stopping every process; "

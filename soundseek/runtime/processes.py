@@ -22,12 +22,14 @@ from dataclasses import dataclass
 import zenoh
 
 from agent.node import ScenarioMismatch
+from ground_station.mcap_log import LogWriteError
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Rejections, dispatch
 from soundseek.core.params import Scenario
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
+from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
@@ -400,7 +402,10 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
     stop = Stop()
     with _open_bus(proc, Receive.POLL) as bus:
         gs = build()
-        rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        try:
+            rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        except LogWriteError as exc:  # a full disk: stop, say so, keep what fits
+            return stop_on_log_failure(exc, gs.recorder, gs.out_dir, proc.name)
         if gs.summary is not None:
             print(f"summary: {gs.out_dir / 'summary.json'}")
         return rc
