@@ -31,6 +31,7 @@ from soundseek.core.params import Scenario
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
+from soundseek.runtime.waiting import Waiting
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -168,9 +169,15 @@ def world_loop(
 def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -> bool:
     expected = set(range(node.n))
     t0 = time.monotonic()
+    waiting = Waiting("world")
     while not stop.flag:
         if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
             return True
+        if waiting.last + waiting.every <= time.monotonic():
+            whom = [f"agent {a}" for a in sorted(expected - members.agents())]
+            if wait_for_gs and not members.alive("gs", "0"):
+                whom.append("the ground station")
+            waiting.say(f"{', '.join(whom)} (gives up after {join_timeout:.0f} s)")
         if time.monotonic() - t0 > join_timeout:
             missing = sorted(expected - members.agents())
             what = [f"agent {a}" for a in missing]
@@ -282,11 +289,14 @@ def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
+    waiting = Waiting(f"agent {node.id}")
     while not node.done and not stop.flag:
         d = bus.recv(0.2)
         if d is None:
+            waiting.say(f"the world of run {run!r} to start")
             continue
         if d.kind == PUT:
+            waiting.done()
             _publish(bus, dispatch(node, run, d, rej, model, held))
         else:
             change = members.event(d)

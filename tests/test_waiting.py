@@ -1,0 +1,61 @@
+"""A process that waits for others says whom it waits for, every few seconds (issue 14.5): the
+world names the agents and the ground station it still waits for, an agent says it waits for
+the world; real processes on a real router."""
+
+import json
+import time
+
+from soundseek.core.params import Scenario
+from soundseek.runtime import zconfig
+from soundseek.runtime.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.waiting import Waiting
+
+
+def test_waiting_says_it_every_period_from_the_first_period_on(capsys):
+    now = [100.0]
+    w = Waiting("world", every=5.0, clock=lambda: now[0])
+    assert not w.say("agent 1")
+    now[0] = 105.0
+    assert w.say("agent 1")
+    now[0] = 107.0
+    assert not w.say("agent 1")
+    now[0] = 110.5
+    assert w.say("agent 1, the ground station")
+    w.done()
+    now[0] = 200.0
+    assert not w.say("agent 1")
+    assert capsys.readouterr().err.splitlines() == [
+        "soundseek world: waiting for agent 1 (5 s so far)",
+        "soundseek world: waiting for agent 1, the ground station (10 s so far)",
+    ]
+
+
+def _wait_for_line(launch, name, text, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while text not in launch.tail(name, 50):
+        assert time.monotonic() < deadline, launch.tail(name, 50)
+        time.sleep(0.2)
+    return launch.tail(name, 50)
+
+
+def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path):
+    s = Scenario().replace(multi__n_agents=2, multi__duration=5.0)
+    (tmp_path / "scenario.json").write_text(json.dumps(s.to_dict()))
+    endpoint = zconfig.free_tcp_endpoint()
+    launch = Launch(tmp_path)
+    try:
+        launch.start("router", ["router", "--listen", endpoint])
+        wait_port(endpoint)
+        common = scenario_args(tmp_path / "scenario.json", "waits", endpoint)
+        launch.start("agent1", ["agent", *common, "--id", "1"])
+        world = launch.start("world", ["world", *common, "--join-timeout", "12"])
+        text = _wait_for_line(launch, "world", "waiting for agent 0, ")
+        assert "soundseek world: waiting for agent 0, the ground station (gives up after 12 s)" in (
+            text
+        )
+        text = _wait_for_line(launch, "agent1", "waiting for")
+        assert "soundseek agent 1: waiting for the world of run 'waits' to start" in text
+        assert world.wait(120) == 2
+        assert "gave up after 12 s waiting for agent 0, the ground station" in launch.tail("world")
+    finally:
+        launch.stop()
