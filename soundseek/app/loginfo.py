@@ -184,7 +184,13 @@ def command(args) -> int:
         info = inspect_log(src)
     except (McapError, ValueError) as exc:
         raise _fail(f"soundseek inspect: {src} is not a readable MCAP log ({exc})")
-    print(json.dumps(info, indent=1) if args.json else format_info(info))
+    try:
+        print(json.dumps(info, indent=1) if args.json else format_info(info), flush=True)
+    except BrokenPipeError:  # e.g. `soundseek inspect RUN.mcap | head`: the reader has enough
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     if not info["complete"] and not args.recover:
         print(
             truncation_warning(src, info["valid_bytes"], info["file_bytes"], info["error"]),

@@ -73,10 +73,8 @@ def _stamp(kind: str) -> Path:
 
 def is_warm(kind: str) -> bool:
     """Whether the kernels of a ``kind`` run are known to be in the cache."""
-    from soundseek.core.jit import JIT_ENABLED
-
-    if not JIT_ENABLED:
-        return True
+    if os.environ.get("SOUNDSEEK_NO_JIT", "") not in ("", "0"):  # as soundseek.core.jit reads
+        return True  # it (not imported here: that would import numba, a second of start-up)
     try:
         doc = json.loads(_stamp(kind).read_text())
     except (OSError, ValueError):
