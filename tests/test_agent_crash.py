@@ -87,7 +87,7 @@ class Run:
         pids = [
             pid
             for pid in _children(self.proc.pid)
-            if _cmdline(pid)[3:4] == ["agent"] and _flag(_cmdline(pid), "--id") == str(agent)
+            if _command(_cmdline(pid)) == "agent" and _flag(_cmdline(pid), "--id") == str(agent)
         ]
         assert len(pids) == 1, pids
         return pids[0]
@@ -140,6 +140,11 @@ def _cmdline(pid: int) -> list:
             return [w.decode() for w in fh.read().split(b"\0") if w]
     except OSError:
         return []
+
+
+def _command(argv: list):
+    """The soundseek command of a node process's argv (``python [-P] -m soundseek agent …``)."""
+    return argv[argv.index("soundseek") + 1] if "soundseek" in argv[:-1] else None
 
 
 def _flag(argv: list, name: str):
