@@ -113,10 +113,11 @@ def build_scenario(args) -> params.Scenario:
                 raise ValueError("the single-source scenario is a formation of exactly 4 agents")
             if args.duration is not None:
                 changes["single__time_limit"] = args.duration
-            if args.sigma_d2 is not None:
-                changes["estimation__sigma_d2"] = args.sigma_d2
-            if args.k_theta is not None:
-                changes["estimation__k_theta"] = args.k_theta
+        # the measurement noise (SPEC, eq. 4) is every agent's, in both scenarios
+        if args.sigma_d2 is not None:
+            changes["estimation__sigma_d2"] = args.sigma_d2
+        if args.k_theta is not None:
+            changes["estimation__k_theta"] = args.k_theta
         return s.replace(**changes) if changes else s
     except (ValueError, TypeError) as exc:
         raise SystemExit(f"soundseek: bad scenario: {exc}")
@@ -159,8 +160,8 @@ def _add_run_args(p) -> None:
         help="control period in ms, a whole number of 1 ms physics steps (default 10)",
     )
     p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
-    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² (single)")
-    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (single)")
+    p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² [m²] (default 0.01)")
+    p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (default 100)")
     p.add_argument("--run", default="local", help="run name (the key prefix)")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
 
@@ -380,15 +381,23 @@ def _cmd_run(args) -> int:
         raise SystemExit(
             "soundseek run: --restart needs --bus zenoh (in one process nothing can die alone)"
         )
+    from soundseek.app.inputs import not_for_memory_bus
+
+    why = not_for_memory_bus(args)
+    if why is not None:
+        raise _bad_input(f"soundseek run: {why}")
     out = _out_dir(args.out, "run")
     live = _start_live(args, "run") if args.bus == "memory" else _check_live(args)
     prog = Progress(1, f"run {s.kind}", sim_total=s.end_time)
     if args.bus == "memory":
+        from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
         from soundseek.runtime.engine import run_memory
+        from soundseek.runtime.logfail import stop_on_log_failure
 
         counts = MessageCounts()
+        rec = None
         try:
             rec = Recorder(out / "run.mcap", s, args.run, counts=counts, level=args.log, live=live)
             summary = run_memory(
@@ -400,6 +409,9 @@ def _cmd_run(args) -> int:
                 progress=lambda t: prog.update(0, t),
                 faults=plan,
             )
+        except LogWriteError as exc:  # a full disk: the run stops, what fits is kept
+            prog.close()
+            return stop_on_log_failure(exc, rec, out, "run")
         finally:
             if live is not None:
                 live.close()
@@ -413,6 +425,10 @@ def _cmd_run(args) -> int:
     if summary is None:
         return 1
     _print_summary(summary, out)
+    if summary.get("log_error"):  # the ground station's log failed (a full disk)
+        from soundseek.runtime.logfail import LOG_FAILED
+
+        return LOG_FAILED
     return INCOMPLETE if summary.get("incomplete") else 0
 
 
@@ -436,6 +452,10 @@ def _check_live(args) -> None:
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    if "digest" not in summary:  # the run stopped before its end (its log failed)
+        print(f"run stopped at sim time {summary.get('sim_time', 0.0):.3f} s")
+        print(f"summary: {out / 'summary.json'}")
+        return
     if summary["scenario"] == params.SINGLE:
         ts = summary.get("t_s")
         res = f"t_s = {ts:.3f} s" if ts is not None else "not converged"
@@ -450,6 +470,10 @@ def _print_summary(summary: dict, out: Path) -> None:
             f"sim time {summary['sim_time']:.1f} s"
         )
     print(f"digest {summary['digest']}")
+    from soundseek.app.faultlines import fault_lines
+
+    for line in fault_lines(summary.get("faults")):
+        print(line)
     for lost in summary.get("agents_lost", ()):
         fate = "came back" if lost["finished"] else "did not come back"
         print(
@@ -835,15 +859,18 @@ def _add_plot(sub) -> None:
 def _cmd_plot(args) -> int:
     from mcap.exceptions import McapError
 
-    from soundseek.app.plot import plot_run
+    from soundseek.app.loginfo import log_path, truncation_warning
+    from soundseek.app.plot import load_run, plot_run
 
-    src = Path(args.log)
-    if src.is_dir():
-        src = src / "run.mcap"
-    if not src.is_file():
-        raise SystemExit(f"soundseek plot: no such log: {src}")
+    src = log_path(args.log, "plot")
     try:
-        paths = plot_run(src, args.out)
+        run = load_run(src)
+        if not run["complete"]:
+            print(
+                truncation_warning(src, run["valid_bytes"], run["file_bytes"], run["error"]),
+                file=sys.stderr,
+            )
+        paths = plot_run(src, args.out, run=run)
     except ValueError as exc:
         raise SystemExit(f"soundseek plot: {exc}")
     except McapError as exc:
@@ -856,6 +883,8 @@ def _cmd_plot(args) -> int:
 # ------------------------------------------------------------------ the command
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
+    from soundseek.app import loginfo
+
     ap.add_argument("--version", action="version", version=f"soundseek {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     for add in (
@@ -869,6 +898,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_table2,
         _add_robustness,
         _add_plot,
+        loginfo.add_parser,
     ):
         add(sub)
     return ap

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from soundseek.runtime import zconfig
+from soundseek.runtime.compiled import child_command, ensure_compiled
+from soundseek.runtime.logfail import LOG_FAILED
 from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 
 
@@ -64,7 +66,7 @@ class Launch:
     def start(self, name: str, argv: list) -> subprocess.Popen:
         fh = open(self.logs / f"{name}.log", "wb")
         proc = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", *argv],
+            [*child_command(), *argv],  # the installed package, not the cwd's
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -260,6 +262,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     except SecureError as exc:
         print(f"soundseek run: {exc}", file=sys.stderr)
         return None
+    ensure_compiled(s, _say)  # once here, not once per process
     (out / "scenario.json").write_text(json.dumps(s.to_dict(), indent=1))
     summary_path = out / "summary.json"
     if summary_path.exists():
@@ -434,7 +437,10 @@ class _Supervisor:
                 progress(t)
             self._scripted(actions)
             if gs.poll() is not None:
-                if not (self.launch.out / "summary.json").exists():  # the log is gone early
+                # the log is gone early (or failed: a full disk; its summary says so)
+                if gs.returncode != 0 or not (self.launch.out / "summary.json").exists():
+                    if gs.returncode == LOG_FAILED:  # its one line says why (a full disk)
+                        _say(self.launch.tail("ground_station", 1))
                     _say(
                         f"the ground station exited with {exit_status(gs.returncode)} before "
                         f"the run ended: stopping every process; "

@@ -22,13 +22,16 @@ from dataclasses import dataclass
 import zenoh
 
 from agent.node import ScenarioMismatch
+from ground_station.mcap_log import LogWriteError
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Rejections, dispatch
 from soundseek.core.params import Scenario
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
+from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
+from soundseek.runtime.waiting import Waiting
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -166,9 +169,15 @@ def world_loop(
 def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -> bool:
     expected = set(range(node.n))
     t0 = time.monotonic()
+    waiting = Waiting("world")
     while not stop.flag:
         if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
             return True
+        if waiting.last + waiting.every <= time.monotonic():
+            whom = [f"agent {a}" for a in sorted(expected - members.agents())]
+            if wait_for_gs and not members.alive("gs", "0"):
+                whom.append("the ground station")
+            waiting.say(f"{', '.join(whom)} (gives up after {join_timeout:.0f} s)")
         if time.monotonic() - t0 > join_timeout:
             missing = sorted(expected - members.agents())
             what = [f"agent {a}" for a in missing]
@@ -280,11 +289,14 @@ def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
+    waiting = Waiting(f"agent {node.id}")
     while not node.done and not stop.flag:
         d = bus.recv(0.2)
         if d is None:
+            waiting.say(f"the world of run {run!r} to start")
             continue
         if d.kind == PUT:
+            waiting.done()
             _publish(bus, dispatch(node, run, d, rej, model, held))
         else:
             change = members.event(d)
@@ -356,7 +368,7 @@ class WorldOptions:
 def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOptions()) -> int:
     """The world process: ``build()`` makes its node once the session is open."""
     stop = Stop()
-    _warm_up(proc.scenario)
+    _warm_up(proc.scenario, proc.name)
     # the lockstep's critical path reads its commands directly; a realtime world keeps the
     # callback inbox, for precise recv timeouts
     with _open_bus(proc, Receive.INBOX if opts.realtime else Receive.DIRECT) as bus:
@@ -385,7 +397,7 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
 def run_agent(proc: NodeProcess, build: Callable) -> int:
     """An agent process (exit 3 when the world runs another scenario)."""
     stop = Stop()
-    _warm_up(proc.scenario)
+    _warm_up(proc.scenario, proc.name)
     with _open_bus(proc, Receive.DIRECT) as bus:
         node = build()
         try:
@@ -400,13 +412,21 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
     stop = Stop()
     with _open_bus(proc, Receive.POLL) as bus:
         gs = build()
-        rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        try:
+            rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        except LogWriteError as exc:  # a full disk: stop, say so, keep what fits
+            return stop_on_log_failure(exc, gs.recorder, gs.out_dir, proc.name)
         if gs.summary is not None:
             print(f"summary: {gs.out_dir / 'summary.json'}")
         return rc
 
 
-def _warm_up(scenario: Scenario) -> None:
+def _warm_up(scenario: Scenario, name: str) -> None:
+    from soundseek.runtime.compiled import ensure_compiled
+
+    ensure_compiled(
+        scenario, lambda line: print(f"soundseek {name}: {line}", file=sys.stderr, flush=True)
+    )
     warm_up(scenario)
     # what start-up made (modules, compiled kernels, the scenario) lives as long as the
     # process: out of the collector's way, a full collection no longer walks it mid-run
