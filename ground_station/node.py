@@ -131,6 +131,11 @@ class GroundStation:
         #                                relative key)
         self.guard = StationGuard(scenario, run, state_len=state_lengths())
         self._early: list = []  # finals that came before the world's end: (key, payload)
+        self.t = 0.0  # sim time of the latest world snapshot
+        self.started_run = False  # a world snapshot came
+        self.joined: set = set()  # agents seen alive (liveliness)
+        self.refusals: dict = {}  # agent -> why it refused the run
+        self.left: dict = {}  # agent -> sim time it left (until it comes back)
 
     # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
@@ -148,6 +153,8 @@ class GroundStation:
         kind, sender = msg.kind, msg.sender
         if kind == "world_state":
             self.silent = set(msg.silent)
+            self.t = msg.t
+            self.started_run = True
         elif kind == "world_end":
             self.end = msg
         elif kind == "final":
@@ -163,10 +170,67 @@ class GroundStation:
 
     def member_changed(self, agent: int, alive: bool) -> list:
         """An agent left: do not wait for its final state."""
-        if not alive:
+        if alive:
+            self.joined.add(agent)
+            self.left.pop(agent, None)
+        else:
+            self.left.setdefault(agent, self.t)
             self.silent.add(agent)
             self._maybe_finish()
         return []
+
+    def refused(self, agent: int, why: str) -> None:
+        """Agent ``agent`` refused the run (its scenario is another): it is missing from it."""
+        self.refusals[agent] = why
+
+    def missing_agents(self) -> list:
+        """The agents missing from the run's end, each with why: refused, left (without a
+        scripted kill) or never joined. An agent the faults file kills is not missing."""
+        scripted = {k.agent for k in self.faults.kills} if self.faults is not None else set()
+        out = []
+        for a in range(self.s.n_agents):
+            if a in self.finals or (a in scripted and a not in self.refusals):
+                continue
+            if a in self.refusals:
+                out.append({"agent": a, "reason": "refused", "detail": self.refusals[a]})
+            elif a in self.left:
+                detail = f"left at sim time {self.left[a]:.2f} s and did not come back"
+                out.append({"agent": a, "reason": "left", "detail": detail})
+            elif a in self.joined or self.bus_name == "memory":
+                detail = "sent no final state (braked, it did not answer again)"
+                out.append({"agent": a, "reason": "lost", "detail": detail})
+            else:
+                out.append({"agent": a, "reason": "never joined", "detail": "never joined"})
+        return out
+
+    def abandon(self, reason: str, never_joined) -> dict:
+        """The world gave up before the run began (``reason``): a summary of what did not
+        happen, ``incomplete``, with the agents that never joined; the log is closed."""
+        missing = []
+        for a in range(self.s.n_agents):
+            if a in self.refusals:
+                missing.append({"agent": a, "reason": "refused", "detail": self.refusals[a]})
+            elif a in never_joined:
+                missing.append({"agent": a, "reason": "never joined", "detail": reason})
+        summary = {
+            "scenario": self.s.kind,
+            "seed": self.s.seed,
+            "version": VERSION,
+            "bus": self.bus_name,
+            "run": self.run,
+            "sim_time": None,
+            "reason": "abandoned",
+            "abandoned": reason,
+            "digest": None,
+            "agents_reporting": [],
+            "incomplete": True,
+            "agents_missing": missing,
+            "messages": self.counts.as_dict(),
+            "messages_total": self.counts.totals(),
+            "wall_time": round(time.monotonic() - self.started, 3),
+        }
+        self._write(summary, missing)
+        return summary
 
     def _maybe_finish(self) -> None:
         if self.end is not None and not self.done and self.expected_finals() <= set(self.finals):
@@ -279,6 +343,10 @@ class GroundStation:
             "agents_reporting": sorted(self.finals),
             "incomplete": incomplete,
         }
+        missing = self.missing_agents()
+        if missing:  # (only then: a complete run's summary is as it always was)
+            summary["incomplete"] = True
+            summary["agents_missing"] = missing
         if s.kind == SINGLE:
             summary.update(
                 t_s=end.metrics.get("t_s"),
@@ -303,15 +371,24 @@ class GroundStation:
         summary["messages"] = self.counts.as_dict()
         summary["messages_total"] = self.counts.totals()
         summary["wall_time"] = round(time.monotonic() - self.started, 3)
+        self._write(summary, missing)
+        return summary
+
+    def _write(self, summary: dict, missing: list) -> None:
+        """The summary to the log (each missing agent a ``/log`` line first) and to the file."""
         self.summary = summary
         self.done = True
         if self.recorder is not None:
+            t = summary.get("sim_time") or self.t
+            for m in missing:
+                self.recorder.log_line(
+                    t, 4, "gs", f"agent {m['agent']} missing from the run: {m['detail']}"
+                )
             self.recorder.finish(summary)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             with open(self.out_dir / "summary.json", "w") as fh:
                 json.dump(summary, fh, indent=1)
-        return summary
 
 
 def map_converged_at(history, agents, since: float):

@@ -323,6 +323,10 @@ class WorldNode:
             )
         return out
 
+    def log_line(self, level: int, text: str) -> list:
+        """A line of the world's log (``/world/log``), at the current sim time."""
+        return [self._msg("log", wire.key_world_log(self.run), level=level, text=text)]
+
     def _formation_mode(self):
         """The formation's mode as its coordinator (the lowest-id live leader) reported it."""
         for a in sorted(self.s.single.leaders):

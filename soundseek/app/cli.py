@@ -436,6 +436,12 @@ def _check_live(args) -> None:
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    for m in summary.get("agents_missing", ()):
+        print(f"agent {m['agent']} missing from the run: {m['detail']}")
+    if summary.get("abandoned"):
+        print(f"run abandoned: {summary['abandoned']}")
+        print(f"summary: {out / 'summary.json'}")
+        return
     if summary["scenario"] == params.SINGLE:
         ts = summary.get("t_s")
         res = f"t_s = {ts:.3f} s" if ts is not None else "not converged"
@@ -475,8 +481,16 @@ def _node_process(args, name: str, ident=None):
     from soundseek.runtime.secure import identity_warning, process_identity
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
-    s = build_scenario(args)
-    plan = _faults(args, s)
+    if name == "world" or _scenario_given(args):
+        s = build_scenario(args)
+        plan = _faults(args, s)
+    else:  # fetched from the world once the session is open
+        if args.faults:
+            raise _bad_input(
+                f"soundseek {name}: --faults needs the scenario too (or neither: both are "
+                "fetched from the world)"
+            )
+        s = plan = None
     identity = process_identity(name, ident)  # with --certs DIR: world, ground-station, agent-<id>
     try:
         config = zconfig.config_from_args(args, identity=identity)
@@ -494,6 +508,38 @@ def _node_process(args, name: str, ident=None):
         faults=plan,
         connect=tuple(args.connect or ()),
         priority=args.priority,
+        world_timeout=getattr(args, "world_timeout", 120.0),
+    )
+
+
+#: the options that make up a scenario (a node given none of them fetches the world's)
+_SCENARIO_OPTIONS = (
+    "scenario",
+    "scenario_file",
+    "targets",
+    "agents",
+    "seed",
+    "duration",
+    "control_period",
+    "doa_noise",
+    "sigma_d2",
+    "k_theta",
+)
+
+
+def _scenario_given(args) -> bool:
+    return any(getattr(args, o, None) is not None for o in _SCENARIO_OPTIONS)
+
+
+def _add_world_timeout(p) -> None:
+    p.add_argument(
+        "--world-timeout",
+        type=_positive,
+        default=120.0,
+        metavar="SECONDS",
+        help="wall seconds to wait for the world (its scenario, its run) before giving up "
+        "with exit status 4; said every 5 s while waiting (default 120). Without a "
+        "scenario of its own, the process fetches the world's",
     )
 
 
@@ -527,7 +573,7 @@ def _cmd_world(args) -> int:
     )
     return run_world(
         proc,
-        lambda: WorldNode(proc.scenario, proc.run, realtime=realtime, faults=proc.faults),
+        lambda proc: WorldNode(proc.scenario, proc.run, realtime=realtime, faults=proc.faults),
         opts,
     )
 
@@ -536,6 +582,7 @@ def _add_agent(sub) -> None:
     p = sub.add_parser("agent", help="one agent process")
     _add_node_args(p)
     p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
+    _add_world_timeout(p)
     p.set_defaults(func=_cmd_agent)
 
 
@@ -546,14 +593,14 @@ def _cmd_agent(args) -> int:
 
     proc = _node_process(args, "agent", args.id)
 
-    def build():
+    def build(proc):
         faults = agent_faults(proc.faults, proc.scenario.seed, args.id)
         try:
             return agent_node(proc.scenario, proc.run, args.id, fault_model=faults)
         except ValueError as exc:
             raise SystemExit(f"soundseek agent: {exc}")
 
-    return run_agent(proc, build)
+    return run_agent(proc, build, args.id)
 
 
 def _add_ground_station(sub) -> None:
@@ -563,6 +610,7 @@ def _add_ground_station(sub) -> None:
         "--out", required=True, type=_directory, help="directory for run.mcap and summary.json"
     )
     _add_log_args(p)
+    _add_world_timeout(p)
     p.set_defaults(func=_cmd_ground_station)
 
 
@@ -579,7 +627,7 @@ def _cmd_ground_station(args) -> int:
         set_priority(args.priority)
     live = _start_live(args, "ground-station")
 
-    def build():
+    def build(proc):
         counts = MessageCounts()
         rec = Recorder(
             out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live

@@ -485,9 +485,12 @@ class _Supervisor:
 
 
 def _world_failure(launch: Launch) -> str | None:
-    """The world process exited in error (the agents would wait for it forever)."""
+    """The world process exited in error (the agents would wait for it forever); an end with
+    agents missing (:data:`~soundseek.runtime.runinfo.EXIT_INCOMPLETE`) is not one."""
+    from soundseek.runtime.runinfo import EXIT_INCOMPLETE
+
     p = launch.procs["world"]
-    if p.poll() not in (None, 0):
+    if p.poll() not in (None, 0, EXIT_INCOMPLETE):
         _say(
             f"the world process exited with {exit_status(p.returncode)}: stopping every "
             f"process:\n"

@@ -10,6 +10,7 @@ subscriptions, so "alive" also means "ready to receive".
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import os
@@ -27,8 +28,10 @@ from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Rejections, dispatch
 from soundseek.core.params import Scenario
+from soundseek.runtime import runinfo
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.runtime.priority import set_priority
+from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -59,7 +62,7 @@ def parse_token(run: str, key: str) -> tuple | None:
     if len(parts) != 3:
         return None
     role, ident = parts[0], parts[1]
-    if role == "agent":
+    if role in ("agent", "refused"):
         if not ident.isdigit():
             return None
         return role, int(ident)
@@ -118,12 +121,15 @@ def world_loop(
     deadline: float = 5.0,
     stop: Stop | None = None,
     wait_for_gs: bool = True,
+    info: WorldInfo | None = None,
 ) -> int:
     """Wait for the agents (and the ground station), then run the lockstep clock to the end."""
     stop = stop or Stop()
-    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs)
+    info = info or WorldInfo(node.s, node=node)
+    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
     if members is None:
         return 2
+    info.state = runinfo.RUNNING
     rej = Rejections("world")
     _publish(bus, node.start())
     tick_started = time.monotonic()
@@ -133,21 +139,21 @@ def world_loop(
         if d is not None:
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej))
-                info = wire.kind_of_key(run, d.key) if rej.last_ok else None  # (valid ones only)
+                kinfo = wire.kind_of_key(run, d.key) if rej.last_ok else None  # (valid ones)
                 if (
-                    info
-                    and info[0] == "cmd"
-                    and info[1] not in node.live
-                    and info[1] not in node.joining
-                    and info[1] not in node.killed
-                    and info[1] not in node.awaiting
-                    and members.alive("agent", info[1])
+                    kinfo
+                    and kinfo[0] == "cmd"
+                    and kinfo[1] not in node.live
+                    and kinfo[1] not in node.joining
+                    and kinfo[1] not in node.killed
+                    and kinfo[1] not in node.awaiting
+                    and members.alive("agent", kinfo[1])
                 ):
                     # braked for missing a deadline, but alive and answering again: let it back
-                    log.warning("agent %d answers again at t=%.3f s: rejoins", info[1], node.time)
-                    _publish(bus, node.set_live(info[1]))
+                    log.warning("agent %d answers again at t=%.3f s: rejoins", kinfo[1], node.time)
+                    _publish(bus, node.set_live(kinfo[1]))
             else:
-                _membership(bus, node, members, d)
+                _membership(bus, node, members, d, info)
         if node.tick != last_tick:
             last_tick = node.tick
             tick_started = time.monotonic()
@@ -158,54 +164,119 @@ def world_loop(
                 _publish(bus, node.set_silent(a))
             _admit_joiners(bus, node)
             tick_started = time.monotonic()
-    if node.done:
-        linger_until_gs_gone(bus, members, stop)
-    return 0 if node.done else 1
+    return _world_end(bus, node, members, stop, info)
+
+
+def _world_end(bus, node, members, stop, info: WorldInfo) -> int:
+    """The run is over (or stopped): the agents missing from its end, said and logged; the
+    world's exit status (:data:`EXIT_INCOMPLETE` when an agent is missing)."""
+    if not node.done:
+        return 1
+    info.state = runinfo.ENDED
+    missing = world_missing(node, info)
+    for a, why in sorted(missing.items()):
+        runinfo.say("world", f"agent {a} is missing from the end of the run: {why}")
+    linger_until_gs_gone(bus, members, stop)
+    return EXIT_INCOMPLETE if missing else 0
+
+
+def world_missing(node, info: WorldInfo) -> dict:
+    """Agent -> why it is not in the run at its end (a scripted kill is not missing)."""
+    out = {}
+    for a in range(node.n):
+        if a in node.live or a in node.killed:
+            continue
+        if a in info.refused:
+            out[a] = f"refused the run ({info.refused[a]})"
+        elif a in info.lost:
+            out[a] = f"left at sim time {info.lost[a]:.2f} s and did not come back"
+        else:
+            out[a] = "braked (it missed the deadline) and did not answer again"
+    return out
 
 
 def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -> bool:
     expected = set(range(node.n))
-    t0 = time.monotonic()
+    t0 = said = time.monotonic()
     while not stop.flag:
         if expected <= members.agents() and (members.alive("gs", "0") or not wait_for_gs):
             return True
-        if time.monotonic() - t0 > join_timeout:
-            missing = sorted(expected - members.agents())
-            what = [f"agent {a}" for a in missing]
-            if wait_for_gs and not members.alive("gs", "0"):
-                what.append("the ground station")
+        missing = sorted(expected - members.agents())
+        what = [f"agent {a}" for a in missing]
+        if wait_for_gs and not members.alive("gs", "0"):
+            what.append("the ground station")
+        now = time.monotonic()
+        if now - t0 > join_timeout:
             print(
                 f"soundseek world: gave up after {join_timeout:.0f} s waiting for "
                 f"{', '.join(what)}",
                 file=sys.stderr,
             )
+            members.missing = missing
+            members.gave_up = f"gave up after {join_timeout:.0f} s waiting for {', '.join(what)}"
             return False
+        if now - said >= SAY_EVERY:
+            said = now
+            runinfo.say(
+                "world",
+                f"waiting for {', '.join(what)} ({now - t0:.0f} s of {join_timeout:.0f})",
+            )
         d = bus.recv(0.1)
         if d is not None and d.kind in (ALIVE, GONE):
             members.event(d)
     return False
 
 
-def _world_join(bus, node, run, stop, join_timeout, wait_for_gs) -> Members | None:
-    """The world's declarations, then the wait for its members; None if they did not come."""
+def _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info) -> Members | None:
+    """The world's declarations, then the wait for its members; None if they did not come
+    (then every process of the run is told, by the abort token, and given a moment to hear it)."""
     members = Members(run)
     bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
     bus.watch_alive(wire.prefix(run) + "/alive/**")
     bus.declare_token(token_key(run, "world", "0"))
     if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
+        if not stop.flag:
+            info.state = runinfo.GAVE_UP
+            info.reason = getattr(members, "gave_up", "the world gave up")
+            info.missing = getattr(members, "missing", [])
+            bus.declare_token(runinfo.key_abort(run))
+            _linger_until_alone(bus, members, stop)
         return None
     return members
 
 
-def _membership(bus, node, members, d) -> None:
+def _linger_until_alone(bus, members: Members, stop: Stop, timeout: float = 5.0) -> None:
+    """After giving up: serve the reason until the others have gone (at most ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not stop.flag:
+        if not members.alive("gs", "0") and not members.agents():
+            return
+        d = bus.recv(0.05)
+        if d is not None and d.kind in (ALIVE, GONE):
+            members.event(d)
+
+
+def _membership(bus, node, members, d, info: WorldInfo | None = None) -> None:
     change = members.event(d)
+    if change and change[0] == "refused" and change[2] and info is not None:
+        agent = change[1]
+        why = "its scenario differs from the world's"
+        info.refused[agent] = why
+        runinfo.say("world", f"agent {agent} refused the run: {why}")
+        _publish(bus, node.log_line(4, f"agent {agent} refused the run: {why}"))
     if change and change[0] == "agent":
         _, agent, alive = change
         if alive:
             _publish(bus, node.set_live(agent))
             log.warning("agent %d joined at t=%.3f s", agent, node.time)
+            if info is not None:
+                info.lost.pop(agent, None)
         else:
             log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
+            if info is not None and agent not in node.killed and not node.done:
+                info.lost[agent] = node.time
+                text = f"agent {agent} left at t={node.time:.3f} s: braking it"
+                _publish(bus, node.log_line(3, text))
             _publish(bus, node.set_silent(agent))
             _admit_joiners(bus, node)
 
@@ -233,15 +304,18 @@ def world_loop_realtime(
     join_timeout: float = 30.0,
     stop: Stop | None = None,
     wait_for_gs: bool = True,
+    info: WorldInfo | None = None,
 ) -> int:
     """The world on the wall clock, ``speed`` times faster than real time; late commands are
     held, stale ones replaced by the failsafe (see WorldNode.advance_realtime)."""
     if not speed > 0:
         raise ValueError("--speed must be positive")
     stop = stop or Stop()
-    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs)
+    info = info or WorldInfo(node.s, node=node, clock="realtime", speed=speed)
+    members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
     if members is None:
         return 2
+    info.state = runinfo.RUNNING
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed
     _publish(bus, node.start())
@@ -259,14 +333,59 @@ def world_loop_realtime(
         if d.kind == PUT:
             _publish(bus, dispatch(node, run, d, rej))
         else:
-            _membership(bus, node, members, d)
-    if node.done:
-        linger_until_gs_gone(bus, members, stop)
-    return 0 if node.done else 1
+            _membership(bus, node, members, d, info)
+    return _world_end(bus, node, members, stop, info)
 
 
 # ------------------------------------------------------------------ agent
-def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
+class WorldWatch:
+    """What an agent or a ground station knows of the world's presence: it says every few
+    seconds that it waits for it, and tells when the wait is over (the world gave up, or was
+    away ``timeout`` wall seconds)."""
+
+    def __init__(self, who: str, run: str, timeout: float) -> None:
+        self.who, self.run, self.timeout = who, run, timeout
+        self.absent_since: float | None = time.monotonic()
+        self.said = time.monotonic()
+        self.started = False  # the run is under way (a first sense or snapshot came)
+
+    def event(self, change) -> None:
+        if change and change[0] == "world":
+            self.absent_since = None if change[2] else time.monotonic()
+
+    def check(self, members: Members, waiting_for: Callable[[], str] | None = None) -> str | None:
+        """None while waiting makes sense; else the line to exit with."""
+        now = time.monotonic()
+        if members.alive("abort", "world"):
+            return "abort"
+        if self.absent_since is not None and now - self.absent_since > self.timeout:
+            was = "left" if self.started else "did not come"
+            return (
+                f"the world of run {self.run!r} {was}: gave up after {self.timeout:.0f} s "
+                "waiting for it"
+            )
+        if now - self.said >= SAY_EVERY and (self.absent_since is not None or not self.started):
+            self.said = now
+            if self.absent_since is not None:
+                line = f"waiting for the world of run {self.run!r} ({now - self.absent_since:.0f} s"
+                runinfo.say(self.who, f"{line} of {self.timeout:.0f})")
+            else:
+                extra = waiting_for() if waiting_for is not None else ""
+                runinfo.say(self.who, f"waiting for the world to start the run{extra}")
+        return None
+
+
+def _world_gone(bus, run: str, who: str, why: str) -> int:
+    """Say why this process stops (the world gave up or is gone): EXIT_ABANDONED."""
+    if why == "abort":
+        why = f"the world {runinfo.abandon_reason(bus, run)}"
+    runinfo.say(who, f"{why}; exiting with status {EXIT_ABANDONED}")
+    return EXIT_ABANDONED
+
+
+def agent_loop(
+    bus, node, run: str, *, stop: Stop | None = None, world_timeout: float = 120.0
+) -> int:
     stop = stop or Stop()
     model = node.fault_model
     held: list = []
@@ -276,20 +395,27 @@ def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
     join_run(bus, node, run, log)
     serve_agent(bus, node)
     bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
+    bus.watch_alive(wire.prefix(run) + "/alive/world/**")
+    bus.watch_alive(wire.prefix(run) + "/alive/abort/**")
     if node.hears_members:
         bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
+    watch = WorldWatch(f"agent {node.id}", run, world_timeout)
     while not node.done and not stop.flag:
         d = bus.recv(0.2)
-        if d is None:
-            continue
-        if d.kind == PUT:
-            _publish(bus, dispatch(node, run, d, rej, model, held))
-        else:
-            change = members.event(d)
-            if change and change[0] == "agent":
-                _publish(bus, node.member_changed(change[1], change[2]))
+        if d is not None:
+            if d.kind == PUT:
+                _publish(bus, dispatch(node, run, d, rej, model, held))
+                watch.started = watch.started or node.tick >= 0
+            else:
+                change = members.event(d)
+                watch.event(change)
+                if change and change[0] == "agent":
+                    _publish(bus, node.member_changed(change[1], change[2]))
+        why = watch.check(members, lambda: " (it waits for every agent and the ground station)")
+        if why is not None and not node.done:
+            return _world_gone(bus, run, f"agent {node.id}", why)
     if node.done:
         linger_until_gs_gone(bus, members, stop)
     return 0 if node.done else 1
@@ -297,8 +423,17 @@ def agent_loop(bus, node, run: str, *, stop: Stop | None = None) -> int:
 
 # ------------------------------------------------------------------ ground station
 def ground_station_loop(
-    bus, gs, run: str, *, stop: Stop | None = None, end_timeout: float = 10.0
+    bus,
+    gs,
+    run: str,
+    *,
+    stop: Stop | None = None,
+    end_timeout: float = 10.0,
+    world_timeout: float = 120.0,
+    check_fp: str | None = None,
 ) -> int:
+    """The station's loop; ``check_fp``: the fingerprint of a scenario this station was given,
+    checked against the world's description as soon as the world is there."""
     stop = stop or Stop()
     members = Members(run)
     for key in gs.subscriptions():
@@ -306,15 +441,44 @@ def ground_station_loop(
     bus.watch_alive(wire.prefix(run) + "/alive/**")
     bus.declare_token(token_key(run, "gs", "0"))
     ended_at = None
+    watch = WorldWatch("ground-station", run, world_timeout)
+    n = gs.s.n_agents
+
+    def waiting_for() -> str:
+        missing = sorted(set(range(n)) - members.agents())
+        return f"; agents not here yet: {', '.join(map(str, missing))}" if missing else ""
+
     while not gs.done and not stop.flag:
         d = bus.recv(0.1)
         if d is not None:
             if d.kind == PUT:
                 gs.handle_raw(d.key, d.payload)
+                watch.started = watch.started or gs.started_run
             else:
                 change = members.event(d)
+                watch.event(change)
                 if change and change[0] == "agent":
                     gs.member_changed(change[1], change[2])
+                elif change and change[0] == "refused" and change[2]:
+                    gs.refused(change[1], "its scenario differs from the world's")
+                    runinfo.say(
+                        "ground-station",
+                        f"agent {change[1]} refused the run: its scenario differs from the "
+                        "world's; the run will be incomplete",
+                    )
+                elif change and change[0] == "world" and change[2] and check_fp is not None:
+                    got = runinfo.query(bus, run, timeout=1.0)
+                    if got is not None and got.scenario.fingerprint() != check_fp:
+                        runinfo.say(
+                            "ground-station",
+                            f"this host's scenario differs from the world's (fingerprint "
+                            f"{check_fp} here, {got.scenario.fingerprint()} there): give every "
+                            "process the same scenario, or none (it is fetched from the world)",
+                        )
+                        if gs.recorder is not None:
+                            gs.recorder.close()
+                        return EXIT_INCOMPLETE
+                    check_fp = None
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
             if time.monotonic() - ended_at > end_timeout:
@@ -323,23 +487,40 @@ def ground_station_loop(
                     sorted(gs.expected_finals() - set(gs.finals)),
                 )
                 gs.finish(incomplete=True)
+        if gs.end is None:
+            why = watch.check(members, waiting_for)
+            if why is not None:
+                if why == "abort":
+                    got = runinfo.query(bus, run, timeout=1.0)
+                    reason = (got.doc.get("reason") if got else None) or "the world gave up"
+                    missing = (got.doc.get("missing") if got else None) or []
+                    gs.abandon(f"the world {reason}", missing)
+                    why = f"the world {reason}"
+                return _world_gone(bus, run, "ground-station", why)
     if not gs.done and gs.recorder is not None:
         gs.recorder.close()  # interrupted: finalise the log with what came
-    return 0 if gs.done else 1
+    if not gs.done:
+        return 1
+    return EXIT_INCOMPLETE if gs.summary.get("incomplete") else 0
 
 
 # ------------------------------------------------------------------ whole processes
 @dataclass(frozen=True)
 class NodeProcess:
-    """What every node process is given: its name, its run and how it joins it over Zenoh."""
+    """What every node process is given: its name, its run and how it joins it over Zenoh.
+
+    ``scenario`` None: the process fetches the scenario (and the faults) from the world
+    (:func:`soundseek.runtime.runinfo.fetch`), waiting up to ``world_timeout`` seconds.
+    """
 
     name: str  # world, agent, ground-station: the prefix of its messages
     run: str
-    scenario: Scenario
+    scenario: Scenario | None
     config: zenoh.Config
     faults: FaultPlan | None = None
     connect: tuple = ()  # the --connect endpoints, named when the session cannot open
     priority: str = "normal"
+    world_timeout: float = 120.0  # (agent, ground station) wall seconds without a world
 
 
 @dataclass(frozen=True)
@@ -354,13 +535,22 @@ class WorldOptions:
 
 
 def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOptions()) -> int:
-    """The world process: ``build()`` makes its node once the session is open."""
+    """The world process: ``build(proc)`` makes its node once the session is open. It serves
+    the run's description (:class:`~soundseek.runtime.runinfo.WorldInfo`) from then on."""
     stop = Stop()
-    _warm_up(proc.scenario)
     # the lockstep's critical path reads its commands directly; a realtime world keeps the
     # callback inbox, for precise recv timeouts
     with _open_bus(proc, Receive.INBOX if opts.realtime else Receive.DIRECT) as bus:
-        node = build()
+        info = WorldInfo(
+            proc.scenario,
+            proc.faults,
+            clock="realtime" if opts.realtime else "lockstep",
+            speed=opts.speed,
+        )
+        # served before the warm-up, so that the agents fetch it and compile meanwhile
+        bus.serve(runinfo.key_run_info(proc.run), info.payload)
+        _warm_up(proc.scenario)
+        node = info.node = build(proc)
         if opts.realtime:
             return world_loop_realtime(
                 bus,
@@ -370,6 +560,7 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
                 join_timeout=opts.join_timeout,
                 stop=stop,
                 wait_for_gs=opts.wait_for_gs,
+                info=info,
             )
         return world_loop(
             bus,
@@ -379,28 +570,66 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
             deadline=opts.deadline,
             stop=stop,
             wait_for_gs=opts.wait_for_gs,
+            info=info,
         )
 
 
-def run_agent(proc: NodeProcess, build: Callable) -> int:
-    """An agent process (exit 3 when the world runs another scenario)."""
+def _fetched(proc: NodeProcess, bus, who: str) -> NodeProcess:
+    """``proc`` with the world's scenario and faults, if it was given none of its own."""
+    if proc.scenario is not None:
+        return proc
+    got = runinfo.fetch(
+        bus, proc.run, who, timeout=proc.world_timeout, where=", ".join(proc.connect)
+    )
+    faults = proc.faults if proc.faults is not None else got.faults
+    return dataclasses.replace(proc, scenario=got.scenario, faults=faults)
+
+
+def run_agent(proc: NodeProcess, build: Callable, ident: int | None = None) -> int:
+    """An agent process (exit 3 when the world runs another scenario: it says so, and tells
+    the world and the ground station with a ``refused`` token before it goes)."""
     stop = Stop()
-    _warm_up(proc.scenario)
+    given = proc.scenario is not None
+    if given:
+        _warm_up(proc.scenario)
     with _open_bus(proc, Receive.DIRECT) as bus:
-        node = build()
+        proc = _fetched(proc, bus, f"agent {ident}" if ident is not None else "agent")
+        if not given:  # compiled once the scenario is known, still before the token
+            _warm_up(proc.scenario)
+        node = build(proc)
         try:
-            return agent_loop(bus, node, proc.run, stop=stop)
+            return agent_loop(bus, node, proc.run, stop=stop, world_timeout=proc.world_timeout)
         except ScenarioMismatch as exc:
-            print(f"soundseek {exc}", file=sys.stderr)
-            return 3
+            print(f"soundseek {exc}", file=sys.stderr, flush=True)
+            bus.declare_token(runinfo.key_refused(proc.run, node.id))
+            time.sleep(1.0)  # long enough for the world and the station to see the token
+            return EXIT_INCOMPLETE
 
 
 def run_ground_station(proc: NodeProcess, build: Callable) -> int:
-    """The ground-station process; it drains its subscriptions in batches (CPU over latency)."""
+    """The ground-station process; it drains its subscriptions in batches (CPU over latency).
+    Given a scenario, it checks it against the world's as soon as the world is there."""
     stop = Stop()
+    given = proc.scenario
     with _open_bus(proc, Receive.POLL) as bus:
-        gs = build()
-        rc = ground_station_loop(bus, gs, proc.run, stop=stop)
+        if given is not None:
+            got = runinfo.query(bus, proc.run, timeout=1.0)
+            if got is not None and got.scenario.fingerprint() != given.fingerprint():
+                runinfo.say(
+                    "ground-station",
+                    f"this host's scenario differs from the world's (fingerprint "
+                    f"{given.fingerprint()} here, {got.scenario.fingerprint()} there): give "
+                    "every process the same scenario, or none (it is fetched from the world)",
+                )
+                return EXIT_INCOMPLETE
+            check = None if got is not None else given.fingerprint()
+        else:
+            check = None
+        proc = _fetched(proc, bus, "ground-station")
+        gs = build(proc)
+        rc = ground_station_loop(
+            bus, gs, proc.run, stop=stop, world_timeout=proc.world_timeout, check_fp=check
+        )
         if gs.summary is not None:
             print(f"summary: {gs.out_dir / 'summary.json'}")
         return rc
