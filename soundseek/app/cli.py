@@ -649,6 +649,25 @@ def _cmd_ground_station(args) -> int:
             live.close()
 
 
+# ------------------------------------------------------------------ a run plan, a run's status
+def _add_up(sub) -> None:
+    p = sub.add_parser("up", help="start a run plan's processes (one host's, or all here)")
+    p.add_argument("plan", metavar="PLAN.toml", help="the run plan (see deploy/plans/)")
+    p.add_argument("--host", help="start this host's processes only (default: all, here)")
+    p.set_defaults(func=_cmd_up)
+
+
+def _cmd_up(args) -> int:
+    from soundseek.runtime.plan import PlanError, load_plan, up
+
+    try:
+        plan = load_plan(args.plan)
+        hosts = [plan.host(args.host).name] if args.host else sorted(plan.hosts)
+    except PlanError as exc:
+        raise _bad_input(f"soundseek up: {args.plan}: {exc}")
+    return up(plan, hosts)
+
+
 # ------------------------------------------------------------------ router and certificates
 def _add_router(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
@@ -911,6 +930,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_world,
         _add_agent,
         _add_ground_station,
+        _add_up,
         _add_router,
         _add_certs,
         _add_table1,

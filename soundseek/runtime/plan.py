@@ -1,0 +1,502 @@
+"""``soundseek up PLAN.toml [--host NAME]``: a run plan, and the processes of one host of it.
+
+A plan names the run, its scenario (a file, or an inline ``[scenario]`` table), the router's
+endpoint(s), the clock, and which host runs which processes::
+
+    run = "field"
+    scenario = "scenarios/multi.toml"     # relative to the plan; or a [scenario] table
+    router = ["tcp/10.0.0.1:7447"]        # what the clients connect to
+    clock = "lockstep"                    # or "realtime" (and speed = X)
+    out = "runs/field"                    # the ground station's directory
+
+    [hosts.base]
+    router = true                         # listens on `listen` (default: the router endpoints)
+    world = true
+    ground_station = true
+    [hosts.robot0]
+    agents = "0-1"                        # ids, a list or ranges "0-1,3"
+    restart = "on-failure"                # never (default) | on-failure
+    restart_delay = 1.0
+    max_restarts = 3
+
+Only the world is given the scenario (and the faults file): the agents and the ground station
+are started with ``--connect``, ``--run`` (and ``--id``) alone and fetch it from the world.
+On each host, ``up --host NAME`` starts that host's processes (the router first), follows them
+(restarting agents as the host's policy says, killing and restarting them as the world's
+scripted faults say), and exits when they have: with the world's status when it is here, else
+the first failure's. Without ``--host`` every process runs on this machine.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from soundseek.core import wire
+from soundseek.core.params import Scenario, toml_loads
+from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
+
+CLOCKS = ("lockstep", "realtime")
+_TOP = {
+    "run",
+    "scenario",
+    "router",
+    "listen",
+    "clock",
+    "speed",
+    "deadline",
+    "join_timeout",
+    "world_timeout",
+    "faults",
+    "out",
+    "logs",
+    "log",
+    "hosts",
+}
+_HOST = {"router", "world", "ground_station", "agents", "restart", "restart_delay", "max_restarts"}
+
+
+class PlanError(ValueError):
+    """A plan that cannot be run (the text says what to fix)."""
+
+
+@dataclass(frozen=True)
+class Host:
+    name: str
+    router: bool = False
+    world: bool = False
+    ground_station: bool = False
+    agents: tuple = ()
+    restart: str = NEVER
+    restart_delay: float = 1.0
+    max_restarts: int = 3
+
+
+@dataclass(frozen=True)
+class Plan:
+    path: Path
+    run: str
+    scenario: Scenario
+    router: tuple  # endpoints the clients connect to
+    listen: tuple  # endpoints the router listens on
+    clock: str = "lockstep"
+    speed: float = 1.0
+    deadline: float = 5.0
+    join_timeout: float = 60.0
+    world_timeout: float = 120.0
+    faults: Path | None = None
+    out: Path = Path("runs/local")
+    logs: Path = Path("runs/local/logs")
+    log: str = "standard"
+    hosts: dict = field(default_factory=dict)  # name -> Host
+
+    def host(self, name: str) -> Host:
+        if name not in self.hosts:
+            raise PlanError(
+                f"no host {name!r} in the plan (its hosts: {', '.join(sorted(self.hosts))})"
+            )
+        return self.hosts[name]
+
+
+def parse_ids(value, where: str) -> tuple:
+    """Agent ids from ``3``, ``[0, 1]`` or ``"0-2,5"``."""
+    if isinstance(value, bool):
+        raise PlanError(f"{where}: agents must be ids, a list of ids or ranges like '0-3'")
+    if isinstance(value, int):
+        return (value,)
+    if isinstance(value, list):
+        out = []
+        for v in value:
+            out.extend(parse_ids(v, where))
+        return tuple(out)
+    if isinstance(value, str):
+        out = []
+        for part in value.replace(" ", "").split(","):
+            lo, _, hi = part.partition("-")
+            if not lo.isdigit() or (hi and not hi.isdigit()):
+                raise PlanError(f"{where}: bad agent range {part!r} (e.g. '0-3' or '0,2')")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if b < a:
+                raise PlanError(f"{where}: empty agent range {part!r}")
+            out.extend(range(a, b + 1))
+        return tuple(out)
+    raise PlanError(f"{where}: agents must be ids, a list of ids or ranges like '0-3'")
+
+
+def _endpoints(doc, key: str) -> tuple:
+    v = doc.get(key)
+    v = [v] if isinstance(v, str) else v
+    if not isinstance(v, list) or not v or not all(isinstance(e, str) and "/" in e for e in v):
+        raise PlanError(f"{key} must be an endpoint or a list of them, e.g. 'tcp/10.0.0.1:7447'")
+    return tuple(v)
+
+
+def _number(doc, key: str, default, lo: float = 0.0) -> float:
+    v = doc.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= lo:
+        raise PlanError(f"{key} must be a number >= {lo:g}, not {v!r}")
+    return float(v)
+
+
+def load_plan(path) -> Plan:
+    """The plan in ``path``, checked whole (a :class:`PlanError` names the first problem)."""
+    path = Path(path)
+    if not path.is_file():
+        raise PlanError(f"plan not found: {path}")
+    try:
+        doc = toml_loads(path.read_text())
+    except Exception as exc:
+        raise PlanError(f"cannot parse {path}: {exc}") from None
+    unknown = set(doc) - _TOP
+    if unknown:
+        raise PlanError(f"unknown keys {sorted(unknown)} (known: {', '.join(sorted(_TOP))})")
+    run = doc.get("run", "local")
+    try:
+        wire.prefix(run) if isinstance(run, str) else wire.prefix("")
+    except ValueError as exc:
+        raise PlanError(f"run: {exc}") from None
+    base = path.parent
+    scenario = _scenario(doc.get("scenario"), base)
+    router = _endpoints(doc, "router")
+    listen = _endpoints(doc, "listen") if "listen" in doc else router
+    clock = doc.get("clock", "lockstep")
+    if clock not in CLOCKS:
+        raise PlanError(f"clock must be one of {', '.join(CLOCKS)}, not {clock!r}")
+    faults = None
+    if doc.get("faults") is not None:
+        faults = base / str(doc["faults"])
+        if not faults.is_file():
+            raise PlanError(f"faults file not found: {faults}")
+    out = Path(str(doc.get("out", f"runs/{run}")))
+    hosts = _hosts(doc.get("hosts"), scenario.n_agents)
+    return Plan(
+        path=path,
+        run=run,
+        scenario=scenario,
+        router=router,
+        listen=listen,
+        clock=clock,
+        speed=_number(doc, "speed", 1.0, lo=1e-9),
+        deadline=_number(doc, "deadline", 5.0, lo=1e-9),
+        join_timeout=_number(doc, "join_timeout", 60.0),
+        world_timeout=_number(doc, "world_timeout", 120.0, lo=1e-9),
+        faults=faults,
+        out=out,
+        logs=Path(str(doc.get("logs", out / "logs"))),
+        log=str(doc.get("log", "standard")),
+        hosts=hosts,
+    )
+
+
+def _scenario(value, base: Path) -> Scenario:
+    if isinstance(value, str):
+        p = base / value
+        if not p.is_file():
+            raise PlanError(f"scenario file not found: {p}")
+        try:
+            text = p.read_text()
+            value = json.loads(text) if p.suffix == ".json" else toml_loads(text)
+        except Exception as exc:
+            raise PlanError(f"cannot parse {p}: {exc}") from None
+    if not isinstance(value, dict):
+        raise PlanError("scenario must be a file name or a [scenario] table")
+    try:
+        return Scenario.from_dict(value)
+    except (ValueError, TypeError) as exc:
+        raise PlanError(f"bad scenario: {exc}") from None
+
+
+def _hosts(doc, n_agents: int) -> dict:
+    if not isinstance(doc, dict) or not doc:
+        raise PlanError("the plan needs [hosts.NAME] tables (which host runs what)")
+    hosts, owner = {}, {}
+    for name, h in doc.items():
+        where = f"hosts.{name}"
+        if not isinstance(h, dict):
+            raise PlanError(f"{where} must be a table")
+        bad = set(h) - _HOST
+        if bad:
+            raise PlanError(
+                f"{where}: unknown keys {sorted(bad)} (known: {', '.join(sorted(_HOST))})"
+            )
+        for flag in ("router", "world", "ground_station"):
+            if not isinstance(h.get(flag, False), bool):
+                raise PlanError(f"{where}.{flag} must be true or false")
+        agents = parse_ids(h["agents"], where) if "agents" in h else ()
+        for a in agents:
+            if not 0 <= a < n_agents:
+                raise PlanError(f"{where}: agent {a} outside 0..{n_agents - 1} of the scenario")
+            if a in owner:
+                raise PlanError(f"agent {a} is on two hosts: {owner[a]} and {name}")
+            owner[a] = name
+        restart = h.get("restart", NEVER)
+        if restart not in RESTART_POLICIES:
+            raise PlanError(f"{where}.restart must be one of {', '.join(RESTART_POLICIES)}")
+        max_restarts = h.get("max_restarts", 3)
+        if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
+            raise PlanError(f"{where}.max_restarts must be a whole number >= 0")
+        hosts[name] = Host(
+            name,
+            router=h.get("router", False),
+            world=h.get("world", False),
+            ground_station=h.get("ground_station", False),
+            agents=tuple(sorted(agents)),
+            restart=restart,
+            restart_delay=_number(h, "restart_delay", 1.0),
+            max_restarts=max_restarts,
+        )
+    for role in ("router", "world", "ground_station"):
+        on = [n for n, h in hosts.items() if getattr(h, role)]
+        if len(on) != 1:
+            raise PlanError(
+                f"exactly one host must run the {role.replace('_', ' ')} "
+                f"({'none does' if not on else 'so do ' + ', '.join(on)})"
+            )
+    absent = sorted(set(range(n_agents)) - set(owner))
+    if absent:
+        raise PlanError(f"no host runs agent {', '.join(map(str, absent))}")
+    return hosts
+
+
+# ------------------------------------------------------------------ the command lines
+def commands(plan: Plan, host: Host) -> dict:
+    """name -> argv (after ``soundseek``) of every process ``host`` runs, the router first."""
+    client = ["--connect", plan.router[0], "--run", plan.run]
+    for extra in plan.router[1:]:
+        client += ["--connect", extra]
+    out: dict = {}
+    if host.router:
+        argv = ["router"]
+        for e in plan.listen:
+            argv += ["--listen", e]
+        out["router"] = argv
+    if host.ground_station:
+        out["ground_station"] = [
+            "ground-station",
+            *client,
+            "--out",
+            str(plan.out),
+            "--log",
+            plan.log,
+            "--world-timeout",
+            str(plan.world_timeout),
+        ]
+    for a in host.agents:
+        out[f"agent{a}"] = [
+            "agent",
+            *client,
+            "--id",
+            str(a),
+            "--world-timeout",
+            str(plan.world_timeout),
+        ]
+    if host.world:
+        scen = plan.logs / "scenario.json"
+        argv = ["world", *client, "--scenario-file", str(scen), "--clock", plan.clock]
+        argv += ["--speed", str(plan.speed), "--deadline", str(plan.deadline)]
+        argv += ["--join-timeout", str(plan.join_timeout)]
+        if plan.faults is not None:
+            argv += ["--faults", str(plan.faults)]
+        out["world"] = argv
+    return out
+
+
+# ------------------------------------------------------------------ running a host
+def up(plan: Plan, host_names) -> int:
+    """Start, follow and wait for the processes of ``host_names``; the host's exit status."""
+    from soundseek.runtime.launcher import exit_status, wait_port
+
+    hosts = [plan.host(n) for n in host_names]
+    plan.logs.mkdir(parents=True, exist_ok=True)
+    if any(h.world for h in hosts):
+        (plan.logs / "scenario.json").write_text(json.dumps(plan.scenario.to_dict(), indent=1))
+    argvs: dict = {}
+    policy: dict = {}
+    for h in hosts:
+        for name, argv in commands(plan, h).items():
+            argvs[name] = argv
+            policy[name] = h
+    procs: dict = {}
+    stopping: list = []
+    previous = {
+        sig: signal.signal(sig, lambda signum, _f: stopping.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    follower = None
+    try:
+        if "router" in argvs:
+            procs["router"] = _start(plan, "router", argvs["router"])
+            for e in plan.listen:
+                if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
+                    wait_port(e, timeout=15.0, proc=procs["router"])
+        for name in argvs:
+            if name != "router":
+                procs[name] = _start(plan, name, argvs[name])
+        agents = sorted(int(n[5:]) for n in argvs if n.startswith("agent"))
+        if agents and plan.faults is not None:
+            from soundseek.runtime.launcher import _Follower
+
+            follower = _Follower(plan.router[0], plan.run)
+        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
+    finally:
+        _stop_all(procs)
+        if follower is not None:
+            follower.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return rc
+
+
+def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
+    with open(plan.logs / f"{name}.log", "ab") as fh:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "soundseek", *argv],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+    _say(f"started {name} (pid {p.pid}), log {plan.logs / (name + '.log')}")
+    return p
+
+
+def _say(line: str) -> None:
+    print(f"soundseek up: {line}", file=sys.stderr, flush=True)
+
+
+def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
+    """Until every process but the router has ended (then the router, once the run's
+    processes elsewhere have gone too): restarts, scripted kills, the exit status."""
+    restarts: dict = {}
+    due: dict = {}
+    scripted_dead: set = set()
+    statuses: dict = {}
+    while not stopping:
+        if follower is not None:
+            _, actions = follower.pump()
+            for action, a in actions:
+                name = f"agent{a}"
+                if name not in argvs:
+                    continue
+                if action == "kill":
+                    scripted_dead.add(name)
+                    p = procs.get(name)
+                    if p is not None and p.poll() is None:
+                        p.kill()
+                        p.wait()
+                    _say(f"{name} killed (the faults file)")
+                else:
+                    scripted_dead.discard(name)
+                    procs[name] = _start(plan, name, argvs[name])
+        now = time.monotonic()
+        for name, p in list(procs.items()):
+            if name == "router" or name in statuses or name in due:
+                continue
+            rc = p.poll()
+            if rc is None:
+                continue
+            if name in scripted_dead:
+                continue
+            h = policy[name]
+            n = restarts.get(name, 0)
+            if (
+                name.startswith("agent")
+                and rc != 0
+                and h.restart == "on-failure"
+                and n < h.max_restarts
+            ):
+                due[name] = now + h.restart_delay
+                _say(
+                    f"{name} exited with {exit_status(rc)}: restarting it in "
+                    f"{h.restart_delay:g} s (restart {n + 1} of {h.max_restarts})"
+                )
+                continue
+            statuses[name] = rc
+            if rc != 0:
+                _say(f"{name} exited with {exit_status(rc)} (log {plan.logs / (name + '.log')})")
+            else:
+                _say(f"{name} finished")
+        for name, when in list(due.items()):
+            if now >= when:
+                del due[name]
+                restarts[name] = restarts.get(name, 0) + 1
+                procs[name] = _start(plan, name, argvs[name])
+        others = [n for n in procs if n != "router"]
+        if all(n in statuses or n in scripted_dead for n in others) and not due:
+            break
+        time.sleep(0.1)
+    if stopping:
+        _say("interrupted: stopping this host's processes")
+        return 1
+    if "router" in procs:
+        _linger_router(plan, stopping, seen=len(procs) > 1)
+    if "world" in statuses:
+        return statuses["world"] or max(statuses.values(), default=0)
+    return next((rc for rc in statuses.values() if rc != 0), 0)
+
+
+def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -> None:
+    """Keep the router up while processes of the run elsewhere are alive: until they have come
+    (at most ``world_timeout`` + ``join_timeout`` seconds, unless ``seen``) and gone."""
+    from soundseek.runtime import zconfig
+    from soundseek.runtime.processes import Members
+    from soundseek.runtime.zenoh_bus import ZenohBus
+
+    connect = [e.replace("0.0.0.0", "127.0.0.1") for e in plan.listen]
+    try:
+        bus = ZenohBus(zconfig.make_config("client", connect[:1], None, None))
+    except Exception:
+        return
+    members = Members(plan.run)
+    bus.watch_alive(wire.prefix(plan.run) + "/alive/**")
+    t0 = t_quiet = said = time.monotonic()
+    first = plan.world_timeout + plan.join_timeout
+    try:
+        while not stopping:
+            d = bus.recv(0.1)
+            if d is not None:
+                members.event(d)
+            alive = sorted(f"{r} {i}" for (r, i), k in members.tokens.items() if k)
+            now = time.monotonic()
+            if alive:
+                seen, t_quiet = True, now
+                if now - said > 5.0:
+                    said = now
+                    _say(f"router: waiting for the run's processes to end ({', '.join(alive)})")
+            elif seen and now - t_quiet > quiet:
+                return
+            elif not seen:
+                if now - t0 > first:
+                    _say(f"router: no process of run {plan.run!r} came in {first:.0f} s; stopping")
+                    return
+                if now - said > 5.0:
+                    said = now
+                    _say(f"router: waiting for the processes of run {plan.run!r} to come")
+    finally:
+        bus.close()
+
+
+def _stop_all(procs: dict, grace: float = 5.0) -> None:
+    """SIGTERM what is still running (the router last), then SIGKILL what is left."""
+    order = [n for n in procs if n != "router"] + (["router"] if "router" in procs else [])
+    for n in order:
+        p = procs[n]
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+        if n == "router" or n == "ground_station":
+            try:
+                p.wait(grace)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    deadline = time.monotonic() + grace
+    for n in order:
+        p = procs[n]
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

@@ -1,0 +1,109 @@
+"""``soundseek up PLAN.toml``: a run plan started on this machine (real router, real processes),
+and the plan's checks (one line, exit status 2)."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from soundseek.core.params import Scenario
+from soundseek.runtime import zconfig
+from soundseek.runtime.engine import run_memory
+from soundseek.runtime.plan import PlanError, commands, load_plan, parse_ids
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _plan(tmp_path, hosts: str, duration: float = 3.0, extra: str = "") -> Path:
+    endpoint = zconfig.free_tcp_endpoint()
+    text = f"""
+run = "plan-test"
+router = ["{endpoint}"]
+out = "{tmp_path / "out"}"
+join_timeout = 60
+{extra}
+[scenario]
+kind = "multi"
+[scenario.physics]
+control_period_ms = 10
+[scenario.multi]
+duration = {duration}
+{hosts}
+"""
+    p = tmp_path / "plan.toml"
+    p.write_text(text)
+    return p
+
+
+def _up(*args, timeout=240):
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", "up", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+
+
+def test_up_runs_every_process_here_and_gives_the_memory_digest(tmp_path):
+    plan = _plan(
+        tmp_path,
+        """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+[hosts.robots]
+agents = "0-3"
+""",
+    )
+    r = _up(plan)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    expected = run_memory(Scenario().replace(multi__duration=3.0))["digest"]
+    assert summary["digest"] == expected and summary["incomplete"] is False
+    assert summary["agents_reporting"] == [0, 1, 2, 3]
+    # the agents and the station were given only --connect, --run (and --id): they fetched it
+    for a in range(4):
+        assert "--scenario" not in " ".join(
+            commands(load_plan(plan), load_plan(plan).hosts["robots"])[f"agent{a}"]
+        )
+    for name in ("router", "world", "ground_station", "agent0", "agent3"):
+        assert f"started {name} (pid" in r.stderr
+    assert (tmp_path / "out" / "logs" / "agent2.log").exists()
+
+
+def test_plan_checks(tmp_path):
+    good = """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+agents = "0-3"
+"""
+    assert load_plan(_plan(tmp_path, good)).hosts["base"].agents == (0, 1, 2, 3)
+    bad = {
+        "[hosts.base]\nrouter = true\nworld = true\nground_station = true\nagents = '0-2'\n": (
+            "no host runs agent 3"
+        ),
+        good + "[hosts.other]\nagents = [3]\n": "agent 3 is on two hosts",
+        "[hosts.base]\nrouter = true\nground_station = true\nagents = '0-3'\n": (
+            "exactly one host must run the world (none does)"
+        ),
+        good.replace("agents", "robots"): "unknown keys ['robots']",
+        good + "[hosts.base2]\nrestart = 'always'\n": "restart must be one of never, on-failure",
+    }
+    for hosts, needle in bad.items():
+        with pytest.raises(PlanError, match=re.escape(needle)):
+            load_plan(_plan(tmp_path, hosts))
+    with pytest.raises(PlanError, match="bad agent range"):
+        parse_ids("0-x", "hosts.a")
+    assert parse_ids("0-1,3", "h") == (0, 1, 3) and parse_ids([2, "4-5"], "h") == (2, 4, 5)
+    r = _up(_plan(tmp_path, good.replace("world = true", "")))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "exactly one host must run the world" in r.stderr and "Traceback" not in r.stderr
+    r = _up(_plan(tmp_path, good), "--host", "nowhere")
+    assert r.returncode == 2 and "no host 'nowhere' in the plan (its hosts: base)" in r.stderr
