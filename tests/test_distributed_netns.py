@@ -8,9 +8,13 @@ with the command line ``deploy/README.md`` gives for a real machine (minus its o
     h0:  python -m soundseek router --listen tcp/<h0>:7447
     hW:  python -m soundseek world ZENOH RUN
     hG:  python -m soundseek ground-station ZENOH RUN --out DIR
-    hA:  python -m soundseek agent --id I ZENOH RUN
+    hA:  python -m soundseek agent --connect tcp/<h0>:7447 --run netns --id I
 
-    with ZENOH = --mode client --connect tcp/<h0>:7447, RUN = --run netns --scenario-file F
+    with ZENOH = --mode client --connect tcp/<h0>:7447, RUN = --run netns --scenario-file F;
+    the agents are given no scenario: they fetch the world's.
+
+``test_plan_across_hosts_matches_memory`` instead runs one ``soundseek up PLAN --host hN`` per
+host, from one plan file.
 
 The checks: the digest of a run across hosts equals the in-memory run's (both scenarios), the
 world waits for agents started after it, a world whose agent never comes gives up naming it, and
@@ -23,9 +27,11 @@ Skipped, with the harness's reason, where namespaces are unavailable (not root, 
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -56,6 +62,11 @@ class Deployment(netns.Deployment):
 
     def all_logs(self, tail: int = 2000) -> str:
         return super().all_logs(tail)
+
+    def agent(self, host, ident: int, name: str | None = None):
+        """An agent with nothing but the router, the run and its id: it fetches the scenario."""
+        argv = ["agent", "--connect", self.endpoint, "--run", self.run, "--id", str(ident)]
+        return self.start(name or f"agent{ident}", host, *argv)
 
 
 def multi_scenario(duration: float = 10.0) -> Scenario:
@@ -114,19 +125,85 @@ def test_world_names_the_missing_agent(tmp_path):
     with netns.virtual_lan(6) as hosts:
         d = Deployment(hosts, tmp_path, multi_scenario())
         d.ground_station(hosts[1])
-        for a, h in ((0, 2), (1, 3), (3, 4)):
-            d.agent(hosts[h], a)
+        for a, h in ((0, 2), (1, 3), (3, 4)):  # given the scenario, so here before the world
+            netns.Deployment.agent(d, hosts[h], a)
+        time.sleep(2.0)
         t0 = time.monotonic()
         d.world(hosts[5], "--join-timeout", "3")
         rc = d.wait("world", 30.0)
         elapsed = time.monotonic() - t0
         text = d.log("world")
+        # told by the world, the others do not wait on: they exit, and the station writes
+        # what did not happen
+        rcs = {name: d.wait(name, 20.0) for name in ("gs", "agent0", "agent1", "agent3")}
+        elapsed_all = time.monotonic() - t0
     assert rc == 2, text
     assert "soundseek world: gave up after 3 s waiting for agent 2" in text
     assert "agent 0" not in text and "agent 1" not in text and "agent 3" not in text
     assert "ground station" not in text
     assert 3.0 <= elapsed < 20.0
-    assert not (d.out / "summary.json").exists()
+    assert rcs == {"gs": 4, "agent0": 4, "agent1": 4, "agent3": 4}, d.all_logs()
+    assert elapsed_all < 30.0
+    assert "the world gave up after 3 s waiting for agent 2" in d.log("agent0")
+    summary = json.loads((d.out / "summary.json").read_text())
+    assert summary["incomplete"] is True and summary["digest"] is None
+    assert summary["agents_missing"] == [
+        {"agent": 2, "reason": "never joined", "detail": summary["abandoned"]}
+    ]
+
+
+def test_plan_across_hosts_matches_memory(tmp_path):
+    """One plan file; on each of 5 hosts one `soundseek up PLAN --host hN`: the router host,
+    the world and ground-station host, and three agent hosts (two agents on one of them)."""
+    s = multi_scenario(duration=5.0)
+    with netns.virtual_lan(5) as hosts:
+        endpoint = f"tcp/{hosts[0].addr}:{PORT}"
+        plan = tmp_path / "plan.toml"
+        plan.write_text(
+            f"""
+run = "netns-plan"
+scenario = "scenario.json"
+router = ["{endpoint}"]
+out = "{tmp_path / "out"}"
+[hosts.h0]
+router = true
+[hosts.h1]
+world = true
+ground_station = true
+[hosts.h2]
+agents = "0-1"
+[hosts.h3]
+agents = [2]
+[hosts.h4]
+agents = "3"
+"""
+        )
+        (tmp_path / "scenario.json").write_text(json.dumps(s.to_dict()))
+        root = Path(__file__).resolve().parents[1]
+        procs = {}
+        for i, h in enumerate(hosts):
+            with open(tmp_path / f"up-h{i}.log", "wb") as fh:
+                procs[i] = h.popen(
+                    [sys.executable, "-m", "soundseek", "up", str(plan), "--host", f"h{i}"],
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    cwd=root,
+                )
+        expected = run_memory(s)["digest"]
+        rcs = {}
+        for i, p in procs.items():
+            try:
+                rcs[i] = p.wait(RUN_TIMEOUT + 30)
+            except subprocess.TimeoutExpired:
+                rcs[i] = None
+        logs = "\n".join(
+            f"--- {f.name}\n{f.read_text(errors='replace')[-2000:]}"
+            for f in sorted(tmp_path.glob("up-h*.log")) + sorted(tmp_path.glob("out/logs/*.log"))
+        )
+    assert rcs == {0: 0, 1: 0, 2: 0, 3: 0, 4: 0}, logs
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    assert summary["digest"] == expected
 
 
 @pytest.mark.slow  # (tests/test_distributed.py does the same on loopback in the default run)

@@ -668,6 +668,74 @@ def _cmd_up(args) -> int:
     return up(plan, hosts)
 
 
+def _add_status(sub) -> None:
+    p = sub.add_parser(
+        "status", help="the runs on a router: processes alive, the world's time, each agent"
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="the router, e.g. tcp/10.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument("--run", help="this run only (default: every run the router carries)")
+    p.add_argument("--config", metavar="FILE.json5", help="Zenoh configuration file")
+    p.add_argument(
+        "--listen-time",
+        type=_positive,
+        default=1.0,
+        metavar="SECONDS",
+        help="how long to hear the agents' status messages (default 1)",
+    )
+    p.add_argument(
+        "--watch",
+        type=_positive,
+        metavar="SECONDS",
+        help="print it again every SECONDS until Ctrl-C (default: once)",
+    )
+    p.set_defaults(func=_cmd_status)
+
+
+def _cmd_status(args) -> int:
+    import time
+
+    import zenoh
+
+    from soundseek.runtime.status import report, survey
+    from soundseek.runtime.zenoh_bus import ZenohBus
+
+    if args.run is not None:
+        try:
+            from soundseek.core.wire import prefix
+
+            prefix(args.run)
+        except ValueError as exc:
+            raise _bad_input(f"soundseek status: --run: {exc}")
+    where = ", ".join(args.connect)
+    try:
+        config = zconfig.make_config("client", args.connect, None, args.config)
+    except ValueError as exc:
+        raise _bad_input(f"soundseek status: {exc}")
+    try:
+        while True:
+            try:
+                bus = ZenohBus(config)
+            except zenoh.ZError as exc:
+                raise _bad_input(f"soundseek status: cannot reach the router at {where}: {exc}")
+            try:
+                runs = survey(bus, args.run, listen=args.listen_time)
+            finally:
+                bus.close()
+            print("\n".join(report(runs, where)), flush=True)
+            if args.watch is None:
+                return 0 if any(any(st.tokens.values()) for st in runs.values()) else 1
+            time.sleep(args.watch)
+            print()
+    except KeyboardInterrupt:
+        return 0
+
+
 # ------------------------------------------------------------------ router and certificates
 def _add_router(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router for deployments across machines")
@@ -931,6 +999,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_agent,
         _add_ground_station,
         _add_up,
+        _add_status,
         _add_router,
         _add_certs,
         _add_table1,

@@ -1,0 +1,134 @@
+"""``soundseek status --connect ENDPOINT [--run NAME]``: what runs a router carries, and how
+each is doing; a soundseek ``ros2 node list``.
+
+It only listens: the processes alive in each run come from their liveliness tokens
+(``soundseek/<run>/alive/<role>/<id>/<pid>``), the world's tick, sim time and state from the run
+description it serves (:mod:`soundseek.runtime.runinfo`; a query, not a publication), and each
+agent's mode and the age of its last status message from the agents' status messages, heard for
+``listen`` seconds. Nothing is published.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from soundseek.core import wire
+from soundseek.core.bus import ALIVE, GONE, PUT
+from soundseek.runtime import runinfo
+
+ROLE_NAMES = {"world": "world", "gs": "ground station"}
+
+
+@dataclass
+class RunStatus:
+    run: str
+    tokens: dict = field(default_factory=dict)  # (role, id) -> set of pids
+    info: dict | None = None  # the world's run description
+    statuses: dict = field(default_factory=dict)  # agent -> (wall time heard, Status)
+
+    def alive(self, role: str, ident: str = "0") -> bool:
+        return bool(self.tokens.get((role, ident)))
+
+    def agents(self) -> set:
+        return {int(i) for (r, i), p in self.tokens.items() if r == "agent" and p and i.isdigit()}
+
+
+def parse_alive(key: str):
+    """(run, role, id, pid) of a liveliness key of soundseek, else None."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != wire.PREFIX or parts[2] != "alive":
+        return None
+    return parts[1], parts[3], parts[4], parts[5]
+
+
+def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
+    """run name -> :class:`RunStatus`, from what ``bus`` hears in ``listen`` seconds."""
+    runs: dict = {}
+    pattern = f"{wire.PREFIX}/{run or '*'}/alive/**"
+    bus.watch_alive(pattern)
+    t_end = time.monotonic() + min(0.5, listen)
+    while time.monotonic() < t_end:  # the tokens (liveliness history) first
+        _take(bus, runs, bus.recv(0.05), run)
+    for name in list(runs) if run is None else [run]:
+        runs.setdefault(name, RunStatus(name))
+        got = runinfo.query(bus, name, timeout=1.0)
+        runs[name].info = got.doc if got is not None else None
+        bus.subscribe(f"{wire.prefix(name)}/agent/*/status")
+    t_end = time.monotonic() + listen
+    while time.monotonic() < t_end:
+        _take(bus, runs, bus.recv(0.05), run)
+    return runs
+
+
+def _take(bus, runs: dict, d, only: str | None) -> None:
+    if d is None:
+        return
+    if d.kind in (ALIVE, GONE):
+        got = parse_alive(d.key)
+        if got is None or (only is not None and got[0] != only):
+            return
+        name, role, ident, pid = got
+        st = runs.setdefault(name, RunStatus(name))
+        pids = st.tokens.setdefault((role, ident), set())
+        (pids.add if d.kind == ALIVE else pids.discard)(pid)
+    elif d.kind == PUT:
+        parts = d.key.split("/")
+        if len(parts) < 2 or parts[1] not in runs:
+            return
+        try:
+            msg = wire.decode_on_key(parts[1], d.key, d.payload)
+        except wire.WireError:
+            return
+        if msg.kind == "status":
+            runs[parts[1]].statuses[msg.sender] = (time.monotonic(), msg)
+
+
+def report(runs: dict, endpoint: str, now: float | None = None) -> list:
+    """The lines ``soundseek status`` prints."""
+    now = time.monotonic() if now is None else now
+    if not runs:
+        return [f"no soundseek run on {endpoint} (no process of any run is alive there)"]
+    lines = []
+    for name in sorted(runs):
+        st = runs[name]
+        info = st.info or {}
+        procs = [ROLE_NAMES[r] for r in ("world", "gs") if st.alive(r)]
+        agents = sorted(st.agents())
+        procs.append(f"{len(agents)} agent{'s' if len(agents) != 1 else ''}")
+        lines.append(f"run {name}: alive: {', '.join(procs)}")
+        if st.info is None:
+            lines.append("  world: no answer (not started, or gone)")
+        else:
+            where = ""
+            if "tick" in info:
+                where = (
+                    f", tick {info['tick']}, sim time {info['sim_time']:.2f} s of "
+                    f"{info['end_time']:.2f} s"
+                )
+            reason = f" ({info['reason']})" if info.get("reason") else ""
+            lines.append(f"  world: {info['state']}{reason}{where}, clock {info['clock']}")
+        if st.alive("abort", "world"):
+            lines.append("  the world gave up: every process of the run is leaving")
+        n = int(info.get("scenario", {}).get("multi", {}).get("n_agents", 0) or 0)
+        if info.get("scenario", {}).get("kind") == "single":
+            n = 4
+        ids = sorted(set(range(n)) | set(agents) | set(st.statuses))
+        refused = info.get("refused", {})
+        lost = info.get("lost", {})
+        for a in ids:
+            alive = a in agents
+            parts = [f"agent {a}: {'alive' if alive else 'not alive'}"]
+            if st.alive("refused", str(a)) or str(a) in refused:
+                parts.append("refused the run (another scenario)")
+            if str(a) in lost:
+                parts.append(f"left at sim time {lost[str(a)]:.2f} s")
+            heard = st.statuses.get(a)
+            if heard is not None:
+                wall, msg = heard
+                mode = "listening" if msg.mode == 0.0 else "moving"
+                parts.append(f"{mode}, last status {now - wall:.1f} s ago (sim time {msg.t:.2f} s)")
+            else:
+                parts.append("no status heard")
+            lines.append("  " + ", ".join(parts))
+    return lines
