@@ -722,7 +722,8 @@ def _cmd_status(args) -> int:
             try:
                 bus = ZenohBus(config)
             except zenoh.ZError as exc:
-                raise _bad_input(f"soundseek status: cannot reach the router at {where}: {exc}")
+                why = str(exc).split(" at /")[0].strip()  # (not the Rust source location)
+                raise _bad_input(f"soundseek status: cannot reach the router at {where}: {why}")
             try:
                 runs = survey(bus, args.run, listen=args.listen_time)
             finally:

@@ -1,0 +1,88 @@
+"""``soundseek status``: against a live run (a real ``soundseek run --bus zenoh``, its router
+reachable on a loopback endpoint); it lists the run, its processes, the world's time and each
+agent's mode, publishes nothing, and exits."""
+
+import re
+import signal
+import subprocess
+import sys
+import time
+
+from soundseek.core import wire
+from soundseek.runtime import zconfig
+from soundseek.runtime.zenoh_bus import ZenohBus
+
+
+def _status(*args, timeout=60):
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", "status", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_status_of_a_live_run(tmp_path):
+    endpoint = zconfig.free_tcp_endpoint()
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--bus",
+            "zenoh",
+            "--run",
+            "st",
+            "--duration",
+            "300",
+            "--listen",
+            endpoint,
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        watcher = None
+        deadline = time.monotonic() + 120
+        while watcher is None:  # the router listens on the endpoint once it is up
+            assert run.poll() is None and time.monotonic() < deadline
+            try:
+                watcher = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+            except Exception:
+                time.sleep(0.5)
+        watcher.subscribe(wire.key_world_state("st"))
+        while watcher.recv(0.2) is None:  # the run is under way
+            assert run.poll() is None and time.monotonic() < deadline
+        # everything on the router (one run), then the run by name
+        for args in ([], ["--run", "st"]):
+            r = _status("--connect", endpoint, *args)
+            assert r.returncode == 0, r.stderr
+            out = r.stdout
+            assert "run st: alive: world, ground station, 4 agents" in out, out
+            m = re.search(r"world: running, tick (\d+), sim time ([0-9.]+) s of 300.00 s", out)
+            assert m and int(m.group(1)) > 0, out
+            for a in range(4):
+                assert re.search(
+                    rf"agent {a}: alive, (listening|moving), last status [0-9.]+ s ago", out
+                ), out
+        # a run that is not there
+        r = _status("--connect", endpoint, "--run", "nothere")
+        assert r.returncode == 1 and "run nothere: alive: 0 agents" in r.stdout
+        assert "world: no answer" in r.stdout
+        watcher.close()
+    finally:
+        run.send_signal(signal.SIGTERM)  # our own process, by pid
+        run.wait(60)
+
+
+def test_status_of_an_unreachable_router_is_one_line():
+    r = _status("--connect", zconfig.free_tcp_endpoint())
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "cannot reach the router at tcp/127.0.0.1:" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = _status("--connect", "tcp/127.0.0.1:1", "--run", "a/b")
+    assert r.returncode == 2 and "bad run name" in r.stderr
