@@ -2,7 +2,8 @@
 # Ground-station host: records every message (OUT/run.mcap) and writes OUT/summary.json.
 #   ROUTER=192.168.1.10:7447 [RUN=field] [SCENARIO=...] [OUT=runs/field] \
 #       [LOG=full|standard|light] [LIVE=[HOST:]PORT] \
-#       deploy/hosts/ground-station.sh [scenario overrides, same on every host]
+#       deploy/hosts/ground-station.sh [flags]
+# The scenario is fetched from the world; SCENARIO (and scenario flags) only to check it.
 # LIVE serves the run to Foxglove while it runs (loopback unless HOST says otherwise).
 set -eu
 here=$(cd "$(dirname "$0")" && pwd)
@@ -10,5 +11,5 @@ here=$(cd "$(dirname "$0")" && pwd)
 run=${RUN:-field}
 exec ${SOUNDSEEK:-soundseek} ground-station --config "$here/../zenoh/client.json5" \
     --mode client --connect "tcp/$ROUTER" --run "$run" \
-    --scenario-file "${SCENARIO:-$here/../scenarios/multi.toml}" --out "${OUT:-runs/$run}" \
+    ${SCENARIO:+--scenario-file "$SCENARIO"} --out "${OUT:-runs/$run}" \
     --log "${LOG:-standard}" ${LIVE:+--live "$LIVE"} "$@"

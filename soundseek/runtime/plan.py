@@ -334,6 +334,8 @@ def up(plan: Plan, host_names) -> int:
             for e in plan.listen:
                 if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
                     wait_port(e, timeout=15.0, proc=procs["router"])
+        elif not _router_up(plan, stopping):
+            return 4 if not stopping else 1
         for name in argvs:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
@@ -350,6 +352,30 @@ def up(plan: Plan, host_names) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return rc
+
+
+def _router_up(plan: Plan, stopping: list) -> bool:
+    """Wait (at most ``world_timeout`` seconds, saying so every 5 s) until the router accepts
+    connections, so that the hosts may be started in any order; whether it does."""
+    from soundseek.runtime.launcher import wait_port
+
+    endpoint = plan.router[0]
+    if not endpoint.startswith(("tcp/", "tls/")):
+        return True
+    t0 = time.monotonic()
+    while not stopping:
+        try:
+            wait_port(endpoint, timeout=5.0)
+            return True
+        except (TimeoutError, ValueError):
+            waited = time.monotonic() - t0
+            if waited >= plan.world_timeout:
+                _say(f"gave up after {waited:.0f} s waiting for the router at {endpoint}")
+                return False
+            _say(
+                f"waiting for the router at {endpoint} ({waited:.0f} s of {plan.world_timeout:.0f})"
+            )
+    return False
 
 
 def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:

@@ -442,6 +442,10 @@ def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> 
     }
 
 
+#: the liveliness an agent follows: the station, its peers, the world and the world's giving up
+_AGENT_HEARS = ("gs", "agent", "world", "abort")
+
+
 def _grants(run: str, identity: str) -> list:
     """(flow, messages, key expressions) that ``identity`` is allowed in run ``run``.
 
@@ -456,6 +460,7 @@ def _grants(run: str, identity: str) -> list:
     p = wire.prefix(run)
     alive = f"{p}/alive"
     everything = [f"{p}/**"]
+    run_info = f"{p}/world/run"  # the world's run description (soundseek.runtime.runinfo)
     # for publishers (and queriers): who listens (answers), so that they send at all
     see_subscribers = ("egress", ("declare_subscriber",), everything)
     see_queryables = ("egress", ("declare_queryable",), everything)
@@ -470,9 +475,11 @@ def _grants(run: str, identity: str) -> list:
             ("ingress", _PUBLISH, sensing),
             ("ingress", _SUBSCRIBE, [f"{p}/agent/*/cmd"]),
             ("egress", _RECEIVE, [f"{p}/agent/*/cmd"]),
-            ("ingress", _TOKENS, [f"{alive}/world/0/*"]),
+            ("ingress", _TOKENS, [f"{alive}/world/0/*", f"{alive}/abort/world/*"]),
             ("ingress", _WATCH, [f"{alive}/**"]),
             ("egress", _TOKENS, [f"{alive}/**"]),
+            ("ingress", ("declare_queryable", "reply"), [run_info]),
+            ("egress", ("query",), [run_info]),
             see_subscribers,
         ]
     if identity == GROUND_STATION:
@@ -505,7 +512,7 @@ def _grants(run: str, identity: str) -> list:
             f"{p}/map/areas/*",
         ]
         answers = [wire.key_map_query(run, a), wire.key_formation_state(run, a)]
-        asks = [f"{p}/map/replica/*", f"{p}/formation/state/*"]
+        asks = [f"{p}/map/replica/*", f"{p}/formation/state/*", run_info]
         return [
             ("ingress", _PUBLISH, own),
             ("ingress", _SUBSCRIBE, listens),
@@ -514,9 +521,9 @@ def _grants(run: str, identity: str) -> list:
             ("ingress", ("query",), asks),  # a rejoining agent asks its peers
             ("egress", ("query",), asks),  # peers' queries reach its queryables
             ("egress", ("reply",), asks),  # and their answers reach it
-            ("ingress", _TOKENS, [f"{alive}/agent/{a}/*"]),
-            ("ingress", _WATCH, [f"{alive}/gs/**", f"{alive}/agent/**"]),
-            ("egress", _TOKENS, [f"{alive}/gs/**", f"{alive}/agent/**"]),
+            ("ingress", _TOKENS, [f"{alive}/agent/{a}/*", f"{alive}/refused/{a}/*"]),
+            ("ingress", _WATCH, [f"{alive}/{r}/**" for r in _AGENT_HEARS]),
+            ("egress", _TOKENS, [f"{alive}/{r}/**" for r in _AGENT_HEARS]),
             see_subscribers,
             see_queryables,
         ]
