@@ -2,9 +2,12 @@
 and the plan's checks (one line, exit status 2)."""
 
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -107,3 +110,53 @@ agents = "0-3"
     assert "exactly one host must run the world" in r.stderr and "Traceback" not in r.stderr
     r = _up(_plan(tmp_path, good), "--host", "nowhere")
     assert r.returncode == 2 and "no host 'nowhere' in the plan (its hosts: base)" in r.stderr
+
+
+@pytest.mark.slow  # a whole run with a crash and a restart: a minute or more on 2 loaded cores
+def test_up_restarts_an_agent_of_an_on_failure_host(tmp_path):
+    plan = _plan(
+        tmp_path,
+        """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+agents = [0, 2, 3]
+[hosts.robot]
+agents = [1]
+restart = "on-failure"
+restart_delay = 0.5
+max_restarts = 2
+""",
+        duration=30.0,
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "up", str(plan)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        pid = None
+        seen = []
+        for line in proc.stderr:  # ends when up exits
+            seen.append(line)
+            m = re.search(r"started agent1 \(pid (\d+)\)", line)
+            if m and pid is None:
+                pid = int(m.group(1))
+            if pid and "started world" in line:
+                break
+        assert pid, "".join(seen)
+        time.sleep(8.0)  # into the run (the world's joining and warm-up included)
+        os.kill(pid, signal.SIGKILL)  # a process this test started (through up), by pid
+        out, err = proc.communicate(timeout=400)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = "".join(seen) + err
+    assert "agent1 exited with SIGKILL: restarting it in 0.5 s (restart 1 of 2)" in err, err
+    assert err.count("started agent1 (pid") == 2, err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["agents_reporting"] == [0, 1, 2, 3], err
+    assert proc.returncode == 0 and "complete run 'plan-test'" in out, (out, err)

@@ -333,7 +333,11 @@ def up(plan: Plan, host_names) -> int:
             procs["router"] = _start(plan, "router", argvs["router"])
             for e in plan.listen:
                 if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
-                    wait_port(e, timeout=15.0, proc=procs["router"])
+                    try:
+                        wait_port(e, timeout=15.0, proc=procs["router"])
+                    except (RuntimeError, TimeoutError) as exc:
+                        _say(f"{exc} (log {plan.logs / 'router.log'})")
+                        return 2
         elif not _router_up(plan, stopping):
             return 4 if not stopping else 1
         for name in argvs:
@@ -460,6 +464,13 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
         return 1
     if "router" in procs:
         _linger_router(plan, stopping, seen=len(procs) > 1)
+    summary = plan.out / "summary.json"
+    if "ground_station" in procs and summary.exists():
+        doc = json.loads(summary.read_text())
+        for m in doc.get("agents_missing", ()):
+            _say(f"agent {m['agent']} missing from the run: {m['detail']}")
+        state = "incomplete" if doc.get("incomplete") else "complete"
+        print(f"{state} run {plan.run!r}: digest {doc.get('digest')}; summary: {summary}")
     if "world" in statuses:
         return statuses["world"] or max(statuses.values(), default=0)
     return next((rc for rc in statuses.values() if rc != 0), 0)
