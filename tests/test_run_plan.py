@@ -128,7 +128,7 @@ restart = "on-failure"
 restart_delay = 0.5
 max_restarts = 2
 """,
-        duration=30.0,
+        duration=60.0,
     )
     proc = subprocess.Popen(
         [sys.executable, "-m", "soundseek", "up", str(plan)],
@@ -145,10 +145,24 @@ max_restarts = 2
             m = re.search(r"started agent1 \(pid (\d+)\)", line)
             if m and pid is None:
                 pid = int(m.group(1))
-            if pid and "started world" in line:
+            if pid and any("started world" in x for x in seen):
                 break
         assert pid, "".join(seen)
-        time.sleep(8.0)  # into the run (the world's joining and warm-up included)
+        # kill it once the run is under way (a world snapshot past 2 s of sim time)
+        from soundseek.core import wire
+        from soundseek.runtime.zenoh_bus import ZenohBus
+
+        endpoint = load_plan(plan).router[0]
+        watcher = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+        watcher.subscribe(wire.key_world_state("plan-test"))
+        deadline = time.monotonic() + 300
+        t = 0.0
+        while t < 2.0:
+            assert time.monotonic() < deadline and proc.poll() is None, "".join(seen)
+            d = watcher.recv(0.2)
+            if d is not None:
+                t = wire.decode(d.payload).t
+        watcher.close()
         os.kill(pid, signal.SIGKILL)  # a process this test started (through up), by pid
         out, err = proc.communicate(timeout=400)
     finally:
