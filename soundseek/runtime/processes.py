@@ -413,6 +413,8 @@ def agent_loop(
                 watch.event(change)
                 if change and change[0] == "agent":
                     _publish(bus, node.member_changed(change[1], change[2]))
+        if d is not None and d.kind == PUT:
+            continue  # (the world is there: its messages come)
         why = watch.check(members, lambda: " (it waits for every agent and the ground station)")
         if why is not None and not node.done:
             return _world_gone(bus, run, f"agent {node.id}", why)
