@@ -6,7 +6,8 @@
   instead of waiting, and the station writes a summary naming the agent;
 * an agent killed by hand mid-run (no faults file): incomplete, status 3, the reason ``left``;
 * an agent (or station) whose world never comes gives up after ``--world-timeout``, saying
-  whom it waited for every few seconds.
+  whom it waited for every few seconds;
+* a ground station given another scenario than the world's stops at once (status 3).
 
 Every wait of these tests is bounded; a process still running at its bound fails the test.
 """
@@ -175,3 +176,22 @@ def test_nobody_waits_forever_for_a_world_that_never_comes(run):
         text = run.log(name)
         assert f"soundseek {who}: waiting for the world of run 'loud' at {run.endpoint}" in text
         assert f"soundseek {who}: gave up after 6 s waiting for the world of run 'loud'" in text
+
+
+def test_a_ground_station_with_another_scenario_stops_at_once(run):
+    run.world("--join-timeout", "20")
+    other = run.out / "other.json"
+    doc = json.loads(run.scenario.read_text())
+    doc["seed"] = 7
+    other.write_text(json.dumps(doc))
+    # whether the station asks before the world serves (then again when the world's token
+    # comes) or after, it finds the other scenario
+    run.gs("--scenario-file", str(other))
+    assert run.wait("gs", 60.0) == 3, run.logs()
+    assert "soundseek ground-station: this host's scenario differs from the world's" in (
+        run.log("gs")
+    )
+    # the world, which never got its station, gives up (and says whom it waited for)
+    assert run.wait("world", 60.0) == 2, run.logs()
+    assert "waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")
+    assert "gave up after 20 s waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")
