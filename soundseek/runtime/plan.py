@@ -29,6 +29,7 @@ the first failure's. Without ``--host`` every process runs on this machine.
 
 from __future__ import annotations
 
+import collections
 import json
 import signal
 import subprocess
@@ -170,8 +171,12 @@ def load_plan(path) -> Plan:
     faults = None
     if doc.get("faults") is not None:
         faults = base / str(doc["faults"])
-        if not faults.is_file():
-            raise PlanError(f"faults file not found: {faults}")
+        from soundseek.core.faults import FaultsError, load_faults
+
+        try:
+            load_faults(faults, scenario.n_agents, scenario.end_time)
+        except FaultsError as exc:
+            raise PlanError(f"bad faults file: {exc}") from None
     out = Path(str(doc.get("out", f"runs/{run}")))
     hosts = _hosts(doc.get("hosts"), scenario.n_agents)
     return Plan(
@@ -344,11 +349,17 @@ def up(plan: Plan, host_names) -> int:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
         agents = sorted(int(n[5:]) for n in argvs if n.startswith("agent"))
-        if agents and plan.faults is not None:
+        allowed = collections.Counter()  # what the faults file scripts: a forged "kill agent N"
+        if agents and plan.faults is not None:  # on the world's log must not kill a process
+            from soundseek.core.faults import load_faults
             from soundseek.runtime.launcher import _Follower
 
+            s = plan.scenario
+            for k in load_faults(plan.faults, s.n_agents, s.end_time).kills:
+                allowed["kill", k.agent] += 1
+                allowed["restart", k.agent] += k.restart_after is not None
             follower = _Follower(plan.router[0], plan.run)
-        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
+        rc = _follow(plan, procs, argvs, policy, (follower, allowed), stopping, exit_status)
     finally:
         _stop_all(procs)
         if follower is not None:
@@ -405,13 +416,15 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     due: dict = {}
     scripted_dead: set = set()
     statuses: dict = {}
+    follower, allowed = follower
     while not stopping:
         if follower is not None:
             _, actions = follower.pump()
             for action, a in actions:
                 name = f"agent{a}"
-                if name not in argvs:
+                if name not in argvs or allowed[action, a] <= 0:
                     continue
+                allowed[action, a] -= 1
                 if action == "kill":
                     scripted_dead.add(name)
                     p = procs.get(name)

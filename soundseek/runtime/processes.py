@@ -260,6 +260,8 @@ def _membership(bus, node, members, d, info: WorldInfo | None = None) -> None:
     change = members.event(d)
     if change and change[0] == "refused" and change[2] and info is not None:
         agent = change[1]
+        if not 0 <= agent < node.n:
+            return
         why = "its scenario differs from the world's"
         info.refused[agent] = why
         runinfo.say("world", f"agent {agent} refused the run: {why}")
@@ -273,7 +275,8 @@ def _membership(bus, node, members, d, info: WorldInfo | None = None) -> None:
                 info.lost.pop(agent, None)
         else:
             log.warning("agent %d left at t=%.3f s: braking it", agent, node.time)
-            if info is not None and agent not in node.killed and not node.done:
+            scripted = agent in node.killed or not 0 <= agent < node.n  # (or not of the team)
+            if info is not None and not scripted and not node.done:
                 info.lost[agent] = node.time
                 text = f"agent {agent} left at t={node.time:.3f} s: braking it"
                 _publish(bus, node.log_line(3, text))
@@ -461,7 +464,7 @@ def ground_station_loop(
                 watch.event(change)
                 if change and change[0] == "agent":
                     gs.member_changed(change[1], change[2])
-                elif change and change[0] == "refused" and change[2]:
+                elif change and change[0] == "refused" and change[2] and 0 <= change[1] < n:
                     gs.refused(change[1], "its scenario differs from the world's")
                     runinfo.say(
                         "ground-station",
