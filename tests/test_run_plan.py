@@ -174,3 +174,32 @@ max_restarts = 2
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["agents_reporting"] == [0, 1, 2, 3], err
     assert proc.returncode == 0 and "complete run 'plan-test'" in out, (out, err)
+
+
+@pytest.mark.slow  # a whole faulty run through up: a minute or more on 2 loaded cores
+def test_up_carries_out_the_faults_files_kill_and_restart(tmp_path):
+    from soundseek.core.faults import load_faults
+
+    faults = tmp_path / "faults.toml"
+    faults.write_text("[[kill]]\nagent = 1\nat = 2.0\nrestart_after = 1.0\n")
+    plan = _plan(
+        tmp_path,
+        """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+agents = "0-3"
+""",
+        duration=6.0,
+        extra=f'faults = "{faults}"',
+    )
+    r = _up(plan, timeout=400)
+    assert r.returncode == 0, r.stderr
+    assert "agent1 killed (the faults file)" in r.stderr
+    assert r.stderr.count("started agent1 (pid") == 2, r.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    s = Scenario().replace(multi__duration=6.0)
+    expected = run_memory(s, faults=load_faults(faults, 4, 6.0))["digest"]
+    assert summary["agents_reporting"] == [0, 1, 2, 3] and not summary["incomplete"]
+    assert summary["digest"] == expected
