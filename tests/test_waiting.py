@@ -8,26 +8,6 @@ import time
 from soundseek.core.params import Scenario
 from soundseek.runtime import zconfig
 from soundseek.runtime.launcher import Launch, scenario_args, wait_port
-from soundseek.runtime.waiting import Waiting
-
-
-def test_waiting_says_it_every_period_from_the_first_period_on(capsys):
-    now = [100.0]
-    w = Waiting("world", every=5.0, clock=lambda: now[0])
-    assert not w.say("agent 1")
-    now[0] = 105.0
-    assert w.say("agent 1")
-    now[0] = 107.0
-    assert not w.say("agent 1")
-    now[0] = 110.5
-    assert w.say("agent 1, the ground station")
-    w.done()
-    now[0] = 200.0
-    assert not w.say("agent 1")
-    assert capsys.readouterr().err.splitlines() == [
-        "soundseek world: waiting for agent 1 (5 s so far)",
-        "soundseek world: waiting for agent 1, the ground station (10 s so far)",
-    ]
 
 
 def _wait_for_line(launch, name, text, timeout=120.0):
@@ -50,11 +30,10 @@ def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path):
         launch.start("agent1", ["agent", *common, "--id", "1"])
         world = launch.start("world", ["world", *common, "--join-timeout", "12"])
         text = _wait_for_line(launch, "world", "waiting for agent 0, ")
-        assert "soundseek world: waiting for agent 0, the ground station (gives up after 12 s)" in (
-            text
-        )
+        assert "soundseek world: waiting for agent 0, the ground station (" in text
+        assert " s of 12)" in text
         text = _wait_for_line(launch, "agent1", "waiting for")
-        assert "soundseek agent 1: waiting for the world of run 'waits' to start" in text
+        assert "soundseek agent 1: waiting for the world" in text
         assert world.wait(120) == 2
         assert "gave up after 12 s waiting for agent 0, the ground station" in launch.tail("world")
     finally:

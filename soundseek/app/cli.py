@@ -452,8 +452,13 @@ def _check_live(args) -> None:
 
 
 def _print_summary(summary: dict, out: Path) -> None:
-    if "digest" not in summary:  # the run stopped before its end (its log failed)
-        print(f"run stopped at sim time {summary.get('sim_time', 0.0):.3f} s")
+    for m in summary.get("agents_missing", ()):
+        print(f"agent {m['agent']} missing from the run: {m['detail']}")
+    if summary.get("abandoned") or "digest" not in summary:
+        if summary.get("abandoned"):
+            print(f"run abandoned: {summary['abandoned']}")
+        else:  # the run stopped before its end (its log failed)
+            print(f"run stopped at sim time {summary.get('sim_time', 0.0):.3f} s")
         print(f"summary: {out / 'summary.json'}")
         return
     if summary["scenario"] == params.SINGLE:
@@ -499,8 +504,16 @@ def _node_process(args, name: str, ident=None):
     from soundseek.runtime.secure import identity_warning, process_identity
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
-    s = build_scenario(args)
-    plan = _faults(args, s)
+    if name == "world" or _scenario_given(args):
+        s = build_scenario(args)
+        plan = _faults(args, s)
+    else:  # fetched from the world once the session is open
+        if args.faults:
+            raise _bad_input(
+                f"soundseek {name}: --faults needs the scenario too (or neither: both are "
+                "fetched from the world)"
+            )
+        s = plan = None
     identity = process_identity(name, ident)  # with --certs DIR: world, ground-station, agent-<id>
     try:
         config = zconfig.config_from_args(args, identity=identity)
@@ -518,6 +531,38 @@ def _node_process(args, name: str, ident=None):
         faults=plan,
         connect=tuple(args.connect or ()),
         priority=args.priority,
+        world_timeout=getattr(args, "world_timeout", 120.0),
+    )
+
+
+#: the options that make up a scenario (a node given none of them fetches the world's)
+_SCENARIO_OPTIONS = (
+    "scenario",
+    "scenario_file",
+    "targets",
+    "agents",
+    "seed",
+    "duration",
+    "control_period",
+    "doa_noise",
+    "sigma_d2",
+    "k_theta",
+)
+
+
+def _scenario_given(args) -> bool:
+    return any(getattr(args, o, None) is not None for o in _SCENARIO_OPTIONS)
+
+
+def _add_world_timeout(p) -> None:
+    p.add_argument(
+        "--world-timeout",
+        type=_positive,
+        default=120.0,
+        metavar="SECONDS",
+        help="wall seconds to wait for the world (its scenario, its run) before giving up "
+        "with exit status 4; said every 5 s while waiting (default 120). Without a "
+        "scenario of its own, the process fetches the world's",
     )
 
 
@@ -551,7 +596,7 @@ def _cmd_world(args) -> int:
     )
     return run_world(
         proc,
-        lambda: WorldNode(proc.scenario, proc.run, realtime=realtime, faults=proc.faults),
+        lambda proc: WorldNode(proc.scenario, proc.run, realtime=realtime, faults=proc.faults),
         opts,
     )
 
@@ -560,6 +605,7 @@ def _add_agent(sub) -> None:
     p = sub.add_parser("agent", help="one agent process")
     _add_node_args(p)
     p.add_argument("--id", type=int, required=True, help="agent id, 0-based")
+    _add_world_timeout(p)
     p.set_defaults(func=_cmd_agent)
 
 
@@ -570,14 +616,14 @@ def _cmd_agent(args) -> int:
 
     proc = _node_process(args, "agent", args.id)
 
-    def build():
+    def build(proc):
         faults = agent_faults(proc.faults, proc.scenario.seed, args.id)
         try:
             return agent_node(proc.scenario, proc.run, args.id, fault_model=faults)
         except ValueError as exc:
             raise SystemExit(f"soundseek agent: {exc}")
 
-    return run_agent(proc, build)
+    return run_agent(proc, build, args.id)
 
 
 def _add_ground_station(sub) -> None:
@@ -587,6 +633,7 @@ def _add_ground_station(sub) -> None:
         "--out", required=True, type=_directory, help="directory for run.mcap and summary.json"
     )
     _add_log_args(p)
+    _add_world_timeout(p)
     p.set_defaults(func=_cmd_ground_station)
 
 
@@ -603,7 +650,7 @@ def _cmd_ground_station(args) -> int:
         set_priority(args.priority)
     live = _start_live(args, "ground-station")
 
-    def build():
+    def build(proc):
         counts = MessageCounts()
         rec = Recorder(
             out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live
@@ -623,6 +670,94 @@ def _cmd_ground_station(args) -> int:
     finally:
         if live is not None:
             live.close()
+
+
+# ------------------------------------------------------------------ a run plan, a run's status
+def _add_up(sub) -> None:
+    p = sub.add_parser("up", help="start a run plan's processes (one host's, or all here)")
+    p.add_argument("plan", metavar="PLAN.toml", help="the run plan (see deploy/plans/)")
+    p.add_argument("--host", help="start this host's processes only (default: all, here)")
+    p.set_defaults(func=_cmd_up)
+
+
+def _cmd_up(args) -> int:
+    from soundseek.runtime.plan import PlanError, load_plan, up
+
+    try:
+        plan = load_plan(args.plan)
+        hosts = [plan.host(args.host).name] if args.host else sorted(plan.hosts)
+    except PlanError as exc:
+        raise _bad_input(f"soundseek up: {args.plan}: {exc}")
+    return up(plan, hosts)
+
+
+def _add_status(sub) -> None:
+    p = sub.add_parser(
+        "status", help="the runs on a router: processes alive, the world's time, each agent"
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="the router, e.g. tcp/10.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument("--run", help="this run only (default: every run the router carries)")
+    p.add_argument("--config", metavar="FILE.json5", help="Zenoh configuration file")
+    p.add_argument(
+        "--listen-time",
+        type=_positive,
+        default=1.0,
+        metavar="SECONDS",
+        help="how long to hear the agents' status messages (default 1)",
+    )
+    p.add_argument(
+        "--watch",
+        type=_positive,
+        metavar="SECONDS",
+        help="print it again every SECONDS until Ctrl-C (default: once)",
+    )
+    p.set_defaults(func=_cmd_status)
+
+
+def _cmd_status(args) -> int:
+    import time
+
+    import zenoh
+
+    from soundseek.runtime.status import report, survey
+    from soundseek.runtime.zenoh_bus import ZenohBus
+
+    if args.run is not None:
+        try:
+            from soundseek.core.wire import prefix
+
+            prefix(args.run)
+        except ValueError as exc:
+            raise _bad_input(f"soundseek status: --run: {exc}")
+    where = ", ".join(args.connect)
+    try:
+        config = zconfig.make_config("client", args.connect, None, args.config)
+    except ValueError as exc:
+        raise _bad_input(f"soundseek status: {exc}")
+    try:
+        while True:
+            try:
+                bus = ZenohBus(config)
+            except zenoh.ZError as exc:
+                why = str(exc).split(" at /")[0].strip()  # (not the Rust source location)
+                raise _bad_input(f"soundseek status: cannot reach the router at {where}: {why}")
+            try:
+                runs = survey(bus, args.run, listen=args.listen_time)
+            finally:
+                bus.close()
+            print("\n".join(report(runs, where)), flush=True)
+            if args.watch is None:
+                return 0 if any(any(st.tokens.values()) for st in runs.values()) else 1
+            time.sleep(args.watch)
+            print()
+    except KeyboardInterrupt:
+        return 0
 
 
 # ------------------------------------------------------------------ router and certificates
@@ -892,6 +1027,8 @@ def make_parser() -> argparse.ArgumentParser:
         _add_world,
         _add_agent,
         _add_ground_station,
+        _add_up,
+        _add_status,
         _add_router,
         _add_certs,
         _add_table1,
