@@ -26,23 +26,16 @@ from __future__ import annotations
 import os
 import re
 import signal
-import sys
 import time
 from pathlib import Path
 
+import netns  # (helper module beside this file)
 import pytest
-
-sys.path.insert(0, os.path.dirname(__file__))
-import netns  # noqa: E402  (helper module beside this file)
 
 from soundseek.core.params import Scenario, paper_single  # noqa: E402
 from soundseek.runtime.engine import run_memory  # noqa: E402
 
-_REASON = netns.netns_unavailable_reason()
-pytestmark = [
-    pytest.mark.netns,
-    pytest.mark.skipif(_REASON is not None, reason=f"network namespaces unavailable: {_REASON}"),
-]
+pytestmark = [pytest.mark.netns, pytest.mark.needs("netns")]
 
 PORT = 7447
 RUN_TIMEOUT = 60.0  # wall seconds a whole run may take here (they take 4..20 s)

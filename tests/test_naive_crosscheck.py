@@ -8,15 +8,23 @@ the paper's 251.662 s, the tolerance the project's engine is held to.
 
 from __future__ import annotations
 
+import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import naive  # noqa: E402
+def _load_naive():
+    """benchmarks/naive.py, loaded from its path (the benchmarks are not a package)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "naive.py"
+    spec = importlib.util.spec_from_file_location("naive", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+naive = _load_naive()
 
 GOLDEN_T_S = 251.662
 

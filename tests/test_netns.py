@@ -22,16 +22,10 @@ import sys
 import textwrap
 import time
 
+import netns  # (helper module beside this file)
 import pytest
 
-sys.path.insert(0, os.path.dirname(__file__))
-import netns  # noqa: E402  (helper module beside this file)
-
-_REASON = netns.netns_unavailable_reason()
-pytestmark = [
-    pytest.mark.netns,
-    pytest.mark.skipif(_REASON is not None, reason=f"network namespaces unavailable: {_REASON}"),
-]
+pytestmark = [pytest.mark.netns, pytest.mark.needs("netns")]
 
 ECHO_PORT = 9009
 
@@ -182,9 +176,7 @@ def test_netem_fails_clearly_or_clears_without_netem():
             netns.netem(h0, loss_pct=101)
 
 
-@pytest.mark.skipif(
-    netns.netem_unavailable_reason() is not None, reason=f"{netns.netem_unavailable_reason()}"
-)
+@pytest.mark.needs("netem")
 def test_netem_total_loss_cuts_link_and_zero_restores_it():
     with netns.virtual_lan(2) as (h0, h1):
         _start_echo_server(h0)

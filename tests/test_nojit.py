@@ -13,10 +13,10 @@ PROBE = r"""
 import json, sys
 from soundseek.runtime import engine
 from soundseek.core import jit
-sys.path.insert(0, {tests!r})
-import test_nojit as t
-print(json.dumps(dict(jit=jit.JIT_ENABLED, multi=engine.run_memory(t.MULTI)["digest"],
-                      single=engine.run_memory(t.SINGLE)["digest"])))
+from soundseek.core.params import Scenario
+multi, single = (Scenario.from_dict(json.loads(a)) for a in sys.argv[1:3])
+print(json.dumps(dict(jit=jit.JIT_ENABLED, multi=engine.run_memory(multi)["digest"],
+                      single=engine.run_memory(single)["digest"])))
 """
 
 # short runs: as plain Python a simulated second costs 2-4 wall seconds (single 4, multi 2.3)
@@ -33,7 +33,9 @@ def test_plain_python_kernels_give_the_same_runs():
             "-W",
             "error::RuntimeWarning",
             "-c",
-            PROBE.format(tests=os.path.dirname(__file__)),
+            PROBE,
+            json.dumps(MULTI.to_dict()),
+            json.dumps(SINGLE.to_dict()),
         ],
         env=env,
         capture_output=True,

@@ -38,41 +38,20 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import netns  # (helper module beside this file)
 import pytest
-
-sys.path.insert(0, os.path.dirname(__file__))
-import netns  # noqa: E402  (helper module beside this file)
 
 from soundseek.core.params import Scenario  # noqa: E402
 from soundseek.runtime.engine import run_memory  # noqa: E402
 
-_REASON = netns.netns_unavailable_reason()
-
-
-def uses_netns(fn):
-    """Marks a test that builds namespaces: ``netns``, and skipped with the reason without them."""
-    fn = pytest.mark.skipif(
-        _REASON is not None, reason=f"network namespaces unavailable: {_REASON}"
-    )(fn)
-    return pytest.mark.netns(fn)
-
-
-_LOSS = netns.packet_loss_unavailable_reason()
-needs_packet_loss = pytest.mark.skipif(
-    _LOSS is not None,
-    reason=f"random packet drop unavailable: {_LOSS} (needs nftables or "
-    "iptables: apt-get install -y nftables)",
-)
-_DELAY = netns.link_delay_unavailable_reason()
-needs_link_delay = pytest.mark.skipif(
-    _DELAY is not None,
-    reason=f"NFQUEUE packet delay unavailable: {_DELAY} (needs iptables "
-    "and the kernel's nfnetlink_queue)",
-)
+#: the realism requirements, probed when a test is set up (tests/conftest.py)
+uses_netns = pytest.mark.needs("netns")
+needs_packet_loss = pytest.mark.needs("packet_loss")
+needs_link_delay = pytest.mark.needs("link_delay")
+pytestmark = [pytest.mark.netns]
 
 PORT = 7447
 #: one source 1.3 m from each starting corner (±30, ±30): four detections by t = 3 s
@@ -136,7 +115,7 @@ LOSS_RUN_S = 4.0
 
 
 @uses_netns
-def test_netem_loss_and_delay_on_agent_links(tmp_path):
+def test_netem_loss_and_delay_on_agent_links(tmp_path, realism_unmet):
     """``tc netem loss 10% delay 20ms`` on every agent host's eth0 (its egress: commands, map
     changes, status), TCP's minimum RTO at 10 ms on every host's LAN route (as in
     ``test_random_packet_loss_and_delay_on_agent_links``); skipped where the kernel has no
@@ -147,7 +126,7 @@ def test_netem_loss_and_delay_on_agent_links(tmp_path):
             try:
                 netns.netem(hosts[i], loss_pct=10, delay_ms=20)
             except netns.NetnsError as exc:
-                pytest.skip(f"kernel has no sch_netem: {exc}")
+                realism_unmet(f"netem unavailable: kernel has no sch_netem: {exc}")
         for h in hosts:
             netns.tcp_rto_min(h, 10)
         d = Deployment(hosts, tmp_path, s)

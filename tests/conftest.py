@@ -1,0 +1,161 @@
+"""What the whole test run shares: captured runs, the command-line and wait helpers, and the
+realism requirements (network namespaces, netem, packet loss, link delay).
+
+* ``captured`` (session): ``captured(scenario, run)`` is ``replay.capture_run`` computed once per
+  scenario and run name for the whole test run; modules that need the same run share it.
+* ``soundseek`` (session): ``soundseek(*args)`` runs ``python -m soundseek ARGS`` from the
+  checkout and returns the ``CompletedProcess`` (text, captured, never raising on status).
+* ``wait_until`` (session): ``wait_until(pred, what, limit)`` polls ``pred`` until it is true and
+  fails the test naming ``what`` after ``limit`` seconds (a generous limit: the condition, not
+  the time, is what a test asserts).
+* ``@pytest.mark.needs("netns", "packet_loss", ...)``: the probes run when such a test is set up,
+  never at import (``pytest --collect-only`` builds no namespace), each once per test run. An
+  unmet requirement skips the test with the probe's reason; with ``SOUNDSEEK_REQUIRE_NETNS=1`` in
+  the environment it fails it instead. The terminal summary lists every test skipped this way.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+REQUIRE_ENV = "SOUNDSEEK_REQUIRE_NETNS"
+
+#: requirement -> (probe in tests/netns.py, what to install)
+REQUIREMENTS = {
+    "netns": ("netns_unavailable_reason", "needs root and iproute2"),
+    "netem": ("netem_unavailable_reason", "needs the kernel's sch_netem"),
+    "packet_loss": (
+        "packet_loss_unavailable_reason",
+        "needs nftables or iptables: apt-get install -y nftables",
+    ),
+    "link_delay": (
+        "link_delay_unavailable_reason",
+        "needs iptables and the kernel's nfnetlink_queue",
+    ),
+}
+
+_SKIPPED: list = []  # (nodeid, reason) of the tests skipped for want of a requirement
+
+
+def required() -> bool:
+    """Whether unmet realism requirements are failures (SOUNDSEEK_REQUIRE_NETNS=1)."""
+    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
+
+
+@functools.cache
+def probe(name: str) -> str | None:
+    """The reason requirement ``name`` is unmet on this machine, or None (probed once)."""
+    import netns
+
+    fn, _hint = REQUIREMENTS[name]
+    return getattr(netns, fn)()
+
+
+def unmet(nodeid: str, reason: str):
+    """Skip (or, when required, fail) the running test for want of a realism requirement."""
+    if required():
+        pytest.fail(f"{REQUIRE_ENV} is set but {reason}", pytrace=False)
+    _SKIPPED.append((nodeid, reason))
+    pytest.skip(reason)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "needs(*names): realism requirements (netns, netem, packet_loss, link_delay) probed at "
+        f"setup; unmet ones skip the test, or fail it with {REQUIRE_ENV}=1",
+    )
+
+
+@pytest.fixture(autouse=True)
+def _realism_requirements(request):
+    for mark in request.node.iter_markers("needs"):
+        for name in mark.args:
+            if name not in REQUIREMENTS:
+                raise ValueError(f"unknown requirement {name!r}")
+            reason = probe(name)
+            if reason is not None:
+                unmet(
+                    request.node.nodeid, f"{name} unavailable: {reason} ({REQUIREMENTS[name][1]})"
+                )
+
+
+@pytest.fixture
+def realism_unmet(request):
+    """``realism_unmet(reason)``: skip, or fail when required, for a requirement found unmet
+    only while the test runs (a kernel without sch_netem, say)."""
+    return lambda reason: unmet(request.node.nodeid, reason)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _SKIPPED:
+        return
+    tr = terminalreporter
+    tr.section(f"realism items skipped: {len(_SKIPPED)}", sep="-", yellow=True)
+    for nodeid, reason in _SKIPPED:
+        tr.line(f"SKIPPED {nodeid}: {reason}")
+    tr.line(f"(set {REQUIRE_ENV}=1 on a machine that should run them: then they fail)")
+
+
+# ---------------------------------------------------------------- captured runs
+@pytest.fixture(scope="session")
+def captured():
+    """``captured(scenario, run="local")``: (messages, summary) of ``replay.capture_run``, computed
+    once per scenario and run name in the whole test run. Callers must not mutate them."""
+    from soundseek.runtime.replay import capture_run
+
+    cache: dict = {}
+
+    def get(scenario, run: str = "local"):
+        key = (json.dumps(scenario.to_dict(), sort_keys=True), run)
+        if key not in cache:
+            msgs, summary = capture_run(scenario, run)
+            cache[key] = (tuple(msgs), summary)
+        return cache[key]
+
+    return get
+
+
+# ---------------------------------------------------------------- the command line, waiting
+def run_soundseek(*args, timeout: float = 600, cwd=ROOT, env=None) -> subprocess.CompletedProcess:
+    """``python -m soundseek ARGS`` run to its end (text output captured, status not checked)."""
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="session")
+def soundseek():
+    return run_soundseek
+
+
+def wait_until(pred, what: str, limit: float = 120.0, every: float = 0.02):
+    """Poll ``pred()`` until it returns something true (returned); fail naming ``what``."""
+    deadline = time.monotonic() + limit
+    while True:
+        got = pred()
+        if got:
+            return got
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what}: not within {limit} s", pytrace=False)
+        time.sleep(every)
+
+
+@pytest.fixture(scope="session", name="wait_until")
+def wait_until_fixture():
+    return wait_until
