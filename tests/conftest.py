@@ -84,9 +84,9 @@ def _realism_requirements(request):
                 raise ValueError(f"unknown requirement {name!r}")
             reason = probe(name)
             if reason is not None:
-                unmet(
-                    request.node.nodeid, f"{name} unavailable: {reason} ({REQUIREMENTS[name][1]})"
-                )
+                if "unavailable" not in reason:
+                    reason = f"{name} unavailable: {reason}"
+                unmet(request.node.nodeid, f"{reason} ({REQUIREMENTS[name][1]})")
 
 
 @pytest.fixture
