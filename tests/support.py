@@ -6,6 +6,11 @@ import msgpack
 import msgspec
 import numpy as np
 
+#: what ``msgpack.unpackb`` raises on bytes that are not one msgpack value: its own errors (bad
+#: format, extra data, too deep), ValueError (a bad UTF-8 string, a non-str map key under
+#: strict_map_key) and TypeError (an unhashable map key)
+UNPACK_ERRORS = (msgpack.UnpackException, ValueError, TypeError)
+
 
 def plain(v):
     """A decoded value with its numpy arrays and tuples as lists (nested), for comparisons."""
@@ -35,7 +40,7 @@ def unpacked_verdict(run: str, key: str, payload) -> tuple:
         return False, None
     try:
         doc = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception:  # noqa: BLE001  (msgpack raises several types)
+    except UNPACK_ERRORS:
         return False, None
     info = wire.kind_of_key(run, key)
     if (

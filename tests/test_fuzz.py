@@ -15,14 +15,15 @@ import functools
 import json
 import math
 import string
+from collections import Counter
 
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from support import UNPACK_ERRORS, unpacked_verdict
 from support import as_doc as _doc  # noqa: E402  (beside this file)
-from support import unpacked_verdict
 
 from soundseek.core import faults, params, wire
 from soundseek.core import guard as guards
@@ -264,52 +265,82 @@ def _verdict(fn, *args, **kw):
 
 
 # ---------------------------------------------------------------- the wire contract
-@FUZZ
-@given(st.binary(max_size=1024))
-def test_decode_random_bytes(data):
-    ok, msg = _verdict(wire.decode, data)
-    if ok:
-        assert_valid(msg)
-    for key in (wire.key_sense(RUN, 0), wire.key_cmd(RUN, 1), wire.key_world_log(RUN)):
-        ok, msg = _verdict(wire.decode_on_key, RUN, key, data)
+def _counted(strategies, body) -> Counter:
+    """Run ``body(seen, *example)`` on FUZZ's examples of ``strategies``; the outcome counts,
+    for the caller to assert that every guarded branch was taken."""
+    seen = Counter()
+
+    @FUZZ
+    @given(st.tuples(*strategies))
+    def check(example):
+        body(seen, *example)
+
+    check()
+    return seen
+
+
+def test_decode_random_bytes():
+    def body(seen, data):
+        ok, msg = _verdict(wire.decode, data)
+        seen[f"decode {ok}"] += 1
+        if ok:
+            assert_valid(msg)
+        for key in (wire.key_sense(RUN, 0), wire.key_cmd(RUN, 1), wire.key_world_log(RUN)):
+            ok, msg = _verdict(wire.decode_on_key, RUN, key, data)
+            seen[f"on key {ok}"] += 1
+            if ok:
+                assert_valid(msg)
+
+    # random bytes are next to never a message: real payloads are mixed in, so the checks on
+    # accepted messages run
+    real = [p for _, p in capture("multi")[1][:400]]
+    seen = _counted([st.one_of(st.binary(max_size=1024), st.sampled_from(real))], body)
+    assert min(seen[f"{w} {ok}"] for w in ("decode", "on key") for ok in (True, False)) >= 5, seen
+
+
+def test_decode_on_key_mutated_real_messages():
+    def body(seen, item):
+        key, payload = item
+        ok, msg = _verdict(wire.decode_on_key, RUN, key, payload)
+        seen[f"on key {ok}"] += 1
+        if ok:
+            kind, agent = wire.kind_of_key(RUN, key)
+            assert_valid(msg, kind)
+            assert msg.sender == (agent if agent is not None and kind != "sense" else "world")
+        ok, msg = _verdict(wire.decode, payload)
+        seen[f"decode {ok}"] += 1
         if ok:
             assert_valid(msg)
 
-
-@FUZZ
-@given(mutated())
-def test_decode_on_key_mutated_real_messages(item):
-    key, payload = item
-    ok, msg = _verdict(wire.decode_on_key, RUN, key, payload)
-    event("accepted" if ok else "rejected")
-    if ok:
-        kind, agent = wire.kind_of_key(RUN, key)
-        assert_valid(msg, kind)
-        assert msg.sender == (agent if agent is not None and kind != "sense" else "world")
-    ok, msg = _verdict(wire.decode, payload)
-    if ok:
-        assert_valid(msg)
+    seen = _counted([mutated()], body)
+    assert min(seen[f"{w} {ok}"] for w in ("decode", "on key") for ok in (True, False)) >= 10, seen
 
 
-@FUZZ
-@given(mutated(kinds=["map"]), st.integers(0, 5), st.sampled_from(["map", "fstate"]))
-def test_decode_reply(item, agent, kind):
-    _key, payload = item
-    try:
-        doc = msgpack.unpackb(payload, raw=False)
-    except Exception:
-        doc = None
-    if isinstance(doc, dict) and doc.get("kind") == "map":
-        doc["seq"] = 0  # (a reply is numbered 0)
-        payload = msgpack.packb(doc, use_bin_type=True)
-    key = (wire.key_map_query if kind == "map" else wire.key_formation_state)(RUN, agent)
-    ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
-    if ok:
-        assert_valid(msg, kind)
-        assert msg.sender == agent and msg.seq == 0
-        s = MULTI if kind == "map" else SINGLE
-        ok, out = _verdict(guards.AgentGuard(s, RUN, 0).check_reply, key, msg)
-        assert not ok or out is msg
+def test_decode_reply():
+    def body(seen, item, agent, kind):
+        _key, payload = item
+        try:
+            doc = msgpack.unpackb(payload, raw=False)
+        except UNPACK_ERRORS:
+            doc = None
+        if isinstance(doc, dict) and doc.get("kind") == "map":
+            doc["seq"] = 0  # (a reply is numbered 0)
+            payload = msgpack.packb(doc, use_bin_type=True)
+        key = (wire.key_map_query if kind == "map" else wire.key_formation_state)(RUN, agent)
+        ok, msg = _verdict(wire.decode_reply, RUN, key, payload, kind)
+        seen[f"reply {ok}"] += 1
+        if ok:
+            assert_valid(msg, kind)
+            assert msg.sender == agent and msg.seq == 0
+            s = MULTI if kind == "map" else SINGLE
+            ok, out = _verdict(guards.AgentGuard(s, RUN, 0).check_reply, key, msg)
+            seen[f"guard {ok}"] += 1
+            assert not ok or out is msg
+
+    strategies = [mutated(kinds=["map"]), st.integers(0, 5), st.sampled_from(["map", "fstate"])]
+    seen = _counted(strategies, body)
+    assert seen["reply True"] >= 10 and seen["reply False"] >= 10, seen
+    assert seen["guard True"] >= 1, seen
 
 
 # ---------------------------------------------------------------- the declaration, two ways

@@ -23,6 +23,7 @@ import time
 
 import msgpack
 import pytest
+from support import UNPACK_ERRORS
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
@@ -84,7 +85,7 @@ class Attacker:
             if d.kind == PUT and wire.kind_of_key(RUN, d.key) is not None:
                 try:
                     doc = msgpack.unpackb(d.payload, raw=False)
-                except Exception:
+                except UNPACK_ERRORS:
                     doc = None
                 # (only real messages: the attacker hears its own garbage too)
                 if isinstance(doc, dict) and self._is_real(d.key, d.payload, doc):

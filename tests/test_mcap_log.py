@@ -22,6 +22,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
@@ -227,7 +228,7 @@ def test_flush_makes_open_chunk_readable(tmp_path):
     assert got == list(range(100))
     assert not res.complete and res.error is None and res.valid_bytes == res.file_bytes
     # the stock seeking reader cannot open an unfinished file
-    with open(snap, "rb") as f, pytest.raises(Exception):
+    with open(snap, "rb") as f, pytest.raises(McapError):
         list(make_reader(f).iter_messages())
     log.write_json("/a", 100, {"i": 100})
     log.close()
@@ -378,7 +379,7 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     assert {c.topic for _, c, _ in recs} == {"/tick"}
 
     # the stream reader over the raw file stops with an error at the truncation point
-    with open(path, "rb") as f, pytest.raises(Exception):
+    with open(path, "rb") as f, pytest.raises(McapError):
         for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
             pass
 

@@ -9,6 +9,7 @@ k_v = 0.9, k_r' = 1.1, γ = 1 s, r_tt = 1.5 m, 1000 s runs, 4 agents; SPEC.md: m
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -170,9 +171,9 @@ def test_control_period_whole_number_of_steps(ts, period, ok):
 
 def test_sections_are_frozen():
     s = Scenario()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         s.seed = 3
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         s.control.c = 1.0
     assert hash(Control()) == hash(Control()) and SingleSource() == SingleSource()
 

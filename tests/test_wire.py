@@ -2,6 +2,7 @@
 
 import math
 import struct
+from collections import Counter
 from pathlib import Path
 
 import msgpack
@@ -65,6 +66,8 @@ GOOD = {
     "fstate": dict(tick=-1, f=[0.0] * 11, consumed=0),
 }
 SENDERS = {"sense": "world", "world_state": "world", "world_end": "world", "log": "world"}
+#: a declared message of each kind, encoded
+_GOOD_PAYLOADS = [wire.encode(k, SENDERS.get(k, 2), 1, 0.0, **GOOD[k]) for k in sorted(GOOD)]
 
 
 def _raw(kind, sender, seq, t, **fields) -> bytes:
@@ -166,53 +169,78 @@ def test_structural_rejections():
         wire.decode(b"\x00" * (wire.MAX_PAYLOAD + 1))
 
 
-@settings(
+EXAMPLES = settings(
     max_examples=300, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow]
 )
-@given(st.binary(max_size=512))
-def test_random_bytes_never_escape_as_other_errors(data):
-    try:
-        wire.decode(data)
-    except wire.WireError:
-        pass
 
 
-@settings(
-    max_examples=300, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow]
-)
-@given(
-    st.sampled_from(sorted(GOOD)),
-    st.dictionaries(
-        st.sampled_from(["tick", "u", "mode", "p", "mics", "areas", "state", "live", "f"]),
-        st.one_of(
-            st.none(),
-            st.booleans(),
-            st.integers(-(2**70), 2**70),
-            st.floats(),
-            st.text(max_size=5),
-            st.lists(st.floats(), max_size=7),
-            st.lists(st.lists(st.floats(), max_size=7), max_size=3),
+def test_random_bytes_never_escape_as_other_errors():
+    """Any bytes decode to a declared message or raise WireError with a reason; both outcomes
+    are counted and each must occur (random bytes are rarely a message: a few seeded ones are)."""
+    seen = Counter()
+
+    @EXAMPLES
+    @given(st.one_of(st.binary(max_size=512), st.sampled_from(_GOOD_PAYLOADS)))
+    def check(data):
+        try:
+            msg = wire.decode(data)
+        except wire.WireError as exc:
+            assert str(exc), "a rejection names its reason"
+            seen["rejected"] += 1
+            return
+        assert type(msg) is wire.SCHEMAS[msg.kind] and msg.v == wire.VERSION
+        seen["accepted"] += 1
+
+    check()
+    assert seen["rejected"] >= 100 and seen["accepted"] >= 1, seen
+
+
+def test_mutated_messages_are_valid_or_rejected():
+    """A good message with up to three fields replaced: not encodable, rejected, or accepted with
+    every replaced number finite (or the +inf a reset variance may carry). Each of the three
+    outcomes is counted and must occur, so the check on accepted messages is really made."""
+    seen = Counter()
+
+    @EXAMPLES
+    @given(
+        st.sampled_from(sorted(GOOD)),
+        st.dictionaries(
+            st.sampled_from(["tick", "u", "mode", "p", "mics", "areas", "state", "live", "f"]),
+            st.one_of(
+                st.none(),
+                st.booleans(),
+                st.integers(-(2**70), 2**70),
+                st.floats(),
+                st.text(max_size=5),
+                st.lists(st.floats(), max_size=7),
+                st.lists(st.lists(st.floats(), max_size=7), max_size=3),
+            ),
+            max_size=3,
         ),
-        max_size=3,
-    ),
-)
-def test_mutated_messages_are_valid_or_rejected(kind, changes):
-    fields = dict(GOOD[kind], **changes)
-    try:
-        payload = _raw(kind, SENDERS.get(kind, 1), 1, 0.0, **fields)
-    except (OverflowError, TypeError, ValueError):
-        return  # not encodable: cannot be on the wire
-    try:
-        msg = wire.decode(payload)
-    except wire.WireError:
-        return
-    # accepted: every number in it is finite (or the +inf a reset variance may carry)
-    for name in changes:
-        value = getattr(msg, name)
-        arr = np.asarray(value if not isinstance(value, str) else 0.0, dtype=object).ravel()
-        for x in arr:
-            if isinstance(x, float):
-                assert math.isfinite(x) or (x == math.inf and name in ("P", "state", "f"))
+    )
+    def check(kind, changes):
+        fields = dict(GOOD[kind], **changes)
+        try:
+            payload = _raw(kind, SENDERS.get(kind, 1), 1, 0.0, **fields)
+        except (OverflowError, TypeError, ValueError):
+            seen["unencodable"] += 1  # cannot be on the wire
+            return
+        try:
+            msg = wire.decode(payload)
+        except wire.WireError:
+            seen["rejected"] += 1
+            return
+        seen["accepted"] += 1
+        for name in changes:
+            value = getattr(msg, name)
+            arr = np.asarray(value if not isinstance(value, str) else 0.0, dtype=object).ravel()
+            for x in arr:
+                if isinstance(x, float):
+                    assert math.isfinite(x) or (x == math.inf and name in ("P", "state", "f"))
+
+    check()
+    assert min(seen[k] for k in ("unencodable", "rejected", "accepted")) >= 1, seen
+    assert seen["accepted"] >= 5, seen  # (10 of the 300 derandomized examples)
 
 
 # ---------------------------------------------------------------- stricter types and structure

@@ -99,7 +99,7 @@ def _matches(case: dict, fn) -> bool:
     """
     try:
         ok, value = fn(case)
-    except Exception as exc:  # noqa: BLE001
+    except (TypeError, ValueError) as exc:  # the only two on record
         if case.get("raises") == type(exc).__name__:
             return True
         raise
