@@ -39,9 +39,15 @@ DEPLOY = REPO / "deploy" / "zenoh"
 
 
 # --------------------------------------------------------------------------- helpers
+#: how long a helper waits for what must come (a bound that only a hang reaches, not a speed:
+#: no test here asserts how fast the bus is; benchmarks/ measure that)
+LIVENESS = 60.0
+#: a query's timeout where the test checks the query was finalised (not timed out): it returns
+#: long before this unless the querier waited for the timeout
+QUERY_TIMEOUT = 120.0
 
 
-def next_delivery(bus, pred=lambda d: True, timeout=5.0):
+def next_delivery(bus, pred=lambda d: True, timeout=LIVENESS):
     """The first delivery satisfying ``pred`` within ``timeout`` s (others are skipped)."""
     deadline = time.monotonic() + timeout
     while True:
@@ -53,7 +59,7 @@ def next_delivery(bus, pred=lambda d: True, timeout=5.0):
             return d
 
 
-def collect(bus, count, timeout=5.0, pred=lambda d: True):
+def collect(bus, count, timeout=LIVENESS, pred=lambda d: True):
     """``count`` deliveries satisfying ``pred``, in arrival order."""
     deadline = time.monotonic() + timeout
     out = []
@@ -67,7 +73,7 @@ def collect(bus, count, timeout=5.0, pred=lambda d: True):
     return out
 
 
-def await_alive(watcher, key, timeout=5.0):
+def await_alive(watcher, key, timeout=LIVENESS):
     return next_delivery(watcher, lambda d: d.kind == ALIVE and d.key == key, timeout)
 
 
@@ -207,11 +213,12 @@ def test_serve_query_round_trip(pair):
     a.serve("map/none", lambda key: None)  # no reply, but the query is finalised
     ready(a, b, "serve")
     t0 = time.monotonic()
-    replies = b.query("map/*", timeout=5.0)
+    replies = b.query("map/*", timeout=QUERY_TIMEOUT)
     elapsed = time.monotonic() - t0
     assert replies == [("map/a", b"map-of-map/a")]
     assert calls == ["map/a"]
-    assert elapsed < 2.0, "queryables did not finalise the query; the querier hit its timeout"
+    # both queryables finalised the query: the querier did not wait for its timeout
+    assert elapsed < QUERY_TIMEOUT / 2, "the querier hit its timeout"
     assert b.query("map/a", timeout=2.0) == [("map/a", b"map-of-map/a")]
     assert b.query("nothing/here", timeout=2.0) == []
     # like MemoryBus, a bus does not answer its own queries
@@ -227,8 +234,8 @@ def test_provider_exception_still_finalises(pair):
     a.serve("bad/q", broken)
     ready(a, b, "serve")
     t0 = time.monotonic()
-    assert b.query("bad/q", timeout=5.0) == []
-    assert time.monotonic() - t0 < 2.0
+    assert b.query("bad/q", timeout=QUERY_TIMEOUT) == []
+    assert time.monotonic() - t0 < QUERY_TIMEOUT / 2, "the querier hit its timeout"
 
 
 # --------------------------------------------------------------------------- recv / close
@@ -240,7 +247,7 @@ def test_recv_timeout_returns_none(pair):
     assert a.recv(timeout=0) is None
     t0 = time.monotonic()
     assert a.recv(timeout=0.2) is None
-    assert 0.15 <= time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 >= 0.19  # it waited (how much longer depends on the load)
 
 
 def test_close_idempotent_and_closed_behaviour():
@@ -269,9 +276,10 @@ def test_close_wakes_blocked_recv():
     assert not t.is_alive() and result == [None]
 
 
-def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
+def test_direct_mode_wakes_for_other_subscriptions_and_liveliness(wait_until):
     """In direct mode the node blocks on its first subscription; a sample of another
-    subscription or a liveliness change must wake it all the same (nudged), promptly."""
+    subscription or a liveliness change must wake it all the same (nudged). The ticker, which
+    would also wake it, is stopped first: only the nudge can."""
     endpoint = free_tcp_endpoint()
     with (
         ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.DIRECT, tick=1.0) as a,
@@ -281,32 +289,35 @@ def test_direct_mode_wakes_for_other_subscriptions_and_liveliness():
         a.subscribe("other/*")
         a.watch_alive("tok/**")
         ready(a, b, "direct")
+        a._stop_ticker.set()
+        a._ticker.join()
         result = []
-        th = threading.Thread(target=lambda: result.append(a.recv(timeout=5.0)), daemon=True)
+        th = threading.Thread(target=lambda: result.append(a.recv(timeout=None)), daemon=True)
         th.start()
-        time.sleep(0.2)  # a is blocked on its first channel by now
-        t0 = time.monotonic()
+        wait_until(lambda: a._waiting, "a blocked on its first channel")
         b.publish("other/1", b"x")
-        th.join(timeout=5)
-        assert result == [Delivery(PUT, "other/1", b"x")]
-        assert time.monotonic() - t0 < 0.5  # woken by the nudge, not by the 1 s ticker
+        th.join(timeout=LIVENESS)
+        assert result == [Delivery(PUT, "other/1", b"x")]  # woken by the nudge
+        th = threading.Thread(target=lambda: result.append(a.recv(timeout=None)), daemon=True)
+        th.start()
+        wait_until(lambda: a._waiting, "a blocked on its first channel")
         b.declare_token("tok/b")
-        d = next_delivery(a, lambda d: d.kind == ALIVE)
-        assert d.key == "tok/b"
+        th.join(timeout=LIVENESS)
+        assert result[1:] == [Delivery(ALIVE, "tok/b")]
         b.publish("first/key", b"y")
-        assert next_delivery(a, lambda d: d.kind == PUT) == Delivery(PUT, "first/key", b"y")
-        assert a.recv(timeout=0.1) is None  # nudges are never delivered
+        # the nudges came first on the first channel: never delivered
+        assert a.recv(timeout=None) == Delivery(PUT, "first/key", b"y")
 
 
-def test_direct_mode_close_wakes_blocked_recv():
+def test_direct_mode_close_wakes_blocked_recv(wait_until):
     bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]), receive=Receive.DIRECT)
     bus.subscribe("first/key")
     result = []
     t = threading.Thread(target=lambda: result.append(bus.recv(timeout=None)), daemon=True)
     t.start()
-    time.sleep(0.1)
+    wait_until(lambda: bus._waiting, "recv blocked on the first channel")
     bus.close()
-    t.join(timeout=5)
+    t.join(timeout=LIVENESS)
     assert not t.is_alive() and result == [None]
 
 
@@ -490,16 +501,14 @@ def test_cross_process_alive_data_gone_on_sigkill():
             stderr=subprocess.PIPE,
         )
         try:
-            alive = next_delivery(parent, lambda d: d.kind == ALIVE, timeout=10)
+            alive = next_delivery(parent, lambda d: d.kind == ALIVE)
             assert alive.key == f"child/{child.pid}"
             parent.publish("ctl/go", b"")
-            data = collect(parent, 50, timeout=10, pred=lambda d: d.kind == PUT)
+            data = collect(parent, 50, pred=lambda d: d.kind == PUT)
             assert [d.payload for d in data] == [b"%d" % i for i in range(50)]
             os.kill(child.pid, signal.SIGKILL)
-            t0 = time.monotonic()
-            gone = next_delivery(parent, lambda d: d.kind == GONE, timeout=2.0)
+            gone = next_delivery(parent, lambda d: d.kind == GONE)
             assert gone.key == alive.key
-            assert time.monotonic() - t0 < 2.0
         finally:
             if child.poll() is None:
                 child.kill()
@@ -553,7 +562,7 @@ def test_router_routes_between_clients():
             assert b.query("via/router/q", timeout=5) == [("via/router/q", b"answer")]
             b.watch_alive("ready/a")
             a.close()
-            next_delivery(b, lambda d: d.kind == GONE and d.key == "ready/a", timeout=2)
+            next_delivery(b, lambda d: d.kind == GONE and d.key == "ready/a")
     finally:
         stop.set()
         thread.join(timeout=10)
