@@ -24,7 +24,7 @@ import os
 import struct
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -121,6 +121,8 @@ class McapLog:
     :param background_flush: a timer thread calls :meth:`maybe_flush`; writes then flush only as
         a fallback, after twice ``flush_interval_s``.
     :param profile: MCAP header profile (empty: none).
+    :param clock: the wall clock the flush interval is measured on, in seconds
+        (``time.monotonic``; tests pass their own).
 
     Use as a context manager or call :meth:`close`; an unclosed file is still
     readable with :func:`read_messages_tolerant` up to its last flush.
@@ -136,11 +138,13 @@ class McapLog:
         flush_interval_s: float | None = 0.5,
         background_flush: bool = False,
         profile: str = "",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         options = _write_options(compression, chunk_size, zstd_level, profile)
         if flush_interval_s is not None and flush_interval_s < 0:
             raise ValueError("flush_interval_s must be >= 0 or None")
         self._path = os.fspath(path)
+        self._clock = clock
         self._flush_interval_s = flush_interval_s
         self._write_flush_s = (
             None
@@ -162,7 +166,7 @@ class McapLog:
         self._fd = os.open(self._path, os.O_RDONLY)  # for fsync
         self._writer.flush()
         os.fsync(self._fd)
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock()
 
     # ------------------------------------------------------------------ info
     @property
@@ -281,7 +285,7 @@ class McapLog:
             self._log[topic](data, log_time=log_time_ns)
             self._counts[topic] += 1
             iv = self._write_flush_s
-            if iv is None or time.monotonic() - self._last_flush < iv:
+            if iv is None or self._clock() - self._last_flush < iv:
                 return
             counts = self._flush_locked()
         self._sync(counts)
@@ -321,7 +325,7 @@ class McapLog:
         """
         with self._lock:
             iv = self._flush_interval_s
-            if self._closed or iv is None or time.monotonic() - self._last_flush < iv:
+            if self._closed or iv is None or self._clock() - self._last_flush < iv:
                 return False
             counts = self._flush_locked()
         self._sync(counts)
@@ -342,7 +346,7 @@ class McapLog:
     def _flush_locked(self) -> dict[str, int]:
         """End and write the open chunk (lock held); the counts it holds."""
         self._writer.flush()
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock()
         return dict(self._counts)
 
     def _sync(self, counts: dict[str, int]) -> None:

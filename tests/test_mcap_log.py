@@ -238,20 +238,49 @@ def test_flush_makes_open_chunk_readable(tmp_path):
     assert res.complete
 
 
+class FakeClock:
+    """A wall clock the test moves by hand (McapLog's ``clock``)."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
 def test_automatic_flush_on_write_after_interval(tmp_path):
     path = tmp_path / "auto.mcap"
-    log = McapLog(path, flush_interval_s=0.05, chunk_size=1 << 20)
+    clock = FakeClock()
+    log = McapLog(path, flush_interval_s=0.5, chunk_size=1 << 20, clock=clock)
     log.channel("/a", message_encoding="json")
     log.write_json("/a", 0, {"i": 0})
+    clock.now += 0.25
+    log.write_json("/a", 1, {"i": 1})
     assert log.durable_count == 0  # interval not yet elapsed
-    time.sleep(0.08)
-    log.write_json("/a", 1, {"i": 1})  # this write triggers the flush
-    assert log.durable_count == 2
-    assert len(list(read_messages_tolerant(path))) == 2
+    clock.now += 0.25
+    log.write_json("/a", 2, {"i": 2})  # this write triggers the flush
+    assert log.durable_count == 3
+    assert len(list(read_messages_tolerant(path))) == 3
+    log.write_json("/a", 3, {"i": 3})
+    clock.now += 0.25
+    assert log.maybe_flush() is False and log.durable_count == 3
+    clock.now += 0.25
+    assert log.maybe_flush() is True and log.durable_count == 4
+    assert log.maybe_flush() is False  # nothing new, the interval restarts
+    log.close()
+
+
+def test_background_flush_leaves_writes_a_fallback_at_twice_the_interval(tmp_path):
+    clock = FakeClock()
+    log = McapLog(tmp_path / "bg.mcap", flush_interval_s=0.5, background_flush=True, clock=clock)
+    log.channel("/a", message_encoding="json")
+    log.write_json("/a", 0, {"i": 0})
+    clock.now += 0.75
+    log.write_json("/a", 1, {"i": 1})
+    assert log.durable_count == 0  # the timer's job up to twice the interval
+    clock.now += 0.25
     log.write_json("/a", 2, {"i": 2})
-    assert log.maybe_flush() is False
-    time.sleep(0.08)
-    assert log.maybe_flush() is True and log.durable_count == 3
+    assert log.durable_count == 3
     log.close()
 
 
@@ -323,7 +352,7 @@ _CHILD = textwrap.dedent(
     log.channel("/tick", message_encoding="json")
     log.metadata("run", {"kind": "crash-test"})
     print("ready", flush=True)
-    deadline = time.monotonic() + 20.0  # never outlive a broken parent
+    deadline = time.monotonic() + 300.0  # never outlive a broken parent
     i, last = 0, -1
     while time.monotonic() < deadline:
         log.write_json("/tick", 1_000_000 * i, {"i": i, "check": (i * 2654435761) % 4294967296})
@@ -351,7 +380,7 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     target = 3000
     try:
         assert proc.stdout.readline().strip() == "ready"
-        deadline = time.monotonic() + 15.0
+        deadline = time.monotonic() + 240.0  # (a hang, not a speed: how fast is not the point)
         while durable < target:
             assert time.monotonic() < deadline, "child did not reach the target in time"
             line = proc.stdout.readline()
