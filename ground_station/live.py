@@ -180,6 +180,8 @@ class LiveView:
     :param log_history: ``/log`` lines kept for a client that subscribes late.
     :param backlog: messages the SDK queues per client before it drops the oldest.
     :param linger: wall seconds :meth:`close` leaves a subscribed client to receive the end.
+    :param clock: the wall clock of the decimation, in seconds (``time.monotonic``; tests pass
+        their own).
 
     Raises :class:`LiveError` when it cannot listen there.
     """
@@ -194,8 +196,10 @@ class LiveView:
         log_history: int = 200,
         backlog: int = 1024,
         linger: float = 0.5,
+        clock=time.monotonic,
     ) -> None:
         self.host = host
+        self._clock = clock
         self.scene_period = 1.0 / scene_hz
         self.log_history = log_history
         self.linger = linger
@@ -281,7 +285,7 @@ class LiveView:
         if not tp.subs:
             return
         if tp.interval:
-            if not _turn(tp, time.monotonic()):
+            if not _turn(tp, self._clock()):
                 tp.pending = tp.latched
                 tp.sent = False
                 return
@@ -322,7 +326,7 @@ class LiveView:
                 self._wake.clear()
                 continue
             self._stop.wait(self.scene_period / 2)
-            now = time.monotonic()
+            now = self._clock()
             for topic, tp in list(self._topics.items()):
                 if not (tp.pending and tp.subs and tp.latest is not None):
                     continue

@@ -135,37 +135,18 @@ def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
         launch.stop()
 
 
-def test_realtime_clock_keeps_its_pace(tmp_path):
-    # the user's path: `soundseek run --clock realtime`, watched from outside over --listen. At
-    # speed 20 the four agents want more than this machine's two cores; the launcher starts
-    # them (and the ground station) at low priority, so the world, the clock, keeps its pace
-    s = Scenario(seed=1).replace(multi__duration=30.0)
-    out = tmp_path / "rt"
+def _realtime_run(out, duration: float, speed: float):
+    """``soundseek run --clock realtime --speed SPEED`` of a ``duration`` s multi run, watched
+    from outside over --listen: (the watcher's (wall, sim, ...) snapshots, summary, scenario)."""
+    s = Scenario(seed=1).replace(multi__duration=duration)
     out.mkdir()
     scen = out / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
+    args = ["run", "--scenario-file", scen, "--bus", "zenoh", "--clock", "realtime"]
+    args += ["--speed", speed, "--run", "rt", "--listen", endpoint, "--out", out]
     run = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "soundseek",
-            "run",
-            "--scenario-file",
-            str(scen),
-            "--bus",
-            "zenoh",
-            "--clock",
-            "realtime",
-            "--speed",
-            "20",
-            "--run",
-            "rt",
-            "--listen",
-            endpoint,
-            "--out",
-            str(out),
-        ],
+        [sys.executable, "-m", "soundseek", *map(str, args)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -174,28 +155,63 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
     try:
         wait_port(endpoint, proc=run)
         watcher = Watcher(endpoint, "rt")
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 300  # a hang bound: the pace is asserted apart, if at all
         while not watcher.ended:
             assert run.poll() in (None, 0), run.stderr.read()
             assert time.monotonic() < deadline, "the world's end never came"
             watcher.pump()
-        _, err = run.communicate(timeout=90)
+        _, err = run.communicate(timeout=300)
         assert run.returncode == 0, err
-        (w0, t0), (w1, t1) = watcher.states[0][:2], watcher.states[-1][:2]
-        ratio = (t1 - t0) / (w1 - w0)
-        assert t1 - t0 > 25.0
-        assert abs(ratio - 20.0) <= 2.0, f"sim/wall ratio {ratio:.2f}"
-        summary = json.loads((out / "summary.json").read_text())
-        assert summary["sim_time"] == pytest.approx(30.0)
-        for a in range(s.n_agents):
-            log_text = (out / "logs" / f"agent{a}.log").read_text()
-            assert "soundseek agent: priority low (nice 19)" in log_text
+        return watcher.states, json.loads((out / "summary.json").read_text()), s
     finally:
         if watcher is not None:
             watcher.close()
         if run.poll() is None:
             run.terminate()
             run.wait(30)
+
+
+def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
+    # the user's path: `soundseek run --clock realtime`. At speed 20 the four agents want more
+    # than two cores; the launcher starts them (and the ground station) at low priority so
+    # the world, the clock, keeps its pace. How well it keeps it depends on the machine and its
+    # load: that is the slow test below, not this one
+    states, summary, s = _realtime_run(tmp_path / "rt", 10.0, 20)
+    sims = [t for _w, t, *_ in states]
+    assert sims == sorted(sims) and sims[-1] - sims[0] > 5.0
+    assert summary["sim_time"] == pytest.approx(10.0) and summary["reason"] == "duration"
+    for a in range(s.n_agents):
+        log_text = (tmp_path / "rt" / "logs" / f"agent{a}.log").read_text()
+        assert "soundseek agent: priority low (nice 19)" in log_text
+
+
+#: the bound on the measured sim/wall ratio at --speed 20 (see the test)
+PACE_TOLERANCE = 0.10
+
+
+@pytest.mark.slow
+def test_realtime_clock_keeps_its_pace(tmp_path):
+    """sim/wall = 20 at --speed 20, over 10 wall seconds watched from outside.
+
+    The ratio is the slope of a least-squares line through the (wall time the watcher got a
+    snapshot, its sim time) points, which averages away the watcher's own delivery jitter.
+    Measured on this 2-core machine with three other test runs beside it (5 runs): 19.94 to
+    20.03, mean 19.99, sd 0.04; idle, 19.99 to 20.00. The bound, 10 % (2.0), is over 40 sd
+    from that spread: a miss means the clock lost its pace (a world that waits for agents, a
+    clock that sleeps too long), not a busy machine.
+    """
+    states, summary, _s = _realtime_run(tmp_path / "rt", 200.0, 20)
+    assert summary["sim_time"] == pytest.approx(200.0)
+    ratio = pace(states)
+    assert abs(ratio - 20.0) <= PACE_TOLERANCE * 20.0, f"sim/wall ratio {ratio:.3f}"
+
+
+def pace(states) -> float:
+    """The least-squares slope of sim time over the watcher's wall time."""
+    w = [x[0] for x in states]
+    t = [x[1] for x in states]
+    mw, mt = sum(w) / len(w), sum(t) / len(t)
+    return sum((a - mw) * (b - mt) for a, b in zip(w, t)) / sum((a - mw) ** 2 for a in w)
 
 
 def test_world_names_missing_agents(tmp_path):

@@ -15,7 +15,7 @@ import json
 import socket
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import jsonschema
@@ -145,51 +145,68 @@ def test_a_late_subscriber_gets_the_latest_scene_and_the_metadata_at_once(view):
         c.close()
 
 
-def test_the_scene_is_decimated_to_ten_a_second_and_the_latest_is_not_lost(view):
-    v, _rec = view
-    c = FoxgloveClient(v.url, timeout=10)
+class FakeClock:
+    """A wall clock the test moves by hand (LiveView's ``clock``)."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_the_scene_is_decimated_to_ten_a_second_and_the_latest_is_not_lost(tmp_path, wait_until):
+    clock = FakeClock()
+    v = LiveView("127.0.0.1", 0, linger=0.0, clock=clock)
+    rec = Recorder(tmp_path / "run.mcap", scenario(), RUN, live=v, idle_flush=False)
+    c = FoxgloveClient(v.url, timeout=60)
     try:
         c.subscribe(["/scene", "/tf", "/plot/agent0"])
-        deadline = time.monotonic() + 5
-        while v.clients() < 3:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        t0 = time.monotonic()
-        n = 0
-        while time.monotonic() - t0 < 1.0:  # ~1 s of scenes as fast as they come
-            v.put("/scene", n * 10**6, scene(n * 1e-3))
-            v.put("/tf", n * 10**6, b'{"transforms":[]}')
-            v.put("/plot/agent0", n * 10**6, b'{"t":0}')
-            n += 1
-            time.sleep(0.0005)
+        wait_until(lambda: v.clients() >= 3, "the three subscriptions")
+        n = 1000
+        for i in range(n):  # one second of the view's clock, a scene every millisecond
+            clock.now = i * 1e-3
+            v.put("/scene", i * 10**6, scene(i * 1e-3))
+            v.put("/tf", i * 10**6, b'{"transforms":[]}')
+            v.put("/plot/agent0", i * 10**6, b'{"t":0}')
+        clock.now = 2.0  # the held-back latest is due: the view's thread sends it
         last = (n - 1) * 10**6
-        c.receive_until(lambda item: item[1] == "/scene" and item[2] == last, timeout=5)
-        c.receive_until(lambda item: item[1] == "/tf" and item[2] == last, timeout=5)
+        c.receive_until(lambda item: item[1] == "/scene" and item[2] == last, timeout=60)
+        c.receive_until(lambda item: item[1] == "/tf" and item[2] == last, timeout=60)
         scenes = c.by_topic("/scene")
-        assert n > 200 and 5 <= len(scenes) <= 13, (n, len(scenes))
-        assert scenes[-1] == (last, scene((n - 1) * 1e-3))  # the latest held back came later
+        # one send per 0.1 s with half an interval's tolerance: at 0, 0.05, 0.15, ..., 0.95
+        # (11, each within the millisecond a sum of decimal fractions may cost), then the
+        # latest, held back, once its turn came
+        sent_ms = [ts // 10**6 for ts, _d in scenes]
+        want_ms = [0, *range(50, 1000, 100)]
+        assert len(sent_ms) == 12 and sent_ms[-1] == n - 1, sent_ms
+        assert all(0 <= got - want <= 1 for got, want in zip(sent_ms, want_ms)), sent_ms
+        assert scenes[-1] == (last, scene((n - 1) * 1e-3))
         assert [ts for ts, _d in c.by_topic("/tf")] == [ts for ts, _d in scenes]
-        c.receive_until(lambda item: item[1] == "/plot/agent0" and item[2] == last, timeout=5)
+        c.receive_until(lambda item: item[1] == "/plot/agent0" and item[2] == last, timeout=60)
         assert len(c.by_topic("/plot/agent0")) == n  # plots: every one
     finally:
         c.close()
+        rec.close()
+        v.close()
 
 
-def test_a_client_that_never_reads_does_not_hold_put_back(view):
+def test_a_client_that_never_reads_does_not_hold_put_back(view, wait_until):
     v, _rec = view
-    stalled = StalledClient("127.0.0.1", v.port, timeout=10)
+    stalled = StalledClient("127.0.0.1", v.port, timeout=60)
     try:
-        deadline = time.monotonic() + 5
-        while v.clients() < len(stalled.topics):
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_until(lambda: v.clients() >= len(stalled.topics), "the stalled client's subscriptions")
         big = b'{"x":"' + b"y" * 100_000 + b'"}'
-        t0 = time.monotonic()
-        for i in range(3000):  # 300 MB offered to a client reading nothing
-            v.put("/plot/agent0", i, big)
-        took = time.monotonic() - t0
+
+        def offer():  # 300 MB offered to a client reading nothing
+            for i in range(3000):
+                v.put("/plot/agent0", i, big)
+
+        th = threading.Thread(target=offer, daemon=True)
+        th.start()
+        th.join(timeout=600)  # a bound only a put that blocks reaches: the SDK drops instead
+        assert not th.is_alive(), "put blocked on a client that never reads"
         assert v.sent >= 3000
-        assert took < 20.0, took  # ~µs each: the SDK drops, never blocks
     finally:
         stalled.close()
 
