@@ -1,15 +1,17 @@
-"""The ground-station process killed mid-run: its log survives up to about a second before.
+"""The ground-station process killed mid-run: its log survives up to about 0.4 s before.
 
 A real ``python -m soundseek ground-station`` process (Zenoh peer on
 ``tcp/127.0.0.1:<free port>``, multicast off) is fed a real run's messages by this test at a steady
 rate, then
 
 * SIGKILLed (by its pid): the unfinished ``run.mcap`` is read with the tolerant reader; every
-  message published until one second before the kill is there, intact, in order (each key's
-  messages are a prefix of what was sent), and so are the derived channels (scene, log);
+  message published until 0.4 s (the documented bound) before the kill is there, intact, in
+  order (each key's messages are a prefix of what was sent), and so are the derived channels
+  (scene, log);
 * SIGTERMed: the process finalises the file (summary section and footer) with a partial
   ``/summary`` whose counts are exactly the raw messages in the file;
-* left alone with the whole run: its counts equal what was sent, nothing missed.
+* left alone with the whole run: its counts, and the raw channels' message counts in the file,
+  equal what was sent on each key, nothing missed.
 """
 
 from __future__ import annotations
@@ -31,7 +33,6 @@ from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
-from soundseek.runtime.replay import capture_run
 from soundseek.runtime.zconfig import free_tcp_endpoint, make_config
 from soundseek.runtime.zenoh_bus import ZenohBus
 
@@ -39,12 +40,19 @@ REPO = Path(__file__).resolve().parents[1]
 RUN = "crash"
 RATE = 5000.0  # messages per second from the feeder
 KILL_AFTER = 3.0  # seconds of feeding before the signal
+#: the documented bound (docs/design.md, docs/performance.md): a SIGKILLed ground station loses
+#: at most about 0.4 s of what it had received (a flush every 0.25 s from a thread that looks
+#: every 0.125 s, and the fsync). Measured at 5,000 messages/s: 0.09-0.23 s
+LOSS_BOUND_S = 0.4
+#: the default run's bound: 1 s, so that a busy machine, where the station receives late,
+#: does not fail it; the slow test holds the station to LOSS_BOUND_S
+SAFE_S = 1.0
 
 
 @pytest.fixture(scope="module")
-def run_messages():
+def run_messages(captured):
     s = Scenario().replace(multi__duration=40.0)
-    msgs, summary = capture_run(s, RUN)
+    msgs, summary = captured(s, RUN)
     return s, msgs, summary
 
 
@@ -71,6 +79,8 @@ class GroundStationProcess:
                 self.endpoint,
                 "--out",
                 str(self.out),
+                "--log",
+                "full",  # every raw message kept: what is lost is the crash's doing alone
             ],
             cwd=str(REPO),
             stdout=self.logfile,
@@ -123,8 +133,12 @@ class Feeder(threading.Thread):
     def sent_by(self, when: float) -> int:
         return max((n for t, n in self.history if t <= when), default=0)
 
+    def sent_at(self, n: int) -> float:
+        """The wall time by which the first ``n`` messages had been sent (to 50 messages)."""
+        return min(t for t, k in self.history if k >= n)
 
-def _feed_then_signal(tmp_path, run_messages, sig):
+
+def _feed_then_signal(tmp_path, run_messages, sig, bound_s=SAFE_S):
     s, msgs, _summary = run_messages
     body = [m for m in msgs if wire.kind_of_key(RUN, m[0])[0] not in ("world_end", "final")]
     gs = GroundStationProcess(tmp_path, s)
@@ -142,9 +156,9 @@ def _feed_then_signal(tmp_path, run_messages, sig):
             rc = gs.proc.wait(10)
         feeder.stop.set()
         feeder.join(10)
-        safe = feeder.sent_by(t_signal - 1.0)
+        safe = feeder.sent_by(t_signal - bound_s)
         sent = feeder.sent_by(t_signal)
-        return body, safe, sent, rc, gs.out / "run.mcap", gs.log_text()
+        return body, safe, sent, rc, gs.out / "run.mcap", gs.log_text(), feeder, t_signal
     finally:
         gs.close()
 
@@ -171,19 +185,37 @@ def _check_prefixes(body, raw, safe):
     return sum(len(v) for v in raw.values())
 
 
-def test_sigkill_loses_at_most_about_a_second(tmp_path, run_messages):
-    body, safe, sent, rc, path, log = _feed_then_signal(tmp_path, run_messages, signal.SIGKILL)
+def _sigkill(tmp_path, run_messages, bound_s):
+    """Feed, SIGKILL, recover: every raw message sent up to ``bound_s`` before the kill is in the
+    file (each key's a prefix of what was sent on it, intact), and the seconds of feed lost
+    (kill time - when the last recovered one was sent) are at most ``bound_s``."""
+    out = _feed_then_signal(tmp_path, run_messages, signal.SIGKILL, bound_s)
+    body, safe, sent, rc, path, log, feeder, t_signal = out
     assert rc == -signal.SIGKILL, log
     res, raw, derived = _recovered(path)
     assert not res.complete and res.error is None
-    got = _check_prefixes(body, raw, safe)
-    assert safe >= (KILL_AFTER - 1.0) * RATE * 0.9
-    lost = sent - got
-    print(
-        f"\nSIGKILL: {sent} messages sent before the kill, {got} recovered, {lost} lost "
-        f"(≈ {lost / RATE:.2f} s at {RATE:.0f}/s); file {res.file_bytes} bytes, "
-        f"{res.valid_bytes} readable"
+    got = _check_prefixes(body, raw, safe)  # raw channels only: the derived ones are apart
+    assert safe >= (KILL_AFTER - bound_s) * RATE * 0.9  # the feed kept its rate
+    assert safe <= got <= sent
+    lost_s = t_signal - feeder.sent_at(got) if got < sent else 0.0
+    assert lost_s <= bound_s, (
+        f"SIGKILL: {sent} raw messages sent before the kill, {got} recovered: the last "
+        f"{lost_s:.2f} s of the feed lost; file {res.file_bytes} bytes, {res.valid_bytes} readable"
     )
+    return body, safe, derived
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("attempt", range(3))
+def test_sigkill_loses_at_most_the_documented_bound(tmp_path, run_messages, attempt):
+    """The documented 0.4 s, three kills. A wall-clock bound, hence slow (not in the default
+    run): on a machine loaded far past its cores the station receives late, and what it had not
+    received yet counts as lost here."""
+    _sigkill(tmp_path, run_messages, LOSS_BOUND_S)
+
+
+def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, run_messages):
+    body, safe, derived = _sigkill(tmp_path, run_messages, SAFE_S)
     # the derived channels were flushed with the raw ones
     t_safe = wire.decode(body[safe - 1][1]).t
     scenes = derived["/scene"]
@@ -194,7 +226,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, run_messages):
 
 
 def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages):
-    body, safe, _sent, rc, path, log = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
+    body, safe, _sent, rc, path, log, *_ = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
     assert rc == 1, log  # interrupted before the run ended
     res, raw, derived = _recovered(path)
     assert res.complete and res.error is None
@@ -218,7 +250,7 @@ def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     s, msgs, summary = run_messages
     # the first 12,000 messages, then the world's snapshots (the station follows the world's
     # clock through them: it refuses an end far ahead of anything it heard), its end, the finals
-    msgs = msgs[:12000] + [
+    msgs = list(msgs[:12000]) + [
         m
         for m in msgs[12000:]
         if wire.kind_of_key(RUN, m[0])[0] in ("world_state", "world_end", "final")
@@ -236,5 +268,10 @@ def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     assert got["messages_total"] == {"received": len(msgs), "missed": 0, "rejected": 0}
     with open(gs.out / "run.mcap", "rb") as f:
         stats = make_reader(f).get_summary().statistics
-    raw = sum(n for cid, n in stats.channel_message_counts.items())
-    assert raw >= len(msgs)
+    with open(gs.out / "run.mcap", "rb") as f:
+        channels = make_reader(f).get_summary().channels
+    raw = Counter()
+    for cid, n in stats.channel_message_counts.items():
+        if channels[cid].message_encoding == "msgpack":  # the raw channels, not the derived
+            raw[channels[cid].topic[1:]] += n
+    assert raw == want

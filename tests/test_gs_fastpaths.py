@@ -20,15 +20,14 @@ from ground_station.recorder import _agent_plot
 from ground_station.scene import RunView
 from soundseek.core import wire
 from soundseek.core.params import paper_multi
-from soundseek.runtime.replay import capture_run
 
 RUN = "fp"
 
 
 @pytest.fixture(scope="module")
-def run_messages():
+def run_messages(captured):
     s = paper_multi(3, seed=2).replace(multi__duration=12.0, physics__control_period_ms=10)
-    msgs, summary = capture_run(s, RUN)
+    msgs, summary = captured(s, RUN)
     return s, msgs, summary
 
 
