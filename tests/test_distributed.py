@@ -194,11 +194,12 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
     """sim/wall = 20 at --speed 20, over 10 wall seconds watched from outside.
 
     The ratio is the slope of a least-squares line through the (wall time the watcher got a
-    snapshot, its sim time) points, which averages away the watcher's own delivery jitter.
-    Measured on this 2-core machine with three other test runs beside it (5 runs): 19.94 to
-    20.03, mean 19.99, sd 0.04; idle, 19.99 to 20.00. The bound, 10 % (2.0), is over 40 sd
-    from that spread: a miss means the clock lost its pace (a world that waits for agents, a
-    clock that sleeps too long), not a busy machine.
+    snapshot, its sim time) points: about 2000 snapshots over 10 s, so a delivery jitter of
+    tens of milliseconds on each point moves the slope by well under 1 %. The 10 % bound is the
+    old default test's; it is not yet backed by a measured spread: on the shared 2-core machine
+    of this change (load average ~30) six attempts to measure it could not even start the
+    run (the world gave up waiting 30 s for the low-priority ground station). Measure it on a
+    quiet machine before narrowing it.
     """
     states, summary, _s = _realtime_run(tmp_path / "rt", 200.0, 20)
     assert summary["sim_time"] == pytest.approx(200.0)

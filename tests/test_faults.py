@@ -5,10 +5,19 @@ import math
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import pytest
 
-from soundseek.core.faults import DELAY, DELIVER, DROP, FaultModel, FaultsError, parse_faults
+from soundseek.core.faults import (
+    DELAY,
+    DELIVER,
+    DROP,
+    FaultModel,
+    FaultsError,
+    load_faults,
+    parse_faults,
+)
 from soundseek.core.params import Scenario
 from soundseek.runtime import engine
 
@@ -157,6 +166,25 @@ def test_killed_and_restarted_agent_ends_with_the_same_map():
     assert clean["digest"] != summary["digest"]  # the kill changed the run
 
 
+def test_lost_over_offered_is_the_set_rate():
+    """In a run, the map messages the model dropped over those it was offered is the file's
+    loss, 0.3. Offered: each map message an agent published (the ground station, not subject
+    to faults, received every one: its counts), once per other agent, 3 receivers. Decisions
+    are independent draws, so the lost count is binomial(offered, 0.3): its fraction has
+    sd sqrt(0.3 * 0.7 / offered), about 0.014 for the ~1000 offered here, and the test allows
+    4 sd (two seeds of the plan gave 0.6 and 1.2 sd)."""
+    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR)
+    plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.3}]}, duration=150.0)
+    r = engine.run_memory(s, faults=plan)
+    published = sum(v["received"] for k, v in r["messages"].items() if k.startswith("map/"))
+    offered = published * (s.n_agents - 1)
+    assert offered > 900
+    lost = r["faults"]["lost"]
+    assert set(lost) == {"map"}  # only the map keys were faulty
+    sd = math.sqrt(0.3 * 0.7 / offered)
+    assert abs(lost["map"] / offered - 0.3) <= 4 * sd, (lost, offered)
+
+
 def test_same_faults_same_digest_and_loss_is_counted():
     s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.5}]}, duration=150.0)
@@ -189,15 +217,42 @@ def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
     assert math.isfinite(mean_clean)
 
 
-@pytest.mark.parametrize("name", ["loss30", "bursty-partition-kill"])
-def test_shipped_fault_files_load(name):
-    from pathlib import Path
+ROOT = Path(__file__).resolve().parent.parent
 
-    from soundseek.core.faults import load_faults
 
-    root = Path(__file__).resolve().parent.parent
-    plan = load_faults(root / "deploy" / "faults" / f"{name}.toml", 4, 1000.0)
+def test_every_shipped_faults_file_is_tested():
+    assert sorted(p.stem for p in (ROOT / "deploy" / "faults").glob("*.toml")) == sorted(SHIPPED)
+
+
+#: each shipped faults file, the sim seconds a brief run of it takes (past its last fault) and
+#: the loss classes it must show
+SHIPPED = {"loss30": (20.0, {"map"}), "bursty-partition-kill": (212.0, {"map", "partition"})}
+#: a source 1.3 m from each starting corner: four detections by 3 s, so map traffic from then on
+CORNERS = "[multi]\nn_targets = 4\ntargets = [[29.0, 29.2], [-29.2, -29.0], [29.0, -29.1], [-29.1, 29.0]]\n"
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_fault_files_run(tmp_path, soundseek, name):
+    """The user's command with each shipped file, on the memory bus, briefly: it loads, every
+    fault in it acts (losses of each class counted, the kill and restart seen), and the
+    replicas end equal."""
+    duration, classes = SHIPPED[name]
+    path = ROOT / "deploy" / "faults" / f"{name}.toml"
+    plan = load_faults(path, 4, 1000.0)
     assert plan.links
+    scenario = tmp_path / "corners.toml"
+    scenario.write_text(CORNERS)
+    args = ["run", "--scenario-file", scenario, "--duration", duration, "--seed", "2"]
+    r = soundseek(*args, "--bus", "memory", "--faults", path, "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    faults = summary["faults"]
+    assert set(faults["lost"]) == classes and all(n > 0 for n in faults["lost"].values())
+    assert faults["replicas_equal"] is True
+    assert summary["agents_reporting"] == [0, 1, 2, 3]
+    if plan.kills:
+        (kill,) = plan.kills
+        assert faults["last_fault_end"] == kill.at + kill.restart_after
 
 
 def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
@@ -207,7 +262,7 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
         "[[partition]]\ngroups = [[0, 1], [2, 3]]\nstart = 20.0\nend = 50.0\n"
         "[[kill]]\nagent = 2\nat = 30.0\nrestart_after = 10.0\n"
     )
-    digests = []
+    summaries = []
     for bus in ("memory", "zenoh"):
         out = tmp_path / bus
         r = subprocess.run(
@@ -238,8 +293,13 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
         assert r.returncode == 0, r.stderr
         summary = json.loads((out / "summary.json").read_text())
         assert summary["agents_reporting"] == [0, 1, 2, 3]
-        digests.append(summary["digest"])
-    assert digests[0] == digests[1]
+        summaries.append(summary)
+    memory, zenoh = summaries
+    assert memory["digest"] == zenoh["digest"]
+    # what the faults did is the same on both buses: losses per class, when the map converged
+    assert memory["faults"] == zenoh["faults"]
+    assert set(memory["faults"]["lost"]) == {"map", "partition"}
+    assert memory["faults"]["map_converged_at"] >= 50.0
     world_log = (tmp_path / "zenoh" / "logs" / "world.log").read_text()
     assert "agent 2 left" in world_log  # the process really was killed ...
     assert "agent 2 joined" in world_log  # ... and restarted

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -26,7 +27,9 @@ from soundseek.core.params import (
     SingleSource,
     paper_multi,
     paper_single,
+    toml_loads,
 )
+from soundseek.runtime.engine import run_memory
 
 
 def test_defaults_are_the_papers_values():
@@ -206,3 +209,34 @@ def test_cli_refuses_options_that_do_not_fit_the_scenario(capsys):
         with pytest.raises(SystemExit) as exc:
             cli.main(argv)
         assert "bad scenario" in str(exc.value)
+
+
+# ---------------------------------------------------------------- the shipped scenario files
+SCENARIOS = Path(__file__).resolve().parent.parent / "deploy" / "scenarios"
+
+
+def test_the_shipped_scenario_files_are_the_papers_setups():
+    files = {p.name: p for p in SCENARIOS.iterdir()}
+    assert sorted(files) == ["multi.toml", "single.toml"]
+    multi = Scenario.from_dict(toml_loads(files["multi.toml"].read_text()))
+    single = Scenario.from_dict(toml_loads(files["single.toml"].read_text()))
+    assert multi == paper_multi()
+    assert single == paper_single()
+
+
+@pytest.mark.parametrize(
+    "name,short", [("multi.toml", ["--duration", "3"]), ("single.toml", ["--duration", "2"])]
+)
+def test_the_shipped_scenario_files_run(tmp_path, soundseek, name, short):
+    """The hand-started commands' files, through ``soundseek run --scenario-file``, briefly:
+    the run is the file's scenario (its digest is that of the same scenario built in code)."""
+    r = soundseek("run", "--scenario-file", SCENARIOS / name, *short, "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    s = Scenario.from_dict(toml_loads((SCENARIOS / name).read_text()))
+    if s.kind == "multi":
+        s = s.replace(multi__duration=3.0)
+    else:
+        s = s.replace(single__time_limit=2.0)
+    assert summary["digest"] == run_memory(s)["digest"]
+    assert summary["sim_time"] == pytest.approx(3.0 if s.kind == "multi" else 2.0)
