@@ -22,13 +22,27 @@ from soundseek.model.metrics import located_targets
 from soundseek.runtime import batch
 
 PAPER_TS = 251.662  # paper Table 1, σ_d² = 0.01, k_θ = 100
+#: t_s of that cell for seeds 0..9 (a run is a function of its scenario and seed: exact, to the
+#: 1 ms loop); seed 0 is the README's 250.887 s
+PINNED_TS = [
+    250.887,
+    251.742,
+    250.890,
+    251.010,
+    278.125,
+    250.761,
+    251.499,
+    250.788,
+    250.863,
+    251.009,
+]
 
 
 def test_table1_published_cell():
     # paper Table 1: t_s = 251.662 s for σ_d² = 0.01, k_θ = 100 (wrapped-normal preset, 1 ms loop)
     r = batch.run_single(paper_single(0.01, 100.0, seed=0))
     assert r["converged"]
-    assert abs(r["t_s"] - PAPER_TS) <= 0.02 * PAPER_TS
+    assert round(r["t_s"], 3) == PINNED_TS[0]  # seeded: the exact number, not a band
     assert r["final_distance"] <= 0.05
     # converged: the run ends 60 s (dwell) after the centroid entered the 5 cm ball; t_s is the
     # first listening time inside, at most one ball diameter at c later: 0.1 m / 0.2 m/s = 0.5 s
@@ -38,10 +52,21 @@ def test_table1_published_cell():
 
 
 def test_table1_cell_is_typical_not_lucky():
-    # the paper reports one run; the median over five seeds lies within the same 2 %
-    ts = [batch.run_single(paper_single(0.01, 100.0, seed=s))["t_s"] for s in range(5)]
-    assert all(t is not None for t in ts)
-    assert abs(float(np.median(ts)) - PAPER_TS) <= 0.02 * PAPER_TS
+    """The paper reports one run; is its 251.662 s a typical draw of this model?
+
+    Seeds 0..9 give PINNED_TS (checked exactly). Nine of them converge after the same
+    sequence of listening and moving phases and differ by the DoA noise alone: 250.76..251.74,
+    sd 0.35 s. One (seed 4) needs one more listening/moving cycle: +27 s. Taking the paper's run
+    for one draw of the main mode (sd 0.35 s) and the median of ten seeds as its centre
+    (standard error about 1.25 * 0.35 / sqrt(10) = 0.14 s, the median robust to the outlier),
+    the difference has sd sqrt(0.35² + 0.14²) = 0.38 s; the band is 3 of those, 1.15 s. (The
+    old band, 2 % = 5 s, was 13 sd wide: it could not tell this model from one 4 s off.)
+    """
+    ts = [batch.run_single(paper_single(0.01, 100.0, seed=s))["t_s"] for s in range(10)]
+    assert [round(t, 3) for t in ts] == PINNED_TS
+    main = sorted(ts)[:9]
+    assert float(np.std(main, ddof=1)) == pytest.approx(0.35, abs=0.02)
+    assert abs(float(np.median(ts)) - PAPER_TS) <= 3 * 0.38
 
 
 def test_no_motion_with_k_theta_0_1():
@@ -105,8 +130,8 @@ def test_multi_source_locates_a_target():
     assert len(r["targets"]) == 3
     # targets uniform in the 50 m square centred on the origin
     assert np.all(np.abs(np.array(r["targets"])) <= 25.0)
-    assert r["located"] >= 1
-    assert r["located"] == located_targets(r["targets"], r["detections"], 1.5) <= 3
+    assert r["located"] == 3 and len(r["detections"]) == 3  # seed 0: exact
+    assert r["located"] == located_targets(r["targets"], r["detections"], 1.5)
     # every detection point is the centre of an area or a growth event inside one
     for x, y in r["detections"]:
         assert any(math.hypot(x - cx, y - cy) <= rad + 1e-9 for cx, cy, rad in r["areas"])
