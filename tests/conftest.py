@@ -19,14 +19,10 @@ from __future__ import annotations
 import functools
 import json
 import os
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
+from support import run_soundseek, wait_until
 
-ROOT = Path(__file__).resolve().parent.parent
 REQUIRE_ENV = "SOUNDSEEK_REQUIRE_NETNS"
 
 #: requirement -> (probe in tests/netns.py, what to install)
@@ -126,34 +122,9 @@ def captured():
 
 
 # ---------------------------------------------------------------- the command line, waiting
-def run_soundseek(*args, timeout: float = 600, cwd=ROOT, env=None) -> subprocess.CompletedProcess:
-    """``python -m soundseek ARGS`` run to its end (text output captured, status not checked)."""
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=cwd,
-        env=env,
-        check=False,
-    )
-
-
 @pytest.fixture(scope="session")
 def soundseek():
     return run_soundseek
-
-
-def wait_until(pred, what: str, limit: float = 120.0, every: float = 0.02):
-    """Poll ``pred()`` until it returns something true (returned); fail naming ``what``."""
-    deadline = time.monotonic() + limit
-    while True:
-        got = pred()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            pytest.fail(f"{what}: not within {limit} s", pytrace=False)
-        time.sleep(every)
 
 
 @pytest.fixture(scope="session", name="wait_until")

@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import msgpack
 import msgspec
 import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
 
 #: what ``msgpack.unpackb`` raises on bytes that are not one msgpack value: its own errors (bad
 #: format, extra data, too deep), ValueError (a bad UTF-8 string, a non-str map key under
@@ -58,3 +66,30 @@ def unpacked_verdict(run: str, key: str, payload) -> tuple:
     if type(msg.sender) is not type(sender) or msg.sender != sender:
         return False, None
     return True, as_doc(msg)
+
+
+# ---------------------------------------------------------------- the command line, waiting
+def run_soundseek(*args, timeout: float = 600, cwd=ROOT, env=None) -> subprocess.CompletedProcess:
+    """``python -m soundseek ARGS`` run to its end (text output captured, status not checked)."""
+    return subprocess.run(
+        [sys.executable, "-m", "soundseek", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env,
+        check=False,
+    )
+
+
+def wait_until(pred, what: str, limit: float = 120.0, every: float = 0.02):
+    """Poll ``pred()`` until it returns something true (returned); fail naming ``what`` after
+    ``limit`` seconds (a bound only a hang reaches: the condition is what a test asserts)."""
+    deadline = time.monotonic() + limit
+    while True:
+        got = pred()
+        if got:
+            return got
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what}: not within {limit} s", pytrace=False)
+        time.sleep(every)

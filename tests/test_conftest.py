@@ -43,6 +43,7 @@ TEST = textwrap.dedent("""
 @pytest.fixture
 def tree(tmp_path):
     shutil.copy(HERE / "conftest.py", tmp_path / "conftest.py")
+    shutil.copy(HERE / "support.py", tmp_path / "support.py")
     (tmp_path / "netns.py").write_text(STUB)
     (tmp_path / "test_scratch.py").write_text(TEST)
     return tmp_path

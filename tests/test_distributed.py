@@ -9,6 +9,7 @@ import time
 
 import msgpack
 import pytest
+from support import run_soundseek as _cli
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
@@ -16,12 +17,6 @@ from soundseek.core.params import Scenario, paper_single
 from soundseek.runtime import zconfig
 from soundseek.runtime.launcher import Launch, scenario_args, wait_port
 from soundseek.runtime.zenoh_bus import ZenohBus
-
-
-def _cli(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 @pytest.mark.parametrize("kind", ["multi", "single"])

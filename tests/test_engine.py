@@ -2,10 +2,9 @@
 
 import csv
 import json
-import subprocess
-import sys
 
 import pytest
+from support import run_soundseek as _cli
 
 from soundseek.core.params import Scenario, paper_multi, paper_single
 from soundseek.runtime import batch, engine
@@ -52,16 +51,6 @@ def test_run_is_a_function_of_scenario_and_seed():
     assert a["digest"] == b["digest"]
     assert a["digest"] != c["digest"]
     assert a["messages_total"]["missed"] == 0 and a["messages_total"]["rejected"] == 0
-
-
-def _cli(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=600,
-    )
 
 
 def test_cli_run_multi_summary_and_plot(tmp_path):

@@ -22,6 +22,7 @@ import jsonschema
 import pytest
 from foxglove_ws import FoxgloveClient, StalledClient
 from mcap.reader import make_reader
+from support import run_soundseek
 
 from ground_station import foxglove as fg
 from ground_station.live import LiveError, LiveView, check_address, parse_address
@@ -216,14 +217,7 @@ RUN_ARGS = ["--scenario", "multi", "--duration", "40", "--seed", "5"]
 
 
 def _run(*args, timeout=600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", "run", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
+    return run_soundseek("run", *args, timeout=timeout)
 
 
 def _start(*args) -> subprocess.Popen:

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import run_soundseek as _cli
 
 pytest.importorskip(
     "cryptography",
@@ -36,12 +37,6 @@ from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
 RUN = "sec"
 P = wire.prefix(RUN)
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _cli(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 @pytest.fixture(scope="module")
