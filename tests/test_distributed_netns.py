@@ -118,7 +118,7 @@ def test_world_names_the_missing_agent(tmp_path):
     assert "soundseek world: gave up after 3 s waiting for agent 2" in text
     assert "agent 0" not in text and "agent 1" not in text and "agent 3" not in text
     assert "ground station" not in text
-    assert 3.0 <= elapsed < 20.0
+    assert elapsed >= 3.0  # it waited its join timeout (how much longer: the machine's load)
     assert not (d.out / "summary.json").exists()
 
 

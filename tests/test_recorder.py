@@ -536,17 +536,15 @@ def test_status_with_infinite_variance_plots_null(tmp_path):
     V(PLOT_SCHEMAS["soundseek.AgentPlot"]).validate(row)
 
 
-def test_idle_log_is_flushed_without_new_messages(tmp_path):
+def test_idle_log_is_flushed_without_new_messages(tmp_path, wait_until):
     from ground_station.mcap_log import TolerantReadResult
 
     gs, rec = _gs(tmp_path, flush_interval_s=0.05)
     gs.handle_raw(wire.key_world_state("t"), _state(1, 0.1))
-    import time
-
-    deadline = time.monotonic() + 5
-    while rec.log.durable_counts().get("/world/state", 0) < 1:
-        assert time.monotonic() < deadline, "the idle flusher did not flush"
-        time.sleep(0.01)
+    # no message comes after this one: only the idle flusher can make it durable
+    wait_until(
+        lambda: rec.log.durable_counts().get("/world/state", 0) >= 1, "the idle flusher's flush"
+    )
     res = TolerantReadResult()
     topics = [c.topic for _s, c, _m in read_messages_tolerant(tmp_path / "run.mcap", result=res)]
     assert "/world/state" in topics and not res.complete
