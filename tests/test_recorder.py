@@ -32,7 +32,6 @@ from ground_station.scene import MODE_COLOR, mode_name
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.runtime import engine
-from soundseek.runtime.replay import capture_run
 
 V = jsonschema.Draft202012Validator
 RUN = "local"
@@ -456,9 +455,9 @@ def test_rejections_losses_and_silent_agents_are_logged_rate_limited(tmp_path):
     assert partial["messages_total"] == {"received": 5, "missed": 2, "rejected": 100}
 
 
-def test_interrupted_log_is_finalised_with_a_partial_summary(tmp_path):
+def test_interrupted_log_is_finalised_with_a_partial_summary(tmp_path, captured):
     s = single_scenario().replace(single__time_limit=3.0)
-    msgs, _summary = capture_run(s, "t")
+    msgs, _summary = captured(s, "t")
     gs, rec = _gs(tmp_path, s)
     half = msgs[: len(msgs) // 2]
     for key, payload in half:
@@ -574,13 +573,13 @@ def _verdict(key, payload):
 
 
 @pytest.fixture(scope="module")
-def real_messages():
+def real_messages(captured):
     out = []
     for s in (
         single_scenario().replace(single__time_limit=2.0),
         multi_scenario().replace(multi__duration=2.0),
     ):
-        msgs, _ = capture_run(s, RUN)
+        msgs, _ = captured(s, RUN)
         out += msgs
     return out
 

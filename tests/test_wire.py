@@ -404,12 +404,10 @@ S_MULTI = Scenario().replace(multi__duration=10.0)
     ],
     ids=["multi", "multi-16", "single"],
 )
-def test_every_message_of_a_run_is_the_declared_form(scenario):
+def test_every_message_of_a_run_is_the_declared_form(scenario, captured):
     """Every message a run sends decodes on its key, and encoding the decoded Struct gives the
     same bytes: the nodes write nothing but the declaration."""
-    from soundseek.runtime.replay import capture_run
-
-    msgs, summary = capture_run(scenario, "local")
+    msgs, summary = captured(scenario, "local")
     kinds = set()
     for key, payload in msgs:
         msg = wire.decode_on_key("local", key, payload)
