@@ -130,7 +130,7 @@ def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
         launch.stop()
 
 
-def _realtime_run(out, duration: float, speed: float):
+def _realtime_run(out, duration: float, speed: float, *extra: str):
     """``soundseek run --clock realtime --speed SPEED`` of a ``duration`` s multi run, watched
     from outside over --listen: (the watcher's (wall, sim, ...) snapshots, summary, scenario)."""
     s = Scenario(seed=1).replace(multi__duration=duration)
@@ -139,7 +139,7 @@ def _realtime_run(out, duration: float, speed: float):
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
     args = ["run", "--scenario-file", scen, "--bus", "zenoh", "--clock", "realtime"]
-    args += ["--speed", speed, "--run", "rt", "--listen", endpoint, "--out", out]
+    args += ["--speed", speed, "--run", "rt", "--listen", endpoint, "--out", out, *extra]
     run = subprocess.Popen(
         [sys.executable, "-m", "soundseek", *map(str, args)],
         stdout=subprocess.PIPE,
@@ -171,7 +171,9 @@ def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
     # than two cores; the launcher starts them (and the ground station) at low priority so
     # the world, the clock, keeps its pace. How well it keeps it depends on the machine and its
     # load: that is the slow test below, not this one
-    states, summary, s = _realtime_run(tmp_path / "rt", 10.0, 20)
+    # (the station at normal priority: at nice 19 on a machine loaded far past its cores it may
+    # take longer to come up than the world waits for it, 30 s)
+    states, summary, s = _realtime_run(tmp_path / "rt", 10.0, 20, "--gs-priority", "normal")
     sims = [t for _w, t, *_ in states]
     assert sims == sorted(sims) and sims[-1] - sims[0] > 5.0
     assert summary["sim_time"] == pytest.approx(10.0) and summary["reason"] == "duration"
