@@ -24,7 +24,7 @@ import os
 import struct
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -163,6 +163,8 @@ class McapLog:
     :param background_flush: a timer thread calls :meth:`maybe_flush`; writes then flush only as
         a fallback, after twice ``flush_interval_s``.
     :param profile: MCAP header profile (empty: none).
+    :param clock: the wall clock the flush interval is measured on, in seconds
+        (``time.monotonic``; tests pass their own).
 
     Use as a context manager or call :meth:`close`; an unclosed file is still
     readable with :func:`read_messages_tolerant` up to its last flush.
@@ -178,11 +180,13 @@ class McapLog:
         flush_interval_s: float | None = 0.5,
         background_flush: bool = False,
         profile: str = "",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         options = _write_options(compression, chunk_size, zstd_level, profile)
         if flush_interval_s is not None and flush_interval_s < 0:
             raise ValueError("flush_interval_s must be >= 0 or None")
         self._path = os.fspath(path)
+        self._clock = clock
         self._flush_interval_s = flush_interval_s
         self._write_flush_s = (
             None
@@ -208,7 +212,7 @@ class McapLog:
             os.fsync(self._fd)
         except RuntimeError as exc:  # the writer's I/O failed (FoxgloveError): e.g. a full disk
             raise LogWriteError(self._path, exc) from None
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock()
 
     # ------------------------------------------------------------------ info
     @property
@@ -330,7 +334,7 @@ class McapLog:
                 raise self._failure(exc) from None
             self._counts[topic] += 1
             iv = self._write_flush_s
-            if iv is None or time.monotonic() - self._last_flush < iv:
+            if iv is None or self._clock() - self._last_flush < iv:
                 return
             counts = self._flush_locked()
         self._sync(counts)
@@ -373,7 +377,7 @@ class McapLog:
         """
         with self._lock:
             iv = self._flush_interval_s
-            if self._closed or iv is None or time.monotonic() - self._last_flush < iv:
+            if self._closed or iv is None or self._clock() - self._last_flush < iv:
                 return False
             counts = self._flush_locked()
         self._sync(counts)
@@ -399,7 +403,7 @@ class McapLog:
             self._writer.flush()
         except (RuntimeError, OSError) as exc:
             raise self._failure(exc) from None
-        self._last_flush = time.monotonic()
+        self._last_flush = self._clock()
         return dict(self._counts)
 
     def _sync(self, counts: dict[str, int]) -> None:

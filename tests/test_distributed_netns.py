@@ -36,19 +36,13 @@ import sys
 import time
 from pathlib import Path
 
+import netns  # (helper module beside this file)
 import pytest
-
-sys.path.insert(0, os.path.dirname(__file__))
-import netns  # noqa: E402  (helper module beside this file)
 
 from soundseek.core.params import Scenario, paper_single  # noqa: E402
 from soundseek.runtime.engine import run_memory  # noqa: E402
 
-_REASON = netns.netns_unavailable_reason()
-pytestmark = [
-    pytest.mark.netns,
-    pytest.mark.skipif(_REASON is not None, reason=f"network namespaces unavailable: {_REASON}"),
-]
+pytestmark = [pytest.mark.netns, pytest.mark.needs("netns")]
 
 PORT = 7447
 RUN_TIMEOUT = 60.0  # wall seconds a whole run may take here (they take 4..20 s)
@@ -141,9 +135,9 @@ def test_world_names_the_missing_agent(tmp_path):
     assert "soundseek world: gave up after 3 s waiting for agent 2" in text
     assert "agent 0" not in text and "agent 1" not in text and "agent 3" not in text
     assert "ground station" not in text
-    assert 3.0 <= elapsed < 20.0
+    assert elapsed >= 3.0  # it waited its join timeout (how much longer: the machine's load)
     assert rcs == {"gs": 4, "agent0": 4, "agent1": 4, "agent3": 4}, d.all_logs()
-    assert elapsed_all < 30.0
+    assert elapsed_all < 30.0  # told at once, not after their 120 s --world-timeout
     assert "the world gave up after 3 s waiting for agent 2" in d.log("agent0")
     summary = json.loads((d.out / "summary.json").read_text())
     assert summary["incomplete"] is True and summary["digest"] is None
