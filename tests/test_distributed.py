@@ -239,6 +239,23 @@ def _descendants(pid):
     return kids
 
 
+def _stop_all(proc, children) -> None:
+    """A launcher that did not end in time is killed, and so are the children it leaves (our
+    own processes, by pid; only while they are still soundseek processes), so that a failing
+    test never leaves a run going on for minutes behind it."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    for pid in children:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                mine = b"soundseek" in f.read()
+            if mine:
+                os.kill(pid, signal.SIGKILL)
+        except (OSError, ProcessLookupError):
+            pass
+
+
 def _assert_gone(pids) -> None:
     """Every one of ``pids`` has exited (gone, or a zombie awaiting its parent)."""
     for pid in pids:
@@ -278,8 +295,7 @@ def _start_long_run(out):
     deadline = time.monotonic() + 60
     while not ((out / "run.mcap").exists() and (out / "run.mcap").stat().st_size > 20000):
         if time.monotonic() > deadline:
-            proc.kill()
-            proc.wait()
+            _stop_all(proc, _descendants(proc.pid))
             raise AssertionError("the run never started")
         time.sleep(0.1)
     return proc, _descendants(proc.pid)
@@ -292,11 +308,9 @@ def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
         assert len(children) == 7  # router, ground station, 4 agents, world
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
+        _assert_gone(children)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    _assert_gone(children)
+        _stop_all(proc, children)
     assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
 
 
@@ -383,11 +397,9 @@ def _run_and_kill(out, role: str):
         assert len(victim) == 1
         os.kill(victim[0], signal.SIGKILL)  # our own child, by its pid
         _out, err = proc.communicate(timeout=30)
+        _assert_gone(children)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    _assert_gone(children)
+        _stop_all(proc, children)
     return proc.returncode, err
 
 
