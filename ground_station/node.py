@@ -21,9 +21,10 @@ from soundseek.core.node import MAX_KEYS, OTHER_KEYS
 from soundseek.core.params import SINGLE, Scenario
 from soundseek.model.exploration import Replica
 from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
+from soundseek.model.search import search_metrics
 
 #: kinds that change what the ground station waits for (the others are only counted and logged)
-_STATE_KINDS = frozenset(("world_state", "world_end", "final", "status"))
+_STATE_KINDS = frozenset(("world_state", "world_end", "final", "status", "map"))
 
 
 class KeyCounts:
@@ -122,6 +123,8 @@ class GroundStation:
         self.end: wire.WorldEnd | None = None
         self.finals: dict = {}
         self.map_history: list = []  # (t, agent, replica digest) from status messages
+        self.samples: list = []  # (t, agent, mode, x, y) from status messages
+        self.changes: dict = {}  # (agent, map_seq) -> (t, agent, map_seq, areas, growths)
         self.silent: set = set()
         self.summary: dict | None = None
         self.done = False
@@ -152,8 +155,16 @@ class GroundStation:
             self.end = msg
         elif kind == "final":
             self.finals[sender] = msg
-        elif kind == "status" and msg.map is not wire.UNSET:
-            self.map_history.append((msg.t, sender, msg.map))
+        elif kind == "status":
+            self.samples.append((msg.t, sender, msg.mode, msg.p[0], msg.p[1]))
+            if msg.map is not wire.UNSET:
+                self.map_history.append((msg.t, sender, msg.map))
+        elif kind == "map":
+            if not msg.full:  # an explorer's own change: its detection (search metrics)
+                self.changes.setdefault(
+                    (sender, msg.map_seq), (msg.t, sender, msg.map_seq, msg.areas, msg.growths)
+                )
+            return []
         self._maybe_finish()
         return []
 
@@ -297,6 +308,16 @@ class GroundStation:
                 areas=merged.circles(s.multi.kr),
                 targets=np.asarray(end.sources).tolist(),
                 replicas_equal=_replicas_equal(self.finals),
+            )
+            summary["search"] = search_metrics(
+                end.sources,
+                list(self.changes.values()),
+                self.samples,
+                self.map_history,
+                set(self.finals),
+                s.n_agents,
+                end.t,
+                s.multi,
             )
         if self.faults is not None:
             summary["faults"] = self._faults_summary(summary)
