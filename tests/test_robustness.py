@@ -1,39 +1,185 @@
-"""The robustness sweep's bookkeeping: every configuration and seed, rows on disk as they finish,
-the file in configuration order at the end, the table and the plot. (The runs themselves are the
-in-memory engine with a fault plan, which tests/test_faults.py checks.)"""
+"""The robustness sweep: its configurations, real (short) runs streamed to the CSV, a killed
+sweep that resumes without redoing or doubling a run, the statistics and figures, and the CLI's
+answers to bad input. (The sweep on a Dask cluster: tests/test_cluster.py.)"""
 
 from __future__ import annotations
 
 import csv
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-from soundseek.app import robustness
+import pytest
+
+from soundseek.app import robustness, stats
 from soundseek.core.faults import parse_faults
 
-
-def _fake_job(args):
-    name, loss, burst, part, run, seed, targets = args
-    located = targets - (1 if loss >= 0.5 and run % 2 else 0)
-    conv = "" if part == 0 else f"{robustness.PARTITION_START + part + 0.05 * (run + 1):.2f}"
-    return [name, loss, burst, part, run, seed, located, located + 3, 1, conv, int(loss * 100)]
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = 20.0  # sim seconds per run in these tests (the preset's 700 s in the real sweep)
 
 
-def test_sweep_writes_every_row_in_configuration_order(tmp_path, monkeypatch):
-    monkeypatch.setattr(robustness, "_job", _fake_job)  # forked pool workers inherit it
-    rows = robustness.robustness(tmp_path, runs=3, targets=5, jobs=2, seed=10)
-    with open(tmp_path / "robustness.csv", newline="") as fh:
-        got = list(csv.reader(fh))
-    assert got[0] == robustness.HEADER
+def _rows(path) -> list:
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.pop("DASK_SCHEDULER_ADDRESS", None)
+    return env
+
+
+def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     names = [c[0] for c in robustness.configs()]
-    assert [(r[0], int(r[4])) for r in got[1:]] == [(n, r) for n in names for r in range(3)]
-    assert [int(r[5]) for r in got[1:4]] == [10, 11, 12]  # seeds follow --seed
-    assert len(rows) == 3 * len(names)
-    assert (tmp_path / "robustness.png").stat().st_size > 1000
-    table = robustness.format_table(rows)
-    assert "| loss 0.5 | 3 | 4.67 ± 0.58 | 3/3 |  |" in table
-    assert "| partition 60 s | 3 | 5.00 ± 0.00 | 3/3 | 0.10 |" in table
+    assert names[0] == "clean" and len(names) == len(set(names)) == 16
+    assert {"no comm", "team 1", "team 2", "team 8", "partition 120 s", "bursty 0.8"} <= set(names)
+    for name, agents, loss, burst, part in robustness.configs():
+        plan = parse_faults(robustness._doc(loss, burst, part, agents, 700.0), agents, 700.0)
+        assert plan.empty == (name == "clean" or name.startswith("team "))
+        s = robustness.scenario("dropout", 3, 7, agents)
+        assert (s.n_agents, s.seed, s.end_time, s.multi.n_targets) == (agents, 7, 700.0, 5)
+    # the paper's preset: 1000 s, 3 + run mod 6 sources
+    assert [robustness.scenario("paper", r, r).multi.n_targets for r in range(7)] == [
+        3, 4, 5, 6, 7, 8, 3,
+    ]  # fmt: skip
 
 
-def test_every_configuration_is_a_valid_fault_plan():
-    for name, loss, burst, part in robustness.configs():
-        plan = parse_faults(robustness._doc(loss, burst, part), 4, 1000.0)
-        assert plan.empty == (name == "clean")
+def test_a_sweep_streams_real_runs_and_resumes_after_a_kill(tmp_path):
+    names = "clean,no comm,team 2"
+    fresh = tmp_path / "fresh"
+    err = io.StringIO()
+    rows = robustness.robustness(
+        fresh, seeds=2, names=names, jobs=1, seed=4, duration=SHORT, stream=err
+    )
+    got = _rows(fresh / "robustness.csv")
+    head = robustness.header("dropout")
+    assert got[0] == head and got[1:] == rows
+    assert [(r[1], r[6], r[7]) for r in got[1:]] == [
+        (n, str(i), str(4 + i)) for n in names.split(",") for i in range(2)
+    ]
+    by = {(r[1], r[6]): dict(zip(head, r)) for r in got[1:]}
+    assert (
+        by[("team 2", "0")]["agents"] == "2"
+        and len(by[("team 2", "0")]["distance_m"].split(";")) == 2
+    )
+    assert by[("no comm", "0")]["loss"] == "1.0" and by[("clean", "0")]["lost"] == "0"
+    assert float(by[("clean", "0")]["distance_mean_m"]) > 1.0
+    assert "6/6 runs" in err.getvalue()
+    assert (fresh / "robustness.png").stat().st_size > 10_000
+    assert (fresh / "robustness_costs.png").stat().st_size > 10_000
+    assert robustness.report(fresh) == rows  # --report: the table and figures of the CSV
+
+    # a sweep killed mid-write: two rows, one repeated, then a torn line
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    text = (fresh / "robustness.csv").read_text().splitlines(keepends=True)
+    (broken / "robustness.csv").write_text(text[0] + text[3] + text[1] + text[3] + text[5][:30])
+    err = io.StringIO()
+    again = robustness.robustness(
+        broken, seeds=2, names=names, jobs=1, seed=4, duration=SHORT, stream=err
+    )
+    assert "2 done before" in err.getvalue() and "4/4 runs" in err.getvalue()
+    assert _rows(broken / "robustness.csv") == got and again == rows
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_process_resumes_without_a_lost_or_doubled_row(tmp_path):
+    """SIGKILL the real command (its process group, by its pid) once rows are on disk, then run
+    it again: the CSV is the uninterrupted sweep's."""
+    cmd = [sys.executable, "-m", "soundseek", "robustness", "--seeds", "3",
+           "--configs", "clean,loss 0.8", "--duration", str(SHORT), "--jobs", "2"]  # fmt: skip
+    out = tmp_path / "killed"
+    p = subprocess.Popen(
+        cmd + ["--out", str(out)],
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    path = out / "robustness.csv"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and p.poll() is None:
+        if path.exists() and len(path.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.2)
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    partial = len(_rows(path)) - 1
+    assert partial >= 2
+    r = subprocess.run(cmd + ["--out", str(out)], env=_env(), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    if partial < 6:
+        assert f"{partial} done before" in r.stderr
+    whole = robustness.robustness(
+        tmp_path / "whole", seeds=3, names="clean,loss 0.8", jobs=1, duration=SHORT,
+        figures=False,
+    )  # fmt: skip
+    assert _rows(path)[1:] == whole
+
+
+def test_statistics_are_paired_t_intervals():
+    head = robustness.header("dropout")
+
+    def row(config, run, located):
+        r = dict.fromkeys(head, "")
+        r.update(config=config, run=str(run), seed=str(run), located=str(located))
+        return [r[h] for h in head]
+
+    rows = [row("clean", i, v) for i, v in enumerate([3, 4, 5, 4])]
+    rows += [row("loss 0.5", i, v) for i, v in enumerate([2, 4, 4, 2])]
+    m, h, n = stats.mean_ci([3, 4, 5, 4])
+    assert (m, n) == (4.0, 4)
+    assert h == pytest.approx(3.182446 * 0.816497 / 2, rel=1e-5)  # t(0.975, 3) · sd / √n
+    d, hd, nd = stats.paired_diff(rows, head, "located", "loss 0.5")
+    # differences −1, 0, −1, −2: mean −1, sd 0.8165
+    assert (d, nd) == (-1.0, 4) and hd == pytest.approx(h)
+    table = stats.format_table(rows, head)
+    assert "| loss 0.5 | 4 | 3.00 ± 1.84 | −1.00 ± 1.30 |" in table
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--configs", "clean,loss 0.42"], "unknown configuration 'loss 0.42'"),
+        (["--seeds", "0"], "--seeds must be at least 1"),
+        (["--preset", "huge"], "unknown preset 'huge'"),
+        (["--cluster", "tcp://127.0.0.1:PORT"], "cannot reach the Dask scheduler"),
+        (["--cluster", "127.0.0.1"], "bad cluster address"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
+    args = [a.replace("PORT", str(_free_port())) for a in args]
+    r = subprocess.run(
+        [sys.executable, "-m", "soundseek", "robustness", "--out", str(tmp_path / "o")] + args,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "o" / "robustness.csv").exists()
+
+
+def test_table2_reports_an_unreachable_cluster_in_one_line(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "soundseek", "table2", "--out", str(tmp_path), "--runs", "1",
+         "--cluster", f"tcp://127.0.0.1:{_free_port()}"],
+        env=_env(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "cannot reach the Dask scheduler" in r.stderr

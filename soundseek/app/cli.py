@@ -748,7 +748,7 @@ def _add_table1(sub) -> None:
     p.add_argument("--seeds", type=int, default=1, help="seeds per cell (default 1)")
     p.add_argument("--cells", help="S2:K,... (default: all 15 cells of the paper)")
     p.add_argument("--doa-noise", choices=params.SAMPLERS, default="wrapped-normal")
-    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    _add_pool_options(p)
     p.add_argument("--time-limit", type=_positive, default=2e4, help="sim seconds per run")
     p.set_defaults(func=_cmd_table1)
 
@@ -762,13 +762,16 @@ def _cmd_table1(args) -> int:
         raise SystemExit(f"soundseek table1: {exc}")
     if args.seeds < 1:
         raise SystemExit("soundseek table1: --seeds must be at least 1")
-    rows = tables.table1(
+    rows = _with_pool(
+        "table1",
+        tables.table1,
         args.out,
         seeds=args.seeds,
         cells=cells,
         sampler=args.doa_noise,
         jobs=args.jobs,
         time_limit=args.time_limit,
+        cluster=args.cluster,
     )
     print(tables.format_table1(rows))
     print(f"wrote {Path(args.out) / 'table1.csv'}")
@@ -781,7 +784,7 @@ def _add_table2(sub) -> None:
     p.add_argument("--runs", type=int, default=10, help="seeds per number of targets (default 10)")
     p.add_argument("--targets", default="3-8", help="N or A-B (default 3-8)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
-    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    _add_pool_options(p)
     p.set_defaults(func=_cmd_table2)
 
 
@@ -794,34 +797,89 @@ def _cmd_table2(args) -> int:
         raise SystemExit(f"soundseek table2: {exc}")
     if args.runs < 1:
         raise SystemExit("soundseek table2: --runs must be at least 1")
-    rows = tables.table2(args.out, runs=args.runs, targets=targets, seed=args.seed, jobs=args.jobs)
+    rows = _with_pool(
+        "table2",
+        tables.table2,
+        args.out,
+        runs=args.runs,
+        targets=targets,
+        seed=args.seed,
+        jobs=args.jobs,
+        cluster=args.cluster,
+    )
     print(tables.format_table2(rows))
     print(f"wrote {Path(args.out) / 'table2.csv'}")
     return 0
 
 
 def _add_robustness(sub) -> None:
-    p = sub.add_parser("robustness", help="located targets under peer-link loss and partitions")
+    p = sub.add_parser("robustness", help="what peer-link loss and partitions cost the search")
     p.add_argument(
-        "--out", required=True, type=_directory, help="directory for robustness.csv and .png"
+        "--out", required=True, type=_directory, help="directory for robustness.csv and figures"
     )
-    p.add_argument("--runs", type=int, default=10, help="seeds per configuration (default 10)")
-    p.add_argument("--targets", type=int, default=5, help="sources per run (default 5)")
+    p.add_argument(
+        "--seeds", "--runs", dest="seeds", type=int, default=20, help="seeds per configuration"
+    )
+    p.add_argument("--preset", default="dropout", help="dropout (default) or paper")
+    p.add_argument("--configs", help="comma-separated configuration names (default: all)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
-    p.add_argument("--jobs", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--duration", type=_positive, help="sim seconds per run (default: preset's)")
+    p.add_argument(
+        "--report", action="store_true", help="no runs: table and figures of the CSV in --out"
+    )
+    _add_pool_options(p)
     p.set_defaults(func=_cmd_robustness)
 
 
-def _cmd_robustness(args) -> int:
-    from soundseek.app import robustness
-
-    if args.runs < 1 or args.targets < 1:
-        raise SystemExit("soundseek robustness: --runs and --targets must be at least 1")
-    rows = robustness.robustness(
-        args.out, runs=args.runs, targets=args.targets, jobs=args.jobs, seed=args.seed
+def _add_pool_options(p) -> None:
+    p.add_argument("--jobs", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://host:8786 (default: $DASK_SCHEDULER_ADDRESS, else local)",
     )
-    print(robustness.format_table(rows))
-    print(f"wrote {Path(args.out) / 'robustness.csv'} and {Path(args.out) / 'robustness.png'}")
+
+
+def _with_pool(command: str, fn, *args, cluster=None, **kw):
+    """fn(*args, cluster=…, **kw) with a bad cluster address as a one-line error."""
+    from soundseek.runtime.pool import PoolError, cluster_address
+
+    try:
+        return fn(*args, cluster=cluster_address(cluster), **kw)
+    except PoolError as exc:
+        raise _bad_input(f"soundseek {command}: {exc}")
+
+
+def _cmd_robustness(args) -> int:
+    from soundseek.app import robustness, stats
+    from soundseek.runtime.pool import PoolError, cluster_address
+
+    try:
+        if args.report:
+            rows = robustness.report(args.out, args.preset)
+            print(stats.format_table(rows, robustness.header(args.preset)))
+            return 0
+        rows = robustness.robustness(
+            args.out,
+            seeds=args.seeds,
+            preset=args.preset,
+            names=args.configs,
+            jobs=args.jobs,
+            seed=args.seed,
+            cluster=cluster_address(args.cluster),
+            duration=args.duration,
+        )
+    except (robustness.SweepError, PoolError) as exc:
+        raise _bad_input(f"soundseek robustness: {exc}")
+    except Exception as exc:  # the cluster gave up on a run (e.g. every worker lost)
+        print(
+            f"soundseek robustness: the sweep stopped: {type(exc).__name__}: {exc}; "
+            "finished runs are in the CSV, run the command again to finish",
+            file=sys.stderr,
+        )
+        return 1
+    print(stats.format_table(rows, robustness.header(args.preset)))
+    print(f"wrote {Path(args.out) / 'robustness.csv'} and its figures")
     return 0
 
 

@@ -7,8 +7,6 @@ Table 2: mean number of located targets by four explorers over 10 runs of 1000 s
 from __future__ import annotations
 
 import csv
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from soundseek.app.progress import Progress
@@ -67,25 +65,25 @@ def _table2_job(args):
     return n, run, seed, r["located"], len(r["detections"]), r["sim_time"]
 
 
-def _pool_map(fn, jobs, n_jobs, label):
-    prog = Progress(len(jobs), label)
-    out = []
+def _pool_map(fn, jobs, n_jobs, label, cluster=None):
+    """fn over jobs on local processes or a Dask cluster (:mod:`soundseek.runtime.pool`); the
+    results in the jobs' order."""
+    from soundseek.runtime.pool import open_pool
+
+    pool = open_pool(cluster, n_jobs)
+    prog = Progress(len(jobs), f"{label} [{pool.workers()} workers]")
+    got = {}
     sim = 0.0
-    n_jobs = max(1, min(n_jobs or os.cpu_count() or 1, len(jobs)))
-    if n_jobs == 1:
-        for j in jobs:
-            res = fn(j)
-            out.append(res)
+    try:
+        for i, res in pool.run(fn, jobs):
+            got[i] = res
             sim += res[-1]
-            prog.update(len(out), sim)
-    else:
-        with ProcessPoolExecutor(n_jobs) as ex:
-            for res in ex.map(fn, jobs):
-                out.append(res)
-                sim += res[-1]
-                prog.update(len(out), sim)
-    prog.close()
-    return out
+            prog.label = f"{label} [{pool.workers()} workers]"
+            prog.update(len(got), sim)
+    finally:
+        prog.close()
+        pool.close()
+    return [got[i] for i in range(len(jobs))]
 
 
 def table1(
@@ -96,10 +94,11 @@ def table1(
     jobs=None,
     time_limit: float = 2e4,
     first_seed: int = 0,
+    cluster: str | None = None,
 ) -> list:
     cells = cells or [(s2, k) for s2 in SIGMAS for k in KAPPAS]
     work = [(s2, k, first_seed + i, sampler, time_limit) for s2, k in cells for i in range(seeds)]
-    rows = _pool_map(_table1_job, work, jobs, "table1")
+    rows = _pool_map(_table1_job, work, jobs, "table1", cluster)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "table1.csv", "w", newline="") as fh:
@@ -129,10 +128,10 @@ def format_table1(rows) -> str:
     return "\n".join(lines)
 
 
-def table2(out_dir, runs: int = 10, targets=None, seed: int = 0, jobs=None) -> list:
+def table2(out_dir, runs: int = 10, targets=None, seed: int = 0, jobs=None, cluster=None) -> list:
     targets = targets or list(range(3, 9))
     work = [(n, run, seed + run) for n in targets for run in range(runs)]
-    rows = _pool_map(_table2_job, work, jobs, "table2")
+    rows = _pool_map(_table2_job, work, jobs, "table2", cluster)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "table2.csv", "w", newline="") as fh:

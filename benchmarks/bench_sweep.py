@@ -1,0 +1,88 @@
+"""The robustness sweep on this machine's cores against the same sweep on a local Dask cluster of
+two one-thread workers (a scheduler and two worker processes on loopback, started and stopped
+here by pid). Prints wall times and the cluster's overhead; the CSVs must be equal.
+
+    python benchmarks/bench_sweep.py [--seeds 2] [--configs clean,loss\\ 0.5] [--duration 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from soundseek.app import robustness  # noqa: E402
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--configs", default="clean,loss 0.5,bursty 0.5")
+    ap.add_argument("--duration", type=float, default=100.0)
+    a = ap.parse_args()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("DASK_SCHEDULER_ADDRESS", None)
+    work = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+    kw = dict(seeds=a.seeds, names=a.configs, duration=a.duration, figures=False)
+    n = a.seeds * len(a.configs.split(","))
+
+    t = time.monotonic()
+    local = robustness.robustness(work / "local", jobs=2, **kw)
+    t_local = time.monotonic() - t
+
+    port = _port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+             "--port", str(port), "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+    ]  # fmt: skip
+    procs += [
+        subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", addr, "--nthreads", "1",
+             "--no-nanny", "--host", "127.0.0.1", "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=work,
+        )
+        for _ in range(2)
+    ]  # fmt: skip
+    try:
+        from distributed import Client
+
+        t = time.monotonic()
+        with Client(addr, timeout=60) as c:
+            c.wait_for_workers(2, timeout=120)
+        t_up = time.monotonic() - t
+        t = time.monotonic()
+        remote = robustness.robustness(work / "dask", cluster=addr, **kw)
+        t_dask = time.monotonic() - t
+    finally:
+        for p in reversed(procs):
+            os.kill(p.pid, signal.SIGTERM)
+            p.wait(30)
+    load = os.getloadavg()[0]
+    print(f"{n} runs of {a.duration:g} s ({a.configs}), load average {load:.1f}")
+    print(f"local, 2 processes:        {t_local:7.1f} s")
+    print(f"Dask, 2 workers:           {t_dask:7.1f} s  (cluster start {t_up:.1f} s, not included)")
+    print(f"cluster overhead:          {t_dask - t_local:+7.1f} s ({(t_dask / t_local - 1):+.0%})")
+    print("CSV equal:", local == remote)
+
+
+if __name__ == "__main__":
+    main()
