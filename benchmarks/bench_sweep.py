@@ -72,6 +72,14 @@ def main() -> None:
         t = time.monotonic()
         remote = robustness.robustness(work / "dask", cluster=addr, **kw)
         t_dask = time.monotonic() - t
+        # the engine's own cost per task: trivial tasks through the same pool
+        from soundseek.runtime.pool import open_pool
+
+        pool = open_pool(addr)
+        t = time.monotonic()
+        assert len(list(pool.run(abs, list(range(-200, 0))))) == 200
+        per_task = (time.monotonic() - t) / 200
+        pool.close()
     finally:
         for p in reversed(procs):
             os.kill(p.pid, signal.SIGTERM)
@@ -81,6 +89,7 @@ def main() -> None:
     print(f"local, 2 processes:        {t_local:7.1f} s")
     print(f"Dask, 2 workers:           {t_dask:7.1f} s  (cluster start {t_up:.1f} s, not included)")
     print(f"cluster overhead:          {t_dask - t_local:+7.1f} s ({(t_dask / t_local - 1):+.0%})")
+    print(f"Dask cost per task:        {per_task * 1e3:7.1f} ms (200 trivial tasks)")
     print("CSV equal:", local == remote)
 
 
