@@ -5,7 +5,7 @@ that is its detections, with their sim times; every status sample: time, agent, 
 replica digest) and calls :func:`search_metrics` at the end. Plain computation, no clock, so the
 same events give the same numbers whatever the engine.
 
-Definitions (README "Search metrics" and docs/robustness.md repeat them):
+Definitions (docs/robustness.md, linked from the README, repeats them):
 
 - ``located_at[j-1]``: the sim time at which the team's detections first lay within r_tt of j
   distinct sources (a source counts from its first detection within r_tt); ``None`` when the run
