@@ -3,7 +3,8 @@ and the baselines that frame them.
 
 Configurations: ``clean`` (4 explorers sharing explored areas), peer-link (``map/**``) loss at
 10/30/50/80 %, independent and bursty (Gilbert–Elliott, mean burst 4 messages), partitions of the
-team into two halves for 30/60/120 s from t = 300 s (a quarter of the run if that is shorter), and the baselines ``no comm`` (every map
+team into two halves for 30/60/120 s (from t = 450 s in the dropout preset, when the first
+sources are being found; 300 s in the paper preset), and the baselines ``no comm`` (every map
 message lost) and ``team 1``/``team 2``/``team 8`` (clean; ``clean`` is team 4). Every
 configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the node code,
 with its seeded receiver-side fault model), so differences to ``clean`` are paired.
@@ -35,10 +36,10 @@ BURST = 4.0
 TEAMS = (1, 2, 8)
 
 #: name -> (sources (an int, or None for the paper's 3 + run mod 6), duration [s], control
-#: period [ms], the largest number of sources a run has)
+#: period [ms], the largest number of sources a run has, when partitions start [s])
 PRESETS = {
-    "dropout": (5, 700.0, 100, 5),
-    "paper": (None, 1000.0, 10, 8),
+    "dropout": (5, 700.0, 100, 5, 450.0),
+    "paper": (None, 1000.0, 10, 8, PARTITION_START),
 }
 
 BASE_HEADER = [
@@ -110,12 +111,15 @@ def select(names: str | None) -> list:
     return [c for c in every if c[0] in wanted]
 
 
-def partition_start(duration: float) -> float:
-    """When partitions begin: at 300 s (a quarter of the run in runs shorter than 1200 s)."""
-    return min(PARTITION_START, duration / 4)
+def partition_start(duration: float, start: float = PARTITION_START) -> float:
+    """When partitions begin: at ``start`` (the preset's), or a quarter into a run whose
+    duration was cut below 4 × start."""
+    return min(start, duration / 4)
 
 
-def _doc(loss: float, burst: float, part: float, agents: int = 4, duration=1000.0) -> dict:
+def _doc(
+    loss: float, burst: float, part: float, agents: int = 4, duration=1000.0, start=PARTITION_START
+) -> dict:
     doc: dict = {}
     if loss > 0:
         rule = {"keys": ["map/**"], "loss": loss}
@@ -127,8 +131,8 @@ def _doc(loss: float, burst: float, part: float, agents: int = 4, duration=1000.
         doc["partition"] = [
             {
                 "groups": [list(range(half)), list(range(half, agents))],
-                "start": partition_start(duration),
-                "end": partition_start(duration) + part,
+                "start": partition_start(duration, start),
+                "end": partition_start(duration, start) + part,
             }
         ]
     return doc
@@ -136,7 +140,7 @@ def _doc(loss: float, burst: float, part: float, agents: int = 4, duration=1000.
 
 def scenario(preset: str, run: int, seed: int, agents: int = 4, duration=None) -> Scenario:
     """The scenario of run ``run`` (seed ``seed``) of a preset."""
-    sources, dur, period, _k = PRESETS[preset]
+    sources, dur, period, _k, _start = PRESETS[preset]
     n = sources if sources is not None else 3 + run % 6
     return Scenario(seed=seed).replace(
         multi__n_targets=n,
@@ -157,7 +161,8 @@ def run_row(job) -> list:
     preset, name, run, seed, duration = job
     _name, agents, loss, burst, part = next(c for c in configs() if c[0] == name)
     s = scenario(preset, run, seed, agents, duration)
-    plan = parse_faults(_doc(loss, burst, part, agents, s.end_time), s.n_agents, s.end_time)
+    doc = _doc(loss, burst, part, agents, s.end_time, PRESETS[preset][4])
+    plan = parse_faults(doc, s.n_agents, s.end_time)
     r = run_memory(s, run=f"rob{run}", faults=plan)
     f = r.get("faults", {})
     sr = r["search"]
