@@ -44,6 +44,11 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
         assert plan.empty == (name == "clean" or name.startswith("team "))
         s = robustness.scenario("dropout", 3, 7, agents)
         assert (s.n_agents, s.seed, s.end_time, s.multi.n_targets) == (agents, 7, 700.0, 5)
+    # partitions at the preset's start (450 s in 700 s runs), a quarter in when cut short
+    for duration, start in ((700.0, 450.0), (20.0, 5.0)):
+        doc = robustness._doc(0.0, 1.0, 120.0, 4, duration, robustness.PRESETS["dropout"][4])
+        (p,) = parse_faults(doc, 4, duration).partitions
+        assert (p.start, p.end) == (start, start + 120.0)
     # the paper's preset: 1000 s, 3 + run mod 6 sources
     assert [robustness.scenario("paper", r, r).multi.n_targets for r in range(7)] == [
         3, 4, 5, 6, 7, 8, 3,

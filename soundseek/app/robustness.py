@@ -112,9 +112,9 @@ def select(names: str | None) -> list:
 
 
 def partition_start(duration: float, start: float = PARTITION_START) -> float:
-    """When partitions begin: at ``start`` (the preset's), or a quarter into a run whose
-    duration was cut below 4 × start."""
-    return min(start, duration / 4)
+    """When partitions begin: at ``start`` (the preset's) if the longest partition ends before
+    the run does, else a quarter into the run (runs cut short with ``--duration``)."""
+    return start if start + max(PARTITIONS) < duration else duration / 4
 
 
 def _doc(
