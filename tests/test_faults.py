@@ -298,7 +298,11 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     assert memory["digest"] == zenoh["digest"]
     # what the faults did is the same on both buses: losses per class, when the map converged
     assert memory["faults"] == zenoh["faults"]
-    assert set(memory["faults"]["lost"]) == {"map", "partition"}
+    # (so that the equality means something: the fault windows are in it; this short run makes
+    # no detection, so no map message is sent or lost: the loss counts are checked against the
+    # set rate in the loss-rate test)
+    events = [e["event"] for e in memory["faults"]["events"]]
+    assert events == ["loss active", "partition start", "kill", "restart", "partition end"]
     assert memory["faults"]["map_converged_at"] >= 50.0
     world_log = (tmp_path / "zenoh" / "logs" / "world.log").read_text()
     assert "agent 2 left" in world_log  # the process really was killed ...

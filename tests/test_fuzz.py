@@ -61,6 +61,9 @@ class _Capture:
     def rejected(self, key, reason):
         self.rejected_msgs.append((key, reason))
 
+    def fault_event(self, t, text):
+        pass
+
     def finish(self, summary):
         pass
 
