@@ -168,6 +168,7 @@ def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
     assert "agent 2 exited with SIGKILL at sim time" in err, err
     assert "the world brakes it and the run goes on without it" in err
     assert "interrupted" not in err and "every process stopped" not in err
+    assert "before the run ended" not in err  # the station ended normally (status 3, a summary)
     assert summary is not None and summary["sim_time"] == pytest.approx(60.0)
     assert summary["incomplete"] is True
     assert summary["agents_reporting"] == [0, 1, 3]

@@ -437,8 +437,12 @@ class _Supervisor:
                 progress(t)
             self._scripted(actions)
             if gs.poll() is not None:
-                # the log is gone early (or failed: a full disk; its summary says so)
-                if gs.returncode != 0 or not (self.launch.out / "summary.json").exists():
+                # the log is gone early (or failed: a full disk; its summary says so); an
+                # incomplete run's station ends with EXIT_INCOMPLETE after its summary
+                from soundseek.runtime.runinfo import EXIT_INCOMPLETE
+
+                ended = gs.returncode in (0, EXIT_INCOMPLETE)
+                if not ended or not (self.launch.out / "summary.json").exists():
                     if gs.returncode == LOG_FAILED:  # its one line says why (a full disk)
                         _say(self.launch.tail("ground_station", 1))
                     _say(
