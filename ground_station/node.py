@@ -135,12 +135,8 @@ class GroundStation:
         self.guard = StationGuard(scenario, run, state_len=state_lengths())
         self._early: list = []  # finals that came before the world's end: (key, payload)
         # the fault windows not logged yet (kills and restarts the world logs itself)
-        windows = getattr(faults, "windows", None)  # (a FaultPlan; None without faults)
-        self._fault_events = [
-            e
-            for e in (windows(scenario.end_time) if windows is not None else ())
-            if e["event"] not in ("kill", "restart")
-        ]
+        windows = faults.windows(scenario.end_time) if faults is not None else ()
+        self._fault_events = [e for e in windows if e["event"] not in ("kill", "restart")]
         self.t = 0.0  # sim time of the latest world snapshot
         self.started_run = False  # a world snapshot came
         self.joined: set = set()  # agents seen alive (liveliness)

@@ -8,6 +8,7 @@ import pytest
 from agent.node import Explorer, FormationFollower, FormationLeader, ScenarioMismatch, agent_node
 from ground_station.node import GroundStation
 from soundseek.core import wire
+from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Node
 from soundseek.core.params import SINGLE, Scenario
 from world.node import WorldNode
@@ -84,7 +85,7 @@ def test_an_agent_takes_its_fault_model_and_senses_of_its_scenario_only():
 
 
 def test_the_ground_station_meets_the_protocol():
-    plan = object()
+    plan = FaultPlan()
     gs = GroundStation(MULTI, RUN, faults=plan)
     _meets_the_protocol(gs)
     assert (
