@@ -1,5 +1,5 @@
-"""``soundseek status``: against a live run (a real ``soundseek run --bus zenoh``, its router
-reachable on a loopback endpoint); it lists the run, its processes, the world's time and each
+"""``soundseek status``: against a live run (a real, secured ``soundseek run --bus zenoh``, its
+router reachable on a loopback TLS endpoint); it lists the run, its processes, the world's time and each
 agent's mode, publishes nothing, and exits."""
 
 import re
@@ -8,8 +8,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+import zenoh
+
 from soundseek.core import wire
-from soundseek.runtime import zconfig
+from soundseek.runtime import secure, zconfig
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 
@@ -23,7 +26,10 @@ def _status(*args, timeout=60):
 
 
 def test_status_of_a_live_run(tmp_path):
-    endpoint = zconfig.free_tcp_endpoint()
+    # a secured run (mutual TLS, the router's access control): status connects as `tool`
+    pytest.importorskip("cryptography", reason="the secure extra (cryptography) makes the certs")
+    endpoint = zconfig.free_tcp_endpoint(protocol="tls")
+    certs = tmp_path / "out" / "secure"  # where `run --secure` makes the run's certificates
     run = subprocess.Popen(
         [
             sys.executable,
@@ -36,6 +42,7 @@ def test_status_of_a_live_run(tmp_path):
             "st",
             "--duration",
             "300",
+            "--secure",
             "--listen",
             endpoint,
             "--out",
@@ -50,16 +57,20 @@ def test_status_of_a_live_run(tmp_path):
         deadline = time.monotonic() + 120
         while watcher is None:  # the router listens on the endpoint once it is up
             assert run.poll() is None and time.monotonic() < deadline
+            if not (certs / "tool.pem").exists():
+                time.sleep(0.5)
+                continue
             try:
-                watcher = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
-            except Exception:
+                tls = secure.tls_files(certs, "tool")
+                watcher = ZenohBus(zconfig.make_config("client", [endpoint], tls=tls))
+            except zenoh.ZError:  # the router is not listening yet
                 time.sleep(0.5)
         watcher.subscribe(wire.key_world_state("st"))
         while watcher.recv(0.2) is None:  # the run is under way
             assert run.poll() is None and time.monotonic() < deadline
-        # everything on the router (one run), then the run by name
-        for args in ([], ["--run", "st"]):
-            r = _status("--connect", endpoint, *args)
+        # every run on the router (one), then the run by name (as `tool`, then as the station)
+        for args in ([], ["--run", "st"], ["--run", "st", "--identity", "ground-station"]):
+            r = _status("--connect", endpoint, "--certs", str(certs), *args)
             assert r.returncode == 0, r.stderr
             out = r.stdout
             assert "run st: alive: world, ground station, 4 agents" in out, out
@@ -70,9 +81,13 @@ def test_status_of_a_live_run(tmp_path):
                     rf"agent {a}: alive, (listening|moving), last status [0-9.]+ s ago", out
                 ), out
         # a run that is not there
-        r = _status("--connect", endpoint, "--run", "nothere")
+        r = _status("--connect", endpoint, "--certs", str(certs), "--run", "nothere")
         assert r.returncode == 1 and "run nothere: alive: 0 agents" in r.stdout
         assert "world: no answer" in r.stdout
+        # without a certificate the secured router is not reachable: one line, not a traceback
+        r = _status("--connect", endpoint, "--run", "st")
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         watcher.close()
     finally:
         run.send_signal(signal.SIGTERM)  # our own process, by pid

@@ -717,6 +717,7 @@ def _add_status(sub) -> None:
         metavar="SECONDS",
         help="print it again every SECONDS until Ctrl-C (default: once)",
     )
+    zconfig.add_tls_args(p)  # a secured router (--certs DIR: the `tool` identity by default)
     p.set_defaults(func=_cmd_status)
 
 
@@ -737,7 +738,8 @@ def _cmd_status(args) -> int:
             raise _bad_input(f"soundseek status: --run: {exc}")
     where = ", ".join(args.connect)
     try:
-        config = zconfig.make_config("client", args.connect, None, args.config)
+        tls = zconfig.tls_from_args(args, "tool")
+        config = zconfig.make_config("client", args.connect, None, args.config, tls=tls)
     except ValueError as exc:
         raise _bad_input(f"soundseek status: {exc}")
     try:

@@ -26,7 +26,7 @@ CA = "ca"  #: DIR/ca.pem (public, every host), DIR/ca.key (stays private)
 ROUTER = "router"
 WORLD = "world"
 GROUND_STATION = "ground-station"
-TOOL = "tool"  #: outside tools (progress follower, viewers): subscribe only
+TOOL = "tool"  #: outside tools (progress follower, viewers, status): listen only
 DEFAULT_DAYS = 365
 DEFAULT_DNS = ("localhost",)
 DEFAULT_IPS = ("127.0.0.1",)
@@ -454,8 +454,8 @@ def _grants(run: str, identity: str) -> list:
     publishes only its own cmd/status/final/reading/map keys, reads its own sense key, the end
     and its peers' readings and maps, answers queries on its own map-replica and
     formation-state keys and asks its peers'; the ground station reads (and may query)
-    everything; the tool identity may only subscribe. Each declares only its own liveliness
-    token (``alive/<role>/<id>/<pid>``).
+    everything; the tool identity may only subscribe and ask for the run's description. Each
+    declares only its own liveliness token (``alive/<role>/<id>/<pid>``).
     """
     p = wire.prefix(run)
     alive = f"{p}/alive"
@@ -491,10 +491,15 @@ def _grants(run: str, identity: str) -> list:
             ("egress", _TOKENS, [f"{alive}/**"]),
             see_queryables,
         ]
-    if identity == TOOL:
+    if identity == TOOL:  # listens, and asks the world for the run's description (status)
         return [
             ("ingress", _SUBSCRIBE + _WATCH, everything),
             ("egress", _RECEIVE + _TOKENS, everything),
+            ("ingress", ("query",), [run_info]),
+            ("egress", ("reply",), [run_info]),
+            ("egress", ("declare_queryable",), [run_info]),
+            # status without --run follows every run's processes (this router carries one)
+            ("ingress", _WATCH, [f"{wire.PREFIX}/*/alive/**"]),
         ]
     if identity.startswith("agent-"):
         a = int(identity[len("agent-") :])

@@ -42,8 +42,8 @@ Endpoints = Union[None, str, Iterable[str]]
 
 
 def add_zenoh_args(parser):
-    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` and the TLS flags to ``parser``
-    (an ``argparse.ArgumentParser``; returned)."""
+    """Add ``--mode``, ``--connect``, ``--listen``, ``--config`` and the TLS flags
+    (:func:`add_tls_args`) to ``parser`` (an ``argparse.ArgumentParser``; returned)."""
     group = parser.add_argument_group("zenoh")
     group.add_argument(
         "--mode",
@@ -75,6 +75,11 @@ def add_zenoh_args(parser):
         default=None,
         help="Zenoh configuration file (json5); the flags above override it",
     )
+    return add_tls_args(parser)
+
+
+def add_tls_args(parser):
+    """Add ``--certs``, ``--identity`` and ``--tls-ca/-cert/-key`` to ``parser`` (returned)."""
     tls = parser.add_argument_group(
         "mutual TLS",
         "connect (or listen) over tls/HOST:PORT with this process's certificate; "
