@@ -4,16 +4,44 @@ The core's per-step functions are plain Python on floats and small numpy arrays,
 subset numba compiles. :func:`kernel` compiles them once (cached on disk), so the in-memory
 engine, the distributed nodes and the batch engine all run the same machine code. Setting
 ``SOUNDSEEK_NO_JIT=1`` runs them as plain Python (slow; for debugging only).
+
+numba loads its whole library of numpy implementations at the first kernel call of a process,
+and two optional probes in it import large packages no kernel here needs: ``scipy.linalg`` (to
+learn whether BLAS exists, for ``np.dot``, ``np.linalg`` and the like) and ``cffi`` (to type cffi
+functions). Together they were about a third of a node's warm start-up on the 2-core machine
+(docs/performance.md#start-up). :func:`_import_numba` loads that library at import instead, with
+the two probes answered "not installed", and puts the packages back at once: a kernel that used
+BLAS would say "scipy 0.16+ is required for linear algebra" (import scipy.linalg before this
+module, and it is found), and the rest of the process imports scipy as usual.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 
 _DISABLED = os.environ.get("SOUNDSEEK_NO_JIT", "") not in ("", "0")
 
+#: what numba's optional probes import and no kernel here uses (see the module's text)
+_NOT_PROBED = ("scipy.linalg.cython_blas", "cffi")
+
+
+def _import_numba():
+    hidden = [name for name in _NOT_PROBED if name not in sys.modules]
+    for name in hidden:
+        sys.modules[name] = None  # an import of it raises ImportError
+    try:
+        import numba
+        import numba.np.arraymath  # noqa: F401  (numba's numpy library, its BLAS probe)
+    finally:
+        for name in hidden:
+            if sys.modules.get(name, 0) is None:
+                del sys.modules[name]
+    return numba
+
+
 if not _DISABLED:
-    import numba
+    numba = _import_numba()
 
     def kernel(fn=None, *, inline=False, nogil=True):
         """Compile ``fn``; ``inline=True`` inlines it into compiled callers (hot small kernels);
