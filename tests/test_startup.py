@@ -90,3 +90,23 @@ def test_run_from_a_checkout_directory_runs_the_installed_package(tmp_path):
     for log in (out / "logs").glob("*.log"):
         assert "decoy" not in log.read_text()
     assert (out / "summary.json").is_file()
+
+
+def test_a_node_process_runs_its_kernels_without_importing_scipy_or_cffi():
+    """numba's optional probes of scipy.linalg (BLAS) and cffi are skipped (soundseek.core.jit):
+    a whole in-memory warm-up runs without either in the process, and both still import after."""
+    code = (
+        "import sys\n"
+        "from soundseek.core import params\n"
+        "from soundseek.runtime.engine import warm_up\n"
+        "warm_up(params.paper_multi())\n"
+        "print(sorted(m for m in ('scipy.linalg', 'cffi') if m in sys.modules))\n"
+        "import scipy.linalg, cffi\n"
+        "print('imported')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_NO_JIT"}
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["[]", "imported"], r.stdout

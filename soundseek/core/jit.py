@@ -32,7 +32,10 @@ def _import_numba():
         sys.modules[name] = None  # an import of it raises ImportError
     try:
         import numba
-        import numba.np.arraymath  # noqa: F401  (numba's numpy library, its BLAS probe)
+        from numba.core.registry import cpu_target
+
+        cpu_target.target_context.refresh()  # numba's numpy library (its BLAS probe)
+        cpu_target.typing_context.refresh()  # and its typing (its cffi probe)
     finally:
         for name in hidden:
             if sys.modules.get(name, 0) is None:
