@@ -160,7 +160,7 @@ def runs():
 
 
 def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
-    run = runs(tmp_path, "crash", 60.0)
+    run = runs(tmp_path, "crash", 30.0)
     t_kill = run.wait_sim(15.0)
     run.kill_agent(2)
     rc, err, summary = run.finish()
@@ -169,7 +169,7 @@ def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
     assert "the world brakes it and the run goes on without it" in err
     assert "interrupted" not in err and "every process stopped" not in err
     assert "before the run ended" not in err  # the station ended normally (status 3, a summary)
-    assert summary is not None and summary["sim_time"] == pytest.approx(60.0)
+    assert summary is not None and summary["sim_time"] == pytest.approx(30.0)
     assert summary["incomplete"] is True
     assert summary["agents_reporting"] == [0, 1, 3]
     [lost] = summary["agents_lost"]
@@ -209,6 +209,7 @@ def test_with_restart_on_failure_the_agent_comes_back_and_rejoins(tmp_path, runs
     assert old not in _children(run.proc.pid)
 
 
+@pytest.mark.slow  # (the policy's bound; the default run keeps the restart that works)
 def test_a_restart_that_keeps_failing_stops_at_its_maximum(tmp_path, runs):
     run = runs(
         tmp_path,
@@ -256,7 +257,7 @@ def test_with_every_agent_gone_the_run_stops(tmp_path, runs):
 def test_a_scripted_kill_is_not_a_failure(tmp_path, runs):
     faults = tmp_path / "kill.toml"
     faults.write_text("[[kill]]\nagent = 2\nat = 15.0\n")
-    run = runs(tmp_path, "scripted", 40.0, "--faults", str(faults))
+    run = runs(tmp_path, "scripted", 25.0, "--faults", str(faults))
     rc, err, summary = run.finish()
     assert rc == 0, err
     assert "exited with" not in err

@@ -88,7 +88,10 @@ def _start_run(tmp_path, s, run):
 def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
     # a source next to agent 0's start: agent 0 detects early, so there is a map to rejoin with
     s = Scenario(seed=2).replace(
-        multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)), multi__duration=150.0
+        multi__n_targets=2,
+        multi__targets=((27.0, 26.0), (-20.0, 10.0)),
+        multi__duration=150.0,
+        physics__control_period_ms=100,  # (10 ticks a sim second: the same story, sooner)
     )
     out, endpoint, launch, common = _start_run(tmp_path, s, "killtest")
     watcher = Watcher(endpoint, "killtest")
@@ -317,7 +320,7 @@ def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
 def test_single_source_leader_loss_stops_the_formation(tmp_path):
     """Losing leader 1 hands coordination to leader 3; with a member's readings missing the
     formation stops and listens (it cannot measure a DoA with three members)."""
-    s = paper_single(0.01, 100.0, seed=0, time_limit=60.0).replace(
+    s = paper_single(0.01, 100.0, seed=0, time_limit=20.0).replace(
         physics__control_period_ms=10, single__target=(3.0, 4.0)
     )
     out, endpoint, launch, common = _start_run(tmp_path, s, "lead")

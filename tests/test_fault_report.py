@@ -33,6 +33,8 @@ SCENARIO = """kind = "multi"
 n_targets = 2
 targets = [[27.0, 26.0], [-20.0, 10.0]]
 duration = 120.0
+[physics]
+control_period_ms = 100
 """
 
 

@@ -25,6 +25,11 @@ from soundseek.runtime import engine
 NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
 
 
+#: 10 control periods a sim second instead of 100 (the dropout preset's): the fault windows are in
+#: sim time, so the same story in a fifth of the CPU
+COARSE = dict(physics__control_period_ms=100)
+
+
 def _plan(doc, n=4, duration=1000.0):
     return parse_faults(doc, n, duration)
 
@@ -143,7 +148,7 @@ def test_rules_narrow_by_key_sender_receiver_and_time():
 
 
 def test_partition_heals_and_replicas_converge_within_5_s():
-    s = Scenario(seed=2).replace(multi__duration=200.0, **NEAR)
+    s = Scenario(seed=2).replace(multi__duration=200.0, **NEAR, **COARSE)
     plan = _plan(
         {"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 120.0}]}, duration=200.0
     )
@@ -156,7 +161,7 @@ def test_partition_heals_and_replicas_converge_within_5_s():
 
 
 def test_killed_and_restarted_agent_ends_with_the_same_map():
-    s = Scenario(seed=2).replace(multi__duration=170.0, **NEAR)
+    s = Scenario(seed=2).replace(multi__duration=170.0, **NEAR, **COARSE)
     plan = _plan({"kill": [{"agent": 0, "at": 150.0, "restart_after": 10.0}]}, duration=170.0)
     summary = engine.run_memory(s, faults=plan)
     assert summary["agents_reporting"] == [0, 1, 2, 3]
@@ -186,7 +191,7 @@ def test_lost_over_offered_is_the_set_rate():
 
 
 def test_same_faults_same_digest_and_loss_is_counted():
-    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR)
+    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR, **COARSE)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.5}]}, duration=150.0)
     a = engine.run_memory(s, faults=plan)
     b = engine.run_memory(s, faults=plan)
@@ -275,6 +280,8 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
                 "multi",
                 "--duration",
                 "70",
+                "--control-period",
+                "100",  # (the faults act in sim time; fewer ticks, the same windows)
                 "--targets",
                 "2",
                 "--seed",

@@ -179,7 +179,7 @@ def test_nobody_waits_forever_for_a_world_that_never_comes(run):
 
 
 def test_a_ground_station_with_another_scenario_stops_at_once(run):
-    run.world("--join-timeout", "20")
+    run.world("--join-timeout", "8")  # (it says whom it waits for every 5 s: once, here)
     other = run.out / "other.json"
     doc = json.loads(run.scenario.read_text())
     doc["seed"] = 7
@@ -194,4 +194,4 @@ def test_a_ground_station_with_another_scenario_stops_at_once(run):
     # the world, which never got its station, gives up (and says whom it waited for)
     assert run.wait("world", 60.0) == 2, run.logs()
     assert "waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")
-    assert "gave up after 20 s waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")
+    assert "gave up after 8 s waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")

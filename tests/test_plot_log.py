@@ -40,7 +40,9 @@ def _logged(tmp_path_factory, name, scenario):
 @pytest.fixture(scope="module")
 def multi1(tmp_path_factory):
     """A multi-source run with one source and four explorers: the shape of the formation run."""
-    s = params.paper_multi(n_targets=1, seed=3).replace(multi__duration=20.0)
+    s = params.paper_multi(n_targets=1, seed=3).replace(
+        multi__duration=20.0, physics__control_period_ms=100
+    )
     return _logged(tmp_path_factory, "multi1", s)
 
 
