@@ -151,8 +151,49 @@ class LogWriteError(OSError):
         return f"cannot write {self.path} ({self.cause}; space left there: {free}){kept}"
 
 
+#: the space held beside a log while it is written, given back when it closes (:class:`Reserve`)
+RESERVE_BYTES = 256 * 1024
+
+
+class Reserve:
+    """``size`` bytes of disk held in ``directory`` by an unlinked file, so that the files a run
+    writes after its log (``summary.json``, a few kB) still fit when the log has filled the
+    disk. :meth:`release` gives the space back; so does the process's end, even a SIGKILL (the
+    file has no name). Where the space cannot be had, it holds nothing and says nothing."""
+
+    def __init__(self, directory, size: int = RESERVE_BYTES) -> None:
+        self._fd = None
+        try:
+            fd = os.open(os.fspath(directory), os.O_TMPFILE | os.O_RDWR, 0o600)
+        except (AttributeError, OSError):  # no O_TMPFILE here: a named file, unlinked at once
+            try:
+                path = os.path.join(os.fspath(directory), f".soundseek-reserve-{os.getpid()}")
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+                os.unlink(path)
+            except OSError:
+                return
+        try:
+            os.posix_fallocate(fd, 0, size)
+        except (AttributeError, OSError):
+            os.close(fd)
+            return
+        self._fd = fd
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 class McapLog:
     """An MCAP file being written, flushed durably every ``flush_interval_s``.
+
+    It holds :data:`RESERVE_BYTES` of the disk beside the file (:class:`Reserve`) until it is
+    closed, so that a full disk still leaves room for the run's summary.
 
     :param path: file to create (truncated if it exists).
     :param chunk_size: uncompressed bytes after which a chunk is closed even between flushes.
@@ -212,6 +253,7 @@ class McapLog:
             os.fsync(self._fd)
         except RuntimeError as exc:  # the writer's I/O failed (FoxgloveError): e.g. a full disk
             raise LogWriteError(self._path, exc) from None
+        self._reserve = Reserve(os.path.dirname(os.path.abspath(self._path)))
         self._last_flush = self._clock()
 
     # ------------------------------------------------------------------ info
@@ -440,6 +482,7 @@ class McapLog:
                     except (RuntimeError, OSError):
                         pass
                 os.close(self._fd)
+                self._reserve.release()  # the summary's room, now that the log is done
 
     def _failure(self, exc: BaseException) -> LogWriteError:
         """The log's first write failure (kept: every later write raises it again)."""

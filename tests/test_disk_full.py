@@ -142,3 +142,43 @@ def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(
         if c.topic == "/world/state"
     ]
     assert states and not res.complete and res.error is None
+
+
+def test_a_log_holds_room_for_the_summary_until_it_closes(tmp_path, small_disk):
+    """On a 1 MB tmpfs: with a log open, a file written until the disk is full leaves the room
+    the log holds (:data:`mcap_log.RESERVE_BYTES`); once the log is closed, a summary-sized
+    file still fits (before the reserve, whether it fit depended on where the log tore)."""
+    import subprocess
+    import sys
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    code = (
+        "import errno, os, sys\n"
+        "from ground_station.mcap_log import McapLog, RESERVE_BYTES\n"
+        "d = sys.argv[1]\n"
+        "log = McapLog(os.path.join(d, 'run.mcap'))\n"
+        "fd = os.open(os.path.join(d, 'filler'), os.O_CREAT | os.O_WRONLY)\n"
+        "try:\n"
+        "    while True:\n"
+        "        os.write(fd, b'x' * 4096)\n"
+        "except OSError as e:\n"
+        "    assert e.errno == errno.ENOSPC, e\n"
+        "os.close(fd)\n"
+        "try:\n"
+        "    open(os.path.join(d, 'probe'), 'wb', buffering=0).write(b'z' * 8192)\n"
+        "    sys.exit('the disk was not full')\n"
+        "except OSError as e:\n"
+        "    assert e.errno == errno.ENOSPC, e\n"
+        "os.unlink(os.path.join(d, 'probe'))\n"
+        "log.close()\n"
+        "with open(os.path.join(d, 'summary.json'), 'wb', buffering=0) as f:\n"
+        "    f.write(b'y' * (RESERVE_BYTES - 16 * 1024))\n"
+        "print('fits', sorted(os.listdir(d)))\n"
+    )
+    script = f'mount -t tmpfs -o size=1m none {disk} && {sys.executable} -c "$0" {disk}'
+    r = subprocess.run(
+        ["unshare", "-m", "sh", "-c", script, code], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "fits ['filler', 'run.mcap', 'summary.json']", r.stdout
