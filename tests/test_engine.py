@@ -10,7 +10,9 @@ from soundseek.core.params import Scenario, paper_multi, paper_single
 from soundseek.runtime import batch, engine
 
 
-@pytest.mark.parametrize("period", [1, 10])
+# (at 1 ms the same scenario is pinned for both engines, to one digest: test_pinned's
+# memory-single-near-1ms and batch-single-near-1ms)
+@pytest.mark.parametrize("period", [pytest.param(1, marks=pytest.mark.slow), 10])
 def test_memory_engine_equals_batch_single(period):
     # a target close to the start, so that several listening/moving phases fit in a short run
     s = paper_single(0.01, 100.0, seed=3, time_limit=15.0).replace(
@@ -24,7 +26,8 @@ def test_memory_engine_equals_batch_single(period):
     assert m["sim_time"] == b["sim_time"]
 
 
-@pytest.mark.parametrize("period", [1, 10])
+# (the 1 ms loop of the multi-source run is slow here; its memory run is pinned in test_pinned)
+@pytest.mark.parametrize("period", [pytest.param(1, marks=pytest.mark.slow), 10])
 def test_memory_engine_equals_batch_multi(period):
     # explicit targets next to agent 0's start so that detections and areas happen early
     s = paper_multi(2, seed=5).replace(

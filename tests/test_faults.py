@@ -178,7 +178,7 @@ def test_lost_over_offered_is_the_set_rate():
     are independent draws, so the lost count is binomial(offered, 0.3): its fraction has
     sd sqrt(0.3 * 0.7 / offered), about 0.014 for the ~1000 offered here, and the test allows
     4 sd (two seeds of the plan gave 0.6 and 1.2 sd)."""
-    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR)
+    s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR, **COARSE)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.3}]}, duration=150.0)
     r = engine.run_memory(s, faults=plan)
     published = sum(v["received"] for k, v in r["messages"].items() if k.startswith("map/"))
@@ -233,7 +233,10 @@ def test_every_shipped_faults_file_is_tested():
 #: the loss classes it must show
 SHIPPED = {"loss30": (20.0, {"map"}), "bursty-partition-kill": (212.0, {"map", "partition"})}
 #: a source 1.3 m from each starting corner: four detections by 3 s, so map traffic from then on
-CORNERS = "[multi]\nn_targets = 4\ntargets = [[29.0, 29.2], [-29.2, -29.0], [29.0, -29.1], [-29.1, 29.0]]\n"
+CORNERS = (
+    "[multi]\nn_targets = 4\ntargets = [[29.0, 29.2], [-29.2, -29.0], [29.0, -29.1], [-29.1, 29.0]]\n"
+    "[physics]\ncontrol_period_ms = 100\n"  # (the faults act in sim time: fewer ticks)
+)
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))

@@ -41,7 +41,7 @@ def multi_scenario():
     return paper_multi(2, seed=5).replace(
         multi__duration=150.0,
         multi__targets=((27.0, 26.0), (-20.0, 10.0)),
-        physics__control_period_ms=10,
+        physics__control_period_ms=100,  # (fewer messages to read back; the same kinds)
     )
 
 
