@@ -186,7 +186,7 @@ def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
 
 
 #: the bound on the measured sim/wall ratio at --speed 20 (see the test)
-PACE_TOLERANCE = 0.10
+PACE_TOLERANCE = 0.005
 
 
 @pytest.mark.slow
@@ -195,11 +195,12 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
 
     The ratio is the slope of a least-squares line through the (wall time the watcher got a
     snapshot, its sim time) points: about 2000 snapshots over 10 s, so a delivery jitter of
-    tens of milliseconds on each point moves the slope by well under 1 %. The 10 % bound is the
-    old default test's; it is not yet backed by a measured spread: on the shared 2-core machine
-    of this change (load average ~30) six attempts to measure it could not even start the
-    run (the world gave up waiting 30 s for the low-priority ground station). Measure it on a
-    quiet machine before narrowing it.
+    tens of milliseconds on each point moves the slope by well under 1 %. Measured on the
+    2-core machine (2026-12-23, five runs of this test's run back to back, load average 1 at
+    the start and 8 by the end, the run's own processes): 20.0002, 19.9987, 19.9984, 19.9948,
+    20.0009, i.e. mean 19.9986, sd 0.0024, the worst 0.026 % off. The bound, 0.5 %, is 20 times
+    that worst deviation (about 40 sd): room for a busier machine than that, and still 20 times
+    tighter than the old 10 %.
     """
     states, summary, _s = _realtime_run(tmp_path / "rt", 200.0, 20)
     assert summary["sim_time"] == pytest.approx(200.0)
