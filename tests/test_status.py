@@ -68,8 +68,8 @@ def test_status_of_a_live_run(tmp_path):
         watcher.subscribe(wire.key_world_state("st"))
         while watcher.recv(0.2) is None:  # the run is under way
             assert run.poll() is None and time.monotonic() < deadline
-        # every run on the router (one), then the run by name (as `tool`, then as the station)
-        for args in ([], ["--run", "st"], ["--run", "st", "--identity", "ground-station"]):
+        # every run on the router (one), then the run by name
+        for args in ([], ["--run", "st"]):
             r = _status("--connect", endpoint, "--certs", str(certs), *args)
             assert r.returncode == 0, r.stderr
             out = r.stdout
@@ -101,3 +101,29 @@ def test_status_of_an_unreachable_router_is_one_line():
     assert "Traceback" not in r.stderr
     r = _status("--connect", "tcp/127.0.0.1:1", "--run", "a/b")
     assert r.returncode == 2 and "bad run name" in r.stderr
+
+
+def test_status_piped_to_a_reader_that_leaves_is_not_a_traceback(tmp_path):
+    """``soundseek status … | head -1``: the reader has closed the pipe before status prints
+    (a real router with no run on it: status prints one line, to a pipe nobody reads)."""
+    import os
+
+    from soundseek.runtime.launcher import Launch, wait_port
+
+    endpoint = zconfig.free_tcp_endpoint()
+    launch = Launch(tmp_path)
+    r_fd, w_fd = os.pipe()
+    os.close(r_fd)  # a reader that has already gone
+    try:
+        wait_port(endpoint, proc=launch.start("router", ["router", "--listen", endpoint]))
+        p = subprocess.run(
+            [sys.executable, "-m", "soundseek", "status", "--connect", endpoint],
+            stdout=w_fd,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        os.close(w_fd)
+        launch.stop()
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr

@@ -424,7 +424,8 @@ def identity_warning(files: TlsFiles, expected: str) -> str | None:
 # sends only while someone listens), so every publisher is allowed to see the run's subscriber
 # declarations (key expressions only, no data), and every querier its queryable declarations.
 # Liveliness subscribers with history get the tokens already declared without the
-# "liveliness_query" message type, so it is not granted.
+# "liveliness_query" message type, so only the tool identity has it (`soundseek status` asks
+# who is alive instead of waiting for the history to come).
 _PUBLISH = ("put",)  # ingress: it may publish on these keys
 _RECEIVE = ("put",)  # egress: it is sent samples on these keys
 _SUBSCRIBE = ("declare_subscriber",)  # ingress
@@ -498,8 +499,9 @@ def _grants(run: str, identity: str) -> list:
             ("ingress", ("query",), [run_info]),
             ("egress", ("reply",), [run_info]),
             ("egress", ("declare_queryable",), [run_info]),
-            # status without --run follows every run's processes (this router carries one)
-            ("ingress", _WATCH, [f"{wire.PREFIX}/*/alive/**"]),
+            # status without --run follows every run's processes (this router carries one),
+            # and asks who is alive now (a liveliness query)
+            ("ingress", _WATCH + ("liveliness_query",), [f"{wire.PREFIX}/*/alive/**"]),
         ]
     if identity.startswith("agent-"):
         a = int(identity[len("agent-") :])

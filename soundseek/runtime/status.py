@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 from soundseek.core import wire
-from soundseek.core.bus import ALIVE, GONE, PUT
+from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
 from soundseek.runtime import runinfo
 
 ROLE_NAMES = {"world": "world", "gs": "ground station"}
@@ -46,10 +46,12 @@ def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     """run name -> :class:`RunStatus`, from what ``bus`` hears in ``listen`` seconds."""
     runs: dict = {}
     pattern = f"{wire.PREFIX}/{run or '*'}/alive/**"
-    bus.watch_alive(pattern)
-    t_end = time.monotonic() + min(0.5, listen)
-    while time.monotonic() < t_end:  # the tokens (liveliness history) first
-        _take(bus, runs, bus.recv(0.05), run)
+    # who is there now: the router's answer, not a wait for the history to come (asked before
+    # the watch: Zenoh 1.10 answers a liveliness query made right after a liveliness
+    # subscriber's declaration with nothing)
+    for key in bus.alive_now(pattern):
+        _take(bus, runs, Delivery(ALIVE, key), run)
+    bus.watch_alive(pattern)  # comings and goings while it listens
     for name in list(runs) if run is None else [run]:
         runs.setdefault(name, RunStatus(name))
         got = runinfo.query(bus, name, timeout=1.0)

@@ -384,6 +384,16 @@ class ZenohBus(Bus):
             self._watch_patterns.append(keyexpr)
             self._owner.clear()
 
+    def alive_now(self, keyexpr: str, timeout: float = 5.0) -> list:
+        """The keys of the liveliness tokens alive now on ``keyexpr``: a liveliness query, which
+        ends when the router has answered (or at ``timeout``), however slow it is to answer."""
+        self._check_open()
+        out = []
+        for reply in self.session.liveliness().get(keyexpr, timeout=timeout):
+            if reply.ok is not None:
+                out.append(str(reply.ok.key_expr))
+        return out
+
     # ------------------------------------------------------------------ queries
     def serve(self, keyexpr: str, provider: Callable[[str], bytes | None]) -> None:
         with self._lock:
