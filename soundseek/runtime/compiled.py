@@ -1,8 +1,8 @@
 """Compile the kernels once, for every process of a run, and say so while it happens.
 
 numba caches each compiled kernel on disk (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside the
-source). A fresh install has an empty cache: the first run compiles, which takes a minute or two
-on two cores. Before this module every process of ``soundseek run --bus zenoh`` compiled the same
+source). A fresh install has an empty cache: the first run compiles, which takes 10 to 20 s on
+two idle cores (minutes on a loaded machine). Before this module every process of ``soundseek run --bus zenoh`` compiled the same
 kernels at the same time, five times the work on the same two cores.
 
 Now the launcher calls :func:`ensure_compiled` before it starts any node: if this install's
@@ -42,9 +42,10 @@ KERNEL_MODULES = (
     "world.node",
 )
 
-#: what a cold compile of one scenario kind took on the 2-core machine of benchmarks/README.md
-#: (``bench_startup.py``, with the cores to itself); said to the user while it compiles
-USUAL = "about 1 to 2 minutes on 2 cores"
+#: what a cold compile of one scenario kind takes on the 2-core machine of benchmarks/README.md
+#: (``bench_startup.py``: 14.5 and 19.7 s from command to first tick, cold, multi, idle; the
+#: compile alone 8.5 s CPU single, 10 s multi); said to the user while it compiles
+USUAL = "about 10 to 20 s on 2 idle cores, minutes on a busy machine"
 
 
 def cache_dir() -> Path:
