@@ -2,8 +2,9 @@
 
 numba caches each compiled kernel on disk (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside the
 source). A fresh install has an empty cache: the first run compiles, which takes 10 to 20 s on
-two idle cores (minutes on a loaded machine). Before this module every process of ``soundseek run --bus zenoh`` compiled the same
-kernels at the same time, five times the work on the same two cores.
+two idle cores (minutes on a loaded machine). Before this module every process of ``soundseek
+run --bus zenoh`` compiled the same kernels at the same time, five times the work on the same
+two cores.
 
 Now the launcher calls :func:`ensure_compiled` before it starts any node: if this install's
 cache is not known to be warm for the scenario's kind, it says that it is compiling and how long

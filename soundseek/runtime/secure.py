@@ -455,8 +455,8 @@ def _grants(run: str, identity: str) -> list:
     publishes only its own cmd/status/final/reading/map keys, reads its own sense key, the end
     and its peers' readings and maps, answers queries on its own map-replica and
     formation-state keys and asks its peers'; the ground station reads (and may query)
-    everything; the tool identity may only subscribe and ask for the run's description. Each
-    declares only its own liveliness token (``alive/<role>/<id>/<pid>``).
+    everything; the tool identity may only subscribe, ask for the run's description and ask who
+    is alive. Each declares only its own liveliness token (``alive/<role>/<id>/<pid>``).
     """
     p = wire.prefix(run)
     alive = f"{p}/alive"
@@ -492,7 +492,7 @@ def _grants(run: str, identity: str) -> list:
             ("egress", _TOKENS, [f"{alive}/**"]),
             see_queryables,
         ]
-    if identity == TOOL:  # listens, and asks the world for the run's description (status)
+    if identity == TOOL:  # listens; asks for the run's description and who is alive (status)
         return [
             ("ingress", _SUBSCRIBE + _WATCH, everything),
             ("egress", _RECEIVE + _TOKENS, everything),
