@@ -127,3 +127,42 @@ def test_status_piped_to_a_reader_that_leaves_is_not_a_traceback(tmp_path):
         os.close(w_fd)
         launch.stop()
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+
+
+def test_survey_asks_again_while_the_router_has_not_answered():
+    """A just-opened session on a loaded machine: the first liveliness query and the first
+    run-description query find nobody; survey asks again (within its patience) and reports the
+    run, instead of "no soundseek run" (seen under a busy neighbour)."""
+    from soundseek.core.params import Scenario
+    from soundseek.runtime import runinfo, status
+
+    info = runinfo.WorldInfo(Scenario(), None, clock="lockstep", speed=1.0)
+
+    class Late:
+        """Answers only from its third question of each kind on."""
+
+        def __init__(self):
+            self.asked = {"alive": 0, "info": 0}
+
+        def alive_now(self, keyexpr, timeout=5.0):
+            self.asked["alive"] += 1
+            return [] if self.asked["alive"] < 3 else ["soundseek/late/alive/world/0/1"]
+
+        def query(self, keyexpr, timeout=1.0):
+            self.asked["info"] += 1
+            return [] if self.asked["info"] < 3 else [(keyexpr, info.payload(keyexpr))]
+
+        def watch_alive(self, keyexpr):
+            pass
+
+        def subscribe(self, keyexpr):
+            pass
+
+        def recv(self, timeout=None):
+            time.sleep(timeout or 0)
+
+    bus = Late()
+    runs = status.survey(bus, None, listen=0.1)
+    assert bus.asked == {"alive": 3, "info": 3}
+    assert list(runs) == ["late"] and runs["late"].alive("world")
+    assert runs["late"].info is not None and runs["late"].info["state"] == "joining"

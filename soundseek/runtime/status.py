@@ -42,19 +42,31 @@ def parse_alive(key: str):
     return parts[1], parts[3], parts[4], parts[5]
 
 
+#: how long survey keeps asking when the router has not answered yet (a just-opened session on a
+#: loaded machine: its first questions may find nobody, though the run is there)
+PATIENCE = 3.0
+
+
 def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     """run name -> :class:`RunStatus`, from what ``bus`` hears in ``listen`` seconds."""
     runs: dict = {}
     pattern = f"{wire.PREFIX}/{run or '*'}/alive/**"
+    patience = time.monotonic() + max(listen, PATIENCE)
     # who is there now: the router's answer, not a wait for the history to come (asked before
     # the watch: Zenoh 1.10 answers a liveliness query made right after a liveliness
-    # subscriber's declaration with nothing)
-    for key in bus.alive_now(pattern):
+    # subscriber's declaration with nothing); asked again while nobody answers, until patience
+    keys = bus.alive_now(pattern, timeout=1.0)
+    while not keys and time.monotonic() < patience:
+        time.sleep(0.2)
+        keys = bus.alive_now(pattern, timeout=1.0)
+    for key in keys:
         _take(bus, runs, Delivery(ALIVE, key), run)
     bus.watch_alive(pattern)  # comings and goings while it listens
     for name in list(runs) if run is None else [run]:
         runs.setdefault(name, RunStatus(name))
         got = runinfo.query(bus, name, timeout=1.0)
+        while got is None and runs[name].alive("world") and time.monotonic() < patience:
+            got = runinfo.query(bus, name, timeout=1.0)  # a world that is there answers
         runs[name].info = got.doc if got is not None else None
         bus.subscribe(f"{wire.prefix(name)}/agent/*/status")
     t_end = time.monotonic() + listen
