@@ -33,6 +33,7 @@ from pathlib import Path
 from soundseek.runtime import zconfig
 from soundseek.runtime.compiled import child_command, ensure_compiled
 from soundseek.runtime.logfail import LOG_FAILED
+from soundseek.runtime.runinfo import EXIT_INCOMPLETE
 from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
 
 
@@ -439,8 +440,6 @@ class _Supervisor:
             if gs.poll() is not None:
                 # the log is gone early (or failed: a full disk; its summary says so); an
                 # incomplete run's station ends with EXIT_INCOMPLETE after its summary
-                from soundseek.runtime.runinfo import EXIT_INCOMPLETE
-
                 ended = gs.returncode in (0, EXIT_INCOMPLETE)
                 if not ended or not (self.launch.out / "summary.json").exists():
                     if gs.returncode == LOG_FAILED:  # its one line says why (a full disk)
@@ -516,8 +515,6 @@ class _Supervisor:
 def _world_failure(launch: Launch) -> str | None:
     """The world process exited in error (the agents would wait for it forever); an end with
     agents missing (:data:`~soundseek.runtime.runinfo.EXIT_INCOMPLETE`) is not one."""
-    from soundseek.runtime.runinfo import EXIT_INCOMPLETE
-
     p = launch.procs["world"]
     if p.poll() not in (None, 0, EXIT_INCOMPLETE):
         _say(
