@@ -1376,6 +1376,31 @@ class Deployment:
         wait_for_output(obs, "READY", timeout=15.0)
         return obs
 
+    def wait_alive(self, host, alive: str, timeout: float = 120.0) -> str:
+        """Ask ``soundseek status`` on ``host`` until its line for this run says ``alive``
+        (e.g. ``"ground station, 4 agents"``): each of those processes has a Zenoh session
+        open, its subscriptions declared. Returns the last status output; fails the test with
+        every log at ``timeout``."""
+        import pytest
+
+        want = f"run {self.run}: alive: {alive}"
+        cmd = [*self.CLI, "status", "--connect", self.endpoint, "--run", self.run]
+        deadline = time.monotonic() + timeout
+        out = ""
+        while time.monotonic() < deadline:
+            proc = host.popen(
+                [*cmd, "--listen-time", "0.1"],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                cwd=self.root,
+            )
+            out = proc.communicate(timeout=60.0)[0]
+            if want in out.splitlines():
+                return out
+            time.sleep(0.5)
+        pytest.fail(f"not {want!r} after {timeout:.0f} s: {out}\n{self.all_logs()}")
+
     def log(self, name: str) -> str:
         return (self.logs / f"{name}.log").read_text(errors="replace")
 

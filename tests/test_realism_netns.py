@@ -122,17 +122,20 @@ def test_netem_loss_and_delay_on_agent_links(tmp_path, realism_unmet):
     sch_netem."""
     s = scenario(LOSS_RUN_S)
     with netns.virtual_lan(6) as hosts:
-        for i in AGENT_HOSTS:
-            try:
-                netns.netem(hosts[i], loss_pct=10, delay_ms=20)
-            except netns.NetnsError as exc:
-                realism_unmet(f"netem unavailable: kernel has no sch_netem: {exc}")
+        try:
+            netns.netem(hosts[AGENT_HOSTS[0]], loss_pct=10, delay_ms=20)
+            netns.netem(hosts[AGENT_HOSTS[0]])  # (back to none until every agent is in)
+        except netns.NetnsError as exc:
+            realism_unmet(f"netem unavailable: kernel has no sch_netem: {exc}")
         for h in hosts:
             netns.tcp_rto_min(h, 10)
         d = Deployment(hosts, tmp_path, s)
         d.ground_station()
         for a in range(4):
             d.agent(a)
+        d.wait_alive(hosts[1], "ground station, 4 agents")  # (as in _loss_run)
+        for i in AGENT_HOSTS:
+            netns.netem(hosts[i], loss_pct=10, delay_ms=20)
         d.world("--deadline", "60")
         expected = run_memory(s)
         summary = d.summary(timeout=240.0)
@@ -164,8 +167,10 @@ def _loss_run(
         for a in range(4):
             d.agent(a)
         expected = run_memory(s)  # meanwhile, in this process (and the agents warm up)
-        # the loss starts before the world (the agents are connected by now: their handshakes
-        # went through clean; a SYN lost at 10 % costs a 1 s retry, not the point here)
+        # the loss starts before the world, once every agent is connected: their handshakes go
+        # through clean (at 10 % loss a lost SYN costs a 1 s retry and, under load, an agent's
+        # whole connect timeout: CI saw one give up; not the point here)
+        d.wait_alive(hosts[1], "ground station, 4 agents")
         for i in AGENT_HOSTS:
             netns.packet_loss(hosts[i], loss_pct)
             if delay_ms:
