@@ -59,9 +59,12 @@ TARGETS = ((29.0, 29.2), (-29.2, -29.0), (29.0, -29.1), (-29.1, 29.0))
 AGENT_HOSTS = (2, 3, 4, 5)
 
 
-def scenario(duration: float) -> Scenario:
+def scenario(duration: float, period_ms: int = 10) -> Scenario:
     return Scenario().replace(
-        multi__duration=duration, multi__n_targets=len(TARGETS), multi__targets=TARGETS
+        multi__duration=duration,
+        multi__n_targets=len(TARGETS),
+        multi__targets=TARGETS,
+        physics__control_period_ms=period_ms,
     )
 
 
@@ -153,11 +156,12 @@ def _loss_run(
     duration: float = LOSS_RUN_S,
     delay_ms: float = 0,
     jitter_ms: float = 0,
+    period_ms: int = 10,
 ):
     """A run with ``loss_pct`` % of the packets on every agent's link dropped and, with
     ``delay_ms``, each one delayed by ``delay_ms`` ± ``jitter_ms``, both ways; returns
     (summary, in-memory summary, world log, measurements)."""
-    s = scenario(duration)
+    s = scenario(duration, period_ms)
     with netns.virtual_lan(6) as hosts:
         if rto_min_ms is not None:
             for h in hosts:
@@ -206,18 +210,19 @@ def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
     """What ``netem loss 10% delay 20ms`` would do, without netem: 10 % of the packets on every
     agent's link dropped at random on the wire (a bridge rule) and every packet delayed by
     20 ± 5 ms (NFQUEUE), both ways, with TCP's minimum RTO lowered to 10 ms on the LAN route of
-    every host.
+    every host. A 25 ms control period: 140 periods of at least 2 × 20 ms; measured, about
+    3,200 packets on the agents' links, so about 320 dropped (σ ≈ 17) against the bound of 100.
 
     TCP retransmits every lost segment (and puts the reordered ones back in order), so Zenoh and
     the nodes see delay, jitter and bursts, never a lost message; the world's deadline (60 s
     here) is longer than any stall, so no agent is braked and the lockstep run keeps the
     in-memory digest; the replicas end equal."""
     summary, expected, world_log, stats = _loss_run(
-        tmp_path, 10, 10, "60", duration=3.5, delay_ms=20, jitter_ms=5
+        tmp_path, 10, 10, "60", duration=3.5, delay_ms=20, jitter_ms=5, period_ms=25
     )
     assert stats["dropped"] > 100 and stats["agent_retransmits"] > 50, stats
     assert stats["ms_per_tick"] > 40.0, stats  # at least the two delays of each period
-    _check_multi(summary, scenario(3.5))
+    _check_multi(summary, scenario(3.5, 25))
     assert "braking it" not in world_log, world_log
     assert summary["messages_total"]["missed"] == 0
     assert summary["located"] == expected["located"] == len(TARGETS)
