@@ -3,26 +3,15 @@ traceback; an option the chosen scenario or bus cannot use is refused with the r
 can use is applied (the same run as the scenario file that sets it)."""
 
 import json
-import subprocess
-import sys
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.app import cli
 
 
-def _soundseek(*argv, cwd=None, timeout=120):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *argv],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=cwd,
-    )
-
-
 def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
-    r = _soundseek("run", "--scenario", "multi", "--targets", "0", "--out", str(tmp_path / "o"))
+    r = _cli("run", "--scenario", "multi", "--targets", "0", "--out", str(tmp_path / "o"))
     assert r.returncode != 0
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
@@ -63,7 +52,7 @@ def test_sigma_d2_changes_a_multi_run_as_the_scenario_file_does(tmp_path):
         "file": ["--scenario-file", str(f)],
     }.items():
         out = tmp_path / name
-        r = _soundseek("run", "--scenario", "multi", "--duration", "20", "--out", str(out), *extra)
+        r = _cli("run", "--scenario", "multi", "--duration", "20", "--out", str(out), *extra)
         assert r.returncode == 0, r.stderr
         digests[name] = json.loads((out / "summary.json").read_text())["digest"]
     assert digests["option"] == digests["file"]

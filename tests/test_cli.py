@@ -1,19 +1,15 @@
 """The command line's contract: ``--version``, and bad input as a one-line error, never a
 traceback (argparse's own errors and the handlers' checks exit with status 2)."""
 
-import subprocess
-import sys
-
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 import soundseek
 from soundseek.app import cli
 
 
 def test_version_prints_the_package_version():
-    r = subprocess.run(
-        [sys.executable, "-m", "soundseek", "--version"], capture_output=True, text=True, timeout=60
-    )
+    r = _cli("--version", timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout == f"soundseek {soundseek.__version__}\n"
 

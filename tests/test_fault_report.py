@@ -4,10 +4,9 @@ partition start and end, kill, restart) as an event in the summary and in ``/log
 result lines of ``soundseek run`` name them."""
 
 import json
-import subprocess
-import sys
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from ground_station.mcap_log import read_messages_tolerant
 from soundseek.core.faults import DROP, FaultModel, parse_faults
@@ -90,13 +89,10 @@ def faulty(tmp_path_factory):
     (d / "faults.toml").write_text(FAULTS)
     (d / "near.toml").write_text(SCENARIO)
     out = d / "out"
-    r = subprocess.run(
-        [sys.executable, "-m", "soundseek", "run", "--scenario-file", str(d / "near.toml")]
-        + ["--faults", str(d / "faults.toml"), "--out", str(out)],
-        capture_output=True,
-        text=True,
+    r = _cli(
+        "run", "--scenario-file", d / "near.toml", "--faults", d / "faults.toml", "--out", out,
         timeout=900,
-    )
+    )  # fmt: skip
     assert r.returncode == 0, r.stderr
     return r.stdout, json.loads((out / "summary.json").read_text()), out / "run.mcap"
 

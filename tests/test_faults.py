@@ -2,12 +2,11 @@
 
 import json
 import math
-import subprocess
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.faults import (
     DELAY,
@@ -61,23 +60,7 @@ def test_bad_faults_files_are_clear_errors(doc, reason):
 def test_cli_rejects_a_bad_faults_file_before_starting(tmp_path):
     bad = tmp_path / "f.toml"
     bad.write_text("[[link]]\nloss = 2.0\n")
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "soundseek",
-            "run",
-            "--duration",
-            "5",
-            "--out",
-            str(tmp_path / "o"),
-            "--faults",
-            str(bad),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = _cli("run", "--duration", "5", "--out", tmp_path / "o", "--faults", bad, timeout=120)
     assert r.returncode != 0 and "bad faults file" in r.stderr and "loss" in r.stderr
     assert not (tmp_path / "o" / "summary.json").exists()
 
@@ -273,33 +256,11 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     summaries = []
     for bus in ("memory", "zenoh"):
         out = tmp_path / bus
-        r = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "soundseek",
-                "run",
-                "--scenario",
-                "multi",
-                "--duration",
-                "70",
-                "--control-period",
-                "100",  # (the faults act in sim time; fewer ticks, the same windows)
-                "--targets",
-                "2",
-                "--seed",
-                "2",
-                "--bus",
-                bus,
-                "--faults",
-                str(faults),
-                "--out",
-                str(out),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
+        r = _cli(
+            "run", "--scenario", "multi", "--duration", "70",
+            "--control-period", "100",  # (the faults act in sim time; fewer ticks, same windows)
+            "--targets", "2", "--seed", "2", "--bus", bus, "--faults", faults, "--out", out,
+        )  # fmt: skip
         assert r.returncode == 0, r.stderr
         summary = json.loads((out / "summary.json").read_text())
         assert summary["agents_reporting"] == [0, 1, 2, 3]

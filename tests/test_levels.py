@@ -9,12 +9,11 @@ light logs, and ``--log`` through the command line.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from ground_station import levels
 from ground_station.recorder import Recorder
@@ -22,7 +21,6 @@ from soundseek.app.plot import plot_run
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.runtime import engine
 
-ROOT = Path(__file__).resolve().parent.parent
 RUN = "local"
 DERIVED = {"/scene", "/scene/trails", "/tf", "/log", "/plot/messages", "/summary"}
 
@@ -135,37 +133,10 @@ def test_plot_works_on_every_level(runs, tmp_path):
 
 
 def test_log_option_on_the_command_line(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "soundseek",
-            "run",
-            "--scenario",
-            "multi",
-            "--duration",
-            "3",
-            "--log",
-            "light",
-            "--out",
-            str(tmp_path),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    r = _cli("run", "--scenario", "multi", "--duration", "3", "--log", "light", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
     log = read(tmp_path / "run.mcap")
     assert log["metadata"]["soundseek"]["log_level"] == "light"
     assert "/world/state" in log["topics"] and not any(t.endswith("/cmd") for t in log["topics"])
-    bad = subprocess.run(
-        [sys.executable, "-m", "soundseek", "run", "--log", "huge", "--out", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    bad = _cli("run", "--log", "huge", "--out", tmp_path, timeout=60)
     assert bad.returncode == 2 and "argument --log: invalid choice: 'huge'" in bad.stderr

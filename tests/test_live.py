@@ -346,7 +346,7 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
         "--scenario",
         "multi",
         "--duration",
-        "12",
+        "6",
         "--seed",
         "5",
         "--bus",
@@ -379,8 +379,9 @@ def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     later = [ts for ts, _d in msgs["/scene"] if ts > first]
     # how many of the 10 a second get through depends on the station keeping the wall clock's
     # pace (it runs at nice 19): on a quiet machine nearly every one, on a loaded one fewer;
-    # the decimation's own rate is tested exactly above, with a fake clock
-    assert len(later) > 40 and len({ts for ts, _d in scenes}) >= 10
+    # the decimation's own rate is tested exactly above, with a fake clock; here more than a
+    # third of the 60 (6 s at 10 a second)
+    assert len(later) > 20 and len({ts for ts, _d in scenes}) >= 10
     assert all(dict(msgs["/scene"])[ts] == data for ts, data in scenes)
     assert c.by_topic("/tf")
     # the live /summary is the log's (the ground station's); summary.json is that plus what

@@ -5,11 +5,10 @@ on complete, truncated and foreign files."""
 
 import json
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from ground_station.node import MessageCounts
 from ground_station.recorder import Recorder
@@ -115,15 +114,9 @@ def test_truncated_single_log_is_drawn_as_single(single, tmp_path):
     assert names == ["fig1_trajectories.png", "fig2_centroid_distance.png"]
 
 
-def _soundseek(*argv):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", *argv], capture_output=True, text=True, timeout=120
-    )
-
-
 def test_plot_warns_on_a_truncated_log_and_says_how_to_recover(multi1, tmp_path):
     cut = _truncated(multi1[0], tmp_path)
-    r = _soundseek("plot", str(cut), "--out", str(tmp_path / "fig"))
+    r = _cli("plot", str(cut), "--out", str(tmp_path / "fig"))
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"warning: {cut} is truncated")
@@ -132,7 +125,7 @@ def test_plot_warns_on_a_truncated_log_and_says_how_to_recover(multi1, tmp_path)
 
 
 def test_plot_of_a_complete_log_says_nothing_on_stderr(single, tmp_path):
-    r = _soundseek("plot", str(single[0]), "--out", str(tmp_path / "fig"))
+    r = _cli("plot", str(single[0]), "--out", str(tmp_path / "fig"))
     assert r.returncode == 0 and r.stderr == ""
 
 
@@ -146,7 +139,7 @@ def test_inspect_counts_every_channel_of_a_complete_log(multi1):
     assert info["sim_time"][0] == 0.0 and info["sim_time"][1] == pytest.approx(summary["sim_time"])
     assert info["metadata"]["soundseek"]["run"] == RUN
     assert info["summary"]["digest"] == summary["digest"]
-    r = _soundseek("inspect", str(path.parent))
+    r = _cli("inspect", str(path.parent))
     assert r.returncode == 0 and r.stderr == ""
     assert "state:    complete" in r.stdout
     assert f"digest: {json.dumps(summary['digest'])}" in r.stdout
@@ -157,12 +150,12 @@ def test_inspect_of_a_truncated_log_warns_and_recovers_its_prefix(multi1, tmp_pa
     cut = _truncated(multi1[0], tmp_path)
     before = loginfo.inspect_log(cut)
     assert not before["complete"] and before["summary"] is None
-    r = _soundseek("inspect", str(cut))
+    r = _cli("inspect", str(cut))
     assert r.returncode == 0
     assert "state:    TRUNCATED" in r.stdout and "summary:  none" in r.stdout
     assert r.stderr.strip().startswith(f"warning: {cut} is truncated")
     fixed = tmp_path / "fixed.mcap"
-    r = _soundseek("inspect", str(cut), "--recover", str(fixed), "--json")
+    r = _cli("inspect", str(cut), "--recover", str(fixed), "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout[: r.stdout.rindex("}") + 1])["complete"] is False
     after = loginfo.inspect_log(fixed)
@@ -176,7 +169,7 @@ def test_a_file_that_is_not_mcap_is_one_line_with_status_2(tmp_path, command):
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"not an mcap file at all")
     extra = ["--out", str(tmp_path / "fig")] if command == "plot" else []
-    r = _soundseek(command, str(bad), *extra)
+    r = _cli(command, str(bad), *extra)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
@@ -184,6 +177,6 @@ def test_a_file_that_is_not_mcap_is_one_line_with_status_2(tmp_path, command):
 
 
 def test_a_missing_log_is_one_line_with_status_2(tmp_path):
-    r = _soundseek("inspect", str(tmp_path / "nothing"))
+    r = _cli("inspect", str(tmp_path / "nothing"))
     assert r.returncode == 2
     assert r.stderr.strip() == f"soundseek inspect: no such log: {tmp_path / 'nothing'}"

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.app import robustness, stats
 from soundseek.core.faults import parse_faults
@@ -167,13 +168,7 @@ def _free_port() -> int:
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
     args = [a.replace("PORT", str(_free_port())) for a in args]
-    r = subprocess.run(
-        [sys.executable, "-m", "soundseek", "robustness", "--out", str(tmp_path / "o")] + args,
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = _cli("robustness", "--out", tmp_path / "o", *args, env=_env(), timeout=120)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and says in lines[0] and "Traceback" not in r.stderr
@@ -181,10 +176,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, says):
 
 
 def test_table2_reports_an_unreachable_cluster_in_one_line(tmp_path):
-    r = subprocess.run(
-        [sys.executable, "-m", "soundseek", "table2", "--out", str(tmp_path), "--runs", "1",
-         "--cluster", f"tcp://127.0.0.1:{_free_port()}"],
-        env=_env(), capture_output=True, text=True, timeout=120,
+    r = _cli(
+        "table2", "--out", tmp_path, "--runs", "1", "--cluster", f"tcp://127.0.0.1:{_free_port()}",
+        env=_env(), timeout=120,
     )  # fmt: skip
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "cannot reach the Dask scheduler" in r.stderr

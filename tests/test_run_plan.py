@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.params import Scenario
 from soundseek.runtime import zconfig
@@ -41,16 +42,6 @@ duration = {duration}
     return p
 
 
-def _up(*args, timeout=240):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", "up", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
-
-
 def test_up_runs_every_process_here_and_gives_the_memory_digest(tmp_path):
     plan = _plan(
         tmp_path,
@@ -63,7 +54,7 @@ ground_station = true
 agents = "0-3"
 """,
     )
-    r = _up(plan)
+    r = _cli("up", plan)
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     expected = run_memory(Scenario().replace(multi__duration=3.0))["digest"]
@@ -105,10 +96,10 @@ agents = "0-3"
     with pytest.raises(PlanError, match="bad agent range"):
         parse_ids("0-x", "hosts.a")
     assert parse_ids("0-1,3", "h") == (0, 1, 3) and parse_ids([2, "4-5"], "h") == (2, 4, 5)
-    r = _up(_plan(tmp_path, good.replace("world = true", "")))
+    r = _cli("up", _plan(tmp_path, good.replace("world = true", "")))
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "exactly one host must run the world" in r.stderr and "Traceback" not in r.stderr
-    r = _up(_plan(tmp_path, good), "--host", "nowhere")
+    r = _cli("up", _plan(tmp_path, good), "--host", "nowhere")
     assert r.returncode == 2 and "no host 'nowhere' in the plan (its hosts: base)" in r.stderr
 
 
@@ -194,7 +185,7 @@ agents = "0-3"
         duration=6.0,
         extra=f'faults = "{faults}"',
     )
-    r = _up(plan, timeout=400)
+    r = _cli("up", plan, timeout=400)
     assert r.returncode == 0, r.stderr
     assert "agent1 killed (the faults file)" in r.stderr
     assert r.stderr.count("started agent1 (pid") == 2, r.stderr

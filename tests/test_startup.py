@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core import params
 from soundseek.runtime import compiled
@@ -50,13 +51,7 @@ def _decoy(cwd):
 
 def test_a_child_command_ignores_a_soundseek_in_the_working_directory(tmp_path):
     _decoy(tmp_path)
-    plain = subprocess.run(
-        [sys.executable, "-m", "soundseek", "--version"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    plain = _cli("--version", cwd=tmp_path, timeout=60)
     assert "decoy" in plain.stderr  # what `python -m` does from there
     r = subprocess.run(
         [*compiled.child_command(), "--version"],

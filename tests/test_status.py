@@ -10,19 +10,11 @@ import time
 
 import pytest
 import zenoh
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core import wire
 from soundseek.runtime import secure, zconfig
 from soundseek.runtime.zenoh_bus import ZenohBus
-
-
-def _status(*args, timeout=60):
-    return subprocess.run(
-        [sys.executable, "-m", "soundseek", "status", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
 
 
 def test_status_of_a_live_run(tmp_path):
@@ -70,7 +62,7 @@ def test_status_of_a_live_run(tmp_path):
             assert run.poll() is None and time.monotonic() < deadline
         # every run on the router (one), then the run by name
         for args in ([], ["--run", "st"]):
-            r = _status("--connect", endpoint, "--certs", str(certs), *args)
+            r = _cli("status", "--connect", endpoint, "--certs", str(certs), *args)
             assert r.returncode == 0, r.stderr
             out = r.stdout
             assert "run st: alive: world, ground station, 4 agents" in out, out
@@ -81,11 +73,11 @@ def test_status_of_a_live_run(tmp_path):
                     rf"agent {a}: alive, (listening|moving), last status [0-9.]+ s ago", out
                 ), out
         # a run that is not there
-        r = _status("--connect", endpoint, "--certs", str(certs), "--run", "nothere")
+        r = _cli("status", "--connect", endpoint, "--certs", str(certs), "--run", "nothere")
         assert r.returncode == 1 and "run nothere: alive: 0 agents" in r.stdout
         assert "world: no answer" in r.stdout
         # without a certificate the secured router is not reachable: one line, not a traceback
-        r = _status("--connect", endpoint, "--run", "st")
+        r = _cli("status", "--connect", endpoint, "--run", "st")
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         watcher.close()
@@ -95,11 +87,11 @@ def test_status_of_a_live_run(tmp_path):
 
 
 def test_status_of_an_unreachable_router_is_one_line():
-    r = _status("--connect", zconfig.free_tcp_endpoint())
+    r = _cli("status", "--connect", zconfig.free_tcp_endpoint())
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "cannot reach the router at tcp/127.0.0.1:" in r.stderr
     assert "Traceback" not in r.stderr
-    r = _status("--connect", "tcp/127.0.0.1:1", "--run", "a/b")
+    r = _cli("status", "--connect", "tcp/127.0.0.1:1", "--run", "a/b")
     assert r.returncode == 2 and "bad run name" in r.stderr
 
 

@@ -20,6 +20,7 @@ import time
 
 import pytest
 import zenoh
+from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
 from soundseek.runtime.router import run_router
@@ -590,13 +591,7 @@ def test_router_cli():
             c2.watch_alive("cli/*")
             await_alive(c2, "cli/c1")
         # a second router on the same port: a one-line error, not a traceback
-        second = subprocess.run(
-            [sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
-            cwd=str(REPO),
-            capture_output=True,
-            text=True,
-            timeout=30,
-        )
+        second = _cli("router", "--listen", endpoint, timeout=30)
         assert second.returncode == 1
         assert second.stderr.startswith("soundseek router: cannot start: "), second.stderr
         assert "Traceback" not in second.stderr
