@@ -318,7 +318,10 @@ def test_router_killed_and_restarted(tmp_path, config):
     assert sorted(int(m.group(1)) for _, m in outage_left) == [0, 1, 2, 3], world_log
     outage_joined = [(t, m) for t, m in joined if t <= t_joined]
     assert sorted(int(m.group(1)) for _, m in outage_joined) == [0, 1, 2, 3], world_log
-    braked = max(float(m.group(2)) for _, m in outage_joined) - min(
+    # sim time while nobody was live: from the last leave to the first join, where the world
+    # admits the joiner and steps once (later joiners find it running with the first ones: how
+    # much sim time that is depends on their reconnect times, wall-clock; CI once saw 3.8 s)
+    stood = min(float(m.group(2)) for _, m in outage_joined) - max(
         float(m.group(2)) for _, m in outage_left
     )
     # then agent 1's restart
@@ -328,10 +331,10 @@ def test_router_killed_and_restarted(tmp_path, config):
     print(
         f"router down {t_back - t_kill:.2f} s; the world saw all four leave {seen_gone:.3f} s "
         f"after the kill; all back {t_joined - t_back:.2f} s after the router, "
-        f"{t_joined - t_kill:.2f} s after the kill; braked for {braked:.3f} s of sim time; "
+        f"{t_joined - t_kill:.2f} s after the kill; nobody live for {stood:.3f} s of sim time; "
         f"messages missed {summary['messages_total']['missed']}"
     )
-    assert braked < 0.5  # sim time stands still while nobody is live
+    assert 0.0 <= stood <= s.physics.control_period_ms * 1e-3 + 1e-6  # it stood still
     _check_multi(summary, s)
     assert summary["located"] == len(TARGETS)  # all found before the router was killed
     assert len(summary["areas"]) >= len(TARGETS)
