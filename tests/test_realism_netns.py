@@ -210,8 +210,9 @@ def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
     """What ``netem loss 10% delay 20ms`` would do, without netem: 10 % of the packets on every
     agent's link dropped at random on the wire (a bridge rule) and every packet delayed by
     20 ± 5 ms (NFQUEUE), both ways, with TCP's minimum RTO lowered to 10 ms on the LAN route of
-    every host. A 25 ms control period: 140 periods of at least 2 × 20 ms; measured, about
-    3,200 packets on the agents' links, so about 320 dropped (σ ≈ 17) against the bound of 100.
+    every host. A 25 ms control period: 140 periods of at least 2 × 20 ms; one measured run dropped
+    317 packets (so about 3,200 crossed the agents' links at 10 %, σ ≈ 17) against the bound of
+    100.
 
     TCP retransmits every lost segment (and puts the reordered ones back in order), so Zenoh and
     the nodes see delay, jitter and bursts, never a lost message; the world's deadline (60 s
@@ -320,7 +321,8 @@ def test_router_killed_and_restarted(tmp_path, config):
     assert sorted(int(m.group(1)) for _, m in outage_joined) == [0, 1, 2, 3], world_log
     # sim time while nobody was live: from the last leave to the first join, where the world
     # admits the joiner and steps once (later joiners find it running with the first ones: how
-    # much sim time that is depends on their reconnect times, wall-clock; CI once saw 3.8 s)
+    # much sim time that is depends on their reconnect times, wall-clock; a busy-neighbour pass
+    # saw 3.8 s)
     stood = min(float(m.group(2)) for _, m in outage_joined) - max(
         float(m.group(2)) for _, m in outage_left
     )
