@@ -4,7 +4,7 @@
 floor, so a machine with an old import-linter or ruff runs CI's lint with that version. The
 floors used to be import-linter 2.1 and ruff 0.6: import-linter before 2.6 has no
 ``acyclic_siblings`` contract (lint-imports stopped with status 1 and the bare word
-"acyclic_siblings"), and ruff before 0.13 rejects the config's UP045 or reports UP038. This test
+"acyclic_siblings"); ruff 0.6 rejects the config's UP045 and 0.9 to 0.12 report UP038. This test
 reads the floors from pyproject.toml, installs exactly those versions into a fresh virtual
 environment and runs the three lint commands of ``.ci/run`` on this checkout.
 """
