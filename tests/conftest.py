@@ -11,7 +11,9 @@ realism requirements (network namespaces, netem, packet loss, link delay).
 * ``@pytest.mark.needs("netns", "packet_loss", ...)``: the probes run when such a test is set up,
   never at import (``pytest --collect-only`` builds no namespace), each once per test run. An
   unmet requirement skips the test with the probe's reason; with ``SOUNDSEEK_REQUIRE_NETNS=1`` in
-  the environment it fails it instead. The terminal summary lists every test skipped this way.
+  the environment it fails it instead (``=netns,packet_loss``: only those requirements fail, the
+  others still skip; ``.ci/run`` sets it to what the machine's kernel offers). The terminal
+  summary lists every realism test that ran and every one skipped this way.
 """
 
 from __future__ import annotations
@@ -40,11 +42,25 @@ REQUIREMENTS = {
 }
 
 _SKIPPED: list = []  # (nodeid, reason) of the tests skipped for want of a requirement
+_RAN: list = []  # (nodeid, requirements) of the realism tests whose requirements were all met
 
 
-def required() -> bool:
-    """Whether unmet realism requirements are failures (SOUNDSEEK_REQUIRE_NETNS=1)."""
-    return os.environ.get(REQUIRE_ENV, "") not in ("", "0")
+def required_names() -> set[str]:
+    """The requirements whose absence fails a test: SOUNDSEEK_REQUIRE_NETNS is unset or ``0``
+    (none), ``1`` (all) or a comma-separated list of requirement names."""
+    value = os.environ.get(REQUIRE_ENV, "").strip()
+    if value in ("", "0"):
+        return set()
+    if value == "1":
+        return set(REQUIREMENTS)
+    names = {n.strip() for n in value.split(",") if n.strip()}
+    unknown = names - set(REQUIREMENTS)
+    if unknown:
+        raise pytest.UsageError(
+            f"{REQUIRE_ENV}={value!r}: unknown requirement(s) {', '.join(sorted(unknown))} "
+            f"(known: {', '.join(REQUIREMENTS)}; or 1 for all)"
+        )
+    return names
 
 
 @functools.cache
@@ -56,46 +72,56 @@ def probe(name: str) -> str | None:
     return getattr(netns, fn)()
 
 
-def unmet(nodeid: str, reason: str):
-    """Skip (or, when required, fail) the running test for want of a realism requirement."""
-    if required():
+def unmet(nodeid: str, name: str, reason: str):
+    """Skip (or, when required, fail) the running test for want of realism requirement ``name``."""
+    if name in required_names():
         pytest.fail(f"{REQUIRE_ENV} is set but {reason}", pytrace=False)
     _SKIPPED.append((nodeid, reason))
     pytest.skip(reason)
 
 
 def pytest_configure(config):
+    required_names()  # a misspelt switch stops the run before any test
     config.addinivalue_line(
         "markers",
         "needs(*names): realism requirements (netns, netem, packet_loss, link_delay) probed at "
-        f"setup; unmet ones skip the test, or fail it with {REQUIRE_ENV}=1",
+        f"setup; unmet ones skip the test, or fail it with {REQUIRE_ENV}=1 (or =NAME,NAME)",
     )
 
 
 @pytest.fixture(autouse=True)
 def _realism_requirements(request):
-    for mark in request.node.iter_markers("needs"):
-        for name in mark.args:
-            if name not in REQUIREMENTS:
-                raise ValueError(f"unknown requirement {name!r}")
-            reason = probe(name)
-            if reason is not None:
-                if "unavailable" not in reason:
-                    reason = f"{name} unavailable: {reason}"
-                unmet(request.node.nodeid, f"{reason} ({REQUIREMENTS[name][1]})")
+    names = [name for mark in request.node.iter_markers("needs") for name in mark.args]
+    for name in names:
+        if name not in REQUIREMENTS:
+            raise ValueError(f"unknown requirement {name!r}")
+        reason = probe(name)
+        if reason is not None:
+            if "unavailable" not in reason:
+                reason = f"{name} unavailable: {reason}"
+            unmet(request.node.nodeid, name, f"{reason} ({REQUIREMENTS[name][1]})")
+    if names:
+        _RAN.append((request.node.nodeid, names))
 
 
 @pytest.fixture
 def realism_unmet(request):
-    """``realism_unmet(reason)``: skip, or fail when required, for a requirement found unmet
-    only while the test runs (a kernel without sch_netem, say)."""
-    return lambda reason: unmet(request.node.nodeid, reason)
+    """``realism_unmet(reason, name="netem")``: skip, or fail when ``name`` is required, for a
+    requirement found unmet only while the test runs (a kernel without sch_netem, say)."""
+
+    return lambda reason, name="netem": unmet(request.node.nodeid, name, reason)
 
 
 def pytest_terminal_summary(terminalreporter):
+    tr = terminalreporter
+    skipped = {nodeid for nodeid, _ in _SKIPPED}
+    ran = [(nodeid, names) for nodeid, names in _RAN if nodeid not in skipped]
+    if ran:
+        tr.section(f"realism items run: {len(ran)}", sep="-", green=True)
+        for nodeid, names in ran:
+            tr.line(f"RAN {nodeid} (needs {', '.join(names)})")
     if not _SKIPPED:
         return
-    tr = terminalreporter
     tr.section(f"realism items skipped: {len(_SKIPPED)}", sep="-", yellow=True)
     for nodeid, reason in _SKIPPED:
         tr.line(f"SKIPPED {nodeid}: {reason}")

@@ -49,10 +49,10 @@ def tree(tmp_path):
     return tmp_path
 
 
-def _pytest(tree: Path, *args, require: bool = False) -> subprocess.CompletedProcess:
+def _pytest(tree: Path, *args, require: bool | str = False) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_REQUIRE_NETNS"}
     if require:
-        env["SOUNDSEEK_REQUIRE_NETNS"] = "1"
+        env["SOUNDSEEK_REQUIRE_NETNS"] = "1" if require is True else require
     return subprocess.run(
         [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", *args],
         cwd=tree,
@@ -88,3 +88,34 @@ def test_with_the_switch_an_unmet_requirement_fails(tree):
     assert "1 passed, 1 error" in r.stdout
     assert "SOUNDSEEK_REQUIRE_NETNS is set but stub: namespaces unavailable here" in r.stdout
     assert "realism items skipped" not in r.stdout
+
+
+def test_the_switch_can_name_the_requirements_that_fail(tree):
+    (tree / "netns.py").write_text(
+        STUB + "\ndef packet_loss_unavailable_reason():\n    return 'stub: no nft'\n"
+    )
+    (tree / "test_scratch.py").write_text(
+        TEST + "\n@pytest.mark.needs('packet_loss')\ndef test_lossy():\n    assert True\n"
+    )
+    r = _pytest(tree, require="packet_loss")
+    assert r.returncode == 1, r.stdout + r.stderr
+    # netns is not named: it still skips; packet_loss is named: it fails
+    assert "1 passed, 1 skipped, 1 error" in r.stdout
+    assert "SOUNDSEEK_REQUIRE_NETNS is set but packet_loss unavailable: stub: no nft" in r.stdout
+    assert "SKIPPED test_scratch.py::test_across_hosts: stub: namespaces" in r.stdout
+
+
+def test_a_misspelt_switch_stops_the_run(tree):
+    r = _pytest(tree, require="netns,packetloss")
+    assert r.returncode == 4, r.stdout + r.stderr
+    assert "unknown requirement(s) packetloss" in r.stdout + r.stderr
+
+
+def test_the_realism_items_that_ran_are_listed(tree):
+    (tree / "netns.py").write_text(
+        STUB.replace('return "stub: namespaces unavailable here"', "return None")
+    )
+    r = _pytest(tree)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "realism items run: 1" in r.stdout
+    assert "RAN test_scratch.py::test_across_hosts (needs netns)" in r.stdout
