@@ -62,7 +62,9 @@ def unpacked_verdict(run: str, key: str, payload) -> tuple:
         msg = msgspec.convert(doc, wire.SCHEMAS[info[0]])
     except msgspec.ValidationError:
         return False, None
-    sender = "world" if info[0] in ("sense", "world_state", "world_end", "log") else info[1]
+    sender = (
+        "world" if info[0] in ("sense", "world_state", "world_end", "log", "control") else info[1]
+    )
     if type(msg.sender) is not type(sender) or msg.sender != sender:
         return False, None
     return True, as_doc(msg)

@@ -72,6 +72,11 @@ def key_world_log(run: str) -> str:
     return f"{prefix(run)}/world/log"
 
 
+def key_world_control(run: str) -> str:
+    """Where the world announces the faults file's kills and restarts as it carries them out."""
+    return f"{prefix(run)}/world/control"
+
+
 def key_cmd(run: str, agent: int) -> str:
     return f"{prefix(run)}/agent/{agent}/cmd"
 
@@ -117,8 +122,8 @@ def kind_of_key(run: str, key: str) -> tuple | None:
     try:
         if parts[:2] == ["world", "sense"] and len(parts) == 3:
             return "sense", _agent_id(parts[2])
-        if parts[0] == "world" and len(parts) == 2 and parts[1] in ("state", "end", "log"):
-            return {"state": "world_state", "end": "world_end", "log": "log"}[parts[1]], None
+        if parts[0] == "world" and len(parts) == 2 and parts[1] in _WORLD_KEYS:
+            return _WORLD_KEYS[parts[1]], None
         if parts[0] == "agent" and len(parts) == 3 and parts[2] in ("cmd", "status", "final"):
             return parts[2], _agent_id(parts[1])
         if parts[:2] == ["formation", "reading"] and len(parts) == 3:
@@ -128,6 +133,9 @@ def kind_of_key(run: str, key: str) -> tuple | None:
     except WireError:
         return None
     return None
+
+
+_WORLD_KEYS = {"state": "world_state", "end": "world_end", "log": "log", "control": "control"}
 
 
 def _agent_id(text: str) -> int:
@@ -297,6 +305,15 @@ class Log(Message, tag="log"):
     text: Annotated[str, Meta(max_length=4096)]
 
 
+class Control(Message, tag="control"):
+    """world → supervisors, at a tick where the faults file kills or restarts agents: which ones
+    (a supervisor acts only on what its own copy of the faults file schedules for that tick)."""
+
+    tick: Count
+    kill: Agents
+    restart: Agents
+
+
 class FState(Message, tag="fstate"):
     """leader → rejoining leader (a query reply): the formation's estimate and noise position."""
 
@@ -397,7 +414,9 @@ def decode_on_key(run: str, key: str, payload) -> Message:
     return decode(payload, kind, "world" if kind in _WORLD_KINDS else agent)
 
 
-_WORLD_KINDS = frozenset(("sense", "world_state", "world_end", "log"))  # only the world sends these
+_WORLD_KINDS = frozenset(
+    ("sense", "world_state", "world_end", "log", "control")
+)  # only the world sends these
 
 
 def map_size(payload) -> int:
@@ -428,6 +447,7 @@ _KEY_OF = {
     "world_end": key_world_end,
     "final": key_final,
     "log": key_world_log,
+    "control": key_world_control,
     "fstate reply": key_formation_state,
 }
 

@@ -19,7 +19,6 @@ launcher's own progress follower uses the subscribe-only ``tool`` identity.
 
 from __future__ import annotations
 
-import collections
 import json
 import signal
 import socket
@@ -34,7 +33,7 @@ from soundseek.runtime import zconfig
 from soundseek.runtime.compiled import child_command, ensure_compiled
 from soundseek.runtime.logfail import LOG_FAILED
 from soundseek.runtime.runinfo import EXIT_INCOMPLETE
-from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
+from soundseek.runtime.supervision import KILL, Crashes, RestartPolicy
 
 
 @dataclass(frozen=True)
@@ -122,48 +121,6 @@ class Launch:
         except OSError:
             return ""
         return "\n".join(text.splitlines()[-lines:])
-
-
-class _Follower:
-    """Follows the world's snapshots (into :attr:`view`: sim time, braked agents, the end) and
-    its scripted kills and restarts; the progress line comes from it too (terminal only)."""
-
-    def __init__(self, endpoint: str, run: str, tls=None) -> None:
-        from soundseek.core import wire
-        from soundseek.runtime.zenoh_bus import ZenohBus
-
-        self.run = run
-        self.view = WorldView()
-        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
-        self.bus.subscribe(wire.key_world_state(run))
-        self.bus.subscribe(wire.key_world_end(run))
-        self.bus.subscribe(wire.key_world_log(run))
-
-    def pump(self):
-        """(latest sim time or None, [("kill" | "restart", agent), ...]) since the last call."""
-        from soundseek.core import wire
-
-        t, actions = None, []
-        d = self.bus.recv(0)
-        while d is not None:
-            try:
-                msg = wire.decode_on_key(self.run, d.key, d.payload)
-            except wire.WireError:
-                msg = None
-            if msg is not None and msg.kind == "world_state":
-                t = msg.t
-                self.view.state(t, msg.silent)
-            elif msg is not None and msg.kind == "world_end":
-                self.view.end(msg.t)
-            elif msg is not None and msg.kind == "log" and msg.sender == "world":
-                words = msg.text.split()
-                if len(words) == 3 and words[0] in ("kill", "restart") and words[2].isdigit():
-                    actions.append((words[0], int(words[2])))
-            d = self.bus.recv(0)
-        return t, actions
-
-    def close(self) -> None:
-        self.bus.close()
 
 
 def wait_port(endpoint: str, timeout: float = 10.0, proc=None) -> None:
@@ -280,15 +237,9 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         if endpoint is None:
             return None
         agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
-        follower = _follower(opts, endpoint, certs)
+        follower = _follower(opts, endpoint, certs, s, faults)
         sup = _Supervisor(
-            launch,
-            follower,
-            crashes,
-            agent_argv,
-            s.n_agents,
-            lockstep=opts.clock != "realtime",
-            scripted=faults.kills if faults is not None else (),
+            launch, follower, crashes, agent_argv, s.n_agents, lockstep=opts.clock != "realtime"
         )
         sup.run(progress, interrupted)
         _shut_down(launch, interrupted)
@@ -384,14 +335,16 @@ def _start_nodes(
     return agent_argv
 
 
-def _follower(opts: RunOptions, endpoint: str, certs) -> _Follower:
+def _follower(opts: RunOptions, endpoint: str, certs, s, faults):
     """A follower of the world: sim times for the reports, scripted kills, the progress line."""
+    from soundseek.runtime.follow import WorldFollower
+
     tls = None
     if certs is not None:
         from soundseek.runtime.secure import TOOL, tls_files
 
         tls = tls_files(certs, TOOL)
-    return _Follower(endpoint, opts.run, tls)
+    return WorldFollower(endpoint, opts.run, s, faults, tls)
 
 
 def _say(line: str) -> None:
@@ -408,21 +361,12 @@ class _Supervisor:
     def __init__(
         self,
         launch: Launch,
-        follower: _Follower,
+        follower,
         crashes: Crashes,
         agent_argv: Callable[[int], list],
         n_agents: int,
         lockstep: bool,
-        scripted=(),
     ) -> None:
-        # what the faults file's [[kill]] entries allow: a "kill agent N" on the world's log is
-        # acted on only as often as the file kills N (anyone on the network can publish a line
-        # that decodes as the world's, and a forged one must not stop a real process)
-        self.allowed = collections.Counter()
-        for k in scripted:
-            self.allowed["kill", k.agent] += 1
-            if k.restart_after is not None:
-                self.allowed["restart", k.agent] += 1
         self.launch = launch
         self.follower = follower
         self.crashes = crashes
@@ -459,20 +403,23 @@ class _Supervisor:
                 return
             time.sleep(0.05)
 
-    def _scripted(self, actions) -> None:
-        """The faults file's kills and restarts, as the world announces them."""
-        for action, a in actions:
-            if self.allowed[action, a] <= 0:
-                continue
-            self.allowed[action, a] -= 1
-            name = f"agent{a}"
-            if action == "kill":
-                self.crashes.scripted_kill(a)
+    def _scripted(self, events) -> None:
+        """The faults file's kills and restarts, as the world carries them out (typed, guarded
+        and checked against the faults file by the follower)."""
+        for e in events:
+            name = f"agent{e.agent}"
+            if e.action == KILL:
+                self.crashes.scripted_kill(e.agent)
                 self.launch.kill(name)
-            elif self.launch.procs.get(name) is None or self.launch.procs[name].poll() is not None:
-                self.launch.retire(name, "lost")
-                self.crashes.scripted_restart(a, self.follower.view)
-                self.launch.start(name, self.agent_argv(a))
+                _say(f"agent {e.agent} killed at sim time {e.t:.2f} s (the faults file)")
+                continue
+            p = self.launch.procs.get(name)
+            if p is not None and p.poll() is None:  # (its kill came too late: start it anew)
+                self.launch.kill(name)
+            self.launch.retire(name, "lost")
+            self.crashes.scripted_restart(e.agent, self.follower.view)
+            self.launch.start(name, self.agent_argv(e.agent))
+            _say(f"agent {e.agent} restarted at sim time {e.t:.2f} s (the faults file)")
 
     def _agents(self) -> str | None:
         """Notice the agents that died, report them, restart those the policy restarts; why the

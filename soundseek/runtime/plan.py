@@ -29,7 +29,6 @@ the first failure's. Without ``--host`` every process runs on this machine.
 
 from __future__ import annotations
 
-import collections
 import json
 import signal
 import subprocess
@@ -348,18 +347,14 @@ def up(plan: Plan, host_names) -> int:
         for name in argvs:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
-        agents = sorted(int(n[5:]) for n in argvs if n.startswith("agent"))
-        allowed = collections.Counter()  # what the faults file scripts: a forged "kill agent N"
-        if agents and plan.faults is not None:  # on the world's log must not kill a process
+        if any(n.startswith("agent") for n in argvs) and plan.faults is not None:
             from soundseek.core.faults import load_faults
-            from soundseek.runtime.launcher import _Follower
+            from soundseek.runtime.follow import WorldFollower
 
             s = plan.scenario
-            for k in load_faults(plan.faults, s.n_agents, s.end_time).kills:
-                allowed["kill", k.agent] += 1
-                allowed["restart", k.agent] += k.restart_after is not None
-            follower = _Follower(plan.router[0], plan.run)
-        rc = _follow(plan, procs, argvs, policy, (follower, allowed), stopping, exit_status)
+            faults = load_faults(plan.faults, s.n_agents, s.end_time)
+            follower = WorldFollower(plan.router[0], plan.run, s, faults)
+        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
     finally:
         _stop_all(procs)
         if follower is not None:
@@ -394,9 +389,11 @@ def _router_up(plan: Plan, stopping: list) -> bool:
 
 
 def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
+    from soundseek.runtime.compiled import child_command
+
     with open(plan.logs / f"{name}.log", "ab") as fh:
         p = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", *argv],
+            [*child_command(), *argv],  # the installed package, not the cwd's
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -416,22 +413,20 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     due: dict = {}
     scripted_dead: set = set()
     statuses: dict = {}
-    follower, allowed = follower
     while not stopping:
         if follower is not None:
-            _, actions = follower.pump()
-            for action, a in actions:
-                name = f"agent{a}"
-                if name not in argvs or allowed[action, a] <= 0:
+            _, events = follower.pump()
+            for e in events:
+                name = f"agent{e.agent}"
+                if name not in argvs:
                     continue
-                allowed[action, a] -= 1
-                if action == "kill":
+                p = procs.get(name)
+                if p is not None and p.poll() is None:
+                    p.kill()
+                    p.wait()
+                if e.action == "kill":
                     scripted_dead.add(name)
-                    p = procs.get(name)
-                    if p is not None and p.poll() is None:
-                        p.kill()
-                        p.wait()
-                    _say(f"{name} killed (the faults file)")
+                    _say(f"{name} killed at sim time {e.t:.2f} s (the faults file)")
                 else:
                     scripted_dead.discard(name)
                     procs[name] = _start(plan, name, argvs[name])

@@ -34,6 +34,7 @@ from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
 from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
+from soundseek.runtime.supervision import Announcer
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -133,6 +134,7 @@ def world_loop(
         return 2
     info.state = runinfo.RUNNING
     rej = Rejections("world")
+    announcer = Announcer(run, node.s, info.faults)
     _publish(bus, node.start())
     tick_started = time.monotonic()
     last_tick = node.tick
@@ -166,6 +168,10 @@ def world_loop(
                 _publish(bus, node.set_silent(a))
             _admit_joiners(bus, node)
             tick_started = time.monotonic()
+        if node.actions:
+            _publish(bus, announcer.drain(node))
+    if node.actions:
+        _publish(bus, announcer.drain(node))
     return _world_end(bus, node, members, stop, info)
 
 
@@ -323,10 +329,13 @@ def world_loop_realtime(
     info.state = runinfo.RUNNING
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed
+    announcer = Announcer(run, node.s, info.faults)
     _publish(bus, node.start())
     t0 = time.monotonic()
     start_tick = node.tick
     while not node.done and not stop.flag:
+        if node.actions:
+            _publish(bus, announcer.drain(node))
         due = t0 + (node.tick + 1 - start_tick) * period
         now = time.monotonic()
         if now >= due:
@@ -339,6 +348,8 @@ def world_loop_realtime(
             _publish(bus, dispatch(node, run, d, rej))
         else:
             _membership(bus, node, members, d, info)
+    if node.actions:
+        _publish(bus, announcer.drain(node))
     return _world_end(bus, node, members, stop, info)
 
 

@@ -451,7 +451,7 @@ def _grants(run: str, identity: str) -> list:
     """(flow, messages, key expressions) that ``identity`` is allowed in run ``run``.
 
     Mirrors who does what in ``soundseek/runtime/processes.py``, ``soundseek/runtime/engine.py`` and the nodes:
-    the world publishes sensing, state, end and log and reads every command; agent ``i``
+    the world publishes sensing, state, end, log and control and reads every command; agent ``i``
     publishes only its own cmd/status/final/reading/map keys, reads its own sense key, the end
     and its peers' readings and maps, answers queries on its own map-replica and
     formation-state keys and asks its peers'; the ground station reads (and may query)
@@ -471,6 +471,7 @@ def _grants(run: str, identity: str) -> list:
             wire.key_world_state(run),
             wire.key_world_end(run),
             wire.key_world_log(run),
+            wire.key_world_control(run),
         ]
         return [
             ("ingress", _PUBLISH, sensing),

@@ -1,0 +1,117 @@
+"""What a supervisor reads from the network: the world's snapshots, its end and its kills and
+restarts, each through a receiver guard.
+
+A supervisor (``run --bus zenoh``, ``up``) follows the world to report sim times, to see which
+agents are braked and to carry out the faults file's kills and restarts of agent processes. The
+world announces each kill and restart it carries out as a typed
+:class:`~soundseek.core.wire.Control` message on ``world/control``; the supervisor acts on one
+only when it passes :class:`FollowerGuard` and only on what its own copy of the faults file
+schedules for that tick, each once. It never reads the world's log lines: their text is for
+people. Under ``--secure`` only the world may publish on the world's keys; without it the guard's
+windows bound what an outsider can do (see :mod:`soundseek.core.guard`): a forged control for a
+tick more than one snapshot period ahead of the world's clock is refused.
+"""
+
+from __future__ import annotations
+
+from soundseek.core import wire
+from soundseek.core.checks import fail
+from soundseek.core.guard import F_GS, Guard
+from soundseek.core.params import log_every
+from soundseek.runtime import zconfig
+from soundseek.runtime.supervision import KILL, RESTART, WorldView, scripted_schedule, sim_time
+
+
+class FollowerGuard(Guard):
+    """A supervisor's rule, against the world's clock (:attr:`clock`, the tick of the latest
+    snapshot it took).
+
+    A snapshot moves the clock: up to one snapshot period (+ ``F_GS`` ticks) ahead of it, or
+    further as long as its tick advances at most one snapshot period per sequence number (the
+    world numbers its snapshots one per period; a lost one leaves a gap in both). The world's
+    end and its control messages are taken up to one snapshot period (+ ``F_GS``) ahead of the
+    clock: the world announces a kill or a restart at the tick it carries it out, at most one
+    period after its latest snapshot.
+    """
+
+    def __init__(self, scenario, run: str) -> None:
+        super().__init__(scenario, run)
+        self.every = log_every(scenario)
+        self.slack = self.every + F_GS
+        self.clock = -1
+
+    def _rule(self, key, msg, tau, rec) -> bool:
+        c = max(self.clock, 0)
+        if msg.kind == "world_state":
+            numbered = rec is not None and tau - rec[1] <= (msg.seq - rec[0]) * self.every + F_GS
+            if self.clock >= 0 and tau > c + self.slack and not numbered:
+                fail(f"tick {tau} is ahead of the world's clock ({self.clock})")
+            self.clock = max(self.clock, tau)
+        elif tau > c + self.slack:
+            fail(f"tick {tau} is ahead of the world's clock ({self.clock})")
+        return True
+
+
+class WorldFollower:
+    """Follows the world of run ``run`` (:attr:`view`: sim time, braked agents, the end) and
+    the faults file's kills and restarts as the world carries them out (:meth:`pump`)."""
+
+    def __init__(self, endpoint: str, run: str, scenario, faults=None, tls=None) -> None:
+        from soundseek.runtime.zenoh_bus import ZenohBus
+
+        self.run = run
+        self.physics = scenario.physics
+        self.view = WorldView()
+        self.guard = FollowerGuard(scenario, run)
+        self.schedule = scripted_schedule(faults, scenario)
+        self.done: set = set()  # the Scripted events carried out
+        self.refused = 0  # deliveries the wire contract or the guard refused
+        self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
+        for key in (
+            wire.key_world_state(run),
+            wire.key_world_end(run),
+            wire.key_world_control(run),
+        ):
+            self.bus.subscribe(key)
+
+    def pump(self):
+        """(latest sim time or None, [:class:`~soundseek.runtime.supervision.Scripted`, ...]
+        due now) since the last call."""
+        t, due = None, []
+        d = self.bus.recv(0)
+        while d is not None:
+            msg = self._admit(d)
+            if msg is None:
+                pass
+            elif msg.kind == "world_state":
+                t = sim_time(msg.tick, self.physics)
+                self.view.state(t, msg.silent)
+            elif msg.kind == "world_end":
+                t = sim_time(msg.tick, self.physics)
+                self.view.end(t)
+            elif msg.kind == "control":
+                due += self._scripted(msg)
+            d = self.bus.recv(0)
+        return t, due
+
+    def _admit(self, d):
+        try:
+            msg = wire.decode_on_key(self.run, d.key, d.payload)
+            self.guard.admit(d.key, msg)
+        except Exception:  # WireError, or anything the decoder trips over: refused, not used
+            self.refused += 1
+            return None
+        return msg
+
+    def _scripted(self, msg: wire.Control) -> list:
+        """What of a control message the faults file schedules at its tick (each once)."""
+        out = []
+        for event in self.schedule.get(msg.tick, ()):
+            said = msg.kill if event.action == KILL else msg.restart
+            if event.action in (KILL, RESTART) and event.agent in said and event not in self.done:
+                self.done.add(event)
+                out.append(event)
+        return out
+
+    def close(self) -> None:
+        self.bus.close()

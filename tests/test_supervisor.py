@@ -1,0 +1,191 @@
+"""The supervisor of ``soundseek run --bus zenoh`` and ``soundseek up`` (issue 24): real runs, real
+processes, a real router.
+
+Scripted kills and restarts follow the faults file at the world's sim time, announced by the
+world as typed control messages: nothing another party publishes can kill or restart a process.
+"""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from support import wait_until
+
+from soundseek.core import wire
+from soundseek.core.bus import PUT
+from soundseek.core.faults import load_faults
+from soundseek.core.params import Scenario
+from soundseek.runtime import zconfig
+from soundseek.runtime.engine import run_memory
+from soundseek.runtime.launcher import wait_port
+from soundseek.runtime.zenoh_bus import ZenohBus
+
+DURATION = 20.0
+
+
+@pytest.fixture
+def procs():
+    started = []
+    yield started
+    for p in started:  # only what this test started, by its Popen
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate(timeout=30)
+
+
+def test_forged_world_log_lines_and_controls_kill_nothing(tmp_path, procs):
+    """A faults file kills agent 1 at 15 s; from 2 s of sim time on an outsider publishes, on
+    the world's keys, log lines "kill agent 1" / "restart agent 1" at the world's current time
+    and control messages killing agent 1 at its scheduled tick: agent 1 dies at 15 s, and the
+    run's digest is the memory run's."""
+    run = "forged"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    scen = tmp_path / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    faults = tmp_path / "kill.toml"
+    faults.write_text("[[kill]]\nagent = 1\nat = 15.0\n")
+    endpoint = zconfig.free_tcp_endpoint()
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--scenario-file",
+            str(scen),
+            "--bus",
+            "zenoh",
+            "--run",
+            run,
+            "--faults",
+            str(faults),
+            "--listen",
+            endpoint,
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(proc)
+    wait_port(endpoint, timeout=60, proc=proc)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    forged = 0
+    try:
+        bus.subscribe(wire.key_world_state(run))
+        latest = [None]
+
+        def snapshot_past(t: float):
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key(run, d.key, d.payload)
+                d = bus.recv(0)
+            assert proc.poll() is None, proc.communicate()
+            return latest[0] is not None and latest[0].t >= t
+
+        wait_until(lambda: snapshot_past(2.0), "sim time 2 s", limit=180)
+        kill_tick = 1500  # 15 s at the 10 ms period
+        seq = 10_000
+        while proc.poll() is None:
+            snapshot_past(0.0)
+            now = latest[0]
+            if now is None or now.tick >= kill_tick - 20:
+                break  # (the real kill is near: what follows would be no test of forgery)
+            for text in ("kill agent 1", "restart agent 1"):
+                seq += 1
+                bus.publish(
+                    wire.key_world_log(run),
+                    wire.encode("log", "world", seq, now.t, level=3, text=text),
+                )
+            seq += 1
+            bus.publish(
+                wire.key_world_control(run),
+                wire.encode(
+                    "control",
+                    "world",
+                    seq,
+                    kill_tick * s.physics.steps_per_period * s.physics.ts,
+                    tick=kill_tick,
+                    kill=[1],
+                    restart=[],
+                ),
+            )
+            forged += 3
+    finally:
+        bus.close()
+    _out, err = proc.communicate(timeout=300)
+    assert forged >= 30, f"only {forged} forged messages were sent: {err}"
+    assert proc.returncode == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    expected = run_memory(s, faults=load_faults(faults, s.n_agents, s.end_time))
+    assert summary["digest"] == expected["digest"], err
+    assert err.count("killed at sim time") == 1, err
+    assert "agent 1 killed at sim time 15.00 s (the faults file)" in err, err
+    assert summary["agents_reporting"] == [0, 2, 3] and summary["agents_lost"] == []
+
+
+def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
+    from soundseek.core import setup
+
+    n = s.n_agents
+    return wire.encode(
+        "world_state",
+        "world",
+        seq,
+        tick * s.physics.steps_per_period * s.physics.ts,
+        tick=tick,
+        pos=[[0.0, 0.0]] * n,
+        vel=[[0.0, 0.0]] * n,
+        modes=[None] * n,
+        sources=setup.sources(s).tolist(),
+        silent=[],
+    )
+
+
+def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds():
+    """The world's announcer turns its node's kills into one control message per tick, at the
+    faults file's tick; the follower's guard takes a control only within one snapshot period of
+    the world's clock (a forgery for the kill's tick, sent early, is refused and changes
+    nothing)."""
+    from types import SimpleNamespace
+
+    from soundseek.core.faults import parse_faults
+    from soundseek.runtime.follow import FollowerGuard
+    from soundseek.runtime.supervision import KILL, RESTART, Announcer, scripted_schedule
+
+    run = "announce"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    doc = {"kill": [{"agent": 1, "at": 15.0, "restart_after": 0.05}, {"agent": 2, "at": 15.0}]}
+    plan = parse_faults(doc, s.n_agents, s.end_time)
+    schedule = scripted_schedule(plan, s)
+    assert [(e.action, e.agent, e.tick, e.t) for ev in schedule.values() for e in ev] == [
+        (KILL, 1, 1500, 15.0),
+        (KILL, 2, 1500, 15.0),
+        (RESTART, 1, 1505, 15.05),
+    ]
+    node = SimpleNamespace(actions=[("kill", 1), ("kill", 2)], tick=1500, time=15.0)
+    [(key, payload)] = Announcer(run, s, plan).drain(node)
+    assert node.actions == [] and key == wire.key_world_control(run)
+    msg = wire.decode_on_key(run, key, payload)
+    assert (msg.tick, msg.kill, msg.restart, msg.sender) == (1500, [1, 2], [], "world")
+    with pytest.raises(wire.WireError):  # the world's key: no agent may send on it
+        wire.decode_on_key(run, key, payload.replace(b"world", b"x" * 5))
+
+    guard = FollowerGuard(s, run)
+    state = wire.key_world_state(run)
+    guard.admit(state, wire.decode_on_key(run, state, _snapshot(s, run, 200, 20)))
+    with pytest.raises(wire.WireError, match="ahead of the world's clock"):
+        guard.admit(key, msg)  # 13 s of sim time early
+    for tick in range(210, 1500, 10):  # the real snapshots, every 100 ms of sim time
+        guard.admit(state, wire.decode_on_key(run, state, _snapshot(s, run, tick, tick // 10)))
+    assert guard.admit(key, msg)  # the real one, at its tick (the refusal changed nothing)
+    with pytest.raises(wire.WireError, match="replayed or old"):
+        guard.admit(key, msg)
