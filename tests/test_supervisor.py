@@ -6,11 +6,13 @@ world as typed control messages: nothing another party publishes can kill or res
 """
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
-from support import wait_until
+from support import run_soundseek, wait_until
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
@@ -189,3 +191,132 @@ def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds()
     assert guard.admit(key, msg)  # the real one, at its tick (the refusal changed nothing)
     with pytest.raises(wire.WireError, match="replayed or old"):
         guard.admit(key, msg)
+
+
+# ------------------------------------------------------------------ the router, checked first
+def _plan(tmp_path, endpoint: str, extra: str = "", hosts: str = "") -> Path:
+    hosts = (
+        hosts
+        or """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+agents = "0-3"
+"""
+    )
+    p = tmp_path / "plan.toml"
+    p.write_text(
+        f"""
+run = "router-check"
+router = ["{endpoint}"]
+out = "{tmp_path / "out"}"
+join_timeout = 20
+world_timeout = 20
+{extra}
+[scenario]
+kind = "multi"
+[scenario.multi]
+duration = 2.0
+{hosts}
+"""
+    )
+    return p
+
+
+@pytest.mark.parametrize("holder", ["listener", "zenoh router"])
+def test_up_with_the_routers_port_taken_starts_nothing_and_names_the_holder(tmp_path, holder):
+    """The plan's router port is held by a plain TCP listener, or by another Zenoh router (say a
+    robot's ``rmw_zenohd``): ``up`` says so in one line naming the endpoint and what holds it,
+    starts nothing and ends non-zero, well within 45 s."""
+    import socket
+    import time
+
+    import zenoh
+
+    endpoint = zconfig.free_tcp_endpoint()
+    host, port = endpoint[len("tcp/") :].rsplit(":", 1)
+    held = None
+    if holder == "listener":
+        held = socket.socket()
+        held.bind((host, int(port)))
+        held.listen()
+    else:
+        held = zenoh.open(zconfig.make_config("router", None, [endpoint], None))
+    try:
+        t0 = time.monotonic()
+        r = run_soundseek("up", _plan(tmp_path, endpoint), timeout=120)
+        took = time.monotonic() - t0
+    finally:
+        held.close()
+    assert r.returncode == 2, r.stderr
+    assert took < 45.0
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, r.stderr
+    assert f"the router's endpoint {endpoint} is taken by" in lines[0]
+    what = "a listener that does not speak Zenoh" if holder == "listener" else "a Zenoh router"
+    assert what in lines[0] and f"pid {os.getpid()}" in lines[0], lines[0]
+    assert "started" not in r.stderr and not (tmp_path / "out" / "logs" / "world.log").exists()
+
+
+def test_a_plan_that_uses_someone_elses_router_says_so(tmp_path, procs):
+    """``external_router = true``: no host runs a router, ``up`` says whose router it uses; a plan
+    that runs one as well is refused."""
+    from soundseek.runtime.plan import PlanError, load_plan
+
+    endpoint = zconfig.free_tcp_endpoint()
+    hosts = """
+[hosts.base]
+world = true
+ground_station = true
+agents = "0-3"
+"""
+    with pytest.raises(PlanError, match="external_router = true"):
+        load_plan(_plan(tmp_path, endpoint, "external_router = true"))
+    with pytest.raises(PlanError, match="exactly one host must run the router"):
+        load_plan(_plan(tmp_path, endpoint, hosts=hosts))
+    router = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    procs.append(router)
+    wait_port(endpoint, timeout=60, proc=router)
+
+    r = run_soundseek(
+        "up", _plan(tmp_path, endpoint, "external_router = true", hosts=hosts), timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"using the router someone else runs at {endpoint} (router " in r.stderr, r.stderr
+    assert "started router" not in r.stderr
+
+
+def test_an_agent_that_cannot_reach_its_router_says_so_within_10_s(procs):
+    """``soundseek agent --connect tcp/HOST:PORT`` where nothing listens (the default peer mode
+    opens without it): one line naming the endpoint and what to check, within about 10 s of its
+    start (15 s here: the start-up itself takes seconds on two loaded cores)."""
+    import selectors
+    import time
+
+    endpoint = zconfig.free_tcp_endpoint()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "agent", "--connect", endpoint, "--run", "x"]
+        + ["--id", "0"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(p)
+    t0 = time.monotonic()
+    sel = selectors.DefaultSelector()
+    sel.register(p.stderr, selectors.EVENT_READ)
+    said = []
+    while time.monotonic() - t0 < 15.0 and not any("cannot reach" in x for x in said):
+        if sel.select(timeout=0.5):
+            said.append(p.stderr.readline())
+    took = time.monotonic() - t0
+    p.kill()  # (our own child, by its Popen: it would wait for the world 120 s)
+    line = next((x for x in said if "cannot reach" in x), None)
+    assert line is not None, said
+    assert took < 15.0 and f"cannot reach {endpoint}" in line and "check that the router" in line

@@ -419,9 +419,13 @@ def _cmd_run(args) -> int:
     else:
         from soundseek.runtime.launcher import run_distributed
 
-        summary = run_distributed(
+        outcome = run_distributed(
             s, run_options(args), out, progress=lambda t: prog.update(0, t), faults=plan
         )
+        prog.close()
+        if outcome.summary is not None:
+            _print_summary(outcome.summary, out)
+        return outcome.status
     prog.close()
     if summary is None:
         return 1

@@ -32,7 +32,13 @@ from pathlib import Path
 from soundseek.runtime import zconfig
 from soundseek.runtime.compiled import child_command, ensure_compiled
 from soundseek.runtime.logfail import LOG_FAILED
-from soundseek.runtime.runinfo import EXIT_INCOMPLETE
+from soundseek.runtime.runinfo import (
+    EXIT_FAILED,
+    EXIT_INCOMPLETE,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+)
 from soundseek.runtime.supervision import KILL, Crashes, RestartPolicy
 
 
@@ -208,18 +214,32 @@ def exit_status(returncode: int) -> str:
     return f"status {returncode}"
 
 
-def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
+@dataclass(frozen=True)
+class Outcome:
+    """How a ``run --bus zenoh`` ended: its exit status (:mod:`soundseek.runtime.runinfo`'s
+    table) and the summary (None when none was written)."""
+
+    status: int
+    summary: dict | None = None
+
+
+def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) -> Outcome:
     """Run ``s`` as one OS process per node: the ground station's summary, completed with the
-    agents lost (:meth:`Crashes.fields`), or None (said why)."""
+    agents lost (:meth:`Crashes.fields`), and the exit status (a failure is said)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from soundseek.runtime.router import check_free
     from soundseek.runtime.secure import SecureError
 
     try:
         certs = prepare_certs(opts, out, s.n_agents)
     except SecureError as exc:
         print(f"soundseek run: {exc}", file=sys.stderr)
-        return None
+        return Outcome(EXIT_USAGE)
+    taken = check_free(opts.listen)  # before anything starts
+    if taken is not None:
+        _say(taken)
+        return Outcome(EXIT_USAGE)
     ensure_compiled(s, _say)  # once here, not once per process
     (out / "scenario.json").write_text(json.dumps(s.to_dict(), indent=1))
     summary_path = out / "summary.json"
@@ -235,7 +255,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
     try:
         endpoint = _start_router(launch, opts, certs, s.n_agents)
         if endpoint is None:
-            return None
+            return Outcome(EXIT_USAGE)
         agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
         follower = _follower(opts, endpoint, certs, s, faults)
         sup = _Supervisor(
@@ -250,21 +270,38 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None):
         launch.stop()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if any(isinstance(x, int) for x in interrupted):  # a signal (failures said so)
-        print("soundseek run: interrupted; every process stopped", file=sys.stderr)
+    signalled = any(isinstance(x, int) for x in interrupted)  # (failures said so)
     if not summary_path.exists():
-        print(
-            "soundseek run: no summary was written; see the logs in "
-            f"{launch.logs}:\n{launch.tail('ground_station')}",
-            file=sys.stderr,
+        if signalled:
+            _say(f"interrupted: every process stopped; {_kept(launch)}")
+            return Outcome(EXIT_INTERRUPTED)
+        _say(
+            f"no summary was written; see the logs in {launch.logs}:\n"
+            f"{launch.tail('ground_station')}"
         )
-        return None
+        return Outcome(EXIT_FAILED)
     summary = json.loads(summary_path.read_text())
     summary.update(crashes.fields(summary))
     tmp = summary_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=1))
     tmp.replace(summary_path)
-    return summary
+    if signalled:
+        _say(f"interrupted: every process stopped; the summary of the run: {summary_path}")
+        return Outcome(EXIT_INTERRUPTED, summary)
+    if summary.get("log_error"):  # the ground station's log failed (a full disk)
+        return Outcome(LOG_FAILED, summary)
+    return Outcome(EXIT_INCOMPLETE if summary.get("incomplete") else EXIT_OK, summary)
+
+
+def _kept(launch: Launch) -> str:
+    """What an interrupted run keeps, in words."""
+    mcap = launch.out / "run.mcap"
+    if mcap.exists():
+        return (
+            f"kept: {mcap} (what was logged, its /summary marked interrupted) and the logs "
+            f"in {launch.logs}; no summary.json (the run did not end)"
+        )
+    return f"kept: the logs in {launch.logs}"
 
 
 def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> str | None:

@@ -39,6 +39,8 @@ from pathlib import Path
 
 from soundseek.core import wire
 from soundseek.core.params import Scenario, toml_loads
+from soundseek.runtime.router import check_free
+from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INTERRUPTED, EXIT_USAGE
 from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
 
 CLOCKS = ("lockstep", "realtime")
@@ -46,6 +48,7 @@ _TOP = {
     "run",
     "scenario",
     "router",
+    "external_router",
     "listen",
     "clock",
     "speed",
@@ -59,6 +62,9 @@ _TOP = {
     "hosts",
 }
 _HOST = {"router", "world", "ground_station", "agents", "restart", "restart_delay", "max_restarts"}
+
+
+_ROLES = ("router", "world", "ground_station")
 
 
 class PlanError(ValueError):
@@ -94,6 +100,7 @@ class Plan:
     logs: Path = Path("runs/local/logs")
     log: str = "standard"
     hosts: dict = field(default_factory=dict)  # name -> Host
+    external_router: bool = False  # the router at `router` is someone else's: no host runs one
 
     def host(self, name: str) -> Host:
         if name not in self.hosts:
@@ -177,7 +184,10 @@ def load_plan(path) -> Plan:
         except FaultsError as exc:
             raise PlanError(f"bad faults file: {exc}") from None
     out = Path(str(doc.get("out", f"runs/{run}")))
-    hosts = _hosts(doc.get("hosts"), scenario.n_agents)
+    external = doc.get("external_router", False)
+    if not isinstance(external, bool):
+        raise PlanError("external_router must be true or false")
+    hosts = _hosts(doc.get("hosts"), scenario.n_agents, external)
     return Plan(
         path=path,
         run=run,
@@ -194,6 +204,7 @@ def load_plan(path) -> Plan:
         logs=Path(str(doc.get("logs", out / "logs"))),
         log=str(doc.get("log", "standard")),
         hosts=hosts,
+        external_router=external,
     )
 
 
@@ -215,7 +226,7 @@ def _scenario(value, base: Path) -> Scenario:
         raise PlanError(f"bad scenario: {exc}") from None
 
 
-def _hosts(doc, n_agents: int) -> dict:
+def _hosts(doc, n_agents: int, external_router: bool = False) -> dict:
     if not isinstance(doc, dict) or not doc:
         raise PlanError("the plan needs [hosts.NAME] tables (which host runs what)")
     hosts, owner = {}, {}
@@ -254,7 +265,13 @@ def _hosts(doc, n_agents: int) -> dict:
             restart_delay=_number(h, "restart_delay", 1.0),
             max_restarts=max_restarts,
         )
-    for role in ("router", "world", "ground_station"):
+    routers = [n for n, h in hosts.items() if h.router]
+    if external_router and routers:
+        raise PlanError(
+            f"external_router = true: the router is someone else's, yet {', '.join(routers)} "
+            "runs one (drop one of the two)"
+        )
+    for role in ("world", "ground_station") if external_router else _ROLES:
         on = [n for n, h in hosts.items() if getattr(h, role)]
         if len(on) != 1:
             raise PlanError(
@@ -334,6 +351,10 @@ def up(plan: Plan, host_names) -> int:
     follower = None
     try:
         if "router" in argvs:
+            taken = check_free(plan.listen)  # before anything starts
+            if taken is not None:
+                _say(taken)
+                return EXIT_USAGE
             procs["router"] = _start(plan, "router", argvs["router"])
             for e in plan.listen:
                 if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
@@ -341,9 +362,11 @@ def up(plan: Plan, host_names) -> int:
                         wait_port(e, timeout=15.0, proc=procs["router"])
                     except (RuntimeError, TimeoutError) as exc:
                         _say(f"{exc} (log {plan.logs / 'router.log'})")
-                        return 2
-        elif not _router_up(plan, stopping):
-            return 4 if not stopping else 1
+                        return EXIT_USAGE
+        else:
+            failed = _router_up(plan, stopping)
+            if failed is not None:
+                return failed
         for name in argvs:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
@@ -364,28 +387,46 @@ def up(plan: Plan, host_names) -> int:
     return rc
 
 
-def _router_up(plan: Plan, stopping: list) -> bool:
+def _router_up(plan: Plan, stopping: list) -> int | None:
     """Wait (at most ``world_timeout`` seconds, saying so every 5 s) until the router accepts
-    connections, so that the hosts may be started in any order; whether it does."""
+    connections, so that the hosts may be started in any order; None once it does (and is a
+    Zenoh router), else the exit status."""
     from soundseek.runtime.launcher import wait_port
 
     endpoint = plan.router[0]
     if not endpoint.startswith(("tcp/", "tls/")):
-        return True
+        return None
     t0 = time.monotonic()
     while not stopping:
         try:
             wait_port(endpoint, timeout=5.0)
-            return True
+            return None if _is_zenoh(plan, endpoint) else EXIT_USAGE
         except (TimeoutError, ValueError):
             waited = time.monotonic() - t0
             if waited >= plan.world_timeout:
                 _say(f"gave up after {waited:.0f} s waiting for the router at {endpoint}")
-                return False
+                return EXIT_ABANDONED
             _say(
                 f"waiting for the router at {endpoint} ({waited:.0f} s of {plan.world_timeout:.0f})"
             )
-    return False
+    return EXIT_INTERRUPTED
+
+
+def _is_zenoh(plan: Plan, endpoint: str) -> bool:
+    """Whether the listener at ``endpoint`` is a Zenoh router (said, when it is someone else's
+    by the plan, or is not one)."""
+    from soundseek.runtime.router import zenoh_at
+
+    if not endpoint.startswith("tcp/"):
+        return True  # (TLS: the processes' own handshake tells)
+    who = zenoh_at(endpoint)
+    if who is None or not who.startswith("router"):
+        what = "a Zenoh peer, not a router" if who else "not Zenoh"
+        _say(f"the router's endpoint {endpoint} answers, but {what}: check the plan's router")
+        return False
+    if plan.external_router:
+        _say(f"using the router someone else runs at {endpoint} ({who}; external_router = true)")
+    return True
 
 
 def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
@@ -468,8 +509,8 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
             break
         time.sleep(0.1)
     if stopping:
-        _say("interrupted: stopping this host's processes")
-        return 1
+        _say(f"interrupted: stopping this host's processes; {_kept(plan, procs)}")
+        return EXIT_INTERRUPTED
     if "router" in procs:
         _linger_router(plan, stopping, seen=len(procs) > 1)
     summary = plan.out / "summary.json"
@@ -482,6 +523,16 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     if "world" in statuses:
         return statuses["world"] or max(statuses.values(), default=0)
     return next((rc for rc in statuses.values() if rc != 0), 0)
+
+
+def _kept(plan: Plan, procs: dict) -> str:
+    """What an interrupted host keeps (said on Ctrl-C)."""
+    if "ground_station" not in procs:
+        return f"their logs are in {plan.logs}"
+    return (
+        f"the ground station closes {plan.out / 'run.mcap'} with what it logged (its /summary "
+        f"marked interrupted); logs in {plan.logs}"
+    )
 
 
 def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -> None:

@@ -677,7 +677,7 @@ def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
         flush=True,
     )
     try:
-        return ZenohBus(proc.config, receive=receive)
+        bus = ZenohBus(proc.config, receive=receive)
     except zenoh.ZError as exc:
         where = ", ".join(proc.connect) or "the configured endpoints"
         raise SystemExit(
@@ -685,3 +685,29 @@ def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
             f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
             "in the config to keep retrying"
         ) from None
+    if proc.connect:
+        _say_if_unreachable(bus, proc)
+    return bus
+
+
+#: wall seconds a process waits to reach its router (or a peer) before it says it cannot
+REACH_WITHIN = 5.0
+
+
+def _say_if_unreachable(bus, proc: NodeProcess) -> None:
+    """Wait up to :data:`REACH_WITHIN` s for a router or a peer on the session; if none came,
+    say so (naming the endpoints and what to check) and go on waiting as before: a peer (the
+    default mode) opens without its router and would otherwise wait for the world in silence."""
+    deadline = time.monotonic() + REACH_WITHIN
+    info = bus.session.info
+    while not (any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())):
+        if time.monotonic() > deadline:
+            runinfo.say(
+                proc.name,
+                f"cannot reach {', '.join(proc.connect)}: nothing answered as Zenoh within "
+                f"{REACH_WITHIN:.0f} s; check that the router runs there (soundseek status "
+                f"--connect {proc.connect[0]}), the address and the port, and the firewall; "
+                "still trying",
+            )
+            return
+        time.sleep(0.05)

@@ -34,10 +34,21 @@ from soundseek.core import wire
 from soundseek.core.faults import FaultPlan, parse_faults
 from soundseek.core.params import Scenario, toml_loads
 
+#: Exit statuses of ``soundseek run``, ``soundseek up`` and the node processes (the table is in
+#: deploy/README.md, "Exit statuses")
+#: the run ended and every agent is in its end
+EXIT_OK = 0
+#: a process the run cannot do without failed (the world, the ground station, every agent)
+EXIT_FAILED = 1
+#: nothing was started: a bad plan, scenario, faults file or argument, or the router's
+#: endpoint is taken or the router cannot start
+EXIT_USAGE = 2
 #: the run ended but an agent is missing from it (refused, lost, never joined)
 EXIT_INCOMPLETE = 3
 #: the world gave up or went away for good: the run did not happen (or did not end)
 EXIT_ABANDONED = 4
+#: stopped by Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it)
+EXIT_INTERRUPTED = 130
 
 #: wall seconds between two "waiting for ..." lines of a process that waits for others
 SAY_EVERY = 5.0
