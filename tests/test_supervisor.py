@@ -320,3 +320,59 @@ def test_an_agent_that_cannot_reach_its_router_says_so_within_10_s(procs):
     line = next((x for x in said if "cannot reach" in x), None)
     assert line is not None, said
     assert took < 15.0 and f"cannot reach {endpoint}" in line and "check that the router" in line
+
+
+def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
+    """An agent SIGKILLed by its pid mid-run: ``up`` ends with status 3 and fills
+    ``agents_lost`` as ``run --bus zenoh`` does (tests/test_agent_crash.py asserts the same of
+    ``run``), with one line saying which agent, how and at what sim time."""
+    import signal
+
+    from test_agent_crash import _children, _cmdline, _command, _flag
+
+    endpoint = zconfig.free_tcp_endpoint()
+    plan = _plan(tmp_path, endpoint).read_text().replace("duration = 2.0", "duration = 30.0")
+    (tmp_path / "plan.toml").write_text(plan)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "up", str(tmp_path / "plan.toml")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(up)
+    wait_port(endpoint, timeout=60, proc=up)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("router-check"))
+        latest = [0.0]
+
+        def past(t: float) -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
+                d = bus.recv(0)
+            assert up.poll() is None, up.communicate()
+            return latest[0] >= t
+
+        wait_until(lambda: past(10.0), "sim time 10 s", limit=240)
+    finally:
+        bus.close()
+    [pid] = [
+        p
+        for p in _children(up.pid)
+        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
+    ]
+    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+    _out, err = up.communicate(timeout=300)
+    assert up.returncode == 3, err
+    assert "agent 2 exited with SIGKILL at sim time" in err, err
+    assert "the world brakes it and the run goes on without it" in err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["incomplete"] is True and summary["agents_reporting"] == [0, 1, 3]
+    [lost] = summary["agents_lost"]
+    assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
+    assert lost["finished"] is False and 10.0 <= lost["at_sim_time"] <= 15.0
+    assert lost["at_sim_time"] == round(lost["at_sim_time"], 2)  # on the tick grid, no noise
+    assert summary["restart_events"] == []
+    assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}

@@ -40,7 +40,13 @@ from pathlib import Path
 from soundseek.core import wire
 from soundseek.core.params import Scenario, toml_loads
 from soundseek.runtime.router import check_free
-from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INTERRUPTED, EXIT_USAGE
+from soundseek.runtime.runinfo import (
+    EXIT_ABANDONED,
+    EXIT_FAILED,
+    EXIT_INCOMPLETE,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+)
 from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
 
 CLOCKS = ("lockstep", "realtime")
@@ -370,12 +376,14 @@ def up(plan: Plan, host_names) -> int:
         for name in argvs:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
-        if any(n.startswith("agent") for n in argvs) and plan.faults is not None:
+        if any(n.startswith("agent") for n in argvs):  # (sim times, scripted kills)
             from soundseek.core.faults import load_faults
             from soundseek.runtime.follow import WorldFollower
 
             s = plan.scenario
-            faults = load_faults(plan.faults, s.n_agents, s.end_time)
+            faults = None
+            if plan.faults is not None:
+                faults = load_faults(plan.faults, s.n_agents, s.end_time)
             follower = WorldFollower(plan.router[0], plan.run, s, faults)
         rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
     finally:
@@ -449,80 +457,115 @@ def _say(line: str) -> None:
 
 def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     """Until every process but the router has ended (then the router, once the run's
-    processes elsewhere have gone too): restarts, scripted kills, the exit status."""
-    restarts: dict = {}
-    due: dict = {}
-    scripted_dead: set = set()
+    processes elsewhere have gone too): the agents lost (reported, restarted by their host's
+    policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.supervision.Crashes`), the
+    scripted kills and restarts, the exit status."""
+    from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
+
+    agents = {int(n[len("agent") :]): n for n in argvs if n.startswith("agent")}
+    crashes = Crashes(
+        RestartPolicy(),
+        time.monotonic(),
+        policies={
+            a: RestartPolicy(policy[n].restart, policy[n].restart_delay, policy[n].max_restarts)
+            for a, n in agents.items()
+        },
+    )
+    view = follower.view if follower is not None else WorldView()
     statuses: dict = {}
+    noticed: dict = {}  # agent name -> its process whose exit crashes knows
     while not stopping:
         if follower is not None:
             _, events = follower.pump()
-            for e in events:
-                name = f"agent{e.agent}"
-                if name not in argvs:
-                    continue
-                p = procs.get(name)
-                if p is not None and p.poll() is None:
-                    p.kill()
-                    p.wait()
-                if e.action == "kill":
-                    scripted_dead.add(name)
-                    _say(f"{name} killed at sim time {e.t:.2f} s (the faults file)")
-                else:
-                    scripted_dead.discard(name)
-                    procs[name] = _start(plan, name, argvs[name])
+            _scripted(plan, procs, argvs, crashes, events, view)
         now = time.monotonic()
         for name, p in list(procs.items()):
-            if name == "router" or name in statuses or name in due:
+            if name == "router" or name in statuses:
                 continue
             rc = p.poll()
             if rc is None:
                 continue
-            if name in scripted_dead:
+            a = next((i for i, n in agents.items() if n == name), None)
+            if a is not None and (a in crashes.scripted_dead or a in crashes.due):
                 continue
-            h = policy[name]
-            n = restarts.get(name, 0)
-            if (
-                name.startswith("agent")
-                and rc != 0
-                and h.restart == "on-failure"
-                and n < h.max_restarts
-            ):
-                due[name] = now + h.restart_delay
-                _say(
-                    f"{name} exited with {exit_status(rc)}: restarting it in "
-                    f"{h.restart_delay:g} s (restart {n + 1} of {h.max_restarts})"
-                )
-                continue
+            if a is not None and rc != 0:
+                if noticed.get(name) is not p:  # (this process's exit, once)
+                    noticed[name] = p
+                    crashes.exited(a, exit_status(rc), now)
+                if a in crashes.pending:
+                    continue  # reported (and maybe restarted) once the world shows it braked
             statuses[name] = rc
-            if rc != 0:
+            if rc != 0 and a is None:
                 _say(f"{name} exited with {exit_status(rc)} (log {plan.logs / (name + '.log')})")
-            else:
+            elif rc == 0:
                 _say(f"{name} finished")
-        for name, when in list(due.items()):
-            if now >= when:
-                del due[name]
-                restarts[name] = restarts.get(name, 0) + 1
-                procs[name] = _start(plan, name, argvs[name])
+        for line in crashes.report(view, now) + crashes.rejoins(view):
+            _say(line)
+        for a in crashes.restarts_due(view, now):
+            statuses.pop(agents[a], None)
+            procs[agents[a]] = _start(plan, agents[a], argvs[agents[a]])
         others = [n for n in procs if n != "router"]
-        if all(n in statuses or n in scripted_dead for n in others) and not due:
-            break
+        dead = {agents[a] for a in crashes.scripted_dead}
+        if all(n in statuses or n in dead for n in others) and not crashes.due:
+            if not crashes.pending:
+                break
         time.sleep(0.1)
     if stopping:
         _say(f"interrupted: stopping this host's processes; {_kept(plan, procs)}")
         return EXIT_INTERRUPTED
+    for line in crashes.report(view, float("inf")):
+        _say(line)
     if "router" in procs:
         _linger_router(plan, stopping, seen=len(procs) > 1)
+    lost = [a for a, n in agents.items() if statuses.get(n, 0) != 0]
     summary = plan.out / "summary.json"
     if "ground_station" in procs and summary.exists():
         doc = json.loads(summary.read_text())
+        if agents:  # the agents lost here (all of them, when every host is here)
+            doc.update(crashes.fields(doc))
+            tmp = summary.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(doc, indent=1))
+            tmp.replace(summary)
         for m in doc.get("agents_missing", ()):
             _say(f"agent {m['agent']} missing from the run: {m['detail']}")
         state = "incomplete" if doc.get("incomplete") else "complete"
         print(f"{state} run {plan.run!r}: digest {doc.get('digest')}; summary: {summary}")
+    return _host_status(statuses, [agents[a] for a in lost])
+
+
+def _scripted(plan, procs, argvs, crashes, events, view) -> None:
+    """The faults file's kills and restarts of this host's agents, as the world carries them
+    out (typed, guarded, checked against the faults file by the follower)."""
+    for e in events:
+        name = f"agent{e.agent}"
+        if name not in argvs:
+            continue
+        p = procs.get(name)
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait()
+        if e.action == "kill":
+            crashes.scripted_kill(e.agent)
+            _say(f"{name} killed at sim time {e.t:.2f} s (the faults file)")
+        else:
+            crashes.scripted_restart(e.agent, view)
+            procs[name] = _start(plan, name, argvs[name])
+
+
+def _host_status(statuses: dict, lost: list) -> int:
+    """One host's exit status (deploy/README.md, "Exit statuses"): the world's when it is
+    here; else an agent lost for good makes the run incomplete; else the first failure."""
     if "world" in statuses:
-        return statuses["world"] or max(statuses.values(), default=0)
-    return next((rc for rc in statuses.values() if rc != 0), 0)
+        rc = statuses["world"]
+        if rc == 0 and lost:
+            return EXIT_INCOMPLETE
+        if rc == 0:
+            rc = next((r for n, r in statuses.items() if r != 0 and n not in lost), 0)
+        return rc if rc >= 0 else EXIT_FAILED
+    if lost:
+        return EXIT_INCOMPLETE
+    rc = next((r for r in statuses.values() if r != 0), 0)
+    return rc if rc >= 0 else EXIT_FAILED
 
 
 def _kept(plan: Plan, procs: dict) -> str:

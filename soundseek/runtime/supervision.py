@@ -178,6 +178,7 @@ class Crashes:
     scripted: dict = field(default_factory=dict)  # agent -> snapshots when the faults file
     #                                                   restarted it (until it is back)
     scripted_dead: set = field(default_factory=set)  # killed by the faults file, not restarted
+    policies: dict = field(default_factory=dict)  # agent -> its own policy (up: its host's)
 
     # ---------------------------------------------------------------- what happens
     def exited(self, agent: int, how: str, now: float) -> None:
@@ -214,7 +215,7 @@ class Crashes:
 
     def _next(self, a: int, loss: Loss, view: WorldView) -> str:
         """What happens to lost agent ``a`` now (its restart scheduled if there is one)."""
-        p, n = self.policy, self.restarts.get(a, 0)
+        p, n = self.policies.get(a, self.policy), self.restarts.get(a, 0)
         if a in self.scripted_dead:
             return "the faults file kills it now"
         if view.ended:
@@ -292,6 +293,12 @@ class Crashes:
             )
         return None
 
+    def _policies(self) -> dict:
+        """The restart policy of summary.json when agents have their own (``up``): the one
+        policy if they all share it, else agent id -> policy."""
+        each = {str(a): asdict(p) for a, p in sorted(self.policies.items())}
+        return next(iter(each.values())) if len({str(v) for v in each.values()}) == 1 else each
+
     def fields(self, summary: dict) -> dict:
         """What the losses add to ``summary.json`` (the run is incomplete when an agent lost
         sent no final state)."""
@@ -310,6 +317,6 @@ class Crashes:
         return {
             "agents_lost": lost,
             "restart_events": self.events,
-            "restart_policy": asdict(self.policy),
+            "restart_policy": asdict(self.policy) if not self.policies else self._policies(),
             "incomplete": bool(summary.get("incomplete")) or any(not x["finished"] for x in lost),
         }
