@@ -376,3 +376,52 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     assert lost["at_sim_time"] == round(lost["at_sim_time"], 2)  # on the tick grid, no noise
     assert summary["restart_events"] == []
     assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
+
+
+def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs):
+    """SIGINT to ``run --bus zenoh`` mid-run: status 130, every process stopped, and one line
+    naming what was kept (run.mcap with its interrupted /summary), no unrelated log line."""
+    import signal
+
+    from test_agent_crash import _children
+
+    s = Scenario(seed=2).replace(multi__duration=300.0)
+    scen = tmp_path / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    endpoint = zconfig.free_tcp_endpoint()
+    out = tmp_path / "out"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "run", "--scenario-file", str(scen), "--bus"]
+        + ["zenoh", "--run", "ctrlc", "--listen", endpoint, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(run)
+    wait_port(endpoint, timeout=60, proc=run)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("ctrlc"))
+        got = []
+
+        def past(t: float) -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    got.append(wire.decode_on_key("ctrlc", d.key, d.payload).t)
+                d = bus.recv(0)
+            assert run.poll() is None, run.communicate()
+            return bool(got) and got[-1] >= t
+
+        wait_until(lambda: past(2.0), "sim time 2 s", limit=240)
+    finally:
+        bus.close()
+    kids = _children(run.pid)
+    run.send_signal(signal.SIGINT)
+    _out, err = run.communicate(timeout=120)
+    assert run.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert "interrupted: every process stopped; kept: " in last, err
+    assert str(out / "run.mcap") in last and "priority" not in last
+    assert not (out / "summary.json").exists()
+    assert all(not os.path.exists(f"/proc/{k}") for k in kids)

@@ -314,7 +314,7 @@ def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> str
         argv += ["--certs", str(certs), "--run", opts.run, "--agents", str(n_agents)]
     router = launch.start("router", argv)
     try:
-        wait_port(endpoint, proc=router)
+        wait_port(endpoint, timeout=30.0, proc=router)  # (python starts slowly on busy cores)
     except (RuntimeError, TimeoutError) as exc:
         print(f"soundseek run: {exc}:\n{launch.tail('router')}", file=sys.stderr)
         return None
