@@ -29,7 +29,6 @@ the first failure's. Without ``--host`` every process runs on this machine.
 
 from __future__ import annotations
 
-import collections
 import json
 import signal
 import subprocess
@@ -40,6 +39,14 @@ from pathlib import Path
 
 from soundseek.core import wire
 from soundseek.core.params import Scenario, toml_loads
+from soundseek.runtime.router import check_free
+from soundseek.runtime.runinfo import (
+    EXIT_ABANDONED,
+    EXIT_FAILED,
+    EXIT_INCOMPLETE,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+)
 from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
 
 CLOCKS = ("lockstep", "realtime")
@@ -47,6 +54,7 @@ _TOP = {
     "run",
     "scenario",
     "router",
+    "external_router",
     "listen",
     "clock",
     "speed",
@@ -60,6 +68,9 @@ _TOP = {
     "hosts",
 }
 _HOST = {"router", "world", "ground_station", "agents", "restart", "restart_delay", "max_restarts"}
+
+
+_ROLES = ("router", "world", "ground_station")
 
 
 class PlanError(ValueError):
@@ -95,6 +106,7 @@ class Plan:
     logs: Path = Path("runs/local/logs")
     log: str = "standard"
     hosts: dict = field(default_factory=dict)  # name -> Host
+    external_router: bool = False  # the router at `router` is someone else's: no host runs one
 
     def host(self, name: str) -> Host:
         if name not in self.hosts:
@@ -178,7 +190,10 @@ def load_plan(path) -> Plan:
         except FaultsError as exc:
             raise PlanError(f"bad faults file: {exc}") from None
     out = Path(str(doc.get("out", f"runs/{run}")))
-    hosts = _hosts(doc.get("hosts"), scenario.n_agents)
+    external = doc.get("external_router", False)
+    if not isinstance(external, bool):
+        raise PlanError("external_router must be true or false")
+    hosts = _hosts(doc.get("hosts"), scenario.n_agents, external)
     return Plan(
         path=path,
         run=run,
@@ -195,6 +210,7 @@ def load_plan(path) -> Plan:
         logs=Path(str(doc.get("logs", out / "logs"))),
         log=str(doc.get("log", "standard")),
         hosts=hosts,
+        external_router=external,
     )
 
 
@@ -216,7 +232,7 @@ def _scenario(value, base: Path) -> Scenario:
         raise PlanError(f"bad scenario: {exc}") from None
 
 
-def _hosts(doc, n_agents: int) -> dict:
+def _hosts(doc, n_agents: int, external_router: bool = False) -> dict:
     if not isinstance(doc, dict) or not doc:
         raise PlanError("the plan needs [hosts.NAME] tables (which host runs what)")
     hosts, owner = {}, {}
@@ -255,7 +271,13 @@ def _hosts(doc, n_agents: int) -> dict:
             restart_delay=_number(h, "restart_delay", 1.0),
             max_restarts=max_restarts,
         )
-    for role in ("router", "world", "ground_station"):
+    routers = [n for n, h in hosts.items() if h.router]
+    if external_router and routers:
+        raise PlanError(
+            f"external_router = true: the router is someone else's, yet {', '.join(routers)} "
+            "runs one (drop one of the two)"
+        )
+    for role in ("world", "ground_station") if external_router else _ROLES:
         on = [n for n, h in hosts.items() if getattr(h, role)]
         if len(on) != 1:
             raise PlanError(
@@ -335,6 +357,10 @@ def up(plan: Plan, host_names) -> int:
     follower = None
     try:
         if "router" in argvs:
+            taken = check_free(plan.listen)  # before anything starts
+            if taken is not None:
+                _say(taken)
+                return EXIT_USAGE
             procs["router"] = _start(plan, "router", argvs["router"])
             for e in plan.listen:
                 if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
@@ -342,24 +368,24 @@ def up(plan: Plan, host_names) -> int:
                         wait_port(e, timeout=15.0, proc=procs["router"])
                     except (RuntimeError, TimeoutError) as exc:
                         _say(f"{exc} (log {plan.logs / 'router.log'})")
-                        return 2
-        elif not _router_up(plan, stopping):
-            return 4 if not stopping else 1
+                        return EXIT_USAGE
+        else:
+            failed = _router_up(plan, stopping)
+            if failed is not None:
+                return failed
         for name in argvs:
             if name != "router":
                 procs[name] = _start(plan, name, argvs[name])
-        agents = sorted(int(n[5:]) for n in argvs if n.startswith("agent"))
-        allowed = collections.Counter()  # what the faults file scripts: a forged "kill agent N"
-        if agents and plan.faults is not None:  # on the world's log must not kill a process
+        if any(n.startswith("agent") for n in argvs):  # (sim times, scripted kills)
             from soundseek.core.faults import load_faults
-            from soundseek.runtime.launcher import _Follower
+            from soundseek.runtime.follow import WorldFollower
 
             s = plan.scenario
-            for k in load_faults(plan.faults, s.n_agents, s.end_time).kills:
-                allowed["kill", k.agent] += 1
-                allowed["restart", k.agent] += k.restart_after is not None
-            follower = _Follower(plan.router[0], plan.run)
-        rc = _follow(plan, procs, argvs, policy, (follower, allowed), stopping, exit_status)
+            faults = None
+            if plan.faults is not None:
+                faults = load_faults(plan.faults, s.n_agents, s.end_time)
+            follower = WorldFollower(plan.router[0], plan.run, s, faults)
+        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
     finally:
         _stop_all(procs)
         if follower is not None:
@@ -369,34 +395,54 @@ def up(plan: Plan, host_names) -> int:
     return rc
 
 
-def _router_up(plan: Plan, stopping: list) -> bool:
+def _router_up(plan: Plan, stopping: list) -> int | None:
     """Wait (at most ``world_timeout`` seconds, saying so every 5 s) until the router accepts
-    connections, so that the hosts may be started in any order; whether it does."""
+    connections, so that the hosts may be started in any order; None once it does (and is a
+    Zenoh router), else the exit status."""
     from soundseek.runtime.launcher import wait_port
 
     endpoint = plan.router[0]
     if not endpoint.startswith(("tcp/", "tls/")):
-        return True
+        return None
     t0 = time.monotonic()
     while not stopping:
         try:
             wait_port(endpoint, timeout=5.0)
-            return True
+            return None if _is_zenoh(plan, endpoint) else EXIT_USAGE
         except (TimeoutError, ValueError):
             waited = time.monotonic() - t0
             if waited >= plan.world_timeout:
                 _say(f"gave up after {waited:.0f} s waiting for the router at {endpoint}")
-                return False
+                return EXIT_ABANDONED
             _say(
                 f"waiting for the router at {endpoint} ({waited:.0f} s of {plan.world_timeout:.0f})"
             )
-    return False
+    return EXIT_INTERRUPTED
+
+
+def _is_zenoh(plan: Plan, endpoint: str) -> bool:
+    """Whether the listener at ``endpoint`` is a Zenoh router (said, when it is someone else's
+    by the plan, or is not one)."""
+    from soundseek.runtime.router import zenoh_at
+
+    if not endpoint.startswith("tcp/"):
+        return True  # (TLS: the processes' own handshake tells)
+    who = zenoh_at(endpoint)
+    if who is None or not who.startswith("router"):
+        what = "a Zenoh peer, not a router" if who else "not Zenoh"
+        _say(f"the router's endpoint {endpoint} answers, but {what}: check the plan's router")
+        return False
+    if plan.external_router:
+        _say(f"using the router someone else runs at {endpoint} ({who}; external_router = true)")
+    return True
 
 
 def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
+    from soundseek.runtime.compiled import child_command
+
     with open(plan.logs / f"{name}.log", "ab") as fh:
         p = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", *argv],
+            [*child_command(), *argv],  # the installed package, not the cwd's
             stdout=fh,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -411,82 +457,125 @@ def _say(line: str) -> None:
 
 def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     """Until every process but the router has ended (then the router, once the run's
-    processes elsewhere have gone too): restarts, scripted kills, the exit status."""
-    restarts: dict = {}
-    due: dict = {}
-    scripted_dead: set = set()
+    processes elsewhere have gone too): the agents lost (reported, restarted by their host's
+    policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.supervision.Crashes`), the
+    scripted kills and restarts, the exit status."""
+    from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
+
+    agents = {int(n[len("agent") :]): n for n in argvs if n.startswith("agent")}
+    crashes = Crashes(
+        RestartPolicy(),
+        time.monotonic(),
+        policies={
+            a: RestartPolicy(policy[n].restart, policy[n].restart_delay, policy[n].max_restarts)
+            for a, n in agents.items()
+        },
+    )
+    view = follower.view if follower is not None else WorldView()
     statuses: dict = {}
-    follower, allowed = follower
+    noticed: dict = {}  # agent name -> its process whose exit crashes knows
     while not stopping:
         if follower is not None:
-            _, actions = follower.pump()
-            for action, a in actions:
-                name = f"agent{a}"
-                if name not in argvs or allowed[action, a] <= 0:
-                    continue
-                allowed[action, a] -= 1
-                if action == "kill":
-                    scripted_dead.add(name)
-                    p = procs.get(name)
-                    if p is not None and p.poll() is None:
-                        p.kill()
-                        p.wait()
-                    _say(f"{name} killed (the faults file)")
-                else:
-                    scripted_dead.discard(name)
-                    procs[name] = _start(plan, name, argvs[name])
+            _, events = follower.pump()
+            _scripted(plan, procs, argvs, crashes, events, view)
         now = time.monotonic()
         for name, p in list(procs.items()):
-            if name == "router" or name in statuses or name in due:
+            if name == "router" or name in statuses:
                 continue
             rc = p.poll()
             if rc is None:
                 continue
-            if name in scripted_dead:
+            a = next((i for i, n in agents.items() if n == name), None)
+            if a is not None and (a in crashes.scripted_dead or a in crashes.due):
                 continue
-            h = policy[name]
-            n = restarts.get(name, 0)
-            if (
-                name.startswith("agent")
-                and rc != 0
-                and h.restart == "on-failure"
-                and n < h.max_restarts
-            ):
-                due[name] = now + h.restart_delay
-                _say(
-                    f"{name} exited with {exit_status(rc)}: restarting it in "
-                    f"{h.restart_delay:g} s (restart {n + 1} of {h.max_restarts})"
-                )
-                continue
+            if a is not None and rc != 0:
+                if noticed.get(name) is not p:  # (this process's exit, once)
+                    noticed[name] = p
+                    crashes.exited(a, exit_status(rc), now)
+                if a in crashes.pending:
+                    continue  # reported (and maybe restarted) once the world shows it braked
             statuses[name] = rc
-            if rc != 0:
+            if rc != 0 and a is None:
                 _say(f"{name} exited with {exit_status(rc)} (log {plan.logs / (name + '.log')})")
-            else:
+            elif rc == 0:
                 _say(f"{name} finished")
-        for name, when in list(due.items()):
-            if now >= when:
-                del due[name]
-                restarts[name] = restarts.get(name, 0) + 1
-                procs[name] = _start(plan, name, argvs[name])
+        for line in crashes.report(view, now) + crashes.rejoins(view):
+            _say(line)
+        for a in crashes.restarts_due(view, now):
+            statuses.pop(agents[a], None)
+            procs[agents[a]] = _start(plan, agents[a], argvs[agents[a]])
         others = [n for n in procs if n != "router"]
-        if all(n in statuses or n in scripted_dead for n in others) and not due:
-            break
+        dead = {agents[a] for a in crashes.scripted_dead}
+        if all(n in statuses or n in dead for n in others) and not crashes.due:
+            if not crashes.pending:
+                break
         time.sleep(0.1)
     if stopping:
-        _say("interrupted: stopping this host's processes")
-        return 1
+        _say(f"interrupted: stopping this host's processes; {_kept(plan, procs)}")
+        return EXIT_INTERRUPTED
+    for line in crashes.report(view, float("inf")):
+        _say(line)
     if "router" in procs:
         _linger_router(plan, stopping, seen=len(procs) > 1)
+    lost = [a for a, n in agents.items() if statuses.get(n, 0) != 0]
     summary = plan.out / "summary.json"
     if "ground_station" in procs and summary.exists():
         doc = json.loads(summary.read_text())
+        if agents:  # the agents lost here (all of them, when every host is here)
+            doc.update(crashes.fields(doc))
+            tmp = summary.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(doc, indent=1))
+            tmp.replace(summary)
         for m in doc.get("agents_missing", ()):
             _say(f"agent {m['agent']} missing from the run: {m['detail']}")
         state = "incomplete" if doc.get("incomplete") else "complete"
         print(f"{state} run {plan.run!r}: digest {doc.get('digest')}; summary: {summary}")
+    return _host_status(statuses, [agents[a] for a in lost])
+
+
+def _scripted(plan, procs, argvs, crashes, events, view) -> None:
+    """The faults file's kills and restarts of this host's agents, as the world carries them
+    out (typed, guarded, checked against the faults file by the follower)."""
+    for e in events:
+        name = f"agent{e.agent}"
+        if name not in argvs:
+            continue
+        p = procs.get(name)
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait()
+        if e.action == "kill":
+            crashes.scripted_kill(e.agent)
+            _say(f"{name} killed at sim time {e.t:.2f} s (the faults file)")
+        else:
+            crashes.scripted_restart(e.agent, view)
+            procs[name] = _start(plan, name, argvs[name])
+
+
+def _host_status(statuses: dict, lost: list) -> int:
+    """One host's exit status (deploy/README.md, "Exit statuses"): the world's when it is
+    here; else an agent lost for good makes the run incomplete; else the first failure."""
     if "world" in statuses:
-        return statuses["world"] or max(statuses.values(), default=0)
-    return next((rc for rc in statuses.values() if rc != 0), 0)
+        rc = statuses["world"]
+        if rc == 0 and lost:
+            return EXIT_INCOMPLETE
+        if rc == 0:
+            rc = next((r for n, r in statuses.items() if r != 0 and n not in lost), 0)
+        return rc if rc >= 0 else EXIT_FAILED
+    if lost:
+        return EXIT_INCOMPLETE
+    rc = next((r for r in statuses.values() if r != 0), 0)
+    return rc if rc >= 0 else EXIT_FAILED
+
+
+def _kept(plan: Plan, procs: dict) -> str:
+    """What an interrupted host keeps (said on Ctrl-C)."""
+    if "ground_station" not in procs:
+        return f"their logs are in {plan.logs}"
+    return (
+        f"the ground station closes {plan.out / 'run.mcap'} with what it logged (its /summary "
+        f"marked interrupted); logs in {plan.logs}"
+    )
 
 
 def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -> None:

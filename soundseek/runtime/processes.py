@@ -34,6 +34,7 @@ from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
 from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
+from soundseek.runtime.supervision import Announcer
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -133,6 +134,7 @@ def world_loop(
         return 2
     info.state = runinfo.RUNNING
     rej = Rejections("world")
+    announcer = Announcer(run, node.s, info.faults)
     _publish(bus, node.start())
     tick_started = time.monotonic()
     last_tick = node.tick
@@ -166,6 +168,10 @@ def world_loop(
                 _publish(bus, node.set_silent(a))
             _admit_joiners(bus, node)
             tick_started = time.monotonic()
+        if node.actions:
+            _publish(bus, announcer.drain(node))
+    if node.actions:
+        _publish(bus, announcer.drain(node))
     return _world_end(bus, node, members, stop, info)
 
 
@@ -323,10 +329,13 @@ def world_loop_realtime(
     info.state = runinfo.RUNNING
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed
+    announcer = Announcer(run, node.s, info.faults)
     _publish(bus, node.start())
     t0 = time.monotonic()
     start_tick = node.tick
     while not node.done and not stop.flag:
+        if node.actions:
+            _publish(bus, announcer.drain(node))
         due = t0 + (node.tick + 1 - start_tick) * period
         now = time.monotonic()
         if now >= due:
@@ -339,6 +348,8 @@ def world_loop_realtime(
             _publish(bus, dispatch(node, run, d, rej))
         else:
             _membership(bus, node, members, d, info)
+    if node.actions:
+        _publish(bus, announcer.drain(node))
     return _world_end(bus, node, members, stop, info)
 
 
@@ -666,7 +677,7 @@ def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
         flush=True,
     )
     try:
-        return ZenohBus(proc.config, receive=receive)
+        bus = ZenohBus(proc.config, receive=receive)
     except zenoh.ZError as exc:
         where = ", ".join(proc.connect) or "the configured endpoints"
         raise SystemExit(
@@ -674,3 +685,29 @@ def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
             f"router at {where} up? Start it first, or set connect/timeout_ms: -1 "
             "in the config to keep retrying"
         ) from None
+    if proc.connect:
+        _say_if_unreachable(bus, proc)
+    return bus
+
+
+#: wall seconds a process waits to reach its router (or a peer) before it says it cannot
+REACH_WITHIN = 5.0
+
+
+def _say_if_unreachable(bus, proc: NodeProcess) -> None:
+    """Wait up to :data:`REACH_WITHIN` s for a router or a peer on the session; if none came,
+    say so (naming the endpoints and what to check) and go on waiting as before: a peer (the
+    default mode) opens without its router and would otherwise wait for the world in silence."""
+    deadline = time.monotonic() + REACH_WITHIN
+    info = bus.session.info
+    while not (any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())):
+        if time.monotonic() > deadline:
+            runinfo.say(
+                proc.name,
+                f"cannot reach {', '.join(proc.connect)}: nothing answered as Zenoh within "
+                f"{REACH_WITHIN:.0f} s; check that the router runs there (soundseek status "
+                f"--connect {proc.connect[0]}), the address and the port, and the firewall; "
+                "still trying",
+            )
+            return
+        time.sleep(0.05)

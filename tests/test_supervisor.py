@@ -1,0 +1,427 @@
+"""The supervisor of ``soundseek run --bus zenoh`` and ``soundseek up`` (issue 24): real runs, real
+processes, a real router.
+
+Scripted kills and restarts follow the faults file at the world's sim time, announced by the
+world as typed control messages: nothing another party publishes can kill or restart a process.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from support import run_soundseek, wait_until
+
+from soundseek.core import wire
+from soundseek.core.bus import PUT
+from soundseek.core.faults import load_faults
+from soundseek.core.params import Scenario
+from soundseek.runtime import zconfig
+from soundseek.runtime.engine import run_memory
+from soundseek.runtime.launcher import wait_port
+from soundseek.runtime.zenoh_bus import ZenohBus
+
+DURATION = 20.0
+
+
+@pytest.fixture
+def procs():
+    started = []
+    yield started
+    for p in started:  # only what this test started, by its Popen
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate(timeout=30)
+
+
+def test_forged_world_log_lines_and_controls_kill_nothing(tmp_path, procs):
+    """A faults file kills agent 1 at 15 s; from 2 s of sim time on an outsider publishes, on
+    the world's keys, log lines "kill agent 1" / "restart agent 1" at the world's current time
+    and control messages killing agent 1 at its scheduled tick: agent 1 dies at 15 s, and the
+    run's digest is the memory run's."""
+    run = "forged"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    scen = tmp_path / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    faults = tmp_path / "kill.toml"
+    faults.write_text("[[kill]]\nagent = 1\nat = 15.0\n")
+    endpoint = zconfig.free_tcp_endpoint()
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "soundseek",
+            "run",
+            "--scenario-file",
+            str(scen),
+            "--bus",
+            "zenoh",
+            "--run",
+            run,
+            "--faults",
+            str(faults),
+            "--listen",
+            endpoint,
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(proc)
+    wait_port(endpoint, timeout=60, proc=proc)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    forged = 0
+    try:
+        bus.subscribe(wire.key_world_state(run))
+        latest = [None]
+
+        def snapshot_past(t: float):
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key(run, d.key, d.payload)
+                d = bus.recv(0)
+            assert proc.poll() is None, proc.communicate()
+            return latest[0] is not None and latest[0].t >= t
+
+        wait_until(lambda: snapshot_past(2.0), "sim time 2 s", limit=180)
+        kill_tick = 1500  # 15 s at the 10 ms period
+        seq = 10_000
+        while proc.poll() is None:
+            snapshot_past(0.0)
+            now = latest[0]
+            if now is None or now.tick >= kill_tick - 20:
+                break  # (the real kill is near: what follows would be no test of forgery)
+            for text in ("kill agent 1", "restart agent 1"):
+                seq += 1
+                bus.publish(
+                    wire.key_world_log(run),
+                    wire.encode("log", "world", seq, now.t, level=3, text=text),
+                )
+            seq += 1
+            bus.publish(
+                wire.key_world_control(run),
+                wire.encode(
+                    "control",
+                    "world",
+                    seq,
+                    kill_tick * s.physics.steps_per_period * s.physics.ts,
+                    tick=kill_tick,
+                    kill=[1],
+                    restart=[],
+                ),
+            )
+            forged += 3
+    finally:
+        bus.close()
+    _out, err = proc.communicate(timeout=300)
+    assert forged >= 30, f"only {forged} forged messages were sent: {err}"
+    assert proc.returncode == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    expected = run_memory(s, faults=load_faults(faults, s.n_agents, s.end_time))
+    assert summary["digest"] == expected["digest"], err
+    assert err.count("killed at sim time") == 1, err
+    assert "agent 1 killed at sim time 15.00 s (the faults file)" in err, err
+    assert summary["agents_reporting"] == [0, 2, 3] and summary["agents_lost"] == []
+
+
+def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
+    from soundseek.core import setup
+
+    n = s.n_agents
+    return wire.encode(
+        "world_state",
+        "world",
+        seq,
+        tick * s.physics.steps_per_period * s.physics.ts,
+        tick=tick,
+        pos=[[0.0, 0.0]] * n,
+        vel=[[0.0, 0.0]] * n,
+        modes=[None] * n,
+        sources=setup.sources(s).tolist(),
+        silent=[],
+    )
+
+
+def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds():
+    """The world's announcer turns its node's kills into one control message per tick, at the
+    faults file's tick; the follower's guard takes a control only within one snapshot period of
+    the world's clock (a forgery for the kill's tick, sent early, is refused and changes
+    nothing)."""
+    from types import SimpleNamespace
+
+    from soundseek.core.faults import parse_faults
+    from soundseek.runtime.follow import FollowerGuard
+    from soundseek.runtime.supervision import KILL, RESTART, Announcer, scripted_schedule
+
+    run = "announce"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    doc = {"kill": [{"agent": 1, "at": 15.0, "restart_after": 0.05}, {"agent": 2, "at": 15.0}]}
+    plan = parse_faults(doc, s.n_agents, s.end_time)
+    schedule = scripted_schedule(plan, s)
+    assert [(e.action, e.agent, e.tick, e.t) for ev in schedule.values() for e in ev] == [
+        (KILL, 1, 1500, 15.0),
+        (KILL, 2, 1500, 15.0),
+        (RESTART, 1, 1505, 15.05),
+    ]
+    node = SimpleNamespace(actions=[("kill", 1), ("kill", 2)], tick=1500, time=15.0)
+    [(key, payload)] = Announcer(run, s, plan).drain(node)
+    assert node.actions == [] and key == wire.key_world_control(run)
+    msg = wire.decode_on_key(run, key, payload)
+    assert (msg.tick, msg.kill, msg.restart, msg.sender) == (1500, [1, 2], [], "world")
+    with pytest.raises(wire.WireError):  # the world's key: no agent may send on it
+        wire.decode_on_key(run, key, payload.replace(b"world", b"x" * 5))
+
+    guard = FollowerGuard(s, run)
+    state = wire.key_world_state(run)
+    guard.admit(state, wire.decode_on_key(run, state, _snapshot(s, run, 200, 20)))
+    with pytest.raises(wire.WireError, match="ahead of the world's clock"):
+        guard.admit(key, msg)  # 13 s of sim time early
+    for tick in range(210, 1500, 10):  # the real snapshots, every 100 ms of sim time
+        guard.admit(state, wire.decode_on_key(run, state, _snapshot(s, run, tick, tick // 10)))
+    assert guard.admit(key, msg)  # the real one, at its tick (the refusal changed nothing)
+    with pytest.raises(wire.WireError, match="replayed or old"):
+        guard.admit(key, msg)
+
+
+# ------------------------------------------------------------------ the router, checked first
+def _plan(tmp_path, endpoint: str, extra: str = "", hosts: str = "") -> Path:
+    hosts = (
+        hosts
+        or """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+agents = "0-3"
+"""
+    )
+    p = tmp_path / "plan.toml"
+    p.write_text(
+        f"""
+run = "router-check"
+router = ["{endpoint}"]
+out = "{tmp_path / "out"}"
+join_timeout = 20
+world_timeout = 20
+{extra}
+[scenario]
+kind = "multi"
+[scenario.multi]
+duration = 2.0
+{hosts}
+"""
+    )
+    return p
+
+
+@pytest.mark.parametrize("holder", ["listener", "zenoh router"])
+def test_up_with_the_routers_port_taken_starts_nothing_and_names_the_holder(tmp_path, holder):
+    """The plan's router port is held by a plain TCP listener, or by another Zenoh router (say a
+    robot's ``rmw_zenohd``): ``up`` says so in one line naming the endpoint and what holds it,
+    starts nothing and ends non-zero, well within 45 s."""
+    import socket
+    import time
+
+    import zenoh
+
+    endpoint = zconfig.free_tcp_endpoint()
+    host, port = endpoint[len("tcp/") :].rsplit(":", 1)
+    held = None
+    if holder == "listener":
+        held = socket.socket()
+        held.bind((host, int(port)))
+        held.listen()
+    else:
+        held = zenoh.open(zconfig.make_config("router", None, [endpoint], None))
+    try:
+        t0 = time.monotonic()
+        r = run_soundseek("up", _plan(tmp_path, endpoint), timeout=120)
+        took = time.monotonic() - t0
+    finally:
+        held.close()
+    assert r.returncode == 2, r.stderr
+    assert took < 45.0
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, r.stderr
+    assert f"the router's endpoint {endpoint} is taken by" in lines[0]
+    what = "a listener that does not speak Zenoh" if holder == "listener" else "a Zenoh router"
+    assert what in lines[0] and f"pid {os.getpid()}" in lines[0], lines[0]
+    assert "started" not in r.stderr and not (tmp_path / "out" / "logs" / "world.log").exists()
+
+
+def test_a_plan_that_uses_someone_elses_router_says_so(tmp_path, procs):
+    """``external_router = true``: no host runs a router, ``up`` says whose router it uses; a plan
+    that runs one as well is refused."""
+    from soundseek.runtime.plan import PlanError, load_plan
+
+    endpoint = zconfig.free_tcp_endpoint()
+    hosts = """
+[hosts.base]
+world = true
+ground_station = true
+agents = "0-3"
+"""
+    with pytest.raises(PlanError, match="external_router = true"):
+        load_plan(_plan(tmp_path, endpoint, "external_router = true"))
+    with pytest.raises(PlanError, match="exactly one host must run the router"):
+        load_plan(_plan(tmp_path, endpoint, hosts=hosts))
+    router = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "router", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    procs.append(router)
+    wait_port(endpoint, timeout=60, proc=router)
+
+    r = run_soundseek(
+        "up", _plan(tmp_path, endpoint, "external_router = true", hosts=hosts), timeout=300
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"using the router someone else runs at {endpoint} (router " in r.stderr, r.stderr
+    assert "started router" not in r.stderr
+
+
+def test_an_agent_that_cannot_reach_its_router_says_so_within_10_s(procs):
+    """``soundseek agent --connect tcp/HOST:PORT`` where nothing listens (the default peer mode
+    opens without it): one line naming the endpoint and what to check, within about 10 s of its
+    start (15 s here: the start-up itself takes seconds on two loaded cores)."""
+    import selectors
+    import time
+
+    endpoint = zconfig.free_tcp_endpoint()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "agent", "--connect", endpoint, "--run", "x"]
+        + ["--id", "0"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(p)
+    t0 = time.monotonic()
+    sel = selectors.DefaultSelector()
+    sel.register(p.stderr, selectors.EVENT_READ)
+    said = []
+    while time.monotonic() - t0 < 15.0 and not any("cannot reach" in x for x in said):
+        if sel.select(timeout=0.5):
+            said.append(p.stderr.readline())
+    took = time.monotonic() - t0
+    p.kill()  # (our own child, by its Popen: it would wait for the world 120 s)
+    line = next((x for x in said if "cannot reach" in x), None)
+    assert line is not None, said
+    assert took < 15.0 and f"cannot reach {endpoint}" in line and "check that the router" in line
+
+
+def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
+    """An agent SIGKILLed by its pid mid-run: ``up`` ends with status 3 and fills
+    ``agents_lost`` as ``run --bus zenoh`` does (tests/test_agent_crash.py asserts the same of
+    ``run``), with one line saying which agent, how and at what sim time."""
+    import signal
+
+    from test_agent_crash import _children, _cmdline, _command, _flag
+
+    endpoint = zconfig.free_tcp_endpoint()
+    plan = _plan(tmp_path, endpoint).read_text().replace("duration = 2.0", "duration = 30.0")
+    (tmp_path / "plan.toml").write_text(plan)
+    up = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "up", str(tmp_path / "plan.toml")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(up)
+    wait_port(endpoint, timeout=60, proc=up)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("router-check"))
+        latest = [0.0]
+
+        def past(t: float) -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
+                d = bus.recv(0)
+            assert up.poll() is None, up.communicate()
+            return latest[0] >= t
+
+        wait_until(lambda: past(10.0), "sim time 10 s", limit=240)
+    finally:
+        bus.close()
+    [pid] = [
+        p
+        for p in _children(up.pid)
+        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
+    ]
+    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+    _out, err = up.communicate(timeout=300)
+    assert up.returncode == 3, err
+    assert "agent 2 exited with SIGKILL at sim time" in err, err
+    assert "the world brakes it and the run goes on without it" in err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["incomplete"] is True and summary["agents_reporting"] == [0, 1, 3]
+    [lost] = summary["agents_lost"]
+    assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
+    assert lost["finished"] is False and 10.0 <= lost["at_sim_time"] <= 15.0
+    assert lost["at_sim_time"] == round(lost["at_sim_time"], 2)  # on the tick grid, no noise
+    assert summary["restart_events"] == []
+    assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
+
+
+def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs):
+    """SIGINT to ``run --bus zenoh`` mid-run: status 130, every process stopped, and one line
+    naming what was kept (run.mcap with its interrupted /summary), no unrelated log line."""
+    import signal
+
+    from test_agent_crash import _children
+
+    s = Scenario(seed=2).replace(multi__duration=300.0)
+    scen = tmp_path / "scenario.json"
+    scen.write_text(json.dumps(s.to_dict()))
+    endpoint = zconfig.free_tcp_endpoint()
+    out = tmp_path / "out"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "run", "--scenario-file", str(scen), "--bus"]
+        + ["zenoh", "--run", "ctrlc", "--listen", endpoint, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    procs.append(run)
+    wait_port(endpoint, timeout=60, proc=run)
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("ctrlc"))
+        got = []
+
+        def past(t: float) -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    got.append(wire.decode_on_key("ctrlc", d.key, d.payload).t)
+                d = bus.recv(0)
+            assert run.poll() is None, run.communicate()
+            return bool(got) and got[-1] >= t
+
+        wait_until(lambda: past(2.0), "sim time 2 s", limit=240)
+    finally:
+        bus.close()
+    kids = _children(run.pid)
+    run.send_signal(signal.SIGINT)
+    _out, err = run.communicate(timeout=120)
+    assert run.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert "interrupted: every process stopped; kept: " in last, err
+    assert str(out / "run.mcap") in last and "priority" not in last
+    assert not (out / "summary.json").exists()
+    assert all(not os.path.exists(f"/proc/{k}") for k in kids)
