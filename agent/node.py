@@ -18,6 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from agent.latency import CommandAge
 from soundseek.core import setup, wire
 from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
@@ -99,6 +100,8 @@ class Agent:
         self.done = False
         self.pending_sense = None
         self.rejoined = False
+        c = scenario.control  # how late its commands act (leaders, explorers)
+        self.age = CommandAge(self.dt, c.kp, c.kd)
 
     # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
@@ -339,6 +342,7 @@ class Explorer(Agent):
             r.counts[None],
             self.prm,
         )
+        ux, uy = self.age.command(sense, self.e[0], ux, uy)
         e = explorer_report(self.e)
         self.tick = k
         t = self._time(k)
@@ -564,6 +568,7 @@ class FormationLeader(FormationMember):
         )
         p, v = sense.p, sense.vel
         ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], self.prm)
+        ux, uy = self.age.command(sense, self.lead[0], ux, uy)
         f = formation_report(self.f)
         self.tick = k
         t = self._time(k)

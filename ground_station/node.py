@@ -408,6 +408,9 @@ class GroundStation:
                 end.t,
                 s.multi,
             )
+        actuation = {k: end.metrics[k] for k in wire.ACTUATION_KEYS if k in end.metrics}
+        if actuation:  # (the world's limits bound, or a realtime run)
+            summary["actuation"] = actuation
         if self.faults is not None:
             summary["faults"] = self._faults_summary(summary)
         summary["messages"] = self.counts.as_dict()

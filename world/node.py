@@ -3,7 +3,11 @@
 Each control period it sends every live agent what its own sensors give (position, velocity,
 the six mic readings of every physics step of the period, and, in the formation, its neighbours'
 relative states), waits for their commands (lockstep) and advances the physics. A silent agent is
-braked (u = −g·v). The node is transport-free (the node contract,
+braked (u = −g·v). The bodies' actuators are limited (a top speed, a bound on |u|: the scenario's
+``actuator`` section), and a command acts for at most ``actuator.max_command_age_ms`` after the
+sense it answered: a robot whose newest command is older is braked, said in the world's log, until
+its commands come in time again. Faults may delay the senses and the commands (in control periods,
+:class:`~soundseek.core.faults.LinkDelays`). The node is transport-free (the node contract,
 :class:`soundseek.core.node.Node`): ``start()`` and ``handle()`` return messages.
 """
 
@@ -12,11 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from soundseek.core import setup, wire
+from soundseek.core.faults import LinkDelays
 from soundseek.core.guard import WorldGuard
 from soundseek.core.jit import kernel
-from soundseek.core.params import SINGLE, Scenario, end_tick, log_every
+from soundseek.core.params import SINGLE, Scenario, command_age_ticks, end_tick, log_every
 from soundseek.model.acoustics import mic_intensities, mic_offsets
-from soundseek.model.dynamics import euler_step
+from soundseek.model.dynamics import limit_accel, limited_euler_step
 from soundseek.model.metrics import (
     centroid_distance_k,
     convergence_result,
@@ -27,18 +32,22 @@ from soundseek.model.metrics import (
 
 
 @kernel
-def advance_period(pos, vel, u, ts, offsets, sources, w0, mics, track):
+def advance_period(pos, vel, u, ts, vmax, offsets, sources, w0, mics, track):
     """One control period of physics steps (as many as ``mics`` has rows): each step moves
-    every body (:func:`euler_step`), then records what its mics hear and where it is."""
+    every body (:func:`limited_euler_step`, speeds at most ``vmax``), then records what its
+    mics hear and where it is. Returns how many times a body's speed was held at ``vmax``."""
+    held = 0
     for j in range(mics.shape[0]):
-        euler_step(pos, vel, u, ts)
+        held += limited_euler_step(pos, vel, u, ts, vmax)
         mic_intensities(pos, offsets, sources, w0, mics[j])
         track[j, :, :] = pos
+    return held
 
 
 class WorldNode:
     """The world of a run; ``faults`` (a :class:`~soundseek.core.faults.FaultPlan`) scripts its
-    kills and restarts, ``realtime`` puts it on the wall clock (commands held up to ``stale_s``)."""
+    kills and restarts (and may delay its links to the agents), ``realtime`` puts it on the wall
+    clock (each agent's newest command held while it is in time)."""
 
     def __init__(
         self,
@@ -46,7 +55,6 @@ class WorldNode:
         run: str,
         *,
         realtime: bool = False,
-        stale_s: float = 0.5,
         faults=None,
     ) -> None:
         self.s = scenario
@@ -92,9 +100,35 @@ class WorldNode:
         self.killed: set = set()
         self.awaiting: set = set()
         self.actions: list = []  # ("kill" | "restart", agent) for the process owner
-        self.stale_ticks = max(1, int(round(stale_s / (self.spp * ph.ts))))
         self.seq: dict = {}
         self.done = False
+        self._init_actuation(faults)
+
+    def _init_actuation(self, faults) -> None:
+        """The actuator's limits, the commands' age bound and the world–agent link delays."""
+        act = self.s.actuator
+        self.vmax, self.amax = act.max_speed, act.max_accel
+        self.max_age = command_age_ticks(self.s)
+        self.lag = [0] * self.n  # the age of the command applied to each body last period
+        self.late: dict = {}  # agent -> tick its brake for late commands began
+        self.late_logged: dict = {}  # agent -> tick its last "braked" line was written
+        self.act_counts = dict.fromkeys(wire.ACTUATION_KEYS[:-1], 0)
+        self.top_speed = 0.0
+        self.delays = None
+        if faults is not None and faults.world_delays:
+            period_ms = self.spp * self.s.physics.ts * 1e3
+            self.delays = LinkDelays(faults, self.s.seed, self.n, period_ms)
+            senses = {self.delays.rules[("sense", a)] for a in range(self.n)}
+            if not self.realtime and (len(senses) > 1 or any(j for _d, j in senses)):
+                raise ValueError(
+                    "in lockstep a sense delay must be the same for every agent, without "
+                    "jitter (the agents' clocks stay in step); the command links may differ"
+                )
+        self.expect: dict = {}  # delays: agent -> the tick of the sense it answers this period
+        self.in_flight: list = []  # delays: [release tick, agent, command] on the way
+        self.senses_due: dict = {}  # delays: agent -> [(release tick, measured tick, Sense)]
+        self.delivered = [-1] * self.n  # delays: the newest measured tick sent to each agent
+        self.ending = ""  # delays, lockstep: the run's end, once the senses in flight are in
 
     # -------------------------------------------------------------- messages
     def _msg(self, kind: str, key: str, **fields) -> tuple:
@@ -127,31 +161,53 @@ class WorldNode:
             rows[:, :, 1:3] = self.pos[None, :, :] - self.pos[:, None, :]
             rows[:, :, 3:5] = self.vel[None, :, :] - self.vel[:, None, :]
             rel = wire.packed_rows(rows[~np.eye(n, dtype=bool)].reshape(n, n - 1, 5))
+        lag = self.lag
+        delayed = self.delays is not None
         for a in live:
             key = wire.key_sense(self.run, a)
-            seq = self.seq[key] = self.seq.get(key, 0) + 1
-            out.append(
-                (
-                    key,
-                    wire.pack(
-                        wire.Sense(
-                            v=wire.VERSION,
-                            sender="world",
-                            seq=seq,
-                            t=t,
-                            tick=self.tick,
-                            fp=self.fp,
-                            p=pos[a],
-                            vel=vel[a],
-                            mics=mics[a],
-                            track=track[a],
-                            live=live,
-                            rel=rel[a],
-                            map_seq=map_seq,
-                        )
-                    ),
-                )
+            seq = 0 if delayed else self.seq.get(key, 0) + 1
+            msg = wire.Sense(
+                v=wire.VERSION,
+                sender="world",
+                seq=seq,
+                t=t,
+                tick=self.tick,
+                fp=self.fp,
+                p=pos[a],
+                vel=vel[a],
+                mics=mics[a],
+                track=track[a],
+                live=live,
+                rel=rel[a],
+                lag=lag[a] or wire.UNSET,
+                map_seq=map_seq,
             )
+            if delayed:
+                due = self.tick + self.delays.periods("sense", a, self.tick)
+                self.senses_due.setdefault(a, []).append((due, self.tick, msg))
+            else:
+                self.seq[key] = seq
+                out.append((key, wire.pack(msg)))
+        return self._delayed_senses() if delayed else out
+
+    def _delayed_senses(self) -> list:
+        """The delayed senses due at this tick, the newest measured one per agent (one that an
+        older, slower one would follow is as good as lost: a receiver keeps the newest); the
+        lockstep waits this period for the agents that got one."""
+        out = []
+        self.expect = {}
+        for a in sorted(self.senses_due):
+            queue = self.senses_due[a]
+            due = [q for q in queue if q[0] <= self.tick and q[1] > self.delivered[a]]
+            self.senses_due[a] = [q for q in queue if q[0] > self.tick]
+            if not due or a not in self.live:
+                continue
+            _release, measured, msg = max(due, key=lambda q: q[1])
+            key = wire.key_sense(self.run, a)
+            msg.seq = self.seq[key] = self.seq.get(key, 0) + 1
+            self.delivered[a] = measured
+            self.expect[a] = measured
+            out.append((key, wire.pack(msg)))
         return out
 
     # -------------------------------------------------------------- the node contract
@@ -161,7 +217,10 @@ class WorldNode:
 
     def start(self) -> list:
         """The first snapshot and the first senses."""
-        return self._state() + self._sense()
+        out = self._state() + self._sense()
+        if self.delays is not None and not self.realtime:
+            out += self._maybe_advance()  # (no sense is due yet: the world goes on alone)
+        return out
 
     def handle(self, msg: wire.Cmd) -> list:
         """An agent's command; the next period's messages once every live agent's is in
@@ -170,17 +229,27 @@ class WorldNode:
             return []
         sender = msg.sender
         if self.realtime:
-            old = self.latest.get(sender)
-            if sender in self.live and (old is None or msg.tick >= old.tick):
-                self.latest[sender] = msg
+            if sender not in self.live:
+                return []
+            if self.delays is not None:
+                due = self.tick + self.delays.periods("cmd", sender, msg.tick)
+                self.in_flight.append([due, sender, msg])
+            else:
+                self._newest(sender, msg)
             return []
-        if msg.tick != self.tick:
+        if msg.tick != (self.tick if self.delays is None else self.expect.get(sender)):
             return []
         if sender not in self.live:
             # a recovered agent: it rejoins from the next period
             return []
         self.cmds[sender] = msg
         return self._maybe_advance()
+
+    def _newest(self, agent: int, cmd: wire.Cmd) -> None:
+        """Keep ``cmd`` as the agent's newest command unless a newer one came first."""
+        old = self.latest.get(agent)
+        if old is None or cmd.tick >= old.tick:
+            self.latest[agent] = cmd
 
     def missed(self, msg: wire.Message) -> list:
         """Nothing: no fault model acts on the world's side."""
@@ -191,6 +260,7 @@ class WorldNode:
         return self.set_live(agent) if alive else self.set_silent(agent)
 
     def _state(self) -> list:
+        self.top_speed = max(self.top_speed, float(np.sqrt((self.vel**2).sum(axis=1)).max()))
         return [
             self._msg(
                 "world_state",
@@ -207,6 +277,17 @@ class WorldNode:
 
     def _maybe_advance(self) -> list:
         # (the count first: the full check, O(N), runs once per period, not once per command)
+        if self.delays is not None:
+            # the periods in which no sense is due to anyone (the first ones of a sense delay)
+            # advance at once
+            out = []
+            while (
+                not self.done
+                and not self.awaiting
+                and all(a in self.cmds for a in self.expect if a in self.live)
+            ):
+                out += self._advance_delayed() if not self.ending else self._end(self.ending)
+            return out
         if (
             not self.awaiting
             and len(self.cmds) >= len(self.live)
@@ -217,13 +298,67 @@ class WorldNode:
 
     def advance_realtime(self) -> list:
         """Realtime clock: advance now, holding each agent's newest command (zero-order hold)
-        while it is at most ``stale_ticks`` old; older or missing commands get the failsafe."""
+        while it is at most ``max_age`` periods old (see :meth:`_in_time`); older or missing
+        commands get the failsafe."""
+        if self.delays is not None:
+            self._release_commands()
+        return self._apply_newest()
+
+    def _advance_delayed(self) -> list:
+        """Lockstep with delayed links: this period's answers go on their way (each arrives its
+        delay later); the newest command that has arrived acts, as in realtime."""
+        for a, cmd in self.cmds.items():
+            self.in_flight.append([self.tick + self.delays.periods("cmd", a, cmd.tick), a, cmd])
+        self._release_commands()
+        return self._apply_newest()
+
+    def _release_commands(self) -> None:
+        """The delayed commands that arrive by this tick become their agents' newest."""
+        now = [f for f in self.in_flight if f[0] <= self.tick]
+        self.in_flight = [f for f in self.in_flight if f[0] > self.tick]
+        for _due, a, cmd in sorted(now, key=lambda f: (f[0], f[1], f[2].tick)):
+            if a in self.live:
+                self._newest(a, cmd)
+
+    def _apply_newest(self) -> list:
         self.cmds = {}
-        for a in self.live:
+        out = []
+        for a in sorted(self.live):
             cmd = self.latest.get(a)
-            if cmd is not None and self.tick - cmd.tick <= self.stale_ticks:
-                self.cmds[a] = cmd
-        return self._advance()
+            if cmd is not None:
+                out += self._in_time(a, cmd)
+                if a not in self.late:
+                    self.cmds[a] = cmd
+        return out + self._advance()
+
+    def _in_time(self, a: int, cmd: wire.Cmd) -> list:
+        """Whether agent a's newest command may still act (its age at most ``max_age``
+        periods); the log line when the agent's brake for late commands begins or ends."""
+        age = self.tick - cmd.tick
+        if age <= self.max_age:
+            began = self.late.pop(a, None)
+            if began is None or self.late_logged.get(a) != began:
+                return []
+            return self.log_line(
+                2,
+                f"agent {a} back: its commands come in time again (braked for "
+                f"{(self.tick - began) * self.spp * self.s.physics.ts:.2f} s)",
+            )
+        self.act_counts["late_periods"] += 1
+        if a in self.late:
+            return []
+        self.late[a] = self.tick
+        self.act_counts["late_brakes"] += 1
+        last = self.late_logged.get(a)
+        if last is not None and self.tick - last < self.every * 10:
+            return []  # (at most one line per agent and second of sim time)
+        self.late_logged[a] = self.tick
+        limit = self.max_age * self.spp * self.s.physics.ts * 1e3
+        return self.log_line(
+            3,
+            f"agent {a} braked: its newest command is {age} periods old "
+            f"({limit:.0f} ms at most act)",
+        )
 
     def set_silent(self, agent: int) -> list:
         """Declare an agent silent (lost): it is braked from now on; may unblock the tick."""
@@ -248,7 +383,7 @@ class WorldNode:
             self.awaiting.discard(agent)
             return [] if self.realtime or self.done else self._maybe_advance()
         if not self.live and not self.done and not self.realtime:
-            return self._advance()
+            return self._advance() if self.delays is None else self._advance_delayed()
         return []
 
     # -------------------------------------------------------------- physics
@@ -256,18 +391,24 @@ class WorldNode:
         s = self.s
         g = s.control.brake_gain
         changed = []
+        amax = self.amax
+        limited = 0
         for a in range(self.n):
             cmd = self.cmds.get(a) if a in self.live else None
             if cmd is None:
                 self.u[a, 0] = -g * self.vel[a, 0]
                 self.u[a, 1] = -g * self.vel[a, 1]
                 self.modes[a] = None
+                self.lag[a] = 0
             else:
                 self.u[a, 0], self.u[a, 1] = cmd.u
                 self.modes[a] = cmd.mode
+                self.lag[a] = self.tick - cmd.tick
                 if cmd.map_seq != self.map_seq[a]:
                     self.map_seq[a] = cmd.map_seq
                     changed.append([a, cmd.map_seq])
+            limited += limit_accel(self.u, a, amax)
+        self.act_counts["accel_limited"] += limited
         self.map_changed = changed
         out = []
         if s.kind == SINGLE:
@@ -281,11 +422,12 @@ class WorldNode:
         if self.tick % self.every == 0 and self.tick > 0:
             out += self._state()
         self.cmds = {}
-        advance_period(
+        self.act_counts["speed_limited"] += advance_period(
             self.pos,
             self.vel,
             self.u,
             s.physics.ts,
+            self.vmax,
             self.offsets,
             self.sources,
             s.physics.w0,
@@ -299,8 +441,23 @@ class WorldNode:
         self.joining.clear()
         out += self._kills_and_restarts()
         if self.tick >= self.last_tick:
-            return out + self._end("time limit" if s.kind == SINGLE else "duration")
+            reason = "time limit" if s.kind == SINGLE else "duration"
+            if self.delays is not None:
+                return out + self._flush(reason)
+            return out + self._end(reason)
         return out + self._sense()
+
+    def _flush(self, reason: str) -> list:
+        """The run ends with senses still on the way: they arrive first (the newest of each
+        agent), and in lockstep the world waits for their answers (so that every agent's last
+        period is the same on every bus) before it ends the run."""
+        for queue in self.senses_due.values():
+            queue[:] = [(self.tick, m, msg) for _due, m, msg in queue]
+        out = self._delayed_senses()
+        if self.realtime or not any(a in self.live for a in self.expect):
+            return out + self._end(reason)
+        self.ending = reason
+        return out
 
     def _kills_and_restarts(self) -> list:
         """The faults file's kills and restarts due at this tick, as log lines; each one is an
@@ -346,6 +503,8 @@ class WorldNode:
                 "converged": conv,
                 "final_distance": float(centroid_distance_k(self.pos, tx, ty)),
             }
+        if self.realtime or any(self.act_counts.values()):
+            metrics.update(self.act_counts, top_speed=self.top_speed)
         bodies = np.hstack([self.pos, self.vel]).tolist()
         return self._state() + [
             self._msg(

@@ -1,8 +1,9 @@
 """Communication faults for dropout tests: a seeded model applied on the receiving side of links.
 
 A faults file (TOML) lists ``[[link]]`` rules (loss, bursty loss, delay on peer traffic between
-agents, narrowed by ``keys``/``from``/``to``), ``[[partition]]`` windows (no peer traffic across
-groups) and ``[[kill]]`` events. Every decision is a pure function of the fault seed and the
+agents, narrowed by ``keys``/``from``/``to``; delay and jitter on the world–agent links, sense and
+command, when ``keys`` names them), ``[[partition]]`` windows (no peer traffic across groups) and
+``[[kill]]`` events. Every decision is a pure function of the fault seed and the
 message's identity (link, key, sequence number), so a faulty lockstep run is exactly as
 repeatable as a clean one, on any bus.
 """
@@ -29,6 +30,22 @@ class LinkRule:
     loss: float = 0.0
     burst: float = 1.0
     delay_ms: float = 0.0
+    jitter_ms: float = 0.0  #: each message's delay is uniform in delay_ms ± jitter_ms (≥ 0)
+
+    @property
+    def world_links(self) -> bool:
+        """Whether the rule acts on world–agent links: a key naming them (``world/sense/…``,
+        ``agent/…/cmd``); ``**`` and the peer keys mean peer traffic only."""
+        return any(k.startswith(("world/", "agent/")) for k in self.keys)
+
+
+#: the world–agent links a delay can act on, and their keys relative to the run's prefix
+WORLD_LINKS = ("sense", "cmd")
+
+
+def world_link_key(link: str, agent: int) -> str:
+    """The relative key of agent ``agent``'s sense (world → agent) or command link."""
+    return f"world/sense/{agent}" if link == "sense" else f"agent/{agent}/cmd"
 
 
 @dataclass(frozen=True)
@@ -80,6 +97,8 @@ class FaultPlan:
         for i, r in enumerate(self.links):
             what = {"rule": i, "keys": list(r.keys), "loss": r.loss, "burst": r.burst}
             what.update(delay_ms=r.delay_ms, until=end_time)
+            if r.jitter_ms:
+                what["jitter_ms"] = r.jitter_ms
             if r.senders is not None:
                 what["from"] = list(r.senders)
             if r.receivers is not None:
@@ -102,6 +121,25 @@ class FaultPlan:
         }
         return sorted(out, key=lambda e: (e["t"], order[e["event"]]))
 
+    @property
+    def world_delays(self) -> bool:
+        """Whether a rule delays a world–agent link (sense or command)."""
+        return any(r.world_links and (r.delay_ms > 0 or r.jitter_ms > 0) for r in self.links)
+
+    def world_delay(self, link: str, agent: int) -> tuple:
+        """(delay_ms, jitter_ms) on agent ``agent``'s ``link`` ("sense" or "cmd"): the largest of
+        the rules that name it (``to`` narrows the sense links, ``from`` the command links)."""
+        key = world_link_key(link, agent)
+        delay = jitter = 0.0
+        for r in self.links:
+            if not r.world_links or not any(key_matches(k, key) for k in r.keys):
+                continue
+            who = r.receivers if link == "sense" else r.senders
+            if who is not None and agent not in who:
+                continue
+            delay, jitter = max(delay, r.delay_ms), max(jitter, r.jitter_ms)
+        return delay, jitter
+
     def seed_for(self, run_seed: int) -> int:
         return self.seed if self.seed is not None else (run_seed * 7919 + 17) % 2**32
 
@@ -110,7 +148,7 @@ class FaultsError(ValueError):
     pass
 
 
-_LINK_KEYS = {"keys", "from", "to", "loss", "burst", "delay_ms"}
+_LINK_KEYS = {"keys", "from", "to", "loss", "burst", "delay_ms", "jitter_ms"}
 _PART_KEYS = {"groups", "start", "end"}
 _KILL_KEYS = {"agent", "at", "restart_after"}
 
@@ -171,8 +209,14 @@ def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> F
                 loss=_number(where, "loss", d.get("loss", 0.0), 0.0, 1.0),
                 burst=_number(where, "burst", d.get("burst", 1.0), 1.0, 1e6),
                 delay_ms=_number(where, "delay_ms", d.get("delay_ms", 0.0), 0.0, 1e7),
+                jitter_ms=_number(where, "jitter_ms", d.get("jitter_ms", 0.0), 0.0, 1e7),
             )
         )
+        if links[-1].world_links and links[-1].loss > 0.0:
+            raise FaultsError(
+                f"{where}: loss on the world–agent links (sense, cmd) is not modelled; "
+                "give them delay_ms and jitter_ms"
+            )
         if links[-1].loss == 1.0 and links[-1].burst > 1.0:
             raise FaultsError(f"{where}: loss = 1 leaves no room for bursts; drop 'burst'")
     parts = []
@@ -237,6 +281,27 @@ def _uniform(seed: int, *parts) -> float:
 
 
 DELIVER, DROP, DELAY = "deliver", "drop", "delay"
+
+
+class LinkDelays:
+    """The delays, in control periods, of every world–agent link of a run (the world applies
+    them): a message of tick k on agent a's link waits ``periods(link, a, k)`` periods, a pure
+    function of the fault seed and the message's identity, so both clocks and both buses give
+    the same delays. A delay between two period boundaries waits for the later one."""
+
+    def __init__(self, plan: FaultPlan, run_seed: int, n_agents: int, period_ms: float) -> None:
+        self.seed = plan.seed_for(run_seed)
+        self.period_ms = period_ms
+        self.rules = {
+            (link, a): plan.world_delay(link, a) for link in WORLD_LINKS for a in range(n_agents)
+        }
+
+    def periods(self, link: str, agent: int, tick: int) -> int:
+        delay, jitter = self.rules[(link, agent)]
+        if jitter > 0.0:
+            u = _uniform(self.seed, "world", link, agent, tick)
+            delay = max(0.0, delay + jitter * (2.0 * u - 1.0))
+        return max(0, math.ceil(delay / self.period_ms - 1e-9))
 
 
 @dataclass

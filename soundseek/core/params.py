@@ -60,6 +60,16 @@ class Control:
 
 
 @dataclass(frozen=True)
+class Actuator:
+    """What a body's drive can do, and how long the world acts on a command (docs/parameters.md
+    gives the sources). At the paper's defaults no limit binds."""
+
+    max_speed: float = 1.0  #: top speed |v| [m/s] (Clearpath Husky's datasheet)
+    max_accel: float = 3.0  #: |u| bound [m/s²] (Husky's diff-drive controller limit)
+    max_command_age_ms: float = 50.0  #: a command older than this (since its sense) brakes
+
+
+@dataclass(frozen=True)
 class SingleSource:
     """Scenario 1: a bearing-rigid square of four agents seeks one source."""
 
@@ -102,6 +112,7 @@ class Scenario:
     control: Control = field(default_factory=Control)
     single: SingleSource = field(default_factory=SingleSource)
     multi: MultiSource = field(default_factory=MultiSource)
+    actuator: Actuator = field(default_factory=Actuator)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -265,6 +276,7 @@ _SECTIONS = {
     "control": Control,
     "single": SingleSource,
     "multi": MultiSource,
+    "actuator": Actuator,
 }
 
 
@@ -315,6 +327,7 @@ def validate(s: Scenario) -> None:
         raise ValueError(f"estimation.doa_noise must be one of {SAMPLERS}, got {e.doa_noise!r}")
     for name in ("c", "kp", "kd", "kp_f", "kd_f", "brake_gain"):
         _positive(f"control.{name}", getattr(s.control, name))
+    validate_actuator(s.actuator)
     m = s.multi
     if isinstance(m.max_areas, bool) or not isinstance(m.max_areas, int) or m.max_areas < 16:
         raise ValueError("multi.max_areas must be an integer of at least 16")
@@ -359,6 +372,19 @@ def validate(s: Scenario) -> None:
         raise ValueError("single.leaders must be (0, 2): agents 1 and 3 lead the square")
     if not isinstance(s.seed, int) or isinstance(s.seed, bool):
         raise ValueError("seed must be an integer")
+
+
+def validate_actuator(a: Actuator) -> None:
+    """The actuator's limits: positive, finite."""
+    for name in ("max_speed", "max_accel", "max_command_age_ms"):
+        _positive(f"actuator.{name}", getattr(a, name))
+
+
+def command_age_ticks(s: Scenario) -> int:
+    """The most control periods a command is applied after the sense it answered (at least 0:
+    the period right after it)."""
+    dt_ms = s.physics.steps_per_period * s.physics.ts * 1e3
+    return max(0, int(math.floor(s.actuator.max_command_age_ms / dt_ms + 1e-9)))
 
 
 def paper_single(

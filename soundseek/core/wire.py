@@ -197,6 +197,9 @@ class Sense(Message, tag="sense"):
     live: Agents
     fp: Opt(Name) = UNSET
     rel: Opt(Rows(Coord, 5)) = UNSET
+    #: the age, in control periods, of the command the world applied to this agent in the last
+    #: period (its tick against the world's; absent: 0, the command answered the period's sense)
+    lag: Opt(Count) = UNSET
     map_seq: Opt(
         Annotated[
             list[tuple[AgentId, Annotated[int, Meta(ge=0, lt=2**40)]]], Meta(max_length=MAX_AGENTS)
@@ -271,6 +274,13 @@ class WorldEnd(Message, tag="world_end"):
 
     def __post_init__(self) -> None:
         self.metrics = msgspec.convert(self.metrics, Small)
+
+
+#: the world's actuation counts, in its end's metrics when a limit bound or a command came late
+#: (and in every realtime run): the brakes for late commands and the periods they lasted, the
+#: periods a command was held at the acceleration limit, the physics steps a body was held at
+#: the top speed, and the top speed sampled every 100 ms [m/s]; the summary's ``actuation``
+ACTUATION_KEYS = ("late_brakes", "late_periods", "accel_limited", "speed_limited", "top_speed")
 
 
 class Final(Message, tag="final"):
