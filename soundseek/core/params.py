@@ -66,7 +66,7 @@ class Actuator:
 
     max_speed: float = 1.0  #: top speed |v| [m/s] (Clearpath Husky's datasheet)
     max_accel: float = 3.0  #: |u| bound [m/s²] (Husky's diff-drive controller limit)
-    max_command_age_ms: float = 50.0  #: a command older than this (since its sense) brakes
+    max_command_age_ms: float = 100.0  #: a command older than this (since its sense) brakes
 
 
 @dataclass(frozen=True)
