@@ -23,7 +23,17 @@ from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
 from soundseek.model.control import bearing_command
-from soundseek.model.exploration import Replica, explorer_report, explorer_tick, new_explorer_state
+from soundseek.model.exploration import (
+    Escapes,
+    Noise,
+    Replica,
+    Senses,
+    explorer_report,
+    explorer_step,
+    new_explorer_state,
+    replica_maps,
+    window_arrays,
+)
 from soundseek.model.formation import (
     formation_report,
     formation_tick,
@@ -231,6 +241,18 @@ class Explorer(Agent):
         self._noted = None  # the last sense whose map_seq entries were noted
         self.peer_msgs: list = []  # map messages not yet applied
         self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident, self.dt)
+        # the kernel's arrays, in bundles made once (a sense is copied into ``senses``)
+        self.senses = Senses(
+            np.zeros((self.spp, 1, 6)),
+            np.ones(self.spp, dtype=np.bool_),
+            np.zeros((1, 2)),
+            np.zeros((1, 2)),
+            self.offsets,
+        )
+        self.noise_arrays = window_arrays(self.noise, Noise)
+        self.escape_arrays = window_arrays(self.escape, Escapes)
+        self.maps = replica_maps([self.replica])
+        self._cmd_key = wire.key_cmd(run, ident)
 
     def subscriptions(self) -> list:
         return super().subscriptions() + [wire.prefix(self.run) + "/map/areas/*"]
@@ -311,49 +333,34 @@ class Explorer(Agent):
         self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
         for msg in ready:
             self.replica.merge_rows(msg.areas, msg.growths)
-        mics = np.asarray(sense.mics, dtype=float)[:, None, :]
-        m = mics.shape[0]
-        valid = np.ones(m, dtype=np.bool_)
-        pos = np.asarray([sense.p], dtype=float)
-        vel = np.asarray([sense.vel], dtype=float)
-        noise, escape = self.noise, self.escape
-        noise.refill(m + 1)
-        escape.refill(1)
+        w = self.senses
+        m = len(sense.mics)
+        w.mics[:m, 0] = sense.mics
+        w.pos[0] = sense.p
+        w.vel[0] = sense.vel
+        self.noise.refill(m + 1)
+        self.escape.refill(1)
         r = self.replica
-        ux, uy = explorer_tick(
-            self.e,
-            0,
-            mics,
-            m,
-            valid,
-            pos,
-            vel,
-            self.offsets,
-            noise.z,
-            noise.eps,
-            noise.pos,
-            escape.values,
-            escape.pos,
-            r.areas[None],
-            r.growths[None],
-            r.counts[None],
-            self.prm,
+        ux, uy = explorer_step(
+            self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
         )
         e = explorer_report(self.e)
         self.tick = k
         t = self._time(k)
         out = self._map_change(k, t, e)
-        out.append(
-            self._msg(
-                "cmd",
-                wire.key_cmd(self.run, self.id),
-                t,
-                tick=k,
-                u=[ux, uy],
-                mode=float(e.mode),
-                map_seq=self.map_seq,
-            )
+        key = self._cmd_key
+        seq = self.seq[key] = self.seq.get(key, 0) + 1
+        cmd = wire.Cmd(
+            v=wire.VERSION,
+            sender=self.id,
+            seq=seq,
+            t=t,
+            tick=k,
+            u=(ux, uy),
+            mode=float(e.mode),
+            map_seq=self.map_seq,
         )
+        out.append((key, wire.pack(cmd)))
         if k % self.status_every == 0 or e.switched:
             out.append(
                 self._status(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 
 from soundseek.core import setup, wire
@@ -68,6 +69,20 @@ class Content:
         self.max_areas = s.multi.max_areas
         self.roles = [setup.role(s, a) for a in range(self.n)]
         self.state_len = state_len or {}
+        #: a sense with this run's bounds (:func:`soundseek.core.wire.bounded_sense`): what an
+        #: agent's decoder checks in C, and what :meth:`sense` checks of a sense decoded without
+        self.sense_type = wire.bounded_sense(self.n, self.spp, self.bound, self.i_max, self.multi)
+        self._sense_bounds = msgspec.msgpack.Decoder(self.sense_type)
+        position = f"a position more than {self.bound:.0f} m away"
+        team = f"an agent id not in this team of {self.n}"
+        self._hints = {
+            "p": position,
+            "track": position,
+            "mics": f"not 1..{self.spp} readings, or an intensity above what the sources give",
+            "live": team,
+            "map_seq": team if self.multi else "map_seq in a single-source run",
+            "rel": "rel in a multi-source run",
+        }
         self.by_kind = {
             "cmd": self.cmd,
             "status": self.status,
@@ -148,24 +163,34 @@ class Content:
 
     # -------------------------------------------------------------- kinds
     def sense(self, msg: wire.Sense, tau: int, agent: int | None = None) -> None:
-        """A sense, as ``agent`` receives it (None: a receiver that is no agent)."""
-        self.ids(msg.live, "live")
-        if agent is not None and agent not in msg.live:
+        """A sense, as ``agent`` receives it (None: a receiver that is no agent): the bounds of
+        :attr:`sense_type` (unless it was decoded as one), then what relates its fields."""
+        if type(msg) is not self.sense_type:
+            self.sense_bounds(msg)
+        live = msg.live
+        if len(set(live)) != len(live):
+            fail("live: an agent id is repeated")
+        if agent is not None and agent not in live:
             fail(f"a sense for agent {agent}, which it does not list as live")
         ms = msg.map_seq
-        if ms is not wire.UNSET:
-            if not self.multi and ms:
-                fail("map_seq in a single-source run")
-            self.ids([a for a, _v in ms], "map_seq")
-            if any(v > tau + 1 for _a, v in ms):
-                fail("map_seq: more map changes than ticks")
-        if self.multi:
-            if msg.rel:
-                fail("rel in a multi-source run")
-        elif agent is not None:
+        if ms:
+            if len({a for a, _v in ms}) != len(ms):
+                fail("map_seq: an agent id is repeated")
+            for _a, v in ms:
+                if v > tau + 1:
+                    fail("map_seq: more map changes than ticks")
+        if not self.multi and agent is not None:
             self._rel(msg.rel, agent)
-        self.pos(msg.p, "p")
-        self.readings(msg.mics, msg.track, "mics")
+        if len(msg.track) != len(msg.mics):
+            fail(f"mics: {len(msg.mics)} readings but {len(msg.track)} positions")
+
+    def sense_bounds(self, msg: wire.Sense) -> None:
+        """The bounds of :attr:`sense_type` on a sense decoded with the contract's."""
+        try:
+            self._sense_bounds.decode(wire.pack(msg))
+        except msgspec.ValidationError as exc:
+            field = str(exc).rpartition("`$.")[2].split("[")[0].rstrip("`")
+            fail(f"{self._hints.get(field, 'beyond this run')} ({exc})")
 
     def _rel(self, rel, agent: int) -> None:
         if rel is wire.UNSET:

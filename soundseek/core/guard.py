@@ -68,6 +68,8 @@ import collections
 import math
 from collections.abc import Callable
 
+import msgspec
+
 from soundseek.core import wire
 from soundseek.core.checks import Content, fail
 from soundseek.core.params import Scenario, end_tick, log_every
@@ -103,6 +105,11 @@ class Guard:
         self.per_tick_log = 2 * self.n + 4
         self.streams: dict = {}  # (key, sender) -> [last seq, last tick]
         self._sense_keys: set = set()  # sense keys of agents in the team
+
+    def decode(self, key: str, payload) -> wire.Message:
+        """The delivery on ``key`` decoded and checked by the wire contract
+        (:func:`soundseek.core.wire.decode_on_key`), as this receiver decodes it."""
+        return wire.decode_on_key(self.run, key, payload)
 
     def admit(self, key: str, msg: wire.Message) -> bool:
         """True: deliver now; False: held back; raises WireError (nothing changes) otherwise."""
@@ -241,6 +248,16 @@ class AgentGuard(Guard):
         self._held: dict = {}  # key -> deque of held peer messages
         self.held_count = 0
         self.held_ends: collections.deque = collections.deque(maxlen=HOLD_ENDS)
+        self._own_sense = wire.key_sense(run, ident)
+        self._sense_decoder = msgspec.msgpack.Decoder(self.content.sense_type)
+
+    def decode(self, key: str, payload) -> wire.Message:
+        """Its own senses are decoded with this run's bounds (checked in C, see
+        :func:`soundseek.core.wire.bounded_sense`): :meth:`admit` checks only what relates
+        their fields; other deliveries as every receiver decodes them."""
+        if key == self._own_sense:
+            return wire.decode(payload, "sense", "world", self._sense_decoder)
+        return wire.decode_on_key(self.run, key, payload)
 
     def _sense(self, msg, tau) -> None:
         self.content.sense(msg, tau, self.ident)

@@ -135,7 +135,7 @@ def dispatch(
     guard = node.guard
     key = delivery.key
     try:
-        msg = wire.decode_on_key(run, key, delivery.payload)
+        msg = guard.decode(key, delivery.payload)
         now = guard.admit(key, msg)
     except wire.WireError as exc:
         rejections.last_ok = False

@@ -310,14 +310,47 @@ SCHEMAS = {c.__struct_config__.tag: c for c in Message.__subclasses__()}
 for _kind, _cls in SCHEMAS.items():
     _cls.kind = _kind
 #: kind -> (fields always present, counting the tag; optional fields)
-_FIELDS = {
-    c: (
-        1 + sum(f.required for f in msgspec.structs.fields(c)),
-        tuple(f.name for f in msgspec.structs.fields(c) if not f.required),
-    )
-    for c in SCHEMAS.values()
-}
+_FIELDS: dict = {}
 _decoder = msgspec.msgpack.Decoder(Union[tuple(SCHEMAS.values())])
+
+
+def _fields_of(cls) -> tuple:
+    """(fields always present, counting the tag; optional fields) of a message Struct."""
+    fields = msgspec.structs.fields(cls)
+    return 1 + sum(f.required for f in fields), tuple(f.name for f in fields if not f.required)
+
+
+@functools.lru_cache(maxsize=64)
+def bounded_sense(n_agents: int, readings: int, coord: float, intensity: float, multi: bool):
+    """:class:`Sense` as an agent of one run reads it: the same declaration with the run's
+    bounds, checked by the decoder in C (a subclass of :class:`Sense`).
+
+    Agent ids (``live``, ``map_seq``) below ``n_agents``; 1 to ``readings`` mic rows, each
+    intensity at most ``intensity``; ``p`` and the track within ±``coord``; in a multi-source run
+    no ``rel`` rows, in a single-source one no ``map_seq`` entries. Each bound is the tighter of
+    the run's and the contract's.
+    """
+    ident = Annotated[int, Meta(ge=0, le=min(n_agents, MAX_AGENTS) - 1)]
+    coord = min(float(coord), MAX_COORD)
+    pos = Annotated[float, Meta(ge=-coord, le=coord)]
+    loud = Annotated[float, Meta(ge=0.0, le=min(float(intensity), 1e300))]
+    readings = min(readings, MAX_READINGS)
+    seqs = list[tuple[ident, Annotated[int, Meta(ge=0, lt=2**40)]]]
+
+    class BoundedSense(Sense, tag="sense"):
+        p: tuple[pos, pos]
+        mics: Annotated[list[tuple[(loud,) * 6]], Meta(min_length=1, max_length=readings)]
+        track: Annotated[list[tuple[pos, pos]], Meta(max_length=readings)]
+        live: Annotated[list[ident], Meta(max_length=MAX_AGENTS)]
+        rel: Opt(Rows(Coord, 5, 0 if multi else MAX_AGENTS)) = UNSET
+        map_seq: Opt(Annotated[seqs, Meta(max_length=MAX_AGENTS if multi else 0)]) = UNSET
+
+    _FIELDS[BoundedSense] = _fields_of(BoundedSense)
+    return BoundedSense
+
+
+for _cls in SCHEMAS.values():
+    _FIELDS[_cls] = _fields_of(_cls)
 
 
 def _plain(obj):
@@ -362,14 +395,16 @@ def pack(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
-def decode(payload, expect_kind: str | None = None, expect_sender=None) -> Message:
-    """Parse and validate one message; raises :class:`WireError` with the reason."""
+def decode(payload, expect_kind: str | None = None, expect_sender=None, decoder=None) -> Message:
+    """Parse and validate one message; raises :class:`WireError` with the reason. ``decoder``:
+    a :class:`msgspec.msgpack.Decoder` of a message Struct with a run's bounds (see
+    :func:`bounded_sense`) instead of the contract's."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise WireError("payload is not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise WireError(f"payload too large ({len(payload)} bytes)")
     try:
-        msg = _decoder.decode(payload)
+        msg = (decoder or _decoder).decode(payload)
     except msgspec.ValidationError as exc:
         raise WireError(str(exc)) from None
     except msgspec.DecodeError as exc:

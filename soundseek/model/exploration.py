@@ -398,6 +398,83 @@ def explorer_switch_due(e, a, px, py, prm):
     return math.sqrt(dx * dx + dy * dy) >= prm[0]["gamma"] * vb
 
 
+class Senses(NamedTuple):
+    """What explorers sense in one tick, as the kernels read it (leading agent axis after the
+    reading axis); the batch engine's world carries the same fields."""
+
+    mics: np.ndarray  #: (≥ m, n, 6) the six readings at each reading j < m
+    valid: np.ndarray  #: (≥ m,) which readings arrived
+    pos: np.ndarray  #: (n, 2) the current positions
+    vel: np.ndarray  #: (n, 2) the current velocities
+    offsets: np.ndarray  #: (6, 2) microphone offsets
+
+
+class Noise(NamedTuple):
+    """A noise window's arrays (see measurement.Window): z, ε, read at pos, filled to fill."""
+
+    z: np.ndarray
+    eps: np.ndarray
+    pos: np.ndarray
+    fill: np.ndarray
+
+
+class Escapes(NamedTuple):
+    """An escape window's arrays: directions, read at pos, filled to fill."""
+
+    values: np.ndarray
+    pos: np.ndarray
+    fill: np.ndarray
+
+
+class Maps(NamedTuple):
+    """Replicas of the explored-area map (leading agent axis)."""
+
+    areas: np.ndarray
+    growths: np.ndarray
+    counts: np.ndarray
+
+
+def window_arrays(window, bundle):
+    """The arrays of a measurement window (noise: :class:`Noise`, escapes: :class:`Escapes`);
+    a window keeps its arrays, so the bundle is made once."""
+    return bundle(*(getattr(window, name) for name in bundle._fields))
+
+
+def replica_maps(replicas) -> Maps:
+    """The :class:`Maps` of replicas of one capacity, stacked (one replica: views of its arrays,
+    which it keeps, so the bundle is made once)."""
+    if len(replicas) == 1:
+        r = replicas[0]
+        return Maps(r.areas[None], r.growths[None], r.counts[None])
+    return Maps(*(np.stack([getattr(r, f) for r in replicas]) for f in Maps._fields))
+
+
+@kernel
+def explorer_step(e, a, m, w, noise, esc, maps, prm):
+    """:func:`explorer_tick` with its arrays in bundles: ``w`` a :class:`Senses` (or any bundle
+    with its fields), ``noise`` a :class:`Noise`, ``esc`` an :class:`Escapes`, ``maps`` a
+    :class:`Maps`; the node and the batch engine both call it."""
+    return explorer_tick(
+        e,
+        a,
+        w.mics,
+        m,
+        w.valid,
+        w.pos,
+        w.vel,
+        w.offsets,
+        noise.z,
+        noise.eps,
+        noise.pos,
+        esc.values,
+        esc.pos,
+        maps.areas,
+        maps.growths,
+        maps.counts,
+        prm,
+    )
+
+
 @kernel
 def explorer_tick(
     e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm

@@ -20,10 +20,11 @@ from soundseek.model.control import bearing_command
 from soundseek.model.dynamics import euler_step
 from soundseek.model.exploration import (
     EVENT_NONE,
+    Escapes,
+    Maps,
+    Noise,
     Replica,
-    explorer_coast,
-    explorer_command,
-    explorer_listen,
+    explorer_step,
     explorer_switch_due,
     new_explorer_state,
     share_change,
@@ -75,31 +76,6 @@ class Team(NamedTuple):
     bearings: np.ndarray  #: (n, n, 2) desired bearings b_ij^d
     intens: np.ndarray  #: (spp, n) mean intensity of each member at each reading
     track: np.ndarray  #: (spp, n, 2) position of each member at each reading
-
-
-class Noise(NamedTuple):
-    """A noise window's arrays (see measurement.Window): z, ε, read at pos, filled to fill."""
-
-    z: np.ndarray
-    eps: np.ndarray
-    pos: np.ndarray
-    fill: np.ndarray
-
-
-class Escapes(NamedTuple):
-    """An escape window's arrays: directions, read at pos, filled to fill."""
-
-    values: np.ndarray
-    pos: np.ndarray
-    fill: np.ndarray
-
-
-class Maps(NamedTuple):
-    """Every explorer's replica of the explored-area map (leading agent axis)."""
-
-    areas: np.ndarray
-    growths: np.ndarray
-    counts: np.ndarray
 
 
 def _world(s: Scenario, mics: np.ndarray) -> World:
@@ -251,9 +227,9 @@ def run_single(s: Scenario, progress=None) -> dict:
 @kernel
 def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
     pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
-    mcount, valid = w.mcount, w.valid
-    z, eps, npos, fill = noise.z, noise.eps, noise.pos, noise.fill
-    escape, epos, efill = esc.values, esc.pos, esc.fill
+    mcount = w.mcount
+    npos, fill = noise.pos, noise.fill
+    epos, efill = esc.pos, esc.fill
     areas, growths, counts = maps.areas, maps.growths, maps.counts
     p = prm[0]
     spp, ts, w0 = p["spp"], p["ts"], p["w0"]
@@ -264,28 +240,7 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
                 return tick, NEED_BUFFERS
         m = mcount[0]
         for a in range(n):
-            # explorer_tick, unrolled
-            if not explorer_coast(e, a, pos, prm):
-                explorer_listen(
-                    e,
-                    a,
-                    mics,
-                    m,
-                    valid,
-                    pos[a, 0],
-                    pos[a, 1],
-                    offsets,
-                    z,
-                    eps,
-                    npos,
-                    escape,
-                    epos,
-                    areas,
-                    growths,
-                    counts,
-                    prm,
-                )
-            ux, uy = explorer_command(e, a, pos, vel, prm)
+            ux, uy = explorer_step(e, a, m, w, noise, esc, maps, prm)
             u[a, 0] = ux
             u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
