@@ -13,6 +13,7 @@ returns messages.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -242,11 +243,13 @@ class Explorer(Agent):
         self.peer_msgs: list = []  # map messages not yet applied
         self.ae_every, self.ae_offset = anti_entropy_schedule(scenario.n_agents, ident, self.dt)
         # the kernel's arrays, in bundles made once (a sense is copied into ``senses``)
+        self._mics = np.zeros(self.spp * 6)  # (flat views: a copy without numpy's sequence
+        self._pv = np.zeros(4)  # discovery)
         self.senses = Senses(
-            np.zeros((self.spp, 1, 6)),
+            self._mics.reshape(self.spp, 1, 6),
             np.ones(self.spp, dtype=np.bool_),
-            np.zeros((1, 2)),
-            np.zeros((1, 2)),
+            self._pv[:2].reshape(1, 2),
+            self._pv[2:].reshape(1, 2),
             self.offsets,
         )
         self.noise_arrays = window_arrays(self.noise, Noise)
@@ -335,9 +338,9 @@ class Explorer(Agent):
             self.replica.merge_rows(msg.areas, msg.growths)
         w = self.senses
         m = len(sense.mics)
-        w.mics[:m, 0] = sense.mics
-        w.pos[0] = sense.p
-        w.vel[0] = sense.vel
+        self._mics[: 6 * m] = list(itertools.chain.from_iterable(sense.mics))
+        self._pv[0], self._pv[1] = sense.p
+        self._pv[2], self._pv[3] = sense.vel
         self.noise.refill(m + 1)
         self.escape.refill(1)
         r = self.replica

@@ -1,6 +1,7 @@
 """The quick start's run, before and after, side by side: `soundseek run --scenario multi`.
 
-For each tree (``--before REV``, exported with ``git archive``, and this checkout) it runs
+For each tree (``--before REV``, exported with ``git archive``, and this checkout or
+``--after REV``) it runs
 ``python -m soundseek run --scenario multi --bus BUS --duration D`` as a child process with that
 tree first on ``PYTHONPATH``, alternating the trees run by run (A B A B ...), and reports per run
 the wall time, the CPU time (user + sys, of every process of the run) per control period, the
@@ -14,7 +15,8 @@ must give the same one). Then, optional parts:
   ``/proc/<pid>/status`` every second: the memory at each tenth of the run and the growth per
   sim second over its second half (a run whose memory is flat in its length grows by ~0).
 
-Each tree is warmed up first (a 5 s run: numba's cache for that tree's files). Medians are over
+Each tree is warmed up first (a 5 s run: numba's cache for that tree's files; the exported
+tree is kept in the temporary directory, ``soundseek-tree-<commit>``, for the next run). Medians are over
 ``--repeats``; ratios are after / before of the medians.
 
     python benchmarks/bench_quickstart.py                          # memory bus, 3 x 1000 s
@@ -46,8 +48,15 @@ BEFORE = "37dd5fe"
 PERIOD_S = 0.01  #: the default control period
 
 
-def export(rev: str, dest: Path) -> Path:
-    """The tree of ``rev`` in ``dest`` (git archive), for a child process's PYTHONPATH."""
+def export(rev: str) -> Path:
+    """The tree of ``rev`` (git archive) for a child process's PYTHONPATH, in a folder of the
+    temporary directory kept between runs (numba's cache of that tree stays with it)."""
+    sha = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", rev], check=True, capture_output=True, text=True
+    ).stdout.strip()
+    dest = Path(tempfile.gettempdir()) / f"soundseek-tree-{sha[:12]}"
+    if (dest / "soundseek").is_dir():
+        return dest
     dest.mkdir(parents=True, exist_ok=True)
     archive = subprocess.run(
         ["git", "-C", str(ROOT), "archive", rev], check=True, capture_output=True
@@ -153,7 +162,9 @@ def stage_shares(prof: Path) -> dict:
     out["ground station (its own part)"] -= sum(
         _cum(stats, "soundseek/core/wire.py", fn, gs) for fn in ("decode_on_key",)
     ) + _cum(stats, "soundseek/core/guard.py", "admit", gs)
-    out["engine and the rest"] = total - sum(out.values())
+    run = _cum(stats, "soundseek/runtime/engine.py", "run_memory")
+    out["engine (scheduling, in-memory bus)"] = run - sum(out.values())
+    out["start-up and the rest (imports, kernels, summary)"] = total - run
     return {k: v / total for k, v in out.items()} | {"_total_s": total}
 
 
@@ -213,7 +224,7 @@ def report_profiles(profs: dict, seconds: float) -> list:
         "| stage | before | after |",
         "|---|---|---|",
     ]
-    for stage in list(STAGES) + ["engine and the rest"]:
+    for stage in [k for k in profs["after"] if not k.startswith("_")]:
         lines.append(
             f"| {stage} | {100 * profs['before'][stage]:.0f} % | "
             f"{100 * profs['after'][stage]:.0f} % |"
@@ -240,7 +251,7 @@ def report_long(longs: dict, seconds: float) -> list:
         "|---|" + "---|" * 10 + "---|---|",
     ]
     for name, r in longs.items():
-        s = r["samples"]
+        s = [x for x in r["samples"] if x[1] > 0]  # (0: sampled after the exit)
         if not s:
             continue
         wall = r["wall"]
@@ -267,6 +278,9 @@ def report_long(longs: dict, seconds: float) -> list:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--before", default=BEFORE, help=f"git revision of 'before' (default {BEFORE})")
+    ap.add_argument(
+        "--after", default="", help="git revision of 'after' (default: this checkout as it is)"
+    )
     ap.add_argument("--bus", choices=("memory", "zenoh"), default="memory")
     ap.add_argument("--duration", type=float, default=1000.0, help="sim seconds (default 1000)")
     ap.add_argument("--repeats", type=int, default=3)
@@ -276,17 +290,21 @@ def main() -> int:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-quickstart-") as tmp:
         tmp = Path(tmp)
-        trees = {"before": export(args.before, tmp / "before"), "after": ROOT}
+        trees = {"before": export(args.before), "after": export(args.after) if args.after else ROOT}
         head = subprocess.run(
-            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+            ["git", "-C", str(ROOT), "rev-parse", "--short", args.after or "HEAD"],
             capture_output=True,
             text=True,
         ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-        ).stdout.split()
+        dirty = (
+            []
+            if args.after
+            else subprocess.run(
+                ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+            ).stdout.split()
+        )
         lines = [
             f"# The quick start's run, before ({args.before}) and after ({head}"
             f"{', modified: ' + ' '.join(dirty[1::2]) if dirty else ''})",

@@ -124,6 +124,8 @@ class Replica:
         self.areas = np.zeros((capacity, 6))
         self.growths = np.zeros((capacity, 6))
         self.counts = np.zeros(2, dtype=np.int64)  # [areas, growths]
+        self._digest_rows = None  # the rows (as bytes) of the digest last computed
+        self._digest = ""
 
     def copy(self) -> Replica:
         r = Replica(self.areas.shape[0])
@@ -172,10 +174,15 @@ class Replica:
         return tuple(areas), tuple(growths)
 
     def digest(self) -> str:
-        """16 hex digits of :meth:`key`: equal replicas, equal digests."""
-        import hashlib
+        """16 hex digits of :meth:`key`: equal replicas, equal digests (computed again only
+        when the rows changed: an explorer sends it with every status)."""
+        rows = self.area_rows().tobytes() + b"|" + self.growth_rows().tobytes()
+        if rows != self._digest_rows:
+            import hashlib
 
-        return hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
+            self._digest = hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
+            self._digest_rows = rows
+        return self._digest
 
     def merge_rows(self, areas, growths) -> bool:
         """Merge areas [[creator, seq, cx, cy, r0], ...] and growths [[area creator, area seq,
