@@ -24,6 +24,7 @@ against the receiver's clock, replays) is checked by :class:`soundseek.core.guar
 """
 
 import functools
+import operator
 import sys
 from typing import Annotated, Any, Literal, Optional, Union
 
@@ -315,9 +316,15 @@ _decoder = msgspec.msgpack.Decoder(Union[tuple(SCHEMAS.values())])
 
 
 def _fields_of(cls) -> tuple:
-    """(fields always present, counting the tag; optional fields) of a message Struct."""
+    """(fields always present, counting the tag; the number of its optional fields; a function
+    giving a message's values of them as a tuple) of a message Struct."""
     fields = msgspec.structs.fields(cls)
-    return 1 + sum(f.required for f in fields), tuple(f.name for f in fields if not f.required)
+    optional = [f.name for f in fields if not f.required]
+    get = operator.attrgetter(*optional) if optional else (lambda _m: ())
+    if len(optional) == 1:
+        one = get
+        get = lambda m: (one(m),)  # noqa: E731
+    return 1 + sum(f.required for f in fields), len(optional), get
 
 
 @functools.lru_cache(maxsize=64)
@@ -409,12 +416,10 @@ def decode(payload, expect_kind: str | None = None, expect_sender=None, decoder=
         raise WireError(str(exc)) from None
     except msgspec.DecodeError as exc:
         raise WireError(f"undecodable: {exc}") from None
-    always, optional = _FIELDS[type(msg)]
-    present = always
-    for name in optional:
-        if getattr(msg, name) is not UNSET:
-            present += 1
-    if map_size(payload) != present:
+    always, n_optional, optional = _FIELDS[type(msg)]
+    present = always + n_optional - optional(msg).count(UNSET)
+    c = payload[0]  # (a decoded payload is not empty; a fixmap header is the common case)
+    if (c - 0x80 if 0x80 <= c <= 0x8F else map_size(payload)) != present:
         raise WireError("a field is repeated")
     if expect_kind is not None and msg.kind != expect_kind:
         raise WireError(f"kind {msg.kind!r} on a key for {expect_kind!r}")
