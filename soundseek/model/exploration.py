@@ -124,6 +124,8 @@ class Replica:
         self.areas = np.zeros((capacity, 6))
         self.growths = np.zeros((capacity, 6))
         self.counts = np.zeros(2, dtype=np.int64)  # [areas, growths]
+        self._digest_rows = None  # the rows (as bytes) of the digest last computed
+        self._digest = ""
 
     def copy(self) -> Replica:
         r = Replica(self.areas.shape[0])
@@ -172,10 +174,15 @@ class Replica:
         return tuple(areas), tuple(growths)
 
     def digest(self) -> str:
-        """16 hex digits of :meth:`key`: equal replicas, equal digests."""
-        import hashlib
+        """16 hex digits of :meth:`key`: equal replicas, equal digests (computed again only
+        when the rows changed: an explorer sends it with every status)."""
+        rows = self.area_rows().tobytes() + b"|" + self.growth_rows().tobytes()
+        if rows != self._digest_rows:
+            import hashlib
 
-        return hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
+            self._digest = hashlib.sha256(repr(self.key()).encode()).hexdigest()[:16]
+            self._digest_rows = rows
+        return self._digest
 
     def merge_rows(self, areas, growths) -> bool:
         """Merge areas [[creator, seq, cx, cy, r0], ...] and growths [[area creator, area seq,
@@ -396,6 +403,83 @@ def explorer_switch_due(e, a, px, py, prm):
     dy = py - x["pmy"]
     vb = math.sqrt(x["vbx"] * x["vbx"] + x["vby"] * x["vby"])
     return math.sqrt(dx * dx + dy * dy) >= prm[0]["gamma"] * vb
+
+
+class Senses(NamedTuple):
+    """What explorers sense in one tick, as the kernels read it (leading agent axis after the
+    reading axis); the batch engine's world carries the same fields."""
+
+    mics: np.ndarray  #: (≥ m, n, 6) the six readings at each reading j < m
+    valid: np.ndarray  #: (≥ m,) which readings arrived
+    pos: np.ndarray  #: (n, 2) the current positions
+    vel: np.ndarray  #: (n, 2) the current velocities
+    offsets: np.ndarray  #: (6, 2) microphone offsets
+
+
+class Noise(NamedTuple):
+    """A noise window's arrays (see measurement.Window): z, ε, read at pos, filled to fill."""
+
+    z: np.ndarray
+    eps: np.ndarray
+    pos: np.ndarray
+    fill: np.ndarray
+
+
+class Escapes(NamedTuple):
+    """An escape window's arrays: directions, read at pos, filled to fill."""
+
+    values: np.ndarray
+    pos: np.ndarray
+    fill: np.ndarray
+
+
+class Maps(NamedTuple):
+    """Replicas of the explored-area map (leading agent axis)."""
+
+    areas: np.ndarray
+    growths: np.ndarray
+    counts: np.ndarray
+
+
+def window_arrays(window, bundle):
+    """The arrays of a measurement window (noise: :class:`Noise`, escapes: :class:`Escapes`);
+    a window keeps its arrays, so the bundle is made once."""
+    return bundle(*(getattr(window, name) for name in bundle._fields))
+
+
+def replica_maps(replicas) -> Maps:
+    """The :class:`Maps` of replicas of one capacity, stacked (one replica: views of its arrays,
+    which it keeps, so the bundle is made once)."""
+    if len(replicas) == 1:
+        r = replicas[0]
+        return Maps(r.areas[None], r.growths[None], r.counts[None])
+    return Maps(*(np.stack([getattr(r, f) for r in replicas]) for f in Maps._fields))
+
+
+@kernel
+def explorer_step(e, a, m, w, noise, esc, maps, prm):
+    """:func:`explorer_tick` with its arrays in bundles: ``w`` a :class:`Senses` (or any bundle
+    with its fields), ``noise`` a :class:`Noise`, ``esc`` an :class:`Escapes`, ``maps`` a
+    :class:`Maps`; the node and the batch engine both call it."""
+    return explorer_tick(
+        e,
+        a,
+        w.mics,
+        m,
+        w.valid,
+        w.pos,
+        w.vel,
+        w.offsets,
+        noise.z,
+        noise.eps,
+        noise.pos,
+        esc.values,
+        esc.pos,
+        maps.areas,
+        maps.growths,
+        maps.counts,
+        prm,
+    )
 
 
 @kernel
