@@ -292,7 +292,7 @@ class GroundStation:
             if len(self.rejections) < 1000:
                 self.rejections.append((key, reason))
             if self.recorder is not None:
-                self.recorder.rejected(key, reason)
+                self.recorder.rejected(key, reason, payload)
             return
         sender = msg.sender
         seq = msg.seq

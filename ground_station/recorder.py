@@ -41,6 +41,7 @@ in the derived channels (it logs the problem on ``/log`` instead).
 
 from __future__ import annotations
 
+import base64
 import json
 import logging
 import math
@@ -49,7 +50,7 @@ import time
 from pathlib import Path
 
 from ground_station import foxglove as fg
-from ground_station import levels
+from ground_station import levels, wire_json
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
@@ -60,7 +61,6 @@ log = logging.getLogger("soundseek")
 
 
 _NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
 _INT = {"type": "integer", "minimum": 0}
 
 
@@ -80,14 +80,15 @@ PLOT_SCHEMAS = {
         {
             "t": _NUM,
             "mode": _NUM,
-            "P": _NUM_OR_NULL,
+            "P": {"type": "number", "description": "absent while +inf (after a reset)"},
             "K": _NUM,
             "mu_s": _NUM,
             "mu_theta": _NUM,
             "switches": _INT,
             "detections": _INT,
-            "speed": _NUM_OR_NULL,
+            "speed": {"type": "number", "description": "absent before the 2nd world snapshot"},
         },
+        required=["t", "mode", "K", "mu_s", "mu_theta", "switches", "detections"],
     ),
     "soundseek.Distance": _schema(
         "soundseek.Distance", {"t": _NUM, "distance": _NUM, "listening": {"type": "boolean"}}
@@ -127,6 +128,13 @@ def _json_channel(name: str) -> dict:
         "schema_encoding": "jsonschema",
         "schema_data": json.dumps(PLOT_SCHEMAS[name], separators=(",", ":")).encode(),
     }
+
+
+#: the channels of exact bytes (:data:`ground_station.wire_json.VERBATIM_SCHEMA`)
+VERBATIM, REJECTED = "/wire/verbatim", "/wire/rejected"
+#: rejected messages whose bytes the log keeps (then they are only counted and summed up on /log)
+REJECTED_KEPT = 1000
+REJECTED_BYTES = 64 * 1024  #: of each rejected message's bytes, at most this many are kept
 
 
 def _ns(t: float) -> int:
@@ -191,6 +199,9 @@ class Recorder:
         self._append = self.log.append
         self.level = levels.check(level)
         self._unlogged = levels.unlogged_keys(run, self.n, level)
+        self._verbatim = level == levels.FULL  # keep the exact bytes that are not canonical
+        self._to_json = wire_json.encode
+        self.rejected_kept = 0  # rejected messages whose bytes are on /wire/rejected
         self.live = live
         self.final_summary: dict | None = None  # the run's summary once finish() has it
         self.log.metadata(
@@ -292,11 +303,27 @@ class Recorder:
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix) :] if key.startswith(self._prefix) else key)
 
-    def _register_raw(self, key: str) -> str:
+    def _register_raw(self, key: str, kind: str) -> str:
         topic = self._topic(key)
-        self.log.channel(topic, message_encoding="msgpack")
+        self.log.channel(topic, **wire_json.channel_args(kind))
         self._raw[key] = topic
         return topic
+
+    def _bytes(self, channel: str, topic: str, reason: str, payload, limit: int) -> None:
+        """A message's exact bytes (its first ``limit``) on ``/wire/verbatim`` or ``/wire/rejected``."""
+        if channel not in self.log.topics():
+            self.log.channel(channel, **wire_json.verbatim_channel_args())
+        data = bytes(payload)
+        kept = data[:limit]
+        doc = {
+            "t": self.t,
+            "topic": topic,
+            "reason": reason,
+            "size": len(data),
+            "payload": base64.b64encode(kept).decode("ascii"),
+            "kept": len(kept),
+        }
+        self._append(channel, _ns(self.t), fg.encode(doc))
 
     # -------------------------------------------------------------- input (from the GS)
     def record(self, key: str, payload: bytes, msg: wire.Message) -> None:
@@ -308,10 +335,13 @@ class Recorder:
             if self.log.closed:
                 self.after_close += 1
                 return
-            topic = self._register_raw(key)
+            topic = self._register_raw(key, msg.kind)
         t = msg.t
         try:
-            self._append(topic, round(t * 1e9), payload)
+            self._append(topic, round(t * 1e9), self._to_json(msg))
+            if self._verbatim and wire.pack(msg) != payload:
+                with self._lock:
+                    self._bytes(VERBATIM, topic, "not the canonical encoding", payload, 1 << 20)
         except ValueError:
             if self.log.closed:  # a straggler after the end: counted, not logged
                 self.after_close += 1
@@ -327,9 +357,16 @@ class Recorder:
                 except Exception as exc:  # the log must never take the ground station down
                     self._derive_error(key, exc)
 
-    def rejected(self, key: str, reason: str) -> None:
-        """The GS refused a message (the wire contract's reason): logged, rate-limited."""
+    def rejected(self, key: str, reason: str, payload=None) -> None:
+        """The GS refused a message (the wire contract's reason): a line on ``/log``
+        (rate-limited) and, for the first :data:`REJECTED_KEPT`, its bytes on ``/wire/rejected``
+        (at most :data:`REJECTED_BYTES` of each)."""
         self.rejected_count += 1
+        if payload is not None and self.rejected_kept < REJECTED_KEPT:
+            with self._lock:
+                if not self.log.closed and self.log.failed is None:
+                    self.rejected_kept += 1
+                    self._bytes(REJECTED, self._topic(key), reason, payload, REJECTED_BYTES)
         self._event("rejected", f"rejected a message on {self._topic(key)}: {reason}")
 
     def missed(self, key: str, sender, count: int, first_seq: int) -> None:
@@ -687,8 +724,10 @@ class Recorder:
 
 
 def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> bytes:
-    """The ``soundseek.AgentPlot`` row as ``fg.encode`` writes it; formatted directly when every
-    value is of the usual type (finite floats, ints, None), else by ``fg.encode``."""
+    """The ``soundseek.AgentPlot`` row as ``fg.encode`` writes it, ``P`` and ``speed`` left out
+    when None (Foxglove plots a gap: its schema reader takes no ``["number", "null"]`` type);
+    formatted directly when every value is of the usual type (finite floats, ints, None), else
+    by ``fg.encode``."""
     if (
         type(t) is float
         and type(mode) is float
@@ -707,24 +746,19 @@ def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> b
         and (P is None or P - P == 0.0)
         and (speed is None or speed - speed == 0.0)
     ):
+        p = "" if P is None else f'"P":{P!r},'
+        v = "" if speed is None else f',"speed":{speed!r}'
         return (
-            f'{{"t":{t!r},"mode":{mode!r},"P":{"null" if P is None else repr(P)},'
-            f'"K":{K!r},"mu_s":{mu_s!r},"mu_theta":{mu_theta!r},"switches":{switches},'
-            f'"detections":{detections},"speed":{"null" if speed is None else repr(speed)}}}'
+            f'{{"t":{t!r},"mode":{mode!r},{p}"K":{K!r},"mu_s":{mu_s!r},"mu_theta":{mu_theta!r},'
+            f'"switches":{switches},"detections":{detections}{v}}}'
         ).encode()
-    return fg.encode(
-        {
-            "t": t,
-            "mode": mode,
-            "P": P,
-            "K": K,
-            "mu_s": mu_s,
-            "mu_theta": mu_theta,
-            "switches": switches,
-            "detections": detections,
-            "speed": speed,
-        }
-    )
+    row = {"t": t, "mode": mode, "P": P, "K": K, "mu_s": mu_s, "mu_theta": mu_theta}
+    row.update(switches=switches, detections=detections, speed=speed)
+    if P is None:
+        del row["P"]
+    if speed is None:
+        del row["speed"]
+    return fg.encode(row)
 
 
 def _sender_name(sender) -> str:

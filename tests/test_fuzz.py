@@ -58,7 +58,7 @@ class _Capture:
     def record(self, key, payload, msg):
         self.msgs.append((key, payload))
 
-    def rejected(self, key, reason):
+    def rejected(self, key, reason, payload=None):
         self.rejected_msgs.append((key, reason))
 
     def fault_event(self, t, text):

@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from ground_station import wire_json
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
@@ -166,8 +167,13 @@ def _feed_then_signal(tmp_path, run_messages, sig, bound_s=SAFE_S):
 def _recovered(path):
     res = TolerantReadResult()
     raw, derived = defaultdict(list), defaultdict(list)
-    for _schema, ch, m in read_messages_tolerant(path, result=res):
-        (raw if ch.message_encoding == "msgpack" else derived)[ch.topic].append(m)
+    for schema, ch, m in read_messages_tolerant(path, result=res):
+        kind = wire_json.kind_of_schema(schema.name) if schema is not None else None
+        if kind is None:
+            derived[ch.topic].append(m)
+        else:  # a wire channel (JSON): as the bytes that came
+            m.data = wire.pack(wire_json.to_struct(kind, m.data))
+            raw[ch.topic].append(m)
     return res, raw, derived
 
 
@@ -269,9 +275,11 @@ def test_a_whole_run_is_counted_exactly(tmp_path, run_messages):
     with open(gs.out / "run.mcap", "rb") as f:
         stats = make_reader(f).get_summary().statistics
     with open(gs.out / "run.mcap", "rb") as f:
-        channels = make_reader(f).get_summary().channels
+        log_summary = make_reader(f).get_summary()
+    channels, schemas = log_summary.channels, log_summary.schemas
     raw = Counter()
     for cid, n in stats.channel_message_counts.items():
-        if channels[cid].message_encoding == "msgpack":  # the raw channels, not the derived
+        schema = schemas.get(channels[cid].schema_id)
+        if wire_json.kind_of_schema(schema.name) is not None:  # the wire channels, not the derived
             raw[channels[cid].topic[1:]] += n
     assert raw == want

@@ -119,8 +119,9 @@ def test_plot_warns_on_a_truncated_log_and_says_how_to_recover(multi1, tmp_path)
     r = _cli("plot", str(cut), "--out", str(tmp_path / "fig"))
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"warning: {cut} is truncated")
-    assert "--recover" in lines[0] and "mcap recover" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(f"warning: {cut} is truncated after ")
+    assert re.search(r"truncated after \d+ messages at sim time \d+\.\d{3} s", lines[0])
+    assert f"`soundseek inspect {cut} --recover " in lines[0] and "mcap recover" not in lines[0]
     assert (tmp_path / "fig" / "fig3_targets.png").stat().st_size > 1000
 
 
@@ -151,9 +152,16 @@ def test_inspect_of_a_truncated_log_warns_and_recovers_its_prefix(multi1, tmp_pa
     before = loginfo.inspect_log(cut)
     assert not before["complete"] and before["summary"] is None
     r = _cli("inspect", str(cut))
-    assert r.returncode == 0
+    assert r.returncode == loginfo.TRUNCATED_STATUS == 3
     assert "state:    TRUNCATED" in r.stdout and "summary:  none" in r.stdout
-    assert r.stderr.strip().startswith(f"warning: {cut} is truncated")
+    end = before["sim_time"][1]
+    assert r.stderr.strip() == (
+        f"soundseek inspect: {cut} is truncated after {before['messages']} messages at sim time "
+        f"{end:.3f} s; `soundseek inspect {cut} --recover {tmp_path / 'cut-recovered.mcap'}` "
+        "writes a complete copy"
+    )
+    r = _cli("inspect", str(cut), "--truncated-ok")
+    assert r.returncode == 0 and r.stderr.startswith(f"warning: {cut} is truncated after ")
     fixed = tmp_path / "fixed.mcap"
     r = _cli("inspect", str(cut), "--recover", str(fixed), "--json")
     assert r.returncode == 0, r.stderr
@@ -174,6 +182,10 @@ def test_a_file_that_is_not_mcap_is_one_line_with_status_2(tmp_path, command):
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"soundseek {command}: {bad} is not a readable MCAP log" in lines[0]
+    assert "(not an MCAP file: starts with b'not an mcap file')" in lines[0]
+    bad.write_bytes(b"")
+    r = _cli(command, str(bad), *extra)
+    assert r.returncode == 2 and "not an MCAP file: it is empty" in r.stderr
 
 
 def test_a_missing_log_is_one_line_with_status_2(tmp_path):

@@ -25,6 +25,7 @@ from mcap.reader import make_reader
 from support import as_doc, unpacked_verdict  # noqa: E402  (helper module beside this file)
 
 from ground_station import foxglove as fg
+from ground_station import wire_json
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts, MessageCounts
 from ground_station.recorder import PLOT_SCHEMAS, Recorder
@@ -103,9 +104,20 @@ def single(tmp_path_factory):
     return s, summary, read_log(path)
 
 
+def logged(data: bytes, kind: str):
+    """A wire message as the log keeps it (JSON, ``ground_station.wire_json``), decoded."""
+    return wire_json.to_struct(kind, data)
+
+
+def is_wire(log, topic: str) -> bool:
+    """Whether ``topic`` is a wire channel (a ``soundseek.wire.*`` schema)."""
+    schema = log["schemas"][topic]
+    return schema is not None and wire_json.kind_of_schema(schema.name) is not None
+
+
 def world_states(log) -> dict:
     """log time -> decoded /world/state message."""
-    return {m.log_time: wire.decode(m.data, "world_state") for m in log["msgs"]["/world/state"]}
+    return {m.log_time: logged(m.data, "world_state") for m in log["msgs"]["/world/state"]}
 
 
 # ---------------------------------------------------------------- raw channels and counts
@@ -113,19 +125,21 @@ def world_states(log) -> dict:
 def test_raw_channels_hold_exactly_what_the_ground_station_received(which, request):
     s, summary, log = request.getfixturevalue(which)
     counts = log["summary"].statistics.channel_message_counts
-    raw_topics = {t for t, ch in log["channels"].items() if ch.message_encoding == "msgpack"}
+    raw_topics = {t for t in log["channels"] if is_wire(log, t)}
     assert raw_topics == {"/" + k for k in summary["messages"]}
     total = 0
     for key, c in summary["messages"].items():
         topic = "/" + key
         ch = log["channels"][topic]
-        schema = log["schemas"][topic]  # the empty one: no schema
-        assert (schema.name, schema.encoding, schema.data) == ("", "", b"")
+        schema = log["schemas"][topic]  # the wire kind's JSON Schema
+        assert (ch.message_encoding, schema.encoding) == ("json", "jsonschema")
+        kind = wire_json.kind_of_schema(schema.name)
         assert c["missed"] == 0 and c["rejected"] == 0
         assert len(log["msgs"][topic]) == c["received"] == counts[ch.id]
         seqs = []
         for m in log["msgs"][topic]:
-            doc = wire.decode_on_key(RUN, wire.prefix(RUN) + topic, m.data)
+            payload = wire.pack(logged(m.data, kind))
+            doc = wire.decode_on_key(RUN, wire.prefix(RUN) + topic, payload)
             assert m.log_time == round(doc.t * 1e9) == m.publish_time
             seqs.append(doc.seq)
         assert seqs == list(range(1, len(seqs) + 1))  # every message, once, in order
@@ -232,7 +246,7 @@ def test_scene_multi_agents_sources_areas_detections(multi):
     first_area = min(
         m.log_time
         for m in log["msgs"]["/map/areas/0"]
-        if wire.decode(m.data, "map").areas and not wire.decode(m.data, "map").full
+        if logged(m.data, "map").areas and not logged(m.data, "map").full
     )
     n_src = len(summary["targets"])
     for lt, doc in scenes:
@@ -344,7 +358,7 @@ def test_log_lines_multi(multi):
     last_status = {}
     for a in range(s.n_agents):
         m = log["msgs"][f"/agent/{a}/status"][-1]
-        last_status[a] = wire.decode(m.data, "status")
+        last_status[a] = logged(m.data, "status")
         switches = [t for t in texts if t.startswith(f"agent {a}: ") and "→" in t]
         assert len(switches) == last_status[a].switches
     detections = [t for t in texts if " detected a source at " in t]
@@ -367,13 +381,13 @@ def test_plot_rows(multi, single):
     s, summary, log = multi
     for a in range(s.n_agents):
         rows = json_rows(log, f"/plot/agent{a}")
-        status = [wire.decode(m.data, "status") for m in log["msgs"][f"/agent/{a}/status"]]
+        status = [logged(m.data, "status") for m in log["msgs"][f"/agent/{a}/status"]]
         assert len(rows) == len(status)
         for (lt, row), st in zip(rows, status):
             assert lt == round(st.t * 1e9) and row["t"] == st.t
-            assert row["P"] == (None if math.isinf(st.P) else st.P)
+            assert row.get("P") == (None if math.isinf(st.P) else st.P)
             assert row["K"] == st.K and row["mu_theta"] == st.mu_theta
-            assert row["switches"] == st.switches and row["speed"] >= 0
+            assert row["switches"] == st.switches and row.get("speed", 0.0) >= 0
     team = json_rows(log, "/plot/team")
     assert team[-1][1]["located"] == summary["located"]
     assert team[-1][1]["areas"] == len(summary["areas"])
@@ -468,16 +482,12 @@ def test_interrupted_log_is_finalised_with_a_partial_summary(tmp_path, captured)
     gs.handle_raw(*msgs[len(msgs) // 2])  # a straggler: counted, not written, no crash
     assert rec.after_close == 1
     log = read_log(tmp_path / "run.mcap")  # a complete file: summary section, indexes
-    raw = sum(
-        len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "msgpack"
-    )
+    raw = sum(len(v) for t, v in log["msgs"].items() if is_wire(log, t))
     assert (
         raw
         == len(half)
         == log["summary"].statistics.message_count
-        - sum(
-            len(v) for t, v in log["msgs"].items() if log["channels"][t].message_encoding == "json"
-        )
+        - sum(len(v) for t, v in log["msgs"].items() if not is_wire(log, t))
     )
     ((_lt, partial),) = json_rows(log, "/summary")
     assert partial["interrupted"] is True
@@ -508,7 +518,7 @@ def test_malformed_messages_never_reach_or_crash_the_recorder(tmp_path):
     assert "/agent/1/cmd" not in read_log(tmp_path / "run.mcap")["channels"]
 
 
-def test_status_with_infinite_variance_plots_null(tmp_path):
+def test_status_with_infinite_variance_plots_a_gap(tmp_path):
     gs, rec = _gs(tmp_path)
     gs.handle_raw(
         wire.key_status("t", 0),
@@ -531,7 +541,7 @@ def test_status_with_infinite_variance_plots_null(tmp_path):
     )
     rec.close()
     ((_lt, row),) = json_rows(read_log(tmp_path / "run.mcap"), "/plot/agent0")
-    assert row["P"] is None and row["speed"] is None
+    assert "P" not in row and "speed" not in row  # Foxglove plots a gap
     V(PLOT_SCHEMAS["soundseek.AgentPlot"]).validate(row)
 
 

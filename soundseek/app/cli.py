@@ -56,11 +56,20 @@ def _bad_input(message: str) -> SystemExit:
 
 
 def _out_dir(path: str, command: str) -> Path:
+    """``--out``, made if need be and checked writable (a file made and removed in it), so
+    that a directory the run cannot write is one line before the run starts."""
+    import tempfile
+
     out = Path(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _bad_input(f"soundseek {command}: cannot make --out {path}: {exc.strerror}")
+    try:
+        with tempfile.TemporaryFile(dir=out, prefix=".soundseek-write-check-"):
+            pass
+    except OSError as exc:
+        raise _bad_input(f"soundseek {command}: cannot write in --out {path}: {exc.strerror}")
     return out
 
 
@@ -217,13 +226,17 @@ def _add_log_args(p) -> None:
         "all but the per-period sense messages; light, what Foxglove shows and "
         "the low-rate raw channels. Every level gives the same summary",
     )
+    from ground_station.live import DEFAULT_HOST, DEFAULT_PORT
+
     p.add_argument(
         "--live",
         metavar="[HOST:]PORT",
+        nargs="?",
+        const=f"{DEFAULT_HOST}:{DEFAULT_PORT}",
         help="serve the run live over the Foxglove WebSocket protocol while it runs "
-        "(Foxglove: Open connection, ws://HOST:PORT); HOST defaults to "
-        "127.0.0.1. Any other host serves every live channel to whoever can "
-        "reach it, without authentication",
+        f"(Foxglove: Open connection, ws://HOST:PORT); --live alone: {DEFAULT_HOST}:"
+        f"{DEFAULT_PORT}, as Foxglove's bridge; HOST defaults to {DEFAULT_HOST}. Any other "
+        "host serves every live channel to whoever can reach it, without authentication",
     )
 
 
@@ -1055,17 +1068,18 @@ def _add_plot(sub) -> None:
 def _cmd_plot(args) -> int:
     from mcap.exceptions import McapError
 
-    from soundseek.app.loginfo import log_path, truncation_warning
+    from soundseek.app.loginfo import log_path, not_mcap, truncation_warning
     from soundseek.app.plot import load_run, plot_run
 
     src = log_path(args.log, "plot")
     try:
+        why = not_mcap(src)
+        if why is not None:
+            raise _bad_input(f"soundseek plot: {src} is not a readable MCAP log ({why})")
         run = load_run(src)
         if not run["complete"]:
-            print(
-                truncation_warning(src, run["valid_bytes"], run["file_bytes"], run["error"]),
-                file=sys.stderr,
-            )
+            line = truncation_warning(src, run["messages"], run["last_time"], run["error"])
+            print(line, file=sys.stderr)
         paths = plot_run(src, args.out, run=run)
     except ValueError as exc:
         raise SystemExit(f"soundseek plot: {exc}")

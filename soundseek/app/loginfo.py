@@ -3,8 +3,8 @@
 The channels with their message counts, the sim-time span (log time is sim time), whether the
 file is complete (closed by the ground station) or truncated (a crash, a full disk, a copy cut
 short: only its valid prefix is read), the run's metadata and its summary when the log has one.
-A truncated log can be rewritten into a complete one (``--recover OUT.mcap``, or
-``mcap recover`` of the mcap CLI).
+A truncated log can be rewritten into a complete one (``--recover OUT.mcap``); without it,
+``inspect`` of a truncated log exits with status 3 (``--truncated-ok``: 0).
 """
 
 from __future__ import annotations
@@ -64,14 +64,33 @@ def inspect_log(path) -> dict:
     }
 
 
-def truncation_warning(path, valid_bytes: int, file_bytes: int, error: str | None = None) -> str:
-    """The one line that says a log is cut short, how much of it is read, how to recover it."""
+#: the exit status of ``inspect`` on a truncated log (without ``--recover`` or ``--truncated-ok``)
+TRUNCATED_STATUS = 3
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def not_mcap(path) -> str | None:
+    """Why ``path`` is not an MCAP file, from its first bytes (None: it starts as one)."""
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if head[: len(MCAP_MAGIC)] == MCAP_MAGIC:
+        return None
+    if not head:
+        return "not an MCAP file: it is empty"
+    return f"not an MCAP file: starts with {head!r}"
+
+
+def truncation_warning(
+    path, messages: int, sim_time: float | None, error: str | None = None, prefix: str = "warning"
+) -> str:
+    """The one line that says a log is cut short, where, and how to get a complete copy."""
     why = f" ({error})" if error else ""
     fixed = Path(path).with_name(Path(path).stem + "-recovered.mcap")
+    at = "before any sim time" if sim_time is None else f"at sim time {sim_time:.3f} s"
     return (
-        f"warning: {path} is truncated{why}: its first {valid_bytes} of {file_bytes} bytes are "
-        f"read; recover a complete log with `soundseek inspect {path} --recover {fixed}` "
-        f"(or `mcap recover {path} -o {fixed}`)"
+        f"{prefix}: {path} is truncated after {messages} messages {at}{why}; "
+        f"`soundseek inspect {path} --recover {fixed}` writes a complete copy"
     )
 
 
@@ -153,6 +172,11 @@ def add_parser(sub) -> None:
         metavar="OUT.mcap",
         help="also rewrite the log's valid prefix into OUT.mcap, a complete log",
     )
+    p.add_argument(
+        "--truncated-ok",
+        action="store_true",
+        help=f"exit 0 on a truncated log (else {TRUNCATED_STATUS}; a warning either way)",
+    )
     p.set_defaults(func=command)
 
 
@@ -181,9 +205,14 @@ def command(args) -> int:
 
     src = log_path(args.log, "inspect")
     try:
+        why = not_mcap(src)
+        if why is not None:
+            raise _fail(f"soundseek inspect: {src} is not a readable MCAP log ({why})")
         info = inspect_log(src)
     except (McapError, ValueError) as exc:
         raise _fail(f"soundseek inspect: {src} is not a readable MCAP log ({exc})")
+    except OSError as exc:
+        raise _fail(f"soundseek inspect: cannot read {src}: {exc.strerror or exc}")
     try:
         print(json.dumps(info, indent=1) if args.json else format_info(info), flush=True)
     except BrokenPipeError:  # e.g. `soundseek inspect RUN.mcap | head`: the reader has enough
@@ -191,11 +220,16 @@ def command(args) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    if not info["complete"] and not args.recover:
-        print(
-            truncation_warning(src, info["valid_bytes"], info["file_bytes"], info["error"]),
-            file=sys.stderr,
+    truncated = not info["complete"]
+    if truncated and not args.recover:
+        end = info["sim_time"][1] if info["sim_time"] else None
+        fatal = not args.truncated_ok
+        line = truncation_warning(
+            src, info["messages"], end, info["error"], "soundseek inspect" if fatal else "warning"
         )
+        print(line, file=sys.stderr)
+        if fatal:
+            return TRUNCATED_STATUS
     if args.recover:
         from ground_station.mcap_log import recover
 

@@ -24,29 +24,41 @@ def load_run(mcap_path) -> dict:
     from mcap.records import Channel, Message, Metadata
 
     from ground_station.mcap_log import TolerantReadResult, iter_records_tolerant
+    from ground_station.wire_json import to_struct
 
-    t, pos, modes = [], [], []
+    json_topics = set()  # wire channels written as JSON (older logs: msgpack)
+
+    def decode(data, kind, topic):
+        return to_struct(kind, data) if topic in json_topics else wire.decode(data, kind)
+
+    t, pos, modes, silent = [], [], [], []
     end, finals, sources, summary, meta = None, {}, None, None, {}
     channels = {}
+    n_messages, last_ns = 0, 0
     res = TolerantReadResult()
     for rec in iter_records_tolerant(mcap_path, result=res):
         if isinstance(rec, Metadata) and rec.name == "soundseek":
             meta = dict(rec.metadata)
         elif isinstance(rec, Channel):
             channels[rec.id] = rec.topic
+            if rec.message_encoding == "json":
+                json_topics.add(rec.topic)
         if not isinstance(rec, Message):
             continue
+        n_messages += 1
+        last_ns = max(last_ns, rec.log_time)
         topic = channels.get(rec.channel_id)
         if topic == "/world/state":
-            doc = wire.decode(rec.data, "world_state")
+            doc = decode(rec.data, "world_state", topic)
             t.append(doc.t)
             pos.append(doc.pos)
             modes.append([np.nan if x is None else x for x in doc.modes])
+            silent.append(frozenset(doc.silent))
             sources = doc.sources
         elif topic == "/world/end":
-            end = wire.decode(rec.data, "world_end")
+            end = decode(rec.data, "world_end", topic)
         elif topic is not None and topic.endswith("/final"):
-            doc = wire.decode(rec.data, "final")
+            doc = decode(rec.data, "final", topic)
             finals[doc.sender] = doc
         elif topic == "/summary":
             summary = json.loads(rec.data)
@@ -62,6 +74,7 @@ def load_run(mcap_path) -> dict:
         "t": np.array(t),
         "pos": np.array(pos),
         "modes": np.array(modes, dtype=float),
+        "silent": silent,
         "sources": np.array(sources),
         "end": end,
         "finals": finals,
@@ -69,44 +82,141 @@ def load_run(mcap_path) -> dict:
         "kind": kind,
         "metadata": meta,
         "complete": res.complete,
+        "messages": n_messages,
+        "last_time": last_ns / 1e9,
         "valid_bytes": res.valid_bytes,
         "file_bytes": res.file_bytes,
         "error": res.error,
     }
 
 
+def caption(run: dict) -> tuple[str, str | None]:
+    """The line that says which run a figure is of, and the warning a cut-short or incomplete
+    run gets (None for a complete one)."""
+    meta, summary = run["metadata"], run["summary"] or {}
+    duration = summary.get("sim_time")
+    if duration is None:
+        duration = float(run["t"][-1])
+    line = (
+        f"run '{meta.get('run', '?')}' · {run['kind']}-source scenario · seed "
+        f"{meta.get('seed', summary.get('seed', '?'))} · {duration:.1f} s of sim time · "
+        f"{meta.get('agents', run['pos'].shape[1])} agents · soundseek "
+        f"{meta.get('version', summary.get('version', '?'))}"
+    )
+    if not run["complete"]:
+        return line, (
+            f"TRUNCATED LOG: drawn from its first {run['valid_bytes']} of {run['file_bytes']} "
+            f"bytes, up to t = {run['last_time']:.1f} s; the run went on past what is drawn"
+        )
+    if summary.get("interrupted"):
+        return line, f"INTERRUPTED RUN: stopped at t = {duration:.1f} s, before its end"
+    if summary.get("incomplete"):
+        missing = sorted(set(range(run["pos"].shape[1])) - set(summary.get("agents_reporting", [])))
+        who = f" (no final state from agent {', '.join(map(str, missing))})" if missing else ""
+        return line, f"INCOMPLETE RUN{who}"
+    return line, None
+
+
+def _stamp(fig, run: dict) -> None:
+    line, warning = caption(run)
+    fig.text(0.01, 0.005, line, fontsize=7, color="0.3", ha="left", va="bottom")
+    if warning:
+        fig.text(0.01, 0.03, warning, fontsize=8, color="tab:red", weight="bold", va="bottom")
+
+
+def _silences(silent: list, n: int) -> list:
+    """(agent, snapshot index where it went silent, still silent at the end) per silence."""
+    out = []
+    for a in range(n):
+        was = False
+        for k, s in enumerate(silent):
+            now = a in s
+            if now and not was:
+                out.append([a, k, False])
+            was = now
+        if was:
+            out[-1][2] = True
+    return [tuple(x) for x in out]
+
+
+def _parameters(run: dict) -> dict:
+    import json
+
+    try:
+        return json.loads(run["metadata"].get("parameters", "{}"))
+    except ValueError:
+        return {}
+
+
 def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
     """Write the figures as PNG files into out_dir (``run``: :func:`load_run` of the log, if
-    already loaded); returns their paths."""
+    already loaded); returns their paths. Agents are numbered 0 … N−1, as everywhere else; each
+    figure carries the run's name, scenario, seed, duration and soundseek version, and says so
+    when the log is truncated or the run incomplete."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     if run is None:
         run = load_run(mcap_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     single = run["kind"] == "single"
+    params = _parameters(run)
     paths = []
     pos, t, src = run["pos"], run["t"], run["sources"]
+    n = pos.shape[1]
+    leaders = set((params.get("single") or {}).get("leaders", [0, 2])) if single else set()
+    summary = run["summary"] or {}
 
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for a in range(pos.shape[1]):
-        ax.plot(pos[:, a, 0], pos[:, a, 1], lw=1, label=f"agent {a + 1}")
-        ax.plot(pos[0, a, 0], pos[0, a, 1], "o", ms=4, color=ax.lines[-1].get_color())
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for a in range(n):
+        role = (" (leader)" if a in leaders else " (follower)") if single else ""
+        (line,) = ax.plot(pos[:, a, 0], pos[:, a, 1], lw=1, label=f"agent {a}{role}")
+        c = line.get_color()
+        ax.plot(pos[0, a, 0], pos[0, a, 1], "o", ms=5, mfc="none", color=c)
+        ax.plot(pos[-1, a, 0], pos[-1, a, 1], "o", ms=5, color=c)
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [
+        Line2D([], [], ls="", marker="o", mfc="none", color="0.3", label="start"),
+        Line2D([], [], ls="", marker="o", color="0.3", label="last position drawn"),
+    ]
     if single:
-        for k in np.linspace(0, len(t) - 1, 6).astype(int):
+        instants = np.linspace(0, len(t) - 1, 6).astype(int)
+        for k in instants:
             sq = pos[k][[0, 1, 2, 3, 0]]
             ax.plot(sq[:, 0], sq[:, 1], "k-", lw=0.6)
             ax.plot([pos[k, 0, 0], pos[k, 2, 0]], [pos[k, 0, 1], pos[k, 2, 1]], "k-", lw=0.4)
             ax.plot([pos[k, 1, 0], pos[k, 3, 0]], [pos[k, 1, 1], pos[k, 3, 1]], "k-", lw=0.4)
-    ax.plot(src[:, 0], src[:, 1], "k*", ms=12, label="source")
+        when = ", ".join(f"{t[k]:.0f}" for k in instants)
+        handles.append(Line2D([], [], color="k", lw=0.6, label=f"formation at t = {when} s"))
+    stops = _silences(run["silent"], n)
+    for a, k, to_end in stops:
+        ax.plot(pos[k, a, 0], pos[k, a, 1], "x", ms=10, mew=2, color="tab:red")
+        what = "lost: braked from" if to_end else "silent (braked) at"
+        ax.annotate(
+            f"agent {a} {what} t = {t[k]:.1f} s",
+            (pos[k, a, 0], pos[k, a, 1]),
+            xytext=(6, -10),
+            textcoords="offset points",
+            fontsize=7,
+            color="tab:red",
+        )
+    if stops:
+        handles.append(
+            Line2D([], [], ls="", marker="x", mew=2, color="tab:red", label="agent went silent")
+        )
+    (srcs,) = ax.plot(src[:, 0], src[:, 1], "k*", ms=12, label="source" if single else "sources")
+    handles.append(srcs)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
-    ax.legend(fontsize=7)
-    ax.set_title("Formation behaviour" if single else "Explorers' trajectories")
+    ax.grid(alpha=0.2)
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("Formation behaviour: the agents' paths" if single else "Explorers' paths")
+    _stamp(fig, run)
     p = out / "fig1_trajectories.png"
     fig.savefig(p, dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -115,16 +225,41 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
     if single:
         c = pos.mean(axis=1)
         d = np.hypot(c[:, 0] - src[0, 0], c[:, 1] - src[0, 1])
-        fig, (ax, axl) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-        ax.plot(t, d, lw=1)
+        ball = float((params.get("single") or {}).get("ball", 0.05))
+        lead = min(leaders) if leaders else 0
+        listening = run["modes"][:, lead] == 0.0
+        t_s = summary.get("t_s")
+        fig, (ax, axl) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+        for a_ in (ax, axl):
+            a_.fill_between(
+                t,
+                0,
+                1,
+                where=listening,
+                step="post",
+                transform=a_.get_xaxis_transform(),
+                color="tab:blue",
+                alpha=0.12,
+                lw=0,
+                label="formation listening",
+            )
+            if t_s is not None:
+                a_.axvline(t_s, color="tab:green", lw=1, label=f"t_s = {t_s:.1f} s")
+        ax.plot(t, d, lw=1, color="k", label="centroid distance")
         ax.set_ylabel("distance [m]")
-        ax.set_title("Centroid distance to the target (flat while listening)")
+        ax.set_title("Centroid distance to the source (flat while listening)")
         ax.grid(alpha=0.3)
-        axl.semilogy(t, np.maximum(d, 1e-4), lw=1)
-        axl.axhline(0.05, color="k", lw=0.6, ls="--")
+        ax.legend(fontsize=7, loc="upper right")
+        axl.semilogy(t, np.maximum(d, 1e-4), lw=1, color="k", label="centroid distance")
+        axl.axhline(ball, color="tab:red", lw=0.8, ls="--", label=f"convergence ball, {ball:g} m")
+        if t_s is None:
+            axl.text(0.01, 0.05, "not converged: no t_s", transform=axl.transAxes, fontsize=8)
         axl.set_xlabel("t [s]")
         axl.set_ylabel("distance [m] (log)")
         axl.grid(alpha=0.3, which="both")
+        axl.legend(fontsize=7, loc="upper right")
+        fig.subplots_adjust(bottom=0.14)
+        _stamp(fig, run)
         p = out / "fig2_centroid_distance.png"
         fig.savefig(p, dpi=120, bbox_inches="tight")
         plt.close(fig)
@@ -136,17 +271,25 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
         for fin in run["finals"].values():
             rep.merge_rows(fin.areas or [], fin.growths or [])
         dets = np.array(rep.detections()).reshape(-1, 2)
-        fig, ax = plt.subplots(figsize=(6, 6))
-        ax.plot(src[:, 0], src[:, 1], "ko", ms=8, label="real targets")
+        fig, ax = plt.subplots(figsize=(7, 7))
+        ax.plot(src[:, 0], src[:, 1], "ko", ms=8, label="real targets (sources)")
         if dets.size:
-            ax.plot(dets[:, 0], dets[:, 1], "b.", ms=8, label="detected targets")
+            ax.plot(dets[:, 0], dets[:, 1], "b.", ms=8, label="detected targets (detections)")
+        for a, k, to_end in stops:
+            ax.plot(pos[k, a, 0], pos[k, a, 1], "x", ms=10, mew=2, color="tab:red")
+        if stops:
+            ax.plot([], [], "x", mew=2, color="tab:red", label="where an agent went silent")
         ax.set_xlim(-32, 32)
         ax.set_ylim(-32, 32)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
+        ax.grid(alpha=0.2)
         ax.legend(fontsize=8)
-        ax.set_title("Real (black) and detected (blue) targets")
+        located = summary.get("located")
+        of = f": {located} of {len(src)} located" if located is not None else ""
+        ax.set_title(f"Real (black) and detected (blue) targets{of}")
+        _stamp(fig, run)
         p = out / "fig3_targets.png"
         fig.savefig(p, dpi=120, bbox_inches="tight")
         plt.close(fig)

@@ -25,7 +25,7 @@ class Capture:
     def record(self, key: str, payload: bytes, msg) -> None:
         self.messages.append((key, bytes(payload)))
 
-    def rejected(self, key: str, reason: str) -> None:
+    def rejected(self, key: str, reason: str, payload=None) -> None:
         pass
 
     def finish(self, summary: dict) -> None:
@@ -45,13 +45,19 @@ def capture_run(scenario, run: str = "local") -> tuple:
 
 
 def messages_from_log(path, run: str) -> list:
-    """The raw wire messages of a ``run.mcap`` as [(key, payload), ...] (file order)."""
+    """The wire messages of a ``run.mcap`` as [(key, payload), ...] (file order), each payload
+    the MessagePack of the message the log keeps as JSON (``ground_station.wire_json``)."""
+    from ground_station import wire_json
     from ground_station.mcap_log import read_messages_tolerant
 
     base = wire.prefix(run)
     out = []
-    for _schema, channel, message in read_messages_tolerant(path):
-        if channel.message_encoding == "msgpack":
+    for schema, channel, message in read_messages_tolerant(path):
+        kind = wire_json.kind_of_schema(schema.name) if schema is not None else None
+        if kind is not None:
+            msg = wire_json.to_struct(kind, message.data)
+            out.append((base + channel.topic, wire.pack(msg)))
+        elif channel.message_encoding == "msgpack":  # an older log: the bytes as they came
             out.append((base + channel.topic, bytes(message.data)))
     return out
 
