@@ -130,11 +130,10 @@ def _json_channel(name: str) -> dict:
     }
 
 
-#: the channels of exact bytes (:data:`ground_station.wire_json.VERBATIM_SCHEMA`)
-VERBATIM, REJECTED = "/wire/verbatim", "/wire/rejected"
-#: rejected messages whose bytes the log keeps (then they are only counted and summed up on /log)
-REJECTED_KEPT = 1000
-REJECTED_BYTES = 64 * 1024  #: of each rejected message's bytes, at most this many are kept
+#: the channels of exact bytes (:data:`ground_station.wire_json.VERBATIM_SCHEMA`), and how many
+#: rejected messages (and bytes of each) they keep
+VERBATIM, REJECTED = wire_json.VERBATIM, wire_json.REJECTED
+REJECTED_KEPT, REJECTED_BYTES = wire_json.REJECTED_KEPT, wire_json.REJECTED_BYTES
 
 
 def _ns(t: float) -> int:

@@ -200,7 +200,13 @@ def kind_of_schema(name: str) -> str | None:
 
 _KIND_OF = {s["title"]: kind for kind, s in SCHEMAS.items()}
 
-#: the channels of exact bytes: a message's key (relative topic), why it is there and its bytes
+#: the channels of exact bytes
+VERBATIM, REJECTED = "/wire/verbatim", "/wire/rejected"
+#: rejected messages whose bytes the log keeps (then they are only counted and summed up on /log)
+REJECTED_KEPT = 1000
+REJECTED_BYTES = 64 * 1024  #: of each rejected message's bytes, at most this many are kept
+
+#: a message on those channels: its topic, why it is there and its bytes
 VERBATIM_SCHEMA = {
     "title": "soundseek.WireBytes",
     "description": "a wire message's exact bytes (MessagePack), base64",
@@ -225,3 +231,81 @@ def verbatim_channel_args() -> dict:
         "schema_encoding": "jsonschema",
         "schema_data": json.dumps(VERBATIM_SCHEMA, separators=(",", ":")).encode(),
     }
+
+
+# ---------------------------------------------------------------- the reference (docs/channels.md)
+#: log topic (relative to the run prefix) of each logged wire kind, and what its name stands for
+_TOPICS = {
+    "sense": "/world/sense/<i>",
+    "cmd": "/agent/<i>/cmd",
+    "reading": "/formation/reading/<i>",
+    "status": "/agent/<i>/status",
+    "map": "/map/areas/<i>",
+    "world_state": "/world/state",
+    "world_end": "/world/end",
+    "final": "/agent/<i>/final",
+    "log": "/world/log",
+}
+
+
+def _levels_keeping(kind: str) -> str:
+    from ground_station import levels
+
+    return ", ".join(f"`{lv}`" for lv in levels.LEVELS if kind not in levels.LEFT_OUT[lv])
+
+
+def reference() -> str:
+    """Every wire channel of the log in Markdown (``docs/channels.md``), from :data:`SCHEMAS`."""
+    out = [
+        "# The log's wire channels",
+        "",
+        "Generated from `ground_station/wire_json.py` by `python -m ground_station.wire_json > "
+        "docs/channels.md` (a test checks it is current). The derived channels (`/scene`, "
+        "`/tf`, `/log`, `/plot/*`, `/summary`) are in [log.md](log.md#channels); the fields' "
+        "types and bounds in [wire.md](wire.md).",
+        "",
+        "Each channel is `json` with a `jsonschema` schema: the JSON of the message the ground "
+        "station accepted, as msgspec encodes its Struct. *Plottable* fields are the ones "
+        "Foxglove's schema reader types (Plot panel paths such as `/agent/0/status.K`, "
+        "`/agent/0/cmd.u[0]`); the others (lists of rows, maps, numbers that may be null) are "
+        "validated by the schema too and shown as they are in the Raw Messages panel. A "
+        "`<i>` is an agent's id, 0 … N−1.",
+        "",
+        "| topic | schema | levels | content | plottable fields | other fields |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind, topic in _TOPICS.items():
+        s = SCHEMAS[kind]
+        head = {"kind", "v", "sender", "seq", "t"}
+        typed = [f"`{k}`" for k in s["properties"] if k not in head]
+        other = [f"`{k[1:-1]}`" for k in s.get("patternProperties", {})]
+        doc = " ".join(wire.SCHEMAS[kind].__doc__.split())
+        out.append(
+            f"| `{topic}` | `{s['title']}` | {_levels_keeping(kind)} | {doc} | "
+            f"{', '.join(typed) or '—'} | {', '.join(other) or '—'} |"
+        )
+    out += [
+        "",
+        "Every message also has `kind`, `v` (the protocol version), `sender`, `seq` (its "
+        "sender's count on its key, from 1) and `t` (sim time, s), all plottable. "
+        "`/agent/<i>/status.P` is left out while it is +inf (right after a reset: a gap in a "
+        "plot); a +inf in `/agent/<i>/final.state` is `null`.",
+        "",
+        "## Exact bytes",
+        "",
+        "| topic | schema | levels | content |",
+        "|---|---|---|---|",
+        f"| `{REJECTED}` | `{VERBATIM_SCHEMA['title']}` | all | a message the ground station "
+        "refused: `topic`, `reason` (the wire contract's), `size`, `payload` (base64, its "
+        f"first {REJECTED_BYTES // 1024} KiB: `kept` bytes), `t` (the latest sim time then); "
+        f"the first {REJECTED_KEPT} of a run, the rest only counted |",
+        f"| `{VERBATIM}` | `{VERBATIM_SCHEMA['title']}` | `full` | a valid message whose "
+        "bytes are not msgspec's encoding of its Struct (an int where a float is declared, "
+        "fields in another order): its exact bytes; every other message of a full log is "
+        "`wire.pack` of its JSON read back (`wire_json.to_struct`), byte for byte |",
+    ]
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    print(reference(), end="")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+from pathlib import Path
 
 import jsonschema
 import msgpack
@@ -244,3 +245,12 @@ def test_a_non_canonical_encoding_is_kept_verbatim_at_full(tmp_path):
         if kept:
             (v,) = [json.loads(d) for d in log[VERBATIM][2]]
             assert base64.b64decode(v["payload"]) == payload and v["topic"] == "/world/state"
+
+
+def test_the_channel_reference_is_current():
+    """docs/channels.md is what ``python -m ground_station.wire_json`` renders."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "channels.md").read_text()
+    assert doc == wire_json.reference()
+    for kind in wire_json.SCHEMAS:
+        if kind != "fstate":  # a query reply, never logged
+            assert f"`{wire_json.schema_name(kind)}`" in doc

@@ -66,7 +66,7 @@ class SingleSource:
     target: tuple = (30.0, 40.0)  #: p_T [m]
     starts: tuple = ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0))  #: p_1..p_4 at t = 0
     alpha: float = 1e6  #: step scaling α
-    leaders: tuple = (0, 2)  #: agents 1 and 3 (0-based ids)
+    leaders: tuple = (0, 2)  #: agents 0 and 2 (the paper, counting from 1, says 1 and 3)
     ball: float = 0.05  #: convergence radius [m]
     dwell: float = 60.0  #: the run ends after this long inside the ball [s]
     time_limit: float = 2e4  #: ... or at this sim time ("not converged") [s]
@@ -356,7 +356,7 @@ def validate(s: Scenario) -> None:
     if len(g.starts) != 4 or len(g.target) != 2:
         raise ValueError("single.starts must hold 4 positions and single.target one")
     if sorted(g.leaders) != [0, 2]:
-        raise ValueError("single.leaders must be (0, 2): agents 1 and 3 lead the square")
+        raise ValueError("single.leaders must be (0, 2): agents 0 and 2 lead the square")
     if not isinstance(s.seed, int) or isinstance(s.seed, bool):
         raise ValueError("seed must be an integer")
 
