@@ -17,22 +17,26 @@ from pathlib import Path
 def inspect_log(path) -> dict:
     """What :func:`format_info` prints, as data. Raises ``mcap.exceptions.McapError`` (or
     ``ValueError``) for a file that is not an MCAP log."""
-    from mcap.records import Attachment, Channel, Message, Metadata
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
     from ground_station.mcap_log import TolerantReadResult, iter_records_tolerant
 
     res = TolerantReadResult()
     topics: dict = {}  # channel id -> topic
     encodings: dict = {}  # topic -> message encoding
+    schema_names: dict = {}  # schema id -> name; topic -> its schema's name
     counts: Counter = Counter()
     first = last = None
     metadata: dict = {}
     attachments: list = []
     summary = None
     for rec in iter_records_tolerant(path, result=res):
-        if isinstance(rec, Channel):
+        if isinstance(rec, Schema):
+            schema_names[rec.id] = rec.name or None
+        elif isinstance(rec, Channel):
             topics[rec.id] = rec.topic
             encodings[rec.topic] = rec.message_encoding
+            schema_names[rec.topic] = schema_names.get(rec.schema_id)
         elif isinstance(rec, Message):
             topic = topics.get(rec.channel_id, f"<channel {rec.channel_id}>")
             counts[topic] += 1
@@ -54,7 +58,8 @@ def inspect_log(path) -> dict:
         "complete": res.complete and res.error is None,
         "error": res.error,
         "channels": {
-            t: {"messages": counts[t], "encoding": encodings.get(t)} for t in sorted(counts)
+            t: {"messages": counts[t], "encoding": encodings.get(t), "schema": schema_names.get(t)}
+            for t in sorted(counts)
         },
         "messages": sum(counts.values()),
         "sim_time": None if first is None else [first / 1e9, last / 1e9],
@@ -141,7 +146,8 @@ def format_info(info: dict) -> str:
     lines.append(f"channels: {len(info['channels'])}")
     width = max((len(t) for t in info["channels"]), default=0)
     for topic, ch in info["channels"].items():
-        lines.append(f"  {topic:<{width}}  {ch['messages']:>9} msgs  ({ch['encoding']})")
+        what = ch["encoding"] + (f", {ch['schema']}" if ch.get("schema") else ", no schema")
+        lines.append(f"  {topic:<{width}}  {ch['messages']:>9} msgs  ({what})")
     if info["attachments"]:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
     others = sorted(n for n in info["metadata"] if n != "soundseek")

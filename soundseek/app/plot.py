@@ -150,22 +150,38 @@ def _parameters(run: dict) -> dict:
 
 def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
     """Write the figures as PNG files into out_dir (``run``: :func:`load_run` of the log, if
-    already loaded); returns their paths. Agents are numbered 0 … N−1, as everywhere else; each
-    figure carries the run's name, scenario, seed, duration and soundseek version, and says so
-    when the log is truncated or the run incomplete."""
+    already loaded); returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
 
     if run is None:
         run = load_run(mcap_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, fig in make_figures(run):
+        p = out / name
+        fig.savefig(p, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def make_figures(run: dict) -> list:
+    """The figures of a :func:`load_run` result as [(file name, matplotlib Figure), ...].
+
+    Agents are numbered 0 … N−1, as everywhere else; each figure carries the run's name,
+    scenario, seed, duration and soundseek version (and says so when the log is truncated or the
+    run incomplete); every drawn element is in a legend; an agent that went silent (the world
+    braked it) is marked where it was then."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    figures = []
     single = run["kind"] == "single"
     params = _parameters(run)
-    paths = []
     pos, t, src = run["pos"], run["t"], run["sources"]
     n = pos.shape[1]
     leaders = set((params.get("single") or {}).get("leaders", [0, 2])) if single else set()
@@ -196,11 +212,13 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
     for a, k, to_end in stops:
         ax.plot(pos[k, a, 0], pos[k, a, 1], "x", ms=10, mew=2, color="tab:red")
         what = "lost: braked from" if to_end else "silent (braked) at"
+        right = pos[k, a, 0] > np.median(pos[:, :, 0])  # write towards the middle
         ax.annotate(
             f"agent {a} {what} t = {t[k]:.1f} s",
             (pos[k, a, 0], pos[k, a, 1]),
-            xytext=(6, -10),
+            xytext=(-8 if right else 8, 6),
             textcoords="offset points",
+            ha="right" if right else "left",
             fontsize=7,
             color="tab:red",
         )
@@ -217,10 +235,7 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
     ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title("Formation behaviour: the agents' paths" if single else "Explorers' paths")
     _stamp(fig, run)
-    p = out / "fig1_trajectories.png"
-    fig.savefig(p, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    paths.append(p)
+    figures.append(("fig1_trajectories.png", fig))
 
     if single:
         c = pos.mean(axis=1)
@@ -260,10 +275,7 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
         axl.legend(fontsize=7, loc="upper right")
         fig.subplots_adjust(bottom=0.14)
         _stamp(fig, run)
-        p = out / "fig2_centroid_distance.png"
-        fig.savefig(p, dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p)
+        figures.append(("fig2_centroid_distance.png", fig))
     else:
         from soundseek.model.exploration import Replica
 
@@ -290,8 +302,5 @@ def plot_run(mcap_path, out_dir, run: dict | None = None) -> list:
         of = f": {located} of {len(src)} located" if located is not None else ""
         ax.set_title(f"Real (black) and detected (blue) targets{of}")
         _stamp(fig, run)
-        p = out / "fig3_targets.png"
-        fig.savefig(p, dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(p)
-    return paths
+        figures.append(("fig3_targets.png", fig))
+    return figures
