@@ -199,7 +199,6 @@ class Recorder:
         self.level = levels.check(level)
         self._unlogged = levels.unlogged_keys(run, self.n, level)
         self._verbatim = level == levels.FULL  # keep the exact bytes that are not canonical
-        self._to_json = wire_json.encode
         self.rejected_kept = 0  # rejected messages whose bytes are on /wire/rejected
         self.live = live
         self.final_summary: dict | None = None  # the run's summary once finish() has it
@@ -217,7 +216,7 @@ class Recorder:
         )
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
-        self._raw: dict = {}  # key -> topic
+        self._raw: dict = {}  # key -> (topic, its JSON encoder)
         self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
         self.scene_period = scene_period
         self.last_scene_t = -math.inf
@@ -302,11 +301,11 @@ class Recorder:
     def _topic(self, key: str) -> str:
         return "/" + (key[len(self._prefix) :] if key.startswith(self._prefix) else key)
 
-    def _register_raw(self, key: str, kind: str) -> str:
+    def _register_raw(self, key: str, kind: str) -> tuple:
         topic = self._topic(key)
         self.log.channel(topic, **wire_json.channel_args(kind))
-        self._raw[key] = topic
-        return topic
+        raw = self._raw[key] = (topic, wire_json.encoder(kind))
+        return raw
 
     def _bytes(self, channel: str, topic: str, reason: str, payload, limit: int) -> None:
         """A message's exact bytes (its first ``limit``) on ``/wire/verbatim`` or ``/wire/rejected``."""
@@ -329,15 +328,16 @@ class Recorder:
         """Log one valid message (raw) and update the derived channels."""
         if key in self._unlogged:  # left out at this log level (counted by the station)
             return
-        topic = self._raw.get(key)
-        if topic is None:
+        raw = self._raw.get(key)
+        if raw is None:
             if self.log.closed:
                 self.after_close += 1
                 return
-            topic = self._register_raw(key, msg.kind)
+            raw = self._register_raw(key, msg.kind)
+        topic, to_json = raw
         t = msg.t
         try:
-            self._append(topic, round(t * 1e9), self._to_json(msg))
+            self._append(topic, round(t * 1e9), to_json(msg))
             if self._verbatim and wire.pack(msg) != payload:
                 with self._lock:
                     self._bytes(VERBATIM, topic, "not the canonical encoding", payload, 1 << 20)

@@ -177,6 +177,12 @@ def encode(msg: wire.Message) -> bytes:
     return data
 
 
+def encoder(kind: str):
+    """:func:`encode` for messages of ``kind`` only: msgspec's encoder itself where nothing is
+    left out (the per-period kinds), else :func:`encode`."""
+    return encode if _OMIT_BYTES[kind] else _json_encode
+
+
 def to_struct(kind: str, data: bytes) -> wire.Message:
     """The Struct a message of :func:`encode` came from (ValueError if it is not one)."""
     doc = json.loads(data)

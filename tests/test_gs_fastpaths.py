@@ -78,33 +78,22 @@ def test_agent_plot_row_equals_fg_encode():
         P = rng.choice([None, args[2]])
         speed = rng.choice([None, abs(args[5])])
         t, mode, _p, K, mu_s, mu_th = args
-        want = fg.encode(
-            {
-                "t": t,
-                "mode": mode,
-                "P": P,
-                "K": K,
-                "mu_s": mu_s,
-                "mu_theta": mu_th,
-                "switches": ints[0],
-                "detections": ints[1],
-                "speed": speed,
-            }
-        )
+        row = {
+            "t": t,
+            "mode": mode,
+            "P": P,
+            "K": K,
+            "mu_s": mu_s,
+            "mu_theta": mu_th,
+            "switches": ints[0],
+            "detections": ints[1],
+            "speed": speed,
+        }
+        want = fg.encode({k: v for k, v in row.items() if v is not None})  # None: left out
         assert _agent_plot(t, mode, P, K, mu_s, mu_th, ints[0], ints[1], speed) == want
     # unusual types and values: fg.encode decides (ints stay ints, NaN raises as before)
     assert _agent_plot(1, 0, None, 2, 3, 4, 5, 6, None) == fg.encode(
-        {
-            "t": 1,
-            "mode": 0,
-            "P": None,
-            "K": 2,
-            "mu_s": 3,
-            "mu_theta": 4,
-            "switches": 5,
-            "detections": 6,
-            "speed": None,
-        }
+        {"t": 1, "mode": 0, "K": 2, "mu_s": 3, "mu_theta": 4, "switches": 5, "detections": 6}
     )
     with pytest.raises(ValueError):
         _agent_plot(1.0, 0.0, None, math.nan, 0.0, 0.0, 0, 0, None)

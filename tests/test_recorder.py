@@ -185,7 +185,7 @@ def test_derived_channels_and_their_schemas(multi, single):
                 assert schema.data == fg.schema_bytes(name)
             else:
                 assert data == PLOT_SCHEMAS[name]
-        derived = {t for t, ch in log["channels"].items() if ch.message_encoding == "json"}
+        derived = {t for t in log["channels"] if not is_wire(log, t)}
         assert derived == set(want)
 
 
