@@ -38,28 +38,71 @@ def _env() -> dict:
 
 def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     names = [c[0] for c in robustness.configs()]
-    assert names[0] == "clean" and len(names) == len(set(names)) == 16
+    assert names[0] == "clean" and len(names) == len(set(names)) == 30
     assert {"no comm", "team 1", "team 2", "team 8", "partition 120 s", "bursty 0.8"} <= set(names)
-    for name, agents, loss, burst, part in robustness.configs():
+    assert {"common 8: no comm", "clustered 4: loss 0.8", "team 8: no comm"} <= set(names)
+    assert [c[0] for c in robustness.select("dropout")] == names[:16]
+    assert len(robustness.select("sharing,clean")) == 15
+    for name, agents, loss, burst, part, setting, _group in robustness.configs():
         plan = parse_faults(robustness._doc(loss, burst, part, agents, 700.0), agents, 700.0)
-        assert plan.empty == (name == "clean" or name.startswith("team "))
-        s = robustness.scenario("dropout", 3, 7, agents)
+        assert plan.empty == (loss == 0 and part == 0)
+        assert plan.empty == (name in ("clean", "team 1", "team 2", "team 8") or "clean" in name)
+        s = robustness.scenario("dropout", 3, 7, agents, setting=setting)
         assert (s.n_agents, s.seed, s.end_time, s.multi.n_targets) == (agents, 7, 700.0, 5)
-    # partitions at the preset's start (450 s in 700 s runs), a quarter in when cut short
+        assert robustness.base_of(name) in names
+    # partitions at the preset's start (450 s in 700 s runs) plus the phase, a quarter in when
+    # cut short
     for duration, start in ((700.0, 450.0), (20.0, 5.0)):
-        doc = robustness._doc(0.0, 1.0, 120.0, 4, duration, robustness.PRESETS["dropout"][4])
+        doc = robustness._doc(0.0, 1.0, 120.0, 4, duration, robustness.PRESETS["dropout"][4], 0.3)
         (p,) = parse_faults(doc, 4, duration).partitions
-        assert (p.start, p.end) == (start, start + 120.0)
+        assert (p.start, p.end) == pytest.approx((start + 0.3, start + 120.3))
     # the paper's preset: 1000 s, 3 + run mod 6 sources
     assert [robustness.scenario("paper", r, r).multi.n_targets for r in range(7)] == [
         3, 4, 5, 6, 7, 8, 3,
     ]  # fmt: skip
 
 
+def test_fault_phases_cover_the_broadcast_period_on_the_control_grid():
+    """A partition ends at a random phase to the whole-replica broadcasts (1 s in a team of 4,
+    2 s in a team of 8; control period 100 ms), not on a whole second."""
+    for agents, broadcast in ((4, 1.0), (8, 2.0)):
+        assert robustness.broadcast_period(agents, 100) == pytest.approx(broadcast)
+        phases = [robustness.fault_phase(seed, agents, 100) for seed in range(400)]
+        steps = {round(p / 0.1) for p in phases}
+        assert all(abs(p / 0.1 - round(p / 0.1)) < 1e-9 for p in phases)
+        assert steps == set(range(round(broadcast / 0.1)))  # every phase occurs in 400 seeds
+    assert robustness.fault_phase(5, 4, 100) == robustness.fault_phase(5, 4, 100)
+
+
+def test_the_settings_where_sharing_can_matter():
+    import numpy as np
+
+    from soundseek.core.setup import initial_positions, sources
+
+    common = robustness.scenario("dropout", 0, 3, 8, setting="common")
+    assert np.abs(initial_positions(common)).max() <= robustness.COMMON_HALF_SIDE
+    corners = robustness.scenario("dropout", 0, 3, 8)
+    assert np.abs(initial_positions(corners)).max() == pytest.approx(30.0)
+    spread = []
+    for seed in range(30):
+        s = robustness.scenario("dropout", 0, seed, 4, setting="clustered")
+        pts = sources(s)
+        assert pts.shape == (5, 2) and np.abs(pts).max() <= 25.0
+        assert s.multi.targets == robustness.clustered_sources(seed, 5)  # a function of the seed
+        spread.append(pts.std(axis=0, ddof=1).mean())
+    # one cluster of SD 5 m, against uniform sources' SD of 50/√12 = 14.4 m
+    assert 3.5 < np.mean(spread) < 6.0
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
 def test_a_sweep_streams_real_runs_and_resumes_after_a_kill(tmp_path):
     names = "clean,no comm,team 2"
     fresh = tmp_path / "fresh"
-    err = io.StringIO()
+    err = _Tty()
     rows = robustness.robustness(
         fresh, seeds=2, names=names, jobs=1, seed=4, duration=SHORT, stream=err
     )
@@ -76,10 +119,24 @@ def test_a_sweep_streams_real_runs_and_resumes_after_a_kill(tmp_path):
     )
     assert by[("no comm", "0")]["loss"] == "1.0" and by[("clean", "0")]["lost"] == "0"
     assert float(by[("clean", "0")]["distance_mean_m"]) > 1.0
-    assert "6/6 runs" in err.getvalue()
+    for r in by.values():
+        # every agent is listening or moving from its first status sample (t = 0) to the end
+        total = float(r["moving_s"]) + float(r["listening_s"])
+        assert total == pytest.approx(int(r["agents"]) * SHORT, abs=1e-6)
+        assert 0 <= float(r["redundant_moving_s"]) <= float(r["moving_s"])
+        assert (r["setting"], r["period_s"], r["fault_phase_s"]) == ("corners", "0.100", "")
+    out = err.getvalue()
+    # real progress (sim seconds of the finished runs), the warning that 20 s means nothing
+    assert "6/6 runs, sim 120 s" in out and "sim 0 s" not in out.split("\r")[-1]
+    assert "warning: runs of 20 s are too short" in out
+    assert "warning: no run located a source" in out
     assert (fresh / "robustness.png").stat().st_size > 10_000
+    assert (fresh / "robustness_delta.png").stat().st_size > 10_000
     assert (fresh / "robustness_costs.png").stat().st_size > 10_000
-    assert robustness.report(fresh) == rows  # --report: the table and figures of the CSV
+    tables = (fresh / "robustness_tables.md").read_text()
+    assert "| no comm | clean | identical in 2 of 2 |" in tables
+    assert robustness.report(fresh) == rows  # --report: the tables and figures of the CSV
+    assert (fresh / "robustness_tables.md").read_text() == tables
 
     # a sweep killed mid-write: two rows, one repeated, then a torn line
     broken = tmp_path / "broken"
@@ -130,7 +187,7 @@ def test_a_killed_sweep_process_resumes_without_a_lost_or_doubled_row(tmp_path):
     assert _rows(path)[1:] == whole
 
 
-def test_statistics_are_paired_t_intervals():
+def test_statistics_are_paired():
     head = robustness.header("dropout")
 
     def row(config, run, located):
@@ -140,14 +197,26 @@ def test_statistics_are_paired_t_intervals():
 
     rows = [row("clean", i, v) for i, v in enumerate([3, 4, 5, 4])]
     rows += [row("loss 0.5", i, v) for i, v in enumerate([2, 4, 4, 2])]
-    m, h, n = stats.mean_ci([3, 4, 5, 4])
-    assert (m, n) == (4.0, 4)
-    assert h == pytest.approx(3.182446 * 0.816497 / 2, rel=1e-5)  # t(0.975, 3) · sd / √n
     d, hd, nd = stats.paired_diff(rows, head, "located", "loss 0.5")
     # differences −1, 0, −1, −2: mean −1, sd 0.8165
-    assert (d, nd) == (-1.0, 4) and hd == pytest.approx(h)
-    table = stats.format_table(rows, head)
-    assert "| loss 0.5 | 4 | 3.00 ± 1.84 | −1.00 ± 1.30 |" in table
+    assert (d, nd) == (-1.0, 4) and hd == pytest.approx(3.182446 * 0.816497 / 2, rel=1e-5)
+    assert "| loss 0.5 | 4 | 3.00 ± 1.84 |" in stats.format_table(rows, head)
+    # a count: 3 of 4 seeds differ, all down: the sign test's p = 2 / 2³
+    text = stats.format_tables(rows, head, [("loss 0.5", "clean")])
+    assert "| loss 0.5 | clean | 3 of 4 (0↑ 3↓) | −1.000 | [−2.299, 0.299] | 0.25 (sign) |" in text
+
+
+def test_the_committed_tables_recompute_from_the_committed_csv():
+    """results/robustness/robustness_tables.md is what --report makes of the committed CSV,
+    and every table line of the results README is one of its lines."""
+    out = ROOT / "results" / "robustness"
+    head, rows = robustness.read_report(out / "robustness.csv")
+    assert len(rows) == 320
+    text = stats.format_tables(rows, head, robustness.comparisons(stats.configurations(rows, head)))
+    assert text == (out / "robustness_tables.md").read_text()
+    lines = set(text.splitlines())
+    readme = [ln for ln in (out / "README.md").read_text().splitlines() if ln.startswith("| ")]
+    assert readme and all(ln in lines for ln in readme)
 
 
 def _free_port() -> int:

@@ -982,12 +982,15 @@ def _add_robustness(sub) -> None:
     p.add_argument(
         "--seeds", "--runs", dest="seeds", type=int, default=20, help="seeds per configuration"
     )
-    p.add_argument("--preset", default="dropout", help="dropout (default) or paper")
-    p.add_argument("--configs", help="comma-separated configuration names (default: all)")
+    p.add_argument("--preset", default="dropout", help="dropout (default), paper or long")
+    p.add_argument(
+        "--configs",
+        help="comma-separated configuration or group names (dropout, sharing; default: all)",
+    )
     p.add_argument("--seed", type=_seed, default=0, help="seed of the first run")
     p.add_argument("--duration", type=_positive, help="sim seconds per run (default: preset's)")
     p.add_argument(
-        "--report", action="store_true", help="no runs: table and figures of the CSV in --out"
+        "--report", action="store_true", help="no runs: tables and figures of the CSV in --out"
     )
     _add_pool_options(p)
     p.set_defaults(func=_cmd_robustness)
@@ -1019,18 +1022,17 @@ def _cmd_robustness(args) -> int:
     try:
         if args.report:
             rows = robustness.report(args.out, args.preset)
-            print(stats.format_table(rows, robustness.header(args.preset)))
-            return 0
-        rows = robustness.robustness(
-            args.out,
-            seeds=args.seeds,
-            preset=args.preset,
-            names=args.configs,
-            jobs=args.jobs,
-            seed=args.seed,
-            cluster=cluster_address(args.cluster),
-            duration=args.duration,
-        )
+        else:
+            rows = robustness.robustness(
+                args.out,
+                seeds=args.seeds,
+                preset=args.preset,
+                names=args.configs,
+                jobs=args.jobs,
+                seed=args.seed,
+                cluster=cluster_address(args.cluster),
+                duration=args.duration,
+            )
     except (robustness.SweepError, PoolError) as exc:
         raise _bad_input(f"soundseek robustness: {exc}")
     except Exception as exc:  # the cluster gave up on a run (e.g. every worker lost)
@@ -1040,8 +1042,8 @@ def _cmd_robustness(args) -> int:
             file=sys.stderr,
         )
         return 1
-    print(stats.format_table(rows, robustness.header(args.preset)))
-    print(f"wrote {Path(args.out) / 'robustness.csv'} and its figures")
+    print(stats.format_table(rows, robustness.header_of(rows)))
+    print(f"wrote {Path(args.out) / 'robustness_tables.md'} (every table) and the figures")
     return 0
 
 

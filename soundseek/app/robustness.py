@@ -1,29 +1,38 @@
-"""What communication dropouts cost the multi-source search: a paired sweep of loss, partitions
-and the baselines that frame them.
+"""What communication is worth to the multi-source search: a paired sweep of loss, partitions
+and the baselines that frame them, in settings where sharing can matter.
 
-Configurations: ``clean`` (4 explorers sharing explored areas), peer-link (``map/**``) loss at
-10/30/50/80 %, independent and bursty (Gilbert–Elliott, mean burst 4 messages), partitions of the
-team into two halves for 30/60/120 s (from t = 450 s in the dropout preset, when the first
-sources are being found; 300 s in the paper preset), and the baselines ``no comm`` (every map
-message lost) and ``team 1``/``team 2``/``team 8`` (clean; ``clean`` is team 4). Every
-configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the node code,
-with its seeded receiver-side fault model), so differences to ``clean`` are paired.
+The dropout group (16 configurations, the setting of the first study): ``clean`` (4 explorers
+starting at the corners, sharing explored areas), peer-link (``map/**``) loss at 10/30/50/80 %,
+independent and bursty (Gilbert–Elliott, mean burst 4 messages), partitions of the team into two
+halves for 30/60/120 s, and the baselines ``no comm`` (every map message lost) and ``team
+1``/``team 2``/``team 8`` (clean; ``clean`` is team 4).
 
-Two presets: ``dropout`` (default: 5 sources, 700 s, 100 ms control period; a clean team locates
-about 70 % of the sources, so the located count does not saturate) and ``paper`` (the paper's
-1000 s with 3–8 sources, run r having 3 + r mod 6, 10 ms control period).
+The sharing group (14 configurations, where sharing has more to act on): teams of 4 and 8 ×
+{clean, loss 0.8, no comm} with a common start point (every explorer within 1 m of the origin,
+so they search the same ground from t = 0) and with clustered sources (one cluster per run,
+centre uniform in ±15 m, sources N(centre, 5 m) clipped to the 50 m square), plus team 8 at the
+corners under loss 0.8 and no comm. Names: ``common 4: clean``, ``clustered 8: no comm``,
+``team 8: loss 0.8``, ….
 
-Each run is one task of a :mod:`~soundseek.runtime.pool` (local processes or a Dask cluster);
-rows go to ``robustness.csv`` as the runs finish, and a sweep started again on the same
-directory runs only what is missing. The metrics are the run summary's (``search`` section,
-:mod:`soundseek.model.search`); the statistics and figures are in :mod:`soundseek.app.stats`.
+A partition starts at the preset's time plus a phase drawn per seed (uniform over the control
+periods of one whole-replica broadcast period), so its end is not aligned with the broadcasts
+that repair it; the phase is in the CSV (``fault_phase_s``).
+
+Every configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the
+node code, with its seeded receiver-side fault model), so differences are paired. Each run is
+one task of a :mod:`~soundseek.runtime.pool` (local processes or a Dask cluster); rows go to
+``robustness.csv`` as the runs finish, and a sweep started again on the same directory runs only
+what is missing. The statistics and figures are in :mod:`soundseek.app.stats`.
 """
 
 from __future__ import annotations
 
 import csv
 import os
+import sys
 from pathlib import Path
+
+import numpy as np
 
 from soundseek.app.progress import Progress
 from soundseek.core.faults import parse_faults
@@ -34,13 +43,21 @@ PARTITIONS = (30.0, 60.0, 120.0)
 PARTITION_START = 300.0
 BURST = 4.0
 TEAMS = (1, 2, 8)
+COMMON_HALF_SIDE = 1.0  #: a common start: explorers on the perimeter of a 2 m square [m]
+CLUSTER_CENTRE = 15.0  #: cluster centres uniform in ±this [m]
+CLUSTER_SD = 5.0  #: sources N(centre, this²) around it [m], clipped to the target square
+PHASE_STREAM = 30_000  #: spawn key of the sweep's own stream (fault phase, clustered sources)
+MEANINGFUL_S = 300.0  #: shorter runs locate almost nothing (a clean team of 4: 10 % by 300 s)
 
 #: name -> (sources (an int, or None for the paper's 3 + run mod 6), duration [s], control
 #: period [ms], the largest number of sources a run has, when partitions start [s])
 PRESETS = {
     "dropout": (5, 700.0, 100, 5, 450.0),
     "paper": (None, 1000.0, 10, 8, PARTITION_START),
+    "long": (5, 2000.0, 100, 5, 450.0),
 }
+SETTINGS = ("corners", "common", "clustered")
+GROUPS = ("dropout", "sharing")
 
 BASE_HEADER = [
     "preset",
@@ -68,7 +85,15 @@ BASE_HEADER = [
     "map_converged_at",
     "map_equal_after_s",
     "lost",
+    "setting",
+    "period_s",
+    "broadcast_s",
+    "fault_phase_s",
+    "moving_s",
+    "redundant_moving_s",
 ]
+#: columns the first sweep's CSV did not have (``--report`` fills period and broadcast in)
+NEW_COLUMNS = BASE_HEADER[BASE_HEADER.index("setting") :]
 
 
 class SweepError(Exception):
@@ -80,45 +105,149 @@ def header(preset: str) -> list:
     return BASE_HEADER + [f"t_located_{j}" for j in range(1, PRESETS[preset][3] + 1)]
 
 
+def header_of(rows) -> list:
+    """The header of rows as :func:`robustness` and :func:`report` return them."""
+    k = max((len(r) for r in rows), default=len(BASE_HEADER)) - len(BASE_HEADER)
+    return BASE_HEADER + [f"t_located_{j}" for j in range(1, k + 1)]
+
+
+def _comm(name: str) -> tuple:
+    """(loss, burst) of a communication condition's name."""
+    if name == "clean":
+        return 0.0, 1.0
+    if name == "no comm":
+        return 1.0, 1.0
+    kind, rate = name.split()
+    return float(rate), BURST if kind == "bursty" else 1.0
+
+
 def configs() -> list:
-    """(name, agents, loss, burst, partition [s]) of every configuration, in table order."""
-    out = [("clean", 4, 0.0, 1.0, 0.0)]
+    """(name, agents, loss, burst, partition [s], setting, group) of every configuration, in
+    table order."""
+    out = [("clean", 4, 0.0, 1.0, 0.0, "corners", "dropout")]
     for loss in LOSSES:
-        out.append((f"loss {loss:g}", 4, loss, 1.0, 0.0))
-        out.append((f"bursty {loss:g}", 4, loss, BURST, 0.0))
+        out.append((f"loss {loss:g}", 4, loss, 1.0, 0.0, "corners", "dropout"))
+        out.append((f"bursty {loss:g}", 4, loss, BURST, 0.0, "corners", "dropout"))
     for d in PARTITIONS:
-        out.append((f"partition {d:g} s", 4, 0.0, 1.0, d))
-    out.append(("no comm", 4, 1.0, 1.0, 0.0))
+        out.append((f"partition {d:g} s", 4, 0.0, 1.0, d, "corners", "dropout"))
+    out.append(("no comm", 4, 1.0, 1.0, 0.0, "corners", "dropout"))
     for n in TEAMS:
-        out.append((f"team {n}", n, 0.0, 1.0, 0.0))
+        out.append((f"team {n}", n, 0.0, 1.0, 0.0, "corners", "dropout"))
+    for comm in ("loss 0.8", "no comm"):
+        out.append((f"team 8: {comm}", 8, *_comm(comm), 0.0, "corners", "sharing"))
+    for setting in ("common", "clustered"):
+        for n in (4, 8):
+            for comm in ("clean", "loss 0.8", "no comm"):
+                out.append((f"{setting} {n}: {comm}", n, *_comm(comm), 0.0, setting, "sharing"))
     return out
 
 
+def base_of(name: str) -> str:
+    """The configuration a configuration is compared with (same team and setting, clean)."""
+    if ":" in name:
+        prefix = name.split(":")[0]
+        return "team 8" if prefix == "team 8" else f"{prefix}: clean"
+    return "clean"
+
+
+def comparisons(names: list) -> list:
+    """(configuration, base) of every paired comparison the report makes among ``names``:
+    each against its clean base; bursty against independent loss at the same rate; each
+    setting's clean team against the corners' team of that size; team 8 against team 4."""
+    out = []
+    for n in names:
+        b = base_of(n)
+        if n != b:
+            out.append((n, b))
+        if n.startswith("bursty "):
+            out.append((n, "loss " + n.split()[1]))
+        if n.endswith(": clean"):
+            agents = int(n.split(":")[0].split()[1])
+            out.append((n, "clean" if agents == 4 else f"team {agents}"))
+    return [(a, b) for a, b in out if a in names and b in names]
+
+
+def panels(names: list) -> list:
+    """The figures' panels: (title, configurations, base)."""
+    c = [n for n in names]
+    out = [
+        ("independent loss", ["clean"] + [n for n in c if n.startswith("loss ")], "clean"),
+        ("bursty loss (mean burst 4)", ["clean"] + [n for n in c if n.startswith("bursty ")],
+         "clean"),
+        ("partitions and no communication",
+         ["clean"] + [n for n in c if n.startswith("partition") or n == "no comm"], "clean"),
+        ("team size (clean, corners)", ["team 1", "team 2", "clean", "team 8"], "clean"),
+        ("team 8 (corners)", ["team 8", "team 8: loss 0.8", "team 8: no comm"], "team 8"),
+    ]  # fmt: skip
+    for setting, what in (("common", "common start"), ("clustered", "clustered sources")):
+        for n in (4, 8):
+            names_ = [f"{setting} {n}: {x}" for x in ("clean", "loss 0.8", "no comm")]
+            out.append((f"{what}, team {n}", names_, names_[0]))
+    out = [(t, [n for n in ns if n in names], b) for t, ns, b in out if b in names]
+    return [p for p in out if len(p[1]) > 1]  # a base alone compares nothing
+
+
 def select(names: str | None) -> list:
-    """The configurations named in a comma-separated list (all when None), in table order."""
+    """The configurations named in a comma-separated list (configuration or group names: all
+    when None), in table order."""
     every = configs()
     if not names:
         return every
     wanted = [n.strip() for n in names.split(",") if n.strip()]
     known = {c[0] for c in every}
     for n in wanted:
-        if n not in known:
+        if n not in known and n not in GROUPS:
             raise SweepError(
-                f"unknown configuration {n!r}; known: " + ", ".join(c[0] for c in every)
+                f"unknown configuration {n!r}; known: "
+                + ", ".join(list(GROUPS) + [c[0] for c in every])
             )
     if not wanted:
         raise SweepError("no configuration given")
-    return [c for c in every if c[0] in wanted]
+    return [c for c in every if c[0] in wanted or c[6] in wanted]
 
 
 def partition_start(duration: float, start: float = PARTITION_START) -> float:
-    """When partitions begin: at ``start`` (the preset's) if the longest partition ends before
-    the run does, else a quarter into the run (runs cut short with ``--duration``)."""
-    return start if start + max(PARTITIONS) < duration else duration / 4
+    """When partitions begin (before the phase): at ``start`` (the preset's) if the longest
+    partition ends before the run does, else a quarter into the run (runs cut short)."""
+    return start if start + max(PARTITIONS) + 1.0 < duration else duration / 4
+
+
+def broadcast_period(agents: int, period_ms: int) -> float:
+    """The whole-replica broadcast period of an explorer in a team of ``agents`` [s]."""
+    from agent.node import anti_entropy_schedule
+
+    every, _offset = anti_entropy_schedule(agents, 0, period_ms / 1000.0)
+    return every * period_ms / 1000.0
+
+
+def _stream(seed: int, key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(PHASE_STREAM, key)))
+
+
+def fault_phase(seed: int, agents: int, period_ms: int) -> float:
+    """The run's partition phase [s]: a whole number of control periods, uniform over one
+    broadcast period (drawn from the sweep's own stream, so the run's other streams are
+    untouched)."""
+    steps = max(1, round(broadcast_period(agents, period_ms) * 1000 / period_ms))
+    return int(_stream(seed, 1).integers(steps)) * period_ms / 1000.0
+
+
+def clustered_sources(seed: int, n: int, half: float = 25.0) -> tuple:
+    """n source positions around one centre (see the module's docstring)."""
+    g = _stream(seed, 2)
+    centre = g.uniform(-CLUSTER_CENTRE, CLUSTER_CENTRE, size=2)
+    pts = np.clip(centre + g.normal(0.0, CLUSTER_SD, size=(n, 2)), -half, half)
+    return tuple((float(x), float(y)) for x, y in pts)
 
 
 def _doc(
-    loss: float, burst: float, part: float, agents: int = 4, duration=1000.0, start=PARTITION_START
+    loss: float,
+    burst: float,
+    part: float,
+    agents: int = 4,
+    duration=1000.0,
+    start=PARTITION_START,
+    phase: float = 0.0,
 ) -> dict:
     doc: dict = {}
     if loss > 0:
@@ -128,30 +257,79 @@ def _doc(
         doc["link"] = [rule]
     if part > 0:
         half = agents // 2
+        t0 = partition_start(duration, start) + phase
         doc["partition"] = [
-            {
-                "groups": [list(range(half)), list(range(half, agents))],
-                "start": partition_start(duration, start),
-                "end": partition_start(duration, start) + part,
-            }
-        ]
+            {"groups": [list(range(half)), list(range(half, agents))], "start": t0,
+             "end": t0 + part}
+        ]  # fmt: skip
     return doc
 
 
-def scenario(preset: str, run: int, seed: int, agents: int = 4, duration=None) -> Scenario:
-    """The scenario of run ``run`` (seed ``seed``) of a preset."""
+def scenario(
+    preset: str, run: int, seed: int, agents: int = 4, duration=None, setting: str = "corners"
+) -> Scenario:
+    """The scenario of run ``run`` (seed ``seed``) of a preset, in a setting."""
     sources, dur, period, _k, _start = PRESETS[preset]
     n = sources if sources is not None else 3 + run % 6
-    return Scenario(seed=seed).replace(
+    changes = dict(
         multi__n_targets=n,
         multi__n_agents=agents,
         multi__duration=float(duration or dur),
         physics__control_period_ms=period,
     )
+    if setting == "common":
+        changes["multi__start_half_side"] = COMMON_HALF_SIDE
+    elif setting == "clustered":
+        changes["multi__targets"] = clustered_sources(seed, n)
+    return Scenario(seed=seed).replace(**changes)
 
 
 def _f(x, digits: int = 6) -> str:
     return "" if x is None else f"{x:.{digits}f}"
+
+
+class _Trace:
+    """A ground-station recorder that keeps what the waste metrics need: every status sample
+    and every explorer's own map change (the ground station's search metrics see the same)."""
+
+    def __init__(self) -> None:
+        self.samples: list = []
+        self.changes: dict = {}
+
+    def record(self, key, payload, msg) -> None:
+        kind = msg.kind
+        if kind == "status":
+            self.samples.append((msg.t, msg.sender, msg.mode, msg.p[0], msg.p[1]))
+        elif kind == "map" and not msg.full:
+            self.changes.setdefault(
+                (msg.sender, msg.map_seq), (msg.t, msg.sender, msg.map_seq, msg.areas, msg.growths)
+            )
+
+    def fault_event(self, *a) -> None:
+        pass
+
+    def rejected(self, *a) -> None:
+        pass
+
+    def log_line(self, *a) -> None:
+        pass
+
+    def finish(self, summary) -> None:
+        pass
+
+
+def moving_times(trace: _Trace, end: float, multi) -> tuple:
+    """(moving_s, redundant_moving_s): the team's time in movement mode, and the part of it an
+    agent spent inside an explored area another agent had created before that time; the same
+    definition as redundant listening (:func:`soundseek.model.search.listening_times`, applied
+    with the modes swapped)."""
+    from soundseek.model.modes import LISTENING, MOVEMENT
+    from soundseek.model.search import listening_times
+
+    swapped = [
+        (t, a, LISTENING if m == MOVEMENT else MOVEMENT, x, y) for t, a, m, x, y in trace.samples
+    ]
+    return listening_times(swapped, list(trace.changes.values()), end, multi.kr, multi.r0)
 
 
 def run_row(job) -> list:
@@ -159,11 +337,15 @@ def run_row(job) -> list:
     from soundseek.runtime.engine import run_memory
 
     preset, name, run, seed, duration = job
-    _name, agents, loss, burst, part = next(c for c in configs() if c[0] == name)
-    s = scenario(preset, run, seed, agents, duration)
-    doc = _doc(loss, burst, part, agents, s.end_time, PRESETS[preset][4])
+    _n, agents, loss, burst, part, setting, _g = next(c for c in configs() if c[0] == name)
+    s = scenario(preset, run, seed, agents, duration, setting)
+    period_ms = PRESETS[preset][2]
+    phase = fault_phase(seed, agents, period_ms) if part > 0 else None
+    doc = _doc(loss, burst, part, agents, s.end_time, PRESETS[preset][4], phase or 0.0)
     plan = parse_faults(doc, s.n_agents, s.end_time)
-    r = run_memory(s, run=f"rob{run}", faults=plan)
+    trace = _Trace()
+    r = run_memory(s, run=f"rob{run}", faults=plan, recorder=trace)
+    moving, red_moving = moving_times(trace, s.end_time, s.multi)
     f = r.get("faults", {})
     sr = r["search"]
     conv = f.get("map_converged_at")
@@ -198,6 +380,12 @@ def run_row(job) -> list:
         _f(conv, 2),
         _f(None if conv is None or not fault_end else conv - fault_end, 2),
         sum(f.get("lost", {}).values()),
+        setting,
+        _f(period_ms / 1000.0, 3),
+        _f(broadcast_period(agents, period_ms), 3),
+        _f(phase, 3),
+        _f(moving, 3),
+        _f(red_moving, 3),
     ] + [_f(t, 2) for t in (times + [None] * k)[:k]]
 
 
@@ -247,6 +435,44 @@ def _write(path: Path, head: list, rows) -> None:
     os.replace(tmp, path)
 
 
+def _check(preset: str, seeds: int = 1) -> None:
+    if preset not in PRESETS:
+        raise SweepError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+    if seeds < 1:
+        raise SweepError("--seeds must be at least 1")
+
+
+def warn_duration(preset: str, duration: float | None) -> str | None:
+    """A warning when runs are too short for the metrics to mean anything (None otherwise)."""
+    d = duration or PRESETS[preset][1]
+    if d >= MEANINGFUL_S:
+        return None
+    return (
+        f"warning: runs of {d:g} s are too short for these metrics: a clean team of 4 locates "
+        f"about 10 % of the sources by {MEANINGFUL_S:g} s, so most differences will be 0 "
+        f"(the {preset} preset runs {PRESETS[preset][1]:g} s)"
+    )
+
+
+def write_tables(rows, head, out_dir) -> Path:
+    """The whole report (means, repair times, paired comparisons) to robustness_tables.md
+    beside the CSV; its path."""
+    from soundseek.app import stats
+
+    names = stats.configurations(rows, head)
+    path = Path(out_dir) / "robustness_tables.md"
+    path.write_text(stats.format_tables(rows, head, comparisons(names)))
+    return path
+
+
+def draw(rows, head, out_dir) -> list:
+    """The figures of the rows (colours fixed per configuration: :func:`stats.colour`)."""
+    from soundseek.app import stats
+
+    names = stats.configurations(rows, head)
+    return stats.figures(rows, head, out_dir, panels(names), stats.palette(names))
+
+
 def robustness(
     out_dir,
     seeds: int = 20,
@@ -263,10 +489,7 @@ def robustness(
     configuration order. ``duration`` overrides the preset's (short runs for tests)."""
     from soundseek.runtime.pool import open_pool
 
-    if preset not in PRESETS:
-        raise SweepError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
-    if seeds < 1:
-        raise SweepError("--seeds must be at least 1")
+    _check(preset, seeds)
     chosen = select(names)
     head = header(preset)
     out = Path(out_dir)
@@ -287,6 +510,10 @@ def robustness(
         key=lambda j: (j[2], order[(j[0], j[1], j[2], j[3])]),
     )
     pool = open_pool(cluster, jobs)  # before any file is touched: a bad address changes nothing
+    err = stream if stream is not None else sys.stderr
+    warning = warn_duration(preset, duration)
+    if warning:
+        print(warning, file=err)
     out.mkdir(parents=True, exist_ok=True)
     _write(path, head, done)  # drops a torn last line and repeats before appending
     rows = list(done)
@@ -298,6 +525,8 @@ def robustness(
         lines_every=30.0,
     )
     prog.update(0)
+    sim = 0.0
+    dcol = head.index("duration_s")
     try:
         with open(path, "a", newline="") as fh:
             w = csv.writer(fh)
@@ -309,32 +538,74 @@ def robustness(
                 rows.append(row)
                 w.writerow(row)
                 fh.flush()
+                sim += float(row[dcol])
                 prog.label = f"robustness [{pool.workers()} workers{resumed}]"
-                prog.update(len(rows) - len(done))
+                prog.update(len(rows) - len(done), sim_time=sim)
     finally:
         prog.close()
         pool.close()
     rows.sort(key=lambda row: order[_key(row)])
     _write(path, head, rows)
+    located = head.index("located")
+    if rows and not any(float(r[located]) > 0 for r in rows):
+        print(
+            "warning: no run located a source: every comparison is between zeros "
+            "(give a longer --duration)",
+            file=err,
+        )
+    write_tables(rows, head, out)
     if figures:
-        from soundseek.app import stats
-
-        stats.figures(rows, head, out)
+        draw(rows, head, out)
     return rows
 
 
-def report(out_dir, preset: str = "dropout") -> list:
-    """The rows of the sweep already in ``out_dir`` (finished or stopped), its figures redrawn."""
-    from soundseek.app import stats
+def read_report(path: Path) -> tuple:
+    """(header, rows) of a sweep's CSV as it stands, for ``--report``: a CSV written before the
+    columns of :data:`NEW_COLUMNS` existed gets them, the control and broadcast periods filled
+    in from its preset and team size, the rest empty."""
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]
+    rows = list(csv.reader(lines))
+    if not rows:
+        raise SweepError(f"{path} is empty")
+    old = rows[0]
+    need = [c for c in BASE_HEADER if c not in NEW_COLUMNS]
+    if old[: len(need)] != need:
+        raise SweepError(f"{path} is not a robustness sweep's CSV (its columns differ)")
+    times = [c for c in old if c.startswith("t_located_")]
+    head = BASE_HEADER + times
+    out, seen = [], set()
+    for row in rows[1:]:
+        if len(row) != len(old):
+            continue
+        r = dict(zip(old, row))
+        if r["preset"] not in PRESETS:
+            raise SweepError(f"{path}: unknown preset {r['preset']!r}")
+        period = PRESETS[r["preset"]][2]
+        r.setdefault("setting", "corners")
+        r.setdefault("period_s", _f(period / 1000.0, 3))
+        r.setdefault("broadcast_s", _f(broadcast_period(int(r["agents"]), period), 3))
+        key = (r["preset"], r["config"], r["run"], r["seed"])
+        if key not in seen:
+            seen.add(key)
+            out.append([r.get(c, "") for c in head])
+    return head, out
 
-    if preset not in PRESETS:
-        raise SweepError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+
+def report(out_dir, preset: str | None = None, figures: bool = True) -> list:
+    """The rows of the sweep already in ``out_dir`` (finished or stopped); its tables file
+    and figures written again."""
     path = Path(out_dir) / "robustness.csv"
+    if preset is not None:
+        _check(preset)
     if not path.exists():
         raise SweepError(f"no sweep in {out_dir}: {path} does not exist")
-    head = header(preset)
-    rows = read_done(path, head)
+    head, rows = read_report(path)
     order = {c[0]: i for i, c in enumerate(configs())}
     rows.sort(key=lambda r: (order.get(r[1], len(order)), int(r[6])))
-    stats.figures(rows, head, Path(out_dir))
+    write_tables(rows, head, out_dir)
+    if figures:
+        draw(rows, head, out_dir)
     return rows
