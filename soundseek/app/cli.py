@@ -982,7 +982,7 @@ def _add_robustness(sub) -> None:
     p.add_argument(
         "--seeds", "--runs", dest="seeds", type=int, default=20, help="seeds per configuration"
     )
-    p.add_argument("--preset", default="dropout", help="dropout (default), paper or long")
+    p.add_argument("--preset", default="dropout", help="dropout (default), paper, paper100 or long")
     p.add_argument(
         "--configs",
         help="comma-separated configuration or group names (dropout, sharing; default: all)",

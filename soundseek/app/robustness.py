@@ -18,6 +18,12 @@ A partition starts at the preset's time plus a phase drawn per seed (uniform ove
 periods of one whole-replica broadcast period), so its end is not aligned with the broadcasts
 that repair it; the phase is in the CSV (``fault_phase_s``).
 
+Presets: ``dropout`` (default: 5 sources, 700 s, 100 ms control period; a clean team of 4
+locates about 70 % of the sources), ``paper`` (the paper's 1000 s with 3–8 sources, run r having
+3 + r mod 6, 10 ms control period), ``paper100`` (the same at 100 ms, as the dropout preset:
+about a quarter of the cost; see docs/robustness.md) and ``long`` (5 sources, 2000 s: robots revisit found
+sources).
+
 Every configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the
 node code, with its seeded receiver-side fault model), so differences are paired. Each run is
 one task of a :mod:`~soundseek.runtime.pool` (local processes or a Dask cluster); rows go to
@@ -54,6 +60,7 @@ MEANINGFUL_S = 300.0  #: shorter runs locate almost nothing (a clean team of 4: 
 PRESETS = {
     "dropout": (5, 700.0, 100, 5, 450.0),
     "paper": (None, 1000.0, 10, 8, PARTITION_START),
+    "paper100": (None, 1000.0, 100, 8, PARTITION_START),
     "long": (5, 2000.0, 100, 5, 450.0),
 }
 SETTINGS = ("corners", "common", "clustered")
