@@ -50,6 +50,17 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
         s = robustness.scenario("dropout", 3, 7, agents, setting=setting)
         assert (s.n_agents, s.seed, s.end_time, s.multi.n_targets) == (agents, 7, 700.0, 5)
         assert robustness.base_of(name) in names
+    pairs = robustness.comparisons(names)
+    assert {("bursty 0.8", "loss 0.8"), ("bursty 0.8", "clean"), ("common 8: no comm",
+            "common 8: clean"), ("common 8: clean", "team 8"), ("clustered 4: clean", "clean"),
+            ("team 8: loss 0.8", "team 8")} <= set(pairs)  # fmt: skip
+    assert all(a != b for a, b in pairs) and len(pairs) == len(set(pairs))
+    assert robustness.comparisons(["clean", "bursty 0.5"]) == [("bursty 0.5", "clean")]
+    for _title, members, base in robustness.panels(names):
+        assert base in members and len(members) > 1
+    assert robustness.panels(["team 8", "clean"]) == [
+        ("team size (clean, corners)", ["clean", "team 8"], "clean")
+    ]
     # partitions at the preset's start (450 s in 700 s runs) plus the phase, a quarter in when
     # cut short
     for duration, start in ((700.0, 450.0), (20.0, 5.0)):
@@ -203,7 +214,8 @@ def test_statistics_are_paired():
     assert "| loss 0.5 | 4 | 3.00 ± 1.84 |" in stats.format_table(rows, head)
     # a count: 3 of 4 seeds differ, all down: the sign test's p = 2 / 2³
     text = stats.format_tables(rows, head, [("loss 0.5", "clean")])
-    assert "| loss 0.5 | clean | 3 of 4 (0↑ 3↓) | −1.000 | [−2.299, 0.299] | 0.25 (sign) |" in text
+    cells = "| loss 0.5 | clean | 3 of 4 (0↑ 3↓) | −1.000 | [−2.299, 0.299] | 0.25 (sign) |"
+    assert cells in text
 
 
 def test_the_committed_tables_recompute_from_the_committed_csv():

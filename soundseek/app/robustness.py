@@ -21,8 +21,8 @@ that repair it; the phase is in the CSV (``fault_phase_s``).
 Presets: ``dropout`` (default: 5 sources, 700 s, 100 ms control period; a clean team of 4
 locates about 70 % of the sources), ``paper`` (the paper's 1000 s with 3–8 sources, run r having
 3 + r mod 6, 10 ms control period), ``paper100`` (the same at 100 ms, as the dropout preset:
-about a quarter of the cost; see docs/robustness.md) and ``long`` (5 sources, 2000 s: robots revisit found
-sources).
+about a quarter of the cost; see docs/robustness.md) and ``long`` (5 sources, 2000 s: robots
+revisit found sources).
 
 Every configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the
 node code, with its seeded receiver-side fault model), so differences are paired. Each run is

@@ -598,7 +598,8 @@ def figures(rows, head, out_dir, panels=None, colours=None, extra=None) -> list:
             if kind == "level"
             else "pointwise 95 % paired t intervals of the difference at each time"
         )
-        _caption(fig, f"{what}, {n} seeds per configuration. Band: {bands}; pointwise, not a "
+        seeds = f"{n} seed{'s' if n != 1 else ''}"
+        _caption(fig, f"{what}, {seeds} per configuration. Band: {bands}; pointwise, not a "
                  "simultaneous band over the whole run. The base of each panel is drawn wide "
                  "and pale, under the others; colours are fixed per configuration.")  # fmt: skip
         fig.tight_layout(rect=(0, 0.05, 1, 1))
@@ -660,8 +661,9 @@ def _costs_figure(plt, recs, present, colours, out, n) -> Path:
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
+    seeds = f"{n} seed{'s' if n != 1 else ''}"
     _caption(fig, f"Left and middle: paired difference to clean (same seed), mean with its 95 % "
-             f"paired t interval over {n} seeds. Right: mean with its 95 % t interval, log "
+             f"paired t interval over {seeds}. Right: mean with its 95 % t interval, log "
              "axis (clean's value is the status sampling's floor, one 0.1 s sample per "
              "detection). Bursty: Gilbert–Elliott loss, mean burst 4 messages.")  # fmt: skip
     fig.tight_layout(rect=(0, 0.06, 1, 1))
