@@ -37,6 +37,10 @@ REQUIREMENTS = {
         "link_delay_unavailable_reason",
         "needs iptables and the kernel's nfnetlink_queue",
     ),
+    "private_mount": (
+        "private_mount_unavailable_reason",
+        "needs root and unshare (util-linux) to mount a small tmpfs",
+    ),
 }
 
 _SKIPPED: list = []  # (nodeid, reason) of the tests skipped for want of a requirement

@@ -26,6 +26,7 @@ Public API::
 
     netns_unavailable_reason() -> str | None
     netem_unavailable_reason() -> str | None
+    private_mount_unavailable_reason() -> str | None   (unshare -m and a tmpfs: a small disk)
     with virtual_lan(2) as hosts:            # list[Host]
         hosts[0].name, hosts[0].addr
         proc = hosts[0].popen([...], stdout=subprocess.PIPE)
@@ -258,6 +259,25 @@ def netns_unavailable_reason() -> str | None:
 
 
 @functools.cache
+def private_mount_unavailable_reason() -> str | None:
+    """``None`` if ``unshare -m`` can mount a small tmpfs in a mount namespace of its own (the
+    full-disk tests' disk), else why not. Checks root and ``unshare``, and really mounts one."""
+    if not sys.platform.startswith("linux"):
+        return f"mount namespaces need Linux (platform is {sys.platform})"
+    if os.geteuid() != 0:
+        return f"needs root to mount a tmpfs (euid={os.geteuid()})"
+    unshare = _tool_bin("unshare")
+    if unshare is None:
+        return "unshare not installed (it is part of util-linux)"
+    res = _cmd(
+        [unshare, "-m", "sh", "-c", "mount -t tmpfs -o size=1m none /mnt"],
+        check=False,
+    )
+    if res.returncode != 0:
+        return f"cannot mount a tmpfs in a private mount namespace: {res.stderr.strip()}"
+    return None
+
+
 def netem_unavailable_reason() -> str | None:
     """``None`` if ``tc ... netem`` works inside a namespace, else why not."""
     reason = netns_unavailable_reason()

@@ -93,3 +93,25 @@ def wait_until(pred, what: str, limit: float = 120.0, every: float = 0.02):
         if time.monotonic() > deadline:
             pytest.fail(f"{what}: not within {limit} s", pytrace=False)
         time.sleep(every)
+
+
+# ---------------------------------------------------------------- logs
+def read_log_strict(path) -> tuple:
+    """(summary section, {topic: [message]}) of a finished MCAP file, read by mcap's own strict
+    readers: the stream reader walks every record from the opening magic to the closing one
+    (CRCs checked; a torn or unfinished file raises), and the seeking reader finds the summary
+    section through the footer. The counts the summary states must be the stream's."""
+    from mcap.reader import NonSeekingReader, make_reader
+
+    by_topic: dict = {}
+    with open(path, "rb") as f:
+        for _schema, channel, message in NonSeekingReader(f, validate_crcs=True).iter_messages():
+            by_topic.setdefault(channel.topic, []).append(message)
+    with open(path, "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    assert summary is not None and summary.statistics is not None, f"{path}: no summary section"
+    counts = {
+        summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()
+    }
+    assert counts == {t: len(ms) for t, ms in by_topic.items()}, f"{path}: counts disagree"
+    return summary, by_topic

@@ -14,11 +14,10 @@ import threading
 import time
 from pathlib import Path
 
+import distributed
 import pytest
 
-distributed = pytest.importorskip("distributed")
-
-from soundseek.app import robustness, tables  # noqa: E402
+from soundseek.app import robustness, tables
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = "clean,loss 0.5,partition 30 s"

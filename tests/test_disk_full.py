@@ -83,30 +83,9 @@ def test_the_idle_flusher_keeps_flushing_after_a_failed_flush(tmp_path, monkeypa
     assert res.complete
 
 
-def _can_mount_tmpfs() -> bool:
-    import shutil
-    import subprocess
-
-    if shutil.which("unshare") is None or os.geteuid() != 0:
-        return False
-    r = subprocess.run(
-        ["unshare", "-m", "sh", "-c", "mount -t tmpfs -o size=1m none /mnt"],
-        capture_output=True,
-        timeout=30,
-    )
-    return r.returncode == 0
-
-
-@pytest.fixture(scope="module")
-def small_disk():
-    if not _can_mount_tmpfs():
-        pytest.skip("needs root and unshare -m (a private tmpfs of 4 MB)")
-
-
+@pytest.mark.needs("private_mount")
 @pytest.mark.parametrize("bus", ["memory", pytest.param("zenoh", marks=pytest.mark.slow)])
-def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(
-    tmp_path, small_disk, bus
-):
+def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(tmp_path, bus):
     """``--out`` on a 4 MB tmpfs (in a mount namespace of its own, gone with the run; what is
     left on it is copied out for the checks). With ``--bus zenoh`` the ground station process
     says it (its last line, repeated by ``soundseek run``) and the launcher stops the run."""
@@ -133,7 +112,8 @@ def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(
     assert "no space left on the device" in said[0] and "space left there: " in said[0]
     assert said[0].endswith("the run stops")
     summary = json.loads((kept / "summary.json").read_text())
-    assert summary["incomplete"] is True and summary["log_error"]
+    assert summary["incomplete"] is True and summary["interrupted"] is True
+    assert summary["log_error"]
     assert 0 < summary["sim_time"] < 200
     res = TolerantReadResult()
     states = [
@@ -142,9 +122,12 @@ def test_a_disk_that_fills_stops_the_run_in_one_line_and_keeps_a_readable_log(
         if c.topic == "/world/state"
     ]
     assert states and not res.complete and res.error is None
+    # the torn tail was cut off: the file is its valid prefix, every byte of it whole records
+    assert res.valid_bytes == res.file_bytes > 0, (res.valid_bytes, res.file_bytes)
 
 
-def test_a_log_holds_room_for_the_summary_until_it_closes(tmp_path, small_disk):
+@pytest.mark.needs("private_mount")
+def test_a_log_holds_room_for_the_summary_until_it_closes(tmp_path):
     """On a 1 MB tmpfs: with a log open, a file written until the disk is full leaves the room
     the log holds (:data:`mcap_log.RESERVE_BYTES`); once the log is closed, a summary-sized
     file still fits (before the reserve, whether it fit depended on where the log tore)."""

@@ -9,6 +9,7 @@ import time
 
 import msgpack
 import pytest
+from support import read_log_strict
 from support import run_soundseek as _cli
 
 from soundseek.core import wire
@@ -315,7 +316,17 @@ def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
         _assert_gone(children)
     finally:
         _stop_all(proc, children)
-    assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
+    _assert_closed_with_a_partial_summary(out)
+
+
+def _assert_closed_with_a_partial_summary(out) -> None:
+    """The log is a finished MCAP file (mcap's strict readers, every record to the closing
+    magic, the summary section) ending in a partial ``/summary`` marked interrupted."""
+    _summary, by_topic = read_log_strict(out / "run.mcap")
+    assert {"/world/state", "/agent/0/cmd"} <= set(by_topic)
+    (partial,) = [json.loads(m.data) for m in by_topic["/summary"]]
+    assert partial["interrupted"] is True and partial["incomplete"] is True
+    assert 0 < partial["sim_time"] < 1000
 
 
 def test_single_source_leader_loss_stops_the_formation(tmp_path):
@@ -426,4 +437,4 @@ def test_a_lost_world_stops_the_run_at_once_and_the_log_is_closed(tmp_path):
     rc, err = _run_and_kill(out, "world")
     assert rc != 0
     assert "the world process exited with SIGKILL" in err, err
-    assert {"/world/state", "/agent/0/cmd", "/summary"} <= _logged_topics(out)
+    _assert_closed_with_a_partial_summary(out)

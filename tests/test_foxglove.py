@@ -153,7 +153,8 @@ def test_log_builder_rejects_bad_levels():
 
 
 def test_numpy_inputs_become_json_numbers():
-    np = pytest.importorskip("numpy")
+    import numpy as np
+
     ent = fg.scene_entity(
         "n",
         "world",
@@ -446,8 +447,6 @@ def _compare(js, desc, where):
 def test_schema_matches_foxglove_published_definition(name):
     import importlib
 
-    pytest.importorskip("google.protobuf")
-    pytest.importorskip("foxglove_schemas_protobuf")
     mod_name, cls = _PROTO_MODULES[name]
     mod = importlib.import_module(f"foxglove_schemas_protobuf.{mod_name}")
     _compare(fg.SCHEMAS[name], getattr(mod, cls).DESCRIPTOR, name)

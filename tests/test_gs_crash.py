@@ -28,6 +28,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from support import read_log_strict
 
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
 from soundseek.core import wire
@@ -228,14 +229,14 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, run_messages):
 def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages):
     body, safe, _sent, rc, path, log, *_ = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
     assert rc == 1, log  # interrupted before the run ended
-    res, raw, derived = _recovered(path)
-    assert res.complete and res.error is None
+    # a finished file, read by mcap's strict readers: every record up to the closing magic, the
+    # summary section and its statistics (a torn or unfinished file raises here)
+    summary, by_topic = read_log_strict(path)
+    encoding = {ch.topic: ch.message_encoding for ch in summary.channels.values()}
+    raw = {t: ms for t, ms in by_topic.items() if encoding[t] == "msgpack"}
+    derived = {t: ms for t, ms in by_topic.items() if encoding[t] != "msgpack"}
     got = _check_prefixes(body, raw, safe)
-    with open(path, "rb") as f:  # a finished file: summary section and indexes
-        summary = make_reader(f).get_summary()
-    assert summary is not None and summary.statistics.message_count == got + sum(
-        len(v) for v in derived.values()
-    )
+    assert summary.statistics.message_count == got + sum(len(v) for v in derived.values())
     (partial,) = [json.loads(m.data) for m in derived["/summary"]]
     assert partial["interrupted"] is True and partial["incomplete"] is True
     assert partial["messages_total"] == {"received": got, "missed": 0, "rejected": 0}

@@ -186,7 +186,8 @@ def test_registration_rules_and_errors(tmp_path):
 
 
 def test_numpy_values_in_write_json(tmp_path):
-    np = pytest.importorskip("numpy")
+    import numpy as np
+
     with McapLog(tmp_path / "n.mcap") as log:
         log.channel("/n", message_encoding="json")
         log.write_json("/n", 3, {"a": np.float32(0.5), "b": np.arange(3), "c": np.int64(4)})

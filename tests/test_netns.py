@@ -235,7 +235,6 @@ ZENOH_PUB = textwrap.dedent("""
 
 
 def test_zenoh_peers_in_two_hosts_exchange_a_message():
-    pytest.importorskip("zenoh")
     key = "ssk/netns-test/ping"
     payload = f"hello-{secrets.token_hex(4)}"
     with netns.virtual_lan(2) as (h0, h1):

@@ -16,23 +16,14 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 from support import run_soundseek as _cli
 
-pytest.importorskip(
-    "cryptography",
-    reason="the secure extra is not installed: pip install 'soundseek[secure]' (cryptography)",
-)
-
-import zenoh  # noqa: E402
-
 from soundseek.core import wire
-from soundseek.core.bus import ALIVE, PUT, key_matches  # noqa: E402
-from soundseek.runtime import (
-    secure,
-    zconfig,  # noqa: E402
-)
-from soundseek.runtime.launcher import Launch, wait_port  # noqa: E402
-from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
+from soundseek.core.bus import ALIVE, PUT, key_matches
+from soundseek.runtime import secure, zconfig
+from soundseek.runtime.launcher import Launch, wait_port
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 RUN = "sec"
 P = wire.prefix(RUN)
@@ -255,6 +246,30 @@ def test_client_without_a_valid_certificate_is_refused_at_open(router, certs, tm
     )
     with pytest.raises(zenoh.ZError):
         ZenohBus(zconfig.make_config("client", [router], None, None, tls=stolen))
+
+
+def test_the_router_refuses_a_client_that_trusts_the_runs_ca_without_its_certificate(
+    router, certs, tmp_path
+):
+    """The refusals above could be the client's own (it trusts another CA, or none, so it
+    rejects the router's certificate). Here every client trusts the run's CA, so it accepts the
+    router: what refuses it is the router's mutual TLS."""
+    ca = str(certs / "ca.pem")
+    # the control: the same construction with a certificate of the run opens
+    ZenohBus(
+        zconfig.make_config("client", [router], None, None, tls=secure.tls_files(certs, "agent-1"))
+    ).close()
+    # a certificate named like an agent, signed by another CA
+    secure.make_certs(tmp_path / "foreign", 2)
+    foreign = secure.tls_files(tmp_path / "foreign", "agent-1")
+    presented = secure.TlsFiles(ca, foreign.cert, foreign.key)
+    with pytest.raises(zenoh.ZError, match="(?i)open|connect|tls|handshake"):
+        ZenohBus(zconfig.make_config("client", [router], None, None, tls=presented))
+    # no certificate at all
+    bare = zconfig.make_config("client", [router], None, None)
+    bare.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(ca))
+    with pytest.raises(zenoh.ZError, match="(?i)open|connect|tls|handshake"):
+        ZenohBus(bare)
 
 
 def test_an_agent_cannot_speak_for_another(clients, certs):

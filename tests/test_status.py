@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 import zenoh
 from support import run_soundseek as _cli  # (helper module beside this file)
 
@@ -19,7 +18,6 @@ from soundseek.runtime.zenoh_bus import ZenohBus
 
 def test_status_of_a_live_run(tmp_path):
     # a secured run (mutual TLS, the router's access control): status connects as `tool`
-    pytest.importorskip("cryptography", reason="the secure extra (cryptography) makes the certs")
     endpoint = zconfig.free_tcp_endpoint(protocol="tls")
     certs = tmp_path / "out" / "secure"  # where `run --secure` makes the run's certificates
     run = subprocess.Popen(
