@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -115,3 +116,24 @@ def read_log_strict(path) -> tuple:
     }
     assert counts == {t: len(ms) for t, ms in by_topic.items()}, f"{path}: counts disagree"
     return summary, by_topic
+
+
+# ---------------------------------------------------------------- processes
+def child_commands(pid: int) -> dict:
+    """{child pid: its argv} of the processes whose parent is ``pid`` now (from /proc)."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            if ppid != pid:
+                continue
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                argv = [w.decode() for w in fh.read().split(b"\0") if w]
+        except (OSError, ValueError, IndexError):
+            continue
+        if argv:
+            out[int(entry)] = argv
+    return out

@@ -2,6 +2,9 @@
 
 import json
 import math
+import os
+import subprocess
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -101,11 +104,31 @@ def test_bursty_loss_rate_and_burst_length():
     assert _mean_run(independent) < 1.6  # geometric with mean 1/(1-0.3) = 1.43
 
 
+def _losses_elsewhere(doc: dict, n: int, hash_seed: int) -> list:
+    """:func:`_losses` of ``doc``'s plan computed by a fresh interpreter with its own string
+    hashing (``PYTHONHASHSEED``): nothing of this process, no hash order, goes into it."""
+    code = (
+        "import json, sys\n"
+        "from soundseek.core.faults import DROP, FaultModel, parse_faults\n"
+        "m = FaultModel(parse_faults(json.loads(sys.argv[1]), 4, 1000.0), 0, receiver=0)\n"
+        "n = int(sys.argv[2])\n"
+        "print(json.dumps([m.decide('map/areas/1', 'map', 1, q, 0.0)[0] == DROP for q in range(n)]))\n"
+    )
+    env = dict(os.environ, PYTHONHASHSEED=str(hash_seed))
+    r = subprocess.run(
+        [sys.executable, "-c", code, json.dumps(doc), str(n)],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
 def test_decisions_are_a_function_of_seed_and_message():
-    plan = _plan({"seed": 5, "link": [{"loss": 0.5, "burst": 3.0}]})
-    assert _losses(plan, 2000) == _losses(plan, 2000)
+    doc = {"seed": 5, "link": [{"loss": 0.5, "burst": 3.0}]}
+    here = _losses(_plan(doc), 2000)
+    assert here == _losses_elsewhere(doc, 2000, 1) == _losses_elsewhere(doc, 2000, 2)
     other = _plan({"seed": 6, "link": [{"loss": 0.5, "burst": 3.0}]})
-    assert _losses(plan, 2000) != _losses(other, 2000)
+    assert here != _losses(other, 2000)
 
 
 def test_rules_narrow_by_key_sender_receiver_and_time():
@@ -173,12 +196,21 @@ def test_lost_over_offered_is_the_set_rate():
     assert abs(lost["map"] / offered - 0.3) <= 4 * sd, (lost, offered)
 
 
-def test_same_faults_same_digest_and_loss_is_counted():
+def test_same_faults_same_digest_and_loss_is_counted(tmp_path):
+    """The same scenario and faults file give the same digest in this process and in the
+    user's command (another process, its own string hashing)."""
     s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR, **COARSE)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.5}]}, duration=150.0)
     a = engine.run_memory(s, faults=plan)
-    b = engine.run_memory(s, faults=plan)
+    (tmp_path / "s.json").write_text(json.dumps(s.to_dict()))
+    (tmp_path / "f.toml").write_text('seed = 3\n[[link]]\nkeys = ["map/**"]\nloss = 0.5\n')
+    args = ["run", "--scenario-file", tmp_path / "s.json", "--faults", tmp_path / "f.toml"]
+    env = dict(os.environ, PYTHONHASHSEED="7")
+    r = _cli(*args, "--bus", "memory", "--out", tmp_path / "out", env=env)
+    assert r.returncode == 0, r.stderr
+    b = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert a["digest"] == b["digest"]
+    assert a["faults"] == b["faults"]
     assert a["faults"]["lost"].get("map", 0) > 0
     assert a["faults"]["replicas_equal"] is True  # anti-entropy repaired the losses
 
@@ -253,13 +285,14 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
         "[[partition]]\ngroups = [[0, 1], [2, 3]]\nstart = 20.0\nend = 50.0\n"
         "[[kill]]\nagent = 2\nat = 30.0\nrestart_after = 10.0\n"
     )
+    scenario = tmp_path / "corners.toml"
+    scenario.write_text(CORNERS)  # detections by 3 s: map traffic through every fault window
     summaries = []
     for bus in ("memory", "zenoh"):
         out = tmp_path / bus
         r = _cli(
-            "run", "--scenario", "multi", "--duration", "70",
-            "--control-period", "100",  # (the faults act in sim time; fewer ticks, same windows)
-            "--targets", "2", "--seed", "2", "--bus", bus, "--faults", faults, "--out", out,
+            "run", "--scenario-file", scenario, "--duration", "70", "--seed", "2",
+            "--bus", bus, "--faults", faults, "--out", out,
         )  # fmt: skip
         assert r.returncode == 0, r.stderr
         summary = json.loads((out / "summary.json").read_text())
@@ -269,9 +302,11 @@ def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     assert memory["digest"] == zenoh["digest"]
     # what the faults did is the same on both buses: losses per class, when the map converged
     assert memory["faults"] == zenoh["faults"]
-    # (so that the equality means something: the fault windows are in it; this short run makes
-    # no detection, so no map message is sent or lost: the loss counts are checked against the
-    # set rate in the loss-rate test)
+    # (so that the equality means something: map messages were judged, and lost to the link's
+    # loss and to the partition, and the fault windows are in it)
+    lost, sent = memory["faults"]["lost"], memory["faults"]["sent"]
+    assert lost.get("map", 0) > 0 and lost.get("partition", 0) > 0, lost
+    assert sent.get("map", 0) > lost["map"], sent
     events = [e["event"] for e in memory["faults"]["events"]]
     assert events == ["loss active", "partition start", "kill", "restart", "partition end"]
     assert memory["faults"]["map_converged_at"] >= 50.0

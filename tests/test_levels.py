@@ -46,7 +46,13 @@ def read(path) -> dict:
         counts = summary.statistics.channel_message_counts
         topics = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
         meta = {m.name: m.metadata for m in r.iter_metadata()}
-    return {"topics": topics, "metadata": meta, "bytes": Path(path).stat().st_size}
+        summaries = [json.loads(m.data) for _s, _c, m in r.iter_messages(topics=["/summary"])]
+    return {
+        "topics": topics,
+        "metadata": meta,
+        "bytes": Path(path).stat().st_size,
+        "summary": summaries,
+    }
 
 
 def _without_wall_time(summary: dict) -> dict:
@@ -67,9 +73,11 @@ def runs(request, tmp_path_factory):
 def test_every_level_gives_the_same_summary(runs):
     _kind, _s, out = runs
     full = _without_wall_time(out["full"][1])
-    for level in ("standard", "light"):
+    for level in levels.LEVELS:
         assert _without_wall_time(out[level][1]) == full
         # and the same /summary in the file (the station counts what it does not keep)
+        (in_file,) = out[level][2]["summary"]
+        assert _without_wall_time(in_file) == full, level
     assert full["messages_total"]["missed"] == 0
 
 

@@ -11,12 +11,13 @@ import time
 from pathlib import Path
 
 import pytest
+from support import child_commands
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.params import Scenario
 from soundseek.runtime import zconfig
 from soundseek.runtime.engine import run_memory
-from soundseek.runtime.plan import PlanError, commands, load_plan, parse_ids
+from soundseek.runtime.plan import PlanError, load_plan, parse_ids
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,19 +55,41 @@ ground_station = true
 agents = "0-3"
 """,
     )
-    r = _cli("up", plan)
-    assert r.returncode == 0, r.stderr
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "soundseek", "up", str(plan)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    started = {}  # pid -> argv of every process `up` started, as the kernel has it
+    try:
+        while proc.poll() is None:
+            started.update(child_commands(proc.pid))
+            time.sleep(0.02)
+        _out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     expected = run_memory(Scenario().replace(multi__duration=3.0))["digest"]
     assert summary["digest"] == expected and summary["incomplete"] is False
     assert summary["agents_reporting"] == [0, 1, 2, 3]
-    # the agents and the station were given only --connect, --run (and --id): they fetched it
-    for a in range(4):
-        assert "--scenario" not in " ".join(
-            commands(load_plan(plan), load_plan(plan).hosts["robots"])[f"agent{a}"]
-        )
+    # the agents and the station were started with only --connect, --run (and --id): they
+    # fetched the scenario from the world
+    by_role = {}
+    for argv in started.values():
+        if "soundseek" in argv[:-1]:
+            role = argv[argv.index("soundseek") + 1]
+            by_role.setdefault(role, []).append(argv)
+    assert sorted(by_role) == ["agent", "ground-station", "router", "world"], by_role
+    agent_ids = sorted(argv[argv.index("--id") + 1] for argv in by_role["agent"])
+    assert agent_ids == ["0", "1", "2", "3"]
+    for argv in by_role["agent"] + by_role["ground-station"]:
+        assert "--connect" in argv and "--run" in argv, argv
+        assert not any(w.startswith("--scenario") for w in argv), argv
+    assert any(w.startswith("--scenario") for w in by_role["world"][0])  # the world serves it
     for name in ("router", "world", "ground_station", "agent0", "agent3"):
-        assert f"started {name} (pid" in r.stderr
+        assert f"started {name} (pid" in err
     assert (tmp_path / "out" / "logs" / "agent2.log").exists()
 
 
