@@ -354,22 +354,38 @@ def _agree(key, payload):
     assert not got[0] or _doc(got[1]) == want[1]
 
 
-@FUZZ
-@given(mutated())
-def test_the_decoder_agrees_with_unpacking_and_converting(item):
-    _agree(*item)
+def _agreeing(seen, key, payload):
+    _agree(key, payload)
+    seen[unpacked_verdict(RUN, key, payload)[0]] += 1
 
 
-@FUZZ
-@given(st.sampled_from(["sense", "cmd", "status", "reading"]), st.binary(max_size=600))
-def test_the_decoder_agrees_on_random_bytes(kind, data):
-    key = {
-        "sense": wire.key_sense(RUN, 1),
-        "cmd": wire.key_cmd(RUN, 1),
-        "status": wire.key_status(RUN, 1),
-        "reading": wire.key_reading(RUN, 1),
-    }[kind]
-    _agree(key, data)
+def test_the_decoder_agrees_with_unpacking_and_converting():
+    """Mutated real messages, and (so that values are compared in a good share of the
+    examples) real ones as they are."""
+    real = [kp for kps in samples().values() for kp in kps]
+    items = st.one_of(mutated(), st.sampled_from(real))
+    seen = _counted([items], lambda seen, item: _agreeing(seen, *item))
+    assert seen[True] >= 45 and seen[False] >= 45, seen  # both verdicts, 15 % of the examples
+
+
+def test_the_decoder_agrees_on_random_bytes():
+    """Random bytes are next to never a message: real messages of these kinds, on their own
+    keys, are mixed in, so that the decoded values are compared too (each distinct example runs
+    once: the real ones are many)."""
+    keys = [wire.key_sense(RUN, 1), wire.key_cmd(RUN, 1), wire.key_status(RUN, 1)]
+    keys.append(wire.key_reading(RUN, 1))
+    kinds = ("sense", "cmd", "status", "reading")
+    real = [
+        (key, payload)
+        for scenario in ("multi", "single")
+        for key, payload in capture(scenario)[1]
+        if wire.kind_of_key(RUN, key)[0] in kinds
+    ]
+    items = st.one_of(
+        st.tuples(st.sampled_from(keys), st.binary(max_size=600)), st.sampled_from(real)
+    )
+    seen = _counted([items], lambda seen, item: _agreeing(seen, *item))
+    assert seen[True] >= 45 and seen[False] >= 45, seen  # both verdicts, 15 % of the examples
 
 
 # ---------------------------------------------------------------- the guard
@@ -673,7 +689,7 @@ def _table(names):
     return st.dictionaries(st.sampled_from(names), _NEAR, max_size=len(names))
 
 
-_FAULTS = st.fixed_dictionaries(
+_FAULTS_ANY = st.fixed_dictionaries(
     {},
     optional={
         "seed": _NEAR,
@@ -686,20 +702,65 @@ _FAULTS = st.fixed_dictionaries(
         "other": _ANY,
     },
 )
+#: documents of the right shape with values in and next to their bounds: most are accepted,
+#: so that the checks on an accepted plan run
+_FAULTS_NEAR_VALID = st.fixed_dictionaries(
+    {},
+    optional={
+        "seed": st.integers(-1, 10),
+        "link": st.lists(
+            st.fixed_dictionaries(
+                {},
+                optional={
+                    "keys": st.lists(
+                        st.sampled_from(["map/**", "formation/**", "map/areas/*"]),
+                        min_size=1,
+                        max_size=2,
+                    ),
+                    "from": st.lists(st.integers(0, 4), max_size=3),
+                    "to": st.lists(st.integers(0, 3), max_size=3),
+                    "loss": st.floats(-0.1, 1.0),
+                    "burst": st.floats(1.0, 8.0),
+                    "delay_ms": st.floats(0.0, 200.0),
+                },
+            ),
+            max_size=3,
+        ),
+        "partition": st.lists(
+            st.tuples(st.floats(0.0, 90.0), st.floats(0.5, 20.0)).map(
+                lambda w: {"groups": [[0, 1], [2, 3]], "start": w[0], "end": w[0] + w[1]}
+            ),
+            max_size=2,
+        ),
+        "kill": st.lists(
+            st.fixed_dictionaries(
+                {"agent": st.integers(0, 3), "at": st.floats(0.0, 99.0)},
+                optional={"restart_after": st.floats(0.0, 50.0)},
+            ),
+            max_size=1,
+        ),
+    },
+)
+_FAULTS = st.one_of(_FAULTS_ANY, _FAULTS_NEAR_VALID)
 
 
-@FUZZ
-@given(_FAULTS)
-def test_faults_parser_raises_only_faults_errors(doc):
-    try:
-        plan = faults.parse_faults(doc, 4, 100.0)
-    except faults.FaultsError:
-        return
-    for rule in plan.links:  # accepted: usable by the model
-        assert 0.0 <= rule.loss <= 1.0 and rule.burst >= 1.0 and rule.delay_ms >= 0.0
-    model = faults.FaultModel(plan, 0, 1)
-    for seq in range(1, 4):
-        model.decide("map/areas/0", "map", 0, seq, 1.0)
+def test_faults_parser_raises_only_faults_errors():
+    def body(seen, doc):
+        try:
+            plan = faults.parse_faults(doc, 4, 100.0)
+        except faults.FaultsError:
+            seen["refused"] += 1
+            return
+        seen["accepted"] += 1
+        seen["with links"] += bool(plan.links)
+        for rule in plan.links:  # accepted: usable by the model
+            assert 0.0 <= rule.loss <= 1.0 and rule.burst >= 1.0 and rule.delay_ms >= 0.0
+        model = faults.FaultModel(plan, 0, 1)
+        for seq in range(1, 4):
+            model.decide("map/areas/0", "map", 0, seq, 1.0)
+
+    seen = _counted([_FAULTS], body)
+    assert seen["accepted"] >= 45 and seen["refused"] >= 45 and seen["with links"] >= 20, seen
 
 
 @FUZZ
@@ -740,7 +801,34 @@ _FIELDS = {
 _SECTION = st.sampled_from(sorted(_FIELDS)).flatmap(
     lambda n: st.tuples(st.just(n), _table(_FIELDS[n]) | _ANY)
 )
+_DEFAULT_DOC = Scenario().to_dict()
+
+
+@st.composite
+def _near_default(draw):
+    """The default scenario's document with one or two values changed: a number scaled (most
+    often by 0.9 or 1.1, at times by a factor that leaves its bounds), or any value in its
+    place."""
+    doc = json.loads(json.dumps(_DEFAULT_DOC))
+    numbers = [
+        (sec, f)
+        for sec, v in doc.items()
+        if isinstance(v, dict)
+        for f, x in v.items()
+        if isinstance(x, (int, float)) and not isinstance(x, bool)
+    ]
+    for sec, f in draw(st.lists(st.sampled_from(numbers), min_size=1, max_size=2, unique=True)):
+        old = doc[sec][f]
+        if draw(st.integers(0, 3)) < 3:
+            new = old * draw(st.sampled_from([0.9, 1.1, 0.5, 2.0, 0.0, -0.5, 3.0]))
+            doc[sec][f] = int(new) if isinstance(old, int) else new
+        else:
+            doc[sec][f] = draw(_NEAR)
+    return doc
+
+
 _SCENARIO = st.one_of(
+    _near_default(),
     st.lists(_SECTION, max_size=4).map(dict),
     st.dictionaries(
         st.sampled_from(["kind", "seed", "physics", "multi", "single", "nope"]),
@@ -750,21 +838,26 @@ _SCENARIO = st.one_of(
 )
 
 
-@FUZZ
-@given(_SCENARIO)
-def test_scenario_from_dict_raises_only_value_or_type_errors(doc):
+def test_scenario_from_dict_raises_only_value_or_type_errors():
     """Nothing but ValueError comes out of a scenario document; what is accepted is a usable
     scenario."""
-    try:
-        s = Scenario.from_dict(doc)
-    except ValueError:
-        return
     from soundseek.core import setup
 
-    assert setup.initial_positions(s).shape == (s.n_agents, 2)
-    assert np.all(np.isfinite(setup.sources(s)))
-    assert s.physics.steps_per_period >= 1 and s.fingerprint()
-    assert Scenario.from_dict(s.to_dict()) == s
+    def body(seen, doc):
+        try:
+            s = Scenario.from_dict(doc)
+        except ValueError:
+            seen["refused"] += 1
+            return
+        seen["accepted"] += 1
+        seen["not the default"] += s != Scenario()
+        assert setup.initial_positions(s).shape == (s.n_agents, 2)
+        assert np.all(np.isfinite(setup.sources(s)))
+        assert s.physics.steps_per_period >= 1 and s.fingerprint()
+        assert Scenario.from_dict(s.to_dict()) == s
+
+    seen = _counted([_SCENARIO], body)
+    assert seen["refused"] >= 45 and seen["not the default"] >= 30, seen
 
 
 @pytest.mark.parametrize(
