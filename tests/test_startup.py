@@ -4,30 +4,45 @@ never a ``soundseek`` directory in the working directory."""
 
 import json
 import os
-import shutil
 import subprocess
 import sys
+from pathlib import Path
 
-import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
-from soundseek.core import params
 from soundseek.runtime import compiled
 
 
-def test_a_cold_stamp_compiles_once_and_says_so(tmp_path, monkeypatch):
-    """(The numba cache of this test process stays where it is; only the stamp moves.)"""
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    s = params.paper_multi()
-    assert not compiled.is_warm("multi")
-    said = []
-    took = compiled.ensure_compiled(s, said.append)
-    assert took is not None and took >= 0
-    assert said[0].startswith("compiling the multi-source kernels (first use of this install;")
-    assert said[-1].startswith("compiled in ")
-    assert compiled.is_warm("multi") and not compiled.is_warm("single")
-    said.clear()
-    assert compiled.ensure_compiled(s, said.append) is None and said == []
+def test_a_cold_cache_compiles_once_and_says_so(tmp_path):
+    """A process with an empty numba cache (``NUMBA_CACHE_DIR``, read when numba is imported, so
+    a fresh interpreter): the kernels are compiled into it, the stamp says so, and a second call
+    finds the cache warm and says nothing."""
+    code = (
+        "import json\n"
+        "from soundseek.core import params\n"
+        "from soundseek.runtime import compiled\n"
+        "s = params.paper_multi()\n"
+        "cold = not compiled.is_warm('multi')\n"
+        "first, second = [], []\n"
+        "took = compiled.ensure_compiled(s, first.append)\n"
+        "again = compiled.ensure_compiled(s, second.append)\n"
+        "warm = [compiled.is_warm(k) for k in ('multi', 'single')]\n"
+        "print(json.dumps([cold, took, first, again, second, warm]))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_NO_JIT"}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=900, env=env
+    )
+    assert r.returncode == 0, r.stderr
+    cold, took, first, again, second, warm = json.loads(r.stdout)
+    assert cold and warm == [True, False]
+    assert first[0].startswith("compiling the multi-source kernels (first use of this install;")
+    assert first[-1] == f"compiled in {took:.0f} s"
+    # what it compiled is in the empty cache now: numba's index and code files of the kernels
+    assert len(list(tmp_path.rglob("*.nbi"))) >= 5 and list(tmp_path.rglob("*.nbc"))
+    assert json.loads((tmp_path / "soundseek-kernels-multi.json").read_text())["seconds"] == took
+    assert again is None and second == []
 
 
 def test_a_stamp_of_other_sources_is_cold(tmp_path, monkeypatch):
@@ -64,14 +79,16 @@ def test_a_child_command_ignores_a_soundseek_in_the_working_directory(tmp_path):
     assert r.stdout.startswith("soundseek ")
 
 
-@pytest.mark.skipif(shutil.which("soundseek") is None, reason="the console script is not installed")
 def test_run_from_a_checkout_directory_runs_the_installed_package(tmp_path):
-    """``soundseek run --bus zenoh`` launched where a ``soundseek`` directory is: every node
-    process still runs (the decoy would exit at import)."""
+    """``soundseek run --bus zenoh`` launched where a ``soundseek`` directory is, by the console
+    script of the environment running these tests: every node process still runs (the decoy
+    would exit at import)."""
+    script = Path(sys.executable).parent / "soundseek"
+    assert script.is_file(), f"the console script of this environment is missing: {script}"
     _decoy(tmp_path)
     out = tmp_path / "out"
     r = subprocess.run(
-        [shutil.which("soundseek"), "run", "--bus", "zenoh", "--agents", "2", "--duration", "0.5"]
+        [str(script), "run", "--bus", "zenoh", "--agents", "2", "--duration", "0.5"]
         + ["--out", str(out)],
         cwd=tmp_path,
         capture_output=True,

@@ -18,7 +18,8 @@ def _wait_for_line(launch, name, text, timeout=120.0):
     return launch.tail(name, 50)
 
 
-def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path):
+def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOUNDSEEK_SAY_EVERY", "0.5")  # (the reminder, every 5 s by default)
     s = Scenario().replace(multi__n_agents=2, multi__duration=5.0)
     (tmp_path / "scenario.json").write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
@@ -28,13 +29,14 @@ def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path):
         wait_port(endpoint)
         common = scenario_args(tmp_path / "scenario.json", "waits", endpoint)
         launch.start("agent1", ["agent", *common, "--id", "1"])
-        world = launch.start("world", ["world", *common, "--join-timeout", "12"])
-        text = _wait_for_line(launch, "world", "waiting for agent 0, ")
+        world = launch.start("world", ["world", *common, "--join-timeout", "6"])
+        # (a reminder before agent 1 joined names it too; the next ones do not)
+        text = _wait_for_line(launch, "world", "waiting for agent 0, the ground station (")
         assert "soundseek world: waiting for agent 0, the ground station (" in text
-        assert " s of 12)" in text
+        assert " s of 6)" in text
         text = _wait_for_line(launch, "agent1", "waiting for")
         assert "soundseek agent 1: waiting for the world" in text
         assert world.wait(120) == 2
-        assert "gave up after 12 s waiting for agent 0, the ground station" in launch.tail("world")
+        assert "gave up after 6 s waiting for agent 0, the ground station" in launch.tail("world")
     finally:
         launch.stop()

@@ -24,6 +24,7 @@ Exit statuses shared by the run's processes are defined here too.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -39,8 +40,32 @@ EXIT_INCOMPLETE = 3
 #: the world gave up or went away for good: the run did not happen (or did not end)
 EXIT_ABANDONED = 4
 
+#: the environment variable that sets :data:`SAY_EVERY` (seconds, a positive number)
+SAY_EVERY_ENV = "SOUNDSEEK_SAY_EVERY"
+
+
+def _say_every(default: float = 5.0) -> float:
+    """The reminder interval: ``$SOUNDSEEK_SAY_EVERY`` when set to a positive number, else
+    ``default`` (a value that is not one is said once on stderr, and the default kept)."""
+    text = os.environ.get(SAY_EVERY_ENV, "")
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        print(
+            f"soundseek: {SAY_EVERY_ENV}={text!r} is not a positive number of seconds: "
+            f"reminding every {default:g} s",
+            file=sys.stderr,
+        )
+        return default
+    return value
+
+
 #: wall seconds between two "waiting for ..." lines of a process that waits for others
-SAY_EVERY = 5.0
+SAY_EVERY = _say_every()
 
 JOINING, RUNNING, ENDED, GAVE_UP = "joining", "running", "ended", "gave up"
 
