@@ -22,6 +22,7 @@ from soundseek.core import setup, wire
 from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
+from soundseek.model.audio_listening import audio_explorer_tick
 from soundseek.model.control import bearing_command
 from soundseek.model.exploration import Replica, explorer_report, explorer_tick, new_explorer_state
 from soundseek.model.formation import (
@@ -31,7 +32,8 @@ from soundseek.model.formation import (
     new_formation_state,
     new_leader_state,
 )
-from soundseek.model.measurement import escape_window, mean_intensity, noise_window
+from soundseek.model.frontend import SilentNoise, front_end, sense_frame
+from soundseek.model.measurement import Window, escape_window, mean_intensity, noise_window
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
 
 ANTI_ENTROPY_S = 1.0  #: period of whole-replica broadcasts [s of sim time] ...
@@ -221,6 +223,7 @@ class Explorer(Agent):
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         super().__init__(scenario, run, ident, fault_model=fault_model)
         self.offsets = mic_offsets(scenario.physics.mic_radius)
+        self.front = front_end(scenario, self.offsets)  # audio sensing's DoA, None if ideal
         self.e = new_explorer_state(self.start_p, ident)
         self.noise = noise_window(scenario, [ident])
         self.escape = escape_window(scenario, [ident])
@@ -320,7 +323,8 @@ class Explorer(Agent):
         noise.refill(m + 1)
         escape.refill(1)
         r = self.replica
-        ux, uy = explorer_tick(
+        tick = explorer_tick if self.front is None else self._audio_tick(sense)
+        ux, uy = tick(
             self.e,
             0,
             mics,
@@ -371,6 +375,15 @@ class Explorer(Agent):
             )
         return out
 
+    def _audio_tick(self, sense: wire.Sense):
+        """Audio sensing: :func:`explorer_tick`'s signature, measuring from the sense's frame."""
+        frame = sense_frame(sense)
+
+        def tick(e, a, _mics, _m, _valid, pos, vel, _offsets, _z, _eps, _npos, *rest):
+            return audio_explorer_tick(self.front, frame, e, pos, vel, *rest)
+
+        return tick
+
     def _map_change(self, k: int, t: float, report) -> list:
         """The period's map message: its change, else (on schedule) the whole replica."""
         r = self.replica
@@ -410,9 +423,17 @@ class Explorer(Agent):
 class FormationMember(Agent):
     """A member of the single-source formation: it shares its reading of every period."""
 
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
+        super().__init__(scenario, run, ident, fault_model=fault_model)
+        self.front = front_end(scenario, mic_offsets(scenario.physics.mic_radius))
+        self.cap = scenario.physics.w0 / (4.0 * math.pi)  # no reading beyond a source at 1 m
+
     def _reading(self, sense: wire.Sense) -> tuple:
         """(its mean intensity at each step of the period, the reading message)."""
-        intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
+        if self.front is not None:  # audio sensing: one reading, from the period's frame
+            intens = [self.front.mean_intensity(sense_frame(sense), self.cap)]
+        else:
+            intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
         return intens, self._msg(
             "reading",
             wire.key_reading(self.run, self.id),
@@ -472,6 +493,8 @@ class FormationLeader(FormationMember):
         self.f = new_formation_state()
         self.lead = new_leader_state([self.start_p])
         self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
+        if self.front is not None:  # audio sensing: the frames carry the noise
+            self.noise = Window([SilentNoise()], z=np.float64, eps=np.float64)
 
     def subscriptions(self) -> list:
         return super().subscriptions() + [wire.prefix(self.run) + "/formation/reading/*"]

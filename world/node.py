@@ -24,6 +24,7 @@ from soundseek.model.metrics import (
     new_tracker,
     tick_time,
 )
+from world.audio import audio_sensing
 
 
 @kernel
@@ -62,6 +63,7 @@ class WorldNode:
         self.u = np.zeros_like(self.pos)
         self.offsets = mic_offsets(ph.mic_radius)
         self.sources = setup.sources(scenario)
+        self.audio = audio_sensing(scenario, self.sources, self.offsets)  # None: ideal sensing
         self.mics = np.empty((self.spp, self.n, 6))
         self.track = np.empty((self.spp, self.n, 2))
         self.m = 1
@@ -119,6 +121,9 @@ class WorldNode:
         pos, vel = self.pos.tolist(), self.vel.tolist()
         mics = wire.packed_rows(self.mics[:m].swapaxes(0, 1))
         track = wire.packed_rows(self.track[:m].swapaxes(0, 1))
+        audio = [wire.UNSET] * self.n
+        if self.audio is not None:
+            mics, track, audio = self.audio.fields(self.pos, self.tick)
         rel = [wire.UNSET] * self.n
         if single:  # rel[a]: [member j, its position and velocity relative to a's], j ≠ a
             n = self.n
@@ -148,6 +153,7 @@ class WorldNode:
                             live=live,
                             rel=rel[a],
                             map_seq=map_seq,
+                            audio=audio[a],
                         )
                     ),
                 )

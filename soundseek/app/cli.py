@@ -12,6 +12,7 @@ from pathlib import Path
 
 from soundseek import __version__
 from soundseek.core import params
+from soundseek.model import audio
 from soundseek.runtime import zconfig
 from soundseek.runtime.priority import PRIORITIES
 
@@ -119,7 +120,11 @@ def build_scenario(args) -> params.Scenario:
             changes["estimation__sigma_d2"] = args.sigma_d2
         if args.k_theta is not None:
             changes["estimation__k_theta"] = args.k_theta
-        return s.replace(**changes) if changes else s
+        if getattr(args, "sensing", None) is not None:
+            changes["sensing__mode"] = args.sensing
+        s = s.replace(**changes) if changes else s
+        audio.check_inputs(s)
+        return s
     except (ValueError, TypeError) as exc:
         raise SystemExit(f"soundseek: bad scenario: {exc}")
 
@@ -163,6 +168,12 @@ def _add_run_args(p) -> None:
     p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
     p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² [m²] (default 0.01)")
     p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (default 100)")
+    p.add_argument(
+        "--sensing",
+        choices=params.SENSINGS,
+        help="ideal: the paper's intensities and noisy DoA (default); audio: microphone frames, "
+        "DoA and intensities estimated from them (needs a control period that holds a frame)",
+    )
     p.add_argument("--run", default="local", help="run name (the key prefix)")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
 
@@ -548,6 +559,7 @@ _SCENARIO_OPTIONS = (
     "doa_noise",
     "sigma_d2",
     "k_theta",
+    "sensing",
 )
 
 

@@ -18,6 +18,11 @@ import numpy as np
 SINGLE = "single"
 MULTI = "multi"
 SAMPLERS = ("wrapped-normal", "von-mises")
+IDEAL = "ideal"
+AUDIO = "audio"
+SENSINGS = (IDEAL, AUDIO)  #: the paper's idealised readings, or microphones that hear
+SIGNALS = ("white", "pink")  #: what a source emits when no WAV file is given
+DOA_ALGORITHMS = ("srp", "normmusic")  #: pyroomacoustics.doa: SRP-PHAT, NormMUSIC
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,37 @@ class MultiSource:
 
 
 @dataclass(frozen=True)
+class Sensing:
+    """What an agent's microphones give: the paper's ideal intensities and noisy DoA, or audio.
+
+    With ``mode = "audio"`` the world synthesises every agent's six microphone frames (each
+    source a seeded noise signal or a WAV file, true fractional delays, spherical attenuation,
+    sensor noise) and the agent estimates the DoA and the intensities from them
+    (:mod:`soundseek.model.audio`, :mod:`soundseek.model.frontend`).
+    """
+
+    mode: str = IDEAL  #: 'ideal' (the paper's model, the default) or 'audio'
+    sample_rate: int = 16000  #: [Hz]
+    frame_len: int = 1024  #: samples per frame; one frame (one DoA estimate) per control period
+    signal: str = "white"  #: 'white' or 'pink' seeded noise per source
+    wav: tuple = ()  #: one mono WAV file per source at sample_rate (overrides ``signal``)
+    snr_db: float = 40.0  #: sensor SNR [dB] for one source heard at ``snr_ref_m``
+    snr_ref_m: float = 1.0  #: the distance at which ``snr_db`` holds [m] (a fixed noise floor)
+    speed_of_sound: float = 343.0  #: [m/s]
+    doa: str = "srp"  #: DoA algorithm: 'srp' (SRP-PHAT) or 'normmusic'
+    nfft: int = 256  #: STFT length of the DoA front end (frame_len / nfft snapshots)
+    fmin: float = 300.0  #: band of the DoA front end [Hz] ...
+    fmax: float = 3500.0  #: ... (below the array's spatial aliasing, c / (2 r))
+    grid_deg: float = 1.0  #: DoA search grid [deg]
+    room: tuple = ()  #: () anechoic, or (x_min, y_min, x_max, y_max) of a shoebox room [m]
+    rt60: float = 0.5  #: reverberation time of the room [s]
+
+    @property
+    def audio(self) -> bool:
+        return self.mode == AUDIO
+
+
+@dataclass(frozen=True)
 class Scenario:
     kind: str = MULTI
     seed: int = 0
@@ -102,6 +138,7 @@ class Scenario:
     control: Control = field(default_factory=Control)
     single: SingleSource = field(default_factory=SingleSource)
     multi: MultiSource = field(default_factory=MultiSource)
+    sensing: Sensing = field(default_factory=Sensing)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -128,7 +165,12 @@ class Scenario:
         return dataclasses.replace(self, **top)
 
     def to_dict(self) -> dict:
-        return _plain(dataclasses.asdict(self))
+        """The scenario as plain data; the default (ideal) sensing is left out, so an ideal
+        scenario reads, and fingerprints, as it did before audio sensing existed."""
+        d = _plain(dataclasses.asdict(self))
+        if self.sensing == Sensing():
+            del d["sensing"]
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -265,6 +307,7 @@ _SECTIONS = {
     "control": Control,
     "single": SingleSource,
     "multi": MultiSource,
+    "sensing": Sensing,
 }
 
 
@@ -359,6 +402,91 @@ def validate(s: Scenario) -> None:
         raise ValueError("single.leaders must be (0, 2): agents 1 and 3 lead the square")
     if not isinstance(s.seed, int) or isinstance(s.seed, bool):
         raise ValueError("seed must be an integer")
+    validate_sensing(s)
+
+
+def _int_in(name: str, value, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {value!r}")
+
+
+def _num_in(name: str, value, lo: float, hi: float) -> None:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or not lo <= value <= hi
+    ):
+        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
+
+
+def validate_sensing(s: Scenario) -> None:
+    """The [sensing] section: its values, and what audio asks of the rest of the scenario (a
+    control period that holds a frame, a room that holds the search area)."""
+    a = s.sensing
+    if a.mode not in SENSINGS:
+        raise ValueError(f"sensing.mode must be one of {SENSINGS}, got {a.mode!r}")
+    _int_in("sensing.sample_rate", a.sample_rate, 4000, 192000)
+    _int_in("sensing.frame_len", a.frame_len, 64, 16384)
+    _int_in("sensing.nfft", a.nfft, 16, 16384)
+    if a.frame_len < a.nfft:
+        raise ValueError("sensing.frame_len must hold at least one STFT of sensing.nfft samples")
+    if a.signal not in SIGNALS:
+        raise ValueError(f"sensing.signal must be one of {SIGNALS}, got {a.signal!r}")
+    if a.doa not in DOA_ALGORITHMS:
+        raise ValueError(f"sensing.doa must be one of {DOA_ALGORITHMS}, got {a.doa!r}")
+    _num_in("sensing.snr_db", a.snr_db, -20.0, 120.0)
+    _num_in("sensing.snr_ref_m", a.snr_ref_m, 0.01, 1000.0)
+    _num_in("sensing.speed_of_sound", a.speed_of_sound, 100.0, 2000.0)
+    _num_in("sensing.grid_deg", a.grid_deg, 0.05, 30.0)
+    _num_in("sensing.fmin", a.fmin, 1.0, a.sample_rate / 2.0)
+    _num_in("sensing.fmax", a.fmax, a.fmin, a.sample_rate / 2.0)
+    _num_in("sensing.rt60", a.rt60, 0.05, 3.0)
+    if not isinstance(a.wav, tuple) or not all(isinstance(w, str) and w for w in a.wav):
+        raise ValueError("sensing.wav must be a list of WAV file paths")
+    n_sources = 1 if s.kind == SINGLE else s.multi.n_targets
+    if a.wav and len(a.wav) != n_sources:
+        raise ValueError(
+            f"sensing.wav lists {len(a.wav)} files for {n_sources} sources: give one per source"
+        )
+    if a.room:
+        _check_room(s, a.room)
+    if not a.audio:
+        return
+    frame_s = a.frame_len / a.sample_rate
+    period_s = s.physics.steps_per_period * s.physics.ts
+    if period_s + 1e-12 < frame_s:
+        need = math.ceil(frame_s * 1e3)
+        raise ValueError(
+            f"audio sensing: the control period ({period_s * 1e3:g} ms) is shorter than a frame "
+            f"({a.frame_len} samples at {a.sample_rate} Hz = {frame_s * 1e3:g} ms): set "
+            f"physics.control_period_ms (--control-period) to at least {need}"
+        )
+
+
+def _check_room(s: Scenario, room) -> None:
+    if len(room) != 4 or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in room
+    ):
+        raise ValueError("sensing.room must be [x_min, y_min, x_max, y_max] in metres")
+    x0, y0, x1, y1 = room
+    if s.kind == SINGLE:
+        pts = list(s.single.starts) + [s.single.target]
+    else:
+        h = max(s.multi.start_half_side, s.multi.target_half_side)
+        pts = [(-h, -h), (h, h)]
+        pts += list(s.multi.targets or ())
+    margin = s.physics.mic_radius
+    lo_x = min(p[0] for p in pts) - margin
+    lo_y = min(p[1] for p in pts) - margin
+    hi_x = max(p[0] for p in pts) + margin
+    hi_y = max(p[1] for p in pts) + margin
+    if not (x0 < lo_x and y0 < lo_y and x1 > hi_x and y1 > hi_y):
+        raise ValueError(
+            f"sensing.room {list(room)} is smaller than the search area "
+            f"[{lo_x:g}, {lo_y:g}, {hi_x:g}, {hi_y:g}]: the room must hold every start, "
+            "source and microphone"
+        )
 
 
 def paper_single(

@@ -185,9 +185,29 @@ class Message(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True, gc=F
     t: Annotated[float, Meta(ge=0.0, le=1e9, description="s")]
 
 
+MAX_FRAME = 16384  #: samples per microphone in one audio frame
+
+
+class Audio(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """The six microphone frames of one control period (audio sensing): ``n`` samples per
+    microphone at ``rate`` Hz, as float32 little-endian, microphone after microphone, in ``pcm``
+    (the frame that ends at the sense's time ``t``)."""
+
+    rate: Annotated[int, Meta(ge=4000, le=192000, description="Hz")]
+    n: Annotated[int, Meta(ge=1, le=MAX_FRAME)]
+    pcm: Annotated[bytes, Meta(max_length=6 * MAX_FRAME * 4)]
+
+    def __post_init__(self) -> None:
+        if len(self.pcm) != 6 * self.n * 4:
+            raise ValueError(f"pcm holds {len(self.pcm)} bytes, not 6 x {self.n} float32")
+        if not np.isfinite(np.frombuffer(self.pcm, dtype="<f4")).all():
+            raise ValueError("pcm holds a sample that is not finite")
+
+
 class Sense(Message, tag="sense"):
     """world → agent, each control period: its own sensing (position, velocity, the six mic
-    intensities and the position at each physics step of the period)."""
+    intensities and the position at each physics step of the period; with audio sensing, one
+    row of zeros and the period's last position, and the microphones' frames in ``audio``)."""
 
     tick: Count
     p: Vec2
@@ -202,6 +222,7 @@ class Sense(Message, tag="sense"):
             list[tuple[AgentId, Annotated[int, Meta(ge=0, lt=2**40)]]], Meta(max_length=MAX_AGENTS)
         ]
     ) = UNSET
+    audio: Opt(Audio) = UNSET
 
 
 class Cmd(Message, tag="cmd"):
@@ -492,6 +513,11 @@ def _type(t) -> str:
         return f"map (≤ {t.max_length}) of {_type(t.key_type)} → {_type(t.value_type)}"
     if isinstance(t, mi.UnionType):
         return " or ".join(_type(x) for x in t.types)
+    if isinstance(t, mi.BytesType):
+        return f"bytes (≤ {t.max_length})"
+    if isinstance(t, mi.StructType):
+        inner = ", ".join(f"{f.name}: {_type(f.type)}" for f in t.fields)
+        return f"map {{{inner}}}"
     return {mi.BoolType: "bool", mi.NoneType: "nil"}[type(t)]
 
 

@@ -1,0 +1,231 @@
+"""What the microphones record under audio sensing: every source's signal, delayed and attenuated
+to every microphone, summed, plus sensor noise.
+
+Each source emits a seeded signal of unit mean square (white or pink noise, or a looped mono WAV
+file), scaled so that its power at distance d is the acoustics model's intensity
+W_0/(4π max(d, 1)²) (:mod:`soundseek.model.acoustics`): a frame's mean square estimates the
+intensity the ideal model gives, and a source twice as far gives a quarter of the power. The
+delay d/c is applied exactly (fractional, by a Hann-windowed sinc interpolator of
+:data:`TAPS` taps on the source's sampled signal). Sensor noise is white, independent per
+microphone, of the power that gives ``snr_db`` for one source heard at ``snr_ref_m`` (a fixed
+noise floor: farther sources are heard at a lower SNR). A frame is the ``frame_len`` samples that
+end at the period's end, heard from the agent's position then.
+
+Randomness: source j's signal comes from the stream (:data:`SOURCE_STREAM`, j), drawn forward in
+time; agent a's sensor noise in frame k from (:data:`SENSOR_STREAM`, a, k). A run's audio is
+thus a pure function of the scenario and its seed, whichever agents are live.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from soundseek.core import setup
+from soundseek.core.jit import kernel
+from soundseek.model.acoustics import N_MICS
+
+SOURCE_STREAM = 27_001  #: spawn key of the source signals (distinct from core.setup's streams)
+SENSOR_STREAM = 27_002  #: spawn key of the sensor noise
+TAPS = 32  #: taps of the fractional-delay interpolator
+MAX_RANGE_M = 600.0  #: sources farther than this from a microphone are not heard
+_BLOCK = 4096  #: source samples drawn at once
+
+# Paul Kellett's "economy" pink filter: three one-pole sections plus a direct path
+_PINK_A = np.array([0.99765, 0.96300, 0.57000])
+_PINK_G = np.array([0.0990460, 0.2965164, 1.0526913])
+_PINK_C = 0.1848
+
+
+def _pink_scale() -> float:
+    """1/std of the pink filter's output for unit white input (its exact stationary variance)."""
+    a, g, c = _PINK_A, _PINK_G, _PINK_C
+    var = float(np.sum(np.outer(g, g) / (1.0 - np.outer(a, a)))) + 2.0 * c * float(g.sum()) + c * c
+    return 1.0 / math.sqrt(var)
+
+
+@kernel
+def pink_filter(white, state, out):
+    """Filter ``white`` into ``out`` (same length), carrying the three sections in ``state``."""
+    b0, b1, b2 = state[0], state[1], state[2]
+    for i in range(white.shape[0]):
+        w = white[i]
+        b0 = 0.99765 * b0 + w * 0.0990460
+        b1 = 0.96300 * b1 + w * 0.2965164
+        b2 = 0.57000 * b2 + w * 1.0526913
+        out[i] = b0 + b1 + b2 + w * 0.1848
+    state[0], state[1], state[2] = b0, b1, b2
+
+
+@kernel
+def mix_frame(buf, buf_start, n0, mics, sources, near_power, fs_over_c, out):
+    """``out[h, i]``: what mic h (at ``mics[h]``) records at sample n0 + i from every source.
+
+    ``buf[j, m - buf_start]`` is source j's unit-power signal at sample m; source j reaches mic h
+    delayed by D = d·fs/c samples with amplitude sqrt(near_power / max(d, 1)²). The delayed
+    sample is s(n − D) = Σ_k s[n − ⌊D⌋ − k] sinc(k − f) w(k − f), f = D − ⌊D⌋, over the taps
+    k = −TAPS/2 + 1 … TAPS/2 with a Hann window w. A source too far for ``buf`` is not heard.
+    """
+    half = TAPS // 2
+    n_out = out.shape[1]
+    wts = np.empty(TAPS)
+    for h in range(mics.shape[0]):
+        for i in range(n_out):
+            out[h, i] = 0.0
+        for j in range(sources.shape[0]):
+            dx = mics[h, 0] - sources[j, 0]
+            dy = mics[h, 1] - sources[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            delay = d * fs_over_c
+            di = int(math.floor(delay))
+            f = delay - di
+            first = n0 - di - half - buf_start  # buffer index of the oldest sample needed
+            if first < 0:
+                continue
+            gain = math.sqrt(near_power / max(d * d, 1.0))
+            for t in range(TAPS):
+                x = (t - half + 1) - f
+                sinc = 1.0 if x == 0.0 else math.sin(math.pi * x) / (math.pi * x)
+                wts[t] = gain * sinc * 0.5 * (1.0 + math.cos(math.pi * x / half))
+            base = n0 - di - buf_start
+            for i in range(n_out):
+                acc = 0.0
+                m = base + i
+                for t in range(TAPS):
+                    acc += buf[j, m - (t - half + 1)] * wts[t]
+                out[h, i] += acc
+
+
+def load_wav(path: str, sample_rate: int) -> np.ndarray:
+    """A mono WAV file at ``sample_rate`` as float samples of unit mean square; anything else
+    (missing, unreadable, not mono, another rate, silent) is a ValueError saying so."""
+    from scipy.io import wavfile
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"sensing.wav: no such file: {path}")
+    try:
+        rate, data = wavfile.read(p)
+    except Exception as exc:  # scipy raises ValueError or struct errors on a bad file
+        raise ValueError(f"sensing.wav: {path} is not a readable WAV file ({exc})") from None
+    if data.ndim != 1:
+        raise ValueError(f"sensing.wav: {path} has {data.shape[1]} channels; give a mono file")
+    if rate != sample_rate:
+        raise ValueError(
+            f"sensing.wav: {path} is sampled at {rate} Hz, the scenario at {sample_rate} Hz: "
+            "resample the file or set sensing.sample_rate"
+        )
+    x = data.astype(np.float64)
+    if np.issubdtype(data.dtype, np.integer):
+        x /= float(np.iinfo(data.dtype).max)
+    x -= x.mean()
+    ms = float(np.mean(x * x)) if x.size else 0.0
+    if not x.size or not math.isfinite(ms) or ms <= 0.0:
+        raise ValueError(f"sensing.wav: {path} is silent")
+    return x / math.sqrt(ms)
+
+
+def check_inputs(s) -> None:
+    """Everything audio sensing reads from disk (the WAV files), checked before a run starts."""
+    if s.sensing.audio:
+        for path in s.sensing.wav:
+            load_wav(path, s.sensing.sample_rate)
+
+
+def noise_power(s) -> float:
+    """The sensor noise power: ``snr_db`` below one source's power at ``snr_ref_m``."""
+    a = s.sensing
+    near = s.physics.w0 / (4.0 * math.pi)
+    return near / max(a.snr_ref_m**2, 1.0) / 10.0 ** (a.snr_db / 10.0)
+
+
+class SourceSignals:
+    """Every source's signal, drawn forward in time and kept for the longest delay heard."""
+
+    def __init__(self, s, n_sources: int) -> None:
+        a = s.sensing
+        self.kind = a.signal
+        self.wavs = [load_wav(w, a.sample_rate) for w in a.wav]
+        self.gens = [setup.stream(s.seed, SOURCE_STREAM, j) for j in range(n_sources)]
+        self.pink = np.zeros((n_sources, 3))
+        self.scale = _pink_scale()
+        keep = int(math.ceil(MAX_RANGE_M / a.speed_of_sound * a.sample_rate))
+        self.size = keep + a.frame_len + 2 * TAPS
+        self.buf = np.zeros((n_sources, self.size))
+        self.start = -self.size  #: the sample index of buf[:, 0]; the sources sound before t = 0
+        self.end = -self.size
+        self.advance_to(0)
+
+    def advance_to(self, n_end: int) -> None:
+        """Draw the signals up to (not including) sample ``n_end``, dropping the oldest."""
+        while self.end < n_end:
+            take = min(_BLOCK, n_end - self.end, self.size)
+            new = np.empty((self.buf.shape[0], take))
+            for j in range(new.shape[0]):
+                new[j] = self._draw(j, self.end, take)
+            self.buf[:, :-take] = self.buf[:, take:]
+            self.buf[:, -take:] = new
+            self.end += take
+            self.start = self.end - self.size
+
+    def _draw(self, j: int, n0: int, take: int) -> np.ndarray:
+        if self.wavs:
+            w = self.wavs[j]
+            return w[np.arange(n0, n0 + take) % w.shape[0]]
+        white = self.gens[j].standard_normal(take)
+        if self.kind == "white":
+            return white
+        out = np.empty(take)
+        pink_filter(white, self.pink[j], out)
+        return out * self.scale
+
+
+class Synthesizer:
+    """The world's audio: each control period, every agent's six frames.
+
+    ``frames(pos, tick)`` returns float32 ``(n_agents, 6, frame_len)``: the frame ending at the
+    period's end time, each array centred at ``pos[a]`` (the microphones of
+    :func:`soundseek.model.acoustics.mic_offsets` around it).
+    """
+
+    def __init__(self, s, sources: np.ndarray, offsets: np.ndarray) -> None:
+        a = s.sensing
+        if a.room:
+            raise ValueError(
+                "sensing.room: reverberant rooms are not simulated yet; leave room empty (anechoic)"
+            )
+        self.s = s
+        self.sources = np.ascontiguousarray(sources, dtype=np.float64)
+        self.offsets = offsets
+        self.rate = a.sample_rate
+        self.n = a.frame_len
+        self.dt = s.physics.steps_per_period * s.physics.ts
+        self.near = s.physics.w0 / (4.0 * math.pi)
+        self.fs_over_c = a.sample_rate / a.speed_of_sound
+        self.sigma = math.sqrt(noise_power(s))
+        self.signals = SourceSignals(s, self.sources.shape[0])
+        self._out = np.empty((N_MICS, self.n))
+
+    def end_sample(self, tick: int) -> int:
+        """The sample index at the end of period ``tick``."""
+        return int(round(tick * self.dt * self.rate))
+
+    def frame(self, p, agent: int, tick: int) -> np.ndarray:
+        """Agent ``agent``'s six frames (float64, 6 × frame_len) at position p, period ``tick``."""
+        n_end = self.end_sample(tick)
+        sig = self.signals
+        sig.advance_to(n_end)
+        mics = np.ascontiguousarray(self.offsets + np.asarray(p, dtype=np.float64)[None, :])
+        out = self._out
+        mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.sources, self.near,
+                  self.fs_over_c, out)  # fmt: skip
+        noise = setup.stream(self.s.seed, SENSOR_STREAM, agent, tick)
+        return out + self.sigma * noise.standard_normal(out.shape)
+
+    def frames(self, pos: np.ndarray, tick: int) -> np.ndarray:
+        """Every agent's frames at the period's end, float32 (n_agents, 6, frame_len)."""
+        return np.stack([self.frame(pos[a], a, tick) for a in range(pos.shape[0])]).astype(
+            np.float32
+        )
