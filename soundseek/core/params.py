@@ -22,7 +22,9 @@ IDEAL = "ideal"
 AUDIO = "audio"
 SENSINGS = (IDEAL, AUDIO)  #: the paper's idealised readings, or microphones that hear
 SIGNALS = ("white", "pink")  #: what a source emits when no WAV file is given
-DOA_ALGORITHMS = ("srp", "normmusic")  #: pyroomacoustics.doa: SRP-PHAT, NormMUSIC
+#: SRP-PHAT vectorised here (checked against pyroomacoustics'), pyroomacoustics.doa's SRP-PHAT
+#: and NormMUSIC
+DOA_ALGORITHMS = ("srp-fast", "srp", "normmusic")
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,7 @@ class Sensing:
     snr_db: float = 40.0  #: sensor SNR [dB] for one source heard at ``snr_ref_m``
     snr_ref_m: float = 1.0  #: the distance at which ``snr_db`` holds [m] (a fixed noise floor)
     speed_of_sound: float = 343.0  #: [m/s]
-    doa: str = "srp"  #: DoA algorithm: 'srp' (SRP-PHAT) or 'normmusic'
+    doa: str = "srp-fast"  #: DoA algorithm: 'srp-fast', 'srp' (SRP-PHAT) or 'normmusic'
     nfft: int = 256  #: STFT length of the DoA front end (frame_len / nfft snapshots)
     fmin: float = 300.0  #: band of the DoA front end [Hz] ...
     fmax: float = 3500.0  #: ... (below the array's spatial aliasing, c / (2 r))

@@ -1,7 +1,8 @@
 """An agent's audio front end: the DoA and the six intensities from one frame of its microphones.
 
-The DoA is a standard far-field estimator of ``pyroomacoustics.doa`` (SRP-PHAT or NormMUSIC,
-``sensing.doa``) on the frame's STFT (``frame_len / nfft`` Hann-windowed snapshots, the band
+The DoA is a standard far-field estimator (``sensing.doa``): SRP-PHAT or NormMUSIC of
+``pyroomacoustics.doa``, or the same SRP-PHAT cost evaluated as one matrix product
+(:class:`SrpPhat`, ``srp-fast``), on the frame's STFT (``frame_len / nfft`` Hann-windowed snapshots, the band
 ``fmin``–``fmax``, a ``grid_deg`` azimuth grid). The intensity of microphone h is the frame's
 mean square less the known sensor noise power (clamped above zero): it estimates the ideal
 model's W_0/(4π d²). The measurement handed to the estimator is then the paper's: for an
@@ -18,7 +19,35 @@ import numpy as np
 from soundseek.model.audio import noise_power
 from soundseek.model.measurement import agent_measurement
 
-_ALGORITHMS = {"srp": "SRP", "normmusic": "NormMUSIC"}
+_ALGORITHMS = {"srp": "SRP", "normmusic": "NormMUSIC"}  #: names in pyroomacoustics.doa
+
+
+class SrpPhat:
+    """SRP-PHAT as one batched matrix product (``sensing.doa = "srp-fast"``): the cost that
+    ``pyroomacoustics.doa.SRP`` evaluates grid point by grid point, Σ_k Σ_snapshots
+    |a_k(θ)^H X̂_k|² with X̂ = X/|X| (the phase transform) and a_k(θ) the far-field steering
+    vector of bin k; ``tests/test_audio_frontend.py`` checks both give the same bearings.
+    """
+
+    def __init__(self, offsets, fs, nfft, c, grid, band) -> None:
+        lo = max(0, int(round(band[0] / fs * nfft)))  # the bins pyroomacoustics takes: [lo, hi)
+        hi = min(nfft // 2 + 1, int(round(band[1] / fs * nfft)))
+        self.bins = np.arange(lo, hi)
+        omega = 2.0 * np.pi * self.bins * fs / nfft  # (K,)
+        u = np.stack([np.cos(grid), np.sin(grid)])  # (2, G)
+        lead = offsets @ u / c  # (M, G): how early the wave from θ reaches each mic
+        # a^H row per (bin, grid point): the conjugate of exp(jω lead), (K, G, M)
+        self.steer_h = np.exp(-1j * omega[:, None, None] * lead.T[None, :, :])
+        self.grid = grid
+
+    def locate(self, X: np.ndarray) -> float:
+        """The grid azimuth of the highest steered response power of X (M, F, snapshots)."""
+        x = X[:, self.bins, :].transpose(1, 0, 2)  # (K, M, S)
+        mag = np.abs(x)
+        x = x / np.maximum(mag, 1e-12)
+        beams = np.matmul(self.steer_h, x)  # (K, G, S)
+        power = (beams.real**2 + beams.imag**2).sum(axis=(0, 2))
+        return float(self.grid[int(np.argmax(power))])
 
 
 def pcm_frame(pcm: bytes, n: int) -> np.ndarray:
@@ -30,8 +59,6 @@ class FrontEnd:
     """The DoA and intensity estimator of one agent (its array: ``offsets``, 6 × 2 [m])."""
 
     def __init__(self, s, offsets: np.ndarray) -> None:
-        import pyroomacoustics as pra
-
         a = s.sensing
         self.nfft = a.nfft
         self.snapshots = a.frame_len // a.nfft
@@ -40,9 +67,17 @@ class FrontEnd:
         self.offsets = np.ascontiguousarray(offsets, dtype=np.float64)
         self.beta = s.multi.beta
         grid = np.deg2rad(np.arange(0.0, 360.0, a.grid_deg))
-        self.doa = pra.doa.algorithms[_ALGORITHMS[a.doa]](
-            self.offsets.T, a.sample_rate, a.nfft, c=a.speed_of_sound, num_src=1, azimuth=grid
-        )
+        if a.doa == "srp-fast":
+            self.fast = SrpPhat(
+                self.offsets, a.sample_rate, a.nfft, a.speed_of_sound, grid, self.band
+            )
+        else:
+            import pyroomacoustics as pra
+
+            self.fast = None
+            self.doa = pra.doa.algorithms[_ALGORITHMS[a.doa]](
+                self.offsets.T, a.sample_rate, a.nfft, c=a.speed_of_sound, num_src=1, azimuth=grid
+            )
         self.window = np.hanning(a.nfft)
 
     def stft(self, frame: np.ndarray) -> np.ndarray:
@@ -52,8 +87,11 @@ class FrontEnd:
 
     def bearing(self, frame: np.ndarray) -> float:
         """The DoA estimate [rad, (−π, π]] of the loudest source in ``frame`` (6 × frame_len)."""
-        self.doa.locate_sources(self.stft(frame), num_src=1, freq_range=self.band)
-        th = float(self.doa.azimuth_recon[0])
+        if self.fast is not None:
+            th = self.fast.locate(self.stft(frame))
+        else:
+            self.doa.locate_sources(self.stft(frame), num_src=1, freq_range=self.band)
+            th = float(self.doa.azimuth_recon[0])
         return math.atan2(math.sin(th), math.cos(th))
 
     def intensities(self, frame: np.ndarray) -> np.ndarray:
