@@ -1088,6 +1088,28 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _add_calibrate(sub) -> None:
+    from soundseek.app import calibrate
+
+    p = sub.add_parser(
+        "calibrate",
+        help="the audio front end's DoA error over distances and SNRs: the k_θ and outlier "
+        "rate its estimator should use",
+    )
+    _add_run_args(p)
+    calibrate.add_arguments(p)
+    p.set_defaults(func=_calibrate)
+
+
+def _calibrate(args) -> int:
+    from soundseek.app import calibrate
+
+    args.sensing = "audio"
+    if args.control_period is None:  # no run: any period that holds a frame
+        args.control_period = 5000
+    return calibrate.command(build_scenario(args), args)
+
+
 # ------------------------------------------------------------------ the command
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
@@ -1108,6 +1130,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_table2,
         _add_robustness,
         _add_plot,
+        _add_calibrate,
         loginfo.add_parser,
     ):
         add(sub)
