@@ -135,7 +135,7 @@ def test_audio_frames_cross_the_wire_and_bad_ones_are_refused():
     [
         ({"physics__control_period_ms": 10}, r"control period \(10 ms\) is shorter than a frame"),
         ({"sensing__snr_db": 500.0}, "sensing.snr_db must be a number in"),
-        ({"sensing__rt60": 9.0}, "sensing.rt60 must be a number in"),
+        ({"sensing__rt60": 20.0}, "sensing.rt60 must be a number in"),
         ({"sensing__room": (-20.0, -20.0, 20.0, 20.0)}, "smaller than the search area"),
         ({"sensing__doa": "beamformer"}, "sensing.doa must be one of"),
         ({"sensing__wav": ("a.wav",)}, "1 files for 5 sources"),
@@ -189,3 +189,30 @@ def test_ideal_scenarios_serialise_as_before():
     a = audio_scenario(snr_db=20.0)
     assert a.to_dict()["sensing"]["mode"] == "audio"
     assert Scenario.from_dict(a.to_dict()) == a and a.fingerprint() != s.fingerprint()
+
+
+# ------------------------------------------------------------------ a reverberant room
+ROOM = (-31.0, -31.0, 31.0, 31.0)
+
+
+def test_a_room_adds_the_image_sources_energy_and_keeps_the_direct_bearing():
+    from soundseek.model.audio import MAX_IMAGES, room_images
+
+    s = audio_scenario(room=ROOM, rt60=2.0)
+    pos, amp, which = room_images(s, np.array([at(25.0, 170.0)]))
+    assert 10 < amp.shape[0] <= MAX_IMAGES and set(which) == {0}
+    assert np.allclose(pos[np.argmax(amp)], at(25.0, 170.0)) and amp.max() == 1.0  # direct path
+    dry = synth([at(25.0, 170.0)])
+    wet = Synthesizer(s, np.array([at(25.0, 170.0)]), OFFSETS)
+    p_dry = np.mean([np.mean(dry.frame([0, 0], 0, k) ** 2) for k in range(8)])
+    p_wet = np.mean([np.mean(wet.frame([0, 0], 0, k) ** 2) for k in range(8)])
+    assert p_wet > 1.2 * p_dry
+    front = FrontEnd(s, OFFSETS)
+    near = Synthesizer(s, np.array([at(3.0, 40.0)]), OFFSETS)
+    assert math.degrees(front.bearing(near.frame([0, 0], 0, 3))) == pytest.approx(40.0, abs=3.0)
+
+
+def test_a_room_too_large_for_its_rt60_is_one_clear_error():
+    s = audio_scenario(room=ROOM, rt60=0.5)
+    with pytest.raises(ValueError, match="too short for a 62 x 62 m room"):
+        check_inputs(s)

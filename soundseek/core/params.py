@@ -124,7 +124,7 @@ class Sensing:
     fmax: float = 3500.0  #: ... (below the array's spatial aliasing, c / (2 r))
     grid_deg: float = 1.0  #: DoA search grid [deg]
     room: tuple = ()  #: () anechoic, or (x_min, y_min, x_max, y_max) of a shoebox room [m]
-    rt60: float = 0.5  #: reverberation time of the room [s]
+    rt60: float = 2.0  #: reverberation time of the room [s] (Sabine: a 62 m room needs ≥ 1.8 s)
 
     @property
     def audio(self) -> bool:
@@ -443,7 +443,7 @@ def validate_sensing(s: Scenario) -> None:
     _num_in("sensing.grid_deg", a.grid_deg, 0.05, 30.0)
     _num_in("sensing.fmin", a.fmin, 1.0, a.sample_rate / 2.0)
     _num_in("sensing.fmax", a.fmax, a.fmin, a.sample_rate / 2.0)
-    _num_in("sensing.rt60", a.rt60, 0.05, 3.0)
+    _num_in("sensing.rt60", a.rt60, 0.05, 10.0)
     if not isinstance(a.wav, tuple) or not all(isinstance(w, str) and w for w in a.wav):
         raise ValueError("sensing.wav must be a list of WAV file paths")
     n_sources = 1 if s.kind == SINGLE else s.multi.n_targets

@@ -4,7 +4,8 @@ to every microphone, summed, plus sensor noise.
 Each source emits a seeded signal of unit mean square (white or pink noise, or a looped mono WAV
 file), scaled so that its power at distance d is the acoustics model's intensity
 W_0/(4π max(d, 1)²) (:mod:`soundseek.model.acoustics`): a frame's mean square estimates the
-intensity the ideal model gives, and a source twice as far gives a quarter of the power. The
+intensity the ideal model gives, and a source twice as far gives a quarter of the power. In a room
+(``sensing.room``) every source also sounds from its image sources (:func:`room_images`). The
 delay d/c is applied exactly (fractional, by a Hann-windowed sinc interpolator of
 :data:`TAPS` taps on the source's sampled signal). Sensor noise is white, independent per
 microphone, of the power that gives ``snr_db`` for one source heard at ``snr_ref_m`` (a fixed
@@ -60,11 +61,13 @@ def pink_filter(white, state, out):
 
 
 @kernel
-def mix_frame(buf, buf_start, n0, mics, sources, near_power, fs_over_c, out):
+def mix_frame(buf, buf_start, n0, mics, sources, amp, which, near_power, fs_over_c, out):
     """``out[h, i]``: what mic h (at ``mics[h]``) records at sample n0 + i from every source.
 
-    ``buf[j, m - buf_start]`` is source j's unit-power signal at sample m; source j reaches mic h
-    delayed by D = d·fs/c samples with amplitude sqrt(near_power / max(d, 1)²). The delayed
+    ``sources[j]`` emits the signal ``buf[which[j]]`` (``buf[w, m - buf_start]``, unit power, at
+    sample m) scaled by ``amp[j]`` (1 for a real source; an image source of a room: its
+    reflections' damping); it reaches mic h delayed by D = d·fs/c samples with amplitude
+    amp[j]·sqrt(near_power / max(d, 1)²). The delayed
     sample is s(n − D) = Σ_k s[n − ⌊D⌋ − k] sinc(k − f) w(k − f), f = D − ⌊D⌋, over the taps
     k = −TAPS/2 + 1 … TAPS/2 with a Hann window w. A source too far for ``buf`` is not heard.
     """
@@ -84,17 +87,18 @@ def mix_frame(buf, buf_start, n0, mics, sources, near_power, fs_over_c, out):
             first = n0 - di - half - buf_start  # buffer index of the oldest sample needed
             if first < 0:
                 continue
-            gain = math.sqrt(near_power / max(d * d, 1.0))
+            gain = amp[j] * math.sqrt(near_power / max(d * d, 1.0))
             for t in range(TAPS):
                 x = (t - half + 1) - f
                 sinc = 1.0 if x == 0.0 else math.sin(math.pi * x) / (math.pi * x)
                 wts[t] = gain * sinc * 0.5 * (1.0 + math.cos(math.pi * x / half))
             base = n0 - di - buf_start
+            w = which[j]
             for i in range(n_out):
                 acc = 0.0
                 m = base + i
                 for t in range(TAPS):
-                    acc += buf[j, m - (t - half + 1)] * wts[t]
+                    acc += buf[w, m - (t - half + 1)] * wts[t]
                 out[h, i] += acc
 
 
@@ -128,10 +132,21 @@ def load_wav(path: str, sample_rate: int) -> np.ndarray:
 
 
 def check_inputs(s) -> None:
-    """Everything audio sensing reads from disk (the WAV files), checked before a run starts."""
-    if s.sensing.audio:
-        for path in s.sensing.wav:
-            load_wav(path, s.sensing.sample_rate)
+    """What audio sensing needs beyond the scenario (its WAV files, pyroomacoustics for its
+    DoA algorithm), checked before a run starts; a ValueError says what is wrong."""
+    if not s.sensing.audio:
+        return
+    for path in s.sensing.wav:
+        load_wav(path, s.sensing.sample_rate)
+    room_images(s, setup.sources(s))
+    if s.sensing.doa != "srp-fast":
+        try:
+            import pyroomacoustics  # noqa: F401
+        except ImportError:
+            raise ValueError(
+                f"sensing.doa = {s.sensing.doa!r} needs pyroomacoustics: "
+                "pip install 'soundseek[audio]' (or use sensing.doa = 'srp-fast')"
+            ) from None
 
 
 def noise_power(s) -> float:
@@ -139,6 +154,55 @@ def noise_power(s) -> float:
     a = s.sensing
     near = s.physics.w0 / (4.0 * math.pi)
     return near / max(a.snr_ref_m**2, 1.0) / 10.0 ** (a.snr_db / 10.0)
+
+
+MAX_IMAGES = 64  #: image sources kept per source in a room (the strongest)
+MIN_DAMPING = 1e-3  #: images damped more (−60 dB, the RT60's decay) are dropped
+
+
+def room_images(s, sources: np.ndarray) -> tuple:
+    """(positions (n, 2), amplitudes (n,), source index (n,)) of every source and, in a room
+    (``sensing.room``), its image sources by pyroomacoustics' image-source method: a 2-D
+    shoebox whose wall absorption and reflection order give ``sensing.rt60`` by Sabine's
+    formula (``pyroomacoustics.inverse_sabine``). Per source the :data:`MAX_IMAGES` strongest
+    images with damping ≥ :data:`MIN_DAMPING` are kept (ranked by damping over the distance
+    to the room's centre). A room and RT60 that Sabine's formula cannot join is a ValueError.
+    """
+    a = s.sensing
+    n = sources.shape[0]
+    if not a.room:
+        return sources.copy(), np.ones(n), np.arange(n, dtype=np.int64)
+    try:
+        import pyroomacoustics as pra
+    except ImportError:
+        raise ValueError(
+            "sensing.room needs pyroomacoustics: pip install 'soundseek[audio]'"
+        ) from None
+    x0, y0, x1, y1 = a.room
+    dim = [x1 - x0, y1 - y0]
+    try:
+        absorption, order = pra.inverse_sabine(a.rt60, dim, c=a.speed_of_sound)
+    except ValueError:
+        raise ValueError(
+            f"sensing.rt60 = {a.rt60:g} s is too short for a {dim[0]:g} x {dim[1]:g} m room "
+            "(its walls would absorb more than all the sound): raise sensing.rt60"
+        ) from None
+    room = pra.ShoeBox(dim, fs=a.sample_rate, materials=pra.Material(absorption), max_order=order)
+    for p in sources:
+        room.add_source([p[0] - x0, p[1] - y0])
+    room.add_microphone([dim[0] / 2.0, dim[1] / 2.0])
+    room.image_source_model()
+    pos, amp, which = [], [], []
+    centre = np.array([[dim[0] / 2.0], [dim[1] / 2.0]])
+    for j, src in enumerate(room.sources):
+        damp = np.asarray(src.damping)[0]
+        dist = np.maximum(np.hypot(*(src.images - centre)), 1.0)
+        keep = np.flatnonzero(damp >= MIN_DAMPING)
+        keep = keep[np.argsort(-(damp[keep] / dist[keep]), kind="stable")][:MAX_IMAGES]
+        pos.append(src.images[:, keep].T + np.array([x0, y0]))
+        amp.append(damp[keep])
+        which.append(np.full(keep.shape[0], j, dtype=np.int64))
+    return np.concatenate(pos), np.concatenate(amp), np.concatenate(which)
 
 
 class SourceSignals:
@@ -192,10 +256,6 @@ class Synthesizer:
 
     def __init__(self, s, sources: np.ndarray, offsets: np.ndarray) -> None:
         a = s.sensing
-        if a.room:
-            raise ValueError(
-                "sensing.room: reverberant rooms are not simulated yet; leave room empty (anechoic)"
-            )
         self.s = s
         self.sources = np.ascontiguousarray(sources, dtype=np.float64)
         self.offsets = offsets
@@ -206,6 +266,7 @@ class Synthesizer:
         self.fs_over_c = a.sample_rate / a.speed_of_sound
         self.sigma = math.sqrt(noise_power(s))
         self.signals = SourceSignals(s, self.sources.shape[0])
+        self.virt, self.amp, self.which = room_images(s, self.sources)
         self._out = np.empty((N_MICS, self.n))
 
     def end_sample(self, tick: int) -> int:
@@ -219,8 +280,8 @@ class Synthesizer:
         sig.advance_to(n_end)
         mics = np.ascontiguousarray(self.offsets + np.asarray(p, dtype=np.float64)[None, :])
         out = self._out
-        mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.sources, self.near,
-                  self.fs_over_c, out)  # fmt: skip
+        mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.virt, self.amp, self.which,
+                  self.near, self.fs_over_c, out)  # fmt: skip
         noise = setup.stream(self.s.seed, SENSOR_STREAM, agent, tick)
         return out + self.sigma * noise.standard_normal(out.shape)
 
