@@ -467,8 +467,13 @@ def validate_sensing(s: Scenario) -> None:
 
 
 def _check_room(s: Scenario, room) -> None:
-    if len(room) != 4 or not all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in room
+    if (
+        not isinstance(room, tuple)
+        or len(room) != 4
+        or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in room
+        )
     ):
         raise ValueError("sensing.room must be [x_min, y_min, x_max, y_max] in metres")
     x0, y0, x1, y1 = room
