@@ -45,7 +45,9 @@ def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
         src = np.array(
             [[distance * math.cos(math.radians(deg)), distance * math.sin(math.radians(deg))]]
         )
-        frame = Synthesizer(s, src, offsets).frame([0.0, 0.0], 0, k + 1)
+        # frame k: its own source signal and sensor noise (a seed of its own), heard at t = 0
+        sk = s.replace(seed=s.seed * 1_000_003 + k)
+        frame = Synthesizer(sk, src, offsets).frame([0.0, 0.0], 0, 0)
         step, theta = front.explorer_measurement(frame)
         errors.append(float(wrap_deg(math.degrees(theta) - deg)))
         ideal = np.empty(6)
