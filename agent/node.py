@@ -24,6 +24,7 @@ from soundseek.core import setup, wire
 from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
+from soundseek.model.audio_listening import audio_explorer_tick
 from soundseek.model.control import bearing_command
 from soundseek.model.exploration import (
     Escapes,
@@ -43,7 +44,8 @@ from soundseek.model.formation import (
     new_formation_state,
     new_leader_state,
 )
-from soundseek.model.measurement import escape_window, mean_intensity, noise_window
+from soundseek.model.frontend import SilentNoise, front_end, sense_frame
+from soundseek.model.measurement import Window, escape_window, mean_intensity, noise_window
 from soundseek.model.metrics import explorer_vector, leader_vector, tick_time
 
 ANTI_ENTROPY_S = 1.0  #: period of whole-replica broadcasts [s of sim time] ...
@@ -235,6 +237,7 @@ class Explorer(Agent):
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         super().__init__(scenario, run, ident, fault_model=fault_model)
         self.offsets = mic_offsets(scenario.physics.mic_radius)
+        self.front = front_end(scenario, self.offsets)  # audio sensing's DoA, None if ideal
         self.e = new_explorer_state(self.start_p, ident)
         self.noise = noise_window(scenario, [ident])
         self.escape = escape_window(scenario, [ident])
@@ -347,9 +350,25 @@ class Explorer(Agent):
         self.noise.refill(m + 1)
         self.escape.refill(1)
         r = self.replica
-        ux, uy = explorer_step(
-            self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
-        )
+        if self.front is None:
+            ux, uy = explorer_step(
+                self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
+            )
+        else:  # audio sensing: (s, θ) measured from the period's frame
+            esc, maps = self.escape_arrays, self.maps
+            ux, uy = audio_explorer_tick(
+                self.front,
+                sense_frame(sense),
+                self.e,
+                w.pos,
+                w.vel,
+                esc.values,
+                esc.pos,
+                maps.areas,
+                maps.growths,
+                maps.counts,
+                self.prm,
+            )
         ux, uy = self.age.command(sense, self.e[0], ux, uy)
         e = explorer_report(self.e)
         self.tick = k
@@ -424,9 +443,17 @@ class Explorer(Agent):
 class FormationMember(Agent):
     """A member of the single-source formation: it shares its reading of every period."""
 
+    def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
+        super().__init__(scenario, run, ident, fault_model=fault_model)
+        self.front = front_end(scenario, mic_offsets(scenario.physics.mic_radius))
+        self.cap = scenario.physics.w0 / (4.0 * math.pi)  # no reading beyond a source at 1 m
+
     def _reading(self, sense: wire.Sense) -> tuple:
         """(its mean intensity at each step of the period, the reading message)."""
-        intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
+        if self.front is not None:  # audio sensing: one reading, from the period's frame
+            intens = [self.front.mean_intensity(sense_frame(sense), self.cap)]
+        else:
+            intens = [float(mean_intensity(row)) for row in np.asarray(sense.mics, dtype=float)]
         return intens, self._msg(
             "reading",
             wire.key_reading(self.run, self.id),
@@ -486,6 +513,8 @@ class FormationLeader(FormationMember):
         self.f = new_formation_state()
         self.lead = new_leader_state([self.start_p])
         self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
+        if self.front is not None:  # audio sensing: the frames carry the noise
+            self.noise = Window([SilentNoise()], z=np.float64, eps=np.float64)
 
     def subscriptions(self) -> list:
         return super().subscriptions() + [wire.prefix(self.run) + "/formation/reading/*"]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from soundseek import __version__
 from soundseek.core import params
+from soundseek.model import audio
 from soundseek.runtime import zconfig
 from soundseek.runtime.priority import PRIORITIES
 
@@ -128,7 +129,11 @@ def build_scenario(args) -> params.Scenario:
             changes["estimation__sigma_d2"] = args.sigma_d2
         if args.k_theta is not None:
             changes["estimation__k_theta"] = args.k_theta
-        return s.replace(**changes) if changes else s
+        if getattr(args, "sensing", None) is not None:
+            changes["sensing__mode"] = args.sensing
+        s = s.replace(**changes) if changes else s
+        audio.check_inputs(s)
+        return s
     except (ValueError, TypeError) as exc:
         raise SystemExit(f"soundseek: bad scenario: {exc}")
 
@@ -172,6 +177,12 @@ def _add_run_args(p) -> None:
     p.add_argument("--doa-noise", choices=params.SAMPLERS, help="DoA noise sampler")
     p.add_argument("--sigma-d2", type=float, help="step noise variance σ_d² [m²] (default 0.01)")
     p.add_argument("--k-theta", type=float, help="DoA concentration k_θ (default 100)")
+    p.add_argument(
+        "--sensing",
+        choices=params.SENSINGS,
+        help="ideal: the paper's intensities and noisy DoA (default); audio: microphone frames, "
+        "DoA and intensities estimated from them (needs a control period that holds a frame)",
+    )
     p.add_argument("--run", default="local", help="run name (the key prefix)")
     p.add_argument("--faults", metavar="FILE.toml", help="communication faults to inject")
 
@@ -565,6 +576,7 @@ _SCENARIO_OPTIONS = (
     "doa_noise",
     "sigma_d2",
     "k_theta",
+    "sensing",
 )
 
 
@@ -1096,6 +1108,28 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _add_calibrate(sub) -> None:
+    from soundseek.app import calibrate
+
+    p = sub.add_parser(
+        "calibrate",
+        help="the audio front end's DoA error over distances and SNRs: the k_θ and outlier "
+        "rate its estimator should use",
+    )
+    _add_run_args(p)
+    calibrate.add_arguments(p)
+    p.set_defaults(func=_calibrate)
+
+
+def _calibrate(args) -> int:
+    from soundseek.app import calibrate
+
+    args.sensing = "audio"
+    if args.control_period is None:  # no run: any period that holds a frame
+        args.control_period = 5000
+    return calibrate.command(build_scenario(args), args)
+
+
 # ------------------------------------------------------------------ the command
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="soundseek", description=__doc__)
@@ -1116,6 +1150,7 @@ def make_parser() -> argparse.ArgumentParser:
         _add_table2,
         _add_robustness,
         _add_plot,
+        _add_calibrate,
         loginfo.add_parser,
     ):
         add(sub)
