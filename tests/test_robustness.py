@@ -263,3 +263,22 @@ def test_table2_reports_an_unreachable_cluster_in_one_line(tmp_path):
     )  # fmt: skip
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "cannot reach the Dask scheduler" in r.stderr
+
+
+def test_report_and_resume_refuse_a_foreign_csv_in_one_line(tmp_path):
+    old = ROOT / "results" / "robustness" / "robustness.csv"
+    cases = [
+        (tmp_path / "none", ["--report"], "no sweep in"),
+        (tmp_path / "foreign", ["--report"], "is not a robustness sweep's CSV"),
+        # the first study's CSV lacks this version's columns: a sweep does not append to it
+        (tmp_path / "old", ["--configs", "clean", "--seeds", "1"], "holds another sweep"),
+    ]
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "robustness.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "robustness.csv").write_text(old.read_text())
+    for out, args, says in cases:
+        r = _cli("robustness", "--out", out, *args, env=_env(), timeout=120)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and says in lines[0], r.stderr
+    assert (tmp_path / "old" / "robustness.csv").read_text() == old.read_text()

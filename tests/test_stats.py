@@ -95,3 +95,40 @@ def test_mean_ci_is_the_t_interval():
     m, h, n = stats.mean_ci([3, 4, 5, 4])
     assert (m, n) == (4.0, 4)
     assert h == pytest.approx(3.182446 * 0.816497 / 2, rel=1e-5)  # t(0.975, 3) · sd / √n
+
+
+def test_a_constant_nonzero_difference_is_a_sign_test():
+    """Every seed 0.1 s apart (the status sampling's step): no spread for a t test; the sign
+    test's p is 2 / 2^20 and the interval is not shown."""
+    p = stats.paired([-0.1] * 20)
+    assert (p.test, p.down, p.sd) == ("sign", 20, 0.0) and p.p == pytest.approx(2 / 2**20)
+    cells = stats.comparison_cells(p, stats.Metric("x", "x", 1), 0.1)
+    assert cells[0] == "20 of 20 (0↑ 20↓)" and cells[2] == "(no spread)" and cells[4] == ""
+
+
+def _row(**kw) -> dict:
+    row = {"config": "c", "run": "0", "agents": "4", "sources": "5", "duration_s": "700.0",
+           "located": "2", "detections": "5", "replicas_differ_fraction": "0.01",
+           "map_equal_after_s": "0.35", "period_s": "0.100", "broadcast_s": "1.000",
+           "t_located_1": "100.0", "t_located_2": "350.5", "t_located_3": "",
+           "t_located_4": "", "t_located_5": ""}  # fmt: skip
+    row.update(kw)
+    return row
+
+
+def test_the_derived_metrics_follow_their_definitions():
+    m = {x.key: x for x in stats.METRICS}
+    r = _row()
+    assert m["per_agent_hour"].value(r) == pytest.approx(2 / (4 * 700 / 3600))
+    # restricted times: a censored time counts as the run's duration
+    assert [m[k].value(r) for k in ("t1", "t2", "t3", "tall")] == [100.0, 350.5, 700.0, 700.0]
+    assert m["tall"].value(_row(sources="2")) == 350.5
+    assert m["per_source"].value(r) == 2.5 and m["per_source"].value(_row(located="0")) is None
+    # drift net of one 0.1 s status sample per detection; a team of 1 has no floor
+    assert m["net_drift"].value(r) == pytest.approx(0.01 - 5 * 0.1 / 700)
+    assert m["net_drift"].value(_row(agents="1")) == 0.01
+    assert m["repair_periods"].value(r) == pytest.approx(3.5)
+    assert m["repair_broadcasts"].value(r) == pytest.approx(0.35)
+    assert m["repair_periods"].value(_row(map_equal_after_s="")) is None
+    # a column an older CSV does not have is a missing value, not an error
+    assert stats.values([_row()], m["redundant_moving_s"], "c") == {0: None}
