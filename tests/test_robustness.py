@@ -42,7 +42,10 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     assert {"no comm", "team 1", "team 2", "team 8", "partition 120 s", "bursty 0.8"} <= set(names)
     assert {"common 8: no comm", "clustered 4: loss 0.8", "team 8: no comm"} <= set(names)
     assert [c[0] for c in robustness.select("dropout")] == names[:16]
-    assert len(robustness.select("sharing,clean")) == 15
+    assert len(robustness.select("sharing,clean")) == 16  # with team 8, the base of team 8: …
+    assert [c[0] for c in robustness.select("common 8: no comm,bursty 0.5")] == [
+        "clean", "bursty 0.5", "common 8: clean", "common 8: no comm",
+    ]  # fmt: skip
     for name, agents, loss, burst, part, setting, _group in robustness.configs():
         plan = parse_faults(robustness._doc(loss, burst, part, agents, 700.0), agents, 700.0)
         assert plan.empty == (loss == 0 and part == 0)

@@ -196,7 +196,7 @@ def panels(names: list) -> list:
 
 def select(names: str | None) -> list:
     """The configurations named in a comma-separated list (configuration or group names: all
-    when None), in table order."""
+    when None), with the base each is compared with (:func:`base_of`), in table order."""
     every = configs()
     if not names:
         return every
@@ -210,7 +210,9 @@ def select(names: str | None) -> list:
             )
     if not wanted:
         raise SweepError("no configuration given")
-    return [c for c in every if c[0] in wanted or c[6] in wanted]
+    chosen = {c[0] for c in every if c[0] in wanted or c[6] in wanted}
+    chosen |= {base_of(n) for n in chosen}
+    return [c for c in every if c[0] in chosen]
 
 
 def partition_start(duration: float, start: float = PARTITION_START) -> float:
