@@ -42,7 +42,10 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     assert {"no comm", "team 1", "team 2", "team 8", "partition 120 s", "bursty 0.8"} <= set(names)
     assert {"common 8: no comm", "clustered 4: loss 0.8", "team 8: no comm"} <= set(names)
     assert [c[0] for c in robustness.select("dropout")] == names[:16]
-    assert len(robustness.select("sharing,clean")) == 15
+    assert len(robustness.select("sharing,clean")) == 16  # with team 8, the base of team 8: …
+    assert [c[0] for c in robustness.select("common 8: no comm,bursty 0.5")] == [
+        "clean", "bursty 0.5", "common 8: clean", "common 8: no comm",
+    ]  # fmt: skip
     for name, agents, loss, burst, part, setting, _group in robustness.configs():
         plan = parse_faults(robustness._doc(loss, burst, part, agents, 700.0), agents, 700.0)
         assert plan.empty == (loss == 0 and part == 0)
@@ -263,3 +266,22 @@ def test_table2_reports_an_unreachable_cluster_in_one_line(tmp_path):
     )  # fmt: skip
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "cannot reach the Dask scheduler" in r.stderr
+
+
+def test_report_and_resume_refuse_a_foreign_csv_in_one_line(tmp_path):
+    old = ROOT / "results" / "robustness" / "robustness.csv"
+    cases = [
+        (tmp_path / "none", ["--report"], "no sweep in"),
+        (tmp_path / "foreign", ["--report"], "is not a robustness sweep's CSV"),
+        # the first study's CSV lacks this version's columns: a sweep does not append to it
+        (tmp_path / "old", ["--configs", "clean", "--seeds", "1"], "holds another sweep"),
+    ]
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "robustness.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "robustness.csv").write_text(old.read_text())
+    for out, args, says in cases:
+        r = _cli("robustness", "--out", out, *args, env=_env(), timeout=120)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and says in lines[0], r.stderr
+    assert (tmp_path / "old" / "robustness.csv").read_text() == old.read_text()
