@@ -80,7 +80,7 @@ def test_a_source_at_a_known_bearing_gives_that_bearing(doa):
         syn = Synthesizer(s, np.array([at(10.0, deg + 0.3)]), OFFSETS)
         est = math.degrees(front.bearing(syn.frame([0.0, 0.0], 0, 4)))
         errors.append((est - deg - 0.3 + 180.0) % 360.0 - 180.0)
-    # at 10 m and 40 dB SNR at 1 m (20 dB here) the calibration gives a spread of about 1°
+    # at 12 m and 40 dB SNR at 1 m the calibration gives an RMS error of 0.36°
     # (results/audio/calibration.json); a 1° grid adds ±0.5°
     assert max(abs(e) for e in errors) <= 3.0
     assert abs(np.mean(errors)) <= 1.0

@@ -3,7 +3,8 @@ each run once in memory at a 64 ms control period with ideal sensing and with au
 
     python results/audio/study.py --out results/audio [--single-limit 600] [--multi-duration 120]
 
-Writes study.json (one row per run) and study.png. Every cell is one seed: a preliminary look,
+Writes study.json (one row per run) and study.png. The ideal-1ms cells are the paper's own 1 ms
+loop; ideal cells run on the batch engine, audio cells on the node engine (in memory). Every cell is one seed: a preliminary look,
 not the paper's tables (those need many seeds per cell).
 """
 
@@ -15,7 +16,7 @@ import time
 from pathlib import Path
 
 from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime import batch, engine
 
 #: (scenario, sensing, SNR dB at 1 m or None, estimation.k_theta): k_θ = 100 is the paper's
 #: synthetic noise; audio runs use the calibrated k_θ of results/audio/calibration (40 dB)
@@ -26,6 +27,8 @@ CELLS = [
     ("multi", "ideal", None, 100.0),
     ("multi", "audio", 40.0, 17000.0),
     ("multi", "audio", 60.0, 17000.0),
+    ("single", "ideal-1ms", None, 100.0),  # the paper's own discretisation (batch engine)
+    ("multi", "ideal-1ms", None, 100.0),
 ]
 
 
@@ -34,7 +37,8 @@ def scenario(kind: str, mode: str, snr, k_theta: float, args) -> Scenario:
         s = paper_single(seed=args.seed, time_limit=args.single_limit)
     else:
         s = Scenario(seed=args.seed).replace(multi__duration=args.multi_duration)
-    s = s.replace(physics__control_period_ms=64, estimation__k_theta=k_theta)
+    period = 1 if mode == "ideal-1ms" else 64
+    s = s.replace(physics__control_period_ms=period, estimation__k_theta=k_theta)
     if mode == "audio":
         s = s.replace(sensing__mode="audio", sensing__snr_db=snr)
     return s
@@ -44,7 +48,10 @@ def run(cell, args) -> dict:
     kind, mode, snr, k_theta = cell
     s = scenario(kind, mode, snr, k_theta, args)
     w0, c0 = time.perf_counter(), time.process_time()
-    out = engine.run_memory(s)
+    if mode != "audio":  # the batch engine (it agrees with the nodes: tests/test_pinned.py)
+        out = batch.run_single(s) if kind == "single" else batch.run_multi(s)
+    else:
+        out = engine.run_memory(s)
     row = {k: out.get(k) for k in ("t_s", "converged", "final_distance", "switches", "located")}
     row.update(
         kind=kind,
@@ -91,6 +98,7 @@ def main() -> None:
     ap.add_argument("--single-limit", type=float, default=600.0)
     ap.add_argument("--multi-duration", type=float, default=120.0)
     ap.add_argument("--cells", help="indices into CELLS, e.g. 0,1 (default all)")
+    ap.add_argument("--name", default="study", help="output stem (default study)")
     args = ap.parse_args()
     cells = CELLS if not args.cells else [CELLS[int(i)] for i in args.cells.split(",")]
     rows = [run(c, args) for c in cells]
@@ -102,8 +110,8 @@ def main() -> None:
         "multi_duration_s": args.multi_duration,
         "rows": rows,
     }
-    (out / "study.json").write_text(json.dumps(doc, indent=1) + "\n")
-    plot(rows, out / "study.png")
+    (out / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    plot(rows, out / f"{args.name}.png")
 
 
 if __name__ == "__main__":

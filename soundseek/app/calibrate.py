@@ -104,27 +104,36 @@ def calibrate(s: Scenario, distances, snrs, frames: int, outlier_deg: float) -> 
 
 
 def plot(doc: dict, path: Path) -> None:
-    """The calibration curve: RMS DoA error and outlier rate against distance, per SNR."""
+    """The calibration curves against distance, per SNR: the RMS DoA error of the inliers, the
+    outlier rate and the step measurement's error."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    ref = doc["front_end"]["snr_ref_m"]
+    dists = sorted({c["distance_m"] for c in doc["cells"]})
     for snr in sorted({c["snr_db"] for c in doc["cells"]}):
-        cs = [c for c in doc["cells"] if c["snr_db"] == snr]
+        cs = sorted((c for c in doc["cells"] if c["snr_db"] == snr), key=lambda c: c["distance_m"])
         d = [c["distance_m"] for c in cs]
-        ax1.plot(
-            d,
-            [c["rms_deg"] for c in cs],
-            "o-",
-            label=f"{snr:g} dB at {doc['front_end']['snr_ref_m']:g} m",
-        )
-        ax2.plot(d, [100 * c["outlier_rate"] for c in cs], "o-")
-    ax1.set(xlabel="distance [m]", ylabel="RMS DoA error, inliers [deg]", xscale="log")
-    ax2.set(xlabel="distance [m]", ylabel=f"outliers (> {doc['outlier_deg']:g}°) [%]", xscale="log")
-    ax1.legend(fontsize=8)
-    ax1.set_title(f"{doc['front_end']['doa']}, k_θ = {doc['k_theta']:.0f}", fontsize=9)
+        axes[0].plot(d, [c["rms_deg"] for c in cs], "o-", label=f"{snr:g} dB at {ref:g} m")
+        axes[1].plot(d, [100 * c["outlier_rate"] for c in cs], "o-")
+        axes[2].plot(d, [c["step_error_sd_m"] for c in cs], "o-")
+    axes[0].set(ylabel="RMS DoA error of the inliers [deg]")
+    axes[1].set(ylabel=f"outliers (> {doc['outlier_deg']:g}°) [%]")
+    axes[2].set(ylabel="step measurement error, sd [m]", yscale="log")
+    for ax in axes:
+        ax.set(xlabel="distance to the source [m]", xscale="log")
+        ax.set_xticks(dists, [f"{x:g}" for x in dists])
+        ax.minorticks_off()
+    axes[0].legend(fontsize=8)
+    fe = doc["front_end"]
+    fig.suptitle(
+        f"{fe['doa']}, {fe['frame_len']} samples at {fe['sample_rate']} Hz, {fe['signal']} "
+        f"noise: k_θ = {doc['k_theta']:.0f} at {fe['snr_db']:g} dB",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
