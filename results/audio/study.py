@@ -85,7 +85,9 @@ def plot(rows, path: Path) -> None:
     a2.set(ylabel="sources located of 5", title="multi source, seed 0")
     for ax in (a1, a2):
         ax.tick_params(axis="x", labelsize=8)
-    fig.suptitle("PRELIMINARY: one seed per cell, 64 ms control period", fontsize=9)
+    fig.suptitle(
+        "PRELIMINARY: one seed per cell; 64 ms control period (ideal-1ms: 1 ms)", fontsize=9
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
