@@ -19,7 +19,6 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from soundseek.core import wire
-from soundseek.model.metrics import tick_time
 
 KILL = "kill"
 RESTART = "restart"
@@ -77,6 +76,9 @@ class Announcer:
     def __init__(self, run: str, scenario, faults) -> None:
         self.key = wire.key_world_control(run)
         self.schedule = scripted_schedule(faults, scenario)
+        from soundseek.model.metrics import tick_time  # (numba: the world's process has it)
+
+        self.tick_time = tick_time
         self.spp, self.ts = scenario.physics.steps_per_period, scenario.physics.ts
         self.seq = 0
 
@@ -100,7 +102,7 @@ class Announcer:
         out = []
         for tick, (kills, restarts) in sorted(by_tick.items()):
             self.seq += 1
-            t = tick_time(tick, self.spp, self.ts)  # (exactly the guard's time of the tick)
+            t = self.tick_time(tick, self.spp, self.ts)  # (exactly the guard's time of the tick)
             payload = wire.encode(
                 "control", "world", self.seq, t, tick=tick, kill=kills, restart=restarts
             )
