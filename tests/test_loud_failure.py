@@ -192,6 +192,6 @@ def test_a_ground_station_with_another_scenario_stops_at_once(run):
         run.log("gs")
     )
     # the world, which never got its station, gives up (and says whom it waited for)
-    assert run.wait("world", 60.0) == 2, run.logs()
+    assert run.wait("world", 60.0) == 4, run.logs()  # (EXIT_ABANDONED)
     assert "waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")
     assert "gave up after 8 s waiting for agent 0, agent 1, agent 2, agent 3" in run.log("world")

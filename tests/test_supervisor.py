@@ -425,3 +425,23 @@ def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs
     assert str(out / "run.mcap") in last and "priority" not in last
     assert not (out / "summary.json").exists()
     assert all(not os.path.exists(f"/proc/{k}") for k in kids)
+
+
+def test_up_relays_whom_the_world_waits_for_and_why_it_gave_up(tmp_path):
+    """``up --host base`` of a plan whose agents' host never comes: the world's waiting lines
+    and its giving up reach ``up``'s terminal (not only logs/world.log); status 4."""
+    endpoint = zconfig.free_tcp_endpoint()
+    hosts = """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+[hosts.robots]
+agents = "0-3"
+"""
+    plan = _plan(tmp_path, endpoint, hosts=hosts).read_text()
+    (tmp_path / "plan.toml").write_text(plan.replace("join_timeout = 20", "join_timeout = 8"))
+    r = run_soundseek("up", tmp_path / "plan.toml", "--host", "base", timeout=300)
+    assert r.returncode == 4, r.stderr
+    assert "soundseek world: waiting for agent 0, agent 1, agent 2, agent 3 (" in r.stderr
+    assert "soundseek world: gave up after 8 s waiting for agent 0" in r.stderr, r.stderr

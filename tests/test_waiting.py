@@ -34,7 +34,7 @@ def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path):
         assert " s of 12)" in text
         text = _wait_for_line(launch, "agent1", "waiting for")
         assert "soundseek agent 1: waiting for the world" in text
-        assert world.wait(120) == 2
+        assert world.wait(120) == 4  # (EXIT_ABANDONED)
         assert "gave up after 12 s waiting for agent 0, the ground station" in launch.tail("world")
     finally:
         launch.stop()

@@ -350,6 +350,7 @@ def up(plan: Plan, host_names) -> int:
             policy[name] = h
     procs: dict = {}
     stopping: list = []
+    relay = LogRelay(plan.logs, [n for n in argvs if n != "router"])  # (before they write)
     previous = {
         sig: signal.signal(sig, lambda signum, _f: stopping.append(signum))
         for sig in (signal.SIGINT, signal.SIGTERM)
@@ -385,7 +386,7 @@ def up(plan: Plan, host_names) -> int:
             if plan.faults is not None:
                 faults = load_faults(plan.faults, s.n_agents, s.end_time)
             follower = WorldFollower(plan.router[0], plan.run, s, faults)
-        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status)
+        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay)
     finally:
         _stop_all(procs)
         if follower is not None:
@@ -455,7 +456,7 @@ def _say(line: str) -> None:
     print(f"soundseek up: {line}", file=sys.stderr, flush=True)
 
 
-def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
+def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) -> int:
     """Until every process but the router has ended (then the router, once the run's
     processes elsewhere have gone too): the agents lost (reported, restarted by their host's
     policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.supervision.Crashes`), the
@@ -478,6 +479,7 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
         if follower is not None:
             _, events = follower.pump()
             _scripted(plan, procs, argvs, crashes, events, view)
+        relay.pump()
         now = time.monotonic()
         for name, p in list(procs.items()):
             if name == "router" or name in statuses:
@@ -513,6 +515,7 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
     if stopping:
         _say(f"interrupted: stopping this host's processes; {_kept(plan, procs)}")
         return EXIT_INTERRUPTED
+    relay.pump()
     for line in crashes.report(view, float("inf")):
         _say(line)
     if "router" in procs:
@@ -531,6 +534,35 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status) -> int:
         state = "incomplete" if doc.get("incomplete") else "complete"
         print(f"{state} run {plan.run!r}: digest {doc.get('digest')}; summary: {summary}")
     return _host_status(statuses, [agents[a] for a in lost])
+
+
+class LogRelay:
+    """Copies to ``up``'s terminal the lines of its processes' logs a person waits for: whom
+    the world (or an agent, the station) waits for, and why it gave up, refused or cannot reach
+    its router (the lines :func:`soundseek.runtime.runinfo.say` writes)."""
+
+    WORDS = ("waiting for", "gave up", "cannot reach", "refused", "missing from", "exiting with")
+
+    def __init__(self, logs: Path, names) -> None:
+        self.files = {n: logs / f"{n}.log" for n in names}
+        self.pos = {n: 0 for n in names}
+        for n, f in self.files.items():  # (a log appended to by an earlier run: from its end)
+            self.pos[n] = f.stat().st_size if f.exists() else 0
+
+    def pump(self) -> None:
+        for n, f in self.files.items():
+            try:
+                with open(f, "rb") as fh:
+                    fh.seek(self.pos[n])
+                    chunk = fh.read(1 << 16)
+            except OSError:
+                continue
+            end = chunk.rfind(b"\n") + 1  # whole lines only
+            self.pos[n] += end
+            for raw in chunk[:end].splitlines():
+                line = raw.decode(errors="replace")
+                if line.startswith("soundseek ") and any(w in line for w in self.WORDS):
+                    print(line, file=sys.stderr, flush=True)
 
 
 def _scripted(plan, procs, argvs, crashes, events, view) -> None:

@@ -130,8 +130,8 @@ def world_loop(
     stop = stop or Stop()
     info = info or WorldInfo(node.s, node=node)
     members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
-    if members is None:
-        return 2
+    if members is None:  # it gave up waiting for its members (or was stopped)
+        return 1 if stop.flag else EXIT_ABANDONED
     info.state = runinfo.RUNNING
     rej = Rejections("world")
     announcer = Announcer(run, node.s, info.faults)
@@ -324,8 +324,8 @@ def world_loop_realtime(
     stop = stop or Stop()
     info = info or WorldInfo(node.s, node=node, clock="realtime", speed=speed)
     members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
-    if members is None:
-        return 2
+    if members is None:  # it gave up waiting for its members (or was stopped)
+        return 1 if stop.flag else EXIT_ABANDONED
     info.state = runinfo.RUNNING
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed
