@@ -160,7 +160,9 @@ max_restarts = 2
         if proc.poll() is None:
             proc.kill()
     err = "".join(seen) + err
-    assert "agent1 exited with SIGKILL: restarting it in 0.5 s (restart 1 of 2)" in err, err
+    # (the line of run --bus zenoh: which agent, how, the sim time the world braked it)
+    assert "agent 1 exited with SIGKILL at sim time " in err, err
+    assert ": restarting it in 0.5 s (restart 1 of 2)" in err, err
     assert err.count("started agent1 (pid") == 2, err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["agents_reporting"] == [0, 1, 2, 3], err
