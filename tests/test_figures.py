@@ -68,7 +68,7 @@ def test_agents_are_numbered_from_0_with_their_roles(single):
         "agent 2 (leader)",
         "agent 3 (follower)",
     ]
-    assert "start" in labels and "source" in labels
+    assert "start" in labels and "source" in labels and "end (t = 3 s)" in labels
     assert any(x.startswith("formation at t = 0, ") for x in labels)  # the squares
 
 
@@ -125,7 +125,9 @@ def test_a_truncated_log_is_marked_on_every_figure(multi, tmp_path):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     run = load_run(cut)
     assert not run["complete"]
-    for name, fig in make_figures(run):
+    figs = make_figures(run)
+    assert "last position in the log" in _legend(dict(figs)["fig1_trajectories.png"])
+    for name, fig in figs:
         (warning,) = [x for x in _texts(fig) if "TRUNCATED" in x]
         assert warning.startswith(f"TRUNCATED LOG: drawn from its first {run['valid_bytes']} of ")
         assert f"up to t = {run['last_time']:.1f} s" in warning, name

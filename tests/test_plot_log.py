@@ -144,7 +144,12 @@ def test_inspect_counts_every_channel_of_a_complete_log(multi1):
     assert r.returncode == 0 and r.stderr == ""
     assert "state:    complete" in r.stdout
     assert f"digest: {json.dumps(summary['digest'])}" in r.stdout
-    assert re.search(rf"^  /world/state +{len(states)} msgs", r.stdout, re.M)
+    assert re.search(
+        rf"^  /world/state +{len(states)} msgs  \(json, soundseek\.wire\.WorldState\)$",
+        r.stdout,
+        re.M,
+    )
+    assert info["channels"]["/world/state"]["schema"] == "soundseek.wire.WorldState"
 
 
 def test_inspect_of_a_truncated_log_warns_and_recovers_its_prefix(multi1, tmp_path):

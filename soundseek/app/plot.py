@@ -195,9 +195,10 @@ def make_figures(run: dict) -> list:
         ax.plot(pos[0, a, 0], pos[0, a, 1], "o", ms=5, mfc="none", color=c)
         ax.plot(pos[-1, a, 0], pos[-1, a, 1], "o", ms=5, color=c)
     handles, _ = ax.get_legend_handles_labels()
+    last = f"end (t = {t[-1]:.0f} s)" if run["complete"] else "last position in the log"
     handles += [
         Line2D([], [], ls="", marker="o", mfc="none", color="0.3", label="start"),
-        Line2D([], [], ls="", marker="o", color="0.3", label="last position drawn"),
+        Line2D([], [], ls="", marker="o", color="0.3", label=last),
     ]
     if single:
         instants = np.linspace(0, len(t) - 1, 6).astype(int)
