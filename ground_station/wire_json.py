@@ -249,6 +249,7 @@ _TOPICS = {
     "map": "/map/areas/<i>",
     "world_state": "/world/state",
     "world_end": "/world/end",
+    "control": "/world/control",
     "final": "/agent/<i>/final",
     "log": "/world/log",
 }
