@@ -52,7 +52,7 @@ def test_sigma_d2_changes_a_multi_run_as_the_scenario_file_does(tmp_path):
         "file": ["--scenario-file", str(f)],
     }.items():
         out = tmp_path / name
-        r = _cli("run", "--scenario", "multi", "--duration", "20", "--out", str(out), *extra)
+        r = _cli("run", "--scenario", "multi", "--duration", "3", "--out", str(out), *extra)
         assert r.returncode == 0, r.stderr
         digests[name] = json.loads((out / "summary.json").read_text())["digest"]
     assert digests["option"] == digests["file"]

@@ -144,8 +144,10 @@ def test_netem_loss_and_delay_on_agent_links(tmp_path, realism_unmet):
         summary = d.summary(timeout=240.0)
         world_log = d.log("world")
     _check_multi(summary, s)
-    if "braking it" not in world_log:  # nobody was lost: TCP hid the loss, lockstep held
-        assert summary["digest"] == expected["digest"]
+    # TCP hides the loss and the world's 60 s deadline is longer than any stall: an agent
+    # braked is the failure this test is here to catch, and the lockstep run keeps the digest
+    assert "braking it" not in world_log, world_log
+    assert summary["digest"] == expected["digest"]
 
 
 def _loss_run(
