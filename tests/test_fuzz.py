@@ -763,10 +763,9 @@ def test_faults_parser_raises_only_faults_errors():
     assert seen["accepted"] >= 45 and seen["refused"] >= 45 and seen["with links"] >= 20, seen
 
 
-@FUZZ
-@given(
-    st.text(max_size=300)
-    | st.sampled_from(
+_FAULTS_TEXT = st.one_of(
+    st.text(max_size=300),
+    st.sampled_from(
         [
             "[[link]]\nloss = 0.5\n",
             "[[kill]]\nagent = 9\nat = 1.0\n",
@@ -777,15 +776,24 @@ def test_faults_parser_raises_only_faults_errors():
             "[[link]]\ndelay_ms = inf\n",
             "[link]\nloss = 1\n",
         ]
-    )
+    ),
+    _FAULTS_NEAR_VALID.map(lambda doc: _toml(doc)),  # (most of these load)
 )
-def test_faults_file_loading_raises_only_faults_errors(tmp_path_factory, text):
-    path = tmp_path_factory.mktemp("faults") / "f.toml"
-    path.write_text(text)
-    try:
-        faults.load_faults(path, 4, 100.0)
-    except faults.FaultsError:
-        pass
+
+
+def test_faults_file_loading_raises_only_faults_errors(tmp_path):
+    def body(seen, text):
+        path = tmp_path / "f.toml"
+        path.write_text(text)
+        try:
+            faults.load_faults(path, 4, 100.0)
+        except faults.FaultsError:
+            seen["refused"] += 1
+        else:
+            seen["loaded"] += 1
+
+    seen = _counted([_FAULTS_TEXT], body)
+    assert seen["loaded"] >= 45 and seen["refused"] >= 45, seen
 
 
 @pytest.mark.parametrize("doc", [{"link": 5}, {"partition": None}, {"kill": 1.5}])
@@ -875,34 +883,35 @@ def test_scenario_documents_of_the_wrong_type(doc):
         Scenario.from_dict(doc)
 
 
-@FUZZ
-@given(
-    st.one_of(
+def test_scenario_file_loading_exits_cleanly(tmp_path):
+    """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
+    from soundseek.app import cli
+
+    def body(seen, fmt, content):
+        path = tmp_path / ("s.json" if fmt == "json" else "s.toml")
+        if fmt == "raw":
+            path.write_text(content)
+        elif fmt == "toml":
+            path.write_text(_toml(content))
+        else:
+            path.write_text(json.dumps(content, allow_nan=True))
+        args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
+        try:
+            s = cli.build_scenario(args)
+        except SystemExit as exc:
+            assert isinstance(exc.code, str) and exc.code.startswith("soundseek:")
+            seen["refused"] += 1
+            return
+        assert isinstance(s, Scenario)
+        seen["loaded"] += 1
+
+    items = st.one_of(
         st.text(max_size=300).map(lambda t: ("raw", t)),
         _SCENARIO.map(lambda d: ("toml", d)),
         _SCENARIO.map(lambda d: ("json", d)),
     )
-)
-def test_scenario_file_loading_exits_cleanly(tmp_path_factory, item):
-    """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
-    from soundseek.app import cli
-
-    fmt, content = item
-    suffix = ".json" if fmt == "json" else ".toml"
-    path = tmp_path_factory.mktemp("scen") / f"s{suffix}"
-    if fmt == "raw":
-        path.write_text(content)
-    elif fmt == "toml":
-        path.write_text(_toml(content))
-    else:
-        path.write_text(json.dumps(content, allow_nan=True))
-    args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
-    try:
-        s = cli.build_scenario(args)
-    except SystemExit as exc:
-        assert isinstance(exc.code, str) and exc.code.startswith("soundseek:")
-        return
-    assert isinstance(s, Scenario)
+    seen = _counted([items], lambda seen, item: body(seen, *item))
+    assert seen["loaded"] >= 30 and seen["refused"] >= 45, seen
 
 
 @pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
