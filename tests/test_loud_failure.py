@@ -21,9 +21,12 @@ import time
 import pytest
 from mcap.reader import make_reader
 
+from soundseek.core import wire
+from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
 from soundseek.runtime import zconfig
 from soundseek.runtime.launcher import Launch, wait_port
+from soundseek.runtime.zenoh_bus import ZenohBus
 
 RUN = "loud"
 
@@ -80,6 +83,21 @@ class Run:
                 for _s, ch, m in make_reader(f).iter_messages(topics=["/log"])
             ]
 
+    def wait_alive(self, role: str, idents: set, limit: float = 120.0) -> None:
+        """Until every one of ``idents`` of ``role`` has declared its liveliness token (it is
+        connected to the router and in the run), as a client of the router sees it."""
+        bus = ZenohBus(zconfig.make_config("client", [self.endpoint], None, None))
+        try:
+            bus.watch_alive(wire.key_alive(RUN, role) + "/**")
+            seen, deadline = set(), time.monotonic() + limit
+            while not idents <= seen:
+                assert time.monotonic() < deadline, f"{role} {idents - seen} never came up"
+                d = bus.recv(0.2)
+                if d is not None and d.kind == ALIVE:
+                    seen.add(d.key.split("/")[-2])  # .../alive/ROLE/IDENT/PID
+        finally:
+            bus.close()
+
     def close(self) -> None:
         self.launch.stop()
 
@@ -122,7 +140,7 @@ def test_an_agent_that_never_joins_makes_the_world_give_up_and_tell_everyone(run
     run.gs()
     for a in range(3):  # given the scenario, so that they are up before the world
         run.agent(a, "--scenario-file", str(run.scenario))
-    time.sleep(2.0)
+    run.wait_alive("agent", {"0", "1", "2"})
     t0 = time.monotonic()
     run.world("--join-timeout", "3")
     rcs = {n: run.wait(n, 60.0) for n in ("world", "gs", "agent0", "agent1", "agent2")}
