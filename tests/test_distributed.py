@@ -86,6 +86,7 @@ def _start_run(tmp_path, s, run):
     return out, endpoint, launch, common
 
 
+@pytest.mark.slow  # (the default run keeps test_agent_crash's restart: killed, rejoins, map)
 def test_killed_agent_is_braked_and_rejoins_with_the_map(tmp_path):
     # a source next to agent 0's start: agent 0 detects early, so there is a map to rejoin with
     s = Scenario(seed=2).replace(
@@ -368,7 +369,8 @@ def test_agent_with_another_scenario_is_refused(tmp_path):
 
 
 def test_frozen_agent_is_braked_then_readmitted(tmp_path):
-    s = Scenario(seed=3).replace(multi__duration=40.0)
+    # (10 ticks a sim second: the same story in a tenth of the ticks)
+    s = Scenario(seed=3).replace(multi__duration=20.0, physics__control_period_ms=100)
     out, endpoint, launch, common = _start_run(tmp_path, s, "freeze")
     watcher = Watcher(endpoint, "freeze")
     try:
