@@ -798,7 +798,8 @@ def test_faults_file_loading_raises_only_faults_errors(tmp_path):
 
 @pytest.mark.parametrize("doc", [{"link": 5}, {"partition": None}, {"kill": 1.5}])
 def test_faults_sections_that_are_not_lists(doc):
-    with pytest.raises(faults.FaultsError):
+    (section,) = doc
+    with pytest.raises(faults.FaultsError, match=rf"{section} must be a list of tables"):
         faults.parse_faults(doc, 4, 100.0)
 
 
@@ -879,7 +880,8 @@ def test_scenario_from_dict_raises_only_value_or_type_errors():
     ],
 )
 def test_scenario_documents_of_the_wrong_type(doc):
-    with pytest.raises(ValueError):
+    reason = "a scenario must be a table" if not isinstance(doc, dict) else "bad scenario value"
+    with pytest.raises(ValueError, match=reason):
         Scenario.from_dict(doc)
 
 
