@@ -19,8 +19,11 @@ from soundseek.runtime.launcher import wait_port
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 # sources next to agent 0's start (30, 30) and agent 2's (-30, -30): both detect within 12 s of
-# sim time, so there is a shared map before the kill (and a restarted agent has one to fetch)
+# sim time, so there is a shared map before the kill (and a restarted agent has one to fetch);
+# a control period of FAST_MS: a tenth of the ticks for the same sim time (what is tested here
+# is the processes' lives, which the period does not change); the restarts keep 10 ms
 NEAR = dict(multi__n_targets=2, multi__targets=((28.0, 30.0), (-30.0, -28.0)))
+FAST_MS = 100
 INCOMPLETE = 3  # `soundseek run`'s exit status for a run that lost an agent for good
 
 
@@ -28,12 +31,15 @@ class Run:
     """``soundseek run --bus zenoh`` in its own process, followed from outside over
     ``--listen`` (the world's snapshots: sim time and the braked agents)."""
 
-    def __init__(self, tmp_path, name: str, duration: float, *extra: str) -> None:
+    def __init__(
+        self, tmp_path, name: str, duration: float, *extra: str, period_ms: int = FAST_MS
+    ) -> None:
         self.out = tmp_path / name
         scen = tmp_path / f"{name}-scenario.json"
-        scen.write_text(
-            json.dumps(Scenario(seed=2).replace(multi__duration=duration, **NEAR).to_dict())
+        s = Scenario(seed=2).replace(
+            multi__duration=duration, physics__control_period_ms=period_ms, **NEAR
         )
+        scen.write_text(json.dumps(s.to_dict()))
         endpoint = zconfig.free_tcp_endpoint()
         self.proc = subprocess.Popen(
             [
@@ -154,7 +160,7 @@ def _flag(argv: list, name: str):
 @pytest.fixture
 def runs():
     started = []
-    yield lambda *a: started.append(Run(*a)) or started[-1]
+    yield lambda *a, **kw: started.append(Run(*a, **kw)) or started[-1]
     for r in started:
         r.close()
 
@@ -185,7 +191,9 @@ def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
 
 
 def test_with_restart_on_failure_the_agent_comes_back_and_rejoins(tmp_path, runs):
-    run = runs(tmp_path, "respawn", 60.0, "--restart", "on-failure", "--restart-delay", "0.5")
+    run = runs(
+        tmp_path, "respawn", 60.0, "--restart", "on-failure", "--restart-delay", "0.5", period_ms=10
+    )
     t_kill = run.wait_sim(15.0)
     old = run.kill_agent(2)
     rc, err, summary = run.finish()
@@ -221,6 +229,7 @@ def test_a_restart_that_keeps_failing_stops_at_its_maximum(tmp_path, runs):
         "0.2",
         "--max-restarts",
         "1",
+        period_ms=10,
     )
     run.wait_sim(10.0)
     run.kill_agent(2)

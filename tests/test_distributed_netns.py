@@ -121,7 +121,7 @@ def test_world_names_the_missing_agent(tmp_path):
         d.ground_station(hosts[1])
         for a, h in ((0, 2), (1, 3), (3, 4)):  # given the scenario, so here before the world
             netns.Deployment.agent(d, hosts[h], a)
-        time.sleep(2.0)
+        d.wait_alive(hosts[1], "ground station, 3 agents")
         t0 = time.monotonic()
         d.world(hosts[5], "--join-timeout", "3")
         rc = d.wait("world", 30.0)
