@@ -45,6 +45,8 @@ log = logging.getLogger("soundseek")
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+#: wall seconds :meth:`LiveView.close` waits for the SDK's server to stop
+STOP_WAIT_S = 2.0
 
 #: channels whose latest message a new subscriber gets at once
 LATCHED = ("/scene", "/scene/trails", "/tf", "/summary", "/metadata")
@@ -376,6 +378,19 @@ class LiveView:
             self._thread.join(timeout=2.0)
         if subscribed and self.linger > 0:
             time.sleep(self.linger)
+        # the SDK's stop waits for every client's connection to close, which a client that
+        # reads nothing never lets happen: it gets STOP_WAIT_S in a thread of its own (the SDK
+        # lets go of the GIL meanwhile), then the station goes on and that thread ends with it
+        stopper = threading.Thread(target=self._stop_server, name="gs-live-stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_WAIT_S)
+        if stopper.is_alive():
+            log.warning(
+                "live view: a viewer kept the server from stopping for %.0f s: left behind",
+                STOP_WAIT_S,
+            )
+
+    def _stop_server(self) -> None:
         try:
             self._server.stop()
         except Exception as exc:  # noqa: BLE001 - stopping is best effort at the end

@@ -130,15 +130,21 @@ class StalledClient:
     ) -> None:
         deadline = time.monotonic() + timeout
         while True:
+            # the small receive buffer is set before connecting: the window it offers is
+            # agreed in the handshake (set after, the kernel goes on taking megabytes)
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            self.sock.settimeout(5)
             try:
-                self.sock = socket.create_connection((host, port), timeout=5)
+                self.sock.connect((host, port))
                 break
             except OSError:
+                self.sock.close()
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.1)
         self.sock.settimeout(max(1.0, deadline - time.monotonic()))  # the server may advertise
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # late (start-up)
+        # late (start-up)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
             (
@@ -164,6 +170,25 @@ class StalledClient:
             "subscriptions": [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(channels)],
         }
         self._send_text(json.dumps(sub).encode())
+        self._sub_topics = {i + 1: c["topic"] for i, c in enumerate(channels)}
+
+    def drain(self, timeout: float = 60.0) -> dict:
+        """Read everything the server got through to this client until it closes the
+        connection (the run's end): the count of messages received, by topic."""
+        self.sock.settimeout(timeout)
+        got: dict = {}
+        try:
+            while True:
+                opcode, payload = self._frame()
+                if opcode == 2 and payload and payload[0] == MESSAGE_DATA:
+                    (sub,) = struct.unpack_from("<I", payload, 1)
+                    topic = self._sub_topics.get(sub)
+                    got[topic] = got.get(topic, 0) + 1
+                elif opcode == 8:  # close
+                    break
+        except (AssertionError, ConnectionError):  # the server went away
+            pass
+        return got
 
     def _read_until(self, mark: bytes) -> bytes:
         while mark not in self._buf:
