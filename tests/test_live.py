@@ -22,7 +22,7 @@ import jsonschema
 import pytest
 from foxglove_ws import FoxgloveClient, StalledClient
 from mcap.reader import make_reader
-from support import run_soundseek
+from support import read_log_strict, run_soundseek
 
 from ground_station import foxglove as fg
 from ground_station.live import LiveError, LiveView, check_address, parse_address
@@ -79,9 +79,11 @@ def test_address_parsing_and_checks():
     assert parse_address("0.0.0.0:9000") == ("0.0.0.0", 9000)
     assert parse_address("[::1]:9000") == ("::1", 9000)
     assert parse_address("localhost:0") == ("localhost", 0)
-    for bad in ("x", "127.0.0.1:", "1:2:3", "65536", "host:-1"):
-        with pytest.raises(LiveError):
+    for bad in ("x", "127.0.0.1:", "65536", "host:-1"):
+        with pytest.raises(LiveError, match=r"expected \[HOST:\]PORT with PORT 0\.\.65535"):
             parse_address(bad)
+    with pytest.raises(LiveError, match="write an IPv6 host in brackets"):
+        parse_address("1:2:3")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -254,7 +256,13 @@ def plain_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("plain")
     r = _run(*RUN_ARGS, "--out", str(out))
     assert r.returncode == 0, r.stderr
-    return json.loads((out / "summary.json").read_text())
+    return json.loads((out / "summary.json").read_text()), _channel_counts(out / "run.mcap")
+
+
+def _channel_counts(path) -> dict:
+    """Each channel's message count in a finished log (mcap's strict readers)."""
+    _summary, by_topic = read_log_strict(path)
+    return {topic: len(msgs) for topic, msgs in by_topic.items()}
 
 
 #: what ``soundseek run --bus zenoh`` adds to the ground station's summary
@@ -272,6 +280,7 @@ def _mcap(path):
 
 
 def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, plain_run):
+    plain_summary, _plain_counts = plain_run
     port = free_port()
     proc = _start(*RUN_ARGS, "--live", str(port), "--out", str(tmp_path))
     try:
@@ -284,7 +293,7 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
     assert rc == 0, err
     assert f"live view: ws://127.0.0.1:{port}" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
-    _same_run(summary, plain_run)
+    _same_run(summary, plain_summary)
     # what the client got, decoded, while the run went
     scenes = c.by_topic("/scene")
     assert len(scenes) >= 3 and len({ts for ts, _d in scenes}) >= 3
@@ -319,6 +328,11 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
 
 
 def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
+    """A client subscribes to every channel and reads nothing until the run is over: the run
+    ends (the station does not wait for the server to stop), the server dropped messages for
+    it (it got through only what the socket buffers held), and the run is the one without
+    ``--live``: the same summary, the same message count on every channel."""
+    plain_summary, plain_counts = plain_run
     port = free_port()
     proc = _start(*RUN_ARGS, "--live", f"127.0.0.1:{port}", "--out", str(tmp_path))
     stalled = None
@@ -326,6 +340,7 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
         stalled = StalledClient("127.0.0.1", port, timeout=120)
         assert {"/scene", "/tf", "/log", "/summary"} <= set(stalled.topics)
         rc, _out, err = _finish(proc)
+        got = stalled.drain(timeout=30)  # only now: what reached this client's socket
     finally:
         if stalled is not None:
             stalled.close()
@@ -334,8 +349,16 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
             proc.wait()
     assert rc == 0, err
     summary = json.loads((tmp_path / "summary.json").read_text())
-    _same_run(summary, plain_run)
+    _same_run(summary, plain_summary)
     assert summary["messages_total"]["missed"] == 0 and summary["messages_total"]["rejected"] == 0
+    counts = _channel_counts(tmp_path / "run.mcap")
+    assert counts == plain_counts
+    # /log and the plots go to a subscriber as they come (not decimated): the server had every
+    # one of them to send to this client; what reached it is what the sockets' buffers took
+    # (megabytes on the server's side), the rest the server dropped for it
+    offered = {t: n for t, n in counts.items() if t == "/log" or t.startswith("/plot/")}
+    assert all(got.get(t, 0) <= n for t, n in offered.items()), (got, offered)
+    assert sum(got.get(t, 0) for t in offered) < sum(offered.values()), (got, offered)
 
 
 def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
