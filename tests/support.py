@@ -98,15 +98,17 @@ def wait_until(pred, what: str, limit: float = 120.0, every: float = 0.02):
 
 # ---------------------------------------------------------------- logs
 def read_log_strict(path) -> tuple:
-    """(summary section, {topic: [message]}) of a finished MCAP file, read by mcap's own strict
-    readers: the stream reader walks every record from the opening magic to the closing one
-    (CRCs checked; a torn or unfinished file raises), and the seeking reader finds the summary
-    section through the footer. The counts the summary states must be the stream's."""
+    """(summary section, {topic: [message], in file order}) of a finished MCAP file, read by
+    mcap's own strict readers: the stream reader walks every record from the opening magic to
+    the closing one (CRCs checked; a torn or unfinished file raises), and the seeking reader
+    finds the summary section through the footer. The counts the summary states must be the
+    stream's."""
     from mcap.reader import NonSeekingReader, make_reader
 
     by_topic: dict = {}
     with open(path, "rb") as f:
-        for _schema, channel, message in NonSeekingReader(f, validate_crcs=True).iter_messages():
+        reader = NonSeekingReader(f, validate_crcs=True)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
             by_topic.setdefault(channel.topic, []).append(message)
     with open(path, "rb") as f:
         summary = make_reader(f, validate_crcs=True).get_summary()
