@@ -229,13 +229,16 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, run_messages):
 def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages):
     body, safe, _sent, rc, path, log, *_ = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
     assert rc == 1, log  # interrupted before the run ended
-    # a finished file, read by mcap's strict readers: every record up to the closing magic, the
-    # summary section and its statistics (a torn or unfinished file raises here)
-    summary, by_topic = read_log_strict(path)
-    encoding = {ch.topic: ch.message_encoding for ch in summary.channels.values()}
-    raw = {t: ms for t, ms in by_topic.items() if encoding[t] == "msgpack"}
-    derived = {t: ms for t, ms in by_topic.items() if encoding[t] != "msgpack"}
+    res, raw, derived = _recovered(path)
+    assert res.complete and res.error is None
     got = _check_prefixes(body, raw, safe)
+    # a finished file, read by mcap's strict readers: every record up to the closing magic, the
+    # summary section and its statistics (a torn or unfinished file raises here), and the same
+    # messages as the tolerant reader's
+    summary, by_topic = read_log_strict(path)
+    assert {t: [m.data for m in ms] for t, ms in by_topic.items()} == {
+        t: [m.data for m in ms] for t, ms in (*raw.items(), *derived.items())
+    }
     assert summary.statistics.message_count == got + sum(len(v) for v in derived.values())
     (partial,) = [json.loads(m.data) for m in derived["/summary"]]
     assert partial["interrupted"] is True and partial["incomplete"] is True
