@@ -212,6 +212,11 @@ def parse_faults(doc: dict, n_agents: int, duration: float, text: str = "") -> F
                 jitter_ms=_number(where, "jitter_ms", d.get("jitter_ms", 0.0), 0.0, 1e7),
             )
         )
+        if links[-1].jitter_ms > 0.0 and not links[-1].world_links:
+            raise FaultsError(
+                f"{where}: jitter_ms acts on the world–agent links only (keys "
+                "'world/sense/*', 'agent/*/cmd')"
+            )
         if links[-1].world_links and links[-1].loss > 0.0:
             raise FaultsError(
                 f"{where}: loss on the world–agent links (sense, cmd) is not modelled; "
