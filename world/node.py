@@ -21,7 +21,7 @@ from soundseek.core.guard import WorldGuard
 from soundseek.core.jit import kernel
 from soundseek.core.params import SINGLE, Scenario, command_age_ticks, end_tick, log_every
 from soundseek.model.acoustics import mic_intensities, mic_offsets
-from soundseek.model.dynamics import limit_accel, limited_euler_step
+from soundseek.model.dynamics import limit_accels, limited_euler_step
 from soundseek.model.metrics import (
     centroid_distance_k,
     convergence_result,
@@ -391,8 +391,6 @@ class WorldNode:
         s = self.s
         g = s.control.brake_gain
         changed = []
-        amax = self.amax
-        limited = 0
         for a in range(self.n):
             cmd = self.cmds.get(a) if a in self.live else None
             if cmd is None:
@@ -407,8 +405,7 @@ class WorldNode:
                 if cmd.map_seq != self.map_seq[a]:
                     self.map_seq[a] = cmd.map_seq
                     changed.append([a, cmd.map_seq])
-            limited += limit_accel(self.u, a, amax)
-        self.act_counts["accel_limited"] += limited
+        self.act_counts["accel_limited"] += limit_accels(self.u, self.amax)
         self.map_changed = changed
         out = []
         if s.kind == SINGLE:
@@ -418,7 +415,7 @@ class WorldNode:
             if convergence_update(
                 self.tracker, self.time, d, fmode == 0.0, s.single.ball, s.single.dwell
             ):
-                return out + self._end("converged")
+                return out + (self._end if self.delays is None else self._flush)("converged")
         if self.tick % self.every == 0 and self.tick > 0:
             out += self._state()
         self.cmds = {}

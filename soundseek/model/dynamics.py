@@ -56,3 +56,12 @@ def limit_accel(u, i, amax):
         u[i, 1] *= amax / n
         return True
     return False
+
+
+@kernel
+def limit_accels(u, amax):
+    """:func:`limit_accel` for every body; how many it scaled back."""
+    held = 0
+    for i in range(u.shape[0]):
+        held += limit_accel(u, i, amax)
+    return held
