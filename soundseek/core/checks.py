@@ -70,7 +70,7 @@ class Content:
         self.roles = [setup.role(s, a) for a in range(self.n)]
         self.state_len = state_len or {}
         #: a sense with this run's bounds (:func:`soundseek.core.wire.bounded_sense`): what an
-        #: agent's decoder checks in C, and what :meth:`sense` checks of a sense decoded without
+        #: agent's decoder checks in C, and :meth:`sense` of a sense the contract decoded
         self.sense_type = wire.bounded_sense(self.n, self.spp, self.bound, self.i_max, self.multi)
         self._sense_bounds = msgspec.msgpack.Decoder(self.sense_type)
         position = f"a position more than {self.bound:.0f} m away"
