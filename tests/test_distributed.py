@@ -224,7 +224,7 @@ def test_world_names_missing_agents(tmp_path):
     try:
         launch.stop(["agent3"])
         world = launch.start("world", ["world", *common, "--join-timeout", "3"])
-        assert world.wait(30) == 2
+        assert world.wait(30) == 4  # EXIT_ABANDONED: it gave up waiting for its members
         assert "agent 3" in launch.tail("world")
     finally:
         launch.stop()

@@ -131,7 +131,7 @@ def test_world_names_the_missing_agent(tmp_path):
         # what did not happen
         rcs = {name: d.wait(name, 20.0) for name in ("gs", "agent0", "agent1", "agent3")}
         elapsed_all = time.monotonic() - t0
-    assert rc == 2, text
+    assert rc == 4, text  # EXIT_ABANDONED, as the others
     assert "soundseek world: gave up after 3 s waiting for agent 2" in text
     assert "agent 0" not in text and "agent 1" not in text and "agent 3" not in text
     assert "ground station" not in text
