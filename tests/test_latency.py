@@ -169,26 +169,3 @@ def test_a_delayed_lockstep_run_has_the_same_digest_on_both_buses(tmp_path):
     assert min(memory["search"]["distance_m"]) > 1.0  # (they moved)
     events = memory["faults"]["events"]
     assert [e.get("jitter_ms") for e in events] == [None, 20.0]
-
-
-class _Queue:
-    """A bus whose deliveries are already waiting (recv(0) takes the next, None when empty)."""
-
-    def __init__(self, deliveries):
-        self.waiting = list(deliveries)
-
-    def recv(self, timeout=None):
-        return self.waiting.pop(0) if self.waiting else None
-
-
-def test_an_agent_behind_the_clock_answers_only_its_newest_sense():
-    from soundseek.core.bus import PUT, Delivery
-    from soundseek.runtime.processes import newest_sense
-
-    key = wire.key_sense("t", 1)
-    s1, s2, s3 = (Delivery(PUT, key, bytes([i])) for i in (1, 2, 3))
-    peer = Delivery(PUT, "soundseek/t/map/areas/2", b"m")
-    bus = _Queue([peer, s2, s3])
-    assert newest_sense(bus, s1, key) == [peer, s3]  # the peer message kept, in its place
-    assert not bus.waiting
-    assert newest_sense(_Queue([]), s1, key) == [s1]  # (lockstep: never more than one)

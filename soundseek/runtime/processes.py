@@ -418,13 +418,9 @@ def agent_loop(
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
     watch = WorldWatch(f"agent {node.id}", run, world_timeout)
-    sense_key = wire.key_sense(run, node.id)
     while not node.done and not stop.flag:
         d = bus.recv(0.2)
-        batch = [d] if d is None or d.key != sense_key else newest_sense(bus, d, sense_key)
-        for d in batch:
-            if d is None or node.done:
-                break
+        if d is not None:
             if d.kind == PUT:
                 _publish(bus, dispatch(node, run, d, rej, model, held))
                 watch.started = watch.started or node.tick >= 0
@@ -441,21 +437,6 @@ def agent_loop(
     if node.done:
         linger_until_gs_gone(bus, members, stop)
     return 0 if node.done else 1
-
-
-def newest_sense(bus, first, sense_key: str, limit: int = 4096) -> list:
-    """``first`` (a sense) and the deliveries already waiting behind it, in order, with only
-    the newest of their senses: an agent that fell behind a realtime clock answers the world's
-    latest sense, not a backlog of old ones that the world would no longer apply. (In lockstep
-    no second sense comes before the agent has answered the first.)"""
-    batch = [first]
-    while len(batch) < limit:
-        d = bus.recv(0)
-        if d is None:
-            break
-        batch.append(d)
-    last = max(i for i, d in enumerate(batch) if d.kind == PUT and d.key == sense_key)
-    return [d for i, d in enumerate(batch) if i == last or d.kind != PUT or d.key != sense_key]
 
 
 # ------------------------------------------------------------------ ground station
