@@ -145,7 +145,7 @@ def test_an_agent_that_never_joins_makes_the_world_give_up_and_tell_everyone(run
     run.world("--join-timeout", "3")
     rcs = {n: run.wait(n, 60.0) for n in ("world", "gs", "agent0", "agent1", "agent2")}
     elapsed = time.monotonic() - t0
-    assert rcs == {"world": 2, "gs": 4, "agent0": 4, "agent1": 4, "agent2": 4}, run.logs()
+    assert rcs == {"world": 4, "gs": 4, "agent0": 4, "agent1": 4, "agent2": 4}, run.logs()
     assert elapsed < 60.0
     assert "gave up after 3 s waiting for agent 3" in run.log("world")
     for name in ("gs", "agent0"):
