@@ -242,9 +242,11 @@ def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages
     # summary section and its statistics (a torn or unfinished file raises here), and the same
     # messages as the tolerant reader's
     summary, by_topic = read_log_strict(path)
-    assert {t: [m.data for m in ms] for t, ms in by_topic.items()} == {
-        t: [m.data for m in ms] for t, ms in (*raw.items(), *derived.items())
-    }
+    as_written = defaultdict(list)  # the tolerant reader's messages as the file holds them
+    for _schema, ch, m in read_messages_tolerant(path, result=TolerantReadResult()):
+        as_written[ch.topic].append(m.data)
+    assert {t: [m.data for m in ms] for t, ms in by_topic.items()} == dict(as_written)
+    assert set(as_written) == set(raw) | set(derived)
     assert summary.statistics.message_count == got + sum(len(v) for v in derived.values())
     (partial,) = [json.loads(m.data) for m in derived["/summary"]]
     assert partial["interrupted"] is True and partial["incomplete"] is True

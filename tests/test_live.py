@@ -329,9 +329,11 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
 
 def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     """A client subscribes to every channel and reads nothing until the run is over: the run
-    ends (the station does not wait for the server to stop), the server dropped messages for
-    it (it got through only what the socket buffers held), and the run is the one without
-    ``--live``: the same summary, the same message count on every channel."""
+    ends (the station does not wait for the server to stop), the client gets at most what the
+    server had for it, and the run is the one without ``--live``: the same summary, the same
+    message count on every channel. (Whether the server also had to drop messages for it
+    depends on how much the sockets' buffers took: on an idle machine this run's /log and plot
+    messages can fit in them.)"""
     plain_summary, plain_counts = plain_run
     port = free_port()
     proc = _start(*RUN_ARGS, "--live", f"127.0.0.1:{port}", "--out", str(tmp_path))
@@ -354,11 +356,9 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     counts = _channel_counts(tmp_path / "run.mcap")
     assert counts == plain_counts
     # /log and the plots go to a subscriber as they come (not decimated): the server had every
-    # one of them to send to this client; what reached it is what the sockets' buffers took
-    # (megabytes on the server's side), the rest the server dropped for it
+    # one of them to send to this client; what reached it is at most that
     offered = {t: n for t, n in counts.items() if t == "/log" or t.startswith("/plot/")}
     assert all(got.get(t, 0) <= n for t, n in offered.items()), (got, offered)
-    assert sum(got.get(t, 0) for t in offered) < sum(offered.values()), (got, offered)
 
 
 def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
