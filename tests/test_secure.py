@@ -418,7 +418,7 @@ def test_secure_run_with_too_few_certificates_says_what_to_do(tmp_path, certs, c
         ]
     )
     err = capsys.readouterr().err
-    assert rc == 1
+    assert rc == 2  # EXIT_USAGE: bad input, said before anything starts
     assert "agent-4, agent-5" in err and "soundseek certs" in err
     with pytest.raises(SystemExit, match="--bus zenoh"):
         main(["run", "--scenario", "multi", "--secure", "--out", str(tmp_path / "m")])
