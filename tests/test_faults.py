@@ -224,6 +224,7 @@ def _located(args):
 
 
 @pytest.mark.slow
+@pytest.mark.study  # 20 runs of 1000 s: about 40 CPU-minutes
 def test_thirty_percent_loss_keeps_80_percent_of_the_located_targets():
     seeds = range(10)
     with ProcessPoolExecutor(2) as ex:
