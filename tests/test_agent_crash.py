@@ -165,6 +165,7 @@ def runs():
         r.close()
 
 
+@pytest.mark.slow
 def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
     run = runs(tmp_path, "crash", 30.0)
     t_kill = run.wait_sim(15.0)
@@ -190,6 +191,7 @@ def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
     assert "agent 2 left" in (run.out / "logs" / "world.log").read_text()
 
 
+@pytest.mark.slow
 def test_with_restart_on_failure_the_agent_comes_back_and_rejoins(tmp_path, runs):
     run = runs(
         tmp_path, "respawn", 60.0, "--restart", "on-failure", "--restart-delay", "0.5", period_ms=10
@@ -250,6 +252,7 @@ def test_a_restart_that_keeps_failing_stops_at_its_maximum(tmp_path, runs):
     assert summary["sim_time"] == pytest.approx(80.0)
 
 
+@pytest.mark.slow
 def test_with_every_agent_gone_the_run_stops(tmp_path, runs):
     run = runs(tmp_path, "wipeout", 500.0)
     run.wait_sim(5.0)
@@ -263,6 +266,7 @@ def test_with_every_agent_gone_the_run_stops(tmp_path, runs):
     )
 
 
+@pytest.mark.slow
 def test_a_scripted_kill_is_not_a_failure(tmp_path, runs):
     faults = tmp_path / "kill.toml"
     faults.write_text("[[kill]]\nagent = 2\nat = 15.0\n")

@@ -7,6 +7,7 @@ import pytest
 from support import run_soundseek as _cli
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["multi", "single"])
 def test_audio_zenoh_lockstep_equals_memory(tmp_path, kind):
     def args(seed):

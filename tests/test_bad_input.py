@@ -41,6 +41,7 @@ def test_measurement_noise_options_apply_to_the_multi_scenario_as_a_file_does(
     assert by_option.to_dict() != default.to_dict()
 
 
+@pytest.mark.slow
 def test_sigma_d2_changes_a_multi_run_as_the_scenario_file_does(tmp_path):
     """The reported bug: the same digest for --sigma-d2 0.01 and 0.1 on the multi scenario."""
     f = tmp_path / "s.toml"

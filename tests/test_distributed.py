@@ -171,6 +171,7 @@ def _realtime_run(out, duration: float, speed: float, *extra: str):
             run.wait(30)
 
 
+@pytest.mark.slow
 def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
     # the user's path: `soundseek run --clock realtime`. At speed 20 the four agents want more
     # than two cores; the launcher starts them (and the ground station) at low priority so
@@ -218,6 +219,7 @@ def pace(states) -> float:
     return sum((a - mw) * (b - mt) for a, b in zip(w, t)) / sum((a - mw) ** 2 for a in w)
 
 
+@pytest.mark.slow
 def test_world_names_missing_agents(tmp_path):
     s = Scenario().replace(multi__duration=5.0)
     out, endpoint, launch, common = _start_run(tmp_path, s, "missing")
@@ -307,6 +309,7 @@ def _start_long_run(out):
     return proc, _descendants(proc.pid)
 
 
+@pytest.mark.slow
 def test_sigterm_stops_every_process_and_leaves_a_readable_log(tmp_path):
     out = tmp_path / "term"
     proc, children = _start_long_run(out)
@@ -330,6 +333,7 @@ def _assert_closed_with_a_partial_summary(out) -> None:
     assert 0 < partial["sim_time"] < 1000
 
 
+@pytest.mark.slow
 def test_single_source_leader_loss_stops_the_formation(tmp_path):
     """Losing leader 1 hands coordination to leader 3; with a member's readings missing the
     formation stops and listens (it cannot measure a DoA with three members)."""
@@ -355,6 +359,7 @@ def test_single_source_leader_loss_stops_the_formation(tmp_path):
         launch.stop()
 
 
+@pytest.mark.slow
 def test_agent_with_another_scenario_is_refused(tmp_path):
     s = Scenario().replace(multi__duration=5.0)
     out, endpoint, launch, common = _start_run(tmp_path, s, "fp")
@@ -368,6 +373,7 @@ def test_agent_with_another_scenario_is_refused(tmp_path):
         launch.stop()
 
 
+@pytest.mark.slow
 def test_frozen_agent_is_braked_then_readmitted(tmp_path):
     # (10 ticks a sim second: the same story in a tenth of the ticks)
     s = Scenario(seed=3).replace(multi__duration=20.0, physics__control_period_ms=100)
@@ -420,6 +426,7 @@ def _run_and_kill(out, role: str):
     return proc.returncode, err
 
 
+@pytest.mark.slow
 def test_a_lost_ground_station_stops_the_run_at_once_and_says_so(tmp_path):
     """The log is the run's output: with the ground station gone before the end, the launcher
     stops every process at once (rather than letting the search go on unlogged) and names what
@@ -432,6 +439,7 @@ def test_a_lost_ground_station_stops_the_run_at_once_and_says_so(tmp_path):
     assert {"/world/state", "/agent/0/cmd"} <= _logged_topics(out)
 
 
+@pytest.mark.slow
 def test_a_lost_world_stops_the_run_at_once_and_the_log_is_closed(tmp_path):
     """Without the world the agents would wait for senses forever: the launcher stops them at
     once, and the ground station closes the log with a partial summary."""

@@ -72,6 +72,7 @@ def single_scenario() -> Scenario:
 
 
 # ------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_multi_across_hosts_matches_memory(tmp_path):
     """7 hosts (router, world, GS, 4 agents); the world starts first and waits for the agents."""
     s = multi_scenario()
@@ -97,6 +98,7 @@ def test_multi_across_hosts_matches_memory(tmp_path):
     assert summary["digest"] == expected
 
 
+@pytest.mark.slow
 def test_single_across_hosts_matches_memory(tmp_path):
     """6 hosts (router; world and GS together; 4 agents); agents first, the world last."""
     s = single_scenario()
@@ -114,6 +116,7 @@ def test_single_across_hosts_matches_memory(tmp_path):
     assert summary["digest"] == expected
 
 
+@pytest.mark.slow
 def test_world_names_the_missing_agent(tmp_path):
     """Agent 2 never comes: the world gives up after --join-timeout, naming agent 2 only."""
     with netns.virtual_lan(6) as hosts:
@@ -146,6 +149,7 @@ def test_world_names_the_missing_agent(tmp_path):
     ]
 
 
+@pytest.mark.slow
 def test_plan_across_hosts_matches_memory(tmp_path):
     """One plan file; on each of 5 hosts one `soundseek up PLAN --host hN`: the router host,
     the world and ground-station host, and three agent hosts (two agents on one of them)."""

@@ -27,6 +27,7 @@ def test_memory_engine_equals_batch_single(period):
 
 
 # (the 1 ms loop of the multi-source run is slow here; its memory run is pinned in test_pinned)
+@pytest.mark.slow
 @pytest.mark.parametrize("period", [pytest.param(1, marks=pytest.mark.slow), 10])
 def test_memory_engine_equals_batch_multi(period):
     # explicit targets next to agent 0's start so that detections and areas happen early
@@ -56,6 +57,7 @@ def test_run_is_a_function_of_scenario_and_seed():
     assert a["messages_total"]["missed"] == 0 and a["messages_total"]["rejected"] == 0
 
 
+@pytest.mark.slow
 def test_cli_run_multi_summary_and_plot(tmp_path):
     out = tmp_path / "m"
     r = _cli(
@@ -85,6 +87,7 @@ def test_cli_run_multi_summary_and_plot(tmp_path):
     assert (out / "fig3_targets.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_cli_run_single_summary_and_plot(tmp_path):
     out = tmp_path / "s"
     r = _cli("run", "--scenario", "single", "--duration", "10", "--out", str(out))
@@ -99,6 +102,7 @@ def test_cli_run_single_summary_and_plot(tmp_path):
     assert (out / "fig2_centroid_distance.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_cli_bad_input_is_a_clear_error(tmp_path):
     r = _cli("run", "--scenario", "multi", "--control-period", "0", "--out", str(tmp_path))
     assert r.returncode != 0 and "control_period" in r.stderr
@@ -108,6 +112,7 @@ def test_cli_bad_input_is_a_clear_error(tmp_path):
     assert r.returncode != 0 and "A <= B" in r.stderr
 
 
+@pytest.mark.slow
 def test_cli_tables_csv_contract(tmp_path):
     r = _cli("table1", "--out", str(tmp_path), "--cells", "0.01:100", "--jobs", "1")
     assert r.returncode == 0, r.stderr

@@ -166,6 +166,7 @@ def test_partition_heals_and_replicas_converge_within_5_s():
     assert t is not None and 120.0 <= t <= 125.0
 
 
+@pytest.mark.slow
 def test_killed_and_restarted_agent_ends_with_the_same_map():
     s = Scenario(seed=2).replace(multi__duration=170.0, **NEAR, **COARSE)
     plan = _plan({"kill": [{"agent": 0, "at": 150.0, "restart_after": 10.0}]}, duration=170.0)
@@ -196,6 +197,7 @@ def test_lost_over_offered_is_the_set_rate():
     assert abs(lost["map"] / offered - 0.3) <= 4 * sd, (lost, offered)
 
 
+@pytest.mark.slow
 def test_same_faults_same_digest_and_loss_is_counted(tmp_path):
     """The same scenario and faults file give the same digest in this process and in the
     user's command (another process, its own string hashing)."""
@@ -255,6 +257,7 @@ CORNERS = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_fault_files_run(tmp_path, soundseek, name):
     """The user's command with each shipped file, on the memory bus, briefly: it loads, every
@@ -279,6 +282,7 @@ def test_shipped_fault_files_run(tmp_path, soundseek, name):
         assert faults["last_fault_end"] == kill.at + kill.restart_after
 
 
+@pytest.mark.slow
 def test_faulty_run_has_the_same_digest_on_both_buses(tmp_path):
     faults = tmp_path / "f.toml"
     faults.write_text(

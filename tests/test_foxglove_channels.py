@@ -114,6 +114,7 @@ def test_the_reader_port_refuses_what_foxglove_refuses():
             datatypes({"type": "object", "properties": {"x": bad}}, "T")
 
 
+@pytest.mark.slow
 def test_every_message_of_every_channel_is_valid_at_every_level(runs):
     kind, out = runs
     for level, (summary, _payloads, log) in out.items():

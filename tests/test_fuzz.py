@@ -449,6 +449,7 @@ _ATTACKS = [
 ]
 
 
+@pytest.mark.slow
 @settings(
     max_examples=20,
     derandomize=True,
@@ -885,6 +886,7 @@ def test_scenario_documents_of_the_wrong_type(doc):
         Scenario.from_dict(doc)
 
 
+@pytest.mark.slow
 def test_scenario_file_loading_exits_cleanly(tmp_path):
     """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
     from soundseek.app import cli

@@ -385,6 +385,7 @@ def _check(attacked, clean, stats, out):
     return {k: v["rejected"] for k, v in msgs.items() if v["rejected"]}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "kind,duration", [("multi", 20.0), pytest.param("single", 10.0, marks=pytest.mark.slow)]
 )

@@ -69,6 +69,7 @@ def test_table1_cell_is_typical_not_lucky():
     assert abs(float(np.median(ts)) - PAPER_TS) <= 3 * 0.38
 
 
+@pytest.mark.slow
 def test_no_motion_with_k_theta_0_1():
     # Paper text: σ_d² = 0.01, k_θ = 0.1 does not move for 1.5e4 s. Why (wrapped normal, SPEC):
     # K_n = k_θ|Σ e^{iε_j}| has drift k_θ ρ per sample, ρ = E cos ε = exp(−1/(2 k_θ)) = e^{−5}

@@ -221,6 +221,7 @@ def test_sigkill_loses_at_most_the_documented_bound(tmp_path, run_messages, atte
     _sigkill(tmp_path, run_messages, LOSS_BOUND_S)
 
 
+@pytest.mark.slow
 def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, run_messages):
     body, safe, derived = _sigkill(tmp_path, run_messages, SAFE_S)
     # the derived channels were flushed with the raw ones
@@ -232,6 +233,7 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, run_messages):
         json.loads(m.data)
 
 
+@pytest.mark.slow
 def test_sigterm_finalises_the_log_with_a_partial_summary(tmp_path, run_messages):
     body, safe, _sent, rc, path, log, *_ = _feed_then_signal(tmp_path, run_messages, signal.SIGTERM)
     assert rc == 1, log  # interrupted before the run ended

@@ -147,6 +147,7 @@ def test_a_delay_beyond_the_age_bound_brakes_every_robot():
     assert act is None  # 120 ms round trip, within 150 ms
 
 
+@pytest.mark.slow
 def test_a_delayed_lockstep_run_has_the_same_digest_on_both_buses(tmp_path):
     faults = tmp_path / "delay.toml"
     faults.write_text(

@@ -279,6 +279,7 @@ def _mcap(path):
     return summary, msgs
 
 
+@pytest.mark.slow
 def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, plain_run):
     plain_summary, _plain_counts = plain_run
     port = free_port()
@@ -327,6 +328,7 @@ def test_a_client_follows_a_memory_run_live_and_the_log_is_complete(tmp_path, pl
     assert summary["messages_total"]["missed"] == 0
 
 
+@pytest.mark.slow
 def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     """A client subscribes to every channel and reads nothing until the run is over: the run
     ends (the station does not wait for the server to stop), the client gets at most what the
@@ -361,6 +363,7 @@ def test_a_client_that_never_reads_changes_nothing(tmp_path, plain_run):
     assert all(got.get(t, 0) <= n for t, n in offered.items()), (got, offered)
 
 
+@pytest.mark.slow
 def test_a_client_follows_a_realtime_zenoh_run_live(tmp_path):
     """One process per node, the world paced by the wall clock at --speed 1 (10 scenes a
     second: the decimation lets each through), the light log level."""

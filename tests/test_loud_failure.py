@@ -109,6 +109,7 @@ def run(tmp_path):
     r.close()
 
 
+@pytest.mark.slow
 def test_an_agent_with_another_scenario_fails_the_run_loudly(run):
     run.gs()  # no scenario: fetched from the world
     for a in range(3):
@@ -136,6 +137,7 @@ def test_an_agent_with_another_scenario_fails_the_run_loudly(run):
     assert any(x.startswith("agent 3 missing from the run: ") for x in lines), lines
 
 
+@pytest.mark.slow
 def test_an_agent_that_never_joins_makes_the_world_give_up_and_tell_everyone(run):
     run.gs()
     for a in range(3):  # given the scenario, so that they are up before the world
@@ -158,6 +160,7 @@ def test_an_agent_that_never_joins_makes_the_world_give_up_and_tell_everyone(run
     assert "agent 3 missing from the run: " in " ".join(run.log_lines())
 
 
+@pytest.mark.slow
 def test_an_agent_killed_by_hand_is_a_failure_not_a_scripted_fault(run):
     from soundseek.core import wire
     from soundseek.runtime.zenoh_bus import ZenohBus
@@ -184,6 +187,7 @@ def test_an_agent_killed_by_hand_is_a_failure_not_a_scripted_fault(run):
     assert "agent 2 is missing from the end of the run: left at sim time" in run.log("world")
 
 
+@pytest.mark.slow
 def test_nobody_waits_forever_for_a_world_that_never_comes(run):
     t0 = time.monotonic()
     run.agent(0, "--world-timeout", "6")
@@ -196,6 +200,7 @@ def test_nobody_waits_forever_for_a_world_that_never_comes(run):
         assert f"soundseek {who}: gave up after 6 s waiting for the world of run 'loud'" in text
 
 
+@pytest.mark.slow
 def test_a_ground_station_with_another_scenario_stops_at_once(run):
     run.world("--join-timeout", "8")  # (it says whom it waits for every 5 s: once, here)
     other = run.out / "other.json"

@@ -92,3 +92,39 @@ def test_the_ground_station_meets_the_protocol():
         gs.faults is plan and gs.start() == [] and gs.subscriptions() == [wire.prefix(RUN) + "/**"]
     )
     assert gs.member_changed(2, False) == [] and 2 not in gs.expected_finals()
+
+
+def _realtime_senses(periods: int, ident: int = 0) -> list:
+    """The world's senses to agent ``ident`` over ``periods`` realtime periods, as payloads."""
+    world = WorldNode(MULTI, RUN, realtime=True)
+    key = wire.key_sense(RUN, ident)
+    out = [p for k, p in world.start() if k == key]
+    while len(out) < periods:
+        out += [p for k, p in world.advance_realtime() if k == key]
+    return out
+
+
+def _cmd_ticks(out) -> list:
+    return [wire.decode(p).tick for k, p in out if wire.kind_of_key(RUN, k)[0] == "cmd"]
+
+
+def test_an_agent_behind_the_clock_answers_only_its_newest_admitted_sense():
+    from soundseek.core.bus import PUT, Delivery
+    from soundseek.core.node import Rejections, dispatch_newest
+
+    key = wire.key_sense(RUN, 0)
+    senses = [Delivery(PUT, key, p) for p in _realtime_senses(4)]
+    # a backlog of four senses: one command, for the newest
+    agent, rej = agent_node(MULTI, RUN, 0), Rejections("agent 0")
+    assert _cmd_ticks(dispatch_newest(agent, RUN, senses, rej, key)) == [3]
+    assert rej.total == 0 and agent.guard.sense_tau == 3
+    # a forgery behind the real sense (garbage, then a replay of an older one): the guard
+    # refuses both, and the real sense, which waited for them, is answered
+    agent, rej = agent_node(MULTI, RUN, 0), Rejections("agent 0")
+    batch = [senses[0], senses[1], Delivery(PUT, key, b"\x93garbage"), senses[0]]
+    assert _cmd_ticks(dispatch_newest(agent, RUN, batch, rej, key)) == [1]
+    assert rej.total == 2
+    # one sense at a time (lockstep): every one answered, as by dispatch
+    agent, rej = agent_node(MULTI, RUN, 0), Rejections("agent 0")
+    got = [t for d in senses for t in _cmd_ticks(dispatch_newest(agent, RUN, [d], rej, key))]
+    assert got == [0, 1, 2, 3]

@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.runtime import engine
 
@@ -24,6 +26,7 @@ MULTI = paper_multi(2, seed=5).replace(multi__duration=4.0)
 SINGLE = paper_single(0.01, 100.0, seed=3, time_limit=3.0).replace(single__target=(1.5, 2.0))
 
 
+@pytest.mark.slow
 def test_plain_python_kernels_give_the_same_runs():
     env = dict(os.environ, SOUNDSEEK_NO_JIT="1")
     # -W error: a numpy warning on the plain path (say inf - inf on a numpy scalar) fails the run

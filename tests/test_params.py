@@ -224,6 +224,7 @@ def test_the_shipped_scenario_files_are_the_papers_setups():
     assert single == paper_single()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name,short", [("multi.toml", ["--duration", "3"]), ("single.toml", ["--duration", "2"])]
 )

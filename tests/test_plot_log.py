@@ -152,6 +152,7 @@ def test_inspect_counts_every_channel_of_a_complete_log(multi1):
     assert info["channels"]["/world/state"]["schema"] == "soundseek.wire.WorldState"
 
 
+@pytest.mark.slow
 def test_inspect_of_a_truncated_log_warns_and_recovers_its_prefix(multi1, tmp_path):
     cut = _truncated(multi1[0], tmp_path)
     before = loginfo.inspect_log(cut)

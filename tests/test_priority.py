@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from soundseek.app.cli import make_parser, run_options
-from soundseek.runtime.launcher import agent_priority
+from soundseek.runtime.launcher import agent_priority, gs_priority
 from soundseek.runtime.priority import PRIORITIES
 from soundseek.runtime.processes import set_priority
 
@@ -73,7 +73,7 @@ def test_unknown_priority_is_an_error():
 def test_cli_options_and_default():
     ap = make_parser()
     run = ap.parse_args(["run", "--out", "x", "--bus", "zenoh"])
-    assert run.gs_priority == "low"
+    assert run.gs_priority is None  # (by the clock: gs_priority)
     gs = ap.parse_args(["ground-station", "--out", "x", "--priority", "idle"])
     assert gs.priority == "idle"
     assert ap.parse_args(["ground-station", "--out", "x"]).priority == "normal"
@@ -89,17 +89,26 @@ def test_every_process_takes_a_priority():
         assert ap.parse_args([*argv, "--priority", "low"]).priority == "low"
 
 
-def test_agents_run_low_under_the_realtime_clock_unless_told():
+def test_priorities_follow_the_clock_unless_told():
     ap = make_parser()
     base = ["run", "--out", "x", "--bus", "zenoh"]
 
     def chosen(*argv):
-        return agent_priority(run_options(ap.parse_args([*base, *argv])))
+        opts = run_options(ap.parse_args([*base, *argv]))
+        return agent_priority(opts), gs_priority(opts)
 
-    assert chosen() == "normal"
-    assert chosen("--clock", "realtime") == "low"
-    assert chosen("--clock", "realtime", "--agent-priority", "normal") == "normal"
-    assert chosen("--agent-priority", "idle") == "idle"
+    # lockstep: the agents are the critical path, the station takes what is left
+    assert chosen() == ("normal", "low")
+    # realtime at the robots' own pace: nothing starves beside other load
+    assert chosen("--clock", "realtime") == ("normal", "normal")
+    assert chosen("--clock", "realtime", "--speed", "0.5") == ("normal", "normal")
+    # faster than real time: the world, the clock, first
+    assert chosen("--clock", "realtime", "--speed", "1.5") == ("low", "low")
+    assert chosen("--clock", "realtime", "--speed", "20", "--agent-priority", "normal") == (
+        "normal",
+        "low",
+    )
+    assert chosen("--agent-priority", "idle", "--gs-priority", "normal") == ("idle", "normal")
 
 
 def test_run_options_carry_the_command_line_and_its_defaults():

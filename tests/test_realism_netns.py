@@ -205,6 +205,7 @@ def _loss_run(
     return summary, expected, world_log, stats
 
 
+@pytest.mark.slow
 @uses_netns
 @needs_packet_loss
 @needs_link_delay
@@ -271,6 +272,7 @@ ZENOH_RETRY = _CLIENT.format(retry="")
 
 
 @uses_netns
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "config",
     [pytest.param(ZENOH_RETRY, marks=pytest.mark.slow), FAST_RETRY],

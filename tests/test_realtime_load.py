@@ -28,12 +28,11 @@ def test_a_realtime_run_beside_two_cpu_hogs_loses_no_robot(tmp_path):
     out = tmp_path / "run"
     hogs = [subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) for _ in range(2)]
     try:
+        # the command, with the defaults a user gets (the agents and the station at
+        # normal priority at --speed 1: at nice 19 beside the hogs they starved)
         r = _cli(
             "run", "--scenario", "multi", "--bus", "zenoh", "--clock", "realtime",
-            "--speed", "1", "--duration", "30", "--out", out,
-            # (the station at normal priority: at nice 19 beside the hogs it may log too slowly
-            # to finish; the agents keep the realtime default, low, and so fall behind)
-            "--gs-priority", "normal",
+            "--speed", "1", "--duration", "45", "--out", out,
             timeout=1500,
         )  # fmt: skip
     finally:
@@ -46,4 +45,4 @@ def test_a_realtime_run_beside_two_cpu_hogs_loses_no_robot(tmp_path):
     top, far = _bodies(out / "run.mcap")
     assert top <= 1.0 + 1e-9  # actuator.max_speed
     assert summary["actuation"]["top_speed"] == pytest.approx(top)
-    assert far < 30.0 + 30.0  # started at the corners (±30, ±30); 30 s at most 1 m/s
+    assert far < 30.0 + 45.0  # started at the corners (±30, ±30); 45 s at most 1 m/s

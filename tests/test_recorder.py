@@ -121,6 +121,7 @@ def world_states(log) -> dict:
 
 
 # ---------------------------------------------------------------- raw channels and counts
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["multi", "single"])
 def test_raw_channels_hold_exactly_what_the_ground_station_received(which, request):
     s, summary, log = request.getfixturevalue(which)
@@ -189,6 +190,7 @@ def test_derived_channels_and_their_schemas(multi, single):
         assert derived == set(want)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which,every", [("single", 1), ("multi", 7)])
 def test_every_json_message_validates_against_its_schema(which, every, request):
     _s, _summary, log = request.getfixturevalue(which)

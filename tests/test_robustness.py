@@ -113,6 +113,7 @@ class _Tty(io.StringIO):
         return True
 
 
+@pytest.mark.slow
 def test_a_sweep_streams_real_runs_and_resumes_after_a_kill(tmp_path):
     names = "clean,no comm,team 2"
     fresh = tmp_path / "fresh"

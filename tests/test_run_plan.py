@@ -43,6 +43,7 @@ duration = {duration}
     return p
 
 
+@pytest.mark.slow
 def test_up_runs_every_process_here_and_gives_the_memory_digest(tmp_path):
     plan = _plan(
         tmp_path,

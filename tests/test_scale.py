@@ -57,6 +57,7 @@ def test_four_agents_start_at_the_corners():
     assert setup.perimeter_starts(4, 30.0).tolist() == [[30, 30], [30, -30], [-30, -30], [-30, 30]]
 
 
+@pytest.mark.slow
 def test_eight_agents_share_a_map_and_both_engines_agree():
     s = _scenario(8, 40.0)
     b = batch.run_multi(s)
@@ -72,6 +73,7 @@ def test_eight_agents_share_a_map_and_both_engines_agree():
     assert len(maps) == 8 and sum(maps.values()) >= 8 + 8
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [16, 256])
 def test_big_teams_run_on_both_engines(n):
     s = _scenario(n, 0.5, near=False)

@@ -69,6 +69,7 @@ def test_distance_and_replica_drift():
     assert search.replica_drift(hist, {0, 1, 2}, 10.0) == (None, None)
 
 
+@pytest.mark.slow
 def test_a_real_run_summary_has_the_search_section():
     from soundseek.runtime.engine import run_memory
 

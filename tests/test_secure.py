@@ -356,6 +356,7 @@ def test_the_tool_identity_may_only_subscribe(clients):
 
 
 # ------------------------------------------------------------------ a whole secured run
+@pytest.mark.slow
 def test_secure_run_has_the_memory_digest(tmp_path):
     # a run name and a team size other than the defaults: the ACL is generated from both
     args = [

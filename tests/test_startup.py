@@ -8,11 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.runtime import compiled
 
 
+@pytest.mark.slow
 def test_a_cold_cache_compiles_once_and_says_so(tmp_path):
     """A process with an empty numba cache (``NUMBA_CACHE_DIR``, read when numba is imported, so
     a fresh interpreter): the kernels are compiled into it, the stamp says so, and a second call
@@ -79,6 +81,7 @@ def test_a_child_command_ignores_a_soundseek_in_the_working_directory(tmp_path):
     assert r.stdout.startswith("soundseek ")
 
 
+@pytest.mark.slow
 def test_run_from_a_checkout_directory_runs_the_installed_package(tmp_path):
     """``soundseek run --bus zenoh`` launched where a ``soundseek`` directory is, by the console
     script of the environment running these tests: every node process still runs (the decoy

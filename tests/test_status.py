@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import zenoh
 from support import run_soundseek as _cli  # (helper module beside this file)
 
@@ -16,6 +17,7 @@ from soundseek.runtime import secure, zconfig
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 
+@pytest.mark.slow
 def test_status_of_a_live_run(tmp_path):
     # a secured run (mutual TLS, the router's access control): status connects as `tool`
     endpoint = zconfig.free_tcp_endpoint(protocol="tls")
@@ -93,6 +95,7 @@ def test_status_of_an_unreachable_router_is_one_line():
     assert r.returncode == 2 and "bad run name" in r.stderr
 
 
+@pytest.mark.slow
 def test_status_piped_to_a_reader_that_leaves_is_not_a_traceback(tmp_path):
     """``soundseek status … | head -1``: the reader has closed the pipe before status prints
     (a real router with no run on it: status prints one line, to a pipe nobody reads)."""

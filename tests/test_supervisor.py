@@ -40,6 +40,7 @@ def procs():
                 p.communicate(timeout=30)
 
 
+@pytest.mark.slow
 def test_forged_world_log_lines_and_controls_kill_nothing(tmp_path, procs):
     """A faults file kills agent 1 at 15 s; from 2 s of sim time on an outsider publishes, on
     the world's keys, log lines "kill agent 1" / "restart agent 1" at the world's current time
@@ -259,6 +260,7 @@ def test_up_with_the_routers_port_taken_starts_nothing_and_names_the_holder(tmp_
     assert "started" not in r.stderr and not (tmp_path / "out" / "logs" / "world.log").exists()
 
 
+@pytest.mark.slow
 def test_a_plan_that_uses_someone_elses_router_says_so(tmp_path, procs):
     """``external_router = true``: no host runs a router, ``up`` says whose router it uses; a plan
     that runs one as well is refused."""
@@ -292,6 +294,7 @@ agents = "0-3"
     assert "started router" not in r.stderr
 
 
+@pytest.mark.slow
 def test_an_agent_that_cannot_reach_its_router_says_so_within_10_s(procs):
     """``soundseek agent --connect tcp/HOST:PORT`` where nothing listens (the default peer mode
     opens without it): one line naming the endpoint and what to check, within about 10 s of its
@@ -322,6 +325,7 @@ def test_an_agent_that_cannot_reach_its_router_says_so_within_10_s(procs):
     assert took < 15.0 and f"cannot reach {endpoint}" in line and "check that the router" in line
 
 
+@pytest.mark.slow
 def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     """An agent SIGKILLed by its pid mid-run: ``up`` ends with status 3 and fills
     ``agents_lost`` as ``run --bus zenoh`` does (tests/test_agent_crash.py asserts the same of
@@ -378,6 +382,7 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs):
     """SIGINT to ``run --bus zenoh`` mid-run: status 130, every process stopped, and one line
     naming what was kept (run.mcap with its interrupted /summary), no unrelated log line."""
@@ -427,6 +432,7 @@ def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs
     assert all(not os.path.exists(f"/proc/{k}") for k in kids)
 
 
+@pytest.mark.slow
 def test_up_relays_whom_the_world_waits_for_and_why_it_gave_up(tmp_path):
     """``up --host base`` of a plan whose agents' host never comes: the world's waiting lines
     and its giving up reach ``up``'s terminal (not only logs/world.log); status 4."""

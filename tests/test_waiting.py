@@ -5,6 +5,8 @@ the world; real processes on a real router."""
 import json
 import time
 
+import pytest
+
 from soundseek.core.params import Scenario
 from soundseek.runtime import zconfig
 from soundseek.runtime.launcher import Launch, scenario_args, wait_port
@@ -18,6 +20,7 @@ def _wait_for_line(launch, name, text, timeout=120.0):
     return launch.tail(name, 50)
 
 
+@pytest.mark.slow
 def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path, monkeypatch):
     monkeypatch.setenv("SOUNDSEEK_SAY_EVERY", "0.5")  # (the reminder, every 5 s by default)
     s = Scenario().replace(multi__n_agents=2, multi__duration=5.0)

@@ -314,19 +314,19 @@ def _add_run(sub) -> None:
     p.add_argument(
         "--gs-priority",
         choices=PRIORITIES,
-        default="low",
-        help="(zenoh) CPU priority of the ground-station process (default low: "
-        "nice 19, so that on a shared machine the log takes the CPU time the "
-        "lockstep leaves; see `soundseek ground-station --help`)",
+        default=None,
+        help="(zenoh) CPU priority of the ground-station process (default: low, nice 19, "
+        "with the lockstep clock, so that on a shared machine the log takes the CPU time "
+        "the lockstep leaves, and faster than real time; normal in realtime at --speed 1 "
+        "or below; see `soundseek ground-station --help`)",
     )
     p.add_argument(
         "--agent-priority",
         choices=PRIORITIES,
         default=None,
-        help="(zenoh) CPU priority of the agent processes (default: normal with "
-        "the lockstep clock; low with the realtime clock, so that the world, "
-        "which is the clock, never waits for a core behind agents that cannot "
-        "keep up)",
+        help="(zenoh) CPU priority of the agent processes (default: normal; low with the "
+        "realtime clock above --speed 1, so that the world, which is the clock, never "
+        "waits for a core behind agents that cannot keep up)",
     )
     p.add_argument(
         "--secure",

@@ -15,7 +15,7 @@ ZENOH_ONLY = (
     ("clock", "--clock", "lockstep"),
     ("speed", "--speed", 1.0),
     ("deadline", "--deadline", 5.0),
-    ("gs_priority", "--gs-priority", "low"),
+    ("gs_priority", "--gs-priority", None),
     ("agent_priority", "--agent-priority", None),
     ("secure", "--secure", False),
     ("certs", "--certs", None),

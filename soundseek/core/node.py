@@ -151,6 +151,78 @@ def dispatch(
     return out + _take(node, run, guard.release_ends(), rejections, faults, held)
 
 
+def dispatch_newest(
+    node: Node,
+    run: str,
+    deliveries: list,
+    rejections: Rejections,
+    sense_key: str,
+    faults=None,
+    held: list | None = None,
+) -> Output:
+    """Feed samples that were already waiting together, in order, as :func:`dispatch` feeds
+    them one by one, except that of the senses on ``sense_key`` that the guard admits only the
+    newest reaches the node: an agent that fell behind a realtime clock answers the world's
+    latest sense, not a backlog of old ones that the world would no longer apply (their commands
+    would come too late to act).
+
+    Every delivery still goes through the guard in its place, so a forged sense the guard
+    refuses cannot displace the real one before it. A sense with another delivery on
+    ``sense_key`` behind it waits, with what comes after it; once a later sense is admitted
+    the waiting one is dropped (what came after it is delivered, in order); if none is, the
+    waiting sense and what followed it are delivered as :func:`dispatch` would have. In lockstep
+    no second real sense comes before the agent has answered the first, so this changes
+    nothing there.
+    """
+    guard = node.guard
+    later = [i for i, d in enumerate(deliveries) if d.kind == PUT and d.key == sense_key]
+    last = later[-1] if later else -1
+    out: Output = []
+    pending = None  # (key, msg): an admitted sense with another delivery on its key behind it
+    after: list = []  # what was admitted after it, in order
+
+    def deliver_pending() -> Output:
+        got = _deliver(node, run, pending[0], pending[1], faults, held)
+        got += _take(node, run, guard.release_ends(), rejections, faults, held)
+        for k, m in after:
+            got += _deliver(node, run, k, m, faults, held)
+        return got
+
+    for i, delivery in enumerate(deliveries):
+        if delivery.kind != PUT:
+            continue
+        key = delivery.key
+        try:
+            msg = guard.decode(key, delivery.payload)
+            now = guard.admit(key, msg)
+        except wire.WireError as exc:
+            rejections.last_ok = False
+            rejections.add(key, str(exc))
+            continue
+        rejections.last_ok = True
+        if not now:
+            continue
+        if msg.kind != "sense":
+            if pending is None:
+                out += _deliver(node, run, key, msg, faults, held)
+            else:
+                after.append((key, msg))
+            continue
+        if pending is not None:  # the waiting sense is stale: only what came after it goes on
+            for k, m in after:
+                out += _deliver(node, run, k, m, faults, held)
+            pending, after = None, []
+        out += _take(node, run, guard.release(), rejections, faults, held)
+        if key == sense_key and i < last:
+            pending = (key, msg)
+            continue
+        out += _deliver(node, run, key, msg, faults, held)
+        out += _take(node, run, guard.release_ends(), rejections, faults, held)
+    if pending is not None:
+        out += deliver_pending()
+    return out
+
+
 def _take(node: Node, run: str, verdicts: tuple, rejections: Rejections, faults, held) -> Output:
     """Deliver what the guard released, count what it refused: ``verdicts`` is
     ([(key, msg), ...], [(key, reason), ...])."""

@@ -51,7 +51,7 @@ class RunOptions:
     speed: float = 1.0  # (realtime) sim/wall ratio
     deadline: float = 5.0  # (lockstep) wall seconds before a silent agent brakes
     listen: tuple = ()  # more router endpoints, for outside clients
-    gs_priority: str = "low"
+    gs_priority: str | None = None  # None: by the clock (see gs_priority)
     agent_priority: str | None = None  # None: by the clock (see agent_priority)
     secure: bool = False
     certs: str | None = None  # existing certificates (implies secure)
@@ -190,18 +190,37 @@ def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
     return certs.resolve()
 
 
+def faster_than_real_time(opts: RunOptions) -> bool:
+    """A realtime clock at ``--speed`` above 1: every process wants that many times the CPU
+    time it needs on a real robot, and the world, the clock, must come first."""
+    return opts.clock == "realtime" and opts.speed > 1.0
+
+
 def agent_priority(opts: RunOptions) -> str:
     """The agents' CPU priority in ``run --bus zenoh``: ``--agent-priority``, or by the clock.
 
-    Lockstep: normal (the world waits for every agent, so the agents are the critical path).
-    Realtime: low. The world is the clock there; agents that cannot keep up on a shared machine
-    (at ``--speed 20`` four agents want more than two cores) would otherwise take its CPU time
-    and slow the clock down, while with the world first they are merely late, which the
-    realtime clock handles (commands held, then the failsafe).
+    Normal in lockstep (the world waits for every agent, so the agents are the critical path)
+    and in realtime at ``--speed`` 1 or below (the agents are the robots' controllers: beside
+    other load, at low priority they would starve and their commands come too late to act).
+    Low faster than real time: the world is the clock there; agents that cannot keep up on a
+    shared machine (at ``--speed 20`` four agents want more than two cores) would otherwise take
+    its CPU time and slow the clock down, while with the world first they are merely late, which
+    the realtime clock handles (commands held, then the failsafe).
     """
     if opts.agent_priority is not None:
         return opts.agent_priority
-    return "low" if opts.clock == "realtime" else "normal"
+    return "low" if faster_than_real_time(opts) else "normal"
+
+
+def gs_priority(opts: RunOptions) -> str:
+    """The ground station's CPU priority in ``run --bus zenoh``: ``--gs-priority``, or by the
+    clock. Low in lockstep (it takes the CPU time the lockstep leaves and catches up while the
+    world waits for commands) and faster than real time (the world first, as for the agents);
+    normal in realtime at ``--speed`` 1 or below, where nothing waits for it and at low priority
+    beside other load it fell minutes behind the world."""
+    if opts.gs_priority is not None:
+        return opts.gs_priority
+    return "normal" if opts.clock == "realtime" and not faster_than_real_time(opts) else "low"
 
 
 def exit_status(returncode: int) -> str:
@@ -343,7 +362,7 @@ def _start_nodes(
             "--out",
             str(out),
             "--priority",
-            opts.gs_priority,
+            gs_priority(opts),
             "--log",
             opts.log,
             *live,

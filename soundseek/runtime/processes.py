@@ -27,7 +27,7 @@ from ground_station.mcap_log import LogWriteError
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.core.faults import FaultPlan
-from soundseek.core.node import Rejections, dispatch
+from soundseek.core.node import Rejections, dispatch, dispatch_newest
 from soundseek.core.params import Scenario
 from soundseek.runtime import runinfo
 from soundseek.runtime.engine import join_run, serve_agent, warm_up
@@ -418,11 +418,17 @@ def agent_loop(
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
     watch = WorldWatch(f"agent {node.id}", run, world_timeout)
+    sense_key = wire.key_sense(run, node.id)
+    later = None  # a membership event met while taking what was waiting (handled next)
     while not node.done and not stop.flag:
-        d = bus.recv(0.2)
+        d, later = (bus.recv(0.2), None) if later is None else (later, None)
         if d is not None:
             if d.kind == PUT:
-                _publish(bus, dispatch(node, run, d, rej, model, held))
+                batch, later = waiting(bus, d)
+                if len(batch) == 1:
+                    _publish(bus, dispatch(node, run, d, rej, model, held))
+                else:
+                    _publish(bus, dispatch_newest(node, run, batch, rej, sense_key, model, held))
                 watch.started = watch.started or node.tick >= 0
             else:
                 change = members.event(d)
@@ -437,6 +443,20 @@ def agent_loop(
     if node.done:
         linger_until_gs_gone(bus, members, stop)
     return 0 if node.done else 1
+
+
+def waiting(bus, first, limit: int = 4096) -> tuple:
+    """``first`` (a sample) and the samples already waiting behind it, in order, up to the first
+    delivery that is not a sample (returned apart, to be handled next) or ``limit`` in all."""
+    batch = [first]
+    while len(batch) < limit:
+        d = bus.recv(0)
+        if d is None:
+            break
+        if d.kind != PUT:
+            return batch, d
+        batch.append(d)
+    return batch, None
 
 
 # ------------------------------------------------------------------ ground station
