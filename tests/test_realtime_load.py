@@ -16,8 +16,9 @@ def _bodies(mcap_path):
     """(top speed, largest |x| or |y|) over the run's world snapshots (every 100 ms)."""
     top = far = 0.0
     with open(mcap_path, "rb") as fh:
-        for _s, _c, m in make_reader(fh).iter_messages(topics=["/world/state"]):
-            st = msgspec.msgpack.decode(m.data)
+        for _s, ch, m in make_reader(fh).iter_messages(topics=["/world/state"]):
+            assert ch.message_encoding == "json"  # (the wire channels are JSON, docs/channels.md)
+            st = msgspec.json.decode(m.data)
             top = max([top] + [math.hypot(vx, vy) for vx, vy in st["vel"]])
             far = max([far] + [max(abs(x), abs(y)) for x, y in st["pos"]])
     return top, far
@@ -45,4 +46,9 @@ def test_a_realtime_run_beside_two_cpu_hogs_loses_no_robot(tmp_path):
     top, far = _bodies(out / "run.mcap")
     assert top <= 1.0 + 1e-9  # actuator.max_speed
     assert summary["actuation"]["top_speed"] == pytest.approx(top)
+    # the robots were controlled, not merely kept safe: at most half of the agent-periods braked
+    # for late commands (at nice 19 beside the hogs it was 97 to 98 %:
+    # benchmarks/realtime-hogs-2026-12-24.md)
+    periods = 45.0 / (summary["control_period_ms"] / 1e3) * 4
+    assert summary["actuation"]["late_periods"] <= 0.5 * periods
     assert far < 30.0 + 45.0  # started at the corners (±30, ±30); 45 s at most 1 m/s
