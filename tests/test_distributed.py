@@ -172,10 +172,10 @@ def _realtime_run(out, duration: float, speed: float, *extra: str):
 
 
 @pytest.mark.slow
-def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
+def test_realtime_clock_runs_the_agents_idle_and_ends_on_time(tmp_path):
     # the user's path: `soundseek run --clock realtime`. At speed 20 the four agents want more
-    # than two cores; the launcher starts them (and the ground station) at low priority so
-    # the world, the clock, keeps its pace. How well it keeps it depends on the machine and its
+    # than two cores; the launcher starts them at idle priority (and the ground station at low)
+    # so the world, the clock, keeps its pace. How well it keeps it depends on the machine and its
     # load: that is the slow test below, not this one
     # (the station at normal priority: at nice 19 on a machine loaded far past its cores it may
     # take longer to come up than the world waits for it, 30 s)
@@ -185,7 +185,7 @@ def test_realtime_clock_runs_the_agents_low_and_ends_on_time(tmp_path):
     assert summary["sim_time"] == pytest.approx(10.0) and summary["reason"] == "duration"
     for a in range(s.n_agents):
         log_text = (tmp_path / "rt" / "logs" / f"agent{a}.log").read_text()
-        assert "soundseek agent: priority low (nice 19)" in log_text
+        assert "soundseek agent: priority idle (SCHED_IDLE)" in log_text
 
 
 #: the bound on the measured sim/wall ratio at --speed 20 (see the test)

@@ -103,7 +103,7 @@ def test_priorities_follow_the_clock_unless_told():
     assert chosen("--clock", "realtime") == ("normal", "normal")
     assert chosen("--clock", "realtime", "--speed", "0.5") == ("normal", "normal")
     # faster than real time: the world, the clock, first
-    assert chosen("--clock", "realtime", "--speed", "1.5") == ("low", "low")
+    assert chosen("--clock", "realtime", "--speed", "1.5") == ("idle", "low")
     assert chosen("--clock", "realtime", "--speed", "20", "--agent-priority", "normal") == (
         "normal",
         "low",

@@ -324,7 +324,7 @@ def _add_run(sub) -> None:
         "--agent-priority",
         choices=PRIORITIES,
         default=None,
-        help="(zenoh) CPU priority of the agent processes (default: normal; low with the "
+        help="(zenoh) CPU priority of the agent processes (default: normal; idle with the "
         "realtime clock above --speed 1, so that the world, which is the clock, never "
         "waits for a core behind agents that cannot keep up)",
     )

@@ -202,14 +202,15 @@ def agent_priority(opts: RunOptions) -> str:
     Normal in lockstep (the world waits for every agent, so the agents are the critical path)
     and in realtime at ``--speed`` 1 or below (the agents are the robots' controllers: beside
     other load, at low priority they would starve and their commands come too late to act).
-    Low faster than real time: the world is the clock there; agents that cannot keep up on a
-    shared machine (at ``--speed 20`` four agents want more than two cores) would otherwise take
-    its CPU time and slow the clock down, while with the world first they are merely late, which
-    the realtime clock handles (commands held, then the failsafe).
+    Idle (``SCHED_IDLE``) faster than real time: the world is the clock there; agents that
+    cannot keep up on a shared machine (at ``--speed 20`` four agents want more than two cores)
+    would otherwise take its CPU time and slow the clock down (even at nice 19 they did), while
+    with the world first they are merely late, which the realtime clock handles (commands held,
+    then the failsafe).
     """
     if opts.agent_priority is not None:
         return opts.agent_priority
-    return "low" if faster_than_real_time(opts) else "normal"
+    return "idle" if faster_than_real_time(opts) else "normal"
 
 
 def gs_priority(opts: RunOptions) -> str:
