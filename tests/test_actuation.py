@@ -54,7 +54,7 @@ def test_the_limits_are_scenario_fields():
     assert s.actuator.max_speed == 0.5 and s.actuator.max_accel == 3.0
     assert command_age_ticks(s) == 3  # 30 ms at the 10 ms control period
     assert command_age_ticks(s.replace(physics__control_period_ms=1)) == 30
-    with pytest.raises(ValueError, match=r"unknown keys in \[actuator\]"):
+    with pytest.raises(ValueError, match=r"^actuator: unknown key 'top_speed' \(known: max_"):
         Scenario.from_dict({"actuator": {"top_speed": 1.0}})
 
 

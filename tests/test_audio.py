@@ -178,7 +178,9 @@ def test_the_cli_refuses_bad_audio_input_before_the_run_starts(tmp_path, capsys)
 
     with pytest.raises(SystemExit) as exc:
         cli.main(["run", "--sensing", "audio", "--bus", "memory", "--out", str(tmp_path)])
-    assert "set physics.control_period_ms (--control-period) to at least 64" in str(exc.value)
+    assert exc.value.code == 2  # bad input: one line, as for a bad scenario file
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "set physics.control_period_ms (--control-period) to at least 64" in line
     assert not (tmp_path / "summary.json").exists()
 
 

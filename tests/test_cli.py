@@ -56,8 +56,11 @@ def test_bad_input_is_a_one_line_error_with_status_2(tmp_path, capsys, argv, mes
     assert "Traceback" not in err
 
 
-def test_an_unreadable_scenario_file_is_a_one_line_error(tmp_path):
+def test_an_unreadable_scenario_file_is_a_one_line_error(tmp_path, capsys):
     path = tmp_path / "binary.toml"
     path.write_bytes(b"\xff\xfe\x00")
-    with pytest.raises(SystemExit, match=f"soundseek: cannot parse {path}: 'utf-8' codec"):
+    with pytest.raises(SystemExit) as exc:
         cli.main(["run", "--scenario-file", str(path), "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"soundseek: bad scenario: cannot parse {path}: ")

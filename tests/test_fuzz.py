@@ -871,17 +871,16 @@ def test_scenario_from_dict_raises_only_value_or_type_errors():
 
 
 @pytest.mark.parametrize(
-    "doc",
+    "doc, reason",
     [
-        None,
-        [],
-        {"single": {"target": 0.0}},
-        {"single": {"leaders": None}},
-        {"multi": {"kv": [4, 4]}},
+        (None, "a scenario must be a table"),
+        ([], "a scenario must be a table"),
+        ({"single": {"target": 0.0}}, r"^single.target must be a list of 2 .*, got 0.0$"),
+        ({"single": {"leaders": None}}, r"^single.leaders must be a list of 2 .*, got None$"),
+        ({"multi": {"kv": [4, 4]}}, r"^multi.kv must be a number in \(0, 1\), got \[4, 4\]$"),
     ],
 )
-def test_scenario_documents_of_the_wrong_type(doc):
-    reason = "a scenario must be a table" if not isinstance(doc, dict) else "bad scenario value"
+def test_scenario_documents_of_the_wrong_type(doc, reason):
     with pytest.raises(ValueError, match=reason):
         Scenario.from_dict(doc)
 

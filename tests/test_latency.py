@@ -52,8 +52,14 @@ def test_world_link_rules_narrow_by_agent_and_peer_rules_leave_them_alone():
     "link, reason",
     [
         ({"keys": ["agent/*/cmd"], "loss": 0.1}, "loss on the world–agent links"),
-        ({"keys": ["world/sense/*"], "jitter_ms": -1.0}, "jitter_ms = -1.0 is outside"),
-        ({"keys": ["world/sense/*"], "delay_ms": "5"}, "delay_ms must be a finite number"),
+        (
+            {"keys": ["world/sense/*"], "jitter_ms": -1.0},
+            r"link\[0\].jitter_ms must be a number in \[0, 1e\+07\], got -1.0",
+        ),
+        (
+            {"keys": ["world/sense/*"], "delay_ms": "5"},
+            r"link\[0\].delay_ms must be a number in \[0, 1e\+07\], got '5'",
+        ),
         ({"keys": ["map/**"], "jitter_ms": 5.0}, "jitter_ms acts on the world–agent links only"),
     ],
 )

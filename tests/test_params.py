@@ -100,11 +100,11 @@ def test_replace():
 
 
 def test_unknown_keys_rejected():
-    with pytest.raises(ValueError, match="unknown scenario keys.*bogus"):
+    with pytest.raises(ValueError, match=r"^unknown key 'bogus' \(known: actuator, control"):
         Scenario.from_dict({"kind": "multi", "bogus": 1})
-    with pytest.raises(ValueError, match=r"unknown keys in \[estimation\].*sigma"):
+    with pytest.raises(ValueError, match=r"^estimation: unknown key 'sigma' \(known: doa_noise"):
         Scenario.from_dict({"estimation": {"sigma": 0.1}})
-    with pytest.raises(ValueError, match=r"\[physics\] must be a table"):
+    with pytest.raises(ValueError, match=r"^physics must be a table, got 5$"):
         Scenario.from_dict({"physics": 5})
 
 
@@ -123,8 +123,8 @@ def test_unknown_keys_rejected():
         ("physics", {"control_period_ms": 2.5}, "control_period_ms must be a positive integer"),
         ("control", {"c": -0.2}, "control.c"),
         ("control", {"kd_f": 0.0}, "control.kd_f"),
-        ("multi", {"kv": 1.0}, "multi.kv must lie in"),
-        ("multi", {"kv": 0.0}, "multi.kv must lie in"),
+        ("multi", {"kv": 1.0}, r"multi.kv must be a number in \(0, 1\), got 1.0"),
+        ("multi", {"kv": 0.0}, r"multi.kv must be a number in \(0, 1\), got 0.0"),
         ("multi", {"r0": 0.0}, "multi.r0"),
         ("multi", {"n_agents": 0}, "multi.n_agents"),
         ("multi", {"n_targets": -1}, "multi.n_targets"),
@@ -208,7 +208,9 @@ def test_cli_refuses_options_that_do_not_fit_the_scenario(capsys):
     ):
         with pytest.raises(SystemExit) as exc:
             cli.main(argv)
-        assert "bad scenario" in str(exc.value)
+        assert exc.value.code == 2  # bad input, as a bad plan or faults file
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line.startswith("soundseek: bad scenario: the single-source scenario")
 
 
 # ---------------------------------------------------------------- the shipped scenario files

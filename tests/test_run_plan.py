@@ -111,8 +111,10 @@ agents = "0-3"
         "[hosts.base]\nrouter = true\nground_station = true\nagents = '0-3'\n": (
             "exactly one host must run the world (none does)"
         ),
-        good.replace("agents", "robots"): "unknown keys ['robots']",
-        good + "[hosts.base2]\nrestart = 'always'\n": "restart must be one of never, on-failure",
+        good.replace("agents", "robots"): "hosts.base: unknown key 'robots' (known: agents,",
+        good + "[hosts.base2]\nrestart = 'always'\n": (
+            "hosts.base2.restart must be one of 'never', 'on-failure', got 'always'"
+        ),
     }
     for hosts, needle in bad.items():
         with pytest.raises(PlanError, match=re.escape(needle)):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
@@ -75,33 +74,14 @@ def _out_dir(path: str, command: str) -> Path:
 
 
 # ------------------------------------------------------------------ the scenario
-def _load_scenario_file(path: str) -> dict:
-    p = Path(path)
-    if not p.is_file():
-        raise SystemExit(f"soundseek: scenario file not found: {path}")
-    try:
-        text = p.read_text()
-        if p.suffix == ".json":
-            doc = json.loads(text)
-        else:
-            doc = params.toml_loads(text)
-    except Exception as exc:
-        raise SystemExit(f"soundseek: cannot parse {path}: {exc}")
-    if not isinstance(doc, dict):
-        raise SystemExit(
-            f"soundseek: {path}: a scenario file holds a table of settings, not "
-            f"{type(doc).__name__}"
-        )
-    return doc
-
-
 def build_scenario(args) -> params.Scenario:
     """The scenario from --scenario-file (if any), then the command-line overrides."""
-    base = _load_scenario_file(args.scenario_file) if args.scenario_file else {}
-    kind = args.scenario or base.get("kind") or params.MULTI
-    base["kind"] = kind
     try:
-        s = params.Scenario.from_dict(base)
+        if args.scenario_file:
+            s = params.load_scenario(args.scenario_file, kind=args.scenario)
+        else:
+            s = params.Scenario(kind=args.scenario or params.MULTI)
+        kind = s.kind
         changes = {}
         if args.seed is not None:
             changes["seed"] = args.seed
@@ -135,7 +115,7 @@ def build_scenario(args) -> params.Scenario:
         audio.check_inputs(s)
         return s
     except (ValueError, TypeError) as exc:
-        raise SystemExit(f"soundseek: bad scenario: {exc}")
+        raise _bad_input(f"soundseek: bad scenario: {exc}")
 
 
 def _faults(args, s):
@@ -147,7 +127,7 @@ def _faults(args, s):
     try:
         return load_faults(args.faults, s.n_agents, s.end_time)
     except FaultsError as exc:
-        raise SystemExit(f"soundseek: bad faults file: {exc}")
+        raise _bad_input(f"soundseek: bad faults file: {exc}")
 
 
 # ------------------------------------------------------------------ shared option groups

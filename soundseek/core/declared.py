@@ -48,10 +48,11 @@ def decode(data, kind, *, source: str, fmt: str = "toml"):
     try:
         return module.decode(data, type=kind)
     except msgspec.ValidationError as exc:
-        raw = toml_loads(data) if fmt == "toml" else json.loads(data)
+        text = data.decode() if isinstance(data, bytes) else data
+        raw = toml_loads(text) if fmt == "toml" else json.loads(text)
         raise InputError(explain(exc, kind, raw, source)) from None
     except msgspec.DecodeError as exc:
-        raise InputError(f"cannot parse {source}: {exc}") from None
+        raise InputError(f"cannot parse {source}: {exc}" if source else f"cannot parse: {exc}")
 
 
 def convert(obj, kind, *, source: str = "", from_attributes: bool = False):
@@ -70,14 +71,34 @@ def fail(source: str, path: str, message: str) -> InputError:
 
 # ------------------------------------------------------------------ the one-line message
 _AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
-_STEP = re.compile(r"\.([^.\[]+)|\[(\d+)\]")
+_STEP = re.compile(r"\.([^.\[]+)|\[(\d+|\.\.\.)\]")
 
 
 def explain(exc: msgspec.ValidationError, kind, doc, source: str = "") -> str:
     """msgspec's ``Expected `int` >= 1 - at `$.multi.n_agents``` as the project says it:
     ``FILE: multi.n_agents must be a positive integer, got 0``."""
+    what, steps = _parse(exc)
+    return _explain(what, steps, kind, doc, source)
+
+
+def _parse(exc: msgspec.ValidationError) -> tuple:
     m = _AT.match(str(exc))
-    what, steps = m["what"], [s[0] or int(s[1]) for s in _STEP.findall(m["path"] or "")]
+    steps = [s[0] or (... if s[1] == "..." else int(s[1])) for s in _STEP.findall(m["path"] or "")]
+    return m["what"], steps
+
+
+def _explain(what: str, steps: list, kind, doc, source: str) -> str:
+    if ... in steps:  # msgspec does not say which key of a table of tables: find it
+        i = steps.index(...)
+        found, table = _value_at(doc, steps[:i])
+        inner = _type_at(kind, steps[:i] + ["?"])
+        for key, value in table.items() if found and isinstance(table, dict) else ():
+            try:
+                msgspec.convert(value, inner)
+            except msgspec.ValidationError as exc:
+                what2, steps2 = _parse(exc)
+                return _explain(what2, steps[:i] + [str(key)] + steps2, kind, doc, source)
+        steps = steps[:i]
     path = _path(steps)
     unknown = re.match(r"Object contains unknown field `(.*)`", what)
     if unknown:
@@ -89,7 +110,7 @@ def explain(exc: msgspec.ValidationError, kind, doc, source: str = "") -> str:
     found, value = _value_at(doc, steps)
     got = f", got {_show(value)}" if found else ""
     if not steps:
-        return _where(source, "") + f"must be {allowed(kind)}{got}"
+        return (f"{source} " if source else "the document ") + f"must be {allowed(kind)}{got}"
     return _where(source, "") + f"{path} must be {allowed(_type_at(kind, steps))}{got}"
 
 
@@ -208,6 +229,8 @@ def _number(base: str, m: dict) -> str:
     integer = base == "int"
     lo = ("ge", m["ge"]) if "ge" in m else ("gt", m["gt"]) if "gt" in m else None
     hi = ("le", m["le"]) if "le" in m else ("lt", m["lt"]) if "lt" in m else None
+    if lo == ("ge", -FINITE):
+        lo = None
     if hi is not None and hi[1] == FINITE:
         hi = None
         noun = "finite number"
@@ -234,13 +257,13 @@ def _number(base: str, m: dict) -> str:
 def _length(m: dict) -> str:
     lo, hi = m.get("min_length"), m.get("max_length")
     if lo is not None and lo == hi:
-        return f" of {lo}"
+        return f" (exactly {lo})"
     if lo == 1 and hi is None:
         return " (not empty)"
     if lo is not None and hi is None:
-        return f" of at least {lo}"
+        return f" (at least {lo})"
     if hi is not None:
-        return f" of at most {hi}"
+        return f" (at most {hi})"
     return ""
 
 
@@ -266,6 +289,8 @@ def allowed(t) -> str:
         text = "a table" + _length(m)
     elif origin is list or (origin is tuple and args and args[-1] is Ellipsis):
         text = f"a list{_length(m)} of {_plural(args[0])}"
+    elif origin is tuple and len(set(args)) == 1:
+        text = f"a list of {len(args)} {_plural(args[0])}"
     elif origin is tuple:
         text = f"a list of {len(args)}: " + ", ".join(allowed(a) for a in args)
     else:
@@ -275,4 +300,4 @@ def allowed(t) -> str:
 
 def _plural(t) -> str:
     words = allowed(t)
-    return re.sub(r"^an? (\w+)", lambda w: w[1] + "s", words, count=1)
+    return re.sub(r"^an? (.*?\b(?:number|integer|string|table|list))\b", r"\1s", words, count=1)

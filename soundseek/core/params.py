@@ -12,8 +12,14 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
 
+import msgspec
 import numpy as np
+
+from soundseek.core.declared import FINITE, InputError, convert, decode, fail
+from soundseek.core.declared import toml_loads as toml_loads  # (scenario files: TOML)
 
 SINGLE = "single"
 MULTI = "multi"
@@ -193,35 +199,12 @@ class Scenario:
         return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
 
     @classmethod
-    def from_dict(cls, data: dict) -> Scenario:
-        """A scenario from a parsed document; any problem with it is a ValueError."""
+    def from_dict(cls, data: dict, source: str = "") -> Scenario:
+        """A scenario from a parsed document (``source`` names it in errors); any problem with it
+        is an :class:`~soundseek.core.declared.InputError` (a ValueError)."""
         if not isinstance(data, dict):
-            raise ValueError(f"a scenario must be a table, not {type(data).__name__}")
-        try:
-            return cls._from_dict(data)
-        except TypeError as exc:  # a wrongly typed value deep inside a section
-            raise ValueError(f"bad scenario value: {exc}") from None
-
-    @classmethod
-    def _from_dict(cls, data: dict) -> Scenario:
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(data) - set(known)
-        if unknown:
-            raise ValueError(f"unknown scenario keys: {sorted(unknown)}")
-        kwargs = {}
-        for name, value in data.items():
-            sub = _SECTIONS.get(name)
-            if sub is None:
-                kwargs[name] = value
-                continue
-            if not isinstance(value, dict):
-                raise ValueError(f"scenario section [{name}] must be a table")
-            sub_fields = {f.name for f in dataclasses.fields(sub)}
-            bad = set(value) - sub_fields
-            if bad:
-                raise ValueError(f"unknown keys in [{name}]: {sorted(bad)}")
-            kwargs[name] = sub(**{k: _tuplify(v) for k, v in value.items()})
-        return cls(**kwargs)
+            raise InputError(f"{source or 'a scenario'} must be a table, not {type(data).__name__}")
+        return from_file(convert(data, ScenarioFile, source=source), source)
 
 
 def end_tick(s: Scenario) -> int:
@@ -305,13 +288,129 @@ def kernel_params(s: Scenario) -> np.ndarray:
     )
 
 
-def toml_loads(text: str) -> dict:
-    """Parse TOML (``tomllib``; ``tomli`` on Python 3.10): scenario and faults files."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
-    return tomllib.loads(text)
+# ------------------------------------------------------------------ the scenario file, declared
+#: a number > 0 that is finite; a finite number; a pair of coordinates [m]
+Positive = Annotated[float, msgspec.Meta(gt=0, le=FINITE)]
+Finite = Annotated[float, msgspec.Meta(ge=-FINITE, le=FINITE)]
+Point = Annotated[tuple[Finite, Finite], msgspec.Meta(description="[x, y] in metres")]
+
+
+def _range(lo, hi, kind=float, description=None):
+    return Annotated[kind, msgspec.Meta(ge=lo, le=hi, description=description)]
+
+
+class _File(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A table of a scenario file: unknown keys are refused, absent ones take the defaults."""
+
+
+class PhysicsFile(_File):
+    """[physics]: the discretisation, the sources' power, the microphones."""
+
+    ts: Positive = Physics.ts
+    w0: Positive = Physics.w0
+    mic_radius: Positive = Physics.mic_radius
+    control_period_ms: Annotated[int, msgspec.Meta(ge=1)] = Physics.control_period_ms
+
+
+class EstimationFile(_File):
+    """[estimation]: measurement noise (eq. 4) and the listening→movement thresholds."""
+
+    sigma_d2: Positive = Estimation.sigma_d2
+    k_theta: Positive = Estimation.k_theta
+    doa_noise: Literal[SAMPLERS] = Estimation.doa_noise
+    p_thresh: Positive = Estimation.p_thresh
+    k_thresh: Positive = Estimation.k_thresh
+
+
+class ControlFile(_File):
+    """[control]: reference speed, PD and bearing gains, the failsafe's brake."""
+
+    c: Positive = Control.c
+    kp: Positive = Control.kp
+    kd: Positive = Control.kd
+    kp_f: Positive = Control.kp_f
+    kd_f: Positive = Control.kd_f
+    brake_gain: Positive = Control.brake_gain
+
+
+class ActuatorFile(_File):
+    """[actuator]: what a body's drive can do, and how long a command is acted on."""
+
+    max_speed: Positive = Actuator.max_speed
+    max_accel: Positive = Actuator.max_accel
+    max_command_age_ms: Positive = Actuator.max_command_age_ms
+
+
+class SingleFile(_File):
+    """[single]: scenario 1, a bearing-rigid square of four agents seeks one source."""
+
+    target: Point = SingleSource.target
+    starts: tuple[Point, Point, Point, Point] = SingleSource.starts
+    alpha: Positive = SingleSource.alpha
+    leaders: tuple[int, int] = SingleSource.leaders
+    ball: Positive = SingleSource.ball
+    dwell: Positive = SingleSource.dwell
+    time_limit: Positive = SingleSource.time_limit
+
+
+class MultiFile(_File):
+    """[multi]: scenario 2, independent explorers share explored areas."""
+
+    n_agents: _range(1, 1024, int) = MultiSource.n_agents
+    n_targets: _range(
+        1,
+        1000,
+        int,
+        "with no source every microphone hears silence, and the step length 1/I is undefined",
+    ) = MultiSource.n_targets
+    start_half_side: Positive = MultiSource.start_half_side
+    target_half_side: Positive = MultiSource.target_half_side
+    beta: Positive = MultiSource.beta
+    kv: Annotated[float, msgspec.Meta(gt=0, lt=1)] = MultiSource.kv
+    kr: Positive = MultiSource.kr
+    kr_prime: Positive = MultiSource.kr_prime
+    r0: Positive = MultiSource.r0
+    mu_s_thresh: Positive = MultiSource.mu_s_thresh
+    gamma: Positive = MultiSource.gamma
+    r_tt: Positive = MultiSource.r_tt
+    duration: Positive = MultiSource.duration
+    targets: tuple[Point, ...] | None = MultiSource.targets
+    max_areas: Annotated[int, msgspec.Meta(ge=16)] = MultiSource.max_areas
+
+
+class SensingFile(_File):
+    """[sensing]: the paper's ideal readings, or microphones that hear (docs/audio.md)."""
+
+    mode: Literal[SENSINGS] = Sensing.mode
+    sample_rate: _range(4000, 192000, int) = Sensing.sample_rate
+    frame_len: _range(64, 16384, int) = Sensing.frame_len
+    signal: Literal[SIGNALS] = Sensing.signal
+    wav: tuple[Annotated[str, msgspec.Meta(min_length=1)], ...] = Sensing.wav
+    snr_db: _range(-20.0, 120.0) = Sensing.snr_db
+    snr_ref_m: _range(0.01, 1000.0) = Sensing.snr_ref_m
+    speed_of_sound: _range(100.0, 2000.0) = Sensing.speed_of_sound
+    doa: Literal[DOA_ALGORITHMS] = Sensing.doa
+    nfft: _range(16, 16384, int) = Sensing.nfft
+    fmin: _range(1.0, FINITE) = Sensing.fmin
+    fmax: _range(1.0, FINITE) = Sensing.fmax
+    grid_deg: _range(0.05, 30.0) = Sensing.grid_deg
+    room: tuple[Finite, ...] = Sensing.room
+    rt60: _range(0.05, 10.0) = Sensing.rt60
+
+
+class ScenarioFile(_File):
+    """A soundseek scenario (``--scenario-file``, a plan's ``scenario``): every key optional,
+    the paper's values by default (docs/parameters.md)."""
+
+    kind: Literal[SINGLE, MULTI] = MULTI
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 0
+    physics: PhysicsFile = PhysicsFile()
+    estimation: EstimationFile = EstimationFile()
+    control: ControlFile = ControlFile()
+    single: SingleFile = SingleFile()
+    multi: MultiFile = MultiFile()
+    actuator: ActuatorFile = ActuatorFile()
+    sensing: SensingFile = SensingFile()
 
 
 _SECTIONS = {
@@ -325,170 +424,98 @@ _SECTIONS = {
 }
 
 
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
+def from_file(doc: ScenarioFile, source: str = "") -> Scenario:
+    """The :class:`Scenario` of a decoded scenario file (its cross-field rules checked)."""
+    sections = {
+        name: sub(**msgspec.structs.asdict(getattr(doc, name))) for name, sub in _SECTIONS.items()
+    }
+    try:
+        return Scenario(kind=doc.kind, seed=doc.seed, **sections)
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") if source else exc from None
 
 
-def _tuplify(value):
-    if isinstance(value, list):
-        return tuple(_tuplify(v) for v in value)
-    return value
+def load_scenario(path, kind: str | None = None) -> Scenario:
+    """The scenario in the file ``path`` (TOML, or JSON for a ``.json`` name), with ``kind`` in
+    place of the file's own when given; any problem is an InputError naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"scenario file not found: {path}")
+    fmt = "json" if p.suffix == ".json" else "toml"
+    doc = decode(p.read_bytes(), ScenarioFile, source=str(path), fmt=fmt)
+    if kind is not None:
+        doc = msgspec.structs.replace(doc, kind=kind)
+    return from_file(doc, str(path))
 
 
-def _positive(name: str, value) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+def validate(s: Scenario, source: str = "") -> None:
+    """Raise InputError (a ValueError) with a clear message for a scenario no run can use: the
+    declaration's types and bounds (:class:`ScenarioFile`), then :func:`check`."""
+    convert(s, ScenarioFile, source=source, from_attributes=True)
+    check(s, source)
 
 
-def validate(s: Scenario) -> None:
-    """Raise ValueError with a clear message for a scenario no run can use."""
-    if s.kind not in (SINGLE, MULTI):
-        raise ValueError(f"scenario kind must be 'single' or 'multi', got {s.kind!r}")
-    if isinstance(s.seed, bool) or not isinstance(s.seed, int) or s.seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {s.seed!r}")
-    p, e = s.physics, s.estimation
-    for name in ("ts", "w0", "mic_radius"):
-        _positive(f"physics.{name}", getattr(p, name))
-    if (
-        isinstance(p.control_period_ms, bool)
-        or not isinstance(p.control_period_ms, int)
-        or p.control_period_ms < 1
-    ):
-        raise ValueError("physics.control_period_ms must be a positive integer")
+def check(s: Scenario, source: str = "") -> None:
+    """The scenario's cross-field rules (its values are already of the declared types)."""
+    p, m, g = s.physics, s.multi, s.single
     if abs(p.steps_per_period * p.ts - p.control_period_ms * 1e-3) > 1e-12:
-        raise ValueError("the control period must be a whole number of physics steps")
-    for name in ("sigma_d2", "k_theta", "p_thresh", "k_thresh"):
-        _positive(f"estimation.{name}", getattr(e, name))
-    if e.doa_noise not in SAMPLERS:
-        raise ValueError(f"estimation.doa_noise must be one of {SAMPLERS}, got {e.doa_noise!r}")
-    for name in ("c", "kp", "kd", "kp_f", "kd_f", "brake_gain"):
-        _positive(f"control.{name}", getattr(s.control, name))
-    validate_actuator(s.actuator)
-    m = s.multi
-    if isinstance(m.max_areas, bool) or not isinstance(m.max_areas, int) or m.max_areas < 16:
-        raise ValueError("multi.max_areas must be an integer of at least 16")
-    if (
-        isinstance(m.n_agents, bool)
-        or not isinstance(m.n_agents, int)
-        or not 1 <= m.n_agents <= 1024
-    ):
-        raise ValueError("multi.n_agents must be an integer in 1..1024")
-    if (
-        isinstance(m.n_targets, bool)
-        or not isinstance(m.n_targets, int)
-        or not 1 <= m.n_targets <= 1000
-    ):
-        raise ValueError(
-            "multi.n_targets must be an integer in 1..1000 (with no source every microphone "
-            "hears silence, and the step length 1/I is undefined)"
+        raise fail(
+            source,
+            "physics.control_period_ms",
+            "the control period must be a whole number of physics steps",
         )
-    for name in (
-        "beta",
-        "kr",
-        "kr_prime",
-        "r0",
-        "mu_s_thresh",
-        "gamma",
-        "r_tt",
-        "duration",
-        "start_half_side",
-        "target_half_side",
-    ):
-        _positive(f"multi.{name}", getattr(m, name))
-    if not 0 < m.kv < 1:
-        raise ValueError("multi.kv must lie in (0, 1)")
     if m.targets is not None and len(m.targets) != m.n_targets:
-        raise ValueError("multi.targets must list exactly multi.n_targets positions")
-    g = s.single
-    for name in ("alpha", "ball", "dwell", "time_limit"):
-        _positive(f"single.{name}", getattr(g, name))
-    if len(g.starts) != 4 or len(g.target) != 2:
-        raise ValueError("single.starts must hold 4 positions and single.target one")
+        raise fail(source, "multi.targets", "must list exactly multi.n_targets positions")
     if sorted(g.leaders) != [0, 2]:
-        raise ValueError("single.leaders must be (0, 2): agents 0 and 2 lead the square")
-    if not isinstance(s.seed, int) or isinstance(s.seed, bool):
-        raise ValueError("seed must be an integer")
-    validate_sensing(s)
+        raise fail(source, "single.leaders", "must be (0, 2): agents 0 and 2 lead the square")
+    check_sensing(s, source)
 
 
-def _int_in(name: str, value, lo: int, hi: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {value!r}")
-
-
-def _num_in(name: str, value, lo: float, hi: float) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or not lo <= value <= hi
-    ):
-        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
-
-
-def validate_sensing(s: Scenario) -> None:
-    """The [sensing] section: its values, and what audio asks of the rest of the scenario (a
-    control period that holds a frame, a room that holds the search area)."""
+def check_sensing(s: Scenario, source: str = "") -> None:
+    """What the [sensing] section asks of itself and of the rest of the scenario (a control
+    period that holds a frame, a room that holds the search area)."""
     a = s.sensing
-    if a.mode not in SENSINGS:
-        raise ValueError(f"sensing.mode must be one of {SENSINGS}, got {a.mode!r}")
-    _int_in("sensing.sample_rate", a.sample_rate, 4000, 192000)
-    _int_in("sensing.frame_len", a.frame_len, 64, 16384)
-    _int_in("sensing.nfft", a.nfft, 16, 16384)
     if a.frame_len < a.nfft:
-        raise ValueError("sensing.frame_len must hold at least one STFT of sensing.nfft samples")
-    if a.signal not in SIGNALS:
-        raise ValueError(f"sensing.signal must be one of {SIGNALS}, got {a.signal!r}")
-    if a.doa not in DOA_ALGORITHMS:
-        raise ValueError(f"sensing.doa must be one of {DOA_ALGORITHMS}, got {a.doa!r}")
-    _num_in("sensing.snr_db", a.snr_db, -20.0, 120.0)
-    _num_in("sensing.snr_ref_m", a.snr_ref_m, 0.01, 1000.0)
-    _num_in("sensing.speed_of_sound", a.speed_of_sound, 100.0, 2000.0)
-    _num_in("sensing.grid_deg", a.grid_deg, 0.05, 30.0)
-    _num_in("sensing.fmin", a.fmin, 1.0, a.sample_rate / 2.0)
-    _num_in("sensing.fmax", a.fmax, a.fmin, a.sample_rate / 2.0)
-    _num_in("sensing.rt60", a.rt60, 0.05, 10.0)
-    if not isinstance(a.wav, tuple) or not all(isinstance(w, str) and w for w in a.wav):
-        raise ValueError("sensing.wav must be a list of WAV file paths")
+        raise fail(
+            source, "sensing.frame_len", "must hold at least one STFT of sensing.nfft samples"
+        )
+    nyquist = a.sample_rate / 2.0
+    if not a.fmin <= nyquist:
+        raise fail(source, "sensing.fmin", f"must be a number in [1, {nyquist:g}], got {a.fmin}")
+    if not a.fmin <= a.fmax <= nyquist:
+        raise fail(
+            source,
+            "sensing.fmax",
+            f"must be a number in [{a.fmin:g}, {nyquist:g}] (sensing.fmin to half the sample "
+            f"rate), got {a.fmax}",
+        )
     n_sources = 1 if s.kind == SINGLE else s.multi.n_targets
     if a.wav and len(a.wav) != n_sources:
-        raise ValueError(
-            f"sensing.wav lists {len(a.wav)} files for {n_sources} sources: give one per source"
+        raise fail(
+            source,
+            "sensing.wav",
+            f"lists {len(a.wav)} files for {n_sources} sources: give one per source",
         )
     if a.room:
-        _check_room(s, a.room)
+        _check_room(s, a.room, source)
     if not a.audio:
         return
     frame_s = a.frame_len / a.sample_rate
     period_s = s.physics.steps_per_period * s.physics.ts
     if period_s + 1e-12 < frame_s:
         need = math.ceil(frame_s * 1e3)
-        raise ValueError(
+        raise fail(
+            source,
+            "physics.control_period_ms",
             f"audio sensing: the control period ({period_s * 1e3:g} ms) is shorter than a frame "
             f"({a.frame_len} samples at {a.sample_rate} Hz = {frame_s * 1e3:g} ms): set "
-            f"physics.control_period_ms (--control-period) to at least {need}"
+            f"physics.control_period_ms (--control-period) to at least {need}",
         )
 
 
-def _check_room(s: Scenario, room) -> None:
-    if (
-        not isinstance(room, tuple)
-        or len(room) != 4
-        or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in room
-        )
-    ):
-        raise ValueError("sensing.room must be [x_min, y_min, x_max, y_max] in metres")
+def _check_room(s: Scenario, room, source: str) -> None:
+    if len(room) != 4:
+        raise fail(source, "sensing.room", "must be [x_min, y_min, x_max, y_max] in metres")
     x0, y0, x1, y1 = room
     if s.kind == SINGLE:
         pts = list(s.single.starts) + [s.single.target]
@@ -502,17 +529,21 @@ def _check_room(s: Scenario, room) -> None:
     hi_x = max(p[0] for p in pts) + margin
     hi_y = max(p[1] for p in pts) + margin
     if not (x0 < lo_x and y0 < lo_y and x1 > hi_x and y1 > hi_y):
-        raise ValueError(
-            f"sensing.room {list(room)} is smaller than the search area "
+        raise fail(
+            source,
+            "sensing.room",
+            f"{list(room)} is smaller than the search area "
             f"[{lo_x:g}, {lo_y:g}, {hi_x:g}, {hi_y:g}]: the room must hold every start, "
-            "source and microphone"
+            "source and microphone",
         )
 
 
-def validate_actuator(a: Actuator) -> None:
-    """The actuator's limits: positive, finite."""
-    for name in ("max_speed", "max_accel", "max_command_age_ms"):
-        _positive(f"actuator.{name}", getattr(a, name))
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
 
 
 def command_age_ticks(s: Scenario) -> int:

@@ -36,9 +36,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
 
 from soundseek.core import wire
-from soundseek.core.params import Scenario, toml_loads
+from soundseek.core.declared import InputError, decode
+from soundseek.core.params import Scenario, ScenarioFile, load_scenario
+from soundseek.core.params import from_file as scenario_from_file
 from soundseek.runtime.router import check_free
 from soundseek.runtime.runinfo import (
     EXIT_ABANDONED,
@@ -50,31 +55,7 @@ from soundseek.runtime.runinfo import (
 from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
 
 CLOCKS = ("lockstep", "realtime")
-_TOP = {
-    "run",
-    "scenario",
-    "router",
-    "external_router",
-    "listen",
-    "clock",
-    "speed",
-    "deadline",
-    "join_timeout",
-    "world_timeout",
-    "faults",
-    "out",
-    "logs",
-    "log",
-    "hosts",
-}
-_HOST = {"router", "world", "ground_station", "agents", "restart", "restart_delay", "max_restarts"}
-
-
 _ROLES = ("router", "world", "ground_station")
-
-
-class PlanError(ValueError):
-    """A plan that cannot be run (the text says what to fix)."""
 
 
 @dataclass(frozen=True)
@@ -116,13 +97,62 @@ class Plan:
         return self.hosts[name]
 
 
+class PlanError(InputError):
+    """A plan that cannot be run (the text says what to fix)."""
+
+
+# ------------------------------------------------------------------ the plan file, declared
+Endpoint = Annotated[str, msgspec.Meta(pattern="/", description="e.g. 'tcp/10.0.0.1:7447'")]
+Endpoints = Endpoint | Annotated[tuple[Endpoint, ...], msgspec.Meta(min_length=1)]
+AgentIds = int | str | tuple[int | str, ...]
+
+
+class _Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A table of a plan: unknown keys are refused."""
+
+
+class HostFile(_Table):
+    """[hosts.NAME]: the processes one host runs, and its agents' restart policy."""
+
+    router: bool = False
+    world: bool = False
+    ground_station: bool = False
+    agents: Annotated[AgentIds, msgspec.Meta(description="ids, a list or ranges '0-1,3'")] = ()
+    restart: Literal[RESTART_POLICIES] = NEVER
+    restart_delay: Annotated[float, msgspec.Meta(ge=0)] = Host.restart_delay
+    max_restarts: Annotated[int, msgspec.Meta(ge=0)] = Host.max_restarts
+
+
+class PlanFile(_Table):
+    """A soundseek run plan (``soundseek up PLAN.toml``): deploy/README.md."""
+
+    scenario: Annotated[
+        str | ScenarioFile,
+        msgspec.Meta(description="a scenario file, relative to the plan, or a [scenario] table"),
+    ]
+    router: Endpoints
+    hosts: Annotated[dict[str, HostFile], msgspec.Meta(min_length=1)]
+    run: str = "local"
+    external_router: bool = Plan.external_router
+    listen: Endpoints | None = None
+    clock: Literal[CLOCKS] = Plan.clock
+    speed: Annotated[float, msgspec.Meta(ge=1e-9)] = Plan.speed
+    deadline: Annotated[float, msgspec.Meta(ge=1e-9)] = Plan.deadline
+    join_timeout: Annotated[float, msgspec.Meta(ge=0)] = Plan.join_timeout
+    world_timeout: Annotated[float, msgspec.Meta(ge=1e-9)] = Plan.world_timeout
+    faults: str | None = None
+    out: str | None = None
+    logs: str | None = None
+    log: str = Plan.log
+
+
 def parse_ids(value, where: str) -> tuple:
     """Agent ids from ``3``, ``[0, 1]`` or ``"0-2,5"``."""
     if isinstance(value, bool):
         raise PlanError(f"{where}: agents must be ids, a list of ids or ranges like '0-3'")
     if isinstance(value, int):
         return (value,)
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         out = []
         for v in value:
             out.extend(parse_ids(v, where))
@@ -141,19 +171,8 @@ def parse_ids(value, where: str) -> tuple:
     raise PlanError(f"{where}: agents must be ids, a list of ids or ranges like '0-3'")
 
 
-def _endpoints(doc, key: str) -> tuple:
-    v = doc.get(key)
-    v = [v] if isinstance(v, str) else v
-    if not isinstance(v, list) or not v or not all(isinstance(e, str) and "/" in e for e in v):
-        raise PlanError(f"{key} must be an endpoint or a list of them, e.g. 'tcp/10.0.0.1:7447'")
-    return tuple(v)
-
-
-def _number(doc, key: str, default, lo: float = 0.0) -> float:
-    v = doc.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= lo:
-        raise PlanError(f"{key} must be a number >= {lo:g}, not {v!r}")
-    return float(v)
+def _endpoints(v) -> tuple:
+    return (v,) if isinstance(v, str) else tuple(v)
 
 
 def load_plan(path) -> Plan:
@@ -162,114 +181,81 @@ def load_plan(path) -> Plan:
     if not path.is_file():
         raise PlanError(f"plan not found: {path}")
     try:
-        doc = toml_loads(path.read_text())
-    except Exception as exc:
-        raise PlanError(f"cannot parse {path}: {exc}") from None
-    unknown = set(doc) - _TOP
-    if unknown:
-        raise PlanError(f"unknown keys {sorted(unknown)} (known: {', '.join(sorted(_TOP))})")
-    run = doc.get("run", "local")
+        doc = decode(path.read_bytes(), PlanFile, source="")
+    except InputError as exc:
+        raise PlanError(str(exc)) from None
+    return from_file(doc, path)
+
+
+def from_file(doc: PlanFile, path: Path) -> Plan:
+    """The :class:`Plan` of a decoded plan file, its cross-field rules checked: a run name
+    that makes a key, the scenario and faults files it names, one host per role and agent."""
     try:
-        wire.prefix(run) if isinstance(run, str) else wire.prefix("")
+        wire.prefix(doc.run)
     except ValueError as exc:
         raise PlanError(f"run: {exc}") from None
     base = path.parent
-    scenario = _scenario(doc.get("scenario"), base)
-    router = _endpoints(doc, "router")
-    listen = _endpoints(doc, "listen") if "listen" in doc else router
-    clock = doc.get("clock", "lockstep")
-    if clock not in CLOCKS:
-        raise PlanError(f"clock must be one of {', '.join(CLOCKS)}, not {clock!r}")
+    scenario = _scenario(doc.scenario, base)
     faults = None
-    if doc.get("faults") is not None:
-        faults = base / str(doc["faults"])
+    if doc.faults is not None:
+        faults = base / doc.faults
         from soundseek.core.faults import FaultsError, load_faults
 
         try:
             load_faults(faults, scenario.n_agents, scenario.end_time)
         except FaultsError as exc:
             raise PlanError(f"bad faults file: {exc}") from None
-    out = Path(str(doc.get("out", f"runs/{run}")))
-    external = doc.get("external_router", False)
-    if not isinstance(external, bool):
-        raise PlanError("external_router must be true or false")
-    hosts = _hosts(doc.get("hosts"), scenario.n_agents, external)
+    out = Path(doc.out if doc.out is not None else f"runs/{doc.run}")
+    router = _endpoints(doc.router)
     return Plan(
         path=path,
-        run=run,
+        run=doc.run,
         scenario=scenario,
         router=router,
-        listen=listen,
-        clock=clock,
-        speed=_number(doc, "speed", 1.0, lo=1e-9),
-        deadline=_number(doc, "deadline", 5.0, lo=1e-9),
-        join_timeout=_number(doc, "join_timeout", 60.0),
-        world_timeout=_number(doc, "world_timeout", 120.0, lo=1e-9),
+        listen=router if doc.listen is None else _endpoints(doc.listen),
+        clock=doc.clock,
+        speed=doc.speed,
+        deadline=doc.deadline,
+        join_timeout=doc.join_timeout,
+        world_timeout=doc.world_timeout,
         faults=faults,
         out=out,
-        logs=Path(str(doc.get("logs", out / "logs"))),
-        log=str(doc.get("log", "standard")),
-        hosts=hosts,
-        external_router=external,
+        logs=Path(doc.logs if doc.logs is not None else out / "logs"),
+        log=doc.log,
+        hosts=_hosts(doc.hosts, scenario.n_agents, doc.external_router),
+        external_router=doc.external_router,
     )
 
 
 def _scenario(value, base: Path) -> Scenario:
-    if isinstance(value, str):
-        p = base / value
-        if not p.is_file():
-            raise PlanError(f"scenario file not found: {p}")
-        try:
-            text = p.read_text()
-            value = json.loads(text) if p.suffix == ".json" else toml_loads(text)
-        except Exception as exc:
-            raise PlanError(f"cannot parse {p}: {exc}") from None
-    if not isinstance(value, dict):
-        raise PlanError("scenario must be a file name or a [scenario] table")
     try:
-        return Scenario.from_dict(value)
-    except (ValueError, TypeError) as exc:
+        if isinstance(value, str):
+            return load_scenario(base / value)
+        return scenario_from_file(value, "scenario")
+    except InputError as exc:
         raise PlanError(f"bad scenario: {exc}") from None
 
 
-def _hosts(doc, n_agents: int, external_router: bool = False) -> dict:
-    if not isinstance(doc, dict) or not doc:
-        raise PlanError("the plan needs [hosts.NAME] tables (which host runs what)")
+def _hosts(doc: dict, n_agents: int, external_router: bool = False) -> dict:
     hosts, owner = {}, {}
     for name, h in doc.items():
         where = f"hosts.{name}"
-        if not isinstance(h, dict):
-            raise PlanError(f"{where} must be a table")
-        bad = set(h) - _HOST
-        if bad:
-            raise PlanError(
-                f"{where}: unknown keys {sorted(bad)} (known: {', '.join(sorted(_HOST))})"
-            )
-        for flag in ("router", "world", "ground_station"):
-            if not isinstance(h.get(flag, False), bool):
-                raise PlanError(f"{where}.{flag} must be true or false")
-        agents = parse_ids(h["agents"], where) if "agents" in h else ()
+        agents = parse_ids(h.agents, f"{where}.agents")
         for a in agents:
             if not 0 <= a < n_agents:
                 raise PlanError(f"{where}: agent {a} outside 0..{n_agents - 1} of the scenario")
             if a in owner:
                 raise PlanError(f"agent {a} is on two hosts: {owner[a]} and {name}")
             owner[a] = name
-        restart = h.get("restart", NEVER)
-        if restart not in RESTART_POLICIES:
-            raise PlanError(f"{where}.restart must be one of {', '.join(RESTART_POLICIES)}")
-        max_restarts = h.get("max_restarts", 3)
-        if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
-            raise PlanError(f"{where}.max_restarts must be a whole number >= 0")
         hosts[name] = Host(
             name,
-            router=h.get("router", False),
-            world=h.get("world", False),
-            ground_station=h.get("ground_station", False),
+            router=h.router,
+            world=h.world,
+            ground_station=h.ground_station,
             agents=tuple(sorted(agents)),
-            restart=restart,
-            restart_delay=_number(h, "restart_delay", 1.0),
-            max_restarts=max_restarts,
+            restart=h.restart,
+            restart_delay=h.restart_delay,
+            max_restarts=h.max_restarts,
         )
     routers = [n for n, h in hosts.items() if h.router]
     if external_router and routers:

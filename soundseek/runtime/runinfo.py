@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 from soundseek import __version__
 from soundseek.core import wire
-from soundseek.core.faults import FaultPlan, parse_faults
-from soundseek.core.params import Scenario, toml_loads
+from soundseek.core.faults import FaultPlan, faults_from_text
+from soundseek.core.params import Scenario
 
 #: Exit statuses of ``soundseek run``, ``soundseek up`` and the node processes (the table is in
 #: deploy/README.md, "Exit statuses")
@@ -176,7 +176,7 @@ def parse(payload: bytes) -> Fetched:
     text = doc.get("faults")
     if text:
         try:
-            plan = parse_faults(toml_loads(text), s.n_agents, s.end_time, text)
+            plan = faults_from_text(text, s.n_agents, s.end_time)
         except ValueError as exc:
             raise RunInfoError(f"the world's faults file is not valid here: {exc}") from None
     return Fetched(s, plan, doc)
