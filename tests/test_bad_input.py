@@ -88,3 +88,50 @@ def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
     args.bus = "zenoh"
     args.speed = 3.0
     assert not_for_memory_bus(args) is None
+
+
+@pytest.mark.parametrize(
+    "name, text, argv, message",
+    [
+        (
+            "s.toml",
+            "[multi]\nkv = 1.5\n",
+            ["run", "--scenario-file", "{file}"],
+            "soundseek: bad scenario: {file}: multi.kv must be a number in (0, 1), got 1.5",
+        ),
+        (
+            "s.json",
+            '{"estimation": {"sigma": 1}}',
+            ["run", "--scenario-file", "{file}"],
+            "soundseek: bad scenario: {file}: estimation: unknown key 'sigma' (known: doa_noise,",
+        ),
+        (
+            "f.toml",
+            "[[link]]\nloss = 2.0\n",
+            ["run", "--faults", "{file}"],
+            "soundseek: bad faults file: {file}: link[0].loss must be a number in [0, 1], got 2.0",
+        ),
+        (
+            "p.toml",
+            'router = "tcp/127.0.0.1:7447"\nscenario = {}\n[hosts.a]\nrestart = "often"\n',
+            ["up", "{file}"],
+            "soundseek up: {file}: hosts.a.restart must be one of 'never', 'on-failure', got",
+        ),
+    ],
+)
+def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, text, argv, message):
+    """Scenario, faults and plan files alike: the file, the key path, the value and what is
+    allowed, in one line, and the status of every bad input (EXIT_USAGE)."""
+    from soundseek.runtime.runinfo import EXIT_USAGE
+
+    path = tmp_path / name
+    path.write_text(text)
+    argv = [a.format(file=path) for a in argv]
+    if argv[0] == "run":
+        argv += ["--out", str(tmp_path / "o")]
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == EXIT_USAGE == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(message.format(file=path)), line
+    assert not (tmp_path / "o" / "summary.json").exists()
