@@ -13,8 +13,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from msgspec import UNSET
 
 from soundseek import __version__ as VERSION
+from soundseek.core import summary as sm
 from soundseek.core import wire
 from soundseek.core.guard import StationGuard
 from soundseek.core.node import MAX_KEYS, OTHER_KEYS
@@ -236,23 +238,25 @@ class GroundStation:
                 missing.append({"agent": a, "reason": "refused", "detail": self.refusals[a]})
             elif a in never_joined:
                 missing.append({"agent": a, "reason": "never joined", "detail": reason})
-        summary = {
-            "scenario": self.s.kind,
-            "seed": self.s.seed,
-            "version": VERSION,
-            "bus": self.bus_name,
-            "run": self.run,
-            "sim_time": None,
-            "reason": "abandoned",
-            "abandoned": reason,
-            "digest": None,
-            "agents_reporting": [],
-            "incomplete": True,
-            "agents_missing": missing,
-            "messages": self.counts.as_dict(),
-            "messages_total": self.counts.totals(),
-            "wall_time": round(time.monotonic() - self.started, 3),
-        }
+        summary = sm.as_dict(
+            sm.Summary(
+                scenario=self.s.kind,
+                seed=self.s.seed,
+                version=VERSION,
+                bus=self.bus_name,
+                run=self.run,
+                sim_time=None,
+                reason="abandoned",
+                abandoned=reason,
+                digest=None,
+                agents_reporting=[],
+                incomplete=True,
+                agents_missing=[sm.Missing(**m) for m in missing],
+                messages=self.counts.as_dict(),
+                messages_total=self.counts.totals(),
+                wall_time=round(time.monotonic() - self.started, 3),
+            )
+        )
         self._write(summary, missing)
         return summary
 
@@ -333,7 +337,7 @@ class GroundStation:
         if rec is not None and hasattr(rec, "tick"):
             rec.tick()
 
-    def _faults_summary(self, summary: dict) -> dict:
+    def _faults_summary(self, replicas_equal) -> sm.Faults:
         lost: dict = {}
         for fin in self.finals.values():
             for cls, n in (fin.faults or {}).items():
@@ -345,14 +349,16 @@ class GroundStation:
         plan = self.faults
         # null where no partition or kill happened: nothing ended, nothing to converge after
         end = plan.last_fault_end() if plan.timed else None
-        out = {"lost": dict(sorted(lost.items())), "sent": dict(sorted(sent.items()))}
-        out["last_fault_end"] = end
+        out = sm.Faults(
+            lost=dict(sorted(lost.items())),
+            sent=dict(sorted(sent.items())),
+            last_fault_end=end,
+            events=plan.windows(self.s.end_time),
+        )
         if self.s.kind != SINGLE:
-            out["replicas_equal"] = summary.get("replicas_equal")
-            out["map_converged_at"] = (
-                None if end is None else map_converged_at(self.map_history, set(self.finals), end)
-            )
-        out["events"] = plan.windows(self.s.end_time)
+            out.replicas_equal = replicas_equal
+            at = None if end is None else map_converged_at(self.map_history, set(self.finals), end)
+            out.map_converged_at = sm.grid_time(at, self.s.physics.control_period_ms)
         return out
 
     # -------------------------------------------------------------- output
@@ -361,63 +367,74 @@ class GroundStation:
         if end is None:
             raise RuntimeError("the run has not ended: no world_end message")
         agents = [self.finals[a].state if a in self.finals else [] for a in range(s.n_agents)]
-        summary = {
-            "scenario": s.kind,
-            "seed": s.seed,
-            "version": VERSION,
-            "bus": self.bus_name,
-            "run": self.run,
-            "sim_time": end.t,
-            "tick": end.tick,
-            "reason": end.reason,
-            "control_period_ms": s.physics.control_period_ms,
-            "digest": digest(end.bodies, agents, end.tick),
-            "agents_reporting": sorted(self.finals),
-            "incomplete": incomplete,
-        }
+        period = s.physics.control_period_ms
         missing = self.missing_agents()
-        if missing:  # (only then: a complete run's summary is as it always was)
-            summary["incomplete"] = True
-            summary["agents_missing"] = missing
-        if s.kind == SINGLE:
-            summary.update(
-                t_s=end.metrics.get("t_s"),
-                converged=end.metrics.get("converged"),
-                final_distance=end.metrics.get("final_distance"),
-                switches=_formation_switches(self.finals, s),
-            )
-        else:
-            merged = Replica(s.multi.max_areas)
-            for fin in self.finals.values():
-                merged.merge_rows(fin.areas or [], fin.growths or [])
-            dets = merged.detections()
-            summary.update(
-                located=located_targets(end.sources, dets, s.multi.r_tt),
-                detections=dets,
-                areas=merged.circles(s.multi.kr),
-                targets=np.asarray(end.sources).tolist(),
-                replicas_equal=_replicas_equal(self.finals),
-            )
-            summary["search"] = search_metrics(
-                end.sources,
-                list(self.changes.values()),
-                self.samples,
-                self.map_history,
-                set(self.finals),
-                s.n_agents,
-                end.t,
-                s.multi,
-            )
+        results = self._single_results(period) if s.kind == SINGLE else self._multi_results()
         actuation = {k: end.metrics[k] for k in wire.ACTUATION_KEYS if k in end.metrics}
         if actuation:  # (the world's limits bound, or a realtime run)
-            summary["actuation"] = actuation
+            results["actuation"] = sm.Actuation(**actuation)
         if self.faults is not None:
-            summary["faults"] = self._faults_summary(summary)
-        summary["messages"] = self.counts.as_dict()
-        summary["messages_total"] = self.counts.totals()
-        summary["wall_time"] = round(time.monotonic() - self.started, 3)
+            results["faults"] = self._faults_summary(results.get("replicas_equal"))
+        summary = sm.as_dict(
+            sm.Summary(
+                scenario=s.kind,
+                seed=s.seed,
+                version=VERSION,
+                bus=self.bus_name,
+                run=self.run,
+                sim_time=sm.grid_time(end.t, period),
+                tick=end.tick,
+                reason=end.reason,
+                control_period_ms=period,
+                digest=digest(end.bodies, agents, end.tick),
+                agents_reporting=sorted(self.finals),
+                # (agents_missing only when one is: a complete run's summary is as it always was)
+                incomplete=incomplete or bool(missing),
+                agents_missing=[sm.Missing(**m) for m in missing] if missing else UNSET,
+                **results,
+                messages=self.counts.as_dict(),
+                messages_total=self.counts.totals(),
+                wall_time=round(time.monotonic() - self.started, 3),
+            )
+        )
         self._write(summary, missing)
         return summary
+
+    def _single_results(self, period: int) -> dict:
+        """The summary's single-source fields."""
+        m = self.end.metrics
+        return {
+            "t_s": sm.grid_time(m.get("t_s"), period),
+            "converged": m.get("converged"),
+            "final_distance": m.get("final_distance"),
+            "switches": _formation_switches(self.finals, self.s),
+        }
+
+    def _multi_results(self) -> dict:
+        """The summary's multi-source fields: the merged map and the search."""
+        s, end = self.s, self.end
+        merged = Replica(s.multi.max_areas)
+        for fin in self.finals.values():
+            merged.merge_rows(fin.areas or [], fin.growths or [])
+        dets = merged.detections()
+        search = search_metrics(
+            end.sources,
+            list(self.changes.values()),
+            self.samples,
+            self.map_history,
+            set(self.finals),
+            s.n_agents,
+            end.t,
+            s.multi,
+        )
+        return {
+            "located": located_targets(end.sources, dets, s.multi.r_tt),
+            "detections": dets,
+            "areas": merged.circles(s.multi.kr),
+            "targets": np.asarray(end.sources).tolist(),
+            "replicas_equal": _replicas_equal(self.finals),
+            "search": sm.Search(**search),
+        }
 
     def _write(self, summary: dict, missing: list) -> None:
         """The summary to the log (each missing agent a ``/log`` line first) and to the file."""

@@ -49,11 +49,14 @@ import threading
 import time
 from pathlib import Path
 
+from msgspec import UNSET
+
 from ground_station import foxglove as fg
 from ground_station import levels, wire_json
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
+from soundseek.core import summary as sm
 from soundseek.core import wire
 from soundseek.core.params import SINGLE
 
@@ -664,21 +667,19 @@ class Recorder:
     def partial_summary(self) -> dict:
         """The summary of a run that did not end (interrupted, or its log failed): what is known
         at the last sim time seen."""
-        partial = {
-            "scenario": self.s.kind,
-            "seed": self.s.seed,
-            "run": self.run,
-            "version": self.version,
-            "sim_time": self.t,
-            "incomplete": True,
-            "interrupted": True,
-        }
-        if self.counts is not None:
-            partial["messages"] = self.counts.as_dict()
-            partial["messages_total"] = self.counts.totals()
-        else:
-            partial["messages"] = {}
-        return partial
+        counts = self.counts
+        partial = sm.Partial(
+            scenario=self.s.kind,
+            seed=self.s.seed,
+            run=self.run,
+            version=self.version,
+            sim_time=sm.grid_time(self.t),  # (the newest message's; tick times are whole ms)
+            incomplete=True,
+            interrupted=True,
+            messages={} if counts is None else counts.as_dict(),
+            messages_total=UNSET if counts is None else counts.totals(),
+        )
+        return sm.as_dict(partial)
 
     def close(self) -> None:
         """Finalise the file (idempotent); an unfinished run gets a partial ``/summary`` first."""

@@ -15,6 +15,7 @@ import numpy as np
 from soundseek.core import setup
 from soundseek.core.jit import kernel
 from soundseek.core.params import SINGLE, Scenario, end_tick, kernel_params
+from soundseek.core.summary import grid_time
 from soundseek.model.acoustics import agent_mics, mic_intensities, mic_offsets
 from soundseek.model.control import bearing_command
 from soundseek.model.dynamics import euler_step
@@ -212,12 +213,13 @@ def run_single(s: Scenario, progress=None) -> dict:
         leader_vector(team.f, team.lead, a, window.consumed()) if team.is_leader[a] else []
         for a in range(n)
     ]
+    period = ph.control_period_ms
     return {
-        "t_s": t_s,
+        "t_s": grid_time(t_s, period),  # (on the tick grid, as the summary's)
         "converged": converged,
         "switches": int(team.f[0]["switches"]),
         "final_distance": float(centroid_distance_k(w.pos, target[0], target[1])),
-        "sim_time": float(tick_time(tick, spp, ph.ts)),
+        "sim_time": grid_time(float(tick_time(tick, spp, ph.ts)), period),
         "tick": int(tick),
         "digest": digest(np.hstack([w.pos, w.vel]), agents, tick),
         "switch_times": [float(tick_time(int(k), spp, ph.ts)) for k in switch_ticks[:nsw]],
@@ -298,7 +300,7 @@ def run_multi(s: Scenario, progress=None) -> dict:
         "areas": replica.circles(ms.kr),
         "targets": w.sources.tolist(),
         "switches": int(e["switches"].sum()),
-        "sim_time": float(tick_time(tick, spp, ph.ts)),
+        "sim_time": grid_time(float(tick_time(tick, spp, ph.ts)), ph.control_period_ms),
         "tick": int(tick),
         "digest": digest(np.hstack([w.pos, w.vel]), agents, tick),
     }

@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from soundseek.core.summary import complete
 from soundseek.runtime import zconfig
 from soundseek.runtime.compiled import child_command, ensure_compiled
 from soundseek.runtime.logfail import LOG_FAILED
@@ -300,7 +301,7 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) 
         )
         return Outcome(EXIT_FAILED)
     summary = json.loads(summary_path.read_text())
-    summary.update(crashes.fields(summary))
+    summary = complete(summary, **crashes.fields(summary))
     tmp = summary_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=1))
     tmp.replace(summary_path)

@@ -9,6 +9,8 @@ import os
 import sys
 from pathlib import Path
 
+from soundseek.core.summary import complete
+
 #: the exit status of a node process (the ground station) whose log failed
 LOG_FAILED = 4
 
@@ -30,9 +32,9 @@ def stop_on_log_failure(exc, recorder, out_dir, who: str) -> int:
         except OSError:
             pass
     print(f"soundseek {who}: {exc.line()}: the run stops", file=sys.stderr, flush=True)
-    doc = dict(recorder.final_summary or recorder.partial_summary())
-    doc["incomplete"] = True
-    doc["log_error"] = exc.line()
+    doc = complete(
+        recorder.final_summary or recorder.partial_summary(), incomplete=True, log_error=exc.line()
+    )
     if out_dir is not None:
         path = Path(out_dir) / "summary.json"
         tmp = path.with_suffix(f".json.{os.getpid()}.tmp")

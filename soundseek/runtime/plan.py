@@ -39,6 +39,7 @@ from pathlib import Path
 
 from soundseek.core import wire
 from soundseek.core.params import Scenario, toml_loads
+from soundseek.core.summary import complete
 from soundseek.runtime.router import check_free
 from soundseek.runtime.runinfo import (
     EXIT_ABANDONED,
@@ -525,7 +526,7 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) 
     if "ground_station" in procs and summary.exists():
         doc = json.loads(summary.read_text())
         if agents:  # the agents lost here (all of them, when every host is here)
-            doc.update(crashes.fields(doc))
+            doc = complete(doc, **crashes.fields(doc))
             tmp = summary.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(doc, indent=1))
             tmp.replace(summary)

@@ -19,6 +19,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from soundseek.core import wire
+from soundseek.core.summary import Lost, Restart, grid_time
 
 KILL = "kill"
 RESTART = "restart"
@@ -306,19 +307,29 @@ class Crashes:
         sent no final state)."""
         reporting = set(summary.get("agents_reporting", ()))
         lost = [
-            {
-                "agent": a,
-                "how": loss.how,
-                "at_sim_time": loss.sim,
-                "at_wall_time": round(loss.noticed - self.started, 3),
-                "restarts": self.restarts.get(a, 0),
-                "finished": a in reporting,
-            }
+            Lost(
+                agent=a,
+                how=loss.how,
+                at_sim_time=grid_time(loss.sim),
+                at_wall_time=round(loss.noticed - self.started, 3),
+                restarts=self.restarts.get(a, 0),
+                finished=a in reporting,
+            )
             for a, loss in sorted(self.last.items())
+        ]
+        events = [
+            Restart(
+                **dict(
+                    e,
+                    sim_time=grid_time(e["sim_time"]),
+                    rejoined_at_sim_time=grid_time(e["rejoined_at_sim_time"]),
+                )
+            )
+            for e in self.events
         ]
         return {
             "agents_lost": lost,
-            "restart_events": self.events,
+            "restart_events": events,
             "restart_policy": asdict(self.policy) if not self.policies else self._policies(),
-            "incomplete": bool(summary.get("incomplete")) or any(not x["finished"] for x in lost),
+            "incomplete": bool(summary.get("incomplete")) or any(not x.finished for x in lost),
         }
