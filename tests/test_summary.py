@@ -115,3 +115,39 @@ def test_complete_adds_fields_in_their_place():
     done = sm.complete(full, agents_lost=[lost], restart_events=[], incomplete=False)
     assert list(done) == [*full, "agents_lost", "restart_events"]
     assert done["incomplete"] is False and done["agents_lost"][0]["how"] == "SIGKILL"
+
+
+def test_the_launchers_fields_are_declared_and_on_the_grid():
+    from soundseek.runtime.supervision import Crashes, Loss, RestartPolicy
+
+    crashes = Crashes(RestartPolicy("on-failure"), started=100.0)
+    crashes.last[2] = Loss(2, "SIGKILL", noticed=103.25, sim=113 * 10 * 0.001)
+    crashes.restarts[2] = 1
+    crashes.events.append(
+        {
+            "agent": 2,
+            "restart": 1,
+            "after": "SIGKILL",
+            "wall_time": 4.5,
+            "sim_time": 1.1300000000000001,
+            "rejoined_at_sim_time": None,
+        }
+    )
+    done = sm.complete(
+        {"scenario": "multi", "seed": 0, "run": "r", "version": "0", "sim_time": 1.2}
+        | {"incomplete": False, "interrupted": True, "messages": {}},
+        **crashes.fields({"agents_reporting": [0, 1, 3], "incomplete": False}),
+    )
+    assert done["agents_lost"] == [
+        {
+            "agent": 2,
+            "how": "SIGKILL",
+            "at_sim_time": NOISY,
+            "at_wall_time": 3.25,
+            "restarts": 1,
+            "finished": False,
+        }
+    ]
+    assert done["restart_events"][0]["sim_time"] == NOISY and done["incomplete"] is True
+    assert done["restart_policy"] == {"restart": "on-failure", "delay": 1.0, "max_restarts": 3}
+    msgspec.convert(done, sm.Partial)
