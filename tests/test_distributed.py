@@ -198,12 +198,11 @@ def test_realtime_clock_keeps_its_pace(tmp_path):
 
     The ratio is the slope of a least-squares line through the (wall time the watcher got a
     snapshot, its sim time) points: about 2000 snapshots over 10 s, so a delivery jitter of
-    tens of milliseconds on each point moves the slope by well under 1 %. Measured on the
-    2-core machine (2026-12-23, five runs of this test's run back to back, load average 1 at
-    the start and 8 by the end, the run's own processes): 20.0002, 19.9987, 19.9984, 19.9948,
-    20.0009, i.e. mean 19.9986, sd 0.0024, the worst 0.026 % off. The bound, 0.5 %, is 20 times
-    that worst deviation (about 40 sd): room for a busier machine than that, and still 20 times
-    tighter than the old 10 %.
+    tens of milliseconds on each point moves the slope by well under 1 %. The bound, 0.5 %, is
+    20 times the worst deviation of five measured runs (about 40 of their standard deviations):
+    room for a busier machine than theirs, and still 20 times tighter than the old 10 %. The
+    runs and every later measurement of this pace: benchmarks/HISTORY.md, "The realtime world's
+    pace".
     """
     states, summary, _s = _realtime_run(tmp_path / "rt", 200.0, 20)
     assert summary["sim_time"] == pytest.approx(200.0)

@@ -213,9 +213,9 @@ def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
     """What ``netem loss 10% delay 20ms`` would do, without netem: 10 % of the packets on every
     agent's link dropped at random on the wire (a bridge rule) and every packet delayed by
     20 ± 5 ms (NFQUEUE), both ways, with TCP's minimum RTO lowered to 10 ms on the LAN route of
-    every host. A 25 ms control period: 140 periods of at least 2 × 20 ms; one measured run dropped
-    317 packets (so about 3,200 crossed the agents' links at 10 %, σ ≈ 17) against the bound of
-    100.
+    every host. A 25 ms control period: 140 periods of at least 2 × 20 ms; the bound of 100
+    dropped packets is far below what 10 % of such a run's packets are (a measured run:
+    benchmarks/HISTORY.md#packets-dropped-in-the-realism-test).
 
     TCP retransmits every lost segment (and puts the reordered ones back in order), so Zenoh and
     the nodes see delay, jitter and bursts, never a lost message; the world's deadline (60 s

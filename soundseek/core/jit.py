@@ -8,8 +8,9 @@ engine, the distributed nodes and the batch engine all run the same machine code
 numba loads its whole library of numpy implementations at the first kernel call of a process,
 and two optional probes in it import large packages no kernel here needs: ``scipy.linalg`` (to
 learn whether BLAS exists, for ``np.dot``, ``np.linalg`` and the like) and ``cffi`` (to type cffi
-functions). Together they were about 0.6 of the 1.3 CPU-s a node spent starting warm on the
-2-core machine (docs/performance.md#start-up). :func:`_import_numba` loads that library at import instead, with
+functions). Together they were about half of what a node spent starting warm
+(benchmarks/HISTORY.md#warm-start-up-numbas-optional-probes; the whole start-up in
+docs/performance.md#start-up). :func:`_import_numba` loads that library at import instead, with
 the two probes answered "not installed", and puts the packages back at once: a kernel that used
 BLAS would say "scipy 0.16+ is required for linear algebra" (import scipy.linalg before this
 module, and it is found), and the rest of the process imports scipy as usual.

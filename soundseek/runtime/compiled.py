@@ -1,10 +1,10 @@
 """Compile the kernels once, for every process of a run, and say so while it happens.
 
 numba caches each compiled kernel on disk (``NUMBA_CACHE_DIR``, else ``__pycache__`` beside the
-source). A fresh install has an empty cache: the first run compiles, which takes 10 to 20 s on
-two idle cores (minutes on a loaded machine). Before this module every process of ``soundseek
-run --bus zenoh`` compiled the same kernels at the same time, five times the work on the same
-two cores.
+source). A fresh install has an empty cache: the first run compiles, which takes seconds on idle
+cores and minutes on a loaded machine (benchmarks/HISTORY.md#kernel-compilation-cold). Left to
+themselves, the processes of ``soundseek run --bus zenoh`` would each compile the same kernels at
+the same time: five times the work on the same cores.
 
 Now the launcher calls :func:`ensure_compiled` before it starts any node: if this install's
 cache is not known to be warm for the scenario's kind, it says that it is compiling and how long
@@ -44,8 +44,8 @@ KERNEL_MODULES = (
 )
 
 #: what a cold compile of one scenario kind takes on the 2-core machine of benchmarks/README.md
-#: (``bench_startup.py``: 14.5 and 19.7 s from command to first tick, cold, multi, idle; the
-#: compile alone 8.5 s CPU single, 10 s multi); said to the user while it compiles
+#: (``bench_startup.py``; the numbers: benchmarks/HISTORY.md#kernel-compilation-cold); said to
+#: the user while it compiles
 USUAL = "about 10 to 20 s on 2 idle cores, minutes on a busy machine"
 
 

@@ -14,8 +14,8 @@ subscriptions match (overlapping subscriptions are deduplicated in ``recv``), pu
 this bus's own subscriptions, ``watch_alive`` sees this bus's own tokens, and after ``close``
 ``recv`` returns None.
 
-Ordering (measured with zenoh-python 1.10): samples from one publisher on one subscription
-arrive in order. Zenoh runs each callback handler on its own thread, so deliveries of different
+Ordering (as zenoh-python 1.x delivers: benchmarks/HISTORY.md#zenoh-delivery-order-and-the-ordered-mode):
+samples from one publisher on one subscription arrive in order. Zenoh runs each callback handler on its own thread, so deliveries of different
 subscriptions (and liveliness events versus data) may interleave in any order.
 
 How the node's thread receives is one :class:`Receive` mode. ``Receive.INBOX`` (the default) is
@@ -38,8 +38,8 @@ process. A ticker thread nudges it every ``tick`` seconds so that ``recv`` timeo
 to within that period (and not more precisely: a realtime world should not use this mode).
 
 ``Receive.ORDERED`` runs the callbacks on Zenoh's receive thread instead, which keeps one peer's
-samples in order across subscriptions, at a throughput cost (about 6x slower in a 5,000-sample
-burst) and with the risk that Python code holding the GIL for long stalls the link. Liveliness
+samples in order across subscriptions, at a throughput cost (several times slower in a burst:
+benchmarks/HISTORY.md#zenoh-delivery-order-and-the-ordered-mode) and with the risk that Python code holding the GIL for long stalls the link. Liveliness
 declarations travel at control priority and can overtake data even then, unless
 ``transport/unicast/qos/enabled`` is false.
 
@@ -464,7 +464,7 @@ class ZenohBus(Bus):
                 log.debug("undeclare failed: %r", exc)
         try:
             self.session.close()
-        except Exception as exc:  # measured: close can time out under a flood
+        except Exception as exc:  # close can time out under a flood
             log.warning("closing the Zenoh session failed: %r", exc)
         # drop what was received: a closed bus delivers nothing (as MemoryBus)
         while True:
