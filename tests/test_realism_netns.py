@@ -239,7 +239,8 @@ def test_random_packet_loss_and_delay_on_agent_links(tmp_path):
 def test_random_packet_loss_with_default_tcp_and_deadline(tmp_path):
     """10 % loss on every agent's link (no added delay) with the kernel's TCP as shipped (200 ms
     minimum RTO) and the world's default 5 s deadline: every loss is a stall of 200 ms or more,
-    ~40x slower per period than a clean run here; the run completes and the replicas end equal.
+    many times slower per period than a clean run (benchmarks/HISTORY.md, "Lockstep over real
+    packets"); the run completes and the replicas end equal.
     The digest is the in-memory one unless a stall outlasted the deadline and an agent was
     braked (then logged)."""
     summary, expected, world_log, stats = _loss_run(tmp_path, 10, None, None)
