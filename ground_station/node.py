@@ -25,6 +25,8 @@ from soundseek.model.exploration import Replica
 from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
 from soundseek.model.search import search_metrics
 
+#: the sim times of a fault window (:meth:`soundseek.core.faults.FaultPlan.windows`)
+_EVENT_TIMES = frozenset(("t", "end", "until"))
 #: kinds that change what the ground station waits for (the others are only counted and logged)
 _STATE_KINDS = frozenset(("world_state", "world_end", "final", "status", "map"))
 
@@ -349,11 +351,17 @@ class GroundStation:
         plan = self.faults
         # null where no partition or kill happened: nothing ended, nothing to converge after
         end = plan.last_fault_end() if plan.timed else None
+        # (the file's times on the 1 ms grid: 11.4, not the 11.399999999999999 of 9.1 + 2.3; the
+        # world acts on them at a tick)
+        events = [
+            {k: sm.grid_time(v) if k in _EVENT_TIMES else v for k, v in e.items()}
+            for e in plan.windows(self.s.end_time)
+        ]
         out = sm.Faults(
             lost=dict(sorted(lost.items())),
             sent=dict(sorted(sent.items())),
-            last_fault_end=end,
-            events=plan.windows(self.s.end_time),
+            last_fault_end=sm.grid_time(end),
+            events=events,
         )
         if self.s.kind != SINGLE:
             out.replicas_equal = replicas_equal

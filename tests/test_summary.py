@@ -41,14 +41,9 @@ def test_every_field_has_a_meaning():
 def multi(tmp_path_factory):
     out = tmp_path_factory.mktemp("multi")
     s = Scenario().replace(multi__duration=NOISY)
-    plan = parse_faults(
-        {
-            "link": [{"loss": 0.2}],
-            "partition": [{"groups": [[0, 1], [2, 3]], "start": 0.3, "end": 0.6}],
-        },
-        s.n_agents,
-        s.end_time,
-    )
+    # a partition from 0.1 + 0.2 s (0.30000000000000004) to 0.6 s
+    part = {"groups": [[0, 1], [2, 3]], "start": 0.1 + 0.2, "end": 0.6}
+    plan = parse_faults({"link": [{"loss": 0.2}], "partition": [part]}, s.n_agents, s.end_time)
     summary = engine.run_memory(s, out_dir=out, faults=plan)
     return summary, out
 
@@ -66,10 +61,7 @@ def test_a_multi_summary_is_its_declaration(multi):
 def test_sim_times_are_on_the_tick_grid(multi, tmp_path):
     summary, _out = multi
     assert summary["sim_time"] == NOISY and summary["tick"] == 113
-    assert summary["faults"]["map_converged_at"] in (
-        None,
-        round(summary["faults"]["map_converged_at"], 2),
-    )
+    assert [e["t"] for e in summary["faults"]["events"]] == [0.0, 0.3, 0.6]
     s = paper_single(0.01, 100.0, seed=3, time_limit=NOISY)
     single = engine.run_memory(s, out_dir=tmp_path)
     _in_declared_order(single, sm.Summary)
