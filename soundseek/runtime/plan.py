@@ -44,6 +44,7 @@ from soundseek.core import wire
 from soundseek.core.declared import InputError, decode
 from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
+from soundseek.core.summary import complete
 from soundseek.runtime.router import check_free
 from soundseek.runtime.runinfo import (
     EXIT_ABANDONED,
@@ -511,7 +512,7 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) 
     if "ground_station" in procs and summary.exists():
         doc = json.loads(summary.read_text())
         if agents:  # the agents lost here (all of them, when every host is here)
-            doc.update(crashes.fields(doc))
+            doc = complete(doc, **crashes.fields(doc))
             tmp = summary.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(doc, indent=1))
             tmp.replace(summary)
