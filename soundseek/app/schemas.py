@@ -23,10 +23,29 @@ KINDS = {"scenario": ScenarioFile, "faults": FaultsFile, "plan": PlanFile}
 DEFAULT_DIR = Path(__file__).resolve().parents[2] / "docs" / "schemas"
 
 
+_BOUNDS = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
+
+
+def _numbers_as_floats(node):
+    """A number's bounds written as floats: ``Annotated[float, Meta(ge=0)]`` and ``Meta(ge=0.0)``
+    are equal, so Python's typing cache hands out whichever was made first in the process, and
+    the schema would depend on what was imported before."""
+    if isinstance(node, dict):
+        out = {k: _numbers_as_floats(v) for k, v in node.items()}
+        if out.get("type") == "number":
+            for k in _BOUNDS:
+                if k in out:
+                    out[k] = float(out[k])
+        return out
+    if isinstance(node, list):
+        return [_numbers_as_floats(v) for v in node]
+    return node
+
+
 def schema(kind: str) -> dict:
     """The JSON Schema (draft 2020-12) of the file kind ``kind``."""
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema"} | msgspec.json.schema(
-        KINDS[kind]
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema"} | _numbers_as_floats(
+        msgspec.json.schema(KINDS[kind])
     )
 
 
