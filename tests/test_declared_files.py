@@ -279,6 +279,7 @@ def test_the_old_and_new_loaders_agree_on_the_shipped_files():
             assert old == new, path
 
 
+@pytest.mark.slow
 def test_the_old_and_new_loaders_agree_on_mutated_files(tmp_path):
     rng = random.Random(25)
     counts = {"files": 0, "accepted": 0, "refused": 0, "differences": {}}

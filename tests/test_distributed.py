@@ -20,7 +20,8 @@ from soundseek.runtime.launcher import Launch, scenario_args, wait_port
 from soundseek.runtime.zenoh_bus import ZenohBus
 
 
-@pytest.mark.parametrize("kind", ["multi", "single"])
+# (the single-source run in the slow tier: the default tier keeps one run over Zenoh)
+@pytest.mark.parametrize("kind", ["multi", pytest.param("single", marks=pytest.mark.slow)])
 def test_zenoh_lockstep_equals_memory(tmp_path, kind):
     args = ["--scenario", kind, "--duration", "8" if kind == "multi" else "6", "--seed", "4"]
     z = _cli("run", *args, "--bus", "zenoh", "--out", str(tmp_path / "z"))

@@ -18,12 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from soundseek.core import setup
 from soundseek.core.params import Scenario
-from soundseek.model.acoustics import agent_mics, mic_offsets
-from soundseek.model.audio import Synthesizer
-from soundseek.model.frontend import FrontEnd
-from soundseek.model.measurement import agent_measurement
 
 CALIBRATION_STREAM = 27_003  #: spawn key of the calibration's bearings
 
@@ -34,6 +29,14 @@ def wrap_deg(x):
 
 def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
     """One (distance, SNR) cell of the calibration of scenario ``s``'s front end."""
+    # (the model's modules load the compiled kernels: imported here, not by every command
+    # line that only builds its parser)
+    from soundseek.core import setup
+    from soundseek.model.acoustics import agent_mics, mic_offsets
+    from soundseek.model.audio import Synthesizer
+    from soundseek.model.frontend import FrontEnd
+    from soundseek.model.measurement import agent_measurement
+
     offsets = mic_offsets(s.physics.mic_radius)
     front = FrontEnd(s, offsets)
     rng = setup.stream(

@@ -11,7 +11,6 @@ from pathlib import Path
 
 from soundseek import __version__
 from soundseek.core import params
-from soundseek.model import audio
 from soundseek.runtime import zconfig
 from soundseek.runtime.priority import PRIORITIES
 
@@ -112,7 +111,10 @@ def build_scenario(args) -> params.Scenario:
         if getattr(args, "sensing", None) is not None:
             changes["sensing__mode"] = args.sensing
         s = s.replace(**changes) if changes else s
-        audio.check_inputs(s)
+        if s.sensing.audio:  # (imported here: the compiled kernels load with it)
+            from soundseek.model import audio
+
+            audio.check_inputs(s)
         return s
     except (ValueError, TypeError) as exc:
         raise _bad_input(f"soundseek: bad scenario: {exc}")
