@@ -134,16 +134,9 @@ def dispatch(
         return []
     guard = node.guard
     key = delivery.key
-    try:
-        msg = guard.decode(key, delivery.payload)
-        now = guard.admit(key, msg)
-    except wire.WireError as exc:
-        rejections.last_ok = False
-        rejections.add(key, str(exc))
-        return []
-    rejections.last_ok = True
-    if not now:
-        return []  # held back by the guard
+    msg = _admitted(guard, delivery, rejections)
+    if msg is None:
+        return []  # refused, or held back by the guard
     if msg.kind != "sense":
         return _deliver(node, run, key, msg, faults, held)
     out = _take(node, run, guard.release(), rejections, faults, held)
@@ -192,15 +185,8 @@ def dispatch_newest(
         if delivery.kind != PUT:
             continue
         key = delivery.key
-        try:
-            msg = guard.decode(key, delivery.payload)
-            now = guard.admit(key, msg)
-        except wire.WireError as exc:
-            rejections.last_ok = False
-            rejections.add(key, str(exc))
-            continue
-        rejections.last_ok = True
-        if not now:
+        msg = _admitted(guard, delivery, rejections)
+        if msg is None:
             continue
         if msg.kind != "sense":
             if pending is None:
@@ -221,6 +207,21 @@ def dispatch_newest(
     if pending is not None:
         out += deliver_pending()
     return out
+
+
+def _admitted(guard: Guard, delivery: Delivery, rejections: Rejections) -> wire.Message | None:
+    """The delivery decoded and admitted by the wire contract and ``guard``; None if refused
+    (counted) or held back by the guard."""
+    key = delivery.key
+    try:
+        msg = guard.decode(key, delivery.payload)
+        now = guard.admit(key, msg)
+    except wire.WireError as exc:
+        rejections.last_ok = False
+        rejections.add(key, str(exc))
+        return None
+    rejections.last_ok = True
+    return msg if now else None
 
 
 def _take(node: Node, run: str, verdicts: tuple, rejections: Rejections, faults, held) -> Output:
