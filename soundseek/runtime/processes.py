@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import zenoh
 
@@ -72,6 +73,16 @@ def parse_token(run: str, key: str) -> tuple | None:
     return role, ident
 
 
+class Change(NamedTuple):
+    """A membership change: ``role`` (``"agent"``, ``"world"``, ``"gs"``, ``"refused"``,
+    ``"abort"``) ``ident`` (an agent's number; the token's name otherwise) came (``alive``) or
+    went."""
+
+    role: str
+    ident: int | str
+    alive: bool
+
+
 class Members:
     """Who is alive, from liveliness events (several tokens per id count once)."""
 
@@ -79,8 +90,8 @@ class Members:
         self.run = run
         self.tokens: dict = {}
 
-    def event(self, delivery) -> tuple | None:
-        """Apply an ALIVE/GONE delivery; returns (role, id, now_alive) when membership changed."""
+    def event(self, delivery) -> Change | None:
+        """Apply an ALIVE/GONE delivery; returns the change, if membership changed."""
         info = parse_token(self.run, delivery.key)
         if info is None:
             return None
@@ -91,7 +102,7 @@ class Members:
         else:
             keys.discard(delivery.key)
         after = self.alive(*info)
-        return (info[0], info[1], after) if after != before else None
+        return Change(info[0], info[1], after) if after != before else None
 
     def alive(self, role, ident) -> bool:
         return bool(self.tokens.get((role, ident)))
@@ -266,15 +277,15 @@ def _linger_until_alone(bus, members: Members, stop: Stop, timeout: float = 5.0)
 
 def _membership(bus, node, members, d, info: WorldInfo | None = None) -> None:
     change = members.event(d)
-    if change and change[0] == "refused" and change[2] and info is not None:
-        agent = change[1]
+    if change and change.role == "refused" and change.alive and info is not None:
+        agent = change.ident
         if not 0 <= agent < node.n:
             return
         why = "its scenario differs from the world's"
         info.refused[agent] = why
         runinfo.say("world", f"agent {agent} refused the run: {why}")
         _publish(bus, node.log_line(4, f"agent {agent} refused the run: {why}"))
-    if change and change[0] == "agent":
+    if change and change.role == "agent":
         _, agent, alive = change
         if alive:
             _publish(bus, node.set_live(agent))
@@ -366,8 +377,8 @@ class WorldWatch:
         self.started = False  # the run is under way (a first sense or snapshot came)
 
     def event(self, change) -> None:
-        if change and change[0] == "world":
-            self.absent_since = None if change[2] else time.monotonic()
+        if change and change.role == "world":
+            self.absent_since = None if change.alive else time.monotonic()
 
     def check(self, members: Members, waiting_for: Callable[[], str] | None = None) -> str | None:
         """None while waiting makes sense; else the line to exit with."""
@@ -433,8 +444,8 @@ def agent_loop(
             else:
                 change = members.event(d)
                 watch.event(change)
-                if change and change[0] == "agent":
-                    _publish(bus, node.member_changed(change[1], change[2]))
+                if change and change.role == "agent":
+                    _publish(bus, node.member_changed(change.ident, change.alive))
         if d is not None and d.kind == PUT:
             continue  # (the world is there: its messages come)
         why = watch.check(members, lambda: " (it waits for every agent and the ground station)")
@@ -495,16 +506,16 @@ def ground_station_loop(
             else:
                 change = members.event(d)
                 watch.event(change)
-                if change and change[0] == "agent":
-                    gs.member_changed(change[1], change[2])
-                elif change and change[0] == "refused" and change[2] and 0 <= change[1] < n:
-                    gs.refused(change[1], "its scenario differs from the world's")
+                if change and change.role == "agent":
+                    gs.member_changed(change.ident, change.alive)
+                elif change and change.role == "refused" and change.alive and 0 <= change.ident < n:
+                    gs.refused(change.ident, "its scenario differs from the world's")
                     runinfo.say(
                         "ground-station",
-                        f"agent {change[1]} refused the run: its scenario differs from the "
+                        f"agent {change.ident} refused the run: its scenario differs from the "
                         "world's; the run will be incomplete",
                     )
-                elif change and change[0] == "world" and change[2] and check_fp is not None:
+                elif change and change.role == "world" and change.alive and check_fp is not None:
                     got = runinfo.query(bus, run, timeout=1.0)
                     if got is not None and got.scenario.fingerprint() != check_fp:
                         runinfo.say(
