@@ -135,3 +135,23 @@ def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, t
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.startswith(message.format(file=path)), line
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_more_agent_processes_than_the_memory_carries_is_said_before_anything_starts(tmp_path):
+    from soundseek.runtime.launcher import NODE_MB, _available_mb, too_many_processes
+
+    # the bound: (agents + others) processes of NODE_MB each against the memory available
+    assert too_many_processes(9, 3, available_mb=12 * NODE_MB) is None
+    said = too_many_processes(10, 3, available_mb=12 * NODE_MB)
+    assert said.startswith("10 agent processes need about") and "at most 9 agents" in said
+    # the user's path: 1024 agents (the wire's largest team) want 82 GB; nothing starts
+    if (_available_mb() or 0) >= 1027 * NODE_MB:
+        pytest.skip("this machine carries 1024 agent processes")
+    out = tmp_path / "o"
+    r = _cli("run", "--bus", "zenoh", "--agents", "1024", "--duration", "5", "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert (
+        line.startswith("soundseek run: 1024 agent processes need about") and "--bus memory" in line
+    )
+    assert not (out / "logs").exists()  # (no process was started: none has a log)

@@ -162,6 +162,42 @@ def scenario_args(scenario_file: Path, run: str, endpoint: str) -> list:
     ]
 
 
+#: the memory one node process of a run holds of its own (private, resident): numba's library,
+#: the kernels, a Zenoh session; measured with some room (benchmarks/HISTORY.md)
+NODE_MB = 80
+
+
+def _available_mb() -> float | None:
+    """The memory this machine can give new processes (Linux's MemAvailable), None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def too_many_processes(n_agents: int, others: int, available_mb: float | None = None) -> str | None:
+    """Why this machine cannot carry ``n_agents`` agent processes beside ``others`` more (the
+    world, the station, the router), said before anything starts; None if it can. Its memory
+    available bounds the count at ``NODE_MB`` each."""
+    available = _available_mb() if available_mb is None else available_mb
+    if available is None:
+        return None
+    need = (n_agents + others) * NODE_MB
+    if need <= available:
+        return None
+    most = max(int(available // NODE_MB) - others, 0)
+    return (
+        f"{n_agents} agent processes need about {need / 1024:.1f} GB ({NODE_MB} MB each, "
+        f"with {others} more processes); this machine has {available / 1024:.1f} GB available: "
+        f"it carries at most {most} agents as processes (--bus memory runs a team of any size "
+        "in one process; `soundseek up --host` spreads one over machines)"
+    )
+
+
 def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
     """The certificates directory of a ``--secure`` run (made if needed); None if not secure.
 
@@ -260,6 +296,10 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) 
     taken = check_free(opts.listen)  # before anything starts
     if taken is not None:
         _say(taken)
+        return Outcome(EXIT_USAGE)
+    crowded = too_many_processes(s.n_agents, 3)
+    if crowded is not None:
+        _say(crowded)
         return Outcome(EXIT_USAGE)
     ensure_compiled(s, _say)  # once here, not once per process
     (out / "scenario.json").write_text(json.dumps(s.to_dict(), indent=1))

@@ -323,7 +323,7 @@ def commands(plan: Plan, host: Host) -> dict:
 # ------------------------------------------------------------------ running a host
 def up(plan: Plan, host_names) -> int:
     """Start, follow and wait for the processes of ``host_names``; the host's exit status."""
-    from soundseek.runtime.launcher import exit_status, wait_port
+    from soundseek.runtime.launcher import exit_status, too_many_processes, wait_port
 
     hosts = [plan.host(n) for n in host_names]
     plan.logs.mkdir(parents=True, exist_ok=True)
@@ -335,6 +335,11 @@ def up(plan: Plan, host_names) -> int:
         for name, argv in commands(plan, h).items():
             argvs[name] = argv
             policy[name] = h
+    here = [n for n in argvs if n.startswith("agent")]
+    crowded = too_many_processes(len(here), len(argvs) - len(here))
+    if crowded is not None:  # (before anything starts)
+        _say(crowded)
+        return EXIT_USAGE
     procs: dict = {}
     stopping: list = []
     relay = LogRelay(plan.logs, [n for n in argvs if n != "router"])  # (before they write)
