@@ -886,8 +886,9 @@ def test_scenario_documents_of_the_wrong_type(doc, reason):
 
 
 @pytest.mark.slow
-def test_scenario_file_loading_exits_cleanly(tmp_path):
-    """``--scenario-file FILE``: a bad file is a clean exit with a message, never a traceback."""
+def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
+    """``--scenario-file FILE``: a bad file is one line on stderr and exit status 2 (bad input),
+    never a traceback."""
     from soundseek.app import cli
 
     def body(seen, fmt, content):
@@ -902,7 +903,8 @@ def test_scenario_file_loading_exits_cleanly(tmp_path):
         try:
             s = cli.build_scenario(args)
         except SystemExit as exc:
-            assert isinstance(exc.code, str) and exc.code.startswith("soundseek:")
+            err = capsys.readouterr().err
+            assert exc.code == 2 and err.startswith("soundseek:") and err.count("\n") == 1, err
             seen["refused"] += 1
             return
         assert isinstance(s, Scenario)

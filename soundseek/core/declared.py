@@ -274,6 +274,8 @@ def allowed(t) -> str:
     opts = _options(t)
     if len(opts) > 1:
         return " or ".join(allowed(o) for o in opts) + why
+    if opts[0] is not t:  # X | None: what X accepts (a file has no null; the key is left out)
+        return allowed(opts[0]) + why
     origin, args = typing.get_origin(t), typing.get_args(t)
     if t is int or t is float:
         text = _number(t.__name__, m)
