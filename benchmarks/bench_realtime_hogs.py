@@ -33,7 +33,7 @@ def top_speeds(mcap_path: Path) -> tuple:
                 if isinstance(r, Channel):
                     channels[r.id] = r.topic
                 elif isinstance(r, Message) and channels.get(r.channel_id) == "/world/state":
-                    st = msgspec.msgpack.decode(r.data)
+                    st = msgspec.json.decode(r.data)  # (the log's wire channels are JSON)
                     last = st["t"]
                     for a, (vx, vy) in enumerate(st["vel"]):
                         top[a] = max(top.get(a, 0.0), math.hypot(vx, vy))
