@@ -432,7 +432,8 @@ def agent_loop(
     sense_key = wire.key_sense(run, node.id)
     later = None  # a membership event met while taking what was waiting (handled next)
     while not node.done and not stop.flag:
-        d, later = (bus.recv(0.2), None) if later is None else (later, None)
+        d = bus.recv(0.2) if later is None else later
+        later = None
         if d is not None:
             if d.kind == PUT:
                 batch, later = waiting(bus, d)
