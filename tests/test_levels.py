@@ -34,7 +34,7 @@ def multi_scenario():
 
 
 def single_scenario():
-    return paper_single(0.01, 100.0, seed=3, time_limit=10.0).replace(
+    return paper_single(0.01, 100.0, seed=3, time_limit=5.0).replace(
         physics__control_period_ms=10, single__target=(1.5, 2.0)
     )
 

@@ -14,9 +14,10 @@ _spec = importlib.util.spec_from_file_location("pin_summaries", HERE / "pin_summ
 pins = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(pins)
 PINNED = json.loads((HERE / "pinned_summaries.json").read_text())
-#: slow: the long runs, and the multi-source run at the paper's 1 ms loop (15 s; the default run
-#: keeps the node engine at 1 ms in the single-source case, and the multi-source one at 10 ms)
+#: slow: the long runs, and the node engine at the paper's 1 ms loop (the default run keeps the
+#: node engine at 10 ms and the batch engine at 1 ms; CI's slow tier runs these)
 LONG = {
+    "memory-single-near-1ms",
     "memory-multi-near-200s-seed5",
     "memory-multi-bursty-partition-kill-230s",
     "memory-multi-loss30-120s",

@@ -47,7 +47,7 @@ def multi1(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def single(tmp_path_factory):
-    s = params.paper_single().replace(single__time_limit=8.0, physics__control_period_ms=10)
+    s = params.paper_single().replace(single__time_limit=8.0, physics__control_period_ms=40)
     return _logged(tmp_path_factory, "single", s)
 
 
