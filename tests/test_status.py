@@ -72,6 +72,9 @@ def test_status_of_a_live_run(tmp_path):
                 assert re.search(
                     rf"agent {a}: alive, (listening|moving), last status [0-9.]+ s ago", out
                 ), out
+            # one snapshot: the world, asked last, is not behind any status heard (lockstep)
+            heard = [float(x) for x in re.findall(r"\(sim time ([0-9.]+) s\)", out)]
+            assert len(heard) == 4 and float(m.group(2)) >= max(heard), out
         # a run that is not there
         r = _cli("status", "--connect", endpoint, "--certs", str(certs), "--run", "nothere")
         assert r.returncode == 1 and "run nothere: alive: 0 agents" in r.stdout
@@ -159,3 +162,52 @@ def test_survey_asks_again_while_the_router_has_not_answered():
     assert bus.asked == {"alive": 3, "info": 3}
     assert list(runs) == ["late"] and runs["late"].alive("world")
     assert runs["late"].info is not None and runs["late"].info["state"] == "joining"
+
+
+def test_the_snapshot_is_one_moment_a_world_that_answers_is_alive():
+    """While the world runs, its tick and sim time are asked after the agents' statuses are
+    heard, so they are no older than any of them (status showed the world's sim time 3 s behind
+    the agents'); and a world that answered is listed alive even when its liveliness token has
+    not reached the survey ("alive: ground station, 0 agents" above "world: joining")."""
+    from types import SimpleNamespace
+
+    from soundseek.core.bus import PUT, Delivery
+    from soundseek.core.params import Scenario
+    from soundseek.runtime import runinfo, status
+
+    node = SimpleNamespace(tick=0, time=0.0, live=[0], modes=[0.0])
+    info = runinfo.WorldInfo(Scenario(), None, node=node)
+
+    class Running:
+        """A run whose world advances a period each time the survey reads its inbox; agent 0
+        sends a status each period."""
+
+        def alive_now(self, keyexpr, timeout=5.0):
+            return ["soundseek/r/alive/gs/0/7", "soundseek/r/alive/agent/0/8"]  # no world token
+
+        def query(self, keyexpr, timeout=1.0):
+            return [(keyexpr, info.payload(keyexpr))]
+
+        def watch_alive(self, keyexpr):
+            pass
+
+        def subscribe(self, keyexpr):
+            pass
+
+        def recv(self, timeout=None):
+            time.sleep(min(timeout or 0, 0.01))
+            node.tick += 10
+            node.time = node.tick / 100
+            fields = dict(mode=0.0, mu_s=0.0, P=1.0, K=0.0, mu_theta=0.0, switches=0)
+            payload = wire.encode(
+                "status", 0, node.tick, node.time, tick=node.tick, role="explorer",
+                detections=0, p=(0.0, 0.0), **fields,
+            )  # fmt: skip
+            return Delivery(PUT, wire.key_status("r", 0), payload)
+
+    runs = status.survey(Running(), "r", listen=0.3)
+    heard = [msg.t for _wall, msg in runs["r"].statuses.values()]
+    assert heard and runs["r"].info["sim_time"] >= max(heard) > 0
+    lines = status.report(runs, "tcp/127.0.0.1:7447")
+    assert lines[0] == "run r: alive: world, ground station, 1 agent", lines
+    assert lines[1].startswith("  world: joining, tick "), lines

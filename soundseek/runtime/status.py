@@ -5,7 +5,9 @@ It only listens: the processes alive in each run come from their liveliness toke
 (``soundseek/<run>/alive/<role>/<id>/<pid>``), the world's tick, sim time and state from the run
 description it serves (:mod:`soundseek.runtime.runinfo`; a query, not a publication), and each
 agent's mode and the age of its last status message from the agents' status messages, heard for
-``listen`` seconds. Nothing is published.
+``listen`` seconds. The world is asked after that window, so the snapshot is one moment: its sim
+time is no older than any status shown, and a world that answers is listed alive. Nothing is
+published.
 """
 
 from __future__ import annotations
@@ -62,16 +64,20 @@ def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     for key in keys:
         _take(bus, runs, Delivery(ALIVE, key), run)
     bus.watch_alive(pattern)  # comings and goings while it listens
-    for name in list(runs) if run is None else [run]:
+    names = list(runs) if run is None else [run]
+    for name in names:
         runs.setdefault(name, RunStatus(name))
-        got = runinfo.query(bus, name, timeout=1.0)
-        while got is None and runs[name].alive("world") and time.monotonic() < patience:
-            got = runinfo.query(bus, name, timeout=1.0)  # a world that is there answers
-        runs[name].info = got.doc if got is not None else None
         bus.subscribe(f"{wire.prefix(name)}/agent/*/status")
     t_end = time.monotonic() + listen
     while time.monotonic() < t_end:
         _take(bus, runs, bus.recv(0.05), run)
+    # the world is asked last, so its tick and sim time are no older than any status heard
+    patience = max(patience, time.monotonic() + PATIENCE)
+    for name in names:
+        got = runinfo.query(bus, name, timeout=1.0)
+        while got is None and runs[name].alive("world") and time.monotonic() < patience:
+            got = runinfo.query(bus, name, timeout=1.0)  # a world that is there answers
+        runs[name].info = got.doc if got is not None else None
     return runs
 
 
@@ -107,7 +113,9 @@ def report(runs: dict, endpoint: str, now: float | None = None) -> list:
     for name in sorted(runs):
         st = runs[name]
         info = st.info or {}
-        procs = [ROLE_NAMES[r] for r in ("world", "gs") if st.alive(r)]
+        # a world that answered is there, whether or not its liveliness token reached us yet
+        here = {"world": st.alive("world") or st.info is not None, "gs": st.alive("gs")}
+        procs = [ROLE_NAMES[r] for r in ("world", "gs") if here[r]]
         agents = sorted(st.agents())
         procs.append(f"{len(agents)} agent{'s' if len(agents) != 1 else ''}")
         lines.append(f"run {name}: alive: {', '.join(procs)}")
