@@ -21,6 +21,12 @@ t = 2.5 s of sim time and the map replicas have something to agree on early.
   longest stall, the lockstep run is still a pure function of the scenario (the in-memory
   digest) and the replicas end equal. ``test_random_packet_loss_with_default_tcp_and_deadline``
   (slow) does 10 % loss with the kernel's TCP and the world's deadline as they come.
+* ``test_realtime_delay_on_world_agent_links`` (slow): the realtime clock (``--clock realtime
+  --speed 1``, 10 ms periods) with every agent host's link delayed 20 ± 5 ms both ways
+  (NFQUEUE; netem is what this kernel lacks), and a 1 s stall of 300 ms on agent 0's link: the
+  commands act periods late (the senses' ``lag`` in a full log), the stalled agent is braked and
+  comes back, no body runs away (speeds within the actuator's top speed, positions near the
+  search area), no agent is lost, the run completes.
 * ``test_router_killed_and_restarted``: the router is SIGKILLed mid-run and started again on the
   same endpoint 1.5 s later; every client reconnects by itself, the world sees every agent leave
   and join again, the run completes and the replicas end equal. Then agent 1 is SIGKILLed and
@@ -384,3 +390,108 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     runtime._membership(bus, node, members, Delivery(GONE, token[2]))
     assert node.live == {0} and node.tick == 2  # admitted: not stuck
     assert wire.key_sense("u", 0) in bus.keys
+
+
+# ------------------------------------------------------------------------------------------
+#: the realtime run under delay: 25 s of sim time at --speed 1, the default 10 ms period
+DELAY_RUN_S = 25.0
+#: one-way delay ± jitter [ms] on every agent host's link (each way)
+AGENT_DELAY_MS, AGENT_JITTER_MS = 20.0, 5.0
+#: then, from sim time 10 s, agent 0's link holds each packet 300 ms (each way) for 1 s (wall)
+STALL_AT_TICK, STALL_MS, STALL_S = 1000, 300.0, 1.0
+
+
+def _from_log(mcap_path: Path) -> tuple:
+    """(top speed, largest |x| or |y|) over the log's /world/state snapshots, every lag (the
+    age in periods of the command the world applied, 0 when absent) of /world/sense/*, and the
+    text of the world's log lines (/world/log)."""
+    import msgspec
+    from mcap.reader import make_reader
+
+    top = far = 0.0
+    lags: list = []
+    lines: list = []
+    with open(mcap_path, "rb") as fh:
+        for _s, ch, m in make_reader(fh).iter_messages():
+            if ch.topic == "/world/state":
+                st = msgspec.json.decode(m.data)
+                top = max([top] + [(vx * vx + vy * vy) ** 0.5 for vx, vy in st["vel"]])
+                far = max([far] + [max(abs(x), abs(y)) for x, y in st["pos"]])
+            elif ch.topic.startswith("/world/sense/"):
+                lags.append(msgspec.json.decode(m.data).get("lag", 0))
+            elif ch.topic == "/world/log":
+                lines.append(msgspec.json.decode(m.data)["text"])
+    return top, far, lags, "\n".join(lines)
+
+
+@pytest.mark.slow
+@uses_netns
+@needs_link_delay
+def test_realtime_delay_on_world_agent_links(tmp_path):
+    """Issue 28: the realtime clock (``--clock realtime --speed 1``, 10 ms periods) with real
+    delay on the world–agent links: every agent host's link holds each packet 20 ± 5 ms, both
+    ways (NFQUEUE, ``link_delay``), so every sense (world → router → agent) and every command
+    (agent → router → world) crosses a delayed hop: a round trip of at least 2 × 15 ms, three
+    periods and more. The commands act late (the lags the world sends back, kept in the full
+    log, show it), mostly within the commands' age bound (100 ms). From t = 10 s agent 0's link
+    holds each packet 300 ms for a second: its commands are too old, the world brakes it and
+    drives it again once they come in time. No body runs away, no agent is lost, every speed
+    stays within the actuator's top speed and every position near the search area, and the run
+    completes."""
+    s = scenario(DELAY_RUN_S)
+    period_ms = s.physics.control_period_ms
+    netem = netns.netem_unavailable_reason()
+    with netns.virtual_lan(6) as hosts:
+        d = Deployment(hosts, tmp_path, s)
+        # the full log keeps every sense, with its lag
+        d.start("gs", hosts[1], "ground-station", *d.common(), "--out", str(d.out), "--log", "full")
+        for a in range(4):
+            d.agent(a)
+        d.wait_alive(hosts[1], "ground station, 4 agents")  # (connected before the delay)
+        for i in AGENT_HOSTS:
+            netns.link_delay(hosts[i], AGENT_DELAY_MS, AGENT_JITTER_MS, seed=i)
+        obs = d.observer(STALL_AT_TICK)
+        d.world("--clock", "realtime", "--speed", "1")
+        # a stall on agent 0's link: its commands come older than the age bound
+        netns.wait_for_output(obs, f"REACHED {STALL_AT_TICK}", timeout=180.0)
+        netns.link_delay(hosts[AGENT_HOSTS[0]], STALL_MS, seed=10)
+        time.sleep(STALL_S)  # (the stall's length, wall time: what the test imposes)
+        netns.link_delay(hosts[AGENT_HOSTS[0]], AGENT_DELAY_MS, AGENT_JITTER_MS, seed=11)
+        summary = d.summary(timeout=300.0)
+        for name in ("world", "agent0", "agent1", "agent2", "agent3"):
+            assert d.wait(name, 30.0) == 0, f"{name} failed:\n{d.all_logs()}"
+    top, far, lags, world_log = _from_log(d.out / "run.mcap")
+    act = summary["actuation"]
+    agent_periods = 4 * round(DELAY_RUN_S * 1e3 / period_ms)
+    least_rtt = 2 * (AGENT_DELAY_MS - AGENT_JITTER_MS)  # a delayed hop each way, at its shortest
+    acting = sorted(lag for lag in lags if lag)  # (0: no command acted, or braked)
+    median = acting[len(acting) // 2] if acting else 0
+    print(
+        f"realtime, {AGENT_DELAY_MS:g} ± {AGENT_JITTER_MS:g} ms on every agent host's link, both "
+        f"ways: link_delay via NFQUEUE (netem: {netem or 'available, not used'}); command lag "
+        f"(periods of {period_ms} ms): median {median}, range "
+        f"{acting[0] if acting else 0}..{acting[-1] if acting else 0}, in {len(acting)} of "
+        f"{len(lags)} senses; late brakes {act['late_brakes']}, late periods "
+        f"{act['late_periods']} of {agent_periods}; top speed {top:.3f} m/s; largest |x|, |y| "
+        f"{far:.2f} m"
+    )
+    _check_multi(summary, s)
+    assert "agents_lost" not in summary and "agents_missing" not in summary, summary
+    # the delay acted: the commands the world applied answered senses of periods ago
+    assert len(lags) >= 0.9 * agent_periods, len(lags)
+    assert acting and median * period_ms >= least_rtt - period_ms, acting
+    # (all but the moments agent 0's delay was swapped, its link then undelayed)
+    assert sum(lag * period_ms >= least_rtt - period_ms for lag in acting) >= 0.9 * len(acting)
+    # the robots were controlled, not merely kept safe: at most half of the agent-periods
+    # braked for late commands (as in tests/test_realtime_load.py)
+    assert act["late_periods"] <= 0.5 * agent_periods, (act, world_log)
+    assert len(acting) >= 0.5 * len(lags), (len(acting), len(lags))
+    # the stall: agent 0 was braked for late commands, and driven again once they came in time
+    assert act["late_brakes"] >= 1, act
+    assert re.search(r"agent 0 braked: its newest command is \d+ periods old", world_log)
+    assert "agent 0 back: its commands come in time again" in world_log, world_log
+    # no body ran away: the actuator's top speed, positions near the search area (the agents
+    # start at the corners (±30, ±30), their references move at c)
+    assert top <= s.actuator.max_speed + 1e-9
+    assert act["top_speed"] == pytest.approx(top)
+    assert far <= s.multi.start_half_side + 2 * s.control.c * DELAY_RUN_S
