@@ -36,6 +36,7 @@ from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
 from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
 from soundseek.runtime.supervision import Announcer
+from soundseek.runtime.watchdog import Watchdog
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
@@ -601,27 +602,28 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
         bus.serve(runinfo.key_run_info(proc.run), info.payload)
         _warm_up(proc.scenario, proc.name)
         node = info.node = build(proc)
-        if opts.realtime:
-            return world_loop_realtime(
+        with Watchdog("world", lambda: bus.beats):
+            if opts.realtime:
+                return world_loop_realtime(
+                    bus,
+                    node,
+                    proc.run,
+                    speed=opts.speed,
+                    join_timeout=opts.join_timeout,
+                    stop=stop,
+                    wait_for_gs=opts.wait_for_gs,
+                    info=info,
+                )
+            return world_loop(
                 bus,
                 node,
                 proc.run,
-                speed=opts.speed,
                 join_timeout=opts.join_timeout,
+                deadline=opts.deadline,
                 stop=stop,
                 wait_for_gs=opts.wait_for_gs,
                 info=info,
             )
-        return world_loop(
-            bus,
-            node,
-            proc.run,
-            join_timeout=opts.join_timeout,
-            deadline=opts.deadline,
-            stop=stop,
-            wait_for_gs=opts.wait_for_gs,
-            info=info,
-        )
 
 
 def _fetched(proc: NodeProcess, bus, who: str) -> NodeProcess:
@@ -648,7 +650,8 @@ def run_agent(proc: NodeProcess, build: Callable, ident: int | None = None) -> i
             _warm_up(proc.scenario, proc.name)
         node = build(proc)
         try:
-            return agent_loop(bus, node, proc.run, stop=stop, world_timeout=proc.world_timeout)
+            with Watchdog(f"agent {node.id}", lambda: bus.beats):
+                return agent_loop(bus, node, proc.run, stop=stop, world_timeout=proc.world_timeout)
         except ScenarioMismatch as exc:
             print(f"soundseek {exc}", file=sys.stderr, flush=True)
             bus.declare_token(runinfo.key_refused(proc.run, node.id))
@@ -678,9 +681,10 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
         proc = _fetched(proc, bus, "ground-station")
         gs = build(proc)
         try:
-            rc = ground_station_loop(
-                bus, gs, proc.run, stop=stop, world_timeout=proc.world_timeout, check_fp=check
-            )
+            with Watchdog("ground-station", lambda: bus.beats):
+                rc = ground_station_loop(
+                    bus, gs, proc.run, stop=stop, world_timeout=proc.world_timeout, check_fp=check
+                )
         except LogWriteError as exc:  # a full disk: stop, say so, keep what fits
             return stop_on_log_failure(exc, gs.recorder, gs.out_dir, proc.name)
         if gs.summary is not None:

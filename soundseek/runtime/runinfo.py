@@ -55,10 +55,11 @@ EXIT_INTERRUPTED = 130
 SAY_EVERY_ENV = "SOUNDSEEK_SAY_EVERY"
 
 
-def _say_every(default: float = 5.0) -> float:
-    """The reminder interval: ``$SOUNDSEEK_SAY_EVERY`` when set to a positive number, else
-    ``default`` (a value that is not one is said once on stderr, and the default kept)."""
-    text = os.environ.get(SAY_EVERY_ENV, "")
+def seconds_from_env(env: str, default: float, what: str) -> float:
+    """``$ENV`` when it is set to a positive number of seconds, else ``default``; a value that
+    is not one is said once on stderr (``what`` the default does: "reminding every"), and the
+    default kept."""
+    text = os.environ.get(env, "")
     if not text:
         return default
     try:
@@ -67,8 +68,7 @@ def _say_every(default: float = 5.0) -> float:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
         print(
-            f"soundseek: {SAY_EVERY_ENV}={text!r} is not a positive number of seconds: "
-            f"reminding every {default:g} s",
+            f"soundseek: {env}={text!r} is not a positive number of seconds: {what} {default:g} s",
             file=sys.stderr,
         )
         return default
@@ -76,7 +76,7 @@ def _say_every(default: float = 5.0) -> float:
 
 
 #: wall seconds between two "waiting for ..." lines of a process that waits for others
-SAY_EVERY = _say_every()
+SAY_EVERY = seconds_from_env(SAY_EVERY_ENV, 5.0, "reminding every")
 
 JOINING, RUNNING, ENDED, GAVE_UP = "joining", "running", "ended", "gave up"
 

@@ -132,6 +132,7 @@ class ZenohBus(Bus):
         self._tokens: list = []
         self._queryables: list = []
         self._closed = False
+        self.beats = 0  #: calls of :meth:`recv` so far
         self.session = zenoh.open(config)
         _register_for_shutdown(self)
 
@@ -212,6 +213,7 @@ class ZenohBus(Bus):
             self._owner.clear()
 
     def recv(self, timeout: float | None = None) -> Delivery | None:
+        self.beats += 1  # (a loop that comes back: what runtime.watchdog counts)
         if self._closed:
             return None
         if self._receive is Receive.POLL:
