@@ -162,7 +162,7 @@ def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds()
 
     from soundseek.core.faults import parse_faults
     from soundseek.runtime.follow import FollowerGuard
-    from soundseek.runtime.supervision import KILL, RESTART, Announcer, scripted_schedule
+    from soundseek.runtime.scripted import KILL, RESTART, Announcer, scripted_schedule
 
     run = "announce"
     s = Scenario(seed=2).replace(multi__duration=DURATION)

@@ -19,7 +19,8 @@ from soundseek.core.checks import fail
 from soundseek.core.guard import F_GS, Guard
 from soundseek.core.params import log_every
 from soundseek.runtime import zconfig
-from soundseek.runtime.supervision import KILL, RESTART, WorldView, scripted_schedule, sim_time
+from soundseek.runtime.scripted import KILL, RESTART, scripted_schedule, sim_time
+from soundseek.runtime.supervision import WorldView
 
 
 class FollowerGuard(Guard):
@@ -75,7 +76,7 @@ class WorldFollower:
             self.bus.subscribe(key)
 
     def pump(self):
-        """(latest sim time or None, [:class:`~soundseek.runtime.supervision.Scripted`, ...]
+        """(latest sim time or None, [:class:`~soundseek.runtime.scripted.Scripted`, ...]
         due now) since the last call."""
         t, due = None, []
         d = self.bus.recv(0)

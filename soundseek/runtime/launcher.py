@@ -40,7 +40,8 @@ from soundseek.runtime.runinfo import (
     EXIT_OK,
     EXIT_USAGE,
 )
-from soundseek.runtime.supervision import KILL, Crashes, RestartPolicy
+from soundseek.runtime.scripted import KILL
+from soundseek.runtime.supervision import Crashes, RestartPolicy
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from soundseek.runtime.engine import join_run, serve_agent, warm_up
 from soundseek.runtime.logfail import stop_on_log_failure
 from soundseek.runtime.priority import set_priority
 from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
-from soundseek.runtime.supervision import Announcer
+from soundseek.runtime.scripted import Announcer
 from soundseek.runtime.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
