@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 
 from agent.latency import CommandAge
-from soundseek.core import setup, wire
+from soundseek.core import initial, wire
 from soundseek.core.guard import AgentGuard
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
@@ -83,7 +83,7 @@ def agent_node(scenario: Scenario, run: str, ident: int, *, fault_model=None) ->
     if not 0 <= ident < scenario.n_agents:
         raise ValueError(f"agent id {ident} outside 0..{scenario.n_agents - 1}")
     role = {cls.role: cls for cls in (Explorer, FormationLeader, FormationFollower)}
-    return role[setup.role(scenario, ident)](scenario, run, ident, fault_model=fault_model)
+    return role[initial.role(scenario, ident)](scenario, run, ident, fault_model=fault_model)
 
 
 class Agent:
@@ -105,7 +105,7 @@ class Agent:
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.dt = self.spp * ph.ts
-        self.start_p = setup.initial_positions(scenario)[ident]
+        self.start_p = initial.initial_positions(scenario)[ident]
         self.prm = kernel_params(scenario)
         self.status_every = max(1, int(round(0.1 / self.dt)))
         self.seq: dict = {}
@@ -471,7 +471,7 @@ class FormationFollower(FormationMember):
 
     def __init__(self, scenario: Scenario, run: str, ident: int, *, fault_model=None) -> None:
         super().__init__(scenario, run, ident, fault_model=fault_model)
-        self.bd = setup.desired_bearings(setup.initial_positions(scenario))[ident]
+        self.bd = initial.desired_bearings(initial.initial_positions(scenario))[ident]
 
     def _step(self, sense) -> list:
         self.pending_sense = None
@@ -512,7 +512,7 @@ class FormationLeader(FormationMember):
         self.lost: set = set()  # members whose liveliness token went away
         self.f = new_formation_state()
         self.lead = new_leader_state([self.start_p])
-        self.noise = noise_window(scenario, [setup.FORMATION_STREAM])
+        self.noise = noise_window(scenario, [initial.FORMATION_STREAM])
         if self.front is not None:  # audio sensing: the frames carry the noise
             self.noise = Window([SilentNoise()], z=np.float64, eps=np.float64)
 
@@ -555,7 +555,7 @@ class FormationLeader(FormationMember):
     def adopt_formation(self, msg: wire.FState) -> None:
         """Take over the other leader's formation state (a restarted leader)."""
         self.f[0] = tuple(msg.f)
-        self.noise = noise_window(self.s, [setup.FORMATION_STREAM])
+        self.noise = noise_window(self.s, [initial.FORMATION_STREAM])
         self.noise.skip(msg.consumed)
 
     def _peer(self, msg) -> None:

@@ -34,12 +34,12 @@ def main() -> None:
     ap.add_argument("--sim", type=float, default=10.0, help="sim seconds of the lockstep run")
     args = ap.parse_args()
 
+    from soundseek.core.initial import sources
     from soundseek.core.params import Scenario
-    from soundseek.core.setup import sources
     from soundseek.model.acoustics import mic_offsets
     from soundseek.model.audio import Synthesizer
     from soundseek.model.frontend import FrontEnd
-    from soundseek.runtime import engine
+    from soundseek.runtime.engines import memory
 
     base = Scenario(seed=1).replace(physics__control_period_ms=64, sensing__mode="audio")
     offsets = mic_offsets(base.physics.mic_radius)
@@ -66,9 +66,9 @@ def main() -> None:
         ("world synthesis, 4 agents x 5 sources, 1 period", args.frames // 4, wall, cpu, frame_s)
     )
     s = base.replace(multi__duration=args.sim)
-    engine.run_memory(s.replace(multi__duration=1.0))  # warm
+    memory.run_memory(s.replace(multi__duration=1.0))  # warm
     w0, c0 = time.perf_counter(), time.process_time()
-    engine.run_memory(s)
+    memory.run_memory(s)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     rows.append((f"lockstep in memory, N = 4, {args.sim:g} s sim", 1, wall, cpu, args.sim))
     print(f"load average at end: {os.getloadavg()}")

@@ -43,9 +43,9 @@ from common import LiveWatcher, free_port  # noqa: E402  (this folder is on sys.
 
 from soundseek.core import wire  # noqa: E402
 from soundseek.core.params import Scenario  # noqa: E402
-from soundseek.runtime.replay import capture_run, publish  # noqa: E402
-from soundseek.runtime.zconfig import free_tcp_endpoint, make_config  # noqa: E402
-from soundseek.runtime.zenoh_bus import ZenohBus  # noqa: E402
+from soundseek.runtime.engines.replay import capture_run, publish  # noqa: E402
+from soundseek.runtime.transport.zconfig import free_tcp_endpoint, make_config  # noqa: E402
+from soundseek.runtime.transport.zenoh_bus import ZenohBus  # noqa: E402
 
 RUN = "bench"
 
@@ -77,9 +77,9 @@ def load_messages(s: Scenario) -> tuple:
 _PUBLISHER = textwrap.dedent("""
     import pickle, sys, time
     sys.path.insert(0, sys.argv[1])
-    from soundseek.runtime.replay import publish
-    from soundseek.runtime.zconfig import make_config
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.engines.replay import publish
+    from soundseek.runtime.transport.zconfig import make_config
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
     endpoint, path, token = sys.argv[2], sys.argv[3], sys.argv[4]
     with open(path, "rb") as fh:
         msgs, rate = pickle.load(fh)

@@ -314,7 +314,7 @@ def spin_cpu(seconds: float) -> None:
 def real_payloads(n: int, period_ms: int, ticks: int = 30, kind: str = "multi") -> tuple:
     """(sense bytes for agent 0, cmd bytes of agent 0) after ``ticks`` in-process ticks."""
     from soundseek.core import wire
-    from soundseek.runtime.replay import capture_run
+    from soundseek.runtime.engines.replay import capture_run
 
     s = lockstep_scenario(n, period_ms, ticks, kind)
     msgs, _summary = capture_run(s, run="local")
@@ -354,7 +354,7 @@ def inprocess_costs(n: int, period_ms: int, ticks: int = 600, kind: str = "multi
 
 # ====================================================================== floor: child processes
 def _zconf(mode: str, connect=None, listen=None, lowlatency: bool = False, no_listen=False):
-    from soundseek.runtime.zconfig import make_config
+    from soundseek.runtime.transport.zconfig import make_config
 
     conf = make_config(mode, connect, listen, lowlatency=lowlatency)  # multicast off
     if connect:
@@ -759,7 +759,7 @@ class _TracingQueue(queue.SimpleQueue):
 def _install_trace(events: list) -> None:
     """Timestamp every arrival (callback), every recv() return and every publish of the bus."""
     from soundseek.core.bus import PUT
-    from soundseek.runtime import zenoh_bus
+    from soundseek.runtime.transport import zenoh_bus
 
     _TracingQueue.events = events
     cls = zenoh_bus.ZenohBus

@@ -162,7 +162,7 @@ def stage_shares(prof: Path) -> dict:
     out["ground station (its own part)"] -= sum(
         _cum(stats, "soundseek/core/wire.py", fn, gs) for fn in ("decode_on_key",)
     ) + _cum(stats, "soundseek/core/guard.py", "admit", gs)
-    run = _cum(stats, "soundseek/runtime/engine.py", "run_memory")
+    run = _cum(stats, "soundseek/runtime/engines/memory.py", "run_memory")
     out["engine (scheduling, in-memory bus)"] = run - sum(out.values())
     out["start-up and the rest (imports, kernels, summary)"] = total - run
     return {k: v / total for k, v in out.items()} | {"_total_s": total}

@@ -13,12 +13,12 @@ whole replica every second: N − 1 replicas a second reach each agent) for the 
 
 Parts (``--parts``):
 
-- **memory**: the in-memory node engine (``soundseek.runtime.engine.run_memory``: world, N agent nodes and
+- **memory**: the in-memory node engine (``soundseek.runtime.engines.memory.run_memory``: world, N agent nodes and
   the ground station on the in-process bus, exactly the node code of the distributed run) for
   every N of ``--agents``, each run in a fresh child process (``--repeats`` times; the median is
   reported). Cost per agent-step = time / (N × control periods), wall and CPU (the child's
   ``time.process_time``, which moves less with the machine's load). The child also runs the batch
-  engine (``soundseek.runtime.batch.run_multi``) on the same scenario and checks that both end with the
+  engine (``soundseek.runtime.engines.batch.run_multi``) on the same scenario and checks that both end with the
   same digest, and reports its peak RSS. Goal: the CPU cost per agent-step at N = 256 within 2×
   of N = 4. With ``--breakdown`` one more run per N times the roles (world, agents, ground
   station, bus routing, the engine's loop) with ``thread_time`` (CPU) around each call.
@@ -64,11 +64,11 @@ DEFAULT_PROC_AGENTS = "4,8,16,32"
 
 def scale_scenario(n: int, m: int = 5, duration: float = 40.0, period_ms: int = 10, seed: int = 0):
     """The multi-source scenario with n explorers and m sources, the first 5 m from agent 0."""
-    from soundseek.core import setup
+    from soundseek.core import initial
     from soundseek.core.params import Scenario
 
     base = Scenario().replace(seed=seed, multi__n_agents=n, multi__n_targets=m, multi__targets=None)
-    targets = [tuple(p) for p in setup.sources(base).tolist()]
+    targets = [tuple(p) for p in initial.sources(base).tolist()]
     if targets:
         targets[0] = NEAR_SOURCE
     return base.replace(
@@ -83,10 +83,10 @@ def _memory_child(a) -> int:
     import gc
     import resource
 
-    from soundseek.runtime import batch, engine
+    from soundseek.runtime.engines import batch, memory
 
     s = scale_scenario(a.n, a.targets, a.duration, a.period, a.seed)
-    engine.warm_up(s)  # load the compiled kernels (not timed) ...
+    memory.warm_up(s)  # load the compiled kernels (not timed) ...
     from soundseek.model.exploration import Replica  # ... and those first called on a map message
 
     Replica(8).merge_rows([[0, 0, 0.0, 0.0, 3.1]], [[0, 0, 1, 0, 0.0, 0.0]])
@@ -94,7 +94,7 @@ def _memory_child(a) -> int:
     timers = _install_breakdown() if a.breakdown else None
     gc.collect()
     w0, c0 = time.perf_counter(), time.process_time()
-    summary = engine.run_memory(s)
+    summary = memory.run_memory(s)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     ticks = int(summary["tick"])
     steps = a.n * ticks
@@ -119,7 +119,7 @@ def _memory_child(a) -> int:
         ),
         "replicas_equal": summary.get("replicas_equal"),
         "rss_peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-        "tree": str(Path(engine.__file__).resolve().parents[1]),
+        "tree": str(Path(memory.__file__).resolve().parents[1]),
     }
     if timers is not None:
         out["breakdown_us"] = {k: v / steps * 1e6 for k, v in timers.items()}
@@ -140,7 +140,7 @@ def _install_breakdown() -> dict:
     inflate it)."""
     from ground_station.node import GroundStation
     from soundseek.core import bus
-    from soundseek.runtime import engine
+    from soundseek.runtime.engines import memory
     from world.node import WorldNode
 
     timers = {
@@ -150,7 +150,7 @@ def _install_breakdown() -> dict:
         "bus (routing, delivery)": 0.0,
     }
     pc = time.thread_time
-    dispatch = engine.dispatch
+    dispatch = memory.dispatch
 
     def timed_dispatch(node, *args, **kw):
         t = pc()
@@ -164,7 +164,7 @@ def _install_breakdown() -> dict:
             )
             timers[key] += pc() - t
 
-    engine.dispatch = timed_dispatch
+    memory.dispatch = timed_dispatch
 
     def timed(fn, name):
         def wrapper(*args):

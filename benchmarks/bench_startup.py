@@ -44,9 +44,9 @@ from common import loadavg  # noqa: E402
 def first_tick(repo: Path, agents: int, cache: Path, work: Path, timeout: float = 600.0) -> dict:
     """One timed ``soundseek run --bus zenoh``: seconds to the first tick, to the exit."""
     from soundseek.core import wire
-    from soundseek.runtime import zconfig
-    from soundseek.runtime.launcher import wait_port
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.orchestration.launcher import wait_port
+    from soundseek.runtime.transport import zconfig
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
     endpoint = zconfig.free_tcp_endpoint()
     run = f"bench{os.getpid()}"

@@ -85,7 +85,7 @@ def main() -> None:
                 print(f"{how} {k + 1}: {times[how][-1]:.1f} s, load {os.getloadavg()[0]:.1f}",
                       flush=True)  # fmt: skip
         # the engine's own cost per task: trivial tasks through the same pool
-        from soundseek.runtime.pool import open_pool
+        from soundseek.runtime.engines.pool import open_pool
 
         pool = open_pool(addr)
         t = time.monotonic()

@@ -56,7 +56,7 @@ QUICK_RUNS = 3
 _WARM_CODE = r"""
 import time
 t0 = time.perf_counter()
-from soundseek.runtime import batch
+from soundseek.runtime.engines import batch
 from soundseek.core.params import paper_multi, paper_single
 t1 = time.perf_counter()
 batch.run_single(paper_single(0.01, 100.0, time_limit=1.0))
@@ -93,7 +93,7 @@ def warm_cache() -> float:
     table workers are forked from this process and inherit them)."""
     t = time.perf_counter()
     from soundseek.core.params import paper_multi, paper_single
-    from soundseek.runtime import batch
+    from soundseek.runtime.engines import batch
 
     batch.run_single(paper_single(0.01, 100.0, time_limit=1.0))
     batch.run_multi(paper_multi(3).replace(multi__duration=1.0))
@@ -211,7 +211,7 @@ def run_project(quick: bool, jobs) -> dict:
 def listening_steps(row) -> int:
     """Listening steps of a Table 1 cell, from its switch times (untimed re-run; deterministic)."""
     from soundseek.core.params import paper_single
-    from soundseek.runtime import batch
+    from soundseek.runtime.engines import batch
 
     s2, k, seed = row[0], row[1], row[2]
     r = batch.run_single(paper_single(s2, k, seed=seed, time_limit=2e4))

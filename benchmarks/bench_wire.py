@@ -74,7 +74,7 @@ def messages() -> dict:
     from bench_lockstep import lockstep_scenario
 
     from soundseek.core import wire
-    from soundseek.runtime.replay import capture_run
+    from soundseek.runtime.engines.replay import capture_run
 
     out = {}
     for scen in ("multi", "single"):
@@ -216,7 +216,7 @@ def node_costs() -> dict:
     from bench_lockstep import inprocess_costs, lockstep_scenario
 
     from ground_station.node import GroundStation
-    from soundseek.runtime.replay import capture_run
+    from soundseek.runtime.engines.replay import capture_run
 
     out = {}
     for kind, n in (("multi", 4), ("multi", 32), ("single", 4)):

@@ -19,7 +19,7 @@ def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:
     from agent.node import agent_node
     from soundseek.core import wire
     from soundseek.core.bus import key_matches
-    from soundseek.runtime.replay import capture_run
+    from soundseek.runtime.engines.replay import capture_run
 
     msgs, _summary = capture_run(scenario, run=run)
     subs = agent_node(scenario, run, agent).subscriptions()

@@ -49,14 +49,14 @@ def sizes(duration: float) -> dict:
     """attribute -> deep size [bytes] at the end of a ``duration`` s run."""
     from ground_station.node import GroundStation
     from soundseek.core.params import Scenario
-    from soundseek.runtime import engine
+    from soundseek.runtime.engines import memory
     from world.node import WorldNode
 
     s = Scenario().replace(multi__duration=duration)
     with tempfile.TemporaryDirectory() as d:
         world = WorldNode(s, "local")
         gs = GroundStation(s, "local", out_dir=d, bus_name="memory")
-        run = engine._MemoryRun(s, "local", world, gs, None)
+        run = memory._MemoryRun(s, "local", world, gs, None)
         run.run(None)
         out = _containers("world", world) | _containers("world.guard", world.guard)
         out |= _containers("gs", gs) | _containers("gs.guard", gs.guard)

@@ -1,6 +1,6 @@
 """The run log: the wire messages into ``run.mcap``, plus channels Foxglove shows as they are.
 
-Raw channels: every valid message of a kind the log level keeps (:mod:`ground_station.levels`;
+Raw channels: every valid message of a kind the log level keeps (:mod:`ground_station.log_levels`;
 ``full`` keeps all) on its own channel, topic = its key relative to the run prefix with a leading
 ``/`` (``/world/state``, ``/agent/0/cmd``, ...), message encoding ``msgpack``, the bytes as they
 came. Derived channels, built from the same messages (:mod:`ground_station.scene`), JSON with a
@@ -52,7 +52,7 @@ from pathlib import Path
 from msgspec import UNSET
 
 from ground_station import foxglove as fg
-from ground_station import levels, wire_json
+from ground_station import log_levels, wire_json
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
@@ -157,7 +157,7 @@ class Recorder:
         (at most one summary line per second of wall time).
     :param counts: the station's message counts (its ``MessageCounts``, the table given to the
         GroundStation too), shown on ``/plot/messages`` and in a partial summary.
-    :param level: which raw messages the file keeps (:mod:`ground_station.levels`; every level
+    :param level: which raw messages the file keeps (:mod:`ground_station.log_levels`; every level
         keeps the derived channels and the metadata).
     :param live: a :class:`ground_station.live.LiveView` that serves the derived channels over
         the Foxglove WebSocket protocol while the run goes (None: no live view).
@@ -180,7 +180,7 @@ class Recorder:
         idle_flush: bool = True,
         log_limit: int = 20,
         counts=None,
-        level: str = levels.FULL,
+        level: str = log_levels.FULL,
         live=None,
     ) -> None:
         self.path = Path(path)
@@ -199,9 +199,9 @@ class Recorder:
             background_flush=idle_flush and flush_interval_s is not None,
         )
         self._append = self.log.append
-        self.level = levels.check(level)
-        self._unlogged = levels.unlogged_keys(run, self.n, level)
-        self._verbatim = level == levels.FULL  # keep the exact bytes that are not canonical
+        self.level = log_levels.check(level)
+        self._unlogged = log_levels.unlogged_keys(run, self.n, level)
+        self._verbatim = level == log_levels.FULL  # keep the exact bytes that are not canonical
         self.rejected_kept = 0  # rejected messages whose bytes are on /wire/rejected
         self.live = live
         self.final_summary: dict | None = None  # the run's summary once finish() has it

@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from ground_station import foxglove as fg
+from soundseek.core.initial import formation_edges
 from soundseek.core.params import SINGLE, Scenario
-from soundseek.core.setup import formation_edges
 from soundseek.model.exploration import Replica
 from soundseek.model.metrics import located_targets
 

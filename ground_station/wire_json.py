@@ -256,9 +256,9 @@ _TOPICS = {
 
 
 def _levels_keeping(kind: str) -> str:
-    from ground_station import levels
+    from ground_station import log_levels
 
-    return ", ".join(f"`{lv}`" for lv in levels.LEVELS if kind not in levels.LEFT_OUT[lv])
+    return ", ".join(f"`{lv}`" for lv in log_levels.LEVELS if kind not in log_levels.LEFT_OUT[lv])
 
 
 def reference() -> str:

@@ -137,7 +137,7 @@ def pytest_terminal_summary(terminalreporter):
 def captured():
     """``captured(scenario, run="local")``: (messages, summary) of ``replay.capture_run``, computed
     once per scenario and run name in the whole test run. Callers must not mutate them."""
-    from soundseek.runtime.replay import capture_run
+    from soundseek.runtime.engines.replay import capture_run
 
     cache: dict = {}
 

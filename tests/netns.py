@@ -1258,8 +1258,8 @@ if __name__ == "__main__":  # the NFQUEUE delayer of link_delay, run inside a ho
 OBSERVER = textwrap.dedent("""
     import sys
     from soundseek.core import wire
-    from soundseek.runtime import zconfig
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.transport import zconfig
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
     endpoint, run = sys.argv[1], sys.argv[2]
     until = sorted(int(x) for x in sys.argv[3].split(","))
     with ZenohBus(zconfig.make_config("client", endpoint)) as bus:

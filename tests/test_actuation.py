@@ -11,7 +11,7 @@ from soundseek.core import wire
 from soundseek.core.params import Scenario, command_age_ticks
 from soundseek.model.control import late_pd_command, pd_command
 from soundseek.model.dynamics import euler_step, limit_accel, limited_euler_step
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 from world.node import WorldNode
 
 
@@ -59,13 +59,13 @@ def test_the_limits_are_scenario_fields():
 
 
 def test_at_the_paper_defaults_no_limit_binds():
-    out = engine.run_memory(Scenario().replace(multi__duration=30.0))
+    out = memory.run_memory(Scenario().replace(multi__duration=30.0))
     assert "actuation" not in out  # (nothing bound, nothing was late: the summary as always)
 
 
 def test_a_low_top_speed_binds_in_the_world():
     s = Scenario().replace(multi__duration=15.0, actuator__max_speed=0.1)
-    out = engine.run_memory(s)
+    out = memory.run_memory(s)
     act = out["actuation"]
     assert act["speed_limited"] > 0 and act["late_brakes"] == 0
     assert act["top_speed"] <= 0.1 * (1 + 1e-12)  # (c = 0.2 m/s asks for more)

@@ -14,9 +14,9 @@ import pytest
 from soundseek.core import wire
 from soundseek.core.bus import PUT
 from soundseek.core.params import Scenario
-from soundseek.runtime import zconfig
-from soundseek.runtime.launcher import wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.orchestration.launcher import wait_port
+from soundseek.runtime.transport import zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 # sources next to agent 0's start (30, 30) and agent 2's (-30, -30): both detect within 12 s of
 # sim time, so there is a shared map before the kill (and a restarted agent has one to fetch);

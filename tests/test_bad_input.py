@@ -122,7 +122,7 @@ def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
 def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, text, argv, message):
     """Scenario, faults and plan files alike: the file, the key path, the value and what is
     allowed, in one line, and the status of every bad input (EXIT_USAGE)."""
-    from soundseek.runtime.runinfo import EXIT_USAGE
+    from soundseek.runtime.processes.run_description import EXIT_USAGE
 
     path = tmp_path / name
     path.write_text(text)
@@ -138,7 +138,7 @@ def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, t
 
 
 def test_more_agent_processes_than_the_memory_carries_is_said_before_anything_starts(tmp_path):
-    from soundseek.runtime.launcher import NODE_MB, _available_mb, too_many_processes
+    from soundseek.runtime.orchestration.launcher import NODE_MB, _available_mb, too_many_processes
 
     # the bound: (agents + others) processes of NODE_MB each against the memory available
     assert too_many_processes(9, 3, available_mb=12 * NODE_MB) is None

@@ -16,11 +16,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from soundseek.core import setup
+from soundseek.core import initial
 from soundseek.core.params import SingleSource
 from soundseek.model.control import bearing_command, pd_command
 from soundseek.model.dynamics import brake, euler_step
-from soundseek.runtime.batch import follower_command
+from soundseek.runtime.engines.batch import follower_command
 
 finite = st.floats(-100, 100)
 
@@ -105,7 +105,7 @@ def simulate_formation(direction, t_end, c=0.2, k=10.0, ts=1e-3):
     start = pos.copy()
     vel = np.zeros_like(pos)
     u = np.zeros_like(pos)
-    bd = setup.desired_bearings(start)
+    bd = initial.desired_bearings(start)
     rel_p, rel_v, b = np.empty((3, 2)), np.empty((3, 2)), np.empty((3, 2))
     vdx, vdy = c * math.cos(direction), c * math.sin(direction)
     steps = int(round(t_end / ts))
@@ -169,7 +169,7 @@ def bearing_error_bound(c=0.2, k=10.0):
     assert min_edot < 0
     int_acc = c + 2 * abs(min_edot)
     start = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
-    bd = setup.desired_bearings(start)
+    bd = initial.desired_bearings(start)
     followers = [1, 3]
     m = np.zeros((4, 4))
     for fi, f in enumerate(followers):
@@ -191,7 +191,7 @@ def bearing_error_bound(c=0.2, k=10.0):
 def test_formation_keeps_bearings_while_moving(direction):
     t_end = 8.0
     traj = simulate_formation(direction, t_end)
-    bd = setup.desired_bearings(traj[0])
+    bd = initial.desired_bearings(traj[0])
     bound = bearing_error_bound()
     # discretisation: forward Euler at T_s changes the response by O(k T_s) ≈ 1 % relative
     err = max_bearing_error(traj, bd)
@@ -218,14 +218,14 @@ def test_formation_bearing_error_decays_after_transient():
     # leaders' acceleration both decay like e^{s1 t}, s1 = −1.127, so after 9 s the error is down by
     # ~ t e^{s1 t} ≈ 4e-4
     traj = simulate_formation(0.3, 10.0)
-    bd = setup.desired_bearings(traj[0])
+    bd = initial.desired_bearings(traj[0])
     assert max_bearing_error(traj[-1000:], bd) < 1e-3 * bearing_error_bound() + 1e-6
 
 
 def test_formation_at_rest_stays_put():
     pos = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
     vel = np.zeros_like(pos)
-    bd = setup.desired_bearings(pos)
+    bd = initial.desired_bearings(pos)
     rel = [np.empty((3, 2)) for _ in range(3)]
     for a in (1, 3):
         # zero up to rounding: |k_p (p_i − p_j)| ≤ 29 and the bearings 1/√2 are inexact

@@ -24,7 +24,7 @@ from old_loaders import scenario as old_scenario
 from soundseek.app import schemas
 from soundseek.core import faults, params
 from soundseek.core.declared import toml_loads
-from soundseek.runtime import plan
+from soundseek.runtime.orchestration import plan
 
 ROOT = Path(__file__).resolve().parent.parent
 N_AGENTS, DURATION = 4, 250.0  # the faults files are checked against these

@@ -15,9 +15,9 @@ from support import run_soundseek as _cli
 from soundseek.core import wire
 from soundseek.core.bus import PUT
 from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime import zconfig
-from soundseek.runtime.launcher import Launch, scenario_args, wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.orchestration.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.transport import zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 
 # (the single-source run in the slow tier: the default tier keeps one run over Zenoh)

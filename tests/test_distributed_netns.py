@@ -40,7 +40,7 @@ import netns  # (helper module beside this file)
 import pytest
 
 from soundseek.core.params import Scenario, paper_single  # noqa: E402
-from soundseek.runtime.engine import run_memory  # noqa: E402
+from soundseek.runtime.engines.memory import run_memory  # noqa: E402
 
 pytestmark = [pytest.mark.netns, pytest.mark.needs("netns")]
 

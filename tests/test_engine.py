@@ -7,7 +7,7 @@ import pytest
 from support import run_soundseek as _cli
 
 from soundseek.core.params import Scenario, paper_multi, paper_single
-from soundseek.runtime import batch, engine
+from soundseek.runtime.engines import batch, memory
 
 
 # (at 1 ms the same scenario is pinned for both engines, to one digest: test_pinned's
@@ -19,7 +19,7 @@ def test_memory_engine_equals_batch_single(period):
         physics__control_period_ms=period, single__target=(1.5, 2.0)
     )
     b = batch.run_single(s)
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert b["switches"] >= 2  # listening, moving, listening again: a real comparison
     assert m["switches"] == b["switches"]
     assert m["digest"] == b["digest"]
@@ -37,7 +37,7 @@ def test_memory_engine_equals_batch_multi(period):
         physics__control_period_ms=period,
     )
     b = batch.run_multi(s)
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert b["switches"] >= 8
     assert m["digest"] == b["digest"]
     assert m["detections"] == b["detections"]
@@ -49,9 +49,9 @@ def test_memory_engine_equals_batch_multi(period):
 
 def test_run_is_a_function_of_scenario_and_seed():
     s = Scenario().replace(multi__duration=5.0)
-    a = engine.run_memory(s)
-    b = engine.run_memory(s)
-    c = engine.run_memory(s.replace(seed=1))
+    a = memory.run_memory(s)
+    b = memory.run_memory(s)
+    c = memory.run_memory(s.replace(seed=1))
     assert a["digest"] == b["digest"]
     assert a["digest"] != c["digest"]
     assert a["messages_total"]["missed"] == 0 and a["messages_total"]["rejected"] == 0

@@ -197,7 +197,7 @@ def test_containing_area_picks_nearest_containing_centre():
 
 
 class World:
-    """Explorers at ``starts`` among ``sources``, advanced like soundseek.runtime.batch._multi_loop.
+    """Explorers at ``starts`` among ``sources``, advanced like soundseek.runtime.engines.batch._multi_loop.
 
     Noise: zeros unless ``stream`` is given (then the first agent's z/ε come from it); escape
     directions from ``escapes`` (indices 0..7). Default scenario: 10 ms control period (10 physics

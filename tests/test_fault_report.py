@@ -11,7 +11,7 @@ from support import run_soundseek as _cli  # (helper module beside this file)
 from ground_station.mcap_log import read_messages_tolerant
 from soundseek.core.faults import DROP, FaultModel, parse_faults
 from soundseek.core.params import Scenario
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
 FAULTS = """seed = 1
@@ -76,7 +76,7 @@ def test_windows_are_every_fault_in_time_order():
 def test_a_loss_only_run_has_no_fault_end_and_no_convergence_time():
     s = Scenario().replace(multi__duration=5.0)
     plan = parse_faults({"link": [{"keys": ["map/**"], "loss": 0.3}]}, 4, s.end_time)
-    f = engine.run_memory(s, faults=plan)["faults"]
+    f = memory.run_memory(s, faults=plan)["faults"]
     assert f["last_fault_end"] is None
     assert f["map_converged_at"] is None
     assert [e["event"] for e in f["events"]] == ["loss active"]

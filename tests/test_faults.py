@@ -21,7 +21,7 @@ from soundseek.core.faults import (
     parse_faults,
 )
 from soundseek.core.params import Scenario
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 # a source next to agent 0's start (30, 30): detections, and so map traffic, happen early
 NEAR = dict(multi__n_targets=2, multi__targets=((27.0, 26.0), (-20.0, 10.0)))
@@ -161,7 +161,7 @@ def test_partition_heals_and_replicas_converge_within_5_s():
     plan = _plan(
         {"partition": [{"groups": [[0, 1], [2, 3]], "start": 60.0, "end": 120.0}]}, duration=200.0
     )
-    summary = engine.run_memory(s, faults=plan)
+    summary = memory.run_memory(s, faults=plan)
     assert summary["detections"], "the scenario is meant to detect during the partition"
     assert summary["faults"]["lost"].get("partition", 0) > 0
     assert summary["faults"]["replicas_equal"] is True
@@ -173,11 +173,11 @@ def test_partition_heals_and_replicas_converge_within_5_s():
 def test_killed_and_restarted_agent_ends_with_the_same_map():
     s = Scenario(seed=2).replace(multi__duration=170.0, **NEAR, **COARSE)
     plan = _plan({"kill": [{"agent": 0, "at": 150.0, "restart_after": 10.0}]}, duration=170.0)
-    summary = engine.run_memory(s, faults=plan)
+    summary = memory.run_memory(s, faults=plan)
     assert summary["agents_reporting"] == [0, 1, 2, 3]
     assert summary["detections"]
     assert summary["replicas_equal"] is True
-    clean = engine.run_memory(s)
+    clean = memory.run_memory(s)
     assert clean["digest"] != summary["digest"]  # the kill changed the run
 
 
@@ -190,7 +190,7 @@ def test_lost_over_offered_is_the_set_rate():
     4 sd (two seeds of the plan gave 0.6 and 1.2 sd)."""
     s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR, **COARSE)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.3}]}, duration=150.0)
-    r = engine.run_memory(s, faults=plan)
+    r = memory.run_memory(s, faults=plan)
     published = sum(v["received"] for k, v in r["messages"].items() if k.startswith("map/"))
     offered = published * (s.n_agents - 1)
     assert offered > 900
@@ -206,7 +206,7 @@ def test_same_faults_same_digest_and_loss_is_counted(tmp_path):
     user's command (another process, its own string hashing)."""
     s = Scenario(seed=2).replace(multi__duration=150.0, **NEAR, **COARSE)
     plan = _plan({"seed": 3, "link": [{"keys": ["map/**"], "loss": 0.5}]}, duration=150.0)
-    a = engine.run_memory(s, faults=plan)
+    a = memory.run_memory(s, faults=plan)
     (tmp_path / "s.json").write_text(json.dumps(s.to_dict()))
     (tmp_path / "f.toml").write_text('seed = 3\n[[link]]\nkeys = ["map/**"]\nloss = 0.5\n')
     args = ["run", "--scenario-file", tmp_path / "s.json", "--faults", tmp_path / "f.toml"]
@@ -224,7 +224,7 @@ def _located(args):
     seed, loss = args
     s = Scenario(seed=seed).replace(multi__n_targets=5)
     plan = _plan({"link": [{"keys": ["map/**"], "loss": loss}]}) if loss else None
-    r = engine.run_memory(s, faults=plan)
+    r = memory.run_memory(s, faults=plan)
     return r["located"], r["replicas_equal"]
 
 

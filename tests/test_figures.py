@@ -17,7 +17,7 @@ from soundseek import __version__
 from soundseek.app.plot import load_run, make_figures, plot_run
 from soundseek.core.faults import parse_faults
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 matplotlib.use("Agg")
 
@@ -27,7 +27,7 @@ KILL_AT = 4.0
 
 def _log(tmp_path_factory, s, name, faults=None):
     path = tmp_path_factory.mktemp(name) / "run.mcap"
-    summary = engine.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN), faults=faults)
+    summary = memory.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN), faults=faults)
     return path, summary
 
 

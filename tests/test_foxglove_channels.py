@@ -23,12 +23,12 @@ from foxglove_jsonschema import Unsupported, datatypes
 from mcap.reader import make_reader
 
 from ground_station import foxglove as fg
-from ground_station import levels, wire_json
+from ground_station import log_levels, wire_json
 from ground_station.node import GroundStation
 from ground_station.recorder import PLOT_SCHEMAS, REJECTED, REJECTED_KEPT, VERBATIM, Recorder
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 RUN = "local"
 
@@ -72,10 +72,10 @@ def read(path) -> dict:
 def runs(request, tmp_path_factory):
     s = single_scenario() if request.param == "single" else multi_scenario()
     out = {}
-    for level in levels.LEVELS:
+    for level in log_levels.LEVELS:
         path = tmp_path_factory.mktemp(f"{request.param}-{level}") / "run.mcap"
         rec = Tap(path, s, RUN, level=level)
-        summary = engine.run_memory(s, run=RUN, recorder=rec)
+        summary = memory.run_memory(s, run=RUN, recorder=rec)
         out[level] = (summary, rec.payloads, read(path))
     return request.param, out
 
@@ -196,7 +196,7 @@ def _station(path, level):
 
 
 def test_rejected_messages_keep_their_bytes(tmp_path):
-    gs, rec = _station(tmp_path / "run.mcap", levels.LIGHT)
+    gs, rec = _station(tmp_path / "run.mcap", log_levels.LIGHT)
     key = wire.key_cmd(RUN, 1)
     forged = wire.encode("cmd", 0, 1, 0.0, tick=0, u=(0.0, 0.0), mode=0.0, map_seq=0)
     garbage = [b"\xc1not msgpack", forged] + [bytes([i % 256]) * 3 for i in range(REJECTED_KEPT)]
@@ -232,7 +232,7 @@ def test_a_non_canonical_encoding_is_kept_verbatim_at_full(tmp_path):
         "silent": [],
     }
     payload = msgpack.packb(doc)
-    for level, kept in ((levels.FULL, True), (levels.STANDARD, False)):
+    for level, kept in ((log_levels.FULL, True), (log_levels.STANDARD, False)):
         path = tmp_path / level / "run.mcap"
         gs, rec = _station(path, level)
         gs.handle_raw(key, payload)

@@ -71,7 +71,7 @@ class _Capture:
 @functools.cache
 def capture(kind: str):
     """The messages of a short clean in-memory run, in the order the ground station got them."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     s = MULTI if kind == "multi" else SINGLE
     rec = _Capture()
@@ -643,7 +643,7 @@ def test_an_end_the_senses_jumped_past_is_refused():
 def test_clean_runs_reject_nothing(monkeypatch):
     """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
     the ground station refuses anything."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     seen = []
     orig = Rejections.add
@@ -851,7 +851,7 @@ _SCENARIO = st.one_of(
 def test_scenario_from_dict_raises_only_value_or_type_errors():
     """Nothing but ValueError comes out of a scenario document; what is accepted is a usable
     scenario."""
-    from soundseek.core import setup
+    from soundseek.core import initial
 
     def body(seen, doc):
         try:
@@ -861,8 +861,8 @@ def test_scenario_from_dict_raises_only_value_or_type_errors():
             return
         seen["accepted"] += 1
         seen["not the default"] += s != Scenario()
-        assert setup.initial_positions(s).shape == (s.n_agents, 2)
-        assert np.all(np.isfinite(setup.sources(s)))
+        assert initial.initial_positions(s).shape == (s.n_agents, 2)
+        assert np.all(np.isfinite(initial.sources(s)))
         assert s.physics.steps_per_period >= 1 and s.fingerprint()
         assert Scenario.from_dict(s.to_dict()) == s
 

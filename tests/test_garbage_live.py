@@ -27,9 +27,9 @@ from support import UNPACK_ERRORS
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
-from soundseek.runtime import zconfig
-from soundseek.runtime.launcher import wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.orchestration.launcher import wait_port
+from soundseek.runtime.transport import zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 RUN = "local"
 P = wire.prefix(RUN)

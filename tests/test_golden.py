@@ -19,7 +19,7 @@ import scipy.special as sp
 
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.model.metrics import located_targets
-from soundseek.runtime import batch
+from soundseek.runtime.engines import batch
 
 PAPER_TS = 251.662  # paper Table 1, σ_d² = 0.01, k_θ = 100
 #: t_s of that cell for seeds 0..9 (a run is a function of its scenario and seed: exact, to the

@@ -35,8 +35,8 @@ from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
-from soundseek.runtime.zconfig import free_tcp_endpoint, make_config
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.transport.zconfig import free_tcp_endpoint, make_config
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = "crash"

@@ -42,7 +42,7 @@ class _Capture:
 @functools.cache
 def senses(kind: str) -> tuple:
     """Agent 1's senses of a short clean run: (scenario, [payload, ...])."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     s = MULTI if kind == "multi" else SINGLE
     rec = _Capture()

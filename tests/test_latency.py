@@ -10,7 +10,7 @@ from support import run_soundseek as _cli  # (helper module beside this file)
 from soundseek.core import wire
 from soundseek.core.faults import FaultsError, LinkDelays, parse_faults
 from soundseek.core.params import Scenario
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 from world.node import WorldNode
 
 CMD_30 = {"link": [{"keys": ["agent/*/cmd"], "delay_ms": 30.0}]}
@@ -134,9 +134,9 @@ def test_lockstep_delays_are_deterministic_and_change_the_run():
             {"keys": ["agent/*/cmd"], "delay_ms": 30.0, "jitter_ms": 20.0},
         ]
     }
-    a = engine.run_memory(s, faults=_plan(doc))
-    b = engine.run_memory(s, faults=_plan(doc))
-    clean = engine.run_memory(s)
+    a = memory.run_memory(s, faults=_plan(doc))
+    b = memory.run_memory(s, faults=_plan(doc))
+    clean = memory.run_memory(s)
     assert a["digest"] == b["digest"] != clean["digest"]
     assert a["agents_reporting"] == [0, 1, 2, 3] and not a["incomplete"]
     assert min(a["search"]["distance_m"]) > 1.0  # (they moved)
@@ -145,11 +145,11 @@ def test_lockstep_delays_are_deterministic_and_change_the_run():
 def test_a_delay_beyond_the_age_bound_brakes_every_robot():
     s = Scenario().replace(multi__duration=5.0)
     doc = {"link": [{"keys": ["world/sense/*", "agent/*/cmd"], "delay_ms": 60.0}]}
-    out = engine.run_memory(s, faults=_plan(doc))
+    out = memory.run_memory(s, faults=_plan(doc))
     act = out["actuation"]
     assert act["late_brakes"] == 4 and act["top_speed"] == 0.0  # never moved
     s = s.replace(actuator__max_command_age_ms=150.0)
-    act = engine.run_memory(s, faults=_plan(doc)).get("actuation")
+    act = memory.run_memory(s, faults=_plan(doc)).get("actuation")
     assert act is None  # 120 ms round trip, within 150 ms
 
 

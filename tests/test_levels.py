@@ -1,4 +1,4 @@
-"""The log levels (``--log full|standard|light``, ground_station.levels): which channels each
+"""The log levels (``--log full|standard|light``, ground_station.log_levels): which channels each
 keeps, smaller files for lower levels, and the same summary (digest, counts) at every level.
 
 Real runs through the in-memory engine (a multi-source run with detections and a single-source
@@ -15,11 +15,11 @@ import pytest
 from mcap.reader import make_reader
 from support import run_soundseek as _cli  # (helper module beside this file)
 
-from ground_station import levels
+from ground_station import log_levels
 from ground_station.recorder import Recorder
 from soundseek.app.plot import plot_run
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 RUN = "local"
 DERIVED = {"/scene", "/scene/trails", "/tf", "/log", "/plot/messages", "/summary"}
@@ -63,9 +63,9 @@ def _without_wall_time(summary: dict) -> dict:
 def runs(request, tmp_path_factory):
     s = multi_scenario() if request.param == "multi" else single_scenario()
     out = {}
-    for level in levels.LEVELS:
+    for level in log_levels.LEVELS:
         path = tmp_path_factory.mktemp(f"{request.param}-{level}") / "run.mcap"
-        summary = engine.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN, level=level))
+        summary = memory.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN, level=level))
         out[level] = (path, summary, read(path))
     return request.param, s, out
 
@@ -73,7 +73,7 @@ def runs(request, tmp_path_factory):
 def test_every_level_gives_the_same_summary(runs):
     _kind, _s, out = runs
     full = _without_wall_time(out["full"][1])
-    for level in levels.LEVELS:
+    for level in log_levels.LEVELS:
         assert _without_wall_time(out[level][1]) == full
         # and the same /summary in the file (the station counts what it does not keep)
         (in_file,) = out[level][2]["summary"]
@@ -97,7 +97,7 @@ def test_which_channels_each_level_keeps(runs):
         or t.startswith("/map/areas/")
     }
     assert {"/world/state", "/world/end"} <= low_rate
-    for level, left_out in levels.LEFT_OUT.items():
+    for level, left_out in log_levels.LEFT_OUT.items():
         _path, _summary, log = out[level]
         topics = log["topics"]
         raw = {t for t in topics if t in received}
@@ -129,13 +129,13 @@ def _prefixes(kinds) -> list:
 
 def test_lower_levels_are_smaller(runs):
     _kind, _s, out = runs
-    sizes = {level: out[level][2]["bytes"] for level in levels.LEVELS}
+    sizes = {level: out[level][2]["bytes"] for level in log_levels.LEVELS}
     assert sizes["light"] < sizes["standard"] < sizes["full"], sizes
 
 
 def test_plot_works_on_every_level(runs, tmp_path):
     _kind, _s, out = runs
-    for level in levels.LEVELS:
+    for level in log_levels.LEVELS:
         paths = plot_run(out[level][0], tmp_path / level)
         assert len(paths) == 2 and all(Path(p).stat().st_size > 0 for p in paths)
 

@@ -24,9 +24,9 @@ from mcap.reader import make_reader
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
-from soundseek.runtime import zconfig
-from soundseek.runtime.launcher import Launch, wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.orchestration.launcher import Launch, wait_port
+from soundseek.runtime.transport import zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 RUN = "loud"
 
@@ -163,7 +163,7 @@ def test_an_agent_that_never_joins_makes_the_world_give_up_and_tell_everyone(run
 @pytest.mark.slow
 def test_an_agent_killed_by_hand_is_a_failure_not_a_scripted_fault(run):
     from soundseek.core import wire
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
     run.gs()
     for a in range(4):

@@ -9,16 +9,16 @@ import sys
 import pytest
 
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 PROBE = r"""
 import json, sys
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 from soundseek.core import jit
 from soundseek.core.params import Scenario
 multi, single = (Scenario.from_dict(json.loads(a)) for a in sys.argv[1:3])
-print(json.dumps(dict(jit=jit.JIT_ENABLED, multi=engine.run_memory(multi)["digest"],
-                      single=engine.run_memory(single)["digest"])))
+print(json.dumps(dict(jit=jit.JIT_ENABLED, multi=memory.run_memory(multi)["digest"],
+                      single=memory.run_memory(single)["digest"])))
 """
 
 # short runs: as plain Python a simulated second costs 2-4 wall seconds (single 4, multi 2.3)
@@ -48,7 +48,7 @@ def test_plain_python_kernels_give_the_same_runs():
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
     assert got["jit"] is False
-    s = engine.run_memory(SINGLE)
+    s = memory.run_memory(SINGLE)
     assert s["switches"] >= 1  # listening, then moving: both modes ran
     assert got["single"] == s["digest"]
-    assert got["multi"] == engine.run_memory(MULTI)["digest"]
+    assert got["multi"] == memory.run_memory(MULTI)["digest"]

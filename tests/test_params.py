@@ -29,7 +29,7 @@ from soundseek.core.params import (
     paper_single,
     toml_loads,
 )
-from soundseek.runtime.engine import run_memory
+from soundseek.runtime.engines.memory import run_memory
 
 
 def test_defaults_are_the_papers_values():

@@ -15,8 +15,8 @@ from ground_station.recorder import Recorder
 from soundseek.app import loginfo
 from soundseek.app.plot import load_run, plot_run
 from soundseek.core import params, wire
-from soundseek.runtime.engine import run_memory
-from soundseek.runtime.replay import capture_run
+from soundseek.runtime.engines.memory import run_memory
+from soundseek.runtime.engines.replay import capture_run
 
 RUN = "plotlog"
 

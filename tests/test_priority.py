@@ -10,13 +10,13 @@ import sys
 import pytest
 
 from soundseek.app.cli import make_parser, run_options
-from soundseek.runtime.launcher import agent_priority, gs_priority
-from soundseek.runtime.priority import PRIORITIES
-from soundseek.runtime.processes import set_priority
+from soundseek.runtime.orchestration.launcher import agent_priority, gs_priority
+from soundseek.runtime.processes.loops import set_priority
+from soundseek.runtime.processes.priority import PRIORITIES
 
 _PROBE = """
 import os, sys
-from soundseek.runtime.processes import set_priority
+from soundseek.runtime.processes.loops import set_priority
 set_priority(sys.argv[1])
 print(os.nice(0), os.sched_getscheduler(0))
 """
@@ -52,7 +52,7 @@ def test_idle_is_sched_idle():
 def test_threads_started_later_inherit_it():
     probe = """
 import os, sys, threading
-from soundseek.runtime.processes import set_priority
+from soundseek.runtime.processes.loops import set_priority
 set_priority("low")
 seen = []
 t = threading.Thread(target=lambda: seen.append(os.nice(0)))
@@ -112,7 +112,7 @@ def test_priorities_follow_the_clock_unless_told():
 
 
 def test_run_options_carry_the_command_line_and_its_defaults():
-    from soundseek.runtime.launcher import RunOptions
+    from soundseek.runtime.orchestration.launcher import RunOptions
 
     ap = make_parser()
     assert run_options(ap.parse_args(["run", "--out", "x"])) == RunOptions()

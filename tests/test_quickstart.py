@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from soundseek.core.params import Scenario
-from soundseek.runtime.engine import run_memory
+from soundseek.runtime.engines.memory import run_memory
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = "--duration 20"

@@ -45,7 +45,7 @@ import netns  # (helper module beside this file)
 import pytest
 
 from soundseek.core.params import Scenario  # noqa: E402
-from soundseek.runtime.engine import run_memory  # noqa: E402
+from soundseek.runtime.engines.memory import run_memory  # noqa: E402
 
 #: the realism requirements, probed when a test is set up (tests/conftest.py)
 uses_netns = pytest.mark.needs("netns")
@@ -358,7 +358,7 @@ def test_world_admits_joiners_when_no_live_agent_is_left():
     the world must not wait forever for a period nobody can finish."""
     from soundseek.core import wire
     from soundseek.core.bus import ALIVE, GONE, Delivery
-    from soundseek.runtime import processes as runtime
+    from soundseek.runtime.processes import loops as runtime
     from world.node import WorldNode
 
     class Recorder:

@@ -32,7 +32,7 @@ from ground_station.recorder import PLOT_SCHEMAS, Recorder
 from ground_station.scene import MODE_COLOR, mode_name
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 V = jsonschema.Draft202012Validator
 RUN = "local"
@@ -82,7 +82,7 @@ def json_rows(log, topic):
 def _run_logged(s, path, run=RUN) -> dict:
     """An in-memory run whose ground station writes ``path`` (its counts shown in the log)."""
     counts = MessageCounts()
-    return engine.run_memory(
+    return memory.run_memory(
         s, run=run, recorder=Recorder(path, s, run, counts=counts), counts=counts
     )
 
@@ -411,7 +411,7 @@ def test_plot_rows(multi, single):
 
 def test_recorder_does_not_change_the_run(tmp_path):
     s = single_scenario().replace(single__time_limit=5.0)
-    a = engine.run_memory(s)
+    a = memory.run_memory(s)
     b = _run_logged(s, tmp_path / "r.mcap", run="local")
     for k in ("wall_time",):
         a.pop(k), b.pop(k)

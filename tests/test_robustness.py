@@ -91,7 +91,7 @@ def test_fault_phases_cover_the_broadcast_period_on_the_control_grid():
 def test_the_settings_where_sharing_can_matter():
     import numpy as np
 
-    from soundseek.core.setup import initial_positions, sources
+    from soundseek.core.initial import initial_positions, sources
 
     common = robustness.scenario("dropout", 0, 3, 8, setting="common")
     assert np.abs(initial_positions(common)).max() <= robustness.COMMON_HALF_SIDE

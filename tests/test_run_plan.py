@@ -15,9 +15,9 @@ from support import child_commands
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.params import Scenario
-from soundseek.runtime import zconfig
-from soundseek.runtime.engine import run_memory
-from soundseek.runtime.plan import PlanError, load_plan, parse_ids
+from soundseek.runtime.engines.memory import run_memory
+from soundseek.runtime.orchestration.plan import PlanError, load_plan, parse_ids
+from soundseek.runtime.transport import zconfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -167,7 +167,7 @@ max_restarts = 2
         assert pid, "".join(seen)
         # kill it once the run is under way (a world snapshot past 2 s of sim time)
         from soundseek.core import wire
-        from soundseek.runtime.zenoh_bus import ZenohBus
+        from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
         endpoint = load_plan(plan).router[0]
         watcher = ZenohBus(zconfig.make_config("client", [endpoint], None, None))

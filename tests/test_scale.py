@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from agent.node import agent_node
-from soundseek.core import setup, wire
+from soundseek.core import initial, wire
 from soundseek.core.bus import ALIVE, PUT, MemoryHub
 from soundseek.core.params import Scenario
 from soundseek.model.exploration import Replica, apply_area, apply_growth
-from soundseek.runtime import batch, engine
+from soundseek.runtime.engines import batch, memory
 from world.node import WorldNode
 
 
@@ -25,7 +25,7 @@ def _scenario(n, duration, near=True, seed=0):
     base = Scenario().replace(seed=seed, multi__n_agents=n, multi__duration=duration)
     if not near:
         return base
-    targets = [tuple(p) for p in setup.sources(base).tolist()]
+    targets = [tuple(p) for p in initial.sources(base).tolist()]
     targets[0] = (27.0, 26.0)
     return base.replace(multi__targets=tuple(targets))
 
@@ -33,7 +33,7 @@ def _scenario(n, duration, near=True, seed=0):
 @pytest.mark.parametrize("n", [1, 3, 4, 5, 8, 13, 64, 256])
 def test_perimeter_starts_are_evenly_spaced_on_the_square(n):
     h = 30.0
-    p = setup.perimeter_starts(n, h)
+    p = initial.perimeter_starts(n, h)
     assert p.shape == (n, 2)
     assert np.allclose(np.max(np.abs(p), axis=1), h)  # on the perimeter
     assert np.allclose(p[0], (h, h))  # from the first corner
@@ -54,14 +54,19 @@ def test_perimeter_starts_are_evenly_spaced_on_the_square(n):
 
 
 def test_four_agents_start_at_the_corners():
-    assert setup.perimeter_starts(4, 30.0).tolist() == [[30, 30], [30, -30], [-30, -30], [-30, 30]]
+    assert initial.perimeter_starts(4, 30.0).tolist() == [
+        [30, 30],
+        [30, -30],
+        [-30, -30],
+        [-30, 30],
+    ]
 
 
 @pytest.mark.slow
 def test_eight_agents_share_a_map_and_both_engines_agree():
     s = _scenario(8, 40.0)
     b = batch.run_multi(s)
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert b["detections"], "the source next to agent 0 was meant to be detected"
     assert m["digest"] == b["digest"]
     assert m["detections"] == b["detections"] and m["areas"] == b["areas"]
@@ -78,7 +83,7 @@ def test_eight_agents_share_a_map_and_both_engines_agree():
 def test_big_teams_run_on_both_engines(n):
     s = _scenario(n, 0.5, near=False)
     b = batch.run_multi(s)
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert m["sim_time"] == pytest.approx(0.5)
     assert m["digest"] == b["digest"]
     assert m["agents_reporting"] == list(range(n)) and not m["incomplete"]
@@ -88,7 +93,7 @@ def test_big_teams_run_on_both_engines(n):
 def test_sixty_four_agents_share_a_map_and_both_engines_agree():
     s = _scenario(64, 40.0)
     b = batch.run_multi(s)
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert b["detections"]
     assert m["digest"] == b["digest"] and m["areas"] == b["areas"]
     assert m["replicas_equal"] is True
@@ -119,7 +124,7 @@ def test_eight_agent_processes_share_a_map_with_the_memory_digest(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     z = json.loads((tmp_path / "z" / "summary.json").read_text())
-    m = engine.run_memory(s)
+    m = memory.run_memory(s)
     assert z["detections"] and z["digest"] == m["digest"]
     assert z["messages_total"]["missed"] == 0 and z["replicas_equal"] is True
 

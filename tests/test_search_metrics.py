@@ -71,7 +71,7 @@ def test_distance_and_replica_drift():
 
 @pytest.mark.slow
 def test_a_real_run_summary_has_the_search_section():
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     s = Scenario(seed=5).replace(
         multi__n_targets=2,

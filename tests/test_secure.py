@@ -21,9 +21,9 @@ from support import run_soundseek as _cli
 
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, PUT, key_matches
-from soundseek.runtime import secure, zconfig
-from soundseek.runtime.launcher import Launch, wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.orchestration.launcher import Launch, wait_port
+from soundseek.runtime.transport import secure, zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 RUN = "sec"
 P = wire.prefix(RUN)
@@ -436,7 +436,7 @@ def test_router_certificate_names_the_address_clients_use(tmp_path):
         pytest.skip("127.0.0.2 is not a loopback address here")
     import threading
 
-    from soundseek.runtime.router import run_router
+    from soundseek.runtime.transport.router import run_router
 
     d = tmp_path / "certs"
     secure.make_certs(d, 1)

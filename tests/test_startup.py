@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
-from soundseek.runtime import compiled
+from soundseek.runtime.processes import kernel_cache
 
 
 @pytest.mark.slow
@@ -22,13 +22,13 @@ def test_a_cold_cache_compiles_once_and_says_so(tmp_path):
     code = (
         "import json\n"
         "from soundseek.core import params\n"
-        "from soundseek.runtime import compiled\n"
+        "from soundseek.runtime.processes import kernel_cache\n"
         "s = params.paper_multi()\n"
-        "cold = not compiled.is_warm('multi')\n"
+        "cold = not kernel_cache.is_warm('multi')\n"
         "first, second = [], []\n"
-        "took = compiled.ensure_compiled(s, first.append)\n"
-        "again = compiled.ensure_compiled(s, second.append)\n"
-        "warm = [compiled.is_warm(k) for k in ('multi', 'single')]\n"
+        "took = kernel_cache.ensure_compiled(s, first.append)\n"
+        "again = kernel_cache.ensure_compiled(s, second.append)\n"
+        "warm = [kernel_cache.is_warm(k) for k in ('multi', 'single')]\n"
         "print(json.dumps([cold, took, first, again, second, warm]))\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_NO_JIT"}
@@ -50,12 +50,12 @@ def test_a_cold_cache_compiles_once_and_says_so(tmp_path):
 def test_a_stamp_of_other_sources_is_cold(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     stamp = tmp_path / "soundseek-kernels-single.json"
-    stamp.write_text(json.dumps({"fingerprint": compiled.fingerprint("multi")}))
-    assert not compiled.is_warm("single")
-    stamp.write_text(json.dumps({"fingerprint": compiled.fingerprint("single")}))
-    assert compiled.is_warm("single")
+    stamp.write_text(json.dumps({"fingerprint": kernel_cache.fingerprint("multi")}))
+    assert not kernel_cache.is_warm("single")
+    stamp.write_text(json.dumps({"fingerprint": kernel_cache.fingerprint("single")}))
+    assert kernel_cache.is_warm("single")
     stamp.write_text("not json")
-    assert not compiled.is_warm("single")
+    assert not kernel_cache.is_warm("single")
 
 
 def _decoy(cwd):
@@ -71,7 +71,7 @@ def test_a_child_command_ignores_a_soundseek_in_the_working_directory(tmp_path):
     plain = _cli("--version", cwd=tmp_path, timeout=60)
     assert "decoy" in plain.stderr  # what `python -m` does from there
     r = subprocess.run(
-        [*compiled.child_command(), "--version"],
+        [*kernel_cache.child_command(), "--version"],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -113,7 +113,7 @@ def test_a_node_process_runs_its_kernels_without_importing_scipy_or_cffi():
     code = (
         "import sys\n"
         "from soundseek.core import params\n"
-        "from soundseek.runtime.engine import warm_up\n"
+        "from soundseek.runtime.engines.memory import warm_up\n"
         "warm_up(params.paper_multi())\n"
         "print(sorted(m for m in ('scipy.linalg', 'cffi') if m in sys.modules))\n"
         "import scipy.linalg, cffi\n"

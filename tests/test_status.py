@@ -13,8 +13,8 @@ import zenoh
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core import wire
-from soundseek.runtime import secure, zconfig
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.transport import secure, zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 
 @pytest.mark.slow
@@ -101,7 +101,7 @@ def test_status_piped_to_a_reader_that_leaves_is_not_a_traceback(tmp_path):
     (a real router with no run on it: status prints one line, to a pipe nobody reads)."""
     import os
 
-    from soundseek.runtime.launcher import Launch, wait_port
+    from soundseek.runtime.orchestration.launcher import Launch, wait_port
 
     endpoint = zconfig.free_tcp_endpoint()
     launch = Launch(tmp_path)
@@ -127,9 +127,9 @@ def test_survey_asks_again_while_the_router_has_not_answered():
     run-description query find nobody; survey asks again (within its patience) and reports the
     run, instead of "no soundseek run" (seen under a busy neighbour)."""
     from soundseek.core.params import Scenario
-    from soundseek.runtime import runinfo, status
+    from soundseek.runtime.processes import run_description, status
 
-    info = runinfo.WorldInfo(Scenario(), None, clock="lockstep", speed=1.0)
+    info = run_description.WorldInfo(Scenario(), None, clock="lockstep", speed=1.0)
 
     class Late:
         """Answers only from its third question of each kind on."""

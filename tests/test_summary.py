@@ -11,7 +11,7 @@ import pytest
 from soundseek.core import summary as sm
 from soundseek.core.faults import parse_faults
 from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime import engine
+from soundseek.runtime.engines import memory
 
 ROOT = Path(__file__).resolve().parents[1]
 #: 113 control periods of 10 ms: 113 * 10 * 0.001 is 1.1300000000000001, the tick's time 1.13
@@ -44,7 +44,7 @@ def multi(tmp_path_factory):
     # a partition from 0.1 + 0.2 s (0.30000000000000004) to 0.6 s
     part = {"groups": [[0, 1], [2, 3]], "start": 0.1 + 0.2, "end": 0.6}
     plan = parse_faults({"link": [{"loss": 0.2}], "partition": [part]}, s.n_agents, s.end_time)
-    summary = engine.run_memory(s, out_dir=out, faults=plan)
+    summary = memory.run_memory(s, out_dir=out, faults=plan)
     return summary, out
 
 
@@ -63,7 +63,7 @@ def test_sim_times_are_on_the_tick_grid(multi, tmp_path):
     assert summary["sim_time"] == NOISY and summary["tick"] == 113
     assert [e["t"] for e in summary["faults"]["events"]] == [0.0, 0.3, 0.6]
     s = paper_single(0.01, 100.0, seed=3, time_limit=NOISY)
-    single = engine.run_memory(s, out_dir=tmp_path)
+    single = memory.run_memory(s, out_dir=tmp_path)
     _in_declared_order(single, sm.Summary)
     msgspec.convert(single, sm.Summary)
     assert single["sim_time"] == NOISY
@@ -110,7 +110,7 @@ def test_complete_adds_fields_in_their_place():
 
 
 def test_the_launchers_fields_are_declared_and_on_the_grid():
-    from soundseek.runtime.supervision import Crashes, Loss, RestartPolicy
+    from soundseek.runtime.orchestration.supervision import Crashes, Loss, RestartPolicy
 
     crashes = Crashes(RestartPolicy("on-failure"), started=100.0)
     crashes.last[2] = Loss(2, "SIGKILL", noticed=103.25, sim=113 * 10 * 0.001)

@@ -18,10 +18,10 @@ from soundseek.core import wire
 from soundseek.core.bus import PUT
 from soundseek.core.faults import load_faults
 from soundseek.core.params import Scenario
-from soundseek.runtime import zconfig
-from soundseek.runtime.engine import run_memory
-from soundseek.runtime.launcher import wait_port
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.engines.memory import run_memory
+from soundseek.runtime.orchestration.launcher import wait_port
+from soundseek.runtime.transport import zconfig
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
 DURATION = 20.0
 
@@ -136,7 +136,7 @@ def test_forged_world_log_lines_and_controls_kill_nothing(tmp_path, procs):
 
 
 def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
-    from soundseek.core import setup
+    from soundseek.core import initial
 
     n = s.n_agents
     return wire.encode(
@@ -148,7 +148,7 @@ def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
         pos=[[0.0, 0.0]] * n,
         vel=[[0.0, 0.0]] * n,
         modes=[None] * n,
-        sources=setup.sources(s).tolist(),
+        sources=initial.sources(s).tolist(),
         silent=[],
     )
 
@@ -161,8 +161,8 @@ def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds()
     from types import SimpleNamespace
 
     from soundseek.core.faults import parse_faults
-    from soundseek.runtime.follow import FollowerGuard
-    from soundseek.runtime.scripted import KILL, RESTART, Announcer, scripted_schedule
+    from soundseek.runtime.orchestration.follow import FollowerGuard
+    from soundseek.runtime.processes.scripted import KILL, RESTART, Announcer, scripted_schedule
 
     run = "announce"
     s = Scenario(seed=2).replace(multi__duration=DURATION)
@@ -264,7 +264,7 @@ def test_up_with_the_routers_port_taken_starts_nothing_and_names_the_holder(tmp_
 def test_a_plan_that_uses_someone_elses_router_says_so(tmp_path, procs):
     """``external_router = true``: no host runs a router, ``up`` says whose router it uses; a plan
     that runs one as well is refused."""
-    from soundseek.runtime.plan import PlanError, load_plan
+    from soundseek.runtime.orchestration.plan import PlanError, load_plan
 
     endpoint = zconfig.free_tcp_endpoint()
     hosts = """

@@ -8,8 +8,8 @@ import time
 import pytest
 
 from soundseek.core.params import Scenario
-from soundseek.runtime import zconfig
-from soundseek.runtime.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.orchestration.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.transport import zconfig
 
 
 def _wait_for_line(launch, name, text, timeout=120.0):

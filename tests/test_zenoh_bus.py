@@ -23,8 +23,8 @@ import zenoh
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
-from soundseek.runtime.router import run_router
-from soundseek.runtime.zconfig import (
+from soundseek.runtime.transport.router import run_router
+from soundseek.runtime.transport.zconfig import (
     add_zenoh_args,
     config_endpoints,
     config_from_args,
@@ -33,7 +33,7 @@ from soundseek.runtime.zconfig import (
     make_config,
     validate_endpoint,
 )
-from soundseek.runtime.zenoh_bus import Receive, ZenohBus
+from soundseek.runtime.transport.zenoh_bus import Receive, ZenohBus
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy" / "zenoh"
@@ -471,8 +471,8 @@ def test_free_tcp_endpoint():
 
 CHILD = textwrap.dedent("""
     import os, sys
-    from soundseek.runtime.zconfig import make_config
-    from soundseek.runtime.zenoh_bus import Receive, ZenohBus
+    from soundseek.runtime.transport.zconfig import make_config
+    from soundseek.runtime.transport.zenoh_bus import Receive, ZenohBus
     bus = ZenohBus(make_config("peer", connect=[sys.argv[1]]))
     bus.subscribe("ctl/go")
     bus.declare_token(f"child/{os.getpid()}")     # after the subscription: parent sees both
@@ -520,8 +520,8 @@ def test_cross_process_alive_data_gone_on_sigkill():
 def test_process_exits_without_close():
     """An unclosed bus with callback subscriptions must not keep the interpreter alive."""
     code = textwrap.dedent("""
-        from soundseek.runtime.zconfig import make_config, free_tcp_endpoint
-        from soundseek.runtime.zenoh_bus import Receive, ZenohBus
+        from soundseek.runtime.transport.zconfig import make_config, free_tcp_endpoint
+        from soundseek.runtime.transport.zenoh_bus import Receive, ZenohBus
         bus = ZenohBus(make_config("peer", listen=[free_tcp_endpoint()]))
         bus.subscribe("a/**")
         bus.watch_alive("a/**")

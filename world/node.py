@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from soundseek.core import setup, wire
+from soundseek.core import initial, wire
 from soundseek.core.faults import LinkDelays
 from soundseek.core.guard import WorldGuard
 from soundseek.core.jit import kernel
@@ -65,12 +65,12 @@ class WorldNode:
         self.fp = scenario.fingerprint()
         ph = scenario.physics
         self.spp = ph.steps_per_period
-        self.pos = setup.initial_positions(scenario)
+        self.pos = initial.initial_positions(scenario)
         self.n = self.pos.shape[0]
         self.vel = np.zeros_like(self.pos)
         self.u = np.zeros_like(self.pos)
         self.offsets = mic_offsets(ph.mic_radius)
-        self.sources = setup.sources(scenario)
+        self.sources = initial.sources(scenario)
         self.audio = audio_sensing(scenario, self.sources, self.offsets)  # None: ideal sensing
         self.mics = np.empty((self.spp, self.n, 6))
         self.track = np.empty((self.spp, self.n, 2))

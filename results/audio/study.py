@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime import batch, engine
+from soundseek.runtime.engines import batch, memory
 
 #: (scenario, sensing, SNR dB at 1 m or None, estimation.k_theta): k_θ = 100 is the paper's
 #: synthetic noise; audio runs use the calibrated k_θ of results/audio/calibration (40 dB)
@@ -51,7 +51,7 @@ def run(cell, args) -> dict:
     if mode != "audio":  # the batch engine (it agrees with the nodes: tests/test_pinned.py)
         out = batch.run_single(s) if kind == "single" else batch.run_multi(s)
     else:
-        out = engine.run_memory(s)
+        out = memory.run_memory(s)
     row = {k: out.get(k) for k in ("t_s", "converged", "final_distance", "switches", "located")}
     row.update(
         kind=kind,

@@ -31,7 +31,7 @@ def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
     """One (distance, SNR) cell of the calibration of scenario ``s``'s front end."""
     # (the model's modules load the compiled kernels: imported here, not by every command
     # line that only builds its parser)
-    from soundseek.core import setup
+    from soundseek.core import initial
     from soundseek.model.acoustics import agent_mics, mic_offsets
     from soundseek.model.audio import Synthesizer
     from soundseek.model.frontend import FrontEnd
@@ -39,7 +39,7 @@ def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
 
     offsets = mic_offsets(s.physics.mic_radius)
     front = FrontEnd(s, offsets)
-    rng = setup.stream(
+    rng = initial.stream(
         s.seed, CALIBRATION_STREAM, int(distance * 1000), int(s.sensing.snr_db * 100)
     )
     errors, steps = [], []

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from soundseek import __version__
 from soundseek.core import params
-from soundseek.runtime import zconfig
-from soundseek.runtime.priority import PRIORITIES
+from soundseek.runtime.processes.priority import PRIORITIES
+from soundseek.runtime.transport import zconfig
 
 CLOCKS = ("lockstep", "realtime")
 #: the exit status of ``run`` whose summary was written but lacks an agent's final state (an
@@ -209,12 +209,12 @@ def _add_node_args(p) -> None:
 
 def _add_log_args(p) -> None:
     """``--log`` and ``--live``: what the ground station keeps and what it serves live."""
-    from ground_station import levels
+    from ground_station import log_levels
 
     p.add_argument(
         "--log",
-        choices=levels.LEVELS,
-        default=levels.DEFAULT,
+        choices=log_levels.LEVELS,
+        default=log_levels.DEFAULT,
         help="what run.mcap keeps (default standard): full, every message; standard, "
         "all but the per-period sense messages; light, what Foxglove shows and "
         "the low-rate raw channels. Every level gives the same summary",
@@ -329,7 +329,7 @@ def _add_run(sub) -> None:
 def _add_restart_args(p) -> None:
     """What ``run --bus zenoh`` does with an agent process that dies (see README, "Distributed
     runs")."""
-    from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
+    from soundseek.runtime.orchestration.supervision import NEVER, RESTART_POLICIES
 
     p.add_argument(
         "--restart",
@@ -357,9 +357,9 @@ def _add_restart_args(p) -> None:
 
 
 def run_options(args):
-    """The :class:`~soundseek.runtime.launcher.RunOptions` of ``run --bus zenoh``."""
-    from soundseek.runtime.launcher import RunOptions
-    from soundseek.runtime.supervision import RestartPolicy
+    """The :class:`~soundseek.runtime.orchestration.launcher.RunOptions` of ``run --bus zenoh``."""
+    from soundseek.runtime.orchestration.launcher import RunOptions
+    from soundseek.runtime.orchestration.supervision import RestartPolicy
 
     return RunOptions(
         run=args.run,
@@ -400,8 +400,8 @@ def _cmd_run(args) -> int:
         from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder
-        from soundseek.runtime.engine import run_memory
-        from soundseek.runtime.logfail import stop_on_log_failure
+        from soundseek.runtime.engines.memory import run_memory
+        from soundseek.runtime.processes.exits import stop_on_log_failure
 
         counts = MessageCounts()
         rec = None
@@ -423,7 +423,7 @@ def _cmd_run(args) -> int:
             if live is not None:
                 live.close()
     else:
-        from soundseek.runtime.launcher import run_distributed
+        from soundseek.runtime.orchestration.launcher import run_distributed
 
         outcome = run_distributed(
             s, run_options(args), out, progress=lambda t: prog.update(0, t), faults=plan
@@ -437,7 +437,7 @@ def _cmd_run(args) -> int:
         return 1
     _print_summary(summary, out)
     if summary.get("log_error"):  # the ground station's log failed (a full disk)
-        from soundseek.runtime.logfail import LOG_FAILED
+        from soundseek.runtime.processes.exits import LOG_FAILED
 
         return LOG_FAILED
     return INCOMPLETE if summary.get("incomplete") else 0
@@ -510,9 +510,9 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 # ------------------------------------------------------------------ the node processes
 def _node_process(args, name: str, ident=None):
-    """The :class:`~soundseek.runtime.processes.NodeProcess` of a world, agent or ground station."""
-    from soundseek.runtime.processes import NodeProcess
-    from soundseek.runtime.secure import identity_warning, process_identity
+    """The :class:`~soundseek.runtime.processes.loops.NodeProcess` of a world, agent or ground station."""
+    from soundseek.runtime.processes.loops import NodeProcess
+    from soundseek.runtime.transport.secure import identity_warning, process_identity
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(message)s")
     if name == "world" or _scenario_given(args):
@@ -594,7 +594,7 @@ def _add_world(sub) -> None:
 
 
 def _cmd_world(args) -> int:
-    from soundseek.runtime.processes import WorldOptions, run_world
+    from soundseek.runtime.processes.loops import WorldOptions, run_world
     from world.node import WorldNode
 
     proc = _node_process(args, "world")
@@ -623,8 +623,8 @@ def _add_agent(sub) -> None:
 
 def _cmd_agent(args) -> int:
     from agent.node import agent_node
-    from soundseek.runtime.engine import agent_faults
-    from soundseek.runtime.processes import run_agent
+    from soundseek.runtime.engines.memory import agent_faults
+    from soundseek.runtime.processes.loops import run_agent
 
     proc = _node_process(args, "agent", args.id)
 
@@ -652,12 +652,12 @@ def _add_ground_station(sub) -> None:
 def _cmd_ground_station(args) -> int:
     from ground_station.node import GroundStation, MessageCounts
     from ground_station.recorder import Recorder
-    from soundseek.runtime.processes import run_ground_station
+    from soundseek.runtime.processes.loops import run_ground_station
 
     proc = _node_process(args, "ground-station")
     out = _out_dir(args.out, "ground-station")
     if args.live is not None:  # the live server's threads take the station's CPU priority
-        from soundseek.runtime.priority import set_priority
+        from soundseek.runtime.processes.priority import set_priority
 
         set_priority(args.priority)
     live = _start_live(args, "ground-station")
@@ -693,7 +693,7 @@ def _add_up(sub) -> None:
 
 
 def _cmd_up(args) -> int:
-    from soundseek.runtime.plan import PlanError, load_plan, up
+    from soundseek.runtime.orchestration.plan import PlanError, load_plan, up
 
     try:
         plan = load_plan(args.plan)
@@ -738,8 +738,8 @@ def _cmd_status(args) -> int:
 
     import zenoh
 
-    from soundseek.runtime.status import report, survey
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.processes.status import report, survey
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
     if args.run is not None:
         try:
@@ -800,13 +800,13 @@ def _add_router(sub) -> None:
 def _cmd_router(args) -> int:
     import zenoh
 
-    from soundseek.runtime.router import run_router
+    from soundseek.runtime.transport.router import run_router
 
     acl = None
     try:
         tls = zconfig.tls_from_args(args, "router")
         if tls is not None:
-            from soundseek.runtime.secure import access_control
+            from soundseek.runtime.transport.secure import access_control
 
             acl = access_control(args.acl_run or ["local"], args.acl_agents)
         elif args.acl_run or args.acl_agents != 4:
@@ -875,7 +875,7 @@ def _add_certs(sub) -> None:
 
 
 def _cmd_certs(args) -> int:
-    from soundseek.runtime import secure
+    from soundseek.runtime.transport import secure
 
     out = Path(args.out)
     try:
@@ -1018,7 +1018,7 @@ def _add_pool_options(p) -> None:
 
 def _with_pool(command: str, fn, *args, cluster=None, **kw):
     """fn(*args, cluster=…, **kw) with a bad cluster address as a one-line error."""
-    from soundseek.runtime.pool import PoolError, cluster_address
+    from soundseek.runtime.engines.pool import PoolError, cluster_address
 
     try:
         return fn(*args, cluster=cluster_address(cluster), **kw)
@@ -1028,7 +1028,7 @@ def _with_pool(command: str, fn, *args, cluster=None, **kw):
 
 def _cmd_robustness(args) -> int:
     from soundseek.app import robustness, stats
-    from soundseek.runtime.pool import PoolError, cluster_address
+    from soundseek.runtime.engines.pool import PoolError, cluster_address
 
     try:
         if args.report:

@@ -26,7 +26,7 @@ revisit found sources).
 
 Every configuration runs the same seeds (run r has seed S + r), on the in-memory engine (the
 node code, with its seeded receiver-side fault model), so differences are paired. Each run is
-one task of a :mod:`~soundseek.runtime.pool` (local processes or a Dask cluster); rows go to
+one task of a :mod:`~soundseek.runtime.engines.pool` (local processes or a Dask cluster); rows go to
 ``robustness.csv`` as the runs finish, and a sweep started again on the same directory runs only
 what is missing. The statistics and figures are in :mod:`soundseek.app.stats`.
 """
@@ -343,7 +343,7 @@ def moving_times(trace: _Trace, end: float, multi) -> tuple:
 
 def run_row(job) -> list:
     """One whole run of the sweep (a pool task): its CSV row."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     preset, name, run, seed, duration = job
     _n, agents, loss, burst, part, setting, _g = next(c for c in configs() if c[0] == name)
@@ -496,7 +496,7 @@ def robustness(
 ) -> list:
     """Run (or finish) the sweep into ``out_dir``; returns every row (as CSV strings) in
     configuration order. ``duration`` overrides the preset's (short runs for tests)."""
-    from soundseek.runtime.pool import open_pool
+    from soundseek.runtime.engines.pool import open_pool
 
     _check(preset, seeds)
     chosen = select(names)

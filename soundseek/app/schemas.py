@@ -16,7 +16,7 @@ import msgspec
 
 from soundseek.core.faults import FaultsFile
 from soundseek.core.params import ScenarioFile
-from soundseek.runtime.plan import PlanFile
+from soundseek.runtime.orchestration.plan import PlanFile
 
 #: each file kind and the Struct that declares it
 KINDS = {"scenario": ScenarioFile, "faults": FaultsFile, "plan": PlanFile}

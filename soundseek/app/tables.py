@@ -11,7 +11,7 @@ from pathlib import Path
 
 from soundseek.app.progress import Progress
 from soundseek.core.params import paper_multi, paper_single
-from soundseek.runtime import batch
+from soundseek.runtime.engines import batch
 
 SIGMAS = (0.01, 0.1, 1.0, 10.0, 100.0)
 KAPPAS = (100.0, 10.0, 1.0)
@@ -66,9 +66,9 @@ def _table2_job(args):
 
 
 def _pool_map(fn, jobs, n_jobs, label, cluster=None):
-    """fn over jobs on local processes or a Dask cluster (:mod:`soundseek.runtime.pool`); the
+    """fn over jobs on local processes or a Dask cluster (:mod:`soundseek.runtime.engines.pool`); the
     results in the jobs' order."""
-    from soundseek.runtime.pool import open_pool
+    from soundseek.runtime.engines.pool import open_pool
 
     pool = open_pool(cluster, n_jobs)
     prog = Progress(len(jobs), f"{label} [{pool.workers()} workers]")

@@ -1,7 +1,7 @@
 """The bus every node talks through: publish bytes on a key, receive deliveries from one inbox.
 
 Two implementations share this interface: :class:`MemoryBus` (all nodes in one process, delivered
-in a deterministic order) and ``soundseek.runtime.zenoh_bus.ZenohBus`` (one Zenoh session per process).
+in a deterministic order) and ``soundseek.runtime.transport.zenoh_bus.ZenohBus`` (one Zenoh session per process).
 A node loop is single-threaded: it pulls deliveries from its inbox with :meth:`Bus.recv`.
 """
 

@@ -1,7 +1,7 @@
 """Input files declared as msgspec Structs: decoding, and one error format for every bad input.
 
 The scenario, faults and plan files are each declared once as bounded ``msgspec.Struct``
-types (:mod:`soundseek.core.params`, :mod:`soundseek.core.faults`, :mod:`soundseek.runtime.plan`);
+types (:mod:`soundseek.core.params`, :mod:`soundseek.core.faults`, :mod:`soundseek.runtime.orchestration.plan`);
 msgspec validates while it decodes. A problem is then said in one line, the same way for every
 kind of file::
 

@@ -11,7 +11,7 @@ the ground station runs its guard on its own path (``GroundStation.handle_raw``)
 
 What every receiver checks (:class:`Guard`)
 -------------------------------------------
-* **Against the scenario**: the content of each kind (:class:`soundseek.core.checks.Content`):
+* **Against the scenario**: the content of each kind (:class:`soundseek.core.content.Content`):
   agent ids below the team size, array lengths, positions, intensities, explored areas, modes,
   roles, state lengths, the scenario fingerprint.
 * **Time and numbering** (the protocol's invariants): every message carries its control tick
@@ -54,9 +54,9 @@ who can subscribe sees what the next one must look like, so an outsider on the n
   start before the real station is up and makes the world and the agents linger after the end
   (up to 30 s);
 * read everything, and flood keys (the bus bounds what that costs:
-  soundseek/runtime/zenoh_bus.py).
+  soundseek/runtime/transport/zenoh_bus.py).
 
-The ``--secure`` mode (mutual TLS and the router's access control, soundseek/runtime/secure.py)
+The ``--secure`` mode (mutual TLS and the router's access control, soundseek/runtime/transport/secure.py)
 is what keeps outsiders off the keys; these checks keep garbage, replays, stale, future,
 misaddressed and misnumbered messages — careless or buggy peers, a leftover process of another
 run, a replaying tool — out of the nodes, and make sure that what they refuse changes nothing.
@@ -71,7 +71,7 @@ from collections.abc import Callable
 import msgspec
 
 from soundseek.core import wire
-from soundseek.core.checks import Content, fail
+from soundseek.core.content import Content, fail
 from soundseek.core.params import Scenario, end_tick, log_every
 
 F_PEER = 2  #: ticks a peer's message may be ahead of an agent's latest sense

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from soundseek.core import setup
+from soundseek.core import initial
 from soundseek.core.jit import kernel
 from soundseek.model.acoustics import N_MICS
 
@@ -138,7 +138,7 @@ def check_inputs(s) -> None:
         return
     for path in s.sensing.wav:
         load_wav(path, s.sensing.sample_rate)
-    room_images(s, setup.sources(s))
+    room_images(s, initial.sources(s))
     if s.sensing.doa != "srp-fast":
         try:
             import pyroomacoustics  # noqa: F401
@@ -212,7 +212,7 @@ class SourceSignals:
         a = s.sensing
         self.kind = a.signal
         self.wavs = [load_wav(w, a.sample_rate) for w in a.wav]
-        self.gens = [setup.stream(s.seed, SOURCE_STREAM, j) for j in range(n_sources)]
+        self.gens = [initial.stream(s.seed, SOURCE_STREAM, j) for j in range(n_sources)]
         self.pink = np.zeros((n_sources, 3))
         self.scale = _pink_scale()
         keep = int(math.ceil(MAX_RANGE_M / a.speed_of_sound * a.sample_rate))
@@ -282,7 +282,7 @@ class Synthesizer:
         out = self._out
         mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.virt, self.amp, self.which,
                   self.near, self.fs_over_c, out)  # fmt: skip
-        noise = setup.stream(self.s.seed, SENSOR_STREAM, agent, tick)
+        noise = initial.stream(self.s.seed, SENSOR_STREAM, agent, tick)
         return out + self.sigma * noise.standard_normal(out.shape)
 
     def frames(self, pos: np.ndarray, tick: int) -> np.ndarray:

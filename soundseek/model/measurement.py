@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from soundseek.core import setup
+from soundseek.core import initial
 from soundseek.core.jit import kernel
 
 
@@ -187,12 +187,14 @@ class Window:
 
 
 def noise_window(s, estimators) -> Window:
-    """The measurement noise (z, ε) of ``estimators`` (agent ids, or ``setup.FORMATION_STREAM``)
+    """The measurement noise (z, ε) of ``estimators`` (agent ids, or ``initial.FORMATION_STREAM``)
     in scenario ``s``: one row each, seeded from the run's seed."""
     e = s.estimation
     return Window(
         [
-            NoiseStream(setup.seed_sequence(s.seed, setup.STREAM_NOISE, a), e.doa_noise, e.k_theta)
+            NoiseStream(
+                initial.seed_sequence(s.seed, initial.STREAM_NOISE, a), e.doa_noise, e.k_theta
+            )
             for a in estimators
         ],
         z=np.float64,
@@ -203,6 +205,6 @@ def noise_window(s, estimators) -> Window:
 def escape_window(s, explorers) -> Window:
     """The escape directions of ``explorers`` in scenario ``s``: one row each."""
     return Window(
-        [EscapeStream(setup.seed_sequence(s.seed, setup.STREAM_ESCAPE, a)) for a in explorers],
+        [EscapeStream(initial.seed_sequence(s.seed, initial.STREAM_ESCAPE, a)) for a in explorers],
         values=np.int64,
     )

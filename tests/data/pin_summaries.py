@@ -71,7 +71,7 @@ def scenario(kind: str, changes: dict):
 
 def run_case(name: str) -> dict:
     from soundseek.core.faults import load_faults
-    from soundseek.runtime import batch, engine
+    from soundseek.runtime.engines import batch, memory
 
     eng, kind, changes, faults_file = cases()[name]
     s = scenario(kind, changes)
@@ -81,7 +81,7 @@ def run_case(name: str) -> dict:
         plan = None
         if faults_file:
             plan = load_faults(ROOT / faults_file, s.n_agents, s.end_time)
-        out = engine.run_memory(s, faults=plan)
+        out = memory.run_memory(s, faults=plan)
     return json.loads(json.dumps({k: v for k, v in out.items() if k not in VOLATILE}))
 
 

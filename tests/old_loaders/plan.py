@@ -1,4 +1,4 @@
-"""The plan's loader (``soundseek/runtime/plan.py``), as it was before the file became a msgspec Struct: frozen verbatim from
+"""The plan's loader (``soundseek/runtime/orchestration/plan.py``), as it was before the file became a msgspec Struct: frozen verbatim from
 commit b936fc2 for ``tests/test_declared_files.py``, which compares it with today's loader. Only the
 lines marked "glue" are new."""
 
@@ -8,10 +8,10 @@ from pathlib import Path
 from old_loaders.scenario import OldScenario as Scenario  # glue: the old scenario loader
 from soundseek.core import wire
 from soundseek.core.declared import toml_loads
-from soundseek.runtime.plan import CLOCKS, Host, Plan
-from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
+from soundseek.runtime.orchestration.plan import CLOCKS, Host, Plan
+from soundseek.runtime.orchestration.supervision import NEVER, RESTART_POLICIES
 
-# ---------------------------------------------------------------- soundseek/runtime/plan.py
+# ---------------------------------------------------------------- soundseek/runtime/orchestration/plan.py
 _TOP = {
     "run",
     "scenario",

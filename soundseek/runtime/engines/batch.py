@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from soundseek.core import setup
+from soundseek.core import initial
 from soundseek.core.jit import kernel
 from soundseek.core.params import SINGLE, Scenario, end_tick, kernel_params
 from soundseek.core.summary import grid_time
@@ -81,13 +81,13 @@ class Team(NamedTuple):
 
 def _world(s: Scenario, mics: np.ndarray) -> World:
     """The bodies at rest at their starts; ``mics`` the readings buffer."""
-    pos = setup.initial_positions(s)
+    pos = initial.initial_positions(s)
     return World(
         pos,
         np.zeros_like(pos),
         np.zeros_like(pos),
         mic_offsets(s.physics.mic_radius),
-        setup.sources(s),
+        initial.sources(s),
         mics,
         np.array([1], dtype=np.int64),
         np.ones(s.physics.steps_per_period, dtype=np.bool_),
@@ -185,7 +185,7 @@ def run_single(s: Scenario, progress=None) -> dict:
         new_formation_state(),
         new_leader_state(w.pos),
         np.array([a in s.single.leaders for a in range(n)], dtype=np.bool_),
-        setup.desired_bearings(w.pos),
+        initial.desired_bearings(w.pos),
         np.empty((spp, n)),
         np.empty((spp, n, 2)),
     )
@@ -193,7 +193,7 @@ def run_single(s: Scenario, progress=None) -> dict:
     for a in range(n):
         team.intens[0, a] = mean_intensity(w.mics[a])
         team.track[0, a] = w.pos[a]
-    window = noise_window(s, [setup.FORMATION_STREAM])
+    window = noise_window(s, [initial.FORMATION_STREAM])
     noise = Noise(window.z, window.eps, window.pos, window.fill)
     tr = new_tracker()
     prm = kernel_params(s)

@@ -15,12 +15,12 @@ tick more than one snapshot period ahead of the world's clock is refused.
 from __future__ import annotations
 
 from soundseek.core import wire
-from soundseek.core.checks import fail
+from soundseek.core.content import fail
 from soundseek.core.guard import F_GS, Guard
 from soundseek.core.params import log_every
-from soundseek.runtime import zconfig
-from soundseek.runtime.scripted import KILL, RESTART, scripted_schedule, sim_time
-from soundseek.runtime.supervision import WorldView
+from soundseek.runtime.orchestration.supervision import WorldView
+from soundseek.runtime.processes.scripted import KILL, RESTART, scripted_schedule, sim_time
+from soundseek.runtime.transport import zconfig
 
 
 class FollowerGuard(Guard):
@@ -58,7 +58,7 @@ class WorldFollower:
     the faults file's kills and restarts as the world carries them out (:meth:`pump`)."""
 
     def __init__(self, endpoint: str, run: str, scenario, faults=None, tls=None) -> None:
-        from soundseek.runtime.zenoh_bus import ZenohBus
+        from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
         self.run = run
         self.physics = scenario.physics
@@ -76,7 +76,7 @@ class WorldFollower:
             self.bus.subscribe(key)
 
     def pump(self):
-        """(latest sim time or None, [:class:`~soundseek.runtime.scripted.Scripted`, ...]
+        """(latest sim time or None, [:class:`~soundseek.runtime.processes.scripted.Scripted`, ...]
         due now) since the last call."""
         t, due = None, []
         d = self.bus.recv(0)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 #: the modules that define kernels (``soundseek.core.jit.kernel``)
 KERNEL_MODULES = (
-    "soundseek.core.checks",
+    "soundseek.core.content",
     "soundseek.model.acoustics",
     "soundseek.model.control",
     "soundseek.model.dynamics",
@@ -98,7 +98,7 @@ def ensure_compiled(scenario, say: Callable[[str], None]) -> float | None:
             f"compiling the {kind}-source kernels (first use of this install; {USUAL}, once for "
             "every process)"
         )
-        from soundseek.runtime.engine import warm_up
+        from soundseek.runtime.engines.memory import warm_up
 
         t0 = time.monotonic()
         warm_up(scenario)

@@ -37,7 +37,7 @@ class Capture:
 
 def capture_run(scenario, run: str = "local") -> tuple:
     """(messages [(key, payload), ...], summary) of an in-memory run of ``scenario``."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     cap = Capture()
     summary = run_memory(scenario, run=run, recorder=cap)

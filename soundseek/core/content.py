@@ -16,7 +16,7 @@ import math
 import msgspec
 import numpy as np
 
-from soundseek.core import setup, wire
+from soundseek.core import initial, wire
 from soundseek.core.jit import kernel
 from soundseek.core.params import MULTI, Scenario, end_tick
 
@@ -55,8 +55,8 @@ class Content:
         self.end = end_tick(s)
         self.multi = s.kind == MULTI
         self.fp = s.fingerprint()
-        sources = np.asarray(setup.sources(s), dtype=float).reshape(-1, 2)
-        starts = np.asarray(setup.initial_positions(s), dtype=float).reshape(-1, 2)
+        sources = np.asarray(initial.sources(s), dtype=float).reshape(-1, 2)
+        starts = np.asarray(initial.initial_positions(s), dtype=float).reshape(-1, 2)
         extent = (
             float(np.max(np.abs(np.vstack([sources, starts]))))
             if sources.size
@@ -67,7 +67,7 @@ class Content:
         self.i_max = max(1, self.n_sources) * s.physics.w0 / (4.0 * math.pi) * (1.0 + 1e-9)
         self.r0 = s.multi.r0
         self.max_areas = s.multi.max_areas
-        self.roles = [setup.role(s, a) for a in range(self.n)]
+        self.roles = [initial.role(s, a) for a in range(self.n)]
         self.state_len = state_len or {}
         #: a sense with this run's bounds (:func:`soundseek.core.wire.bounded_sense`): what an
         #: agent's decoder checks in C, and :meth:`sense` of a sense the contract decoded

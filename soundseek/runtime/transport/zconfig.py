@@ -124,7 +124,7 @@ def add_tls_args(parser):
 
 
 def tls_from_args(args, identity: str | None = None):
-    """The :class:`soundseek.runtime.secure.TlsFiles` of ``--certs``/``--tls-*`` (checked), or None.
+    """The :class:`soundseek.runtime.transport.secure.TlsFiles` of ``--certs``/``--tls-*`` (checked), or None.
 
     ``identity`` is the process's default identity; ``--identity`` overrides it. Without
     ``--certs``, all three of ``--tls-ca``, ``--tls-cert`` and ``--tls-key`` are needed.
@@ -134,7 +134,7 @@ def tls_from_args(args, identity: str | None = None):
         if args.identity:
             raise ValueError("--identity needs --certs DIR")
         return None
-    from soundseek.runtime.secure import SecureError, TlsFiles, tls_files
+    from soundseek.runtime.transport.secure import SecureError, TlsFiles, tls_files
 
     if certs:
         name = args.identity or identity
@@ -195,11 +195,11 @@ def make_config(
     takes ~500 ms). ``lowlatency`` sets ``transport/unicast/lowlatency: true`` with
     ``transport/unicast/qos/enabled: false`` (lowlatency with QoS on fails at open).
 
-    ``tls`` (a :class:`soundseek.runtime.secure.TlsFiles`: CA, certificate, key) turns on mutual TLS:
+    ``tls`` (a :class:`soundseek.runtime.transport.secure.TlsFiles`: CA, certificate, key) turns on mutual TLS:
     the session presents its certificate on the links it opens and on those it accepts, and
     accepts only peers whose certificate the CA signed. Every endpoint must then be
     ``tls/HOST:PORT`` (a ``tcp/`` one would bypass the certificates). ``acl`` is inserted as
-    the ``access_control`` section (a router's, see :func:`soundseek.runtime.secure.access_control`);
+    the ``access_control`` section (a router's, see :func:`soundseek.runtime.transport.secure.access_control`);
     it needs ``tls``, since the ACL names its subjects by certificate common name.
     """
     if mode is not None and mode not in MODES:

@@ -3,7 +3,7 @@ world's announcements of the ones it carried out.
 
 The world process carries out each kill and restart at its control tick and announces it
 (:class:`Announcer`) as a typed :class:`~soundseek.core.wire.Control` message on
-``world/control``; a supervisor (``run --bus zenoh``, ``up``; :mod:`soundseek.runtime.follow`)
+``world/control``; a supervisor (``run --bus zenoh``, ``up``; :mod:`soundseek.runtime.orchestration.follow`)
 acts on one only when it is in its own copy of the schedule (:func:`scripted_schedule`).
 """
 

@@ -63,7 +63,7 @@ import zenoh
 from zenoh.handlers import Callback
 
 from soundseek.core.bus import ALIVE, GONE, PUT, Bus, Delivery, key_matches
-from soundseek.runtime.zconfig import make_config
+from soundseek.runtime.transport.zconfig import make_config
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ class ZenohBus(Bus):
         lowlatency: bool = False,
         **kwargs,
     ) -> ZenohBus:
-        """Open a bus from command-line style values (see :func:`soundseek.runtime.zconfig.make_config`);
+        """Open a bus from command-line style values (see :func:`soundseek.runtime.transport.zconfig.make_config`);
         extra keyword arguments go to the constructor."""
         return cls(make_config(mode, connect, listen, config_file, lowlatency=lowlatency), **kwargs)
 

@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from soundseek.runtime.zconfig import config_endpoints
+from soundseek.runtime.transport.zconfig import config_endpoints
 
 
 def run_router(
@@ -118,7 +118,7 @@ def _port_free(host: str, port: int) -> bool:
 def zenoh_at(endpoint: str, timeout_ms: int = 2000) -> str | None:
     """What answers Zenoh on a ``tcp/`` endpoint: ``"router <zid>"``, ``"peer <zid>"`` or None
     (nothing does, or not Zenoh)."""
-    from soundseek.runtime.zconfig import make_config
+    from soundseek.runtime.transport.zconfig import make_config
 
     config = make_config("client", [endpoint], None, None)
     config.insert_json5("connect/timeout_ms", str(timeout_ms))

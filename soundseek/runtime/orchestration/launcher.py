@@ -9,10 +9,10 @@ output to ``DIR/logs/<name>.log``.
 A world or a ground station that dies stops the run. An agent that dies does not: the world
 brakes it, the others go on, and the launcher reports it, restarts it if ``--restart
 on-failure`` says so, and adds what happened to ``summary.json`` (see
-:mod:`soundseek.runtime.supervision`).
+:mod:`soundseek.runtime.orchestration.supervision`).
 
 With ``--secure`` the router listens on ``tls/127.0.0.1:<port>`` with mutual TLS and the access
-control of :func:`soundseek.runtime.secure.access_control`, and every process connects with its own
+control of :func:`soundseek.runtime.transport.secure.access_control`, and every process connects with its own
 certificate (``--certs DIR``: the ones given, else new ones made in ``DIR/secure/``); the
 launcher's own progress follower uses the subscribe-only ``tool`` identity.
 """
@@ -30,18 +30,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from soundseek.core.summary import complete
-from soundseek.runtime import zconfig
-from soundseek.runtime.compiled import child_command, ensure_compiled
-from soundseek.runtime.logfail import LOG_FAILED
-from soundseek.runtime.runinfo import (
+from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
+from soundseek.runtime.processes.exits import LOG_FAILED
+from soundseek.runtime.processes.kernel_cache import child_command, ensure_compiled
+from soundseek.runtime.processes.run_description import (
     EXIT_FAILED,
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
 )
-from soundseek.runtime.scripted import KILL
-from soundseek.runtime.supervision import Crashes, RestartPolicy
+from soundseek.runtime.processes.scripted import KILL
+from soundseek.runtime.transport import zconfig
 
 
 @dataclass(frozen=True)
@@ -202,11 +202,11 @@ def too_many_processes(n_agents: int, others: int, available_mb: float | None = 
 def prepare_certs(opts: RunOptions, out: Path, n_agents: int):
     """The certificates directory of a ``--secure`` run (made if needed); None if not secure.
 
-    Raises :class:`soundseek.runtime.secure.SecureError` with what to do when they cannot be had.
+    Raises :class:`soundseek.runtime.transport.secure.SecureError` with what to do when they cannot be had.
     """
     if not (opts.secure or opts.certs):
         return None
-    from soundseek.runtime import secure
+    from soundseek.runtime.transport import secure
 
     if opts.certs:
         certs = Path(opts.certs)
@@ -274,7 +274,7 @@ def exit_status(returncode: int) -> str:
 
 @dataclass(frozen=True)
 class Outcome:
-    """How a ``run --bus zenoh`` ended: its exit status (:mod:`soundseek.runtime.runinfo`'s
+    """How a ``run --bus zenoh`` ended: its exit status (:mod:`soundseek.runtime.processes.run_description`'s
     table) and the summary (None when none was written)."""
 
     status: int
@@ -286,8 +286,8 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) 
     agents lost (:meth:`Crashes.fields`), and the exit status (a failure is said)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    from soundseek.runtime.router import check_free
-    from soundseek.runtime.secure import SecureError
+    from soundseek.runtime.transport.router import check_free
+    from soundseek.runtime.transport.secure import SecureError
 
     try:
         certs = prepare_certs(opts, out, s.n_agents)
@@ -436,11 +436,11 @@ def _start_nodes(
 
 def _follower(opts: RunOptions, endpoint: str, certs, s, faults):
     """A follower of the world: sim times for the reports, scripted kills, the progress line."""
-    from soundseek.runtime.follow import WorldFollower
+    from soundseek.runtime.orchestration.follow import WorldFollower
 
     tls = None
     if certs is not None:
-        from soundseek.runtime.secure import TOOL, tls_files
+        from soundseek.runtime.transport.secure import TOOL, tls_files
 
         tls = tls_files(certs, TOOL)
     return WorldFollower(endpoint, opts.run, s, faults, tls)
@@ -560,7 +560,7 @@ class _Supervisor:
 
 def _world_failure(launch: Launch) -> str | None:
     """The world process exited in error (the agents would wait for it forever); an end with
-    agents missing (:data:`~soundseek.runtime.runinfo.EXIT_INCOMPLETE`) is not one."""
+    agents missing (:data:`~soundseek.runtime.processes.run_description.EXIT_INCOMPLETE`) is not one."""
     p = launch.procs["world"]
     if p.poll() not in (None, 0, EXIT_INCOMPLETE):
         _say(

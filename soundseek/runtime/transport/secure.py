@@ -450,7 +450,7 @@ _AGENT_HEARS = ("gs", "agent", "world", "abort")
 def _grants(run: str, identity: str) -> list:
     """(flow, messages, key expressions) that ``identity`` is allowed in run ``run``.
 
-    Mirrors who does what in ``soundseek/runtime/processes.py``, ``soundseek/runtime/engine.py`` and the nodes:
+    Mirrors who does what in ``soundseek/runtime/processes/loops.py``, ``soundseek/runtime/engines/memory.py`` and the nodes:
     the world publishes sensing, state, end, log and control and reads every command; agent ``i``
     publishes only its own cmd/status/final/reading/map keys, reads its own sense key, the end
     and its peers' readings and maps, answers queries on its own map-replica and
@@ -461,7 +461,7 @@ def _grants(run: str, identity: str) -> list:
     p = wire.prefix(run)
     alive = f"{p}/alive"
     everything = [f"{p}/**"]
-    run_info = f"{p}/world/run"  # the world's run description (soundseek.runtime.runinfo)
+    run_info = f"{p}/world/run"  # the world's run description (soundseek.runtime.processes.run_description)
     # for publishers (and queriers): who listens (answers), so that they send at all
     see_subscribers = ("egress", ("declare_subscriber",), everything)
     see_queryables = ("egress", ("declare_queryable",), everything)
@@ -672,7 +672,7 @@ def write_configs(
         text = (
             f"// Zenoh 1.x configuration for {what}, run {run!r}, {n_agents} agents.\n"
             f"{header}"
-            "// Made by soundseek.runtime.secure.write_configs; see deploy/secure/README.md.\n"
+            "// Made by soundseek.runtime.transport.secure.write_configs; see deploy/secure/README.md.\n"
             + _dumps(doc)
             + "\n"
         )

@@ -45,15 +45,15 @@ from soundseek.core.declared import InputError, decode
 from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
 from soundseek.core.summary import complete
-from soundseek.runtime.router import check_free
-from soundseek.runtime.runinfo import (
+from soundseek.runtime.orchestration.supervision import NEVER, RESTART_POLICIES
+from soundseek.runtime.processes.run_description import (
     EXIT_ABANDONED,
     EXIT_FAILED,
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_USAGE,
 )
-from soundseek.runtime.supervision import NEVER, RESTART_POLICIES
+from soundseek.runtime.transport.router import check_free
 
 CLOCKS = ("lockstep", "realtime")
 _ROLES = ("router", "world", "ground_station")
@@ -323,7 +323,7 @@ def commands(plan: Plan, host: Host) -> dict:
 # ------------------------------------------------------------------ running a host
 def up(plan: Plan, host_names) -> int:
     """Start, follow and wait for the processes of ``host_names``; the host's exit status."""
-    from soundseek.runtime.launcher import exit_status, too_many_processes, wait_port
+    from soundseek.runtime.orchestration.launcher import exit_status, too_many_processes, wait_port
 
     hosts = [plan.host(n) for n in host_names]
     plan.logs.mkdir(parents=True, exist_ok=True)
@@ -371,7 +371,7 @@ def up(plan: Plan, host_names) -> int:
                 procs[name] = _start(plan, name, argvs[name])
         if any(n.startswith("agent") for n in argvs):  # (sim times, scripted kills)
             from soundseek.core.faults import load_faults
-            from soundseek.runtime.follow import WorldFollower
+            from soundseek.runtime.orchestration.follow import WorldFollower
 
             s = plan.scenario
             faults = None
@@ -392,7 +392,7 @@ def _router_up(plan: Plan, stopping: list) -> int | None:
     """Wait (at most ``world_timeout`` seconds, saying so every 5 s) until the router accepts
     connections, so that the hosts may be started in any order; None once it does (and is a
     Zenoh router), else the exit status."""
-    from soundseek.runtime.launcher import wait_port
+    from soundseek.runtime.orchestration.launcher import wait_port
 
     endpoint = plan.router[0]
     if not endpoint.startswith(("tcp/", "tls/")):
@@ -416,7 +416,7 @@ def _router_up(plan: Plan, stopping: list) -> int | None:
 def _is_zenoh(plan: Plan, endpoint: str) -> bool:
     """Whether the listener at ``endpoint`` is a Zenoh router (said, when it is someone else's
     by the plan, or is not one)."""
-    from soundseek.runtime.router import zenoh_at
+    from soundseek.runtime.transport.router import zenoh_at
 
     if not endpoint.startswith("tcp/"):
         return True  # (TLS: the processes' own handshake tells)
@@ -431,7 +431,7 @@ def _is_zenoh(plan: Plan, endpoint: str) -> bool:
 
 
 def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
-    from soundseek.runtime.compiled import child_command
+    from soundseek.runtime.processes.kernel_cache import child_command
 
     with open(plan.logs / f"{name}.log", "ab") as fh:
         p = subprocess.Popen(
@@ -451,9 +451,9 @@ def _say(line: str) -> None:
 def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) -> int:
     """Until every process but the router has ended (then the router, once the run's
     processes elsewhere have gone too): the agents lost (reported, restarted by their host's
-    policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.supervision.Crashes`), the
+    policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.orchestration.supervision.Crashes`), the
     scripted kills and restarts, the exit status."""
-    from soundseek.runtime.supervision import Crashes, RestartPolicy, WorldView
+    from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy, WorldView
 
     agents = {int(n[len("agent") :]): n for n in argvs if n.startswith("agent")}
     crashes = Crashes(
@@ -531,7 +531,7 @@ def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) 
 class LogRelay:
     """Copies to ``up``'s terminal the lines of its processes' logs a person waits for: whom
     the world (or an agent, the station) waits for, and why it gave up, refused or cannot reach
-    its router (the lines :func:`soundseek.runtime.runinfo.say` writes)."""
+    its router (the lines :func:`soundseek.runtime.processes.run_description.say` writes)."""
 
     WORDS = ("waiting for", "gave up", "cannot reach", "refused", "missing from", "exiting with")
 
@@ -605,9 +605,9 @@ def _kept(plan: Plan, procs: dict) -> str:
 def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -> None:
     """Keep the router up while processes of the run elsewhere are alive: until they have come
     (at most ``world_timeout`` + ``join_timeout`` seconds, unless ``seen``) and gone."""
-    from soundseek.runtime import zconfig
-    from soundseek.runtime.processes import Members
-    from soundseek.runtime.zenoh_bus import ZenohBus
+    from soundseek.runtime.processes.loops import Members
+    from soundseek.runtime.transport import zconfig
+    from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
     connect = [e.replace("0.0.0.0", "127.0.0.1") for e in plan.listen]
     try:

@@ -30,13 +30,18 @@ from soundseek.core.bus import ALIVE, GONE, PUT
 from soundseek.core.faults import FaultPlan
 from soundseek.core.node import Rejections, dispatch, dispatch_newest
 from soundseek.core.params import Scenario
-from soundseek.runtime import runinfo
-from soundseek.runtime.engine import join_run, serve_agent, warm_up
-from soundseek.runtime.logfail import stop_on_log_failure
-from soundseek.runtime.priority import set_priority
-from soundseek.runtime.runinfo import EXIT_ABANDONED, EXIT_INCOMPLETE, SAY_EVERY, WorldInfo
-from soundseek.runtime.scripted import Announcer
-from soundseek.runtime.zenoh_bus import Receive, ZenohBus
+from soundseek.runtime.engines.memory import join_run, serve_agent, warm_up
+from soundseek.runtime.processes import run_description
+from soundseek.runtime.processes.exits import stop_on_log_failure
+from soundseek.runtime.processes.priority import set_priority
+from soundseek.runtime.processes.run_description import (
+    EXIT_ABANDONED,
+    EXIT_INCOMPLETE,
+    SAY_EVERY,
+    WorldInfo,
+)
+from soundseek.runtime.processes.scripted import Announcer
+from soundseek.runtime.transport.zenoh_bus import Receive, ZenohBus
 
 log = logging.getLogger("soundseek")
 
@@ -143,7 +148,7 @@ def world_loop(
     members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
     if members is None:  # it gave up waiting for its members (or was stopped)
         return 1 if stop.flag else EXIT_ABANDONED
-    info.state = runinfo.RUNNING
+    info.state = run_description.RUNNING
     rej = Rejections("world")
     announcer = Announcer(run, node.s, info.faults)
     _publish(bus, node.start())
@@ -191,10 +196,10 @@ def _world_end(bus, node, members, stop, info: WorldInfo) -> int:
     world's exit status (:data:`EXIT_INCOMPLETE` when an agent is missing)."""
     if not node.done:
         return 1
-    info.state = runinfo.ENDED
+    info.state = run_description.ENDED
     missing = world_missing(node, info)
     for a, why in sorted(missing.items()):
-        runinfo.say("world", f"agent {a} is missing from the end of the run: {why}")
+        run_description.say("world", f"agent {a} is missing from the end of the run: {why}")
     linger_until_gs_gone(bus, members, stop)
     return EXIT_INCOMPLETE if missing else 0
 
@@ -236,7 +241,7 @@ def wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs) -
             return False
         if now - said >= SAY_EVERY:
             said = now
-            runinfo.say(
+            run_description.say(
                 "world",
                 f"waiting for {', '.join(what)} ({now - t0:.0f} s of {join_timeout:.0f})",
             )
@@ -255,10 +260,10 @@ def _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info) -> Member
     bus.declare_token(token_key(run, "world", "0"))
     if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
         if not stop.flag:
-            info.state = runinfo.GAVE_UP
+            info.state = run_description.GAVE_UP
             info.reason = getattr(members, "gave_up", "the world gave up")
             info.missing = getattr(members, "missing", [])
-            bus.declare_token(runinfo.key_abort(run))
+            bus.declare_token(run_description.key_abort(run))
             _linger_until_alone(bus, members, stop)
         return None
     return members
@@ -283,7 +288,7 @@ def _membership(bus, node, members, d, info: WorldInfo | None = None) -> None:
             return
         why = "its scenario differs from the world's"
         info.refused[agent] = why
-        runinfo.say("world", f"agent {agent} refused the run: {why}")
+        run_description.say("world", f"agent {agent} refused the run: {why}")
         _publish(bus, node.log_line(4, f"agent {agent} refused the run: {why}"))
     if change and change.role == "agent":
         _, agent, alive = change
@@ -337,7 +342,7 @@ def world_loop_realtime(
     members = _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info)
     if members is None:  # it gave up waiting for its members (or was stopped)
         return 1 if stop.flag else EXIT_ABANDONED
-    info.state = runinfo.RUNNING
+    info.state = run_description.RUNNING
     rej = Rejections("world")
     period = node.spp * node.s.physics.ts / speed
     announcer = Announcer(run, node.s, info.faults)
@@ -395,18 +400,18 @@ class WorldWatch:
             self.said = now
             if self.absent_since is not None:
                 line = f"waiting for the world of run {self.run!r} ({now - self.absent_since:.0f} s"
-                runinfo.say(self.who, f"{line} of {self.timeout:.0f})")
+                run_description.say(self.who, f"{line} of {self.timeout:.0f})")
             else:
                 extra = waiting_for() if waiting_for is not None else ""
-                runinfo.say(self.who, f"waiting for the world to start the run{extra}")
+                run_description.say(self.who, f"waiting for the world to start the run{extra}")
         return None
 
 
 def _world_gone(bus, run: str, who: str, why: str) -> int:
     """Say why this process stops (the world gave up or is gone): EXIT_ABANDONED."""
     if why == "abort":
-        why = f"the world {runinfo.abandon_reason(bus, run)}"
-    runinfo.say(who, f"{why}; exiting with status {EXIT_ABANDONED}")
+        why = f"the world {run_description.abandon_reason(bus, run)}"
+    run_description.say(who, f"{why}; exiting with status {EXIT_ABANDONED}")
     return EXIT_ABANDONED
 
 
@@ -511,15 +516,15 @@ def ground_station_loop(
                     gs.member_changed(change.ident, change.alive)
                 elif change and change.role == "refused" and change.alive and 0 <= change.ident < n:
                     gs.refused(change.ident, "its scenario differs from the world's")
-                    runinfo.say(
+                    run_description.say(
                         "ground-station",
                         f"agent {change.ident} refused the run: its scenario differs from the "
                         "world's; the run will be incomplete",
                     )
                 elif change and change.role == "world" and change.alive and check_fp is not None:
-                    got = runinfo.query(bus, run, timeout=1.0)
+                    got = run_description.query(bus, run, timeout=1.0)
                     if got is not None and got.scenario.fingerprint() != check_fp:
-                        runinfo.say(
+                        run_description.say(
                             "ground-station",
                             f"this host's scenario differs from the world's (fingerprint "
                             f"{check_fp} here, {got.scenario.fingerprint()} there): give every "
@@ -541,7 +546,7 @@ def ground_station_loop(
             why = watch.check(members, waiting_for)
             if why is not None:
                 if why == "abort":
-                    got = runinfo.query(bus, run, timeout=1.0)
+                    got = run_description.query(bus, run, timeout=1.0)
                     reason = (got.doc.get("reason") if got else None) or "the world gave up"
                     missing = (got.doc.get("missing") if got else None) or []
                     gs.abandon(f"the world {reason}", missing)
@@ -560,7 +565,7 @@ class NodeProcess:
     """What every node process is given: its name, its run and how it joins it over Zenoh.
 
     ``scenario`` None: the process fetches the scenario (and the faults) from the world
-    (:func:`soundseek.runtime.runinfo.fetch`), waiting up to ``world_timeout`` seconds.
+    (:func:`soundseek.runtime.processes.run_description.fetch`), waiting up to ``world_timeout`` seconds.
     """
 
     name: str  # world, agent, ground-station: the prefix of its messages
@@ -586,7 +591,7 @@ class WorldOptions:
 
 def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOptions()) -> int:
     """The world process: ``build(proc)`` makes its node once the session is open. It serves
-    the run's description (:class:`~soundseek.runtime.runinfo.WorldInfo`) from then on."""
+    the run's description (:class:`~soundseek.runtime.processes.run_description.WorldInfo`) from then on."""
     stop = Stop()
     # the lockstep's critical path reads its commands directly; a realtime world keeps the
     # callback inbox, for precise recv timeouts
@@ -598,7 +603,7 @@ def run_world(proc: NodeProcess, build: Callable, opts: WorldOptions = WorldOpti
             speed=opts.speed,
         )
         # served before the warm-up, so that the agents fetch it and compile meanwhile
-        bus.serve(runinfo.key_run_info(proc.run), info.payload)
+        bus.serve(run_description.key_run_info(proc.run), info.payload)
         _warm_up(proc.scenario, proc.name)
         node = info.node = build(proc)
         if opts.realtime:
@@ -628,7 +633,7 @@ def _fetched(proc: NodeProcess, bus, who: str) -> NodeProcess:
     """``proc`` with the world's scenario and faults, if it was given none of its own."""
     if proc.scenario is not None:
         return proc
-    got = runinfo.fetch(
+    got = run_description.fetch(
         bus, proc.run, who, timeout=proc.world_timeout, where=", ".join(proc.connect)
     )
     faults = proc.faults if proc.faults is not None else got.faults
@@ -651,7 +656,7 @@ def run_agent(proc: NodeProcess, build: Callable, ident: int | None = None) -> i
             return agent_loop(bus, node, proc.run, stop=stop, world_timeout=proc.world_timeout)
         except ScenarioMismatch as exc:
             print(f"soundseek {exc}", file=sys.stderr, flush=True)
-            bus.declare_token(runinfo.key_refused(proc.run, node.id))
+            bus.declare_token(run_description.key_refused(proc.run, node.id))
             time.sleep(1.0)  # long enough for the world and the station to see the token
             return EXIT_INCOMPLETE
 
@@ -663,9 +668,9 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
     given = proc.scenario
     with _open_bus(proc, Receive.POLL) as bus:
         if given is not None:
-            got = runinfo.query(bus, proc.run, timeout=1.0)
+            got = run_description.query(bus, proc.run, timeout=1.0)
             if got is not None and got.scenario.fingerprint() != given.fingerprint():
-                runinfo.say(
+                run_description.say(
                     "ground-station",
                     f"this host's scenario differs from the world's (fingerprint "
                     f"{given.fingerprint()} here, {got.scenario.fingerprint()} there): give "
@@ -689,7 +694,7 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
 
 
 def _warm_up(scenario: Scenario, name: str) -> None:
-    from soundseek.runtime.compiled import ensure_compiled
+    from soundseek.runtime.processes.kernel_cache import ensure_compiled
 
     ensure_compiled(
         scenario, lambda line: print(f"soundseek {name}: {line}", file=sys.stderr, flush=True)
@@ -734,7 +739,7 @@ def _say_if_unreachable(bus, proc: NodeProcess) -> None:
     info = bus.session.info
     while not (any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())):
         if time.monotonic() > deadline:
-            runinfo.say(
+            run_description.say(
                 proc.name,
                 f"cannot reach {', '.join(proc.connect)}: nothing answered as Zenoh within "
                 f"{REACH_WITHIN:.0f} s; check that the router runs there (soundseek status "

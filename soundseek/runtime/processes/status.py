@@ -3,7 +3,7 @@ each is doing; a soundseek ``ros2 node list``.
 
 It only listens: the processes alive in each run come from their liveliness tokens
 (``soundseek/<run>/alive/<role>/<id>/<pid>``), the world's tick, sim time and state from the run
-description it serves (:mod:`soundseek.runtime.runinfo`; a query, not a publication), and each
+description it serves (:mod:`soundseek.runtime.processes.run_description`; a query, not a publication), and each
 agent's mode and the age of its last status message from the agents' status messages, heard for
 ``listen`` seconds. Nothing is published.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, GONE, PUT, Delivery
-from soundseek.runtime import runinfo
+from soundseek.runtime.processes import run_description
 
 ROLE_NAMES = {"world": "world", "gs": "ground station"}
 
@@ -64,9 +64,9 @@ def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     bus.watch_alive(pattern)  # comings and goings while it listens
     for name in list(runs) if run is None else [run]:
         runs.setdefault(name, RunStatus(name))
-        got = runinfo.query(bus, name, timeout=1.0)
+        got = run_description.query(bus, name, timeout=1.0)
         while got is None and runs[name].alive("world") and time.monotonic() < patience:
-            got = runinfo.query(bus, name, timeout=1.0)  # a world that is there answers
+            got = run_description.query(bus, name, timeout=1.0)  # a world that is there answers
         runs[name].info = got.doc if got is not None else None
         bus.subscribe(f"{wire.prefix(name)}/agent/*/status")
     t_end = time.monotonic() + listen
