@@ -122,7 +122,7 @@ def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
 def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, text, argv, message):
     """Scenario, faults and plan files alike: the file, the key path, the value and what is
     allowed, in one line, and the status of every bad input (EXIT_USAGE)."""
-    from soundseek.runtime.processes.run_description import EXIT_USAGE
+    from soundseek.runtime.processes.exits import EXIT_USAGE
 
     path = tmp_path / name
     path.write_text(text)

@@ -31,15 +31,15 @@ from pathlib import Path
 
 from soundseek.core.summary import complete
 from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
-from soundseek.runtime.processes.exits import LOG_FAILED
-from soundseek.runtime.processes.kernel_cache import child_command, ensure_compiled
-from soundseek.runtime.processes.run_description import (
+from soundseek.runtime.processes.exits import (
     EXIT_FAILED,
     EXIT_INCOMPLETE,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
+    LOG_FAILED,
 )
+from soundseek.runtime.processes.kernel_cache import child_command, ensure_compiled
 from soundseek.runtime.processes.scripted import KILL
 from soundseek.runtime.transport import zconfig
 
@@ -560,7 +560,7 @@ class _Supervisor:
 
 def _world_failure(launch: Launch) -> str | None:
     """The world process exited in error (the agents would wait for it forever); an end with
-    agents missing (:data:`~soundseek.runtime.processes.run_description.EXIT_INCOMPLETE`) is not one."""
+    agents missing (:data:`~soundseek.runtime.processes.exits.EXIT_INCOMPLETE`) is not one."""
     p = launch.procs["world"]
     if p.poll() not in (None, 0, EXIT_INCOMPLETE):
         _say(

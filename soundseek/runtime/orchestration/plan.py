@@ -46,7 +46,7 @@ from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
 from soundseek.core.summary import complete
 from soundseek.runtime.orchestration.supervision import NEVER, RESTART_POLICIES
-from soundseek.runtime.processes.run_description import (
+from soundseek.runtime.processes.exits import (
     EXIT_ABANDONED,
     EXIT_FAILED,
     EXIT_INCOMPLETE,

@@ -1,6 +1,9 @@
-"""A run whose log cannot be written any more (a full disk): it stops, says so in one line
-naming the file and the space left, and still writes ``summary.json`` when that fits; the log's
-valid prefix stays readable (``soundseek inspect RUN.mcap --recover FIXED.mcap``)."""
+"""How a process of a run ends: the exit statuses the run's processes share, and the stop of a
+run whose log cannot be written any more.
+
+A full disk (or any failure to write the log) stops the run: it says so in one line naming the
+file and the space left, and still writes ``summary.json`` when that fits; the log's valid prefix
+stays readable (``soundseek inspect RUN.mcap --recover FIXED.mcap``)."""
 
 from __future__ import annotations
 
@@ -10,6 +13,22 @@ import sys
 from pathlib import Path
 
 from soundseek.core.summary import complete
+
+#: Exit statuses of ``soundseek run``, ``soundseek up`` and the node processes (the table is in
+#: deploy/README.md, "Exit statuses")
+#: the run ended and every agent is in its end
+EXIT_OK = 0
+#: a process the run cannot do without failed (the world, the ground station, every agent)
+EXIT_FAILED = 1
+#: nothing was started: a bad plan, scenario, faults file or argument, or the router's
+#: endpoint is taken or the router cannot start
+EXIT_USAGE = 2
+#: the run ended but an agent is missing from it (refused, lost, never joined)
+EXIT_INCOMPLETE = 3
+#: the world gave up or went away for good: the run did not happen (or did not end)
+EXIT_ABANDONED = 4
+#: stopped by Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it)
+EXIT_INTERRUPTED = 130
 
 #: the exit status of a node process (the ground station) whose log failed
 LOG_FAILED = 4

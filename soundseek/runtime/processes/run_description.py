@@ -18,7 +18,7 @@ subscription to a data key, and it goes when its process goes):
   another than the world's; the world and the ground station report it, and the run is
   incomplete.
 
-Exit statuses shared by the run's processes are defined here too.
+The exit statuses shared by the run's processes are in :mod:`soundseek.runtime.processes.exits`.
 """
 
 from __future__ import annotations
@@ -34,22 +34,7 @@ from soundseek import __version__
 from soundseek.core import wire
 from soundseek.core.faults import FaultPlan, faults_from_text
 from soundseek.core.params import Scenario
-
-#: Exit statuses of ``soundseek run``, ``soundseek up`` and the node processes (the table is in
-#: deploy/README.md, "Exit statuses")
-#: the run ended and every agent is in its end
-EXIT_OK = 0
-#: a process the run cannot do without failed (the world, the ground station, every agent)
-EXIT_FAILED = 1
-#: nothing was started: a bad plan, scenario, faults file or argument, or the router's
-#: endpoint is taken or the router cannot start
-EXIT_USAGE = 2
-#: the run ended but an agent is missing from it (refused, lost, never joined)
-EXIT_INCOMPLETE = 3
-#: the world gave up or went away for good: the run did not happen (or did not end)
-EXIT_ABANDONED = 4
-#: stopped by Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports it)
-EXIT_INTERRUPTED = 130
+from soundseek.runtime.processes.exits import EXIT_ABANDONED
 
 #: the environment variable that sets :data:`SAY_EVERY` (seconds, a positive number)
 SAY_EVERY_ENV = "SOUNDSEEK_SAY_EVERY"
