@@ -8,6 +8,7 @@ import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.app import cli
+from soundseek.app.commands import options
 
 
 def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
@@ -22,7 +23,7 @@ def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
 
 
 def _scenario(argv):
-    return cli.build_scenario(cli.make_parser().parse_args(["run", "--out", "unused", *argv]))
+    return options.build_scenario(cli.make_parser().parse_args(["run", "--out", "unused", *argv]))
 
 
 @pytest.mark.parametrize(
@@ -81,7 +82,7 @@ def test_zenoh_only_options_are_refused_on_the_memory_bus(tmp_path, capsys, argv
 
 
 def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
-    from soundseek.app.inputs import not_for_memory_bus
+    from soundseek.app.commands.run import not_for_memory_bus
 
     args = cli.make_parser().parse_args(["run", "--out", "x", "--clock", "lockstep"])
     assert not_for_memory_bus(args) is None

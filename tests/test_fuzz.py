@@ -890,6 +890,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
     """``--scenario-file FILE``: a bad file is one line on stderr and exit status 2 (bad input),
     never a traceback."""
     from soundseek.app import cli
+    from soundseek.app.commands import options
 
     def body(seen, fmt, content):
         path = tmp_path / ("s.json" if fmt == "json" else "s.toml")
@@ -901,7 +902,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
             path.write_text(json.dumps(content, allow_nan=True))
         args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
         try:
-            s = cli.build_scenario(args)
+            s = options.build_scenario(args)
         except SystemExit as exc:
             err = capsys.readouterr().err
             assert exc.code == 2 and err.startswith("soundseek:") and err.count("\n") == 1, err
@@ -922,12 +923,13 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
 @pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
 def test_scenario_json_file_that_is_not_an_object(tmp_path, text):
     from soundseek.app import cli
+    from soundseek.app.commands import options
 
     path = tmp_path / "s.json"
     path.write_text(text)
     args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
     with pytest.raises(SystemExit):
-        cli.build_scenario(args)
+        options.build_scenario(args)
 
 
 def _toml(d) -> str:

@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from soundseek.app.cli import make_parser, run_options
+from soundseek.app.cli import make_parser
+from soundseek.app.commands.run import run_options
 from soundseek.runtime.orchestration.launcher import agent_priority, gs_priority
 from soundseek.runtime.processes.loops import set_priority
 from soundseek.runtime.processes.priority import PRIORITIES

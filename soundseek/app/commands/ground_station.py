@@ -1,0 +1,59 @@
+"""``soundseek ground-station``: the ground-station process (the log, the summary)."""
+
+from __future__ import annotations
+
+from soundseek.app.commands.options import (
+    add_log_args,
+    add_node_args,
+    add_world_timeout,
+    directory,
+    node_process,
+    out_dir,
+    start_live,
+)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("ground-station", help="the ground-station process (log, summary)")
+    add_node_args(p)
+    p.add_argument(
+        "--out", required=True, type=directory, help="directory for run.mcap and summary.json"
+    )
+    add_log_args(p)
+    add_world_timeout(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ground_station.node import GroundStation, MessageCounts
+    from ground_station.recorder import Recorder
+    from soundseek.runtime.processes.loops import run_ground_station
+
+    proc = node_process(args, "ground-station")
+    out = out_dir(args.out, "ground-station")
+    if args.live is not None:  # the live server's threads take the station's CPU priority
+        from soundseek.runtime.processes.priority import set_priority
+
+        set_priority(args.priority)
+    live = start_live(args, "ground-station")
+
+    def build(proc):
+        counts = MessageCounts()
+        rec = Recorder(
+            out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live
+        )
+        return GroundStation(
+            proc.scenario,
+            proc.run,
+            out_dir=out,
+            recorder=rec,
+            counts=counts,
+            faults=proc.faults,
+            bus_name="zenoh",
+        )
+
+    try:
+        return run_ground_station(proc, build)
+    finally:
+        if live is not None:
+            live.close()
