@@ -1,1 +1,2 @@
-"""The application: the command line, the paper's tables, robustness sweeps, plots."""
+"""The application: the command line (``cli``, one module per subcommand in ``commands``), the
+paper's tables, robustness sweeps, plots."""

@@ -1,1 +1,3 @@
-"""Running: the in-memory and batch engines, Zenoh process loops, the bus and launcher."""
+"""Running: the Zenoh transport (``transport``), the engines (``engines``: in memory, batch, replay,
+the sweeps' pool), one OS process per node (``processes``) and the launcher and run plans
+(``orchestration``)."""

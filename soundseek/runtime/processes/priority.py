@@ -1,4 +1,7 @@
-"""A process's CPU priority: the choices the command line offers and how a process takes one."""
+"""A process's CPU priority: the choices the command line offers and how a process takes one.
+
+A file of its own, beside the process loops, because the command line offers the choices at
+parse time: importing the loops (the nodes, numba) there would slow ``soundseek --version``."""
 
 from __future__ import annotations
 
