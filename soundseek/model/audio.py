@@ -28,7 +28,7 @@ from soundseek.core import initial
 from soundseek.core.jit import kernel
 from soundseek.model.acoustics import N_MICS
 
-SOURCE_STREAM = 27_001  #: spawn key of the source signals (distinct from core.setup's streams)
+SOURCE_STREAM = 27_001  #: spawn key of the source signals (distinct from core.initial's streams)
 SENSOR_STREAM = 27_002  #: spawn key of the sensor noise
 TAPS = 32  #: taps of the fractional-delay interpolator
 MAX_RANGE_M = 600.0  #: sources farther than this from a microphone are not heard
