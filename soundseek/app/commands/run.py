@@ -24,6 +24,7 @@ from soundseek.app.commands.options import (
     start_live,
 )
 from soundseek.core import params
+from soundseek.runtime.processes.exits import EXIT_INCOMPLETE
 from soundseek.runtime.processes.priority import PRIORITIES
 
 
@@ -163,7 +164,7 @@ def _print_summary(summary: dict, out: Path) -> None:
         )
     if summary.get("incomplete"):
         print(
-            f"incomplete: agents reporting {summary['agents_reporting']} (exit status {INCOMPLETE})"
+            f"incomplete: agents reporting {summary['agents_reporting']} (exit status {EXIT_INCOMPLETE})"
         )
     print(f"summary: {out / 'summary.json'}")
     if (out / "run.mcap").exists():
@@ -171,11 +172,6 @@ def _print_summary(summary: dict, out: Path) -> None:
             f"log: {out / 'run.mcap'}  (open it in Foxglove: File > Open local file; "
             f"figures: soundseek plot {out / 'run.mcap'} --out {out})"
         )
-
-
-#: the exit status of ``run`` whose summary was written but lacks an agent's final state (an
-#: agent process was lost and did not come back)
-INCOMPLETE = 3
 
 
 def run(args) -> int:
@@ -239,7 +235,7 @@ def run(args) -> int:
         from soundseek.runtime.processes.exits import LOG_FAILED
 
         return LOG_FAILED
-    return INCOMPLETE if summary.get("incomplete") else 0
+    return EXIT_INCOMPLETE if summary.get("incomplete") else 0
 
 
 def fault_lines(faults: dict | None) -> list:
