@@ -8,6 +8,7 @@ import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from soundseek.app import cli
+from soundseek.app.commands import options
 
 
 def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
@@ -22,7 +23,7 @@ def test_no_targets_is_refused_before_the_run_with_the_reason(tmp_path):
 
 
 def _scenario(argv):
-    return cli.build_scenario(cli.make_parser().parse_args(["run", "--out", "unused", *argv]))
+    return options.build_scenario(cli.make_parser().parse_args(["run", "--out", "unused", *argv]))
 
 
 @pytest.mark.parametrize(
@@ -81,7 +82,7 @@ def test_zenoh_only_options_are_refused_on_the_memory_bus(tmp_path, capsys, argv
 
 
 def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
-    from soundseek.app.inputs import not_for_memory_bus
+    from soundseek.app.commands.run import not_for_memory_bus
 
     args = cli.make_parser().parse_args(["run", "--out", "x", "--clock", "lockstep"])
     assert not_for_memory_bus(args) is None
@@ -122,7 +123,7 @@ def test_the_defaults_of_zenoh_only_options_pass_on_the_memory_bus():
 def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, text, argv, message):
     """Scenario, faults and plan files alike: the file, the key path, the value and what is
     allowed, in one line, and the status of every bad input (EXIT_USAGE)."""
-    from soundseek.runtime.runinfo import EXIT_USAGE
+    from soundseek.runtime.processes.exits import EXIT_USAGE
 
     path = tmp_path / name
     path.write_text(text)
@@ -138,7 +139,7 @@ def test_every_bad_input_file_is_one_line_and_status_2(tmp_path, capsys, name, t
 
 
 def test_more_agent_processes_than_the_memory_carries_is_said_before_anything_starts(tmp_path):
-    from soundseek.runtime.launcher import NODE_MB, _available_mb, too_many_processes
+    from soundseek.runtime.orchestration.launcher import NODE_MB, _available_mb, too_many_processes
 
     # the bound: (agents + others) processes of NODE_MB each against the memory available
     assert too_many_processes(9, 3, available_mb=12 * NODE_MB) is None

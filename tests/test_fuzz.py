@@ -71,7 +71,7 @@ class _Capture:
 @functools.cache
 def capture(kind: str):
     """The messages of a short clean in-memory run, in the order the ground station got them."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     s = MULTI if kind == "multi" else SINGLE
     rec = _Capture()
@@ -643,7 +643,7 @@ def test_an_end_the_senses_jumped_past_is_refused():
 def test_clean_runs_reject_nothing(monkeypatch):
     """In clean runs (with faults: loss, delay, a partition, a kill and restart) no node and not
     the ground station refuses anything."""
-    from soundseek.runtime.engine import run_memory
+    from soundseek.runtime.engines.memory import run_memory
 
     seen = []
     orig = Rejections.add
@@ -851,7 +851,7 @@ _SCENARIO = st.one_of(
 def test_scenario_from_dict_raises_only_value_or_type_errors():
     """Nothing but ValueError comes out of a scenario document; what is accepted is a usable
     scenario."""
-    from soundseek.core import setup
+    from soundseek.core import initial
 
     def body(seen, doc):
         try:
@@ -861,8 +861,8 @@ def test_scenario_from_dict_raises_only_value_or_type_errors():
             return
         seen["accepted"] += 1
         seen["not the default"] += s != Scenario()
-        assert setup.initial_positions(s).shape == (s.n_agents, 2)
-        assert np.all(np.isfinite(setup.sources(s)))
+        assert initial.initial_positions(s).shape == (s.n_agents, 2)
+        assert np.all(np.isfinite(initial.sources(s)))
         assert s.physics.steps_per_period >= 1 and s.fingerprint()
         assert Scenario.from_dict(s.to_dict()) == s
 
@@ -890,6 +890,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
     """``--scenario-file FILE``: a bad file is one line on stderr and exit status 2 (bad input),
     never a traceback."""
     from soundseek.app import cli
+    from soundseek.app.commands import options
 
     def body(seen, fmt, content):
         path = tmp_path / ("s.json" if fmt == "json" else "s.toml")
@@ -901,7 +902,7 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
             path.write_text(json.dumps(content, allow_nan=True))
         args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
         try:
-            s = cli.build_scenario(args)
+            s = options.build_scenario(args)
         except SystemExit as exc:
             err = capsys.readouterr().err
             assert exc.code == 2 and err.startswith("soundseek:") and err.count("\n") == 1, err
@@ -922,12 +923,13 @@ def test_scenario_file_loading_exits_cleanly(tmp_path, capsys):
 @pytest.mark.parametrize("text", ["null", "[1, 2]", "5"])
 def test_scenario_json_file_that_is_not_an_object(tmp_path, text):
     from soundseek.app import cli
+    from soundseek.app.commands import options
 
     path = tmp_path / "s.json"
     path.write_text(text)
     args = cli.make_parser().parse_args(["run", "--scenario-file", str(path), "--out", "x"])
     with pytest.raises(SystemExit):
-        cli.build_scenario(args)
+        options.build_scenario(args)
 
 
 def _toml(d) -> str:

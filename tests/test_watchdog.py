@@ -1,4 +1,4 @@
-"""No silent hang (runtime.watchdog): a process whose loop stops coming back to its bus says so
+"""No silent hang (runtime.processes.watchdog): a process whose loop stops coming back to its bus says so
 and ends with status 1; one whose loop keeps coming back is left alone.
 
 Each case is a real Python process running :class:`Watchdog` around a loop of its own: the
@@ -16,11 +16,12 @@ import textwrap
 
 import pytest
 
-from soundseek.runtime import runinfo, watchdog, zconfig
+from soundseek.runtime.processes import exits, run_description, watchdog
+from soundseek.runtime.transport import zconfig
 
 SCRIPT = """
 import re, threading, time
-from soundseek.runtime.watchdog import Watchdog
+from soundseek.runtime.processes.loops.watchdog import Watchdog
 
 beats = [0]
 with Watchdog("agent 7", lambda: beats[0], stall_s=1.0, backstop_s=1.0):
@@ -43,7 +44,7 @@ def _run(then: str, loop_s: float = 1.5) -> subprocess.CompletedProcess:
 
 def test_a_loop_stuck_on_a_lock_is_said_and_ends_the_process_with_status_1():
     p = _run("lock = threading.Lock(); lock.acquire(); lock.acquire()")
-    assert p.returncode == runinfo.EXIT_FAILED, p
+    assert p.returncode == exits.EXIT_FAILED, p
     assert "done" not in p.stdout
     first = p.stderr.splitlines()[0]
     assert re.fullmatch(
@@ -76,11 +77,13 @@ def test_a_loop_that_keeps_coming_back_is_left_alone():
 def test_the_stall_bound_is_set_by_the_environment(monkeypatch, capsys):
     monkeypatch.setenv(watchdog.STALL_ENV, "12.5")
     assert (
-        runinfo.seconds_from_env(watchdog.STALL_ENV, 60.0, "ending a stuck process after") == 12.5
+        run_description.seconds_from_env(watchdog.STALL_ENV, 60.0, "ending a stuck process after")
+        == 12.5
     )
     monkeypatch.setenv(watchdog.STALL_ENV, "soon")
     assert (
-        runinfo.seconds_from_env(watchdog.STALL_ENV, 60.0, "ending a stuck process after") == 60.0
+        run_description.seconds_from_env(watchdog.STALL_ENV, 60.0, "ending a stuck process after")
+        == 60.0
     )
     assert capsys.readouterr().err == (
         "soundseek: SOUNDSEEK_STALL_S='soon' is not a positive number of seconds: ending a stuck "
@@ -93,7 +96,7 @@ def test_the_stall_bound_is_set_by_the_environment(monkeypatch, capsys):
 #: world's ``SimpleQueue.get`` once did
 AGENT = """
 import sys, threading
-from soundseek.runtime.zenoh_bus import ZenohBus
+from soundseek.runtime.transport.zenoh_bus import ZenohBus
 from soundseek.app.cli import main
 
 plain = ZenohBus.recv
@@ -121,7 +124,7 @@ def test_a_real_agent_whose_bus_stops_returning_ends_with_status_1(tmp_path):
     p = subprocess.run(
         [sys.executable, "-c", AGENT, *args], capture_output=True, text=True, timeout=120, env=env
     )
-    assert p.returncode == runinfo.EXIT_FAILED, p
+    assert p.returncode == exits.EXIT_FAILED, p
     said = [line for line in p.stderr.splitlines() if "no progress" in line]
     assert len(said) == 1 and said[0].startswith("soundseek agent 0: no progress for "), p.stderr
     assert "in recv" in p.stderr, p.stderr  # the stack shows where it is stuck

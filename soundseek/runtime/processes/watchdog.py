@@ -5,7 +5,7 @@ timeout of a fraction of a second, so it returns whether or not anything came), 
 counts those calls (``ZenohBus.beats``). :class:`Watchdog` looks at the count once a second from
 a daemon thread. When it has not moved for :data:`STALL_S` seconds, the watchdog prints one line
 naming the process and how long it has been stuck, then the stack of every thread
-(:mod:`faulthandler`), and ends the process with :data:`~soundseek.runtime.runinfo.EXIT_FAILED`.
+(:mod:`faulthandler`), and ends the process with :data:`~soundseek.runtime.processes.exits.EXIT_FAILED`.
 Its supervisor then sees a failed process with a reason (and applies the restart policy to an
 agent), instead of a process that waits for ever while the others wait for it.
 
@@ -26,12 +26,12 @@ import threading
 import time
 from collections.abc import Callable
 
-from soundseek.runtime import runinfo
+from soundseek.runtime.processes import exits, run_description
 
 #: the environment variable that sets :data:`STALL_S` (seconds, a positive number)
 STALL_ENV = "SOUNDSEEK_STALL_S"
 #: wall seconds without a return of the loop to its bus after which a node process ends
-STALL_S = runinfo.seconds_from_env(STALL_ENV, 60.0, "ending a stuck process after")
+STALL_S = run_description.seconds_from_env(STALL_ENV, 60.0, "ending a stuck process after")
 #: the watchdog's look interval [s]
 LOOK_S = 1.0
 #: how much later than :data:`STALL_S` faulthandler's timer ends a process whose GIL is held
@@ -78,9 +78,9 @@ class Watchdog:
     def _end(self, stuck: float) -> None:
         sys.stderr.write(
             f"soundseek {self.who}: no progress for {stuck:.0f} s (its loop has not come back "
-            f"to its bus): ending with status {runinfo.EXIT_FAILED}; every thread's stack "
+            f"to its bus): ending with status {exits.EXIT_FAILED}; every thread's stack "
             "follows\n"
         )
         sys.stderr.flush()
         faulthandler.dump_traceback(all_threads=True)
-        os._exit(runinfo.EXIT_FAILED)
+        os._exit(exits.EXIT_FAILED)
