@@ -4,10 +4,12 @@ never a ``soundseek`` directory in the working directory."""
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
 
+import numba
 import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
@@ -56,6 +58,79 @@ def test_a_stamp_of_other_sources_is_cold(tmp_path, monkeypatch):
     assert kernel_cache.is_warm("single")
     stamp.write_text("not json")
     assert not kernel_cache.is_warm("single")
+
+
+#: an index as numba writes it (its version, then the pickled source stamp and overloads) whose
+#: overloads name a type of a module that is gone: what a cache of the layout before the
+#: relayout holds (``soundseek.runtime.batch.World``)
+GONE = pickle.dumps(numba.__version__) + b"csoundseek.runtime.batch\nWorld\n."
+
+
+def _index_dir(cache, module: str) -> tuple:
+    import importlib.util
+
+    from numba.core.caching import _CacheLocator
+
+    source = Path(importlib.util.find_spec(module).origin)
+    return cache / _CacheLocator.get_suitable_cache_subpath(str(source)), source.stem
+
+
+def test_an_index_naming_a_gone_module_is_dropped_and_a_readable_one_kept(tmp_path, monkeypatch):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    d, stem = _index_dir(tmp_path, "soundseek.model.exploration")
+    d.mkdir(parents=True)
+    gone, kept = d / f"{stem}.explorer_step-1.py311.nbi", d / f"{stem}.other-2.py311.nbi"
+    gone.write_bytes(GONE)
+    kept.write_bytes(pickle.dumps(numba.__version__) + pickle.dumps(((0.0, 1), {})))
+    assert gone in kernel_cache.drop_unreadable_indexes()
+    assert not gone.exists() and kept.exists()
+
+
+def test_a_moved_module_is_a_cold_cache(tmp_path, monkeypatch):
+    """The stamp records the packages' module names: numba's indexes name the modules of the
+    types they were compiled for, so a module that moved makes the cache cold (and the cold
+    path drops the indexes that name it)."""
+    import importlib.util
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    (tmp_path / "soundseek-kernels-multi.json").write_text(
+        json.dumps({"fingerprint": kernel_cache.fingerprint("multi")})
+    )
+    assert kernel_cache.is_warm("multi")
+    root = Path(importlib.util.find_spec("ground_station").origin).parent
+    moved = root / "zz_moved_for_a_test.py"
+    moved.write_text("")
+    try:
+        assert not kernel_cache.is_warm("multi")
+    finally:
+        moved.unlink()
+    assert kernel_cache.is_warm("multi")
+
+
+@pytest.mark.slow
+def test_a_cache_of_another_layout_recompiles_instead_of_failing(tmp_path):
+    """A warm cache whose index of ``explorer_step`` names a module that is gone (as after an
+    upgrade over an install of the old layout), the stamp cold: a fresh process compiles again
+    and runs (numba alone fails with ModuleNotFoundError while loading the index)."""
+    env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_NO_JIT"}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path)
+    code = (
+        "from soundseek.core import params\n"
+        "from soundseek.runtime.processes import kernel_cache\n"
+        "from soundseek.runtime.engines.memory import run_memory\n"
+        "s = params.paper_multi().replace(multi__duration=3.0)\n"
+        "kernel_cache.ensure_compiled(s, print)\n"
+        "print(run_memory(s)['digest'])\n"
+    )
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert first.returncode == 0, first.stderr
+    d, stem = _index_dir(tmp_path, "soundseek.model.exploration")
+    [index] = d.glob(f"{stem}.explorer_step-*.nbi")
+    index.write_bytes(GONE)
+    (tmp_path / "soundseek-kernels-multi.json").unlink()
+    again = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.splitlines()[-1] == first.stdout.splitlines()[-1]  # the same digest
 
 
 def _decoy(cwd):

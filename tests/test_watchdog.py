@@ -21,7 +21,7 @@ from soundseek.runtime.transport import zconfig
 
 SCRIPT = """
 import re, threading, time
-from soundseek.runtime.processes.loops.watchdog import Watchdog
+from soundseek.runtime.processes.watchdog import Watchdog
 
 beats = [0]
 with Watchdog("agent 7", lambda: beats[0], stall_s=1.0, backstop_s=1.0):

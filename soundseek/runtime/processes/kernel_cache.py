@@ -12,8 +12,10 @@ that usually takes, compiles in its own process (a short in-memory run, which ca
 a node of that kind calls), and writes a stamp; the nodes then load the kernels from the cache.
 A hand-started node does the same before its warm-up, under a file lock, so that nodes started
 together on one host compile once. The stamp records what the cache was compiled from (the
-kernel modules' sources, numba's and Python's versions): a change of any of them, or another
-cache directory, is a cold cache again.
+kernel modules' sources, the packages' module names, numba's and Python's versions): a change
+of any of them, or another cache directory, is a cold cache again. A cold cache first drops the
+kernel indexes that no longer unpickle (one of another layout names a module that is gone, and
+numba fails on it instead of compiling again).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import importlib.metadata
 import importlib.util
 import json
 import os
+import pickle
 import platform
 import sys
 import time
@@ -58,15 +61,64 @@ def cache_dir() -> Path:
     return Path(importlib.util.find_spec("soundseek").origin).parent / "__pycache__"
 
 
+#: the packages whose layout the stamp records: numba's index of a kernel pickles the argument
+#: types it was compiled for, and a type names the module that defines it
+PACKAGES = ("soundseek", "world", "agent", "ground_station")
+
+
 def fingerprint(kind: str) -> str:
-    """What a warm cache for ``kind`` was compiled from, as one hash."""
+    """What a warm cache for ``kind`` was compiled from, as one hash: the kernel modules'
+    sources, the packages' module names (a moved module is a cold cache: an index may name it),
+    numba's and Python's versions."""
     h = hashlib.sha256()
     for part in (kind, sys.version, platform.machine(), importlib.metadata.version("numba")):
         h.update(part.encode() + b"\0")
     for name in KERNEL_MODULES:
         spec = importlib.util.find_spec(name)
         h.update(name.encode() + b"\0" + Path(spec.origin).read_bytes() + b"\0")
+    for package in PACKAGES:
+        root = Path(importlib.util.find_spec(package).origin).parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(path.relative_to(root.parent).as_posix().encode() + b"\0")
     return h.hexdigest()
+
+
+def _index_files() -> list:
+    """numba's index files of the kernel modules: beside each source (``__pycache__``) and under
+    ``NUMBA_CACHE_DIR`` when it is set (numba's own subpath for the source's directory)."""
+    from numba.core.caching import _CacheLocator
+
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    found = []
+    for name in KERNEL_MODULES:
+        source = Path(importlib.util.find_spec(name).origin)
+        dirs = [source.parent / "__pycache__"]
+        if env:
+            dirs.append(Path(env) / _CacheLocator.get_suitable_cache_subpath(str(source)))
+        for d in dirs:
+            found += sorted(d.glob(f"{source.stem}.*.nbi"))
+    return found
+
+
+def drop_unreadable_indexes() -> list:
+    """Remove every kernel index that does not unpickle; the paths removed. An index written
+    by another layout of soundseek can name a module that is gone, and numba then fails while
+    loading it (ModuleNotFoundError) instead of compiling again; without it, numba compiles."""
+    dropped = []
+    for path in _index_files():
+        try:
+            with open(path, "rb") as f:
+                pickle.load(f)  # numba's version
+                pickle.loads(f.read())  # (source stamp, overloads)
+        except (ImportError, AttributeError, EOFError, ValueError, TypeError, pickle.PickleError):
+            try:
+                path.unlink()
+                dropped.append(path)
+            except OSError:
+                pass
+        except OSError:
+            pass
+    return dropped
 
 
 def _stamp(kind: str) -> Path:
@@ -100,6 +152,7 @@ def ensure_compiled(scenario, say: Callable[[str], None]) -> float | None:
         )
         from soundseek.runtime.engines.memory import warm_up
 
+        drop_unreadable_indexes()
         t0 = time.monotonic()
         warm_up(scenario)
         took = time.monotonic() - t0

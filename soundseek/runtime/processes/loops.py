@@ -33,7 +33,7 @@ from soundseek.core.params import Scenario
 from soundseek.runtime.engines.memory import join_run, serve_agent, warm_up
 from soundseek.runtime.processes import run_description
 from soundseek.runtime.processes.exits import EXIT_ABANDONED, EXIT_INCOMPLETE, stop_on_log_failure
-from soundseek.runtime.processes.loops.watchdog import Watchdog
+from soundseek.runtime.processes.watchdog import Watchdog
 from soundseek.runtime.processes.priority import set_priority
 from soundseek.runtime.processes.run_description import SAY_EVERY, WorldInfo
 from soundseek.runtime.processes.scripted import Announcer
