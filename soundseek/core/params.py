@@ -253,39 +253,41 @@ KERNEL_PARAMS = np.dtype(
 
 
 def kernel_params(s: Scenario) -> np.ndarray:
-    """The kernels' parameters of a scenario: a one-element array of :data:`KERNEL_PARAMS`."""
+    """The kernels' parameters of a scenario: a one-element array of :data:`KERNEL_PARAMS`, each
+    field filled by its name (a field left out or misspelt is an error, not a shifted value)."""
     e, c, one, m, ph = s.estimation, s.control, s.single, s.multi, s.physics
-    return np.array(
-        [
-            (
-                math.sqrt(e.sigma_d2),
-                e.sigma_d2,
-                e.k_theta,
-                e.p_thresh,
-                e.k_thresh,
-                c.c,
-                c.kp,
-                c.kd,
-                c.kp_f,
-                c.kd_f,
-                one.alpha,
-                one.ball,
-                one.dwell,
-                m.beta,
-                m.gamma,
-                m.kv,
-                m.kr,
-                m.kr_prime,
-                m.r0,
-                m.mu_s_thresh,
-                ph.ts,
-                ph.steps_per_period * ph.ts,
-                ph.w0,
-                ph.steps_per_period,
-            )
-        ],
-        dtype=KERNEL_PARAMS,
+    values = dict(
+        sigma=math.sqrt(e.sigma_d2),
+        sigma2=e.sigma_d2,
+        k_theta=e.k_theta,
+        p_thresh=e.p_thresh,
+        k_thresh=e.k_thresh,
+        c=c.c,
+        kp=c.kp,
+        kd=c.kd,
+        kp_f=c.kp_f,
+        kd_f=c.kd_f,
+        alpha=one.alpha,
+        ball=one.ball,
+        dwell=one.dwell,
+        beta=m.beta,
+        gamma=m.gamma,
+        kv=m.kv,
+        kr=m.kr,
+        kr_prime=m.kr_prime,
+        r0=m.r0,
+        mu_s_thresh=m.mu_s_thresh,
+        ts=ph.ts,
+        dt=ph.steps_per_period * ph.ts,
+        w0=ph.w0,
+        spp=ph.steps_per_period,
     )
+    if values.keys() != set(KERNEL_PARAMS.names):
+        raise KeyError(f"kernel_params: fields {sorted(values.keys() ^ set(KERNEL_PARAMS.names))}")
+    prm = np.zeros(1, dtype=KERNEL_PARAMS)
+    for name, value in values.items():
+        prm[name] = value
+    return prm
 
 
 # ------------------------------------------------------------------ the scenario file, declared
