@@ -32,7 +32,7 @@ from soundseek.model.exploration import (
     Replica,
     Senses,
     explorer_report,
-    explorer_step,
+    explorer_tick,
     new_explorer_state,
     replica_maps,
     window_arrays,
@@ -349,25 +349,13 @@ class Explorer(Agent):
         self._pv[2], self._pv[3] = sense.vel
         self.noise.refill(m + 1)
         self.escape.refill(1)
-        r = self.replica
         if self.front is None:
-            ux, uy = explorer_step(
+            ux, uy = explorer_tick(
                 self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
             )
         else:  # audio sensing: (s, θ) measured from the period's frame
-            esc, maps = self.escape_arrays, self.maps
             ux, uy = audio_explorer_tick(
-                self.front,
-                sense_frame(sense),
-                self.e,
-                w.pos,
-                w.vel,
-                esc.values,
-                esc.pos,
-                maps.areas,
-                maps.growths,
-                maps.counts,
-                self.prm,
+                self.front, sense_frame(sense), self.e, w, self.escape_arrays, self.maps, self.prm
             )
         ux, uy = self.age.command(sense, self.e[0], ux, uy)
         e = explorer_report(self.e)
@@ -399,7 +387,7 @@ class Explorer(Agent):
                     e.switches,
                     int(e.detections),
                     sense.p,
-                    map_hash=r.digest(),
+                    map_hash=self.replica.digest(),
                 )
             )
         return out

@@ -9,7 +9,15 @@ import numpy as np
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import agent_mics, mic_offsets
 from soundseek.model.audio_listening import audio_explorer_tick
-from soundseek.model.exploration import Replica, explorer_tick, new_explorer_state
+from soundseek.model.exploration import (
+    Escapes,
+    Maps,
+    Noise,
+    Replica,
+    Senses,
+    explorer_tick,
+    new_explorer_state,
+)
 from soundseek.model.measurement import agent_measurement, noisy
 
 
@@ -44,12 +52,15 @@ def test_fed_the_ideal_measurement_the_audio_tick_is_the_ideal_tick():
     for _ in range(6000):
         mics = np.empty((1, 1, 6))
         agent_mics(p[0, 0], p[0, 1], offsets, sources, s.physics.w0, mics[0, 0])
-        u_i = explorer_tick(ideal, 0, mics, 1, np.ones(1, dtype=np.bool_), p, v, offsets, zeros,
-                            zeros, np.zeros(1, dtype=np.int64), escape, np.zeros(1, dtype=np.int64),
-                            r_i.areas[None], r_i.growths[None], r_i.counts[None], prm)  # fmt: skip
-        u_a = audio_explorer_tick(front, mics[0, 0], audio, p, v, escape,
-                                  np.zeros(1, dtype=np.int64), r_a.areas[None], r_a.growths[None],
-                                  r_a.counts[None], prm)  # fmt: skip
+        w = Senses(mics, np.ones(1, dtype=np.bool_), p, v, offsets)
+        npos = np.zeros(1, dtype=np.int64)
+        noise = Noise(zeros, zeros, npos, npos)
+        esc_i = Escapes(escape, np.zeros(1, dtype=np.int64), npos)
+        esc_a = Escapes(escape, np.zeros(1, dtype=np.int64), npos)
+        maps_i = Maps(r_i.areas[None], r_i.growths[None], r_i.counts[None])
+        maps_a = Maps(r_a.areas[None], r_a.growths[None], r_a.counts[None])
+        u_i = explorer_tick(ideal, 0, 1, w, noise, esc_i, maps_i, prm)
+        u_a = audio_explorer_tick(front, mics[0, 0], audio, w, esc_a, maps_a, prm)
         assert u_i == u_a
         assert ideal.tobytes() == audio.tobytes()
         switches = ideal[0]["switches"]

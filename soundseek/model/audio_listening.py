@@ -10,9 +10,14 @@ movement→listening switch is due), so :func:`explorer_needs_measurement` is as
 from __future__ import annotations
 
 from soundseek.core.jit import kernel
-from soundseek.model.estimation import listening_done, rbe_update, reset
-from soundseek.model.exploration import _listening_end, explorer_coast, explorer_command
-from soundseek.model.modes import LISTENING, MOVEMENT, TO_LISTENING
+from soundseek.model.estimation import listening_done, rbe_update
+from soundseek.model.exploration import (
+    explorer_coast,
+    explorer_command,
+    listening_end,
+    start_listening,
+)
+from soundseek.model.modes import MOVEMENT
 
 
 @kernel
@@ -22,31 +27,25 @@ def explorer_needs_measurement(e, a, pos, prm):
 
 
 @kernel
-def explorer_listen_measured(e, a, s, theta, pos, escape, epos, areas, growths, counts, prm):
+def explorer_listen_measured(e, a, s, theta, pos, esc, maps, prm):
     """The listening part of explorer a's tick with one measurement (s, θ) taken at ``pos[a]``
-    (tables as in :func:`~soundseek.model.exploration.explorer_tick`); updates ``epos[a]``."""
+    (bundles as in :func:`~soundseek.model.exploration.explorer_tick`); advances ``esc.pos[a]``."""
     x = e[a]
     p = prm[0]
     px, py = pos[a, 0], pos[a, 1]
     if x["mode"] == MOVEMENT:  # the switch is due: listening starts with this reading
-        x["mode"] = LISTENING
-        x["just"] = TO_LISTENING
-        x["switches"] += 1.0
-        reset(x)
-        x["pdx"] = px
-        x["pdy"] = py
-        x["vdx"] = 0.0
-        x["vdy"] = 0.0
+        start_listening(x, px, py)
     rbe_update(x, s, theta, p["sigma2"], p["k_theta"])
     if listening_done(x, p["p_thresh"], p["k_thresh"]):
-        epos[a] = _listening_end(x, px, py, escape[a], epos[a], areas[a], growths[a], counts[a], p)
+        listening_end(e, a, px, py, esc, maps, prm)
 
 
-def audio_explorer_tick(front, frame, e, pos, vel, escape, epos, areas, growths, counts, prm):
-    """One tick of explorer 0 of the one-row tables (as the agent node holds them) with the
-    front end ``front`` on ``frame`` (6 × frame_len; None: no measurement this period);
+def audio_explorer_tick(front, frame, e, w, esc, maps, prm):
+    """One tick of explorer 0 of the one-row bundles (as the agent node holds them: ``w`` its
+    :class:`~soundseek.model.exploration.Senses`, of which the position and velocity are read)
+    with the front end ``front`` on ``frame`` (6 × frame_len; None: no measurement this period);
     returns (u_x, u_y)."""
-    if explorer_needs_measurement(e, 0, pos, prm) and frame is not None:
+    if explorer_needs_measurement(e, 0, w.pos, prm) and frame is not None:
         s, theta = front.explorer_measurement(frame)
-        explorer_listen_measured(e, 0, s, theta, pos, escape, epos, areas, growths, counts, prm)
-    return explorer_command(e, 0, pos, vel, prm)
+        explorer_listen_measured(e, 0, s, theta, w.pos, esc, maps, prm)
+    return explorer_command(e, 0, w.pos, w.vel, prm)

@@ -340,12 +340,14 @@ def share_change(e, a, areas, growths, counts):
 
 
 @kernel
-def _listening_end(x, px, py, escape, epos, areas, growths, counts, p):
-    """Detection, explored-area update and the new virtual velocity of the explorer whose state
-    record is ``x`` (``areas``, ``growths``, ``counts`` its replica, ``p`` the parameters).
-
-    Returns the new escape index.
-    """
+def listening_end(e, a, px, py, esc, maps, prm):
+    """Detection, explored-area update and the new virtual velocity of explorer a, at (px, py)
+    (``esc`` its :class:`Escapes`, ``maps`` its :class:`Maps`, ``prm`` the parameters); advances
+    ``esc.pos[a]`` past the escape directions it drew."""
+    x = e[a]
+    p = prm[0]
+    escape, epos = esc.values[a], esc.pos[a]
+    areas, growths, counts = maps.areas[a], maps.growths[a], maps.counts[a]
     mu_s = x["mu_s"]
     mu_th = math.atan2(x["my"], x["mx"])
     x["event"] = EVENT_NONE
@@ -390,7 +392,7 @@ def _listening_end(x, px, py, escape, epos, areas, growths, counts, p):
     x["pdy"] = py
     x["vdx"] = p["c"] * math.cos(th_d)
     x["vdy"] = p["c"] * math.sin(th_d)
-    return epos
+    esc.pos[a] = epos
 
 
 @kernel
@@ -457,66 +459,20 @@ def replica_maps(replicas) -> Maps:
 
 
 @kernel
-def explorer_step(e, a, m, w, noise, esc, maps, prm):
-    """:func:`explorer_tick` with its arrays in bundles: ``w`` a :class:`Senses` (or any bundle
-    with its fields), ``noise`` a :class:`Noise`, ``esc`` an :class:`Escapes`, ``maps`` a
-    :class:`Maps`; the node and the batch engine both call it."""
-    return explorer_tick(
-        e,
-        a,
-        w.mics,
-        m,
-        w.valid,
-        w.pos,
-        w.vel,
-        w.offsets,
-        noise.z,
-        noise.eps,
-        noise.pos,
-        esc.values,
-        esc.pos,
-        maps.areas,
-        maps.growths,
-        maps.counts,
-        prm,
-    )
-
-
-@kernel
-def explorer_tick(
-    e, a, mics, m, valid, pos, vel, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm
-):
+def explorer_tick(e, a, m, w, noise, esc, maps, prm):
     """One control tick of explorer a: mode machine over the tick's readings, then PD control.
 
-    Tables carry a leading agent axis: ``e[a]`` is the state (an :data:`EXPLORER` record),
-    ``mics[j, a]`` the six readings at reading j < m (the last is the current state),
-    ``pos[a]``/``vel[a]`` the current state, ``z[a]``/``eps[a]`` the noise window read from
-    ``npos[a]``, ``escape[a]`` the escape directions read from ``epos[a]``, and ``areas[a]``,
-    ``growths[a]``, ``counts[a]`` the replica; ``prm`` is the scenario's ``kernel_params``.
-    Updates ``npos[a]``/``epos[a]``; returns (u_x, u_y). An explored-area change made here is
-    flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
+    Every bundle carries a leading agent axis: ``e[a]`` is the state (an :data:`EXPLORER`
+    record); ``w`` the tick's :class:`Senses` (or any bundle with its fields: ``w.mics[j, a]``
+    the six readings at reading j < m, the last being the current state); ``noise`` the
+    :class:`Noise` window, ``esc`` the :class:`Escapes`, ``maps`` the :class:`Maps` replica;
+    ``prm`` the scenario's ``kernel_params``. The node and the batch engine both call it.
+    Advances ``noise.pos[a]``/``esc.pos[a]``; returns (u_x, u_y). An explored-area change made
+    here is flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
-    if not explorer_coast(e, a, pos, prm):
-        explorer_listen(
-            e,
-            a,
-            mics,
-            m,
-            valid,
-            pos[a, 0],
-            pos[a, 1],
-            offsets,
-            z,
-            eps,
-            npos,
-            escape,
-            epos,
-            areas,
-            growths,
-            counts,
-            prm,
-        )
-    return explorer_command(e, a, pos, vel, prm)
+    if not explorer_coast(e, a, w.pos, prm):
+        explorer_listen(e, a, m, w, noise, esc, maps, prm)
+    return explorer_command(e, a, w.pos, w.vel, prm)
 
 
 @kernel
@@ -551,34 +507,38 @@ def explorer_command(e, a, pos, vel, prm):
 
 
 @kernel
-def explorer_listen(
-    e, a, mics, m, valid, px, py, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm
-):
-    """The listening part of a tick (entered on a movement→listening switch or while listening)."""
+def start_listening(x, px, py):
+    """The movement→listening switch of the explorer whose state record is ``x``, at (px, py)."""
+    x["mode"] = LISTENING
+    x["just"] = TO_LISTENING
+    x["switches"] += 1.0
+    reset(x)
+    x["pdx"] = px
+    x["pdy"] = py
+    x["vdx"] = 0.0
+    x["vdy"] = 0.0
+
+
+@kernel
+def explorer_listen(e, a, m, w, noise, esc, maps, prm):
+    """The listening part of a tick (entered on a movement→listening switch or while listening),
+    bundles as in :func:`explorer_tick`."""
     x = e[a]
     p = prm[0]
+    px, py = w.pos[a, 0], w.pos[a, 1]
     start = 0
     if x["mode"] == MOVEMENT:  # the switch is due: listening starts with this reading
-        x["mode"] = LISTENING
-        x["just"] = TO_LISTENING
-        x["switches"] += 1.0
-        reset(x)
-        x["pdx"] = px
-        x["pdy"] = py
-        x["vdx"] = 0.0
-        x["vdy"] = 0.0
+        start_listening(x, px, py)
         start = m - 1
-    k = npos[a]
+    k = noise.pos[a]
     for j in range(start, m):
-        if not valid[j]:
+        if not w.valid[j]:
             continue
-        s, th = agent_measurement(mics[j, a], offsets, p["beta"])
-        s_n, th_n = noisy(s, th, z[a, k], eps[a, k], p["sigma"])
+        s, th = agent_measurement(w.mics[j, a], w.offsets, p["beta"])
+        s_n, th_n = noisy(s, th, noise.z[a, k], noise.eps[a, k], p["sigma"])
         k += 1
         rbe_update(x, s_n, th_n, p["sigma2"], p["k_theta"])
         if listening_done(x, p["p_thresh"], p["k_thresh"]):
-            epos[a] = _listening_end(
-                x, px, py, escape[a], epos[a], areas[a], growths[a], counts[a], p
-            )
+            listening_end(e, a, px, py, esc, maps, prm)
             break
-    npos[a] = k
+    noise.pos[a] = k

@@ -25,8 +25,8 @@ from soundseek.model.exploration import (
     Maps,
     Noise,
     Replica,
-    explorer_step,
     explorer_switch_due,
+    explorer_tick,
     new_explorer_state,
     share_change,
 )
@@ -242,7 +242,7 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
                 return tick, NEED_BUFFERS
         m = mcount[0]
         for a in range(n):
-            ux, uy = explorer_step(e, a, m, w, noise, esc, maps, prm)
+            ux, uy = explorer_tick(e, a, m, w, noise, esc, maps, prm)
             u[a, 0] = ux
             u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
