@@ -201,21 +201,24 @@ class Agent:
     def _time(self, tick: int) -> float:
         return float(tick_time(tick, self.spp, self.s.physics.ts))
 
-    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
+    def _status(self, t, report, p, *, detections: int = 0, map_hash=None) -> tuple:
+        """The status message at sim time ``t``: ``report`` is the tick's state as the node read
+        it (an explorer's or the formation's ``Report``: mode, μ_s, P, μ, switches), ``p`` the
+        agent's position; ``map_hash`` its replica's digest (explorers)."""
         extra = {} if map_hash is None else {"map": map_hash}
         return self._msg(
             "status",
             wire.key_status(self.run, self.id),
             t,
             tick=max(self.tick, 0),
-            mode=float(mode),
-            mu_s=float(mu_s),
-            P=float(P),
-            K=math.hypot(mx, my),
-            mu_theta=math.atan2(my, mx),
-            switches=int(switches),
+            mode=float(report.mode),
+            mu_s=float(report.mu_s),
+            P=float(report.P),
+            K=math.hypot(report.mx, report.my),
+            mu_theta=math.atan2(report.my, report.mx),
+            switches=int(report.switches),
             role=self.role,
-            detections=dets,
+            detections=detections,
             p=[float(p[0]), float(p[1])],
             **extra,
         )
@@ -379,14 +382,9 @@ class Explorer(Agent):
             out.append(
                 self._status(
                     t,
-                    e.mode,
-                    e.mu_s,
-                    e.P,
-                    e.mx,
-                    e.my,
-                    e.switches,
-                    int(e.detections),
+                    e,
                     sense.p,
+                    detections=int(e.detections),
                     map_hash=self.replica.digest(),
                 )
             )
@@ -612,7 +610,7 @@ class FormationLeader(FormationMember):
             )
         ]
         if k % self.status_every == 0 or f.switched:
-            out.append(self._status(t, f.mode, f.mu_s, f.P, f.mx, f.my, f.switches, 0, p))
+            out.append(self._status(t, f, p))
         return out
 
     def state_vector(self) -> list:
