@@ -29,14 +29,14 @@ import json, os, pickle, sys, tempfile, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 from ground_station.node import GroundStation, MessageCounts
-from ground_station.recorder import Recorder
+from ground_station.recorder import Recorder, RecorderOptions
 from soundseek.core.params import Scenario
 s = Scenario.from_dict(json.loads(Path(sys.argv[2]).read_text()))
 with open(sys.argv[3], "rb") as fh:
     msgs, _counts = pickle.load(fh)
 out = Path(tempfile.mkdtemp())
 counts = MessageCounts()
-rec = Recorder(out / "run.mcap", s, "bench", counts=counts, level=sys.argv[4])
+rec = Recorder(out / "run.mcap", s, "bench", RecorderOptions(level=sys.argv[4]), counts=counts)
 gs = GroundStation(s, "bench", recorder=rec, counts=counts)
 c0, w0 = time.process_time(), time.monotonic()
 for key, payload in msgs:

@@ -47,6 +47,7 @@ import logging
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from msgspec import UNSET
@@ -143,24 +144,45 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
+@dataclass(frozen=True)
+class RecorderOptions:
+    """How a :class:`Recorder` writes ``run.mcap`` and what it keeps (defaults: a run's)."""
+
+    #: which raw messages the file keeps (:mod:`ground_station.levels`; every level keeps the
+    #: derived channels and the metadata)
+    level: str = levels.FULL
+    #: wall seconds between durable flushes (bounds the loss at a crash; None: no timed flush)
+    flush_interval_s: float | None = 0.25
+    #: uncompressed bytes of a chunk (1 MiB, mcap's default; a flush ends the open chunk early,
+    #: so the size does not change what a crash loses)
+    chunk_size: int = 1 << 20
+    #: the chunks' compression (None: the best available, as
+    #: :func:`~ground_station.mcap_log.default_compression` picks it)
+    compression: str | None = None
+    #: zstd compression level of the chunks (1: fast, to keep up with a run's rate; None: zstd's
+    #: default, 3, about 10 % smaller and 3 times the compression time)
+    zstd_level: int | None = 1
+    #: run a background thread that flushes when no message arrives
+    idle_flush: bool = True
+    #: sim seconds between scene updates (at most one per world snapshot)
+    scene_period: float = 0.1
+    #: the trails' length and sampling step, sim seconds
+    trail_seconds: float = 60.0
+    trail_step: float = 1.0
+    #: rejected / lost-message events logged one by one before they are summed up (at most one
+    #: summary line per second of wall time)
+    log_limit: int = 20
+
+
 class Recorder:
     """Writes ``run.mcap`` for a :class:`~ground_station.node.GroundStation` (see the module doc).
 
-    :param flush_interval_s: wall seconds between durable flushes (bounds the loss at a crash).
-    :param chunk_size: uncompressed bytes of a chunk (1 MiB, mcap's default; a flush ends the
-        open chunk early, so the size does not change what a crash loses).
-    :param zstd_level: zstd compression level of the chunks (1: fast, to keep up with a run's
-        rate; None: zstd's default, 3, about 10 % smaller and 3 times the compression time).
-    :param scene_period: sim seconds between scene updates (at most one per world snapshot).
-    :param idle_flush: run a background thread that flushes when no message arrives.
-    :param log_limit: rejected / lost-message events logged one by one before they are summed up
-        (at most one summary line per second of wall time).
+    :param options: how it writes and what it keeps (:class:`RecorderOptions`).
     :param counts: the station's message counts (its ``MessageCounts``, the table given to the
         GroundStation too), shown on ``/plot/messages`` and in a partial summary.
-    :param level: which raw messages the file keeps (:mod:`ground_station.levels`; every level
-        keeps the derived channels and the metadata).
     :param live: a :class:`ground_station.live.LiveView` that serves the derived channels over
         the Foxglove WebSocket protocol while the run goes (None: no live view).
+    :param version: the soundseek version written into the metadata.
     """
 
     def __init__(
@@ -168,21 +190,14 @@ class Recorder:
         path,
         scenario,
         run: str,
-        version: str = VERSION,
+        options: RecorderOptions = RecorderOptions(),
         *,
-        flush_interval_s: float = 0.25,
-        chunk_size: int = 1 << 20,
-        compression: str | None = None,
-        zstd_level: int | None = 1,
-        scene_period: float = 0.1,
-        trail_seconds: float = 60.0,
-        trail_step: float = 1.0,
-        idle_flush: bool = True,
-        log_limit: int = 20,
         counts=None,
-        level: str = levels.FULL,
         live=None,
+        version: str = VERSION,
     ) -> None:
+        o = self.options = options
+        level = o.level
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.s = scenario
@@ -192,11 +207,11 @@ class Recorder:
         self.single = scenario.kind == SINGLE
         self.log = McapLog(
             self.path,
-            flush_interval_s=flush_interval_s,
-            chunk_size=chunk_size,
-            compression=compression,
-            zstd_level=zstd_level,
-            background_flush=idle_flush and flush_interval_s is not None,
+            flush_interval_s=o.flush_interval_s,
+            chunk_size=o.chunk_size,
+            compression=o.compression,
+            zstd_level=o.zstd_level,
+            background_flush=o.idle_flush and o.flush_interval_s is not None,
         )
         self._append = self.log.append
         self.level = levels.check(level)
@@ -220,15 +235,15 @@ class Recorder:
         self.log.attachment("scenario.json", "application/json", scenario.to_json().encode())
         self._prefix = wire.prefix(run) + "/"
         self._raw: dict = {}  # key -> (topic, its JSON encoder)
-        self.view = RunView(scenario, trail_seconds=trail_seconds, trail_step=trail_step)
-        self.scene_period = scene_period
+        self.view = RunView(scenario, trail_seconds=o.trail_seconds, trail_step=o.trail_step)
+        self.scene_period = o.scene_period
         self.last_scene_t = -math.inf
         self.counts = counts
         self.finished = False
         self.t = 0.0  # the latest sim time seen
         self.prev_mode: dict = {}
         self.formation_switches = -1
-        self.log_limit = log_limit
+        self.log_limit = o.log_limit
         self.rejected_count = 0
         self.missed_count = 0
         self._quiet = {"rejected": [0, 0, None, 0.0], "missed": [0, 0, None, 0.0]}
@@ -270,11 +285,11 @@ class Recorder:
         )
         self._stop = threading.Event()
         self._flusher = None
-        if idle_flush and flush_interval_s is not None:
+        if o.idle_flush and o.flush_interval_s is not None:
             self._flusher = threading.Thread(
                 target=self._flush_loop,
                 name="gs-log-flusher",
-                args=(max(0.02, flush_interval_s / 2),),
+                args=(max(0.02, o.flush_interval_s / 2),),
                 daemon=True,
             )
             self._flusher.start()

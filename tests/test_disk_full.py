@@ -11,7 +11,7 @@ import pytest
 from ground_station import mcap_log
 from ground_station.mcap_log import TolerantReadResult, read_messages_tolerant
 from ground_station.node import GroundStation, MessageCounts
-from ground_station.recorder import Recorder
+from ground_station.recorder import Recorder, RecorderOptions
 from soundseek.core import wire
 from soundseek.core.params import paper_single
 from soundseek.model.metrics import tick_time
@@ -46,7 +46,9 @@ def _wait(what, ok, timeout=10.0):
 def test_the_idle_flusher_keeps_flushing_after_a_failed_flush(tmp_path, monkeypatch):
     s = paper_single()
     counts = MessageCounts()
-    rec = Recorder(tmp_path / "run.mcap", s, RUN, counts=counts, flush_interval_s=0.05)
+    rec = Recorder(
+        tmp_path / "run.mcap", s, RUN, RecorderOptions(flush_interval_s=0.05), counts=counts
+    )
     gs = GroundStation(s, RUN, recorder=rec, counts=counts)
     try:
         gs.handle_raw(wire.key_world_state(RUN), _state(s, 1, 10))

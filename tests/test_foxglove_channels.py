@@ -25,7 +25,14 @@ from mcap.reader import make_reader
 from ground_station import foxglove as fg
 from ground_station import levels, wire_json
 from ground_station.node import GroundStation
-from ground_station.recorder import PLOT_SCHEMAS, REJECTED, REJECTED_KEPT, VERBATIM, Recorder
+from ground_station.recorder import (
+    PLOT_SCHEMAS,
+    REJECTED,
+    REJECTED_KEPT,
+    VERBATIM,
+    Recorder,
+    RecorderOptions,
+)
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.runtime import engine
@@ -74,7 +81,7 @@ def runs(request, tmp_path_factory):
     out = {}
     for level in levels.LEVELS:
         path = tmp_path_factory.mktemp(f"{request.param}-{level}") / "run.mcap"
-        rec = Tap(path, s, RUN, level=level)
+        rec = Tap(path, s, RUN, RecorderOptions(level=level))
         summary = engine.run_memory(s, run=RUN, recorder=rec)
         out[level] = (summary, rec.payloads, read(path))
     return request.param, out
@@ -191,7 +198,7 @@ def test_an_infinite_step_variance_is_a_gap_not_a_null():
 
 def _station(path, level):
     s = multi_scenario()
-    rec = Recorder(path, s, RUN, level=level)
+    rec = Recorder(path, s, RUN, RecorderOptions(level=level))
     return GroundStation(s, RUN, recorder=rec), rec
 
 

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from ground_station import levels
-from ground_station.recorder import Recorder
+from ground_station.recorder import Recorder, RecorderOptions
 from soundseek.app.plot import plot_run
 from soundseek.core.params import paper_multi, paper_single
 from soundseek.runtime import engine
@@ -65,7 +65,9 @@ def runs(request, tmp_path_factory):
     out = {}
     for level in levels.LEVELS:
         path = tmp_path_factory.mktemp(f"{request.param}-{level}") / "run.mcap"
-        summary = engine.run_memory(s, run=RUN, recorder=Recorder(path, s, RUN, level=level))
+        summary = engine.run_memory(
+            s, run=RUN, recorder=Recorder(path, s, RUN, RecorderOptions(level=level))
+        )
         out[level] = (path, summary, read(path))
     return request.param, s, out
 

@@ -26,7 +26,7 @@ from support import read_log_strict, run_soundseek
 
 from ground_station import foxglove as fg
 from ground_station.live import LiveError, LiveView, check_address, parse_address
-from ground_station.recorder import PLOT_SCHEMAS, Recorder
+from ground_station.recorder import PLOT_SCHEMAS, Recorder, RecorderOptions
 from soundseek.core.params import paper_multi
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,7 +59,9 @@ def scenario():
 @pytest.fixture
 def view(tmp_path):
     v = LiveView("127.0.0.1", 0, linger=0.0)
-    rec = Recorder(tmp_path / "run.mcap", scenario(), RUN, live=v, idle_flush=False)
+    rec = Recorder(
+        tmp_path / "run.mcap", scenario(), RUN, RecorderOptions(idle_flush=False), live=v
+    )
     yield v, rec
     rec.close()
     v.close()
@@ -161,7 +163,9 @@ class FakeClock:
 def test_the_scene_is_decimated_to_ten_a_second_and_the_latest_is_not_lost(tmp_path, wait_until):
     clock = FakeClock()
     v = LiveView("127.0.0.1", 0, linger=0.0, clock=clock)
-    rec = Recorder(tmp_path / "run.mcap", scenario(), RUN, live=v, idle_flush=False)
+    rec = Recorder(
+        tmp_path / "run.mcap", scenario(), RUN, RecorderOptions(idle_flush=False), live=v
+    )
     c = FoxgloveClient(v.url, timeout=60)
     try:
         c.subscribe(["/scene", "/tf", "/plot/agent0"])

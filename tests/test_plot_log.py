@@ -11,7 +11,7 @@ import pytest
 from support import run_soundseek as _cli  # (helper module beside this file)
 
 from ground_station.node import MessageCounts
-from ground_station.recorder import Recorder
+from ground_station.recorder import Recorder, RecorderOptions
 from soundseek.app import loginfo
 from soundseek.app.plot import load_run, plot_run
 from soundseek.core import params, wire
@@ -31,7 +31,9 @@ def _world_states(scenario):
 def _logged(tmp_path_factory, name, scenario):
     out = tmp_path_factory.mktemp(name)
     counts = MessageCounts()
-    rec = Recorder(out / "run.mcap", scenario, RUN, counts=counts, chunk_size=1 << 15)
+    rec = Recorder(
+        out / "run.mcap", scenario, RUN, RecorderOptions(chunk_size=1 << 15), counts=counts
+    )
     summary = run_memory(scenario, run=RUN, out_dir=out, recorder=rec, counts=counts)
     return out / "run.mcap", summary, _world_states(scenario)
 

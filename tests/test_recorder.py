@@ -28,7 +28,7 @@ from ground_station import foxglove as fg
 from ground_station import wire_json
 from ground_station.mcap_log import read_messages_tolerant
 from ground_station.node import GroundStation, KeyCounts, MessageCounts
-from ground_station.recorder import PLOT_SCHEMAS, Recorder
+from ground_station.recorder import PLOT_SCHEMAS, Recorder, RecorderOptions
 from ground_station.scene import MODE_COLOR, mode_name
 from soundseek.core import wire
 from soundseek.core.params import paper_multi, paper_single
@@ -422,7 +422,7 @@ def test_recorder_does_not_change_the_run(tmp_path):
 def _gs(tmp_path, s=None, **kw):
     s = s or single_scenario()
     counts = MessageCounts()
-    rec = Recorder(tmp_path / "run.mcap", s, "t", counts=counts, **kw)
+    rec = Recorder(tmp_path / "run.mcap", s, "t", RecorderOptions(**kw), counts=counts)
     return GroundStation(s, "t", recorder=rec, counts=counts), rec
 
 

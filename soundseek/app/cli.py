@@ -399,14 +399,21 @@ def _cmd_run(args) -> int:
     if args.bus == "memory":
         from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
-        from ground_station.recorder import Recorder
+        from ground_station.recorder import Recorder, RecorderOptions
         from soundseek.runtime.engine import run_memory
         from soundseek.runtime.logfail import stop_on_log_failure
 
         counts = MessageCounts()
         rec = None
         try:
-            rec = Recorder(out / "run.mcap", s, args.run, counts=counts, level=args.log, live=live)
+            rec = Recorder(
+                out / "run.mcap",
+                s,
+                args.run,
+                RecorderOptions(level=args.log),
+                counts=counts,
+                live=live,
+            )
             summary = run_memory(
                 s,
                 run=args.run,
@@ -651,7 +658,7 @@ def _add_ground_station(sub) -> None:
 
 def _cmd_ground_station(args) -> int:
     from ground_station.node import GroundStation, MessageCounts
-    from ground_station.recorder import Recorder
+    from ground_station.recorder import Recorder, RecorderOptions
     from soundseek.runtime.processes import run_ground_station
 
     proc = _node_process(args, "ground-station")
@@ -665,7 +672,12 @@ def _cmd_ground_station(args) -> int:
     def build(proc):
         counts = MessageCounts()
         rec = Recorder(
-            out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live
+            out / "run.mcap",
+            proc.scenario,
+            proc.run,
+            RecorderOptions(level=args.log),
+            counts=counts,
+            live=live,
         )
         return GroundStation(
             proc.scenario,
