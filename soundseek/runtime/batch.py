@@ -31,8 +31,9 @@ from soundseek.model.exploration import (
     share_change,
 )
 from soundseek.model.formation import (
+    formation_coast,
+    formation_listen,
     formation_switch_due,
-    formation_tick,
     leader_command,
     new_formation_state,
     new_leader_state,
@@ -139,7 +140,10 @@ def _formation_loop(w, team, noise, tr, prm, tick, tick_end, switch_ticks, nsw):
             return tick, nsw, NEED_BUFFERS
         m = mcount[0]
         before = f[0]["switches"]
-        npos[0] = formation_tick(f, intens, track, valid, m, z, eps, npos[0], prm)
+        # formation_tick, unrolled: calling it here made a single-source run half as slow
+        # again (a call per tick; benchmarks/bench_tables.py, Table 1)
+        if not formation_coast(f, track, valid, m):
+            npos[0] = formation_listen(f, intens, track, valid, m, z, eps, npos[0], prm)
         if f[0]["switches"] != before and nsw < switch_ticks.shape[0]:
             switch_ticks[nsw] = tick
             nsw += 1
