@@ -32,7 +32,7 @@ from soundseek.model.exploration import (
     Replica,
     Senses,
     explorer_report,
-    explorer_step,
+    explorer_tick,
     new_explorer_state,
     replica_maps,
     window_arrays,
@@ -201,21 +201,24 @@ class Agent:
     def _time(self, tick: int) -> float:
         return float(tick_time(tick, self.spp, self.s.physics.ts))
 
-    def _status(self, t, mode, mu_s, P, mx, my, switches, dets, p, map_hash=None) -> tuple:
+    def _status(self, t, report, p, *, detections: int = 0, map_hash=None) -> tuple:
+        """The status message at sim time ``t``: ``report`` is the tick's state as the node read
+        it (an explorer's or the formation's ``Report``: mode, μ_s, P, μ, switches), ``p`` the
+        agent's position; ``map_hash`` its replica's digest (explorers)."""
         extra = {} if map_hash is None else {"map": map_hash}
         return self._msg(
             "status",
             wire.key_status(self.run, self.id),
             t,
             tick=max(self.tick, 0),
-            mode=float(mode),
-            mu_s=float(mu_s),
-            P=float(P),
-            K=math.hypot(mx, my),
-            mu_theta=math.atan2(my, mx),
-            switches=int(switches),
+            mode=float(report.mode),
+            mu_s=float(report.mu_s),
+            P=float(report.P),
+            K=math.hypot(report.mx, report.my),
+            mu_theta=math.atan2(report.my, report.mx),
+            switches=int(report.switches),
             role=self.role,
-            detections=dets,
+            detections=detections,
             p=[float(p[0]), float(p[1])],
             **extra,
         )
@@ -349,25 +352,13 @@ class Explorer(Agent):
         self._pv[2], self._pv[3] = sense.vel
         self.noise.refill(m + 1)
         self.escape.refill(1)
-        r = self.replica
         if self.front is None:
-            ux, uy = explorer_step(
+            ux, uy = explorer_tick(
                 self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
             )
         else:  # audio sensing: (s, θ) measured from the period's frame
-            esc, maps = self.escape_arrays, self.maps
             ux, uy = audio_explorer_tick(
-                self.front,
-                sense_frame(sense),
-                self.e,
-                w.pos,
-                w.vel,
-                esc.values,
-                esc.pos,
-                maps.areas,
-                maps.growths,
-                maps.counts,
-                self.prm,
+                self.front, sense_frame(sense), self.e, w, self.escape_arrays, self.maps, self.prm
             )
         ux, uy = self.age.command(sense, self.e[0], ux, uy)
         e = explorer_report(self.e)
@@ -391,15 +382,10 @@ class Explorer(Agent):
             out.append(
                 self._status(
                     t,
-                    e.mode,
-                    e.mu_s,
-                    e.P,
-                    e.mx,
-                    e.my,
-                    e.switches,
-                    int(e.detections),
+                    e,
                     sense.p,
-                    map_hash=r.digest(),
+                    detections=int(e.detections),
+                    map_hash=self.replica.digest(),
                 )
             )
         return out
@@ -624,7 +610,7 @@ class FormationLeader(FormationMember):
             )
         ]
         if k % self.status_every == 0 or f.switched:
-            out.append(self._status(t, f.mode, f.mu_s, f.P, f.mx, f.my, f.switches, 0, p))
+            out.append(self._status(t, f, p))
         return out
 
     def state_vector(self) -> list:

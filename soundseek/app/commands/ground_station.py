@@ -26,7 +26,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ground_station.node import GroundStation, MessageCounts
-    from ground_station.recorder import Recorder
+    from ground_station.recorder import Recorder, RecorderOptions
     from soundseek.runtime.processes.loops import run_ground_station
 
     proc = node_process(args, "ground-station")
@@ -40,7 +40,12 @@ def run(args) -> int:
     def build(proc):
         counts = MessageCounts()
         rec = Recorder(
-            out / "run.mcap", proc.scenario, proc.run, counts=counts, level=args.log, live=live
+            out / "run.mcap",
+            proc.scenario,
+            proc.run,
+            RecorderOptions(level=args.log),
+            counts=counts,
+            live=live,
         )
         return GroundStation(
             proc.scenario,

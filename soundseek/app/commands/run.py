@@ -194,14 +194,21 @@ def run(args) -> int:
     if args.bus == "memory":
         from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
-        from ground_station.recorder import Recorder
+        from ground_station.recorder import Recorder, RecorderOptions
         from soundseek.runtime.engines.memory import run_memory
         from soundseek.runtime.processes.exits import stop_on_log_failure
 
         counts = MessageCounts()
         rec = None
         try:
-            rec = Recorder(out / "run.mcap", s, args.run, counts=counts, level=args.log, live=live)
+            rec = Recorder(
+                out / "run.mcap",
+                s,
+                args.run,
+                RecorderOptions(level=args.log),
+                counts=counts,
+                live=live,
+            )
             summary = run_memory(
                 s,
                 run=args.run,

@@ -25,8 +25,8 @@ from soundseek.model.exploration import (
     Maps,
     Noise,
     Replica,
-    explorer_step,
     explorer_switch_due,
+    explorer_tick,
     new_explorer_state,
     share_change,
 )
@@ -140,7 +140,9 @@ def _formation_loop(w, team, noise, tr, prm, tick, tick_end, switch_ticks, nsw):
             return tick, nsw, NEED_BUFFERS
         m = mcount[0]
         before = f[0]["switches"]
-        if not formation_coast(f, track, valid, m):  # formation_tick, unrolled
+        # formation_tick, unrolled: calling it here made a single-source run half as slow
+        # again (a call per tick; benchmarks/bench_tables.py, Table 1)
+        if not formation_coast(f, track, valid, m):
             npos[0] = formation_listen(f, intens, track, valid, m, z, eps, npos[0], prm)
         if f[0]["switches"] != before and nsw < switch_ticks.shape[0]:
             switch_ticks[nsw] = tick
@@ -242,7 +244,7 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
                 return tick, NEED_BUFFERS
         m = mcount[0]
         for a in range(n):
-            ux, uy = explorer_step(e, a, m, w, noise, esc, maps, prm)
+            ux, uy = explorer_tick(e, a, m, w, noise, esc, maps, prm)
             u[a, 0] = ux
             u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
