@@ -70,6 +70,9 @@ def test_ci_lint_passes_at_the_declared_floors(tmp_path):
         assert r.returncode == 0, f"{' '.join(cmd)} at {pins}: {r.stdout[-2000:]}{r.stderr[-2000:]}"
         return r.stdout
 
-    assert "Contracts: 3 kept, 0 broken." in tool("lint-imports", "--no-cache")
+    declared = len(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    )
+    assert f"Contracts: {declared} kept, 0 broken." in tool("lint-imports", "--no-cache")
     tool("ruff", "check", "--no-cache", ".")
     tool("ruff", "format", "--no-cache", "--check", ".")

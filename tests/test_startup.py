@@ -109,7 +109,7 @@ def test_a_moved_module_is_a_cold_cache(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_a_cache_of_another_layout_recompiles_instead_of_failing(tmp_path):
-    """A warm cache whose index of ``explorer_step`` names a module that is gone (as after an
+    """A warm cache whose indexes of the explorer's kernels name a module that is gone (as after an
     upgrade over an install of the old layout), the stamp cold: a fresh process compiles again
     and runs (numba alone fails with ModuleNotFoundError while loading the index)."""
     env = {k: v for k, v in os.environ.items() if k != "SOUNDSEEK_NO_JIT"}
@@ -125,8 +125,10 @@ def test_a_cache_of_another_layout_recompiles_instead_of_failing(tmp_path):
     first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert first.returncode == 0, first.stderr
     d, stem = _index_dir(tmp_path, "soundseek.model.exploration")
-    [index] = d.glob(f"{stem}.explorer_step-*.nbi")
-    index.write_bytes(GONE)
+    indexes = sorted(d.glob(f"{stem}.*.nbi"))  # the explorer's kernels, every one of them
+    assert indexes, sorted(tmp_path.rglob("*.nbi"))
+    for index in indexes:
+        index.write_bytes(GONE)
     (tmp_path / "soundseek-kernels-multi.json").unlink()
     again = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert again.returncode == 0, again.stderr
