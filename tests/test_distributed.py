@@ -15,7 +15,8 @@ from support import run_soundseek as _cli
 from soundseek.core import wire
 from soundseek.core.bus import PUT
 from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime.orchestration.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.orchestration.group import ProcessGroup
+from soundseek.runtime.orchestration.launcher import scenario_args, wait_port
 from soundseek.runtime.transport import zconfig
 from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
@@ -77,7 +78,7 @@ def _start_run(tmp_path, s, run):
     scen = out / "scenario.json"
     scen.write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
-    launch = Launch(out)
+    launch = ProcessGroup(out / "logs")
     launch.start("router", ["router", "--listen", endpoint])
     wait_port(endpoint)
     common = scenario_args(scen, run, endpoint)

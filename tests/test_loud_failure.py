@@ -24,7 +24,8 @@ from mcap.reader import make_reader
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE
 from soundseek.core.params import Scenario
-from soundseek.runtime.orchestration.launcher import Launch, wait_port
+from soundseek.runtime.orchestration.group import ProcessGroup
+from soundseek.runtime.orchestration.launcher import wait_port
 from soundseek.runtime.transport import zconfig
 from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
@@ -36,7 +37,7 @@ class Run:
 
     def __init__(self, tmp_path, duration: float = 3.0) -> None:
         self.out = tmp_path
-        self.launch = Launch(tmp_path)
+        self.launch = ProcessGroup(tmp_path / "logs")
         self.endpoint = zconfig.free_tcp_endpoint()
         router = self.launch.start("router", ["router", "--listen", self.endpoint])
         wait_port(self.endpoint, proc=router)

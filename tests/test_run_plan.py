@@ -215,7 +215,7 @@ agents = "0-3"
     )
     r = _cli("up", plan, timeout=400)
     assert r.returncode == 0, r.stderr
-    assert "agent1 killed at sim time 2.00 s (the faults file)" in r.stderr
+    assert "agent 1 killed at sim time 2.00 s (the faults file)" in r.stderr
     assert r.stderr.count("started agent1 (pid") == 2, r.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     s = Scenario().replace(multi__duration=6.0)

@@ -21,7 +21,8 @@ from support import run_soundseek as _cli
 
 from soundseek.core import wire
 from soundseek.core.bus import ALIVE, PUT, key_matches
-from soundseek.runtime.orchestration.launcher import Launch, wait_port
+from soundseek.runtime.orchestration.group import ProcessGroup
+from soundseek.runtime.orchestration.launcher import wait_port
 from soundseek.runtime.transport import secure, zconfig
 from soundseek.runtime.transport.zenoh_bus import ZenohBus
 
@@ -55,7 +56,7 @@ def router(certs, tmp_path_factory):
     """A router process with the generated router.json5 (TLS, mTLS, ACL for run RUN)."""
     out = tmp_path_factory.mktemp("router")
     endpoint = zconfig.free_tcp_endpoint(protocol="tls")
-    launch = Launch(out)
+    launch = ProcessGroup(out / "logs")
     proc = launch.start(
         "router",
         ["router", "--config", str(certs / "zenoh" / "router.json5"), "--listen", endpoint],

@@ -104,10 +104,11 @@ def test_status_piped_to_a_reader_that_leaves_is_not_a_traceback(tmp_path):
     (a real router with no run on it: status prints one line, to a pipe nobody reads)."""
     import os
 
-    from soundseek.runtime.orchestration.launcher import Launch, wait_port
+    from soundseek.runtime.orchestration.group import ProcessGroup
+    from soundseek.runtime.orchestration.launcher import wait_port
 
     endpoint = zconfig.free_tcp_endpoint()
-    launch = Launch(tmp_path)
+    launch = ProcessGroup(tmp_path / "logs")
     r_fd, w_fd = os.pipe()
     os.close(r_fd)  # a reader that has already gone
     try:

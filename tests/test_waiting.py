@@ -8,7 +8,8 @@ import time
 import pytest
 
 from soundseek.core.params import Scenario
-from soundseek.runtime.orchestration.launcher import Launch, scenario_args, wait_port
+from soundseek.runtime.orchestration.group import ProcessGroup
+from soundseek.runtime.orchestration.launcher import scenario_args, wait_port
 from soundseek.runtime.transport import zconfig
 
 
@@ -26,7 +27,7 @@ def test_a_world_and_an_agent_say_whom_they_wait_for(tmp_path, monkeypatch):
     s = Scenario().replace(multi__n_agents=2, multi__duration=5.0)
     (tmp_path / "scenario.json").write_text(json.dumps(s.to_dict()))
     endpoint = zconfig.free_tcp_endpoint()
-    launch = Launch(tmp_path)
+    launch = ProcessGroup(tmp_path / "logs")
     try:
         launch.start("router", ["router", "--listen", endpoint])
         wait_port(endpoint)

@@ -679,3 +679,27 @@ def test_real_query_replies_pass_the_guard():
     assert AgentGuard(s1, RUN, 0).check_reply(wire.key_formation_state(RUN, 2), msg)
     with pytest.raises(wire.WireError, match="sender"):
         wire.decode_reply(RUN, wire.key_map_query(RUN, 3), reply, "map")
+
+
+def test_liveliness_tokens_are_built_and_parsed_in_one_place():
+    """Every token key the runtime declares parses back to what made it; a key of another run,
+    an unknown role, an agent id that is no number or a key of the wrong depth is no token."""
+    key = wire.key_token("r1", "agent", 3, 4711)
+    assert key == "soundseek/r1/alive/agent/3/4711"
+    assert wire.parse_token(key) == wire.Token("r1", "agent", 3, "4711")
+    assert wire.parse_token(key, "r1").ident == 3 and wire.parse_token(key, "r2") is None
+    world = wire.parse_token(wire.key_token("r1", "world", "0", 5), "r1")
+    assert (world.role, world.ident) == ("world", "0")  # a name, not a number
+    abort = wire.parse_token(wire.key_token("r1", "abort", "world", 6), "r1")
+    assert (abort.role, abort.ident) == ("abort", "world")
+    for bad in (
+        "soundseek/r1/alive/pilot/3/4711",  # no such role
+        "soundseek/r1/alive/agent/x/4711",  # an agent's id is its number
+        "soundseek/r1/alive/agent/3",  # no pid
+        "soundseek/r1/alive/agent/3/4711/9",
+        "other/r1/alive/agent/3/4711",
+        "soundseek/r1/world/agent/3/4711",
+    ):
+        assert wire.parse_token(bad) is None, bad
+    assert wire.key_tokens("r1") == "soundseek/r1/alive/**"
+    assert wire.key_tokens(None, "agent") == "soundseek/*/alive/agent/**"

@@ -26,7 +26,7 @@ against the receiver's clock, replays) is checked by :class:`soundseek.core.guar
 import functools
 import operator
 import sys
-from typing import Annotated, Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, NamedTuple, Optional, Union
 
 import msgspec
 import msgspec.inspect as mi
@@ -82,7 +82,8 @@ def key_cmd(run: str, agent: int) -> str:
     return f"{prefix(run)}/agent/{agent}/cmd"
 
 
-def key_status(run: str, agent: int) -> str:
+def key_status(run: str, agent: int | str) -> str:
+    """Agent ``agent``'s status messages (``"*"``: every agent's)."""
     return f"{prefix(run)}/agent/{agent}/status"
 
 
@@ -109,8 +110,53 @@ def key_formation_state(run: str, agent: int) -> str:
     return f"{prefix(run)}/formation/state/{agent}"
 
 
+#: the roles of liveliness tokens, ``<prefix>/alive/<role>/<id>/<pid>``: a node that is there
+#: (``world``, ``gs``, ``agent``), an agent that refused the run (``refused``), a world that gave
+#: up (``abort``, its id ``world``)
+TOKEN_ROLES = ("world", "gs", "agent", "refused", "abort")
+_NUMBERED_ROLES = ("agent", "refused")  # their id is an agent's number
+
+
+class Token(NamedTuple):
+    """A liveliness token of a run: ``role``, ``ident`` (an agent's number for ``agent`` and
+    ``refused``; a name otherwise) and the ``pid`` of the process that declared it."""
+
+    run: str
+    role: str
+    ident: int | str
+    pid: str
+
+
 def key_alive(run: str, role: str, ident: str = "") -> str:
-    return f"{prefix(run)}/alive/{role}" + (f"/{ident}" if ident else "")
+    """The liveliness keys of ``run`` under ``role`` (and ``ident``: an id, an ``id/pid``, or
+    ``**``); every key of the run's tokens with neither."""
+    base = f"{prefix(run)}/alive" + (f"/{role}" if role else "")
+    return base + (f"/{ident}" if ident else "")
+
+
+def key_token(run: str, role: str, ident, pid: int) -> str:
+    """The key of the token process ``pid`` declares as ``role`` ``ident``."""
+    return key_alive(run, role, f"{ident}/{pid}")
+
+
+def key_tokens(run: str | None = None, role: str = "") -> str:
+    """The wildcard of every token of ``run`` (of every run: None), or of its ``role``."""
+    return f"{PREFIX}/{'*' if run is None else run}/alive" + (f"/{role}" if role else "") + "/**"
+
+
+def parse_token(key: str, run: str | None = None) -> Token | None:
+    """The token a liveliness key names (of ``run``, when given), None if it is not one."""
+    parts = key.split("/")
+    if len(parts) != 6 or parts[0] != PREFIX or parts[2] != "alive":
+        return None
+    name, role, ident, pid = parts[1], parts[3], parts[4], parts[5]
+    if (run is not None and name != run) or role not in TOKEN_ROLES:
+        return None
+    if role in _NUMBERED_ROLES:
+        if not ident.isdigit():
+            return None
+        return Token(name, role, int(ident), pid)
+    return Token(name, role, ident, pid)
 
 
 @functools.lru_cache(maxsize=4096)
@@ -617,6 +663,14 @@ def reference() -> str:
     out += [
         "",
         "A query reply (map, fstate) is numbered 0.",
+        "",
+        "## Liveliness tokens",
+        "",
+        f"`{key_token('<run>', '<role>', '<id>', '<pid>')}` (`key_token`; every token of a run: "
+        f"`{key_tokens('<run>')}`), parsed by `parse_token` alone. Roles: "
+        + ", ".join(f"`{r}`" for r in TOKEN_ROLES)
+        + f"; the id of {' and '.join(f'`{r}`' for r in _NUMBERED_ROLES)} is an agent's number. "
+        "A token is a Zenoh liveliness token: it goes when its process's session does.",
         "",
         "## Every message",
         "",

@@ -2,9 +2,11 @@
 
 It starts a Zenoh router on a free loopback port (plus any ``--listen`` endpoints, so outside
 clients can join), then the ground station, every agent and the world as clients of it, waits for
-the run to end and returns the ground station's summary. Ctrl-C or SIGTERM stops every process it
-started (by pid), the ground station last so that the log is complete. Each process writes its
-output to ``DIR/logs/<name>.log``.
+the run to end and returns the ground station's summary. The processes are started, followed and
+stopped by the process group ``soundseek up`` uses
+(:mod:`soundseek.runtime.orchestration.group`), with every process on this host. Ctrl-C or
+SIGTERM stops every process it started (by pid), the ground station last so that the log is
+complete. Each process writes its output to ``DIR/logs/<name>.log``.
 
 A world or a ground station that dies stops the run. An agent that dies does not: the world
 brakes it, the others go on, and the launcher reports it, restarts it if ``--restart
@@ -20,27 +22,25 @@ launcher's own progress follower uses the subscribe-only ``tool`` identity.
 from __future__ import annotations
 
 import json
-import signal
 import socket
-import subprocess
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from soundseek.core.summary import complete
-from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
-from soundseek.runtime.processes.exits import (
-    EXIT_FAILED,
-    EXIT_INCOMPLETE,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
-    EXIT_USAGE,
-    LOG_FAILED,
+from soundseek.runtime.orchestration.group import (
+    ROUTER,
+    STATION,
+    WORLD,
+    ProcessGroup,
+    Supervisor,
+    agent_name,
+    exit_status,
+    stop_on_signals,
 )
-from soundseek.runtime.processes.kernel_cache import child_command, ensure_compiled
-from soundseek.runtime.processes.scripted import KILL
+from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
+from soundseek.runtime.processes.exits import EXIT_INTERRUPTED, EXIT_USAGE
+from soundseek.runtime.processes.kernel_cache import ensure_compiled
 from soundseek.runtime.transport import zconfig
 
 
@@ -60,75 +60,6 @@ class RunOptions:
     log: str = "standard"  # the ground station's --log level
     live: str | None = None  # the ground station's --live HOST:PORT
     restart: RestartPolicy = field(default_factory=RestartPolicy)  # agents that die
-
-
-class Launch:
-    """The processes of one run, by name, each writing to ``OUT/logs/<name>.log``."""
-
-    def __init__(self, out: Path) -> None:
-        self.out = out
-        self.logs = out / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.procs: dict = {}
-
-    def start(self, name: str, argv: list) -> subprocess.Popen:
-        fh = open(self.logs / f"{name}.log", "wb")
-        proc = subprocess.Popen(
-            [*child_command(), *argv],  # the installed package, not the cwd's
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-        )
-        fh.close()
-        self.procs[name] = proc
-        return proc
-
-    def stop(self, names=None, grace: float = 5.0) -> None:
-        """SIGTERM the named processes (all by default), then SIGKILL what is left."""
-        names = list(self.procs) if names is None else names
-        for n in names:
-            p = self.procs.get(n)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace
-        for n in names:
-            p = self.procs.get(n)
-            if p is None:
-                continue
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-    def kill(self, name: str) -> None:
-        """SIGKILL ``name`` (a scripted fault); it is kept as ``<name>-killed``."""
-        p = self.procs.get(name)
-        if p is None:
-            return
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-        self.retire(name, "killed")
-
-    def retire(self, name: str, why: str) -> None:
-        """Keep the ended process ``name`` as ``<name>-<why>`` (numbered from the second on), so
-        that ``name`` can be started again."""
-        p = self.procs.pop(name, None)
-        if p is None:
-            return
-        new, k = f"{name}-{why}", 1
-        while new in self.procs:
-            k += 1
-            new = f"{name}-{why}{k}"
-        self.procs[new] = p
-
-    def tail(self, name: str, lines: int = 15) -> str:
-        try:
-            text = (self.logs / f"{name}.log").read_text(errors="replace")
-        except OSError:
-            return ""
-        return "\n".join(text.splitlines()[-lines:])
 
 
 def wait_port(endpoint: str, timeout: float = 10.0, proc=None) -> None:
@@ -262,16 +193,6 @@ def gs_priority(opts: RunOptions) -> str:
     return "normal" if opts.clock == "realtime" and not faster_than_real_time(opts) else "low"
 
 
-def exit_status(returncode: int) -> str:
-    """A child's exit as a person reads it: ``status 3``, or ``SIGKILL`` for a signal."""
-    if returncode < 0:
-        try:
-            return signal.Signals(-returncode).name
-        except ValueError:
-            return f"signal {-returncode}"
-    return f"status {returncode}"
-
-
 @dataclass(frozen=True)
 class Outcome:
     """How a ``run --bus zenoh`` ended: its exit status (:mod:`soundseek.runtime.processes.run_description`'s
@@ -282,8 +203,10 @@ class Outcome:
 
 
 def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) -> Outcome:
-    """Run ``s`` as one OS process per node: the ground station's summary, completed with the
-    agents lost (:meth:`Crashes.fields`), and the exit status (a failure is said)."""
+    """Run ``s`` as one OS process per node, every process on this host, through the process
+    group ``up`` uses (:mod:`soundseek.runtime.orchestration.group`): the ground station's
+    summary, completed with the agents lost (:meth:`Crashes.fields`), and the exit status (a
+    failure is said)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     from soundseek.runtime.transport.router import check_free
@@ -307,66 +230,43 @@ def run_distributed(s, opts: RunOptions, out: Path, progress=None, faults=None) 
     summary_path = out / "summary.json"
     if summary_path.exists():
         summary_path.unlink()
-    launch = Launch(out)
+    group = ProcessGroup(out / "logs")
     crashes = Crashes(opts.restart, time.monotonic())
-    interrupted: list = []
-    previous = {
-        sig: signal.signal(sig, lambda signum, _frame: interrupted.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
-    try:
-        endpoint = _start_router(launch, opts, certs, s.n_agents)
-        if endpoint is None:
-            return Outcome(EXIT_USAGE)
-        agent_argv = _start_nodes(launch, s, opts, endpoint, certs, faults)
-        follower = _follower(opts, endpoint, certs, s, faults)
-        sup = _Supervisor(
-            launch, follower, crashes, agent_argv, s.n_agents, lockstep=opts.clock != "realtime"
-        )
-        sup.run(progress, interrupted)
-        _shut_down(launch, interrupted)
-        sup.settle()
-        follower.close()
-        launch.stop(["router"])
-    finally:
-        launch.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    signalled = any(isinstance(x, int) for x in interrupted)  # (failures said so)
-    if not summary_path.exists():
-        if signalled:
-            _say(f"interrupted: every process stopped; {_kept(launch)}")
-            return Outcome(EXIT_INTERRUPTED)
-        _say(
-            f"no summary was written; see the logs in {launch.logs}:\n"
-            f"{launch.tail('ground_station')}"
-        )
-        return Outcome(EXIT_FAILED)
-    summary = json.loads(summary_path.read_text())
-    summary = complete(summary, **crashes.fields(summary))
-    tmp = summary_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=1))
-    tmp.replace(summary_path)
-    if signalled:
-        _say(f"interrupted: every process stopped; the summary of the run: {summary_path}")
-        return Outcome(EXIT_INTERRUPTED, summary)
-    if summary.get("log_error"):  # the ground station's log failed (a full disk)
-        return Outcome(LOG_FAILED, summary)
-    return Outcome(EXIT_INCOMPLETE if summary.get("incomplete") else EXIT_OK, summary)
+    with stop_on_signals() as interrupted:
+        try:
+            endpoint = _start_router(group, opts, certs, s.n_agents)
+            if endpoint is None:
+                return Outcome(EXIT_USAGE)
+            agents = _start_nodes(group, out, s, opts, endpoint, certs, faults)
+            follower = _follower(opts, endpoint, certs, s, faults)
+            sup = Supervisor(
+                group,
+                agents,
+                crashes,
+                follower,
+                _say,
+                lockstep=opts.clock != "realtime",
+                whole_run=True,
+                out=out,
+            )
+            sup.follow(interrupted, progress)
+            sup.shut_down()
+            sup.settle()
+            follower.close()
+            group.stop([ROUTER])
+        finally:
+            group.stop()
+    summary = sup.summary()
+    status = sup.status(interrupted, summary)
+    if status == EXIT_INTERRUPTED:
+        where = f"the summary of the run: {summary_path}" if summary else sup.kept()
+        _say(f"interrupted: every process stopped; {where}")
+    elif summary is None:
+        _say(f"no summary was written; see the logs in {group.logs}:\n{group.tail(STATION)}")
+    return Outcome(status, summary)
 
 
-def _kept(launch: Launch) -> str:
-    """What an interrupted run keeps, in words."""
-    mcap = launch.out / "run.mcap"
-    if mcap.exists():
-        return (
-            f"kept: {mcap} (what was logged, its /summary marked interrupted) and the logs "
-            f"in {launch.logs}; no summary.json (the run did not end)"
-        )
-    return f"kept: the logs in {launch.logs}"
-
-
-def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> str | None:
+def _start_router(group: ProcessGroup, opts: RunOptions, certs, n_agents: int) -> str | None:
     """A router on a free loopback port (and ``opts.listen``): its endpoint, or None (said why)."""
     endpoint = zconfig.free_tcp_endpoint(protocol="tcp" if certs is None else "tls")
     argv = ["router", "--listen", endpoint]
@@ -374,21 +274,20 @@ def _start_router(launch: Launch, opts: RunOptions, certs, n_agents: int) -> str
         argv += ["--listen", extra]
     if certs is not None:
         argv += ["--certs", str(certs), "--run", opts.run, "--agents", str(n_agents)]
-    router = launch.start("router", argv)
+    router = group.start(ROUTER, argv)
     try:
         wait_port(endpoint, timeout=30.0, proc=router)  # (python starts slowly on busy cores)
     except (RuntimeError, TimeoutError) as exc:
-        print(f"soundseek run: {exc}:\n{launch.tail('router')}", file=sys.stderr)
+        print(f"soundseek run: {exc}:\n{group.tail(ROUTER)}", file=sys.stderr)
         return None
     return endpoint
 
 
 def _start_nodes(
-    launch: Launch, s, opts: RunOptions, endpoint: str, certs, faults
-) -> Callable[[int], list]:
-    """The ground station, every agent and the world, as clients of the router; returns the
-    command line of agent ``a`` (to restart it)."""
-    out = launch.out
+    group: ProcessGroup, out: Path, s, opts: RunOptions, endpoint: str, certs, faults
+) -> dict:
+    """The ground station, every agent and the world, as clients of the router; returns agent
+    id -> its command line (to restart it)."""
     common = scenario_args(out / "scenario.json", opts.run, endpoint)
     if certs is not None:
         common += ["--certs", str(certs)]  # each process picks its own identity
@@ -397,8 +296,8 @@ def _start_nodes(
         faults_file.write_text(faults.source)
         common += ["--faults", str(faults_file)]
     live = ["--live", opts.live] if opts.live else []
-    launch.start(
-        "ground_station",
+    group.start(
+        STATION,
         [
             "ground-station",
             *common,
@@ -412,14 +311,11 @@ def _start_nodes(
         ],
     )
     agent_common = [*common, "--priority", agent_priority(opts)]
-
-    def agent_argv(a: int) -> list:
-        return ["agent", *agent_common, "--id", str(a)]
-
-    for a in range(s.n_agents):
-        launch.start(f"agent{a}", agent_argv(a))
-    launch.start(
-        "world",
+    agents = {a: ["agent", *agent_common, "--id", str(a)] for a in range(s.n_agents)}
+    for a, argv in agents.items():
+        group.start(agent_name(a), argv)
+    group.start(
+        WORLD,
         [
             "world",
             *common,
@@ -431,7 +327,7 @@ def _start_nodes(
             str(opts.deadline),
         ],
     )
-    return agent_argv
+    return agents
 
 
 def _follower(opts: RunOptions, endpoint: str, certs, s, faults):
@@ -450,137 +346,3 @@ def _say(line: str) -> None:
     """One line on stderr (over the progress line, on a terminal)."""
     lead = "\r\x1b[K" if sys.stderr.isatty() else ""
     print(f"{lead}soundseek run: {line}", file=sys.stderr, flush=True)
-
-
-class _Supervisor:
-    """Follows the run's processes until the ground station ends, a process the run cannot do
-    without fails, or a signal comes: the progress line, the scripted kills and restarts, and
-    the agents lost (reported, restarted by the policy) — real processes, real signals."""
-
-    def __init__(
-        self,
-        launch: Launch,
-        follower,
-        crashes: Crashes,
-        agent_argv: Callable[[int], list],
-        n_agents: int,
-        lockstep: bool,
-    ) -> None:
-        self.launch = launch
-        self.follower = follower
-        self.crashes = crashes
-        self.agent_argv = agent_argv
-        self.n_agents = n_agents
-        self.lockstep = lockstep
-
-    def run(self, progress, interrupted: list) -> None:
-        gs = self.launch.procs["ground_station"]
-        while not interrupted:
-            t, actions = self.follower.pump()
-            if t is not None and progress is not None:
-                progress(t)
-            self._scripted(actions)
-            if gs.poll() is not None:
-                # the log is gone early (or failed: a full disk; its summary says so); an
-                # incomplete run's station ends with EXIT_INCOMPLETE after its summary
-                ended = gs.returncode in (0, EXIT_INCOMPLETE)
-                if not ended or not (self.launch.out / "summary.json").exists():
-                    if gs.returncode == LOG_FAILED:  # its one line says why (a full disk)
-                        _say(self.launch.tail("ground_station", 1))
-                    _say(
-                        f"the ground station exited with {exit_status(gs.returncode)} before "
-                        f"the run ended: stopping every process; "
-                        f"{self.launch.out / 'run.mcap'} keeps what it had logged"
-                    )
-                    interrupted.append("ground station lost")
-                else:
-                    self._notice_exits(time.monotonic())  # agents lost at the very end
-                return
-            failure = _world_failure(self.launch) or self._agents()
-            if failure is not None:
-                interrupted.append(failure)
-                return
-            time.sleep(0.05)
-
-    def _scripted(self, events) -> None:
-        """The faults file's kills and restarts, as the world carries them out (typed, guarded
-        and checked against the faults file by the follower)."""
-        for e in events:
-            name = f"agent{e.agent}"
-            if e.action == KILL:
-                self.crashes.scripted_kill(e.agent)
-                self.launch.kill(name)
-                _say(f"agent {e.agent} killed at sim time {e.t:.2f} s (the faults file)")
-                continue
-            p = self.launch.procs.get(name)
-            if p is not None and p.poll() is None:  # (its kill came too late: start it anew)
-                self.launch.kill(name)
-            self.launch.retire(name, "lost")
-            self.crashes.scripted_restart(e.agent, self.follower.view)
-            self.launch.start(name, self.agent_argv(e.agent))
-            _say(f"agent {e.agent} restarted at sim time {e.t:.2f} s (the faults file)")
-
-    def _agents(self) -> str | None:
-        """Notice the agents that died, report them, restart those the policy restarts; why the
-        run must stop, if it must."""
-        view, now, crashes = self.follower.view, time.monotonic(), self.crashes
-        running = self._notice_exits(now)
-        for line in crashes.report(view, now) + crashes.rejoins(view):
-            _say(line)
-        for a in crashes.restarts_due(view, now):
-            self.launch.start(f"agent{a}", self.agent_argv(a))
-            running.add(a)
-        reason = crashes.stop_reason(running, view, self.lockstep)
-        if reason is not None:
-            _say(f"{reason}: stopping every process")
-        return reason
-
-    def _notice_exits(self, now: float) -> set:
-        """Record the agent processes that ended in error since the last call; the ids of
-        those still running."""
-        running = set()
-        for a in range(self.n_agents):
-            p = self.launch.procs.get(f"agent{a}")
-            if p is None:
-                continue
-            rc = p.poll()
-            if rc is None:
-                running.add(a)
-            elif rc != 0:
-                self.crashes.exited(a, exit_status(rc), now)
-                self.launch.retire(f"agent{a}", "lost")
-        return running
-
-    def settle(self) -> None:
-        """Report the losses still waiting for the world's word (the run is over)."""
-        self.follower.pump()
-        for line in self.crashes.report(self.follower.view, float("inf")):
-            _say(line)
-
-
-def _world_failure(launch: Launch) -> str | None:
-    """The world process exited in error (the agents would wait for it forever); an end with
-    agents missing (:data:`~soundseek.runtime.processes.exits.EXIT_INCOMPLETE`) is not one."""
-    p = launch.procs["world"]
-    if p.poll() not in (None, 0, EXIT_INCOMPLETE):
-        _say(
-            f"the world process exited with {exit_status(p.returncode)}: stopping every "
-            f"process:\n"
-            f"{launch.tail('world')}"
-        )
-        return "world failed"
-    return None
-
-
-def _shut_down(launch: Launch, interrupted: list) -> None:
-    """The world and the agents first, the ground station (the log) last."""
-    others = [n for n in launch.procs if n not in ("ground_station", "router")]
-    if interrupted:
-        launch.stop(others)
-        launch.stop(["ground_station"])
-        return
-    for n in others:
-        try:
-            launch.procs[n].wait(15.0)
-        except subprocess.TimeoutExpired:
-            launch.stop([n])

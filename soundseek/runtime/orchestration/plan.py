@@ -23,15 +23,14 @@ Only the world is given the scenario (and the faults file): the agents and the g
 are started with ``--connect``, ``--run`` (and ``--id``) alone and fetch it from the world.
 On each host, ``up --host NAME`` starts that host's processes (the router first), follows them
 (restarting agents as the host's policy says, killing and restarting them as the world's
-scripted faults say), and exits when they have: with the world's status when it is here, else
-the first failure's. Without ``--host`` every process runs on this machine.
+scripted faults say) and exits when they have, through the process group ``run --bus zenoh``
+uses (:mod:`soundseek.runtime.orchestration.group`, which also gives the exit status). Without
+``--host`` every process runs on this machine.
 """
 
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -44,15 +43,22 @@ from soundseek.core import wire
 from soundseek.core.declared import InputError, decode
 from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
-from soundseek.core.summary import complete
-from soundseek.runtime.orchestration.supervision import NEVER, RESTART_POLICIES
-from soundseek.runtime.processes.exits import (
-    EXIT_ABANDONED,
-    EXIT_FAILED,
-    EXIT_INCOMPLETE,
-    EXIT_INTERRUPTED,
-    EXIT_USAGE,
+from soundseek.runtime.orchestration.group import (
+    ROUTER,
+    WORLD,
+    LogRelay,
+    ProcessGroup,
+    Supervisor,
+    agent_name,
+    stop_on_signals,
 )
+from soundseek.runtime.orchestration.supervision import (
+    NEVER,
+    RESTART_POLICIES,
+    Crashes,
+    RestartPolicy,
+)
+from soundseek.runtime.processes.exits import EXIT_ABANDONED, EXIT_INTERRUPTED, EXIT_USAGE
 from soundseek.runtime.transport.router import check_free
 
 CLOCKS = ("lockstep", "realtime")
@@ -322,70 +328,116 @@ def commands(plan: Plan, host: Host) -> dict:
 
 # ------------------------------------------------------------------ running a host
 def up(plan: Plan, host_names) -> int:
-    """Start, follow and wait for the processes of ``host_names``; the host's exit status."""
-    from soundseek.runtime.orchestration.launcher import exit_status, too_many_processes, wait_port
+    """Start, follow and wait for the processes of ``host_names`` (the process group ``run
+    --bus zenoh`` uses: :mod:`soundseek.runtime.orchestration.group`); the host's exit status."""
+    from soundseek.runtime.orchestration.launcher import too_many_processes
 
     hosts = [plan.host(n) for n in host_names]
     plan.logs.mkdir(parents=True, exist_ok=True)
     if any(h.world for h in hosts):
         (plan.logs / "scenario.json").write_text(json.dumps(plan.scenario.to_dict(), indent=1))
-    argvs: dict = {}
-    policy: dict = {}
-    for h in hosts:
-        for name, argv in commands(plan, h).items():
-            argvs[name] = argv
-            policy[name] = h
-    here = [n for n in argvs if n.startswith("agent")]
-    crowded = too_many_processes(len(here), len(argvs) - len(here))
+    argvs = {name: argv for h in hosts for name, argv in commands(plan, h).items()}
+    host_of = {name: h for h in hosts for name in commands(plan, h)}
+    agents = [n for n in argvs if n.startswith("agent")]
+    crowded = too_many_processes(len(agents), len(argvs) - len(agents))
     if crowded is not None:  # (before anything starts)
         _say(crowded)
         return EXIT_USAGE
-    procs: dict = {}
-    stopping: list = []
-    relay = LogRelay(plan.logs, [n for n in argvs if n != "router"])  # (before they write)
-    previous = {
-        sig: signal.signal(sig, lambda signum, _f: stopping.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+    group = ProcessGroup(plan.logs, say=_say, fresh=False)
+    relay = LogRelay(plan.logs, [n for n in argvs if n != ROUTER])  # (before they write)
     follower = None
-    try:
-        if "router" in argvs:
-            taken = check_free(plan.listen)  # before anything starts
-            if taken is not None:
-                _say(taken)
-                return EXIT_USAGE
-            procs["router"] = _start(plan, "router", argvs["router"])
-            for e in plan.listen:
-                if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
-                    try:
-                        wait_port(e, timeout=15.0, proc=procs["router"])
-                    except (RuntimeError, TimeoutError) as exc:
-                        _say(f"{exc} (log {plan.logs / 'router.log'})")
-                        return EXIT_USAGE
-        else:
-            failed = _router_up(plan, stopping)
+    with stop_on_signals() as stopping:
+        try:
+            failed = (
+                _router_here(plan, group, argvs) if ROUTER in argvs else _router_up(plan, stopping)
+            )
             if failed is not None:
                 return failed
-        for name in argvs:
-            if name != "router":
-                procs[name] = _start(plan, name, argvs[name])
-        if any(n.startswith("agent") for n in argvs):  # (sim times, scripted kills)
-            from soundseek.core.faults import load_faults
-            from soundseek.runtime.orchestration.follow import WorldFollower
+            for name in argvs:
+                if name != ROUTER:
+                    group.start(name, argvs[name])
+            follower = _follower(plan) if agents else None  # (sim times, scripted kills)
+            sup = _supervisor(plan, group, argvs, host_of, follower, relay)
+            sup.follow(stopping)
+            sup.shut_down()
+            relay.pump()
+            sup.settle()
+            if ROUTER in group.procs and not stopping:
+                _linger_router(plan, stopping, seen=len(argvs) > 1)
+        finally:
+            group.stop_in_order()
+            if follower is not None:
+                follower.close()
+    summary = sup.summary()
+    status = sup.status(stopping, summary)
+    if status == EXIT_INTERRUPTED:
+        _say(f"interrupted: every process of this host stopped; {sup.kept()}")
+    elif summary is not None:
+        _say_end(plan, summary)
+    return status
 
-            s = plan.scenario
-            faults = None
-            if plan.faults is not None:
-                faults = load_faults(plan.faults, s.n_agents, s.end_time)
-            follower = WorldFollower(plan.router[0], plan.run, s, faults)
-        rc = _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay)
-    finally:
-        _stop_all(procs)
-        if follower is not None:
-            follower.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return rc
+
+def _supervisor(plan: Plan, group: ProcessGroup, argvs: dict, host_of: dict, follower, relay):
+    """The supervisor of this host's processes: its agents restarted by their host's policy;
+    the whole run's stops where the world and every agent are here."""
+    agents = {int(n[len("agent") :]): argv for n, argv in argvs.items() if n.startswith("agent")}
+    policies = {
+        a: RestartPolicy(h.restart, h.restart_delay, h.max_restarts)
+        for a, h in ((a, host_of[agent_name(a)]) for a in agents)
+    }
+    return Supervisor(
+        group,
+        agents,
+        Crashes(RestartPolicy(), time.monotonic(), policies=policies),
+        follower,
+        _say,
+        lockstep=plan.clock != "realtime",
+        whole_run=WORLD in argvs and len(agents) == plan.scenario.n_agents,
+        out=plan.out,
+        relay=relay,
+        announce=True,
+    )
+
+
+def _router_here(plan: Plan, group: ProcessGroup, argvs: dict) -> int | None:
+    """Start this host's router once its endpoints are free, and wait until it listens; None
+    once it does, else the exit status (said why)."""
+    from soundseek.runtime.orchestration.launcher import wait_port
+
+    taken = check_free(plan.listen)  # before anything starts
+    if taken is not None:
+        _say(taken)
+        return EXIT_USAGE
+    router = group.start(ROUTER, argvs[ROUTER])
+    for e in plan.listen:
+        if e.startswith("tcp/") and not e.startswith("tcp/0.0.0.0"):
+            try:
+                wait_port(e, timeout=15.0, proc=router)
+            except (RuntimeError, TimeoutError) as exc:
+                _say(f"{exc} (log {plan.logs / 'router.log'})")
+                return EXIT_USAGE
+    return None
+
+
+def _follower(plan: Plan):
+    """A follower of the plan's world: sim times, and the scripted kills and restarts."""
+    from soundseek.core.faults import load_faults
+    from soundseek.runtime.orchestration.follow import WorldFollower
+
+    s = plan.scenario
+    faults = None if plan.faults is None else load_faults(plan.faults, s.n_agents, s.end_time)
+    return WorldFollower(plan.router[0], plan.run, s, faults)
+
+
+def _say_end(plan: Plan, summary: dict) -> None:
+    """The end of the run, on the station's host: who is missing, the digest, the summary."""
+    for m in summary.get("agents_missing", ()):
+        _say(f"agent {m['agent']} missing from the run: {m['detail']}")
+    state = "incomplete" if summary.get("incomplete") else "complete"
+    print(
+        f"{state} run {plan.run!r}: digest {summary.get('digest')}; "
+        f"summary: {plan.out / 'summary.json'}"
+    )
 
 
 def _router_up(plan: Plan, stopping: list) -> int | None:
@@ -430,176 +482,8 @@ def _is_zenoh(plan: Plan, endpoint: str) -> bool:
     return True
 
 
-def _start(plan: Plan, name: str, argv: list) -> subprocess.Popen:
-    from soundseek.runtime.processes.kernel_cache import child_command
-
-    with open(plan.logs / f"{name}.log", "ab") as fh:
-        p = subprocess.Popen(
-            [*child_command(), *argv],  # the installed package, not the cwd's
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-        )
-    _say(f"started {name} (pid {p.pid}), log {plan.logs / (name + '.log')}")
-    return p
-
-
 def _say(line: str) -> None:
     print(f"soundseek up: {line}", file=sys.stderr, flush=True)
-
-
-def _follow(plan, procs, argvs, policy, follower, stopping, exit_status, relay) -> int:
-    """Until every process but the router has ended (then the router, once the run's
-    processes elsewhere have gone too): the agents lost (reported, restarted by their host's
-    policy, as ``run --bus zenoh`` does: :class:`~soundseek.runtime.orchestration.supervision.Crashes`), the
-    scripted kills and restarts, the exit status."""
-    from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy, WorldView
-
-    agents = {int(n[len("agent") :]): n for n in argvs if n.startswith("agent")}
-    crashes = Crashes(
-        RestartPolicy(),
-        time.monotonic(),
-        policies={
-            a: RestartPolicy(policy[n].restart, policy[n].restart_delay, policy[n].max_restarts)
-            for a, n in agents.items()
-        },
-    )
-    view = follower.view if follower is not None else WorldView()
-    statuses: dict = {}
-    noticed: dict = {}  # agent name -> its process whose exit crashes knows
-    while not stopping:
-        if follower is not None:
-            _, events = follower.pump()
-            _scripted(plan, procs, argvs, crashes, events, view)
-        relay.pump()
-        now = time.monotonic()
-        for name, p in list(procs.items()):
-            if name == "router" or name in statuses:
-                continue
-            rc = p.poll()
-            if rc is None:
-                continue
-            a = next((i for i, n in agents.items() if n == name), None)
-            if a is not None and (a in crashes.scripted_dead or a in crashes.due):
-                continue
-            if a is not None and rc != 0:
-                if noticed.get(name) is not p:  # (this process's exit, once)
-                    noticed[name] = p
-                    crashes.exited(a, exit_status(rc), now)
-                if a in crashes.pending:
-                    continue  # reported (and maybe restarted) once the world shows it braked
-            statuses[name] = rc
-            if rc != 0 and a is None:
-                _say(f"{name} exited with {exit_status(rc)} (log {plan.logs / (name + '.log')})")
-            elif rc == 0:
-                _say(f"{name} finished")
-        for line in crashes.report(view, now) + crashes.rejoins(view):
-            _say(line)
-        for a in crashes.restarts_due(view, now):
-            statuses.pop(agents[a], None)
-            procs[agents[a]] = _start(plan, agents[a], argvs[agents[a]])
-        others = [n for n in procs if n != "router"]
-        dead = {agents[a] for a in crashes.scripted_dead}
-        if all(n in statuses or n in dead for n in others) and not crashes.due:
-            if not crashes.pending:
-                break
-        time.sleep(0.1)
-    if stopping:
-        _say(f"interrupted: stopping this host's processes; {_kept(plan, procs)}")
-        return EXIT_INTERRUPTED
-    relay.pump()
-    for line in crashes.report(view, float("inf")):
-        _say(line)
-    if "router" in procs:
-        _linger_router(plan, stopping, seen=len(procs) > 1)
-    lost = [a for a, n in agents.items() if statuses.get(n, 0) != 0]
-    summary = plan.out / "summary.json"
-    if "ground_station" in procs and summary.exists():
-        doc = json.loads(summary.read_text())
-        if agents:  # the agents lost here (all of them, when every host is here)
-            doc = complete(doc, **crashes.fields(doc))
-            tmp = summary.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(doc, indent=1))
-            tmp.replace(summary)
-        for m in doc.get("agents_missing", ()):
-            _say(f"agent {m['agent']} missing from the run: {m['detail']}")
-        state = "incomplete" if doc.get("incomplete") else "complete"
-        print(f"{state} run {plan.run!r}: digest {doc.get('digest')}; summary: {summary}")
-    return _host_status(statuses, [agents[a] for a in lost])
-
-
-class LogRelay:
-    """Copies to ``up``'s terminal the lines of its processes' logs a person waits for: whom
-    the world (or an agent, the station) waits for, and why it gave up, refused or cannot reach
-    its router (the lines :func:`soundseek.runtime.processes.run_description.say` writes)."""
-
-    WORDS = ("waiting for", "gave up", "cannot reach", "refused", "missing from", "exiting with")
-
-    def __init__(self, logs: Path, names) -> None:
-        self.files = {n: logs / f"{n}.log" for n in names}
-        self.pos = {n: 0 for n in names}
-        for n, f in self.files.items():  # (a log appended to by an earlier run: from its end)
-            self.pos[n] = f.stat().st_size if f.exists() else 0
-
-    def pump(self) -> None:
-        for n, f in self.files.items():
-            try:
-                with open(f, "rb") as fh:
-                    fh.seek(self.pos[n])
-                    chunk = fh.read(1 << 16)
-            except OSError:
-                continue
-            end = chunk.rfind(b"\n") + 1  # whole lines only
-            self.pos[n] += end
-            for raw in chunk[:end].splitlines():
-                line = raw.decode(errors="replace")
-                if line.startswith("soundseek ") and any(w in line for w in self.WORDS):
-                    print(line, file=sys.stderr, flush=True)
-
-
-def _scripted(plan, procs, argvs, crashes, events, view) -> None:
-    """The faults file's kills and restarts of this host's agents, as the world carries them
-    out (typed, guarded, checked against the faults file by the follower)."""
-    for e in events:
-        name = f"agent{e.agent}"
-        if name not in argvs:
-            continue
-        p = procs.get(name)
-        if p is not None and p.poll() is None:
-            p.kill()
-            p.wait()
-        if e.action == "kill":
-            crashes.scripted_kill(e.agent)
-            _say(f"{name} killed at sim time {e.t:.2f} s (the faults file)")
-        else:
-            crashes.scripted_restart(e.agent, view)
-            procs[name] = _start(plan, name, argvs[name])
-
-
-def _host_status(statuses: dict, lost: list) -> int:
-    """One host's exit status (deploy/README.md, "Exit statuses"): the world's when it is
-    here; else an agent lost for good makes the run incomplete; else the first failure."""
-    if "world" in statuses:
-        rc = statuses["world"]
-        if rc == 0 and lost:
-            return EXIT_INCOMPLETE
-        if rc == 0:
-            rc = next((r for n, r in statuses.items() if r != 0 and n not in lost), 0)
-        return rc if rc >= 0 else EXIT_FAILED
-    if lost:
-        return EXIT_INCOMPLETE
-    rc = next((r for r in statuses.values() if r != 0), 0)
-    return rc if rc >= 0 else EXIT_FAILED
-
-
-def _kept(plan: Plan, procs: dict) -> str:
-    """What an interrupted host keeps (said on Ctrl-C)."""
-    if "ground_station" not in procs:
-        return f"their logs are in {plan.logs}"
-    return (
-        f"the ground station closes {plan.out / 'run.mcap'} with what it logged (its /summary "
-        f"marked interrupted); logs in {plan.logs}"
-    )
 
 
 def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -> None:
@@ -615,7 +499,7 @@ def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -
     except Exception:
         return
     members = Members(plan.run)
-    bus.watch_alive(wire.prefix(plan.run) + "/alive/**")
+    bus.watch_alive(wire.key_tokens(plan.run))
     t0 = t_quiet = said = time.monotonic()
     first = plan.world_timeout + plan.join_timeout
     try:
@@ -641,25 +525,3 @@ def _linger_router(plan: Plan, stopping: list, seen: bool, quiet: float = 2.0) -
                     _say(f"router: waiting for the processes of run {plan.run!r} to come")
     finally:
         bus.close()
-
-
-def _stop_all(procs: dict, grace: float = 5.0) -> None:
-    """SIGTERM what is still running (the router last), then SIGKILL what is left."""
-    order = [n for n in procs if n != "router"] + (["router"] if "router" in procs else [])
-    for n in order:
-        p = procs[n]
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-        if n == "router" or n == "ground_station":
-            try:
-                p.wait(grace)
-            except subprocess.TimeoutExpired:
-                p.kill()
-    deadline = time.monotonic() + grace
-    for n in order:
-        p = procs[n]
-        try:
-            p.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()

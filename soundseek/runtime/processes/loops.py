@@ -55,23 +55,13 @@ class Stop:
 
 
 def token_key(run: str, role: str, ident) -> str:
-    return wire.key_alive(run, role, f"{ident}/{os.getpid()}")
+    return wire.key_token(run, role, ident, os.getpid())
 
 
 def parse_token(run: str, key: str) -> tuple | None:
     """(role, id) of a liveliness key of this run."""
-    p = wire.prefix(run) + "/alive/"
-    if not key.startswith(p):
-        return None
-    parts = key[len(p) :].split("/")
-    if len(parts) != 3:
-        return None
-    role, ident = parts[0], parts[1]
-    if role in ("agent", "refused"):
-        if not ident.isdigit():
-            return None
-        return role, int(ident)
-    return role, ident
+    token = wire.parse_token(key, run)
+    return None if token is None else (token.role, token.ident)
 
 
 class Change(NamedTuple):
@@ -252,7 +242,7 @@ def _world_join(bus, node, run, stop, join_timeout, wait_for_gs, info) -> Member
     (then every process of the run is told, by the abort token, and given a moment to hear it)."""
     members = Members(run)
     bus.subscribe(wire.prefix(run) + "/agent/*/cmd")
-    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.watch_alive(wire.key_tokens(run))
     bus.declare_token(token_key(run, "world", "0"))
     if not wait_for_members(bus, node, run, members, stop, join_timeout, wait_for_gs):
         if not stop.flag:
@@ -422,11 +412,11 @@ def agent_loop(
         bus.subscribe(key)
     join_run(bus, node, run, log)
     serve_agent(bus, node)
-    bus.watch_alive(wire.prefix(run) + "/alive/gs/**")
-    bus.watch_alive(wire.prefix(run) + "/alive/world/**")
-    bus.watch_alive(wire.prefix(run) + "/alive/abort/**")
+    bus.watch_alive(wire.key_tokens(run, "gs"))
+    bus.watch_alive(wire.key_tokens(run, "world"))
+    bus.watch_alive(wire.key_tokens(run, "abort"))
     if node.hears_members:
-        bus.watch_alive(wire.prefix(run) + "/alive/agent/**")
+        bus.watch_alive(wire.key_tokens(run, "agent"))
     bus.declare_token(token_key(run, "agent", node.id))
     rej = Rejections(f"agent {node.id}")
     watch = WorldWatch(f"agent {node.id}", run, world_timeout)
@@ -489,7 +479,7 @@ def ground_station_loop(
     members = Members(run)
     for key in gs.subscriptions():
         bus.subscribe(key)
-    bus.watch_alive(wire.prefix(run) + "/alive/**")
+    bus.watch_alive(wire.key_tokens(run))
     bus.declare_token(token_key(run, "gs", "0"))
     ended_at = None
     watch = WorldWatch("ground-station", run, world_timeout)

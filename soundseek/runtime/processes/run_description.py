@@ -75,11 +75,11 @@ def key_run_info(run: str) -> str:
 
 
 def key_abort(run: str) -> str:
-    return wire.key_alive(run, "abort", f"world/{os.getpid()}")
+    return wire.key_token(run, "abort", "world", os.getpid())
 
 
 def key_refused(run: str, ident) -> str:
-    return wire.key_alive(run, "refused", f"{ident}/{os.getpid()}")
+    return wire.key_token(run, "refused", ident, os.getpid())
 
 
 @dataclass

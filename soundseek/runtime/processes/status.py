@@ -29,19 +29,11 @@ class RunStatus:
     info: dict | None = None  # the world's run description
     statuses: dict = field(default_factory=dict)  # agent -> (wall time heard, Status)
 
-    def alive(self, role: str, ident: str = "0") -> bool:
+    def alive(self, role: str, ident: int | str = "0") -> bool:
         return bool(self.tokens.get((role, ident)))
 
     def agents(self) -> set:
-        return {int(i) for (r, i), p in self.tokens.items() if r == "agent" and p and i.isdigit()}
-
-
-def parse_alive(key: str):
-    """(run, role, id, pid) of a liveliness key of soundseek, else None."""
-    parts = key.split("/")
-    if len(parts) != 6 or parts[0] != wire.PREFIX or parts[2] != "alive":
-        return None
-    return parts[1], parts[3], parts[4], parts[5]
+        return {i for (r, i), p in self.tokens.items() if r == "agent" and p}
 
 
 #: how long survey keeps asking when the router has not answered yet (a just-opened session on a
@@ -52,7 +44,7 @@ PATIENCE = 3.0
 def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     """run name -> :class:`RunStatus`, from what ``bus`` hears in ``listen`` seconds."""
     runs: dict = {}
-    pattern = f"{wire.PREFIX}/{run or '*'}/alive/**"
+    pattern = wire.key_tokens(run)
     patience = time.monotonic() + max(listen, PATIENCE)
     # who is there now: the router's answer, not a wait for the history to come (asked before
     # the watch: Zenoh 1.10 answers a liveliness query made right after a liveliness
@@ -67,7 +59,7 @@ def survey(bus, run: str | None = None, listen: float = 1.0) -> dict:
     names = list(runs) if run is None else [run]
     for name in names:
         runs.setdefault(name, RunStatus(name))
-        bus.subscribe(f"{wire.prefix(name)}/agent/*/status")
+        bus.subscribe(wire.key_status(name, "*"))
     t_end = time.monotonic() + listen
     while time.monotonic() < t_end:
         _take(bus, runs, bus.recv(0.05), run)
@@ -85,13 +77,12 @@ def _take(bus, runs: dict, d, only: str | None) -> None:
     if d is None:
         return
     if d.kind in (ALIVE, GONE):
-        got = parse_alive(d.key)
-        if got is None or (only is not None and got[0] != only):
+        token = wire.parse_token(d.key, only)
+        if token is None:
             return
-        name, role, ident, pid = got
-        st = runs.setdefault(name, RunStatus(name))
-        pids = st.tokens.setdefault((role, ident), set())
-        (pids.add if d.kind == ALIVE else pids.discard)(pid)
+        st = runs.setdefault(token.run, RunStatus(token.run))
+        pids = st.tokens.setdefault((token.role, token.ident), set())
+        (pids.add if d.kind == ALIVE else pids.discard)(token.pid)
     elif d.kind == PUT:
         parts = d.key.split("/")
         if len(parts) < 2 or parts[1] not in runs:
@@ -141,7 +132,7 @@ def report(runs: dict, endpoint: str, now: float | None = None) -> list:
         for a in ids:
             alive = a in agents
             parts = [f"agent {a}: {'alive' if alive else 'not alive'}"]
-            if st.alive("refused", str(a)) or str(a) in refused:
+            if st.alive("refused", a) or str(a) in refused:
                 parts.append("refused the run (another scenario)")
             if str(a) in lost:
                 parts.append(f"left at sim time {lost[str(a)]:.2f} s")

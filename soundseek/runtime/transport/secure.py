@@ -502,7 +502,7 @@ def _grants(run: str, identity: str) -> list:
             ("egress", ("declare_queryable",), [run_info]),
             # status without --run follows every run's processes (this router carries one),
             # and asks who is alive now (a liveliness query)
-            ("ingress", _WATCH + ("liveliness_query",), [f"{wire.PREFIX}/*/alive/**"]),
+            ("ingress", _WATCH + ("liveliness_query",), [wire.key_tokens()]),
         ]
     if identity.startswith("agent-"):
         a = int(identity[len("agent-") :])
