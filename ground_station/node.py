@@ -146,6 +146,9 @@ class GroundStation:
         self.joined: set = set()  # agents seen alive (liveliness)
         self.refusals: dict = {}  # agent -> why it refused the run
         self.left: dict = {}  # agent -> sim time it left (until it comes back)
+        #: the world's own record of when it braked the agents that left (agent -> sim time),
+        #: asked for once the run is over (the process loop sets it; None: this node's clock)
+        self.world_left = None
 
     # -------------------------------------------------------------- the node contract
     def subscriptions(self) -> list:
@@ -215,6 +218,11 @@ class GroundStation:
         """The agents missing from the run's end, each with why: refused, left (without a
         scripted kill) or never joined. An agent the faults file kills is not missing."""
         scripted = {k.agent for k in self.faults.kills} if self.faults is not None else set()
+        # when the world braked each (its record: the one sim time of the event; this
+        # station's clock, which lags the world's, is the fallback)
+        when = dict(self.left)
+        if self.left and self.world_left is not None:
+            when.update({a: t for a, t in self.world_left().items() if a in when})
         out = []
         for a in range(self.s.n_agents):
             if a in self.finals or (a in scripted and a not in self.refusals):
@@ -222,7 +230,7 @@ class GroundStation:
             if a in self.refusals:
                 out.append({"agent": a, "reason": "refused", "detail": self.refusals[a]})
             elif a in self.left:
-                detail = f"left at sim time {self.left[a]:.2f} s and did not come back"
+                detail = f"left at sim time {when[a]:.2f} s and did not come back"
                 out.append({"agent": a, "reason": "left", "detail": detail})
             elif a in self.joined or self.bus_name == "memory":
                 detail = "sent no final state (braked, it did not answer again)"

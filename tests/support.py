@@ -141,3 +141,18 @@ def child_commands(pid: int) -> dict:
         if argv:
             out[int(entry)] = argv
     return out
+
+
+def loss_sim_time(err: str, summary: dict, agent: int) -> float:
+    """The one sim time a lost agent has: the supervisor's line (``agent N exited with … at
+    sim time T s``), the summary's ``agents_lost`` entry and its ``agents_missing`` detail
+    (``left at sim time T s``) must all say the same T (two decimals, as printed)."""
+    import re
+
+    said = re.search(rf"agent {agent} exited with \S+ at sim time (\d+\.\d\d) s", err)
+    assert said is not None, err
+    [lost] = [x for x in summary["agents_lost"] if x["agent"] == agent]
+    [missing] = [x for x in summary["agents_missing"] if x["agent"] == agent]
+    assert f"{lost['at_sim_time']:.2f}" == said.group(1), (lost, said.group(0))
+    assert f"left at sim time {said.group(1)} s" in missing["detail"], (missing, said.group(0))
+    return float(said.group(1))

@@ -10,6 +10,7 @@ import time
 
 import msgpack
 import pytest
+from support import loss_sim_time
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
@@ -183,6 +184,7 @@ def test_killed_agent_the_run_goes_on_and_the_summary_names_it(tmp_path, runs):
     assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
     assert lost["finished"] is False
     assert t_kill <= lost["at_sim_time"] <= t_kill + 5.0
+    loss_sim_time(err, summary, 2)  # one sim time for the event: the line, lost, missing
     assert summary["restart_events"] == []
     assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
     # the survivors' replicas (agents_reporting) hold the same map, agent 2's detection in it

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from support import run_soundseek, wait_until
+from support import loss_sim_time, run_soundseek, wait_until
 
 from soundseek.core import wire
 from soundseek.core.bus import PUT
@@ -378,6 +378,7 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
     assert lost["finished"] is False and 10.0 <= lost["at_sim_time"] <= 15.0
     assert lost["at_sim_time"] == round(lost["at_sim_time"], 2)  # on the tick grid, no noise
+    loss_sim_time(err, summary, 2)  # one sim time for the event: the line, lost, missing
     assert summary["restart_events"] == []
     assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
 

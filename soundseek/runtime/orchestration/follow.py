@@ -19,6 +19,7 @@ from soundseek.core.content import fail
 from soundseek.core.guard import F_GS, Guard
 from soundseek.core.params import log_every
 from soundseek.runtime.orchestration.supervision import WorldView
+from soundseek.runtime.processes import run_description
 from soundseek.runtime.processes.scripted import KILL, RESTART, scripted_schedule, sim_time
 from soundseek.runtime.transport import zconfig
 
@@ -86,7 +87,10 @@ class WorldFollower:
                 pass
             elif msg.kind == "world_state":
                 t = sim_time(msg.tick, self.physics)
+                braked = set(msg.silent) - self.view.silent
                 self.view.state(t, msg.silent)
+                if braked:
+                    self._left_at(braked)
             elif msg.kind == "world_end":
                 t = sim_time(msg.tick, self.physics)
                 self.view.end(t)
@@ -94,6 +98,14 @@ class WorldFollower:
                 due += self._scripted(msg)
             d = self.bus.recv(0)
         return t, due
+
+    def _left_at(self, agents: set) -> None:
+        """The sim time the world braked each of ``agents`` because it left, as the world
+        recorded it (the snapshot that showed it braked is up to a snapshot period later): one
+        sim time for one event (:func:`~soundseek.runtime.processes.run_description.lost_at`)."""
+        lost = run_description.lost_at(self.bus, self.run)
+        for a in agents & set(lost):
+            self.view.since[a] = lost[a]
 
     def _admit(self, d):
         try:

@@ -484,6 +484,7 @@ def ground_station_loop(
     ended_at = None
     watch = WorldWatch("ground-station", run, world_timeout)
     n = gs.s.n_agents
+    gs.world_left = lambda: run_description.lost_at(bus, run)
 
     def waiting_for() -> str:
         missing = sorted(set(range(n)) - members.agents())

@@ -177,6 +177,19 @@ def query(bus, run: str, timeout: float = 1.0) -> Fetched | None:
     return None
 
 
+def lost_at(bus, run: str, timeout: float = 1.0) -> dict:
+    """Agent -> the sim time the world braked it because it left (and it is not back), as the
+    world recorded it; empty if the world does not answer. The one sim time of that event for
+    everyone who reports it (the supervisor, the station's ``agents_missing``, status)."""
+    got = query(bus, run, timeout=timeout)
+    lost = (got.doc.get("lost") or {}) if got is not None else {}
+    out = {}
+    for a, t in lost.items():
+        if str(a).isdigit() and isinstance(t, (int, float)) and not isinstance(t, bool):
+            out[int(a)] = round(float(t), 9)
+    return out
+
+
 def fetch(bus, run: str, who: str, *, timeout: float, where: str = "", stop=None) -> Fetched:
     """The run description from the world, waiting up to ``timeout`` wall seconds and saying
     every :data:`SAY_EVERY` seconds that ``who`` waits for it; SystemExit(EXIT_ABANDONED) with
