@@ -452,3 +452,6 @@ agents = "0-3"
     assert r.returncode == 4, r.stderr
     assert "soundseek world: waiting for agent 0, agent 1, agent 2, agent 3 (" in r.stderr
     assert "soundseek world: gave up after 8 s waiting for agent 0" in r.stderr, r.stderr
+    # its end says the run was abandoned, and why (not "digest None")
+    assert "run 'router-check' abandoned: the world gave up after 8 s waiting for" in r.stdout
+    assert "digest None" not in r.stdout + r.stderr

@@ -433,11 +433,13 @@ def _say_end(plan: Plan, summary: dict) -> None:
     """The end of the run, on the station's host: who is missing, the digest, the summary."""
     for m in summary.get("agents_missing", ()):
         _say(f"agent {m['agent']} missing from the run: {m['detail']}")
+    where = plan.out / "summary.json"
+    if summary.get("abandoned") or summary.get("digest") is None:  # (no run to digest)
+        what = summary.get("abandoned") or summary.get("log_error") or "it did not end"
+        print(f"run {plan.run!r} abandoned: {what}; summary: {where}")
+        return
     state = "incomplete" if summary.get("incomplete") else "complete"
-    print(
-        f"{state} run {plan.run!r}: digest {summary.get('digest')}; "
-        f"summary: {plan.out / 'summary.json'}"
-    )
+    print(f"{state} run {plan.run!r}: digest {summary['digest']}; summary: {where}")
 
 
 def _router_up(plan: Plan, stopping: list) -> int | None:
