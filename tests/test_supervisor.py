@@ -455,3 +455,18 @@ agents = "0-3"
     # its end says the run was abandoned, and why (not "digest None")
     assert "run 'router-check' abandoned: the world gave up after 8 s waiting for" in r.stdout
     assert "digest None" not in r.stdout + r.stderr
+
+
+def test_a_station_whose_world_never_comes_leaves_no_empty_out(tmp_path):
+    """A ground station that gives up waiting for its world (exit 4) removes the ``--out`` it
+    made for the run (an existing one it keeps: ``rmdir`` removes only an empty directory, and
+    only one this process made)."""
+    endpoint = zconfig.free_tcp_endpoint()  # nobody listens there
+    made = tmp_path / "new" / "out"
+    r = run_soundseek(
+        "ground-station", "--connect", endpoint, "--run", "nobody", "--out", str(made),
+        "--world-timeout", "2", timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 4, r.stderr
+    assert "gave up after 2 s waiting for the world of run 'nobody'" in r.stderr, r.stderr
+    assert not made.exists() and made.parent.exists()

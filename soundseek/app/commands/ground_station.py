@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+from pathlib import Path
+
 from soundseek.app.commands.options import (
     add_log_args,
     add_node_args,
@@ -30,6 +33,7 @@ def run(args) -> int:
     from soundseek.runtime.processes.loops import run_ground_station
 
     proc = node_process(args, "ground-station")
+    made = not Path(args.out).exists()  # (a run that never came leaves no empty --out)
     out = out_dir(args.out, "ground-station")
     if args.live is not None:  # the live server's threads take the station's CPU priority
         from soundseek.runtime.processes.priority import set_priority
@@ -62,3 +66,6 @@ def run(args) -> int:
     finally:
         if live is not None:
             live.close()
+        if made:
+            with contextlib.suppress(OSError):  # (only an empty one: rmdir refuses others)
+                out.rmdir()
