@@ -135,3 +135,22 @@ def test_where_the_whole_run_is_here_an_agent_lost_before_the_start_stops_it(tmp
 def test_a_signal_is_130_whatever_else_happened(tmp_path):
     sup, _ = _supervisor(tmp_path, {"agent0": "kill"})
     assert sup.status([signal.SIGINT], None) == EXIT_INTERRUPTED
+
+
+def test_after_a_signal_every_process_stops_at_once(tmp_path):
+    """A signal ends the following and every process is stopped then (SIGTERM), not given the
+    normal end's grace to finish by itself: a child that would end well 3 s later is stopped;
+    after a normal end the same child is waited for and ends by itself."""
+
+    def late_child() -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", "import time; time.sleep(3)"])
+
+    for signalled in (True, False):
+        sup, said = _supervisor(tmp_path / str(signalled), {"world": "0"})
+        sup.group.procs["agent0"] = late_child()
+        sup.agents[0] = ["agent"]  # (not followed: started after the supervisor)
+        interrupted = [signal.SIGINT] if signalled else []
+        sup.follow(interrupted)
+        sup.shut_down()
+        rc = sup.group.procs["agent0"].returncode
+        assert rc == (-signal.SIGTERM if signalled else 0), (signalled, rc, said)

@@ -242,11 +242,13 @@ class Supervisor:
         self.names = [n for n in group.procs if n != ROUTER]  # this host's, as started
         self.ended: dict = {}  # name -> exit status of its latest process, once it ended
         self.failure: str | None = None  # why every process was stopped (not a signal)
+        self.stopped: list = []  # what stopped the following (a signal, a failure), if anything
 
     # ---------------------------------------------------------------- following
     def follow(self, interrupted: list, progress=None) -> None:
         """Until the run is over here; a stop appends its reason to ``interrupted`` (a signal
         handler appends the signal's number there)."""
+        self.stopped = interrupted  # (shut_down reads it: a stop ends every process at once)
         while not interrupted:
             if self.follower is not None:
                 t, events = self.follower.pump()
@@ -382,8 +384,9 @@ class Supervisor:
     # ---------------------------------------------------------------- the end
     def shut_down(self) -> None:
         """Stop what is left here but the router, in order; after a normal end the world and
-        the agents first get :data:`END_GRACE` seconds to end by themselves."""
-        if self.failure is None:
+        the agents first get :data:`END_GRACE` seconds to end by themselves (after a signal or
+        a failure, none)."""
+        if not self.stopped:
             deadline = time.monotonic() + END_GRACE
             for n in [n for n in self.group.procs if n not in (STATION, ROUTER)]:
                 try:
