@@ -28,7 +28,10 @@ from soundseek.model.search import search_metrics
 #: the sim times of a fault window (:meth:`soundseek.core.faults.FaultPlan.windows`)
 _EVENT_TIMES = frozenset(("t", "end", "until"))
 #: kinds that change what the ground station waits for (the others are only counted and logged)
-_STATE_KINDS = frozenset(("world_state", "world_end", "final", "status", "map"))
+_STATE_KINDS = frozenset(("world_state", "world_end", "final", "status", "map", "lost"))
+#: kinds that can overtake the world's end or run ahead of this station's view of the world's
+#: clock (other publishers, other routes): kept, and judged once the end has come
+_HELD_KINDS = frozenset(("final", "lost"))
 
 
 class KeyCounts:
@@ -146,6 +149,9 @@ class GroundStation:
         self.joined: set = set()  # agents seen alive (liveliness)
         self.refusals: dict = {}  # agent -> why it refused the run
         self.left: dict = {}  # agent -> sim time it left (until it comes back)
+        #: agent -> the latest word of its host's supervisor that its process was lost
+        #: (:class:`~soundseek.core.wire.AgentLost`: ``up`` across hosts)
+        self.lost_reports: dict = {}
         #: the world's own record of when it braked the agents that left (agent -> sim time),
         #: asked for once the run is over (the process loop sets it; None: this node's clock)
         self.world_left = None
@@ -178,6 +184,9 @@ class GroundStation:
             self.samples.append((msg.t, sender, msg.mode, msg.p[0], msg.p[1]))
             if msg.map is not wire.UNSET:
                 self.map_history.append((msg.t, sender, msg.map))
+        elif kind == "lost":  # (the latest word of the agent's supervisor counts)
+            self.lost_reports[sender] = msg
+            return []
         elif kind == "map":
             if not msg.full:  # an explorer's own change: its detection (search metrics)
                 self.changes.setdefault(
@@ -287,12 +296,13 @@ class GroundStation:
             msg = wire.decode_on_key(self.run, key, payload)
             kind = msg.kind
             if (
-                kind == "final"
+                kind in _HELD_KINDS
                 and self.guard.end_tau is None
-                and len(self._early) < 4 * self.s.n_agents
+                and len(self._early) < 8 * self.s.n_agents
             ):
-                # an agent's final state can overtake the world's end (other publisher, other
-                # route): kept, and judged when the end has come
+                # an agent's final state can overtake the world's end, and a supervisor's word
+                # of a lost agent this station's view of the world's clock (other publishers,
+                # other routes): kept, and judged when the end has come
                 self._early.append((key, payload))
                 return
             self.guard.admit(key, msg)
@@ -391,6 +401,10 @@ class GroundStation:
             results["actuation"] = sm.Actuation(**actuation)
         if self.faults is not None:
             results["faults"] = self._faults_summary(results.get("replicas_equal"))
+        lost = self._agents_lost()
+        if lost:  # (the run is incomplete when one of them sent no final state)
+            results["agents_lost"] = lost
+            incomplete = incomplete or any(not x.finished for x in lost)
         summary = sm.as_dict(
             sm.Summary(
                 scenario=s.kind,
@@ -415,6 +429,20 @@ class GroundStation:
         )
         self._write(summary, missing)
         return summary
+
+    def _agents_lost(self) -> list:
+        """``agents_lost`` as the agents' supervisors on other hosts told it (``up``)."""
+        return [
+            sm.Lost(
+                agent=a,
+                how=m.how,
+                at_sim_time=sm.grid_time(m.at_sim_time if m.at_sim_time is not UNSET else None),
+                at_wall_time=m.at_wall_time,
+                restarts=m.restarts,
+                finished=a in self.finals,
+            )
+            for a, m in sorted(self.lost_reports.items())
+        ]
 
     def _single_results(self, period: int) -> dict:
         """The summary's single-source fields."""

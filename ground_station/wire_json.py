@@ -251,6 +251,7 @@ _TOPICS = {
     "world_end": "/world/end",
     "control": "/world/control",
     "final": "/agent/<i>/final",
+    "lost": "/agent/<i>/lost",
     "log": "/world/log",
 }
 

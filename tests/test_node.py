@@ -128,3 +128,43 @@ def test_an_agent_behind_the_clock_answers_only_its_newest_admitted_sense():
     agent, rej = agent_node(MULTI, RUN, 0), Rejections("agent 0")
     got = [t for d in senses for t in _cmd_ticks(dispatch_newest(agent, RUN, [d], rej, key))]
     assert got == [0, 1, 2, 3]
+
+
+def test_a_supervisors_word_of_a_lost_agent_reaches_the_stations_summary(captured):
+    """``up`` across hosts: the agent's host's supervisor tells the station of a lost agent
+    (:class:`wire.AgentLost`). A word ahead of the station's view of the world's clock is held
+    and judged at the end; it becomes ``agents_lost``; a word on another agent's key is refused;
+    the digest is the run's."""
+    s = Scenario(seed=1).replace(multi__duration=3.0)
+    msgs, expected = captured(s, "lw")
+    ph = s.physics
+    gs = GroundStation(s, "lw")
+    half = len(msgs) // 2
+    states = [wire.decode(p, "world_state") for k, p in msgs[:half] if "world/state" in k]
+    tick = states[-1].tick + 40  # ahead of the station's clock: held until the end
+    t = tick * ph.steps_per_period * ph.ts
+    word = wire.encode(
+        "lost", 1, 1, t, how="SIGKILL", at_sim_time=t - 0.03, at_wall_time=4.5, restarts=1
+    )
+    for k, p in msgs[:half]:
+        gs.handle_raw(k, p)
+    gs.handle_raw(wire.key_lost("lw", 1), word)
+    gs.handle_raw(wire.key_lost("lw", 2), word)  # agent 1's word on agent 2's key
+    for k, p in msgs[half:]:
+        gs.handle_raw(k, p)
+    out = gs.summary
+    assert out["digest"] == expected["digest"]
+    assert out["agents_lost"] == [
+        {
+            "agent": 1,
+            "how": "SIGKILL",
+            "at_sim_time": round(t - 0.03, 2),
+            "at_wall_time": 4.5,
+            "restarts": 1,
+            "finished": True,  # (its final state came: it was restarted)
+        }
+    ]
+    assert out["incomplete"] is False
+    assert [r for r in gs.rejections if "/lost" in r[0]] == [
+        (wire.key_lost("lw", 2), "sender 1 on a key of 2")
+    ]

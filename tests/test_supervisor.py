@@ -384,6 +384,78 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
 
 
 @pytest.mark.slow
+def test_kill_9_of_an_agent_on_another_host_reaches_the_stations_summary(tmp_path, procs):
+    """Two hosts on loopback (``up --host base``: router, world, station; ``up --host
+    robots``: the agents): agent 2 SIGKILLed on the robots' host gives both hosts status 3 and
+    the station's ``summary.json`` the same ``agents_lost`` entry as ``run`` would, told by the
+    robots' supervisor; one sim time for the event on both hosts."""
+    import signal
+
+    from test_agent_crash import _children, _cmdline, _command, _flag
+
+    endpoint = zconfig.free_tcp_endpoint()
+    hosts = """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+[hosts.robots]
+agents = "0-3"
+"""
+    plan = _plan(tmp_path, endpoint, hosts=hosts).read_text()
+    (tmp_path / "plan.toml").write_text(plan.replace("duration = 2.0", "duration = 30.0"))
+
+    def up(host: str) -> subprocess.Popen:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "soundseek", "up", str(tmp_path / "plan.toml"), "--host", host],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        procs.append(p)
+        return p
+
+    base = up("base")
+    wait_port(endpoint, timeout=60, proc=base)
+    robots = up("robots")
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("router-check"))
+        latest = [0.0]
+
+        def past(t: float) -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
+                d = bus.recv(0)
+            assert base.poll() is None and robots.poll() is None
+            return latest[0] >= t
+
+        wait_until(lambda: past(10.0), "sim time 10 s", limit=240)
+    finally:
+        bus.close()
+    [pid] = [
+        p
+        for p in _children(robots.pid)
+        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
+    ]
+    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+    _out, robots_err = robots.communicate(timeout=300)
+    _out, base_err = base.communicate(timeout=300)
+    assert robots.returncode == 3, robots_err
+    assert base.returncode == 3, base_err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["incomplete"] is True and summary["agents_reporting"] == [0, 1, 3]
+    [lost] = summary["agents_lost"]
+    assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
+    assert lost["finished"] is False and 10.0 <= lost["at_sim_time"] <= 15.0
+    loss_sim_time(robots_err, summary, 2)  # the robots' line, agents_lost, agents_missing
+    counts = summary["messages"]["agent/2/lost"]
+    assert counts["received"] == 1 and counts["rejected"] == 0
+
+
+@pytest.mark.slow
 def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs):
     """SIGINT to ``run --bus zenoh`` mid-run: status 130, every process stopped, and one line
     naming what was kept (run.mcap with its interrupted /summary), no unrelated log line."""

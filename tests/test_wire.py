@@ -703,3 +703,25 @@ def test_liveliness_tokens_are_built_and_parsed_in_one_place():
         assert wire.parse_token(bad) is None, bad
     assert wire.key_tokens("r1") == "soundseek/r1/alive/**"
     assert wire.key_tokens(None, "agent") == "soundseek/*/alive/agent/**"
+
+
+def test_a_supervisors_word_of_a_lost_agent_is_declared_and_bounded():
+    """``AgentLost`` on ``agent/<id>/lost``: its agent is its sender; its fields are bounded."""
+    key = wire.key_lost("r", 2)
+    assert wire.kind_of_key("r", key) == ("lost", 2)
+    ok = wire.encode("lost", 2, 1, 1.5, how="SIGKILL", at_wall_time=3.0, restarts=0)
+    msg = wire.decode_on_key("r", key, ok)
+    assert (msg.how, msg.restarts, msg.at_sim_time) == ("SIGKILL", 0, wire.UNSET)
+    with pytest.raises(wire.WireError, match="sender 2 on a key of 3"):
+        wire.decode_on_key("r", wire.key_lost("r", 3), ok)
+    for bad, why in (
+        (dict(how="x" * 65, at_wall_time=3.0, restarts=0), "how"),
+        (dict(how="SIGKILL", at_wall_time=-1.0, restarts=0), "at_wall_time"),
+        (dict(how="SIGKILL", at_wall_time=3.0, restarts=-1), "restarts"),
+        (dict(how="SIGKILL", at_wall_time=3.0, restarts=0, at_sim_time=-0.1), "at_sim_time"),
+    ):
+        payload = msgspec.msgpack.encode(
+            {"kind": "lost", "v": 1, "sender": 2, "seq": 1, "t": 1.5, **bad}
+        )
+        with pytest.raises(wire.WireError, match=why):
+            wire.decode_on_key("r", key, payload)

@@ -130,8 +130,9 @@ def test_the_corpus_is_not_vacuous():
         assert per[(g, "real", True)] + per[(g, "synth", True)] >= 3, g
         assert per[(g, "mutated", True)] >= 100 and per[(g, "mutated", False)] >= 300, g
     kinds = {c["kind"] for c in cases}
-    # (control came after the corpus: tests/test_supervisor.py checks its decoding and guard)
-    assert kinds == set(wire.SCHEMAS) - {"control"}
+    # (control and lost came after the corpus: tests/test_supervisor.py checks control's
+    # decoding and guard, tests/test_wire.py lost's)
+    assert kinds == set(wire.SCHEMAS) - {"control", "lost"}
     assert sum(c["accepted"] for c in mutated) >= 0.25 * len(mutated)
     assert len({c["error"] for c in cases if not c["accepted"]}) >= 200
 

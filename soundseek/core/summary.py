@@ -140,7 +140,9 @@ class Lost(msgspec.Struct):
     at_sim_time: _f(
         float | None, "when the world braked it [s], to its 100 ms snapshots; null if unknown"
     )
-    at_wall_time: _f(float, "wall seconds since `soundseek run` started")
+    at_wall_time: _f(
+        float, "wall seconds since its host's supervisor started (`soundseek run` or `up`)"
+    )
     restarts: _f(int, "how often it was started again")
     finished: _f(bool, "whether its final state came")
 

@@ -91,6 +91,12 @@ def key_final(run: str, agent: int) -> str:
     return f"{prefix(run)}/agent/{agent}/final"
 
 
+def key_lost(run: str, agent: int) -> str:
+    """Where the supervisor of agent ``agent``'s host tells the station that its process ended
+    before the run (``up`` on a host without the station; see :class:`AgentLost`)."""
+    return f"{prefix(run)}/agent/{agent}/lost"
+
+
 def key_reading(run: str, agent: int) -> str:
     return f"{prefix(run)}/formation/reading/{agent}"
 
@@ -159,6 +165,9 @@ def parse_token(key: str, run: str | None = None) -> Token | None:
     return Token(name, role, ident, pid)
 
 
+_AGENT_KEYS = ("cmd", "status", "final", "lost")  # agent/<id>/<kind>
+
+
 @functools.lru_cache(maxsize=4096)
 def kind_of_key(run: str, key: str) -> tuple | None:
     """(kind, agent id or None) for a data key of this run, None if it is not one."""
@@ -171,7 +180,7 @@ def kind_of_key(run: str, key: str) -> tuple | None:
             return "sense", _agent_id(parts[2])
         if parts[0] == "world" and len(parts) == 2 and parts[1] in _WORLD_KEYS:
             return _WORLD_KEYS[parts[1]], None
-        if parts[0] == "agent" and len(parts) == 3 and parts[2] in ("cmd", "status", "final"):
+        if parts[0] == "agent" and len(parts) == 3 and parts[2] in _AGENT_KEYS:
             return parts[2], _agent_id(parts[1])
         if parts[:2] == ["formation", "reading"] and len(parts) == 3:
             return "reading", _agent_id(parts[2])
@@ -392,6 +401,18 @@ class Control(Message, tag="control"):
     restart: Agents
 
 
+class AgentLost(Message, tag="lost"):
+    """supervisor of the agent's host → ground station, when the agent's process ended before
+    the run (and again when it is restarted): how it ended and when, for summary.json's
+    agents_lost on the station's host (up across hosts). The sender is the agent; t is the
+    world's sim time the supervisor had then."""
+
+    how: Name
+    at_wall_time: Annotated[float, Meta(ge=0.0, le=1e9)]
+    restarts: Count
+    at_sim_time: Opt(Annotated[float, Meta(ge=0.0, le=1e9)]) = UNSET
+
+
 class FState(Message, tag="fstate"):
     """leader → rejoining leader (a query reply): the formation's estimate and noise position."""
 
@@ -563,6 +584,7 @@ _KEY_OF = {
     "world_state": key_world_state,
     "world_end": key_world_end,
     "final": key_final,
+    "lost": key_lost,
     "log": key_world_log,
     "control": key_world_control,
     "fstate reply": key_formation_state,

@@ -68,6 +68,7 @@ class WorldFollower:
         self.schedule = scripted_schedule(faults, scenario)
         self.done: set = set()  # the Scripted events carried out
         self.refused = 0  # deliveries the wire contract or the guard refused
+        self._told: dict = {}  # agent -> (seq, tick) of its latest AgentLost
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
         for key in (
             wire.key_world_state(run),
@@ -98,6 +99,28 @@ class WorldFollower:
                 due += self._scripted(msg)
             d = self.bus.recv(0)
         return t, due
+
+    def tell_lost(self, agent: int, how: str, at_sim, at_wall: float, restarts: int) -> bool:
+        """Tell the station (on another host) that ``agent``'s process was lost, as a typed
+        :class:`~soundseek.core.wire.AgentLost` at the world's latest tick; False when that tick
+        is not past the one of this agent's previous word (a stream's ticks must advance: say
+        it again later)."""
+        if self.view.t is None:
+            return False
+        ph = self.physics
+        tick = int(round(self.view.t / (ph.steps_per_period * ph.ts)))
+        seq, last = self._told.get(agent, (0, -1))
+        if tick <= last:
+            return False
+        fields = dict(how=how[:64], at_wall_time=max(0.0, at_wall), restarts=restarts)
+        if at_sim is not None:
+            fields["at_sim_time"] = float(at_sim)
+        t = tick * ph.steps_per_period * ph.ts  # (exactly the guard's time of the tick)
+        self.bus.publish(
+            wire.key_lost(self.run, agent), wire.encode("lost", agent, seq + 1, t, **fields)
+        )
+        self._told[agent] = (seq + 1, tick)
+        return True
 
     def _left_at(self, agents: set) -> None:
         """The sim time the world braked each of ``agents`` because it left, as the world

@@ -243,6 +243,7 @@ class Supervisor:
         self.ended: dict = {}  # name -> exit status of its latest process, once it ended
         self.failure: str | None = None  # why every process was stopped (not a signal)
         self.stopped: list = []  # what stopped the following (a signal, a failure), if anything
+        self._told: dict = {}  # agent -> the loss last told to the station on another host
 
     # ---------------------------------------------------------------- following
     def follow(self, interrupted: list, progress=None) -> None:
@@ -268,6 +269,7 @@ class Supervisor:
                     self.ended.pop(agent_name(a), None)
                     self.group.start(agent_name(a), self.agents[a])
                     running.add(a)
+                self._tell_station()
                 failure = self._needed_gone(running)
             if failure is not None:
                 self.failure = failure
@@ -361,6 +363,19 @@ class Supervisor:
                 self.say(f"{name} exited with {exit_status(rc)} (log {self.group.logs / name}.log)")
         return running
 
+    def _tell_station(self) -> None:
+        """Where the station is on another host, tell it of this host's lost agents (each
+        loss once reported, and each restart), so that its ``summary.json`` has them."""
+        if STATION in self.names or self.follower is None:
+            return
+        for a, loss in self.crashes.last.items():
+            word = (loss.how, loss.sim, loss.noticed, self.crashes.restarts.get(a, 0))
+            if self._told.get(a) == word:
+                continue
+            at_wall = round(loss.noticed - self.crashes.started, 3)
+            if self.follower.tell_lost(a, loss.how, loss.sim, at_wall, word[3]):
+                self._told[a] = word
+
     def _needed_gone(self, running: set) -> str | None:
         """Why the run must stop for want of agents (where the whole run is here)."""
         if not self.whole_run:
@@ -410,7 +425,15 @@ class Supervisor:
         doc = self._summary()
         if doc is None or not self.agents:
             return doc
-        doc = complete(doc, **self.crashes.fields(doc))
+        fields = self.crashes.fields(doc)
+        told = [x for x in doc.get("agents_lost") or () if x["agent"] not in self.agents]
+        if told:  # (lost on other hosts, as their supervisors told the station)
+            fields["agents_lost"] = sorted(
+                [*told, *fields["agents_lost"]],
+                key=lambda x: x["agent"] if isinstance(x, dict) else x.agent,
+            )
+            fields["incomplete"] = fields["incomplete"] or any(not x["finished"] for x in told)
+        doc = complete(doc, **fields)
         path = self.out / "summary.json"
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(doc, indent=1))
