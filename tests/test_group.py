@@ -25,8 +25,12 @@ from soundseek.runtime.processes.exits import (
 
 
 def _child(end: str) -> subprocess.Popen:
-    """A real process that ends as ``end`` says: ``"0"``, ``"3"``, … or ``"kill"``."""
-    code = (
+    """A real process that ends as ``end`` says: ``"0"``, ``"3"``, … or ``"kill"``; ``"late
+    0"``: status 0 a second later (after the others here have ended)."""
+    late = end.startswith("late ")
+    end = end.removeprefix("late ")
+    code = "import time; time.sleep(1.0); " if late else ""
+    code += (
         "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"
         if end == "kill"
         else f"raise SystemExit({int(end)})"
@@ -154,3 +158,18 @@ def test_after_a_signal_every_process_stops_at_once(tmp_path):
         sup.shut_down()
         rc = sup.group.procs["agent0"].returncode
         assert rc == (-signal.SIGTERM if signalled else 0), (signalled, rc, said)
+
+
+def test_the_stations_host_merges_its_own_lost_agents_with_those_told_by_other_hosts(tmp_path):
+    """On the station's host with agents of its own, ``summary.json`` keeps the losses other
+    hosts' supervisors told the station and adds this host's, in agent order."""
+    from soundseek.core.params import Scenario
+    from soundseek.runtime.engines.memory import run_memory
+
+    doc = run_memory(Scenario(seed=1).replace(multi__duration=1.0))
+    told = {"agent": 3, "how": "status 1", "at_sim_time": 0.5, "at_wall_time": 2.0}
+    doc = dict(doc, agents_lost=[dict(told, restarts=0, finished=False)], incomplete=True)
+    sup, said = _supervisor(tmp_path, {"ground_station": "late 0", "agent1": "kill"}, doc)
+    assert _outcome(sup) == EXIT_INCOMPLETE, said
+    merged = json.loads((tmp_path / "summary.json").read_text())["agents_lost"]
+    assert [(x["agent"], x["how"]) for x in merged] == [(1, "SIGKILL"), (3, "status 1")]
