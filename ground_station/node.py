@@ -301,8 +301,8 @@ class GroundStation:
                 and len(self._early) < 8 * self.s.n_agents
             ):
                 # an agent's final state can overtake the world's end, and a supervisor's word
-                # of a lost agent this station's view of the world's clock (other publishers,
-                # other routes): kept, and judged when the end has come
+                # of a lost agent can run ahead of this station's view of the world's clock
+                # (other publishers, other routes): kept, and judged when the end has come
                 self._early.append((key, payload))
                 return
             self.guard.admit(key, msg)
