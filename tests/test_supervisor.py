@@ -225,6 +225,38 @@ duration = 2.0
     return p
 
 
+def _kill_agent_2_past(endpoint: str, t: float, up: subprocess.Popen, *others) -> None:
+    """Once run router-check's world is past sim time ``t`` (every ``up`` still running),
+    SIGKILL agent 2, a child of ``up``, by its pid."""
+    import signal
+
+    from test_agent_crash import _children, _cmdline, _command, _flag
+
+    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    try:
+        bus.subscribe(wire.key_world_state("router-check"))
+        latest = [0.0]
+
+        def past() -> bool:
+            d = bus.recv(0.05)
+            while d is not None:
+                if d.kind == PUT:
+                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
+                d = bus.recv(0)
+            assert all(p.poll() is None for p in (up, *others))
+            return latest[0] >= t
+
+        wait_until(past, f"sim time {t:g} s", limit=240)
+    finally:
+        bus.close()
+    [pid] = [
+        p
+        for p in _children(up.pid)
+        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
+    ]
+    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+
+
 @pytest.mark.parametrize("holder", ["listener", "zenoh router"])
 def test_up_with_the_routers_port_taken_starts_nothing_and_names_the_holder(tmp_path, holder):
     """The plan's router port is held by a plain TCP listener, or by another Zenoh router (say a
@@ -330,10 +362,6 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     """An agent SIGKILLed by its pid mid-run: ``up`` ends with status 3 and fills
     ``agents_lost`` as ``run --bus zenoh`` does (tests/test_agent_crash.py asserts the same of
     ``run``), with one line saying which agent, how and at what sim time."""
-    import signal
-
-    from test_agent_crash import _children, _cmdline, _command, _flag
-
     endpoint = zconfig.free_tcp_endpoint()
     plan = _plan(tmp_path, endpoint).read_text().replace("duration = 2.0", "duration = 30.0")
     (tmp_path / "plan.toml").write_text(plan)
@@ -345,29 +373,7 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     )
     procs.append(up)
     wait_port(endpoint, timeout=60, proc=up)
-    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
-    try:
-        bus.subscribe(wire.key_world_state("router-check"))
-        latest = [0.0]
-
-        def past(t: float) -> bool:
-            d = bus.recv(0.05)
-            while d is not None:
-                if d.kind == PUT:
-                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
-                d = bus.recv(0)
-            assert up.poll() is None, up.communicate()
-            return latest[0] >= t
-
-        wait_until(lambda: past(10.0), "sim time 10 s", limit=240)
-    finally:
-        bus.close()
-    [pid] = [
-        p
-        for p in _children(up.pid)
-        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
-    ]
-    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+    _kill_agent_2_past(endpoint, 10.0, up)
     _out, err = up.communicate(timeout=300)
     assert up.returncode == 3, err
     assert "agent 2 exited with SIGKILL at sim time" in err, err
@@ -389,10 +395,6 @@ def test_kill_9_of_an_agent_on_another_host_reaches_the_stations_summary(tmp_pat
     robots``: the agents): agent 2 SIGKILLed on the robots' host gives both hosts status 3 and
     the station's ``summary.json`` the same ``agents_lost`` entry as ``run`` would, told by the
     robots' supervisor; one sim time for the event on both hosts."""
-    import signal
-
-    from test_agent_crash import _children, _cmdline, _command, _flag
-
     endpoint = zconfig.free_tcp_endpoint()
     hosts = """
 [hosts.base]
@@ -418,29 +420,7 @@ agents = "0-3"
     base = up("base")
     wait_port(endpoint, timeout=60, proc=base)
     robots = up("robots")
-    bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
-    try:
-        bus.subscribe(wire.key_world_state("router-check"))
-        latest = [0.0]
-
-        def past(t: float) -> bool:
-            d = bus.recv(0.05)
-            while d is not None:
-                if d.kind == PUT:
-                    latest[0] = wire.decode_on_key("router-check", d.key, d.payload).t
-                d = bus.recv(0)
-            assert base.poll() is None and robots.poll() is None
-            return latest[0] >= t
-
-        wait_until(lambda: past(10.0), "sim time 10 s", limit=240)
-    finally:
-        bus.close()
-    [pid] = [
-        p
-        for p in _children(robots.pid)
-        if _command(_cmdline(p)) == "agent" and _flag(_cmdline(p), "--id") == "2"
-    ]
-    os.kill(pid, signal.SIGKILL)  # our own grandchild, by its pid
+    _kill_agent_2_past(endpoint, 10.0, robots, base)
     _out, robots_err = robots.communicate(timeout=300)
     _out, base_err = base.communicate(timeout=300)
     assert robots.returncode == 3, robots_err
