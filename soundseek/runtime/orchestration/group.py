@@ -240,6 +240,7 @@ class Supervisor:
         self.relay = relay
         self.announce = announce  # say each process's end (up)
         self.names = [n for n in group.procs if n != ROUTER]  # this host's, as started
+        self._agent_of = {agent_name(a): a for a in agents}  # process name -> agent id
         self.ended: dict = {}  # name -> exit status of its latest process, once it ended
         self.failure: str | None = None  # why every process was stopped (not a signal)
         self.stopped: list = []  # what stopped the following (a signal, a failure), if anything
@@ -348,7 +349,7 @@ class Supervisor:
             if p is None or name in self.ended:
                 continue  # (retired: lost, or killed by the faults file; or seen ended)
             rc = p.poll()
-            a = next((i for i in self.agents if agent_name(i) == name), None)
+            a = self._agent_of.get(name)
             if rc is None:
                 if a is not None:
                     running.add(a)
@@ -391,7 +392,7 @@ class Supervisor:
         if STATION in self.names and STATION in self.ended:
             return True
         for name in self.names:
-            a = next((i for i in self.agents if agent_name(i) == name), None)
+            a = self._agent_of.get(name)
             if name not in self.ended and (a is None or a not in self.crashes.scripted_dead):
                 return False
         return not self.crashes.due and not self.crashes.pending
