@@ -189,6 +189,17 @@ class Reserve:
             self._fd = None
 
 
+def bytes_log(channel: foxglove.Channel):
+    """The call that logs ``(data: bytes, log_time_ns)`` on ``channel``: the SDK's
+    ``BaseChannel.log`` (typed in its stubs), under ``Channel.log``'s checks of what it was
+    given, which bytes always pass; ``Channel.log`` itself where an SDK has no such method."""
+    base = getattr(channel, "base", None)
+    log = getattr(base, "log", None)
+    if callable(log):
+        return log
+    return lambda data, log_time: channel.log(data, log_time=log_time)
+
+
 class McapLog:
     """An MCAP file being written, flushed durably every ``flush_interval_s``.
 
@@ -340,7 +351,7 @@ class McapLog:
                 metadata={str(k): str(v) for k, v in (metadata or {}).items()},
             )
             self._channels[topic] = (message_encoding, schema_name)
-            self._log[topic] = ch.log
+            self._log[topic] = bytes_log(ch)
             self._counts[topic] = 0
             self._durable_counts.setdefault(topic, 0)
 
@@ -369,9 +380,10 @@ class McapLog:
     def append(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """:meth:`write` without its checks: ``log_time_ns`` a uint64 int, ``data`` bytes."""
         with self._lock:
-            self._check_open()
+            if self._closed or self.failed is not None:
+                self._check_open()
             try:
-                self._log[topic](data, log_time=log_time_ns)
+                self._log[topic](data, log_time_ns)
             except (RuntimeError, OSError) as exc:  # the writer's I/O failed (FoxgloveError)
                 raise self._failure(exc) from None
             self._counts[topic] += 1

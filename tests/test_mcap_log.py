@@ -30,6 +30,7 @@ from ground_station.mcap_log import (
     McapLog,
     TolerantReadResult,
     available_compressions,
+    bytes_log,
     default_compression,
     iter_records_tolerant,
     read_messages_tolerant,
@@ -134,6 +135,33 @@ def test_roundtrip_channels_schemas_counts_metadata_attachments(tmp_path):
     with open(path, "rb") as f:
         lts = [m.log_time for _, _, m in make_reader(f).iter_messages()]
     assert lts == sorted(lts) and len(lts) == len(written)
+
+
+def test_messages_go_through_the_sdks_bytes_call(tmp_path):
+    """The log hands each message's bytes to the SDK's ``BaseChannel.log`` (the pinned SDK has
+    it), not through ``Channel.log``'s checks of what it was given (issue 25's rate); a channel
+    without it falls back to ``Channel.log``, and both write the same message."""
+    import foxglove
+
+    class Plain:  # a channel as an SDK without BaseChannel would give it
+        def __init__(self):
+            self.got = []
+
+        def log(self, data, *, log_time=None):
+            self.got.append((data, log_time))
+
+    ctx = foxglove.Context()
+    ch = foxglove.Channel("/x", message_encoding="json", context=ctx)
+    assert bytes_log(ch) == ch.base.log
+    plain = Plain()
+    bytes_log(plain)(b"{}", 7)
+    assert plain.got == [(b"{}", 7)]
+    path = tmp_path / "run.mcap"
+    with McapLog(path) as log:
+        log.channel("/a", message_encoding="json")
+        log.write("/a", 5, b'{"v":1}')
+    _summary, msgs, *_ = _read_all(path)
+    assert [(topic, t, data) for topic, t, _pub, _seq, data, _s in msgs] == [("/a", 5, b'{"v":1}')]
 
 
 def test_registration_rules_and_errors(tmp_path):

@@ -120,6 +120,36 @@ def test_pubsub_in_order(pair):
     assert got == [Delivery(PUT, "robot/1/pose", p) for p in payloads]
 
 
+def test_recv_many_keeps_recvs_order_and_batches_what_is_ready(pair):
+    """The ground station's loop takes its deliveries in batches: the same deliveries in the
+    same order as one recv at a time, liveliness included; in poll mode a batch is everything
+    the last drain of the channels took (more than one message when a burst is waiting)."""
+    a, b = pair
+    a.subscribe("robot/1/pose")
+    ready(a, b, "sub")
+    a.watch_alive("node/**")
+    payloads = [f"msg-{i}".encode() for i in range(300)]
+    for p in payloads[:150]:
+        b.publish("robot/1/pose", p)
+    b.declare_token("node/b")
+    for p in payloads[150:]:
+        b.publish("robot/1/pose", p)
+    got, sizes = [], []
+    deadline = time.monotonic() + 10
+    while len([d for d in got if d.kind == PUT]) < len(payloads) or not any(
+        d.kind == ALIVE and d.key == "node/b" for d in got
+    ):
+        assert time.monotonic() < deadline, f"only {len(got)} deliveries"
+        batch = a.recv_many(0.5)
+        sizes.append(len(batch))
+        got += batch
+    assert [d for d in got if d.kind == PUT] == [Delivery(PUT, "robot/1/pose", p) for p in payloads]
+    assert all(type(d) is Delivery for d in got)
+    assert a.recv_many(0.05) == []  # nothing more: an empty batch after the timeout
+    if a._receive is Receive.POLL:
+        assert max(sizes) > 1
+
+
 def test_wildcard_subscribe(pair):
     a, b = pair
     a.subscribe("robot/*/pose")

@@ -68,6 +68,13 @@ class Bus:
         """Next delivery, or None when ``timeout`` seconds pass without one (0 = poll)."""
         raise NotImplementedError
 
+    def recv_many(self, timeout: float | None = None) -> list:
+        """The next deliveries in the order :meth:`recv` gives them: at least one, waiting up
+        to ``timeout`` seconds for it, plus whatever else the bus holds ready ([] if none came).
+        For a loop whose per-message work is small, so that its checks run once a batch."""
+        first = self.recv(timeout)
+        return [] if first is None else [first]
+
     def declare_token(self, key: str) -> None:
         """Announce this node alive on ``key`` until the bus is closed (liveliness token)."""
         raise NotImplementedError

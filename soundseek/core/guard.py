@@ -390,7 +390,7 @@ class StationGuard(Guard):
 
     def _rule(self, key, msg, tau, rec) -> bool:
         kind = msg.kind
-        c = max(self.world_tick, 0)
+        c = self.world_tick if self.world_tick > 0 else 0
         advance = False
         if kind == "sense":
             if rec is None and self.world_tick >= 0 and tau > self.world_tick + F_GS:

@@ -490,12 +490,14 @@ def ground_station_loop(
         missing = sorted(set(range(n)) - members.agents())
         return f"; agents not here yet: {', '.join(map(str, missing))}" if missing else ""
 
+    handle_raw = gs.handle_raw
     while not gs.done and not stop.flag:
-        d = bus.recv(0.1)
-        if d is not None:
+        # (a batch: the checks below run once per batch, not once per message)
+        for d in bus.recv_many(0.1):
             if d.kind == PUT:
-                gs.handle_raw(d.key, d.payload)
-                watch.started = watch.started or gs.started_run
+                handle_raw(d.key, d.payload)
+                if gs.done:
+                    break
             else:
                 change = members.event(d)
                 watch.event(change)
@@ -521,6 +523,7 @@ def ground_station_loop(
                             gs.recorder.close()
                         return EXIT_INCOMPLETE
                     check_fp = None
+        watch.started = watch.started or gs.started_run
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
             if time.monotonic() - ended_at > end_timeout:

@@ -69,6 +69,7 @@ log = logging.getLogger(__name__)
 
 _CLOSED = object()  # sentinel put in the inbox by close() to wake a blocked recv()
 _OWNER_CACHE_MAX = 4096  # bound on the per-key "first matching subscription" cache
+_delivery = tuple.__new__
 _POLL_BATCH = 4096  # samples taken from one channel per fill in poll mode
 
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
@@ -241,6 +242,19 @@ class ZenohBus(Bus):
             if self._is_first_match(index, delivery):
                 return delivery
 
+    def recv_many(self, timeout: float | None = None) -> list:
+        first = self.recv(timeout)
+        if first is None:
+            return []
+        ready = self._ready
+        if not ready:
+            return [first]
+        # (the rest of the last fill: what further recv calls would return before looking at
+        # the liveliness inbox or the channels again)
+        out = [first, *ready]
+        ready.clear()
+        return out
+
     def _recv_direct(self, timeout: float | None) -> Delivery | None:
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         inbox = self._inbox
@@ -323,7 +337,10 @@ class ZenohBus(Bus):
                         sample = None
                     if sample is None:
                         break
-                    delivery = Delivery(PUT, str(sample.key_expr), sample.payload.to_bytes())
+                    # (Delivery(PUT, key, payload) without the named tuple's Python __new__)
+                    delivery = _delivery(
+                        Delivery, (PUT, str(sample.key_expr), sample.payload.to_bytes())
+                    )
                     if single or self._is_first_match(index, delivery):
                         ready.append(delivery)
             if ready:
