@@ -463,3 +463,63 @@ def test_detection_by_another_agent_grows_the_shared_area():
         assert area_radius(
             w.areas[a, 0, 4], int(area_growths(w.areas[a, 0])), 1.2
         ) == pytest.approx(3.72, rel=1e-14)
+
+
+# --------------------------------------------------------------------------------------------
+# the map while moving (multi.avoid_explored): an extension beyond the paper, off by default
+# --------------------------------------------------------------------------------------------
+
+
+def crossing(avoid: bool, creator: float):
+    """Explorer 0 moving east from (−8, 0) with v̄ = (8, 0) (it would listen next at x ≈ 0),
+    straight at an area of ``creator`` centred at the origin (r_0 3.1); the world as it is
+    when it starts listening, and the x positions it passed."""
+    s = Scenario(kind=MULTI, multi=MultiSource(n_agents=1, avoid_explored=avoid))
+    w = World([(-8.0, 0.0)], [(25.0, 25.0)], scenario=s)
+    x = w.e[0]
+    x["mode"], x["ends"] = MOVEMENT, 1.0
+    x["pmx"], x["pmy"], x["pdx"], x["pdy"] = -8.0, 0.0, -8.0, 0.0
+    x["vbx"], x["vby"], x["vdx"], x["vdy"] = 8.0, 0.0, 0.2, 0.0
+    w.vel[0] = (0.2, 0.0)
+    w.add_area(0, creator, 0.0, 0.0, 0.0, 3.1)
+    xs = []
+
+    def listening():
+        xs.append(w.pos[0, 0])
+        return w.e[0]["mode"] == LISTENING
+
+    w.run_until(listening, max_ticks=20000)
+    return w, np.array(xs)
+
+
+def test_the_paper_rule_drives_through_an_explored_area():
+    w, xs = crossing(avoid=False, creator=1.0)
+    assert math.hypot(*w.pos[0]) < 0.5  # it listens at the area's centre
+
+
+def test_avoid_explored_turns_out_of_an_area_another_explorer_made():
+    w, xs = crossing(avoid=True, creator=1.0)
+    x = w.e[0]
+    # it turned where it entered (one tick of 0.2 m/s and the PD's lag deep at most) and went
+    # back out along the ray from the centre, at the paper's escape speed k_r' r: it listens
+    # only outside, k_r' r = 3.41 m from where it turned
+    assert xs.max() < -3.1 + 0.3
+    assert math.hypot(*w.pos[0]) > 3.1
+    assert (x["vbx"], x["vby"]) == pytest.approx((-1.1 * 3.1, 0.0), abs=1e-9)
+    assert x["pmx"] == pytest.approx(-3.1, abs=0.3) and x["switches"] == 1
+
+
+def test_avoid_explored_leaves_the_explorers_own_areas_to_the_paper_rule():
+    _w, xs_own = crossing(avoid=True, creator=0.0)
+    _w, xs_paper = crossing(avoid=False, creator=0.0)
+    assert np.array_equal(xs_own, xs_paper)
+
+
+def test_avoid_explored_is_off_by_default_and_out_of_the_fingerprint():
+    s = Scenario()
+    assert s.multi.avoid_explored is False and kernel_params(s)["avoid"][0] == 0.0
+    assert "avoid_explored" not in s.to_dict()["multi"]
+    on = s.replace(multi__avoid_explored=True)
+    assert on.to_dict()["multi"]["avoid_explored"] is True
+    assert on.fingerprint() != s.fingerprint() and kernel_params(on)["avoid"][0] == 1.0
+    assert Scenario.from_dict(on.to_dict()) == on

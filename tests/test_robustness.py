@@ -38,7 +38,7 @@ def _env() -> dict:
 
 def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     names = [c[0] for c in robustness.configs()]
-    assert names[0] == "clean" and len(names) == len(set(names)) == 30
+    assert names[0] == "clean" and len(names) == len(set(names)) == 36
     assert {"no comm", "team 1", "team 2", "team 8", "partition 120 s", "bursty 0.8"} <= set(names)
     assert {"common 8: no comm", "clustered 4: loss 0.8", "team 8: no comm"} <= set(names)
     assert [c[0] for c in robustness.select("dropout")] == names[:16]
@@ -59,6 +59,14 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
             ("team 8: loss 0.8", "team 8")} <= set(pairs)  # fmt: skip
     assert all(a != b for a, b in pairs) and len(pairs) == len(set(pairs))
     assert robustness.comparisons(["clean", "bursty 0.5"]) == [("bursty 0.5", "clean")]
+    # the map while moving: against the paper's rule, with and without communication
+    assert {("avoid 4: clean", "clean"), ("avoid 4: clean", "no comm"),
+            ("avoid 8: clean", "team 8"), ("avoid 8: clean", "team 8: no comm"),
+            ("avoid common 8: clean", "common 8: no comm")} <= set(pairs)  # fmt: skip
+    assert [c[0] for c in robustness.select("avoid clustered 4: clean")] == [
+        "clustered 4: clean", "clustered 4: no comm", "avoid clustered 4: clean",
+    ]  # fmt: skip
+    assert [c[0] for c in robustness.select("avoid")][-6:] == names[-6:]
     for _title, members, base in robustness.panels(names):
         assert base in members and len(members) > 1
     assert robustness.panels(["team 8", "clean"]) == [
@@ -106,6 +114,23 @@ def test_the_settings_where_sharing_can_matter():
         spread.append(pts.std(axis=0, ddof=1).mean())
     # one cluster of SD 5 m, against uniform sources' SD of 50/√12 = 14.4 m
     assert 3.5 < np.mean(spread) < 6.0
+
+
+def test_the_map_while_moving_is_the_paper_rule_without_communication():
+    """``avoid …`` runs turn only out of areas others made, so with every map message lost
+    they are the paper's runs exactly (the same digest), and with sharing they differ; the
+    paper's rule itself is untouched by the option being there (the pinned digests)."""
+    from soundseek.runtime.engines.memory import run_memory
+
+    def digest(setting, loss):
+        s = robustness.scenario("dropout", 0, 2, 4, 200.0, setting)
+        plan = parse_faults(robustness._doc(loss, 1.0, 0.0, 4, 200.0), 4, 200.0)
+        return run_memory(s, run="avoid", faults=plan)["digest"]
+
+    assert digest("common+avoid", 1.0) == digest("common", 1.0)
+    assert digest("common+avoid", 0.0) != digest("common", 0.0)
+    s = robustness.scenario("dropout", 0, 2, 4, 200.0, "common+avoid")
+    assert s.multi.avoid_explored and s.multi.start_half_side == robustness.COMMON_HALF_SIDE
 
 
 class _Tty(io.StringIO):

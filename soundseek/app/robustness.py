@@ -64,7 +64,8 @@ PRESETS = {
     "long": (5, 2000.0, 100, 5, 450.0),
 }
 SETTINGS = ("corners", "common", "clustered")
-GROUPS = ("dropout", "sharing")
+AVOID = "+avoid"  #: a setting's suffix: the explorers use ``multi.avoid_explored``
+GROUPS = ("dropout", "sharing", "avoid")
 
 BASE_HEADER = [
     "preset",
@@ -146,11 +147,29 @@ def configs() -> list:
         for n in (4, 8):
             for comm in ("clean", "loss 0.8", "no comm"):
                 out.append((f"{setting} {n}: {comm}", n, *_comm(comm), 0.0, setting, "sharing"))
+    for setting in SETTINGS:
+        for n in (4, 8):
+            name = f"avoid {n}: clean" if setting == "corners" else f"avoid {setting} {n}: clean"
+            out.append((name, n, 0.0, 1.0, 0.0, setting + AVOID, "avoid"))
     return out
 
 
+def _paper_twin(name: str, comm: str) -> str:
+    """The paper's-rule configuration of an ``avoid …`` one's team and setting, under ``comm``
+    (clean or no comm)."""
+    prefix = name.split(":")[0][len("avoid ") :]  # "4", "8", "common 4", ...
+    if " " in prefix:
+        return f"{prefix}: {comm}"
+    if prefix == "4":
+        return comm
+    return f"team {prefix}" if comm == "clean" else f"team {prefix}: {comm}"
+
+
 def base_of(name: str) -> str:
-    """The configuration a configuration is compared with (same team and setting, clean)."""
+    """The configuration a configuration is compared with (same team and setting, clean; for
+    ``avoid …``, the same team and setting under the paper's rule)."""
+    if name.startswith("avoid "):
+        return _paper_twin(name, "clean")
     if ":" in name:
         prefix = name.split(":")[0]
         return "team 8" if prefix == "team 8" else f"{prefix}: clean"
@@ -160,12 +179,18 @@ def base_of(name: str) -> str:
 def comparisons(names: list) -> list:
     """(configuration, base) of every paired comparison the report makes among ``names``:
     each against its clean base; bursty against independent loss at the same rate; each
-    setting's clean team against the corners' team of that size; team 8 against team 4."""
+    setting's clean team against the corners' team of that size; team 8 against team 4; the
+    map while moving (``avoid …``) against the paper's rule with and without communication
+    (with no map message, the two rules are the same: an explorer's replica then holds only
+    its own areas, which it never turns out of)."""
     out = []
     for n in names:
         b = base_of(n)
         if n != b:
             out.append((n, b))
+        if n.startswith("avoid "):
+            out.append((n, _paper_twin(n, "no comm")))
+            continue
         if n.startswith("bursty "):
             out.append((n, "loss " + n.split()[1]))
         if n.endswith(": clean"):
@@ -190,6 +215,15 @@ def panels(names: list) -> list:
         for n in (4, 8):
             names_ = [f"{setting} {n}: {x}" for x in ("clean", "loss 0.8", "no comm")]
             out.append((f"{what}, team {n}", names_, names_[0]))
+    for setting, what in (
+        ("corners", "corners"),
+        ("common", "common start"),
+        ("clustered", "clustered sources"),
+    ):
+        for n in (4, 8):
+            avoid = f"avoid {n}: clean" if setting == "corners" else f"avoid {setting} {n}: clean"
+            names_ = [_paper_twin(avoid, "clean"), avoid, _paper_twin(avoid, "no comm")]
+            out.append((f"the map while moving, {what}, team {n}", names_, names_[0]))
     out = [(t, [n for n in ns if n in names], b) for t, ns, b in out if b in names]
     return [p for p in out if len(p[1]) > 1]  # a base alone compares nothing
 
@@ -212,6 +246,7 @@ def select(names: str | None) -> list:
         raise SweepError("no configuration given")
     chosen = {c[0] for c in every if c[0] in wanted or c[6] in wanted}
     chosen |= {base_of(n) for n in chosen}
+    chosen |= {_paper_twin(n, "no comm") for n in chosen if n.startswith("avoid ")}
     return [c for c in every if c[0] in chosen]
 
 
@@ -277,7 +312,9 @@ def _doc(
 def scenario(
     preset: str, run: int, seed: int, agents: int = 4, duration=None, setting: str = "corners"
 ) -> Scenario:
-    """The scenario of run ``run`` (seed ``seed``) of a preset, in a setting."""
+    """The scenario of run ``run`` (seed ``seed``) of a preset, in a setting (one of
+    :data:`SETTINGS`, with :data:`AVOID` after it for ``multi.avoid_explored``)."""
+    setting, avoid, _ = setting.partition(AVOID)
     sources, dur, period, _k, _start = PRESETS[preset]
     n = sources if sources is not None else 3 + run % 6
     changes = dict(
@@ -290,6 +327,8 @@ def scenario(
         changes["multi__start_half_side"] = COMMON_HALF_SIDE
     elif setting == "clustered":
         changes["multi__targets"] = clustered_sources(seed, n)
+    if avoid:
+        changes["multi__avoid_explored"] = True
     return Scenario(seed=seed).replace(**changes)
 
 

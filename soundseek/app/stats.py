@@ -497,7 +497,9 @@ def colour(name: str) -> str:
     """The colour of a configuration, the same in every panel and figure: by its communication
     (clean black, independent loss blues, bursty oranges, partitions purples, no comm red;
     darker = more loss or longer), team sizes greens; a setting's ``X: loss 0.8`` has the
-    colour of ``loss 0.8``."""
+    colour of ``loss 0.8``; the map while moving (``avoid …``, an extension) teal."""
+    if name.startswith("avoid "):
+        return "#17becf"
     comm = name.split(":")[-1].strip()
     if comm == "clean":
         return "#222222"

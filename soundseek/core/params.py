@@ -114,6 +114,9 @@ class MultiSource:
     duration: float = 1000.0  #: run length [s]
     targets: tuple | None = None  #: explicit target positions; None = drawn from the seed
     max_areas: int = 4096  #: capacity of the explored-area replica
+    #: an extension beyond the paper, off by default: a moving explorer that enters an area
+    #: another explorer created (in its replica) turns out of it (docs/robustness.md)
+    avoid_explored: bool = False
 
 
 @dataclass(frozen=True)
@@ -184,11 +187,14 @@ class Scenario:
         return dataclasses.replace(self, **top)
 
     def to_dict(self) -> dict:
-        """The scenario as plain data; the default (ideal) sensing is left out, so an ideal
-        scenario reads, and fingerprints, as it did before audio sensing existed."""
+        """The scenario as plain data; the default (ideal) sensing and the paper's moving rule
+        are left out, so such a scenario reads, and fingerprints, as it did before audio
+        sensing and ``multi.avoid_explored`` existed."""
         d = _plain(dataclasses.asdict(self))
         if self.sensing == Sensing():
             del d["sensing"]
+        if not self.multi.avoid_explored:  # (so is the paper's moving rule)
+            del d["multi"]["avoid_explored"]
         return d
 
     def to_json(self) -> str:
@@ -241,7 +247,8 @@ KERNEL_PARAMS = np.dtype(
             "kr",
             "kr_prime",
             "r0",
-            "mu_s_thresh",  # scenario 2
+            "mu_s_thresh",
+            "avoid",  # scenario 2 (avoid: 1.0 with multi.avoid_explored)
             "ts",
             "dt",
             "w0",
@@ -277,6 +284,7 @@ def kernel_params(s: Scenario) -> np.ndarray:
         kr_prime=m.kr_prime,
         r0=m.r0,
         mu_s_thresh=m.mu_s_thresh,
+        avoid=1.0 if m.avoid_explored else 0.0,
         ts=ph.ts,
         dt=ph.steps_per_period * ph.ts,
         w0=ph.w0,
@@ -378,6 +386,13 @@ class MultiFile(_File):
     duration: Positive = MultiSource.duration
     targets: tuple[Point, ...] | None = MultiSource.targets
     max_areas: Annotated[int, msgspec.Meta(ge=16)] = MultiSource.max_areas
+    avoid_explored: Annotated[
+        bool,
+        msgspec.Meta(
+            description="an extension beyond the paper (off by default): while moving, an "
+            "explorer that enters an area another explorer created turns out of it"
+        ),
+    ] = MultiSource.avoid_explored
 
 
 class SensingFile(_File):

@@ -21,9 +21,9 @@ from soundseek.model.modes import MOVEMENT
 
 
 @kernel
-def explorer_needs_measurement(e, a, pos, prm):
+def explorer_needs_measurement(e, a, pos, maps, prm):
     """The first half of a tick: False (and the reference advanced) while coasting."""
-    return not explorer_coast(e, a, pos, prm)
+    return not explorer_coast(e, a, pos, maps, prm)
 
 
 @kernel
@@ -45,7 +45,7 @@ def audio_explorer_tick(front, frame, e, w, esc, maps, prm):
     :class:`~soundseek.model.exploration.Senses`, of which the position and velocity are read)
     with the front end ``front`` on ``frame`` (6 × frame_len; None: no measurement this period);
     returns (u_x, u_y)."""
-    if explorer_needs_measurement(e, 0, w.pos, prm) and frame is not None:
+    if explorer_needs_measurement(e, 0, w.pos, maps, prm) and frame is not None:
         s, theta = front.explorer_measurement(frame)
         explorer_listen_measured(e, 0, s, theta, w.pos, esc, maps, prm)
     return explorer_command(e, 0, w.pos, w.vel, prm)

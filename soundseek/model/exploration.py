@@ -470,22 +470,63 @@ def explorer_tick(e, a, m, w, noise, esc, maps, prm):
     Advances ``noise.pos[a]``/``esc.pos[a]``; returns (u_x, u_y). An explored-area change made
     here is flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
-    if not explorer_coast(e, a, w.pos, prm):
+    if not explorer_coast(e, a, w.pos, maps, prm):
         explorer_listen(e, a, m, w, noise, esc, maps, prm)
     return explorer_command(e, a, w.pos, w.vel, prm)
 
 
 @kernel
-def explorer_coast(e, a, pos, prm):
-    """The common tick: moving and no switch due, so the reference just advances (True then)."""
+def explorer_coast(e, a, pos, maps, prm):
+    """The common tick: moving and no switch due, so the reference just advances (True then).
+    With ``multi.avoid_explored`` a moving explorer first turns out of an area it enters
+    (:func:`explorer_avoid`)."""
     x = e[a]
     x["just"] = 0.0
     x["event"] = EVENT_NONE
+    if x["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
+        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps, prm)
     if x["mode"] == MOVEMENT and not explorer_switch_due(e, a, pos[a, 0], pos[a, 1], prm):
         x["pdx"] += x["vdx"] * prm[0]["dt"]
         x["pdy"] += x["vdy"] * prm[0]["dt"]
         return True
     return False
+
+
+@kernel
+def explorer_avoid(e, a, px, py, maps, prm):
+    """An extension beyond the paper (``multi.avoid_explored``; the paper reads the shared map
+    only when a listening ends): moving explorer a at (px, py) has entered an area another
+    explorer created, as its replica ``maps`` holds it, and its movement did not start in that
+    area. It turns out: v̄ becomes k_r' r along the ray from the area's centre through it (the
+    paper's escape speed, without the random direction), and its movement starts anew from
+    here, so it listens again only once outside. Returns whether it turned."""
+    x = e[a]
+    p = prm[0]
+    areas = maps.areas[a]
+    row, r = containing_area(areas, maps.counts[a], px, py, p["kr"])
+    if row < 0 or areas[row, _CREATOR] == x["id"]:
+        return False
+    cx, cy = areas[row, _CX], areas[row, _CY]
+    sx, sy = x["pmx"] - cx, x["pmy"] - cy
+    if (
+        sx * sx + sy * sy <= r * r
+    ):  # it started inside: turned already, or escaping after a listening
+        return False
+    dx, dy = px - cx, py - cy
+    d = math.sqrt(dx * dx + dy * dy)
+    if d > 0.0:
+        ux, uy = dx / d, dy / d
+    else:  # at the very centre: straight back where it came from
+        ux, uy = -x["vdx"] / p["c"], -x["vdy"] / p["c"]
+    x["vbx"] = p["kr_prime"] * r * ux
+    x["vby"] = p["kr_prime"] * r * uy
+    x["pmx"] = px
+    x["pmy"] = py
+    x["pdx"] = px
+    x["pdy"] = py
+    x["vdx"] = p["c"] * ux
+    x["vdy"] = p["c"] * uy
+    return True
 
 
 @kernel
