@@ -247,16 +247,25 @@ def test_statistics_are_paired():
     assert cells in text
 
 
+#: the committed sweeps: directory under results/robustness -> (preset, runs)
+COMMITTED = {"": ("dropout", 36 * 20)}
+
+
 def test_the_committed_tables_recompute_from_the_committed_csv():
-    """results/robustness/robustness_tables.md is what --report makes of the committed CSV,
-    and every table line of the results README is one of its lines."""
-    out = ROOT / "results" / "robustness"
-    head, rows = robustness.read_report(out / "robustness.csv")
-    assert len(rows) == 320
-    text = stats.format_tables(rows, head, robustness.comparisons(stats.configurations(rows, head)))
-    assert text == (out / "robustness_tables.md").read_text()
-    lines = set(text.splitlines())
-    readme = [ln for ln in (out / "README.md").read_text().splitlines() if ln.startswith("| ")]
+    """Each committed sweep's robustness_tables.md is what --report makes of its CSV (every
+    configuration at every seed), and every table line of the results README is one of their
+    lines."""
+    root = ROOT / "results" / "robustness"
+    lines: set = set()
+    for sub, (preset, runs) in COMMITTED.items():
+        out = root / sub
+        head, rows = robustness.read_report(out / "robustness.csv")
+        assert len(rows) == runs and {r[0] for r in rows} == {preset}
+        names = stats.configurations(rows, head)
+        text = stats.format_tables(rows, head, robustness.comparisons(names))
+        assert text == (out / "robustness_tables.md").read_text()
+        lines |= set(text.splitlines())
+    readme = [ln for ln in (root / "README.md").read_text().splitlines() if ln.startswith("| ")]
     assert readme and all(ln in lines for ln in readme)
 
 
