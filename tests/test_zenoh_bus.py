@@ -150,6 +150,47 @@ def test_recv_many_keeps_recvs_order_and_batches_what_is_ready(pair):
         assert max(sizes) > 1
 
 
+def test_take_waits_at_most_its_timeout_and_wakes_for_a_put():
+    """The inbox's timed wait (issue 24's realtime hang: ``SimpleQueue.get(timeout)`` could wait
+    forever after a delivery on a loaded machine; ``benchmarks/probe_simplequeue.py``): an item
+    at once; on an empty queue, whether its lock is free (after a delivery) or not, Empty after
+    about the timeout; a put from another thread ends the wait."""
+    import queue
+
+    from soundseek.runtime.transport.zenoh_bus import take
+
+    q = queue.SimpleQueue()
+    q.put(1)
+    assert take(q, 0.5) == 1
+    for _ in range(3):  # after a delivery (the lock free), then after timeouts (it held)
+        t0 = time.monotonic()
+        with pytest.raises(queue.Empty):
+            take(q, 0.05)
+        assert 0.04 <= time.monotonic() - t0 < 1.0
+    q.put(2)
+    assert take(q, 0.05) == 2
+    threading.Timer(0.1, q.put, args=(3,)).start()
+    t0 = time.monotonic()
+    assert take(q, 5.0) == 3
+    assert time.monotonic() - t0 < 2.0
+
+
+@pytest.mark.slow
+def test_take_never_hangs_on_a_loaded_core():
+    """The probe of the hang (benchmarks/probe_simplequeue.py): a consumer that takes a message,
+    works 200 µs and waits 20 µs on the empty inbox, on one core with three busy processes, for
+    120 s. ``SimpleQueue.get(timeout)`` itself hung 10 times in 240 s so on this machine
+    (benchmarks/HISTORY.md): were ``take`` no better, 120 s would show a hang with probability
+    1 − e^(−5) ≈ 0.99. ``take`` must never hang."""
+    r = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "probe_simplequeue.py"), "--wait", "take",
+         "--seconds", "120", "--cpu", str(max(os.sched_getaffinity(0)))],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert " 0 hung" in r.stdout
+
+
 def test_wildcard_subscribe(pair):
     a, b = pair
     a.subscribe("robot/*/pose")

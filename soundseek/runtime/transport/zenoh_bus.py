@@ -68,6 +68,26 @@ from soundseek.runtime.transport.zconfig import make_config
 log = logging.getLogger(__name__)
 
 _CLOSED = object()  # sentinel put in the inbox by close() to wake a blocked recv()
+
+
+def take(inbox: queue.SimpleQueue, timeout: float):
+    """The next item of ``inbox`` (one consumer), waiting at most ``timeout`` seconds (> 0);
+    raises ``queue.Empty`` when none came.
+
+    ``SimpleQueue.get(timeout=...)`` alone can wait forever: when its first, non-blocking
+    try takes the queue's free internal lock and the queue is still empty, it recomputes
+    the time left, and if the thread was descheduled past the deadline by a microsecond or
+    more in between (a loaded machine), that is negative, which the lock takes as "no
+    timeout" (CPython's ``_queuemodule.c``, 3.11 here; ``threading.Lock`` checks for it).
+    The realtime world hung so, waiting for a message that never came. ``get_nowait`` first
+    leaves that lock held by this consumer, so the timed get's only wait is on it with the
+    whole, positive timeout, until a put releases it (with an item) or the time is up."""
+    try:
+        return inbox.get_nowait()
+    except queue.Empty:
+        return inbox.get(timeout=timeout)
+
+
 _OWNER_CACHE_MAX = 4096  # bound on the per-key "first matching subscription" cache
 _delivery = tuple.__new__
 _POLL_BATCH = 4096  # samples taken from one channel per fill in poll mode
@@ -229,9 +249,7 @@ class ZenohBus(Bus):
                 else:
                     remaining = deadline - time.monotonic()
                     item = (
-                        self._inbox.get(timeout=remaining)
-                        if remaining > 0
-                        else self._inbox.get_nowait()
+                        take(self._inbox, remaining) if remaining > 0 else self._inbox.get_nowait()
                     )
             except queue.Empty:
                 return None
