@@ -314,9 +314,25 @@ def test_report_and_resume_refuse_a_foreign_csv_in_one_line(tmp_path):
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "robustness.csv").write_text("a,b\n1,2\n")
     (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "robustness.csv").write_text(old.read_text())
+    # a CSV as the first study wrote it: the committed one without the columns it lacked
+    rows = [
+        r
+        for r in csv.DictReader(io.StringIO(old.read_text()))
+        if r["config"] in ("clean", "no comm")
+    ]
+    first = [c for c in rows[0] if c not in robustness.NEW_COLUMNS]
+    text = io.StringIO()
+    w = csv.DictWriter(text, first, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    (tmp_path / "old" / "robustness.csv").write_text(text.getvalue())
     for out, args, says in cases:
         r = _cli("robustness", "--out", out, *args, env=_env(), timeout=120)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and says in lines[0], r.stderr
-    assert (tmp_path / "old" / "robustness.csv").read_text() == old.read_text()
+    assert (tmp_path / "old" / "robustness.csv").read_text() == text.getvalue()
+    # ... and such a CSV still reports (the columns it lacks empty, or from its preset)
+    r = _cli("robustness", "--out", tmp_path / "old", "--report", env=_env(), timeout=300)
+    assert r.returncode == 0, r.stderr
+    tables = (tmp_path / "old" / "robustness_tables.md").read_text()
+    assert "| no comm | clean | 6 of 20 (4↑ 2↓) | +0.100 |" in tables

@@ -501,28 +501,9 @@ def ground_station_loop(
             else:
                 change = members.event(d)
                 watch.event(change)
-                if change and change.role == "agent":
-                    gs.member_changed(change.ident, change.alive)
-                elif change and change.role == "refused" and change.alive and 0 <= change.ident < n:
-                    gs.refused(change.ident, "its scenario differs from the world's")
-                    run_description.say(
-                        "ground-station",
-                        f"agent {change.ident} refused the run: its scenario differs from the "
-                        "world's; the run will be incomplete",
-                    )
-                elif change and change.role == "world" and change.alive and check_fp is not None:
-                    got = run_description.query(bus, run, timeout=1.0)
-                    if got is not None and got.scenario.fingerprint() != check_fp:
-                        run_description.say(
-                            "ground-station",
-                            f"this host's scenario differs from the world's (fingerprint "
-                            f"{check_fp} here, {got.scenario.fingerprint()} there): give every "
-                            "process the same scenario, or none (it is fetched from the world)",
-                        )
-                        if gs.recorder is not None:
-                            gs.recorder.close()
-                        return EXIT_INCOMPLETE
-                    check_fp = None
+                check_fp, rc = _station_member(bus, gs, run, change, check_fp)
+                if rc is not None:
+                    return rc
         watch.started = watch.started or gs.started_run
         if gs.end is not None and not gs.done:
             ended_at = ended_at or time.monotonic()
@@ -547,6 +528,36 @@ def ground_station_loop(
     if not gs.done:
         return 1
     return EXIT_INCOMPLETE if gs.summary.get("incomplete") else 0
+
+
+def _station_member(bus, gs, run: str, change, check_fp):
+    """What a membership change means to the station: (the fingerprint still to check against
+    the world's, the status to exit with now or None)."""
+    if not change:
+        return check_fp, None
+    if change.role == "agent":
+        gs.member_changed(change.ident, change.alive)
+    elif change.role == "refused" and change.alive and 0 <= change.ident < gs.s.n_agents:
+        gs.refused(change.ident, "its scenario differs from the world's")
+        run_description.say(
+            "ground-station",
+            f"agent {change.ident} refused the run: its scenario differs from the world's; the "
+            "run will be incomplete",
+        )
+    elif change.role == "world" and change.alive and check_fp is not None:
+        got = run_description.query(bus, run, timeout=1.0)
+        if got is not None and got.scenario.fingerprint() != check_fp:
+            run_description.say(
+                "ground-station",
+                f"this host's scenario differs from the world's (fingerprint {check_fp} here, "
+                f"{got.scenario.fingerprint()} there): give every process the same scenario, or "
+                "none (it is fetched from the world)",
+            )
+            if gs.recorder is not None:
+                gs.recorder.close()
+            return None, EXIT_INCOMPLETE
+        return None, None
+    return check_fp, None
 
 
 # ------------------------------------------------------------------ whole processes
