@@ -102,7 +102,7 @@ def test_keys_and_their_kinds():
     assert wire.kind_of_key(RUN, "soundseek/r1/agent/x/cmd") is None
     with pytest.raises(ValueError):
         wire.prefix("bad/run")
-    # the answers are kept per key: asked for another run, the same key is that run's answer
+    # (the answers are cached): asked for another run, the same key is that run's answer
     key = wire.key_cmd(RUN, 2)
     assert wire.kind_of_key(RUN, key) == ("cmd", 2)
     assert wire.kind_of_key("r2", key) is None

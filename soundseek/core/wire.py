@@ -171,20 +171,6 @@ _AGENT_KEYS = ("cmd", "status", "final", "lost")  # agent/<id>/<kind>
 @functools.lru_cache(maxsize=4096)
 def kind_of_key(run: str, key: str) -> tuple | None:
     """(kind, agent id or None) for a data key of this run, None if it is not one."""
-    hit = _KEY_KINDS.get(key)
-    if hit is not None and hit[0] == run:
-        return hit[1]
-    info = _kind_of_key(run, key)
-    if len(_KEY_KINDS) < _KEY_KINDS_MAX:  # (a run's keys are few; made-up ones are not kept)
-        _KEY_KINDS[key] = (run, info)
-    return info
-
-
-_KEY_KINDS: dict = {}  # key -> (run, kind_of_key(run, key)), the last run asked
-_KEY_KINDS_MAX = 65536
-
-
-def _kind_of_key(run: str, key: str) -> tuple | None:
     p = prefix(run) + "/"
     if not key.startswith(p):
         return None
