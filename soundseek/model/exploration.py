@@ -495,11 +495,12 @@ def explorer_coast(e, a, pos, maps, prm):
 @kernel
 def explorer_avoid(e, a, px, py, maps, prm):
     """An extension beyond the paper (``multi.avoid_explored``; the paper reads the shared map
-    only when a listening ends): moving explorer a at (px, py) has entered an area another
-    explorer created, as its replica ``maps`` holds it, and its movement did not start in that
-    area. It turns out: v̄ becomes k_r' r along the ray from the area's centre through it (the
-    paper's escape speed, without the random direction), and its movement starts anew from
-    here, so it listens again only once outside. Returns whether it turned."""
+    only when a listening ends). If moving explorer a at (px, py) is inside an area another
+    explorer created (the nearest area containing it, :func:`containing_area`, in its replica
+    ``maps``) and its movement did not start in that area, it turns out: v̄ becomes k_r' r
+    along the ray from the area's centre through it (the paper's escape speed, without the
+    random direction), and its movement starts anew from here, so it listens again only once
+    outside. Returns whether it turned."""
     x = e[a]
     p = prm[0]
     areas = maps.areas[a]
@@ -508,9 +509,8 @@ def explorer_avoid(e, a, px, py, maps, prm):
         return False
     cx, cy = areas[row, _CX], areas[row, _CY]
     sx, sy = x["pmx"] - cx, x["pmy"] - cy
-    if (
-        sx * sx + sy * sy <= r * r
-    ):  # it started inside: turned already, or escaping after a listening
+    # started inside it: turned already, or escaping after a listening
+    if sx * sx + sy * sy <= r * r:
         return False
     dx, dy = px - cx, py - cy
     d = math.sqrt(dx * dx + dy * dy)
