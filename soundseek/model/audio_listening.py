@@ -12,6 +12,7 @@ from __future__ import annotations
 from soundseek.core.jit import kernel
 from soundseek.model.estimation import listening_done, rbe_update
 from soundseek.model.exploration import (
+    explorer_avoid,
     explorer_coast,
     explorer_command,
     listening_end,
@@ -23,7 +24,9 @@ from soundseek.model.modes import MOVEMENT
 @kernel
 def explorer_needs_measurement(e, a, pos, maps, prm):
     """The first half of a tick: False (and the reference advanced) while coasting."""
-    return not explorer_coast(e, a, pos, maps, prm)
+    if e[a]["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
+        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps, prm)
+    return not explorer_coast(e, a, pos, prm)
 
 
 @kernel

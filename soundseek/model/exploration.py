@@ -470,21 +470,19 @@ def explorer_tick(e, a, m, w, noise, esc, maps, prm):
     Advances ``noise.pos[a]``/``esc.pos[a]``; returns (u_x, u_y). An explored-area change made
     here is flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
-    if not explorer_coast(e, a, w.pos, maps, prm):
+    if e[a]["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
+        explorer_avoid(e, a, w.pos[a, 0], w.pos[a, 1], maps, prm)
+    if not explorer_coast(e, a, w.pos, prm):
         explorer_listen(e, a, m, w, noise, esc, maps, prm)
     return explorer_command(e, a, w.pos, w.vel, prm)
 
 
 @kernel
-def explorer_coast(e, a, pos, maps, prm):
-    """The common tick: moving and no switch due, so the reference just advances (True then).
-    With ``multi.avoid_explored`` a moving explorer first turns out of an area it enters
-    (:func:`explorer_avoid`)."""
+def explorer_coast(e, a, pos, prm):
+    """The common tick: moving and no switch due, so the reference just advances (True then)."""
     x = e[a]
     x["just"] = 0.0
     x["event"] = EVENT_NONE
-    if x["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
-        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps, prm)
     if x["mode"] == MOVEMENT and not explorer_switch_due(e, a, pos[a, 0], pos[a, 1], prm):
         x["pdx"] += x["vdx"] * prm[0]["dt"]
         x["pdy"] += x["vdy"] * prm[0]["dt"]
