@@ -86,6 +86,9 @@ def unmet(nodeid: str, name: str, reason: str):
 
 def pytest_configure(config):
     required_names()  # a misspelt switch stops the run before any test
+    from soundseek.runtime.processes.kernel_cache import drop_stale_kernels
+
+    drop_stale_kernels()  # the tests run the kernels as the sources are now, not as cached
     config.addinivalue_line(
         "markers",
         "needs(*names): realism requirements (netns, netem, packet_loss, link_delay) probed at "

@@ -202,3 +202,49 @@ def test_a_node_process_runs_its_kernels_without_importing_scipy_or_cffi():
     )
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["[]", "imported"], r.stdout
+
+
+def test_the_kernel_modules_are_every_module_that_defines_a_kernel():
+    """The stamp hashes these modules' sources and the refresh drops their indexes: a module
+    with a kernel left out would keep its machine code through an edit."""
+    import importlib.util
+    import re
+
+    found = set()
+    for package in kernel_cache.PACKAGES:
+        root = Path(importlib.util.find_spec(package).origin).parent
+        for path in root.rglob("*.py"):
+            if re.search(r"^@kernel\b", path.read_text(), re.M):
+                rel = path.relative_to(root.parent).with_suffix("")
+                found.add(".".join(rel.parts))
+    assert found == set(kernel_cache.KERNEL_MODULES)
+
+
+def test_changed_kernel_sources_drop_every_index_and_stamp(tmp_path, monkeypatch):
+    """numba checks a cached kernel against its own file only: the batch engine's loop, whose
+    file did not change, would keep the machine code of callees that did. A change of any
+    kernel module's source drops every index (each kernel compiles again) and every kind's
+    stamp; unchanged sources drop nothing."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    d, stem = _index_dir(tmp_path, "soundseek.runtime.engines.batch")
+    d.mkdir(parents=True)
+    index = d / f"{stem}._multi_loop-231.py311.nbi"
+    stamp = tmp_path / "soundseek-kernels-multi.json"
+    note = tmp_path / "soundseek-kernels-sources.json"
+
+    def cache_of_other_sources():
+        index.write_bytes(b"an index")
+        stamp.write_text(json.dumps({"fingerprint": kernel_cache.fingerprint("multi")}))
+
+    cache_of_other_sources()  # no note yet: of unknown sources
+    assert kernel_cache.drop_stale_kernels() == [index]
+    assert not index.exists() and not stamp.exists() and note.exists()
+
+    cache_of_other_sources()  # compiled from the sources noted: kept
+    assert kernel_cache.drop_stale_kernels() == []
+    assert index.exists() and kernel_cache.is_warm("multi")
+
+    note.write_text(json.dumps({"fingerprint": "of the sources before an edit"}))
+    assert kernel_cache.drop_stale_kernels() == [index]
+    assert not index.exists() and not kernel_cache.is_warm("multi")
+    assert json.loads(note.read_text()) == {"fingerprint": kernel_cache.sources_fingerprint()}

@@ -536,6 +536,7 @@ def robustness(
     """Run (or finish) the sweep into ``out_dir``; returns every row (as CSV strings) in
     configuration order. ``duration`` overrides the preset's (short runs for tests)."""
     from soundseek.runtime.engines.pool import open_pool
+    from soundseek.runtime.processes.kernel_cache import drop_stale_kernels
 
     _check(preset, seeds)
     chosen = select(names)
@@ -558,6 +559,7 @@ def robustness(
         key=lambda j: (j[2], order[(j[0], j[1], j[2], j[3])]),
     )
     pool = open_pool(cluster, jobs)  # before any file is touched: a bad address changes nothing
+    drop_stale_kernels()  # (numba does not see a callee's edit in a cached caller)
     err = stream if stream is not None else sys.stderr
     warning = warn_duration(preset, duration)
     if warning:

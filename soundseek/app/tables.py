@@ -69,7 +69,9 @@ def _pool_map(fn, jobs, n_jobs, label, cluster=None):
     """fn over jobs on local processes or a Dask cluster (:mod:`soundseek.runtime.engines.pool`); the
     results in the jobs' order."""
     from soundseek.runtime.engines.pool import open_pool
+    from soundseek.runtime.processes.kernel_cache import drop_stale_kernels
 
+    drop_stale_kernels()  # (numba does not see a callee's edit in a cached caller)
     pool = open_pool(cluster, n_jobs)
     prog = Progress(len(jobs), f"{label} [{pool.workers()} workers]")
     got = {}

@@ -13,9 +13,15 @@ a node of that kind calls), and writes a stamp; the nodes then load the kernels 
 A hand-started node does the same before its warm-up, under a file lock, so that nodes started
 together on one host compile once. The stamp records what the cache was compiled from (the
 kernel modules' sources, the packages' module names, numba's and Python's versions): a change
-of any of them, or another cache directory, is a cold cache again. A cold cache first drops the
-kernel indexes that no longer unpickle (one of another layout names a module that is gone, and
-numba fails on it instead of compiling again).
+of any of them, or another cache directory, is a cold cache again.
+
+numba checks a cached kernel against its own source file only, not against the kernels it calls:
+after an edit of ``exploration.py`` the batch engine's loop (``batch.py``, unchanged) would load
+its old machine code, with the old callees compiled in. So a cold cache first drops every kernel
+index when the kernel modules' sources changed since the cache was last refreshed
+(:func:`drop_stale_kernels`, also called before a sweep or a table), and otherwise the indexes
+that no longer unpickle (one of another layout names a module that is gone, and numba fails on
+it instead of compiling again).
 """
 
 from __future__ import annotations
@@ -32,10 +38,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-#: the modules that define kernels (``soundseek.core.jit.kernel``)
+#: the modules that define kernels (``soundseek.core.jit.kernel``; a test keeps it complete)
 KERNEL_MODULES = (
     "soundseek.core.content",
     "soundseek.model.acoustics",
+    "soundseek.model.audio",
+    "soundseek.model.audio_listening",
     "soundseek.model.control",
     "soundseek.model.dynamics",
     "soundseek.model.estimation",
@@ -43,6 +51,7 @@ KERNEL_MODULES = (
     "soundseek.model.formation",
     "soundseek.model.measurement",
     "soundseek.model.metrics",
+    "soundseek.runtime.engines.batch",
     "world.node",
 )
 
@@ -70,8 +79,15 @@ def fingerprint(kind: str) -> str:
     """What a warm cache for ``kind`` was compiled from, as one hash: the kernel modules'
     sources, the packages' module names (a moved module is a cold cache: an index may name it),
     numba's and Python's versions."""
+    h = hashlib.sha256(kind.encode() + b"\0" + sources_fingerprint().encode())
+    return h.hexdigest()
+
+
+def sources_fingerprint() -> str:
+    """The part of :func:`fingerprint` that every kind shares: what the kernels are compiled
+    from, whatever the scenario."""
     h = hashlib.sha256()
-    for part in (kind, sys.version, platform.machine(), importlib.metadata.version("numba")):
+    for part in (sys.version, platform.machine(), importlib.metadata.version("numba")):
         h.update(part.encode() + b"\0")
     for name in KERNEL_MODULES:
         spec = importlib.util.find_spec(name)
@@ -83,16 +99,17 @@ def fingerprint(kind: str) -> str:
     return h.hexdigest()
 
 
-def _index_files() -> list:
+def _index_files(in_use_only: bool = False) -> list:
     """numba's index files of the kernel modules: beside each source (``__pycache__``) and under
-    ``NUMBA_CACHE_DIR`` when it is set (numba's own subpath for the source's directory)."""
+    ``NUMBA_CACHE_DIR`` when it is set (numba's own subpath for the source's directory); with
+    ``in_use_only`` just those of the cache numba uses now (the second when it is set)."""
     from numba.core.caching import _CacheLocator
 
     env = os.environ.get("NUMBA_CACHE_DIR")
     found = []
     for name in KERNEL_MODULES:
         source = Path(importlib.util.find_spec(name).origin)
-        dirs = [source.parent / "__pycache__"]
+        dirs = [] if env and in_use_only else [source.parent / "__pycache__"]
         if env:
             dirs.append(Path(env) / _CacheLocator.get_suitable_cache_subpath(str(source)))
         for d in dirs:
@@ -119,6 +136,43 @@ def drop_unreadable_indexes() -> list:
         except OSError:
             pass
     return dropped
+
+
+def drop_stale_kernels() -> list:
+    """If the kernel modules' sources (or the layout, numba, Python) differ from those of the
+    cache's last refresh, drop every kernel index and every kind's stamp, so that each kernel
+    compiles again with its callees as they are now, and note the new sources; the indexes
+    dropped. A cache refreshed for these sources is left alone (the usual case: one hash of a
+    dozen files)."""
+    now = sources_fingerprint()
+    note = cache_dir() / "soundseek-kernels-sources.json"
+    try:
+        if json.loads(note.read_text()).get("fingerprint") == now:
+            return []
+    except (OSError, ValueError, AttributeError):
+        pass
+    dropped = []
+    for path in _index_files(in_use_only=True) + sorted(
+        cache_dir().glob("soundseek-kernels-*.json")
+    ):
+        try:
+            path.unlink()
+            if path.suffix == ".nbi":
+                dropped.append(path)
+        except OSError:
+            pass
+    _write_json(note, {"fingerprint": now})
+    return dropped
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(doc))
+        tmp.replace(path)
+    except OSError:
+        pass  # a read-only install: compiled (numba caches elsewhere), not stamped
 
 
 def _stamp(kind: str) -> Path:
@@ -152,18 +206,12 @@ def ensure_compiled(scenario, say: Callable[[str], None]) -> float | None:
         )
         from soundseek.runtime.engines.memory import warm_up
 
+        drop_stale_kernels()
         drop_unreadable_indexes()
         t0 = time.monotonic()
         warm_up(scenario)
         took = time.monotonic() - t0
-        try:
-            path = _stamp(kind)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps({"fingerprint": fingerprint(kind), "seconds": took}))
-            tmp.replace(path)
-        except OSError:
-            pass  # a read-only install: compiled (numba caches elsewhere), not stamped
+        _write_json(_stamp(kind), {"fingerprint": fingerprint(kind), "seconds": took})
         say(f"compiled in {took:.0f} s")
         return took
     finally:
