@@ -135,7 +135,7 @@ def test_forged_world_log_lines_and_controls_kill_nothing(tmp_path, procs):
     assert summary["agents_reporting"] == [0, 2, 3] and summary["agents_lost"] == []
 
 
-def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
+def _snapshot(s, run: str, tick: int, seq: int, silent=()) -> bytes:
     from soundseek.core import initial
 
     n = s.n_agents
@@ -149,8 +149,73 @@ def _snapshot(s, run: str, tick: int, seq: int) -> bytes:
         vel=[[0.0, 0.0]] * n,
         modes=[None] * n,
         sources=initial.sources(s).tolist(),
-        silent=[],
+        silent=list(silent),
     )
+
+
+def test_the_follower_asks_when_an_agent_left_without_waiting_for_the_answer():
+    """A snapshot shows agent 2 braked: the follower asks the world when it left (its one sim
+    time for that event) in a thread, so the supervisor's loop goes on while the world answers
+    (0.3 s here; up to a second when it does not). The loss waits for the answer and then says
+    the world's time, not the later snapshot's."""
+    import threading
+    import time
+
+    from soundseek.runtime.orchestration.follow import WorldFollower
+    from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
+    from soundseek.runtime.processes.run_description import WorldInfo, key_run_info
+    from soundseek.runtime.transport.router import run_router
+
+    run = "asking"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    endpoint = zconfig.free_tcp_endpoint()
+    stop, sessions = threading.Event(), []
+    config = zconfig.make_config("router", listen=[endpoint])
+    router = threading.Thread(target=run_router, daemon=True, args=(config, stop, sessions.append))
+    router.start()
+    wait_until(lambda: bool(sessions), "the router", limit=10)
+    info = WorldInfo(s)
+
+    def slowly(_key):
+        time.sleep(0.3)
+        return info.payload()
+
+    world = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    follower = WorldFollower(endpoint, run, s)
+    try:
+        world.serve(key_run_info(run), slowly)
+        sent = [0]
+
+        def snapshot(silent=()):
+            sent[0] += 1
+            world.publish(
+                wire.key_world_state(run), _snapshot(s, run, 10 * sent[0], sent[0], silent)
+            )
+            time.sleep(0.02)
+            follower.pump()
+            return follower.view.states > 0
+
+        wait_until(snapshot, "the follower's first snapshot", limit=10)
+        seen = follower.view.t
+        left = info.lost[2] = round(seen + 0.05, 9)  # (between it and the next snapshot)
+        crashes = Crashes(RestartPolicy(), started=time.monotonic())
+        noticed = time.monotonic()
+        crashes.exited(2, "SIGKILL", noticed)
+        world.publish(
+            wire.key_world_state(run), _snapshot(s, run, 10 * sent[0] + 10, sent[0] + 1, [2])
+        )
+        wait_until(lambda: follower.pump() is not None and 2 in follower.view.silent, "braked")
+        assert 2 in follower.view.asking  # the pump that saw it did not wait for the answer
+        assert crashes.report(follower.view, noticed) == []  # nor does the loss: it waits
+        wait_until(lambda: follower.pump() is not None and not follower.view.asking, "answer")
+        [line] = crashes.report(follower.view, noticed)
+        assert line.startswith(f"agent 2 exited with SIGKILL at sim time {left:.2f} s"), line
+        assert follower.view.since[2] == left and follower.view.t > left
+    finally:
+        follower.close()
+        world.close()
+        stop.set()
+        router.join(timeout=10)
 
 
 def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds():

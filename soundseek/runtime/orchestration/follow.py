@@ -14,6 +14,10 @@ tick more than one snapshot period ahead of the world's clock is refused.
 
 from __future__ import annotations
 
+import queue
+import threading
+import time
+
 from soundseek.core import wire
 from soundseek.core.content import fail
 from soundseek.core.guard import F_GS, Guard
@@ -69,6 +73,7 @@ class WorldFollower:
         self.done: set = set()  # the Scripted events carried out
         self.refused = 0  # deliveries the wire contract or the guard refused
         self._told: dict = {}  # agent -> (seq, tick) of its latest AgentLost
+        self._answers: queue.SimpleQueue = queue.SimpleQueue()  # (agents, lost_at's answer)
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
         for key in (
             wire.key_world_state(run),
@@ -81,6 +86,7 @@ class WorldFollower:
         """(latest sim time or None, [:class:`~soundseek.runtime.processes.scripted.Scripted`, ...]
         due now) since the last call."""
         t, due = None, []
+        self._take_answers()
         d = self.bus.recv(0)
         while d is not None:
             msg = self._admit(d)
@@ -123,12 +129,43 @@ class WorldFollower:
         return True
 
     def _left_at(self, agents: set) -> None:
-        """The sim time the world braked each of ``agents`` because it left, as the world
+        """Ask the world for the sim time it braked each of ``agents`` because it left, as it
         recorded it (the snapshot that showed it braked is up to a snapshot period later): one
-        sim time for one event (:func:`~soundseek.runtime.processes.run_description.lost_at`)."""
-        lost = run_description.lost_at(self.bus, self.run)
-        for a in agents & set(lost):
-            self.view.since[a] = lost[a]
+        sim time for one event (:func:`~soundseek.runtime.processes.run_description.lost_at`).
+        The query runs in a thread, so that the supervisor goes on following its children
+        while the world answers (up to a second when it does not); until the answer is taken
+        (:meth:`_take_answers`) the agents are in the view's ``asking``, and their losses wait
+        for it."""
+        agents = frozenset(agents)
+        self.view.asking |= agents
+
+        def ask():
+            try:
+                lost = run_description.lost_at(self.bus, self.run)
+            except Exception:  # the bus closed under it, say: no answer
+                lost = {}
+            self._answers.put((agents, lost))
+
+        threading.Thread(target=ask, name="lost-at", daemon=True).start()
+
+    def _take_answers(self) -> None:
+        """Apply the world's answers to :meth:`_left_at` that came since the last call."""
+        while True:
+            try:
+                agents, lost = self._answers.get_nowait()
+            except queue.Empty:
+                return
+            for a in agents & set(lost) & self.view.silent:  # (not back meanwhile)
+                self.view.since[a] = lost[a]
+            self.view.asking -= agents
+
+    def settle(self, timeout: float = 1.5) -> None:
+        """Wait (up to ``timeout`` s) for the answers still asked for, and apply them."""
+        deadline = time.monotonic() + timeout
+        while self.view.asking and time.monotonic() < deadline:
+            self._take_answers()
+            time.sleep(0.01)
+        self._take_answers()
 
     def _admit(self, d):
         try:

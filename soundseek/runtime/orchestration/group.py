@@ -417,6 +417,7 @@ class Supervisor:
         """Report the losses still waiting for the world's word (the run is over here)."""
         if self.follower is not None:
             self.follower.pump()
+            self.follower.settle()  # (the world's word on when the lost ones left)
         for line in self.crashes.report(self.view, float("inf")):
             self.say(line)
 

@@ -56,6 +56,9 @@ class WorldView:
         self.ended = False  # the world's end has come
         self.silent: set = set()
         self.since: dict = {}  # agent -> sim time of the snapshot where it changed
+        #: agents braked whose sim time of leaving is being asked of the world (their losses
+        #: wait for the answer, which replaces their ``since``)
+        self.asking: frozenset = frozenset()
 
     @property
     def under_way(self) -> bool:
@@ -125,7 +128,8 @@ class Crashes:
         one line each; each schedules the agent's restart if the policy allows one."""
         lines = []
         for a, loss in sorted(self.pending.items()):
-            if not (a in view.silent or view.ended or now - loss.noticed >= REPORT_WAIT):
+            braked = a in view.silent and a not in view.asking
+            if not (braked or view.ended or now - loss.noticed >= REPORT_WAIT):
                 continue
             del self.pending[a]
             loss.sim = view.since.get(a, view.t) if a in view.silent else view.t
