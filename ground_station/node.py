@@ -405,6 +405,9 @@ class GroundStation:
         if lost:  # (the run is incomplete when one of them sent no final state)
             results["agents_lost"] = lost
             incomplete = incomplete or any(not x.finished for x in lost)
+        restarted = self._restart_events()
+        if restarted:
+            results["restart_events"] = restarted
         summary = sm.as_dict(
             sm.Summary(
                 scenario=s.kind,
@@ -443,6 +446,27 @@ class GroundStation:
             )
             for a, m in sorted(self.lost_reports.items())
         ]
+
+    def _restart_events(self) -> list:
+        """``restart_events`` of the agents on other hosts, as their supervisors told it (``up``),
+        in sim time order."""
+        events = [
+            sm.Restart(
+                agent=a,
+                restart=e.restart,
+                after=e.after,
+                wall_time=e.wall_time,
+                sim_time=sm.grid_time(e.sim_time if e.sim_time is not UNSET else None),
+                rejoined_at_sim_time=sm.grid_time(
+                    e.rejoined_at_sim_time if e.rejoined_at_sim_time is not UNSET else None
+                ),
+            )
+            for a, m in self.lost_reports.items()
+            for e in (m.restart_events or ())
+        ]
+        return sorted(
+            events, key=lambda e: (e.sim_time is None, e.sim_time or 0.0, e.agent, e.restart)
+        )
 
     def _single_results(self, period: int) -> dict:
         """The summary's single-source fields."""

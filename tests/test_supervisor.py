@@ -501,6 +501,57 @@ agents = "0-3"
 
 
 @pytest.mark.slow
+def test_a_restart_on_another_host_reaches_the_stations_summary(tmp_path, procs):
+    """As above, with the robots' host restarting its agents (``restart = "on-failure"``):
+    agent 2 comes back, both hosts end 0, and the station's ``summary.json`` has the restart
+    event its host's supervisor told it, as ``run`` writes one (after the kill, rejoined)."""
+    endpoint = zconfig.free_tcp_endpoint()
+    hosts = """
+[hosts.base]
+router = true
+world = true
+ground_station = true
+[hosts.robots]
+agents = "0-3"
+restart = "on-failure"
+restart_delay = 0.5
+"""
+    plan = _plan(tmp_path, endpoint, hosts=hosts).read_text()
+    (tmp_path / "plan.toml").write_text(plan.replace("duration = 2.0", "duration = 40.0"))
+
+    def up(host: str) -> subprocess.Popen:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "soundseek", "up", str(tmp_path / "plan.toml"), "--host", host],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        procs.append(p)
+        return p
+
+    base = up("base")
+    wait_port(endpoint, timeout=60, proc=base)
+    robots = up("robots")
+    _kill_agent_2_past(endpoint, 10.0, robots, base)
+    _out, robots_err = robots.communicate(timeout=300)
+    _out, base_err = base.communicate(timeout=300)
+    assert robots.returncode == 0, robots_err
+    assert base.returncode == 0, base_err
+    assert "agent 2 rejoined at sim time" in robots_err, robots_err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["incomplete"] is False and summary["agents_reporting"] == [0, 1, 2, 3]
+    [lost] = summary["agents_lost"]
+    assert lost["agent"] == 2 and lost["restarts"] == 1 and lost["finished"] is True
+    [event] = summary["restart_events"]
+    assert event["agent"] == 2 and event["restart"] == 1 and event["after"] == "SIGKILL"
+    assert event["wall_time"] > lost["at_wall_time"]
+    assert lost["at_sim_time"] <= event["sim_time"] <= event["rejoined_at_sim_time"] < 40.0
+    said = f"agent 2 rejoined at sim time {event['rejoined_at_sim_time']:.2f} s"
+    assert said in robots_err, robots_err  # one sim time for the rejoin too
+    assert summary["messages"]["agent/2/lost"]["rejected"] == 0
+
+
+@pytest.mark.slow
 def test_ctrl_c_ends_a_zenoh_run_with_130_and_says_what_was_kept(tmp_path, procs):
     """SIGINT to ``run --bus zenoh`` mid-run: status 130, every process stopped, and one line
     naming what was kept (run.mcap with its interrupted /summary), no unrelated log line."""

@@ -401,16 +401,33 @@ class Control(Message, tag="control"):
     restart: Agents
 
 
+SimTime = Annotated[float, Meta(ge=0.0, le=1e9, description="s")]
+
+
+class Restarted(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """One restart of a lost agent's process by its host's supervisor (``--restart
+    on-failure``), as summary.json's ``restart_events`` has it; the times as in
+    :class:`AgentLost`."""
+
+    restart: Annotated[int, Meta(ge=1, le=2**31)]
+    after: Name
+    wall_time: SimTime
+    sim_time: Opt(SimTime) = UNSET
+    rejoined_at_sim_time: Opt(SimTime) = UNSET
+
+
 class AgentLost(Message, tag="lost"):
     """supervisor of the agent's host → ground station, when the agent's process ended before
-    the run (and again when it is restarted): how it ended and when, for summary.json's
-    agents_lost on the station's host (up across hosts). The sender is the agent; t is the
-    world's sim time the supervisor had then."""
+    the run (and again at each restart and rejoin): how it ended and when, for summary.json's
+    ``agents_lost`` and ``restart_events`` on the station's host (up across hosts). The sender
+    is the agent; t is the world's sim time the supervisor had then; ``at_wall_time`` and the
+    restarts' ``wall_time`` are wall seconds since that supervisor started."""
 
     how: Name
     at_wall_time: Annotated[float, Meta(ge=0.0, le=1e9)]
     restarts: Count
-    at_sim_time: Opt(Annotated[float, Meta(ge=0.0, le=1e9)]) = UNSET
+    at_sim_time: Opt(SimTime) = UNSET
+    restart_events: Opt(Annotated[list[Restarted], Meta(max_length=64)]) = UNSET
 
 
 class FState(Message, tag="fstate"):

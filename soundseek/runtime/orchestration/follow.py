@@ -58,6 +58,16 @@ class FollowerGuard(Guard):
         return True
 
 
+def _restarted(event: dict) -> wire.Restarted:
+    """A restart event as the wire carries it (an unknown sim time left out)."""
+    times = {
+        k: float(event[k]) for k in ("sim_time", "rejoined_at_sim_time") if event[k] is not None
+    }
+    return wire.Restarted(
+        restart=event["restart"], after=event["after"][:64], wall_time=event["wall_time"], **times
+    )
+
+
 class WorldFollower:
     """Follows the world of run ``run`` (:attr:`view`: sim time, braked agents, the end) and
     the faults file's kills and restarts as the world carries them out (:meth:`pump`)."""
@@ -106,11 +116,14 @@ class WorldFollower:
             d = self.bus.recv(0)
         return t, due
 
-    def tell_lost(self, agent: int, how: str, at_sim, at_wall: float, restarts: int) -> bool:
+    def tell_lost(
+        self, agent: int, how: str, at_sim, at_wall: float, restarts: int, events=()
+    ) -> bool:
         """Tell the station (on another host) that ``agent``'s process was lost, as a typed
-        :class:`~soundseek.core.wire.AgentLost` at the world's latest tick; False when that tick
-        is not past the one of this agent's previous word (a stream's ticks must advance: say
-        it again later)."""
+        :class:`~soundseek.core.wire.AgentLost` at the world's latest tick, with its restart
+        ``events`` so far (dicts as :class:`~soundseek.runtime.orchestration.supervision.Crashes`
+        records them); False when that tick is not past the one of this agent's previous word
+        (a stream's ticks must advance: say it again later)."""
         if self.view.t is None:
             return False
         ph = self.physics
@@ -121,6 +134,8 @@ class WorldFollower:
         fields = dict(how=how[:64], at_wall_time=max(0.0, at_wall), restarts=restarts)
         if at_sim is not None:
             fields["at_sim_time"] = float(at_sim)
+        if events:
+            fields["restart_events"] = [_restarted(e) for e in events][-64:]
         t = tick * ph.steps_per_period * ph.ts  # (exactly the guard's time of the tick)
         self.bus.publish(
             wire.key_lost(self.run, agent), wire.encode("lost", agent, seq + 1, t, **fields)

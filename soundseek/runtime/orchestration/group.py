@@ -370,11 +370,12 @@ class Supervisor:
         if STATION in self.names or self.follower is None:
             return
         for a, loss in self.crashes.last.items():
-            word = (loss.how, loss.sim, loss.noticed, self.crashes.restarts.get(a, 0))
+            events = [dict(e) for e in self.crashes.events if e["agent"] == a]
+            word = (loss.how, loss.sim, loss.noticed, self.crashes.restarts.get(a, 0), events)
             if self._told.get(a) == word:
                 continue
             at_wall = round(loss.noticed - self.crashes.started, 3)
-            if self.follower.tell_lost(a, loss.how, loss.sim, at_wall, word[3]):
+            if self.follower.tell_lost(a, loss.how, loss.sim, at_wall, word[3], events):
                 self._told[a] = word
 
     def _needed_gone(self, running: set) -> str | None:
@@ -432,9 +433,12 @@ class Supervisor:
         if told:  # (lost on other hosts, as their supervisors told the station)
             fields["agents_lost"] = sorted(
                 [*told, *fields["agents_lost"]],
-                key=lambda x: x["agent"] if isinstance(x, dict) else x.agent,
+                key=lambda x: _field(x, "agent"),
             )
             fields["incomplete"] = fields["incomplete"] or any(not x["finished"] for x in told)
+        events = [x for x in doc.get("restart_events") or () if x["agent"] not in self.agents]
+        if events:  # (restarts on other hosts, likewise; in sim time order)
+            fields["restart_events"] = sorted([*events, *fields["restart_events"]], key=_in_time)
         doc = complete(doc, **fields)
         path = self.out / "summary.json"
         tmp = path.with_suffix(".json.tmp")
@@ -491,3 +495,14 @@ class Supervisor:
                 f"in {self.group.logs}; no summary.json (the run did not end)"
             )
         return f"kept: the logs in {self.group.logs}"
+
+
+def _field(x, name: str):
+    """A field of a summary entry, a dict (from the station) or a Struct (made here)."""
+    return x[name] if isinstance(x, dict) else getattr(x, name)
+
+
+def _in_time(event) -> tuple:
+    """Restart events in sim time order (an unknown time last), then by agent."""
+    t = _field(event, "sim_time")
+    return (t is None, t or 0.0, _field(event, "agent"), _field(event, "restart"))
