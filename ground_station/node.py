@@ -436,37 +436,13 @@ class GroundStation:
     def _agents_lost(self) -> list:
         """``agents_lost`` as the agents' supervisors on other hosts told it (``up``)."""
         return [
-            sm.Lost(
-                agent=a,
-                how=m.how,
-                at_sim_time=sm.grid_time(m.at_sim_time if m.at_sim_time is not UNSET else None),
-                at_wall_time=m.at_wall_time,
-                restarts=m.restarts,
-                finished=a in self.finals,
-            )
-            for a, m in sorted(self.lost_reports.items())
+            sm.lost_of_word(a, m, a in self.finals) for a, m in sorted(self.lost_reports.items())
         ]
 
     def _restart_events(self) -> list:
-        """``restart_events`` of the agents on other hosts, as their supervisors told it (``up``),
-        in sim time order."""
-        events = [
-            sm.Restart(
-                agent=a,
-                restart=e.restart,
-                after=e.after,
-                wall_time=e.wall_time,
-                sim_time=sm.grid_time(e.sim_time if e.sim_time is not UNSET else None),
-                rejoined_at_sim_time=sm.grid_time(
-                    e.rejoined_at_sim_time if e.rejoined_at_sim_time is not UNSET else None
-                ),
-            )
-            for a, m in self.lost_reports.items()
-            for e in (m.restart_events or ())
-        ]
-        return sorted(
-            events, key=lambda e: (e.sim_time is None, e.sim_time or 0.0, e.agent, e.restart)
-        )
+        """``restart_events`` of the agents on other hosts, as their supervisors told it."""
+        events = [e for a, m in self.lost_reports.items() for e in sm.restarts_of_word(a, m)]
+        return sorted(events, key=sm.in_time)
 
     def _single_results(self, period: int) -> dict:
         """The summary's single-source fields."""

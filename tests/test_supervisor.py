@@ -168,12 +168,7 @@ def test_the_follower_asks_when_an_agent_left_without_waiting_for_the_answer():
 
     run = "asking"
     s = Scenario(seed=2).replace(multi__duration=DURATION)
-    endpoint = zconfig.free_tcp_endpoint()
-    stop, sessions = threading.Event(), []
-    config = zconfig.make_config("router", listen=[endpoint])
-    router = threading.Thread(target=run_router, daemon=True, args=(config, stop, sessions.append))
-    router.start()
-    wait_until(lambda: bool(sessions), "the router", limit=10)
+    endpoint, stop_router = _router_thread()
     info = WorldInfo(s)
 
     def slowly(_key):
@@ -214,8 +209,97 @@ def test_the_follower_asks_when_an_agent_left_without_waiting_for_the_answer():
     finally:
         follower.close()
         world.close()
+        stop_router()
+
+
+def _router_thread():
+    """A Zenoh router in a thread of this process on a free loopback port: (its endpoint, a
+    function that stops it)."""
+    import threading
+
+    from soundseek.runtime.transport.router import run_router
+
+    endpoint = zconfig.free_tcp_endpoint()
+    stop, sessions = threading.Event(), []
+    config = zconfig.make_config("router", listen=[endpoint])
+    router = threading.Thread(target=run_router, daemon=True, args=(config, stop, sessions.append))
+    router.start()
+    wait_until(lambda: bool(sessions), "the router", limit=10)
+
+    def stop_router():
         stop.set()
         router.join(timeout=10)
+        assert not router.is_alive()
+
+    return endpoint, stop_router
+
+
+def test_a_loss_told_after_the_station_wrote_its_summary_still_reaches_it(tmp_path):
+    """``up`` across hosts: an agent's host tells its loss (and restart) after the station has
+    written ``summary.json`` (the agent died after its final state, say). The station's host
+    hears the word too, and completes the file with it as the station would have."""
+    from soundseek.runtime.orchestration.follow import WorldFollower
+    from soundseek.runtime.orchestration.group import ProcessGroup, Supervisor
+    from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
+
+    run = "late"
+    s = Scenario(seed=2).replace(multi__duration=DURATION)
+    endpoint, stop_router = _router_thread()
+    robots = ZenohBus(zconfig.make_config("client", [endpoint], None, None))
+    follower = WorldFollower(endpoint, run, s)
+    station = {"scenario": "multi", "seed": 2, "version": "0", "bus": "zenoh", "run": run}
+    station |= {"sim_time": 20.0, "tick": 2000, "reason": "duration", "control_period_ms": 10}
+    station |= {"digest": "d", "agents_reporting": [0, 1, 2, 3], "incomplete": False}
+    station |= {"messages": {}, "messages_total": {}, "wall_time": 9.5}
+    (tmp_path / "summary.json").write_text(json.dumps(station))
+    group = ProcessGroup(tmp_path / "logs")
+    group.procs["ground_station"] = subprocess.Popen([sys.executable, "-c", "pass"])
+    group.procs["ground_station"].wait()
+    policy = Crashes(RestartPolicy(), 0.0)
+    sup = Supervisor(
+        group, {}, policy, follower, print, lockstep=True, whole_run=False, out=tmp_path
+    )
+    try:
+        assert sup.summary() == station  # nothing told: the station's file as it is
+        event = wire.Restarted(restart=1, after="status 1", wall_time=12.25, sim_time=19.96)
+        word = wire.encode(
+            "lost",
+            2,
+            1,
+            0.0,
+            how="SIGKILL",
+            at_wall_time=13.5,
+            restarts=1,
+            at_sim_time=19.99,
+            restart_events=[event],
+        )
+
+        def heard() -> bool:
+            robots.publish(wire.key_lost(run, 2), word)
+            follower.pump()
+            return 2 in follower.lost_words
+
+        wait_until(heard, "the robots' word", limit=10)
+        done = sup.summary()
+        assert done["agents_lost"] == [
+            {
+                "agent": 2,
+                "how": "SIGKILL",
+                "at_sim_time": 19.99,
+                "at_wall_time": 13.5,
+                "restarts": 1,
+                "finished": True,
+            }
+        ]
+        [told] = done["restart_events"]
+        assert (told["agent"], told["sim_time"], told["rejoined_at_sim_time"]) == (2, 19.96, None)
+        assert done["incomplete"] is False and done["digest"] == "d"
+        assert json.loads((tmp_path / "summary.json").read_text()) == done
+        assert sup.summary() == done  # (told once: the same file again)
+    finally:
+        follower.close()
+        robots.close()
+        stop_router()
 
 
 def test_the_world_announces_kills_as_typed_controls_the_follower_guard_bounds():

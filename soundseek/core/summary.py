@@ -293,6 +293,47 @@ def as_dict(summary: Summary | Partial) -> dict:
     return msgspec.to_builtins(summary, enc_hook=_builtin)
 
 
+def _told(value):
+    """An optional time of a supervisor's word on the grid (absent: None)."""
+    return grid_time(None if value is UNSET else value)
+
+
+def lost_of_word(agent: int, word, finished: bool) -> Lost:
+    """``agents_lost``'s entry for ``agent`` from its host's latest word
+    (:class:`soundseek.core.wire.AgentLost`; ``up`` across hosts)."""
+    return Lost(
+        agent=agent,
+        how=word.how,
+        at_sim_time=_told(word.at_sim_time),
+        at_wall_time=word.at_wall_time,
+        restarts=word.restarts,
+        finished=finished,
+    )
+
+
+def restarts_of_word(agent: int, word) -> list:
+    """``restart_events``' entries for ``agent`` from its host's latest word."""
+    return [
+        Restart(
+            agent=agent,
+            restart=e.restart,
+            after=e.after,
+            wall_time=e.wall_time,
+            sim_time=_told(e.sim_time),
+            rejoined_at_sim_time=_told(e.rejoined_at_sim_time),
+        )
+        for e in (word.restart_events or ())
+    ]
+
+
+def in_time(event) -> tuple:
+    """The order of ``restart_events`` across hosts: by sim time (an unknown one last), then
+    agent and restart (an entry as a dict, read back from the file, or a :class:`Restart`)."""
+    get = event.get if isinstance(event, dict) else lambda k: getattr(event, k)
+    t = get("sim_time")
+    return (t is None, t or 0.0, get("agent"), get("restart"))
+
+
 def complete(doc: dict, **fields) -> dict:
     """A summary read back from its file (``doc``) with ``fields`` set (added or replaced)."""
     cls = Partial if doc.get("interrupted") else Summary

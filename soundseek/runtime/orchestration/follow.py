@@ -84,11 +84,15 @@ class WorldFollower:
         self.refused = 0  # deliveries the wire contract or the guard refused
         self._told: dict = {}  # agent -> (seq, tick) of its latest AgentLost
         self._answers: queue.SimpleQueue = queue.SimpleQueue()  # (agents, lost_at's answer)
+        #: agent -> the latest :class:`~soundseek.core.wire.AgentLost` its host's supervisor
+        #: told (heard on every host; the station's host completes summary.json with them)
+        self.lost_words: dict = {}
         self.bus = ZenohBus(zconfig.make_config("client", [endpoint], None, None, tls=tls))
         for key in (
             wire.key_world_state(run),
             wire.key_world_end(run),
             wire.key_world_control(run),
+            wire.key_lost(run, "*"),
         ):
             self.bus.subscribe(key)
 
@@ -113,6 +117,8 @@ class WorldFollower:
                 self.view.end(t)
             elif msg.kind == "control":
                 due += self._scripted(msg)
+            elif msg.kind == "lost":
+                self.lost_words[msg.sender] = msg
             d = self.bus.recv(0)
         return t, due
 

@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from soundseek.core.summary import complete
+from soundseek.core.summary import complete, in_time, lost_of_word, restarts_of_word
 from soundseek.runtime.orchestration.supervision import Crashes, WorldView
 from soundseek.runtime.processes.exits import (
     EXIT_ABANDONED,
@@ -421,13 +421,19 @@ class Supervisor:
             self.follower.settle()  # (the world's word on when the lost ones left)
         for line in self.crashes.report(self.view, float("inf")):
             self.say(line)
+        self._tell_station()  # (a station elsewhere may still be listening)
 
     def summary(self) -> dict | None:
         """The ground station's summary, completed with this host's agents lost
-        (:meth:`Crashes.fields`) and written back; None when none was written here."""
+        (:meth:`Crashes.fields`) and with what other hosts' supervisors told after the station
+        wrote it (:meth:`_told_late`), and written back; None when none was written here."""
         doc = self._summary()
-        if doc is None or not self.agents:
+        if doc is None:
             return doc
+        late = self._told_late(doc)
+        if not self.agents:
+            return doc if late is doc else self._write_back(late)
+        doc = late
         fields = self.crashes.fields(doc)
         told = [x for x in doc.get("agents_lost") or () if x["agent"] not in self.agents]
         if told:  # (lost on other hosts, as their supervisors told the station)
@@ -438,8 +444,48 @@ class Supervisor:
             fields["incomplete"] = fields["incomplete"] or any(not x["finished"] for x in told)
         events = [x for x in doc.get("restart_events") or () if x["agent"] not in self.agents]
         if events:  # (restarts on other hosts, likewise; in sim time order)
-            fields["restart_events"] = sorted([*events, *fields["restart_events"]], key=_in_time)
-        doc = complete(doc, **fields)
+            fields["restart_events"] = sorted([*events, *fields["restart_events"]], key=in_time)
+        return self._write_back(complete(doc, **fields))
+
+    def _told_late(self, doc: dict) -> dict:
+        """``doc`` with the latest words of the other hosts' supervisors this host's follower
+        heard (:attr:`WorldFollower.lost_words`) where the station's summary lacks them: a loss
+        told after the station wrote it (``up`` across hosts, where the station is here)."""
+        words = {} if self.follower is None else self.follower.lost_words
+        words = {a: w for a, w in words.items() if a not in self.agents}
+        if STATION not in self.names or not words:
+            return doc
+        stale = [a for a, w in sorted(words.items()) if self._stale(a, w, doc)]
+        if not stale:
+            return doc
+        lost = {x["agent"]: x for x in doc.get("agents_lost") or ()}
+        reporting = set(doc.get("agents_reporting") or ())
+        for a in stale:
+            lost[a] = lost_of_word(a, words[a], a in reporting)
+        events = [x for x in doc.get("restart_events") or () if x["agent"] not in stale]
+        events += [e for a in stale for e in restarts_of_word(a, words[a])]
+        told = sorted(lost.values(), key=lambda x: _field(x, "agent"))
+        return complete(
+            doc,
+            agents_lost=told,
+            restart_events=sorted(events, key=in_time),
+            incomplete=bool(doc.get("incomplete")) or any(not _field(x, "finished") for x in told),
+        )
+
+    @staticmethod
+    def _stale(a: int, word, doc: dict) -> bool:
+        """Whether ``doc`` lacks what ``word`` says of agent ``a`` (its ``agents_lost`` entry
+        or its restart events differ from those the station writes from it)."""
+        import msgspec
+
+        finished = a in set(doc.get("agents_reporting") or ())
+        entry = msgspec.to_builtins(lost_of_word(a, word, finished))
+        events = msgspec.to_builtins(restarts_of_word(a, word))
+        return [x for x in doc.get("agents_lost") or () if x["agent"] == a] != [entry] or [
+            x for x in doc.get("restart_events") or () if x["agent"] == a
+        ] != events
+
+    def _write_back(self, doc: dict) -> dict:
         path = self.out / "summary.json"
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(doc, indent=1))
@@ -500,9 +546,3 @@ class Supervisor:
 def _field(x, name: str):
     """A field of a summary entry, a dict (from the station) or a Struct (made here)."""
     return x[name] if isinstance(x, dict) else getattr(x, name)
-
-
-def _in_time(event) -> tuple:
-    """Restart events in sim time order (an unknown time last), then by agent."""
-    t = _field(event, "sim_time")
-    return (t is None, t or 0.0, _field(event, "agent"), _field(event, "restart"))

@@ -45,6 +45,7 @@ from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
 from soundseek.runtime.orchestration.group import (
     ROUTER,
+    STATION,
     WORLD,
     LogRelay,
     ProcessGroup,
@@ -356,7 +357,8 @@ def up(plan: Plan, host_names) -> int:
             for name in argvs:
                 if name != ROUTER:
                     group.start(name, argvs[name])
-            follower = _follower(plan) if agents else None  # (sim times, scripted kills)
+            # (sim times, scripted kills; where the station is, the other hosts' late words)
+            follower = _follower(plan) if agents or STATION in argvs else None
             sup = _supervisor(plan, group, argvs, host_of, follower, relay)
             sup.follow(stopping)
             sup.shut_down()
@@ -364,6 +366,8 @@ def up(plan: Plan, host_names) -> int:
             sup.settle()
             if ROUTER in group.procs and not stopping:
                 _linger_router(plan, stopping, seen=len(argvs) > 1)
+            if follower is not None:
+                follower.pump()  # (what other hosts told meanwhile: sup.summary reads it)
         finally:
             group.stop_in_order()
             if follower is not None:
