@@ -14,6 +14,13 @@ centre uniform in ±15 m, sources N(centre, 5 m) clipped to the 50 m square), pl
 corners under loss 0.8 and no comm. Names: ``common 4: clean``, ``clustered 8: no comm``,
 ``team 8: loss 0.8``, ….
 
+The avoid group (6 configurations, an extension beyond the paper): the clean teams of 4 and 8
+at the corners, with a common start and with clustered sources, each with
+``multi.avoid_explored`` (a moving explorer that enters an area another explorer created turns
+out of it; docs/robustness.md, "The map while moving"). Names: ``avoid 4: clean``, ``avoid
+common 8: clean``, …; each is compared with the paper's rule in its team and setting, clean and
+with no communication.
+
 A partition starts at the preset's time plus a phase drawn per seed (uniform over the control
 periods of one whole-replica broadcast period), so its end is not aligned with the broadcasts
 that repair it; the phase is in the CSV (``fault_phase_s``).
@@ -149,9 +156,14 @@ def configs() -> list:
                 out.append((f"{setting} {n}: {comm}", n, *_comm(comm), 0.0, setting, "sharing"))
     for setting in SETTINGS:
         for n in (4, 8):
-            name = f"avoid {n}: clean" if setting == "corners" else f"avoid {setting} {n}: clean"
-            out.append((name, n, 0.0, 1.0, 0.0, setting + AVOID, "avoid"))
+            out.append((_avoid_name(setting, n), n, 0.0, 1.0, 0.0, setting + AVOID, "avoid"))
     return out
+
+
+def _avoid_name(setting: str, n: int) -> str:
+    """The avoid group's configuration of ``setting`` and team size ``n``: ``avoid 4: clean``
+    (the corners), ``avoid common 8: clean``, …"""
+    return f"avoid {n}: clean" if setting == "corners" else f"avoid {setting} {n}: clean"
 
 
 def _paper_twin(name: str, comm: str) -> str:
@@ -221,7 +233,7 @@ def panels(names: list) -> list:
         ("clustered", "clustered sources"),
     ):
         for n in (4, 8):
-            avoid = f"avoid {n}: clean" if setting == "corners" else f"avoid {setting} {n}: clean"
+            avoid = _avoid_name(setting, n)
             names_ = [_paper_twin(avoid, "clean"), avoid, _paper_twin(avoid, "no comm")]
             out.append((f"the map while moving, {what}, team {n}", names_, names_[0]))
     out = [(t, [n for n in ns if n in names], b) for t, ns, b in out if b in names]
