@@ -158,13 +158,11 @@ def test_the_follower_asks_when_an_agent_left_without_waiting_for_the_answer():
     time for that event) in a thread, so the supervisor's loop goes on while the world answers
     (0.3 s here; up to a second when it does not). The loss waits for the answer and then says
     the world's time, not the later snapshot's."""
-    import threading
     import time
 
     from soundseek.runtime.orchestration.follow import WorldFollower
     from soundseek.runtime.orchestration.supervision import Crashes, RestartPolicy
     from soundseek.runtime.processes.run_description import WorldInfo, key_run_info
-    from soundseek.runtime.transport.router import run_router
 
     run = "asking"
     s = Scenario(seed=2).replace(multi__duration=DURATION)
@@ -538,23 +536,22 @@ def test_kill_9_of_an_agent_under_up_is_what_it_is_under_run(tmp_path, procs):
     assert summary["restart_policy"] == {"restart": "never", "delay": 1.0, "max_restarts": 3}
 
 
-@pytest.mark.slow
-def test_kill_9_of_an_agent_on_another_host_reaches_the_stations_summary(tmp_path, procs):
-    """Two hosts on loopback (``up --host base``: router, world, station; ``up --host
-    robots``: the agents): agent 2 SIGKILLed on the robots' host gives both hosts status 3 and
-    the station's ``summary.json`` the same ``agents_lost`` entry as ``run`` would, told by the
-    robots' supervisor; one sim time for the event on both hosts."""
+def _two_hosts_kill_agent_2(tmp_path, procs, duration: float, robots_extra: str = "") -> tuple:
+    """``up --host base`` (router, world, station) and ``up --host robots`` (the agents, with
+    ``robots_extra`` in their host's table) on loopback; agent 2 SIGKILLed on the robots' host
+    past sim time 10 s. (robots' status, its stderr, base's status, its stderr, the summary)."""
     endpoint = zconfig.free_tcp_endpoint()
-    hosts = """
+    hosts = f"""
 [hosts.base]
 router = true
 world = true
 ground_station = true
 [hosts.robots]
 agents = "0-3"
+{robots_extra}
 """
     plan = _plan(tmp_path, endpoint, hosts=hosts).read_text()
-    (tmp_path / "plan.toml").write_text(plan.replace("duration = 2.0", "duration = 30.0"))
+    (tmp_path / "plan.toml").write_text(plan.replace("duration = 2.0", f"duration = {duration}"))
 
     def up(host: str) -> subprocess.Popen:
         p = subprocess.Popen(
@@ -572,9 +569,21 @@ agents = "0-3"
     _kill_agent_2_past(endpoint, 10.0, robots, base)
     _out, robots_err = robots.communicate(timeout=300)
     _out, base_err = base.communicate(timeout=300)
-    assert robots.returncode == 3, robots_err
-    assert base.returncode == 3, base_err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    return robots.returncode, robots_err, base.returncode, base_err, summary
+
+
+@pytest.mark.slow
+def test_kill_9_of_an_agent_on_another_host_reaches_the_stations_summary(tmp_path, procs):
+    """Two hosts on loopback (``up --host base``: router, world, station; ``up --host
+    robots``: the agents): agent 2 SIGKILLed on the robots' host gives both hosts status 3 and
+    the station's ``summary.json`` the same ``agents_lost`` entry as ``run`` would, told by the
+    robots' supervisor; one sim time for the event on both hosts."""
+    robots_rc, robots_err, base_rc, base_err, summary = _two_hosts_kill_agent_2(
+        tmp_path, procs, 30.0
+    )
+    assert robots_rc == 3, robots_err
+    assert base_rc == 3, base_err
     assert summary["incomplete"] is True and summary["agents_reporting"] == [0, 1, 3]
     [lost] = summary["agents_lost"]
     assert lost["agent"] == 2 and lost["how"] == "SIGKILL" and lost["restarts"] == 0
@@ -589,40 +598,12 @@ def test_a_restart_on_another_host_reaches_the_stations_summary(tmp_path, procs)
     """As above, with the robots' host restarting its agents (``restart = "on-failure"``):
     agent 2 comes back, both hosts end 0, and the station's ``summary.json`` has the restart
     event its host's supervisor told it, as ``run`` writes one (after the kill, rejoined)."""
-    endpoint = zconfig.free_tcp_endpoint()
-    hosts = """
-[hosts.base]
-router = true
-world = true
-ground_station = true
-[hosts.robots]
-agents = "0-3"
-restart = "on-failure"
-restart_delay = 0.5
-"""
-    plan = _plan(tmp_path, endpoint, hosts=hosts).read_text()
-    (tmp_path / "plan.toml").write_text(plan.replace("duration = 2.0", "duration = 40.0"))
-
-    def up(host: str) -> subprocess.Popen:
-        p = subprocess.Popen(
-            [sys.executable, "-m", "soundseek", "up", str(tmp_path / "plan.toml"), "--host", host],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        procs.append(p)
-        return p
-
-    base = up("base")
-    wait_port(endpoint, timeout=60, proc=base)
-    robots = up("robots")
-    _kill_agent_2_past(endpoint, 10.0, robots, base)
-    _out, robots_err = robots.communicate(timeout=300)
-    _out, base_err = base.communicate(timeout=300)
-    assert robots.returncode == 0, robots_err
-    assert base.returncode == 0, base_err
+    robots_rc, robots_err, base_rc, base_err, summary = _two_hosts_kill_agent_2(
+        tmp_path, procs, 40.0, 'restart = "on-failure"\nrestart_delay = 0.5'
+    )
+    assert robots_rc == 0, robots_err
+    assert base_rc == 0, base_err
     assert "agent 2 rejoined at sim time" in robots_err, robots_err
-    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["incomplete"] is False and summary["agents_reporting"] == [0, 1, 2, 3]
     [lost] = summary["agents_lost"]
     assert lost["agent"] == 2 and lost["restarts"] == 1 and lost["finished"] is True
