@@ -523,3 +523,14 @@ def test_avoid_explored_is_off_by_default_and_out_of_the_fingerprint():
     assert on.to_dict()["multi"]["avoid_explored"] is True
     assert on.fingerprint() != s.fingerprint() and kernel_params(on)["avoid"][0] == 1.0
     assert Scenario.from_dict(on.to_dict()) == on
+
+
+def test_the_batch_engine_refuses_avoid_explored():
+    """The batch engine's loop spells out explorer_tick's body for the paper's rule (a compiled
+    call with the bundles costs numba a reference count per array); the extension runs on the
+    node engine only, and the batch engine says so instead of running something else."""
+    from soundseek.runtime.engines import batch
+
+    s = Scenario(seed=1).replace(multi__avoid_explored=True, multi__duration=1.0)
+    with pytest.raises(ValueError, match="avoid_explored use the node engine"):
+        batch.run_multi(s)

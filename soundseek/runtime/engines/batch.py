@@ -25,8 +25,10 @@ from soundseek.model.exploration import (
     Maps,
     Noise,
     Replica,
+    explorer_coast,
+    explorer_command,
+    explorer_listen,
     explorer_switch_due,
-    explorer_tick,
     new_explorer_state,
     share_change,
 )
@@ -232,9 +234,10 @@ def run_single(s: Scenario, progress=None) -> dict:
 def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
     pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
     mcount = w.mcount
-    npos, fill = noise.pos, noise.fill
-    epos, efill = esc.pos, esc.fill
+    z, eps, npos, fill = noise.z, noise.eps, noise.pos, noise.fill
+    escape, epos, efill = esc.values, esc.pos, esc.fill
     areas, growths, counts = maps.areas, maps.growths, maps.counts
+    valid = w.valid
     p = prm[0]
     spp, ts, w0 = p["spp"], p["ts"], p["w0"]
     n = pos.shape[0]
@@ -244,7 +247,17 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
                 return tick, NEED_BUFFERS
         m = mcount[0]
         for a in range(n):
-            ux, uy = explorer_tick(e, a, m, w, noise, esc, maps, prm)
+            # explorer_tick's body (the paper's rule: run_multi refuses multi.avoid_explored) on
+            # the arrays taken out of the bundles above, once: a compiled call that takes the
+            # bundles costs numba a reference count per array, which made this loop five times
+            # slower (benchmarks/HISTORY.md, "soundseek table2 --jobs 1"); tests/test_pinned.py
+            # keeps it the nodes' tick (the same digests)
+            if not explorer_coast(e, a, pos, prm):
+                explorer_listen(
+                    e, a, m, mics, valid, pos, offsets, z, eps, npos, escape, epos, areas,
+                    growths, counts, prm,
+                )  # fmt: skip
+            ux, uy = explorer_command(e, a, pos, vel, prm)
             u[a, 0] = ux
             u[a, 1] = uy
         # the map changes of this tick reach the other replicas before the next tick
@@ -267,6 +280,11 @@ def run_multi(s: Scenario, progress=None) -> dict:
     """A multi-source run; returns the summary fields (located, detections, areas, digest)."""
     if s.kind == SINGLE:
         raise ValueError("run_multi needs a multi-source scenario")
+    if s.multi.avoid_explored:
+        raise ValueError(
+            "the batch engine runs the paper's rule only: for multi.avoid_explored use the node "
+            "engine (soundseek run, or soundseek robustness)"
+        )
     ph, ms = s.physics, s.multi
     spp = ph.steps_per_period
     n = ms.n_agents
