@@ -25,7 +25,7 @@ from soundseek.model.modes import MOVEMENT
 def explorer_needs_measurement(e, a, pos, maps, prm):
     """The first half of a tick: False (and the reference advanced) while coasting."""
     if e[a]["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
-        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps.areas, maps.counts, prm)
+        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps, prm)
     return not explorer_coast(e, a, pos, prm)
 
 
@@ -40,7 +40,7 @@ def explorer_listen_measured(e, a, s, theta, pos, esc, maps, prm):
         start_listening(x, px, py)
     rbe_update(x, s, theta, p["sigma2"], p["k_theta"])
     if listening_done(x, p["p_thresh"], p["k_thresh"]):
-        listening_end(e, a, px, py, esc.values, esc.pos, maps.areas, maps.growths, maps.counts, prm)
+        listening_end(e, a, px, py, esc, maps, prm)
 
 
 def audio_explorer_tick(front, frame, e, w, esc, maps, prm):

@@ -340,14 +340,14 @@ def share_change(e, a, areas, growths, counts):
 
 
 @kernel
-def listening_end(e, a, px, py, escapes, escape_pos, all_areas, all_growths, all_counts, prm):
+def listening_end(e, a, px, py, esc, maps, prm):
     """Detection, explored-area update and the new virtual velocity of explorer a, at (px, py)
-    (the arrays of its :class:`Escapes` and :class:`Maps`, ``prm`` the parameters); advances
-    ``escape_pos[a]`` past the escape directions it drew."""
+    (``esc`` its :class:`Escapes`, ``maps`` its :class:`Maps`, ``prm`` the parameters); advances
+    ``esc.pos[a]`` past the escape directions it drew."""
     x = e[a]
     p = prm[0]
-    escape, epos = escapes[a], escape_pos[a]
-    areas, growths, counts = all_areas[a], all_growths[a], all_counts[a]
+    escape, epos = esc.values[a], esc.pos[a]
+    areas, growths, counts = maps.areas[a], maps.growths[a], maps.counts[a]
     mu_s = x["mu_s"]
     mu_th = math.atan2(x["my"], x["mx"])
     x["event"] = EVENT_NONE
@@ -392,7 +392,7 @@ def listening_end(e, a, px, py, escapes, escape_pos, all_areas, all_growths, all
     x["pdy"] = py
     x["vdx"] = p["c"] * math.cos(th_d)
     x["vdy"] = p["c"] * math.sin(th_d)
-    escape_pos[a] = epos
+    esc.pos[a] = epos
 
 
 @kernel
@@ -470,15 +470,11 @@ def explorer_tick(e, a, m, w, noise, esc, maps, prm):
     Advances ``noise.pos[a]``/``esc.pos[a]``; returns (u_x, u_y). An explored-area change made
     here is flagged in the state's ``event`` (its row in ``event_row``) for broadcasting.
     """
-    pos = w.pos
     if e[a]["mode"] == MOVEMENT and prm[0]["avoid"] != 0.0:
-        explorer_avoid(e, a, pos[a, 0], pos[a, 1], maps.areas, maps.counts, prm)
-    if not explorer_coast(e, a, pos, prm):
-        explorer_listen(
-            e, a, m, w.mics, w.valid, pos, w.offsets, noise.z, noise.eps, noise.pos,
-            esc.values, esc.pos, maps.areas, maps.growths, maps.counts, prm,
-        )  # fmt: skip
-    return explorer_command(e, a, pos, w.vel, prm)
+        explorer_avoid(e, a, w.pos[a, 0], w.pos[a, 1], maps, prm)
+    if not explorer_coast(e, a, w.pos, prm):
+        explorer_listen(e, a, m, w, noise, esc, maps, prm)
+    return explorer_command(e, a, w.pos, w.vel, prm)
 
 
 @kernel
@@ -495,19 +491,18 @@ def explorer_coast(e, a, pos, prm):
 
 
 @kernel
-def explorer_avoid(e, a, px, py, areas, counts, prm):
+def explorer_avoid(e, a, px, py, maps, prm):
     """An extension beyond the paper (``multi.avoid_explored``; the paper reads the shared map
     only when a listening ends). If moving explorer a at (px, py) is inside an area another
-    explorer created (the nearest area containing it, :func:`containing_area`, in its replica)
-    and its movement did not start in that area, it turns out: v̄ becomes k_r' r
+    explorer created (the nearest area containing it, :func:`containing_area`, in its replica
+    ``maps``) and its movement did not start in that area, it turns out: v̄ becomes k_r' r
     along the ray from the area's centre through it (the paper's escape speed, without the
     random direction), and its movement starts anew from here, so it listens again only once
-    outside (``areas``, ``counts``: the replicas' arrays, as in :class:`Maps`). Returns whether
-    it turned."""
+    outside. Returns whether it turned."""
     x = e[a]
     p = prm[0]
-    areas = areas[a]
-    row, r = containing_area(areas, counts[a], px, py, p["kr"])
+    areas = maps.areas[a]
+    row, r = containing_area(areas, maps.counts[a], px, py, p["kr"])
     if row < 0 or areas[row, _CREATOR] == x["id"]:
         return False
     cx, cy = areas[row, _CX], areas[row, _CY]
@@ -564,29 +559,25 @@ def start_listening(x, px, py):
 
 
 @kernel
-def explorer_listen(
-    e, a, m, mics, valid, pos, offsets, z, eps, npos, escape, epos, areas, growths, counts, prm
-):
+def explorer_listen(e, a, m, w, noise, esc, maps, prm):
     """The listening part of a tick (entered on a movement→listening switch or while listening),
-    on the arrays of :func:`explorer_tick`'s bundles: a compiled loop passes arrays it took out
-    of its bundles once, not once a tick (numba counts a reference to each array of a bundle at
-    each compiled call that takes it; benchmarks/HISTORY.md, "soundseek table2 --jobs 1")."""
+    bundles as in :func:`explorer_tick`."""
     x = e[a]
     p = prm[0]
-    px, py = pos[a, 0], pos[a, 1]
+    px, py = w.pos[a, 0], w.pos[a, 1]
     start = 0
     if x["mode"] == MOVEMENT:  # the switch is due: listening starts with this reading
         start_listening(x, px, py)
         start = m - 1
-    k = npos[a]
+    k = noise.pos[a]
     for j in range(start, m):
-        if not valid[j]:
+        if not w.valid[j]:
             continue
-        s, th = agent_measurement(mics[j, a], offsets, p["beta"])
-        s_n, th_n = noisy(s, th, z[a, k], eps[a, k], p["sigma"])
+        s, th = agent_measurement(w.mics[j, a], w.offsets, p["beta"])
+        s_n, th_n = noisy(s, th, noise.z[a, k], noise.eps[a, k], p["sigma"])
         k += 1
         rbe_update(x, s_n, th_n, p["sigma2"], p["k_theta"])
         if listening_done(x, p["p_thresh"], p["k_thresh"]):
-            listening_end(e, a, px, py, escape, epos, areas, growths, counts, prm)
+            listening_end(e, a, px, py, esc, maps, prm)
             break
-    npos[a] = k
+    noise.pos[a] = k

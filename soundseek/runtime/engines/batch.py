@@ -234,10 +234,9 @@ def run_single(s: Scenario, progress=None) -> dict:
 def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
     pos, vel, u, offsets, sources, mics = w.pos, w.vel, w.u, w.offsets, w.sources, w.mics
     mcount = w.mcount
-    z, eps, npos, fill = noise.z, noise.eps, noise.pos, noise.fill
-    escape, epos, efill = esc.values, esc.pos, esc.fill
+    npos, fill = noise.pos, noise.fill
+    epos, efill = esc.pos, esc.fill
     areas, growths, counts = maps.areas, maps.growths, maps.counts
-    valid = w.valid
     p = prm[0]
     spp, ts, w0 = p["spp"], p["ts"], p["w0"]
     n = pos.shape[0]
@@ -247,16 +246,14 @@ def _multi_loop(w, e, noise, esc, maps, prm, tick, tick_end):
                 return tick, NEED_BUFFERS
         m = mcount[0]
         for a in range(n):
-            # explorer_tick's body (the paper's rule: run_multi refuses multi.avoid_explored) on
-            # the arrays taken out of the bundles above, once: a compiled call that takes the
-            # bundles costs numba a reference count per array, which made this loop five times
-            # slower (benchmarks/HISTORY.md, "soundseek table2 --jobs 1"); tests/test_pinned.py
-            # keeps it the nodes' tick (the same digests)
+            # explorer_tick's body (the paper's rule: run_multi refuses multi.avoid_explored),
+            # the calls made every tick on arrays taken out of the bundles above, once: each
+            # compiled call that takes the bundles costs numba a reference count per array,
+            # which every tick made this loop five times slower (benchmarks/HISTORY.md,
+            # "soundseek table2 --jobs 1"); the listening call is seldom and keeps them.
+            # tests/test_pinned.py keeps this the nodes' tick (the same digests).
             if not explorer_coast(e, a, pos, prm):
-                explorer_listen(
-                    e, a, m, mics, valid, pos, offsets, z, eps, npos, escape, epos, areas,
-                    growths, counts, prm,
-                )  # fmt: skip
+                explorer_listen(e, a, m, w, noise, esc, maps, prm)
             ux, uy = explorer_command(e, a, pos, vel, prm)
             u[a, 0] = ux
             u[a, 1] = uy
