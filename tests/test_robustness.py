@@ -248,7 +248,7 @@ def test_statistics_are_paired():
 
 
 #: the committed sweeps: directory under results/robustness -> (preset, runs)
-COMMITTED = {"": ("dropout", 36 * 20), "paper100": ("paper100", 16 * 20), "long": ("long", 6 * 10)}
+COMMITTED = {"": ("dropout", 36 * 20), "paper100": ("paper100", 16 * 20), "long": ("long", 6 * 20)}
 
 
 def test_the_committed_tables_recompute_from_the_committed_csv():
