@@ -426,64 +426,50 @@ class Supervisor:
     def summary(self) -> dict | None:
         """The ground station's summary, completed with this host's agents lost
         (:meth:`Crashes.fields`) and with what other hosts' supervisors told after the station
-        wrote it (:meth:`_told_late`), and written back; None when none was written here."""
+        wrote it (:meth:`_other_hosts`), and written back; None when none was written here."""
         doc = self._summary()
         if doc is None:
             return doc
-        late = self._told_late(doc)
-        if not self.agents:
-            return doc if late is doc else self._write_back(late)
-        doc = late
-        fields = self.crashes.fields(doc)
-        told = [x for x in doc.get("agents_lost") or () if x["agent"] not in self.agents]
-        if told:  # (lost on other hosts, as their supervisors told the station)
-            fields["agents_lost"] = sorted(
-                [*told, *fields["agents_lost"]],
-                key=lambda x: _field(x, "agent"),
-            )
-            fields["incomplete"] = fields["incomplete"] or any(not x["finished"] for x in told)
-        events = [x for x in doc.get("restart_events") or () if x["agent"] not in self.agents]
-        if events:  # (restarts on other hosts, likewise; in sim time order)
-            fields["restart_events"] = sorted([*events, *fields["restart_events"]], key=in_time)
+        lost, events, late = self._other_hosts(doc)
+        if not self.agents and not late:
+            return doc  # (the station's file as it wrote it)
+        if self.agents:
+            fields = self.crashes.fields(doc)
+            if events:  # (restarts on other hosts too: in sim time order)
+                fields["restart_events"] = sorted([*events, *fields["restart_events"]], key=in_time)
+            lost += fields["agents_lost"]
+        else:
+            fields = {"restart_events": sorted(events, key=in_time)}
+        fields["agents_lost"] = sorted(lost, key=lambda x: _field(x, "agent"))
+        fields["incomplete"] = bool(fields.get("incomplete", doc.get("incomplete"))) or any(
+            not _field(x, "finished") for x in lost
+        )
         return self._write_back(complete(doc, **fields))
 
-    def _told_late(self, doc: dict) -> dict:
-        """``doc`` with the latest words of the other hosts' supervisors this host's follower
-        heard (:attr:`WorldFollower.lost_words`) where the station's summary lacks them: a loss
-        told after the station wrote it (``up`` across hosts, where the station is here)."""
-        words = {} if self.follower is None else self.follower.lost_words
-        words = {a: w for a, w in words.items() if a not in self.agents}
-        if STATION not in self.names or not words:
-            return doc
-        stale = [a for a, w in sorted(words.items()) if self._stale(a, w, doc)]
-        if not stale:
-            return doc
-        lost = {x["agent"]: x for x in doc.get("agents_lost") or ()}
-        reporting = set(doc.get("agents_reporting") or ())
-        for a in stale:
-            lost[a] = lost_of_word(a, words[a], a in reporting)
-        events = [x for x in doc.get("restart_events") or () if x["agent"] not in stale]
-        events += [e for a in stale for e in restarts_of_word(a, words[a])]
-        told = sorted(lost.values(), key=lambda x: _field(x, "agent"))
-        return complete(
-            doc,
-            agents_lost=told,
-            restart_events=sorted(events, key=in_time),
-            incomplete=bool(doc.get("incomplete")) or any(not _field(x, "finished") for x in told),
-        )
-
-    @staticmethod
-    def _stale(a: int, word, doc: dict) -> bool:
-        """Whether ``doc`` lacks what ``word`` says of agent ``a`` (its ``agents_lost`` entry
-        or its restart events differ from those the station writes from it)."""
+    def _other_hosts(self, doc: dict) -> tuple:
+        """The station's ``agents_lost`` entries and ``restart_events`` of the agents on other
+        hosts, each agent's replaced by the latest word of its host's supervisor that this
+        host's follower heard where the two differ (a word told after the station wrote the
+        file; ``up`` across hosts, where the station is here); and whether any was."""
         import msgspec
 
-        finished = a in set(doc.get("agents_reporting") or ())
-        entry = msgspec.to_builtins(lost_of_word(a, word, finished))
-        events = msgspec.to_builtins(restarts_of_word(a, word))
-        return [x for x in doc.get("agents_lost") or () if x["agent"] == a] != [entry] or [
-            x for x in doc.get("restart_events") or () if x["agent"] == a
-        ] != events
+        mine = set(self.agents)
+        lost = {x["agent"]: x for x in doc.get("agents_lost") or () if x["agent"] not in mine}
+        events: dict = {}
+        for x in doc.get("restart_events") or ():
+            if x["agent"] not in mine:
+                events.setdefault(x["agent"], []).append(x)
+        here = STATION in self.names and self.follower is not None
+        reporting = set(doc.get("agents_reporting") or ())
+        late = False
+        for a, word in sorted(self.follower.lost_words.items()) if here else ():
+            if a in mine:
+                continue
+            entry = msgspec.to_builtins(lost_of_word(a, word, a in reporting))
+            told = msgspec.to_builtins(restarts_of_word(a, word))
+            if lost.get(a) != entry or events.get(a, []) != told:
+                lost[a], events[a], late = entry, told, True
+        return list(lost.values()), [e for a in sorted(events) for e in events[a]], late
 
     def _write_back(self, doc: dict) -> dict:
         path = self.out / "summary.json"
