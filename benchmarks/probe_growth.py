@@ -2,9 +2,10 @@
 
 Runs the default multi-source scenario in this process (``--bus memory``'s engine) for two
 durations and measures, by attribute, the deep size (``sys.getsizeof`` over the contents) of every
-list, dict, set and deque held by the world, each agent and its guard, the ground station and its
-guard; prints the ones that grew, in bytes per sim second. A container that grows linearly here
-grows for the whole of a long run (a day is 86,400 sim s).
+list, dict, set and deque held by the world, each agent and its guard, the ground station, its
+guard and its status trace, and its recorder (with the recorder's scene state and log); prints the
+ones that grew, in bytes per sim second. A container that grows linearly here grows for the whole
+of a long run (a day is 86,400 sim s). ``bench_memory.py`` measures the processes' resident memory.
 
     python benchmarks/probe_growth.py                 # 20 s against 60 s
     python benchmarks/probe_growth.py --short 50 --long 200
@@ -47,7 +48,8 @@ def _containers(prefix: str, obj) -> dict:
 
 def sizes(duration: float) -> dict:
     """attribute -> deep size [bytes] at the end of a ``duration`` s run."""
-    from ground_station.node import GroundStation
+    from ground_station.node import GroundStation, MessageCounts
+    from ground_station.recorder import Recorder, RecorderOptions
     from soundseek.core.params import Scenario
     from soundseek.runtime.engines import memory
     from world.node import WorldNode
@@ -55,11 +57,15 @@ def sizes(duration: float) -> dict:
     s = Scenario().replace(multi__duration=duration)
     with tempfile.TemporaryDirectory() as d:
         world = WorldNode(s, "local")
-        gs = GroundStation(s, "local", out_dir=d, bus_name="memory")
+        counts = MessageCounts()
+        rec = Recorder(Path(d) / "run.mcap", s, "local", RecorderOptions(), counts=counts)
+        gs = GroundStation(s, "local", out_dir=d, recorder=rec, counts=counts, bus_name="memory")
         run = memory._MemoryRun(s, "local", world, gs, None)
         run.run(None)
         out = _containers("world", world) | _containers("world.guard", world.guard)
         out |= _containers("gs", gs) | _containers("gs.guard", gs.guard)
+        out |= _containers("gs.trace", gs.trace) | _containers("recorder", rec)
+        out |= _containers("recorder.view", rec.view) | _containers("recorder.log", rec.log)
         for a, slot in run.slots.items():
             out |= _containers(f"agent{a}", slot[1]) | _containers(f"agent{a}.guard", slot[1].guard)
     return out

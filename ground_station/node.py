@@ -23,7 +23,7 @@ from soundseek.core.node import MAX_KEYS, OTHER_KEYS
 from soundseek.core.params import SINGLE, Scenario
 from soundseek.model.exploration import Replica
 from soundseek.model.metrics import digest, located_targets, state_lengths, switches_of
-from soundseek.model.search import search_metrics
+from soundseek.model.search import StatusTrace, search_metrics
 
 #: the sim times of a fault window (:meth:`soundseek.core.faults.FaultPlan.windows`)
 _EVENT_TIMES = frozenset(("t", "end", "until"))
@@ -129,8 +129,8 @@ class GroundStation:
         self.faults = faults
         self.end: wire.WorldEnd | None = None
         self.finals: dict = {}
-        self.map_history: list = []  # (t, agent, replica digest) from status messages
-        self.samples: list = []  # (t, agent, mode, x, y) from status messages
+        since = faults.last_fault_end() if faults is not None and faults.timed else None
+        self.trace = StatusTrace(scenario.multi.kr, scenario.multi.r0, since)  # the statuses
         self.changes: dict = {}  # (agent, map_seq) -> (t, agent, map_seq, areas, growths)
         self.silent: set = set()
         self.summary: dict | None = None
@@ -181,17 +181,17 @@ class GroundStation:
         elif kind == "final":
             self.finals[sender] = msg
         elif kind == "status":
-            self.samples.append((msg.t, sender, msg.mode, msg.p[0], msg.p[1]))
-            if msg.map is not wire.UNSET:
-                self.map_history.append((msg.t, sender, msg.map))
+            digest = None if msg.map is wire.UNSET else msg.map
+            self.trace.status(msg.t, sender, msg.mode, msg.p[0], msg.p[1], digest)
         elif kind == "lost":  # (the latest word of the agent's supervisor counts)
             self.lost_reports[sender] = msg
             return []
         elif kind == "map":
             if not msg.full:  # an explorer's own change: its detection (search metrics)
-                self.changes.setdefault(
-                    (sender, msg.map_seq), (msg.t, sender, msg.map_seq, msg.areas, msg.growths)
-                )
+                key = (sender, msg.map_seq)
+                if key not in self.changes:
+                    self.changes[key] = (msg.t, sender, msg.map_seq, msg.areas, msg.growths)
+                    self.trace.change(msg.t, msg.areas, msg.growths)
             return []
         self._maybe_finish()
         return []
@@ -383,7 +383,9 @@ class GroundStation:
         )
         if self.s.kind != SINGLE:
             out.replicas_equal = replicas_equal
-            at = None if end is None else map_converged_at(self.map_history, set(self.finals), end)
+            at = (
+                None if end is None else map_converged_at(self.trace.digests, set(self.finals), end)
+            )
             out.map_converged_at = sm.grid_time(at, self.s.physics.control_period_ms)
         return out
 
@@ -461,11 +463,11 @@ class GroundStation:
         for fin in self.finals.values():
             merged.merge_rows(fin.areas or [], fin.growths or [])
         dets = merged.detections()
+        self.trace.finish(end.t)
         search = search_metrics(
             end.sources,
             list(self.changes.values()),
-            self.samples,
-            self.map_history,
+            self.trace,
             set(self.finals),
             s.n_agents,
             end.t,

@@ -90,3 +90,63 @@ def test_a_real_run_summary_has_the_search_section():
     assert 0 < sr["listening_s"] <= 4 * r["sim_time"]
     assert 0 <= sr["redundant_listening_s"] <= sr["listening_s"]
     assert 0.0 <= sr["replicas_differ_fraction"] < 1.0
+
+
+def _walk(n: int, agents: int = 3):
+    """Status samples every 0.1 s of ``agents`` explorers on a circle, listening one sample in
+    seven, each replica digest changing every 50 s."""
+    import math
+
+    out = []
+    for i in range(n):
+        t = round(0.1 * i, 6)
+        for a in range(agents):
+            mode = LISTENING if (i + a) % 7 == 0 else MOVEMENT
+            x, y = 5 * math.cos(0.01 * i + a), 5 * math.sin(0.01 * i + a)
+            out.append((t, a, mode, x, y, f"h{int(t // 50)}-{a % 2}"))
+    return out
+
+
+def test_the_status_trace_keeps_what_its_metrics_need_not_every_sample():
+    """Folded as they come, 30,000 samples leave the lag's worth of intervals pending and one
+    digest per change: what the ground station holds is bounded by the run's events, not its
+    length, and a map change that arrives after the samples it judges (within the lag) counts."""
+    samples = _walk(10_000)
+    trace = search.StatusTrace(kr=2.0, r0=2.0, since=512.3)
+    for i, (t, a, mode, x, y, h) in enumerate(samples):
+        if i == 3 * 9_000:  # an area made at t = 880 s, told 20 s later
+            trace.change(880.0, [_area(2, 0, 5.0, 0.0, 20.0)], [])
+        trace.status(t, a, mode, x, y, h)
+    pending = sum(len(rows) for rows in trace.pending.values())
+    assert pending <= 3 * (search.FOLD_LAG_S * 1.5 / 0.1 + 1)
+    # each agent's first digest, one per 50 s change, and the first at or after `since`
+    assert len(trace.digests) == 3 * (1 + 19 + 1)
+    end = 1000.0
+    trace.finish(end)
+    whole = search.traced(
+        [r[:5] for r in samples], [(880.0, 2, 0, [_area(2, 0, 5.0, 0.0, 20.0)], [])], end, 2.0, 2.0
+    )
+    assert trace.time_in(LISTENING) == pytest.approx(whole.time_in(LISTENING), rel=1e-12)
+    assert trace.time_in(MOVEMENT) == pytest.approx(whole.time_in(MOVEMENT), rel=1e-12)
+    assert trace.distances(3) == pytest.approx(whole.distances(3), rel=1e-12)
+    # agents 0 and 1 were inside agent 2's area (r = 20 around (5, 0)) from 880 s on
+    _, inside = trace.time_in(MOVEMENT)
+    assert inside == pytest.approx(2 * (end - 880.0) * 6 / 7, rel=0.01)
+
+
+def test_the_compressed_digests_give_the_drift_and_convergence_of_every_sample():
+    from ground_station.node import map_converged_at
+
+    samples = _walk(12_000)
+    trace = search.StatusTrace(kr=2.0, r0=2.0, since=555.0)
+    for t, a, mode, x, y, h in samples:
+        trace.status(t, a, mode, x, y, h)
+    every = [(t, a, h) for t, a, _m, _x, _y, h in samples]
+    for agents in ({0, 1, 2}, {0, 2}):
+        assert search.replica_drift(trace.digests, agents, 1200.0) == search.replica_drift(
+            every, agents, 1200.0
+        )
+        assert map_converged_at(trace.digests, agents, 555.0) == map_converged_at(
+            every, agents, 555.0
+        )
+    assert map_converged_at(trace.digests, {0, 2}, 555.0) == 555.0

@@ -349,21 +349,23 @@ def _f(x, digits: int = 6) -> str:
 
 
 class _Trace:
-    """A ground-station recorder that keeps what the waste metrics need: every status sample
-    and every explorer's own map change (the ground station's search metrics see the same)."""
+    """A ground-station recorder that keeps what the waste metrics need: every status sample and
+    every explorer's own map change, folded into a :class:`~soundseek.model.search.StatusTrace`
+    (the ground station's search metrics see the same)."""
 
-    def __init__(self) -> None:
-        self.samples: list = []
-        self.changes: dict = {}
+    def __init__(self, multi) -> None:
+        from soundseek.model.search import StatusTrace
+
+        self.trace = StatusTrace(multi.kr, multi.r0)
+        self.changes: set = set()
 
     def record(self, key, payload, msg) -> None:
         kind = msg.kind
         if kind == "status":
-            self.samples.append((msg.t, msg.sender, msg.mode, msg.p[0], msg.p[1]))
-        elif kind == "map" and not msg.full:
-            self.changes.setdefault(
-                (msg.sender, msg.map_seq), (msg.t, msg.sender, msg.map_seq, msg.areas, msg.growths)
-            )
+            self.trace.status(msg.t, msg.sender, msg.mode, msg.p[0], msg.p[1])
+        elif kind == "map" and not msg.full and (msg.sender, msg.map_seq) not in self.changes:
+            self.changes.add((msg.sender, msg.map_seq))
+            self.trace.change(msg.t, msg.areas, msg.growths)
 
     def fault_event(self, *a) -> None:
         pass
@@ -378,18 +380,15 @@ class _Trace:
         pass
 
 
-def moving_times(trace: _Trace, end: float, multi) -> tuple:
+def moving_times(trace: _Trace, end: float) -> tuple:
     """(moving_s, redundant_moving_s): the team's time in movement mode, and the part of it an
     agent spent inside an explored area another agent had created before that time; the same
-    definition as redundant listening (:func:`soundseek.model.search.listening_times`, applied
-    with the modes swapped)."""
-    from soundseek.model.modes import LISTENING, MOVEMENT
-    from soundseek.model.search import listening_times
+    definition as redundant listening (:class:`soundseek.model.search.StatusTrace`, for the
+    other mode)."""
+    from soundseek.model.modes import MOVEMENT
 
-    swapped = [
-        (t, a, LISTENING if m == MOVEMENT else MOVEMENT, x, y) for t, a, m, x, y in trace.samples
-    ]
-    return listening_times(swapped, list(trace.changes.values()), end, multi.kr, multi.r0)
+    trace.trace.finish(end)
+    return trace.trace.time_in(MOVEMENT)
 
 
 def run_row(job) -> list:
@@ -403,9 +402,9 @@ def run_row(job) -> list:
     phase = fault_phase(seed, agents, period_ms) if part > 0 else None
     doc = _doc(loss, burst, part, agents, s.end_time, PRESETS[preset][4], phase or 0.0)
     plan = parse_faults(doc, s.n_agents, s.end_time)
-    trace = _Trace()
+    trace = _Trace(s.multi)
     r = run_memory(s, run=f"rob{run}", faults=plan, recorder=trace)
-    moving, red_moving = moving_times(trace, s.end_time, s.multi)
+    moving, red_moving = moving_times(trace, s.end_time)
     f = r.get("faults", {})
     sr = r["search"]
     conv = f.get("map_converged_at")

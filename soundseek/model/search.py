@@ -69,65 +69,147 @@ def located_over_time(targets, detections, r_tt: float, n: int | None = None) ->
     return times + [None] * (n - len(times)), redundant, spurious
 
 
-def _areas_timeline(changes, r0_default: float) -> list:
-    """[(creator, created at, cx, cy, r0, sorted growth times)] from the map changes."""
-    areas: dict = {}
-    growths: dict = {}
-    for t, _agent, _seq, new, grown in changes:
-        for a in new:
+FOLD_LAG_S = 30.0  #: how long a status interval waits for the map changes that judge it [sim s]
+
+
+class StatusTrace:
+    """The status samples of a run, folded as they arrive, so that what is kept does not grow
+    with the run's length: per agent the path length and, per mode, the time spent and the part
+    of it inside an explored area another agent had created before (the definitions of the
+    module's text), and the replica digests only where an agent's digest changed.
+
+    An interval runs from one status sample of an agent to its next (the last one to the run's
+    end). It is judged against the explored areas once the trace's clock (its latest sample) is
+    :data:`FOLD_LAG_S` past it, so that the map changes of its time have arrived; the ground
+    station's guard admits an agent's statuses in tick order, so each agent's samples come in
+    time order. ``since`` (a fault plan's end) keeps every agent's first digest at or after it,
+    for :func:`map_converged_at`.
+    """
+
+    def __init__(self, kr: float, r0: float, since: float | None = None) -> None:
+        self.kr, self.r0, self.since = kr, r0, since
+        self.areas: dict = {}  # (creator, seq) -> (creator, created at, cx, cy, r0)
+        self.growths: dict = {}  # (creator, seq) -> {(grower, gseq): t}
+        self.last: dict = {}  # agent -> its latest sample (t, mode, x, y): its open interval
+        self.pending: dict = {}  # agent -> [(t, dt, mode, x, y, next x, next y)], not yet judged
+        self.times: dict = {}  # agent -> {mode: [time in it, of which inside others' areas]}
+        self.path: dict = {}  # agent -> path length through its samples [m]
+        self.digests: list = []  # (t, agent, digest): each agent's first, and every change
+        self._digest: dict = {}  # agent -> its digest of the latest sample
+        self._after_since: set = set()  # agents whose first digest at or after ``since`` is in
+        self.clock = -math.inf
+        self._next_fold = FOLD_LAG_S
+
+    def change(self, t: float, areas, growths) -> None:
+        """An explorer's own map change at sim time ``t``: new areas [creator, seq, cx, cy, r0]
+        and growths [creator, seq, grower, gseq, x, y]."""
+        for a in areas:
             key = (a[0], a[1])
-            if key not in areas or t < areas[key][1]:
-                areas[key] = (int(a[0]), float(t), float(a[2]), float(a[3]), float(a[4]))
-        for g in grown:
-            growths.setdefault((g[0], g[1]), {})[(g[2], g[3])] = float(t)
-    out = []
-    for key, (creator, t0, cx, cy, r0) in areas.items():
-        gt = sorted(growths.get(key, {}).values())
-        out.append((creator, t0, cx, cy, r0 if r0 > 0 else r0_default, np.asarray(gt)))
-    return out
+            if key not in self.areas or t < self.areas[key][1]:
+                self.areas[key] = (int(a[0]), float(t), float(a[2]), float(a[3]), float(a[4]))
+        for g in growths:
+            self.growths.setdefault((g[0], g[1]), {})[(g[2], g[3])] = float(t)
+
+    def status(self, t: float, agent: int, mode: float, x: float, y: float, digest=None) -> None:
+        """A status sample (``digest``: the replica's, None when the sample has none)."""
+        prev = self.last.get(agent)
+        if prev is not None:
+            self.pending.setdefault(agent, []).append(
+                (prev[0], t - prev[0], prev[1], prev[2], prev[3], x, y)
+            )
+        self.last[agent] = (t, mode, x, y)
+        if digest is not None:
+            late = self.since is not None and t >= self.since and agent not in self._after_since
+            if late:
+                self._after_since.add(agent)
+            if late or self._digest.get(agent) != digest:
+                self.digests.append((t, agent, digest))
+            self._digest[agent] = digest
+        if t > self.clock:
+            self.clock = t
+            if t >= self._next_fold:
+                self._fold(t - FOLD_LAG_S)
+                self._next_fold = t + FOLD_LAG_S / 2
+
+    def finish(self, end: float) -> None:
+        """The run ended at ``end``: every agent's last interval closes, every interval is judged."""
+        for agent, (t, mode, x, y) in self.last.items():
+            self.pending.setdefault(agent, []).append((t, max(end, t) - t, mode, x, y, x, y))
+        self.last = {}
+        self._fold(math.inf)
+
+    def _fold(self, until: float) -> None:
+        """Judge the intervals that began before ``until``."""
+        areas = self._timeline()
+        for agent, rows in self.pending.items():
+            k = 0
+            while k < len(rows) and rows[k][0] < until:
+                k += 1
+            if k == 0:
+                continue
+            arr = np.asarray(rows[:k], dtype=float)
+            del rows[:k]
+            t, dt, mode, x, y = arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4]
+            self.path[agent] = self.path.get(agent, 0.0) + float(
+                np.hypot(arr[:, 5] - x, arr[:, 6] - y).sum()
+            )
+            inside = np.zeros(t.shape[0], dtype=bool)
+            for creator, t0, cx, cy, ar0, gt in areas:
+                if creator == agent:
+                    continue
+                n = np.searchsorted(gt, t, side="right")
+                inside |= (t >= t0) & (np.hypot(x - cx, y - cy) <= ar0 * self.kr**n)
+            by_mode = self.times.setdefault(agent, {})
+            for m in np.unique(mode):
+                this = mode == m
+                acc = by_mode.setdefault(float(m), [0.0, 0.0])
+                acc[0] += float(dt[this].sum())
+                acc[1] += float(dt[this & inside].sum())
+
+    def _timeline(self) -> list:
+        """[(creator, created at, cx, cy, r0, sorted growth times)] of the areas known now."""
+        out = []
+        for key, (creator, t0, cx, cy, r0) in self.areas.items():
+            gt = sorted(self.growths.get(key, {}).values())
+            out.append((creator, t0, cx, cy, r0 if r0 > 0 else self.r0, np.asarray(gt)))
+        return out
+
+    def time_in(self, mode: float) -> tuple:
+        """(the team's time in ``mode``, the part of it inside others' areas) [s], once
+        finished."""
+        total = inside = 0.0
+        for by_mode in self.times.values():
+            acc = by_mode.get(mode)
+            if acc is not None:
+                total += acc[0]
+                inside += acc[1]
+        return total, inside
+
+    def distances(self, agents: int) -> list:
+        """Per agent 0 … agents − 1: the length [m] of its path through its status positions."""
+        return [self.path.get(a, 0.0) for a in range(agents)]
 
 
-def _intervals(samples, end: float):
-    """Per agent: arrays (t, dt, mode, x, y) of its status samples, each lasting until the next
-    one (the last until ``end``)."""
-    by_agent: dict = {}
-    for t, agent, mode, x, y in samples:
-        by_agent.setdefault(agent, []).append((t, mode, x, y))
-    out = {}
-    for agent, rows in by_agent.items():
-        rows.sort(key=lambda r: r[0])
-        arr = np.asarray(rows, dtype=float)
-        t = arr[:, 0]
-        dt = np.diff(np.append(t, max(end, t[-1])))
-        out[agent] = (t, dt, arr[:, 1], arr[:, 2], arr[:, 3])
-    return out
+def traced(samples, changes, end: float, kr: float, r0: float) -> StatusTrace:
+    """A finished :class:`StatusTrace` of status samples ``(t, agent, mode, x, y)`` and map
+    changes ``(t, agent, map_seq, areas, growths)`` given as lists."""
+    trace = StatusTrace(kr, r0)
+    for t, _agent, _seq, areas, growths in changes:
+        trace.change(t, areas, growths)
+    for t, agent, mode, x, y in sorted(samples, key=lambda r: r[0]):
+        trace.status(t, agent, mode, x, y)
+    trace.finish(end)
+    return trace
 
 
 def listening_times(samples, changes, end: float, kr: float, r0: float) -> tuple:
     """(listening_s, redundant_listening_s): see the module's definitions."""
-    areas = _areas_timeline(changes, r0)
-    total = redundant = 0.0
-    for agent, (t, dt, mode, x, y) in _intervals(samples, end).items():
-        listen = mode == LISTENING
-        total += float(dt[listen].sum())
-        inside = np.zeros(t.shape[0], dtype=bool)
-        for creator, t0, cx, cy, ar0, gt in areas:
-            if creator == agent:
-                continue
-            n = np.searchsorted(gt, t, side="right")
-            radius = ar0 * kr**n
-            inside |= (t >= t0) & (np.hypot(x - cx, y - cy) <= radius)
-        redundant += float(dt[listen & inside].sum())
-    return total, redundant
+    return traced(samples, changes, end, kr, r0).time_in(LISTENING)
 
 
 def distances(samples, agents: int) -> list:
     """Per agent 0 … agents − 1: the length [m] of the path through its status positions."""
-    out = [0.0] * agents
-    for agent, (_t, _dt, _m, x, y) in _intervals(samples, 0.0).items():
-        if 0 <= agent < agents:
-            out[agent] = float(np.hypot(np.diff(x), np.diff(y)).sum())
-    return out
+    return traced(samples, [], 0.0, 1.0, 0.0).distances(agents)
 
 
 def replica_drift(history, agents: set, end: float) -> tuple:
@@ -166,22 +248,22 @@ def replica_drift(history, agents: set, end: float) -> tuple:
 
 
 def search_metrics(
-    targets, changes, samples, history, agents: set, n_agents: int, end: float, multi
+    targets, changes, trace: StatusTrace, agents: set, n_agents: int, end, multi
 ) -> dict:
     """The summary's ``search`` section (see the module's definitions). ``changes``: map
-    changes (t, agent, map_seq, areas, growths); ``samples``: status samples (t, agent, mode, x,
-    y); ``history``: (t, agent, replica digest); ``multi``: the scenario's MultiSource."""
+    changes (t, agent, map_seq, areas, growths); ``trace``: the run's status samples, finished
+    at ``end``; ``multi``: the scenario's MultiSource."""
     dets = detection_events(changes)
     located_at, redundant, spurious = located_over_time(targets, dets, multi.r_tt)
-    listening, red_listening = listening_times(samples, changes, end, multi.kr, multi.r0)
-    frac, longest = replica_drift(history, agents, end)
+    listening, red_listening = trace.time_in(LISTENING)
+    frac, longest = replica_drift(trace.digests, agents, end)
     return {
         "located_at": [None if t is None else round(t, 6) for t in located_at],
         "redundant_detections": redundant,
         "spurious_detections": spurious,
         "listening_s": round(listening, 6),
         "redundant_listening_s": round(red_listening, 6),
-        "distance_m": [round(d, 6) for d in distances(samples, n_agents)],
+        "distance_m": [round(d, 6) for d in trace.distances(n_agents)],
         "replicas_differ_fraction": None if frac is None else round(frac, 6),
         "replicas_differ_longest_s": None if longest is None else round(longest, 6),
     }
