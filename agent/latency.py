@@ -27,13 +27,13 @@ class CommandAge:
         self.head = 0
         self.lag = 0  #: the lag of the latest sense
 
-    def command(self, sense: wire.Sense, ref, ux: float, uy: float):
-        """The command to send for ``sense``: ``(ux, uy)`` (the PD tracker's of reference
-        ``ref``, a record with pdx, pdy, vdx, vdy) if the data are fresh, else the PD command
-        on the state predicted for when it acts; it is kept for the next predictions."""
+    def command(self, sense: wire.Sense, table, ux: float, uy: float):
+        """The command to send for ``sense``: ``(ux, uy)`` (the PD tracker's of the reference
+        in ``table[0]``, a record with pdx, pdy, vdx, vdy) if the data are fresh, else the PD
+        command on the state predicted for when it acts; it is kept for the next predictions."""
         lag = self.lag = 0 if sense.lag is wire.UNSET else sense.lag
         if lag:
-            p, v = sense.p, sense.vel
+            p, v, ref = sense.p, sense.vel, table[0]
             ux, uy = late_pd_command(
                 p[0],
                 p[1],

@@ -22,6 +22,7 @@ import numpy as np
 from agent.latency import CommandAge
 from soundseek.core import initial, wire
 from soundseek.core.guard import AgentGuard
+from soundseek.core.jit import bound
 from soundseek.core.params import Scenario, kernel_params
 from soundseek.model.acoustics import mic_offsets
 from soundseek.model.audio_listening import audio_explorer_tick
@@ -31,7 +32,7 @@ from soundseek.model.exploration import (
     Noise,
     Replica,
     Senses,
-    explorer_report,
+    explorer_reporter,
     explorer_tick,
     new_explorer_state,
     replica_maps,
@@ -105,6 +106,7 @@ class Agent:
         ph = scenario.physics
         self.spp = ph.steps_per_period
         self.dt = self.spp * ph.ts
+        self._tick_time = bound(tick_time, 0, self.spp, ph.ts)
         self.start_p = initial.initial_positions(scenario)[ident]
         self.prm = kernel_params(scenario)
         self.status_every = max(1, int(round(0.1 / self.dt)))
@@ -199,7 +201,7 @@ class Agent:
         return key, wire.encode(kind, self.id, seq, t, **fields)
 
     def _time(self, tick: int) -> float:
-        return float(tick_time(tick, self.spp, self.s.physics.ts))
+        return float(self._tick_time(tick, self.spp, self.s.physics.ts))
 
     def _status(self, t, report, p, *, detections: int = 0, map_hash=None) -> tuple:
         """The status message at sim time ``t``: ``report`` is the tick's state as the node read
@@ -264,6 +266,12 @@ class Explorer(Agent):
         self.noise_arrays = window_arrays(self.noise, Noise)
         self.escape_arrays = window_arrays(self.escape, Escapes)
         self.maps = replica_maps([self.replica])
+        # the per-tick kernels bound to these bundles' types (core/jit.bound): rebind if rebuilt
+        self._tick = bound(
+            explorer_tick,
+            *(self.e, 0, 1, self.senses, self.noise_arrays, self.escape_arrays, self.maps, self.prm),
+        )
+        self._report = explorer_reporter(self.e)
         self._cmd_key = wire.key_cmd(run, ident)
 
     def subscriptions(self) -> list:
@@ -338,13 +346,15 @@ class Explorer(Agent):
 
     def _explore(self, sense: wire.Sense) -> list:
         k = sense.tick
-        # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
-        ready = sorted(
-            (m for m in self.peer_msgs if m.tick < k), key=lambda m: (m.tick, m.sender, m.map_seq)
-        )
-        self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
-        for msg in ready:
-            self.replica.merge_rows(msg.areas, msg.growths)
+        if self.peer_msgs:
+            # peer changes of earlier ticks, in (tick, sender, seq) order whatever the arrival order
+            ready = sorted(
+                (m for m in self.peer_msgs if m.tick < k),
+                key=lambda m: (m.tick, m.sender, m.map_seq),
+            )
+            self.peer_msgs = [m for m in self.peer_msgs if m.tick >= k]
+            for msg in ready:
+                self.replica.merge_rows(msg.areas, msg.growths)
         w = self.senses
         m = len(sense.mics)
         self._mics[: 6 * m] = list(itertools.chain.from_iterable(sense.mics))
@@ -353,15 +363,15 @@ class Explorer(Agent):
         self.noise.refill(m + 1)
         self.escape.refill(1)
         if self.front is None:
-            ux, uy = explorer_tick(
+            ux, uy = self._tick(
                 self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
             )
         else:  # audio sensing: (s, θ) measured from the period's frame
             ux, uy = audio_explorer_tick(
                 self.front, sense_frame(sense), self.e, w, self.escape_arrays, self.maps, self.prm
             )
-        ux, uy = self.age.command(sense, self.e[0], ux, uy)
-        e = explorer_report(self.e)
+        ux, uy = self.age.command(sense, self.e, ux, uy)
+        e = self._report(self.e)
         self.tick = k
         t = self._time(k)
         out = self._map_change(k, t, e)
@@ -593,7 +603,7 @@ class FormationLeader(FormationMember):
         )
         p, v = sense.p, sense.vel
         ux, uy = leader_command(self.lead, 0, self.f, p[0], p[1], v[0], v[1], self.prm)
-        ux, uy = self.age.command(sense, self.lead[0], ux, uy)
+        ux, uy = self.age.command(sense, self.lead, ux, uy)
         f = formation_report(self.f)
         self.tick = k
         t = self._time(k)

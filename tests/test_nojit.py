@@ -52,3 +52,32 @@ def test_plain_python_kernels_give_the_same_runs():
     assert s["switches"] >= 1  # listening, then moving: both modes ran
     assert got["single"] == s["digest"]
     assert got["multi"] == memory.run_memory(MULTI)["digest"]
+
+
+def test_a_bound_kernel_computes_what_its_kernel_does():
+    """``jit.bound`` (the explorer's per-tick calls) gives the kernel's answer and state for the
+    types it was bound to; without JIT it is the function itself."""
+    import numpy as np
+
+    from agent.node import agent_node
+    from soundseek.core import jit
+    from soundseek.model.exploration import explorer_tick
+
+    s = paper_multi(2, seed=5).replace(physics__control_period_ms=10)
+    a, b = agent_node(s, "local", 0), agent_node(s, "local", 0)
+    for node in (a, b):
+        node._mics[:] = np.linspace(1e3, 2e3, node._mics.shape[0])
+        node._pv[:] = (1.0, 2.0, 0.1, -0.2)
+        node.noise.refill(node.spp + 1)
+        node.escape.refill(1)
+    fast = jit.bound(
+        explorer_tick, a.e, 0, a.spp, a.senses, a.noise_arrays, a.escape_arrays, a.maps, a.prm
+    )
+    assert (fast is explorer_tick) == (not jit.JIT_ENABLED)
+    for _ in range(50):
+        got = fast(a.e, 0, a.spp, a.senses, a.noise_arrays, a.escape_arrays, a.maps, a.prm)
+        want = explorer_tick(
+            b.e, 0, b.spp, b.senses, b.noise_arrays, b.escape_arrays, b.maps, b.prm
+        )
+        assert got == want
+    assert a.e.tobytes() == b.e.tobytes() and np.array_equal(a.noise.pos, b.noise.pos)

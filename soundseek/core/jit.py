@@ -57,10 +57,22 @@ if not _DISABLED:
         if fn is None:
             return lambda f: numba.njit(**opts)(f)
         return numba.njit(**opts)(fn)
+
+    def bound(fn, *args):
+        """``fn`` for calls whose arguments have the types of ``args`` (the same bundles and
+        scalar kinds at every call): its machine code's entry point, compiled or loaded for
+        those types now. A kernel's own call first finds the types of its arguments, which for
+        bundles of arrays costs several times the kernel (docs/performance.md, "A node's
+        tick"); the entry point skips that, so a caller binds once and calls every tick. An
+        argument of another type must never reach it: bind again when a bundle is rebuilt."""
+        return fn.compile(tuple(numba.typeof(a) for a in args))
 else:  # pragma: no cover - debugging path
 
     def kernel(fn=None, *, inline=False, nogil=True):
         return fn if fn is not None else (lambda f: f)
+
+    def bound(fn, *args):
+        return fn
 
 
 JIT_ENABLED = not _DISABLED

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from soundseek.core.jit import kernel
+from soundseek.core.jit import bound, kernel
 from soundseek.model.control import pd_command
 from soundseek.model.estimation import ESTIMATE, listening_done, rbe_update, reset
 from soundseek.model.measurement import agent_measurement, noisy
@@ -110,6 +110,13 @@ def _report(e, a):
 def explorer_report(e, a: int = 0) -> Report:
     """The :class:`Report` of explorer a (row a of its state table ``e``)."""
     return tuple.__new__(Report, _report(e, a))
+
+
+def explorer_reporter(e):
+    """:func:`explorer_report` for state tables of ``e``'s type, called every tick
+    (:func:`soundseek.core.jit.bound`)."""
+    report = bound(_report, e, 0)
+    return lambda e, a=0: tuple.__new__(Report, report(e, a))
 
 
 def area_growths(rows):
