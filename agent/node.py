@@ -269,7 +269,16 @@ class Explorer(Agent):
         # the per-tick kernels bound to these bundles' types (core/jit.bound): rebind if rebuilt
         self._tick = bound(
             explorer_tick,
-            *(self.e, 0, 1, self.senses, self.noise_arrays, self.escape_arrays, self.maps, self.prm),
+            *(
+                self.e,
+                0,
+                1,
+                self.senses,
+                self.noise_arrays,
+                self.escape_arrays,
+                self.maps,
+                self.prm,
+            ),
         )
         self._report = explorer_reporter(self.e)
         self._cmd_key = wire.key_cmd(run, ident)
