@@ -2,7 +2,7 @@
 
 ``--bus memory``: the default multi-source scenario runs in this process, as ``soundseek run
 --bus memory`` runs it (the in-memory engine and the ground station's real recorder writing
-``run.mcap`` at the default log level); this process's VmRSS is read every ``--every`` sim
+``run.mcap`` at ``--log``, default standard as the command's); this process's VmRSS is read every ``--every`` sim
 seconds, from the engine's progress callback, so the series is exact in sim time.
 
 ``--bus zenoh``: ``soundseek run --bus zenoh`` runs as a command; the VmRSS of every process it
@@ -98,7 +98,8 @@ def slope(series: list, skip: float) -> float:
     return float(np.polyfit(t, kb * 1024.0, 1)[0])
 
 
-def memory_bus(duration: float, every: float) -> dict:
+def memory_bus(duration: float, every: float, level: str) -> dict:
+    from ground_station import log_levels
     from ground_station.node import MessageCounts
     from ground_station.recorder import Recorder, RecorderOptions
     from soundseek.core.params import Scenario
@@ -115,7 +116,8 @@ def memory_bus(duration: float, every: float) -> dict:
 
     with tempfile.TemporaryDirectory() as d:
         counts = MessageCounts()
-        rec = Recorder(Path(d) / "run.mcap", s, "local", RecorderOptions(), counts=counts)
+        opts = RecorderOptions(level=log_levels.check(level))
+        rec = Recorder(Path(d) / "run.mcap", s, "local", opts, counts=counts)
         t0 = time.monotonic()
         summary = run_memory(s, out_dir=d, recorder=rec, counts=counts, progress=progress)
         wall = time.monotonic() - t0
@@ -123,10 +125,10 @@ def memory_bus(duration: float, every: float) -> dict:
     return {"wall_s": wall, "series": {"memory run": series}, "digest": summary["digest"]}
 
 
-def zenoh_bus(duration: float) -> dict:
+def zenoh_bus(duration: float, level: str) -> dict:
     with tempfile.TemporaryDirectory() as d:
         argv = [sys.executable, "-m", "soundseek", "run", "--scenario", "multi", "--bus", "zenoh"]
-        argv += ["--duration", str(duration), "--out", d]
+        argv += ["--duration", str(duration), "--out", d, "--log", level]
         t0 = time.monotonic()
         p = subprocess.Popen(argv, cwd=str(REPO), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         wall_series: dict = {}
@@ -160,6 +162,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=2700.0, help="sim s (default 2700)")
     ap.add_argument("--every", type=float, default=100.0, help="sim s between samples (memory)")
     ap.add_argument("--skip", type=float, default=200.0, help="sim s left out of the slope")
+    ap.add_argument("--log", default="standard", help="the log level (default standard, the CLI's)")
     args = ap.parse_args()
     print(f"tree {tree_state(REPO)}; load {loadavg()}")
     got = (
