@@ -267,19 +267,8 @@ class Explorer(Agent):
         self.escape_arrays = window_arrays(self.escape, Escapes)
         self.maps = replica_maps([self.replica])
         # the per-tick kernels bound to these bundles' types (core/jit.bound): rebind if rebuilt
-        self._tick = bound(
-            explorer_tick,
-            *(
-                self.e,
-                0,
-                1,
-                self.senses,
-                self.noise_arrays,
-                self.escape_arrays,
-                self.maps,
-                self.prm,
-            ),
-        )
+        tick_args = (self.e, 0, 1, self.senses, self.noise_arrays, self.escape_arrays, self.maps)
+        self._tick = bound(explorer_tick, *tick_args, self.prm)
         self._report = explorer_reporter(self.e)
         self._cmd_key = wire.key_cmd(run, ident)
 
