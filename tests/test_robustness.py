@@ -72,6 +72,12 @@ def test_every_configuration_is_a_valid_fault_plan_with_its_team():
     assert robustness.panels(["team 8", "clean"]) == [
         ("team size (clean, corners)", ["clean", "team 8"], "clean")
     ]
+    # a map-while-moving panel only where its configuration ran (not the paper's rule again)
+    titles = [t for t, _m, _b in robustness.panels(["clean", "no comm", "avoid 4: clean"])]
+    assert [t for t in titles if "map while moving" in t] == [
+        "the map while moving, corners, team 4"
+    ]
+    assert not any("map while moving" in t for t, _m, _b in robustness.panels(["clean", "no comm"]))
     # partitions at the preset's start (450 s in 700 s runs) plus the phase, a quarter in when
     # cut short
     for duration, start in ((700.0, 450.0), (20.0, 5.0)):
@@ -248,7 +254,7 @@ def test_statistics_are_paired():
 
 
 #: the committed sweeps: directory under results/robustness -> (preset, runs)
-COMMITTED = {"": ("dropout", 36 * 20), "paper100": ("paper100", 16 * 20), "long": ("long", 6 * 20)}
+COMMITTED = {"": ("dropout", 36 * 20), "paper100": ("paper100", 16 * 20), "long": ("long", 16 * 20)}
 
 
 def test_the_committed_tables_recompute_from_the_committed_csv():

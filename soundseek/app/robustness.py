@@ -234,6 +234,8 @@ def panels(names: list) -> list:
     ):
         for n in (4, 8):
             avoid = _avoid_name(setting, n)
+            if avoid not in names:  # (without it the panel would repeat the paper's rule's)
+                continue
             names_ = [_paper_twin(avoid, "clean"), avoid, _paper_twin(avoid, "no comm")]
             out.append((f"the map while moving, {what}, team {n}", names_, names_[0]))
     out = [(t, [n for n in ns if n in names], b) for t, ns, b in out if b in names]
