@@ -38,6 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_lockstep import tree_state  # noqa: E402
 from common import loadavg  # noqa: E402
 
+from ground_station import log_levels  # noqa: E402
+
 
 def rss_kb(pid: int) -> int | None:
     try:
@@ -99,7 +101,6 @@ def slope(series: list, skip: float) -> float:
 
 
 def memory_bus(duration: float, every: float, level: str) -> dict:
-    from ground_station import log_levels
     from ground_station.node import MessageCounts
     from ground_station.recorder import Recorder, RecorderOptions
     from soundseek.core.params import Scenario
@@ -116,7 +117,7 @@ def memory_bus(duration: float, every: float, level: str) -> dict:
 
     with tempfile.TemporaryDirectory() as d:
         counts = MessageCounts()
-        opts = RecorderOptions(level=log_levels.check(level))
+        opts = RecorderOptions(level=level)
         rec = Recorder(Path(d) / "run.mcap", s, "local", opts, counts=counts)
         t0 = time.monotonic()
         summary = run_memory(s, out_dir=d, recorder=rec, counts=counts, progress=progress)
@@ -162,14 +163,20 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=2700.0, help="sim s (default 2700)")
     ap.add_argument("--every", type=float, default=100.0, help="sim s between samples (memory)")
     ap.add_argument("--skip", type=float, default=200.0, help="sim s left out of the slope")
-    ap.add_argument("--log", default="standard", help="the log level (default standard, the CLI's)")
+    ap.add_argument(
+        "--log",
+        choices=log_levels.LEVELS,
+        default=log_levels.DEFAULT,
+        help="the recorder's log level (default standard, the command's)",
+    )
     args = ap.parse_args()
     print(f"tree {tree_state(REPO)}; load {loadavg()}")
-    got = (
-        memory_bus(args.duration, args.every) if args.bus == "memory" else zenoh_bus(args.duration)
-    )
+    if args.bus == "memory":
+        got = memory_bus(args.duration, args.every, args.log)
+    else:
+        got = zenoh_bus(args.duration, args.log)
     print(
-        f"--bus {args.bus}, {args.duration:g} sim s: {got['wall_s']:.1f} s wall, "
+        f"--bus {args.bus} --log {args.log}, {args.duration:g} sim s: {got['wall_s']:.1f} s wall, "
         f"digest {got['digest'][:16]}"
     )
     print("\n| process | RSS at start [MB] | RSS at the end [MB] | growth [bytes per sim s] |")
