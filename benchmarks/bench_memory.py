@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_lockstep import tree_state  # noqa: E402
-from common import loadavg  # noqa: E402
+from common import descendants, loadavg, role  # noqa: E402
 
 from ground_station import log_levels  # noqa: E402
 
@@ -49,45 +49,6 @@ def rss_kb(pid: int) -> int | None:
                     return int(line.split()[1])
     except OSError:
         return None
-    return None
-
-
-def descendants(root: int) -> dict:
-    """pid -> its command line, for every live descendant of ``root``."""
-    parent: dict = {}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as fh:
-                    parent[int(d)] = int(fh.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                pass
-    out, todo = {}, [root]
-    while todo:
-        p = todo.pop()
-        for child, par in parent.items():
-            if par == p and child not in out:
-                try:
-                    with open(f"/proc/{child}/cmdline", "rb") as fh:
-                        out[child] = fh.read().replace(b"\0", b" ").decode(errors="replace")
-                except OSError:
-                    continue
-                todo.append(child)
-    return out
-
-
-def role(cmdline: str) -> str | None:
-    words = cmdline.split()
-    for i, w in enumerate(words):
-        if w == "agent" and i + 1 < len(words):
-            for j in range(i + 1, len(words) - 1):
-                if words[j] == "--id":
-                    return f"agent {words[j + 1]}"
-            return "agent"
-        if w in ("world", "ground-station"):
-            return w
-    if "zenohd" in cmdline or " router" in cmdline:
-        return "router"
     return None
 
 

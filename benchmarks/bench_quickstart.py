@@ -4,8 +4,9 @@ For each tree (``--before REV``, exported with ``git archive``, and this checkou
 ``--after REV``) it runs
 ``python -m soundseek run --scenario multi --bus BUS --duration D`` as a child process with that
 tree first on ``PYTHONPATH``, alternating the trees run by run (A B A B ...), and reports per run
-the wall time, the CPU time (user + sys, of every process of the run) per control period, the
-peak resident memory, the load average at its start and end, and the run's digest (both trees
+the wall time, the CPU time (user + sys, of every process of the run) per control period (and,
+over Zenoh, each process's: the world, an agent, the ground station, the router, the launcher),
+the peak resident memory, the load average at its start and end, and the run's digest (both trees
 must give the same one). Then, optional parts:
 
 * ``--profile SECONDS``: one cProfile run per tree (``--bus memory``, that many sim seconds):
@@ -41,7 +42,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
-from common import loadavg  # noqa: E402
+from common import cpu_s, descendants, loadavg, role  # noqa: E402
 
 #: the tree before issue 29's work (the default ``--before``)
 BEFORE = "37dd5fe"
@@ -68,16 +69,11 @@ def export(rev: str) -> Path:
 def rss_kb(pid: int) -> int:
     """Resident memory of ``pid`` and of its descendants [kB]."""
     total = 0
-    todo = [pid]
-    while todo:
-        p = todo.pop()
+    for p in [pid, *descendants(pid)]:
         try:
             for line in Path(f"/proc/{p}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
                     total += int(line.split()[1])
-            for t in Path(f"/proc/{p}/task").iterdir():
-                children = (t / "children").read_text().split()
-                todo += [int(c) for c in children]
         except (OSError, ValueError):
             continue
     return total
@@ -104,9 +100,13 @@ def run_once(tree: Path, bus: str, duration: float, out: Path, sample_s: float =
     sampler = threading.Thread(target=sample, daemon=True) if sample_s else None
     if sampler:
         sampler.start()
+    per_process: dict = {}  # pid -> (role, CPU s at its last look)
+    watcher = threading.Thread(target=_watch_cpu, args=(proc, per_process, stop), daemon=True)
+    watcher.start()
     _pid, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     stop.set()
+    watcher.join()
     err = proc.stderr.read().decode(errors="replace")
     proc.stderr.close()
     if status != 0:
@@ -119,7 +119,38 @@ def run_once(tree: Path, bus: str, duration: float, out: Path, sample_s: float =
         "load": (load0, loadavg()),
         "digest": summary.get("digest"),
         "samples": samples,
+        "by_process": _by_role(per_process),
     }
+
+
+#: how often the CPU time of every process of a run is read (its last look before it exits
+#: is what counts for it: what a process spends in its last quarter second is not in its row)
+CPU_EVERY_S = 0.25
+
+
+def _watch_cpu(proc, per_process: dict, stop: threading.Event) -> None:
+    """Until ``stop``: the CPU seconds of every process ``proc`` started, by pid."""
+    while not stop.wait(CPU_EVERY_S):
+        for pid, cmd in descendants(proc.pid).items():
+            used = cpu_s(pid)
+            if used is not None:
+                # (a process that has just exited has no command line left: it keeps its role)
+                known = per_process.get(pid, ("launcher", 0.0))[0]
+                per_process[pid] = (role(cmd) or known, used)
+        used = cpu_s(proc.pid)
+        if used is not None:
+            per_process[proc.pid] = ("launcher", used)
+
+
+def _by_role(per_process: dict) -> dict:
+    """Role -> CPU s of its processes (the agents as one role, ``agents``, and their count)."""
+    out: dict = {}
+    for name, used in per_process.values():
+        group = "agents" if name.startswith("agent") else name
+        out[group] = out.get(group, 0.0) + used
+        if group == "agents":
+            out["n_agents"] = out.get("n_agents", 0) + 1
+    return out
 
 
 # ---------------------------------------------------------------- stages of a profile
@@ -210,8 +241,41 @@ def report_runs(runs: dict, duration: float, bus: str) -> list:
         lines.append(f"| {what} | {mb:.1f} | {ma:.1f} | {ma / mb:.2f} |")
     mb, ma = med(b, "cpu") / ticks * 1e6, med(a, "cpu") / ticks * 1e6
     lines.append(f"| CPU µs per tick (all processes) | {mb:.0f} | {ma:.0f} | {ma / mb:.2f} |")
+    lines += report_processes(b, a, ticks)
     same = {r["digest"] for r in b + a}
     lines += ["", f"Digests: {'all equal' if len(same) == 1 else 'DIFFERENT: ' + str(same)}."]
+    return lines
+
+
+#: the processes of a run, in the report's order
+ROLES = ("world", "agents", "ground-station", "router", "launcher")
+
+
+def report_processes(before: list, after: list, ticks: float) -> list:
+    """CPU µs per tick of each process (an agent's: the mean of the agents'), medians."""
+    seen = [r for r in ROLES if any(r in run["by_process"] for run in before + after)]
+    if len(seen) < 2:  # one process (the memory bus): the table above says it all
+        return []
+    lines = [
+        "",
+        "| CPU µs per tick, by process (median) | before | after | after / before |",
+        "|---|---|---|---|",
+    ]
+
+    def per_tick(runs: list, name: str) -> float:
+        vals = []
+        for run in runs:
+            used = run["by_process"].get(name, 0.0)
+            if name == "agents":
+                used /= max(run["by_process"].get("n_agents", 1), 1)
+            vals.append(1e6 * used / ticks)
+        return statistics.median(vals)
+
+    for name in seen:
+        mb, ma = per_tick(before, name), per_tick(after, name)
+        label = "an agent (mean of the agents)" if name == "agents" else name
+        ratio = f"{ma / mb:.2f}" if mb else "-"
+        lines.append(f"| {label} | {mb:.0f} | {ma:.0f} | {ratio} |")
     return lines
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -11,6 +12,55 @@ def loadavg() -> str:
         return " ".join(Path("/proc/loadavg").read_text().split()[:3])
     except OSError:
         return "?"
+
+
+def descendants(root: int) -> dict:
+    """pid -> its command line, for every live descendant of ``root``."""
+    parent: dict = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    parent[int(d)] = int(fh.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    out, todo = {}, [root]
+    while todo:
+        p = todo.pop()
+        for child, par in parent.items():
+            if par == p and child not in out:
+                try:
+                    with open(f"/proc/{child}/cmdline", "rb") as fh:
+                        out[child] = fh.read().replace(b"\0", b" ").decode(errors="replace")
+                except OSError:
+                    continue
+                todo.append(child)
+    return out
+
+
+def role(cmdline: str) -> str | None:
+    words = cmdline.split()
+    for i, w in enumerate(words):
+        if w == "agent" and i + 1 < len(words):
+            for j in range(i + 1, len(words) - 1):
+                if words[j] == "--id":
+                    return f"agent {words[j + 1]}"
+            return "agent"
+        if w in ("world", "ground-station"):
+            return w
+    if "zenohd" in cmdline or " router" in cmdline:
+        return "router"
+    return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of ``pid`` so far (every thread), None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def inboxes(scenario, run: str = "local", agent: int = 0) -> tuple:

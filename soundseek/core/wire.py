@@ -549,9 +549,17 @@ def decode(payload, expect_kind: str | None = None, expect_sender=None, decoder=
     except msgspec.DecodeError as exc:
         raise WireError(f"undecodable: {exc}") from None
     always, n_optional, optional = _FIELDS[type(msg)]
-    present = always + n_optional - optional(msg).count(UNSET)
-    c = payload[0]  # (a decoded payload is not empty; a fixmap header is the common case)
-    if (c - 0x80 if 0x80 <= c <= 0x8F else map_size(payload)) != present:
+    present = always + n_optional - optional(msg).count(UNSET) if n_optional else always
+    # the entries in the map's header (a decoded payload is a whole map: a fixmap, or a map16
+    # with its two length bytes, are what messages use)
+    c = payload[0]
+    if 0x80 <= c <= 0x8F:
+        entries = c - 0x80
+    elif c == 0xDE:
+        entries = (payload[1] << 8) | payload[2]
+    else:
+        entries = map_size(payload)
+    if entries != present:
         raise WireError("a field is repeated")
     if expect_kind is not None and msg.kind != expect_kind:
         raise WireError(f"kind {msg.kind!r} on a key for {expect_kind!r}")
