@@ -360,12 +360,13 @@ class Explorer(Agent):
         self._pv[2], self._pv[3] = sense.vel
         self.noise.refill(m + 1)
         self.escape.refill(1)
+        measured = None
         if self.front is None:
             ux, uy = self._tick(
                 self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
             )
         else:  # audio sensing: (s, θ) measured from the period's frame
-            ux, uy = audio_explorer_tick(
+            ux, uy, measured = audio_explorer_tick(
                 self.front, sense_frame(sense), self.e, w, self.escape_arrays, self.maps, self.prm
             )
         ux, uy = self.age.command(sense, self.e, ux, uy)
@@ -385,6 +386,8 @@ class Explorer(Agent):
             mode=float(e.mode),
             map_seq=self.map_seq,
         )
+        if measured is not None:  # the front end's measurement goes to the log with the command
+            _measured_fields(cmd, *measured)
         out.append((key, wire.pack(cmd)))
         if k % self.status_every == 0 or e.switched:
             out.append(
@@ -432,6 +435,17 @@ class Explorer(Agent):
             "areas": self.replica.area_rows()[:, :5].tolist(),
             "growths": self.replica.growth_rows().tolist(),
         }
+
+
+def _measured_fields(cmd: wire.Cmd, step: float, doa: float) -> None:
+    """The front end's measurement in ``cmd``: ``doa`` [rad, [−π, π]] and ``step`` [m] when
+    the contract's bounds take them (a step beyond it, from a frame barely above the noise floor,
+    is left out rather than refusing the command)."""
+    if not math.isfinite(doa):
+        return
+    cmd.doa = min(max(doa, -math.pi), math.pi)
+    if 0.0 <= step <= wire.MAX_STEP:
+        cmd.step = step
 
 
 class FormationMember(Agent):

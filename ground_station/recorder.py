@@ -19,6 +19,9 @@ topic                        schema                    content
                                                        switches, detections, speed (from status)
 ``/plot/centroid_distance``  ``soundseek.Distance``    single: centroid of the formation to the source
 ``/plot/team``               ``soundseek.Team``        multi: detections, areas, sources located
+``/plot/doa<i>``             ``soundseek.Doa``         audio, multi: each DoA estimate of explorer i's
+                                                       front end beside the true bearing, the error
+                                                       (:mod:`ground_station.doa`)
 ``/plot/messages``           ``soundseek.Messages``    received / missed / rejected so far, per kind
 ``/summary``                 ``soundseek.Summary``     the run's summary (as summary.json), last
 ============================ ========================= ===============================================
@@ -50,10 +53,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 from msgspec import UNSET
 
 from ground_station import foxglove as fg
 from ground_station import log_levels, wire_json
+from ground_station.doa import SCHEMA as DOA
+from ground_station.doa import SCHEMA_NAME as DOA_SCHEMA
+from ground_station.doa import DoaTrack, doa_topic
 from ground_station.mcap_log import McapLog
 from ground_station.scene import RunView, json_number, mode_name
 from soundseek import __version__ as VERSION
@@ -112,6 +119,7 @@ PLOT_SCHEMAS = {
         },
         required=["t", "received", "missed", "rejected"],
     ),
+    DOA_SCHEMA: DOA,
     "soundseek.Summary": {
         "title": "soundseek.Summary",
         "type": "object",
@@ -172,6 +180,9 @@ class RecorderOptions:
     #: rejected / lost-message events logged one by one before they are summed up (at most one
     #: summary line per second of wall time)
     log_limit: int = 20
+    #: (audio runs at ``full``) the agents whose senses keep their microphone frames (``audio``);
+    #: every other agent's sense is logged without them
+    keep_audio: frozenset = frozenset()
 
 
 class Recorder:
@@ -253,7 +264,12 @@ class Recorder:
         self._kinds = None  # (len, [(KeyCounts, kind), ...] in order)
         self._lock = threading.RLock()  # derived state vs. the idle flusher / tick()
 
+        #: the DoA channels (an audio multi-source run's explorers; every level, as every
+        #: derived channel: the station sees the senses and commands whatever it keeps)
+        self.doa = DoaTrack(scenario) if scenario.sensing.audio and not self.single else None
         self._register_derived()
+        if self.doa is not None:  # (ideal runs keep the plain method: no cost per message)
+            self.record = self._record_audio
         if live is not None:
             live.attach(
                 self.log,
@@ -307,6 +323,9 @@ class Recorder:
             ch("/plot/centroid_distance", **_json_channel("soundseek.Distance"))
         else:
             ch("/plot/team", **_json_channel("soundseek.Team"))
+        if self.doa is not None:
+            for a in range(self.n):
+                ch(doa_topic(a), **_json_channel(DOA_SCHEMA))
         ch("/plot/messages", **_json_channel("soundseek.Messages"))
         ch("/summary", **_json_channel("soundseek.Summary"))
 
@@ -322,7 +341,12 @@ class Recorder:
     def _register_raw(self, key: str, kind: str) -> tuple:
         topic = self._topic(key)
         self.log.channel(topic, **wire_json.channel_args(kind))
-        raw = self._raw[key] = (topic, wire_json.encoder(kind))
+        to_json = wire_json.encoder(kind)
+        if kind == "sense" and self.s.sensing.audio:
+            agent = wire.kind_of_key(self.run, key)[1]
+            if agent not in self.options.keep_audio:
+                to_json = _without_audio
+        raw = self._raw[key] = (topic, to_json)
         return raw
 
     def _bytes(self, channel: str, topic: str, reason: str, payload, limit: int) -> None:
@@ -373,6 +397,25 @@ class Recorder:
                     handler(msg)
                 except Exception as exc:  # the log must never take the ground station down
                     self._derive_error(key, exc)
+
+    def _record_audio(self, key: str, payload: bytes, msg: wire.Message) -> None:
+        """:meth:`record` of an audio run: and each explorer's DoA estimate, paired with its
+        sense's position (:class:`~ground_station.doa.DoaTrack`), on ``/plot/doa<i>``."""
+        Recorder.record(self, key, payload, msg)
+        kind = msg.kind
+        if kind != "sense" and kind != "cmd":
+            return
+        with self._lock:
+            try:
+                if kind == "cmd":
+                    rows = self.doa.cmd(msg)
+                else:
+                    rows = self.doa.sense(wire.kind_of_key(self.run, key)[1], msg)
+                for a, row in rows:
+                    if a < self.n and not self.log.closed:
+                        self._put(doa_topic(a), _ns(row["t"]), fg.encode(row))
+            except Exception as exc:  # the log must never take the ground station down
+                self._derive_error(key, exc)
 
     def rejected(self, key: str, reason: str, payload=None) -> None:
         """The GS refused a message (the wire contract's reason): a line on ``/log``
@@ -774,6 +817,11 @@ def _agent_plot(t, mode, P, K, mu_s, mu_theta, switches, detections, speed) -> b
     if speed is None:
         del row["speed"]
     return fg.encode(row)
+
+
+def _without_audio(msg: wire.Sense) -> bytes:
+    """The JSON of a sense without its microphone frames (an agent ``keep_audio`` leaves out)."""
+    return wire_json.encode(msgspec.structs.replace(msg, audio=UNSET))
 
 
 def _sender_name(sender) -> str:

@@ -299,6 +299,13 @@ def reference() -> str:
         "`/agent/<i>/status.P` is left out while it is +inf (right after a reset: a gap in a "
         "plot); a +inf in `/agent/<i>/final.state` is `null`.",
         "",
+        "With audio sensing, `/world/sense/<i>` (at `full`) keeps its microphone frames "
+        "(`audio`) only for the agents named by the ground station's `--keep-audio` (a plan's "
+        "`keep_audio`); every other sense is logged as the message less its `audio` field. An "
+        "explorer's `/agent/<i>/cmd` carries its front end's `doa` [rad] and `step` [m] in the "
+        "periods it measured; the station plots each beside the true bearing on "
+        "`/plot/doa<i>` ([log.md](log.md#channels), [audio.md](audio.md)).",
+        "",
         "## Exact bytes",
         "",
         "| topic | schema | levels | content |",
@@ -310,7 +317,8 @@ def reference() -> str:
         f"| `{VERBATIM}` | `{VERBATIM_SCHEMA['title']}` | `full` | a valid message whose "
         "bytes are not msgspec's encoding of its Struct (an int where a float is declared, "
         "fields in another order): its exact bytes; every other message of a full log is "
-        "`wire.pack` of its JSON read back (`wire_json.to_struct`), byte for byte |",
+        "`wire.pack` of its JSON read back (`wire_json.to_struct`), byte for byte (but for the "
+        "senses of an audio run logged without their frames) |",
     ]
     return "\n".join(out) + "\n"
 

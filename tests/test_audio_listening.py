@@ -60,8 +60,11 @@ def test_fed_the_ideal_measurement_the_audio_tick_is_the_ideal_tick():
         maps_i = Maps(r_i.areas[None], r_i.growths[None], r_i.counts[None])
         maps_a = Maps(r_a.areas[None], r_a.growths[None], r_a.counts[None])
         u_i = explorer_tick(ideal, 0, 1, w, noise, esc_i, maps_i, prm)
-        u_a = audio_explorer_tick(front, mics[0, 0], audio, w, esc_a, maps_a, prm)
-        assert u_i == u_a
+        calls = front.calls
+        *u_a, measured = audio_explorer_tick(front, mics[0, 0], audio, w, esc_a, maps_a, prm)
+        assert u_i == tuple(u_a)
+        # the tick hands back the measurement it folded in, in the periods it took one
+        assert (measured is not None) == (front.calls > calls)
         assert ideal.tobytes() == audio.tobytes()
         switches = ideal[0]["switches"]
         v += np.array([u_i]) * dt

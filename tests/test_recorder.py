@@ -703,6 +703,10 @@ def test_layout_refers_to_channels_and_fields_of_the_log(multi, single):
             schema = log["schemas"].get(topic)
             if schema is not None:
                 out |= set(json.loads(schema.data)["properties"])
+        if topic.startswith("/plot/doa"):  # an audio run's (its schema: tests/test_audio_log.py)
+            from ground_station.doa import SCHEMA
+
+            out |= set(SCHEMA["properties"])
         return out
 
     three_d = next(c for k, c in panels.items() if k.startswith("3D!"))

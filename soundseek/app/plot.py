@@ -2,7 +2,9 @@
 
 Figure 1: agents' trajectories (the formation moving towards the target); figure 2: the
 centroid's distance to the target over time (flat while listening); figure 3: real targets
-(black) and detected targets (blue). Single-source runs give 1 and 2, multi-source runs 1 and 3.
+(black) and detected targets (blue). Single-source runs give 1 and 2, multi-source runs 1 and 3;
+a log with DoA channels (an audio run's explorers) adds figure 4, the DoA estimate against truth
+per agent.
 """
 
 from __future__ import annotations
@@ -13,9 +15,12 @@ import numpy as np
 
 from soundseek.core import wire
 
+_DOA_PREFIX = "/plot/doa"  #: the DoA channels of an audio run (ground_station.doa)
+
 
 def load_run(mcap_path) -> dict:
-    """World snapshots, the end message and the final agent states from a run.mcap, with the
+    """World snapshots, the end message, the final agent states and (an audio run) the
+    explorers' DoA estimates beside the truth (``doa``: agent -> rows) from a run.mcap, with the
     run's scenario kind (``kind``, from the ``soundseek`` metadata record the ground station
     writes at the start of every log) and whether the log is ``complete`` (closed) or cut short;
     a cut log gives its valid prefix (``valid_bytes`` of ``file_bytes``)."""
@@ -33,6 +38,7 @@ def load_run(mcap_path) -> dict:
 
     t, pos, modes, silent = [], [], [], []
     end, finals, sources, summary, meta = None, {}, None, None, {}
+    doa: dict = {}  # agent -> its /plot/doa<i> rows (audio runs)
     channels = {}
     n_messages, last_ns = 0, 0
     res = TolerantReadResult()
@@ -62,6 +68,8 @@ def load_run(mcap_path) -> dict:
             finals[doc.sender] = doc
         elif topic == "/summary":
             summary = json.loads(rec.data)
+        elif topic is not None and topic.startswith(_DOA_PREFIX):
+            doa.setdefault(int(topic[len(_DOA_PREFIX) :]), []).append(json.loads(rec.data))
     if not t:
         raise ValueError(f"{mcap_path}: no /world/state messages; is it a soundseek run log?")
     kind = meta.get("scenario") or (summary or {}).get("scenario")
@@ -78,6 +86,7 @@ def load_run(mcap_path) -> dict:
         "sources": np.array(sources),
         "end": end,
         "finals": finals,
+        "doa": doa,
         "summary": summary,
         "kind": kind,
         "metadata": meta,
@@ -304,4 +313,47 @@ def make_figures(run: dict) -> list:
         ax.set_title(f"Real (black) and detected (blue) targets{of}")
         _stamp(fig, run)
         figures.append(("fig3_targets.png", fig))
+    if run.get("doa"):
+        figures.append(("fig4_doa.png", doa_figure(run)))
     return figures
+
+
+def doa_figure(run: dict):
+    """DoA estimate against truth, per agent (an audio run's ``/plot/doa<i>``): left, the
+    front end's estimate and the bearing to the nearest source over time; right, the error."""
+    import matplotlib.pyplot as plt
+
+    agents = sorted(run["doa"])
+    fig, axes = plt.subplots(
+        len(agents), 2, figsize=(11, 0.6 + 2.2 * len(agents)), sharex=True, squeeze=False
+    )
+    for (ax, axe), a in zip(axes, agents):
+        rows = run["doa"][a]
+        t = np.array([r["t"] for r in rows])
+        est = np.array([r["estimate"] for r in rows])
+        err = np.array([r["error"] for r in rows])
+        truth = np.array([r["truth"] for r in rows])
+        ax.plot(t, truth, ".", ms=3, color="k", label="truth (nearest source)")
+        ax.plot(t, est, ".", ms=2, color="tab:orange", label="estimate")
+        ax.set_ylim(-180, 180)
+        ax.set_yticks([-180, -90, 0, 90, 180])
+        ax.set_ylabel(f"agent {a}\nbearing [deg]")
+        ax.grid(alpha=0.3)
+        axe.plot(t, err, ".", ms=2, color="tab:red")
+        axe.axhline(0.0, color="k", lw=0.6)
+        rms = float(np.sqrt(np.mean(err**2)))
+        axe.set_title(
+            f"agent {a}: {len(rows)} estimates, RMS error {rms:.2f} deg, "
+            f"median |error| {float(np.median(np.abs(err))):.2f} deg",
+            fontsize=8,
+        )
+        axe.set_ylabel("error [deg]")
+        axe.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right", markerscale=3)
+    axes[-1, 0].set_xlim(0.0, max(float(run["t"][-1]), 1e-9))
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle("DoA estimate against truth, per agent (audio front end, each frame it ran on)")
+    fig.subplots_adjust(bottom=0.06 + 0.1 / len(agents), hspace=0.45)
+    _stamp(fig, run)
+    return fig

@@ -4,7 +4,8 @@ The wire contract (:mod:`soundseek.core.wire`) bounds what any run could send; :
 bounds what *this* run can: agent ids below the team size, at most one control period of
 readings, one row per body and per source, positions within :attr:`Content.bound` of the world,
 intensities at most what the sources give, explored areas with the scenario's r₀, modes 0 or 1,
-each agent's role, the length of each role's final state. A failed check raises
+each agent's role, the length of each role's final state, a front end's measurement (``cmd``'s
+``doa``, ``step``) only from an explorer of an audio run. A failed check raises
 :class:`~soundseek.core.wire.WireError` with the reason. The receiver guards
 (:mod:`soundseek.core.guard`) run these before their stream checks.
 """
@@ -54,6 +55,7 @@ class Content:
         self.spp = s.physics.steps_per_period
         self.end = end_tick(s)
         self.multi = s.kind == MULTI
+        self.audio = s.sensing.audio
         self.fp = s.fingerprint()
         sources = np.asarray(initial.sources(s), dtype=float).reshape(-1, 2)
         starts = np.asarray(initial.initial_positions(s), dtype=float).reshape(-1, 2)
@@ -211,6 +213,18 @@ class Content:
             self.mode(msg.fmode, "fmode")
         if msg.map_seq > tau + 1:
             fail("map_seq: more map changes than ticks")
+        if msg.doa is not wire.UNSET or msg.step is not wire.UNSET:
+            self._measured(msg, sender)
+
+    def _measured(self, msg: wire.Cmd, sender) -> None:
+        """A front end's measurement comes only from an explorer under audio sensing, its step
+        only with its DoA (the bounds are the contract's)."""
+        if not self.audio:
+            fail("a front end measurement (doa, step) in a run without audio sensing")
+        if self.roles[sender] != "explorer":
+            fail(f"a front end measurement (doa, step) from a {self.roles[sender]}")
+        if msg.doa is wire.UNSET:
+            fail("step without doa")
 
     def status(self, msg: wire.Status, tau: int, sender) -> None:
         if msg.role != self.roles[sender]:

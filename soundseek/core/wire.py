@@ -24,6 +24,7 @@ against the receiver's clock, replays) is checked by :class:`soundseek.core.guar
 """
 
 import functools
+import math
 import operator
 import sys
 from typing import Annotated, Any, Literal, NamedTuple, Optional, Union
@@ -41,6 +42,7 @@ MAX_READINGS = 1000  #: readings per control period (period ≤ 1 s at 1 ms)
 MAX_COORD = 1e6  #: |position| bound [m]
 MAX_AREAS = 4096
 MAX_SOURCES = 10000
+MAX_STEP = 1e9  #: a measured step's bound [m] (``cmd.step``)
 ROLES = ("explorer", "leader", "follower")  #: an agent's role in a status message
 END_REASONS = ("duration", "time limit", "converged")  #: why the world ended the run
 
@@ -293,13 +295,21 @@ class Sense(Message, tag="sense"):
 
 
 class Cmd(Message, tag="cmd"):
-    """agent → world, each control period: the acceleration command and the agent's mode."""
+    """agent → world, each control period: the acceleration command and the agent's mode (with
+    audio sensing, an explorer's front end measurement from the period's frame, in the periods
+    it runs: ``doa`` and ``step``)."""
 
     tick: Count
     u: Vec2
     mode: Mode
     map_seq: MapSeq
     fmode: Opt(Optional[Mode]) = UNSET
+    #: the audio front end's DoA estimate from the frame of this tick's sense (an explorer under
+    #: audio sensing, in the periods its front end runs: listening, and the switch to it)
+    doa: Opt(Annotated[float, Meta(ge=-math.pi, le=math.pi, description="rad")]) = UNSET
+    #: the step s it measured from the same frame's intensities (eq. 6; with ``doa``, when
+    #: within the bound)
+    step: Opt(Annotated[float, Meta(ge=0.0, le=MAX_STEP, description="m")]) = UNSET
 
 
 class Reading(Message, tag="reading"):

@@ -47,8 +47,11 @@ def audio_explorer_tick(front, frame, e, w, esc, maps, prm):
     """One tick of explorer 0 of the one-row bundles (as the agent node holds them: ``w`` its
     :class:`~soundseek.model.exploration.Senses`, of which the position and velocity are read)
     with the front end ``front`` on ``frame`` (6 × frame_len; None: no measurement this period);
-    returns (u_x, u_y)."""
+    returns (u_x, u_y, measurement): the measurement (s [m], θ [rad]) the front end took from
+    ``frame``, None in a period it did not run."""
+    measured = None
     if explorer_needs_measurement(e, 0, w.pos, maps, prm) and frame is not None:
-        s, theta = front.explorer_measurement(frame)
-        explorer_listen_measured(e, 0, s, theta, w.pos, esc, maps, prm)
-    return explorer_command(e, 0, w.pos, w.vel, prm)
+        measured = front.explorer_measurement(frame)
+        explorer_listen_measured(e, 0, measured[0], measured[1], w.pos, esc, maps, prm)
+    ux, uy = explorer_command(e, 0, w.pos, w.vel, prm)
+    return ux, uy, measured

@@ -10,6 +10,7 @@ from soundseek.app.commands.options import (
     add_node_args,
     add_world_timeout,
     directory,
+    keep_audio,
     node_process,
     out_dir,
     start_live,
@@ -33,6 +34,7 @@ def run(args) -> int:
     from soundseek.runtime.processes.loops import run_ground_station
 
     proc = node_process(args, "ground-station")
+    keep_audio(args, proc.scenario, "ground-station")  # (again once a fetched scenario came)
     made = not Path(args.out).exists()  # (a run that never came leaves no empty --out)
     out = out_dir(args.out, "ground-station")
     if args.live is not None:  # the live server's threads take the station's CPU priority
@@ -47,7 +49,9 @@ def run(args) -> int:
             out / "run.mcap",
             proc.scenario,
             proc.run,
-            RecorderOptions(level=args.log),
+            RecorderOptions(
+                level=args.log, keep_audio=keep_audio(args, proc.scenario, "ground-station")
+            ),
             counts=counts,
             live=live,
         )

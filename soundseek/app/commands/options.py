@@ -211,6 +211,13 @@ def add_log_args(p) -> None:
         "all but the per-period sense messages; light, what Foxglove shows and "
         "the low-rate raw channels. Every level gives the same summary",
     )
+    p.add_argument(
+        "--keep-audio",
+        metavar="IDS",
+        help="(audio sensing, --log full) the agents whose senses keep their microphone "
+        "frames in run.mcap, e.g. 0,2 or 0-1,3; every other sense is logged without them "
+        "(frames are about 24 KB per agent and period)",
+    )
     from ground_station.live import DEFAULT_HOST, DEFAULT_PORT
 
     p.add_argument(
@@ -223,6 +230,51 @@ def add_log_args(p) -> None:
         f"{DEFAULT_PORT}, as Foxglove's bridge; HOST defaults to {DEFAULT_HOST}. Any other "
         "host serves every live channel to whoever can reach it, without authentication",
     )
+
+
+def agent_ids(text: str) -> tuple:
+    """Agent ids from ``"0,2"`` or ``"0-1,3"`` (ValueError with the reason)."""
+    out = []
+    for part in text.replace(" ", "").split(","):
+        lo, dash, hi = part.partition("-")
+        if not lo.isdigit() or (dash and not hi.isdigit()):
+            raise ValueError(f"{part!r} is not an agent id or a range of them (e.g. 0,2 or 0-1,3)")
+        a, b = int(lo), int(hi) if dash else int(lo)
+        if b < a:
+            raise ValueError(f"{part!r} is an empty range")
+        out.extend(range(a, b + 1))
+    return tuple(out)
+
+
+def keep_audio(args, s, command: str) -> frozenset:
+    """``--keep-audio`` checked against ``--log`` and the run's scenario ``s`` (None: not known
+    yet, a ground station that fetches it): the agents whose senses keep their frames (empty
+    without it); bad input is a one-line error, exit 2."""
+    text = getattr(args, "keep_audio", None)
+    if text is None:
+        return frozenset()
+    where = f"soundseek {command}: --keep-audio {text}"
+    try:
+        ids = agent_ids(text)
+    except ValueError as exc:
+        raise bad_input(f"{where}: {exc}")
+    if args.log != "full":
+        raise bad_input(
+            f"{where}: frames are in the senses, which only --log full keeps (this is "
+            f"--log {args.log})"
+        )
+    if s is None:
+        return frozenset(ids)
+    outside = [a for a in ids if a >= s.n_agents]
+    if outside:
+        raise bad_input(
+            f"{where}: agent {outside[0]} is not in this team of {s.n_agents} (0..{s.n_agents - 1})"
+        )
+    if not s.sensing.audio:
+        raise bad_input(
+            f"{where}: this run has no microphone frames (they come with --sensing audio)"
+        )
+    return frozenset(ids)
 
 
 def live_address(args, command: str):

@@ -19,6 +19,7 @@ from soundseek.app.commands.options import (
     count,
     directory,
     fault_plan,
+    keep_audio,
     out_dir,
     seconds,
     start_live,
@@ -125,6 +126,7 @@ def run_options(args):
         secure=args.secure,
         certs=args.certs,
         log=args.log,
+        keep_audio=tuple(sorted(getattr(args, "keep_audio_ids", ()))),
         live=getattr(args, "live_address", None),
         restart=RestartPolicy(args.restart, args.restart_delay, args.max_restarts),
     )
@@ -179,6 +181,7 @@ def run(args) -> int:
 
     s = build_scenario(args)
     plan = fault_plan(args, s)
+    args.keep_audio_ids = keep_audio(args, s, "run")
     if (args.secure or args.certs) and args.bus != "zenoh":
         raise SystemExit("soundseek run: --secure and --certs need --bus zenoh")
     if args.restart != "never" and args.bus != "zenoh":
@@ -205,7 +208,7 @@ def run(args) -> int:
                 out / "run.mcap",
                 s,
                 args.run,
-                RecorderOptions(level=args.log),
+                RecorderOptions(level=args.log, keep_audio=args.keep_audio_ids),
                 counts=counts,
                 live=live,
             )

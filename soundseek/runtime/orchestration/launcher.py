@@ -58,6 +58,7 @@ class RunOptions:
     secure: bool = False
     certs: str | None = None  # existing certificates (implies secure)
     log: str = "standard"  # the ground station's --log level
+    keep_audio: tuple = ()  # the ground station's --keep-audio agents
     live: str | None = None  # the ground station's --live HOST:PORT
     restart: RestartPolicy = field(default_factory=RestartPolicy)  # agents that die
 
@@ -296,6 +297,8 @@ def _start_nodes(
         faults_file.write_text(faults.source)
         common += ["--faults", str(faults_file)]
     live = ["--live", opts.live] if opts.live else []
+    if opts.keep_audio:
+        live += ["--keep-audio", ",".join(map(str, opts.keep_audio))]
     group.start(
         STATION,
         [

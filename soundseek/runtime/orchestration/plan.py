@@ -94,6 +94,7 @@ class Plan:
     out: Path = Path("runs/local")
     logs: Path = Path("runs/local/logs")
     log: str = "standard"
+    keep_audio: tuple = ()  # agents whose senses keep their frames (audio, log full)
     hosts: dict = field(default_factory=dict)  # name -> Host
     external_router: bool = False  # the router at `router` is someone else's: no host runs one
 
@@ -152,6 +153,13 @@ class PlanFile(_Table):
     out: str | None = None
     logs: str | None = None
     log: str = Plan.log
+    keep_audio: Annotated[
+        AgentIds,
+        msgspec.Meta(
+            description="(audio sensing, log = 'full') the agents whose senses keep their "
+            "microphone frames: ids, a list or ranges '0-1,3'"
+        ),
+    ] = ()
 
 
 def parse_ids(value, where: str) -> tuple:
@@ -230,9 +238,31 @@ def from_file(doc: PlanFile, path: Path) -> Plan:
         out=out,
         logs=Path(doc.logs if doc.logs is not None else out / "logs"),
         log=doc.log,
+        keep_audio=_keep_audio(doc, scenario),
         hosts=_hosts(doc.hosts, scenario.n_agents, doc.external_router),
         external_router=doc.external_router,
     )
+
+
+def _keep_audio(doc: PlanFile, scenario: Scenario) -> tuple:
+    """``keep_audio``'s agents, checked against the team, the sensing and the log level."""
+    ids = tuple(sorted(set(parse_ids(doc.keep_audio, "keep_audio"))))
+    if not ids:
+        return ()
+    for a in ids:
+        if not 0 <= a < scenario.n_agents:
+            raise PlanError(
+                f"keep_audio: agent {a} outside 0..{scenario.n_agents - 1} of the scenario"
+            )
+    if not scenario.sensing.audio:
+        raise PlanError(
+            "keep_audio: the scenario has no microphone frames (sensing.mode = 'audio')"
+        )
+    if doc.log != "full":
+        raise PlanError(
+            f"keep_audio: frames are in the senses, which only log = 'full' keeps (not {doc.log!r})"
+        )
+    return ids
 
 
 def _scenario(value, base: Path) -> Scenario:
@@ -304,6 +334,7 @@ def commands(plan: Plan, host: Host) -> dict:
             str(plan.out),
             "--log",
             plan.log,
+            *(["--keep-audio", ",".join(map(str, plan.keep_audio))] if plan.keep_audio else []),
             "--world-timeout",
             str(plan.world_timeout),
         ]
