@@ -399,8 +399,9 @@ class Recorder:
                     self._derive_error(key, exc)
 
     def _record_audio(self, key: str, payload: bytes, msg: wire.Message) -> None:
-        """:meth:`record` of an audio run: and each explorer's DoA estimate, paired with its
-        sense's position (:class:`~ground_station.doa.DoaTrack`), on ``/plot/doa<i>``."""
+        """:meth:`record` of an audio run, which also writes each explorer's DoA estimate,
+        paired with its sense's position (:class:`~ground_station.doa.DoaTrack`), on
+        ``/plot/doa<i>``."""
         Recorder.record(self, key, payload, msg)
         kind = msg.kind
         if kind != "sense" and kind != "cmd":
