@@ -198,9 +198,12 @@ def run(args) -> int:
         from ground_station.mcap_log import LogWriteError
         from ground_station.node import MessageCounts
         from ground_station.recorder import Recorder, RecorderOptions
-        from soundseek.runtime.engines.memory import run_memory
+        from soundseek.runtime.engines.memory import run_memory, warm_up
         from soundseek.runtime.processes.exits import stop_on_log_failure
+        from soundseek.runtime.processes.heap import freeze_start_up
 
+        warm_up(s)  # the kernels loaded, then the start-up heap out of the collector's way
+        freeze_start_up()
         counts = MessageCounts()
         rec = None
         try:

@@ -11,7 +11,6 @@ subscriptions, so "alive" also means "ready to receive".
 from __future__ import annotations
 
 import dataclasses
-import gc
 import logging
 import os
 import signal
@@ -33,6 +32,7 @@ from soundseek.core.params import Scenario
 from soundseek.runtime.engines.memory import join_run, serve_agent, warm_up
 from soundseek.runtime.processes import run_description
 from soundseek.runtime.processes.exits import EXIT_ABANDONED, EXIT_INCOMPLETE, stop_on_log_failure
+from soundseek.runtime.processes.heap import freeze_start_up
 from soundseek.runtime.processes.priority import set_priority
 from soundseek.runtime.processes.run_description import SAY_EVERY, WorldInfo
 from soundseek.runtime.processes.scripted import Announcer
@@ -685,6 +685,7 @@ def run_ground_station(proc: NodeProcess, build: Callable) -> int:
             check = None
         proc = _fetched(proc, bus, "ground-station")
         gs = build(proc)
+        freeze_start_up()
         try:
             with Watchdog("ground-station", lambda: bus.beats):
                 rc = ground_station_loop(
@@ -704,10 +705,7 @@ def _warm_up(scenario: Scenario, name: str) -> None:
         scenario, lambda line: print(f"soundseek {name}: {line}", file=sys.stderr, flush=True)
     )
     warm_up(scenario)
-    # what start-up made (modules, compiled kernels, the scenario) lives as long as the
-    # process: out of the collector's way, a full collection no longer walks it mid-run
-    gc.collect()
-    gc.freeze()
+    freeze_start_up()
 
 
 def _open_bus(proc: NodeProcess, receive: Receive) -> ZenohBus:
