@@ -2,8 +2,8 @@
 
 What start-up makes (modules, numba's compiled kernels and their type caches, the scenario,
 the nodes) lives as long as the process. Left to the cyclic collector, every full collection
-walks all of it mid-run: one such collection took 0.83 s of a ground station's 6.9 s of CPU in a
-200 s run over Zenoh (benchmarks/HISTORY.md#the-collector-and-the-start-up-heap). Frozen, the
+walks all of it mid-run, which in a ground station's process was a large part of its CPU
+(benchmarks/HISTORY.md#the-collector-and-the-start-up-heap-gcfreeze-issue-29). Frozen, the
 collector only walks what the run itself allocates.
 """
 
