@@ -63,3 +63,26 @@ def test_audio_zenoh_lockstep_equals_memory(tmp_path, kind):
     o = _cli("run", *args(5), "--bus", "memory", "--out", str(tmp_path / "o"))
     assert o.returncode == 0, o.stderr
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["digest"] != sm["digest"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["multi", "single"])
+def test_audio_zenoh_realtime_runs(tmp_path, kind):
+    """With the world on the wall clock (4x real time), audio senses go out every period, the
+    agents answer them, every message passes the station's checks and the explorers' DoA
+    estimates reach the log."""
+    periods = 125  # 8 sim s of 64 ms periods
+    r = _cli(
+        "run", "--scenario", kind, "--duration", "8", "--sensing", "audio", "--control-period",
+        "64", "--bus", "zenoh", "--clock", "realtime", "--speed", "4", "--out", str(tmp_path),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["messages_total"]["missed"] == 0 and s["messages_total"]["rejected"] == 0
+    counts = s["messages"]
+    for a in range(4):
+        assert counts[f"world/sense/{a}"]["received"] == periods
+        # (a command that comes after its period is held: most periods still get their own)
+        assert counts[f"agent/{a}/cmd"]["received"] >= 0.8 * periods
+    doa = _doa(tmp_path / "run.mcap")
+    assert (len(doa) == 4 and all(doa.values())) if kind == "multi" else not doa
