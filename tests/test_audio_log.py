@@ -178,9 +178,9 @@ AUDIO = ["run", "--scenario", "multi", "--duration", "1", "--sensing", "audio",
 @pytest.mark.parametrize(
     "extra,message",
     [
-        (["--keep-audio", "x", "--log", "full"], "'x' is not an agent id"),
+        (["--keep-audio", "x", "--log", "full"], "bad agent range 'x'"),
         (["--keep-audio", "0,9", "--log", "full"], "agent 9 is not in this team of 4 (0..3)"),
-        (["--keep-audio", "2-1", "--log", "full"], "'2-1' is an empty range"),
+        (["--keep-audio", "2-1", "--log", "full"], "empty agent range '2-1'"),
         (["--keep-audio", "0"], "only --log full keeps (this is --log standard)"),
     ],
 )

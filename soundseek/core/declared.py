@@ -303,3 +303,18 @@ def allowed(t) -> str:
 def _plural(t) -> str:
     words = allowed(t)
     return re.sub(r"^an? (.*?\b(?:number|integer|string|table|list))\b", r"\1s", words, count=1)
+
+
+def agent_ranges(text: str) -> tuple:
+    """Agent ids written as ids and ranges, ``"0,2"`` or ``"0-1,3"`` (a plan's agents, a
+    ``--keep-audio``), in order; ValueError with the reason for anything else."""
+    out = []
+    for part in text.replace(" ", "").split(","):
+        lo, dash, hi = part.partition("-")
+        if not lo.isdigit() or (dash and not hi.isdigit()):
+            raise ValueError(f"bad agent range {part!r} (e.g. '0-3' or '0,2')")
+        a, b = int(lo), int(hi) if dash else int(lo)
+        if b < a:
+            raise ValueError(f"empty agent range {part!r}")
+        out.extend(range(a, b + 1))
+    return tuple(out)

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from soundseek.core import params
+from soundseek.core.declared import agent_ranges
 from soundseek.runtime.processes.priority import PRIORITIES
 from soundseek.runtime.transport import zconfig
 
@@ -232,20 +233,6 @@ def add_log_args(p) -> None:
     )
 
 
-def agent_ids(text: str) -> tuple:
-    """Agent ids from ``"0,2"`` or ``"0-1,3"`` (ValueError with the reason)."""
-    out = []
-    for part in text.replace(" ", "").split(","):
-        lo, dash, hi = part.partition("-")
-        if not lo.isdigit() or (dash and not hi.isdigit()):
-            raise ValueError(f"{part!r} is not an agent id or a range of them (e.g. 0,2 or 0-1,3)")
-        a, b = int(lo), int(hi) if dash else int(lo)
-        if b < a:
-            raise ValueError(f"{part!r} is an empty range")
-        out.extend(range(a, b + 1))
-    return tuple(out)
-
-
 def keep_audio(args, s, command: str) -> frozenset:
     """``--keep-audio`` checked against ``--log`` and the run's scenario ``s`` (None: not known
     yet, a ground station that fetches it): the agents whose senses keep their frames (empty
@@ -255,7 +242,7 @@ def keep_audio(args, s, command: str) -> frozenset:
         return frozenset()
     where = f"soundseek {command}: --keep-audio {text}"
     try:
-        ids = agent_ids(text)
+        ids = agent_ranges(text)
     except ValueError as exc:
         raise bad_input(f"{where}: {exc}")
     if args.log != "full":

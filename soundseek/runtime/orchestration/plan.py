@@ -40,7 +40,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from soundseek.core import wire
-from soundseek.core.declared import InputError, decode
+from soundseek.core.declared import InputError, agent_ranges, decode
 from soundseek.core.params import Scenario, ScenarioFile, load_scenario
 from soundseek.core.params import from_file as scenario_from_file
 from soundseek.runtime.orchestration.group import (
@@ -174,16 +174,10 @@ def parse_ids(value, where: str) -> tuple:
             out.extend(parse_ids(v, where))
         return tuple(out)
     if isinstance(value, str):
-        out = []
-        for part in value.replace(" ", "").split(","):
-            lo, _, hi = part.partition("-")
-            if not lo.isdigit() or (hi and not hi.isdigit()):
-                raise PlanError(f"{where}: bad agent range {part!r} (e.g. '0-3' or '0,2')")
-            a, b = int(lo), int(hi) if hi else int(lo)
-            if b < a:
-                raise PlanError(f"{where}: empty agent range {part!r}")
-            out.extend(range(a, b + 1))
-        return tuple(out)
+        try:
+            return agent_ranges(value)
+        except ValueError as exc:
+            raise PlanError(f"{where}: {exc}") from None
     raise PlanError(f"{where}: agents must be ids, a list of ids or ranges like '0-3'")
 
 
