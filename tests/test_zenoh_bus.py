@@ -150,6 +150,59 @@ def test_recv_many_keeps_recvs_order_and_batches_what_is_ready(pair):
         assert max(sizes) > 1
 
 
+def test_poll_backlog_moves_into_the_bus_queue_in_order():
+    """A polling node that falls behind (the ground station on a loaded machine): its Zenoh
+    channel stays short (a sample waiting there keeps its batch's receive buffer alive), each
+    ``recv_many`` empties it into the bus's own queue of copied deliveries and hands out at
+    most ``HAND_OUT``; nothing is lost or reordered, and a liveliness event that comes while a
+    backlog waits is handed out before that backlog is worked off."""
+    from soundseek.runtime.transport import zenoh_bus as zb
+
+    endpoint = free_tcp_endpoint()
+    a = ZenohBus(make_config("peer", listen=[endpoint]), receive=Receive.POLL, poll=0.002)
+    b = ZenohBus(make_config("peer", connect=[endpoint]))
+    try:
+        assert a._fifo_capacity == zb.POLL_FIFO
+        a.subscribe("robot/1/pose")
+        a.watch_alive("node/**")
+        ready(a, b, "sub")
+        n = 3 * zb.POLL_FIFO
+        payloads = [f"msg-{i}".encode() for i in range(n)]
+        sender = threading.Thread(target=lambda: [b.publish("robot/1/pose", p) for p in payloads])
+        sender.start()  # (it waits whenever a's channel is full)
+        got, sizes, backlog, alive_with_backlog = [], [], 0, None
+        deadline = time.monotonic() + 30
+        while len([d for d in got if d.kind == PUT]) < n or alive_with_backlog is None:
+            assert time.monotonic() < deadline, f"only {len(got)} deliveries"
+            batch = a.recv_many(0.5)
+            sizes.append(len(batch))
+            got += batch
+            backlog = max(backlog, len(a._ready))
+            if len(got) > zb.POLL_FIFO and not any(d.kind == ALIVE for d in got):
+                if alive_with_backlog is None and a._ready:
+                    b.declare_token("node/b")  # now, while a backlog waits in the queue
+                    alive_with_backlog = len(a._ready)
+            if alive_with_backlog is None and len(got) >= n:
+                alive_with_backlog = 0  # the backlog was gone before the token could be sent
+                b.declare_token("node/b")
+            time.sleep(0.01)  # a slow node: the sender is ahead of it
+        sender.join(10)
+        while not any(d.kind == ALIVE for d in got):
+            assert time.monotonic() < deadline
+            got += a.recv_many(0.5)
+        assert [d for d in got if d.kind == PUT] == [
+            Delivery(PUT, "robot/1/pose", p) for p in payloads
+        ]
+        assert max(sizes) <= zb.HAND_OUT
+        assert backlog > zb.POLL_FIFO  # more waited than the channel holds: in the bus's queue
+        assert alive_with_backlog  # the token was declared while a backlog was queued ...
+        alive_at = next(i for i, d in enumerate(got) if d.kind == ALIVE)
+        assert len([d for d in got[alive_at:] if d.kind == PUT]) > 0  # ... and came before its end
+    finally:
+        b.close()
+        a.close()
+
+
 def test_take_waits_at_most_its_timeout_and_wakes_for_a_put():
     """The inbox's timed wait (issue 24's realtime hang: ``SimpleQueue.get(timeout)`` could wait
     forever after a delivery on a loaded machine; ``benchmarks/probe_simplequeue.py``): an item

@@ -26,7 +26,14 @@ latency does not matter but CPU does (the ground station): its data subscription
 bounded FIFO channels inside Zenoh, and ``recv`` drains them, sleeping ``poll`` seconds when they
 are empty. No Python callback runs per sample and no thread is woken per sample, so a burst costs
 one wake-up instead of one per message; a full channel (``fifo_capacity`` samples) makes Zenoh
-wait rather than drop, so nothing is lost. Liveliness keeps the callback inbox.
+wait rather than drop, so nothing is lost while the node reads on (a link that cannot take a
+message for ``block/wait_before_close``, 5 s by default, is closed by its sender). A sample
+waiting in a channel keeps the receive buffer its batch came in alive, several times its own
+size, so the channels are kept short (:data:`POLL_FIFO`): :meth:`recv_many` empties them at
+every call into the bus's own queue of copied deliveries (up to :data:`READY_MAX`, about their
+own size each), which holds what a node that falls behind has yet to read, and hands out at most
+:data:`HAND_OUT` at a time (benchmarks/HISTORY.md#a-lagging-station-and-its-channel-issue-29).
+Liveliness keeps the callback inbox, read before that queue.
 
 ``Receive.DIRECT`` is for a node on the lockstep's critical path (the world, an agent): its
 *first* data subscription (its critical input: an agent's sensing, the world's commands) is a
@@ -90,7 +97,14 @@ def take(inbox: queue.SimpleQueue, timeout: float):
 
 _OWNER_CACHE_MAX = 4096  # bound on the per-key "first matching subscription" cache
 _delivery = tuple.__new__
-_POLL_BATCH = 4096  # samples taken from one channel per fill in poll mode
+#: a poll-mode channel's capacity: what waits inside Zenoh, its receive buffers kept alive
+POLL_FIFO = 1 << 12
+#: deliveries a poll-mode bus holds drained from its channels and not handed out yet: the
+#: backlog of a node that falls behind (with its channels, what it can fall behind by before
+#: Zenoh makes the senders wait)
+READY_MAX = 1 << 16
+#: deliveries one :meth:`ZenohBus.recv_many` hands out (the channels are emptied between them)
+HAND_OUT = 1 << 9
 
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 
@@ -111,7 +125,7 @@ class ZenohBus(Bus):
     transmit queue slows the publisher down, nothing is lost) or ``"drop"`` (Zenoh's own
     default for puts). ``receive`` is the :class:`Receive` mode (or its name); ``poll`` is
     the sleep of :attr:`Receive.POLL`, ``tick`` the ticker period of :attr:`Receive.DIRECT`,
-    ``fifo_capacity`` the size of their channels.
+    ``fifo_capacity`` the size of their channels (default :data:`POLL_FIFO` when polling).
     """
 
     def __init__(
@@ -121,7 +135,7 @@ class ZenohBus(Bus):
         receive: Receive = Receive.INBOX,
         congestion: str = "block",
         poll: float = 0.005,
-        fifo_capacity: int = 1 << 16,
+        fifo_capacity: int | None = None,
         tick: float = 0.05,
     ) -> None:
         receive = Receive(receive)
@@ -138,6 +152,8 @@ class ZenohBus(Bus):
         self._ticker: threading.Thread | None = None
         self._stop_ticker = threading.Event()
         self._poll = poll
+        if fifo_capacity is None:  # (direct mode: one sample a period waits there at most)
+            fifo_capacity = POLL_FIFO if receive is Receive.POLL else 1 << 16
         self._fifo_capacity = int(fifo_capacity)
         self._fifos: list = []  # (index, subscriber) of FIFO-channel subscriptions
         self._ready: collections.deque = collections.deque()  # drained, not yet handed out
@@ -265,12 +281,18 @@ class ZenohBus(Bus):
         if first is None:
             return []
         ready = self._ready
-        if not ready:
+        if self._receive is Receive.POLL and first.kind == PUT:
+            self._fill()  # the channels emptied at every call, however far behind the node is
+        if not ready or first.kind != PUT:
             return [first]
-        # (the rest of the last fill: what further recv calls would return before looking at
-        # the liveliness inbox or the channels again)
-        out = [first, *ready]
-        ready.clear()
+        # (what further recv calls would return before looking at the liveliness inbox again)
+        if len(ready) <= HAND_OUT:
+            out = [first, *ready]
+            ready.clear()
+            return out
+        take = ready.popleft
+        out = [first]
+        out.extend(take() for _ in range(HAND_OUT - 1))
         return out
 
     def _recv_direct(self, timeout: float | None) -> Delivery | None:
@@ -331,10 +353,8 @@ class ZenohBus(Bus):
 
     def _recv_polling(self, timeout: float | None) -> Delivery | None:
         ready = self._ready
-        if ready:
-            return ready.popleft()
-        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         inbox = self._inbox
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
             while not inbox.empty():  # liveliness (and the close sentinel) first: they are rare
                 item = inbox.get()
@@ -344,23 +364,8 @@ class ZenohBus(Bus):
                 index, delivery = item
                 if self._is_first_match(index, delivery):
                     return delivery
-            # take what the channels hold in one go, up to a bound, then hand it out
-            single = len(self._sub_patterns) < 2
-            for index, sub in self._fifos:
-                try_recv = sub.try_recv
-                for _ in range(_POLL_BATCH):
-                    try:
-                        sample = try_recv()
-                    except Exception:  # the subscriber is gone (closing)
-                        sample = None
-                    if sample is None:
-                        break
-                    # (Delivery(PUT, key, payload) without the named tuple's Python __new__)
-                    delivery = _delivery(
-                        Delivery, (PUT, str(sample.key_expr), sample.payload.to_bytes())
-                    )
-                    if single or self._is_first_match(index, delivery):
-                        ready.append(delivery)
+            if not ready:
+                self._fill()
             if ready:
                 return ready.popleft()
             if self._closed:
@@ -372,6 +377,27 @@ class ZenohBus(Bus):
                 if remaining <= 0:
                     return None
                 time.sleep(min(self._poll, remaining))
+
+    def _fill(self) -> None:
+        """Move what the channels hold into the bus's queue (each sample's key and payload
+        copied out), up to :data:`READY_MAX` deliveries waiting there."""
+        ready = self._ready
+        single = len(self._sub_patterns) < 2
+        for index, sub in self._fifos:
+            try_recv = sub.try_recv
+            for _ in range(READY_MAX - len(ready)):
+                try:
+                    sample = try_recv()
+                except Exception:  # the subscriber is gone (closing)
+                    sample = None
+                if sample is None:
+                    break
+                # (Delivery(PUT, key, payload) without the named tuple's Python __new__)
+                delivery = _delivery(
+                    Delivery, (PUT, str(sample.key_expr), sample.payload.to_bytes())
+                )
+                if single or self._is_first_match(index, delivery):
+                    ready.append(delivery)
 
     def _is_first_match(self, index: int, delivery: Delivery) -> bool:
         """Deliver a sample only through the earliest subscription (or watch) matching it."""
