@@ -1,120 +1,466 @@
-"""A preliminary audio-versus-ideal study (issue 27): a few cells of the paper's two scenarios,
-each run once in memory at a 64 ms control period with ideal sensing and with audio sensing.
+"""The audio-versus-ideal study of issue 27: the paper's Table 1 cell for the formation and
+Table 2's rows for the explorers, re-run with audio sensing at three SNRs and in one reverberant
+room, beside the ideal model at the paper's 1 ms loop and at the audio's 64 ms.
 
-    python results/audio/study.py --out results/audio [--single-limit 600] [--multi-duration 120]
+    python results/audio/study.py run [--groups 1,2,...] [--max-cpu S]   # resumable
+    python results/audio/study.py report                                 # tables, figure, summary
 
-Writes study.json (one row per run) and study.png. The ideal-1ms cells are the paper's own 1 ms
-loop; ideal cells run on the batch engine, audio cells on the node engine (in memory). Every cell is one seed: a preliminary look,
-not the paper's tables (those need many seeds per cell).
+``run`` appends one JSON line per finished run to ``study-runs.jsonl`` and skips the (cell, seed)
+pairs already there, so a stopped session loses nothing and a rerun only adds what is missing.
+Runs go in the order of :data:`PLAN` (its groups by priority, round robin over the seeds within
+a group, so a stop leaves every cell of a group with about as many seeds). ``report`` builds
+``study_tables.md``, ``study.png`` and ``study-summary.json`` from the lines alone.
+
+Ideal cells run on the batch engine, audio cells on the node engine in memory (they agree
+where both run: tests/test_pinned.py). A run is a function of its cell and seed; its digest is
+the engine's.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import sys
 import time
 from pathlib import Path
 
-from soundseek.core.params import Scenario, paper_single
-from soundseek.runtime.engines import batch, memory
+import numpy as np
 
-#: (scenario, sensing, SNR dB at 1 m or None, estimation.k_theta): k_θ = 100 is the paper's
-#: synthetic noise; audio runs use the calibrated k_θ of results/audio/calibration (40 dB)
-CELLS = [
-    ("single", "ideal", None, 100.0),
-    ("single", "audio", 40.0, 100.0),
-    ("single", "audio", 60.0, 100.0),
-    ("multi", "ideal", None, 100.0),
-    ("multi", "audio", 40.0, 17000.0),
-    ("multi", "audio", 60.0, 17000.0),
-    ("single", "ideal-1ms", None, 100.0),  # the paper's own discretisation (batch engine)
-    ("multi", "ideal-1ms", None, 100.0),
-]
+HERE = Path(__file__).resolve().parent
+RUNS = HERE / "study-runs.jsonl"
+TABLES = HERE / "study_tables.md"
+FIGURE = HERE / "study.png"
+SUMMARY = HERE / "study-summary.json"
+
+#: the formation's time limit [s] for every formation cell (the audio runs' cost is its bound;
+#: the paper's published t_s is 251.662 s) and the ideal 64 ms cell's long check
+SINGLE_LIMIT = 600.0
+LONG_LIMIT = 2e4
+#: the shoebox rooms: each holds its scenario's starts, sources and microphones
+ROOM_SINGLE = (-6.0, -6.0, 36.0, 46.0)  #: 42 x 52 m round the formation's path
+ROOM_MULTI = (-31.0, -31.0, 31.0, 31.0)  #: 62 x 62 m round the explorers' square
+RT60_SINGLE = 1.0
+RT60_MULTI = 2.0  #: Sabine: a 62 m room needs ≥ 1.8 s
+#: the calibrated k_θ per SNR (results/audio/calibration: pooled over 1.5–48 m; 20 dB from
+#: calibration/snr20) for the explorers' DoA estimator; the formation keeps the paper's 100
+K_THETA = {20.0: 293.0, 40.0: 13913.0, 60.0: 37361.0}
+MULTI_SHORT = 300.0  #: the room's explorers' run length [s] (a room run costs ~2 CPU-s per s)
 
 
-def scenario(kind: str, mode: str, snr, k_theta: float, args) -> Scenario:
+def _cell(kind, sensing, period, snr=None, room=False, m=None, limit=None, duration=None):
+    c = {"kind": kind, "sensing": sensing, "period_ms": period, "snr_db": snr, "room": room}
     if kind == "single":
-        s = paper_single(seed=args.seed, time_limit=args.single_limit)
+        c.update(sigma_d2=0.01, k_theta=100.0, time_limit=limit or SINGLE_LIMIT)
     else:
-        s = Scenario(seed=args.seed).replace(multi__duration=args.multi_duration)
-    period = 1 if mode == "ideal-1ms" else 64
-    s = s.replace(physics__control_period_ms=period, estimation__k_theta=k_theta)
-    if mode == "audio":
-        s = s.replace(sensing__mode="audio", sensing__snr_db=snr)
+        k = 100.0 if sensing == "ideal" else K_THETA[snr]
+        c.update(sigma_d2=0.01, k_theta=k, n_targets=m, duration=duration or 1000.0)
+    return c
+
+
+def _name(c) -> str:
+    kind = "F" if c["kind"] == "single" else f"E M={c['n_targets']}"
+    what = "ideal" if c["sensing"] == "ideal" else f"audio {c['snr_db']:g} dB"
+    room = " room" if c["room"] else ""
+    extra = ""
+    if c["kind"] == "single" and c["time_limit"] != SINGLE_LIMIT:
+        extra = f" limit {c['time_limit']:g} s"
+    if c["kind"] == "multi" and c["duration"] != 1000.0:
+        extra = f" {c['duration']:g} s"
+    return f"{kind} {what}{room} {c['period_ms']} ms{extra}"
+
+
+def _plan() -> list:
+    """(group, cell, seeds): the order runs go in (cheap ideal cells first)."""
+    s = "single"
+    plan = [(1, _cell(s, "ideal", 1), range(20)), (1, _cell(s, "ideal", 64), range(20))]
+    plan += [(1, _cell(s, "ideal", 64, limit=LONG_LIMIT), range(20))]
+    for m in range(3, 9):
+        plan += [(1, _cell("multi", "ideal", 1, m=m), range(10))]
+        plan += [(1, _cell("multi", "ideal", 64, m=m), range(10))]
+    plan += [(1, _cell("multi", "ideal", p, m=5, duration=MULTI_SHORT), range(10)) for p in (1, 64)]
+    plan += [(2, _cell(s, "audio", 64, 40.0), range(10))]
+    plan += [(3, _cell("multi", "audio", 64, 40.0, m=5), range(6))]
+    plan += [(4, _cell(s, "audio", 64, 40.0, room=True), range(4))]
+    plan += [(5, _cell(s, "audio", 64, snr), range(10)) for snr in (20.0, 60.0)]
+    plan += [(6, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (3, 8)]
+    plan += [(7, _cell("multi", "audio", 64, snr, m=5), range(3)) for snr in (20.0, 60.0)]
+    plan += [(8, _cell("multi", "audio", 64, 40.0, m=5, duration=MULTI_SHORT), range(2))]
+    plan += [(8, _cell("multi", "audio", 64, 40.0, room=True, m=5, duration=MULTI_SHORT), range(2))]
+    return [(g, dict(c, name=_name(c)), list(seeds)) for g, c, seeds in plan]
+
+
+PLAN = _plan()
+CELLS = {c["name"]: c for _, c, _ in PLAN}
+
+
+def scenario(c: dict, seed: int):
+    from soundseek.core.params import Scenario, paper_single
+
+    if c["kind"] == "single":
+        s = paper_single(seed=seed, time_limit=c["time_limit"])
+    else:
+        s = Scenario(seed=seed).replace(
+            multi__n_targets=c["n_targets"], multi__duration=c["duration"]
+        )
+    s = s.replace(
+        physics__control_period_ms=c["period_ms"],
+        estimation__sigma_d2=c["sigma_d2"],
+        estimation__k_theta=c["k_theta"],
+    )
+    if c["sensing"] == "audio":
+        s = s.replace(sensing__mode="audio", sensing__snr_db=c["snr_db"])
+        if c["room"]:
+            single = c["kind"] == "single"
+            s = s.replace(
+                sensing__room=ROOM_SINGLE if single else ROOM_MULTI,
+                sensing__rt60=RT60_SINGLE if single else RT60_MULTI,
+            )
     return s
 
 
-def run(cell, args) -> dict:
-    kind, mode, snr, k_theta = cell
-    s = scenario(kind, mode, snr, k_theta, args)
+def run_one(c: dict, seed: int) -> dict:
+    from soundseek.runtime.engines import batch, memory
+
+    s = scenario(c, seed)
     w0, c0 = time.perf_counter(), time.process_time()
-    if mode != "audio":  # the batch engine (it agrees with the nodes: tests/test_pinned.py)
-        out = batch.run_single(s) if kind == "single" else batch.run_multi(s)
+    if c["sensing"] == "ideal":
+        out = batch.run_single(s) if c["kind"] == "single" else batch.run_multi(s)
     else:
         out = memory.run_memory(s)
-    row = {k: out.get(k) for k in ("t_s", "converged", "final_distance", "switches", "located")}
+    row = {"cell": c["name"], "seed": seed}
+    row.update({k: v for k, v in c.items() if k != "name"})
+    for k in ("t_s", "converged", "final_distance", "switches", "located"):
+        row[k] = out.get(k)
+    dets = out.get("detections")
+    row["detections"] = None if dets is None else len(dets)
+    if c["kind"] == "multi":
+        row["detected_at"] = [[round(float(x), 4) for x in d[:2]] for d in dets or []]
+        row["targets"] = [[round(float(x), 4) for x in t[:2]] for t in out.get("targets") or []]
     row.update(
-        kind=kind,
-        sensing=mode,
-        snr_db=snr,
-        k_theta=k_theta,
-        seed=args.seed,
         sim_s=out.get("sim_time"),
-        detections=len(out.get("detections") or []),
         digest=out["digest"],
-        wall_s=round(time.perf_counter() - w0, 1),
-        cpu_s=round(time.process_time() - c0, 1),
+        wall_s=round(time.perf_counter() - w0, 2),
+        cpu_s=round(time.process_time() - c0, 2),
+        date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        load=round(os.getloadavg()[0], 2),
     )
-    print(json.dumps(row), flush=True)
     return row
 
 
-def plot(rows, path: Path) -> None:
+def read_runs(path: Path = RUNS) -> list:
+    """The runs' rows; a torn last line (a killed writer) is ignored."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+def run(args) -> None:
+    groups = {int(g) for g in args.groups.split(",")} if args.groups else None
+    done = {(r["cell"], r["seed"]) for r in read_runs()}
+    todo = []
+    for g in sorted({g for g, _, _ in PLAN}):
+        if groups and g not in groups:
+            continue
+        cells = [(c, seeds) for gg, c, seeds in PLAN if gg == g]
+        for k in range(max(len(seeds) for _, seeds in cells)):
+            todo += [(c, seeds[k]) for c, seeds in cells if k < len(seeds)]
+    todo = [(c, s) for c, s in todo if (c["name"], s) not in done]
+    print(f"{len(todo)} runs to go", flush=True)
+    spent = 0.0
+    for c, seed in todo:
+        if args.max_cpu and spent >= args.max_cpu:
+            break
+        row = run_one(c, seed)
+        spent += row["cpu_s"]
+        with RUNS.open("a") as f:  # one line, flushed: a kill loses at most this run
+            f.write(json.dumps(row) + "\n")
+        print(f"{row['cell']} seed {seed}: cpu {row['cpu_s']} s", flush=True)
+
+
+# ------------------------------------------------------------------ report
+def _ci(values):
+    """(mean, half-width of the 95 % t interval, n)."""
+    from soundseek.app.stats import mean_ci
+
+    return mean_ci(values)
+
+
+def _rate_ci(k: int, n: int) -> tuple:
+    from scipy import stats
+
+    ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+    return ci.low, ci.high
+
+
+def _f(x, digits=1) -> str:
+    return "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _by_cell(rows) -> dict:
+    out: dict = {}
+    for r in sorted(rows, key=lambda r: (r["cell"], r["seed"])):
+        out.setdefault(r["cell"], {})[r["seed"]] = r
+    return out
+
+
+def _ordered(cells: dict, kind: str) -> list:
+    return [c["name"] for _, c, _ in PLAN if c["kind"] == kind and c["name"] in cells]
+
+
+def single_table(cells: dict) -> tuple:
+    head = (
+        "| cell | sensing | period | SNR at 1 m | room | runs | converged | rate 95 % CI "
+        "| t_s mean [s] | t_s 95 % CI | switches mean | CPU s per run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )
+    lines, summary = [head], {}
+    for name in _ordered(cells, "single"):
+        runs = list(cells[name].values())
+        c = CELLS[name]
+        n, k = len(runs), sum(bool(r["converged"]) for r in runs)
+        lo, hi = _rate_ci(k, n)
+        m, h, _ = _ci([r["t_s"] for r in runs if r["converged"]])
+        sw, _, _ = _ci([r["switches"] for r in runs])
+        cpu, _, _ = _ci([r["cpu_s"] for r in runs])
+        ci = "" if h is None else f"[{m - h:.1f}, {m + h:.1f}]"
+        room = f"rt60 {RT60_SINGLE:g} s" if c["room"] else ""
+        snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
+        lines.append(
+            f"| {name} | {c['sensing']} | {c['period_ms']} ms | {snr} | {room} | {n} | {k} "
+            f"| [{lo:.2f}, {hi:.2f}] | {_f(m)} | {ci} | {_f(sw, 0)} | {_f(cpu, 1)} |"
+        )
+        summary[name] = {
+            "runs": n,
+            "converged": k,
+            "rate_ci": [lo, hi],
+            "t_s_mean": m,
+            "t_s_ci_half": h,
+            "switches_mean": sw,
+            "cpu_s_mean": cpu,
+            "time_limit_s": c["time_limit"],
+        }
+    return "\n".join(lines), summary
+
+
+def _paired(a: dict, b: dict) -> dict | None:
+    """audio − ideal located on the seeds both ran: mean, 95 % t interval, sign test, Wilcoxon."""
+    from scipy import stats as st
+
+    from soundseek.app.stats import paired
+
+    seeds = sorted(set(a) & set(b))
+    d = [a[s]["located"] - b[s]["located"] for s in seeds]
+    p = paired(d, discrete=True)
+    if p is None:
+        return None
+    nz = [x for x in d if x != 0]
+    w = st.wilcoxon(nz).pvalue if nz and len(set(nz)) > 0 else 1.0
+    return {
+        "n": p.n,
+        "up": p.up,
+        "down": p.down,
+        "mean": p.mean,
+        "ci": [p.lo, p.hi],
+        "sign_p": p.p,
+        "wilcoxon_p": float(w),
+    }
+
+
+def multi_table(cells: dict) -> tuple:
+    head = (
+        "| cell | M | sensing | period | SNR at 1 m | k_θ | room | duration | runs | located mean "
+        "| 95 % CI | of M | CPU s per run |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )
+    lines, summary = [head], {}
+    for name in _ordered(cells, "multi"):
+        runs = list(cells[name].values())
+        c = CELLS[name]
+        m, h, n = _ci([r["located"] for r in runs])
+        cpu, _, _ = _ci([r["cpu_s"] for r in runs])
+        ci = "" if h is None else f"[{m - h:.2f}, {m + h:.2f}]"
+        room = f"rt60 {RT60_MULTI:g} s" if c["room"] else ""
+        snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
+        lines.append(
+            f"| {name} | {c['n_targets']} | {c['sensing']} | {c['period_ms']} ms | {snr} "
+            f"| {c['k_theta']:g} | {room} | {c['duration']:g} s | {n} | {m:.2f} | {ci} "
+            f"| {m / c['n_targets']:.2f} | {_f(cpu, 1)} |"
+        )
+        summary[name] = {"runs": n, "located_mean": m, "located_ci_half": h, "cpu_s_mean": cpu}
+    return "\n".join(lines), summary
+
+
+def _baselines(c: dict) -> list:
+    """The ideal cells an audio explorers' cell is compared with (same M and duration)."""
+    out = []
+    for p in (64, 1):
+        b = dict(c, sensing="ideal", period_ms=p, snr_db=None, room=False, k_theta=100.0)
+        out.append(_name(b))
+    if c["room"]:  # the room against the same SNR anechoic
+        out.insert(0, _name(dict(c, room=False)))
+    return out
+
+
+def pairs_table(cells: dict) -> tuple:
+    head = (
+        "| audio cell | against | seeds | differ (↑ ↓) | mean difference | 95 % CI "
+        "| sign test p | Wilcoxon p |\n|---|---|---|---|---|---|---|---|"
+    )
+    lines, summary = [head], {}
+    audio = [n for n in _ordered(cells, "multi") if CELLS[n]["sensing"] == "audio"]
+    for name in audio:
+        for base in _baselines(CELLS[name]):
+            if base not in cells:
+                continue
+            p = _paired(cells[name], cells[base])
+            if p is None:
+                continue
+            lines.append(
+                f"| {name} | {base} | {p['n']} | {p['up'] + p['down']} ({p['up']}↑ "
+                f"{p['down']}↓) | {p['mean']:+.2f} | [{p['ci'][0]:+.2f}, {p['ci'][1]:+.2f}] "
+                f"| {p['sign_p']:.3g} | {p['wilcoxon_p']:.3g} |"
+            )
+            summary[f"{name} vs {base}"] = p
+    # pooled over the rows: audio 40 dB anechoic 1000 s against ideal 64 ms, pairs (M, seed)
+    a, b = {}, {}
+    for name in audio:
+        c = CELLS[name]
+        if c["snr_db"] == 40.0 and not c["room"] and c["duration"] == 1000.0:
+            base = _baselines(c)[0]
+            for s, r in cells[name].items():
+                if s in cells.get(base, {}):
+                    a[(c["n_targets"], s)], b[(c["n_targets"], s)] = r, cells[base][s]
+    p = _paired(a, b)
+    if p is not None:
+        lines.append(
+            f"| E audio 40 dB 64 ms, every M | E ideal 64 ms, same M | {p['n']} "
+            f"| {p['up'] + p['down']} ({p['up']}↑ {p['down']}↓) | {p['mean']:+.2f} "
+            f"| [{p['ci'][0]:+.2f}, {p['ci'][1]:+.2f}] | {p['sign_p']:.3g} "
+            f"| {p['wilcoxon_p']:.3g} |"
+        )
+        summary["pooled audio 40 dB vs ideal 64 ms"] = p
+    return "\n".join(lines), summary
+
+
+def tables(rows) -> tuple:
+    """(markdown, summary dict) of the runs' rows."""
+    cells = _by_cell(rows)
+    t1, s1 = single_table(cells)
+    t2, s2 = multi_table(cells)
+    t3, s3 = pairs_table(cells)
+    cpu = sum(r["cpu_s"] for r in rows)
+    audio_cpu = sum(r["cpu_s"] for r in rows if r["sensing"] == "audio")
+    text = (
+        "## Formation (Table 1's published cell: σ_d² = 0.01, k_θ = 100), "
+        f"time limit {SINGLE_LIMIT:g} s\n\n{t1}\n\n"
+        "## Explorers (Table 2's rows: sources located of M)\n\n"
+        f"{t2}\n\n"
+        "## Explorers: audio against ideal on the same seeds (sources located, audio − ideal)\n\n"
+        f"{t3}\n\n"
+        f"{len(rows)} runs, {cpu:.0f} CPU s in all ({audio_cpu:.0f} CPU s in the audio runs).\n"
+    )
+    summary = {
+        "runs": len(rows),
+        "cpu_s": cpu,
+        "audio_cpu_s": audio_cpu,
+        "single": s1,
+        "multi": s2,
+        "paired": s3,
+    }
+    return text, summary
+
+
+def figure(rows, path: Path = FIGURE) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
-    label = [f"{r['sensing']}" + (f" {r['snr_db']:g} dB" if r["snr_db"] else "") for r in rows]
-    single = [(lbl, r) for lbl, r in zip(label, rows) if r["kind"] == "single"]
-    multi = [(lbl, r) for lbl, r in zip(label, rows) if r["kind"] == "multi"]
-    a1.bar([lbl for lbl, _ in single], [r["t_s"] or 0 for _, r in single], color="tab:blue")
-    a1.set(ylabel="t_s [s] (0: not converged)", title="single source, seed 0")
-    a2.bar([lbl for lbl, _ in multi], [r["located"] for _, r in multi], color="tab:green")
-    a2.set(ylabel="sources located of 5", title="multi source, seed 0")
-    for ax in (a1, a2):
-        ax.tick_params(axis="x", labelsize=8)
-    fig.suptitle(
-        "PRELIMINARY: one seed per cell; 64 ms control period (ideal-1ms: 1 ms)", fontsize=9
-    )
+    cells = _by_cell(rows)
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 4.2), width_ratios=[1.2, 1.3, 1])
+    names = [n for n in _ordered(cells, "single") if CELLS[n]["time_limit"] == SINGLE_LIMIT]
+    for i, name in enumerate(names):
+        runs = list(cells[name].values())
+        ts = [r["t_s"] for r in runs if r["converged"]]
+        a1.scatter([i] * len(ts), ts, s=12, color="tab:blue", alpha=0.6)
+        if len(ts) >= 2:
+            m, h, _ = _ci(ts)
+            a1.errorbar(i + 0.15, m, yerr=h, fmt="o", color="k", capsize=3)
+        a1.annotate(f"{len(ts)}/{len(runs)}", (i, SINGLE_LIMIT * 0.97), ha="center", fontsize=8)
+    a1.set_xticks(range(len(names)), [n[2:] for n in names], rotation=30, ha="right", fontsize=7)
+    a1.set(ylabel="t_s [s] (converged runs; n/N converged)", ylim=(0, SINGLE_LIMIT))
+    a1.set_title("formation: σ_d² = 0.01, k_θ = 100", fontsize=9)
+    styles = {
+        ("ideal", 1): ("ideal 1 ms", "tab:gray", "s"),
+        ("ideal", 64): ("ideal 64 ms", "k", "o"),
+        ("audio", 64): ("audio 40 dB 64 ms", "tab:red", "D"),
+    }
+    for (sensing, period), (label, colour, marker) in styles.items():
+        pts = []
+        for name in _ordered(cells, "multi"):
+            c = CELLS[name]
+            if (c["sensing"], c["period_ms"]) != (sensing, period) or c["room"]:
+                continue
+            if c["duration"] != 1000.0 or (sensing == "audio" and c["snr_db"] != 40.0):
+                continue
+            m, h, _ = _ci([r["located"] for r in cells[name].values()])
+            pts.append((c["n_targets"], m, h or 0.0))
+        if pts:
+            x, y, e = zip(*sorted(pts))
+            dx = {"ideal 1 ms": -0.1, "ideal 64 ms": 0.0}.get(label, 0.1)
+            a2.errorbar(np.add(x, dx), y, yerr=e, fmt=marker + "-", color=colour, label=label,
+                        capsize=3, ms=4)  # fmt: skip
+    a2.plot([3, 8], [3, 8], ":", color="0.7", label="all M")
+    a2.set(xlabel="sources M", ylabel="located in 1000 s (mean, 95 % CI)")
+    a2.set_title("explorers (Table 2)", fontsize=9)
+    a2.legend(fontsize=7)
+    m5 = [
+        n
+        for n in _ordered(cells, "multi")
+        if CELLS[n]["n_targets"] == 5
+        and (CELLS[n]["sensing"] == "audio" or CELLS[n]["period_ms"] == 64)
+    ]
+    for i, name in enumerate(m5):
+        v = [r["located"] for r in cells[name].values()]
+        a3.scatter(i + np.linspace(-0.15, 0.15, len(v)), v, s=12, color="tab:green", alpha=0.7)
+        m, h, _ = _ci(v)
+        a3.errorbar(i + 0.25, m, yerr=h or 0.0, fmt="o", color="k", capsize=3, ms=4)
+    a3.set_xticks(range(len(m5)), [n[6:] for n in m5], rotation=30, ha="right", fontsize=7)
+    a3.set(ylabel="located of 5 (runs, mean, 95 % CI)", ylim=(-0.3, 5.3))
+    a3.set_title("explorers, M = 5: SNR, room, run length", fontsize=9)
+    n = len(rows)
+    fig.suptitle(f"audio sensing against the ideal model: {n} runs (study-runs.jsonl)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="results/audio")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--single-limit", type=float, default=600.0)
-    ap.add_argument("--multi-duration", type=float, default=120.0)
-    ap.add_argument("--cells", help="indices into CELLS, e.g. 0,1 (default all)")
-    ap.add_argument("--name", default="study", help="output stem (default study)")
-    args = ap.parse_args()
-    cells = CELLS if not args.cells else [CELLS[int(i)] for i in args.cells.split(",")]
-    rows = [run(c, args) for c in cells]
-    out = Path(args.out)
-    doc = {
-        "preliminary": True,
-        "note": "one seed per cell, in memory, 64 ms control period",
-        "single_limit_s": args.single_limit,
-        "multi_duration_s": args.multi_duration,
-        "rows": rows,
-    }
-    (out / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")
-    plot(rows, out / f"{args.name}.png")
+def report(args) -> None:
+    rows = read_runs()
+    text, summary = tables(rows)
+    TABLES.write_text(text)
+    SUMMARY.write_text(json.dumps(summary, indent=1) + "\n")
+    figure(rows)
+    print(text)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run what is missing, appending to study-runs.jsonl")
+    r.add_argument("--groups", help="only these groups of PLAN, e.g. 1,2")
+    r.add_argument("--max-cpu", type=float, help="stop after this many CPU seconds")
+    sub.add_parser("report", help="tables, figure and summary from study-runs.jsonl")
+    args = ap.parse_args(argv)
+    (run if args.cmd == "run" else report)(args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
