@@ -115,6 +115,20 @@ def test_frames_are_a_pure_function_of_the_seed():
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+@pytest.mark.parametrize("d", [0.0, 0.1, 0.28])
+def test_a_microphone_near_a_source_hears_only_drawn_samples(d):
+    """The fractional delay's taps reach TAPS/2 − 1 samples past the frame's end: within about
+    0.3 m of a source the frame needs source samples after it, which must have been drawn (not
+    read past the signal buffer: a formation member passing over its source in a room once read
+    a non-finite sample there). The frame is the one heard with the signals drawn far ahead."""
+    src = [[0.0, 0.0], at(12.0, 40.0)]
+    a = synth(src)
+    b = synth(src)
+    b.signals.advance_to(b.end_sample(9) + 5000)
+    fa, fb = a.frame([d, 0.0], 0, 9), b.frame([d, 0.0], 0, 9)
+    assert np.isfinite(fa).all() and np.allclose(fa, fb, rtol=0, atol=1e-9 * np.abs(fb).max())
+
+
 # ------------------------------------------------------------------ the wire
 def test_audio_frames_cross_the_wire_and_bad_ones_are_refused():
     pcm = np.arange(6 * 8, dtype="<f4").tobytes()

@@ -277,7 +277,9 @@ class Synthesizer:
         """Agent ``agent``'s six frames (float64, 6 × frame_len) at position p, period ``tick``."""
         n_end = self.end_sample(tick)
         sig = self.signals
-        sig.advance_to(n_end)
+        # the fractional delay's taps read up to TAPS/2 − 1 samples after the frame's last one
+        # (a microphone within (TAPS/2 − 1)·c/fs ≈ 0.3 m of a source): draw them too
+        sig.advance_to(n_end + TAPS // 2)
         mics = np.ascontiguousarray(self.offsets + np.asarray(p, dtype=np.float64)[None, :])
         out = self._out
         mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.virt, self.amp, self.which,
