@@ -38,6 +38,7 @@ SUMMARY = HERE / "study-summary.json"
 #: the paper's published t_s is 251.662 s) and the ideal 64 ms cell's long check
 SINGLE_LIMIT = 600.0
 LONG_LIMIT = 2e4
+LIMIT_T1 = 1500.0  #: the other Table 1 cells' limit (their listening phases are longer)
 #: the shoebox rooms: each holds its scenario's starts, sources and microphones
 ROOM_SINGLE = (-6.0, -6.0, 36.0, 46.0)  #: 42 x 52 m round the formation's path
 ROOM_MULTI = (-31.0, -31.0, 31.0, 31.0)  #: 62 x 62 m round the explorers' square
@@ -49,10 +50,13 @@ K_THETA = {20.0: 293.0, 40.0: 13913.0, 60.0: 37361.0}
 MULTI_SHORT = 300.0  #: the room's explorers' run length [s] (a room run costs ~2 CPU-s per s)
 
 
-def _cell(kind, sensing, period, snr=None, room=False, m=None, limit=None, duration=None):
+def _cell(
+    kind, sensing, period, snr=None, room=False, m=None, limit=None, duration=None, table1=None
+):
     c = {"kind": kind, "sensing": sensing, "period_ms": period, "snr_db": snr, "room": room}
     if kind == "single":
-        c.update(sigma_d2=0.01, k_theta=100.0, time_limit=limit or SINGLE_LIMIT)
+        sd2, k = table1 or (0.01, 100.0)  # Table 1's (σ_d², k_θ): estimator settings with audio
+        c.update(sigma_d2=sd2, k_theta=k, time_limit=limit or SINGLE_LIMIT)
     else:
         k = 100.0 if sensing == "ideal" else K_THETA[snr]
         c.update(sigma_d2=0.01, k_theta=k, n_targets=m, duration=duration or 1000.0)
@@ -61,6 +65,8 @@ def _cell(kind, sensing, period, snr=None, room=False, m=None, limit=None, durat
 
 def _name(c) -> str:
     kind = "F" if c["kind"] == "single" else f"E M={c['n_targets']}"
+    if c["kind"] == "single" and (c["sigma_d2"], c["k_theta"]) != (0.01, 100.0):
+        kind += f" σ_d²={c['sigma_d2']:g} k_θ={c['k_theta']:g}"
     what = "ideal" if c["sensing"] == "ideal" else f"audio {c['snr_db']:g} dB"
     room = " room" if c["room"] else ""
     extra = ""
@@ -86,8 +92,18 @@ def _plan() -> list:
     plan += [(5, _cell(s, "audio", 64, snr), range(10)) for snr in (20.0, 60.0)]
     plan += [(6, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (3, 8)]
     plan += [(7, _cell("multi", "audio", 64, snr, m=5), range(3)) for snr in (20.0, 60.0)]
-    plan += [(8, _cell("multi", "audio", 64, 40.0, m=5, duration=MULTI_SHORT), range(2))]
-    plan += [(8, _cell("multi", "audio", 64, 40.0, room=True, m=5, duration=MULTI_SHORT), range(2))]
+    plan += [(10, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (4, 6, 7)]
+    for t1 in ((0.1, 100.0), (0.01, 10.0)):  # two more Table 1 cells, a longer limit
+        for sensing, period in (("ideal", 1), ("ideal", 64), ("audio", 64)):
+            snr = 40.0 if sensing == "audio" else None
+            cell = _cell(s, sensing, period, snr, limit=LIMIT_T1, table1=t1)
+            plan += [
+                (1 if sensing == "ideal" else 8, cell, range(10 if sensing == "ideal" else 5))
+            ]
+    plan += [(11, _cell("multi", "audio", 64, 40.0, m=5, duration=MULTI_SHORT), range(2))]
+    plan += [
+        (11, _cell("multi", "audio", 64, 40.0, room=True, m=5, duration=MULTI_SHORT), range(2))
+    ]
     return [(g, dict(c, name=_name(c)), list(seeds)) for g, c, seeds in plan]
 
 
@@ -120,7 +136,25 @@ def scenario(c: dict, seed: int):
     return s
 
 
+def _commit() -> str:
+    """The commit the runs ran at (with "+dirty" if soundseek/ or world/ differ from it)."""
+    import subprocess
+
+    def git(*a):
+        return subprocess.run(["git", *a], cwd=HERE, capture_output=True, text=True).stdout
+
+    head = git("rev-parse", "--short", "HEAD").strip()
+    return head + (
+        "+dirty" if git("status", "--porcelain", "../../soundseek", "../../world") else ""
+    )
+
+
+COMMIT = None
+
+
 def run_one(c: dict, seed: int) -> dict:
+    global COMMIT
+    COMMIT = COMMIT or _commit()
     from soundseek.runtime.engines import batch, memory
 
     s = scenario(c, seed)
@@ -144,6 +178,7 @@ def run_one(c: dict, seed: int) -> dict:
         wall_s=round(time.perf_counter() - w0, 2),
         cpu_s=round(time.process_time() - c0, 2),
         date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        commit=COMMIT,
         load=round(os.getloadavg()[0], 2),
     )
     return row
@@ -217,9 +252,9 @@ def _ordered(cells: dict, kind: str) -> list:
 
 def single_table(cells: dict) -> tuple:
     head = (
-        "| cell | sensing | period | SNR at 1 m | room | runs | converged | rate 95 % CI "
-        "| t_s mean [s] | t_s 95 % CI | switches mean | CPU s per run |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| cell | σ_d² | k_θ | sensing | period | SNR at 1 m | room | limit | runs | converged "
+        "| rate 95 % CI | t_s mean [s] | t_s 95 % CI | switches mean | CPU s per run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines, summary = [head], {}
     for name in _ordered(cells, "single"):
@@ -234,7 +269,8 @@ def single_table(cells: dict) -> tuple:
         room = f"rt60 {RT60_SINGLE:g} s" if c["room"] else ""
         snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
         lines.append(
-            f"| {name} | {c['sensing']} | {c['period_ms']} ms | {snr} | {room} | {n} | {k} "
+            f"| {name} | {c['sigma_d2']:g} | {c['k_theta']:g} | {c['sensing']} "
+            f"| {c['period_ms']} ms | {snr} | {room} | {c['time_limit']:g} s | {n} | {k} "
             f"| [{lo:.2f}, {hi:.2f}] | {_f(m)} | {ci} | {_f(sw, 0)} | {_f(cpu, 1)} |"
         )
         summary[name] = {
@@ -358,8 +394,8 @@ def tables(rows) -> tuple:
     cpu = sum(r["cpu_s"] for r in rows)
     audio_cpu = sum(r["cpu_s"] for r in rows if r["sensing"] == "audio")
     text = (
-        "## Formation (Table 1's published cell: σ_d² = 0.01, k_θ = 100), "
-        f"time limit {SINGLE_LIMIT:g} s\n\n{t1}\n\n"
+        "## Formation (Table 1's cells: the published σ_d² = 0.01, k_θ = 100, and two more)"
+        f"\n\n{t1}\n\n"
         "## Explorers (Table 2's rows: sources located of M)\n\n"
         f"{t2}\n\n"
         "## Explorers: audio against ideal on the same seeds (sources located, audio − ideal)\n\n"
