@@ -88,18 +88,18 @@ def _plan() -> list:
     plan += [(1, _cell("multi", "ideal", p, m=5, duration=MULTI_SHORT), range(10)) for p in (1, 64)]
     plan += [(2, _cell(s, "audio", 64, 40.0), range(10))]
     plan += [(3, _cell("multi", "audio", 64, 40.0, m=5), range(6))]
-    plan += [(4, _cell(s, "audio", 64, 40.0, room=True), range(4))]
+    room = _cell(s, "audio", 64, 40.0, room=True)  # ~150 CPU-s a run: two seeds, two later
+    plan += [(4, room, range(2))]
     plan += [(5, _cell(s, "audio", 64, snr), range(10)) for snr in (20.0, 60.0)]
-    plan += [(6, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (3, 8)]
-    plan += [(7, _cell("multi", "audio", 64, snr, m=5), range(3)) for snr in (20.0, 60.0)]
+    plan += [(6, _cell("multi", "audio", 64, snr, m=5), range(3)) for snr in (20.0, 60.0)]
+    plan += [(7, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (3, 8)]
+    plan += [(8, room, range(2, 4))]
     plan += [(10, _cell("multi", "audio", 64, 40.0, m=m), range(6)) for m in (4, 6, 7)]
     for t1 in ((0.1, 100.0), (0.01, 10.0)):  # two more Table 1 cells, a longer limit
         for sensing, period in (("ideal", 1), ("ideal", 64), ("audio", 64)):
             snr = 40.0 if sensing == "audio" else None
             cell = _cell(s, sensing, period, snr, limit=LIMIT_T1, table1=t1)
-            plan += [
-                (1 if sensing == "ideal" else 8, cell, range(10 if sensing == "ideal" else 5))
-            ]
+            plan += [(1 if sensing == "ideal" else 9, cell, range(10 if sensing == "ideal" else 5))]
     plan += [(11, _cell("multi", "audio", 64, 40.0, m=5, duration=MULTI_SHORT), range(2))]
     plan += [
         (11, _cell("multi", "audio", 64, 40.0, room=True, m=5, duration=MULTI_SHORT), range(2))
@@ -109,6 +109,7 @@ def _plan() -> list:
 
 PLAN = _plan()
 CELLS = {c["name"]: c for _, c, _ in PLAN}
+SEEDS = {n: sorted({s for _, c, ss in PLAN if c["name"] == n for s in ss}) for n in CELLS}
 
 
 def scenario(c: dict, seed: int):
@@ -247,7 +248,8 @@ def _by_cell(rows) -> dict:
 
 
 def _ordered(cells: dict, kind: str) -> list:
-    return [c["name"] for _, c, _ in PLAN if c["kind"] == kind and c["name"] in cells]
+    names = [c["name"] for _, c, _ in PLAN if c["kind"] == kind and c["name"] in cells]
+    return list(dict.fromkeys(names))  # (a cell may be planned in two groups)
 
 
 def single_table(cells: dict) -> tuple:
