@@ -255,8 +255,8 @@ def _ordered(cells: dict, kind: str) -> list:
 def single_table(cells: dict) -> tuple:
     head = (
         "| cell | σ_d² | k_θ | sensing | period | SNR at 1 m | room | limit | runs | converged "
-        "| rate 95 % CI | t_s mean [s] | t_s 95 % CI | switches mean | CPU s per run |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| rate 95 % CI | t_s mean [s] | t_s 95 % CI | switches mean | final distance mean [m] "
+        "| CPU s per run |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines, summary = [head], {}
     for name in _ordered(cells, "single"):
@@ -266,6 +266,7 @@ def single_table(cells: dict) -> tuple:
         lo, hi = _rate_ci(k, n)
         m, h, _ = _ci([r["t_s"] for r in runs if r["converged"]])
         sw, _, _ = _ci([r["switches"] for r in runs])
+        fd, _, _ = _ci([r["final_distance"] for r in runs])
         cpu, _, _ = _ci([r["cpu_s"] for r in runs])
         ci = "" if h is None else f"[{m - h:.1f}, {m + h:.1f}]"
         room = f"rt60 {RT60_SINGLE:g} s" if c["room"] else ""
@@ -273,7 +274,7 @@ def single_table(cells: dict) -> tuple:
         lines.append(
             f"| {name} | {c['sigma_d2']:g} | {c['k_theta']:g} | {c['sensing']} "
             f"| {c['period_ms']} ms | {snr} | {room} | {c['time_limit']:g} s | {n} | {k} "
-            f"| [{lo:.2f}, {hi:.2f}] | {_f(m)} | {ci} | {_f(sw, 0)} | {_f(cpu, 1)} |"
+            f"| [{lo:.2f}, {hi:.2f}] | {_f(m)} | {ci} | {_f(sw, 0)} | {fd:.3g} | {_f(cpu, 1)} |"
         )
         summary[name] = {
             "runs": n,
@@ -282,6 +283,7 @@ def single_table(cells: dict) -> tuple:
             "t_s_mean": m,
             "t_s_ci_half": h,
             "switches_mean": sw,
+            "final_distance_mean": fd,
             "cpu_s_mean": cpu,
             "time_limit_s": c["time_limit"],
         }
@@ -315,7 +317,8 @@ def _paired(a: dict, b: dict) -> dict | None:
 def multi_table(cells: dict) -> tuple:
     head = (
         "| cell | M | sensing | period | SNR at 1 m | k_θ | room | duration | runs | located mean "
-        "| 95 % CI | of M | CPU s per run |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| 95 % CI | of M | detections mean | of them false | CPU s per run |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines, summary = [head], {}
     for name in _ordered(cells, "multi"):
@@ -323,16 +326,34 @@ def multi_table(cells: dict) -> tuple:
         c = CELLS[name]
         m, h, n = _ci([r["located"] for r in runs])
         cpu, _, _ = _ci([r["cpu_s"] for r in runs])
+        dets, _, _ = _ci([r["detections"] for r in runs])
+        false, _, _ = _ci([_false(r) for r in runs])
         ci = "" if h is None else f"[{m - h:.2f}, {m + h:.2f}]"
         room = f"rt60 {RT60_MULTI:g} s" if c["room"] else ""
         snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
         lines.append(
             f"| {name} | {c['n_targets']} | {c['sensing']} | {c['period_ms']} ms | {snr} "
             f"| {c['k_theta']:g} | {room} | {c['duration']:g} s | {n} | {m:.2f} | {ci} "
-            f"| {m / c['n_targets']:.2f} | {_f(cpu, 1)} |"
+            f"| {m / c['n_targets']:.2f} | {dets:.2f} | {false:.2f} | {_f(cpu, 1)} |"
         )
-        summary[name] = {"runs": n, "located_mean": m, "located_ci_half": h, "cpu_s_mean": cpu}
+        summary[name] = {
+            "runs": n,
+            "located_mean": m,
+            "located_ci_half": h,
+            "detections_mean": dets,
+            "false_detections_mean": false,
+            "cpu_s_mean": cpu,
+        }
     return "\n".join(lines), summary
+
+
+def _false(r: dict) -> int:
+    """Detections farther than r_tt = 1.5 m from every source."""
+    tg = np.asarray(r["targets"], dtype=float).reshape(-1, 2)
+    n = 0
+    for d in r["detected_at"]:
+        n += not (np.hypot(*(tg - np.asarray(d)).T) <= 1.5).any()
+    return n
 
 
 def _baselines(c: dict) -> list:
@@ -465,9 +486,12 @@ def figure(rows, path: Path = FIGURE) -> None:
         if CELLS[n]["n_targets"] == 5
         and (CELLS[n]["sensing"] == "audio" or CELLS[n]["period_ms"] == 64)
     ]
+    short = {CELLS[n]["duration"] for n in m5 if CELLS[n]["sensing"] == "audio"}
+    m5 = [n for n in m5 if CELLS[n]["duration"] in short]  # a baseline only beside its audio
     for i, name in enumerate(m5):
         v = [r["located"] for r in cells[name].values()]
-        a3.scatter(i + np.linspace(-0.15, 0.15, len(v)), v, s=12, color="tab:green", alpha=0.7)
+        jitter = np.linspace(-0.15, 0.15, len(v)) if len(v) > 1 else np.zeros(1)
+        a3.scatter(i + jitter, v, s=12, color="tab:green", alpha=0.7)
         m, h, _ = _ci(v)
         a3.errorbar(i + 0.25, m, yerr=h or 0.0, fmt="o", color="k", capsize=3, ms=4)
     a3.set_xticks(range(len(m5)), [n[6:] for n in m5], rotation=30, ha="right", fontsize=7)
