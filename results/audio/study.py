@@ -496,7 +496,7 @@ def figure(rows, path: Path = FIGURE) -> None:
         a3.errorbar(i + 0.25, m, yerr=h or 0.0, fmt="o", color="k", capsize=3, ms=4)
     a3.set_xticks(range(len(m5)), [n[6:] for n in m5], rotation=30, ha="right", fontsize=7)
     a3.set(ylabel="located of 5 (runs, mean, 95 % CI)", ylim=(-0.3, 5.3))
-    a3.set_title("explorers, M = 5: SNR, room, run length", fontsize=9)
+    a3.set_title("explorers, M = 5, by SNR", fontsize=9)
     n = len(rows)
     fig.suptitle(f"audio sensing against the ideal model: {n} runs (study-runs.jsonl)", fontsize=9)
     fig.tight_layout()
