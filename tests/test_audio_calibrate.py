@@ -36,6 +36,18 @@ def test_the_command_writes_the_calibration_and_its_curve(tmp_path, capsys):
     assert f"--k-theta {doc['k_theta']:.0f}" in capsys.readouterr().out
 
 
+def test_k_theta_is_said_at_the_snrs_it_pools(tmp_path, capsys):
+    """Measured at the scenario's SNR (40 dB by default), k_θ pools those cells; measured only at
+    others, it pools them all and says which."""
+    for snrs, said in (("40,60", "at 40 dB"), ("20", "at 20 dB"), ("20,60", "at 20, 60 dB")):
+        out = tmp_path / snrs
+        argv = ["calibrate", "--out", str(out), "--distances", "3", "--snrs", snrs, "--frames", "3"]
+        assert cli.main(argv) == 0
+        doc = json.loads((out / "calibration.json").read_text())
+        assert calibrate.snr_text(doc) == said[3:]
+        assert said in capsys.readouterr().out
+
+
 def test_bad_calibration_input_is_one_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="sensing.snr_db must be a number in"):
         cli.main(["calibrate", "--out", str(tmp_path), "--snrs", "20,400", "--frames", "3"])

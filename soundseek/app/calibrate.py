@@ -81,7 +81,9 @@ def calibrate(s: Scenario, distances, snrs, frames: int, outlier_deg: float) -> 
         for snr in snrs
         for d in distances
     ]
+    # pooled at the scenario's SNR when it was measured, over every measured SNR otherwise
     own = [c for c in cells if c["snr_db"] == s.sensing.snr_db] or cells
+    pooled = sorted({c["snr_db"] for c in own})
     inliers = sum(c["inliers"] for c in own)
     total = sum(c["frames"] for c in own)
     mse = sum(c["mse_rad2"] * c["inliers"] for c in own if c["inliers"]) / max(inliers, 1)
@@ -100,10 +102,17 @@ def calibrate(s: Scenario, distances, snrs, frames: int, outlier_deg: float) -> 
             "seed": s.seed,
         },
         "outlier_deg": outlier_deg,
+        "pooled_snr_db": pooled,  #: the SNRs whose cells k_theta and outlier_rate pool
         "k_theta": 1.0 / max(mse, 1e-12),
         "outlier_rate": 1.0 - inliers / max(total, 1),
         "cells": cells,
     }
+
+
+def snr_text(doc: dict) -> str:
+    """The SNRs a calibration's k_θ pools, as said beside it ("40 dB", "20, 60 dB")."""
+    snrs = doc.get("pooled_snr_db") or [doc["front_end"]["snr_db"]]
+    return ", ".join(f"{v:g}" for v in snrs) + " dB"
 
 
 def plot(doc: dict, path: Path) -> None:
@@ -134,7 +143,7 @@ def plot(doc: dict, path: Path) -> None:
     fe = doc["front_end"]
     fig.suptitle(
         f"{fe['doa']}, {fe['frame_len']} samples at {fe['sample_rate']} Hz, {fe['signal']} "
-        f"noise: k_θ = {doc['k_theta']:.0f} at {fe['snr_db']:g} dB",
+        f"noise: k_θ = {doc['k_theta']:.0f} at {snr_text(doc)}",
         fontsize=9,
     )
     fig.tight_layout()
@@ -171,7 +180,7 @@ def command(s: Scenario, args) -> int:
     (out / "calibration.json").write_text(json.dumps(doc, indent=1) + "\n")
     plot(doc, out / "calibration.png")
     print(f"k_theta = {doc['k_theta']:.1f}, outlier rate = {doc['outlier_rate']:.4f} "
-          f"(> {args.outlier_deg:g}°) at {s.sensing.snr_db:g} dB")  # fmt: skip
+          f"(> {args.outlier_deg:g}°) at {snr_text(doc)}")  # fmt: skip
     for c in doc["cells"]:
         print(
             f"  {c['distance_m']:6.1f} m {c['snr_db']:5.1f} dB: rms {c['rms_deg']:6.2f}°, "
