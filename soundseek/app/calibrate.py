@@ -18,13 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ground_station.doa import wrap_deg
 from soundseek.core.params import Scenario
 
 CALIBRATION_STREAM = 27_003  #: spawn key of the calibration's bearings
-
-
-def wrap_deg(x):
-    return (np.asarray(x) + 180.0) % 360.0 - 180.0
 
 
 def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
@@ -52,7 +49,7 @@ def cell(s: Scenario, distance: float, frames: int, outlier_deg: float) -> dict:
         sk = s.replace(seed=s.seed * 1_000_003 + k)
         frame = Synthesizer(sk, src, offsets).frame([0.0, 0.0], 0, 0)
         step, theta = front.explorer_measurement(frame)
-        errors.append(float(wrap_deg(math.degrees(theta) - deg)))
+        errors.append(wrap_deg(math.degrees(theta) - deg))
         ideal = np.empty(6)
         agent_mics(0.0, 0.0, offsets, src, s.physics.w0, ideal)
         steps.append(step - float(agent_measurement(ideal, offsets, s.multi.beta)[0]))
