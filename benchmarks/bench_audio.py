@@ -1,5 +1,6 @@
 """Audio sensing's speed (issue 27): one DoA estimate plus intensities against the audio it
-covers, the world's synthesis for 4 agents and 5 sources, and an in-memory lockstep run.
+covers, the world's synthesis for 4 agents and 5 sources (free field, and in a reverberant room
+sample by sample and by FFT), and an in-memory lockstep run.
 
     OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/bench_audio.py [--frames 200] [--sim 10]
 
@@ -37,6 +38,7 @@ def main() -> None:
     from soundseek.core.initial import sources
     from soundseek.core.params import Scenario
     from soundseek.model.acoustics import mic_offsets
+    from soundseek.model import audio
     from soundseek.model.audio import Synthesizer
     from soundseek.model.frontend import FrontEnd
     from soundseek.runtime.engines import memory
@@ -65,6 +67,26 @@ def main() -> None:
     rows.append(
         ("world synthesis, 4 agents x 5 sources, 1 period", args.frames // 4, wall, cpu, frame_s)
     )
+    # the explorers' room of results/audio (62 x 62 m, RT60 2 s): 64 images a source
+    room = base.replace(sensing__room=(-31.0, -31.0, 31.0, 31.0), sensing__rt60=2.0)
+    wet = Synthesizer(room, src, offsets)
+    paths = wet.virt.shape[0]
+    for how in ("sample by sample (mix_frame)", "by FFT (mix_frame_fft)"):
+        if how.startswith("sample"):  # the free field's route, forced on the room
+            fast = audio.mix_frame_fft
+            audio.mix_frame_fft = lambda *args, work=None: audio.mix_frame(*args)
+        tick = [2]
+
+        def wet_period():
+            wet.frames(pos, tick[0])
+            tick[0] += 1
+
+        n = max(6, args.frames // 20)
+        wall, cpu = _timed(wet_period, n)
+        if how.startswith("sample"):
+            audio.mix_frame_fft = fast
+        name = f"world synthesis in a room, 4 agents x {paths} paths, 1 period, {how}"
+        rows.append((name, n, wall, cpu, frame_s))
     s = base.replace(multi__duration=args.sim)
     memory.run_memory(s.replace(multi__duration=1.0))  # warm
     w0, c0 = time.perf_counter(), time.process_time()

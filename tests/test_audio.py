@@ -115,15 +115,17 @@ def test_frames_are_a_pure_function_of_the_seed():
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+@pytest.mark.parametrize("room", [False, True])
 @pytest.mark.parametrize("d", [0.0, 0.1, 0.28])
-def test_a_microphone_near_a_source_hears_only_drawn_samples(d):
+def test_a_microphone_near_a_source_hears_only_drawn_samples(d, room):
     """The fractional delay's taps reach TAPS/2 − 1 samples past the frame's end: within about
     0.3 m of a source the frame needs source samples after it, which must have been drawn (not
     read past the signal buffer: a formation member passing over its source in a room once read
     a non-finite sample there). The frame is the one heard with the signals drawn far ahead."""
     src = [[0.0, 0.0], at(12.0, 40.0)]
-    a = synth(src)
-    b = synth(src)
+    rooms = {"room": ROOM, "rt60": 2.0} if room else {}
+    a = synth(src, **rooms)
+    b = synth(src, **rooms)
     b.signals.advance_to(b.end_sample(9) + 5000)
     fa, fb = a.frame([d, 0.0], 0, 9), b.frame([d, 0.0], 0, 9)
     assert np.isfinite(fa).all() and np.allclose(fa, fb, rtol=0, atol=1e-9 * np.abs(fb).max())
@@ -226,6 +228,27 @@ def test_a_room_adds_the_image_sources_energy_and_keeps_the_direct_bearing():
     front = FrontEnd(s, OFFSETS)
     near = Synthesizer(s, np.array([at(3.0, 40.0)]), OFFSETS)
     assert math.degrees(front.bearing(near.frame([0, 0], 0, 3))) == pytest.approx(40.0, abs=3.0)
+
+
+@pytest.mark.parametrize("where", [(0.0, 0.0), (28.5, -29.0), (-12.0, 7.0), (4.0, 4.1)])
+def test_a_room_mixed_by_fast_convolution_is_the_direct_mix(where):
+    """A room's frames come by FFT in single precision (``mix_frame_fft``); they are the
+    sample-by-sample mix's (``mix_frame``) to float32's rounding, at the room's centre, in a
+    corner, anywhere, and 0.1 m from a source (taps reaching past the frame's end)."""
+    from soundseek.model.audio import TAPS, mix_frame, mix_frame_fft
+
+    syn = synth([at(25.0, 170.0), at(12.0, -35.0), [4.0, 4.0]], room=ROOM, rt60=2.0)
+    for tick in (3, 40):
+        n_end = syn.end_sample(tick)
+        syn.signals.advance_to(n_end + TAPS // 2)
+        sig = syn.signals
+        mics = np.ascontiguousarray(OFFSETS + np.array(where))
+        direct, fast = np.empty((6, syn.n)), np.empty((6, syn.n))
+        for mix, out in ((mix_frame, direct), (mix_frame_fft, fast)):
+            mix(sig.buf, sig.start, n_end - syn.n, mics, syn.virt, syn.amp, syn.which,
+                syn.near, syn.fs_over_c, out)  # fmt: skip
+        peak = np.abs(direct).max()
+        assert peak > 0 and np.abs(fast - direct).max() <= 2e-6 * peak  # float32: eps 6e-8
 
 
 def test_a_room_too_large_for_its_rt60_is_one_clear_error():

@@ -102,6 +102,106 @@ def mix_frame(buf, buf_start, n0, mics, sources, amp, which, near_power, fs_over
                 out[h, i] += acc
 
 
+@kernel
+def path_lags(buf_start, n0, mics, sources, amp, near_power, fs_over_c, lag, frac, gain):
+    """Each path's whole delay ``lag[h, j]`` (−1: too far for the buffer, not heard, as in
+    :func:`mix_frame`), its fraction ``frac`` and its gain, from mic h to path j; returns the
+    range (lo, hi) of the sample lags its taps reach (hi < lo: nothing is heard)."""
+    half = TAPS // 2
+    lo, hi = np.iinfo(np.int64).max, np.iinfo(np.int64).min
+    for h in range(mics.shape[0]):
+        for j in range(sources.shape[0]):
+            dx = mics[h, 0] - sources[j, 0]
+            dy = mics[h, 1] - sources[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            delay = d * fs_over_c
+            di = int(math.floor(delay))
+            if n0 - di - half - buf_start < 0:
+                lag[h, j] = -1
+                continue
+            lag[h, j] = di
+            frac[h, j] = delay - di
+            gain[h, j] = amp[j] * math.sqrt(near_power / max(d * d, 1.0))
+            lo = min(lo, di - half + 1)
+            hi = max(hi, di + half)
+    return lo, hi
+
+
+@kernel
+def fill_responses(lag, frac, gain, which, lo, r):
+    """``r[h, w, k]``: the weight of sample n − lo − k of signal w in mic h's output at n, the
+    taps of :func:`mix_frame`'s interpolator summed over signal w's paths (a room's images).
+
+    The taps' sin and cos come by recurrence from one sin and one rotation a path: sin π(m − f)
+    is −(−1)^m sin πf at the whole offsets m, and the Hann window's cos π(m − f)/(TAPS/2) turns
+    by π/(TAPS/2) a tap."""
+    half = TAPS // 2
+    step = math.pi / half
+    cs, sn = math.cos(step), math.sin(step)
+    for h in range(lag.shape[0]):
+        for j in range(lag.shape[1]):
+            di = lag[h, j]
+            if di < 0:
+                continue
+            f = frac[h, j]
+            g = gain[h, j]
+            w = which[j]
+            s_pf = math.sin(math.pi * f)
+            m0 = 1 - half
+            a = (m0 - f) * step  # the window's angle at the first tap
+            c, s = math.cos(a), math.sin(a)
+            sign = -1.0 if m0 % 2 == 0 else 1.0  # −(−1)^m
+            base = di + m0 - lo
+            for t in range(TAPS):
+                x = (m0 + t) - f
+                sinc = 1.0 if x == 0.0 else sign * s_pf / (math.pi * x)
+                r[h, w, base + t] += g * sinc * 0.5 * (1.0 + c)
+                c, s = c * cs - s * sn, s * cs + c * sn
+                sign = -sign
+
+
+def mix_frame_fft(
+    buf, buf_start, n0, mics, sources, amp, which, near_power, fs_over_c, out, work=None
+):
+    """:func:`mix_frame` by fast convolution, for many paths per signal (a room's images).
+
+    The paths of each signal become one impulse response per microphone
+    (:func:`fill_responses`); each microphone's output is the sum over the signals of the
+    signal's stretch convolved with its response, in the frequency domain, in single precision
+    (the frames are float32), overlap-save: the FFT is at least as long as the stretch, so the
+    outputs kept are not wrapped. The same samples as mix_frame's to float32's rounding, for
+    one FFT per microphone and signal instead of TAPS products per path and output sample.
+    ``work``: float32 (mics, signals, ≥ the FFT's length) to build the responses in, reused
+    from frame to frame (a fresh one each frame costs about as much as the FFTs).
+    """
+    from scipy import fft
+
+    n_mics, n_paths = mics.shape[0], sources.shape[0]
+    n_out = out.shape[1]
+    lag = np.empty((n_mics, n_paths), dtype=np.int64)
+    frac = np.empty((n_mics, n_paths))
+    gain = np.empty((n_mics, n_paths))
+    lo, hi = path_lags(buf_start, n0, mics, sources, amp, near_power, fs_over_c, lag, frac, gain)
+    if hi < lo:
+        out[:] = 0.0
+        return
+    length = hi - lo + 1
+    span = n_out + length - 1  # the stretch of each signal the outputs read
+    size = fft.next_fast_len(span, real=True)
+    if work is None or work.shape[2] < size:
+        r = np.zeros((n_mics, buf.shape[0], size), dtype=np.float32)
+    else:
+        r = work[:, :, :size]
+        r[...] = 0.0
+    fill_responses(lag, frac, gain, which, lo, r)
+    x = np.zeros((buf.shape[0], size), dtype=np.float32)
+    first = n0 - lo - (length - 1) - buf_start  # buffer index of the stretch's first sample
+    x[:, :span] = buf[:, first : first + span]
+    spec = fft.rfft(r, axis=-1)
+    spec *= fft.rfft(x, axis=-1)[None, :, :]
+    out[:] = fft.irfft(spec.sum(axis=1), size, axis=-1)[:, length - 1 : length - 1 + n_out]
+
+
 def load_wav(path: str, sample_rate: int) -> np.ndarray:
     """A mono WAV file at ``sample_rate`` as float samples of unit mean square; anything else
     (missing, unreadable, not mono, another rate, silent) is a ValueError saying so."""
@@ -267,7 +367,15 @@ class Synthesizer:
         self.sigma = math.sqrt(noise_power(s))
         self.signals = SourceSignals(s, self.sources.shape[0])
         self.virt, self.amp, self.which = room_images(s, self.sources)
+        #: a room's images (up to 65 paths a source) are mixed by fast convolution, a free
+        #: field's one path a source sample by sample
+        self.room = bool(a.room)
         self._out = np.empty((N_MICS, self.n))
+        if self.room:  # room for the longest response the signals' buffer can hold
+            from scipy import fft
+
+            size = fft.next_fast_len(self.signals.size + self.n, real=True)
+            self._work = np.zeros((N_MICS, self.sources.shape[0], size), dtype=np.float32)
 
     def end_sample(self, tick: int) -> int:
         """The sample index at the end of period ``tick``."""
@@ -282,8 +390,12 @@ class Synthesizer:
         sig.advance_to(n_end + TAPS // 2)
         mics = np.ascontiguousarray(self.offsets + np.asarray(p, dtype=np.float64)[None, :])
         out = self._out
-        mix_frame(sig.buf, sig.start, n_end - self.n, mics, self.virt, self.amp, self.which,
-                  self.near, self.fs_over_c, out)  # fmt: skip
+        args = (sig.buf, sig.start, n_end - self.n, mics, self.virt, self.amp, self.which,
+                self.near, self.fs_over_c, out)  # fmt: skip
+        if self.room:
+            mix_frame_fft(*args, work=self._work)
+        else:
+            mix_frame(*args)
         noise = initial.stream(self.s.seed, SENSOR_STREAM, agent, tick)
         return out + self.sigma * noise.standard_normal(out.shape)
 
