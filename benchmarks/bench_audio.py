@@ -37,8 +37,8 @@ def main() -> None:
 
     from soundseek.core.initial import sources
     from soundseek.core.params import Scenario
-    from soundseek.model.acoustics import mic_offsets
     from soundseek.model import audio
+    from soundseek.model.acoustics import mic_offsets
     from soundseek.model.audio import Synthesizer
     from soundseek.model.frontend import FrontEnd
     from soundseek.runtime.engines import memory
