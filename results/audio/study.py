@@ -47,7 +47,7 @@ RT60_MULTI = 2.0  #: Sabine: a 62 m room needs ≥ 1.8 s
 #: the calibrated k_θ per SNR (results/audio/calibration: pooled over 1.5–48 m; 20 dB from
 #: calibration/snr20) for the explorers' DoA estimator; the formation keeps the paper's 100
 K_THETA = {20.0: 293.0, 40.0: 13913.0, 60.0: 37361.0}
-MULTI_SHORT = 300.0  #: the room's explorers' run length [s] (a room run costs ~2 CPU-s per s)
+MULTI_SHORT = 300.0  #: the short explorers' cells' run length [s]
 
 
 def _cell(
@@ -100,10 +100,12 @@ def _plan() -> list:
             snr = 40.0 if sensing == "audio" else None
             cell = _cell(s, sensing, period, snr, limit=LIMIT_T1, table1=t1)
             plan += [(1 if sensing == "ideal" else 9, cell, range(10 if sensing == "ideal" else 5))]
-    plan += [(11, _cell("multi", "audio", 64, 40.0, m=5, duration=MULTI_SHORT), range(2))]
-    plan += [
-        (11, _cell("multi", "audio", 64, 40.0, room=True, m=5, duration=MULTI_SHORT), range(2))
-    ]
+    # a room's frames by fast convolution (commit 8eb30a6, about 5 times faster): the
+    # explorers in their room, the formation's room to 10 seeds, every audio row to 10 seeds
+    plan += [(11, _cell("multi", "audio", 64, 40.0, room=True, m=5), range(10))]
+    plan += [(12, room, range(4, 10))]
+    plan += [(13, _cell("multi", "audio", 64, 40.0, m=m), range(6, 10)) for m in range(3, 9)]
+    plan += [(13, _cell("multi", "audio", 64, snr, m=5), range(3, 10)) for snr in (20.0, 60.0)]
     return [(g, dict(c, name=_name(c)), list(seeds)) for g, c, seeds in plan]
 
 
