@@ -106,6 +106,13 @@ def _plan() -> list:
     plan += [(12, room, range(4, 10))]
     plan += [(13, _cell("multi", "audio", 64, 40.0, m=m), range(6, 10)) for m in range(3, 9)]
     plan += [(13, _cell("multi", "audio", 64, snr, m=5), range(3, 10)) for snr in (20.0, 60.0)]
+    # three more Table 1 cells, the limit long enough for audio's listening phases (σ_d² = 1:
+    # 10⁴ frames a phase; k_θ = 1: 10⁴ frames for 1/K ≤ K_thresh): 11 min of audio each
+    for t1, n_audio in (((0.1, 10.0), 5), ((0.01, 1.0), 3), ((1.0, 100.0), 3)):
+        for sensing, period in (("ideal", 1), ("ideal", 64), ("audio", 64)):
+            snr = 40.0 if sensing == "audio" else None
+            cell = _cell(s, sensing, period, snr, limit=LONG_LIMIT, table1=t1)
+            plan += [(1 if sensing == "ideal" else 14, cell, range(10 if snr is None else n_audio))]
     return [(g, dict(c, name=_name(c)), list(seeds)) for g, c, seeds in plan]
 
 
