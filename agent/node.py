@@ -360,13 +360,13 @@ class Explorer(Agent):
         self._pv[2], self._pv[3] = sense.vel
         self.noise.refill(m + 1)
         self.escape.refill(1)
-        measured = None
+        measured, listening = None, False
         if self.front is None:
             ux, uy = self._tick(
                 self.e, 0, m, w, self.noise_arrays, self.escape_arrays, self.maps, self.prm
             )
         else:  # audio sensing: (s, θ) measured from the period's frame
-            ux, uy, measured = audio_explorer_tick(
+            ux, uy, measured, listening = audio_explorer_tick(
                 self.front, sense_frame(sense), self.e, w, self.escape_arrays, self.maps, self.prm
             )
         ux, uy = self.age.command(sense, self.e, ux, uy)
@@ -387,7 +387,7 @@ class Explorer(Agent):
             map_seq=self.map_seq,
         )
         if measured is not None:  # the front end's measurement goes to the log with the command
-            _measured_fields(cmd, *measured)
+            _measured_fields(cmd, *measured, listening)
         out.append((key, wire.pack(cmd)))
         if k % self.status_every == 0 or e.switched:
             out.append(
@@ -437,13 +437,14 @@ class Explorer(Agent):
         }
 
 
-def _measured_fields(cmd: wire.Cmd, step: float, doa: float) -> None:
-    """The front end's measurement in ``cmd``: ``doa`` [rad, [−π, π]] and ``step`` [m] when
-    the contract's bounds take them (a step beyond it, from a frame barely above the noise floor,
-    is left out rather than refusing the command)."""
+def _measured_fields(cmd: wire.Cmd, step: float, doa: float, listening: bool) -> None:
+    """The front end's measurement in ``cmd``: ``doa`` [rad, [−π, π]], whether the estimator
+    took it, and ``step`` [m] when the contract's bounds take it (a step beyond them, from a
+    frame barely above the noise floor, is left out rather than refusing the command)."""
     if not math.isfinite(doa):
         return
     cmd.doa = min(max(doa, -math.pi), math.pi)
+    cmd.listening = bool(listening)
     if 0.0 <= step <= wire.MAX_STEP:
         cmd.step = step
 

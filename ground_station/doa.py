@@ -1,8 +1,8 @@
 """The DoA channels of an audio run: each explorer's front-end estimate beside the true bearing.
 
 Under audio sensing an explorer's command carries the measurement its front end took from the
-frame of the same tick's sense (``cmd.doa``, ``cmd.step``: :class:`soundseek.core.wire.Cmd`), in
-the periods the front end runs (listening, and the switch to it). That frame ends at the sense's
+frame of the same tick's sense (``cmd.doa``, ``cmd.step``: :class:`soundseek.core.wire.Cmd`),
+every period, and whether its estimator took it (``cmd.listening``). That frame ends at the sense's
 time, where the agent is at the sense's ``p`` (the period's last position), so the true bearing
 of the estimate is the one from ``p`` to the nearest source of the scenario (with equal source
 powers, the loudest one, which the front end looks for). The station sees both messages of a
@@ -18,6 +18,7 @@ error      estimate − truth, wrapped to (−180, 180] [deg]
 distance   the agent's distance to that source [m]
 source     that source's index in the scenario
 step       the step s the front end measured from the same frame [m] (when the command has it)
+listening  whether the estimator took the estimate (the explorer listened, or began to)
 ========== ==============================================================================
 """
 
@@ -45,6 +46,10 @@ SCHEMA = {
         "distance": {"type": "number", "minimum": 0, "description": "m, to the nearest source"},
         "source": {"type": "integer", "minimum": 0},
         "step": {"type": "number", "minimum": 0, "description": "m, the measured step"},
+        "listening": {
+            "type": "boolean",
+            "description": "the estimator took it (the explorer listened, or began to)",
+        },
     },
     "required": ["t", "tick", "estimate", "truth", "error", "distance", "source"],
     "additionalProperties": False,
@@ -67,7 +72,7 @@ def wrap_deg(x: float) -> float:
     return y
 
 
-def doa_row(t, tick, doa, p, sources, step=None) -> dict:
+def doa_row(t, tick, doa, p, sources, step=None, listening=None) -> dict:
     """The row of an estimate ``doa`` [rad] made at position ``p`` among ``sources`` (n × 2)."""
     d = np.hypot(sources[:, 0] - p[0], sources[:, 1] - p[1])
     j = int(np.argmin(d))
@@ -84,6 +89,8 @@ def doa_row(t, tick, doa, p, sources, step=None) -> dict:
     }
     if step is not None:
         row["step"] = step
+    if listening is not None:
+        row["listening"] = listening
     return row
 
 
@@ -120,7 +127,8 @@ class DoaTrack:
 
     def _row(self, cmd: wire.Cmd, p) -> dict:
         step = None if cmd.step is wire.UNSET else cmd.step
-        return doa_row(cmd.t, cmd.tick, cmd.doa, p, self.sources, step)
+        listening = None if cmd.listening is wire.UNSET else cmd.listening
+        return doa_row(cmd.t, cmd.tick, cmd.doa, p, self.sources, step, listening)
 
     def _advance(self, k: int) -> None:
         """Forget what waited more than :data:`WINDOW` ticks (a command that never came)."""

@@ -302,8 +302,9 @@ def reference() -> str:
         "With audio sensing, `/world/sense/<i>` (at `full`) keeps its microphone frames "
         "(`audio`) only for the agents named by the ground station's `--keep-audio` (a plan's "
         "`keep_audio`); every other sense is logged as the message less its `audio` field. An "
-        "explorer's `/agent/<i>/cmd` carries its front end's `doa` [rad] and `step` [m] in the "
-        "periods it measured; the station plots each beside the true bearing on "
+        "explorer's `/agent/<i>/cmd` carries its front end's `doa` [rad] and `step` [m] from "
+        "every frame, and `listening` (whether its estimator took them); the station plots "
+        "each beside the true bearing on "
         "`/plot/doa<i>` ([log.md](log.md#channels), [audio.md](audio.md)).",
         "",
         "## Exact bytes",

@@ -19,6 +19,7 @@ from soundseek.model.exploration import (
     new_explorer_state,
 )
 from soundseek.model.measurement import agent_measurement, noisy
+from soundseek.model.modes import LISTENING, TO_LISTENING
 
 
 class Given:
@@ -48,7 +49,7 @@ def test_fed_the_ideal_measurement_the_audio_tick_is_the_ideal_tick():
     p = np.zeros((1, 2))
     v = np.zeros((1, 2))
     dt = prm[0]["dt"]
-    switches = 0
+    switches = listened = 0
     for _ in range(6000):
         mics = np.empty((1, 1, 6))
         agent_mics(p[0, 0], p[0, 1], offsets, sources, s.physics.w0, mics[0, 0])
@@ -60,17 +61,22 @@ def test_fed_the_ideal_measurement_the_audio_tick_is_the_ideal_tick():
         maps_i = Maps(r_i.areas[None], r_i.growths[None], r_i.counts[None])
         maps_a = Maps(r_a.areas[None], r_a.growths[None], r_a.counts[None])
         u_i = explorer_tick(ideal, 0, 1, w, noise, esc_i, maps_i, prm)
-        calls = front.calls
-        *u_a, measured = audio_explorer_tick(front, mics[0, 0], audio, w, esc_a, maps_a, prm)
+        calls, before = front.calls, audio[0]["mode"]
+        *u_a, measured, listening = audio_explorer_tick(
+            front, mics[0, 0], audio, w, esc_a, maps_a, prm
+        )
         assert u_i == tuple(u_a)
-        # the tick hands back the measurement it folded in, in the periods it took one
-        assert (measured is not None) == (front.calls > calls)
+        # the front end measures every frame; the estimator took it when the explorer listened
+        # or began to
+        assert measured is not None and front.calls == calls + 1
+        assert listening == (before == LISTENING or audio[0]["just"] == TO_LISTENING)
+        listened += listening
         assert ideal.tobytes() == audio.tobytes()
         switches = ideal[0]["switches"]
         v += np.array([u_i]) * dt
         p += v * dt
     assert switches >= 3 and ideal[0]["detections"] >= 1  # it went through every branch
     assert r_i.key() == r_a.key()
-    # the front end ran only when a measurement was needed (not while coasting)
-    assert 0 < front.calls < 6000
+    # the estimator took a measurement only when it needed one (not while coasting)
+    assert 0 < listened < 6000
     assert math.isfinite(ideal[0]["mu_s"])

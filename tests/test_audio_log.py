@@ -26,6 +26,7 @@ from soundseek.app import cli
 from soundseek.app.plot import plot_run
 from soundseek.core import initial, wire
 from soundseek.core.params import paper_multi
+from soundseek.model.modes import LISTENING
 from soundseek.runtime.engines import memory
 
 RUN = "local"
@@ -71,22 +72,31 @@ def logs(tmp_path_factory):
     }
 
 
-def test_one_estimate_per_period_the_front_end_ran(logs):
+def test_one_estimate_per_frame(logs):
     s, out = logs
     msgs = out["standard"]["messages"]
     for a in range(s.n_agents):
         cmds = msgs[f"/agent/{a}/cmd"]
         rows = msgs[f"/plot/doa{a}"]
-        measured = [c for c in cmds if "doa" in c]
-        # every listening period measures (the frame is there), and only the front end's
-        # periods carry an estimate: one row for each, in order, at its command's time
-        assert {c["tick"] for c in cmds if c["mode"] == 0.0} <= {c["tick"] for c in measured}
-        assert 0 < len(measured) < len(cmds)
-        assert [r["tick"] for r in rows] == [c["tick"] for c in measured]
-        for r, c in zip(rows, measured):
+        # every period's frame is measured: one estimate a command, one row for each, in order,
+        # at its command's time, marked by whether the estimator took it
+        assert cmds and all("doa" in c for c in cmds)
+        assert [r["tick"] for r in rows] == [c["tick"] for c in cmds]
+        took = [c["tick"] for c in cmds if c["listening"]]
+        # the estimator took it on the ticks the explorer listened on (began, went on, ended:
+        # listening before or after the tick) and on no other
+        mode_before = {c["tick"] + 1: c["mode"] for c in cmds}
+        for c in cmds:
+            if c["mode"] == LISTENING or mode_before.get(c["tick"]) == LISTENING:
+                assert c["listening"], c["tick"]
+            else:
+                assert not c["listening"], c["tick"]
+        assert 0 < len(took) < len(cmds)
+        for r, c in zip(rows, cmds):
             assert r["t"] == c["t"] and r["estimate"] == pytest.approx(
                 wrap_deg(math.degrees(c["doa"])), abs=1e-9
             )
+            assert r["listening"] == c["listening"]
             assert r["step"] == c["step"] and r["step"] >= 0.0
             assert -180.0 < r["estimate"] <= 180.0 and -180.0 < r["truth"] <= 180.0
             assert -180.0 < r["error"] <= 180.0
@@ -246,8 +256,8 @@ def test_the_guards_take_a_measurement_only_from_an_audio_explorer():
         WorldGuard(s, RUN, clock=lambda: 0).admit(key, wire.decode_on_key(RUN, key, payload))
 
     audio = audio_scenario()
-    admit(audio, 1, doa=-math.pi, step=0.5)
-    admit(audio, 1, doa=3.0)  # (a step beyond its bound is left out)
+    admit(audio, 1, doa=-math.pi, step=0.5, listening=True)
+    admit(audio, 1, doa=3.0, listening=False)  # (a step beyond its bound is left out)
     single = paper_single(0.01, 100.0, seed=0, time_limit=1.0).replace(
         physics__control_period_ms=64, sensing__mode="audio"
     )
@@ -255,9 +265,13 @@ def test_the_guards_take_a_measurement_only_from_an_audio_explorer():
         (audio.replace(sensing__mode="ideal"), {"doa": 0.1}, "without audio sensing"),
         (single, {"doa": 0.1, "step": 1.0}, "from a leader"),
         (audio, {"step": 1.0}, "step without doa"),
+        (audio, {"listening": True}, "listening without doa"),
+        (audio.replace(sensing__mode="ideal"), {"listening": False}, "without audio sensing"),
     ]:
         with pytest.raises(wire.WireError, match=reason):
             admit(s, 0, **measured)
     for field, value, bound in [("doa", 3.2, "<= 3.14159"), ("step", -1.0, ">= 0.0")]:
         with pytest.raises(wire.WireError, match=rf"{bound}\d* - at `\$.{field}`"):
             admit(audio, 0, **{field: value})
+    with pytest.raises(wire.WireError, match=r"Expected `bool`, got `int` - at `\$.listening`"):
+        admit(audio, 0, doa=0.1, listening=1)

@@ -320,7 +320,8 @@ def make_figures(run: dict) -> list:
 
 def doa_figure(run: dict):
     """DoA estimate against truth, per agent (an audio run's ``/plot/doa<i>``): left, the
-    front end's estimate and the bearing to the nearest source over time; right, the error."""
+    front end's estimate and the bearing to the nearest source over time; right, the error;
+    the estimates the estimator took (listening) in colour, a moving explorer's in grey."""
     import matplotlib.pyplot as plt
 
     agents = sorted(run["doa"])
@@ -333,18 +334,21 @@ def doa_figure(run: dict):
         est = np.array([r["estimate"] for r in rows])
         err = np.array([r["error"] for r in rows])
         truth = np.array([r["truth"] for r in rows])
+        took = np.array([r.get("listening", True) for r in rows], dtype=bool)
         ax.plot(t, truth, ".", ms=3, color="k", label="truth (nearest source)")
-        ax.plot(t, est, ".", ms=2, color="tab:orange", label="estimate")
+        ax.plot(t[~took], est[~took], ".", ms=2, color="0.65", label="estimate, moving")
+        ax.plot(t[took], est[took], ".", ms=2, color="tab:orange", label="estimate, listening")
         ax.set_ylim(-180, 180)
         ax.set_yticks([-180, -90, 0, 90, 180])
         ax.set_ylabel(f"agent {a}\nbearing [deg]")
         ax.grid(alpha=0.3)
-        axe.plot(t, err, ".", ms=2, color="tab:red")
+        axe.plot(t[~took], err[~took], ".", ms=2, color="0.65")
+        axe.plot(t[took], err[took], ".", ms=2, color="tab:red")
         axe.axhline(0.0, color="k", lw=0.6)
         rms = float(np.sqrt(np.mean(err**2)))
         axe.set_title(
-            f"agent {a}: {len(rows)} estimates, RMS error {rms:.2f} deg, "
-            f"median |error| {float(np.median(np.abs(err))):.2f} deg",
+            f"agent {a}: {len(rows)} estimates ({int(took.sum())} listening), RMS error "
+            f"{rms:.2f} deg, median |error| {float(np.median(np.abs(err))):.2f} deg",
             fontsize=8,
         )
         axe.set_ylabel("error [deg]")
@@ -353,7 +357,7 @@ def doa_figure(run: dict):
     axes[-1, 0].set_xlim(0.0, max(float(run["t"][-1]), 1e-9))
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
-    fig.suptitle("DoA estimate against truth, per agent (audio front end, each frame it ran on)")
+    fig.suptitle("DoA estimate against truth, per agent (audio front end, every frame)")
     fig.subplots_adjust(bottom=0.06 + 0.1 / len(agents), hspace=0.45)
     _stamp(fig, run)
     return fig

@@ -213,18 +213,22 @@ class Content:
             self.mode(msg.fmode, "fmode")
         if msg.map_seq > tau + 1:
             fail("map_seq: more map changes than ticks")
-        if msg.doa is not wire.UNSET or msg.step is not wire.UNSET:
+        if (
+            msg.doa is not wire.UNSET
+            or msg.step is not wire.UNSET
+            or msg.listening is not wire.UNSET
+        ):
             self._measured(msg, sender)
 
     def _measured(self, msg: wire.Cmd, sender) -> None:
         """A front end's measurement comes only from an explorer under audio sensing, its step
-        only with its DoA (the bounds are the contract's)."""
+        and whether it listened only with its DoA (the bounds are the contract's)."""
         if not self.audio:
             fail("a front end measurement (doa, step) in a run without audio sensing")
         if self.roles[sender] != "explorer":
             fail(f"a front end measurement (doa, step) from a {self.roles[sender]}")
         if msg.doa is wire.UNSET:
-            fail("step without doa")
+            fail("step without doa" if msg.step is not wire.UNSET else "listening without doa")
 
     def status(self, msg: wire.Status, tau: int, sender) -> None:
         if msg.role != self.roles[sender]:

@@ -296,8 +296,8 @@ class Sense(Message, tag="sense"):
 
 class Cmd(Message, tag="cmd"):
     """agent → world, each control period: the acceleration command and the agent's mode (with
-    audio sensing, an explorer's front end measurement from the period's frame, in the periods
-    it runs: ``doa`` and ``step``)."""
+    audio sensing, an explorer's front end measurement from the period's frame: ``doa``,
+    ``step``, and ``listening``, whether its estimator took it)."""
 
     tick: Count
     u: Vec2
@@ -305,11 +305,14 @@ class Cmd(Message, tag="cmd"):
     map_seq: MapSeq
     fmode: Opt(Optional[Mode]) = UNSET
     #: the audio front end's DoA estimate from the frame of this tick's sense (an explorer under
-    #: audio sensing, in the periods its front end runs: listening, and the switch to it)
+    #: audio sensing, every period with a frame)
     doa: Opt(Annotated[float, Meta(ge=-math.pi, le=math.pi, description="rad")]) = UNSET
     #: the step s it measured from the same frame's intensities (eq. 6; with ``doa``, when
     #: within the bound)
     step: Opt(Annotated[float, Meta(ge=0.0, le=MAX_STEP, description="m")]) = UNSET
+    #: with ``doa``: whether the estimator took this measurement (the explorer listened this
+    #: period, or began to); a moving explorer's estimate is only logged
+    listening: Opt(bool) = UNSET
 
 
 class Reading(Message, tag="reading"):

@@ -3,8 +3,9 @@
 (from the audio front end, :mod:`soundseek.model.frontend`) instead of the ideal readings plus
 synthetic noise.
 
-The front end runs only when the tick needs a measurement (the explorer listens, or its
-movement→listening switch is due), so :func:`explorer_needs_measurement` is asked first.
+The front end measures every frame (its estimate goes to the log); the estimator takes it only
+when the tick needs a measurement (the explorer listens, or its movement→listening switch is
+due: :func:`explorer_needs_measurement`).
 """
 
 from __future__ import annotations
@@ -47,11 +48,11 @@ def audio_explorer_tick(front, frame, e, w, esc, maps, prm):
     """One tick of explorer 0 of the one-row bundles (as the agent node holds them: ``w`` its
     :class:`~soundseek.model.exploration.Senses`, of which the position and velocity are read)
     with the front end ``front`` on ``frame`` (6 × frame_len; None: no measurement this period);
-    returns (u_x, u_y, measurement): the measurement (s [m], θ [rad]) the front end took from
-    ``frame``, None in a period it did not run."""
-    measured = None
-    if explorer_needs_measurement(e, 0, w.pos, maps, prm) and frame is not None:
-        measured = front.explorer_measurement(frame)
+    returns (u_x, u_y, measurement, listening): the measurement (s [m], θ [rad]) the front end
+    took from ``frame`` (None without a frame) and whether the estimator took it."""
+    measured = None if frame is None else front.explorer_measurement(frame)
+    listening = explorer_needs_measurement(e, 0, w.pos, maps, prm) and measured is not None
+    if listening:
         explorer_listen_measured(e, 0, measured[0], measured[1], w.pos, esc, maps, prm)
     ux, uy = explorer_command(e, 0, w.pos, w.vel, prm)
-    return ux, uy, measured
+    return ux, uy, measured, listening
