@@ -5,7 +5,8 @@ Each source emits a seeded signal of unit mean square (white or pink noise, or a
 file), scaled so that its power at distance d is the acoustics model's intensity
 W_0/(4π max(d, 1)²) (:mod:`soundseek.model.acoustics`): a frame's mean square estimates the
 intensity the ideal model gives, and a source twice as far gives a quarter of the power. In a room
-(``sensing.room``) every source also sounds from its image sources (:func:`room_images`). The
+(``sensing.room``) every source also sounds from its image sources (:func:`room_images`), and
+the frames are mixed by fast convolution (:func:`mix_frame_fft`, the same samples). The
 delay d/c is applied exactly (fractional, by a Hann-windowed sinc interpolator of
 :data:`TAPS` taps on the source's sampled signal). Sensor noise is white, independent per
 microphone, of the power that gives ``snr_db`` for one source heard at ``snr_ref_m`` (a fixed
