@@ -61,6 +61,17 @@ def pink_filter(white, state, out):
     state[0], state[1], state[2] = b0, b1, b2
 
 
+@kernel(inline=True)
+def _path(mics, h, sources, j, fs_over_c):
+    """(d, ⌊D⌋, D − ⌊D⌋): mic h's distance to path j and its delay D = d·fs/c in samples."""
+    dx = mics[h, 0] - sources[j, 0]
+    dy = mics[h, 1] - sources[j, 1]
+    d = math.sqrt(dx * dx + dy * dy)
+    delay = d * fs_over_c
+    di = int(math.floor(delay))
+    return d, di, delay - di
+
+
 @kernel
 def mix_frame(buf, buf_start, n0, mics, sources, amp, which, near_power, fs_over_c, out):
     """``out[h, i]``: what mic h (at ``mics[h]``) records at sample n0 + i from every source.
@@ -79,12 +90,7 @@ def mix_frame(buf, buf_start, n0, mics, sources, amp, which, near_power, fs_over
         for i in range(n_out):
             out[h, i] = 0.0
         for j in range(sources.shape[0]):
-            dx = mics[h, 0] - sources[j, 0]
-            dy = mics[h, 1] - sources[j, 1]
-            d = math.sqrt(dx * dx + dy * dy)
-            delay = d * fs_over_c
-            di = int(math.floor(delay))
-            f = delay - di
+            d, di, f = _path(mics, h, sources, j, fs_over_c)
             first = n0 - di - half - buf_start  # buffer index of the oldest sample needed
             if first < 0:
                 continue
@@ -112,16 +118,12 @@ def path_lags(buf_start, n0, mics, sources, amp, near_power, fs_over_c, lag, fra
     lo, hi = np.iinfo(np.int64).max, np.iinfo(np.int64).min
     for h in range(mics.shape[0]):
         for j in range(sources.shape[0]):
-            dx = mics[h, 0] - sources[j, 0]
-            dy = mics[h, 1] - sources[j, 1]
-            d = math.sqrt(dx * dx + dy * dy)
-            delay = d * fs_over_c
-            di = int(math.floor(delay))
+            d, di, f = _path(mics, h, sources, j, fs_over_c)
             if n0 - di - half - buf_start < 0:
                 lag[h, j] = -1
                 continue
             lag[h, j] = di
-            frac[h, j] = delay - di
+            frac[h, j] = f
             gain[h, j] = amp[j] * math.sqrt(near_power / max(d * d, 1.0))
             lo = min(lo, di - half + 1)
             hi = max(hi, di + half)
