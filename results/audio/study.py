@@ -426,7 +426,7 @@ def tables(rows) -> tuple:
     cpu = sum(r["cpu_s"] for r in rows)
     audio_cpu = sum(r["cpu_s"] for r in rows if r["sensing"] == "audio")
     text = (
-        "## Formation (Table 1's cells: the published σ_d² = 0.01, k_θ = 100, and two more)"
+        "## Formation (Table 1's cells: the published σ_d² = 0.01, k_θ = 100, and five more)"
         f"\n\n{t1}\n\n"
         "## Explorers (Table 2's rows: sources located of M)\n\n"
         f"{t2}\n\n"
@@ -505,7 +505,7 @@ def figure(rows, path: Path = FIGURE) -> None:
         a3.errorbar(i + 0.25, m, yerr=h or 0.0, fmt="o", color="k", capsize=3, ms=4)
     a3.set_xticks(range(len(m5)), [n[6:] for n in m5], rotation=30, ha="right", fontsize=7)
     a3.set(ylabel="located of 5 (runs, mean, 95 % CI)", ylim=(-0.3, 5.3))
-    a3.set_title("explorers, M = 5, by SNR", fontsize=9)
+    a3.set_title("explorers, M = 5, by SNR and room", fontsize=9)
     n = len(rows)
     fig.suptitle(f"audio sensing against the ideal model: {n} runs (study-runs.jsonl)", fontsize=9)
     fig.tight_layout()
