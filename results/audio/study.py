@@ -261,6 +261,16 @@ def _ordered(cells: dict, kind: str) -> list:
     return list(dict.fromkeys(names))  # (a cell may be planned in two groups)
 
 
+def _mean(runs: list, of) -> float:
+    """The mean over ``runs`` of field ``of`` (or of ``of(run)``)."""
+    return _ci([of(r) if callable(of) else r[of] for r in runs])[0]
+
+
+def _labels(c: dict, rt60: float) -> tuple:
+    """(room, SNR) of cell ``c`` as its table row says them (empty when it has none)."""
+    return (f"rt60 {rt60:g} s" if c["room"] else "", f"{c['snr_db']:g} dB" if c["snr_db"] else "")
+
+
 def single_table(cells: dict) -> tuple:
     head = (
         "| cell | σ_d² | k_θ | sensing | period | SNR at 1 m | room | limit | runs | converged "
@@ -274,12 +284,9 @@ def single_table(cells: dict) -> tuple:
         n, k = len(runs), sum(bool(r["converged"]) for r in runs)
         lo, hi = _rate_ci(k, n)
         m, h, _ = _ci([r["t_s"] for r in runs if r["converged"]])
-        sw, _, _ = _ci([r["switches"] for r in runs])
-        fd, _, _ = _ci([r["final_distance"] for r in runs])
-        cpu, _, _ = _ci([r["cpu_s"] for r in runs])
+        sw, fd, cpu = (_mean(runs, f) for f in ("switches", "final_distance", "cpu_s"))
         ci = "" if h is None else f"[{m - h:.1f}, {m + h:.1f}]"
-        room = f"rt60 {RT60_SINGLE:g} s" if c["room"] else ""
-        snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
+        room, snr = _labels(c, RT60_SINGLE)
         lines.append(
             f"| {name} | {c['sigma_d2']:g} | {c['k_theta']:g} | {c['sensing']} "
             f"| {c['period_ms']} ms | {snr} | {room} | {c['time_limit']:g} s | {n} | {k} "
@@ -334,12 +341,9 @@ def multi_table(cells: dict) -> tuple:
         runs = list(cells[name].values())
         c = CELLS[name]
         m, h, n = _ci([r["located"] for r in runs])
-        cpu, _, _ = _ci([r["cpu_s"] for r in runs])
-        dets, _, _ = _ci([r["detections"] for r in runs])
-        false, _, _ = _ci([_false(r) for r in runs])
+        cpu, dets, false = (_mean(runs, f) for f in ("cpu_s", "detections", _false))
         ci = "" if h is None else f"[{m - h:.2f}, {m + h:.2f}]"
-        room = f"rt60 {RT60_MULTI:g} s" if c["room"] else ""
-        snr = f"{c['snr_db']:g} dB" if c["snr_db"] else ""
+        room, snr = _labels(c, RT60_MULTI)
         lines.append(
             f"| {name} | {c['n_targets']} | {c['sensing']} | {c['period_ms']} ms | {snr} "
             f"| {c['k_theta']:g} | {room} | {c['duration']:g} s | {n} | {m:.2f} | {ci} "
