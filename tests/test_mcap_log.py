@@ -14,6 +14,7 @@ import os
 import random
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -436,8 +437,10 @@ def test_sigkill_loses_at_most_the_unflushed_tail(tmp_path, flush_interval_s):
     assert [m.sequence for _, _, m in recs] == list(range(1, n + 1))
     assert {c.topic for _, c, _ in recs} == {"/tick"}
 
-    # the stream reader over the raw file stops with an error at the truncation point
-    with open(path, "rb") as f, pytest.raises(McapError):
+    # the stream reader over the raw file stops with an error at the truncation point (mcap's
+    # reader raises struct.error, not McapError, when the cut falls inside a record's 8-byte
+    # length: where the kill lands is the machine's timing)
+    with open(path, "rb") as f, pytest.raises((McapError, struct.error)):
         for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
             pass
 
